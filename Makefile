@@ -1,0 +1,36 @@
+# satphase: one-command set-up, demo, tests and benchmarks.
+#   make demo   set up from nothing, then run the live demo on the default scenario
+#   make test   set up if needed, then run the whole test suite
+#   make bench  set up if needed, then run the benchmarks (bench/)
+VENV      := .venv
+PY        := $(VENV)/bin/python
+STAMP     := $(VENV)/.satphase-installed
+PYTEST_ARGS ?=
+
+.PHONY: setup demo test bench clean
+
+setup: $(STAMP)
+
+$(STAMP): requirements.txt requirements-test.txt setup.py
+	@set -e; \
+	if [ ! -x $(PY) ]; then \
+	  interp=$$(tools/find_python312.sh); \
+	  echo "creating $(VENV) with $$interp"; \
+	  "$$interp" -m venv $(VENV); \
+	fi; \
+	$(PY) -m pip install --disable-pip-version-check -q -r requirements.txt -r requirements-test.txt; \
+	$(PY) -m pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e .; \
+	test -x $(VENV)/bin/satphase; \
+	touch $(STAMP)
+
+demo: setup
+	$(VENV)/bin/satphase demo
+
+test: setup
+	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+bench: setup
+	$(PY) bench/run.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info out

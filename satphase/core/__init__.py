@@ -1,0 +1,1 @@
+"""Physics core: numpy/scipy only (no rclpy, no mcap; a test checks this)."""

@@ -1,0 +1,111 @@
+"""Plain records exchanged between the estimator, the replay and the node.
+
+All vectors are tuples of Python floats; all stamps are integer nanoseconds (the ROS
+``header.stamp`` as ``sec * 10**9 + nanosec``). Quaternions are (x, y, z, w), the ROS
+message order, everywhere outside :mod:`satphase.core.rotation`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+Vector3 = tuple[float, float, float]
+Quaternion = tuple[float, float, float, float]
+#: Inertia tensor as its six independent entries (ixx, ixy, ixz, iyy, iyz, izz), kg m^2.
+Inertia6 = tuple[float, float, float, float, float, float]
+
+# Rejection reason codes (stable: they appear on /diagnostics and in --summary JSON).
+REASON_NON_FINITE = 'non_finite'
+REASON_NOT_POSITIVE_DEFINITE = 'not_positive_definite'
+REASON_TRIANGLE_INEQUALITY = 'triangle_inequality'
+REASON_OUT_OF_ORDER = 'out_of_order'
+REASON_UNPAIRED = 'unpaired'            # the live node: half a sample, its partner never came
+REASON_FRAME_MISMATCH = 'frame_mismatch'  # the live node: the two halves name different frames
+REJECTION_REASONS = (
+    REASON_NON_FINITE, REASON_NOT_POSITIVE_DEFINITE, REASON_TRIANGLE_INEQUALITY,
+    REASON_OUT_OF_ORDER, REASON_UNPAIRED, REASON_FRAME_MISMATCH,
+)
+
+
+@dataclass(frozen=True)
+class TelemetrySample:
+    """One telemetry sample: the pair of messages sharing ``stamp_ns``.
+
+    ``inertia``: locked inertia tensor about the centre of mass in the body reference
+    frame, as (ixx, ixy, ixz, iyy, iyz, izz), kg m^2 (``geometry_msgs/Inertia`` fields).
+    ``internal_momentum``: L_o in the body reference frame, kg m^2/s.
+    """
+
+    stamp_ns: int
+    inertia: Inertia6
+    internal_momentum: Vector3 = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class StateOutput:
+    """The estimated state at an accepted sample's stamp.
+
+    ``attitude``: unit quaternion (x, y, z, w) of R, body reference frame -> inertial.
+    ``body_momentum``: Pi in the body reference frame, kg m^2/s.
+    ``angular_velocity``: omega_B = I^-1 (Pi - L_o) in the body reference frame, rad/s.
+    """
+
+    stamp_ns: int
+    attitude: Quaternion
+    body_momentum: Vector3
+    angular_velocity: Vector3
+
+
+@dataclass(frozen=True)
+class LoopEvent:
+    """One closed loop of Pi, from ``start_ns`` to ``end_ns`` (integer ns).
+
+    Angles in rad, wrapped to (-pi, pi]. ``theta_m`` = ``theta_geometric`` +
+    ``theta_dynamic`` (mod 2 pi) is the generalized Montgomery formula; ``theta_integrated``
+    is the angle of R(t2) R(t1)^T about L/|L| taken from the attitude alone (after the
+    geodesic closure of a gap, see ``closure_gap``); ``formula_residual`` is
+    ``theta_m - theta_integrated`` wrapped. Energies in J (E = 1/2 Pi . I^-1 Pi).
+    ``theta_bound_low``/``theta_bound_high`` are the paper's bounds on the unwrapped
+    ``theta_m_unwrapped`` (None where they do not apply: L_o not zero on the loop).
+    ``regime``: 'axis_1', 'axis_3' or 'separatrix_crossed'.
+    """
+
+    index: int
+    start_ns: int
+    end_ns: int
+    theta_m: float
+    theta_geometric: float
+    theta_dynamic: float
+    theta_integrated: float
+    formula_residual: float
+    closure_gap: float
+    solid_angle: float
+    theta_m_unwrapped: float
+    energy_min: float
+    energy_max: float
+    theta_bound_low: float | None
+    theta_bound_high: float | None
+    regime: str
+    momentum_norm: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """The loop as a JSON-ready dict (the ``--summary`` loop entry)."""
+        return asdict(self)
+
+
+@dataclass
+class FeedResult:
+    """What one :meth:`AttitudeEstimator.feed` call produced.
+
+    ``accepted`` is False when the sample was rejected (then ``reason`` and ``detail`` say
+    why and the estimator state is untouched). ``states`` and ``loops`` may be empty (a
+    look-ahead delays outputs) or hold several entries (a loop closing inside the interval,
+    or outputs released by a look-ahead), in stamp order.
+    """
+
+    accepted: bool
+    reason: str | None = None
+    detail: str = ''
+    states: list[StateOutput] = field(default_factory=list)
+    loops: list[LoopEvent] = field(default_factory=list)

@@ -1,0 +1,1 @@
+"""MCAP (ROS 2 profile) reading, writing and recovery; CDR codecs for satphase's topics."""

@@ -1,0 +1,1 @@
+"""rclpy glue: the live nodes. Thin: all physics lives in satphase.core."""
