@@ -1,0 +1,79 @@
+"""Text forms of loop events shared by every output path (live topic, bag, terminal).
+
+``/satphase/loop_phase`` is a ``diagnostic_msgs/msg/DiagnosticArray`` holding one
+``DiagnosticStatus`` per loop; its key/value pairs are built here once, so the node and the
+replay write the very same strings. Floats use ``repr`` (shortest round-trip form), so the
+text is lossless: ``float(value)`` gives back the exact double.
+"""
+
+from __future__ import annotations
+
+from satphase.core.types import LoopEvent
+
+LOOP_STATUS_NAME = 'satphase/loop_phase'
+#: DiagnosticStatus levels (diagnostic_msgs/msg/DiagnosticStatus constants).
+LEVEL_OK, LEVEL_WARN, LEVEL_ERROR, LEVEL_STALE = 0, 1, 2, 3
+#: |theta_m - theta_integrated| above this (rad) flags the loop WARN: the formula check failed.
+FORMULA_RESIDUAL_WARN = 1e-6
+
+_KEYS = ('index', 'start_ns', 'end_ns', 'theta_m', 'theta_geometric', 'theta_dynamic',
+         'theta_integrated', 'formula_residual', 'closure_gap', 'solid_angle',
+         'theta_m_unwrapped', 'energy_min', 'energy_max', 'theta_bound_low',
+         'theta_bound_high', 'regime', 'momentum_norm')
+
+
+def _text(value: object) -> str:
+    if value is None:
+        return 'n/a'
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def loop_status(loop: LoopEvent, closure_gap_warn: float = 1e-3
+                ) -> tuple[int, str, str, list[tuple[str, str]]]:
+    """(level, name, message, [(key, value), ...]) of a loop's DiagnosticStatus."""
+    level = LEVEL_OK
+    notes = []
+    if abs(loop.formula_residual) > FORMULA_RESIDUAL_WARN:
+        level = LEVEL_WARN
+        notes.append(f'formula check off by {loop.formula_residual:.3e} rad')
+    if loop.closure_gap > closure_gap_warn:
+        level = LEVEL_WARN
+        notes.append(f'closure gap {loop.closure_gap:.3e} rad')
+    message = (f'loop {loop.index}: theta_m {loop.theta_m:+.9f} rad '
+               f'(geometric {loop.theta_geometric:+.9f}, dynamic {loop.theta_dynamic:+.9f}), '
+               f'integrated {loop.theta_integrated:+.9f}')
+    if notes:
+        message += '; ' + '; '.join(notes)
+    values = [(key, _text(getattr(loop, key))) for key in _KEYS]
+    return level, LOOP_STATUS_NAME, message, values
+
+
+def loop_from_values(values: dict[str, str]) -> dict[str, object]:
+    """Parse the key/value strings of a loop status back into typed fields (for readers)."""
+    out: dict[str, object] = {}
+    for key, text in values.items():
+        if key in ('index', 'start_ns', 'end_ns'):
+            out[key] = int(text)
+        elif key == 'regime':
+            out[key] = text
+        elif text == 'n/a':
+            out[key] = None
+        else:
+            out[key] = float(text)
+    return out
+
+
+def loop_table_header() -> str:
+    """Header line of the terminal loop table (the demo prints one row per loop)."""
+    return (f"{'loop':>4} {'end [s]':>10} {'geometric':>13} {'dynamic':>13} {'theta_m':>13} "
+            f"{'integrated':>13} {'residual':>10} {'gap':>10}  regime")
+
+
+def loop_table_row(loop: LoopEvent, origin_ns: int = 0) -> str:
+    """One row of the terminal loop table; times relative to ``origin_ns``."""
+    return (f'{loop.index:>4} {(loop.end_ns - origin_ns) * 1e-9:>10.4f} '
+            f'{loop.theta_geometric:>+13.9f} {loop.theta_dynamic:>+13.9f} {loop.theta_m:>+13.9f} '
+            f'{loop.theta_integrated:>+13.9f} {loop.formula_residual:>10.2e} '
+            f'{loop.closure_gap:>10.2e}  {loop.regime}')
