@@ -1,0 +1,203 @@
+"""Runge-Kutta-Munthe-Kaas (RKMK) steps on SO(3) for R' = R hat(omega_B).
+
+Since L = R Pi is constant, Pi = R^T L and the system is one ODE on SO(3)
+(PHYSICS.md): ``R' = R hat(I^-1(t) (R^T L - L_o(t)))``. A step writes
+``R = R_n exp(hat u)`` and integrates ``u' = dexp^-1_{-u}(omega_B)`` in the Lie algebra with
+an explicit Runge-Kutta tableau; the stage momenta are ``Pi = exp(-hat u) Pi_n``. The update
+``R_{n+1} = R_n exp(hat u_{n+1})`` is a rotation to round-off, and ``Pi_{n+1} = R_{n+1}^T L``
+then keeps |Pi| = |L| and L = R Pi to round-off *by construction*, not to tolerance.
+
+The closed-form dexp^-1 of so(3) is used, so the method has the full order of its tableau:
+Dormand-Prince 8(5,3) (``dop853``, order 8) or 5(4) (``dopri5``). The coefficients are read
+from scipy's public ``DOP853`` / ``RK45`` classes, not retyped.
+
+Two scalar quadratures ride along as an augmented system, with the same stages (so with the
+same order): the dynamic integral ``int omega_B . Pi dt`` and the solid-angle integral
+``int A_n(p) . dp`` with ``p = Pi/|L|`` and the monopole potential
+``A_n(p) . p' = n . (p x p') / (1 + n . p)`` (Dirac string at -n).
+
+Pure Python floats throughout: with 3-vectors this is far faster than numpy calls.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from scipy.integrate import DOP853, RK45
+
+from satphase.core.rotation import rotvec_rotate
+
+
+@dataclass(frozen=True)
+class Tableau:
+    """An explicit embedded RK pair, with the extra stage at c = 1 that the error uses."""
+
+    name: str
+    order: int
+    error_order: int
+    a_rows: tuple[tuple[tuple[int, float], ...], ...]  # nonzero (j, a_ij) per stage i
+    b: tuple[float, ...]
+    c: tuple[float, ...]                 # stage nodes, plus 1.0 for the error stage
+    e_main: tuple[float, ...]            # error weights (n_stages + 1)
+    e_aux: tuple[float, ...] | None      # DOP853's 3rd-order estimator, else None
+
+    @property
+    def stages(self) -> int:
+        """Number of stages of the method (the error stage excluded)."""
+        return len(self.b)
+
+
+def _rows(matrix, n_stages: int) -> tuple[tuple[tuple[int, float], ...], ...]:
+    rows = []
+    for i in range(n_stages):
+        rows.append(tuple((j, float(matrix[i][j])) for j in range(min(i, len(matrix[i])))
+                          if matrix[i][j] != 0.0))
+    return tuple(rows)
+
+
+def _make_tableaus() -> dict[str, Tableau]:
+    n853 = DOP853.n_stages
+    n45 = RK45.n_stages
+    return {
+        'dop853': Tableau(
+            name='dop853', order=8, error_order=DOP853.error_estimator_order,
+            a_rows=_rows(DOP853.A, n853), b=tuple(float(x) for x in DOP853.B),
+            c=tuple(float(x) for x in DOP853.C[:n853]) + (1.0,),
+            e_main=tuple(float(x) for x in DOP853.E5), e_aux=tuple(float(x) for x in DOP853.E3)),
+        'dopri5': Tableau(
+            name='dopri5', order=5, error_order=RK45.error_estimator_order,
+            a_rows=_rows(RK45.A, n45), b=tuple(float(x) for x in RK45.B),
+            c=tuple(float(x) for x in RK45.C[:n45]) + (1.0,),
+            e_main=tuple(float(x) for x in RK45.E), e_aux=None),
+    }
+
+
+TABLEAUS: dict[str, Tableau] = _make_tableaus()
+
+
+@dataclass
+class StepResult:
+    """One RKMK step of size h (s) from (R_n, Pi_n).
+
+    ``increment``: u_{n+1}, the body-frame rotation vector with R_{n+1} = R_n exp(hat u).
+    ``dynamic``: int omega_B . Pi dt over the step (kg m^2 rad/s^2 * s = J s, i.e. 2 E dt).
+    ``solid``: int A_n(p) . dp over the step (sr), for the gauge direction ``n``.
+    ``error``: the embedded error estimate (rad), combining u, the dynamic phase and the
+    solid angle.
+    """
+
+    increment: tuple[float, float, float]
+    dynamic: float
+    solid: float
+    error: float
+
+
+def rkmk_step(tableau: Tableau, h: float, body_momentum: tuple[float, float, float],
+              stage_fields: list[list[float]], momentum_norm: float,
+              gauge: tuple[float, float, float]) -> StepResult:
+    """Take one step of size ``h`` (s).
+
+    ``stage_fields[i]``: the interpolated (J, v) at stage i's time, with J = I^-1 as
+    (Jxx, Jxy, Jxz, Jyy, Jyz, Jzz) in 1/(kg m^2) and v = I^-1 L_o (rad/s); one row per
+    stage plus one for the error stage at c = 1. ``body_momentum``: Pi_n, kg m^2/s.
+    ``momentum_norm``: |L| (> 0). ``gauge``: unit vector n of the solid-angle potential.
+    """
+    px0, py0, pz0 = body_momentum
+    nx, ny, nz = gauge
+    norm2 = momentum_norm * momentum_norm
+    inv_norm = 1.0 / momentum_norm
+    a_rows = tableau.a_rows
+    n_stages = tableau.stages
+    b = tableau.b
+    kx: list[float] = []
+    ky: list[float] = []
+    kz: list[float] = []
+    dyn: list[float] = []
+    geo: list[float] = []
+    final_u = (0.0, 0.0, 0.0)
+    for i in range(n_stages + 1):
+        if i == 0:
+            ux = uy = uz = 0.0
+            px, py, pz = px0, py0, pz0
+        else:
+            if i < n_stages:
+                ux = uy = uz = 0.0
+                for j, a in a_rows[i]:
+                    ux += a * kx[j]
+                    uy += a * ky[j]
+                    uz += a * kz[j]
+            else:
+                ux = uy = uz = 0.0
+                for j in range(n_stages):
+                    bj = b[j]
+                    ux += bj * kx[j]
+                    uy += bj * ky[j]
+                    uz += bj * kz[j]
+            ux *= h
+            uy *= h
+            uz *= h
+            if i == n_stages:
+                final_u = (ux, uy, uz)
+            px, py, pz = rotvec_rotate((-ux, -uy, -uz), (px0, py0, pz0))
+        jxx, jxy, jxz, jyy, jyz, jzz, vx, vy, vz = stage_fields[i]
+        wx = jxx * px + jxy * py + jxz * pz - vx
+        wy = jxy * px + jyy * py + jyz * pz - vy
+        wz = jxz * px + jyz * py + jzz * pz - vz
+        power = wx * px + wy * py + wz * pz            # omega . Pi = 2E - v . Pi
+        n_dot_p = nx * px + ny * py + nz * pz
+        n_dot_w = nx * wx + ny * wy + nz * wz
+        # n . (p x p') / (1 + n . p) with p' = (Pi x omega)/|L|, expanded with p x (p x w).
+        geo.append((n_dot_p * power / norm2 - n_dot_w) / (1.0 + n_dot_p * inv_norm))
+        dyn.append(power)
+        if i == 0:
+            kx.append(wx)
+            ky.append(wy)
+            kz.append(wz)
+            continue
+        # dexp^-1_{-u}(w) = w + 1/2 u x w + beta u x (u x w)  (left trivialisation)
+        theta2 = ux * ux + uy * uy + uz * uz
+        if theta2 < 1e-6:
+            beta = 1.0 / 12.0 + theta2 / 720.0 + theta2 * theta2 / 30240.0
+        else:
+            theta = math.sqrt(theta2)
+            half = 0.5 * theta
+            beta = (1.0 - half * math.cos(half) / math.sin(half)) / theta2
+        cx, cy, cz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        ccx, ccy, ccz = uy * cz - uz * cy, uz * cx - ux * cz, ux * cy - uy * cx
+        kx.append(wx + 0.5 * cx + beta * ccx)
+        ky.append(wy + 0.5 * cy + beta * ccy)
+        kz.append(wz + 0.5 * cz + beta * ccz)
+    dynamic = 0.0
+    solid = 0.0
+    for j in range(n_stages):
+        dynamic += b[j] * dyn[j]
+        solid += b[j] * geo[j]
+    dynamic *= h
+    solid *= h
+    error = _error(tableau, h, kx, ky, kz, dyn, geo, inv_norm)
+    return StepResult(final_u, dynamic, solid, error)
+
+
+def _error(tableau: Tableau, h: float, kx: list[float], ky: list[float], kz: list[float],
+           dyn: list[float], geo: list[float], inv_norm: float) -> float:
+    def combo(weights: tuple[float, ...]) -> float:
+        ex = ey = ez = ed = eg = 0.0
+        for j, e in enumerate(weights):
+            if e != 0.0:
+                ex += e * kx[j]
+                ey += e * ky[j]
+                ez += e * kz[j]
+                ed += e * dyn[j]
+                eg += e * geo[j]
+        ed *= inv_norm
+        return ex * ex + ey * ey + ez * ez + ed * ed + eg * eg
+
+    main2 = combo(tableau.e_main)
+    if tableau.e_aux is None:
+        return abs(h) * math.sqrt(main2)
+    aux2 = combo(tableau.e_aux)
+    if main2 == 0.0 and aux2 == 0.0:
+        return 0.0
+    # Hairer's DOP853 estimate: |e5|^2 / sqrt(|e5|^2 + 0.01 |e3|^2).
+    return abs(h) * main2 / math.sqrt(main2 + 0.01 * aux2)

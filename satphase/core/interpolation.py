@@ -1,0 +1,45 @@
+"""Lagrange interpolation of telemetry between samples, in normalised interval time.
+
+The interval [t_{k-1}, t_k] is mapped to s in [0, 1]; the stencil's sample times become
+nodes x_j = (t_j - t_{k-1}) / (t_k - t_{k-1}) (computed from integer ns, so a uniform
+stream gives identical nodes in every interval and the weight cache hits). A stencil of m
+samples gives an interpolant of order m (error O(h^m)).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+
+
+def lagrange_weights(nodes: tuple[float, ...], points: tuple[float, ...]) -> np.ndarray:
+    """W with W[i, j] = l_j(points[i]), the Lagrange basis of ``nodes``; shape (P, m)."""
+    x = np.asarray(nodes, dtype=float)
+    s = np.asarray(points, dtype=float)[:, None]
+    m = x.size
+    weights = np.ones((s.shape[0], m))
+    for j in range(m):
+        for l in range(m):
+            if l != j:
+                weights[:, j] *= (s[:, 0] - x[l]) / (x[j] - x[l])
+    return weights
+
+
+class WeightCache:
+    """Bounded cache of Lagrange weight matrices keyed by (nodes, points)."""
+
+    def __init__(self, capacity: int = 512) -> None:
+        self.capacity = capacity
+        self._entries: OrderedDict[tuple, np.ndarray] = OrderedDict()
+
+    def get(self, nodes: tuple[float, ...], points: tuple[float, ...]) -> np.ndarray:
+        """The weights for ``nodes`` at ``points`` (computed once, then reused)."""
+        key = (nodes, points)
+        found = self._entries.get(key)
+        if found is None:
+            found = lagrange_weights(nodes, points)
+            self._entries[key] = found
+            if len(self._entries) > self.capacity:
+                self._entries.popitem(last=False)
+        return found

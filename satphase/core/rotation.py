@@ -1,0 +1,145 @@
+"""Rotations: the ONE place that knows the quaternion convention.
+
+Quaternions are tuples (x, y, z, w) -- the order of ROS messages -- with the Hamilton product,
+and q maps body-reference coordinates to inertial ones: ``v_inertial = q v_body q*``
+(i.e. the rotation matrix R of the paper). Rotation vectors are (x, y, z) in rad.
+Everything is pure Python floats: for 3-vectors this is several times faster than numpy.
+"""
+
+from __future__ import annotations
+
+import math
+
+from satphase.core.types import Quaternion, Vector3
+
+TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(angle: float) -> float:
+    """Wrap an angle (rad) to (-pi, pi]."""
+    wrapped = math.fmod(angle, TWO_PI)
+    if wrapped <= -math.pi:
+        wrapped += TWO_PI
+    elif wrapped > math.pi:
+        wrapped -= TWO_PI
+    return wrapped
+
+
+def quat_normalize(q: Quaternion) -> Quaternion:
+    """Unit quaternion with w >= 0 is NOT enforced (continuity matters more); just norm 1."""
+    x, y, z, w = q
+    inv = 1.0 / math.sqrt(x * x + y * y + z * z + w * w)
+    return (x * inv, y * inv, z * inv, w * inv)
+
+
+def quat_multiply(a: Quaternion, b: Quaternion) -> Quaternion:
+    """Hamilton product a * b (apply b first, then a)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
+
+
+def quat_conjugate(q: Quaternion) -> Quaternion:
+    """Inverse of a unit quaternion."""
+    return (-q[0], -q[1], -q[2], q[3])
+
+
+def quat_from_rotvec(u: Vector3) -> Quaternion:
+    """exp of a rotation vector u (axis * angle, rad) as a unit quaternion."""
+    ux, uy, uz = u
+    angle2 = ux * ux + uy * uy + uz * uz
+    if angle2 < 1e-8:
+        # Taylor series of sin(a/2)/a and cos(a/2): error below 1e-20 here.
+        s = 0.5 - angle2 / 48.0 + angle2 * angle2 / 3840.0
+        c = 1.0 - angle2 / 8.0 + angle2 * angle2 / 384.0
+    else:
+        angle = math.sqrt(angle2)
+        s = math.sin(0.5 * angle) / angle
+        c = math.cos(0.5 * angle)
+    return (ux * s, uy * s, uz * s, c)
+
+
+def quat_rotate(q: Quaternion, v: Vector3) -> Vector3:
+    """R v: body-reference vector to inertial."""
+    x, y, z, w = q
+    vx, vy, vz = v
+    # t = 2 q_vec x v; v' = v + w t + q_vec x t
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (vx + w * tx + (y * tz - z * ty),
+            vy + w * ty + (z * tx - x * tz),
+            vz + w * tz + (x * ty - y * tx))
+
+
+def quat_rotate_inverse(q: Quaternion, v: Vector3) -> Vector3:
+    """R^T v: inertial vector to body-reference coordinates."""
+    return quat_rotate((-q[0], -q[1], -q[2], q[3]), v)
+
+
+def quat_to_matrix(q: Quaternion) -> list[list[float]]:
+    """The 3x3 rotation matrix R (rows), body reference -> inertial."""
+    x, y, z, w = quat_normalize(q)
+    return [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+
+
+def quat_between(a: Vector3, b: Vector3) -> Quaternion:
+    """The minimal rotation taking direction a to direction b (about a x b).
+
+    For a == -b the axis is undefined; such a call is a caller error (never a loop closure).
+    """
+    ax, ay, az = a
+    bx, by, bz = b
+    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    w = math.sqrt((ax * ax + ay * ay + az * az) * (bx * bx + by * by + bz * bz)) + (
+        ax * bx + ay * by + az * bz)
+    return quat_normalize((cx, cy, cz, w))
+
+
+def quat_angle_about(q: Quaternion, axis: Vector3) -> float:
+    """Angle (rad, in (-pi, pi]) of the rotation q about the unit ``axis``.
+
+    Exact when q is a rotation about ``axis``; otherwise the twist part of the
+    swing-twist decomposition about ``axis``.
+    """
+    x, y, z, w = q
+    projection = x * axis[0] + y * axis[1] + z * axis[2]
+    return wrap_angle(2.0 * math.atan2(projection, w))
+
+
+def rotvec_rotate(u: Vector3, v: Vector3) -> Vector3:
+    """exp(hat u) v by Rodrigues' formula (u: rotation vector, rad)."""
+    ux, uy, uz = u
+    vx, vy, vz = v
+    angle2 = ux * ux + uy * uy + uz * uz
+    if angle2 < 1e-8:
+        a = 1.0 - angle2 / 6.0 + angle2 * angle2 / 120.0            # sin(t)/t
+        b = 0.5 - angle2 / 24.0 + angle2 * angle2 / 720.0           # (1 - cos t)/t^2
+    else:
+        angle = math.sqrt(angle2)
+        a = math.sin(angle) / angle
+        b = (1.0 - math.cos(angle)) / angle2
+    cx, cy, cz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    dot = ux * vx + uy * vy + uz * vz
+    return (vx * (1.0 - b * angle2) + a * cx + b * dot * ux,
+            vy * (1.0 - b * angle2) + a * cy + b * dot * uy,
+            vz * (1.0 - b * angle2) + a * cz + b * dot * uz)
+
+
+def triangle_solid_angle(a: Vector3, b: Vector3, c: Vector3) -> float:
+    """Signed solid angle (sr) of the geodesic triangle a -> b -> c of unit vectors.
+
+    Positive when a, b, c run counter-clockwise seen from outside the sphere
+    (Van Oosterom & Strackee, 1983).
+    """
+    triple = (a[0] * (b[1] * c[2] - b[2] * c[1]) + a[1] * (b[2] * c[0] - b[0] * c[2])
+              + a[2] * (b[0] * c[1] - b[1] * c[0]))
+    denominator = (1.0 + a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+                   + b[0] * c[0] + b[1] * c[1] + b[2] * c[2]
+                   + c[0] * a[0] + c[1] * a[1] + c[2] * a[2])
+    return 2.0 * math.atan2(triple, denominator)
