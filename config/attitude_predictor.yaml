@@ -1,0 +1,29 @@
+# Default parameters of the attitude predictor node (satphase.nodes.attitude_predictor).
+#   attitude_predictor --ros-args --params-file config/attitude_predictor.yaml
+# The same file serves `satphase replay` (it ignores the node-only entries).
+attitude_predictor:
+  ros__parameters:
+    # --- estimator (satphase.core.config.EstimatorConfig); changes apply at the next ~/reset
+    initial_attitude: [0.0, 0.0, 0.0, 1.0]     # [x, y, z, w], body reference frame -> inertial
+    initial_angular_velocity: [0.0, 0.0, 1.0]  # rad/s, body frame, at the first sample
+    angular_momentum: []                       # kg m^2/s, inertial; exactly one of the two, [] = unset
+    integrator: dop853                         # 'dop853' (order 8) or 'dopri5' (order 5)
+    integration_tolerance: 1.0e-12             # rad, local error bound per substep
+    max_substeps: 100000                       # per telemetry interval (a guard)
+    interpolation_order: 6                     # samples per interpolation stencil
+    interpolation_lookahead: 0                 # future samples used (0 = causal)
+    triangle_tolerance: 1.0e-9                 # relative slack in I1 + I2 >= I3
+    loop_closure_fraction: 0.25                # gap / largest excursion that closes a loop
+    internal_momentum_zero: 0.0                # kg m^2/s: |L_o| at or below counts as zero
+    # --- node (read-only ones are fixed at start-up)
+    inertial_frame_id: inertial                # read-only: frame_id of /satphase/attitude
+    qos_depth: 1000                            # read-only: history depth, telemetry and outputs
+    qos_reliability: reliable                  # read-only: 'reliable' or 'best_effort'
+    use_internal_momentum: true                # read-only: false = L_o = 0, inertia alone is a sample
+    max_pending: 64                            # read-only: stamps waiting for their partner half
+    pairing_timeout: 1.0                       # s without a completed pair -> waiting halves dropped
+    diagnostics_period: 1.0                    # s between /diagnostics messages
+    stale_timeout: 2.0                         # s without telemetry -> /diagnostics WARN
+    closure_gap_warn: 1.0e-3                   # rad: loop closure gap above this -> WARN
+    reset_on_time_jump: false                  # true: a stamp jumping back resets the estimator
+    record_path: ''                            # read-only: MCAP file of inputs + outputs ('' = off)

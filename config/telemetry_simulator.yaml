@@ -1,0 +1,18 @@
+# Default parameters of the telemetry simulator node (satphase.nodes.telemetry_simulator).
+#   telemetry_simulator --ros-args --params-file config/telemetry_simulator.yaml
+telemetry_simulator:
+  ros__parameters:
+    scenario: antenna_axis3        # satphase.core.scenarios.SCENARIO_NAMES
+    scenario_overrides: ''         # YAML mapping of scenario settings, e.g. '{spin_rate: 0.5}'
+    rate: 100.0                    # Hz
+    duration: 10.0                 # s of scenario time
+    speed: 1.0                     # 1 = real time, N = N x faster, 0 = as fast as possible
+    start_stamp_ns: 0              # ns since the epoch of the first stamp (0 = clock at start)
+    frame_id: body                 # telemetry frame_id
+    inertial_frame_id: inertial    # truth attitude frame_id
+    publish_truth: true            # /satphase/truth/attitude where the scenario has truth
+    use_internal_momentum: true    # publish /satphase/internal_momentum
+    qos_depth: 1000
+    qos_reliability: reliable
+    wait_for_subscribers: 10.0     # s to wait for a subscriber on /satphase/inertia (0 = none)
+    linger: 1.0                    # s to stay up after the last sample
