@@ -58,7 +58,7 @@ class EstimatorConfig:
     integrator: str = 'dop853'
     integration_tolerance: float = 1e-12       # rad: local error bound per substep
     max_substeps: int = 100000                 # per telemetry interval (a guard)
-    interpolation_order: int = 6               # samples per interpolation stencil (= order)
+    interpolation_order: int = 8               # samples per interpolation stencil (= order)
     interpolation_lookahead: int = 0           # future samples used (0 = causal)
     triangle_tolerance: float = 1e-9           # relative slack in I1 + I2 >= I3
     loop_closure_fraction: float = 0.25        # gap / max excursion below which a return closes a loop
@@ -96,7 +96,7 @@ class EstimatorConfig:
                         values.get('interpolation_order', defaults.interpolation_order), 2, 10, True)
         lookahead = _number('interpolation_lookahead',
                             values.get('interpolation_lookahead', defaults.interpolation_lookahead),
-                            0, order - 1, True)
+                            0, order - 2, True)
         return cls(
             initial_attitude=attitude,
             initial_angular_velocity=omega,

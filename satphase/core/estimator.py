@@ -186,9 +186,13 @@ class AttitudeEstimator:
             self._first_index += 1  # the deque drops its oldest sample on this append
         self._samples.append(entry)
         self._count += 1
-        while self._next_end <= self._count - 1 - self._lookahead:
-            self._integrate_interval(self._next_end, self._count - 1, result)
-            self._next_end += 1
+        # Warm-up: the first intervals wait until a full stencil of samples is in (a one-time
+        # latency of order - 2 samples), so they get the same order as every later interval;
+        # a 2-point (linear) first interval alone would cost ~1e-6 rad at 10 Hz.
+        if self._count >= self._order:
+            while self._next_end <= self._count - 1 - self._lookahead:
+                self._integrate_interval(self._next_end, self._count - 1, result)
+                self._next_end += 1
         return result
 
     def finish(self) -> FeedResult:

@@ -1,13 +1,400 @@
-"""STUB (being written): scenario API contract.
+"""Deformation scenarios: the paper's examples as models of I(t) and L_o(t).
 
-SCENARIO_NAMES: tuple[str, ...]   # 'rigid', 'vibrational', 'axisymmetric_expansion',
-                                  # 'antenna_axis1', 'antenna_axis3', 'moving_mass', 'rotor'
-DEFAULT_SCENARIO = 'antenna_axis3'
-def make_scenario(name: str, overrides: Mapping[str, Any] | None = None) -> Scenario
-class Scenario:
-    name: str
-    def telemetry(self, t: float) -> tuple[Inertia6, Vector3]          # t in s since start
-    def estimator_parameters(self) -> dict[str, Any]                  # initial state etc.
-    def sample(self, duration: float, rate: float, start_ns: int = 0) -> list[TelemetrySample]
-    def truth(self, stamps_ns: Sequence[int]) -> list[StateOutput]     # high-accuracy continuous model
+Each scenario gives the locked inertia I(t) (kg m^2, body reference frame, about the CM)
+and the internal momentum L_o(t) (kg m^2/s) as smooth functions of t (s since the first
+sample), the initial state for the estimator, a high-accuracy "truth" of the continuous
+model (scipy DOP853, rtol = atol = 2.5e-14: about 2e-11 rad over 600 s) and, where the paper derives one, the exact
+per-loop result. Units are normalised (a body with moments of order 1 kg m^2 spinning at
+order 0.5 rad/s) so that loops take tens of seconds.
+
+Names: rigid, vibrational, axisymmetric_expansion, antenna_axis1, antenna_axis3,
+moving_mass, rotor. Settings are overridable by name (``-p name:=value``).
 """
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+from scipy import integrate, optimize
+
+from satphase.core.parts import inertia6, parts_telemetry
+from satphase.core.rigid_body import RigidBodyOrbit
+from satphase.core.rotation import wrap_angle
+from satphase.core.types import StateOutput, TelemetrySample
+from satphase.errors import ScenarioError
+
+#: A realistic epoch for simulated stamps (2026-01-01T00:00:00Z), ns.
+DEFAULT_START_NS = 1_767_225_600 * 10**9
+DEFAULT_SCENARIO = 'antenna_axis3'
+
+_BASE_MOMENTS = (1.0, 2.0, 2.5)
+
+
+def _smoothstep(t: np.ndarray, center: float, width: float) -> np.ndarray:
+    """A C-infinity ramp from 0 to 1 (tanh), centred at ``center`` s, ``width`` s wide."""
+    return 0.5 * (1.0 + np.tanh((t - center) / width))
+
+
+def _smoothstep_rate(t: np.ndarray, center: float, width: float) -> np.ndarray:
+    return 0.5 / width / np.cosh((t - center) / width) ** 2
+
+
+@dataclass(frozen=True)
+class ExactLoop:
+    """A loop's exact end time (s since start) and phase theta_M (rad, wrapped)."""
+
+    end_time: float
+    theta: float
+
+
+class Scenario:
+    """A deformation model. Subclasses define ``defaults`` and the two model functions."""
+
+    name = ''
+    description = ''
+    defaults: dict[str, Any] = {}
+
+    def __init__(self, overrides: Mapping[str, Any] | None = None) -> None:
+        settings = {'initial_attitude': [0.0, 0.0, 0.0, 1.0],
+                    'initial_angular_velocity': [0.2, 0.0, 0.4]}
+        settings.update(self.defaults)
+        for key, value in (overrides or {}).items():
+            if key not in settings:
+                raise ScenarioError(f"scenario '{self.name}' has no setting '{key}' "
+                                    f"(settings: {', '.join(sorted(settings))})")
+            default = settings[key]
+            if isinstance(default, list):
+                if not isinstance(value, (list, tuple)) or len(value) != len(default):
+                    raise ScenarioError(f"setting '{key}' needs a list of {len(default)} numbers")
+                value = [float(v) for v in value]
+            elif isinstance(default, float):
+                if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                        or not math.isfinite(value):
+                    raise ScenarioError(f"setting '{key}' needs a finite number, got {value!r}")
+                value = float(value)
+            settings[key] = value
+        self.settings = settings
+        self._check()
+
+    def _check(self) -> None:
+        probe = np.linspace(0.0, 600.0, 601)
+        for inertia in self.inertia(probe):
+            moments = np.linalg.eigvalsh(inertia)
+            if moments[0] <= 0 or moments[0] + moments[1] < moments[2] * (1 - 1e-12):
+                raise ScenarioError(f"scenario '{self.name}' settings give a non-physical "
+                                    f'inertia (principal moments {moments})')
+
+    # -- the model -----------------------------------------------------------------
+    def inertia(self, t: np.ndarray) -> np.ndarray:
+        """I(t), shape (T, 3, 3), kg m^2."""
+        raise NotImplementedError
+
+    def internal_momentum(self, t: np.ndarray) -> np.ndarray:
+        """L_o(t), shape (T, 3), kg m^2/s (zero unless overridden)."""
+        return np.zeros((np.asarray(t).size, 3))
+
+    def telemetry(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(inertia6, L_o) at one time t (s)."""
+        times = np.array([float(t)])
+        lo = self.internal_momentum(times)[0]
+        return inertia6(self.inertia(times)[0]), (float(lo[0]), float(lo[1]), float(lo[2]))
+
+    def estimator_parameters(self) -> dict[str, Any]:
+        """The initial-state parameters the estimator needs for this scenario."""
+        return {'initial_attitude': list(self.settings['initial_attitude']),
+                'initial_angular_velocity': list(self.settings['initial_angular_velocity']),
+                'angular_momentum': []}
+
+    def sample(self, duration: float, rate: float, start_ns: int = DEFAULT_START_NS
+               ) -> list[TelemetrySample]:
+        """Telemetry at ``rate`` Hz for ``duration`` s; stamps exact integer ns."""
+        if not (rate > 0 and duration >= 0 and math.isfinite(rate) and math.isfinite(duration)):
+            raise ScenarioError('rate must be > 0 and duration >= 0')
+        count = int(math.floor(duration * rate + 1e-9)) + 1
+        offsets = [round(k * 1e9 / rate) for k in range(count)]
+        times = np.array(offsets, dtype=float) * 1e-9
+        inertia = self.inertia(times)
+        internal = self.internal_momentum(times)
+        return [TelemetrySample(start_ns + off, inertia6(inertia[k]),
+                                (float(internal[k, 0]), float(internal[k, 1]),
+                                 float(internal[k, 2])))
+                for k, off in enumerate(offsets)]
+
+    def initial_momentum(self) -> np.ndarray:
+        """Pi(0) = I(0) omega0 + L_o(0), body frame."""
+        t0 = np.array([0.0])
+        return self.inertia(t0)[0] @ np.array(self.settings['initial_angular_velocity']) \
+            + self.internal_momentum(t0)[0]
+
+    def truth(self, stamps_ns: Sequence[int], rtol: float = 2.5e-14) -> list[StateOutput]:
+        """The continuous model integrated to high accuracy, at ``stamps_ns`` (first = t0)."""
+        stamps = list(stamps_ns)
+        if not stamps:
+            return []
+        times = np.array([(s - stamps[0]) * 1e-9 for s in stamps])
+        q0 = np.array(self.settings['initial_attitude'], dtype=float)
+        q0 /= np.linalg.norm(q0)
+        y0 = np.concatenate([q0, self.initial_momentum()])
+
+        def rhs(t: float, y: np.ndarray) -> np.ndarray:
+            tt = np.array([t])
+            inertia = self.inertia(tt)[0]
+            lo = self.internal_momentum(tt)[0]
+            pi = y[4:]
+            omega = np.linalg.solve(inertia, pi - lo)
+            x, yq, z, w = y[:4]
+            ox, oy, oz = omega
+            dq = 0.5 * np.array([w * ox + yq * oz - z * oy, w * oy + z * ox - x * oz,
+                                 w * oz + x * oy - yq * ox, -x * ox - yq * oy - z * oz])
+            return np.concatenate([dq, np.cross(pi, omega)])
+
+        if times[-1] > 0:
+            sol = integrate.solve_ivp(rhs, (0.0, times[-1]), y0, method='DOP853', t_eval=times,
+                                      rtol=rtol, atol=rtol)
+            if not sol.success:
+                raise ScenarioError(f'truth integration failed: {sol.message}')
+            ys = sol.y.T
+        else:
+            ys = y0[None, :]
+        inertia = self.inertia(times)
+        internal = self.internal_momentum(times)
+        out = []
+        for k, stamp in enumerate(stamps):
+            q = ys[k, :4] / np.linalg.norm(ys[k, :4])
+            pi = ys[k, 4:]
+            omega = np.linalg.solve(inertia[k], pi - internal[k])
+            out.append(StateOutput(stamp, tuple(float(c) for c in q),  # type: ignore[arg-type]
+                                   tuple(float(c) for c in pi),  # type: ignore[arg-type]
+                                   tuple(float(c) for c in omega)))  # type: ignore[arg-type]
+        return out
+
+    def exact_loops(self, duration: float) -> list[ExactLoop] | None:
+        """The exact loop ends and phases within ``duration`` s, where the paper has them."""
+        return None
+
+
+def _diag(values: Sequence[np.ndarray]) -> np.ndarray:
+    a, b, c = (np.asarray(v, dtype=float) for v in values)
+    out = np.zeros(a.shape + (3, 3))
+    out[..., 0, 0], out[..., 1, 1], out[..., 2, 2] = a, b, c
+    return out
+
+
+class RigidScenario(Scenario):
+    """Torque-free rigid body: I = diag(1, 2, 2.5) constant, L_o = 0 (PHYSICS.md example)."""
+
+    name = 'rigid'
+    description = 'rigid body, I = diag(1, 2, 2.5), Pi(0) = (0.2, 0, 1)'
+    defaults = {'moments': list(_BASE_MOMENTS)}
+
+    def inertia(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        return _diag([np.full(t.shape, m) for m in self.settings['moments']])
+
+    def orbit(self) -> RigidBodyOrbit:
+        """The closed-form orbit (needs distinct moments in ascending order)."""
+        return RigidBodyOrbit(tuple(self.settings['moments']),  # type: ignore[arg-type]
+                              tuple(float(c) for c in self.initial_momentum()))  # type: ignore
+
+    def exact_loops(self, duration: float) -> list[ExactLoop]:
+        orbit = self.orbit()
+        theta = orbit.montgomery_phase()
+        count = int(duration // orbit.period)
+        return [ExactLoop((n + 1) * orbit.period, theta) for n in range(count)]
+
+
+class VibrationalScenario(Scenario):
+    """I = a(t)^2 I0, a = 1 + amplitude sin(2 pi t / period): a time reparametrisation of
+    the rigid body; each loop closes when int a^-2 = T_RB with the rigid-body phase."""
+
+    name = 'vibrational'
+    description = 'vibrational deformation I = a(t)^2 diag(1, 2, 2.5)'
+    defaults = {'amplitude': 0.1, 'vibration_period': 7.0}
+
+    def _a(self, t: np.ndarray) -> np.ndarray:
+        s = self.settings
+        return 1.0 + s['amplitude'] * np.sin(2 * math.pi * np.asarray(t, float) / s['vibration_period'])
+
+    def inertia(self, t: np.ndarray) -> np.ndarray:
+        a2 = self._a(t) ** 2
+        return _diag([a2 * m for m in _BASE_MOMENTS])
+
+    def exact_loops(self, duration: float) -> list[ExactLoop]:
+        orbit = RigidBodyOrbit(_BASE_MOMENTS, tuple(float(c) for c in self.initial_momentum()))
+        theta = orbit.montgomery_phase()
+
+        def clock(t: float) -> float:
+            return integrate.quad(lambda x: float(self._a(np.array(x)) ** -2), 0.0, t,
+                                  epsabs=1e-14, epsrel=1e-14, limit=500)[0]
+
+        loops = []
+        n = 1
+        while True:
+            target = n * orbit.period
+            hi = target / (1 - abs(self.settings['amplitude'])) ** 2 + 1.0
+            if clock(min(hi, duration)) < target:
+                break
+            end = optimize.brentq(lambda t: clock(t) - target, 0.0, min(hi, duration),
+                                  xtol=1e-13, rtol=1e-15)
+            loops.append(ExactLoop(end, theta))
+            n += 1
+        return loops
+
+
+class AxisymmetricExpansionScenario(Scenario):
+    """I = diag(I1(t), I2, I2): Pi circles axis 1 at a varying rate; exact phase by quadrature."""
+
+    name = 'axisymmetric_expansion'
+    description = 'axially symmetric expansion I = diag(I1(t), 2, 2)'
+    defaults = {'i1_start': 1.0, 'i1_end': 1.5, 'i2': 2.0, 'deploy_center': 40.0,
+                'deploy_width': 12.0, 'initial_angular_velocity': [0.5, 0.2, 0.1]}
+
+    def _i1(self, t: np.ndarray) -> np.ndarray:
+        s = self.settings
+        return s['i1_start'] + (s['i1_end'] - s['i1_start']) * _smoothstep(
+            np.asarray(t, float), s['deploy_center'], s['deploy_width'])
+
+    def inertia(self, t: np.ndarray) -> np.ndarray:
+        i2 = self.settings['i2']
+        i1 = self._i1(t)
+        return _diag([i1, np.full(i1.shape, i2), np.full(i1.shape, i2)])
+
+    def exact_loops(self, duration: float) -> list[ExactLoop]:
+        pi = self.initial_momentum()
+        norm = float(np.linalg.norm(pi))
+        i2 = self.settings['i2']
+        p1 = float(pi[0])
+
+        def rate(t: float) -> float:      # angular rate of (Pi2, Pi3) about -e1
+            return p1 * (1.0 / float(self._i1(np.array(t))) - 1.0 / i2)
+
+        def swept(a: float, b: float) -> float:
+            return integrate.quad(rate, a, b, epsabs=1e-14, epsrel=1e-14, limit=500)[0]
+
+        def two_energy(t: float) -> float:
+            return p1 * p1 / float(self._i1(np.array(t))) + (norm * norm - p1 * p1) / i2
+
+        cap = 2.0 * math.pi * (1.0 - p1 / norm)
+        loops = []
+        start = 0.0
+        grid = np.linspace(0.0, duration, int(duration * 4) + 2)
+        while True:
+            ends = [t for t in grid if t > start and abs(swept(start, t)) >= 2 * math.pi]
+            if not ends:
+                break
+            hi = ends[0]
+            end = optimize.brentq(lambda t: abs(swept(start, t)) - 2 * math.pi, start, hi,
+                                  xtol=1e-13, rtol=1e-15)
+            solid = -math.copysign(cap, rate(start))  # clockwise seen from +e1 if rate > 0
+            dynamic = integrate.quad(two_energy, start, end, epsabs=1e-14, epsrel=1e-14,
+                                     limit=500)[0] / norm
+            loops.append(ExactLoop(end, wrap_angle(-solid + dynamic)))
+            start = end
+        return loops
+
+
+class AntennaAxis3Scenario(Scenario):
+    """An antenna deploying so that I3 grows (2.5 -> 2.9): energy decreases, the regime
+    (about axis 3) is kept and the paper's phase bounds apply."""
+
+    name = 'antenna_axis3'
+    description = 'antenna deploying, I3 growing from 2.5 to 2.9 kg m^2 (the default)'
+    defaults = {'i3_start': 2.5, 'i3_end': 2.9, 'deploy_center': 60.0, 'deploy_width': 15.0}
+
+    def inertia(self, t: np.ndarray) -> np.ndarray:
+        s = self.settings
+        t = np.asarray(t, float)
+        i3 = s['i3_start'] + (s['i3_end'] - s['i3_start']) * _smoothstep(
+            t, s['deploy_center'], s['deploy_width'])
+        return _diag([np.full(t.shape, 1.0), np.full(t.shape, 2.0), i3])
+
+
+class AntennaAxis1Scenario(Scenario):
+    """An antenna deploying so that I1 grows (1 -> 1.8) while spinning about axis 1: the
+    motion may cross the separatrix (no a-priori control, as the paper notes)."""
+
+    name = 'antenna_axis1'
+    description = 'antenna deploying, I1 growing from 1.0 to 1.8 kg m^2'
+    defaults = {'i1_start': 1.0, 'i1_end': 1.8, 'deploy_center': 60.0, 'deploy_width': 15.0,
+                'initial_angular_velocity': [1.0, 0.0, 0.12]}
+
+    def inertia(self, t: np.ndarray) -> np.ndarray:
+        s = self.settings
+        t = np.asarray(t, float)
+        i1 = s['i1_start'] + (s['i1_end'] - s['i1_start']) * _smoothstep(
+            t, s['deploy_center'], s['deploy_width'])
+        return _diag([i1, np.full(t.shape, 2.0), np.full(t.shape, 2.5)])
+
+
+class MovingMassScenario(Scenario):
+    """A crew member (point mass) walking a circle inside a rigid base: I(t) and L_o(t)
+    about the moving centre of mass, built from point masses (satphase.core.parts)."""
+
+    name = 'moving_mass'
+    description = 'a 0.5 kg mass circling at 0.4 m inside a 10 kg base (gyrostat)'
+    defaults = {'base_mass': 10.0, 'moving_mass': 0.5, 'path_radius': 0.4, 'path_height': 0.3,
+                'walk_rate': 0.3}
+
+    def _parts(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        s = self.settings
+        t = np.asarray(t, float)
+        angle = s['walk_rate'] * t
+        r = s['path_radius']
+        pos = np.stack([r * np.cos(angle), r * np.sin(angle), np.full(t.shape, s['path_height'])],
+                       axis=-1)[:, None, :]
+        vel = np.stack([-r * s['walk_rate'] * np.sin(angle), r * s['walk_rate'] * np.cos(angle),
+                        np.zeros(t.shape)], axis=-1)[:, None, :]
+        return pos, vel
+
+    def _telemetry(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pos, vel = self._parts(np.atleast_1d(t))
+        return parts_telemetry([self.settings['moving_mass']], pos, vel,
+                               base_mass=self.settings['base_mass'],
+                               base_inertia=np.diag(_BASE_MOMENTS))
+
+    def inertia(self, t: np.ndarray) -> np.ndarray:
+        return self._telemetry(t)[0]
+
+    def internal_momentum(self, t: np.ndarray) -> np.ndarray:
+        return self._telemetry(t)[1]
+
+
+class RotorScenario(Scenario):
+    """A rotor along axis 3 spinning up: I constant, L_o = (0, 0, h(t)) (a gyrostat)."""
+
+    name = 'rotor'
+    description = 'rotor spinning up to 0.3 kg m^2/s along axis 3 (gyrostat)'
+    defaults = {'rotor_momentum': 0.3, 'spinup_center': 40.0, 'spinup_width': 10.0,
+                'rotor_axis': [0.0, 0.0, 1.0]}
+
+    def inertia(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, float)
+        return _diag([np.full(t.shape, m) for m in _BASE_MOMENTS])
+
+    def internal_momentum(self, t: np.ndarray) -> np.ndarray:
+        s = self.settings
+        axis = np.asarray(s['rotor_axis'], float)
+        axis = axis / np.linalg.norm(axis)
+        h = s['rotor_momentum'] * _smoothstep(np.atleast_1d(np.asarray(t, float)),
+                                              s['spinup_center'], s['spinup_width'])
+        return h[:, None] * axis[None, :]
+
+
+_SCENARIOS: dict[str, Callable[..., Scenario]] = {
+    cls.name: cls for cls in (RigidScenario, VibrationalScenario, AxisymmetricExpansionScenario,
+                              AntennaAxis1Scenario, AntennaAxis3Scenario, MovingMassScenario,
+                              RotorScenario)}
+SCENARIO_NAMES: tuple[str, ...] = tuple(_SCENARIOS)
+
+
+def make_scenario(name: str, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """The scenario ``name`` with settings ``overrides``; :class:`ScenarioError` if unknown."""
+    try:
+        factory = _SCENARIOS[name]
+    except KeyError:
+        raise ScenarioError(f"unknown scenario '{name}' (known: {', '.join(SCENARIO_NAMES)})") \
+            from None
+    return factory(overrides)
