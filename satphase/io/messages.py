@@ -1,0 +1,441 @@
+"""Message schemas and fast CDR codecs for satphase's topics (no ROS install needed).
+
+This is the one place that converts between CDR bytes and satphase records.
+
+CDR here is XCDR1 (plain CDR) as written by rmw_fastrtps / rosbag2: a 4-byte
+encapsulation header (``00 01 00 00`` little-endian, ``00 00 00 00`` big-endian), then the
+fields, each aligned to its own size *relative to the end of that header*. Strings are a
+uint32 length that counts the terminating NUL, the bytes, then the NUL. Padding bytes may
+hold anything (rclpy leaves garbage in them); decoders ignore them and encoders write zeros.
+
+Records:
+
+* stamps are integer nanoseconds ``sec * 10**9 + nanosec`` (``sec`` is int32 and may be
+  negative: ``sec = stamp_ns // 10**9`` floors);
+* inertia as ``(ixx, ixy, ixz, iyy, iyz, izz)`` kg m^2 about the centre of mass, mass in kg,
+  centre of mass in m, all in the message's ``frame_id``;
+* quaternions (x, y, z, w), the ``geometry_msgs/Quaternion`` order, never reordered.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Sequence
+
+from satphase.core.report import loop_status
+from satphase.core.types import Inertia6, LoopEvent, Quaternion, Vector3
+from satphase.errors import BagError
+
+__all__ = [
+    'CdrError', 'DiagnosticStatusRecord', 'DEFINITIONS',
+    'TOPIC_INERTIA', 'TOPIC_INTERNAL_MOMENTUM', 'TOPIC_ATTITUDE', 'TOPIC_BODY_MOMENTUM',
+    'TOPIC_ANGULAR_VELOCITY', 'TOPIC_LOOP_PHASE', 'TOPIC_TRUTH_ATTITUDE', 'TOPIC_DIAGNOSTICS',
+    'TYPE_INERTIA_STAMPED', 'TYPE_VECTOR3_STAMPED', 'TYPE_QUATERNION_STAMPED',
+    'TYPE_DIAGNOSTIC_ARRAY', 'TOPIC_TYPES',
+    'stamp_to_sec_nanosec', 'decode_header', 'decode_inertia_stamped',
+    'decode_vector3_stamped', 'decode_quaternion_stamped', 'decode_diagnostic_array',
+    'encode_inertia_stamped', 'encode_vector3_stamped', 'encode_quaternion_stamped',
+    'encode_diagnostic_array', 'encode_loop_phase',
+]
+
+
+class CdrError(BagError):
+    """Malformed CDR bytes (or a value that CDR cannot carry)."""
+
+
+# --------------------------------------------------------------------------- names
+
+TOPIC_INERTIA = '/satphase/inertia'
+TOPIC_INTERNAL_MOMENTUM = '/satphase/internal_momentum'
+TOPIC_ATTITUDE = '/satphase/attitude'
+TOPIC_BODY_MOMENTUM = '/satphase/body_momentum'
+TOPIC_ANGULAR_VELOCITY = '/satphase/angular_velocity'
+TOPIC_LOOP_PHASE = '/satphase/loop_phase'
+TOPIC_TRUTH_ATTITUDE = '/satphase/truth/attitude'
+TOPIC_DIAGNOSTICS = '/diagnostics'
+
+TYPE_INERTIA_STAMPED = 'geometry_msgs/msg/InertiaStamped'
+TYPE_VECTOR3_STAMPED = 'geometry_msgs/msg/Vector3Stamped'
+TYPE_QUATERNION_STAMPED = 'geometry_msgs/msg/QuaternionStamped'
+TYPE_DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
+
+#: The type of every satphase topic.
+TOPIC_TYPES: dict[str, str] = {
+    TOPIC_INERTIA: TYPE_INERTIA_STAMPED,
+    TOPIC_INTERNAL_MOMENTUM: TYPE_VECTOR3_STAMPED,
+    TOPIC_ATTITUDE: TYPE_QUATERNION_STAMPED,
+    TOPIC_BODY_MOMENTUM: TYPE_VECTOR3_STAMPED,
+    TOPIC_ANGULAR_VELOCITY: TYPE_VECTOR3_STAMPED,
+    TOPIC_LOOP_PHASE: TYPE_DIAGNOSTIC_ARRAY,
+    TOPIC_TRUTH_ATTITUDE: TYPE_QUATERNION_STAMPED,
+    TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTIC_ARRAY,
+}
+
+# --------------------------------------------------------------------------- schemas
+# rosbag2-style ``ros2msg`` definitions: the type's own .msg text, then every dependency as
+# a block introduced by a line of 80 '=' and a line ``MSG: pkg/Type``. Field lines (with
+# default values and constants) as in the Jazzy .msg files; comments dropped.
+
+_TIME = 'int32 sec\nuint32 nanosec\n'
+_HEADER = 'builtin_interfaces/Time stamp\nstring frame_id\n'
+_VECTOR3 = 'float64 x\nfloat64 y\nfloat64 z\n'
+_QUATERNION = 'float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n'
+_INERTIA = ('float64 m\ngeometry_msgs/Vector3 com\n'
+            'float64 ixx\nfloat64 ixy\nfloat64 ixz\nfloat64 iyy\nfloat64 iyz\nfloat64 izz\n')
+_DIAGNOSTIC_STATUS = ('byte OK=0\nbyte WARN=1\nbyte ERROR=2\nbyte STALE=3\n'
+                      'byte level\nstring name\nstring message\nstring hardware_id\n'
+                      'KeyValue[] values\n')
+_KEY_VALUE = 'string key\nstring value\n'
+
+_SEPARATOR = '=' * 80 + '\n'
+
+
+def _definition(own: str, *deps: tuple[str, str]) -> str:
+    parts = [own]
+    for name, text in deps:
+        parts.append(f'{_SEPARATOR}MSG: {name}\n{text}')
+    return ''.join(parts)
+
+
+_DEP_HEADER = ('std_msgs/Header', _HEADER)
+_DEP_TIME = ('builtin_interfaces/Time', _TIME)
+
+INERTIA_STAMPED_DEFINITION = _definition(
+    'std_msgs/Header header\nInertia inertia\n',
+    _DEP_HEADER, _DEP_TIME, ('geometry_msgs/Inertia', _INERTIA),
+    ('geometry_msgs/Vector3', _VECTOR3))
+VECTOR3_STAMPED_DEFINITION = _definition(
+    'std_msgs/Header header\nVector3 vector\n',
+    _DEP_HEADER, _DEP_TIME, ('geometry_msgs/Vector3', _VECTOR3))
+QUATERNION_STAMPED_DEFINITION = _definition(
+    'std_msgs/Header header\nQuaternion quaternion\n',
+    _DEP_HEADER, _DEP_TIME, ('geometry_msgs/Quaternion', _QUATERNION))
+DIAGNOSTIC_ARRAY_DEFINITION = _definition(
+    'std_msgs/Header header\nDiagnosticStatus[] status\n',
+    _DEP_HEADER, _DEP_TIME, ('diagnostic_msgs/DiagnosticStatus', _DIAGNOSTIC_STATUS),
+    ('diagnostic_msgs/KeyValue', _KEY_VALUE))
+
+#: type name -> full ``ros2msg`` schema text.
+DEFINITIONS: dict[str, str] = {
+    TYPE_INERTIA_STAMPED: INERTIA_STAMPED_DEFINITION,
+    TYPE_VECTOR3_STAMPED: VECTOR3_STAMPED_DEFINITION,
+    TYPE_QUATERNION_STAMPED: QUATERNION_STAMPED_DEFINITION,
+    TYPE_DIAGNOSTIC_ARRAY: DIAGNOSTIC_ARRAY_DEFINITION,
+}
+
+# --------------------------------------------------------------------------- primitives
+
+_NS = 1_000_000_000
+_INT32_MIN, _INT32_MAX = -2**31, 2**31 - 1
+_ENCAP_LE = b'\x00\x01\x00\x00'
+# Offsets below are absolute (into the message bytes); CDR alignment is relative to byte 4.
+_LE_HEADER = struct.Struct('<iII')     # sec, nanosec, frame_id length (at byte 4, aligned)
+_BE_HEADER = struct.Struct('>iII')
+_LE_U32, _BE_U32 = struct.Struct('<I'), struct.Struct('>I')
+_LE_D3, _BE_D3 = struct.Struct('<3d'), struct.Struct('>3d')
+_LE_D4, _BE_D4 = struct.Struct('<4d'), struct.Struct('>4d')
+_LE_D10, _BE_D10 = struct.Struct('<10d'), struct.Struct('>10d')
+
+
+def stamp_to_sec_nanosec(stamp_ns: int) -> tuple[int, int]:
+    """Integer ns -> (sec, nanosec) of ``builtin_interfaces/Time`` (floor; exact).
+
+    Raises :class:`CdrError` when ``sec`` does not fit an int32.
+    """
+    sec, nanosec = divmod(int(stamp_ns), _NS)
+    if not (_INT32_MIN <= sec <= _INT32_MAX):
+        raise CdrError(f'stamp {stamp_ns} ns does not fit builtin_interfaces/Time (int32 sec)')
+    return sec, nanosec
+
+
+def _encapsulation(data: bytes | bytearray | memoryview) -> bool:
+    """True for little-endian, False for big-endian; CdrError for anything else."""
+    if len(data) < 4:
+        raise CdrError(f'CDR message of {len(data)} bytes is shorter than its 4-byte header')
+    kind = data[1]
+    if data[0] != 0 or kind not in (0, 1):
+        raise CdrError(f'unsupported CDR encapsulation {bytes(data[:4]).hex(" ")} '
+                       '(expected 00 01 little-endian or 00 00 big-endian plain CDR)')
+    return kind == 1
+
+
+def _header(data: bytes | bytearray | memoryview, little: bool, what: str
+            ) -> tuple[int, str, int]:
+    """(stamp_ns, frame_id, offset after the frame_id string) of a std_msgs/Header at 4."""
+    try:
+        sec, nanosec, length = (_LE_HEADER if little else _BE_HEADER).unpack_from(data, 4)
+    except struct.error as err:
+        raise CdrError(f'{what}: truncated header ({len(data)} bytes)') from err
+    end = 16 + length
+    if end > len(data):
+        raise CdrError(f'{what}: frame_id length {length} runs past the end '
+                       f'({len(data)} bytes)')
+    if length == 0:
+        frame = ''
+    else:
+        try:
+            frame = bytes(data[16:end - 1]).decode('utf-8')
+        except UnicodeDecodeError as err:
+            raise CdrError(f'{what}: frame_id is not UTF-8') from err
+    if nanosec >= _NS:
+        raise CdrError(f'{what}: header.stamp.nanosec {nanosec} is not below 10**9')
+    return sec * _NS + nanosec, frame, end
+
+
+def _align8(offset: int) -> int:
+    """Absolute offset rounded up to 8-byte alignment relative to byte 4."""
+    return ((offset - 4 + 7) & ~7) + 4
+
+
+def decode_header(data: bytes | bytearray | memoryview) -> tuple[int, str]:
+    """(stamp_ns, frame_id) of any message that starts with a std_msgs/Header."""
+    little = _encapsulation(data)
+    stamp, frame, _ = _header(data, little, 'message')
+    return stamp, frame
+
+
+def decode_inertia_stamped(data: bytes | bytearray | memoryview
+                           ) -> tuple[int, str, float, Vector3, Inertia6]:
+    """geometry_msgs/msg/InertiaStamped CDR -> (stamp_ns, frame_id, mass, com, inertia6).
+
+    ``mass`` kg, ``com`` m, ``inertia6`` (ixx, ixy, ixz, iyy, iyz, izz) kg m^2, all in
+    ``frame_id``.
+    """
+    little = _encapsulation(data)
+    stamp, frame, offset = _header(data, little, 'InertiaStamped')
+    offset = _align8(offset)
+    try:
+        v = (_LE_D10 if little else _BE_D10).unpack_from(data, offset)
+    except struct.error as err:
+        raise CdrError(f'InertiaStamped: truncated body ({len(data)} bytes, '
+                       f'need {offset + 80})') from err
+    return stamp, frame, v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6], v[7], v[8], v[9])
+
+
+def decode_vector3_stamped(data: bytes | bytearray | memoryview) -> tuple[int, str, Vector3]:
+    """geometry_msgs/msg/Vector3Stamped CDR -> (stamp_ns, frame_id, (x, y, z))."""
+    little = _encapsulation(data)
+    stamp, frame, offset = _header(data, little, 'Vector3Stamped')
+    offset = _align8(offset)
+    try:
+        v = (_LE_D3 if little else _BE_D3).unpack_from(data, offset)
+    except struct.error as err:
+        raise CdrError(f'Vector3Stamped: truncated body ({len(data)} bytes, '
+                       f'need {offset + 24})') from err
+    return stamp, frame, v
+
+
+def decode_quaternion_stamped(data: bytes | bytearray | memoryview
+                              ) -> tuple[int, str, Quaternion]:
+    """geometry_msgs/msg/QuaternionStamped CDR -> (stamp_ns, frame_id, (x, y, z, w))."""
+    little = _encapsulation(data)
+    stamp, frame, offset = _header(data, little, 'QuaternionStamped')
+    offset = _align8(offset)
+    try:
+        v = (_LE_D4 if little else _BE_D4).unpack_from(data, offset)
+    except struct.error as err:
+        raise CdrError(f'QuaternionStamped: truncated body ({len(data)} bytes, '
+                       f'need {offset + 32})') from err
+    return stamp, frame, v
+
+
+# Encoders: one precompiled Struct per (layout, frame_id length), cached.
+_STAMPED_STRUCTS: dict[tuple[int, int], struct.Struct] = {}
+_FRAME_BYTES: dict[str, bytes] = {}
+
+
+def _frame_bytes(frame_id: str) -> bytes:
+    raw = _FRAME_BYTES.get(frame_id)
+    if raw is None:
+        if not isinstance(frame_id, str):
+            raise CdrError(f'frame_id must be a str, got {frame_id!r}')
+        raw = frame_id.encode('utf-8') + b'\x00'
+        if len(_FRAME_BYTES) < 1024:
+            _FRAME_BYTES[frame_id] = raw
+    return raw
+
+
+def _stamped_struct(n_doubles: int, frame_len: int) -> struct.Struct:
+    """Struct for encap + header(frame of frame_len bytes incl. NUL) + pad + n doubles."""
+    key = (n_doubles, frame_len)
+    s = _STAMPED_STRUCTS.get(key)
+    if s is None:
+        end = 16 + frame_len
+        pad = _align8(end) - end
+        s = struct.Struct(f'<4siII{frame_len}s{pad}x{n_doubles}d')
+        _STAMPED_STRUCTS[key] = s
+    return s
+
+
+def _encode_stamped(stamp_ns: int, frame_id: str, values: Sequence[float], what: str) -> bytes:
+    sec, nanosec = stamp_to_sec_nanosec(stamp_ns)
+    raw = _frame_bytes(frame_id)
+    s = _stamped_struct(len(values), len(raw))
+    try:
+        return s.pack(_ENCAP_LE, sec, nanosec, len(raw), raw, *values)
+    except struct.error as err:
+        raise CdrError(f'{what}: cannot encode values {tuple(values)!r}: {err}') from err
+
+
+def encode_vector3_stamped(stamp_ns: int, frame_id: str, vector: Sequence[float]) -> bytes:
+    """(stamp_ns, frame_id, (x, y, z)) -> geometry_msgs/msg/Vector3Stamped CDR."""
+    if len(vector) != 3:
+        raise CdrError(f'Vector3Stamped: expected 3 components, got {len(vector)}')
+    return _encode_stamped(stamp_ns, frame_id, vector, 'Vector3Stamped')
+
+
+def encode_quaternion_stamped(stamp_ns: int, frame_id: str, quaternion: Sequence[float]
+                              ) -> bytes:
+    """(stamp_ns, frame_id, (x, y, z, w)) -> geometry_msgs/msg/QuaternionStamped CDR.
+
+    ``quaternion`` is in (x, y, z, w) order, as in ``StateOutput.attitude``; not reordered.
+    """
+    if len(quaternion) != 4:
+        raise CdrError(f'QuaternionStamped: expected 4 components (x, y, z, w), '
+                       f'got {len(quaternion)}')
+    return _encode_stamped(stamp_ns, frame_id, quaternion, 'QuaternionStamped')
+
+
+def encode_inertia_stamped(stamp_ns: int, frame_id: str, mass: float, com: Sequence[float],
+                           inertia: Sequence[float]) -> bytes:
+    """(stamp_ns, frame_id, mass kg, com m, (ixx, ixy, ixz, iyy, iyz, izz) kg m^2) -> CDR."""
+    if len(com) != 3 or len(inertia) != 6:
+        raise CdrError('InertiaStamped: com needs 3 and inertia 6 components, got '
+                       f'{len(com)} and {len(inertia)}')
+    return _encode_stamped(stamp_ns, frame_id, (mass, *com, *inertia), 'InertiaStamped')
+
+
+# --------------------------------------------------------------------------- DiagnosticArray
+
+#: (level, name, message, hardware_id, [(key, value), ...]) of one DiagnosticStatus.
+DiagnosticStatusRecord = tuple[int, str, str, str, list[tuple[str, str]]]
+
+
+class _Writer:
+    """Little-endian CDR writer for variable-size messages (alignment relative to byte 4)."""
+
+    __slots__ = ('buf',)
+
+    def __init__(self) -> None:
+        self.buf = bytearray(_ENCAP_LE)
+
+    def align(self, n: int) -> None:
+        pad = (-(len(self.buf) - 4)) % n
+        if pad:
+            self.buf += b'\x00' * pad
+
+    def u32(self, value: int) -> None:
+        self.align(4)
+        self.buf += _LE_U32.pack(value)
+
+    def string(self, text: str) -> None:
+        if not isinstance(text, str):
+            raise CdrError(f'expected a str, got {text!r}')
+        raw = text.encode('utf-8')
+        self.u32(len(raw) + 1)
+        self.buf += raw
+        self.buf += b'\x00'
+
+
+class _Reader:
+    """CDR reader for variable-size messages (either endianness; padding ignored)."""
+
+    __slots__ = ('data', 'pos', 'u32s', 'what')
+
+    def __init__(self, data: bytes | bytearray | memoryview, little: bool, pos: int,
+                 what: str) -> None:
+        self.data = data
+        self.pos = pos
+        self.u32s = _LE_U32 if little else _BE_U32
+        self.what = what
+
+    def u32(self) -> int:
+        self.pos = ((self.pos - 4 + 3) & ~3) + 4
+        try:
+            (value,) = self.u32s.unpack_from(self.data, self.pos)
+        except struct.error as err:
+            raise CdrError(f'{self.what}: truncated at byte {self.pos}') from err
+        self.pos += 4
+        return value
+
+    def byte(self) -> int:
+        if self.pos >= len(self.data):
+            raise CdrError(f'{self.what}: truncated at byte {self.pos}')
+        value = self.data[self.pos]
+        self.pos += 1
+        return value
+
+    def string(self) -> str:
+        length = self.u32()
+        end = self.pos + length
+        if end > len(self.data):
+            raise CdrError(f'{self.what}: string of {length} bytes at byte {self.pos} runs '
+                           f'past the end ({len(self.data)} bytes)')
+        raw = bytes(self.data[self.pos:end - 1]) if length else b''
+        self.pos = end
+        try:
+            return raw.decode('utf-8')
+        except UnicodeDecodeError as err:
+            raise CdrError(f'{self.what}: string is not UTF-8') from err
+
+    def count(self, item_min_bytes: int) -> int:
+        n = self.u32()
+        if n * item_min_bytes > len(self.data) - self.pos:
+            raise CdrError(f'{self.what}: sequence of {n} items cannot fit the remaining '
+                           f'{len(self.data) - self.pos} bytes')
+        return n
+
+
+def encode_diagnostic_array(stamp_ns: int, frame_id: str,
+                            statuses: Sequence[DiagnosticStatusRecord]) -> bytes:
+    """(stamp_ns, frame_id, [(level, name, message, hardware_id, [(key, value)])]) -> CDR."""
+    sec, nanosec = stamp_to_sec_nanosec(stamp_ns)
+    w = _Writer()
+    w.buf += _LE_HEADER.pack(sec, nanosec, 0)[:8]
+    w.string(frame_id)
+    w.u32(len(statuses))
+    for status in statuses:
+        try:
+            level, name, message, hardware_id, values = status
+        except (TypeError, ValueError) as err:
+            raise CdrError(f'DiagnosticArray: bad status record {status!r}') from err
+        if isinstance(level, (bytes, bytearray)):
+            level = level[0] if level else 0
+        if not (isinstance(level, int) and 0 <= level <= 255):
+            raise CdrError(f'DiagnosticArray: level must be a byte 0..255, got {level!r}')
+        w.buf.append(level)
+        w.string(name)
+        w.string(message)
+        w.string(hardware_id)
+        w.u32(len(values))
+        for key, value in values:
+            w.string(key)
+            w.string(value)
+    return bytes(w.buf)
+
+
+def decode_diagnostic_array(data: bytes | bytearray | memoryview
+                            ) -> tuple[int, str, list[DiagnosticStatusRecord]]:
+    """diagnostic_msgs/msg/DiagnosticArray CDR -> (stamp_ns, frame_id, statuses)."""
+    little = _encapsulation(data)
+    stamp, frame, offset = _header(data, little, 'DiagnosticArray')
+    r = _Reader(data, little, offset, 'DiagnosticArray')
+    statuses: list[DiagnosticStatusRecord] = []
+    for _ in range(r.count(20)):
+        level = r.byte()
+        name = r.string()
+        message = r.string()
+        hardware_id = r.string()
+        values = [(r.string(), r.string()) for _ in range(r.count(8))]
+        statuses.append((level, name, message, hardware_id, values))
+    return stamp, frame, statuses
+
+
+def encode_loop_phase(loop: LoopEvent, frame_id: str = '') -> bytes:
+    """The ``/satphase/loop_phase`` message of a loop: a DiagnosticArray with ONE status.
+
+    The status is :func:`satphase.core.report.loop_status` (``hardware_id`` empty);
+    ``header.stamp`` = ``loop.end_ns``.
+    """
+    level, name, message, values = loop_status(loop)
+    return encode_diagnostic_array(loop.end_ns, frame_id, [(level, name, message, '', values)])

@@ -1,0 +1,71 @@
+"""Salvage a damaged bag: read as far as readable, write a clean, indexed ROS 2 MCAP."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from satphase.errors import BagError, SatphaseError
+from satphase.io.bag import BagWriter, open_bag
+
+__all__ = ['RecoverReport', 'recover_bag']
+
+
+@dataclass(frozen=True)
+class RecoverReport:
+    """``messages_saved``: messages written to the clean bag; ``damage``: what was lost
+    (None if the input was clean)."""
+
+    messages_saved: int
+    damage: str | None
+
+
+def recover_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
+                overwrite: bool = False) -> RecoverReport:
+    """Copy every readable message of ``in_path`` to ``out_path`` (same topics, schemas,
+    channel metadata, metadata records, log/publish times and sequence numbers), in
+    log-time order, as a complete MCAP with summary and indexes."""
+    src, dst = Path(in_path), Path(out_path)
+    reader = open_bag(src)
+    if dst.exists() and os.path.samefile(src, dst):
+        raise BagError(f'output {dst} is the input bag')
+    writer = BagWriter(dst, overwrite=overwrite, flush_interval_s=None)
+    ok = False
+    try:
+        ids: dict[str, int] = {}
+
+        def channel_id(topic: str) -> int:
+            cid = ids.get(topic)
+            if cid is None:
+                info = reader.channels[topic]
+                cid = writer.add_topic(topic, info.type_name, info.schema_data,
+                                       schema_encoding=info.schema_encoding,
+                                       message_encoding=info.message_encoding,
+                                       metadata=info.metadata)
+                ids[topic] = cid
+            return cid
+
+        for topic in reader.channels:
+            channel_id(topic)
+        for name, data in reader.metadata.items():
+            writer.add_metadata(name, data)
+        saved = 0
+        for info, log_time, pub_time, seq, data in reader.raw_messages():
+            if not info.topic:
+                continue  # a message whose channel record was lost
+            writer.write_raw(channel_id(info.topic), log_time, pub_time, seq, data)
+            saved += 1
+        writer.close()
+        ok = True
+        return RecoverReport(saved, reader.damage)
+    finally:
+        if not ok:
+            try:
+                writer.close()
+            except SatphaseError:
+                pass
+            try:
+                dst.unlink()
+            except OSError:
+                pass
