@@ -151,6 +151,7 @@ class AttitudeEstimator:
             self.last_loop: LoopEvent | None = None
             self.substeps = 0
             self.rejected_substeps = 0
+            self.gauge_changes = 0
         self.last_stamp_ns: int | None = None
 
     @property
@@ -364,6 +365,7 @@ class AttitudeEstimator:
             # Move the Dirac string: S_m = S_n - Omega(n, p_start, p_now) for m = p_now.
             loop.solid -= triangle_solid_angle(n, loop.start_direction, direction)
             loop.gauge = direction
+            self.gauge_changes += 1
         gap2, g = self._return_function(end_fields, self._momentum, loop)
         loop.max_gap2 = max(loop.max_gap2, gap2)
         loop.last_g = g

@@ -228,7 +228,7 @@ class VibrationalScenario(Scenario):
 
         def clock(t: float) -> float:
             return integrate.quad(lambda x: float(self._a(np.array(x)) ** -2), 0.0, t,
-                                  epsabs=1e-14, epsrel=1e-14, limit=500)[0]
+                                  epsabs=1e-13, epsrel=1e-13, limit=500)[0]
 
         loops = []
         n = 1
@@ -272,7 +272,7 @@ class AxisymmetricExpansionScenario(Scenario):
             return p1 * (1.0 / float(self._i1(np.array(t))) - 1.0 / i2)
 
         def swept(a: float, b: float) -> float:
-            return integrate.quad(rate, a, b, epsabs=1e-14, epsrel=1e-14, limit=500)[0]
+            return integrate.quad(rate, a, b, epsabs=1e-13, epsrel=1e-13, limit=500)[0]
 
         def two_energy(t: float) -> float:
             return p1 * p1 / float(self._i1(np.array(t))) + (norm * norm - p1 * p1) / i2
@@ -289,7 +289,7 @@ class AxisymmetricExpansionScenario(Scenario):
             end = optimize.brentq(lambda t: abs(swept(start, t)) - 2 * math.pi, start, hi,
                                   xtol=1e-13, rtol=1e-15)
             solid = -math.copysign(cap, rate(start))  # clockwise seen from +e1 if rate > 0
-            dynamic = integrate.quad(two_energy, start, end, epsabs=1e-14, epsrel=1e-14,
+            dynamic = integrate.quad(two_energy, start, end, epsabs=1e-13, epsrel=1e-13,
                                      limit=500)[0] / norm
             loops.append(ExactLoop(end, wrap_angle(-solid + dynamic)))
             start = end

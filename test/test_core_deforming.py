@@ -1,0 +1,140 @@
+"""Deforming bodies and gyrostats: the formula check, the paper's examples, accuracy bars.
+
+Tolerances: the issue's bars (residual <= 1e-8 rad per loop; attitude <= 1e-8 rad at 10 Hz
+and <= 1e-10 rad at 100 Hz over 600 s). The truth is scipy DOP853 at rtol = atol = 2.5e-14,
+itself accurate to about 2e-11 rad over 600 s (measured against rtol 1e-13 runs).
+"""
+import math
+
+import numpy as np
+import pytest
+
+from satphase.core.rigid_body import RigidBodyOrbit
+from satphase.core.scenarios import SCENARIO_NAMES, make_scenario
+
+from core_helpers import attitude_error, run_scenario
+
+
+@pytest.mark.parametrize('name', SCENARIO_NAMES)
+def test_formula_matches_integrated_attitude_on_every_loop(name):
+    scenario = make_scenario(name)
+    _, states, loops, _ = run_scenario(scenario, 200.0, 10.0)
+    assert len(loops) >= 2, f'{name}: expected closed loops in 200 s'
+    for loop in loops:
+        assert abs(loop.formula_residual) <= 1e-8, (name, loop)
+        assert abs(math.remainder(loop.theta_m - loop.theta_integrated, 2 * math.pi)) <= 1e-8
+        assert -math.pi < loop.theta_m <= math.pi
+        total = loop.theta_geometric + loop.theta_dynamic
+        assert abs(math.remainder(total - loop.theta_m, 2 * math.pi)) < 1e-12
+    assert [l.start_ns for l in loops[1:]] == [l.end_ns for l in loops[:-1]]
+
+
+def test_vibrational_reproduces_rigid_body_phase_on_every_loop():
+    scenario = make_scenario('vibrational')
+    samples, _, loops, _ = run_scenario(scenario, 200.0, 10.0)
+    exact = scenario.exact_loops(200.0)
+    orbit = RigidBodyOrbit((1.0, 2.0, 2.5), (0.2, 0.0, 1.0))
+    assert len(loops) == len(exact) >= 6
+    for loop, truth in zip(loops, exact):
+        assert abs(loop.theta_m - orbit.montgomery_phase()) <= 1e-9
+        assert abs(loop.theta_integrated - orbit.montgomery_phase()) <= 1e-9
+        # loop end from interpolated telemetry at 10 Hz: interpolation-limited
+        assert abs((loop.end_ns - samples[0].stamp_ns) * 1e-9 - truth.end_time) <= 1e-6
+
+
+def test_axisymmetric_expansion_matches_exact_phase():
+    scenario = make_scenario('axisymmetric_expansion')
+    samples, _, loops, _ = run_scenario(scenario, 150.0, 10.0)
+    exact = scenario.exact_loops(150.0)
+    assert len(loops) == len(exact) >= 2
+    rigid_like = []
+    for loop, truth in zip(loops, exact):
+        assert abs(loop.theta_m - truth.theta) <= 1e-8
+        assert abs((loop.end_ns - samples[0].stamp_ns) * 1e-9 - truth.end_time) <= 1e-6
+        rigid_like.append(loop.theta_m)
+    # the phase changes with the deformation (unlike the vibrational case)
+    assert abs(rigid_like[0] - rigid_like[-1]) > 1e-3
+
+
+def test_antenna_axis3_keeps_regime_and_obeys_bounds():
+    scenario = make_scenario('antenna_axis3')
+    _, _, loops, _ = run_scenario(scenario, 200.0, 10.0)
+    assert all(l.regime == 'axis_3' for l in loops)
+    energies = [l.energy_max for l in loops]
+    assert all(b <= a + 1e-15 for a, b in zip(energies, energies[1:])), 'energy must decrease'
+    for loop in loops:
+        assert loop.theta_bound_low is not None
+        assert loop.theta_bound_low - 1e-12 <= loop.theta_m_unwrapped <= loop.theta_bound_high + 1e-12
+
+
+def test_gyrostat_has_no_bounds():
+    _, _, loops, _ = run_scenario(make_scenario('rotor'), 150.0, 10.0)
+    assert loops[-1].theta_bound_low is None and loops[-1].theta_bound_high is None
+
+
+@pytest.mark.parametrize('rate,bar', [(10.0, 1e-8), (100.0, 1e-10)])
+def test_attitude_accuracy_from_sampled_telemetry(rate, bar):
+    scenario = make_scenario('antenna_axis3')
+    samples, states, _, _ = run_scenario(scenario, 600.0, rate)
+    every = int(rate)  # compare once a second: the truth run is the slow part
+    truth = scenario.truth([s.stamp_ns for s in samples[::every]])
+    worst = max(attitude_error(a.attitude, b.attitude) for a, b in zip(states[::every], truth))
+    assert worst <= bar
+
+
+def test_convergence_order_as_sampling_interval_halves():
+    # Interpolation-limited case (order-4 stencil, fast vibration): the error must fall
+    # by 2^4 per halving of the sampling interval.
+    scenario = make_scenario('vibrational', {'vibration_period': 3.0})
+    errors = []
+    for rate in (5.0, 10.0, 20.0, 40.0):
+        samples, states, _, _ = run_scenario(scenario, 30.0, rate, interpolation_order=4)
+        stride = int(rate)
+        truth = scenario.truth([s.stamp_ns for s in samples[::stride]])
+        errors.append(max(attitude_error(a.attitude, b.attitude)
+                          for a, b in zip(states[::stride], truth)))
+    orders = [math.log2(a / b) for a, b in zip(errors, errors[1:])]
+    assert all(3.5 <= p <= 4.6 for p in orders), (errors, orders)
+
+
+def test_default_order_beats_cubic_accuracy_by_far():
+    scenario = make_scenario('vibrational')
+    errors = {}
+    for order in (2, 4, 8):
+        samples, states, _, _ = run_scenario(scenario, 60.0, 10.0, interpolation_order=order)
+        truth = scenario.truth([s.stamp_ns for s in samples[::10]])
+        errors[order] = max(attitude_error(a.attitude, b.attitude)
+                            for a, b in zip(states[::10], truth))
+    assert errors[8] < errors[4] / 100 < errors[2] / 10000
+
+
+def test_invariants_to_round_off_over_1e5_samples():
+    scenario = make_scenario('moving_mass')          # deforming gyrostat: the hardest case
+    samples, states, _, estimator = run_scenario(scenario, 999.99, 100.0)
+    assert len(states) == 100000
+    spatial = np.array(estimator.spatial_momentum)
+    norm = np.linalg.norm(spatial)
+    from satphase.core.rotation import quat_rotate
+    pi_norms = np.array([np.linalg.norm(s.body_momentum) for s in states])
+    assert np.abs(pi_norms / norm - 1.0).max() <= 1e-13
+    drift = max(np.linalg.norm(np.array(quat_rotate(s.attitude, s.body_momentum)) - spatial)
+                for s in states[::97])
+    assert drift / norm <= 1e-13
+
+
+def test_runs_are_bit_identical():
+    scenario = make_scenario('rotor')
+    first = run_scenario(scenario, 80.0, 10.0)
+    second = run_scenario(scenario, 80.0, 10.0)
+    assert first[1] == second[1] and first[2] == second[2]
+
+
+def test_lookahead_run_is_consistent_and_flushes_at_finish():
+    scenario = make_scenario('moving_mass')
+    samples, causal, _, _ = run_scenario(scenario, 60.0, 10.0)
+    _, ahead, _, _ = run_scenario(scenario, 60.0, 10.0, interpolation_lookahead=3)
+    assert [s.stamp_ns for s in ahead] == [s.stamp_ns for s in samples]
+    truth = scenario.truth([s.stamp_ns for s in samples[::10]])
+    err_causal = max(attitude_error(a.attitude, b.attitude) for a, b in zip(causal[::10], truth))
+    err_ahead = max(attitude_error(a.attitude, b.attitude) for a, b in zip(ahead[::10], truth))
+    assert err_ahead < err_causal
