@@ -199,10 +199,11 @@ class AttitudePredictor(Node):
         try:
             self._messages_in += 1
             stamp_ns, inertia, frame = cv.inertia_from_msg(msg)
-            self._body_frame = frame
             samples, dropped = self._pairer.add_inertia(stamp_ns, inertia, frame)
             if dropped:
                 self._count_dropped(dropped)
+            if samples:
+                self._body_frame = frame   # a completed pair: both halves name this frame
             for sample in samples:
                 self._feed(sample)
         except Exception as err:  # noqa: BLE001 - a callback never raises
@@ -215,6 +216,8 @@ class AttitudePredictor(Node):
             samples, dropped = self._pairer.add_internal_momentum(stamp_ns, momentum, frame)
             if dropped:
                 self._count_dropped(dropped)
+            if samples:
+                self._body_frame = frame
             for sample in samples:
                 self._feed(sample)
         except Exception as err:  # noqa: BLE001

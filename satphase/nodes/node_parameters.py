@@ -53,32 +53,40 @@ class ParamSpec:
 #: Default initial state of the node (a slow spin about body z); scenarios override it.
 DEFAULT_INITIAL_ANGULAR_VELOCITY = [0.0, 0.0, 1.0]
 
-ESTIMATOR_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec('initial_attitude', _DA, [0.0, 0.0, 0.0, 1.0],
-              PARAMETER_DESCRIPTIONS['initial_attitude'], constraints='4 numbers, unit norm'),
-    ParamSpec('initial_angular_velocity', _DA, DEFAULT_INITIAL_ANGULAR_VELOCITY,
-              PARAMETER_DESCRIPTIONS['initial_angular_velocity'],
-              constraints='3 numbers or [] (unset)'),
-    # No default: unset (the empty list, which rcl cannot express as a typed value).
-    ParamSpec('angular_momentum', _DA, None, PARAMETER_DESCRIPTIONS['angular_momentum'],
-              constraints='3 numbers or [] (unset)'),
-    ParamSpec('integrator', _S, 'dop853', PARAMETER_DESCRIPTIONS['integrator'],
-              constraints='one of ' + ', '.join(INTEGRATORS)),
-    ParamSpec('integration_tolerance', _D, 1e-12,
-              PARAMETER_DESCRIPTIONS['integration_tolerance'], 1e-15, 1e-2),
-    ParamSpec('max_substeps', _I, 100000, PARAMETER_DESCRIPTIONS['max_substeps'], 1, 10**7),
-    ParamSpec('interpolation_order', _I, 6, PARAMETER_DESCRIPTIONS['interpolation_order'],
-              2, 10),
-    ParamSpec('interpolation_lookahead', _I, 0,
-              PARAMETER_DESCRIPTIONS['interpolation_lookahead'], 0, 8,
-              constraints='less than interpolation_order - 1 (checked with it)'),
-    ParamSpec('triangle_tolerance', _D, 1e-9, PARAMETER_DESCRIPTIONS['triangle_tolerance'],
-              0.0, 0.5),
-    ParamSpec('loop_closure_fraction', _D, 0.25,
-              PARAMETER_DESCRIPTIONS['loop_closure_fraction'], 1e-6, 1.0),
-    ParamSpec('internal_momentum_zero', _D, 0.0,
-              PARAMETER_DESCRIPTIONS['internal_momentum_zero'], 0.0, 1e300),
-)
+_DEFAULTS = EstimatorConfig()
+#: The estimator's own range checks (satphase.core.config) give the declared ranges.
+_RANGES = {'integration_tolerance': (1e-15, 1e-2), 'max_substeps': (1, 10**7),
+           'interpolation_order': (2, 10), 'interpolation_lookahead': (0, 8),
+           'triangle_tolerance': (0.0, 0.5), 'loop_closure_fraction': (1e-6, 1.0),
+           'internal_momentum_zero': (0.0, 1e300)}
+_CONSTRAINTS = {'initial_attitude': '4 numbers, unit norm',
+                'initial_angular_velocity': '3 numbers or [] (unset)',
+                'angular_momentum': '3 numbers or [] (unset)',
+                'integrator': 'one of ' + ', '.join(INTEGRATORS),
+                'interpolation_lookahead': 'at most interpolation_order - 2'}
+
+
+def _estimator_spec(name: str) -> ParamSpec:
+    default = getattr(_DEFAULTS, name)
+    if name == 'initial_angular_velocity':
+        default = DEFAULT_INITIAL_ANGULAR_VELOCITY
+    if isinstance(default, (tuple, list)):
+        # An empty tuple is 'unset': rcl cannot type an empty list, so declare it unset.
+        ros_type, default = _DA, ([float(v) for v in default] or None)
+    elif isinstance(default, str):
+        ros_type = _S
+    elif isinstance(default, int):
+        ros_type = _I
+    else:
+        ros_type = _D
+    low, high = _RANGES.get(name, (None, None))
+    return ParamSpec(name, ros_type, default, PARAMETER_DESCRIPTIONS[name], low, high,
+                     constraints=_CONSTRAINTS.get(name, ''))
+
+
+#: Every EstimatorConfig field, defaults from EstimatorConfig() (except the initial state).
+ESTIMATOR_SPECS: tuple[ParamSpec, ...] = tuple(
+    _estimator_spec(name) for name in EstimatorConfig.__dataclass_fields__ if name != 'extra')
 
 NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('inertial_frame_id', _S, 'inertial',

@@ -1,0 +1,307 @@
+"""The attitude predictor as a real process on a real DDS graph (its own domain per test)."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import InertiaStamped, QuaternionStamped, Vector3Stamped
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from std_srvs.srv import Trigger
+
+import node_helpers as nh
+from satphase.core.config import EstimatorConfig
+from satphase.core.estimator import AttitudeEstimator
+from satphase.core.report import loop_status
+from satphase.core.scenarios import make_scenario
+from satphase.core.types import TelemetrySample
+from satphase.nodes import conversions as cv
+
+SCENARIO = 'antenna_axis3'
+OVERRIDES = {'initial_angular_velocity': [2.0, 0.0, 4.0]}   # ten times faster: loops in ~2.7 s
+RATE = 100.0
+START_NS = 1_767_225_600 * 10**9
+FRAME = 'body'
+
+
+def scenario_samples(duration: float) -> tuple[list[TelemetrySample], dict[str, Any]]:
+    scenario = make_scenario(SCENARIO, OVERRIDES)
+    return scenario.sample(duration, RATE, START_NS), scenario.estimator_parameters()
+
+
+def offline(samples: list[TelemetrySample], params: dict[str, Any]):
+    est = AttitudeEstimator(EstimatorConfig.from_parameters(params))
+    states, loops = [], []
+    for sample in samples:
+        result = est.feed(sample)
+        assert result.accepted, result
+        states += result.states
+        loops += result.loops
+    return states, loops
+
+
+class Live:
+    """Test-side endpoints of a running predictor."""
+
+    def __init__(self, graph: nh.Graph) -> None:
+        self.graph = graph
+        self.attitude = graph.subscribe(cv.TOPIC_ATTITUDE, QuaternionStamped)
+        self.momentum = graph.subscribe(cv.TOPIC_BODY_MOMENTUM, Vector3Stamped)
+        self.omega = graph.subscribe(cv.TOPIC_ANGULAR_VELOCITY, Vector3Stamped)
+        self.loops = graph.subscribe(cv.TOPIC_LOOP_PHASE, DiagnosticArray, nh.reliable(10, True))
+        self.diagnostics = graph.subscribe(cv.TOPIC_DIAGNOSTICS, DiagnosticArray, nh.reliable(10))
+        self.pub_i = graph.publisher(cv.TOPIC_INERTIA, InertiaStamped)
+        self.pub_m = graph.publisher(cv.TOPIC_INTERNAL_MOMENTUM, Vector3Stamped)
+
+    def ready(self) -> None:
+        g = self.graph
+        g.wait_for_subscribers(self.pub_i)
+        g.wait_for_subscribers(self.pub_m)
+        for topic in (cv.TOPIC_ATTITUDE, cv.TOPIC_BODY_MOMENTUM, cv.TOPIC_ANGULAR_VELOCITY,
+                      cv.TOPIC_LOOP_PHASE, cv.TOPIC_DIAGNOSTICS):
+            g.wait_for_publishers(topic)
+        time.sleep(0.3)   # let endpoint matching settle both ways
+
+    def send(self, sample: TelemetrySample, inertia: bool = True, momentum: bool = True,
+             frame: str = FRAME) -> None:
+        if inertia:
+            self.pub_i.publish(cv.inertia_to_msg(sample.stamp_ns, sample.inertia, frame))
+        if momentum:
+            self.pub_m.publish(cv.vector_to_msg(sample.stamp_ns, sample.internal_momentum, frame))
+
+    def send_all(self, samples: list[TelemetrySample], expect_more: int | None = None,
+                 burst: int = 50, timeout: float = 60.0) -> None:
+        """Send good samples in bursts, waiting for their attitudes (no queue overrun)."""
+        base = len(self.attitude)
+        for start in range(0, len(samples), burst):
+            for sample in samples[start:start + burst]:
+                self.send(sample)
+            want = base + min(start + burst, len(samples))
+            self.graph.wait_for(lambda: len(self.attitude) >= want, timeout,
+                                f'{want} attitudes (have {len(self.attitude)})')
+        if expect_more is not None:
+            self.graph.wait_for(lambda: len(self.attitude) >= base + expect_more, timeout)
+
+    def last_diagnostics(self, after: float = 0.0, timeout: float = 10.0) -> dict[str, str]:
+        self.graph.wait_for(lambda: self.diagnostics and self.diagnostics[-1][0] > after,
+                            timeout, '/diagnostics')
+        status = self.diagnostics[-1][1].status[0]
+        values = {kv.key: kv.value for kv in status.values}
+        values['_level'] = str(status.level[0])
+        values['_message'] = status.message
+        return values
+
+
+def assert_states_equal(received_att, received_mom, received_omg, states,
+                        frames=frozenset({FRAME})) -> None:
+    att = [cv.quaternion_from_msg(m) for _, m in received_att]
+    mom = [cv.vector_from_msg(m) for _, m in received_mom]
+    omg = [cv.vector_from_msg(m) for _, m in received_omg]
+    assert [a[0] for a in att] == [s.stamp_ns for s in states]
+    assert [a[1] for a in att] == [s.attitude for s in states]          # bit for bit
+    assert [m[1] for m in mom] == [s.body_momentum for s in states]
+    assert [w[1] for w in omg] == [s.angular_velocity for s in states]
+    assert {a[2] for a in att} == {'inertial'}
+    assert {m[2] for m in mom} | {w[2] for w in omg} == set(frames)
+
+
+@pytest.fixture
+def domain():
+    return nh.new_domain_id()
+
+
+def start(domain, tmp_path, name, params):
+    proc = nh.predictor(domain, tmp_path / f'{name}.log', params)
+    graph = nh.Graph(domain)
+    return proc, graph
+
+
+def test_outputs_bad_telemetry_and_diagnostics(domain, tmp_path):
+    samples, params = scenario_samples(7.0)
+    params = dict(params, diagnostics_period=0.5, closure_gap_warn=1.0)
+    proc, graph = start(domain, tmp_path, 'predictor', params)
+    try:
+        live = Live(graph)
+        live.ready()
+        first, second = samples[:300], samples[300:]
+        live.send_all(first)
+        # Bad telemetry, each between two good samples, rejected and counted.
+        last = first[-1]
+        good_inertia = last.inertia
+        bad = [
+            TelemetrySample(last.stamp_ns + 1, (math.nan,) + good_inertia[1:], last.internal_momentum),
+            TelemetrySample(last.stamp_ns + 2, (-1.0,) + good_inertia[1:], last.internal_momentum),
+            TelemetrySample(last.stamp_ns + 3, (1.0, 0.0, 0.0, 1.0, 0.0, 3.0), last.internal_momentum),
+            TelemetrySample(last.stamp_ns + 4, good_inertia, (math.inf, 0.0, 0.0)),
+            TelemetrySample(first[100].stamp_ns, good_inertia, last.internal_momentum),  # old stamp
+        ]
+        for sample in bad:
+            live.send(sample)
+        unpaired = TelemetrySample(last.stamp_ns + 5, good_inertia, last.internal_momentum)
+        live.send(unpaired, momentum=False)           # dropped once a newer sample completes
+        live.send(TelemetrySample(last.stamp_ns + 6, good_inertia, last.internal_momentum),
+                  frame='elsewhere')                  # both halves in another frame: fine ...
+        live.send(TelemetrySample(last.stamp_ns + 7, good_inertia, last.internal_momentum),
+                  inertia=False)
+        live.send(TelemetrySample(last.stamp_ns + 7, good_inertia, last.internal_momentum),
+                  momentum=False, frame='other')      # ... halves in different frames: not
+        time.sleep(0.5)
+        assert len(live.attitude) == len(first) + 1   # only the 'elsewhere' sample was good
+        # Drop the accepted 'elsewhere' sample from the comparison by resending it offline.
+        extra = TelemetrySample(last.stamp_ns + 6, good_inertia, last.internal_momentum)
+        live.send_all(second)
+        t_sent = time.monotonic()
+        reference, loops = offline(first + [extra] + second, params)
+        assert len(loops) >= 2
+        graph.wait_for(lambda: len(live.omega) >= len(reference), 10)
+        graph.wait_for(lambda: len(live.loops) >= len(loops), 10, 'loops')
+        assert_states_equal(live.attitude, live.momentum, live.omega, reference,
+                            {FRAME, 'elsewhere'})
+        assert live.attitude[len(first)][1].header.frame_id == 'inertial'
+        assert live.momentum[len(first)][1].header.frame_id == 'elsewhere'
+        # One DiagnosticStatus per loop, stamped at its end, values exactly loop_status'.
+        got = [msg for _, msg in live.loops]
+        assert [cv.stamp_to_ns(m.header.stamp) for m in got] == [lp.end_ns for lp in loops]
+        for msg, loop in zip(got, loops):
+            assert len(msg.status) == 1
+            level, name, message, values = loop_status(loop, 1.0)
+            status = msg.status[0]
+            assert (status.level[0], status.name, status.message) == (level, name, message)
+            assert [(kv.key, kv.value) for kv in status.values] == values
+        # /diagnostics counts every rejection by reason.
+        diag = live.last_diagnostics(after=t_sent)
+        assert diag['samples_accepted'] == str(len(reference))
+        assert diag['rejected_non_finite'] == '2'
+        assert diag['rejected_not_positive_definite'] == '1'
+        assert diag['rejected_triangle_inequality'] == '1'
+        assert diag['rejected_out_of_order'] == '1'
+        assert diag['rejected_unpaired'] == '1'
+        assert diag['rejected_frame_mismatch'] == '1'
+        assert diag['loops_closed'] == str(len(loops))
+        assert float(diag['last_theta_m']) == loops[-1].theta_m
+        assert diag['last_stamp_ns'] == str(samples[-1].stamp_ns)
+        # A late monitor still gets the last loop (transient local).
+        late = graph.subscribe('/satphase/loop_phase', DiagnosticArray, nh.reliable(1, True))
+        graph.wait_for(lambda: len(late) >= 1, 10, 'latched loop')
+        assert cv.stamp_to_ns(late[-1][1].header.stamp) == loops[-1].end_ns
+        # Quiet now: the node warns that telemetry is stale, and is still running.
+        assert proc.returncode is None
+        types = dict(graph.node.get_topic_names_and_types())
+        assert types[cv.TOPIC_ATTITUDE] == [cv.TYPE_QUATERNION_STAMPED]
+        assert types[cv.TOPIC_BODY_MOMENTUM] == [cv.TYPE_VECTOR3_STAMPED]
+        assert types[cv.TOPIC_ANGULAR_VELOCITY] == [cv.TYPE_VECTOR3_STAMPED]
+        assert types[cv.TOPIC_LOOP_PHASE] == [cv.TYPE_DIAGNOSTIC_ARRAY]
+        assert types[cv.TOPIC_DIAGNOSTICS] == [cv.TYPE_DIAGNOSTIC_ARRAY]
+    finally:
+        graph.close()
+        code = proc.stop()
+    assert code == 0, proc.output()
+
+
+def _set(graph, **params) -> list:
+    request = SetParameters.Request()
+    for name, value in params.items():
+        if isinstance(value, bool):
+            pv = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+        elif isinstance(value, float):
+            pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+        elif isinstance(value, str):
+            pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+        elif isinstance(value, list):
+            pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY,
+                                double_array_value=[float(v) for v in value])
+        else:
+            pv = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
+        request.parameters.append(ParameterMsg(name=name, value=pv))
+    return graph.call(SetParameters, '/attitude_predictor/set_parameters', request).results
+
+
+def test_reset_time_jump_parameters_and_staleness(domain, tmp_path):
+    samples, params = scenario_samples(1.5)
+    params = dict(params, diagnostics_period=0.3, stale_timeout=0.5, pairing_timeout=0.3)
+    proc, graph = start(domain, tmp_path, 'predictor', params)
+    try:
+        live = Live(graph)
+        live.ready()
+        # No telemetry yet: WARN, in words.
+        diag = live.last_diagnostics(after=time.monotonic())
+        assert diag['_level'] == '1' and 'no telemetry' in diag['_message']
+        live.send_all(samples)
+        reference, _ = offline(samples, params)
+        # ~/reset, then the same stamps again: a fresh start, identical outputs.
+        response = graph.call(Trigger, '/attitude_predictor/reset', Trigger.Request())
+        assert response.success
+        live.send_all(samples)
+        n = len(samples)
+        assert_states_equal(live.attitude[n:], live.momentum[n:], live.omega[n:], reference)
+        # Without reset_on_time_jump a jump back is out_of_order ...
+        time.sleep(0.4)   # a diagnostics period without accepted samples
+        t0 = time.monotonic()
+        for sample in samples[:20]:
+            live.send(sample)
+        graph.wait_for(lambda: live.last_diagnostics(after=t0)['rejected_out_of_order'] == '20',
+                       5, '20 out-of-order rejections')
+        periods = [m.status[0] for t, m in live.diagnostics if t > t0]
+        rejecting = [st for st in periods
+                     if {kv.key: kv.value for kv in st.values}['rejected_last_period'] != '0']
+        assert rejecting and all(st.level[0] == 2 for st in rejecting)   # all rejected: ERROR
+        assert 'rejected' in rejecting[0].message
+        assert len(live.attitude) == 2 * n
+        # ... with it, the node resets and starts from that sample.
+        results = _set(graph, reset_on_time_jump=True)
+        assert results[0].successful, results[0].reason
+        live.send_all(samples)
+        assert_states_equal(live.attitude[2 * n:], live.momentum[2 * n:], live.omega[2 * n:],
+                            reference)
+        # Invalid or read-only run-time changes are refused with a reason.
+        bad = _set(graph, integrator='rk4')
+        assert not bad[0].successful and 'integrator' in bad[0].reason
+        bad = _set(graph, initial_angular_velocity=[1.0, 2.0])
+        assert not bad[0].successful and 'initial_angular_velocity' in bad[0].reason
+        bad = _set(graph, qos_depth=5)
+        assert not bad[0].successful and 'read-only' in bad[0].reason
+        # An estimator change takes effect at the next reset.
+        new_omega = [2.0, 0.0, 4.5]
+        assert _set(graph, initial_angular_velocity=new_omega)[0].successful
+        graph.call(Trigger, '/attitude_predictor/reset', Trigger.Request())
+        live.send_all(samples)
+        changed, _ = offline(samples, dict(params, initial_angular_velocity=new_omega))
+        assert_states_equal(live.attitude[3 * n:], live.momentum[3 * n:], live.omega[3 * n:],
+                            changed)
+        # Half a sample whose partner never comes: dropped by the wall-clock timeout.
+        late = TelemetrySample(samples[-1].stamp_ns + 10**9, samples[-1].inertia)
+        t0 = time.monotonic()
+        live.send(late, momentum=False)
+        graph.wait_for(lambda: live.last_diagnostics(after=t0).get('rejected_unpaired') == '1',
+                       5, 'unpaired half counted')
+        assert len(live.attitude) == 4 * n
+        assert proc.returncode is None
+    finally:
+        graph.close()
+        code = proc.stop()
+    assert code == 0, proc.output()
+
+
+@pytest.mark.parametrize('params, name', [
+    ({'integrator': 'rk4'}, 'integrator'),
+    ({'initial_angular_velocity': [1.0, 2.0, 3.0], 'angular_momentum': [1.0, 0.0, 0.0]},
+     'initial_angular_velocity'),
+    ({'loop_closure_fraction': 3.0}, 'loop_closure_fraction'),
+    ({'qos_reliability': 'sometimes'}, 'qos_reliability'),
+    ({'integration_tolerance': 1}, 'integration_tolerance'),
+])
+def test_invalid_parameters_at_start_up(domain, tmp_path, params, name):
+    proc = nh.predictor(domain, tmp_path / 'bad.log', params)
+    try:
+        code = proc.wait(timeout=30)
+    finally:
+        proc.kill()
+    out = proc.output()
+    assert code == 2, out
+    assert f"parameter '{name}'" in out
+    assert 'Traceback' not in out
