@@ -327,8 +327,8 @@ class AttitudeEstimator:
                 continue
             self.substeps += 1
             self._step_guess = h * min(_GROW_MAX, max(_SHRINK_MIN, factor))
-            closed_at = self._try_close(step, h, nodes, values, s, s_b, span, t_left, right_entry,
-                                        result)
+            closed_at = self._try_close(step, h, fields[-1], nodes, values, s, span, t_left,
+                                        right_entry, result)
             if closed_at is not None:
                 s = closed_at
                 continue
@@ -385,15 +385,17 @@ class AttitudeEstimator:
         g = dx * (py * wz - pz * wy) + dy * (pz * wx - px * wz) + dz * (px * wy - py * wx)
         return dx * dx + dy * dy + dz * dz, g
 
-    def _try_close(self, step: StepResult, h: float, nodes, values, s_a: float, s_b: float,
-                   span: float, t_left: float, right_entry: _Sample, result: FeedResult
-                   ) -> float | None:
-        """If the loop returns inside this step, close it there; returns the new s."""
+    def _try_close(self, step: StepResult, h: float, end_row: list[float], nodes, values,
+                   s_a: float, span: float, t_left: float, right_entry: _Sample,
+                   result: FeedResult) -> float | None:
+        """If the loop returns inside this step, close it there; returns the new s.
+
+        ``end_row``: the interpolated (J, v) at the step's end (its c = 1 stage row).
+        """
         loop = self._loop
         if loop is None or loop.last_g >= 0.0:
             return None
         _, momentum_end = self._advance(step)
-        end_row = self._end_fields(nodes, values, s_b)
         gap2, g_end = self._return_function(end_row, momentum_end, loop)
         if g_end < 0.0 or gap2 >= (self.config.loop_closure_fraction ** 2) * loop.max_gap2:
             return None
@@ -420,9 +422,6 @@ class AttitudeEstimator:
         self._commit(sub, row, t_left + s_star * span)
         self._close_loop(result, right_entry)
         return s_star
-
-    def _end_fields(self, nodes, values: np.ndarray, s: float) -> list[float]:
-        return (lagrange_weights(nodes, (s,)) @ values)[0].tolist()
 
     def _close_loop(self, result: FeedResult, entry: _Sample) -> None:
         loop = self._loop

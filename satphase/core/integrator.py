@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 from scipy.integrate import DOP853, RK45
 
-from satphase.core.rotation import rotvec_rotate
 
 
 @dataclass(frozen=True)
@@ -139,7 +138,20 @@ def rkmk_step(tableau: Tableau, h: float, body_momentum: tuple[float, float, flo
             uz *= h
             if i == n_stages:
                 final_u = (ux, uy, uz)
-            px, py, pz = rotvec_rotate((-ux, -uy, -uz), (px0, py0, pz0))
+            # Pi = exp(-hat u) Pi_n (Rodrigues, inlined: this is the hot loop)
+            theta2 = ux * ux + uy * uy + uz * uz
+            if theta2 < 1e-8:
+                sinc = 1.0 - theta2 / 6.0 + theta2 * theta2 / 120.0
+                cosc = 0.5 - theta2 / 24.0 + theta2 * theta2 / 720.0
+            else:
+                theta = math.sqrt(theta2)
+                sinc = math.sin(theta) / theta
+                cosc = (1.0 - math.cos(theta)) / theta2
+            dot = cosc * (ux * px0 + uy * py0 + uz * pz0)
+            keep = 1.0 - cosc * theta2
+            px = px0 * keep - sinc * (uy * pz0 - uz * py0) + dot * ux
+            py = py0 * keep - sinc * (uz * px0 - ux * pz0) + dot * uy
+            pz = pz0 * keep - sinc * (ux * py0 - uy * px0) + dot * uz
         jxx, jxy, jxz, jyy, jyz, jzz, vx, vy, vz = stage_fields[i]
         wx = jxx * px + jxy * py + jxz * pz - vx
         wy = jxy * px + jyy * py + jyz * pz - vy

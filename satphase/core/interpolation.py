@@ -16,14 +16,14 @@ import numpy as np
 def lagrange_weights(nodes: tuple[float, ...], points: tuple[float, ...]) -> np.ndarray:
     """W with W[i, j] = l_j(points[i]), the Lagrange basis of ``nodes``; shape (P, m)."""
     x = np.asarray(nodes, dtype=float)
-    s = np.asarray(points, dtype=float)[:, None]
+    s = np.asarray(points, dtype=float)
     m = x.size
-    weights = np.ones((s.shape[0], m))
-    for j in range(m):
-        for l in range(m):
-            if l != j:
-                weights[:, j] *= (s[:, 0] - x[l]) / (x[j] - x[l])
-    return weights
+    gaps = x[:, None] - x[None, :]                 # x_j - x_l
+    np.fill_diagonal(gaps, 1.0)
+    factors = (s[:, None, None] - x[None, None, :]) / gaps[None, :, :]
+    index = np.arange(m)
+    factors[:, index, index] = 1.0                 # skip l == j
+    return factors.prod(axis=2)
 
 
 class WeightCache:
