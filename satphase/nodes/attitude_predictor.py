@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections import deque
 from typing import Any
 
 import rclpy
@@ -56,6 +57,7 @@ class AttitudePredictor(Node):
         self.startup_error: str | None = None
         self._estimator: AttitudeEstimator | None = None
         self._recorder = None
+        self._closing = False
         try:
             self._values = self._declare_all()
             self._config = npar.validate(self._values)
@@ -64,7 +66,6 @@ class AttitudePredictor(Node):
             return
         v = self._values
         self._inertial_frame = v['inertial_frame_id']
-        self._body_frame = 'body'
         self._closure_gap_warn = float(v['closure_gap_warn'])
         self._reset_on_jump = bool(v['reset_on_time_jump'])
         self._pairing_timeout = float(v['pairing_timeout'])
@@ -74,7 +75,7 @@ class AttitudePredictor(Node):
         self._estimator = AttitudeEstimator(self._config)
         self._pairer = SamplePairer(expect_internal_momentum=self._use_lo,
                                     max_pending=int(v['max_pending']))
-        self._reset_requested = False
+        self._frames: deque[tuple[int, str]] = deque()   # (stamp, telemetry frame) awaiting output
 
         # Counters (node side, independent of the estimator's own).
         self._accepted = 0
@@ -202,10 +203,8 @@ class AttitudePredictor(Node):
             samples, dropped = self._pairer.add_inertia(stamp_ns, inertia, frame)
             if dropped:
                 self._count_dropped(dropped)
-            if samples:
-                self._body_frame = frame   # a completed pair: both halves name this frame
             for sample in samples:
-                self._feed(sample)
+                self._feed(sample, frame)
         except Exception as err:  # noqa: BLE001 - a callback never raises
             self._callback_failed('inertia', err)
 
@@ -216,10 +215,8 @@ class AttitudePredictor(Node):
             samples, dropped = self._pairer.add_internal_momentum(stamp_ns, momentum, frame)
             if dropped:
                 self._count_dropped(dropped)
-            if samples:
-                self._body_frame = frame
             for sample in samples:
-                self._feed(sample)
+                self._feed(sample, frame)
         except Exception as err:  # noqa: BLE001
             self._callback_failed('internal_momentum', err)
 
@@ -241,38 +238,47 @@ class AttitudePredictor(Node):
             return
         self._on_momentum(msg)
 
-    def _feed(self, sample) -> None:
+    def _feed(self, sample, frame: str) -> None:
+        """One paired sample through the estimator (the replay's TelemetryPipeline rules)."""
         self._pair_progress += 1
         est = self._estimator
-        if self._reset_requested:
-            self._do_reset('requested')
-        elif (self._reset_on_jump and self._last_stamp_ns is not None
-              and sample.stamp_ns < self._last_stamp_ns):
-            self.get_logger().warning(
-                f'stamp jumped back by {(self._last_stamp_ns - sample.stamp_ns) * 1e-9:.6f} s: '
-                'resetting (reset_on_time_jump)', throttle_duration_sec=1.0)
-            self._do_reset('time jump')
         result = est.feed(sample)
+        if (not result.accepted and result.reason == REASON_OUT_OF_ORDER
+                and self._reset_on_jump):
+            self.get_logger().warning(
+                f'stamp {sample.stamp_ns} ns not after the last one: resetting '
+                '(reset_on_time_jump)', throttle_duration_sec=1.0)
+            self._reset_estimator('time jump', keep_config=True)
+            result = est.feed(sample)
         if not result.accepted:
-            reason = result.reason or 'unknown'
+            reason = result.reason or 'rejected'
             self._rejected[reason] = self._rejected.get(reason, 0) + 1
-            if reason == REASON_OUT_OF_ORDER:
-                self.get_logger().warning(
-                    f'sample at {sample.stamp_ns} ns rejected (out_of_order): {result.detail}',
-                    throttle_duration_sec=1.0)
-            else:
-                self.get_logger().warning(
-                    f'sample at {sample.stamp_ns} ns rejected ({reason}): {result.detail}',
-                    throttle_duration_sec=1.0)
+            self.get_logger().warning(
+                f'sample at {sample.stamp_ns} ns rejected ({reason}): {result.detail}',
+                throttle_duration_sec=1.0)
             return
         self._accepted += 1
         self._last_stamp_ns = sample.stamp_ns
+        self._frames.append((sample.stamp_ns, frame))
         self._publish(result)
 
+    def _frame_of(self, stamp_ns: int) -> str:
+        """The telemetry frame of the sample that produced the state at ``stamp_ns``."""
+        frames = self._frames
+        while frames:
+            stamp, frame = frames[0]
+            if stamp > stamp_ns:
+                break
+            frames.popleft()
+            if stamp == stamp_ns:
+                return frame or 'body'
+        return 'body'
+
     def _publish(self, result) -> None:
-        inertial, body = self._inertial_frame, self._body_frame
+        inertial = self._inertial_frame
         rec = self._recorder
         for state in result.states:
+            body = self._frame_of(state.stamp_ns)
             att, mom, omg = cv.state_to_msgs(state, inertial, body)
             if rec is None:
                 self._pub_attitude.publish(att)
@@ -285,7 +291,7 @@ class AttitudePredictor(Node):
         for loop in result.loops:
             self._loops_closed += 1
             self._last_loop = loop
-            msg = cv.loop_to_msg(loop, self._closure_gap_warn, self.get_fully_qualified_name())
+            msg = cv.loop_to_msg(loop, self._closure_gap_warn)
             if rec is None:
                 self._pub_loop.publish(msg)
             else:
@@ -306,25 +312,31 @@ class AttitudePredictor(Node):
                                 throttle_duration_sec=1.0)
 
     # ----------------------------------------------------------------- reset
-    def _do_reset(self, why: str) -> None:
-        self._reset_requested = False
-        self._config = npar.estimator_config(self._values)
-        self._estimator.reset(self._config)
+    def _reset_estimator(self, why: str, keep_config: bool = False) -> None:
+        """Flush outputs held by a look-ahead, then re-initialise at the next sample."""
+        est = self._estimator
+        self._publish(est.finish())
+        if keep_config:
+            est.reset()
+        else:
+            self._config = npar.estimator_config(self._values)
+            est.reset(self._config)
+        self._frames.clear()
         self._last_stamp_ns = None
         self._resets += 1
         self.get_logger().info(f'estimator re-initialised ({why})')
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         try:
-            npar.estimator_config(self._values)  # validated already; belt and braces
-            self._reset_requested = True
             self._pairer.reset()
+            self._reset_estimator('~/reset')
             response.success = True
-            response.message = ('estimator will re-initialise from the current parameters '
-                                'at the next sample')
-        except Exception as err:  # noqa: BLE001
+            response.message = ('estimator re-initialised from the current parameters; it '
+                                'starts again at the next sample')
+        except Exception as err:  # noqa: BLE001 - a callback never raises
             response.success = False
-            response.message = f'reset refused: {err}'
+            response.message = f'reset failed: {err}'
+            self._callback_failed('reset', err)
         return response
 
     # ----------------------------------------------------------------- timers
@@ -439,11 +451,18 @@ class AttitudePredictor(Node):
     def _publish_recorded(self, publisher, topic: str, msg) -> None:
         data = serialize_message(msg)
         self._recorder.write(topic, self.get_clock().now().nanoseconds, data)
-        publisher.publish(data)
+        if not self._closing:
+            publisher.publish(data)
 
     def close(self) -> None:
-        """Flush outputs held by a look-ahead? No: live outputs end here; close the bag."""
+        """Record the outputs a look-ahead still holds (as the replay does), close the bag."""
         if self._recorder is not None:
+            self._closing = True
+            try:
+                if self._estimator is not None:
+                    self._publish(self._estimator.finish())
+            except Exception as err:  # noqa: BLE001
+                self.get_logger().error(f'flushing the last outputs failed: {err}')
             try:
                 self._recorder.close()
             except Exception as err:  # noqa: BLE001

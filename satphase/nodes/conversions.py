@@ -126,7 +126,7 @@ def state_to_msgs(state: StateOutput, inertial_frame_id: str, body_frame_id: str
 
 
 def loop_to_msg(loop: LoopEvent, closure_gap_warn: float = 1e-3,
-                hardware_id: str = 'satphase') -> DiagnosticArray:
+                hardware_id: str = '') -> DiagnosticArray:
     """The ``/satphase/loop_phase`` DiagnosticArray of a loop: header.stamp = loop end."""
     level, name, message, values = loop_status(loop, closure_gap_warn)
     msg = DiagnosticArray()
