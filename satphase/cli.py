@@ -113,7 +113,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     params: dict[str, Any] = dict(scenario.estimator_parameters())
     params.update(scenario=args.scenario, rate=args.rate, duration=args.duration)
     mass = float(getattr(scenario, 'mass', 1.0))
-    with BagWriter(args.output, overwrite=args.overwrite, compression=args.compression) as w:
+    # Offline: no time-based flushing, so the same command always gives the same bytes.
+    with BagWriter(args.output, overwrite=args.overwrite, compression=args.compression,
+                   flush_interval_s=None) as w:
         for topic in (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE):
             w.add_topic(topic, TOPIC_TYPES[topic])
         w.add_metadata(PARAMETERS_METADATA_NAME, parameters_metadata(params))
