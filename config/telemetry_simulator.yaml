@@ -15,4 +15,5 @@ telemetry_simulator:
     qos_depth: 1000
     qos_reliability: reliable
     wait_for_subscribers: 10.0     # s to wait for a subscriber on /satphase/inertia (0 = none)
+    min_subscribers: 1             # subscribers per telemetry topic before publishing starts
     linger: 1.0                    # s to stay up after the last sample

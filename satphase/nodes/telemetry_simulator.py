@@ -61,6 +61,10 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('wait_for_subscribers', _D, 10.0,
               'Wait up to this long, s, for a subscriber on /satphase/inertia before '
               'publishing (0 = do not wait).', 0.0, 3600.0, read_only=True),
+    ParamSpec('min_subscribers', _I, 1,
+              'Subscribers each telemetry topic must have before publishing starts (e.g. 2 '
+              'for a predictor and a recorder); waits at most wait_for_subscribers.',
+              0, 1000, read_only=True),
     ParamSpec('linger', _D, 1.0,
               'Time, s, to stay up after the last sample so reliable subscribers get '
               'everything.', 0.0, 3600.0, read_only=True),
@@ -139,12 +143,15 @@ class TelemetrySimulator(Node):
                 self.truth = []
 
     def wait_for_subscribers(self) -> bool:
-        """Wait (bounded) for a subscriber on /satphase/inertia; False on timeout."""
+        """Wait (bounded) for min_subscribers on each telemetry topic; False on timeout."""
         deadline = time.monotonic() + float(self.values['wait_for_subscribers'])
-        while self.pub_inertia.get_subscription_count() == 0:
-            if time.monotonic() >= deadline:
+        need = int(self.values['min_subscribers'])
+        pubs = [p for p in (self.pub_inertia, self.pub_momentum) if p is not None]
+        while any(p.get_subscription_count() < need for p in pubs):
+            if time.monotonic() >= deadline or not rclpy.ok(context=self.context):
                 return False
             time.sleep(0.02)
+        time.sleep(0.1)   # let the new matches settle on both sides
         return True
 
     def run(self) -> int:
@@ -204,8 +211,8 @@ def main(args: list[str] | None = None) -> int:
             log = node.get_logger()
             v = node.values
             if float(v['wait_for_subscribers']) > 0 and not node.wait_for_subscribers():
-                log.warning(f"no subscriber on {cv.TOPIC_INERTIA} after "
-                            f"{v['wait_for_subscribers']} s; publishing anyway")
+                log.warning(f"fewer than {v['min_subscribers']} subscriber(s) on the telemetry "
+                            f"topics after {v['wait_for_subscribers']} s; publishing anyway")
             log.info(f"scenario {v['scenario']!r}: {len(node.samples)} samples at "
                      f"{v['rate']} Hz from stamp {node.start_ns} ns, speed {v['speed']}"
                      + (', with truth' if node.truth else ''))
