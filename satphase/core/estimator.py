@@ -36,7 +36,7 @@ from scipy.optimize import brentq
 
 from satphase.core.config import EstimatorConfig
 from satphase.core.inertia import symmetric_apply, symmetric_eigenvalues, symmetric_inverse
-from satphase.core.integrator import TABLEAUS, StepResult, rkmk_step
+from satphase.core.integrator import COMPILED_STEPS, TABLEAUS, StepResult
 from satphase.core.interpolation import WeightCache, lagrange_weights
 from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate,
                                     quat_from_rotvec, quat_multiply, quat_normalize,
@@ -65,20 +65,35 @@ class _Sample:
 def validate_sample(sample: TelemetrySample, triangle_tolerance: float
                     ) -> tuple[str, str] | None:
     """(reason, detail) if ``sample`` is physically invalid, else None (stamps not checked)."""
-    values = tuple(sample.inertia) + tuple(sample.internal_momentum)
-    if len(sample.inertia) != 6 or len(sample.internal_momentum) != 3:
-        return REASON_NON_FINITE, 'inertia needs 6 entries and internal momentum 3'
-    if not all(isinstance(v, float) or isinstance(v, int) for v in values) or not all(
-            math.isfinite(v) for v in values):
-        return REASON_NON_FINITE, f'non-finite value in {values!r}'
-    low, mid, high = symmetric_eigenvalues(tuple(float(v) for v in sample.inertia))
-    if not (low > 1e-12 * max(abs(high), 1e-300)) or low <= 0.0:
-        return REASON_NOT_POSITIVE_DEFINITE, (
-            f'principal moments {low!r}, {mid!r}, {high!r} kg m^2 are not all positive')
+    return _inspect(sample, triangle_tolerance)[0]
+
+
+def _inspect(sample: TelemetrySample, triangle_tolerance: float
+             ) -> tuple[tuple[str, str] | None, tuple[float, float, float]]:
+    """(problem or None, principal moments ascending) of a sample."""
+    no_moments = (0.0, 0.0, 0.0)
+    try:
+        inertia = tuple([float(v) for v in sample.inertia])
+        internal = tuple([float(v) for v in sample.internal_momentum])
+    except (TypeError, ValueError):
+        return (REASON_NON_FINITE, 'telemetry values must be numbers'), no_moments
+    if len(inertia) != 6 or len(internal) != 3:
+        return (REASON_NON_FINITE, 'inertia needs 6 entries and internal momentum 3'), no_moments
+    # A finite sum means every term is finite (NaN and inf propagate); else look closer.
+    if not math.isfinite(sum(inertia) + sum(internal)) and not all(
+            math.isfinite(v) for v in inertia + internal):
+        return (REASON_NON_FINITE, f'non-finite value in {inertia + internal!r}'), no_moments
+    moments = symmetric_eigenvalues(inertia)  # type: ignore[arg-type]
+    low, mid, high = moments
+    if not (low > 1e-12 * abs(high)) or low <= 0.0:
+        return (REASON_NOT_POSITIVE_DEFINITE,
+                f'principal moments {low!r}, {mid!r}, {high!r} kg m^2 are not all '
+                'positive'), moments
     if low + mid < high * (1.0 - triangle_tolerance):
-        return REASON_TRIANGLE_INEQUALITY, (
-            f'principal moments {low!r} + {mid!r} < {high!r} kg m^2 (no physical body)')
-    return None
+        return (REASON_TRIANGLE_INEQUALITY,
+                f'principal moments {low!r} + {mid!r} < {high!r} kg m^2 (no physical '
+                'body)'), moments
+    return None, moments
 
 
 class _Loop:
@@ -129,6 +144,7 @@ class AttitudeEstimator:
         if config is not None:
             self.config = config
         self._tableau = TABLEAUS[self.config.integrator]
+        self._step = COMPILED_STEPS[self.config.integrator]
         self._order = self.config.interpolation_order
         self._lookahead = min(self.config.interpolation_lookahead, max(self._order - 2, 0))
         self._samples: deque[_Sample] = deque(maxlen=self._order + self._lookahead + 1)
@@ -166,7 +182,7 @@ class AttitudeEstimator:
 
     def feed(self, sample: TelemetrySample) -> FeedResult:
         """Validate and integrate one sample; see :class:`FeedResult`."""
-        problem = validate_sample(sample, self.config.triangle_tolerance)
+        problem, moments = _inspect(sample, self.config.triangle_tolerance)
         if problem is None and self.last_stamp_ns is not None and \
                 sample.stamp_ns <= self.last_stamp_ns:
             problem = (REASON_OUT_OF_ORDER,
@@ -179,7 +195,7 @@ class AttitudeEstimator:
         self.accepted += 1
         self.last_stamp_ns = sample.stamp_ns
         result = FeedResult(True)
-        entry = self._prepare(sample)
+        entry = self._prepare(sample, moments[1])
         if self._origin_ns is None:
             self._initialise(entry, sample, result)
             return result
@@ -219,12 +235,11 @@ class AttitudeEstimator:
 
     # ------------------------------------------------------------------ internals
     @staticmethod
-    def _prepare(sample: TelemetrySample) -> _Sample:
-        inertia = tuple(float(v) for v in sample.inertia)
-        internal = tuple(float(v) for v in sample.internal_momentum)
+    def _prepare(sample: TelemetrySample, middle: float) -> _Sample:
+        inertia = tuple([float(v) for v in sample.inertia])
+        internal = tuple([float(v) for v in sample.internal_momentum])
         inverse = symmetric_inverse(inertia)  # type: ignore[arg-type]
         v = symmetric_apply(inverse, internal)  # type: ignore[arg-type]
-        middle = symmetric_eigenvalues(inertia)[1]  # type: ignore[arg-type]
         return _Sample(sample.stamp_ns, inverse + v, 1.0 / middle,
                        math.sqrt(internal[0] ** 2 + internal[1] ** 2 + internal[2] ** 2))
 
@@ -286,8 +301,10 @@ class AttitudeEstimator:
 
     def _stage_fields(self, nodes: tuple[float, ...], values: np.ndarray, s_a: float,
                       s_b: float, cached: bool) -> list[list[float]]:
-        points = tuple(s_a + c * (s_b - s_a) for c in self._tableau.c)
-        weights = self._cache.get(nodes, points) if cached else lagrange_weights(nodes, points)
+        if cached:
+            weights = self._cache.get(nodes, (s_a, s_b), self._tableau.c)
+        else:
+            weights = lagrange_weights(nodes, tuple(s_a + c * (s_b - s_a) for c in self._tableau.c))
         return (weights @ values).tolist()
 
     def _integrate_interval(self, end: int, last: int, result: FeedResult) -> None:
@@ -314,8 +331,7 @@ class AttitudeEstimator:
             s_b = 1.0 if pieces == 1 else s + remaining / pieces
             h = (s_b - s) * span
             fields = self._stage_fields(nodes, values, s, s_b, cached=(s == 0.0 and s_b == 1.0))
-            step = rkmk_step(self._tableau, h, self._momentum, fields, self._norm,
-                             self._loop.gauge if self._loop else (0.0, 0.0, 1.0))
+            step = self._take_step(h, fields)
             substeps += 1
             if substeps > self.config.max_substeps:
                 raise RuntimeError(f'more than max_substeps={self.config.max_substeps} substeps '
@@ -341,6 +357,13 @@ class AttitudeEstimator:
             if self._regime_sign(energy, right_entry.separatrix_inverse) != self._loop.regime_sign:
                 self._loop.crossed = True
         result.states.append(StateOutput(t_right_ns, self._attitude, self._momentum, omega))
+
+    def _take_step(self, h: float, fields: list[list[float]]) -> StepResult:
+        px, py, pz = self._momentum
+        nx, ny, nz = self._loop.gauge if self._loop is not None else (0.0, 0.0, 1.0)
+        ux, uy, uz, dynamic, solid, error = self._step(h, px, py, pz, fields, self._norm,
+                                                       nx, ny, nz)
+        return StepResult((ux, uy, uz), dynamic, solid, error)
 
     def _advance(self, step: StepResult) -> tuple[Quaternion, Vector3]:
         attitude = quat_normalize(quat_multiply(self._attitude, quat_from_rotvec(step.increment)))
@@ -403,8 +426,7 @@ class AttitudeEstimator:
         def trial(tau: float) -> tuple[StepResult, list[float]]:
             s_tau = s_a + tau / span
             rows = self._stage_fields(nodes, values, s_a, s_tau, cached=False)
-            return rkmk_step(self._tableau, tau, self._momentum, rows, self._norm,
-                             loop.gauge), rows[-1]
+            return self._take_step(tau, rows), rows[-1]
 
         def g_of(tau: float) -> float:
             if tau <= 0.0:

@@ -213,3 +213,105 @@ def _error(tableau: Tableau, h: float, kx: list[float], ky: list[float], kz: lis
         return 0.0
     # Hairer's DOP853 estimate: |e5|^2 / sqrt(|e5|^2 + 0.01 |e3|^2).
     return abs(h) * main2 / math.sqrt(main2 + 0.01 * aux2)
+
+
+# --------------------------------------------------------------------------- compiled steps
+# The generic loop above is the readable reference. The estimator runs the same arithmetic
+# unrolled for its tableau (coefficients as exact float literals, stages as locals): the
+# per-sample cost is dominated by interpreter overhead, and unrolling removes most of it.
+# A test checks both agree to round-off.
+
+def _combo(prefix: str, weights: list[tuple[int, float]], axis: str) -> str:
+    terms = [f'{w!r} * {prefix}{j}{axis}' for j, w in weights]
+    return ' + '.join(terms) if terms else '0.0'
+
+
+def _generate_step_source(tableau: Tableau) -> str:
+    n = tableau.stages
+    lines = ['def step(h, px0, py0, pz0, F, norm, nx, ny, nz):',
+             '    inv_n = 1.0 / norm',
+             '    inv_n2 = inv_n * inv_n']
+    for i in range(n + 1):
+        weights = list(tableau.a_rows[i]) if i < n else [
+            (j, b) for j, b in enumerate(tableau.b) if b != 0.0]
+        lines.append(f'    jxx, jxy, jxz, jyy, jyz, jzz, vx, vy, vz = F[{i}]')
+        if i == 0:
+            lines += ['    px, py, pz = px0, py0, pz0']
+        else:
+            for axis in 'xyz':
+                lines.append(f'    u{axis} = h * ({_combo("k", weights, axis)})')
+            lines += [
+                '    t2 = ux * ux + uy * uy + uz * uz',
+                '    if t2 < 1e-4:',
+                '        sc = 1.0 - t2 / 6.0 + t2 * t2 / 120.0 - t2 * t2 * t2 / 5040.0',
+                '        cc = 0.5 - t2 / 24.0 + t2 * t2 / 720.0 - t2 * t2 * t2 / 40320.0',
+                '    else:',
+                '        th = sqrt(t2)',
+                '        sh = sin(0.5 * th)',       # half angles: 1 - cos t = 2 sin^2(t/2)
+                '        ch = cos(0.5 * th)',       # has no cancellation for small t
+                '        sc = 2.0 * sh * ch / th',
+                '        cc = 2.0 * sh * sh / t2',
+                '    dt = cc * (ux * px0 + uy * py0 + uz * pz0)',
+                '    kp = 1.0 - cc * t2',
+                '    px = px0 * kp - sc * (uy * pz0 - uz * py0) + dt * ux',
+                '    py = py0 * kp - sc * (uz * px0 - ux * pz0) + dt * uy',
+                '    pz = pz0 * kp - sc * (ux * py0 - uy * px0) + dt * uz',
+            ]
+        lines += [
+            '    wx = jxx * px + jxy * py + jxz * pz - vx',
+            '    wy = jxy * px + jyy * py + jyz * pz - vy',
+            '    wz = jxz * px + jyz * py + jzz * pz - vz',
+            f'    d{i} = wx * px + wy * py + wz * pz',
+            '    q = nx * px + ny * py + nz * pz',
+            f'    g{i} = (q * d{i} * inv_n2 - (nx * wx + ny * wy + nz * wz)) / (1.0 + q * inv_n)',
+        ]
+        if i == 0:
+            lines += ['    k0x, k0y, k0z = wx, wy, wz']
+            continue
+        lines += [
+            '    if t2 < 1e-4:',
+            '        beta = 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0 + t2 * t2 * t2 / 1209600.0',
+            '    else:',
+            '        beta = (1.0 - 0.5 * th * ch / sh) / t2',  # (1 - (t/2) cot(t/2)) / t^2
+            '    cx, cy, cz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx',
+            f'    k{i}x = wx + 0.5 * cx + beta * (uy * cz - uz * cy)',
+            f'    k{i}y = wy + 0.5 * cy + beta * (uz * cx - ux * cz)',
+            f'    k{i}z = wz + 0.5 * cz + beta * (ux * cy - uy * cx)',
+        ]
+    b = [(j, w) for j, w in enumerate(tableau.b) if w != 0.0]
+    lines.append(f'    dynamic = h * ({" + ".join(f"{w!r} * d{j}" for j, w in b)})')
+    lines.append(f'    solid = h * ({" + ".join(f"{w!r} * g{j}" for j, w in b)})')
+
+    def error_terms(name: str, weights: tuple[float, ...]) -> list[str]:
+        nz_weights = [(j, w) for j, w in enumerate(weights) if w != 0.0]
+        out = []
+        for axis in 'xyz':
+            out.append(f'    {name}{axis} = {_combo("k", nz_weights, axis)}')
+        out.append(f'    {name}d = ({" + ".join(f"{w!r} * d{j}" for j, w in nz_weights)}) * inv_n')
+        out.append(f'    {name}g = {" + ".join(f"{w!r} * g{j}" for j, w in nz_weights)}')
+        out.append(f'    {name}2 = {name}x * {name}x + {name}y * {name}y + {name}z * {name}z'
+                   f' + {name}d * {name}d + {name}g * {name}g')
+        return out
+
+    lines += error_terms('em', tableau.e_main)
+    if tableau.e_aux is None:
+        lines.append('    error = abs(h) * sqrt(em2)')
+    else:
+        lines += error_terms('ea', tableau.e_aux)
+        lines += ['    if em2 == 0.0 and ea2 == 0.0:',
+                  '        error = 0.0',
+                  '    else:',
+                  '        error = abs(h) * em2 / sqrt(em2 + 0.01 * ea2)']
+    lines.append(f'    return u' + 'x, uy, uz, dynamic, solid, error')
+    return '\n'.join(lines) + '\n'
+
+
+def compile_step(tableau: Tableau):
+    """The unrolled step for ``tableau``: ``step(h, px0, py0, pz0, F, norm, nx, ny, nz)``
+    -> ``(ux, uy, uz, dynamic, solid, error)`` with the meanings of :func:`rkmk_step`."""
+    namespace: dict = {'sqrt': math.sqrt, 'sin': math.sin, 'cos': math.cos}
+    exec(compile(_generate_step_source(tableau), f'<rkmk-{tableau.name}>', 'exec'), namespace)
+    return namespace['step']
+
+
+COMPILED_STEPS = {name: compile_step(tab) for name, tab in TABLEAUS.items()}

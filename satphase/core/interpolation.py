@@ -27,18 +27,20 @@ def lagrange_weights(nodes: tuple[float, ...], points: tuple[float, ...]) -> np.
 
 
 class WeightCache:
-    """Bounded cache of Lagrange weight matrices keyed by (nodes, points)."""
+    """Bounded cache of Lagrange weight matrices keyed by (nodes, step span, stage nodes)."""
 
     def __init__(self, capacity: int = 512) -> None:
         self.capacity = capacity
         self._entries: OrderedDict[tuple, np.ndarray] = OrderedDict()
 
-    def get(self, nodes: tuple[float, ...], points: tuple[float, ...]) -> np.ndarray:
-        """The weights for ``nodes`` at ``points`` (computed once, then reused)."""
-        key = (nodes, points)
+    def get(self, nodes: tuple[float, ...], span: tuple[float, float],
+            fractions: tuple[float, ...]) -> np.ndarray:
+        """Weights for ``nodes`` at s_a + c (s_b - s_a), c in ``fractions`` (computed once)."""
+        key = (nodes, span, fractions)
         found = self._entries.get(key)
         if found is None:
-            found = lagrange_weights(nodes, points)
+            s_a, s_b = span
+            found = lagrange_weights(nodes, tuple(s_a + c * (s_b - s_a) for c in fractions))
             self._entries[key] = found
             if len(self._entries) > self.capacity:
                 self._entries.popitem(last=False)
