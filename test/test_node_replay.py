@@ -1,0 +1,48 @@
+"""Live outputs equal the offline replay of the recorded bag, bit for bit."""
+
+from __future__ import annotations
+
+import node_helpers as nh
+from test_node_predictor import Live, assert_states_equal, offline, scenario_samples
+
+from satphase.io.bag import bag_parameters, open_bag
+from satphase.nodes.compare import compare_bags, read_outputs
+from satphase.replay import replay_bag
+
+
+def test_node_recording_replays_bit_for_bit(tmp_path):
+    domain = nh.new_domain_id()
+    samples, params = scenario_samples(6.0)
+    record = tmp_path / 'live.mcap'
+    proc = nh.predictor(domain, tmp_path / 'predictor.log',
+                        dict(params, record_path=str(record), closure_gap_warn=0.5))
+    graph = nh.Graph(domain)
+    try:
+        live = Live(graph)
+        live.ready()
+        live.send_all(samples)
+        graph.wait_for(lambda: len(live.omega) >= len(samples), 10)
+    finally:
+        graph.close()
+        code = proc.stop()
+    assert code == 0, proc.output()
+    reference, loops = offline(samples, params)
+    assert loops
+    assert_states_equal(live.attitude, live.momentum, live.omega, reference)
+    with open_bag(record) as reader:
+        assert reader.damage is None
+        stored = bag_parameters(reader)
+    assert stored['initial_angular_velocity'] == params['initial_angular_velocity']
+    assert stored['closure_gap_warn'] == 0.5 or 'closure_gap_warn' not in stored
+    # The replay takes its parameters from the bag alone.
+    result = replay_bag(record, tmp_path / 'replay.mcap')
+    assert result.samples == len(samples) and len(result.loops) == len(loops)
+    comparison = compare_bags(record, tmp_path / 'replay.mcap')
+    assert comparison.identical, comparison.describe()
+    # And what the test process received live equals the replay too.
+    replayed = read_outputs(tmp_path / 'replay.mcap')
+    got = {nh_stamp: values for nh_stamp, values in (
+        (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
+         ('inertial', (m.quaternion.x, m.quaternion.y, m.quaternion.z, m.quaternion.w)))
+        for _, m in live.attitude)}
+    assert got == replayed.states['/satphase/attitude']
