@@ -36,10 +36,10 @@ from mcap.exceptions import EndOfFile, InvalidMagic, McapError, RecordLengthLimi
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
 
 from satphase import __version__ as _SATPHASE_VERSION
 from satphase.errors import BagError
+from satphase.io._mcap_writer import McapWriter
 from satphase.io.messages import DEFINITIONS
 from satphase.parameters import PARAMETERS_METADATA_NAME
 
@@ -51,8 +51,7 @@ __all__ = [
 #: The ``library`` string of the MCAP header of bags satphase writes.
 LIBRARY = f'satphase {_SATPHASE_VERSION} (mcap-python {_MCAP_VERSION})'
 _MAGIC = b'\x89MCAP0\r\n'
-_COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
-                'none': CompressionType.NONE, '': CompressionType.NONE}
+_COMPRESSION = {'zstd': 'zstd', 'lz4': 'lz4', 'none': '', '': ''}
 #: Channel metadata written for every topic (rosbag2 reads ``offered_qos_profiles``).
 _DEFAULT_CHANNEL_METADATA = {'offered_qos_profiles': '[]'}
 
@@ -94,9 +93,11 @@ class BagWriter:
     ``compression``: 'zstd' (default), 'lz4' or 'none'. ``chunk_size``: bytes of
     uncompressed messages per chunk. ``flush_interval_s``: once that much wall-clock time has
     passed since the last flush, the next :meth:`write` finalizes the open chunk and flushes
-    the file (mcap ``Writer.flush``), so a ``kill -9`` loses at most about one interval of
+    the file, so a ``kill -9`` loses at most about one interval of
     messages (``None`` disables time-based flushing). Refuses to replace an existing file
     unless ``overwrite``. Usable as a context manager; :meth:`close` writes the summary.
+    The records are written by :class:`satphase.io._mcap_writer.McapWriter` (mcap's record
+    classes; a fast path for Message records).
     """
 
     def __init__(self, path: str | os.PathLike[str], *, overwrite: bool = False,
@@ -116,10 +117,10 @@ class BagWriter:
         except OSError as err:
             raise BagError(f'cannot create {self.path}: {err.strerror or err}') from err
         try:
-            self._writer = Writer(self._stream, chunk_size=chunk_size,
-                                  compression=_COMPRESSION[compression])
+            self._writer = McapWriter(self._stream, chunk_size=chunk_size,
+                                      compression=_COMPRESSION[compression])
             self._writer.start(profile='ros2', library=library)
-        except Exception as err:  # mcap: missing compressor; OSError
+        except (ImportError, ValueError, OSError) as err:  # compressor missing; I/O
             self._stream.close()
             raise BagError(f'cannot start writing {self.path}: {err}') from err
         self._schemas: dict[tuple[str, str], int] = {}

@@ -1,0 +1,209 @@
+"""A chunked, indexed MCAP writer with a fast per-message path.
+
+Same file layout as mcap-python's :class:`mcap.writer.Writer` (magic, Header, chunks each
+followed by their MessageIndex records, Metadata, DataEnd, a summary with schemas,
+channels, statistics, chunk and metadata indexes and summary offsets, the Footer with the
+summary CRC, magic). Every record except Message is serialized by mcap's own record classes
+(:mod:`mcap.records`); Message records are packed here with one precompiled ``struct``,
+because mcap-python spends several microseconds building each one and the replay writes
+tens of thousands per second.
+
+Schema and Channel records go to the data section at once (not into the open chunk), so a
+file cut short by a crash still declares every channel before its first chunk.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from typing import IO, Any, Mapping
+
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, MessageIndex,
+                          Metadata, MetadataIndex, Schema, Statistics, SummaryOffset)
+
+MAGIC = b'\x89MCAP0\r\n'
+_MESSAGE = struct.Struct('<BQHIQQ')   # opcode, record length, channel, sequence, log, publish
+_FOOTER_HEAD = struct.Struct('<BQQQ')
+
+
+class McapWriter:
+    """Writes MCAP to a binary stream. ``compression``: 'zstd', 'lz4' or ''."""
+
+    def __init__(self, stream: IO[bytes], chunk_size: int = 1024 * 1024,
+                 compression: str = 'zstd') -> None:
+        self._stream = stream
+        self._chunk_size = chunk_size
+        if compression == 'zstd':
+            import zstandard
+            self._compress: Any = zstandard.ZstdCompressor().compress
+        elif compression == 'lz4':
+            import lz4.frame
+            self._compress = lz4.frame.compress
+        elif compression == '':
+            self._compress = None
+        else:
+            raise ValueError(f'unsupported compression {compression!r}')
+        self._compression = compression
+        self._pos = 0
+        self._schemas: dict[int, Schema] = {}
+        self._channels: dict[int, Channel] = {}
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._counts: dict[int, int] = {}
+        self._message_count = 0
+        self._start_time = 0
+        self._end_time = 0
+        self._metadata_count = 0
+        self._chunk = bytearray()
+        self._chunk_index: dict[int, list[tuple[int, int]]] = {}
+        self._chunk_start = 0
+        self._chunk_end = 0
+        self._chunk_messages = 0
+
+    # ------------------------------------------------------------------ low level
+
+    def _write(self, data: bytes | bytearray) -> None:
+        self._stream.write(data)
+        self._pos += len(data)
+
+    def _record(self, record: Any) -> tuple[int, int]:
+        """Write one mcap record object; (offset, length)."""
+        builder = RecordBuilder()
+        record.write(builder)
+        data = builder.end()
+        offset = self._pos
+        self._write(data)
+        return offset, len(data)
+
+    # ------------------------------------------------------------------ API
+
+    def start(self, profile: str, library: str) -> None:
+        """Magic and the Header record."""
+        self._write(MAGIC)
+        self._record(Header(profile=profile, library=library))
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """A new schema id (1, 2, ...)."""
+        schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
+        self._schemas[schema.id] = schema
+        self._record(schema)
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: Mapping[str, str]) -> int:
+        """A new channel id (1, 2, ...)."""
+        channel = Channel(id=len(self._channels) + 1, topic=topic,
+                          message_encoding=message_encoding, schema_id=schema_id,
+                          metadata=dict(metadata))
+        self._channels[channel.id] = channel
+        self._counts[channel.id] = 0
+        self._record(channel)
+        return channel.id
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int) -> None:
+        """Append a Message record to the open chunk (finalized past ``chunk_size``)."""
+        chunk = self._chunk
+        if self._chunk_messages:
+            if log_time < self._chunk_start:
+                self._chunk_start = log_time
+            elif log_time > self._chunk_end:
+                self._chunk_end = log_time
+        else:
+            self._chunk_start = self._chunk_end = log_time
+        index = self._chunk_index.get(channel_id)
+        if index is None:
+            if channel_id not in self._channels:
+                raise ValueError(f'unknown channel id {channel_id}')
+            index = self._chunk_index[channel_id] = []
+        index.append((log_time, len(chunk)))
+        chunk += _MESSAGE.pack(5, 22 + len(data), channel_id, sequence, log_time, publish_time)
+        chunk += data
+        self._chunk_messages += 1
+        self._counts[channel_id] += 1
+        if len(chunk) >= self._chunk_size:
+            self._finalize_chunk()
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """A Metadata record (data section), indexed in the summary."""
+        offset, length = self._record(Metadata(name=name, metadata=dict(data)))
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+        self._metadata_count += 1
+
+    def flush(self) -> None:
+        """Finalize the open chunk and flush the stream."""
+        self._finalize_chunk()
+        self._stream.flush()
+
+    def _finalize_chunk(self) -> None:
+        n = self._chunk_messages
+        if not n:
+            return
+        raw = bytes(self._chunk)
+        data = self._compress(raw) if self._compress is not None else raw
+        if self._message_count == 0:
+            self._start_time, self._end_time = self._chunk_start, self._chunk_end
+        else:
+            self._start_time = min(self._start_time, self._chunk_start)
+            self._end_time = max(self._end_time, self._chunk_end)
+        self._message_count += n
+        chunk = Chunk(compression=self._compression, data=data,
+                      message_start_time=self._chunk_start, message_end_time=self._chunk_end,
+                      uncompressed_crc=zlib.crc32(raw), uncompressed_size=len(raw))
+        chunk_offset, chunk_length = self._record(chunk)
+        builder = RecordBuilder()
+        index_start = self._pos
+        offsets: dict[int, int] = {}
+        for channel_id, records in self._chunk_index.items():
+            offsets[channel_id] = index_start + builder.count
+            MessageIndex(channel_id=channel_id, records=records).write(builder)
+        indexes = builder.end()
+        self._write(indexes)
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=self._chunk_start, message_end_time=self._chunk_end,
+            chunk_start_offset=chunk_offset, chunk_length=chunk_length,
+            message_index_offsets=offsets, message_index_length=len(indexes),
+            compression=self._compression, compressed_size=len(data),
+            uncompressed_size=len(raw)))
+        self._chunk = bytearray()
+        self._chunk_index = {}
+        self._chunk_messages = 0
+
+    def finish(self) -> None:
+        """Close the data section, write the summary, footer and magic (stream left open)."""
+        self._finalize_chunk()
+        self._record(DataEnd(data_section_crc=0))
+        summary_start = self._pos
+        builder = RecordBuilder()
+        groups: list[SummaryOffset] = []
+
+        def group(opcode: int, records: list[Any]) -> None:
+            start = builder.count
+            for record in records:
+                record.write(builder)
+            groups.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
+                                        group_length=builder.count - start))
+
+        group(Opcode.SCHEMA, list(self._schemas.values()))
+        group(Opcode.CHANNEL, list(self._channels.values()))
+        group(Opcode.STATISTICS, [Statistics(
+            attachment_count=0, channel_count=len(self._channels),
+            channel_message_counts=dict(self._counts), chunk_count=len(self._chunk_indexes),
+            message_count=self._message_count, message_end_time=self._end_time,
+            message_start_time=self._start_time, metadata_count=self._metadata_count,
+            schema_count=len(self._schemas))])
+        group(Opcode.CHUNK_INDEX, list(self._chunk_indexes))
+        group(Opcode.METADATA_INDEX, list(self._metadata_indexes))
+        offsets_start = summary_start + builder.count
+        for offset in groups:
+            offset.write(builder)
+        summary = builder.end()
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(_FOOTER_HEAD.pack(Opcode.FOOTER, 20, summary_start, offsets_start), crc)
+        self._write(summary)
+        self._record(Footer(summary_start=summary_start, summary_offset_start=offsets_start,
+                            summary_crc=crc))
+        self._write(MAGIC)
+        self._stream.flush()
