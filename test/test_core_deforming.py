@@ -138,3 +138,66 @@ def test_lookahead_run_is_consistent_and_flushes_at_finish():
     err_causal = max(attitude_error(a.attitude, b.attitude) for a, b in zip(causal[::10], truth))
     err_ahead = max(attitude_error(a.attitude, b.attitude) for a, b in zip(ahead[::10], truth))
     assert err_ahead < err_causal
+
+
+def test_zero_angular_momentum_is_purely_geometric():
+    # L = 0 with a rotor spinning up along axis 3: omega_B = -I^-1 L_o, so the body turns
+    # about axis 3 by -int h(t)/I3 dt (closed form by quadrature); no loop ever closes.
+    from scipy import integrate
+    scenario = make_scenario('rotor')
+    samples, states, loops, _ = run_scenario(scenario, 80.0, 10.0, initial_angular_velocity=[],
+                                             angular_momentum=[0.0, 0.0, 0.0])
+    assert loops == []
+    for state in states[::50]:
+        t = (state.stamp_ns - samples[0].stamp_ns) * 1e-9
+        angle = -integrate.quad(lambda x: scenario.internal_momentum(np.array([x]))[0, 2] / 2.5,
+                                0.0, t, epsabs=1e-13, epsrel=1e-13)[0]
+        expected = (0.0, 0.0, math.sin(angle / 2), math.cos(angle / 2))
+        assert attitude_error(state.attitude, expected) < 1e-9
+        assert max(abs(c) for c in state.body_momentum) == 0.0
+
+
+def test_phase_does_not_depend_on_the_body_reference_axes():
+    # The same rigid body with its principal axes rotated in the telemetry frame.
+    from satphase.core.rotation import quat_from_rotvec, quat_to_matrix
+    from satphase.core.types import TelemetrySample
+    from satphase.core.config import EstimatorConfig
+    from satphase.core.estimator import AttitudeEstimator
+    q = quat_from_rotvec((0.3, -0.5, 0.8))
+    rot = np.array(quat_to_matrix(q))
+    inertia = rot @ np.diag([1.0, 2.0, 2.5]) @ rot.T
+    six = (inertia[0, 0], inertia[0, 1], inertia[0, 2], inertia[1, 1], inertia[1, 2], inertia[2, 2])
+    omega = rot @ np.array([0.2, 0.0, 0.4])
+    samples = [TelemetrySample(k * 100_000_000, six) for k in range(700)]
+    estimator = AttitudeEstimator(EstimatorConfig.from_parameters(
+        {'initial_angular_velocity': omega.tolist()}))
+    _, loops = estimator.run(samples)
+    expected = RigidBodyOrbit((1.0, 2.0, 2.5), (0.2, 0.0, 1.0))
+    assert len(loops) == 2
+    for n, loop in enumerate(loops, start=1):
+        assert abs(loop.theta_m - expected.montgomery_phase()) < 1e-9
+        assert abs(loop.end_ns * 1e-9 - n * expected.period) < 1e-7
+
+
+def test_irregular_sampling_keeps_accuracy():
+    # Stamps jittered by up to +-30 % of the 0.1 s interval (telemetry rarely arrives on a
+    # perfect grid): non-uniform stencils, no weight-cache hits, same accuracy class.
+    import random
+    from satphase.core.config import EstimatorConfig
+    from satphase.core.estimator import AttitudeEstimator
+    from satphase.core.types import TelemetrySample
+    scenario = make_scenario('moving_mass')
+    rng = random.Random(3)
+    start = 1_767_225_600 * 10**9
+    offsets = [0] + [k * 100_000_000 + rng.randint(-30_000_000, 30_000_000) for k in range(1, 1500)]
+    times = np.array(offsets) * 1e-9
+    inertia = scenario.inertia(times)
+    internal = scenario.internal_momentum(times)
+    samples = [TelemetrySample(start + off, (m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2]),
+                               tuple(lo)) for off, m, lo in zip(offsets, inertia, internal)]
+    estimator = AttitudeEstimator(EstimatorConfig.from_parameters(scenario.estimator_parameters()))
+    states, loops = estimator.run(samples)
+    truth = scenario.truth([s.stamp_ns for s in samples[::25]])
+    worst = max(attitude_error(a.attitude, b.attitude) for a, b in zip(states[::25], truth))
+    assert worst <= 1e-8
+    assert all(abs(l.formula_residual) <= 1e-8 for l in loops) and len(loops) >= 4

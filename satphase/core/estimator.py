@@ -361,7 +361,8 @@ class AttitudeEstimator:
     def _take_step(self, h: float, fields: list[list[float]]) -> StepResult:
         px, py, pz = self._momentum
         nx, ny, nz = self._loop.gauge if self._loop is not None else (0.0, 0.0, 1.0)
-        ux, uy, uz, dynamic, solid, error = self._step(h, px, py, pz, fields, self._norm,
+        # With L = 0 there is no loop and the quadratures are unused: any norm > 0 will do.
+        ux, uy, uz, dynamic, solid, error = self._step(h, px, py, pz, fields, self._norm or 1.0,
                                                        nx, ny, nz)
         return StepResult((ux, uy, uz), dynamic, solid, error)
 
