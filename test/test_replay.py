@@ -387,3 +387,18 @@ def test_merge_parameters() -> None:
     assert merge_parameters({'angular_momentum': [1, 2, 3]},
                             {'initial_angular_velocity': [0, 0, 1]}) == \
         {'angular_momentum': [], 'initial_angular_velocity': [0, 0, 1]}
+
+
+def test_lookahead_outputs_in_log_time_order(tmp_path: Path) -> None:
+    """With a look-ahead the outputs lag the inputs; every reader still sees log-time order."""
+    from test_io_bag import read_mcap_ros2
+
+    out = tmp_path / 'la.mcap'
+    result = replay_bag(SAMPLE, out, {'interpolation_lookahead': 2})
+    assert result.samples == open_bag(SAMPLE).message_counts[M.TOPIC_INERTIA]
+    counts = open_bag(out).message_counts
+    assert counts[M.TOPIC_ATTITUDE] == result.samples   # finish() released the held outputs
+    times = [m.log_time_ns for m in open_bag(out).messages()]
+    assert times == sorted(times)
+    times = [m[1] for m in read_mcap_ros2(out)]
+    assert times == sorted(times)
