@@ -32,7 +32,8 @@ from satphase.core.config import EstimatorConfig
 from satphase.core.estimator import AttitudeEstimator
 from satphase.core.pairing import SamplePairer
 from satphase.core.report import loop_status
-from satphase.core.types import REASON_OUT_OF_ORDER, LoopEvent, StateOutput, TelemetrySample
+from satphase.core.types import (REASON_MALFORMED, REASON_OUT_OF_ORDER, LoopEvent, StateOutput,
+                                 TelemetrySample)
 from satphase.errors import BagError, MissingTopicsError, ParameterError, SatphaseError
 from satphase.io.bag import BagWriter, bag_parameters, open_bag, parameters_metadata
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
@@ -52,7 +53,6 @@ __all__ = [
 #: Topics the replay writes (an input's own copies of them are not copied).
 OUTPUT_TOPICS = (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY, TOPIC_LOOP_PHASE)
 #: Rejection reason of a telemetry message whose CDR bytes do not decode (replay only).
-REASON_MALFORMED = 'malformed'
 _ESTIMATOR_NAMES = frozenset(f for f in EstimatorConfig.__dataclass_fields__ if f != 'extra')
 _PAIRED = ('initial_angular_velocity', 'angular_momentum')
 
