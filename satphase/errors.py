@@ -29,6 +29,10 @@ class TelemetryError(SatphaseError):
         self.detail = detail
 
 
+class IntegrationError(SatphaseError):
+    """The integrator could not cross a telemetry interval within its substep budget."""
+
+
 class ScenarioError(SatphaseError):
     """An unknown scenario or invalid scenario settings."""
 

@@ -102,3 +102,26 @@ def test_pairer_without_internal_momentum_topic():
     pairer = SamplePairer(expect_internal_momentum=False)
     out, dropped = pairer.add_inertia(5, SAMPLES[0].inertia)
     assert out[0].internal_momentum == (0.0, 0.0, 0.0) and dropped == []
+
+
+def test_interval_beyond_substep_budget_is_rejected_transactionally():
+    from satphase.core.types import REASON_INTEGRATION_FAILED
+    params = dict(SCENARIO.estimator_parameters(), max_substeps=20)
+    first, rest = SAMPLES[:100], SAMPLES[100:200]
+    far = TelemetrySample(SAMPLES[0].stamp_ns + 60 * 10**9, SAMPLES[100].inertia,
+                          SAMPLES[100].internal_momentum)   # a 50 s gap: hundreds of substeps
+
+    def run(stream):
+        estimator = AttitudeEstimator(EstimatorConfig.from_parameters(params))
+        states, verdicts = [], []
+        for sample in stream:
+            out = estimator.feed(sample)
+            verdicts.append(out.reason)
+            states.extend(out.states)
+        return estimator, states, verdicts
+
+    estimator, states, verdicts = run(first + [far] + rest)
+    clean_estimator, clean_states, _ = run(first + rest)
+    assert verdicts[100] == REASON_INTEGRATION_FAILED
+    assert estimator.rejections == {REASON_INTEGRATION_FAILED: 1}
+    assert states == clean_states and estimator.accepted == clean_estimator.accepted

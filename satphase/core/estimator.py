@@ -27,6 +27,7 @@ come from independent data:
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -35,6 +36,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from satphase.core.config import EstimatorConfig
+from satphase.errors import IntegrationError
 from satphase.core.inertia import symmetric_apply, symmetric_eigenvalues, symmetric_inverse
 from satphase.core.integrator import COMPILED_STEPS, TABLEAUS, StepResult
 from satphase.core.interpolation import WeightCache, lagrange_weights
@@ -42,7 +44,7 @@ from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjuga
                                     quat_from_rotvec, quat_multiply, quat_normalize,
                                     quat_rotate, quat_rotate_inverse, triangle_solid_angle,
                                     wrap_angle)
-from satphase.core.types import (REASON_NON_FINITE, REASON_NOT_POSITIVE_DEFINITE,
+from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_NON_FINITE, REASON_NOT_POSITIVE_DEFINITE,
                                  REASON_OUT_OF_ORDER, REASON_TRIANGLE_INEQUALITY, FeedResult,
                                  LoopEvent, Quaternion, StateOutput, TelemetrySample, Vector3)
 
@@ -192,6 +194,7 @@ class AttitudeEstimator:
             reason, detail = problem
             self.rejections[reason] = self.rejections.get(reason, 0) + 1
             return FeedResult(False, reason, detail)
+        snapshot = self._snapshot()
         self.accepted += 1
         self.last_stamp_ns = sample.stamp_ns
         result = FeedResult(True)
@@ -199,6 +202,17 @@ class AttitudeEstimator:
         if self._origin_ns is None:
             self._initialise(entry, sample, result)
             return result
+        try:
+            self._append_and_integrate(entry, result)
+        except IntegrationError as err:
+            # Transactional: the sample is rejected and the state is as before it came.
+            self._restore(snapshot)
+            self.rejections[REASON_INTEGRATION_FAILED] = \
+                self.rejections.get(REASON_INTEGRATION_FAILED, 0) + 1
+            return FeedResult(False, REASON_INTEGRATION_FAILED, str(err))
+        return result
+
+    def _append_and_integrate(self, entry: _Sample, result: FeedResult) -> None:
         if len(self._samples) == self._samples.maxlen:
             self._first_index += 1  # the deque drops its oldest sample on this append
         self._samples.append(entry)
@@ -210,13 +224,31 @@ class AttitudeEstimator:
             while self._next_end <= self._count - 1 - self._lookahead:
                 self._integrate_interval(self._next_end, self._count - 1, result)
                 self._next_end += 1
-        return result
+
+    def _snapshot(self) -> tuple:
+        loop = copy.copy(self._loop) if self._loop is not None else None
+        return (self._attitude, self._momentum, self._time, self._step_guess, self._energy, loop,
+                self._next_end, self._count, self._first_index, tuple(self._samples),
+                self.last_stamp_ns, self.accepted, self.loops_closed, self.last_loop)
+
+    def _restore(self, snapshot: tuple) -> None:
+        (self._attitude, self._momentum, self._time, self._step_guess, self._energy, self._loop,
+         self._next_end, self._count, self._first_index, samples, self.last_stamp_ns,
+         self.accepted, self.loops_closed, self.last_loop) = snapshot
+        self._samples.clear()
+        self._samples.extend(samples)
 
     def finish(self) -> FeedResult:
         """End of stream: integrate the intervals a look-ahead was holding back."""
         result = FeedResult(True)
         while self._origin_ns is not None and self._next_end <= self._count - 1:
-            self._integrate_interval(self._next_end, self._count - 1, result)
+            try:
+                self._integrate_interval(self._next_end, self._count - 1, result)
+            except IntegrationError as err:
+                self.rejections[REASON_INTEGRATION_FAILED] = \
+                    self.rejections.get(REASON_INTEGRATION_FAILED, 0) + 1
+                result.reason, result.detail = REASON_INTEGRATION_FAILED, str(err)
+                break
             self._next_end += 1
         return result
 
@@ -334,7 +366,7 @@ class AttitudeEstimator:
             step = self._take_step(h, fields)
             substeps += 1
             if substeps > self.config.max_substeps:
-                raise RuntimeError(f'more than max_substeps={self.config.max_substeps} substeps '
+                raise IntegrationError(f'more than max_substeps={self.config.max_substeps} substeps '
                                    'in one telemetry interval')
             factor = _SAFETY * (tolerance / step.error) ** exponent if step.error > 0 else _GROW_MAX
             if step.error > tolerance and h > 1e-12:

@@ -23,9 +23,11 @@ REASON_OUT_OF_ORDER = 'out_of_order'
 REASON_UNPAIRED = 'unpaired'            # the live node: half a sample, its partner never came
 REASON_FRAME_MISMATCH = 'frame_mismatch'  # the two halves name different frames
 REASON_MALFORMED = 'malformed'            # a message that does not decode (bag or wire)
+REASON_INTEGRATION_FAILED = 'integration_failed'  # needed more than max_substeps substeps
 REJECTION_REASONS = (
     REASON_NON_FINITE, REASON_NOT_POSITIVE_DEFINITE, REASON_TRIANGLE_INEQUALITY,
     REASON_OUT_OF_ORDER, REASON_UNPAIRED, REASON_FRAME_MISMATCH, REASON_MALFORMED,
+    REASON_INTEGRATION_FAILED,
 )
 
 
