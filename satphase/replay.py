@@ -34,7 +34,7 @@ from satphase.core.pairing import SamplePairer
 from satphase.core.report import loop_status
 from satphase.core.types import (REASON_MALFORMED, REASON_OUT_OF_ORDER, LoopEvent, StateOutput,
                                  TelemetrySample)
-from satphase.errors import BagError, MissingTopicsError, ParameterError, SatphaseError
+from satphase.errors import BagError, MissingTopicsError, ParameterError
 from satphase.io.bag import BagWriter, bag_parameters, open_bag, parameters_metadata
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
                                   TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE,
@@ -515,11 +515,4 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
         return result
     finally:
         if not ok:
-            try:
-                writer.close()
-            except SatphaseError:
-                pass
-            try:
-                dst.unlink()
-            except OSError:
-                pass
+            writer.discard()

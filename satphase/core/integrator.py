@@ -302,7 +302,7 @@ def _generate_step_source(tableau: Tableau) -> str:
                   '        error = 0.0',
                   '    else:',
                   '        error = abs(h) * em2 / sqrt(em2 + 0.01 * ea2)']
-    lines.append(f'    return u' + 'x, uy, uz, dynamic, solid, error')
+    lines.append('    return ux, uy, uz, dynamic, solid, error')
     return '\n'.join(lines) + '\n'
 
 

@@ -38,7 +38,7 @@ from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metad
 from mcap.stream_reader import StreamReader
 
 from satphase import __version__ as _SATPHASE_VERSION
-from satphase.errors import BagError
+from satphase.errors import BagError, SatphaseError
 from satphase.io._mcap_writer import McapWriter
 from satphase.io.messages import DEFINITIONS
 from satphase.parameters import PARAMETERS_METADATA_NAME
@@ -249,6 +249,18 @@ class BagWriter:
             raise BagError(f'cannot finish {self.path}: {err.strerror or err}') from err
         finally:
             self._stream.close()
+
+    def discard(self) -> None:
+        """Abandon the bag: close it quietly and delete the file (a failed replay or
+        recovery must not leave a half-written output that looks finished)."""
+        try:
+            self.close()
+        except SatphaseError:
+            pass
+        try:
+            self.path.unlink()
+        except OSError:
+            pass
 
     def _check_open(self) -> None:
         if self._closed:

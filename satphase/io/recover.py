@@ -6,7 +6,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from satphase.errors import BagError, SatphaseError
+from satphase.errors import BagError
 from satphase.io.bag import BagWriter, open_bag
 
 __all__ = ['RecoverReport', 'recover_bag']
@@ -61,11 +61,4 @@ def recover_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str
         return RecoverReport(saved, reader.damage)
     finally:
         if not ok:
-            try:
-                writer.close()
-            except SatphaseError:
-                pass
-            try:
-                dst.unlink()
-            except OSError:
-                pass
+            writer.discard()
