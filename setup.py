@@ -14,7 +14,6 @@ setup(
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
     ],
-    package_data={PACKAGE: ['config/*.yaml']},
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='satphase developers',

@@ -55,11 +55,10 @@ EXPECTED = {REASON_NON_FINITE: REASON_NON_FINITE, 'infinite': REASON_NON_FINITE,
             REASON_OUT_OF_ORDER: REASON_OUT_OF_ORDER, 'duplicate': REASON_OUT_OF_ORDER}
 
 
-@pytest.mark.parametrize('kind', sorted(EXPECTED))
-@pytest.mark.parametrize('where', [0, 3, 150])
+@pytest.mark.parametrize('kind,where', [
+    (kind, where) for kind in sorted(EXPECTED) for where in (0, 3, 150)
+    if not (kind == REASON_OUT_OF_ORDER and where < 3)])   # out of order needs 3 earlier
 def test_rejected_sample_leaves_no_trace(kind, where):
-    if kind in (REASON_OUT_OF_ORDER,) and where < 3:
-        pytest.skip('needs earlier samples')
     clean_estimator, clean_states, clean_loops, _ = _run(SAMPLES)
     bad = _bad(kind, where)
     stream = SAMPLES[:where + 1] + [bad] + SAMPLES[where + 1:]
