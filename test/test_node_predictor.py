@@ -280,6 +280,12 @@ def test_reset_time_jump_parameters_and_staleness(domain, tmp_path):
         graph.wait_for(lambda: live.last_diagnostics(after=t0).get('rejected_unpaired') == '1',
                        5, 'unpaired half counted')
         assert len(live.attitude) == 4 * n
+        # Bytes that are no InertiaStamped at all: counted as malformed, nothing else.
+        t0 = time.monotonic()
+        live.pub_i.publish(b'\x00\x01\x00\x00\x07')
+        graph.wait_for(lambda: live.last_diagnostics(after=t0).get('rejected_malformed') == '1',
+                       5, 'malformed message counted')
+        assert len(live.attitude) == 4 * n
         assert proc.returncode is None
     finally:
         graph.close()

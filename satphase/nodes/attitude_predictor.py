@@ -9,7 +9,7 @@ Run: ``attitude_predictor --ros-args --params-file config/attitude_predictor.yam
 
 from __future__ import annotations
 
-import math
+import gc
 import sys
 import time
 from collections import deque
@@ -25,7 +25,6 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
-from rclpy.serialization import deserialize_message, serialize_message
 from std_srvs.srv import Trigger
 
 from satphase.core.estimator import AttitudeEstimator
@@ -38,7 +37,10 @@ from satphase.nodes import node_parameters as npar
 from satphase.parameters import PARAMETERS_METADATA_NAME, TOLERATED_PARAMETER_NAMES
 
 NODE_NAME = 'attitude_predictor'
+#: Rejection reason of telemetry bytes that do not decode (as the replay counts them).
+REASON_MALFORMED = 'malformed'
 EXIT_BAD_PARAMETERS = 2
+_perf = time.perf_counter_ns
 
 
 def _qos(depth: int, reliability: str) -> QoSProfile:
@@ -79,8 +81,10 @@ class AttitudePredictor(Node):
 
         # Counters (node side, independent of the estimator's own).
         self._accepted = 0
-        self._rejected = {reason: 0 for reason in REJECTION_REASONS}
+        self._rejected = {reason: 0 for reason in REJECTION_REASONS + (REASON_MALFORMED,)}
         self._callback_errors = 0
+        self._busy_ns = 0            # wall time inside the telemetry callbacks
+        self._estimator_ns = 0       # of which inside AttitudeEstimator.feed
         self._messages_in = 0
         self._loops_closed = 0
         self._last_stamp_ns: int | None = None
@@ -88,7 +92,8 @@ class AttitudePredictor(Node):
         self._resets = 0
         self._pair_progress = 0
         # Per-period snapshots for /diagnostics.
-        self._period_mark = (time.monotonic(), 0, 0, 0)  # (t, messages, accepted, rejected)
+        # (t, messages, accepted, rejected, busy ns, estimator ns) at the last /diagnostics
+        self._period_mark = (time.monotonic(), 0, 0, 0, 0, 0)
         self._last_input_mono = time.monotonic()
         self._ever_input = False
         self._progress_mark = (0, time.monotonic())
@@ -101,7 +106,6 @@ class AttitudePredictor(Node):
             except (SatphaseError, OSError) as err:
                 self.startup_error = f"parameter 'record_path': cannot record to {record_path!r}: {err}"
                 return
-        raw = self._recorder is not None
         self._pub_attitude = self.create_publisher(QuaternionStamped, cv.TOPIC_ATTITUDE, qos)
         self._pub_momentum = self.create_publisher(Vector3Stamped, cv.TOPIC_BODY_MOMENTUM, qos)
         self._pub_omega = self.create_publisher(Vector3Stamped, cv.TOPIC_ANGULAR_VELOCITY, qos)
@@ -110,14 +114,14 @@ class AttitudePredictor(Node):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._pub_loop = self.create_publisher(DiagnosticArray, cv.TOPIC_LOOP_PHASE, latched)
         self._pub_diag = self.create_publisher(DiagnosticArray, cv.TOPIC_DIAGNOSTICS, 10)
+        # Raw subscriptions: the CDR bytes are decoded by satphase.io (faster than rclpy
+        # message objects, and the very bytes a recording stores).
         self._sub_inertia = self.create_subscription(
-            InertiaStamped, cv.TOPIC_INERTIA,
-            self._on_inertia_raw if raw else self._on_inertia, qos, raw=raw)
+            InertiaStamped, cv.TOPIC_INERTIA, self._on_inertia, qos, raw=True)
         self._sub_momentum = None
         if self._use_lo:
             self._sub_momentum = self.create_subscription(
-                Vector3Stamped, cv.TOPIC_INTERNAL_MOMENTUM,
-                self._on_momentum_raw if raw else self._on_momentum, qos, raw=raw)
+                Vector3Stamped, cv.TOPIC_INTERNAL_MOMENTUM, self._on_momentum, qos, raw=True)
         self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
         self._diag_timer = self.create_timer(float(v['diagnostics_period']), self._on_diagnostics)
         self._pair_timer = self.create_timer(self._pair_timer_period(), self._on_pairing_timer)
@@ -127,7 +131,7 @@ class AttitudePredictor(Node):
             f'predicting attitude from {cv.TOPIC_INERTIA}'
             + (f' + {cv.TOPIC_INTERNAL_MOMENTUM}' if self._use_lo else ' (L_o = 0)')
             + f"; integrator {self._config.integrator}, QoS {v['qos_reliability']} "
-              f"depth {v['qos_depth']}" + (f'; recording to {record_path}' if raw else ''))
+              f"depth {v['qos_depth']}" + (f'; recording to {record_path}' if record_path else ''))
 
     # ----------------------------------------------------------------- parameters
     def _declare_all(self) -> dict[str, Any]:
@@ -196,10 +200,17 @@ class AttitudePredictor(Node):
         return max(1e-3, min(0.25, self._pairing_timeout / 4.0))
 
     # ----------------------------------------------------------------- telemetry
-    def _on_inertia(self, msg: InertiaStamped) -> None:
+    def _on_inertia(self, data: bytes) -> None:
+        t0 = _perf()
         try:
             self._messages_in += 1
-            stamp_ns, inertia, frame = cv.inertia_from_msg(msg)
+            if self._recorder is not None:
+                self._record(cv.TOPIC_INERTIA, data)
+            try:
+                stamp_ns, inertia, frame = cv.inertia_from_cdr(data)
+            except cv.CdrError as err:
+                self._malformed(cv.TOPIC_INERTIA, err)
+                return
             samples, dropped = self._pairer.add_inertia(stamp_ns, inertia, frame)
             if dropped:
                 self._count_dropped(dropped)
@@ -207,11 +218,19 @@ class AttitudePredictor(Node):
                 self._feed(sample, frame)
         except Exception as err:  # noqa: BLE001 - a callback never raises
             self._callback_failed('inertia', err)
+        self._busy_ns += _perf() - t0
 
-    def _on_momentum(self, msg: Vector3Stamped) -> None:
+    def _on_momentum(self, data: bytes) -> None:
+        t0 = _perf()
         try:
             self._messages_in += 1
-            stamp_ns, momentum, frame = cv.vector_from_msg(msg)
+            if self._recorder is not None:
+                self._record(cv.TOPIC_INTERNAL_MOMENTUM, data)
+            try:
+                stamp_ns, momentum, frame = cv.vector_from_cdr(data)
+            except cv.CdrError as err:
+                self._malformed(cv.TOPIC_INTERNAL_MOMENTUM, err)
+                return
             samples, dropped = self._pairer.add_internal_momentum(stamp_ns, momentum, frame)
             if dropped:
                 self._count_dropped(dropped)
@@ -219,30 +238,20 @@ class AttitudePredictor(Node):
                 self._feed(sample, frame)
         except Exception as err:  # noqa: BLE001
             self._callback_failed('internal_momentum', err)
+        self._busy_ns += _perf() - t0
 
-    def _on_inertia_raw(self, data: bytes) -> None:
-        try:
-            self._record(cv.TOPIC_INERTIA, data)
-            msg = deserialize_message(data, InertiaStamped)
-        except Exception as err:  # noqa: BLE001
-            self._callback_failed('inertia', err)
-            return
-        self._on_inertia(msg)
-
-    def _on_momentum_raw(self, data: bytes) -> None:
-        try:
-            self._record(cv.TOPIC_INTERNAL_MOMENTUM, data)
-            msg = deserialize_message(data, Vector3Stamped)
-        except Exception as err:  # noqa: BLE001
-            self._callback_failed('internal_momentum', err)
-            return
-        self._on_momentum(msg)
+    def _malformed(self, topic: str, err: Exception) -> None:
+        self._rejected[REASON_MALFORMED] = self._rejected.get(REASON_MALFORMED, 0) + 1
+        self.get_logger().warning(f'malformed message on {topic} rejected: {err}',
+                                  throttle_duration_sec=1.0)
 
     def _feed(self, sample, frame: str) -> None:
         """One paired sample through the estimator (the replay's TelemetryPipeline rules)."""
         self._pair_progress += 1
         est = self._estimator
+        t0 = _perf()
         result = est.feed(sample)
+        self._estimator_ns += _perf() - t0
         if (not result.accepted and result.reason == REASON_OUT_OF_ORDER
                 and self._reset_on_jump):
             self.get_logger().warning(
@@ -277,25 +286,26 @@ class AttitudePredictor(Node):
     def _publish(self, result) -> None:
         inertial = self._inertial_frame
         rec = self._recorder
+        pub_att, pub_mom, pub_omg = self._pub_attitude, self._pub_momentum, self._pub_omega
         for state in result.states:
-            body = self._frame_of(state.stamp_ns)
-            att, mom, omg = cv.state_to_msgs(state, inertial, body)
-            if rec is None:
-                self._pub_attitude.publish(att)
-                self._pub_momentum.publish(mom)
-                self._pub_omega.publish(omg)
-            else:
-                self._publish_recorded(self._pub_attitude, cv.TOPIC_ATTITUDE, att)
-                self._publish_recorded(self._pub_momentum, cv.TOPIC_BODY_MOMENTUM, mom)
-                self._publish_recorded(self._pub_omega, cv.TOPIC_ANGULAR_VELOCITY, omg)
+            att, mom, omg = cv.state_to_cdr(state, inertial, self._frame_of(state.stamp_ns))
+            if not self._closing:
+                pub_att.publish(att)
+                pub_mom.publish(mom)
+                pub_omg.publish(omg)
+            if rec is not None:
+                now = self.get_clock().now().nanoseconds
+                rec.write(cv.TOPIC_ATTITUDE, now, att)
+                rec.write(cv.TOPIC_BODY_MOMENTUM, now, mom)
+                rec.write(cv.TOPIC_ANGULAR_VELOCITY, now, omg)
         for loop in result.loops:
             self._loops_closed += 1
             self._last_loop = loop
-            msg = cv.loop_to_msg(loop, self._closure_gap_warn)
-            if rec is None:
-                self._pub_loop.publish(msg)
-            else:
-                self._publish_recorded(self._pub_loop, cv.TOPIC_LOOP_PHASE, msg)
+            data = cv.loop_to_cdr(loop, self._closure_gap_warn)
+            if not self._closing:
+                self._pub_loop.publish(data)
+            if rec is not None:
+                rec.write(cv.TOPIC_LOOP_PHASE, self.get_clock().now().nanoseconds, data)
 
     def _count_dropped(self, dropped) -> None:
         for rejection in dropped:
@@ -363,8 +373,9 @@ class AttitudePredictor(Node):
     def _diagnostics(self) -> DiagnosticArray:
         now = time.monotonic()
         rejected_total = sum(self._rejected.values())
-        t0, msgs0, acc0, rej0 = self._period_mark
-        self._period_mark = (now, self._messages_in, self._accepted, rejected_total)
+        t0, msgs0, acc0, rej0, busy0, est0 = self._period_mark
+        self._period_mark = (now, self._messages_in, self._accepted, rejected_total,
+                             self._busy_ns, self._estimator_ns)
         period = max(now - t0, 1e-9)
         d_msgs = self._messages_in - msgs0
         if d_msgs:
@@ -413,6 +424,11 @@ class AttitudePredictor(Node):
             ('last_theta_m', 'n/a' if loop is None else repr(loop.theta_m)),
             ('last_closure_gap', 'n/a' if loop is None else repr(loop.closure_gap)),
             ('pending_halves', str(self._pairer.pending_count)),
+            ('busy_fraction', f'{(self._busy_ns - busy0) * 1e-9 / period:.3f}'),
+            ('us_per_sample', f'{(self._busy_ns - busy0) * 1e-3 / max(d_acc, 1):.1f}'
+             if d_acc else 'n/a'),
+            ('estimator_us_per_sample', f'{(self._estimator_ns - est0) * 1e-3 / d_acc:.1f}'
+             if d_acc else 'n/a'),
             ('resets', str(self._resets)),
             ('callback_errors', str(self._callback_errors)),
         ]
@@ -447,12 +463,6 @@ class AttitudePredictor(Node):
 
     def _record(self, topic: str, data: bytes) -> None:
         self._recorder.write(topic, self.get_clock().now().nanoseconds, data)
-
-    def _publish_recorded(self, publisher, topic: str, msg) -> None:
-        data = serialize_message(msg)
-        self._recorder.write(topic, self.get_clock().now().nanoseconds, data)
-        if not self._closing:
-            publisher.publish(data)
 
     def close(self) -> None:
         """Record the outputs a look-ahead still holds (as the replay does), close the bag."""
@@ -517,6 +527,10 @@ def main(args: list[str] | None = None) -> int:
             node.get_logger().error(f'invalid parameters, not starting: {node.startup_error}')
             code = EXIT_BAD_PARAMETERS
         else:
+            # Start-up objects out of the collector's way: shorter full collections, fewer
+            # latency spikes on the hot path.
+            gc.collect()
+            gc.freeze()
             spin_node(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

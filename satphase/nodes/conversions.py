@@ -1,7 +1,11 @@
-"""Conversions between rclpy messages and satphase records (the only place they happen).
+"""Conversions between ROS messages and satphase records (the only place the nodes do it).
 
-Quaternions stay (x, y, z, w) as in ``geometry_msgs/Quaternion``: no reordering anywhere.
-Stamps are integer nanoseconds ``sec * 10**9 + nanosec`` on the satphase side.
+Two forms: rclpy message objects (tests, the simulator, diagnostics), and serialized CDR
+bytes for the predictor's hot path (raw subscriptions and ``publish(bytes)``), which go
+through :mod:`satphase.io.messages` -- the codecs the offline replay writes with, so live
+and replayed outputs are the same bytes. Quaternions stay (x, y, z, w) as in
+``geometry_msgs/Quaternion``: no reordering anywhere. Stamps are integer nanoseconds
+``sec * 10**9 + nanosec`` on the satphase side.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import InertiaStamped, QuaternionStamped, Vector3Stamped
 
 from satphase.core.report import loop_from_values, loop_status
+from satphase.io import messages as _cdr
 from satphase.core.types import (Inertia6, LoopEvent, Quaternion, StateOutput,
                                  TelemetrySample, Vector3)
 
@@ -154,3 +159,35 @@ def diagnostic_status(level: int, name: str, message: str, hardware_id: str,
     return DiagnosticStatus(level=bytes([level]), name=name, message=message,
                             hardware_id=hardware_id,
                             values=[KeyValue(key=k, value=v) for k, v in values])
+
+
+# ----------------------------------------------------------------------------- CDR bytes
+#: Raised by the CDR decoders on malformed bytes (a BagError subclass).
+CdrError = _cdr.CdrError
+
+
+def inertia_from_cdr(data: bytes) -> tuple[int, Inertia6, str]:
+    """(stamp_ns, inertia6, frame_id) of serialized InertiaStamped bytes."""
+    stamp, frame, _mass, _com, inertia = _cdr.decode_inertia_stamped(data)
+    return stamp, inertia, frame
+
+
+def vector_from_cdr(data: bytes) -> tuple[int, Vector3, str]:
+    """(stamp_ns, (x, y, z), frame_id) of serialized Vector3Stamped bytes."""
+    stamp, frame, vector = _cdr.decode_vector3_stamped(data)
+    return stamp, vector, frame
+
+
+def state_to_cdr(state: StateOutput, inertial_frame_id: str, body_frame_id: str
+                 ) -> tuple[bytes, bytes, bytes]:
+    """Serialized (attitude, body_momentum, angular_velocity) messages of a state."""
+    stamp = state.stamp_ns
+    return (_cdr.encode_quaternion_stamped(stamp, inertial_frame_id, state.attitude),
+            _cdr.encode_vector3_stamped(stamp, body_frame_id, state.body_momentum),
+            _cdr.encode_vector3_stamped(stamp, body_frame_id, state.angular_velocity))
+
+
+def loop_to_cdr(loop: LoopEvent, closure_gap_warn: float = 1e-3) -> bytes:
+    """Serialized ``/satphase/loop_phase`` DiagnosticArray of a loop (as the replay writes)."""
+    level, name, message, values = loop_status(loop, closure_gap_warn)
+    return _cdr.encode_diagnostic_array(loop.end_ns, '', [(level, name, message, '', values)])

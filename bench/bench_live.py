@@ -1,0 +1,275 @@
+"""Live graph benchmark: the attitude predictor against a bare relay node, same run.
+
+Latency at 1 kHz: a sample (InertiaStamped + Vector3Stamped, same stamp) is published by
+this process, goes through the node under test in another process, and its
+``/satphase/attitude`` comes back here; latency = receive time - time just before the first
+half was published (both clocks ``time.perf_counter_ns`` of this process). The same for a
+bare relay node (subscribes InertiaStamped, publishes a constant QuaternionStamped with the
+input's stamp, same executor and QoS). Reported: p50/p99 of each and the ratio (bar: p99
+ratio <= 1.5).
+
+Sustained 5 kHz: samples sent at 5 kHz for a few seconds vs attitudes received (bar: none
+lost).
+
+Run: ``.venv/bin/python bench/bench_live.py`` (or ``make bench``); JSON in
+``bench/results/live.json``. Not a timed test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import random
+import signal
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+RESULTS = HERE / 'results'
+sys.path.insert(0, str(ROOT))
+
+SCENARIO_OVERRIDES = {'initial_angular_velocity': [2.0, 0.0, 4.0]}
+
+
+def relay_main() -> int:
+    """The bare relay node (run in its own process by the benchmark)."""
+    import rclpy
+    from geometry_msgs.msg import InertiaStamped, QuaternionStamped
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from satphase.nodes.attitude_predictor import spin_node
+
+    class Relay(Node):
+        def __init__(self) -> None:
+            super().__init__('bare_relay')
+            qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+            self.pub = self.create_publisher(QuaternionStamped, '/satphase/attitude', qos)
+            self.out = QuaternionStamped()
+            self.out.header.frame_id = 'inertial'
+            self.out.quaternion.w = 1.0
+            self.create_subscription(InertiaStamped, '/satphase/inertia', self.on_inertia, qos)
+
+        def on_inertia(self, msg: InertiaStamped) -> None:
+            self.out.header.stamp = msg.header.stamp
+            self.pub.publish(self.out)
+
+    rclpy.init()
+    node = Relay()
+    try:
+        spin_node(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+class Bench:
+    """This process's side: publishers, the attitude subscriber, a spinner thread."""
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from geometry_msgs.msg import InertiaStamped, QuaternionStamped, Vector3Stamped
+        from rclpy.context import Context
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        self.rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node('bench_live', context=self.context)
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub_i = self.node.create_publisher(InertiaStamped, '/satphase/inertia', qos)
+        self.pub_m = self.node.create_publisher(Vector3Stamped, '/satphase/internal_momentum', qos)
+        self.received: dict[int, int] = {}
+        clock = time.perf_counter_ns
+        received = self.received
+
+        def on_attitude(msg: QuaternionStamped) -> None:
+            t = clock()
+            stamp = msg.header.stamp
+            received[stamp.sec * 1_000_000_000 + stamp.nanosec] = t
+
+        self.node.create_subscription(QuaternionStamped, '/satphase/attitude', on_attitude, qos)
+        from rclpy.experimental import EventsExecutor
+        self.executor = EventsExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = False
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def wait_ready(self, timeout: float = 20.0) -> None:
+        end = time.monotonic() + timeout
+        while (self.pub_i.get_subscription_count() < 1
+               or self.node.count_publishers('/satphase/attitude') < 1):
+            if time.monotonic() > end:
+                raise TimeoutError('node under test not discovered')
+            time.sleep(0.02)
+        time.sleep(0.5)
+
+    def run(self, samples, rate: float, warmup: int = 0) -> dict[int, int]:
+        """Publish ``samples`` at ``rate`` Hz; returns stamp -> send time (ns)."""
+        from satphase.nodes import conversions as cv
+
+        self.received.clear()
+        sent: dict[int, int] = {}
+        clock = time.perf_counter_ns
+        from geometry_msgs.msg import InertiaStamped, Vector3Stamped
+        mi, mm = InertiaStamped(), Vector3Stamped()
+        period_ns = int(1e9 / rate)
+        t0 = clock()
+        for k, sample in enumerate(samples):
+            due = t0 + k * period_ns
+            now = clock()
+            if now < due:
+                # Sleep, never spin: a spinning thread would hold the GIL from the receiver.
+                time.sleep((due - now) * 1e-9)
+            cv.inertia_to_msg(sample.stamp_ns, sample.inertia, 'body', mi)
+            cv.vector_to_msg(sample.stamp_ns, sample.internal_momentum, 'body', mm)
+            sent[sample.stamp_ns] = clock()
+            self.pub_i.publish(mi)
+            self.pub_m.publish(mm)
+        self.elapsed_s = (clock() - t0) * 1e-9
+        end = time.monotonic() + 10.0
+        last = -1
+        while time.monotonic() < end:
+            n = len(self.received)
+            if n >= len(sent):
+                break
+            if n == last:
+                time.sleep(0.5)
+                if len(self.received) == n:
+                    break
+            last = n
+            time.sleep(0.1)
+        return sent
+
+    def close(self) -> None:
+        self._stop = True
+        self.thread.join(timeout=5)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.context)
+
+
+def _start(argv: list[str], domain: int, log: Path) -> subprocess.Popen:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    return subprocess.Popen(argv, env=env, stdout=open(log, 'wb'), stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+
+
+def _latency_stats(sent: dict[int, int], received: dict[int, int], skip: int) -> dict:
+    stamps = sorted(sent)[skip:]
+    lat = sorted((received[s] - sent[s]) * 1e-3 for s in stamps if s in received)
+    if not lat:
+        return {'n': 0}
+    q = statistics.quantiles(lat, n=100, method='inclusive')
+    return {'n': len(lat), 'lost': len(stamps) - len(lat), 'p50_us': q[49], 'p90_us': q[89],
+            'p99_us': q[98], 'max_us': lat[-1], 'mean_us': statistics.fmean(lat)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--latency-seconds', type=float, default=5.0)
+    parser.add_argument('--throughput-seconds', type=float, default=4.0)
+    parser.add_argument('--relay', action='store_true', help=argparse.SUPPRESS)
+    args, _unknown = parser.parse_known_args(argv)
+    if args.relay:
+        return relay_main()
+    sys.setswitchinterval(0.0002)   # the receiver thread gets the GIL promptly
+
+    from satphase.core.scenarios import make_scenario
+    from satphase.nodes.demo import DEMO_START_NS
+
+    scenario = make_scenario('antenna_axis3', SCENARIO_OVERRIDES)
+    est = scenario.estimator_parameters()
+    logs = RESULTS / 'logs'
+    logs.mkdir(parents=True, exist_ok=True)
+    py = sys.executable
+    predictor_argv = [py, '-m', 'satphase.nodes.attitude_predictor', '--ros-args',
+                      '-p', f"initial_angular_velocity:={est['initial_angular_velocity']}",
+                      '-p', f"initial_attitude:={est['initial_attitude']}",
+                      '-p', 'diagnostics_period:=5.0']
+    relay_argv = [py, str(Path(__file__).resolve()), '--relay']
+    results: dict = {'machine': {'python': platform.python_version(), 'cpus': os.cpu_count(),
+                                 'platform': platform.platform()}}
+
+    def measure(name: str, node_argv: list[str], rate: float, seconds: float) -> dict:
+        domain = random.randint(100, 200)
+        proc = _start(node_argv, domain, logs / f'{name}.log')
+        bench = Bench(domain)
+        try:
+            bench.wait_ready()
+            samples = scenario.sample(seconds, rate, DEMO_START_NS)
+            sent = bench.run(samples, rate)
+            received = dict(bench.received)
+            stats = _latency_stats(sent, received, skip=int(rate * 0.5))
+            stats.update(rate_hz=rate, sent=len(sent), received=len(received),
+                         send_seconds=round(bench.elapsed_s, 3),
+                         achieved_send_rate_hz=round(len(sent) / bench.elapsed_s, 1))
+            return stats
+        finally:
+            bench.close()
+            _stop(proc)
+
+    results['latency_1khz'] = {
+        'relay': measure('relay_1khz', relay_argv, 1000.0, args.latency_seconds),
+        'predictor': measure('predictor_1khz', predictor_argv, 1000.0, args.latency_seconds),
+    }
+    results['throughput_5khz'] = {
+        'relay': measure('relay_5khz', relay_argv, 5000.0, args.throughput_seconds),
+        'predictor': measure('predictor_5khz', predictor_argv, 5000.0, args.throughput_seconds),
+    }
+    lat = results['latency_1khz']
+    ratio_p99 = lat['predictor']['p99_us'] / lat['relay']['p99_us']
+    ratio_p50 = lat['predictor']['p50_us'] / lat['relay']['p50_us']
+    results['ratio_p99'] = ratio_p99
+    results['ratio_p50'] = ratio_p50
+    thr = results['throughput_5khz']['predictor']
+    results['throughput_lossless'] = thr['received'] == thr['sent']
+
+    print(f"{'1 kHz latency [us]':<24}{'p50':>10}{'p90':>10}{'p99':>10}{'max':>10}{'lost':>7}")
+    for name in ('relay', 'predictor'):
+        s = lat[name]
+        print(f"{name:<24}{s['p50_us']:>10.1f}{s['p90_us']:>10.1f}{s['p99_us']:>10.1f}"
+              f"{s['max_us']:>10.1f}{s['lost']:>7}")
+    print(f"{'ratio predictor/relay':<24}{ratio_p50:>10.2f}{'':>10}{ratio_p99:>10.2f}"
+          f"   (bar: p99 ratio <= 1.5: {'PASS' if ratio_p99 <= 1.5 else 'FAIL'})")
+    print()
+    print(f"{'5 kHz sustained':<24}{'sent':>10}{'received':>10}{'send Hz':>10}{'p99 us':>10}")
+    for name in ('relay', 'predictor'):
+        s = results['throughput_5khz'][name]
+        print(f"{name:<24}{s['sent']:>10}{s['received']:>10}{s['achieved_send_rate_hz']:>10.0f}"
+              f"{s.get('p99_us', float('nan')):>10.0f}")
+    print(f"predictor lossless at 5 kHz: {'PASS' if results['throughput_lossless'] else 'FAIL'}")
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / 'live.json').write_text(json.dumps(results, indent=2) + '\n')
+    print(f"wrote {RESULTS / 'live.json'}")
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
