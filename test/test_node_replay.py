@@ -46,3 +46,37 @@ def test_node_recording_replays_bit_for_bit(tmp_path):
          ('inertial', (m.quaternion.x, m.quaternion.y, m.quaternion.z, m.quaternion.w)))
         for _, m in live.attitude)}
     assert got == replayed.states['/satphase/attitude']
+
+
+def test_recorder_bag_replays_bit_for_bit_with_stored_parameters(tmp_path):
+    """`satphase record` next to the predictor: the bag alone reproduces the live outputs."""
+    domain = nh.new_domain_id()
+    samples, params = scenario_samples(4.0)
+    bag = tmp_path / 'recorded.mcap'
+    rec = nh.Proc([nh.PYTHON, '-m', 'satphase.nodes.recorder', '-o', str(bag), '--poll', '0.2'],
+                  domain, tmp_path / 'recorder.log')
+    proc = nh.predictor(domain, tmp_path / 'predictor.log', params)
+    graph = nh.Graph(domain)
+    try:
+        live = Live(graph)
+        live.ready()
+        # The recorder follows the predictor's outputs and the test's telemetry publishers.
+        graph.wait_for(lambda: live.pub_i.get_subscription_count() >= 2
+                       and live.pub_m.get_subscription_count() >= 2
+                       and graph.node.count_subscribers('/satphase/attitude') >= 2, 15,
+                       'the recorder')
+        graph.wait_for(lambda: 'stored the parameters' in rec.output(), 15, 'parameters stored')
+        live.send_all(samples)
+    finally:
+        graph.close()
+        code = proc.stop()
+        rec_code = rec.stop()
+    assert code == 0 and rec_code == 0, proc.output() + rec.output()
+    with open_bag(bag) as reader:
+        stored = bag_parameters(reader)
+    assert stored['initial_angular_velocity'] == params['initial_angular_velocity']
+    result = replay_bag(bag, tmp_path / 'replay.mcap')          # parameters from the bag only
+    assert result.samples == len(samples)
+    comparison = compare_bags(bag, tmp_path / 'replay.mcap')
+    assert comparison.identical, comparison.describe()
+    assert comparison.counts_live['/satphase/attitude'] == len(samples)

@@ -55,6 +55,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='re-discover topics every S seconds (default 0.5)')
     parser.add_argument('--qos-depth', type=int, default=1000,
                         help='subscription history depth (default 1000)')
+    parser.add_argument('--parameters-from', default='/attitude_predictor', metavar='NODE',
+                        help="store this node's estimator parameters in the bag (metadata "
+                             "satphase.parameters, what 'satphase replay' reads) once it "
+                             "appears; '' = don't (default /attitude_predictor)")
     parser.add_argument('--overwrite', action='store_true', help='replace an existing output')
 
 
@@ -71,7 +75,8 @@ class Recorder(Node):
     """Discovers topics, subscribes raw, writes every message to the bag writer."""
 
     def __init__(self, writer: Any, topics: list[str], *, poll: float = 0.5,
-                 qos_depth: int = 1000, flush_interval: float = 0.5) -> None:
+                 qos_depth: int = 1000, flush_interval: float = 0.5,
+                 parameters_from: str = '') -> None:
         super().__init__(NODE_NAME)
         self.writer = writer
         self.explicit = list(topics)
@@ -81,6 +86,12 @@ class Recorder(Node):
         self._subs: dict[str, Any] = {}
         self._written_since_flush = False
         self.errors = 0
+        self.parameters_from = parameters_from.rstrip('/')
+        if self.parameters_from and not self.parameters_from.startswith('/'):
+            self.parameters_from = '/' + self.parameters_from
+        self.parameters_stored = False
+        self._param_client = None
+        self._param_future = None
         self._discover()
         self.create_timer(poll, self._discover)
         if flush_interval and flush_interval > 0:
@@ -110,6 +121,8 @@ class Recorder(Node):
                 if not self.get_publishers_info_by_topic(topic):
                     continue   # only subscribers so far: wait for a publisher (its QoS)
                 self._subscribe(topic, types)
+            if self.parameters_from and not self.parameters_stored:
+                self._fetch_parameters()
         except Exception as err:  # noqa: BLE001 - a timer never raises
             self.errors += 1
             self.get_logger().error(f'topic discovery failed: {err}', throttle_duration_sec=5.0)
@@ -146,6 +159,54 @@ class Recorder(Node):
                                                      self._qos(topic), raw=True)
         self.get_logger().info(f'recording {topic} ({type_name})')
 
+    def _fetch_parameters(self) -> None:
+        """Ask the predictor for its parameters (once its service is up), store them.
+
+        Called from the discovery timer, which also collects the answers (no future
+        callbacks needed). One GetParameters request per name: the service answers nothing
+        at all when any requested parameter is unset (as one of initial_angular_velocity /
+        angular_momentum always is), so each name is asked alone; empty = unset.
+        """
+        from rcl_interfaces.srv import GetParameters
+
+        from satphase.nodes import node_parameters as npar
+
+        names = list(npar.ALL_SPECS)
+        pending = self._param_future
+        if pending is not None:
+            asked_at, futures = pending
+            if all(f.done() for f in futures.values()):
+                self._param_future = None
+                self._store_parameters(names, futures)
+            elif time.monotonic() - asked_at > 5.0:
+                self._param_future = None          # no answer: ask again
+            return
+        if self._param_client is None:
+            self._param_client = self.create_client(
+                GetParameters, f'{self.parameters_from}/get_parameters')
+        if not self._param_client.service_is_ready():
+            return
+        futures = {name: self._param_client.call_async(GetParameters.Request(names=[name]))
+                   for name in names}
+        self._param_future = (time.monotonic(), futures)
+
+    def _store_parameters(self, names: list[str], futures: dict[str, Any]) -> None:
+        from rclpy.parameter import parameter_value_to_python
+
+        from satphase.nodes.attitude_predictor import recorded_parameters
+        from satphase.parameters import PARAMETERS_METADATA_NAME
+
+        optional = {'initial_angular_velocity', 'angular_momentum'}
+        values: dict[str, Any] = {}
+        for name in names:
+            got = futures[name].result().values
+            values[name] = parameter_value_to_python(got[0]) if got else None
+        if any(values[n] is None for n in names if n not in optional):
+            return                                 # still starting up: ask again
+        self.writer.add_metadata(PARAMETERS_METADATA_NAME, recorded_parameters(values))
+        self.parameters_stored = True
+        self.get_logger().info(f'stored the parameters of {self.parameters_from}')
+
     def _flush(self) -> None:
         if not self._written_since_flush:
             return
@@ -180,7 +241,8 @@ def run(args: argparse.Namespace) -> int:
     node = None
     try:
         node = Recorder(writer, args.topics, poll=args.poll, qos_depth=args.qos_depth,
-                        flush_interval=args.flush_interval)
+                        flush_interval=args.flush_interval,
+                        parameters_from=args.parameters_from)
         node.get_logger().info(f'recording to {args.output}')
         deadline = None if args.duration is None else time.monotonic() + args.duration
         from satphase.nodes.attitude_predictor import spin_node
@@ -190,6 +252,7 @@ def run(args: argparse.Namespace) -> int:
         pass
     finally:
         counts = dict(node.counts) if node is not None else {}
+        stored = node is not None and node.parameters_stored
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
@@ -200,6 +263,9 @@ def run(args: argparse.Namespace) -> int:
           f"{', '.join(str(p) for p in paths)}", file=sys.stderr)
     for topic, n in sorted(counts.items()):
         print(f'  {topic}: {n}', file=sys.stderr)
+    if args.parameters_from:
+        print(f"  parameters of {args.parameters_from}: {'stored' if stored else 'not found'}",
+              file=sys.stderr)
     return 0
 
 
