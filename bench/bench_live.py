@@ -195,6 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--latency-seconds', type=float, default=5.0)
     parser.add_argument('--throughput-seconds', type=float, default=4.0)
+    parser.add_argument('--extra-rates', default='3000,4000',
+                        help='also measure the predictor sustained at these rates, Hz '
+                             "(comma-separated; '' = none), to locate the lossless limit")
     parser.add_argument('--relay', action='store_true', help=argparse.SUPPRESS)
     args, _unknown = parser.parse_known_args(argv)
     if args.relay:
@@ -215,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
                       '-p', 'diagnostics_period:=5.0']
     relay_argv = [py, str(Path(__file__).resolve()), '--relay']
     results: dict = {'machine': {'python': platform.python_version(), 'cpus': os.cpu_count(),
-                                 'platform': platform.platform()}}
+                                 'platform': platform.platform(),
+                                 'load_average_at_start': os.getloadavg()}}
 
     def measure(name: str, node_argv: list[str], rate: float, seconds: float) -> dict:
         domain = random.randint(100, 200)
@@ -243,6 +247,11 @@ def main(argv: list[str] | None = None) -> int:
         'relay': measure('relay_5khz', relay_argv, 5000.0, args.throughput_seconds),
         'predictor': measure('predictor_5khz', predictor_argv, 5000.0, args.throughput_seconds),
     }
+    extra = [float(r) for r in args.extra_rates.split(',') if r.strip()]
+    results['predictor_sustained'] = {
+        str(int(rate)): measure(f'predictor_{int(rate)}hz', predictor_argv, rate,
+                                args.throughput_seconds)
+        for rate in extra}
     lat = results['latency_1khz']
     ratio_p99 = lat['predictor']['p99_us'] / lat['relay']['p99_us']
     ratio_p50 = lat['predictor']['p50_us'] / lat['relay']['p50_us']
@@ -264,6 +273,9 @@ def main(argv: list[str] | None = None) -> int:
         s = results['throughput_5khz'][name]
         print(f"{name:<24}{s['sent']:>10}{s['received']:>10}{s['achieved_send_rate_hz']:>10.0f}"
               f"{s.get('p99_us', float('nan')):>10.0f}")
+    for rate, st in results['predictor_sustained'].items():
+        print(f"{'predictor @ ' + rate + ' Hz':<24}{st['sent']:>10}{st['received']:>10}"
+              f"{st['achieved_send_rate_hz']:>10.0f}{st.get('p99_us', float('nan')):>10.0f}")
     print(f"predictor lossless at 5 kHz: {'PASS' if results['throughput_lossless'] else 'FAIL'}")
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / 'live.json').write_text(json.dumps(results, indent=2) + '\n')

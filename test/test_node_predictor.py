@@ -311,3 +311,26 @@ def test_invalid_parameters_at_start_up(domain, tmp_path, params, name):
     assert code == 2, out
     assert f"parameter '{name}'" in out
     assert 'Traceback' not in out
+
+
+def test_inertia_alone_when_internal_momentum_is_off(domain, tmp_path):
+    samples, params = scenario_samples(1.0)
+    rigid = [TelemetrySample(s.stamp_ns, s.inertia) for s in samples]   # L_o = 0
+    proc, graph = start(domain, tmp_path, 'predictor', dict(params, use_internal_momentum=False))
+    try:
+        live = Live(graph)
+        graph.wait_for_subscribers(live.pub_i)
+        graph.wait_for_publishers(cv.TOPIC_ATTITUDE)
+        time.sleep(0.3)
+        assert live.pub_m.get_subscription_count() == 0     # not even subscribed
+        for start_index in range(0, len(samples), 50):
+            for sample in samples[start_index:start_index + 50]:
+                live.send(sample, momentum=False)
+            want = min(start_index + 50, len(samples))
+            graph.wait_for(lambda: len(live.omega) >= want, 30)
+        reference, _ = offline(rigid, params)
+        assert_states_equal(live.attitude, live.momentum, live.omega, reference)
+    finally:
+        graph.close()
+        code = proc.stop()
+    assert code == 0, proc.output()
