@@ -257,7 +257,7 @@ class AttitudePredictor(Node):
             self.get_logger().warning(
                 f'stamp {sample.stamp_ns} ns not after the last one: resetting '
                 '(reset_on_time_jump)', throttle_duration_sec=1.0)
-            self._reset_estimator('time jump', keep_config=True)
+            self._reset_estimator('time jump')
             result = est.feed(sample)
         if not result.accepted:
             reason = result.reason or 'rejected'
@@ -322,15 +322,13 @@ class AttitudePredictor(Node):
                                 throttle_duration_sec=1.0)
 
     # ----------------------------------------------------------------- reset
-    def _reset_estimator(self, why: str, keep_config: bool = False) -> None:
-        """Flush outputs held by a look-ahead, then re-initialise at the next sample."""
+    def _reset_estimator(self, why: str) -> None:
+        """Flush outputs held by a look-ahead, then re-initialise from the current parameters
+        at the next sample (the replay's time-jump rule; run-time changes apply here)."""
         est = self._estimator
         self._publish(est.finish())
-        if keep_config:
-            est.reset()
-        else:
-            self._config = npar.estimator_config(self._values)
-            est.reset(self._config)
+        self._config = npar.estimator_config(self._values)
+        est.reset(self._config)
         self._frames.clear()
         self._last_stamp_ns = None
         self._resets += 1

@@ -11,6 +11,7 @@ the live outputs bit for bit. Exit code 0 when it does.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import random
 import signal
@@ -84,6 +85,24 @@ def _write_params(path: Path, node: str, params: dict[str, Any]) -> None:
         yaml.safe_dump({node: {'ros__parameters': params}}, f, default_flow_style=None)
 
 
+def _replay(bag: Path, out: Path, params: dict[str, Any], timeout: float) -> dict[str, Any]:
+    """``satphase replay`` of the recorded bag in a child process, bounded by ``timeout``."""
+    summary_path = out.with_suffix('.json')
+    argv = [sys.executable, '-m', 'satphase.cli', 'replay', str(bag), '-o', str(out),
+            '--overwrite', '--summary', str(summary_path)]
+    for name, value in params.items():
+        argv += ['-p', f'{name}:={json.dumps(value)}']
+    try:
+        done = subprocess.run(argv, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise SatphaseError(f'the offline replay of {bag} did not finish within {timeout:g} s') \
+            from None
+    if done.returncode != 0:
+        raise SatphaseError(f'the offline replay of {bag} failed: '
+                            f'{(done.stderr or done.stdout).strip()}')
+    return json.loads(summary_path.read_text())
+
+
 def run(args: argparse.Namespace) -> int:
     """``satphase demo``; returns the exit code."""
     import rclpy
@@ -95,7 +114,6 @@ def run(args: argparse.Namespace) -> int:
     from satphase.core.scenarios import DEFAULT_SCENARIO, make_scenario
     from satphase.nodes import conversions as cv
     from satphase.nodes.compare import compare_bags
-    from satphase.replay import replay_bag
 
     scenario_name = args.scenario or DEFAULT_SCENARIO
     if not (args.speed > 0 and args.rate > 0 and args.duration > 0):
@@ -225,9 +243,10 @@ def run(args: argparse.Namespace) -> int:
         print(f'warning: exit codes {bad} (see {log_path})')
 
     replay_params = dict(estimator_params, inertial_frame_id=predictor_params['inertial_frame_id'])
-    result = replay_bag(bag, replay_path, replay_params, overwrite=True)
+    summary = _replay(bag, replay_path, replay_params, timeout=max(60.0, args.timeout))
     comparison = compare_bags(bag, replay_path)
-    print(f'replay: {result.samples} samples, {len(result.loops)} loop(s) -> {replay_path}')
+    print(f"replay: {summary['samples']} samples, {len(summary['loops'])} loop(s) -> "
+          f'{replay_path}')
     print(f'replay vs live: {comparison.describe()}')
     print(f'bag written: {bag}  (node logs: {log_path})')
     return 0 if comparison.identical and attitudes[0] >= n_samples else 1
