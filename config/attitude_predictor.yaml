@@ -20,7 +20,7 @@ attitude_predictor:
     qos_depth: 1000                            # read-only: history depth, telemetry and outputs
     qos_reliability: reliable                  # read-only: 'reliable' or 'best_effort'
     use_internal_momentum: true                # read-only: false = L_o = 0, inertia alone is a sample
-    max_pending: 64                            # read-only: stamps waiting for their partner half
+    max_pending: 1000                          # read-only: stamps waiting for their partner half
     pairing_timeout: 1.0                       # s without a completed pair -> waiting halves dropped
     diagnostics_period: 1.0                    # s between /diagnostics messages
     stale_timeout: 2.0                         # s without telemetry -> /diagnostics WARN

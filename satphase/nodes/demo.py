@@ -131,6 +131,15 @@ def run(args: argparse.Namespace) -> int:
             raise SatphaseError(f'{bag} exists (pass --overwrite to replace it)')
         bag.unlink()
     replay_path = bag.with_name(bag.stem + '_replay.mcap')
+    # The predictor also records what it received and sent, in the order it processed it:
+    # the reference when the recorder (another process) saw the halves in another order.
+    own = bag.with_name(bag.stem + '_predictor.mcap')
+    own_replay = bag.with_name(bag.stem + '_predictor_replay.mcap')
+    if own.exists():
+        if not args.overwrite:
+            raise SatphaseError(f'{own} exists (pass --overwrite to replace it)')
+        own.unlink()
+    predictor_params['record_path'] = str(own.resolve())
     log_path = bag.with_suffix('.log')
     domain = args.domain_id if args.domain_id is not None else random.randint(100, 200)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
@@ -243,25 +252,44 @@ def run(args: argparse.Namespace) -> int:
         print(f'warning: exit codes {bad} (see {log_path})')
 
     replay_params = dict(estimator_params, inertial_frame_id=predictor_params['inertial_frame_id'])
-    summary = _replay(bag, replay_path, replay_params, timeout=max(60.0, args.timeout))
+    timeout = max(60.0, args.timeout)
+    summary = _replay(bag, replay_path, replay_params, timeout)
     comparison = compare_bags(bag, replay_path)
     print(f"replay: {summary['samples']} samples, {len(summary['loops'])} loop(s) -> "
           f'{replay_path}')
-    print(f'replay vs live: {comparison.describe()}')
-    print(f'bag written: {bag}  (node logs: {log_path})')
-    return 0 if comparison.identical and attitudes[0] >= n_samples else 1
+    print(f'replay of the recorded bag vs live: {comparison.describe()}')
+    if not comparison.identical:
+        lag = _pairing_lag(bag)
+        if lag > predictor_params['max_pending']:
+            print(f'  note: in the recorder\'s bag one telemetry topic ran up to {lag} '
+                  f"samples ahead of the other (max_pending {predictor_params['max_pending']}):"
+                  ' the recorder was starved on a loaded machine, so its order differs from '
+                  "what the predictor saw; the predictor's own recording is the reference")
+    _replay(own, own_replay, replay_params, timeout)
+    own_comparison = compare_bags(own, own_replay)
+    print(f"replay of the predictor's own recording vs live: {own_comparison.describe()}")
+    captured = compare_bags(bag, own)
+    if not captured.identical:
+        print(f'  note: the recorder did not capture the live outputs exactly: '
+              f'{captured.describe()}')
+    print(f'bag written: {bag}  (node logs: {log_path}; predictor recording: {own})')
+    ok = comparison.identical and own_comparison.identical and attitudes[0] >= n_samples
+    return 0 if ok else 1
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog='satphase demo', description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except SatphaseError as err:
-        print(f'error: {err}', file=sys.stderr)
-        return 1
+def _pairing_lag(path: Path) -> int:
+    """Most telemetry stamps of a bag waiting for their second half, in log-time order."""
+    from satphase.io.bag import open_bag
+    from satphase.io.messages import TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, decode_header
 
-
-if __name__ == '__main__':
-    sys.exit(main())
+    waiting: set[int] = set()
+    most = 0
+    with open_bag(path) as reader:
+        for msg in reader.messages([TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM]):
+            stamp = decode_header(msg.data)[0]
+            if stamp in waiting:
+                waiting.discard(stamp)
+            else:
+                waiting.add(stamp)
+                most = max(most, len(waiting))
+    return most

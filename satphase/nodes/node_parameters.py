@@ -100,9 +100,10 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('use_internal_momentum', _B, True,
               'Pair /satphase/inertia with /satphase/internal_momentum by stamp; false: '
               'L_o = 0 and each inertia message alone is a sample.', read_only=True),
-    ParamSpec('max_pending', _I, 64,
+    ParamSpec('max_pending', _I, 1000,
               'Most stamps (samples) held waiting for the partner half; beyond, the oldest '
-              'is dropped as unpaired.', 1, 1000000, read_only=True),
+              'is dropped as unpaired. Bounds how far one telemetry topic may run ahead of '
+              'the other (1000 = 0.2 s at 5 kHz).', 1, 1000000, read_only=True),
     ParamSpec('pairing_timeout', _D, 1.0,
               'Wall-clock time, s, without any completed pair after which waiting halves are '
               "dropped as 'unpaired' (only counted; never fed to the physics).", 1e-3, 3600.0),
