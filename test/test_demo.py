@@ -18,7 +18,7 @@ def test_demo_short_run(tmp_path):
     out = run.stdout + run.stderr
     assert run.returncode == 0, out
     assert 'theta_m' in out and 'integrated' in out          # the table header
-    assert 'bit-for-bit identical' in out
+    assert out.count('bit-for-bit identical') == 2          # recorder's bag and the node's own
     assert str(bag) in out and bag.exists()
     assert (tmp_path / 'demo_replay.mcap').exists()
     rows = [line for line in out.splitlines() if line.strip().endswith(('axis_3', 'axis_1'))]
