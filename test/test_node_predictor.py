@@ -132,13 +132,13 @@ def test_outputs_bad_telemetry_and_diagnostics(domain, tmp_path):
         live.send_all(first)
         # Bad telemetry, each between two good samples, rejected and counted.
         last = first[-1]
-        good_inertia = last.inertia
+        good_inertia, lo = last.inertia, last.internal_momentum
         bad = [
-            TelemetrySample(last.stamp_ns + 1, (math.nan,) + good_inertia[1:], last.internal_momentum),
-            TelemetrySample(last.stamp_ns + 2, (-1.0,) + good_inertia[1:], last.internal_momentum),
-            TelemetrySample(last.stamp_ns + 3, (1.0, 0.0, 0.0, 1.0, 0.0, 3.0), last.internal_momentum),
+            TelemetrySample(last.stamp_ns + 1, (math.nan,) + good_inertia[1:], lo),
+            TelemetrySample(last.stamp_ns + 2, (-1.0,) + good_inertia[1:], lo),  # not pos. def.
+            TelemetrySample(last.stamp_ns + 3, (1.0, 0.0, 0.0, 1.0, 0.0, 3.0), lo),  # 1 + 1 < 3
             TelemetrySample(last.stamp_ns + 4, good_inertia, (math.inf, 0.0, 0.0)),
-            TelemetrySample(first[100].stamp_ns, good_inertia, last.internal_momentum),  # old stamp
+            TelemetrySample(first[100].stamp_ns, good_inertia, lo),                 # old stamp
         ]
         for sample in bad:
             live.send(sample)

@@ -104,7 +104,8 @@ class AttitudePredictor(Node):
             try:
                 self._open_recorder(record_path)
             except (SatphaseError, OSError) as err:
-                self.startup_error = f"parameter 'record_path': cannot record to {record_path!r}: {err}"
+                self.startup_error = (f"parameter 'record_path': cannot record to "
+                                      f'{record_path!r}: {err}')
                 return
         self._pub_attitude = self.create_publisher(QuaternionStamped, cv.TOPIC_ATTITUDE, qos)
         self._pub_momentum = self.create_publisher(Vector3Stamped, cv.TOPIC_BODY_MOMENTUM, qos)
@@ -143,7 +144,8 @@ class AttitudePredictor(Node):
             try:
                 param = self.declare_parameter(spec.name, default, spec.descriptor())
             except InvalidParameterTypeException as err:
-                raise ParameterError(spec.name, f'wrong type ({_type_hint(spec)}): {err}') from None
+                raise ParameterError(spec.name,
+                                     f'wrong type ({_type_hint(spec)}): {err}') from None
             except InvalidParameterValueException as err:
                 raise ParameterError(spec.name, f'invalid value: {err}') from None
             except ParameterException as err:

@@ -98,7 +98,8 @@ def compare_outputs(live: Outputs, replay: Outputs, max_report: int = 20) -> Com
         for stamp in sorted(set(a) & set(b)):
             if not _same(a[stamp], b[stamp]):
                 if len(mismatches) < max_report:
-                    mismatches.append(f'{topic} at {stamp} ns: live {a[stamp]} != replay {b[stamp]}')
+                    mismatches.append(f'{topic} at {stamp} ns: live {a[stamp]} != '
+                                      f'replay {b[stamp]}')
                 else:
                     break
     if len(live.loops) != len(replay.loops):

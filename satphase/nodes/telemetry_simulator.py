@@ -160,7 +160,8 @@ class TelemetrySimulator(Node):
         speed = float(v['speed'])
         paced = 0.0 < speed < _AS_FAST_AS_POSSIBLE
         frame, inertial = v['frame_id'], v['inertial_frame_id']
-        inertia_msg, momentum_msg, truth_msg = InertiaStamped(), Vector3Stamped(), QuaternionStamped()
+        inertia_msg, momentum_msg = InertiaStamped(), Vector3Stamped()
+        truth_msg = QuaternionStamped()
         pub_i, pub_m, pub_t = self.pub_inertia, self.pub_momentum, self.pub_truth
         truth = self.truth
         t0 = time.monotonic()
