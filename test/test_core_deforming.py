@@ -201,3 +201,25 @@ def test_irregular_sampling_keeps_accuracy():
     worst = max(attitude_error(a.attitude, b.attitude) for a, b in zip(states[::25], truth))
     assert worst <= 1e-8
     assert all(abs(l.formula_residual) <= 1e-8 for l in loops) and len(loops) >= 4
+
+
+def test_gap_in_telemetry_degrades_gracefully():
+    # 11.5 s of samples missing at 50 Hz (seen live when a recorder starved): the one-sided
+    # order-8 stencil across the gap has a Lebesgue constant of ~1e14, so round-off alone
+    # would wreck I(t) and the step control would crawl. The stencil is thinned instead.
+    from satphase.core.config import EstimatorConfig
+    from satphase.core.estimator import AttitudeEstimator
+    from satphase.core.interpolation import conditioned_stencil
+    scenario = make_scenario('antenna_axis3')
+    samples = scenario.sample(150.0, 50.0)
+    kept = samples[:4460] + samples[5037:]
+    estimator = AttitudeEstimator(EstimatorConfig.from_parameters(scenario.estimator_parameters()))
+    states, loops = estimator.run(kept)
+    assert len(states) == len(kept)
+    assert estimator.substeps < len(kept) + 500          # no crawl across the gap
+    truth = scenario.truth([s.stamp_ns for s in kept[::250]])
+    worst = max(attitude_error(a.attitude, b.attitude) for a, b in zip(states[::250], truth))
+    assert worst < 1e-2                                     # a missing stretch costs accuracy...
+    assert all(abs(l.formula_residual) < 1e-8 for l in loops)  # ...never consistency
+    uniform = tuple(float(x) for x in range(-6, 2))
+    assert conditioned_stencil(uniform) == tuple(range(8))  # regular streams keep full order

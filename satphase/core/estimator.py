@@ -39,7 +39,7 @@ from satphase.core.config import EstimatorConfig
 from satphase.errors import IntegrationError
 from satphase.core.inertia import symmetric_apply, symmetric_eigenvalues, symmetric_inverse
 from satphase.core.integrator import COMPILED_STEPS, TABLEAUS, StepResult
-from satphase.core.interpolation import WeightCache, lagrange_weights
+from satphase.core.interpolation import WeightCache, conditioned_stencil, lagrange_weights
 from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate,
                                     quat_from_rotvec, quat_multiply, quat_normalize,
                                     quat_rotate, quat_rotate_inverse, triangle_solid_angle,
@@ -345,6 +345,11 @@ class AttitudeEstimator:
         t_right_ns = stencil[left + 1].stamp_ns
         span_ns = t_right_ns - t_left_ns
         nodes = tuple((s.stamp_ns - t_left_ns) / span_ns for s in stencil)
+        kept = conditioned_stencil(nodes)
+        if len(kept) < len(nodes):   # a gap in the telemetry: lower the order, stay sane
+            nodes = tuple(nodes[i] for i in kept)
+            left = kept.index(left)
+            stencil = [stencil[i] for i in kept]
         values = np.array([s.fields for s in stencil])
         span = span_ns * _NS
         t_left = (t_left_ns - self._origin_ns) * _NS  # type: ignore[operator]

@@ -9,6 +9,7 @@ samples gives an interpolant of order m (error O(h^m)).
 from __future__ import annotations
 
 from collections import OrderedDict
+from functools import lru_cache
 
 import numpy as np
 
@@ -45,3 +46,28 @@ class WeightCache:
             if len(self._entries) > self.capacity:
                 self._entries.popitem(last=False)
         return found
+
+
+#: Largest Lebesgue constant (sum of |l_j| over the interval) a stencil may have. Uniform
+#: causal stencils of order 8 measure 6.9 (order 10: 17.8), jittered by +-30 %: up to 29.
+#: A gap in the telemetry makes a one-sided stencil explode (1e13 after an 11 s gap at
+#: 50 Hz: round-off alone then ruins I(t)), so such stencils lose their farthest nodes.
+LEBESGUE_LIMIT = 100.0
+_PROBES = tuple(k / 16 for k in range(17))
+
+
+@lru_cache(maxsize=1024)
+def conditioned_stencil(nodes: tuple[float, ...]) -> tuple[int, ...]:
+    """Indices of ``nodes`` to keep so that interpolation on [0, 1] is well conditioned.
+
+    Drops the node farthest from the interval (never the end points 0 and 1) until the
+    Lebesgue constant is at most :data:`LEBESGUE_LIMIT`; two nodes (linear) always pass.
+    """
+    kept = list(range(len(nodes)))
+    while len(kept) > 2:
+        subset = tuple(nodes[i] for i in kept)
+        if np.abs(lagrange_weights(subset, _PROBES)).sum(axis=1).max() <= LEBESGUE_LIMIT:
+            break
+        removable = [i for i in kept if nodes[i] not in (0.0, 1.0)]
+        kept.remove(max(removable, key=lambda i: abs(nodes[i] - 0.5)))
+    return tuple(kept)
