@@ -60,6 +60,8 @@ class AttitudePredictor(Node):
         self._estimator: AttitudeEstimator | None = None
         self._recorder = None
         self._closing = False
+        #: main() turns the automatic cyclic GC off and sets this: collect on the timer.
+        self.collect_garbage = False
         try:
             self._values = self._declare_all()
             self._config = npar.validate(self._values)
@@ -351,6 +353,8 @@ class AttitudePredictor(Node):
 
     # ----------------------------------------------------------------- timers
     def _on_pairing_timer(self) -> None:
+        if self.collect_garbage:
+            gc.collect()
         try:
             now = time.monotonic()
             progress, since = self._progress_mark
@@ -527,10 +531,13 @@ def main(args: list[str] | None = None) -> int:
             node.get_logger().error(f'invalid parameters, not starting: {node.startup_error}')
             code = EXIT_BAD_PARAMETERS
         else:
-            # Start-up objects out of the collector's way: shorter full collections, fewer
-            # latency spikes on the hot path.
+            # Start-up objects out of the collector's way, and the cyclic collector run on a
+            # timer instead of at arbitrary allocations on the hot path (the hot path makes
+            # no reference cycles; a full collection of what is left takes ~0.1 ms).
             gc.collect()
             gc.freeze()
+            gc.disable()
+            node.collect_garbage = True
             spin_node(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
