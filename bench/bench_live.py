@@ -193,7 +193,10 @@ def _latency_stats(sent: dict[int, int], received: dict[int, int], skip: int) ->
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--latency-seconds', type=float, default=5.0)
+    parser.add_argument('--latency-seconds', type=float, default=5.0,
+                        help='seconds per latency round (default 5)')
+    parser.add_argument('--rounds', type=int, default=3,
+                        help='latency rounds, relay and predictor alternately (default 3)')
     parser.add_argument('--throughput-seconds', type=float, default=4.0)
     parser.add_argument('--extra-rates', default='3000,4000',
                         help='also measure the predictor sustained at these rates, Hz '
@@ -221,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
                                  'platform': platform.platform(),
                                  'load_average_at_start': os.getloadavg()}}
 
-    def measure(name: str, node_argv: list[str], rate: float, seconds: float) -> dict:
+    def run_once(name: str, node_argv: list[str], rate: float, seconds: float):
         domain = random.randint(100, 200)
         proc = _start(node_argv, domain, logs / f'{name}.log')
         bench = Bench(domain)
@@ -229,20 +232,41 @@ def main(argv: list[str] | None = None) -> int:
             bench.wait_ready()
             samples = scenario.sample(seconds, rate, DEMO_START_NS)
             sent = bench.run(samples, rate)
-            received = dict(bench.received)
-            stats = _latency_stats(sent, received, skip=int(rate * 0.5))
-            stats.update(rate_hz=rate, sent=len(sent), received=len(received),
-                         send_seconds=round(bench.elapsed_s, 3),
-                         achieved_send_rate_hz=round(len(sent) / bench.elapsed_s, 1))
-            return stats
+            return sent, dict(bench.received), bench.elapsed_s
         finally:
             bench.close()
             _stop(proc)
 
-    results['latency_1khz'] = {
-        'relay': measure('relay_1khz', relay_argv, 1000.0, args.latency_seconds),
-        'predictor': measure('predictor_1khz', predictor_argv, 1000.0, args.latency_seconds),
-    }
+    def measure(name: str, node_argv: list[str], rate: float, seconds: float) -> dict:
+        sent, received, elapsed = run_once(name, node_argv, rate, seconds)
+        stats = _latency_stats(sent, received, skip=int(rate * 0.5))
+        stats.update(rate_hz=rate, sent=len(sent), received=len(received),
+                     send_seconds=round(elapsed, 3),
+                     achieved_send_rate_hz=round(len(sent) / elapsed, 1))
+        return stats
+
+    # Latency: relay and predictor alternately, several rounds, latencies pooled (the
+    # machine's noise hits both alike).
+    pooled: dict[str, list[tuple[dict, dict]]] = {'relay': [], 'predictor': []}
+    per_round: dict[str, list[float]] = {'relay': [], 'predictor': []}
+    for r in range(args.rounds):
+        for name, argv_ in (('relay', relay_argv), ('predictor', predictor_argv)):
+            sent, received, _ = run_once(f'{name}_1khz_{r}', argv_, 1000.0,
+                                         args.latency_seconds)
+            pooled[name].append((sent, received))
+            per_round[name].append(_latency_stats(sent, received, skip=500).get('p99_us'))
+    results['latency_1khz'] = {}
+    for name, runs in pooled.items():
+        sent_all: dict[int, int] = {}
+        received_all: dict[int, int] = {}
+        for i, (sent, received) in enumerate(runs):
+            keep = sorted(sent)[500:]                 # skip each round's first 0.5 s
+            sent_all.update({(i, k): sent[k] for k in keep})
+            received_all.update({(i, k): received[k] for k in keep if k in received})
+        stats = _latency_stats(sent_all, received_all, skip=0)
+        stats.update(rounds=args.rounds, p99_us_per_round=per_round[name], rate_hz=1000.0,
+                     sent=len(sent_all), received=len(received_all))
+        results['latency_1khz'][name] = stats
     results['throughput_5khz'] = {
         'relay': measure('relay_5khz', relay_argv, 5000.0, args.throughput_seconds),
         'predictor': measure('predictor_5khz', predictor_argv, 5000.0, args.throughput_seconds),
@@ -267,6 +291,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{s['max_us']:>10.1f}{s['lost']:>7}")
     print(f"{'ratio predictor/relay':<24}{ratio_p50:>10.2f}{'':>10}{ratio_p99:>10.2f}"
           f"   (bar: p99 ratio <= 1.5: {'PASS' if ratio_p99 <= 1.5 else 'FAIL'})")
+    print(f"  {args.rounds} rounds pooled; p99 per round: relay "
+          f"{[round(x) for x in lat['relay']['p99_us_per_round']]}, predictor "
+          f"{[round(x) for x in lat['predictor']['p99_us_per_round']]}")
     print()
     print(f"{'5 kHz sustained':<24}{'sent':>10}{'received':>10}{'send Hz':>10}{'p99 us':>10}")
     for name in ('relay', 'predictor'):

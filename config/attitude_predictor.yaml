@@ -17,7 +17,7 @@ attitude_predictor:
     internal_momentum_zero: 0.0                # kg m^2/s: |L_o| at or below counts as zero
     # --- node (read-only ones are fixed at start-up)
     inertial_frame_id: inertial                # read-only: frame_id of /satphase/attitude
-    qos_depth: 1000                            # read-only: history depth, telemetry and outputs
+    qos_depth: 5000                            # read-only: history depth (1 s at 5 kHz)
     qos_reliability: reliable                  # read-only: 'reliable' or 'best_effort'
     use_internal_momentum: true                # read-only: false = L_o = 0, inertia alone is a sample
     max_pending: 1000                          # read-only: stamps waiting for their partner half

@@ -91,8 +91,9 @@ ESTIMATOR_SPECS: tuple[ParamSpec, ...] = tuple(
 NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('inertial_frame_id', _S, 'inertial',
               'frame_id of /satphase/attitude (the inertial frame).', read_only=True),
-    ParamSpec('qos_depth', _I, 1000,
-              'History depth (messages) of the telemetry subscriptions and output publishers.',
+    ParamSpec('qos_depth', _I, 5000,
+              'History depth (messages) of the telemetry subscriptions and output publishers '
+              '(5000 = 1 s of backlog at 5 kHz).',
               1, 1000000, read_only=True),
     ParamSpec('qos_reliability', _S, 'reliable',
               "Reliability of telemetry and outputs: 'reliable' or 'best_effort'.",
