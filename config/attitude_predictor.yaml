@@ -9,7 +9,7 @@ attitude_predictor:
     angular_momentum: []                       # kg m^2/s, inertial; exactly one of the two, [] = unset
     integrator: dop853                         # 'dop853' (order 8) or 'dopri5' (order 5)
     integration_tolerance: 1.0e-12             # rad, local error bound per substep
-    max_substeps: 100000                       # per telemetry interval (a guard)
+    max_substeps: 5000                         # per telemetry interval (a guard)
     interpolation_order: 8                     # samples per interpolation stencil
     interpolation_lookahead: 0                 # future samples used (0 = causal)
     triangle_tolerance: 1.0e-9                 # relative slack in I1 + I2 >= I3

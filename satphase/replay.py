@@ -30,7 +30,7 @@ import yaml
 
 from satphase.core.config import EstimatorConfig
 from satphase.core.estimator import AttitudeEstimator
-from satphase.core.pairing import SamplePairer
+from satphase.core.pairing import DEFAULT_MAX_PENDING, SamplePairer
 from satphase.core.report import loop_status
 from satphase.core.types import (REASON_MALFORMED, REASON_OUT_OF_ORDER, LoopEvent, StateOutput,
                                  TelemetrySample)
@@ -165,7 +165,7 @@ def validate_parameters(parameters: Mapping[str, Any]) -> EstimatorConfig:
     for name in ('use_internal_momentum', 'reset_on_time_jump'):
         if name in parameters and not isinstance(parameters[name], bool):
             raise ParameterError(name, f'expected true or false, got {parameters[name]!r}')
-    pending = parameters.get('max_pending', 64)
+    pending = parameters.get('max_pending', DEFAULT_MAX_PENDING)
     if isinstance(pending, bool) or not isinstance(pending, int) or pending < 1:
         raise ParameterError('max_pending', f'expected an integer >= 1, got {pending!r}')
     warn = parameters.get('closure_gap_warn', 1e-3)
@@ -209,7 +209,7 @@ class TelemetryPipeline:
     config: EstimatorConfig
     expect_internal_momentum: bool = True
     reset_on_time_jump: bool = False
-    max_pending: int = 64
+    max_pending: int = DEFAULT_MAX_PENDING
     samples: int = 0
     resets: int = 0
     pairing_rejections: dict[str, int] = field(default_factory=dict)
@@ -327,7 +327,7 @@ def replay_telemetry(halves: Iterable[tuple[str, int, str, Sequence[float]]],
     config = validate_parameters(parameters)
     pipe = TelemetryPipeline(config, expect_internal_momentum,
                              bool(parameters.get('reset_on_time_jump', False)),
-                             int(parameters.get('max_pending', 64)))
+                             int(parameters.get('max_pending', DEFAULT_MAX_PENDING)))
     states: list[tuple[StateOutput, str]] = []
     loops: list[LoopEvent] = []
     for topic, stamp, frame, values in halves:
@@ -432,7 +432,7 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
     used.update(config.to_parameters())
     pipe = TelemetryPipeline(config, expect_momentum,
                              bool(merged.get('reset_on_time_jump', False)),
-                             int(merged.get('max_pending', 64)))
+                             int(merged.get('max_pending', DEFAULT_MAX_PENDING)))
 
     writer = BagWriter(dst, overwrite=overwrite, compression=compression,
                        chunk_size=chunk_size, flush_interval_s=None)

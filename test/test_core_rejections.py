@@ -124,3 +124,20 @@ def test_interval_beyond_substep_budget_is_rejected_transactionally():
     assert verdicts[100] == REASON_INTEGRATION_FAILED
     assert estimator.rejections == {REASON_INTEGRATION_FAILED: 1}
     assert states == clean_states and estimator.accepted == clean_estimator.accepted
+
+
+def test_pairer_with_one_topic_far_ahead_stays_bounded_and_pairs_in_order():
+    # One topic 600 stamps ahead of the other (a starved subscriber): every pair completes,
+    # nothing is dropped, and the lazy heap never holds more than the pending bound.
+    pairer = SamplePairer(max_pending=1000)
+    inertia = SAMPLES[0].inertia
+    completed = []
+    for stamp in range(600):
+        pairer.add_inertia(stamp, inertia, 'body')
+    for stamp in range(600, 2000):
+        pairer.add_inertia(stamp, inertia, 'body')
+        out, dropped = pairer.add_internal_momentum(stamp - 600, (0.0, 0.0, 1.0), 'body')
+        assert dropped == []
+        completed += [s.stamp_ns for s in out]
+    assert completed == list(range(1400))
+    assert pairer.pending_count == 600 and len(pairer._heap) <= 1000

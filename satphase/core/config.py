@@ -57,7 +57,7 @@ class EstimatorConfig:
     angular_momentum: tuple[float, ...] = ()                  # kg m^2/s, inertial frame
     integrator: str = 'dop853'
     integration_tolerance: float = 1e-12       # rad: local error bound per substep
-    max_substeps: int = 100000                 # per telemetry interval (a guard)
+    max_substeps: int = 5000                   # per telemetry interval (a guard)
     interpolation_order: int = 8               # samples per interpolation stencil (= order)
     interpolation_lookahead: int = 0           # future samples used (0 = causal)
     triangle_tolerance: float = 1e-9           # relative slack in I1 + I2 >= I3

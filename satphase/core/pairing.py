@@ -9,10 +9,16 @@ halves on a wall-clock timeout (:meth:`SamplePairer.drop_all`), counted the same
 
 from __future__ import annotations
 
+import heapq
 from dataclasses import dataclass
 
 from satphase.core.types import (REASON_FRAME_MISMATCH, REASON_UNPAIRED, Inertia6,
                                  TelemetrySample, Vector3)
+
+
+#: Default bound of stamps waiting for a partner: one telemetry topic may run 0.2 s ahead of
+#: the other at 5 kHz (seen live when a subscriber was starved).
+DEFAULT_MAX_PENDING = 1000
 
 
 @dataclass(frozen=True)
@@ -40,12 +46,16 @@ class SamplePairer:
     waiting for a partner; beyond that the oldest is dropped as unpaired (memory bound).
     """
 
-    def __init__(self, expect_internal_momentum: bool = True, max_pending: int = 64) -> None:
+    def __init__(self, expect_internal_momentum: bool = True,
+                 max_pending: int = DEFAULT_MAX_PENDING) -> None:
         if max_pending < 1:
             raise ValueError('max_pending must be >= 1')
         self.expect_internal_momentum = expect_internal_momentum
         self.max_pending = max_pending
         self._pending: dict[int, _Pending] = {}
+        # Min-heap of pending stamps with lazy deletion: finding the halves older than a
+        # completed sample costs O(log n), not a sort of everything pending.
+        self._heap: list[int] = []
         self._newest_completed: int | None = None
 
     @property
@@ -80,11 +90,13 @@ class SamplePairer:
         dropped = [PairingRejection(stamp, REASON_UNPAIRED, 'partner half never arrived')
                    for stamp in sorted(self._pending)]
         self._pending.clear()
+        self._heap.clear()
         return dropped
 
     def reset(self) -> None:
         """Forget pending halves and the newest completed stamp (no rejections counted)."""
         self._pending.clear()
+        self._heap.clear()
         self._newest_completed = None
 
     def _insert(self, stamp_ns: int, fresh: _Pending, existing: _Pending | None
@@ -94,20 +106,32 @@ class SamplePairer:
             # The same half twice for one stamp: the first one is superseded, not merged.
             dropped.append(PairingRejection(stamp_ns, REASON_UNPAIRED,
                                             'a second message of the same half for this stamp'))
+        if existing is None:
+            heapq.heappush(self._heap, stamp_ns)
         self._pending[stamp_ns] = fresh
         while len(self._pending) > self.max_pending:
-            oldest = min(self._pending)
+            oldest = self._pop_oldest()
             del self._pending[oldest]
             dropped.append(PairingRejection(oldest, REASON_UNPAIRED,
                                             f'pairing buffer full ({self.max_pending} stamps)'))
         return [], dropped
 
+    def _pop_oldest(self) -> int:
+        """The oldest pending stamp, removed from the heap (stale heap entries skipped)."""
+        while True:
+            stamp = heapq.heappop(self._heap)
+            if stamp in self._pending:
+                return stamp
+
     def _complete(self, stamp_ns: int) -> tuple[list[TelemetrySample], list[PairingRejection]]:
         entry = self._pending.pop(stamp_ns)
-        dropped = [PairingRejection(stamp, REASON_UNPAIRED, 'a newer sample completed first')
-                   for stamp in sorted(self._pending) if stamp < stamp_ns]
-        for rejection in dropped:
-            del self._pending[rejection.stamp_ns]
+        dropped = []
+        while self._heap and (self._heap[0] < stamp_ns or self._heap[0] not in self._pending):
+            stamp = heapq.heappop(self._heap)
+            if stamp in self._pending and stamp < stamp_ns:
+                del self._pending[stamp]
+                dropped.append(PairingRejection(stamp, REASON_UNPAIRED,
+                                                'a newer sample completed first'))
         if entry.inertia_frame != entry.momentum_frame:
             dropped.append(PairingRejection(
                 stamp_ns, REASON_FRAME_MISMATCH,

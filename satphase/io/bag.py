@@ -113,7 +113,7 @@ class BagWriter:
         try:
             self._stream = open(self.path, 'wb' if overwrite else 'xb')  # noqa: SIM115
         except FileExistsError as err:
-            raise BagError(f'{self.path} exists (pass overwrite to replace it)') from err
+            raise BagError(f"{self.path} exists (use --overwrite to replace it)") from err
         except OSError as err:
             raise BagError(f'cannot create {self.path}: {err.strerror or err}') from err
         try:

@@ -16,25 +16,17 @@ from geometry_msgs.msg import InertiaStamped, QuaternionStamped, Vector3Stamped
 
 from satphase.core.report import loop_from_values, loop_status
 from satphase.io import messages as _cdr
+# Topic and type names are defined once, in satphase.io.messages; re-exported for the nodes.
+from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE,  # noqa: F401
+                                  TOPIC_BODY_MOMENTUM, TOPIC_DIAGNOSTICS, TOPIC_INERTIA,
+                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE,
+                                  TOPIC_TRUTH_ATTITUDE, TYPE_DIAGNOSTIC_ARRAY,
+                                  TYPE_INERTIA_STAMPED, TYPE_QUATERNION_STAMPED,
+                                  TYPE_VECTOR3_STAMPED)
 from satphase.core.types import (Inertia6, LoopEvent, Quaternion, StateOutput,
                                  TelemetrySample, Vector3)
 
 _NS = 1_000_000_000
-
-# Topic names and type names of the satphase graph.
-TOPIC_INERTIA = '/satphase/inertia'
-TOPIC_INTERNAL_MOMENTUM = '/satphase/internal_momentum'
-TOPIC_ATTITUDE = '/satphase/attitude'
-TOPIC_BODY_MOMENTUM = '/satphase/body_momentum'
-TOPIC_ANGULAR_VELOCITY = '/satphase/angular_velocity'
-TOPIC_LOOP_PHASE = '/satphase/loop_phase'
-TOPIC_TRUTH_ATTITUDE = '/satphase/truth/attitude'
-TOPIC_DIAGNOSTICS = '/diagnostics'
-
-TYPE_INERTIA_STAMPED = 'geometry_msgs/msg/InertiaStamped'
-TYPE_VECTOR3_STAMPED = 'geometry_msgs/msg/Vector3Stamped'
-TYPE_QUATERNION_STAMPED = 'geometry_msgs/msg/QuaternionStamped'
-TYPE_DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
 
 
 def stamp_to_ns(stamp: Time) -> int:

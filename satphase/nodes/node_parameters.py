@@ -15,6 +15,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 ParameterType)
 
 from satphase.core.config import INTEGRATORS, PARAMETER_DESCRIPTIONS, EstimatorConfig
+from satphase.core.pairing import DEFAULT_MAX_PENDING
 from satphase.errors import ParameterError
 
 _D = ParameterType.PARAMETER_DOUBLE
@@ -101,7 +102,7 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('use_internal_momentum', _B, True,
               'Pair /satphase/inertia with /satphase/internal_momentum by stamp; false: '
               'L_o = 0 and each inertia message alone is a sample.', read_only=True),
-    ParamSpec('max_pending', _I, 1000,
+    ParamSpec('max_pending', _I, DEFAULT_MAX_PENDING,
               'Most stamps (samples) held waiting for the partner half; beyond, the oldest '
               'is dropped as unpaired. Bounds how far one telemetry topic may run ahead of '
               'the other (1000 = 0.2 s at 5 kHz).', 1, 1000000, read_only=True),
