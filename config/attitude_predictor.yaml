@@ -7,7 +7,7 @@ attitude_predictor:
     initial_attitude: [0.0, 0.0, 0.0, 1.0]     # [x, y, z, w], body reference frame -> inertial
     initial_angular_velocity: [0.0, 0.0, 1.0]  # rad/s, body frame, at the first sample
     angular_momentum: []                       # kg m^2/s, inertial; exactly one of the two, [] = unset
-    integrator: dop853                         # 'dop853' (order 8) or 'dopri5' (order 5)
+    integrator: auto                           # 'auto', 'dop853' (order 8) or 'dopri5' (order 5)
     integration_tolerance: 1.0e-12             # rad, local error bound per substep
     max_substeps: 5000                         # per telemetry interval (a guard)
     interpolation_order: 8                     # samples per interpolation stencil

@@ -223,3 +223,14 @@ def test_gap_in_telemetry_degrades_gracefully():
     assert all(abs(l.formula_residual) < 1e-8 for l in loops)  # ...never consistency
     uniform = tuple(float(x) for x in range(-6, 2))
     assert conditioned_stencil(uniform) == tuple(range(8))  # regular streams keep full order
+
+
+def test_auto_integrator_matches_dop853_at_high_rate():
+    # 'auto' takes dopri5 on short intervals (here 1 kHz): same answer to ~round-off.
+    scenario = make_scenario('rotor')
+    _, auto_states, _, _ = run_scenario(scenario, 20.0, 1000.0, integrator='auto')
+    _, ref_states, _, _ = run_scenario(scenario, 20.0, 1000.0, integrator='dop853')
+    worst = max(attitude_error(a.attitude, b.attitude)
+                for a, b in zip(auto_states[::100], ref_states[::100]))
+    assert auto_states != ref_states        # a different tableau really ran...
+    assert worst < 1e-11                    # ...to the same accuracy

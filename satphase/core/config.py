@@ -12,7 +12,7 @@ from typing import Any, Mapping, Sequence
 
 from satphase.errors import ParameterError
 
-INTEGRATORS = ('dop853', 'dopri5')
+INTEGRATORS = ('auto', 'dop853', 'dopri5')
 
 
 def _float_list(name: str, value: Any, length: int, allow_empty: bool) -> tuple[float, ...]:
@@ -55,7 +55,7 @@ class EstimatorConfig:
     initial_attitude: tuple[float, ...] = (0.0, 0.0, 0.0, 1.0)  # (x, y, z, w), normalised
     initial_angular_velocity: tuple[float, ...] = ()          # rad/s, body frame
     angular_momentum: tuple[float, ...] = ()                  # kg m^2/s, inertial frame
-    integrator: str = 'dop853'
+    integrator: str = 'auto'
     integration_tolerance: float = 1e-12       # rad: local error bound per substep
     max_substeps: int = 5000                   # per telemetry interval (a guard)
     interpolation_order: int = 8               # samples per interpolation stencil (= order)

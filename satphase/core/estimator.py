@@ -52,6 +52,8 @@ _NS = 1e-9
 _SAFETY = 0.9
 _GROW_MAX = 5.0
 _SHRINK_MIN = 0.2
+#: integrator 'auto': intervals turning the body less than this (rad) use dopri5.
+_AUTO_DOPRI5_TURN = 0.02
 #: Switch the solid-angle gauge when the curve comes within 60 degrees of the Dirac string.
 _GAUGE_SWITCH = 0.5
 
@@ -145,8 +147,8 @@ class AttitudeEstimator:
         only if this is not the first call)."""
         if config is not None:
             self.config = config
-        self._tableau = TABLEAUS[self.config.integrator]
-        self._step = COMPILED_STEPS[self.config.integrator]
+        self._auto = self.config.integrator == 'auto'
+        self._select_tableau('dop853' if self._auto else self.config.integrator)
         self._order = self.config.interpolation_order
         self._lookahead = min(self.config.interpolation_lookahead, max(self._order - 2, 0))
         self._samples: deque[_Sample] = deque(maxlen=self._order + self._lookahead + 1)
@@ -354,10 +356,14 @@ class AttitudeEstimator:
         span = span_ns * _NS
         t_left = (t_left_ns - self._origin_ns) * _NS  # type: ignore[operator]
         tolerance = self.config.integration_tolerance
+        speed = math.sqrt(sum(w * w for w in self._omega_energy(
+            stencil[left].fields, self._momentum)[0])) + 1e-300
+        if self._auto:
+            # Short intervals (high-rate telemetry) need no 8th order: 5(4) has 7 stages
+            # instead of 13 and, below this turn angle, stays far under the tolerance.
+            self._select_tableau('dopri5' if span * speed < _AUTO_DOPRI5_TURN else 'dop853')
         exponent = 1.0 / (self._tableau.error_order + 1)
         if self._step_guess is None:
-            speed = math.sqrt(sum(w * w for w in self._omega_energy(
-                stencil[left].fields, self._momentum)[0])) + 1e-300
             self._step_guess = min(span, 0.1 / speed)
         s = 0.0
         substeps = 0
@@ -394,6 +400,10 @@ class AttitudeEstimator:
             if self._regime_sign(energy, right_entry.separatrix_inverse) != self._loop.regime_sign:
                 self._loop.crossed = True
         result.states.append(StateOutput(t_right_ns, self._attitude, self._momentum, omega))
+
+    def _select_tableau(self, name: str) -> None:
+        self._tableau = TABLEAUS[name]
+        self._step = COMPILED_STEPS[name]
 
     def _take_step(self, h: float, fields: list[list[float]]) -> StepResult:
         px, py, pz = self._momentum
