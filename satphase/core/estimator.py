@@ -27,8 +27,8 @@ come from independent data:
 
 from __future__ import annotations
 
-import copy
 import math
+import operator
 from collections import deque
 from dataclasses import dataclass
 
@@ -127,6 +127,9 @@ class _Loop:
         self.internal_max = internal_norm
         self.regime_sign = regime_sign
         self.crossed = False
+
+
+_LOOP_FIELDS = operator.attrgetter(*_Loop.__slots__)
 
 
 class AttitudeEstimator:
@@ -228,15 +231,22 @@ class AttitudeEstimator:
                 self._next_end += 1
 
     def _snapshot(self) -> tuple:
-        loop = copy.copy(self._loop) if self._loop is not None else None
+        # The loop object is mutated in place (or replaced when it closes): keep it and its
+        # field values, so a rollback can put both back.
+        loop = self._loop
+        loop_fields = _LOOP_FIELDS(loop) if loop is not None else None
         return (self._attitude, self._momentum, self._time, self._step_guess, self._energy, loop,
-                self._next_end, self._count, self._first_index, tuple(self._samples),
-                self.last_stamp_ns, self.accepted, self.loops_closed, self.last_loop)
+                loop_fields, self._next_end, self._count, self._first_index,
+                tuple(self._samples), self.last_stamp_ns, self.accepted, self.loops_closed,
+                self.last_loop)
 
     def _restore(self, snapshot: tuple) -> None:
         (self._attitude, self._momentum, self._time, self._step_guess, self._energy, self._loop,
-         self._next_end, self._count, self._first_index, samples, self.last_stamp_ns,
-         self.accepted, self.loops_closed, self.last_loop) = snapshot
+         loop_fields, self._next_end, self._count, self._first_index, samples,
+         self.last_stamp_ns, self.accepted, self.loops_closed, self.last_loop) = snapshot
+        if self._loop is not None:
+            for name, value in zip(_Loop.__slots__, loop_fields):
+                setattr(self._loop, name, value)
         self._samples.clear()
         self._samples.extend(samples)
 
@@ -356,8 +366,8 @@ class AttitudeEstimator:
         span = span_ns * _NS
         t_left = (t_left_ns - self._origin_ns) * _NS  # type: ignore[operator]
         tolerance = self.config.integration_tolerance
-        speed = math.sqrt(sum(w * w for w in self._omega_energy(
-            stencil[left].fields, self._momentum)[0])) + 1e-300
+        wx, wy, wz = self._omega_energy(stencil[left].fields, self._momentum)[0]
+        speed = math.sqrt(wx * wx + wy * wy + wz * wz) + 1e-300
         if self._auto:
             # Short intervals (high-rate telemetry) need no 8th order: 5(4) has 7 stages
             # instead of 13 and, below this turn angle, stays far under the tolerance.
