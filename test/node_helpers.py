@@ -131,6 +131,7 @@ class Graph:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.received: dict[str, list[tuple[float, Any]]] = {}
+        self._subscriptions: dict[str, Any] = {}
         self._lock = threading.Lock()
         self._stop = False
         self._thread = threading.Thread(target=self._spin, daemon=True)
@@ -151,7 +152,8 @@ class Graph:
         def callback(msg: Any) -> None:
             store.append((time.monotonic(), msg))
 
-        self.node.create_subscription(msg_type, topic, callback, qos or reliable(), raw=raw)
+        self._subscriptions[topic] = self.node.create_subscription(
+            msg_type, topic, callback, qos or reliable(), raw=raw)
         return store
 
     def publisher(self, topic: str, msg_type: Any, qos: QoSProfile | None = None):
@@ -169,8 +171,12 @@ class Graph:
                       f'{count} subscriber(s) on {publisher.topic_name}')
 
     def wait_for_publishers(self, topic: str, count: int = 1, timeout: float = 15.0) -> None:
-        self.wait_for(lambda: self.node.count_publishers(topic) >= count, timeout,
-                      f'{count} publisher(s) on {topic}')
+        """Until ``count`` publishers are on the graph and, where this graph subscribes to
+        ``topic``, matched by that subscription (discovery alone is not delivery)."""
+        subscription = self._subscriptions.get(topic)
+        self.wait_for(lambda: self.node.count_publishers(topic) >= count and (
+            subscription is None or subscription.get_publisher_count() >= count), timeout,
+            f'{count} publisher(s) on {topic}')
 
     def call(self, srv_type: Any, name: str, request: Any, timeout: float = 10.0) -> Any:
         client = self.node.create_client(srv_type, name)

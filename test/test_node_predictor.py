@@ -320,7 +320,10 @@ def test_inertia_alone_when_internal_momentum_is_off(domain, tmp_path):
     try:
         live = Live(graph)
         graph.wait_for_subscribers(live.pub_i)
-        graph.wait_for_publishers(cv.TOPIC_ATTITUDE)
+        # every output we count must be matched before sending (volatile QoS: a sample
+        # published before its reader matched is never delivered)
+        for topic in (cv.TOPIC_ATTITUDE, cv.TOPIC_BODY_MOMENTUM, cv.TOPIC_ANGULAR_VELOCITY):
+            graph.wait_for_publishers(topic)
         time.sleep(0.3)
         assert live.pub_m.get_subscription_count() == 0     # not even subscribed
         for start_index in range(0, len(samples), 50):
