@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import time
+
 import node_helpers as nh
 from test_node_predictor import Live, assert_states_equal, offline, scenario_samples
 
 from satphase.io.bag import bag_parameters, open_bag
+from satphase.nodes import conversions as cv
 from satphase.nodes.compare import compare_bags, read_outputs
 from satphase.replay import replay_bag
 
@@ -66,6 +69,13 @@ def test_recorder_bag_replays_bit_for_bit_with_stored_parameters(tmp_path):
                        and graph.node.count_subscribers('/satphase/attitude') >= 2, 15,
                        'the recorder')
         graph.wait_for(lambda: 'stored the parameters' in rec.output(), 15, 'parameters stored')
+        # Graph discovery is not endpoint matching: wait until the recorder has subscribed
+        # every topic, then let its readers match the writers (volatile QoS drops earlier data).
+        wanted = (cv.TOPIC_INERTIA, cv.TOPIC_INTERNAL_MOMENTUM, cv.TOPIC_ATTITUDE,
+                  cv.TOPIC_BODY_MOMENTUM, cv.TOPIC_ANGULAR_VELOCITY)
+        graph.wait_for(lambda: all(f'recording {t} ' in rec.output() for t in wanted), 15,
+                       'the recorder subscribing every topic')
+        time.sleep(0.5)
         live.send_all(samples)
     finally:
         graph.close()
