@@ -493,7 +493,9 @@ class AttitudeEstimator:
             _, momentum = self._advance(sub)
             return self._return_function(row, momentum, loop)[1]
 
-        if g_end == 0.0:
+        # The re-stepped end may differ from the step's own end by round-off; if that flips
+        # the sign of a (near-zero) g there, the return is at the end of the step.
+        if g_end == 0.0 or g_of(h) <= 0.0:
             tau_star = h
         else:
             tau_star = brentq(g_of, 0.0, h, xtol=1e-14, rtol=8.9e-16, maxiter=200)
