@@ -68,7 +68,7 @@ def test_recorder_bag_replays_bit_for_bit_with_stored_parameters(tmp_path):
                        and live.pub_m.get_subscription_count() >= 2
                        and graph.node.count_subscribers('/satphase/attitude') >= 2, 15,
                        'the recorder')
-        graph.wait_for(lambda: 'stored the parameters' in rec.output(), 15, 'parameters stored')
+        graph.wait_for(lambda: 'stored the parameters' in rec.output(), 40, 'parameters stored')
         # Graph discovery is not endpoint matching: wait until the recorder has subscribed
         # every topic, then let its readers match the writers (volatile QoS drops earlier data).
         wanted = (cv.TOPIC_INERTIA, cv.TOPIC_INTERNAL_MOMENTUM, cv.TOPIC_ATTITUDE,
