@@ -99,6 +99,7 @@ class AttitudePredictor(Node):
         self._last_input_mono = time.monotonic()
         self._ever_input = False
         self._progress_mark = (0, time.monotonic())
+        self._pending_since = 0.0   # monotonic s when the pairer last went from empty to not
 
         qos = _qos(int(v['qos_depth']), v['qos_reliability'])
         record_path = v['record_path']
@@ -215,6 +216,8 @@ class AttitudePredictor(Node):
             except cv.CdrError as err:
                 self._malformed(cv.TOPIC_INERTIA, err)
                 return
+            if not self._pairer.pending_count:
+                self._pending_since = time.monotonic()
             samples, dropped = self._pairer.add_inertia(stamp_ns, inertia, frame)
             if dropped:
                 self._count_dropped(dropped)
@@ -235,6 +238,8 @@ class AttitudePredictor(Node):
             except cv.CdrError as err:
                 self._malformed(cv.TOPIC_INTERNAL_MOMENTUM, err)
                 return
+            if not self._pairer.pending_count:
+                self._pending_since = time.monotonic()
             samples, dropped = self._pairer.add_internal_momentum(stamp_ns, momentum, frame)
             if dropped:
                 self._count_dropped(dropped)
@@ -361,7 +366,10 @@ class AttitudePredictor(Node):
             if self._pair_progress != progress:
                 self._progress_mark = (self._pair_progress, now)
                 return
-            if self._pairer.pending_count and now - since >= self._pairing_timeout:
+            # A half waits pairing_timeout from when it (or the oldest waiting one) came,
+            # not from the last completed pair: after a pause, a fresh half is not stale.
+            if self._pairer.pending_count and \
+                    now - max(since, self._pending_since) >= self._pairing_timeout:
                 dropped = self._pairer.drop_all()
                 self._count_dropped(dropped)
                 self._progress_mark = (self._pair_progress, now)

@@ -71,6 +71,10 @@ def _message_class(type_name: str) -> Any:
     return getattr(module, name)
 
 
+#: Parameters of the predictor that may be unset (exactly one of the two is).
+_OPTIONAL_PARAMETERS = frozenset({'initial_angular_velocity', 'angular_momentum'})
+
+
 class Recorder(Node):
     """Discovers topics, subscribes raw, writes every message to the bag writer."""
 
@@ -92,6 +96,11 @@ class Recorder(Node):
         self.parameters_stored = False
         self._param_client = None
         self._param_future = None
+        if self.parameters_from:
+            # Created before spinning starts (not from a timer callback later).
+            from rcl_interfaces.srv import GetParameters
+            self._param_client = self.create_client(
+                GetParameters, f'{self.parameters_from}/get_parameters')
         self._discover()
         self.create_timer(poll, self._discover)
         if flush_interval and flush_interval > 0:
@@ -163,9 +172,11 @@ class Recorder(Node):
         """Ask the predictor for its parameters (once its service is up), store them.
 
         Called from the discovery timer, which also collects the answers (no future
-        callbacks needed). One GetParameters request per name: the service answers nothing
-        at all when any requested parameter is unset (as one of initial_angular_velocity /
-        angular_momentum always is), so each name is asked alone; empty = unset.
+        callbacks needed). The service answers nothing at all when any requested parameter
+        is unset (as one of initial_angular_velocity / angular_momentum always is), so those
+        two are asked alone and the rest in one request: three requests, not one per name
+        (dozens at once can overflow the service's request queue, depth 10; a recorder that
+        asked per name once never got its answers on a loaded machine).
         """
         from rcl_interfaces.srv import GetParameters
 
@@ -186,8 +197,10 @@ class Recorder(Node):
                 GetParameters, f'{self.parameters_from}/get_parameters')
         if not self._param_client.service_is_ready():
             return
-        futures = {name: self._param_client.call_async(GetParameters.Request(names=[name]))
-                   for name in names}
+        groups = [[n for n in names if n not in _OPTIONAL_PARAMETERS]] + [
+            [n] for n in names if n in _OPTIONAL_PARAMETERS]
+        futures = {tuple(group): self._param_client.call_async(GetParameters.Request(names=group))
+                   for group in groups}
         self._param_future = (time.monotonic(), futures)
 
     def _store_parameters(self, names: list[str], futures: dict[str, Any]) -> None:
@@ -196,12 +209,12 @@ class Recorder(Node):
         from satphase.nodes.attitude_predictor import recorded_parameters
         from satphase.parameters import PARAMETERS_METADATA_NAME
 
-        optional = {'initial_angular_velocity', 'angular_momentum'}
-        values: dict[str, Any] = {}
-        for name in names:
-            got = futures[name].result().values
-            values[name] = parameter_value_to_python(got[0]) if got else None
-        if any(values[n] is None for n in names if n not in optional):
+        values: dict[str, Any] = {name: None for name in names}
+        for group, future in futures.items():
+            got = future.result().values
+            if len(got) == len(group):
+                values.update(zip(group, (parameter_value_to_python(v) for v in got)))
+        if any(values[n] is None for n in names if n not in _OPTIONAL_PARAMETERS):
             return                                 # still starting up: ask again
         self.writer.add_metadata(PARAMETERS_METADATA_NAME, recorded_parameters(values))
         self.parameters_stored = True
