@@ -212,31 +212,31 @@ def decode_inertia_stamped(data: bytes | bytearray | memoryview
     return stamp, frame, v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6], v[7], v[8], v[9])
 
 
+def _decode_stamped_doubles(data: bytes | bytearray | memoryview, name: str,
+                            little_struct: struct.Struct, big_struct: struct.Struct
+                            ) -> tuple[int, str, tuple[float, ...]]:
+    """Header + a run of float64 (Vector3Stamped, QuaternionStamped) -> (stamp, frame, values)."""
+    little = _encapsulation(data)
+    stamp, frame, offset = _header(data, little, name)
+    offset = _align8(offset)
+    layout = little_struct if little else big_struct
+    try:
+        values = layout.unpack_from(data, offset)
+    except struct.error as err:
+        raise CdrError(f'{name}: truncated body ({len(data)} bytes, '
+                       f'need {offset + layout.size})') from err
+    return stamp, frame, values
+
+
 def decode_vector3_stamped(data: bytes | bytearray | memoryview) -> tuple[int, str, Vector3]:
     """geometry_msgs/msg/Vector3Stamped CDR -> (stamp_ns, frame_id, (x, y, z))."""
-    little = _encapsulation(data)
-    stamp, frame, offset = _header(data, little, 'Vector3Stamped')
-    offset = _align8(offset)
-    try:
-        v = (_LE_D3 if little else _BE_D3).unpack_from(data, offset)
-    except struct.error as err:
-        raise CdrError(f'Vector3Stamped: truncated body ({len(data)} bytes, '
-                       f'need {offset + 24})') from err
-    return stamp, frame, v
+    return _decode_stamped_doubles(data, 'Vector3Stamped', _LE_D3, _BE_D3)  # type: ignore
 
 
 def decode_quaternion_stamped(data: bytes | bytearray | memoryview
                               ) -> tuple[int, str, Quaternion]:
     """geometry_msgs/msg/QuaternionStamped CDR -> (stamp_ns, frame_id, (x, y, z, w))."""
-    little = _encapsulation(data)
-    stamp, frame, offset = _header(data, little, 'QuaternionStamped')
-    offset = _align8(offset)
-    try:
-        v = (_LE_D4 if little else _BE_D4).unpack_from(data, offset)
-    except struct.error as err:
-        raise CdrError(f'QuaternionStamped: truncated body ({len(data)} bytes, '
-                       f'need {offset + 32})') from err
-    return stamp, frame, v
+    return _decode_stamped_doubles(data, 'QuaternionStamped', _LE_D4, _BE_D4)  # type: ignore
 
 
 # Encoders: one precompiled Struct per (layout, frame_id length), cached.
