@@ -56,7 +56,8 @@ def io_floor(in_path: Path, out_dir: Path) -> tuple[float, int]:
                                     typestore=store)
         for conn, log_time, raw in reader.messages():
             msg = store.deserialize_cdr(raw, conn.msgtype)
-            writer.write(out_channels[conn.topic], log_time, store.serialize_cdr(msg, conn.msgtype))
+            writer.write(out_channels[conn.topic], log_time,
+                         store.serialize_cdr(msg, conn.msgtype))
             if conn.topic != '/satphase/inertia':
                 continue
             samples += 1
@@ -122,8 +123,10 @@ def main() -> int:
     }
     print(f"replay benchmark: {DEFAULT_SCENARIO}, {n_replay} samples at {args.rate:g} Hz "
           f"(best of {args.repeat})")
-    print(f"  I/O floor (rosbags)  {floor_s:8.3f} s  {result['floor_samples_per_s']:10.0f} samples/s")
-    print(f"  satphase replay      {replay_s:8.3f} s  {result['replay_samples_per_s']:10.0f} samples/s")
+    print(f"  I/O floor (rosbags)  {floor_s:8.3f} s  "
+          f"{result['floor_samples_per_s']:10.0f} samples/s")
+    print(f"  satphase replay      {replay_s:8.3f} s  "
+          f"{result['replay_samples_per_s']:10.0f} samples/s")
     print(f"  ratio replay/floor   {result['ratio_replay_to_floor']:8.2f}   (bar <= 1.5)")
     print(f"  estimator alone      {result['estimator_us_per_sample']:8.1f} us/sample")
     RESULTS.mkdir(exist_ok=True)

@@ -56,7 +56,8 @@ def test_samples_from_measured_positions_estimate_velocities():
     samples = samples_from_parts(stamps, [m], pos, base_mass=10.0,
                                  base_inertia=np.diag([1.0, 2.0, 2.5]))
     vel = np.stack([-r * w * np.sin(w * t), r * w * np.cos(w * t), 0 * t], -1)[:, None, :]
-    _, exact = parts_telemetry([m], pos, vel, base_mass=10.0, base_inertia=np.diag([1.0, 2.0, 2.5]))
+    _, exact = parts_telemetry([m], pos, vel, base_mass=10.0,
+                               base_inertia=np.diag([1.0, 2.0, 2.5]))
     estimated = np.array([s.internal_momentum for s in samples])
     assert np.abs(estimated[2:-2] - exact[2:-2]).max() < 1e-10   # 4th-order differences
     assert np.abs(estimated - exact).max() < 1e-6                 # 2nd-order edges

@@ -26,7 +26,7 @@ def test_formula_matches_integrated_attitude_on_every_loop(name):
         assert -math.pi < loop.theta_m <= math.pi
         total = loop.theta_geometric + loop.theta_dynamic
         assert abs(math.remainder(total - loop.theta_m, 2 * math.pi)) < 1e-12
-    assert [l.start_ns for l in loops[1:]] == [l.end_ns for l in loops[:-1]]
+    assert [lp.start_ns for lp in loops[1:]] == [lp.end_ns for lp in loops[:-1]]
 
 
 def test_vibrational_reproduces_rigid_body_phase_on_every_loop():
@@ -59,12 +59,13 @@ def test_axisymmetric_expansion_matches_exact_phase():
 def test_antenna_axis3_keeps_regime_and_obeys_bounds():
     scenario = make_scenario('antenna_axis3')
     _, _, loops, _ = run_scenario(scenario, 200.0, 10.0)
-    assert all(l.regime == 'axis_3' for l in loops)
-    energies = [l.energy_max for l in loops]
+    assert all(lp.regime == 'axis_3' for lp in loops)
+    energies = [lp.energy_max for lp in loops]
     assert all(b <= a + 1e-15 for a, b in zip(energies, energies[1:])), 'energy must decrease'
     for loop in loops:
         assert loop.theta_bound_low is not None
-        assert loop.theta_bound_low - 1e-12 <= loop.theta_m_unwrapped <= loop.theta_bound_high + 1e-12
+        assert (loop.theta_bound_low - 1e-12 <= loop.theta_m_unwrapped
+                <= loop.theta_bound_high + 1e-12)
 
 
 def test_gyrostat_has_no_bounds():
@@ -166,7 +167,8 @@ def test_phase_does_not_depend_on_the_body_reference_axes():
     q = quat_from_rotvec((0.3, -0.5, 0.8))
     rot = np.array(quat_to_matrix(q))
     inertia = rot @ np.diag([1.0, 2.0, 2.5]) @ rot.T
-    six = (inertia[0, 0], inertia[0, 1], inertia[0, 2], inertia[1, 1], inertia[1, 2], inertia[2, 2])
+    six = (inertia[0, 0], inertia[0, 1], inertia[0, 2], inertia[1, 1], inertia[1, 2],
+           inertia[2, 2])
     omega = rot @ np.array([0.2, 0.0, 0.4])
     samples = [TelemetrySample(k * 100_000_000, six) for k in range(700)]
     estimator = AttitudeEstimator(EstimatorConfig.from_parameters(
@@ -189,7 +191,8 @@ def test_irregular_sampling_keeps_accuracy():
     scenario = make_scenario('moving_mass')
     rng = random.Random(3)
     start = 1_767_225_600 * 10**9
-    offsets = [0] + [k * 100_000_000 + rng.randint(-30_000_000, 30_000_000) for k in range(1, 1500)]
+    offsets = [0] + [k * 100_000_000 + rng.randint(-30_000_000, 30_000_000)
+                     for k in range(1, 1500)]
     times = np.array(offsets) * 1e-9
     inertia = scenario.inertia(times)
     internal = scenario.internal_momentum(times)
@@ -200,7 +203,7 @@ def test_irregular_sampling_keeps_accuracy():
     truth = scenario.truth([s.stamp_ns for s in samples[::25]])
     worst = max(attitude_error(a.attitude, b.attitude) for a, b in zip(states[::25], truth))
     assert worst <= 1e-8
-    assert all(abs(l.formula_residual) <= 1e-8 for l in loops) and len(loops) >= 4
+    assert all(abs(lp.formula_residual) <= 1e-8 for lp in loops) and len(loops) >= 4
 
 
 def test_gap_in_telemetry_degrades_gracefully():
@@ -220,7 +223,7 @@ def test_gap_in_telemetry_degrades_gracefully():
     truth = scenario.truth([s.stamp_ns for s in kept[::250]])
     worst = max(attitude_error(a.attitude, b.attitude) for a, b in zip(states[::250], truth))
     assert worst < 1e-2                                     # a missing stretch costs accuracy...
-    assert all(abs(l.formula_residual) < 1e-8 for l in loops)  # ...never consistency
+    assert all(abs(lp.formula_residual) < 1e-8 for lp in loops)  # ...never consistency
     uniform = tuple(float(x) for x in range(-6, 2))
     assert conditioned_stencil(uniform) == tuple(range(8))  # regular streams keep full order
 

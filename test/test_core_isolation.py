@@ -10,7 +10,8 @@ def test_core_imports_neither_rclpy_nor_mcap():
         import satphase.core as core
         for info in pkgutil.iter_modules(core.__path__):
             importlib.import_module('satphase.core.' + info.name)
-        bad = sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'mcap', 'mcap_ros2', 'rosbags'))
+        banned = ('rclpy', 'mcap', 'mcap_ros2', 'rosbags')
+        bad = sorted(m for m in sys.modules if m.split('.')[0] in banned)
         print(','.join(bad))
     ''')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)

@@ -86,7 +86,8 @@ def check_ros2_profile(path: Path) -> None:
 
 def test_roundtrip_and_independent_readers(tmp_path: Path) -> None:
     path = tmp_path / 'tel.mcap'
-    written = write_telemetry(path, 300, chunk_size=4096, params={'initial_attitude': [0, 0, 0, 1]})
+    written = write_telemetry(path, 300, chunk_size=4096,
+                              params={'initial_attitude': [0, 0, 0, 1]})
     check_ros2_profile(path)
     from mcap.reader import make_reader
     with open(path, 'rb') as f:
@@ -119,12 +120,14 @@ def test_all_satphase_types_read_by_independent_readers(tmp_path: Path) -> None:
     with BagWriter(path) as w:
         for topic, type_name in M.TOPIC_TYPES.items():
             w.add_topic(topic, type_name)
-        w.write(M.TOPIC_ATTITUDE, 5, M.encode_quaternion_stamped(5, 'inertial', (0.0, 0.6, 0.0, 0.8)))
+        w.write(M.TOPIC_ATTITUDE, 5,
+                M.encode_quaternion_stamped(5, 'inertial', (0.0, 0.6, 0.0, 0.8)))
         w.write(M.TOPIC_LOOP_PHASE, 6, M.encode_diagnostic_array(
             6, '', [(1, 'satphase/loop_phase', 'm', '', [('theta_m', '0.5')])]))
         w.write(M.TOPIC_BODY_MOMENTUM, 7, M.encode_vector3_stamped(7, 'body', (1.0, 2.0, 3.0)))
     for msgs in (read_rosbags(path), read_mcap_ros2(path)):
-        assert [m[0] for m in msgs] == [M.TOPIC_ATTITUDE, M.TOPIC_LOOP_PHASE, M.TOPIC_BODY_MOMENTUM]
+        assert [m[0] for m in msgs] == [M.TOPIC_ATTITUDE, M.TOPIC_LOOP_PHASE,
+                                        M.TOPIC_BODY_MOMENTUM]
         q = msgs[0][2].quaternion
         assert (q.x, q.y, q.z, q.w) == (0.0, 0.6, 0.0, 0.8)
         status = msgs[1][2].status[0]

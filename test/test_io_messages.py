@@ -236,8 +236,8 @@ def test_rclpy_roundtrip_bit_exact() -> None:
                                               hardware_id='', values=[])]
     theirs = serialization.serialize_message(arr)
     decoded = M.decode_diagnostic_array(theirs)
-    assert decoded == (12 * 10**9 + 34, 'f', [(2, 'nm', 'msg ü', 'hw', [('k', 'vv'), ('', '')]),
-                                             (0, '', '', '', [])])
+    assert decoded == (12 * 10**9 + 34, 'f',
+                       [(2, 'nm', 'msg ü', 'hw', [('k', 'vv'), ('', '')]), (0, '', '', '', [])])
     ours = M.encode_diagnostic_array(*decoded)
     assert len(ours) == len(theirs)
     back = serialization.deserialize_message(ours, diagnostic.DiagnosticArray)

@@ -39,8 +39,8 @@ def test_publishes_the_scenario_exactly_then_exits(tmp_path):
     assert [cv.vector_from_msg(m) for _, m in momentum] == [
         (s.stamp_ns, s.internal_momentum, 'bus') for s in samples]
     # Stamps are start + k / rate exactly, in integer ns.
-    assert [s.stamp_ns - START_NS for s in samples] == [round(k * 1e9 / 30.0)
-                                                       for k in range(len(samples))]
+    expected = [round(k * 1e9 / 30.0) for k in range(len(samples))]
+    assert [s.stamp_ns - START_NS for s in samples] == expected
     expected_truth = scenario.truth([s.stamp_ns for s in samples])
     assert [cv.quaternion_from_msg(m) for _, m in truth] == [
         (t.stamp_ns, t.attitude, 'inertial') for t in expected_truth]

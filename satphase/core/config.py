@@ -61,8 +61,8 @@ class EstimatorConfig:
     interpolation_order: int = 8               # samples per interpolation stencil (= order)
     interpolation_lookahead: int = 0           # future samples used (0 = causal)
     triangle_tolerance: float = 1e-9           # relative slack in I1 + I2 >= I3
-    loop_closure_fraction: float = 0.25        # gap / max excursion below which a return closes a loop
-    internal_momentum_zero: float = 0.0        # |L_o| at or below this counts as zero (bounds apply)
+    loop_closure_fraction: float = 0.25        # gap / max excursion that closes a loop
+    internal_momentum_zero: float = 0.0        # |L_o| at or below: zero (bounds apply)
     extra: Mapping[str, Any] = field(default_factory=dict, compare=False)
 
     @classmethod
@@ -82,7 +82,8 @@ class EstimatorConfig:
             raise ParameterError('initial_attitude',
                                  f'must be a unit quaternion [x, y, z, w], norm is {norm!r}')
         attitude = tuple(c / norm for c in attitude)
-        omega = _float_list('initial_angular_velocity', values.get('initial_angular_velocity'), 3, True)
+        omega = _float_list('initial_angular_velocity',
+                            values.get('initial_angular_velocity'), 3, True)
         momentum = _float_list('angular_momentum', values.get('angular_momentum'), 3, True)
         if bool(omega) == bool(momentum):
             raise ParameterError(
@@ -93,9 +94,11 @@ class EstimatorConfig:
         if integrator not in INTEGRATORS:
             raise ParameterError('integrator', f'must be one of {INTEGRATORS}, got {integrator!r}')
         order = _number('interpolation_order',
-                        values.get('interpolation_order', defaults.interpolation_order), 2, 10, True)
+                        values.get('interpolation_order', defaults.interpolation_order),
+                        2, 10, True)
         lookahead = _number('interpolation_lookahead',
-                            values.get('interpolation_lookahead', defaults.interpolation_lookahead),
+                            values.get('interpolation_lookahead',
+                                       defaults.interpolation_lookahead),
                             0, order - 2, True)
         return cls(
             initial_attitude=attitude,
@@ -106,7 +109,8 @@ class EstimatorConfig:
                 'integration_tolerance',
                 values.get('integration_tolerance', defaults.integration_tolerance), 1e-15, 1e-2),
             max_substeps=_number('max_substeps',
-                                 values.get('max_substeps', defaults.max_substeps), 1, 10**7, True),
+                                 values.get('max_substeps', defaults.max_substeps),
+                                 1, 10**7, True),
             interpolation_order=order,
             interpolation_lookahead=lookahead,
             triangle_tolerance=_number(
@@ -133,17 +137,21 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     'initial_attitude': 'Attitude at the first sample, unit quaternion [x, y, z, w], '
                         'body reference frame to inertial.',
     'initial_angular_velocity': 'Body angular velocity at the first sample [wx, wy, wz], rad/s, '
-                                'body frame. Exactly one of this and angular_momentum; [] = unset.',
+                                'body frame. Exactly one of this and angular_momentum; '
+                                '[] = unset.',
     'angular_momentum': 'Spatial angular momentum L [Lx, Ly, Lz], kg m^2/s, inertial frame. '
                         'Exactly one of this and initial_angular_velocity; [] = unset.',
-    'integrator': "Lie-group Runge-Kutta-Munthe-Kaas tableau: 'dop853' (order 8) or 'dopri5' (order 5).",
+    'integrator': "Lie-group Runge-Kutta-Munthe-Kaas tableau: 'dop853' (order 8), 'dopri5' "
+                  "(order 5) or 'auto' (dopri5 on intervals turning the body < 0.02 rad, "
+                  'else dop853).',
     'integration_tolerance': 'Local error bound per substep on the attitude increment, rad.',
     'max_substeps': 'Most adaptive substeps inside one telemetry interval (a guard).',
     'interpolation_order': 'Samples in the interpolation stencil of I^-1(t), L_o(t): the order '
                            'of accuracy (2 = linear).',
     'interpolation_lookahead': 'Future samples the interpolation may use (0 = causal; '
                                'outputs are delayed by this many samples).',
-    'triangle_tolerance': 'Relative slack allowed in the triangle inequality of the principal moments.',
+    'triangle_tolerance': 'Relative slack allowed in the triangle inequality of the principal '
+                          'moments.',
     'loop_closure_fraction': 'A return of Pi closes a loop only if its gap is below this fraction '
                              'of the largest distance from the loop start so far.',
     'internal_momentum_zero': '|L_o| (kg m^2/s) at or below which L_o counts as zero, so the '

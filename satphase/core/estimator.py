@@ -44,7 +44,8 @@ from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjuga
                                     quat_from_rotvec, quat_multiply, quat_normalize,
                                     quat_rotate, quat_rotate_inverse, triangle_solid_angle,
                                     wrap_angle)
-from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_NON_FINITE, REASON_NOT_POSITIVE_DEFINITE,
+from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_NON_FINITE,
+                                 REASON_NOT_POSITIVE_DEFINITE,
                                  REASON_OUT_OF_ORDER, REASON_TRIANGLE_INEQUALITY, FeedResult,
                                  LoopEvent, Quaternion, StateOutput, TelemetrySample, Vector3)
 
@@ -348,7 +349,8 @@ class AttitudeEstimator:
         if cached:
             weights = self._cache.get(nodes, (s_a, s_b), self._tableau.c)
         else:
-            weights = lagrange_weights(nodes, tuple(s_a + c * (s_b - s_a) for c in self._tableau.c))
+            points = tuple(s_a + c * (s_b - s_a) for c in self._tableau.c)
+            weights = lagrange_weights(nodes, points)
         return (weights @ values).tolist()
 
     def _integrate_interval(self, end: int, last: int, result: FeedResult) -> None:
@@ -387,9 +389,10 @@ class AttitudeEstimator:
             step = self._take_step(h, fields)
             substeps += 1
             if substeps > self.config.max_substeps:
-                raise IntegrationError(f'more than max_substeps={self.config.max_substeps} substeps '
-                                   'in one telemetry interval')
-            factor = _SAFETY * (tolerance / step.error) ** exponent if step.error > 0 else _GROW_MAX
+                raise IntegrationError(f'more than max_substeps={self.config.max_substeps} '
+                                       'substeps in one telemetry interval')
+            factor = (_SAFETY * (tolerance / step.error) ** exponent if step.error > 0
+                      else _GROW_MAX)
             if step.error > tolerance and h > 1e-12:
                 self.rejected_substeps += 1
                 self._step_guess = h * max(_SHRINK_MIN, factor)

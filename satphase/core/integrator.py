@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from scipy.integrate import DOP853, RK45
 
 
-
 @dataclass(frozen=True)
 class Tableau:
     """An explicit embedded RK pair, with the extra stage at c = 1 that the error uses."""
@@ -270,7 +269,8 @@ def _generate_step_source(tableau: Tableau) -> str:
             continue
         lines += [
             '    if t2 < 1e-4:',
-            '        beta = 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0 + t2 * t2 * t2 / 1209600.0',
+            '        beta = (1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0'
+            ' + t2 * t2 * t2 / 1209600.0)',
             '    else:',
             '        beta = (1.0 - 0.5 * th * ch / sh) / t2',  # (1 - (t/2) cot(t/2)) / t^2
             '    cx, cy, cz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx',

@@ -81,7 +81,8 @@ class SamplePairer:
             return [], []
         entry = self._pending.get(stamp_ns)
         if entry is None or entry.momentum is not None:
-            return self._insert(stamp_ns, _Pending(momentum=momentum, momentum_frame=frame_id), entry)
+            fresh = _Pending(momentum=momentum, momentum_frame=frame_id)
+            return self._insert(stamp_ns, fresh, entry)
         entry.momentum, entry.momentum_frame = momentum, frame_id
         return self._complete(stamp_ns)
 

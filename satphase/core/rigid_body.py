@@ -112,4 +112,5 @@ class RigidBodyOrbit:
 
     def montgomery_phase(self) -> float:
         """theta = 2 E T / |L| - Lambda, wrapped to (-pi, pi] (Montgomery 1991)."""
-        return wrap_angle(2.0 * self.energy * self.period / self.momentum_norm - self.solid_angle())
+        dynamic = 2.0 * self.energy * self.period / self.momentum_norm
+        return wrap_angle(dynamic - self.solid_angle())

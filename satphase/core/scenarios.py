@@ -3,7 +3,8 @@
 Each scenario gives the locked inertia I(t) (kg m^2, body reference frame, about the CM)
 and the internal momentum L_o(t) (kg m^2/s) as smooth functions of t (s since the first
 sample), the initial state for the estimator, a high-accuracy "truth" of the continuous
-model (scipy DOP853, rtol = atol = 2.5e-14: about 2e-11 rad over 600 s) and, where the paper derives one, the exact
+model (scipy DOP853, rtol = atol = 2.5e-14: about 2e-11 rad over 600 s) and, where the
+paper derives one, the exact
 per-loop result. Units are normalised (a body with moments of order 1 kg m^2 spinning at
 order 0.5 rad/s) so that loops take tens of seconds.
 
@@ -216,7 +217,8 @@ class VibrationalScenario(Scenario):
 
     def _a(self, t: np.ndarray) -> np.ndarray:
         s = self.settings
-        return 1.0 + s['amplitude'] * np.sin(2 * math.pi * np.asarray(t, float) / s['vibration_period'])
+        phase = 2 * math.pi * np.asarray(t, float) / s['vibration_period']
+        return 1.0 + s['amplitude'] * np.sin(phase)
 
     def inertia(self, t: np.ndarray) -> np.ndarray:
         a2 = self._a(t) ** 2
