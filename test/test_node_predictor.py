@@ -228,8 +228,10 @@ def test_reset_time_jump_parameters_and_staleness(domain, tmp_path):
     try:
         live = Live(graph)
         live.ready()
-        # No telemetry yet: WARN, in words.
-        diag = live.last_diagnostics(after=time.monotonic())
+        # No telemetry yet: WARN, in words, once stale_timeout has passed since start-up
+        # (the first reports may come earlier, while silence is still short: OK).
+        graph.wait_for(lambda: live.last_diagnostics()['_level'] == '1', 5, 'a stale WARN')
+        diag = live.last_diagnostics()
         assert diag['_level'] == '1' and 'no telemetry' in diag['_message']
         live.send_all(samples)
         reference, _ = offline(samples, params)
