@@ -47,7 +47,8 @@ from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjuga
 from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_NON_FINITE,
                                  REASON_NOT_POSITIVE_DEFINITE,
                                  REASON_OUT_OF_ORDER, REASON_TRIANGLE_INEQUALITY, FeedResult,
-                                 LoopEvent, Quaternion, StateOutput, TelemetrySample, Vector3)
+                                 Inertia6, LoopEvent, Quaternion, StateOutput, TelemetrySample,
+                                 Vector3)
 
 _NS = 1e-9
 _SAFETY = 0.9
@@ -67,38 +68,37 @@ class _Sample:
     internal_norm: float               # |L_o|, kg m^2/s
 
 
-def validate_sample(sample: TelemetrySample, triangle_tolerance: float
-                    ) -> tuple[str, str] | None:
-    """(reason, detail) if ``sample`` is physically invalid, else None (stamps not checked)."""
-    return _inspect(sample, triangle_tolerance)[0]
+_NO_VALUES = ((0.0,) * 6, (0.0,) * 3, 0.0)
 
 
 def _inspect(sample: TelemetrySample, triangle_tolerance: float
-             ) -> tuple[tuple[str, str] | None, tuple[float, float, float]]:
-    """(problem or None, principal moments ascending) of a sample."""
-    no_moments = (0.0, 0.0, 0.0)
+             ) -> tuple[tuple[str, str] | None, Inertia6, Vector3, float]:
+    """(problem, inertia, internal momentum, middle principal moment) of a sample.
+
+    ``problem`` is (reason, detail) if the sample is physically invalid (stamps are not
+    checked here), else None and the values are the sample's, as floats.
+    """
     try:
         inertia = tuple([float(v) for v in sample.inertia])
         internal = tuple([float(v) for v in sample.internal_momentum])
     except (TypeError, ValueError):
-        return (REASON_NON_FINITE, 'telemetry values must be numbers'), no_moments
+        return (REASON_NON_FINITE, 'telemetry values must be numbers'), *_NO_VALUES
     if len(inertia) != 6 or len(internal) != 3:
-        return (REASON_NON_FINITE, 'inertia needs 6 entries and internal momentum 3'), no_moments
+        return ((REASON_NON_FINITE, 'inertia needs 6 entries and internal momentum 3'),
+                *_NO_VALUES)
     # A finite sum means every term is finite (NaN and inf propagate); else look closer.
     if not math.isfinite(sum(inertia) + sum(internal)) and not all(
             math.isfinite(v) for v in inertia + internal):
-        return (REASON_NON_FINITE, f'non-finite value in {inertia + internal!r}'), no_moments
-    moments = symmetric_eigenvalues(inertia)  # type: ignore[arg-type]
-    low, mid, high = moments
+        return (REASON_NON_FINITE, f'non-finite value in {inertia + internal!r}'), *_NO_VALUES
+    low, mid, high = symmetric_eigenvalues(inertia)  # type: ignore[arg-type]
+    problem = None
     if not (low > 1e-12 * abs(high)) or low <= 0.0:
-        return (REASON_NOT_POSITIVE_DEFINITE,
-                f'principal moments {low!r}, {mid!r}, {high!r} kg m^2 are not all '
-                'positive'), moments
-    if low + mid < high * (1.0 - triangle_tolerance):
-        return (REASON_TRIANGLE_INEQUALITY,
-                f'principal moments {low!r} + {mid!r} < {high!r} kg m^2 (no physical '
-                'body)'), moments
-    return None, moments
+        problem = (REASON_NOT_POSITIVE_DEFINITE,
+                   f'principal moments {low!r}, {mid!r}, {high!r} kg m^2 are not all positive')
+    elif low + mid < high * (1.0 - triangle_tolerance):
+        problem = (REASON_TRIANGLE_INEQUALITY,
+                   f'principal moments {low!r} + {mid!r} < {high!r} kg m^2 (no physical body)')
+    return problem, inertia, internal, mid  # type: ignore[return-value]
 
 
 class _Loop:
@@ -190,7 +190,7 @@ class AttitudeEstimator:
 
     def feed(self, sample: TelemetrySample) -> FeedResult:
         """Validate and integrate one sample; see :class:`FeedResult`."""
-        problem, moments = _inspect(sample, self.config.triangle_tolerance)
+        problem, inertia, internal, middle = _inspect(sample, self.config.triangle_tolerance)
         if problem is None and self.last_stamp_ns is not None and \
                 sample.stamp_ns <= self.last_stamp_ns:
             problem = (REASON_OUT_OF_ORDER,
@@ -204,7 +204,7 @@ class AttitudeEstimator:
         self.accepted += 1
         self.last_stamp_ns = sample.stamp_ns
         result = FeedResult(True)
-        entry = self._prepare(sample, moments[1])
+        entry = self._prepare(sample.stamp_ns, inertia, internal, middle)
         if self._origin_ns is None:
             self._initialise(entry, sample, result)
             return result
@@ -280,12 +280,10 @@ class AttitudeEstimator:
 
     # ------------------------------------------------------------------ internals
     @staticmethod
-    def _prepare(sample: TelemetrySample, middle: float) -> _Sample:
-        inertia = tuple([float(v) for v in sample.inertia])
-        internal = tuple([float(v) for v in sample.internal_momentum])
-        inverse = symmetric_inverse(inertia)  # type: ignore[arg-type]
-        v = symmetric_apply(inverse, internal)  # type: ignore[arg-type]
-        return _Sample(sample.stamp_ns, inverse + v, 1.0 / middle,
+    def _prepare(stamp_ns: int, inertia: Inertia6, internal: Vector3, middle: float) -> _Sample:
+        inverse = symmetric_inverse(inertia)
+        v = symmetric_apply(inverse, internal)
+        return _Sample(stamp_ns, inverse + v, 1.0 / middle,
                        math.sqrt(internal[0] ** 2 + internal[1] ** 2 + internal[2] ** 2))
 
     def _initialise(self, entry: _Sample, sample: TelemetrySample, result: FeedResult) -> None:
@@ -399,12 +397,13 @@ class AttitudeEstimator:
                 continue
             self.substeps += 1
             self._step_guess = h * min(_GROW_MAX, max(_SHRINK_MIN, factor))
-            closed_at = self._try_close(step, h, fields[-1], nodes, values, s, span, t_left,
+            advanced = self._advance(step)
+            closed_at = self._try_close(advanced, h, fields[-1], nodes, values, s, span, t_left,
                                         right_entry, result)
             if closed_at is not None:
                 s = closed_at
                 continue
-            self._commit(step, fields[-1], t_left + s_b * span if s_b < 1.0 else
+            self._commit(step, advanced, fields[-1], t_left + s_b * span if s_b < 1.0 else
                          (t_right_ns - self._origin_ns) * _NS)  # type: ignore[operator]
             s = s_b
         omega, energy = self._omega_energy(right_entry.fields, self._momentum)
@@ -430,8 +429,10 @@ class AttitudeEstimator:
         attitude = quat_normalize(quat_multiply(self._attitude, quat_from_rotvec(step.increment)))
         return attitude, quat_rotate_inverse(attitude, self._spatial)
 
-    def _commit(self, step: StepResult, end_fields, time: float) -> None:
-        self._attitude, self._momentum = self._advance(step)
+    def _commit(self, step: StepResult, advanced: tuple[Quaternion, Vector3], end_fields,
+                time: float) -> None:
+        """Make ``advanced`` (= ``self._advance(step)``) the state at ``time``."""
+        self._attitude, self._momentum = advanced
         self._time = time
         loop = self._loop
         _, energy = self._omega_energy(end_fields, self._momentum)
@@ -469,17 +470,18 @@ class AttitudeEstimator:
         g = dx * (py * wz - pz * wy) + dy * (pz * wx - px * wz) + dz * (px * wy - py * wx)
         return dx * dx + dy * dy + dz * dz, g
 
-    def _try_close(self, step: StepResult, h: float, end_row: list[float], nodes, values,
-                   s_a: float, span: float, t_left: float, right_entry: _Sample,
-                   result: FeedResult) -> float | None:
+    def _try_close(self, advanced: tuple[Quaternion, Vector3], h: float, end_row: list[float],
+                   nodes, values, s_a: float, span: float, t_left: float,
+                   right_entry: _Sample, result: FeedResult) -> float | None:
         """If the loop returns inside this step, close it there; returns the new s.
 
-        ``end_row``: the interpolated (J, v) at the step's end (its c = 1 stage row).
+        ``advanced``: the state at the step's end; ``end_row``: the interpolated (J, v)
+        there (the step's c = 1 stage row).
         """
         loop = self._loop
         if loop is None or loop.last_g >= 0.0:
             return None
-        _, momentum_end = self._advance(step)
+        momentum_end = advanced[1]
         gap2, g_end = self._return_function(end_row, momentum_end, loop)
         if g_end < 0.0 or gap2 >= (self.config.loop_closure_fraction ** 2) * loop.max_gap2:
             return None
@@ -504,7 +506,7 @@ class AttitudeEstimator:
             tau_star = brentq(g_of, 0.0, h, xtol=1e-14, rtol=8.9e-16, maxiter=200)
         sub, row = trial(tau_star)
         s_star = s_a + tau_star / span
-        self._commit(sub, row, t_left + s_star * span)
+        self._commit(sub, self._advance(sub), row, t_left + s_star * span)
         self._close_loop(result, right_entry)
         return s_star
 

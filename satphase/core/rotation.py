@@ -112,25 +112,6 @@ def quat_angle_about(q: Quaternion, axis: Vector3) -> float:
     return wrap_angle(2.0 * math.atan2(projection, w))
 
 
-def rotvec_rotate(u: Vector3, v: Vector3) -> Vector3:
-    """exp(hat u) v by Rodrigues' formula (u: rotation vector, rad)."""
-    ux, uy, uz = u
-    vx, vy, vz = v
-    angle2 = ux * ux + uy * uy + uz * uz
-    if angle2 < 1e-8:
-        a = 1.0 - angle2 / 6.0 + angle2 * angle2 / 120.0            # sin(t)/t
-        b = 0.5 - angle2 / 24.0 + angle2 * angle2 / 720.0           # (1 - cos t)/t^2
-    else:
-        angle = math.sqrt(angle2)
-        a = math.sin(angle) / angle
-        b = (1.0 - math.cos(angle)) / angle2
-    cx, cy, cz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-    dot = ux * vx + uy * vy + uz * vz
-    return (vx * (1.0 - b * angle2) + a * cx + b * dot * ux,
-            vy * (1.0 - b * angle2) + a * cy + b * dot * uy,
-            vz * (1.0 - b * angle2) + a * cz + b * dot * uz)
-
-
 def triangle_solid_angle(a: Vector3, b: Vector3, c: Vector3) -> float:
     """Signed solid angle (sr) of the geodesic triangle a -> b -> c of unit vectors.
 
