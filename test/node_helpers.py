@@ -74,6 +74,15 @@ class Proc:
         self._log.close()
         return self.popen.returncode
 
+    def exit_and_output(self, timeout: float) -> tuple[int, str]:
+        """Wait for a process that should end by itself (killed if it does not);
+        its exit code and output."""
+        try:
+            code = self.wait(timeout=timeout)
+        finally:
+            self.kill()
+        return code, self.output()
+
     def kill(self) -> None:
         if self.popen.poll() is None:
             try:

@@ -305,11 +305,7 @@ def test_reset_time_jump_parameters_and_staleness(domain, tmp_path):
 ])
 def test_invalid_parameters_at_start_up(domain, tmp_path, params, name):
     proc = nh.predictor(domain, tmp_path / 'bad.log', params)
-    try:
-        code = proc.wait(timeout=30)
-    finally:
-        proc.kill()
-    out = proc.output()
+    code, out = proc.exit_and_output(timeout=30)
     assert code == 2, out
     assert f"parameter '{name}'" in out
     assert 'Traceback' not in out

@@ -50,10 +50,6 @@ def test_unknown_scenario_is_a_clear_error(tmp_path):
     domain = nh.new_domain_id()
     proc = nh.Proc([nh.PYTHON, '-m', 'satphase.nodes.telemetry_simulator', '--ros-args',
                     '-p', 'scenario:=warp_drive'], domain, tmp_path / 'bad.log')
-    try:
-        code = proc.wait(timeout=30)
-    finally:
-        proc.kill()
-    out = proc.output()
+    code, out = proc.exit_and_output(timeout=30)
     assert code == 2, out
     assert 'warp_drive' in out and 'Traceback' not in out
