@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import math
 import sys
 from pathlib import Path
 from types import ModuleType
@@ -27,8 +26,6 @@ _NODE_COMMANDS = {
              'run the live demo: simulator + predictor, loop table on the terminal '
              '(needs ROS 2 / rclpy)'),
 }
-#: Start stamp of simulated bags: 2026-01-01T00:00:00Z, integer ns.
-SIMULATION_EPOCH_NS = 1_767_225_600 * 10**9
 
 
 def _add_param_option(parser: argparse.ArgumentParser, what: str) -> None:
@@ -93,47 +90,15 @@ def _build_parser(load_node_command: str | None = None
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from satphase.core.scenarios import make_scenario
-    from satphase.io.bag import BagWriter, parameters_metadata
-    from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
-                                      TOPIC_TRUTH_ATTITUDE, TOPIC_TYPES,
-                                      encode_inertia_stamped, encode_quaternion_stamped,
-                                      encode_vector3_stamped)
-    from satphase.parameters import PARAMETERS_METADATA_NAME
-    from satphase.replay import parse_override
+    from satphase.io.parameter_file import parse_override
+    from satphase.simulate import simulate_bag
 
-    if not (math.isfinite(args.duration) and args.duration >= 0):
-        raise SatphaseError(f'--duration must be a finite number >= 0, got {args.duration}')
-    if not (math.isfinite(args.rate) and args.rate > 0):
-        raise SatphaseError(f'--rate must be a finite number > 0, got {args.rate}')
     overrides = dict(parse_override(text) for text in args.param)
-    scenario = make_scenario(args.scenario, overrides)
-    samples = scenario.sample(args.duration, args.rate, SIMULATION_EPOCH_NS)
-    truth = scenario.truth([s.stamp_ns for s in samples])
-    params: dict[str, Any] = dict(scenario.estimator_parameters())
-    params.update(scenario=args.scenario, rate=args.rate, duration=args.duration)
-    mass = float(getattr(scenario, 'mass', 1.0))
-    # Offline: no time-based flushing, so the same command always gives the same bytes.
-    with BagWriter(args.output, overwrite=args.overwrite, compression=args.compression,
-                   flush_interval_s=None) as w:
-        for topic in (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE):
-            w.add_topic(topic, TOPIC_TYPES[topic])
-        w.add_metadata(PARAMETERS_METADATA_NAME, parameters_metadata(params))
-        settings = getattr(scenario, 'settings', None)
-        if isinstance(settings, dict):
-            w.add_metadata('satphase.scenario', {'name': args.scenario,
-                                                 **parameters_metadata(settings)})
-        zero = (0.0, 0.0, 0.0)
-        for sample, state in zip(samples, truth):
-            stamp = sample.stamp_ns
-            w.write(TOPIC_INERTIA, stamp,
-                    encode_inertia_stamped(stamp, 'body', mass, zero, sample.inertia))
-            w.write(TOPIC_INTERNAL_MOMENTUM, stamp,
-                    encode_vector3_stamped(stamp, 'body', sample.internal_momentum))
-            w.write(TOPIC_TRUTH_ATTITUDE, stamp,
-                    encode_quaternion_stamped(stamp, 'inertial', state.attitude))
-    print(f'{args.output}: scenario {args.scenario}, {len(samples)} samples at {args.rate:g} Hz '
-          f'over {args.duration:g} s')
+    result = simulate_bag(args.scenario, args.output, duration=args.duration, rate=args.rate,
+                          overrides=overrides, compression=args.compression,
+                          overwrite=args.overwrite)
+    print(f'{result.output}: scenario {result.scenario}, {result.samples} samples at '
+          f'{result.rate:g} Hz over {result.duration:g} s')
     return 0
 
 
@@ -162,7 +127,8 @@ def _format_replay(result: Any) -> str:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from satphase.replay import replay_bag, resolve_parameters
+    from satphase.io.parameter_file import resolve_parameters
+    from satphase.replay import replay_bag
 
     parameters = resolve_parameters(None, args.params, args.param)
     result = replay_bag(args.input, args.output, parameters, overwrite=args.overwrite,

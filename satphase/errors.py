@@ -20,15 +20,6 @@ class ParameterError(SatphaseError):
         self.reason = reason
 
 
-class TelemetryError(SatphaseError):
-    """A telemetry sample was rejected. ``reason`` is a stable reason code."""
-
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(f'{reason}: {detail}')
-        self.reason = reason
-        self.detail = detail
-
-
 class IntegrationError(SatphaseError):
     """The integrator could not cross a telemetry interval within its substep budget."""
 
@@ -41,13 +32,11 @@ class BagError(SatphaseError):
     """A bag cannot be read or written."""
 
 
-class BagDamagedError(BagError):
-    """A bag is damaged; ``messages_read`` messages before the damage were readable."""
-
-    def __init__(self, message: str, messages_read: int = 0) -> None:
-        super().__init__(message)
-        self.messages_read = messages_read
-
-
 class MissingTopicsError(BagError):
     """A bag lacks the topics a command needs; the message lists those it has."""
+
+
+class DecodeError(SatphaseError):
+    """Bytes that are not a valid serialized message of the expected type (or a value that
+    the wire format cannot carry). A bad wire message is not a bag error: a live node
+    counts it as ``malformed`` as the replay does."""

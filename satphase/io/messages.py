@@ -19,15 +19,18 @@ Records:
 
 from __future__ import annotations
 
+import json
 import struct
-from typing import Sequence
+from collections.abc import Sequence
+from typing import Any, Final
 
-from satphase.core.report import loop_status
-from satphase.core.types import Inertia6, LoopEvent, Quaternion, Vector3
-from satphase.errors import BagError
+from satphase.core.pipeline import PipelineEvent
+from satphase.core.report import LEVEL_OK, loop_status
+from satphase.core.types import Inertia6, LoopEvent, Quaternion, StateOutput, Vector3
+from satphase.errors import DecodeError
 
 __all__ = [
-    'CdrError', 'DiagnosticStatusRecord', 'DEFINITIONS',
+    'DecodeError', 'DiagnosticStatusRecord', 'DEFINITIONS', 'TOPIC_EVENTS',
     'TOPIC_INERTIA', 'TOPIC_INTERNAL_MOMENTUM', 'TOPIC_ATTITUDE', 'TOPIC_BODY_MOMENTUM',
     'TOPIC_ANGULAR_VELOCITY', 'TOPIC_LOOP_PHASE', 'TOPIC_TRUTH_ATTITUDE', 'TOPIC_DIAGNOSTICS',
     'TYPE_INERTIA_STAMPED', 'TYPE_VECTOR3_STAMPED', 'TYPE_QUATERNION_STAMPED',
@@ -35,12 +38,9 @@ __all__ = [
     'stamp_to_sec_nanosec', 'decode_header', 'decode_inertia_stamped',
     'decode_vector3_stamped', 'decode_quaternion_stamped', 'decode_diagnostic_array',
     'encode_inertia_stamped', 'encode_vector3_stamped', 'encode_quaternion_stamped',
-    'encode_diagnostic_array', 'encode_loop_phase',
+    'encode_diagnostic_array', 'encode_loop_phase', 'encode_state', 'encode_event',
+    'decode_event', 'EVENT_STATUS_NAMES',
 ]
-
-
-class CdrError(BagError):
-    """Malformed CDR bytes (or a value that CDR cannot carry)."""
 
 
 # --------------------------------------------------------------------------- names
@@ -53,6 +53,8 @@ TOPIC_ANGULAR_VELOCITY = '/satphase/angular_velocity'
 TOPIC_LOOP_PHASE = '/satphase/loop_phase'
 TOPIC_TRUTH_ATTITUDE = '/satphase/truth/attitude'
 TOPIC_DIAGNOSTICS = '/diagnostics'
+#: Resets and run-time parameter changes of the predictor (see :func:`encode_event`).
+TOPIC_EVENTS = '/satphase/events'
 
 TYPE_INERTIA_STAMPED = 'geometry_msgs/msg/InertiaStamped'
 TYPE_VECTOR3_STAMPED = 'geometry_msgs/msg/Vector3Stamped'
@@ -69,6 +71,7 @@ TOPIC_TYPES: dict[str, str] = {
     TOPIC_LOOP_PHASE: TYPE_DIAGNOSTIC_ARRAY,
     TOPIC_TRUTH_ATTITUDE: TYPE_QUATERNION_STAMPED,
     TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTIC_ARRAY,
+    TOPIC_EVENTS: TYPE_DIAGNOSTIC_ARRAY,
 }
 
 # --------------------------------------------------------------------------- schemas
@@ -140,21 +143,21 @@ _LE_D10, _BE_D10 = struct.Struct('<10d'), struct.Struct('>10d')
 def stamp_to_sec_nanosec(stamp_ns: int) -> tuple[int, int]:
     """Integer ns -> (sec, nanosec) of ``builtin_interfaces/Time`` (floor; exact).
 
-    Raises :class:`CdrError` when ``sec`` does not fit an int32.
+    Raises :class:`DecodeError` when ``sec`` does not fit an int32.
     """
     sec, nanosec = divmod(int(stamp_ns), _NS)
     if not (_INT32_MIN <= sec <= _INT32_MAX):
-        raise CdrError(f'stamp {stamp_ns} ns does not fit builtin_interfaces/Time (int32 sec)')
+        raise DecodeError(f'stamp {stamp_ns} ns does not fit builtin_interfaces/Time (int32 sec)')
     return sec, nanosec
 
 
 def _encapsulation(data: bytes | bytearray | memoryview) -> bool:
-    """True for little-endian, False for big-endian; CdrError for anything else."""
+    """True for little-endian, False for big-endian; DecodeError for anything else."""
     if len(data) < 4:
-        raise CdrError(f'CDR message of {len(data)} bytes is shorter than its 4-byte header')
+        raise DecodeError(f'CDR message of {len(data)} bytes is shorter than its 4-byte header')
     kind = data[1]
     if data[0] != 0 or kind not in (0, 1):
-        raise CdrError(f'unsupported CDR encapsulation {bytes(data[:4]).hex(" ")} '
+        raise DecodeError(f'unsupported CDR encapsulation {bytes(data[:4]).hex(" ")} '
                        '(expected 00 01 little-endian or 00 00 big-endian plain CDR)')
     return kind == 1
 
@@ -165,10 +168,10 @@ def _header(data: bytes | bytearray | memoryview, little: bool, what: str
     try:
         sec, nanosec, length = (_LE_HEADER if little else _BE_HEADER).unpack_from(data, 4)
     except struct.error as err:
-        raise CdrError(f'{what}: truncated header ({len(data)} bytes)') from err
+        raise DecodeError(f'{what}: truncated header ({len(data)} bytes)') from err
     end = 16 + length
     if end > len(data):
-        raise CdrError(f'{what}: frame_id length {length} runs past the end '
+        raise DecodeError(f'{what}: frame_id length {length} runs past the end '
                        f'({len(data)} bytes)')
     if length == 0:
         frame = ''
@@ -176,9 +179,9 @@ def _header(data: bytes | bytearray | memoryview, little: bool, what: str
         try:
             frame = bytes(data[16:end - 1]).decode('utf-8')
         except UnicodeDecodeError as err:
-            raise CdrError(f'{what}: frame_id is not UTF-8') from err
+            raise DecodeError(f'{what}: frame_id is not UTF-8') from err
     if nanosec >= _NS:
-        raise CdrError(f'{what}: header.stamp.nanosec {nanosec} is not below 10**9')
+        raise DecodeError(f'{what}: header.stamp.nanosec {nanosec} is not below 10**9')
     return sec * _NS + nanosec, frame, end
 
 
@@ -207,7 +210,7 @@ def decode_inertia_stamped(data: bytes | bytearray | memoryview
     try:
         v = (_LE_D10 if little else _BE_D10).unpack_from(data, offset)
     except struct.error as err:
-        raise CdrError(f'InertiaStamped: truncated body ({len(data)} bytes, '
+        raise DecodeError(f'InertiaStamped: truncated body ({len(data)} bytes, '
                        f'need {offset + 80})') from err
     return stamp, frame, v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6], v[7], v[8], v[9])
 
@@ -223,7 +226,7 @@ def _decode_stamped_doubles(data: bytes | bytearray | memoryview, name: str,
     try:
         values = layout.unpack_from(data, offset)
     except struct.error as err:
-        raise CdrError(f'{name}: truncated body ({len(data)} bytes, '
+        raise DecodeError(f'{name}: truncated body ({len(data)} bytes, '
                        f'need {offset + layout.size})') from err
     return stamp, frame, values
 
@@ -248,7 +251,7 @@ def _frame_bytes(frame_id: str) -> bytes:
     raw = _FRAME_BYTES.get(frame_id)
     if raw is None:
         if not isinstance(frame_id, str):
-            raise CdrError(f'frame_id must be a str, got {frame_id!r}')
+            raise DecodeError(f'frame_id must be a str, got {frame_id!r}')
         raw = frame_id.encode('utf-8') + b'\x00'
         if len(_FRAME_BYTES) < 1024:
             _FRAME_BYTES[frame_id] = raw
@@ -274,13 +277,13 @@ def _encode_stamped(stamp_ns: int, frame_id: str, values: Sequence[float], what:
     try:
         return s.pack(_ENCAP_LE, sec, nanosec, len(raw), raw, *values)
     except struct.error as err:
-        raise CdrError(f'{what}: cannot encode values {tuple(values)!r}: {err}') from err
+        raise DecodeError(f'{what}: cannot encode values {tuple(values)!r}: {err}') from err
 
 
 def encode_vector3_stamped(stamp_ns: int, frame_id: str, vector: Sequence[float]) -> bytes:
     """(stamp_ns, frame_id, (x, y, z)) -> geometry_msgs/msg/Vector3Stamped CDR."""
     if len(vector) != 3:
-        raise CdrError(f'Vector3Stamped: expected 3 components, got {len(vector)}')
+        raise DecodeError(f'Vector3Stamped: expected 3 components, got {len(vector)}')
     return _encode_stamped(stamp_ns, frame_id, vector, 'Vector3Stamped')
 
 
@@ -291,7 +294,7 @@ def encode_quaternion_stamped(stamp_ns: int, frame_id: str, quaternion: Sequence
     ``quaternion`` is in (x, y, z, w) order, as in ``StateOutput.attitude``; not reordered.
     """
     if len(quaternion) != 4:
-        raise CdrError(f'QuaternionStamped: expected 4 components (x, y, z, w), '
+        raise DecodeError(f'QuaternionStamped: expected 4 components (x, y, z, w), '
                        f'got {len(quaternion)}')
     return _encode_stamped(stamp_ns, frame_id, quaternion, 'QuaternionStamped')
 
@@ -300,7 +303,7 @@ def encode_inertia_stamped(stamp_ns: int, frame_id: str, mass: float, com: Seque
                            inertia: Sequence[float]) -> bytes:
     """(stamp_ns, frame_id, mass kg, com m, (ixx, ixy, ixz, iyy, iyz, izz) kg m^2) -> CDR."""
     if len(com) != 3 or len(inertia) != 6:
-        raise CdrError('InertiaStamped: com needs 3 and inertia 6 components, got '
+        raise DecodeError('InertiaStamped: com needs 3 and inertia 6 components, got '
                        f'{len(com)} and {len(inertia)}')
     return _encode_stamped(stamp_ns, frame_id, (mass, *com, *inertia), 'InertiaStamped')
 
@@ -330,7 +333,7 @@ class _Writer:
 
     def string(self, text: str) -> None:
         if not isinstance(text, str):
-            raise CdrError(f'expected a str, got {text!r}')
+            raise DecodeError(f'expected a str, got {text!r}')
         raw = text.encode('utf-8')
         self.u32(len(raw) + 1)
         self.buf += raw
@@ -354,13 +357,13 @@ class _Reader:
         try:
             (value,) = self.u32s.unpack_from(self.data, self.pos)
         except struct.error as err:
-            raise CdrError(f'{self.what}: truncated at byte {self.pos}') from err
+            raise DecodeError(f'{self.what}: truncated at byte {self.pos}') from err
         self.pos += 4
         return value
 
     def byte(self) -> int:
         if self.pos >= len(self.data):
-            raise CdrError(f'{self.what}: truncated at byte {self.pos}')
+            raise DecodeError(f'{self.what}: truncated at byte {self.pos}')
         value = self.data[self.pos]
         self.pos += 1
         return value
@@ -369,19 +372,19 @@ class _Reader:
         length = self.u32()
         end = self.pos + length
         if end > len(self.data):
-            raise CdrError(f'{self.what}: string of {length} bytes at byte {self.pos} runs '
+            raise DecodeError(f'{self.what}: string of {length} bytes at byte {self.pos} runs '
                            f'past the end ({len(self.data)} bytes)')
         raw = bytes(self.data[self.pos:end - 1]) if length else b''
         self.pos = end
         try:
             return raw.decode('utf-8')
         except UnicodeDecodeError as err:
-            raise CdrError(f'{self.what}: string is not UTF-8') from err
+            raise DecodeError(f'{self.what}: string is not UTF-8') from err
 
     def count(self, item_min_bytes: int) -> int:
         n = self.u32()
         if n * item_min_bytes > len(self.data) - self.pos:
-            raise CdrError(f'{self.what}: sequence of {n} items cannot fit the remaining '
+            raise DecodeError(f'{self.what}: sequence of {n} items cannot fit the remaining '
                            f'{len(self.data) - self.pos} bytes')
         return n
 
@@ -398,11 +401,11 @@ def encode_diagnostic_array(stamp_ns: int, frame_id: str,
         try:
             level, name, message, hardware_id, values = status
         except (TypeError, ValueError) as err:
-            raise CdrError(f'DiagnosticArray: bad status record {status!r}') from err
+            raise DecodeError(f'DiagnosticArray: bad status record {status!r}') from err
         if isinstance(level, (bytes, bytearray)):
             level = level[0] if level else 0
         if not (isinstance(level, int) and 0 <= level <= 255):
-            raise CdrError(f'DiagnosticArray: level must be a byte 0..255, got {level!r}')
+            raise DecodeError(f'DiagnosticArray: level must be a byte 0..255, got {level!r}')
         w.buf.append(level)
         w.string(name)
         w.string(message)
@@ -431,11 +434,91 @@ def decode_diagnostic_array(data: bytes | bytearray | memoryview
     return stamp, frame, statuses
 
 
-def encode_loop_phase(loop: LoopEvent, frame_id: str = '') -> bytes:
+def encode_loop_phase(loop: LoopEvent, closure_gap_warn: float) -> bytes:
     """The ``/satphase/loop_phase`` message of a loop: a DiagnosticArray with ONE status.
 
-    The status is :func:`satphase.core.report.loop_status` (``hardware_id`` empty);
-    ``header.stamp`` = ``loop.end_ns``.
+    The status is :func:`satphase.core.report.loop_status` (WARN above ``closure_gap_warn``
+    rad of closure gap; ``hardware_id`` empty); ``header.stamp`` = ``loop.end_ns``.
     """
-    level, name, message, values = loop_status(loop)
-    return encode_diagnostic_array(loop.end_ns, frame_id, [(level, name, message, '', values)])
+    level, name, message, values = loop_status(loop, closure_gap_warn)
+    return encode_diagnostic_array(loop.end_ns, '', [(level, name, message, '', values)])
+
+
+def encode_state(state: StateOutput, inertial_frame_id: str, body_frame_id: str
+                 ) -> tuple[bytes, bytes, bytes]:
+    """The (``/satphase/attitude``, ``/satphase/body_momentum``, ``/satphase/angular_velocity``)
+    messages of a state, stamped with its sample's stamp."""
+    stamp = state.stamp_ns
+    return (encode_quaternion_stamped(stamp, inertial_frame_id, state.attitude),
+            encode_vector3_stamped(stamp, body_frame_id, state.body_momentum),
+            encode_vector3_stamped(stamp, body_frame_id, state.angular_velocity))
+
+
+# --------------------------------------------------------------------------- events
+# /satphase/events: one DiagnosticStatus per event, named satphase/reset or
+# satphase/parameters. Keys: 'event', 'after_inertia_stamp_ns' and
+# 'after_internal_momentum_stamp_ns' (integer ns, or 'none'), 'reason', and per changed
+# parameter 'parameter.<name>' = its value as JSON (floats in shortest round-trip form).
+
+EVENT_STATUS_NAMES: Final = {'reset': 'satphase/reset', 'parameters': 'satphase/parameters'}
+_PARAMETER_KEY = 'parameter.'
+_NONE = 'none'
+
+
+def _stamp_text(stamp: int | None) -> str:
+    return _NONE if stamp is None else str(stamp)
+
+
+def encode_event(stamp_ns: int, event: PipelineEvent, hardware_id: str = '') -> bytes:
+    """The ``/satphase/events`` message of a reset or parameter change (``stamp_ns``: when)."""
+    values = [('event', event.kind),
+              ('after_inertia_stamp_ns', _stamp_text(event.after_inertia_ns)),
+              ('after_internal_momentum_stamp_ns',
+               _stamp_text(event.after_internal_momentum_ns)),
+              ('reason', event.reason)]
+    try:
+        values += [(_PARAMETER_KEY + name, json.dumps(value, allow_nan=False))
+                   for name, value in sorted(event.parameters.items())]
+    except (TypeError, ValueError) as err:
+        raise DecodeError(f'event parameters cannot be encoded: {err}') from err
+    if event.kind == 'reset':
+        message = 'estimator reset' + (f' ({event.reason})' if event.reason else '')
+    else:
+        message = 'parameters set: ' + ', '.join(sorted(event.parameters))
+    return encode_diagnostic_array(stamp_ns, '', [(LEVEL_OK, EVENT_STATUS_NAMES[event.kind],
+                                                   message, hardware_id, values)])
+
+
+def _stamp_value(values: dict[str, str], key: str) -> int | None:
+    text = values.get(key)
+    if text is None:
+        raise DecodeError(f'event: key {key!r} missing')
+    if text == _NONE:
+        return None
+    try:
+        return int(text)
+    except ValueError as err:
+        raise DecodeError(f'event: {key} = {text!r} is not an integer') from err
+
+
+def decode_event(data: bytes | bytearray | memoryview) -> tuple[int, list[PipelineEvent]]:
+    """``/satphase/events`` bytes -> (stamp_ns, events); DecodeError if not such a message."""
+    stamp, _frame, statuses = decode_diagnostic_array(data)
+    events = []
+    for _level, _name, _message, _hardware, pairs in statuses:
+        values = dict(pairs)
+        kind = values.get('event')
+        if kind not in EVENT_STATUS_NAMES:
+            raise DecodeError(f'event: unknown kind {kind!r}')
+        parameters: dict[str, Any] = {}
+        for key, text in pairs:
+            if key.startswith(_PARAMETER_KEY):
+                try:
+                    parameters[key[len(_PARAMETER_KEY):]] = json.loads(text)
+                except ValueError as err:
+                    raise DecodeError(f'event: {key} = {text!r} is not JSON') from err
+        events.append(PipelineEvent(
+            kind, _stamp_value(values, 'after_inertia_stamp_ns'),  # type: ignore[arg-type]
+            _stamp_value(values, 'after_internal_momentum_stamp_ns'), parameters,
+            values.get('reason', '')))
+    return stamp, events

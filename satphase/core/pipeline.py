@@ -1,0 +1,371 @@
+"""The telemetry pipeline shared by the live node and the offline replay (no ROS, no I/O).
+
+One telemetry half in (an inertia or internal-momentum record, already decoded), outputs out:
+
+1. pairing: :class:`SamplePairer` joins the two halves by ``header.stamp``; the frame of a
+   pair is checked there (``frame_mismatch``);
+2. the estimator feed; a stamp not after the last accepted one is ``out_of_order``, or, with
+   ``reset_on_time_jump``, flushes, resets and restarts from that sample;
+3. frame bookkeeping: each state carries the telemetry frame of the sample that made it
+   (a look-ahead emits states samples later);
+4. rejection counting by reason code, for every reason of :mod:`satphase.core.types`;
+5. explicit resets and run-time parameter changes, as :class:`PipelineEvent` records: the
+   node makes them (``~/reset``, a parameter set) and records them; the replay applies the
+   recorded ones at the same place in the telemetry stream (see
+   :class:`EventScheduler`), so a run that used them replays bit for bit.
+
+Run-time changes of estimator parameters take effect at the next reset (explicit or time
+jump); pipeline parameters (``closure_gap_warn``, ``reset_on_time_jump``) at once; node
+parameters are kept (so they are recorded) but used by the node only.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Final, Literal
+
+from satphase.core.config import EstimatorConfig, merge_parameters, validate_parameters
+from satphase.core.estimator import AttitudeEstimator
+from satphase.core.pairing import PairingRejection, SamplePairer
+from satphase.core.parameters import defaults, predictor_spec
+from satphase.core.types import (REASON_MALFORMED, REASON_OUT_OF_ORDER, FeedResult, Inertia6,
+                                 LoopEvent, StateOutput, TelemetrySample, Vector3)
+from satphase.errors import ParameterError
+
+__all__ = [
+    'HALF_INERTIA', 'HALF_INTERNAL_MOMENTUM', 'Emitted', 'EventScheduler', 'PipelineEvent',
+    'Rejection', 'TelemetryPipeline',
+]
+
+HALF_INERTIA: Final = 'inertia'
+HALF_INTERNAL_MOMENTUM: Final = 'internal_momentum'
+Half = Literal['inertia', 'internal_momentum']
+EventKind = Literal['reset', 'parameters']
+#: Frame given to a state whose sample's frame is unknown (an empty frame_id).
+_DEFAULT_BODY_FRAME: Final = 'body'
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """A rejected half or sample: reason code, its stamp (None if it did not decode), why."""
+
+    reason: str
+    stamp_ns: int | None
+    detail: str
+
+
+@dataclass(frozen=True)
+class PipelineEvent:
+    """An explicit reset or a run-time parameter change, where it happened in the stream.
+
+    ``after_inertia_ns`` / ``after_internal_momentum_ns``: header stamps of the last half of
+    each telemetry topic the pipeline had received before the event (None: none yet). The
+    replay applies the event right after it has processed those two halves.
+    ``parameters``: for ``parameters``, the new values (name -> plain value).
+    """
+
+    kind: EventKind
+    after_inertia_ns: int | None
+    after_internal_momentum_ns: int | None
+    parameters: Mapping[str, Any] = field(default_factory=dict)
+    reason: str = ''
+
+
+@dataclass
+class Emitted:
+    """What one pipeline call produced, in stamp order.
+
+    ``states``: (state, telemetry frame_id) pairs; ``loops``: closed loops; ``rejections``:
+    what was rejected by this call; ``time_jumps``: stamps that reset the estimator
+    (``reset_on_time_jump``).
+    """
+
+    states: list[tuple[StateOutput, str]] = field(default_factory=list)
+    loops: list[LoopEvent] = field(default_factory=list)
+    rejections: list[Rejection] = field(default_factory=list)
+    time_jumps: list[int] = field(default_factory=list)
+
+    def __bool__(self) -> bool:
+        return bool(self.states or self.loops)
+
+    def extend(self, other: Emitted) -> None:
+        """Append ``other``'s entries (a later call's) to this one's."""
+        self.states.extend(other.states)
+        self.loops.extend(other.loops)
+        self.rejections.extend(other.rejections)
+        self.time_jumps.extend(other.time_jumps)
+
+
+class TelemetryPipeline:
+    """Pairer + estimator + rules + counters.
+
+    ``parameters``: flat predictor parameters (names of :mod:`satphase.core.parameters`);
+    missing ones take their defaults. ``internal_momentum_available``: False when the input
+    has no internal-momentum topic at all (every inertia half is then a sample, L_o = 0).
+
+    Attributes
+    ----------
+    parameters : dict
+        The current values of every predictor parameter (run-time changes included).
+    config : EstimatorConfig
+        The estimator configuration in effect (changes wait for the next reset).
+    expect_internal_momentum : bool
+        Whether samples pair an inertia half with an internal-momentum half.
+    closure_gap_warn : float
+        Loop closure gap (rad) above which a loop's status warns.
+    samples : int
+        Samples accepted by the estimator.
+    rejections : dict
+        Rejections by reason code (pairing, frame, estimator and malformed), non-zero only.
+    resets : int
+        Estimator resets (explicit and time jumps).
+    loops_closed : int
+        Loops closed; ``last_loop`` is the newest (None before the first).
+    last_stamp_ns : int or None
+        Stamp of the last accepted sample since the last reset.
+    last_inertia_ns, last_internal_momentum_ns : int or None
+        Header stamps of the last half received on each topic (the position of an event).
+    """
+
+    def __init__(self, parameters: Mapping[str, Any] | None = None, *,
+                 internal_momentum_available: bool = True) -> None:
+        values = merge_parameters(defaults('estimator', 'pipeline', 'node'), parameters)
+        self.config: EstimatorConfig = validate_parameters(values)
+        self.parameters: dict[str, Any] = values
+        self.expect_internal_momentum = (internal_momentum_available
+                                         and bool(values['use_internal_momentum']))
+        self.closure_gap_warn = float(values['closure_gap_warn'])
+        self._reset_on_time_jump = bool(values['reset_on_time_jump'])
+        self.pairer = SamplePairer(self.expect_internal_momentum, int(values['max_pending']))
+        self.estimator = AttitudeEstimator(self.config)
+        self._frames: deque[tuple[int, str]] = deque()
+        self.samples = 0
+        self.rejections: dict[str, int] = {}
+        self.resets = 0
+        self.loops_closed = 0
+        self.last_loop: LoopEvent | None = None
+        self.last_stamp_ns: int | None = None
+        self.last_inertia_ns: int | None = None
+        self.last_internal_momentum_ns: int | None = None
+
+    # ------------------------------------------------------------------ counters
+    @property
+    def rejected(self) -> int:
+        """Total rejections."""
+        return sum(self.rejections.values())
+
+    @property
+    def pending_count(self) -> int:
+        """Halves waiting for their partner."""
+        return self.pairer.pending_count
+
+    def _count(self, rejection: Rejection, out: Emitted) -> None:
+        self.rejections[rejection.reason] = self.rejections.get(rejection.reason, 0) + 1
+        out.rejections.append(rejection)
+
+    # ------------------------------------------------------------------ telemetry
+    def add_inertia(self, stamp_ns: int, inertia: Inertia6, frame_id: str) -> Emitted:
+        """An inertia half: (ixx, ixy, ixz, iyy, iyz, izz) kg m^2 in ``frame_id``."""
+        self.last_inertia_ns = stamp_ns
+        samples, dropped = self.pairer.add_inertia(stamp_ns, inertia, frame_id)
+        return self._process(samples, dropped, frame_id)
+
+    def add_internal_momentum(self, stamp_ns: int, momentum: Vector3, frame_id: str
+                              ) -> Emitted:
+        """An internal-momentum half: L_o kg m^2/s in ``frame_id``."""
+        self.last_internal_momentum_ns = stamp_ns
+        samples, dropped = self.pairer.add_internal_momentum(stamp_ns, momentum, frame_id)
+        return self._process(samples, dropped, frame_id)
+
+    def reject_malformed(self, detail: str) -> Emitted:
+        """A telemetry message whose bytes do not decode."""
+        out = Emitted()
+        self._count(Rejection(REASON_MALFORMED, None, detail), out)
+        return out
+
+    def drop_pending(self) -> Emitted:
+        """Drop every waiting half as ``unpaired`` (the node's wall-clock pairing timeout)."""
+        out = Emitted()
+        for dropped in self.pairer.drop_all():
+            self._count(Rejection(dropped.reason, dropped.stamp_ns, dropped.detail), out)
+        return out
+
+    def finish(self) -> Emitted:
+        """End of stream: flush the estimator's look-ahead, drop waiting halves as unpaired."""
+        out = Emitted()
+        self._collect(self.estimator.finish(), out)
+        out.extend(self.drop_pending())
+        return out
+
+    def _process(self, samples: list[TelemetrySample], dropped: list[PairingRejection],
+                 frame_id: str) -> Emitted:
+        out = Emitted()
+        for rejection in dropped:
+            self._count(Rejection(rejection.reason, rejection.stamp_ns, rejection.detail), out)
+        estimator = self.estimator
+        for sample in samples:
+            result = estimator.feed(sample)
+            if not result.accepted and result.reason == REASON_OUT_OF_ORDER \
+                    and self._reset_on_time_jump:
+                out.time_jumps.append(sample.stamp_ns)
+                self._reset_estimator(out)
+                result = estimator.feed(sample)
+            if not result.accepted:
+                self._count(Rejection(result.reason or 'rejected', sample.stamp_ns,
+                                      result.detail), out)
+                continue
+            self.samples += 1
+            self.last_stamp_ns = sample.stamp_ns
+            self._frames.append((sample.stamp_ns, frame_id))
+            self._collect(result, out)
+        return out
+
+    def _collect(self, result: FeedResult, out: Emitted) -> None:
+        frames = self._frames
+        for state in result.states:
+            frame = _DEFAULT_BODY_FRAME
+            while frames:
+                stamp, telemetry_frame = frames[0]
+                if stamp > state.stamp_ns:
+                    break
+                frames.popleft()
+                if stamp == state.stamp_ns:
+                    frame = telemetry_frame or _DEFAULT_BODY_FRAME
+                    break
+            out.states.append((state, frame))
+        if result.loops:
+            out.loops.extend(result.loops)
+            self.loops_closed += len(result.loops)
+            self.last_loop = result.loops[-1]
+        if result.reason is not None and result.accepted:
+            # finish() could not integrate the last held-back intervals.
+            self._count(Rejection(result.reason, None, result.detail), out)
+
+    # ------------------------------------------------------------------ resets and changes
+    def _reset_estimator(self, out: Emitted) -> None:
+        """Flush what a look-ahead holds, then restart at the next sample with the current
+        parameters (run-time estimator changes take effect here)."""
+        self._collect(self.estimator.finish(), out)
+        self.config = validate_parameters(self.parameters)
+        self.estimator.reset(self.config)
+        self._frames.clear()
+        self.last_stamp_ns = None
+        self.resets += 1
+
+    def reset(self, reason: str = '') -> tuple[PipelineEvent, Emitted]:
+        """An explicit reset: forget waiting halves, flush, restart at the next sample.
+
+        Returns the event to record and what the flush emitted.
+        """
+        event = PipelineEvent('reset', self.last_inertia_ns, self.last_internal_momentum_ns,
+                              reason=reason)
+        return event, self._apply_reset()
+
+    def _apply_reset(self) -> Emitted:
+        out = Emitted()
+        self.pairer.reset()
+        self._reset_estimator(out)
+        return out
+
+    def check_parameters(self, changes: Mapping[str, Any]) -> None:
+        """ParameterError if ``changes`` may not be applied (read-only, unknown, invalid)."""
+        for name in changes:
+            try:
+                spec = predictor_spec(name)
+            except KeyError:
+                raise ParameterError(name, 'unknown parameter') from None
+            if spec.read_only and changes[name] != self.parameters.get(name):
+                raise ParameterError(name, 'is read-only (fixed at start-up)')
+        validate_parameters({**self.parameters, **changes})
+
+    def set_parameters(self, changes: Mapping[str, Any], reason: str = '') -> PipelineEvent:
+        """Apply checked run-time changes; returns the event to record."""
+        self.check_parameters(changes)
+        event = PipelineEvent('parameters', self.last_inertia_ns,
+                              self.last_internal_momentum_ns, dict(changes), reason)
+        self._apply_parameters(changes)
+        return event
+
+    def _apply_parameters(self, changes: Mapping[str, Any]) -> None:
+        self.parameters.update(changes)
+        self.closure_gap_warn = float(self.parameters['closure_gap_warn'])
+        self._reset_on_time_jump = bool(self.parameters['reset_on_time_jump'])
+
+    def apply(self, event: PipelineEvent) -> Emitted:
+        """Apply a recorded event (the replay), as the node did when it made it."""
+        if event.kind == 'reset':
+            return self._apply_reset()
+        self.check_parameters(event.parameters)
+        self._apply_parameters(event.parameters)
+        return Emitted()
+
+
+class EventScheduler:
+    """Places recorded events in a replayed telemetry stream where the node made them.
+
+    An event applies right after the halves named by its ``after_*`` stamps. Halves of a
+    topic that come (in the bag's order) after that topic's mark but before the other
+    topic's mark are held back and processed after the event, so the interleaving the
+    pipeline sees around an event is the node's. A mark that never comes (a recording that
+    lost it) applies the event at the end of the stream; such events are counted in
+    ``misplaced``. Duplicate stamps resolve to the first occurrence after the previous event.
+    """
+
+    def __init__(self, events: list[PipelineEvent], internal_momentum_expected: bool) -> None:
+        self._events: deque[PipelineEvent] = deque(events)
+        self._momentum = internal_momentum_expected
+        self._last: dict[str, int | None] = {HALF_INERTIA: None, HALF_INTERNAL_MOMENTUM: None}
+        self._held: deque[tuple[str, int | None, Any]] = deque()
+        self.applied = 0
+        self.misplaced = 0
+
+    def _mark(self, event: PipelineEvent, half: str) -> int | None:
+        return event.after_inertia_ns if half == HALF_INERTIA else \
+            event.after_internal_momentum_ns
+
+    def _reached(self, event: PipelineEvent, half: str) -> bool:
+        if half == HALF_INTERNAL_MOMENTUM and not self._momentum:
+            return True
+        return self._last[half] == self._mark(event, half)
+
+    def route(self, half: str, stamp_ns: int | None, item: Any
+              ) -> Iterator[tuple[str, Any]]:
+        """Feed one half (``stamp_ns`` None: it did not decode); yields, in order,
+        ``('half', item)`` to process and ``('event', event)`` to apply."""
+        self._held.append((half, stamp_ns, item))
+        yield from self._drain()
+
+    def _drain(self) -> Iterator[tuple[str, Any]]:
+        while True:
+            event = self._events[0] if self._events else None
+            if event is not None and all(self._reached(event, h)
+                                         for h in (HALF_INERTIA, HALF_INTERNAL_MOMENTUM)):
+                self._events.popleft()
+                self.applied += 1
+                yield 'event', event
+                continue
+            released = None
+            for index, (half, stamp, item) in enumerate(self._held):
+                if event is not None and self._reached(event, half):
+                    continue   # past its mark: waits for the event
+                released = index
+                break
+            if released is None:
+                return
+            half, stamp, item = self._held[released]
+            del self._held[released]
+            if stamp is not None:
+                self._last[half] = stamp
+            yield 'half', item
+
+    def finish(self) -> Iterator[tuple[str, Any]]:
+        """End of stream: events whose marks never came apply now, then the held halves."""
+        while self._events:
+            event = self._events.popleft()
+            self.applied += 1
+            self.misplaced += 1
+            yield 'event', event
+            yield from self._drain()
+        yield from self._drain()

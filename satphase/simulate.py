@@ -1,0 +1,85 @@
+"""Simulated telemetry bags: a deformation scenario written as the node's input topics.
+
+``/satphase/inertia``, ``/satphase/internal_momentum`` (frame ``body``) and the scenario's
+high-accuracy truth ``/satphase/truth/attitude`` (frame ``inertial``), one message each per
+sample, logged at the sample stamp; the estimator parameters the scenario needs (its initial
+state) are stored as metadata ``satphase.parameters``, so the bag replays by itself.
+Deterministic: stamps start at :data:`SIMULATION_EPOCH_NS` and no wall clock is involved,
+so the same command gives the same bytes.
+
+Imports satphase.core and satphase.io only (no rclpy).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Final
+
+from satphase.core.scenarios import make_scenario
+from satphase.errors import SatphaseError
+from satphase.io.bag import BagWriter, parameters_metadata
+from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE,
+                                  TOPIC_TYPES, encode_inertia_stamped,
+                                  encode_quaternion_stamped, encode_vector3_stamped)
+from satphase.io.metadata import PARAMETERS_METADATA_NAME
+
+__all__ = ['SIMULATION_EPOCH_NS', 'SimulationResult', 'simulate_bag']
+
+#: Stamp of the first sample of a simulated bag: 2026-01-01T00:00:00Z, integer ns.
+SIMULATION_EPOCH_NS: Final = 1_767_225_600 * 10**9
+#: Metadata record of the scenario's settings.
+SCENARIO_METADATA_NAME: Final = 'satphase.scenario'
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """What :func:`simulate_bag` wrote."""
+
+    output: str
+    scenario: str
+    samples: int
+    rate: float
+    duration: float
+
+
+def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
+                 duration: float = 120.0, rate: float = 20.0,
+                 overrides: Mapping[str, Any] | None = None, compression: str = 'zstd',
+                 overwrite: bool = False) -> SimulationResult:
+    """Write ``duration`` s of ``scenario_name`` at ``rate`` Hz to ``out_path``.
+
+    ``overrides``: scenario settings. Raises :class:`SatphaseError` subclasses.
+    """
+    if not (math.isfinite(duration) and duration >= 0):
+        raise SatphaseError(f'--duration must be a finite number >= 0, got {duration}')
+    if not (math.isfinite(rate) and rate > 0):
+        raise SatphaseError(f'--rate must be a finite number > 0, got {rate}')
+    scenario = make_scenario(scenario_name, overrides)
+    samples = scenario.sample(duration, rate, SIMULATION_EPOCH_NS)
+    truth = scenario.truth([s.stamp_ns for s in samples])
+    params: dict[str, Any] = dict(scenario.estimator_parameters())
+    params.update(scenario=scenario_name, rate=rate, duration=duration)
+    mass = float(getattr(scenario, 'mass', 1.0))
+    # Offline: no time-based flushing, so the same command always gives the same bytes.
+    with BagWriter(out_path, overwrite=overwrite, compression=compression,
+                   flush_interval_s=None) as w:
+        for topic in (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE):
+            w.add_topic(topic, TOPIC_TYPES[topic])
+        w.add_metadata(PARAMETERS_METADATA_NAME, parameters_metadata(params))
+        settings = getattr(scenario, 'settings', None)
+        if isinstance(settings, dict):
+            w.add_metadata(SCENARIO_METADATA_NAME, {'name': scenario_name,
+                                                    **parameters_metadata(settings)})
+        zero = (0.0, 0.0, 0.0)
+        for sample, state in zip(samples, truth):
+            stamp = sample.stamp_ns
+            w.write(TOPIC_INERTIA, stamp,
+                    encode_inertia_stamped(stamp, 'body', mass, zero, sample.inertia))
+            w.write(TOPIC_INTERNAL_MOMENTUM, stamp,
+                    encode_vector3_stamped(stamp, 'body', sample.internal_momentum))
+            w.write(TOPIC_TRUTH_ATTITUDE, stamp,
+                    encode_quaternion_stamped(stamp, 'inertial', state.attitude))
+    return SimulationResult(str(out_path), scenario_name, len(samples), rate, duration)
