@@ -18,7 +18,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Final
 
-from satphase.core.scenarios import make_scenario
+from satphase.core.scenarios import SIMULATION_EPOCH_NS, make_scenario
 from satphase.errors import SatphaseError
 from satphase.io.bag import BagWriter, parameters_metadata
 from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE,
@@ -28,8 +28,6 @@ from satphase.io.metadata import PARAMETERS_METADATA_NAME
 
 __all__ = ['SIMULATION_EPOCH_NS', 'SimulationResult', 'simulate_bag']
 
-#: Stamp of the first sample of a simulated bag: 2026-01-01T00:00:00Z, integer ns.
-SIMULATION_EPOCH_NS: Final = 1_767_225_600 * 10**9
 #: Metadata record of the scenario's settings.
 SCENARIO_METADATA_NAME: Final = 'satphase.scenario'
 

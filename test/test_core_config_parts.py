@@ -8,7 +8,8 @@ from satphase.errors import ParameterError
 
 
 @pytest.mark.parametrize('params,name', [
-    ({}, 'initial_angular_velocity'),
+    ({'initial_angular_velocity': [], 'angular_momentum': []}, 'initial_angular_velocity'),
+    ({'initial_angular_velocity': []}, 'initial_angular_velocity'),
     ({'initial_angular_velocity': [0, 0, 1], 'angular_momentum': [0, 0, 1]},
      'initial_angular_velocity'),
     ({'initial_angular_velocity': [0, 1]}, 'initial_angular_velocity'),

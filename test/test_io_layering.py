@@ -40,7 +40,7 @@ def test_core_imports_neither_rclpy_nor_mcap() -> None:
 
 def test_io_replay_cli_import_no_rclpy() -> None:
     modules = _submodules('satphase.io') + ['satphase.replay', 'satphase.cli',
-                                            'satphase.parameters']
+                                            'satphase.simulate']
     loaded = _top(_loaded_after_import(modules))
     assert 'rclpy' not in loaded and 'rosbags' not in loaded
     assert not any(n.startswith(('geometry_msgs', 'diagnostic_msgs', 'std_msgs'))

@@ -43,7 +43,7 @@ def test_stamped_roundtrip(frame: str, stamp: int) -> None:
 def test_negative_stamp_floors() -> None:
     assert M.stamp_to_sec_nanosec(-1) == (-1, 999_999_999)
     assert M.stamp_to_sec_nanosec(-1_500_000_000) == (-2, 500_000_000)
-    with pytest.raises(M.CdrError):
+    with pytest.raises(M.DecodeError):
         M.stamp_to_sec_nanosec(2**31 * 10**9)
 
 
@@ -75,12 +75,13 @@ def test_big_endian_and_garbage_padding() -> None:
     b'\x00\x01\x00\x00' + struct.pack('<iII', 0, 2 * 10**9, 1) + bytes(30),
     b'\x00\x01\x00\x00' + struct.pack('<iII', 0, 0, 3) + b'\xff\xfe\x00' + bytes(30),
 ])
-def test_malformed_raises_bag_error(data: bytes) -> None:
+def test_malformed_raises_decode_error(data: bytes) -> None:
     for decode in (M.decode_vector3_stamped, M.decode_inertia_stamped,
                    M.decode_quaternion_stamped, M.decode_diagnostic_array):
-        with pytest.raises(BagError) as info:
+        with pytest.raises(M.DecodeError) as info:
             decode(data)
-        assert isinstance(info.value, M.CdrError)
+        # A bad wire message is not a bag error (the bag itself may be fine).
+        assert not isinstance(info.value, BagError)
         assert str(info.value)
 
 
@@ -88,14 +89,14 @@ def test_random_truncations_never_struct_error() -> None:
     rng = random.Random(1)
     full = M.encode_diagnostic_array(5, 'x', [(1, 'n', 'msg', 'hw', [('k', 'v'), ('a', 'b')])])
     for cut in range(len(full)):
-        with pytest.raises(M.CdrError):
+        with pytest.raises(M.DecodeError):
             M.decode_diagnostic_array(full[:cut])
     for _ in range(200):
         blob = bytes([0, 1, 0, 0]) + bytes(rng.randrange(256) for _ in range(rng.randrange(60)))
         for decode in (M.decode_diagnostic_array, M.decode_inertia_stamped):
             try:
                 decode(blob)
-            except M.CdrError:
+            except M.DecodeError:
                 pass
 
 
@@ -251,7 +252,7 @@ def test_loop_phase_message() -> None:
 
     loop = LoopEvent(3, 10, 2 * 10**9 + 5, 0.5, 0.25, 0.25, 0.5, 1e-15, 0.0, 1.0, 0.5, 1.0,
                      1.5, None, None, 'axis_3', 2.0)
-    stamp, frame, statuses = M.decode_diagnostic_array(M.encode_loop_phase(loop))
+    stamp, frame, statuses = M.decode_diagnostic_array(M.encode_loop_phase(loop, 1e-3))
     assert stamp == loop.end_ns and len(statuses) == 1
     level, name, _message, _hw, values = statuses[0]
     assert name == 'satphase/loop_phase' and level == 0

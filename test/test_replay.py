@@ -7,16 +7,15 @@ from pathlib import Path
 
 import pytest
 
-from satphase.core.config import EstimatorConfig
+from satphase.core.config import EstimatorConfig, merge_parameters, validate_parameters
 from satphase.core.estimator import AttitudeEstimator
 from satphase.core.report import loop_from_values
 from satphase.core.scenarios import make_scenario
 from satphase.errors import BagError, MissingTopicsError, ParameterError
 from satphase.io import messages as M
 from satphase.io.bag import BagWriter, bag_parameters, open_bag, parameters_metadata
-from satphase.replay import (OUTPUT_TOPICS, load_parameter_file, merge_parameters,
-                             parse_override, replay_bag, replay_telemetry,
-                             resolve_parameters, validate_parameters)
+from satphase.io.parameter_file import load_parameter_file, parse_override, resolve_parameters
+from satphase.replay import OUTPUT_TOPICS, replay_bag, replay_telemetry
 
 SAMPLE = Path(__file__).resolve().parent.parent / 'bags' / 'antenna_axis3_60s.mcap'
 T0 = 1_767_225_600 * 10**9
@@ -330,7 +329,9 @@ def test_parameter_file_sections(tmp_path: Path, key: str) -> None:
     text += 'telemetry_simulator:\n  ros__parameters:\n    integrator: nope\n'
     path = tmp_path / 'p.yaml'
     path.write_text(text)
-    assert load_parameter_file(path) == {'integrator': 'dopri5', 'qos_depth': 10}
+    namespace = '/ns' if key in ('/ns/attitude_predictor', 'nested') else '/'
+    assert load_parameter_file(path, namespace=namespace) == {'integrator': 'dopri5',
+                                                              'qos_depth': 10}
 
 
 def test_parameter_file_precedence_and_errors(tmp_path: Path) -> None:
@@ -371,15 +372,6 @@ def test_validate_parameters_names_the_culprit() -> None:
     # node-only and simulator names are tolerated
     validate_parameters({**base, 'qos_depth': 5, 'record_path': '', 'scenario': 'rigid',
                          'pairing_timeout': 1.0, 'use_sim_time': False})
-
-
-def test_node_parameter_names_are_tolerated() -> None:
-    """Every node-only parameter the node declares is tolerated by the replay."""
-    node_parameters = pytest.importorskip('satphase.nodes.node_parameters')
-    from satphase.parameters import TOLERATED_PARAMETER_NAMES
-
-    missing = set(node_parameters.NODE_NAMES) - TOLERATED_PARAMETER_NAMES
-    assert not missing
 
 
 def test_merge_parameters() -> None:

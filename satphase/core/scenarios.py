@@ -28,7 +28,8 @@ from satphase.core.types import StateOutput, TelemetrySample
 from satphase.errors import ScenarioError
 
 #: A realistic epoch for simulated stamps (2026-01-01T00:00:00Z), ns.
-DEFAULT_START_NS = 1_767_225_600 * 10**9
+#: Stamp of the first sample of a simulated run: 2026-01-01T00:00:00Z, integer ns.
+SIMULATION_EPOCH_NS = 1_767_225_600 * 10**9
 DEFAULT_SCENARIO = 'antenna_axis3'
 
 _BASE_MOMENTS = (1.0, 2.0, 2.5)
@@ -109,7 +110,7 @@ class Scenario:
                 'initial_angular_velocity': list(self.settings['initial_angular_velocity']),
                 'angular_momentum': []}
 
-    def sample(self, duration: float, rate: float, start_ns: int = DEFAULT_START_NS
+    def sample(self, duration: float, rate: float, start_ns: int = SIMULATION_EPOCH_NS
                ) -> list[TelemetrySample]:
         """Telemetry at ``rate`` Hz for ``duration`` s; stamps exact integer ns."""
         if not (rate > 0 and duration >= 0 and math.isfinite(rate) and math.isfinite(duration)):

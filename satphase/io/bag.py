@@ -41,7 +41,7 @@ from satphase import __version__ as _SATPHASE_VERSION
 from satphase.errors import BagError, SatphaseError
 from satphase.io._mcap_writer import McapWriter
 from satphase.io.messages import DEFINITIONS
-from satphase.parameters import PARAMETERS_METADATA_NAME
+from satphase.io.metadata import PARAMETERS_METADATA_NAME
 
 __all__ = [
     'BagMessage', 'BagReader', 'BagWriter', 'ChannelInfo', 'RotatingBagWriter',

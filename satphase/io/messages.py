@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from typing import Any, Final
 
 from satphase.core.pipeline import PipelineEvent
-from satphase.core.report import LEVEL_OK, loop_status
+from satphase.core.report import LEVEL_OK, loop_from_values, loop_status
 from satphase.core.types import Inertia6, LoopEvent, Quaternion, StateOutput, Vector3
 from satphase.errors import DecodeError
 
@@ -38,8 +38,8 @@ __all__ = [
     'stamp_to_sec_nanosec', 'decode_header', 'decode_inertia_stamped',
     'decode_vector3_stamped', 'decode_quaternion_stamped', 'decode_diagnostic_array',
     'encode_inertia_stamped', 'encode_vector3_stamped', 'encode_quaternion_stamped',
-    'encode_diagnostic_array', 'encode_loop_phase', 'encode_state', 'encode_event',
-    'decode_event', 'EVENT_STATUS_NAMES',
+    'encode_diagnostic_array', 'encode_loop_phase', 'decode_loop_phase', 'encode_state',
+    'encode_event', 'decode_event', 'EVENT_STATUS_NAMES',
 ]
 
 
@@ -158,7 +158,7 @@ def _encapsulation(data: bytes | bytearray | memoryview) -> bool:
     kind = data[1]
     if data[0] != 0 or kind not in (0, 1):
         raise DecodeError(f'unsupported CDR encapsulation {bytes(data[:4]).hex(" ")} '
-                       '(expected 00 01 little-endian or 00 00 big-endian plain CDR)')
+                          '(expected 00 01 little-endian or 00 00 big-endian plain CDR)')
     return kind == 1
 
 
@@ -172,7 +172,7 @@ def _header(data: bytes | bytearray | memoryview, little: bool, what: str
     end = 16 + length
     if end > len(data):
         raise DecodeError(f'{what}: frame_id length {length} runs past the end '
-                       f'({len(data)} bytes)')
+                          f'({len(data)} bytes)')
     if length == 0:
         frame = ''
     else:
@@ -211,7 +211,7 @@ def decode_inertia_stamped(data: bytes | bytearray | memoryview
         v = (_LE_D10 if little else _BE_D10).unpack_from(data, offset)
     except struct.error as err:
         raise DecodeError(f'InertiaStamped: truncated body ({len(data)} bytes, '
-                       f'need {offset + 80})') from err
+                          f'need {offset + 80})') from err
     return stamp, frame, v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6], v[7], v[8], v[9])
 
 
@@ -227,7 +227,7 @@ def _decode_stamped_doubles(data: bytes | bytearray | memoryview, name: str,
         values = layout.unpack_from(data, offset)
     except struct.error as err:
         raise DecodeError(f'{name}: truncated body ({len(data)} bytes, '
-                       f'need {offset + layout.size})') from err
+                          f'need {offset + layout.size})') from err
     return stamp, frame, values
 
 
@@ -295,7 +295,7 @@ def encode_quaternion_stamped(stamp_ns: int, frame_id: str, quaternion: Sequence
     """
     if len(quaternion) != 4:
         raise DecodeError(f'QuaternionStamped: expected 4 components (x, y, z, w), '
-                       f'got {len(quaternion)}')
+                          f'got {len(quaternion)}')
     return _encode_stamped(stamp_ns, frame_id, quaternion, 'QuaternionStamped')
 
 
@@ -304,7 +304,7 @@ def encode_inertia_stamped(stamp_ns: int, frame_id: str, mass: float, com: Seque
     """(stamp_ns, frame_id, mass kg, com m, (ixx, ixy, ixz, iyy, iyz, izz) kg m^2) -> CDR."""
     if len(com) != 3 or len(inertia) != 6:
         raise DecodeError('InertiaStamped: com needs 3 and inertia 6 components, got '
-                       f'{len(com)} and {len(inertia)}')
+                          f'{len(com)} and {len(inertia)}')
     return _encode_stamped(stamp_ns, frame_id, (mass, *com, *inertia), 'InertiaStamped')
 
 
@@ -373,7 +373,7 @@ class _Reader:
         end = self.pos + length
         if end > len(self.data):
             raise DecodeError(f'{self.what}: string of {length} bytes at byte {self.pos} runs '
-                           f'past the end ({len(self.data)} bytes)')
+                              f'past the end ({len(self.data)} bytes)')
         raw = bytes(self.data[self.pos:end - 1]) if length else b''
         self.pos = end
         try:
@@ -385,7 +385,7 @@ class _Reader:
         n = self.u32()
         if n * item_min_bytes > len(self.data) - self.pos:
             raise DecodeError(f'{self.what}: sequence of {n} items cannot fit the remaining '
-                           f'{len(self.data) - self.pos} bytes')
+                              f'{len(self.data) - self.pos} bytes')
         return n
 
 
@@ -442,6 +442,19 @@ def encode_loop_phase(loop: LoopEvent, closure_gap_warn: float) -> bytes:
     """
     level, name, message, values = loop_status(loop, closure_gap_warn)
     return encode_diagnostic_array(loop.end_ns, '', [(level, name, message, '', values)])
+
+
+def decode_loop_phase(data: bytes | bytearray | memoryview) -> list[LoopEvent]:
+    """``/satphase/loop_phase`` bytes -> the loops of its statuses (lossless)."""
+    _stamp, _frame, statuses = decode_diagnostic_array(data)
+    loops = []
+    for status in statuses:
+        try:
+            fields = loop_from_values(dict(status[4]))
+            loops.append(LoopEvent(**{k: fields[k] for k in LoopEvent.__dataclass_fields__}))
+        except (KeyError, TypeError, ValueError) as err:
+            raise DecodeError(f'loop_phase: not a loop status ({err})') from err
+    return loops
 
 
 def encode_state(state: StateOutput, inertial_frame_id: str, body_frame_id: str

@@ -1,2 +1,2 @@
 """Placeholder until the io split lands (replaced by the io branch)."""
-from satphase.parameters import PARAMETERS_METADATA_NAME  # noqa: F401
+PARAMETERS_METADATA_NAME = 'satphase.parameters'

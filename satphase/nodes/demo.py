@@ -25,10 +25,11 @@ from typing import Any
 
 import yaml
 
+from satphase.core.scenarios import SIMULATION_EPOCH_NS
 from satphase.errors import SatphaseError
 
 #: Stamp of the first simulated sample: 2026-01-01T00:00:00Z (as ``satphase simulate``).
-DEMO_START_NS = 1_767_225_600 * 10**9
+DEMO_START_NS = SIMULATION_EPOCH_NS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -73,11 +74,11 @@ class _Child:
 
 
 def _predictor_parameters(estimator_params: dict[str, Any]) -> dict[str, Any]:
-    from satphase.nodes.node_parameters import ALL_SPECS, normalise
+    from satphase.core.config import merge_parameters
+    from satphase.core.parameters import defaults
 
-    params = {name: normalise(name, spec.default) for name, spec in ALL_SPECS.items()}
-    params.update({k: normalise(k, v) for k, v in estimator_params.items()})
-    return params
+    params = merge_parameters(defaults('estimator', 'pipeline', 'node'), estimator_params)
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in params.items()}
 
 
 def _write_params(path: Path, node: str, params: dict[str, Any]) -> None:
@@ -112,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
 
     from satphase.core.report import loop_table_header, loop_table_row
     from satphase.core.scenarios import DEFAULT_SCENARIO, make_scenario
-    from satphase.nodes import conversions as cv
+    from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_INERTIA,
+                                      TOPIC_LOOP_PHASE, decode_loop_phase)
     from satphase.nodes.compare import compare_bags
 
     scenario_name = args.scenario or DEFAULT_SCENARIO
@@ -168,10 +170,11 @@ def run(args: argparse.Namespace) -> int:
         node = rclpy.create_node('satphase_demo')
         loops: list[Any] = []
         node.create_subscription(
-            DiagnosticArray, cv.TOPIC_LOOP_PHASE, loops.append,
+            DiagnosticArray, TOPIC_LOOP_PHASE, loops.append,
             rclpy.qos.QoSProfile(depth=100, reliability=rclpy.qos.ReliabilityPolicy.RELIABLE,
-                                 durability=rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL))
-        node.create_subscription(QuaternionStamped, cv.TOPIC_ATTITUDE,
+                                 durability=rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL),
+            raw=True)
+        node.create_subscription(QuaternionStamped, TOPIC_ATTITUDE,
                                  lambda _msg: attitudes.__setitem__(0, attitudes[0] + 1), 1000)
 
         children.append(_Child('recorder', [py, '-m', 'satphase.nodes.recorder', '-o', str(bag)],
@@ -193,10 +196,10 @@ def run(args: argparse.Namespace) -> int:
                 rclpy.spin_once(node, timeout_sec=0.05)
 
         # Predictor and recorder up: the recorder subscribed to the predictor's outputs.
-        spin_until(lambda: node.count_subscribers(cv.TOPIC_INERTIA) >= 1
-                   and node.count_subscribers(cv.TOPIC_ATTITUDE) >= 2
-                   and node.count_subscribers(cv.TOPIC_ANGULAR_VELOCITY) >= 1
-                   and node.count_subscribers(cv.TOPIC_LOOP_PHASE) >= 2,
+        spin_until(lambda: node.count_subscribers(TOPIC_INERTIA) >= 1
+                   and node.count_subscribers(TOPIC_ATTITUDE) >= 2
+                   and node.count_subscribers(TOPIC_ANGULAR_VELOCITY) >= 1
+                   and node.count_subscribers(TOPIC_LOOP_PHASE) >= 2,
                    'the predictor and the recorder', 30)
         children.append(_Child('simulator', [py, '-m', 'satphase.nodes.telemetry_simulator',
                                              '--ros-args', '--params-file',
@@ -209,8 +212,8 @@ def run(args: argparse.Namespace) -> int:
         def show_loops() -> None:
             nonlocal shown
             while shown < len(loops):
-                for values in cv.loop_values_from_msg(loops[shown]):
-                    print(loop_table_row(cv.loop_event_from_values(values), DEMO_START_NS),
+                for loop in decode_loop_phase(loops[shown]):
+                    print(loop_table_row(loop, DEMO_START_NS),
                           flush=True)
                 shown += 1
 

@@ -27,6 +27,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from satphase.core.parameters import PAIRED_INITIAL_STATE
 from satphase.errors import SatphaseError
 from satphase.nodes.schemas import definition_for
 
@@ -72,7 +73,7 @@ def _message_class(type_name: str) -> Any:
 
 
 #: Parameters of the predictor that may be unset (exactly one of the two is).
-_OPTIONAL_PARAMETERS = frozenset({'initial_angular_velocity', 'angular_momentum'})
+_OPTIONAL_PARAMETERS = frozenset(PAIRED_INITIAL_STATE)
 
 
 class Recorder(Node):
@@ -180,9 +181,9 @@ class Recorder(Node):
         """
         from rcl_interfaces.srv import GetParameters
 
-        from satphase.nodes import node_parameters as npar
+        from satphase.nodes.node_parameters import RECORDED_NAMES
 
-        names = list(npar.ALL_SPECS)
+        names = list(RECORDED_NAMES)
         pending = self._param_future
         if pending is not None:
             asked_at, futures = pending
@@ -206,8 +207,8 @@ class Recorder(Node):
     def _store_parameters(self, names: list[str], futures: dict[str, Any]) -> None:
         from rclpy.parameter import parameter_value_to_python
 
-        from satphase.nodes.attitude_predictor import recorded_parameters
-        from satphase.parameters import PARAMETERS_METADATA_NAME
+        from satphase.io.metadata import PARAMETERS_METADATA_NAME
+        from satphase.nodes.node_parameters import recorded_parameters
 
         values: dict[str, Any] = {name: None for name in names}
         for group, future in futures.items():
@@ -258,7 +259,7 @@ def run(args: argparse.Namespace) -> int:
                         parameters_from=args.parameters_from)
         node.get_logger().info(f'recording to {args.output}')
         deadline = None if args.duration is None else time.monotonic() + args.duration
-        from satphase.nodes.attitude_predictor import spin_node
+        from satphase.nodes.spin import spin_node
         spin_node(node, until=(None if deadline is None
                                else (lambda: time.monotonic() >= deadline)))
     except (KeyboardInterrupt, ExternalShutdownException):

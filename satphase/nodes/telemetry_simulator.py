@@ -24,51 +24,15 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from satphase.errors import ParameterError, SatphaseError
-from satphase.nodes import conversions as cv
-from satphase.nodes.node_parameters import _B, _D, _I, _S, ParamSpec
+from satphase.core.parameters import SIMULATOR_NODE_NAME, SIMULATOR_PARAMETERS
+from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE,
+                                  encode_inertia_stamped, encode_quaternion_stamped,
+                                  encode_vector3_stamped)
+from satphase.nodes.node_parameters import declare_parameters
 
-NODE_NAME = 'telemetry_simulator'
+NODE_NAME = SIMULATOR_NODE_NAME
 EXIT_BAD_PARAMETERS = 2
 _AS_FAST_AS_POSSIBLE = 1e6   # speed at or above this (or 0) = no pacing
-
-SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec('scenario', _S, 'antenna_axis3',
-              'Scenario name (satphase.core.scenarios.SCENARIO_NAMES).', read_only=True),
-    ParamSpec('scenario_overrides', _S, '',
-              "Scenario settings overriding its defaults, as a YAML mapping ('' = none).",
-              read_only=True),
-    ParamSpec('rate', _D, 100.0, 'Telemetry sample rate, Hz.', 1e-3, 1e6, read_only=True),
-    ParamSpec('duration', _D, 10.0, 'Scenario time span to publish, s.', 0.0, 1e7,
-              read_only=True),
-    ParamSpec('speed', _D, 1.0,
-              'Playback speed factor: 1 = real time, N = N x faster, 0 = as fast as possible.',
-              0.0, 1e9, read_only=True),
-    ParamSpec('start_stamp_ns', _I, 0,
-              'Stamp of the first sample, integer ns since the epoch (0 = the node clock at '
-              'start, rounded down to a whole ms).', 0, 2**62, read_only=True),
-    ParamSpec('frame_id', _S, 'body', 'frame_id of the telemetry (the body reference frame).',
-              read_only=True),
-    ParamSpec('inertial_frame_id', _S, 'inertial', 'frame_id of the truth attitude.',
-              read_only=True),
-    ParamSpec('publish_truth', _B, True,
-              'Publish /satphase/truth/attitude where the scenario gives truth.', read_only=True),
-    ParamSpec('use_internal_momentum', _B, True,
-              'Publish /satphase/internal_momentum (false: inertia only).', read_only=True),
-    ParamSpec('qos_depth', _I, 1000, 'History depth of the publishers, messages.', 1, 1000000,
-              read_only=True),
-    ParamSpec('qos_reliability', _S, 'reliable', "'reliable' or 'best_effort'.",
-              read_only=True),
-    ParamSpec('wait_for_subscribers', _D, 10.0,
-              'Wait up to this long, s, for a subscriber on /satphase/inertia before '
-              'publishing (0 = do not wait).', 0.0, 3600.0, read_only=True),
-    ParamSpec('min_subscribers', _I, 1,
-              'Subscribers each telemetry topic must have before publishing starts (e.g. 2 '
-              'for a predictor and a recorder); waits at most wait_for_subscribers.',
-              0, 1000, read_only=True),
-    ParamSpec('linger', _D, 1.0,
-              'Time, s, to stay up after the last sample so reliable subscribers get '
-              'everything.', 0.0, 3600.0, read_only=True),
-)
 
 
 class TelemetrySimulator(Node):
@@ -91,28 +55,20 @@ class TelemetrySimulator(Node):
                          durability=DurabilityPolicy.VOLATILE)
         self.reliable = reliable
         self.depth = depth
-        self.pub_inertia = self.create_publisher(InertiaStamped, cv.TOPIC_INERTIA, qos)
+        self.pub_inertia = self.create_publisher(InertiaStamped, TOPIC_INERTIA, qos)
         self.pub_momentum = None
         if self.values['use_internal_momentum']:
             self.pub_momentum = self.create_publisher(Vector3Stamped,
-                                                      cv.TOPIC_INTERNAL_MOMENTUM, qos)
+                                                      TOPIC_INTERNAL_MOMENTUM, qos)
         self.pub_truth = None
         if self.truth:
-            self.pub_truth = self.create_publisher(QuaternionStamped, cv.TOPIC_TRUTH_ATTITUDE,
+            self.pub_truth = self.create_publisher(QuaternionStamped, TOPIC_TRUTH_ATTITUDE,
                                                    qos)
 
     def _declare(self) -> dict[str, Any]:
-        values = {}
-        for spec in SPECS:
-            try:
-                param = self.declare_parameter(spec.name, spec.default, spec.descriptor())
-            except Exception as err:  # noqa: BLE001 - rclpy's parameter exceptions
-                raise ParameterError(spec.name, str(err)) from None
-            values[spec.name] = param.value
-        if values['qos_reliability'] not in ('reliable', 'best_effort'):
-            raise ParameterError('qos_reliability',
-                                 f"must be 'reliable' or 'best_effort', got "
-                                 f"{values['qos_reliability']!r}")
+        values = declare_parameters(self, SIMULATOR_PARAMETERS, ('node',))
+        for spec in SIMULATOR_PARAMETERS:
+            spec.check(values[spec.name])
         return values
 
     def _prepare(self) -> None:
@@ -160,8 +116,7 @@ class TelemetrySimulator(Node):
         speed = float(v['speed'])
         paced = 0.0 < speed < _AS_FAST_AS_POSSIBLE
         frame, inertial = v['frame_id'], v['inertial_frame_id']
-        inertia_msg, momentum_msg = InertiaStamped(), Vector3Stamped()
-        truth_msg = QuaternionStamped()
+        zero = (0.0, 0.0, 0.0)
         pub_i, pub_m, pub_t = self.pub_inertia, self.pub_momentum, self.pub_truth
         truth = self.truth
         t0 = time.monotonic()
@@ -175,13 +130,15 @@ class TelemetrySimulator(Node):
                 delay = due - time.monotonic()
                 if delay > 0.0005:
                     time.sleep(delay)
-            pub_i.publish(cv.inertia_to_msg(sample.stamp_ns, sample.inertia, frame, inertia_msg))
+            # Serialized by satphase.io (publish(bytes)): the bytes a bag of the run holds.
+            pub_i.publish(encode_inertia_stamped(sample.stamp_ns, frame, 0.0, zero,
+                                                 sample.inertia))
             if pub_m is not None:
-                pub_m.publish(cv.vector_to_msg(sample.stamp_ns, sample.internal_momentum, frame,
-                                               momentum_msg))
+                pub_m.publish(encode_vector3_stamped(sample.stamp_ns, frame,
+                                                     sample.internal_momentum))
             if pub_t is not None and k < len(truth):
-                pub_t.publish(cv.quaternion_to_msg(truth[k].stamp_ns, truth[k].attitude,
-                                                   inertial, truth_msg))
+                pub_t.publish(encode_quaternion_stamped(truth[k].stamp_ns, inertial,
+                                                        truth[k].attitude))
             sent += 1
         linger = float(v['linger'])
         if self.reliable and linger > 0:
