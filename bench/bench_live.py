@@ -46,7 +46,7 @@ def relay_main() -> int:
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from satphase.nodes.attitude_predictor import spin_node
+    from satphase.nodes.spin import spin_node
 
     class Relay(Node):
         def __init__(self) -> None:
@@ -122,13 +122,12 @@ class Bench:
 
     def run(self, samples, rate: float, warmup: int = 0) -> dict[int, int]:
         """Publish ``samples`` at ``rate`` Hz; returns stamp -> send time (ns)."""
-        from satphase.nodes import conversions as cv
+        from satphase.io.messages import encode_inertia_stamped, encode_vector3_stamped
 
         self.received.clear()
         sent: dict[int, int] = {}
         clock = time.perf_counter_ns
-        from geometry_msgs.msg import InertiaStamped, Vector3Stamped
-        mi, mm = InertiaStamped(), Vector3Stamped()
+        zero = (0.0, 0.0, 0.0)
         period_ns = int(1e9 / rate)
         t0 = clock()
         for k, sample in enumerate(samples):
@@ -137,8 +136,9 @@ class Bench:
             if now < due:
                 # Sleep, never spin: a spinning thread would hold the GIL from the receiver.
                 time.sleep((due - now) * 1e-9)
-            cv.inertia_to_msg(sample.stamp_ns, sample.inertia, 'body', mi)
-            cv.vector_to_msg(sample.stamp_ns, sample.internal_momentum, 'body', mm)
+            # Serialized by satphase.io, as the simulator node publishes them.
+            mi = encode_inertia_stamped(sample.stamp_ns, 'body', 0.0, zero, sample.inertia)
+            mm = encode_vector3_stamped(sample.stamp_ns, 'body', sample.internal_momentum)
             sent[sample.stamp_ns] = clock()
             self.pub_i.publish(mi)
             self.pub_m.publish(mm)

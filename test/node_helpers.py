@@ -4,6 +4,11 @@ Every test gets its own ``ROS_DOMAIN_ID`` (from the pid and a counter) and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; processes run with timeouts and are killed
 in ``finally``. :class:`Graph` is the test process's own participant (what
 ``ros2 topic echo`` / ``ros2 service call`` would be), spun by a background thread.
+
+Telemetry is published as bytes made by the :mod:`satphase.io.messages` encoders (as the
+simulator node does); outputs are received as rclpy message objects -- so rclpy's own
+deserializer checks the nodes' bytes -- and read by the ``read_*`` helpers below into the
+very tuples the ``satphase.io.messages`` decoders return.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+NS = 1_000_000_000
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -96,6 +102,41 @@ class Proc:
         if not self._log.closed:
             self._log.flush()
         return self.log_path.read_text(errors='replace')
+
+
+def stamp_ns(stamp: Any) -> int:
+    """``builtin_interfaces/Time`` -> integer ns."""
+    return stamp.sec * NS + stamp.nanosec
+
+
+def read_vector3(msg: Any) -> tuple[int, str, tuple[float, float, float]]:
+    """(stamp_ns, frame_id, (x, y, z)) of an rclpy Vector3Stamped."""
+    v = msg.vector
+    return stamp_ns(msg.header.stamp), msg.header.frame_id, (v.x, v.y, v.z)
+
+
+def read_quaternion(msg: Any) -> tuple[int, str, tuple[float, float, float, float]]:
+    """(stamp_ns, frame_id, (x, y, z, w)) of an rclpy QuaternionStamped."""
+    q = msg.quaternion
+    return stamp_ns(msg.header.stamp), msg.header.frame_id, (q.x, q.y, q.z, q.w)
+
+
+def read_inertia(msg: Any) -> tuple[int, str, float, tuple[float, float, float],
+                                    tuple[float, float, float, float, float, float]]:
+    """(stamp_ns, frame_id, mass, com, (ixx, ixy, ixz, iyy, iyz, izz)) of an InertiaStamped."""
+    i = msg.inertia
+    return (stamp_ns(msg.header.stamp), msg.header.frame_id, i.m, (i.com.x, i.com.y, i.com.z),
+            (i.ixx, i.ixy, i.ixz, i.iyy, i.iyz, i.izz))
+
+
+def read_diagnostic_array(msg: Any
+                          ) -> tuple[int, str, list[tuple[int, str, str, str,
+                                                          list[tuple[str, str]]]]]:
+    """(stamp_ns, frame_id, [(level, name, message, hardware_id, [(key, value)])]) of an
+    rclpy DiagnosticArray (``level`` an int, rclpy gives a 1-byte ``bytes``)."""
+    return (stamp_ns(msg.header.stamp), msg.header.frame_id,
+            [(st.level[0], st.name, st.message, st.hardware_id,
+              [(kv.key, kv.value) for kv in st.values]) for st in msg.status])
 
 
 def predictor(domain_id: int, log_path: Path, params: dict[str, Any] | None = None,

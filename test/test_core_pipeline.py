@@ -73,8 +73,8 @@ def test_events_change_the_run():
     assert pipe.resets == 3 and pipe.config.integrator == 'dopri5'
     assert pipe.config.initial_angular_velocity == (0.5, 0.1, 1.0)
     assert plain != changed     # the events matter, so replaying them is a real check
-    # The reset at half 221 (as at 101) comes between the two halves of sample 110: the inertia half
-    # waiting then is forgotten, its partner later waits alone and is dropped as unpaired.
+    # The reset at half 221 (as at 101) comes between the two halves of sample 110: the
+    # inertia half waiting then is forgotten; its partner waits alone, dropped as unpaired.
     stamp = halves[220][1]
     assert (events[2].after_inertia_ns, events[2].after_internal_momentum_ns) == \
         (stamp, halves[219][1])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from typing import Any
@@ -20,13 +21,19 @@ from satphase.core.estimator import AttitudeEstimator
 from satphase.core.report import loop_status
 from satphase.core.scenarios import make_scenario
 from satphase.core.types import TelemetrySample
-from satphase.nodes import conversions as cv
+from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
+                                  TOPIC_DIAGNOSTICS, TOPIC_EVENTS, TOPIC_INERTIA,
+                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE,
+                                  TYPE_DIAGNOSTIC_ARRAY, TYPE_QUATERNION_STAMPED,
+                                  TYPE_VECTOR3_STAMPED, encode_inertia_stamped,
+                                  encode_vector3_stamped)
 
 SCENARIO = 'antenna_axis3'
 OVERRIDES = {'initial_angular_velocity': [2.0, 0.0, 4.0]}   # ten times faster: loops in ~2.7 s
 RATE = 100.0
 START_NS = 1_767_225_600 * 10**9
 FRAME = 'body'
+ZERO = (0.0, 0.0, 0.0)
 
 
 def scenario_samples(duration: float) -> tuple[list[TelemetrySample], dict[str, Any]]:
@@ -50,29 +57,32 @@ class Live:
 
     def __init__(self, graph: nh.Graph) -> None:
         self.graph = graph
-        self.attitude = graph.subscribe(cv.TOPIC_ATTITUDE, QuaternionStamped)
-        self.momentum = graph.subscribe(cv.TOPIC_BODY_MOMENTUM, Vector3Stamped)
-        self.omega = graph.subscribe(cv.TOPIC_ANGULAR_VELOCITY, Vector3Stamped)
-        self.loops = graph.subscribe(cv.TOPIC_LOOP_PHASE, DiagnosticArray, nh.reliable(10, True))
-        self.diagnostics = graph.subscribe(cv.TOPIC_DIAGNOSTICS, DiagnosticArray, nh.reliable(10))
-        self.pub_i = graph.publisher(cv.TOPIC_INERTIA, InertiaStamped)
-        self.pub_m = graph.publisher(cv.TOPIC_INTERNAL_MOMENTUM, Vector3Stamped)
+        self.attitude = graph.subscribe(TOPIC_ATTITUDE, QuaternionStamped)
+        self.momentum = graph.subscribe(TOPIC_BODY_MOMENTUM, Vector3Stamped)
+        self.omega = graph.subscribe(TOPIC_ANGULAR_VELOCITY, Vector3Stamped)
+        self.loops = graph.subscribe(TOPIC_LOOP_PHASE, DiagnosticArray, nh.reliable(10, True))
+        self.diagnostics = graph.subscribe(TOPIC_DIAGNOSTICS, DiagnosticArray, nh.reliable(10))
+        self.events = graph.subscribe(TOPIC_EVENTS, DiagnosticArray, nh.reliable(100, True))
+        self.pub_i = graph.publisher(TOPIC_INERTIA, InertiaStamped)
+        self.pub_m = graph.publisher(TOPIC_INTERNAL_MOMENTUM, Vector3Stamped)
 
     def ready(self) -> None:
         g = self.graph
         g.wait_for_subscribers(self.pub_i)
         g.wait_for_subscribers(self.pub_m)
-        for topic in (cv.TOPIC_ATTITUDE, cv.TOPIC_BODY_MOMENTUM, cv.TOPIC_ANGULAR_VELOCITY,
-                      cv.TOPIC_LOOP_PHASE, cv.TOPIC_DIAGNOSTICS):
+        for topic in (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY,
+                      TOPIC_LOOP_PHASE, TOPIC_DIAGNOSTICS, TOPIC_EVENTS):
             g.wait_for_publishers(topic)
         time.sleep(0.3)   # let endpoint matching settle both ways
 
     def send(self, sample: TelemetrySample, inertia: bool = True, momentum: bool = True,
              frame: str = FRAME) -> None:
         if inertia:
-            self.pub_i.publish(cv.inertia_to_msg(sample.stamp_ns, sample.inertia, frame))
+            self.pub_i.publish(encode_inertia_stamped(sample.stamp_ns, frame, 0.0, ZERO,
+                                                      sample.inertia))
         if momentum:
-            self.pub_m.publish(cv.vector_to_msg(sample.stamp_ns, sample.internal_momentum, frame))
+            self.pub_m.publish(encode_vector3_stamped(sample.stamp_ns, frame,
+                                                      sample.internal_momentum))
 
     def send_all(self, samples: list[TelemetrySample], expect_more: int | None = None,
                  burst: int = 50, timeout: float = 60.0) -> None:
@@ -90,24 +100,32 @@ class Live:
     def last_diagnostics(self, after: float = 0.0, timeout: float = 10.0) -> dict[str, str]:
         self.graph.wait_for(lambda: self.diagnostics and self.diagnostics[-1][0] > after,
                             timeout, '/diagnostics')
-        status = self.diagnostics[-1][1].status[0]
-        values = {kv.key: kv.value for kv in status.values}
-        values['_level'] = str(status.level[0])
-        values['_message'] = status.message
+        _stamp, _frame, statuses = nh.read_diagnostic_array(self.diagnostics[-1][1])
+        level, _name, message, _hardware_id, pairs = statuses[0]
+        values = dict(pairs)
+        values['_level'] = str(level)
+        values['_message'] = message
         return values
+
+    def event_statuses(self) -> list:
+        """Every /satphase/events status received so far, in order."""
+        return [status for _, msg in self.events
+                for status in nh.read_diagnostic_array(msg)[2]]
 
 
 def assert_states_equal(received_att, received_mom, received_omg, states,
                         frames=frozenset({FRAME})) -> None:
-    att = [cv.quaternion_from_msg(m) for _, m in received_att]
-    mom = [cv.vector_from_msg(m) for _, m in received_mom]
-    omg = [cv.vector_from_msg(m) for _, m in received_omg]
+    att = [nh.read_quaternion(m) for _, m in received_att]
+    mom = [nh.read_vector3(m) for _, m in received_mom]
+    omg = [nh.read_vector3(m) for _, m in received_omg]
     assert [a[0] for a in att] == [s.stamp_ns for s in states]
-    assert [a[1] for a in att] == [s.attitude for s in states]          # bit for bit
-    assert [m[1] for m in mom] == [s.body_momentum for s in states]
-    assert [w[1] for w in omg] == [s.angular_velocity for s in states]
-    assert {a[2] for a in att} == {'inertial'}
-    assert {m[2] for m in mom} | {w[2] for w in omg} == set(frames)
+    assert [m[0] for m in mom] == [s.stamp_ns for s in states]
+    assert [w[0] for w in omg] == [s.stamp_ns for s in states]
+    assert [a[2] for a in att] == [s.attitude for s in states]          # bit for bit
+    assert [m[2] for m in mom] == [s.body_momentum for s in states]
+    assert [w[2] for w in omg] == [s.angular_velocity for s in states]
+    assert {a[1] for a in att} == {'inertial'}
+    assert {m[1] for m in mom} | {w[1] for w in omg} == set(frames)
 
 
 @pytest.fixture
@@ -165,14 +183,14 @@ def test_outputs_bad_telemetry_and_diagnostics(domain, tmp_path):
         assert live.attitude[len(first)][1].header.frame_id == 'inertial'
         assert live.momentum[len(first)][1].header.frame_id == 'elsewhere'
         # One DiagnosticStatus per loop, stamped at its end, values exactly loop_status'.
-        got = [msg for _, msg in live.loops]
-        assert [cv.stamp_to_ns(m.header.stamp) for m in got] == [lp.end_ns for lp in loops]
-        for msg, loop in zip(got, loops):
-            assert len(msg.status) == 1
+        got = [nh.read_diagnostic_array(msg) for _, msg in live.loops]
+        assert [stamp for stamp, _, _ in got] == [lp.end_ns for lp in loops]
+        for (_stamp, _frame, statuses), loop in zip(got, loops):
+            assert len(statuses) == 1
             level, name, message, values = loop_status(loop, 1.0)
-            status = msg.status[0]
-            assert (status.level[0], status.name, status.message) == (level, name, message)
-            assert [(kv.key, kv.value) for kv in status.values] == values
+            got_level, got_name, got_message, _hardware_id, got_values = statuses[0]
+            assert (got_level, got_name, got_message) == (level, name, message)
+            assert got_values == values
         # /diagnostics counts every rejection by reason.
         diag = live.last_diagnostics(after=t_sent)
         assert diag['samples_accepted'] == str(len(reference))
@@ -188,15 +206,17 @@ def test_outputs_bad_telemetry_and_diagnostics(domain, tmp_path):
         # A late monitor still gets the last loop (transient local).
         late = graph.subscribe('/satphase/loop_phase', DiagnosticArray, nh.reliable(1, True))
         graph.wait_for(lambda: len(late) >= 1, 10, 'latched loop')
-        assert cv.stamp_to_ns(late[-1][1].header.stamp) == loops[-1].end_ns
+        assert nh.stamp_ns(late[-1][1].header.stamp) == loops[-1].end_ns
         # Quiet now: the node warns that telemetry is stale, and is still running.
         assert proc.returncode is None
         types = dict(graph.node.get_topic_names_and_types())
-        assert types[cv.TOPIC_ATTITUDE] == [cv.TYPE_QUATERNION_STAMPED]
-        assert types[cv.TOPIC_BODY_MOMENTUM] == [cv.TYPE_VECTOR3_STAMPED]
-        assert types[cv.TOPIC_ANGULAR_VELOCITY] == [cv.TYPE_VECTOR3_STAMPED]
-        assert types[cv.TOPIC_LOOP_PHASE] == [cv.TYPE_DIAGNOSTIC_ARRAY]
-        assert types[cv.TOPIC_DIAGNOSTICS] == [cv.TYPE_DIAGNOSTIC_ARRAY]
+        assert types[TOPIC_ATTITUDE] == [TYPE_QUATERNION_STAMPED]
+        assert types[TOPIC_BODY_MOMENTUM] == [TYPE_VECTOR3_STAMPED]
+        assert types[TOPIC_ANGULAR_VELOCITY] == [TYPE_VECTOR3_STAMPED]
+        assert types[TOPIC_LOOP_PHASE] == [TYPE_DIAGNOSTIC_ARRAY]
+        assert types[TOPIC_DIAGNOSTICS] == [TYPE_DIAGNOSTIC_ARRAY]
+        assert types[TOPIC_EVENTS] == [TYPE_DIAGNOSTIC_ARRAY]
+        assert live.events == []      # neither a reset nor a parameter change in this run
     finally:
         graph.close()
         code = proc.stop()
@@ -248,11 +268,10 @@ def test_reset_time_jump_parameters_and_staleness(domain, tmp_path):
             live.send(sample)
         graph.wait_for(lambda: live.last_diagnostics(after=t0)['rejected_out_of_order'] == '20',
                        5, '20 out-of-order rejections')
-        periods = [m.status[0] for t, m in live.diagnostics if t > t0]
-        rejecting = [st for st in periods
-                     if {kv.key: kv.value for kv in st.values}['rejected_last_period'] != '0']
-        assert rejecting and all(st.level[0] == 2 for st in rejecting)   # all rejected: ERROR
-        assert 'rejected' in rejecting[0].message
+        periods = [nh.read_diagnostic_array(m)[2][0] for t, m in live.diagnostics if t > t0]
+        rejecting = [st for st in periods if dict(st[4])['rejected_last_period'] != '0']
+        assert rejecting and all(st[0] == 2 for st in rejecting)   # all rejected: ERROR
+        assert 'rejected' in rejecting[0][2]
         assert len(live.attitude) == 2 * n
         # ... with it, the node resets and starts from that sample.
         results = _set(graph, reset_on_time_jump=True)
@@ -288,6 +307,26 @@ def test_reset_time_jump_parameters_and_staleness(domain, tmp_path):
         graph.wait_for(lambda: live.last_diagnostics(after=t0).get('rejected_malformed') == '1',
                        5, 'malformed message counted')
         assert len(live.attitude) == 4 * n
+        # Each ~/reset and each accepted parameter change is one /satphase/events status,
+        # placed after the last half of each topic received before it; refusals are none.
+        last, jumped = samples[-1].stamp_ns, samples[19].stamp_ns
+        graph.wait_for(lambda: len(live.event_statuses()) >= 4, 5, '4 events')
+        events = live.event_statuses()
+        assert [(level, name, hardware_id) for level, name, _, hardware_id, _ in events] == [
+            (0, 'satphase/reset', '/attitude_predictor'),
+            (0, 'satphase/parameters', '/attitude_predictor'),
+            (0, 'satphase/parameters', '/attitude_predictor'),
+            (0, 'satphase/reset', '/attitude_predictor')]
+        values = [dict(status[4]) for status in events]
+        assert [(v['event'], v['reason'], v['after_inertia_stamp_ns'],
+                 v['after_internal_momentum_stamp_ns']) for v in values] == [
+            ('reset', '~/reset', str(last), str(last)),
+            ('parameters', 'set_parameters', str(jumped), str(jumped)),
+            ('parameters', 'set_parameters', str(last), str(last)),
+            ('reset', '~/reset', str(last), str(last))]
+        assert [{k[len('parameter.'):]: json.loads(text) for k, text in v.items()
+                 if k.startswith('parameter.')} for v in values] == [
+            {}, {'reset_on_time_jump': True}, {'initial_angular_velocity': new_omega}, {}]
         assert proc.returncode is None
     finally:
         graph.close()
@@ -320,7 +359,7 @@ def test_inertia_alone_when_internal_momentum_is_off(domain, tmp_path):
         graph.wait_for_subscribers(live.pub_i)
         # every output we count must be matched before sending (volatile QoS: a sample
         # published before its reader matched is never delivered)
-        for topic in (cv.TOPIC_ATTITUDE, cv.TOPIC_BODY_MOMENTUM, cv.TOPIC_ANGULAR_VELOCITY):
+        for topic in (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY):
             graph.wait_for_publishers(topic)
         time.sleep(0.3)
         assert live.pub_m.get_subscription_count() == 0     # not even subscribed

@@ -8,7 +8,9 @@ import node_helpers as nh
 from test_node_predictor import Live, assert_states_equal, offline, scenario_samples
 
 from satphase.io.bag import bag_parameters, open_bag
-from satphase.nodes import conversions as cv
+from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
+                                  TOPIC_EVENTS, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
+                                  TOPIC_TYPES)
 from satphase.nodes.compare import compare_bags, read_outputs
 from satphase.replay import replay_bag
 
@@ -34,6 +36,8 @@ def test_node_recording_replays_bit_for_bit(tmp_path):
     assert_states_equal(live.attitude, live.momentum, live.omega, reference)
     with open_bag(record) as reader:
         assert reader.damage is None
+        assert reader.topics[TOPIC_EVENTS] == TOPIC_TYPES[TOPIC_EVENTS]
+        assert not any(m.topic == TOPIC_EVENTS for m in reader.messages())   # none happened
         stored = bag_parameters(reader)
     assert stored['initial_angular_velocity'] == params['initial_angular_velocity']
     assert stored['closure_gap_warn'] == 0.5 or 'closure_gap_warn' not in stored
@@ -44,11 +48,9 @@ def test_node_recording_replays_bit_for_bit(tmp_path):
     assert comparison.identical, comparison.describe()
     # And what the test process received live equals the replay too.
     replayed = read_outputs(tmp_path / 'replay.mcap')
-    got = {nh_stamp: values for nh_stamp, values in (
-        (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
-         ('inertial', (m.quaternion.x, m.quaternion.y, m.quaternion.z, m.quaternion.w)))
-        for _, m in live.attitude)}
-    assert got == replayed.states['/satphase/attitude']
+    got = {stamp: (frame, q) for stamp, frame, q in
+           (nh.read_quaternion(m) for _, m in live.attitude)}
+    assert got == replayed.states[TOPIC_ATTITUDE]
 
 
 def test_recorder_bag_replays_bit_for_bit_with_stored_parameters(tmp_path):
@@ -71,8 +73,8 @@ def test_recorder_bag_replays_bit_for_bit_with_stored_parameters(tmp_path):
         graph.wait_for(lambda: 'stored the parameters' in rec.output(), 40, 'parameters stored')
         # Graph discovery is not endpoint matching: wait until the recorder has subscribed
         # every topic, then let its readers match the writers (volatile QoS drops earlier data).
-        wanted = (cv.TOPIC_INERTIA, cv.TOPIC_INTERNAL_MOMENTUM, cv.TOPIC_ATTITUDE,
-                  cv.TOPIC_BODY_MOMENTUM, cv.TOPIC_ANGULAR_VELOCITY)
+        wanted = (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_ATTITUDE,
+                  TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY)
         graph.wait_for(lambda: all(f'recording {t} ' in rec.output() for t in wanted), 15,
                        'the recorder subscribing every topic')
         time.sleep(0.5)

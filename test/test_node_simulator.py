@@ -7,7 +7,7 @@ from geometry_msgs.msg import InertiaStamped, QuaternionStamped, Vector3Stamped
 
 import node_helpers as nh
 from satphase.core.scenarios import make_scenario
-from satphase.nodes import conversions as cv
+from satphase.io.messages import TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE
 
 START_NS = 1_767_225_600 * 10**9 + 123
 
@@ -21,9 +21,9 @@ def test_publishes_the_scenario_exactly_then_exits(tmp_path):
         'rate': 30.0, 'duration': 2.0, 'speed': 0.0, 'start_stamp_ns': START_NS,
         'frame_id': 'bus', 'linger': 0.5}}}))
     graph = nh.Graph(domain)
-    inertia = graph.subscribe(cv.TOPIC_INERTIA, InertiaStamped)
-    momentum = graph.subscribe(cv.TOPIC_INTERNAL_MOMENTUM, Vector3Stamped)
-    truth = graph.subscribe(cv.TOPIC_TRUTH_ATTITUDE, QuaternionStamped)
+    inertia = graph.subscribe(TOPIC_INERTIA, InertiaStamped)
+    momentum = graph.subscribe(TOPIC_INTERNAL_MOMENTUM, Vector3Stamped)
+    truth = graph.subscribe(TOPIC_TRUTH_ATTITUDE, QuaternionStamped)
     proc = nh.Proc([nh.PYTHON, '-m', 'satphase.nodes.telemetry_simulator', '--ros-args',
                     '--params-file', str(params)], domain, tmp_path / 'sim.log')
     try:
@@ -34,16 +34,17 @@ def test_publishes_the_scenario_exactly_then_exits(tmp_path):
     assert code == 0, proc.output()
     scenario = make_scenario('antenna_axis1', overrides)
     samples = scenario.sample(2.0, 30.0, START_NS)
-    assert [cv.inertia_from_msg(m) for _, m in inertia] == [
-        (s.stamp_ns, s.inertia, 'bus') for s in samples]
-    assert [cv.vector_from_msg(m) for _, m in momentum] == [
-        (s.stamp_ns, s.internal_momentum, 'bus') for s in samples]
+    # Mass and centre of mass are 0: only the tensor is telemetry.
+    assert [nh.read_inertia(m) for _, m in inertia] == [
+        (s.stamp_ns, 'bus', 0.0, (0.0, 0.0, 0.0), s.inertia) for s in samples]
+    assert [nh.read_vector3(m) for _, m in momentum] == [
+        (s.stamp_ns, 'bus', s.internal_momentum) for s in samples]
     # Stamps are start + k / rate exactly, in integer ns.
     expected = [round(k * 1e9 / 30.0) for k in range(len(samples))]
     assert [s.stamp_ns - START_NS for s in samples] == expected
     expected_truth = scenario.truth([s.stamp_ns for s in samples])
-    assert [cv.quaternion_from_msg(m) for _, m in truth] == [
-        (t.stamp_ns, t.attitude, 'inertial') for t in expected_truth]
+    assert [nh.read_quaternion(m) for _, m in truth] == [
+        (t.stamp_ns, 'inertial', t.attitude) for t in expected_truth]
 
 
 def test_unknown_scenario_is_a_clear_error(tmp_path):

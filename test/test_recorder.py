@@ -13,9 +13,11 @@ from std_msgs.msg import String
 
 import node_helpers as nh
 from satphase.io.bag import open_bag
-from satphase.io.messages import decode_vector3_stamped
+from satphase.io.messages import (TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE,
+                                  TYPE_DIAGNOSTIC_ARRAY, TYPE_VECTOR3_STAMPED,
+                                  decode_diagnostic_array, decode_vector3_stamped,
+                                  encode_diagnostic_array, encode_vector3_stamped)
 from satphase.io.recover import recover_bag
-from satphase.nodes import conversions as cv
 
 
 def recorder(domain: int, tmp_path: Path, out: Path, *extra: str) -> nh.Proc:
@@ -44,11 +46,9 @@ def test_records_discovered_topics_and_closes_on_sigint(tmp_path):
     out = tmp_path / 'rec.mcap'
     graph = nh.Graph(domain)
     # A latched loop-phase message published before the recorder exists.
-    loop_pub = graph.publisher(cv.TOPIC_LOOP_PHASE, DiagnosticArray, nh.reliable(10, True))
-    latched = DiagnosticArray()
-    latched.header.stamp = cv.ns_to_stamp(42)
-    loop_pub.publish(latched)
-    momentum = graph.publisher(cv.TOPIC_INTERNAL_MOMENTUM, Vector3Stamped)
+    loop_pub = graph.publisher(TOPIC_LOOP_PHASE, DiagnosticArray, nh.reliable(10, True))
+    loop_pub.publish(encode_diagnostic_array(42, '', []))
+    momentum = graph.publisher(TOPIC_INTERNAL_MOMENTUM, Vector3Stamped)
     other = graph.publisher('/not_satphase', String)
     proc = recorder(domain, tmp_path, out, '--poll', '0.2')
     try:
@@ -56,7 +56,7 @@ def test_records_discovered_topics_and_closes_on_sigint(tmp_path):
         graph.wait_for_subscribers(loop_pub)
         time.sleep(0.3)
         for k in range(100):
-            momentum.publish(cv.vector_to_msg(k, (float(k), 0.5, -0.25), 'body'))
+            momentum.publish(encode_vector3_stamped(k, 'body', (float(k), 0.5, -0.25)))
             other.publish(String(data='ignored'))
         # A late publisher of a type satphase.io does not know (schema from the .msg files).
         late = graph.publisher('/satphase/late_note', String)
@@ -74,16 +74,17 @@ def test_records_discovered_topics_and_closes_on_sigint(tmp_path):
         assert reader.damage is None
         topics = reader.topics
         msgs = list(reader.messages())
-    assert topics == {cv.TOPIC_INTERNAL_MOMENTUM: cv.TYPE_VECTOR3_STAMPED,
-                      cv.TOPIC_LOOP_PHASE: cv.TYPE_DIAGNOSTIC_ARRAY,
+    assert topics == {TOPIC_INTERNAL_MOMENTUM: TYPE_VECTOR3_STAMPED,
+                      TOPIC_LOOP_PHASE: TYPE_DIAGNOSTIC_ARRAY,
                       '/satphase/late_note': 'std_msgs/msg/String'}
-    got = [decode_vector3_stamped(m.data) for m in msgs if m.topic == cv.TOPIC_INTERNAL_MOMENTUM]
+    got = [decode_vector3_stamped(m.data) for m in msgs if m.topic == TOPIC_INTERNAL_MOMENTUM]
     assert got == [(k, 'body', (float(k), 0.5, -0.25)) for k in range(100)]
-    assert sum(m.topic == cv.TOPIC_LOOP_PHASE for m in msgs) == 1
+    assert [decode_diagnostic_array(m.data) for m in msgs
+            if m.topic == TOPIC_LOOP_PHASE] == [(42, '', [])]
     for reader_msgs in (read_rosbags(out), read_mcap_ros2(out)):
         notes = [m.data for t, _, m in reader_msgs if t == '/satphase/late_note']
         assert notes == [f'note {k}' for k in range(10)]
-        vectors = [m.vector.x for t, _, m in reader_msgs if t == cv.TOPIC_INTERNAL_MOMENTUM]
+        vectors = [m.vector.x for t, _, m in reader_msgs if t == TOPIC_INTERNAL_MOMENTUM]
         assert vectors == [float(k) for k in range(100)]
 
 
@@ -91,7 +92,7 @@ def test_kill9_loses_at_most_about_a_second(tmp_path):
     domain = nh.new_domain_id()
     out = tmp_path / 'crash.mcap'
     graph = nh.Graph(domain)
-    pub = graph.publisher(cv.TOPIC_INTERNAL_MOMENTUM, Vector3Stamped)
+    pub = graph.publisher(TOPIC_INTERNAL_MOMENTUM, Vector3Stamped)
     proc = recorder(domain, tmp_path, out, '--poll', '0.2')
     sent: list[tuple[float, int]] = []
     try:
@@ -100,7 +101,7 @@ def test_kill9_loses_at_most_about_a_second(tmp_path):
         t0 = time.monotonic()
         k = 0
         while time.monotonic() - t0 < 3.0:
-            pub.publish(cv.vector_to_msg(k, (float(k), 0.0, 0.0), 'body'))
+            pub.publish(encode_vector3_stamped(k, 'body', (float(k), 0.0, 0.0)))
             sent.append((time.monotonic(), k))
             k += 1
             time.sleep(0.005)
@@ -126,15 +127,15 @@ def test_duration_stops_by_itself_and_rotation(tmp_path):
     domain = nh.new_domain_id()
     out = tmp_path / 'rot.mcap'
     graph = nh.Graph(domain)
-    pub = graph.publisher(cv.TOPIC_INTERNAL_MOMENTUM, Vector3Stamped)
+    pub = graph.publisher(TOPIC_INTERNAL_MOMENTUM, Vector3Stamped)
     proc = recorder(domain, tmp_path, out, '--duration', '2.5', '--max-duration', '0.5',
-                    '--poll', '0.2', cv.TOPIC_INTERNAL_MOMENTUM)
+                    '--poll', '0.2', TOPIC_INTERNAL_MOMENTUM)
     n = 0
     try:
         graph.wait_for_subscribers(pub)
         time.sleep(0.3)
         while proc.returncode is None and n < 2000:
-            pub.publish(cv.vector_to_msg(n, (float(n), 0.0, 0.0), 'body'))
+            pub.publish(encode_vector3_stamped(n, 'body', (float(n), 0.0, 0.0)))
             n += 1
             time.sleep(0.002)
         assert proc.wait(timeout=15) == 0, proc.output()

@@ -450,7 +450,7 @@ def decode_loop_phase(data: bytes | bytearray | memoryview) -> list[LoopEvent]:
     loops = []
     for status in statuses:
         try:
-            fields = loop_from_values(dict(status[4]))
+            fields: dict[str, Any] = loop_from_values(dict(status[4]))
             loops.append(LoopEvent(**{k: fields[k] for k in LoopEvent.__dataclass_fields__}))
         except (KeyError, TypeError, ValueError) as err:
             raise DecodeError(f'loop_phase: not a loop status ({err})') from err

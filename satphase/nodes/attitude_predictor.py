@@ -102,7 +102,7 @@ class AttitudePredictor(Node):
                 self.startup_error = (f"parameter 'record_path': cannot record to "
                                       f'{record_path!r}: {err}')
                 return
-        self._publishers = {
+        self._output_publishers = {
             TOPIC_ATTITUDE: self.create_publisher(QuaternionStamped, TOPIC_ATTITUDE, qos),
             TOPIC_BODY_MOMENTUM: self.create_publisher(Vector3Stamped, TOPIC_BODY_MOMENTUM, qos),
             TOPIC_ANGULAR_VELOCITY: self.create_publisher(Vector3Stamped, TOPIC_ANGULAR_VELOCITY,
@@ -216,7 +216,7 @@ class AttitudePredictor(Node):
             return
         rec = self._recorder
         now = self.get_clock().now().nanoseconds if rec is not None else 0
-        publishers = self._publishers
+        publishers = self._output_publishers
         for topic, _stamp, data in encode_outputs(emitted, self._inertial_frame,
                                                   self.pipeline.closure_gap_warn):
             if not self._closing:
