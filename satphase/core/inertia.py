@@ -8,8 +8,9 @@ An inertia is given by its six entries (ixx, ixy, ixz, iyy, iyz, izz), kg m^2, a
 from __future__ import annotations
 
 import math
+from typing import cast
 
-from satphase.core.types import Inertia6
+from satphase.core.types import Inertia6, Vector3
 
 
 def symmetric_eigenvalues(m: Inertia6) -> tuple[float, float, float]:
@@ -17,7 +18,8 @@ def symmetric_eigenvalues(m: Inertia6) -> tuple[float, float, float]:
     a, b, c, d, e, f = m  # [[a b c] [b d e] [c e f]]
     off = b * b + c * c + e * e
     if off == 0.0:
-        return tuple(sorted((a, d, f)))  # type: ignore[return-value]
+        # sorted() of a 3-tuple is a list of three floats.
+        return cast(tuple[float, float, float], tuple(sorted((a, d, f))))
     q = (a + d + f) / 3.0
     p2 = (a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * off
     p = math.sqrt(p2 / 6.0)
@@ -45,7 +47,7 @@ def symmetric_inverse(m: Inertia6) -> Inertia6:
             (a * d - b * b) * inv)
 
 
-def symmetric_apply(m: Inertia6, v: tuple[float, float, float]) -> tuple[float, float, float]:
+def symmetric_apply(m: Inertia6, v: Vector3) -> Vector3:
     """M v for a symmetric 3x3 M given by six entries."""
     a, b, c, d, e, f = m
     x, y, z = v

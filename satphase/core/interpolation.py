@@ -12,9 +12,14 @@ from collections import OrderedDict
 from functools import lru_cache
 
 import numpy as np
+from numpy.typing import NDArray
+
+#: WeightCache key: (stencil nodes, step span (s_a, s_b), stage fractions).
+_WeightKey = tuple[tuple[float, ...], tuple[float, float], tuple[float, ...]]
 
 
-def lagrange_weights(nodes: tuple[float, ...], points: tuple[float, ...]) -> np.ndarray:
+def lagrange_weights(nodes: tuple[float, ...], points: tuple[float, ...]
+                     ) -> NDArray[np.float64]:
     """W with W[i, j] = l_j(points[i]), the Lagrange basis of ``nodes``; shape (P, m)."""
     x = np.asarray(nodes, dtype=float)
     s = np.asarray(points, dtype=float)
@@ -24,7 +29,8 @@ def lagrange_weights(nodes: tuple[float, ...], points: tuple[float, ...]) -> np.
     factors = (s[:, None, None] - x[None, None, :]) / gaps[None, :, :]
     index = np.arange(m)
     factors[:, index, index] = 1.0                 # skip l == j
-    return factors.prod(axis=2)
+    weights: NDArray[np.float64] = factors.prod(axis=2)
+    return weights
 
 
 class WeightCache:
@@ -32,10 +38,10 @@ class WeightCache:
 
     def __init__(self, capacity: int = 512) -> None:
         self.capacity = capacity
-        self._entries: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        self._entries: OrderedDict[_WeightKey, NDArray[np.float64]] = OrderedDict()
 
     def get(self, nodes: tuple[float, ...], span: tuple[float, float],
-            fractions: tuple[float, ...]) -> np.ndarray:
+            fractions: tuple[float, ...]) -> NDArray[np.float64]:
         """Weights for ``nodes`` at s_a + c (s_b - s_a), c in ``fractions`` (computed once)."""
         key = (nodes, span, fractions)
         found = self._entries.get(key)

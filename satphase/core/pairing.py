@@ -12,9 +12,8 @@ from __future__ import annotations
 import heapq
 from dataclasses import dataclass
 
-from satphase.core.types import (REASON_FRAME_MISMATCH, REASON_UNPAIRED, Inertia6,
-                                 TelemetrySample, Vector3)
-
+from satphase.core.types import (REASON_FRAME_MISMATCH, REASON_UNPAIRED, Inertia6, TelemetrySample,
+                                 Vector3)
 
 #: Default bound of stamps waiting for a partner: one telemetry topic may run 0.2 s ahead of
 #: the other at 5 kHz (seen live when a subscriber was starved).

@@ -14,26 +14,38 @@ which the formula with r_i = x_i - c and r_i' = x_i' - c' accounts for).
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Sequence, TypedDict, Unpack
 
 import numpy as np
+from numpy.typing import NDArray
 
 from satphase.core.types import Inertia6, TelemetrySample, Vector3
 
 
-def _skew_inertia(mass: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+class BaseBody(TypedDict, total=False):
+    """The optional rigid base of :func:`parts_telemetry` (keyword arguments)."""
+
+    base_mass: float
+    base_inertia: NDArray[np.float64] | None
+    base_center: Sequence[float]
+
+
+def _skew_inertia(mass: NDArray[np.float64], offsets: NDArray[np.float64]
+                  ) -> NDArray[np.float64]:
     """sum_i m_i (|r|^2 1 - r r^T) for offsets of shape (..., n, 3) -> (..., 3, 3)."""
     r2 = np.einsum('...ni,...ni->...n', offsets, offsets)
     eye = np.eye(3)
     outer = np.einsum('...ni,...nj->...nij', offsets, offsets)
-    return np.einsum('n,...nij->...ij', mass, r2[..., None, None] * eye - outer)
+    total: NDArray[np.float64] = np.einsum('n,...nij->...ij', mass,
+                                           r2[..., None, None] * eye - outer)
+    return total
 
 
-def parts_telemetry(masses: Sequence[float], positions: np.ndarray,
-                    velocities: np.ndarray, base_mass: float = 0.0,
-                    base_inertia: np.ndarray | None = None,
+def parts_telemetry(masses: Sequence[float], positions: NDArray[np.float64],
+                    velocities: NDArray[np.float64], base_mass: float = 0.0,
+                    base_inertia: NDArray[np.float64] | None = None,
                     base_center: Sequence[float] = (0.0, 0.0, 0.0)
-                    ) -> tuple[np.ndarray, np.ndarray]:
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Inertia about the moving CM and internal momentum, for each time.
 
     ``positions``/``velocities``: shape (T, n, 3) in m and m/s (body reference frame).
@@ -55,6 +67,7 @@ def parts_telemetry(masses: Sequence[float], positions: np.ndarray,
     r = x - center[:, None, :]
     r_rate = v - center_rate[:, None, :]
     inertia = _skew_inertia(mass, r)
+    base_lo: NDArray[np.float64] | float
     if base_mass > 0.0 or base_inertia is not None:
         base = np.zeros((3, 3)) if base_inertia is None else np.asarray(base_inertia, float)
         d = center_base[None, :] - center          # base CM relative to the system CM
@@ -70,14 +83,15 @@ def parts_telemetry(masses: Sequence[float], positions: np.ndarray,
     return inertia, internal
 
 
-def inertia6(matrix: np.ndarray) -> Inertia6:
+def inertia6(matrix: NDArray[np.float64]) -> Inertia6:
     """(ixx, ixy, ixz, iyy, iyz, izz) of a 3x3 matrix (symmetrised)."""
     m = 0.5 * (np.asarray(matrix, float) + np.asarray(matrix, float).T)
     return (float(m[0, 0]), float(m[0, 1]), float(m[0, 2]), float(m[1, 1]), float(m[1, 2]),
             float(m[2, 2]))
 
 
-def velocities_from_positions(times: np.ndarray, positions: np.ndarray) -> np.ndarray:
+def velocities_from_positions(times: NDArray[np.float64], positions: NDArray[np.float64]
+                              ) -> NDArray[np.float64]:
     """Velocities from sampled positions (m/s): 4th-order finite differences (np.gradient
     with 2nd-order edges applied to a quartic-accurate stencil in the interior).
 
@@ -86,8 +100,9 @@ def velocities_from_positions(times: np.ndarray, positions: np.ndarray) -> np.nd
     t = np.asarray(times, dtype=float)
     x = np.asarray(positions, dtype=float)
     if t.size < 5:
-        return np.gradient(x, t, axis=0, edge_order=2)
-    v = np.gradient(x, t, axis=0, edge_order=2)
+        edges: NDArray[np.float64] = np.gradient(x, t, axis=0, edge_order=2)
+        return edges
+    v: NDArray[np.float64] = np.gradient(x, t, axis=0, edge_order=2)
     h = np.diff(t)
     if np.allclose(h, h[0], rtol=1e-9, atol=0.0):
         step = h[0]
@@ -95,8 +110,10 @@ def velocities_from_positions(times: np.ndarray, positions: np.ndarray) -> np.nd
     return v
 
 
-def samples_from_parts(stamps_ns: Sequence[int], masses: Sequence[float], positions: np.ndarray,
-                       velocities: np.ndarray | None = None, **base) -> list[TelemetrySample]:
+def samples_from_parts(stamps_ns: Sequence[int], masses: Sequence[float],
+                       positions: NDArray[np.float64],
+                       velocities: NDArray[np.float64] | None = None,
+                       **base: Unpack[BaseBody]) -> list[TelemetrySample]:
     """Telemetry samples from part trajectories at ``stamps_ns`` (velocities estimated from
     the positions when not measured). ``base``: see :func:`parts_telemetry`."""
     stamps = np.asarray(stamps_ns, dtype=np.int64)

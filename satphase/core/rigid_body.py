@@ -12,9 +12,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy import integrate, special
 
 from satphase.core.rotation import wrap_angle
+from satphase.core.types import Vector3
 
 
 @dataclass(frozen=True)
@@ -22,7 +24,7 @@ class RigidBodyOrbit:
     """The orbit of Pi for principal moments ``moments`` (ascending) and Pi(0)."""
 
     moments: tuple[float, float, float]
-    initial_momentum: tuple[float, float, float]
+    initial_momentum: Vector3
 
     def __post_init__(self) -> None:
         i1, i2, i3 = self.moments
@@ -65,9 +67,10 @@ class RigidBodyOrbit:
     def period(self) -> float:
         """Period T of Pi(t) (s): 4 K(k) / nu."""
         k2, nu, _, _ = self._parameters()
-        return 4.0 * special.ellipk(k2) / nu
+        period: float = 4.0 * special.ellipk(k2) / nu   # a numpy float64 (a float subclass)
+        return period
 
-    def momentum(self, t: np.ndarray | float) -> np.ndarray:
+    def momentum(self, t: NDArray[np.float64] | float) -> NDArray[np.float64]:
         """Pi(t), shape (..., 3), kg m^2/s, matching Pi(0) and Euler's equations."""
         k2, nu, amp, order = self._parameters()
         p0 = [self.initial_momentum[i] for i in order]
@@ -106,6 +109,7 @@ class RigidBodyOrbit:
             dp = np.cross(pi, pi / moments) / norm
             return float(axis @ np.cross(p, dp) / (1.0 + axis @ p))
 
+        value: float
         value, _ = integrate.quad(integrand, 0.0, self.period, epsabs=1e-13, epsrel=1e-13,
                                   limit=500)
         return value

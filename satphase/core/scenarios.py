@@ -16,15 +16,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence, cast
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy import integrate, optimize
 
 from satphase.core.parts import inertia6, parts_telemetry
 from satphase.core.rigid_body import RigidBodyOrbit
 from satphase.core.rotation import wrap_angle
-from satphase.core.types import StateOutput, TelemetrySample
+from satphase.core.types import Inertia6, Quaternion, StateOutput, TelemetrySample, Vector3
 from satphase.errors import ScenarioError
 
 #: A realistic epoch for simulated stamps (2026-01-01T00:00:00Z), ns.
@@ -35,12 +36,12 @@ DEFAULT_SCENARIO = 'antenna_axis3'
 _BASE_MOMENTS = (1.0, 2.0, 2.5)
 
 
-def _smoothstep(t: np.ndarray, center: float, width: float) -> np.ndarray:
+def _smoothstep(t: NDArray[np.float64], center: float, width: float) -> NDArray[np.float64]:
     """A C-infinity ramp from 0 to 1 (tanh), centred at ``center`` s, ``width`` s wide."""
     return 0.5 * (1.0 + np.tanh((t - center) / width))
 
 
-def _smoothstep_rate(t: np.ndarray, center: float, width: float) -> np.ndarray:
+def _smoothstep_rate(t: NDArray[np.float64], center: float, width: float) -> NDArray[np.float64]:
     return 0.5 / width / np.cosh((t - center) / width) ** 2
 
 
@@ -60,8 +61,8 @@ class Scenario:
     defaults: dict[str, Any] = {}
 
     def __init__(self, overrides: Mapping[str, Any] | None = None) -> None:
-        settings = {'initial_attitude': [0.0, 0.0, 0.0, 1.0],
-                    'initial_angular_velocity': [0.2, 0.0, 0.4]}
+        settings: dict[str, Any] = {'initial_attitude': [0.0, 0.0, 0.0, 1.0],
+                                    'initial_angular_velocity': [0.2, 0.0, 0.4]}
         settings.update(self.defaults)
         for key, value in (overrides or {}).items():
             if key not in settings:
@@ -90,15 +91,15 @@ class Scenario:
                                     f'inertia (principal moments {moments})')
 
     # -- the model -----------------------------------------------------------------
-    def inertia(self, t: np.ndarray) -> np.ndarray:
+    def inertia(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         """I(t), shape (T, 3, 3), kg m^2."""
         raise NotImplementedError
 
-    def internal_momentum(self, t: np.ndarray) -> np.ndarray:
+    def internal_momentum(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         """L_o(t), shape (T, 3), kg m^2/s (zero unless overridden)."""
         return np.zeros((np.asarray(t).size, 3))
 
-    def telemetry(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    def telemetry(self, t: float) -> tuple[Inertia6, Vector3]:
         """(inertia6, L_o) at one time t (s)."""
         times = np.array([float(t)])
         lo = self.internal_momentum(times)[0]
@@ -125,11 +126,12 @@ class Scenario:
                                  float(internal[k, 2])))
                 for k, off in enumerate(offsets)]
 
-    def initial_momentum(self) -> np.ndarray:
+    def initial_momentum(self) -> NDArray[np.float64]:
         """Pi(0) = I(0) omega0 + L_o(0), body frame."""
         t0 = np.array([0.0])
-        return self.inertia(t0)[0] @ np.array(self.settings['initial_angular_velocity']) \
-            + self.internal_momentum(t0)[0]
+        momentum: NDArray[np.float64] = self.inertia(t0)[0] \
+            @ np.array(self.settings['initial_angular_velocity']) + self.internal_momentum(t0)[0]
+        return momentum
 
     def truth(self, stamps_ns: Sequence[int], rtol: float = 2.5e-14) -> list[StateOutput]:
         """The continuous model integrated to high accuracy, at ``stamps_ns`` (first = t0)."""
@@ -141,7 +143,7 @@ class Scenario:
         q0 /= np.linalg.norm(q0)
         y0 = np.concatenate([q0, self.initial_momentum()])
 
-        def rhs(t: float, y: np.ndarray) -> np.ndarray:
+        def rhs(t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
             tt = np.array([t])
             inertia = self.inertia(tt)[0]
             lo = self.internal_momentum(tt)[0]
@@ -168,9 +170,10 @@ class Scenario:
             q = ys[k, :4] / np.linalg.norm(ys[k, :4])
             pi = ys[k, 4:]
             omega = np.linalg.solve(inertia[k], pi - internal[k])
-            out.append(StateOutput(stamp, tuple(float(c) for c in q),  # type: ignore[arg-type]
-                                   tuple(float(c) for c in pi),  # type: ignore[arg-type]
-                                   tuple(float(c) for c in omega)))  # type: ignore[arg-type]
+            # The state vector is (q (4), Pi (3)) by construction, so omega has 3 entries.
+            out.append(StateOutput(stamp, cast(Quaternion, tuple(float(c) for c in q)),
+                                   cast(Vector3, tuple(float(c) for c in pi)),
+                                   cast(Vector3, tuple(float(c) for c in omega))))
         return out
 
     def exact_loops(self, duration: float) -> list[ExactLoop] | None:
@@ -178,7 +181,7 @@ class Scenario:
         return None
 
 
-def _diag(values: Sequence[np.ndarray]) -> np.ndarray:
+def _diag(values: Sequence[NDArray[np.float64]]) -> NDArray[np.float64]:
     a, b, c = (np.asarray(v, dtype=float) for v in values)
     out = np.zeros(a.shape + (3, 3))
     out[..., 0, 0], out[..., 1, 1], out[..., 2, 2] = a, b, c
@@ -192,14 +195,15 @@ class RigidScenario(Scenario):
     description = 'rigid body, I = diag(1, 2, 2.5), Pi(0) = (0.2, 0, 1)'
     defaults = {'moments': list(_BASE_MOMENTS)}
 
-    def inertia(self, t: np.ndarray) -> np.ndarray:
+    def inertia(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         t = np.asarray(t, dtype=float)
         return _diag([np.full(t.shape, m) for m in self.settings['moments']])
 
     def orbit(self) -> RigidBodyOrbit:
         """The closed-form orbit (needs distinct moments in ascending order)."""
-        return RigidBodyOrbit(tuple(self.settings['moments']),  # type: ignore[arg-type]
-                              tuple(float(c) for c in self.initial_momentum()))  # type: ignore
+        # Three moments (__init__ keeps the list length of the default), three components.
+        return RigidBodyOrbit(cast(tuple[float, float, float], tuple(self.settings['moments'])),
+                              cast(Vector3, tuple(float(c) for c in self.initial_momentum())))
 
     def exact_loops(self, duration: float) -> list[ExactLoop]:
         orbit = self.orbit()
@@ -216,22 +220,26 @@ class VibrationalScenario(Scenario):
     description = 'vibrational deformation I = a(t)^2 diag(1, 2, 2.5)'
     defaults = {'amplitude': 0.1, 'vibration_period': 7.0}
 
-    def _a(self, t: np.ndarray) -> np.ndarray:
+    def _a(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         s = self.settings
         phase = 2 * math.pi * np.asarray(t, float) / s['vibration_period']
-        return 1.0 + s['amplitude'] * np.sin(phase)
+        a: NDArray[np.float64] = 1.0 + s['amplitude'] * np.sin(phase)
+        return a
 
-    def inertia(self, t: np.ndarray) -> np.ndarray:
+    def inertia(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         a2 = self._a(t) ** 2
         return _diag([a2 * m for m in _BASE_MOMENTS])
 
     def exact_loops(self, duration: float) -> list[ExactLoop]:
-        orbit = RigidBodyOrbit(_BASE_MOMENTS, tuple(float(c) for c in self.initial_momentum()))
+        # Pi(0) has three components by construction.
+        orbit = RigidBodyOrbit(_BASE_MOMENTS,
+                               cast(Vector3, tuple(float(c) for c in self.initial_momentum())))
         theta = orbit.montgomery_phase()
 
         def clock(t: float) -> float:
-            return integrate.quad(lambda x: float(self._a(np.array(x)) ** -2), 0.0, t,
-                                  epsabs=1e-13, epsrel=1e-13, limit=500)[0]
+            elapsed: float = integrate.quad(lambda x: float(self._a(np.array(x)) ** -2), 0.0, t,
+                                            epsabs=1e-13, epsrel=1e-13, limit=500)[0]
+            return elapsed
 
         loops = []
         n = 1
@@ -255,12 +263,13 @@ class AxisymmetricExpansionScenario(Scenario):
     defaults = {'i1_start': 1.0, 'i1_end': 1.5, 'i2': 2.0, 'deploy_center': 40.0,
                 'deploy_width': 12.0, 'initial_angular_velocity': [0.5, 0.2, 0.1]}
 
-    def _i1(self, t: np.ndarray) -> np.ndarray:
+    def _i1(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         s = self.settings
-        return s['i1_start'] + (s['i1_end'] - s['i1_start']) * _smoothstep(
+        i1: NDArray[np.float64] = s['i1_start'] + (s['i1_end'] - s['i1_start']) * _smoothstep(
             np.asarray(t, float), s['deploy_center'], s['deploy_width'])
+        return i1
 
-    def inertia(self, t: np.ndarray) -> np.ndarray:
+    def inertia(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         i2 = self.settings['i2']
         i1 = self._i1(t)
         return _diag([i1, np.full(i1.shape, i2), np.full(i1.shape, i2)])
@@ -268,14 +277,15 @@ class AxisymmetricExpansionScenario(Scenario):
     def exact_loops(self, duration: float) -> list[ExactLoop]:
         pi = self.initial_momentum()
         norm = float(np.linalg.norm(pi))
-        i2 = self.settings['i2']
+        i2: float = self.settings['i2']
         p1 = float(pi[0])
 
         def rate(t: float) -> float:      # angular rate of (Pi2, Pi3) about -e1
             return p1 * (1.0 / float(self._i1(np.array(t))) - 1.0 / i2)
 
         def swept(a: float, b: float) -> float:
-            return integrate.quad(rate, a, b, epsabs=1e-13, epsrel=1e-13, limit=500)[0]
+            angle: float = integrate.quad(rate, a, b, epsabs=1e-13, epsrel=1e-13, limit=500)[0]
+            return angle
 
         def two_energy(t: float) -> float:
             return p1 * p1 / float(self._i1(np.array(t))) + (norm * norm - p1 * p1) / i2
@@ -307,7 +317,7 @@ class AntennaAxis3Scenario(Scenario):
     description = 'antenna deploying, I3 growing from 2.5 to 2.9 kg m^2 (the default)'
     defaults = {'i3_start': 2.5, 'i3_end': 2.9, 'deploy_center': 60.0, 'deploy_width': 15.0}
 
-    def inertia(self, t: np.ndarray) -> np.ndarray:
+    def inertia(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         s = self.settings
         t = np.asarray(t, float)
         i3 = s['i3_start'] + (s['i3_end'] - s['i3_start']) * _smoothstep(
@@ -324,7 +334,7 @@ class AntennaAxis1Scenario(Scenario):
     defaults = {'i1_start': 1.0, 'i1_end': 1.8, 'deploy_center': 60.0, 'deploy_width': 15.0,
                 'initial_angular_velocity': [1.0, 0.0, 0.12]}
 
-    def inertia(self, t: np.ndarray) -> np.ndarray:
+    def inertia(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         s = self.settings
         t = np.asarray(t, float)
         i1 = s['i1_start'] + (s['i1_end'] - s['i1_start']) * _smoothstep(
@@ -341,7 +351,7 @@ class MovingMassScenario(Scenario):
     defaults = {'base_mass': 10.0, 'moving_mass': 0.5, 'path_radius': 0.4, 'path_height': 0.3,
                 'walk_rate': 0.3}
 
-    def _parts(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _parts(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         s = self.settings
         t = np.asarray(t, float)
         angle = s['walk_rate'] * t
@@ -352,16 +362,17 @@ class MovingMassScenario(Scenario):
                         np.zeros(t.shape)], axis=-1)[:, None, :]
         return pos, vel
 
-    def _telemetry(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _telemetry(self, t: NDArray[np.float64]
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         pos, vel = self._parts(np.atleast_1d(t))
         return parts_telemetry([self.settings['moving_mass']], pos, vel,
                                base_mass=self.settings['base_mass'],
                                base_inertia=np.diag(_BASE_MOMENTS))
 
-    def inertia(self, t: np.ndarray) -> np.ndarray:
+    def inertia(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         return self._telemetry(t)[0]
 
-    def internal_momentum(self, t: np.ndarray) -> np.ndarray:
+    def internal_momentum(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         return self._telemetry(t)[1]
 
 
@@ -373,17 +384,18 @@ class RotorScenario(Scenario):
     defaults = {'rotor_momentum': 0.3, 'spinup_center': 40.0, 'spinup_width': 10.0,
                 'rotor_axis': [0.0, 0.0, 1.0]}
 
-    def inertia(self, t: np.ndarray) -> np.ndarray:
+    def inertia(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         t = np.asarray(t, float)
         return _diag([np.full(t.shape, m) for m in _BASE_MOMENTS])
 
-    def internal_momentum(self, t: np.ndarray) -> np.ndarray:
+    def internal_momentum(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         s = self.settings
         axis = np.asarray(s['rotor_axis'], float)
         axis = axis / np.linalg.norm(axis)
         h = s['rotor_momentum'] * _smoothstep(np.atleast_1d(np.asarray(t, float)),
                                               s['spinup_center'], s['spinup_width'])
-        return h[:, None] * axis[None, :]
+        momentum: NDArray[np.float64] = h[:, None] * axis[None, :]
+        return momentum
 
 
 _SCENARIOS: dict[str, Callable[..., Scenario]] = {
