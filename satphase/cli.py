@@ -94,12 +94,12 @@ def _build_parser(load_node_command: str | None = None
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from satphase.core.scenarios import make_scenario
-    from satphase.io.bag import BagWriter, parameters_metadata
     from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
                                       TOPIC_TRUTH_ATTITUDE, TOPIC_TYPES,
                                       encode_inertia_stamped, encode_quaternion_stamped,
                                       encode_vector3_stamped)
-    from satphase.parameters import PARAMETERS_METADATA_NAME
+    from satphase.io.metadata import PARAMETERS_METADATA_NAME, parameters_metadata
+    from satphase.io.writer import BagWriter
     from satphase.replay import parse_override
 
     if not (math.isfinite(args.duration) and args.duration >= 0):
@@ -188,7 +188,8 @@ def _cmd_recover(args: argparse.Namespace) -> int:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    from satphase.io.bag import bag_parameters, open_bag
+    from satphase.io.metadata import bag_parameters
+    from satphase.io.reader import open_bag
 
     reader = open_bag(args.input)
     counts = reader.message_counts

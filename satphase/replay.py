@@ -35,14 +35,15 @@ from satphase.core.report import loop_status
 from satphase.core.types import (REASON_MALFORMED, REASON_OUT_OF_ORDER, LoopEvent, StateOutput,
                                  TelemetrySample)
 from satphase.errors import BagError, MissingTopicsError, ParameterError
-from satphase.io.bag import BagWriter, bag_parameters, open_bag, parameters_metadata
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
                                   TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE,
                                   TOPIC_TYPES, CdrError, decode_inertia_stamped,
                                   decode_vector3_stamped, encode_diagnostic_array,
                                   encode_quaternion_stamped, encode_vector3_stamped)
-from satphase.parameters import (NODE_NAME, PARAMETERS_METADATA_NAME,
-                                 TOLERATED_PARAMETER_NAMES)
+from satphase.io.metadata import PARAMETERS_METADATA_NAME, bag_parameters, parameters_metadata
+from satphase.io.reader import open_bag
+from satphase.io.writer import BagWriter
+from satphase.parameters import NODE_NAME, TOLERATED_PARAMETER_NAMES
 
 __all__ = [
     'OUTPUT_TOPICS', 'REASON_MALFORMED', 'ReplayOutcome', 'ReplayResult', 'TelemetryPipeline',

@@ -11,7 +11,9 @@ from pathlib import Path
 import pytest
 
 from satphase.io import messages as M
-from satphase.io.bag import BagWriter, bag_parameters, open_bag
+from satphase.io.metadata import bag_parameters
+from satphase.io.reader import open_bag
+from satphase.io.writer import BagWriter
 
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = ROOT / 'bags' / 'antenna_axis3_60s.mcap'

@@ -1,4 +1,4 @@
-"""MCAP writing/reading, damage tolerance and recovery (satphase.io.bag, satphase.io.recover).
+"""MCAP writing/reading, damage tolerance and recovery (satphase.io.writer, .reader, .recover).
 
 Every bag written here is also read back by independent readers (rosbags, mcap-ros2-support,
 mcap's own reader), not only by satphase's.
@@ -18,9 +18,10 @@ import pytest
 
 from satphase.errors import BagError
 from satphase.io import messages as M
-from satphase.io.bag import (BagWriter, RotatingBagWriter, bag_parameters, open_bag,
-                             parameters_metadata)
+from satphase.io.metadata import bag_parameters, parameters_metadata
+from satphase.io.reader import open_bag
 from satphase.io.recover import recover_bag
+from satphase.io.writer import BagWriter, RotatingBagWriter
 
 T0 = 1_767_225_600 * 10**9
 DT = 50_000_000   # 20 Hz
@@ -341,8 +342,8 @@ def test_kill_minus_nine_loses_at_most_about_a_second(tmp_path: Path) -> None:
     path = tmp_path / 'crash.mcap'
     script = textwrap.dedent(f'''
         import sys, time
-        from satphase.io.bag import BagWriter
         from satphase.io import messages as M
+        from satphase.io.writer import BagWriter
         w = BagWriter({str(path)!r}, flush_interval_s=0.5)
         w.add_topic('/v', M.TYPE_VECTOR3_STAMPED)
         k = 0

@@ -7,9 +7,10 @@ import time
 import node_helpers as nh
 from test_node_predictor import Live, assert_states_equal, offline, scenario_samples
 
-from satphase.io.bag import bag_parameters, open_bag
+from satphase.io.compare import compare_bags, read_outputs
+from satphase.io.metadata import bag_parameters
+from satphase.io.reader import open_bag
 from satphase.nodes import conversions as cv
-from satphase.nodes.compare import compare_bags, read_outputs
 from satphase.replay import replay_bag
 
 

@@ -12,8 +12,8 @@ from geometry_msgs.msg import Vector3Stamped
 from std_msgs.msg import String
 
 import node_helpers as nh
-from satphase.io.bag import open_bag
 from satphase.io.messages import decode_vector3_stamped
+from satphase.io.reader import open_bag
 from satphase.io.recover import recover_bag
 from satphase.nodes import conversions as cv
 

@@ -13,7 +13,9 @@ from satphase.core.report import loop_from_values
 from satphase.core.scenarios import make_scenario
 from satphase.errors import BagError, MissingTopicsError, ParameterError
 from satphase.io import messages as M
-from satphase.io.bag import BagWriter, bag_parameters, open_bag, parameters_metadata
+from satphase.io.metadata import bag_parameters, parameters_metadata
+from satphase.io.reader import open_bag
+from satphase.io.writer import BagWriter
 from satphase.replay import (OUTPUT_TOPICS, load_parameter_file, merge_parameters,
                              parse_override, replay_bag, replay_telemetry,
                              resolve_parameters, validate_parameters)

@@ -39,7 +39,7 @@ class McapWriter:
             import zstandard
             self._compress: Any = zstandard.ZstdCompressor().compress
         elif compression == 'lz4':
-            import lz4.frame
+            import lz4.frame  # type: ignore[import-untyped]
             self._compress = lz4.frame.compress
         elif compression == '':
             self._compress = None
@@ -72,7 +72,7 @@ class McapWriter:
         """Write one mcap record object; (offset, length)."""
         builder = RecordBuilder()
         record.write(builder)
-        data = builder.end()
+        data = builder.end()  # type: ignore[no-untyped-call]
         offset = self._pos
         self._write(data)
         return offset, len(data)
@@ -159,7 +159,7 @@ class McapWriter:
         for channel_id, records in self._chunk_index.items():
             offsets[channel_id] = index_start + builder.count
             MessageIndex(channel_id=channel_id, records=records).write(builder)
-        indexes = builder.end()
+        indexes = builder.end()  # type: ignore[no-untyped-call]
         self._write(indexes)
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=self._chunk_start, message_end_time=self._chunk_end,
@@ -199,7 +199,7 @@ class McapWriter:
         offsets_start = summary_start + builder.count
         for offset in groups:
             offset.write(builder)
-        summary = builder.end()
+        summary = builder.end()  # type: ignore[no-untyped-call]
         crc = zlib.crc32(summary)
         crc = zlib.crc32(_FOOTER_HEAD.pack(Opcode.FOOTER, 20, summary_start, offsets_start), crc)
         self._write(summary)

@@ -25,6 +25,10 @@ from typing import Sequence
 from satphase.core.report import loop_status
 from satphase.core.types import Inertia6, LoopEvent, Quaternion, Vector3
 from satphase.errors import BagError
+# The schemas live in satphase.io.definitions; re-exported for the users of this module.
+from satphase.io.definitions import (DEFINITIONS, DIAGNOSTIC_ARRAY_DEFINITION,  # noqa: F401
+                                     INERTIA_STAMPED_DEFINITION, QUATERNION_STAMPED_DEFINITION,
+                                     VECTOR3_STAMPED_DEFINITION)
 
 __all__ = [
     'CdrError', 'DiagnosticStatusRecord', 'DEFINITIONS',
@@ -69,58 +73,6 @@ TOPIC_TYPES: dict[str, str] = {
     TOPIC_LOOP_PHASE: TYPE_DIAGNOSTIC_ARRAY,
     TOPIC_TRUTH_ATTITUDE: TYPE_QUATERNION_STAMPED,
     TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTIC_ARRAY,
-}
-
-# --------------------------------------------------------------------------- schemas
-# rosbag2-style ``ros2msg`` definitions: the type's own .msg text, then every dependency as
-# a block introduced by a line of 80 '=' and a line ``MSG: pkg/Type``. Field lines (with
-# default values and constants) as in the Jazzy .msg files; comments dropped.
-
-_TIME = 'int32 sec\nuint32 nanosec\n'
-_HEADER = 'builtin_interfaces/Time stamp\nstring frame_id\n'
-_VECTOR3 = 'float64 x\nfloat64 y\nfloat64 z\n'
-_QUATERNION = 'float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n'
-_INERTIA = ('float64 m\ngeometry_msgs/Vector3 com\n'
-            'float64 ixx\nfloat64 ixy\nfloat64 ixz\nfloat64 iyy\nfloat64 iyz\nfloat64 izz\n')
-_DIAGNOSTIC_STATUS = ('byte OK=0\nbyte WARN=1\nbyte ERROR=2\nbyte STALE=3\n'
-                      'byte level\nstring name\nstring message\nstring hardware_id\n'
-                      'KeyValue[] values\n')
-_KEY_VALUE = 'string key\nstring value\n'
-
-_SEPARATOR = '=' * 80 + '\n'
-
-
-def _definition(own: str, *deps: tuple[str, str]) -> str:
-    parts = [own]
-    for name, text in deps:
-        parts.append(f'{_SEPARATOR}MSG: {name}\n{text}')
-    return ''.join(parts)
-
-
-_DEP_HEADER = ('std_msgs/Header', _HEADER)
-_DEP_TIME = ('builtin_interfaces/Time', _TIME)
-
-INERTIA_STAMPED_DEFINITION = _definition(
-    'std_msgs/Header header\nInertia inertia\n',
-    _DEP_HEADER, _DEP_TIME, ('geometry_msgs/Inertia', _INERTIA),
-    ('geometry_msgs/Vector3', _VECTOR3))
-VECTOR3_STAMPED_DEFINITION = _definition(
-    'std_msgs/Header header\nVector3 vector\n',
-    _DEP_HEADER, _DEP_TIME, ('geometry_msgs/Vector3', _VECTOR3))
-QUATERNION_STAMPED_DEFINITION = _definition(
-    'std_msgs/Header header\nQuaternion quaternion\n',
-    _DEP_HEADER, _DEP_TIME, ('geometry_msgs/Quaternion', _QUATERNION))
-DIAGNOSTIC_ARRAY_DEFINITION = _definition(
-    'std_msgs/Header header\nDiagnosticStatus[] status\n',
-    _DEP_HEADER, _DEP_TIME, ('diagnostic_msgs/DiagnosticStatus', _DIAGNOSTIC_STATUS),
-    ('diagnostic_msgs/KeyValue', _KEY_VALUE))
-
-#: type name -> full ``ros2msg`` schema text.
-DEFINITIONS: dict[str, str] = {
-    TYPE_INERTIA_STAMPED: INERTIA_STAMPED_DEFINITION,
-    TYPE_VECTOR3_STAMPED: VECTOR3_STAMPED_DEFINITION,
-    TYPE_QUATERNION_STAMPED: QUATERNION_STAMPED_DEFINITION,
-    TYPE_DIAGNOSTIC_ARRAY: DIAGNOSTIC_ARRAY_DEFINITION,
 }
 
 # --------------------------------------------------------------------------- primitives

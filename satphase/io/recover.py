@@ -7,7 +7,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from satphase.errors import BagError
-from satphase.io.bag import BagWriter, open_bag
+from satphase.io.reader import open_bag
+from satphase.io.storage_mcap import ROSBAG2_METADATA_NAME
+from satphase.io.writer import BagWriter
 
 __all__ = ['RecoverReport', 'recover_bag']
 
@@ -25,7 +27,8 @@ def recover_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str
                 overwrite: bool = False) -> RecoverReport:
     """Copy every readable message of ``in_path`` to ``out_path`` (same topics, schemas,
     channel metadata, metadata records, log/publish times and sequence numbers), in
-    log-time order, as a complete MCAP with summary and indexes."""
+    log-time order, as a complete MCAP with summary and indexes. A compressed rosbag2 bag
+    is written decompressed (without its ``rosbag2`` record, which would say otherwise)."""
     src, dst = Path(in_path), Path(out_path)
     reader = open_bag(src)
     if dst.exists() and os.path.samefile(src, dst):
@@ -48,8 +51,10 @@ def recover_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str
 
         for topic in reader.channels:
             channel_id(topic)
-        for name, data in reader.metadata.items():
-            writer.add_metadata(name, data)
+        for name, record in reader.metadata.items():
+            if name == ROSBAG2_METADATA_NAME and reader.compression_mode:
+                continue  # it says the payloads are compressed: no longer true here
+            writer.add_metadata(name, record)
         saved = 0
         for info, log_time, pub_time, seq, data in reader.raw_messages():
             if not info.topic:

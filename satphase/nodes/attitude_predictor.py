@@ -32,9 +32,10 @@ from satphase.core.pairing import SamplePairer
 from satphase.core.report import LEVEL_ERROR, LEVEL_OK, LEVEL_WARN
 from satphase.core.types import REASON_OUT_OF_ORDER, REJECTION_REASONS
 from satphase.errors import ParameterError, SatphaseError
+from satphase.io.metadata import PARAMETERS_METADATA_NAME
 from satphase.nodes import conversions as cv
 from satphase.nodes import node_parameters as npar
-from satphase.parameters import PARAMETERS_METADATA_NAME, TOLERATED_PARAMETER_NAMES
+from satphase.parameters import TOLERATED_PARAMETER_NAMES
 
 NODE_NAME = 'attitude_predictor'
 #: Rejection reason of telemetry bytes that do not decode (as the replay counts them).
@@ -453,8 +454,8 @@ class AttitudePredictor(Node):
 
     # ----------------------------------------------------------------- recording
     def _open_recorder(self, path: str) -> None:
-        from satphase.io.bag import BagWriter
-        from satphase.nodes.schemas import definition_for
+        from satphase.io.definitions import definition_for
+        from satphase.io.writer import BagWriter
 
         writer = BagWriter(path)
         try:
@@ -499,7 +500,7 @@ class AttitudePredictor(Node):
 def recorded_parameters(values: dict[str, Any]) -> dict[str, str]:
     """The ``satphase.parameters`` metadata record: estimator parameters plus the node
     parameters the replay tolerates (satphase.parameters.TOLERATED_PARAMETER_NAMES)."""
-    from satphase.io.bag import parameters_metadata
+    from satphase.io.metadata import parameters_metadata
 
     kept = {name: npar.normalise(name, value) for name, value in values.items()
             if name in npar.ESTIMATOR_NAMES or name in TOLERATED_PARAMETER_NAMES}

@@ -112,8 +112,8 @@ def run(args: argparse.Namespace) -> int:
 
     from satphase.core.report import loop_table_header, loop_table_row
     from satphase.core.scenarios import DEFAULT_SCENARIO, make_scenario
+    from satphase.io.compare import compare_bags
     from satphase.nodes import conversions as cv
-    from satphase.nodes.compare import compare_bags
 
     scenario_name = args.scenario or DEFAULT_SCENARIO
     if not (args.speed > 0 and args.rate > 0 and args.duration > 0):
@@ -279,8 +279,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _pairing_lag(path: Path) -> int:
     """Most telemetry stamps of a bag waiting for their second half, in log-time order."""
-    from satphase.io.bag import open_bag
     from satphase.io.messages import TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, decode_header
+    from satphase.io.reader import open_bag
 
     waiting: set[int] = set()
     most = 0

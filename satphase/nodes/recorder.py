@@ -2,9 +2,10 @@
 
 Topics and types are discovered from the graph and re-polled every ``--poll`` s, so late
 publishers are picked up. Subscriptions are ``raw`` (the CDR bytes go straight into the
-bag, log time = receive time of the node clock, ns); schema text comes from
-:mod:`satphase.io.messages` for satphase's types, else from the installed ``.msg`` files
-(topics of a type with neither are skipped with a warning). QoS follows the publishers:
+bag, log time = receive time of the node clock, ns); the schema text is what rosbag2
+writes (:mod:`satphase.io.definitions`): built in for satphase's types, else from the
+installed ``.msg`` (or ``.idl``) files (topics of a type with neither are skipped with a
+warning). QoS follows the publishers:
 reliable if all of them are, transient-local if all of them are (late-joining latched
 topics such as ``/satphase/loop_phase`` still get their last message).
 
@@ -28,7 +29,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from satphase.errors import SatphaseError
-from satphase.nodes.schemas import definition_for
+from satphase.io.definitions import message_definition
 
 NODE_NAME = 'satphase_recorder'
 DEFAULT_PREFIXES = ('/satphase/',)
@@ -141,14 +142,15 @@ class Recorder(Node):
         if len(types) > 1:
             self.get_logger().warning(f'{topic} has several types {types}: recording {type_name}')
         try:
-            definition = definition_for(type_name)
+            definition = message_definition(type_name)
             msg_class = _message_class(type_name)
         except (LookupError, ImportError, AttributeError, OSError) as err:
             self.skipped[topic] = str(err)
             self.get_logger().warning(f'skipping {topic} ({type_name}): no message definition '
                                       f'available ({err})')
             return
-        self.writer.add_topic(topic, type_name, definition)
+        self.writer.add_topic(topic, type_name, definition.text,
+                              schema_encoding=definition.encoding)
         self.counts[topic] = 0
         write = self.writer.write
         clock = self.get_clock()
@@ -206,8 +208,8 @@ class Recorder(Node):
     def _store_parameters(self, names: list[str], futures: dict[str, Any]) -> None:
         from rclpy.parameter import parameter_value_to_python
 
+        from satphase.io.metadata import PARAMETERS_METADATA_NAME
         from satphase.nodes.attitude_predictor import recorded_parameters
-        from satphase.parameters import PARAMETERS_METADATA_NAME
 
         values: dict[str, Any] = {name: None for name in names}
         for group, future in futures.items():
@@ -232,7 +234,7 @@ class Recorder(Node):
 
 
 def open_writer(args: argparse.Namespace) -> Any:
-    from satphase.io.bag import BagWriter, RotatingBagWriter
+    from satphase.io.writer import BagWriter, RotatingBagWriter
 
     options = dict(overwrite=args.overwrite, compression=args.compression,
                    flush_interval_s=args.flush_interval if args.flush_interval > 0 else None)

@@ -11,10 +11,13 @@ import os
 from dataclasses import dataclass, field
 from typing import Any
 
-from satphase.io.bag import open_bag
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
                                   TOPIC_LOOP_PHASE, decode_diagnostic_array,
                                   decode_quaternion_stamped, decode_vector3_stamped)
+from satphase.io.reader import open_bag
+
+__all__ = ['STATE_TOPICS', 'Comparison', 'Outputs', 'compare_bags', 'compare_outputs',
+           'read_outputs']
 
 STATE_TOPICS = (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY)
 _DECODERS = {TOPIC_ATTITUDE: decode_quaternion_stamped,

@@ -1,0 +1,54 @@
+"""The parameters a bag stores: the ``satphase.parameters`` metadata record (YAML text).
+
+No rclpy here: this module works without a ROS install.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping, Protocol
+
+import yaml
+
+from satphase.errors import BagError
+
+__all__ = ['PARAMETERS_METADATA_NAME', 'bag_parameters', 'parameters_metadata']
+
+#: Metadata record name under which a bag stores its parameters (``{'yaml': <text>}``).
+PARAMETERS_METADATA_NAME = 'satphase.parameters'
+
+
+class _HasMetadata(Protocol):
+    """What :func:`bag_parameters` reads (a :class:`satphase.io.reader.BagReader`)."""
+
+    @property
+    def path(self) -> Path: ...
+
+    @property
+    def metadata(self) -> Mapping[str, Mapping[str, str]]: ...
+
+
+def parameters_metadata(parameters: Mapping[str, Any]) -> dict[str, str]:
+    """The ``satphase.parameters`` metadata record of a flat parameter dict."""
+    plain = {k: (list(v) if isinstance(v, tuple) else v) for k, v in parameters.items()}
+    try:
+        text = yaml.safe_dump(plain, sort_keys=True, default_flow_style=None)
+    except yaml.YAMLError as err:
+        raise BagError(f'parameters cannot be stored as YAML: {err}') from err
+    return {'yaml': text}
+
+
+def bag_parameters(reader: _HasMetadata) -> dict[str, Any] | None:
+    """The flat parameter dict stored in a bag (``satphase.parameters``), or None."""
+    record = reader.metadata.get(PARAMETERS_METADATA_NAME)
+    if record is None or 'yaml' not in record:
+        return None
+    try:
+        value = yaml.safe_load(record['yaml'])
+    except yaml.YAMLError as err:
+        raise BagError(f'{reader.path}: stored parameters are not valid YAML: {err}') from err
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise BagError(f'{reader.path}: stored parameters are not a mapping')
+    return value

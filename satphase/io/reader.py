@@ -1,0 +1,448 @@
+"""Reading bags: a damage-tolerant, log-time-ordered reader over the storage backends.
+
+:func:`open_bag` accepts a ``.mcap`` file (from rosbag2, rosbags or satphase), a ``.db3``
+file or a rosbag2 folder (``metadata.yaml``; mcap or sqlite3 storage). Each storage file is
+read by a backend behind :class:`satphase.io.storage.StorageReader`
+(:mod:`satphase.io.storage_mcap`, :mod:`satphase.io.storage_sqlite`); :class:`BagReader`
+merges their streams. Damage is not an error: it is described in :attr:`BagReader.damage`.
+
+rosbag2 folders are checked before anything is read: the ``metadata.yaml`` ``version``
+(at most :data:`ROSBAG2_MAX_VERSION`), the ``storage_identifier`` (one of
+:data:`ROSBAG2_STORAGE_IDENTIFIERS`) and the compression (``compression_mode`` file or
+message, ``compression_format`` zstd). A file-compressed bag (each storage file one zstd
+stream) is decompressed into a temporary folder, released by :meth:`BagReader.close`; in a
+message-compressed bag every payload is decompressed as it is read. Anything else is refused
+with a :class:`~satphase.errors.BagError`, never read as if it were plain. A single storage
+file is checked the same way against the bag information rosbag2 stores inside it.
+
+No rclpy here: this module works without a ROS install.
+"""
+
+from __future__ import annotations
+
+import heapq
+import os
+import tempfile
+from dataclasses import dataclass
+from operator import itemgetter
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator, Mapping, NamedTuple, Sequence
+
+import yaml
+
+from satphase.errors import BagError
+from satphase.io.storage import ChannelInfo, RawMessage, StorageReader
+from satphase.io.storage_mcap import McapStorage
+from satphase.io.storage_sqlite import SqliteStorage
+
+__all__ = [
+    'ROSBAG2_MAX_VERSION', 'ROSBAG2_STORAGE_IDENTIFIERS', 'BagMessage', 'BagReader',
+    'ChannelInfo', 'Rosbag2Folder', 'open_bag', 'rosbag2_folder',
+]
+
+#: The newest rosbag2 ``metadata.yaml`` version read (9: Jazzy).
+ROSBAG2_MAX_VERSION = 9
+#: ``storage_identifier`` -> backend.
+_BACKENDS: dict[str, Callable[[Path], StorageReader]] = {
+    'mcap': McapStorage, 'sqlite3': SqliteStorage}
+#: The rosbag2 storage identifiers read.
+ROSBAG2_STORAGE_IDENTIFIERS = tuple(_BACKENDS)
+_COMPRESSION_MODES = {'': '', 'none': '', 'file': 'file', 'message': 'message'}
+_ZSTD_MAGIC = b'\x28\xb5\x2f\xfd'
+
+
+class BagMessage(NamedTuple):
+    """One stored message. Times are integer ns; ``data`` is the serialized (CDR) payload."""
+
+    topic: str
+    type_name: str
+    log_time_ns: int
+    data: bytes
+    publish_time_ns: int = 0
+    sequence: int = 0
+
+
+# ============================================================================ rosbag2 folders
+
+
+@dataclass(frozen=True)
+class Rosbag2Folder:
+    """A rosbag2 folder as its ``metadata.yaml`` describes it (checked by
+    :func:`rosbag2_folder`). ``compression_mode``: '' (none), 'file' or 'message';
+    ``compression_format``: 'zstd' when compressed, else ''. Without a ``metadata.yaml``
+    the storage files are found by suffix and ``version`` is None."""
+
+    path: Path
+    files: tuple[Path, ...]
+    storage_identifier: str
+    version: int | None = None
+    compression_mode: str = ''
+    compression_format: str = ''
+
+
+def _check_compression(where: str, mode: Any, fmt: Any) -> tuple[str, str]:
+    """Normalised (mode, format) of a bag's compression; BagError if not readable."""
+    mode_text = '' if mode is None else str(mode).strip().lower()
+    if mode_text not in _COMPRESSION_MODES:
+        raise BagError(f"{where}: compression_mode {mode!r} is not one rosbag2 writes "
+                       "('', 'none', 'file' or 'message'); not read")
+    mode_text = _COMPRESSION_MODES[mode_text]
+    if not mode_text:
+        return '', ''
+    fmt_text = '' if fmt is None else str(fmt).strip().lower()
+    if fmt_text != 'zstd':
+        raise BagError(f'{where}: {mode_text} compression with format {fmt!r} cannot be read '
+                       "(only 'zstd' is supported); not read")
+    return mode_text, fmt_text
+
+
+def rosbag2_folder(path: str | os.PathLike[str]) -> Rosbag2Folder:
+    """Read and check the ``metadata.yaml`` of a rosbag2 folder.
+
+    Raises :class:`BagError` for a missing or malformed metadata file, a ``version`` newer
+    than :data:`ROSBAG2_MAX_VERSION`, a ``storage_identifier`` other than 'mcap' or
+    'sqlite3', a compression other than zstd file/message compression, or a missing
+    storage file.
+    """
+    folder = Path(path)
+    meta = folder / 'metadata.yaml'
+    if not meta.is_file():
+        files = sorted(folder.glob('*.mcap')) or sorted(folder.glob('*.db3'))
+        if not files:
+            raise BagError(f'{folder} is a folder without metadata.yaml or bag files')
+        return Rosbag2Folder(folder, tuple(files),
+                             'sqlite3' if files[0].suffix == '.db3' else 'mcap')
+    try:
+        info = yaml.safe_load(meta.read_text(encoding='utf-8'))
+        info = info['rosbag2_bagfile_information']
+        relative = info.get('relative_file_paths') or []
+        version = info.get('version')
+        storage = info.get('storage_identifier')
+        mode, fmt = info.get('compression_mode'), info.get('compression_format')
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError,
+            AttributeError) as err:
+        raise BagError(f'{meta} is not a rosbag2 metadata file: {err}') from err
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise BagError(f'{meta}: version {version!r} is not a rosbag2 bag version')
+    if version > ROSBAG2_MAX_VERSION:
+        raise BagError(f'{meta}: rosbag2 bag version {version} is newer than this reader '
+                       f'supports (up to {ROSBAG2_MAX_VERSION}); not read')
+    if storage not in _BACKENDS:
+        raise BagError(f'{meta}: storage_identifier {storage!r} is not supported (readable: '
+                       f'{", ".join(repr(s) for s in ROSBAG2_STORAGE_IDENTIFIERS)}); not read')
+    mode, fmt = _check_compression(str(meta), mode, fmt)
+    if not isinstance(relative, list):
+        raise BagError(f'{meta}: relative_file_paths is not a list')
+    files = []
+    for name in relative:
+        candidate = folder / str(name)
+        if not candidate.exists():
+            # Older rosbag2 versions list paths relative to the folder's parent.
+            candidate = folder / Path(str(name)).name
+        if not candidate.exists():
+            raise BagError(f'{folder}: storage file {name} listed in metadata.yaml is missing')
+        files.append(candidate)
+    if not files:
+        raise BagError(f'{meta} lists no storage files')
+    return Rosbag2Folder(folder, tuple(files), str(storage), version, mode, fmt)
+
+
+def _decompress_file(src: Path, into: Path, notes: list[str]) -> Path:
+    """Decompress a zstd-compressed storage file (one or more frames) into the folder
+    ``into``. A stream cut short keeps what decompressed, noted in ``notes``."""
+    import zstandard
+
+    name = src.name[:-len('.zstd')] if src.name.endswith('.zstd') else src.name
+    dst = into / name
+    dctx = zstandard.ZstdDecompressor()
+    written = 0
+    try:
+        with open(src, 'rb') as fin, open(dst, 'wb') as fout:
+            if fin.read(4) != _ZSTD_MAGIC:
+                raise BagError(f'{src}: metadata.yaml says file compression (zstd), but the '
+                               'file is not zstd-compressed; not read')
+            fin.seek(0)
+            frame = dctx.decompressobj()
+            in_frame = False   # input fed to ``frame`` that has not completed it yet
+            while block := fin.read(1 << 20):
+                while block:
+                    out = frame.decompress(block)
+                    fout.write(out)
+                    written += len(out)
+                    in_frame = True
+                    if not frame.eof:
+                        break
+                    block = frame.unused_data   # the next frame starts here
+                    frame, in_frame = dctx.decompressobj(), False
+            if in_frame:
+                notes.append(f'{src.name}: zstd stream truncated ({written} bytes '
+                             'decompressed); read that part')
+    except zstandard.ZstdError as err:
+        if not written:
+            raise BagError(f'{src} does not decompress (zstd: {err})') from err
+        notes.append(f'{src.name}: zstd stream corrupt after {written} decompressed bytes '
+                     f'({err}); read that part')
+    except OSError as err:
+        raise BagError(f'cannot decompress {src}: {err.strerror or err}') from err
+    return dst
+
+
+class _MessageDecompression:
+    """A storage whose message payloads are each one zstd frame (rosbag2 message
+    compression): a :class:`StorageReader` yielding them decompressed. A payload that does
+    not decompress is skipped and counted in :attr:`damage`, never passed on as is."""
+
+    def __init__(self, inner: StorageReader) -> None:
+        self._inner = inner
+        self._bad = 0
+
+    @property
+    def path(self) -> Path:
+        return self._inner.path
+
+    @property
+    def channels(self) -> Mapping[Any, ChannelInfo]:
+        return self._inner.channels
+
+    @property
+    def channels_complete(self) -> bool:
+        return self._inner.channels_complete
+
+    @property
+    def metadata(self) -> Mapping[str, Mapping[str, str]]:
+        return self._inner.metadata
+
+    @property
+    def message_counts(self) -> Mapping[str, int] | None:
+        return self._inner.message_counts
+
+    @property
+    def profile(self) -> str:
+        return self._inner.profile
+
+    @property
+    def library(self) -> str:
+        return self._inner.library
+
+    @property
+    def bag_info(self) -> Mapping[str, Any] | None:
+        return self._inner.bag_info
+
+    @property
+    def damage(self) -> list[str]:
+        notes = list(self._inner.damage)
+        if self._bad:
+            notes.append(f'{self._inner.path.name}: {self._bad} message(s) do not decompress '
+                         '(rosbag2 message compression, zstd); skipped')
+        return notes
+
+    def raw(self, wanted: set[Any] | None) -> Iterator[RawMessage]:
+        import zstandard
+
+        decompress = zstandard.ZstdDecompressor().decompress
+        self._bad = 0
+        for log_time, pub_time, seq, key, data in self._inner.raw(wanted):
+            try:
+                plain = decompress(data)
+            except zstandard.ZstdError:
+                self._bad += 1
+                continue
+            yield log_time, pub_time, seq, key, plain
+
+
+def _open_storage(file: Path, identifier: str | None) -> StorageReader:
+    if identifier is None:
+        identifier = 'sqlite3' if file.suffix == '.db3' else 'mcap'
+    return _BACKENDS[identifier](file)
+
+
+def _embedded_compression(storage: StorageReader) -> str:
+    """The compression a lone storage file's own rosbag2 bag information declares."""
+    info = storage.bag_info
+    if not info:
+        return ''
+    mode, _fmt = _check_compression(f'{storage.path} (its rosbag2 metadata)',
+                                    info.get('compression_mode'),
+                                    info.get('compression_format'))
+    # 'file': this file is readable, so it is already the decompressed copy.
+    return 'message' if mode == 'message' else ''
+
+
+# ============================================================================ the reader
+
+
+class BagReader:
+    """A bag opened for reading (see :func:`open_bag`).
+
+    ``topics``: topic -> type name. ``metadata``: name -> {key: value}. ``messages()``
+    yields :class:`BagMessage` in log-time order (ties keep file order). After iterating,
+    ``damage`` describes what was unreadable (None if the bag is clean) and
+    ``messages_read`` counts the messages yielded. ``compression_mode``: the rosbag2
+    compression undone while reading ('' none, 'file' or 'message').
+    """
+
+    def __init__(self, path: Path, sources: Sequence[StorageReader], *,
+                 files: Sequence[Path] | None = None, compression_mode: str = '',
+                 notes: Sequence[str] = (), cleanup: Callable[[], None] | None = None
+                 ) -> None:
+        self.path = path
+        self._sources = list(sources)
+        self._files = [s.path for s in self._sources] if files is None else list(files)
+        self.compression_mode = compression_mode
+        self._notes = list(notes)
+        self._cleanup = cleanup
+        self._closed = False
+        self.messages_read = 0
+        self._channels: dict[str, ChannelInfo] = {}
+        self._refresh_channels()
+
+    @property
+    def files(self) -> list[Path]:
+        """The storage files, in reading order (as listed, before any decompression)."""
+        return list(self._files)
+
+    @property
+    def channels(self) -> dict[str, ChannelInfo]:
+        """topic -> :class:`ChannelInfo` (type, schema, channel metadata)."""
+        self._refresh_channels()
+        return dict(self._channels)
+
+    @property
+    def topics(self) -> dict[str, str]:
+        """topic -> type name (e.g. 'geometry_msgs/msg/InertiaStamped')."""
+        self._refresh_channels()
+        return {t: c.type_name for t, c in self._channels.items()}
+
+    @property
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """Metadata records: name -> {key: value} (later files override earlier)."""
+        out: dict[str, dict[str, str]] = {}
+        for source in self._sources:
+            out.update({name: dict(record) for name, record in source.metadata.items()})
+        return out
+
+    @property
+    def message_counts(self) -> dict[str, int] | None:
+        """topic -> message count from the index, or None if some file has no index."""
+        out: dict[str, int] = {}
+        for source in self._sources:
+            counts = source.message_counts
+            if counts is None:
+                return None
+            for topic, n in counts.items():
+                out[topic] = out.get(topic, 0) + n
+        return out
+
+    @property
+    def profile(self) -> str:
+        """The MCAP header profile of the first file ('ros2' for rosbag2 bags)."""
+        return self._sources[0].profile if self._sources else ''
+
+    @property
+    def library(self) -> str:
+        """The MCAP header library string of the first file."""
+        return self._sources[0].library if self._sources else ''
+
+    @property
+    def damage(self) -> str | None:
+        """Human-readable description of unreadable parts, or None if clean (so far)."""
+        notes = self._notes + [note for s in self._sources for note in s.damage]
+        return '; '.join(notes) if notes else None
+
+    def _refresh_channels(self) -> None:
+        for source in self._sources:
+            for info in source.channels.values():
+                self._channels.setdefault(info.topic, info)
+
+    def raw_messages(self, topics: Iterable[str] | None = None
+                     ) -> Iterator[tuple[ChannelInfo, int, int, int, bytes]]:
+        """(channel, log_time_ns, publish_time_ns, sequence, data), log-time order.
+
+        The fast path under :meth:`messages` (no per-message object beyond a tuple).
+        """
+        if self._closed:
+            raise BagError(f'{self.path} is closed (its decompressed copy was released)')
+        wanted_topics = None if topics is None else set(topics)
+        streams = []
+        for source in self._sources:
+            streams.append(self._source_stream(source, wanted_topics))
+        stream: Iterable[tuple[Any, ...]]
+        if len(streams) == 1:
+            stream = streams[0]
+        else:
+            stream = heapq.merge(*streams, key=itemgetter(1))
+        count = 0
+        try:
+            for item in stream:
+                count += 1
+                yield item
+        finally:
+            self.messages_read += count
+
+    def _source_stream(self, source: StorageReader, wanted_topics: set[str] | None
+                       ) -> Iterator[tuple[ChannelInfo, int, int, int, bytes]]:
+        channels = source.channels
+        wanted = None
+        if wanted_topics is not None:
+            wanted = {cid for cid, info in channels.items() if info.topic in wanted_topics}
+            if not source.channels_complete:
+                wanted = None  # channels are only known while scanning
+        unknown = ChannelInfo('', '')
+        for log_time, pub_time, seq, cid, data in source.raw(wanted):
+            info = channels.get(cid, unknown)
+            if wanted_topics is not None and info.topic not in wanted_topics:
+                continue
+            yield info, log_time, pub_time, seq, data
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
+        """The messages (all, or of ``topics``) in log-time order, stable by file order."""
+        for info, log_time, pub_time, seq, data in self.raw_messages(topics):
+            yield BagMessage(info.topic, info.type_name, log_time, data, pub_time, seq)
+
+    def close(self) -> None:
+        """Release the decompressed copy of a file-compressed bag (a later iteration then
+        raises BagError). Other bags hold nothing open (files are opened per iteration)."""
+        cleanup, self._cleanup = self._cleanup, None
+        if cleanup is not None:
+            self._closed = True
+            cleanup()
+
+    def __enter__(self) -> BagReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def open_bag(path: str | os.PathLike[str]) -> BagReader:
+    """Open a bag: an ``.mcap`` file, a ``.db3`` file or a rosbag2 folder.
+
+    Raises :class:`BagError` if it does not exist, is not a bag at all, or is a rosbag2 bag
+    this reader cannot read correctly (see the module's docstring); damage is not an error
+    (see :attr:`BagReader.damage`).
+    """
+    p = Path(path)
+    if not p.exists():
+        raise BagError(f'{p} does not exist')
+    if not p.is_dir():
+        storage = _open_storage(p, None)
+        if _embedded_compression(storage) == 'message':
+            return BagReader(p, [_MessageDecompression(storage)], compression_mode='message')
+        return BagReader(p, [storage])
+    folder = rosbag2_folder(p)
+    notes: list[str] = []
+    if folder.compression_mode != 'file':
+        sources = [_open_storage(f, folder.storage_identifier) for f in folder.files]
+        if folder.compression_mode == 'message':
+            sources = [_MessageDecompression(s) for s in sources]
+        return BagReader(p, sources, files=folder.files,
+                         compression_mode=folder.compression_mode)
+    temp = tempfile.TemporaryDirectory(prefix='satphase-bag-')
+    try:
+        sources = [_open_storage(_decompress_file(f, Path(temp.name), notes),
+                                 folder.storage_identifier) for f in folder.files]
+    except BaseException:
+        temp.cleanup()
+        raise
+    return BagReader(p, sources, files=folder.files, compression_mode='file', notes=notes,
+                     cleanup=temp.cleanup)

@@ -1,0 +1,87 @@
+"""What the bag reader needs from a storage file: the :class:`StorageReader` protocol.
+
+One storage file of a bag (an MCAP file, a rosbag2 sqlite3 ``.db3``) is opened by a backend
+(:mod:`satphase.io.storage_mcap`, :mod:`satphase.io.storage_sqlite`); the reader
+(:mod:`satphase.io.reader`) merges the backends' message streams and knows nothing else about
+them. A backend never raises mid-iteration for damage: it stops, and says what it lost in
+:attr:`StorageReader.damage`.
+
+No rclpy here: this module works without a ROS install.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from operator import itemgetter
+from pathlib import Path
+from typing import Any, Iterator, Mapping, Protocol
+
+__all__ = ['ChannelInfo', 'RawMessage', 'StorageReader', 'log_time_key']
+
+
+@dataclass(frozen=True)
+class ChannelInfo:
+    """A topic as stored in a bag: its type, schema and channel metadata."""
+
+    topic: str
+    type_name: str
+    message_encoding: str = 'cdr'
+    schema_encoding: str = 'ros2msg'
+    schema_data: bytes = b''
+    metadata: Mapping[str, str] = field(default_factory=dict)
+
+
+#: A message as a backend yields it: (log_time_ns, publish_time_ns, sequence, channel key,
+#: data). The channel key is the backend's own (an MCAP channel id, a sqlite topic id): look it
+#: up in :attr:`StorageReader.channels`.
+RawMessage = tuple[int, int, int, Any, bytes]
+
+#: Sort key of a :data:`RawMessage`: its log time.
+log_time_key = itemgetter(0)
+
+
+class StorageReader(Protocol):
+    """One storage file opened for reading."""
+
+    @property
+    def path(self) -> Path:
+        """The file read."""
+
+    @property
+    def channels(self) -> Mapping[Any, ChannelInfo]:
+        """channel key -> :class:`ChannelInfo`. May grow while :meth:`raw` runs (a channel
+        found in the data of an unindexed file) unless :attr:`channels_complete`."""
+
+    @property
+    def channels_complete(self) -> bool:
+        """True if :attr:`channels` is already complete, so :meth:`raw` may filter by key."""
+
+    @property
+    def metadata(self) -> Mapping[str, Mapping[str, str]]:
+        """Metadata records: name -> {key: value}."""
+
+    @property
+    def message_counts(self) -> Mapping[str, int] | None:
+        """topic -> message count from the file's index, or None without one."""
+
+    @property
+    def profile(self) -> str:
+        """The MCAP header profile ('ros2' for rosbag2 storage)."""
+
+    @property
+    def library(self) -> str:
+        """The writing library, as the file says."""
+
+    @property
+    def damage(self) -> list[str]:
+        """Descriptions of the unreadable parts found so far (empty if clean)."""
+
+    @property
+    def bag_info(self) -> Mapping[str, Any] | None:
+        """The rosbag2 bag information stored inside the file (what ``metadata.yaml`` says
+        under ``rosbag2_bagfile_information``: rosbag2's MCAP plugin keeps it in the metadata
+        record ``rosbag2``, its sqlite3 plugin in the ``metadata`` table), or None."""
+
+    def raw(self, wanted: set[Any] | None) -> Iterator[RawMessage]:
+        """The messages (all, or those of the channel keys ``wanted``) in log-time order,
+        ties in file order. Opens the file afresh on every call."""

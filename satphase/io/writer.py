@@ -1,0 +1,305 @@
+"""Writing ROS 2 MCAP bags: a crash-safe writer and a rotating one.
+
+Files follow the rosbag2 MCAP conventions: profile ``ros2``, schema encoding ``ros2msg``
+(the definitions rosbag2 writes, see :mod:`satphase.io.definitions`), message encoding
+``cdr``, log/publish times in integer nanoseconds, one sequence counter per channel. They
+open in ``ros2 bag``, rosbags, mcap-ros2-support and Foxglove.
+
+No rclpy here: this module works without a ROS install.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import time
+from pathlib import Path
+from typing import Any, Mapping
+
+from mcap import __version__ as _MCAP_VERSION  # noqa: N812
+
+from satphase import __version__ as _SATPHASE_VERSION
+from satphase.errors import BagError, SatphaseError
+from satphase.io._mcap_writer import McapWriter
+from satphase.io.definitions import DEFINITIONS
+
+__all__ = ['LIBRARY', 'BagWriter', 'RotatingBagWriter']
+
+#: The ``library`` string of the MCAP header of bags satphase writes.
+LIBRARY = f'satphase {_SATPHASE_VERSION} (mcap-python {_MCAP_VERSION})'
+_COMPRESSION = {'zstd': 'zstd', 'lz4': 'lz4', 'none': '', '': ''}
+#: Channel metadata written for every topic (rosbag2 reads ``offered_qos_profiles``).
+_DEFAULT_CHANNEL_METADATA = {'offered_qos_profiles': '[]'}
+
+
+class BagWriter:
+    """Writes a ROS 2 MCAP bag, crash-safe to within about ``flush_interval_s``.
+
+    ``compression``: 'zstd' (default), 'lz4' or 'none'. ``chunk_size``: bytes of
+    uncompressed messages per chunk. ``flush_interval_s``: once that much wall-clock time has
+    passed since the last flush, the next :meth:`write` finalizes the open chunk and flushes
+    the file, so a ``kill -9`` loses at most about one interval of
+    messages (``None`` disables time-based flushing). Refuses to replace an existing file
+    unless ``overwrite``. Usable as a context manager; :meth:`close` writes the summary.
+    The records are written by :class:`satphase.io._mcap_writer.McapWriter` (mcap's record
+    classes; a fast path for Message records).
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, overwrite: bool = False,
+                 compression: str = 'zstd', chunk_size: int = 1024 * 1024,
+                 flush_interval_s: float | None = 0.5, library: str = LIBRARY) -> None:
+        self.path = Path(path)
+        if compression not in _COMPRESSION:
+            raise BagError(f"unknown compression {compression!r} (use 'zstd', 'lz4' or 'none')")
+        if chunk_size < 1:
+            raise BagError(f'chunk_size must be positive, got {chunk_size}')
+        if self.path.is_dir():
+            raise BagError(f'{self.path} is a directory, not a bag file path')
+        try:
+            self._stream = open(self.path, 'wb' if overwrite else 'xb')  # noqa: SIM115
+        except FileExistsError as err:
+            raise BagError(f"{self.path} exists (use --overwrite to replace it)") from err
+        except OSError as err:
+            raise BagError(f'cannot create {self.path}: {err.strerror or err}') from err
+        try:
+            self._writer = McapWriter(self._stream, chunk_size=chunk_size,
+                                      compression=_COMPRESSION[compression])
+            self._writer.start(profile='ros2', library=library)
+        except (ImportError, ValueError, OSError) as err:  # compressor missing; I/O
+            self._stream.close()
+            raise BagError(f'cannot start writing {self.path}: {err}') from err
+        self._schemas: dict[tuple[str, str, bytes], int] = {}
+        self._channels: dict[str, list[Any]] = {}   # topic -> [channel_id, next_seq, type]
+        self._flush_interval = flush_interval_s
+        self._last_flush = time.monotonic()
+        self._closed = False
+        self.messages_written = 0
+
+    # ---------------------------------------------------------------- topics & metadata
+
+    def add_topic(self, topic: str, type_name: str, definition: str | bytes | None = None, *,
+                  schema_encoding: str = 'ros2msg', message_encoding: str = 'cdr',
+                  metadata: Mapping[str, str] | None = None) -> int:
+        """Declare a topic; returns its channel id. Adding the same topic twice is a no-op.
+
+        ``definition`` defaults to the built-in one for satphase's types; other types need
+        one (a ``ros2msg`` text). ``metadata``: channel metadata (default
+        ``offered_qos_profiles: '[]'``).
+        """
+        self._check_open()
+        existing = self._channels.get(topic)
+        if existing is not None:
+            if existing[2] != type_name:
+                raise BagError(f'topic {topic!r} already added with type {existing[2]!r}, '
+                               f'not {type_name!r}')
+            return int(existing[0])
+        if definition is None:
+            definition = DEFINITIONS.get(type_name)
+            if definition is None:
+                raise BagError(f'type {type_name!r} of topic {topic!r} is not built in: '
+                               'pass its message definition')
+        data = definition.encode('utf-8') if isinstance(definition, str) else bytes(definition)
+        key = (type_name, schema_encoding, data)
+        schema_id = self._schemas.get(key)
+        try:
+            if schema_id is None:
+                schema_id = self._writer.register_schema(type_name, schema_encoding, data)
+                self._schemas[key] = schema_id
+            channel_id = self._writer.register_channel(
+                topic, message_encoding, schema_id,
+                dict(_DEFAULT_CHANNEL_METADATA if metadata is None else metadata))
+        except OSError as err:
+            raise BagError(f'cannot write {self.path}: {err.strerror or err}') from err
+        self._channels[topic] = [channel_id, 0, type_name]
+        return channel_id
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Store a named metadata record (string keys and values)."""
+        self._check_open()
+        for key, value in data.items():
+            if not isinstance(key, str) or not isinstance(value, str):
+                raise BagError(f'metadata {name!r}: keys and values must be str, got '
+                               f'{key!r}: {type(value).__name__}')
+        try:
+            self._writer.add_metadata(name, dict(data))
+        except OSError as err:
+            raise BagError(f'cannot write {self.path}: {err.strerror or err}') from err
+
+    # ---------------------------------------------------------------- messages
+
+    def write(self, topic: str, log_time_ns: int, data: bytes,
+              publish_time_ns: int | None = None) -> None:
+        """Append one serialized message on a declared topic (times in integer ns)."""
+        channel = self._channels.get(topic)
+        if channel is None:
+            raise BagError(f'topic {topic!r} was not added to {self.path}')
+        if self._closed:
+            raise BagError(f'{self.path} is closed')
+        seq = channel[1]
+        channel[1] = seq + 1
+        try:
+            self._writer.add_message(
+                channel[0], log_time_ns, data,
+                log_time_ns if publish_time_ns is None else publish_time_ns, seq)
+        except OSError as err:
+            raise BagError(f'cannot write {self.path}: {err.strerror or err}') from err
+        except (struct.error, TypeError) as err:
+            raise BagError(f'bad message on {topic!r} (log time {log_time_ns!r}): {err}') from err
+        self.messages_written += 1
+        if self._flush_interval is not None:
+            now = time.monotonic()
+            if now - self._last_flush >= self._flush_interval:
+                self.flush()
+
+    def write_raw(self, channel_id: int, log_time_ns: int, publish_time_ns: int,
+                  sequence: int, data: bytes) -> None:
+        """Append a message by channel id with its own sequence number (fast copy path)."""
+        try:
+            self._writer.add_message(channel_id, log_time_ns, data, publish_time_ns, sequence)
+        except OSError as err:
+            raise BagError(f'cannot write {self.path}: {err.strerror or err}') from err
+        self.messages_written += 1
+        if self._flush_interval is not None:
+            now = time.monotonic()
+            if now - self._last_flush >= self._flush_interval:
+                self.flush()
+
+    def flush(self) -> None:
+        """Finalize the open chunk and flush the file (what survives a crash)."""
+        self._check_open()
+        try:
+            self._writer.flush()
+        except OSError as err:
+            raise BagError(f'cannot write {self.path}: {err.strerror or err}') from err
+        self._last_flush = time.monotonic()
+
+    @property
+    def topics(self) -> dict[str, str]:
+        """topic -> type name of the declared topics."""
+        return {topic: ch[2] for topic, ch in self._channels.items()}
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` ran."""
+        return self._closed
+
+    def close(self) -> None:
+        """Write the summary (indexes, statistics) and close the file. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+        except OSError as err:
+            raise BagError(f'cannot finish {self.path}: {err.strerror or err}') from err
+        finally:
+            self._stream.close()
+
+    def discard(self) -> None:
+        """Abandon the bag: close it quietly and delete the file (a failed replay or
+        recovery must not leave a half-written output that looks finished)."""
+        try:
+            self.close()
+        except SatphaseError:
+            pass
+        try:
+            self.path.unlink()
+        except OSError:
+            pass
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BagError(f'{self.path} is closed')
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class RotatingBagWriter:
+    """A :class:`BagWriter` that splits into ``stem_0.mcap``, ``stem_1.mcap``, ...
+
+    A new file starts before a message once the current one holds about ``max_bytes``
+    bytes (messages' payload sizes) or spans ``max_duration_s`` of log time. Every file gets
+    every declared topic and metadata record, so each one is a complete bag by itself.
+    ``path`` names the stem: ``out/run.mcap`` gives ``out/run_0.mcap``, ...
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, max_bytes: int | None = None,
+                 max_duration_s: float | None = None, **writer_options: Any) -> None:
+        if max_bytes is None and max_duration_s is None:
+            raise BagError('RotatingBagWriter needs max_bytes and/or max_duration_s')
+        if (max_bytes is not None and max_bytes <= 0) or (
+                max_duration_s is not None and max_duration_s <= 0):
+            raise BagError('max_bytes and max_duration_s must be positive')
+        base = Path(path)
+        self._stem = base.with_suffix('') if base.suffix == '.mcap' else base
+        self._max_bytes = max_bytes
+        self._max_duration_ns = None if max_duration_s is None else int(max_duration_s * 1e9)
+        self._options = writer_options
+        self._topics: list[tuple[tuple[Any, ...], dict[str, Any]]] = []
+        self._metadata: list[tuple[str, dict[str, str]]] = []
+        self.paths: list[Path] = []
+        self._writer: BagWriter | None = None
+        self._bytes = 0
+        self._first_ns: int | None = None
+        self._open_next()
+
+    def _open_next(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+        path = self._stem.parent / f'{self._stem.name}_{len(self.paths)}.mcap'
+        self._writer = BagWriter(path, **self._options)
+        self.paths.append(path)
+        for args, kwargs in self._topics:
+            self._writer.add_topic(*args, **kwargs)
+        for name, data in self._metadata:
+            self._writer.add_metadata(name, data)
+        self._bytes = 0
+        self._first_ns = None
+
+    @property
+    def current(self) -> BagWriter:
+        """The file being written."""
+        assert self._writer is not None
+        return self._writer
+
+    def add_topic(self, topic: str, type_name: str, definition: str | bytes | None = None,
+                  **kwargs: Any) -> None:
+        """Declare a topic in this and every later file (see :meth:`BagWriter.add_topic`)."""
+        self.current.add_topic(topic, type_name, definition, **kwargs)
+        self._topics.append(((topic, type_name, definition), kwargs))
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Store a metadata record in this and every later file."""
+        self.current.add_metadata(name, data)
+        self._metadata.append((name, dict(data)))
+
+    def write(self, topic: str, log_time_ns: int, data: bytes,
+              publish_time_ns: int | None = None) -> None:
+        """Append a message, starting the next file first if a limit is reached."""
+        if self._first_ns is not None and (
+                (self._max_bytes is not None and self._bytes >= self._max_bytes)
+                or (self._max_duration_ns is not None
+                    and log_time_ns - self._first_ns >= self._max_duration_ns)):
+            self._open_next()
+        if self._first_ns is None:
+            self._first_ns = log_time_ns
+        self.current.write(topic, log_time_ns, data, publish_time_ns)
+        self._bytes += len(data) + 31
+
+    def flush(self) -> None:
+        """Flush the current file."""
+        self.current.flush()
+
+    def close(self) -> None:
+        """Close the current file."""
+        self.current.close()
+
+    def __enter__(self) -> RotatingBagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
