@@ -154,7 +154,8 @@ def _cmd_recover(args: argparse.Namespace) -> int:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    from satphase.io.bag import bag_parameters, open_bag
+    from satphase.io.metadata import bag_parameters
+    from satphase.io.reader import open_bag
 
     reader = open_bag(args.input)
     counts = reader.message_counts

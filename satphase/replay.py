@@ -32,12 +32,13 @@ from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitte
                                     EventScheduler, PipelineEvent, TelemetryPipeline)
 from satphase.core.types import LoopEvent, StateOutput
 from satphase.errors import BagError, DecodeError, MissingTopicsError
-from satphase.io.bag import BagWriter, bag_parameters, open_bag, parameters_metadata
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
                                   TOPIC_EVENTS, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
                                   TOPIC_LOOP_PHASE, TOPIC_TYPES, decode_event)
-from satphase.io.metadata import PARAMETERS_METADATA_NAME
+from satphase.io.metadata import PARAMETERS_METADATA_NAME, bag_parameters, parameters_metadata
+from satphase.io.reader import open_bag
 from satphase.io.telemetry import encode_outputs, feed_message, telemetry_stamp
+from satphase.io.writer import BagWriter
 
 __all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'replay_bag', 'replay_telemetry']
 

@@ -12,7 +12,9 @@ from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitte
 from satphase.core.scenarios import make_scenario
 from satphase.errors import ParameterError
 from satphase.io import messages as M
-from satphase.io.bag import BagWriter, open_bag, parameters_metadata
+from satphase.io.metadata import parameters_metadata
+from satphase.io.reader import open_bag
+from satphase.io.writer import BagWriter
 from satphase.io.telemetry import encode_outputs
 from satphase.replay import replay_bag
 

@@ -16,11 +16,11 @@ import node_helpers as nh
 from test_node_predictor import Live, _set, scenario_samples
 
 from satphase.core.config import EstimatorConfig
-from satphase.io.bag import open_bag
+from satphase.io.compare import compare_bags, read_outputs
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
                                   TOPIC_EVENTS, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
                                   decode_event)
-from satphase.nodes.compare import compare_bags, read_outputs
+from satphase.io.reader import open_bag
 from satphase.replay import replay_bag
 
 

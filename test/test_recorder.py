@@ -12,7 +12,7 @@ from geometry_msgs.msg import Vector3Stamped
 from std_msgs.msg import String
 
 import node_helpers as nh
-from satphase.io.bag import open_bag
+from satphase.io.reader import open_bag
 from satphase.io.messages import (TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE,
                                   TYPE_DIAGNOSTIC_ARRAY, TYPE_VECTOR3_STAMPED,
                                   decode_diagnostic_array, decode_vector3_stamped,

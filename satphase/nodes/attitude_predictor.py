@@ -349,8 +349,8 @@ class AttitudePredictor(Node):
 
     # ----------------------------------------------------------------- recording
     def _open_recorder(self, path: str) -> None:
-        from satphase.io.bag import BagWriter
         from satphase.io.metadata import PARAMETERS_METADATA_NAME
+        from satphase.io.writer import BagWriter
 
         writer = BagWriter(path)
         try:

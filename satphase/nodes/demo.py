@@ -115,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     from satphase.core.scenarios import DEFAULT_SCENARIO, make_scenario
     from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_INERTIA,
                                       TOPIC_LOOP_PHASE, decode_loop_phase)
-    from satphase.nodes.compare import compare_bags
+    from satphase.io.compare import compare_bags
 
     scenario_name = args.scenario or DEFAULT_SCENARIO
     if not (args.speed > 0 and args.rate > 0 and args.duration > 0):
@@ -282,8 +282,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _pairing_lag(path: Path) -> int:
     """Most telemetry stamps of a bag waiting for their second half, in log-time order."""
-    from satphase.io.bag import open_bag
     from satphase.io.messages import TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, decode_header
+    from satphase.io.reader import open_bag
 
     waiting: set[int] = set()
     most = 0

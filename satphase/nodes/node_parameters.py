@@ -93,7 +93,7 @@ def declare_parameters(node: Node, table: Sequence[ParameterSpec] = PREDICTOR_PA
 
 def recorded_parameters(values: Mapping[str, Any]) -> dict[str, str]:
     """The ``satphase.parameters`` metadata record of a node's parameter values."""
-    from satphase.io.bag import parameters_metadata
+    from satphase.io.metadata import parameters_metadata
 
     kept = {name: (list(value) if isinstance(value, tuple) else value)
             for name, value in values.items() if name in RECORDED_NAMES}
