@@ -28,8 +28,8 @@ from pathlib import Path
 from typing import Any
 
 from satphase.core.config import merge_parameters, validate_parameters
-from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitted,
-                                    EventScheduler, PipelineEvent, TelemetryPipeline)
+from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitted, EventScheduler,
+                                    PipelineEvent, TelemetryPipeline)
 from satphase.core.types import LoopEvent, StateOutput
 from satphase.errors import BagError, DecodeError, MissingTopicsError
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,

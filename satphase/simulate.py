@@ -21,8 +21,8 @@ from typing import Any, Final
 from satphase.core.scenarios import SIMULATION_EPOCH_NS, make_scenario
 from satphase.errors import SatphaseError
 from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE,
-                                  TOPIC_TYPES, encode_inertia_stamped,
-                                  encode_quaternion_stamped, encode_vector3_stamped)
+                                  TOPIC_TYPES, encode_inertia_stamped, encode_quaternion_stamped,
+                                  encode_vector3_stamped)
 from satphase.io.metadata import PARAMETERS_METADATA_NAME, parameters_metadata
 from satphase.io.writer import BagWriter
 

@@ -160,10 +160,10 @@ def test_zero_angular_momentum_is_purely_geometric():
 
 def test_phase_does_not_depend_on_the_body_reference_axes():
     # The same rigid body with its principal axes rotated in the telemetry frame.
-    from satphase.core.rotation import quat_from_rotvec, quat_to_matrix
-    from satphase.core.types import TelemetrySample
     from satphase.core.config import EstimatorConfig
     from satphase.core.estimator import AttitudeEstimator
+    from satphase.core.rotation import quat_from_rotvec, quat_to_matrix
+    from satphase.core.types import TelemetrySample
     q = quat_from_rotvec((0.3, -0.5, 0.8))
     rot = np.array(quat_to_matrix(q))
     inertia = rot @ np.diag([1.0, 2.0, 2.5]) @ rot.T
@@ -185,6 +185,7 @@ def test_irregular_sampling_keeps_accuracy():
     # Stamps jittered by up to +-30 % of the 0.1 s interval (telemetry rarely arrives on a
     # perfect grid): non-uniform stencils, no weight-cache hits, same accuracy class.
     import random
+
     from satphase.core.config import EstimatorConfig
     from satphase.core.estimator import AttitudeEstimator
     from satphase.core.types import TelemetrySample

@@ -7,15 +7,15 @@ from typing import Any
 
 import pytest
 
-from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitted,
-                                    EventScheduler, PipelineEvent, TelemetryPipeline)
+from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitted, EventScheduler,
+                                    PipelineEvent, TelemetryPipeline)
 from satphase.core.scenarios import make_scenario
 from satphase.errors import ParameterError
 from satphase.io import messages as M
 from satphase.io.metadata import parameters_metadata
 from satphase.io.reader import open_bag
-from satphase.io.writer import BagWriter
 from satphase.io.telemetry import encode_outputs
+from satphase.io.writer import BagWriter
 from satphase.replay import replay_bag
 
 T0 = 1_767_225_600 * 10**9

@@ -12,9 +12,6 @@ import time
 import pytest
 from std_srvs.srv import Trigger
 
-import node_helpers as nh
-from test_node_predictor import Live, _set, scenario_samples
-
 from satphase.core.config import EstimatorConfig
 from satphase.io.compare import compare_bags, read_outputs
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
@@ -22,6 +19,9 @@ from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_
                                   decode_event)
 from satphase.io.reader import open_bag
 from satphase.replay import replay_bag
+
+import node_helpers as nh
+from test_node_predictor import Live, _set, scenario_samples
 
 
 def _events(path) -> list:

@@ -15,7 +15,6 @@ from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from std_srvs.srv import Trigger
 
-import node_helpers as nh
 from satphase.core.config import EstimatorConfig
 from satphase.core.estimator import AttitudeEstimator
 from satphase.core.report import loop_status
@@ -23,10 +22,11 @@ from satphase.core.scenarios import make_scenario
 from satphase.core.types import TelemetrySample
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
                                   TOPIC_DIAGNOSTICS, TOPIC_EVENTS, TOPIC_INERTIA,
-                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE,
-                                  TYPE_DIAGNOSTIC_ARRAY, TYPE_QUATERNION_STAMPED,
-                                  TYPE_VECTOR3_STAMPED, encode_inertia_stamped,
-                                  encode_vector3_stamped)
+                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE, TYPE_DIAGNOSTIC_ARRAY,
+                                  TYPE_QUATERNION_STAMPED, TYPE_VECTOR3_STAMPED,
+                                  encode_inertia_stamped, encode_vector3_stamped)
+
+import node_helpers as nh
 
 SCENARIO = 'antenna_axis3'
 OVERRIDES = {'initial_angular_velocity': [2.0, 0.0, 4.0]}   # ten times faster: loops in ~2.7 s

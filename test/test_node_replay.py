@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import time
 
-import node_helpers as nh
-from test_node_predictor import Live, assert_states_equal, offline, scenario_samples
-
 from satphase.io.compare import compare_bags, read_outputs
-from satphase.io.metadata import bag_parameters
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
                                   TOPIC_EVENTS, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
                                   TOPIC_TYPES)
+from satphase.io.metadata import bag_parameters
 from satphase.io.reader import open_bag
 from satphase.replay import replay_bag
+
+import node_helpers as nh
+from test_node_predictor import Live, assert_states_equal, offline, scenario_samples
 
 
 def test_node_recording_replays_bit_for_bit(tmp_path):

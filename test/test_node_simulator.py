@@ -5,9 +5,10 @@ from __future__ import annotations
 import yaml
 from geometry_msgs.msg import InertiaStamped, QuaternionStamped, Vector3Stamped
 
-import node_helpers as nh
 from satphase.core.scenarios import make_scenario
 from satphase.io.messages import TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE
+
+import node_helpers as nh
 
 START_NS = 1_767_225_600 * 10**9 + 123
 

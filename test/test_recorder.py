@@ -11,13 +11,14 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3Stamped
 from std_msgs.msg import String
 
-import node_helpers as nh
+from satphase.io.messages import (TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE, TYPE_DIAGNOSTIC_ARRAY,
+                                  TYPE_VECTOR3_STAMPED, decode_diagnostic_array,
+                                  decode_vector3_stamped, encode_diagnostic_array,
+                                  encode_vector3_stamped)
 from satphase.io.reader import open_bag
-from satphase.io.messages import (TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE,
-                                  TYPE_DIAGNOSTIC_ARRAY, TYPE_VECTOR3_STAMPED,
-                                  decode_diagnostic_array, decode_vector3_stamped,
-                                  encode_diagnostic_array, encode_vector3_stamped)
 from satphase.io.recover import recover_bag
+
+import node_helpers as nh
 
 
 def recorder(domain: int, tmp_path: Path, out: Path, *extra: str) -> nh.Proc:

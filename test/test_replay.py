@@ -14,9 +14,9 @@ from satphase.core.scenarios import make_scenario
 from satphase.errors import BagError, MissingTopicsError, ParameterError
 from satphase.io import messages as M
 from satphase.io.metadata import bag_parameters, parameters_metadata
+from satphase.io.parameter_file import load_parameter_file, parse_override, resolve_parameters
 from satphase.io.reader import open_bag
 from satphase.io.writer import BagWriter
-from satphase.io.parameter_file import load_parameter_file, parse_override, resolve_parameters
 from satphase.replay import OUTPUT_TOPICS, replay_bag, replay_telemetry
 
 SAMPLE = Path(__file__).resolve().parent.parent / 'bags' / 'antenna_axis3_60s.mcap'

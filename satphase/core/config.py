@@ -12,8 +12,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any, Final
 
-from satphase.core.parameters import (PAIRED_INITIAL_STATE, check_names, names_of,
-                                      predictor_spec)
+from satphase.core.parameters import PAIRED_INITIAL_STATE, check_names, names_of, predictor_spec
 from satphase.errors import ParameterError
 
 __all__ = ['ESTIMATOR_NAMES', 'INTEGRATORS', 'EstimatorConfig', 'merge_parameters',

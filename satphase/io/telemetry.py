@@ -11,8 +11,8 @@ from satphase.core.pipeline import Emitted, TelemetryPipeline
 from satphase.errors import DecodeError
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
                                   TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE,
-                                  decode_header, decode_inertia_stamped,
-                                  decode_vector3_stamped, encode_loop_phase, encode_state)
+                                  decode_header, decode_inertia_stamped, decode_vector3_stamped,
+                                  encode_loop_phase, encode_state)
 
 __all__ = ['TELEMETRY_TOPICS', 'Output', 'encode_outputs', 'feed_message', 'telemetry_stamp']
 

@@ -113,9 +113,9 @@ def run(args: argparse.Namespace) -> int:
 
     from satphase.core.report import loop_table_header, loop_table_row
     from satphase.core.scenarios import DEFAULT_SCENARIO, make_scenario
+    from satphase.io.compare import compare_bags
     from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_INERTIA,
                                       TOPIC_LOOP_PHASE, decode_loop_phase)
-    from satphase.io.compare import compare_bags
 
     scenario_name = args.scenario or DEFAULT_SCENARIO
     if not (args.speed > 0 and args.rate > 0 and args.duration > 0):

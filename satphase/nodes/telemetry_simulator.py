@@ -23,8 +23,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from satphase.errors import ParameterError, SatphaseError
 from satphase.core.parameters import SIMULATOR_NODE_NAME, SIMULATOR_PARAMETERS
+from satphase.errors import ParameterError, SatphaseError
 from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE,
                                   encode_inertia_stamped, encode_quaternion_stamped,
                                   encode_vector3_stamped)
