@@ -254,7 +254,9 @@ def main(argv: list[str] | None = None) -> int:
             sent, received, _ = run_once(f'{name}_1khz_{r}', argv_, 1000.0,
                                          args.latency_seconds)
             pooled[name].append((sent, received))
-            per_round[name].append(_latency_stats(sent, received, skip=500).get('p99_us'))
+            p99 = _latency_stats(sent, received, skip=500).get('p99_us')
+            if p99 is not None:
+                per_round[name].append(p99)
     results['latency_1khz'] = {}
     for name, runs in pooled.items():
         sent_all: dict[int, int] = {}

@@ -20,6 +20,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -55,7 +56,7 @@ def io_floor(in_path: Path, out_dir: Path) -> tuple[float, int]:
         vel = writer.add_connection('/satphase/angular_velocity', Vec.__msgtype__,
                                     typestore=store)
         for conn, log_time, raw in reader.messages():
-            msg = store.deserialize_cdr(raw, conn.msgtype)
+            msg: Any = store.deserialize_cdr(raw, conn.msgtype)
             writer.write(out_channels[conn.topic], log_time,
                          store.serialize_cdr(msg, conn.msgtype))
             if conn.topic != '/satphase/inertia':

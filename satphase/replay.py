@@ -195,12 +195,12 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
                 topic, info.type_name, info.schema_data, schema_encoding=info.schema_encoding,
                 message_encoding=info.message_encoding, metadata=info.metadata)
         for topic in OUTPUT_TOPICS:
-            info = channels.get(topic)
+            replaced_info = channels.get(topic)
             writer.add_topic(topic, TOPIC_TYPES[topic],
-                             metadata=None if info is None else info.metadata)
-        for name, data in reader.metadata.items():
+                             metadata=None if replaced_info is None else replaced_info.metadata)
+        for name, record in reader.metadata.items():
             if name not in (PARAMETERS_METADATA_NAME, 'rosbag2'):
-                writer.add_metadata(name, data)
+                writer.add_metadata(name, record)
         writer.add_metadata(PARAMETERS_METADATA_NAME, parameters_metadata(used))
 
         write_raw = writer.write_raw

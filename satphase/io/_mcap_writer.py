@@ -39,7 +39,7 @@ class McapWriter:
             import zstandard
             self._compress: Any = zstandard.ZstdCompressor().compress
         elif compression == 'lz4':
-            import lz4.frame  # type: ignore[import-untyped]
+            import lz4.frame
             self._compress = lz4.frame.compress
         elif compression == '':
             self._compress = None

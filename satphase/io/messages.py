@@ -311,7 +311,7 @@ class _Reader:
         except struct.error as err:
             raise DecodeError(f'{self.what}: truncated at byte {self.pos}') from err
         self.pos += 4
-        return value
+        return int(value)
 
     def byte(self) -> int:
         if self.pos >= len(self.data):

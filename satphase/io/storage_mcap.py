@@ -168,7 +168,7 @@ class McapStorage:
                 data = zstandard.ZstdDecompressor().decompress(
                     chunk.data, max_output_size=chunk.uncompressed_size)
             elif chunk.compression == 'lz4':
-                import lz4.frame  # type: ignore[import-untyped]
+                import lz4.frame
                 data = lz4.frame.decompress(chunk.data)
             elif chunk.compression == '':
                 data = chunk.data

@@ -218,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
                 shown += 1
 
         simulator = children[-1]
-        simulator_exit = [None]
+        simulator_exit: list[float | None] = [None]
 
         def finished() -> bool:
             # Done when every sample's attitude came back, or 3 s after the simulator ended.

@@ -97,7 +97,7 @@ class Recorder(Node):
             self.parameters_from = '/' + self.parameters_from
         self.parameters_stored = False
         self._param_client = None
-        self._param_future = None
+        self._param_future: tuple[float, dict[tuple[str, ...], Any]] | None = None
         if self.parameters_from:
             # Created before spinning starts (not from a timer callback later).
             from rcl_interfaces.srv import GetParameters
@@ -206,7 +206,7 @@ class Recorder(Node):
                    for group in groups}
         self._param_future = (time.monotonic(), futures)
 
-    def _store_parameters(self, names: list[str], futures: dict[str, Any]) -> None:
+    def _store_parameters(self, names: list[str], futures: dict[tuple[str, ...], Any]) -> None:
         from rclpy.parameter import parameter_value_to_python
 
         from satphase.io.metadata import PARAMETERS_METADATA_NAME
