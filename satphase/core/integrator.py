@@ -16,15 +16,38 @@ same order): the dynamic integral ``int omega_B . Pi dt`` and the solid-angle in
 ``int A_n(p) . dp`` with ``p = Pi/|L|`` and the monopole potential
 ``A_n(p) . p' = n . (p x p') / (1 + n . p)`` (Dirac string at -n).
 
+Step-size control (:class:`AdaptiveStepper`, kept next to the steps as scipy keeps
+``_step_impl`` with ``rk_step``): after a step of size h with error estimate err, the
+factor ``f = _SAFETY (tol / err)^(1 / (q + 1))``, q the order of the error estimate,
+sizes the next try: a rejected step (err > tol) is retried with ``h max(_SHRINK_MIN, f)``,
+an accepted one is followed by ``h min(_GROW_MAX, max(_SHRINK_MIN, f))``. The first try
+of a run is one telemetry interval, or shorter if the body turns more than
+``_FIRST_STEP_TURN`` in it.
+
 Pure Python floats throughout: with 3-vectors this is far faster than numpy calls.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any, cast
 
 from scipy.integrate import DOP853, RK45
+
+#: Safety factor on the step size the error estimate predicts (the estimate is asymptotic).
+_SAFETY = 0.9
+#: Largest growth of the step size from one step to the next (keeps the estimate valid).
+_GROW_MAX = 5.0
+#: Largest shrink of the step size from one try to the next.
+_SHRINK_MIN = 0.2
+#: Steps of at most this size (s) are accepted whatever their error, so an interval ends.
+_MIN_REJECTABLE_STEP = 1e-12
+#: integrator 'auto': intervals turning the body less than this (rad) use dopri5.
+_AUTO_DOPRI5_TURN = 0.02
+#: The first step of a run turns the body at most this much (rad).
+_FIRST_STEP_TURN = 0.1
 
 
 @dataclass(frozen=True)
@@ -46,7 +69,7 @@ class Tableau:
         return len(self.b)
 
 
-def _rows(matrix, n_stages: int) -> tuple[tuple[tuple[int, float], ...], ...]:
+def _rows(matrix: Any, n_stages: int) -> tuple[tuple[tuple[int, float], ...], ...]:
     rows = []
     for i in range(n_stages):
         rows.append(tuple((j, float(matrix[i][j])) for j in range(min(i, len(matrix[i])))
@@ -306,12 +329,72 @@ def _generate_step_source(tableau: Tableau) -> str:
     return '\n'.join(lines) + '\n'
 
 
-def compile_step(tableau: Tableau):
+#: A compiled step: ``step(h, px0, py0, pz0, F, norm, nx, ny, nz)``
+#: -> ``(ux, uy, uz, dynamic, solid, error)``, with ``F`` the stage fields.
+StepFunction = Callable[
+    [float, float, float, float, Sequence[Sequence[float]], float, float, float, float],
+    tuple[float, float, float, float, float, float]]
+
+
+def compile_step(tableau: Tableau) -> StepFunction:
     """The unrolled step for ``tableau``: ``step(h, px0, py0, pz0, F, norm, nx, ny, nz)``
     -> ``(ux, uy, uz, dynamic, solid, error)`` with the meanings of :func:`rkmk_step`."""
-    namespace: dict = {'sqrt': math.sqrt, 'sin': math.sin, 'cos': math.cos}
+    namespace: dict[str, Any] = {'sqrt': math.sqrt, 'sin': math.sin, 'cos': math.cos}
     exec(compile(_generate_step_source(tableau), f'<rkmk-{tableau.name}>', 'exec'), namespace)
-    return namespace['step']
+    return cast(StepFunction, namespace['step'])
 
 
-COMPILED_STEPS = {name: compile_step(tab) for name, tab in TABLEAUS.items()}
+COMPILED_STEPS: dict[str, StepFunction] = {
+    name: compile_step(tab) for name, tab in TABLEAUS.items()}
+#: (tableau, compiled step, exponent 1 / (q + 1) of the step-size control) by name.
+_CHOICES: dict[str, tuple[Tableau, StepFunction, float]] = {
+    name: (tab, COMPILED_STEPS[name], 1.0 / (tab.error_order + 1))
+    for name, tab in TABLEAUS.items()}
+
+
+# --------------------------------------------------------------------------- step-size control
+class AdaptiveStepper:
+    """The tableau, its compiled step and the step-size control of one integration.
+
+    ``integrator``: 'dop853', 'dopri5', or 'auto' (the tableau is chosen per telemetry
+    interval by :meth:`begin_interval`). ``tolerance``: bound on a step's error estimate
+    (rad). ``tableau`` and ``step`` are the current choice (the estimator calls ``step``
+    directly: it is the hot path).
+    """
+
+    __slots__ = ('auto', 'tolerance', 'tableau', 'step', '_exponent')
+
+    auto: bool
+    tolerance: float
+    tableau: Tableau
+    step: StepFunction
+    _exponent: float
+
+    def __init__(self, integrator: str, tolerance: float) -> None:
+        self.auto = integrator == 'auto'
+        self.tolerance = tolerance
+        self.tableau, self.step, self._exponent = _CHOICES['dop853' if self.auto else integrator]
+
+    def begin_interval(self, span: float, speed: float) -> None:
+        """Choose the tableau for an interval of ``span`` s (``speed``: |omega_B| at its
+        start, rad/s)."""
+        if self.auto:
+            # Short intervals (high-rate telemetry) need no 8th order: 5(4) has 7 stages
+            # instead of 13 and, below this turn angle, stays far under the tolerance.
+            self.tableau, self.step, self._exponent = _CHOICES[
+                'dopri5' if span * speed < _AUTO_DOPRI5_TURN else 'dop853']
+
+    @staticmethod
+    def first_step(span: float, speed: float) -> float:
+        """Size (s) of the first try of a run: the interval of ``span`` s, or less if the body
+        turns fast (``speed``: |omega_B| at its start, rad/s)."""
+        return min(span, _FIRST_STEP_TURN / speed)
+
+    def control(self, h: float, error: float) -> tuple[bool, float]:
+        """(accepted, size of the next try) after a step of size ``h`` with ``error``."""
+        tolerance = self.tolerance
+        factor = (_SAFETY * (tolerance / error) ** self._exponent if error > 0
+                  else _GROW_MAX)
+        if error > tolerance and h > _MIN_REJECTABLE_STEP:
+            return False, h * max(_SHRINK_MIN, factor)
+        return True, h * min(_GROW_MAX, max(_SHRINK_MIN, factor))
