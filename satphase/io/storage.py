@@ -16,7 +16,27 @@ from operator import itemgetter
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Protocol
 
-__all__ = ['ChannelInfo', 'RawMessage', 'StorageReader', 'log_time_key']
+import yaml
+
+__all__ = ['YAML_LOADER', 'ChannelInfo', 'RawMessage', 'StorageReader', 'log_time_key',
+           'parse_bag_info']
+
+#: The C loader when PyYAML has it (a large metadata.yaml in a fraction of the time).
+YAML_LOADER: Any = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
+
+def parse_bag_info(text: str | None) -> Mapping[str, Any] | None:
+    """The rosbag2 bag information in ``text`` (a serialized ``metadata.yaml``), or None
+    when there is none or it does not parse."""
+    if not text:
+        return None
+    try:
+        info = yaml.load(text, Loader=YAML_LOADER)  # noqa: S506 - a safe loader
+    except yaml.YAMLError:
+        return None
+    if isinstance(info, dict) and isinstance(info.get('rosbag2_bagfile_information'), dict):
+        info = info['rosbag2_bagfile_information']
+    return info if isinstance(info, dict) else None
 
 
 @dataclass(frozen=True)

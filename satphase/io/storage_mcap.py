@@ -20,7 +20,6 @@ from bisect import bisect_right
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
-import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError, RecordLengthLimitExceeded
 from mcap.reader import SeekingReader
@@ -28,7 +27,7 @@ from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metad
 from mcap.stream_reader import StreamReader
 
 from satphase.errors import BagError
-from satphase.io.storage import ChannelInfo, RawMessage, log_time_key
+from satphase.io.storage import ChannelInfo, RawMessage, log_time_key, parse_bag_info
 
 __all__ = ['MCAP_MAGIC', 'ROSBAG2_METADATA_NAME', 'McapStorage']
 
@@ -43,7 +42,6 @@ _LOG_TIME = log_time_key
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = 0x03, 0x04, 0x05
 _RECORD_HEAD = struct.Struct('<BQ')
 _MESSAGE_HEAD = struct.Struct('<HIQQ')   # channel_id, sequence, log_time, publish_time
-_YAML_LOADER: Any = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
 
 class McapStorage:
@@ -88,17 +86,7 @@ class McapStorage:
     def bag_info(self) -> Mapping[str, Any] | None:
         """The rosbag2 bag information of the ``rosbag2`` metadata record, or None."""
         record = self.metadata.get(ROSBAG2_METADATA_NAME)
-        text = None if record is None else record.get('serialized_metadata')
-        if not text:
-            return None
-        try:
-            info = yaml.load(text, Loader=_YAML_LOADER)  # noqa: S506 - a safe loader
-        except yaml.YAMLError:
-            return None
-        if isinstance(info, dict) and isinstance(info.get('rosbag2_bagfile_information'),
-                                                 dict):
-            info = info['rosbag2_bagfile_information']
-        return info if isinstance(info, dict) else None
+        return parse_bag_info(None if record is None else record.get('serialized_metadata'))
 
     # ------------------------------------------------------------------ summary
 

@@ -13,15 +13,11 @@ import sqlite3
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
-import yaml
-
 from satphase.errors import BagError
 from satphase.io.definitions import DEFINITIONS
-from satphase.io.storage import ChannelInfo, RawMessage
+from satphase.io.storage import ChannelInfo, RawMessage, parse_bag_info
 
 __all__ = ['SqliteStorage']
-
-_YAML_LOADER: Any = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
 
 class SqliteStorage:
@@ -75,16 +71,7 @@ class SqliteStorage:
     @property
     def bag_info(self) -> Mapping[str, Any] | None:
         """The rosbag2 bag information of the ``metadata`` table, or None."""
-        if not self._bag_info_text:
-            return None
-        try:
-            info = yaml.load(self._bag_info_text, Loader=_YAML_LOADER)  # noqa: S506
-        except yaml.YAMLError:
-            return None
-        if isinstance(info, dict) and isinstance(info.get('rosbag2_bagfile_information'),
-                                                 dict):
-            info = info['rosbag2_bagfile_information']
-        return info if isinstance(info, dict) else None
+        return parse_bag_info(self._bag_info_text)
 
     def raw(self, wanted: set[Any] | None) -> Iterator[RawMessage]:
         """The messages in timestamp order, ties by row id (publish time = log time)."""
