@@ -209,7 +209,7 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
         loops: list[LoopEvent] = []
 
         def emit(emitted: Emitted) -> None:
-            if emitted:
+            if emitted.states or emitted.loops:
                 loops.extend(emitted.loops)
                 for topic, stamp, data in encode_outputs(emitted, inertial_frame,
                                                          pipe.closure_gap_warn):

@@ -73,19 +73,22 @@ class PipelineEvent:
     reason: str = ''
 
 
-@dataclass
 class Emitted:
     """What one pipeline call produced, in stamp order.
 
     ``states``: (state, telemetry frame_id) pairs; ``loops``: closed loops; ``rejections``:
     what was rejected by this call; ``time_jumps``: stamps that reset the estimator
-    (``reset_on_time_jump``).
+    (``reset_on_time_jump``). True when it holds outputs (states or loops).
     """
 
-    states: list[tuple[StateOutput, str]] = field(default_factory=list)
-    loops: list[LoopEvent] = field(default_factory=list)
-    rejections: list[Rejection] = field(default_factory=list)
-    time_jumps: list[int] = field(default_factory=list)
+    # A plain slotted class: one is made per telemetry half, on the hot path.
+    __slots__ = ('states', 'loops', 'rejections', 'time_jumps')
+
+    def __init__(self) -> None:
+        self.states: list[tuple[StateOutput, str]] = []
+        self.loops: list[LoopEvent] = []
+        self.rejections: list[Rejection] = []
+        self.time_jumps: list[int] = []
 
     def __bool__(self) -> bool:
         return bool(self.states or self.loops)
