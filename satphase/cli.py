@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
-from pathlib import Path
 from types import ModuleType
 from typing import Any, Sequence
 
@@ -64,7 +62,9 @@ def _build_parser(load_node_command: str | None = None
     p.add_argument('--params', metavar='FILE.yaml',
                    help='ROS 2 parameter file (attitude_predictor or /** section)')
     _add_param_option(p, 'parameter override')
-    p.add_argument('--summary', metavar='FILE.json', help='write a JSON summary')
+    p.add_argument('--summary', metavar='FILE.json',
+                   help='write a JSON summary (an existing file only with --overwrite; '
+                        'never the input or OUT)')
     p.add_argument('--no-bag-parameters', action='store_true',
                    help="ignore the parameters stored in the input bag")
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
@@ -132,14 +132,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     parameters = resolve_parameters(None, args.params, args.param)
     result = replay_bag(args.input, args.output, parameters, overwrite=args.overwrite,
-                        use_bag_parameters=not args.no_bag_parameters)
-    if args.summary:
-        try:
-            Path(args.summary).write_text(json.dumps(result.summary(), indent=2) + '\n',
-                                          encoding='utf-8')
-        except OSError as err:
-            raise SatphaseError(f'cannot write summary {args.summary}: '
-                                f'{err.strerror or err}') from err
+                        use_bag_parameters=not args.no_bag_parameters,
+                        summary_path=args.summary or None)
     print(_format_replay(result))
     return 0
 
@@ -197,6 +191,12 @@ _COMMANDS = {'simulate': _cmd_simulate, 'replay': _cmd_replay, 'recover': _cmd_r
              'info': _cmd_info}
 
 
+def _one_line(message: str) -> str:
+    """``message`` with its line breaks escaped: an error is one line, whatever a file name
+    or a quoted value holds."""
+    return message.replace('\r', '\\r').replace('\n', '\\n')
+
+
 def _requested_node_command(argv: Sequence[str]) -> str | None:
     for arg in argv:
         if arg.startswith('-'):
@@ -223,7 +223,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return int(module.run(args) or 0)
         return _COMMANDS[args.command](args)
     except SatphaseError as err:
-        print(f'error: {err}', file=sys.stderr)
+        print(f'error: {_one_line(str(err))}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print('interrupted', file=sys.stderr)

@@ -21,6 +21,7 @@ Imports satphase.core and satphase.io only (no rclpy).
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -31,14 +32,15 @@ from satphase.core.config import merge_parameters, validate_parameters
 from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitted, EventScheduler,
                                     PipelineEvent, TelemetryPipeline)
 from satphase.core.types import LoopEvent, StateOutput
-from satphase.errors import BagError, DecodeError, MissingTopicsError
+from satphase.errors import BagError, DecodeError, MissingTopicsError, SatphaseError
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
                                   TOPIC_EVENTS, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
                                   TOPIC_LOOP_PHASE, TOPIC_TYPES, decode_event)
 from satphase.io.metadata import PARAMETERS_METADATA_NAME, bag_parameters, parameters_metadata
 from satphase.io.reader import open_bag
 from satphase.io.telemetry import encode_outputs, feed_message, telemetry_stamp
-from satphase.io.writer import BagWriter
+from satphase.io.writer import (AtomicFile, BagWriter, bag_input_paths, check_output_path,
+                                same_file)
 
 __all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'replay_bag', 'replay_telemetry']
 
@@ -137,13 +139,19 @@ class ReplayResult:
 def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
                parameters: Mapping[str, Any] | None = None, overwrite: bool = False, *,
                use_bag_parameters: bool = True, compression: str = 'zstd',
-               chunk_size: int = 1024 * 1024) -> ReplayResult:
+               chunk_size: int = 1024 * 1024,
+               summary_path: str | os.PathLike[str] | None = None) -> ReplayResult:
     """Replay the telemetry of ``in_path`` through the estimator into ``out_path``.
 
     ``parameters`` (flat) override the parameters stored in the bag (unless
     ``use_bag_parameters`` is False). OUT holds every input topic copied (same channels,
     schemas, log times, sequence numbers) except the replay's own output topics, which are
     written afresh, plus the parameters used (metadata ``satphase.parameters``).
+    ``summary_path``: also write :meth:`ReplayResult.summary` there (JSON).
+
+    OUT and the summary are written transactionally (:class:`~satphase.io.writer.AtomicFile`):
+    on any failure neither appears; an existing one is replaced only with ``overwrite``, and
+    never when it is a file of the input (or, for the summary, OUT).
 
     Raises :class:`MissingTopicsError` (no ``/satphase/inertia``), :class:`ParameterError`,
     :class:`BagError`. A damaged input is replayed as far as readable (``result.damage``).
@@ -151,11 +159,13 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
     src = Path(in_path)
     dst = Path(out_path)
     reader = open_bag(src)
-    try:
-        if dst.exists() and src.exists() and os.path.samefile(src, dst):
-            raise BagError(f'output {dst} is the input bag')
-    except OSError as err:
-        raise BagError(f'cannot compare {src} and {dst}: {err}') from err
+    inputs = bag_input_paths(reader.path, reader.files)
+    check_output_path(dst, inputs)
+    summary = None if summary_path is None else Path(summary_path)
+    if summary is not None:
+        check_output_path(summary, inputs, what='summary', error=SatphaseError)
+        if same_file(summary, dst):
+            raise SatphaseError(f'summary {summary} is the output bag {dst}; not written')
     channels = reader.channels
     topics = {t: c.type_name for t, c in channels.items()}
     expected = TOPIC_TYPES[TOPIC_INERTIA]
@@ -183,9 +193,12 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
     scheduler = EventScheduler(events, pipe.expect_internal_momentum) if events else None
 
     writer = BagWriter(dst, overwrite=overwrite, compression=compression,
-                       chunk_size=chunk_size, flush_interval_s=None)
+                       chunk_size=chunk_size, flush_interval_s=None, atomic=True)
+    summary_file: AtomicFile | None = None
     ok = False
     try:
+        if summary is not None:
+            summary_file = AtomicFile(summary, overwrite=overwrite, error=SatphaseError)
         out_ids: dict[str, int] = {}
         replaced = [t for t in OUTPUT_TOPICS if t in channels]
         for topic, info in channels.items():
@@ -245,9 +258,20 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
             'input': str(src), 'samples': str(result.samples),
             'rejected': str(result.rejected), 'loops': str(len(result.loops)),
             'damage': result.damage or ''})
+        if summary_file is not None:
+            try:
+                summary_file.stream.write(
+                    (json.dumps(result.summary(), indent=2) + '\n').encode('utf-8'))
+            except OSError as err:
+                raise SatphaseError(f'cannot write summary {summary}: '
+                                    f'{err.strerror or err}') from err
         writer.close()
+        if summary_file is not None:
+            summary_file.commit()
         ok = True
         return result
     finally:
         if not ok:
             writer.discard()
+            if summary_file is not None:
+                summary_file.discard()

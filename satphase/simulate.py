@@ -63,7 +63,7 @@ def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
     mass = float(getattr(scenario, 'mass', 1.0))
     # Offline: no time-based flushing, so the same command always gives the same bytes.
     with BagWriter(out_path, overwrite=overwrite, compression=compression,
-                   flush_interval_s=None) as w:
+                   flush_interval_s=None, atomic=True) as w:
         for topic in (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE):
             w.add_topic(topic, TOPIC_TYPES[topic])
         w.add_metadata(PARAMETERS_METADATA_NAME, parameters_metadata(params))

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import heapq
 import os
+import stat
 import tempfile
 from dataclasses import dataclass
 from operator import itemgetter
@@ -96,6 +97,43 @@ def _check_compression(where: str, mode: Any, fmt: Any) -> tuple[str, str]:
     return mode_text, fmt_text
 
 
+def _file_kind(mode: int) -> str:
+    """What a non-regular file is, for an error message."""
+    for test, kind in ((stat.S_ISDIR, 'a directory'), (stat.S_ISFIFO, 'a FIFO'),
+                       (stat.S_ISSOCK, 'a socket'), (stat.S_ISCHR, 'a character device'),
+                       (stat.S_ISBLK, 'a block device')):
+        if test(mode):
+            return kind
+    return 'not a regular file'
+
+
+def _check_regular(path: Path, what: str) -> None:
+    """BagError unless ``path`` is a regular file (checked before opening it: a FIFO or a
+    device would block or never end)."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError as err:
+        raise BagError(f'cannot open {what} {path}: {err.strerror or err}') from err
+    if not stat.S_ISREG(mode):
+        raise BagError(f'{what} {path} is {_file_kind(mode)}, not a regular file; not read')
+
+
+def _check_storage_file(folder: Path, file: Path, name: str, what: str = 'storage file'
+                        ) -> None:
+    """BagError unless ``file`` (listed as ``name``) is a regular file inside ``folder``
+    once symlinks are resolved: a bag folder must not make satphase read (and quote in an
+    error) a file elsewhere, nor open a FIFO."""
+    try:
+        real_folder = folder.resolve(strict=True)
+        real = file.resolve(strict=True)
+    except (OSError, RuntimeError) as err:  # RuntimeError: a symlink loop
+        raise BagError(f'{folder}: cannot resolve {what} {name!r}: '
+                       f'{getattr(err, "strerror", None) or err}') from err
+    if not real.is_relative_to(real_folder):
+        raise BagError(f'{folder}: {what} {name!r} is outside the bag folder; not read')
+    _check_regular(file, what)
+
+
 def rosbag2_folder(path: str | os.PathLike[str]) -> Rosbag2Folder:
     """Read and check the ``metadata.yaml`` of a rosbag2 folder.
 
@@ -106,12 +144,15 @@ def rosbag2_folder(path: str | os.PathLike[str]) -> Rosbag2Folder:
     """
     folder = Path(path)
     meta = folder / 'metadata.yaml'
-    if not meta.is_file():
+    if not os.path.lexists(meta):
         files = sorted(folder.glob('*.mcap')) or sorted(folder.glob('*.db3'))
         if not files:
             raise BagError(f'{folder} is a folder without metadata.yaml or bag files')
+        for file in files:
+            _check_storage_file(folder, file, file.name)
         return Rosbag2Folder(folder, tuple(files),
                              'sqlite3' if files[0].suffix == '.db3' else 'mcap')
+    _check_storage_file(folder, meta, meta.name, what='metadata file')
     try:
         info = yaml.safe_load(meta.read_text(encoding='utf-8'))
         info = info['rosbag2_bagfile_information']
@@ -133,14 +174,24 @@ def rosbag2_folder(path: str | os.PathLike[str]) -> Rosbag2Folder:
     mode, fmt = _check_compression(str(meta), mode, fmt)
     if not isinstance(relative, list):
         raise BagError(f'{meta}: relative_file_paths is not a list')
-    files = []
+    files: list[Path] = []
     for name in relative:
-        candidate = folder / str(name)
-        if not candidate.exists():
+        if not isinstance(name, str) or not name:
+            raise BagError(f'{meta}: relative_file_paths entry {name!r} is not a file name')
+        if Path(name).is_absolute():
+            raise BagError(f'{meta}: storage file {name!r} is an absolute path; storage '
+                           'files must be inside the bag folder; not read')
+        candidate = folder / name
+        if not os.path.lexists(candidate):
             # Older rosbag2 versions list paths relative to the folder's parent.
-            candidate = folder / Path(str(name)).name
-        if not candidate.exists():
-            raise BagError(f'{folder}: storage file {name} listed in metadata.yaml is missing')
+            candidate = folder / Path(name).name
+        if not os.path.lexists(candidate):
+            raise BagError(f'{folder}: storage file {name!r} listed in metadata.yaml is '
+                           'missing')
+        _check_storage_file(folder, candidate, name)
+        for earlier in files:
+            if os.path.samefile(earlier, candidate):
+                raise BagError(f'{meta}: storage file {name!r} is listed twice; not read')
         files.append(candidate)
     if not files:
         raise BagError(f'{meta} lists no storage files')
@@ -154,10 +205,14 @@ def _decompress_file(src: Path, into: Path, notes: list[str]) -> Path:
 
     name = src.name[:-len('.zstd')] if src.name.endswith('.zstd') else src.name
     dst = into / name
+    copies = 0
+    while dst.exists():   # same name in two subfolders: each needs its own copy
+        copies += 1
+        dst = into / f'{copies}_{name}'
     dctx = zstandard.ZstdDecompressor()
     written = 0
     try:
-        with open(src, 'rb') as fin, open(dst, 'wb') as fout:
+        with open(src, 'rb') as fin, open(dst, 'xb') as fout:
             if fin.read(4) != _ZSTD_MAGIC:
                 raise BagError(f'{src}: metadata.yaml says file compression (zstd), but the '
                                'file is not zstd-compressed; not read')
@@ -425,6 +480,7 @@ def open_bag(path: str | os.PathLike[str]) -> BagReader:
     if not p.exists():
         raise BagError(f'{p} does not exist')
     if not p.is_dir():
+        _check_regular(p, 'bag')
         storage = _open_storage(p, None)
         if _embedded_compression(storage) == 'message':
             return BagReader(p, [_MessageDecompression(storage)], compression_mode='message')

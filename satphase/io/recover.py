@@ -6,10 +6,9 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from satphase.errors import BagError
 from satphase.io.reader import open_bag
 from satphase.io.storage_mcap import ROSBAG2_METADATA_NAME
-from satphase.io.writer import BagWriter
+from satphase.io.writer import BagWriter, bag_input_paths, check_output_path
 
 __all__ = ['RecoverReport', 'recover_bag']
 
@@ -28,12 +27,14 @@ def recover_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str
     """Copy every readable message of ``in_path`` to ``out_path`` (same topics, schemas,
     channel metadata, metadata records, log/publish times and sequence numbers), in
     log-time order, as a complete MCAP with summary and indexes. A compressed rosbag2 bag
-    is written decompressed (without its ``rosbag2`` record, which would say otherwise)."""
+    is written decompressed (without its ``rosbag2`` record, which would say otherwise).
+
+    OUT is never a file of the input (nor its folder or ``metadata.yaml``), even with
+    ``overwrite``, and is written transactionally: after a failure nothing is under its name."""
     src, dst = Path(in_path), Path(out_path)
     reader = open_bag(src)
-    if dst.exists() and os.path.samefile(src, dst):
-        raise BagError(f'output {dst} is the input bag')
-    writer = BagWriter(dst, overwrite=overwrite, flush_interval_s=None)
+    check_output_path(dst, bag_input_paths(reader.path, reader.files))
+    writer = BagWriter(dst, overwrite=overwrite, flush_interval_s=None, atomic=True)
     ok = False
     try:
         ids: dict[str, int] = {}

@@ -1,20 +1,28 @@
-"""Writing ROS 2 MCAP bags: a crash-safe writer and a rotating one.
+"""Writing ROS 2 MCAP bags: a crash-safe writer, a rotating one, and transactional outputs.
 
 Files follow the rosbag2 MCAP conventions: profile ``ros2``, schema encoding ``ros2msg``
 (the definitions rosbag2 writes, see :mod:`satphase.io.definitions`), message encoding
 ``cdr``, log/publish times in integer nanoseconds, one sequence counter per channel. They
 open in ``ros2 bag``, rosbags, mcap-ros2-support and Foxglove.
 
+An offline output (replay, recover, simulate, the replay summary) is written
+transactionally (:class:`AtomicFile`): to a hidden temporary name beside it, renamed over the
+final name only once complete, so a failure never leaves a partial file under that name and
+an existing file is replaced (``overwrite``) only at that rename. :func:`check_output_path`
+refuses an output that is one of the input's files.
+
 No rclpy here: this module works without a ROS install.
 """
 
 from __future__ import annotations
 
+import errno
 import os
+import stat
 import struct
 import time
 from pathlib import Path
-from typing import Any, Mapping
+from typing import IO, Any, Iterable, Mapping
 
 from mcap import __version__ as _MCAP_VERSION  # noqa: N812
 
@@ -23,13 +31,158 @@ from satphase.errors import BagError, SatphaseError
 from satphase.io._mcap_writer import McapWriter
 from satphase.io.definitions import DEFINITIONS
 
-__all__ = ['LIBRARY', 'BagWriter', 'RotatingBagWriter']
+__all__ = ['LIBRARY', 'PARTIAL_PREFIX', 'AtomicFile', 'BagWriter', 'RotatingBagWriter',
+           'bag_input_paths', 'check_output_path', 'same_file']
 
 #: The ``library`` string of the MCAP header of bags satphase writes.
 LIBRARY = f'satphase {_SATPHASE_VERSION} (mcap-python {_MCAP_VERSION})'
 _COMPRESSION = {'zstd': 'zstd', 'lz4': 'lz4', 'none': '', '': ''}
 #: Channel metadata written for every topic (rosbag2 reads ``offered_qos_profiles``).
 _DEFAULT_CHANNEL_METADATA = {'offered_qos_profiles': '[]'}
+#: A transactional output is written to ``.<name>.partial-<pid>`` in the output's folder
+#: (hidden; the same filesystem, so the final rename is atomic; the pid tells whose it is).
+PARTIAL_PREFIX = '.'
+_PARTIAL_SUFFIX = '.partial-'
+#: Numbered alternatives tried when a temporary name is taken (a stale one, same pid).
+_PARTIAL_ATTEMPTS = 100
+
+
+def same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
+    """True if ``a`` and ``b`` name one file: the same inode when both exist (hard links and
+    symlinks included), else the same absolute path with symlinks resolved."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
+def bag_input_paths(bag: Path, files: Iterable[Path]) -> list[Path]:
+    """Every path of an input bag that an output must not be: the bag (file or folder), its
+    storage files (``BagReader.files``) and, for a rosbag2 folder, its ``metadata.yaml``."""
+    paths = [bag, *files]
+    if bag.is_dir():
+        paths.append(bag / 'metadata.yaml')
+    return paths
+
+
+def check_output_path(output: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str]],
+                      *, what: str = 'output', error: type[SatphaseError] = BagError) -> None:
+    """Refuse (``error``, one line) an ``output`` that is one of ``inputs`` (see
+    :func:`same_file`), whatever ``overwrite`` says: writing it would destroy the input."""
+    for path in inputs:
+        if same_file(output, path):
+            if Path(path).is_dir():
+                raise error(f'{what} {output} is the input folder {path}; not written')
+            raise error(f'{what} {output} is {path}, a file of the input bag; not written')
+
+
+class AtomicFile:
+    """A file written under a temporary name and renamed to ``path`` by :meth:`commit`.
+
+    The temporary (``.<name>.partial-<pid>``, beside the target) is created at once.
+    Refuses (``error``) a ``path`` that exists unless ``overwrite``, and an existing one
+    that is not a regular file (a directory, FIFO, device) in any case; without
+    ``overwrite`` the commit does not replace a file that appeared meanwhile. A ``path``
+    that is a symlink has its target replaced. :meth:`discard` removes the temporary and
+    leaves ``path`` as it was.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, overwrite: bool = False,
+                 error: type[SatphaseError] = BagError) -> None:
+        self.path = Path(path)
+        self._overwrite = overwrite
+        self._error = error
+        self._target = Path(os.path.realpath(self.path)) if self.path.is_symlink() else self.path
+        try:
+            mode = os.stat(self._target).st_mode
+        except FileNotFoundError:
+            mode = None
+        except OSError as err:
+            raise error(f'cannot create {self.path}: {err.strerror or err}') from err
+        if mode is not None:
+            if stat.S_ISDIR(mode):
+                raise error(f'{self.path} is a directory, not a file path')
+            if not overwrite:
+                raise error(f'{self.path} exists (use --overwrite to replace it)')
+            if not stat.S_ISREG(mode):
+                raise error(f'{self.path} exists and is not a regular file; not replaced')
+        self.temp_path, self.stream = self._create_temp()
+        self._done = False
+
+    def _create_temp(self) -> tuple[Path, IO[bytes]]:
+        base = f'{PARTIAL_PREFIX}{self._target.name}{_PARTIAL_SUFFIX}{os.getpid()}'
+        flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, 'O_CLOEXEC', 0)
+        for attempt in range(_PARTIAL_ATTEMPTS):
+            temp = self._target.parent / (base if attempt == 0 else f'{base}.{attempt}')
+            try:
+                fd = os.open(temp, flags, 0o666)
+            except FileExistsError:
+                continue
+            except OSError as err:
+                raise self._error(f'cannot create {self.path}: {err.strerror or err}') from err
+            return temp, os.fdopen(fd, 'wb')
+        raise self._error(f'cannot create {self.path}: {_PARTIAL_ATTEMPTS} temporary names '
+                          f'{base}* beside it are taken')
+
+    @property
+    def done(self) -> bool:
+        """True once committed or discarded."""
+        return self._done
+
+    def commit(self) -> None:
+        """Flush the temporary to disk and rename it to ``path``; on failure it is removed."""
+        if self._done:
+            return
+        self._done = True
+        try:
+            self.stream.flush()
+            os.fsync(self.stream.fileno())
+            self.stream.close()
+            if self._overwrite:
+                os.replace(self.temp_path, self._target)
+            else:
+                self._link_new()
+        except OSError as err:
+            self._remove_temp()
+            if err.errno == errno.EEXIST:
+                raise self._error(f'{self.path} exists (use --overwrite to replace it); '
+                                  'not replaced') from err
+            raise self._error(f'cannot write {self.path}: {err.strerror or err}') from err
+        except BaseException:
+            self._remove_temp()
+            raise
+
+    def _link_new(self) -> None:
+        """Give the temporary the final name only if that name is still free."""
+        try:
+            os.link(self.temp_path, self._target)
+        except OSError as err:
+            if err.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EXDEV):
+                raise
+            # No hard links here (some filesystems): the check and the rename are not one
+            # step, but nothing else creates this name in practice.
+            if os.path.lexists(self._target):
+                raise FileExistsError(errno.EEXIST, 'exists', str(self._target)) from err
+            os.replace(self.temp_path, self._target)
+            return
+        os.unlink(self.temp_path)
+
+    def discard(self) -> None:
+        """Close and remove the temporary; ``path`` is untouched. Idempotent."""
+        if self._done:
+            return
+        self._done = True
+        self._remove_temp()
+
+    def _remove_temp(self) -> None:
+        try:
+            self.stream.close()
+        except OSError:
+            pass
+        try:
+            os.unlink(self.temp_path)
+        except OSError:
+            pass
 
 
 class BagWriter:
@@ -43,11 +196,17 @@ class BagWriter:
     unless ``overwrite``. Usable as a context manager; :meth:`close` writes the summary.
     The records are written by :class:`satphase.io._mcap_writer.McapWriter` (mcap's record
     classes; a fast path for Message records).
+
+    ``atomic``: write an :class:`AtomicFile` (the offline commands): nothing appears under
+    ``path`` until :meth:`close` renames the complete bag there, :meth:`discard` (or an
+    exception leaving the ``with`` block) leaves ``path`` as it was. Not for a live
+    recording, whose flushed part must survive a ``kill -9`` under its own name.
     """
 
     def __init__(self, path: str | os.PathLike[str], *, overwrite: bool = False,
                  compression: str = 'zstd', chunk_size: int = 1024 * 1024,
-                 flush_interval_s: float | None = 0.5, library: str = LIBRARY) -> None:
+                 flush_interval_s: float | None = 0.5, library: str = LIBRARY,
+                 atomic: bool = False) -> None:
         self.path = Path(path)
         if compression not in _COMPRESSION:
             raise BagError(f"unknown compression {compression!r} (use 'zstd', 'lz4' or 'none')")
@@ -55,18 +214,26 @@ class BagWriter:
             raise BagError(f'chunk_size must be positive, got {chunk_size}')
         if self.path.is_dir():
             raise BagError(f'{self.path} is a directory, not a bag file path')
-        try:
-            self._stream = open(self.path, 'wb' if overwrite else 'xb')  # noqa: SIM115
-        except FileExistsError as err:
-            raise BagError(f"{self.path} exists (use --overwrite to replace it)") from err
-        except OSError as err:
-            raise BagError(f'cannot create {self.path}: {err.strerror or err}') from err
+        self._atomic: AtomicFile | None = None
+        if atomic:
+            self._atomic = AtomicFile(self.path, overwrite=overwrite)
+            self._stream = self._atomic.stream
+        else:
+            try:
+                self._stream = open(self.path, 'wb' if overwrite else 'xb')  # noqa: SIM115
+            except FileExistsError as err:
+                raise BagError(f"{self.path} exists (use --overwrite to replace it)") from err
+            except OSError as err:
+                raise BagError(f'cannot create {self.path}: {err.strerror or err}') from err
         try:
             self._writer = McapWriter(self._stream, chunk_size=chunk_size,
                                       compression=_COMPRESSION[compression])
             self._writer.start(profile='ros2', library=library)
         except (ImportError, ValueError, OSError) as err:  # compressor missing; I/O
-            self._stream.close()
+            if self._atomic is not None:
+                self._atomic.discard()
+            else:
+                self._stream.close()
             raise BagError(f'cannot start writing {self.path}: {err}') from err
         self._schemas: dict[tuple[str, str, bytes], int] = {}
         self._channels: dict[str, list[Any]] = {}   # topic -> [channel_id, next_seq, type]
@@ -184,20 +351,36 @@ class BagWriter:
         return self._closed
 
     def close(self) -> None:
-        """Write the summary (indexes, statistics) and close the file. Idempotent."""
+        """Write the summary (indexes, statistics) and close the file (an atomic bag: then
+        rename it to :attr:`path`; if that fails, nothing is left). Idempotent."""
         if self._closed:
             return
         self._closed = True
+        atomic = self._atomic
         try:
             self._writer.finish()
         except OSError as err:
+            if atomic is not None:
+                atomic.discard()
             raise BagError(f'cannot finish {self.path}: {err.strerror or err}') from err
+        except BaseException:
+            if atomic is not None:
+                atomic.discard()
+            raise
         finally:
-            self._stream.close()
+            if atomic is None:
+                self._stream.close()
+        if atomic is not None:
+            atomic.commit()
 
     def discard(self) -> None:
-        """Abandon the bag: close it quietly and delete the file (a failed replay or
-        recovery must not leave a half-written output that looks finished)."""
+        """Abandon the bag (a failed replay or recovery must not leave a half-written
+        output that looks finished): an atomic bag's temporary is removed and :attr:`path`
+        left as it was; otherwise the file is closed quietly and deleted."""
+        if self._atomic is not None:
+            self._closed = True
+            self._atomic.discard()
+            return
         try:
             self.close()
         except SatphaseError:
@@ -214,8 +397,11 @@ class BagWriter:
     def __enter__(self) -> BagWriter:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if exc_type is not None and self._atomic is not None:
+            self.discard()
+        else:
+            self.close()
 
 
 class RotatingBagWriter:
