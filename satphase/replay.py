@@ -39,8 +39,7 @@ from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_
 from satphase.io.metadata import PARAMETERS_METADATA_NAME, bag_parameters, parameters_metadata
 from satphase.io.reader import open_bag
 from satphase.io.telemetry import encode_outputs, feed_message, telemetry_stamp
-from satphase.io.writer import (AtomicFile, BagWriter, bag_input_paths, check_output_path,
-                                same_file)
+from satphase.io.writer import AtomicFile, BagWriter, bag_input_paths, check_output_path, same_file
 
 __all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'replay_bag', 'replay_telemetry']
 

@@ -15,6 +15,11 @@ message-compressed bag every payload is decompressed as it is read. Anything els
 with a :class:`~satphase.errors.BagError`, never read as if it were plain. A single storage
 file is checked the same way against the bag information rosbag2 stores inside it.
 
+A folder's storage files and ``metadata.yaml`` must be regular files inside it once symlinks
+are resolved (a listed ``../../etc/passwd`` or absolute path is refused, never opened), and a
+bag file given directly must be a regular file: a FIFO or device is refused before it is
+opened, as reading it would block.
+
 No rclpy here: this module works without a ROS install.
 """
 
@@ -139,8 +144,9 @@ def rosbag2_folder(path: str | os.PathLike[str]) -> Rosbag2Folder:
 
     Raises :class:`BagError` for a missing or malformed metadata file, a ``version`` newer
     than :data:`ROSBAG2_MAX_VERSION`, a ``storage_identifier`` other than 'mcap' or
-    'sqlite3', a compression other than zstd file/message compression, or a missing
-    storage file.
+    'sqlite3', a compression other than zstd file/message compression, a
+    ``relative_file_paths`` that is not a list of file names each listed once, or a storage
+    file that is missing, outside the folder (symlinks resolved) or not a regular file.
     """
     folder = Path(path)
     meta = folder / 'metadata.yaml'
@@ -174,7 +180,7 @@ def rosbag2_folder(path: str | os.PathLike[str]) -> Rosbag2Folder:
     mode, fmt = _check_compression(str(meta), mode, fmt)
     if not isinstance(relative, list):
         raise BagError(f'{meta}: relative_file_paths is not a list')
-    files: list[Path] = []
+    files = []
     for name in relative:
         if not isinstance(name, str) or not name:
             raise BagError(f'{meta}: relative_file_paths entry {name!r} is not a file name')
