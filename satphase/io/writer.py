@@ -31,7 +31,7 @@ from satphase.errors import BagError, SatphaseError
 from satphase.io._mcap_writer import McapWriter
 from satphase.io.definitions import DEFINITIONS
 
-__all__ = ['LIBRARY', 'PARTIAL_PREFIX', 'AtomicFile', 'BagWriter', 'RotatingBagWriter',
+__all__ = ['LIBRARY', 'AtomicFile', 'BagWriter', 'RotatingBagWriter',
            'bag_input_paths', 'check_output_path', 'same_file']
 
 #: The ``library`` string of the MCAP header of bags satphase writes.
@@ -39,10 +39,9 @@ LIBRARY = f'satphase {_SATPHASE_VERSION} (mcap-python {_MCAP_VERSION})'
 _COMPRESSION = {'zstd': 'zstd', 'lz4': 'lz4', 'none': '', '': ''}
 #: Channel metadata written for every topic (rosbag2 reads ``offered_qos_profiles``).
 _DEFAULT_CHANNEL_METADATA = {'offered_qos_profiles': '[]'}
-#: A transactional output is written to ``.<name>.partial-<pid>`` in the output's folder
-#: (hidden; the same filesystem, so the final rename is atomic; the pid tells whose it is).
-PARTIAL_PREFIX = '.'
-_PARTIAL_SUFFIX = '.partial-'
+#: The temporary name of a transactional output, in the output's folder (hidden; the same
+#: filesystem, so the final rename is atomic; the pid tells whose it is).
+_PARTIAL_NAME = '.{name}.partial-{pid}'
 #: Numbered alternatives tried when a temporary name is taken (a stale one, same pid).
 _PARTIAL_ATTEMPTS = 100
 
@@ -110,7 +109,7 @@ class AtomicFile:
         self._done = False
 
     def _create_temp(self) -> tuple[Path, IO[bytes]]:
-        base = f'{PARTIAL_PREFIX}{self._target.name}{_PARTIAL_SUFFIX}{os.getpid()}'
+        base = _PARTIAL_NAME.format(name=self._target.name, pid=os.getpid())
         flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, 'O_CLOEXEC', 0)
         for attempt in range(_PARTIAL_ATTEMPTS):
             temp = self._target.parent / (base if attempt == 0 else f'{base}.{attempt}')
