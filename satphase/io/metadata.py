@@ -11,6 +11,7 @@ from typing import Any, Mapping, Protocol
 import yaml
 
 from satphase.errors import BagError
+from satphase.io.yaml_text import YamlTextError, dump_yaml, load_yaml
 
 __all__ = ['PARAMETERS_METADATA_NAME', 'bag_parameters', 'parameters_metadata']
 
@@ -32,7 +33,7 @@ def parameters_metadata(parameters: Mapping[str, Any]) -> dict[str, str]:
     """The ``satphase.parameters`` metadata record of a flat parameter dict."""
     plain = {k: (list(v) if isinstance(v, tuple) else v) for k, v in parameters.items()}
     try:
-        text = yaml.safe_dump(plain, sort_keys=True, default_flow_style=None)
+        text = dump_yaml(plain)
     except yaml.YAMLError as err:
         raise BagError(f'parameters cannot be stored as YAML: {err}') from err
     return {'yaml': text}
@@ -44,9 +45,9 @@ def bag_parameters(reader: _HasMetadata) -> dict[str, Any] | None:
     if record is None or 'yaml' not in record:
         return None
     try:
-        value = yaml.safe_load(record['yaml'])
-    except yaml.YAMLError as err:
-        raise BagError(f'{reader.path}: stored parameters are not valid YAML: {err}') from err
+        value = load_yaml(record['yaml'], f'{reader.path}: stored parameters')
+    except YamlTextError as err:
+        raise BagError(str(err)) from err
     if value is None:
         return {}
     if not isinstance(value, dict):

@@ -1,7 +1,8 @@
 """Parameters from text: ROS 2 parameter files and ``name:=value`` overrides.
 
-The values are parsed here (YAML, safe loader); they are checked against the parameter
-table by :func:`satphase.core.config.validate_parameters`.
+The values are parsed here (:func:`satphase.io.yaml_text.load_yaml`: safe, bounded, YAML 1.2
+floats such as ``1e-9`` as rcl reads them); they are checked against the parameter table by
+:func:`satphase.core.config.validate_parameters`.
 """
 
 from __future__ import annotations
@@ -11,11 +12,10 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from satphase.core.config import merge_parameters
 from satphase.core.parameters import NODE_NAME
 from satphase.errors import ParameterError
+from satphase.io.yaml_text import YamlTextError, load_yaml, read_yaml_file
 
 __all__ = ['load_parameter_file', 'parse_override', 'resolve_parameters']
 
@@ -27,9 +27,9 @@ def parse_override(text: str) -> tuple[str, Any]:
     if not sep or not name:
         raise ParameterError(text, "expected name:=value (e.g. -p initial_attitude:=[0,0,0,1])")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ''
-    except yaml.YAMLError as err:
-        raise ParameterError(name, f'value {raw!r} is not valid YAML: {err}') from err
+        value = load_yaml(raw, 'value') if raw.strip() else ''
+    except YamlTextError as err:
+        raise ParameterError(name, err.reason) from err
     return name, value
 
 
@@ -82,12 +82,12 @@ def load_parameter_file(path: str | os.PathLike[str], node_name: str = NODE_NAME
     """
     p = Path(path)
     try:
-        tree = yaml.safe_load(p.read_text(encoding='utf-8'))
+        tree = read_yaml_file(p)
     except OSError as err:
         raise ParameterError(str(p), f'cannot read parameter file: {err.strerror or err}') \
             from err
-    except yaml.YAMLError as err:
-        raise ParameterError(str(p), f'not valid YAML: {err}') from err
+    except YamlTextError as err:
+        raise ParameterError(str(p), err.reason) from err
     sections: list[tuple[tuple[str, ...], dict[str, Any]]] = []
     _node_sections(tree, (), sections)
     if not sections:

@@ -28,12 +28,11 @@ from operator import itemgetter
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping, NamedTuple, Sequence
 
-import yaml
-
 from satphase.errors import BagError
 from satphase.io.storage import ChannelInfo, RawMessage, StorageReader
 from satphase.io.storage_mcap import McapStorage
 from satphase.io.storage_sqlite import SqliteStorage
+from satphase.io.yaml_text import YamlTextError, read_yaml_file
 
 __all__ = [
     'ROSBAG2_MAX_VERSION', 'ROSBAG2_STORAGE_IDENTIFIERS', 'BagMessage', 'BagReader',
@@ -113,14 +112,15 @@ def rosbag2_folder(path: str | os.PathLike[str]) -> Rosbag2Folder:
         return Rosbag2Folder(folder, tuple(files),
                              'sqlite3' if files[0].suffix == '.db3' else 'mcap')
     try:
-        info = yaml.safe_load(meta.read_text(encoding='utf-8'))
+        info = read_yaml_file(meta)
         info = info['rosbag2_bagfile_information']
         relative = info.get('relative_file_paths') or []
         version = info.get('version')
         storage = info.get('storage_identifier')
         mode, fmt = info.get('compression_mode'), info.get('compression_format')
-    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError,
-            AttributeError) as err:
+    except YamlTextError as err:
+        raise BagError(f'{meta} is not a rosbag2 metadata file: {err.reason}') from err
+    except (OSError, KeyError, TypeError, AttributeError) as err:
         raise BagError(f'{meta} is not a rosbag2 metadata file: {err}') from err
     if isinstance(version, bool) or not isinstance(version, int) or version < 1:
         raise BagError(f'{meta}: version {version!r} is not a rosbag2 bag version')

@@ -18,6 +18,8 @@ from typing import Any, Iterator, Mapping, Protocol
 
 import yaml
 
+from satphase.io.yaml_text import YamlTextError, load_yaml
+
 __all__ = ['YAML_LOADER', 'ChannelInfo', 'RawMessage', 'StorageReader', 'log_time_key',
            'parse_bag_info']
 
@@ -27,12 +29,13 @@ YAML_LOADER: Any = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
 def parse_bag_info(text: str | None) -> Mapping[str, Any] | None:
     """The rosbag2 bag information in ``text`` (a serialized ``metadata.yaml``), or None
-    when there is none or it does not parse."""
+    when there is none or it does not parse (or is refused by
+    :func:`satphase.io.yaml_text.load_yaml`'s limits)."""
     if not text:
         return None
     try:
-        info = yaml.load(text, Loader=YAML_LOADER)  # noqa: S506 - a safe loader
-    except yaml.YAMLError:
+        info = load_yaml(text, 'bag information')
+    except YamlTextError:
         return None
     if isinstance(info, dict) and isinstance(info.get('rosbag2_bagfile_information'), dict):
         info = info['rosbag2_bagfile_information']

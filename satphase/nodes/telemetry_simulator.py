@@ -16,7 +16,6 @@ import time
 from typing import Any
 
 import rclpy
-import yaml
 from geometry_msgs.msg import InertiaStamped, QuaternionStamped, Vector3Stamped
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
@@ -28,6 +27,7 @@ from satphase.errors import ParameterError, SatphaseError
 from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE,
                                   encode_inertia_stamped, encode_quaternion_stamped,
                                   encode_vector3_stamped)
+from satphase.io.yaml_text import YamlTextError, load_yaml
 from satphase.nodes.node_parameters import declare_parameters
 
 NODE_NAME = SIMULATOR_NODE_NAME
@@ -78,9 +78,9 @@ class TelemetrySimulator(Node):
         overrides = None
         if v['scenario_overrides'].strip():
             try:
-                overrides = yaml.safe_load(v['scenario_overrides'])
-            except yaml.YAMLError as err:
-                raise ParameterError('scenario_overrides', f'not valid YAML: {err}') from None
+                overrides = load_yaml(v['scenario_overrides'], 'scenario_overrides')
+            except YamlTextError as err:
+                raise ParameterError('scenario_overrides', err.reason) from None
             if not isinstance(overrides, dict):
                 raise ParameterError('scenario_overrides',
                                      f'expected a YAML mapping, got {overrides!r}')
