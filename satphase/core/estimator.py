@@ -37,11 +37,30 @@ from satphase.core.rotation import (quat_from_rotvec, quat_multiply, quat_normal
                                     quat_rotate_inverse)
 from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_NON_FINITE,
                                  REASON_NOT_POSITIVE_DEFINITE, REASON_OUT_OF_ORDER,
-                                 REASON_TRIANGLE_INEQUALITY, FeedResult, Inertia6, LoopEvent,
-                                 Quaternion, StateOutput, TelemetrySample, Vector3)
+                                 REASON_OUT_OF_RANGE, REASON_TRIANGLE_INEQUALITY, FeedResult,
+                                 Inertia6, LoopEvent, Quaternion, StateOutput, TelemetrySample,
+                                 Vector3)
 from satphase.errors import IntegrationError
 
 _NS = 1e-9
+
+# Magnitudes a sample may have (else it is rejected as out_of_range). The arithmetic forms,
+# per sample: products of three inertia entries (the determinant, <= 1e150 here) and of two
+# (cofactors), J = I^-1 (entries <= 1 / smallest principal moment <= 1e50), v = J L_o
+# (<= 3e100), and per step omega = J Pi - v, E = 1/2 Pi.J Pi and squares of omega h: with
+# |L| and |L_o| up to 1e50 every one stays below 1e201, and the determinant above 1e-150,
+# far (>= 1e100) from overflow (1.8e308) and from the loss of precision of subnormal
+# numbers (2.2e-308). Any real body (a 1 g chip: 1e-9 kg m^2; a space station: 1e9) is
+# well inside.
+#: Smallest principal moment of inertia accepted, kg m^2.
+INERTIA_MIN = 1e-50
+#: Largest magnitude of an inertia entry (so of a principal moment), kg m^2.
+INERTIA_MAX = 1e50
+#: Largest magnitude of an internal momentum (L_o) component, kg m^2/s.
+INTERNAL_MOMENTUM_MAX = 1e50
+# What a failing integration's arithmetic may raise besides IntegrationError (a NaN the
+# root finder meets, a math domain error, an overflow in ``**`` or a division by zero).
+_ARITHMETIC_FAILURES = (IntegrationError, ArithmeticError, ValueError)
 
 
 @dataclass(slots=True)
@@ -99,11 +118,21 @@ def _inspect(sample: TelemetrySample, triangle_tolerance: float
     if not math.isfinite(sum(inertia) + sum(internal)) and not all(
             math.isfinite(v) for v in inertia + internal):
         return (REASON_NON_FINITE, f'non-finite value in {inertia + internal!r}'), *_NO_VALUES
+    # Before the eigenvalues: they square and cube the entries.
+    if max(abs(v) for v in inertia) > INERTIA_MAX:
+        return ((REASON_OUT_OF_RANGE, f'inertia {inertia!r} has an entry above '
+                 f'{INERTIA_MAX!r} kg m^2'), *_NO_VALUES)
+    if max(abs(v) for v in internal) > INTERNAL_MOMENTUM_MAX:
+        return ((REASON_OUT_OF_RANGE, f'internal momentum {internal!r} has a component above '
+                 f'{INTERNAL_MOMENTUM_MAX!r} kg m^2/s'), *_NO_VALUES)
     low, mid, high = symmetric_eigenvalues(inertia)
     problem = None
     if not (low > 1e-12 * abs(high)) or low <= 0.0:
         problem = (REASON_NOT_POSITIVE_DEFINITE,
                    f'principal moments {low!r}, {mid!r}, {high!r} kg m^2 are not all positive')
+    elif low < INERTIA_MIN:
+        problem = (REASON_OUT_OF_RANGE, f'principal moment {low!r} kg m^2 is below '
+                   f'{INERTIA_MIN!r} kg m^2')
     elif low + mid < high * (1.0 - triangle_tolerance):
         problem = (REASON_TRIANGLE_INEQUALITY,
                    f'principal moments {low!r} + {mid!r} < {high!r} kg m^2 (no physical body)')
@@ -215,34 +244,51 @@ class AttitudeEstimator:
             self.rejections[reason] = self.rejections.get(reason, 0) + 1
             return FeedResult(False, reason, detail)
         snapshot = self._snapshot()
+        origin_ns = self._origin_ns
         self.accepted += 1
         self.last_stamp_ns = sample.stamp_ns
         result = FeedResult(True)
-        entry = self._prepare(sample.stamp_ns, inertia, internal, middle)
-        if self._origin_ns is None:
-            self._initialise(entry, sample, result)
-            return result
         try:
-            self._append_and_integrate(entry, result)
-        except IntegrationError as err:
+            entry = self._prepare(sample.stamp_ns, inertia, internal, middle)
+            if origin_ns is None:
+                self._initialise(entry, sample, result)
+            else:
+                self._append_and_integrate(entry, result)
+            self._check_finite()
+        except _ARITHMETIC_FAILURES as err:
             # Transactional: the sample is rejected and the state is as before it came.
             self._restore(snapshot)
+            self._origin_ns = origin_ns
             self.rejections[REASON_INTEGRATION_FAILED] = \
                 self.rejections.get(REASON_INTEGRATION_FAILED, 0) + 1
-            return FeedResult(False, REASON_INTEGRATION_FAILED, str(err))
+            detail = str(err) if isinstance(err, IntegrationError) else \
+                f'the arithmetic failed ({type(err).__name__}: {err})'
+            return FeedResult(False, REASON_INTEGRATION_FAILED, detail)
         return result
+
+    def _check_finite(self) -> None:
+        """Raise IntegrationError if the state is not finite (never output a NaN state)."""
+        a, m = self._attitude, self._momentum
+        if not math.isfinite(a[0] + a[1] + a[2] + a[3] + m[0] + m[1] + m[2] + self._energy):
+            raise IntegrationError('the integration did not stay finite')
 
     def finish(self) -> FeedResult:
         """End of stream: integrate the intervals a look-ahead was holding back."""
         result = FeedResult(True)
         while self._origin_ns is not None and self._next_end <= self._count - 1:
+            snapshot = self._snapshot()
+            interval = FeedResult(True)   # merged only if the interval succeeds
             try:
-                self._integrate_interval(self._next_end, self._count - 1, result)
-            except IntegrationError as err:
+                self._integrate_interval(self._next_end, self._count - 1, interval)
+                self._check_finite()
+            except _ARITHMETIC_FAILURES as err:
+                self._restore(snapshot)
                 self.rejections[REASON_INTEGRATION_FAILED] = \
                     self.rejections.get(REASON_INTEGRATION_FAILED, 0) + 1
                 result.reason, result.detail = REASON_INTEGRATION_FAILED, str(err)
                 break
+            result.states.extend(interval.states)
+            result.loops.extend(interval.loops)
             self._next_end += 1
         return result
 

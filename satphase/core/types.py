@@ -23,11 +23,17 @@ REASON_OUT_OF_ORDER = 'out_of_order'
 REASON_UNPAIRED = 'unpaired'            # the live node: half a sample, its partner never came
 REASON_FRAME_MISMATCH = 'frame_mismatch'  # the two halves name different frames
 REASON_MALFORMED = 'malformed'            # a message that does not decode (bag or wire)
-REASON_INTEGRATION_FAILED = 'integration_failed'  # needed more than max_substeps substeps
+# The integration of the interval failed: more than max_substeps substeps, or its arithmetic
+# did not stay finite (the state is rolled back).
+REASON_INTEGRATION_FAILED = 'integration_failed'
+# Finite, but of a magnitude the arithmetic cannot carry: a principal moment of inertia
+# outside [1e-50, 1e50] kg m^2, an inertia entry or L_o component above 1e50 (see
+# satphase.core.estimator INERTIA_MIN / INERTIA_MAX / INTERNAL_MOMENTUM_MAX).
+REASON_OUT_OF_RANGE = 'out_of_range'
 REJECTION_REASONS = (
     REASON_NON_FINITE, REASON_NOT_POSITIVE_DEFINITE, REASON_TRIANGLE_INEQUALITY,
     REASON_OUT_OF_ORDER, REASON_UNPAIRED, REASON_FRAME_MISMATCH, REASON_MALFORMED,
-    REASON_INTEGRATION_FAILED,
+    REASON_INTEGRATION_FAILED, REASON_OUT_OF_RANGE,
 )
 
 
