@@ -21,8 +21,8 @@ from satphase.io.parameter_file import load_parameter_file, parse_override
 from satphase.io.reader import open_bag
 from satphase.io.storage import parse_bag_info
 from satphase.io.writer import BagWriter
-from satphase.io.yaml_text import (YAML_MAX_ALIASES, YAML_MAX_BYTES, YAML_MAX_DEPTH,
-                                   YamlTextError, dump_yaml, load_yaml)
+from satphase.io.yaml_text import (YAML_MAX_ALIASES, YAML_MAX_BYTES, YAML_MAX_DEPTH, YamlTextError,
+                                   dump_yaml, load_yaml)
 
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = ROOT / 'bags' / 'antenna_axis3_60s.mcap'

@@ -57,7 +57,7 @@ _BASE_LOADER: Any = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 _YAML12_FLOAT = re.compile(r'''^[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?$''')
 
 
-class _Loader(_BASE_LOADER):  # type: ignore[misc, valid-type]
+class _Loader(_BASE_LOADER):  # type: ignore[misc]
     """The safe loader with YAML 1.2 floats."""
 
 
