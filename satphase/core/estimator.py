@@ -118,13 +118,14 @@ def _inspect(sample: TelemetrySample, triangle_tolerance: float
     if not math.isfinite(sum(inertia) + sum(internal)) and not all(
             math.isfinite(v) for v in inertia + internal):
         return (REASON_NON_FINITE, f'non-finite value in {inertia + internal!r}'), *_NO_VALUES
-    # Before the eigenvalues: they square and cube the entries.
-    if max(abs(v) for v in inertia) > INERTIA_MAX:
+    # Before the eigenvalues: they square and cube the entries. (max/min of the tuples: a
+    # fraction of a microsecond per sample, on the hot path.)
+    if max(inertia) > INERTIA_MAX or min(inertia) < -INERTIA_MAX:
         return ((REASON_OUT_OF_RANGE, f'inertia {inertia!r} has an entry above '
-                 f'{INERTIA_MAX!r} kg m^2'), *_NO_VALUES)
-    if max(abs(v) for v in internal) > INTERNAL_MOMENTUM_MAX:
+                 f'{INERTIA_MAX!r} kg m^2 in magnitude'), *_NO_VALUES)
+    if max(internal) > INTERNAL_MOMENTUM_MAX or min(internal) < -INTERNAL_MOMENTUM_MAX:
         return ((REASON_OUT_OF_RANGE, f'internal momentum {internal!r} has a component above '
-                 f'{INTERNAL_MOMENTUM_MAX!r} kg m^2/s'), *_NO_VALUES)
+                 f'{INTERNAL_MOMENTUM_MAX!r} kg m^2/s in magnitude'), *_NO_VALUES)
     low, mid, high = symmetric_eigenvalues(inertia)
     problem = None
     if not (low > 1e-12 * abs(high)) or low <= 0.0:
