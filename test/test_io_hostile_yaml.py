@@ -191,6 +191,19 @@ def test_parameter_file_floats_and_limits(tmp_path: Path) -> None:
     with pytest.raises(ParameterError) as info:
         load_parameter_file(path)
     assert str(info.value) == (f"parameter '{path}': not UTF-8 text: byte 0xff at offset 43")
+    path.write_text('/**:\n  ros__parameters:\n    body_frame_id: ' + 'b' * 100 + '\n')
+    with pytest.raises(ParameterError, match='more than the maximum 100'):
+        load_parameter_file(path, max_bytes=100)
+    assert load_parameter_file(path, max_bytes=200) == {'body_frame_id': 'b' * 100}
+
+
+def test_override_bomb(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bomb = _bomb().replace('\n', ', ').rstrip(', ')
+    out = tmp_path / 'out.mcap'
+    code, err = _run_cli(capsys, 'replay', SAMPLE, '-o', out, '-p', f'initial_attitude:={{{bomb}}}')
+    assert code == 1
+    _one_line_error(err, "parameter 'initial_attitude': refused")
+    assert not out.exists()
 
 
 @pytest.mark.parametrize('content', ['bomb', 'latin1', 'invalid'])

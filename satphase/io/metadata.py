@@ -11,7 +11,7 @@ from typing import Any, Mapping, Protocol
 import yaml
 
 from satphase.errors import BagError
-from satphase.io.yaml_text import YamlTextError, dump_yaml, load_yaml
+from satphase.io.yaml_text import YAML_MAX_BYTES, YamlTextError, dump_yaml, load_yaml
 
 __all__ = ['PARAMETERS_METADATA_NAME', 'bag_parameters', 'parameters_metadata']
 
@@ -39,13 +39,18 @@ def parameters_metadata(parameters: Mapping[str, Any]) -> dict[str, str]:
     return {'yaml': text}
 
 
-def bag_parameters(reader: _HasMetadata) -> dict[str, Any] | None:
-    """The flat parameter dict stored in a bag (``satphase.parameters``), or None."""
+def bag_parameters(reader: _HasMetadata, *, max_bytes: int = YAML_MAX_BYTES
+                   ) -> dict[str, Any] | None:
+    """The flat parameter dict stored in a bag (``satphase.parameters``), or None.
+
+    ``max_bytes``: the largest YAML text read (see :func:`satphase.io.yaml_text.load_yaml`).
+    """
     record = reader.metadata.get(PARAMETERS_METADATA_NAME)
     if record is None or 'yaml' not in record:
         return None
     try:
-        value = load_yaml(record['yaml'], f'{reader.path}: stored parameters')
+        value = load_yaml(record['yaml'], f'{reader.path}: stored parameters',
+                          max_bytes=max_bytes)
     except YamlTextError as err:
         raise BagError(str(err)) from err
     if value is None:

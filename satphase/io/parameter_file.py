@@ -15,7 +15,7 @@ from typing import Any
 from satphase.core.config import merge_parameters
 from satphase.core.parameters import NODE_NAME
 from satphase.errors import ParameterError
-from satphase.io.yaml_text import YamlTextError, load_yaml, read_yaml_file
+from satphase.io.yaml_text import YAML_MAX_BYTES, YamlTextError, load_yaml, read_yaml_file
 
 __all__ = ['load_parameter_file', 'parse_override', 'resolve_parameters']
 
@@ -72,17 +72,19 @@ def _matches(parts: tuple[str, ...], node_name: str, namespace: str) -> str | No
 
 
 def load_parameter_file(path: str | os.PathLike[str], node_name: str = NODE_NAME,
-                        namespace: str = '/') -> dict[str, Any]:
+                        namespace: str = '/', *, max_bytes: int = YAML_MAX_BYTES
+                        ) -> dict[str, Any]:
     """Flat parameters for the node ``namespace``/``node_name`` from a ROS 2 parameter file.
 
     As rcl resolves them: sections ``/**`` and ``node_name`` (``/node_name``) apply to a
     node in the root namespace; ``/ns/node_name`` (or nested ``ns: node_name:``) to the
     node in ``/ns``; ``/**/node_name`` in any namespace. Wildcard sections first, then the
     node's own, each in file order. Nested parameter mappings become dotted names.
+    ``max_bytes``: the largest file read (see :func:`satphase.io.yaml_text.load_yaml`).
     """
     p = Path(path)
     try:
-        tree = read_yaml_file(p)
+        tree = read_yaml_file(p, max_bytes=max_bytes)
     except OSError as err:
         raise ParameterError(str(p), f'cannot read parameter file: {err.strerror or err}') \
             from err
