@@ -200,7 +200,8 @@ def test_parameter_file_floats_and_limits(tmp_path: Path) -> None:
 def test_override_bomb(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bomb = _bomb().replace('\n', ', ').rstrip(', ')
     out = tmp_path / 'out.mcap'
-    code, err = _run_cli(capsys, 'replay', SAMPLE, '-o', out, '-p', f'initial_attitude:={{{bomb}}}')
+    code, err = _run_cli(capsys, 'replay', SAMPLE, '-o', out,
+                         '-p', f'initial_attitude:={{{bomb}}}')
     assert code == 1
     _one_line_error(err, "parameter 'initial_attitude': refused")
     assert not out.exists()
