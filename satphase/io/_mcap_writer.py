@@ -47,6 +47,7 @@ class McapWriter:
             raise ValueError(f'unsupported compression {compression!r}')
         self._compression = compression
         self._pos = 0
+        self._data_crc = 0   # CRC-32 of every byte written (the data section's, at DataEnd)
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
         self._chunk_indexes: list[ChunkIndex] = []
@@ -67,6 +68,7 @@ class McapWriter:
     def _write(self, data: bytes | bytearray) -> None:
         self._stream.write(data)
         self._pos += len(data)
+        self._data_crc = zlib.crc32(data, self._data_crc)
 
     def _record(self, record: Any) -> tuple[int, int]:
         """Write one mcap record object; (offset, length)."""
@@ -174,7 +176,7 @@ class McapWriter:
     def finish(self) -> None:
         """Close the data section, write the summary, footer and magic (stream left open)."""
         self._finalize_chunk()
-        self._record(DataEnd(data_section_crc=0))
+        self._record(DataEnd(data_section_crc=self._data_crc))
         summary_start = self._pos
         builder = RecordBuilder()
         groups: list[SummaryOffset] = []

@@ -1,10 +1,28 @@
-"""MCAP storage backend: indexed reading when the summary is intact, else a full stream scan.
+"""MCAP storage backend: the file read as a stream, checked against its summary and CRCs.
 
-Reads MCAP files from rosbag2, rosbags and satphase. A damaged file (no footer/summary, a
-truncated record, a chunk failing its CRC) is read record by record with mcap's
-:class:`~mcap.stream_reader.StreamReader` as far as it is readable; the damage is described
-in :attr:`McapStorage.damage` instead of raising mid-iteration. Implements
-:class:`satphase.io.storage.StorageReader`.
+Reads MCAP files from rosbag2, rosbags and satphase. Every pass streams the data section
+record by record (parsed here, strictly: a length that runs past its record or the file is
+damage, never a partial read), verifying the CRCs the writer computed (a zero CRC means "not
+computed": that part is read as it is):
+
+* each chunk's ``uncompressed_crc`` (zlib CRC-32 of the decompressed records);
+* the data section CRC of the DataEnd record (every byte from the magic up to DataEnd);
+* the summary CRC of the Footer (the summary and summary offset sections and the footer's
+  fields before the CRC), checked at open: a summary failing it is not trusted at all.
+
+A trusted summary is cross-checked against what a pass reads: its chunk index against the
+chunks found (a missing, inserted or duplicated chunk), its statistics (messages in total and
+per channel) against the messages read. A schema or channel id defined twice with different
+content is damage (the first definition is kept). Every finding goes to
+:attr:`McapStorage.damage`, naming what the file claimed and what was found; nothing raises
+mid-iteration.
+
+Resource limits (keyword arguments of :class:`McapStorage`, defaults below): a chunk
+declaring more than :data:`MAX_CHUNK_SIZE` uncompressed bytes is skipped as damage, and a
+chunk is decompressed into at most its declared size (a zstd or lz4 frame claiming more is
+damage); a record longer than :data:`MAX_RECORD_LENGTH` stops the read there (damage); a file
+without a usable summary is streamed with at most :data:`REORDER_WINDOW` messages held for
+log-time ordering (messages later than that are yielded late and counted as damage).
 
 No rclpy here: this module works without a ROS install.
 """
@@ -12,56 +30,175 @@ No rclpy here: this module works without a ROS install.
 from __future__ import annotations
 
 import heapq
-import io
 import os
 import struct
 import zlib
-from bisect import bisect_right
+from bisect import bisect_left, bisect_right
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Mapping
-
-from mcap.data_stream import ReadDataStream
-from mcap.exceptions import EndOfFile, InvalidMagic, McapError, RecordLengthLimitExceeded
-from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 
 from satphase.errors import BagError
 from satphase.io.storage import ChannelInfo, RawMessage, log_time_key, parse_bag_info
 
-__all__ = ['MCAP_MAGIC', 'ROSBAG2_METADATA_NAME', 'McapStorage']
+__all__ = ['MAX_CHUNK_SIZE', 'MAX_RECORD_LENGTH', 'MCAP_MAGIC', 'REORDER_WINDOW',
+           'ROSBAG2_METADATA_NAME', 'McapStorage']
 
 #: The 8 bytes an MCAP file starts (and ends) with.
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 #: The metadata record in which rosbag2's MCAP plugin stores its bag information
 #: (key ``serialized_metadata``: the YAML of ``metadata.yaml``'s bagfile information).
 ROSBAG2_METADATA_NAME = 'rosbag2'
+#: Default largest declared uncompressed chunk size read (bytes); a larger chunk is damage.
+#: Writers use 1-4 MiB (satphase 1 MiB, rosbag2 768 KiB by default).
+MAX_CHUNK_SIZE = 256 * 2**20
+#: Default largest record length read (bytes; every record, chunks included, and the summary
+#: section as a whole); a longer declared length is damage and the read stops there.
+MAX_RECORD_LENGTH = 256 * 2**20
+#: Default number of messages a stream without a usable summary holds to put them in log-time
+#: order (about 250 bytes each plus payload). When more are held, the oldest are released
+#: down to half of it; a message arriving after a later one was released is yielded late and
+#: counted as damage.
+REORDER_WINDOW = 100_000
 
 _LOG_TIME = log_time_key
-# Inner chunk records, parsed directly (mcap's per-field reads are slow per message).
-_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = 0x03, 0x04, 0x05
+_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
+_OP_CHUNK_INDEX, _OP_STATISTICS, _OP_METADATA, _OP_METADATA_INDEX = 8, 0x0B, 0x0C, 0x0D
+_OP_DATA_END = 0x0F
+#: Opcodes below this one are the spec's (0 is invalid); higher ones are skipped as unknown.
+_FIRST_UNKNOWN_OPCODE = 0x10
 _RECORD_HEAD = struct.Struct('<BQ')
 _MESSAGE_HEAD = struct.Struct('<HIQQ')   # channel_id, sequence, log_time, publish_time
+_MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.size
+_CHUNK_HEAD = struct.Struct('<QQQI')     # start, end, uncompressed_size, uncompressed_crc
+_FOOTER = struct.Struct('<BQQQI')        # opcode, length, summary_start, offsets_start, crc
+_FOOTER_CRC_SPAN = _FOOTER.size - 4      # the footer bytes the summary CRC covers
+_U16, _U32, _U64 = struct.Struct('<H'), struct.Struct('<I'), struct.Struct('<Q')
+
+
+class _Corrupt(ValueError):
+    """A record whose fields do not fit it."""
+
+
+class _Fields:
+    """Strict little-endian field reader over one record body."""
+
+    __slots__ = ('data', 'pos', 'end')
+
+    def __init__(self, data: bytes, pos: int = 0, end: int | None = None) -> None:
+        self.data, self.pos = data, pos
+        self.end = len(data) if end is None else end
+
+    def take(self, n: int) -> bytes:
+        if n > self.end - self.pos:
+            raise _Corrupt(f'a field of {n} bytes runs past the record end')
+        start = self.pos
+        self.pos += n
+        return self.data[start:self.pos]
+
+    def u16(self) -> int:
+        value: int = _U16.unpack(self.take(2))[0]
+        return value
+
+    def u32(self) -> int:
+        value: int = _U32.unpack(self.take(4))[0]
+        return value
+
+    def u64(self) -> int:
+        value: int = _U64.unpack(self.take(8))[0]
+        return value
+
+    def string(self) -> str:
+        return self.take(self.u32()).decode('utf-8')
+
+    def string_map(self) -> dict[str, str]:
+        length = self.u32()
+        inner = _Fields(self.data, self.pos, self.pos + length)
+        if inner.end > self.end:
+            raise _Corrupt('a map runs past the record end')
+        out: dict[str, str] = {}
+        while inner.pos < inner.end:
+            key = inner.string()
+            out[key] = inner.string()
+        self.pos = inner.end
+        return out
+
+    def count_map(self) -> dict[int, int]:
+        length = self.u32()
+        inner = _Fields(self.data, self.pos, self.pos + length)
+        if inner.end > self.end:
+            raise _Corrupt('a map runs past the record end')
+        out: dict[int, int] = {}
+        while inner.pos < inner.end:
+            key = inner.u16()
+            out[key] = inner.u64()
+        self.pos = inner.end
+        return out
+
+
+@dataclass(frozen=True)
+class _Statistics:
+    message_count: int
+    schema_count: int
+    channel_count: int
+    metadata_count: int
+    chunk_count: int
+    channel_message_counts: dict[int, int]
+
+
+@dataclass
+class _Index:
+    """The trusted summary: chunk start offset -> (record length, watermark), statistics."""
+
+    chunks: dict[int, tuple[int, int]]
+    statistics: _Statistics | None
+
+
+def _schema(body: bytes) -> tuple[int, str, str, bytes]:
+    f = _Fields(body)
+    return f.u16(), f.string(), f.string(), f.take(f.u32())
+
+
+def _channel(body: bytes) -> tuple[int, int, str, str, dict[str, str]]:
+    f = _Fields(body)
+    return f.u16(), f.u16(), f.string(), f.string(), f.string_map()
 
 
 class McapStorage:
-    """An MCAP file opened for reading (raises :class:`BagError` if it is not MCAP at all)."""
+    """An MCAP file opened for reading (raises :class:`BagError` if it is not MCAP at all).
 
-    def __init__(self, path: Path) -> None:
+    ``max_chunk_size``, ``max_record_length``, ``reorder_window``: the resource limits (see
+    :data:`MAX_CHUNK_SIZE`, :data:`MAX_RECORD_LENGTH`, :data:`REORDER_WINDOW`).
+    """
+
+    def __init__(self, path: Path, *, max_chunk_size: int = MAX_CHUNK_SIZE,
+                 max_record_length: int = MAX_RECORD_LENGTH,
+                 reorder_window: int = REORDER_WINDOW) -> None:
         self.path = path
+        self.max_chunk_size = max_chunk_size
+        self.max_record_length = max_record_length
+        self.reorder_window = max(2, reorder_window)
         self.channels: dict[int, ChannelInfo] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.message_counts: dict[str, int] | None = None
-        self.damage: list[str] = []
         self.profile = ''
         self.library = ''
-        self._schemas: dict[int, Schema] = {}
-        self._watermarks: dict[int, int] | None = None  # chunk end offset -> watermark
-        self._buffer: list[RawMessage] | None = None
+        self._schema_defs: dict[int, tuple[int, str, str, bytes]] = {}
+        self._channel_defs: dict[int, tuple[int, int, str, str, dict[str, str]]] = {}
+        self._open_damage: list[str] = []
+        self._stream_damage: list[str] | None = None   # of the last complete pass
+        self._notes = self._open_damage                # where definitions' conflicts go
+        self._index: _Index | None = None
+        self._summary_crc = 'absent'    # 'absent' (no summary), 'none' (0), 'ok', 'bad'
+        self._chunk_crcs = (0, 0)       # (with a CRC, chunks) of the last complete pass
+        self._data_crc = 'not reached'  # 'none' (0), 'ok', 'bad', 'not reached'
         try:
             with open(path, 'rb') as f:
                 head = f.read(8)
                 size = os.fstat(f.fileno()).st_size
+                self._size = size
+                if len(head) == 8 and head == MCAP_MAGIC:
+                    self._load_summary(f, size)
         except OSError as err:
             raise BagError(f'cannot open {path}: {err.strerror or err}') from err
         if head != MCAP_MAGIC[:len(head)] or (len(head) < 8 and size > len(head)):
@@ -70,17 +207,55 @@ class McapStorage:
                                'the rosbag2 folder holding it and its metadata.yaml')
             raise BagError(f'{path} is not an MCAP file (bad magic bytes {head[:8].hex(" ")})')
         if len(head) < 8:
-            self.damage.append(f'{path.name}: only {size} bytes, truncated inside the magic')
-            self._buffer = []
+            self._open_damage.append(
+                f'{path.name}: only {size} bytes, truncated inside the magic')
+            self._stream_damage = []
             return
-        if not self._load_summary():
-            self._buffer = list(self._scan(None))
+        if self._index is None:
+            # No trusted summary: one pass now finds the channels (they may be inside chunks),
+            # metadata and damage; messages are streamed by each raw() pass.
+            for _ in self._scan(set()):
+                pass
 
     @property
     def channels_complete(self) -> bool:
-        """Always True once opened: indexed files declare every channel in the summary, and
-        unindexed ones were scanned whole at open."""
-        return self._watermarks is not None or self._buffer is not None
+        """Always True once opened: a trusted summary declares every channel, and a file
+        without one was scanned for its channels at open."""
+        return True
+
+    @property
+    def damage(self) -> list[str]:
+        """Damage found at open (the summary) and by the last complete pass (or the one
+        running, before any completed)."""
+        return self._open_damage + (self._stream_damage or [])
+
+    @property
+    def integrity(self) -> str:
+        """Which CRCs the file has and what they and the summary checks found (one line)."""
+        with_crc, chunks = self._chunk_crcs
+        parts, absent = [], []
+        if with_crc:
+            parts.append(f'chunks ({with_crc} of {chunks})')
+        elif chunks:
+            absent.append('chunks')
+        if self._data_crc in ('ok', 'bad'):
+            parts.append('data section' + (' (MISMATCH)' if self._data_crc == 'bad' else ''))
+        elif self._data_crc == 'none':
+            absent.append('data section')
+        if self._summary_crc in ('ok', 'bad'):
+            parts.append('summary' + (' (MISMATCH)' if self._summary_crc == 'bad' else ''))
+        elif self._summary_crc == 'none':
+            absent.append('summary')
+        text = 'CRCs: ' + (', '.join(parts) + ' checked' if parts else 'none')
+        if absent:
+            text += f' ({", ".join(absent)}: no CRC written, read as they are)'
+        if self._index is not None:
+            text += '; summary index and statistics checked against the data read'
+        elif self._summary_crc == 'absent':
+            text += '; no summary to check against'
+        else:
+            text += '; summary not trusted'
+        return text
 
     @property
     def bag_info(self) -> Mapping[str, Any] | None:
@@ -88,202 +263,475 @@ class McapStorage:
         record = self.metadata.get(ROSBAG2_METADATA_NAME)
         return parse_bag_info(None if record is None else record.get('serialized_metadata'))
 
+    # ------------------------------------------------------------------ definitions
+
+    def _define_schema(self, schema: tuple[int, str, str, bytes], where: str) -> None:
+        known = self._schema_defs.get(schema[0])
+        if known is None:
+            self._schema_defs[schema[0]] = schema
+        elif known != schema:
+            self._notes.append(
+                f'{self.path.name}: schema {schema[0]} is defined twice with different '
+                f'content ({known[1]!r}, then {schema[1]!r} {where}); kept the first')
+
+    def _define_channel(self, channel: tuple[int, int, str, str, dict[str, str]], where: str
+                        ) -> None:
+        cid, schema_id, topic, encoding, metadata = channel
+        known = self._channel_defs.get(cid)
+        if known is not None:
+            if known != channel:
+                self._notes.append(
+                    f'{self.path.name}: channel {cid} is defined twice with different content '
+                    f'(topic {known[2]!r}, then {topic!r} {where}); kept the first: all its '
+                    f'messages are read as {known[2]!r}')
+            return
+        self._channel_defs[cid] = channel
+        schema = self._schema_defs.get(schema_id)
+        if schema is None and schema_id != 0:
+            self._notes.append(f'{self.path.name}: channel {cid} ({topic!r}) refers to schema '
+                               f'{schema_id}, which is not defined before it')
+        self.channels[cid] = ChannelInfo(
+            topic=topic, type_name=schema[1] if schema is not None else '',
+            message_encoding=encoding,
+            schema_encoding=schema[2] if schema is not None else '',
+            schema_data=schema[3] if schema is not None else b'', metadata=metadata)
+
     # ------------------------------------------------------------------ summary
 
-    def _load_summary(self) -> bool:
-        """Read the summary section; False if there is none usable (scan the stream)."""
-        try:
-            with open(self.path, 'rb') as f:
-                reader = SeekingReader(f)
-                summary = reader.get_summary()
-                if summary is None or not summary.chunk_indexes:
-                    return False
-                header = reader.get_header()
-                metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        except (McapError, struct.error, ValueError, OSError, UnicodeDecodeError,
-                StopIteration, KeyError):
-            return False
-        self.profile, self.library = header.profile, header.library
-        self.metadata = metadata
-        self._schemas = dict(summary.schemas)
-        for channel in summary.channels.values():
-            self._add_channel(channel)
-        if summary.statistics is not None:
-            counts: dict[str, int] = {}
-            for cid, n in summary.statistics.channel_message_counts.items():
-                info = self.channels.get(cid)
-                if info is not None:
-                    counts[info.topic] = counts.get(info.topic, 0) + n
-            self.message_counts = counts
-        chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
-        watermarks: dict[int, int] = {}
-        following = None
-        for chunk in reversed(chunks):
-            end = chunk.chunk_start_offset + chunk.chunk_length
-            watermarks[end] = following if following is not None else 2**64
-            start = chunk.message_start_time
-            following = start if following is None else min(following, start)
-        self._watermarks = watermarks
-        return True
+    def _read_record(self, f: Any, offset: int, opcode: int) -> bytes:
+        """The body of the record of ``opcode`` at ``offset`` (_Corrupt if it is not one)."""
+        f.seek(offset)
+        head = f.read(9)
+        if len(head) < 9:
+            raise _Corrupt(f'no record at byte {offset}')
+        op, length = _RECORD_HEAD.unpack(head)
+        if op != opcode or length > min(self.max_record_length, self._size - offset - 9):
+            raise _Corrupt(f'no record of opcode {opcode:#04x} at byte {offset}')
+        body: bytes = f.read(length)
+        return body
 
-    def _add_channel(self, channel: Channel) -> None:
-        schema = self._schemas.get(channel.schema_id)
-        self.channels[channel.id] = ChannelInfo(
-            topic=channel.topic,
-            type_name=schema.name if schema is not None else '',
-            message_encoding=channel.message_encoding,
-            schema_encoding=schema.encoding if schema is not None else '',
-            schema_data=bytes(schema.data) if schema is not None else b'',
-            metadata=dict(channel.metadata))
+    def _load_summary(self, f: Any, size: int) -> None:
+        """Read and check the footer and summary; sets :attr:`_index` if it is trusted."""
+        name = self.path.name
+        tail_at = size - 8 - _FOOTER.size
+        if tail_at < 8:
+            return
+        f.seek(tail_at)
+        tail = f.read(_FOOTER.size + 8)
+        if tail[-8:] != MCAP_MAGIC:
+            return   # truncated or damaged at the end: the stream scan says how
+        opcode, length, summary_start, offsets_start, summary_crc = _FOOTER.unpack_from(tail)
+        if opcode != _OP_FOOTER or length != _FOOTER.size - 9:
+            return
+        if summary_start == 0:
+            return   # written without a summary
+        self._summary_crc = 'none' if summary_crc == 0 else 'ok'
+        if not 8 <= summary_start <= tail_at or not (
+                offsets_start == 0 or summary_start <= offsets_start <= tail_at):
+            self._summary_crc = 'bad' if summary_crc else self._summary_crc
+            self._open_damage.append(
+                f'{name}: the footer points to a summary at byte {summary_start} outside the '
+                'file; summary not trusted, the file was scanned instead')
+            return
+        if tail_at - summary_start > self.max_record_length:
+            self._open_damage.append(
+                f'{name}: summary section of {tail_at - summary_start} bytes exceeds the '
+                f'limit of {self.max_record_length} (max_record_length); not read, the file '
+                'was scanned instead')
+            return
+        f.seek(summary_start)
+        summary = f.read(tail_at - summary_start)
+        if summary_crc != 0:
+            crc = zlib.crc32(tail[:_FOOTER_CRC_SPAN], zlib.crc32(summary))
+            if crc != summary_crc:
+                self._summary_crc = 'bad'
+                self._open_damage.append(
+                    f'{name}: summary CRC mismatch (footer says {summary_crc:#010x}, the summary '
+                    f'holds {crc:#010x}): its channels, statistics and index are not trusted; '
+                    'the file was scanned instead')
+                return
+        try:
+            self._parse_summary(f, summary, summary_start, offsets_start)
+        except (_Corrupt, struct.error, UnicodeDecodeError, OverflowError) as err:
+            self._open_damage.append(f'{name}: the summary does not parse ({err}); not '
+                                     'trusted, the file was scanned instead')
+            self._index = None
+            self.channels, self._channel_defs, self._schema_defs = {}, {}, {}
+            self.metadata, self.message_counts = {}, None
+
+    def _parse_summary(self, f: Any, summary: bytes, summary_start: int, offsets_start: int
+                       ) -> None:
+        name = self.path.name
+        end = len(summary) if offsets_start == 0 else offsets_start - summary_start
+        chunk_rows: list[tuple[int, int, int]] = []   # (start offset, length, start time)
+        metadata_rows: list[tuple[int, str]] = []
+        statistics: _Statistics | None = None
+        pos = 0
+        while pos < end:
+            if end - pos < 9:
+                raise _Corrupt(f'a record head runs past the summary end at byte {pos}')
+            opcode, length = _RECORD_HEAD.unpack_from(summary, pos)
+            if length > end - pos - 9:
+                raise _Corrupt(f'a record of {length} bytes runs past the summary end')
+            body = summary[pos + 9:pos + 9 + length]
+            where = f'in the summary at byte {summary_start + pos}'
+            pos += 9 + length
+            if opcode == _OP_SCHEMA:
+                self._define_schema(_schema(body), where)
+            elif opcode == _OP_CHANNEL:
+                self._define_channel(_channel(body), where)
+            elif opcode == _OP_CHUNK_INDEX:
+                fields = _Fields(body)
+                start_time, _end_time = fields.u64(), fields.u64()
+                chunk_rows.append((fields.u64(), fields.u64(), start_time))
+            elif opcode == _OP_STATISTICS:
+                fields = _Fields(body)
+                message_count, schema_count = fields.u64(), fields.u16()
+                channel_count, _attachments = fields.u32(), fields.u32()
+                metadata_count, chunk_count = fields.u32(), fields.u32()
+                fields.u64(), fields.u64()
+                statistics = _Statistics(message_count, schema_count, channel_count,
+                                         metadata_count, chunk_count, fields.count_map())
+            elif opcode == _OP_METADATA_INDEX:
+                fields = _Fields(body)
+                offset, _length = fields.u64(), fields.u64()
+                metadata_rows.append((offset, fields.string()))
+            elif opcode == 0:
+                raise _Corrupt(f'invalid record opcode 0x00 {where}')
+        if not chunk_rows:
+            # Messages outside chunks (no index to order them by): stream the file.
+            self.channels, self._channel_defs, self._schema_defs = {}, {}, {}
+            return
+        header = _Fields(self._read_record(f, 8, _OP_HEADER))
+        self.profile, self.library = header.string(), header.string()
+        for offset, record_name in metadata_rows:
+            try:
+                fields = _Fields(self._read_record(f, offset, _OP_METADATA))
+                key = fields.string()
+                self.metadata[key] = fields.string_map()
+            except (_Corrupt, struct.error, UnicodeDecodeError) as err:
+                self._open_damage.append(f'{name}: metadata record {record_name!r} listed at '
+                                         f'byte {offset} does not read ({err}); skipped')
+        chunk_rows.sort()
+        chunks: dict[int, tuple[int, int]] = {}
+        following = 2**64
+        for offset, length, start_time in reversed(chunk_rows):
+            chunks[offset] = (length, following)
+            following = min(following, start_time)
+        self._index = _Index(chunks, statistics)
+        if statistics is None:
+            return
+        problems = []
+        per_channel = statistics.channel_message_counts
+        if per_channel and sum(per_channel.values()) != statistics.message_count:
+            problems.append(f'message_count {statistics.message_count}, but the channels\' '
+                            f'counts sum to {sum(per_channel.values())}')
+        for what, said, found in (('chunk_count', statistics.chunk_count, len(chunk_rows)),
+                                  ('channel_count', statistics.channel_count,
+                                   len(self._channel_defs)),
+                                  ('schema_count', statistics.schema_count,
+                                   len(self._schema_defs)),
+                                  ('metadata_count', statistics.metadata_count,
+                                   len(metadata_rows))):
+            if said != found and (said or what == 'chunk_count'):
+                problems.append(f'{what} {said}, but the summary lists {found}')
+        if problems:
+            self._open_damage.append(f'{name}: summary statistics are inconsistent ('
+                                     + '; '.join(problems) + '): their counts are not used')
+            return
+        counts: dict[str, int] = {}
+        for cid, n in per_channel.items():
+            info = self.channels.get(cid)
+            if info is not None:
+                counts[info.topic] = counts.get(info.topic, 0) + n
+        self.message_counts = counts
 
     # ------------------------------------------------------------------ streaming
 
     def raw(self, wanted: set[Any] | None) -> Iterator[RawMessage]:
         """The messages in log-time order (see :meth:`StorageReader.raw`)."""
-        if self._buffer is not None:
-            if wanted is None:
-                return iter(self._buffer)
-            return (m for m in self._buffer if m[3] in wanted)
         return self._scan(wanted)
 
-    def _chunk_messages(self, chunk: Chunk, offset: int, wanted: set[Any] | None
-                        ) -> list[RawMessage]:
-        """Messages of one chunk (sorted by log time, stable); damage noted, never raised."""
-        name = self.path.name
+    def _decompress(self, compression: str, data: bytes, size: int, where: str,
+                    notes: list[str]) -> bytes | None:
+        """The chunk's records, at most ``size`` bytes (its declared size); None if not."""
         try:
-            if chunk.compression == 'zstd':
+            if compression == 'zstd':
                 import zstandard
-                data = zstandard.ZstdDecompressor().decompress(
-                    chunk.data, max_output_size=chunk.uncompressed_size)
-            elif chunk.compression == 'lz4':
+                # Bounded by the declared size whatever the frame header claims.
+                reader = zstandard.ZstdDecompressor().stream_reader(
+                    data, read_across_frames=True)
+                out: bytes = reader.read(size + 1)
+                while len(out) <= size:
+                    more = reader.read(size + 1 - len(out))
+                    if not more:
+                        break
+                    out += more
+            elif compression == 'lz4':
                 import lz4.frame
-                data = lz4.frame.decompress(chunk.data)
-            elif chunk.compression == '':
-                data = chunk.data
+                decompressor = lz4.frame.LZ4FrameDecompressor()
+                out = decompressor.decompress(data, max_length=size + 1)
+                if len(out) <= size and not decompressor.eof:
+                    raise ValueError('lz4 frame incomplete')
+            elif compression == '':
+                out = data
             else:
-                self.damage.append(f'{name}: chunk at byte {offset} uses unsupported '
-                                   f'compression {chunk.compression!r}; skipped')
-                return []
+                notes.append(f'{where} uses unsupported compression {compression!r}; skipped')
+                return None
         except Exception as err:  # zstd/lz4 errors have no common base class
-            self.damage.append(f'{name}: chunk at byte {offset} does not decompress '
-                               f'({err}); skipped')
+            notes.append(f'{where} does not decompress ({err}); skipped')
+            return None
+        if len(out) != size:
+            more = 'more than' if len(out) > size else 'only'
+            notes.append(f'{where} decompresses to {more} {min(len(out), size + 1) - (len(out) > size)} bytes, '
+                         f'not the {size} it declares; skipped')
+            return None
+        return out
+
+    def _chunk_messages(self, body: bytes, offset: int, wanted: set[Any] | None,
+                        notes: list[str], tally: list[int]) -> list[RawMessage]:
+        """Messages of one chunk record body (sorted by log time, stable); damage noted in
+        ``notes``, never raised. ``tally``: [messages, chunks with a CRC] added to."""
+        where = f'{self.path.name}: chunk at byte {offset}'
+        try:
+            start_time, end_time, size, crc = _CHUNK_HEAD.unpack_from(body)
+            fields = _Fields(body, _CHUNK_HEAD.size)
+            compression = fields.string()
+            data = fields.take(fields.u64())
+        except (_Corrupt, struct.error, UnicodeDecodeError) as err:
+            notes.append(f'{where} is corrupt ({err}); skipped')
             return []
-        if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
-            self.damage.append(f'{name}: chunk at byte {offset} fails its CRC check; skipped')
+        if size > self.max_chunk_size:
+            notes.append(f'{where} declares {size} bytes uncompressed, above the limit of '
+                         f'{self.max_chunk_size} (max_chunk_size); skipped')
             return []
+        records = self._decompress(compression, data, size, where, notes)
+        if records is None:
+            return []
+        data = records
+        if crc != 0:
+            tally[1] += 1
+            if zlib.crc32(data) != crc:
+                notes.append(f'{where} fails its CRC check; skipped')
+                return []
         out: list[RawMessage] = []
+        append = out.append
         n = len(data)
         pos = 0
+        skipped = 0
         unpack_head = _RECORD_HEAD.unpack_from
         unpack_msg = _MESSAGE_HEAD.unpack_from
         try:
             while pos < n:
                 opcode, length = unpack_head(data, pos)
-                body = pos + 9
-                end = body + length
+                body_at = pos + 9
+                end = body_at + length
                 if end > n:
-                    raise ValueError(f'record of {length} bytes runs past the chunk end')
-                if opcode == _OP_MESSAGE:
-                    cid, seq, log_time, pub_time = unpack_msg(data, body)
+                    raise _Corrupt(f'record of {length} bytes runs past the chunk end')
+                if opcode == _OP_MESSAGE and length >= _MESSAGE_HEAD_SIZE:
+                    cid, seq, log_time, pub_time = unpack_msg(data, body_at)
                     if wanted is None or cid in wanted:
-                        out.append((log_time, pub_time, seq, cid, data[body + 22:end]))
-                elif opcode == _OP_SCHEMA or opcode == _OP_CHANNEL:
-                    stream = ReadDataStream(io.BytesIO(data[body:end]))
-                    if opcode == _OP_SCHEMA:
-                        schema = Schema.read(stream)
-                        self._schemas[schema.id] = schema
+                        append((log_time, pub_time, seq, cid, data[body_at + 22:end]))
                     else:
-                        channel = Channel.read(stream)
-                        if channel.id not in self.channels:
-                            self._add_channel(channel)
+                        skipped += 1
+                elif opcode == _OP_CHANNEL:
+                    self._define_channel(_channel(data[body_at:end]), f'in {where[2 + len(self.path.name):]}')
+                elif opcode == _OP_SCHEMA:
+                    self._define_schema(_schema(data[body_at:end]), f'in {where[2 + len(self.path.name):]}')
+                elif opcode < _FIRST_UNKNOWN_OPCODE:
+                    raise _Corrupt(f'invalid record (opcode {opcode:#04x}, {length} bytes) '
+                                   f'at chunk byte {pos}')
                 pos = end
-        except (struct.error, ValueError, McapError, UnicodeDecodeError) as err:
-            self.damage.append(f'{name}: chunk at byte {offset} is corrupt inside '
-                               f'({err}); kept the {len(out)} messages before it')
+        except (struct.error, _Corrupt, UnicodeDecodeError) as err:
+            notes.append(f'{where} is corrupt inside ({err}); kept the {len(out) + skipped} '
+                         'messages before it')
+        tally[0] += len(out) + skipped
         out.sort(key=_LOG_TIME)
         return out
 
     def _scan(self, wanted: set[Any] | None) -> Iterator[RawMessage]:
-        """Stream the file record by record; yields in log-time order.
+        """Stream the data section record by record; yields in log-time order.
 
-        Indexed: a chunk's messages are released once no later chunk can hold an earlier
-        one (the watermark from the chunk index). Unindexed: everything is held and sorted
-        at the end of the file (stable, so ties keep file order).
+        With a trusted summary a chunk's messages are released once no later chunk can hold
+        an earlier one (the watermark from the chunk index); without one, or for a chunk the
+        index does not list, at most :attr:`reorder_window` messages are held. Damage of the
+        pass, and the summary's cross-checks, go to :attr:`damage` when it completes.
         """
-        watermarks = self._watermarks
-        indexed = watermarks is not None
-        if indexed:
-            self.damage.clear()  # found afresh on every pass
+        notes: list[str] = []
+        if self._stream_damage is None:
+            self._stream_damage = notes   # the first pass reports as it goes
+        self._notes = notes
         name = self.path.name
-        pending: list[RawMessage] = []
+        index = self._index
+        chunk_index = index.chunks if index is not None else {}
+        window = self.reorder_window
+        size = self._size
+        limit = self.max_record_length
         try:
             f = open(self.path, 'rb')  # noqa: SIM115
         except OSError as err:
             raise BagError(f'cannot open {self.path}: {err.strerror or err}') from err
-        last_good = 8
-        size = os.fstat(f.fileno()).st_size
-        saw_footer = False
+        pending: list[RawMessage] = []
+        released = -1          # the latest log time yielded
+        late = 0               # messages arriving behind it
+        tally = [0, 0]         # messages read, chunks with a CRC
+        chunks_found: list[tuple[int, int]] = []
+        data_crc = 'not reached'
+        complete = False
+        pos = 8
         with f:
-            records = StreamReader(f, emit_chunks=True).records
+            crc = zlib.crc32(f.read(8))
+            read = f.read
             while True:
-                try:
-                    record = next(records)
-                except StopIteration:
+                head = read(9)
+                if len(head) < 9:
+                    notes.append(f'{name}: truncated: {size} bytes, the last complete record '
+                                 f'ends at byte {pos} (footer and summary missing)')
                     break
-                except (EndOfFile, InvalidMagic, RecordLengthLimitExceeded, McapError,
-                        struct.error, ValueError, UnicodeDecodeError, MemoryError) as err:
-                    if isinstance(err, EndOfFile) or f.tell() >= size:
-                        self.damage.append(
-                            f'{name}: truncated: {size} bytes, the last complete record ends '
-                            f'at byte {last_good} (footer and summary missing)')
+                opcode, length = _RECORD_HEAD.unpack(head)
+                if opcode == 0 or length > limit:
+                    what = ('invalid record opcode 0x00' if opcode == 0 else
+                            f'record of {length} bytes, above the limit of {limit} '
+                            '(max_record_length)')
+                    notes.append(f'{name}: {what} at byte {pos}; stopped reading there')
+                    break
+                if length > size - pos - 9:
+                    notes.append(f'{name}: truncated: {size} bytes, the last complete record '
+                                 f'ends at byte {pos} (footer and summary missing)')
+                    break
+                body = read(length)
+                offset = pos
+                pos += 9 + length
+                if opcode == _OP_DATA_END:
+                    try:
+                        expected = _U32.unpack_from(body)[0]
+                    except struct.error:
+                        expected = 0
+                    if expected == 0:
+                        data_crc = 'none'
+                    elif expected == crc:
+                        data_crc = 'ok'
                     else:
-                        self.damage.append(f'{name}: corrupt record after byte {last_good} '
-                                           f'({err}); stopped reading there')
+                        data_crc = 'bad'
+                        notes.append(f'{name}: data section CRC mismatch (DataEnd says '
+                                     f'{expected:#010x}, the data holds {crc:#010x})')
+                    complete = True
                     break
-                offset = last_good
-                last_good = f.tell()
-                if isinstance(record, Chunk):
-                    msgs = self._chunk_messages(record, offset, wanted)
-                    if not indexed:
-                        pending.extend(msgs)
-                        continue
-                    assert watermarks is not None
-                    mark = watermarks.get(last_good, -1)
-                    if not pending:
-                        if msgs and msgs[-1][0] <= mark:
-                            yield from msgs
-                            continue
-                        pending = msgs
-                    elif msgs:
-                        pending = list(heapq.merge(pending, msgs, key=_LOG_TIME))
-                    cut = bisect_right(pending, mark, key=_LOG_TIME)
-                    if cut:
-                        yield from pending[:cut]
-                        del pending[:cut]
-                elif isinstance(record, Message):
-                    if wanted is None or record.channel_id in wanted:
-                        item = (record.log_time, record.publish_time, record.sequence,
-                                record.channel_id, record.data)
-                        if pending and pending[-1][0] > item[0]:
-                            pending.insert(bisect_right(pending, item[0], key=_LOG_TIME), item)
+                crc = zlib.crc32(body, zlib.crc32(head, crc))
+                if opcode == _OP_CHUNK:
+                    chunks_found.append((offset, 9 + length))
+                    msgs = self._chunk_messages(body, offset, wanted, notes, tally)
+                    known = chunk_index.get(offset)
+                    mark = known[1] if known is not None and known[0] == 9 + length else -1
+                    if msgs:
+                        if msgs[0][0] < released:
+                            late += bisect_left(msgs, released, key=_LOG_TIME)
+                        if not pending:
+                            pending = msgs
+                        elif msgs[0][0] < pending[-1][0]:
+                            pending = list(heapq.merge(pending, msgs, key=_LOG_TIME))
                         else:
-                            pending.append(item)
-                elif isinstance(record, Schema):
-                    self._schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    if record.id not in self.channels:
-                        self._add_channel(record)
-                elif isinstance(record, Metadata):
-                    if not indexed:
-                        self.metadata[record.name] = dict(record.metadata)
-                elif isinstance(record, Header):
-                    self.profile, self.library = record.profile, record.library
-                elif isinstance(record, DataEnd):
-                    pass
-                elif isinstance(record, Footer):
-                    saw_footer = True
-        if not indexed:
-            pending.sort(key=_LOG_TIME)
-        if not saw_footer and not self.damage:
-            self.damage.append(f'{name}: ends after byte {last_good} without a footer')
+                            pending += msgs
+                    cut = bisect_right(pending, mark, key=_LOG_TIME) if pending else 0
+                    if len(pending) - cut > window:
+                        cut = len(pending) - window // 2
+                    if cut:
+                        if pending[cut - 1][0] > released:
+                            released = pending[cut - 1][0]
+                        if cut == len(pending):
+                            yield from pending
+                            pending = []
+                        else:
+                            yield from pending[:cut]
+                            del pending[:cut]
+                    continue
+                try:
+                    if opcode == _OP_MESSAGE:
+                        cid, seq, log_time, pub_time = _MESSAGE_HEAD.unpack_from(body)
+                        tally[0] += 1
+                        if wanted is None or cid in wanted:
+                            item = (log_time, pub_time, seq, cid, body[_MESSAGE_HEAD_SIZE:])
+                            if log_time < released:
+                                late += 1
+                            if pending and pending[-1][0] > log_time:
+                                pending.insert(bisect_right(pending, log_time, key=_LOG_TIME),
+                                               item)
+                            else:
+                                pending.append(item)
+                            if len(pending) > window:
+                                cut = len(pending) - window // 2
+                                released = max(released, pending[cut - 1][0])
+                                yield from pending[:cut]
+                                del pending[:cut]
+                    elif opcode == _OP_SCHEMA:
+                        self._define_schema(_schema(body), f'at byte {offset}')
+                    elif opcode == _OP_CHANNEL:
+                        self._define_channel(_channel(body), f'at byte {offset}')
+                    elif opcode == _OP_METADATA:
+                        if index is None:
+                            fields = _Fields(body)
+                            key = fields.string()
+                            self.metadata[key] = fields.string_map()
+                    elif opcode == _OP_HEADER:
+                        if index is None:
+                            fields = _Fields(body)
+                            self.profile, self.library = fields.string(), fields.string()
+                    elif opcode == _OP_FOOTER:
+                        complete = True   # no DataEnd (an old writer): the data ends here
+                        break
+                except (_Corrupt, struct.error, UnicodeDecodeError) as err:
+                    notes.append(f'{name}: record (opcode {opcode:#04x}) at byte {offset} is '
+                                 f'corrupt ({err}); skipped')
+        if complete and index is None and self._summary_crc == 'absent' and \
+                self._footer_missing():
+            notes.append(f'{name}: truncated or damaged after the data section (which ends at '
+                         f'byte {pos}): the summary and footer are unreadable')
+        if late:
+            notes.append(f'{name}: messages out of log-time order beyond the reorder window '
+                         f'({window} messages, reorder_window): {late}, yielded late')
+        if index is not None:
+            self._cross_check(index, chunks_found, tally[0], notes)
+        self._chunk_crcs = (tally[1], len(chunks_found))
+        self._data_crc = data_crc
+        self._stream_damage = notes
+        self._notes = self._open_damage
         yield from pending
+
+    def _footer_missing(self) -> bool:
+        """True if the file does not end with a footer and the magic."""
+        try:
+            with open(self.path, 'rb') as f:
+                if self._size < 8 + _FOOTER.size + 8:
+                    return True
+                f.seek(self._size - 8 - _FOOTER.size)
+                tail = f.read()
+        except OSError:
+            return True
+        return tail[-8:] != MCAP_MAGIC or tail[0] != _OP_FOOTER
+
+    def _cross_check(self, index: _Index, chunks_found: list[tuple[int, int]], read: int,
+                     notes: list[str]) -> None:
+        """Compare the trusted summary with what the pass found."""
+        name = self.path.name
+        listed = {offset: length for offset, (length, _mark) in index.chunks.items()}
+        found = dict(chunks_found)
+        problems = []
+        missing = sorted(o for o, n in listed.items() if found.get(o) != n)
+        extra = sorted(o for o, n in found.items() if listed.get(o) != n)
+        duplicates = len(chunks_found) - len(found)
+        if missing:
+            problems.append(f'{len(missing)} chunk(s) of the summary\'s chunk index missing '
+                            f'(at byte {", ".join(map(str, missing[:3]))}'
+                            f'{", ..." if len(missing) > 3 else ""})')
+        if extra:
+            problems.append(f'{len(extra)} chunk(s) not in the chunk index (at byte '
+                            f'{", ".join(map(str, extra[:3]))}{", ..." if len(extra) > 3 else ""})')
+        if duplicates:
+            problems.append(f'{duplicates} chunk(s) found twice at one offset')
+        statistics = index.statistics
+        said = statistics.message_count if statistics is not None else None
+        if said is not None and said != read:
+            head = f'summary statistics say {said} messages, {read} read'
+            notes.append(f'{name}: {head}' + (': ' + '; '.join(problems) if problems else ''))
+        elif problems:
+            notes.append(f'{name}: the data does not match the summary: ' + '; '.join(problems))
