@@ -158,16 +158,14 @@ def _cmd_info(args: argparse.Namespace) -> int:
     from satphase.io.reader import open_bag
 
     reader = open_bag(args.input)
-    counts = reader.message_counts
+    # Every message is read: that is what checks the CRCs and the summary against the data.
+    counts: dict[str, int] = {}
     start = end = None
-    if counts is None or reader.damage is not None:
-        counted: dict[str, int] = {}
-        for message in reader.messages():
-            counted[message.topic] = counted.get(message.topic, 0) + 1
-            if start is None:
-                start = message.log_time_ns
-            end = message.log_time_ns
-        counts = counted
+    for info, log_time, _pub, _seq, _data in reader.raw_messages():
+        counts[info.topic] = counts.get(info.topic, 0) + 1
+        if start is None:
+            start = log_time
+        end = log_time
     print(f'bag:      {reader.path}')
     if len(reader.files) > 1 or reader.files[0] != reader.path:
         print('files:    ' + ', '.join(str(f) for f in reader.files))
@@ -189,6 +187,9 @@ def _cmd_info(args: argparse.Namespace) -> int:
     other = sorted(n for n in reader.metadata if n != 'satphase.parameters')
     if other:
         print('metadata: ' + ', '.join(other))
+    for file, integrity in reader.integrity:
+        where = f' ({file.name})' if len(reader.files) > 1 else ''
+        print(f'checked:  {integrity}{where}')
     print(f'damage:   {reader.damage}' if reader.damage else 'damage:   none')
     return 0
 

@@ -229,6 +229,10 @@ class _MessageDecompression:
         return self._inner.bag_info
 
     @property
+    def integrity(self) -> str | None:
+        return getattr(self._inner, 'integrity', None)
+
+    @property
     def damage(self) -> list[str]:
         notes = list(self._inner.damage)
         if self._bad:
@@ -250,9 +254,12 @@ class _MessageDecompression:
             yield log_time, pub_time, seq, key, plain
 
 
-def _open_storage(file: Path, identifier: str | None) -> StorageReader:
+def _open_storage(file: Path, identifier: str | None,
+                  mcap_limits: Mapping[str, int] | None = None) -> StorageReader:
     if identifier is None:
         identifier = 'sqlite3' if file.suffix == '.db3' else 'mcap'
+    if identifier == 'mcap' and mcap_limits:
+        return McapStorage(file, **mcap_limits)
     return _BACKENDS[identifier](file)
 
 
@@ -294,6 +301,7 @@ class BagReader:
         self._closed = False
         self.messages_read = 0
         self._channels: dict[str, ChannelInfo] = {}
+        self._conflicts: dict[str, str] = {}   # topic -> damage note
         self._refresh_channels()
 
     @property
@@ -346,13 +354,35 @@ class BagReader:
     @property
     def damage(self) -> str | None:
         """Human-readable description of unreadable parts, or None if clean (so far)."""
+        self._refresh_channels()
         notes = self._notes + [note for s in self._sources for note in s.damage]
+        notes += self._conflicts.values()
         return '; '.join(notes) if notes else None
+
+    @property
+    def integrity(self) -> list[tuple[Path, str]]:
+        """(file, what its CRCs and summary checks covered) for each storage file that
+        says (MCAP); complete after a full pass over the messages."""
+        out = []
+        for source in self._sources:
+            text = getattr(source, 'integrity', None)
+            if isinstance(text, str):
+                out.append((source.path, text))
+        return out
 
     def _refresh_channels(self) -> None:
         for source in self._sources:
             for info in source.channels.values():
-                self._channels.setdefault(info.topic, info)
+                kept = self._channels.setdefault(info.topic, info)
+                if kept is not info and info.topic not in self._conflicts and (
+                        kept.type_name != info.type_name
+                        or kept.message_encoding != info.message_encoding):
+                    # One topic, two types (two files, or two channels of one file).
+                    self._conflicts[info.topic] = (
+                        f'{source.path.name}: topic {info.topic!r} has type '
+                        f'{info.type_name!r} ({info.message_encoding}) here but '
+                        f'{kept.type_name!r} ({kept.message_encoding}) elsewhere; its topic '
+                        'list shows the first')
 
     def raw_messages(self, topics: Iterable[str] | None = None
                      ) -> Iterator[tuple[ChannelInfo, int, int, int, bytes]]:
@@ -414,25 +444,29 @@ class BagReader:
         self.close()
 
 
-def open_bag(path: str | os.PathLike[str]) -> BagReader:
+def open_bag(path: str | os.PathLike[str], *, mcap_limits: Mapping[str, int] | None = None
+             ) -> BagReader:
     """Open a bag: an ``.mcap`` file, a ``.db3`` file or a rosbag2 folder.
 
     Raises :class:`BagError` if it does not exist, is not a bag at all, or is a rosbag2 bag
     this reader cannot read correctly (see the module's docstring); damage is not an error
-    (see :attr:`BagReader.damage`).
+    (see :attr:`BagReader.damage`). ``mcap_limits``: keyword arguments of
+    :class:`~satphase.io.storage_mcap.McapStorage` raising (or lowering) its resource limits
+    (``max_chunk_size``, ``max_record_length``, ``reorder_window``).
     """
     p = Path(path)
     if not p.exists():
         raise BagError(f'{p} does not exist')
     if not p.is_dir():
-        storage = _open_storage(p, None)
+        storage = _open_storage(p, None, mcap_limits)
         if _embedded_compression(storage) == 'message':
             return BagReader(p, [_MessageDecompression(storage)], compression_mode='message')
         return BagReader(p, [storage])
     folder = rosbag2_folder(p)
     notes: list[str] = []
     if folder.compression_mode != 'file':
-        sources = [_open_storage(f, folder.storage_identifier) for f in folder.files]
+        sources = [_open_storage(f, folder.storage_identifier, mcap_limits)
+                   for f in folder.files]
         if folder.compression_mode == 'message':
             sources = [_MessageDecompression(s) for s in sources]
         return BagReader(p, sources, files=folder.files,
@@ -440,7 +474,8 @@ def open_bag(path: str | os.PathLike[str]) -> BagReader:
     temp = tempfile.TemporaryDirectory(prefix='satphase-bag-')
     try:
         sources = [_open_storage(_decompress_file(f, Path(temp.name), notes),
-                                 folder.storage_identifier) for f in folder.files]
+                                 folder.storage_identifier, mcap_limits)
+                   for f in folder.files]
     except BaseException:
         temp.cleanup()
         raise

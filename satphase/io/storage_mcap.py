@@ -34,7 +34,9 @@ import os
 import struct
 import zlib
 from bisect import bisect_left, bisect_right
+from collections import Counter
 from dataclasses import dataclass
+from operator import itemgetter
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
@@ -62,6 +64,7 @@ MAX_RECORD_LENGTH = 256 * 2**20
 REORDER_WINDOW = 100_000
 
 _LOG_TIME = log_time_key
+_CHANNEL_KEY = itemgetter(3)
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
 _OP_CHUNK_INDEX, _OP_STATISTICS, _OP_METADATA, _OP_METADATA_INDEX = 8, 0x0B, 0x0C, 0x0D
 _OP_DATA_END = 0x0F
@@ -152,6 +155,11 @@ class _Index:
 
     chunks: dict[int, tuple[int, int]]
     statistics: _Statistics | None
+
+
+def _offsets(offsets: list[int]) -> str:
+    """The first few of ``offsets``, for a damage note."""
+    return ', '.join(map(str, offsets[:3])) + (', ...' if len(offsets) > 3 else '')
 
 
 def _schema(body: bytes) -> tuple[int, str, str, bytes]:
@@ -382,19 +390,22 @@ class McapStorage:
                 self._define_channel(_channel(body), where)
             elif opcode == _OP_CHUNK_INDEX:
                 fields = _Fields(body)
-                start_time, _end_time = fields.u64(), fields.u64()
+                start_time = fields.u64()
+                fields.u64()   # end time
                 chunk_rows.append((fields.u64(), fields.u64(), start_time))
             elif opcode == _OP_STATISTICS:
                 fields = _Fields(body)
                 message_count, schema_count = fields.u64(), fields.u16()
-                channel_count, _attachments = fields.u32(), fields.u32()
+                channel_count = fields.u32()
+                fields.u32()   # attachment count
                 metadata_count, chunk_count = fields.u32(), fields.u32()
                 fields.u64(), fields.u64()
                 statistics = _Statistics(message_count, schema_count, channel_count,
                                          metadata_count, chunk_count, fields.count_map())
             elif opcode == _OP_METADATA_INDEX:
                 fields = _Fields(body)
-                offset, _length = fields.u64(), fields.u64()
+                offset = fields.u64()
+                fields.u64()   # length
                 metadata_rows.append((offset, fields.string()))
             elif opcode == 0:
                 raise _Corrupt(f'invalid record opcode 0x00 {where}')
@@ -458,6 +469,7 @@ class McapStorage:
         try:
             if compression == 'zstd':
                 import zstandard
+
                 # Bounded by the declared size whatever the frame header claims.
                 reader = zstandard.ZstdDecompressor().stream_reader(
                     data, read_across_frames=True)
@@ -482,16 +494,18 @@ class McapStorage:
             notes.append(f'{where} does not decompress ({err}); skipped')
             return None
         if len(out) != size:
-            more = 'more than' if len(out) > size else 'only'
-            notes.append(f'{where} decompresses to {more} {min(len(out), size + 1) - (len(out) > size)} bytes, '
-                         f'not the {size} it declares; skipped')
+            got = f'more than {size}' if len(out) > size else f'only {len(out)}'
+            notes.append(f'{where} decompresses to {got} bytes, not the {size} it declares; '
+                         'skipped')
             return None
         return out
 
     def _chunk_messages(self, body: bytes, offset: int, wanted: set[Any] | None,
-                        notes: list[str], tally: list[int]) -> list[RawMessage]:
+                        notes: list[str], tally: list[int], counts: Counter[int] | None
+                        ) -> list[RawMessage]:
         """Messages of one chunk record body (sorted by log time, stable); damage noted in
-        ``notes``, never raised. ``tally``: [messages, chunks with a CRC] added to."""
+        ``notes``, never raised. ``tally``: [messages, chunks with a CRC] added to;
+        ``counts``: messages per channel id, added to (None: not counted)."""
         where = f'{self.path.name}: chunk at byte {offset}'
         try:
             start_time, end_time, size, crc = _CHUNK_HEAD.unpack_from(body)
@@ -535,9 +549,9 @@ class McapStorage:
                     else:
                         skipped += 1
                 elif opcode == _OP_CHANNEL:
-                    self._define_channel(_channel(data[body_at:end]), f'in {where[2 + len(self.path.name):]}')
+                    self._define_channel(_channel(data[body_at:end]), f'in the chunk at {offset}')
                 elif opcode == _OP_SCHEMA:
-                    self._define_schema(_schema(data[body_at:end]), f'in {where[2 + len(self.path.name):]}')
+                    self._define_schema(_schema(data[body_at:end]), f'in the chunk at {offset}')
                 elif opcode < _FIRST_UNKNOWN_OPCODE:
                     raise _Corrupt(f'invalid record (opcode {opcode:#04x}, {length} bytes) '
                                    f'at chunk byte {pos}')
@@ -546,6 +560,8 @@ class McapStorage:
             notes.append(f'{where} is corrupt inside ({err}); kept the {len(out) + skipped} '
                          'messages before it')
         tally[0] += len(out) + skipped
+        if counts is not None:
+            counts.update(map(_CHANNEL_KEY, out))
         out.sort(key=_LOG_TIME)
         return out
 
@@ -575,6 +591,7 @@ class McapStorage:
         released = -1          # the latest log time yielded
         late = 0               # messages arriving behind it
         tally = [0, 0]         # messages read, chunks with a CRC
+        counts: Counter[int] | None = Counter() if wanted is None else None  # per channel
         chunks_found: list[tuple[int, int]] = []
         data_crc = 'not reached'
         complete = False
@@ -620,7 +637,7 @@ class McapStorage:
                 crc = zlib.crc32(body, zlib.crc32(head, crc))
                 if opcode == _OP_CHUNK:
                     chunks_found.append((offset, 9 + length))
-                    msgs = self._chunk_messages(body, offset, wanted, notes, tally)
+                    msgs = self._chunk_messages(body, offset, wanted, notes, tally, counts)
                     known = chunk_index.get(offset)
                     mark = known[1] if known is not None and known[0] == 9 + length else -1
                     if msgs:
@@ -649,6 +666,8 @@ class McapStorage:
                     if opcode == _OP_MESSAGE:
                         cid, seq, log_time, pub_time = _MESSAGE_HEAD.unpack_from(body)
                         tally[0] += 1
+                        if counts is not None:
+                            counts[cid] += 1
                         if wanted is None or cid in wanted:
                             item = (log_time, pub_time, seq, cid, body[_MESSAGE_HEAD_SIZE:])
                             if log_time < released:
@@ -690,12 +709,16 @@ class McapStorage:
             notes.append(f'{name}: messages out of log-time order beyond the reorder window '
                          f'({window} messages, reorder_window): {late}, yielded late')
         if index is not None:
-            self._cross_check(index, chunks_found, tally[0], notes)
+            self._cross_check(index, chunks_found, tally[0], counts, notes)
         self._chunk_crcs = (tally[1], len(chunks_found))
         self._data_crc = data_crc
         self._stream_damage = notes
         self._notes = self._open_damage
         yield from pending
+
+    def _topic(self, cid: int) -> str:
+        info = self.channels.get(cid)
+        return repr(info.topic) if info is not None else 'undefined'
 
     def _footer_missing(self) -> bool:
         """True if the file does not end with a footer and the magic."""
@@ -710,7 +733,7 @@ class McapStorage:
         return tail[-8:] != MCAP_MAGIC or tail[0] != _OP_FOOTER
 
     def _cross_check(self, index: _Index, chunks_found: list[tuple[int, int]], read: int,
-                     notes: list[str]) -> None:
+                     counts: Counter[int] | None, notes: list[str]) -> None:
         """Compare the trusted summary with what the pass found."""
         name = self.path.name
         listed = {offset: length for offset, (length, _mark) in index.chunks.items()}
@@ -721,11 +744,10 @@ class McapStorage:
         duplicates = len(chunks_found) - len(found)
         if missing:
             problems.append(f'{len(missing)} chunk(s) of the summary\'s chunk index missing '
-                            f'(at byte {", ".join(map(str, missing[:3]))}'
-                            f'{", ..." if len(missing) > 3 else ""})')
+                            f'(at byte {_offsets(missing)})')
         if extra:
             problems.append(f'{len(extra)} chunk(s) not in the chunk index (at byte '
-                            f'{", ".join(map(str, extra[:3]))}{", ..." if len(extra) > 3 else ""})')
+                            f'{_offsets(extra)})')
         if duplicates:
             problems.append(f'{duplicates} chunk(s) found twice at one offset')
         statistics = index.statistics
@@ -733,5 +755,17 @@ class McapStorage:
         if said is not None and said != read:
             head = f'summary statistics say {said} messages, {read} read'
             notes.append(f'{name}: {head}' + (': ' + '; '.join(problems) if problems else ''))
-        elif problems:
+            return
+        if statistics is not None and statistics.channel_message_counts and counts is not None:
+            differ = [f'channel {cid} ({self._topic(cid)}): {said_n} said, {counts.get(cid, 0)} '
+                      'read' for cid, said_n in sorted(statistics.channel_message_counts.items())
+                      if counts.get(cid, 0) != said_n]
+            differ += [f'channel {cid} ({self._topic(cid)}): not in the statistics, {n} read'
+                       for cid, n in sorted(counts.items())
+                       if cid not in statistics.channel_message_counts]
+            if differ:
+                problems.append('per-channel message counts differ from the summary '
+                                'statistics: ' + ', '.join(differ[:4])
+                                + (', ...' if len(differ) > 4 else ''))
+        if problems:
             notes.append(f'{name}: the data does not match the summary: ' + '; '.join(problems))
