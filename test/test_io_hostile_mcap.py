@@ -353,10 +353,11 @@ def test_huge_record_length_stops_the_read(tmp_path: Path, sim_bag: Path, length
     reader = open_bag(path, mcap_limits={'max_record_length': 2**30})
     got = read_all(reader)
     assert got
-    assert f'record of {length} bytes, above the limit of {2**30}' in (reader.damage or '') \
-        or 'truncated' in (reader.damage or '')
+    assert f'record of {length} bytes, above the limit of {2**30} (max_record_length) at ' \
+        f'byte {offset}; stopped reading there' in (reader.damage or '')
+    assert 'summary statistics say' in reader.damage   # and what the summary expected
     out = tmp_path / 'out.mcap'
-    assert replay_bag(path, out).damage
+    assert f'record of {length} bytes' in (replay_bag(path, out).damage or '')
 
 
 def test_huge_field_length_inside_a_chunk(tmp_path: Path, sim_bag: Path) -> None:

@@ -197,7 +197,8 @@ class McapStorage:
         self._stream_damage: list[str] | None = None   # of the last complete pass
         self._notes = self._open_damage                # where definitions' conflicts go
         self._index: _Index | None = None
-        self._summary_crc = 'absent'    # 'absent' (no summary), 'none' (0), 'ok', 'bad'
+        # 'absent' (no summary), 'none' (0), 'ok', 'bad', 'no index' (a summary without one)
+        self._summary_crc = 'absent'
         self._chunk_crcs = (0, 0)       # (with a CRC, chunks) of the last complete pass
         self._data_crc = 'not reached'  # 'none' (0), 'ok', 'bad', 'not reached'
         try:
@@ -261,6 +262,8 @@ class McapStorage:
             text += '; summary index and statistics checked against the data read'
         elif self._summary_crc == 'absent':
             text += '; no summary to check against'
+        elif self._summary_crc == 'no index':
+            text += '; the summary has no chunk index to check against'
         else:
             text += '; summary not trusted'
         return text
@@ -412,6 +415,7 @@ class McapStorage:
         if not chunk_rows:
             # Messages outside chunks (no index to order them by): stream the file.
             self.channels, self._channel_defs, self._schema_defs = {}, {}, {}
+            self._summary_crc = 'no index'
             return
         header = _Fields(self._read_record(f, 8, _OP_HEADER))
         self.profile, self.library = header.string(), header.string()
