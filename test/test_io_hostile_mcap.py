@@ -243,17 +243,22 @@ def test_duplicated_chunk_is_damage(tmp_path: Path, sim_bag: Path, crcs: bool,
     offset, size = chunks(clean)[2]
     copy = clean[offset:offset + size]
     path, _ = hostile(tmp_path, 'dup.mcap', splice(clean, offset + size, 0, copy))
-    total = len(read_all(open_bag(sim_bag)))
     reader = open_bag(path)
     got = read_all(reader)
-    assert len(got) > total
+    assert got == read_all(open_bag(sim_bag))   # the copy is not read twice
     damage = reader.damage or ''
+    assert f'chunk at byte {offset + size} is a copy of the chunk at byte {offset}' in damage
     if crcs:
         assert 'data section CRC mismatch' in damage
     else:
-        assert f'summary statistics say {total} messages, {len(got)} read' in damage
         assert 'not in the chunk index' in damage
     assert 'damage:   none' not in info_output(path, capsys)
+    # Without a summary to check against (an unindexed file), the copy is still found.
+    path.write_bytes(unindexed(clean[:offset + size] + copy + clean[offset + size:]))
+    reader = open_bag(path)
+    assert read_all(reader) == got
+    assert f'chunk at byte {offset + size} is a copy of the chunk at byte {offset}' in \
+        (reader.damage or '')
 
 
 def test_channel_redefined_is_damage(tmp_path: Path, sim_bag: Path) -> None:

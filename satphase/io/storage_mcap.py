@@ -341,8 +341,9 @@ class McapStorage:
                 offsets_start == 0 or summary_start <= offsets_start <= tail_at):
             self._summary_crc = 'bad' if summary_crc else self._summary_crc
             self._open_damage.append(
-                f'{name}: the footer points to a summary at byte {summary_start} outside the '
-                'file; summary not trusted, the file was scanned instead')
+                f'{name}: the footer points to a summary at byte {summary_start}, not between '
+                f'the header and the footer (at byte {tail_at}); summary not trusted, the file '
+                'was scanned instead')
             return
         if tail_at - summary_start > self.max_record_length:
             self._open_damage.append(
@@ -597,6 +598,7 @@ class McapStorage:
         tally = [0, 0]         # messages read, chunks with a CRC
         counts: Counter[int] | None = Counter() if wanted is None else None  # per channel
         chunks_found: list[tuple[int, int]] = []
+        seen_chunks: dict[int, int] = {}   # hash of a chunk record's body -> its offset
         data_crc = 'not reached'
         complete = False
         pos = 8
@@ -641,6 +643,11 @@ class McapStorage:
                 crc = zlib.crc32(body, zlib.crc32(head, crc))
                 if opcode == _OP_CHUNK:
                     chunks_found.append((offset, 9 + length))
+                    original = seen_chunks.setdefault(hash(body), offset)
+                    if original != offset and body == self._record_at(f, original, length):
+                        notes.append(f'{name}: chunk at byte {offset} is a copy of the chunk at '
+                                     f'byte {original}; skipped (its messages were read once)')
+                        continue
                     msgs = self._chunk_messages(body, offset, wanted, notes, tally, counts)
                     known = chunk_index.get(offset)
                     mark = known[1] if known is not None and known[0] == 9 + length else -1
@@ -719,6 +726,16 @@ class McapStorage:
         self._stream_damage = notes
         self._notes = self._open_damage
         yield from pending
+
+    @staticmethod
+    def _record_at(f: Any, offset: int, length: int) -> bytes:
+        """The ``length`` bytes of the record body at ``offset`` (the stream's position is
+        kept)."""
+        here = f.tell()
+        f.seek(offset + 9)
+        body: bytes = f.read(length)
+        f.seek(here)
+        return body
 
     def _topic(self, cid: int) -> str:
         info = self.channels.get(cid)
