@@ -1,0 +1,190 @@
+"""A short deterministic run of the fuzzer (tools/fuzz.py) and checks of its own machinery.
+
+One campaign of :data:`FUZZ_CASES` cases (fixed seed, 2 workers) runs once per session; one
+test per failure check asserts that no case failed it. Checks that fail on the code of
+issue 7 are marked xfail (not strict) with the defect named, until the fixes are merged:
+set :data:`EXPECT_EVERY_CHECK` to True (or SATPHASE_FUZZ_STRICT=1) to assert them all.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+_SPEC = importlib.util.spec_from_file_location('satphase_fuzz', ROOT / 'tools' / 'fuzz.py')
+assert _SPEC is not None and _SPEC.loader is not None
+fuzz = importlib.util.module_from_spec(_SPEC)
+sys.modules['satphase_fuzz'] = fuzz  # the pool workers unpickle its functions by name
+_SPEC.loader.exec_module(fuzz)
+
+#: The short campaign: cases and seed (under 60 s on 2 cores).
+FUZZ_CASES = 300
+FUZZ_SEED = 20261213
+#: True once the issue-7 fixes are merged: every check is then asserted, none xfail.
+EXPECT_EVERY_CHECK = os.environ.get('SATPHASE_FUZZ_STRICT') == '1'
+
+#: Checks failing on the current code -> the defect (issue 7) that makes them fail.
+KNOWN_DEFECTS = {
+    'silent_wrong_result':
+        'MCAP: the summary is believed without its CRC (a channel topic changed in the '
+        'summary renames the topic in the output); records deleted or moved in an indexed '
+        'bag (metadata, schema, chunk) go unnoticed, damage null',
+    'traceback':
+        'parameter files: UnicodeDecodeError on non-UTF-8 bytes and RecursionError on deep '
+        'YAML nesting escape load_parameter_file; .db3: a text timestamp escapes as '
+        'TypeError in recover (_mcap_writer.add_message)',
+    'rss_over':
+        'MCAP: a record length of 2^31..2^64 in the summary is allocated by '
+        'mcap.get_summary (MemoryError under a 2 GiB address space)',
+    'multi_line_error':
+        'YAML errors of metadata.yaml and parameter files are printed with the parser\'s '
+        'multi-line message (error: ... not one line)',
+}
+
+
+def _check_param(name: str) -> Any:
+    if name in KNOWN_DEFECTS and not EXPECT_EVERY_CHECK:
+        return pytest.param(name, marks=pytest.mark.xfail(strict=False,
+                                                          reason=KNOWN_DEFECTS[name]))
+    return name
+
+
+@pytest.fixture(scope='module')
+def report(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    out = tmp_path_factory.mktemp('fuzz')
+    return fuzz.run_campaign(FUZZ_CASES, FUZZ_SEED, out, workers=2)
+
+
+def test_campaign_ran_every_case(report: dict[str, Any]) -> None:
+    assert report['cases'] == FUZZ_CASES
+    assert sum(report['counts'].values()) == FUZZ_CASES
+    # The mutations reach every ok outcome: a fuzzer that only ever errors tests nothing.
+    for outcome in fuzz.OK_OUTCOMES:
+        assert report['counts'][outcome] > 0, outcome
+
+
+@pytest.mark.parametrize('check', [_check_param(name) for name in fuzz.FAILURES])
+def test_no_case_fails(report: dict[str, Any], check: str) -> None:
+    failing = report['failing_indices'][check]
+    examples = [{k: c['spec'][k] for k in ('index', 'base', 'target', 'command', 'ops')}
+                for cases in report['failing_cases'].values() for c in cases
+                if check in c['failed']][:3]
+    assert not failing, f'{len(failing)} cases fail {check!r}, e.g. {examples}'
+
+
+# ----------------------------------------------------------------------------- the machinery
+
+
+@pytest.fixture(scope='module')
+def corpus(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp('fuzz-corpus') / 'corpus'
+    fuzz.build_corpus(path)
+    return path
+
+
+def test_cases_are_a_function_of_seed_and_index(corpus: Path) -> None:
+    first = [fuzz.make_case(corpus, 5, i, 0.02) for i in range(40)]
+    assert first == [fuzz.make_case(corpus, 5, i, 0.02) for i in range(40)]
+    assert first != [fuzz.make_case(corpus, 6, i, 0.02) for i in range(40)]
+    assert {c['base'] for c in first} == set(fuzz.BASES)
+
+
+_CLEAN_RUNS = [(base, 'inproc') for base, kind in sorted(fuzz.BASES.items()) if kind != 'cdr']
+_CLEAN_RUNS += [('clean.mcap', 'subprocess'), ('params.yaml', 'subprocess')]
+
+
+@pytest.mark.parametrize('base, mode', _CLEAN_RUNS)
+def test_clean_input_passes(corpus: Path, tmp_path: Path, base: str, mode: str) -> None:
+    command = 'replay_params' if fuzz.BASES[base] == 'params' else 'replay'
+    spec = {'index': -1, 'seed': 0, 'base': base, 'target': '', 'ops': [],
+            'command': command, 'mode': mode}
+    result = fuzz.Worker(corpus, tmp_path).run(spec)
+    # The bag without its summary is read in full, its missing summary reported.
+    expected = 'ok_damage_reported' if base == 'unindexed.mcap' else 'ok_clean'
+    assert (result['outcome'], result['exit_code']) == (expected, 0), result['stderr_head']
+
+
+def test_protection_of_mcap_mutations(corpus: Path) -> None:
+    data = (corpus / 'clean.mcap').read_bytes()
+    records = fuzz.mcap_records(data)
+    assert data[records[-1].end:] == fuzz._MCAP_MAGIC
+    chunk = next(r for r in records if r.opcode == fuzz._OP_CHUNK)
+    metadata = next(r for r in records if r.opcode == 0x0C)
+    assert fuzz.op_protection(data, ['flip', chunk.start + 40, 3]) == 'crc'
+    assert fuzz.op_protection(data, ['flip', metadata.start + 20, 3]) == ''
+    assert fuzz.op_protection(data, ['rec_delete', records.index(metadata)]) == 'index'
+    assert fuzz.op_protection(data, ['truncate', len(data) - 1]) == 'index'
+    unindexed = (corpus / 'unindexed.mcap').read_bytes()
+    assert fuzz.op_protection(unindexed, ['truncate', len(unindexed) - 1]) == ''
+    swapped = fuzz.apply_byte_op(data, ['rec_swap', 1, 3])
+    assert len(swapped) == len(data) and swapped != data
+    assert sorted(swapped) == sorted(data)
+
+
+def _run(**fields: Any) -> Any:
+    return fuzz.Run(**{'exit_code': 0, 'stdout': '', 'stderr': '', **fields})
+
+
+@pytest.mark.parametrize('run, checks, expected', [
+    (_run(), {}, []),
+    (_run(exit_code=1, stderr='error: in.mcap: bad chunk at byte 12\n'), {}, []),
+    (_run(exit_code=1, stderr='error: in.yaml: not valid YAML\n  in line 3\n'), {},
+     ['multi_line_error']),
+    (_run(exit_code=1, stderr='warning\n'), {}, ['multi_line_error']),
+    (_run(exit_code=None, escaped='Traceback (most recent call last):\nKeyError: 1\n'), {},
+     ['traceback']),
+    (_run(exit_code=None, escaped='MemoryError', memory_error=True), {}, ['rss_over']),
+    (_run(rss_kib=fuzz.RSS_LIMIT_KIB + 1), {}, ['rss_over']),
+    (_run(exit_code=None, timed_out=True), {}, ['timeout']),
+    (_run(exit_code=2, stderr='usage: satphase\n'), {}, ['bad_exit_code']),
+    (_run(exit_code=-11), {}, ['bad_exit_code']),
+    (_run(), {'wrong': 'messages differ'}, ['silent_wrong_result']),
+    (_run(exit_code=1, stderr='error: x\n'), {'partial_output': True, 'input_changed': True},
+     ['input_changed', 'partial_output']),
+])
+def test_classify(run: Any, checks: dict[str, Any], expected: list[str]) -> None:
+    spec = {'mode': 'inproc'}
+    assert fuzz.classify(spec, run, checks) == expected
+
+
+def test_subprocess_traceback_is_seen(tmp_path: Path) -> None:
+    run = _run(exit_code=1, stderr='Traceback (most recent call last):\n  ...\nOSError\n')
+    assert fuzz.classify({'mode': 'subprocess'}, run, {}) == ['traceback']
+
+
+def _cdr_spec(decoder: str) -> dict[str, Any]:
+    return {'index': -1, 'seed': 0, 'base': 'cdr', 'target': '0', 'ops': [],
+            'command': decoder, 'mode': 'inproc'}
+
+
+def test_cdr_seed_payloads_decode(corpus: Path, tmp_path: Path) -> None:
+    worker = fuzz.Worker(corpus, tmp_path)
+    for decoder in sorted(worker.seeds):
+        assert worker.run(_cdr_spec(decoder))['outcome'] == 'ok_clean', decoder
+
+
+def test_cdr_escape_other_than_decode_error_is_a_traceback(
+        corpus: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from satphase.errors import DecodeError
+    from satphase.io import messages
+
+    worker = fuzz.Worker(corpus, tmp_path)
+
+    def refuses(data: bytes) -> None:
+        raise DecodeError('not this')
+
+    def breaks(data: bytes) -> None:
+        raise IndexError('offset past the end')
+
+    monkeypatch.setattr(messages, 'decode_event', refuses)
+    assert worker.run(_cdr_spec('decode_event'))['outcome'] == 'ok_clean'
+    monkeypatch.setattr(messages, 'decode_event', breaks)
+    result = worker.run(_cdr_spec('decode_vector3_stamped'))
+    assert result['outcome'] == 'traceback'
+    assert 'decode_event' in result['stderr_head'] and 'IndexError' in result['stderr_head']
