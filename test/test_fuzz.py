@@ -117,11 +117,19 @@ def test_protection_of_mcap_mutations(corpus: Path) -> None:
     chunk = next(r for r in records if r.opcode == fuzz._OP_CHUNK)
     metadata = next(r for r in records if r.opcode == 0x0C)
     assert fuzz.op_protection(data, ['flip', chunk.start + 40, 3]) == 'crc'
+    assert fuzz.op_protection(data, ['byte', chunk.start, 0xff]) == 'index'  # opcode
     assert fuzz.op_protection(data, ['flip', metadata.start + 20, 3]) == ''
     assert fuzz.op_protection(data, ['rec_delete', records.index(metadata)]) == 'index'
     assert fuzz.op_protection(data, ['truncate', len(data) - 1]) == 'index'
     unindexed = (corpus / 'unindexed.mcap').read_bytes()
     assert fuzz.op_protection(unindexed, ['truncate', len(unindexed) - 1]) == ''
+    assert fuzz.op_protection(unindexed, ['byte', chunk.start, 0xff]) == ''
+    assert fuzz.op_protection(unindexed, ['flip', chunk.start + 40, 3]) == 'crc'
+    # rosbags writes chunks without a CRC and a summary without one: only moves are seen.
+    rosbags = next((corpus / 'r2_mcap').glob('*.mcap')).read_bytes()
+    rosbags_chunk = next(r for r in fuzz.mcap_records(rosbags) if r.opcode == fuzz._OP_CHUNK)
+    assert fuzz.op_protection(rosbags, ['flip', rosbags_chunk.start + 60, 3]) == ''
+    assert fuzz.op_protection(rosbags, ['flip', len(rosbags) - 20, 3]) == ''
     swapped = fuzz.apply_byte_op(data, ['rec_swap', 1, 3])
     assert len(swapped) == len(data) and swapped != data
     assert sorted(swapped) == sorted(data)

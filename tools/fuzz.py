@@ -64,7 +64,7 @@ RSS_LIMIT_KIB = 1024 * 1024
 CASES_PER_WORKER = 200
 #: Share of the bag and parameter-file cases run through the real entry point.
 DEFAULT_SUBPROCESS_SHARE = 0.02
-#: Characters of stderr kept in the report per failing case.
+#: Characters of stderr kept in the report per failing case (half head, half tail).
 STDERR_HEAD_CHARS = 1500
 #: Failing cases kept in the report per outcome.
 REPORT_CASES_PER_OUTCOME = 50
@@ -134,23 +134,39 @@ def mcap_records(data: bytes) -> list[Record]:
     return records
 
 
-def protected_ranges(data: bytes) -> tuple[list[tuple[int, int]], bool]:
-    """Byte ranges of ``data`` a correct reader can check (chunk records: CRC of their
-    records; the summary section and footer head: the footer's summary CRC), and whether the
-    bag is indexed (has a footer with a summary CRC), which makes moving whole records
-    detectable (the summary's offsets stop matching)."""
+@dataclasses.dataclass(frozen=True)
+class Protection:
+    """What a correct reader can check in an MCAP file. ``crc``: byte ranges under a CRC (the
+    body of a chunk with a non-zero ``uncompressed_crc``; the summary section and footer head
+    when the footer's ``summary_crc`` is non-zero). ``indexed``: the file has a summary, whose
+    offsets (chunk and metadata indexes, the footer's ``summary_start``) stop matching when
+    whole records move or a chunk's head (opcode, length) changes."""
+
+    crc: list[tuple[int, int]]
+    chunk_heads: list[tuple[int, int]]
+    indexed: bool
+    data_end: int  # where the summary (or the footer) starts: records before it can move
+
+
+def protection(data: bytes) -> Protection:
     records = mcap_records(data)
-    ranges = [(r.start, r.end) for r in records if r.opcode == _OP_CHUNK]
-    indexed = False
+    crc, heads = [], []
+    for r in records:
+        if r.opcode == _OP_CHUNK and r.end - r.start >= 37:
+            heads.append((r.start, r.start + _RECORD_HEAD.size))
+            if struct.unpack_from('<I', data, r.start + _RECORD_HEAD.size + 24)[0]:
+                crc.append((r.start + _RECORD_HEAD.size, r.end))
+    indexed, data_end = False, len(data)
     footers = [r for r in records if r.opcode == _OP_FOOTER]
     if footers:
         footer = footers[-1]
-        summary_start, _offsets, crc = _FOOTER_BODY.unpack_from(
+        summary_start, _offsets, summary_crc = _FOOTER_BODY.unpack_from(
             data, footer.start + _RECORD_HEAD.size)
-        if crc and 0 < summary_start <= footer.start:
-            ranges.append((summary_start, footer.end))
-            indexed = True
-    return ranges, indexed
+        indexed = 0 < summary_start <= footer.start
+        data_end = summary_start if indexed else footer.start
+        if indexed and summary_crc:
+            crc.append((summary_start, footer.end))
+    return Protection(crc, heads, indexed, data_end)
 
 
 def _inside(ranges: list[tuple[int, int]], start: int, end: int) -> bool:
@@ -239,19 +255,21 @@ def apply_byte_op(data: bytes, op: Sequence[Any]) -> bytes:
 
 def op_protection(data: bytes, op: Sequence[Any]) -> str:
     """How a correct reader can detect ``op`` on the MCAP bytes ``data``: 'crc' (every
-    changed byte is CRC-protected), 'index' (whole records moved or cut off in an indexed
-    bag: the summary's offsets, or the footer, no longer match) or '' (it cannot)."""
-    ranges, indexed = protected_ranges(data)
+    changed byte is CRC-protected), 'index' (whole records moved or cut off, or a chunk's
+    head changed, in an indexed bag: the summary's offsets or the footer no longer match)
+    or '' (it cannot)."""
+    guard = protection(data)
     kind = op[0]
-    if kind in ('flip', 'byte'):
-        return 'crc' if _inside(ranges, op[1], op[1] + 1) else ''
-    if kind in ('u32', 'u64'):
-        return 'crc' if _inside(ranges, op[1], op[1] + (4 if kind == 'u32' else 8)) else ''
+    if kind in ('flip', 'byte', 'u32', 'u64'):
+        end = op[1] + {'flip': 1, 'byte': 1, 'u32': 4, 'u64': 8}[kind]
+        if _inside(guard.crc, op[1], end):
+            return 'crc'
+        return 'index' if guard.indexed and _inside(guard.chunk_heads, op[1], end) else ''
     if kind == 'truncate':
-        return 'index' if indexed and op[1] < len(data) else ''
+        return 'index' if guard.indexed and op[1] < len(data) else ''
     if kind.startswith('rec_'):
         records = mcap_records(data)
-        moved = indexed and op[1] < len(records) and records[op[1]].end <= ranges[-1][0]
+        moved = guard.indexed and op[1] < len(records) and records[op[1]].end <= guard.data_end
         return 'index' if moved else ''
     return ''
 
@@ -853,8 +871,11 @@ class Worker:
 def _result(spec: dict[str, Any], failed: list[str], ok: str, exit_code: int | None,
             stderr: str, **extra: Any) -> dict[str, Any]:
     order = [f for f in FAILURES if f in failed]
+    half = STDERR_HEAD_CHARS // 2
+    if len(stderr) > STDERR_HEAD_CHARS:  # the head names the error, the tail the exception
+        stderr = stderr[:half] + '\n[...]\n' + stderr[-half:]
     return {'spec': spec, 'outcome': order[0] if order else ok, 'failed': order,
-            'exit_code': exit_code, 'stderr_head': stderr[:STDERR_HEAD_CHARS], **extra}
+            'exit_code': exit_code, 'stderr_head': stderr, **extra}
 
 
 _WORKER: Worker | None = None
@@ -977,6 +998,54 @@ def replay_one(seed: int, index: int, out: Path, mode: str | None) -> dict[str, 
     return worker.run(copy.deepcopy(spec))
 
 
+def minimise(worker: Worker, result: dict[str, Any]) -> list[Any]:
+    """The shortest sub-list of the case's ops found that still fails the same way (each op
+    alone, then dropping one op at a time): the recipe to report."""
+    spec, outcome = result['spec'], result['outcome']
+
+    def fails_alike(ops: list[Any]) -> bool:
+        trial = {k: v for k, v in spec.items() if k != 'payload_hex'}
+        return worker.run(dict(copy.deepcopy(trial), ops=ops))['outcome'] == outcome
+
+    ops = list(spec['ops'])
+    for op in ops if len(ops) > 1 else []:
+        if fails_alike([op]):
+            return [op]
+    shrunk = True
+    while shrunk and len(ops) > 1:
+        shrunk = False
+        for i in range(len(ops)):
+            if fails_alike(ops[:i] + ops[i + 1:]):
+                ops, shrunk = ops[:i] + ops[i + 1:], True
+                break
+    return ops
+
+
+def minimise_report(report: dict[str, Any], out: Path, per_outcome: int) -> None:
+    """Add ``minimal_ops`` to the first ``per_outcome`` failing cases of each outcome."""
+    _set_limits()  # this process now runs hostile cases itself
+    worker = Worker(out / 'corpus', out / 'scratch')
+    for cases in report['failing_cases'].values():
+        for result in cases[:per_outcome]:
+            result['minimal_ops'] = minimise(worker, result)
+    (out / 'report.json').write_text(json.dumps(report, indent=1, default=str) + '\n')
+
+
+def format_recipes(report: dict[str, Any]) -> str:
+    lines = []
+    for outcome, cases in report['failing_cases'].items():
+        lines.append(f'{outcome}:')
+        for result in cases:
+            if 'minimal_ops' in result:
+                spec = result['spec']
+                where = spec['base'] + (f"/{spec['target']}" if spec['target'] else '')
+                stderr = result['stderr_head'].strip().splitlines()
+                lines.append(f"  case {spec['index']}: {spec['command']} {where} "
+                             f"{json.dumps(result['minimal_ops'])} -> "
+                             f"{result.get('wrong', stderr[-1] if stderr else '')!s:.160}")
+    return '\n'.join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--cases', type=int, default=1000)
@@ -988,6 +1057,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--case', type=int, help='re-run this one case and print it')
     parser.add_argument('--mode', choices=('inproc', 'subprocess'),
                         help='with --case: how to run it')
+    parser.add_argument('--minimise', type=int, default=0, metavar='N',
+                        help='shrink the ops of the first N failing cases of each outcome')
     args = parser.parse_args(argv)
     if args.case is not None:
         os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
@@ -1002,6 +1073,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     report = run_campaign(args.cases, args.seed, args.out, args.workers,
                           args.subprocess_share, args.first, progress)
     print(format_counts(report))
+    if args.minimise:
+        (args.out / 'scratch').mkdir(exist_ok=True)
+        minimise_report(report, args.out, args.minimise)
+        shutil.rmtree(args.out / 'scratch', ignore_errors=True)
+        print(format_recipes(report))
     print(f"report: {args.out / 'report.json'}")
     return 0
 
