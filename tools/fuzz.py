@@ -70,6 +70,8 @@ STDERR_HEAD_CHARS = 1500
 REPORT_CASES_PER_OUTCOME = 50
 #: Simulated clean bag: scenario, duration (s), rate (Hz).
 CLEAN_BAG = ('rigid', 3.0, 10.0)
+#: Rows of the messages table of its .db3 (31 samples x 3 topics): the rows mutated.
+DB3_ROWS = 93
 
 #: Values written over bytes: the edges of signed and unsigned bytes.
 INTERESTING_BYTES = (0x00, 0xff, 0x7f, 0x80, 0x01, 0xfe)
@@ -537,7 +539,7 @@ def make_case(corpus: Path, seed: int, index: int, subprocess_share: float) -> d
     elif target.suffix == '.db3':
         for _ in range(n_ops):
             if rng.random() < 0.7:
-                spec['ops'].append(sql_mutation(rng, rows=93))
+                spec['ops'].append(sql_mutation(rng, rows=DB3_ROWS))
             else:
                 spec['ops'].append(byte_mutation(rng, target.read_bytes(), mcap=False))
     else:
