@@ -135,6 +135,22 @@ def test_protection_of_mcap_mutations(corpus: Path) -> None:
     assert sorted(swapped) == sorted(data)
 
 
+@pytest.mark.parametrize('command', ['replay', 'recover'])
+def test_a_duplicated_chunk_is_never_ok_clean(corpus: Path, tmp_path: Path,
+                                              command: str) -> None:
+    # Every message twice: the comparison with the clean run must see it, whatever the
+    # reader does (today: silent_wrong_result; fixed: damage reported or an error).
+    records = fuzz.mcap_records((corpus / 'clean.mcap').read_bytes())
+    chunk = next(i for i, r in enumerate(records) if r.opcode == fuzz._OP_CHUNK)
+    spec = {'index': -1, 'seed': 0, 'base': 'clean.mcap', 'target': '',
+            'ops': [['rec_dup', chunk]], 'command': command, 'mode': 'inproc'}
+    result = fuzz.Worker(corpus, tmp_path).run(spec)
+    assert result['outcome'] in ('silent_wrong_result', 'ok_damage_reported',
+                                 'error_one_line'), result
+    if result['outcome'] == 'silent_wrong_result':
+        assert '(62, 31)' in result['wrong'] and result['protection'] == 'index'
+
+
 def _run(**fields: Any) -> Any:
     return fuzz.Run(**{'exit_code': 0, 'stdout': '', 'stderr': '', **fields})
 
