@@ -30,6 +30,7 @@ import json
 import multiprocessing
 import os
 import random
+import re
 import resource
 import shutil
 import signal
@@ -733,8 +734,8 @@ def classify(spec: dict[str, Any], run: Run, checks: dict[str, Any]) -> list[str
     failed = []
     if checks.get('wrong'):
         failed.append('silent_wrong_result')
-    if run.escaped and not run.memory_error or (
-            spec['mode'] == 'subprocess' and 'Traceback' in run.stderr):
+    if not run.memory_error and (run.escaped or (
+            spec['mode'] == 'subprocess' and 'Traceback' in run.stderr)):
         failed.append('traceback')
     if run.timed_out:
         failed.append('timeout')
@@ -951,6 +952,24 @@ def _next_results(iterator: Any) -> Iterator[dict[str, Any]]:
             return
 
 
+def signature(result: dict[str, Any]) -> str:
+    """A short name of how a failing case failed, to count alike failures together:
+    the input kind and command, and the exception (traceback, rss_over), the protection and
+    first op (silent_wrong_result) or the first line of the error."""
+    spec = result['spec']
+    target = spec['target'] if spec['target'] and BASES[spec['base']] == 'folder' else ''
+    where = f"{BASES[spec['base']]}{'/' + Path(target).suffix if target else ''} " \
+            f"{spec['command']}"
+    lines = [line for line in result['stderr_head'].strip().splitlines() if line.strip()]
+    if result['outcome'] in ('traceback', 'rss_over'):
+        last = lines[-1] if lines else ''
+        return f"{where}: {last.split(':')[0].strip()[:60]}"
+    if result['outcome'] == 'silent_wrong_result':
+        return f"{where}: {result.get('protection')} {spec['ops'][0][0]}"
+    first = re.sub(r'\S*/\d+-case/', '', lines[0]) if lines else ''
+    return f"{where}: {first[:60]}"
+
+
 def write_report(results: list[dict[str, Any]], out: Path, seed: int, elapsed: float
                  ) -> dict[str, Any]:
     results.sort(key=lambda r: r['spec']['index'])
@@ -960,6 +979,14 @@ def write_report(results: list[dict[str, Any]], out: Path, seed: int, elapsed: f
         counts[result['outcome']] += 1
         for name in result['failed']:
             checks[name] += 1
+    signatures: dict[str, dict[str, int]] = {}
+    for result in results:
+        if result['failed']:
+            by_outcome = signatures.setdefault(result['outcome'], {})
+            name = signature(result)
+            by_outcome[name] = by_outcome.get(name, 0) + 1
+    signatures = {outcome: dict(sorted(names.items(), key=lambda item: -item[1]))
+                  for outcome, names in signatures.items()}
     failing: dict[str, list[dict[str, Any]]] = {}
     for result in results:
         if result['failed'] and len(failing.get(result['outcome'], [])) < \
@@ -973,7 +1000,7 @@ def write_report(results: list[dict[str, Any]], out: Path, seed: int, elapsed: f
                   for level in ('crc', 'index')},
               'failing_indices': {name: [r['spec']['index'] for r in results
                                          if name in r['failed']] for name in FAILURES},
-              'failing_cases': failing}
+              'signatures': signatures, 'failing_cases': failing}
     (out / 'report.json').write_text(json.dumps(report, indent=1, default=str) + '\n')
     return report
 
