@@ -37,11 +37,12 @@ KNOWN_DEFECTS = {
         'bag (metadata, schema, chunk) go unnoticed, damage null',
     'traceback':
         'parameter files: UnicodeDecodeError on non-UTF-8 bytes and RecursionError on deep '
-        'YAML nesting escape load_parameter_file; .db3: a text timestamp escapes as '
-        'TypeError in recover (_mcap_writer.add_message)',
+        'YAML nesting escape load_parameter_file (metadata.yaml: RecursionError, and '
+        'TypeError on a mapping where a string belongs); .db3: a text timestamp escapes as '
+        'TypeError, a REAL or out-of-range one as struct.error (replay, recover)',
     'rss_over':
-        'MCAP: a record length of 2^31..2^64 in the summary is allocated by '
-        'mcap.get_summary (MemoryError under a 2 GiB address space)',
+        'MCAP: record and string lengths of 2^31..2^64 (summary or data section) are '
+        'allocated as is by the mcap library (MemoryError under a 2 GiB address space)',
     'multi_line_error':
         'YAML errors of metadata.yaml and parameter files are printed with the parser\'s '
         'multi-line message (error: ... not one line)',
