@@ -1,15 +1,12 @@
 """A short deterministic run of the fuzzer (tools/fuzz.py) and checks of its own machinery.
 
 One campaign of :data:`FUZZ_CASES` cases (fixed seed, 2 workers) runs once per session; one
-test per failure check asserts that no case failed it. Checks that fail on the code of
-issue 7 are marked xfail (not strict) with the defect named, until the fixes are merged:
-set :data:`EXPECT_EVERY_CHECK` to True (or SATPHASE_FUZZ_STRICT=1) to assert them all.
+test per failure check asserts that no case failed it (every check, none expected to fail).
 """
 
 from __future__ import annotations
 
 import importlib.util
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -26,34 +23,6 @@ _SPEC.loader.exec_module(fuzz)
 #: The short campaign: cases and seed (under 60 s on 2 cores).
 FUZZ_CASES = 300
 FUZZ_SEED = 20261213
-#: True once the issue-7 fixes are merged: every check is then asserted, none xfail.
-EXPECT_EVERY_CHECK = os.environ.get('SATPHASE_FUZZ_STRICT') == '1'
-
-#: Checks failing on the current code -> the defect (issue 7) that makes them fail.
-KNOWN_DEFECTS = {
-    'silent_wrong_result':
-        'MCAP: the summary is believed without its CRC (a channel topic changed in the '
-        'summary renames the topic in the output); records deleted or moved in an indexed '
-        'bag (metadata, schema, chunk) go unnoticed, damage null',
-    'traceback':
-        'parameter files: UnicodeDecodeError on non-UTF-8 bytes and RecursionError on deep '
-        'YAML nesting escape load_parameter_file (metadata.yaml: RecursionError, and '
-        'TypeError on a mapping where a string belongs); .db3: a text timestamp escapes as '
-        'TypeError, a REAL or out-of-range one as struct.error (replay, recover)',
-    'rss_over':
-        'MCAP: record and string lengths of 2^31..2^64 (summary or data section) are '
-        'allocated as is by the mcap library (MemoryError under a 2 GiB address space)',
-    'multi_line_error':
-        'YAML errors of metadata.yaml and parameter files are printed with the parser\'s '
-        'multi-line message (error: ... not one line)',
-}
-
-
-def _check_param(name: str) -> Any:
-    if name in KNOWN_DEFECTS and not EXPECT_EVERY_CHECK:
-        return pytest.param(name, marks=pytest.mark.xfail(strict=False,
-                                                          reason=KNOWN_DEFECTS[name]))
-    return name
 
 
 @pytest.fixture(scope='module')
@@ -70,7 +39,7 @@ def test_campaign_ran_every_case(report: dict[str, Any]) -> None:
         assert report['counts'][outcome] > 0, outcome
 
 
-@pytest.mark.parametrize('check', [_check_param(name) for name in fuzz.FAILURES])
+@pytest.mark.parametrize('check', fuzz.FAILURES)
 def test_no_case_fails(report: dict[str, Any], check: str) -> None:
     failing = report['failing_indices'][check]
     examples = [{k: c['spec'][k] for k in ('index', 'base', 'target', 'command', 'ops')}
