@@ -121,6 +121,39 @@ def test_a_duplicated_chunk_is_never_ok_clean(corpus: Path, tmp_path: Path,
         assert '(62, 31)' in result['wrong'] and result['protection'] == 'index'
 
 
+# Cases the 20,000-case run (seed 1) found after the issue-7 fixes were merged; each now
+# reports damage or refuses in one line. (base, ops, command)
+_LONG_RUN_FINDINGS = {
+    'footer length changed (2^31)': ('clean.mcap', '', [['rec_len', -1, 2**31]], 'info'),
+    'footer length changed (0)': ('clean.mcap', '', [['rec_len', -1, 0]], 'info'),
+    'DataEnd shorter than its CRC': ('clean.mcap', '', [['rec_len', 'data_end', 1]], 'info'),
+    # (case 6398) a summary offset beyond the file: was ValueError from seek
+    'summary offset beyond the file': ('r2_mcap', 'r2_mcap.mcap',
+                                       [['u32', 16974, 2**31]], 'info'),
+    # (cases 17443, 18673) non-UTF-8 bytes in the sqlite schema: was UnicodeDecodeError
+    'db3 schema not UTF-8 (recover)': ('alone.db3', '', [['byte', 3651, 128]], 'recover'),
+    'db3 schema not UTF-8 (info)': ('alone.db3', '', [['byte', 3086, 255]], 'info'),
+}
+
+
+@pytest.mark.parametrize('finding', sorted(_LONG_RUN_FINDINGS))
+def test_long_run_findings_are_reported(corpus: Path, tmp_path: Path, finding: str) -> None:
+    base, target, ops, command = _LONG_RUN_FINDINGS[finding]
+    data = (corpus / base / target).read_bytes() if target else (corpus / base).read_bytes()
+    records = fuzz.mcap_records(data) if base.endswith('.mcap') else []
+    resolved = []
+    for op in ops:
+        if op[1] == 'data_end':
+            op = [op[0], next(i for i, r in enumerate(records) if r.opcode == 0x0F), op[2]]
+        elif op[1] == -1:
+            op = [op[0], len(records) - 1, op[2]]
+        resolved.append(op)
+    spec = {'index': -1, 'seed': 0, 'base': base, 'target': target, 'ops': resolved,
+            'command': command, 'mode': 'inproc'}
+    result = fuzz.Worker(corpus, tmp_path).run(spec)
+    assert result['outcome'] in ('ok_damage_reported', 'error_one_line'), result
+
+
 def _run(**fields: Any) -> Any:
     return fuzz.Run(**{'exit_code': 0, 'stdout': '', 'stderr': '', **fields})
 

@@ -311,6 +311,8 @@ class McapStorage:
 
     def _read_record(self, f: Any, offset: int, opcode: int) -> bytes:
         """The body of the record of ``opcode`` at ``offset`` (_Corrupt if it is not one)."""
+        if not 0 <= offset <= self._size - 9:
+            raise _Corrupt(f'no record at byte {offset} (the file has {self._size} bytes)')
         f.seek(offset)
         head = f.read(9)
         if len(head) < 9:
@@ -332,7 +334,13 @@ class McapStorage:
         if tail[-8:] != MCAP_MAGIC:
             return   # truncated or damaged at the end: the stream scan says how
         opcode, length, summary_start, offsets_start, summary_crc = _FOOTER.unpack_from(tail)
-        if opcode != _OP_FOOTER or length != _FOOTER.size - 9:
+        if opcode != _OP_FOOTER:
+            return
+        if length != _FOOTER.size - 9:
+            # A footer is exactly 20 bytes: a changed length is damage, not 'no summary'.
+            self._open_damage.append(
+                f'{name}: the footer (at byte {tail_at}) declares {length} bytes, not '
+                f'{_FOOTER.size - 9}; summary not trusted, the file is read record by record')
             return
         if summary_start == 0:
             return   # written without a summary
@@ -629,6 +637,9 @@ class McapStorage:
                     try:
                         expected = _U32.unpack_from(body)[0]
                     except struct.error:
+                        # DataEnd holds a u32 CRC: a shorter record is damage, not 'no CRC'.
+                        notes.append(f'{name}: the DataEnd record at byte {offset} has '
+                                     f'{length} bytes, too short for its CRC')
                         expected = 0
                     if expected == 0:
                         data_crc = 'none'

@@ -85,6 +85,7 @@ class SqliteStorage:
         self._bag_info_text: str | None = None
         try:
             con = sqlite3.connect(f'file:{path}?mode=ro', uri=True)
+            con.text_factory = self._text
             try:
                 rows = con.execute('SELECT id, name, type, serialization_format FROM topics'
                                    ).fetchall()
@@ -112,7 +113,8 @@ class SqliteStorage:
                     'SELECT topic_id, COUNT(*) FROM messages GROUP BY topic_id').fetchall())
             finally:
                 con.close()
-        except sqlite3.Error as err:
+        except (sqlite3.Error, UnicodeDecodeError) as err:
+            # A damaged schema can make sqlite's own text undecodable: the same refusal.
             raise BagError(f'{path} is not a readable rosbag2 sqlite3 file: {err}') from err
         self.message_counts: dict[str, int] = {}
         bad_topics = 0
@@ -145,12 +147,23 @@ class SqliteStorage:
         if text not in self.damage:
             self.damage.append(text)
 
+    def _text(self, raw: bytes) -> str:
+        """A TEXT value as str; bytes that are not UTF-8 are damage, shown escaped."""
+        try:
+            return raw.decode('utf-8')
+        except UnicodeDecodeError as err:
+            text = raw.decode('utf-8', 'backslashreplace')
+            self._report(f'{self.path.name}: text {text[:60]!r} is not UTF-8 (byte '
+                         f'{raw[err.start]:#04x} at offset {err.start})')
+            return text
+
     def raw(self, wanted: set[Any] | None) -> Iterator[RawMessage]:
         """The messages in timestamp order, ties by row id (publish time = log time)."""
         try:
             con = sqlite3.connect(f'file:{self.path}?mode=ro', uri=True)
         except sqlite3.Error as err:
             raise BagError(f'cannot open {self.path}: {err}') from err
+        con.text_factory = self._text
         channels = self.channels
         name = self.path.name
         bad_rows = 0
@@ -170,7 +183,7 @@ class SqliteStorage:
                     orphans[tid] = orphans.get(tid, 0) + 1
                     continue
                 yield (stamp, stamp, 0, tid, data)
-        except sqlite3.Error as err:
+        except (sqlite3.Error, UnicodeDecodeError) as err:
             self._report(f'{name}: sqlite read failed ({err}); stopped')
         finally:
             con.close()
