@@ -396,8 +396,10 @@ def apply_sql_op(path: Path, op: Sequence[Any]) -> None:
     try:
         connection.execute(statement)
         connection.commit()
-    except sqlite3.Error:
-        pass  # a table this bag does not have: the op is a no-op
+    except (sqlite3.Error, UnicodeDecodeError):
+        # A table this bag does not have, or a file an earlier byte op already broke (its
+        # schema no longer decodes): the op is a no-op.
+        pass
     finally:
         connection.close()
 
