@@ -177,7 +177,8 @@ def _physical_stream(draw):
     samples = []
     for k in range(12):
         f = 1.0 + wobble * math.sin(0.7 * k)
-        d = (low * scale * f, mid * scale, high * scale * f)
+        # All three moments scaled together: the triangle inequality holds at every sample.
+        d = (low * scale * f, mid * scale * f, high * scale * f)
         i = [[sum(r[a][m] * d[m] * r[b][m] for m in range(3)) for b in range(3)]
              for a in range(3)]
         inertia = (i[0][0], i[0][1], i[0][2], i[1][1], i[1][2], i[2][2])
