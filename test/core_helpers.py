@@ -18,6 +18,21 @@ def attitude_error(a: Sequence[float], b: Sequence[float]) -> float:
     return 2.0 * math.atan2(vector, abs(delta[3]))
 
 
+def feed_all(estimator: AttitudeEstimator, samples: Sequence[Any]
+             ) -> tuple[list[StateOutput], list[LoopEvent], list[str | None]]:
+    """Feed every sample, then finish; (states, loops, each feed's rejection reason)."""
+    states: list[StateOutput] = []
+    loops: list[LoopEvent] = []
+    verdicts: list[str | None] = []
+    for sample in samples:
+        out = estimator.feed(sample)
+        verdicts.append(out.reason)
+        states.extend(out.states)
+        loops.extend(out.loops)
+    out = estimator.finish()
+    return states + out.states, loops + out.loops, verdicts
+
+
 def run_scenario(scenario: Scenario, duration: float, rate: float, **params: Any
                  ) -> tuple[list, list[StateOutput], list[LoopEvent], AttitudeEstimator]:
     """Sample a scenario and run the estimator over it; returns (samples, states, loops, est)."""

@@ -24,6 +24,8 @@ from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_OUT_OF_RANGE,
 from satphase.io import messages as M
 from satphase.io.writer import BagWriter
 
+from core_helpers import feed_all
+
 SCENARIO = make_scenario('moving_mass')
 SAMPLES = SCENARIO.sample(4.0, 10.0)
 PROPERTY = settings(max_examples=100, deadline=None, derandomize=True,
@@ -38,14 +40,7 @@ def _estimator(**params: object) -> AttitudeEstimator:
 
 def _run(samples: list[TelemetrySample], **params: object):
     estimator = _estimator(**params)
-    states, loops, verdicts = [], [], []
-    for sample in samples:
-        out = estimator.feed(sample)
-        verdicts.append(out.reason)
-        states.extend(out.states)
-        loops.extend(out.loops)
-    out = estimator.finish()
-    return estimator, states + out.states, loops + out.loops, verdicts
+    return (estimator, *feed_all(estimator, samples))
 
 
 def _scaled(where: int, inertia_scale: float = 1.0, internal: tuple | None = None

@@ -12,20 +12,15 @@ from satphase.core.types import (REASON_FRAME_MISMATCH, REASON_NON_FINITE,
                                  REASON_NOT_POSITIVE_DEFINITE, REASON_OUT_OF_ORDER,
                                  REASON_TRIANGLE_INEQUALITY, REASON_UNPAIRED, TelemetrySample)
 
+from core_helpers import feed_all
+
 SCENARIO = make_scenario('moving_mass')
 SAMPLES = SCENARIO.sample(40.0, 10.0)
 
 
 def _run(samples):
     estimator = AttitudeEstimator(EstimatorConfig.from_parameters(SCENARIO.estimator_parameters()))
-    states, loops, verdicts = [], [], []
-    for sample in samples:
-        out = estimator.feed(sample)
-        verdicts.append(out.reason)
-        states.extend(out.states)
-        loops.extend(out.loops)
-    out = estimator.finish()
-    return estimator, states + out.states, loops + out.loops, verdicts
+    return (estimator, *feed_all(estimator, samples))
 
 
 def _bad(kind: str, where: int) -> TelemetrySample:

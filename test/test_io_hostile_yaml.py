@@ -63,13 +63,14 @@ def _one_line_error(err: str, *needles: str) -> None:
         assert needle in lines[0], lines[0]
 
 
-def _rosbag2_folder(folder: Path) -> Path:
-    """A small rosbag2 folder (mcap storage, written by rosbags); returns metadata.yaml."""
+def _write_rosbags_telemetry(folder: Path, sqlite: bool) -> None:
+    """20 telemetry samples in a rosbag2 folder written by rosbags (mcap or sqlite3)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_JAZZY)
-    with Writer(folder, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+    plugin = StoragePlugin.SQLITE3 if sqlite else StoragePlugin.MCAP
+    with Writer(folder, version=9, storage_plugin=plugin) as w:
         ci = w.add_connection(M.TOPIC_INERTIA, M.TYPE_INERTIA_STAMPED, typestore=store)
         cv = w.add_connection(M.TOPIC_INTERNAL_MOMENTUM, M.TYPE_VECTOR3_STAMPED, typestore=store)
         for k in range(20):
@@ -77,6 +78,11 @@ def _rosbag2_folder(folder: Path) -> Path:
             w.write(ci, stamp, M.encode_inertia_stamped(stamp, 'body', 1.0, (0, 0, 0),
                                                         (1, 0, 0, 2, 0, 2.5)))
             w.write(cv, stamp, M.encode_vector3_stamped(stamp, 'body', (0, 0, 0.01)))
+
+
+def _rosbag2_folder(folder: Path) -> Path:
+    """A small rosbag2 folder (mcap storage, written by rosbags); returns metadata.yaml."""
+    _write_rosbags_telemetry(folder, sqlite=False)
     return folder / 'metadata.yaml'
 
 
@@ -301,19 +307,8 @@ def test_bag_info_parser_is_bounded() -> None:
 def _db3(tmp_path: Path, sql: str) -> Path:
     """A rosbag2 .db3 (written by rosbags, then its tables stripped of their constraints, as a
     hostile file may be) with ``sql`` applied."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
-
     folder = tmp_path / 'bag'
-    store = get_typestore(Stores.ROS2_JAZZY)
-    with Writer(folder, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
-        ci = w.add_connection(M.TOPIC_INERTIA, M.TYPE_INERTIA_STAMPED, typestore=store)
-        cv = w.add_connection(M.TOPIC_INTERNAL_MOMENTUM, M.TYPE_VECTOR3_STAMPED, typestore=store)
-        for k in range(20):
-            stamp = T0 + k * DT
-            w.write(ci, stamp, M.encode_inertia_stamped(stamp, 'body', 1.0, (0, 0, 0),
-                                                        (1, 0, 0, 2, 0, 2.5)))
-            w.write(cv, stamp, M.encode_vector3_stamped(stamp, 'body', (0, 0, 0.01)))
+    _write_rosbags_telemetry(folder, sqlite=True)
     db3 = tmp_path / 'in.db3'
     shutil.move(next(folder.glob('*.db3')), db3)
     shutil.rmtree(folder)
