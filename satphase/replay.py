@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from satphase.core.config import merge_parameters, validate_parameters
+from satphase.core.config import merge_parameters
 from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitted, EventScheduler,
                                     PipelineEvent, TelemetryPipeline)
 from satphase.core.types import LoopEvent, StateOutput
@@ -180,10 +180,9 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
 
     merged = merge_parameters(bag_parameters(reader) if use_bag_parameters else None,
                               parameters)
-    config = validate_parameters(merged)
-    used = dict(merged)
-    used.update(config.to_parameters())
     pipe = TelemetryPipeline(merged, internal_momentum_available=momentum_type is not None)
+    used = dict(merged)
+    used.update(pipe.config.to_parameters())    # validated once, by the pipeline
     inertial_frame = str(pipe.parameters['inertial_frame_id'])
     events, bad_events = _recorded_events(reader)
     if bad_events:

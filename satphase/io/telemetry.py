@@ -14,10 +14,8 @@ from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_
                                   decode_header, decode_inertia_stamped, decode_vector3_stamped,
                                   encode_loop_phase, encode_state)
 
-__all__ = ['TELEMETRY_TOPICS', 'Output', 'encode_outputs', 'feed_message', 'telemetry_stamp']
+__all__ = ['Output', 'encode_outputs', 'feed_message', 'telemetry_stamp']
 
-#: The input topics, in the order of the pipeline's halves.
-TELEMETRY_TOPICS = (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM)
 #: (topic, header stamp ns, CDR bytes) of one output message.
 Output = tuple[str, int, bytes]
 

@@ -85,7 +85,6 @@ class AttitudePredictor(Node):
         self._busy_ns = 0            # wall time inside the telemetry callbacks
         self._pipeline_ns = 0        # of which inside the pipeline (pairing + estimator)
         self._messages_in = 0
-        self._pair_progress = 0
         # (t, messages, accepted, rejected, busy ns, pipeline ns) at the last /diagnostics
         self._period_mark = (time.monotonic(), 0, 0, 0, 0, 0)
         self._last_input_mono = time.monotonic()
@@ -192,11 +191,9 @@ class AttitudePredictor(Node):
             pipeline = self.pipeline
             if not pipeline.pending_count:
                 self._pending_since = time.monotonic()
-            samples_before = pipeline.samples + pipeline.rejected
             t1 = _perf()
             emitted = feed_message(pipeline, topic, data)
             self._pipeline_ns += _perf() - t1
-            self._pair_progress += pipeline.samples + pipeline.rejected - samples_before
             self._publish(emitted)
         except Exception as err:  # noqa: BLE001 - a callback never raises
             self._callback_failed(topic, err)
@@ -259,16 +256,20 @@ class AttitudePredictor(Node):
             gc.collect()
         try:
             now = time.monotonic()
+            pipeline = self.pipeline
+            # Pairing progress: samples accepted or rejected since the last tick (derived from
+            # the pipeline's counters, so the telemetry callbacks keep no count of their own).
+            current = pipeline.samples + pipeline.rejected
             progress, since = self._progress_mark
-            if self._pair_progress != progress:
-                self._progress_mark = (self._pair_progress, now)
+            if current != progress:
+                self._progress_mark = (current, now)
                 return
             # A half waits pairing_timeout from when it (or the oldest waiting one) came,
             # not from the last completed pair: after a pause, a fresh half is not stale.
-            timeout = float(self.pipeline.parameters['pairing_timeout'])
-            if self.pipeline.pending_count and now - max(since, self._pending_since) >= timeout:
-                self._publish(self.pipeline.drop_pending())
-                self._progress_mark = (self._pair_progress, now)
+            timeout = float(pipeline.parameters['pairing_timeout'])
+            if pipeline.pending_count and now - max(since, self._pending_since) >= timeout:
+                self._publish(pipeline.drop_pending())
+                self._progress_mark = (pipeline.samples + pipeline.rejected, now)
         except Exception as err:  # noqa: BLE001
             self._callback_failed('pairing timer', err)
 
