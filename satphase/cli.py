@@ -32,6 +32,33 @@ def _add_param_option(parser: argparse.ArgumentParser, what: str) -> None:
                              ' repeatable')
 
 
+def _size(text: str) -> int:
+    from satphase.io.limits import parse_size
+
+    try:
+        return parse_size(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _add_limit_options(parser: argparse.ArgumentParser) -> None:
+    """The read limits (:class:`satphase.io.limits.ReadLimits`), each an option."""
+    from satphase.io.limits import DEFAULT_LIMITS, LIMIT_OPTIONS
+
+    group = parser.add_argument_group('read limits (raise them for an unusual but trusted bag)')
+    for name, (what, in_bytes) in LIMIT_OPTIONS.items():
+        default = getattr(DEFAULT_LIMITS, name)
+        group.add_argument('--' + name.replace('_', '-'), dest=name, metavar='N',
+                           type=_size if in_bytes else int, default=default,
+                           help=f'{what} (default {default})')
+
+
+def _limits(args: argparse.Namespace) -> Any:
+    from satphase.io.limits import LIMIT_OPTIONS, ReadLimits
+
+    return ReadLimits(**{name: getattr(args, name) for name in LIMIT_OPTIONS})
+
+
 def _build_parser(load_node_command: str | None = None
                   ) -> tuple[argparse.ArgumentParser, ModuleType | None]:
     parser = argparse.ArgumentParser(
@@ -68,14 +95,17 @@ def _build_parser(load_node_command: str | None = None
     p.add_argument('--no-bag-parameters', action='store_true',
                    help="ignore the parameters stored in the input bag")
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
+    _add_limit_options(p)
 
     p = sub.add_parser('recover', help='salvage a damaged bag into a clean, indexed one')
     p.add_argument('input', help='damaged bag')
     p.add_argument('-o', '--output', required=True, help='output .mcap file')
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
+    _add_limit_options(p)
 
     p = sub.add_parser('info', help='topics, types, counts, parameters and damage of a bag')
     p.add_argument('input', help='bag (.mcap file, rosbag2 folder or .db3)')
+    _add_limit_options(p)
 
     module = None
     for name, (module_name, help_text) in _NODE_COMMANDS.items():
@@ -130,10 +160,11 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from satphase.io.parameter_file import resolve_parameters
     from satphase.replay import replay_bag
 
-    parameters = resolve_parameters(None, args.params, args.param)
+    limits = _limits(args)
+    parameters = resolve_parameters(None, args.params, args.param, limits=limits)
     result = replay_bag(args.input, args.output, parameters, overwrite=args.overwrite,
                         use_bag_parameters=not args.no_bag_parameters,
-                        summary_path=args.summary or None)
+                        summary_path=args.summary or None, limits=limits)
     print(_format_replay(result))
     return 0
 
@@ -141,7 +172,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 def _cmd_recover(args: argparse.Namespace) -> int:
     from satphase.io.recover import recover_bag
 
-    report = recover_bag(args.input, args.output, overwrite=args.overwrite)
+    report = recover_bag(args.input, args.output, overwrite=args.overwrite,
+                         limits=_limits(args))
     print(f'{args.output}: saved {report.messages_saved} messages from {args.input}')
     print(f'damage: {report.damage}' if report.damage else 'damage: none found')
     return 0
@@ -151,7 +183,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
     from satphase.io.metadata import bag_parameters
     from satphase.io.reader import open_bag
 
-    reader = open_bag(args.input)
+    reader = open_bag(args.input, limits=_limits(args))
     # Every message is read: that is what checks the CRCs and the summary against the data.
     counts: dict[str, int] = {}
     start = end = None
@@ -173,7 +205,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
     print('topics:')
     for topic, type_name in sorted(topics.items()):
         print(f'  {topic:<{width}}  {type_name}  {counts.get(topic, 0)}')
-    params = bag_parameters(reader)
+    params = bag_parameters(reader, limits=reader.limits)
     if params is not None:
         print('parameters:')
         for name, value in sorted(params.items()):

@@ -33,6 +33,7 @@ from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitte
                                     PipelineEvent, TelemetryPipeline)
 from satphase.core.types import LoopEvent, StateOutput
 from satphase.errors import BagError, DecodeError, MissingTopicsError, SatphaseError
+from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
                                   TOPIC_EVENTS, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
                                   TOPIC_LOOP_PHASE, TOPIC_TYPES, decode_event)
@@ -139,14 +140,16 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
                parameters: Mapping[str, Any] | None = None, overwrite: bool = False, *,
                use_bag_parameters: bool = True, compression: str = 'zstd',
                chunk_size: int = 1024 * 1024,
-               summary_path: str | os.PathLike[str] | None = None) -> ReplayResult:
+               summary_path: str | os.PathLike[str] | None = None,
+               limits: ReadLimits = DEFAULT_LIMITS) -> ReplayResult:
     """Replay the telemetry of ``in_path`` through the estimator into ``out_path``.
 
     ``parameters`` (flat) override the parameters stored in the bag (unless
     ``use_bag_parameters`` is False). OUT holds every input topic copied (same channels,
     schemas, log times, sequence numbers) except the replay's own output topics, which are
     written afresh, plus the parameters used (metadata ``satphase.parameters``).
-    ``summary_path``: also write :meth:`ReplayResult.summary` there (JSON).
+    ``summary_path``: also write :meth:`ReplayResult.summary` there (JSON). ``limits``: the
+    resource limits of reading the input.
 
     OUT and the summary are written transactionally (:class:`~satphase.io.writer.AtomicFile`):
     on any failure neither appears; an existing one is replaced only with ``overwrite``, and
@@ -157,7 +160,7 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
     """
     src = Path(in_path)
     dst = Path(out_path)
-    reader = open_bag(src)
+    reader = open_bag(src, limits=limits)
     inputs = bag_input_paths(reader.path, reader.files)
     check_output_path(dst, inputs)
     summary = None if summary_path is None else Path(summary_path)
@@ -178,7 +181,8 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
         raise MissingTopicsError(f'{src}: {TOPIC_INTERNAL_MOMENTUM} has type {momentum_type}, '
                                  f'expected {TOPIC_TYPES[TOPIC_INTERNAL_MOMENTUM]}')
 
-    merged = merge_parameters(bag_parameters(reader) if use_bag_parameters else None,
+    merged = merge_parameters(bag_parameters(reader, limits=limits) if use_bag_parameters
+                              else None,
                               parameters)
     pipe = TelemetryPipeline(merged, internal_momentum_available=momentum_type is not None)
     used = dict(merged)

@@ -73,10 +73,8 @@ CASES = [   # the fuzz campaign's recipes, and the edges of the bounds
 @pytest.mark.parametrize('name,make,reason', CASES, ids=[c[0] for c in CASES])
 @pytest.mark.parametrize('where', [0, 3, 20])
 def test_extreme_sample_is_rejected_and_leaves_no_trace(name, make, reason, where) -> None:
-    if reason == REASON_INTEGRATION_FAILED and where < 8:
-        # During the warm-up (interpolation_order samples) nothing is integrated yet: the
-        # failing interval is met later, and rejected then (see the next test).
-        pytest.skip('integration starts after the warm-up')
+    # where = 0 and 3: inside the warm-up (interpolation_order = 8 samples), where the
+    # newest interval is vetted over the samples there are.
     _, clean_states, clean_loops, _ = _run(SAMPLES)
     stream = SAMPLES[:where + 1] + [make(where)] + SAMPLES[where + 1:]
     estimator, states, loops, verdicts = _run(stream)
@@ -86,16 +84,76 @@ def test_extreme_sample_is_rejected_and_leaves_no_trace(name, make, reason, wher
     assert states == clean_states and loops == clean_loops   # bit-identical
 
 
-def test_integration_failure_during_warm_up_never_outputs_a_wrong_state() -> None:
-    # A sample accepted in the warm-up that no interval can be integrated across: every
-    # later interval fails, is rolled back and counted; nothing non-finite is output.
-    stream = SAMPLES[:4] + [_scaled(3, internal=(1e20, 0.0, 0.0))] + SAMPLES[4:]
-    estimator, states, _, verdicts = _run(stream, max_substeps=100)   # fail fast
-    _assert_finite(states)
-    assert verdicts[:7] == [None] * 7 and set(verdicts[7:]) == {REASON_INTEGRATION_FAILED}
-    # ... and finish() fails on the warm-up intervals too.
-    assert estimator.rejections == {
-        REASON_INTEGRATION_FAILED: verdicts.count(REASON_INTEGRATION_FAILED) + 1}
+POISON = (1e20, 0.0, 0.0)   # finite, in range, but no interval can be integrated across it
+
+
+@pytest.mark.parametrize('where', range(10))
+def test_a_sample_no_interval_can_cross_is_rejected_on_arrival_in_the_warm_up(where) -> None:
+    # Before the fix, a poison accepted in the warm-up made every later sample fail.
+    _, clean_states, clean_loops, _ = _run(SAMPLES, max_substeps=100)
+    stream = SAMPLES[:where + 1] + [_scaled(where, internal=POISON)] + SAMPLES[where + 1:]
+    estimator, states, loops, verdicts = _run(stream, max_substeps=100)   # fail fast
+    assert verdicts == [None] * (where + 1) + [REASON_INTEGRATION_FAILED] \
+        + [None] * (len(SAMPLES) - where - 1)
+    assert estimator.rejections == {REASON_INTEGRATION_FAILED: 1}
+    assert estimator.accepted == len(SAMPLES)
+    assert states == clean_states and loops == clean_loops   # bit-identical
+
+
+def _poison_before(count: int) -> list[TelemetrySample]:
+    step = (SAMPLES[1].stamp_ns - SAMPLES[0].stamp_ns) // (count + 1)
+    return [TelemetrySample(SAMPLES[0].stamp_ns - (count - i) * step, SAMPLES[0].inertia,
+                            POISON) for i in range(count)]
+
+
+@pytest.mark.parametrize('count', [1, 2, 3])
+@pytest.mark.parametrize('order', [2, 8])
+def test_a_first_sample_no_interval_can_cross_is_withdrawn(count, order) -> None:
+    # The first sample of a run is blamed only when it cannot be integrated on its own; it
+    # produced no output (the first state waits for the second sample), so the run restarts
+    # at the next sample exactly as if the first had never come.
+    estimator_clean, clean_states, clean_loops, _ = _run(SAMPLES, max_substeps=100,
+                                                         interpolation_order=order)
+    estimator = _estimator(max_substeps=100, interpolation_order=order)
+    states, loops, withdrawn = [], [], []
+    for sample in _poison_before(count) + SAMPLES:
+        result = estimator.feed(sample)
+        assert result.accepted
+        states += result.states
+        loops += result.loops
+        if result.withdrawn is not None:
+            withdrawn.append(result.withdrawn[0])
+    result = estimator.finish()
+    states += result.states
+    loops += result.loops
+    assert withdrawn == [s.stamp_ns for s in _poison_before(count)]
+    assert estimator.rejections == {REASON_INTEGRATION_FAILED: count}
+    assert estimator.accepted == len(SAMPLES)
+    assert states == clean_states and loops == clean_loops   # bit-identical
+
+
+def test_a_withdrawn_sample_is_a_rejection_of_the_pipeline() -> None:
+    from satphase.core.pipeline import TelemetryPipeline
+    params = SCENARIO.estimator_parameters()
+    params['max_substeps'] = 100
+    outputs = {}
+    for name, stream in (('clean', SAMPLES), ('poisoned', _poison_before(1) + SAMPLES)):
+        pipeline = TelemetryPipeline(params)
+        states, rejections = [], []
+        for sample in stream:
+            for emitted in (pipeline.add_inertia(sample.stamp_ns, sample.inertia, 'body'),
+                            pipeline.add_internal_momentum(sample.stamp_ns,
+                                                           sample.internal_momentum, 'body')):
+                states += emitted.states
+                rejections += emitted.rejections
+        end = pipeline.finish()
+        outputs[name] = (states + end.states, rejections + end.rejections, pipeline.samples,
+                         dict(pipeline.rejections))
+    states, rejections, samples, counts = outputs['poisoned']
+    assert [(r.reason, r.stamp_ns) for r in rejections] == \
+        [(REASON_INTEGRATION_FAILED, _poison_before(1)[0].stamp_ns)]
+    assert samples == len(SAMPLES) and counts == {REASON_INTEGRATION_FAILED: 1}
+    assert states == outputs['clean'][0]   # states with their frames, bit-identical
 
 
 @pytest.mark.parametrize('name,make,reason', [c for c in CASES if c[2] == REASON_OUT_OF_RANGE],

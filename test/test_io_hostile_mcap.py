@@ -17,6 +17,7 @@ import pytest
 
 from satphase.cli import main
 from satphase.io import messages as M
+from satphase.io.limits import ReadLimits
 from satphase.io.reader import open_bag
 from satphase.io.storage_mcap import McapStorage
 from satphase.io.writer import BagWriter
@@ -326,11 +327,11 @@ def test_chunk_above_the_size_limit_is_skipped(tmp_path: Path, sim_bag: Path) ->
     zeros = zstandard.ZstdCompressor().compress(bytes(2 * 2**20))
     data = _replace_first_chunk(sim_bag.read_bytes(), chunk_record('zstd', zeros, 2 * 2**20))
     path, _ = hostile(tmp_path, 'big.mcap', data)
-    reader = open_bag(path, mcap_limits={'max_chunk_size': 2**20})
+    reader = open_bag(path, limits=ReadLimits(max_chunk_size=2**20))
     got = read_all(reader)
-    assert got and 'above the limit of 1048576 (max_chunk_size)' in (reader.damage or '')
+    assert got and 'above the limit of 1048576 (--max-chunk-size)' in (reader.damage or '')
     # Raising the limit reads it (and finds it to be zeros: an invalid record, at once).
-    raised = open_bag(path, mcap_limits={'max_chunk_size': 4 * 2**20})
+    raised = open_bag(path, limits=ReadLimits(max_chunk_size=4 * 2**20))
     read_all(raised)
     assert 'invalid record (opcode 0x00' in (raised.damage or '')
 
@@ -355,10 +356,10 @@ def test_huge_record_length_stops_the_read(tmp_path: Path, sim_bag: Path, length
     offset, _size = chunks(bytes(data))[5]
     struct.pack_into('<Q', data, offset + 1, length)
     path, _ = hostile(tmp_path, 'long.mcap', bytes(data))
-    reader = open_bag(path, mcap_limits={'max_record_length': 2**30})
+    reader = open_bag(path, limits=ReadLimits(max_record_length=2**30))
     got = read_all(reader)
     assert got
-    assert f'record of {length} bytes, above the limit of {2**30} (max_record_length) at ' \
+    assert f'record of {length} bytes, above the limit of {2**30} (--max-record-length) at ' \
         f'byte {offset}; stopped reading there' in (reader.damage or '')
     assert 'summary statistics say' in reader.damage   # and what the summary expected
     out = tmp_path / 'out.mcap'
@@ -402,7 +403,7 @@ def test_unindexed_reorder_window_overflow_is_reported(tmp_path: Path) -> None:
     times = [m[0] for m in storage.raw(None)]
     assert sorted(times) == sorted(stamps + [5, 7])
     assert times != sorted(times)
-    assert any('beyond the reorder window (20 messages, reorder_window): 2' in note
+    assert any('beyond the reorder window (20 messages, --reorder-window): 2' in note
                for note in storage.damage)
     # A late message within the window is put in place.
     small_bag(tmp_path / 'src2.mcap', stamps[:150] + [1495] + stamps[150:])

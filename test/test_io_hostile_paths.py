@@ -21,6 +21,7 @@ from typing import Any
 import pytest
 import yaml
 
+import satphase.io.writer as writer_module
 import satphase.replay as replay_module
 from satphase.cli import main
 from satphase.errors import BagError, SatphaseError
@@ -225,6 +226,28 @@ def test_output_is_never_the_input_file(tmp_path: Path, small_bag: Path,
 # --------------------------------------------------------------------------- transactional
 
 
+def _dead_pid() -> int:
+    child = subprocess.Popen([sys.executable, '-c', 'pass'])
+    child.wait()
+    return child.pid
+
+
+def test_a_killed_writers_temporary_is_removed_by_the_next_write(tmp_path: Path) -> None:
+    host = writer_module._HOST
+    stale = tmp_path / f'.out.mcap.partial-{host}-{_dead_pid()}'
+    stale_numbered = tmp_path / f'.out.mcap.partial-{host}-{_dead_pid()}.3'
+    alive = tmp_path / f'.out.mcap.partial-{host}-{os.getppid()}'       # a live writer
+    other_host = tmp_path / f'.out.mcap.partial-elsewhere-{_dead_pid()}'  # shared storage
+    other_output = tmp_path / f'.other.mcap.partial-{host}-{_dead_pid()}'
+    for path in (stale, stale_numbered, alive, other_host, other_output):
+        path.write_bytes(b'half a bag')
+    with BagWriter(tmp_path / 'out.mcap', atomic=True) as writer:
+        writer.add_topic('/v', M.TYPE_VECTOR3_STAMPED)
+    assert not stale.exists() and not stale_numbered.exists()
+    assert alive.exists() and other_host.exists() and other_output.exists()
+    assert open_bag(tmp_path / 'out.mcap').topics == {'/v': M.TYPE_VECTOR3_STAMPED}
+
+
 def test_atomic_bag_appears_only_on_close(tmp_path: Path) -> None:
     out = tmp_path / 'out.mcap'
     out.write_bytes(b'old output')
@@ -232,8 +255,8 @@ def test_atomic_bag_appears_only_on_close(tmp_path: Path) -> None:
     writer.add_topic('/v', M.TYPE_VECTOR3_STAMPED)
     writer.write('/v', 1, M.encode_vector3_stamped(1, 'body', (1.0, 2.0, 3.0)))
     writer.flush()
-    partial = tmp_path / f'.out.mcap.partial-{os.getpid()}'
-    assert partial.stat().st_size > 0
+    [partial] = tmp_path.glob('.out.mcap.partial-*')
+    assert partial.name.endswith(f'-{os.getpid()}') and partial.stat().st_size > 0
     assert out.read_bytes() == b'old output'   # replaced only at the rename
     writer.close()
     assert not partial.exists()
@@ -317,7 +340,8 @@ def test_replay_failing_midway_leaves_no_output(tmp_path: Path, small_bag: Path,
     def failing_feed(pipe: Any, topic: str, data: bytes) -> Any:
         fed.append(topic)
         if len(fed) == 30:
-            assert (tmp_path / f'.out.mcap.partial-{os.getpid()}').exists()
+            assert [p.name for p in tmp_path.glob('.out.mcap.partial-*')] == \
+                [f'.out.mcap.partial-{writer_module._HOST}-{os.getpid()}']
             assert out.read_bytes() == b'old output'
             raise error('bad input midway')
         return real_feed(pipe, topic, data)

@@ -16,6 +16,7 @@ from satphase.cli import main
 from satphase.core.config import validate_parameters
 from satphase.errors import BagError, ParameterError
 from satphase.io import messages as M
+from satphase.io.limits import ReadLimits
 from satphase.io.metadata import bag_parameters, parameters_metadata
 from satphase.io.parameter_file import load_parameter_file, parse_override
 from satphase.io.reader import open_bag
@@ -199,8 +200,9 @@ def test_parameter_file_floats_and_limits(tmp_path: Path) -> None:
     assert str(info.value) == (f"parameter '{path}': not UTF-8 text: byte 0xff at offset 43")
     path.write_text('/**:\n  ros__parameters:\n    body_frame_id: ' + 'b' * 100 + '\n')
     with pytest.raises(ParameterError, match='more than the maximum 100'):
-        load_parameter_file(path, max_bytes=100)
-    assert load_parameter_file(path, max_bytes=200) == {'body_frame_id': 'b' * 100}
+        load_parameter_file(path, limits=ReadLimits(max_yaml_size=100))
+    assert load_parameter_file(path, limits=ReadLimits(max_yaml_size=200)) == \
+        {'body_frame_id': 'b' * 100}
 
 
 def test_override_bomb(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -355,16 +357,13 @@ def test_bad_message_row_is_damage_and_skipped(tmp_path: Path, sql: str, damage:
     assert db3.read_bytes() == data
 
 
-def test_oversized_message_row_is_never_loaded(tmp_path: Path,
-                                               monkeypatch: pytest.MonkeyPatch) -> None:
-    from satphase.io import storage_sqlite
-
+def test_oversized_message_row_is_never_loaded(tmp_path: Path) -> None:
     db3 = _db3(tmp_path, 'UPDATE messages SET data = zeroblob(5000) WHERE id = 3')
-    monkeypatch.setattr(storage_sqlite, 'SQLITE_MAX_MESSAGE_BYTES', 4096)
-    reader = open_bag(db3)
+    reader = open_bag(db3, limits=ReadLimits(max_message_size=4096))
     assert len(list(reader.messages())) == 39
-    assert reader.damage == 'in.db3: messages row id 3: data is 5000 bytes, more than 4096; ' \
-        'skipped'
+    assert reader.damage == 'in.db3: messages row id 3: data is 5000 bytes, more than 4096 ' \
+        '(--max-message-size); skipped'
+    assert len(list(open_bag(db3, limits=ReadLimits(max_message_size=5000)).messages())) == 40
 
 
 def test_many_bad_rows_are_summarised(tmp_path: Path) -> None:

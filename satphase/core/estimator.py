@@ -93,9 +93,17 @@ class _Snapshot:
     accepted: int
     loops_closed: int
     last_loop: LoopEvent | None
+    initial_output: StateOutput | None
 
 
 _Problem = tuple[str, str]
+
+
+def _failure_detail(err: Exception) -> str:
+    return str(err) if isinstance(err, IntegrationError) else \
+        f'the arithmetic failed ({type(err).__name__}: {err})'
+
+
 _NO_VALUES = ((0.0,) * 6, (0.0,) * 3, 0.0)
 
 
@@ -221,6 +229,9 @@ class AttitudeEstimator:
         self._loop: LoopRecord | None = None
         self._energy = 0.0
         self.last_stamp_ns = None
+        # The state at the run's first sample, held back until the first interval has been
+        # vetted: a first sample that no interval can cross never reaches an output.
+        self._initial_output: StateOutput | None = None
 
     @property
     def initialized(self) -> bool:
@@ -249,6 +260,7 @@ class AttitudeEstimator:
         self.accepted += 1
         self.last_stamp_ns = sample.stamp_ns
         result = FeedResult(True)
+        entry: _Sample | None = None
         try:
             entry = self._prepare(sample.stamp_ns, inertia, internal, middle)
             if origin_ns is None:
@@ -262,10 +274,31 @@ class AttitudeEstimator:
             self._origin_ns = origin_ns
             self.rejections[REASON_INTEGRATION_FAILED] = \
                 self.rejections.get(REASON_INTEGRATION_FAILED, 0) + 1
-            detail = str(err) if isinstance(err, IntegrationError) else \
-                f'the arithmetic failed ({type(err).__name__}: {err})'
-            return FeedResult(False, REASON_INTEGRATION_FAILED, detail)
+            detail = _failure_detail(err)
+            if entry is None or origin_ns is None or self._count != 1 or \
+                    self._first_sample_integrates(sample.stamp_ns):
+                return FeedResult(False, REASON_INTEGRATION_FAILED, detail)
+            # The run's first interval failed and its first sample cannot be integrated even
+            # on its own: that sample is to blame. It is withdrawn (it produced no output
+            # yet) and the run restarts at this one, as if the first had been rejected.
+            return self._restart_at(entry, sample, detail)
+        self._release_initial_output(result)
         return result
+
+    def _restart_at(self, entry: _Sample, sample: TelemetrySample, detail: str) -> FeedResult:
+        withdrawn = self._samples[0].stamp_ns
+        self.reset()
+        self.last_stamp_ns = sample.stamp_ns
+        result = FeedResult(True, withdrawn=(
+            withdrawn, f'the first sample of a run: no interval from it can be integrated '
+            f'({detail})'))
+        self._initialise(entry, sample, result)
+        return result
+
+    def _release_initial_output(self, result: FeedResult) -> None:
+        if self._initial_output is not None and self._count >= 2:
+            result.states.insert(0, self._initial_output)
+            self._initial_output = None
 
     def _check_finite(self) -> None:
         """Raise IntegrationError if the state is not finite (never output a NaN state)."""
@@ -276,6 +309,9 @@ class AttitudeEstimator:
     def finish(self) -> FeedResult:
         """End of stream: integrate the intervals a look-ahead was holding back."""
         result = FeedResult(True)
+        if self._initial_output is not None:   # a run of one sample
+            result.states.append(self._initial_output)
+            self._initial_output = None
         while self._origin_ns is not None and self._next_end <= self._count - 1:
             snapshot = self._snapshot()
             interval = FeedResult(True)   # merged only if the interval succeeds
@@ -286,7 +322,7 @@ class AttitudeEstimator:
                 self._restore(snapshot)
                 self.rejections[REASON_INTEGRATION_FAILED] = \
                     self.rejections.get(REASON_INTEGRATION_FAILED, 0) + 1
-                result.reason, result.detail = REASON_INTEGRATION_FAILED, str(err)
+                result.reason, result.detail = REASON_INTEGRATION_FAILED, _failure_detail(err)
                 break
             result.states.extend(interval.states)
             result.loops.extend(interval.loops)
@@ -320,13 +356,49 @@ class AttitudeEstimator:
             while self._next_end <= self._count - 1 - self._lookahead:
                 self._integrate_interval(self._next_end, self._count - 1, result)
                 self._next_end += 1
+        elif self._next_end == 1:
+            self._vet_newest_interval()
+
+    def _trial(self, end: int, last: int) -> None:
+        """Integrate interval ``end`` over the stencil ending at ``last``, then undo it all
+        (the work counters included): raises as the integration would."""
+        snapshot = self._snapshot()
+        work = (self.substeps, self.rejected_substeps, self.gauge_changes)
+        try:
+            self._integrate_interval(end, last, FeedResult(True))
+            self._check_finite()
+        finally:
+            self._restore(snapshot)
+            self.substeps, self.rejected_substeps, self.gauge_changes = work
+
+    def _vet_newest_interval(self) -> None:
+        """Warm-up (before the first full stencil): try the newest interval over the
+        samples there are, so that a sample no interval can cross is rejected when it comes,
+        not blamed later on the good samples after it."""
+        self._trial(self._count - 1, self._count - 1)
+
+    def _first_sample_integrates(self, stamp_ns: int) -> bool:
+        """Whether the run's only sample, held constant up to ``stamp_ns``, integrates."""
+        first = self._samples[0]
+        self._samples.append(_Sample(stamp_ns, first.fields, first.separatrix_inverse,
+                                     first.internal_norm))
+        self._count += 1
+        try:
+            self._trial(1, 1)
+        except _ARITHMETIC_FAILURES:
+            return False
+        finally:
+            self._samples.pop()
+            self._count -= 1
+        return True
 
     def _snapshot(self) -> _Snapshot:
         loop = self._loop
         return _Snapshot(self._attitude, self._momentum, self._time, self._step_guess,
                          self._energy, loop.copy() if loop is not None else None,
                          self._next_end, self._count, self._first_index, tuple(self._samples),
-                         self.last_stamp_ns, self.accepted, self.loops_closed, self.last_loop)
+                         self.last_stamp_ns, self.accepted, self.loops_closed, self.last_loop,
+                         self._initial_output)
 
     def _restore(self, snapshot: _Snapshot) -> None:
         self._attitude = snapshot.attitude
@@ -344,6 +416,7 @@ class AttitudeEstimator:
         self.accepted = snapshot.accepted
         self.loops_closed = snapshot.loops_closed
         self.last_loop = snapshot.last_loop
+        self._initial_output = snapshot.initial_output
 
     @staticmethod
     def _prepare(stamp_ns: int, inertia: Inertia6, internal: Vector3, middle: float) -> _Sample:
@@ -378,7 +451,7 @@ class AttitudeEstimator:
         omega, energy = _omega_energy(entry.fields, self._momentum)
         self._energy = energy
         self._start_loop(sample.stamp_ns, energy, entry)
-        result.states.append(StateOutput(sample.stamp_ns, attitude, self._momentum, omega))
+        self._initial_output = StateOutput(sample.stamp_ns, attitude, self._momentum, omega)
 
     def _start_loop(self, stamp_ns: int, energy: float, entry: _Sample) -> None:
         """Start the next loop at the current state (``entry``: the sample ahead of it)."""

@@ -30,8 +30,9 @@ from satphase.core.config import EstimatorConfig, merge_parameters, validate_par
 from satphase.core.estimator import AttitudeEstimator
 from satphase.core.pairing import PairingRejection, SamplePairer
 from satphase.core.parameters import defaults, predictor_spec
-from satphase.core.types import (REASON_MALFORMED, REASON_OUT_OF_ORDER, FeedResult, Inertia6,
-                                 LoopEvent, StateOutput, TelemetrySample, Vector3)
+from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_MALFORMED, REASON_OUT_OF_ORDER,
+                                 FeedResult, Inertia6, LoopEvent, StateOutput, TelemetrySample,
+                                 Vector3)
 from satphase.errors import ParameterError
 
 __all__ = [
@@ -219,11 +220,19 @@ class TelemetryPipeline:
                 self._count(Rejection(result.reason or 'rejected', sample.stamp_ns,
                                       result.detail), out)
                 continue
+            if result.withdrawn is not None:
+                self._withdraw(*result.withdrawn, out)
             self.samples += 1
             self.last_stamp_ns = sample.stamp_ns
             self._frames.append((sample.stamp_ns, frame_id))
             self._collect(result, out)
         return out
+
+    def _withdraw(self, stamp_ns: int, detail: str, out: Emitted) -> None:
+        """An accepted sample (that produced no output yet) is rejected after all."""
+        self.samples -= 1
+        self._frames = deque(f for f in self._frames if f[0] != stamp_ns)
+        self._count(Rejection(REASON_INTEGRATION_FAILED, stamp_ns, detail), out)
 
     def _collect(self, result: FeedResult, out: Emitted) -> None:
         frames = self._frames

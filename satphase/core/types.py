@@ -110,7 +110,9 @@ class FeedResult:
     ``accepted`` is False when the sample was rejected (then ``reason`` and ``detail`` say
     why and the estimator state is untouched). ``states`` and ``loops`` may be empty (a
     look-ahead delays outputs) or hold several entries (a loop closing inside the interval,
-    or outputs released by a look-ahead), in stamp order.
+    or outputs released by a look-ahead), in stamp order. The state at a run's first sample
+    comes with the second sample's result (or from ``finish``), once the interval between
+    them has been vetted.
     """
 
     accepted: bool
@@ -118,3 +120,7 @@ class FeedResult:
     detail: str = ''
     states: list[StateOutput] = field(default_factory=list)
     loops: list[LoopEvent] = field(default_factory=list)
+    #: (stamp_ns, detail) of an earlier accepted sample now rejected as
+    #: ``integration_failed``: the run's first sample, when no interval from it can be
+    #: integrated; it produced no output, and the run restarted at this sample.
+    withdrawn: tuple[int, str] | None = None

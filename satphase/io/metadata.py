@@ -11,7 +11,8 @@ from typing import Any, Mapping, Protocol
 import yaml
 
 from satphase.errors import BagError
-from satphase.io.yaml_text import YAML_MAX_BYTES, YamlTextError, dump_yaml, load_yaml
+from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
+from satphase.io.yaml_text import YamlTextError, dump_yaml, load_yaml
 
 __all__ = ['PARAMETERS_METADATA_NAME', 'bag_parameters', 'parameters_metadata']
 
@@ -39,18 +40,19 @@ def parameters_metadata(parameters: Mapping[str, Any]) -> dict[str, str]:
     return {'yaml': text}
 
 
-def bag_parameters(reader: _HasMetadata, *, max_bytes: int = YAML_MAX_BYTES
+def bag_parameters(reader: _HasMetadata, *, limits: ReadLimits = DEFAULT_LIMITS
                    ) -> dict[str, Any] | None:
     """The flat parameter dict stored in a bag (``satphase.parameters``), or None.
 
-    ``max_bytes``: the largest YAML text read (see :func:`satphase.io.yaml_text.load_yaml`).
+    ``limits``: ``max_yaml_size`` and ``max_yaml_aliases`` bound the YAML text read.
     """
     record = reader.metadata.get(PARAMETERS_METADATA_NAME)
     if record is None or 'yaml' not in record:
         return None
     try:
         value = load_yaml(record['yaml'], f'{reader.path}: stored parameters',
-                          max_bytes=max_bytes)
+                          max_bytes=limits.max_yaml_size,
+                          max_aliases=limits.max_yaml_aliases)
     except YamlTextError as err:
         raise BagError(str(err)) from err
     if value is None:

@@ -15,7 +15,8 @@ from typing import Any
 from satphase.core.config import merge_parameters
 from satphase.core.parameters import NODE_NAME
 from satphase.errors import ParameterError
-from satphase.io.yaml_text import YAML_MAX_BYTES, YamlTextError, load_yaml, read_yaml_file
+from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
+from satphase.io.yaml_text import YamlTextError, load_yaml, read_yaml_file
 
 __all__ = ['load_parameter_file', 'parse_override', 'resolve_parameters']
 
@@ -72,7 +73,7 @@ def _matches(parts: tuple[str, ...], node_name: str, namespace: str) -> str | No
 
 
 def load_parameter_file(path: str | os.PathLike[str], node_name: str = NODE_NAME,
-                        namespace: str = '/', *, max_bytes: int = YAML_MAX_BYTES
+                        namespace: str = '/', *, limits: ReadLimits = DEFAULT_LIMITS
                         ) -> dict[str, Any]:
     """Flat parameters for the node ``namespace``/``node_name`` from a ROS 2 parameter file.
 
@@ -80,11 +81,12 @@ def load_parameter_file(path: str | os.PathLike[str], node_name: str = NODE_NAME
     node in the root namespace; ``/ns/node_name`` (or nested ``ns: node_name:``) to the
     node in ``/ns``; ``/**/node_name`` in any namespace. Wildcard sections first, then the
     node's own, each in file order. Nested parameter mappings become dotted names.
-    ``max_bytes``: the largest file read (see :func:`satphase.io.yaml_text.load_yaml`).
+    ``limits``: ``max_yaml_size`` and ``max_yaml_aliases`` bound the file read.
     """
     p = Path(path)
     try:
-        tree = read_yaml_file(p, max_bytes=max_bytes)
+        tree = read_yaml_file(p, max_bytes=limits.max_yaml_size,
+                              max_aliases=limits.max_yaml_aliases)
     except OSError as err:
         raise ParameterError(str(p), f'cannot read parameter file: {err.strerror or err}') \
             from err
@@ -113,14 +115,15 @@ def load_parameter_file(path: str | os.PathLike[str], node_name: str = NODE_NAME
 
 def resolve_parameters(bag_params: Mapping[str, Any] | None = None,
                        params_file: str | os.PathLike[str] | None = None,
-                       overrides: Sequence[str] | Mapping[str, Any] | None = None
-                       ) -> dict[str, Any]:
+                       overrides: Sequence[str] | Mapping[str, Any] | None = None, *,
+                       limits: ReadLimits = DEFAULT_LIMITS) -> dict[str, Any]:
     """The merged flat parameters: bag's, then the file's, then ``overrides``.
 
     ``overrides``: ``['name:=value', ...]`` or an already parsed mapping. Not validated here
     (see :func:`satphase.core.config.validate_parameters`).
     """
-    file_params = load_parameter_file(params_file) if params_file is not None else None
+    file_params = load_parameter_file(params_file, limits=limits) \
+        if params_file is not None else None
     if overrides is None:
         parsed: dict[str, Any] = {}
     elif isinstance(overrides, Mapping):

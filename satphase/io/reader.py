@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping, NamedTuple, Sequence
 
 from satphase.errors import BagError
+from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
 from satphase.io.storage import ChannelInfo, RawMessage, StorageReader
 from satphase.io.storage_mcap import McapStorage
 from satphase.io.storage_sqlite import SqliteStorage
@@ -138,7 +139,8 @@ def _check_storage_file(folder: Path, file: Path, name: str, what: str = 'storag
     _check_regular(file, what)
 
 
-def rosbag2_folder(path: str | os.PathLike[str]) -> Rosbag2Folder:
+def rosbag2_folder(path: str | os.PathLike[str], *, limits: ReadLimits = DEFAULT_LIMITS
+                   ) -> Rosbag2Folder:
     """Read and check the ``metadata.yaml`` of a rosbag2 folder.
 
     Raises :class:`BagError` for a missing or malformed metadata file, a ``version`` newer
@@ -159,7 +161,8 @@ def rosbag2_folder(path: str | os.PathLike[str]) -> Rosbag2Folder:
                              'sqlite3' if files[0].suffix == '.db3' else 'mcap')
     _check_storage_file(folder, meta, meta.name, what='metadata file')
     try:
-        info = read_yaml_file(meta)
+        info = read_yaml_file(meta, max_bytes=limits.max_yaml_size,
+                              max_aliases=limits.max_yaml_aliases)
         info = info['rosbag2_bagfile_information']
         relative = info.get('relative_file_paths') or []
         version = info.get('version')
@@ -315,13 +318,14 @@ class _MessageDecompression:
             yield log_time, pub_time, seq, key, plain
 
 
-def _open_storage(file: Path, identifier: str | None,
-                  mcap_limits: Mapping[str, int] | None = None) -> StorageReader:
+def _open_storage(file: Path, identifier: str | None, limits: ReadLimits) -> StorageReader:
     if identifier is None:
         identifier = 'sqlite3' if file.suffix == '.db3' else 'mcap'
-    if identifier == 'mcap' and mcap_limits:
-        return McapStorage(file, **mcap_limits)
-    return _BACKENDS[identifier](file)
+    if identifier == 'mcap':
+        return McapStorage(file, max_chunk_size=limits.max_chunk_size,
+                           max_record_length=limits.max_record_length,
+                           reorder_window=limits.reorder_window)
+    return SqliteStorage(file, max_message_size=limits.max_message_size)
 
 
 def _embedded_compression(storage: StorageReader) -> str:
@@ -346,14 +350,16 @@ class BagReader:
     yields :class:`BagMessage` in log-time order (ties keep file order). After iterating,
     ``damage`` describes what was unreadable (None if the bag is clean) and
     ``messages_read`` counts the messages yielded. ``compression_mode``: the rosbag2
-    compression undone while reading ('' none, 'file' or 'message').
+    compression undone while reading ('' none, 'file' or 'message'). ``limits``: the
+    resource limits it reads within.
     """
 
     def __init__(self, path: Path, sources: Sequence[StorageReader], *,
                  files: Sequence[Path] | None = None, compression_mode: str = '',
-                 notes: Sequence[str] = (), cleanup: Callable[[], None] | None = None
-                 ) -> None:
+                 notes: Sequence[str] = (), cleanup: Callable[[], None] | None = None,
+                 limits: ReadLimits = DEFAULT_LIMITS) -> None:
         self.path = path
+        self.limits = limits
         self._sources = list(sources)
         self._files = [s.path for s in self._sources] if files is None else list(files)
         self.compression_mode = compression_mode
@@ -505,41 +511,41 @@ class BagReader:
         self.close()
 
 
-def open_bag(path: str | os.PathLike[str], *, mcap_limits: Mapping[str, int] | None = None
+def open_bag(path: str | os.PathLike[str], *, limits: ReadLimits = DEFAULT_LIMITS
              ) -> BagReader:
     """Open a bag: an ``.mcap`` file, a ``.db3`` file or a rosbag2 folder.
 
     Raises :class:`BagError` if it does not exist, is not a bag at all, or is a rosbag2 bag
     this reader cannot read correctly (see the module's docstring); damage is not an error
-    (see :attr:`BagReader.damage`). ``mcap_limits``: keyword arguments of
-    :class:`~satphase.io.storage_mcap.McapStorage` raising (or lowering) its resource limits
-    (``max_chunk_size``, ``max_record_length``, ``reorder_window``).
+    (see :attr:`BagReader.damage`). ``limits``: the resource limits of the read (kept as
+    :attr:`BagReader.limits`, for the YAML texts read later).
     """
     p = Path(path)
     if not p.exists():
         raise BagError(f'{p} does not exist')
     if not p.is_dir():
         _check_regular(p, 'bag')
-        storage = _open_storage(p, None, mcap_limits)
+        storage = _open_storage(p, None, limits)
         if _embedded_compression(storage) == 'message':
-            return BagReader(p, [_MessageDecompression(storage)], compression_mode='message')
-        return BagReader(p, [storage])
-    folder = rosbag2_folder(p)
+            return BagReader(p, [_MessageDecompression(storage)], compression_mode='message',
+                             limits=limits)
+        return BagReader(p, [storage], limits=limits)
+    folder = rosbag2_folder(p, limits=limits)
     notes: list[str] = []
     if folder.compression_mode != 'file':
-        sources = [_open_storage(f, folder.storage_identifier, mcap_limits)
+        sources = [_open_storage(f, folder.storage_identifier, limits)
                    for f in folder.files]
         if folder.compression_mode == 'message':
             sources = [_MessageDecompression(s) for s in sources]
         return BagReader(p, sources, files=folder.files,
-                         compression_mode=folder.compression_mode)
+                         compression_mode=folder.compression_mode, limits=limits)
     temp = tempfile.TemporaryDirectory(prefix='satphase-bag-')
     try:
         sources = [_open_storage(_decompress_file(f, Path(temp.name), notes),
-                                 folder.storage_identifier, mcap_limits)
+                                 folder.storage_identifier, limits)
                    for f in folder.files]
     except BaseException:
         temp.cleanup()
         raise
     return BagReader(p, sources, files=folder.files, compression_mode='file', notes=notes,
-                     cleanup=temp.cleanup)
+                     cleanup=temp.cleanup, limits=limits)

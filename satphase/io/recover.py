@@ -6,6 +6,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
 from satphase.io.reader import open_bag
 from satphase.io.storage_mcap import ROSBAG2_METADATA_NAME
 from satphase.io.writer import BagWriter, bag_input_paths, check_output_path
@@ -23,16 +24,18 @@ class RecoverReport:
 
 
 def recover_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
-                overwrite: bool = False) -> RecoverReport:
+                overwrite: bool = False, *, limits: ReadLimits = DEFAULT_LIMITS
+                ) -> RecoverReport:
     """Copy every readable message of ``in_path`` to ``out_path`` (same topics, schemas,
     channel metadata, metadata records, log/publish times and sequence numbers), in
     log-time order, as a complete MCAP with summary and indexes. A compressed rosbag2 bag
     is written decompressed (without its ``rosbag2`` record, which would say otherwise).
 
     OUT is never a file of the input (nor its folder or ``metadata.yaml``), even with
-    ``overwrite``, and is written transactionally: after a failure nothing is under its name."""
+    ``overwrite``, and is written transactionally: after a failure nothing is under its name.
+    ``limits``: the resource limits of reading the input."""
     src, dst = Path(in_path), Path(out_path)
-    reader = open_bag(src)
+    reader = open_bag(src, limits=limits)
     check_output_path(dst, bag_input_paths(reader.path, reader.files))
     writer = BagWriter(dst, overwrite=overwrite, flush_interval_s=None, atomic=True)
     ok = False

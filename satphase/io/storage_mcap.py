@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any, Iterator, Mapping
 
 from satphase.errors import BagError
+from satphase.io.limits import MAX_CHUNK_SIZE, MAX_RECORD_LENGTH, REORDER_WINDOW
 from satphase.io.storage import ChannelInfo, RawMessage, log_time_key, parse_bag_info
 
 __all__ = ['MAX_CHUNK_SIZE', 'MAX_RECORD_LENGTH', 'MCAP_MAGIC', 'REORDER_WINDOW',
@@ -51,17 +52,6 @@ MCAP_MAGIC = b'\x89MCAP0\r\n'
 #: The metadata record in which rosbag2's MCAP plugin stores its bag information
 #: (key ``serialized_metadata``: the YAML of ``metadata.yaml``'s bagfile information).
 ROSBAG2_METADATA_NAME = 'rosbag2'
-#: Default largest declared uncompressed chunk size read (bytes); a larger chunk is damage.
-#: Writers use 1-4 MiB (satphase 1 MiB, rosbag2 768 KiB by default).
-MAX_CHUNK_SIZE = 256 * 2**20
-#: Default largest record length read (bytes; every record, chunks included, and the summary
-#: section as a whole); a longer declared length is damage and the read stops there.
-MAX_RECORD_LENGTH = 256 * 2**20
-#: Default number of messages a stream without a usable summary holds to put them in log-time
-#: order (about 250 bytes each plus payload). When more are held, the oldest are released
-#: down to half of it; a message arriving after a later one was released is yielded late and
-#: counted as damage.
-REORDER_WINDOW = 100_000
 
 _LOG_TIME = log_time_key
 _CHANNEL_KEY = itemgetter(3)
@@ -356,7 +346,7 @@ class McapStorage:
         if tail_at - summary_start > self.max_record_length:
             self._open_damage.append(
                 f'{name}: summary section of {tail_at - summary_start} bytes exceeds the '
-                f'limit of {self.max_record_length} (max_record_length); not read, the file '
+                f'limit of {self.max_record_length} (--max-record-length); not read, the file '
                 'was scanned instead')
             return
         f.seek(summary_start)
@@ -530,7 +520,7 @@ class McapStorage:
             return []
         if size > self.max_chunk_size:
             notes.append(f'{where} declares {size} bytes uncompressed, above the limit of '
-                         f'{self.max_chunk_size} (max_chunk_size); skipped')
+                         f'{self.max_chunk_size} (--max-chunk-size); skipped')
             return []
         records = self._decompress(compression, data, size, where, notes)
         if records is None:
@@ -623,7 +613,7 @@ class McapStorage:
                 if opcode == 0 or length > limit:
                     what = ('invalid record opcode 0x00' if opcode == 0 else
                             f'record of {length} bytes, above the limit of {limit} '
-                            '(max_record_length)')
+                            '(--max-record-length)')
                     notes.append(f'{name}: {what} at byte {pos}; stopped reading there')
                     break
                 if length > size - pos - 9:
@@ -729,7 +719,7 @@ class McapStorage:
                          f'byte {pos}): the summary and footer are unreadable')
         if late:
             notes.append(f'{name}: messages out of log-time order beyond the reorder window '
-                         f'({window} messages, reorder_window): {late}, yielded late')
+                         f'({window} messages, --reorder-window): {late}, yielded late')
         if index is not None:
             self._cross_check(index, chunks_found, tally[0], counts, notes)
         self._chunk_crcs = (tally[1], len(chunks_found))

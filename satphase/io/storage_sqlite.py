@@ -22,13 +22,11 @@ from typing import Any, Iterator, Mapping
 
 from satphase.errors import BagError
 from satphase.io.definitions import DEFINITIONS
+from satphase.io.limits import SQLITE_MAX_MESSAGE_BYTES
 from satphase.io.storage import ChannelInfo, RawMessage, parse_bag_info
 
 __all__ = ['SQLITE_MAX_MESSAGE_BYTES', 'SqliteStorage']
 
-#: Largest message read from a ``messages`` row, bytes (256 MiB: far above any ROS message
-#: a bag holds in practice, a point cloud or an image included); a larger one is damage.
-SQLITE_MAX_MESSAGE_BYTES = 256 * 1024 * 1024
 #: Bad rows described one by one per table and pass; the rest are counted in one entry.
 _MAX_ROW_REPORTS = 10
 
@@ -58,7 +56,8 @@ def _topic_problem(row: tuple[Any, ...]) -> str | None:
     return None
 
 
-def _message_problem(stamp: Any, data: Any, data_type: Any, data_length: Any) -> str | None:
+def _message_problem(stamp: Any, data: Any, data_type: Any, data_length: Any, limit: int
+                     ) -> str | None:
     if type(stamp) is not int:
         return f'timestamp is {_sql_type(stamp)}, not an INTEGER'
     if stamp < 0:
@@ -66,7 +65,7 @@ def _message_problem(stamp: Any, data: Any, data_type: Any, data_length: Any) ->
     if data_type != 'blob':
         return f'data is {str(data_type).upper()}, not a BLOB'
     if data is None:
-        return f'data is {data_length} bytes, more than {SQLITE_MAX_MESSAGE_BYTES}'
+        return f'data is {data_length} bytes, more than {limit} (--max-message-size)'
     return None
 
 
@@ -75,8 +74,10 @@ class SqliteStorage:
 
     channels_complete = True
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, *, max_message_size: int = SQLITE_MAX_MESSAGE_BYTES
+                 ) -> None:
         self.path = path
+        self.max_message_size = max_message_size
         self.channels: dict[int, ChannelInfo] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.damage: list[str] = []
@@ -169,14 +170,15 @@ class SqliteStorage:
         bad_rows = 0
         orphans: dict[Any, int] = {}
         try:
-            cursor = con.execute(_MESSAGES_QUERY, (SQLITE_MAX_MESSAGE_BYTES,))
+            cursor = con.execute(_MESSAGES_QUERY, (self.max_message_size,))
             for row_id, stamp, tid, data, data_type, data_length in cursor:
                 if wanted is not None and tid not in wanted:
                     continue
                 if type(stamp) is not int or stamp < 0 or data is None:
                     bad_rows += 1
                     if bad_rows <= _MAX_ROW_REPORTS:
-                        problem = _message_problem(stamp, data, data_type, data_length)
+                        problem = _message_problem(stamp, data, data_type, data_length,
+                                                   self.max_message_size)
                         self._report(f'{name}: messages row id {row_id!r}: {problem}; skipped')
                     continue
                 if tid not in channels:

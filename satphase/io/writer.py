@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import errno
 import os
+import re
+import socket
 import stat
 import struct
 import time
@@ -40,10 +42,32 @@ _COMPRESSION = {'zstd': 'zstd', 'lz4': 'lz4', 'none': '', '': ''}
 #: Channel metadata written for every topic (rosbag2 reads ``offered_qos_profiles``).
 _DEFAULT_CHANNEL_METADATA = {'offered_qos_profiles': '[]'}
 #: The temporary name of a transactional output, in the output's folder (hidden; the same
-#: filesystem, so the final rename is atomic; the pid tells whose it is).
-_PARTIAL_NAME = '.{name}.partial-{pid}'
+#: filesystem, so the final rename is atomic). Host and pid tell whose it is: one left by a
+#: killed process of this host is removed by the next write of the same output (never one
+#: of another host, which may be a live writer on shared storage).
+_PARTIAL_NAME = '.{name}.partial-{host}-{pid}'
+_PARTIAL_PID = re.compile(r'^(?P<pid>[0-9]+)(?:\.[0-9]+)?$')
 #: Numbered alternatives tried when a temporary name is taken (a stale one, same pid).
 _PARTIAL_ATTEMPTS = 100
+
+
+def _host_name() -> str:
+    return re.sub(r'[^A-Za-z0-9_.-]', '_', socket.gethostname()) or 'host'
+
+
+_HOST = _host_name()
+
+
+def _process_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):
+        return True   # another user's live process, or not a pid: leave it
+    return True
 
 
 def same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
@@ -78,7 +102,8 @@ def check_output_path(output: str | os.PathLike[str], inputs: Iterable[str | os.
 class AtomicFile:
     """A file written under a temporary name and renamed to ``path`` by :meth:`commit`.
 
-    The temporary (``.<name>.partial-<pid>``, beside the target) is created at once.
+    The temporary (``.<name>.partial-<host>-<pid>``, beside the target) is created at once;
+    those of the same target left by dead processes of this host are removed first.
     Refuses (``error``) a ``path`` that exists unless ``overwrite``, and an existing one
     that is not a regular file (a directory, FIFO, device) in any case; without
     ``overwrite`` the commit does not replace a file that appeared meanwhile. A ``path``
@@ -108,8 +133,25 @@ class AtomicFile:
         self.temp_path, self.stream = self._create_temp()
         self._done = False
 
+    def _remove_stale_temps(self) -> None:
+        """Remove the temporaries of this output left by dead processes of this host."""
+        prefix = _PARTIAL_NAME.format(name=self._target.name, host=_HOST, pid='')
+        try:
+            names = os.listdir(self._target.parent)
+        except OSError:
+            return
+        for name in names:
+            match = _PARTIAL_PID.match(name[len(prefix):]) if name.startswith(prefix) else None
+            if match is None or _process_alive(int(match['pid'])):
+                continue
+            try:
+                os.unlink(self._target.parent / name)
+            except OSError:
+                pass   # not ours to remove after all (permissions): harmless, it stays
+
     def _create_temp(self) -> tuple[Path, IO[bytes]]:
-        base = _PARTIAL_NAME.format(name=self._target.name, pid=os.getpid())
+        self._remove_stale_temps()
+        base = _PARTIAL_NAME.format(name=self._target.name, host=_HOST, pid=os.getpid())
         flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, 'O_CLOEXEC', 0)
         for attempt in range(_PARTIAL_ATTEMPTS):
             temp = self._target.parent / (base if attempt == 0 else f'{base}.{attempt}')

@@ -9,9 +9,10 @@ errors quote the input over several lines. :func:`load_yaml` bounds all of that:
 
 * at most ``max_bytes`` (default :data:`YAML_MAX_BYTES`) of input, refused above;
 * bytes are decoded as UTF-8, a bad byte named by its offset;
-* at most :data:`YAML_MAX_ALIASES` alias references, at most :data:`YAML_MAX_NODES` nodes
-  once aliases are expanded, at most :data:`YAML_MAX_DEPTH` levels of nesting, no recursive
-  anchor (checked on the composed node graph, before anything is constructed);
+* at most ``max_aliases`` (default :data:`YAML_MAX_ALIASES`) alias references, at most
+  :data:`YAML_MAX_NODES` nodes once aliases are expanded, at most :data:`YAML_MAX_DEPTH`
+  levels of nesting, no recursive anchor (checked on the composed node graph, before
+  anything is constructed);
 * floats as YAML 1.2 and ROS 2 read them: ``1e-9``, ``1E5``, ``.5`` are floats (YAML 1.1,
   PyYAML's default, reads the first two as strings; rcl's parameter parser reads any
   unquoted scalar that ``strtod`` accepts as a double). Integers, booleans and everything
@@ -100,7 +101,7 @@ def _yaml_reason(err: yaml.YAMLError) -> str:
     return _one_line(f'not valid YAML: {type(err).__name__}')
 
 
-def _check_graph(root: yaml.Node, what: str) -> None:
+def _check_graph(root: yaml.Node, what: str, max_aliases: int) -> None:
     """Refuse a node graph whose aliases or nesting would make it costly to use.
 
     Iterative (a deep document must not overflow the stack here). Expanded sizes are
@@ -141,20 +142,23 @@ def _check_graph(root: yaml.Node, what: str) -> None:
                 raise YamlTextError(what, 'refused: a recursive alias')
             if child_key in seen:
                 aliases += 1
-                if aliases > YAML_MAX_ALIASES:
-                    raise YamlTextError(what, f'refused: more than {YAML_MAX_ALIASES} aliases')
+                if aliases > max_aliases:
+                    raise YamlTextError(what, f'refused: more than {max_aliases} aliases '
+                                        '(--max-yaml-aliases)')
             seen.add(child_key)
             # Pushed again even if already pending lower on the stack: this parent needs
             # its size first (the pending entry is then skipped).
             stack.append((child, depth + 1, False))
 
 
-def load_yaml(data: bytes | str, what: str, *, max_bytes: int = YAML_MAX_BYTES) -> Any:
+def load_yaml(data: bytes | str, what: str, *, max_bytes: int = YAML_MAX_BYTES,
+              max_aliases: int = YAML_MAX_ALIASES) -> Any:
     """The value of the YAML text ``data`` (bytes are UTF-8), within the module's limits.
 
     ``what`` names the text in errors (a file path, a parameter). ``max_bytes``: the
-    largest text accepted (UTF-8 bytes). Raises :class:`YamlTextError`, a one-line message.
-    An empty text (or one of only comments) is None.
+    largest text accepted (UTF-8 bytes); ``max_aliases``: the most alias references.
+    Raises :class:`YamlTextError`, a one-line message. An empty text (or one of only
+    comments) is None.
     """
     if isinstance(data, str):
         size = len(data) if len(data) * 4 <= max_bytes else len(data.encode('utf-8', 'replace'))
@@ -163,7 +167,7 @@ def load_yaml(data: bytes | str, what: str, *, max_bytes: int = YAML_MAX_BYTES) 
         size = len(data)
     if size > max_bytes:
         raise YamlTextError(what, f'refused: {size} bytes of YAML, more than the maximum '
-                            f'{max_bytes}')
+                            f'{max_bytes} (--max-yaml-size)')
     if not isinstance(data, str):
         try:
             text = data.decode('utf-8')
@@ -175,7 +179,7 @@ def load_yaml(data: bytes | str, what: str, *, max_bytes: int = YAML_MAX_BYTES) 
         root = loader.get_single_node()
         if root is None:
             return None
-        _check_graph(root, what)
+        _check_graph(root, what, max_aliases)
         return loader.construct_document(root)
     except yaml.YAMLError as err:
         raise YamlTextError(what, _yaml_reason(err)) from None
@@ -198,11 +202,12 @@ def dump_yaml(value: Any) -> str:
     return text
 
 
-def read_yaml_file(path: str | os.PathLike[str], *, max_bytes: int = YAML_MAX_BYTES) -> Any:
+def read_yaml_file(path: str | os.PathLike[str], *, max_bytes: int = YAML_MAX_BYTES,
+                   max_aliases: int = YAML_MAX_ALIASES) -> Any:
     """:func:`load_yaml` of a file (read no further than ``max_bytes`` + 1 bytes).
 
     Raises :class:`YamlTextError` naming the file, or OSError if it cannot be read.
     """
     with open(path, 'rb') as f:
         data = f.read(max_bytes + 1)
-    return load_yaml(data, os.fspath(path), max_bytes=max_bytes)
+    return load_yaml(data, os.fspath(path), max_bytes=max_bytes, max_aliases=max_aliases)
