@@ -129,13 +129,15 @@ def test_duration_stops_by_itself_and_rotation(tmp_path):
     out = tmp_path / 'rot.mcap'
     graph = nh.Graph(domain)
     pub = graph.publisher(TOPIC_INTERNAL_MOMENTUM, Vector3Stamped)
-    proc = recorder(domain, tmp_path, out, '--duration', '2.5', '--max-duration', '0.5',
+    # The duration counts from the recorder's start, discovery included: 5 s leaves several
+    # 0.5 s files of messages even on a loaded machine (2.5 s once left one).
+    proc = recorder(domain, tmp_path, out, '--duration', '5', '--max-duration', '0.5',
                     '--poll', '0.2', TOPIC_INTERNAL_MOMENTUM)
     n = 0
     try:
         graph.wait_for_subscribers(pub)
         time.sleep(0.3)
-        while proc.returncode is None and n < 2000:
+        while proc.returncode is None and n < 5000:
             pub.publish(encode_vector3_stamped(n, 'body', (float(n), 0.0, 0.0)))
             n += 1
             time.sleep(0.002)
