@@ -37,9 +37,9 @@ from satphase.core.rotation import (quat_from_rotvec, quat_multiply, quat_normal
                                     quat_rotate_inverse)
 from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_NON_FINITE,
                                  REASON_NOT_POSITIVE_DEFINITE, REASON_OUT_OF_ORDER,
-                                 REASON_OUT_OF_RANGE, REASON_TRIANGLE_INEQUALITY, FeedResult,
-                                 Inertia6, LoopEvent, Quaternion, StateOutput, TelemetrySample,
-                                 Vector3)
+                                 REASON_OUT_OF_RANGE, REASON_TRIANGLE_INEQUALITY, DenseInterval,
+                                 DenseStep, FeedResult, Inertia6, LoopEvent, Quaternion,
+                                 StateOutput, TelemetrySample, Vector3)
 from satphase.errors import IntegrationError
 
 _NS = 1e-9
@@ -94,6 +94,9 @@ class _Snapshot:
     loops_closed: int
     last_loop: LoopEvent | None
 
+
+#: Placeholder dense-output context before the first interval (never re-stepped).
+_NO_INTERVAL: DenseInterval = (0, 0.0, 1.0, (), None, None, (), (0.0, 0.0, 0.0), 0.0)
 
 _Problem = tuple[str, str]
 _NO_VALUES = ((0.0,) * 6, (0.0,) * 3, 0.0)
@@ -218,6 +221,8 @@ class AttitudeEstimator:
         self._norm = 0.0
         self._time = 0.0
         self._step_guess: float | None = None
+        # Dense output: the current interval's context and the list its substeps go to.
+        self._dense: tuple[DenseInterval, list[DenseStep]] = (_NO_INTERVAL, [])
         self._loop: LoopRecord | None = None
         self._energy = 0.0
         self.last_stamp_ns = None
@@ -290,6 +295,7 @@ class AttitudeEstimator:
                 break
             result.states.extend(interval.states)
             result.loops.extend(interval.loops)
+            result.substeps.extend(interval.substeps)
             self._next_end += 1
         return result
 
@@ -431,6 +437,10 @@ class AttitudeEstimator:
         stepper = self._stepper
         stepper.begin_interval(span, speed)
         control = stepper.control
+        # Dense output (satphase.core.measured re-steps a substep to any stamp inside it):
+        # the interval's context; its substeps go to the result, so they roll back with it.
+        self._dense = ((origin_ns, t_left, span, nodes, values, stepper.step,
+                        stepper.tableau.c, self._spatial, self._norm), result.substeps)
         step_guess = self._step_guess
         if step_guess is None:
             step_guess = self._step_guess = stepper.first_step(span, speed)
@@ -489,6 +499,8 @@ class AttitudeEstimator:
     def _commit(self, step: StepResult, advanced: tuple[Quaternion, Vector3],
                 end_fields: Sequence[float], time: float) -> None:
         """Make ``advanced`` (= ``self._advance(step)``) the state at ``time``."""
+        context, substeps = self._dense
+        substeps.append((self._time, time, self._attitude, self._momentum, context))
         self._attitude, momentum = advanced
         self._momentum = momentum
         self._time = time

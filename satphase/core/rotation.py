@@ -124,3 +124,17 @@ def triangle_solid_angle(a: Vector3, b: Vector3, c: Vector3) -> float:
                    + b[0] * c[0] + b[1] * c[1] + b[2] * c[2]
                    + c[0] * a[0] + c[1] * a[1] + c[2] * a[2])
     return 2.0 * math.atan2(triple, denominator)
+
+
+def quat_to_rotvec(q: Quaternion) -> Vector3:
+    """log of a unit quaternion: the rotation vector (axis * angle, rad, angle in [0, pi])."""
+    x, y, z, w = q
+    if w < 0.0:   # q and -q are the same rotation: take the shorter way
+        x, y, z, w = -x, -y, -z, -w
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-8:
+        # atan2(s, w) / s = (1 - s^2 / (3 w^2)) / w + O(s^4): the correction is below 1e-16.
+        factor = 2.0 / w
+    else:
+        factor = 2.0 * math.atan2(s, w) / s
+    return (x * factor, y * factor, z * factor)

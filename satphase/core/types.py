@@ -14,6 +14,16 @@ Vector3 = tuple[float, float, float]
 Quaternion = tuple[float, float, float, float]
 #: Inertia tensor as its six independent entries (ixx, ixy, ixz, iyy, iyz, izz), kg m^2.
 Inertia6 = tuple[float, float, float, float, float, float]
+#: What re-stepping the integrator inside one telemetry interval needs (its dense output):
+#: (origin_ns: stamp of the run's first sample, t_left: interval start s since origin,
+#: span s, stencil nodes, stencil values (an n x 9 array of (J, v)), the compiled RKMK step,
+#: its stage nodes c (plus 1.0), L (inertial, kg m^2/s), |L|). Plain tuples: made per
+#: interval and per substep on the hot path.
+DenseInterval = tuple[int, float, float, tuple[float, ...], Any, Any, tuple[float, ...],
+                      Vector3, float]
+#: One committed substep: (t_start, t_end) in s since origin, R and Pi at t_start, and its
+#: interval's context.
+DenseStep = tuple[float, float, Quaternion, Vector3, DenseInterval]
 
 # Rejection reason codes (stable: they appear on /diagnostics and in --summary JSON).
 REASON_NON_FINITE = 'non_finite'
@@ -34,6 +44,17 @@ REJECTION_REASONS = (
     REASON_NON_FINITE, REASON_NOT_POSITIVE_DEFINITE, REASON_TRIANGLE_INEQUALITY,
     REASON_OUT_OF_ORDER, REASON_UNPAIRED, REASON_FRAME_MISMATCH, REASON_MALFORMED,
     REASON_INTEGRATION_FAILED, REASON_OUT_OF_RANGE,
+)
+# Measured attitude (/satphase/measured_attitude) is rejected for non_finite, out_of_order
+# (stamp not after the last accepted measurement), frame_mismatch (a frame_id other than
+# inertial_frame_id), malformed, and:
+REASON_NOT_UNIT = 'not_unit'            # a quaternion whose norm differs from 1 by > 1e-6
+# The prediction cannot reach its stamp: before the run's first sample, older than the kept
+# history (measured_attitude_history), or still ahead of the prediction at the stream's end.
+REASON_NOT_COVERED = 'not_covered'
+MEASUREMENT_REJECTION_REASONS = (
+    REASON_NON_FINITE, REASON_NOT_UNIT, REASON_OUT_OF_ORDER, REASON_FRAME_MISMATCH,
+    REASON_MALFORMED, REASON_NOT_COVERED,
 )
 
 
@@ -78,6 +99,10 @@ class LoopEvent:
     ``theta_bound_low``/``theta_bound_high`` are the paper's bounds on the unwrapped
     ``theta_m_unwrapped`` (None where they do not apply: L_o not zero on the loop).
     ``regime``: 'axis_1', 'axis_3' or 'separatrix_crossed'.
+    ``theta_measured``: the same monodromy angle as ``theta_integrated`` from the measured
+    attitudes interpolated at the loop's ends; ``phase_residual`` = ``theta_measured -
+    theta_m`` (wrapped); ``phase_noise_gain``: the standard deviation of ``phase_residual``
+    per unit of (isotropic, per-axis) measurement noise.
     """
 
     index: int
@@ -97,6 +122,11 @@ class LoopEvent:
     theta_bound_high: float | None
     regime: str
     momentum_norm: float
+    # --- the measured-attitude check (satphase.core.measured); None until measurements
+    # cover both ends of the loop (they come on /satphase/loop_check, not loop_phase).
+    theta_measured: float | None = None
+    phase_residual: float | None = None
+    phase_noise_gain: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The loop as a JSON-ready dict (the ``--summary`` loop entry)."""
@@ -118,3 +148,19 @@ class FeedResult:
     detail: str = ''
     states: list[StateOutput] = field(default_factory=list)
     loops: list[LoopEvent] = field(default_factory=list)
+    #: The integration substeps committed (dense output for satphase.core.measured).
+    substeps: list[DenseStep] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class AttitudeResidual:
+    """The residual of one measured attitude at its stamp ``stamp_ns``.
+
+    ``rotation_vector``: the rotation vector (rad, body frame) of R_pred^T R_meas, R_pred the
+    prediction interpolated to the stamp from the integrator's dense output; ``angle`` its
+    norm (rad).
+    """
+
+    stamp_ns: int
+    rotation_vector: Vector3
+    angle: float

@@ -1,0 +1,498 @@
+"""The measured-attitude check: attitude residuals and the measured phase of each loop.
+
+Input: measured attitudes (a star tracker, say: unit quaternions (x, y, z, w), body reference
+frame -> inertial, with their own stamps, at any rate). For each accepted measurement:
+
+* **attitude residual**: the rotation vector (body frame) of ``R_pred^T R_meas``. ``R_pred``
+  is the prediction at the measurement's own stamp from the integrator's dense output: the
+  committed RKMK substep [t_a, t_b] that contains the stamp is re-stepped from its start over
+  ``tau = t_meas - t_a`` with the same interpolated telemetry (:func:`predict_in_step`), so the
+  prediction has the integrator's accuracy at any stamp, not the nearest sample's.
+* **measured phase** of every loop whose two ends lie between evaluated measurements: at each
+  end t the residual is interpolated linearly between the two measurements around it,
+  ``r(t) = (1 - a) r_k + a r_{k+1}``, and the measured attitude there is
+  ``R_meas(t) = R_pred(t) exp(r(t))`` (the prediction carries the motion between two
+  measurements, the measurements its error: at 4 Hz a slerp between raw measurements would be
+  off by ~1e-3 rad, a hundred times a star tracker's noise). ``theta_measured`` is the same
+  monodromy angle as ``theta_integrated``: the angle about ``L/|L|`` of
+  ``R_meas(t2) G^-1 R_meas(t1)^T`` with the same closing rotation G (the minimal body rotation
+  taking the predicted Pi(t2) to Pi(t1)); ``phase_residual = theta_measured - theta_m``.
+
+Noise level (README, "Measured attitude"): with ``R_meas = R exp(n)``, n isotropic with
+standard deviation sigma per axis and independent between measurements, to first order
+``phase_residual = p . (r(t2) - r(t1))`` (p = Pi/|L|, a unit vector), so its standard
+deviation is ``sigma * sqrt((1-a1)^2 + a1^2 + (1-a2)^2 + a2^2)``: the square root is
+``phase_noise_gain`` (between 1 and sqrt(2)). A constant body-frame bias b
+(``R_meas = R exp(b) exp(n)``) cancels to first order in the gap: it shows in the attitude
+residuals, not in the phase.
+
+Determinism (the node and the replay give the same bytes): every result depends only on the
+measurement's stamp and value and on the prediction, never on when the measurement arrived
+relative to the telemetry. A measurement ahead of the prediction waits (at most
+:data:`MAX_PENDING` of them) until the prediction covers its stamp; the committed substeps of
+the last ``history`` seconds of prediction are kept, so a late measurement is evaluated
+against the very substep an early one would have been. Only measurements older than that
+history (or before the run's first sample, or still ahead at the end of the stream) are
+rejected as ``not_covered``; measurements arrive in stamp order (else ``out_of_order``), so
+they are evaluated in stamp order. A reset (a new run) starts a new history: loops of the old
+run still waiting for a measurement are left unchecked.
+
+numpy/scipy only (no ROS, no I/O).
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_left
+from collections import deque
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Final
+
+from satphase.core.interpolation import lagrange_weights
+from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate,
+                                    quat_from_rotvec, quat_multiply, quat_normalize,
+                                    quat_rotate_inverse, quat_to_rotvec, wrap_angle)
+from satphase.core.types import (REASON_FRAME_MISMATCH, REASON_NON_FINITE, REASON_NOT_COVERED,
+                                 REASON_NOT_UNIT, REASON_OUT_OF_ORDER, AttitudeResidual,
+                                 DenseStep, LoopEvent, Quaternion, Vector3)
+
+__all__ = ['MAX_PENDING', 'UNIT_NORM_TOLERANCE', 'MeasuredAttitudeCheck', 'MeasuredOutput',
+           'PredictionHistory', 'predict_in_step']
+
+#: A measured quaternion's norm may differ from 1 by this much (then it is normalised).
+UNIT_NORM_TOLERANCE: Final = 1e-6
+#: Most measurements waiting for the prediction to reach their stamp.
+MAX_PENDING: Final = 10_000
+#: Most closed loops waiting for a measurement after their end.
+MAX_WAITING_LOOPS: Final = 1_000
+_NS: Final = 1e-9
+# Compact the history lists once this many entries have been dropped from their front.
+_COMPACT: Final = 4096
+_BEHIND, _COVERED, _AHEAD = -1, 0, 1
+
+
+def predict_in_step(step: DenseStep, stamp_ns: int) -> tuple[Quaternion, Vector3]:
+    """(R, Pi) at ``stamp_ns`` inside the committed substep ``step``: the RKMK step re-taken
+    from the substep's start over ``tau = t - t_start``, with the stage fields interpolated
+    over the same stencil (the estimator's ``trial(tau)`` when it locates a loop's return)."""
+    t_start, _t_end, attitude, momentum, context = step
+    origin_ns, t_left, span, nodes, values, step_function, stage_nodes, spatial, norm = context
+    tau = (stamp_ns - origin_ns) * _NS - t_start
+    if tau <= 0.0:
+        return attitude, momentum
+    s_a = (t_start - t_left) / span
+    s_b = s_a + tau / span
+    points = tuple(s_a + c * (s_b - s_a) for c in stage_nodes)
+    rows = (lagrange_weights(nodes, points) @ values).tolist()
+    px, py, pz = momentum
+    size = math.sqrt(px * px + py * py + pz * pz)
+    # The gauge only enters the solid-angle quadrature (unused here): n = Pi/|Pi| keeps its
+    # 1 + n . p far from 0.
+    nx, ny, nz = (px / size, py / size, pz / size) if size > 0.0 else (0.0, 0.0, 1.0)
+    ux, uy, uz, _dynamic, _solid, _error = step_function(tau, px, py, pz, rows, norm or 1.0,
+                                                         nx, ny, nz)
+    predicted = quat_normalize(quat_multiply(attitude, quat_from_rotvec((ux, uy, uz))))
+    return predicted, quat_rotate_inverse(predicted, spatial)
+
+
+class PredictionHistory:
+    """The committed substeps of the last ``seconds`` s of one run's prediction, in order.
+
+    ``origin_ns``: the run's first sample stamp (None before any substep). Adding a substep of
+    another run (a reset) starts afresh.
+    """
+
+    def __init__(self, seconds: float) -> None:
+        self.seconds = seconds
+        self.origin_ns: int | None = None
+        self._steps: list[DenseStep] = []
+        self._ends: list[float] = []
+        self._head = 0
+
+    def clear(self) -> None:
+        """Forget every substep (and the run)."""
+        self.origin_ns = None
+        self._steps = []
+        self._ends = []
+        self._head = 0
+
+    def add(self, steps: Iterable[DenseStep]) -> DenseStep | None:
+        """Append committed substeps; returns the first substep of a new run, if one began."""
+        first = None
+        for step in steps:
+            origin_ns = step[4][0]
+            if origin_ns != self.origin_ns:
+                self.clear()
+                self.origin_ns = origin_ns
+                first = step
+            self._steps.append(step)
+            self._ends.append(step[1])
+        ends = self._ends
+        if ends:
+            cutoff = ends[-1] - self.seconds
+            head = self._head
+            last = len(ends) - 1
+            while head < last and ends[head] < cutoff:
+                head += 1
+            if head >= _COMPACT and head * 2 > len(ends):
+                del self._steps[:head]
+                del self._ends[:head]
+                head = 0
+            self._head = head
+        return first
+
+    def locate(self, stamp_ns: int) -> tuple[int, DenseStep | None]:
+        """(-1, None): older than the history (or before the run); (1, None): not yet
+        predicted; (0, substep containing the stamp)."""
+        origin_ns = self.origin_ns
+        ends = self._ends
+        if origin_ns is None or self._head >= len(ends):
+            return _AHEAD, None
+        t = (stamp_ns - origin_ns) * _NS
+        if t > ends[-1]:
+            return _AHEAD, None
+        i = bisect_left(ends, t, self._head)
+        step = self._steps[i]
+        if t < step[0]:
+            return _BEHIND, None
+        return _COVERED, step
+
+    def predict(self, stamp_ns: int) -> tuple[int, tuple[Quaternion, Vector3] | None]:
+        """(:meth:`locate`'s code, (R, Pi) at ``stamp_ns`` where covered)."""
+        code, step = self.locate(stamp_ns)
+        return code, None if step is None else predict_in_step(step, stamp_ns)
+
+
+@dataclass
+class _Boundary:
+    """A loop end: the prediction there, then the residual interpolated there."""
+
+    stamp_ns: int
+    attitude: Quaternion
+    momentum: Vector3
+    spatial: Vector3
+    residual: Vector3 | None = None
+    gain2: float = 0.0          # sum of the squared interpolation weights
+    failed: bool = False        # no measurement before it is left: never completes
+
+
+@dataclass
+class MeasuredOutput:
+    """What one call of :class:`MeasuredAttitudeCheck` produced.
+
+    ``residuals`` in stamp order; ``checks``: loops with their measured phase filled in;
+    ``rejected``: (reason, stamp_ns or None, detail) of the measurements rejected.
+    """
+
+    residuals: list[AttitudeResidual] = field(default_factory=list)
+    checks: list[LoopEvent] = field(default_factory=list)
+    rejected: list[tuple[str, int | None, str]] = field(default_factory=list)
+
+    def __bool__(self) -> bool:
+        return bool(self.residuals or self.checks or self.rejected)
+
+
+class MeasuredAttitudeCheck:
+    """Attitude residuals and per-loop measured phases (see the module docstring).
+
+    Feed the prediction with :meth:`add_prediction` (each accepted estimator result's
+    substeps and loops, in order) and measurements with :meth:`add_measurement`;
+    :meth:`finish` at the end of the stream.
+
+    Attributes
+    ----------
+    history : PredictionHistory
+        The kept substeps.
+    attitude_residual_warn, phase_residual_warn : float
+        Thresholds (rad) counted in ``residual_warnings`` / ``phase_warnings``.
+    accepted : int
+        Measurements accepted (finite, unit, in order); each is evaluated or rejected later.
+    evaluated : int
+        Attitude residuals computed.
+    rejections : dict[str, int]
+        Rejected measurements by reason code (non-zero only).
+    residual_warnings : int
+        Residuals whose angle exceeded ``attitude_residual_warn``.
+    max_angle : float
+        The largest residual angle so far (rad).
+    last_residual : AttitudeResidual or None
+        The newest residual.
+    first_residual_warning_ns : int or None
+        Stamp of the first residual above ``attitude_residual_warn``.
+    loops_checked : int
+        Loops given a measured phase.
+    loops_unchecked : int
+        Closed loops that could not be (an end not between two evaluated measurements, a
+        reset, or the stream's end first).
+    phase_warnings : int
+        Checked loops with ``|phase_residual|`` above ``phase_residual_warn``.
+    last_check : LoopEvent or None
+        The newest checked loop.
+    first_phase_warning_ns : int or None
+        End stamp of the first checked loop above ``phase_residual_warn``.
+    """
+
+    def __init__(self, history: float, attitude_residual_warn: float,
+                 phase_residual_warn: float) -> None:
+        self.history = PredictionHistory(history)
+        self.attitude_residual_warn = attitude_residual_warn
+        self.phase_residual_warn = phase_residual_warn
+        self.accepted = 0
+        self.evaluated = 0
+        self.rejections: dict[str, int] = {}
+        self.residual_warnings = 0
+        self.max_angle = 0.0
+        self.last_residual: AttitudeResidual | None = None
+        self.first_residual_warning_ns: int | None = None
+        self.loops_checked = 0
+        self.loops_unchecked = 0
+        self.phase_warnings = 0
+        self.last_check: LoopEvent | None = None
+        self.first_phase_warning_ns: int | None = None
+        self._last_stamp_ns: int | None = None
+        self._pending: deque[tuple[int, Quaternion]] = deque()
+        # Residuals of the run, in stamp order, kept for `history` s (loop ends between them).
+        self._stamps: list[int] = []
+        self._vectors: list[Vector3] = []
+        self._boundaries: dict[int, _Boundary] = {}
+        self._waiting: deque[LoopEvent] = deque()
+        self._deferred: list[int] = []      # loop ends not yet predicted (round-off)
+
+    @property
+    def pending_count(self) -> int:
+        """Measurements waiting for the prediction."""
+        return len(self._pending)
+
+    # ------------------------------------------------------------------ measurements
+    def add_measurement(self, stamp_ns: int, quaternion: Sequence[float], frame_id: str,
+                        inertial_frame_id: str) -> MeasuredOutput:
+        """A measured attitude (x, y, z, w), body reference frame -> ``frame_id``."""
+        out = MeasuredOutput()
+        problem = _inspect(quaternion, frame_id, inertial_frame_id)
+        if problem is None and self._last_stamp_ns is not None \
+                and stamp_ns <= self._last_stamp_ns:
+            problem = (REASON_OUT_OF_ORDER, f'stamp {stamp_ns} ns is not after the last '
+                       f'accepted measurement ({self._last_stamp_ns} ns)')
+        if problem is not None:
+            self._reject(out, problem[0], stamp_ns, problem[1])
+            return out
+        self._last_stamp_ns = stamp_ns
+        self.accepted += 1
+        x, y, z, w = (float(c) for c in quaternion)
+        measured = quat_normalize((x, y, z, w))
+        if len(self._pending) >= MAX_PENDING:
+            self._reject(out, REASON_NOT_COVERED, stamp_ns,
+                         f'{MAX_PENDING} measurements already wait for the prediction')
+            return out
+        self._pending.append((stamp_ns, measured))
+        self._drain(out)
+        self._complete(out)
+        return out
+
+    def reject(self, reason: str, stamp_ns: int | None, detail: str) -> MeasuredOutput:
+        """Count a measurement rejected before it got here (e.g. ``malformed``)."""
+        out = MeasuredOutput()
+        self._reject(out, reason, stamp_ns, detail)
+        return out
+
+    def _reject(self, out: MeasuredOutput, reason: str, stamp_ns: int | None,
+                detail: str) -> None:
+        self.rejections[reason] = self.rejections.get(reason, 0) + 1
+        out.rejected.append((reason, stamp_ns, detail))
+
+    def _drain(self, out: MeasuredOutput) -> None:
+        """Evaluate the waiting measurements the prediction now covers, in stamp order."""
+        pending = self._pending
+        history = self.history
+        while pending:
+            stamp_ns, measured = pending[0]
+            code, step = history.locate(stamp_ns)
+            if code == _AHEAD:
+                return
+            pending.popleft()
+            if step is None:
+                self._reject(out, REASON_NOT_COVERED, stamp_ns,
+                             'older than the kept prediction (measured_attitude_history) '
+                             'or before the first sample')
+                continue
+            predicted, _momentum = predict_in_step(step, stamp_ns)
+            vector = quat_to_rotvec(quat_multiply(quat_conjugate(predicted), measured))
+            angle = math.sqrt(vector[0] ** 2 + vector[1] ** 2 + vector[2] ** 2)
+            residual = AttitudeResidual(stamp_ns, vector, angle)
+            self.evaluated += 1
+            self.last_residual = residual
+            self.max_angle = max(self.max_angle, angle)
+            if angle > self.attitude_residual_warn:
+                self.residual_warnings += 1
+                if self.first_residual_warning_ns is None:
+                    self.first_residual_warning_ns = stamp_ns
+            out.residuals.append(residual)
+            self._stamps.append(stamp_ns)
+            self._vectors.append(vector)
+        self._trim_residuals()
+
+    def _trim_residuals(self) -> None:
+        stamps = self._stamps
+        if not stamps:
+            return
+        cutoff = stamps[-1] - int(self.history.seconds * 1e9)
+        drop = bisect_left(stamps, cutoff)
+        if drop >= 64 or (drop and drop * 2 > len(stamps)):
+            del stamps[:drop]
+            del self._vectors[:drop]
+
+    # ------------------------------------------------------------------ prediction
+    def add_prediction(self, substeps: Sequence[DenseStep], loops: Sequence[LoopEvent]
+                       ) -> MeasuredOutput:
+        """The substeps and loops of one accepted estimator result."""
+        out = MeasuredOutput()
+        if substeps:
+            first = self.history.add(substeps)
+            if first is not None:
+                self._new_run(first)
+        for stamp_ns in self._deferred[:]:
+            self._register(stamp_ns)
+        for loop in loops:
+            self._register(loop.end_ns)
+            if loop.start_ns not in self._boundaries:
+                self._register(loop.start_ns)
+            self._waiting.append(loop)
+            if len(self._waiting) > MAX_WAITING_LOOPS:
+                self._waiting.popleft()
+                self.loops_unchecked += 1
+        if substeps:
+            self._drain(out)
+        self._complete(out)
+        return out
+
+    def _new_run(self, first: DenseStep) -> None:
+        """A new run: forget the old run's residuals and loops; its first state is the first
+        loop's start."""
+        self.loops_unchecked += len(self._waiting)
+        self._waiting.clear()
+        self._boundaries.clear()
+        self._deferred.clear()
+        self._stamps.clear()
+        self._vectors.clear()
+        origin_ns = first[4][0]
+        if first[0] == 0.0:
+            self._boundaries[origin_ns] = _Boundary(origin_ns, first[2], first[3], first[4][7])
+
+    def _register(self, stamp_ns: int) -> None:
+        """Note the prediction at a loop end (``stamp_ns``)."""
+        if stamp_ns in self._boundaries:
+            return
+        code, step = self.history.locate(stamp_ns)
+        if code == _AHEAD:      # the loop's end rounded past the newest substep
+            if stamp_ns not in self._deferred:
+                self._deferred.append(stamp_ns)
+            return
+        if stamp_ns in self._deferred:
+            self._deferred.remove(stamp_ns)
+        if step is None:
+            # Older than the history: the loops at this end go unchecked.
+            self._boundaries[stamp_ns] = _Boundary(stamp_ns, (0.0, 0.0, 0.0, 1.0),
+                                                   (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                                   failed=True)
+            return
+        attitude, momentum = predict_in_step(step, stamp_ns)
+        self._boundaries[stamp_ns] = _Boundary(stamp_ns, attitude, momentum, step[4][7])
+
+    def _complete(self, out: MeasuredOutput) -> None:
+        """Interpolate the residual at the loop ends now between two measurements; check the
+        loops whose two ends are done."""
+        stamps = self._stamps
+        window = int(self.history.seconds * 1e9)
+        for boundary in self._boundaries.values():
+            if boundary.residual is not None or boundary.failed:
+                continue
+            i = bisect_left(stamps, boundary.stamp_ns)
+            if i == len(stamps):
+                continue                        # no measurement after it yet
+            if stamps[i] == boundary.stamp_ns:
+                boundary.residual, boundary.gain2 = self._vectors[i], 1.0
+                continue
+            if i == 0 or stamps[i] - stamps[i - 1] > window:
+                boundary.failed = True          # nothing (kept) before it: never completes
+                continue
+            a = (boundary.stamp_ns - stamps[i - 1]) / (stamps[i] - stamps[i - 1])
+            before, after = self._vectors[i - 1], self._vectors[i]
+            boundary.residual = (before[0] + a * (after[0] - before[0]),
+                                 before[1] + a * (after[1] - before[1]),
+                                 before[2] + a * (after[2] - before[2]))
+            boundary.gain2 = (1.0 - a) ** 2 + a * a
+        waiting = self._waiting
+        while waiting:
+            loop = waiting[0]
+            start = self._boundaries.get(loop.start_ns)
+            end = self._boundaries.get(loop.end_ns)
+            if start is None or start.failed or (end is not None and end.failed):
+                waiting.popleft()
+                self.loops_unchecked += 1
+                continue
+            if end is None or start.residual is None or end.residual is None:
+                break       # in order: a later loop's end comes after this one's
+            waiting.popleft()
+            checked = self._check(loop, start, end)
+            self.loops_checked += 1
+            self.last_check = checked
+            assert checked.phase_residual is not None
+            if abs(checked.phase_residual) > self.phase_residual_warn:
+                self.phase_warnings += 1
+                if self.first_phase_warning_ns is None:
+                    self.first_phase_warning_ns = loop.end_ns
+            out.checks.append(checked)
+        # Keep the ends a waiting loop (or the loop in progress: the newest end) still needs.
+        if self._boundaries:
+            keep = min([loop.start_ns for loop in waiting] + [max(self._boundaries)])
+            for stamp_ns in [s for s in self._boundaries if s < keep]:
+                del self._boundaries[stamp_ns]
+
+    @staticmethod
+    def _check(loop: LoopEvent, start: _Boundary, end: _Boundary) -> LoopEvent:
+        assert start.residual is not None and end.residual is not None
+        measured_start = quat_multiply(start.attitude, quat_from_rotvec(start.residual))
+        measured_end = quat_multiply(end.attitude, quat_from_rotvec(end.residual))
+        # The closing rotation of theta_integrated (satphase.core.loops), from the prediction.
+        closing = quat_between(end.momentum, start.momentum)
+        monodromy = quat_multiply(quat_multiply(measured_end, quat_conjugate(closing)),
+                                  quat_conjugate(measured_start))
+        lx, ly, lz = start.spatial
+        norm = math.sqrt(lx * lx + ly * ly + lz * lz)
+        theta = quat_angle_about(monodromy, (lx / norm, ly / norm, lz / norm))
+        return replace(loop, theta_measured=theta,
+                       phase_residual=wrap_angle(theta - loop.theta_m),
+                       phase_noise_gain=math.sqrt(start.gain2 + end.gain2))
+
+    # ------------------------------------------------------------------ end
+    def finish(self) -> MeasuredOutput:
+        """End of stream: measurements still ahead of the prediction are ``not_covered``;
+        loops still waiting are unchecked."""
+        out = MeasuredOutput()
+        while self._pending:
+            stamp_ns, _ = self._pending.popleft()
+            self._reject(out, REASON_NOT_COVERED, stamp_ns,
+                         'the prediction never reached its stamp')
+        self.loops_unchecked += len(self._waiting)
+        self._waiting.clear()
+        return out
+
+
+def _inspect(quaternion: Sequence[float], frame_id: str, inertial_frame_id: str
+             ) -> tuple[str, str] | None:
+    """(reason, detail) if the measurement is unusable, else None."""
+    try:
+        values = [float(c) for c in quaternion]
+    except (TypeError, ValueError):
+        return REASON_NON_FINITE, 'quaternion values must be numbers'
+    if len(values) != 4 or not all(math.isfinite(c) for c in values):
+        return REASON_NON_FINITE, f'quaternion {tuple(values)!r} is not 4 finite numbers'
+    norm = math.sqrt(sum(c * c for c in values))
+    if not abs(norm - 1.0) <= UNIT_NORM_TOLERANCE:
+        return REASON_NOT_UNIT, (f'quaternion norm {norm!r} differs from 1 by more than '
+                                 f'{UNIT_NORM_TOLERANCE:g}')
+    if frame_id and frame_id != inertial_frame_id:
+        return REASON_FRAME_MISMATCH, (f'measured attitude in frame {frame_id!r}, expected '
+                                       f'{inertial_frame_id!r} (inertial_frame_id)')
+    return None
