@@ -26,4 +26,7 @@ attitude_predictor:
     stale_timeout: 2.0                         # s without telemetry -> /diagnostics WARN
     closure_gap_warn: 1.0e-3                   # rad: loop closure gap above this -> WARN
     reset_on_time_jump: false                  # true: a stamp jumping back resets the estimator
+    attitude_residual_warn: 1.0e-3             # rad: measured-attitude residual above this -> WARN
+    phase_residual_warn: 1.0e-3                # rad: |theta_measured - theta_m| above this -> WARN
+    measured_attitude_history: 5.0             # read-only: s of prediction kept for late measurements
     record_path: ''                            # read-only: MCAP file of inputs + outputs ('' = off)

@@ -17,3 +17,8 @@ telemetry_simulator:
     wait_for_subscribers: 10.0     # s to wait for a subscriber on /satphase/inertia (0 = none)
     min_subscribers: 1             # subscribers per telemetry topic before publishing starts
     linger: 1.0                    # s to stay up after the last sample
+    measured_attitude_rate: 0.0    # Hz of /satphase/measured_attitude from the truth (0 = none)
+    measured_attitude_noise: 1.0e-5  # rad per axis (1-sigma), body-frame rotation vector
+    measured_attitude_bias: [0.0, 0.0, 0.0]  # rad, constant body-frame rotation vector
+    measured_attitude_seed: 1      # seed of the noise
+    anomaly_stop_time: -1.0        # s: measured attitude of a body whose deformation stops here (< 0 = none)

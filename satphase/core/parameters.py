@@ -33,9 +33,9 @@ from typing import Any, Final, Literal
 from satphase.errors import ParameterError
 
 __all__ = [
-    'KINDS', 'LAYERS', 'NODE_NAME', 'PAIRED_INITIAL_STATE', 'PREDICTOR_PARAMETERS',
-    'SIMULATOR_NODE_NAME', 'SIMULATOR_PARAMETERS', 'TOLERATED_NAMES', 'Kind', 'Layer',
-    'ParameterSpec', 'check_names', 'defaults', 'names_of', 'predictor_spec',
+    'KINDS', 'LAYERS', 'MEASURED_SIMULATION_NAMES', 'NODE_NAME', 'PAIRED_INITIAL_STATE',
+    'PREDICTOR_PARAMETERS', 'SIMULATOR_NODE_NAME', 'SIMULATOR_PARAMETERS', 'TOLERATED_NAMES',
+    'Kind', 'Layer', 'ParameterSpec', 'check_names', 'defaults', 'names_of', 'predictor_spec',
 ]
 
 Kind = Literal['double', 'integer', 'string', 'bool', 'double_array']
@@ -204,6 +204,15 @@ PREDICTOR_PARAMETERS: Final[tuple[ParameterSpec, ...]] = (
     _spec('reset_on_time_jump', 'bool', False, '', 'pipeline',
           "A stamp older than the last accepted one: true = reset and restart from that "
           "sample; false = reject it as 'out_of_order'."),
+    _spec('attitude_residual_warn', 'double', 1e-3, 'rad', 'pipeline',
+          'Angle, rad, of an attitude residual (/satphase/measured_attitude against the '
+          'prediction) above which /diagnostics warns.', low=0.0, high=10.0),
+    _spec('phase_residual_warn', 'double', 1e-3, 'rad', 'pipeline',
+          '|theta_measured - theta_m|, rad, of a loop above which its /satphase/loop_check '
+          'and /diagnostics warn.', low=0.0, high=10.0),
+    _spec('measured_attitude_history', 'double', 5.0, 's', 'pipeline',
+          'Prediction kept, s, to evaluate measured attitudes arriving late; an older '
+          "measurement is rejected as 'not_covered'.", low=0.01, high=3600.0, read_only=True),
     # ------------------------------------------------------------------ node only
     _spec('qos_depth', 'integer', 5000, 'messages', 'node',
           'History depth (messages) of the telemetry subscriptions and output publishers '
@@ -276,7 +285,31 @@ SIMULATOR_PARAMETERS: Final[tuple[ParameterSpec, ...]] = (
     _spec('linger', 'double', 1.0, 's', 'node',
           'Time, s, to stay up after the last sample so reliable subscribers get everything.',
           low=0.0, high=3600.0, read_only=True),
+    # ------------------------------------------------------------------ measured attitude
+    # Also accepted by `satphase simulate -p` (MEASURED_SIMULATION_NAMES).
+    _spec('measured_attitude_rate', 'double', 0.0, 'Hz', 'node',
+          'Rate, Hz, of /satphase/measured_attitude made from the truth (0 = none).',
+          low=0.0, high=1e6, read_only=True),
+    _spec('measured_attitude_noise', 'double', 1e-5, 'rad', 'node',
+          'Measurement noise: standard deviation, rad per axis, of a body-frame rotation '
+          'vector drawn per measurement.', low=0.0, high=1.0, read_only=True),
+    _spec('measured_attitude_bias', 'double_array', [0.0, 0.0, 0.0], 'rad', 'node',
+          'Constant body-frame rotation vector, rad, applied to every measurement.',
+          lengths=(3,), read_only=True, constraints='3 numbers'),
+    _spec('measured_attitude_seed', 'integer', 1, '', 'node',
+          'Seed of the measurement noise (the same seed gives the same noise).',
+          low=0, high=2**31 - 1, read_only=True),
+    _spec('anomaly_stop_time', 'double', -1.0, 's', 'node',
+          'Anomaly: from this time, s after the first sample, the measured attitude follows a '
+          'body whose deformation stopped there while the telemetry reports it going on '
+          '(e.g. a boom stopping halfway); negative = no anomaly.',
+          low=-1.0, high=1e7, read_only=True),
 )
+
+#: The simulator parameters of the measured attitude (``satphase simulate -p`` takes them).
+MEASURED_SIMULATION_NAMES: Final = ('measured_attitude_rate', 'measured_attitude_noise',
+                                    'measured_attitude_bias', 'measured_attitude_seed',
+                                    'anomaly_stop_time')
 
 _PREDICTOR: Final[dict[str, ParameterSpec]] = {s.name: s for s in PREDICTOR_PARAMETERS}
 

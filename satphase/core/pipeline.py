@@ -12,7 +12,10 @@ One telemetry half in (an inertia or internal-momentum record, already decoded),
 5. explicit resets and run-time parameter changes, as :class:`PipelineEvent` records: the
    node makes them (``~/reset``, a parameter set) and records them; the replay applies the
    recorded ones at the same place in the telemetry stream (see
-   :class:`EventScheduler`), so a run that used them replays bit for bit.
+   :class:`EventScheduler`), so a run that used them replays bit for bit;
+6. measured attitude (optional): :class:`satphase.core.measured.MeasuredAttitudeCheck` gets
+   every accepted result's substeps and loops and every measurement, and gives attitude
+   residuals and checked loops (their measured phase).
 
 Run-time changes of estimator parameters take effect at the next reset (explicit or time
 jump); pipeline parameters (``closure_gap_warn``, ``reset_on_time_jump``) at once; node
@@ -22,16 +25,18 @@ parameters are kept (so they are recorded) but used by the node only.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final, Literal
 
 from satphase.core.config import EstimatorConfig, merge_parameters, validate_parameters
 from satphase.core.estimator import AttitudeEstimator
+from satphase.core.measured import MeasuredAttitudeCheck, MeasuredOutput
 from satphase.core.pairing import PairingRejection, SamplePairer
 from satphase.core.parameters import defaults, predictor_spec
-from satphase.core.types import (REASON_MALFORMED, REASON_OUT_OF_ORDER, FeedResult, Inertia6,
-                                 LoopEvent, StateOutput, TelemetrySample, Vector3)
+from satphase.core.types import (REASON_MALFORMED, REASON_OUT_OF_ORDER, AttitudeResidual,
+                                 FeedResult, Inertia6, LoopEvent, StateOutput, TelemetrySample,
+                                 Vector3)
 from satphase.errors import ParameterError
 
 __all__ = [
@@ -77,21 +82,25 @@ class Emitted:
     """What one pipeline call produced, in stamp order.
 
     ``states``: (state, telemetry frame_id) pairs; ``loops``: closed loops; ``rejections``:
-    what was rejected by this call; ``time_jumps``: stamps that reset the estimator
-    (``reset_on_time_jump``). True when it holds outputs (states or loops).
+    what was rejected by this call (telemetry and measured attitude); ``time_jumps``: stamps
+    that reset the estimator (``reset_on_time_jump``); ``residuals``: (attitude residual,
+    body frame_id) pairs of measured attitudes; ``loop_checks``: loops given their measured
+    phase (``theta_measured``, ``phase_residual``). True when it holds outputs.
     """
 
     # A plain slotted class: one is made per telemetry half, on the hot path.
-    __slots__ = ('states', 'loops', 'rejections', 'time_jumps')
+    __slots__ = ('states', 'loops', 'rejections', 'time_jumps', 'residuals', 'loop_checks')
 
     def __init__(self) -> None:
         self.states: list[tuple[StateOutput, str]] = []
         self.loops: list[LoopEvent] = []
         self.rejections: list[Rejection] = []
         self.time_jumps: list[int] = []
+        self.residuals: list[tuple[AttitudeResidual, str]] = []
+        self.loop_checks: list[LoopEvent] = []
 
     def __bool__(self) -> bool:
-        return bool(self.states or self.loops)
+        return bool(self.states or self.loops or self.residuals or self.loop_checks)
 
     def extend(self, other: Emitted) -> None:
         """Append ``other``'s entries (a later call's) to this one's."""
@@ -99,6 +108,8 @@ class Emitted:
         self.loops.extend(other.loops)
         self.rejections.extend(other.rejections)
         self.time_jumps.extend(other.time_jumps)
+        self.residuals.extend(other.residuals)
+        self.loop_checks.extend(other.loop_checks)
 
 
 class TelemetryPipeline:
@@ -130,6 +141,11 @@ class TelemetryPipeline:
         Stamp of the last accepted sample since the last reset.
     last_inertia_ns, last_internal_momentum_ns : int or None
         Header stamps of the last half received on each topic (the position of an event).
+    measured : MeasuredAttitudeCheck
+        The measured-attitude check and its counters (rejected measurements are counted
+        there, not in ``rejections``).
+    body_frame : str
+        frame_id of the attitude residuals: that of the current run's first sample.
     """
 
     def __init__(self, parameters: Mapping[str, Any] | None = None, *,
@@ -152,6 +168,11 @@ class TelemetryPipeline:
         self.last_stamp_ns: int | None = None
         self.last_inertia_ns: int | None = None
         self.last_internal_momentum_ns: int | None = None
+        self.measured = MeasuredAttitudeCheck(float(values['measured_attitude_history']),
+                                              float(values['attitude_residual_warn']),
+                                              float(values['phase_residual_warn']))
+        self.inertial_frame_id = str(values['inertial_frame_id'])
+        self.body_frame = _DEFAULT_BODY_FRAME
 
     # ------------------------------------------------------------------ counters
     @property
@@ -196,11 +217,38 @@ class TelemetryPipeline:
         return out
 
     def finish(self) -> Emitted:
-        """End of stream: flush the estimator's look-ahead, drop waiting halves as unpaired."""
+        """End of stream: flush the estimator's look-ahead, drop waiting halves as unpaired,
+        reject the measurements the prediction never reached."""
         out = Emitted()
         self._collect(self.estimator.finish(), out)
         out.extend(self.drop_pending())
+        self._measured_output(self.measured.finish(), out)
         return out
+
+    # ------------------------------------------------------------------ measured attitude
+    def add_measured_attitude(self, stamp_ns: int, quaternion: Sequence[float],
+                              frame_id: str) -> Emitted:
+        """A measured attitude (x, y, z, w), body reference frame -> ``frame_id`` (which must
+        be ``inertial_frame_id`` or empty)."""
+        out = Emitted()
+        self._measured_output(self.measured.add_measurement(
+            stamp_ns, quaternion, frame_id, self.inertial_frame_id), out)
+        return out
+
+    def reject_malformed_measurement(self, detail: str) -> Emitted:
+        """A measured-attitude message whose bytes do not decode."""
+        out = Emitted()
+        self._measured_output(self.measured.reject(REASON_MALFORMED, None, detail), out)
+        return out
+
+    def _measured_output(self, measured: MeasuredOutput, out: Emitted) -> None:
+        if not measured:
+            return
+        frame = self.body_frame
+        out.residuals.extend((residual, frame) for residual in measured.residuals)
+        out.loop_checks.extend(measured.checks)
+        out.rejections.extend(Rejection(reason, stamp, f'measured attitude: {detail}')
+                              for reason, stamp, detail in measured.rejected)
 
     def _process(self, samples: list[TelemetrySample], dropped: list[PairingRejection],
                  frame_id: str) -> Emitted:
@@ -220,6 +268,8 @@ class TelemetryPipeline:
                                       result.detail), out)
                 continue
             self.samples += 1
+            if self.last_stamp_ns is None:     # the run's first sample names its body frame
+                self.body_frame = frame_id or _DEFAULT_BODY_FRAME
             self.last_stamp_ns = sample.stamp_ns
             self._frames.append((sample.stamp_ns, frame_id))
             self._collect(result, out)
@@ -242,6 +292,9 @@ class TelemetryPipeline:
             out.loops.extend(result.loops)
             self.loops_closed += len(result.loops)
             self.last_loop = result.loops[-1]
+        if result.substeps or result.loops:
+            self._measured_output(self.measured.add_prediction(result.substeps, result.loops),
+                                  out)
         if result.reason is not None and result.accepted:
             # finish() could not integrate the last held-back intervals.
             self._count(Rejection(result.reason, None, result.detail), out)
@@ -295,6 +348,8 @@ class TelemetryPipeline:
         self.parameters.update(changes)
         self.closure_gap_warn = float(self.parameters['closure_gap_warn'])
         self._reset_on_time_jump = bool(self.parameters['reset_on_time_jump'])
+        self.measured.attitude_residual_warn = float(self.parameters['attitude_residual_warn'])
+        self.measured.phase_residual_warn = float(self.parameters['phase_residual_warn'])
 
     def apply(self, event: PipelineEvent) -> Emitted:
         """Apply a recorded event (the replay), as the node did when it made it."""

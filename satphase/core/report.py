@@ -11,6 +11,7 @@ from __future__ import annotations
 from satphase.core.types import LoopEvent
 
 LOOP_STATUS_NAME = 'satphase/loop_phase'
+LOOP_CHECK_STATUS_NAME = 'satphase/loop_check'
 #: DiagnosticStatus levels (diagnostic_msgs/msg/DiagnosticStatus constants).
 LEVEL_OK, LEVEL_WARN, LEVEL_ERROR, LEVEL_STALE = 0, 1, 2, 3
 #: |theta_m - theta_integrated| above this (rad) flags the loop WARN: the formula check failed.
@@ -48,6 +49,27 @@ def loop_status(loop: LoopEvent, closure_gap_warn: float = 1e-3
         message += '; ' + '; '.join(notes)
     values = [(key, _text(getattr(loop, key))) for key in _KEYS]
     return level, LOOP_STATUS_NAME, message, values
+
+
+#: Keys of a ``/satphase/loop_check`` status (the loop's identity, its phases, the check).
+_CHECK_KEYS = ('index', 'start_ns', 'end_ns', 'theta_m', 'theta_integrated', 'theta_measured',
+               'phase_residual', 'phase_noise_gain')
+
+
+def loop_check_status(loop: LoopEvent, phase_residual_warn: float = 1e-3
+                      ) -> tuple[int, str, str, list[tuple[str, str]]]:
+    """(level, name, message, [(key, value), ...]) of a checked loop's DiagnosticStatus:
+    WARN when ``|phase_residual|`` exceeds ``phase_residual_warn`` rad."""
+    residual = loop.phase_residual
+    if residual is None or loop.theta_measured is None:
+        raise ValueError(f'loop {loop.index} has no measured phase')
+    level = LEVEL_WARN if abs(residual) > phase_residual_warn else LEVEL_OK
+    message = (f'loop {loop.index}: theta_measured {loop.theta_measured:+.9f} rad, '
+               f'theta_m {loop.theta_m:+.9f}, phase residual {residual:+.3e} rad')
+    if level == LEVEL_WARN:
+        message += f' above {phase_residual_warn:g}: the deformation model disagrees'
+    values = [(key, _text(getattr(loop, key))) for key in _CHECK_KEYS]
+    return level, LOOP_CHECK_STATUS_NAME, message, values
 
 
 def loop_from_values(values: dict[str, str]) -> dict[str, object]:

@@ -25,8 +25,9 @@ from collections.abc import Sequence
 from typing import Any, Final
 
 from satphase.core.pipeline import PipelineEvent
-from satphase.core.report import LEVEL_OK, loop_from_values, loop_status
-from satphase.core.types import Inertia6, LoopEvent, Quaternion, StateOutput, Vector3
+from satphase.core.report import LEVEL_OK, loop_check_status, loop_from_values, loop_status
+from satphase.core.types import (AttitudeResidual, Inertia6, LoopEvent, Quaternion, StateOutput,
+                                 Vector3)
 from satphase.errors import DecodeError
 # The schemas live in satphase.io.definitions; re-exported for the users of this module.
 from satphase.io.definitions import (DEFINITIONS, DIAGNOSTIC_ARRAY_DEFINITION,  # noqa: F401
@@ -43,7 +44,9 @@ __all__ = [
     'decode_vector3_stamped', 'decode_quaternion_stamped', 'decode_diagnostic_array',
     'encode_inertia_stamped', 'encode_vector3_stamped', 'encode_quaternion_stamped',
     'encode_diagnostic_array', 'encode_loop_phase', 'decode_loop_phase', 'encode_state',
-    'encode_event', 'decode_event', 'EVENT_STATUS_NAMES',
+    'encode_event', 'decode_event', 'EVENT_STATUS_NAMES', 'TOPIC_MEASURED_ATTITUDE',
+    'TOPIC_ATTITUDE_RESIDUAL', 'TOPIC_LOOP_CHECK', 'encode_attitude_residual',
+    'decode_attitude_residual', 'encode_loop_check', 'decode_loop_check',
 ]
 
 
@@ -59,6 +62,12 @@ TOPIC_TRUTH_ATTITUDE = '/satphase/truth/attitude'
 TOPIC_DIAGNOSTICS = '/diagnostics'
 #: Resets and run-time parameter changes of the predictor (see :func:`encode_event`).
 TOPIC_EVENTS = '/satphase/events'
+#: Optional input: determined attitude (a star tracker), body reference frame -> inertial.
+TOPIC_MEASURED_ATTITUDE = '/satphase/measured_attitude'
+#: Rotation vector of R_pred^T R_meas per accepted measurement (body frame, rad).
+TOPIC_ATTITUDE_RESIDUAL = '/satphase/attitude_residual'
+#: One status per loop whose ends measurements cover: theta_measured, phase_residual.
+TOPIC_LOOP_CHECK = '/satphase/loop_check'
 
 TYPE_INERTIA_STAMPED = 'geometry_msgs/msg/InertiaStamped'
 TYPE_VECTOR3_STAMPED = 'geometry_msgs/msg/Vector3Stamped'
@@ -76,6 +85,9 @@ TOPIC_TYPES: dict[str, str] = {
     TOPIC_TRUTH_ATTITUDE: TYPE_QUATERNION_STAMPED,
     TOPIC_DIAGNOSTICS: TYPE_DIAGNOSTIC_ARRAY,
     TOPIC_EVENTS: TYPE_DIAGNOSTIC_ARRAY,
+    TOPIC_MEASURED_ATTITUDE: TYPE_QUATERNION_STAMPED,
+    TOPIC_ATTITUDE_RESIDUAL: TYPE_VECTOR3_STAMPED,
+    TOPIC_LOOP_CHECK: TYPE_DIAGNOSTIC_ARRAY,
 }
 
 # --------------------------------------------------------------------------- primitives
@@ -400,13 +412,59 @@ def decode_loop_phase(data: bytes | bytearray | memoryview) -> list[LoopEvent]:
     """``/satphase/loop_phase`` bytes -> the loops of its statuses (lossless)."""
     _stamp, _frame, statuses = decode_diagnostic_array(data)
     loops = []
+    known = LoopEvent.__dataclass_fields__
     for status in statuses:
         try:
             fields: dict[str, Any] = loop_from_values(dict(status[4]))
-            loops.append(LoopEvent(**{k: fields[k] for k in LoopEvent.__dataclass_fields__}))
+            # Fields with defaults (the measured check's) may be absent.
+            loops.append(LoopEvent(**{k: v for k, v in fields.items() if k in known}))
         except (KeyError, TypeError, ValueError) as err:
             raise DecodeError(f'loop_phase: not a loop status ({err})') from err
     return loops
+
+
+_LOOP_CHECK_REQUIRED: Final = ('index', 'start_ns', 'end_ns', 'theta_measured', 'phase_residual')
+
+
+def encode_loop_check(loop: LoopEvent, phase_residual_warn: float) -> bytes:
+    """The ``/satphase/loop_check`` message of a checked loop (``theta_measured`` set): a
+    DiagnosticArray with ONE status, :func:`satphase.core.report.loop_check_status` (WARN
+    above ``phase_residual_warn`` rad); ``header.stamp`` = ``loop.end_ns``."""
+    try:
+        level, name, message, values = loop_check_status(loop, phase_residual_warn)
+    except ValueError as err:
+        raise DecodeError(f'loop_check: {err}') from err
+    return encode_diagnostic_array(loop.end_ns, '', [(level, name, message, '', values)])
+
+
+def decode_loop_check(data: bytes | bytearray | memoryview) -> list[dict[str, Any]]:
+    """``/satphase/loop_check`` bytes -> per status its typed key/values (lossless), plus
+    ``level``."""
+    _stamp, _frame, statuses = decode_diagnostic_array(data)
+    checks = []
+    for level, _name, _message, _hardware, values in statuses:
+        try:
+            fields: dict[str, Any] = loop_from_values(dict(values))
+        except (TypeError, ValueError) as err:
+            raise DecodeError(f'loop_check: not a loop check status ({err})') from err
+        missing = [key for key in _LOOP_CHECK_REQUIRED if fields.get(key) is None]
+        if missing:
+            raise DecodeError(f'loop_check: not a loop check status (no {", ".join(missing)})')
+        fields['level'] = level
+        checks.append(fields)
+    return checks
+
+
+def encode_attitude_residual(residual: AttitudeResidual, body_frame_id: str) -> bytes:
+    """The ``/satphase/attitude_residual`` message (Vector3Stamped, the measurement's stamp,
+    the body frame) of a residual: its rotation vector, rad."""
+    return encode_vector3_stamped(residual.stamp_ns, body_frame_id, residual.rotation_vector)
+
+
+def decode_attitude_residual(data: bytes | bytearray | memoryview
+                             ) -> tuple[int, str, Vector3]:
+    """``/satphase/attitude_residual`` bytes -> (stamp_ns, body frame_id, rotation vector)."""
+    return decode_vector3_stamped(data)
 
 
 def encode_state(state: StateOutput, inertial_frame_id: str, body_frame_id: str

@@ -9,10 +9,13 @@ from __future__ import annotations
 
 from satphase.core.pipeline import Emitted, TelemetryPipeline
 from satphase.errors import DecodeError
-from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
-                                  TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE,
-                                  decode_header, decode_inertia_stamped, decode_vector3_stamped,
-                                  encode_loop_phase, encode_state)
+from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE,
+                                  TOPIC_ATTITUDE_RESIDUAL, TOPIC_BODY_MOMENTUM, TOPIC_INERTIA,
+                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE,
+                                  TOPIC_MEASURED_ATTITUDE, decode_header, decode_inertia_stamped,
+                                  decode_quaternion_stamped, decode_vector3_stamped,
+                                  encode_attitude_residual, encode_loop_check, encode_loop_phase,
+                                  encode_state)
 
 __all__ = ['Output', 'encode_outputs', 'feed_message', 'telemetry_stamp']
 
@@ -25,7 +28,8 @@ def feed_message(pipeline: TelemetryPipeline, topic: str, data: bytes | memoryvi
     """Decode one telemetry message and hand it to ``pipeline``.
 
     Bytes that do not decode are rejected as ``malformed``; an internal-momentum message
-    when the pipeline pairs none (``use_internal_momentum`` false) is ignored.
+    when the pipeline pairs none (``use_internal_momentum`` false) is ignored. A measured
+    attitude (``/satphase/measured_attitude``) goes to the pipeline's measured-attitude check.
     """
     if topic == TOPIC_INERTIA:
         try:
@@ -41,6 +45,12 @@ def feed_message(pipeline: TelemetryPipeline, topic: str, data: bytes | memoryvi
         except DecodeError as err:
             return pipeline.reject_malformed(f'{topic}: {err}')
         return pipeline.add_internal_momentum(stamp, vector, frame)
+    if topic == TOPIC_MEASURED_ATTITUDE:
+        try:
+            stamp, frame, quaternion = decode_quaternion_stamped(data)
+        except DecodeError as err:
+            return pipeline.reject_malformed_measurement(f'{topic}: {err}')
+        return pipeline.add_measured_attitude(stamp, quaternion, frame)
     raise ValueError(f'{topic} is not a telemetry topic')
 
 
@@ -52,10 +62,11 @@ def telemetry_stamp(data: bytes | memoryview) -> int | None:
         return None
 
 
-def encode_outputs(emitted: Emitted, inertial_frame_id: str, closure_gap_warn: float
-                   ) -> list[Output]:
-    """Every output message of ``emitted``, in stamp order: per state its attitude, body
-    momentum and angular velocity, then the loops (stamped at their end)."""
+def encode_outputs(emitted: Emitted, inertial_frame_id: str, closure_gap_warn: float,
+                   phase_residual_warn: float = 1e-3) -> list[Output]:
+    """Every output message of ``emitted``: per state (in stamp order) its attitude, body
+    momentum and angular velocity, then the loops (stamped at their end), then the attitude
+    residuals (at their measurement's stamp) and the loop checks (at the loop's end)."""
     out: list[Output] = []
     append = out.append
     for state, frame in emitted.states:
@@ -66,4 +77,9 @@ def encode_outputs(emitted: Emitted, inertial_frame_id: str, closure_gap_warn: f
         append((TOPIC_ANGULAR_VELOCITY, stamp, omega))
     for loop in emitted.loops:
         append((TOPIC_LOOP_PHASE, loop.end_ns, encode_loop_phase(loop, closure_gap_warn)))
+    for residual, frame in emitted.residuals:
+        append((TOPIC_ATTITUDE_RESIDUAL, residual.stamp_ns,
+                encode_attitude_residual(residual, frame)))
+    for loop in emitted.loop_checks:
+        append((TOPIC_LOOP_CHECK, loop.end_ns, encode_loop_check(loop, phase_residual_warn)))
     return out
