@@ -121,6 +121,20 @@ def _format_replay(result: Any) -> str:
             lines.append(f'  {loop.index:>4} {(loop.end_ns - origin) * 1e-9:>10.3f} '
                          f'{loop.theta_m:>+13.9f} {loop.theta_integrated:>+13.9f} '
                          f'{loop.formula_residual:>10.2e}  {loop.regime}')
+    measured = result.measured
+    if measured:
+        lines.append(f"  measured attitude: {measured['accepted']} accepted, "
+                     f"{measured['rejected']} rejected"
+                     + (' (' + ', '.join(f'{k}: {v}' for k, v in measured['rejections'].items())
+                        + ')' if measured['rejections'] else '')
+                     + f"; largest residual {measured['max_residual']:.3e} rad "
+                     f"({measured['residuals_above_warn']} above attitude_residual_warn)")
+        checked = [loop for loop in result.loops if loop.phase_residual is not None]
+        lines.append(f"  loop checks: {measured['loops_checked']} checked, "
+                     f"{measured['loops_unchecked']} unchecked, {measured['phase_warnings']} "
+                     'above phase_residual_warn'
+                     + (', phase residuals ' + ' '.join(f'{loop.phase_residual:+.2e}'
+                                                         for loop in checked) if checked else ''))
     if result.damage:
         lines.append(f'  input damage: {result.damage}')
     return '\n'.join(lines)

@@ -11,7 +11,11 @@ the sample stamp and logged at that stamp:
   reference frame -> inertial, (x, y, z, w);
 * ``/satphase/body_momentum`` (Vector3Stamped, the telemetry frame): Pi, kg m^2/s;
 * ``/satphase/angular_velocity`` (Vector3Stamped, the telemetry frame): omega_B, rad/s;
-* ``/satphase/loop_phase`` (DiagnosticArray, one status per loop, logged at the loop end).
+* ``/satphase/loop_phase`` (DiagnosticArray, one status per loop, logged at the loop end);
+* with ``/satphase/measured_attitude`` in the bag: ``/satphase/attitude_residual``
+  (Vector3Stamped, per accepted measurement, at its stamp) and ``/satphase/loop_check``
+  (DiagnosticArray, per loop whose ends the measurements cover, at the loop end); the
+  summary's loops then carry ``theta_measured`` and ``phase_residual``.
 
 Parameters, later overriding earlier: those stored in the bag, a ROS 2 parameter file, then
 ``name:=value`` overrides (:func:`satphase.io.parameter_file.resolve_parameters`).
@@ -31,20 +35,24 @@ from typing import Any
 from satphase.core.config import merge_parameters
 from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitted, EventScheduler,
                                     PipelineEvent, TelemetryPipeline)
-from satphase.core.types import LoopEvent, StateOutput
+from satphase.core.types import AttitudeResidual, LoopEvent, StateOutput
 from satphase.errors import BagError, DecodeError, MissingTopicsError, SatphaseError
-from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
-                                  TOPIC_EVENTS, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
-                                  TOPIC_LOOP_PHASE, TOPIC_TYPES, decode_event)
+from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE,
+                                  TOPIC_ATTITUDE_RESIDUAL, TOPIC_BODY_MOMENTUM, TOPIC_EVENTS,
+                                  TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK,
+                                  TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE, TOPIC_TYPES,
+                                  decode_event)
 from satphase.io.metadata import PARAMETERS_METADATA_NAME, bag_parameters, parameters_metadata
 from satphase.io.reader import open_bag
 from satphase.io.telemetry import encode_outputs, feed_message, telemetry_stamp
 from satphase.io.writer import AtomicFile, BagWriter, bag_input_paths, check_output_path, same_file
 
-__all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'replay_bag', 'replay_telemetry']
+__all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'merge_loop_checks', 'replay_bag',
+           'replay_telemetry']
 
 #: Topics the replay writes (an input's own copies of them are not copied).
-OUTPUT_TOPICS = (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY, TOPIC_LOOP_PHASE)
+OUTPUT_TOPICS = (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY, TOPIC_LOOP_PHASE,
+                 TOPIC_ATTITUDE_RESIDUAL, TOPIC_LOOP_CHECK)
 _HALF_OF_TOPIC = {TOPIC_INERTIA: HALF_INERTIA, TOPIC_INTERNAL_MOMENTUM: HALF_INTERNAL_MOMENTUM}
 
 
@@ -56,6 +64,9 @@ class ReplayOutcome:
     loops: list[LoopEvent]
     samples: int
     rejections: dict[str, int]
+    residuals: list[tuple[AttitudeResidual, str]] = field(default_factory=list)
+    loop_checks: list[LoopEvent] = field(default_factory=list)
+    measured: dict[str, Any] = field(default_factory=dict)
 
 
 def replay_telemetry(halves: Iterable[tuple[str, int, str, Sequence[float]]],
@@ -64,8 +75,9 @@ def replay_telemetry(halves: Iterable[tuple[str, int, str, Sequence[float]]],
     """Run the pipeline on decoded telemetry halves (the pure core of a replay).
 
     ``halves``: ``(topic, stamp_ns, frame_id, values)`` in arrival order, ``topic`` being
-    ``/satphase/inertia`` (values = inertia6) or ``/satphase/internal_momentum``
-    (values = L_o). ``parameters``: flat predictor parameters.
+    ``/satphase/inertia`` (values = inertia6), ``/satphase/internal_momentum``
+    (values = L_o) or ``/satphase/measured_attitude`` (values = (x, y, z, w), ``frame_id``
+    the inertial frame). ``parameters``: flat predictor parameters.
     """
     pipe = TelemetryPipeline(parameters, internal_momentum_available=expect_internal_momentum)
     emitted = Emitted()
@@ -75,8 +87,21 @@ def replay_telemetry(halves: Iterable[tuple[str, int, str, Sequence[float]]],
         elif topic == TOPIC_INTERNAL_MOMENTUM and pipe.expect_internal_momentum:
             emitted.extend(pipe.add_internal_momentum(stamp, tuple(values),  # type: ignore
                                                       frame))
+        elif topic == TOPIC_MEASURED_ATTITUDE:
+            emitted.extend(pipe.add_measured_attitude(stamp, values, frame))
     emitted.extend(pipe.finish())
-    return ReplayOutcome(emitted.states, emitted.loops, pipe.samples, dict(pipe.rejections))
+    return ReplayOutcome(emitted.states, merge_loop_checks(emitted.loops, emitted.loop_checks),
+                         pipe.samples, dict(pipe.rejections), emitted.residuals,
+                         emitted.loop_checks, pipe.measured.summary())
+
+
+def merge_loop_checks(loops: list[LoopEvent], checks: Iterable[LoopEvent]) -> list[LoopEvent]:
+    """``loops`` with each checked loop replaced by its check (same loop, measured phase
+    filled in), matched by (index, start_ns, end_ns)."""
+    by_key = {(c.index, c.start_ns, c.end_ns): c for c in checks}
+    if not by_key:
+        return loops
+    return [by_key.get((loop.index, loop.start_ns, loop.end_ns), loop) for loop in loops]
 
 
 def _recorded_events(reader: Any) -> tuple[list[PipelineEvent], int]:
@@ -110,6 +135,7 @@ class ReplayResult:
     replaced_topics: list[str] = field(default_factory=list)
     events: int = 0
     events_misplaced: int = 0
+    measured: dict[str, Any] | None = None
 
     @property
     def rejected(self) -> int:
@@ -131,6 +157,7 @@ class ReplayResult:
             'resets': self.resets,
             'events': self.events,
             'events_misplaced': self.events_misplaced,
+            'measured_attitude': self.measured,
             'parameters': self.parameters,
         }
 
@@ -177,6 +204,10 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
     if momentum_type is not None and momentum_type != TOPIC_TYPES[TOPIC_INTERNAL_MOMENTUM]:
         raise MissingTopicsError(f'{src}: {TOPIC_INTERNAL_MOMENTUM} has type {momentum_type}, '
                                  f'expected {TOPIC_TYPES[TOPIC_INTERNAL_MOMENTUM]}')
+    measured_type = topics.get(TOPIC_MEASURED_ATTITUDE)
+    if measured_type is not None and measured_type != TOPIC_TYPES[TOPIC_MEASURED_ATTITUDE]:
+        raise MissingTopicsError(f'{src}: {TOPIC_MEASURED_ATTITUDE} has type {measured_type}, '
+                                 f'expected {TOPIC_TYPES[TOPIC_MEASURED_ATTITUDE]}')
 
     merged = merge_parameters(bag_parameters(reader) if use_bag_parameters else None,
                               parameters)
@@ -218,12 +249,15 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
         write = writer.write
 
         loops: list[LoopEvent] = []
+        checks: list[LoopEvent] = []
 
         def emit(emitted: Emitted) -> None:
-            if emitted.states or emitted.loops:
+            if emitted:
                 loops.extend(emitted.loops)
+                checks.extend(emitted.loop_checks)
                 for topic, stamp, data in encode_outputs(emitted, inertial_frame,
-                                                         pipe.closure_gap_warn):
+                                                         pipe.closure_gap_warn,
+                                                         pipe.measured.phase_residual_warn):
                     write(topic, stamp, data)
 
         def route(routed: Iterable[tuple[str, Any]]) -> None:
@@ -235,6 +269,11 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
             cid = out_ids.get(topic)
             if cid is not None:
                 write_raw(cid, log_time, pub_time, seq, data)
+            if topic == TOPIC_MEASURED_ATTITUDE:
+                # Not held back around events: a residual depends on the measurement's stamp
+                # and value only, not on where it comes among the telemetry.
+                emit(feed_message(pipe, topic, data))
+                continue
             if topic not in _HALF_OF_TOPIC:
                 continue
             if scheduler is None:
@@ -247,11 +286,12 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
         emit(pipe.finish())
         result = ReplayResult(
             input=str(src), output=str(dst), samples=pipe.samples,
-            rejections=pipe.rejections, loops=loops, parameters=used,
+            rejections=pipe.rejections, loops=merge_loop_checks(loops, checks), parameters=used,
             damage=reader.damage, messages_read=reader.messages_read,
             messages_written=writer.messages_written, resets=pipe.resets,
             replaced_topics=replaced, events=len(events),
-            events_misplaced=0 if scheduler is None else scheduler.misplaced)
+            events_misplaced=0 if scheduler is None else scheduler.misplaced,
+            measured=pipe.measured.summary() if measured_type is not None else None)
         writer.add_metadata('satphase.replay', {
             'input': str(src), 'samples': str(result.samples),
             'rejected': str(result.rejected), 'loops': str(len(result.loops)),

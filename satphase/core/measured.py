@@ -47,7 +47,7 @@ from bisect import bisect_left
 from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Final
+from typing import Any, Final
 
 from satphase.core.interpolation import lagrange_weights
 from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate,
@@ -464,6 +464,22 @@ class MeasuredAttitudeCheck:
         return replace(loop, theta_measured=theta,
                        phase_residual=wrap_angle(theta - loop.theta_m),
                        phase_noise_gain=math.sqrt(start.gain2 + end.gain2))
+
+    def summary(self) -> dict[str, Any]:
+        """The counters as a JSON-ready dict (the replay summary's ``measured_attitude``)."""
+        return {
+            'accepted': self.accepted,
+            'rejected': sum(self.rejections.values()),
+            'rejections': dict(sorted(self.rejections.items())),
+            'residuals': self.evaluated,
+            'max_residual': self.max_angle,
+            'residuals_above_warn': self.residual_warnings,
+            'first_residual_warning_ns': self.first_residual_warning_ns,
+            'loops_checked': self.loops_checked,
+            'loops_unchecked': self.loops_unchecked,
+            'phase_warnings': self.phase_warnings,
+            'first_phase_warning_ns': self.first_phase_warning_ns,
+        }
 
     # ------------------------------------------------------------------ end
     def finish(self) -> MeasuredOutput:

@@ -10,6 +10,10 @@ order 0.5 rad/s) so that loops take tens of seconds.
 
 Names: rigid, vibrational, axisymmetric_expansion, antenna_axis1, antenna_axis3,
 moving_mass, rotor. Settings are overridable by name (``-p name:=value``).
+
+:func:`measured_attitudes` makes a star tracker's output from the truth (noise, bias, and the
+anomaly of a deformation that stops while the telemetry reports it going on,
+:class:`StoppedDeformation`).
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from scipy import integrate, optimize
 
 from satphase.core.parts import inertia6, parts_telemetry
 from satphase.core.rigid_body import RigidBodyOrbit
-from satphase.core.rotation import wrap_angle
+from satphase.core.rotation import quat_from_rotvec, quat_multiply, quat_normalize, wrap_angle
 from satphase.core.types import Inertia6, Quaternion, StateOutput, TelemetrySample, Vector3
 from satphase.errors import ScenarioError
 
@@ -413,3 +417,54 @@ def make_scenario(name: str, overrides: Mapping[str, Any] | None = None) -> Scen
         raise ScenarioError(f"unknown scenario '{name}' (known: {', '.join(SCENARIO_NAMES)})") \
             from None
     return factory(overrides)
+
+
+class StoppedDeformation(Scenario):
+    """``base``'s body, but its deformation stops at ``stop_time`` s: I(t) and L_o(t) keep
+    their values from then on (a boom that stops halfway while the telemetry, made from
+    ``base``, reports it deploying on). Same initial state as ``base``."""
+
+    def __init__(self, base: Scenario, stop_time: float) -> None:
+        # No Scenario.__init__: the settings are base's, already checked.
+        self.base = base
+        self.stop_time = float(stop_time)
+        self.name = base.name
+        self.description = f'{base.description}, deformation stopped at {stop_time:g} s'
+        self.settings = base.settings
+
+    def _held(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        held: NDArray[np.float64] = np.minimum(np.atleast_1d(np.asarray(t, float)),
+                                               self.stop_time)
+        return held
+
+    def inertia(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.base.inertia(self._held(t))
+
+    def internal_momentum(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.base.internal_momentum(self._held(t))
+
+
+def measured_attitudes(scenario: Scenario, start_ns: int, duration: float, rate: float, *,
+                       noise: float = 0.0, bias: Sequence[float] = (0.0, 0.0, 0.0),
+                       seed: int = 1, anomaly_stop_time: float = -1.0
+                       ) -> list[tuple[int, Quaternion]]:
+    """A star tracker's (stamp_ns, R_meas) at ``rate`` Hz over ``duration`` s from
+    ``start_ns`` (the first telemetry stamp): ``R_meas = R exp(hat b) exp(hat n_k)``, R the
+    truth, b = ``bias`` (body-frame rotation vector, rad), n_k drawn per measurement with
+    standard deviation ``noise`` rad per axis (numpy's default generator seeded by ``seed``).
+    ``anomaly_stop_time`` >= 0: R is the truth of :class:`StoppedDeformation`."""
+    if not (rate > 0 and duration >= 0 and math.isfinite(rate) and math.isfinite(duration)):
+        raise ScenarioError('measured attitude: rate must be > 0 and duration >= 0')
+    count = int(math.floor(duration * rate + 1e-9)) + 1
+    stamps = [start_ns + round(k * 1e9 / rate) for k in range(count)]
+    body = scenario if anomaly_stop_time < 0 else StoppedDeformation(scenario,
+                                                                    anomaly_stop_time)
+    truth = body.truth(stamps)
+    draws = np.random.default_rng(seed).normal(0.0, 1.0, size=(count, 3)) * float(noise)
+    offset = quat_from_rotvec((float(bias[0]), float(bias[1]), float(bias[2])))
+    out = []
+    for state, draw in zip(truth, draws):
+        error = quat_from_rotvec((float(draw[0]), float(draw[1]), float(draw[2])))
+        out.append((state.stamp_ns,
+                    quat_normalize(quat_multiply(quat_multiply(state.attitude, offset), error))))
+    return out
