@@ -6,6 +6,9 @@ node holds parameters, QoS and topics, hands each message's CDR bytes to
 :func:`satphase.io.telemetry.feed_message`, publishes and records what comes out, and
 reports health on ``/diagnostics``. A ``~/reset`` call and every accepted run-time parameter
 change are published on ``/satphase/events`` and recorded, so a replay reproduces them.
+An optional ``/satphase/measured_attitude`` (a star tracker) is checked against the
+prediction: ``/satphase/attitude_residual`` per measurement, ``/satphase/loop_check`` per
+loop, and ``/diagnostics`` warns above ``attitude_residual_warn`` / ``phase_residual_warn``.
 
 Run: ``attitude_predictor --ros-args --params-file config/attitude_predictor.yaml``.
 """
@@ -30,12 +33,14 @@ from std_srvs.srv import Trigger
 from satphase.core.parameters import NODE_NAME, predictor_spec
 from satphase.core.pipeline import Emitted, PipelineEvent, TelemetryPipeline
 from satphase.core.report import LEVEL_ERROR, LEVEL_OK, LEVEL_WARN
-from satphase.core.types import REJECTION_REASONS
+from satphase.core.types import MEASUREMENT_REJECTION_REASONS, REJECTION_REASONS
 from satphase.errors import ParameterError, SatphaseError
-from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
+from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE,
+                                  TOPIC_ATTITUDE_RESIDUAL, TOPIC_BODY_MOMENTUM,
                                   TOPIC_DIAGNOSTICS, TOPIC_EVENTS, TOPIC_INERTIA,
-                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE, TOPIC_TYPES,
-                                  encode_diagnostic_array, encode_event)
+                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE,
+                                  TOPIC_MEASURED_ATTITUDE, TOPIC_TYPES, encode_diagnostic_array,
+                                  encode_event)
 from satphase.io.telemetry import encode_outputs, feed_message
 from satphase.nodes.node_parameters import declare_parameters, recorded_parameters, to_plain
 from satphase.nodes.spin import spin_node
@@ -90,6 +95,8 @@ class AttitudePredictor(Node):
         self._last_input_mono = time.monotonic()
         self._ever_input = False
         self._progress_mark = (0, time.monotonic())
+        self._measured_in = 0
+        self._residual_warnings_mark = 0   # residual warnings counted at the last /diagnostics
         self._pending_since = 0.0   # monotonic s when the pairer last went from empty to not
 
         qos = _qos(int(v['qos_depth']), str(v['qos_reliability']))
@@ -108,6 +115,10 @@ class AttitudePredictor(Node):
                                                           qos),
             TOPIC_LOOP_PHASE: self.create_publisher(DiagnosticArray, TOPIC_LOOP_PHASE,
                                                     _latched(10)),
+            TOPIC_ATTITUDE_RESIDUAL: self.create_publisher(Vector3Stamped,
+                                                           TOPIC_ATTITUDE_RESIDUAL, qos),
+            TOPIC_LOOP_CHECK: self.create_publisher(DiagnosticArray, TOPIC_LOOP_CHECK,
+                                                    _latched(10)),
         }
         self._pub_events = self.create_publisher(DiagnosticArray, TOPIC_EVENTS,
                                                  _latched(_LATCHED_DEPTH))
@@ -120,6 +131,8 @@ class AttitudePredictor(Node):
         if self._pipeline.expect_internal_momentum:
             self._sub_momentum = self.create_subscription(
                 Vector3Stamped, TOPIC_INTERNAL_MOMENTUM, self._on_momentum, qos, raw=True)
+        self._sub_measured = self.create_subscription(
+            QuaternionStamped, TOPIC_MEASURED_ATTITUDE, self._on_measured, qos, raw=True)
         self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
         self._diag_timer = self.create_timer(float(v['diagnostics_period']), self._on_diagnostics)
         self._pair_timer = self.create_timer(self._pair_timer_period(), self._on_pairing_timer)
@@ -199,6 +212,15 @@ class AttitudePredictor(Node):
             self._callback_failed(topic, err)
         self._busy_ns += _perf() - t0
 
+    def _on_measured(self, data: bytes) -> None:
+        try:
+            self._measured_in += 1
+            if self._recorder is not None:
+                self._record(TOPIC_MEASURED_ATTITUDE, data)
+            self._publish(feed_message(self.pipeline, TOPIC_MEASURED_ATTITUDE, data))
+        except Exception as err:  # noqa: BLE001 - a callback never raises
+            self._callback_failed(TOPIC_MEASURED_ATTITUDE, err)
+
     def _publish(self, emitted: Emitted) -> None:
         """Publish (and record) what the pipeline emitted; log what it rejected."""
         if emitted.rejections:
@@ -214,8 +236,10 @@ class AttitudePredictor(Node):
         rec = self._recorder
         now = self.get_clock().now().nanoseconds if rec is not None else 0
         publishers = self._output_publishers
+        pipeline = self.pipeline
         for topic, _stamp, data in encode_outputs(emitted, self._inertial_frame,
-                                                  self.pipeline.closure_gap_warn):
+                                                  pipeline.closure_gap_warn,
+                                                  pipeline.measured.phase_residual_warn):
             if not self._closing:
                 publishers[topic].publish(data)
             if rec is not None:
@@ -315,6 +339,7 @@ class AttitudePredictor(Node):
                 level = LEVEL_WARN
                 notes.append(f'no telemetry for {silent:.1f} s' if self._ever_input
                              else f'no telemetry received yet ({silent:.1f} s)')
+        level = self._measured_health(level, notes)
         if not notes:
             notes.append(f'estimating at {rate:.1f} Hz, {pipe.loops_closed} loop(s) closed')
         last = pipe.last_stamp_ns
@@ -343,10 +368,56 @@ class AttitudePredictor(Node):
             ('resets', str(pipe.resets)),
             ('callback_errors', str(self._callback_errors)),
         ]
+        values += self._measured_values()
         return encode_diagnostic_array(
             self.get_clock().now().nanoseconds, '',
             [(level, f'{self.get_name()}: estimator', '; '.join(notes),
               self.get_fully_qualified_name(), values)])
+
+    def _measured_health(self, level: int, notes: list[str]) -> int:
+        """WARN while the newest attitude residual or loop check is above its threshold, or
+        when a residual was above it during the last period."""
+        check = self.pipeline.measured
+        warnings = check.residual_warnings - self._residual_warnings_mark
+        self._residual_warnings_mark = check.residual_warnings
+        residual = check.last_residual
+        if warnings or (residual is not None and residual.angle > check.attitude_residual_warn):
+            level = max(level, LEVEL_WARN)
+            notes.append(f'{warnings} attitude residual(s) above {check.attitude_residual_warn:g} '
+                         f'rad in the last period (newest '
+                         f"{'n/a' if residual is None else f'{residual.angle:.3e}'} rad)")
+        loop = check.last_check
+        if loop is not None and loop.phase_residual is not None \
+                and abs(loop.phase_residual) > check.phase_residual_warn:
+            level = max(level, LEVEL_WARN)
+            notes.append(f'loop {loop.index} phase residual {loop.phase_residual:+.3e} rad above '
+                         f'{check.phase_residual_warn:g}: the deformation model disagrees with '
+                         'the measured attitude')
+        return level
+
+    def _measured_values(self) -> list[tuple[str, str]]:
+        check = self.pipeline.measured
+        residual = check.last_residual
+        loop = check.last_check
+        values = [
+            ('measured_received', str(self._measured_in)),
+            ('measured_accepted', str(check.accepted)),
+            ('measured_rejected', str(sum(check.rejections.values()))),
+        ]
+        values += [(f'measured_rejected_{reason}', str(check.rejections.get(reason, 0)))
+                   for reason in sorted(set(MEASUREMENT_REJECTION_REASONS)
+                                        | set(check.rejections))]
+        values += [
+            ('measured_pending', str(check.pending_count)),
+            ('attitude_residuals', str(check.evaluated)),
+            ('last_attitude_residual', 'n/a' if residual is None else repr(residual.angle)),
+            ('max_attitude_residual', repr(check.max_angle)),
+            ('attitude_residuals_above_warn', str(check.residual_warnings)),
+            ('loops_checked', str(check.loops_checked)),
+            ('last_phase_residual', 'n/a' if loop is None else repr(loop.phase_residual)),
+            ('phase_residuals_above_warn', str(check.phase_warnings)),
+        ]
+        return values
 
     # ----------------------------------------------------------------- recording
     def _open_recorder(self, path: str) -> None:
@@ -356,7 +427,8 @@ class AttitudePredictor(Node):
         writer = BagWriter(path)
         try:
             topics = [TOPIC_INERTIA, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
-                      TOPIC_ANGULAR_VELOCITY, TOPIC_LOOP_PHASE, TOPIC_EVENTS]
+                      TOPIC_ANGULAR_VELOCITY, TOPIC_LOOP_PHASE, TOPIC_EVENTS,
+                      TOPIC_MEASURED_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL, TOPIC_LOOP_CHECK]
             if self.pipeline.expect_internal_momentum:
                 topics.insert(1, TOPIC_INTERNAL_MOMENTUM)
             for topic in topics:

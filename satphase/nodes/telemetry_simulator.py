@@ -3,7 +3,10 @@
 ``/satphase/inertia`` (InertiaStamped) and ``/satphase/internal_momentum`` (Vector3Stamped)
 per sample, stamps = start epoch + k / rate exactly in integer ns (the scenario's own
 sampling), and ``/satphase/truth/attitude`` (QuaternionStamped) where the scenario gives
-truth. ``speed`` 1 = real time, N = N times faster, 0 = as fast as the subscribers
+truth, and with ``measured_attitude_rate`` > 0 ``/satphase/measured_attitude``
+(QuaternionStamped, frame ``inertial_frame_id``) made from the truth with noise, bias and the
+optional anomaly (:func:`satphase.simulate.simulated_measurements`), each published after the
+last telemetry sample not later than its stamp. ``speed`` 1 = real time, N = N times faster, 0 = as fast as the subscribers
 acknowledge. After the last sample it lingers so reliable subscribers get everything.
 
 Run: ``telemetry_simulator --ros-args --params-file config/telemetry_simulator.yaml``.
@@ -24,7 +27,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from satphase.core.parameters import SIMULATOR_NODE_NAME, SIMULATOR_PARAMETERS
 from satphase.errors import ParameterError, SatphaseError
-from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE,
+from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
+                                  TOPIC_MEASURED_ATTITUDE, TOPIC_TRUTH_ATTITUDE,
                                   encode_inertia_stamped, encode_quaternion_stamped,
                                   encode_vector3_stamped)
 from satphase.io.yaml_text import YamlTextError, load_yaml
@@ -64,6 +68,10 @@ class TelemetrySimulator(Node):
         if self.truth:
             self.pub_truth = self.create_publisher(QuaternionStamped, TOPIC_TRUTH_ATTITUDE,
                                                    qos)
+        self.pub_measured = None
+        if self.measurements:
+            self.pub_measured = self.create_publisher(QuaternionStamped,
+                                                      TOPIC_MEASURED_ATTITUDE, qos)
 
     def _declare(self) -> dict[str, Any]:
         values = declare_parameters(self, SIMULATOR_PARAMETERS, ('node',))
@@ -73,6 +81,7 @@ class TelemetrySimulator(Node):
 
     def _prepare(self) -> None:
         from satphase.core.scenarios import make_scenario
+        from satphase.simulate import simulated_measurements
 
         v = self.values
         overrides = None
@@ -97,12 +106,15 @@ class TelemetrySimulator(Node):
             except (NotImplementedError, SatphaseError) as err:
                 self.get_logger().info(f'no truth for scenario {v["scenario"]!r}: {err}')
                 self.truth = []
+        self.measurements = simulated_measurements(self.scenario, start_ns,
+                                                   float(v['duration']), v)
 
     def wait_for_subscribers(self) -> bool:
         """Wait (bounded) for min_subscribers on each telemetry topic; False on timeout."""
         deadline = time.monotonic() + float(self.values['wait_for_subscribers'])
         need = int(self.values['min_subscribers'])
-        pubs = [p for p in (self.pub_inertia, self.pub_momentum) if p is not None]
+        pubs = [p for p in (self.pub_inertia, self.pub_momentum, self.pub_measured)
+                if p is not None]
         while any(p.get_subscription_count() < need for p in pubs):
             if time.monotonic() >= deadline or not rclpy.ok(context=self.context):
                 return False
@@ -119,6 +131,8 @@ class TelemetrySimulator(Node):
         zero = (0.0, 0.0, 0.0)
         pub_i, pub_m, pub_t = self.pub_inertia, self.pub_momentum, self.pub_truth
         truth = self.truth
+        measurements, pub_a = self.measurements, self.pub_measured
+        next_measurement = 0
         t0 = time.monotonic()
         start_ns = self.start_ns
         sent = 0
@@ -139,7 +153,15 @@ class TelemetrySimulator(Node):
             if pub_t is not None and k < len(truth):
                 pub_t.publish(encode_quaternion_stamped(truth[k].stamp_ns, inertial,
                                                         truth[k].attitude))
+            while pub_a is not None and next_measurement < len(measurements) \
+                    and measurements[next_measurement][0] <= sample.stamp_ns:
+                stamp, quaternion = measurements[next_measurement]
+                pub_a.publish(encode_quaternion_stamped(stamp, inertial, quaternion))
+                next_measurement += 1
             sent += 1
+        if pub_a is not None and rclpy.ok(context=self.context):
+            for stamp, quaternion in measurements[next_measurement:]:
+                pub_a.publish(encode_quaternion_stamped(stamp, inertial, quaternion))
         linger = float(v['linger'])
         if self.reliable and linger > 0:
             # Returns as soon as every subscriber acknowledged everything (or after linger).
@@ -150,7 +172,7 @@ class TelemetrySimulator(Node):
 
     def _wait_acked(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
-        for pub in (self.pub_inertia, self.pub_momentum, self.pub_truth):
+        for pub in (self.pub_inertia, self.pub_momentum, self.pub_truth, self.pub_measured):
             if pub is not None:
                 left = max(0.0, deadline - time.monotonic())
                 pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
