@@ -133,8 +133,8 @@ def _format_replay(result: Any) -> str:
         lines.append(f"  loop checks: {measured['loops_checked']} checked, "
                      f"{measured['loops_unchecked']} unchecked, {measured['phase_warnings']} "
                      'above phase_residual_warn'
-                     + (', phase residuals ' + ' '.join(f'{loop.phase_residual:+.2e}'
-                                                         for loop in checked) if checked else ''))
+                     + (', phase residuals ' + ' '.join(
+                         f'{loop.phase_residual:+.2e}' for loop in checked) if checked else ''))
     if result.damage:
         lines.append(f'  input damage: {result.damage}')
     return '\n'.join(lines)

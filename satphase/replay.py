@@ -37,11 +37,10 @@ from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitte
                                     PipelineEvent, TelemetryPipeline)
 from satphase.core.types import AttitudeResidual, LoopEvent, StateOutput
 from satphase.errors import BagError, DecodeError, MissingTopicsError, SatphaseError
-from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE,
-                                  TOPIC_ATTITUDE_RESIDUAL, TOPIC_BODY_MOMENTUM, TOPIC_EVENTS,
-                                  TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK,
-                                  TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE, TOPIC_TYPES,
-                                  decode_event)
+from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL,
+                                  TOPIC_BODY_MOMENTUM, TOPIC_EVENTS, TOPIC_INERTIA,
+                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE,
+                                  TOPIC_MEASURED_ATTITUDE, TOPIC_TYPES, decode_event)
 from satphase.io.metadata import PARAMETERS_METADATA_NAME, bag_parameters, parameters_metadata
 from satphase.io.reader import open_bag
 from satphase.io.telemetry import encode_outputs, feed_message, telemetry_stamp

@@ -5,8 +5,9 @@ high-accuracy truth ``/satphase/truth/attitude`` (frame ``inertial``), one messa
 sample, logged at the sample stamp; with ``measured_attitude_rate`` > 0 (``-p``, the
 simulator parameters of :data:`~satphase.core.parameters.MEASURED_SIMULATION_NAMES`) also
 ``/satphase/measured_attitude`` (frame ``inertial``) made from the truth with noise, bias and
-optionally the anomaly (:func:`satphase.core.scenarios.measured_attitudes`); the estimator parameters the scenario needs (its initial
-state) are stored as metadata ``satphase.parameters``, so the bag replays by itself.
+optionally the anomaly (:func:`satphase.core.scenarios.measured_attitudes`); the estimator
+parameters the scenario needs (its initial state) are stored as metadata
+``satphase.parameters``, so the bag replays by itself.
 Deterministic: stamps start at :data:`SIMULATION_EPOCH_NS` and no wall clock is involved,
 so the same command gives the same bytes.
 
@@ -26,10 +27,9 @@ from satphase.core.scenarios import (SIMULATION_EPOCH_NS, Scenario, make_scenari
                                      measured_attitudes)
 from satphase.core.types import Quaternion
 from satphase.errors import SatphaseError
-from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
-                                  TOPIC_MEASURED_ATTITUDE, TOPIC_TRUTH_ATTITUDE, TOPIC_TYPES,
-                                  encode_inertia_stamped, encode_quaternion_stamped,
-                                  encode_vector3_stamped)
+from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_MEASURED_ATTITUDE,
+                                  TOPIC_TRUTH_ATTITUDE, TOPIC_TYPES, encode_inertia_stamped,
+                                  encode_quaternion_stamped, encode_vector3_stamped)
 from satphase.io.metadata import PARAMETERS_METADATA_NAME, parameters_metadata
 from satphase.io.writer import BagWriter
 

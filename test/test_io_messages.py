@@ -259,3 +259,38 @@ def test_loop_phase_message() -> None:
     parsed = loop_from_values(dict(values))
     assert parsed['theta_m'] == 0.5 and parsed['end_ns'] == loop.end_ns
     assert parsed['theta_bound_low'] is None
+
+
+def test_loop_check_and_attitude_residual_messages() -> None:
+    from dataclasses import replace
+
+    from satphase.core.types import AttitudeResidual, LoopEvent
+
+    loop = LoopEvent(3, 10, 2 * 10**9 + 5, 0.5, 0.25, 0.25, 0.5, 1e-15, 0.0, 1.0, 0.5, 1.0,
+                     1.5, None, None, 'axis_3', 2.0)
+    with pytest.raises(M.DecodeError):
+        M.encode_loop_check(loop, 1e-3)          # no measured phase: nothing to report
+    # The loop_phase message has no measured keys and decodes to the unchecked loop.
+    assert M.decode_loop_phase(M.encode_loop_phase(loop, 1e-3)) == [loop]
+    checked = replace(loop, theta_measured=0.5 + 2e-3, phase_residual=2e-3,
+                      phase_noise_gain=1.2071067811865475)
+    for warn, level in ((1e-3, 1), (1e-2, 0)):
+        data = M.encode_loop_check(checked, warn)
+        stamp, _frame, statuses = M.decode_diagnostic_array(data)
+        assert stamp == loop.end_ns and statuses[0][1] == 'satphase/loop_check'
+        [fields] = M.decode_loop_check(data)
+        assert fields['level'] == level
+        assert {k: fields[k] for k in ('index', 'start_ns', 'end_ns', 'theta_m',
+                                       'theta_measured', 'phase_residual',
+                                       'phase_noise_gain')} == {
+            'index': 3, 'start_ns': 10, 'end_ns': 2 * 10**9 + 5, 'theta_m': 0.5,
+            'theta_measured': 0.502, 'phase_residual': 2e-3,
+            'phase_noise_gain': 1.2071067811865475}
+    with pytest.raises(M.DecodeError):
+        M.decode_loop_check(M.encode_loop_phase(loop, 1e-3))   # a loop_phase is no check
+    residual = AttitudeResidual(1_767_225_600 * 10**9 + 7, (1e-5, -2e-5, 3.5e-6), 2.3e-5)
+    assert M.decode_attitude_residual(M.encode_attitude_residual(residual, 'bus')) == (
+        residual.stamp_ns, 'bus', residual.rotation_vector)
+    assert M.TOPIC_TYPES[M.TOPIC_MEASURED_ATTITUDE] == M.TYPE_QUATERNION_STAMPED
+    assert M.TOPIC_TYPES[M.TOPIC_ATTITUDE_RESIDUAL] == M.TYPE_VECTOR3_STAMPED
+    assert M.TOPIC_TYPES[M.TOPIC_LOOP_CHECK] == M.TYPE_DIAGNOSTIC_ARRAY

@@ -54,8 +54,8 @@ from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjuga
                                     quat_from_rotvec, quat_multiply, quat_normalize,
                                     quat_rotate_inverse, quat_to_rotvec, wrap_angle)
 from satphase.core.types import (REASON_FRAME_MISMATCH, REASON_NON_FINITE, REASON_NOT_COVERED,
-                                 REASON_NOT_UNIT, REASON_OUT_OF_ORDER, AttitudeResidual,
-                                 DenseStep, LoopEvent, Quaternion, Vector3)
+                                 REASON_NOT_UNIT, REASON_OUT_OF_ORDER, AttitudeResidual, DenseStep,
+                                 LoopEvent, Quaternion, Vector3)
 
 __all__ = ['MAX_PENDING', 'UNIT_NORM_TOLERANCE', 'MeasuredAttitudeCheck', 'MeasuredOutput',
            'PredictionHistory', 'predict_in_step']

@@ -457,8 +457,8 @@ def measured_attitudes(scenario: Scenario, start_ns: int, duration: float, rate:
         raise ScenarioError('measured attitude: rate must be > 0 and duration >= 0')
     count = int(math.floor(duration * rate + 1e-9)) + 1
     stamps = [start_ns + round(k * 1e9 / rate) for k in range(count)]
-    body = scenario if anomaly_stop_time < 0 else StoppedDeformation(scenario,
-                                                                    anomaly_stop_time)
+    body = (scenario if anomaly_stop_time < 0
+            else StoppedDeformation(scenario, anomaly_stop_time))
     truth = body.truth(stamps)
     draws = np.random.default_rng(seed).normal(0.0, 1.0, size=(count, 3)) * float(noise)
     offset = quat_from_rotvec((float(bias[0]), float(bias[1]), float(bias[2])))

@@ -13,11 +13,10 @@ import os
 from dataclasses import dataclass, field
 from typing import Any
 
-from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE,
-                                  TOPIC_ATTITUDE_RESIDUAL, TOPIC_BODY_MOMENTUM, TOPIC_LOOP_CHECK,
-                                  TOPIC_LOOP_PHASE, decode_attitude_residual,
-                                  decode_diagnostic_array, decode_quaternion_stamped,
-                                  decode_vector3_stamped)
+from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL,
+                                  TOPIC_BODY_MOMENTUM, TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE,
+                                  decode_attitude_residual, decode_diagnostic_array,
+                                  decode_quaternion_stamped, decode_vector3_stamped)
 from satphase.io.reader import open_bag
 
 __all__ = ['STATE_TOPICS', 'Comparison', 'Outputs', 'compare_bags', 'compare_outputs',

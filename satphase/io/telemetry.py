@@ -9,13 +9,12 @@ from __future__ import annotations
 
 from satphase.core.pipeline import Emitted, TelemetryPipeline
 from satphase.errors import DecodeError
-from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE,
-                                  TOPIC_ATTITUDE_RESIDUAL, TOPIC_BODY_MOMENTUM, TOPIC_INERTIA,
-                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE,
-                                  TOPIC_MEASURED_ATTITUDE, decode_header, decode_inertia_stamped,
-                                  decode_quaternion_stamped, decode_vector3_stamped,
-                                  encode_attitude_residual, encode_loop_check, encode_loop_phase,
-                                  encode_state)
+from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL,
+                                  TOPIC_BODY_MOMENTUM, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
+                                  TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE,
+                                  decode_header, decode_inertia_stamped, decode_quaternion_stamped,
+                                  decode_vector3_stamped, encode_attitude_residual,
+                                  encode_loop_check, encode_loop_phase, encode_state)
 
 __all__ = ['Output', 'encode_outputs', 'feed_message', 'telemetry_stamp']
 

@@ -35,12 +35,11 @@ from satphase.core.pipeline import Emitted, PipelineEvent, TelemetryPipeline
 from satphase.core.report import LEVEL_ERROR, LEVEL_OK, LEVEL_WARN
 from satphase.core.types import MEASUREMENT_REJECTION_REASONS, REJECTION_REASONS
 from satphase.errors import ParameterError, SatphaseError
-from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE,
-                                  TOPIC_ATTITUDE_RESIDUAL, TOPIC_BODY_MOMENTUM,
-                                  TOPIC_DIAGNOSTICS, TOPIC_EVENTS, TOPIC_INERTIA,
-                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE,
-                                  TOPIC_MEASURED_ATTITUDE, TOPIC_TYPES, encode_diagnostic_array,
-                                  encode_event)
+from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL,
+                                  TOPIC_BODY_MOMENTUM, TOPIC_DIAGNOSTICS, TOPIC_EVENTS,
+                                  TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK,
+                                  TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE, TOPIC_TYPES,
+                                  encode_diagnostic_array, encode_event)
 from satphase.io.telemetry import encode_outputs, feed_message
 from satphase.nodes.node_parameters import declare_parameters, recorded_parameters, to_plain
 from satphase.nodes.spin import spin_node

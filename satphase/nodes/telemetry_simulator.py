@@ -6,8 +6,9 @@ sampling), and ``/satphase/truth/attitude`` (QuaternionStamped) where the scenar
 truth, and with ``measured_attitude_rate`` > 0 ``/satphase/measured_attitude``
 (QuaternionStamped, frame ``inertial_frame_id``) made from the truth with noise, bias and the
 optional anomaly (:func:`satphase.simulate.simulated_measurements`), each published after the
-last telemetry sample not later than its stamp. ``speed`` 1 = real time, N = N times faster, 0 = as fast as the subscribers
-acknowledge. After the last sample it lingers so reliable subscribers get everything.
+last telemetry sample not later than its stamp. ``speed`` 1 = real time, N = N times
+faster, 0 = as fast as the subscribers acknowledge. After the last sample it lingers so
+reliable subscribers get everything.
 
 Run: ``telemetry_simulator --ros-args --params-file config/telemetry_simulator.yaml``.
 """
@@ -27,10 +28,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from satphase.core.parameters import SIMULATOR_NODE_NAME, SIMULATOR_PARAMETERS
 from satphase.errors import ParameterError, SatphaseError
-from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
-                                  TOPIC_MEASURED_ATTITUDE, TOPIC_TRUTH_ATTITUDE,
-                                  encode_inertia_stamped, encode_quaternion_stamped,
-                                  encode_vector3_stamped)
+from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_MEASURED_ATTITUDE,
+                                  TOPIC_TRUTH_ATTITUDE, encode_inertia_stamped,
+                                  encode_quaternion_stamped, encode_vector3_stamped)
 from satphase.io.yaml_text import YamlTextError, load_yaml
 from satphase.nodes.node_parameters import declare_parameters
 
