@@ -13,6 +13,7 @@ import argparse
 import json
 import platform
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from satphase.core.scenarios import DEFAULT_SCENARIO, SIMULATION_EPOCH_NS, make_scenario
@@ -34,16 +35,17 @@ def main() -> None:
     scenario = make_scenario(DEFAULT_SCENARIO)
     samples = scenario.sample(args.duration, args.rate, SIMULATION_EPOCH_NS)
     params = scenario.estimator_parameters()
-    telemetry = []
+    Half = tuple[str, int, str, Sequence[float]]
+    telemetry: list[Half] = []
     for s in samples:
         telemetry.append((TOPIC_INERTIA, s.stamp_ns, 'body', s.inertia))
         telemetry.append((TOPIC_INTERNAL_MOMENTUM, s.stamp_ns, 'body', s.internal_momentum))
-    streams = {'none': telemetry}
+    streams: dict[str, list[Half]] = {'none': telemetry}
     for rate in rates:
         count = int(args.duration * rate) + 1
         stamps = [SIMULATION_EPOCH_NS + round(k * 1e9 / rate) for k in range(count)]
-        tracker = [(TOPIC_MEASURED_ATTITUDE, t.stamp_ns, 'inertial', t.attitude)
-                   for t in scenario.truth(stamps)]
+        tracker: list[Half] = [(TOPIC_MEASURED_ATTITUDE, t.stamp_ns, 'inertial', t.attitude)
+                               for t in scenario.truth(stamps)]
         merged = sorted(telemetry + tracker, key=lambda h: (h[1], h[0] == TOPIC_MEASURED_ATTITUDE))
         streams[f'{rate:g} Hz'] = merged
     best: dict[str, float] = {}
