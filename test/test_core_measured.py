@@ -298,3 +298,18 @@ def test_stopped_deformation_holds_the_inertia():
     assert np.array_equal(held[3], SCENARIO.inertia(np.array([60.0]))[0])
     assert np.array_equal(held[4], held[3])
     assert not np.array_equal(SCENARIO.inertia(np.array([90.0]))[0], held[3])
+
+
+def test_a_reset_starts_the_check_afresh(truth_4hz):
+    # Two runs of the same 40 s, the second after a time jump back (reset_on_time_jump):
+    # measurements jump back with the telemetry and the second run is checked like the first.
+    params = dict(PARAMS, reset_on_time_jump=True)
+    window = SCENARIO.sample(40.0, RATE, EPOCH)
+    tracker = _noisy(truth_4hz, NOISE, 11)[:161]
+    one = replay_telemetry(_halves(window, tracker), params)
+    two = replay_telemetry(_halves(window, tracker) * 2, params)
+    assert one.loop_checks and one.measured['rejected'] == 0
+    assert two.measured['rejections'] == {}        # nothing out_of_order, nothing lost
+    assert len(two.loop_checks) == 2 * len(one.loop_checks)
+    assert _key(two)[1] == _key(one)[1] * 2
+    assert [r for r, _ in two.residuals] == [r for r, _ in one.residuals] * 2

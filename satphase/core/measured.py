@@ -34,8 +34,9 @@ the last ``history`` seconds of prediction are kept, so a late measurement is ev
 against the very substep an early one would have been. Only measurements older than that
 history (or before the run's first sample, or still ahead at the end of the stream) are
 rejected as ``not_covered``; measurements arrive in stamp order (else ``out_of_order``), so
-they are evaluated in stamp order. A reset (a new run) starts a new history: loops of the old
-run still waiting for a measurement are left unchecked.
+they are evaluated in stamp order. A reset of the estimator (:meth:`MeasuredAttitudeCheck.reset`)
+starts the check afresh: measurements still waiting are ``not_covered``, loops still waiting
+for a measurement unchecked, and the next measurement may have any stamp.
 
 numpy/scipy only (no ROS, no I/O).
 """
@@ -492,6 +493,18 @@ class MeasuredAttitudeCheck:
                          'the prediction never reached its stamp')
         self.loops_unchecked += len(self._waiting)
         self._waiting.clear()
+        return out
+
+    def reset(self) -> MeasuredOutput:
+        """The estimator was reset: end the stream as :meth:`finish` does and start afresh
+        (the next measurement may have any stamp; the counters are kept)."""
+        out = self.finish()
+        self.history.clear()
+        self._last_stamp_ns = None
+        self._boundaries.clear()
+        self._deferred.clear()
+        self._stamps.clear()
+        self._vectors.clear()
         return out
 
 

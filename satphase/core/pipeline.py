@@ -304,6 +304,7 @@ class TelemetryPipeline:
         """Flush what a look-ahead holds, then restart at the next sample with the current
         parameters (run-time estimator changes take effect here)."""
         self._collect(self.estimator.finish(), out)
+        self._measured_output(self.measured.reset(), out)
         self.config = validate_parameters(self.parameters)
         self.estimator.reset(self.config)
         self._frames.clear()
