@@ -15,6 +15,9 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- satphase report (figures, Agg backend) and the command line's progress bars. -->
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <!-- mcap is not packaged by rosdep on every distro: pip install mcap (see README). -->
 
   <test_depend>python3-pytest</test_depend>

@@ -1,9 +1,10 @@
-"""The ``satphase`` command: simulate, replay, recover, info, record, demo.
+"""The ``satphase`` command: simulate, replay, recover, report, info, record, demo.
 
-``simulate``/``replay``/``recover``/``info`` need no ROS install; ``record`` and ``demo``
-load the rclpy nodes (:mod:`satphase.nodes.recorder`, :mod:`satphase.nodes.demo`) only when
-used. Errors: a :class:`SatphaseError` prints ``error: <message>`` on stderr and exits 1;
-Ctrl-C exits 130; bad command-line usage exits 2 (argparse).
+``simulate``, ``replay``, ``recover``, ``report`` and ``info`` need no ROS install; ``record``
+and ``demo`` load the rclpy nodes (:mod:`satphase.nodes.recorder`, :mod:`satphase.nodes.demo`)
+only when used. Errors: a :class:`SatphaseError` prints ``error: <message>`` on stderr and exits 1;
+Ctrl-C exits 130; bad command-line usage exits 2 (argparse). The long commands draw a
+progress bar on stderr when it is a terminal (:mod:`satphase.progress`; ``--quiet``: none).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from typing import Any, Sequence
 
 from satphase import __version__
 from satphase.errors import SatphaseError
+from satphase.progress import terminal_progress
 
 _NODE_COMMANDS = {
     'record': ('satphase.nodes.recorder',
@@ -30,6 +32,11 @@ def _add_param_option(parser: argparse.ArgumentParser, what: str) -> None:
     parser.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
                         help=f'{what} (value parsed as YAML, e.g. -p initial_attitude:=[0,0,0,1]);'
                              ' repeatable')
+
+
+def _add_quiet_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('-q', '--quiet', action='store_true',
+                        help='no progress bar (it is drawn only when stderr is a terminal)')
 
 
 def _build_parser(load_node_command: str | None = None
@@ -52,6 +59,7 @@ def _build_parser(load_node_command: str | None = None
     p.add_argument('--compression', choices=('zstd', 'lz4', 'none'), default='zstd')
     _add_param_option(p, 'scenario setting override')
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
+    _add_quiet_option(p)
 
     p = sub.add_parser('replay', help='run the estimator offline over a telemetry bag',
                        description='Replay /satphase/inertia and /satphase/internal_momentum '
@@ -68,11 +76,32 @@ def _build_parser(load_node_command: str | None = None
     p.add_argument('--no-bag-parameters', action='store_true',
                    help="ignore the parameters stored in the input bag")
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
+    _add_quiet_option(p)
 
     p = sub.add_parser('recover', help='salvage a damaged bag into a clean, indexed one')
     p.add_argument('input', help='damaged bag')
     p.add_argument('-o', '--output', required=True, help='output .mcap file')
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
+    _add_quiet_option(p)
+
+    p = sub.add_parser('report', help='an HTML report of a run: header, figures, loop table',
+                       description='Write one self-contained HTML report (figures embedded, '
+                                   'nothing fetched) of a bag: its recorded outputs, or, for '
+                                   'a telemetry-only bag (or with --replay, --params or -p), '
+                                   'a replay made in memory first.')
+    p.add_argument('input', help='bag (.mcap file, rosbag2 folder or .db3)')
+    p.add_argument('-o', '--output', required=True, metavar='REPORT.html',
+                   help='output HTML file')
+    p.add_argument('--png', metavar='DIR', help='also write each figure to DIR/NAME.png')
+    p.add_argument('--replay', action='store_true',
+                   help='replay the telemetry even when the bag holds recorded outputs')
+    p.add_argument('--params', metavar='FILE.yaml',
+                   help='ROS 2 parameter file for the replay (implies --replay)')
+    _add_param_option(p, 'parameter override for the replay (implies --replay)')
+    p.add_argument('--no-bag-parameters', action='store_true',
+                   help="ignore the parameters stored in the input bag")
+    p.add_argument('--overwrite', action='store_true', help='replace existing outputs')
+    _add_quiet_option(p)
 
     p = sub.add_parser('info', help='topics, types, counts, parameters and damage of a bag')
     p.add_argument('input', help='bag (.mcap file, rosbag2 folder or .db3)')
@@ -94,9 +123,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from satphase.simulate import simulate_bag
 
     overrides = dict(parse_override(text) for text in args.param)
-    result = simulate_bag(args.scenario, args.output, duration=args.duration, rate=args.rate,
-                          overrides=overrides, compression=args.compression,
-                          overwrite=args.overwrite)
+    with terminal_progress('simulate', quiet=args.quiet) as progress:
+        result = simulate_bag(args.scenario, args.output, duration=args.duration,
+                              rate=args.rate, overrides=overrides,
+                              compression=args.compression, overwrite=args.overwrite,
+                              progress=progress)
     print(f'{result.output}: scenario {result.scenario}, {result.samples} samples at '
           f'{result.rate:g} Hz over {result.duration:g} s')
     return 0
@@ -112,6 +143,7 @@ def _format_replay(result: Any) -> str:
         lines.append(f'  estimator resets on time jumps: {result.resets}')
     if result.replaced_topics:
         lines.append('  replaced input topics: ' + ', '.join(result.replaced_topics))
+    lines.append(f'  kernel: {result.kernel}, integrator: {result.parameters.get("integrator")}')
     lines.append(f'  loops: {len(result.loops)}')
     if result.loops:
         lines.append(f"  {'loop':>4} {'end [s]':>10} {'theta_m':>13} {'integrated':>13} "
@@ -131,9 +163,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from satphase.replay import replay_bag
 
     parameters = resolve_parameters(None, args.params, args.param)
-    result = replay_bag(args.input, args.output, parameters, overwrite=args.overwrite,
-                        use_bag_parameters=not args.no_bag_parameters,
-                        summary_path=args.summary or None)
+    with terminal_progress('', quiet=args.quiet) as progress:
+        result = replay_bag(args.input, args.output, parameters, overwrite=args.overwrite,
+                            use_bag_parameters=not args.no_bag_parameters,
+                            summary_path=args.summary or None, progress=progress)
     print(_format_replay(result))
     return 0
 
@@ -141,9 +174,30 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 def _cmd_recover(args: argparse.Namespace) -> int:
     from satphase.io.recover import recover_bag
 
-    report = recover_bag(args.input, args.output, overwrite=args.overwrite)
+    with terminal_progress('', quiet=args.quiet) as progress:
+        report = recover_bag(args.input, args.output, overwrite=args.overwrite,
+                             progress=progress)
     print(f'{args.output}: saved {report.messages_saved} messages from {args.input}')
     print(f'damage: {report.damage}' if report.damage else 'damage: none found')
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from satphase.html_report import write_report
+    from satphase.io.parameter_file import resolve_parameters
+
+    parameters = (resolve_parameters(None, args.params, args.param)
+                  if args.params or args.param else None)
+    with terminal_progress('report', quiet=args.quiet) as progress:
+        result = write_report(args.input, args.output, parameters,
+                              replay=args.replay or parameters is not None,
+                              use_bag_parameters=not args.no_bag_parameters,
+                              png_dir=args.png, overwrite=args.overwrite, progress=progress)
+    source = ('a replay (in memory) of' if result.replayed else 'the recorded outputs of')
+    print(f'{result.output}: {len(result.figures)} figures ({", ".join(result.figures)}), '
+          f'{result.loops} loop(s), from {source} {args.input}')
+    for path in result.pngs:
+        print(f'  {path}')
     return 0
 
 
@@ -189,7 +243,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 _COMMANDS = {'simulate': _cmd_simulate, 'replay': _cmd_replay, 'recover': _cmd_recover,
-             'info': _cmd_info}
+             'report': _cmd_report, 'info': _cmd_info}
 
 
 def _one_line(message: str) -> str:

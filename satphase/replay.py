@@ -29,8 +29,10 @@ from pathlib import Path
 from typing import Any
 
 from satphase.core.config import merge_parameters
+from satphase.core.kernel import active_kernel
 from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitted, EventScheduler,
                                     PipelineEvent, TelemetryPipeline)
+from satphase.core.progress import ProgressCallback, batched_progress
 from satphase.core.types import LoopEvent, StateOutput
 from satphase.errors import BagError, DecodeError, MissingTopicsError, SatphaseError
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
@@ -110,6 +112,7 @@ class ReplayResult:
     replaced_topics: list[str] = field(default_factory=list)
     events: int = 0
     events_misplaced: int = 0
+    kernel: str = field(default_factory=active_kernel)
 
     @property
     def rejected(self) -> int:
@@ -131,15 +134,28 @@ class ReplayResult:
             'resets': self.resets,
             'events': self.events,
             'events_misplaced': self.events_misplaced,
+            'kernel': self.kernel,
             'parameters': self.parameters,
         }
+
+
+def _progress_units(reader: Any) -> tuple[int | None, str, float]:
+    """(messages in the bag or None, unit, samples per message) for the progress hook:
+    samples when the bag counts its messages per topic, else messages."""
+    counts = reader.message_counts
+    total = sum(counts.values()) if counts else None
+    samples = counts.get(TOPIC_INERTIA) if counts else None
+    if total and samples:
+        return total, 'sample', samples / total
+    return total, 'msg', 1.0
 
 
 def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
                parameters: Mapping[str, Any] | None = None, overwrite: bool = False, *,
                use_bag_parameters: bool = True, compression: str = 'zstd',
                chunk_size: int = 1024 * 1024,
-               summary_path: str | os.PathLike[str] | None = None) -> ReplayResult:
+               summary_path: str | os.PathLike[str] | None = None,
+               progress: ProgressCallback | None = None) -> ReplayResult:
     """Replay the telemetry of ``in_path`` through the estimator into ``out_path``.
 
     ``parameters`` (flat) override the parameters stored in the bag (unless
@@ -147,6 +163,7 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
     schemas, log times, sequence numbers) except the replay's own output topics, which are
     written afresh, plus the parameters used (metadata ``satphase.parameters``).
     ``summary_path``: also write :meth:`ReplayResult.summary` there (JSON).
+    ``progress``: called once per batch of messages (never per message), stage ``'replay'``.
 
     OUT and the summary are written transactionally (:class:`~satphase.io.writer.AtomicFile`):
     on any failure neither appears; an existing one is replaced only with ``overwrite``, and
@@ -230,7 +247,9 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
             for kind, item in routed:
                 emit(pipe.apply(item) if kind == 'event' else feed_message(pipe, *item))
 
-        for info, log_time, pub_time, seq, data in reader.raw_messages():
+        total, unit, scale = _progress_units(reader)
+        for info, log_time, pub_time, seq, data in batched_progress(
+                reader.raw_messages(), progress, 'replay', total=total, unit=unit, scale=scale):
             topic = info.topic
             cid = out_ids.get(topic)
             if cid is not None:
@@ -255,7 +274,8 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
         writer.add_metadata('satphase.replay', {
             'input': str(src), 'samples': str(result.samples),
             'rejected': str(result.rejected), 'loops': str(len(result.loops)),
-            'damage': result.damage or ''})
+            'rejections': json.dumps(dict(sorted(result.rejections.items()))),
+            'kernel': result.kernel, 'damage': result.damage or ''})
         if summary_file is not None:
             try:
                 summary_file.stream.write(

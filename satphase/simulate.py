@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Final
 
+from satphase.core.progress import Progress, ProgressCallback, batched_progress
 from satphase.core.scenarios import SIMULATION_EPOCH_NS, make_scenario
 from satphase.errors import SatphaseError
 from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE,
@@ -43,13 +44,23 @@ class SimulationResult:
     duration: float
 
 
+def _truth_progress(progress: ProgressCallback, span: float) -> Callable[[float], None]:
+    """The truth integration's hook (model time reached, s) as stage ``'truth'``."""
+    def report(t: float) -> None:
+        progress(Progress('truth', t, span, 's'))
+    return report
+
+
 def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
                  duration: float = 120.0, rate: float = 20.0,
                  overrides: Mapping[str, Any] | None = None, compression: str = 'zstd',
-                 overwrite: bool = False) -> SimulationResult:
+                 overwrite: bool = False, progress: ProgressCallback | None = None
+                 ) -> SimulationResult:
     """Write ``duration`` s of ``scenario_name`` at ``rate`` Hz to ``out_path``.
 
-    ``overrides``: scenario settings. Raises :class:`SatphaseError` subclasses.
+    ``overrides``: scenario settings. ``progress``: called in stage ``'truth'`` (model
+    seconds integrated) then ``'write'`` (samples written, once per batch).
+    Raises :class:`SatphaseError` subclasses.
     """
     if not (math.isfinite(duration) and duration >= 0):
         raise SatphaseError(f'--duration must be a finite number >= 0, got {duration}')
@@ -57,7 +68,13 @@ def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
         raise SatphaseError(f'--rate must be a finite number > 0, got {rate}')
     scenario = make_scenario(scenario_name, overrides)
     samples = scenario.sample(duration, rate, SIMULATION_EPOCH_NS)
-    truth = scenario.truth([s.stamp_ns for s in samples])
+    span = (samples[-1].stamp_ns - samples[0].stamp_ns) * 1e-9 if samples else 0.0
+    truth_progress = None if progress is None else _truth_progress(progress, span)
+    if truth_progress is not None:
+        truth_progress(0.0)
+    truth = scenario.truth([s.stamp_ns for s in samples], progress=truth_progress)
+    if truth_progress is not None:
+        truth_progress(span)
     params: dict[str, Any] = dict(scenario.estimator_parameters())
     params.update(scenario=scenario_name, rate=rate, duration=duration)
     mass = float(getattr(scenario, 'mass', 1.0))
@@ -72,7 +89,8 @@ def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
             w.add_metadata(SCENARIO_METADATA_NAME, {'name': scenario_name,
                                                     **parameters_metadata(settings)})
         zero = (0.0, 0.0, 0.0)
-        for sample, state in zip(samples, truth):
+        for sample, state in batched_progress(zip(samples, truth), progress, 'write',
+                                              total=len(samples), unit='sample'):
             stamp = sample.stamp_ns
             w.write(TOPIC_INERTIA, stamp,
                     encode_inertia_stamped(stamp, 'body', mass, zero, sample.inertia))

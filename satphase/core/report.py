@@ -8,6 +8,8 @@ text is lossless: ``float(value)`` gives back the exact double.
 
 from __future__ import annotations
 
+import dataclasses
+
 from satphase.core.types import LoopEvent
 
 LOOP_STATUS_NAME = 'satphase/loop_phase'
@@ -77,3 +79,22 @@ def loop_table_row(loop: LoopEvent, origin_ns: int = 0) -> str:
             f'{loop.theta_geometric:>+13.9f} {loop.theta_dynamic:>+13.9f} {loop.theta_m:>+13.9f} '
             f'{loop.theta_integrated:>+13.9f} {loop.formula_residual:>10.2e} '
             f'{loop.closure_gap:>10.2e}  {loop.regime}')
+
+
+#: The unit of every :class:`LoopEvent` field ('' for a count, an index or a name): the one
+#: table the report's loop columns come from (a test checks that no field lacks one).
+LOOP_FIELD_UNITS: dict[str, str] = {
+    'index': '', 'start_ns': 'ns', 'end_ns': 'ns', 'theta_m': 'rad', 'theta_geometric': 'rad',
+    'theta_dynamic': 'rad', 'theta_integrated': 'rad', 'formula_residual': 'rad',
+    'closure_gap': 'rad', 'solid_angle': 'sr', 'theta_m_unwrapped': 'rad',
+    'energy_min': 'J', 'energy_max': 'J', 'theta_bound_low': 'rad',
+    'theta_bound_high': 'rad', 'regime': '', 'momentum_norm': 'kg m^2/s',
+}
+
+
+def loop_columns() -> list[tuple[str, str]]:
+    """(field, unit) of every :class:`LoopEvent` field, in declaration order.
+
+    Raises KeyError naming a field without an entry in :data:`LOOP_FIELD_UNITS`.
+    """
+    return [(f.name, LOOP_FIELD_UNITS[f.name]) for f in dataclasses.fields(LoopEvent)]

@@ -32,6 +32,8 @@ from satphase.errors import ScenarioError
 #: Stamp of the first sample of a simulated run: 2026-01-01T00:00:00Z, integer ns.
 SIMULATION_EPOCH_NS = 1_767_225_600 * 10**9
 DEFAULT_SCENARIO = 'antenna_axis3'
+#: Progress reports of :meth:`Scenario.truth` over its time span.
+TRUTH_PROGRESS_STEPS = 100
 
 _BASE_MOMENTS = (1.0, 2.0, 2.5)
 
@@ -133,17 +135,27 @@ class Scenario:
             @ np.array(self.settings['initial_angular_velocity']) + self.internal_momentum(t0)[0]
         return momentum
 
-    def truth(self, stamps_ns: Sequence[int], rtol: float = 2.5e-14) -> list[StateOutput]:
-        """The continuous model integrated to high accuracy, at ``stamps_ns`` (first = t0)."""
+    def truth(self, stamps_ns: Sequence[int], rtol: float = 2.5e-14,
+              progress: Callable[[float], None] | None = None) -> list[StateOutput]:
+        """The continuous model integrated to high accuracy, at ``stamps_ns`` (first = t0).
+
+        ``progress``: called with the model time reached (s after the first stamp), at most
+        :data:`TRUTH_PROGRESS_STEPS` times over the span.
+        """
         stamps = list(stamps_ns)
         if not stamps:
             return []
         times = np.array([(s - stamps[0]) * 1e-9 for s in stamps])
+        span = float(times[-1])
+        next_report = [span / TRUTH_PROGRESS_STEPS]
         q0 = np.array(self.settings['initial_attitude'], dtype=float)
         q0 /= np.linalg.norm(q0)
         y0 = np.concatenate([q0, self.initial_momentum()])
 
         def rhs(t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
+            if progress is not None and t >= next_report[0]:
+                progress(t)
+                next_report[0] = t + span / TRUTH_PROGRESS_STEPS
             tt = np.array([t])
             inertia = self.inertia(tt)[0]
             lo = self.internal_momentum(tt)[0]

@@ -6,6 +6,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from satphase.core.progress import ProgressCallback, batched_progress
 from satphase.io.reader import open_bag
 from satphase.io.storage_mcap import ROSBAG2_METADATA_NAME
 from satphase.io.writer import BagWriter, bag_input_paths, check_output_path
@@ -23,14 +24,16 @@ class RecoverReport:
 
 
 def recover_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
-                overwrite: bool = False) -> RecoverReport:
+                overwrite: bool = False, progress: ProgressCallback | None = None
+                ) -> RecoverReport:
     """Copy every readable message of ``in_path`` to ``out_path`` (same topics, schemas,
     channel metadata, metadata records, log/publish times and sequence numbers), in
     log-time order, as a complete MCAP with summary and indexes. A compressed rosbag2 bag
     is written decompressed (without its ``rosbag2`` record, which would say otherwise).
 
     OUT is never a file of the input (nor its folder or ``metadata.yaml``), even with
-    ``overwrite``, and is written transactionally: after a failure nothing is under its name."""
+    ``overwrite``, and is written transactionally: after a failure nothing is under its name.
+    ``progress``: called once per batch of messages, stage ``'recover'``."""
     src, dst = Path(in_path), Path(out_path)
     reader = open_bag(src)
     check_output_path(dst, bag_input_paths(reader.path, reader.files))
@@ -57,7 +60,10 @@ def recover_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str
                 continue  # it says the payloads are compressed: no longer true here
             writer.add_metadata(name, record)
         saved = 0
-        for info, log_time, pub_time, seq, data in reader.raw_messages():
+        counts = reader.message_counts
+        for info, log_time, pub_time, seq, data in batched_progress(
+                reader.raw_messages(), progress, 'recover',
+                total=sum(counts.values()) if counts else None):
             if not info.topic:
                 continue  # a message whose channel record was lost
             writer.write_raw(channel_id(info.topic), log_time, pub_time, seq, data)

@@ -1,0 +1,539 @@
+"""The report's figures, drawn with matplotlib's Agg canvas (no display, no pyplot).
+
+Each figure is a :class:`ReportFigure`: a name (its id in the HTML, its PNG file name), a
+title, a caption, the matplotlib ``Figure`` and notes on what was thinned out. Long runs
+stay readable and fast: a time series of more than :data:`MAX_LINE_POINTS` points is drawn
+as the min/max of consecutive bins (exact at the screen's resolution: every extreme is
+kept), the sphere shows at most :data:`MAX_SPHERE_POINTS` states, and the figure says so.
+
+This module imports matplotlib, so it is imported only by the report (``satphase report``):
+neither the node nor the other commands pay for matplotlib at start-up.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch, Polygon
+from numpy.typing import NDArray
+
+from satphase.run_data import RunData
+
+__all__ = ['FIGURE_DPI', 'MAX_LINE_POINTS', 'MAX_SPHERE_POINTS', 'ReportFigure', 'build_figures',
+           'attitude_errors', 'figure_names', 'minmax_decimate', 'principal_moments']
+
+#: Resolution of the PNG figures, dots per inch (10 x 4.5 in -> 1000 x 450 px).
+FIGURE_DPI = 100
+#: Points per plotted time series beyond which it is drawn as bin min/max pairs (two per
+#: pixel column of a 1000 px wide figure: exact at the resolution of the PNG).
+MAX_LINE_POINTS = 2000
+#: States shown on the momentum sphere at most (every k-th beyond it).
+MAX_SPHERE_POINTS = 6000
+#: A loop table legend lists loops one by one up to this many; beyond, a colour bar.
+MAX_LEGEND_LOOPS = 10
+#: Where a log axis draws values of zero when no value is positive (noted on the figure).
+LOG_FLOOR = 1e-18
+_WIDTH, _HEIGHT = 10.0, 4.5
+_REJECTED_COLOUR = 'tab:red'
+
+
+@dataclass
+class ReportFigure:
+    """One figure of the report; ``notes``: what was decimated or left out, in words."""
+
+    name: str
+    title: str
+    caption: str
+    figure: Figure
+    notes: list[str] = field(default_factory=list)
+
+    def png(self) -> bytes:
+        """The figure as PNG bytes."""
+        buffer = io.BytesIO()
+        FigureCanvasAgg(self.figure).print_png(buffer)
+        return buffer.getvalue()
+
+
+def _new_figure(rows: int = 1, cols: int = 1, height: float = _HEIGHT, **kwargs: Any
+                ) -> tuple[Figure, Any]:
+    figure = Figure(figsize=(_WIDTH, height), dpi=FIGURE_DPI, layout='constrained')
+    FigureCanvasAgg(figure)
+    axes = figure.subplots(rows, cols, squeeze=False, **kwargs)
+    return figure, axes
+
+
+def minmax_decimate(x: NDArray[np.float64], y: NDArray[np.float64],
+                    max_points: int = MAX_LINE_POINTS
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """(x, y, bin size): ``y`` unchanged (bin 1) when short, else per bin of consecutive
+    samples its min and its max (in their order), at the bin's own x values, so the line
+    drawn has every extreme of the original."""
+    n = int(y.size)
+    if n <= max_points:
+        return x, y, 1
+    size = math.ceil(n / (max_points // 2))
+    bins = math.ceil(n / size)
+    pad = bins * size - n
+    ys = np.concatenate([y, np.full(pad, np.nan)]).reshape(bins, size)
+    xs = np.concatenate([x, np.full(pad, np.nan)]).reshape(bins, size)
+    low = np.nanargmin(ys, axis=1)
+    high = np.nanargmax(ys, axis=1)
+    first = np.minimum(low, high)
+    second = np.maximum(low, high)
+    rows = np.arange(bins)
+    out_x = np.column_stack([xs[rows, first], xs[rows, second]]).ravel()
+    out_y = np.column_stack([ys[rows, first], ys[rows, second]]).ravel()
+    return out_x, out_y, size
+
+
+def principal_moments(inertia6: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(N, 3) principal moments I1 <= I2 <= I3 of (N, 6) inertia entries."""
+    matrices = _matrices(inertia6)
+    moments: NDArray[np.float64] = np.linalg.eigvalsh(matrices)
+    return moments
+
+
+def _matrices(inertia6: NDArray[np.float64]) -> NDArray[np.float64]:
+    ixx, ixy, ixz, iyy, iyz, izz = (inertia6[:, k] for k in range(6))
+    return np.stack([np.stack([ixx, ixy, ixz], -1), np.stack([ixy, iyy, iyz], -1),
+                     np.stack([ixz, iyz, izz], -1)], -2)
+
+
+def _times(run: RunData, stamps: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Seconds since the first telemetry stamp."""
+    span = run.span_ns
+    origin = span[0] if span is not None else (int(stamps[0]) if stamps.size else 0)
+    result: NDArray[np.float64] = (stamps - origin).astype(float) * 1e-9
+    return result
+
+
+def _plot_series(ax: Any, x: NDArray[np.float64], y: NDArray[np.float64], notes: list[str],
+                 what: str, **kwargs: Any) -> Line2D:
+    xs, ys, size = minmax_decimate(x, y)
+    if size > 1:
+        notes.append(f'{what}: {y.size} samples drawn as min/max of bins of {size} '
+                     f'({xs.size} points)')
+    line: Line2D = ax.plot(xs, ys, **kwargs)[0]
+    return line
+
+
+def _mark_rejected(ax: Any, run: RunData, label: bool = True) -> None:
+    """Rejected samples as red ticks along the bottom of a time axis."""
+    if not run.rejected_stamps.size:
+        return
+    t = _times(run, run.rejected_stamps)
+    if t.size > MAX_LINE_POINTS:   # one tick per pixel column is all the eye can see
+        t = np.unique(np.round(t / (t.max() - t.min() + 1e-30) * MAX_LINE_POINTS)) \
+            * (t.max() - t.min()) / MAX_LINE_POINTS + t.min()
+    ax.plot(t, np.zeros_like(t), linestyle='none', marker='|', markersize=12,
+            color=_REJECTED_COLOUR, transform=ax.get_xaxis_transform(), clip_on=False,
+            label=f'rejected sample ({run.rejected_stamps.size})' if label else None,
+            gid='rejected')
+
+
+def _note(figure: Figure, notes: Sequence[str]) -> None:
+    if notes:
+        figure.supxlabel('; '.join(notes), fontsize=7, color='0.35')
+
+
+def _loop_times(run: RunData) -> NDArray[np.float64]:
+    return _times(run, np.array([loop.end_ns for loop in run.loops], dtype=np.int64))
+
+
+# ----------------------------------------------------------------------------- figures
+
+
+def _phases(run: RunData) -> ReportFigure:
+    figure, axes = _new_figure()
+    ax = axes[0, 0]
+    t = _loop_times(run)
+    series = (('theta_m', 'o', 7, 'tab:blue'), ('theta_geometric', 's', 4, 'tab:green'),
+              ('theta_dynamic', '^', 4, 'tab:orange'), ('theta_integrated', 'x', 6, 'k'))
+    for name, marker, size, colour in series:
+        values = np.array([getattr(loop, name) for loop in run.loops], dtype=float)
+        ax.plot(t, values, linestyle='none', marker=marker, markersize=size, color=colour,
+                markerfacecolor='none' if marker == 'o' else colour, label=name, gid=name)
+    ax.set_xlabel('loop end time [s since the first sample]')
+    ax.set_ylabel('phase [rad], wrapped to (-pi, pi]')
+    ax.set_title(f'Montgomery phase per loop ({len(run.loops)} loops): theta_m = geometric '
+                 '+ dynamic, vs theta_integrated from the attitude')
+    ax.grid(alpha=0.3)
+    if run.loops:
+        ax.legend(loc='best', fontsize=8)
+    return ReportFigure('phases', 'Phase per loop',
+                        'theta_m, its geometric and dynamic parts and theta_integrated, one '
+                        'marker each per loop, at the loop end.', figure)
+
+
+def _positive(values: NDArray[np.float64], notes: list[str], what: str
+              ) -> NDArray[np.float64]:
+    """|values| for a log axis, zeros raised to half the smallest positive one (else
+    :data:`LOG_FLOOR`), with a note."""
+    out = np.abs(values)
+    positive = out[out > 0]
+    floor = float(positive.min()) / 2 if positive.size else LOG_FLOOR
+    zeros = int(np.count_nonzero(out < floor))
+    if zeros:
+        notes.append(f'{what}: {zeros} value(s) of 0 drawn at {floor:.3g}')
+    result: NDArray[np.float64] = np.maximum(out, floor)
+    return result
+
+
+def _residuals(run: RunData) -> ReportFigure:
+    figure, axes = _new_figure()
+    ax = axes[0, 0]
+    notes: list[str] = []
+    t = _loop_times(run)
+    residual = np.array([loop.formula_residual for loop in run.loops], dtype=float)
+    gap = np.array([loop.closure_gap for loop in run.loops], dtype=float)
+    ax.semilogy(t, _positive(residual, notes, 'formula residual'), linestyle='none',
+                marker='o', markersize=5, label='|formula_residual| [rad]',
+                gid='formula_residual')
+    ax.semilogy(t, _positive(gap, notes, 'closure gap'), linestyle='none', marker='s',
+                markersize=4, label='closure_gap [rad]', gid='closure_gap')
+    ax.set_xlabel('loop end time [s since the first sample]')
+    ax.set_ylabel('[rad], log scale')
+    ax.set_title('Formula residual (theta_m - theta_integrated) and loop closure gap')
+    ax.grid(alpha=0.3, which='both')
+    if run.loops:
+        ax.legend(loc='best', fontsize=8)
+    _note(figure, notes)
+    return ReportFigure('residuals', 'Formula residual and closure gap',
+                        'The check of the formula per loop and the gap the closure arc '
+                        'bridged, both on a log scale.', figure, notes)
+
+
+def _loop_index_of_states(run: RunData) -> NDArray[np.int64]:
+    """Per state, the position in ``run.loops`` of its loop (-1: after the last loop)."""
+    ends = np.array([loop.end_ns for loop in run.loops], dtype=np.int64)
+    index: NDArray[np.int64] = np.searchsorted(ends, run.state_stamps, side='left')
+    index[index >= len(run.loops)] = -1
+    return index
+
+
+def _separatrix(moments: NDArray[np.float64], radius: float
+                ) -> list[NDArray[np.float64]] | None:
+    """The two great circles of energy |L|^2 / (2 I2) in principal coordinates, or None
+    when two moments are equal (no hyperbolic axis)."""
+    i1, i2, i3 = (float(m) for m in moments)
+    a, b = 1.0 / i1 - 1.0 / i2, 1.0 / i2 - 1.0 / i3
+    if not (a > 1e-12 * (1.0 / i1) and b > 1e-12 * (1.0 / i1)):
+        return None
+    k = math.sqrt(a / b)
+    s = np.linspace(0.0, 2.0 * math.pi, 721)
+    circles = []
+    for sign in (1.0, -1.0):
+        n = np.array([1.0, 0.0, sign * k]) / math.sqrt(1.0 + k * k)
+        e2 = np.array([0.0, 1.0, 0.0])
+        circles.append(radius * (np.outer(np.cos(s), e2) + np.outer(np.sin(s), n)))
+    return circles
+
+
+def _sphere(run: RunData) -> ReportFigure:
+    figure, axes = _new_figure(1, 3, height=4.2)
+    notes: list[str] = []
+    if not run.state_stamps.size or not run.inertia_stamps.size:
+        notes.append('no states to draw')
+        _note(figure, notes)
+        return ReportFigure('momentum_sphere', 'Pi on its sphere', 'No states.', figure, notes)
+    first = int(np.searchsorted(run.inertia_stamps, run.state_stamps[0]))
+    first = min(first, run.inertia_stamps.size - 1)
+    moments, vectors = np.linalg.eigh(_matrices(run.inertia6[first:first + 1])[0])
+    principal = run.body_momentum @ vectors      # Pi in the initial principal axes
+    radius = float(np.median(np.linalg.norm(run.body_momentum, axis=1)))
+    loop_of = _loop_index_of_states(run)
+    stride = max(1, math.ceil(principal.shape[0] / MAX_SPHERE_POINTS))
+    if stride > 1:
+        notes.append(f'every {stride}th of {principal.shape[0]} states shown')
+    shown = np.arange(0, principal.shape[0], stride)
+    n_loops = len(run.loops)
+    many = n_loops > MAX_LEGEND_LOOPS
+    colour_map = _loop_colours(n_loops)
+    starts = np.searchsorted(run.state_stamps,
+                             np.array([loop.start_ns for loop in run.loops], dtype=np.int64))
+    starts = np.minimum(starts, principal.shape[0] - 1)
+    circles = _separatrix(moments, radius)
+    views = ((0, 2, 1, 'along axis 2 (Pi1 right, Pi3 up)'),
+             (0, 1, 2, 'along axis 3 (Pi1 right, Pi2 up)'),
+             (1, 2, 0, 'along axis 1 (Pi2 right, Pi3 up)'))
+    for ax, (h, v, depth, title) in zip(axes[0], views):
+        ax.add_patch(_circle_patch(radius))
+        if h == 0 and v == 2 and circles is not None:
+            _shade_regions(ax, moments, radius)
+        if circles is not None:
+            for circle in circles:
+                front = circle[:, depth] >= 0
+                ax.plot(np.where(front, circle[:, h], np.nan), np.where(front, circle[:, v],
+                                                                        np.nan),
+                        color='k', linewidth=1.2)
+                ax.plot(np.where(~front, circle[:, h], np.nan),
+                        np.where(~front, circle[:, v], np.nan), color='k', linewidth=0.8,
+                        linestyle='--')
+        p = principal[shown]
+        colours = colour_map(loop_of[shown])
+        front = p[:, depth] >= 0
+        ax.scatter(p[front, h], p[front, v], s=2, c=colours[front], linewidths=0)
+        ax.scatter(p[~front, h], p[~front, v], s=2, c=colours[~front], linewidths=0,
+                   alpha=0.25)
+        if n_loops:
+            q = principal[starts]
+            ax.scatter(q[:, h], q[:, v], s=30, marker='*', c=colour_map(np.arange(n_loops)),
+                       edgecolors='k', linewidths=0.5, zorder=3)
+        ax.set_aspect('equal')
+        lim = 1.12 * radius
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(-lim, lim)
+        ax.set_xlabel(f'Pi{h + 1} [kg m^2/s]')
+        ax.set_ylabel(f'Pi{v + 1} [kg m^2/s]')
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.2)
+    handles: list[Any] = [
+        Line2D([], [], color='k', linewidth=1.2, label='separatrix of I(t0) (front)'),
+        Line2D([], [], color='k', linewidth=0.8, linestyle='--', label='separatrix (back)'),
+        Line2D([], [], linestyle='none', marker='*', markersize=8, markerfacecolor='w',
+               markeredgecolor='k', label='loop start'),
+        Patch(facecolor='tab:blue', alpha=0.12, label='about axis 1 (E > E_sep)'),
+        Patch(facecolor='tab:orange', alpha=0.12, label='about axis 3 (E < E_sep)'),
+    ]
+    if not many:
+        handles += [Line2D([], [], linestyle='none', marker='o', markersize=5,
+                           color=colour_map(np.array([i]))[0], label=f'loop {loop.index}')
+                    for i, loop in enumerate(run.loops)]
+        if (loop_of < 0).any():
+            handles.append(Line2D([], [], linestyle='none', marker='o', markersize=5,
+                                  color=colour_map(np.array([-1]))[0], label='open arc'))
+    else:
+        notes.append(f'{n_loops} loops coloured by index (viridis, first dark, last yellow); '
+                     'grey: after the last loop')
+    axes[0, 2].legend(handles=handles, loc='upper left', bbox_to_anchor=(1.02, 1.0),
+                      fontsize=7, borderaxespad=0.0)
+    figure.suptitle(f'Body angular momentum Pi on its sphere |Pi| = |L| = {radius:.6g} kg '
+                    'm^2/s, in the principal axes of the initial inertia (front solid, back '
+                    'faint)', fontsize=10)
+    if circles is None:
+        notes.append('two initial principal moments are equal: no separatrix')
+    _note(figure, notes)
+    return ReportFigure('momentum_sphere', 'Pi on its sphere',
+                        'Orthographic views of Pi (axes 1, 2, 3: principal axes of the '
+                        'initial inertia, I1 <= I2 <= I3), each loop in its colour, loop '
+                        'starts as stars; the separatrix of I(t0) bounds the regions about '
+                        'axes 1 and 3.', figure, notes)
+
+
+def _loop_colours(n_loops: int) -> Callable[[NDArray[np.int64]], NDArray[np.float64]]:
+    """Loop position -> RGBA (position -1: the open arc after the last loop, grey)."""
+    from matplotlib import colormaps
+
+    if n_loops <= MAX_LEGEND_LOOPS:
+        table = colormaps['tab10'](np.arange(max(n_loops, 1)) % 10)
+    else:
+        table = colormaps['viridis'](np.linspace(0.0, 1.0, n_loops))
+    grey = np.array([[0.6, 0.6, 0.6, 1.0]])
+    table = np.vstack([table, grey])
+
+    def colours(index: NDArray[np.int64]) -> NDArray[np.float64]:
+        result: NDArray[np.float64] = table[np.where(index < 0, table.shape[0] - 1, index)]
+        return result
+    return colours
+
+
+def _circle_patch(radius: float) -> Any:
+    from matplotlib.patches import Circle
+
+    return Circle((0.0, 0.0), radius, fill=False, edgecolor='0.5', linewidth=0.8)
+
+
+def _shade_regions(ax: Any, moments: NDArray[np.float64], radius: float) -> None:
+    """In the view along axis 2, the wedges about axis 1 (|Pi3| < k |Pi1|) and axis 3."""
+    i1, i2, i3 = (float(m) for m in moments)
+    half_angle = math.atan(math.sqrt((1.0 / i1 - 1.0 / i2) / (1.0 / i2 - 1.0 / i3)))
+    for centre, colour in ((0.0, 'tab:blue'), (math.pi, 'tab:blue'),
+                           (math.pi / 2, 'tab:orange'), (-math.pi / 2, 'tab:orange')):
+        half = half_angle if colour == 'tab:blue' else math.pi / 2 - half_angle
+        s = np.linspace(centre - half, centre + half, 60)
+        points = np.vstack([[0.0, 0.0], np.column_stack([radius * np.cos(s),
+                                                         radius * np.sin(s)])])
+        ax.add_patch(Polygon(points, closed=True, facecolor=colour, alpha=0.12,
+                             edgecolor='none'))
+    ax.text(0.62 * radius, 0.0, 'axis 1', fontsize=7, ha='center', va='center')
+    ax.text(0.0, 0.62 * radius, 'axis 3', fontsize=7, ha='center', va='center')
+
+
+def _state_inertia(run: RunData) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """The inertia (N, 6) of each state's sample and which states have one."""
+    index = np.searchsorted(run.inertia_stamps, run.state_stamps)
+    index = np.minimum(index, max(run.inertia_stamps.size - 1, 0))
+    found = (run.inertia_stamps.size > 0) & (run.inertia_stamps[index] == run.state_stamps) \
+        if run.inertia_stamps.size else np.zeros(run.state_stamps.size, dtype=bool)
+    return run.inertia6[index] if run.inertia_stamps.size else np.zeros((0, 6)), found
+
+
+def _energy(run: RunData) -> ReportFigure:
+    figure, axes = _new_figure(2, 1, height=6.5, sharex=True)
+    top, bottom = axes[0, 0], axes[1, 0]
+    notes: list[str] = []
+    inertia, found = _state_inertia(run)
+    if found.any():
+        matrices = _matrices(inertia[found])
+        pi = run.body_momentum[found]
+        omega_pi = np.linalg.solve(matrices, pi[:, :, None])[:, :, 0]
+        energy = 0.5 * np.einsum('ij,ij->i', pi, omega_pi)
+        separatrix = np.einsum('ij,ij->i', pi, pi) / (2.0 * np.linalg.eigvalsh(matrices)[:, 1])
+        t = _times(run, run.state_stamps[found])
+        _plot_series(top, t, energy, notes, 'E(t)', color='tab:blue', linewidth=1.0,
+                     label='E(t) = Pi . I^-1 Pi / 2', gid='energy')
+        _plot_series(top, t, separatrix, notes, 'E_sep(t)', color='k', linestyle='--',
+                     linewidth=1.0, label='separatrix |L|^2 / (2 I2(t))', gid='separatrix')
+    if run.loops:
+        start = _times(run, np.array([loop.start_ns for loop in run.loops], dtype=np.int64))
+        end = _loop_times(run)
+        low = np.array([loop.energy_min for loop in run.loops])
+        high = np.array([loop.energy_max for loop in run.loops])
+        top.add_collection(LineCollection(
+            [((a, b), (c, b)) for a, b, c in zip(start, low, end)], colors='tab:green',
+            linewidths=2.0, label='loop energy min', gid='energy_min'))
+        top.add_collection(LineCollection(
+            [((a, b), (c, b)) for a, b, c in zip(start, high, end)], colors='tab:red',
+            linewidths=2.0, label='loop energy max', gid='energy_max'))
+        unwrapped = np.array([loop.theta_m_unwrapped for loop in run.loops])
+        bottom.plot(end, unwrapped, linestyle='none', marker='o', markersize=4,
+                    color='tab:blue', label='theta_m_unwrapped', gid='theta_m_unwrapped')
+        bounded = [(t_end, loop.theta_bound_low, loop.theta_bound_high)
+                   for t_end, loop in zip(end, run.loops)
+                   if loop.theta_bound_low is not None and loop.theta_bound_high is not None]
+        if bounded:
+            tb, lo, hi = (np.array(c, dtype=float) for c in zip(*bounded))
+            bottom.vlines(tb, lo, hi, colors='0.3', linewidth=3, alpha=0.5,
+                          label="paper's bounds on theta_m (L_o = 0 on the loop)",
+                          gid='theta_bounds')
+        else:
+            notes.append("no loop with L_o = 0: the paper's phase bounds do not apply")
+    _mark_rejected(top, run)
+    top.autoscale_view()
+    top.set_ylabel('energy [J]')
+    top.set_title('Energy, separatrix energy and each loop\'s energy range')
+    top.grid(alpha=0.3)
+    top.legend(loc='best', fontsize=7)
+    bottom.set_xlabel('time [s since the first sample]')
+    bottom.set_ylabel('theta_m unwrapped [rad]')
+    bottom.set_title("Unwrapped phase per loop with the paper's bounds where they apply",
+                     fontsize=9)
+    bottom.grid(alpha=0.3)
+    if run.loops:
+        bottom.legend(loc='best', fontsize=7)
+    _note(figure, notes)
+    return ReportFigure('energy', 'Energy and phase bounds',
+                        'E(t) against the separatrix energy of the current inertia, the '
+                        "energy range of each loop, and the paper's bounds on the phase.",
+                        figure, notes)
+
+
+def _telemetry(run: RunData) -> ReportFigure:
+    figure, axes = _new_figure(2, 1, height=6.0, sharex=True)
+    top, bottom = axes[0, 0], axes[1, 0]
+    notes: list[str] = []
+    if run.inertia_stamps.size:
+        finite = np.all(np.isfinite(run.inertia6), axis=1)
+        if not finite.all():
+            notes.append(f'{int((~finite).sum())} inertia sample(s) not finite: not drawn')
+        moments = principal_moments(run.inertia6[finite])
+        t = _times(run, run.inertia_stamps[finite])
+        for k, colour in enumerate(('tab:blue', 'tab:green', 'tab:orange')):
+            _plot_series(top, t, moments[:, k], notes if k == 0 else [], f'I{k + 1}',
+                         color=colour, linewidth=1.0, label=f'I{k + 1}', gid=f'I{k + 1}')
+    if run.momentum_stamps.size:
+        norm = np.linalg.norm(run.internal_momentum, axis=1)
+        _plot_series(bottom, _times(run, run.momentum_stamps), norm, notes, '|L_o|',
+                     color='tab:purple', linewidth=1.0, label='|L_o|', gid='internal_momentum')
+    else:
+        notes.append('no internal-momentum topic: L_o = 0')
+    _mark_rejected(top, run)
+    _mark_rejected(bottom, run, label=False)
+    top.set_ylabel('principal moment [kg m^2]')
+    top.set_title('Telemetry: principal moments I1 <= I2 <= I3 and |L_o|')
+    top.grid(alpha=0.3)
+    top.legend(loc='best', fontsize=8)
+    bottom.set_xlabel('time [s since the first sample]')
+    bottom.set_ylabel('|L_o| [kg m^2/s]')
+    bottom.grid(alpha=0.3)
+    _note(figure, notes)
+    return ReportFigure('telemetry', 'Telemetry',
+                        'The principal moments of the locked inertia and the magnitude of '
+                        'the internal momentum; rejected samples as red ticks.', figure, notes)
+
+
+def _quat_multiply(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    ax, ay, az, aw = a.T
+    bx, by, bz, bw = b.T
+    return np.column_stack([aw * bx + ax * bw + ay * bz - az * by,
+                            aw * by - ax * bz + ay * bw + az * bx,
+                            aw * bz + ax * by - ay * bx + az * bw,
+                            aw * bw - ax * bx - ay * by - az * bz])
+
+
+def attitude_errors(estimate: NDArray[np.float64], truth: NDArray[np.float64]
+                    ) -> NDArray[np.float64]:
+    """Rotation angle (rad, in [0, pi]) of truth^-1 * estimate, quaternions (x, y, z, w)."""
+    conjugate = truth * np.array([-1.0, -1.0, -1.0, 1.0])
+    delta = _quat_multiply(conjugate, estimate)
+    angle: NDArray[np.float64] = 2.0 * np.arctan2(np.linalg.norm(delta[:, :3], axis=1),
+                                                  np.abs(delta[:, 3]))
+    return angle
+
+
+def _attitude_error(run: RunData) -> ReportFigure:
+    figure, axes = _new_figure()
+    ax = axes[0, 0]
+    notes: list[str] = []
+    common, est_idx, truth_idx = np.intersect1d(run.state_stamps, run.truth_stamps,
+                                                return_indices=True)
+    errors = attitude_errors(run.attitude[est_idx], run.truth_attitude[truth_idx])
+    _plot_series(ax, _times(run, common), _positive(errors, notes, 'attitude error'), notes,
+                 'attitude error', color='tab:blue', linewidth=1.0,
+                 label='angle of R_truth^T R [rad]', gid='attitude_error')
+    ax.set_yscale('log')
+    _mark_rejected(ax, run)
+    ax.set_xlabel('time [s since the first sample]')
+    ax.set_ylabel('attitude error [rad], log scale')
+    ax.set_title(f'Attitude error against /satphase/truth/attitude ({common.size} stamps)')
+    ax.grid(alpha=0.3, which='both')
+    ax.legend(loc='best', fontsize=8)
+    _note(figure, notes)
+    return ReportFigure('attitude_error', 'Attitude error against the truth',
+                        'The rotation angle between the estimated and the true attitude at '
+                        'each stamp both have.', figure, notes)
+
+
+def figure_names(run: RunData) -> list[str]:
+    """The names of the figures :func:`build_figures` makes for ``run``, in order."""
+    names = ['phases', 'residuals', 'momentum_sphere', 'energy', 'telemetry']
+    if run.has_truth:
+        names.append('attitude_error')
+    return names
+
+
+_BUILDERS: dict[str, Callable[[RunData], ReportFigure]] = {
+    'phases': _phases, 'residuals': _residuals, 'momentum_sphere': _sphere,
+    'energy': _energy, 'telemetry': _telemetry, 'attitude_error': _attitude_error,
+}
+
+
+def build_figures(run: RunData, done: Callable[[int, int], None] | None = None
+                  ) -> list[ReportFigure]:
+    """Every figure of the report for ``run``; ``done(k, n)`` after each."""
+    names = figure_names(run)
+    figures = []
+    for k, name in enumerate(names):
+        figures.append(_BUILDERS[name](run))
+        if done is not None:
+            done(k + 1, len(names))
+    return figures

@@ -1,0 +1,237 @@
+"""One run of the estimator as arrays, for the report: read from a bag's outputs, or replayed.
+
+A bag that holds the estimator's outputs (``/satphase/attitude``, ``/satphase/body_momentum``
+and ``/satphase/loop_phase``: a replay's output, a live recording) is read as it is. A bag
+of telemetry only (or any bag when parameters are given, or ``replay=True``) is first
+replayed by :func:`satphase.replay.replay_bag` into a temporary bag that is deleted
+afterwards: the report then shows the very outputs ``satphase replay`` would write.
+
+Imports satphase.core, satphase.io and satphase.replay only (no rclpy, no matplotlib).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from satphase.core.parameters import predictor_spec
+from satphase.core.progress import ProgressCallback, batched_progress
+from satphase.core.types import LoopEvent
+from satphase.errors import DecodeError, MissingTopicsError
+from satphase.io.messages import (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_INERTIA,
+                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE, TOPIC_TRUTH_ATTITUDE,
+                                  TOPIC_TYPES, decode_inertia_stamped, decode_loop_phase,
+                                  decode_quaternion_stamped, decode_vector3_stamped)
+from satphase.io.metadata import bag_parameters
+from satphase.io.reader import open_bag
+from satphase.replay import replay_bag
+
+__all__ = ['OUTPUT_TOPICS_NEEDED', 'RunData', 'load_run']
+
+#: The outputs a bag must hold to be reported without a replay.
+OUTPUT_TOPICS_NEEDED = (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_LOOP_PHASE)
+#: Metadata record a replay writes (see :func:`satphase.replay.replay_bag`).
+_REPLAY_METADATA = 'satphase.replay'
+_READ_TOPICS = (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
+                TOPIC_LOOP_PHASE, TOPIC_TRUTH_ATTITUDE)
+
+
+def _empty(columns: int) -> NDArray[np.float64]:
+    return np.zeros((0, columns))
+
+
+@dataclass
+class RunData:
+    """The telemetry and outputs of one run, as arrays (stamps in integer ns).
+
+    Attributes
+    ----------
+    bag : str
+        The bag given.
+    replayed : bool
+        True when the outputs come from a replay made for the report (else read from it).
+    kernel, integrator : str
+        The kernel that ran (``'not recorded'`` for a live recording) and the integrator
+        parameter in effect.
+    parameters : dict
+        The estimator parameters used (stored in the bag or given to the replay).
+    rejections : dict or None
+        Reason code -> count; None when the bag does not record them (a live recording).
+    inertia_stamps, inertia6 : arrays (N,), (N, 6)
+        The inertia telemetry (kg m^2), log order.
+    momentum_stamps, internal_momentum : arrays (M,), (M, 3)
+        The internal-momentum telemetry L_o (kg m^2/s).
+    state_stamps, attitude, body_momentum : arrays (K,), (K, 4), (K, 3)
+        The estimator's states: R as (x, y, z, w), Pi in the body frame.
+    loops : list of LoopEvent
+    truth_stamps, truth_attitude : arrays, or empty when the bag has no truth
+    rejected_stamps : array
+        Telemetry stamps that made no state (rejected samples and unpaired halves).
+    undecodable : int
+        Messages of the read topics that did not decode (skipped; the replay counts them
+        as ``malformed``).
+    damage : str or None
+        The bag's damage report.
+    """
+
+    bag: str
+    replayed: bool
+    kernel: str
+    integrator: str
+    parameters: dict[str, Any]
+    rejections: dict[str, int] | None
+    inertia_stamps: NDArray[np.int64]
+    inertia6: NDArray[np.float64]
+    momentum_stamps: NDArray[np.int64]
+    internal_momentum: NDArray[np.float64]
+    state_stamps: NDArray[np.int64]
+    attitude: NDArray[np.float64]
+    body_momentum: NDArray[np.float64]
+    loops: list[LoopEvent]
+    truth_stamps: NDArray[np.int64]
+    truth_attitude: NDArray[np.float64]
+    rejected_stamps: NDArray[np.int64] = field(
+        default_factory=lambda: np.zeros(0, dtype=np.int64))
+    undecodable: int = 0
+    damage: str | None = None
+
+    @property
+    def samples(self) -> int:
+        """Samples accepted (the states output)."""
+        return int(self.state_stamps.size)
+
+    @property
+    def span_ns(self) -> tuple[int, int] | None:
+        """First and last telemetry stamp, None without telemetry."""
+        stamps = [a for a in (self.inertia_stamps, self.momentum_stamps) if a.size]
+        if not stamps:
+            return None
+        return (int(min(a.min() for a in stamps)), int(max(a.max() for a in stamps)))
+
+    @property
+    def has_truth(self) -> bool:
+        """Whether the bag holds ``/satphase/truth/attitude``."""
+        return bool(self.truth_stamps.size)
+
+
+def _read_bag(path: Path, progress: ProgressCallback | None, stage: str
+              ) -> tuple[dict[str, list[Any]], int, Any]:
+    """Decoded messages per topic, messages that did not decode, the reader."""
+    reader = open_bag(path)
+    channels = reader.channels
+    topics = [t for t in _READ_TOPICS
+              if t in channels and channels[t].type_name == TOPIC_TYPES[t]]
+    counts = reader.message_counts
+    total = sum(counts.get(t, 0) for t in topics) if counts else None
+    decoded: dict[str, list[Any]] = {t: [] for t in _READ_TOPICS}
+    bad = 0
+    for info, _log, _pub, _seq, data in batched_progress(reader.raw_messages(topics), progress,
+                                                         stage, total=total):
+        topic = info.topic
+        try:
+            if topic == TOPIC_INERTIA:
+                stamp, _frame, _mass, _com, inertia = decode_inertia_stamped(data)
+                decoded[topic].append((stamp, inertia))
+            elif topic in (TOPIC_INTERNAL_MOMENTUM, TOPIC_BODY_MOMENTUM):
+                stamp, _frame, vector = decode_vector3_stamped(data)
+                decoded[topic].append((stamp, vector))
+            elif topic in (TOPIC_ATTITUDE, TOPIC_TRUTH_ATTITUDE):
+                stamp, _frame, quaternion = decode_quaternion_stamped(data)
+                decoded[topic].append((stamp, quaternion))
+            else:
+                decoded[topic].extend(decode_loop_phase(data))
+        except DecodeError:
+            bad += 1
+    return decoded, bad, reader
+
+
+def _columns(rows: list[tuple[int, tuple[float, ...]]], width: int
+             ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    if not rows:
+        return np.zeros(0, dtype=np.int64), _empty(width)
+    stamps = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
+    values = np.array([r[1] for r in rows], dtype=float).reshape(len(rows), width)
+    return stamps, values
+
+
+def _recorded_rejections(metadata: Mapping[str, Mapping[str, str]]) -> dict[str, int] | None:
+    """Rejections by reason as a replay recorded them, None if not recorded (or unreadable)."""
+    text = metadata.get(_REPLAY_METADATA, {}).get('rejections')
+    if text is None:
+        return None
+    try:
+        value = json.loads(text)
+    except ValueError:
+        return None
+    if not (isinstance(value, dict)
+            and all(isinstance(k, str) and type(v) is int for k, v in value.items())):
+        return None
+    return value
+
+
+def load_run(in_path: str | os.PathLike[str], parameters: Mapping[str, Any] | None = None, *,
+             replay: bool = False, use_bag_parameters: bool = True,
+             progress: ProgressCallback | None = None) -> RunData:
+    """The run of ``in_path``: its recorded outputs, or (no outputs, ``parameters`` given,
+    or ``replay``) a replay of its telemetry made now, in a temporary bag.
+
+    ``progress``: stages ``'replay'`` (when replaying) and ``'read'``. Raises
+    :class:`MissingTopicsError` for a bag with neither outputs nor telemetry, and what
+    :func:`satphase.replay.replay_bag` raises.
+    """
+    src = Path(in_path)
+    with open_bag(src) as probe:
+        channels = probe.channels
+        has_outputs = all(t in channels for t in OUTPUT_TOPICS_NEEDED)
+    if has_outputs and not replay and not parameters:
+        decoded, bad, reader = _read_bag(src, progress, 'read')
+        with reader:
+            replay_info = reader.metadata.get(_REPLAY_METADATA, {})
+            used = bag_parameters(reader) or {}
+            rejections = _recorded_rejections(reader.metadata)
+            kernel = replay_info.get('kernel') or 'not recorded'
+            damage = reader.damage
+        replayed = False
+    else:
+        if not has_outputs and TOPIC_INERTIA not in channels:
+            raise MissingTopicsError(
+                f'{src} has neither the estimator outputs ({", ".join(OUTPUT_TOPICS_NEEDED)}) '
+                f'nor {TOPIC_INERTIA} telemetry to replay: nothing to report')
+        with tempfile.TemporaryDirectory(prefix='satphase-report-') as tmp:
+            out = Path(tmp) / 'replay.mcap'
+            result = replay_bag(src, out, parameters, use_bag_parameters=use_bag_parameters,
+                                compression='none', progress=progress)
+            decoded, bad, reader = _read_bag(out, progress, 'read')
+            reader.close()
+        used, rejections, kernel = result.parameters, dict(result.rejections), result.kernel
+        damage = result.damage
+        replayed = True
+    inertia_stamps, inertia6 = _columns(decoded[TOPIC_INERTIA], 6)
+    momentum_stamps, internal = _columns(decoded[TOPIC_INTERNAL_MOMENTUM], 3)
+    state_stamps, attitude = _columns(decoded[TOPIC_ATTITUDE], 4)
+    pi_stamps, body_momentum = _columns(decoded[TOPIC_BODY_MOMENTUM], 3)
+    if not np.array_equal(pi_stamps, state_stamps):
+        # Pair each attitude with the momentum of its stamp (a recording may lose one).
+        common, a_idx, p_idx = np.intersect1d(state_stamps, pi_stamps, return_indices=True)
+        state_stamps, attitude, body_momentum = common, attitude[a_idx], body_momentum[p_idx]
+    truth_stamps, truth = _columns(decoded[TOPIC_TRUTH_ATTITUDE], 4)
+    telemetry = np.union1d(inertia_stamps, momentum_stamps)
+    rejected = np.setdiff1d(telemetry, state_stamps)
+    loops = sorted(decoded[TOPIC_LOOP_PHASE], key=lambda loop: (loop.end_ns, loop.index))
+    return RunData(
+        bag=str(src), replayed=replayed, kernel=kernel,
+        integrator=str(used.get('integrator', predictor_spec('integrator').default)),
+        parameters=dict(used),
+        rejections=rejections, inertia_stamps=inertia_stamps, inertia6=inertia6,
+        momentum_stamps=momentum_stamps, internal_momentum=internal,
+        state_stamps=state_stamps, attitude=attitude, body_momentum=body_momentum,
+        loops=loops, truth_stamps=truth_stamps, truth_attitude=truth,
+        rejected_stamps=rejected, undecodable=bad, damage=damage)
