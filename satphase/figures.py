@@ -239,7 +239,7 @@ def _separatrix(moments: NDArray[np.float64], radius: float
 
 
 def _sphere(run: RunData) -> ReportFigure:
-    figure, axes = _new_figure(1, 3, height=4.2)
+    figure, axes = _new_figure(1, 3, height=3.9)
     notes: list[str] = []
     if not run.state_stamps.size or not run.inertia_stamps.size:
         notes.append('no states to draw')
@@ -253,7 +253,8 @@ def _sphere(run: RunData) -> ReportFigure:
     loop_of = _loop_index_of_states(run)
     stride = max(1, math.ceil(principal.shape[0] / MAX_SPHERE_POINTS))
     if stride > 1:
-        notes.append(f'every {stride}th of {principal.shape[0]} states shown')
+        notes.append(f'1 state in {stride} shown ({shown_count(principal.shape[0], stride)} '
+                     f'of {principal.shape[0]})')
     shown = np.arange(0, principal.shape[0], stride)
     n_loops = len(run.loops)
     many = n_loops > MAX_LEGEND_LOOPS
@@ -267,8 +268,11 @@ def _sphere(run: RunData) -> ReportFigure:
              (1, 2, 0, 'along axis 1 (Pi2 right, Pi3 up)'))
     for ax, (h, v, depth, title) in zip(axes[0], views):
         ax.add_patch(_circle_patch(radius))
-        if h == 0 and v == 2 and circles is not None:
-            _shade_regions(ax, moments, radius)
+        if circles is not None:
+            if depth == 1:
+                _shade_regions(ax, moments, radius)
+            else:
+                _shade_projection(ax, circles[0][:, [h, v]], radius, depth)
         if circles is not None:
             for circle in circles:
                 front = circle[:, depth] >= 0
@@ -329,6 +333,11 @@ def _sphere(run: RunData) -> ReportFigure:
                         'axes 1 and 3.', figure, notes)
 
 
+def shown_count(total: int, stride: int) -> int:
+    """How many of ``total`` items every ``stride``-th keeps."""
+    return -(-total // stride)
+
+
 def _loop_colours(n_loops: int) -> Callable[[NDArray[np.int64]], NDArray[np.float64]]:
     """Loop position -> RGBA (position -1: the open arc after the last loop, grey)."""
     from matplotlib import colormaps
@@ -344,6 +353,21 @@ def _loop_colours(n_loops: int) -> Callable[[NDArray[np.int64]], NDArray[np.floa
         result: NDArray[np.float64] = table[np.where(index < 0, table.shape[0] - 1, index)]
         return result
     return colours
+
+
+def _shade_projection(ax: Any, outline: NDArray[np.float64], radius: float, depth: int
+                      ) -> None:
+    """In the view along axis 3 (``depth`` 2) or 1 (``depth`` 0), the separatrix projects to
+    an ellipse about the viewing axis: inside it the region about that axis, outside it
+    the other one."""
+    inner, outer = ('tab:orange', 'tab:blue') if depth == 2 else ('tab:blue', 'tab:orange')
+    s = np.linspace(0.0, 2.0 * math.pi, 241)
+    disk = radius * np.column_stack([np.cos(s), np.sin(s)])
+    ax.add_patch(Polygon(disk, closed=True, facecolor=outer, alpha=0.12, edgecolor='none'))
+    ax.add_patch(Polygon(outline, closed=True, facecolor='w', edgecolor='none'))
+    ax.add_patch(Polygon(outline, closed=True, facecolor=inner, alpha=0.12, edgecolor='none'))
+    label = 'axis 3' if depth == 2 else 'axis 1'
+    ax.text(0.0, -0.2 * radius, label, fontsize=7, ha='center', va='center')
 
 
 def _circle_patch(radius: float) -> Any:

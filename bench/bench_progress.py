@@ -1,0 +1,99 @@
+"""The progress bar's cost on replay: progress on (drawn on a pseudo-terminal) vs off.
+
+Both runs replay the same simulated bag in this process with
+:func:`satphase.replay.replay_bag`: "off" passes no callback (what ``--quiet`` or a pipe
+gives), "on" passes the very bar ``satphase replay`` draws on a terminal
+(:class:`satphase.progress.TerminalProgress`), writing to a pty whose other end a thread
+drains, as a terminal would. The runs alternate (off, on, on, off, ...) and the best of each
+is kept. Reported: seconds of each, ratio on/off (the bar: <= 1.02).
+
+Run: ``make bench`` (or ``.venv/bin/python bench/bench_progress.py [--duration S]``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import pty
+import shutil
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from satphase.core.scenarios import DEFAULT_SCENARIO
+from satphase.progress import TerminalProgress
+from satphase.replay import replay_bag
+from satphase.simulate import simulate_bag
+
+RESULTS = Path(__file__).resolve().parent / 'results'
+#: The bar: replay with the bar takes at most this times replay without it.
+BAR_RATIO = 1.02
+
+
+def _drain(fd: int, stop: threading.Event) -> None:
+    """Read the terminal side of the pty until it closes (a terminal shows what it gets)."""
+    while not stop.is_set():
+        try:
+            if not os.read(fd, 65536):
+                return
+        except OSError:
+            return
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--rate', type=float, default=10.0, help='telemetry rate, Hz')
+    parser.add_argument('--duration', type=float, default=1000.0, help='telemetry span, s')
+    parser.add_argument('--repeat', type=int, default=4, help='runs of each; best kept')
+    args = parser.parse_args()
+    work = Path(tempfile.mkdtemp(prefix='satphase-bench-progress-'))
+    master, slave = pty.openpty()
+    stop = threading.Event()
+    drain = threading.Thread(target=_drain, args=(master, stop), daemon=True)
+    drain.start()
+    terminal = os.fdopen(slave, 'w', encoding='utf-8', errors='replace')
+    times: dict[str, list[float]] = {'off': [], 'on': []}
+    try:
+        bag = work / 'in.mcap'
+        samples = simulate_bag(DEFAULT_SCENARIO, bag, duration=args.duration,
+                               rate=args.rate).samples
+        order = []
+        for run in range(args.repeat):
+            order += ['off', 'on'] if run % 2 == 0 else ['on', 'off']
+        for k, mode in enumerate(order):
+            bar = TerminalProgress(terminal, '') if mode == 'on' else None
+            start = time.perf_counter()
+            replay_bag(bag, work / f'out_{k}.mcap', overwrite=True, progress=bar)
+            times[mode].append(time.perf_counter() - start)
+            if bar is not None:
+                bar.close()
+            (work / f'out_{k}.mcap').unlink()
+    finally:
+        stop.set()
+        terminal.close()
+        os.close(master)
+        shutil.rmtree(work, ignore_errors=True)
+    off, on = min(times['off']), min(times['on'])
+    result = {
+        'scenario': DEFAULT_SCENARIO, 'rate_hz': args.rate, 'samples': samples,
+        'repeat': args.repeat, 'off_s': off, 'on_s': on, 'ratio_on_to_off': on / off,
+        'bar_ratio': BAR_RATIO, 'off_all_s': times['off'], 'on_all_s': times['on'],
+        'machine': f'{platform.machine()} {platform.processor() or ""} '
+                   f'python {platform.python_version()}'.strip(),
+    }
+    print(f'progress benchmark: replay of {samples} samples ({DEFAULT_SCENARIO}, '
+          f'{args.rate:g} Hz), best of {args.repeat} each, interleaved')
+    print(f'  progress off (no callback)      {off:8.3f} s')
+    print(f'  progress on (tqdm bar on a pty) {on:8.3f} s')
+    print(f'  ratio on/off                    {on / off:8.4f}   (bar <= {BAR_RATIO})')
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / 'progress.json').write_text(json.dumps(result, indent=2) + '\n')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
