@@ -239,7 +239,7 @@ def _separatrix(moments: NDArray[np.float64], radius: float
 
 
 def _sphere(run: RunData) -> ReportFigure:
-    figure, axes = _new_figure(1, 3, height=3.9)
+    figure, axes = _new_figure(1, 3, height=3.5)
     notes: list[str] = []
     if not run.state_stamps.size or not run.inertia_stamps.size:
         notes.append('no states to draw')
