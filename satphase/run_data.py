@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from satphase.core.parameters import predictor_spec
-from satphase.core.progress import ProgressCallback, batched_progress
+from satphase.core.progress import PROGRESS_EVERY, ProgressCallback, batched_progress
 from satphase.core.types import LoopEvent
 from satphase.errors import DecodeError, MissingTopicsError
 from satphase.io.messages import (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_INERTIA,
@@ -122,6 +122,37 @@ class RunData:
         return bool(self.truth_stamps.size)
 
 
+_DECODERS: dict[str, Callable[[bytes], tuple[Any, ...]]] = {
+    TOPIC_INERTIA: decode_inertia_stamped, TOPIC_INTERNAL_MOMENTUM: decode_vector3_stamped,
+    TOPIC_BODY_MOMENTUM: decode_vector3_stamped, TOPIC_ATTITUDE: decode_quaternion_stamped,
+    TOPIC_TRUTH_ATTITUDE: decode_quaternion_stamped,
+}
+
+
+def _decode_all(topic: str, payloads: list[bytes]) -> tuple[list[Any], int]:
+    """(stamp, values) per payload of ``topic`` (loops for the loop topic), and how many did
+    not decode. One topic at a time: the decoder is looked up once, not per message."""
+    bad = 0
+    out: list[Any] = []
+    if topic == TOPIC_LOOP_PHASE:
+        for data in payloads:
+            try:
+                out.extend(decode_loop_phase(data))
+            except DecodeError:
+                bad += 1
+        return out, bad
+    decode = _DECODERS[topic]
+    append = out.append
+    for data in payloads:
+        try:
+            decoded = decode(data)
+        except DecodeError:
+            bad += 1
+            continue
+        append((decoded[0], decoded[-1]))   # (stamp, the vector, quaternion or inertia)
+    return out, bad
+
+
 def _read_bag(path: Path, progress: ProgressCallback | None, stage: str
               ) -> tuple[dict[str, list[Any]], int, Any]:
     """Decoded messages per topic, messages that did not decode, the reader."""
@@ -131,25 +162,27 @@ def _read_bag(path: Path, progress: ProgressCallback | None, stage: str
               if t in channels and channels[t].type_name == TOPIC_TYPES[t]]
     counts = reader.message_counts
     total = sum(counts.get(t, 0) for t in topics) if counts else None
+    payloads: dict[str, list[bytes]] = {t: [] for t in _READ_TOPICS}
     decoded: dict[str, list[Any]] = {t: [] for t in _READ_TOPICS}
     bad = 0
+
+    def decode_pending() -> None:
+        nonlocal bad
+        for topic, items in payloads.items():
+            values, failed = _decode_all(topic, items)
+            decoded[topic].extend(values)
+            bad += failed
+            items.clear()
+
+    pending = 0
     for info, _log, _pub, _seq, data in batched_progress(reader.raw_messages(topics), progress,
                                                          stage, total=total):
-        topic = info.topic
-        try:
-            if topic == TOPIC_INERTIA:
-                stamp, _frame, _mass, _com, inertia = decode_inertia_stamped(data)
-                decoded[topic].append((stamp, inertia))
-            elif topic in (TOPIC_INTERNAL_MOMENTUM, TOPIC_BODY_MOMENTUM):
-                stamp, _frame, vector = decode_vector3_stamped(data)
-                decoded[topic].append((stamp, vector))
-            elif topic in (TOPIC_ATTITUDE, TOPIC_TRUTH_ATTITUDE):
-                stamp, _frame, quaternion = decode_quaternion_stamped(data)
-                decoded[topic].append((stamp, quaternion))
-            else:
-                decoded[topic].extend(decode_loop_phase(data))
-        except DecodeError:
-            bad += 1
+        payloads[info.topic].append(data)
+        pending += 1
+        if pending == PROGRESS_EVERY:     # the raw bytes of one batch at a time, not the bag's
+            decode_pending()
+            pending = 0
+    decode_pending()
     return decoded, bad, reader
 
 
