@@ -5,7 +5,8 @@ Both runs replay the same simulated bag in this process with
 gives), "on" passes the very bar ``satphase replay`` draws on a terminal
 (:class:`satphase.progress.TerminalProgress`), writing to a pty whose other end a thread
 drains, as a terminal would. The runs alternate (off, on, on, off, ...) and the best of each
-is kept. Reported: seconds of each, ratio on/off (the bar: <= 1.02).
+is kept. Reported: seconds of each, ratio on/off (the bar: <= 1.02), and the ratio of CPU
+times (less sensitive to a loaded machine).
 
 Run: ``make bench`` (or ``.venv/bin/python bench/bench_progress.py [--duration S]``).
 """
@@ -13,9 +14,7 @@ Run: ``make bench`` (or ``.venv/bin/python bench/bench_progress.py [--duration S
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import pty
 import shutil
 import sys
@@ -24,12 +23,14 @@ import threading
 import time
 from pathlib import Path
 
+from bench_common import save_result
+
+from satphase.core.progress import Progress
 from satphase.core.scenarios import DEFAULT_SCENARIO
 from satphase.progress import TerminalProgress
 from satphase.replay import replay_bag
 from satphase.simulate import simulate_bag
 
-RESULTS = Path(__file__).resolve().parent / 'results'
 #: The bar: replay with the bar takes at most this times replay without it.
 BAR_RATIO = 1.02
 
@@ -57,18 +58,25 @@ def main() -> int:
     drain.start()
     terminal = os.fdopen(slave, 'w', encoding='utf-8', errors='replace')
     times: dict[str, list[float]] = {'off': [], 'on': []}
+    cpu_times: dict[str, list[float]] = {'off': [], 'on': []}
     try:
         bag = work / 'in.mcap'
         samples = simulate_bag(DEFAULT_SCENARIO, bag, duration=args.duration,
                                rate=args.rate).samples
+        # tqdm is imported (once per process, ~0.1 s) before any timing: the bar's cost on
+        # the replay is what is measured, not the import.
+        warm_up = TerminalProgress(terminal, 'warm-up')
+        warm_up(Progress('import', 0, 1, 'msg'))
+        warm_up.close()
         order = []
         for run in range(args.repeat):
             order += ['off', 'on'] if run % 2 == 0 else ['on', 'off']
         for k, mode in enumerate(order):
             bar = TerminalProgress(terminal, '') if mode == 'on' else None
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             replay_bag(bag, work / f'out_{k}.mcap', overwrite=True, progress=bar)
             times[mode].append(time.perf_counter() - start)
+            cpu_times[mode].append(time.process_time() - cpu)
             if bar is not None:
                 bar.close()
             (work / f'out_{k}.mcap').unlink()
@@ -81,17 +89,17 @@ def main() -> int:
     result = {
         'scenario': DEFAULT_SCENARIO, 'rate_hz': args.rate, 'samples': samples,
         'repeat': args.repeat, 'off_s': off, 'on_s': on, 'ratio_on_to_off': on / off,
+        'cpu_ratio_on_to_off': min(cpu_times['on']) / min(cpu_times['off']),
         'bar_ratio': BAR_RATIO, 'off_all_s': times['off'], 'on_all_s': times['on'],
-        'machine': f'{platform.machine()} {platform.processor() or ""} '
-                   f'python {platform.python_version()}'.strip(),
     }
     print(f'progress benchmark: replay of {samples} samples ({DEFAULT_SCENARIO}, '
           f'{args.rate:g} Hz), best of {args.repeat} each, interleaved')
     print(f'  progress off (no callback)      {off:8.3f} s')
     print(f'  progress on (tqdm bar on a pty) {on:8.3f} s')
     print(f'  ratio on/off                    {on / off:8.4f}   (bar <= {BAR_RATIO})')
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / 'progress.json').write_text(json.dumps(result, indent=2) + '\n')
+    print(f"  ratio on/off, CPU time          {result['cpu_ratio_on_to_off']:8.4f}   (this "
+          'process, the drain thread included)')
+    save_result('progress', result)
     return 0
 
 

@@ -14,20 +14,19 @@ Run: ``make bench`` (or ``.venv/bin/python bench/bench_report.py [--samples N]``
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import shutil
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from bench_common import save_result
+
 from satphase.core.scenarios import DEFAULT_SCENARIO
 from satphase.io.reader import open_bag
 from satphase.replay import replay_bag
 from satphase.simulate import simulate_bag
 
-RESULTS = Path(__file__).resolve().parent / 'results'
 #: The bar: a 70,000-sample run's report, seconds.
 BAR_S = 10.0
 
@@ -75,8 +74,6 @@ def main() -> int:
         'read_all_s': floor_s, 'report_s': report_s, 'report_cpu_s': min(cpus),
         'ratio_report_to_read': report_s / floor_s,
         'matplotlib_import_s': import_s, 'html_bytes': html_bytes, 'bar_s': BAR_S,
-        'machine': f'{platform.machine()} {platform.processor() or ""} '
-                   f'python {platform.python_version()}'.strip(),
     }
     print(f'report benchmark: {result.samples} samples, {report.loops} loops '
           f'({DEFAULT_SCENARIO}, {args.rate:g} Hz), best of {args.repeat}')
@@ -87,8 +84,7 @@ def main() -> int:
           'is longer)')
     print(f'  ratio report/read           {report_s / floor_s:8.2f}')
     print(f'  HTML                        {html_bytes / 1e6:8.2f} MB')
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / 'report.json').write_text(json.dumps(out, indent=2) + '\n')
+    save_result('report', out)
     return 0
 
 

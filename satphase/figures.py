@@ -44,6 +44,8 @@ MAX_LEGEND_LOOPS = 10
 LOG_FLOOR = 1e-18
 _WIDTH, _HEIGHT = 10.0, 4.5
 _REJECTED_COLOUR = 'tab:red'
+_TIME_LABEL = 'time [s since the first sample]'
+_LOOP_TIME_LABEL = 'loop end time [s since the first sample]'
 
 
 @dataclass
@@ -140,6 +142,19 @@ def _mark_rejected(ax: Any, run: RunData, label: bool = True) -> None:
             gid='rejected')
 
 
+def _decorate(ax: Any, xlabel: str | None, ylabel: str, title: str | None, *,
+              legend_size: int | None = 8, title_size: int | None = None) -> None:
+    """Axis labels (with units), title, grid and (``legend_size`` not None) the legend."""
+    if xlabel is not None:
+        ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title is not None:
+        ax.set_title(title, fontsize=title_size)
+    ax.grid(alpha=0.3, which='both')
+    if legend_size is not None:
+        ax.legend(loc='best', fontsize=legend_size)
+
+
 def _note(figure: Figure, notes: Sequence[str]) -> None:
     if notes:
         figure.supxlabel('; '.join(notes), fontsize=7, color='0.35')
@@ -162,13 +177,9 @@ def _phases(run: RunData) -> ReportFigure:
         values = np.array([getattr(loop, name) for loop in run.loops], dtype=float)
         ax.plot(t, values, linestyle='none', marker=marker, markersize=size, color=colour,
                 markerfacecolor='none' if marker == 'o' else colour, label=name, gid=name)
-    ax.set_xlabel('loop end time [s since the first sample]')
-    ax.set_ylabel('phase [rad], wrapped to (-pi, pi]')
-    ax.set_title(f'Montgomery phase per loop ({len(run.loops)} loops): theta_m = geometric '
-                 '+ dynamic, vs theta_integrated from the attitude')
-    ax.grid(alpha=0.3)
-    if run.loops:
-        ax.legend(loc='best', fontsize=8)
+    _decorate(ax, _LOOP_TIME_LABEL, 'phase [rad], wrapped to (-pi, pi]',
+              f'Montgomery phase per loop ({len(run.loops)} loops): theta_m = geometric '
+              '+ dynamic, vs theta_integrated', legend_size=8 if run.loops else None)
     return ReportFigure('phases', 'Phase per loop',
                         'theta_m, its geometric and dynamic parts and theta_integrated, one '
                         'marker each per loop, at the loop end.', figure)
@@ -200,12 +211,9 @@ def _residuals(run: RunData) -> ReportFigure:
                 gid='formula_residual')
     ax.semilogy(t, _positive(gap, notes, 'closure gap'), linestyle='none', marker='s',
                 markersize=4, label='closure_gap [rad]', gid='closure_gap')
-    ax.set_xlabel('loop end time [s since the first sample]')
-    ax.set_ylabel('[rad], log scale')
-    ax.set_title('Formula residual (theta_m - theta_integrated) and loop closure gap')
-    ax.grid(alpha=0.3, which='both')
-    if run.loops:
-        ax.legend(loc='best', fontsize=8)
+    _decorate(ax, _LOOP_TIME_LABEL, '[rad], log scale',
+              'Formula residual (theta_m - theta_integrated) and loop closure gap',
+              legend_size=8 if run.loops else None)
     _note(figure, notes)
     return ReportFigure('residuals', 'Formula residual and closure gap',
                         'The check of the formula per loop and the gap the closure arc '
@@ -443,17 +451,11 @@ def _energy(run: RunData) -> ReportFigure:
             notes.append("no loop with L_o = 0: the paper's phase bounds do not apply")
     _mark_rejected(top, run)
     top.autoscale_view()
-    top.set_ylabel('energy [J]')
-    top.set_title('Energy, separatrix energy and each loop\'s energy range')
-    top.grid(alpha=0.3)
-    top.legend(loc='best', fontsize=7)
-    bottom.set_xlabel('time [s since the first sample]')
-    bottom.set_ylabel('theta_m unwrapped [rad]')
-    bottom.set_title("Unwrapped phase per loop with the paper's bounds where they apply",
-                     fontsize=9)
-    bottom.grid(alpha=0.3)
-    if run.loops:
-        bottom.legend(loc='best', fontsize=7)
+    _decorate(top, None, 'energy [J]', "Energy, separatrix energy and each loop's energy range",
+              legend_size=7)
+    _decorate(bottom, _TIME_LABEL, 'theta_m unwrapped [rad]',
+              "Unwrapped phase per loop with the paper's bounds where they apply",
+              legend_size=7 if run.loops else None, title_size=9)
     _note(figure, notes)
     return ReportFigure('energy', 'Energy and phase bounds',
                         'E(t) against the separatrix energy of the current inertia, the '
@@ -482,13 +484,9 @@ def _telemetry(run: RunData) -> ReportFigure:
         notes.append('no internal-momentum topic: L_o = 0')
     _mark_rejected(top, run)
     _mark_rejected(bottom, run, label=False)
-    top.set_ylabel('principal moment [kg m^2]')
-    top.set_title('Telemetry: principal moments I1 <= I2 <= I3 and |L_o|')
-    top.grid(alpha=0.3)
-    top.legend(loc='best', fontsize=8)
-    bottom.set_xlabel('time [s since the first sample]')
-    bottom.set_ylabel('|L_o| [kg m^2/s]')
-    bottom.grid(alpha=0.3)
+    _decorate(top, None, 'principal moment [kg m^2]',
+              'Telemetry: principal moments I1 <= I2 <= I3 and |L_o|')
+    _decorate(bottom, _TIME_LABEL, '|L_o| [kg m^2/s]', None, legend_size=None)
     _note(figure, notes)
     return ReportFigure('telemetry', 'Telemetry',
                         'The principal moments of the locked inertia and the magnitude of '
@@ -526,11 +524,8 @@ def _attitude_error(run: RunData) -> ReportFigure:
                  label='angle of R_truth^T R [rad]', gid='attitude_error')
     ax.set_yscale('log')
     _mark_rejected(ax, run)
-    ax.set_xlabel('time [s since the first sample]')
-    ax.set_ylabel('attitude error [rad], log scale')
-    ax.set_title(f'Attitude error against /satphase/truth/attitude ({common.size} stamps)')
-    ax.grid(alpha=0.3, which='both')
-    ax.legend(loc='best', fontsize=8)
+    _decorate(ax, _TIME_LABEL, 'attitude error [rad], log scale',
+              f'Attitude error against /satphase/truth/attitude ({common.size} stamps)')
     _note(figure, notes)
     return ReportFigure('attitude_error', 'Attitude error against the truth',
                         'The rotation angle between the estimated and the true attitude at '
