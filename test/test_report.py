@@ -368,3 +368,24 @@ def test_cli_report_with_png_and_parameters(tmp_path):
     assert sorted(p.stem for p in pngs.glob('*.png')) == sorted(ALL_FIGURES)
     assert 'integrator</th><td>dop853' in out.read_text()
     assert run.stderr == ''          # not a terminal: no bar
+
+
+def test_report_renders_in_a_headless_browser(tmp_path):
+    """Debian's chromium, network cut off, shows the page with its figures drawn."""
+    import shutil
+
+    if not (shutil.which('chromium') or shutil.which('chromium-browser')):
+        pytest.skip('chromium is not installed (apt-get install -y chromium)')
+    from PIL import Image
+
+    out, shot = tmp_path / 'r.html', tmp_path / 'shot.png'
+    write_report(SAMPLE, out)
+    run = subprocess.run(['bash', str(ROOT / 'tools' / 'screenshot_report.sh'), str(out),
+                          str(shot), '1200,2400'], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    image = np.asarray(Image.open(shot).convert('RGB'), dtype=float)
+    assert image.shape[:2] == (2400, 1200)
+    # The figures are drawn (coloured pixels: the shaded sphere regions, the lines), not
+    # broken-image boxes on a white page.
+    colourful = (image.max(axis=2) - image.min(axis=2)) > 60
+    assert colourful.mean() > 0.002
