@@ -143,15 +143,15 @@ def _mark_rejected(ax: Any, run: RunData, label: bool = True) -> None:
 
 
 def _decorate(ax: Any, xlabel: str | None, ylabel: str, title: str | None, *,
-              legend_size: int | None = 8, title_size: int | None = None) -> None:
-    """Axis labels (with units), title, grid and (``legend_size`` not None) the legend."""
+              legend_size: int = 8, title_size: int | None = None) -> None:
+    """Axis labels (with units), title, grid, and a legend of whatever is labelled."""
     if xlabel is not None:
         ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     if title is not None:
         ax.set_title(title, fontsize=title_size)
     ax.grid(alpha=0.3, which='both')
-    if legend_size is not None:
+    if ax.get_legend_handles_labels()[0]:
         ax.legend(loc='best', fontsize=legend_size)
 
 
@@ -177,9 +177,10 @@ def _phases(run: RunData) -> ReportFigure:
         values = np.array([getattr(loop, name) for loop in run.loops], dtype=float)
         ax.plot(t, values, linestyle='none', marker=marker, markersize=size, color=colour,
                 markerfacecolor='none' if marker == 'o' else colour, label=name, gid=name)
+    _mark_rejected(ax, run)
     _decorate(ax, _LOOP_TIME_LABEL, 'phase [rad], wrapped to (-pi, pi]',
               f'Montgomery phase per loop ({len(run.loops)} loops): theta_m = geometric '
-              '+ dynamic, vs theta_integrated', legend_size=8 if run.loops else None)
+              '+ dynamic, vs theta_integrated')
     return ReportFigure('phases', 'Phase per loop',
                         'theta_m, its geometric and dynamic parts and theta_integrated, one '
                         'marker each per loop, at the loop end.', figure)
@@ -211,9 +212,9 @@ def _residuals(run: RunData) -> ReportFigure:
                 gid='formula_residual')
     ax.semilogy(t, _positive(gap, notes, 'closure gap'), linestyle='none', marker='s',
                 markersize=4, label='closure_gap [rad]', gid='closure_gap')
+    _mark_rejected(ax, run)
     _decorate(ax, _LOOP_TIME_LABEL, '[rad], log scale',
-              'Formula residual (theta_m - theta_integrated) and loop closure gap',
-              legend_size=8 if run.loops else None)
+              'Formula residual (theta_m - theta_integrated) and loop closure gap')
     _note(figure, notes)
     return ReportFigure('residuals', 'Formula residual and closure gap',
                         'The check of the formula per loop and the gap the closure arc '
@@ -455,7 +456,7 @@ def _energy(run: RunData) -> ReportFigure:
               legend_size=7)
     _decorate(bottom, _TIME_LABEL, 'theta_m unwrapped [rad]',
               "Unwrapped phase per loop with the paper's bounds where they apply",
-              legend_size=7 if run.loops else None, title_size=9)
+              legend_size=7, title_size=9)
     _note(figure, notes)
     return ReportFigure('energy', 'Energy and phase bounds',
                         'E(t) against the separatrix energy of the current inertia, the '
@@ -468,17 +469,21 @@ def _telemetry(run: RunData) -> ReportFigure:
     top, bottom = axes[0, 0], axes[1, 0]
     notes: list[str] = []
     if run.inertia_stamps.size:
-        finite = np.all(np.isfinite(run.inertia6), axis=1)
-        if not finite.all():
-            notes.append(f'{int((~finite).sum())} inertia sample(s) not finite: not drawn')
-        moments = principal_moments(run.inertia6[finite])
-        t = _times(run, run.inertia_stamps[finite])
+        # A rejected sample's values (NaN, 1e50, not positive definite) are not drawn: they
+        # would set the scale; the red ticks show where they were.
+        kept = ~np.isin(run.inertia_stamps, run.rejected_stamps)
+        kept &= np.all(np.isfinite(run.inertia6), axis=1)
+        if not kept.all():
+            notes.append(f'{int((~kept).sum())} rejected inertia sample(s) not drawn')
+        moments = principal_moments(run.inertia6[kept])
+        t = _times(run, run.inertia_stamps[kept])
         for k, colour in enumerate(('tab:blue', 'tab:green', 'tab:orange')):
             _plot_series(top, t, moments[:, k], notes if k == 0 else [], f'I{k + 1}',
                          color=colour, linewidth=1.0, label=f'I{k + 1}', gid=f'I{k + 1}')
     if run.momentum_stamps.size:
-        norm = np.linalg.norm(run.internal_momentum, axis=1)
-        _plot_series(bottom, _times(run, run.momentum_stamps), norm, notes, '|L_o|',
+        kept = ~np.isin(run.momentum_stamps, run.rejected_stamps)
+        norm = np.linalg.norm(run.internal_momentum[kept], axis=1)
+        _plot_series(bottom, _times(run, run.momentum_stamps[kept]), norm, notes, '|L_o|',
                      color='tab:purple', linewidth=1.0, label='|L_o|', gid='internal_momentum')
     else:
         notes.append('no internal-momentum topic: L_o = 0')
@@ -486,7 +491,7 @@ def _telemetry(run: RunData) -> ReportFigure:
     _mark_rejected(bottom, run, label=False)
     _decorate(top, None, 'principal moment [kg m^2]',
               'Telemetry: principal moments I1 <= I2 <= I3 and |L_o|')
-    _decorate(bottom, _TIME_LABEL, '|L_o| [kg m^2/s]', None, legend_size=None)
+    _decorate(bottom, _TIME_LABEL, '|L_o| [kg m^2/s]', None)
     _note(figure, notes)
     return ReportFigure('telemetry', 'Telemetry',
                         'The principal moments of the locked inertia and the magnitude of '

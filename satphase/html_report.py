@@ -21,7 +21,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from satphase.core.parameters import PREDICTOR_PARAMETERS
+from satphase.core.parameters import PREDICTOR_PARAMETERS, predictor_spec
 from satphase.core.progress import Progress, ProgressCallback
 from satphase.core.report import loop_columns
 from satphase.core.types import LoopEvent
@@ -108,7 +108,7 @@ def _header_rows(run: RunData) -> list[tuple[str, str]]:
         rows.append(('undecodable messages', f'{run.undecodable} (skipped)'))
     rows.append(('loops', str(len(run.loops))))
     rows.append(('kernel', run.kernel))
-    rows.append(('integrator', f'{run.integrator} (Runge-Kutta-Munthe-Kaas on SO(3))'))
+    rows.append(('integrator', f"{run.integrator}: {predictor_spec('integrator').description}"))
     rows.append(('truth', '/satphase/truth/attitude present' if run.has_truth else 'none'))
     rows.append(('damage', run.damage or 'none'))
     return rows
