@@ -18,11 +18,12 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Final
 
 from satphase.core.parameters import MEASURED_SIMULATION_NAMES, SIMULATOR_PARAMETERS
+from satphase.core.progress import Progress, ProgressCallback, batched_progress
 from satphase.core.scenarios import (SIMULATION_EPOCH_NS, Scenario, make_scenario,
                                      measured_attitudes)
 from satphase.core.types import Quaternion
@@ -51,15 +52,24 @@ class SimulationResult:
     duration: float
 
 
+def _truth_progress(progress: ProgressCallback, span: float) -> Callable[[float], None]:
+    """The truth integration's hook (model time reached, s) as stage ``'truth'``."""
+    def report(t: float) -> None:
+        progress(Progress('truth', t, span, 's'))
+    return report
+
+
 def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
                  duration: float = 120.0, rate: float = 20.0,
                  overrides: Mapping[str, Any] | None = None, compression: str = 'zstd',
-                 overwrite: bool = False) -> SimulationResult:
+                 overwrite: bool = False, progress: ProgressCallback | None = None
+                 ) -> SimulationResult:
     """Write ``duration`` s of ``scenario_name`` at ``rate`` Hz to ``out_path``.
 
     ``overrides``: scenario settings, and the measured-attitude simulator parameters
-    (:data:`~satphase.core.parameters.MEASURED_SIMULATION_NAMES`). Raises
-    :class:`SatphaseError` subclasses.
+    (:data:`~satphase.core.parameters.MEASURED_SIMULATION_NAMES`). ``progress``: called in
+    stage ``'truth'`` (model seconds integrated) then ``'write'`` (samples written, once per
+    batch). Raises :class:`SatphaseError` subclasses.
     """
     if not (math.isfinite(duration) and duration >= 0):
         raise SatphaseError(f'--duration must be a finite number >= 0, got {duration}')
@@ -69,7 +79,13 @@ def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
     measured = measured_settings(settings_in)
     scenario = make_scenario(scenario_name, settings_in)
     samples = scenario.sample(duration, rate, SIMULATION_EPOCH_NS)
-    truth = scenario.truth([s.stamp_ns for s in samples])
+    span = (samples[-1].stamp_ns - samples[0].stamp_ns) * 1e-9 if samples else 0.0
+    truth_progress = None if progress is None else _truth_progress(progress, span)
+    if truth_progress is not None:
+        truth_progress(0.0)
+    truth = scenario.truth([s.stamp_ns for s in samples], progress=truth_progress)
+    if truth_progress is not None:
+        truth_progress(span)
     measurements = simulated_measurements(scenario, SIMULATION_EPOCH_NS, duration, measured)
     params: dict[str, Any] = dict(scenario.estimator_parameters())
     params.update(scenario=scenario_name, rate=rate, duration=duration)
@@ -91,7 +107,8 @@ def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
         zero = (0.0, 0.0, 0.0)
         pending = iter(measurements)
         measurement = next(pending, None)
-        for sample, state in zip(samples, truth):
+        for sample, state in batched_progress(zip(samples, truth), progress, 'write',
+                                              total=len(samples), unit='sample'):
             stamp = sample.stamp_ns
             while measurement is not None and measurement[0] <= stamp:
                 w.write(TOPIC_MEASURED_ATTITUDE, measurement[0], encode_quaternion_stamped(

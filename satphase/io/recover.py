@@ -6,6 +6,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from satphase.core.progress import ProgressCallback, batched_progress
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
 from satphase.io.reader import open_bag
 from satphase.io.storage_mcap import ROSBAG2_METADATA_NAME
@@ -24,7 +25,8 @@ class RecoverReport:
 
 
 def recover_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
-                overwrite: bool = False, *, limits: ReadLimits = DEFAULT_LIMITS
+                overwrite: bool = False, *, limits: ReadLimits = DEFAULT_LIMITS,
+                progress: ProgressCallback | None = None
                 ) -> RecoverReport:
     """Copy every readable message of ``in_path`` to ``out_path`` (same topics, schemas,
     channel metadata, metadata records, log/publish times and sequence numbers), in
@@ -33,7 +35,8 @@ def recover_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str
 
     OUT is never a file of the input (nor its folder or ``metadata.yaml``), even with
     ``overwrite``, and is written transactionally: after a failure nothing is under its name.
-    ``limits``: the resource limits of reading the input."""
+    ``limits``: the resource limits of reading the input. ``progress``: called once per
+    batch of messages, stage ``'recover'``."""
     src, dst = Path(in_path), Path(out_path)
     reader = open_bag(src, limits=limits)
     check_output_path(dst, bag_input_paths(reader.path, reader.files))
@@ -60,7 +63,10 @@ def recover_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str
                 continue  # it says the payloads are compressed: no longer true here
             writer.add_metadata(name, record)
         saved = 0
-        for info, log_time, pub_time, seq, data in reader.raw_messages():
+        counts = reader.message_counts
+        for info, log_time, pub_time, seq, data in batched_progress(
+                reader.raw_messages(), progress, 'recover',
+                total=sum(counts.values()) if counts else None):
             if not info.topic:
                 continue  # a message whose channel record was lost
             writer.write_raw(channel_id(info.topic), log_time, pub_time, seq, data)
