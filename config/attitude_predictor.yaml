@@ -8,6 +8,7 @@ attitude_predictor:
     initial_angular_velocity: [0.0, 0.0, 1.0]  # rad/s, body frame, at the first sample
     angular_momentum: []                       # kg m^2/s, inertial; exactly one of the two, [] = unset
     integrator: auto                           # 'auto', 'dop853' (order 8) or 'dopri5' (order 5)
+    kernel: auto                               # 'auto', 'compiled' (C extension) or 'python' (reference)
     integration_tolerance: 1.0e-12             # rad, local error bound per substep
     max_substeps: 5000                         # per telemetry interval (a guard)
     interpolation_order: 8                     # samples per interpolation stencil

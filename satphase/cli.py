@@ -59,6 +59,18 @@ def _limits(args: argparse.Namespace) -> Any:
     return ReadLimits(**{name: getattr(args, name) for name in LIMIT_OPTIONS})
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the version and the kernel the default 'auto' runs (imported only
+    when asked: the kernel module loads the integrator)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        from satphase.core.kernel import active_kernel, compiled_unavailable
+        why = compiled_unavailable()
+        note = '' if why is None else f' ({why})'
+        parser.exit(message=f'satphase {__version__}\nkernel: {active_kernel()}{note}\n')
+
+
 def _build_parser(load_node_command: str | None = None
                   ) -> tuple[argparse.ArgumentParser, ModuleType | None]:
     parser = argparse.ArgumentParser(
@@ -66,7 +78,9 @@ def _build_parser(load_node_command: str | None = None
         description='Attitude prediction and generalized Montgomery phase for self-deforming '
                     'spacecraft: simulate telemetry, replay bags offline, inspect and '
                     'recover bags, record or demo live.')
-    parser.add_argument('--version', action='version', version=f'satphase {__version__}')
+    parser.add_argument('--version', action=_VersionAction, nargs=0,
+                        help="show the version and the step kernel ('compiled' or 'python') "
+                             'and exit')
     sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
 
     p = sub.add_parser('simulate', help='write a simulated telemetry bag for a scenario',

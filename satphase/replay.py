@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from satphase.core.config import merge_parameters
+from satphase.core.kernel import active_kernel
 from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitted, EventScheduler,
                                     PipelineEvent, TelemetryPipeline)
 from satphase.core.types import LoopEvent, StateOutput
@@ -111,6 +112,7 @@ class ReplayResult:
     replaced_topics: list[str] = field(default_factory=list)
     events: int = 0
     events_misplaced: int = 0
+    kernel: str = ''
 
     @property
     def rejected(self) -> int:
@@ -132,6 +134,7 @@ class ReplayResult:
             'resets': self.resets,
             'events': self.events,
             'events_misplaced': self.events_misplaced,
+            'kernel': self.kernel,
             'parameters': self.parameters,
         }
 
@@ -255,7 +258,8 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
             damage=reader.damage, messages_read=reader.messages_read,
             messages_written=writer.messages_written, resets=pipe.resets,
             replaced_topics=replaced, events=len(events),
-            events_misplaced=0 if scheduler is None else scheduler.misplaced)
+            events_misplaced=0 if scheduler is None else scheduler.misplaced,
+            kernel=active_kernel(pipe.config.kernel))
         writer.add_metadata('satphase.replay', {
             'input': str(src), 'samples': str(result.samples),
             'rejected': str(result.rejected), 'loops': str(len(result.loops)),

@@ -212,7 +212,8 @@ class AttitudeEstimator:
         """
         if config is not None:
             self.config = config
-        self._stepper = AdaptiveStepper(self.config.integrator, self.config.integration_tolerance)
+        self._stepper = AdaptiveStepper(self.config.integrator, self.config.integration_tolerance,
+                                        self.config.kernel)
         self._order = self.config.interpolation_order
         self._lookahead = min(self.config.interpolation_lookahead, max(self._order - 2, 0))
         self._samples: deque[_Sample] = deque(maxlen=self._order + self._lookahead + 1)

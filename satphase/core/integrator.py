@@ -30,7 +30,7 @@ Pure Python floats throughout: with 3-vectors this is far faster than numpy call
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, cast
 
@@ -339,41 +339,63 @@ StepFunction = Callable[
 def compile_step(tableau: Tableau) -> StepFunction:
     """The unrolled step for ``tableau``: ``step(h, px0, py0, pz0, F, norm, nx, ny, nz)``
     -> ``(ux, uy, uz, dynamic, solid, error)`` with the meanings of :func:`rkmk_step`."""
+    return _compile_source(tableau.name, _generate_step_source(tableau))
+
+
+def _compile_source(name: str, source: str) -> StepFunction:
     namespace: dict[str, Any] = {'sqrt': math.sqrt, 'sin': math.sin, 'cos': math.cos}
-    exec(compile(_generate_step_source(tableau), f'<rkmk-{tableau.name}>', 'exec'), namespace)
+    exec(compile(source, f'<rkmk-{name}>', 'exec'), namespace)
     return cast(StepFunction, namespace['step'])
 
 
-COMPILED_STEPS: dict[str, StepFunction] = {
-    name: compile_step(tab) for name, tab in TABLEAUS.items()}
-#: (tableau, compiled step, exponent 1 / (q + 1) of the step-size control) by name.
-_CHOICES: dict[str, tuple[Tableau, StepFunction, float]] = {
-    name: (tab, COMPILED_STEPS[name], 1.0 / (tab.error_order + 1))
-    for name, tab in TABLEAUS.items()}
+#: The generated source of each tableau's step: the Python kernel runs it, and the compiled
+#: kernel (:mod:`satphase.core.codegen`, :mod:`satphase.core.kernel`) is translated from it.
+STEP_SOURCES: dict[str, str] = {
+    name: _generate_step_source(tab) for name, tab in TABLEAUS.items()}
+#: The Python kernel: the reference the compiled steps are checked against.
+PYTHON_STEPS: dict[str, StepFunction] = {
+    name: _compile_source(name, source) for name, source in STEP_SOURCES.items()}
+#: Former name of :data:`PYTHON_STEPS` ("compiled" from generated source by ``exec``).
+COMPILED_STEPS = PYTHON_STEPS
+
+
+def _choices(steps: Mapping[str, StepFunction]) -> dict[str, tuple[Tableau, StepFunction, float]]:
+    """(tableau, step, exponent 1 / (q + 1) of the step-size control) by name."""
+    return {name: (tab, steps[name], 1.0 / (tab.error_order + 1))
+            for name, tab in TABLEAUS.items()}
 
 
 # --------------------------------------------------------------------------- step-size control
 class AdaptiveStepper:
-    """The tableau, its compiled step and the step-size control of one integration.
+    """The tableau, its step and the step-size control of one integration.
 
     ``integrator``: 'dop853', 'dopri5', or 'auto' (the tableau is chosen per telemetry
     interval by :meth:`begin_interval`). ``tolerance``: bound on a step's error estimate
-    (rad). ``tableau`` and ``step`` are the current choice (the estimator calls ``step``
-    directly: it is the hot path).
+    (rad). ``kernel``: the ``kernel`` parameter ('auto', 'compiled' or 'python',
+    :mod:`satphase.core.kernel`); both kernels give bit-identical steps. ``tableau`` and
+    ``step`` are the current choice (the estimator calls ``step`` directly: it is the hot
+    path); ``kernel`` the kernel that runs ('compiled' or 'python').
     """
 
-    __slots__ = ('auto', 'tolerance', 'tableau', 'step', '_exponent')
+    __slots__ = ('auto', 'tolerance', 'kernel', 'tableau', 'step', '_exponent', '_choices')
 
     auto: bool
     tolerance: float
+    kernel: str
     tableau: Tableau
     step: StepFunction
     _exponent: float
+    _choices: dict[str, tuple[Tableau, StepFunction, float]]
 
-    def __init__(self, integrator: str, tolerance: float) -> None:
+    def __init__(self, integrator: str, tolerance: float, kernel: str = 'auto') -> None:
+        # Imported here: satphase.core.kernel imports this module (for its steps).
+        from satphase.core.kernel import resolve_kernel, step_functions
         self.auto = integrator == 'auto'
         self.tolerance = tolerance
-        self.tableau, self.step, self._exponent = _CHOICES['dop853' if self.auto else integrator]
+        self.kernel = resolve_kernel(kernel)
+        self._choices = _choices(step_functions(self.kernel))
+        self.tableau, self.step, self._exponent = self._choices[
+            'dop853' if self.auto else integrator]
 
     def begin_interval(self, span: float, speed: float) -> None:
         """Choose the tableau for an interval of ``span`` s (``speed``: |omega_B| at its
@@ -381,7 +403,7 @@ class AdaptiveStepper:
         if self.auto:
             # Short intervals (high-rate telemetry) need no 8th order: 5(4) has 7 stages
             # instead of 13 and, below this turn angle, stays far under the tolerance.
-            self.tableau, self.step, self._exponent = _CHOICES[
+            self.tableau, self.step, self._exponent = self._choices[
                 'dopri5' if span * speed < _AUTO_DOPRI5_TURN else 'dop853']
 
     @staticmethod

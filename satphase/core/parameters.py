@@ -168,6 +168,10 @@ PREDICTOR_PARAMETERS: Final[tuple[ParameterSpec, ...]] = (
           "Lie-group Runge-Kutta-Munthe-Kaas tableau: 'dop853' (order 8), 'dopri5' (order 5) "
           "or 'auto' (dopri5 on intervals turning the body < 0.02 rad, else dop853).",
           choices=('auto', 'dop853', 'dopri5'), constraints='one of auto, dop853, dopri5'),
+    _spec('kernel', 'string', 'auto', '', 'estimator',
+          "RKMK step kernel: 'compiled' (the C extension), 'python' (the reference; same "
+          "results, slower) or 'auto' (compiled if built, else python with a notice).",
+          choices=('auto', 'compiled', 'python'), constraints='one of auto, compiled, python'),
     _spec('integration_tolerance', 'double', 1e-12, 'rad', 'estimator',
           'Local error bound per substep on the attitude increment, rad.', low=1e-15, high=1e-2),
     _spec('max_substeps', 'integer', 5000, '', 'estimator',

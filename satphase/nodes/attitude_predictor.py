@@ -27,6 +27,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
+from satphase.core.kernel import active_kernel
 from satphase.core.parameters import NODE_NAME, predictor_spec
 from satphase.core.pipeline import Emitted, PipelineEvent, TelemetryPipeline
 from satphase.core.report import LEVEL_ERROR, LEVEL_OK, LEVEL_WARN
@@ -341,6 +342,7 @@ class AttitudePredictor(Node):
             ('pipeline_us_per_sample', f'{(self._pipeline_ns - pipe0) * 1e-3 / d_acc:.1f}'
              if d_acc else 'n/a'),
             ('resets', str(pipe.resets)),
+            ('kernel', active_kernel(pipe.config.kernel)),
             ('callback_errors', str(self._callback_errors)),
         ]
         return encode_diagnostic_array(
