@@ -68,7 +68,8 @@ class _VersionAction(argparse.Action):
         from satphase.core.kernel import active_kernel, compiled_unavailable
         why = compiled_unavailable()
         note = '' if why is None else f' ({why})'
-        parser.exit(message=f'satphase {__version__}\nkernel: {active_kernel()}{note}\n')
+        print(f'satphase {__version__}\nkernel: {active_kernel()}{note}')
+        parser.exit()
 
 
 def _build_parser(load_node_command: str | None = None

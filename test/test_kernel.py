@@ -1,0 +1,257 @@
+"""The compiled RKMK kernel: generated from the Python steps, bit-identical to them.
+
+Bit identity is checked with ``==`` on the raw doubles (no tolerance): on random steps
+(hypothesis, derandomized), on the inputs where Python raises (same exception, same
+message), and on whole estimator runs of every scenario at 10 and 100 Hz, causal and with
+a look-ahead, with rejected samples (before and inside the integration) and a gap, for
+every integrator choice. Also: the kernel parameter's rules and the committed C source.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import struct
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from satphase.core import kernel
+from satphase.core.codegen import KERNEL_SOURCE, c_module_source
+from satphase.core.config import EstimatorConfig
+from satphase.core.estimator import AttitudeEstimator
+from satphase.core.integrator import PYTHON_STEPS, STEP_SOURCES, TABLEAUS, AdaptiveStepper
+from satphase.core.scenarios import SCENARIO_NAMES, make_scenario
+from satphase.core.types import TelemetrySample
+from satphase.errors import ParameterError
+
+ROOT = Path(__file__).resolve().parent.parent
+NOT_BUILT = kernel.compiled_unavailable()
+needs_compiled = pytest.mark.skipif(
+    NOT_BUILT is not None, reason=f'compiled kernel not available here: {NOT_BUILT}')
+
+
+def test_committed_c_source_is_a_fresh_generation():
+    committed = (ROOT / KERNEL_SOURCE).read_text(encoding='utf-8')
+    assert committed == c_module_source(STEP_SOURCES), \
+        'satphase/core/_rkmk.c is stale: run python tools/generate_kernel.py'
+
+
+def test_translator_refuses_what_it_cannot_translate_exactly():
+    # ``**`` (Python's float_pow has its own special cases) has no translation: the
+    # generator must change together with the translator, never silently.
+    source = 'def step(h, F):\n    x = h ** 2.0\n    return x, x\n'
+    with pytest.raises(NotImplementedError, match=r'h \*\* 2.0'):
+        c_module_source({'bad': source})
+
+
+def _outcome(step: Callable[..., Any], args: Sequence[Any]) -> tuple[Any, ...]:
+    """The raw bits of the result, or the exception's type and message."""
+    try:
+        result = step(*args)
+    except (ArithmeticError, ValueError, TypeError, IndexError) as err:
+        return ('raised', type(err), str(err))
+    return ('returned', struct.pack('6d', *result))
+
+
+def _both(name: str, args: Sequence[Any]) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+    compiled = kernel.step_functions('compiled')[name]
+    return _outcome(PYTHON_STEPS[name], args), _outcome(compiled, args)
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+@st.composite
+def step_inputs(draw: Any, name: str, wild: bool) -> tuple[Any, ...]:
+    """(h, px, py, pz, F, norm, nx, ny, nz): physical (a positive inverse inertia, unit
+    gauge, norm = |Pi|) or, with ``wild``, any finite doubles."""
+    rows = TABLEAUS[name].stages + 1
+    if wild:
+        value = finite
+        fields = [draw(st.lists(value, min_size=9, max_size=9)) for _ in range(rows)]
+        return (draw(value), draw(value), draw(value), draw(value), fields, draw(value),
+                draw(value), draw(value), draw(value))
+    moment = st.floats(0.05, 20.0)
+    small = st.floats(-0.5, 0.5)
+    fields = []
+    for _ in range(rows):
+        jxx, jyy, jzz = draw(moment), draw(moment), draw(moment)
+        jxy, jxz, jyz = (draw(small) * 0.1 * min(jxx, jyy, jzz) for _ in range(3))
+        fields.append([jxx, jxy, jxz, jyy, jyz, jzz] + [draw(st.floats(-3.0, 3.0))
+                                                        for _ in range(3)])
+    momentum = [draw(st.floats(-50.0, 50.0)) for _ in range(3)]
+    norm = math.sqrt(sum(c * c for c in momentum)) or 1.0
+    gauge = [draw(st.floats(-1.0, 1.0)) for _ in range(3)]
+    size = math.sqrt(sum(c * c for c in gauge)) or 1.0
+    h = draw(st.floats(1e-6, 5.0))
+    return (h, *momentum, fields, norm, *(c / size for c in gauge))
+
+
+@needs_compiled
+@pytest.mark.parametrize('name', sorted(TABLEAUS))
+@pytest.mark.parametrize('wild', [False, True], ids=['physical', 'any-finite'])
+@settings(derandomize=True, max_examples=200, deadline=None)
+@given(data=st.data())
+def test_compiled_step_is_bit_identical(name, wild, data):
+    args = data.draw(step_inputs(name, wild))
+    python, compiled = _both(name, args)
+    assert compiled == python
+
+
+@needs_compiled
+@pytest.mark.parametrize('name', sorted(TABLEAUS))
+def test_compiled_step_raises_where_python_raises(name):
+    rows = TABLEAUS[name].stages + 1
+    row = [1.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0]
+    cases = {
+        # n . p = -|L|: the solid-angle potential's Dirac string (1 + n.p/|L| = 0)
+        'dirac string': (0.1, 1.0, 0.0, 0.0, [row] * rows, 1.0, -1.0, 0.0, 0.0),
+        'zero norm': (0.1, 1.0, 0.0, 0.0, [row] * rows, 0.0, 0.0, 0.0, 1.0),
+        'sin of inf': (1e300, 1e300, 1e300, 0.0, [row] * rows, 1.0, 0.0, 0.0, 1.0),
+        'short row': (0.1, 1.0, 0.0, 0.0, [row[:8]] * rows, 1.0, 0.0, 0.0, 1.0),
+        'few rows': (0.1, 1.0, 0.0, 0.0, [row] * (rows - 1), 1.0, 0.0, 0.0, 1.0),
+        'not a number': (0.1, 1.0, 0.0, 0.0, [row] * rows, 'x', 0.0, 0.0, 1.0),
+    }
+    raised = 0
+    for label, args in cases.items():
+        python, compiled = _both(name, args)
+        assert compiled == python, label
+        raised += python[0] == 'raised'
+    assert raised == len(cases)
+
+
+@needs_compiled
+def test_other_number_types_take_the_python_path():
+    # ints and numpy scalars compute as Python computes them (the reference runs).
+    np = pytest.importorskip('numpy')
+    rows = TABLEAUS['dopri5'].stages + 1
+    args = (np.float64(0.1), 1, 0.5, 0.25, [(1, 0, 0, 2, 0, 3, 0, 0, 0)] * rows, 1.1456,
+            0.0, 0.0, 1)
+    python, compiled = _both('dopri5', args)
+    assert python[0] == 'returned' and compiled == python
+
+
+# ------------------------------------------------------------------ whole estimator runs
+#: (rate Hz, duration s, spin factor): 100 Hz runs spin 4 x faster, so that loops close
+#: within a short run.
+RUNS = {10: (40.0, 1.0), 100: (9.0, 4.0)}
+
+
+def _stream(name: str, rate: int) -> tuple[dict[str, Any], list[TelemetrySample]]:
+    """(the estimator's initial-state parameters, the samples) of a run."""
+    duration, spin = RUNS[rate]
+    base = make_scenario(name)
+    scenario = make_scenario(name, {'initial_angular_velocity': [
+        spin * c for c in base.settings['initial_angular_velocity']]})
+    return scenario.estimator_parameters(), scenario.sample(duration, rate)
+
+
+def _perturbed(samples: list[TelemetrySample], budget_breaker: bool) -> list[TelemetrySample]:
+    """Rejected samples (non-finite, out of order and, with ``budget_breaker``, a jump to
+    the end of the run that the substep budget cannot cross: integration_failed) and a gap
+    of 5 intervals the interpolation lowers its order over."""
+    n = len(samples)
+    out = list(samples[: n // 3])
+    last = out[-1]
+    out.append(TelemetrySample(last.stamp_ns + 1, (math.nan,) * 6, last.internal_momentum))
+    out.append(TelemetrySample(last.stamp_ns - 1, last.inertia, last.internal_momentum))
+    if budget_breaker:
+        out.append(samples[-1])
+    out += samples[n // 3: n // 2]
+    out += samples[n // 2 + 5:]
+    return out
+
+
+def _run(samples: list[TelemetrySample], parameters: dict[str, Any]) -> tuple[Any, ...]:
+    estimator = AttitudeEstimator(EstimatorConfig.from_parameters(parameters))
+    verdicts = []
+    states, loops = [], []
+    for sample in samples:
+        out = estimator.feed(sample)
+        verdicts.append((out.accepted, out.reason, out.detail))
+        states += out.states
+        loops += out.loops
+    out = estimator.finish()
+    return (states + out.states, loops + out.loops, verdicts, estimator.rejections,
+            estimator.substeps, estimator.rejected_substeps, estimator.gauge_changes)
+
+
+@needs_compiled
+@pytest.mark.parametrize('rate', sorted(RUNS))
+@pytest.mark.parametrize('name', SCENARIO_NAMES)
+def test_estimator_runs_are_bit_identical(name, rate):
+    initial, plain = _stream(name, rate)
+    variants = (
+        (plain, {}, set()),
+        (_perturbed(plain, True), {'max_substeps': 5},
+         {'non_finite', 'out_of_order', 'integration_failed'}),
+        (_perturbed(plain, False), {'interpolation_lookahead': 2},
+         {'non_finite', 'out_of_order'}),
+    )
+    for integrator in ('dop853', 'dopri5', 'auto'):
+        for samples, extra, rejected in variants:
+            parameters = dict(initial)
+            parameters.update(extra, integrator=integrator)
+            python = _run(samples, {**parameters, 'kernel': 'python'})
+            compiled = _run(samples, {**parameters, 'kernel': 'compiled'})
+            assert compiled == python, (integrator, extra)   # dataclasses: field by field
+            assert set(python[3]) == rejected
+            if not extra:
+                assert python[1], 'no loop closed: the loop events compared are empty'
+
+
+# ------------------------------------------------------------------ the kernel parameter
+@pytest.fixture
+def without_extension(monkeypatch):
+    monkeypatch.setattr(kernel, '_loaded', (None, 'the C extension is not built (test)'))
+    monkeypatch.setattr(kernel, '_notified', False)
+
+
+def test_python_kernel_is_always_there(without_extension):
+    stepper = AdaptiveStepper('dop853', 1e-12, 'python')
+    assert stepper.kernel == 'python' and stepper.step is PYTHON_STEPS['dop853']
+
+
+def test_auto_falls_back_to_python_with_one_notice(without_extension, caplog):
+    with caplog.at_level(logging.WARNING, logger='satphase'):
+        assert kernel.active_kernel() == 'python'
+        stepper = AdaptiveStepper('auto', 1e-12, 'auto')
+        EstimatorConfig.from_parameters({'kernel': 'auto'})
+    assert stepper.kernel == 'python' and stepper.step is PYTHON_STEPS['dop853']
+    notices = [r for r in caplog.records if 'Python kernel' in r.getMessage()]
+    assert len(notices) == 1 and 'not built (test)' in notices[0].getMessage()
+
+
+def test_compiled_without_extension_is_a_parameter_error(without_extension):
+    with pytest.raises(ParameterError, match=r"kernel.*'compiled' is not available.*not "
+                                             r'built \(test\)'):
+        EstimatorConfig.from_parameters({'kernel': 'compiled'})
+    with pytest.raises(ParameterError, match='kernel'):
+        AdaptiveStepper('dop853', 1e-12, 'compiled')
+
+
+def test_a_stale_extension_is_refused(monkeypatch):
+    class Stale:
+        FINGERPRINTS = {name: '0' * 64 for name in STEP_SOURCES}
+
+    monkeypatch.setattr(kernel, '_loaded', None)
+    monkeypatch.setattr(kernel.importlib, 'import_module', lambda name: Stale)
+    assert 'stale build' in str(kernel.compiled_unavailable())
+
+
+def test_unknown_kernel_is_a_parameter_error():
+    with pytest.raises(ParameterError, match="kernel.*one of"):
+        EstimatorConfig.from_parameters({'kernel': 'fortran'})
+
+
+@needs_compiled
+def test_compiled_kernel_is_chosen_when_built():
+    assert kernel.active_kernel() == 'compiled'
+    stepper = AdaptiveStepper('auto', 1e-12, 'auto')
+    assert stepper.kernel == 'compiled' and stepper.step is not PYTHON_STEPS['dop853']
+    stepper.begin_interval(0.001, 1.0)    # auto: dopri5 on short turns, compiled too
+    assert stepper.step is kernel.step_functions('compiled')['dopri5']
