@@ -11,7 +11,9 @@ PYTEST_ARGS ?=
 
 setup: $(STAMP)
 
-$(STAMP): requirements.txt requirements-test.txt setup.py
+# The editable install builds the compiled kernel (satphase/core/_rkmk.c) in place; without a
+# C compiler it goes on with the Python kernel, and the last line says which runs.
+$(STAMP): requirements.txt requirements-test.txt setup.py satphase/core/_rkmk.c
 	@set -e; \
 	if [ ! -x $(PY) ]; then \
 	  interp=$$(tools/find_python312.sh); \
@@ -21,6 +23,7 @@ $(STAMP): requirements.txt requirements-test.txt setup.py
 	$(PY) -m pip install --disable-pip-version-check -q -r requirements.txt -r requirements-test.txt; \
 	$(PY) -m pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e .; \
 	test -x $(VENV)/bin/satphase; \
+	$(VENV)/bin/satphase --version | sed -n 's/^kernel: /satphase set up; kernel: /p'; \
 	touch $(STAMP)
 
 demo: setup
@@ -33,4 +36,4 @@ bench: setup
 	$(PY) bench/run.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info out
+	rm -rf $(VENV) build *.egg-info out satphase/core/_rkmk*.so

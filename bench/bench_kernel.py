@@ -1,0 +1,131 @@
+"""The compiled kernel against the Python kernel, measured in the same run.
+
+1. Per step: one RKMK step of each tableau, compiled vs Python (the reference), on the
+   same inputs; reported in us per step and as the ratio python / compiled.
+2. Per sample: the whole estimator (no I/O) over the same samples with ``kernel=python``
+   and ``kernel=compiled``, at 10 Hz and 50 Hz; reported in us per sample, the ratio, and
+   against the issue's bar (3 us per sample).
+
+The two are run in alternating rounds and the best round of each is kept (the least
+disturbed by other load). The results are also checked to be bit-identical.
+
+Run on a quiet machine: ``.venv/bin/python bench/bench_kernel.py`` (``--quick`` for a
+smoke run; ``--json`` for the figures as JSON).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+from satphase.core.config import EstimatorConfig
+from satphase.core.estimator import AttitudeEstimator
+from satphase.core.integrator import PYTHON_STEPS, TABLEAUS
+from satphase.core.kernel import compiled_unavailable, step_functions
+from satphase.core.scenarios import DEFAULT_SCENARIO, make_scenario
+
+#: The issue's bar for the estimator, us per sample.
+BAR_US = 3.0
+
+
+def _best_of_rounds(runs: dict[str, Callable[[], float]], rounds: int) -> dict[str, float]:
+    """name -> the least seconds over ``rounds`` alternating rounds."""
+    best = {name: float('inf') for name in runs}
+    for _ in range(rounds):
+        for name, run in runs.items():
+            best[name] = min(best[name], run())
+    return best
+
+
+def step_figures(calls: int, rounds: int) -> dict[str, Any]:
+    compiled = step_functions('compiled')
+    out: dict[str, Any] = {}
+    for name, tableau in TABLEAUS.items():
+        row = [0.5, 0.01, -0.02, 0.4, 0.015, 0.3, 0.001, -0.002, 0.003]
+        fields = [list(row) for _ in range(tableau.stages + 1)]
+        args = (0.1, 0.3, -0.2, 1.1, fields, 1.1566, 0.2, -0.1, 0.97)
+        assert compiled[name](*args) == PYTHON_STEPS[name](*args)
+
+        def timer(step: Callable[..., Any]) -> Callable[[], float]:
+            def run() -> float:
+                start = time.perf_counter()
+                for _ in range(calls):
+                    step(*args)
+                return time.perf_counter() - start
+            return run
+
+        best = _best_of_rounds({'python': timer(PYTHON_STEPS[name]),
+                                'compiled': timer(compiled[name])}, rounds)
+        out[name] = {'python_us': best['python'] / calls * 1e6,
+                     'compiled_us': best['compiled'] / calls * 1e6,
+                     'ratio': best['python'] / best['compiled']}
+    return out
+
+
+def estimator_figures(duration: float, rates: tuple[float, ...], rounds: int
+                      ) -> dict[str, Any]:
+    scenario = make_scenario(DEFAULT_SCENARIO)
+    out: dict[str, Any] = {}
+    for rate in rates:
+        samples = scenario.sample(duration, rate)
+        results: dict[str, Any] = {}
+
+        def timer(kernel: str) -> Callable[[], float]:
+            parameters = dict(scenario.estimator_parameters(), kernel=kernel)
+
+            def run() -> float:
+                estimator = AttitudeEstimator(EstimatorConfig.from_parameters(parameters))
+                start = time.perf_counter()
+                results[kernel] = estimator.run(samples)
+                return time.perf_counter() - start
+            return run
+
+        best = _best_of_rounds({'python': timer('python'), 'compiled': timer('compiled')},
+                               rounds)
+        assert results['python'] == results['compiled'], 'the kernels disagree'
+        python_us = best['python'] / len(samples) * 1e6
+        compiled_us = best['compiled'] / len(samples) * 1e6
+        out[f'{rate:g} Hz'] = {'samples': len(samples), 'python_us': python_us,
+                               'compiled_us': compiled_us,
+                               'ratio': best['python'] / best['compiled'],
+                               'compiled_over_bar': compiled_us / BAR_US}
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--quick', action='store_true', help='a smoke run (seconds)')
+    parser.add_argument('--rounds', type=int, default=5, help='alternating rounds')
+    parser.add_argument('--json', action='store_true', help='print the figures as JSON')
+    args = parser.parse_args()
+    why = compiled_unavailable()
+    if why is not None:
+        print(f'bench_kernel: no compiled kernel ({why}): nothing to compare',
+              file=sys.stderr)
+        return 1
+    rounds = 1 if args.quick else args.rounds
+    figures = {
+        'step': step_figures(200 if args.quick else 20000, rounds),
+        'estimator': estimator_figures(20.0 if args.quick else 600.0, (10.0, 50.0), rounds),
+    }
+    if args.json:
+        print(json.dumps(figures, indent=2))
+        return 0
+    print('per RKMK step (same inputs, best of alternating rounds):')
+    for name, f in figures['step'].items():
+        print(f"  {name:7s} python {f['python_us']:8.2f} us  compiled {f['compiled_us']:7.2f} us"
+              f"  ratio {f['ratio']:6.1f}")
+    print(f'estimator per sample ({DEFAULT_SCENARIO}, no I/O; bar {BAR_US:g} us):')
+    for rate, f in figures['estimator'].items():
+        print(f"  {rate:>6s} python {f['python_us']:8.2f} us  compiled {f['compiled_us']:7.2f} us"
+              f"  ratio {f['ratio']:5.2f}  compiled/bar {f['compiled_over_bar']:5.1f}"
+              f"  ({f['samples']} samples)")
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
