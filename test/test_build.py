@@ -19,6 +19,8 @@ from pathlib import Path
 
 import pytest
 
+from satphase.replay import replay_bag
+
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLE_BAG = ROOT / 'bags' / 'antenna_axis3_60s.mcap'
 #: What setup.py and colcon need of the package.
@@ -94,6 +96,9 @@ def test_colcon_builds_the_extension_and_the_installed_replay_uses_it(tmp_path):
     result = json.loads(summary.read_text())
     assert result['kernel'] == ('compiled' if compiler else 'python')
     assert result['samples'] > 100 and result['loops'] and result['rejected'] == 0
+    # The colcon-built kernel gives the Python reference's loops, bit for bit.
+    reference = replay_bag(SAMPLE_BAG, tmp_path / 'reference.mcap', {'kernel': 'python'})
+    assert json.loads(json.dumps(reference.summary()['loops'])) == result['loops']
     # The installed package ran, not the source tree.
     where = subprocess.run([sys.executable, '-c', 'import satphase; print(satphase.__file__)'],
                            cwd=tmp_path, env=_env(PYTHONPATH=str(site)),

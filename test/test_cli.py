@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from satphase.core.kernel import active_kernel
 from satphase.io import messages as M
 from satphase.io.metadata import bag_parameters
 from satphase.io.reader import open_bag
@@ -151,6 +152,8 @@ def test_console_script_installed() -> None:
         pytest.skip('console script not installed in this environment')
     r = subprocess.run([str(script), '--version'], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and 'satphase' in r.stdout
+    # The kernel that runs by default, as the one place that decides says.
+    assert f'kernel: {active_kernel()}' in r.stdout
 
 
 def test_node_commands_fail_cleanly_without_nodes(tmp_path: Path) -> None:

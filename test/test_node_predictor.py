@@ -17,6 +17,7 @@ from std_srvs.srv import Trigger
 
 from satphase.core.config import EstimatorConfig
 from satphase.core.estimator import AttitudeEstimator
+from satphase.core.kernel import active_kernel
 from satphase.core.report import loop_status
 from satphase.core.scenarios import make_scenario
 from satphase.core.types import TelemetrySample
@@ -203,6 +204,7 @@ def test_outputs_bad_telemetry_and_diagnostics(domain, tmp_path):
         assert diag['loops_closed'] == str(len(loops))
         assert float(diag['last_theta_m']) == loops[-1].theta_m
         assert diag['last_stamp_ns'] == str(samples[-1].stamp_ns)
+        assert diag['kernel'] == active_kernel()
         # A late monitor still gets the last loop (transient local).
         late = graph.subscribe('/satphase/loop_phase', DiagnosticArray, nh.reliable(1, True))
         graph.wait_for(lambda: len(late) >= 1, 10, 'latched loop')

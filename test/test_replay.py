@@ -9,6 +9,7 @@ import pytest
 
 from satphase.core.config import EstimatorConfig, merge_parameters, validate_parameters
 from satphase.core.estimator import AttitudeEstimator
+from satphase.core.kernel import active_kernel
 from satphase.core.report import loop_from_values
 from satphase.core.scenarios import make_scenario
 from satphase.errors import BagError, MissingTopicsError, ParameterError
@@ -242,6 +243,10 @@ def test_rejections_are_counted(tmp_path: Path) -> None:
                                  'unpaired': 1, 'out_of_order': 1}
     assert result.samples == len(samples) - 3
     assert result.summary()['rejected'] == 4
+    assert result.summary()['kernel'] == active_kernel()
+    python = replay_bag(bag, tmp_path / 'python.mcap', {'kernel': 'python'})
+    assert python.summary()['kernel'] == 'python'
+    assert python.summary()['loops'] == result.summary()['loops']
     reset = replay_bag(bag, tmp_path / 'reset.mcap', {'reset_on_time_jump': True})
     assert reset.resets == 1 and 'out_of_order' not in reset.rejections
 

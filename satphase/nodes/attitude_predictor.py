@@ -129,7 +129,8 @@ class AttitudePredictor(Node):
         self.get_logger().info(
             f'predicting attitude from {TOPIC_INERTIA}'
             + (f' + {TOPIC_INTERNAL_MOMENTUM}' if self._sub_momentum else ' (L_o = 0)')
-            + f"; integrator {self._pipeline.config.integrator}, QoS {v['qos_reliability']} "
+            + f'; integrator {self._pipeline.config.integrator}, kernel '
+              f'{active_kernel(self._pipeline.config.kernel)}, QoS {v["qos_reliability"]} '
               f"depth {v['qos_depth']}" + (f'; recording to {record_path}' if record_path else ''))
 
     @property
