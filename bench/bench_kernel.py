@@ -10,16 +10,18 @@ The two are run in alternating rounds and the best round of each is kept (the le
 disturbed by other load). The results are also checked to be bit-identical.
 
 Run on a quiet machine: ``.venv/bin/python bench/bench_kernel.py`` (``--quick`` for a
-smoke run; ``--json`` for the figures as JSON).
+smoke run; ``--json`` for the figures as JSON). Results: ``bench/results/kernel.json``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import platform
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from satphase.core.config import EstimatorConfig
@@ -28,6 +30,7 @@ from satphase.core.integrator import PYTHON_STEPS, TABLEAUS
 from satphase.core.kernel import compiled_unavailable, step_functions
 from satphase.core.scenarios import DEFAULT_SCENARIO, make_scenario
 
+RESULTS = Path(__file__).resolve().parent / 'results'
 #: The issue's bar for the estimator, us per sample.
 BAR_US = 3.0
 
@@ -101,7 +104,7 @@ def main() -> int:
     parser.add_argument('--quick', action='store_true', help='a smoke run (seconds)')
     parser.add_argument('--rounds', type=int, default=5, help='alternating rounds')
     parser.add_argument('--json', action='store_true', help='print the figures as JSON')
-    args = parser.parse_args()
+    args, _unknown = parser.parse_known_args()   # bench/run.py passes every script's options
     why = compiled_unavailable()
     if why is not None:
         print(f'bench_kernel: no compiled kernel ({why}): nothing to compare',
@@ -112,6 +115,10 @@ def main() -> int:
         'step': step_figures(200 if args.quick else 20000, rounds),
         'estimator': estimator_figures(20.0 if args.quick else 600.0, (10.0, 50.0), rounds),
     }
+    figures['machine'] = f'{platform.machine()} python {platform.python_version()}'
+    figures['quick'] = args.quick
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / 'kernel.json').write_text(json.dumps(figures, indent=2) + '\n')
     if args.json:
         print(json.dumps(figures, indent=2))
         return 0
