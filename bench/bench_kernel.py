@@ -111,7 +111,7 @@ def main() -> int:
               file=sys.stderr)
         return 1
     rounds = 1 if args.quick else args.rounds
-    figures = {
+    figures: dict[str, Any] = {
         'step': step_figures(200 if args.quick else 20000, rounds),
         'estimator': estimator_figures(20.0 if args.quick else 600.0, (10.0, 50.0), rounds),
     }
