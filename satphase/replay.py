@@ -138,7 +138,7 @@ class ReplayResult:
     events: int = 0
     events_misplaced: int = 0
     measured: dict[str, Any] | None = None
-    kernel: str = field(default_factory=active_kernel)
+    kernel: str = ''
 
     @property
     def rejected(self) -> int:
@@ -313,7 +313,8 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
             messages_written=writer.messages_written, resets=pipe.resets,
             replaced_topics=replaced, events=len(events),
             events_misplaced=0 if scheduler is None else scheduler.misplaced,
-            measured=pipe.measured.summary() if measured_type is not None else None)
+            measured=pipe.measured.summary() if measured_type is not None else None,
+            kernel=active_kernel(pipe.config.kernel))
         writer.add_metadata('satphase.replay', {
             'input': str(src), 'samples': str(result.samples),
             'rejected': str(result.rejected), 'loops': str(len(result.loops)),

@@ -30,6 +30,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
+from satphase.core.kernel import active_kernel
 from satphase.core.parameters import NODE_NAME, predictor_spec
 from satphase.core.pipeline import Emitted, PipelineEvent, TelemetryPipeline
 from satphase.core.report import LEVEL_ERROR, LEVEL_OK, LEVEL_WARN
@@ -140,7 +141,8 @@ class AttitudePredictor(Node):
         self.get_logger().info(
             f'predicting attitude from {TOPIC_INERTIA}'
             + (f' + {TOPIC_INTERNAL_MOMENTUM}' if self._sub_momentum else ' (L_o = 0)')
-            + f"; integrator {self._pipeline.config.integrator}, QoS {v['qos_reliability']} "
+            + f'; integrator {self._pipeline.config.integrator}, kernel '
+              f'{active_kernel(self._pipeline.config.kernel)}, QoS {v["qos_reliability"]} '
               f"depth {v['qos_depth']}" + (f'; recording to {record_path}' if record_path else ''))
 
     @property
@@ -365,6 +367,7 @@ class AttitudePredictor(Node):
             ('pipeline_us_per_sample', f'{(self._pipeline_ns - pipe0) * 1e-3 / d_acc:.1f}'
              if d_acc else 'n/a'),
             ('resets', str(pipe.resets)),
+            ('kernel', active_kernel(pipe.config.kernel)),
             ('callback_errors', str(self._callback_errors)),
         ]
         values += self._measured_values()
