@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from satphase.core.kernel import active_kernel
 from satphase.core.progress import PROGRESS_EVERY, Progress, batched_progress
 from satphase.replay import replay_bag
 
@@ -98,7 +99,7 @@ def test_replay_shows_a_bar_on_a_terminal(tmp_path):
     assert code == 0, terminal
     assert 'replay: 100%' in terminal and 'sample/s' in terminal
     assert '1.20k/1.20k' in terminal       # the sample bag's 1201 samples
-    assert 'samples accepted: 1201' in out and 'kernel: python' in out
+    assert 'samples accepted: 1201' in out and f'kernel: {active_kernel()}' in out
 
 
 def test_quiet_and_no_terminal_show_no_bar(tmp_path):
@@ -131,7 +132,7 @@ def test_simulate_recover_report_show_bars(tmp_path):
 def test_replay_summary_names_the_kernel(tmp_path):
     summary = tmp_path / 's.json'
     replay_bag(SAMPLE, tmp_path / 'o.mcap', summary_path=summary)
-    assert json.loads(summary.read_text())['kernel'] == 'python'
+    assert json.loads(summary.read_text())['kernel'] == active_kernel()
 
 
 def test_no_matplotlib_or_tqdm_at_start_up():

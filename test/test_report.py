@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from satphase.core.kernel import active_kernel
 from satphase.core.report import LOOP_FIELD_UNITS, loop_columns
 from satphase.core.rotation import quat_conjugate, quat_multiply
 from satphase.core.scenarios import make_scenario
@@ -161,7 +162,8 @@ def test_report_of_the_sample_bag(tmp_path, sample_summary):
                 assert int(row[name]) == value, name
     text = out.read_text()
     assert 'samples accepted</th><td>1201<' in text
-    assert 'kernel</th><td>python<' in text and 'integrator</th><td>auto' in text
+    assert f'kernel</th><td>{sample_summary["kernel"]}<' in text
+    assert sample_summary['kernel'] == active_kernel() and 'integrator</th><td>auto' in text
     assert not list(tmp_path.glob('.*partial*')) and not list(pngs.glob('.*partial*'))
 
 
@@ -195,7 +197,7 @@ def test_report_of_a_replay_output(tmp_path, sample_summary):
     text = out.read_text()
     assert 'read from the bag' in text and 'rejections</th><td>0 (none)' in text
     run = load_run(replayed)
-    assert run.kernel == 'python' and run.samples == sample_summary['samples']
+    assert run.kernel == sample_summary['kernel'] and run.samples == sample_summary['samples']
     phases = {f.name: f for f in build_figures(run)}['phases']
     assert list(_line(phases, 'theta_m').get_ydata()) == \
         [loop['theta_m'] for loop in sample_summary['loops']]
