@@ -16,6 +16,10 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <!-- mcap is not packaged by rosdep on every distro: pip install mcap (see README). -->
+  <!-- satphase batch only: rosdep's python.yaml has no key for dask or distributed
+       (neither python3-dask nor python3-distributed, nor -pip variants): pip install
+       dask==2026.8.0 distributed==2026.8.0 (see README, "Fleet replay"), which brings
+       their own dependencies pinned in requirements.txt. -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,9 +1,11 @@
-"""The ``satphase`` command: simulate, replay, recover, info, record, demo.
+"""The ``satphase`` command: simulate, replay, batch, recover, info, record, demo.
 
-``simulate``/``replay``/``recover``/``info`` need no ROS install; ``record`` and ``demo``
-load the rclpy nodes (:mod:`satphase.nodes.recorder`, :mod:`satphase.nodes.demo`) only when
-used. Errors: a :class:`SatphaseError` prints ``error: <message>`` on stderr and exits 1;
-Ctrl-C exits 130; bad command-line usage exits 2 (argparse).
+``simulate``/``replay``/``batch``/``recover``/``info`` need no ROS install; ``record`` and
+``demo`` load the rclpy nodes (:mod:`satphase.nodes.recorder`, :mod:`satphase.nodes.demo`)
+only when used, ``batch`` loads dask (:mod:`satphase.batch_dask`) only when used. Errors: a
+:class:`SatphaseError` prints ``error: <message>`` on stderr and exits 1; Ctrl-C exits 130;
+bad command-line usage exits 2 (argparse, or a :class:`UsageError`). ``batch`` exits 1 when
+any bag failed.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from types import ModuleType
 from typing import Any, Sequence
 
 from satphase import __version__
-from satphase.errors import SatphaseError
+from satphase.errors import SatphaseError, UsageError
 
 _NODE_COMMANDS = {
     'record': ('satphase.nodes.recorder',
@@ -68,6 +70,29 @@ def _build_parser(load_node_command: str | None = None
     p.add_argument('--no-bag-parameters', action='store_true',
                    help="ignore the parameters stored in the input bag")
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
+
+    p = sub.add_parser('batch', help='replay many bags in parallel on Dask (local or a cluster)',
+                       description='Replay every input bag as satphase replay does, in '
+                                   'parallel on Dask distributed: OUTDIR/NAME.mcap and '
+                                   'OUTDIR/NAME.summary.json per bag, and the fleet tables '
+                                   'OUTDIR/loops.csv and OUTDIR/bags.csv. Exit 0 when every '
+                                   'bag succeeded, 1 when any failed, 2 for a usage error.')
+    p.add_argument('inputs', nargs='+', metavar='INPUT',
+                   help='bag (.mcap, .db3), rosbag2 folder, or directory searched for them')
+    p.add_argument('-o', '--output', required=True, metavar='OUTDIR',
+                   help='output directory (created if needed)')
+    p.add_argument('--params', metavar='FILE.yaml',
+                   help='ROS 2 parameter file (attitude_predictor or /** section)')
+    _add_param_option(p, 'parameter override')
+    p.add_argument('--workers', type=int, metavar='N',
+                   help='local worker processes, one thread each (default: the number of '
+                        'cores)')
+    p.add_argument('--scheduler', metavar='ADDRESS',
+                   help='run on the existing Dask cluster at ADDRESS (tcp://host:port); its '
+                        'workers must see the same paths (shared storage)')
+    p.add_argument('--force', action='store_true',
+                   help='replay every bag, even those whose outputs are up to date, and '
+                        'replace outputs no batch made')
 
     p = sub.add_parser('recover', help='salvage a damaged bag into a clean, indexed one')
     p.add_argument('input', help='damaged bag')
@@ -138,6 +163,41 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _batch_progress(progress: Any) -> None:
+    """One self-overwriting line on the terminal (stderr)."""
+    sys.stderr.write(f'\r\x1b[K{progress.done}/{progress.total} bags, '
+                     f'{progress.samples_per_s:,.0f} samples/s, {progress.failed} failed')
+    sys.stderr.flush()
+
+
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from satphase.batch import discover_inputs, plan_jobs, prepare_outdir, run_batch
+    from satphase.io.parameter_file import resolve_parameters
+
+    parameters = resolve_parameters(None, args.params, args.param)
+    jobs = plan_jobs(discover_inputs(args.inputs, args.output), args.output, parameters,
+                     force=args.force)
+    from satphase.batch_dask import DaskExecutor
+
+    execute = DaskExecutor(workers=args.workers, scheduler=args.scheduler)
+    prepare_outdir(args.output)
+    on_terminal = sys.stderr.isatty()
+    try:
+        outcome = run_batch(jobs, args.output, execute,
+                            on_progress=_batch_progress if on_terminal else None)
+    finally:
+        if on_terminal:
+            sys.stderr.write('\n')
+    for record in outcome.failed:
+        print(f'failed: {record.name} ({record.input}): {record.error}', file=sys.stderr)
+    samples = sum(r.samples for r in outcome.records if r.status == 'ok')
+    print(f'{len(outcome.records)} bags: {outcome.count("ok")} replayed, '
+          f'{outcome.count("skipped")} up to date, {len(outcome.failed)} failed; '
+          f'{samples} samples in {outcome.elapsed_s:.1f} s')
+    print(f'tables: {outcome.loops_table}, {outcome.bags_table}')
+    return 1 if outcome.failed else 0
+
+
 def _cmd_recover(args: argparse.Namespace) -> int:
     from satphase.io.recover import recover_bag
 
@@ -188,8 +248,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
-_COMMANDS = {'simulate': _cmd_simulate, 'replay': _cmd_replay, 'recover': _cmd_recover,
-             'info': _cmd_info}
+_COMMANDS = {'simulate': _cmd_simulate, 'replay': _cmd_replay, 'batch': _cmd_batch,
+             'recover': _cmd_recover, 'info': _cmd_info}
 
 
 def _one_line(message: str) -> str:
@@ -223,6 +283,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if module is not None:
             return int(module.run(args) or 0)
         return _COMMANDS[args.command](args)
+    except UsageError as err:
+        print(f'error: {_one_line(str(err))}', file=sys.stderr)
+        return 2
     except SatphaseError as err:
         print(f'error: {_one_line(str(err))}', file=sys.stderr)
         return 1

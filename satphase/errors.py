@@ -11,6 +11,11 @@ class SatphaseError(Exception):
     """Base class of every error satphase raises on purpose."""
 
 
+class UsageError(SatphaseError):
+    """Bad command-line usage found after parsing (a missing input, clashing output names):
+    the CLI exits 2 for it, as for an argparse error."""
+
+
 class ParameterError(SatphaseError):
     """An invalid parameter. The message names the parameter."""
 

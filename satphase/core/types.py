@@ -103,6 +103,17 @@ class LoopEvent:
         return asdict(self)
 
 
+#: The unit of every :class:`LoopEvent` field ('' for a count or a label), for tables.
+LOOP_FIELD_UNITS: dict[str, str] = {
+    'index': '', 'start_ns': 'ns', 'end_ns': 'ns', 'theta_m': 'rad',
+    'theta_geometric': 'rad', 'theta_dynamic': 'rad', 'theta_integrated': 'rad',
+    'formula_residual': 'rad', 'closure_gap': 'rad', 'solid_angle': 'sr',
+    'theta_m_unwrapped': 'rad', 'energy_min': 'J', 'energy_max': 'J',
+    'theta_bound_low': 'rad', 'theta_bound_high': 'rad', 'regime': '',
+    'momentum_norm': 'kg m^2/s',
+}
+
+
 @dataclass
 class FeedResult:
     """What one :meth:`AttitudeEstimator.feed` call produced.

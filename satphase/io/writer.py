@@ -17,6 +17,7 @@ No rclpy here: this module works without a ROS install.
 from __future__ import annotations
 
 import errno
+import glob
 import os
 import stat
 import struct
@@ -32,7 +33,7 @@ from satphase.io._mcap_writer import McapWriter
 from satphase.io.definitions import DEFINITIONS
 
 __all__ = ['LIBRARY', 'AtomicFile', 'BagWriter', 'RotatingBagWriter',
-           'bag_input_paths', 'check_output_path', 'same_file']
+           'bag_input_paths', 'check_output_path', 'partial_paths', 'same_file']
 
 #: The ``library`` string of the MCAP header of bags satphase writes.
 LIBRARY = f'satphase {_SATPHASE_VERSION} (mcap-python {_MCAP_VERSION})'
@@ -62,6 +63,14 @@ def bag_input_paths(bag: Path, files: Iterable[Path]) -> list[Path]:
     if bag.is_dir():
         paths.append(bag / 'metadata.yaml')
     return paths
+
+
+def partial_paths(path: str | os.PathLike[str]) -> list[Path]:
+    """The temporaries :class:`AtomicFile` left beside ``path`` (any pid), e.g. after a
+    ``kill -9``: for a caller that knows no writer of ``path`` is still running."""
+    target = Path(path)
+    pattern = _PARTIAL_NAME.format(name=glob.escape(target.name), pid='*')
+    return sorted(target.parent.glob(pattern))
 
 
 def check_output_path(output: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str]],

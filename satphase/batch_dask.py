@@ -1,0 +1,110 @@
+"""Fleet replay on Dask distributed: a :data:`satphase.batch.Executor` over a cluster.
+
+With no scheduler address a ``LocalCluster`` of ``workers`` processes (default: the number
+of cores) with one thread each runs here and is closed at the end; with one, the jobs go to
+that cluster (its workers must import the same satphase and see the same paths). One task
+per bag (:func:`satphase.batch.run_job`): a worker holds one bag's replay at a time, so its
+memory is bounded by one replay, and sends back a small record. A worker that dies in a
+task has that task rescheduled on another by the scheduler (up to
+``distributed.scheduler.allowed-failures`` times, then the bag fails with ``KilledWorker``).
+
+Imported only by ``satphase batch``: nothing else pays for dask.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any
+
+from distributed import Client, KilledWorker, LocalCluster, as_completed
+
+from satphase.batch import BagJob, BagRecord, code_fingerprint, failed_record, run_job
+from satphase.errors import SatphaseError, UsageError
+
+__all__ = ['DaskExecutor']
+
+#: Seconds to wait for a scheduler given by address.
+CONNECT_TIMEOUT_S = 20.0
+
+
+def _worker_code() -> str:
+    """Runs on each worker: the fingerprint of the satphase code it imports."""
+    return code_fingerprint()
+
+
+class DaskExecutor:
+    """Run batch jobs on a Dask cluster: ``DaskExecutor(workers=N)`` or
+    ``DaskExecutor(scheduler='tcp://host:8786')``; call it with ``(jobs, on_record)``."""
+
+    def __init__(self, *, workers: int | None = None, scheduler: str | None = None) -> None:
+        if workers is not None and workers < 1:
+            raise UsageError(f'--workers must be at least 1, got {workers}')
+        if workers is not None and scheduler is not None:
+            raise UsageError('--workers and --scheduler exclude each other: an existing '
+                             "cluster's workers are started with it")
+        self.workers = workers or os.cpu_count() or 1
+        self.scheduler = scheduler
+
+    @contextmanager
+    def _client(self) -> Iterator[Client]:
+        if self.scheduler is None:
+            # processes, one thread each: the replay holds the GIL, and a process per core
+            # bounds each worker's memory to the bag it replays.
+            with LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                              dashboard_address=None, silence_logs=logging.ERROR) as cluster:
+                with Client(cluster) as client:
+                    yield client
+            return
+        try:
+            client = Client(self.scheduler, timeout=CONNECT_TIMEOUT_S)
+        except ValueError as err:
+            raise UsageError(f'--scheduler {self.scheduler}: {err}') from err
+        except (OSError, TimeoutError) as err:
+            raise SatphaseError(f'cannot reach the Dask scheduler at {self.scheduler}: '
+                                f'{err}') from err
+        with client:
+            self._check_workers(client)
+            yield client
+
+    @staticmethod
+    def _check_workers(client: Client) -> None:
+        """Refuse workers running other satphase code: their outputs would differ."""
+        try:
+            codes: dict[str, Any] = client.run(_worker_code)
+        except Exception as err:     # an import error on a worker, reported as is
+            raise SatphaseError(f'the Dask workers cannot run satphase: '
+                                f'{type(err).__name__}: {err}') from err
+        mine = code_fingerprint()
+        other = sorted(w for w, code in codes.items() if code != mine)
+        if other:
+            raise SatphaseError(f'Dask worker(s) {", ".join(other)} run other satphase code '
+                                'than this one; install the same version on every worker')
+
+    def __call__(self, jobs: Sequence[BagJob], on_record: Callable[[BagRecord], None]
+                 ) -> None:
+        with self._client() as client:
+            job_of = {}
+            futures = []
+            for index, job in enumerate(jobs):
+                future = client.submit(run_job, job, key=f'satphase-replay-{index}',
+                                       pure=False)
+                job_of[future.key] = job
+                futures.append(future)
+            try:
+                for future in as_completed(futures):
+                    job = job_of[future.key]
+                    try:
+                        record = future.result()
+                    except KilledWorker as err:
+                        record = failed_record(
+                            job, 'every worker that ran it died (killed, or out of memory): '
+                                 f'{err}')
+                    except Exception as err:    # e.g. a worker that cannot import it
+                        record = failed_record(job, f'{type(err).__name__}: {err}')
+                    on_record(record)
+            except BaseException:
+                client.cancel(futures)
+                raise
