@@ -507,11 +507,13 @@ def prepare_outdir(outdir: str) -> None:
 
 def run_batch(jobs: Sequence[BagJob], outdir: str, execute: Executor, *,
               on_progress: Callable[[Progress], None] | None = None) -> BatchOutcome:
-    """Run the jobs that are not up to date on ``execute``, then write the fleet tables.
+    """Run the jobs that are not up to date on ``execute``, then write the fleet tables
+    (OUTDIR is created if needed).
 
     ``on_progress`` is called once the skipped bags are counted and after every bag.
     Temporaries of interrupted writers are removed at the end, even on Ctrl-C.
     """
+    prepare_outdir(outdir)
     records: dict[str, BagRecord] = {}
     pending = []
     for job in jobs:

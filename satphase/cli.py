@@ -171,7 +171,7 @@ def _batch_progress(progress: Any) -> None:
 
 
 def _cmd_batch(args: argparse.Namespace) -> int:
-    from satphase.batch import discover_inputs, plan_jobs, prepare_outdir, run_batch
+    from satphase.batch import discover_inputs, plan_jobs, run_batch
     from satphase.io.parameter_file import resolve_parameters
 
     parameters = resolve_parameters(None, args.params, args.param)
@@ -180,7 +180,6 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     from satphase.batch_dask import DaskExecutor
 
     execute = DaskExecutor(workers=args.workers, scheduler=args.scheduler)
-    prepare_outdir(args.output)
     on_terminal = sys.stderr.isatty()
     try:
         outcome = run_batch(jobs, args.output, execute,
