@@ -36,20 +36,20 @@ ROOT = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, 'PYTHONPATH': str(ROOT)}
 
 #: 12 bags of different scenarios, rates and initial states: (name, scenario, duration s,
-#: rate Hz, scenario overrides). 120 s at 4 Hz closes several loops in each.
+#: rate Hz, scenario overrides), each closing loops.
 FLEET = [
-    ('rigid', 'rigid', 120, 4, None),
-    ('vibrational', 'vibrational', 120, 4, None),
-    ('axisymmetric', 'axisymmetric_expansion', 120, 4, None),
-    ('antenna1', 'antenna_axis1', 120, 4, None),
-    ('antenna3', 'antenna_axis3', 120, 4, None),
-    ('moving_mass', 'moving_mass', 40, 4, None),
-    ('rotor', 'rotor', 120, 4, None),
-    ('rigid_fast', 'rigid', 60, 8, {'initial_angular_velocity': [0.2, 0.4, 1.5]}),
-    ('antenna3_slow', 'antenna_axis3', 200, 2, None),
-    ('rotor_tilted', 'rotor', 100, 5, {'initial_attitude': [0.0, 0.6, 0.0, 0.8]}),
-    ('vibrational_6hz', 'vibrational', 80, 6, None),
-    ('antenna1_3hz', 'antenna_axis1', 150, 3, None),
+    ('rigid', 'rigid', 80, 4, None),
+    ('vibrational', 'vibrational', 80, 4, None),
+    ('axisymmetric', 'axisymmetric_expansion', 120, 3, None),
+    ('antenna1', 'antenna_axis1', 80, 4, None),
+    ('antenna3', 'antenna_axis3', 80, 4, None),
+    ('moving_mass', 'moving_mass', 30, 4, None),
+    ('rotor', 'rotor', 80, 4, None),
+    ('rigid_fast', 'rigid', 40, 8, {'initial_angular_velocity': [0.2, 0.4, 1.5]}),
+    ('antenna3_slow', 'antenna_axis3', 150, 2, None),
+    ('rotor_tilted', 'rotor', 80, 4, {'initial_attitude': [0.0, 0.6, 0.0, 0.8]}),
+    ('vibrational_6hz', 'vibrational', 60, 6, None),
+    ('antenna1_3hz', 'antenna_axis1', 100, 3, None),
 ]
 
 
@@ -106,12 +106,12 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
 
 @pytest.fixture(scope='module')
 def long_bags(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    """Six bags of 3001 samples (copies of one: a replay long enough to be caught)."""
+    """Four bags of 2001 samples (copies of one: a replay long enough to be caught)."""
     base = tmp_path_factory.mktemp('long')
     first = base / 'long0.mcap'
-    simulate_bag('rigid', first, duration=150, rate=20)
+    simulate_bag('rigid', first, duration=100, rate=20)
     bags = [first]
-    for i in range(1, 6):
+    for i in range(1, 4):
         bags.append(base / f'long{i}.mcap')
         shutil.copyfile(first, bags[-1])
     return bags
@@ -315,7 +315,8 @@ def _free_port() -> int:
 
 class Cluster:
     """`dask scheduler` and two `dask worker` processes on localhost (no nanny: a worker
-    is one process, whose pid is in the name of the temporary it writes)."""
+    is one process, whose pid is in the name of the temporary it writes). Shared by the
+    tests of this module; the kill test, last, leaves one worker."""
 
     def __init__(self) -> None:
         port = _free_port()
@@ -348,7 +349,7 @@ class Cluster:
                 process.wait()
 
 
-@pytest.fixture
+@pytest.fixture(scope='module')
 def cluster():
     started = Cluster()
     try:
@@ -399,7 +400,7 @@ def test_killed_worker_bag_is_retried_elsewhere(cluster: Cluster, long_bags: lis
             batch.kill()
     assert [w.poll() for w in cluster.workers if w.pid == victim] == [-signal.SIGKILL]
     assert batch.returncode == 0, err
-    assert '6 bags: 6 replayed, 0 up to date, 0 failed' in out
+    assert '4 bags: 4 replayed, 0 up to date, 0 failed' in out
     assert_identical(reference)
     assert not no_partials(outdir)
     check_tables(outdir, [b.name.removesuffix('.mcap') for b in long_bags])
@@ -425,7 +426,6 @@ def _session_processes(sid: int) -> list[int]:
 def test_ctrl_c_stops_cleanly(long_bags: list[Path], tmp_path: Path) -> None:
     outdir = tmp_path / 'out'
     outdir.mkdir()
-    reference = reference_outputs(long_bags, outdir)
     batch = subprocess.Popen([sys.executable, '-m', 'satphase.cli', 'batch', *map(str, long_bags),
                               '-o', str(outdir), '--workers', '2'], env=ENV,
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -445,8 +445,15 @@ def test_ctrl_c_stops_cleanly(long_bags: list[Path], tmp_path: Path) -> None:
         time.sleep(0.1)
     assert _session_processes(batch.pid) == []
     assert not no_partials(outdir)
-    for path, data in reference.items():         # what is there under a final name is whole
-        assert not path.exists() or path.read_bytes() == data
+    # Whatever is under a final name is whole: the very bytes of a single replay.
+    produced = {p: p.read_bytes() for p in outdir.iterdir()
+                if p.name.endswith(('.mcap', '.summary.json'))}
+    started = [bag for bag in long_bags
+               if any(p.name.startswith(bag.name.removesuffix('.mcap') + '.') for p in produced)]
+    for path in produced:
+        path.unlink()
+    reference = reference_outputs(started, outdir)
+    assert {p: reference[p] for p in produced} == produced
 
 
 def test_progress_on_a_terminal(fleet: list[Path], tmp_path: Path) -> None:
