@@ -1,4 +1,5 @@
-"""Run every benchmark (``make bench``): replay vs the I/O floor, then the live graph."""
+"""Run every benchmark (``make bench``): replay vs the I/O floor, the live graph, then the
+fleet batch speed-up."""
 import subprocess
 import sys
 from pathlib import Path
@@ -8,7 +9,7 @@ HERE = Path(__file__).resolve().parent
 
 def main() -> int:
     status = 0
-    for script in ('bench_replay.py', 'bench_live.py'):
+    for script in ('bench_replay.py', 'bench_live.py', 'bench_batch.py'):
         path = HERE / script
         if not path.exists():
             print(f'(skipping {script}: not present)')
