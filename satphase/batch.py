@@ -436,7 +436,7 @@ def _write_file(path: str, data: bytes) -> None:
         target.discard()
 
 
-def write_tables(outdir: str, jobs: Sequence[BagJob], records: Mapping[str, BagRecord]
+def write_tables(outdir: str, jobs: Sequence[BagJob], records: dict[str, BagRecord]
                  ) -> tuple[str, str]:
     """Write ``loops.csv`` (from the summaries on disk) and ``bags.csv``; return their paths.
 
