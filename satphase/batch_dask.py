@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
@@ -48,13 +50,28 @@ class DaskExecutor:
         self.workers = workers or os.cpu_count() or 1
         self.scheduler = scheduler
 
+    def _local_cluster(self) -> LocalCluster:
+        """Processes, one thread each: the replay holds the GIL, and a process per core
+        bounds each worker's memory to the bag it replays.
+
+        The workers are spawned with SIGINT ignored (an ignored signal survives exec): a
+        terminal's Ctrl-C, sent to the whole process group, then reaches this process
+        alone, which closes the cluster; a worker never dies of it half started, with a
+        traceback. (This process ignores it too while the cluster starts, a few seconds.)
+        """
+        in_main_thread = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main_thread else None
+        try:
+            return LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                dashboard_address=None, silence_logs=logging.CRITICAL)
+        finally:
+            if in_main_thread:
+                signal.signal(signal.SIGINT, previous)
+
     @contextmanager
     def _client(self) -> Iterator[Client]:
         if self.scheduler is None:
-            # processes, one thread each: the replay holds the GIL, and a process per core
-            # bounds each worker's memory to the bag it replays.
-            with LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                              dashboard_address=None, silence_logs=logging.ERROR) as cluster:
+            with self._local_cluster() as cluster:
                 with Client(cluster) as client:
                     yield client
             return

@@ -440,6 +440,7 @@ def test_ctrl_c_stops_cleanly(long_bags: list[Path], tmp_path: Path) -> None:
         if batch.poll() is None:
             os.killpg(batch.pid, signal.SIGKILL)
     assert batch.returncode == 130, err
+    assert err.strip() == 'interrupted'          # no worker traceback, no log noise
     deadline = time.monotonic() + 20
     while _session_processes(batch.pid) and time.monotonic() < deadline:
         time.sleep(0.1)
