@@ -32,6 +32,14 @@ __all__ = ['DaskExecutor']
 CONNECT_TIMEOUT_S = 20.0
 
 
+def _cores() -> int:
+    """The cores this process may run on (its affinity: a container's or taskset's)."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except AttributeError:      # not on Linux
+        return os.cpu_count() or 1
+
+
 def _worker_code() -> str:
     """Runs on each worker: the fingerprint of the satphase code it imports."""
     return code_fingerprint()
@@ -47,7 +55,7 @@ class DaskExecutor:
         if workers is not None and scheduler is not None:
             raise UsageError('--workers and --scheduler exclude each other: an existing '
                              "cluster's workers are started with it")
-        self.workers = workers or os.cpu_count() or 1
+        self.workers = workers or _cores()
         self.scheduler = scheduler
 
     def _local_cluster(self) -> LocalCluster:
