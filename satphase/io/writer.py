@@ -69,7 +69,8 @@ def partial_paths(path: str | os.PathLike[str]) -> list[Path]:
     """The temporaries :class:`AtomicFile` left beside ``path`` (any pid), e.g. after a
     ``kill -9``: for a caller that knows no writer of ``path`` is still running."""
     target = Path(path)
-    pattern = _PARTIAL_NAME.format(name=glob.escape(target.name), pid='*')
+    # Every field but the name is a wildcard (str.format ignores one the pattern lacks).
+    pattern = _PARTIAL_NAME.format(name=glob.escape(target.name), host='*', pid='*')
     return sorted(target.parent.glob(pattern))
 
 
