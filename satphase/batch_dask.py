@@ -70,8 +70,12 @@ class DaskExecutor:
         in_main_thread = threading.current_thread() is threading.main_thread()
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main_thread else None
         try:
+            # No dashboard; the scheduler's HTTP server on any free local port (its default,
+            # 8787, may be another cluster's: a warning on stderr).
             return LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                dashboard_address=None, silence_logs=logging.CRITICAL)
+                                dashboard_address=None, silence_logs=logging.CRITICAL,
+                                scheduler_kwargs={'dashboard': False,
+                                                  'dashboard_address': '127.0.0.1:0'})
         finally:
             if in_main_thread:
                 signal.signal(signal.SIGINT, previous)

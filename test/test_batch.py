@@ -167,7 +167,7 @@ def test_batch_outputs_identical_to_single_replays(fleet: list[Path], tmp_path: 
     r = satphase('batch', *fleet, '-o', outdir, '--workers', 2)
     assert r.returncode == 0, r.stderr
     assert '12 bags: 12 replayed, 0 up to date, 0 failed' in r.stdout
-    assert '\r' not in r.stderr          # no progress line when stderr is no terminal
+    assert r.stderr == ''                # no progress line when stderr is no terminal, no log
     assert_identical(reference)
     names = [name for name, *_ in FLEET]
     check_tables(outdir, names)
@@ -440,7 +440,7 @@ def test_ctrl_c_stops_cleanly(long_bags: list[Path], tmp_path: Path) -> None:
         if batch.poll() is None:
             os.killpg(batch.pid, signal.SIGKILL)
     assert batch.returncode == 130, err
-    assert err.strip() == 'interrupted'          # no worker traceback, no log noise
+    assert err.strip() == 'interrupted', err     # no worker traceback, no log noise
     deadline = time.monotonic() + 20
     while _session_processes(batch.pid) and time.monotonic() < deadline:
         time.sleep(0.1)
