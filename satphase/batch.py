@@ -378,11 +378,13 @@ def run_job(job: BagJob) -> BagRecord:
         base = {'input': os.path.realpath(job.input), 'fingerprint': job.fingerprint,
                 'satphase': __version__}
         _write_sidecar(job, {**base, 'state': _STARTED})
+        # Taken before the replay: an input changed meanwhile is not up to date next time.
+        inputs = _input_signature(job.input)
         result = replay_bag(job.input, job.output, job.parameters, overwrite=True,
                             summary_path=job.summary)
         wall = time.perf_counter() - start
         _write_sidecar(job, {**base, 'state': _COMPLETE, 'wall_s': wall,
-                             'input_files': _input_signature(job.input),
+                             'input_files': inputs,
                              'outputs': [_signature(job.output), _signature(job.summary)]})
     except (SatphaseError, OSError) as err:
         return failed_record(job, str(err), time.perf_counter() - start)
