@@ -113,7 +113,7 @@ LOOP_FIELD_UNITS: dict[str, str] = {
     'theta_bound_high': 'rad', 'regime': '', 'momentum_norm': 'kg m^2/s',
     # The measured-attitude check (None on a loop no measurement covers).
     'theta_measured': 'rad', 'phase_residual': 'rad',
-    'phase_noise_gain': '1 (multiplies the measurement noise)',
+    'phase_noise_gain': '1',   # dimensionless: multiplies the measurement noise
 }
 
 
