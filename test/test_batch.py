@@ -26,7 +26,8 @@ import pytest
 from satphase import cli
 from satphase.batch import (LOOP_FIELDS, STATUS_FAILED, STATUS_OK, STATUS_SKIPPED, discover_inputs,
                             plan_jobs, run_batch, run_sequential)
-from satphase.core.types import LOOP_FIELD_UNITS, REJECTION_REASONS
+from satphase.core.report import LOOP_FIELD_UNITS
+from satphase.core.types import REJECTION_REASONS
 from satphase.errors import UsageError
 from satphase.io import messages as M
 from satphase.io.writer import BagWriter
