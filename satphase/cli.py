@@ -112,15 +112,18 @@ def _format_replay(result: Any) -> str:
         lines.append(f'  estimator resets on time jumps: {result.resets}')
     if result.replaced_topics:
         lines.append('  replaced input topics: ' + ', '.join(result.replaced_topics))
-    lines.append(f'  loops: {len(result.loops)}')
+    from satphase.core.types import KIND_OPEN_ARC
+
+    arcs = sum(1 for loop in result.loops if loop.kind == KIND_OPEN_ARC)
+    lines.append(f'  loops: {len(result.loops) - arcs}' + (f', open arcs: {arcs}' if arcs else ''))
     if result.loops:
         lines.append(f"  {'loop':>4} {'end [s]':>10} {'theta_m':>13} {'integrated':>13} "
-                     f"{'residual':>10}  regime")
+                     f"{'residual':>10}  {'kind':<8} regime")
         origin = result.loops[0].start_ns
         for loop in result.loops:
             lines.append(f'  {loop.index:>4} {(loop.end_ns - origin) * 1e-9:>10.3f} '
                          f'{loop.theta_m:>+13.9f} {loop.theta_integrated:>+13.9f} '
-                         f'{loop.formula_residual:>10.2e}  {loop.regime}')
+                         f'{loop.formula_residual:>10.2e}  {loop.kind:<8} {loop.regime}')
     if result.damage:
         lines.append(f'  input damage: {result.damage}')
     return '\n'.join(lines)

@@ -251,7 +251,8 @@ def test_loop_phase_message() -> None:
     from satphase.core.types import LoopEvent
 
     loop = LoopEvent(3, 10, 2 * 10**9 + 5, 0.5, 0.25, 0.25, 0.5, 1e-15, 0.0, 1.0, 0.5, 1.0,
-                     1.5, None, None, 'axis_3', 2.0)
+                     1.5, None, None, 'axis_3', 2.0, 'open_arc', 10**9 + 7, 0.25, 1.5, 9.0, None,
+                     'undetermined', None, -1, 0, 1.5)
     stamp, frame, statuses = M.decode_diagnostic_array(M.encode_loop_phase(loop, 1e-3))
     assert stamp == loop.end_ns and len(statuses) == 1
     level, name, _message, _hw, values = statuses[0]
@@ -259,3 +260,6 @@ def test_loop_phase_message() -> None:
     parsed = loop_from_values(dict(values))
     assert parsed['theta_m'] == 0.5 and parsed['end_ns'] == loop.end_ns
     assert parsed['theta_bound_low'] is None
+    assert M.decode_loop_phase(M.encode_loop_phase(loop, 1e-3)) == [loop]
+    assert parsed['kind'] == 'open_arc' and parsed['separatrix_crossing_ns'] == 10**9 + 7
+    assert parsed['regime_observed'] is None and parsed['azimuth_rate_sign'] == -1

@@ -48,6 +48,7 @@ class EstimatorConfig:
     interpolation_lookahead: int = _default('interpolation_lookahead')
     triangle_tolerance: float = _default('triangle_tolerance')
     loop_closure_fraction: float = _default('loop_closure_fraction')
+    open_arc_periods: float = _default('open_arc_periods')
     internal_momentum_zero: float = _default('internal_momentum_zero')
     extra: Mapping[str, Any] = field(default_factory=dict, compare=False)
 

@@ -13,7 +13,8 @@ sides.
 
 Loops and their phases are accounted in :mod:`satphase.core.loops`; this module finds the
 return of Pi inside a substep (a root of the return function, by re-stepping: the
-integrator's own dense output) and closes the loop there.
+integrator's own dense output) and closes the loop there, or ends it as an open arc at a
+sample once it has run ``open_arc_periods`` rigid-body periods without a return.
 """
 
 from __future__ import annotations
@@ -32,14 +33,14 @@ from satphase.core.config import EstimatorConfig
 from satphase.core.inertia import symmetric_apply, symmetric_eigenvalues, symmetric_inverse
 from satphase.core.integrator import AdaptiveStepper, StepResult
 from satphase.core.interpolation import WeightCache, conditioned_stencil, lagrange_weights
-from satphase.core.loops import LoopRecord
+from satphase.core.loops import LoopRecord, speed_bound_rate
 from satphase.core.rotation import (quat_from_rotvec, quat_multiply, quat_normalize, quat_rotate,
                                     quat_rotate_inverse)
-from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_NON_FINITE,
-                                 REASON_NOT_POSITIVE_DEFINITE, REASON_OUT_OF_ORDER,
-                                 REASON_OUT_OF_RANGE, REASON_TRIANGLE_INEQUALITY, FeedResult,
-                                 Inertia6, LoopEvent, Quaternion, StateOutput, TelemetrySample,
-                                 Vector3)
+from satphase.core.types import (KIND_LOOP, KIND_OPEN_ARC, REASON_INTEGRATION_FAILED,
+                                 REASON_NON_FINITE, REASON_NOT_POSITIVE_DEFINITE,
+                                 REASON_OUT_OF_ORDER, REASON_OUT_OF_RANGE,
+                                 REASON_TRIANGLE_INEQUALITY, FeedResult, Inertia6, LoopEvent,
+                                 Quaternion, StateOutput, TelemetrySample, Vector3)
 from satphase.errors import IntegrationError
 
 _NS = 1e-9
@@ -73,6 +74,7 @@ class _Sample:
     fields: tuple[float, ...]          # (J six entries, v = J L_o), J = I^-1
     separatrix_inverse: float          # 1 / I2 (middle principal moment), 1/(kg m^2)
     internal_norm: float               # |L_o|, kg m^2/s
+    moments: tuple[float, float, float]  # principal moments, ascending, kg m^2
 
 
 @dataclass(slots=True)
@@ -96,12 +98,12 @@ class _Snapshot:
 
 
 _Problem = tuple[str, str]
-_NO_VALUES = ((0.0,) * 6, (0.0,) * 3, 0.0)
+_NO_VALUES = ((0.0,) * 6, (0.0,) * 3, (0.0,) * 3)
 
 
 def _inspect(sample: TelemetrySample, triangle_tolerance: float
-             ) -> tuple[_Problem | None, Inertia6, Vector3, float]:
-    """(problem, inertia, internal momentum, middle principal moment) of a sample.
+             ) -> tuple[_Problem | None, Inertia6, Vector3, tuple[float, float, float]]:
+    """(problem, inertia, internal momentum, principal moments ascending) of a sample.
 
     ``problem`` is (reason, detail) if the sample is physically invalid (stamps are not
     checked here), else None and the values are the sample's, as floats.
@@ -137,7 +139,7 @@ def _inspect(sample: TelemetrySample, triangle_tolerance: float
     elif low + mid < high * (1.0 - triangle_tolerance):
         problem = (REASON_TRIANGLE_INEQUALITY,
                    f'principal moments {low!r} + {mid!r} < {high!r} kg m^2 (no physical body)')
-    return problem, inertia, internal, mid
+    return problem, inertia, internal, (low, mid, high)
 
 
 def _omega_energy(fields: Sequence[float], momentum: Vector3) -> tuple[Vector3, float]:
@@ -172,9 +174,9 @@ class AttitudeEstimator:
     last_stamp_ns : int or None
         Stamp of the last accepted sample since the last reset, None before one.
     loops_closed : int
-        Loops of Pi closed.
+        Events of Pi reported: closed loops and open arcs (``LoopEvent.kind``).
     last_loop : LoopEvent or None
-        The last loop closed.
+        The last event reported.
     substeps : int
         Integration substeps the step-size control accepted.
     rejected_substeps : int
@@ -234,7 +236,7 @@ class AttitudeEstimator:
 
     def feed(self, sample: TelemetrySample) -> FeedResult:
         """Validate and integrate one sample; see :class:`FeedResult`."""
-        problem, inertia, internal, middle = _inspect(sample, self.config.triangle_tolerance)
+        problem, inertia, internal, moments = _inspect(sample, self.config.triangle_tolerance)
         if problem is None and self.last_stamp_ns is not None and \
                 sample.stamp_ns <= self.last_stamp_ns:
             problem = (REASON_OUT_OF_ORDER,
@@ -250,7 +252,7 @@ class AttitudeEstimator:
         self.last_stamp_ns = sample.stamp_ns
         result = FeedResult(True)
         try:
-            entry = self._prepare(sample.stamp_ns, inertia, internal, middle)
+            entry = self._prepare(sample.stamp_ns, inertia, internal, moments)
             if origin_ns is None:
                 self._initialise(entry, sample, result)
             else:
@@ -346,11 +348,13 @@ class AttitudeEstimator:
         self.last_loop = snapshot.last_loop
 
     @staticmethod
-    def _prepare(stamp_ns: int, inertia: Inertia6, internal: Vector3, middle: float) -> _Sample:
+    def _prepare(stamp_ns: int, inertia: Inertia6, internal: Vector3,
+                 moments: tuple[float, float, float]) -> _Sample:
         inverse = symmetric_inverse(inertia)
         v = symmetric_apply(inverse, internal)
-        return _Sample(stamp_ns, inverse + v, 1.0 / middle,
-                       math.sqrt(internal[0] ** 2 + internal[1] ** 2 + internal[2] ** 2))
+        return _Sample(stamp_ns, inverse + v, 1.0 / moments[1],
+                       math.sqrt(internal[0] ** 2 + internal[1] ** 2 + internal[2] ** 2),
+                       moments)
 
     def _initialise(self, entry: _Sample, sample: TelemetrySample, result: FeedResult) -> None:
         config = self.config
@@ -385,10 +389,15 @@ class AttitudeEstimator:
         if self._norm <= 0.0:
             self._loop = None  # L = 0: no phase, purely geometric motion (no loops)
             return
-        index = 0 if self._loop is None else self._loop.index + 1
+        previous = self._loop
+        if previous is None:
+            index = 0
+            speed = LoopRecord.speed_at(entry.fields, self._momentum)
+            bound_rate = speed_bound_rate(entry, self._norm)
+        else:   # the state where the previous event ended
+            index, speed, bound_rate = previous.index + 1, previous.speed, previous.bound_rate
         self._loop = LoopRecord(index, self._time, stamp_ns, self._attitude, self._momentum,
-                                self._norm, energy, entry.separatrix_inverse,
-                                entry.internal_norm)
+                                self._norm, energy, entry, speed, bound_rate)
 
     # ------------------------------------------------------------------ integration
     def _stencil(self, end: int, last: int) -> tuple[list[_Sample], int]:
@@ -468,9 +477,11 @@ class AttitudeEstimator:
                          (t_right_ns - origin_ns) * _NS)
             s = s_b
         omega, energy = _omega_energy(right_entry.fields, self._momentum)
-        if self._loop is not None:
-            self._loop.add_sample(energy, right_entry.separatrix_inverse,
-                                  right_entry.internal_norm)
+        loop = self._loop
+        if loop is not None:
+            loop.add_sample(self._time, self._momentum, energy, right_entry)
+            if loop.periods >= self.config.open_arc_periods:
+                self._close_loop(right_entry, result, KIND_OPEN_ARC)
         result.states.append(StateOutput(t_right_ns, self._attitude, self._momentum, omega))
 
     def _take_step(self, h: float, fields: list[list[float]]) -> StepResult:
@@ -491,11 +502,12 @@ class AttitudeEstimator:
         """Make ``advanced`` (= ``self._advance(step)``) the state at ``time``."""
         self._attitude, momentum = advanced
         self._momentum = momentum
+        duration = time - self._time
         self._time = time
         self._energy = energy = _omega_energy(end_fields, momentum)[1]
         loop = self._loop
         if loop is not None and loop.add_step(step.dynamic, step.solid, energy, end_fields,
-                                              momentum):
+                                              momentum, duration):
             self.gauge_changes += 1
 
     def _close_at_return(self, loop: LoopRecord, g_end: float, h: float,
@@ -533,12 +545,14 @@ class AttitudeEstimator:
         self._close_loop(right_entry, result)
         return s_star
 
-    def _close_loop(self, entry: _Sample, result: FeedResult) -> None:
-        """Close the loop at the current state and start the next one there."""
+    def _close_loop(self, entry: _Sample, result: FeedResult, kind: str = KIND_LOOP) -> None:
+        """End the loop at the current state as ``kind`` (a return, or an open arc) and start
+        the next one there (``entry``: the sample at or after the current time)."""
         loop = self._loop
         assert loop is not None and self._origin_ns is not None
         event = loop.close(self._attitude, self._momentum, self._spatial, self._time,
-                           self._origin_ns, self.config.internal_momentum_zero)
+                           self._origin_ns, self.config.internal_momentum_zero, self._energy,
+                           entry, kind)
         result.loops.append(event)
         self.loops_closed += 1
         self.last_loop = event

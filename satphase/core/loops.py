@@ -15,6 +15,27 @@ independent data:
 - ``theta_dynamic = (1/|L|) int omega_B . Pi dt`` (quadrature along the steps);
 - ``theta_integrated``: angle of R(t2) G^T R(t1)^T about L/|L| from the attitude alone.
 
+Open arcs. A loop that has not returned after ``open_arc_periods`` rigid-body periods ends as
+an open arc at that sample, and the next loop starts there. The count is int dt / T_RB(t),
+T_RB the period of the rigid body with the current principal moments, |L| and energy
+(:func:`satphase.core.rigid_body.rigid_body_period`), summed at the samples: a loop that
+closes takes one such period (exactly for a rigid or vibrating body, 0.59 to 1.01 on the
+scenarios), so a count well above one means Pi no longer comes back near its start (after a
+separatrix crossing it circles another axis). The watchdog is chosen over "one revolution
+about the axis Pi now circles" because it needs no axis (a gyrostat, a non-diagonal inertia)
+and costs one closed form per sample, not per substep. An arc's phase is the paper's
+parallel transport: the arc is closed by the geodesic and its horizontal lift exactly as a
+loop's gap, so the formula check holds for arcs too and the events' unwrapped phases add up
+to the total rotation about L.
+
+The paper's Section 4, per event: the arc length of Pi (trapezoid rule on |Pi'| at the
+substep ends: relative error ~ (|omega| h)^2 / 12, below 1e-4 at the default tolerance) and
+its bound l int a^-1 (l + |L_o|) dt (a^-1 (l + |L_o|) per telemetry interval taken as the
+larger of its two samples'); under the paper's conditions (I diagonal in fixed body axes
+with I1 < I2 < I3, L_o zero) the predicted regime, the return-time lower bound and the sign
+of d phi/dt (eq. ``angulos``), checked between samples; and the observed regime from the
+signs of Pi along the principal axes.
+
 A loop is kept as running sums (:class:`LoopRecord`): memory independent of its length.
 """
 
@@ -22,13 +43,63 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Protocol
 
+from satphase.core.rigid_body import rigid_body_period
 from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate, quat_multiply,
                                     triangle_solid_angle, wrap_angle)
-from satphase.core.types import LoopEvent, Quaternion, Vector3
+from satphase.core.types import KIND_LOOP, LoopEvent, Quaternion, Vector3
 
 #: Switch the solid-angle gauge when the curve comes within 60 degrees of the Dirac string.
 _GAUGE_SWITCH = 0.5
+#: I^-1 counts as diagonal when its off-diagonal entries sum to at most this fraction of its
+#: largest entry (the paper's case I = diag(I1, I2, I3); round-off of a rotated frame).
+_DIAGONAL_SLACK = 1e-12
+#: The watchdog's period count is updated once this fraction of a rigid-body period has passed.
+_PERIOD_STEP = 0.01
+#: Index in (J six entries) of the diagonal entry of each body axis; the next two axes of each.
+_DIAGONAL = (0, 3, 5)
+_NEXT = ((1, 2), (2, 0), (0, 1))
+
+
+class SampleValues(Protocol):
+    """What a loop needs of a telemetry sample (the estimator's accepted sample)."""
+
+    @property
+    def fields(self) -> tuple[float, ...]:
+        """(J six entries, v = J L_o), J = I^-1."""
+
+    @property
+    def moments(self) -> tuple[float, float, float]:
+        """Principal moments, ascending, kg m^2."""
+
+    @property
+    def separatrix_inverse(self) -> float:
+        """1 / I2, 1/(kg m^2)."""
+
+    @property
+    def internal_norm(self) -> float:
+        """|L_o|, kg m^2/s."""
+
+
+def principal_order(fields: Sequence[float]) -> tuple[int, int, int] | None:
+    """Body axes (i1, i2, i3) of the principal moments I1 < I2 < I3 when J = I^-1
+    (``fields``' first six entries) is diagonal with distinct entries, else None."""
+    jxx, jxy, jxz, jyy, jyz, jzz = fields[0], fields[1], fields[2], fields[3], fields[4], \
+        fields[5]
+    if abs(jxy) + abs(jxz) + abs(jyz) > _DIAGONAL_SLACK * max(jxx, jyy, jzz):
+        return None
+    if jxx == jyy or jyy == jzz or jxx == jzz:
+        return None
+    # The smallest moment has the largest entry of J.
+    (_, i3), (_, i2), (_, i1) = sorted(((jxx, 0), (jyy, 1), (jzz, 2)))
+    return i1, i2, i3
+
+
+def speed_bound_rate(sample: SampleValues, momentum_norm: float) -> float:
+    """a^-1 (l + |L_o|) at a sample (1/s), a the smallest principal moment: |Pi'| <= l times
+    this (the paper's arc-length bound)."""
+    return (momentum_norm + sample.internal_norm) / sample.moments[0]
 
 
 def regime_sign(energy: float, momentum_norm: float, separatrix_inverse: float) -> int:
@@ -48,12 +119,32 @@ class LoopRecord:
     int omega_B . Pi dt so far; ``max_gap2``: the largest |Pi - Pi1|^2 so far; ``last_g``:
     the return function g at the last committed point; ``internal_max``: the largest |L_o|
     seen; ``crossed``: Pi changed sides of the separatrix (``regime_sign``) at a sample.
+
+    Open arcs and the paper's Section 4: ``periods``: int dt / T_RB to ``period_time`` (T_RB
+    evaluated at a sample once ``period_step``, a hundredth of the last T_RB, has passed);
+    ``sample_time``, ``sample_momentum``: time and Pi of the last sample (the start at
+    first); ``speed``: |Pi'| at the last committed point; ``arc_length``: int |Pi'| dt;
+    ``bound_integral``: int a^-1 (l + |L_o|) dt to ``sample_time``; ``bound_rate``: its
+    integrand at the last sample; ``inverse_smallest_max``: the largest a^-1;
+    ``separatrix_inverse_min``/``_max``: the range of 1/I2; ``excess``,
+    ``separatrix_inverse``: E - l^2/(2 I2) and 1/I2 at the last sample; ``crossing_time``,
+    ``crossing_energy``: the first crossing of the separatrix energy (None before one);
+    ``axes``: the body axes (i1, i2, i3) of I1 < I2 < I3 while I stayed diagonal in them
+    (None once it did not); ``flipped_1``/``_3``: Pi_i1 / Pi_i3 changed sign at a sample;
+    ``reversals_1``/``_3``: sample intervals whose turn about e_i1 / e_i3 had the sign
+    opposite to the one ``angulos`` gives.
     """
 
     __slots__ = ('index', 'start_time', 'start_ns', 'start_attitude', 'start_momentum',
                  'norm', 'inverse_norm', 'start_direction', 'gauge', 'solid', 'dynamic',
                  'energy_min', 'energy_max', 'max_gap2', 'last_g', 'internal_max',
-                 'regime_sign', 'crossed')
+                 'regime_sign', 'crossed',
+                 # open arcs and the paper's bounds and conditions
+                 'periods', 'period_time', 'period_step', 'sample_time', 'sample_momentum',
+                 'speed', 'arc_length', 'bound_integral', 'bound_rate', 'inverse_smallest_max',
+                 'separatrix_inverse_min', 'separatrix_inverse_max', 'excess',
+                 'separatrix_inverse', 'crossing_time', 'crossing_energy', 'axes',
+                 'flipped_1', 'flipped_3', 'reversals_1', 'reversals_3')
 
     index: int
     start_time: float
@@ -73,10 +164,34 @@ class LoopRecord:
     internal_max: float
     regime_sign: int
     crossed: bool
+    periods: float
+    period_time: float
+    period_step: float
+    sample_time: float
+    sample_momentum: Vector3
+    speed: float
+    arc_length: float
+    bound_integral: float
+    bound_rate: float
+    inverse_smallest_max: float
+    separatrix_inverse_min: float
+    separatrix_inverse_max: float
+    excess: float
+    separatrix_inverse: float
+    crossing_time: float | None
+    crossing_energy: float | None
+    axes: tuple[int, int, int] | None
+    flipped_1: bool
+    flipped_3: bool
+    reversals_1: int
+    reversals_3: int
 
     def __init__(self, index: int, time: float, stamp_ns: int, attitude: Quaternion,
                  momentum: Vector3, momentum_norm: float, energy: float,
-                 separatrix_inverse: float, internal_norm: float) -> None:
+                 sample: SampleValues, speed: float, bound_rate: float) -> None:
+        """``sample``: the telemetry sample at or after the start; ``speed``: |Pi'| at the
+        start; ``bound_rate``: a^-1 (l + |L_o|) of the sample at or before the start."""
+        separatrix_inverse = sample.separatrix_inverse
         self.index = index
         self.start_time = time
         self.start_ns = stamp_ns
@@ -92,9 +207,31 @@ class LoopRecord:
         self.energy_max = energy
         self.max_gap2 = 0.0
         self.last_g = 0.0
-        self.internal_max = internal_norm
+        self.internal_max = sample.internal_norm
         self.regime_sign = regime_sign(energy, momentum_norm, separatrix_inverse)
         self.crossed = False
+        self.periods = 0.0
+        self.period_time = time
+        self.period_step = 0.0
+        self.sample_time = time
+        self.sample_momentum = momentum
+        self.speed = speed
+        self.arc_length = 0.0
+        self.bound_integral = 0.0
+        self.bound_rate = bound_rate
+        self.inverse_smallest_max = 1.0 / sample.moments[0]
+        self.separatrix_inverse_min = separatrix_inverse
+        self.separatrix_inverse_max = separatrix_inverse
+        # The same arithmetic as regime_sign, so that its sign agrees with ``crossed``.
+        self.excess = energy - 0.5 * momentum_norm * momentum_norm * separatrix_inverse
+        self.separatrix_inverse = separatrix_inverse
+        self.crossing_time = None
+        self.crossing_energy = None
+        self.axes = principal_order(sample.fields)
+        self.flipped_1 = False
+        self.flipped_3 = False
+        self.reversals_1 = 0
+        self.reversals_3 = 0
 
     def copy(self) -> LoopRecord:
         """An independent copy (a snapshot to roll back to: the record is mutated in place)."""
@@ -117,14 +254,42 @@ class LoopRecord:
         new.internal_max = self.internal_max
         new.regime_sign = self.regime_sign
         new.crossed = self.crossed
+        new.periods = self.periods
+        new.period_time = self.period_time
+        new.period_step = self.period_step
+        new.sample_time = self.sample_time
+        new.sample_momentum = self.sample_momentum
+        new.speed = self.speed
+        new.arc_length = self.arc_length
+        new.bound_integral = self.bound_integral
+        new.bound_rate = self.bound_rate
+        new.inverse_smallest_max = self.inverse_smallest_max
+        new.separatrix_inverse_min = self.separatrix_inverse_min
+        new.separatrix_inverse_max = self.separatrix_inverse_max
+        new.excess = self.excess
+        new.separatrix_inverse = self.separatrix_inverse
+        new.crossing_time = self.crossing_time
+        new.crossing_energy = self.crossing_energy
+        new.axes = self.axes
+        new.flipped_1 = self.flipped_1
+        new.flipped_3 = self.flipped_3
+        new.reversals_1 = self.reversals_1
+        new.reversals_3 = self.reversals_3
         return new
 
-    def return_function(self, fields: Sequence[float], momentum: Vector3
-                        ) -> tuple[float, float]:
-        """(|Pi - Pi1|^2, (Pi - Pi1) . Pi'): the second's rising root is a return.
+    @staticmethod
+    def speed_at(fields: Sequence[float], momentum: Vector3) -> float:
+        """|Pi'| = |Pi x (J Pi - v)| for the (J, v) ``fields`` at Pi = ``momentum``."""
+        jxx, jxy, jxz, jyy, jyz, jzz, vx, vy, vz = fields
+        px, py, pz = momentum
+        wx = jxx * px + jxy * py + jxz * pz - vx
+        wy = jxy * px + jyy * py + jyz * pz - vy
+        wz = jxz * px + jyz * py + jzz * pz - vz
+        return math.sqrt(sum(c * c for c in _cross(momentum, (wx, wy, wz))))
 
-        ``fields``: the interpolated (J, v) at Pi's time, J = I^-1 (six entries), v = J L_o.
-        """
+    def _return_terms(self, fields: Sequence[float], momentum: Vector3
+                      ) -> tuple[float, float, float]:
+        """(|Pi - Pi1|^2, (Pi - Pi1) . Pi', |Pi'|^2) at Pi = ``momentum``."""
         jxx, jxy, jxz, jyy, jyz, jzz, vx, vy, vz = fields
         px, py, pz = momentum
         wx = jxx * px + jxy * py + jxz * pz - vx
@@ -135,8 +300,20 @@ class LoopRecord:
         dy = py - start[1]
         dz = pz - start[2]
         # Pi' = Pi x omega
-        g = dx * (py * wz - pz * wy) + dy * (pz * wx - px * wz) + dz * (px * wy - py * wx)
-        return dx * dx + dy * dy + dz * dz, g
+        rx = py * wz - pz * wy
+        ry = pz * wx - px * wz
+        rz = px * wy - py * wx
+        return dx * dx + dy * dy + dz * dz, dx * rx + dy * ry + dz * rz, \
+            rx * rx + ry * ry + rz * rz
+
+    def return_function(self, fields: Sequence[float], momentum: Vector3
+                        ) -> tuple[float, float]:
+        """(|Pi - Pi1|^2, (Pi - Pi1) . Pi'): the second's rising root is a return.
+
+        ``fields``: the interpolated (J, v) at Pi's time, J = I^-1 (six entries), v = J L_o.
+        """
+        gap2, g, _ = self._return_terms(fields, momentum)
+        return gap2, g
 
     def return_in_step(self, fields: Sequence[float], momentum: Vector3,
                        closure_fraction: float) -> float | None:
@@ -154,9 +331,10 @@ class LoopRecord:
         return g_end
 
     def add_step(self, dynamic: float, solid: float, energy: float, fields: Sequence[float],
-                 momentum: Vector3) -> bool:
-        """Add a committed step: its quadratures, and its end (Pi = ``momentum``, energy,
-        (J, v) = ``fields``). Returns True if the gauge moved (the Dirac string came near)."""
+                 momentum: Vector3, duration: float) -> bool:
+        """Add a committed step of ``duration`` s: its quadratures, and its end
+        (Pi = ``momentum``, energy, (J, v) = ``fields``). Returns True if the gauge moved (the
+        Dirac string came near)."""
         self.dynamic += dynamic
         self.solid += solid
         self.energy_min = min(self.energy_min, energy)
@@ -170,22 +348,88 @@ class LoopRecord:
             # Move the Dirac string: S_m = S_n - Omega(n, p_start, p_now) for m = p_now.
             self.solid -= triangle_solid_angle(n, self.start_direction, direction)
             self.gauge = direction
-        gap2, g = self.return_function(fields, momentum)
+        gap2, g, speed2 = self._return_terms(fields, momentum)
         self.max_gap2 = max(self.max_gap2, gap2)
         self.last_g = g
+        speed = math.sqrt(speed2)
+        self.arc_length += 0.5 * duration * (self.speed + speed)
+        self.speed = speed
         return switched
 
-    def add_sample(self, energy: float, separatrix_inverse: float,
-                   internal_norm: float) -> None:
-        """Note the state at a telemetry sample: its |L_o| and its side of the separatrix."""
-        self.internal_max = max(self.internal_max, internal_norm)
-        if regime_sign(energy, self.norm, separatrix_inverse) != self.regime_sign:
+    def add_sample(self, time: float, momentum: Vector3, energy: float,
+                   sample: SampleValues) -> None:
+        """Note the state at a telemetry sample (time ``time``, Pi = ``momentum``, E =
+        ``energy``): its |L_o|, its side of the separatrix, the watchdog's period count, the
+        arc-length bound and the paper's conditions."""
+        internal_norm = sample.internal_norm
+        separatrix_inverse = sample.separatrix_inverse
+        if internal_norm > self.internal_max:
+            self.internal_max = internal_norm
+        norm = self.norm
+        # The same arithmetic as regime_sign: E > l^2 / (2 I2) exactly when excess > 0.
+        excess = energy - 0.5 * norm * norm * separatrix_inverse
+        above = excess > 0.0
+        if above != (self.regime_sign > 0):
             self.crossed = True
+        moments = sample.moments
+        elapsed = time - self.sample_time
+        counted = time - self.period_time
+        if counted >= self.period_step:
+            # T_RB once per hundredth of a period, not per sample: a watchdog's accuracy.
+            period = rigid_body_period(moments, norm * norm, energy)
+            self.periods += counted / period
+            self.period_time = time
+            self.period_step = _PERIOD_STEP * period if period < math.inf else 0.0
+        inverse_smallest = 1.0 / moments[0]
+        rate = (norm + internal_norm) * inverse_smallest
+        self.bound_integral += elapsed * (rate if rate > self.bound_rate else self.bound_rate)
+        self.bound_rate = rate
+        if inverse_smallest > self.inverse_smallest_max:
+            self.inverse_smallest_max = inverse_smallest
+        if separatrix_inverse < self.separatrix_inverse_min:
+            self.separatrix_inverse_min = separatrix_inverse
+        elif separatrix_inverse > self.separatrix_inverse_max:
+            self.separatrix_inverse_max = separatrix_inverse
+        last = self.excess
+        if above != (last > 0.0) and self.crossing_time is None:
+            weight = last / (last - excess)
+            self.crossing_time = self.sample_time + weight * elapsed
+            previous = self.separatrix_inverse
+            self.crossing_energy = 0.5 * norm * norm * (
+                previous + weight * (separatrix_inverse - previous))
+        self.excess = excess
+        self.separatrix_inverse = separatrix_inverse
+        axes = self.axes
+        if axes is not None:
+            i1, i2, i3 = axes
+            f = sample.fields
+            if abs(f[1]) + abs(f[2]) + abs(f[4]) > _DIAGONAL_SLACK * f[_DIAGONAL[i1]] or \
+                    not f[_DIAGONAL[i1]] > f[_DIAGONAL[i2]] > f[_DIAGONAL[i3]]:
+                self.axes = None   # no longer the paper's case in the same axes
+            else:
+                before = self.sample_momentum
+                if (before[i1] > 0.0) != (momentum[i1] > 0.0):
+                    self.flipped_1 = True
+                if (before[i3] > 0.0) != (momentum[i3] > 0.0):
+                    self.flipped_3 = True
+                # The turn about e_k: (Pi_before x Pi) . e_k; angulos gives its sign as
+                # -sign(Pi_i1) about e_i1 and +sign(Pi_i3) about e_i3 (I1 < I2 < I3).
+                j, k = _NEXT[i1]
+                if (before[j] * momentum[k] - before[k] * momentum[j]) * momentum[i1] > 0.0:
+                    self.reversals_1 += 1
+                j, k = _NEXT[i3]
+                if (before[j] * momentum[k] - before[k] * momentum[j]) * momentum[i3] < 0.0:
+                    self.reversals_3 += 1
+        self.sample_momentum = momentum
+        self.sample_time = time
 
     def close(self, attitude: Quaternion, momentum: Vector3, spatial: Vector3, time: float,
-              origin_ns: int, internal_momentum_zero: float) -> LoopEvent:
-        """The loop's phases, closed at time ``time`` (s since ``origin_ns``, the first
-        sample's stamp) in the state R = ``attitude``, Pi = ``momentum``; L = ``spatial``.
+              origin_ns: int, internal_momentum_zero: float, energy: float,
+              sample: SampleValues, kind: str = KIND_LOOP) -> LoopEvent:
+        """The event's phases, closed at time ``time`` (s since ``origin_ns``, the first
+        sample's stamp) in the state R = ``attitude``, Pi = ``momentum``, E = ``energy``;
+        L = ``spatial``; ``sample``: the telemetry sample at or after ``time``; ``kind``:
+        KIND_LOOP (a return) or KIND_OPEN_ARC.
 
         The rigid-body bounds apply when |L_o| stayed at or below ``internal_momentum_zero``.
         """
@@ -210,13 +454,25 @@ class LoopRecord:
         duration = time - self.start_time
         low: float | None
         high: float | None
-        if self.internal_max <= internal_momentum_zero:
+        rigid = self.internal_max <= internal_momentum_zero
+        if rigid:
             low = -solid + 2.0 * self.energy_min * duration * inv
             high = -solid + 2.0 * self.energy_max * duration * inv
         else:
             low = high = None
         regime = 'separatrix_crossed' if self.crossed else (
             'axis_1' if self.regime_sign > 0 else 'axis_3')
+        # The stretch since the last sample (a loop closing inside an interval).
+        norm = self.norm
+        tail = time - self.sample_time
+        periods = self.periods + (time - self.period_time) / rigid_body_period(
+            sample.moments, norm * norm, energy)
+        bound = norm * (self.bound_integral
+                        + tail * max(self.bound_rate, speed_bound_rate(sample, norm)))
+        predicted, observed, return_bound, azimuth_sign, reversals = self._conditions(
+            rigid, kind)
+        crossing_ns = None if self.crossing_time is None else \
+            origin_ns + int(round(self.crossing_time * 1e9))
         return LoopEvent(
             index=self.index, start_ns=self.start_ns, end_ns=origin_ns + int(round(time * 1e9)),
             theta_m=theta_m, theta_geometric=wrap_angle(-solid),
@@ -224,7 +480,48 @@ class LoopRecord:
             formula_residual=wrap_angle(theta_m - theta_integrated), closure_gap=gap,
             solid_angle=solid, theta_m_unwrapped=unwrapped, energy_min=self.energy_min,
             energy_max=self.energy_max, theta_bound_low=low, theta_bound_high=high,
-            regime=regime, momentum_norm=self.norm)
+            regime=regime, momentum_norm=self.norm,
+            kind=kind, separatrix_crossing_ns=crossing_ns,
+            separatrix_energy=self.crossing_energy, arc_length=self.arc_length,
+            arc_length_bound=bound, return_time_bound=return_bound,
+            regime_predicted=predicted, regime_observed=observed,
+            azimuth_rate_sign=azimuth_sign, azimuth_reversals=reversals,
+            rigid_body_periods=periods)
+
+    def _conditions(self, rigid: bool, kind: str
+                    ) -> tuple[str | None, str | None, float | None, int | None, int | None]:
+        """(regime predicted, regime observed, return-time bound, sign of d phi/dt, its
+        reversals) of the paper's Section 4; None where they do not apply."""
+        axes = self.axes
+        if axes is None:
+            return None, None, None, None, None
+        i1, _, i3 = axes
+        if self.flipped_1:
+            observed = 'separatrix_crossed' if self.flipped_3 else 'axis_3'
+        else:
+            observed = 'axis_1' if self.flipped_3 else 'undetermined'
+        if not rigid:
+            return None, observed, None, None, None
+        norm = self.norm
+        half_l2 = 0.5 * norm * norm
+        start = self.start_momentum
+        if self.energy_min > half_l2 * self.separatrix_inverse_max:
+            # E_min > l^2 / (2 I2,min): Pi orbits axis 1, phi decreases where Pi_1 > 0.
+            axis, sign, reversals = i1, (-1 if start[i1] > 0.0 else 1), self.reversals_1
+            predicted = 'axis_1'
+        elif self.energy_max < half_l2 * self.separatrix_inverse_min:
+            # E_max < l^2 / (2 I2,max): Pi orbits axis 3, its azimuth grows where Pi_3 > 0.
+            axis, sign, reversals = i3, (1 if start[i3] > 0.0 else -1), self.reversals_3
+            predicted = 'axis_3'
+        else:
+            return 'undetermined', observed, None, None, None
+        return_bound = None
+        if kind == KIND_LOOP:
+            # The paper's remark: T >= 2 pi |Pi(t1) x e_k| / (l^2 max a^-1).
+            j, k = _NEXT[axis]
+            off_axis = math.sqrt(start[j] * start[j] + start[k] * start[k])
+            return_bound = 2.0 * math.pi * off_axis / (norm * norm * self.inverse_smallest_max)
+        return predicted, observed, return_bound, sign, reversals
 
 
 def _cross(a: Vector3, b: Vector3) -> Vector3:

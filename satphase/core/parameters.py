@@ -184,6 +184,11 @@ PREDICTOR_PARAMETERS: Final[tuple[ParameterSpec, ...]] = (
     _spec('loop_closure_fraction', 'double', 0.25, '', 'estimator',
           'A return of Pi closes a loop only if its gap is below this fraction of the largest '
           'distance from the loop start so far.', low=1e-6, high=1.0),
+    _spec('open_arc_periods', 'double', 1.5, 'periods', 'estimator',
+          'A loop not closed after this many rigid-body periods (of the current inertia and '
+          'energy, summed over the loop: int dt / T_RB) ends as an open arc and the next loop '
+          'starts there (loops close within 1.01 periods on every scenario).',
+          low=1.0, high=1e9),
     _spec('internal_momentum_zero', 'double', 0.0, 'kg m^2/s', 'estimator',
           "|L_o| (kg m^2/s) at or below which L_o counts as zero, so the paper's phase bounds "
           'apply.', low=0.0, high=1e300),

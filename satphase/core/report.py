@@ -8,7 +8,7 @@ text is lossless: ``float(value)`` gives back the exact double.
 
 from __future__ import annotations
 
-from satphase.core.types import LoopEvent
+from satphase.core.types import KIND_OPEN_ARC, LoopEvent
 
 LOOP_STATUS_NAME = 'satphase/loop_phase'
 #: DiagnosticStatus levels (diagnostic_msgs/msg/DiagnosticStatus constants).
@@ -19,7 +19,14 @@ FORMULA_RESIDUAL_WARN = 1e-6
 _KEYS = ('index', 'start_ns', 'end_ns', 'theta_m', 'theta_geometric', 'theta_dynamic',
          'theta_integrated', 'formula_residual', 'closure_gap', 'solid_angle',
          'theta_m_unwrapped', 'energy_min', 'energy_max', 'theta_bound_low',
-         'theta_bound_high', 'regime', 'momentum_norm')
+         'theta_bound_high', 'regime', 'momentum_norm',
+         # open arcs, crossings and the paper's bounds and conditions
+         'kind', 'separatrix_crossing_ns', 'separatrix_energy', 'arc_length',
+         'arc_length_bound', 'return_time_bound', 'regime_predicted', 'regime_observed',
+         'azimuth_rate_sign', 'azimuth_reversals', 'rigid_body_periods')
+_INTEGER_KEYS = frozenset(('index', 'start_ns', 'end_ns', 'separatrix_crossing_ns',
+                           'azimuth_rate_sign', 'azimuth_reversals'))
+_TEXT_KEYS = frozenset(('regime', 'kind', 'regime_predicted', 'regime_observed'))
 
 
 def _text(value: object) -> str:
@@ -32,16 +39,23 @@ def _text(value: object) -> str:
 
 def loop_status(loop: LoopEvent, closure_gap_warn: float = 1e-3
                 ) -> tuple[int, str, str, list[tuple[str, str]]]:
-    """(level, name, message, [(key, value), ...]) of a loop's DiagnosticStatus."""
+    """(level, name, message, [(key, value), ...]) of a loop's DiagnosticStatus.
+
+    An open arc's gap is its chord, closed by the geodesic on purpose: it does not warn.
+    """
     level = LEVEL_OK
     notes = []
     if abs(loop.formula_residual) > FORMULA_RESIDUAL_WARN:
         level = LEVEL_WARN
         notes.append(f'formula check off by {loop.formula_residual:.3e} rad')
-    if loop.closure_gap > closure_gap_warn:
+    arc = loop.kind == KIND_OPEN_ARC
+    if loop.closure_gap > closure_gap_warn and not arc:
         level = LEVEL_WARN
         notes.append(f'closure gap {loop.closure_gap:.3e} rad')
-    message = (f'loop {loop.index}: theta_m {loop.theta_m:+.9f} rad '
+    if loop.separatrix_crossing_ns is not None and loop.separatrix_energy is not None:
+        notes.append(f'separatrix energy {loop.separatrix_energy:.9g} J crossed at '
+                     f'{loop.separatrix_crossing_ns} ns')
+    message = (f"{'open arc' if arc else 'loop'} {loop.index}: theta_m {loop.theta_m:+.9f} rad "
                f'(geometric {loop.theta_geometric:+.9f}, dynamic {loop.theta_dynamic:+.9f}), '
                f'integrated {loop.theta_integrated:+.9f}')
     if notes:
@@ -54,12 +68,12 @@ def loop_from_values(values: dict[str, str]) -> dict[str, object]:
     """Parse the key/value strings of a loop status back into typed fields (for readers)."""
     out: dict[str, object] = {}
     for key, text in values.items():
-        if key in ('index', 'start_ns', 'end_ns'):
-            out[key] = int(text)
-        elif key == 'regime':
-            out[key] = text
-        elif text == 'n/a':
+        if text == 'n/a' and key != 'regime':
             out[key] = None
+        elif key in _INTEGER_KEYS:
+            out[key] = int(text)
+        elif key in _TEXT_KEYS:
+            out[key] = text
         else:
             out[key] = float(text)
     return out
@@ -68,7 +82,7 @@ def loop_from_values(values: dict[str, str]) -> dict[str, object]:
 def loop_table_header() -> str:
     """Header line of the terminal loop table (the demo prints one row per loop)."""
     return (f"{'loop':>4} {'end [s]':>10} {'geometric':>13} {'dynamic':>13} {'theta_m':>13} "
-            f"{'integrated':>13} {'residual':>10} {'gap':>10}  regime")
+            f"{'integrated':>13} {'residual':>10} {'gap':>10}  {'kind':<8} regime")
 
 
 def loop_table_row(loop: LoopEvent, origin_ns: int = 0) -> str:
@@ -76,4 +90,4 @@ def loop_table_row(loop: LoopEvent, origin_ns: int = 0) -> str:
     return (f'{loop.index:>4} {(loop.end_ns - origin_ns) * 1e-9:>10.4f} '
             f'{loop.theta_geometric:>+13.9f} {loop.theta_dynamic:>+13.9f} {loop.theta_m:>+13.9f} '
             f'{loop.theta_integrated:>+13.9f} {loop.formula_residual:>10.2e} '
-            f'{loop.closure_gap:>10.2e}  {loop.regime}')
+            f'{loop.closure_gap:>10.2e}  {loop.kind:<8} {loop.regime}')

@@ -9,7 +9,7 @@ per-loop result. Units are normalised (a body with moments of order 1 kg m^2 spi
 order 0.5 rad/s) so that loops take tens of seconds.
 
 Names: rigid, vibrational, axisymmetric_expansion, antenna_axis1, antenna_axis3,
-moving_mass, rotor. Settings are overridable by name (``-p name:=value``).
+moving_mass, rotor, separatrix_crossing. Settings are overridable by name (``-p name:=value``).
 """
 
 from __future__ import annotations
@@ -325,6 +325,19 @@ class AntennaAxis3Scenario(Scenario):
         return _diag([np.full(t.shape, 1.0), np.full(t.shape, 2.0), i3])
 
 
+class SeparatrixCrossingScenario(AntennaAxis3Scenario):
+    """The paper's case 3: I1 and I2 constant, I3 growing fast (2.5 -> 2.99 kg m^2 within
+    about a second at 16 s). Pi starts at (0.45, 0, 0.89) circling axis 1 (E 4 % above the
+    separatrix energy |L|^2 / (2 I2)); the deployment drops E below it and Pi then circles
+    axis 3, with Pi3 < 0, never again near its start: the loop in progress ends as an open
+    arc flagged ``separatrix_crossed``, and every revolution after it is a loop."""
+
+    name = 'separatrix_crossing'
+    description = 'I3 growing fast (2.5 -> 2.99 kg m^2 at 16 s): Pi passes from axis 1 to axis 3'
+    defaults = {'i3_start': 2.5, 'i3_end': 2.99, 'deploy_center': 16.0, 'deploy_width': 0.5,
+                'initial_angular_velocity': [0.45, 0.0, 0.357]}
+
+
 class AntennaAxis1Scenario(Scenario):
     """An antenna deploying so that I1 grows (1 -> 1.8) while spinning about axis 1: the
     motion may cross the separatrix (no a-priori control, as the paper notes)."""
@@ -401,7 +414,7 @@ class RotorScenario(Scenario):
 _SCENARIOS: dict[str, Callable[..., Scenario]] = {
     cls.name: cls for cls in (RigidScenario, VibrationalScenario, AxisymmetricExpansionScenario,
                               AntennaAxis1Scenario, AntennaAxis3Scenario, MovingMassScenario,
-                              RotorScenario)}
+                              RotorScenario, SeparatrixCrossingScenario)}
 SCENARIO_NAMES: tuple[str, ...] = tuple(_SCENARIOS)
 
 

@@ -36,6 +36,11 @@ REJECTION_REASONS = (
     REASON_INTEGRATION_FAILED, REASON_OUT_OF_RANGE,
 )
 
+#: LoopEvent.kind: Pi returned to its start (a closed loop), or it did not within
+#: ``open_arc_periods`` rigid-body periods (an open arc, closed by the geodesic).
+KIND_LOOP = 'loop'
+KIND_OPEN_ARC = 'open_arc'
+
 
 @dataclass(frozen=True)
 class TelemetrySample:
@@ -68,7 +73,8 @@ class StateOutput:
 
 @dataclass(frozen=True)
 class LoopEvent:
-    """One closed loop of Pi, from ``start_ns`` to ``end_ns`` (integer ns).
+    """One event of Pi, from ``start_ns`` to ``end_ns`` (integer ns): a closed loop, or an
+    open arc (``kind``). Events tile time: each starts where the previous one ended.
 
     Angles in rad, wrapped to (-pi, pi]. ``theta_m`` = ``theta_geometric`` +
     ``theta_dynamic`` (mod 2 pi) is the generalized Montgomery formula; ``theta_integrated``
@@ -77,7 +83,26 @@ class LoopEvent:
     ``theta_m - theta_integrated`` wrapped. Energies in J (E = 1/2 Pi . I^-1 Pi).
     ``theta_bound_low``/``theta_bound_high`` are the paper's bounds on the unwrapped
     ``theta_m_unwrapped`` (None where they do not apply: L_o not zero on the loop).
-    ``regime``: 'axis_1', 'axis_3' or 'separatrix_crossed'.
+    ``regime``: 'axis_1', 'axis_3' or 'separatrix_crossed' (the side of the separatrix
+    energy at every sample).
+
+    Open arcs and the paper's Section 4 (None, 'n/a' in text, where a quantity does not
+    apply): ``kind`` is 'loop' (Pi returned) or 'open_arc' (no return within
+    ``open_arc_periods``; its phase is the parallel transport closed by the geodesic, as
+    for a loop's gap). ``separatrix_crossing_ns``: first stamp where E crossed
+    ``separatrix_energy`` = |L|^2 / (2 I2) (J), interpolated between samples.
+    ``arc_length``: length of the Pi curve (kg m^2/s); ``arc_length_bound``: the paper's
+    l int a^-1 (l + |L_o|) dt, a the smallest principal moment. Under the paper's
+    conditions (I diagonal with I1 < I2 < I3 in fixed body axes, L_o zero):
+    ``regime_predicted`` 'axis_1' (E_min > l^2/(2 I2,min)), 'axis_3'
+    (E_max < l^2/(2 I2,max)) or 'undetermined'; ``return_time_bound`` (s, loops in a
+    predicted regime) 2 pi |Pi(t1) x e_k| / (l^2 max a^-1); ``azimuth_rate_sign``, the sign of
+    d phi/dt (eq. ``angulos``) about the regime's axis, and ``azimuth_reversals``, the
+    sample intervals that turned the other way (0 if the paper holds). ``regime_observed``
+    (I diagonal in fixed axes): 'axis_1' if Pi's component along the axis of the smallest
+    moment kept its sign at every sample and the largest's did not, 'axis_3' the converse,
+    'separatrix_crossed' if both changed sign, 'undetermined' if neither did.
+    ``rigid_body_periods``: int dt / T_RB over the event (the open-arc watchdog's count).
     """
 
     index: int
@@ -97,6 +122,18 @@ class LoopEvent:
     theta_bound_high: float | None
     regime: str
     momentum_norm: float
+    # open arcs, crossings and the paper's bounds and conditions (issue 8)
+    kind: str
+    separatrix_crossing_ns: int | None
+    separatrix_energy: float | None
+    arc_length: float
+    arc_length_bound: float
+    return_time_bound: float | None
+    regime_predicted: str | None
+    regime_observed: str | None
+    azimuth_rate_sign: int | None
+    azimuth_reversals: int | None
+    rigid_body_periods: float
 
     def to_dict(self) -> dict[str, Any]:
         """The loop as a JSON-ready dict (the ``--summary`` loop entry)."""
