@@ -175,3 +175,24 @@ def test_node_commands_fail_cleanly_without_nodes(tmp_path: Path) -> None:
                         str(tmp_path / 'x.mcap'), '--duration', '1'], capture_output=True,
                        text=True, timeout=120, env=env)
     assert r.returncode == 0, r.stderr
+
+
+def test_issue_recipe_crossing_reports_an_event_every_60_s(tmp_path: Path) -> None:
+    # The command of issue 8: before open arcs it reported 0 loops in 200 s.
+    bag = tmp_path / 'c.mcap'
+    r = satphase('simulate', 'antenna_axis3', '-o', bag, '--duration', '200', '--rate', '10',
+                 '-p', 'i3_end:=2.99', '-p', 'deploy_width:=0.5', '-p', 'deploy_center:=16',
+                 '-p', 'initial_angular_velocity:=[0.45,0.0,0.357]')
+    assert r.returncode == 0, r.stderr
+    summary = tmp_path / 'c.json'
+    r = satphase('replay', bag, '-o', tmp_path / 'out.mcap', '--summary', summary)
+    assert r.returncode == 0, r.stderr
+    assert 'open arcs: 1' in r.stdout and 'open_arc separatrix_crossed' in r.stdout
+    loops = json.loads(summary.read_text())['loops']
+    start = loops[0]['start_ns']
+    ends = [start] + [lp['end_ns'] for lp in loops] + [start + 200 * 10**9]
+    assert max(b - a for a, b in zip(ends, ends[1:])) <= 60 * 10**9
+    assert loops[0]['kind'] == 'open_arc' and loops[0]['regime'] == 'separatrix_crossed'
+    assert loops[0]['separatrix_crossing_ns'] is not None
+    assert all(lp['kind'] == 'loop' and abs(lp['formula_residual']) <= 1e-8
+               for lp in loops[1:]) and len(loops) >= 5

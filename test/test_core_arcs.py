@@ -15,8 +15,8 @@ from scipy import integrate, special
 from satphase.core.config import EstimatorConfig
 from satphase.core.estimator import AttitudeEstimator
 from satphase.core.rigid_body import RigidBodyOrbit, complete_elliptic_k, rigid_body_period
-from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate,
-                                    quat_multiply, wrap_angle)
+from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate, quat_multiply,
+                                    wrap_angle)
 from satphase.core.scenarios import SCENARIO_NAMES, make_scenario
 from satphase.core.types import KIND_LOOP, KIND_OPEN_ARC, TelemetrySample
 

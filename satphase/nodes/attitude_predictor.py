@@ -30,7 +30,7 @@ from std_srvs.srv import Trigger
 from satphase.core.parameters import NODE_NAME, predictor_spec
 from satphase.core.pipeline import Emitted, PipelineEvent, TelemetryPipeline
 from satphase.core.report import LEVEL_ERROR, LEVEL_OK, LEVEL_WARN
-from satphase.core.types import REJECTION_REASONS
+from satphase.core.types import KIND_LOOP, REJECTION_REASONS
 from satphase.errors import ParameterError, SatphaseError
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
                                   TOPIC_DIAGNOSTICS, TOPIC_EVENTS, TOPIC_INERTIA,
@@ -307,7 +307,8 @@ class AttitudePredictor(Node):
             if d_rej:
                 level = LEVEL_WARN
                 notes.append(f'{d_rej} sample(s) rejected in the last {period:.1f} s')
-            if loop is not None and loop.closure_gap > gap_warn:
+            # An open arc's gap is its chord (closed by the geodesic on purpose), not an error.
+            if loop is not None and loop.kind == KIND_LOOP and loop.closure_gap > gap_warn:
                 level = LEVEL_WARN
                 notes.append(f'last loop closure gap {loop.closure_gap:.3e} rad above '
                              f'{gap_warn:g}')
