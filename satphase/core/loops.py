@@ -381,7 +381,7 @@ class LoopRecord:
             self.period_time = time
             self.period_step = _PERIOD_STEP * period if period < math.inf else 0.0
         inverse_smallest = 1.0 / moments[0]
-        rate = (norm + internal_norm) * inverse_smallest
+        rate = (norm + internal_norm) / moments[0]   # speed_bound_rate, inline
         self.bound_integral += elapsed * (rate if rate > self.bound_rate else self.bound_rate)
         self.bound_rate = rate
         if inverse_smallest > self.inverse_smallest_max:
