@@ -1,10 +1,11 @@
 """Estimator cost per substep: this tree against a git revision, alternating runs.
 
-Each run is a fresh interpreter that times ``AttitudeEstimator.run`` over the same
-10,000-sample scenario (default: ``antenna_axis3`` at 10 Hz, 1000 s), best of ``--repeat``;
-the trees alternate (base, this, base, this, ...) so that a change in machine load hits both.
-Reported: microseconds per accepted substep and per sample of each tree (median over
-``--rounds``), and the ratio this / base. The base tree is ``git archive REV`` of this
+Each run is a fresh interpreter that times ``AttitudeEstimator.run`` (CPU time of the
+process, less sensitive to other load than wall time) over the same 10,000-sample scenario
+(default: ``antenna_axis3`` at 10 Hz, 1000 s), best of ``--repeat``; the trees alternate
+(base, this, base, this, ...) so that a change in machine load hits both. Reported:
+microseconds per accepted substep of each tree (median over ``--rounds``, and every round),
+and the ratio this / base. The base tree is ``git archive REV`` of this
 repository, unpacked in a temporary folder.
 
 Run: ``.venv/bin/python bench/bench_estimator_revision.py [--rev main] [--rounds 7]``
@@ -38,9 +39,9 @@ config = EstimatorConfig.from_parameters(scenario.estimator_parameters())
 best = float('inf')
 for _ in range(repeat):
     estimator = AttitudeEstimator(config)
-    start = time.perf_counter()
+    start = time.process_time()
     estimator.run(samples)
-    best = min(best, time.perf_counter() - start)
+    best = min(best, time.process_time() - start)
 print(json.dumps({'seconds': best, 'substeps': estimator.substeps, 'samples': len(samples)}))
 '''
 

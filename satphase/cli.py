@@ -124,6 +124,11 @@ def _format_replay(result: Any) -> str:
             lines.append(f'  {loop.index:>4} {(loop.end_ns - origin) * 1e-9:>10.3f} '
                          f'{loop.theta_m:>+13.9f} {loop.theta_integrated:>+13.9f} '
                          f'{loop.formula_residual:>10.2e}  {loop.kind:<8} {loop.regime}')
+        for loop in result.loops:
+            if loop.separatrix_crossing_ns is not None:
+                lines.append(f'  {loop.kind.replace("_", " ")} {loop.index}: separatrix energy '
+                             f'{loop.separatrix_energy:.9g} J crossed at '
+                             f'{(loop.separatrix_crossing_ns - origin) * 1e-9:.3f} s')
     if result.damage:
         lines.append(f'  input damage: {result.damage}')
     return '\n'.join(lines)

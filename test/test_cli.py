@@ -188,6 +188,7 @@ def test_issue_recipe_crossing_reports_an_event_every_60_s(tmp_path: Path) -> No
     r = satphase('replay', bag, '-o', tmp_path / 'out.mcap', '--summary', summary)
     assert r.returncode == 0, r.stderr
     assert 'open arcs: 1' in r.stdout and 'open_arc separatrix_crossed' in r.stdout
+    assert 'open arc 0: separatrix energy 0.2497' in r.stdout and 'crossed at 16.0' in r.stdout
     loops = json.loads(summary.read_text())['loops']
     start = loops[0]['start_ns']
     ends = [start] + [lp['end_ns'] for lp in loops] + [start + 200 * 10**9]
