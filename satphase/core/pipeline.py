@@ -125,7 +125,8 @@ class TelemetryPipeline:
     resets : int
         Estimator resets (explicit and time jumps).
     loops_closed : int
-        Loops closed; ``last_loop`` is the newest (None before the first).
+        Events reported (closed loops and open arcs, ``LoopEvent.kind``); ``last_loop`` is
+        the newest (None before the first).
     last_stamp_ns : int or None
         Stamp of the last accepted sample since the last reset.
     last_inertia_ns, last_internal_momentum_ns : int or None
