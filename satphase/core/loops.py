@@ -289,7 +289,8 @@ class LoopRecord:
 
     def _return_terms(self, fields: Sequence[float], momentum: Vector3
                       ) -> tuple[float, float, float]:
-        """(|Pi - Pi1|^2, (Pi - Pi1) . Pi', |Pi'|^2) at Pi = ``momentum``."""
+        """(|Pi - Pi1|^2, (Pi - Pi1) . Pi', |Pi'|^2 / |L|^2) at Pi = ``momentum`` (the last
+        scaled: |Pi'|^2 itself may reach 1e300 with the extreme magnitudes accepted)."""
         jxx, jxy, jxz, jyy, jyz, jzz, vx, vy, vz = fields
         px, py, pz = momentum
         wx = jxx * px + jxy * py + jxz * pz - vx
@@ -303,8 +304,12 @@ class LoopRecord:
         rx = py * wz - pz * wy
         ry = pz * wx - px * wz
         rz = px * wy - py * wx
+        inv = self.inverse_norm
+        sx = rx * inv
+        sy = ry * inv
+        sz = rz * inv
         return dx * dx + dy * dy + dz * dz, dx * rx + dy * ry + dz * rz, \
-            rx * rx + ry * ry + rz * rz
+            sx * sx + sy * sy + sz * sz
 
     def return_function(self, fields: Sequence[float], momentum: Vector3
                         ) -> tuple[float, float]:
@@ -348,10 +353,10 @@ class LoopRecord:
             # Move the Dirac string: S_m = S_n - Omega(n, p_start, p_now) for m = p_now.
             self.solid -= triangle_solid_angle(n, self.start_direction, direction)
             self.gauge = direction
-        gap2, g, speed2 = self._return_terms(fields, momentum)
+        gap2, g, scaled_speed2 = self._return_terms(fields, momentum)
         self.max_gap2 = max(self.max_gap2, gap2)
         self.last_g = g
-        speed = math.sqrt(speed2)
+        speed = math.sqrt(scaled_speed2) * self.norm
         self.arc_length += 0.5 * duration * (self.speed + speed)
         self.speed = speed
         return switched
