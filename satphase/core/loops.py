@@ -330,7 +330,7 @@ class LoopRecord:
         """
         if self.last_g >= 0.0:
             return None
-        gap2, g_end = self.return_function(fields, momentum)
+        gap2, g_end, _ = self._return_terms(fields, momentum)
         if g_end < 0.0 or gap2 >= (closure_fraction ** 2) * self.max_gap2:
             return None
         return g_end
