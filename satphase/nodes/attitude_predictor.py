@@ -34,7 +34,7 @@ from satphase.core.kernel import active_kernel
 from satphase.core.parameters import NODE_NAME, predictor_spec
 from satphase.core.pipeline import Emitted, PipelineEvent, TelemetryPipeline
 from satphase.core.report import LEVEL_ERROR, LEVEL_OK, LEVEL_WARN
-from satphase.core.types import MEASUREMENT_REJECTION_REASONS, REJECTION_REASONS
+from satphase.core.types import KIND_LOOP, MEASUREMENT_REJECTION_REASONS, REJECTION_REASONS
 from satphase.errors import ParameterError, SatphaseError
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL,
                                   TOPIC_BODY_MOMENTUM, TOPIC_DIAGNOSTICS, TOPIC_EVENTS,
@@ -332,7 +332,8 @@ class AttitudePredictor(Node):
             if d_rej:
                 level = LEVEL_WARN
                 notes.append(f'{d_rej} sample(s) rejected in the last {period:.1f} s')
-            if loop is not None and loop.closure_gap > gap_warn:
+            # An open arc's gap is its chord (closed by the geodesic on purpose), not an error.
+            if loop is not None and loop.kind == KIND_LOOP and loop.closure_gap > gap_warn:
                 level = LEVEL_WARN
                 notes.append(f'last loop closure gap {loop.closure_gap:.3e} rad above '
                              f'{gap_warn:g}')
