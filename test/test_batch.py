@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import io
 import json
 import os
@@ -27,7 +28,7 @@ from satphase import cli
 from satphase.batch import (LOOP_FIELDS, STATUS_FAILED, STATUS_OK, STATUS_SKIPPED, discover_inputs,
                             plan_jobs, run_batch, run_sequential)
 from satphase.core.report import LOOP_FIELD_UNITS
-from satphase.core.types import REJECTION_REASONS
+from satphase.core.types import REJECTION_REASONS, LoopEvent
 from satphase.errors import UsageError
 from satphase.io import messages as M
 from satphase.io.writer import BagWriter
@@ -118,6 +119,9 @@ def long_bags(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     return bags
 
 
+LOOP_FIELD_TYPES = {f.name: str(f.type) for f in dataclasses.fields(LoopEvent)}
+
+
 def check_tables(outdir: Path, names: list[str]) -> None:
     """loops.csv holds exactly the summaries' loops (every field, in order); bags.csv one
     row per bag agreeing with its summary."""
@@ -136,11 +140,12 @@ def check_tables(outdir: Path, names: list[str]) -> None:
         values = list(row.values())[1:]
         parsed = []
         for field_name, cell, in zip(LOOP_FIELDS, values):
+            kind = LOOP_FIELD_TYPES[field_name]   # the LoopEvent annotation
             if cell == '':
                 parsed.append(None)
-            elif field_name == 'regime':
+            elif kind.startswith('str'):
                 parsed.append(cell)
-            elif field_name in ('index', 'start_ns', 'end_ns'):
+            elif kind.startswith('int'):
                 parsed.append(int(cell))
             else:
                 parsed.append(float(cell))

@@ -139,14 +139,22 @@ def test_other_number_types_take_the_python_path():
 #: (rate Hz, duration s, spin factor): 100 Hz runs spin 4 x faster, so that loops close
 #: within a short run.
 RUNS = {10: (40.0, 1.0), 100: (9.0, 4.0)}
+#: The crossing's first event is the open arc that spans it (51 s at spin 1): longer runs.
+LONGER_RUNS = {'separatrix_crossing': {10: 60.0, 100: 15.0}}
 
 
 def _stream(name: str, rate: int) -> tuple[dict[str, Any], list[TelemetrySample]]:
-    """(the estimator's initial-state parameters, the samples) of a run."""
+    """(the estimator's initial-state parameters, the samples) of a run: the scenario
+    sped up ``spin`` times (its body rate, and its deployment's time scale)."""
     duration, spin = RUNS[rate]
+    duration = LONGER_RUNS.get(name, {}).get(rate, duration)
     base = make_scenario(name)
-    scenario = make_scenario(name, {'initial_angular_velocity': [
-        spin * c for c in base.settings['initial_angular_velocity']]})
+    overrides: dict[str, Any] = {'initial_angular_velocity': [
+        spin * c for c in base.settings['initial_angular_velocity']]}
+    for key in ('deploy_center', 'deploy_width'):
+        if key in base.settings:
+            overrides[key] = base.settings[key] / spin
+    scenario = make_scenario(name, overrides)
     return scenario.estimator_parameters(), scenario.sample(duration, rate)
 
 
