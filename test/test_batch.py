@@ -108,10 +108,11 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
 
 @pytest.fixture(scope='module')
 def long_bags(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    """Four bags of 2001 samples (copies of one: a replay long enough to be caught)."""
+    """Four bags of 6001 samples (copies of one: a replay long enough to be caught, with
+    the compiled kernel too)."""
     base = tmp_path_factory.mktemp('long')
     first = base / 'long0.mcap'
-    simulate_bag('rigid', first, duration=100, rate=20)
+    simulate_bag('rigid', first, duration=300, rate=20)
     bags = [first]
     for i in range(1, 4):
         bags.append(base / f'long{i}.mcap')
@@ -438,7 +439,9 @@ def test_ctrl_c_stops_cleanly(long_bags: list[Path], tmp_path: Path) -> None:
                              start_new_session=True)
     try:
         deadline = time.monotonic() + 120
-        while not list(outdir.glob('.*.partial-*')) and time.monotonic() < deadline:
+        # A bag being written (not the fleet tables, written last: a Ctrl-C then may come
+        # after the batch has finished, as a CI run once showed).
+        while not list(outdir.glob('.*.mcap.partial-*')) and time.monotonic() < deadline:
             time.sleep(0.02)
         os.killpg(batch.pid, signal.SIGINT)          # what a terminal's Ctrl-C sends
         _out, err = batch.communicate(timeout=60)
