@@ -3,10 +3,11 @@
 Both runs replay the same simulated bag in this process with
 :func:`satphase.replay.replay_bag`: "off" passes no callback (what ``--quiet`` or a pipe
 gives), "on" passes the very bar ``satphase replay`` draws on a terminal
-(:class:`satphase.progress.TerminalProgress`), writing to a pty whose other end a thread
-drains, as a terminal would. The runs alternate (off, on, on, off, ...) and the best of each
-is kept. Reported: seconds of each, ratio on/off (the bar: <= 1.02), and the ratio of CPU
-times (less sensitive to a loaded machine).
+(:class:`satphase.progress.TerminalProgress`), writing to a pty whose other end a separate
+process drains, as a terminal emulator would (a thread of this process would compete with
+the replay for the GIL, which no terminal does). The runs alternate (off, on, on, off, ...)
+and the best of each is kept. Reported: seconds of each, ratio on/off (the bar: <= 1.02),
+and the ratio of CPU times (less sensitive to a loaded machine).
 
 Run: ``make bench`` (or ``.venv/bin/python bench/bench_progress.py [--duration S]``).
 """
@@ -19,7 +20,6 @@ import pty
 import shutil
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -35,14 +35,19 @@ from satphase.simulate import simulate_bag
 BAR_RATIO = 1.02
 
 
-def _drain(fd: int, stop: threading.Event) -> None:
-    """Read the terminal side of the pty until it closes (a terminal shows what it gets)."""
-    while not stop.is_set():
+def _start_drain(master: int, slave: int) -> int:
+    """Fork the terminal: a process reading the pty's master side until it closes."""
+    pid = os.fork()
+    if pid == 0:
+        os.close(slave)
         try:
-            if not os.read(fd, 65536):
-                return
+            while os.read(master, 65536):
+                pass
         except OSError:
-            return
+            pass
+        os._exit(0)
+    os.close(master)
+    return pid
 
 
 def main() -> int:
@@ -53,9 +58,7 @@ def main() -> int:
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix='satphase-bench-progress-'))
     master, slave = pty.openpty()
-    stop = threading.Event()
-    drain = threading.Thread(target=_drain, args=(master, stop), daemon=True)
-    drain.start()
+    drain = _start_drain(master, slave)   # before anything starts a thread
     terminal = os.fdopen(slave, 'w', encoding='utf-8', errors='replace')
     times: dict[str, list[float]] = {'off': [], 'on': []}
     cpu_times: dict[str, list[float]] = {'off': [], 'on': []}
@@ -81,9 +84,8 @@ def main() -> int:
                 bar.close()
             (work / f'out_{k}.mcap').unlink()
     finally:
-        stop.set()
         terminal.close()
-        os.close(master)
+        os.waitpid(drain, 0)
         shutil.rmtree(work, ignore_errors=True)
     off, on = min(times['off']), min(times['on'])
     result = {
@@ -97,8 +99,8 @@ def main() -> int:
     print(f'  progress off (no callback)      {off:8.3f} s')
     print(f'  progress on (tqdm bar on a pty) {on:8.3f} s')
     print(f'  ratio on/off                    {on / off:8.4f}   (bar <= {BAR_RATIO})')
-    print(f"  ratio on/off, CPU time          {result['cpu_ratio_on_to_off']:8.4f}   (this "
-          'process, the drain thread included)')
+    print(f"  ratio on/off, CPU time          {result['cpu_ratio_on_to_off']:8.4f}   (the "
+          'replaying process)')
     save_result('progress', result)
     return 0
 

@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
+import dask
 from distributed import Client, KilledWorker, LocalCluster, as_completed
 
 from satphase.batch import BagJob, BagRecord, code_fingerprint, failed_record, run_job
@@ -30,6 +31,15 @@ __all__ = ['DaskExecutor']
 
 #: Seconds to wait for a scheduler given by address.
 CONNECT_TIMEOUT_S = 20.0
+#: Settings of the local workers: no statistical profiler (it walks the task thread's stack
+#: every 10 ms, taking the GIL from the replay: 16 to 30 % per bag measured on 2 cores) and
+#: a slower event-loop tick (20 ms by default). Workers of an existing cluster take these
+#: from their own environment (the README's commands set them).
+LOCAL_WORKER_CONFIG: dict[str, Any] = {
+    'distributed.worker.profile.enabled': False,
+    'distributed.admin.tick.interval': '1s',
+    'distributed.admin.system-monitor.gil.enabled': False,
+}
 
 
 def _cores() -> int:
@@ -72,10 +82,12 @@ class DaskExecutor:
         try:
             # No dashboard; the scheduler's HTTP server on any free local port (its default,
             # 8787, may be another cluster's: a warning on stderr).
-            return LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                dashboard_address=None, silence_logs=logging.CRITICAL,
-                                scheduler_kwargs={'dashboard': False,
-                                                  'dashboard_address': '127.0.0.1:0'})
+            with dask.config.set(LOCAL_WORKER_CONFIG):   # the nannies pass it on
+                return LocalCluster(n_workers=self.workers, threads_per_worker=1,
+                                    processes=True, dashboard_address=None,
+                                    silence_logs=logging.CRITICAL,
+                                    scheduler_kwargs={'dashboard': False,
+                                                      'dashboard_address': '127.0.0.1:0'})
         finally:
             if in_main_thread:
                 signal.signal(signal.SIGINT, previous)
