@@ -5,8 +5,10 @@ then replays all of them with ``--force`` on a LocalCluster of 1 worker and of N
 alternating, ``--repeat`` times each; the best wall time of each is kept (cluster start
 included: it is what a user waits for). Reported: the speed-up t(1) / t(N) (the bar on a
 2-core machine: >= 1.7), fleet samples/s of each, and the per-core throughput of one replay
-in this process (wall and CPU time). The outputs of the two runs are checked to be the same
-bytes. Run on a quiet machine:
+in this process (wall and CPU time). The machine's own scaling is measured in the same run:
+the same bags replayed by a plain ``multiprocessing`` pool of 1 and of N processes (no
+engine): the batch cannot scale better than the cores do. The outputs of the two runs are
+checked to be the same bytes. Run on a quiet machine:
 
     .venv/bin/python bench/bench_batch.py                         # the bar: 12 x 20,000
     .venv/bin/python bench/bench_batch.py --bags 4 --samples 300  # smoke test
@@ -60,6 +62,22 @@ def make_bags(folder: Path, bags: int, samples: int, rate: float) -> list[Path]:
     return paths
 
 
+def _replay(paths: tuple[str, str]) -> None:
+    replay_bag(paths[0], paths[1], overwrite=True)
+
+
+def pool_time(bags: list[Path], outdir: Path, processes: int) -> float:
+    """Wall seconds of replaying every bag in a plain pool of ``processes`` (started and
+    warmed up first: the cores' scaling alone)."""
+    outdir.mkdir(exist_ok=True)
+    with ProcessPoolExecutor(max_workers=processes) as pool:
+        list(pool.map(_replay, [(str(bags[0]), str(outdir / f'warm{i}.mcap'))
+                                for i in range(processes)]))
+        start = time.perf_counter()
+        list(pool.map(_replay, [(str(b), str(outdir / b.name)) for b in bags]))
+        return time.perf_counter() - start
+
+
 def batch_time(bags: list[Path], outdir: Path, workers: int) -> tuple[float, int]:
     """Wall seconds of one forced batch on a LocalCluster of ``workers``, and samples."""
     jobs = plan_jobs(discover_inputs([str(b) for b in bags]), str(outdir), {}, force=True)
@@ -87,11 +105,13 @@ def main() -> int:
         single_wall = time.perf_counter() - start_wall
         single_cpu = time.process_time() - start_cpu
         times: dict[int, list[float]] = {1: [], args.workers: []}
+        pool_times: dict[int, list[float]] = {1: [], args.workers: []}
         samples = 0
         for run in range(args.repeat):
             for workers in (1, args.workers):
                 wall, samples = batch_time(bags, work / f'out{workers}', workers)
                 times[workers].append(wall)
+                pool_times[workers].append(pool_time(bags, work / f'pool{workers}', workers))
         for bag in bags:
             name = bag.name.removesuffix('.mcap')
             one = (work / 'out1' / f'{name}.mcap').read_bytes()
@@ -100,7 +120,10 @@ def main() -> int:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     t1, tn = min(times[1]), min(times[args.workers])
+    p1, pn = min(pool_times[1]), min(pool_times[args.workers])
     result = {
+        'pool_1_process_s': p1, f'pool_{args.workers}_processes_s': pn,
+        'machine_scaling': p1 / pn,
         'bags': args.bags, 'samples_per_bag': args.samples, 'rate_hz': args.rate,
         'workers': args.workers, 'cores': os.cpu_count(), 'repeat': args.repeat,
         'wall_1_worker_s': t1, f'wall_{args.workers}_workers_s': tn, 'speedup': t1 / tn,
@@ -116,6 +139,8 @@ def main() -> int:
     print(f'  1 worker    {t1:8.2f} s  {samples / t1:10.0f} samples/s')
     print(f'  {args.workers} workers   {tn:8.2f} s  {samples / tn:10.0f} samples/s')
     print(f"  speed-up    {result['speedup']:8.2f}   (bar >= 1.7 for 2 workers on 2 cores)")
+    print(f'  plain pool  {p1:8.2f} s with 1 process, {pn:.2f} s with {args.workers}: the '
+          f"machine's own scaling {p1 / pn:.2f}")
     print(f"  one replay  {result['single_replay_samples_per_s_wall']:8.0f} samples/s wall, "
           f"{result['single_replay_samples_per_s_cpu']:.0f} samples/s per CPU second")
     RESULTS.mkdir(exist_ok=True)

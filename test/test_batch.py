@@ -433,10 +433,13 @@ def _session_processes(sid: int) -> list[int]:
 def test_ctrl_c_stops_cleanly(long_bags: list[Path], tmp_path: Path) -> None:
     outdir = tmp_path / 'out'
     outdir.mkdir()
+    # SIGINT as a terminal's shell leaves it: a CI job run in the background inherits it
+    # ignored (and an ignored signal survives exec), which made the batch run to the end.
     batch = subprocess.Popen([sys.executable, '-m', 'satphase.cli', 'batch', *map(str, long_bags),
                               '-o', str(outdir), '--workers', '2'], env=ENV,
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             start_new_session=True)
+                             start_new_session=True,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         # A bag being written (not the fleet tables, written last: a Ctrl-C then may come
