@@ -27,7 +27,7 @@ import os
 import stat
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, Final
@@ -36,6 +36,7 @@ from satphase import __version__
 from satphase.core.report import LOOP_FIELD_UNITS
 from satphase.core.types import REJECTION_REASONS, LoopEvent
 from satphase.errors import SatphaseError, UsageError
+from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
 from satphase.io.writer import AtomicFile, partial_paths
 from satphase.replay import replay_bag
 
@@ -64,7 +65,8 @@ _PACKAGE_DIR: Final = Path(__file__).resolve().parent
 
 @dataclass(frozen=True)
 class BagJob:
-    """One bag to replay: its input and output paths and the flat parameter overrides."""
+    """One bag to replay: its input and output paths, the flat parameter overrides and the
+    read limits."""
 
     name: str
     input: str
@@ -74,6 +76,7 @@ class BagJob:
     parameters: Mapping[str, Any]
     fingerprint: str
     force: bool = False
+    limits: ReadLimits = DEFAULT_LIMITS
 
 
 @dataclass
@@ -248,19 +251,24 @@ def code_fingerprint() -> str:
     return digest.hexdigest()
 
 
-def parameters_fingerprint(parameters: Mapping[str, Any]) -> str:
-    """sha256 of the parameter overrides, the satphase version and code: what, besides the
+def parameters_fingerprint(parameters: Mapping[str, Any],
+                           limits: ReadLimits = DEFAULT_LIMITS) -> str:
+    """sha256 of the parameter overrides, the satphase version and code, and the read
+    limits where not the defaults (a limit met changes what is read): what, besides the
     input bag, decides a replay's outputs."""
-    text = json.dumps({'parameters': parameters, 'satphase': __version__,
-                       'code': code_fingerprint()}, sort_keys=True, default=repr)
+    decided: dict[str, Any] = {'parameters': parameters, 'satphase': __version__,
+                               'code': code_fingerprint()}
+    if limits != DEFAULT_LIMITS:
+        decided['limits'] = asdict(limits)
+    text = json.dumps(decided, sort_keys=True, default=repr)
     return hashlib.sha256(text.encode('utf-8')).hexdigest()
 
 
 def plan_jobs(bags: Sequence[str], outdir: str, parameters: Mapping[str, Any], *,
-              force: bool = False) -> list[BagJob]:
+              force: bool = False, limits: ReadLimits = DEFAULT_LIMITS) -> list[BagJob]:
     """One job per bag; two bags of one name are refused (:class:`UsageError`): neither
     may overwrite the other's outputs, and a suffix would make names depend on order."""
-    fingerprint = parameters_fingerprint(parameters)
+    fingerprint = parameters_fingerprint(parameters, limits)
     by_name: dict[str, str] = {}
     jobs = []
     for bag in bags:
@@ -273,7 +281,8 @@ def plan_jobs(bags: Sequence[str], outdir: str, parameters: Mapping[str, Any], *
         stem = os.path.join(outdir, name)
         jobs.append(BagJob(name=name, input=bag, output=stem + '.mcap',
                            summary=stem + SUMMARY_SUFFIX, sidecar=stem + SIDECAR_SUFFIX,
-                           parameters=dict(parameters), fingerprint=fingerprint, force=force))
+                           parameters=dict(parameters), fingerprint=fingerprint, force=force,
+                           limits=limits))
     return jobs
 
 
@@ -382,7 +391,7 @@ def run_job(job: BagJob) -> BagRecord:
         # Taken before the replay: an input changed meanwhile is not up to date next time.
         inputs = _input_signature(job.input)
         result = replay_bag(job.input, job.output, job.parameters, overwrite=True,
-                            summary_path=job.summary)
+                            summary_path=job.summary, limits=job.limits)
         wall = time.perf_counter() - start
         _write_sidecar(job, {**base, 'state': _COMPLETE, 'wall_s': wall,
                              'input_files': inputs,

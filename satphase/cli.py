@@ -145,6 +145,7 @@ def _build_parser(load_node_command: str | None = None
     p.add_argument('--force', action='store_true',
                    help='replay every bag, even those whose outputs are up to date, and '
                         'replace outputs no batch made')
+    _add_limit_options(p)
 
     p = sub.add_parser('recover', help='salvage a damaged bag into a clean, indexed one')
     p.add_argument('input', help='damaged bag')
@@ -277,9 +278,10 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     from satphase.batch import discover_inputs, plan_jobs, run_batch
     from satphase.io.parameter_file import resolve_parameters
 
-    parameters = resolve_parameters(None, args.params, args.param)
+    limits = _limits(args)
+    parameters = resolve_parameters(None, args.params, args.param, limits=limits)
     jobs = plan_jobs(discover_inputs(args.inputs, args.output), args.output, parameters,
-                     force=args.force)
+                     force=args.force, limits=limits)
     from satphase.batch_dask import DaskExecutor
 
     execute = DaskExecutor(workers=args.workers, scheduler=args.scheduler)

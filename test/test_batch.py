@@ -31,7 +31,9 @@ from satphase.core.report import LOOP_FIELD_UNITS
 from satphase.core.types import REJECTION_REASONS, LoopEvent
 from satphase.errors import UsageError
 from satphase.io import messages as M
+from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
 from satphase.io.writer import BagWriter
+from satphase.replay import replay_bag
 from satphase.simulate import simulate_bag
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -196,9 +198,9 @@ def test_batch_outputs_identical_to_single_replays(fleet: list[Path], tmp_path: 
 
 
 def _batch(inputs: list[Path], outdir: Path, parameters: dict | None = None,
-           force: bool = False):
+           force: bool = False, limits: ReadLimits = DEFAULT_LIMITS):
     jobs = plan_jobs(discover_inputs([str(p) for p in inputs], str(outdir)), str(outdir),
-                     parameters or {}, force=force)
+                     parameters or {}, force=force, limits=limits)
     return run_batch(jobs, str(outdir), run_sequential)
 
 
@@ -226,6 +228,26 @@ def test_rerun_skips_up_to_date_outputs_only(fleet: list[Path], tmp_path: Path) 
     assert _statuses(_batch(bags, outdir, changed)) == {
         names[0]: STATUS_SKIPPED, names[1]: STATUS_OK, names[2]: STATUS_OK}
     assert set(_statuses(_batch(bags, outdir, changed, force=True)).values()) == {STATUS_OK}
+
+
+def test_read_limits_reach_every_bag_and_decide_up_to_date(fleet: list[Path],
+                                                           tmp_path: Path) -> None:
+    bags = []   # copies: another test moves a fleet bag's time into the future
+    for bag in fleet[:2]:
+        bags.append(tmp_path / bag.name)
+        shutil.copyfile(bag, bags[-1])
+    outdir = tmp_path / 'out'
+    assert set(_statuses(_batch(bags, outdir)).values()) == {STATUS_OK}
+    # A limit below the bags' chunks: every bag is replayed again (its outputs were made
+    # under other limits) and reads as damaged, exactly as replay would with that limit.
+    low = ReadLimits(max_chunk_size=1024)
+    outcome = _batch(bags, outdir, limits=low)
+    assert set(_statuses(outcome).values()) == {STATUS_OK}
+    assert all('(--max-chunk-size)' in r.damage for r in outcome.records)
+    single = replay_bag(bags[0], tmp_path / 'single.mcap', limits=low)
+    assert single.damage == outcome.records[0].damage
+    assert set(_statuses(_batch(bags, outdir, limits=low)).values()) == {STATUS_SKIPPED}
+    assert set(_statuses(_batch(bags, outdir)).values()) == {STATUS_OK}
 
 
 def test_outputs_no_batch_made_need_force(fleet: list[Path], tmp_path: Path) -> None:
