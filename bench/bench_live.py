@@ -5,11 +5,16 @@ this process, goes through the node under test in another process, and its
 ``/satphase/attitude`` comes back here; latency = receive time - time just before the first
 half was published (both clocks ``time.perf_counter_ns`` of this process). The same for a
 bare relay node (subscribes InertiaStamped, publishes a constant QuaternionStamped with the
-input's stamp, same executor and QoS). Reported: p50/p99 of each and the ratio (bar: p99
-ratio <= 1.5).
+input's stamp, same executor and QoS), in alternating rounds whose latencies are pooled.
+Reported: p50/p99 of each and the ratio (bar: p99 ratio <= 1.25).
 
-Sustained 5 kHz: samples sent at 5 kHz for a few seconds vs attitudes received (bar: none
-lost).
+Sustained 5 kHz: samples sent at 5 kHz for a few seconds vs attitudes received, in
+``--throughput-runs`` fresh runs (bar: none lost in 5 of 5).
+
+Start-up: a fresh node, telemetry at 10 Hz; the time from sending the sample that completes
+the first full interpolation stencil (``interpolation_order`` samples) to receiving that
+sample's attitude (bar: within 1 s), in ``--startup-runs`` fresh starts; also the time
+from starting the node's process to its first attitude.
 
 Run: ``.venv/bin/python bench/bench_live.py`` (or ``make bench``); JSON in
 ``bench/results/live.json``. Not a timed test.
@@ -36,6 +41,12 @@ RESULTS = HERE / 'results'
 sys.path.insert(0, str(ROOT))
 
 SCENARIO_OVERRIDES = {'initial_angular_velocity': [2.0, 0.0, 4.0]}
+#: Bars of the compiled-hot-path issue: p99 latency ratio to the bare relay at 1 kHz, and
+#: seconds from the first full stencil to its attitude on a fresh node.
+P99_RATIO_BAR = 1.25
+STARTUP_BAR_S = 1.0
+#: Telemetry rate of the start-up runs (a ground link's), Hz.
+STARTUP_RATE_HZ = 10.0
 
 
 def relay_main() -> int:
@@ -195,9 +206,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--latency-seconds', type=float, default=5.0,
                         help='seconds per latency round (default 5)')
-    parser.add_argument('--rounds', type=int, default=3,
-                        help='latency rounds, relay and predictor alternately (default 3)')
+    parser.add_argument('--rounds', type=int, default=4,
+                        help='latency rounds, relay and predictor alternately (default 4)')
     parser.add_argument('--throughput-seconds', type=float, default=4.0)
+    parser.add_argument('--throughput-runs', type=int, default=5,
+                        help='fresh 5 kHz runs of the predictor (bar: all lossless)')
+    parser.add_argument('--startup-runs', type=int, default=3,
+                        help='fresh starts of the predictor for the start-up figure')
     parser.add_argument('--extra-rates', default='3000,4000',
                         help='also measure the predictor sustained at these rates, Hz '
                              "(comma-separated; '' = none), to locate the lossless limit")
@@ -271,8 +286,26 @@ def main(argv: list[str] | None = None) -> int:
         results['latency_1khz'][name] = stats
     results['throughput_5khz'] = {
         'relay': measure('relay_5khz', relay_argv, 5000.0, args.throughput_seconds),
-        'predictor': measure('predictor_5khz', predictor_argv, 5000.0, args.throughput_seconds),
+        'predictor_runs': [measure(f'predictor_5khz_{r}', predictor_argv, 5000.0,
+                                   args.throughput_seconds)
+                           for r in range(args.throughput_runs)],
     }
+    order = int(est.get('interpolation_order', 8))
+    startup = []
+    for r in range(args.startup_runs):
+        spawned = time.perf_counter_ns()
+        sent, received, _ = run_once(f'predictor_startup_{r}', predictor_argv,
+                                     STARTUP_RATE_HZ, (order + 5) / STARTUP_RATE_HZ)
+        stamps = sorted(sent)
+        full = stamps[order - 1]       # the sample that completes the first full stencil
+        first = min(received.values()) if received else None
+        startup.append({
+            'stencil_to_attitude_s': (received[full] - sent[full]) * 1e-9
+            if full in received else None,
+            'process_start_to_first_attitude_s': None if first is None
+            else (first - spawned) * 1e-9})
+    results['startup'] = {'rate_hz': STARTUP_RATE_HZ, 'interpolation_order': order,
+                          'runs': startup}
     extra = [float(r) for r in args.extra_rates.split(',') if r.strip()]
     results['predictor_sustained'] = {
         str(int(rate)): measure(f'predictor_{int(rate)}hz', predictor_argv, rate,
@@ -283,8 +316,12 @@ def main(argv: list[str] | None = None) -> int:
     ratio_p50 = lat['predictor']['p50_us'] / lat['relay']['p50_us']
     results['ratio_p99'] = ratio_p99
     results['ratio_p50'] = ratio_p50
-    thr = results['throughput_5khz']['predictor']
-    results['throughput_lossless'] = thr['received'] == thr['sent']
+    runs5 = results['throughput_5khz']['predictor_runs']
+    lossless = sum(1 for t in runs5 if t['received'] == t['sent'])
+    results['throughput_lossless_runs'] = lossless
+    results['throughput_lossless'] = lossless == len(runs5)
+    delays = [r['stencil_to_attitude_s'] for r in startup]
+    results['startup_worst_s'] = None if None in delays or not delays else max(delays)
 
     print(f"{'1 kHz latency [us]':<24}{'p50':>10}{'p90':>10}{'p99':>10}{'max':>10}{'lost':>7}")
     for name in ('relay', 'predictor'):
@@ -292,20 +329,33 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<24}{s['p50_us']:>10.1f}{s['p90_us']:>10.1f}{s['p99_us']:>10.1f}"
               f"{s['max_us']:>10.1f}{s['lost']:>7}")
     print(f"{'ratio predictor/relay':<24}{ratio_p50:>10.2f}{'':>10}{ratio_p99:>10.2f}"
-          f"   (bar: p99 ratio <= 1.5: {'PASS' if ratio_p99 <= 1.5 else 'FAIL'})")
+          f"   (bar: p99 ratio <= {P99_RATIO_BAR}: "
+          f"{'PASS' if ratio_p99 <= P99_RATIO_BAR else 'FAIL'})")
     print(f"  {args.rounds} rounds pooled; p99 per round: relay "
           f"{[round(x) for x in lat['relay']['p99_us_per_round']]}, predictor "
           f"{[round(x) for x in lat['predictor']['p99_us_per_round']]}")
     print()
     print(f"{'5 kHz sustained':<24}{'sent':>10}{'received':>10}{'send Hz':>10}{'p99 us':>10}")
-    for name in ('relay', 'predictor'):
-        s = results['throughput_5khz'][name]
+    rows = [('relay', results['throughput_5khz']['relay'])]
+    rows += [(f'predictor run {r + 1}', t) for r, t in enumerate(runs5)]
+    for name, s in rows:
         print(f"{name:<24}{s['sent']:>10}{s['received']:>10}{s['achieved_send_rate_hz']:>10.0f}"
               f"{s.get('p99_us', float('nan')):>10.0f}")
     for rate, st in results['predictor_sustained'].items():
         print(f"{'predictor @ ' + rate + ' Hz':<24}{st['sent']:>10}{st['received']:>10}"
               f"{st['achieved_send_rate_hz']:>10.0f}{st.get('p99_us', float('nan')):>10.0f}")
-    print(f"predictor lossless at 5 kHz: {'PASS' if results['throughput_lossless'] else 'FAIL'}")
+    print(f"predictor lossless at 5 kHz in {lossless} of {len(runs5)} runs: "
+          f"{'PASS' if results['throughput_lossless'] else 'FAIL'}")
+    print()
+    worst = results['startup_worst_s']
+    print(f'start-up at {STARTUP_RATE_HZ:g} Hz, {len(startup)} fresh nodes: first full stencil '
+          f'(sample {order}) to its attitude '
+          + ', '.join('lost' if d is None else f'{d * 1e3:.1f} ms' for d in delays)
+          + "; process start to first attitude "
+          + ', '.join('n/a' if r['process_start_to_first_attitude_s'] is None
+                      else f"{r['process_start_to_first_attitude_s']:.2f} s" for r in startup)
+          + f"   (bar: <= {STARTUP_BAR_S:g} s: "
+          f"{'PASS' if worst is not None and worst <= STARTUP_BAR_S else 'FAIL'})")
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / 'live.json').write_text(json.dumps(results, indent=2) + '\n')
     print(f"wrote {RESULTS / 'live.json'}")

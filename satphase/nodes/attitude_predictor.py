@@ -238,12 +238,15 @@ class AttitudePredictor(Node):
         now = self.get_clock().now().nanoseconds if rec is not None else 0
         publishers = self._output_publishers
         pipeline = self.pipeline
-        for topic, _stamp, data in encode_outputs(emitted, self._inertial_frame,
-                                                  pipeline.closure_gap_warn,
-                                                  pipeline.measured.phase_residual_warn):
-            if not self._closing:
+        outputs = encode_outputs(emitted, self._inertial_frame, pipeline.closure_gap_warn,
+                                 pipeline.measured.phase_residual_warn)
+        # Everything is published (each state's attitude first) before anything is recorded:
+        # the recorder's work never delays a subscriber.
+        if not self._closing:
+            for topic, _stamp, data in outputs:
                 publishers[topic].publish(data)
-            if rec is not None:
+        if rec is not None:
+            for topic, _stamp, data in outputs:
                 rec.write(topic, now, data)
 
     def _publish_event(self, event: PipelineEvent) -> None:
