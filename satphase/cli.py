@@ -36,6 +36,18 @@ def _add_param_option(parser: argparse.ArgumentParser, what: str) -> None:
                              ' repeatable')
 
 
+def _add_parameter_options(parser: argparse.ArgumentParser, *, purpose: str = '',
+                           bag_parameters: bool = True) -> None:
+    """--params, -p and (``bag_parameters``) --no-bag-parameters; ``purpose``: what the
+    parameters are for, appended to their help."""
+    parser.add_argument('--params', metavar='FILE.yaml',
+                        help=f'ROS 2 parameter file (attitude_predictor or /** section){purpose}')
+    _add_param_option(parser, f'parameter override{purpose}')
+    if bag_parameters:
+        parser.add_argument('--no-bag-parameters', action='store_true',
+                            help='ignore the parameters stored in the input bag')
+
+
 def _size(text: str) -> int:
     from satphase.io.limits import parse_size
 
@@ -111,14 +123,10 @@ def _build_parser(load_node_command: str | None = None
                                    'attitude, body momentum, angular velocity, loop phases.')
     p.add_argument('input', help='input bag (.mcap file, rosbag2 folder or .db3)')
     p.add_argument('-o', '--output', required=True, help='output .mcap file')
-    p.add_argument('--params', metavar='FILE.yaml',
-                   help='ROS 2 parameter file (attitude_predictor or /** section)')
-    _add_param_option(p, 'parameter override')
+    _add_parameter_options(p)
     p.add_argument('--summary', metavar='FILE.json',
                    help='write a JSON summary (an existing file only with --overwrite; '
                         'never the input or OUT)')
-    p.add_argument('--no-bag-parameters', action='store_true',
-                   help="ignore the parameters stored in the input bag")
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
     _add_limit_options(p)
     _add_quiet_option(p)
@@ -133,9 +141,7 @@ def _build_parser(load_node_command: str | None = None
                    help='bag (.mcap, .db3), rosbag2 folder, or directory searched for them')
     p.add_argument('-o', '--output', required=True, metavar='OUTDIR',
                    help='output directory (created if needed)')
-    p.add_argument('--params', metavar='FILE.yaml',
-                   help='ROS 2 parameter file (attitude_predictor or /** section)')
-    _add_param_option(p, 'parameter override')
+    _add_parameter_options(p, bag_parameters=False)
     p.add_argument('--workers', type=int, metavar='N',
                    help='local worker processes, one thread each (default: the number of '
                         'cores)')
@@ -165,11 +171,7 @@ def _build_parser(load_node_command: str | None = None
     p.add_argument('--png', metavar='DIR', help='also write each figure to DIR/NAME.png')
     p.add_argument('--replay', action='store_true',
                    help='replay the telemetry even when the bag holds recorded outputs')
-    p.add_argument('--params', metavar='FILE.yaml',
-                   help='ROS 2 parameter file for the replay (implies --replay)')
-    _add_param_option(p, 'parameter override for the replay (implies --replay)')
-    p.add_argument('--no-bag-parameters', action='store_true',
-                   help="ignore the parameters stored in the input bag")
+    _add_parameter_options(p, purpose=' for the replay (implies --replay)')
     p.add_argument('--overwrite', action='store_true', help='replace existing outputs')
     _add_quiet_option(p)
     _add_limit_options(p)
