@@ -517,6 +517,18 @@ def prepare_outdir(outdir: str) -> None:
         raise UsageError(f'output {outdir} is not a directory')
 
 
+def _input_bytes(job: BagJob) -> int:
+    """Bytes of a job's input (a rosbag2 folder: its files), 0 if it cannot be read (the
+    job then fails in its own replay, with the reason)."""
+    path = Path(job.input)
+    try:
+        if path.is_dir():
+            return sum(f.stat().st_size for f in path.iterdir() if f.is_file())
+        return path.stat().st_size
+    except OSError:
+        return 0
+
+
 def run_batch(jobs: Sequence[BagJob], outdir: str, execute: Executor, *,
               on_progress: Callable[[Progress], None] | None = None) -> BatchOutcome:
     """Run the jobs that are not up to date on ``execute``, then write the fleet tables
@@ -536,6 +548,9 @@ def run_batch(jobs: Sequence[BagJob], outdir: str, execute: Executor, *,
         except (KeyError, TypeError, ValueError):   # a summary that does not read back
             pass
         pending.append(job)
+    # Largest first (the longest-processing-time rule): the last bags handed out are small
+    # ones, so the workers finish close together instead of one replaying a big bag alone.
+    pending.sort(key=_input_bytes, reverse=True)
     progress = Progress(done=len(records), total=len(jobs))
     start = time.perf_counter()
 

@@ -524,3 +524,31 @@ def test_replay_and_cli_do_not_import_dask() -> None:
     r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, env=ENV,
                        timeout=120)
     assert r.returncode == 0 and r.stdout.strip() == '[]', r.stderr
+
+
+def test_largest_bags_are_handed_out_first(tmp_path: Path) -> None:
+    """The executor gets the bags largest first (rosbag2 folders by their files), and the
+    tables keep the input order."""
+    sizes = {'small': 1_000, 'large': 30_000, 'medium': 9_000}
+    inputs = []
+    for name, size in sizes.items():
+        path = tmp_path / f'{name}.mcap'
+        path.write_bytes(b'\0' * size)
+        inputs.append(path)
+    folder = tmp_path / 'folder_bag'
+    folder.mkdir()
+    (folder / 'metadata.yaml').write_text('rosbag2_bagfile_information: {}\n')
+    (folder / 'folder_bag_0.mcap').write_bytes(b'\0' * 20_000)
+    inputs.append(folder)
+    outdir = tmp_path / 'out'
+    jobs = plan_jobs(discover_inputs([str(p) for p in inputs], str(outdir)), str(outdir), {})
+    handed: list[str] = []
+
+    def executor(pending, on_record) -> None:
+        handed.extend(job.name for job in pending)
+        run_sequential(pending, on_record)     # each fails alone: not real bags
+
+    outcome = run_batch(jobs, str(outdir), executor)
+    assert handed == ['large', 'folder_bag', 'medium', 'small']
+    assert [r.name for r in outcome.records] == [job.name for job in jobs]
+    assert {r.status for r in outcome.records} == {STATUS_FAILED}
