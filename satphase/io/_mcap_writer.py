@@ -18,14 +18,45 @@ import struct
 import zlib
 from typing import IO, Any, Mapping
 
+import numpy as np
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, MessageIndex,
-                          Metadata, MetadataIndex, Schema, Statistics, SummaryOffset)
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Metadata,
+                          MetadataIndex, Schema, Statistics, SummaryOffset)
 
 MAGIC = b'\x89MCAP0\r\n'
 _MESSAGE = struct.Struct('<BQHIQQ')   # opcode, record length, channel, sequence, log, publish
 _FOOTER_HEAD = struct.Struct('<BQQQ')
+#: A Message record's head (as ``_MESSAGE``) as a numpy record, for many messages at once.
+_MESSAGE_HEAD = np.dtype([('opcode', 'u1'), ('length', '<u8'), ('channel', '<u2'),
+                          ('sequence', '<u4'), ('log_time', '<u8'), ('publish_time', '<u8')])
+_MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.itemsize
+_MESSAGE_INDEX_HEAD = struct.Struct('<BQHI')   # opcode, record length, channel, records length
+_INDEX_ENTRY = np.dtype([('log_time', '<u8'), ('offset', '<u8')])
+_U64_LIMIT = 2**64
+_U32_LIMIT = 2**32
+
+
+def _message_index(channel_id: int, records: list[Any]) -> bytes:
+    """A MessageIndex record (as mcap's ``MessageIndex.write``) of ``records``: (log time,
+    chunk offset) tuples of :meth:`McapWriter.add_message` and arrays of
+    :meth:`McapWriter.add_messages`, in order."""
+    pieces = [np.array(records, dtype=_INDEX_ENTRY)] if all(
+        type(entry) is tuple for entry in records) else [
+        entry if type(entry) is not tuple else np.array([entry], dtype=_INDEX_ENTRY)
+        for entry in records]
+    entries = np.concatenate(pieces) if len(pieces) > 1 else pieces[0]
+    return _MESSAGE_INDEX_HEAD.pack(7, 6 + 16 * len(entries), channel_id,
+                                    16 * len(entries)) + entries.tobytes()
+
+
+def _concatenated_ranges(starts: np.ndarray[Any, Any], lengths: np.ndarray[Any, Any]
+                         ) -> np.ndarray[Any, Any]:
+    """The indices ``starts[i] .. starts[i] + lengths[i] - 1`` of every ``i``, in order."""
+    total = int(lengths.sum())
+    ends = np.cumsum(lengths)
+    shift = np.repeat(starts - (ends - lengths), lengths)
+    return shift + np.arange(total, dtype=np.int64)
 
 
 class McapWriter:
@@ -58,7 +89,7 @@ class McapWriter:
         self._end_time = 0
         self._metadata_count = 0
         self._chunk = bytearray()
-        self._chunk_index: dict[int, list[tuple[int, int]]] = {}
+        self._chunk_index: dict[int, list[Any]] = {}
         self._chunk_start = 0
         self._chunk_end = 0
         self._chunk_messages = 0
@@ -128,6 +159,90 @@ class McapWriter:
         if len(chunk) >= self._chunk_size:
             self._finalize_chunk()
 
+    def add_messages(self, channel_ids: np.ndarray[Any, Any], log_times: np.ndarray[Any, Any],
+                     publish_times: np.ndarray[Any, Any], sequences: np.ndarray[Any, Any],
+                     data: bytes | bytearray | memoryview, starts: np.ndarray[Any, Any],
+                     ends: np.ndarray[Any, Any]) -> None:
+        """Append many Message records at once: message ``i`` on ``channel_ids[i]`` with
+        ``data[starts[i]:ends[i]]``. The file is byte for byte what as many
+        :meth:`add_message` calls in this order write (the same chunks, indexes and
+        statistics); no Python object is made per message.
+
+        Raises ValueError for an unknown channel or a time, sequence or size out of its
+        field's range (before anything is appended).
+        """
+        count = len(channel_ids)
+        if count == 0:
+            return
+        channels = np.asarray(channel_ids, dtype=np.int64)
+        logs = np.asarray(log_times)
+        publishes = np.asarray(publish_times)
+        seqs = np.asarray(sequences)
+        first_at = np.asarray(starts, dtype=np.int64)
+        sizes = np.asarray(ends, dtype=np.int64) - first_at
+        for name, values, limit in (('log time', logs, _U64_LIMIT),
+                                    ('publish time', publishes, _U64_LIMIT),
+                                    ('sequence', seqs, _U32_LIMIT)):
+            if values.dtype.kind not in 'iu' or (len(values) and (
+                    (values.dtype.kind == 'i' and values.min() < 0)
+                    or int(values.max()) >= limit)):
+                raise ValueError(f'a {name} out of range in {name}s {values!r}')
+        if (sizes < 0).any() or (len(first_at) and (
+                first_at.min() < 0 or int((first_at + sizes).max()) > len(data))):
+            raise ValueError('a message runs outside the data given')
+        unknown = set(np.unique(channels).tolist()) - set(self._channels)
+        if unknown:
+            raise ValueError(f'unknown channel id {min(unknown)}')
+        heads = np.empty(count, dtype=_MESSAGE_HEAD)
+        heads['opcode'] = 5
+        heads['length'] = 22 + sizes
+        heads['channel'] = channels
+        heads['sequence'] = seqs
+        heads['log_time'] = logs
+        heads['publish_time'] = publishes
+        record_sizes = _MESSAGE_HEAD_SIZE + sizes
+        # Both sources in one buffer: the heads, then the payloads.
+        source = np.concatenate([heads.view(np.uint8), np.frombuffer(data, dtype=np.uint8)])
+        payload_at = count * _MESSAGE_HEAD_SIZE + first_at
+        head_at = _MESSAGE_HEAD_SIZE * np.arange(count, dtype=np.int64)
+        done = 0
+        while done < count:
+            # The records up to the one that fills the open chunk (add_message's rule).
+            filled = len(self._chunk) + np.cumsum(record_sizes[done:])
+            over = int(np.searchsorted(filled, self._chunk_size, side='left'))
+            stop = min(count, done + over + 1)
+            part = slice(done, stop)
+            segments = np.empty(2 * (stop - done), dtype=np.int64)
+            lengths = np.empty_like(segments)
+            segments[0::2], segments[1::2] = head_at[part], payload_at[part]
+            lengths[0::2], lengths[1::2] = _MESSAGE_HEAD_SIZE, sizes[part]
+            chunk_at = len(self._chunk) + np.concatenate(
+                ([0], np.cumsum(record_sizes[part])[:-1]))
+            self._index_messages(channels[part], logs[part], chunk_at)
+            self._chunk += source[_concatenated_ranges(segments, lengths)].tobytes()
+            if len(self._chunk) >= self._chunk_size:
+                self._finalize_chunk()
+            done = stop
+
+    def _index_messages(self, channels: np.ndarray[Any, Any], logs: np.ndarray[Any, Any],
+                        chunk_at: np.ndarray[Any, Any]) -> None:
+        """The chunk's times, message index and counts for messages appended in bulk."""
+        low, high = int(logs.min()), int(logs.max())
+        if self._chunk_messages:
+            self._chunk_start = min(self._chunk_start, low)
+            self._chunk_end = max(self._chunk_end, high)
+        else:
+            self._chunk_start, self._chunk_end = low, high
+        ids, first, counts = np.unique(channels, return_index=True, return_counts=True)
+        for cid, n in zip(ids[np.argsort(first)].tolist(), counts[np.argsort(first)].tolist()):
+            mask = channels == cid
+            entries = np.empty(n, dtype=_INDEX_ENTRY)
+            entries['log_time'] = logs[mask]
+            entries['offset'] = chunk_at[mask]
+            self._chunk_index.setdefault(cid, []).append(entries)
+            self._counts[cid] += n
+        self._chunk_messages += len(channels)
+
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """A Metadata record (data section), indexed in the summary."""
         offset, length = self._record(Metadata(name=name, metadata=dict(data)))
@@ -155,13 +270,16 @@ class McapWriter:
                       message_start_time=self._chunk_start, message_end_time=self._chunk_end,
                       uncompressed_crc=zlib.crc32(raw), uncompressed_size=len(raw))
         chunk_offset, chunk_length = self._record(chunk)
-        builder = RecordBuilder()
         index_start = self._pos
         offsets: dict[int, int] = {}
+        parts: list[bytes] = []
+        at = 0
         for channel_id, records in self._chunk_index.items():
-            offsets[channel_id] = index_start + builder.count
-            MessageIndex(channel_id=channel_id, records=records).write(builder)
-        indexes = builder.end()  # type: ignore[no-untyped-call]
+            offsets[channel_id] = index_start + at
+            part = _message_index(channel_id, records)
+            parts.append(part)
+            at += len(part)
+        indexes = b''.join(parts)
         self._write(indexes)
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=self._chunk_start, message_end_time=self._chunk_end,

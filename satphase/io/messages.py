@@ -22,7 +22,11 @@ from __future__ import annotations
 import json
 import struct
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any, Final
+
+import numpy as np
+from numpy.typing import NDArray
 
 from satphase.core.pipeline import PipelineEvent
 from satphase.core.report import LEVEL_OK, loop_check_status, loop_from_values, loop_status
@@ -47,6 +51,7 @@ __all__ = [
     'encode_event', 'decode_event', 'EVENT_STATUS_NAMES', 'TOPIC_MEASURED_ATTITUDE',
     'TOPIC_ATTITUDE_RESIDUAL', 'TOPIC_LOOP_CHECK', 'encode_attitude_residual',
     'decode_attitude_residual', 'encode_loop_check', 'decode_loop_check',
+    'PackedMessages', 'encode_stamped_doubles', 'encode_states', 'decode_stamped_doubles',
 ]
 
 
@@ -270,6 +275,187 @@ def encode_inertia_stamped(stamp_ns: int, frame_id: str, mass: float, com: Seque
         raise DecodeError('InertiaStamped: com needs 3 and inertia 6 components, got '
                           f'{len(com)} and {len(inertia)}')
     return _encode_stamped(stamp_ns, frame_id, (mass, *com, *inertia), 'InertiaStamped')
+
+
+# --------------------------------------------------------------------------- in bulk
+# The same layouts as the encoders and decoders above, over arrays of messages: a header and
+# a run of float64 (Vector3Stamped, QuaternionStamped, InertiaStamped). The bulk encoder
+# gives the very bytes of the per-message one; the bulk decoder takes only the messages it
+# can decode exactly as the per-message decoder would, and leaves every other one to it.
+
+
+@dataclass(frozen=True)
+class PackedMessages:
+    """Serialized messages in one buffer: message ``i`` is ``data[starts[i]:ends[i]]``."""
+
+    data: bytes
+    starts: NDArray[np.int64]
+    ends: NDArray[np.int64]
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def __getitem__(self, i: int) -> bytes:
+        return self.data[int(self.starts[i]):int(self.ends[i])]
+
+
+def _stamped_dtype(n_doubles: int, frame_len: int) -> np.dtype[Any]:
+    """The structured dtype of a stamped run of doubles (see :func:`_stamped_struct`)."""
+    values_at = _align8(16 + frame_len)
+    return np.dtype({'names': ['encapsulation', 'sec', 'nanosec', 'length', 'frame', 'values'],
+                     'formats': ['V4', '<i4', '<u4', '<u4', f'V{max(frame_len, 1)}',
+                                 ('<f8', (n_doubles,))],
+                     'offsets': [0, 4, 8, 12, 16, values_at],
+                     'itemsize': values_at + 8 * n_doubles})
+
+
+def _stamps_sec_nanosec(stamps: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Bulk :func:`stamp_to_sec_nanosec` (the same DecodeError for the first bad stamp)."""
+    sec, nanosec = np.divmod(stamps, _NS)
+    bad = (sec < _INT32_MIN) | (sec > _INT32_MAX)
+    if bad.any():
+        stamp_to_sec_nanosec(int(stamps[int(np.argmax(bad))]))
+    return sec, nanosec
+
+
+def encode_stamped_doubles(stamps: NDArray[np.int64] | Sequence[int],
+                           frame_ids: str | Sequence[str],
+                           values: NDArray[np.float64] | Sequence[Sequence[float]]
+                           ) -> PackedMessages:
+    """Messages of a header and ``values.shape[1]`` float64 each (Vector3Stamped: 3,
+    QuaternionStamped: 4), byte for byte those of :func:`encode_vector3_stamped` /
+    :func:`encode_quaternion_stamped`. ``frame_ids``: one for all, or one per message."""
+    stamp_array = np.asarray(stamps, dtype=np.int64).reshape(-1)
+    value_array = np.asarray(values, dtype=np.float64)
+    count = len(stamp_array)
+    if value_array.ndim != 2 or value_array.shape[0] != count:
+        raise DecodeError(f'expected {count} rows of values, got an array of shape '
+                          f'{value_array.shape}')
+    sec, nanosec = _stamps_sec_nanosec(stamp_array)
+    if isinstance(frame_ids, str):
+        groups: list[tuple[str, NDArray[np.intp] | None]] = [(frame_ids, None)]
+    else:
+        frames = list(frame_ids)
+        if len(frames) != count:
+            raise DecodeError(f'{len(frames)} frame_ids for {count} messages')
+        if not frames or frames.count(frames[0]) == count:
+            groups = [(frames[0] if frames else '', None)]
+        else:
+            first: dict[str, list[int]] = {}
+            for i, frame in enumerate(frames):
+                first.setdefault(frame, []).append(i)
+            groups = [(frame, np.asarray(rows, dtype=np.intp)) for frame, rows in first.items()]
+    parts: list[bytes] = []
+    starts = np.empty(count, dtype=np.int64)
+    ends = np.empty(count, dtype=np.int64)
+    at = 0
+    for frame, rows in groups:
+        raw = _frame_bytes(frame)
+        dtype = _stamped_dtype(value_array.shape[1], len(raw))
+        n = count if rows is None else len(rows)
+        packed = np.zeros(n, dtype=dtype)
+        packed['encapsulation'] = np.void(_ENCAP_LE)
+        packed['sec'] = sec if rows is None else sec[rows]
+        packed['nanosec'] = nanosec if rows is None else nanosec[rows]
+        packed['length'] = len(raw)
+        packed['frame'] = np.void(raw.ljust(max(len(raw), 1), b'\x00'))
+        packed['values'] = value_array if rows is None else value_array[rows]
+        where = at + dtype.itemsize * np.arange(n, dtype=np.int64)
+        if rows is None:
+            starts[:] = where
+        else:
+            starts[rows] = where
+        parts.append(packed.tobytes())
+        at += dtype.itemsize * n
+        if rows is None:
+            ends[:] = where + dtype.itemsize
+        else:
+            ends[rows] = where + dtype.itemsize
+    return PackedMessages(b''.join(parts), starts, ends)
+
+
+def encode_states(stamps: NDArray[np.int64] | Sequence[int],
+                  attitude: NDArray[np.float64], body_momentum: NDArray[np.float64],
+                  angular_velocity: NDArray[np.float64], inertial_frame_id: str,
+                  body_frame_ids: str | Sequence[str]
+                  ) -> tuple[PackedMessages, PackedMessages, PackedMessages]:
+    """:func:`encode_state` of many states at once: the ``/satphase/attitude``,
+    ``/satphase/body_momentum`` and ``/satphase/angular_velocity`` messages, byte for byte.
+
+    ``attitude``: (M, 4) (x, y, z, w); ``body_momentum``, ``angular_velocity``: (M, 3);
+    ``body_frame_ids``: the telemetry frame, one for all or one per state.
+    """
+    for name, array, width in (('attitude', attitude, 4), ('body_momentum', body_momentum, 3),
+                               ('angular_velocity', angular_velocity, 3)):
+        shape = np.shape(array)
+        if len(shape) != 2 or shape[1] != width:
+            raise DecodeError(f'{name}: expected an (M, {width}) array, got shape {shape}')
+    return (encode_stamped_doubles(stamps, inertial_frame_id, attitude),
+            encode_stamped_doubles(stamps, body_frame_ids, body_momentum),
+            encode_stamped_doubles(stamps, body_frame_ids, angular_velocity))
+
+
+def _gather(data: NDArray[np.uint8], starts: NDArray[np.int64], offset: int, width: int
+            ) -> NDArray[np.uint8]:
+    """(N, width) bytes: ``width`` bytes at ``starts + offset`` of each message."""
+    return data[(starts + offset)[:, None] + np.arange(width, dtype=np.int64)]
+
+
+def decode_stamped_doubles(data: bytes | bytearray | memoryview, starts: NDArray[np.int64],
+                           ends: NDArray[np.int64], n_doubles: int
+                           ) -> tuple[NDArray[np.bool_], NDArray[np.int64], str,
+                                      NDArray[np.float64]]:
+    """Bulk-decode messages of a header and ``n_doubles`` float64 (InertiaStamped: 10,
+    Vector3Stamped: 3) held at ``data[starts[i]:ends[i]]``.
+
+    Returns ``(decoded, stamps, frame_id, values)``: ``decoded[i]`` is True for the messages
+    decoded here, every one little-endian with ``frame_id`` (that of the first message of
+    this layout) and long enough, exactly what the per-message decoder gives for it;
+    ``stamps`` (int64 ns) and ``values`` (N, n_doubles) hold its fields (rows of the others
+    are meaningless). The others (another frame, big-endian, truncated, not CDR at all) are
+    for the per-message decoder, which decodes or rejects each one.
+    """
+    count = len(starts)
+    stamps = np.zeros(count, dtype=np.int64)
+    values = np.zeros((count, n_doubles), dtype=np.float64)
+    decoded = np.zeros(count, dtype=np.bool_)
+    if count == 0:
+        return decoded, stamps, '', values
+    buffer = np.frombuffer(data, dtype=np.uint8)
+    sizes = ends - starts
+    headed = np.flatnonzero(sizes >= 16)
+    if not len(headed):
+        return decoded, stamps, '', values
+    head = np.ascontiguousarray(_gather(buffer, starts[headed], 0, 16))
+    frame_len = head[:, 12:16].copy().view('<u4').ravel()
+    little = (head[:, 0] == 0) & (head[:, 1] == 1)
+    need = (((frame_len.astype(np.int64) + 12 + 7) & ~7) + 4) + 8 * n_doubles
+    fits = little & (sizes[headed] >= need)
+    if not fits.any():
+        return decoded, stamps, '', values
+    first = int(np.argmax(fits))
+    length = int(frame_len[first])
+    start = int(starts[headed[first]])
+    frame_raw = bytes(buffer[start + 16:start + 15 + length]) if length else b''
+    try:
+        frame = frame_raw.decode('utf-8')
+    except UnicodeDecodeError:
+        return decoded, stamps, '', values
+    rows = headed[fits & (frame_len == length)]
+    head = head[fits & (frame_len == length)]
+    nanosec = head[:, 8:12].copy().view('<u4').ravel()
+    keep = nanosec < _NS
+    if length > 1:
+        frames = _gather(buffer, starts[rows], 16, length - 1)
+        keep &= (frames == np.frombuffer(frame_raw, dtype=np.uint8)).all(axis=1)
+    rows, head, nanosec = rows[keep], head[keep], nanosec[keep]
+    sec = head[:, 4:8].copy().view('<i4').ravel()
+    stamps[rows] = sec.astype(np.int64) * _NS + nanosec
+    values_at = _align8(16 + length)
+    raw_values = _gather(buffer, starts[rows], values_at, 8 * n_doubles)
+    values[rows] = np.ascontiguousarray(raw_values).view('<f8').reshape(len(rows), n_doubles)
+    decoded[rows] = True
+    return decoded, stamps, frame, values
 
 
 # --------------------------------------------------------------------------- DiagnosticArray

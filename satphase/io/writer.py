@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 from typing import IO, Any, Iterable, Mapping
 
+import numpy as np
 from mcap import __version__ as _MCAP_VERSION  # noqa: N812
 
 from satphase import __version__ as _SATPHASE_VERSION
@@ -288,6 +289,7 @@ class BagWriter:
             raise BagError(f'cannot start writing {self.path}: {err}') from err
         self._schemas: dict[tuple[str, str, bytes], int] = {}
         self._channels: dict[str, list[Any]] = {}   # topic -> [channel_id, next_seq, type]
+        self._channel_of_id: dict[int, list[Any]] = {}   # channel_id -> the same list
         self._flush_interval = flush_interval_s
         self._last_flush = time.monotonic()
         self._closed = False
@@ -329,6 +331,7 @@ class BagWriter:
         except OSError as err:
             raise BagError(f'cannot write {self.path}: {err.strerror or err}') from err
         self._channels[topic] = [channel_id, 0, type_name]
+        self._channel_of_id[channel_id] = self._channels[topic]
         return channel_id
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
@@ -377,6 +380,40 @@ class BagWriter:
         except OSError as err:
             raise BagError(f'cannot write {self.path}: {err.strerror or err}') from err
         self.messages_written += 1
+        if self._flush_interval is not None:
+            now = time.monotonic()
+            if now - self._last_flush >= self._flush_interval:
+                self.flush()
+
+    def write_messages(self, channel_ids: np.ndarray[Any, Any], log_times: np.ndarray[Any, Any],
+                       publish_times: np.ndarray[Any, Any], sequences: np.ndarray[Any, Any],
+                       data: bytes | bytearray | memoryview, starts: np.ndarray[Any, Any],
+                       ends: np.ndarray[Any, Any]) -> None:
+        """Append many messages at once, as the same :meth:`write` and :meth:`write_raw`
+        calls in this order would (the same bytes): message ``i`` on channel
+        ``channel_ids[i]`` (of :meth:`add_topic`) is ``data[starts[i]:ends[i]]``. A negative
+        ``sequences[i]`` takes the channel's next sequence number (:meth:`write`); any other
+        is written as it is (:meth:`write_raw`)."""
+        self._check_open()
+        channels = np.asarray(channel_ids, dtype=np.int64)
+        seqs = np.array(sequences, dtype=np.int64)
+        automatic = seqs < 0
+        if automatic.any():
+            for cid in np.unique(channels[automatic]).tolist():
+                channel = self._channel_of_id.get(cid)
+                if channel is None:
+                    raise BagError(f'channel {cid} was not added to {self.path}')
+                rows = np.flatnonzero(automatic & (channels == cid))
+                seqs[rows] = channel[1] + np.arange(len(rows), dtype=np.int64)
+                channel[1] += len(rows)
+        try:
+            self._writer.add_messages(channels, np.asarray(log_times), np.asarray(publish_times),
+                                      seqs, data, starts, ends)
+        except OSError as err:
+            raise BagError(f'cannot write {self.path}: {err.strerror or err}') from err
+        except ValueError as err:
+            raise BagError(f'bad messages for {self.path}: {err}') from err
+        self.messages_written += len(channels)
         if self._flush_interval is not None:
             now = time.monotonic()
             if now - self._last_flush >= self._flush_interval:

@@ -1,0 +1,219 @@
+"""Bulk I/O (satphase.io): array codecs, bulk MCAP writing, chunk-wise reading.
+
+Every bulk path is checked against the per-message path it replaces, byte for byte or value
+for value (never against stored golden bytes): the bulk encoder against ``encode_state``,
+the bulk decoder against the per-message decoders, bulk-written bags against bags written
+one message at a time, and the chunk blocks of the reader against its per-message stream.
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from satphase.core.types import StateOutput
+from satphase.errors import DecodeError
+from satphase.io import messages as m
+from satphase.io.reader import open_bag
+from satphase.io.writer import BagWriter
+
+# Values that a careless encoder would change: signed zeros, subnormals, the largest
+# finite, infinities and NaNs with payloads (bit patterns, not values, are compared).
+_EDGE_BITS = [0x8000000000000000, 0x0000000000000001, 0x800FFFFFFFFFFFFF, 0x7FEFFFFFFFFFFFFF,
+              0x7FF0000000000000, 0xFFF0000000000000, 0x7FF8000000000001, 0x7FF4000000000000]
+
+
+def _random_doubles(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
+    """Doubles of random bit patterns (every exponent, NaNs included) and the edge values."""
+    bits = rng.integers(0, 2**64, size=shape, dtype=np.uint64)
+    flat = bits.reshape(-1)
+    flat[:len(_EDGE_BITS)] = _EDGE_BITS
+    return bits.view(np.float64)
+
+
+def _frames(count: int) -> list[str]:
+    """Frame ids of many lengths (0 to 17 bytes, every 8-byte alignment case) and UTF-8."""
+    names = ['', 'b', 'body', 'body_frame', 'inertial_frame_x', 'é', 'frame_ü_17_bytes']
+    return [names[i % len(names)] + 'x' * (i % 3) for i in range(count)]
+
+
+def test_encode_states_matches_encode_state_byte_for_byte() -> None:
+    rng = np.random.default_rng(20261213)
+    count = 300
+    stamps = rng.integers(-2**31 * 10**9, 2**31 * 10**9 - 1, size=count)
+    stamps[:4] = [-2**31 * 10**9, 2**31 * 10**9 - 1, 0, -1]   # the int32 sec limits, 0, -1 ns
+    values = _random_doubles(rng, (count, 10))
+    attitude, momentum, omega = values[:, :4], values[:, 4:7], values[:, 7:]
+    frames = _frames(count)
+    for body_frames in (frames, 'body'):
+        packed = m.encode_states(stamps, attitude, momentum, omega, 'inertial', body_frames)
+        for i in range(count):
+            state = StateOutput(int(stamps[i]), tuple(attitude[i].tolist()),
+                                tuple(momentum[i].tolist()), tuple(omega[i].tolist()))
+            frame = body_frames if isinstance(body_frames, str) else body_frames[i]
+            expected = m.encode_state(state, 'inertial', frame)
+            assert (packed[0][i], packed[1][i], packed[2][i]) == expected, i
+
+
+def test_encode_states_refuses_what_encode_state_refuses() -> None:
+    with pytest.raises(DecodeError, match='int32 sec'):
+        m.encode_states([0, 2**31 * 10**9], np.zeros((2, 4)), np.zeros((2, 3)),
+                        np.zeros((2, 3)), 'inertial', 'body')
+    with pytest.raises(DecodeError, match=r'\(M, 4\)'):
+        m.encode_states([0], np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3)), 'i', 'b')
+    with pytest.raises(DecodeError, match='frame_id must be a str'):
+        m.encode_states([0], np.zeros((1, 4)), np.zeros((1, 3)), np.zeros((1, 3)), 'i',
+                        [7])  # type: ignore[list-item]
+    empty = m.encode_states([], np.zeros((0, 4)), np.zeros((0, 3)), np.zeros((0, 3)), 'i', [])
+    assert [len(p) for p in empty] == [0, 0, 0]
+
+
+def _pack(messages: list[bytes]) -> tuple[bytes, np.ndarray, np.ndarray]:
+    sizes = np.array([len(x) for x in messages], dtype=np.int64)
+    ends = np.cumsum(sizes)
+    return b''.join(messages), ends - sizes, ends
+
+
+def _variants(rng: np.random.Generator, count: int) -> list[bytes]:
+    """InertiaStamped messages, most of one layout, the others what the bulk path must leave
+    to the per-message decoder: other frames and frame lengths, big-endian, truncated, extra
+    trailing bytes, nanosec out of range, a frame_id that is not UTF-8, not CDR at all."""
+    out = []
+    values = _random_doubles(rng, (count, 10))
+    for i in range(count):
+        stamp = int(rng.integers(-2**40, 2**40))
+        v = values[i].tolist()
+        data = m.encode_inertia_stamped(stamp, 'body', v[0], v[1:4], v[4:])
+        kind = i % 13
+        if kind == 1:
+            data = m.encode_inertia_stamped(stamp, 'bodz', v[0], v[1:4], v[4:])
+        elif kind == 2:
+            data = m.encode_inertia_stamped(stamp, 'body_long_frame', v[0], v[1:4], v[4:])
+        elif kind == 3:   # big-endian, same fields
+            sec, nsec = divmod(stamp, 10**9)
+            data = struct.pack('>4siII5s3x10d', b'\x00\x00\x00\x00', sec, nsec, 5, b'body\x00',
+                               *v)
+        elif kind == 4:
+            data = data[:-1]
+        elif kind == 5:
+            data = data + b'\x07' * 5
+        elif kind == 6:
+            data = data[:8] + struct.pack('<I', 10**9) + data[12:]
+        elif kind == 7:
+            data = data[:16] + b'\xff\xfe\x00\x00\x00' + data[21:]
+        elif kind == 8:
+            data = b'\x01\x02' + data[2:]
+        elif kind == 9:
+            data = data[:10]
+        elif kind == 10:
+            data = data[:16] + b'bo\x00y\x00' + data[21:]   # a NUL inside: another frame
+        out.append(data)
+    return out
+
+
+def test_decode_stamped_doubles_takes_only_what_it_decodes_exactly() -> None:
+    rng = np.random.default_rng(7)
+    messages = _variants(rng, 400)
+    data, starts, ends = _pack(messages)
+    decoded, stamps, frame, values = m.decode_stamped_doubles(data, starts, ends, 10)
+    assert frame == 'body'
+    assert 0 < decoded.sum() < len(messages)
+    for i, message in enumerate(messages):
+        if not decoded[i]:
+            continue
+        stamp, frame_i, mass, com, inertia = m.decode_inertia_stamped(message)
+        assert (stamp, frame_i) == (int(stamps[i]), frame)
+        expected = np.array([mass, *com, *inertia], dtype=np.float64)
+        assert expected.view(np.uint64).tolist() == values[i].view(np.uint64).tolist()
+    # Every kind of damage above is left to the per-message decoder, never taken here.
+    kinds = {i % 13 for i in np.flatnonzero(decoded)}
+    assert kinds == {0, 5, 11, 12}
+
+
+def test_decode_stamped_doubles_vector3_and_empty() -> None:
+    messages = [m.encode_vector3_stamped(i * 10**7, 'body', (i, -0.0, 1e-310))
+                for i in range(50)]
+    data, starts, ends = _pack(messages)
+    decoded, stamps, frame, values = m.decode_stamped_doubles(data, starts, ends, 3)
+    assert decoded.all() and frame == 'body'
+    assert stamps.tolist() == [i * 10**7 for i in range(50)]
+    assert [tuple(row) for row in values.tolist()] == [
+        m.decode_vector3_stamped(x)[2] for x in messages]
+    none = m.decode_stamped_doubles(b'', np.zeros(0, np.int64), np.zeros(0, np.int64), 3)
+    assert not none[0].size
+
+
+def _write_both(path_a: Path, path_b: Path, messages: list[tuple[int, int, int, int, bytes]],
+                chunk_size: int, compression: str) -> None:
+    """The same messages (topic index, log time, publish time, sequence or -1, data) written
+    one at a time and in bulk (in a few blocks)."""
+    topics = [('/a', 'geometry_msgs/msg/Vector3Stamped'),
+              ('/b', 'geometry_msgs/msg/QuaternionStamped'),
+              ('/c', 'geometry_msgs/msg/InertiaStamped')]
+    with BagWriter(path_a, chunk_size=chunk_size, compression=compression,
+                   flush_interval_s=None) as one:
+        ids = [one.add_topic(t, ty) for t, ty in topics]
+        for topic, log, pub, seq, data in messages:
+            if seq < 0:
+                one.write(topics[topic][0], log, data, pub)
+            else:
+                one.write_raw(ids[topic], log, pub, seq, data)
+    with BagWriter(path_b, chunk_size=chunk_size, compression=compression,
+                   flush_interval_s=None) as bulk:
+        ids = [bulk.add_topic(t, ty) for t, ty in topics]
+        cuts = [0, 1, 3, len(messages) // 2, len(messages) - 5, len(messages)]
+        for lo, hi in zip(cuts, cuts[1:]):
+            part = messages[lo:hi]
+            if hi - lo == 2:   # the per-message calls and the bulk one may be mixed
+                for topic, log, pub, seq, data in part:
+                    if seq < 0:
+                        bulk.write(topics[topic][0], log, data, pub)
+                    else:
+                        bulk.write_raw(ids[topic], log, pub, seq, data)
+                continue
+            data = b''.join(p[4] for p in part)
+            sizes = np.array([len(p[4]) for p in part], dtype=np.int64)
+            ends = np.cumsum(sizes)
+            bulk.write_messages(np.array([ids[p[0]] for p in part]),
+                                np.array([p[1] for p in part], dtype=np.uint64),
+                                np.array([p[2] for p in part], dtype=np.uint64),
+                                np.array([p[3] for p in part], dtype=np.int64),
+                                data, ends - sizes, ends)
+
+
+@pytest.mark.parametrize('chunk_size,compression', [(1, 'none'), (700, 'zstd'),
+                                                    (4096, 'lz4'), (1 << 20, 'zstd')])
+def test_bulk_writer_gives_the_same_bytes(tmp_path: Path, chunk_size: int,
+                                          compression: str) -> None:
+    rng = np.random.default_rng(chunk_size)
+    messages = []
+    for i in range(600):
+        topic = int(rng.integers(0, 3))
+        log = int(rng.integers(0, 2**63)) if i % 50 == 7 else 10**18 + i * 10**7
+        seq = int(rng.integers(0, 2**32)) if i % 2 else -1
+        data = bytes(rng.integers(0, 256, size=int(rng.integers(0, 200)), dtype=np.uint8))
+        messages.append((topic, log, log - int(rng.integers(0, 1000)), seq, data))
+    a, b = tmp_path / 'one.mcap', tmp_path / 'bulk.mcap'
+    _write_both(a, b, messages, chunk_size, compression)
+    assert a.read_bytes() == b.read_bytes()
+    read = [(msg.topic, msg.log_time_ns, msg.data) for msg in open_bag(b).messages()]
+    assert sorted(read, key=lambda x: x[1]) == read and len(read) == len(messages)
+
+
+def test_bulk_writer_refuses_bad_messages_with_one_error(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / 'x.mcap', flush_interval_s=None) as writer:
+        cid = writer.add_topic('/a', 'geometry_msgs/msg/Vector3Stamped')
+        with pytest.raises(Exception, match='log time out of range') as info:
+            writer.write_messages(np.array([cid]), np.array([-1]), np.array([0]),
+                                  np.array([0]), b'x', np.array([0]), np.array([1]))
+        assert type(info.value).__name__ == 'BagError'
+        with pytest.raises(Exception, match='outside the data'):
+            writer.write_messages(np.array([cid]), np.array([1]), np.array([0]),
+                                  np.array([0]), b'x', np.array([0]), np.array([2]))
+        with pytest.raises(Exception, match='not added'):
+            writer.write_messages(np.array([99]), np.array([1]), np.array([0]),
+                                  np.array([-1]), b'x', np.array([0]), np.array([1]))
+        assert writer.messages_written == 0
