@@ -32,21 +32,25 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from satphase.core.config import merge_parameters
 from satphase.core.kernel import active_kernel
 from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitted, EventScheduler,
                                     PipelineEvent, TelemetryPipeline)
-from satphase.core.progress import ProgressCallback, batched_progress
+from satphase.core.progress import PROGRESS_EVERY, Progress, ProgressCallback
 from satphase.core.types import AttitudeResidual, LoopEvent, StateOutput
 from satphase.errors import BagError, DecodeError, MissingTopicsError, SatphaseError
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL,
                                   TOPIC_BODY_MOMENTUM, TOPIC_EVENTS, TOPIC_INERTIA,
                                   TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE,
-                                  TOPIC_MEASURED_ATTITUDE, TOPIC_TYPES, decode_event)
+                                  TOPIC_MEASURED_ATTITUDE, TOPIC_TYPES, decode_event,
+                                  encode_states)
 from satphase.io.metadata import PARAMETERS_METADATA_NAME, bag_parameters, parameters_metadata
-from satphase.io.reader import open_bag
-from satphase.io.telemetry import encode_outputs, feed_message, telemetry_stamp
+from satphase.io.reader import ChannelInfo, MessageBlock, open_bag
+from satphase.io.telemetry import (HALF_CODE_INERTIA, HALF_CODE_INTERNAL_MOMENTUM, encode_outputs,
+                                   feed_message, feed_packed, telemetry_stamp)
 from satphase.io.writer import AtomicFile, BagWriter, bag_input_paths, check_output_path, same_file
 
 __all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'merge_loop_checks', 'replay_bag',
@@ -56,6 +60,10 @@ __all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'merge_loop_checks'
 OUTPUT_TOPICS = (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY, TOPIC_LOOP_PHASE,
                  TOPIC_ATTITUDE_RESIDUAL, TOPIC_LOOP_CHECK)
 _HALF_OF_TOPIC = {TOPIC_INERTIA: HALF_INERTIA, TOPIC_INTERNAL_MOMENTUM: HALF_INTERNAL_MOMENTUM}
+_HALF_CODE_OF_TOPIC = {TOPIC_INERTIA: HALF_CODE_INERTIA,
+                       TOPIC_INTERNAL_MOMENTUM: HALF_CODE_INTERNAL_MOMENTUM}
+_STATE_TOPICS = (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY)
+_UNKNOWN_CHANNEL = ChannelInfo('', '')
 
 
 @dataclass
@@ -177,13 +185,125 @@ def _progress_units(reader: Any) -> tuple[int | None, str, float]:
     return total, 'msg', 1.0
 
 
+class _PartProgress:
+    """The progress hook of a replay read in parts (a chunk of messages, or one message):
+    called at the start, once each time another :data:`PROGRESS_EVERY` messages are done
+    (at most once per part) and at the end, never per message (as ``batched_progress``)."""
+
+    def __init__(self, progress: ProgressCallback | None, total: int | None, unit: str,
+                 scale: float) -> None:
+        self._progress = progress
+        self._total = None if total is None else total * scale
+        self._unit, self._scale = unit, scale
+        self._done = 0
+        self._next = PROGRESS_EVERY
+        if progress is not None:
+            progress(Progress('replay', 0.0, self._total, unit))
+
+    def add(self, messages: int) -> None:
+        self._done += messages
+        if self._progress is not None and self._done >= self._next:
+            self._next = (self._done // PROGRESS_EVERY + 1) * PROGRESS_EVERY
+            self._progress(Progress('replay', self._done * self._scale, self._total,
+                                    self._unit))
+
+    def finish(self) -> None:
+        if self._progress is None:
+            return
+        done = self._done * self._scale
+        if self._next - PROGRESS_EVERY != self._done:   # not just reported
+            self._progress(Progress('replay', done, self._total, self._unit))
+        if self._total is not None and done != self._total:
+            # The bag held fewer (damage) or more messages than it said: end it honestly.
+            self._progress(Progress('replay', done, done, self._unit))
+
+
+def _has_topic(part: MessageBlock, topic: str) -> bool:
+    """True if a message of ``part`` is on ``topic``."""
+    return any(part.channels.get(cid, _UNKNOWN_CHANNEL).topic == topic
+               for cid in np.unique(part.block.channel_ids).tolist())
+
+
+def _replay_block(part: MessageBlock, pipe: TelemetryPipeline, writer: BagWriter,
+                  copy_ids: Mapping[str, int], output_ids: Mapping[str, int],
+                  inertial_frame: str, loops: list[LoopEvent], checks: list[LoopEvent]
+                  ) -> None:
+    """One chunk of the input, without events or measured attitudes: its telemetry fed
+    (:func:`~satphase.io.telemetry.feed_packed`), its copies and the outputs written in
+    bulk, in the order and with the bytes of the per-message replay: each input message's
+    copy, then what feeding it emitted (per state its attitude, body momentum and angular
+    velocity, then loops, residuals, loop checks)."""
+    block = part.block
+    channel_ids = block.channel_ids
+    count = len(block)
+    copy_to = np.full(count, -1, dtype=np.int64)
+    halves = np.zeros(count, dtype=np.int8)
+    for cid in np.unique(channel_ids).tolist():
+        topic = part.channels.get(cid, _UNKNOWN_CHANNEL).topic
+        rows = channel_ids == cid
+        if topic in copy_ids:
+            copy_to[rows] = copy_ids[topic]
+        if topic in _HALF_CODE_OF_TOPIC:
+            halves[rows] = _HALF_CODE_OF_TOPIC[topic]
+    fed = feed_packed(pipe, halves, block.data, block.starts, block.ends)
+    states = len(fed)
+    extra: list[tuple[int, int, int, bytes]] = []   # (row, channel, stamp, data)
+    for row, emitted in fed.others:
+        loops.extend(emitted.loops)
+        checks.extend(emitted.loop_checks)
+        for topic, stamp, data in encode_outputs(emitted, inertial_frame, pipe.closure_gap_warn,
+                                                 pipe.measured.phase_residual_warn):
+            extra.append((row, output_ids[topic], stamp, data))
+    copies = np.flatnonzero(copy_to >= 0)
+    stamps = np.concatenate([fed.stamps, np.array([e[2] for e in extra], dtype=np.int64)])
+    if len(stamps) and stamps.min() < 0:
+        # A log time no MCAP can hold (a stamp before 1970): the per-message writer refuses
+        # the first such output, with its own error.
+        first = int(np.argmax(stamps < 0))
+        topic = (_STATE_TOPICS[0] if first < states else
+                 next(t for t, i in output_ids.items() if i == extra[first - states][1]))
+        writer.write(topic, int(stamps[first]), b'')
+    packed = encode_states(fed.stamps, fed.attitude, fed.momentum, fed.omega, inertial_frame,
+                           fed.frames)
+    data = b''.join([block.data, *(p.data for p in packed), *(e[3] for e in extra)])
+    at = len(block.data)
+    state_starts, state_ends = [], []
+    for p in packed:
+        state_starts.append(p.starts + at)
+        state_ends.append(p.ends + at)
+        at += len(p.data)
+    extra_sizes = np.array([len(e[3]) for e in extra], dtype=np.int64)
+    extra_ends = at + np.cumsum(extra_sizes)
+    state_stamps = np.repeat(fed.stamps, 3).astype(np.uint64)
+    extra_stamps = stamps[states:].astype(np.uint64)
+    log_times = np.concatenate([block.log_times[copies], state_stamps, extra_stamps])
+    publish_times = np.concatenate([block.publish_times[copies], state_stamps, extra_stamps])
+    auto = np.full(3 * states + len(extra), -1, dtype=np.int64)
+    sequences = np.concatenate([block.sequences[copies].astype(np.int64), auto])
+    channels = np.concatenate([
+        copy_to[copies], np.tile([output_ids[t] for t in _STATE_TOPICS], states),
+        np.array([e[1] for e in extra], dtype=np.int64)])
+    starts = np.concatenate([block.starts[copies], np.column_stack(state_starts).ravel(),
+                             extra_ends - extra_sizes])
+    ends = np.concatenate([block.ends[copies], np.column_stack(state_ends).ravel(), extra_ends])
+    # Written in the per-message replay's order: by input row, a row's copy first, then its
+    # states' outputs, then the rest; each kind in the order it was made.
+    after = np.concatenate([copies, np.repeat(fed.after, 3),
+                            np.array([e[0] for e in extra], dtype=np.int64)])
+    rank = np.concatenate([np.zeros(len(copies), np.int8), np.ones(3 * states, np.int8),
+                           np.full(len(extra), 2, np.int8)])
+    order = np.lexsort((np.arange(len(after)), rank, after))
+    writer.write_messages(channels[order], log_times[order], publish_times[order],
+                          sequences[order], data, starts[order], ends[order])
+
+
 def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
                parameters: Mapping[str, Any] | None = None, overwrite: bool = False, *,
                use_bag_parameters: bool = True, compression: str = 'zstd',
                chunk_size: int = 1024 * 1024,
                summary_path: str | os.PathLike[str] | None = None,
                limits: ReadLimits = DEFAULT_LIMITS,
-               progress: ProgressCallback | None = None) -> ReplayResult:
+               progress: ProgressCallback | None = None, bulk: bool = True) -> ReplayResult:
     """Replay the telemetry of ``in_path`` through the estimator into ``out_path``.
 
     ``parameters`` (flat) override the parameters stored in the bag (unless
@@ -193,6 +313,9 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
     ``summary_path``: also write :meth:`ReplayResult.summary` there (JSON). ``limits``: the
     resource limits of reading the input.
     ``progress``: called once per batch of messages (never per message), stage ``'replay'``.
+    ``bulk``: read, decode, encode and write each chunk of the input as arrays (the same
+    output, byte for byte); False: message by message (the reference the bulk path is
+    tested against).
 
     OUT and the summary are written transactionally (:class:`~satphase.io.writer.AtomicFile`):
     on any failure neither appears; an existing one is replaced only with ``overwrite``, and
@@ -256,10 +379,12 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
             out_ids[topic] = writer.add_topic(
                 topic, info.type_name, info.schema_data, schema_encoding=info.schema_encoding,
                 message_encoding=info.message_encoding, metadata=info.metadata)
+        output_ids: dict[str, int] = {}
         for topic in OUTPUT_TOPICS:
             replaced_info = channels.get(topic)
-            writer.add_topic(topic, TOPIC_TYPES[topic],
-                             metadata=None if replaced_info is None else replaced_info.metadata)
+            output_ids[topic] = writer.add_topic(
+                topic, TOPIC_TYPES[topic],
+                metadata=None if replaced_info is None else replaced_info.metadata)
         for name, record in reader.metadata.items():
             if name not in (PARAMETERS_METADATA_NAME, 'rosbag2'):
                 writer.add_metadata(name, record)
@@ -284,9 +409,8 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
             for kind, item in routed:
                 emit(pipe.apply(item) if kind == 'event' else feed_message(pipe, *item))
 
-        total, unit, scale = _progress_units(reader)
-        for info, log_time, pub_time, seq, data in batched_progress(
-                reader.raw_messages(), progress, 'replay', total=total, unit=unit, scale=scale):
+        def replay_message(info: ChannelInfo, log_time: int, pub_time: int, seq: int,
+                           data: bytes) -> None:
             topic = info.topic
             cid = out_ids.get(topic)
             if cid is not None:
@@ -295,14 +419,29 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
                 # Not held back around events: a residual depends on the measurement's stamp
                 # and value only, not on where it comes among the telemetry.
                 emit(feed_message(pipe, topic, data))
-                continue
+                return
             if topic not in _HALF_OF_TOPIC:
-                continue
+                return
             if scheduler is None:
                 emit(feed_message(pipe, topic, data))
             else:
                 route(scheduler.route(_HALF_OF_TOPIC[topic], telemetry_stamp(data),
                                       (topic, data)))
+
+        ticker = _PartProgress(progress, *_progress_units(reader))
+        for part in (reader.raw_parts() if bulk else reader.raw_messages()):
+            if type(part) is not MessageBlock:
+                replay_message(*part)
+                ticker.add(1)
+                continue
+            if scheduler is None and not _has_topic(part, TOPIC_MEASURED_ATTITUDE):
+                _replay_block(part, pipe, writer, out_ids, output_ids, inertial_frame, loops,
+                              checks)
+            else:   # events to place between halves, or measured attitudes: one by one
+                for item in part.messages():
+                    replay_message(*item)
+            ticker.add(len(part))
+        ticker.finish()
         if scheduler is not None:
             route(scheduler.finish())
         emit(pipe.finish())

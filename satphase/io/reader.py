@@ -36,14 +36,14 @@ from typing import Any, Callable, Iterable, Iterator, Mapping, NamedTuple, Seque
 
 from satphase.errors import BagError
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
-from satphase.io.storage import ChannelInfo, RawMessage, StorageReader
+from satphase.io.storage import ChannelInfo, RawBlock, RawMessage, StorageReader
 from satphase.io.storage_mcap import McapStorage
 from satphase.io.storage_sqlite import SqliteStorage
 from satphase.io.yaml_text import YamlTextError, read_yaml_file
 
 __all__ = [
     'ROSBAG2_MAX_VERSION', 'ROSBAG2_STORAGE_IDENTIFIERS', 'BagMessage', 'BagReader',
-    'ChannelInfo', 'Rosbag2Folder', 'open_bag', 'rosbag2_folder',
+    'ChannelInfo', 'MessageBlock', 'Rosbag2Folder', 'open_bag', 'rosbag2_folder',
 ]
 
 #: The newest rosbag2 ``metadata.yaml`` version read (9: Jazzy).
@@ -67,6 +67,28 @@ class BagMessage(NamedTuple):
     publish_time_ns: int = 0
     sequence: int = 0
 
+
+@dataclass(frozen=True, eq=False)
+class MessageBlock:
+    """Messages of one MCAP chunk as arrays (:class:`~satphase.io.storage.RawBlock`), in
+    log-time order; ``channels``: channel id -> :class:`ChannelInfo` of their file."""
+
+    block: RawBlock
+    channels: Mapping[int, ChannelInfo]
+
+    def __len__(self) -> int:
+        return len(self.block)
+
+    def messages(self) -> list[tuple[ChannelInfo, int, int, int, bytes]]:
+        """The messages as :meth:`BagReader.raw_messages` yields them."""
+        unknown = ChannelInfo('', '')
+        channels = self.channels
+        return [(channels.get(cid, unknown), log, pub, seq, data)
+                for log, pub, seq, cid, data in self.block.messages()]
+
+
+#: What :meth:`BagReader.raw_parts` yields: one message, or a chunk's messages as arrays.
+RawPart = tuple[ChannelInfo, int, int, int, bytes] | MessageBlock
 
 # ============================================================================ rosbag2 folders
 
@@ -473,6 +495,36 @@ class BagReader:
             for item in stream:
                 count += 1
                 yield item
+        finally:
+            self.messages_read += count
+
+    def raw_parts(self, topics: Iterable[str] | None = None) -> Iterator[RawPart]:
+        """The messages of :meth:`raw_messages`, in the same order, each chunk that is
+        released whole as one :class:`MessageBlock` (arrays, no object per message), any
+        other message as :meth:`raw_messages` yields it. Blocks come from a bag of one MCAP
+        file (neither message-compressed nor merged from several files); any other bag is
+        yielded message by message."""
+        source = self._sources[0] if len(self._sources) == 1 else None
+        parts = getattr(source, 'raw_parts', None)
+        if source is None or parts is None:
+            yield from self.raw_messages(topics)
+            return
+        if self._closed:
+            raise BagError(f'{self.path} is closed (its decompressed copy was released)')
+        channels = source.channels
+        wanted = None if topics is None else {
+            cid for cid, info in channels.items() if info.topic in set(topics)}
+        unknown = ChannelInfo('', '')
+        count = 0
+        try:
+            for part in parts(wanted):
+                if type(part) is RawBlock:
+                    count += len(part)
+                    yield MessageBlock(part, channels)
+                else:
+                    count += 1
+                    log_time, pub_time, seq, cid, data = part
+                    yield channels.get(cid, unknown), log_time, pub_time, seq, data
         finally:
             self.messages_read += count
 

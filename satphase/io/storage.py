@@ -16,12 +16,14 @@ from operator import itemgetter
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Protocol
 
+import numpy as np
 import yaml
+from numpy.typing import NDArray
 
 from satphase.io.yaml_text import YamlTextError, load_yaml
 
-__all__ = ['YAML_LOADER', 'ChannelInfo', 'RawMessage', 'StorageReader', 'log_time_key',
-           'parse_bag_info']
+__all__ = ['YAML_LOADER', 'ChannelInfo', 'RawBlock', 'RawMessage', 'StorageReader',
+           'log_time_key', 'parse_bag_info']
 
 #: The C loader when PyYAML has it (a large metadata.yaml in a fraction of the time).
 YAML_LOADER: Any = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
@@ -61,6 +63,32 @@ RawMessage = tuple[int, int, int, Any, bytes]
 
 #: Sort key of a :data:`RawMessage`: its log time.
 log_time_key = itemgetter(0)
+
+
+@dataclass(frozen=True, eq=False)
+class RawBlock:
+    """Many messages as arrays over one buffer (an MCAP chunk's decompressed records), in
+    log-time order, ties in file order: message ``i`` is on channel ``channel_ids[i]`` with
+    payload ``data[starts[i]:ends[i]]``. :meth:`messages` gives them as :data:`RawMessage`
+    tuples, exactly those the per-message stream holds."""
+
+    data: bytes
+    log_times: NDArray[np.uint64]
+    publish_times: NDArray[np.uint64]
+    sequences: NDArray[np.uint32]
+    channel_ids: NDArray[np.uint16]
+    starts: NDArray[np.int64]
+    ends: NDArray[np.int64]
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def messages(self) -> list[RawMessage]:
+        """The messages as (log_time, publish_time, sequence, channel id, data) tuples."""
+        data = self.data
+        return [(log, pub, seq, cid, data[start:end]) for log, pub, seq, cid, start, end in zip(
+            self.log_times.tolist(), self.publish_times.tolist(), self.sequences.tolist(),
+            self.channel_ids.tolist(), self.starts.tolist(), self.ends.tolist())]
 
 
 class StorageReader(Protocol):

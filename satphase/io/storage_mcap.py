@@ -40,9 +40,12 @@ from operator import itemgetter
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
+import numpy as np
+from numpy.typing import NDArray
+
 from satphase.errors import BagError
 from satphase.io.limits import MAX_CHUNK_SIZE, MAX_RECORD_LENGTH, REORDER_WINDOW
-from satphase.io.storage import ChannelInfo, RawMessage, log_time_key, parse_bag_info
+from satphase.io.storage import ChannelInfo, RawBlock, RawMessage, log_time_key, parse_bag_info
 
 __all__ = ['MAX_CHUNK_SIZE', 'MAX_RECORD_LENGTH', 'MCAP_MAGIC', 'REORDER_WINDOW',
            'ROSBAG2_METADATA_NAME', 'McapStorage']
@@ -54,7 +57,6 @@ MCAP_MAGIC = b'\x89MCAP0\r\n'
 ROSBAG2_METADATA_NAME = 'rosbag2'
 
 _LOG_TIME = log_time_key
-_CHANNEL_KEY = itemgetter(3)
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
 _OP_CHUNK_INDEX, _OP_STATISTICS, _OP_METADATA, _OP_METADATA_INDEX = 8, 0x0B, 0x0C, 0x0D
 _OP_DATA_END = 0x0F
@@ -67,6 +69,44 @@ _CHUNK_HEAD = struct.Struct('<QQQI')     # start, end, uncompressed_size, uncomp
 _FOOTER = struct.Struct('<BQQQI')        # opcode, length, summary_start, offsets_start, crc
 _FOOTER_CRC_SPAN = _FOOTER.size - 4      # the footer bytes the summary CRC covers
 _U16, _U32, _U64 = struct.Struct('<H'), struct.Struct('<I'), struct.Struct('<Q')
+
+
+#: The longest repeating pattern of record sizes looked for inside a chunk.
+_PERIOD_MAX = 8
+#: A Message record's fields after its opcode and length (as ``_MESSAGE_HEAD``).
+_MESSAGE_FIELDS = np.dtype([('channel', '<u2'), ('sequence', '<u4'), ('log_time', '<u8'),
+                            ('publish_time', '<u8')])
+
+
+def _gather(buffer: NDArray[np.uint8], at: NDArray[np.int64], width: int) -> NDArray[np.uint8]:
+    """(N, width): the ``width`` bytes at each of ``at``."""
+    return buffer[at[:, None] + np.arange(width, dtype=np.int64)]
+
+
+def _period(sizes: list[int]) -> int:
+    """The shortest period (at most :data:`_PERIOD_MAX`) with which ``sizes`` repeats at
+    least twice, 0 if none."""
+    for period in range(1, min(_PERIOD_MAX, len(sizes) // 2) + 1):
+        if sizes[period:] == sizes[:-period]:
+            return period
+    return 0
+
+
+def _verify_run(buffer: NDArray[np.uint8], pos: int, pattern: list[int],
+                runs: list[NDArray[np.int64]]) -> int:
+    """Append to ``runs`` the Message records from ``pos`` on whose sizes follow
+    ``pattern`` (repeated), each checked (its opcode, its length); the offset after them.
+    The first record of the run is known to fit."""
+    cycle = sum(pattern)
+    cycles = (len(buffer) - pos) // cycle
+    offsets = np.concatenate(([0], np.cumsum(pattern[:-1], dtype=np.int64)))
+    at = (pos + cycle * np.arange(cycles, dtype=np.int64)[:, None] + offsets).ravel()
+    expected = np.tile(np.asarray(pattern, dtype=np.uint64) - 9, cycles)
+    lengths = np.ascontiguousarray(_gather(buffer, at + 1, 8)).view('<u8').ravel()
+    fits = (buffer[at] == _OP_MESSAGE) & (lengths == expected)
+    count = len(at) if fits.all() else int(np.argmin(fits))
+    runs.append(at[:count])
+    return int(at[count - 1]) + 9 + int(expected[count - 1])
 
 
 class _Corrupt(ValueError):
@@ -464,6 +504,15 @@ class McapStorage:
 
     def raw(self, wanted: set[Any] | None) -> Iterator[RawMessage]:
         """The messages in log-time order (see :meth:`StorageReader.raw`)."""
+        for part in self._scan(wanted):
+            if type(part) is RawBlock:
+                yield from part.messages()
+            else:
+                yield part   # type: ignore[misc]
+
+    def raw_parts(self, wanted: set[Any] | None) -> Iterator[RawMessage | RawBlock]:
+        """The messages of :meth:`raw`, in the same order, a chunk released whole as one
+        :class:`RawBlock` (the usual case), any other message as a :data:`RawMessage`."""
         return self._scan(wanted)
 
     def _decompress(self, compression: str, data: bytes, size: int, where: str,
@@ -503,12 +552,13 @@ class McapStorage:
             return None
         return out
 
-    def _chunk_messages(self, body: bytes, offset: int, wanted: set[Any] | None,
-                        notes: list[str], tally: list[int], counts: Counter[int] | None
-                        ) -> list[RawMessage]:
-        """Messages of one chunk record body (sorted by log time, stable); damage noted in
-        ``notes``, never raised. ``tally``: [messages, chunks with a CRC] added to;
-        ``counts``: messages per channel id, added to (None: not counted)."""
+    def _chunk_block(self, body: bytes, offset: int, wanted: set[Any] | None,
+                     notes: list[str], tally: list[int], counts: Counter[int] | None
+                     ) -> RawBlock | None:
+        """Messages of one chunk record body as a :class:`RawBlock` (sorted by log time,
+        stable), None when there are none; damage noted in ``notes``, never raised.
+        ``tally``: [messages, chunks with a CRC] added to; ``counts``: messages per channel
+        id, added to (None: not counted)."""
         where = f'{self.path.name}: chunk at byte {offset}'
         try:
             start_time, end_time, size, crc = _CHUNK_HEAD.unpack_from(body)
@@ -517,58 +567,100 @@ class McapStorage:
             data = fields.take(fields.u64())
         except (_Corrupt, struct.error, UnicodeDecodeError) as err:
             notes.append(f'{where} is corrupt ({err}); skipped')
-            return []
+            return None
         if size > self.max_chunk_size:
             notes.append(f'{where} declares {size} bytes uncompressed, above the limit of '
                          f'{self.max_chunk_size} (--max-chunk-size); skipped')
-            return []
+            return None
         records = self._decompress(compression, data, size, where, notes)
         if records is None:
-            return []
+            return None
         data = records
         if crc != 0:
             tally[1] += 1
             if zlib.crc32(data) != crc:
                 notes.append(f'{where} fails its CRC check; skipped')
-                return []
-        out: list[RawMessage] = []
-        append = out.append
-        n = len(data)
-        pos = 0
-        skipped = 0
-        unpack_head = _RECORD_HEAD.unpack_from
-        unpack_msg = _MESSAGE_HEAD.unpack_from
+                return None
+        runs: list[NDArray[np.int64]] = []
         try:
-            while pos < n:
-                opcode, length = unpack_head(data, pos)
-                body_at = pos + 9
-                end = body_at + length
-                if end > n:
-                    raise _Corrupt(f'record of {length} bytes runs past the chunk end')
-                if opcode == _OP_MESSAGE and length >= _MESSAGE_HEAD_SIZE:
-                    cid, seq, log_time, pub_time = unpack_msg(data, body_at)
-                    if wanted is None or cid in wanted:
-                        append((log_time, pub_time, seq, cid, data[body_at + 22:end]))
-                    else:
-                        skipped += 1
-                elif opcode == _OP_CHANNEL:
-                    self._define_channel(_channel(data[body_at:end]), f'in the chunk at {offset}')
-                elif opcode == _OP_SCHEMA:
-                    self._define_schema(_schema(data[body_at:end]), f'in the chunk at {offset}')
-                elif opcode < _FIRST_UNKNOWN_OPCODE:
-                    raise _Corrupt(f'invalid record (opcode {opcode:#04x}, {length} bytes) '
-                                   f'at chunk byte {pos}')
-                pos = end
+            self._walk_chunk(data, offset, runs)
         except (struct.error, _Corrupt, UnicodeDecodeError) as err:
-            notes.append(f'{where} is corrupt inside ({err}); kept the {len(out) + skipped} '
+            kept = sum(map(len, runs))
+            notes.append(f'{where} is corrupt inside ({err}); kept the {kept} '
                          'messages before it')
-        tally[0] += len(out) + skipped
+        if not runs:
+            return None
+        at = np.concatenate(runs) if len(runs) > 1 else runs[0]
+        buffer = np.frombuffer(data, dtype=np.uint8)
+        heads = np.ascontiguousarray(_gather(buffer, at + 9, _MESSAGE_HEAD_SIZE)).view(
+            _MESSAGE_FIELDS).ravel()
+        lengths = np.ascontiguousarray(_gather(buffer, at + 1, 8)).view('<u8').ravel()
+        tally[0] += len(at)
+        cids = heads['channel']
+        if wanted is not None:
+            keep = np.isin(cids, np.fromiter(wanted, dtype=np.int64, count=len(wanted)))
+            at, heads, lengths, cids = at[keep], heads[keep], lengths[keep], cids[keep]
+            if not len(at):
+                return None
         if counts is not None:
-            counts.update(map(_CHANNEL_KEY, out))
-        out.sort(key=_LOG_TIME)
-        return out
+            ids, n = np.unique(cids, return_counts=True)
+            counts.update(dict(zip(ids.tolist(), n.tolist())))
+        logs = heads['log_time']
+        if len(logs) > 1 and (logs[1:] < logs[:-1]).any():
+            order = np.argsort(logs, kind='stable')
+            at, heads, lengths = at[order], heads[order], lengths[order]
+        return RawBlock(data, heads['log_time'].copy(), heads['publish_time'].copy(),
+                        heads['sequence'].copy(), heads['channel'].copy(),
+                        at + 9 + _MESSAGE_HEAD_SIZE, at + 9 + lengths.astype(np.int64))
 
-    def _scan(self, wanted: set[Any] | None) -> Iterator[RawMessage]:
+    def _walk_chunk(self, data: bytes, offset: int, runs: list[NDArray[np.int64]]) -> None:
+        """Append to ``runs`` the start offsets of the chunk's Message records, in file order;
+        define the schemas and channels it holds; raise _Corrupt (struct.error) at the first
+        record that does not fit, those before it kept in ``runs``.
+
+        Runs of records whose sizes repeat (the usual interleaving of a few fixed-layout
+        topics) are found and checked with numpy, each record's opcode and length against the
+        guess, so that a chunk costs a few Python steps; a record the guess does not fit is
+        read on its own, by the rules of the per-record reading (the same records, the same
+        damage).
+        """
+        n = len(data)
+        buffer = np.frombuffer(data, dtype=np.uint8)
+        unpack_head = _RECORD_HEAD.unpack_from
+        pos = 0
+        while pos < n:
+            sizes: list[int] = []
+            ahead = pos
+            while len(sizes) < 2 * _PERIOD_MAX and n - ahead >= 9:
+                opcode, length = unpack_head(data, ahead)
+                if opcode != _OP_MESSAGE or length < _MESSAGE_HEAD_SIZE or length > n - ahead - 9:
+                    break
+                sizes.append(9 + length)
+                ahead += 9 + length
+            if sizes:
+                period = _period(sizes)
+                if period:
+                    pos = _verify_run(buffer, pos, sizes[:period], runs)
+                else:
+                    runs.append(pos + np.concatenate(([0], np.cumsum(sizes[:-1],
+                                                                      dtype=np.int64))))
+                    pos = ahead
+                continue
+            opcode, length = unpack_head(data, pos)
+            body_at = pos + 9
+            end = body_at + length
+            if end > n:
+                raise _Corrupt(f'record of {length} bytes runs past the chunk end')
+            if opcode == _OP_CHANNEL:
+                self._define_channel(_channel(data[body_at:end]), f'in the chunk at {offset}')
+            elif opcode == _OP_SCHEMA:
+                self._define_schema(_schema(data[body_at:end]), f'in the chunk at {offset}')
+            elif opcode < _FIRST_UNKNOWN_OPCODE:
+                raise _Corrupt(f'invalid record (opcode {opcode:#04x}, {length} bytes) '
+                               f'at chunk byte {pos}')
+            pos = end
+
+    def _scan(self, wanted: set[Any] | None) -> Iterator[RawMessage | RawBlock]:
         """Stream the data section record by record; yields in log-time order.
 
         With a trusted summary a chunk's messages are released once no later chunk can hold
@@ -649,12 +741,23 @@ class McapStorage:
                         notes.append(f'{name}: chunk at byte {offset} is a copy of the chunk at '
                                      f'byte {original}; skipped (its messages were read once)')
                         continue
-                    msgs = self._chunk_messages(body, offset, wanted, notes, tally, counts)
+                    block = self._chunk_block(body, offset, wanted, notes, tally, counts)
                     known = chunk_index.get(offset)
                     mark = known[1] if known is not None and known[0] == 9 + length else -1
+                    msgs: list[RawMessage] = []
+                    if block is not None:
+                        logs = block.log_times
+                        if int(logs[0]) < released:
+                            late += int(np.searchsorted(logs, released, side='left'))
+                        last = int(logs[-1])
+                        if not pending and last <= mark:
+                            # The usual case: the whole chunk is released at once, as
+                            # arrays (the same messages the tuples below would give).
+                            released = max(released, last)
+                            yield block
+                            continue
+                        msgs = block.messages()
                     if msgs:
-                        if msgs[0][0] < released:
-                            late += bisect_left(msgs, released, key=_LOG_TIME)
                         if not pending:
                             pending = msgs
                         elif msgs[0][0] < pending[-1][0]:

@@ -7,16 +7,30 @@ and encode by the very same code (and so give the same bytes).
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
 from satphase.core.pipeline import Emitted, TelemetryPipeline
+from satphase.core.types import StateOutput
 from satphase.errors import DecodeError
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL,
                                   TOPIC_BODY_MOMENTUM, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
                                   TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE,
                                   decode_header, decode_inertia_stamped, decode_quaternion_stamped,
-                                  decode_vector3_stamped, encode_attitude_residual,
-                                  encode_loop_check, encode_loop_phase, encode_state)
+                                  decode_stamped_doubles, decode_vector3_stamped,
+                                  encode_attitude_residual, encode_loop_check, encode_loop_phase,
+                                  encode_state)
 
-__all__ = ['Output', 'encode_outputs', 'feed_message', 'telemetry_stamp']
+__all__ = ['HALF_CODE_INERTIA', 'HALF_CODE_INTERNAL_MOMENTUM', 'FedStates', 'Output',
+           'encode_outputs', 'feed_message', 'feed_packed', 'telemetry_stamp']
+
+#: Row codes of :func:`feed_packed`: an inertia half, an internal-momentum half (0: neither).
+HALF_CODE_INERTIA = 1
+HALF_CODE_INTERNAL_MOMENTUM = 2
+#: float64 fields of InertiaStamped (mass, com, inertia6) and Vector3Stamped.
+_INERTIA_DOUBLES, _VECTOR3_DOUBLES = 10, 3
 
 #: (topic, header stamp ns, CDR bytes) of one output message.
 Output = tuple[str, int, bytes]
@@ -82,3 +96,92 @@ def encode_outputs(emitted: Emitted, inertial_frame_id: str, closure_gap_warn: f
     for loop in emitted.loop_checks:
         append((TOPIC_LOOP_CHECK, loop.end_ns, encode_loop_check(loop, phase_residual_warn)))
     return out
+
+
+@dataclass
+class FedStates:
+    """What :func:`feed_packed` emitted, as arrays: per state its ``stamps`` (int64 ns),
+    ``attitude`` (M, 4) (x, y, z, w), ``momentum`` (M, 3), ``omega`` (M, 3), telemetry
+    ``frames`` and ``after``: the row whose half emitted it (its outputs follow that row's
+    copy in OUT). ``others``: (row, an :class:`Emitted` holding that row's loops, residuals
+    and loop checks, no states), in row order."""
+
+    stamps: NDArray[np.int64]
+    attitude: NDArray[np.float64]
+    momentum: NDArray[np.float64]
+    omega: NDArray[np.float64]
+    frames: list[str]
+    after: NDArray[np.int64]
+    others: list[tuple[int, Emitted]] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.after)
+
+
+def feed_packed(pipeline: TelemetryPipeline, halves: NDArray[np.int8],
+                data: bytes | bytearray | memoryview, starts: NDArray[np.int64],
+                ends: NDArray[np.int64]) -> FedStates:
+    """:func:`feed_message` of many telemetry messages: row ``i`` is the message
+    ``data[starts[i]:ends[i]]``, an inertia half (``halves[i]`` :data:`HALF_CODE_INERTIA`),
+    an internal-momentum half (:data:`HALF_CODE_INTERNAL_MOMENTUM`) or neither (0, skipped),
+    fed in row order. The messages of the usual layout are decoded in bulk; the others go
+    through :func:`feed_message` (decoded or rejected one by one), so the pipeline sees the
+    very calls :func:`feed_message` would make."""
+    inertia_rows = np.flatnonzero(halves == HALF_CODE_INERTIA)
+    momentum_rows = np.flatnonzero(halves == HALF_CODE_INTERNAL_MOMENTUM)
+    inertia = decode_stamped_doubles(data, starts[inertia_rows], ends[inertia_rows],
+                                     _INERTIA_DOUBLES)
+    momentum = decode_stamped_doubles(data, starts[momentum_rows], ends[momentum_rows],
+                                      _VECTOR3_DOUBLES)
+    # Per row: (decoded here, stamp, values) as Python objects, for the per-half calls.
+    inertia_ok, inertia_stamps = inertia[0].tolist(), inertia[1].tolist()
+    inertia_values = inertia[3][:, 4:].tolist()
+    momentum_ok, momentum_stamps = momentum[0].tolist(), momentum[1].tolist()
+    momentum_values = momentum[3].tolist()
+    inertia_frame, momentum_frame = inertia[2], momentum[2]
+    order = np.sort(np.concatenate([inertia_rows, momentum_rows])).tolist()
+    position: dict[int, int] = {}
+    position.update(zip(inertia_rows.tolist(), range(len(inertia_rows))))
+    position.update(zip(momentum_rows.tolist(), range(len(momentum_rows))))
+    codes = halves.tolist()
+    states: list[tuple[StateOutput, str]] = []
+    after: list[int] = []
+    others: list[tuple[int, Emitted]] = []
+    # THE SEAM for the core's bulk pipeline: this loop makes the per-half calls that
+    # feed_message would make. A ``TelemetryPipeline.feed_block(inertia block, internal-
+    # momentum block)`` replaces it here, at this one place, if it returns the same states
+    # as arrays with, for each, the row whose half emitted it (``after``: it decides where
+    # the outputs fall among the input's copies in OUT), plus any loops, residuals and loop
+    # checks with their rows, and leaves the rows not decoded here to feed_message.
+    for row in order:
+        k = position[row]
+        if codes[row] == HALF_CODE_INERTIA:
+            if inertia_ok[k]:
+                emitted = pipeline.add_inertia(inertia_stamps[k], tuple(inertia_values[k]),
+                                               inertia_frame)  # type: ignore[arg-type]
+            else:
+                emitted = feed_message(pipeline, TOPIC_INERTIA,
+                                       data[int(starts[row]):int(ends[row])])
+        elif not pipeline.expect_internal_momentum:
+            continue
+        elif momentum_ok[k]:
+            emitted = pipeline.add_internal_momentum(
+                momentum_stamps[k], tuple(momentum_values[k]),  # type: ignore[arg-type]
+                momentum_frame)
+        else:
+            emitted = feed_message(pipeline, TOPIC_INTERNAL_MOMENTUM,
+                                   data[int(starts[row]):int(ends[row])])
+        if emitted.states:
+            states.extend(emitted.states)
+            after.extend([row] * len(emitted.states))
+        if emitted.loops or emitted.residuals or emitted.loop_checks:
+            rest = Emitted()
+            rest.loops, rest.residuals = emitted.loops, emitted.residuals
+            rest.loop_checks = emitted.loop_checks
+            others.append((row, rest))
+    count = len(states)
+    stamps = np.fromiter((s.stamp_ns for s, _ in states), dtype=np.int64, count=count)
+    vectors = np.array([(*s.attitude, *s.body_momentum, *s.angular_velocity)
+                        for s, _ in states], dtype=np.float64).reshape(count, 10)
+    return FedStates(stamps, vectors[:, :4], vectors[:, 4:7], vectors[:, 7:],
+                     [frame for _, frame in states], np.asarray(after, dtype=np.int64), others)
