@@ -334,19 +334,24 @@ def test_replay_failing_midway_leaves_no_output(tmp_path: Path, small_bag: Path,
     out.write_bytes(b'old output')
     summary = tmp_path / 'summary.json'
     summary.write_text('old summary\n')
-    real_feed = replay_module.feed_message
+    # The pipeline fails at the 30th half: the bulk replay and the per-message one both
+    # hand every half to these two.
+    pipeline_class = replay_module.TelemetryPipeline
     fed = []
 
-    def failing_feed(pipe: Any, topic: str, data: bytes) -> Any:
-        fed.append(topic)
-        if len(fed) == 30:
-            assert [p.name for p in tmp_path.glob('.out.mcap.partial-*')] == \
-                [f'.out.mcap.partial-{writer_module._HOST}-{os.getpid()}']
-            assert out.read_bytes() == b'old output'
-            raise error('bad input midway')
-        return real_feed(pipe, topic, data)
+    def failing(real: Any) -> Any:
+        def add(pipe: Any, *args: Any) -> Any:
+            fed.append(args[0])
+            if len(fed) == 30:
+                assert [p.name for p in tmp_path.glob('.out.mcap.partial-*')] == \
+                    [f'.out.mcap.partial-{writer_module._HOST}-{os.getpid()}']
+                assert out.read_bytes() == b'old output'
+                raise error('bad input midway')
+            return real(pipe, *args)
+        return add
 
-    monkeypatch.setattr(replay_module, 'feed_message', failing_feed)
+    for name in ('add_inertia', 'add_internal_momentum'):
+        monkeypatch.setattr(pipeline_class, name, failing(getattr(pipeline_class, name)))
     before = tree(tmp_path)
     with pytest.raises(error):
         replay_bag(bag, out, overwrite=True, summary_path=summary)

@@ -33,10 +33,9 @@ import heapq
 import os
 import struct
 import zlib
-from bisect import bisect_left, bisect_right
+from bisect import bisect_right
 from collections import Counter
 from dataclasses import dataclass
-from operator import itemgetter
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
@@ -642,8 +641,8 @@ class McapStorage:
                 if period:
                     pos = _verify_run(buffer, pos, sizes[:period], runs)
                 else:
-                    runs.append(pos + np.concatenate(([0], np.cumsum(sizes[:-1],
-                                                                      dtype=np.int64))))
+                    offsets = np.cumsum(sizes[:-1], dtype=np.int64)
+                    runs.append(pos + np.concatenate(([0], offsets)))
                     pos = ahead
                 continue
             opcode, length = unpack_head(data, pos)
