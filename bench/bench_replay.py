@@ -220,7 +220,7 @@ def profile_split(in_path: Path, out_path: Path, kernel: str, bulk: bool) -> dic
     replay_bag(in_path, out_path, {**BAR_PARAMETERS, 'kernel': kernel}, overwrite=True,
                bulk=bulk)
     profiler.disable()
-    stats = pstats.Stats(profiler).stats
+    stats: dict[Any, Any] = getattr(pstats.Stats(profiler), 'stats')
 
     def cumulative(names: list[tuple[str, str]]) -> float:
         return sum(v[3] for k, v in stats.items()

@@ -428,9 +428,10 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
                 route(scheduler.route(_HALF_OF_TOPIC[topic], telemetry_stamp(data),
                                       (topic, data)))
 
-        ticker = _PartProgress(progress, *_progress_units(reader))
+        total, unit, scale = _progress_units(reader)
+        ticker = _PartProgress(progress, total, unit, scale)
         for part in (reader.raw_parts() if bulk else reader.raw_messages()):
-            if type(part) is not MessageBlock:
+            if not isinstance(part, MessageBlock):
                 replay_message(*part)
                 ticker.add(1)
                 continue

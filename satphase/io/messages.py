@@ -37,6 +37,7 @@ from satphase.errors import DecodeError
 from satphase.io.definitions import (DEFINITIONS, DIAGNOSTIC_ARRAY_DEFINITION,  # noqa: F401
                                      INERTIA_STAMPED_DEFINITION, QUATERNION_STAMPED_DEFINITION,
                                      VECTOR3_STAMPED_DEFINITION)
+from satphase.io.storage import byte_rows
 
 __all__ = [
     'DecodeError', 'DiagnosticStatusRecord', 'DEFINITIONS', 'TOPIC_EVENTS',
@@ -395,12 +396,6 @@ def encode_states(stamps: NDArray[np.int64] | Sequence[int],
             encode_stamped_doubles(stamps, body_frame_ids, angular_velocity))
 
 
-def _gather(data: NDArray[np.uint8], starts: NDArray[np.int64], offset: int, width: int
-            ) -> NDArray[np.uint8]:
-    """(N, width) bytes: ``width`` bytes at ``starts + offset`` of each message."""
-    return data[(starts + offset)[:, None] + np.arange(width, dtype=np.int64)]
-
-
 def decode_stamped_doubles(data: bytes | bytearray | memoryview, starts: NDArray[np.int64],
                            ends: NDArray[np.int64], n_doubles: int
                            ) -> tuple[NDArray[np.bool_], NDArray[np.int64], str,
@@ -426,7 +421,7 @@ def decode_stamped_doubles(data: bytes | bytearray | memoryview, starts: NDArray
     headed = np.flatnonzero(sizes >= 16)
     if not len(headed):
         return decoded, stamps, '', values
-    head = np.ascontiguousarray(_gather(buffer, starts[headed], 0, 16))
+    head = np.ascontiguousarray(byte_rows(buffer, starts[headed], 16))
     frame_len = head[:, 12:16].copy().view('<u4').ravel()
     little = (head[:, 0] == 0) & (head[:, 1] == 1)
     need = (((frame_len.astype(np.int64) + 12 + 7) & ~7) + 4) + 8 * n_doubles
@@ -446,13 +441,13 @@ def decode_stamped_doubles(data: bytes | bytearray | memoryview, starts: NDArray
     nanosec = head[:, 8:12].copy().view('<u4').ravel()
     keep = nanosec < _NS
     if length > 1:
-        frames = _gather(buffer, starts[rows], 16, length - 1)
+        frames = byte_rows(buffer, starts[rows] + 16, length - 1)
         keep &= (frames == np.frombuffer(frame_raw, dtype=np.uint8)).all(axis=1)
     rows, head, nanosec = rows[keep], head[keep], nanosec[keep]
     sec = head[:, 4:8].copy().view('<i4').ravel()
     stamps[rows] = sec.astype(np.int64) * _NS + nanosec
     values_at = _align8(16 + length)
-    raw_values = _gather(buffer, starts[rows], values_at, 8 * n_doubles)
+    raw_values = byte_rows(buffer, starts[rows] + values_at, 8 * n_doubles)
     values[rows] = np.ascontiguousarray(raw_values).view('<f8').reshape(len(rows), n_doubles)
     decoded[rows] = True
     return decoded, stamps, frame, values

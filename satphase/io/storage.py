@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from satphase.io.yaml_text import YamlTextError, load_yaml
 
 __all__ = ['YAML_LOADER', 'ChannelInfo', 'RawBlock', 'RawMessage', 'StorageReader',
-           'log_time_key', 'parse_bag_info']
+           'byte_rows', 'log_time_key', 'parse_bag_info']
 
 #: The C loader when PyYAML has it (a large metadata.yaml in a fraction of the time).
 YAML_LOADER: Any = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
@@ -63,6 +63,13 @@ RawMessage = tuple[int, int, int, Any, bytes]
 
 #: Sort key of a :data:`RawMessage`: its log time.
 log_time_key = itemgetter(0)
+
+
+def byte_rows(buffer: NDArray[np.uint8], at: NDArray[np.int64], width: int
+              ) -> NDArray[np.uint8]:
+    """(N, width): the ``width`` bytes of ``buffer`` from each offset of ``at``."""
+    rows: NDArray[np.uint8] = buffer[at[:, None] + np.arange(width, dtype=np.int64)]
+    return rows
 
 
 @dataclass(frozen=True, eq=False)

@@ -44,7 +44,8 @@ from numpy.typing import NDArray
 
 from satphase.errors import BagError
 from satphase.io.limits import MAX_CHUNK_SIZE, MAX_RECORD_LENGTH, REORDER_WINDOW
-from satphase.io.storage import ChannelInfo, RawBlock, RawMessage, log_time_key, parse_bag_info
+from satphase.io.storage import (ChannelInfo, RawBlock, RawMessage, byte_rows, log_time_key,
+                                 parse_bag_info)
 
 __all__ = ['MAX_CHUNK_SIZE', 'MAX_RECORD_LENGTH', 'MCAP_MAGIC', 'REORDER_WINDOW',
            'ROSBAG2_METADATA_NAME', 'McapStorage']
@@ -77,11 +78,6 @@ _MESSAGE_FIELDS = np.dtype([('channel', '<u2'), ('sequence', '<u4'), ('log_time'
                             ('publish_time', '<u8')])
 
 
-def _gather(buffer: NDArray[np.uint8], at: NDArray[np.int64], width: int) -> NDArray[np.uint8]:
-    """(N, width): the ``width`` bytes at each of ``at``."""
-    return buffer[at[:, None] + np.arange(width, dtype=np.int64)]
-
-
 def _period(sizes: list[int]) -> int:
     """The shortest period (at most :data:`_PERIOD_MAX`) with which ``sizes`` repeats at
     least twice, 0 if none."""
@@ -101,7 +97,7 @@ def _verify_run(buffer: NDArray[np.uint8], pos: int, pattern: list[int],
     offsets = np.concatenate(([0], np.cumsum(pattern[:-1], dtype=np.int64)))
     at = (pos + cycle * np.arange(cycles, dtype=np.int64)[:, None] + offsets).ravel()
     expected = np.tile(np.asarray(pattern, dtype=np.uint64) - 9, cycles)
-    lengths = np.ascontiguousarray(_gather(buffer, at + 1, 8)).view('<u8').ravel()
+    lengths = np.ascontiguousarray(byte_rows(buffer, at + 1, 8)).view('<u8').ravel()
     fits = (buffer[at] == _OP_MESSAGE) & (lengths == expected)
     count = len(at) if fits.all() else int(np.argmin(fits))
     runs.append(at[:count])
@@ -591,9 +587,9 @@ class McapStorage:
             return None
         at = np.concatenate(runs) if len(runs) > 1 else runs[0]
         buffer = np.frombuffer(data, dtype=np.uint8)
-        heads = np.ascontiguousarray(_gather(buffer, at + 9, _MESSAGE_HEAD_SIZE)).view(
+        heads = np.ascontiguousarray(byte_rows(buffer, at + 9, _MESSAGE_HEAD_SIZE)).view(
             _MESSAGE_FIELDS).ravel()
-        lengths = np.ascontiguousarray(_gather(buffer, at + 1, 8)).view('<u8').ravel()
+        lengths = np.ascontiguousarray(byte_rows(buffer, at + 1, 8)).view('<u8').ravel()
         tally[0] += len(at)
         cids = heads['channel']
         if wanted is not None:

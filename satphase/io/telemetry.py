@@ -119,7 +119,7 @@ class FedStates:
 
 
 def feed_packed(pipeline: TelemetryPipeline, halves: NDArray[np.int8],
-                data: bytes | bytearray | memoryview, starts: NDArray[np.int64],
+                data: bytes | memoryview, starts: NDArray[np.int64],
                 ends: NDArray[np.int64]) -> FedStates:
     """:func:`feed_message` of many telemetry messages: row ``i`` is the message
     ``data[starts[i]:ends[i]]``, an inertia half (``halves[i]`` :data:`HALF_CODE_INERTIA`),
@@ -158,7 +158,7 @@ def feed_packed(pipeline: TelemetryPipeline, halves: NDArray[np.int8],
         if codes[row] == HALF_CODE_INERTIA:
             if inertia_ok[k]:
                 emitted = pipeline.add_inertia(inertia_stamps[k], tuple(inertia_values[k]),
-                                               inertia_frame)  # type: ignore[arg-type]
+                                               inertia_frame)
             else:
                 emitted = feed_message(pipeline, TOPIC_INERTIA,
                                        data[int(starts[row]):int(ends[row])])
@@ -166,8 +166,7 @@ def feed_packed(pipeline: TelemetryPipeline, halves: NDArray[np.int8],
             continue
         elif momentum_ok[k]:
             emitted = pipeline.add_internal_momentum(
-                momentum_stamps[k], tuple(momentum_values[k]),  # type: ignore[arg-type]
-                momentum_frame)
+                momentum_stamps[k], tuple(momentum_values[k]), momentum_frame)
         else:
             emitted = feed_message(pipeline, TOPIC_INTERNAL_MOMENTUM,
                                    data[int(starts[row]):int(ends[row])])
