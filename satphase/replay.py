@@ -196,23 +196,27 @@ class _PartProgress:
         self._total = None if total is None else total * scale
         self._unit, self._scale = unit, scale
         self._done = 0
-        self._next = PROGRESS_EVERY
+        self._reported = 0     # messages done at the last call
         if progress is not None:
             progress(Progress('replay', 0.0, self._total, unit))
 
     def add(self, messages: int) -> None:
         self._done += messages
-        if self._progress is not None and self._done >= self._next:
-            self._next = (self._done // PROGRESS_EVERY + 1) * PROGRESS_EVERY
-            self._progress(Progress('replay', self._done * self._scale, self._total,
-                                    self._unit))
+        if self._progress is not None and \
+                self._done // PROGRESS_EVERY > self._reported // PROGRESS_EVERY:
+            self._report()
+
+    def _report(self) -> None:
+        assert self._progress is not None
+        self._reported = self._done
+        self._progress(Progress('replay', self._done * self._scale, self._total, self._unit))
 
     def finish(self) -> None:
         if self._progress is None:
             return
+        if self._reported != self._done:
+            self._report()
         done = self._done * self._scale
-        if self._next - PROGRESS_EVERY != self._done:   # not just reported
-            self._progress(Progress('replay', done, self._total, self._unit))
         if self._total is not None and done != self._total:
             # The bag held fewer (damage) or more messages than it said: end it honestly.
             self._progress(Progress('replay', done, done, self._unit))

@@ -512,8 +512,9 @@ class BagReader:
         if self._closed:
             raise BagError(f'{self.path} is closed (its decompressed copy was released)')
         channels = source.channels
-        wanted = None if topics is None else {
-            cid for cid, info in channels.items() if info.topic in set(topics)}
+        wanted_topics = None if topics is None else set(topics)
+        wanted = None if wanted_topics is None else {
+            cid for cid, info in channels.items() if info.topic in wanted_topics}
         unknown = ChannelInfo('', '')
         count = 0
         try:
