@@ -49,8 +49,9 @@ from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_
                                   encode_states)
 from satphase.io.metadata import PARAMETERS_METADATA_NAME, bag_parameters, parameters_metadata
 from satphase.io.reader import ChannelInfo, MessageBlock, open_bag
-from satphase.io.telemetry import (HALF_CODE_INERTIA, HALF_CODE_INTERNAL_MOMENTUM, encode_outputs,
-                                   feed_message, feed_packed, telemetry_stamp)
+from satphase.io.telemetry import (HALF_CODE_INERTIA, HALF_CODE_INTERNAL_MOMENTUM,
+                                   decode_telemetry, encode_outputs, feed_message, feed_packed,
+                                   telemetry_stamp)
 from satphase.io.writer import AtomicFile, BagWriter, bag_input_paths, check_output_path, same_file
 
 __all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'merge_loop_checks', 'replay_bag',
@@ -232,7 +233,8 @@ def _replay_block(part: MessageBlock, pipe: TelemetryPipeline, writer: BagWriter
                   copy_ids: Mapping[str, int], output_ids: Mapping[str, int],
                   inertial_frame: str, loops: list[LoopEvent], checks: list[LoopEvent]
                   ) -> None:
-    """One chunk of the input, without events or measured attitudes: its telemetry fed
+    """One chunk of the input, without events or measured attitudes: its telemetry decoded
+    (:func:`~satphase.io.telemetry.decode_telemetry`) and fed
     (:func:`~satphase.io.telemetry.feed_packed`), its copies and the outputs written in
     bulk, in the order and with the bytes of the per-message replay: each input message's
     copy, then what feeding it emitted (per state its attitude, body momentum and angular
@@ -249,7 +251,9 @@ def _replay_block(part: MessageBlock, pipe: TelemetryPipeline, writer: BagWriter
             copy_to[rows] = copy_ids[topic]
         if topic in _HALF_CODE_OF_TOPIC:
             halves[rows] = _HALF_CODE_OF_TOPIC[topic]
-    fed = feed_packed(pipe, halves, block.data, block.starts, block.ends)
+    inertia, internal_momentum = decode_telemetry(halves, block.data, block.starts, block.ends,
+                                                  block.log_times)
+    fed = feed_packed(pipe, inertia, internal_momentum, block.data, block.starts, block.ends)
     states = len(fed)
     extra: list[tuple[int, int, int, bytes]] = []   # (row, channel, stamp, data)
     for row, emitted in fed.others:

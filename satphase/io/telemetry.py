@@ -24,7 +24,8 @@ from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_
                                   encode_state)
 
 __all__ = ['HALF_CODE_INERTIA', 'HALF_CODE_INTERNAL_MOMENTUM', 'FedStates', 'Output',
-           'encode_outputs', 'feed_message', 'feed_packed', 'telemetry_stamp']
+           'TelemetryArrays', 'decode_telemetry', 'encode_outputs', 'feed_message',
+           'feed_packed', 'telemetry_stamp']
 
 #: Row codes of :func:`feed_packed`: an inertia half, an internal-momentum half (0: neither).
 HALF_CODE_INERTIA = 1
@@ -98,6 +99,45 @@ def encode_outputs(emitted: Emitted, inertial_frame_id: str, closure_gap_warn: f
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class TelemetryArrays:
+    """The messages of one telemetry topic in a chunk, decoded in bulk (the block a bulk
+    pipeline takes): ``rows``, their rows in the chunk (log-time order); ``log_times``;
+    ``decoded``, True for those decoded here (the others are for the per-message decoder,
+    which decodes or rejects each one); for the decoded ones ``stamps`` (int64 ns),
+    ``frame_id`` (the same for all of them) and ``values`` (N, k): inertia6
+    (ixx, ixy, ixz, iyy, iyz, izz) kg m^2, or L_o kg m^2/s."""
+
+    rows: NDArray[np.int64]
+    log_times: NDArray[np.uint64]
+    decoded: NDArray[np.bool_]
+    stamps: NDArray[np.int64]
+    frame_id: str
+    values: NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+
+def decode_telemetry(halves: NDArray[np.int8], data: bytes | memoryview,
+                     starts: NDArray[np.int64], ends: NDArray[np.int64],
+                     log_times: NDArray[np.uint64]
+                     ) -> tuple[TelemetryArrays, TelemetryArrays]:
+    """The (inertia, internal-momentum) halves of a chunk as :class:`TelemetryArrays`: row
+    ``i`` is the message ``data[starts[i]:ends[i]]``, an inertia half (``halves[i]``
+    :data:`HALF_CODE_INERTIA`), an internal-momentum half
+    (:data:`HALF_CODE_INTERNAL_MOMENTUM`) or neither (0)."""
+    out = []
+    for code, doubles, first in ((HALF_CODE_INERTIA, _INERTIA_DOUBLES, 4),
+                                 (HALF_CODE_INTERNAL_MOMENTUM, _VECTOR3_DOUBLES, 0)):
+        rows = np.flatnonzero(halves == code).astype(np.int64)
+        decoded, stamps, frame, values = decode_stamped_doubles(data, starts[rows], ends[rows],
+                                                                doubles)
+        out.append(TelemetryArrays(rows, log_times[rows], decoded, stamps, frame,
+                                   values[:, first:]))
+    return out[0], out[1]
+
+
 @dataclass
 class FedStates:
     """What :func:`feed_packed` emitted, as arrays: per state its ``stamps`` (int64 ns),
@@ -118,55 +158,44 @@ class FedStates:
         return len(self.after)
 
 
-def feed_packed(pipeline: TelemetryPipeline, halves: NDArray[np.int8],
-                data: bytes | memoryview, starts: NDArray[np.int64],
-                ends: NDArray[np.int64]) -> FedStates:
-    """:func:`feed_message` of many telemetry messages: row ``i`` is the message
-    ``data[starts[i]:ends[i]]``, an inertia half (``halves[i]`` :data:`HALF_CODE_INERTIA`),
-    an internal-momentum half (:data:`HALF_CODE_INTERNAL_MOMENTUM`) or neither (0, skipped),
-    fed in row order. The messages of the usual layout are decoded in bulk; the others go
-    through :func:`feed_message` (decoded or rejected one by one), so the pipeline sees the
-    very calls :func:`feed_message` would make."""
-    inertia_rows = np.flatnonzero(halves == HALF_CODE_INERTIA)
-    momentum_rows = np.flatnonzero(halves == HALF_CODE_INTERNAL_MOMENTUM)
-    inertia = decode_stamped_doubles(data, starts[inertia_rows], ends[inertia_rows],
-                                     _INERTIA_DOUBLES)
-    momentum = decode_stamped_doubles(data, starts[momentum_rows], ends[momentum_rows],
-                                      _VECTOR3_DOUBLES)
-    # Per row: (decoded here, stamp, values) as Python objects, for the per-half calls.
-    inertia_ok, inertia_stamps = inertia[0].tolist(), inertia[1].tolist()
-    inertia_values = inertia[3][:, 4:].tolist()
-    momentum_ok, momentum_stamps = momentum[0].tolist(), momentum[1].tolist()
-    momentum_values = momentum[3].tolist()
-    inertia_frame, momentum_frame = inertia[2], momentum[2]
-    order = np.sort(np.concatenate([inertia_rows, momentum_rows])).tolist()
-    position: dict[int, int] = {}
-    position.update(zip(inertia_rows.tolist(), range(len(inertia_rows))))
-    position.update(zip(momentum_rows.tolist(), range(len(momentum_rows))))
-    codes = halves.tolist()
+def feed_packed(pipeline: TelemetryPipeline, inertia: TelemetryArrays,
+                internal_momentum: TelemetryArrays, data: bytes | memoryview,
+                starts: NDArray[np.int64], ends: NDArray[np.int64]) -> FedStates:
+    """:func:`feed_message` of a chunk's telemetry (:func:`decode_telemetry`), in row order:
+    the decoded halves go to the pipeline as they are, the others (``data[starts[i]:
+    ends[i]]`` of their row ``i``) through :func:`feed_message` (decoded or rejected one by
+    one), so the pipeline sees the very calls :func:`feed_message` would make."""
+    # Per half in row order: (row, is inertia, decoded here, stamp, values) as Python objects.
+    rows = np.concatenate([inertia.rows, internal_momentum.rows])
+    order = np.argsort(rows, kind='stable')
+    is_inertia = (np.arange(len(rows)) < len(inertia)).tolist()
+    halves = list(zip(rows.tolist(), is_inertia,
+                      np.concatenate([inertia.decoded, internal_momentum.decoded]).tolist(),
+                      np.concatenate([inertia.stamps, internal_momentum.stamps]).tolist(),
+                      inertia.values.tolist() + internal_momentum.values.tolist()))
+    inertia_frame, momentum_frame = inertia.frame_id, internal_momentum.frame_id
     states: list[tuple[StateOutput, str]] = []
     after: list[int] = []
     others: list[tuple[int, Emitted]] = []
     # THE SEAM for the core's bulk pipeline: this loop makes the per-half calls that
-    # feed_message would make. A ``TelemetryPipeline.feed_block(inertia block, internal-
-    # momentum block)`` replaces it here, at this one place, if it returns the same states
-    # as arrays with, for each, the row whose half emitted it (``after``: it decides where
-    # the outputs fall among the input's copies in OUT), plus any loops, residuals and loop
-    # checks with their rows, and leaves the rows not decoded here to feed_message.
-    for row in order:
-        k = position[row]
-        if codes[row] == HALF_CODE_INERTIA:
-            if inertia_ok[k]:
-                emitted = pipeline.add_inertia(inertia_stamps[k], tuple(inertia_values[k]),
-                                               inertia_frame)
+    # feed_message would make. A ``TelemetryPipeline.feed_block(inertia, internal_momentum)``
+    # taking the two TelemetryArrays replaces it here, at this one place, if it returns the
+    # same states as arrays with, for each, the row whose half emitted it (``after``: it
+    # decides where the outputs fall among the input's copies in OUT), plus any loops,
+    # residuals and loop checks with their rows, and hands the halves not decoded here
+    # (``decoded`` False) to feed_message in their place.
+    for index in order.tolist():
+        row, is_inertia_half, decoded, stamp, values = halves[index]
+        if is_inertia_half:
+            if decoded:
+                emitted = pipeline.add_inertia(stamp, tuple(values), inertia_frame)
             else:
                 emitted = feed_message(pipeline, TOPIC_INERTIA,
                                        data[int(starts[row]):int(ends[row])])
         elif not pipeline.expect_internal_momentum:
             continue
-        elif momentum_ok[k]:
-            emitted = pipeline.add_internal_momentum(
-                momentum_stamps[k], tuple(momentum_values[k]), momentum_frame)
+        elif decoded:
+            emitted = pipeline.add_internal_momentum(stamp, tuple(values), momentum_frame)
         else:
             emitted = feed_message(pipeline, TOPIC_INTERNAL_MOMENTUM,
                                    data[int(starts[row]):int(ends[row])])
