@@ -44,7 +44,10 @@ from rosbags.typesys import Stores, get_typestore
 from satphase.core.config import EstimatorConfig
 from satphase.core.estimator import AttitudeEstimator
 from satphase.core.scenarios import DEFAULT_SCENARIO, SIMULATION_EPOCH_NS, make_scenario
-from satphase.replay import replay_bag
+from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, decode_inertia_stamped,
+                                  decode_vector3_stamped)
+from satphase.io.reader import open_bag
+from satphase.replay import replay_bag, replay_telemetry
 
 RESULTS = Path(__file__).resolve().parent / 'results'
 ROOT = Path(__file__).resolve().parent.parent
@@ -187,6 +190,21 @@ def limit_time(in_path: Path, replay_output: Path) -> tuple[float, int]:
     return time.perf_counter() - start, sum(map(len, output))
 
 
+def pipeline_time(in_path: Path) -> float:
+    """Seconds of the pipeline alone (:func:`replay_telemetry`) on IN's telemetry, decoded
+    beforehand: the part of the replay that is not I/O (the core's, not this benchmark's)."""
+    halves: list[tuple[str, int, str, Any]] = []
+    for message in open_bag(in_path).messages():
+        if message.topic == TOPIC_INERTIA:
+            stamp, frame, _mass, _com, inertia = decode_inertia_stamped(message.data)
+            halves.append((message.topic, stamp, frame, inertia))
+        elif message.topic == TOPIC_INTERNAL_MOMENTUM:
+            halves.append((message.topic, *decode_vector3_stamped(message.data)))
+    start = time.perf_counter()
+    replay_telemetry(halves, BAR_PARAMETERS)
+    return time.perf_counter() - start
+
+
 def cli_replay_time(in_path: Path, out_path: Path) -> float:
     """Wall seconds of ``satphase replay`` (a new process, as a user runs it)."""
     omega = ','.join(str(x) for x in BAR_OMEGA0)
@@ -236,8 +254,9 @@ def bar_case(work: Path, duration: float, repeat: int, profile: bool) -> dict[st
     """The issue's bar case; prints and returns its figures."""
     bag = work / 'rigid50'
     samples = write_rigid_bag(bag, BAR_RATE_HZ, duration)
-    floors, replays, clis, limits = [], [], [], []
+    floors, replays, clis, limits, pipelines = [], [], [], [], []
     for run in range(repeat):
+        pipelines.append(pipeline_time(bag))
         floors.append(io_floor(bag, work / f'rigid_floor_{run}')[0])
         out = work / f'rigid_replay_{run}.mcap'
         start = time.perf_counter()
@@ -247,12 +266,15 @@ def bar_case(work: Path, duration: float, repeat: int, profile: bool) -> dict[st
         limit_s, output_bytes = limit_time(bag, out)
         limits.append(limit_s)
     floor_s, replay_s, cli_s, limit_s = min(floors), min(replays), min(clis), min(limits)
+    pipeline_s = min(pipelines)
+    io_s = replay_s - pipeline_s
     result: dict[str, Any] = {
         'samples': samples, 'rate_hz': BAR_RATE_HZ, 'duration_s': duration,
         'floor_s': floor_s, 'replay_s': replay_s, 'cli_replay_s': cli_s, 'limit_s': limit_s,
         'output_uncompressed_bytes': output_bytes,
         'ratio_replay_to_floor': replay_s / floor_s, 'ratio_cli_to_floor': cli_s / floor_s,
-        'ratio_replay_to_limit': replay_s / limit_s,
+        'ratio_replay_to_limit': replay_s / limit_s, 'pipeline_alone_s': pipeline_s,
+        'replay_minus_pipeline_s': io_s, 'ratio_replay_minus_pipeline_to_floor': io_s / floor_s,
     }
     print(f'bar case: rigid body, {samples} samples at {BAR_RATE_HZ:g} Hz, written by rosbags '
           f'(best of {repeat})')
@@ -262,6 +284,8 @@ def bar_case(work: Path, duration: float, repeat: int, profile: bool) -> dict[st
     print(f"  ratio replay/floor   {result['ratio_replay_to_floor']:8.2f}   (bar <= 0.5; the "
           f"command: {result['ratio_cli_to_floor']:.2f})")
     print(f"  ratio replay/limit   {result['ratio_replay_to_limit']:8.2f}")
+    print(f'  the pipeline alone   {pipeline_s:8.3f} s  (the replay without it: {io_s:.3f} s, '
+          f"{result['ratio_replay_minus_pipeline_to_floor']:.2f} of the floor)")
     if profile:
         result['profile_s'] = {}
         for kernel in ('python', 'compiled'):
