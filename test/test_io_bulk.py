@@ -217,3 +217,94 @@ def test_bulk_writer_refuses_bad_messages_with_one_error(tmp_path: Path) -> None
             writer.write_messages(np.array([99]), np.array([1]), np.array([0]),
                                   np.array([-1]), b'x', np.array([0]), np.array([1]))
         assert writer.messages_written == 0
+
+
+# --------------------------------------------------------------------------- the chunk walk
+
+_HEAD = struct.Struct('<BQ')
+
+
+def _record(opcode: int, body: bytes) -> bytes:
+    return _HEAD.pack(opcode, len(body)) + body
+
+
+def _message(cid: int, seq: int, log: int, data: bytes) -> bytes:
+    return _record(5, struct.pack('<HIQQ', cid, seq, log, log + 1) + data)
+
+
+def _string(text: str) -> bytes:
+    raw = text.encode()
+    return struct.pack('<I', len(raw)) + raw
+
+
+def _mcap_with_chunk(records: bytes) -> bytes:
+    """A minimal unindexed MCAP file: header, schema, channels 1 and 2, one uncompressed
+    chunk of ``records`` (no CRCs), DataEnd, a footer without summary."""
+    out = b'\x89MCAP0\r\n' + _record(1, _string('ros2') + _string('test'))
+    out += _record(3, struct.pack('<H', 1) + _string('x/msg/X') + _string('ros2msg')
+                   + struct.pack('<I', 0))
+    for cid in (1, 2):
+        out += _record(4, struct.pack('<HH', cid, 1) + _string(f'/t{cid}') + _string('cdr')
+                       + struct.pack('<I', 0))
+    chunk = struct.pack('<QQQI', 0, 0, len(records), 0) + _string('') + \
+        struct.pack('<Q', len(records)) + records
+    out += _record(6, chunk) + _record(0x0F, struct.pack('<I', 0))
+    return out + _record(2, struct.pack('<QQI', 0, 0, 0)) + b'\x89MCAP0\r\n'
+
+
+def _reference_walk(records: bytes) -> tuple[list[tuple[int, int, int, int, bytes]], bool]:
+    """The spec's per-record reading of a chunk: its messages and whether it ended clean."""
+    out, pos = [], 0
+    while pos < len(records):
+        if len(records) - pos < 9:
+            return out, False
+        opcode, length = _HEAD.unpack_from(records, pos)
+        end = pos + 9 + length
+        if end > len(records) or (opcode < 0x10 and opcode not in (3, 4, 5)) or (
+                opcode == 5 and length < 22):
+            return out, False
+        if opcode == 5:
+            cid, seq, log, pub = struct.unpack_from('<HIQQ', records, pos + 9)
+            out.append((log, pub, seq, cid, records[pos + 31:end]))
+        pos = end
+    return out, True
+
+
+def _regular(count: int, start: int = 0) -> list[bytes]:
+    """Records of two channels alternating, of two sizes: a run the walk guesses."""
+    return [_message(1 + i % 2, i, 1000 + i, bytes([i % 256]) * (40 if i % 2 else 64))
+            for i in range(start, start + count)]
+
+
+@pytest.mark.parametrize('case', ['clean', 'odd_size', 'unknown_opcode', 'channel_inside',
+                                  'past_end', 'opcode_zero', 'short_message', 'tail_bytes'])
+def test_chunk_walk_matches_the_per_record_reading(tmp_path: Path, case: str) -> None:
+    parts = _regular(300)
+    if case == 'odd_size':          # a message of another size breaks the run: read on
+        parts[150] = _message(1, 150, 1150, b'z' * 7)
+    elif case == 'unknown_opcode':  # skipped, as the spec says
+        parts.insert(151, _record(0x80, b'vendor data'))
+    elif case == 'channel_inside':
+        parts.insert(10, _record(4, struct.pack('<HH', 2, 1) + _string('/t2') + _string('cdr')
+                                 + struct.pack('<I', 0)))
+    elif case == 'past_end':        # a length running past the chunk: corrupt, keep before
+        parts[200] = parts[200][:1] + struct.pack('<Q', 10**6) + parts[200][9:]
+    elif case == 'opcode_zero':
+        parts[123] = b'\x00' + parts[123][1:]
+    elif case == 'short_message':
+        parts[77] = _record(5, b'\x01' * 10)
+    elif case == 'tail_bytes':
+        parts.append(b'\x05\x01')
+    records = b''.join(parts)
+    path = tmp_path / f'{case}.mcap'
+    path.write_bytes(_mcap_with_chunk(records))
+    expected, clean = _reference_walk(records)
+    reader = open_bag(path)
+    got = [(log, pub, seq, ['', '/t1', '/t2'].index(info.topic), data)
+           for info, log, pub, seq, data in reader.raw_messages()]
+    assert got == sorted(expected, key=lambda m: m[0])
+    damage = reader.damage or ''
+    if clean:
+        assert 'corrupt' not in damage
+    else:
+        assert 'is corrupt inside' in damage and f'kept the {len(expected)} messages' in damage
