@@ -9,6 +9,7 @@ No stored golden bytes: each bag is replayed both ways in the same test.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 from typing import Any
@@ -16,14 +17,16 @@ from typing import Any
 import numpy as np
 import pytest
 
-from satphase.core.scenarios import SCENARIO_NAMES, SIMULATION_EPOCH_NS
+from satphase.core.scenarios import SCENARIO_NAMES
 from satphase.io import messages as M
 from satphase.io.reader import MessageBlock, open_bag
 from satphase.io.writer import BagWriter
 from satphase.replay import replay_bag
 from satphase.simulate import simulate_bag
 
-SAMPLE = Path(__file__).resolve().parent.parent / 'bags' / 'antenna_axis3_60s.mcap'
+ROOT = Path(__file__).resolve().parent.parent
+SAMPLE = ROOT / 'bags' / 'antenna_axis3_60s.mcap'
+BENCH_REPLAY = ROOT / 'bench' / 'bench_replay.py'
 
 
 def _both_ways(bag: Path, tmp: Path, parameters: dict[str, Any] | None = None,
@@ -134,31 +137,17 @@ def test_damaged_input(tmp_path: Path) -> None:
 
 
 def test_a_bag_rosbags_wrote(tmp_path: Path) -> None:
-    rosbags = pytest.importorskip('rosbags.rosbag2')
-    from rosbags.typesys import Stores, get_typestore
-    store = get_typestore(Stores.ROS2_JAZZY)
-    types = store.types
-    inertia_type = types['geometry_msgs/msg/InertiaStamped']
-    vector_type = types['geometry_msgs/msg/Vector3Stamped']
-    header_type, time_type = types['std_msgs/msg/Header'], types['builtin_interfaces/msg/Time']
-    zero = types['geometry_msgs/msg/Vector3'](x=0.0, y=0.0, z=0.0)
+    """The benchmark's bar bag (rosbags' writer, 50 Hz rigid body), 60 s of it."""
+    pytest.importorskip('rosbags')
+    spec = importlib.util.spec_from_file_location('bench_replay', BENCH_REPLAY)
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
     folder = tmp_path / 'rosbags'
-    with rosbags.Writer(folder, version=9, storage_plugin=rosbags.StoragePlugin.MCAP) as w:
-        ci = w.add_connection(M.TOPIC_INERTIA, inertia_type.__msgtype__, typestore=store)
-        cm = w.add_connection(M.TOPIC_INTERNAL_MOMENTUM, vector_type.__msgtype__,
-                              typestore=store)
-        for i in range(3001):
-            t = SIMULATION_EPOCH_NS + i * 20_000_000
-            header = header_type(stamp=time_type(sec=t // 10**9, nanosec=t % 10**9),
-                                 frame_id='body')
-            body = types['geometry_msgs/msg/Inertia'](
-                m=1.0, com=zero, ixx=0.375, ixy=0.0, ixz=0.0, iyy=0.5, iyz=0.0, izz=0.625)
-            w.write(ci, t, store.serialize_cdr(inertia_type(header=header, inertia=body),
-                                               inertia_type.__msgtype__))
-            w.write(cm, t, store.serialize_cdr(vector_type(header=header, vector=zero),
-                                               vector_type.__msgtype__))
-    _, summary = _both_ways(folder, tmp_path, {'initial_angular_velocity': [0.05, 0.0, 0.04]})
+    assert bench.write_rigid_bag(folder, 50.0, 60.0) == 3001
+    _, summary = _both_ways(folder, tmp_path, bench.BAR_PARAMETERS)
     assert summary['samples'] == 3001 and summary['rejected'] == 0
+    assert any(isinstance(p, MessageBlock) for p in open_bag(folder).raw_parts())
 
 
 def test_raw_parts_hold_what_raw_messages_hold(tmp_path: Path) -> None:
