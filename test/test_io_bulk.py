@@ -276,12 +276,15 @@ def _regular(count: int, start: int = 0) -> list[bytes]:
             for i in range(start, start + count)]
 
 
-@pytest.mark.parametrize('case', ['clean', 'odd_size', 'unknown_opcode', 'channel_inside',
-                                  'past_end', 'opcode_zero', 'short_message', 'tail_bytes'])
+@pytest.mark.parametrize('case', ['clean', 'odd_size', 'window_edge', 'unknown_opcode',
+                                  'channel_inside', 'past_end', 'opcode_zero', 'short_message',
+                                  'tail_bytes'])
 def test_chunk_walk_matches_the_per_record_reading(tmp_path: Path, case: str) -> None:
     parts = _regular(300)
     if case == 'odd_size':          # a message of another size breaks the run: read on
         parts[150] = _message(1, 150, 1150, b'z' * 7)
+    elif case == 'window_edge':     # the first record of the second window checked
+        parts[128] = _message(1, 128, 1128, b'z' * 9)
     elif case == 'unknown_opcode':  # skipped, as the spec says
         parts.insert(151, _record(0x80, b'vendor data'))
     elif case == 'channel_inside':

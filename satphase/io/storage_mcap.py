@@ -73,6 +73,8 @@ _U16, _U32, _U64 = struct.Struct('<H'), struct.Struct('<I'), struct.Struct('<Q')
 
 #: The longest repeating pattern of record sizes looked for inside a chunk.
 _PERIOD_MAX = 8
+#: Cycles of a pattern checked at first (then twice as many each time all fit).
+_FIRST_WINDOW = 64
 #: A Message record's fields after its opcode and length (as ``_MESSAGE_HEAD``).
 _MESSAGE_FIELDS = np.dtype([('channel', '<u2'), ('sequence', '<u4'), ('log_time', '<u8'),
                             ('publish_time', '<u8')])
@@ -91,17 +93,30 @@ def _verify_run(buffer: NDArray[np.uint8], pos: int, pattern: list[int],
                 runs: list[NDArray[np.int64]]) -> int:
     """Append to ``runs`` the Message records from ``pos`` on whose sizes follow
     ``pattern`` (repeated), each checked (its opcode, its length); the offset after them.
-    The first record of the run is known to fit."""
+    The first record of the run is known to fit. Checked in windows that double, so that a
+    run breaking early costs about as much as it holds (never the rest of the chunk)."""
     cycle = sum(pattern)
-    cycles = (len(buffer) - pos) // cycle
+    fitting = (len(buffer) - pos) // cycle   # cycles inside the chunk
     offsets = np.concatenate(([0], np.cumsum(pattern[:-1], dtype=np.int64)))
-    at = (pos + cycle * np.arange(cycles, dtype=np.int64)[:, None] + offsets).ravel()
-    expected = np.tile(np.asarray(pattern, dtype=np.uint64) - 9, cycles)
-    lengths = np.ascontiguousarray(byte_rows(buffer, at + 1, 8)).view('<u8').ravel()
-    fits = (buffer[at] == _OP_MESSAGE) & (lengths == expected)
-    count = len(at) if fits.all() else int(np.argmin(fits))
-    runs.append(at[:count])
-    return int(at[count - 1]) + 9 + int(expected[count - 1])
+    lengths_expected = np.asarray(pattern, dtype=np.uint64) - 9
+    done, window = 0, _FIRST_WINDOW
+    while done < fitting:
+        cycles = min(window, fitting - done)
+        first = pos + cycle * done
+        at = (first + cycle * np.arange(cycles, dtype=np.int64)[:, None] + offsets).ravel()
+        expected = np.tile(lengths_expected, cycles)
+        lengths = np.ascontiguousarray(byte_rows(buffer, at + 1, 8)).view('<u8').ravel()
+        fits = (buffer[at] == _OP_MESSAGE) & (lengths == expected)
+        if not fits.all():
+            count = int(np.argmin(fits))
+            if count:
+                runs.append(at[:count])
+                return int(at[count - 1]) + 9 + int(expected[count - 1])
+            return first
+        runs.append(at)
+        done += cycles
+        window *= 2
+    return pos + cycle * done
 
 
 class _Corrupt(ValueError):
