@@ -49,8 +49,7 @@ from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_
                                   encode_states)
 from satphase.io.metadata import PARAMETERS_METADATA_NAME, bag_parameters, parameters_metadata
 from satphase.io.reader import ChannelInfo, MessageBlock, open_bag
-from satphase.io.telemetry import (HALF_CODE_INERTIA, HALF_CODE_INTERNAL_MOMENTUM,
-                                   decode_telemetry, encode_outputs, feed_message, feed_packed,
+from satphase.io.telemetry import (decode_block, encode_outputs, feed_message, feed_packed,
                                    telemetry_stamp)
 from satphase.io.writer import AtomicFile, BagWriter, bag_input_paths, check_output_path, same_file
 
@@ -61,10 +60,7 @@ __all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'merge_loop_checks'
 OUTPUT_TOPICS = (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY, TOPIC_LOOP_PHASE,
                  TOPIC_ATTITUDE_RESIDUAL, TOPIC_LOOP_CHECK)
 _HALF_OF_TOPIC = {TOPIC_INERTIA: HALF_INERTIA, TOPIC_INTERNAL_MOMENTUM: HALF_INTERNAL_MOMENTUM}
-_HALF_CODE_OF_TOPIC = {TOPIC_INERTIA: HALF_CODE_INERTIA,
-                       TOPIC_INTERNAL_MOMENTUM: HALF_CODE_INTERNAL_MOMENTUM}
 _STATE_TOPICS = (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY)
-_UNKNOWN_CHANNEL = ChannelInfo('', '')
 
 
 @dataclass
@@ -225,8 +221,7 @@ class _PartProgress:
 
 def _has_topic(part: MessageBlock, topic: str) -> bool:
     """True if a message of ``part`` is on ``topic``."""
-    return any(part.channels.get(cid, _UNKNOWN_CHANNEL).topic == topic
-               for cid in np.unique(part.block.channel_ids).tolist())
+    return bool(part.topic_codes({topic: 1}).any())
 
 
 def _replay_block(part: MessageBlock, pipe: TelemetryPipeline, writer: BagWriter,
@@ -234,25 +229,14 @@ def _replay_block(part: MessageBlock, pipe: TelemetryPipeline, writer: BagWriter
                   inertial_frame: str, loops: list[LoopEvent], checks: list[LoopEvent]
                   ) -> None:
     """One chunk of the input, without events or measured attitudes: its telemetry decoded
-    (:func:`~satphase.io.telemetry.decode_telemetry`) and fed
+    (:func:`~satphase.io.telemetry.decode_block`) and fed
     (:func:`~satphase.io.telemetry.feed_packed`), its copies and the outputs written in
     bulk, in the order and with the bytes of the per-message replay: each input message's
     copy, then what feeding it emitted (per state its attitude, body momentum and angular
     velocity, then loops, residuals, loop checks)."""
     block = part.block
-    channel_ids = block.channel_ids
-    count = len(block)
-    copy_to = np.full(count, -1, dtype=np.int64)
-    halves = np.zeros(count, dtype=np.int8)
-    for cid in np.unique(channel_ids).tolist():
-        topic = part.channels.get(cid, _UNKNOWN_CHANNEL).topic
-        rows = channel_ids == cid
-        if topic in copy_ids:
-            copy_to[rows] = copy_ids[topic]
-        if topic in _HALF_CODE_OF_TOPIC:
-            halves[rows] = _HALF_CODE_OF_TOPIC[topic]
-    inertia, internal_momentum = decode_telemetry(halves, block.data, block.starts, block.ends,
-                                                  block.log_times)
+    copy_to = part.topic_codes(copy_ids, -1)
+    inertia, internal_momentum = decode_block(part)
     fed = feed_packed(pipe, inertia, internal_momentum, block.data, block.starts, block.ends)
     states = len(fed)
     extra: list[tuple[int, int, int, bytes]] = []   # (row, channel, stamp, data)

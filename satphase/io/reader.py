@@ -34,6 +34,9 @@ from operator import itemgetter
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping, NamedTuple, Sequence
 
+import numpy as np
+from numpy.typing import NDArray
+
 from satphase.errors import BagError
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
 from satphase.io.storage import ChannelInfo, RawBlock, RawMessage, StorageReader
@@ -68,6 +71,10 @@ class BagMessage(NamedTuple):
     sequence: int = 0
 
 
+#: The channel of a message whose channel id its file does not define.
+_NO_CHANNEL = ChannelInfo('', '')
+
+
 @dataclass(frozen=True, eq=False)
 class MessageBlock:
     """Messages of one MCAP chunk as arrays (:class:`~satphase.io.storage.RawBlock`), in
@@ -79,11 +86,20 @@ class MessageBlock:
     def __len__(self) -> int:
         return len(self.block)
 
+    def topic_codes(self, codes: Mapping[str, int], default: int = 0) -> NDArray[np.int64]:
+        """Per message, the code ``codes`` gives its topic (``default`` for the others)."""
+        channel_ids = self.block.channel_ids
+        out = np.full(len(channel_ids), default, dtype=np.int64)
+        for cid in np.unique(channel_ids).tolist():
+            code = codes.get(self.channels.get(cid, _NO_CHANNEL).topic)
+            if code is not None:
+                out[channel_ids == cid] = code
+        return out
+
     def messages(self) -> list[tuple[ChannelInfo, int, int, int, bytes]]:
         """The messages as :meth:`BagReader.raw_messages` yields them."""
-        unknown = ChannelInfo('', '')
         channels = self.channels
-        return [(channels.get(cid, unknown), log, pub, seq, data)
+        return [(channels.get(cid, _NO_CHANNEL), log, pub, seq, data)
                 for log, pub, seq, cid, data in self.block.messages()]
 
 

@@ -22,14 +22,17 @@ from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_
                                   decode_stamped_doubles, decode_vector3_stamped,
                                   encode_attitude_residual, encode_loop_check, encode_loop_phase,
                                   encode_state)
+from satphase.io.reader import MessageBlock
 
 __all__ = ['HALF_CODE_INERTIA', 'HALF_CODE_INTERNAL_MOMENTUM', 'FedStates', 'Output',
-           'TelemetryArrays', 'decode_telemetry', 'encode_outputs', 'feed_message',
+           'TelemetryArrays', 'decode_block', 'decode_telemetry', 'encode_outputs', 'feed_message',
            'feed_packed', 'telemetry_stamp']
 
 #: Row codes of :func:`feed_packed`: an inertia half, an internal-momentum half (0: neither).
 HALF_CODE_INERTIA = 1
 HALF_CODE_INTERNAL_MOMENTUM = 2
+_HALF_CODE_OF_TOPIC = {TOPIC_INERTIA: HALF_CODE_INERTIA,
+                       TOPIC_INTERNAL_MOMENTUM: HALF_CODE_INTERNAL_MOMENTUM}
 #: float64 fields of InertiaStamped (mass, com, inertia6) and Vector3Stamped.
 _INERTIA_DOUBLES, _VECTOR3_DOUBLES = 10, 3
 
@@ -117,6 +120,14 @@ class TelemetryArrays:
 
     def __len__(self) -> int:
         return len(self.rows)
+
+
+def decode_block(part: MessageBlock) -> tuple[TelemetryArrays, TelemetryArrays]:
+    """The (inertia, internal-momentum) telemetry of a chunk read in bulk
+    (:meth:`~satphase.io.reader.BagReader.raw_parts`), by :func:`decode_telemetry`."""
+    block = part.block
+    halves = part.topic_codes(_HALF_CODE_OF_TOPIC).astype(np.int8)
+    return decode_telemetry(halves, block.data, block.starts, block.ends, block.log_times)
 
 
 def decode_telemetry(halves: NDArray[np.int8], data: bytes | memoryview,
