@@ -311,3 +311,22 @@ def test_chunk_walk_matches_the_per_record_reading(tmp_path: Path, case: str) ->
         assert 'corrupt' not in damage
     else:
         assert 'is corrupt inside' in damage and f'kept the {len(expected)} messages' in damage
+
+
+def test_message_index_records_are_mcap_pythons() -> None:
+    """The MessageIndex records the writer packs with numpy (per-message entries, bulk
+    entries, both mixed) are the bytes of mcap-python's own ``MessageIndex.write``."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import MessageIndex
+
+    from satphase.io._mcap_writer import _INDEX_ENTRY, _message_index
+
+    rng = np.random.default_rng(11)
+    entries = [(int(t), int(o)) for t, o in rng.integers(0, 2**63, size=(40, 2))]
+    entries[0] = (2**64 - 1, 0)
+    bulk = np.array(entries[10:30], dtype=_INDEX_ENTRY)
+    for records, packed in ((entries, entries), ([], []),
+                            (entries[:10] + [bulk] + entries[30:], entries)):
+        builder = RecordBuilder()
+        MessageIndex(channel_id=7, records=packed).write(builder)
+        assert _message_index(7, records) == builder.end()
