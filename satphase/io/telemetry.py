@@ -7,16 +7,34 @@ and encode by the very same code (and so give the same bytes).
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
 from satphase.core.pipeline import Emitted, TelemetryPipeline
+from satphase.core.types import StateOutput
 from satphase.errors import DecodeError
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL,
                                   TOPIC_BODY_MOMENTUM, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
                                   TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE,
                                   decode_header, decode_inertia_stamped, decode_quaternion_stamped,
-                                  decode_vector3_stamped, encode_attitude_residual,
-                                  encode_loop_check, encode_loop_phase, encode_state)
+                                  decode_stamped_doubles, decode_vector3_stamped,
+                                  encode_attitude_residual, encode_loop_check, encode_loop_phase,
+                                  encode_state)
+from satphase.io.reader import MessageBlock
 
-__all__ = ['Output', 'encode_outputs', 'feed_message', 'telemetry_stamp']
+__all__ = ['HALF_CODE_INERTIA', 'HALF_CODE_INTERNAL_MOMENTUM', 'FedStates', 'Output',
+           'TelemetryArrays', 'decode_block', 'decode_telemetry', 'encode_outputs', 'feed_message',
+           'feed_packed', 'telemetry_stamp']
+
+#: Row codes of :func:`feed_packed`: an inertia half, an internal-momentum half (0: neither).
+HALF_CODE_INERTIA = 1
+HALF_CODE_INTERNAL_MOMENTUM = 2
+_HALF_CODE_OF_TOPIC = {TOPIC_INERTIA: HALF_CODE_INERTIA,
+                       TOPIC_INTERNAL_MOMENTUM: HALF_CODE_INTERNAL_MOMENTUM}
+#: float64 fields of InertiaStamped (mass, com, inertia6) and Vector3Stamped.
+_INERTIA_DOUBLES, _VECTOR3_DOUBLES = 10, 3
 
 #: (topic, header stamp ns, CDR bytes) of one output message.
 Output = tuple[str, int, bytes]
@@ -82,3 +100,127 @@ def encode_outputs(emitted: Emitted, inertial_frame_id: str, closure_gap_warn: f
     for loop in emitted.loop_checks:
         append((TOPIC_LOOP_CHECK, loop.end_ns, encode_loop_check(loop, phase_residual_warn)))
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class TelemetryArrays:
+    """The messages of one telemetry topic in a chunk, decoded in bulk (the block a bulk
+    pipeline takes): ``rows``, their rows in the chunk (log-time order); ``log_times``;
+    ``decoded``, True for those decoded here (the others are for the per-message decoder,
+    which decodes or rejects each one); for the decoded ones ``stamps`` (int64 ns),
+    ``frame_id`` (the same for all of them) and ``values`` (N, k): inertia6
+    (ixx, ixy, ixz, iyy, iyz, izz) kg m^2, or L_o kg m^2/s."""
+
+    rows: NDArray[np.int64]
+    log_times: NDArray[np.uint64]
+    decoded: NDArray[np.bool_]
+    stamps: NDArray[np.int64]
+    frame_id: str
+    values: NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+
+def decode_block(part: MessageBlock) -> tuple[TelemetryArrays, TelemetryArrays]:
+    """The (inertia, internal-momentum) telemetry of a chunk read in bulk
+    (:meth:`~satphase.io.reader.BagReader.raw_parts`), by :func:`decode_telemetry`."""
+    block = part.block
+    halves = part.topic_codes(_HALF_CODE_OF_TOPIC).astype(np.int8)
+    return decode_telemetry(halves, block.data, block.starts, block.ends, block.log_times)
+
+
+def decode_telemetry(halves: NDArray[np.int8], data: bytes | memoryview,
+                     starts: NDArray[np.int64], ends: NDArray[np.int64],
+                     log_times: NDArray[np.uint64]
+                     ) -> tuple[TelemetryArrays, TelemetryArrays]:
+    """The (inertia, internal-momentum) halves of a chunk as :class:`TelemetryArrays`: row
+    ``i`` is the message ``data[starts[i]:ends[i]]``, an inertia half (``halves[i]``
+    :data:`HALF_CODE_INERTIA`), an internal-momentum half
+    (:data:`HALF_CODE_INTERNAL_MOMENTUM`) or neither (0)."""
+    out = []
+    for code, doubles, first in ((HALF_CODE_INERTIA, _INERTIA_DOUBLES, 4),
+                                 (HALF_CODE_INTERNAL_MOMENTUM, _VECTOR3_DOUBLES, 0)):
+        rows = np.flatnonzero(halves == code).astype(np.int64)
+        decoded, stamps, frame, values = decode_stamped_doubles(data, starts[rows], ends[rows],
+                                                                doubles)
+        out.append(TelemetryArrays(rows, log_times[rows], decoded, stamps, frame,
+                                   values[:, first:]))
+    return out[0], out[1]
+
+
+@dataclass
+class FedStates:
+    """What :func:`feed_packed` emitted, as arrays: per state its ``stamps`` (int64 ns),
+    ``attitude`` (M, 4) (x, y, z, w), ``momentum`` (M, 3), ``omega`` (M, 3), telemetry
+    ``frames`` and ``after``: the row whose half emitted it (its outputs follow that row's
+    copy in OUT). ``others``: (row, an :class:`Emitted` holding that row's loops, residuals
+    and loop checks, no states), in row order."""
+
+    stamps: NDArray[np.int64]
+    attitude: NDArray[np.float64]
+    momentum: NDArray[np.float64]
+    omega: NDArray[np.float64]
+    frames: list[str]
+    after: NDArray[np.int64]
+    others: list[tuple[int, Emitted]] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.after)
+
+
+def feed_packed(pipeline: TelemetryPipeline, inertia: TelemetryArrays,
+                internal_momentum: TelemetryArrays, data: bytes | memoryview,
+                starts: NDArray[np.int64], ends: NDArray[np.int64]) -> FedStates:
+    """:func:`feed_message` of a chunk's telemetry (:func:`decode_telemetry`), in row order:
+    the decoded halves go to the pipeline as they are, the others (``data[starts[i]:
+    ends[i]]`` of their row ``i``) through :func:`feed_message` (decoded or rejected one by
+    one), so the pipeline sees the very calls :func:`feed_message` would make."""
+    # Per half in row order: (row, is inertia, decoded here, stamp, values) as Python objects.
+    rows = np.concatenate([inertia.rows, internal_momentum.rows])
+    order = np.argsort(rows, kind='stable')
+    is_inertia = (np.arange(len(rows)) < len(inertia)).tolist()
+    halves = list(zip(rows.tolist(), is_inertia,
+                      np.concatenate([inertia.decoded, internal_momentum.decoded]).tolist(),
+                      np.concatenate([inertia.stamps, internal_momentum.stamps]).tolist(),
+                      inertia.values.tolist() + internal_momentum.values.tolist()))
+    inertia_frame, momentum_frame = inertia.frame_id, internal_momentum.frame_id
+    states: list[tuple[StateOutput, str]] = []
+    after: list[int] = []
+    others: list[tuple[int, Emitted]] = []
+    # THE SEAM for the core's bulk pipeline: this loop makes the per-half calls that
+    # feed_message would make. A ``TelemetryPipeline.feed_block(inertia, internal_momentum)``
+    # taking the two TelemetryArrays replaces it here, at this one place, if it returns the
+    # same states as arrays with, for each, the row whose half emitted it (``after``: it
+    # decides where the outputs fall among the input's copies in OUT), plus any loops,
+    # residuals and loop checks with their rows, and hands the halves not decoded here
+    # (``decoded`` False) to feed_message in their place.
+    for index in order.tolist():
+        row, is_inertia_half, decoded, stamp, values = halves[index]
+        if is_inertia_half:
+            if decoded:
+                emitted = pipeline.add_inertia(stamp, tuple(values), inertia_frame)
+            else:
+                emitted = feed_message(pipeline, TOPIC_INERTIA,
+                                       data[int(starts[row]):int(ends[row])])
+        elif not pipeline.expect_internal_momentum:
+            continue
+        elif decoded:
+            emitted = pipeline.add_internal_momentum(stamp, tuple(values), momentum_frame)
+        else:
+            emitted = feed_message(pipeline, TOPIC_INTERNAL_MOMENTUM,
+                                   data[int(starts[row]):int(ends[row])])
+        if emitted.states:
+            states.extend(emitted.states)
+            after.extend([row] * len(emitted.states))
+        if emitted.loops or emitted.residuals or emitted.loop_checks:
+            rest = Emitted()
+            rest.loops, rest.residuals = emitted.loops, emitted.residuals
+            rest.loop_checks = emitted.loop_checks
+            others.append((row, rest))
+    count = len(states)
+    stamps = np.fromiter((s.stamp_ns for s, _ in states), dtype=np.int64, count=count)
+    vectors = np.array([(*s.attitude, *s.body_momentum, *s.angular_velocity)
+                        for s, _ in states], dtype=np.float64).reshape(count, 10)
+    return FedStates(stamps, vectors[:, :4], vectors[:, 4:7], vectors[:, 7:],
+                     [frame for _, frame in states], np.asarray(after, dtype=np.int64), others)
