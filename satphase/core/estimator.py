@@ -32,7 +32,8 @@ from scipy.optimize import brentq
 from satphase.core.config import EstimatorConfig
 from satphase.core.inertia import symmetric_apply, symmetric_eigenvalues, symmetric_inverse
 from satphase.core.integrator import AdaptiveStepper, StepResult
-from satphase.core.interpolation import WeightCache, conditioned_stencil, lagrange_weights
+from satphase.core.interpolation import (WeightCache, conditioned_stencil, interpolate,
+                                         lagrange_weights)
 from satphase.core.loops import LoopRecord, speed_bound_rate
 from satphase.core.rotation import (quat_from_rotvec, quat_multiply, quat_normalize, quat_rotate,
                                     quat_rotate_inverse)
@@ -494,8 +495,7 @@ class AttitudeEstimator:
         else:
             points = tuple(s_a + c * (s_b - s_a) for c in self._stepper.tableau.c)
             weights = lagrange_weights(nodes, points)
-        rows: list[list[float]] = (weights @ values).tolist()
-        return rows
+        return interpolate(weights, values)
 
     def _integrate_interval(self, end: int, last: int, result: FeedResult) -> None:
         """Integrate from sample ``end - 1`` to ``end`` (absolute indices), interpolating

@@ -29,8 +29,22 @@ def lagrange_weights(nodes: tuple[float, ...], points: tuple[float, ...]
     factors = (s[:, None, None] - x[None, None, :]) / gaps[None, :, :]
     index = np.arange(m)
     factors[:, index, index] = 1.0                 # skip l == j
-    weights: NDArray[np.float64] = factors.prod(axis=2)
+    # The product over l, left to right (factors[..., 0] * factors[..., 1] * ...).
+    weights: NDArray[np.float64] = factors[:, :, 0].copy()
+    for k in range(1, m):
+        weights *= factors[:, :, k]
     return weights
+
+
+def interpolate(weights: NDArray[np.float64], values: NDArray[np.float64]
+                ) -> list[list[float]]:
+    """Rows ``sum_j weights[i, j] values[j]``, summed left to right over j (not ``@``)."""
+    products = weights[:, :, None] * values[None, :, :]
+    total = products[:, 0].copy()
+    for j in range(1, values.shape[0]):
+        total += products[:, j]
+    rows: list[list[float]] = total.tolist()
+    return rows
 
 
 class WeightCache:

@@ -50,7 +50,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Final
 
-from satphase.core.interpolation import lagrange_weights
+from satphase.core.interpolation import interpolate, lagrange_weights
 from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate,
                                     quat_from_rotvec, quat_multiply, quat_normalize,
                                     quat_rotate_inverse, quat_to_rotvec, wrap_angle)
@@ -85,7 +85,7 @@ def predict_in_step(step: DenseStep, stamp_ns: int) -> tuple[Quaternion, Vector3
     s_a = (t_start - t_left) / span
     s_b = s_a + tau / span
     points = tuple(s_a + c * (s_b - s_a) for c in stage_nodes)
-    rows = (lagrange_weights(nodes, points) @ values).tolist()
+    rows = interpolate(lagrange_weights(nodes, points), values)
     px, py, pz = momentum
     size = math.sqrt(px * px + py * py + pz * pz)
     # The gauge only enters the solid-angle quadrature (unused here): n = Pi/|Pi| keeps its
