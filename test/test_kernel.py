@@ -36,7 +36,7 @@ needs_compiled = pytest.mark.skipif(
 
 def test_committed_c_source_is_a_fresh_generation():
     committed = (ROOT / KERNEL_SOURCE).read_text(encoding='utf-8')
-    assert committed == c_module_source(STEP_SOURCES), \
+    assert committed == kernel.generated_kernel_source(), \
         'satphase/core/_rkmk.c is stale: run python tools/generate_kernel.py'
 
 

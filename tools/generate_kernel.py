@@ -1,4 +1,5 @@
-"""Write satphase/core/_rkmk.c, the compiled kernel, from the generated Python steps.
+"""Write satphase/core/_rkmk.c, the compiled kernel, from the generated Python steps and
+the constants of the compiled estimator (its hand-written part: satphase/core/_fastpath.h).
 
     python tools/generate_kernel.py           # (re)write the C source
     python tools/generate_kernel.py --check   # exit 1 if the committed file is stale
@@ -10,8 +11,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from satphase.core.codegen import KERNEL_SOURCE, c_module_source
-from satphase.core.integrator import STEP_SOURCES
+from satphase.core.codegen import KERNEL_SOURCE
+from satphase.core.kernel import generated_kernel_source
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -22,7 +23,7 @@ def main() -> int:
                         help='only check that the committed file is up to date')
     args = parser.parse_args()
     path = ROOT / KERNEL_SOURCE
-    fresh = c_module_source(STEP_SOURCES)
+    fresh = generated_kernel_source()
     if args.check:
         current = path.read_text(encoding='utf-8') if path.exists() else ''
         if current != fresh:

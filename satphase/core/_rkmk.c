@@ -103,11 +103,9 @@ static PyObject *sp_tuple(int n, ...)
     return out;
 }
 /* dop853: translated from the generated Python step (integrator.py). */
-static PyObject *ref_dop853 = NULL;
-
-static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+#define ROWS_dop853 13
+static int core_dop853(double h, double px0, double py0, double pz0, const double *F, double norm, double nx, double ny, double nz, double *out)
 {
-    double h, px0, py0, pz0, norm, nx, ny, nz;
     double inv_n = 0.0, inv_n2 = 0.0, jxx = 0.0, jxy = 0.0, jxz = 0.0, jyy = 0.0, jyz = 0.0, jzz = 0.0;
     double vx = 0.0, vy = 0.0, vz = 0.0, px = 0.0, py = 0.0, pz = 0.0, wx = 0.0, wy = 0.0, wz = 0.0;
     double d0 = 0.0, q = 0.0, g0 = 0.0, k0x = 0.0, k0y = 0.0, k0z = 0.0, ux = 0.0, uy = 0.0, uz = 0.0;
@@ -122,32 +120,18 @@ static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t n
     double k11y = 0.0, k11z = 0.0, d12 = 0.0, g12 = 0.0, k12x = 0.0, k12y = 0.0, k12z = 0.0;
     double dynamic = 0.0, solid = 0.0, emx = 0.0, emy = 0.0, emz = 0.0, emd = 0.0, emg = 0.0, em2 = 0.0;
     double eax = 0.0, eay = 0.0, eaz = 0.0, ead = 0.0, eag = 0.0, ea2 = 0.0, error = 0.0;
-    double row[9];
     int fail = 0;
-    PyObject *F;
-    (void)self;
-    if (nargs != 9) goto reference;
-    if (!sp_float(args[0], &h)) goto reference;
-    if (!sp_float(args[1], &px0)) goto reference;
-    if (!sp_float(args[2], &py0)) goto reference;
-    if (!sp_float(args[3], &pz0)) goto reference;
-    F = args[4];
-    if (!sp_float(args[5], &norm)) goto reference;
-    if (!sp_float(args[6], &nx)) goto reference;
-    if (!sp_float(args[7], &ny)) goto reference;
-    if (!sp_float(args[8], &nz)) goto reference;
     inv_n = sp_div(1.0, norm, &fail);
     inv_n2 = (inv_n * inv_n);
-    if (!sp_row(F, 0, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[0];
+    jxy = F[1];
+    jxz = F[2];
+    jyy = F[3];
+    jyz = F[4];
+    jzz = F[5];
+    vx = F[6];
+    vy = F[7];
+    vz = F[8];
     px = px0;
     py = py0;
     pz = pz0;
@@ -160,16 +144,15 @@ static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t n
     k0x = wx;
     k0y = wy;
     k0z = wz;
-    if (!sp_row(F, 1, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[9];
+    jxy = F[10];
+    jxz = F[11];
+    jyy = F[12];
+    jyz = F[13];
+    jzz = F[14];
+    vx = F[15];
+    vy = F[16];
+    vz = F[17];
     ux = (h * (0.05260015195876773 * k0x));
     uy = (h * (0.05260015195876773 * k0y));
     uz = (h * (0.05260015195876773 * k0z));
@@ -206,16 +189,15 @@ static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t n
     k1x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k1y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k1z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 2, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[18];
+    jxy = F[19];
+    jxz = F[20];
+    jyy = F[21];
+    jyz = F[22];
+    jzz = F[23];
+    vx = F[24];
+    vy = F[25];
+    vz = F[26];
     ux = (h * ((0.0197250569845379 * k0x) + (0.0591751709536137 * k1x)));
     uy = (h * ((0.0197250569845379 * k0y) + (0.0591751709536137 * k1y)));
     uz = (h * ((0.0197250569845379 * k0z) + (0.0591751709536137 * k1z)));
@@ -252,16 +234,15 @@ static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t n
     k2x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k2y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k2z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 3, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[27];
+    jxy = F[28];
+    jxz = F[29];
+    jyy = F[30];
+    jyz = F[31];
+    jzz = F[32];
+    vx = F[33];
+    vy = F[34];
+    vz = F[35];
     ux = (h * ((0.02958758547680685 * k0x) + (0.08876275643042054 * k2x)));
     uy = (h * ((0.02958758547680685 * k0y) + (0.08876275643042054 * k2y)));
     uz = (h * ((0.02958758547680685 * k0z) + (0.08876275643042054 * k2z)));
@@ -298,16 +279,15 @@ static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t n
     k3x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k3y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k3z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 4, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[36];
+    jxy = F[37];
+    jxz = F[38];
+    jyy = F[39];
+    jyz = F[40];
+    jzz = F[41];
+    vx = F[42];
+    vy = F[43];
+    vz = F[44];
     ux = (h * (((0.2413651341592667 * k0x) + ((-0.8845494793282861) * k2x)) + (0.924834003261792 * k3x)));
     uy = (h * (((0.2413651341592667 * k0y) + ((-0.8845494793282861) * k2y)) + (0.924834003261792 * k3y)));
     uz = (h * (((0.2413651341592667 * k0z) + ((-0.8845494793282861) * k2z)) + (0.924834003261792 * k3z)));
@@ -344,16 +324,15 @@ static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t n
     k4x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k4y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k4z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 5, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[45];
+    jxy = F[46];
+    jxz = F[47];
+    jyy = F[48];
+    jyz = F[49];
+    jzz = F[50];
+    vx = F[51];
+    vy = F[52];
+    vz = F[53];
     ux = (h * (((0.037037037037037035 * k0x) + (0.17082860872947386 * k3x)) + (0.12546768756682242 * k4x)));
     uy = (h * (((0.037037037037037035 * k0y) + (0.17082860872947386 * k3y)) + (0.12546768756682242 * k4y)));
     uz = (h * (((0.037037037037037035 * k0z) + (0.17082860872947386 * k3z)) + (0.12546768756682242 * k4z)));
@@ -390,16 +369,15 @@ static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t n
     k5x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k5y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k5z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 6, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[54];
+    jxy = F[55];
+    jxz = F[56];
+    jyy = F[57];
+    jyz = F[58];
+    jzz = F[59];
+    vx = F[60];
+    vy = F[61];
+    vz = F[62];
     ux = (h * ((((0.037109375 * k0x) + (0.17025221101954405 * k3x)) + (0.06021653898045596 * k4x)) + ((-0.017578125) * k5x)));
     uy = (h * ((((0.037109375 * k0y) + (0.17025221101954405 * k3y)) + (0.06021653898045596 * k4y)) + ((-0.017578125) * k5y)));
     uz = (h * ((((0.037109375 * k0z) + (0.17025221101954405 * k3z)) + (0.06021653898045596 * k4z)) + ((-0.017578125) * k5z)));
@@ -436,16 +414,15 @@ static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t n
     k6x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k6y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k6z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 7, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[63];
+    jxy = F[64];
+    jxz = F[65];
+    jyy = F[66];
+    jyz = F[67];
+    jzz = F[68];
+    vx = F[69];
+    vy = F[70];
+    vz = F[71];
     ux = (h * (((((0.03709200011850479 * k0x) + (0.17038392571223998 * k3x)) + (0.10726203044637328 * k4x)) + ((-0.015319437748624402) * k5x)) + (0.008273789163814023 * k6x)));
     uy = (h * (((((0.03709200011850479 * k0y) + (0.17038392571223998 * k3y)) + (0.10726203044637328 * k4y)) + ((-0.015319437748624402) * k5y)) + (0.008273789163814023 * k6y)));
     uz = (h * (((((0.03709200011850479 * k0z) + (0.17038392571223998 * k3z)) + (0.10726203044637328 * k4z)) + ((-0.015319437748624402) * k5z)) + (0.008273789163814023 * k6z)));
@@ -482,16 +459,15 @@ static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t n
     k7x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k7y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k7z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 8, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[72];
+    jxy = F[73];
+    jxz = F[74];
+    jyy = F[75];
+    jyz = F[76];
+    jzz = F[77];
+    vx = F[78];
+    vy = F[79];
+    vz = F[80];
     ux = (h * ((((((0.6241109587160757 * k0x) + ((-3.3608926294469414) * k3x)) + ((-0.868219346841726) * k4x)) + (27.59209969944671 * k5x)) + (20.154067550477894 * k6x)) + ((-43.48988418106996) * k7x)));
     uy = (h * ((((((0.6241109587160757 * k0y) + ((-3.3608926294469414) * k3y)) + ((-0.868219346841726) * k4y)) + (27.59209969944671 * k5y)) + (20.154067550477894 * k6y)) + ((-43.48988418106996) * k7y)));
     uz = (h * ((((((0.6241109587160757 * k0z) + ((-3.3608926294469414) * k3z)) + ((-0.868219346841726) * k4z)) + (27.59209969944671 * k5z)) + (20.154067550477894 * k6z)) + ((-43.48988418106996) * k7z)));
@@ -528,16 +504,15 @@ static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t n
     k8x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k8y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k8z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 9, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[81];
+    jxy = F[82];
+    jxz = F[83];
+    jyy = F[84];
+    jyz = F[85];
+    jzz = F[86];
+    vx = F[87];
+    vy = F[88];
+    vz = F[89];
     ux = (h * (((((((0.47766253643826434 * k0x) + ((-2.4881146199716677) * k3x)) + ((-0.590290826836843) * k4x)) + (21.230051448181193 * k5x)) + (15.279233632882423 * k6x)) + ((-33.28821096898486) * k7x)) + ((-0.020331201708508627) * k8x)));
     uy = (h * (((((((0.47766253643826434 * k0y) + ((-2.4881146199716677) * k3y)) + ((-0.590290826836843) * k4y)) + (21.230051448181193 * k5y)) + (15.279233632882423 * k6y)) + ((-33.28821096898486) * k7y)) + ((-0.020331201708508627) * k8y)));
     uz = (h * (((((((0.47766253643826434 * k0z) + ((-2.4881146199716677) * k3z)) + ((-0.590290826836843) * k4z)) + (21.230051448181193 * k5z)) + (15.279233632882423 * k6z)) + ((-33.28821096898486) * k7z)) + ((-0.020331201708508627) * k8z)));
@@ -574,16 +549,15 @@ static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t n
     k9x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k9y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k9z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 10, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[90];
+    jxy = F[91];
+    jxz = F[92];
+    jyy = F[93];
+    jyz = F[94];
+    jzz = F[95];
+    vx = F[96];
+    vy = F[97];
+    vz = F[98];
     ux = (h * (((((((((-0.9371424300859873) * k0x) + (5.186372428844064 * k3x)) + (1.0914373489967295 * k4x)) + ((-8.149787010746927) * k5x)) + ((-18.52006565999696) * k6x)) + (22.739487099350505 * k7x)) + (2.4936055526796523 * k8x)) + ((-3.0467644718982196) * k9x)));
     uy = (h * (((((((((-0.9371424300859873) * k0y) + (5.186372428844064 * k3y)) + (1.0914373489967295 * k4y)) + ((-8.149787010746927) * k5y)) + ((-18.52006565999696) * k6y)) + (22.739487099350505 * k7y)) + (2.4936055526796523 * k8y)) + ((-3.0467644718982196) * k9y)));
     uz = (h * (((((((((-0.9371424300859873) * k0z) + (5.186372428844064 * k3z)) + (1.0914373489967295 * k4z)) + ((-8.149787010746927) * k5z)) + ((-18.52006565999696) * k6z)) + (22.739487099350505 * k7z)) + (2.4936055526796523 * k8z)) + ((-3.0467644718982196) * k9z)));
@@ -620,16 +594,15 @@ static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t n
     k10x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k10y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k10z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 11, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[99];
+    jxy = F[100];
+    jxz = F[101];
+    jyy = F[102];
+    jyz = F[103];
+    jzz = F[104];
+    vx = F[105];
+    vy = F[106];
+    vz = F[107];
     ux = (h * (((((((((2.273310147516538 * k0x) + ((-10.53449546673725) * k3x)) + ((-2.0008720582248625) * k4x)) + ((-17.9589318631188) * k5x)) + (27.94888452941996 * k6x)) + ((-2.8589982771350235) * k7x)) + ((-8.87285693353063) * k8x)) + (12.360567175794303 * k9x)) + (0.6433927460157636 * k10x)));
     uy = (h * (((((((((2.273310147516538 * k0y) + ((-10.53449546673725) * k3y)) + ((-2.0008720582248625) * k4y)) + ((-17.9589318631188) * k5y)) + (27.94888452941996 * k6y)) + ((-2.8589982771350235) * k7y)) + ((-8.87285693353063) * k8y)) + (12.360567175794303 * k9y)) + (0.6433927460157636 * k10y)));
     uz = (h * (((((((((2.273310147516538 * k0z) + ((-10.53449546673725) * k3z)) + ((-2.0008720582248625) * k4z)) + ((-17.9589318631188) * k5z)) + (27.94888452941996 * k6z)) + ((-2.8589982771350235) * k7z)) + ((-8.87285693353063) * k8z)) + (12.360567175794303 * k9z)) + (0.6433927460157636 * k10z)));
@@ -666,16 +639,15 @@ static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t n
     k11x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k11y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k11z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 12, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[108];
+    jxy = F[109];
+    jxz = F[110];
+    jyy = F[111];
+    jyz = F[112];
+    jzz = F[113];
+    vx = F[114];
+    vy = F[115];
+    vz = F[116];
     ux = (h * ((((((((0.054293734116568765 * k0x) + (4.450312892752409 * k5x)) + (1.8915178993145003 * k6x)) + ((-5.801203960010585) * k7x)) + (0.3111643669578199 * k8x)) + ((-0.1521609496625161) * k9x)) + (0.20136540080403034 * k10x)) + (0.04471061572777259 * k11x)));
     uy = (h * ((((((((0.054293734116568765 * k0y) + (4.450312892752409 * k5y)) + (1.8915178993145003 * k6y)) + ((-5.801203960010585) * k7y)) + (0.3111643669578199 * k8y)) + ((-0.1521609496625161) * k9y)) + (0.20136540080403034 * k10y)) + (0.04471061572777259 * k11y)));
     uz = (h * ((((((((0.054293734116568765 * k0z) + (4.450312892752409 * k5z)) + (1.8915178993145003 * k6z)) + ((-5.801203960010585) * k7z)) + (0.3111643669578199 * k8z)) + ((-0.1521609496625161) * k9z)) + (0.20136540080403034 * k10z)) + (0.04471061572777259 * k11z)));
@@ -731,8 +703,38 @@ static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t n
     } else {
         error = sp_div((fabs(h) * em2), sp_sqrt((em2 + (0.01 * ea2)), &fail), &fail);
     }
-    if (fail) goto reference;
-    return sp_tuple(6, ux, uy, uz, dynamic, solid, error);
+    if (fail) return 1;
+    out[0] = ux;
+    out[1] = uy;
+    out[2] = uz;
+    out[3] = dynamic;
+    out[4] = solid;
+    out[5] = error;
+    return 0;
+}
+
+static PyObject *ref_dop853 = NULL;
+
+static PyObject *step_dop853(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double h, px0, py0, pz0, norm, nx, ny, nz;
+    double rows[117], out[6];
+    Py_ssize_t i;
+    (void)self;
+    if (nargs != 9) goto reference;
+    if (!sp_float(args[0], &h)) goto reference;
+    if (!sp_float(args[1], &px0)) goto reference;
+    if (!sp_float(args[2], &py0)) goto reference;
+    if (!sp_float(args[3], &pz0)) goto reference;
+    for (i = 0; i < 13; i++) {
+        if (!sp_row(args[4], i, rows + 9 * i)) goto reference;
+    }
+    if (!sp_float(args[5], &norm)) goto reference;
+    if (!sp_float(args[6], &nx)) goto reference;
+    if (!sp_float(args[7], &ny)) goto reference;
+    if (!sp_float(args[8], &nz)) goto reference;
+    if (core_dop853(h, px0, py0, pz0, rows, norm, nx, ny, nz, out)) goto reference;
+    return sp_tuple(6, out[0], out[1], out[2], out[3], out[4], out[5]);
 reference:
     /* Where Python would raise (or on input it handles differently), the
      * Python step runs instead: same result, same exception. */
@@ -743,11 +745,9 @@ reference:
     return PyObject_Vectorcall(ref_dop853, args, (size_t)nargs, NULL);
 }
 /* dopri5: translated from the generated Python step (integrator.py). */
-static PyObject *ref_dopri5 = NULL;
-
-static PyObject *step_dopri5(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+#define ROWS_dopri5 7
+static int core_dopri5(double h, double px0, double py0, double pz0, const double *F, double norm, double nx, double ny, double nz, double *out)
 {
-    double h, px0, py0, pz0, norm, nx, ny, nz;
     double inv_n = 0.0, inv_n2 = 0.0, jxx = 0.0, jxy = 0.0, jxz = 0.0, jyy = 0.0, jyz = 0.0, jzz = 0.0;
     double vx = 0.0, vy = 0.0, vz = 0.0, px = 0.0, py = 0.0, pz = 0.0, wx = 0.0, wy = 0.0, wz = 0.0;
     double d0 = 0.0, q = 0.0, g0 = 0.0, k0x = 0.0, k0y = 0.0, k0z = 0.0, ux = 0.0, uy = 0.0, uz = 0.0;
@@ -758,32 +758,18 @@ static PyObject *step_dopri5(PyObject *self, PyObject *const *args, Py_ssize_t n
     double g5 = 0.0, k5x = 0.0, k5y = 0.0, k5z = 0.0, d6 = 0.0, g6 = 0.0, k6x = 0.0, k6y = 0.0;
     double k6z = 0.0, dynamic = 0.0, solid = 0.0, emx = 0.0, emy = 0.0, emz = 0.0, emd = 0.0, emg = 0.0;
     double em2 = 0.0, error = 0.0;
-    double row[9];
     int fail = 0;
-    PyObject *F;
-    (void)self;
-    if (nargs != 9) goto reference;
-    if (!sp_float(args[0], &h)) goto reference;
-    if (!sp_float(args[1], &px0)) goto reference;
-    if (!sp_float(args[2], &py0)) goto reference;
-    if (!sp_float(args[3], &pz0)) goto reference;
-    F = args[4];
-    if (!sp_float(args[5], &norm)) goto reference;
-    if (!sp_float(args[6], &nx)) goto reference;
-    if (!sp_float(args[7], &ny)) goto reference;
-    if (!sp_float(args[8], &nz)) goto reference;
     inv_n = sp_div(1.0, norm, &fail);
     inv_n2 = (inv_n * inv_n);
-    if (!sp_row(F, 0, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[0];
+    jxy = F[1];
+    jxz = F[2];
+    jyy = F[3];
+    jyz = F[4];
+    jzz = F[5];
+    vx = F[6];
+    vy = F[7];
+    vz = F[8];
     px = px0;
     py = py0;
     pz = pz0;
@@ -796,16 +782,15 @@ static PyObject *step_dopri5(PyObject *self, PyObject *const *args, Py_ssize_t n
     k0x = wx;
     k0y = wy;
     k0z = wz;
-    if (!sp_row(F, 1, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[9];
+    jxy = F[10];
+    jxz = F[11];
+    jyy = F[12];
+    jyz = F[13];
+    jzz = F[14];
+    vx = F[15];
+    vy = F[16];
+    vz = F[17];
     ux = (h * (0.2 * k0x));
     uy = (h * (0.2 * k0y));
     uz = (h * (0.2 * k0z));
@@ -842,16 +827,15 @@ static PyObject *step_dopri5(PyObject *self, PyObject *const *args, Py_ssize_t n
     k1x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k1y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k1z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 2, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[18];
+    jxy = F[19];
+    jxz = F[20];
+    jyy = F[21];
+    jyz = F[22];
+    jzz = F[23];
+    vx = F[24];
+    vy = F[25];
+    vz = F[26];
     ux = (h * ((0.075 * k0x) + (0.225 * k1x)));
     uy = (h * ((0.075 * k0y) + (0.225 * k1y)));
     uz = (h * ((0.075 * k0z) + (0.225 * k1z)));
@@ -888,16 +872,15 @@ static PyObject *step_dopri5(PyObject *self, PyObject *const *args, Py_ssize_t n
     k2x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k2y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k2z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 3, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[27];
+    jxy = F[28];
+    jxz = F[29];
+    jyy = F[30];
+    jyz = F[31];
+    jzz = F[32];
+    vx = F[33];
+    vy = F[34];
+    vz = F[35];
     ux = (h * (((0.9777777777777777 * k0x) + ((-3.7333333333333334) * k1x)) + (3.5555555555555554 * k2x)));
     uy = (h * (((0.9777777777777777 * k0y) + ((-3.7333333333333334) * k1y)) + (3.5555555555555554 * k2y)));
     uz = (h * (((0.9777777777777777 * k0z) + ((-3.7333333333333334) * k1z)) + (3.5555555555555554 * k2z)));
@@ -934,16 +917,15 @@ static PyObject *step_dopri5(PyObject *self, PyObject *const *args, Py_ssize_t n
     k3x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k3y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k3z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 4, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[36];
+    jxy = F[37];
+    jxz = F[38];
+    jyy = F[39];
+    jyz = F[40];
+    jzz = F[41];
+    vx = F[42];
+    vy = F[43];
+    vz = F[44];
     ux = (h * ((((2.9525986892242035 * k0x) + ((-11.595793324188385) * k1x)) + (9.822892851699436 * k2x)) + ((-0.2908093278463649) * k3x)));
     uy = (h * ((((2.9525986892242035 * k0y) + ((-11.595793324188385) * k1y)) + (9.822892851699436 * k2y)) + ((-0.2908093278463649) * k3y)));
     uz = (h * ((((2.9525986892242035 * k0z) + ((-11.595793324188385) * k1z)) + (9.822892851699436 * k2z)) + ((-0.2908093278463649) * k3z)));
@@ -980,16 +962,15 @@ static PyObject *step_dopri5(PyObject *self, PyObject *const *args, Py_ssize_t n
     k4x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k4y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k4z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 5, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[45];
+    jxy = F[46];
+    jxz = F[47];
+    jyy = F[48];
+    jyz = F[49];
+    jzz = F[50];
+    vx = F[51];
+    vy = F[52];
+    vz = F[53];
     ux = (h * (((((2.8462752525252526 * k0x) + ((-10.757575757575758) * k1x)) + (8.906422717743473 * k2x)) + (0.2784090909090909 * k3x)) + ((-0.2735313036020583) * k4x)));
     uy = (h * (((((2.8462752525252526 * k0y) + ((-10.757575757575758) * k1y)) + (8.906422717743473 * k2y)) + (0.2784090909090909 * k3y)) + ((-0.2735313036020583) * k4y)));
     uz = (h * (((((2.8462752525252526 * k0z) + ((-10.757575757575758) * k1z)) + (8.906422717743473 * k2z)) + (0.2784090909090909 * k3z)) + ((-0.2735313036020583) * k4z)));
@@ -1026,16 +1007,15 @@ static PyObject *step_dopri5(PyObject *self, PyObject *const *args, Py_ssize_t n
     k5x = ((wx + (0.5 * cx)) + (beta * ((uy * cz) - (uz * cy))));
     k5y = ((wy + (0.5 * cy)) + (beta * ((uz * cx) - (ux * cz))));
     k5z = ((wz + (0.5 * cz)) + (beta * ((ux * cy) - (uy * cx))));
-    if (!sp_row(F, 6, row)) goto reference;
-    jxx = row[0];
-    jxy = row[1];
-    jxz = row[2];
-    jyy = row[3];
-    jyz = row[4];
-    jzz = row[5];
-    vx = row[6];
-    vy = row[7];
-    vz = row[8];
+    jxx = F[54];
+    jxy = F[55];
+    jxz = F[56];
+    jyy = F[57];
+    jyz = F[58];
+    jzz = F[59];
+    vx = F[60];
+    vy = F[61];
+    vz = F[62];
     ux = (h * (((((0.09114583333333333 * k0x) + (0.44923629829290207 * k2x)) + (0.6510416666666666 * k3x)) + ((-0.322376179245283) * k4x)) + (0.13095238095238096 * k5x)));
     uy = (h * (((((0.09114583333333333 * k0y) + (0.44923629829290207 * k2y)) + (0.6510416666666666 * k3y)) + ((-0.322376179245283) * k4y)) + (0.13095238095238096 * k5y)));
     uz = (h * (((((0.09114583333333333 * k0z) + (0.44923629829290207 * k2z)) + (0.6510416666666666 * k3z)) + ((-0.322376179245283) * k4z)) + (0.13095238095238096 * k5z)));
@@ -1081,8 +1061,38 @@ static PyObject *step_dopri5(PyObject *self, PyObject *const *args, Py_ssize_t n
     emg = (((((((-0.0012326388888888888) * g0) + (0.0042527702905061394 * g2)) + ((-0.03697916666666667) * g3)) + (0.05086379716981132 * g4)) + ((-0.0419047619047619) * g5)) + (0.025 * g6));
     em2 = (((((emx * emx) + (emy * emy)) + (emz * emz)) + (emd * emd)) + (emg * emg));
     error = (fabs(h) * sp_sqrt(em2, &fail));
-    if (fail) goto reference;
-    return sp_tuple(6, ux, uy, uz, dynamic, solid, error);
+    if (fail) return 1;
+    out[0] = ux;
+    out[1] = uy;
+    out[2] = uz;
+    out[3] = dynamic;
+    out[4] = solid;
+    out[5] = error;
+    return 0;
+}
+
+static PyObject *ref_dopri5 = NULL;
+
+static PyObject *step_dopri5(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double h, px0, py0, pz0, norm, nx, ny, nz;
+    double rows[63], out[6];
+    Py_ssize_t i;
+    (void)self;
+    if (nargs != 9) goto reference;
+    if (!sp_float(args[0], &h)) goto reference;
+    if (!sp_float(args[1], &px0)) goto reference;
+    if (!sp_float(args[2], &py0)) goto reference;
+    if (!sp_float(args[3], &pz0)) goto reference;
+    for (i = 0; i < 7; i++) {
+        if (!sp_row(args[4], i, rows + 9 * i)) goto reference;
+    }
+    if (!sp_float(args[5], &norm)) goto reference;
+    if (!sp_float(args[6], &nx)) goto reference;
+    if (!sp_float(args[7], &ny)) goto reference;
+    if (!sp_float(args[8], &nz)) goto reference;
+    if (core_dopri5(h, px0, py0, pz0, rows, norm, nx, ny, nz, out)) goto reference;
+    return sp_tuple(6, out[0], out[1], out[2], out[3], out[4], out[5]);
 reference:
     /* Where Python would raise (or on input it handles differently), the
      * Python step runs instead: same result, same exception. */
@@ -1092,6 +1102,26 @@ reference:
     }
     return PyObject_Vectorcall(ref_dopri5, args, (size_t)nargs, NULL);
 }
+
+/* Constants of the Python modules the compiled estimator repeats (satphase.core.kernel.fast_path_constants). */
+#define FP_AUTO_DOPRI5_TURN 0.02
+static const double FP_C_dop853[13] = {0.0, 0.05260015195876773, 0.0789002279381516, 0.1183503419072274, 0.2816496580927726, 0.3333333333333333, 0.25, 0.3076923076923077, 0.6512820512820513, 0.6, 0.8571428571428571, 1.0, 1.0};
+static const double FP_C_dopri5[7] = {0.0, 0.2, 0.3, 0.8, 0.8888888888888888, 1.0, 1.0};
+#define FP_DIAGONAL_SLACK 1e-12
+#define FP_EXPONENT_dop853 0.125
+#define FP_EXPONENT_dopri5 0.2
+#define FP_GAUGE_SWITCH 0.5
+#define FP_GROW_MAX 5.0
+#define FP_INERTIA_MAX 1e+50
+#define FP_INERTIA_MIN 1e-50
+#define FP_INTERNAL_MOMENTUM_MAX 1e+50
+#define FP_MIN_REJECTABLE_STEP 1e-12
+#define FP_NS 1e-09
+#define FP_PERIOD_STEP 0.01
+#define FP_SAFETY 0.9
+#define FP_SHRINK_MIN 0.2
+#include <string.h>
+#include "_fastpath.h"
 
 /* bind({name: python_step}): the Python steps the compiled ones fall back to. */
 static PyObject *sp_bind(PyObject *self, PyObject *references)
@@ -1120,6 +1150,7 @@ static PyObject *sp_bind(PyObject *self, PyObject *references)
 static PyMethodDef sp_methods[] = {
     {"dop853", (PyCFunction)(void (*)(void))step_dop853, METH_FASTCALL, "The compiled dop853 RKMK step (see satphase.core.integrator)."},
     {"dopri5", (PyCFunction)(void (*)(void))step_dopri5, METH_FASTCALL, "The compiled dopri5 RKMK step (see satphase.core.integrator)."},
+    FASTPATH_METHODS
     {"bind", sp_bind, METH_O, "Bind the Python reference steps (name -> callable)."},
     {NULL, NULL, 0, NULL}
 };
@@ -1138,6 +1169,15 @@ static int sp_exec(PyObject *module)
     Py_DECREF(value);
     value = PyUnicode_FromString("501d95ac770fb150542dc109a0214af4ba2bf8f7fc428b42d60f5032a7691569");
     if (value == NULL || PyDict_SetItemString(prints, "dopri5", value) < 0) {
+        Py_XDECREF(value);
+        Py_DECREF(prints);
+        return -1;
+    }
+    Py_DECREF(value);
+    if (fp_exec(module) < 0)
+        return -1;
+    value = PyUnicode_FromString("aedc9bcd5cced11bc6b2107d118b917bb4a0a44b452336c1dd7afa6191495242");
+    if (value == NULL || PyDict_SetItemString(prints, "constants", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);
         return -1;

@@ -31,7 +31,8 @@ import ast
 import hashlib
 from collections.abc import Mapping
 
-__all__ = ['EXTENSION_NAME', 'KERNEL_SOURCE', 'c_module_source', 'source_fingerprint']
+__all__ = ['EXTENSION_NAME', 'KERNEL_SOURCE', 'c_module_source', 'constants_fingerprint',
+           'source_fingerprint']
 
 #: Import name of the extension (built by setup.py from :data:`KERNEL_SOURCE`).
 EXTENSION_NAME = 'satphase.core._rkmk'
@@ -59,6 +60,7 @@ class _Translator:
         self.params = [a.arg for a in function.args.args]
         self.locals: list[str] = []
         self.rows = 0
+        self.outputs = 0
 
     def name(self, node: ast.expr) -> str:
         if not isinstance(node, ast.Name):
@@ -111,9 +113,11 @@ class _Translator:
                 out.append(f'{indent}}}')
             elif isinstance(stmt, ast.Return) and isinstance(stmt.value, ast.Tuple) and \
                     all(isinstance(e, ast.Name) for e in stmt.value.elts):
-                out.append(f'{indent}if (fail) goto reference;')
-                items = ', '.join(self.expr(e) for e in stmt.value.elts)
-                out.append(f'{indent}return sp_tuple({len(stmt.value.elts)}, {items});')
+                out.append(f'{indent}if (fail) return 1;')
+                out += [f'{indent}out[{k}] = {self.expr(e)};'
+                        for k, e in enumerate(stmt.value.elts)]
+                out.append(f'{indent}return 0;')
+                self.outputs = len(stmt.value.elts)
             else:
                 raise NotImplementedError(f'cannot translate statement {ast.unparse(stmt)}')
         return out
@@ -127,10 +131,8 @@ class _Translator:
                 raise NotImplementedError(f'cannot translate {ast.unparse(value)}')
             self.rows = max(self.rows, index.value + 1)
             names = [self.name(t) for t in target.elts]
-            lines = [f'{indent}if (!sp_row({value.value.id}, {index.value}, row)) '
-                     'goto reference;']
-            lines += [f'{indent}{n} = row[{k}];' for k, n in enumerate(names)]
-            return lines
+            base = index.value * _ROW
+            return [f'{indent}{n} = {value.value.id}[{base + k}];' for k, n in enumerate(names)]
         if isinstance(target, ast.Tuple) and isinstance(value, ast.Tuple) and \
                 len(target.elts) == len(value.elts):
             names = [self.name(t) for t in target.elts]
@@ -152,6 +154,9 @@ def _declarations(items: list[str]) -> list[str]:
 
 
 def _c_function(name: str, python_source: str) -> str:
+    """Two C functions: ``core_<name>``, the step on plain doubles (0, or 1 where Python
+    would raise; the compiled estimator calls it), and ``step_<name>``, the Python-callable
+    step that parses its arguments, calls the core and falls back to the Python step."""
     module = ast.parse(python_source)
     if len(module.body) != 1 or not isinstance(module.body[0], ast.FunctionDef):
         raise NotImplementedError('expected one function definition')
@@ -160,22 +165,35 @@ def _c_function(name: str, python_source: str) -> str:
     body = tr.statements(function.body, '    ')
     params = tr.params
     floats = [p for p in params if p != 'F']
+    signature = ', '.join('const double *F' if p == 'F' else f'double {p}' for p in params)
     lines = [f'/* {name}: translated from the generated Python step (integrator.py). */',
-             f'static PyObject *ref_{name} = NULL;', '',
-             f'static PyObject *step_{name}(PyObject *self, PyObject *const *args, '
-             'Py_ssize_t nargs)', '{']
-    lines += _declarations(floats)
+             f'#define ROWS_{name} {tr.rows}',
+             f'static int core_{name}({signature}, double *out)', '{']
     lines += _declarations([v + ' = 0.0' for v in tr.locals])
-    lines += [f'    double row[{_ROW}];', '    int fail = 0;', '    PyObject *F;',
+    lines += ['    int fail = 0;']
+    lines += body
+    lines += ['}', '',
+              f'static PyObject *ref_{name} = NULL;', '',
+              f'static PyObject *step_{name}(PyObject *self, PyObject *const *args, '
+              'Py_ssize_t nargs)', '{']
+    lines += _declarations(floats)
+    lines += [f'    double rows[{tr.rows * _ROW}], out[{tr.outputs}];', '    Py_ssize_t i;',
               '    (void)self;',
               f'    if (nargs != {len(params)}) goto reference;']
+    call = []
     for k, p in enumerate(params):
         if p == 'F':
-            lines.append(f'    F = args[{k}];')
+            lines += [f'    for (i = 0; i < {tr.rows}; i++) {{',
+                      f'        if (!sp_row(args[{k}], i, rows + {_ROW} * i)) goto reference;',
+                      '    }']
+            call.append('rows')
         else:
             lines.append(f'    if (!sp_float(args[{k}], &{p})) goto reference;')
-    lines += body
-    lines += ['reference:',
+            call.append(p)
+    lines += [f'    if (core_{name}({", ".join(call)}, out)) goto reference;',
+              f'    return sp_tuple({tr.outputs}, '
+              + ', '.join(f'out[{k}]' for k in range(tr.outputs)) + ');',
+              'reference:',
               '    /* Where Python would raise (or on input it handles differently), the',
               '     * Python step runs instead: same result, same exception. */',
               f'    if (ref_{name} == NULL) {{',
@@ -295,17 +313,47 @@ static PyObject *sp_tuple(int n, ...)
 '''
 
 
-def c_module_source(python_sources: Mapping[str, str]) -> str:
+def _c_constant(name: str, value: float | tuple[float, ...]) -> str:
+    if isinstance(value, tuple):
+        items = ', '.join(repr(float(v)) for v in value)
+        return f'static const double FP_{name}[{len(value)}] = {{{items}}};'
+    return f'#define FP_{name} {float(value)!r}'
+
+
+def constants_fingerprint(constants: Mapping[str, float | tuple[float, ...]]) -> str:
+    """SHA-256 (hex) of the constants the compiled estimator was generated with."""
+    return source_fingerprint(repr(sorted(constants.items())))
+
+
+def c_module_source(python_sources: Mapping[str, str],
+                    constants: Mapping[str, float | tuple[float, ...]] | None = None) -> str:
     """The C extension module for the generated Python steps (tableau name -> source).
 
     The module has one fast-call function per tableau, ``bind(references)`` (tableau name
     -> the Python step the compiled one falls back to) and ``FINGERPRINTS`` (tableau name ->
     :func:`source_fingerprint` of the source it was translated from).
+
+    With ``constants`` (name -> value, see :func:`satphase.core.kernel.fast_path_constants`)
+    it also has the compiled estimator (the hand-written ``_fastpath.h``, included after the
+    steps and these constants): ``new_fast_path``, and ``FINGERPRINTS['constants']``.
     """
     names = sorted(python_sources)
     parts = [_PRELUDE]
     for name in names:
         parts.append(_c_function(name, python_sources[name]))
+    fast_methods = ''
+    fast_exec = ''
+    if constants is not None:
+        parts.append('\n/* Constants of the Python modules the compiled estimator repeats '
+                     '(satphase.core.kernel.fast_path_constants). */\n')
+        parts.append('\n'.join(_c_constant(k, v) for k, v in sorted(constants.items())) + '\n')
+        parts.append('#include <string.h>\n#include "_fastpath.h"\n')
+        fast_methods = '    FASTPATH_METHODS\n'
+        fast_exec = ('    if (fp_exec(module) < 0)\n        return -1;\n'
+                     f'    value = PyUnicode_FromString("{constants_fingerprint(constants)}");\n'
+                     '    if (value == NULL || PyDict_SetItemString(prints, "constants", value) '
+                     '< 0) {\n        Py_XDECREF(value);\n        Py_DECREF(prints);\n'
+                     '        return -1;\n    }\n    Py_DECREF(value);\n')
     methods = ''.join(
         f'    {{"{n}", (PyCFunction)(void (*)(void))step_{n}, METH_FASTCALL, '
         f'"The compiled {n} RKMK step (see satphase.core.integrator)."}},\n' for n in names)
@@ -335,7 +383,7 @@ static PyObject *sp_bind(PyObject *self, PyObject *references)
 }}
 
 static PyMethodDef sp_methods[] = {{
-{methods}    {{"bind", sp_bind, METH_O, "Bind the Python reference steps (name -> callable)."}},
+{methods}{fast_methods}    {{"bind", sp_bind, METH_O, "Bind the Python reference steps (name -> callable)."}},
     {{NULL, NULL, 0, NULL}}
 }};
 
@@ -344,7 +392,7 @@ static int sp_exec(PyObject *module)
     PyObject *value, *prints = PyDict_New();
     if (prints == NULL)
         return -1;
-{prints}    if (PyModule_AddObject(module, "FINGERPRINTS", prints) < 0) {{
+{prints}{fast_exec}    if (PyModule_AddObject(module, "FINGERPRINTS", prints) < 0) {{
         Py_DECREF(prints);
         return -1;
     }}

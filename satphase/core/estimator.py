@@ -23,13 +23,14 @@ import math
 from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
 from scipy.optimize import brentq
 
 from satphase.core.config import EstimatorConfig
+from satphase.core.kernel import fast_path_module
 from satphase.core.inertia import symmetric_apply, symmetric_eigenvalues, symmetric_inverse
 from satphase.core.integrator import AdaptiveStepper, StepResult
 from satphase.core.interpolation import (WeightCache, conditioned_stencil, interpolate,
@@ -43,7 +44,7 @@ from satphase.core.types import (KIND_LOOP, KIND_OPEN_ARC, REASON_INTEGRATION_FA
                                  REASON_TRIANGLE_INEQUALITY, DenseInterval, DenseStep, FeedResult,
                                  Inertia6, LoopEvent, Quaternion, StateOutput, TelemetrySample,
                                  Vector3)
-from satphase.errors import IntegrationError
+from satphase.errors import IntegrationError, SatphaseError
 
 _NS = 1e-9
 
@@ -112,6 +113,9 @@ def _failure_detail(err: Exception) -> str:
 
 
 _NO_VALUES = ((0.0,) * 6, (0.0,) * 3, (0.0,) * 3)
+#: Statuses of the compiled path (the extension's NODES and FULL).
+_NODES = 2
+_FULL = 3
 
 
 def _inspect(sample: TelemetrySample, triangle_tolerance: float
@@ -166,6 +170,105 @@ def _omega_energy(fields: Sequence[float], momentum: Vector3) -> tuple[Vector3, 
     return (jpx - vx, jpy - vy, jpz - vz), energy
 
 
+#: The compiled estimator's state (satphase.core._rkmk.FastPath; typed loosely: an
+#: extension type without stubs).
+_FastPath = Any
+_INTEGRATOR_CODES = {'dop853': 0, 'dopri5': 1, 'auto': 2}
+_TABLEAU_CODES = {'dop853': 0, 'dopri5': 1}
+_TABLEAU_NAMES = ('dop853', 'dopri5')
+#: The loop record as the compiled estimator holds it (LOOP_LAYOUT of the extension).
+LOOP_LAYOUT = (
+    'inverse_norm', 'norm', 'start_direction.0', 'start_direction.1', 'start_direction.2',
+    'start_momentum.0', 'start_momentum.1', 'start_momentum.2', 'regime_sign',
+    'gauge.0', 'gauge.1', 'gauge.2', 'solid', 'dynamic', 'energy_min', 'energy_max',
+    'max_gap2', 'last_g', 'internal_max', 'crossed', 'periods', 'period_time', 'period_step',
+    'sample_time', 'sample_momentum.0', 'sample_momentum.1', 'sample_momentum.2', 'speed',
+    'arc_length', 'bound_integral', 'bound_rate', 'inverse_smallest_max',
+    'separatrix_inverse_min', 'separatrix_inverse_max', 'excess', 'separatrix_inverse',
+    'has_crossing', 'crossing_time', 'crossing_energy', 'axes.0', 'axes.1', 'axes.2',
+    'flipped_1', 'flipped_3', 'reversals_1', 'reversals_3')
+
+
+def _loop_vector(loop: LoopRecord) -> tuple[float, ...]:
+    """``loop`` in the order of :data:`LOOP_LAYOUT`."""
+    crossing_time, crossing_energy, axes = loop.crossing_time, loop.crossing_energy, loop.axes
+    return (loop.inverse_norm, loop.norm, *loop.start_direction, *loop.start_momentum,
+            float(loop.regime_sign), *loop.gauge, loop.solid, loop.dynamic, loop.energy_min,
+            loop.energy_max, loop.max_gap2, loop.last_g, loop.internal_max, float(loop.crossed),
+            loop.periods, loop.period_time, loop.period_step, loop.sample_time,
+            *loop.sample_momentum, loop.speed, loop.arc_length, loop.bound_integral,
+            loop.bound_rate, loop.inverse_smallest_max, loop.separatrix_inverse_min,
+            loop.separatrix_inverse_max, loop.excess, loop.separatrix_inverse,
+            0.0 if crossing_time is None else 1.0,
+            0.0 if crossing_time is None else crossing_time,
+            0.0 if crossing_energy is None else crossing_energy,
+            *((-1.0, -1.0, -1.0) if axes is None else (float(a) for a in axes)),
+            float(loop.flipped_1), float(loop.flipped_3), float(loop.reversals_1),
+            float(loop.reversals_3))
+
+
+def _set_loop(loop: LoopRecord, v: Sequence[float]) -> None:
+    """Write back what the compiled estimator changes of ``loop`` (``v``: LOOP_LAYOUT)."""
+    loop.gauge = (v[9], v[10], v[11])
+    loop.solid, loop.dynamic, loop.energy_min, loop.energy_max = v[12], v[13], v[14], v[15]
+    loop.max_gap2, loop.last_g, loop.internal_max = v[16], v[17], v[18]
+    loop.crossed = v[19] != 0.0
+    loop.periods, loop.period_time, loop.period_step, loop.sample_time = v[20:24]
+    loop.sample_momentum = (v[24], v[25], v[26])
+    loop.speed, loop.arc_length, loop.bound_integral, loop.bound_rate = v[27:31]
+    loop.inverse_smallest_max, loop.separatrix_inverse_min = v[31], v[32]
+    loop.separatrix_inverse_max, loop.excess, loop.separatrix_inverse = v[33], v[34], v[35]
+    if v[36] != 0.0:
+        loop.crossing_time, loop.crossing_energy = v[37], v[38]
+    loop.axes = None if v[39] < 0.0 else (int(v[39]), int(v[40]), int(v[41]))
+    loop.flipped_1, loop.flipped_3 = v[42] != 0.0, v[43] != 0.0
+    loop.reversals_1, loop.reversals_3 = int(v[44]), int(v[45])
+
+
+@dataclass
+class BlockResult:
+    """What :meth:`AttitudeEstimator.feed_block` produced: exactly what feeding its samples
+    one by one gives.
+
+    ``stamps`` (int64[M], ns), ``attitude`` (float64[M, 4], x y z w), ``momentum`` and
+    ``omega`` (float64[M, 3]): every state, in output order; ``sample_index`` (int64[M]):
+    the sample whose feed produced it. ``records``: (sample index, FeedResult) of the
+    samples whose result had anything besides its states (a rejection, loops, a withdrawn
+    sample, substeps, a reason); their states are in the arrays too.
+    """
+
+    stamps: npt.NDArray[np.int64]
+    attitude: npt.NDArray[np.float64]
+    momentum: npt.NDArray[np.float64]
+    omega: npt.NDArray[np.float64]
+    sample_index: npt.NDArray[np.int64]
+    records: list[tuple[int, FeedResult]]
+
+    def states(self) -> list[StateOutput]:
+        """The states as :class:`StateOutput`."""
+        return [StateOutput(stamp, (a[0], a[1], a[2], a[3]), (m[0], m[1], m[2]),
+                            (w[0], w[1], w[2]))
+                for stamp, a, m, w in zip(self.stamps.tolist(), self.attitude.tolist(),
+                                          self.momentum.tolist(), self.omega.tolist())]
+
+    def feed_results(self, samples: int) -> list[FeedResult]:
+        """The FeedResult of each of the block's ``samples`` samples, as feed() gives them."""
+        results = [FeedResult(True) for _ in range(samples)]
+        for index, record in self.records:
+            results[index] = record
+        recorded = {index for index, _ in self.records}
+        for index, state in zip(self.sample_index.tolist(), self.states()):
+            if index not in recorded:
+                results[index].states.append(state)
+        return results
+
+
+def _plain(result: FeedResult) -> bool:
+    """Whether a result is nothing but accepted states."""
+    return result.accepted and result.reason is None and not result.detail and \
+        not result.loops and result.withdrawn is None and not result.substeps
+
+
 class AttitudeEstimator:
     """Predicts R(t), Pi(t), omega_B(t) and per-loop phases from telemetry samples.
 
@@ -175,6 +278,12 @@ class AttitudeEstimator:
     over the estimator's life and are kept.
 
     The last three attributes below count work done, that of rolled-back samples included.
+
+    With the compiled kernel, the common case of :meth:`feed` runs in C (the extension's
+    ``FastPath``, the state then held there and handed back to Python only when the
+    reference path has to run: a rejection, a loop closing, warm-up, a gap); the results are
+    bit-identical to the Python reference (test/test_kernel.py). :meth:`feed_block` feeds
+    arrays of samples with no Python per handled sample.
 
     Attributes
     ----------
@@ -200,16 +309,64 @@ class AttitudeEstimator:
 
     def __init__(self, config: EstimatorConfig) -> None:
         self.config = config
-        self.accepted = 0
+        self._fast = None
+        self._accepted = 0
         self.rejections: dict[str, int] = {}
         self.loops_closed = 0
         self.last_loop: LoopEvent | None = None
-        self.substeps = 0
-        self.rejected_substeps = 0
-        self.gauge_changes = 0
+        self._substeps = 0
+        self._rejected_substeps = 0
+        self._gauge_changes = 0
         self.last_stamp_ns: int | None = None
         self._cache = WeightCache()
+        self._fast: _FastPath | None = None
+        self._fast_owns = False     # the C state is the authoritative one
         self.reset(config)
+
+    # The work counters: those of the compiled path are added when read.
+    @property
+    def accepted(self) -> int:
+        """Samples accepted (see the class docstring)."""
+        self._take_work()
+        return self._accepted
+
+    @accepted.setter
+    def accepted(self, value: int) -> None:
+        self._take_work()
+        self._accepted = value
+
+    @property
+    def substeps(self) -> int:
+        """Integration substeps the step-size control accepted."""
+        self._take_work()
+        return self._substeps
+
+    @substeps.setter
+    def substeps(self, value: int) -> None:
+        self._take_work()
+        self._substeps = value
+
+    @property
+    def rejected_substeps(self) -> int:
+        """Integration substeps the step-size control rejected."""
+        self._take_work()
+        return self._rejected_substeps
+
+    @rejected_substeps.setter
+    def rejected_substeps(self, value: int) -> None:
+        self._take_work()
+        self._rejected_substeps = value
+
+    @property
+    def gauge_changes(self) -> int:
+        """Moves of the solid-angle gauge."""
+        self._take_work()
+        return self._gauge_changes
+
+    @gauge_changes.setter
+    def gauge_changes(self, value: int) -> None:
+        self._take_work()
+        self._gauge_changes = value
 
     # ------------------------------------------------------------------ public API
     def reset(self, config: EstimatorConfig | None = None) -> None:
@@ -219,10 +376,13 @@ class AttitudeEstimator:
         """
         if config is not None:
             self.config = config
+        self._take_work()
         self._stepper = AdaptiveStepper(self.config.integrator, self.config.integration_tolerance,
                                         self.config.kernel)
         self._order = self.config.interpolation_order
         self._lookahead = min(self.config.interpolation_lookahead, max(self._order - 2, 0))
+        self._fast = self._new_fast_path()
+        self._fast_owns = False
         self._samples: deque[_Sample] = deque(maxlen=self._order + self._lookahead + 1)
         self._first_index = 0           # absolute index of self._samples[0]
         self._count = 0                 # samples in the current run (absolute count)
@@ -253,8 +413,24 @@ class AttitudeEstimator:
         """L (inertial frame, kg m^2/s), constant once initialised."""
         return self._spatial
 
-    def feed(self, sample: TelemetrySample) -> FeedResult:
-        """Validate and integrate one sample; see :class:`FeedResult`."""
+    def feed(self, sample: TelemetrySample, need_substeps: bool = True) -> FeedResult:
+        """Validate and integrate one sample; see :class:`FeedResult`.
+
+        ``need_substeps``: whether the result must carry its substeps (the dense output of
+        satphase.core.measured); False: it carries none, and the compiled path can run.
+        """
+        if not need_substeps:
+            if self._fast is not None:
+                fast_result = self._feed_fast(sample)
+                if fast_result is not None:
+                    return fast_result
+            result = self._feed_reference(sample)
+            result.substeps = []
+            return result
+        return self._feed_reference(sample)
+
+    def _feed_reference(self, sample: TelemetrySample) -> FeedResult:
+        self._pull()
         problem, inertia, internal, moments = _inspect(sample, self.config.triangle_tolerance)
         if problem is None and self.last_stamp_ns is not None and \
                 sample.stamp_ns <= self.last_stamp_ns:
@@ -295,6 +471,174 @@ class AttitudeEstimator:
         self._release_initial_output(result)
         return result
 
+    # ------------------------------------------------------------------ the compiled path
+    def _new_fast_path(self) -> _FastPath | None:
+        module = fast_path_module(self._stepper.kernel)
+        if module is None or tuple(module.LOOP_LAYOUT) != LOOP_LAYOUT:
+            return None
+        config = self.config
+        return module.new_fast_path(
+            self._order, self._lookahead, _INTEGRATOR_CODES[config.integrator],
+            float(config.integration_tolerance), int(config.max_substeps),
+            float(config.loop_closure_fraction), float(config.open_arc_periods),
+            float(config.triangle_tolerance))
+
+    def _take_work(self) -> None:
+        """Add the compiled path's work counters to the Python ones."""
+        fast = self._fast
+        if fast is not None:
+            accepted, substeps, rejected, gauge = fast.take_work()
+            self._accepted += accepted
+            self._substeps += substeps
+            self._rejected_substeps += rejected
+            self._gauge_changes += gauge
+
+    def _push(self) -> bool:
+        """Hand the state to the compiled path (False where it cannot take it)."""
+        fast = self._fast
+        origin = self._origin_ns
+        if fast is None or origin is None or self._initial_output is not None or \
+                self._count < self._order or self._step_guess is None or \
+                self.last_stamp_ns is None:
+            return False
+        loop = self._loop
+        stepper = self._stepper
+        fast.load(origin, self._spatial, self._norm,
+                  (*self._attitude, *self._momentum, self._time, self._step_guess,
+                   self._energy),
+                  (self._count, self._first_index, self._next_end, self.last_stamp_ns,
+                   _TABLEAU_CODES[stepper.tableau.name]),
+                  [(e.stamp_ns, e.fields, e.separatrix_inverse, e.internal_norm, e.moments)
+                   for e in self._samples],
+                  None if loop is None else _loop_vector(loop))
+        self._fast_owns = True
+        return True
+
+    def _pull(self) -> None:
+        """Take the state back from the compiled path (before Python works on it)."""
+        if not self._fast_owns:
+            return
+        self._fast_owns = False
+        fast = self._fast
+        assert fast is not None
+        self._take_work()
+        d, i, ring, loop = fast.dump()
+        self._attitude = (d[0], d[1], d[2], d[3])
+        self._momentum = (d[4], d[5], d[6])
+        self._time, self._step_guess, self._energy = d[7], d[8], d[9]
+        self._count, self._first_index, self._next_end, self.last_stamp_ns, tableau = i
+        stepper = self._stepper
+        stepper.tableau, stepper.step, stepper._exponent = stepper._choices[
+            _TABLEAU_NAMES[tableau]]
+        self._samples.clear()
+        self._samples.extend(_Sample(stamp, fields, separatrix, norm, moments)
+                             for stamp, fields, separatrix, norm, moments in ring)
+        if loop is not None:
+            assert self._loop is not None
+            _set_loop(self._loop, loop)
+
+    def _vet_pending_nodes(self) -> None:
+        """Tell the compiled path whether the stencil it met is well conditioned."""
+        fast = self._fast
+        assert fast is not None
+        nodes = fast.pending_nodes()
+        fast.add_nodes(nodes, len(conditioned_stencil(nodes)) == len(nodes))
+
+    def _feed_fast(self, sample: TelemetrySample) -> FeedResult | None:
+        """feed() by the compiled path, or None where the reference has to run."""
+        fast = self._fast
+        if not self._fast_owns and not self._push():
+            return None
+        out = fast.feed(sample.stamp_ns, sample.inertia, sample.internal_momentum)
+        if out.__class__ is int:
+            if out != _NODES:
+                return None
+            self._vet_pending_nodes()
+            out = fast.feed(sample.stamp_ns, sample.inertia, sample.internal_momentum)
+            if out.__class__ is int:
+                return None
+        self.last_stamp_ns = sample.stamp_ns
+        result = FeedResult(True)
+        result.states.extend(StateOutput(*state) for state in out)
+        return result
+
+    def feed_block(self, stamps: npt.ArrayLike, inertia: npt.ArrayLike,
+                   internal: npt.ArrayLike, need_substeps: bool = False) -> BlockResult:
+        """Feed N samples from arrays: ``stamps`` int64[N] (ns), ``inertia`` float64[N, 6]
+        (ixx, ixy, ixz, iyy, iyz, izz, kg m^2), ``internal`` float64[N, 3] (L_o, kg m^2/s).
+
+        Exactly what ``feed`` of each sample in turn gives (:meth:`BlockResult.feed_results`),
+        with no Python per sample the compiled path handles. ``need_substeps``: whether the
+        results must carry their substeps (then every sample takes the reference path).
+        """
+        try:
+            stamp_array = np.ascontiguousarray(stamps, dtype=np.int64)
+            inertia_array = np.ascontiguousarray(inertia, dtype=np.float64)
+            internal_array = np.ascontiguousarray(internal, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError) as err:
+            raise SatphaseError(f'feed_block: {err}') from err
+        n = stamp_array.shape[0] if stamp_array.ndim == 1 else -1
+        if n < 0 or inertia_array.shape != (n, 6) or internal_array.shape != (n, 3):
+            raise SatphaseError(
+                f'feed_block: stamps [N], inertia [N, 6] and internal [N, 3] expected, got '
+                f'{stamp_array.shape}, {inertia_array.shape} and {internal_array.shape}')
+        return self._feed_block(stamp_array, inertia_array, internal_array, need_substeps,
+                                None)
+
+    def _feed_block(self, stamps: npt.NDArray[np.int64], inertia: npt.NDArray[np.float64],
+                    internal: npt.NDArray[np.float64], need_substeps: bool,
+                    originals: Sequence[TelemetrySample] | None) -> BlockResult:
+        n = stamps.shape[0]
+        size = n + 8
+        out_stamps = np.empty(size, dtype=np.int64)
+        out_att = np.empty((size, 4))
+        out_mom = np.empty((size, 3))
+        out_omega = np.empty((size, 3))
+        out_index = np.empty(size, dtype=np.int64)
+        records: list[tuple[int, FeedResult]] = []
+        fast = None if need_substeps else self._fast
+        i = pos = 0
+        while i < n:
+            if fast is not None and (self._fast_owns or self._push()):
+                start = i
+                i, pos, status = fast.feed_block(stamps, inertia, internal, i, out_stamps,
+                                                 out_att, out_mom, out_omega, out_index, pos)
+                if i > start:
+                    self.last_stamp_ns = int(stamps[i - 1])
+                if status == _NODES:
+                    self._vet_pending_nodes()
+                    continue
+                if status == _FULL:
+                    size *= 2
+                    out_stamps, out_att, out_mom, out_omega, out_index = (
+                        np.resize(a, (size,) + a.shape[1:]) for a in
+                        (out_stamps, out_att, out_mom, out_omega, out_index))
+                    continue
+                if i >= n:
+                    break
+            sample = originals[i] if originals is not None else TelemetrySample(
+                int(stamps[i]), tuple(inertia[i].tolist()), tuple(internal[i].tolist()))
+            result = self._feed_reference(sample)
+            if not need_substeps:
+                result.substeps = []
+            if pos + len(result.states) > size:
+                size = 2 * size + len(result.states)
+                out_stamps, out_att, out_mom, out_omega, out_index = (
+                    np.resize(a, (size,) + a.shape[1:]) for a in
+                    (out_stamps, out_att, out_mom, out_omega, out_index))
+            for state in result.states:
+                out_stamps[pos] = state.stamp_ns
+                out_att[pos] = state.attitude
+                out_mom[pos] = state.body_momentum
+                out_omega[pos] = state.angular_velocity
+                out_index[pos] = i
+                pos += 1
+            if not _plain(result):
+                records.append((i, result))
+            i += 1
+        return BlockResult(out_stamps[:pos].copy(), out_att[:pos].copy(), out_mom[:pos].copy(),
+                           out_omega[:pos].copy(), out_index[:pos].copy(), records)
+
     def _restart_at(self, entry: _Sample, sample: TelemetrySample, detail: str) -> FeedResult:
         withdrawn = self._samples[0].stamp_ns
         self.reset()
@@ -318,6 +662,7 @@ class AttitudeEstimator:
 
     def finish(self) -> FeedResult:
         """End of stream: integrate the intervals a look-ahead was holding back."""
+        self._pull()
         result = FeedResult(True)
         if self._initial_output is not None:   # a run of one sample
             result.states.append(self._initial_output)
@@ -343,12 +688,23 @@ class AttitudeEstimator:
     def run(self, samples: Iterable[TelemetrySample]
             ) -> tuple[list[StateOutput], list[LoopEvent]]:
         """Feed every sample, then finish; returns all states and loops (for offline use)."""
+        items = list(samples)
         states: list[StateOutput] = []
         loops: list[LoopEvent] = []
-        for sample in samples:
-            out = self.feed(sample)
-            states.extend(out.states)
-            loops.extend(out.loops)
+        if items and self._fast is not None and all(
+                len(s.inertia) == 6 and len(s.internal_momentum) == 3 for s in items):
+            block = self._feed_block(np.array([s.stamp_ns for s in items], dtype=np.int64),
+                                     np.array([s.inertia for s in items], dtype=np.float64),
+                                     np.array([s.internal_momentum for s in items],
+                                              dtype=np.float64), False, items)
+            states.extend(block.states())
+            for _, record in block.records:
+                loops.extend(record.loops)
+        else:
+            for sample in items:
+                out = self.feed(sample, need_substeps=False)
+                states.extend(out.states)
+                loops.extend(out.loops)
         out = self.finish()
         states.extend(out.states)
         loops.extend(out.loops)

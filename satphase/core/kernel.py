@@ -19,14 +19,15 @@ from __future__ import annotations
 import importlib
 import logging
 from collections.abc import Mapping
-from typing import Final
+from types import ModuleType
+from typing import Any, Final
 
-from satphase.core.codegen import EXTENSION_NAME, source_fingerprint
-from satphase.core.integrator import PYTHON_STEPS, STEP_SOURCES, StepFunction
+from satphase.core.codegen import EXTENSION_NAME, constants_fingerprint, source_fingerprint
+from satphase.core.integrator import PYTHON_STEPS, STEP_SOURCES, TABLEAUS, StepFunction
 from satphase.errors import ParameterError
 
-__all__ = ['KERNELS', 'active_kernel', 'compiled_unavailable', 'resolve_kernel',
-           'step_functions']
+__all__ = ['KERNELS', 'active_kernel', 'compiled_unavailable', 'fast_path_constants',
+           'fast_path_module', 'generated_kernel_source', 'resolve_kernel', 'step_functions']
 
 #: Values of the ``kernel`` parameter.
 KERNELS: Final = ('auto', 'compiled', 'python')
@@ -36,22 +37,55 @@ _LOG: Final = logging.getLogger('satphase')
 _loaded: tuple[dict[str, StepFunction] | None, str] | None = None
 #: Whether the notice of an 'auto' fallback to Python was given (once per process).
 _notified = False
+#: The loaded extension module (its compiled estimator), once loaded.
+_module: ModuleType | None = None
+
+
+def fast_path_constants() -> dict[str, float | tuple[float, ...]]:
+    """The constants of the Python modules that the compiled estimator repeats (they are
+    written into the generated C, so the two cannot drift)."""
+    # Imported here: these modules import this one (through the integrator's stepper).
+    from satphase.core import estimator, integrator, loops
+    constants: dict[str, float | tuple[float, ...]] = {
+        'INERTIA_MIN': estimator.INERTIA_MIN, 'INERTIA_MAX': estimator.INERTIA_MAX,
+        'INTERNAL_MOMENTUM_MAX': estimator.INTERNAL_MOMENTUM_MAX, 'NS': estimator._NS,
+        'GAUGE_SWITCH': loops._GAUGE_SWITCH, 'DIAGONAL_SLACK': loops._DIAGONAL_SLACK,
+        'PERIOD_STEP': loops._PERIOD_STEP, 'SAFETY': integrator._SAFETY,
+        'GROW_MAX': integrator._GROW_MAX, 'SHRINK_MIN': integrator._SHRINK_MIN,
+        'MIN_REJECTABLE_STEP': integrator._MIN_REJECTABLE_STEP,
+        'AUTO_DOPRI5_TURN': integrator._AUTO_DOPRI5_TURN}
+    for name, tableau in TABLEAUS.items():
+        constants[f'C_{name}'] = tableau.c
+        constants[f'EXPONENT_{name}'] = 1.0 / (tableau.error_order + 1)
+    return constants
+
+
+def generated_kernel_source() -> str:
+    """The C source of the extension, as tools/generate_kernel.py writes it."""
+    from satphase.core.codegen import c_module_source
+    return c_module_source(STEP_SOURCES, fast_path_constants())
+
+
+def _expected_fingerprints() -> dict[str, str]:
+    expected = {name: source_fingerprint(src) for name, src in STEP_SOURCES.items()}
+    expected['constants'] = constants_fingerprint(fast_path_constants())
+    return expected
 
 
 def _load() -> tuple[dict[str, StepFunction] | None, str]:
-    global _loaded
+    global _loaded, _module
     if _loaded is None:
         try:
             module = importlib.import_module(EXTENSION_NAME)
         except ImportError as err:
             _loaded = None, f'the C extension {EXTENSION_NAME} is not built ({err})'
         else:
-            expected = {name: source_fingerprint(src) for name, src in STEP_SOURCES.items()}
-            if dict(getattr(module, 'FINGERPRINTS', {})) != expected:
+            if dict(getattr(module, 'FINGERPRINTS', {})) != _expected_fingerprints():
                 _loaded = None, (f'the C extension {EXTENSION_NAME} was built from other '
                                  'step source (a stale build: run make setup again)')
             else:
                 module.bind(dict(PYTHON_STEPS))
+                _module = module
                 _loaded = {name: getattr(module, name) for name in STEP_SOURCES}, ''
     return _loaded
 
@@ -89,6 +123,14 @@ def step_functions(kernel: str) -> Mapping[str, StepFunction]:
     if kernel != 'compiled' or steps is None:
         raise ParameterError('kernel', f'no step functions for kernel {kernel!r}')
     return steps
+
+
+def fast_path_module(kernel: str) -> Any:
+    """The extension module whose ``new_fast_path`` makes the compiled estimator's state,
+    for the resolved ``kernel``; None for the Python kernel."""
+    if kernel != 'compiled' or _load()[0] is None:
+        return None
+    return _module
 
 
 def active_kernel(requested: str = 'auto') -> str:

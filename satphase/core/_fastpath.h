@@ -1,0 +1,1086 @@
+/* The compiled estimator: the common case of AttitudeEstimator.feed() in C.
+ *
+ * Hand-written, included by the generated satphase/core/_rkmk.c (after the generated
+ * core_<tableau> steps and the FP_* constants, which come from the Python modules).
+ * Every function below repeats, operation by operation and in the same order, the Python
+ * reference it names (satphase/core/estimator.py, loops.py, rigid_body.py, inertia.py,
+ * rotation.py, interpolation.py, integrator.py's AdaptiveStepper); built with
+ * -ffp-contract=off and without fast-math, so the results are bit-identical.
+ *
+ * Anything rare is "not handled": the sample is abandoned BEFORE the authoritative state
+ * changes (the work is done on a copy, committed only on success) and Python redoes it by
+ * the reference path: validation problems, out-of-order stamps, warm-up, an interval whose
+ * stencil is not known to be well conditioned (Python decides, FP_NODES), a loop return
+ * inside a step, an open arc, max_substeps, anything where Python would raise.
+ */
+
+#define FP_MAXM 16          /* most stencil nodes */
+#define FP_CAP 32           /* most samples kept */
+#define FP_MAXROWS 13       /* most stage rows (dop853: 12 stages + the error stage) */
+#define FP_NODESETS 64      /* stencil node sets remembered */
+
+#define FP_OK 0
+#define FP_FALLBACK 1       /* Python redoes the sample */
+#define FP_NODES 2          /* Python is to say whether pending_nodes are well conditioned */
+#define FP_FULL 3           /* the output arrays are full */
+
+/* The loop record (satphase.core.loops.LoopRecord) as doubles; names in LOOP_LAYOUT. */
+enum {
+    L_INVERSE_NORM, L_NORM, L_SD0, L_SD1, L_SD2, L_SM0, L_SM1, L_SM2, L_REGIME_SIGN,
+    L_G0, L_G1, L_G2, L_SOLID, L_DYNAMIC, L_EMIN, L_EMAX, L_MAXGAP2, L_LASTG, L_INTMAX,
+    L_CROSSED, L_PERIODS, L_PERIOD_TIME, L_PERIOD_STEP, L_SAMPLE_TIME, L_SMOM0, L_SMOM1,
+    L_SMOM2, L_SPEED, L_ARC, L_BOUND_INT, L_BOUND_RATE, L_INV_SMALLEST_MAX, L_SEP_MIN,
+    L_SEP_MAX, L_EXCESS, L_SEP_INV, L_HAS_CROSSING, L_CROSS_TIME, L_CROSS_ENERGY, L_AXES0,
+    L_AXES1, L_AXES2, L_FLIP1, L_FLIP3, L_REV1, L_REV3, L_N
+};
+static const char *const LOOP_LAYOUT[L_N] = {
+    "inverse_norm", "norm", "start_direction.0", "start_direction.1", "start_direction.2",
+    "start_momentum.0", "start_momentum.1", "start_momentum.2", "regime_sign",
+    "gauge.0", "gauge.1", "gauge.2", "solid", "dynamic", "energy_min", "energy_max",
+    "max_gap2", "last_g", "internal_max", "crossed", "periods", "period_time", "period_step",
+    "sample_time", "sample_momentum.0", "sample_momentum.1", "sample_momentum.2", "speed",
+    "arc_length", "bound_integral", "bound_rate", "inverse_smallest_max",
+    "separatrix_inverse_min", "separatrix_inverse_max", "excess", "separatrix_inverse",
+    "has_crossing", "crossing_time", "crossing_energy", "axes.0", "axes.1", "axes.2",
+    "flipped_1", "flipped_3", "reversals_1", "reversals_3"
+};
+
+/* What one sample may change (copied, changed, committed on success). */
+typedef struct {
+    double att[4], mom[3], time, step_guess, energy;
+    long long count, first_index, next_end, last_stamp;
+    long long accepted, n_sub, n_rej, n_gauge;     /* work since the last take_work() */
+    int tableau;                                    /* 0 dop853, 1 dopri5 */
+    int ring_len;
+    long long stamp[FP_CAP];
+    double fields[FP_CAP][9], sep_inv[FP_CAP], int_norm[FP_CAP], moments[FP_CAP][3];
+    double loop[L_N];
+} fp_core;
+
+typedef struct {
+    PyObject_HEAD
+    int loaded, has_loop;
+    int order, lookahead, cap, integrator;          /* integrator: 0 dop853, 1 dopri5, 2 auto */
+    long long max_substeps, origin;
+    double tolerance, closure, open_arc, triangle, spatial[3], norm;
+    fp_core core;
+    int n_sets, next_set;
+    int set_m[FP_NODESETS], set_good[FP_NODESETS];
+    double set_nodes[FP_NODESETS][FP_MAXM];
+    double set_w[FP_NODESETS][2][FP_MAXROWS * FP_MAXM];
+    int pending_m;
+    double pending_nodes[FP_MAXM];
+} FastPath;
+
+static const int FP_ROWS[2] = {ROWS_dop853, ROWS_dopri5};
+static const double *const FP_C[2] = {FP_C_dop853, FP_C_dopri5};
+static const double FP_EXPONENT[2] = {FP_EXPONENT_dop853, FP_EXPONENT_dopri5};
+
+/* Python's float ** as CPython's float_pow computes it for a finite base and a nonzero
+ * finite exponent: libm's pow of |x| (the sign is restored for odd integer exponents;
+ * only even ones are used here). Called through a pointer so that the compiler cannot
+ * turn pow(x, 2.0) into x * x (not always the same last bit as libm's pow). */
+static double (*volatile fp_libm_pow)(double, double) = pow;
+static inline double py_pow(double x, double y) { return fp_libm_pow(fabs(x), y); }
+
+/* Python's min(a, b) / max(a, b): the first unless the second is strictly less / more. */
+static inline double py_min(double a, double b) { return b < a ? b : a; }
+static inline double py_max(double a, double b) { return b > a ? b : a; }
+
+/* ------------------------------------------------------------------ inertia.py */
+static void fp_sort3(double *v)
+{
+    double t;
+    /* sorted(): stable; ties are equal values */
+    if (v[1] < v[0]) { t = v[0]; v[0] = v[1]; v[1] = t; }
+    if (v[2] < v[1]) {
+        t = v[1]; v[1] = v[2]; v[2] = t;
+        if (v[1] < v[0]) { t = v[0]; v[0] = v[1]; v[1] = t; }
+    }
+}
+
+/* symmetric_eigenvalues; 0, or 1 where Python would raise. */
+static int fp_eigenvalues(const double *m, double *out)
+{
+    double a = m[0], b = m[1], c = m[2], d = m[3], e = m[4], f = m[5];
+    double off = ((b * b) + (c * c)) + (e * e);
+    double q, p2, p, inv_p, ba, bd, bf, bb, bc, be, det_b, r, phi, largest, smallest;
+    if (off == 0.0) {
+        out[0] = a; out[1] = d; out[2] = f;
+        fp_sort3(out);
+        return 0;
+    }
+    q = ((a + d) + f) / 3.0;
+    p2 = (((py_pow(a - q, 2.0) + py_pow(d - q, 2.0)) + py_pow(f - q, 2.0)) + (2.0 * off));
+    if (!(p2 / 6.0 >= 0.0))
+        return 1;
+    p = sqrt(p2 / 6.0);
+    if (p == 0.0)
+        return 1;
+    inv_p = 1.0 / p;
+    ba = (a - q) * inv_p; bd = (d - q) * inv_p; bf = (f - q) * inv_p;
+    bb = b * inv_p; bc = c * inv_p; be = e * inv_p;
+    det_b = ((ba * ((bd * bf) - (be * be))) - (bb * ((bb * bf) - (be * bc))))
+            + (bc * ((bb * be) - (bd * bc)));
+    r = py_max(-1.0, py_min(1.0, 0.5 * det_b));
+    if (isnan(r))
+        return 1;
+    phi = acos(r) / 3.0;
+    largest = q + ((2.0 * p) * cos(phi));
+    smallest = q + ((2.0 * p) * cos(phi + ((2.0 * M_PI) / 3.0)));
+    out[0] = smallest;
+    out[1] = ((3.0 * q) - largest) - smallest;
+    out[2] = largest;
+    return 0;
+}
+
+/* _inspect (no problem) + _prepare into ring slot k; 0 ok, 1 not handled. */
+static int fp_prepare(const FastPath *fp, const double *in, const double *lo, fp_core *w, int k)
+{
+    double low, mid, high, mom[3];
+    double a, b, c, d, e, f, c00, c01, c02, det, inv, j[6];
+    int i;
+    for (i = 0; i < 6; i++) {
+        if (!isfinite(in[i]) || in[i] > FP_INERTIA_MAX || in[i] < -FP_INERTIA_MAX)
+            return 1;
+    }
+    for (i = 0; i < 3; i++) {
+        if (!isfinite(lo[i]) || lo[i] > FP_INTERNAL_MOMENTUM_MAX ||
+                lo[i] < -FP_INTERNAL_MOMENTUM_MAX)
+            return 1;
+    }
+    if (fp_eigenvalues(in, mom))
+        return 1;
+    low = mom[0]; mid = mom[1]; high = mom[2];
+    if (!(low > 1e-12 * fabs(high)) || low <= 0.0)
+        return 1;
+    if (low < FP_INERTIA_MIN)
+        return 1;
+    if (low + mid < high * (1.0 - fp->triangle))
+        return 1;
+    a = in[0]; b = in[1]; c = in[2]; d = in[3]; e = in[4]; f = in[5];
+    c00 = (d * f) - (e * e);
+    c01 = (c * e) - (b * f);
+    c02 = (b * e) - (c * d);
+    det = ((a * c00) + (b * c01)) + (c * c02);
+    if (det == 0.0 || mid == 0.0)
+        return 1;
+    inv = 1.0 / det;
+    j[0] = c00 * inv; j[1] = c01 * inv; j[2] = c02 * inv;
+    j[3] = ((a * f) - (c * c)) * inv; j[4] = ((b * c) - (a * e)) * inv;
+    j[5] = ((a * d) - (b * b)) * inv;
+    for (i = 0; i < 6; i++)
+        w->fields[k][i] = j[i];
+    w->fields[k][6] = ((j[0] * lo[0]) + (j[1] * lo[1])) + (j[2] * lo[2]);
+    w->fields[k][7] = ((j[1] * lo[0]) + (j[3] * lo[1])) + (j[4] * lo[2]);
+    w->fields[k][8] = ((j[2] * lo[0]) + (j[4] * lo[1])) + (j[5] * lo[2]);
+    w->sep_inv[k] = 1.0 / mid;
+    w->int_norm[k] = sqrt((py_pow(lo[0], 2.0) + py_pow(lo[1], 2.0)) + py_pow(lo[2], 2.0));
+    w->moments[k][0] = low; w->moments[k][1] = mid; w->moments[k][2] = high;
+    return 0;
+}
+
+/* ------------------------------------------------------------------ rotation.py */
+static inline void fp_quat_multiply(const double *a, const double *b, double *o)
+{
+    double ax = a[0], ay = a[1], az = a[2], aw = a[3], bx = b[0], by = b[1], bz = b[2], bw = b[3];
+    o[0] = (((aw * bx) + (ax * bw)) + (ay * bz)) - (az * by);
+    o[1] = (((aw * by) - (ax * bz)) + (ay * bw)) + (az * bx);
+    o[2] = (((aw * bz) + (ax * by)) - (ay * bx)) + (az * bw);
+    o[3] = (((aw * bw) - (ax * bx)) - (ay * by)) - (az * bz);
+}
+
+/* quat_rotate(q, v) */
+static inline void fp_quat_rotate(double x, double y, double z, double w, const double *v,
+                                  double *o)
+{
+    double vx = v[0], vy = v[1], vz = v[2];
+    double tx = 2.0 * ((y * vz) - (z * vy));
+    double ty = 2.0 * ((z * vx) - (x * vz));
+    double tz = 2.0 * ((x * vy) - (y * vx));
+    o[0] = (vx + (w * tx)) + ((y * tz) - (z * ty));
+    o[1] = (vy + (w * ty)) + ((z * tx) - (x * tz));
+    o[2] = (vz + (w * tz)) + ((x * ty) - (y * tx));
+}
+
+static inline double fp_triangle(const double *a, const double *b, const double *c)
+{
+    double triple = ((a[0] * ((b[1] * c[2]) - (b[2] * c[1])))
+                     + (a[1] * ((b[2] * c[0]) - (b[0] * c[2]))))
+                    + (a[2] * ((b[0] * c[1]) - (b[1] * c[0])));
+    double den = ((((((((1.0 + (a[0] * b[0])) + (a[1] * b[1])) + (a[2] * b[2]))
+                      + (b[0] * c[0])) + (b[1] * c[1])) + (b[2] * c[2]))
+                   + (c[0] * a[0])) + (c[1] * a[1])) + (c[2] * a[2]);
+    return 2.0 * atan2(triple, den);
+}
+
+/* _advance: (attitude, momentum) after the increment u; 0 ok, 1 where Python raises. */
+static int fp_advance(const FastPath *fp, const double *att, const double *u, double *a_out,
+                      double *m_out)
+{
+    double ux = u[0], uy = u[1], uz = u[2], angle2, angle, s, c, q[4], r[4], n2, inv;
+    angle2 = ((ux * ux) + (uy * uy)) + (uz * uz);
+    if (angle2 < 1e-8) {
+        s = (0.5 - (angle2 / 48.0)) + ((angle2 * angle2) / 3840.0);
+        c = (1.0 - (angle2 / 8.0)) + ((angle2 * angle2) / 384.0);
+    } else {
+        if (!(angle2 >= 0.0) || isinf(angle2))
+            return 1;
+        angle = sqrt(angle2);
+        s = sin(0.5 * angle) / angle;
+        c = cos(0.5 * angle);
+    }
+    q[0] = ux * s; q[1] = uy * s; q[2] = uz * s; q[3] = c;
+    fp_quat_multiply(att, q, r);
+    n2 = (((r[0] * r[0]) + (r[1] * r[1])) + (r[2] * r[2])) + (r[3] * r[3]);
+    if (!(n2 >= 0.0))
+        return 1;
+    n2 = sqrt(n2);
+    if (n2 == 0.0)
+        return 1;
+    inv = 1.0 / n2;
+    a_out[0] = r[0] * inv; a_out[1] = r[1] * inv; a_out[2] = r[2] * inv; a_out[3] = r[3] * inv;
+    fp_quat_rotate(-a_out[0], -a_out[1], -a_out[2], a_out[3], fp->spatial, m_out);
+    return 0;
+}
+
+/* _omega_energy */
+static inline double fp_omega_energy(const double *f, const double *p, double *omega)
+{
+    double jpx = ((f[0] * p[0]) + (f[1] * p[1])) + (f[2] * p[2]);
+    double jpy = ((f[1] * p[0]) + (f[3] * p[1])) + (f[4] * p[2]);
+    double jpz = ((f[2] * p[0]) + (f[4] * p[1])) + (f[5] * p[2]);
+    if (omega != NULL) {
+        omega[0] = jpx - f[6]; omega[1] = jpy - f[7]; omega[2] = jpz - f[8];
+    }
+    return 0.5 * (((jpx * p[0]) + (jpy * p[1])) + (jpz * p[2]));
+}
+
+/* ------------------------------------------------------------------ loops.py */
+/* LoopRecord._return_terms */
+static inline void fp_return_terms(const double *L, const double *f, const double *p,
+                                   double *gap2, double *g, double *scaled2)
+{
+    double px = p[0], py = p[1], pz = p[2];
+    double wx = (((f[0] * px) + (f[1] * py)) + (f[2] * pz)) - f[6];
+    double wy = (((f[1] * px) + (f[3] * py)) + (f[4] * pz)) - f[7];
+    double wz = (((f[2] * px) + (f[4] * py)) + (f[5] * pz)) - f[8];
+    double dx = px - L[L_SM0], dy = py - L[L_SM1], dz = pz - L[L_SM2];
+    double rx = (py * wz) - (pz * wy), ry = (pz * wx) - (px * wz), rz = (px * wy) - (py * wx);
+    double inv = L[L_INVERSE_NORM];
+    double sx = rx * inv, sy = ry * inv, sz = rz * inv;
+    *gap2 = ((dx * dx) + (dy * dy)) + (dz * dz);
+    *g = ((dx * rx) + (dy * ry)) + (dz * rz);
+    *scaled2 = ((sx * sx) + (sy * sy)) + (sz * sz);
+}
+
+/* LoopRecord.add_step; returns whether the gauge moved, -1 where Python raises. */
+static int fp_add_step(double *L, double dynamic, double solid, double energy, const double *f,
+                       const double *p, double duration)
+{
+    double inv = L[L_INVERSE_NORM], dir[3], gap2, g, scaled2, speed;
+    int switched;
+    L[L_DYNAMIC] = L[L_DYNAMIC] + dynamic;
+    L[L_SOLID] = L[L_SOLID] + solid;
+    L[L_EMIN] = py_min(L[L_EMIN], energy);
+    L[L_EMAX] = py_max(L[L_EMAX], energy);
+    dir[0] = p[0] * inv; dir[1] = p[1] * inv; dir[2] = p[2] * inv;
+    switched = (((1.0 + (L[L_G0] * dir[0])) + (L[L_G1] * dir[1])) + (L[L_G2] * dir[2])
+                < FP_GAUGE_SWITCH);
+    if (switched) {
+        double n[3] = {L[L_G0], L[L_G1], L[L_G2]};
+        double start[3] = {L[L_SD0], L[L_SD1], L[L_SD2]};
+        L[L_SOLID] = L[L_SOLID] - fp_triangle(n, start, dir);
+        L[L_G0] = dir[0]; L[L_G1] = dir[1]; L[L_G2] = dir[2];
+    }
+    fp_return_terms(L, f, p, &gap2, &g, &scaled2);
+    L[L_MAXGAP2] = py_max(L[L_MAXGAP2], gap2);
+    L[L_LASTG] = g;
+    if (!(scaled2 >= 0.0))
+        return -1;
+    speed = sqrt(scaled2) * L[L_NORM];
+    L[L_ARC] = L[L_ARC] + ((0.5 * duration) * (L[L_SPEED] + speed));
+    L[L_SPEED] = speed;
+    return switched;
+}
+
+/* rigid_body.complete_elliptic_k */
+static double fp_ellip_k(double m, int *fail)
+{
+    double a = 1.0, g, a2;
+    if (m >= 1.0)
+        return INFINITY;
+    if (!(1.0 - m >= 0.0)) {
+        *fail = 1;
+        return 0.0;
+    }
+    g = sqrt(1.0 - m);
+    while ((a - g) > (1e-15 * a)) {
+        a2 = 0.5 * (a + g);
+        if (!(a * g >= 0.0)) {
+            *fail = 1;
+            return 0.0;
+        }
+        g = sqrt(a * g);
+        a = a2;
+    }
+    if (a == 0.0) {
+        *fail = 1;
+        return 0.0;
+    }
+    return (0.5 * M_PI) / a;
+}
+
+/* rigid_body.rigid_body_period */
+static double fp_period(const double *mo, double norm2, double energy, int *fail)
+{
+    double a = mo[0], b = mo[1], c = mo[2], two_e = 2.0 * energy, spread, k2_top, arg;
+    if (norm2 > (two_e * b)) {
+        spread = (c - b) * (norm2 - (two_e * a));
+        k2_top = (b - a) * ((two_e * c) - norm2);
+    } else {
+        spread = (a - b) * (norm2 - (two_e * c));
+        k2_top = (b - c) * ((two_e * a) - norm2);
+    }
+    if (!(spread > 0.0))
+        return INFINITY;
+    arg = ((a * b) * c) / spread;
+    if (!(arg >= 0.0)) {
+        *fail = 1;
+        return 0.0;
+    }
+    return (4.0 * fp_ellip_k(py_max(0.0, k2_top / spread), fail)) * sqrt(arg);
+}
+
+static const int FP_DIAGONAL[3] = {0, 3, 5};
+static const int FP_NEXT[3][2] = {{1, 2}, {2, 0}, {0, 1}};
+
+/* LoopRecord.add_sample for ring slot k; 0 ok, 1 where Python raises. */
+static int fp_add_sample(double *L, double time, const double *p, double energy,
+                         const fp_core *w, int k)
+{
+    double internal_norm = w->int_norm[k], sep = w->sep_inv[k];
+    const double *mo = w->moments[k], *f = w->fields[k];
+    double norm = L[L_NORM], excess, elapsed, counted, inverse_smallest, rate, last;
+    int above, fail = 0;
+    if (internal_norm > L[L_INTMAX])
+        L[L_INTMAX] = internal_norm;
+    excess = energy - (((0.5 * norm) * norm) * sep);
+    above = excess > 0.0;
+    if (above != (L[L_REGIME_SIGN] > 0))
+        L[L_CROSSED] = 1.0;
+    elapsed = time - L[L_SAMPLE_TIME];
+    counted = time - L[L_PERIOD_TIME];
+    if (counted >= L[L_PERIOD_STEP]) {
+        double period = fp_period(mo, norm * norm, energy, &fail);
+        if (fail || period == 0.0)
+            return 1;
+        L[L_PERIODS] = L[L_PERIODS] + (counted / period);
+        L[L_PERIOD_TIME] = time;
+        L[L_PERIOD_STEP] = period < INFINITY ? FP_PERIOD_STEP * period : 0.0;
+    }
+    if (mo[0] == 0.0)
+        return 1;
+    inverse_smallest = 1.0 / mo[0];
+    rate = (norm + internal_norm) / mo[0];
+    L[L_BOUND_INT] = L[L_BOUND_INT] + (elapsed * (rate > L[L_BOUND_RATE] ? rate : L[L_BOUND_RATE]));
+    L[L_BOUND_RATE] = rate;
+    if (inverse_smallest > L[L_INV_SMALLEST_MAX])
+        L[L_INV_SMALLEST_MAX] = inverse_smallest;
+    if (sep < L[L_SEP_MIN])
+        L[L_SEP_MIN] = sep;
+    else if (sep > L[L_SEP_MAX])
+        L[L_SEP_MAX] = sep;
+    last = L[L_EXCESS];
+    if (above != (last > 0.0) && L[L_HAS_CROSSING] == 0.0) {
+        double weight, previous;
+        if (last - excess == 0.0)
+            return 1;
+        weight = last / (last - excess);
+        L[L_HAS_CROSSING] = 1.0;
+        L[L_CROSS_TIME] = L[L_SAMPLE_TIME] + (weight * elapsed);
+        previous = L[L_SEP_INV];
+        L[L_CROSS_ENERGY] = ((0.5 * norm) * norm) * (previous + (weight * (sep - previous)));
+    }
+    L[L_EXCESS] = excess;
+    L[L_SEP_INV] = sep;
+    if (L[L_AXES0] >= 0.0) {
+        int i1 = (int)L[L_AXES0], i2 = (int)L[L_AXES1], i3 = (int)L[L_AXES2], j, kk;
+        double d1 = f[FP_DIAGONAL[i1]], d2 = f[FP_DIAGONAL[i2]], d3 = f[FP_DIAGONAL[i3]];
+        if (((fabs(f[1]) + fabs(f[2])) + fabs(f[4])) > (FP_DIAGONAL_SLACK * d1) ||
+                !(d1 > d2 && d2 > d3)) {
+            L[L_AXES0] = L[L_AXES1] = L[L_AXES2] = -1.0;
+        } else {
+            const double before[3] = {L[L_SMOM0], L[L_SMOM1], L[L_SMOM2]};
+            if ((before[i1] > 0.0) != (p[i1] > 0.0))
+                L[L_FLIP1] = 1.0;
+            if ((before[i3] > 0.0) != (p[i3] > 0.0))
+                L[L_FLIP3] = 1.0;
+            j = FP_NEXT[i1][0]; kk = FP_NEXT[i1][1];
+            if ((((before[j] * p[kk]) - (before[kk] * p[j])) * p[i1]) > 0.0)
+                L[L_REV1] = L[L_REV1] + 1.0;
+            j = FP_NEXT[i3][0]; kk = FP_NEXT[i3][1];
+            if ((((before[j] * p[kk]) - (before[kk] * p[j])) * p[i3]) < 0.0)
+                L[L_REV3] = L[L_REV3] + 1.0;
+        }
+    }
+    L[L_SMOM0] = p[0]; L[L_SMOM1] = p[1]; L[L_SMOM2] = p[2];
+    L[L_SAMPLE_TIME] = time;
+    return 0;
+}
+
+/* ------------------------------------------------------------------ interpolation.py */
+/* lagrange_weights(nodes, points) into W[P][m]: the same element-wise operations. */
+static void fp_weights(const double *x, int m, const double *s, int n_points, double *W)
+{
+    int i, j, l;
+    for (i = 0; i < n_points; i++) {
+        for (j = 0; j < m; j++) {
+            double acc = 0.0;
+            for (l = 0; l < m; l++) {
+                double factor = l == j ? 1.0 : (s[i] - x[l]) / (x[j] - x[l]);
+                acc = l == 0 ? factor : acc * factor;
+            }
+            W[i * m + j] = acc;
+        }
+    }
+}
+
+/* interpolate(W, values) into rows[P][9], summed left to right over the nodes. */
+static void fp_interpolate(const double *W, int m, int n_points, const fp_core *w, int lo,
+                           double *rows)
+{
+    int i, j, k;
+    for (i = 0; i < n_points; i++) {
+        const double *wi = W + i * m;
+        double *r = rows + 9 * i;
+        for (k = 0; k < 9; k++)
+            r[k] = wi[0] * w->fields[lo][k];
+        for (j = 1; j < m; j++) {
+            const double *v = w->fields[lo + j];
+            double wj = wi[j];
+            for (k = 0; k < 9; k++)
+                r[k] = r[k] + (wj * v[k]);
+        }
+    }
+}
+
+/* The node set's index, or -1 (then pending_nodes holds it for Python). */
+static int fp_find_nodes(FastPath *fp, const double *x, int m)
+{
+    int n, i;
+    for (n = 0; n < fp->n_sets; n++) {
+        if (fp->set_m[n] != m)
+            continue;
+        for (i = 0; i < m; i++) {
+            if (fp->set_nodes[n][i] != x[i])
+                break;
+        }
+        if (i == m)
+            return n;
+    }
+    fp->pending_m = m;
+    memcpy(fp->pending_nodes, x, sizeof(double) * (size_t)m);
+    return -1;
+}
+
+/* ------------------------------------------------------------------ estimator.py */
+static int fp_step(int tableau, double h, const double *p, const double *rows, double norm,
+                   const double *n, double *out)
+{
+    if (tableau == 0)
+        return core_dop853(h, p[0], p[1], p[2], rows, norm, n[0], n[1], n[2], out);
+    return core_dopri5(h, p[0], p[1], p[2], rows, norm, n[0], n[1], n[2], out);
+}
+
+/* _integrate_interval(end, last) without its rare branches; writes the state at the
+ * interval's end (stamp, attitude, momentum, omega) to *stamp_out and state[10]. */
+static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
+                       long long *stamp_out, double *state)
+{
+    long long first = last - fp->order + 1, t_left_ns, t_right_ns, span_ns, substeps = 0;
+    int lo, left, m, i, set, tab, rows_n;
+    double x[FP_MAXM], span, t_left, omega[3], speed, s, step_guess, rows[FP_MAXROWS * 9];
+    double Wbuf[FP_MAXROWS * FP_MAXM], points[FP_MAXROWS], out[6];
+    double *L = fp->has_loop ? w->loop : NULL, gauge[3];
+    const double *W;
+    const double unit_z[3] = {0.0, 0.0, 1.0};
+    if (first < 0)
+        first = 0;
+    lo = (int)(first - w->first_index);
+    left = (int)(end - 1 - first);
+    m = (int)(last - first + 1);
+    if (lo < 0 || m > FP_MAXM || lo + m > w->ring_len || left < 0 || left + 1 >= m)
+        return FP_FALLBACK;
+    t_left_ns = w->stamp[lo + left];
+    t_right_ns = w->stamp[lo + left + 1];
+    span_ns = t_right_ns - t_left_ns;
+    if (span_ns <= 0 || span_ns >= (1LL << 53))
+        return FP_FALLBACK;
+    for (i = 0; i < m; i++) {
+        long long d = w->stamp[lo + i] - t_left_ns;
+        if (d >= (1LL << 53) || d <= -(1LL << 53))
+            return FP_FALLBACK;
+        x[i] = (double)d / (double)span_ns;
+    }
+    set = fp_find_nodes(fp, x, m);
+    if (set < 0)
+        return FP_NODES;
+    if (!fp->set_good[set])
+        return FP_FALLBACK;      /* a gap: the stencil is lowered, by Python */
+    if (t_left_ns - fp->origin >= (1LL << 53) || t_right_ns - fp->origin >= (1LL << 53))
+        return FP_FALLBACK;
+    span = (double)span_ns * FP_NS;
+    t_left = (double)(t_left_ns - fp->origin) * FP_NS;
+    fp_omega_energy(w->fields[lo + left], w->mom, omega);
+    speed = sqrt(((omega[0] * omega[0]) + (omega[1] * omega[1])) + (omega[2] * omega[2]))
+            + 1e-300;
+    if (fp->integrator == 2)
+        w->tableau = (span * speed) < FP_AUTO_DOPRI5_TURN ? 1 : 0;
+    tab = w->tableau;
+    rows_n = FP_ROWS[tab];
+    step_guess = w->step_guess;
+    s = 0.0;
+    while (s < 1.0) {
+        double remaining = 1.0 - s, ratio, pieces, s_b, h, factor, error, att[4], mom[3];
+        double energy, time, duration;
+        int accepted, moved;
+        if (step_guess == 0.0)
+            return FP_FALLBACK;
+        ratio = ((remaining * span) / step_guess) - 1e-9;
+        if (!isfinite(ratio))
+            return FP_FALLBACK;
+        pieces = py_max(1.0, ceil(ratio));
+        s_b = pieces == 1.0 ? 1.0 : s + (remaining / pieces);
+        h = (s_b - s) * span;
+        if (s == 0.0 && s_b == 1.0) {
+            W = fp->set_w[set][tab];
+        } else {
+            for (i = 0; i < rows_n; i++)
+                points[i] = s + (FP_C[tab][i] * (s_b - s));
+            fp_weights(x, m, points, rows_n, Wbuf);
+            W = Wbuf;
+        }
+        fp_interpolate(W, m, rows_n, w, lo, rows);
+        if (L != NULL) {
+            gauge[0] = L[L_G0]; gauge[1] = L[L_G1]; gauge[2] = L[L_G2];
+        }
+        if (fp_step(tab, h, w->mom, rows, fp->norm != 0.0 ? fp->norm : 1.0,
+                    L != NULL ? gauge : unit_z, out))
+            return FP_FALLBACK;
+        substeps++;
+        if (substeps > fp->max_substeps)
+            return FP_FALLBACK;
+        /* AdaptiveStepper.control */
+        error = out[5];
+        if (error > 0) {
+            factor = FP_SAFETY * py_pow(fp->tolerance / error, FP_EXPONENT[tab]);
+        } else {
+            factor = FP_GROW_MAX;
+        }
+        if (error > fp->tolerance && h > FP_MIN_REJECTABLE_STEP) {
+            accepted = 0;
+            step_guess = h * py_max(FP_SHRINK_MIN, factor);
+        } else {
+            accepted = 1;
+            step_guess = h * py_min(FP_GROW_MAX, py_max(FP_SHRINK_MIN, factor));
+        }
+        w->step_guess = step_guess;
+        if (!accepted) {
+            w->n_rej++;
+            continue;
+        }
+        w->n_sub++;
+        if (fp_advance(fp, w->att, out, att, mom))
+            return FP_FALLBACK;
+        if (L != NULL && !(L[L_LASTG] >= 0.0)) {      /* return_in_step */
+            double gap2, g_end, scaled2;
+            fp_return_terms(L, rows + 9 * (rows_n - 1), mom, &gap2, &g_end, &scaled2);
+            if (!(g_end < 0.0 || gap2 >= (py_pow(fp->closure, 2.0) * L[L_MAXGAP2])))
+                return FP_FALLBACK;               /* a return: closed by Python (brentq) */
+        }
+        /* _commit */
+        time = s_b < 1.0 ? t_left + (s_b * span) : (double)(t_right_ns - fp->origin) * FP_NS;
+        memcpy(w->att, att, sizeof att);
+        memcpy(w->mom, mom, sizeof mom);
+        duration = time - w->time;
+        w->time = time;
+        energy = fp_omega_energy(rows + 9 * (rows_n - 1), mom, NULL);
+        w->energy = energy;
+        if (L != NULL) {
+            moved = fp_add_step(L, out[3], out[4], energy, rows + 9 * (rows_n - 1), mom,
+                                duration);
+            if (moved < 0)
+                return FP_FALLBACK;
+            w->n_gauge += moved;
+        }
+        s = s_b;
+    }
+    {
+        int right = lo + left + 1;
+        double energy = fp_omega_energy(w->fields[right], w->mom, omega);
+        if (L != NULL) {
+            if (fp_add_sample(L, w->time, w->mom, energy, w, right))
+                return FP_FALLBACK;
+            if (L[L_PERIODS] >= fp->open_arc)
+                return FP_FALLBACK;               /* an open arc: closed by Python */
+        }
+    }
+    *stamp_out = t_right_ns;
+    memcpy(state, w->att, 4 * sizeof(double));
+    memcpy(state + 4, w->mom, 3 * sizeof(double));
+    memcpy(state + 7, omega, 3 * sizeof(double));
+    return FP_OK;
+}
+
+/* feed() of one sample on the work copy; up to max_out states written. */
+static int fp_sample(FastPath *fp, fp_core *w, long long stamp, const double *inertia,
+                     const double *internal, long long *stamps, double *states, int max_out,
+                     int *n_out)
+{
+    int k, status;
+    if (stamp <= w->last_stamp)
+        return FP_FALLBACK;
+    if (w->ring_len == fp->cap) {     /* the deque drops its oldest sample */
+        memmove(w->stamp, w->stamp + 1, sizeof(long long) * (size_t)(fp->cap - 1));
+        memmove(w->fields, w->fields + 1, sizeof(w->fields[0]) * (size_t)(fp->cap - 1));
+        memmove(w->sep_inv, w->sep_inv + 1, sizeof(double) * (size_t)(fp->cap - 1));
+        memmove(w->int_norm, w->int_norm + 1, sizeof(double) * (size_t)(fp->cap - 1));
+        memmove(w->moments, w->moments + 1, sizeof(w->moments[0]) * (size_t)(fp->cap - 1));
+        w->ring_len--;
+        w->first_index++;
+    }
+    k = w->ring_len;
+    if (fp_prepare(fp, inertia, internal, w, k))
+        return FP_FALLBACK;
+    w->stamp[k] = stamp;
+    w->ring_len++;
+    w->accepted++;
+    w->last_stamp = stamp;
+    w->count++;
+    if (w->count < fp->order)
+        return FP_FALLBACK;            /* warm-up */
+    *n_out = 0;
+    while (w->next_end <= w->count - 1 - fp->lookahead) {
+        if (*n_out >= max_out)
+            return FP_FULL;
+        status = fp_interval(fp, w, w->next_end, w->count - 1, stamps + *n_out,
+                             states + 10 * *n_out);
+        if (status != FP_OK)
+            return status;
+        (*n_out)++;
+        w->next_end++;
+    }
+    /* _check_finite */
+    if (!isfinite(w->att[0] + w->att[1] + w->att[2] + w->att[3] + w->mom[0] + w->mom[1]
+                  + w->mom[2] + w->energy))
+        return FP_FALLBACK;
+    return FP_OK;
+}
+
+/* ------------------------------------------------------------------ the Python type */
+static int fp_doubles(PyObject *seq, double *out, Py_ssize_t n)
+{
+    PyObject *fast = PySequence_Fast(seq, "expected a sequence");
+    Py_ssize_t i;
+    int ok = 1;
+    if (fast == NULL) {
+        PyErr_Clear();
+        return 0;
+    }
+    if (PySequence_Fast_GET_SIZE(fast) != n) {
+        ok = 0;
+    } else {
+        PyObject **items = PySequence_Fast_ITEMS(fast);
+        for (i = 0; i < n && ok; i++)
+            ok = sp_float(items[i], &out[i]);
+    }
+    Py_DECREF(fast);
+    return ok;
+}
+
+static PyObject *fp_doubles_tuple(const double *v, int n)
+{
+    PyObject *t = PyTuple_New(n);
+    int i;
+    if (t == NULL)
+        return NULL;
+    for (i = 0; i < n; i++) {
+        PyObject *x = PyFloat_FromDouble(v[i]);
+        if (x == NULL) {
+            Py_DECREF(t);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(t, i, x);
+    }
+    return t;
+}
+
+static void fp_dealloc(PyObject *self) { PyObject_Free(self); }
+
+static PyTypeObject FastPathType;
+
+/* new(order, lookahead, integrator, tolerance, max_substeps, closure, open_arc, triangle) */
+static PyObject *fp_new(PyObject *mod, PyObject *args)
+{
+    FastPath *fp;
+    int order, lookahead, integrator;
+    long long max_substeps;
+    double tolerance, closure, open_arc, triangle;
+    (void)mod;
+    if (!PyArg_ParseTuple(args, "iiidLddd", &order, &lookahead, &integrator, &tolerance,
+                          &max_substeps, &closure, &open_arc, &triangle))
+        return NULL;
+    if (order < 2 || order > FP_MAXM || lookahead < 0 || order + lookahead + 1 > FP_CAP ||
+            integrator < 0 || integrator > 2) {
+        Py_RETURN_NONE;         /* outside what the fast path supports: Python only */
+    }
+    fp = PyObject_New(FastPath, &FastPathType);
+    if (fp == NULL)
+        return NULL;
+    memset((char *)fp + sizeof(PyObject), 0, sizeof(FastPath) - sizeof(PyObject));
+    fp->order = order;
+    fp->lookahead = lookahead;
+    fp->cap = order + lookahead + 1;
+    fp->integrator = integrator;
+    fp->tolerance = tolerance;
+    fp->max_substeps = max_substeps;
+    fp->closure = closure;
+    fp->open_arc = open_arc;
+    fp->triangle = triangle;
+    return (PyObject *)fp;
+}
+
+/* load(origin, spatial, norm, (att4, mom3, time, step_guess, energy),
+ *      (count, first_index, next_end, last_stamp, tableau),
+ *      [(stamp, fields9, separatrix_inverse, internal_norm, moments3)], loop or None) */
+static PyObject *fp_load(PyObject *self, PyObject *args)
+{
+    FastPath *fp = (FastPath *)self;
+    long long origin, ints[5];
+    PyObject *spatial, *dstate, *istate, *ring, *loop;
+    double norm, d[10];
+    fp_core *w = &fp->core;
+    Py_ssize_t i, n;
+    fp->loaded = 0;
+    if (!PyArg_ParseTuple(args, "LOdOOOO", &origin, &spatial, &norm, &dstate, &istate, &ring,
+                          &loop))
+        return NULL;
+    if (!fp_doubles(spatial, fp->spatial, 3) || !fp_doubles(dstate, d, 10) ||
+            !PyArg_ParseTuple(istate, "LLLLL", &ints[0], &ints[1], &ints[2], &ints[3],
+                              &ints[4]) || !PyList_Check(ring)) {
+        PyErr_SetString(PyExc_ValueError, "load: bad state");
+        return NULL;
+    }
+    n = PyList_GET_SIZE(ring);
+    if (n > fp->cap) {
+        PyErr_SetString(PyExc_ValueError, "load: too many samples");
+        return NULL;
+    }
+    memset(w, 0, sizeof *w);
+    fp->origin = origin;
+    fp->norm = norm;
+    memcpy(w->att, d, 4 * sizeof(double));
+    memcpy(w->mom, d + 4, 3 * sizeof(double));
+    w->time = d[7]; w->step_guess = d[8]; w->energy = d[9];
+    w->count = ints[0]; w->first_index = ints[1]; w->next_end = ints[2];
+    w->last_stamp = ints[3]; w->tableau = (int)ints[4];
+    for (i = 0; i < n; i++) {
+        PyObject *fields, *moments;
+        if (!PyArg_ParseTuple(PyList_GET_ITEM(ring, i), "LOddO", &w->stamp[i], &fields,
+                              &w->sep_inv[i], &w->int_norm[i], &moments) ||
+                !fp_doubles(fields, w->fields[i], 9) || !fp_doubles(moments, w->moments[i], 3)) {
+            PyErr_SetString(PyExc_ValueError, "load: bad sample");
+            return NULL;
+        }
+    }
+    w->ring_len = (int)n;
+    fp->has_loop = loop != Py_None;
+    if (fp->has_loop && !fp_doubles(loop, w->loop, L_N)) {
+        PyErr_SetString(PyExc_ValueError, "load: bad loop record");
+        return NULL;
+    }
+    fp->loaded = 1;
+    Py_RETURN_NONE;
+}
+
+/* dump() -> the load() arguments after the origin, spatial and norm, as tuples. */
+static PyObject *fp_dump(PyObject *self, PyObject *noargs)
+{
+    FastPath *fp = (FastPath *)self;
+    fp_core *w = &fp->core;
+    double d[10];
+    PyObject *ring, *dstate, *istate, *loop;
+    int i;
+    (void)noargs;
+    memcpy(d, w->att, 4 * sizeof(double));
+    memcpy(d + 4, w->mom, 3 * sizeof(double));
+    d[7] = w->time; d[8] = w->step_guess; d[9] = w->energy;
+    ring = PyList_New(w->ring_len);
+    if (ring == NULL)
+        return NULL;
+    for (i = 0; i < w->ring_len; i++) {
+        PyObject *item = Py_BuildValue("(LNddN)", w->stamp[i],
+                                       fp_doubles_tuple(w->fields[i], 9), w->sep_inv[i],
+                                       w->int_norm[i], fp_doubles_tuple(w->moments[i], 3));
+        if (item == NULL) {
+            Py_DECREF(ring);
+            return NULL;
+        }
+        PyList_SET_ITEM(ring, i, item);
+    }
+    dstate = fp_doubles_tuple(d, 10);
+    istate = Py_BuildValue("(LLLLi)", w->count, w->first_index, w->next_end, w->last_stamp,
+                           w->tableau);
+    if (fp->has_loop) {
+        loop = fp_doubles_tuple(w->loop, L_N);
+    } else {
+        Py_INCREF(Py_None);
+        loop = Py_None;
+    }
+    return Py_BuildValue("(NNNN)", dstate, istate, ring, loop);
+}
+
+/* take_work() -> (accepted, substeps, rejected substeps, gauge changes) since the last
+ * call (then zeroed). */
+static PyObject *fp_take_work(PyObject *self, PyObject *noargs)
+{
+    fp_core *w = &((FastPath *)self)->core;
+    PyObject *out = Py_BuildValue("(LLLL)", w->accepted, w->n_sub, w->n_rej, w->n_gauge);
+    (void)noargs;
+    w->accepted = w->n_sub = w->n_rej = w->n_gauge = 0;
+    return out;
+}
+
+/* pending_nodes() -> the stencil nodes last met that are not known yet. */
+static PyObject *fp_pending(PyObject *self, PyObject *noargs)
+{
+    FastPath *fp = (FastPath *)self;
+    (void)noargs;
+    return fp_doubles_tuple(fp->pending_nodes, fp->pending_m);
+}
+
+/* add_nodes(nodes, good): remember whether a node set is well conditioned (Python's
+ * conditioned_stencil keeps all of them); its [0, 1] weights are computed here. */
+static PyObject *fp_add_nodes(PyObject *self, PyObject *args)
+{
+    FastPath *fp = (FastPath *)self;
+    PyObject *nodes;
+    int good, slot, tab;
+    Py_ssize_t m;
+    if (!PyArg_ParseTuple(args, "Op", &nodes, &good))
+        return NULL;
+    m = PySequence_Size(nodes);
+    if (m < 2 || m > FP_MAXM) {
+        PyErr_SetString(PyExc_ValueError, "add_nodes: bad node count");
+        return NULL;
+    }
+    if (fp->n_sets < FP_NODESETS) {
+        slot = fp->n_sets++;
+    } else {
+        slot = fp->next_set;
+        fp->next_set = (fp->next_set + 1) % FP_NODESETS;
+    }
+    fp->set_m[slot] = 0;  /* invalid until filled */
+    if (!fp_doubles(nodes, fp->set_nodes[slot], m)) {
+        PyErr_SetString(PyExc_ValueError, "add_nodes: nodes must be floats");
+        return NULL;
+    }
+    for (tab = 0; tab < 2; tab++)
+        fp_weights(fp->set_nodes[slot], (int)m, FP_C[tab], FP_ROWS[tab], fp->set_w[slot][tab]);
+    fp->set_m[slot] = (int)m;
+    fp->set_good[slot] = good;
+    Py_RETURN_NONE;
+}
+
+/* feed(stamp_ns, inertia, internal) -> a tuple of states (stamp, attitude, momentum,
+ * omega), or FP_FALLBACK / FP_NODES (an int: nothing changed). */
+static PyObject *fp_feed(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    FastPath *fp = (FastPath *)self;
+    long long stamp, stamps[4];
+    double inertia[6], internal[3], states[40];
+    int status, n_out = 0, i;
+    fp_core *w;
+    PyObject *out;
+    if (nargs != 3 || !fp->loaded)
+        return PyLong_FromLong(FP_FALLBACK);
+    stamp = PyLong_AsLongLong(args[0]);
+    if (stamp == -1 && PyErr_Occurred()) {
+        PyErr_Clear();
+        return PyLong_FromLong(FP_FALLBACK);
+    }
+    if (!fp_doubles(args[1], inertia, 6) || !fp_doubles(args[2], internal, 3))
+        return PyLong_FromLong(FP_FALLBACK);
+    w = PyMem_Malloc(sizeof(fp_core));
+    if (w == NULL)
+        return PyErr_NoMemory();
+    memcpy(w, &fp->core, sizeof(fp_core));
+    status = fp_sample(fp, w, stamp, inertia, internal, stamps, states, 4, &n_out);
+    if (status != FP_OK) {
+        PyMem_Free(w);
+        return PyLong_FromLong(status == FP_NODES ? FP_NODES : FP_FALLBACK);
+    }
+    memcpy(&fp->core, w, sizeof(fp_core));
+    PyMem_Free(w);
+    out = PyTuple_New(n_out);
+    if (out == NULL)
+        return NULL;
+    for (i = 0; i < n_out; i++) {
+        const double *v = states + 10 * i;
+        PyObject *item = Py_BuildValue("(LNNN)", stamps[i], fp_doubles_tuple(v, 4),
+                                       fp_doubles_tuple(v + 4, 3), fp_doubles_tuple(v + 7, 3));
+        if (item == NULL) {
+            Py_DECREF(out);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(out, i, item);
+    }
+    return out;
+}
+
+static int fp_buffer(PyObject *o, Py_buffer *view, const char *format, Py_ssize_t width,
+                     Py_ssize_t *rows)
+{
+    if (PyObject_GetBuffer(o, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0)
+        return 0;
+    if (view->itemsize != 8 || view->format == NULL || strcmp(view->format, format) != 0 ||
+            view->len % (8 * width) != 0) {
+        PyBuffer_Release(view);
+        PyErr_SetString(PyExc_ValueError, "feed_block: arrays of the wrong type or shape");
+        return 0;
+    }
+    *rows = view->len / (8 * width);
+    return 1;
+}
+
+/* feed_block(stamps, inertia, internal, start, out_stamp, out_att, out_mom, out_omega,
+ *            out_index, out_pos) -> (next sample, next output row, status)
+ * Feeds samples from ``start`` while they are handled; stops at the first that is not
+ * (status FP_FALLBACK or FP_NODES: nothing of it changed), at the end (FP_OK) or when the
+ * outputs are full (FP_FULL). */
+static PyObject *fp_feed_block(PyObject *self, PyObject *args)
+{
+    FastPath *fp = (FastPath *)self;
+    PyObject *objs[8];
+    Py_buffer views[8];
+    static const char *const formats[8] = {"l", "d", "d", "l", "d", "d", "d", "l"};
+    static const Py_ssize_t widths[8] = {1, 6, 3, 1, 4, 3, 3, 1};
+    Py_ssize_t rows[8], start, pos, i;
+    int k, got = 0, status = FP_OK;
+    fp_core *w;
+    if (!PyArg_ParseTuple(args, "OOOnOOOOOn", &objs[0], &objs[1], &objs[2], &start, &objs[3],
+                          &objs[4], &objs[5], &objs[6], &objs[7], &pos))
+        return NULL;
+    for (k = 0; k < 8; k++) {
+        const char *format = formats[k];
+        if (format[0] == 'l' && sizeof(long) != 8)
+            format = "q";
+        if (!fp_buffer(objs[k], &views[k], format, widths[k], &rows[k]))
+            goto done;
+        got++;
+    }
+    if (rows[1] != rows[0] || rows[2] != rows[0] || rows[4] != rows[3] || rows[5] != rows[3] ||
+            rows[6] != rows[3] || rows[7] != rows[3]) {
+        PyErr_SetString(PyExc_ValueError, "feed_block: arrays of different lengths");
+        goto done;
+    }
+    if (!fp->loaded) {
+        status = FP_FALLBACK;
+        goto done;
+    }
+    w = PyMem_Malloc(sizeof(fp_core));
+    if (w == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    {
+        const long long *stamps = views[0].buf;
+        const double *inertia = views[1].buf, *internal = views[2].buf;
+        long long *o_stamp = views[3].buf, *o_index = views[7].buf;
+        double *o_att = views[4].buf, *o_mom = views[5].buf, *o_omega = views[6].buf;
+        long long st[4];
+        double states[40];
+        for (i = start; i < rows[0]; i++) {
+            int n_out = 0, j;
+            memcpy(w, &fp->core, sizeof(fp_core));
+            status = fp_sample(fp, w, stamps[i], inertia + 6 * i, internal + 3 * i, st,
+                               states, 4, &n_out);
+            if (status == FP_OK && pos + n_out > rows[3])
+                status = FP_FULL;
+            if (status != FP_OK)
+                break;
+            memcpy(&fp->core, w, sizeof(fp_core));
+            for (j = 0; j < n_out; j++, pos++) {
+                const double *v = states + 10 * j;
+                o_stamp[pos] = st[j];
+                o_index[pos] = i;
+                memcpy(o_att + 4 * pos, v, 4 * sizeof(double));
+                memcpy(o_mom + 3 * pos, v + 4, 3 * sizeof(double));
+                memcpy(o_omega + 3 * pos, v + 7, 3 * sizeof(double));
+            }
+        }
+        start = i;
+    }
+    PyMem_Free(w);
+done:
+    for (k = 0; k < got; k++)
+        PyBuffer_Release(&views[k]);
+    if (PyErr_Occurred())
+        return NULL;
+    return Py_BuildValue("(nni)", start, pos, status);
+}
+
+static PyMethodDef fp_methods[] = {
+    {"load", fp_load, METH_VARARGS, "Load the estimator state (Python -> C)."},
+    {"dump", fp_dump, METH_NOARGS, "The estimator state (C -> Python)."},
+    {"take_work", fp_take_work, METH_NOARGS, "Counters since the last call."},
+    {"pending_nodes", fp_pending, METH_NOARGS, "The stencil nodes to be vetted."},
+    {"add_nodes", fp_add_nodes, METH_VARARGS, "Remember a vetted stencil node set."},
+    {"feed", (PyCFunction)(void (*)(void))fp_feed, METH_FASTCALL, "Feed one sample."},
+    {"feed_block", fp_feed_block, METH_VARARGS, "Feed samples from arrays."},
+    {NULL, NULL, 0, NULL}
+};
+
+static PyTypeObject FastPathType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "satphase.core._rkmk.FastPath",
+    .tp_basicsize = sizeof(FastPath),
+    .tp_dealloc = fp_dealloc,
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "The compiled estimator's state (see satphase.core.estimator).",
+    .tp_methods = fp_methods,
+};
+
+static int fp_exec(PyObject *module)
+{
+    PyObject *layout;
+    int i;
+    if (PyType_Ready(&FastPathType) < 0)
+        return -1;
+    layout = PyTuple_New(L_N);
+    if (layout == NULL)
+        return -1;
+    for (i = 0; i < L_N; i++) {
+        PyObject *name = PyUnicode_FromString(LOOP_LAYOUT[i]);
+        if (name == NULL) {
+            Py_DECREF(layout);
+            return -1;
+        }
+        PyTuple_SET_ITEM(layout, i, name);
+    }
+    if (PyModule_AddObject(module, "LOOP_LAYOUT", layout) < 0) {
+        Py_DECREF(layout);
+        return -1;
+    }
+    if (PyModule_AddIntConstant(module, "FALLBACK", FP_FALLBACK) < 0 ||
+            PyModule_AddIntConstant(module, "NODES", FP_NODES) < 0 ||
+            PyModule_AddIntConstant(module, "FULL", FP_FULL) < 0)
+        return -1;
+    return 0;
+}
+
+#define FASTPATH_METHODS \
+    {"new_fast_path", fp_new, METH_VARARGS, \
+     "new_fast_path(order, lookahead, integrator, tolerance, max_substeps, closure, " \
+     "open_arc, triangle): the compiled estimator's state, or None if unsupported."},
