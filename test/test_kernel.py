@@ -15,6 +15,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -25,8 +26,8 @@ from satphase.core.config import EstimatorConfig
 from satphase.core.estimator import AttitudeEstimator
 from satphase.core.integrator import PYTHON_STEPS, STEP_SOURCES, TABLEAUS, AdaptiveStepper
 from satphase.core.scenarios import SCENARIO_NAMES, make_scenario
-from satphase.core.types import TelemetrySample
-from satphase.errors import ParameterError
+from satphase.core.types import FeedResult, TelemetrySample
+from satphase.errors import ParameterError, SatphaseError
 
 ROOT = Path(__file__).resolve().parent.parent
 NOT_BUILT = kernel.compiled_unavailable()
@@ -174,18 +175,45 @@ def _perturbed(samples: list[TelemetrySample], budget_breaker: bool) -> list[Tel
     return out
 
 
-def _run(samples: list[TelemetrySample], parameters: dict[str, Any]) -> tuple[Any, ...]:
-    estimator = AttitudeEstimator(EstimatorConfig.from_parameters(parameters))
-    verdicts = []
-    states, loops = [], []
-    for sample in samples:
-        out = estimator.feed(sample)
-        verdicts.append((out.accepted, out.reason, out.detail))
-        states += out.states
-        loops += out.loops
+def _finish(estimator: AttitudeEstimator) -> FeedResult:
+    """finish(), without its substeps (they hold each kernel's own step function)."""
     out = estimator.finish()
-    return (states + out.states, loops + out.loops, verdicts, estimator.rejections,
-            estimator.substeps, estimator.rejected_substeps, estimator.gauge_changes)
+    out.substeps = []
+    return out
+
+
+def _results(estimator: AttitudeEstimator, samples: list[TelemetrySample], mode: str,
+             reset_at: int | None = None) -> list[FeedResult]:
+    """The FeedResult of each sample: ``feed`` (with substeps), ``fast`` (feed without
+    substeps: the compiled path) or ``block`` (feed_block in two blocks, split at the reset
+    or in the middle); ``reset_at``: reset the estimator before that sample."""
+    split = len(samples) // 2 if reset_at is None else reset_at
+    out: list[FeedResult] = []
+    for part, chunk in enumerate((samples[:split], samples[split:])):
+        if part == 1 and reset_at is not None:
+            out.append(_finish(estimator))
+            estimator.reset()
+        if mode == 'block':
+            block = estimator.feed_block(
+                np.array([s.stamp_ns for s in chunk], dtype=np.int64),
+                np.array([s.inertia for s in chunk], dtype=np.float64).reshape(-1, 6),
+                np.array([s.internal_momentum for s in chunk], dtype=np.float64).reshape(-1, 3))
+            out += block.feed_results(len(chunk))
+        else:
+            out += [estimator.feed(s, need_substeps=mode == 'feed') for s in chunk]
+    return out
+
+
+def _run(samples: list[TelemetrySample], parameters: dict[str, Any], mode: str = 'feed',
+         reset_at: int | None = None) -> tuple[Any, ...]:
+    estimator = AttitudeEstimator(EstimatorConfig.from_parameters(parameters))
+    results = _results(estimator, samples, mode, reset_at) + [_finish(estimator)]
+    states = [state for out in results for state in out.states]
+    loops = [loop for out in results for loop in out.loops]
+    verdicts = [(out.accepted, out.reason, out.detail, out.withdrawn) for out in results]
+    return (states, loops, verdicts, estimator.rejections, estimator.accepted,
+            estimator.substeps, estimator.rejected_substeps, estimator.gauge_changes,
+            results if mode != 'feed' else None)
 
 
 @needs_compiled
@@ -210,6 +238,69 @@ def test_estimator_runs_are_bit_identical(name, rate):
             assert set(python[3]) == rejected
             if not extra:
                 assert python[1], 'no loop closed: the loop events compared are empty'
+            # Without substeps: the compiled estimator (feed and feed_block) runs.
+            reference = _run(samples, {**parameters, 'kernel': 'python'}, 'fast')
+            assert reference[:-1] == python[:-1], (integrator, extra)
+            for mode in ('fast', 'block'):
+                fast = _run(samples, {**parameters, 'kernel': 'compiled'}, mode)
+                assert fast == reference, (integrator, extra, mode)
+
+
+@needs_compiled
+@pytest.mark.parametrize('mode', ['fast', 'block'])
+def test_compiled_estimator_handles_the_common_case(mode, monkeypatch):
+    """The compiled path takes most samples (else the bit identity above would prove
+    nothing about it): warm-up and loop closures only go to the reference."""
+    initial, samples = _stream('rigid', 10)
+    calls = []
+    original = AttitudeEstimator._feed_reference
+
+    def counted(self: AttitudeEstimator, sample: TelemetrySample) -> FeedResult:
+        calls.append(sample.stamp_ns)
+        return original(self, sample)
+
+    monkeypatch.setattr(AttitudeEstimator, '_feed_reference', counted)
+    out = _run(samples, {**initial, 'kernel': 'compiled'}, mode)
+    assert out[1], 'no loop closed'
+    order = EstimatorConfig.from_parameters(initial).interpolation_order
+    # Warm-up (order - 1 samples, then the first interval's) and one sample per event.
+    assert len(calls) <= order + 2 * len(out[1]) + 2, (len(calls), len(samples))
+
+
+@needs_compiled
+@pytest.mark.parametrize('name', ['antenna_axis3', 'rigid'])
+def test_feed_block_is_feed_sample_by_sample_with_resets(name):
+    initial, plain = _stream(name, 100)
+    samples = _perturbed(plain, False)
+    for lookahead in (0, 2):
+        parameters = {**initial, 'interpolation_lookahead': lookahead}
+        for reset_at in (len(samples) // 3, 2 * len(samples) // 3):
+            reference = _run(samples, {**parameters, 'kernel': 'python'}, 'fast', reset_at)
+            for mode in ('fast', 'block'):
+                assert _run(samples, {**parameters, 'kernel': 'compiled'}, mode,
+                            reset_at) == reference, (lookahead, reset_at, mode)
+
+
+@needs_compiled
+def test_feed_block_arrays_and_states_agree():
+    initial, samples = _stream('rigid', 10)
+    estimator = AttitudeEstimator(EstimatorConfig.from_parameters(
+        {**initial, 'kernel': 'compiled'}))
+    block = estimator.feed_block([s.stamp_ns for s in samples],
+                                 [s.inertia for s in samples],
+                                 [s.internal_momentum for s in samples])
+    states = block.states()
+    assert len(states) == len(samples) == block.stamps.shape[0]   # causal: one per sample
+    assert block.attitude.shape == (len(states), 4) and block.omega.shape == (len(states), 3)
+    assert [s.stamp_ns for s in states] == [s.stamp_ns for s in samples]
+    # The first state comes with the second sample (once its interval is vetted); the next
+    # intervals wait for a full stencil, then come with its last sample.
+    order = estimator.config.interpolation_order
+    assert block.sample_index.tolist() == [1] + [order - 1] * (order - 1) + list(
+        range(order, len(samples)))
+    assert all(record.loops for _, record in block.records[1:])
+    with pytest.raises(SatphaseError, match='feed_block'):
+        estimator.feed_block([1, 2], [[1.0] * 6], [[0.0] * 3] * 2)
 
 
 # ------------------------------------------------------------------ the kernel parameter
@@ -263,3 +354,23 @@ def test_compiled_kernel_is_chosen_when_built():
     assert stepper.kernel == 'compiled' and stepper.step is not PYTHON_STEPS['dop853']
     stepper.begin_interval(0.001, 1.0)    # auto: dopri5 on short turns, compiled too
     assert stepper.step is kernel.step_functions('compiled')['dopri5']
+
+
+@needs_compiled
+@settings(derandomize=True, max_examples=300, deadline=None)
+@given(a=st.floats(-2.0, 0.0), b=st.floats(0.01, 3.0), c=st.floats(-1.0, 1.0),
+       k=st.integers(1, 5))
+def test_compiled_brentq_is_scipys(a, b, c, k):
+    """The loop return's root search in C repeats scipy.optimize.brentq step for step
+    (the same root to the bit, or None where scipy raises)."""
+    from scipy.optimize import brentq
+    module = kernel.fast_path_module('compiled')
+
+    def f(x: float) -> float:
+        return math.tanh(k * (x - c)) + 0.1 * x ** 3
+
+    try:
+        expected = brentq(f, a, b, xtol=1e-14, rtol=8.9e-16, maxiter=200)
+    except (ValueError, RuntimeError):
+        expected = None
+    assert module.brent_root(f, a, b, 1e-14, 8.9e-16, 200) == expected

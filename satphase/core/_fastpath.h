@@ -215,7 +215,7 @@ static inline double fp_triangle(const double *a, const double *b, const double 
 }
 
 /* _advance: (attitude, momentum) after the increment u; 0 ok, 1 where Python raises. */
-static int fp_advance(const FastPath *fp, const double *att, const double *u, double *a_out,
+static int fp_advance(const double *spatial, const double *att, const double *u, double *a_out,
                       double *m_out)
 {
     double ux = u[0], uy = u[1], uz = u[2], angle2, angle, s, c, q[4], r[4], n2, inv;
@@ -240,7 +240,7 @@ static int fp_advance(const FastPath *fp, const double *att, const double *u, do
         return 1;
     inv = 1.0 / n2;
     a_out[0] = r[0] * inv; a_out[1] = r[1] * inv; a_out[2] = r[2] * inv; a_out[3] = r[3] * inv;
-    fp_quat_rotate(-a_out[0], -a_out[1], -a_out[2], a_out[3], fp->spatial, m_out);
+    fp_quat_rotate(-a_out[0], -a_out[1], -a_out[2], a_out[3], spatial, m_out);
     return 0;
 }
 
@@ -258,20 +258,26 @@ static inline double fp_omega_energy(const double *f, const double *p, double *o
 
 /* ------------------------------------------------------------------ loops.py */
 /* LoopRecord._return_terms */
-static inline void fp_return_terms(const double *L, const double *f, const double *p,
-                                   double *gap2, double *g, double *scaled2)
+static inline void fp_return_terms_of(const double *start, double inv, const double *f,
+                                      const double *p, double *gap2, double *g,
+                                      double *scaled2)
 {
     double px = p[0], py = p[1], pz = p[2];
     double wx = (((f[0] * px) + (f[1] * py)) + (f[2] * pz)) - f[6];
     double wy = (((f[1] * px) + (f[3] * py)) + (f[4] * pz)) - f[7];
     double wz = (((f[2] * px) + (f[4] * py)) + (f[5] * pz)) - f[8];
-    double dx = px - L[L_SM0], dy = py - L[L_SM1], dz = pz - L[L_SM2];
+    double dx = px - start[0], dy = py - start[1], dz = pz - start[2];
     double rx = (py * wz) - (pz * wy), ry = (pz * wx) - (px * wz), rz = (px * wy) - (py * wx);
-    double inv = L[L_INVERSE_NORM];
     double sx = rx * inv, sy = ry * inv, sz = rz * inv;
     *gap2 = ((dx * dx) + (dy * dy)) + (dz * dz);
     *g = ((dx * rx) + (dy * ry)) + (dz * rz);
     *scaled2 = ((sx * sx) + (sy * sy)) + (sz * sz);
+}
+
+static inline void fp_return_terms(const double *L, const double *f, const double *p,
+                                   double *gap2, double *g, double *scaled2)
+{
+    fp_return_terms_of(L + L_SM0, L[L_INVERSE_NORM], f, p, gap2, g, scaled2);
 }
 
 /* LoopRecord.add_step; returns whether the gauge moved, -1 where Python raises. */
@@ -450,18 +456,22 @@ static void fp_weights(const double *x, int m, const double *s, int n_points, do
 static void fp_interpolate(const double *W, int m, int n_points, const fp_core *w, int lo,
                            double *rows)
 {
-    int i, j, k;
+    int i, j;
     for (i = 0; i < n_points; i++) {
-        const double *wi = W + i * m;
-        double *r = rows + 9 * i;
-        for (k = 0; k < 9; k++)
-            r[k] = wi[0] * w->fields[lo][k];
+        const double *wi = W + i * m, *v = w->fields[lo];
+        double *r = rows + 9 * i, w0 = wi[0];
+        /* nine accumulators in registers; each is summed left to right over j */
+        double r0 = w0 * v[0], r1 = w0 * v[1], r2 = w0 * v[2], r3 = w0 * v[3], r4 = w0 * v[4];
+        double r5 = w0 * v[5], r6 = w0 * v[6], r7 = w0 * v[7], r8 = w0 * v[8];
         for (j = 1; j < m; j++) {
-            const double *v = w->fields[lo + j];
             double wj = wi[j];
-            for (k = 0; k < 9; k++)
-                r[k] = r[k] + (wj * v[k]);
+            v = w->fields[lo + j];
+            r0 = r0 + (wj * v[0]); r1 = r1 + (wj * v[1]); r2 = r2 + (wj * v[2]);
+            r3 = r3 + (wj * v[3]); r4 = r4 + (wj * v[4]); r5 = r5 + (wj * v[5]);
+            r6 = r6 + (wj * v[6]); r7 = r7 + (wj * v[7]); r8 = r8 + (wj * v[8]);
         }
+        r[0] = r0; r[1] = r1; r[2] = r2; r[3] = r3; r[4] = r4; r[5] = r5; r[6] = r6;
+        r[7] = r7; r[8] = r8;
     }
 }
 
@@ -591,7 +601,7 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
             continue;
         }
         w->n_sub++;
-        if (fp_advance(fp, w->att, out, att, mom))
+        if (fp_advance(fp->spatial, w->att, out, att, mom))
             return FP_FALLBACK;
         if (L != NULL && !(L[L_LASTG] >= 0.0)) {      /* return_in_step */
             double gap2, g_end, scaled2;
@@ -1080,7 +1090,269 @@ static int fp_exec(PyObject *module)
     return 0;
 }
 
+/* stage_rows(nodes, values, points) -> interpolate(lagrange_weights(nodes, points), values)
+ * as a list of lists: the same arithmetic (values: float64[m, 9], C-contiguous). */
+static PyObject *fp_stage_rows(PyObject *mod, PyObject *args)
+{
+    PyObject *nodes, *values, *points, *out = NULL;
+    Py_buffer view;
+    double x[FP_MAXM], s[FP_MAXROWS], W[FP_MAXROWS * FP_MAXM], rows[FP_MAXROWS * 9];
+    Py_ssize_t m, n, i, j, k;
+    (void)mod;
+    if (!PyArg_ParseTuple(args, "OOO", &nodes, &values, &points))
+        return NULL;
+    m = PySequence_Size(nodes);
+    n = PySequence_Size(points);
+    if (m < 1 || m > FP_MAXM || n < 1 || n > FP_MAXROWS || !fp_doubles(nodes, x, m) ||
+            !fp_doubles(points, s, n)) {
+        PyErr_SetString(PyExc_ValueError, "stage_rows: bad nodes or points");
+        return NULL;
+    }
+    if (PyObject_GetBuffer(values, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
+        return NULL;
+    if (view.itemsize != 8 || view.format == NULL || strcmp(view.format, "d") != 0 ||
+            view.len != (Py_ssize_t)(8 * 9 * m)) {
+        PyErr_SetString(PyExc_ValueError, "stage_rows: values must be float64[m, 9]");
+        goto done;
+    }
+    fp_weights(x, (int)m, s, (int)n, W);
+    {
+        const double *v = view.buf;
+        for (i = 0; i < n; i++) {
+            const double *wi = W + i * m;
+            double *r = rows + 9 * i;
+            for (k = 0; k < 9; k++)
+                r[k] = wi[0] * v[k];
+            for (j = 1; j < m; j++) {
+                for (k = 0; k < 9; k++)
+                    r[k] = r[k] + (wi[j] * v[9 * j + k]);
+            }
+        }
+    }
+    out = PyList_New(n);
+    if (out == NULL)
+        goto done;
+    for (i = 0; i < n; i++) {
+        PyObject *row = PyList_New(9);
+        if (row == NULL) {
+            Py_CLEAR(out);
+            goto done;
+        }
+        for (k = 0; k < 9; k++) {
+            PyObject *value = PyFloat_FromDouble(rows[9 * i + k]);
+            if (value == NULL) {
+                Py_DECREF(row);
+                Py_CLEAR(out);
+                goto done;
+            }
+            PyList_SET_ITEM(row, k, value);
+        }
+        PyList_SET_ITEM(out, i, row);
+    }
+done:
+    PyBuffer_Release(&view);
+    return out;
+}
+
+/* ------------------------------------------------------------------ loop closure */
+/* The return function g(tau) of AttitudeEstimator._close_at_return's g_of: the step of
+ * size tau from s_a re-taken with its own stage fields, g at its end. */
+typedef struct {
+    int tab, m, fail;
+    double x[FP_MAXM], values[FP_MAXM * 9];
+    double s_a, span, att[4], mom[3], spatial[3], norm, gauge[3], start[3], inv, last_g;
+} fp_gctx;
+
+static double fp_g(fp_gctx *c, double tau)
+{
+    double points[FP_MAXROWS] = {0.0}, W[FP_MAXROWS * FP_MAXM], rows[FP_MAXROWS * 9], out[6];
+    double att[4], mom[3], s_tau, gap2, g, scaled2;
+    int rows_n = FP_ROWS[c->tab], i, j, k;
+    if (tau <= 0.0)
+        return c->last_g;
+    s_tau = c->s_a + (tau / c->span);
+    for (i = 0; i < rows_n; i++)
+        points[i] = c->s_a + (FP_C[c->tab][i] * (s_tau - c->s_a));
+    fp_weights(c->x, c->m, points, rows_n, W);
+    for (i = 0; i < rows_n; i++) {
+        const double *wi = W + i * c->m;
+        double *r = rows + 9 * i;
+        for (k = 0; k < 9; k++)
+            r[k] = wi[0] * c->values[k];
+        for (j = 1; j < c->m; j++) {
+            for (k = 0; k < 9; k++)
+                r[k] = r[k] + (wi[j] * c->values[9 * j + k]);
+        }
+    }
+    if (fp_step(c->tab, tau, c->mom, rows, c->norm, c->gauge, out) ||
+            fp_advance(c->spatial, c->att, out, att, mom)) {
+        c->fail = 1;
+        return NAN;
+    }
+    fp_return_terms_of(c->start, c->inv, rows + 9 * (rows_n - 1), mom, &gap2, &g, &scaled2);
+    return g;
+}
+
+typedef double (*fp_scalar_fn)(void *data, double x);
+
+static double fp_g_fn(void *data, double x) { return fp_g((fp_gctx *)data, x); }
+
+/* scipy.optimize.brentq (scipy/optimize/Zeros/brentq.c), step for step; *status: 0
+ * converged, 1 a sign error, 2 no convergence, 3 a NaN value (scipy raises: the caller
+ * then runs scipy's for its exception) or a failed evaluation. */
+static double fp_brentq(fp_scalar_fn f, void *data, double xa, double xb, double xtol,
+                        double rtol, int iter, int *failed, int *status)
+{
+    double xpre = xa, xcur = xb, xblk = 0., fpre, fcur, fblk = 0., spre = 0., scur = 0.;
+    double sbis, delta, stry, dpre, dblk;
+    int i;
+    fpre = f(data, xpre);
+    if (isnan(fpre) || *failed) { *status = 3; return 0.; }
+    fcur = f(data, xcur);
+    if (isnan(fcur) || *failed) { *status = 3; return 0.; }
+    if (fpre == 0) { *status = 0; return xpre; }
+    if (fcur == 0) { *status = 0; return xcur; }
+    if (signbit(fpre) == signbit(fcur)) { *status = 1; return 0.; }
+    for (i = 0; i < iter; i++) {
+        if (fpre != 0 && fcur != 0 && (signbit(fpre) != signbit(fcur))) {
+            xblk = xpre;
+            fblk = fpre;
+            spre = scur = xcur - xpre;
+        }
+        if (fabs(fblk) < fabs(fcur)) {
+            xpre = xcur;
+            xcur = xblk;
+            xblk = xpre;
+            fpre = fcur;
+            fcur = fblk;
+            fblk = fpre;
+        }
+        delta = (xtol + rtol * fabs(xcur)) / 2;
+        sbis = (xblk - xcur) / 2;
+        if (fcur == 0 || fabs(sbis) < delta) { *status = 0; return xcur; }
+        if (fabs(spre) > delta && fabs(fcur) < fabs(fpre)) {
+            if (xpre == xblk) {
+                stry = -fcur * (xcur - xpre) / (fcur - fpre);
+            } else {
+                dpre = (fpre - fcur) / (xpre - xcur);
+                dblk = (fblk - fcur) / (xblk - xcur);
+                stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre));
+            }
+            if (2 * fabs(stry) < (fabs(spre) < 3 * fabs(sbis) - delta ? fabs(spre)
+                                  : 3 * fabs(sbis) - delta)) {
+                spre = scur;
+                scur = stry;
+            } else {
+                spre = sbis;
+                scur = sbis;
+            }
+        } else {
+            spre = sbis;
+            scur = sbis;
+        }
+        xpre = xcur;
+        fpre = fcur;
+        if (fabs(scur) > delta)
+            xcur += scur;
+        else
+            xcur += (sbis > 0 ? delta : -delta);
+        fcur = f(data, xcur);
+        if (isnan(fcur) || *failed) { *status = 3; return 0.; }
+    }
+    *status = 2;
+    return xcur;
+}
+
+/* return_root(tableau, nodes, values, s_a, span, h, attitude, momentum, spatial, norm,
+ *             gauge, start_momentum, inverse_norm, last_g, xtol, rtol, maxiter)
+ * -> brentq(g_of, 0, h, ...) as _close_at_return computes it, or None where scipy's
+ * would raise or not converge (the caller then runs scipy's). */
+static PyObject *fp_return_root(PyObject *mod, PyObject *args)
+{
+    fp_gctx c;
+    PyObject *nodes, *values, *att, *mom, *spatial, *gauge, *start;
+    Py_buffer view;
+    double h, xtol, rtol, root;
+    int maxiter, status = 0;
+    Py_ssize_t m;
+    (void)mod;
+    memset(&c, 0, sizeof c);
+    if (!PyArg_ParseTuple(args, "iOOdddOOOdOOddddi", &c.tab, &nodes, &values, &c.s_a, &c.span,
+                          &h, &att, &mom, &spatial, &c.norm, &gauge, &start, &c.inv,
+                          &c.last_g, &xtol, &rtol, &maxiter))
+        return NULL;
+    m = PySequence_Size(nodes);
+    if (c.tab < 0 || c.tab > 1 || m < 1 || m > FP_MAXM || !fp_doubles(nodes, c.x, m) ||
+            !fp_doubles(att, c.att, 4) || !fp_doubles(mom, c.mom, 3) ||
+            !fp_doubles(spatial, c.spatial, 3) || !fp_doubles(gauge, c.gauge, 3) ||
+            !fp_doubles(start, c.start, 3)) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    c.m = (int)m;
+    if (PyObject_GetBuffer(values, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    if (view.itemsize != 8 || view.format == NULL || strcmp(view.format, "d") != 0 ||
+            view.len != (Py_ssize_t)(8 * 9 * m)) {
+        PyBuffer_Release(&view);
+        Py_RETURN_NONE;
+    }
+    memcpy(c.values, view.buf, (size_t)view.len);
+    PyBuffer_Release(&view);
+    root = fp_brentq(fp_g_fn, &c, 0.0, h, xtol, rtol, maxiter, &c.fail, &status);
+    if (status != 0)
+        Py_RETURN_NONE;
+    return PyFloat_FromDouble(root);
+}
+
+/* brent_root(f, a, b, xtol, rtol, maxiter) -> fp_brentq on a Python function (tests check
+ * it against scipy.optimize.brentq), or None where scipy's raises. */
+typedef struct { PyObject *f; int failed; } fp_pyfn;
+
+static double fp_py_fn(void *data, double x)
+{
+    fp_pyfn *p = data;
+    PyObject *r = PyObject_CallFunction(p->f, "d", x);
+    double v;
+    if (r == NULL) {
+        PyErr_Clear();
+        p->failed = 1;
+        return NAN;
+    }
+    v = PyFloat_AsDouble(r);
+    Py_DECREF(r);
+    if (v == -1.0 && PyErr_Occurred()) {
+        PyErr_Clear();
+        p->failed = 1;
+        return NAN;
+    }
+    return v;
+}
+
+static PyObject *fp_brent_root(PyObject *mod, PyObject *args)
+{
+    fp_pyfn p = {NULL, 0};
+    double a, b, xtol, rtol, root;
+    int maxiter, status = 0;
+    (void)mod;
+    if (!PyArg_ParseTuple(args, "Oddddi", &p.f, &a, &b, &xtol, &rtol, &maxiter))
+        return NULL;
+    root = fp_brentq(fp_py_fn, &p, a, b, xtol, rtol, maxiter, &p.failed, &status);
+    if (status != 0)
+        Py_RETURN_NONE;
+    return PyFloat_FromDouble(root);
+}
+
 #define FASTPATH_METHODS \
+    {"return_root", fp_return_root, METH_VARARGS, \
+     "The loop return's root as AttitudeEstimator._close_at_return finds it, compiled."}, \
+    {"brent_root", fp_brent_root, METH_VARARGS, \
+     "scipy.optimize.brentq's algorithm on a Python function (for its test)."}, \
+    {"stage_rows", fp_stage_rows, METH_VARARGS, \
+     "stage_rows(nodes, values, points): interpolation.interpolate(lagrange_weights(" \
+     "nodes, points), values), compiled."}, \
     {"new_fast_path", fp_new, METH_VARARGS, \
      "new_fast_path(order, lookahead, integrator, tolerance, max_substeps, closure, " \
      "open_arc, triangle): the compiled estimator's state, or None if unsupported."},

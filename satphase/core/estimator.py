@@ -113,6 +113,10 @@ def _failure_detail(err: Exception) -> str:
 
 
 _NO_VALUES = ((0.0,) * 6, (0.0,) * 3, (0.0,) * 3)
+#: brentq's settings for a loop's return inside a step.
+_ROOT_XTOL = 1e-14
+_ROOT_RTOL = 8.9e-16
+_ROOT_MAXITER = 200
 #: Statuses of the compiled path (the extension's NODES and FULL).
 _NODES = 2
 _FULL = 3
@@ -383,6 +387,8 @@ class AttitudeEstimator:
         self._lookahead = min(self.config.interpolation_lookahead, max(self._order - 2, 0))
         self._fast = self._new_fast_path()
         self._fast_owns = False
+        self._stage_rows = None if self._fast is None else \
+            fast_path_module(self._stepper.kernel).stage_rows
         self._samples: deque[_Sample] = deque(maxlen=self._order + self._lookahead + 1)
         self._first_index = 0           # absolute index of self._samples[0]
         self._count = 0                 # samples in the current run (absolute count)
@@ -846,6 +852,10 @@ class AttitudeEstimator:
     def _stage_fields(self, nodes: tuple[float, ...], values: npt.NDArray[np.float64],
                       s_a: float, s_b: float, cached: bool) -> list[list[float]]:
         """The interpolated (J, v) at the stages of the step [s_a, s_b] (interval time)."""
+        stage_rows = self._stage_rows
+        if stage_rows is not None:   # compiled: the same arithmetic as below
+            return stage_rows(nodes, values, tuple(s_a + c * (s_b - s_a)
+                                                   for c in self._stepper.tableau.c))
         if cached:
             weights = self._cache.get(nodes, (s_a, s_b), self._stepper.tableau.c)
         else:
@@ -976,11 +986,20 @@ class AttitudeEstimator:
 
         # The re-stepped end may differ from the step's own end by round-off; if that flips
         # the sign of a (near-zero) g there, the return is at the end of the step.
-        tau_star: float
+        tau_star: float | None
         if g_end == 0.0 or g_of(h) <= 0.0:
             tau_star = h
         else:
-            tau_star = brentq(g_of, 0.0, h, xtol=1e-14, rtol=8.9e-16, maxiter=200)
+            tau_star = None
+            if self._stage_rows is not None:   # compiled: brentq's steps on the same g
+                tau_star = fast_path_module('compiled').return_root(
+                    _TABLEAU_CODES[self._stepper.tableau.name], nodes, values, s_a, span, h,
+                    self._attitude, self._momentum, self._spatial, self._norm or 1.0,
+                    loop.gauge, loop.start_momentum, loop.inverse_norm, loop.last_g,
+                    _ROOT_XTOL, _ROOT_RTOL, _ROOT_MAXITER)
+            if tau_star is None:
+                tau_star = brentq(g_of, 0.0, h, xtol=_ROOT_XTOL, rtol=_ROOT_RTOL,
+                                  maxiter=_ROOT_MAXITER)
         sub, row = trial(tau_star)
         s_star = s_a + tau_star / span
         self._commit(sub, self._advance(sub), row, t_left + s_star * span)

@@ -93,6 +93,11 @@ class SamplePairer:
         self._heap.clear()
         return dropped
 
+    def mark_completed(self, stamp_ns: int) -> None:
+        """Samples up to ``stamp_ns`` were completed outside the pairer (the pipeline's bulk
+        path, for halves that pair one to one with nothing pending)."""
+        self._newest_completed = stamp_ns
+
     def reset(self) -> None:
         """Forget pending halves and the newest completed stamp (no rejections counted)."""
         self._pending.clear()

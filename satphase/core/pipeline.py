@@ -29,19 +29,22 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final, Literal
 
+import numpy as np
+import numpy.typing as npt
+
 from satphase.core.config import EstimatorConfig, merge_parameters, validate_parameters
-from satphase.core.estimator import AttitudeEstimator
+from satphase.core.estimator import AttitudeEstimator, BlockResult
 from satphase.core.measured import MeasuredAttitudeCheck, MeasuredOutput
 from satphase.core.pairing import PairingRejection, SamplePairer
 from satphase.core.parameters import defaults, predictor_spec
 from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_MALFORMED, REASON_OUT_OF_ORDER,
                                  AttitudeResidual, FeedResult, Inertia6, LoopEvent, StateOutput,
                                  TelemetrySample, Vector3)
-from satphase.errors import ParameterError
+from satphase.errors import ParameterError, SatphaseError
 
 __all__ = [
-    'HALF_INERTIA', 'HALF_INTERNAL_MOMENTUM', 'Emitted', 'EventScheduler', 'PipelineEvent',
-    'Rejection', 'TelemetryPipeline',
+    'HALF_INERTIA', 'HALF_INTERNAL_MOMENTUM', 'BlockEmitted', 'Emitted', 'EventScheduler',
+    'PipelineEvent', 'Rejection', 'TelemetryPipeline',
 ]
 
 HALF_INERTIA: Final = 'inertia'
@@ -112,6 +115,65 @@ class Emitted:
         self.loop_checks.extend(other.loop_checks)
 
 
+@dataclass
+class BlockEmitted:
+    """What :meth:`TelemetryPipeline.feed_block` produced: the states as arrays (for bulk
+    encoders), everything else as an :class:`Emitted` (whose ``states`` stay empty).
+
+    ``stamps`` int64[M] (ns), ``attitude`` float64[M, 4] (x, y, z, w), ``momentum`` and
+    ``omega`` float64[M, 3]: the states in output order; ``frames``: (first row, frame_id)
+    runs, the telemetry frame of the states from that row on (frame_id as
+    ``Emitted.states`` gives it). :meth:`to_emitted` is the per-half path's Emitted.
+    """
+
+    stamps: npt.NDArray[np.int64]
+    attitude: npt.NDArray[np.float64]
+    momentum: npt.NDArray[np.float64]
+    omega: npt.NDArray[np.float64]
+    frames: list[tuple[int, str]]
+    emitted: Emitted
+
+    def state_frames(self) -> list[str]:
+        """The frame_id of each state."""
+        out: list[str] = []
+        ends = [start for start, _ in self.frames[1:]] + [int(self.stamps.shape[0])]
+        for (start, frame), end in zip(self.frames, ends):
+            out.extend([frame] * (end - start))
+        return out
+
+    def to_emitted(self) -> Emitted:
+        """Everything as one Emitted, the states as (StateOutput, frame_id) pairs."""
+        out = Emitted()
+        states = BlockResult(self.stamps, self.attitude, self.momentum, self.omega,
+                             np.zeros(0, dtype=np.int64), []).states()
+        out.states.extend(zip(states, self.state_frames()))
+        other = self.emitted
+        out.loops.extend(other.loops)
+        out.rejections.extend(other.rejections)
+        out.time_jumps.extend(other.time_jumps)
+        out.residuals.extend(other.residuals)
+        out.loop_checks.extend(other.loop_checks)
+        return out
+
+    @classmethod
+    def from_emitted(cls, emitted: Emitted) -> BlockEmitted:
+        """The arrays of an Emitted's states (the per-half path's result)."""
+        m = len(emitted.states)
+        out = cls(np.array([s.stamp_ns for s, _ in emitted.states], dtype=np.int64),
+                  np.array([s.attitude for s, _ in emitted.states]).reshape(m, 4),
+                  np.array([s.body_momentum for s, _ in emitted.states]).reshape(m, 3),
+                  np.array([s.angular_velocity for s, _ in emitted.states]).reshape(m, 3),
+                  [], Emitted())
+        for row, (_, frame) in enumerate(emitted.states):
+            if not out.frames or out.frames[-1][1] != frame:
+                out.frames.append((row, frame))
+        other = out.emitted
+        other.loops, other.rejections = emitted.loops, emitted.rejections
+        other.time_jumps, other.residuals = emitted.time_jumps, emitted.residuals
+        other.loop_checks = emitted.loop_checks
+        return out
+
+
 class TelemetryPipeline:
     """Pairer + estimator + rules + counters.
 
@@ -150,7 +212,8 @@ class TelemetryPipeline:
     """
 
     def __init__(self, parameters: Mapping[str, Any] | None = None, *,
-                 internal_momentum_available: bool = True) -> None:
+                 internal_momentum_available: bool = True,
+                 measured_attitude_available: bool = True) -> None:
         values = merge_parameters(defaults('estimator', 'pipeline', 'node'), parameters)
         self.config: EstimatorConfig = validate_parameters(values)
         self.parameters: dict[str, Any] = values
@@ -174,6 +237,9 @@ class TelemetryPipeline:
                                               float(values['phase_residual_warn']))
         self.inertial_frame_id = str(values['inertial_frame_id'])
         self.body_frame = _DEFAULT_BODY_FRAME
+        # Without measured attitudes the estimator's dense output is not needed: the
+        # compiled path then runs.
+        self._need_substeps = measured_attitude_available
 
     # ------------------------------------------------------------------ counters
     @property
@@ -258,12 +324,12 @@ class TelemetryPipeline:
             self._count(Rejection(rejection.reason, rejection.stamp_ns, rejection.detail), out)
         estimator = self.estimator
         for sample in samples:
-            result = estimator.feed(sample)
+            result = estimator.feed(sample, self._need_substeps)
             if not result.accepted and result.reason == REASON_OUT_OF_ORDER \
                     and self._reset_on_time_jump:
                 out.time_jumps.append(sample.stamp_ns)
                 self._reset_estimator(out)
-                result = estimator.feed(sample)
+                result = estimator.feed(sample, self._need_substeps)
             if not result.accepted:
                 self._count(Rejection(result.reason or 'rejected', sample.stamp_ns,
                                       result.detail), out)
@@ -277,6 +343,104 @@ class TelemetryPipeline:
             self._frames.append((sample.stamp_ns, frame_id))
             self._collect(result, out)
         return out
+
+    def feed_block(self, stamps: npt.ArrayLike, inertia: npt.ArrayLike,
+                   internal: npt.ArrayLike, frame_id: str) -> BlockEmitted:
+        """N telemetry samples whose two halves carry the same stamps, in this order, in the
+        same ``frame_id``: ``stamps`` int64[N] (ns), ``inertia`` float64[N, 6], ``internal``
+        float64[N, 3]. Exactly what ``add_inertia`` then ``add_internal_momentum`` of each
+        sample in turn give (their Emitted, :meth:`BlockEmitted.to_emitted`), in bulk when
+        nothing is pending, the stamps increase past the last accepted one, and both halves
+        are expected; else by that per-half path. The caller applies pipeline events
+        (:class:`EventScheduler`) between blocks, never inside one.
+        """
+        try:
+            stamp_array = np.ascontiguousarray(stamps, dtype=np.int64)
+            inertia_array = np.ascontiguousarray(inertia, dtype=np.float64)
+            internal_array = np.ascontiguousarray(internal, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError) as err:
+            raise SatphaseError(f'feed_block: {err}') from err
+        n = stamp_array.shape[0] if stamp_array.ndim == 1 else -1
+        if n < 0 or inertia_array.shape != (n, 6) or internal_array.shape != (n, 3):
+            raise SatphaseError(
+                f'feed_block: stamps [N], inertia [N, 6] and internal [N, 3] expected, got '
+                f'{stamp_array.shape}, {inertia_array.shape} and {internal_array.shape}')
+        last = self.estimator.last_stamp_ns
+        if n == 0 or not self.expect_internal_momentum or self.pairer.pending_count or \
+                (n > 1 and not bool(np.all(stamp_array[1:] > stamp_array[:-1]))) or \
+                (last is not None and int(stamp_array[0]) <= last):
+            out = Emitted()
+            for k in range(n):
+                stamp = int(stamp_array[k])
+                out.extend(self.add_inertia(stamp, tuple(inertia_array[k].tolist()), frame_id))
+                out.extend(self.add_internal_momentum(
+                    stamp, tuple(internal_array[k].tolist()), frame_id))
+            return BlockEmitted.from_emitted(out)
+        stamp_list = stamp_array.tolist()
+        self.last_inertia_ns = self.last_internal_momentum_ns = stamp_list[-1]
+        self.pairer.mark_completed(stamp_list[-1])
+        block = self.estimator.feed_block(stamp_array, inertia_array, internal_array,
+                                          self._need_substeps)
+        return self._collect_block(block, stamp_list, frame_id)
+
+    def _collect_block(self, block: BlockResult, stamps: list[int], frame_id: str
+                       ) -> BlockEmitted:
+        """_process's bookkeeping for a block fed in bulk (no time jump can occur in it)."""
+        out = Emitted()
+        rejected: set[int] = set()
+        withdrawn: set[int] = set()
+        for index, result in block.records:      # in sample order, as _process goes
+            stamp = stamps[index]
+            if not result.accepted:
+                self._count(Rejection(result.reason or 'rejected', stamp, result.detail), out)
+                rejected.add(index)
+                continue
+            if result.withdrawn is not None:
+                withdrawn.add(result.withdrawn[0])
+                self.samples -= 1
+                self._count(Rejection(REASON_INTEGRATION_FAILED, result.withdrawn[0],
+                                      result.withdrawn[1]), out)
+            if result.loops:
+                out.loops.extend(result.loops)
+                self.loops_closed += len(result.loops)
+                self.last_loop = result.loops[-1]
+            if result.substeps or result.loops:
+                self._measured_output(
+                    self.measured.add_prediction(result.substeps, result.loops), out)
+            if result.reason is not None:
+                self._count(Rejection(result.reason, None, result.detail), out)
+        accepted = [stamp for k, stamp in enumerate(stamps) if k not in rejected]
+        if accepted:
+            if self.last_stamp_ns is None:
+                self.body_frame = frame_id or _DEFAULT_BODY_FRAME
+            self.samples += len(accepted)
+            self.last_stamp_ns = accepted[-1]
+        # The frame of each state: that of the accepted sample with its stamp (_collect).
+        pending = [f for f in self._frames if f[0] not in withdrawn] + \
+            [(stamp, frame_id) for stamp in accepted if stamp not in withdrawn]
+        names = sorted({frame or _DEFAULT_BODY_FRAME for _, frame in pending}
+                       | {_DEFAULT_BODY_FRAME})
+        code_of = {name: k for k, name in enumerate(names)}
+        pending_stamps = np.array([stamp for stamp, _ in pending], dtype=np.int64)
+        pending_codes = np.array([code_of[frame or _DEFAULT_BODY_FRAME]
+                                  for _, frame in pending], dtype=np.int64)
+        states = block.stamps
+        where = np.searchsorted(pending_stamps, states)
+        inside = where < pending_stamps.shape[0]
+        found = np.zeros(states.shape[0], dtype=bool)
+        found[inside] = pending_stamps[where[inside]] == states[inside]
+        codes = np.full(states.shape[0], code_of[_DEFAULT_BODY_FRAME], dtype=np.int64)
+        codes[found] = pending_codes[where[found]]
+        frames: list[tuple[int, str]] = []
+        if states.shape[0]:
+            starts = [0] + (np.flatnonzero(np.diff(codes)) + 1).tolist()
+            frames = [(start, names[int(codes[start])]) for start in starts]
+            newest = int(states[-1])
+            self._frames = deque(f for f in pending if f[0] > newest)
+        else:
+            self._frames = deque(pending)
+        return BlockEmitted(block.stamps, block.attitude, block.momentum, block.omega, frames,
+                            out)
 
     def _withdraw(self, stamp_ns: int, detail: str, out: Emitted) -> None:
         """An accepted sample (that produced no output yet) is rejected after all."""
