@@ -3,8 +3,10 @@
 1. Per step: one RKMK step of each tableau, compiled vs Python (the reference), on the
    same inputs; reported in us per step and as the ratio python / compiled.
 2. Per sample: the whole estimator (no I/O) over the same samples with ``kernel=python``
-   and ``kernel=compiled``, at 10 Hz and 50 Hz; reported in us per sample, the ratio, and
-   against the issue's bar (3 us per sample).
+   and ``kernel=compiled``, at 10 Hz and 50 Hz, fed three ways: ``feed_block`` on arrays
+   (what the replay uses), ``feed()`` per sample without substeps (the live node) and
+   ``feed()`` with substeps (the reference path); reported in us per sample and against the
+   issue's bar (3 us per sample).
 
 The two are run in alternating rounds and the best round of each is kept (the least
 disturbed by other load). The results are also checked to be bit-identical.
@@ -23,6 +25,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from satphase.core.config import EstimatorConfig
 from satphase.core.estimator import AttitudeEstimator
@@ -71,31 +75,50 @@ def step_figures(calls: int, rounds: int) -> dict[str, Any]:
 
 def estimator_figures(duration: float, rates: tuple[float, ...], rounds: int
                       ) -> dict[str, Any]:
+    """us per sample of the whole estimator (no I/O) for each kernel and way of feeding:
+    ``block`` (feed_block on arrays: what the replay uses), ``feed`` (feed() per sample
+    without substeps: the live node's path) and ``feed_dense`` (feed() with substeps, the
+    reference path of either kernel: the cost before the compiled estimator)."""
     scenario = make_scenario(DEFAULT_SCENARIO)
     out: dict[str, Any] = {}
     for rate in rates:
         samples = scenario.sample(duration, rate)
+        stamps = np.array([s.stamp_ns for s in samples], dtype=np.int64)
+        inertia = np.array([s.inertia for s in samples], dtype=np.float64)
+        internal = np.array([s.internal_momentum for s in samples], dtype=np.float64)
         results: dict[str, Any] = {}
 
-        def timer(kernel: str) -> Callable[[], float]:
+        def timer(kernel: str, mode: str) -> Callable[[], float]:
             parameters = dict(scenario.estimator_parameters(), kernel=kernel)
 
             def run() -> float:
                 estimator = AttitudeEstimator(EstimatorConfig.from_parameters(parameters))
                 start = time.perf_counter()
-                results[kernel] = estimator.run(samples)
-                return time.perf_counter() - start
+                if mode == 'block':
+                    states = estimator.feed_block(stamps, inertia, internal).states()
+                else:
+                    dense = mode == 'feed_dense'
+                    states = [state for sample in samples
+                              for state in estimator.feed(sample, dense).states]
+                elapsed = time.perf_counter() - start
+                results[f'{kernel} {mode}'] = states
+                return elapsed
             return run
 
-        best = _best_of_rounds({'python': timer('python'), 'compiled': timer('compiled')},
-                               rounds)
-        assert results['python'] == results['compiled'], 'the kernels disagree'
-        python_us = best['python'] / len(samples) * 1e6
-        compiled_us = best['compiled'] / len(samples) * 1e6
-        out[f'{rate:g} Hz'] = {'samples': len(samples), 'python_us': python_us,
-                               'compiled_us': compiled_us,
-                               'ratio': best['python'] / best['compiled'],
-                               'compiled_over_bar': compiled_us / BAR_US}
+        runs = {f'{kernel} {mode}': timer(kernel, mode) for kernel in ('python', 'compiled')
+                for mode in ('block', 'feed', 'feed_dense')}
+        best = _best_of_rounds(runs, rounds)
+        reference = results['python feed_dense']
+        assert all(states == reference for states in results.values()), \
+            'the kernels or the ways of feeding disagree'
+        figures: dict[str, Any] = {'samples': len(samples)}
+        for name, seconds in best.items():
+            us = seconds / len(samples) * 1e6
+            figures[name.replace(' ', '_') + '_us'] = us
+            figures[name.replace(' ', '_') + '_over_bar'] = us / BAR_US
+        figures['ratio_python_over_compiled_block'] = \
+            best['python feed_dense'] / best['compiled block']
+        out[f'{rate:g} Hz'] = figures
     return out
 
 
@@ -126,11 +149,17 @@ def main() -> int:
     for name, f in figures['step'].items():
         print(f"  {name:7s} python {f['python_us']:8.2f} us  compiled {f['compiled_us']:7.2f} us"
               f"  ratio {f['ratio']:6.1f}")
-    print(f'estimator per sample ({DEFAULT_SCENARIO}, no I/O; bar {BAR_US:g} us):')
+    print(f'estimator per sample ({DEFAULT_SCENARIO}, no I/O; bar {BAR_US:g} us; block: '
+          'feed_block, feed: feed() without substeps, feed_dense: feed() with them):')
     for rate, f in figures['estimator'].items():
-        print(f"  {rate:>6s} python {f['python_us']:8.2f} us  compiled {f['compiled_us']:7.2f} us"
-              f"  ratio {f['ratio']:5.2f}  compiled/bar {f['compiled_over_bar']:5.1f}"
-              f"  ({f['samples']} samples)")
+        print(f"  {rate} ({f['samples']} samples)")
+        for kernel in ('compiled', 'python'):
+            cells = [(mode, f[f'{kernel}_{mode}_us'], f[f'{kernel}_{mode}_over_bar'])
+                     for mode in ('block', 'feed', 'feed_dense')]
+            print(f'    {kernel:8s}' + ''.join(
+                f'  {mode} {us:8.2f} us ({bar:6.2f} x bar)' for mode, us, bar in cells))
+        print(f"    python feed_dense / compiled block: "
+              f"{f['ratio_python_over_compiled_block']:.1f}")
     return 0
 
 

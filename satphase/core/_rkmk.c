@@ -1151,7 +1151,8 @@ static PyMethodDef sp_methods[] = {
     {"dop853", (PyCFunction)(void (*)(void))step_dop853, METH_FASTCALL, "The compiled dop853 RKMK step (see satphase.core.integrator)."},
     {"dopri5", (PyCFunction)(void (*)(void))step_dopri5, METH_FASTCALL, "The compiled dopri5 RKMK step (see satphase.core.integrator)."},
     FASTPATH_METHODS
-    {"bind", sp_bind, METH_O, "Bind the Python reference steps (name -> callable)."},
+    {"bind", sp_bind, METH_O,
+     "Bind the Python reference steps (name -> callable)."},
     {NULL, NULL, 0, NULL}
 };
 

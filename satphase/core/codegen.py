@@ -383,7 +383,8 @@ static PyObject *sp_bind(PyObject *self, PyObject *references)
 }}
 
 static PyMethodDef sp_methods[] = {{
-{methods}{fast_methods}    {{"bind", sp_bind, METH_O, "Bind the Python reference steps (name -> callable)."}},
+{methods}{fast_methods}    {{"bind", sp_bind, METH_O,
+     "Bind the Python reference steps (name -> callable)."}},
     {{NULL, NULL, 0, NULL}}
 }};
 

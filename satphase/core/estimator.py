@@ -30,11 +30,11 @@ import numpy.typing as npt
 from scipy.optimize import brentq
 
 from satphase.core.config import EstimatorConfig
-from satphase.core.kernel import fast_path_module
 from satphase.core.inertia import symmetric_apply, symmetric_eigenvalues, symmetric_inverse
 from satphase.core.integrator import AdaptiveStepper, StepResult
 from satphase.core.interpolation import (WeightCache, conditioned_stencil, interpolate,
                                          lagrange_weights)
+from satphase.core.kernel import fast_path_module
 from satphase.core.loops import LoopRecord, speed_bound_rate
 from satphase.core.rotation import (quat_from_rotvec, quat_multiply, quat_normalize, quat_rotate,
                                     quat_rotate_inverse)
@@ -313,7 +313,8 @@ class AttitudeEstimator:
 
     def __init__(self, config: EstimatorConfig) -> None:
         self.config = config
-        self._fast = None
+        # The compiled estimator's state (None: the Python kernel), set by reset().
+        self._fast: _FastPath | None = None
         self._accepted = 0
         self.rejections: dict[str, int] = {}
         self.loops_closed = 0
@@ -323,7 +324,6 @@ class AttitudeEstimator:
         self._gauge_changes = 0
         self.last_stamp_ns: int | None = None
         self._cache = WeightCache()
-        self._fast: _FastPath | None = None
         self._fast_owns = False     # the C state is the authoritative one
         self.reset(config)
 
@@ -553,6 +553,7 @@ class AttitudeEstimator:
     def _feed_fast(self, sample: TelemetrySample) -> FeedResult | None:
         """feed() by the compiled path, or None where the reference has to run."""
         fast = self._fast
+        assert fast is not None
         if not self._fast_owns and not self._push():
             return None
         out = fast.feed(sample.stamp_ns, sample.inertia, sample.internal_momentum)
@@ -854,8 +855,9 @@ class AttitudeEstimator:
         """The interpolated (J, v) at the stages of the step [s_a, s_b] (interval time)."""
         stage_rows = self._stage_rows
         if stage_rows is not None:   # compiled: the same arithmetic as below
-            return stage_rows(nodes, values, tuple(s_a + c * (s_b - s_a)
-                                                   for c in self._stepper.tableau.c))
+            compiled: list[list[float]] = stage_rows(
+                nodes, values, tuple(s_a + c * (s_b - s_a) for c in self._stepper.tableau.c))
+            return compiled
         if cached:
             weights = self._cache.get(nodes, (s_a, s_b), self._stepper.tableau.c)
         else:
