@@ -249,8 +249,9 @@ def test_estimator_runs_are_bit_identical(name, rate):
 @needs_compiled
 @pytest.mark.parametrize('mode', ['fast', 'block'])
 def test_compiled_estimator_handles_the_common_case(mode, monkeypatch):
-    """The compiled path takes most samples (else the bit identity above would prove
-    nothing about it): warm-up and loop closures only go to the reference."""
+    """The compiled path takes the samples (else the bit identity above would prove nothing
+    about it): only the warm-up goes to the reference; loops close in C (their events made
+    by Python, called back)."""
     initial, samples = _stream('rigid', 10)
     calls = []
     original = AttitudeEstimator._feed_reference
@@ -263,8 +264,8 @@ def test_compiled_estimator_handles_the_common_case(mode, monkeypatch):
     out = _run(samples, {**initial, 'kernel': 'compiled'}, mode)
     assert out[1], 'no loop closed'
     order = EstimatorConfig.from_parameters(initial).interpolation_order
-    # Warm-up (order - 1 samples, then the first interval's) and one sample per event.
-    assert len(calls) <= order + 2 * len(out[1]) + 2, (len(calls), len(samples))
+    # Warm-up: order - 1 samples, then the first interval's.
+    assert len(calls) <= order + 1, (len(calls), len(samples))
 
 
 @needs_compiled

@@ -70,6 +70,8 @@ typedef struct {
     double set_w[FP_NODESETS][2][FP_MAXROWS * FP_MAXM];
     int pending_m;
     double pending_nodes[FP_MAXM];
+    PyObject *closer;           /* borrowed, during feed/feed_block: closes a loop in Python */
+    Py_ssize_t index;           /* the sample being fed (for the closer) */
 } FastPath;
 
 static const int FP_ROWS[2] = {ROWS_dop853, ROWS_dopri5};
@@ -86,6 +88,43 @@ static inline double py_pow(double x, double y) { return fp_libm_pow(fabs(x), y)
 /* Python's min(a, b) / max(a, b): the first unless the second is strictly less / more. */
 static inline double py_min(double a, double b) { return b < a ? b : a; }
 static inline double py_max(double a, double b) { return b > a ? b : a; }
+
+static int fp_doubles(PyObject *seq, double *out, Py_ssize_t n)
+{
+    PyObject *fast = PySequence_Fast(seq, "expected a sequence");
+    Py_ssize_t i;
+    int ok = 1;
+    if (fast == NULL) {
+        PyErr_Clear();
+        return 0;
+    }
+    if (PySequence_Fast_GET_SIZE(fast) != n) {
+        ok = 0;
+    } else {
+        PyObject **items = PySequence_Fast_ITEMS(fast);
+        for (i = 0; i < n && ok; i++)
+            ok = sp_float(items[i], &out[i]);
+    }
+    Py_DECREF(fast);
+    return ok;
+}
+
+static PyObject *fp_doubles_tuple(const double *v, int n)
+{
+    PyObject *t = PyTuple_New(n);
+    int i;
+    if (t == NULL)
+        return NULL;
+    for (i = 0; i < n; i++) {
+        PyObject *x = PyFloat_FromDouble(v[i]);
+        if (x == NULL) {
+            Py_DECREF(t);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(t, i, x);
+    }
+    return t;
+}
 
 /* ------------------------------------------------------------------ inertia.py */
 static void fp_sort3(double *v)
@@ -503,6 +542,153 @@ static int fp_step(int tableau, double h, const double *p, const double *rows, d
     return core_dopri5(h, p[0], p[1], p[2], rows, norm, n[0], n[1], n[2], out);
 }
 
+/* ------------------------------------------------------------------ loop closure */
+/* The return function g(tau) of AttitudeEstimator._close_at_return's g_of: the step of
+ * size tau from s_a re-taken with its own stage fields, g at its end. */
+typedef struct {
+    int tab, m, fail;
+    double x[FP_MAXM], values[FP_MAXM * 9];
+    double s_a, span, att[4], mom[3], spatial[3], norm, gauge[3], start[3], inv, last_g;
+} fp_gctx;
+
+/* trial(tau): the step (out[6]), its end row (row[9]) and the advanced state; 0 ok. */
+static int fp_trial(fp_gctx *c, double tau, double *out, double *row, double *att,
+                    double *mom)
+{
+    double points[FP_MAXROWS] = {0.0}, W[FP_MAXROWS * FP_MAXM], rows[FP_MAXROWS * 9];
+    double s_tau;
+    int rows_n = FP_ROWS[c->tab], i, j, k;
+    s_tau = c->s_a + (tau / c->span);
+    for (i = 0; i < rows_n; i++)
+        points[i] = c->s_a + (FP_C[c->tab][i] * (s_tau - c->s_a));
+    fp_weights(c->x, c->m, points, rows_n, W);
+    for (i = 0; i < rows_n; i++) {
+        const double *wi = W + i * c->m;
+        double *r = rows + 9 * i;
+        for (k = 0; k < 9; k++)
+            r[k] = wi[0] * c->values[k];
+        for (j = 1; j < c->m; j++) {
+            for (k = 0; k < 9; k++)
+                r[k] = r[k] + (wi[j] * c->values[9 * j + k]);
+        }
+    }
+    if (fp_step(c->tab, tau, c->mom, rows, c->norm, c->gauge, out) ||
+            fp_advance(c->spatial, c->att, out, att, mom))
+        return 1;
+    memcpy(row, rows + 9 * (rows_n - 1), 9 * sizeof(double));
+    return 0;
+}
+
+static double fp_g(fp_gctx *c, double tau)
+{
+    double out[6], row[9], att[4], mom[3], gap2, g, scaled2;
+    if (tau <= 0.0)
+        return c->last_g;
+    if (fp_trial(c, tau, out, row, att, mom)) {
+        c->fail = 1;
+        return NAN;
+    }
+    fp_return_terms_of(c->start, c->inv, row, mom, &gap2, &g, &scaled2);
+    return g;
+}
+
+typedef double (*fp_scalar_fn)(void *data, double x);
+
+static double fp_g_fn(void *data, double x) { return fp_g((fp_gctx *)data, x); }
+
+/* scipy.optimize.brentq (scipy/optimize/Zeros/brentq.c), step for step; *status: 0
+ * converged, 1 a sign error, 2 no convergence, 3 a NaN value (scipy raises: the caller
+ * then runs scipy's for its exception) or a failed evaluation. */
+static double fp_brentq(fp_scalar_fn f, void *data, double xa, double xb, double xtol,
+                        double rtol, int iter, int *failed, int *status)
+{
+    double xpre = xa, xcur = xb, xblk = 0., fpre, fcur, fblk = 0., spre = 0., scur = 0.;
+    double sbis, delta, stry, dpre, dblk;
+    int i;
+    fpre = f(data, xpre);
+    if (isnan(fpre) || *failed) { *status = 3; return 0.; }
+    fcur = f(data, xcur);
+    if (isnan(fcur) || *failed) { *status = 3; return 0.; }
+    if (fpre == 0) { *status = 0; return xpre; }
+    if (fcur == 0) { *status = 0; return xcur; }
+    if (signbit(fpre) == signbit(fcur)) { *status = 1; return 0.; }
+    for (i = 0; i < iter; i++) {
+        if (fpre != 0 && fcur != 0 && (signbit(fpre) != signbit(fcur))) {
+            xblk = xpre;
+            fblk = fpre;
+            spre = scur = xcur - xpre;
+        }
+        if (fabs(fblk) < fabs(fcur)) {
+            xpre = xcur;
+            xcur = xblk;
+            xblk = xpre;
+            fpre = fcur;
+            fcur = fblk;
+            fblk = fpre;
+        }
+        delta = (xtol + rtol * fabs(xcur)) / 2;
+        sbis = (xblk - xcur) / 2;
+        if (fcur == 0 || fabs(sbis) < delta) { *status = 0; return xcur; }
+        if (fabs(spre) > delta && fabs(fcur) < fabs(fpre)) {
+            if (xpre == xblk) {
+                stry = -fcur * (xcur - xpre) / (fcur - fpre);
+            } else {
+                dpre = (fpre - fcur) / (xpre - xcur);
+                dblk = (fblk - fcur) / (xblk - xcur);
+                stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre));
+            }
+            if (2 * fabs(stry) < (fabs(spre) < 3 * fabs(sbis) - delta ? fabs(spre)
+                                  : 3 * fabs(sbis) - delta)) {
+                spre = scur;
+                scur = stry;
+            } else {
+                spre = sbis;
+                scur = sbis;
+            }
+        } else {
+            spre = sbis;
+            scur = sbis;
+        }
+        xpre = xcur;
+        fpre = fcur;
+        if (fabs(scur) > delta)
+            xcur += scur;
+        else
+            xcur += (sbis > 0 ? delta : -delta);
+        fcur = f(data, xcur);
+        if (isnan(fcur) || *failed) { *status = 3; return 0.; }
+    }
+    *status = 2;
+    return xcur;
+}
+
+/* _close_loop in Python: closer(index, kind, loop, attitude, momentum, time, energy,
+ * entry) -> the next loop's record (LOOP_LAYOUT), or None (then not handled). */
+static int fp_close(FastPath *fp, fp_core *w, int kind, int slot)
+{
+    PyObject *result, *entry;
+    int ok;
+    if (fp->closer == NULL)
+        return 1;
+    entry = Py_BuildValue("(LNddN)", w->stamp[slot], fp_doubles_tuple(w->fields[slot], 9),
+                          w->sep_inv[slot], w->int_norm[slot],
+                          fp_doubles_tuple(w->moments[slot], 3));
+    if (entry == NULL) {
+        PyErr_Clear();
+        return 1;
+    }
+    result = PyObject_CallFunction(fp->closer, "niNNNddN", fp->index, kind,
+                                   fp_doubles_tuple(w->loop, L_N), fp_doubles_tuple(w->att, 4),
+                                   fp_doubles_tuple(w->mom, 3), w->time, w->energy, entry);
+    if (result == NULL) {
+        PyErr_Clear();
+        return 1;
+    }
+    ok = result != Py_None && fp_doubles(result, w->loop, L_N);
+    Py_DECREF(result);
+    return !ok;
+}
+
 /* _integrate_interval(end, last) without its rare branches; writes the state at the
  * interval's end (stamp, attitude, momentum, omega) to *stamp_out and state[10]. */
 static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
@@ -606,8 +792,58 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
         if (L != NULL && !(L[L_LASTG] >= 0.0)) {      /* return_in_step */
             double gap2, g_end, scaled2;
             fp_return_terms(L, rows + 9 * (rows_n - 1), mom, &gap2, &g_end, &scaled2);
-            if (!(g_end < 0.0 || gap2 >= (py_pow(fp->closure, 2.0) * L[L_MAXGAP2])))
-                return FP_FALLBACK;               /* a return: closed by Python (brentq) */
+            if (!(g_end < 0.0 || gap2 >= (py_pow(fp->closure, 2.0) * L[L_MAXGAP2]))) {
+                /* _close_at_return: the return's root by brentq's steps, the state
+                 * committed there, the loop closed (in Python) and the step resumed */
+                fp_gctx c;
+                double tau_star = h, sub[6], row[9], a2[4], m2[3], s_star, ctime, cenergy;
+                int status = 0;
+                memset(&c, 0, sizeof c);
+                c.tab = tab;
+                c.m = m;
+                memcpy(c.x, x, sizeof(double) * (size_t)m);
+                for (i = 0; i < m; i++)
+                    memcpy(c.values + 9 * i, w->fields[lo + i], 9 * sizeof(double));
+                c.s_a = s;
+                c.span = span;
+                memcpy(c.att, w->att, sizeof c.att);
+                memcpy(c.mom, w->mom, sizeof c.mom);
+                memcpy(c.spatial, fp->spatial, sizeof c.spatial);
+                c.norm = fp->norm != 0.0 ? fp->norm : 1.0;
+                c.gauge[0] = L[L_G0]; c.gauge[1] = L[L_G1]; c.gauge[2] = L[L_G2];
+                c.start[0] = L[L_SM0]; c.start[1] = L[L_SM1]; c.start[2] = L[L_SM2];
+                c.inv = L[L_INVERSE_NORM];
+                c.last_g = L[L_LASTG];
+                if (g_end != 0.0) {
+                    double g_h = fp_g(&c, h);
+                    if (c.fail)
+                        return FP_FALLBACK;
+                    if (!(g_h <= 0.0)) {
+                        tau_star = fp_brentq(fp_g_fn, &c, 0.0, h, FP_ROOT_XTOL, FP_ROOT_RTOL,
+                                             (int)FP_ROOT_MAXITER, &c.fail, &status);
+                        if (status != 0)
+                            return FP_FALLBACK;
+                    }
+                }
+                if (fp_trial(&c, tau_star, sub, row, a2, m2))
+                    return FP_FALLBACK;
+                s_star = s + (tau_star / span);
+                ctime = t_left + (s_star * span);
+                memcpy(w->att, a2, sizeof a2);
+                memcpy(w->mom, m2, sizeof m2);
+                duration = ctime - w->time;
+                w->time = ctime;
+                cenergy = fp_omega_energy(row, m2, NULL);
+                w->energy = cenergy;
+                moved = fp_add_step(L, sub[3], sub[4], cenergy, row, m2, duration);
+                if (moved < 0)
+                    return FP_FALLBACK;
+                w->n_gauge += moved;
+                if (fp_close(fp, w, 0, lo + left + 1))
+                    return FP_FALLBACK;
+                s = s_star;
+                continue;
+            }
         }
         /* _commit */
         time = s_b < 1.0 ? t_left + (s_b * span) : (double)(t_right_ns - fp->origin) * FP_NS;
@@ -632,8 +868,8 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
         if (L != NULL) {
             if (fp_add_sample(L, w->time, w->mom, energy, w, right))
                 return FP_FALLBACK;
-            if (L[L_PERIODS] >= fp->open_arc)
-                return FP_FALLBACK;               /* an open arc: closed by Python */
+            if (L[L_PERIODS] >= fp->open_arc && fp_close(fp, w, 1, right))
+                return FP_FALLBACK;               /* an open arc, closed in Python */
         }
     }
     *stamp_out = t_right_ns;
@@ -689,43 +925,6 @@ static int fp_sample(FastPath *fp, fp_core *w, long long stamp, const double *in
 }
 
 /* ------------------------------------------------------------------ the Python type */
-static int fp_doubles(PyObject *seq, double *out, Py_ssize_t n)
-{
-    PyObject *fast = PySequence_Fast(seq, "expected a sequence");
-    Py_ssize_t i;
-    int ok = 1;
-    if (fast == NULL) {
-        PyErr_Clear();
-        return 0;
-    }
-    if (PySequence_Fast_GET_SIZE(fast) != n) {
-        ok = 0;
-    } else {
-        PyObject **items = PySequence_Fast_ITEMS(fast);
-        for (i = 0; i < n && ok; i++)
-            ok = sp_float(items[i], &out[i]);
-    }
-    Py_DECREF(fast);
-    return ok;
-}
-
-static PyObject *fp_doubles_tuple(const double *v, int n)
-{
-    PyObject *t = PyTuple_New(n);
-    int i;
-    if (t == NULL)
-        return NULL;
-    for (i = 0; i < n; i++) {
-        PyObject *x = PyFloat_FromDouble(v[i]);
-        if (x == NULL) {
-            Py_DECREF(t);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(t, i, x);
-    }
-    return t;
-}
-
 static void fp_dealloc(PyObject *self) { PyObject_Free(self); }
 
 static PyTypeObject FastPathType;
@@ -903,7 +1102,7 @@ static PyObject *fp_add_nodes(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
-/* feed(stamp_ns, inertia, internal) -> a tuple of states (stamp, attitude, momentum,
+/* feed(stamp_ns, inertia, internal, closer) -> a tuple of states (stamp, attitude, momentum,
  * omega), or FP_FALLBACK / FP_NODES (an int: nothing changed). */
 static PyObject *fp_feed(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -913,7 +1112,7 @@ static PyObject *fp_feed(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     int status, n_out = 0, i;
     fp_core *w;
     PyObject *out;
-    if (nargs != 3 || !fp->loaded)
+    if (nargs != 4 || !fp->loaded)
         return PyLong_FromLong(FP_FALLBACK);
     stamp = PyLong_AsLongLong(args[0]);
     if (stamp == -1 && PyErr_Occurred()) {
@@ -926,7 +1125,10 @@ static PyObject *fp_feed(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     if (w == NULL)
         return PyErr_NoMemory();
     memcpy(w, &fp->core, sizeof(fp_core));
+    fp->closer = args[3];
+    fp->index = -1;
     status = fp_sample(fp, w, stamp, inertia, internal, stamps, states, 4, &n_out);
+    fp->closer = NULL;
     if (status != FP_OK) {
         PyMem_Free(w);
         return PyLong_FromLong(status == FP_NODES ? FP_NODES : FP_FALLBACK);
@@ -965,22 +1167,22 @@ static int fp_buffer(PyObject *o, Py_buffer *view, const char *format, Py_ssize_
 }
 
 /* feed_block(stamps, inertia, internal, start, out_stamp, out_att, out_mom, out_omega,
- *            out_index, out_pos) -> (next sample, next output row, status)
+ *            out_index, out_pos, closer) -> (next sample, next output row, status)
  * Feeds samples from ``start`` while they are handled; stops at the first that is not
  * (status FP_FALLBACK or FP_NODES: nothing of it changed), at the end (FP_OK) or when the
  * outputs are full (FP_FULL). */
 static PyObject *fp_feed_block(PyObject *self, PyObject *args)
 {
     FastPath *fp = (FastPath *)self;
-    PyObject *objs[8];
+    PyObject *objs[8], *closer;
     Py_buffer views[8];
     static const char *const formats[8] = {"l", "d", "d", "l", "d", "d", "d", "l"};
     static const Py_ssize_t widths[8] = {1, 6, 3, 1, 4, 3, 3, 1};
     Py_ssize_t rows[8], start, pos, i;
     int k, got = 0, status = FP_OK;
     fp_core *w;
-    if (!PyArg_ParseTuple(args, "OOOnOOOOOn", &objs[0], &objs[1], &objs[2], &start, &objs[3],
-                          &objs[4], &objs[5], &objs[6], &objs[7], &pos))
+    if (!PyArg_ParseTuple(args, "OOOnOOOOOnO", &objs[0], &objs[1], &objs[2], &start, &objs[3],
+                          &objs[4], &objs[5], &objs[6], &objs[7], &pos, &closer))
         return NULL;
     for (k = 0; k < 8; k++) {
         const char *format = formats[k];
@@ -1014,8 +1216,11 @@ static PyObject *fp_feed_block(PyObject *self, PyObject *args)
         for (i = start; i < rows[0]; i++) {
             int n_out = 0, j;
             memcpy(w, &fp->core, sizeof(fp_core));
+            fp->closer = closer;
+            fp->index = i;
             status = fp_sample(fp, w, stamps[i], inertia + 6 * i, internal + 3 * i, st,
                                states, 4, &n_out);
+            fp->closer = NULL;
             if (status == FP_OK && pos + n_out > rows[3])
                 status = FP_FULL;
             if (status != FP_OK)
@@ -1152,115 +1357,6 @@ static PyObject *fp_stage_rows(PyObject *mod, PyObject *args)
 done:
     PyBuffer_Release(&view);
     return out;
-}
-
-/* ------------------------------------------------------------------ loop closure */
-/* The return function g(tau) of AttitudeEstimator._close_at_return's g_of: the step of
- * size tau from s_a re-taken with its own stage fields, g at its end. */
-typedef struct {
-    int tab, m, fail;
-    double x[FP_MAXM], values[FP_MAXM * 9];
-    double s_a, span, att[4], mom[3], spatial[3], norm, gauge[3], start[3], inv, last_g;
-} fp_gctx;
-
-static double fp_g(fp_gctx *c, double tau)
-{
-    double points[FP_MAXROWS] = {0.0}, W[FP_MAXROWS * FP_MAXM], rows[FP_MAXROWS * 9], out[6];
-    double att[4], mom[3], s_tau, gap2, g, scaled2;
-    int rows_n = FP_ROWS[c->tab], i, j, k;
-    if (tau <= 0.0)
-        return c->last_g;
-    s_tau = c->s_a + (tau / c->span);
-    for (i = 0; i < rows_n; i++)
-        points[i] = c->s_a + (FP_C[c->tab][i] * (s_tau - c->s_a));
-    fp_weights(c->x, c->m, points, rows_n, W);
-    for (i = 0; i < rows_n; i++) {
-        const double *wi = W + i * c->m;
-        double *r = rows + 9 * i;
-        for (k = 0; k < 9; k++)
-            r[k] = wi[0] * c->values[k];
-        for (j = 1; j < c->m; j++) {
-            for (k = 0; k < 9; k++)
-                r[k] = r[k] + (wi[j] * c->values[9 * j + k]);
-        }
-    }
-    if (fp_step(c->tab, tau, c->mom, rows, c->norm, c->gauge, out) ||
-            fp_advance(c->spatial, c->att, out, att, mom)) {
-        c->fail = 1;
-        return NAN;
-    }
-    fp_return_terms_of(c->start, c->inv, rows + 9 * (rows_n - 1), mom, &gap2, &g, &scaled2);
-    return g;
-}
-
-typedef double (*fp_scalar_fn)(void *data, double x);
-
-static double fp_g_fn(void *data, double x) { return fp_g((fp_gctx *)data, x); }
-
-/* scipy.optimize.brentq (scipy/optimize/Zeros/brentq.c), step for step; *status: 0
- * converged, 1 a sign error, 2 no convergence, 3 a NaN value (scipy raises: the caller
- * then runs scipy's for its exception) or a failed evaluation. */
-static double fp_brentq(fp_scalar_fn f, void *data, double xa, double xb, double xtol,
-                        double rtol, int iter, int *failed, int *status)
-{
-    double xpre = xa, xcur = xb, xblk = 0., fpre, fcur, fblk = 0., spre = 0., scur = 0.;
-    double sbis, delta, stry, dpre, dblk;
-    int i;
-    fpre = f(data, xpre);
-    if (isnan(fpre) || *failed) { *status = 3; return 0.; }
-    fcur = f(data, xcur);
-    if (isnan(fcur) || *failed) { *status = 3; return 0.; }
-    if (fpre == 0) { *status = 0; return xpre; }
-    if (fcur == 0) { *status = 0; return xcur; }
-    if (signbit(fpre) == signbit(fcur)) { *status = 1; return 0.; }
-    for (i = 0; i < iter; i++) {
-        if (fpre != 0 && fcur != 0 && (signbit(fpre) != signbit(fcur))) {
-            xblk = xpre;
-            fblk = fpre;
-            spre = scur = xcur - xpre;
-        }
-        if (fabs(fblk) < fabs(fcur)) {
-            xpre = xcur;
-            xcur = xblk;
-            xblk = xpre;
-            fpre = fcur;
-            fcur = fblk;
-            fblk = fpre;
-        }
-        delta = (xtol + rtol * fabs(xcur)) / 2;
-        sbis = (xblk - xcur) / 2;
-        if (fcur == 0 || fabs(sbis) < delta) { *status = 0; return xcur; }
-        if (fabs(spre) > delta && fabs(fcur) < fabs(fpre)) {
-            if (xpre == xblk) {
-                stry = -fcur * (xcur - xpre) / (fcur - fpre);
-            } else {
-                dpre = (fpre - fcur) / (xpre - xcur);
-                dblk = (fblk - fcur) / (xblk - xcur);
-                stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre));
-            }
-            if (2 * fabs(stry) < (fabs(spre) < 3 * fabs(sbis) - delta ? fabs(spre)
-                                  : 3 * fabs(sbis) - delta)) {
-                spre = scur;
-                scur = stry;
-            } else {
-                spre = sbis;
-                scur = sbis;
-            }
-        } else {
-            spre = sbis;
-            scur = sbis;
-        }
-        xpre = xcur;
-        fpre = fcur;
-        if (fabs(scur) > delta)
-            xcur += scur;
-        else
-            xcur += (sbis > 0 ? delta : -delta);
-        fcur = f(data, xcur);
-        if (isnan(fcur) || *failed) { *status = 3; return 0.; }
-    }
-    *status = 2;
-    return xcur;
 }
 
 /* return_root(tableau, nodes, values, s_a, span, h, attitude, momentum, spatial, norm,

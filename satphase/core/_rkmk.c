@@ -1118,6 +1118,9 @@ static const double FP_C_dopri5[7] = {0.0, 0.2, 0.3, 0.8, 0.8888888888888888, 1.
 #define FP_MIN_REJECTABLE_STEP 1e-12
 #define FP_NS 1e-09
 #define FP_PERIOD_STEP 0.01
+#define FP_ROOT_MAXITER 200.0
+#define FP_ROOT_RTOL 8.9e-16
+#define FP_ROOT_XTOL 1e-14
 #define FP_SAFETY 0.9
 #define FP_SHRINK_MIN 0.2
 #include <string.h>
@@ -1177,7 +1180,7 @@ static int sp_exec(PyObject *module)
     Py_DECREF(value);
     if (fp_exec(module) < 0)
         return -1;
-    value = PyUnicode_FromString("aedc9bcd5cced11bc6b2107d118b917bb4a0a44b452336c1dd7afa6191495242");
+    value = PyUnicode_FromString("b208f3e2c8bbf63099485fd44465cbe28fb0b9a053191787b2dbf3751f4c812c");
     if (value == NULL || PyDict_SetItemString(prints, "constants", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

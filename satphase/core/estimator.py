@@ -325,6 +325,10 @@ class AttitudeEstimator:
         self.last_stamp_ns: int | None = None
         self._cache = WeightCache()
         self._fast_owns = False     # the C state is the authoritative one
+        # Loops the compiled path closed (through _close_from_c): (sample index, event), and
+        # what to restore if that sample is then not handled after all.
+        self._fast_events: list[tuple[int, LoopEvent]] = []
+        self._close_undo: tuple[int, LoopRecord | None, int, LoopEvent | None, int] | None = None
         self.reset(config)
 
     # The work counters: those of the compiled path are added when read.
@@ -543,6 +547,39 @@ class AttitudeEstimator:
             assert self._loop is not None
             _set_loop(self._loop, loop)
 
+    def _close_from_c(self, index: int, kind: int, vector: tuple[float, ...],
+                      attitude: Quaternion, momentum: Vector3, time: float, energy: float,
+                      entry: tuple[Any, ...]) -> tuple[float, ...] | None:
+        """The compiled path met a loop's return (``kind`` 0) or an open arc (1) in sample
+        ``index`` at this state: _close_loop, as the reference does there. Returns the next
+        loop's record for C, or None (then C does not handle the sample)."""
+        undo = self._close_undo
+        if undo is None or undo[0] != index:
+            self._close_undo = (index, self._loop, self.loops_closed, self.last_loop,
+                                len(self._fast_events))
+        loop = self._loop
+        if loop is None:
+            return None
+        _set_loop(loop, vector)
+        self._attitude, self._momentum, self._time, self._energy = attitude, momentum, time, \
+            energy
+        result = FeedResult(True)
+        try:
+            self._close_loop(_Sample(*entry), result, KIND_LOOP if kind == 0 else KIND_OPEN_ARC)
+        except _ARITHMETIC_FAILURES:
+            return None
+        self._fast_events.extend((index, event) for event in result.loops)
+        assert self._loop is not None
+        return _loop_vector(self._loop)
+
+    def _undo_closes(self, index: int) -> None:
+        """Sample ``index`` was not handled: forget the loops closed in it."""
+        undo = self._close_undo
+        self._close_undo = None
+        if undo is not None and undo[0] == index:
+            _, self._loop, self.loops_closed, self.last_loop, kept = undo
+            del self._fast_events[kept:]
+
     def _vet_pending_nodes(self) -> None:
         """Tell the compiled path whether the stencil it met is well conditioned."""
         fast = self._fast
@@ -556,17 +593,25 @@ class AttitudeEstimator:
         assert fast is not None
         if not self._fast_owns and not self._push():
             return None
-        out = fast.feed(sample.stamp_ns, sample.inertia, sample.internal_momentum)
+        self._close_undo = None
+        out = fast.feed(sample.stamp_ns, sample.inertia, sample.internal_momentum,
+                        self._close_from_c)
         if out.__class__ is int:
+            self._undo_closes(-1)
             if out != _NODES:
                 return None
             self._vet_pending_nodes()
-            out = fast.feed(sample.stamp_ns, sample.inertia, sample.internal_momentum)
+            out = fast.feed(sample.stamp_ns, sample.inertia, sample.internal_momentum,
+                            self._close_from_c)
             if out.__class__ is int:
+                self._undo_closes(-1)
                 return None
         self.last_stamp_ns = sample.stamp_ns
         result = FeedResult(True)
         result.states.extend(StateOutput(*state) for state in out)
+        if self._fast_events:
+            result.loops.extend(event for _, event in self._fast_events)
+            self._fast_events.clear()
         return result
 
     def feed_block(self, stamps: npt.ArrayLike, inertia: npt.ArrayLike,
@@ -592,6 +637,27 @@ class AttitudeEstimator:
         return self._feed_block(stamp_array, inertia_array, internal_array, need_substeps,
                                 None)
 
+    def _fast_records(self, stamps: npt.NDArray[np.int64], attitude: npt.NDArray[np.float64],
+                      momentum: npt.NDArray[np.float64], omega: npt.NDArray[np.float64],
+                      index: npt.NDArray[np.int64], start: int, stop: int
+                      ) -> list[tuple[int, FeedResult]]:
+        """The records of the samples whose loops the compiled path closed (rows start to
+        stop of the block's outputs so far)."""
+        records: list[tuple[int, FeedResult]] = []
+        rows = index[start:stop]
+        for sample, event in self._fast_events:
+            if records and records[-1][0] == sample:
+                records[-1][1].loops.append(event)
+                continue
+            result = FeedResult(True, loops=[event])
+            for row in (np.flatnonzero(rows == sample) + start).tolist():
+                a, m, w = attitude[row].tolist(), momentum[row].tolist(), omega[row].tolist()
+                result.states.append(StateOutput(int(stamps[row]), (a[0], a[1], a[2], a[3]),
+                                                 (m[0], m[1], m[2]), (w[0], w[1], w[2])))
+            records.append((sample, result))
+        self._fast_events.clear()
+        return records
+
     def _feed_block(self, stamps: npt.NDArray[np.int64], inertia: npt.NDArray[np.float64],
                     internal: npt.NDArray[np.float64], need_substeps: bool,
                     originals: Sequence[TelemetrySample] | None) -> BlockResult:
@@ -607,11 +673,17 @@ class AttitudeEstimator:
         i = pos = 0
         while i < n:
             if fast is not None and (self._fast_owns or self._push()):
-                start = i
+                start, start_pos = i, pos
+                self._close_undo = None
                 i, pos, status = fast.feed_block(stamps, inertia, internal, i, out_stamps,
-                                                 out_att, out_mom, out_omega, out_index, pos)
+                                                 out_att, out_mom, out_omega, out_index, pos,
+                                                 self._close_from_c)
                 if i > start:
                     self.last_stamp_ns = int(stamps[i - 1])
+                self._undo_closes(i)
+                if self._fast_events:
+                    records.extend(self._fast_records(out_stamps, out_att, out_mom, out_omega,
+                                                      out_index, start_pos, pos))
                 if status == _NODES:
                     self._vet_pending_nodes()
                     continue
