@@ -267,6 +267,25 @@ class BlockResult:
         return results
 
 
+def block_arrays(stamps: npt.ArrayLike, inertia: npt.ArrayLike, internal: npt.ArrayLike
+                 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64],
+                            npt.NDArray[np.float64]]:
+    """A block of samples as contiguous arrays: stamps int64[N], inertia float64[N, 6],
+    internal momentum float64[N, 3] (SatphaseError for anything else)."""
+    try:
+        stamp_array = np.ascontiguousarray(stamps, dtype=np.int64)
+        inertia_array = np.ascontiguousarray(inertia, dtype=np.float64)
+        internal_array = np.ascontiguousarray(internal, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as err:
+        raise SatphaseError(f'feed_block: {err}') from err
+    n = stamp_array.shape[0] if stamp_array.ndim == 1 else -1
+    if n < 0 or inertia_array.shape != (n, 6) or internal_array.shape != (n, 3):
+        raise SatphaseError(
+            f'feed_block: stamps [N], inertia [N, 6] and internal [N, 3] expected, got '
+            f'{stamp_array.shape}, {inertia_array.shape} and {internal_array.shape}')
+    return stamp_array, inertia_array, internal_array
+
+
 def _plain(result: FeedResult) -> bool:
     """Whether a result is nothing but accepted states."""
     return result.accepted and result.reason is None and not result.detail and \
@@ -623,17 +642,7 @@ class AttitudeEstimator:
         with no Python per sample the compiled path handles. ``need_substeps``: whether the
         results must carry their substeps (then every sample takes the reference path).
         """
-        try:
-            stamp_array = np.ascontiguousarray(stamps, dtype=np.int64)
-            inertia_array = np.ascontiguousarray(inertia, dtype=np.float64)
-            internal_array = np.ascontiguousarray(internal, dtype=np.float64)
-        except (TypeError, ValueError, OverflowError) as err:
-            raise SatphaseError(f'feed_block: {err}') from err
-        n = stamp_array.shape[0] if stamp_array.ndim == 1 else -1
-        if n < 0 or inertia_array.shape != (n, 6) or internal_array.shape != (n, 3):
-            raise SatphaseError(
-                f'feed_block: stamps [N], inertia [N, 6] and internal [N, 3] expected, got '
-                f'{stamp_array.shape}, {inertia_array.shape} and {internal_array.shape}')
+        stamp_array, inertia_array, internal_array = block_arrays(stamps, inertia, internal)
         return self._feed_block(stamp_array, inertia_array, internal_array, need_substeps,
                                 None)
 

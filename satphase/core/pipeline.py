@@ -33,14 +33,14 @@ import numpy as np
 import numpy.typing as npt
 
 from satphase.core.config import EstimatorConfig, merge_parameters, validate_parameters
-from satphase.core.estimator import AttitudeEstimator, BlockResult
+from satphase.core.estimator import AttitudeEstimator, BlockResult, block_arrays
 from satphase.core.measured import MeasuredAttitudeCheck, MeasuredOutput
 from satphase.core.pairing import PairingRejection, SamplePairer
 from satphase.core.parameters import defaults, predictor_spec
 from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_MALFORMED, REASON_OUT_OF_ORDER,
                                  AttitudeResidual, FeedResult, Inertia6, LoopEvent, StateOutput,
                                  TelemetrySample, Vector3)
-from satphase.errors import ParameterError, SatphaseError
+from satphase.errors import ParameterError
 
 __all__ = [
     'HALF_INERTIA', 'HALF_INTERNAL_MOMENTUM', 'BlockEmitted', 'Emitted', 'EventScheduler',
@@ -354,17 +354,8 @@ class TelemetryPipeline:
         are expected; else by that per-half path. The caller applies pipeline events
         (:class:`EventScheduler`) between blocks, never inside one.
         """
-        try:
-            stamp_array = np.ascontiguousarray(stamps, dtype=np.int64)
-            inertia_array = np.ascontiguousarray(inertia, dtype=np.float64)
-            internal_array = np.ascontiguousarray(internal, dtype=np.float64)
-        except (TypeError, ValueError, OverflowError) as err:
-            raise SatphaseError(f'feed_block: {err}') from err
-        n = stamp_array.shape[0] if stamp_array.ndim == 1 else -1
-        if n < 0 or inertia_array.shape != (n, 6) or internal_array.shape != (n, 3):
-            raise SatphaseError(
-                f'feed_block: stamps [N], inertia [N, 6] and internal [N, 3] expected, got '
-                f'{stamp_array.shape}, {inertia_array.shape} and {internal_array.shape}')
+        stamp_array, inertia_array, internal_array = block_arrays(stamps, inertia, internal)
+        n = stamp_array.shape[0]
         last = self.estimator.last_stamp_ns
         if n == 0 or not self.expect_internal_momentum or self.pairer.pending_count or \
                 (n > 1 and not bool(np.all(stamp_array[1:] > stamp_array[:-1]))) or \
