@@ -1187,6 +1187,13 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
+    value = PyUnicode_FromString("40c84c5e0a243259799baa9ddb02d8f415248bcd781ec6f8123b0fcbcc7afbce");
+    if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) < 0) {
+        Py_XDECREF(value);
+        Py_DECREF(prints);
+        return -1;
+    }
+    Py_DECREF(value);
     if (PyModule_AddObject(module, "FINGERPRINTS", prints) < 0) {
         Py_DECREF(prints);
         return -1;

@@ -326,7 +326,8 @@ def constants_fingerprint(constants: Mapping[str, float | tuple[float, ...]]) ->
 
 
 def c_module_source(python_sources: Mapping[str, str],
-                    constants: Mapping[str, float | tuple[float, ...]] | None = None) -> str:
+                    constants: Mapping[str, float | tuple[float, ...]] | None = None,
+                    fast_path_header: str = '') -> str:
     """The C extension module for the generated Python steps (tableau name -> source).
 
     The module has one fast-call function per tableau, ``bind(references)`` (tableau name
@@ -335,7 +336,9 @@ def c_module_source(python_sources: Mapping[str, str],
 
     With ``constants`` (name -> value, see :func:`satphase.core.kernel.fast_path_constants`)
     it also has the compiled estimator (the hand-written ``_fastpath.h``, included after the
-    steps and these constants): ``new_fast_path``, and ``FINGERPRINTS['constants']``.
+    steps and these constants; ``fast_path_header``: its text): ``new_fast_path``, and
+    ``FINGERPRINTS['constants']`` and ``['fastpath']`` (so that a change of the header
+    changes the generated file, and an extension built before it is refused).
     """
     names = sorted(python_sources)
     parts = [_PRELUDE]
@@ -352,6 +355,11 @@ def c_module_source(python_sources: Mapping[str, str],
         fast_exec = ('    if (fp_exec(module) < 0)\n        return -1;\n'
                      f'    value = PyUnicode_FromString("{constants_fingerprint(constants)}");\n'
                      '    if (value == NULL || PyDict_SetItemString(prints, "constants", value) '
+                     '< 0) {\n        Py_XDECREF(value);\n        Py_DECREF(prints);\n'
+                     '        return -1;\n    }\n    Py_DECREF(value);\n'
+                     f'    value = PyUnicode_FromString('
+                     f'"{source_fingerprint(fast_path_header)}");\n'
+                     '    if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) '
                      '< 0) {\n        Py_XDECREF(value);\n        Py_DECREF(prints);\n'
                      '        return -1;\n    }\n    Py_DECREF(value);\n')
     methods = ''.join(

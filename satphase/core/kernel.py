@@ -19,6 +19,7 @@ from __future__ import annotations
 import importlib
 import logging
 from collections.abc import Mapping
+from pathlib import Path
 from types import ModuleType
 from typing import Any, Final
 
@@ -61,16 +62,35 @@ def fast_path_constants() -> dict[str, float | tuple[float, ...]]:
     return constants
 
 
+#: The hand-written compiled estimator, included by the generated C (a source checkout has
+#: it; an installed package may not, and then its fingerprint is not checked).
+FAST_PATH_HEADER: Final = Path(__file__).with_name('_fastpath.h')
+
+
+def _fast_path_header() -> str | None:
+    try:
+        return FAST_PATH_HEADER.read_text(encoding='utf-8')
+    except OSError:
+        return None
+
+
 def generated_kernel_source() -> str:
     """The C source of the extension, as tools/generate_kernel.py writes it."""
     from satphase.core.codegen import c_module_source
-    return c_module_source(STEP_SOURCES, fast_path_constants())
+    header = _fast_path_header()
+    if header is None:
+        raise ParameterError('kernel', f'{FAST_PATH_HEADER} is missing: cannot generate')
+    return c_module_source(STEP_SOURCES, fast_path_constants(), header)
 
 
-def _expected_fingerprints() -> dict[str, str]:
+def _stale(prints: Mapping[str, str]) -> bool:
+    """Whether an extension with these FINGERPRINTS was built from other source."""
     expected = {name: source_fingerprint(src) for name, src in STEP_SOURCES.items()}
     expected['constants'] = constants_fingerprint(fast_path_constants())
-    return expected
+    header = _fast_path_header()
+    if header is not None:
+        expected['fastpath'] = source_fingerprint(header)
+    return any(prints.get(name) != value for name, value in expected.items())
 
 
 def _load() -> tuple[dict[str, StepFunction] | None, str]:
@@ -81,7 +101,7 @@ def _load() -> tuple[dict[str, StepFunction] | None, str]:
         except ImportError as err:
             _loaded = None, f'the C extension {EXTENSION_NAME} is not built ({err})'
         else:
-            if dict(getattr(module, 'FINGERPRINTS', {})) != _expected_fingerprints():
+            if _stale(dict(getattr(module, 'FINGERPRINTS', {}))):
                 _loaded = None, (f'the C extension {EXTENSION_NAME} was built from other '
                                  'step source (a stale build: run make setup again)')
             else:
