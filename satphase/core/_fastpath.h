@@ -15,7 +15,7 @@
  */
 
 #define FP_MAXM 16          /* most stencil nodes */
-#define FP_CAP 32           /* most samples kept */
+#define FP_CAP 20           /* most samples kept (interpolation_order <= 10, look-ahead <= 8) */
 #define FP_MAXROWS 13       /* most stage rows (dop853: 12 stages + the error stage) */
 #define FP_NODESETS 64      /* stencil node sets remembered */
 
@@ -1213,19 +1213,23 @@ static PyObject *fp_feed_block(PyObject *self, PyObject *args)
         double *o_att = views[4].buf, *o_mom = views[5].buf, *o_omega = views[6].buf;
         long long st[4];
         double states[40];
+        /* Two buffers: the state (cur) and the work copy; a handled sample swaps them. */
+        fp_core *cur = &fp->core, *work = w, *swap;
         for (i = start; i < rows[0]; i++) {
             int n_out = 0, j;
-            memcpy(w, &fp->core, sizeof(fp_core));
+            memcpy(work, cur, sizeof(fp_core));
             fp->closer = closer;
             fp->index = i;
-            status = fp_sample(fp, w, stamps[i], inertia + 6 * i, internal + 3 * i, st,
+            status = fp_sample(fp, work, stamps[i], inertia + 6 * i, internal + 3 * i, st,
                                states, 4, &n_out);
             fp->closer = NULL;
             if (status == FP_OK && pos + n_out > rows[3])
                 status = FP_FULL;
             if (status != FP_OK)
                 break;
-            memcpy(&fp->core, w, sizeof(fp_core));
+            swap = cur;
+            cur = work;
+            work = swap;
             for (j = 0; j < n_out; j++, pos++) {
                 const double *v = states + 10 * j;
                 o_stamp[pos] = st[j];
@@ -1235,6 +1239,8 @@ static PyObject *fp_feed_block(PyObject *self, PyObject *args)
                 memcpy(o_omega + 3 * pos, v + 7, 3 * sizeof(double));
             }
         }
+        if (cur != &fp->core)
+            memcpy(&fp->core, cur, sizeof(fp_core));
         start = i;
     }
     PyMem_Free(w);

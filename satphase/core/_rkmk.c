@@ -1187,7 +1187,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("40c84c5e0a243259799baa9ddb02d8f415248bcd781ec6f8123b0fcbcc7afbce");
+    value = PyUnicode_FromString("57a07601449522312a29c01567aefbc6ce0530f26ffb38d6d9804833a9175250");
     if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);
