@@ -375,3 +375,28 @@ def test_compiled_brentq_is_scipys(a, b, c, k):
     except (ValueError, RuntimeError):
         expected = None
     assert module.brent_root(f, a, b, 1e-14, 8.9e-16, 200) == expected
+
+
+def test_an_extension_built_from_another_fast_path_header_is_refused(monkeypatch):
+    from satphase.core.codegen import constants_fingerprint, source_fingerprint
+
+    class Stale:
+        FINGERPRINTS = {name: source_fingerprint(src) for name, src in STEP_SOURCES.items()}
+        FINGERPRINTS['constants'] = constants_fingerprint(kernel.fast_path_constants())
+        FINGERPRINTS['fastpath'] = '0' * 64
+
+    monkeypatch.setattr(kernel, '_loaded', None)
+    monkeypatch.setattr(kernel.importlib, 'import_module', lambda name: Stale)
+    assert 'stale build' in str(kernel.compiled_unavailable())
+
+
+@needs_compiled
+def test_samples_of_other_number_types_take_the_reference_path():
+    """ints (not exact floats) are computed as Python computes them: the compiled path
+    hands such samples to the reference, with the same results."""
+    initial, samples = _stream('rigid', 10)
+    as_ints = [TelemetrySample(s.stamp_ns, tuple(int(round(v * 4)) for v in s.inertia),
+                               tuple(int(v) for v in s.internal_momentum)) for s in samples]
+    outs = [_run(as_ints, {**initial, 'kernel': kernel_name}, 'fast')
+            for kernel_name in ('python', 'compiled')]
+    assert outs[0] == outs[1] and outs[0][0]
