@@ -14,6 +14,8 @@
  * inside a step, an open arc, max_substeps, anything where Python would raise.
  */
 
+#include <stddef.h>
+
 #define FP_MAXM 16          /* most stencil nodes */
 #define FP_CAP 20           /* most samples kept (interpolation_order <= 10, look-ahead <= 8) */
 #define FP_MAXROWS 13       /* most stage rows (dop853: 12 stages + the error stage) */
@@ -52,10 +54,23 @@ typedef struct {
     long long accepted, n_sub, n_rej, n_gauge;     /* work since the last take_work() */
     int tableau;                                    /* 0 dop853, 1 dopri5 */
     int ring_len;
+    double loop[L_N];
+    /* the ring last (fp_core_copy copies only its ring_len used entries) */
     long long stamp[FP_CAP];
     double fields[FP_CAP][9], sep_inv[FP_CAP], int_norm[FP_CAP], moments[FP_CAP][3];
-    double loop[L_N];
 } fp_core;
+
+/* *dst = *src, the ring's unused entries left out. */
+static void fp_core_copy(fp_core *dst, const fp_core *src)
+{
+    size_t n = (size_t)src->ring_len;
+    memcpy(dst, src, offsetof(fp_core, stamp));
+    memcpy(dst->stamp, src->stamp, n * sizeof src->stamp[0]);
+    memcpy(dst->fields, src->fields, n * sizeof src->fields[0]);
+    memcpy(dst->sep_inv, src->sep_inv, n * sizeof src->sep_inv[0]);
+    memcpy(dst->int_norm, src->int_norm, n * sizeof src->int_norm[0]);
+    memcpy(dst->moments, src->moments, n * sizeof src->moments[0]);
+}
 
 typedef struct {
     PyObject_HEAD
@@ -1124,7 +1139,7 @@ static PyObject *fp_feed(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     w = PyMem_Malloc(sizeof(fp_core));
     if (w == NULL)
         return PyErr_NoMemory();
-    memcpy(w, &fp->core, sizeof(fp_core));
+    fp_core_copy(w, &fp->core);
     fp->closer = args[3];
     fp->index = -1;
     status = fp_sample(fp, w, stamp, inertia, internal, stamps, states, 4, &n_out);
@@ -1133,7 +1148,7 @@ static PyObject *fp_feed(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         PyMem_Free(w);
         return PyLong_FromLong(status == FP_NODES ? FP_NODES : FP_FALLBACK);
     }
-    memcpy(&fp->core, w, sizeof(fp_core));
+    fp_core_copy(&fp->core, w);
     PyMem_Free(w);
     out = PyTuple_New(n_out);
     if (out == NULL)
@@ -1217,7 +1232,7 @@ static PyObject *fp_feed_block(PyObject *self, PyObject *args)
         fp_core *cur = &fp->core, *work = w, *swap;
         for (i = start; i < rows[0]; i++) {
             int n_out = 0, j;
-            memcpy(work, cur, sizeof(fp_core));
+            fp_core_copy(work, cur);
             fp->closer = closer;
             fp->index = i;
             status = fp_sample(fp, work, stamps[i], inertia + 6 * i, internal + 3 * i, st,
@@ -1240,7 +1255,7 @@ static PyObject *fp_feed_block(PyObject *self, PyObject *args)
             }
         }
         if (cur != &fp->core)
-            memcpy(&fp->core, cur, sizeof(fp_core));
+            fp_core_copy(&fp->core, cur);
         start = i;
     }
     PyMem_Free(w);

@@ -1187,7 +1187,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("57a07601449522312a29c01567aefbc6ce0530f26ffb38d6d9804833a9175250");
+    value = PyUnicode_FromString("a158e672c2769791bcbb04e092c5a9bab54d6656d829bc19c9b44983fef3ebbc");
     if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);
