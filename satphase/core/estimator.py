@@ -23,7 +23,7 @@ import math
 from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -32,7 +32,9 @@ from scipy.optimize import brentq
 from satphase.core.config import EstimatorConfig
 from satphase.core.inertia import symmetric_apply, symmetric_eigenvalues, symmetric_inverse
 from satphase.core.integrator import AdaptiveStepper, StepResult
-from satphase.core.interpolation import WeightCache, conditioned_stencil, lagrange_weights
+from satphase.core.interpolation import (WeightCache, conditioned_stencil, interpolate,
+                                         lagrange_weights)
+from satphase.core.kernel import fast_path_module
 from satphase.core.loops import LoopRecord, speed_bound_rate
 from satphase.core.rotation import (quat_from_rotvec, quat_multiply, quat_normalize, quat_rotate,
                                     quat_rotate_inverse)
@@ -42,7 +44,7 @@ from satphase.core.types import (KIND_LOOP, KIND_OPEN_ARC, REASON_INTEGRATION_FA
                                  REASON_TRIANGLE_INEQUALITY, DenseInterval, DenseStep, FeedResult,
                                  Inertia6, LoopEvent, Quaternion, StateOutput, TelemetrySample,
                                  Vector3)
-from satphase.errors import IntegrationError
+from satphase.errors import IntegrationError, SatphaseError
 
 _NS = 1e-9
 
@@ -111,6 +113,13 @@ def _failure_detail(err: Exception) -> str:
 
 
 _NO_VALUES = ((0.0,) * 6, (0.0,) * 3, (0.0,) * 3)
+#: brentq's settings for a loop's return inside a step.
+_ROOT_XTOL = 1e-14
+_ROOT_RTOL = 8.9e-16
+_ROOT_MAXITER = 200
+#: Statuses of the compiled path (the extension's NODES and FULL).
+_NODES = 2
+_FULL = 3
 
 
 def _inspect(sample: TelemetrySample, triangle_tolerance: float
@@ -165,6 +174,124 @@ def _omega_energy(fields: Sequence[float], momentum: Vector3) -> tuple[Vector3, 
     return (jpx - vx, jpy - vy, jpz - vz), energy
 
 
+#: The compiled estimator's state (satphase.core._rkmk.FastPath; typed loosely: an
+#: extension type without stubs).
+_FastPath = Any
+_INTEGRATOR_CODES = {'dop853': 0, 'dopri5': 1, 'auto': 2}
+_TABLEAU_CODES = {'dop853': 0, 'dopri5': 1}
+_TABLEAU_NAMES = ('dop853', 'dopri5')
+#: The loop record as the compiled estimator holds it (LOOP_LAYOUT of the extension).
+LOOP_LAYOUT = (
+    'inverse_norm', 'norm', 'start_direction.0', 'start_direction.1', 'start_direction.2',
+    'start_momentum.0', 'start_momentum.1', 'start_momentum.2', 'regime_sign',
+    'gauge.0', 'gauge.1', 'gauge.2', 'solid', 'dynamic', 'energy_min', 'energy_max',
+    'max_gap2', 'last_g', 'internal_max', 'crossed', 'periods', 'period_time', 'period_step',
+    'sample_time', 'sample_momentum.0', 'sample_momentum.1', 'sample_momentum.2', 'speed',
+    'arc_length', 'bound_integral', 'bound_rate', 'inverse_smallest_max',
+    'separatrix_inverse_min', 'separatrix_inverse_max', 'excess', 'separatrix_inverse',
+    'has_crossing', 'crossing_time', 'crossing_energy', 'axes.0', 'axes.1', 'axes.2',
+    'flipped_1', 'flipped_3', 'reversals_1', 'reversals_3')
+
+
+def _loop_vector(loop: LoopRecord) -> tuple[float, ...]:
+    """``loop`` in the order of :data:`LOOP_LAYOUT`."""
+    crossing_time, crossing_energy, axes = loop.crossing_time, loop.crossing_energy, loop.axes
+    return (loop.inverse_norm, loop.norm, *loop.start_direction, *loop.start_momentum,
+            float(loop.regime_sign), *loop.gauge, loop.solid, loop.dynamic, loop.energy_min,
+            loop.energy_max, loop.max_gap2, loop.last_g, loop.internal_max, float(loop.crossed),
+            loop.periods, loop.period_time, loop.period_step, loop.sample_time,
+            *loop.sample_momentum, loop.speed, loop.arc_length, loop.bound_integral,
+            loop.bound_rate, loop.inverse_smallest_max, loop.separatrix_inverse_min,
+            loop.separatrix_inverse_max, loop.excess, loop.separatrix_inverse,
+            0.0 if crossing_time is None else 1.0,
+            0.0 if crossing_time is None else crossing_time,
+            0.0 if crossing_energy is None else crossing_energy,
+            *((-1.0, -1.0, -1.0) if axes is None else (float(a) for a in axes)),
+            float(loop.flipped_1), float(loop.flipped_3), float(loop.reversals_1),
+            float(loop.reversals_3))
+
+
+def _set_loop(loop: LoopRecord, v: Sequence[float]) -> None:
+    """Write back what the compiled estimator changes of ``loop`` (``v``: LOOP_LAYOUT)."""
+    loop.gauge = (v[9], v[10], v[11])
+    loop.solid, loop.dynamic, loop.energy_min, loop.energy_max = v[12], v[13], v[14], v[15]
+    loop.max_gap2, loop.last_g, loop.internal_max = v[16], v[17], v[18]
+    loop.crossed = v[19] != 0.0
+    loop.periods, loop.period_time, loop.period_step, loop.sample_time = v[20:24]
+    loop.sample_momentum = (v[24], v[25], v[26])
+    loop.speed, loop.arc_length, loop.bound_integral, loop.bound_rate = v[27:31]
+    loop.inverse_smallest_max, loop.separatrix_inverse_min = v[31], v[32]
+    loop.separatrix_inverse_max, loop.excess, loop.separatrix_inverse = v[33], v[34], v[35]
+    if v[36] != 0.0:
+        loop.crossing_time, loop.crossing_energy = v[37], v[38]
+    loop.axes = None if v[39] < 0.0 else (int(v[39]), int(v[40]), int(v[41]))
+    loop.flipped_1, loop.flipped_3 = v[42] != 0.0, v[43] != 0.0
+    loop.reversals_1, loop.reversals_3 = int(v[44]), int(v[45])
+
+
+@dataclass
+class BlockResult:
+    """What :meth:`AttitudeEstimator.feed_block` produced: exactly what feeding its samples
+    one by one gives.
+
+    ``stamps`` (int64[M], ns), ``attitude`` (float64[M, 4], x y z w), ``momentum`` and
+    ``omega`` (float64[M, 3]): every state, in output order; ``sample_index`` (int64[M]):
+    the sample whose feed produced it. ``records``: (sample index, FeedResult) of the
+    samples whose result had anything besides its states (a rejection, loops, a withdrawn
+    sample, substeps, a reason); their states are in the arrays too.
+    """
+
+    stamps: npt.NDArray[np.int64]
+    attitude: npt.NDArray[np.float64]
+    momentum: npt.NDArray[np.float64]
+    omega: npt.NDArray[np.float64]
+    sample_index: npt.NDArray[np.int64]
+    records: list[tuple[int, FeedResult]]
+
+    def states(self) -> list[StateOutput]:
+        """The states as :class:`StateOutput`."""
+        return [StateOutput(stamp, (a[0], a[1], a[2], a[3]), (m[0], m[1], m[2]),
+                            (w[0], w[1], w[2]))
+                for stamp, a, m, w in zip(self.stamps.tolist(), self.attitude.tolist(),
+                                          self.momentum.tolist(), self.omega.tolist())]
+
+    def feed_results(self, samples: int) -> list[FeedResult]:
+        """The FeedResult of each of the block's ``samples`` samples, as feed() gives them."""
+        results = [FeedResult(True) for _ in range(samples)]
+        for index, record in self.records:
+            results[index] = record
+        recorded = {index for index, _ in self.records}
+        for index, state in zip(self.sample_index.tolist(), self.states()):
+            if index not in recorded:
+                results[index].states.append(state)
+        return results
+
+
+def block_arrays(stamps: npt.ArrayLike, inertia: npt.ArrayLike, internal: npt.ArrayLike
+                 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64],
+                            npt.NDArray[np.float64]]:
+    """A block of samples as contiguous arrays: stamps int64[N], inertia float64[N, 6],
+    internal momentum float64[N, 3] (SatphaseError for anything else)."""
+    try:
+        stamp_array = np.ascontiguousarray(stamps, dtype=np.int64)
+        inertia_array = np.ascontiguousarray(inertia, dtype=np.float64)
+        internal_array = np.ascontiguousarray(internal, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as err:
+        raise SatphaseError(f'feed_block: {err}') from err
+    n = stamp_array.shape[0] if stamp_array.ndim == 1 else -1
+    if n < 0 or inertia_array.shape != (n, 6) or internal_array.shape != (n, 3):
+        raise SatphaseError(
+            f'feed_block: stamps [N], inertia [N, 6] and internal [N, 3] expected, got '
+            f'{stamp_array.shape}, {inertia_array.shape} and {internal_array.shape}')
+    return stamp_array, inertia_array, internal_array
+
+
+def _plain(result: FeedResult) -> bool:
+    """Whether a result is nothing but accepted states."""
+    return result.accepted and result.reason is None and not result.detail and \
+        not result.loops and result.withdrawn is None and not result.substeps
+
+
 class AttitudeEstimator:
     """Predicts R(t), Pi(t), omega_B(t) and per-loop phases from telemetry samples.
 
@@ -174,6 +301,12 @@ class AttitudeEstimator:
     over the estimator's life and are kept.
 
     The last three attributes below count work done, that of rolled-back samples included.
+
+    With the compiled kernel, the common case of :meth:`feed` runs in C (the extension's
+    ``FastPath``, the state then held there and handed back to Python only when the
+    reference path has to run: a rejection, a loop closing, warm-up, a gap); the results are
+    bit-identical to the Python reference (test/test_kernel.py). :meth:`feed_block` feeds
+    arrays of samples with no Python per handled sample.
 
     Attributes
     ----------
@@ -199,16 +332,68 @@ class AttitudeEstimator:
 
     def __init__(self, config: EstimatorConfig) -> None:
         self.config = config
-        self.accepted = 0
+        # The compiled estimator's state (None: the Python kernel), set by reset().
+        self._fast: _FastPath | None = None
+        self._accepted = 0
         self.rejections: dict[str, int] = {}
         self.loops_closed = 0
         self.last_loop: LoopEvent | None = None
-        self.substeps = 0
-        self.rejected_substeps = 0
-        self.gauge_changes = 0
+        self._substeps = 0
+        self._rejected_substeps = 0
+        self._gauge_changes = 0
         self.last_stamp_ns: int | None = None
         self._cache = WeightCache()
+        self._fast_owns = False     # the C state is the authoritative one
+        # Loops the compiled path closed (through _close_from_c): (sample index, event), and
+        # what to restore if that sample is then not handled after all.
+        self._fast_events: list[tuple[int, LoopEvent]] = []
+        self._close_undo: tuple[int, LoopRecord | None, int, LoopEvent | None, int] | None = None
         self.reset(config)
+
+    # The work counters: those of the compiled path are added when read.
+    @property
+    def accepted(self) -> int:
+        """Samples accepted (see the class docstring)."""
+        self._take_work()
+        return self._accepted
+
+    @accepted.setter
+    def accepted(self, value: int) -> None:
+        self._take_work()
+        self._accepted = value
+
+    @property
+    def substeps(self) -> int:
+        """Integration substeps the step-size control accepted."""
+        self._take_work()
+        return self._substeps
+
+    @substeps.setter
+    def substeps(self, value: int) -> None:
+        self._take_work()
+        self._substeps = value
+
+    @property
+    def rejected_substeps(self) -> int:
+        """Integration substeps the step-size control rejected."""
+        self._take_work()
+        return self._rejected_substeps
+
+    @rejected_substeps.setter
+    def rejected_substeps(self, value: int) -> None:
+        self._take_work()
+        self._rejected_substeps = value
+
+    @property
+    def gauge_changes(self) -> int:
+        """Moves of the solid-angle gauge."""
+        self._take_work()
+        return self._gauge_changes
+
+    @gauge_changes.setter
+    def gauge_changes(self, value: int) -> None:
+        self._take_work()
+        self._gauge_changes = value
 
     # ------------------------------------------------------------------ public API
     def reset(self, config: EstimatorConfig | None = None) -> None:
@@ -218,10 +403,15 @@ class AttitudeEstimator:
         """
         if config is not None:
             self.config = config
+        self._take_work()
         self._stepper = AdaptiveStepper(self.config.integrator, self.config.integration_tolerance,
                                         self.config.kernel)
         self._order = self.config.interpolation_order
         self._lookahead = min(self.config.interpolation_lookahead, max(self._order - 2, 0))
+        self._fast = self._new_fast_path()
+        self._fast_owns = False
+        self._stage_rows = None if self._fast is None else \
+            fast_path_module(self._stepper.kernel).stage_rows
         self._samples: deque[_Sample] = deque(maxlen=self._order + self._lookahead + 1)
         self._first_index = 0           # absolute index of self._samples[0]
         self._count = 0                 # samples in the current run (absolute count)
@@ -252,8 +442,24 @@ class AttitudeEstimator:
         """L (inertial frame, kg m^2/s), constant once initialised."""
         return self._spatial
 
-    def feed(self, sample: TelemetrySample) -> FeedResult:
-        """Validate and integrate one sample; see :class:`FeedResult`."""
+    def feed(self, sample: TelemetrySample, need_substeps: bool = True) -> FeedResult:
+        """Validate and integrate one sample; see :class:`FeedResult`.
+
+        ``need_substeps``: whether the result must carry its substeps (the dense output of
+        satphase.core.measured); False: it carries none, and the compiled path can run.
+        """
+        if not need_substeps:
+            if self._fast is not None:
+                fast_result = self._feed_fast(sample)
+                if fast_result is not None:
+                    return fast_result
+            result = self._feed_reference(sample)
+            result.substeps = []
+            return result
+        return self._feed_reference(sample)
+
+    def _feed_reference(self, sample: TelemetrySample) -> FeedResult:
+        self._pull()
         problem, inertia, internal, moments = _inspect(sample, self.config.triangle_tolerance)
         if problem is None and self.last_stamp_ns is not None and \
                 sample.stamp_ns <= self.last_stamp_ns:
@@ -294,6 +500,233 @@ class AttitudeEstimator:
         self._release_initial_output(result)
         return result
 
+    # ------------------------------------------------------------------ the compiled path
+    def _new_fast_path(self) -> _FastPath | None:
+        module = fast_path_module(self._stepper.kernel)
+        if module is None or tuple(module.LOOP_LAYOUT) != LOOP_LAYOUT:
+            return None
+        config = self.config
+        return module.new_fast_path(
+            self._order, self._lookahead, _INTEGRATOR_CODES[config.integrator],
+            float(config.integration_tolerance), int(config.max_substeps),
+            float(config.loop_closure_fraction), float(config.open_arc_periods),
+            float(config.triangle_tolerance))
+
+    def _take_work(self) -> None:
+        """Add the compiled path's work counters to the Python ones."""
+        fast = self._fast
+        if fast is not None:
+            accepted, substeps, rejected, gauge = fast.take_work()
+            self._accepted += accepted
+            self._substeps += substeps
+            self._rejected_substeps += rejected
+            self._gauge_changes += gauge
+
+    def _push(self) -> bool:
+        """Hand the state to the compiled path (False where it cannot take it)."""
+        fast = self._fast
+        origin = self._origin_ns
+        if fast is None or origin is None or self._initial_output is not None or \
+                self._count < self._order or self._step_guess is None or \
+                self.last_stamp_ns is None:
+            return False
+        loop = self._loop
+        stepper = self._stepper
+        fast.load(origin, self._spatial, self._norm,
+                  (*self._attitude, *self._momentum, self._time, self._step_guess,
+                   self._energy),
+                  (self._count, self._first_index, self._next_end, self.last_stamp_ns,
+                   _TABLEAU_CODES[stepper.tableau.name]),
+                  [(e.stamp_ns, e.fields, e.separatrix_inverse, e.internal_norm, e.moments)
+                   for e in self._samples],
+                  None if loop is None else _loop_vector(loop))
+        self._fast_owns = True
+        return True
+
+    def _pull(self) -> None:
+        """Take the state back from the compiled path (before Python works on it)."""
+        if not self._fast_owns:
+            return
+        self._fast_owns = False
+        fast = self._fast
+        assert fast is not None
+        self._take_work()
+        d, i, ring, loop = fast.dump()
+        self._attitude = (d[0], d[1], d[2], d[3])
+        self._momentum = (d[4], d[5], d[6])
+        self._time, self._step_guess, self._energy = d[7], d[8], d[9]
+        self._count, self._first_index, self._next_end, self.last_stamp_ns, tableau = i
+        stepper = self._stepper
+        stepper.tableau, stepper.step, stepper._exponent = stepper._choices[
+            _TABLEAU_NAMES[tableau]]
+        self._samples.clear()
+        self._samples.extend(_Sample(stamp, fields, separatrix, norm, moments)
+                             for stamp, fields, separatrix, norm, moments in ring)
+        if loop is not None:
+            assert self._loop is not None
+            _set_loop(self._loop, loop)
+
+    def _close_from_c(self, index: int, kind: int, vector: tuple[float, ...],
+                      attitude: Quaternion, momentum: Vector3, time: float, energy: float,
+                      entry: tuple[Any, ...]) -> tuple[float, ...] | None:
+        """The compiled path met a loop's return (``kind`` 0) or an open arc (1) in sample
+        ``index`` at this state: _close_loop, as the reference does there. Returns the next
+        loop's record for C, or None (then C does not handle the sample)."""
+        undo = self._close_undo
+        if undo is None or undo[0] != index:
+            self._close_undo = (index, self._loop, self.loops_closed, self.last_loop,
+                                len(self._fast_events))
+        loop = self._loop
+        if loop is None:
+            return None
+        _set_loop(loop, vector)
+        self._attitude, self._momentum, self._time, self._energy = attitude, momentum, time, \
+            energy
+        result = FeedResult(True)
+        try:
+            self._close_loop(_Sample(*entry), result, KIND_LOOP if kind == 0 else KIND_OPEN_ARC)
+        except _ARITHMETIC_FAILURES:
+            return None
+        self._fast_events.extend((index, event) for event in result.loops)
+        assert self._loop is not None
+        return _loop_vector(self._loop)
+
+    def _undo_closes(self, index: int) -> None:
+        """Sample ``index`` was not handled: forget the loops closed in it."""
+        undo = self._close_undo
+        self._close_undo = None
+        if undo is not None and undo[0] == index:
+            _, self._loop, self.loops_closed, self.last_loop, kept = undo
+            del self._fast_events[kept:]
+
+    def _vet_pending_nodes(self) -> None:
+        """Tell the compiled path whether the stencil it met is well conditioned."""
+        fast = self._fast
+        assert fast is not None
+        nodes = fast.pending_nodes()
+        fast.add_nodes(nodes, len(conditioned_stencil(nodes)) == len(nodes))
+
+    def _feed_fast(self, sample: TelemetrySample) -> FeedResult | None:
+        """feed() by the compiled path, or None where the reference has to run."""
+        fast = self._fast
+        assert fast is not None
+        if not self._fast_owns and not self._push():
+            return None
+        self._close_undo = None
+        out = fast.feed(sample.stamp_ns, sample.inertia, sample.internal_momentum,
+                        self._close_from_c)
+        if out.__class__ is int:
+            self._undo_closes(-1)
+            if out != _NODES:
+                return None
+            self._vet_pending_nodes()
+            out = fast.feed(sample.stamp_ns, sample.inertia, sample.internal_momentum,
+                            self._close_from_c)
+            if out.__class__ is int:
+                self._undo_closes(-1)
+                return None
+        self.last_stamp_ns = sample.stamp_ns
+        result = FeedResult(True)
+        result.states.extend(StateOutput(*state) for state in out)
+        if self._fast_events:
+            result.loops.extend(event for _, event in self._fast_events)
+            self._fast_events.clear()
+        return result
+
+    def feed_block(self, stamps: npt.ArrayLike, inertia: npt.ArrayLike,
+                   internal: npt.ArrayLike, need_substeps: bool = False) -> BlockResult:
+        """Feed N samples from arrays: ``stamps`` int64[N] (ns), ``inertia`` float64[N, 6]
+        (ixx, ixy, ixz, iyy, iyz, izz, kg m^2), ``internal`` float64[N, 3] (L_o, kg m^2/s).
+
+        Exactly what ``feed`` of each sample in turn gives (:meth:`BlockResult.feed_results`),
+        with no Python per sample the compiled path handles. ``need_substeps``: whether the
+        results must carry their substeps (then every sample takes the reference path).
+        """
+        stamp_array, inertia_array, internal_array = block_arrays(stamps, inertia, internal)
+        return self._feed_block(stamp_array, inertia_array, internal_array, need_substeps,
+                                None)
+
+    def _fast_records(self, stamps: npt.NDArray[np.int64], attitude: npt.NDArray[np.float64],
+                      momentum: npt.NDArray[np.float64], omega: npt.NDArray[np.float64],
+                      index: npt.NDArray[np.int64], start: int, stop: int
+                      ) -> list[tuple[int, FeedResult]]:
+        """The records of the samples whose loops the compiled path closed (rows start to
+        stop of the block's outputs so far)."""
+        records: list[tuple[int, FeedResult]] = []
+        rows = index[start:stop]
+        for sample, event in self._fast_events:
+            if records and records[-1][0] == sample:
+                records[-1][1].loops.append(event)
+                continue
+            result = FeedResult(True, loops=[event])
+            for row in (np.flatnonzero(rows == sample) + start).tolist():
+                a, m, w = attitude[row].tolist(), momentum[row].tolist(), omega[row].tolist()
+                result.states.append(StateOutput(int(stamps[row]), (a[0], a[1], a[2], a[3]),
+                                                 (m[0], m[1], m[2]), (w[0], w[1], w[2])))
+            records.append((sample, result))
+        self._fast_events.clear()
+        return records
+
+    def _feed_block(self, stamps: npt.NDArray[np.int64], inertia: npt.NDArray[np.float64],
+                    internal: npt.NDArray[np.float64], need_substeps: bool,
+                    originals: Sequence[TelemetrySample] | None) -> BlockResult:
+        n = stamps.shape[0]
+        size = n + 8
+        out_stamps = np.empty(size, dtype=np.int64)
+        out_att = np.empty((size, 4))
+        out_mom = np.empty((size, 3))
+        out_omega = np.empty((size, 3))
+        out_index = np.empty(size, dtype=np.int64)
+        records: list[tuple[int, FeedResult]] = []
+        fast = None if need_substeps else self._fast
+        i = pos = 0
+        while i < n:
+            if fast is not None and (self._fast_owns or self._push()):
+                start, start_pos = i, pos
+                self._close_undo = None
+                i, pos, status = fast.feed_block(stamps, inertia, internal, i, out_stamps,
+                                                 out_att, out_mom, out_omega, out_index, pos,
+                                                 self._close_from_c)
+                if i > start:
+                    self.last_stamp_ns = int(stamps[i - 1])
+                self._undo_closes(i)
+                if self._fast_events:
+                    records.extend(self._fast_records(out_stamps, out_att, out_mom, out_omega,
+                                                      out_index, start_pos, pos))
+                if status == _NODES:
+                    self._vet_pending_nodes()
+                    continue
+                if status == _FULL:
+                    size *= 2
+                    out_stamps, out_att, out_mom, out_omega, out_index = (
+                        np.resize(a, (size,) + a.shape[1:]) for a in
+                        (out_stamps, out_att, out_mom, out_omega, out_index))
+                    continue
+                if i >= n:
+                    break
+            sample = originals[i] if originals is not None else TelemetrySample(
+                int(stamps[i]), tuple(inertia[i].tolist()), tuple(internal[i].tolist()))
+            result = self._feed_reference(sample)
+            if not need_substeps:
+                result.substeps = []
+            if pos + len(result.states) > size:
+                size = 2 * size + len(result.states)
+                out_stamps, out_att, out_mom, out_omega, out_index = (
+                    np.resize(a, (size,) + a.shape[1:]) for a in
+                    (out_stamps, out_att, out_mom, out_omega, out_index))
+            for state in result.states:
+                out_stamps[pos] = state.stamp_ns
+                out_att[pos] = state.attitude
+                out_mom[pos] = state.body_momentum
+                out_omega[pos] = state.angular_velocity
+                out_index[pos] = i
+                pos += 1
+            if not _plain(result):
+                records.append((i, result))
+            i += 1
+        return BlockResult(out_stamps[:pos].copy(), out_att[:pos].copy(), out_mom[:pos].copy(),
+                           out_omega[:pos].copy(), out_index[:pos].copy(), records)
+
     def _restart_at(self, entry: _Sample, sample: TelemetrySample, detail: str) -> FeedResult:
         withdrawn = self._samples[0].stamp_ns
         self.reset()
@@ -317,6 +750,7 @@ class AttitudeEstimator:
 
     def finish(self) -> FeedResult:
         """End of stream: integrate the intervals a look-ahead was holding back."""
+        self._pull()
         result = FeedResult(True)
         if self._initial_output is not None:   # a run of one sample
             result.states.append(self._initial_output)
@@ -342,12 +776,23 @@ class AttitudeEstimator:
     def run(self, samples: Iterable[TelemetrySample]
             ) -> tuple[list[StateOutput], list[LoopEvent]]:
         """Feed every sample, then finish; returns all states and loops (for offline use)."""
+        items = list(samples)
         states: list[StateOutput] = []
         loops: list[LoopEvent] = []
-        for sample in samples:
-            out = self.feed(sample)
-            states.extend(out.states)
-            loops.extend(out.loops)
+        if items and self._fast is not None and all(
+                len(s.inertia) == 6 and len(s.internal_momentum) == 3 for s in items):
+            block = self._feed_block(np.array([s.stamp_ns for s in items], dtype=np.int64),
+                                     np.array([s.inertia for s in items], dtype=np.float64),
+                                     np.array([s.internal_momentum for s in items],
+                                              dtype=np.float64), False, items)
+            states.extend(block.states())
+            for _, record in block.records:
+                loops.extend(record.loops)
+        else:
+            for sample in items:
+                out = self.feed(sample, need_substeps=False)
+                states.extend(out.states)
+                loops.extend(out.loops)
         out = self.finish()
         states.extend(out.states)
         loops.extend(out.loops)
@@ -489,13 +934,17 @@ class AttitudeEstimator:
     def _stage_fields(self, nodes: tuple[float, ...], values: npt.NDArray[np.float64],
                       s_a: float, s_b: float, cached: bool) -> list[list[float]]:
         """The interpolated (J, v) at the stages of the step [s_a, s_b] (interval time)."""
+        stage_rows = self._stage_rows
+        if stage_rows is not None:   # compiled: the same arithmetic as below
+            compiled: list[list[float]] = stage_rows(
+                nodes, values, tuple(s_a + c * (s_b - s_a) for c in self._stepper.tableau.c))
+            return compiled
         if cached:
             weights = self._cache.get(nodes, (s_a, s_b), self._stepper.tableau.c)
         else:
             points = tuple(s_a + c * (s_b - s_a) for c in self._stepper.tableau.c)
             weights = lagrange_weights(nodes, points)
-        rows: list[list[float]] = (weights @ values).tolist()
-        return rows
+        return interpolate(weights, values)
 
     def _integrate_interval(self, end: int, last: int, result: FeedResult) -> None:
         """Integrate from sample ``end - 1`` to ``end`` (absolute indices), interpolating
@@ -620,11 +1069,20 @@ class AttitudeEstimator:
 
         # The re-stepped end may differ from the step's own end by round-off; if that flips
         # the sign of a (near-zero) g there, the return is at the end of the step.
-        tau_star: float
+        tau_star: float | None
         if g_end == 0.0 or g_of(h) <= 0.0:
             tau_star = h
         else:
-            tau_star = brentq(g_of, 0.0, h, xtol=1e-14, rtol=8.9e-16, maxiter=200)
+            tau_star = None
+            if self._stage_rows is not None:   # compiled: brentq's steps on the same g
+                tau_star = fast_path_module('compiled').return_root(
+                    _TABLEAU_CODES[self._stepper.tableau.name], nodes, values, s_a, span, h,
+                    self._attitude, self._momentum, self._spatial, self._norm or 1.0,
+                    loop.gauge, loop.start_momentum, loop.inverse_norm, loop.last_g,
+                    _ROOT_XTOL, _ROOT_RTOL, _ROOT_MAXITER)
+            if tau_star is None:
+                tau_star = brentq(g_of, 0.0, h, xtol=_ROOT_XTOL, rtol=_ROOT_RTOL,
+                                  maxiter=_ROOT_MAXITER)
         sub, row = trial(tau_star)
         s_star = s_a + tau_star / span
         self._commit(sub, self._advance(sub), row, t_left + s_star * span)
