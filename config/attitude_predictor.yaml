@@ -30,5 +30,6 @@ attitude_predictor:
     reset_on_time_jump: false                  # true: a stamp jumping back resets the estimator
     attitude_residual_warn: 1.0e-3             # rad: measured-attitude residual above this -> WARN
     phase_residual_warn: 1.0e-3                # rad: |theta_measured - theta_m| above this -> WARN
+    use_measured_attitude: true                # read-only: false = measured attitude not read (faster)
     measured_attitude_history: 5.0             # read-only: s of prediction kept for late measurements
     record_path: ''                            # read-only: MCAP file of inputs + outputs ('' = off)

@@ -346,7 +346,13 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
     merged = merge_parameters(bag_parameters(reader, limits=limits) if use_bag_parameters
                               else None,
                               parameters)
-    pipe = TelemetryPipeline(merged, internal_momentum_available=momentum_type is not None)
+    counts = reader.message_counts
+    # A node's recording has the measured-attitude channel even when nothing was measured:
+    # by the index's count, the estimator then keeps no substeps (its compiled path runs).
+    measured_available = measured_type is not None and (
+        counts is None or counts.get(TOPIC_MEASURED_ATTITUDE, 0) > 0)
+    pipe = TelemetryPipeline(merged, internal_momentum_available=momentum_type is not None,
+                             measured_attitude_available=measured_available)
     used = dict(merged)
     used.update(pipe.config.to_parameters())    # validated once, by the pipeline
     inertial_frame = str(pipe.parameters['inertial_frame_id'])

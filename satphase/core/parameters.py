@@ -219,6 +219,10 @@ PREDICTOR_PARAMETERS: Final[tuple[ParameterSpec, ...]] = (
     _spec('phase_residual_warn', 'double', 1e-3, 'rad', 'pipeline',
           '|theta_measured - theta_m|, rad, of a loop above which its /satphase/loop_check '
           'and /diagnostics warn.', low=0.0, high=10.0),
+    _spec('use_measured_attitude', 'bool', True, '', 'pipeline',
+          'Check the prediction against /satphase/measured_attitude; false: that topic is '
+          'not read, and the estimator keeps no substeps for it (its compiled fast path '
+          'runs: about ten times cheaper per sample).', read_only=True),
     _spec('measured_attitude_history', 'double', 5.0, 's', 'pipeline',
           'Prediction kept, s, to evaluate measured attitudes arriving late; an older '
           "measurement is rejected as 'not_covered'.", low=0.01, high=3600.0, read_only=True),

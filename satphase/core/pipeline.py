@@ -132,6 +132,12 @@ class BlockEmitted:
     omega: npt.NDArray[np.float64]
     frames: list[tuple[int, str]]
     emitted: Emitted
+    #: For a block fed in bulk: the block's sample whose feed emitted each state, and
+    #: (sample, Emitted) of the samples that emitted loops, residuals or loop checks (the
+    #: per-half path: empty).
+    sample_index: npt.NDArray[np.int64] = field(
+        default_factory=lambda: np.zeros(0, dtype=np.int64))
+    parts: list[tuple[int, Emitted]] = field(default_factory=list)
 
     def state_frames(self) -> list[str]:
         """The frame_id of each state."""
@@ -189,6 +195,9 @@ class TelemetryPipeline:
         The estimator configuration in effect (changes wait for the next reset).
     expect_internal_momentum : bool
         Whether samples pair an inertia half with an internal-momentum half.
+    expect_measured_attitude : bool
+        Whether measured attitudes are checked (``use_measured_attitude`` and, for a
+        replay, the input has them); if not, the estimator keeps no substeps.
     closure_gap_warn : float
         Loop closure gap (rad) above which a loop's status warns.
     samples : int
@@ -237,9 +246,11 @@ class TelemetryPipeline:
                                               float(values['phase_residual_warn']))
         self.inertial_frame_id = str(values['inertial_frame_id'])
         self.body_frame = _DEFAULT_BODY_FRAME
+        self.expect_measured_attitude = (measured_attitude_available
+                                         and bool(values['use_measured_attitude']))
         # Without measured attitudes the estimator's dense output is not needed: the
         # compiled path then runs.
-        self._need_substeps = measured_attitude_available
+        self._need_substeps = self.expect_measured_attitude
 
     # ------------------------------------------------------------------ counters
     @property
@@ -296,15 +307,21 @@ class TelemetryPipeline:
     def add_measured_attitude(self, stamp_ns: int, quaternion: Sequence[float],
                               frame_id: str) -> Emitted:
         """A measured attitude (x, y, z, w), body reference frame -> ``frame_id`` (which must
-        be ``inertial_frame_id`` or empty)."""
+        be ``inertial_frame_id`` or empty). Ignored when measured attitudes are not checked
+        (``expect_measured_attitude`` false)."""
         out = Emitted()
+        if not self.expect_measured_attitude:
+            return out
         self._measured_output(self.measured.add_measurement(
             stamp_ns, quaternion, frame_id, self.inertial_frame_id), out)
         return out
 
     def reject_malformed_measurement(self, detail: str) -> Emitted:
-        """A measured-attitude message whose bytes do not decode."""
+        """A measured-attitude message whose bytes do not decode (ignored, as any, when
+        measured attitudes are not checked)."""
         out = Emitted()
+        if not self.expect_measured_attitude:
+            return out
         self._measured_output(self.measured.reject(REASON_MALFORMED, None, detail), out)
         return out
 
@@ -356,10 +373,7 @@ class TelemetryPipeline:
         """
         stamp_array, inertia_array, internal_array = block_arrays(stamps, inertia, internal)
         n = stamp_array.shape[0]
-        last = self.estimator.last_stamp_ns
-        if n == 0 or not self.expect_internal_momentum or self.pairer.pending_count or \
-                (n > 1 and not bool(np.all(stamp_array[1:] > stamp_array[:-1]))) or \
-                (last is not None and int(stamp_array[0]) <= last):
+        if not self.block_feedable(stamp_array):
             out = Emitted()
             for k in range(n):
                 stamp = int(stamp_array[k])
@@ -374,32 +388,47 @@ class TelemetryPipeline:
                                           self._need_substeps)
         return self._collect_block(block, stamp_list, frame_id)
 
+    def block_feedable(self, stamps: npt.NDArray[np.int64]) -> bool:
+        """Whether :meth:`feed_block` feeds a block of samples with these ``stamps`` in bulk
+        (else by the per-half path): there are some, both halves are expected, nothing is
+        pending, and the stamps increase past the last accepted one."""
+        n = stamps.shape[0]
+        last = self.estimator.last_stamp_ns
+        return n > 0 and self.expect_internal_momentum and not self.pairer.pending_count \
+            and (n == 1 or bool(np.all(stamps[1:] > stamps[:-1]))) \
+            and (last is None or int(stamps[0]) > last)
+
     def _collect_block(self, block: BlockResult, stamps: list[int], frame_id: str
                        ) -> BlockEmitted:
         """_process's bookkeeping for a block fed in bulk (no time jump can occur in it)."""
         out = Emitted()
+        parts: list[tuple[int, Emitted]] = []
         rejected: set[int] = set()
         withdrawn: set[int] = set()
         for index, result in block.records:      # in sample order, as _process goes
             stamp = stamps[index]
+            part = Emitted()
             if not result.accepted:
-                self._count(Rejection(result.reason or 'rejected', stamp, result.detail), out)
+                self._count(Rejection(result.reason or 'rejected', stamp, result.detail), part)
                 rejected.add(index)
-                continue
-            if result.withdrawn is not None:
-                withdrawn.add(result.withdrawn[0])
-                self.samples -= 1
-                self._count(Rejection(REASON_INTEGRATION_FAILED, result.withdrawn[0],
-                                      result.withdrawn[1]), out)
-            if result.loops:
-                out.loops.extend(result.loops)
-                self.loops_closed += len(result.loops)
-                self.last_loop = result.loops[-1]
-            if result.substeps or result.loops:
-                self._measured_output(
-                    self.measured.add_prediction(result.substeps, result.loops), out)
-            if result.reason is not None:
-                self._count(Rejection(result.reason, None, result.detail), out)
+            else:
+                if result.withdrawn is not None:
+                    withdrawn.add(result.withdrawn[0])
+                    self.samples -= 1
+                    self._count(Rejection(REASON_INTEGRATION_FAILED, result.withdrawn[0],
+                                          result.withdrawn[1]), part)
+                if result.loops:
+                    part.loops.extend(result.loops)
+                    self.loops_closed += len(result.loops)
+                    self.last_loop = result.loops[-1]
+                if result.substeps or result.loops:
+                    self._measured_output(
+                        self.measured.add_prediction(result.substeps, result.loops), part)
+                if result.reason is not None:
+                    self._count(Rejection(result.reason, None, result.detail), part)
+            out.extend(part)
+            if part.loops or part.residuals or part.loop_checks:
+                parts.append((index, part))
         accepted = [stamp for k, stamp in enumerate(stamps) if k not in rejected]
         if accepted:
             if self.last_stamp_ns is None:
@@ -431,7 +460,7 @@ class TelemetryPipeline:
         else:
             self._frames = deque(pending)
         return BlockEmitted(block.stamps, block.attitude, block.momentum, block.omega, frames,
-                            out)
+                            out, block.sample_index, parts)
 
     def _withdraw(self, stamp_ns: int, detail: str, out: Emitted) -> None:
         """An accepted sample (that produced no output yet) is rejected after all."""

@@ -45,7 +45,9 @@ def feed_message(pipeline: TelemetryPipeline, topic: str, data: bytes | memoryvi
     """Decode one telemetry message and hand it to ``pipeline``.
 
     Bytes that do not decode are rejected as ``malformed``; an internal-momentum message
-    when the pipeline pairs none (``use_internal_momentum`` false) is ignored. A measured
+    when the pipeline pairs none (``use_internal_momentum`` false) is ignored, and so is a
+    measured attitude when it checks none (``use_measured_attitude`` false: the pipeline's
+    rule). A measured
     attitude (``/satphase/measured_attitude``) goes to the pipeline's measured-attitude check.
     """
     if topic == TOPIC_INERTIA:
@@ -149,6 +151,24 @@ def decode_telemetry(halves: NDArray[np.int8], data: bytes | memoryview,
     return out[0], out[1]
 
 
+def _pairs_in_order(pipeline: TelemetryPipeline, inertia: TelemetryArrays,
+                    internal_momentum: TelemetryArrays) -> bool:
+    """Whether the chunk's telemetry is the common case the pipeline feeds in bulk: every
+    half decoded, in one frame, the two topics' stamps equal, each sample's inertia half
+    right before its internal-momentum half (rows i0 < m0 < i1 < m1 ...), and the pipeline
+    taking such a block in bulk (:meth:`TelemetryPipeline.block_feedable`)."""
+    n = len(inertia)
+    if n == 0 or n != len(internal_momentum) or inertia.frame_id != internal_momentum.frame_id \
+            or not (bool(inertia.decoded.all()) and bool(internal_momentum.decoded.all())):
+        return False
+    if not np.array_equal(inertia.stamps, internal_momentum.stamps):
+        return False
+    if not (bool(np.all(inertia.rows < internal_momentum.rows))
+            and bool(np.all(internal_momentum.rows[:-1] < inertia.rows[1:]))):
+        return False
+    return pipeline.block_feedable(inertia.stamps)
+
+
 @dataclass
 class FedStates:
     """What :func:`feed_packed` emitted, as arrays: per state its ``stamps`` (int64 ns),
@@ -176,6 +196,14 @@ def feed_packed(pipeline: TelemetryPipeline, inertia: TelemetryArrays,
     the decoded halves go to the pipeline as they are, the others (``data[starts[i]:
     ends[i]]`` of their row ``i``) through :func:`feed_message` (decoded or rejected one by
     one), so the pipeline sees the very calls :func:`feed_message` would make."""
+    if _pairs_in_order(pipeline, inertia, internal_momentum):
+        block = pipeline.feed_block(inertia.stamps, inertia.values, internal_momentum.values,
+                                    inertia.frame_id)
+        # A sample's outputs come with its second half, the internal momentum.
+        emitting_rows = internal_momentum.rows
+        return FedStates(block.stamps, block.attitude, block.momentum, block.omega,
+                         block.state_frames(), emitting_rows[block.sample_index],
+                         [(int(emitting_rows[k]), part) for k, part in block.parts])
     # Per half in row order: (row, is inertia, decoded here, stamp, values) as Python objects.
     rows = np.concatenate([inertia.rows, internal_momentum.rows])
     order = np.argsort(rows, kind='stable')
@@ -188,13 +216,7 @@ def feed_packed(pipeline: TelemetryPipeline, inertia: TelemetryArrays,
     states: list[tuple[StateOutput, str]] = []
     after: list[int] = []
     others: list[tuple[int, Emitted]] = []
-    # THE SEAM for the core's bulk pipeline: this loop makes the per-half calls that
-    # feed_message would make. A ``TelemetryPipeline.feed_block(inertia, internal_momentum)``
-    # taking the two TelemetryArrays replaces it here, at this one place, if it returns the
-    # same states as arrays with, for each, the row whose half emitted it (``after``: it
-    # decides where the outputs fall among the input's copies in OUT), plus any loops,
-    # residuals and loop checks with their rows, and hands the halves not decoded here
-    # (``decoded`` False) to feed_message in their place.
+    # Anything else: the per-half calls that feed_message would make, in row order.
     for index in order.tolist():
         row, is_inertia_half, decoded, stamp, values = halves[index]
         if is_inertia_half:
