@@ -131,8 +131,10 @@ class AttitudePredictor(Node):
         if self._pipeline.expect_internal_momentum:
             self._sub_momentum = self.create_subscription(
                 Vector3Stamped, TOPIC_INTERNAL_MOMENTUM, self._on_momentum, qos, raw=True)
-        self._sub_measured = self.create_subscription(
-            QuaternionStamped, TOPIC_MEASURED_ATTITUDE, self._on_measured, qos, raw=True)
+        self._sub_measured = None
+        if self._pipeline.expect_measured_attitude:
+            self._sub_measured = self.create_subscription(
+                QuaternionStamped, TOPIC_MEASURED_ATTITUDE, self._on_measured, qos, raw=True)
         self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
         self._diag_timer = self.create_timer(float(v['diagnostics_period']), self._on_diagnostics)
         self._pair_timer = self.create_timer(self._pair_timer_period(), self._on_pairing_timer)
@@ -141,6 +143,7 @@ class AttitudePredictor(Node):
         self.get_logger().info(
             f'predicting attitude from {TOPIC_INERTIA}'
             + (f' + {TOPIC_INTERNAL_MOMENTUM}' if self._sub_momentum else ' (L_o = 0)')
+            + (f', checked against {TOPIC_MEASURED_ATTITUDE}' if self._sub_measured else '')
             + f'; integrator {self._pipeline.config.integrator}, kernel '
               f'{active_kernel(self._pipeline.config.kernel)}, QoS {v["qos_reliability"]} '
               f"depth {v['qos_depth']}" + (f'; recording to {record_path}' if record_path else ''))
