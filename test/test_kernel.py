@@ -304,6 +304,18 @@ def test_feed_block_arrays_and_states_agree():
         estimator.feed_block([1, 2], [[1.0] * 6], [[0.0] * 3] * 2)
 
 
+def test_run_judges_a_sample_that_is_not_numbers_on_its_own():
+    """run() feeds its samples as one block; a sample numpy cannot convert is rejected
+    (non_finite) like any other, and the rest is what feeding the good ones gives."""
+    initial, samples = _stream('rigid', 10)
+    config = EstimatorConfig.from_parameters({**initial, 'kernel': 'compiled'})
+    bad = TelemetrySample(samples[10].stamp_ns + 1, ('x',) * 6, (0.0, 0.0, 0.0))
+    estimator = AttitudeEstimator(config)
+    states, loops = estimator.run(samples[:11] + [bad] + samples[11:])
+    assert estimator.rejections == {'non_finite': 1}
+    assert (states, loops) == AttitudeEstimator(config).run(samples)
+
+
 # ------------------------------------------------------------------ the kernel parameter
 @pytest.fixture
 def without_extension(monkeypatch):

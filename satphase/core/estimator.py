@@ -779,12 +779,15 @@ class AttitudeEstimator:
         items = list(samples)
         states: list[StateOutput] = []
         loops: list[LoopEvent] = []
-        if items and self._fast is not None and all(
-                len(s.inertia) == 6 and len(s.internal_momentum) == 3 for s in items):
-            block = self._feed_block(np.array([s.stamp_ns for s in items], dtype=np.int64),
-                                     np.array([s.inertia for s in items], dtype=np.float64),
-                                     np.array([s.internal_momentum for s in items],
-                                              dtype=np.float64), False, items)
+        arrays = None
+        if items and self._fast is not None:
+            try:
+                arrays = block_arrays([s.stamp_ns for s in items], [s.inertia for s in items],
+                                      [s.internal_momentum for s in items])
+            except SatphaseError:
+                arrays = None   # not numbers, or ragged: each sample is judged on its own
+        if arrays is not None:
+            block = self._feed_block(*arrays, False, items)
             states.extend(block.states())
             for _, record in block.records:
                 loops.extend(record.loops)
