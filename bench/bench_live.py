@@ -321,7 +321,9 @@ def main(argv: list[str] | None = None) -> int:
     results['throughput_lossless_runs'] = lossless
     results['throughput_lossless'] = lossless == len(runs5)
     delays = [r['stencil_to_attitude_s'] for r in startup]
-    results['startup_worst_s'] = None if None in delays or not delays else max(delays)
+    measured = [d for d in delays if d is not None]
+    results['startup_worst_s'] = max(measured) if measured and len(measured) == len(delays) \
+        else None
 
     print(f"{'1 kHz latency [us]':<24}{'p50':>10}{'p90':>10}{'p99':>10}{'max':>10}{'lost':>7}")
     for name in ('relay', 'predictor'):

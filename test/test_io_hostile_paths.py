@@ -15,6 +15,7 @@ import socket
 import stat
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -334,15 +335,15 @@ def test_replay_failing_midway_leaves_no_output(tmp_path: Path, small_bag: Path,
     out.write_bytes(b'old output')
     summary = tmp_path / 'summary.json'
     summary.write_text('old summary\n')
-    # The pipeline fails at the 30th half: the bulk replay and the per-message one both
-    # hand every half to these two.
+    # The pipeline fails once 30 halves have come: the bulk replay hands them in blocks
+    # (feed_block, two halves a sample) or one by one, the per-message replay one by one.
     pipeline_class = replay_module.TelemetryPipeline
     fed = []
 
-    def failing(real: Any) -> Any:
+    def failing(real: Any, halves: Callable[..., int]) -> Any:
         def add(pipe: Any, *args: Any) -> Any:
-            fed.append(args[0])
-            if len(fed) == 30:
+            fed.append(halves(*args))
+            if sum(fed) >= 30:
                 assert [p.name for p in tmp_path.glob('.out.mcap.partial-*')] == \
                     [f'.out.mcap.partial-{writer_module._HOST}-{os.getpid()}']
                 assert out.read_bytes() == b'old output'
@@ -351,11 +352,14 @@ def test_replay_failing_midway_leaves_no_output(tmp_path: Path, small_bag: Path,
         return add
 
     for name in ('add_inertia', 'add_internal_momentum'):
-        monkeypatch.setattr(pipeline_class, name, failing(getattr(pipeline_class, name)))
+        monkeypatch.setattr(pipeline_class, name,
+                            failing(getattr(pipeline_class, name), lambda *_: 1))
+    monkeypatch.setattr(pipeline_class, 'feed_block', failing(
+        pipeline_class.feed_block, lambda stamps, *_: 2 * len(stamps)))
     before = tree(tmp_path)
     with pytest.raises(error):
         replay_bag(bag, out, overwrite=True, summary_path=summary)
-    assert len(fed) == 30
+    assert sum(fed) >= 30 > sum(fed[:-1])     # it failed once, where it was meant to
     assert tree(tmp_path) == before
 
 
