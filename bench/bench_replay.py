@@ -43,11 +43,12 @@ from rosbags.typesys import Stores, get_typestore
 
 from satphase.core.config import EstimatorConfig
 from satphase.core.estimator import AttitudeEstimator
+from satphase.core.pipeline import TelemetryPipeline
 from satphase.core.scenarios import DEFAULT_SCENARIO, SIMULATION_EPOCH_NS, make_scenario
 from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, decode_inertia_stamped,
                                   decode_vector3_stamped)
 from satphase.io.reader import open_bag
-from satphase.replay import replay_bag, replay_telemetry
+from satphase.replay import replay_bag
 
 RESULTS = Path(__file__).resolve().parent / 'results'
 ROOT = Path(__file__).resolve().parent.parent
@@ -191,17 +192,22 @@ def limit_time(in_path: Path, replay_output: Path) -> tuple[float, int]:
 
 
 def pipeline_time(in_path: Path) -> float:
-    """Seconds of the pipeline alone (:func:`replay_telemetry`) on IN's telemetry, decoded
-    beforehand: the part of the replay that is not I/O (the core's, not this benchmark's)."""
-    halves: list[tuple[str, int, str, Any]] = []
+    """Seconds of the pipeline alone on IN's telemetry, decoded beforehand and fed as the
+    replay feeds it (:meth:`TelemetryPipeline.feed_block`, no measured attitude): the part
+    of the replay that is not I/O (the core's, not this benchmark's)."""
+    stamps, inertias, momenta, frames = [], [], [], set()
     for message in open_bag(in_path).messages():
         if message.topic == TOPIC_INERTIA:
             stamp, frame, _mass, _com, inertia = decode_inertia_stamped(message.data)
-            halves.append((message.topic, stamp, frame, inertia))
+            stamps.append(stamp)
+            inertias.append(inertia)
+            frames.add(frame)
         elif message.topic == TOPIC_INTERNAL_MOMENTUM:
-            halves.append((message.topic, *decode_vector3_stamped(message.data)))
+            momenta.append(decode_vector3_stamped(message.data)[2])
     start = time.perf_counter()
-    replay_telemetry(halves, BAR_PARAMETERS)
+    pipeline = TelemetryPipeline(BAR_PARAMETERS, measured_attitude_available=False)
+    pipeline.feed_block(stamps, inertias, momenta, frames.pop())
+    pipeline.finish()
     return time.perf_counter() - start
 
 

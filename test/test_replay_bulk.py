@@ -182,3 +182,36 @@ def test_raw_parts_hold_what_raw_messages_hold(tmp_path: Path) -> None:
                   for _, c, m in make_reader(stream).iter_messages(log_time_order=True)]
     assert [(i.topic, log, seq, data) for i, log, _, seq, data in flat] == theirs
     assert reader.damage is None
+
+
+def _runs_by_hand(kinds, stamps, decoded) -> list[int]:
+    from satphase.io.telemetry import _INERTIA, _MOMENTUM
+    n = len(kinds)
+
+    def pair(q: int) -> bool:
+        return q + 1 < n and kinds[q] == _INERTIA and kinds[q + 1] == _MOMENTUM and \
+            stamps[q] == stamps[q + 1] and decoded[q] and decoded[q + 1]
+
+    out = []
+    for q in range(n):
+        run = 0
+        while pair(q + 2 * run) and (run == 0 or stamps[q + 2 * run] > stamps[q + 2 * run - 2]):
+            run += 1
+        out.append(run)
+    return out
+
+
+def test_sample_runs_match_a_walk_by_hand() -> None:
+    """The runs fed in bulk: whole samples (inertia then its internal momentum, same stamp,
+    both decoded), stamps increasing, from every position (random chunks, every length)."""
+    from satphase.io.telemetry import _sample_runs
+    rng = np.random.default_rng(7)
+    for n in list(range(0, 12)) + [40, 101]:
+        for _ in range(60):
+            kinds = rng.choice(np.array([1, 2], dtype=np.int8), size=n, p=[0.5, 0.5])
+            stamps = np.repeat(np.cumsum(rng.integers(-1, 3, size=(n + 1) // 2)), 2)[:n]
+            decoded = rng.random(n) > 0.05
+            if rng.random() < 0.5:      # mostly well-formed chunks too
+                kinds = np.resize(np.array([1, 2], dtype=np.int8), n)
+            assert _sample_runs(kinds, stamps.astype(np.int64), decoded).tolist() == \
+                _runs_by_hand(kinds.tolist(), stamps.tolist(), decoded.tolist())

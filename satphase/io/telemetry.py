@@ -151,24 +151,6 @@ def decode_telemetry(halves: NDArray[np.int8], data: bytes | memoryview,
     return out[0], out[1]
 
 
-def _pairs_in_order(pipeline: TelemetryPipeline, inertia: TelemetryArrays,
-                    internal_momentum: TelemetryArrays) -> bool:
-    """Whether the chunk's telemetry is the common case the pipeline feeds in bulk: every
-    half decoded, in one frame, the two topics' stamps equal, each sample's inertia half
-    right before its internal-momentum half (rows i0 < m0 < i1 < m1 ...), and the pipeline
-    taking such a block in bulk (:meth:`TelemetryPipeline.block_feedable`)."""
-    n = len(inertia)
-    if n == 0 or n != len(internal_momentum) or inertia.frame_id != internal_momentum.frame_id \
-            or not (bool(inertia.decoded.all()) and bool(internal_momentum.decoded.all())):
-        return False
-    if not np.array_equal(inertia.stamps, internal_momentum.stamps):
-        return False
-    if not (bool(np.all(inertia.rows < internal_momentum.rows))
-            and bool(np.all(internal_momentum.rows[:-1] < inertia.rows[1:]))):
-        return False
-    return pipeline.block_feedable(inertia.stamps)
-
-
 @dataclass
 class FedStates:
     """What :func:`feed_packed` emitted, as arrays: per state its ``stamps`` (int64 ns),
@@ -189,49 +171,120 @@ class FedStates:
         return len(self.after)
 
 
+#: Fewest samples a run is fed in bulk (shorter ones go half by half: same result, and the
+#: block's fixed cost is not worth it).
+_MIN_BULK_SAMPLES = 4
+
+
+def _sample_runs(kinds: NDArray[np.int8], stamps: NDArray[np.int64],
+                 decoded: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """For each position ``q`` of a chunk's halves in row order, the number of samples in
+    the run that starts there (0 if none): an inertia half at ``q`` with its internal
+    momentum (same stamp) right after it, both decoded, then the same again at ``q + 2``
+    with a later stamp, and so on."""
+    n = kinds.shape[0]
+    runs = np.zeros(n, dtype=np.int64)
+    if n < 2:
+        return runs
+    pair = (kinds[:-1] == _INERTIA) & (kinds[1:] == _MOMENTUM) & (stamps[:-1] == stamps[1:]) \
+        & decoded[:-1] & decoded[1:]
+    # link[q]: the pair at q is followed by a pair at q + 2 with a later stamp.
+    link = np.zeros(n - 1, dtype=bool)
+    if n >= 4:
+        link[:-2] = pair[:-2] & pair[2:] & (stamps[2:-1] > stamps[:-3])
+    for parity in (0, 1):
+        chain = link[parity::2]
+        # Links in a row from each pair on: the distance to the next break.
+        breaks = np.flatnonzero(~chain)
+        at = np.arange(chain.shape[0])
+        following = breaks[np.searchsorted(breaks, at)] if breaks.shape[0] else \
+            np.full(chain.shape[0], chain.shape[0])
+        runs[parity:n - 1:2] = np.where(pair[parity::2], following - at + 1, 0)
+    return runs
+
+
+_INERTIA, _MOMENTUM = 1, 2
+
+
 def feed_packed(pipeline: TelemetryPipeline, inertia: TelemetryArrays,
                 internal_momentum: TelemetryArrays, data: bytes | memoryview,
                 starts: NDArray[np.int64], ends: NDArray[np.int64]) -> FedStates:
-    """:func:`feed_message` of a chunk's telemetry (:func:`decode_telemetry`), in row order:
-    the decoded halves go to the pipeline as they are, the others (``data[starts[i]:
-    ends[i]]`` of their row ``i``) through :func:`feed_message` (decoded or rejected one by
-    one), so the pipeline sees the very calls :func:`feed_message` would make."""
-    if _pairs_in_order(pipeline, inertia, internal_momentum):
-        block = pipeline.feed_block(inertia.stamps, inertia.values, internal_momentum.values,
-                                    inertia.frame_id)
-        # A sample's outputs come with its second half, the internal momentum.
-        emitting_rows = internal_momentum.rows
-        return FedStates(block.stamps, block.attitude, block.momentum, block.omega,
-                         block.state_frames(), emitting_rows[block.sample_index],
-                         [(int(emitting_rows[k]), part) for k, part in block.parts])
-    # Per half in row order: (row, is inertia, decoded here, stamp, values) as Python objects.
+    """:func:`feed_message` of a chunk's telemetry (:func:`decode_telemetry`), in row order.
+
+    Runs of whole samples (an inertia half right before its internal momentum, same stamp,
+    in one frame, stamps increasing: :func:`_sample_runs`) go to the pipeline in bulk
+    (:meth:`TelemetryPipeline.feed_block`, exactly the per-half calls' result) when it takes
+    them (:meth:`TelemetryPipeline.block_feedable`); every other half goes as it is, or, not
+    decoded here (``data[starts[i]:ends[i]]`` of its row ``i``), through
+    :func:`feed_message` (decoded or rejected one by one). A sample's outputs follow the row
+    of the half that completed it, as per message."""
+    counts = (len(inertia), len(internal_momentum))
     rows = np.concatenate([inertia.rows, internal_momentum.rows])
     order = np.argsort(rows, kind='stable')
-    is_inertia = (np.arange(len(rows)) < len(inertia)).tolist()
-    halves = list(zip(rows.tolist(), is_inertia,
-                      np.concatenate([inertia.decoded, internal_momentum.decoded]).tolist(),
-                      np.concatenate([inertia.stamps, internal_momentum.stamps]).tolist(),
-                      inertia.values.tolist() + internal_momentum.values.tolist()))
-    inertia_frame, momentum_frame = inertia.frame_id, internal_momentum.frame_id
-    states: list[tuple[StateOutput, str]] = []
+    rows = rows[order]
+    kinds = np.repeat(np.array([_INERTIA, _MOMENTUM], dtype=np.int8), counts)[order]
+    index = np.concatenate([np.arange(counts[0]), np.arange(counts[1])])[order]
+    stamps = np.concatenate([inertia.stamps, internal_momentum.stamps])[order]
+    decoded = np.concatenate([inertia.decoded, internal_momentum.decoded])[order]
+    one_frame = inertia.frame_id == internal_momentum.frame_id
+    runs = _sample_runs(kinds, stamps, decoded) if one_frame and \
+        pipeline.expect_internal_momentum else np.zeros(len(rows), dtype=np.int64)
+    parts: list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64],
+                      NDArray[np.float64], list[str], NDArray[np.int64]]] = []
+    states: list[tuple[StateOutput, str]] = []   # per-half states not yet in ``parts``
     after: list[int] = []
     others: list[tuple[int, Emitted]] = []
-    # Anything else: the per-half calls that feed_message would make, in row order.
-    for index in order.tolist():
-        row, is_inertia_half, decoded, stamp, values = halves[index]
-        if is_inertia_half:
-            if decoded:
-                emitted = pipeline.add_inertia(stamp, tuple(values), inertia_frame)
+
+    def flush_states() -> None:
+        count = len(states)
+        vectors = np.array([(*s.attitude, *s.body_momentum, *s.angular_velocity)
+                            for s, _ in states], dtype=np.float64).reshape(count, 10)
+        parts.append((np.fromiter((s.stamp_ns for s, _ in states), dtype=np.int64,
+                                  count=count), vectors[:, :4], vectors[:, 4:7], vectors[:, 7:],
+                      [frame for _, frame in states], np.asarray(after, dtype=np.int64)))
+        states.clear()
+        after.clear()
+
+    position, total = 0, len(rows)
+    while position < total:
+        run = int(runs[position])
+        if run >= _MIN_BULK_SAMPLES:
+            first = int(index[position])
+            block_stamps = inertia.stamps[first:first + run]
+            if pipeline.block_feedable(block_stamps):
+                momentum_first = int(index[position + 1])
+                block = pipeline.feed_block(
+                    block_stamps, inertia.values[first:first + run],
+                    internal_momentum.values[momentum_first:momentum_first + run],
+                    inertia.frame_id)
+                emitting = rows[position + 1:position + 2 * run:2]
+                if states:
+                    flush_states()
+                parts.append((block.stamps, block.attitude, block.momentum, block.omega,
+                              block.state_frames(), emitting[block.sample_index]))
+                others.extend((int(emitting[k]), part) for k, part in block.parts)
+                position += 2 * run
+                continue
+        row, k = int(rows[position]), int(index[position])
+        if kinds[position] == _INERTIA:
+            if decoded[position]:
+                emitted = pipeline.add_inertia(int(stamps[position]),
+                                               tuple(inertia.values[k].tolist()),
+                                               inertia.frame_id)
             else:
                 emitted = feed_message(pipeline, TOPIC_INERTIA,
                                        data[int(starts[row]):int(ends[row])])
         elif not pipeline.expect_internal_momentum:
+            position += 1
             continue
-        elif decoded:
-            emitted = pipeline.add_internal_momentum(stamp, tuple(values), momentum_frame)
+        elif decoded[position]:
+            emitted = pipeline.add_internal_momentum(
+                int(stamps[position]), tuple(internal_momentum.values[k].tolist()),
+                internal_momentum.frame_id)
         else:
             emitted = feed_message(pipeline, TOPIC_INTERNAL_MOMENTUM,
                                    data[int(starts[row]):int(ends[row])])
+        position += 1
         if emitted.states:
             states.extend(emitted.states)
             after.extend([row] * len(emitted.states))
@@ -240,9 +293,13 @@ def feed_packed(pipeline: TelemetryPipeline, inertia: TelemetryArrays,
             rest.loops, rest.residuals = emitted.loops, emitted.residuals
             rest.loop_checks = emitted.loop_checks
             others.append((row, rest))
-    count = len(states)
-    stamps = np.fromiter((s.stamp_ns for s, _ in states), dtype=np.int64, count=count)
-    vectors = np.array([(*s.attitude, *s.body_momentum, *s.angular_velocity)
-                        for s, _ in states], dtype=np.float64).reshape(count, 10)
-    return FedStates(stamps, vectors[:, :4], vectors[:, 4:7], vectors[:, 7:],
-                     [frame for _, frame in states], np.asarray(after, dtype=np.int64), others)
+    if states or not parts:
+        flush_states()
+    if len(parts) == 1:
+        return FedStates(*parts[0], others)
+    return FedStates(np.concatenate([p[0] for p in parts]),
+                     np.concatenate([p[1] for p in parts]),
+                     np.concatenate([p[2] for p in parts]),
+                     np.concatenate([p[3] for p in parts]),
+                     [frame for p in parts for frame in p[4]],
+                     np.concatenate([p[5] for p in parts]), others)
