@@ -216,6 +216,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--extra-rates', default='3000,4000',
                         help='also measure the predictor sustained at these rates, Hz '
                              "(comma-separated; '' = none), to locate the lossless limit")
+    parser.add_argument('--measured-attitude', action='store_true',
+                        help='run the predictor with use_measured_attitude true (its default: '
+                             'substeps kept for a star tracker, the reference path)')
     parser.add_argument('--relay', action='store_true', help=argparse.SUPPRESS)
     args, _unknown = parser.parse_known_args(argv)
     if args.relay:
@@ -233,9 +236,13 @@ def main(argv: list[str] | None = None) -> int:
     predictor_argv = [py, '-m', 'satphase.nodes.attitude_predictor', '--ros-args',
                       '-p', f"initial_angular_velocity:={est['initial_angular_velocity']}",
                       '-p', f"initial_attitude:={est['initial_attitude']}",
-                      '-p', 'diagnostics_period:=5.0']
+                      '-p', 'diagnostics_period:=5.0',
+                      # No star tracker here: the node as configured without one (the
+                      # estimator's compiled fast path; --measured-attitude: the default).
+                      '-p', f'use_measured_attitude:={str(args.measured_attitude).lower()}']
     relay_argv = [py, str(Path(__file__).resolve()), '--relay']
-    results: dict = {'machine': {'python': platform.python_version(), 'cpus': os.cpu_count(),
+    results: dict = {'use_measured_attitude': args.measured_attitude,
+                     'machine': {'python': platform.python_version(), 'cpus': os.cpu_count(),
                                  'platform': platform.platform(),
                                  'load_average_at_start': os.getloadavg()}}
 
