@@ -32,13 +32,17 @@ __all__ = ['DaskExecutor']
 #: Seconds to wait for a scheduler given by address.
 CONNECT_TIMEOUT_S = 20.0
 #: Settings of the local workers: no statistical profiler (it walks the task thread's stack
-#: every 10 ms, taking the GIL from the replay: 16 to 30 % per bag measured on 2 cores) and
-#: a slower event-loop tick (20 ms by default). Workers of an existing cluster take these
-#: from their own environment (the README's commands set them).
+#: every 10 ms, taking the GIL from the replay: 16 to 30 % per bag measured on 2 cores), a
+#: slower event-loop tick (20 ms by default), and worker processes forked from this one,
+#: which has imported satphase already (0.1 s to start against 1.3 s or more for a fresh
+#: interpreter importing distributed, numpy and scipy: as long as two cores take to replay
+#: several bags). Workers of an existing cluster take the first two from their own
+#: environment (the README's commands set them).
 LOCAL_WORKER_CONFIG: dict[str, Any] = {
     'distributed.worker.profile.enabled': False,
     'distributed.admin.tick.interval': '1s',
     'distributed.admin.system-monitor.gil.enabled': False,
+    'distributed.worker.multiprocessing-method': 'fork',
 }
 
 
@@ -72,10 +76,10 @@ class DaskExecutor:
         """Processes, one thread each: the replay holds the GIL, and a process per core
         bounds each worker's memory to the bag it replays.
 
-        The workers are spawned with SIGINT ignored (an ignored signal survives exec): a
-        terminal's Ctrl-C, sent to the whole process group, then reaches this process
-        alone, which closes the cluster; a worker never dies of it half started, with a
-        traceback. (This process ignores it too while the cluster starts, a few seconds.)
+        The workers are forked with SIGINT ignored (an ignored signal survives fork and
+        exec): a terminal's Ctrl-C, sent to the whole process group, then reaches this
+        process alone, which closes the cluster; a worker never dies of it half started,
+        with a traceback. (This process ignores it too while the cluster starts.)
         """
         in_main_thread = threading.current_thread() is threading.main_thread()
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main_thread else None
