@@ -185,12 +185,13 @@ def test_raw_parts_hold_what_raw_messages_hold(tmp_path: Path) -> None:
 
 
 def _runs_by_hand(kinds, stamps, decoded) -> list[int]:
-    from satphase.io.telemetry import _INERTIA, _MOMENTUM
+    from satphase.io.telemetry import HALF_CODE_INERTIA, HALF_CODE_INTERNAL_MOMENTUM
     n = len(kinds)
 
     def pair(q: int) -> bool:
-        return q + 1 < n and kinds[q] == _INERTIA and kinds[q + 1] == _MOMENTUM and \
-            stamps[q] == stamps[q + 1] and decoded[q] and decoded[q + 1]
+        return q + 1 < n and kinds[q] == HALF_CODE_INERTIA and \
+            kinds[q + 1] == HALF_CODE_INTERNAL_MOMENTUM and stamps[q] == stamps[q + 1] and \
+            decoded[q] and decoded[q + 1]
 
     out = []
     for q in range(n):

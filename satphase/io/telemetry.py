@@ -186,8 +186,8 @@ def _sample_runs(kinds: NDArray[np.int8], stamps: NDArray[np.int64],
     runs = np.zeros(n, dtype=np.int64)
     if n < 2:
         return runs
-    pair = (kinds[:-1] == _INERTIA) & (kinds[1:] == _MOMENTUM) & (stamps[:-1] == stamps[1:]) \
-        & decoded[:-1] & decoded[1:]
+    pair = (kinds[:-1] == HALF_CODE_INERTIA) & (kinds[1:] == HALF_CODE_INTERNAL_MOMENTUM) \
+        & (stamps[:-1] == stamps[1:]) & decoded[:-1] & decoded[1:]
     # link[q]: the pair at q is followed by a pair at q + 2 with a later stamp.
     link = np.zeros(n - 1, dtype=bool)
     if n >= 4:
@@ -201,9 +201,6 @@ def _sample_runs(kinds: NDArray[np.int8], stamps: NDArray[np.int64],
             np.full(chain.shape[0], chain.shape[0])
         runs[parity:n - 1:2] = np.where(pair[parity::2], following - at + 1, 0)
     return runs
-
-
-_INERTIA, _MOMENTUM = 1, 2
 
 
 def feed_packed(pipeline: TelemetryPipeline, inertia: TelemetryArrays,
@@ -222,7 +219,8 @@ def feed_packed(pipeline: TelemetryPipeline, inertia: TelemetryArrays,
     rows = np.concatenate([inertia.rows, internal_momentum.rows])
     order = np.argsort(rows, kind='stable')
     rows = rows[order]
-    kinds = np.repeat(np.array([_INERTIA, _MOMENTUM], dtype=np.int8), counts)[order]
+    codes = np.array([HALF_CODE_INERTIA, HALF_CODE_INTERNAL_MOMENTUM], dtype=np.int8)
+    kinds = np.repeat(codes, counts)[order]
     index = np.concatenate([np.arange(counts[0]), np.arange(counts[1])])[order]
     stamps = np.concatenate([inertia.stamps, internal_momentum.stamps])[order]
     decoded = np.concatenate([inertia.decoded, internal_momentum.decoded])[order]
@@ -266,7 +264,7 @@ def feed_packed(pipeline: TelemetryPipeline, inertia: TelemetryArrays,
                 position += 2 * run
                 continue
         row, k = int(rows[position]), int(index[position])
-        if kinds[position] == _INERTIA:
+        if kinds[position] == HALF_CODE_INERTIA:
             if decoded[position]:
                 emitted = pipeline.add_inertia(int(stamps[position]),
                                                tuple(inertia.values[k].tolist()),
