@@ -131,6 +131,12 @@ def main() -> int:
             samples / tn,
         'single_replay_samples_per_s_wall': single.samples / single_wall,
         'single_replay_samples_per_s_cpu': single.samples / single_cpu,
+        # Every run, not only the best: how far the machine's minute moved the figure.
+        'runs': {'wall_1_worker_s': times[1], f'wall_{args.workers}_workers_s':
+                 times[args.workers], 'speedup': [a / b for a, b in
+                                                   zip(times[1], times[args.workers])],
+                 'pool_1_process_s': pool_times[1],
+                 f'pool_{args.workers}_processes_s': pool_times[args.workers]},
         'machine': f'{platform.machine()} {platform.processor() or ""} '
                    f'python {platform.python_version()}'.strip(),
     }
@@ -139,6 +145,10 @@ def main() -> int:
     print(f'  1 worker    {t1:8.2f} s  {samples / t1:10.0f} samples/s')
     print(f'  {args.workers} workers   {tn:8.2f} s  {samples / tn:10.0f} samples/s')
     print(f"  speed-up    {result['speedup']:8.2f}   (bar >= 1.7 for 2 workers on 2 cores)")
+    if args.repeat > 1:
+        print('  per run     speed-up ' + ', '.join(f'{x:.2f}' for x in result['runs']['speedup'])
+              + "; the machine's " + ', '.join(
+                  f'{a / b:.2f}' for a, b in zip(pool_times[1], pool_times[args.workers])))
     print(f'  plain pool  {p1:8.2f} s with 1 process, {pn:.2f} s with {args.workers}: the '
           f"machine's own scaling {p1 / pn:.2f}")
     print(f"  one replay  {result['single_replay_samples_per_s_wall']:8.0f} samples/s wall, "
