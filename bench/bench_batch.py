@@ -132,9 +132,9 @@ def main() -> int:
         'single_replay_samples_per_s_wall': single.samples / single_wall,
         'single_replay_samples_per_s_cpu': single.samples / single_cpu,
         # Every run, not only the best: how far the machine's minute moved the figure.
-        'runs': {'wall_1_worker_s': times[1], f'wall_{args.workers}_workers_s':
-                 times[args.workers], 'speedup': [a / b for a, b in
-                                                   zip(times[1], times[args.workers])],
+        'runs': {'wall_1_worker_s': times[1],
+                 f'wall_{args.workers}_workers_s': times[args.workers],
+                 'speedup': [a / b for a, b in zip(times[1], times[args.workers])],
                  'pool_1_process_s': pool_times[1],
                  f'pool_{args.workers}_processes_s': pool_times[args.workers]},
         'machine': f'{platform.machine()} {platform.processor() or ""} '

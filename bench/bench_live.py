@@ -105,12 +105,16 @@ class Bench:
         clock = time.perf_counter_ns
         received = self.received
 
-        def on_attitude(msg: QuaternionStamped) -> None:
-            t = clock()
-            stamp = msg.header.stamp
-            received[stamp.sec * 1_000_000_000 + stamp.nanosec] = t
+        from satphase.io.messages import decode_header
 
-        self.node.create_subscription(QuaternionStamped, '/satphase/attitude', on_attitude, qos)
+        def on_attitude(data: bytes) -> None:
+            # Raw: only the stamp is read, so the load generator takes as little of the
+            # machine as it can from the node under test.
+            t = clock()
+            received[decode_header(data)[0]] = t
+
+        self.node.create_subscription(QuaternionStamped, '/satphase/attitude', on_attitude, qos,
+                                      raw=True)
         from rclpy.experimental import EventsExecutor
         self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -139,20 +143,25 @@ class Bench:
         sent: dict[int, int] = {}
         clock = time.perf_counter_ns
         zero = (0.0, 0.0, 0.0)
+        # Serialized by satphase.io, as the simulator node publishes them; all before the
+        # timed loop, so that the load generator's own work stays off the node's cores.
+        encoded = [(sample.stamp_ns,
+                    encode_inertia_stamped(sample.stamp_ns, 'body', 0.0, zero, sample.inertia),
+                    encode_vector3_stamped(sample.stamp_ns, 'body', sample.internal_momentum))
+                   for sample in samples]
+        publish_i = self.pub_i.publish
+        publish_m = self.pub_m.publish
         period_ns = int(1e9 / rate)
         t0 = clock()
-        for k, sample in enumerate(samples):
+        for k, (stamp, mi, mm) in enumerate(encoded):
             due = t0 + k * period_ns
             now = clock()
             if now < due:
                 # Sleep, never spin: a spinning thread would hold the GIL from the receiver.
                 time.sleep((due - now) * 1e-9)
-            # Serialized by satphase.io, as the simulator node publishes them.
-            mi = encode_inertia_stamped(sample.stamp_ns, 'body', 0.0, zero, sample.inertia)
-            mm = encode_vector3_stamped(sample.stamp_ns, 'body', sample.internal_momentum)
-            sent[sample.stamp_ns] = clock()
-            self.pub_i.publish(mi)
-            self.pub_m.publish(mm)
+            sent[stamp] = clock()
+            publish_i(mi)
+            publish_m(mm)
         self.elapsed_s = (clock() - t0) * 1e-9
         end = time.monotonic() + 10.0
         last = -1

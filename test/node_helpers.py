@@ -206,6 +206,10 @@ class Graph:
             msg_type, topic, callback, qos or reliable(), raw=raw)
         return store
 
+    def unsubscribe(self, topic: str) -> None:
+        """Destroy this graph's subscription to ``topic`` (what it received stays)."""
+        self.node.destroy_subscription(self._subscriptions.pop(topic))
+
     def publisher(self, topic: str, msg_type: Any, qos: QoSProfile | None = None):
         return self.node.create_publisher(msg_type, topic, qos or reliable())
 

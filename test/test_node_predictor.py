@@ -376,3 +376,85 @@ def test_inertia_alone_when_internal_momentum_is_off(domain, tmp_path):
         graph.close()
         code = proc.stop()
     assert code == 0, proc.output()
+
+
+def test_state_outputs_follow_their_subscribers(domain, tmp_path):
+    """Each state's outputs are encoded only for topics somebody subscribes to: a subscriber
+    that joins mid-stream gets every state from its first message on, bit for bit, and the
+    topics subscribed all along lose nothing."""
+    samples, params = scenario_samples(2.0)
+    proc, graph = start(domain, tmp_path, 'predictor', dict(params, diagnostics_period=0.2))
+    try:
+        attitude = graph.subscribe(TOPIC_ATTITUDE, QuaternionStamped)
+        diagnostics = graph.subscribe(TOPIC_DIAGNOSTICS, DiagnosticArray, nh.reliable(10))
+
+        def published_topics() -> str:
+            after = time.monotonic()
+            graph.wait_for(lambda: diagnostics and diagnostics[-1][0] > after, 10,
+                           '/diagnostics')
+            pairs = dict(nh.read_diagnostic_array(diagnostics[-1][1])[2][0][4])
+            return pairs['state_topics_published']
+
+        pub_i = graph.publisher(TOPIC_INERTIA, InertiaStamped)
+        pub_m = graph.publisher(TOPIC_INTERNAL_MOMENTUM, Vector3Stamped)
+        graph.wait_for_subscribers(pub_i)
+        graph.wait_for_subscribers(pub_m)
+        graph.wait_for_publishers(TOPIC_ATTITUDE)
+        time.sleep(0.3)
+
+        def send(sample: TelemetrySample) -> None:
+            pub_i.publish(encode_inertia_stamped(sample.stamp_ns, FRAME, 0.0, ZERO,
+                                                 sample.inertia))
+            pub_m.publish(encode_vector3_stamped(sample.stamp_ns, FRAME,
+                                                 sample.internal_momentum))
+
+        # States the node has emitted after each number of samples (the stencil's lag).
+        est = AttitudeEstimator(EstimatorConfig.from_parameters(params))
+        emitted_after = [0]
+        for sample in samples:
+            emitted_after.append(emitted_after[-1] + len(est.feed(sample).states))
+
+        def sent(count: int) -> None:      # until the node has answered ``count`` samples
+            graph.wait_for(lambda: len(attitude) >= emitted_after[count], 30,
+                           f'{emitted_after[count]} attitudes')
+
+        half = len(samples) // 2
+        for sample in samples[:half]:
+            send(sample)
+        sent(half)
+        assert published_topics() == TOPIC_ATTITUDE
+        momentum = graph.subscribe(TOPIC_BODY_MOMENTUM, Vector3Stamped)
+        omega = graph.subscribe(TOPIC_ANGULAR_VELOCITY, Vector3Stamped)
+        graph.wait_for_publishers(TOPIC_BODY_MOMENTUM)
+        graph.wait_for_publishers(TOPIC_ANGULAR_VELOCITY)
+        # One sample at a time until the node has seen both subscribers (its matched events).
+        k = half
+        while not (momentum and omega):
+            assert k < len(samples) - 20, 'the new subscribers never got a message'
+            send(samples[k])
+            k += 1
+            sent(k)
+            time.sleep(0.02)
+        for sample in samples[k:]:
+            send(sample)
+        sent(len(samples))
+        graph.wait_for(lambda: len(momentum) >= 20 and len(omega) >= 20, 30)
+        assert published_topics() == ' '.join((TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
+                                               TOPIC_ANGULAR_VELOCITY))
+        graph.unsubscribe(TOPIC_ANGULAR_VELOCITY)
+        graph.wait_for(lambda: published_topics() == f'{TOPIC_ATTITUDE} {TOPIC_BODY_MOMENTUM}',
+                       10, 'the node to see the subscriber go')
+        reference, _ = offline(samples, params)
+        assert [nh.read_quaternion(m)[2] for _, m in attitude] == \
+            [s.attitude for s in reference]                   # all of them, bit for bit
+        stamps = [s.stamp_ns for s in reference]
+        for store, field in ((momentum, 'body_momentum'), (omega, 'angular_velocity')):
+            got = [nh.read_vector3(m) for _, m in store]
+            first = stamps.index(got[0][0])
+            assert first >= half                              # not published before
+            assert [g[0] for g in got] == stamps[first:]      # then every state, in order
+            assert [g[2] for g in got] == [getattr(s, field) for s in reference[first:]]
+    finally:
+        graph.close()
+        code = proc.stop()
+    assert code == 0, proc.output()

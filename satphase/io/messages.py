@@ -53,6 +53,7 @@ __all__ = [
     'TOPIC_ATTITUDE_RESIDUAL', 'TOPIC_LOOP_CHECK', 'encode_attitude_residual',
     'decode_attitude_residual', 'encode_loop_check', 'decode_loop_check',
     'PackedMessages', 'encode_stamped_doubles', 'encode_states', 'decode_stamped_doubles',
+    'STATE_TOPICS',
 ]
 
 
@@ -64,6 +65,8 @@ TOPIC_ATTITUDE = '/satphase/attitude'
 TOPIC_BODY_MOMENTUM = '/satphase/body_momentum'
 TOPIC_ANGULAR_VELOCITY = '/satphase/angular_velocity'
 TOPIC_LOOP_PHASE = '/satphase/loop_phase'
+#: The topics of each state's outputs, in the order they are published (the attitude first).
+STATE_TOPICS: Final = (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY)
 TOPIC_TRUTH_ATTITUDE = '/satphase/truth/attitude'
 TOPIC_DIAGNOSTICS = '/diagnostics'
 #: Resets and run-time parameter changes of the predictor (see :func:`encode_event`).
@@ -648,14 +651,23 @@ def decode_attitude_residual(data: bytes | bytearray | memoryview
     return decode_vector3_stamped(data)
 
 
-def encode_state(state: StateOutput, inertial_frame_id: str, body_frame_id: str
-                 ) -> tuple[bytes, bytes, bytes]:
-    """The (``/satphase/attitude``, ``/satphase/body_momentum``, ``/satphase/angular_velocity``)
-    messages of a state, stamped with its sample's stamp."""
+def encode_state(state: StateOutput, inertial_frame_id: str, body_frame_id: str,
+                 topics: Sequence[str] = STATE_TOPICS) -> tuple[bytes, ...]:
+    """The messages of a state on ``topics`` (of :data:`STATE_TOPICS`, by default all three:
+    ``/satphase/attitude``, ``/satphase/body_momentum``, ``/satphase/angular_velocity``), in
+    the order of ``topics``, stamped with its sample's stamp."""
     stamp = state.stamp_ns
-    return (encode_quaternion_stamped(stamp, inertial_frame_id, state.attitude),
-            encode_vector3_stamped(stamp, body_frame_id, state.body_momentum),
-            encode_vector3_stamped(stamp, body_frame_id, state.angular_velocity))
+    out = []
+    for topic in topics:
+        if topic == TOPIC_ATTITUDE:
+            out.append(encode_quaternion_stamped(stamp, inertial_frame_id, state.attitude))
+        elif topic == TOPIC_BODY_MOMENTUM:
+            out.append(encode_vector3_stamped(stamp, body_frame_id, state.body_momentum))
+        elif topic == TOPIC_ANGULAR_VELOCITY:
+            out.append(encode_vector3_stamped(stamp, body_frame_id, state.angular_velocity))
+        else:
+            raise ValueError(f'{topic} is not a state topic (one of {STATE_TOPICS})')
+    return tuple(out)
 
 
 # --------------------------------------------------------------------------- events

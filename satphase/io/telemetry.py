@@ -7,6 +7,7 @@ and encode by the very same code (and so give the same bytes).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,13 +16,12 @@ from numpy.typing import NDArray
 from satphase.core.pipeline import Emitted, TelemetryPipeline
 from satphase.core.types import StateOutput
 from satphase.errors import DecodeError
-from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL,
-                                  TOPIC_BODY_MOMENTUM, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
-                                  TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE,
-                                  decode_header, decode_inertia_stamped, decode_quaternion_stamped,
-                                  decode_stamped_doubles, decode_vector3_stamped,
-                                  encode_attitude_residual, encode_loop_check, encode_loop_phase,
-                                  encode_state)
+from satphase.io.messages import (STATE_TOPICS, TOPIC_ATTITUDE_RESIDUAL, TOPIC_INERTIA,
+                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE,
+                                  TOPIC_MEASURED_ATTITUDE, decode_header, decode_inertia_stamped,
+                                  decode_quaternion_stamped, decode_stamped_doubles,
+                                  decode_vector3_stamped, encode_attitude_residual,
+                                  encode_loop_check, encode_loop_phase, encode_state)
 from satphase.io.reader import MessageBlock
 
 __all__ = ['HALF_CODE_INERTIA', 'HALF_CODE_INTERNAL_MOMENTUM', 'FedStates', 'Output',
@@ -82,18 +82,19 @@ def telemetry_stamp(data: bytes | memoryview) -> int | None:
 
 
 def encode_outputs(emitted: Emitted, inertial_frame_id: str, closure_gap_warn: float,
-                   phase_residual_warn: float = 1e-3) -> list[Output]:
-    """Every output message of ``emitted``: per state (in stamp order) its attitude, body
-    momentum and angular velocity, then the loops (stamped at their end), then the attitude
-    residuals (at their measurement's stamp) and the loop checks (at the loop's end)."""
+                   phase_residual_warn: float = 1e-3,
+                   state_topics: Sequence[str] = STATE_TOPICS) -> list[Output]:
+    """Every output message of ``emitted``: per state (in stamp order) its messages on
+    ``state_topics`` (by default all of attitude, body momentum and angular velocity), then
+    the loops (stamped at their end), then the attitude residuals (at their measurement's
+    stamp) and the loop checks (at the loop's end)."""
     out: list[Output] = []
     append = out.append
     for state, frame in emitted.states:
-        attitude, momentum, omega = encode_state(state, inertial_frame_id, frame)
         stamp = state.stamp_ns
-        append((TOPIC_ATTITUDE, stamp, attitude))
-        append((TOPIC_BODY_MOMENTUM, stamp, momentum))
-        append((TOPIC_ANGULAR_VELOCITY, stamp, omega))
+        for topic, data in zip(state_topics,
+                               encode_state(state, inertial_frame_id, frame, state_topics)):
+            append((topic, stamp, data))
     for loop in emitted.loops:
         append((TOPIC_LOOP_PHASE, loop.end_ns, encode_loop_phase(loop, closure_gap_warn)))
     for residual, frame in emitted.residuals:

@@ -24,6 +24,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import InertiaStamped, QuaternionStamped, Vector3Stamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.event_handler import PublisherEventCallbacks, UnsupportedEventTypeError
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -36,11 +37,11 @@ from satphase.core.pipeline import Emitted, PipelineEvent, TelemetryPipeline
 from satphase.core.report import LEVEL_ERROR, LEVEL_OK, LEVEL_WARN
 from satphase.core.types import KIND_LOOP, MEASUREMENT_REJECTION_REASONS, REJECTION_REASONS
 from satphase.errors import ParameterError, SatphaseError
-from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL,
-                                  TOPIC_BODY_MOMENTUM, TOPIC_DIAGNOSTICS, TOPIC_EVENTS,
-                                  TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK,
-                                  TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE, TOPIC_TYPES,
-                                  encode_diagnostic_array, encode_event)
+from satphase.io.messages import (STATE_TOPICS, TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE,
+                                  TOPIC_ATTITUDE_RESIDUAL, TOPIC_BODY_MOMENTUM, TOPIC_DIAGNOSTICS,
+                                  TOPIC_EVENTS, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
+                                  TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE,
+                                  TOPIC_TYPES, encode_diagnostic_array, encode_event)
 from satphase.io.telemetry import encode_outputs, feed_message
 from satphase.nodes.node_parameters import declare_parameters, recorded_parameters, to_plain
 from satphase.nodes.spin import spin_node
@@ -108,10 +109,15 @@ class AttitudePredictor(Node):
                 self.startup_error = (f"parameter 'record_path': cannot record to "
                                       f'{record_path!r}: {err}')
                 return
+        # Each state's outputs are encoded and published only for topics somebody subscribes
+        # to (unless recording: the recording has them all). They are volatile, so a
+        # subscriber misses nothing by it; the count follows the matched events.
+        self._state_subscribers: dict[str, int] = {}
+        self._listened_state_topics: tuple[str, ...] = STATE_TOPICS
         self._output_publishers = {
-            TOPIC_ATTITUDE: self.create_publisher(QuaternionStamped, TOPIC_ATTITUDE, qos),
-            TOPIC_BODY_MOMENTUM: self.create_publisher(Vector3Stamped, TOPIC_BODY_MOMENTUM, qos),
-            TOPIC_ANGULAR_VELOCITY: self.create_publisher(Vector3Stamped, TOPIC_ANGULAR_VELOCITY,
+            TOPIC_ATTITUDE: self._state_publisher(QuaternionStamped, TOPIC_ATTITUDE, qos),
+            TOPIC_BODY_MOMENTUM: self._state_publisher(Vector3Stamped, TOPIC_BODY_MOMENTUM, qos),
+            TOPIC_ANGULAR_VELOCITY: self._state_publisher(Vector3Stamped, TOPIC_ANGULAR_VELOCITY,
                                                           qos),
             TOPIC_LOOP_PHASE: self.create_publisher(DiagnosticArray, TOPIC_LOOP_PHASE,
                                                     _latched(10)),
@@ -147,6 +153,23 @@ class AttitudePredictor(Node):
             + f'; integrator {self._pipeline.config.integrator}, kernel '
               f'{active_kernel(self._pipeline.config.kernel)}, QoS {v["qos_reliability"]} '
               f"depth {v['qos_depth']}" + (f'; recording to {record_path}' if record_path else ''))
+
+    def _state_publisher(self, msg_type: Any, topic: str, qos: QoSProfile) -> Any:
+        """A publisher of one of :data:`STATE_TOPICS`, its subscribers counted."""
+        try:
+            publisher = self.create_publisher(
+                msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(
+                    matched=lambda info: self._on_matched(
+                        topic, int(info.current_count))))  # type: ignore[attr-defined]
+        except UnsupportedEventTypeError:   # an rmw without matched events: always publish
+            return self.create_publisher(msg_type, topic, qos)
+        self._on_matched(topic, publisher.get_subscription_count())
+        return publisher
+
+    def _on_matched(self, topic: str, subscribers: int) -> None:
+        self._state_subscribers[topic] = subscribers
+        self._listened_state_topics = tuple(t for t in STATE_TOPICS
+                                            if self._state_subscribers.get(t, 1) > 0)
 
     @property
     def pipeline(self) -> TelemetryPipeline:
@@ -241,13 +264,17 @@ class AttitudePredictor(Node):
         now = self.get_clock().now().nanoseconds if rec is not None else 0
         publishers = self._output_publishers
         pipeline = self.pipeline
+        listened = self._listened_state_topics
         outputs = encode_outputs(emitted, self._inertial_frame, pipeline.closure_gap_warn,
-                                 pipeline.measured.phase_residual_warn)
+                                 pipeline.measured.phase_residual_warn,
+                                 STATE_TOPICS if rec is not None else listened)
         # Everything is published (each state's attitude first) before anything is recorded:
         # the recorder's work never delays a subscriber.
         if not self._closing:
+            everything = rec is None or len(listened) == len(STATE_TOPICS)
             for topic, _stamp, data in outputs:
-                publishers[topic].publish(data)
+                if everything or topic in listened or topic not in STATE_TOPICS:
+                    publishers[topic].publish(data)
         if rec is not None:
             for topic, _stamp, data in outputs:
                 rec.write(topic, now, data)
@@ -375,6 +402,8 @@ class AttitudePredictor(Node):
              if d_acc else 'n/a'),
             ('resets', str(pipe.resets)),
             ('kernel', active_kernel(pipe.config.kernel)),
+            # The per-state topics encoded and published (those with subscribers).
+            ('state_topics_published', ' '.join(self._listened_state_topics) or 'none'),
             ('callback_errors', str(self._callback_errors)),
         ]
         values += self._measured_values()
