@@ -13,14 +13,25 @@ disturbed by other load). The results are also checked to be bit-identical.
 
 Run on a quiet machine: ``.venv/bin/python bench/bench_kernel.py`` (``--quick`` for a
 smoke run; ``--json`` for the figures as JSON). Results: ``bench/results/kernel.json``.
+
+3. ``--instructions``: the compiled ``feed_block``'s machine instructions per sample at
+   10 Hz and 50 Hz, counted by valgrind's callgrind (a figure the machine's load does not
+   change, unlike the times): the count of a run that feeds the block minus that of the same
+   run without the feed, over the samples. Slow (a minute a rate under valgrind); needs
+   ``valgrind`` on the PATH. Run it with PYTHONPATH set to each tree to compare two trees.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import re
+import shutil
+import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -125,19 +136,84 @@ def estimator_figures(duration: float, rates: tuple[float, ...], rounds: int
     return out
 
 
+def _block_inputs(rate: float, duration: float) -> tuple[Any, ...]:
+    """(parameters of the compiled kernel, stamps, inertia, internal) of the default
+    scenario sampled at ``rate`` Hz for ``duration`` s."""
+    scenario = make_scenario(DEFAULT_SCENARIO)
+    samples = scenario.sample(duration, rate)
+    return (dict(scenario.estimator_parameters(), kernel='compiled'),
+            np.array([s.stamp_ns for s in samples], dtype=np.int64),
+            np.array([s.inertia for s in samples], dtype=np.float64),
+            np.array([s.internal_momentum for s in samples], dtype=np.float64))
+
+
+def _instruction_child(rate: float, duration: float, feed: bool) -> int:
+    """The run callgrind counts: everything of the timed ``block`` figure, and its feed
+    only if ``feed``."""
+    parameters, stamps, inertia, internal = _block_inputs(rate, duration)
+    estimator = AttitudeEstimator(EstimatorConfig.from_parameters(parameters))
+    if feed:
+        estimator.feed_block(stamps, inertia, internal)
+    return 0
+
+
+def _callgrind_total(rate: float, duration: float, feed: bool) -> int:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, 'callgrind.out')
+        # --trace-children: a virtual environment's python may re-execute itself.
+        subprocess.run(['valgrind', '--tool=callgrind', '--trace-children=yes',
+                        f'--callgrind-out-file={out}', sys.executable, __file__,
+                        '--instruction-child', f'{rate:g}', f'{duration:g}', str(int(feed))],
+                       check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        match = re.search(r'^(?:summary|totals): (\d+)', Path(out).read_text(), re.MULTILINE)
+    if match is None:
+        raise RuntimeError('callgrind wrote no total')
+    return int(match.group(1))
+
+
+def instruction_figures(duration: float, rates: tuple[float, ...]) -> dict[str, Any]:
+    """Instructions per sample of the compiled feed_block (callgrind, see the docstring)."""
+    out: dict[str, Any] = {}
+    for rate in rates:
+        samples = len(_block_inputs(rate, duration)[1])
+        fed = _callgrind_total(rate, duration, True)
+        idle = _callgrind_total(rate, duration, False)
+        out[f'{rate:g} Hz'] = {'samples': samples,
+                               'instructions_per_sample': (fed - idle) / samples}
+    return out
+
+
 def main() -> int:
+    if sys.argv[1:2] == ['--instruction-child']:
+        return _instruction_child(float(sys.argv[2]), float(sys.argv[3]), sys.argv[4] == '1')
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--quick', action='store_true', help='a smoke run (seconds)')
     parser.add_argument('--rounds', type=int, default=5, help='alternating rounds')
     parser.add_argument('--json', action='store_true', help='print the figures as JSON')
     parser.add_argument('--duration', type=float, default=None,
                         help='seconds of telemetry per rate (default 600, --quick 20)')
+    parser.add_argument('--instructions', action='store_true',
+                        help='only the instructions per sample of feed_block (callgrind)')
     args, _unknown = parser.parse_known_args()   # bench/run.py passes every script's options
     why = compiled_unavailable()
     if why is not None:
         print(f'bench_kernel: no compiled kernel ({why}): nothing to compare',
               file=sys.stderr)
         return 1
+    if args.instructions:
+        if shutil.which('valgrind') is None:
+            print('bench_kernel: --instructions needs valgrind', file=sys.stderr)
+            return 1
+        counts = instruction_figures(args.duration or (20.0 if args.quick else 600.0),
+                                     (10.0, 50.0))
+        if args.json:
+            print(json.dumps(counts, indent=2))
+            return 0
+        print('compiled feed_block, instructions per sample (callgrind; '
+              f'{DEFAULT_SCENARIO}, no I/O):')
+        for rate, f in counts.items():
+            print(f"  {rate} ({f['samples']} samples): {f['instructions_per_sample']:9.0f}")
+        return 0
     rounds = 1 if args.quick else args.rounds
     figures: dict[str, Any] = {
         'step': step_figures(200 if args.quick else 20000, rounds),

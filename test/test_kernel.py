@@ -268,6 +268,78 @@ def test_compiled_estimator_handles_the_common_case(mode, monkeypatch):
     assert len(calls) <= order + 1, (len(calls), len(samples))
 
 
+def _counting_reference(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """The stamps of the samples the reference path (_feed_reference) is given."""
+    calls: list[int] = []
+    original = AttitudeEstimator._feed_reference
+
+    def counted(self: AttitudeEstimator, sample: TelemetrySample) -> FeedResult:
+        calls.append(sample.stamp_ns)
+        return original(self, sample)
+
+    monkeypatch.setattr(AttitudeEstimator, '_feed_reference', counted)
+    return calls
+
+
+@needs_compiled
+@pytest.mark.parametrize('mode', ['fast', 'block'])
+def test_warm_up_runs_in_c(mode, monkeypatch):
+    """Before the first full stencil the compiled path vets each newest interval itself
+    (on a copy of its state, as _vet_newest_interval does): the reference takes only the
+    run's first two samples (the initial state, and the first interval, whose vetting
+    releases the state at the first sample), and the results are the reference's."""
+    initial, samples = _stream('rigid', 10)
+    reference = _run(samples, {**initial, 'kernel': 'python'}, 'fast')
+    calls = _counting_reference(monkeypatch)
+    assert _run(samples, {**initial, 'kernel': 'compiled'}, mode) == reference
+    # Both halves of the run (_results feeds it in two parts) after the first two samples.
+    assert calls == [samples[0].stamp_ns, samples[1].stamp_ns]
+
+
+def _warm_up_perturbed(samples: list[TelemetrySample], budget_breaker: bool
+                       ) -> list[TelemetrySample]:
+    """Rejections and a gap inside the warm-up (the first interpolation_order samples): a
+    non-finite sample after the third, one out of order after the fifth, with
+    ``budget_breaker`` a jump to the end of the run after the sixth (integration_failed
+    under a small max_substeps), and a gap of two intervals after the seventh."""
+    last = samples[2]
+    out = samples[:3] + [TelemetrySample(last.stamp_ns + 1, (math.nan,) * 6,
+                                         last.internal_momentum)]
+    out += samples[3:5] + [TelemetrySample(samples[4].stamp_ns - 1, samples[4].inertia,
+                                           samples[4].internal_momentum)]
+    out += samples[5:6] + ([samples[-1]] if budget_breaker else []) + samples[6:7]
+    return out + samples[9:]
+
+
+@needs_compiled
+@pytest.mark.parametrize('spin', [1.0, 80.0], ids=['slow', 'loops-in-warm-up'])
+def test_warm_up_in_c_is_bit_identical(spin):
+    """The warm-up in C against the reference, at 10 Hz: with rejections and a gap inside
+    it, a look-ahead, every integrator, and (``spin`` 80) loops that close inside the
+    warm-up's trial intervals (those samples go to the reference) and right after it."""
+    base = make_scenario('rigid')
+    scenario = make_scenario('rigid', {'initial_angular_velocity': [
+        spin * c for c in base.settings['initial_angular_velocity']]})
+    plain = scenario.sample(6.0, 10)
+    initial = scenario.estimator_parameters()
+    variants = ((plain, {}, set()),
+                (_warm_up_perturbed(plain, True), {'max_substeps': 5},
+                 {'non_finite', 'out_of_order', 'integration_failed'}),
+                (_warm_up_perturbed(plain, False), {'interpolation_lookahead': 2},
+                 {'non_finite', 'out_of_order'}))
+    for integrator in ('dop853', 'dopri5', 'auto'):
+        for samples, extra, rejected in variants:
+            parameters = {**initial, **extra, 'integrator': integrator}
+            reference = _run(samples, {**parameters, 'kernel': 'python'}, 'fast')
+            assert set(reference[3]) == rejected, (integrator, extra)
+            if spin > 1.0 and not extra:   # a loop closes inside the warm-up
+                order = EstimatorConfig.from_parameters(parameters).interpolation_order
+                assert reference[1][0].end_ns < samples[order - 1].stamp_ns
+            for mode in ('fast', 'block'):
+                assert _run(samples, {**parameters, 'kernel': 'compiled'}, mode) == \
+                    reference, (integrator, extra, mode)
+
+
 @needs_compiled
 @pytest.mark.parametrize('name', ['antenna_axis3', 'rigid'])
 def test_feed_block_is_feed_sample_by_sample_with_resets(name):

@@ -9,9 +9,11 @@
  *
  * Anything rare is "not handled": the sample is abandoned BEFORE the authoritative state
  * changes (the work is done on a copy, committed only on success) and Python redoes it by
- * the reference path: validation problems, out-of-order stamps, warm-up, an interval whose
- * stencil is not known to be well conditioned (Python decides, FP_NODES), a loop return
- * inside a step, an open arc, max_substeps, anything where Python would raise.
+ * the reference path: validation problems, out-of-order stamps, a run's first two samples
+ * (the initial state, the first interval's vetting), an interval whose stencil is not
+ * known to be well conditioned (Python decides, FP_NODES), a loop closing in a warm-up
+ * trial, max_substeps, anything where Python would raise. Loop returns and open arcs are
+ * found here and their events made by Python (the closer).
  */
 
 #include <stddef.h>
@@ -53,6 +55,7 @@ typedef struct {
     long long count, first_index, next_end, last_stamp;
     long long accepted, n_sub, n_rej, n_gauge;     /* work since the last take_work() */
     int tableau;                                    /* 0 dop853, 1 dopri5 */
+    int has_guess;                                  /* step_guess set (Python: not None) */
     int ring_len;
     double loop[L_N];
     /* the ring last (fp_core_copy copies only its ring_len used entries) */
@@ -79,9 +82,15 @@ typedef struct {
     long long max_substeps, origin;
     double tolerance, closure, open_arc, triangle, spatial[3], norm;
     fp_core core;
+    fp_core trial;              /* the warm-up's trial interval works on this copy */
     int n_sets, next_set;
-    int set_m[FP_NODESETS], set_good[FP_NODESETS];
+    int set_m[FP_NODESETS];
     double set_nodes[FP_NODESETS][FP_MAXM];
+    /* The stencil conditioned_stencil keeps of each set (a gap, or the one-sided stencils
+     * of a run's first intervals, lower it): set_km nodes (0: not usable here), their
+     * indices in the set and their values; the weights at the stages are over those. */
+    int set_km[FP_NODESETS], set_idx[FP_NODESETS][FP_MAXM];
+    double set_kx[FP_NODESETS][FP_MAXM];
     double set_w[FP_NODESETS][2][FP_MAXROWS * FP_MAXM];
     int pending_m;
     double pending_nodes[FP_MAXM];
@@ -506,20 +515,21 @@ static void fp_weights(const double *x, int m, const double *s, int n_points, do
     }
 }
 
-/* interpolate(W, values) into rows[P][9], summed left to right over the nodes. */
+/* interpolate(W, values) into rows[P][9], summed left to right over the nodes (node j:
+ * ring slot lo + idx[j]). */
 static void fp_interpolate(const double *W, int m, int n_points, const fp_core *w, int lo,
-                           double *rows)
+                           const int *idx, double *rows)
 {
     int i, j;
     for (i = 0; i < n_points; i++) {
-        const double *wi = W + i * m, *v = w->fields[lo];
+        const double *wi = W + i * m, *v = w->fields[lo + idx[0]];
         double *r = rows + 9 * i, w0 = wi[0];
         /* nine accumulators in registers; each is summed left to right over j */
         double r0 = w0 * v[0], r1 = w0 * v[1], r2 = w0 * v[2], r3 = w0 * v[3], r4 = w0 * v[4];
         double r5 = w0 * v[5], r6 = w0 * v[6], r7 = w0 * v[7], r8 = w0 * v[8];
         for (j = 1; j < m; j++) {
             double wj = wi[j];
-            v = w->fields[lo + j];
+            v = w->fields[lo + idx[j]];
             r0 = r0 + (wj * v[0]); r1 = r1 + (wj * v[1]); r2 = r2 + (wj * v[2]);
             r3 = r3 + (wj * v[3]); r4 = r4 + (wj * v[4]); r5 = r5 + (wj * v[5]);
             r6 = r6 + (wj * v[6]); r7 = r7 + (wj * v[7]); r8 = r8 + (wj * v[8]);
@@ -710,7 +720,9 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
                        long long *stamp_out, double *state)
 {
     long long first = last - fp->order + 1, t_left_ns, t_right_ns, span_ns, substeps = 0;
-    int lo, left, m, i, set, tab, rows_n;
+    int lo, left, m, i, set, tab, rows_n, km;
+    const int *idx;
+    const double *kx;
     double x[FP_MAXM], span, t_left, omega[3], speed, s, step_guess, rows[FP_MAXROWS * 9];
     double Wbuf[FP_MAXROWS * FP_MAXM], points[FP_MAXROWS], out[6];
     double *L = fp->has_loop ? w->loop : NULL, gauge[3];
@@ -737,8 +749,11 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
     set = fp_find_nodes(fp, x, m);
     if (set < 0)
         return FP_NODES;
-    if (!fp->set_good[set])
-        return FP_FALLBACK;      /* a gap: the stencil is lowered, by Python */
+    km = fp->set_km[set];     /* the stencil kept (all of it but after a gap) */
+    if (km == 0)
+        return FP_FALLBACK;
+    idx = fp->set_idx[set];
+    kx = fp->set_kx[set];
     if (t_left_ns - fp->origin >= (1LL << 53) || t_right_ns - fp->origin >= (1LL << 53))
         return FP_FALLBACK;
     span = (double)span_ns * FP_NS;
@@ -750,6 +765,10 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
         w->tableau = (span * speed) < FP_AUTO_DOPRI5_TURN ? 1 : 0;
     tab = w->tableau;
     rows_n = FP_ROWS[tab];
+    if (!w->has_guess) {        /* the run's first interval: AdaptiveStepper.first_step */
+        w->step_guess = py_min(span, FP_FIRST_STEP_TURN / speed);
+        w->has_guess = 1;
+    }
     step_guess = w->step_guess;
     s = 0.0;
     while (s < 1.0) {
@@ -769,10 +788,10 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
         } else {
             for (i = 0; i < rows_n; i++)
                 points[i] = s + (FP_C[tab][i] * (s_b - s));
-            fp_weights(x, m, points, rows_n, Wbuf);
+            fp_weights(kx, km, points, rows_n, Wbuf);
             W = Wbuf;
         }
-        fp_interpolate(W, m, rows_n, w, lo, rows);
+        fp_interpolate(W, km, rows_n, w, lo, idx, rows);
         if (L != NULL) {
             gauge[0] = L[L_G0]; gauge[1] = L[L_G1]; gauge[2] = L[L_G2];
         }
@@ -815,10 +834,10 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
                 int status = 0;
                 memset(&c, 0, sizeof c);
                 c.tab = tab;
-                c.m = m;
-                memcpy(c.x, x, sizeof(double) * (size_t)m);
-                for (i = 0; i < m; i++)
-                    memcpy(c.values + 9 * i, w->fields[lo + i], 9 * sizeof(double));
+                c.m = km;
+                memcpy(c.x, kx, sizeof(double) * (size_t)km);
+                for (i = 0; i < km; i++)
+                    memcpy(c.values + 9 * i, w->fields[lo + idx[i]], 9 * sizeof(double));
                 c.s_a = s;
                 c.span = span;
                 memcpy(c.att, w->att, sizeof c.att);
@@ -919,12 +938,31 @@ static int fp_sample(FastPath *fp, fp_core *w, long long stamp, const double *in
     w->accepted++;
     w->last_stamp = stamp;
     w->count++;
-    if (w->count < fp->order)
-        return FP_FALLBACK;            /* warm-up */
     *n_out = 0;
-    while (w->next_end <= w->count - 1 - fp->lookahead) {
+    if (w->count < fp->order) {
+        /* Warm-up (_vet_newest_interval): the newest interval over the samples there are,
+         * tried on a copy and forgotten; a loop closing in it is left to Python. */
+        if (w->next_end == 1) {
+            PyObject *closer = fp->closer;
+            long long trial_stamp;
+            double trial_state[10];
+            fp_core *t = &fp->trial;
+            fp_core_copy(t, w);
+            fp->closer = NULL;
+            status = fp_interval(fp, t, w->count - 1, w->count - 1, &trial_stamp,
+                                 trial_state);
+            fp->closer = closer;
+            if (status != FP_OK)
+                return status == FP_NODES ? FP_NODES : FP_FALLBACK;
+            if (!isfinite(t->att[0] + t->att[1] + t->att[2] + t->att[3] + t->mom[0]
+                          + t->mom[1] + t->mom[2] + t->energy))
+                return FP_FALLBACK;
+            w->tableau = t->tableau;    /* as Python's: the trial's choice is kept */
+        }
+    }
+    while (w->count >= fp->order && w->next_end <= w->count - 1 - fp->lookahead) {
         if (*n_out >= max_out)
-            return FP_FULL;
+            return FP_FALLBACK;   /* cannot happen: at most FP_CAP - 1 intervals wait */
         status = fp_interval(fp, w, w->next_end, w->count - 1, stamps + *n_out,
                              states + 10 * *n_out);
         if (status != FP_OK)
@@ -976,12 +1014,12 @@ static PyObject *fp_new(PyObject *mod, PyObject *args)
 }
 
 /* load(origin, spatial, norm, (att4, mom3, time, step_guess, energy),
- *      (count, first_index, next_end, last_stamp, tableau),
+ *      (count, first_index, next_end, last_stamp, tableau, has_guess),
  *      [(stamp, fields9, separatrix_inverse, internal_norm, moments3)], loop or None) */
 static PyObject *fp_load(PyObject *self, PyObject *args)
 {
     FastPath *fp = (FastPath *)self;
-    long long origin, ints[5];
+    long long origin, ints[6];
     PyObject *spatial, *dstate, *istate, *ring, *loop;
     double norm, d[10];
     fp_core *w = &fp->core;
@@ -991,8 +1029,8 @@ static PyObject *fp_load(PyObject *self, PyObject *args)
                           &loop))
         return NULL;
     if (!fp_doubles(spatial, fp->spatial, 3) || !fp_doubles(dstate, d, 10) ||
-            !PyArg_ParseTuple(istate, "LLLLL", &ints[0], &ints[1], &ints[2], &ints[3],
-                              &ints[4]) || !PyList_Check(ring)) {
+            !PyArg_ParseTuple(istate, "LLLLLL", &ints[0], &ints[1], &ints[2], &ints[3],
+                              &ints[4], &ints[5]) || !PyList_Check(ring)) {
         PyErr_SetString(PyExc_ValueError, "load: bad state");
         return NULL;
     }
@@ -1008,7 +1046,7 @@ static PyObject *fp_load(PyObject *self, PyObject *args)
     memcpy(w->mom, d + 4, 3 * sizeof(double));
     w->time = d[7]; w->step_guess = d[8]; w->energy = d[9];
     w->count = ints[0]; w->first_index = ints[1]; w->next_end = ints[2];
-    w->last_stamp = ints[3]; w->tableau = (int)ints[4];
+    w->last_stamp = ints[3]; w->tableau = (int)ints[4]; w->has_guess = ints[5] != 0;
     for (i = 0; i < n; i++) {
         PyObject *fields, *moments;
         if (!PyArg_ParseTuple(PyList_GET_ITEM(ring, i), "LOddO", &w->stamp[i], &fields,
@@ -1054,8 +1092,8 @@ static PyObject *fp_dump(PyObject *self, PyObject *noargs)
         PyList_SET_ITEM(ring, i, item);
     }
     dstate = fp_doubles_tuple(d, 10);
-    istate = Py_BuildValue("(LLLLi)", w->count, w->first_index, w->next_end, w->last_stamp,
-                           w->tableau);
+    istate = Py_BuildValue("(LLLLii)", w->count, w->first_index, w->next_end, w->last_stamp,
+                           w->tableau, w->has_guess);
     if (fp->has_loop) {
         loop = fp_doubles_tuple(w->loop, L_N);
     } else {
@@ -1084,15 +1122,17 @@ static PyObject *fp_pending(PyObject *self, PyObject *noargs)
     return fp_doubles_tuple(fp->pending_nodes, fp->pending_m);
 }
 
-/* add_nodes(nodes, good): remember whether a node set is well conditioned (Python's
- * conditioned_stencil keeps all of them); its [0, 1] weights are computed here. */
+/* add_nodes(nodes, kept): remember a node set and the indices of the nodes Python's
+ * conditioned_stencil keeps of it (all of them where it is well conditioned); the [0, 1]
+ * weights over those are computed here. A kept stencil without the interval's ends (0 and
+ * 1) is not used (the reference then runs). */
 static PyObject *fp_add_nodes(PyObject *self, PyObject *args)
 {
     FastPath *fp = (FastPath *)self;
-    PyObject *nodes;
-    int good, slot, tab;
+    PyObject *nodes, *kept, *fast;
+    int slot, tab, km, k, ends = 0;
     Py_ssize_t m;
-    if (!PyArg_ParseTuple(args, "Op", &nodes, &good))
+    if (!PyArg_ParseTuple(args, "OO", &nodes, &kept))
         return NULL;
     m = PySequence_Size(nodes);
     if (m < 2 || m > FP_MAXM) {
@@ -1110,10 +1150,33 @@ static PyObject *fp_add_nodes(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "add_nodes: nodes must be floats");
         return NULL;
     }
+    fast = PySequence_Fast(kept, "add_nodes: kept must be a sequence");
+    if (fast == NULL)
+        return NULL;
+    km = (int)PySequence_Fast_GET_SIZE(fast);
+    if (km < 2 || km > m) {
+        Py_DECREF(fast);
+        PyErr_SetString(PyExc_ValueError, "add_nodes: bad kept count");
+        return NULL;
+    }
+    for (k = 0; k < km; k++) {
+        long i = PyLong_AsLong(PySequence_Fast_GET_ITEM(fast, k));
+        if ((i == -1 && PyErr_Occurred()) || i < 0 || i >= m ||
+                (k > 0 && i <= fp->set_idx[slot][k - 1])) {
+            Py_DECREF(fast);
+            PyErr_Clear();
+            PyErr_SetString(PyExc_ValueError, "add_nodes: kept must be increasing indices");
+            return NULL;
+        }
+        fp->set_idx[slot][k] = (int)i;
+        fp->set_kx[slot][k] = fp->set_nodes[slot][i];
+        ends += fp->set_kx[slot][k] == 0.0 || fp->set_kx[slot][k] == 1.0;
+    }
+    Py_DECREF(fast);
     for (tab = 0; tab < 2; tab++)
-        fp_weights(fp->set_nodes[slot], (int)m, FP_C[tab], FP_ROWS[tab], fp->set_w[slot][tab]);
+        fp_weights(fp->set_kx[slot], km, FP_C[tab], FP_ROWS[tab], fp->set_w[slot][tab]);
+    fp->set_km[slot] = ends == 2 ? km : 0;
     fp->set_m[slot] = (int)m;
-    fp->set_good[slot] = good;
     Py_RETURN_NONE;
 }
 
@@ -1122,8 +1185,8 @@ static PyObject *fp_add_nodes(PyObject *self, PyObject *args)
 static PyObject *fp_feed(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     FastPath *fp = (FastPath *)self;
-    long long stamp, stamps[4];
-    double inertia[6], internal[3], states[40];
+    long long stamp, stamps[FP_CAP];
+    double inertia[6], internal[3], states[10 * FP_CAP];
     int status, n_out = 0, i;
     fp_core *w;
     PyObject *out;
@@ -1142,7 +1205,7 @@ static PyObject *fp_feed(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     fp_core_copy(w, &fp->core);
     fp->closer = args[3];
     fp->index = -1;
-    status = fp_sample(fp, w, stamp, inertia, internal, stamps, states, 4, &n_out);
+    status = fp_sample(fp, w, stamp, inertia, internal, stamps, states, FP_CAP, &n_out);
     fp->closer = NULL;
     if (status != FP_OK) {
         PyMem_Free(w);
@@ -1226,8 +1289,8 @@ static PyObject *fp_feed_block(PyObject *self, PyObject *args)
         const double *inertia = views[1].buf, *internal = views[2].buf;
         long long *o_stamp = views[3].buf, *o_index = views[7].buf;
         double *o_att = views[4].buf, *o_mom = views[5].buf, *o_omega = views[6].buf;
-        long long st[4];
-        double states[40];
+        long long st[FP_CAP];
+        double states[10 * FP_CAP];
         /* Two buffers: the state (cur) and the work copy; a handled sample swaps them. */
         fp_core *cur = &fp->core, *work = w, *swap;
         for (i = start; i < rows[0]; i++) {
@@ -1236,7 +1299,7 @@ static PyObject *fp_feed_block(PyObject *self, PyObject *args)
             fp->closer = closer;
             fp->index = i;
             status = fp_sample(fp, work, stamps[i], inertia + 6 * i, internal + 3 * i, st,
-                               states, 4, &n_out);
+                               states, FP_CAP, &n_out);
             fp->closer = NULL;
             if (status == FP_OK && pos + n_out > rows[3])
                 status = FP_FULL;

@@ -1110,6 +1110,7 @@ static const double FP_C_dopri5[7] = {0.0, 0.2, 0.3, 0.8, 0.8888888888888888, 1.
 #define FP_DIAGONAL_SLACK 1e-12
 #define FP_EXPONENT_dop853 0.125
 #define FP_EXPONENT_dopri5 0.2
+#define FP_FIRST_STEP_TURN 0.1
 #define FP_GAUGE_SWITCH 0.5
 #define FP_GROW_MAX 5.0
 #define FP_INERTIA_MAX 1e+50
@@ -1180,14 +1181,14 @@ static int sp_exec(PyObject *module)
     Py_DECREF(value);
     if (fp_exec(module) < 0)
         return -1;
-    value = PyUnicode_FromString("b208f3e2c8bbf63099485fd44465cbe28fb0b9a053191787b2dbf3751f4c812c");
+    value = PyUnicode_FromString("6985f6c82bd3da443fbf438918e203c8d361b4c15d15fe204d68e5cde399cdda");
     if (value == NULL || PyDict_SetItemString(prints, "constants", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("a158e672c2769791bcbb04e092c5a9bab54d6656d829bc19c9b44983fef3ebbc");
+    value = PyUnicode_FromString("1e26b894ead81c5268183622bab0c0ec191d931d086afcfc8f7ae7621b7c1874");
     if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

@@ -120,6 +120,9 @@ _ROOT_MAXITER = 200
 #: Statuses of the compiled path (the extension's NODES and FULL).
 _NODES = 2
 _FULL = 3
+#: Most stencils one feed() of the compiled path may vet (a sample integrates at most
+#: interpolation_order + interpolation_lookahead intervals, <= 18).
+_NODE_ROUNDS = 24
 
 
 def _inspect(sample: TelemetrySample, triangle_tolerance: float
@@ -304,7 +307,7 @@ class AttitudeEstimator:
 
     With the compiled kernel, the common case of :meth:`feed` runs in C (the extension's
     ``FastPath``, the state then held there and handed back to Python only when the
-    reference path has to run: a rejection, a loop closing, warm-up, a gap); the results are
+    reference path has to run: a rejection, a run's first two samples, a gap); the results are
     bit-identical to the Python reference (test/test_kernel.py). :meth:`feed_block` feeds
     arrays of samples with no Python per handled sample.
 
@@ -523,20 +526,21 @@ class AttitudeEstimator:
             self._gauge_changes += gauge
 
     def _push(self) -> bool:
-        """Hand the state to the compiled path (False where it cannot take it)."""
+        """Hand the state to the compiled path (False where it cannot take it: before a
+        run's first interval has been vetted, with the state at its first sample held back)."""
         fast = self._fast
         origin = self._origin_ns
         if fast is None or origin is None or self._initial_output is not None or \
-                self._count < self._order or self._step_guess is None or \
-                self.last_stamp_ns is None:
+                self._count < 2 or self.last_stamp_ns is None:
             return False
         loop = self._loop
         stepper = self._stepper
+        step_guess = self._step_guess
         fast.load(origin, self._spatial, self._norm,
-                  (*self._attitude, *self._momentum, self._time, self._step_guess,
-                   self._energy),
+                  (*self._attitude, *self._momentum, self._time,
+                   0.0 if step_guess is None else step_guess, self._energy),
                   (self._count, self._first_index, self._next_end, self.last_stamp_ns,
-                   _TABLEAU_CODES[stepper.tableau.name]),
+                   _TABLEAU_CODES[stepper.tableau.name], step_guess is not None),
                   [(e.stamp_ns, e.fields, e.separatrix_inverse, e.internal_norm, e.moments)
                    for e in self._samples],
                   None if loop is None else _loop_vector(loop))
@@ -554,8 +558,10 @@ class AttitudeEstimator:
         d, i, ring, loop = fast.dump()
         self._attitude = (d[0], d[1], d[2], d[3])
         self._momentum = (d[4], d[5], d[6])
-        self._time, self._step_guess, self._energy = d[7], d[8], d[9]
-        self._count, self._first_index, self._next_end, self.last_stamp_ns, tableau = i
+        self._count, self._first_index, self._next_end, self.last_stamp_ns, tableau, \
+            has_guess = i
+        self._time, self._energy = d[7], d[9]
+        self._step_guess = d[8] if has_guess else None
         stepper = self._stepper
         stepper.tableau, stepper.step, stepper._exponent = stepper._choices[
             _TABLEAU_NAMES[tableau]]
@@ -600,11 +606,12 @@ class AttitudeEstimator:
             del self._fast_events[kept:]
 
     def _vet_pending_nodes(self) -> None:
-        """Tell the compiled path whether the stencil it met is well conditioned."""
+        """Tell the compiled path which nodes of the stencil it met to keep (all of them
+        unless a gap, or a run's first intervals, make it ill conditioned)."""
         fast = self._fast
         assert fast is not None
         nodes = fast.pending_nodes()
-        fast.add_nodes(nodes, len(conditioned_stencil(nodes)) == len(nodes))
+        fast.add_nodes(nodes, conditioned_stencil(nodes))
 
     def _feed_fast(self, sample: TelemetrySample) -> FeedResult | None:
         """feed() by the compiled path, or None where the reference has to run."""
@@ -613,18 +620,19 @@ class AttitudeEstimator:
         if not self._fast_owns and not self._push():
             return None
         self._close_undo = None
-        out = fast.feed(sample.stamp_ns, sample.inertia, sample.internal_momentum,
-                        self._close_from_c)
-        if out.__class__ is int:
+        # A sample may meet several new stencils (the first full stencil's: one per
+        # interval it integrates); each is vetted, then the sample fed again.
+        for _ in range(_NODE_ROUNDS):
+            out = fast.feed(sample.stamp_ns, sample.inertia, sample.internal_momentum,
+                            self._close_from_c)
+            if out.__class__ is not int:
+                break
             self._undo_closes(-1)
             if out != _NODES:
                 return None
             self._vet_pending_nodes()
-            out = fast.feed(sample.stamp_ns, sample.inertia, sample.internal_momentum,
-                            self._close_from_c)
-            if out.__class__ is int:
-                self._undo_closes(-1)
-                return None
+        else:
+            return None
         self.last_stamp_ns = sample.stamp_ns
         result = FeedResult(True)
         result.states.extend(StateOutput(*state) for state in out)
@@ -653,13 +661,14 @@ class AttitudeEstimator:
         """The records of the samples whose loops the compiled path closed (rows start to
         stop of the block's outputs so far)."""
         records: list[tuple[int, FeedResult]] = []
-        rows = index[start:stop]
+        rows = index[start:stop]    # nondecreasing: the outputs come in sample order
         for sample, event in self._fast_events:
             if records and records[-1][0] == sample:
                 records[-1][1].loops.append(event)
                 continue
             result = FeedResult(True, loops=[event])
-            for row in (np.flatnonzero(rows == sample) + start).tolist():
+            first, last = np.searchsorted(rows, (sample, sample + 1)).tolist()
+            for row in range(start + first, start + last):
                 a, m, w = attitude[row].tolist(), momentum[row].tolist(), omega[row].tolist()
                 result.states.append(StateOutput(int(stamps[row]), (a[0], a[1], a[2], a[3]),
                                                  (m[0], m[1], m[2]), (w[0], w[1], w[2])))

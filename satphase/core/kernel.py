@@ -54,7 +54,8 @@ def fast_path_constants() -> dict[str, float | tuple[float, ...]]:
         'PERIOD_STEP': loops._PERIOD_STEP, 'SAFETY': integrator._SAFETY,
         'GROW_MAX': integrator._GROW_MAX, 'SHRINK_MIN': integrator._SHRINK_MIN,
         'MIN_REJECTABLE_STEP': integrator._MIN_REJECTABLE_STEP,
-        'AUTO_DOPRI5_TURN': integrator._AUTO_DOPRI5_TURN, 'ROOT_XTOL': estimator._ROOT_XTOL,
+        'AUTO_DOPRI5_TURN': integrator._AUTO_DOPRI5_TURN,
+        'FIRST_STEP_TURN': integrator._FIRST_STEP_TURN, 'ROOT_XTOL': estimator._ROOT_XTOL,
         'ROOT_RTOL': estimator._ROOT_RTOL, 'ROOT_MAXITER': float(estimator._ROOT_MAXITER)}
     for name, tableau in TABLEAUS.items():
         constants[f'C_{name}'] = tableau.c
