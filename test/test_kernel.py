@@ -341,6 +341,24 @@ def test_warm_up_in_c_is_bit_identical(spin):
 
 
 @needs_compiled
+def test_a_rejection_where_the_ring_moves_is_bit_identical():
+    """The compiled path keeps its samples in a buffer that every copy of its state shares,
+    moving them to the buffer's start when they reach its end (after about 250 samples
+    without a reload from Python): a sample rejected on any sample around that move
+    (non-finite, one run per place) leaves the state as the reference's."""
+    initial, samples = _stream('rigid', 10)
+    for index in range(240, 272):
+        bad = TelemetrySample(samples[index].stamp_ns + 1, (math.nan,) * 6,
+                              samples[index].internal_momentum)
+        stream = samples[:index + 1] + [bad] + samples[index + 1:]
+        reference = _run(stream, {**initial, 'kernel': 'python'}, 'fast')
+        assert reference[3] == {'non_finite': 1}
+        for mode in ('fast', 'block'):
+            assert _run(stream, {**initial, 'kernel': 'compiled'}, mode) == reference, \
+                (index, mode)
+
+
+@needs_compiled
 @pytest.mark.parametrize('name', ['antenna_axis3', 'rigid'])
 def test_feed_block_is_feed_sample_by_sample_with_resets(name):
     initial, plain = _stream(name, 100)

@@ -22,6 +22,8 @@
 #define FP_CAP 20           /* most samples kept (interpolation_order <= 10, look-ahead <= 8) */
 #define FP_MAXROWS 13       /* most stage rows (dop853: 12 stages + the error stage) */
 #define FP_NODESETS 64      /* stencil node sets remembered */
+#define FP_RING 256         /* the ring's buffer (>= 2 FP_CAP entries: see fp_sample) */
+typedef char fp_ring_is_large_enough[FP_RING >= 2 * FP_CAP ? 1 : -1];
 
 #define FP_OK 0
 #define FP_FALLBACK 1       /* Python redoes the sample */
@@ -56,24 +58,17 @@ typedef struct {
     long long accepted, n_sub, n_rej, n_gauge;     /* work since the last take_work() */
     int tableau;                                    /* 0 dop853, 1 dopri5 */
     int has_guess;                                  /* step_guess set (Python: not None) */
-    int ring_len;
+    int ring_len, ring_base;
     double loop[L_N];
-    /* the ring last (fp_core_copy copies only its ring_len used entries) */
-    long long stamp[FP_CAP];
-    double fields[FP_CAP][9], sep_inv[FP_CAP], int_norm[FP_CAP], moments[FP_CAP][3];
+    /* The ring (the deque of samples): ring_len entries from ring_base of the FastPath's
+     * buffers, which every copy of the state shares. Nothing a copy uses is changed under
+     * it: a sample is appended after the used entries, the oldest dropped by moving
+     * ring_base (fp_sample), so a state is copied without its samples. */
+    long long *stamp;
+    double (*fields)[9], *sep_inv, *int_norm, (*moments)[3];
 } fp_core;
 
-/* *dst = *src, the ring's unused entries left out. */
-static void fp_core_copy(fp_core *dst, const fp_core *src)
-{
-    size_t n = (size_t)src->ring_len;
-    memcpy(dst, src, offsetof(fp_core, stamp));
-    memcpy(dst->stamp, src->stamp, n * sizeof src->stamp[0]);
-    memcpy(dst->fields, src->fields, n * sizeof src->fields[0]);
-    memcpy(dst->sep_inv, src->sep_inv, n * sizeof src->sep_inv[0]);
-    memcpy(dst->int_norm, src->int_norm, n * sizeof src->int_norm[0]);
-    memcpy(dst->moments, src->moments, n * sizeof src->moments[0]);
-}
+static void fp_core_copy(fp_core *dst, const fp_core *src) { *dst = *src; }
 
 typedef struct {
     PyObject_HEAD
@@ -92,11 +87,28 @@ typedef struct {
     int set_km[FP_NODESETS], set_idx[FP_NODESETS][FP_MAXM];
     double set_kx[FP_NODESETS][FP_MAXM];
     double set_w[FP_NODESETS][2][FP_MAXROWS * FP_MAXM];
+    /* Per stage row of set_w: the node whose weight is exactly 1 while every other weight
+     * is a zero (the stages at c = 0 and c = 1, the interval's ends), else -1. */
+    int set_unit[FP_NODESETS][2][FP_MAXROWS];
     int pending_m;
     double pending_nodes[FP_MAXM];
     PyObject *closer;           /* borrowed, during feed/feed_block: closes a loop in Python */
     Py_ssize_t index;           /* the sample being fed (for the closer) */
+    long long ring_stamp[FP_RING];      /* the ring's buffers (fp_core) */
+    double ring_fields[FP_RING][9], ring_sep_inv[FP_RING], ring_int_norm[FP_RING];
+    double ring_moments[FP_RING][3];
 } FastPath;
+
+/* Point w's ring at entry ``base`` of the buffers. */
+static void fp_ring_at(FastPath *fp, fp_core *w, int base)
+{
+    w->ring_base = base;
+    w->stamp = fp->ring_stamp + base;
+    w->fields = fp->ring_fields + base;
+    w->sep_inv = fp->ring_sep_inv + base;
+    w->int_norm = fp->ring_int_norm + base;
+    w->moments = fp->ring_moments + base;
+}
 
 static const int FP_ROWS[2] = {ROWS_dop853, ROWS_dopri5};
 static const double *const FP_C[2] = {FP_C_dop853, FP_C_dopri5};
@@ -516,14 +528,32 @@ static void fp_weights(const double *x, int m, const double *s, int n_points, do
 }
 
 /* interpolate(W, values) into rows[P][9], summed left to right over the nodes (node j:
- * ring slot lo + idx[j]). */
+ * ring slot lo + idx[j]). ``unit`` (or NULL): per row, the node p whose weight is exactly
+ * 1 with every other weight a zero (else -1): such a row's sum is w_p v_p = v_p exactly
+ * where v_p is not zero (adding zeros to a nonzero double leaves it as it is; the values
+ * are finite), so only its zero entries (whose sign the other terms decide) are summed. */
 static void fp_interpolate(const double *W, int m, int n_points, const fp_core *w, int lo,
-                           const int *idx, double *rows)
+                           const int *idx, const int *unit, double *rows)
 {
-    int i, j;
+    int i, j, k;
     for (i = 0; i < n_points; i++) {
         const double *wi = W + i * m, *v = w->fields[lo + idx[0]];
         double *r = rows + 9 * i, w0 = wi[0];
+        if (unit != NULL && unit[i] >= 0) {
+            const double *vp = w->fields[lo + idx[unit[i]]];
+            for (k = 0; k < 9; k++) {
+                double acc;
+                if (vp[k] != 0.0) {
+                    r[k] = vp[k];
+                    continue;
+                }
+                acc = w0 * v[k];
+                for (j = 1; j < m; j++)
+                    acc = acc + (wi[j] * w->fields[lo + idx[j]][k]);
+                r[k] = acc;
+            }
+            continue;
+        }
         /* nine accumulators in registers; each is summed left to right over j */
         double r0 = w0 * v[0], r1 = w0 * v[1], r2 = w0 * v[2], r3 = w0 * v[3], r4 = w0 * v[4];
         double r5 = w0 * v[5], r6 = w0 * v[6], r7 = w0 * v[7], r8 = w0 * v[8];
@@ -727,6 +757,7 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
     double Wbuf[FP_MAXROWS * FP_MAXM], points[FP_MAXROWS], out[6];
     double *L = fp->has_loop ? w->loop : NULL, gauge[3];
     const double *W;
+    const int *unit;
     const double unit_z[3] = {0.0, 0.0, 1.0};
     if (first < 0)
         first = 0;
@@ -785,13 +816,15 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
         h = (s_b - s) * span;
         if (s == 0.0 && s_b == 1.0) {
             W = fp->set_w[set][tab];
+            unit = fp->set_unit[set][tab];
         } else {
             for (i = 0; i < rows_n; i++)
                 points[i] = s + (FP_C[tab][i] * (s_b - s));
             fp_weights(kx, km, points, rows_n, Wbuf);
             W = Wbuf;
+            unit = NULL;
         }
-        fp_interpolate(W, km, rows_n, w, lo, idx, rows);
+        fp_interpolate(W, km, rows_n, w, lo, idx, unit, rows);
         if (L != NULL) {
             gauge[0] = L[L_G0]; gauge[1] = L[L_G1]; gauge[2] = L[L_G2];
         }
@@ -922,13 +955,21 @@ static int fp_sample(FastPath *fp, fp_core *w, long long stamp, const double *in
     if (stamp <= w->last_stamp)
         return FP_FALLBACK;
     if (w->ring_len == fp->cap) {     /* the deque drops its oldest sample */
-        memmove(w->stamp, w->stamp + 1, sizeof(long long) * (size_t)(fp->cap - 1));
-        memmove(w->fields, w->fields + 1, sizeof(w->fields[0]) * (size_t)(fp->cap - 1));
-        memmove(w->sep_inv, w->sep_inv + 1, sizeof(double) * (size_t)(fp->cap - 1));
-        memmove(w->int_norm, w->int_norm + 1, sizeof(double) * (size_t)(fp->cap - 1));
-        memmove(w->moments, w->moments + 1, sizeof(w->moments[0]) * (size_t)(fp->cap - 1));
+        fp_ring_at(fp, w, w->ring_base + 1);
         w->ring_len--;
         w->first_index++;
+    }
+    if (w->ring_base + w->ring_len >= FP_RING) {
+        /* The buffers' end: the entries move to their start. With FP_RING >= 2 FP_CAP the
+         * two places do not overlap, so the committed state (if this sample is not
+         * handled) still finds its entries where they were. */
+        size_t n = (size_t)w->ring_len;
+        memcpy(fp->ring_stamp, w->stamp, n * sizeof(long long));
+        memcpy(fp->ring_fields, w->fields, n * sizeof(w->fields[0]));
+        memcpy(fp->ring_sep_inv, w->sep_inv, n * sizeof(double));
+        memcpy(fp->ring_int_norm, w->int_norm, n * sizeof(double));
+        memcpy(fp->ring_moments, w->moments, n * sizeof(w->moments[0]));
+        fp_ring_at(fp, w, 0);
     }
     k = w->ring_len;
     if (fp_prepare(fp, inertia, internal, w, k))
@@ -1040,6 +1081,7 @@ static PyObject *fp_load(PyObject *self, PyObject *args)
         return NULL;
     }
     memset(w, 0, sizeof *w);
+    fp_ring_at(fp, w, 0);
     fp->origin = origin;
     fp->norm = norm;
     memcpy(w->att, d, 4 * sizeof(double));
@@ -1173,8 +1215,21 @@ static PyObject *fp_add_nodes(PyObject *self, PyObject *args)
         ends += fp->set_kx[slot][k] == 0.0 || fp->set_kx[slot][k] == 1.0;
     }
     Py_DECREF(fast);
-    for (tab = 0; tab < 2; tab++)
+    for (tab = 0; tab < 2; tab++) {
+        int row, j;
+        const double *W = fp->set_w[slot][tab];
         fp_weights(fp->set_kx[slot], km, FP_C[tab], FP_ROWS[tab], fp->set_w[slot][tab]);
+        for (row = 0; row < FP_ROWS[tab]; row++) {
+            int one = -1, zeros = 0;
+            for (j = 0; j < km; j++) {
+                if (W[row * km + j] == 1.0 && one < 0)
+                    one = j;
+                else if (W[row * km + j] == 0.0)
+                    zeros++;
+            }
+            fp->set_unit[slot][tab][row] = one >= 0 && zeros == km - 1 ? one : -1;
+        }
+    }
     fp->set_km[slot] = ends == 2 ? km : 0;
     fp->set_m[slot] = (int)m;
     Py_RETURN_NONE;

@@ -1188,7 +1188,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("1e26b894ead81c5268183622bab0c0ec191d931d086afcfc8f7ae7621b7c1874");
+    value = PyUnicode_FromString("0865791ad3ed47ad30b940d119a65baec2c45eff6a91220d40789076e4f3d4bf");
     if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);
