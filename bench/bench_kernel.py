@@ -16,15 +16,17 @@ smoke run; ``--json`` for the figures as JSON). Results: ``bench/results/kernel.
 
 3. ``--instructions``: the compiled ``feed_block``'s machine instructions per sample at
    10 Hz and 50 Hz, counted by valgrind's callgrind (a figure the machine's load does not
-   change, unlike the times): the count of a run that feeds the block minus that of the same
-   run without the feed, over the samples. Slow (a minute a rate under valgrind); needs
-   ``valgrind`` on the PATH. Run it with PYTHONPATH set to each tree to compare two trees.
+   change, unlike the times): exactly the timed call (Python and C), collected from its
+   entry to its return (it is made through ``operator.call``, whose C function is the
+   toggle). Slow (a minute a rate under valgrind); needs ``valgrind`` on the PATH. Run it
+   with PYTHONPATH set to each tree to compare two trees.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import operator
 import os
 import platform
 import re
@@ -147,27 +149,32 @@ def _block_inputs(rate: float, duration: float) -> tuple[Any, ...]:
             np.array([s.internal_momentum for s in samples], dtype=np.float64))
 
 
-def _instruction_child(rate: float, duration: float, feed: bool) -> int:
-    """The run callgrind counts: everything of the timed ``block`` figure, and its feed
-    only if ``feed``."""
+#: The C function callgrind collects in (the timed call is made through operator.call).
+_TOGGLE = '_operator_call'
+
+
+def _instruction_child(rate: float, duration: float) -> int:
+    """The run callgrind counts: the timed call of the ``block`` figure."""
     parameters, stamps, inertia, internal = _block_inputs(rate, duration)
     estimator = AttitudeEstimator(EstimatorConfig.from_parameters(parameters))
-    if feed:
-        estimator.feed_block(stamps, inertia, internal)
+    operator.call(estimator.feed_block, stamps, inertia, internal)
     return 0
 
 
-def _callgrind_total(rate: float, duration: float, feed: bool) -> int:
+def _callgrind_instructions(rate: float, duration: float) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, 'callgrind.out')
         # --trace-children: a virtual environment's python may re-execute itself.
         subprocess.run(['valgrind', '--tool=callgrind', '--trace-children=yes',
+                        '--collect-atstart=no', f'--toggle-collect={_TOGGLE}',
                         f'--callgrind-out-file={out}', sys.executable, __file__,
-                        '--instruction-child', f'{rate:g}', f'{duration:g}', str(int(feed))],
-                       check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                        '--instruction-child', f'{rate:g}', f'{duration:g}'],
+                       check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                       env={**os.environ, 'PYTHONHASHSEED': '0'})
         match = re.search(r'^(?:summary|totals): (\d+)', Path(out).read_text(), re.MULTILINE)
-    if match is None:
-        raise RuntimeError('callgrind wrote no total')
+    if match is None or int(match.group(1)) == 0:
+        raise RuntimeError(f'callgrind collected nothing (no symbol {_TOGGLE} in '
+                           f'{sys.executable}?)')
     return int(match.group(1))
 
 
@@ -176,16 +183,14 @@ def instruction_figures(duration: float, rates: tuple[float, ...]) -> dict[str, 
     out: dict[str, Any] = {}
     for rate in rates:
         samples = len(_block_inputs(rate, duration)[1])
-        fed = _callgrind_total(rate, duration, True)
-        idle = _callgrind_total(rate, duration, False)
-        out[f'{rate:g} Hz'] = {'samples': samples,
-                               'instructions_per_sample': (fed - idle) / samples}
+        out[f'{rate:g} Hz'] = {'samples': samples, 'instructions_per_sample':
+                               _callgrind_instructions(rate, duration) / samples}
     return out
 
 
 def main() -> int:
     if sys.argv[1:2] == ['--instruction-child']:
-        return _instruction_child(float(sys.argv[2]), float(sys.argv[3]), sys.argv[4] == '1')
+        return _instruction_child(float(sys.argv[2]), float(sys.argv[3]))
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--quick', action='store_true', help='a smoke run (seconds)')
     parser.add_argument('--rounds', type=int, default=5, help='alternating rounds')

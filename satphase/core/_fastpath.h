@@ -17,6 +17,9 @@
  */
 
 #include <stddef.h>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #define FP_MAXM 16          /* most stencil nodes */
 #define FP_CAP 20           /* most samples kept (interpolation_order <= 10, look-ahead <= 8) */
@@ -78,7 +81,7 @@ typedef struct {
     double tolerance, closure, open_arc, triangle, spatial[3], norm;
     fp_core core;
     fp_core trial;              /* the warm-up's trial interval works on this copy */
-    int n_sets, next_set;
+    int n_sets, next_set, last_set;
     int set_m[FP_NODESETS];
     double set_nodes[FP_NODESETS][FP_MAXM];
     /* The stencil conditioned_stencil keeps of each set (a gap, or the one-sided stencils
@@ -87,9 +90,6 @@ typedef struct {
     int set_km[FP_NODESETS], set_idx[FP_NODESETS][FP_MAXM];
     double set_kx[FP_NODESETS][FP_MAXM];
     double set_w[FP_NODESETS][2][FP_MAXROWS * FP_MAXM];
-    /* Per stage row of set_w: the node whose weight is exactly 1 while every other weight
-     * is a zero (the stages at c = 0 and c = 1, the interval's ends), else -1. */
-    int set_unit[FP_NODESETS][2][FP_MAXROWS];
     int pending_m;
     double pending_nodes[FP_MAXM];
     PyObject *closer;           /* borrowed, during feed/feed_block: closes a loop in Python */
@@ -528,32 +528,41 @@ static void fp_weights(const double *x, int m, const double *s, int n_points, do
 }
 
 /* interpolate(W, values) into rows[P][9], summed left to right over the nodes (node j:
- * ring slot lo + idx[j]). ``unit`` (or NULL): per row, the node p whose weight is exactly
- * 1 with every other weight a zero (else -1): such a row's sum is w_p v_p = v_p exactly
- * where v_p is not zero (adding zeros to a nonzero double leaves it as it is; the values
- * are finite), so only its zero entries (whose sign the other terms decide) are summed. */
+ * ring slot lo + idx[j]). */
 static void fp_interpolate(const double *W, int m, int n_points, const fp_core *w, int lo,
-                           const int *idx, const int *unit, double *rows)
+                           const int *idx, double *rows)
 {
-    int i, j, k;
+    int i, j;
+#if defined(__SSE2__)
+    /* The same sums two fields at a time: SSE2's packed multiply and add round each lane
+     * as the scalar operations do (IEEE double, no fusing), so the rows are the same. */
     for (i = 0; i < n_points; i++) {
         const double *wi = W + i * m, *v = w->fields[lo + idx[0]];
         double *r = rows + 9 * i, w0 = wi[0];
-        if (unit != NULL && unit[i] >= 0) {
-            const double *vp = w->fields[lo + idx[unit[i]]];
-            for (k = 0; k < 9; k++) {
-                double acc;
-                if (vp[k] != 0.0) {
-                    r[k] = vp[k];
-                    continue;
-                }
-                acc = w0 * v[k];
-                for (j = 1; j < m; j++)
-                    acc = acc + (wi[j] * w->fields[lo + idx[j]][k]);
-                r[k] = acc;
-            }
-            continue;
+        __m128d wv = _mm_set1_pd(w0);
+        __m128d r01 = _mm_mul_pd(wv, _mm_loadu_pd(v));
+        __m128d r23 = _mm_mul_pd(wv, _mm_loadu_pd(v + 2));
+        __m128d r45 = _mm_mul_pd(wv, _mm_loadu_pd(v + 4));
+        __m128d r67 = _mm_mul_pd(wv, _mm_loadu_pd(v + 6));
+        double r8 = w0 * v[8];
+        for (j = 1; j < m; j++) {
+            double wj = wi[j];
+            v = w->fields[lo + idx[j]];
+            wv = _mm_set1_pd(wj);
+            r01 = _mm_add_pd(r01, _mm_mul_pd(wv, _mm_loadu_pd(v)));
+            r23 = _mm_add_pd(r23, _mm_mul_pd(wv, _mm_loadu_pd(v + 2)));
+            r45 = _mm_add_pd(r45, _mm_mul_pd(wv, _mm_loadu_pd(v + 4)));
+            r67 = _mm_add_pd(r67, _mm_mul_pd(wv, _mm_loadu_pd(v + 6)));
+            r8 = r8 + (wj * v[8]);
         }
+        _mm_storeu_pd(r, r01); _mm_storeu_pd(r + 2, r23); _mm_storeu_pd(r + 4, r45);
+        _mm_storeu_pd(r + 6, r67);
+        r[8] = r8;
+    }
+#else
+    for (i = 0; i < n_points; i++) {
+        const double *wi = W + i * m, *v = w->fields[lo + idx[0]];
+        double *r = rows + 9 * i, w0 = wi[0];
         /* nine accumulators in registers; each is summed left to right over j */
         double r0 = w0 * v[0], r1 = w0 * v[1], r2 = w0 * v[2], r3 = w0 * v[3], r4 = w0 * v[4];
         double r5 = w0 * v[5], r6 = w0 * v[6], r7 = w0 * v[7], r8 = w0 * v[8];
@@ -567,21 +576,33 @@ static void fp_interpolate(const double *W, int m, int n_points, const fp_core *
         r[0] = r0; r[1] = r1; r[2] = r2; r[3] = r3; r[4] = r4; r[5] = r5; r[6] = r6;
         r[7] = r7; r[8] = r8;
     }
+#endif
 }
 
 /* The node set's index, or -1 (then pending_nodes holds it for Python). */
+static int fp_same_nodes(const FastPath *fp, int n, const double *x, int m)
+{
+    int i;
+    if (fp->set_m[n] != m)
+        return 0;
+    for (i = 0; i < m; i++) {
+        if (fp->set_nodes[n][i] != x[i])
+            return 0;
+    }
+    return 1;
+}
+
 static int fp_find_nodes(FastPath *fp, const double *x, int m)
 {
-    int n, i;
+    int n;
+    /* Regular telemetry meets the same set interval after interval: the last one first. */
+    if (fp->last_set < fp->n_sets && fp_same_nodes(fp, fp->last_set, x, m))
+        return fp->last_set;
     for (n = 0; n < fp->n_sets; n++) {
-        if (fp->set_m[n] != m)
-            continue;
-        for (i = 0; i < m; i++) {
-            if (fp->set_nodes[n][i] != x[i])
-                break;
-        }
-        if (i == m)
+        if (fp_same_nodes(fp, n, x, m)) {
+            fp->last_set = n;
             return n;
+        }
     }
     fp->pending_m = m;
     memcpy(fp->pending_nodes, x, sizeof(double) * (size_t)m);
@@ -757,7 +778,6 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
     double Wbuf[FP_MAXROWS * FP_MAXM], points[FP_MAXROWS], out[6];
     double *L = fp->has_loop ? w->loop : NULL, gauge[3];
     const double *W;
-    const int *unit;
     const double unit_z[3] = {0.0, 0.0, 1.0};
     if (first < 0)
         first = 0;
@@ -816,15 +836,13 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
         h = (s_b - s) * span;
         if (s == 0.0 && s_b == 1.0) {
             W = fp->set_w[set][tab];
-            unit = fp->set_unit[set][tab];
         } else {
             for (i = 0; i < rows_n; i++)
                 points[i] = s + (FP_C[tab][i] * (s_b - s));
             fp_weights(kx, km, points, rows_n, Wbuf);
             W = Wbuf;
-            unit = NULL;
         }
-        fp_interpolate(W, km, rows_n, w, lo, idx, unit, rows);
+        fp_interpolate(W, km, rows_n, w, lo, idx, rows);
         if (L != NULL) {
             gauge[0] = L[L_G0]; gauge[1] = L[L_G1]; gauge[2] = L[L_G2];
         }
@@ -1215,21 +1233,8 @@ static PyObject *fp_add_nodes(PyObject *self, PyObject *args)
         ends += fp->set_kx[slot][k] == 0.0 || fp->set_kx[slot][k] == 1.0;
     }
     Py_DECREF(fast);
-    for (tab = 0; tab < 2; tab++) {
-        int row, j;
-        const double *W = fp->set_w[slot][tab];
+    for (tab = 0; tab < 2; tab++)
         fp_weights(fp->set_kx[slot], km, FP_C[tab], FP_ROWS[tab], fp->set_w[slot][tab]);
-        for (row = 0; row < FP_ROWS[tab]; row++) {
-            int one = -1, zeros = 0;
-            for (j = 0; j < km; j++) {
-                if (W[row * km + j] == 1.0 && one < 0)
-                    one = j;
-                else if (W[row * km + j] == 0.0)
-                    zeros++;
-            }
-            fp->set_unit[slot][tab][row] = one >= 0 && zeros == km - 1 ? one : -1;
-        }
-    }
     fp->set_km[slot] = ends == 2 ? km : 0;
     fp->set_m[slot] = (int)m;
     Py_RETURN_NONE;

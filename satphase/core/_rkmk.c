@@ -1188,7 +1188,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("0865791ad3ed47ad30b940d119a65baec2c45eff6a91220d40789076e4f3d4bf");
+    value = PyUnicode_FromString("e2b03711f60499ac48f4e617d36e3831a4969cf6f6bb9d6c3317eca4e0294fe2");
     if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);
