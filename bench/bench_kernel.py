@@ -16,15 +16,16 @@ smoke run; ``--json`` for the figures as JSON). Results: ``bench/results/kernel.
 
 3. ``--instructions``: the compiled ``feed_block``'s machine instructions per sample at
    10 Hz and 50 Hz, counted by valgrind's callgrind (a figure the machine's load does not
-   change, unlike the times): exactly the timed call (Python and C), collected from its
-   entry to its return (it is made through ``operator.call``, whose C function is the
-   toggle). Slow (a minute a rate under valgrind); needs ``valgrind`` on the PATH. Run it
+   change, unlike the times): exactly the timed call (Python and C) in a warm process,
+   collected from its entry to its return (it is made through ``operator.call``, whose C
+   function is the toggle). Slow (a minute a rate under valgrind); needs ``valgrind`` on the PATH. Run it
    with PYTHONPATH set to each tree to compare two trees.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import operator
 import os
@@ -154,9 +155,14 @@ _TOGGLE = '_operator_call'
 
 
 def _instruction_child(rate: float, duration: float) -> int:
-    """The run callgrind counts: the timed call of the ``block`` figure."""
+    """The run callgrind counts: the timed call of the ``block`` figure, in a process that
+    has made it once already (as the timed rounds after the first: no first-call costs of
+    the interpreter, lazy imports or caches), after a garbage collection."""
     parameters, stamps, inertia, internal = _block_inputs(rate, duration)
-    estimator = AttitudeEstimator(EstimatorConfig.from_parameters(parameters))
+    config = EstimatorConfig.from_parameters(parameters)
+    AttitudeEstimator(config).feed_block(stamps, inertia, internal)
+    estimator = AttitudeEstimator(config)
+    gc.collect()
     operator.call(estimator.feed_block, stamps, inertia, internal)
     return 0
 

@@ -296,6 +296,22 @@ def test_warm_up_runs_in_c(mode, monkeypatch):
     assert calls == [samples[0].stamp_ns, samples[1].stamp_ns]
 
 
+@needs_compiled
+def test_runs_that_end_inside_the_warm_up_are_bit_identical():
+    """A run that ends before or just after its first full stencil (finish() then takes
+    the state back from C, the first step size not yet chosen) ends as the reference's."""
+    initial, samples = _stream('rigid', 10)
+    order = EstimatorConfig.from_parameters(initial).interpolation_order
+    for lookahead in (0, 2):
+        parameters = {**initial, 'interpolation_lookahead': lookahead}
+        for count in range(1, order + 4):
+            reference = _run(samples[:count], {**parameters, 'kernel': 'python'}, 'fast')
+            assert len(reference[0]) == count     # every state, finish() included
+            for mode in ('fast', 'block'):
+                assert _run(samples[:count], {**parameters, 'kernel': 'compiled'}, mode) == \
+                    reference, (lookahead, count, mode)
+
+
 def _warm_up_perturbed(samples: list[TelemetrySample], budget_breaker: bool
                        ) -> list[TelemetrySample]:
     """Rejections and a gap inside the warm-up (the first interpolation_order samples): a
