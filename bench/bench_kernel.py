@@ -18,8 +18,8 @@ smoke run; ``--json`` for the figures as JSON). Results: ``bench/results/kernel.
    10 Hz and 50 Hz, counted by valgrind's callgrind (a figure the machine's load does not
    change, unlike the times): exactly the timed call (Python and C) in a warm process,
    collected from its entry to its return (it is made through ``operator.call``, whose C
-   function is the toggle). Slow (a minute a rate under valgrind); needs ``valgrind`` on the PATH. Run it
-   with PYTHONPATH set to each tree to compare two trees.
+   function is the toggle). Slow (a minute a rate under valgrind); needs ``valgrind`` on
+   the PATH. Run it with PYTHONPATH set to each tree to compare two trees.
 """
 
 from __future__ import annotations

@@ -307,9 +307,10 @@ class AttitudeEstimator:
 
     With the compiled kernel, the common case of :meth:`feed` runs in C (the extension's
     ``FastPath``, the state then held there and handed back to Python only when the
-    reference path has to run: a rejection, a run's first two samples, a gap); the results are
-    bit-identical to the Python reference (test/test_kernel.py). :meth:`feed_block` feeds
-    arrays of samples with no Python per handled sample.
+    reference path has to run: a rejection, a run's first two samples, a loop closing in a
+    warm-up trial); the results are bit-identical to the Python reference
+    (test/test_kernel.py). :meth:`feed_block` feeds arrays of samples with no Python per
+    handled sample.
 
     Attributes
     ----------
