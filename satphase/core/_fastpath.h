@@ -17,9 +17,6 @@
  */
 
 #include <stddef.h>
-#if defined(__SSE2__)
-#include <emmintrin.h>
-#endif
 
 #define FP_MAXM 16          /* most stencil nodes */
 #define FP_CAP 20           /* most samples kept (interpolation_order <= 10, look-ahead <= 8) */
@@ -533,33 +530,6 @@ static void fp_interpolate(const double *W, int m, int n_points, const fp_core *
                            const int *idx, double *rows)
 {
     int i, j;
-#if defined(__SSE2__)
-    /* The same sums two fields at a time: SSE2's packed multiply and add round each lane
-     * as the scalar operations do (IEEE double, no fusing), so the rows are the same. */
-    for (i = 0; i < n_points; i++) {
-        const double *wi = W + i * m, *v = w->fields[lo + idx[0]];
-        double *r = rows + 9 * i, w0 = wi[0];
-        __m128d wv = _mm_set1_pd(w0);
-        __m128d r01 = _mm_mul_pd(wv, _mm_loadu_pd(v));
-        __m128d r23 = _mm_mul_pd(wv, _mm_loadu_pd(v + 2));
-        __m128d r45 = _mm_mul_pd(wv, _mm_loadu_pd(v + 4));
-        __m128d r67 = _mm_mul_pd(wv, _mm_loadu_pd(v + 6));
-        double r8 = w0 * v[8];
-        for (j = 1; j < m; j++) {
-            double wj = wi[j];
-            v = w->fields[lo + idx[j]];
-            wv = _mm_set1_pd(wj);
-            r01 = _mm_add_pd(r01, _mm_mul_pd(wv, _mm_loadu_pd(v)));
-            r23 = _mm_add_pd(r23, _mm_mul_pd(wv, _mm_loadu_pd(v + 2)));
-            r45 = _mm_add_pd(r45, _mm_mul_pd(wv, _mm_loadu_pd(v + 4)));
-            r67 = _mm_add_pd(r67, _mm_mul_pd(wv, _mm_loadu_pd(v + 6)));
-            r8 = r8 + (wj * v[8]);
-        }
-        _mm_storeu_pd(r, r01); _mm_storeu_pd(r + 2, r23); _mm_storeu_pd(r + 4, r45);
-        _mm_storeu_pd(r + 6, r67);
-        r[8] = r8;
-    }
-#else
     for (i = 0; i < n_points; i++) {
         const double *wi = W + i * m, *v = w->fields[lo + idx[0]];
         double *r = rows + 9 * i, w0 = wi[0];
@@ -576,7 +546,6 @@ static void fp_interpolate(const double *W, int m, int n_points, const fp_core *
         r[0] = r0; r[1] = r1; r[2] = r2; r[3] = r3; r[4] = r4; r[5] = r5; r[6] = r6;
         r[7] = r7; r[8] = r8;
     }
-#endif
 }
 
 /* The node set's index, or -1 (then pending_nodes holds it for Python). */

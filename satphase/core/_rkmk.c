@@ -1188,7 +1188,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("e2b03711f60499ac48f4e617d36e3831a4969cf6f6bb9d6c3317eca4e0294fe2");
+    value = PyUnicode_FromString("b18c4f6d8c7ff8213775bec4348af2883985c750416a8770ffdff226a14a4d5a");
     if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);
