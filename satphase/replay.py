@@ -38,15 +38,14 @@ from satphase.core.config import merge_parameters
 from satphase.core.kernel import active_kernel
 from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitted, EventScheduler,
                                     PipelineEvent, TelemetryPipeline)
-from satphase.core.progress import PROGRESS_EVERY, Progress, ProgressCallback
+from satphase.core.progress import ProgressCallback, ProgressTicker
 from satphase.core.types import AttitudeResidual, LoopEvent, StateOutput
 from satphase.errors import BagError, DecodeError, MissingTopicsError, SatphaseError
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
-from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL,
-                                  TOPIC_BODY_MOMENTUM, TOPIC_EVENTS, TOPIC_INERTIA,
-                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE,
-                                  TOPIC_MEASURED_ATTITUDE, TOPIC_TYPES, decode_event,
-                                  encode_states)
+from satphase.io.messages import (STATE_TOPICS, TOPIC_ATTITUDE_RESIDUAL, TOPIC_EVENTS,
+                                  TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK,
+                                  TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE, TOPIC_TYPES,
+                                  decode_event, encode_states)
 from satphase.io.metadata import PARAMETERS_METADATA_NAME, bag_parameters, parameters_metadata
 from satphase.io.reader import ChannelInfo, MessageBlock, open_bag
 from satphase.io.telemetry import (decode_block, encode_outputs, feed_message, feed_packed,
@@ -57,10 +56,8 @@ __all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'merge_loop_checks'
            'replay_telemetry']
 
 #: Topics the replay writes (an input's own copies of them are not copied).
-OUTPUT_TOPICS = (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY, TOPIC_LOOP_PHASE,
-                 TOPIC_ATTITUDE_RESIDUAL, TOPIC_LOOP_CHECK)
+OUTPUT_TOPICS = (*STATE_TOPICS, TOPIC_LOOP_PHASE, TOPIC_ATTITUDE_RESIDUAL, TOPIC_LOOP_CHECK)
 _HALF_OF_TOPIC = {TOPIC_INERTIA: HALF_INERTIA, TOPIC_INTERNAL_MOMENTUM: HALF_INTERNAL_MOMENTUM}
-_STATE_TOPICS = (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY)
 
 
 @dataclass
@@ -182,43 +179,6 @@ def _progress_units(reader: Any) -> tuple[int | None, str, float]:
     return total, 'msg', 1.0
 
 
-class _PartProgress:
-    """The progress hook of a replay read in parts (a chunk of messages, or one message):
-    called at the start, once each time another :data:`PROGRESS_EVERY` messages are done
-    (at most once per part) and at the end, never per message (as ``batched_progress``)."""
-
-    def __init__(self, progress: ProgressCallback | None, total: int | None, unit: str,
-                 scale: float) -> None:
-        self._progress = progress
-        self._total = None if total is None else total * scale
-        self._unit, self._scale = unit, scale
-        self._done = 0
-        self._reported = 0     # messages done at the last call
-        if progress is not None:
-            progress(Progress('replay', 0.0, self._total, unit))
-
-    def add(self, messages: int) -> None:
-        self._done += messages
-        if self._progress is not None and \
-                self._done // PROGRESS_EVERY > self._reported // PROGRESS_EVERY:
-            self._report()
-
-    def _report(self) -> None:
-        assert self._progress is not None
-        self._reported = self._done
-        self._progress(Progress('replay', self._done * self._scale, self._total, self._unit))
-
-    def finish(self) -> None:
-        if self._progress is None:
-            return
-        if self._reported != self._done:
-            self._report()
-        done = self._done * self._scale
-        if self._total is not None and done != self._total:
-            # The bag held fewer (damage) or more messages than it said: end it honestly.
-            self._progress(Progress('replay', done, done, self._unit))
-
-
 def _has_topic(part: MessageBlock, topic: str) -> bool:
     """True if a message of ``part`` is on ``topic``."""
     return bool(part.topic_codes({topic: 1}).any())
@@ -252,7 +212,7 @@ def _replay_block(part: MessageBlock, pipe: TelemetryPipeline, writer: BagWriter
         # A log time no MCAP can hold (a stamp before 1970): the per-message writer refuses
         # the first such output, with its own error.
         first = int(np.argmax(stamps < 0))
-        topic = (_STATE_TOPICS[0] if first < states else
+        topic = (STATE_TOPICS[0] if first < states else
                  next(t for t, i in output_ids.items() if i == extra[first - states][1]))
         writer.write(topic, int(stamps[first]), b'')
     packed = encode_states(fed.stamps, fed.attitude, fed.momentum, fed.omega, inertial_frame,
@@ -273,7 +233,7 @@ def _replay_block(part: MessageBlock, pipe: TelemetryPipeline, writer: BagWriter
     auto = np.full(3 * states + len(extra), -1, dtype=np.int64)
     sequences = np.concatenate([block.sequences[copies].astype(np.int64), auto])
     channels = np.concatenate([
-        copy_to[copies], np.tile([output_ids[t] for t in _STATE_TOPICS], states),
+        copy_to[copies], np.tile([output_ids[t] for t in STATE_TOPICS], states),
         np.array([e[1] for e in extra], dtype=np.int64)])
     starts = np.concatenate([block.starts[copies], np.column_stack(state_starts).ravel(),
                              extra_ends - extra_sizes])
@@ -427,7 +387,7 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
                                       (topic, data)))
 
         total, unit, scale = _progress_units(reader)
-        ticker = _PartProgress(progress, total, unit, scale)
+        ticker = ProgressTicker(progress, 'replay', total, unit, scale)
         for part in (reader.raw_parts() if bulk else reader.raw_messages()):
             if not isinstance(part, MessageBlock):
                 replay_message(*part)

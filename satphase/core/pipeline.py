@@ -417,15 +417,7 @@ class TelemetryPipeline:
                     self.samples -= 1
                     self._count(Rejection(REASON_INTEGRATION_FAILED, result.withdrawn[0],
                                           result.withdrawn[1]), part)
-                if result.loops:
-                    part.loops.extend(result.loops)
-                    self.loops_closed += len(result.loops)
-                    self.last_loop = result.loops[-1]
-                if result.substeps or result.loops:
-                    self._measured_output(
-                        self.measured.add_prediction(result.substeps, result.loops), part)
-                if result.reason is not None:
-                    self._count(Rejection(result.reason, None, result.detail), part)
+                self._collect_events(result, part)
             out.extend(part)
             if part.loops or part.residuals or part.loop_checks:
                 parts.append((index, part))
@@ -481,6 +473,11 @@ class TelemetryPipeline:
                     frame = telemetry_frame or _DEFAULT_BODY_FRAME
                     break
             out.states.append((state, frame))
+        self._collect_events(result, out)
+
+    def _collect_events(self, result: FeedResult, out: Emitted) -> None:
+        """Everything of a feed's result but its states: loops (counted), what the
+        measured-attitude check makes of its prediction, a rejection of its last intervals."""
         if result.loops:
             out.loops.extend(result.loops)
             self.loops_closed += len(result.loops)

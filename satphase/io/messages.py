@@ -336,14 +336,15 @@ def encode_stamped_doubles(stamps: NDArray[np.int64] | Sequence[int],
         raise DecodeError(f'expected {count} rows of values, got an array of shape '
                           f'{value_array.shape}')
     sec, nanosec = _stamps_sec_nanosec(stamp_array)
+    # (frame_id, its messages: all of them as a slice, or their indices)
     if isinstance(frame_ids, str):
-        groups: list[tuple[str, NDArray[np.intp] | None]] = [(frame_ids, None)]
+        groups: list[tuple[str, NDArray[np.intp] | slice]] = [(frame_ids, slice(None))]
     else:
         frames = list(frame_ids)
         if len(frames) != count:
             raise DecodeError(f'{len(frames)} frame_ids for {count} messages')
         if not frames or frames.count(frames[0]) == count:
-            groups = [(frames[0] if frames else '', None)]
+            groups = [(frames[0] if frames else '', slice(None))]
         else:
             first: dict[str, list[int]] = {}
             for i, frame in enumerate(frames):
@@ -356,25 +357,19 @@ def encode_stamped_doubles(stamps: NDArray[np.int64] | Sequence[int],
     for frame, rows in groups:
         raw = _frame_bytes(frame)
         dtype = _stamped_dtype(value_array.shape[1], len(raw))
-        n = count if rows is None else len(rows)
+        n = count if isinstance(rows, slice) else len(rows)
         packed = np.zeros(n, dtype=dtype)
         packed['encapsulation'] = np.void(_ENCAP_LE)
-        packed['sec'] = sec if rows is None else sec[rows]
-        packed['nanosec'] = nanosec if rows is None else nanosec[rows]
+        packed['sec'] = sec[rows]
+        packed['nanosec'] = nanosec[rows]
         packed['length'] = len(raw)
         packed['frame'] = np.void(raw.ljust(max(len(raw), 1), b'\x00'))
-        packed['values'] = value_array if rows is None else value_array[rows]
+        packed['values'] = value_array[rows]
         where = at + dtype.itemsize * np.arange(n, dtype=np.int64)
-        if rows is None:
-            starts[:] = where
-        else:
-            starts[rows] = where
+        starts[rows] = where
+        ends[rows] = where + dtype.itemsize
         parts.append(packed.tobytes())
         at += dtype.itemsize * n
-        if rows is None:
-            ends[:] = where + dtype.itemsize
-        else:
-            ends[rows] = where + dtype.itemsize
     return PackedMessages(b''.join(parts), starts, ends)
 
 

@@ -531,7 +531,6 @@ class BagReader:
         wanted_topics = None if topics is None else set(topics)
         wanted = None if wanted_topics is None else {
             cid for cid, info in channels.items() if info.topic in wanted_topics}
-        unknown = ChannelInfo('', '')
         count = 0
         try:
             for part in parts(wanted):
@@ -541,7 +540,7 @@ class BagReader:
                 else:
                     count += 1
                     log_time, pub_time, seq, cid, data = part
-                    yield channels.get(cid, unknown), log_time, pub_time, seq, data
+                    yield channels.get(cid, _NO_CHANNEL), log_time, pub_time, seq, data
         finally:
             self.messages_read += count
 
@@ -553,9 +552,8 @@ class BagReader:
             wanted = {cid for cid, info in channels.items() if info.topic in wanted_topics}
             if not source.channels_complete:
                 wanted = None  # channels are only known while scanning
-        unknown = ChannelInfo('', '')
         for log_time, pub_time, seq, cid, data in source.raw(wanted):
-            info = channels.get(cid, unknown)
+            info = channels.get(cid, _NO_CHANNEL)
             if wanted_topics is not None and info.topic not in wanted_topics:
                 continue
             yield info, log_time, pub_time, seq, data

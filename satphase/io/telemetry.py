@@ -47,8 +47,8 @@ def feed_message(pipeline: TelemetryPipeline, topic: str, data: bytes | memoryvi
     Bytes that do not decode are rejected as ``malformed``; an internal-momentum message
     when the pipeline pairs none (``use_internal_momentum`` false) is ignored, and so is a
     measured attitude when it checks none (``use_measured_attitude`` false: the pipeline's
-    rule). A measured
-    attitude (``/satphase/measured_attitude``) goes to the pipeline's measured-attitude check.
+    rule). A measured attitude (``/satphase/measured_attitude``) goes to the pipeline's
+    measured-attitude check.
     """
     if topic == TOPIC_INERTIA:
         try:

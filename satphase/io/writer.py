@@ -367,10 +367,7 @@ class BagWriter:
         except (struct.error, TypeError) as err:
             raise BagError(f'bad message on {topic!r} (log time {log_time_ns!r}): {err}') from err
         self.messages_written += 1
-        if self._flush_interval is not None:
-            now = time.monotonic()
-            if now - self._last_flush >= self._flush_interval:
-                self.flush()
+        self._flush_if_due()
 
     def write_raw(self, channel_id: int, log_time_ns: int, publish_time_ns: int,
                   sequence: int, data: bytes) -> None:
@@ -380,10 +377,7 @@ class BagWriter:
         except OSError as err:
             raise BagError(f'cannot write {self.path}: {err.strerror or err}') from err
         self.messages_written += 1
-        if self._flush_interval is not None:
-            now = time.monotonic()
-            if now - self._last_flush >= self._flush_interval:
-                self.flush()
+        self._flush_if_due()
 
     def write_messages(self, channel_ids: np.ndarray[Any, Any], log_times: np.ndarray[Any, Any],
                        publish_times: np.ndarray[Any, Any], sequences: np.ndarray[Any, Any],
@@ -414,10 +408,13 @@ class BagWriter:
         except ValueError as err:
             raise BagError(f'bad messages for {self.path}: {err}') from err
         self.messages_written += len(channels)
-        if self._flush_interval is not None:
-            now = time.monotonic()
-            if now - self._last_flush >= self._flush_interval:
-                self.flush()
+        self._flush_if_due()
+
+    def _flush_if_due(self) -> None:
+        """Flush when ``flush_interval`` has passed since the last flush."""
+        if self._flush_interval is not None and \
+                time.monotonic() - self._last_flush >= self._flush_interval:
+            self.flush()
 
     def flush(self) -> None:
         """Finalize the open chunk and flush the file (what survives a crash)."""
