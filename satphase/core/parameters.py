@@ -25,6 +25,7 @@ Standard library only.
 
 from __future__ import annotations
 
+import difflib
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -35,7 +36,7 @@ from satphase.errors import ParameterError
 __all__ = [
     'KINDS', 'LAYERS', 'MEASURED_SIMULATION_NAMES', 'NODE_NAME', 'PAIRED_INITIAL_STATE',
     'PREDICTOR_PARAMETERS', 'SIMULATOR_NODE_NAME', 'SIMULATOR_PARAMETERS', 'TOLERATED_NAMES',
-    'Kind', 'Layer', 'ParameterSpec', 'check_names', 'defaults', 'names_of', 'predictor_spec',
+    'Kind', 'Layer', 'ParameterSpec', 'check_names', 'closest_name', 'defaults', 'names_of', 'predictor_spec',
 ]
 
 Kind = Literal['double', 'integer', 'string', 'bool', 'double_array']
@@ -347,6 +348,12 @@ def defaults(*layers: Layer, table: Sequence[ParameterSpec] = PREDICTOR_PARAMETE
 
 #: Every name ``satphase replay`` accepts: the predictor's, in any layer.
 TOLERATED_NAMES: Final[frozenset[str]] = frozenset(_PREDICTOR)
+
+
+def closest_name(name: str, names: Sequence[str]) -> str | None:
+    """The one of ``names`` closest to a misspelled ``name`` (None if none is close)."""
+    close = difflib.get_close_matches(name, names, n=1, cutoff=0.6)
+    return close[0] if close else None
 
 
 def check_names(parameters: Mapping[str, Any]) -> None:
