@@ -37,7 +37,8 @@ enum {
     L_CROSSED, L_PERIODS, L_PERIOD_TIME, L_PERIOD_STEP, L_SAMPLE_TIME, L_SMOM0, L_SMOM1,
     L_SMOM2, L_SPEED, L_ARC, L_BOUND_INT, L_BOUND_RATE, L_INV_SMALLEST_MAX, L_SEP_MIN,
     L_SEP_MAX, L_EXCESS, L_SEP_INV, L_HAS_CROSSING, L_CROSS_TIME, L_CROSS_ENERGY, L_AXES0,
-    L_AXES1, L_AXES2, L_FLIP1, L_FLIP3, L_REV1, L_REV3, L_N
+    L_AXES1, L_AXES2, L_FLIP1, L_FLIP3, L_REV1, L_REV3, L_FROZEN_PERIOD, L_FROZEN_FIELDS,
+    L_FROZEN_INVARIANT = L_FROZEN_FIELDS + 9, L_FROZEN_SCALE, L_N
 };
 static const char *const LOOP_LAYOUT[L_N] = {
     "inverse_norm", "norm", "start_direction.0", "start_direction.1", "start_direction.2",
@@ -48,7 +49,10 @@ static const char *const LOOP_LAYOUT[L_N] = {
     "arc_length", "bound_integral", "bound_rate", "inverse_smallest_max",
     "separatrix_inverse_min", "separatrix_inverse_max", "excess", "separatrix_inverse",
     "has_crossing", "crossing_time", "crossing_energy", "axes.0", "axes.1", "axes.2",
-    "flipped_1", "flipped_3", "reversals_1", "reversals_3"
+    "flipped_1", "flipped_3", "reversals_1", "reversals_3", "frozen_period",
+    "frozen_fields.0", "frozen_fields.1", "frozen_fields.2", "frozen_fields.3",
+    "frozen_fields.4", "frozen_fields.5", "frozen_fields.6", "frozen_fields.7",
+    "frozen_fields.8", "frozen_invariant", "frozen_scale"
 };
 
 /* What one sample may change (copied, changed, committed on success). */
@@ -75,7 +79,7 @@ typedef struct {
     int loaded, has_loop;
     int order, lookahead, cap, integrator;          /* integrator: 0 dop853, 1 dopri5, 2 auto */
     long long max_substeps, origin;
-    double tolerance, closure, open_arc, triangle, spatial[3], norm;
+    double tolerance, closure, open_arc, triangle, internal_zero, spatial[3], norm;
     fp_core core;
     fp_core trial;              /* the warm-up's trial interval works on this copy */
     int n_sets, next_set, last_set;
@@ -430,29 +434,73 @@ static double fp_period(const double *mo, double norm2, double energy, int *fail
     return (4.0 * fp_ellip_k(py_max(0.0, k2_top / spread), fail)) * sqrt(arg);
 }
 
+/* gyrostat.frozen_invariant */
+static double fp_frozen_invariant(const double *f, const double *p)
+{
+    double mean = ((f[0] + f[3]) + f[5]) / 3.0, ax, ay, az;
+    ax = (((f[0] - mean) * p[0]) + (f[1] * p[1])) + (f[2] * p[2]);
+    ay = ((f[1] * p[0]) + ((f[3] - mean) * p[1])) + (f[4] * p[2]);
+    az = ((f[2] * p[0]) + (f[4] * p[1])) + ((f[5] - mean) * p[2]);
+    return (0.5 * (((p[0] * ax) + (p[1] * ay)) + (p[2] * az)))
+        - (((p[0] * f[6]) + (p[1] * f[7])) + (p[2] * f[8]));
+}
+
+/* gyrostat.frozen_orbit_stale, the reference orbit held in the loop record */
+static int fp_frozen_stale(const double *L, const double *f, const double *p, double norm)
+{
+    const double *r = L + L_FROZEN_FIELDS;
+    double d0 = f[0] - r[0], d3 = f[3] - r[3], d5 = f[5] - r[5], mean, d1, d2, d4;
+    double dvx, dvy, dvz, limit, l2, shape, drive, moved;
+    mean = ((d0 + d3) + d5) / 3.0;
+    d0 = d0 - mean;
+    d3 = d3 - mean;
+    d5 = d5 - mean;
+    d1 = f[1] - r[1];
+    d2 = f[2] - r[2];
+    d4 = f[4] - r[4];
+    dvx = f[6] - r[6];
+    dvy = f[7] - r[7];
+    dvz = f[8] - r[8];
+    limit = FP_FROZEN_ORBIT_CHANGE * L[L_FROZEN_SCALE];
+    l2 = norm * norm;
+    shape = ((((d0 * d0) + (d3 * d3)) + (d5 * d5))
+             + (2.0 * (((d1 * d1) + (d2 * d2)) + (d4 * d4)))) * (l2 * l2);
+    drive = (((dvx * dvx) + (dvy * dvy)) + (dvz * dvz)) * l2;
+    moved = fabs(fp_frozen_invariant(f, p) - L[L_FROZEN_INVARIANT]);
+    return !(shape <= (limit * limit) && drive <= (limit * limit) && moved <= limit);
+}
+
 static const int FP_DIAGONAL[3] = {0, 3, 5};
 static const int FP_NEXT[3][2] = {{1, 2}, {2, 0}, {0, 1}};
 
-/* LoopRecord.add_sample for ring slot k; 0 ok, 1 where Python raises. */
+/* LoopRecord.add_sample for ring slot k; 0 ok, 1 where Python raises or where a gyrostat's
+ * frozen orbit is to be evaluated again (LoopRecord._period_at: by the reference). */
 static int fp_add_sample(double *L, double time, const double *p, double energy,
-                         const fp_core *w, int k)
+                         const fp_core *w, int k, double internal_zero)
 {
     double internal_norm = w->int_norm[k], sep = w->sep_inv[k];
     const double *mo = w->moments[k], *f = w->fields[k];
     double norm = L[L_NORM], excess, elapsed, counted, inverse_smallest, rate, last;
-    int above, fail = 0;
+    int above, fail = 0, rigid = internal_norm <= internal_zero;
     if (internal_norm > L[L_INTMAX])
         L[L_INTMAX] = internal_norm;
     excess = energy - (((0.5 * norm) * norm) * sep);
     above = excess > 0.0;
-    if (above != (L[L_REGIME_SIGN] > 0))
+    if (rigid && above != (L[L_REGIME_SIGN] > 0))
         L[L_CROSSED] = 1.0;
     elapsed = time - L[L_SAMPLE_TIME];
     counted = time - L[L_PERIOD_TIME];
     if (counted >= L[L_PERIOD_STEP]) {
-        double period = fp_period(mo, norm * norm, energy, &fail);
-        if (fail || period == 0.0)
-            return 1;
+        double period;
+        if (rigid) {
+            period = fp_period(mo, norm * norm, energy, &fail);
+            if (fail || period == 0.0)
+                return 1;
+        } else {
+            if (!(L[L_FROZEN_PERIOD] > 0.0) || fp_frozen_stale(L, f, p, norm))
+                return 1;
+            period = L[L_FROZEN_PERIOD];
+        }
         L[L_PERIODS] = L[L_PERIODS] + (counted / period);
         L[L_PERIOD_TIME] = time;
         L[L_PERIOD_STEP] = period < INFINITY ? FP_PERIOD_STEP * period : 0.0;
@@ -470,7 +518,7 @@ static int fp_add_sample(double *L, double time, const double *p, double energy,
     else if (sep > L[L_SEP_MAX])
         L[L_SEP_MAX] = sep;
     last = L[L_EXCESS];
-    if (above != (last > 0.0) && L[L_HAS_CROSSING] == 0.0) {
+    if (rigid && above != (last > 0.0) && L[L_HAS_CROSSING] == 0.0) {
         double weight, previous;
         if (last - excess == 0.0)
             return 1;
@@ -920,7 +968,7 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
         int right = lo + left + 1;
         double energy = fp_omega_energy(w->fields[right], w->mom, omega);
         if (L != NULL) {
-            if (fp_add_sample(L, w->time, w->mom, energy, w, right))
+            if (fp_add_sample(L, w->time, w->mom, energy, w, right, fp->internal_zero))
                 return FP_FALLBACK;
             if (L[L_PERIODS] >= fp->open_arc && fp_close(fp, w, 1, right))
                 return FP_FALLBACK;               /* an open arc, closed in Python */
@@ -1010,16 +1058,17 @@ static void fp_dealloc(PyObject *self) { PyObject_Free(self); }
 
 static PyTypeObject FastPathType;
 
-/* new(order, lookahead, integrator, tolerance, max_substeps, closure, open_arc, triangle) */
+/* new(order, lookahead, integrator, tolerance, max_substeps, closure, open_arc, triangle,
+ *     internal_zero) */
 static PyObject *fp_new(PyObject *mod, PyObject *args)
 {
     FastPath *fp;
     int order, lookahead, integrator;
     long long max_substeps;
-    double tolerance, closure, open_arc, triangle;
+    double tolerance, closure, open_arc, triangle, internal_zero;
     (void)mod;
-    if (!PyArg_ParseTuple(args, "iiidLddd", &order, &lookahead, &integrator, &tolerance,
-                          &max_substeps, &closure, &open_arc, &triangle))
+    if (!PyArg_ParseTuple(args, "iiidLdddd", &order, &lookahead, &integrator, &tolerance,
+                          &max_substeps, &closure, &open_arc, &triangle, &internal_zero))
         return NULL;
     if (order < 2 || order > FP_MAXM || lookahead < 0 || order + lookahead + 1 > FP_CAP ||
             integrator < 0 || integrator > 2) {
@@ -1038,6 +1087,7 @@ static PyObject *fp_new(PyObject *mod, PyObject *args)
     fp->closure = closure;
     fp->open_arc = open_arc;
     fp->triangle = triangle;
+    fp->internal_zero = internal_zero;
     return (PyObject *)fp;
 }
 

@@ -1111,6 +1111,7 @@ static const double FP_C_dopri5[7] = {0.0, 0.2, 0.3, 0.8, 0.8888888888888888, 1.
 #define FP_EXPONENT_dop853 0.125
 #define FP_EXPONENT_dopri5 0.2
 #define FP_FIRST_STEP_TURN 0.1
+#define FP_FROZEN_ORBIT_CHANGE 0.001
 #define FP_GAUGE_SWITCH 0.5
 #define FP_GROW_MAX 5.0
 #define FP_INERTIA_MAX 1e+50
@@ -1181,14 +1182,14 @@ static int sp_exec(PyObject *module)
     Py_DECREF(value);
     if (fp_exec(module) < 0)
         return -1;
-    value = PyUnicode_FromString("6985f6c82bd3da443fbf438918e203c8d361b4c15d15fe204d68e5cde399cdda");
+    value = PyUnicode_FromString("6b820098f0dacd35da117980ba1415220c44d2d7377fdaf14932220e4a817d48");
     if (value == NULL || PyDict_SetItemString(prints, "constants", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("b18c4f6d8c7ff8213775bec4348af2883985c750416a8770ffdff226a14a4d5a");
+    value = PyUnicode_FromString("7fadf57d06432403f681b9c0fe0aa175f3e699529be0ed0114d7c962f64c2b00");
     if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

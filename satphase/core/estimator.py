@@ -193,7 +193,10 @@ LOOP_LAYOUT = (
     'arc_length', 'bound_integral', 'bound_rate', 'inverse_smallest_max',
     'separatrix_inverse_min', 'separatrix_inverse_max', 'excess', 'separatrix_inverse',
     'has_crossing', 'crossing_time', 'crossing_energy', 'axes.0', 'axes.1', 'axes.2',
-    'flipped_1', 'flipped_3', 'reversals_1', 'reversals_3')
+    'flipped_1', 'flipped_3', 'reversals_1', 'reversals_3', 'frozen_period',
+    'frozen_fields.0', 'frozen_fields.1', 'frozen_fields.2', 'frozen_fields.3',
+    'frozen_fields.4', 'frozen_fields.5', 'frozen_fields.6', 'frozen_fields.7',
+    'frozen_fields.8', 'frozen_invariant', 'frozen_scale')
 
 
 def _loop_vector(loop: LoopRecord) -> tuple[float, ...]:
@@ -211,11 +214,13 @@ def _loop_vector(loop: LoopRecord) -> tuple[float, ...]:
             0.0 if crossing_energy is None else crossing_energy,
             *((-1.0, -1.0, -1.0) if axes is None else (float(a) for a in axes)),
             float(loop.flipped_1), float(loop.flipped_3), float(loop.reversals_1),
-            float(loop.reversals_3))
+            float(loop.reversals_3), loop.frozen_period, *loop.frozen_fields,
+            loop.frozen_invariant, loop.frozen_scale)
 
 
 def _set_loop(loop: LoopRecord, v: Sequence[float]) -> None:
-    """Write back what the compiled estimator changes of ``loop`` (``v``: LOOP_LAYOUT)."""
+    """Write back what the compiled estimator changes of ``loop`` (``v``: LOOP_LAYOUT; the
+    frozen orbit is only read there: a stale one sends the sample to the reference)."""
     loop.gauge = (v[9], v[10], v[11])
     loop.solid, loop.dynamic, loop.energy_min, loop.energy_max = v[12], v[13], v[14], v[15]
     loop.max_gap2, loop.last_g, loop.internal_max = v[16], v[17], v[18]
@@ -514,7 +519,7 @@ class AttitudeEstimator:
             self._order, self._lookahead, _INTEGRATOR_CODES[config.integrator],
             float(config.integration_tolerance), int(config.max_substeps),
             float(config.loop_closure_fraction), float(config.open_arc_periods),
-            float(config.triangle_tolerance))
+            float(config.triangle_tolerance), float(config.internal_momentum_zero))
 
     def _take_work(self) -> None:
         """Add the compiled path's work counters to the Python ones."""
@@ -935,7 +940,8 @@ class AttitudeEstimator:
         else:   # the state where the previous event ended
             index, speed, bound_rate = previous.index + 1, previous.speed, previous.bound_rate
         self._loop = LoopRecord(index, self._time, stamp_ns, self._attitude, self._momentum,
-                                self._norm, energy, entry, speed, bound_rate)
+                                self._norm, energy, entry, speed, bound_rate,
+                                self.config.internal_momentum_zero, previous)
 
     # ------------------------------------------------------------------ integration
     def _stencil(self, end: int, last: int) -> tuple[list[_Sample], int]:

@@ -46,12 +46,13 @@ def fast_path_constants() -> dict[str, float | tuple[float, ...]]:
     """The constants of the Python modules that the compiled estimator repeats (they are
     written into the generated C, so the two cannot drift)."""
     # Imported here: these modules import this one (through the integrator's stepper).
-    from satphase.core import estimator, integrator, loops
+    from satphase.core import estimator, gyrostat, integrator, loops
     constants: dict[str, float | tuple[float, ...]] = {
         'INERTIA_MIN': estimator.INERTIA_MIN, 'INERTIA_MAX': estimator.INERTIA_MAX,
         'INTERNAL_MOMENTUM_MAX': estimator.INTERNAL_MOMENTUM_MAX, 'NS': estimator._NS,
         'GAUGE_SWITCH': loops._GAUGE_SWITCH, 'DIAGONAL_SLACK': loops._DIAGONAL_SLACK,
-        'PERIOD_STEP': loops._PERIOD_STEP, 'SAFETY': integrator._SAFETY,
+        'PERIOD_STEP': loops._PERIOD_STEP,
+        'FROZEN_ORBIT_CHANGE': gyrostat.FROZEN_ORBIT_CHANGE, 'SAFETY': integrator._SAFETY,
         'GROW_MAX': integrator._GROW_MAX, 'SHRINK_MIN': integrator._SHRINK_MIN,
         'MIN_REJECTABLE_STEP': integrator._MIN_REJECTABLE_STEP,
         'AUTO_DOPRI5_TURN': integrator._AUTO_DOPRI5_TURN,

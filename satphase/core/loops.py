@@ -45,6 +45,7 @@ import math
 from collections.abc import Sequence
 from typing import Protocol
 
+from satphase.core.gyrostat import REGIME_NAMES, FrozenOrbit, frozen_orbit, frozen_orbit_stale
 from satphase.core.rigid_body import rigid_body_period
 from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate, quat_multiply,
                                     triangle_solid_angle, wrap_angle)
@@ -144,7 +145,13 @@ class LoopRecord:
                  'speed', 'arc_length', 'bound_integral', 'bound_rate', 'inverse_smallest_max',
                  'separatrix_inverse_min', 'separatrix_inverse_max', 'excess',
                  'separatrix_inverse', 'crossing_time', 'crossing_energy', 'axes',
-                 'flipped_1', 'flipped_3', 'reversals_1', 'reversals_3')
+                 'flipped_1', 'flipped_3', 'reversals_1', 'reversals_3',
+                 # the frozen gyrostat (samples with |L_o| above internal_momentum_zero)
+                 'internal_momentum_zero', 'frozen_period', 'frozen_fields',
+                 'frozen_invariant', 'frozen_scale', 'frozen_separatrix', 'frozen_offset',
+                 'frozen_regime',
+                 'invariant_min', 'invariant_max', 'separatrix_low_min',
+                 'separatrix_high_max')
 
     index: int
     start_time: float
@@ -185,12 +192,28 @@ class LoopRecord:
     flipped_3: bool
     reversals_1: int
     reversals_3: int
+    internal_momentum_zero: float
+    frozen_period: float
+    frozen_fields: tuple[float, ...]
+    frozen_invariant: float
+    frozen_scale: float
+    frozen_separatrix: tuple[float, ...]
+    frozen_offset: float
+    frozen_regime: int
+    invariant_min: float
+    invariant_max: float
+    separatrix_low_min: float
+    separatrix_high_max: float
 
     def __init__(self, index: int, time: float, stamp_ns: int, attitude: Quaternion,
                  momentum: Vector3, momentum_norm: float, energy: float,
-                 sample: SampleValues, speed: float, bound_rate: float) -> None:
+                 sample: SampleValues, speed: float, bound_rate: float,
+                 internal_momentum_zero: float = 0.0,
+                 previous: LoopRecord | None = None) -> None:
         """``sample``: the telemetry sample at or after the start; ``speed``: |Pi'| at the
-        start; ``bound_rate``: a^-1 (l + |L_o|) of the sample at or before the start."""
+        start; ``bound_rate``: a^-1 (l + |L_o|) of the sample at or before the start;
+        ``internal_momentum_zero``: |L_o| at or below which a sample is a rigid body's;
+        ``previous``: the loop that ended here, whose frozen orbit is kept if still valid."""
         separatrix_inverse = sample.separatrix_inverse
         self.index = index
         self.start_time = time
@@ -232,6 +255,77 @@ class LoopRecord:
         self.flipped_3 = False
         self.reversals_1 = 0
         self.reversals_3 = 0
+        self.internal_momentum_zero = internal_momentum_zero
+        self.frozen_period = 0.0          # 0: no frozen orbit evaluated in this loop
+        self.frozen_fields = (0.0,) * 9
+        self.frozen_invariant = 0.0
+        self.frozen_scale = 0.0
+        self.frozen_separatrix = ()
+        self.frozen_offset = 0.0
+        self.frozen_regime = 0
+        self.invariant_min = math.inf
+        self.invariant_max = -math.inf
+        self.separatrix_low_min = math.inf
+        self.separatrix_high_max = -math.inf
+        if sample.internal_norm > internal_momentum_zero:
+            # A gyrostat: its own regime from the start (the rigid one above otherwise).
+            if previous is not None and previous.frozen_period > 0.0 and not frozen_orbit_stale(
+                    previous.frozen_fields, previous.frozen_invariant, previous.frozen_scale,
+                    sample.fields, momentum, momentum_norm):
+                self._take_orbit(previous.frozen_period, previous.frozen_fields,
+                                 previous.frozen_invariant, previous.frozen_scale,
+                                 previous.frozen_separatrix, previous.frozen_offset,
+                                 previous.frozen_regime)
+            else:
+                self._take_orbit_of(frozen_orbit(sample.fields, momentum), sample.fields)
+            self.regime_sign = self.frozen_regime
+
+    def _take_orbit_of(self, orbit: FrozenOrbit, fields: Sequence[float]) -> None:
+        self._take_orbit(orbit.period, tuple(fields), orbit.invariant, orbit.scale,
+                         orbit.separatrix, orbit.offset, orbit.regime)
+
+    def _take_orbit(self, period: float, fields: tuple[float, ...], invariant: float,
+                    scale: float, separatrix: tuple[float, ...], offset: float,
+                    regime: int) -> None:
+        """Hold this frozen orbit (evaluated at ``fields``) and note its invariant and
+        separatrix values in the loop's ranges (the predicted regime)."""
+        self.frozen_period = period
+        self.frozen_fields = fields
+        self.frozen_invariant = invariant
+        self.frozen_scale = scale
+        self.frozen_separatrix = separatrix
+        self.frozen_offset = offset
+        self.frozen_regime = regime
+        self.invariant_min = min(self.invariant_min, invariant)
+        self.invariant_max = max(self.invariant_max, invariant)
+        if separatrix:
+            self.separatrix_low_min = min(self.separatrix_low_min, separatrix[0])
+            self.separatrix_high_max = max(self.separatrix_high_max, separatrix[-1])
+
+    def _period_at(self, time: float, momentum: Vector3, energy: float,
+                   sample: SampleValues) -> float:
+        """The watchdog's period at a sample: the rigid body's closed form where |L_o| is
+        at or below internal_momentum_zero, else the frozen gyrostat orbit's, re-evaluated
+        (with its regime: a change of regime is a separatrix crossing) once stale."""
+        norm = self.norm
+        if sample.internal_norm <= self.internal_momentum_zero:
+            return rigid_body_period(sample.moments, norm * norm, energy)
+        fields = sample.fields
+        if self.frozen_period > 0.0 and not frozen_orbit_stale(
+                self.frozen_fields, self.frozen_invariant, self.frozen_scale, fields, momentum,
+                norm):
+            return self.frozen_period
+        orbit = frozen_orbit(fields, momentum)
+        self._take_orbit_of(orbit, fields)
+        if orbit.regime != self.regime_sign:
+            self.crossed = True
+            if self.crossing_time is None and orbit.separatrix:
+                # Noticed at the re-evaluation: the time of this sample, the saddle value
+                # nearest the orbit's H.
+                self.crossing_time = time
+                self.crossing_energy = orbit.offset + min(
+                    orbit.separatrix, key=lambda s: abs(s - orbit.invariant))
+        return orbit.period
 
     def copy(self) -> LoopRecord:
         """An independent copy (a snapshot to roll back to: the record is mutated in place)."""
@@ -275,6 +369,18 @@ class LoopRecord:
         new.flipped_3 = self.flipped_3
         new.reversals_1 = self.reversals_1
         new.reversals_3 = self.reversals_3
+        new.internal_momentum_zero = self.internal_momentum_zero
+        new.frozen_period = self.frozen_period
+        new.frozen_fields = self.frozen_fields
+        new.frozen_invariant = self.frozen_invariant
+        new.frozen_scale = self.frozen_scale
+        new.frozen_separatrix = self.frozen_separatrix
+        new.frozen_offset = self.frozen_offset
+        new.frozen_regime = self.frozen_regime
+        new.invariant_min = self.invariant_min
+        new.invariant_max = self.invariant_max
+        new.separatrix_low_min = self.separatrix_low_min
+        new.separatrix_high_max = self.separatrix_high_max
         return new
 
     @staticmethod
@@ -374,14 +480,16 @@ class LoopRecord:
         # The same arithmetic as regime_sign: E > l^2 / (2 I2) exactly when excess > 0.
         excess = energy - 0.5 * norm * norm * separatrix_inverse
         above = excess > 0.0
-        if above != (self.regime_sign > 0):
+        # A gyrostat's side of its separatrix is judged by its frozen orbit (_period_at).
+        rigid = internal_norm <= self.internal_momentum_zero
+        if rigid and above != (self.regime_sign > 0):
             self.crossed = True
         moments = sample.moments
         elapsed = time - self.sample_time
         counted = time - self.period_time
         if counted >= self.period_step:
-            # T_RB once per hundredth of a period, not per sample: a watchdog's accuracy.
-            period = rigid_body_period(moments, norm * norm, energy)
+            # The period once per hundredth of a period, not per sample: a watchdog's accuracy.
+            period = self._period_at(time, momentum, energy, sample)
             self.periods += counted / period
             self.period_time = time
             self.period_step = _PERIOD_STEP * period if period < math.inf else 0.0
@@ -396,7 +504,7 @@ class LoopRecord:
         elif separatrix_inverse > self.separatrix_inverse_max:
             self.separatrix_inverse_max = separatrix_inverse
         last = self.excess
-        if above != (last > 0.0) and self.crossing_time is None:
+        if rigid and above != (last > 0.0) and self.crossing_time is None:
             weight = last / (last - excess)
             self.crossing_time = self.sample_time + weight * elapsed
             previous = self.separatrix_inverse
@@ -465,13 +573,16 @@ class LoopRecord:
             high = -solid + 2.0 * self.energy_max * duration * inv
         else:
             low = high = None
-        regime = 'separatrix_crossed' if self.crossed else (
-            'axis_1' if self.regime_sign > 0 else 'axis_3')
+        regime = 'separatrix_crossed' if self.crossed else REGIME_NAMES[self.regime_sign]
         # The stretch since the last sample (a loop closing inside an interval).
         norm = self.norm
         tail = time - self.sample_time
-        periods = self.periods + (time - self.period_time) / rigid_body_period(
-            sample.moments, norm * norm, energy)
+        if sample.internal_norm <= self.internal_momentum_zero:
+            period = rigid_body_period(sample.moments, norm * norm, energy)
+        else:   # the orbit the watchdog counted with (no re-evaluation at a close)
+            period = self.frozen_period if self.frozen_period > 0.0 else frozen_orbit(
+                sample.fields, momentum).period
+        periods = self.periods + (time - self.period_time) / period
         bound = norm * (self.bound_integral
                         + tail * max(self.bound_rate, speed_bound_rate(sample, norm)))
         predicted, observed, return_bound, azimuth_sign, reversals = self._conditions(
@@ -498,15 +609,18 @@ class LoopRecord:
         """(regime predicted, regime observed, return-time bound, sign of d phi/dt, its
         reversals) of the paper's Section 4; None where they do not apply."""
         axes = self.axes
+        predicted = None if rigid else self._gyrostat_prediction()
         if axes is None:
-            return None, None, None, None, None
+            return predicted, None, None, None, None
         i1, _, i3 = axes
         if self.flipped_1:
-            observed = 'separatrix_crossed' if self.flipped_3 else 'axis_3'
+            # Both signs changed: a crossing, or a gyrostat's closed loop about axis 2.
+            observed = 'axis_2' if self.flipped_3 and not rigid and kind == KIND_LOOP else (
+                'separatrix_crossed' if self.flipped_3 else 'axis_3')
         else:
             observed = 'axis_1' if self.flipped_3 else 'undetermined'
         if not rigid:
-            return None, observed, None, None, None
+            return predicted, observed, None, None, None
         norm = self.norm
         half_l2 = 0.5 * norm * norm
         start = self.start_momentum
@@ -527,6 +641,19 @@ class LoopRecord:
             off_axis = math.sqrt(start[j] * start[j] + start[k] * start[k])
             return_bound = 2.0 * math.pi * off_axis / (norm * norm * self.inverse_smallest_max)
         return predicted, observed, return_bound, sign, reversals
+
+
+    def _gyrostat_prediction(self) -> str:
+        """The gyrostat's predicted regime: the start's, where its invariant H stayed clear of
+        every separatrix value of the frozen orbits evaluated in the loop (the range of H
+        against the range of the saddle values, as the rigid rule compares E with
+        l^2 / (2 I2)), or where H had no saddle on the sphere at all."""
+        if self.invariant_min > self.invariant_max or self.crossed:
+            return 'undetermined'
+        clear = (self.separatrix_low_min > self.separatrix_high_max
+                 or self.invariant_min > self.separatrix_high_max
+                 or self.invariant_max < self.separatrix_low_min)
+        return REGIME_NAMES[self.regime_sign] if clear else 'undetermined'
 
 
 def _cross(a: Vector3, b: Vector3) -> Vector3:
