@@ -15,7 +15,7 @@ attitude_predictor:
     interpolation_lookahead: 0                 # future samples used (0 = causal)
     triangle_tolerance: 1.0e-9                 # relative slack in I1 + I2 >= I3
     loop_closure_fraction: 0.25                # gap / largest excursion that closes a loop
-    open_arc_periods: 1.5                      # rigid-body periods without a return -> open arc
+    open_arc_periods: 1.5                      # orbit periods without a return -> open arc
     internal_momentum_zero: 0.0                # kg m^2/s: |L_o| at or below counts as zero
     # --- node (read-only ones are fixed at start-up)
     inertial_frame_id: inertial                # read-only: frame_id of /satphase/attitude

@@ -25,7 +25,7 @@ from core_helpers import feed_all, run_scenario
 DURATION = 300.0
 RATE = 10.0
 #: Gyrostats beyond the scenarios' defaults: a rotor spinning up about axis 1 (its loops
-#: then take about 4 rigid-body periods) and about axis 2 (Pi never returns after it).
+#: then take about 4 rigid-body periods, one of their own orbit's) and about axis 2.
 VARIANTS = {
     'rotor_axis_1': ('rotor', {'rotor_axis': [1.0, 0.0, 0.0]}),
     'rotor_axis_2': ('rotor', {'rotor_axis': [0.0, 1.0, 0.0]}),
@@ -195,10 +195,14 @@ def test_a_rejected_sample_during_an_arc_leaves_no_trace():
 @pytest.mark.parametrize('case', CASES)
 def test_no_stretch_longer_than_three_rigid_body_periods_without_an_event(case):
     scenario, samples, states, loops, estimator = _run(case)
-    times, elapsed = _rigid_periods_elapsed(scenario, samples, states)
-    marks = [0.0] + [_seconds(lp.end_ns, samples) for lp in loops] + [times[-1]]
-    counts = np.diff(np.interp(marks, times, elapsed))
-    assert counts.max() <= 3.0, (case, counts)
+    if not scenario.internal_momentum(np.array([0.0, DURATION])).any():
+        # A rigid body's periods are its closed form's. A gyrostat's are its own orbit's,
+        # which may last several rigid-body periods (issue 17): test_core_gyrostat.py
+        # checks those loops against an independent reference.
+        times, elapsed = _rigid_periods_elapsed(scenario, samples, states)
+        marks = [0.0] + [_seconds(lp.end_ns, samples) for lp in loops] + [times[-1]]
+        counts = np.diff(np.interp(marks, times, elapsed))
+        assert counts.max() <= 3.0, (case, counts)
     # The watchdog counts the same periods (its own eigenvalues, energy at the samples).
     limit = estimator.config.open_arc_periods
     for loop in loops:
@@ -209,18 +213,16 @@ def test_no_stretch_longer_than_three_rigid_body_periods_without_an_event(case):
 
 
 def test_gyrostats_report_arcs_where_pi_does_not_return():
-    # About axis 2: after the spin-up Pi never comes back to where the loop started (the
-    # estimator fell silent there before open arcs); one arc, then loops again.
-    loops = _run('rotor_axis_2')[3]
-    kinds = [lp.kind for lp in loops]
-    assert kinds[:2] == [KIND_LOOP, KIND_OPEN_ARC] and set(kinds[2:]) == {KIND_LOOP}
-    assert len(kinds) >= 7
-    # About axis 1 the loops after the spin-up take ~4.3 rigid-body periods: arcs.
-    loops = _run('rotor_axis_1')[3]
-    assert sum(lp.kind == KIND_OPEN_ARC for lp in loops) >= 3
-    for case in ('rotor_axis_1', 'rotor_axis_2'):
-        assert all(lp.theta_bound_low is None and lp.regime_predicted is None
-                   for lp in _run(case)[3])
+    # About axes 1 and 2 the spin-up carries Pi to another orbit: the loop that contains it
+    # never returns and ends as one arc, then the new orbit's loops (about axis 1 they take
+    # ~4.3 rigid-body periods: one of their own).
+    for case, after in (('rotor_axis_2', 6), ('rotor_axis_1', 1)):
+        loops = _run(case)[3]
+        kinds = [lp.kind for lp in loops]
+        assert kinds[:2] == [KIND_LOOP, KIND_OPEN_ARC] and set(kinds[2:]) == {KIND_LOOP}, case
+        assert len(kinds) >= 2 + after, case
+        assert all(lp.rigid_body_periods == pytest.approx(1.0, abs=0.03) for lp in loops[2:])
+        assert all(lp.theta_bound_low is None for lp in loops)
 
 
 # ----------------------------------------------------------------------------- the paper
@@ -236,7 +238,15 @@ def test_paper_bounds_and_conditions_hold_on_every_event(case):
             # dt/l; 1e-12 rad of slack for the quadrature's round-off.
             assert (loop.theta_bound_low - 1e-12 <= loop.theta_m_unwrapped
                     <= loop.theta_bound_high + 1e-12), loop
-        if loop.regime_predicted in ('axis_1', 'axis_3'):
+        gyrostat = scenario.internal_momentum(np.array([0.0, DURATION])).any()
+        if gyrostat and loop.regime_predicted not in (None, 'undetermined'):
+            # The gyrostat's own rule (issue 17): H clear of its saddle values; the paper's
+            # return-time bound and eq. 'angulos' are the rigid body's.
+            assert loop.regime_observed in (None, loop.regime_predicted), loop
+            if loop.kind == KIND_LOOP:
+                assert loop.regime == loop.regime_predicted
+            assert loop.return_time_bound is None and loop.azimuth_rate_sign is None
+        elif loop.regime_predicted in ('axis_1', 'axis_3'):
             assert loop.regime_observed == loop.regime_predicted, loop
             if loop.kind == KIND_LOOP:
                 assert loop.regime == loop.regime_predicted
@@ -256,9 +266,14 @@ def test_paper_conditions_apply_where_they_should():
     assert predicted['rigid'] == predicted['antenna_axis3'] == {'axis_3'}
     assert predicted['rigid_axis_1'] == predicted['antenna_axis1'] == {'axis_1'}
     assert predicted['separatrix_crossing'] == {'undetermined', 'axis_3'}
-    # L_o not zero, or I not diagonal with distinct moments: the paper's case does not apply.
-    for case in ('moving_mass', 'rotor', 'rotor_axis_1', 'axisymmetric_expansion'):
-        assert predicted[case] == {None}, case
+    # I not diagonal with distinct moments and L_o zero: the paper's case does not apply.
+    assert predicted['axisymmetric_expansion'] == {None}
+    # L_o not zero: the gyrostat's own regimes (H against its saddle values, issue 17).
+    assert predicted['moving_mass'] == predicted['rotor'] == {'axis_3'}
+    # About axis 1 the spin-up carries Pi across the separatrix, about axis 2 onto an
+    # orbit about axis 2 (stable once the rotor turns).
+    assert predicted['rotor_axis_1'] == {'axis_3', 'undetermined', 'axis_1'}
+    assert predicted['rotor_axis_2'] == {'axis_3', 'undetermined', 'axis_2'}
     assert {lp.regime_observed for lp in _run('moving_mass')[3]} == {None}
     assert {lp.regime_observed for lp in _run('rotor')[3]} == {'axis_3'}
 

@@ -14,7 +14,7 @@ sides.
 Loops and their phases are accounted in :mod:`satphase.core.loops`; this module finds the
 return of Pi inside a substep (a root of the return function, by re-stepping: the
 integrator's own dense output) and closes the loop there, or ends it as an open arc at a
-sample once it has run ``open_arc_periods`` rigid-body periods without a return.
+sample once it has run ``open_arc_periods`` periods of its frozen orbit without a return.
 """
 
 from __future__ import annotations

@@ -227,11 +227,10 @@ def _critical_points(fields: Sequence[float], momentum: Vector3, norm: float, sc
     mean = (jxx + jyy + jzz) / 3.0
     shifted = np.array([[jxx - mean, jxy, jxz], [jxy, jyy - mean, jyz],
                         [jxz, jyz, jzz - mean]])
-    d, basis = np.linalg.eigh(shifted)
-    u = basis.T @ np.array([vx, vy, vz])
-    d = [float(x) for x in d]
+    eigenvalues, basis = np.linalg.eigh(shifted)
+    d = [float(x) for x in eigenvalues]
     u = [float(x) if abs(float(x)) > _ZERO_COMPONENT * scale / max(norm, 1e-300) else 0.0
-         for x in u]
+         for x in basis.T @ np.array([vx, vy, vz])]
     l2 = norm * norm
     points: list[tuple[float, list[float]]] = []   # (lambda, y) critical points
     # Families lambda = d_i where u_i = 0: y_k = u_k / (d_k - d_i), y_i = +-sqrt(rest).

@@ -15,18 +15,25 @@ independent data:
 - ``theta_dynamic = (1/|L|) int omega_B . Pi dt`` (quadrature along the steps);
 - ``theta_integrated``: angle of R(t2) G^T R(t1)^T about L/|L| from the attitude alone.
 
-Open arcs. A loop that has not returned after ``open_arc_periods`` rigid-body periods ends as
-an open arc at that sample, and the next loop starts there. The count is int dt / T_RB(t),
-T_RB the period of the rigid body with the current principal moments, |L| and energy
-(:func:`satphase.core.rigid_body.rigid_body_period`), summed at the samples: a loop that
-closes takes one such period (exactly for a rigid or vibrating body, 0.59 to 1.01 on the
-scenarios), so a count well above one means Pi no longer comes back near its start (after a
-separatrix crossing it circles another axis). The watchdog is chosen over "one revolution
-about the axis Pi now circles" because it needs no axis (a gyrostat, a non-diagonal inertia)
-and costs one closed form per sample, not per substep. An arc's phase is the paper's
-parallel transport: the arc is closed by the geodesic and its horizontal lift exactly as a
-loop's gap, so the formula check holds for arcs too and the events' unwrapped phases add up
-to the total rotation about L.
+Open arcs. A loop that has not returned after ``open_arc_periods`` periods ends as an open
+arc at that sample, and the next loop starts there. The count is int dt / T(t), summed at the
+samples (T re-evaluated once a hundredth of it has passed), T the period of the orbit of Pi
+with I and L_o frozen at the sample: the rigid body's closed form
+(:func:`satphase.core.rigid_body.rigid_body_period`) where |L_o| is at or below
+``internal_momentum_zero``, else the frozen gyrostat's orbit integrated to its first return
+(:mod:`satphase.core.gyrostat`, re-evaluated only once I, L_o or H have moved by
+FROZEN_ORBIT_CHANGE; the compiled kernel checks that and hands re-evaluations to this code).
+A loop that closes takes about one such period (exactly for a constant body, 0.59 to 1.02 on
+the scenarios), so a count well above one means Pi no longer comes back near its start
+(after a separatrix crossing it circles another axis). The rigid energy E = 1/2 Pi . I^-1 Pi
+is not conserved by a gyrostat: its closed-form period would cut genuine gyrostat loops.
+The regime (``regime``, ``separatrix_crossed``, ``regime_predicted``) follows the same
+split: E against l^2 / (2 I2) for a rigid body, the gyrostat's H against its own saddle
+values for a gyrostat (:func:`satphase.core.gyrostat.frozen_orbit`).
+
+An arc's phase is the paper's parallel transport: the arc is closed by the geodesic and its
+horizontal lift exactly as a loop's gap, so the formula check holds for arcs too and the
+events' unwrapped phases add up to the total rotation about L.
 
 The paper's Section 4, per event: the arc length of Pi (trapezoid rule on |Pi'| at the
 substep ends: relative error ~ (|omega| h)^2 / 12, below 1e-4 at the default tolerance) and
@@ -641,7 +648,6 @@ class LoopRecord:
             off_axis = math.sqrt(start[j] * start[j] + start[k] * start[k])
             return_bound = 2.0 * math.pi * off_axis / (norm * norm * self.inverse_smallest_max)
         return predicted, observed, return_bound, sign, reversals
-
 
     def _gyrostat_prediction(self) -> str:
         """The gyrostat's predicted regime: the start's, where its invariant H stayed clear of

@@ -36,7 +36,8 @@ from satphase.errors import ParameterError
 __all__ = [
     'KINDS', 'LAYERS', 'MEASURED_SIMULATION_NAMES', 'NODE_NAME', 'PAIRED_INITIAL_STATE',
     'PREDICTOR_PARAMETERS', 'SIMULATOR_NODE_NAME', 'SIMULATOR_PARAMETERS', 'TOLERATED_NAMES',
-    'Kind', 'Layer', 'ParameterSpec', 'check_names', 'closest_name', 'defaults', 'names_of', 'predictor_spec',
+    'Kind', 'Layer', 'ParameterSpec', 'check_names', 'closest_name', 'defaults', 'names_of',
+    'predictor_spec',
 ]
 
 Kind = Literal['double', 'integer', 'string', 'bool', 'double_array']
@@ -190,9 +191,13 @@ PREDICTOR_PARAMETERS: Final[tuple[ParameterSpec, ...]] = (
           'A return of Pi closes a loop only if its gap is below this fraction of the largest '
           'distance from the loop start so far.', low=1e-6, high=1.0),
     _spec('open_arc_periods', 'double', 1.5, 'periods', 'estimator',
-          'A loop not closed after this many rigid-body periods (of the current inertia and '
-          'energy, summed over the loop: int dt / T_RB) ends as an open arc and the next loop '
-          'starts there (loops close within 1.01 periods on every scenario).',
+          'A loop not closed after this many periods (summed over the loop: int dt / T) ends '
+          'as an open arc and the next loop starts there. T is the period of the orbit of Pi '
+          'with I and L_o frozen at their current values: the rigid body closed form where '
+          '|L_o| <= internal_momentum_zero, else the frozen gyrostat orbit integrated to its '
+          'first return (re-evaluated once I, L_o or H move by 1e-3). Loops close within '
+          '0.59 to 1.02 such periods on every scenario; a count well above one means Pi no '
+          'longer comes back near its start.',
           low=1.0, high=1e9),
     _spec('internal_momentum_zero', 'double', 0.0, 'kg m^2/s', 'estimator',
           "|L_o| (kg m^2/s) at or below which L_o counts as zero, so the paper's phase bounds "

@@ -105,18 +105,24 @@ class LoopEvent:
     ``theta_bound_low``/``theta_bound_high`` are the paper's bounds on the unwrapped
     ``theta_m_unwrapped`` (None where they do not apply: L_o not zero on the loop).
     ``regime``: 'axis_1', 'axis_3' or 'separatrix_crossed' (the side of the separatrix
-    energy at every sample).
+    energy at every sample); a gyrostat's (|L_o| above ``internal_momentum_zero``) is that
+    of its frozen orbit (satphase.core.gyrostat: H against its saddle values), and may also
+    be 'axis_2' or 'between_separatrices'. ``rigid_body_periods``: the open-arc watchdog's
+    count of periods (the rigid body's closed form, or the frozen gyrostat orbit's).
 
     Open arcs and the paper's Section 4 (None, 'n/a' in text, where a quantity does not
     apply): ``kind`` is 'loop' (Pi returned) or 'open_arc' (no return within
     ``open_arc_periods``; its phase is the parallel transport closed by the geodesic, as
     for a loop's gap). ``separatrix_crossing_ns``: first stamp where E crossed
-    ``separatrix_energy`` = |L|^2 / (2 I2) (J), interpolated between samples.
+    ``separatrix_energy`` = |L|^2 / (2 I2) (J), interpolated between samples; for a
+    gyrostat, the sample where its frozen orbit's regime changed, and H at the saddle
+    nearest it.
     ``arc_length``: length of the Pi curve (kg m^2/s); ``arc_length_bound``: the paper's
     l int a^-1 (l + |L_o|) dt, a the smallest principal moment. Under the paper's
     conditions (I diagonal with I1 < I2 < I3 in fixed body axes, L_o zero):
     ``regime_predicted`` 'axis_1' (E_min > l^2/(2 I2,min)), 'axis_3'
-    (E_max < l^2/(2 I2,max)) or 'undetermined'; ``return_time_bound`` (s, loops in a
+    (E_max < l^2/(2 I2,max)) or 'undetermined' (for a gyrostat, whatever I: the start's
+    regime where H stayed clear of every saddle value met); ``return_time_bound`` (s, loops in a
     predicted regime) 2 pi |Pi(t1) x e_k| / (l^2 max a^-1); ``azimuth_rate_sign``, the sign of
     d phi/dt (eq. ``angulos``) about the regime's axis, and ``azimuth_reversals``, the
     sample intervals that turned the other way (0 if the paper holds). ``regime_observed``
