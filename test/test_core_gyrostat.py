@@ -71,28 +71,43 @@ def _reference(inertia, internal, pi0, duration):
                                method='DOP853', rtol=1e-12, atol=1e-12, dense_output=True)
 
 
+def _rotation_between(a, b):
+    """The minimal rotation matrix taking direction a to direction b (Rodrigues)."""
+    a, b = _unit(a), _unit(b)
+    axis = np.cross(a, b)
+    s, c = np.linalg.norm(axis), float(a @ b)
+    if s < 1e-300:
+        return np.eye(3)
+    k = axis / s
+    hat = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + s * hat + (1 - c) * hat @ hat
+
+
 def _reference_loop(solution, inertia, internal, t1, horizon):
-    """(end time, theta) of the loop starting at t1, by the reference's own return."""
+    """(end time, theta) of the loop starting at t1, by the reference's own return: the
+    first local minimum of |Pi(t) - Pi(t1)| near Pi(t1) (a rising root of
+    (Pi - Pi(t1)) . Pi'(t)); a gap left by a changing body is closed as the loops' module
+    states, by the minimal body rotation G taking Pi(t2) to Pi(t1): theta is the angle of
+    R(t2) G^T R(t1)^T about L."""
     y1 = solution.sol(t1)
     p1 = y1[:3]
-    direction = _reference_rhs(inertia, internal)(t1, y1)[:3]
-    scale = np.linalg.norm(direction)
+    rhs = _reference_rhs(inertia, internal)
+    scale = np.linalg.norm(rhs(t1, y1)[:3]) * np.linalg.norm(p1)
 
     def event(t, y):
-        return float((y[:3] - p1) @ direction) / scale
+        return float((y[:3] - p1) @ rhs(t, y)[:3]) / scale
     event.direction = 1.0
     # Restart from t1 (events at the start are not reported by scipy).
-    sub = integrate.solve_ivp(_reference_rhs(inertia, internal), (t1, t1 + horizon), y1,
-                              method='DOP853', rtol=1e-12, atol=1e-12, events=event,
-                              dense_output=True)
+    sub = integrate.solve_ivp(rhs, (t1, t1 + horizon), y1, method='DOP853', rtol=1e-12,
+                              atol=1e-12, events=event, dense_output=True)
     for t2 in sub.t_events[0]:
         if t2 - t1 < 1e-6:
             continue
-        gap = np.linalg.norm(sub.sol(t2)[:3] - p1)
-        if gap < 1e-3 * np.linalg.norm(p1):
+        y2 = sub.sol(t2)
+        if np.linalg.norm(y2[:3] - p1) < 1e-2 * np.linalg.norm(p1):
             r1 = y1[3:].reshape(3, 3)
-            r2 = sub.sol(t2)[3:].reshape(3, 3)
-            monodromy = r2 @ r1.T
+            r2 = y2[3:].reshape(3, 3)
+            monodromy = r2 @ _rotation_between(y2[:3], p1).T @ r1.T
             axis = _unit(r1 @ p1)            # L in the inertial frame
             skew = 0.5 * np.array([monodromy[2, 1] - monodromy[1, 2],
                                    monodromy[0, 2] - monodromy[2, 0],

@@ -1111,7 +1111,7 @@ static const double FP_C_dopri5[7] = {0.0, 0.2, 0.3, 0.8, 0.8888888888888888, 1.
 #define FP_EXPONENT_dop853 0.125
 #define FP_EXPONENT_dopri5 0.2
 #define FP_FIRST_STEP_TURN 0.1
-#define FP_FROZEN_ORBIT_CHANGE 0.001
+#define FP_FROZEN_ORBIT_CHANGE 0.01
 #define FP_GAUGE_SWITCH 0.5
 #define FP_GROW_MAX 5.0
 #define FP_INERTIA_MAX 1e+50
@@ -1182,7 +1182,7 @@ static int sp_exec(PyObject *module)
     Py_DECREF(value);
     if (fp_exec(module) < 0)
         return -1;
-    value = PyUnicode_FromString("6b820098f0dacd35da117980ba1415220c44d2d7377fdaf14932220e4a817d48");
+    value = PyUnicode_FromString("80a4267e5989bfeb710ef3228812cfe787c8b6f91a75e3c2fb1f2d79d1ca5c5b");
     if (value == NULL || PyDict_SetItemString(prints, "constants", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

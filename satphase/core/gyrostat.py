@@ -51,10 +51,12 @@ __all__ = [
 
 #: A frozen orbit is re-evaluated once the traceless part of J, v or q has moved by more
 #: than this fraction of the field's scale ||J'|| l^2 + |v| l since it was evaluated. The
-#: period is a smooth function of them away from a separatrix (relative sensitivity of
-#: order one), so the watchdog's period count errs by about this fraction per period: a
-#: thousandth of the half period between a closing loop (count 1) and the default cut (1.5).
-FROZEN_ORBIT_CHANGE: Final = 1e-3
+#: period is a smooth function of them away from a separatrix (relative sensitivity S of
+#: order one), so the watchdog's count errs by about S times this per period: against the
+#: half period between a closing loop (count <= 1.02 on the scenarios) and the default cut
+#: (1.5), a margin of some 50 for S. Each re-evaluation costs about a millisecond (this
+#: module, called by the reference), so a finer threshold would make a spin-up expensive.
+FROZEN_ORBIT_CHANGE: Final = 1e-2
 #: RK4 step times the field's Lipschitz bound: local error ~ 0.1^5 / 120 (1e-7) per step,
 #: about 400 steps per period on the scenarios; the period to ~1e-5 relative.
 _STEP_SCALE: Final = 0.1

@@ -195,7 +195,7 @@ PREDICTOR_PARAMETERS: Final[tuple[ParameterSpec, ...]] = (
           'as an open arc and the next loop starts there. T is the period of the orbit of Pi '
           'with I and L_o frozen at their current values: the rigid body closed form where '
           '|L_o| <= internal_momentum_zero, else the frozen gyrostat orbit integrated to its '
-          'first return (re-evaluated once I, L_o or H move by 1e-3). Loops close within '
+          'first return (re-evaluated once I, L_o or H move by 1e-2). Loops close within '
           '0.59 to 1.02 such periods on every scenario; a count well above one means Pi no '
           'longer comes back near its start.',
           low=1.0, high=1e9),
