@@ -139,15 +139,23 @@ def _fields(lo):
 
 
 def _separatrix_start():
-    """A Pi0 on |Pi| = 1 whose H lies within 2 % of the nearest saddle value of the
-    constant-L_o = 0.1 y gyrostat (2 % of the spread of H over the sphere)."""
+    """A Pi0 on |Pi| = 1 whose H lies within 0.1 % of the spread of H over the sphere (taken
+    on a grid here) from the nearest saddle value of the constant-L_o = 0.1 y gyrostat (PI0
+    itself is 0.7 % from it)."""
     lo = CONSTANT['y_0.1']
+    j = np.diag(1.0 / MOMENTS)
+    theta, phi = np.meshgrid(np.linspace(0, math.pi, 181), np.linspace(0, 2 * math.pi, 361))
+    grid = np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)],
+                    axis=-1) - lo
+    energy = 0.5 * np.einsum('...i,ij,...j', grid, j, grid)
+    spread = float(energy.max() - energy.min())
     fields = _fields(lo)
-    for angle in np.linspace(1.1, 1.4, 301):
+    for angle in np.linspace(1.0, 1.2, 2001):
         p = np.array([math.cos(angle), 0.0, math.sin(angle)])
         orbit = frozen_orbit(fields, tuple(p))
-        distance = min(abs(orbit.invariant - s) for s in orbit.separatrix)
-        if distance < 0.02 * orbit.scale and orbit.period < math.inf:
+        h = 0.5 * float((p - lo) @ j @ (p - lo))
+        distance = min(abs(h - (s + orbit.offset)) for s in orbit.separatrix)
+        if 0.0005 * spread < distance < 0.001 * spread:
             return p
     raise AssertionError('no start near the separatrix')
 
@@ -164,6 +172,9 @@ def test_constant_gyrostat_loops_match_the_reference(name, lo, pi0):
     # The reference's period first: the run covers about three loops.
     solution0 = _reference(lambda t: inertia, lambda t: lo, pi0, 1.0)
     period, _ = _reference_loop(solution0, lambda t: inertia, lambda t: lo, 0.0, 400.0)
+    if name == 'near_separatrix':
+        # Near the separatrix the period grows (log 1 / distance): PI0's is 52.6 s.
+        assert period > 60.0, period
     duration = 3.2 * period
     solution = _reference(lambda t: inertia, lambda t: lo, pi0, duration + 1.0)
     loops = _estimate((MOMENTS[0], 0.0, 0.0, MOMENTS[1], 0.0, MOMENTS[2]), lambda t: lo,

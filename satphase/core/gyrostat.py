@@ -50,16 +50,20 @@ __all__ = [
 ]
 
 #: A frozen orbit is re-evaluated once the traceless part of J, v or q has moved by more
-#: than this fraction of the field's scale ||J'|| l^2 + |v| l since it was evaluated. The
-#: period is a smooth function of them away from a separatrix (relative sensitivity S of
-#: order one), so the watchdog's count errs by about S times this per period: against the
-#: half period between a closing loop (count <= 1.02 on the scenarios) and the default cut
-#: (1.5), a margin of some 50 for S. Each re-evaluation costs about a millisecond (this
-#: module, called by the reference), so a finer threshold would make a spin-up expensive.
+#: than this fraction of its margin: the field's scale ||J'|| l^2 + |v| l, or the distance of
+#: q to the nearest saddle value where that is smaller. Away from a separatrix the period is
+#: a smooth function of them (relative sensitivity of order one); near one it goes as
+#: log 1 / distance, whose relative sensitivity to a change of q is about 1 / (distance
+#: log(scale / distance)): measured in the distance, it stays below one too. So the count
+#: errs by about this fraction per period, against the half period between a closing loop
+#: (count <= 1.02 on the scenarios) and the default cut (1.5). Each re-evaluation costs
+#: about a millisecond (this module, called by the reference): a spin-up pays it a few
+#: dozen times.
 FROZEN_ORBIT_CHANGE: Final = 1e-2
-#: RK4 step times the field's Lipschitz bound: local error ~ 0.1^5 / 120 (1e-7) per step,
-#: about 400 steps per period on the scenarios; the period to ~1e-5 relative.
-_STEP_SCALE: Final = 0.1
+#: RK4 step times the field's Lipschitz bound: local error ~ 0.2^5 / 120 (3e-6) per step,
+#: about 200 steps per period on the scenarios; the period to ~1e-4 relative (3e-5 measured:
+#: the watchdog needs ~1e-3).
+_STEP_SCALE: Final = 0.2
 #: Steps before the orbit counts as a separatrix (period infinite): some 50 periods of an
 #: ordinary orbit, which near a separatrix (T ~ log 1 / distance) is a distance ~ e^-50.
 _MAX_STEPS: Final = 20000
@@ -96,7 +100,8 @@ class FrozenOrbit:
     invariant
         q at Pi (J), the frozen system's conserved quantity (H up to ``offset``).
     scale
-        ||J'||_F l^2 + |v| l (J): the spread of q over the sphere, the staleness unit.
+        The staleness unit (J): ||J'||_F l^2 + |v| l (the spread of q over the sphere), or
+        the distance of q to the nearest saddle value where smaller.
     separatrix
         q at the saddle points of H on the sphere, ascending (empty: none).
     has_separatrix
@@ -136,7 +141,7 @@ def frozen_orbit_stale(reference: Sequence[float], invariant: float, scale: floa
     and ``scale``, no longer describes Pi = ``momentum`` (|Pi| = ``norm``) under ``fields``.
 
     True once the traceless part of J (times l^2), v (times l) or q has moved by more than
-    :data:`FROZEN_ORBIT_CHANGE` ``scale``. The compiled kernel repeats these operations in
+    :data:`FROZEN_ORBIT_CHANGE` ``scale`` (:attr:`FrozenOrbit.scale`). The compiled kernel repeats these operations in
     this order (``fp_frozen_stale``).
     """
     d0 = fields[0] - reference[0]
@@ -342,5 +347,6 @@ def frozen_orbit(fields: Sequence[float], momentum: Vector3) -> FrozenOrbit:
     inertia = np.linalg.inv(np.array([[jxx, jxy, jxz], [jxy, jyy, jyz], [jxz, jyz, jzz]]))
     internal = inertia @ np.array([vx, vy, vz])
     offset = mean * norm * norm / 2.0 + 0.5 * float(internal @ np.array([vx, vy, vz]))
-    return FrozenOrbit(frozen_period(fields, momentum), invariant, scale, separatrix, offset,
+    margin = min([scale] + [abs(invariant - value) for value in separatrix])
+    return FrozenOrbit(frozen_period(fields, momentum), invariant, margin, separatrix, offset,
                        regime)
