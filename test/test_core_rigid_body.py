@@ -19,7 +19,7 @@ PERIOD_TOL = 1e-7     # s, the issue's bar
 
 def test_physics_md_worked_example():
     orbit = RigidBodyOrbit((1.0, 2.0, 2.5), (0.2, 0.0, 1.0))
-    # PHYSICS.md: T = 27.10153987785... s, theta = -1.18015351871... rad
+    # docs/physics.md: T = 27.10153987785... s, theta = -1.18015351871... rad
     assert orbit.period == pytest.approx(27.10153987785, abs=1e-10)
     assert orbit.montgomery_phase() == pytest.approx(-1.18015351871, abs=1e-11)
 
@@ -38,7 +38,7 @@ def test_jacobi_solution_satisfies_euler_equations():
 
 
 @pytest.mark.parametrize('omega0', [
-    [0.2, 0.0, 0.4],        # the PHYSICS.md example: about axis 3
+    [0.2, 0.0, 0.4],        # the docs/physics.md example: about axis 3
     [0.2, 0.15, -0.4],      # about axis 3, other sense and phase
     [1.0, 0.05, 0.12],      # about axis 1
     [-0.9, 0.1, 0.1],       # about axis 1, the other end

@@ -38,6 +38,19 @@ LAYER_TEXT = {
 }
 
 
+#: How parameter files are read (the rules of ``satphase/io/parameter_file.py``).
+PARAMETER_FILES = """## Parameter files
+
+A parameter file is read as rcl reads `--params-file`: the `/**` section first, then the
+node's own section (`attitude_predictor`, `/attitude_predictor`, `/ns/attitude_predictor` for a
+node in `/ns`, `/**/attitude_predictor`, or nested `ns: attitude_predictor:`), later values
+overriding earlier ones. A test checks that this agrees with
+`rclpy.parameter.parameter_dict_from_yaml_file` wherever that helper can select the section (it
+reads top-level keys only, so it has no nested form). Floats are read as YAML 1.2 and rcl
+read them: `1e-9`, `1E5` and `.5` are numbers; quote a string that looks like one.
+"""
+
+
 def _value(value: Any) -> str:
     """A default as it is written in a parameter file or after ``-p NAME:=`` (a double keeps
     its point: rclpy refuses ``0`` for a double parameter)."""
@@ -120,6 +133,7 @@ def render() -> str:
                 '| setting | default |', '|---|---|']
         out += [f'| `{key}` | `{_value(value)}` |' for key, value in scenario.settings.items()]
         out.append('')
+    out.append(PARAMETER_FILES)
     return '\n'.join(out)
 
 

@@ -4,7 +4,7 @@ Feed telemetry samples in arrival order; get the state at each accepted sample a
 at each closed loop of the body angular momentum Pi. No ROS, no I/O, no wall clock: the same
 input gives bit-identical output.
 
-Physics (PHYSICS.md): L = R Pi is constant; R' = R hat(omega_B) with
+Physics (docs/physics.md): L = R Pi is constant; R' = R hat(omega_B) with
 omega_B = I^-1(t) (R^T L - L_o(t)), integrated by RKMK (:mod:`satphase.core.integrator`)
 with adaptive substeps inside each telemetry interval (its :class:`AdaptiveStepper` chooses
 the tableau and the substep sizes). I^-1(t) and I^-1 L_o (t) are interpolated by Lagrange

@@ -1,7 +1,7 @@
 """Runge-Kutta-Munthe-Kaas (RKMK) steps on SO(3) for R' = R hat(omega_B).
 
 Since L = R Pi is constant, Pi = R^T L and the system is one ODE on SO(3)
-(PHYSICS.md): ``R' = R hat(I^-1(t) (R^T L - L_o(t)))``. A step writes
+(docs/physics.md): ``R' = R hat(I^-1(t) (R^T L - L_o(t)))``. A step writes
 ``R = R_n exp(hat u)`` and integrates ``u' = dexp^-1_{-u}(omega_B)`` in the Lie algebra with
 an explicit Runge-Kutta tableau; the stage momenta are ``Pi = exp(-hat u) Pi_n``. The update
 ``R_{n+1} = R_n exp(hat u_{n+1})`` is a rotation to round-off, and ``Pi_{n+1} = R_{n+1}^T L``

@@ -139,7 +139,7 @@ def rigid_body_period(moments: tuple[float, float, float], norm2: float,
     """Period (s) of Pi of the rigid body with principal moments ``moments`` (ascending,
     I1 <= I2 <= I3, kg m^2), |L|^2 = ``norm2`` and energy E = ``energy`` (J).
 
-    Landau & Lifshitz section 37 (PHYSICS.md), any side of the separatrix; math.inf on it
+    Landau & Lifshitz section 37 (docs/physics.md), any side of the separatrix; math.inf on it
     (the homoclinic orbit never returns) and where Pi is one of a continuum of equilibria
     (two equal moments). Plain floats; :class:`RigidBodyOrbit` is the independent reference.
     """

@@ -205,7 +205,7 @@ def _diag(values: Sequence[NDArray[np.float64]]) -> NDArray[np.float64]:
 
 
 class RigidScenario(Scenario):
-    """Torque-free rigid body: I = diag(1, 2, 2.5) constant, L_o = 0 (PHYSICS.md example)."""
+    """Torque-free rigid body: I = diag(1, 2, 2.5) constant, L_o = 0 (docs/physics.md example)."""
 
     name = 'rigid'
     description = 'rigid body, I = diag(1, 2, 2.5), Pi(0) = (0.2, 0, 1)'
