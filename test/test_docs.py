@@ -290,7 +290,8 @@ def _tool(name: str):
     return module
 
 
-def test_parameter_reference_is_a_fresh_generation():
+def test_parameter_reference_is_a_fresh_generation(monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / 'tools'))     # as when run as a script
     tool = _tool('generate_parameter_reference')
     committed = _text(ROOT / tool.REFERENCE)
     assert committed == tool.render(), f'{tool.REFERENCE} is stale: run {tool.COMMAND}'

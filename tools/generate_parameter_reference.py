@@ -10,16 +10,15 @@ equals a fresh generation, so the reference cannot drift from the code.
 """
 from __future__ import annotations
 
-import argparse
 import sys
-from pathlib import Path
 from typing import Any, Sequence
+
+from generated_file import main
 
 from satphase.core.parameters import (LAYERS, NODE_NAME, PREDICTOR_PARAMETERS, SIMULATOR_NODE_NAME,
                                       SIMULATOR_PARAMETERS, ParameterSpec)
 from satphase.core.scenarios import DEFAULT_SCENARIO, SCENARIO_NAMES, make_scenario
 
-ROOT = Path(__file__).resolve().parent.parent
 REFERENCE = 'docs/parameters.md'
 COMMAND = 'python tools/generate_parameter_reference.py'
 
@@ -137,24 +136,5 @@ def render() -> str:
     return '\n'.join(out)
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--check', action='store_true',
-                        help='only check that the committed file is up to date')
-    args = parser.parse_args()
-    path = ROOT / REFERENCE
-    fresh = render()
-    if args.check:
-        current = path.read_text(encoding='utf-8') if path.exists() else ''
-        if current != fresh:
-            print(f'{REFERENCE} is stale: run {COMMAND}', file=sys.stderr)
-            return 1
-        print(f'{REFERENCE} is up to date')
-        return 0
-    path.write_text(fresh, encoding='utf-8')
-    print(f'wrote {REFERENCE} ({len(fresh)} bytes)')
-    return 0
-
-
 if __name__ == '__main__':
-    sys.exit(main())
+    sys.exit(main(REFERENCE, render, COMMAND, __doc__.splitlines()[0]))
