@@ -39,6 +39,7 @@ from satphase.core.kernel import active_kernel
 from satphase.core.pipeline import (HALF_INERTIA, HALF_INTERNAL_MOMENTUM, Emitted, EventScheduler,
                                     PipelineEvent, TelemetryPipeline)
 from satphase.core.progress import ProgressCallback, ProgressTicker
+from satphase.core.report import WARN_DAMAGE, WARN_EVENTS_MISPLACED, warn_thresholds
 from satphase.core.types import AttitudeResidual, LoopEvent, StateOutput
 from satphase.errors import BagError, DecodeError, MissingTopicsError, SatphaseError
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
@@ -108,6 +109,16 @@ def merge_loop_checks(loops: list[LoopEvent], checks: Iterable[LoopEvent]) -> li
     return [by_key.get((loop.index, loop.start_ns, loop.end_ns), loop) for loop in loops]
 
 
+def replay_warnings(pipe: TelemetryPipeline, events_misplaced: int, damage: str | None
+                    ) -> dict[str, int]:
+    """Every WARN of a replay by kind: the pipeline's, the recorded events not placed as
+    live, and the input's damage (1 if damaged)."""
+    counts = pipe.warnings()
+    counts[WARN_EVENTS_MISPLACED] = events_misplaced
+    counts[WARN_DAMAGE] = 1 if damage else 0
+    return counts
+
+
 def _recorded_events(reader: Any) -> tuple[list[PipelineEvent], int]:
     """The events a bag's ``/satphase/events`` holds, and how many messages did not decode."""
     events: list[PipelineEvent] = []
@@ -141,6 +152,11 @@ class ReplayResult:
     events_misplaced: int = 0
     measured: dict[str, Any] | None = None
     kernel: str = ''
+    #: The WARNs raised, by kind (:data:`satphase.core.report.WARNING_KINDS`, all present).
+    warnings: dict[str, int] = field(default_factory=dict)
+    #: The thresholds in effect at the end (rad): closure_gap_warn, phase_residual_warn,
+    #: attitude_residual_warn (which loops the terminal and the report mark).
+    thresholds: dict[str, float] = field(default_factory=dict)
 
     @property
     def rejected(self) -> int:
@@ -153,6 +169,7 @@ class ReplayResult:
             'samples': self.samples,
             'rejected': self.rejected,
             'rejections': dict(sorted(self.rejections.items())),
+            'warnings': dict(self.warnings),
             'loops': [loop.to_dict() for loop in self.loops],
             'input': self.input,
             'output': self.output,
@@ -412,12 +429,16 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
             replaced_topics=replaced, events=len(events),
             events_misplaced=0 if scheduler is None else scheduler.misplaced,
             measured=pipe.measured.summary() if measured_type is not None else None,
-            kernel=active_kernel(pipe.config.kernel))
+            kernel=active_kernel(pipe.config.kernel),
+            warnings=replay_warnings(pipe, 0 if scheduler is None else scheduler.misplaced,
+                                     reader.damage),
+            thresholds=warn_thresholds(pipe.parameters))
         writer.add_metadata('satphase.replay', {
             'input': str(src), 'samples': str(result.samples),
             'rejected': str(result.rejected), 'loops': str(len(result.loops)),
             'rejections': json.dumps(dict(sorted(result.rejections.items()))),
-            'kernel': result.kernel, 'damage': result.damage or ''})
+            'kernel': result.kernel, 'damage': result.damage or '',
+            'warnings': json.dumps(result.warnings)})
         if summary_file is not None:
             try:
                 summary_file.stream.write(

@@ -12,10 +12,11 @@ Imports satphase.core, satphase.io and satphase.replay only (no rclpy, no matplo
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -24,15 +25,21 @@ from numpy.typing import NDArray
 
 from satphase.core.parameters import predictor_spec
 from satphase.core.progress import PROGRESS_EVERY, ProgressCallback, batched_progress
+from satphase.core.report import (LEVEL_WARN, WARN_ATTITUDE_RESIDUAL, WARN_CLOSURE_GAP,
+                                  WARN_DAMAGE, WARN_FORMULA_RESIDUAL, WARN_PHASE_RESIDUAL,
+                                  WARNING_KINDS, loop_warning_kinds, warn_thresholds,
+                                  warning_counts)
 from satphase.core.types import LoopEvent
 from satphase.errors import DecodeError, MissingTopicsError
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
-from satphase.io.messages import (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_INERTIA,
-                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE, TOPIC_TRUTH_ATTITUDE,
-                                  TOPIC_TYPES, decode_inertia_stamped, decode_loop_phase,
+from satphase.io.messages import (TOPIC_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL, TOPIC_BODY_MOMENTUM,
+                                  TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK,
+                                  TOPIC_LOOP_PHASE, TOPIC_TRUTH_ATTITUDE, TOPIC_TYPES,
+                                  decode_inertia_stamped, decode_loop_check, decode_loop_phase,
                                   decode_quaternion_stamped, decode_vector3_stamped)
 from satphase.io.metadata import bag_parameters
 from satphase.io.reader import open_bag
+from satphase.io.yaml_text import YamlTextError, load_yaml
 from satphase.replay import replay_bag
 
 __all__ = ['OUTPUT_TOPICS_NEEDED', 'RunData', 'load_run']
@@ -41,8 +48,13 @@ __all__ = ['OUTPUT_TOPICS_NEEDED', 'RunData', 'load_run']
 OUTPUT_TOPICS_NEEDED = (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_LOOP_PHASE)
 #: Metadata record a replay writes (see :func:`satphase.replay.replay_bag`).
 _REPLAY_METADATA = 'satphase.replay'
+#: Metadata record ``satphase simulate`` writes (the measured-attitude settings among them).
+_SCENARIO_METADATA = 'satphase.scenario'
+#: The loop fields a ``/satphase/loop_check`` adds to its loop.
+_CHECK_FIELDS = ('theta_measured', 'phase_residual', 'phase_noise_gain')
 _READ_TOPICS = (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
-                TOPIC_LOOP_PHASE, TOPIC_TRUTH_ATTITUDE)
+                TOPIC_LOOP_PHASE, TOPIC_TRUTH_ATTITUDE, TOPIC_LOOP_CHECK,
+                TOPIC_ATTITUDE_RESIDUAL)
 
 
 def _empty(columns: int) -> NDArray[np.float64]:
@@ -81,6 +93,18 @@ class RunData:
         as ``malformed``).
     damage : str or None
         The bag's damage report.
+    residual_stamps, residual_angles : arrays (R,)
+        The attitude residuals (``/satphase/attitude_residual``): stamp and angle, rad.
+    checks : int
+        Loops with a measured-attitude check (``theta_measured`` set).
+    warnings : dict
+        The WARNs by kind (:data:`satphase.core.report.WARNING_KINDS`, all present): as the
+        replay counted them, or, for a live recording, recounted from the bag (loop fields
+        and the stored thresholds, the loop checks' recorded levels, residual angles).
+    thresholds : dict
+        ``closure_gap_warn``, ``phase_residual_warn``, ``attitude_residual_warn`` (rad).
+    measurement_noise : float or None
+        The measured attitude's noise (rad per axis) as simulated, None if not recorded.
     """
 
     bag: str
@@ -103,6 +127,26 @@ class RunData:
         default_factory=lambda: np.zeros(0, dtype=np.int64))
     undecodable: int = 0
     damage: str | None = None
+    residual_stamps: NDArray[np.int64] = field(
+        default_factory=lambda: np.zeros(0, dtype=np.int64))
+    residual_angles: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    warnings: dict[str, int] = field(default_factory=lambda: warning_counts({}))
+    thresholds: dict[str, float] = field(default_factory=lambda: warn_thresholds({}))
+    measurement_noise: float | None = None
+
+    @property
+    def checks(self) -> int:
+        """Loops with a measured-attitude check."""
+        return sum(1 for loop in self.loops if loop.theta_measured is not None)
+
+    @property
+    def warned(self) -> int:
+        """Total WARNs."""
+        return sum(self.warnings.values())
+
+    def loop_warnings(self, loop: LoopEvent) -> tuple[str, ...]:
+        """The WARN kinds of one loop (:func:`satphase.core.report.loop_warning_kinds`)."""
+        return loop_warning_kinds(loop, self.thresholds)
 
     @property
     def samples(self) -> int:
@@ -127,6 +171,7 @@ _DECODERS: dict[str, Callable[[bytes], tuple[Any, ...]]] = {
     TOPIC_INERTIA: decode_inertia_stamped, TOPIC_INTERNAL_MOMENTUM: decode_vector3_stamped,
     TOPIC_BODY_MOMENTUM: decode_vector3_stamped, TOPIC_ATTITUDE: decode_quaternion_stamped,
     TOPIC_TRUTH_ATTITUDE: decode_quaternion_stamped,
+    TOPIC_ATTITUDE_RESIDUAL: decode_vector3_stamped,
 }
 
 
@@ -135,10 +180,11 @@ def _decode_all(topic: str, payloads: list[bytes]) -> tuple[list[Any], int]:
     not decode. One topic at a time: the decoder is looked up once, not per message."""
     bad = 0
     out: list[Any] = []
-    if topic == TOPIC_LOOP_PHASE:
+    if topic in (TOPIC_LOOP_PHASE, TOPIC_LOOP_CHECK):
+        decode_status = decode_loop_phase if topic == TOPIC_LOOP_PHASE else decode_loop_check
         for data in payloads:
             try:
-                out.extend(decode_loop_phase(data))
+                out.extend(decode_status(data))
             except DecodeError:
                 bad += 1
         return out, bad
@@ -211,6 +257,67 @@ def _recorded_rejections(metadata: Mapping[str, Mapping[str, str]]) -> dict[str,
     return value
 
 
+def _recorded_warnings(metadata: Mapping[str, Mapping[str, str]]) -> dict[str, int] | None:
+    """The WARN counts a replay recorded, None if not recorded (or unreadable)."""
+    text = metadata.get(_REPLAY_METADATA, {}).get('warnings')
+    if text is None:
+        return None
+    try:
+        value = json.loads(text)
+    except ValueError:
+        return None
+    if not (isinstance(value, dict) and all(k in WARNING_KINDS and type(v) is int
+                                            for k, v in value.items())):
+        return None
+    return value
+
+
+def _simulated_noise(metadata: Mapping[str, Mapping[str, str]], limits: ReadLimits
+                     ) -> float | None:
+    """``measured_attitude_noise`` (rad) as ``satphase simulate`` recorded it, else None."""
+    text = metadata.get(_SCENARIO_METADATA, {}).get('yaml')
+    if text is None:
+        return None
+    try:
+        value = load_yaml(text, 'scenario settings', max_bytes=limits.max_yaml_size,
+                          max_aliases=limits.max_yaml_aliases)
+    except YamlTextError:
+        return None
+    noise = value.get('measured_attitude_noise') if isinstance(value, dict) else None
+    if isinstance(noise, bool) or not isinstance(noise, (int, float)):
+        return None
+    return float(noise)
+
+
+def _with_checks(loops: list[LoopEvent], checks: list[dict[str, Any]]) -> list[LoopEvent]:
+    """``loops`` with the measured phase of their ``/satphase/loop_check`` filled in
+    (matched by index, start and end, as :func:`satphase.replay.merge_loop_checks`)."""
+    by_key = {(c['index'], c['start_ns'], c['end_ns']): c for c in checks}
+    out = []
+    for loop in loops:
+        check = by_key.get((loop.index, loop.start_ns, loop.end_ns))
+        out.append(loop if check is None else replace(
+            loop, **{name: check.get(name) for name in _CHECK_FIELDS}))
+    return out
+
+
+def _recount_warnings(loops: list[LoopEvent], checks: list[dict[str, Any]],
+                      angles: NDArray[np.float64], thresholds: Mapping[str, float],
+                      damage: str | None) -> dict[str, int]:
+    """The WARNs of a bag no replay made (a live recording), counted from what it holds:
+    the loops' fields with the stored thresholds, the loop checks' levels as recorded,
+    the residual angles."""
+    counts = {WARN_CLOSURE_GAP: 0, WARN_FORMULA_RESIDUAL: 0}
+    for loop in loops:
+        for kind in loop_warning_kinds(loop, {**thresholds, 'phase_residual_warn': math.inf}):
+            counts[kind] += 1
+    counts[WARN_PHASE_RESIDUAL] = sum(1 for check in checks if check['level'] == LEVEL_WARN)
+    counts[WARN_ATTITUDE_RESIDUAL] = int(np.count_nonzero(
+        angles > thresholds['attitude_residual_warn']))
+    counts[WARN_DAMAGE] = 1 if damage else 0
+    return counts
+
+
 def load_run(in_path: str | os.PathLike[str], parameters: Mapping[str, Any] | None = None, *,
              replay: bool = False, use_bag_parameters: bool = True,
              progress: ProgressCallback | None = None,
@@ -233,8 +340,10 @@ def load_run(in_path: str | os.PathLike[str], parameters: Mapping[str, Any] | No
             replay_info = reader.metadata.get(_REPLAY_METADATA, {})
             used = bag_parameters(reader, limits=limits) or {}
             rejections = _recorded_rejections(reader.metadata)
+            recorded_warnings = _recorded_warnings(reader.metadata)
             kernel = replay_info.get('kernel') or 'not recorded'
             damage = reader.damage
+            noise = _simulated_noise(reader.metadata, limits)
         replayed = False
     else:
         if not has_outputs and TOPIC_INERTIA not in channels:
@@ -246,9 +355,11 @@ def load_run(in_path: str | os.PathLike[str], parameters: Mapping[str, Any] | No
             result = replay_bag(src, out, parameters, use_bag_parameters=use_bag_parameters,
                                 compression='none', progress=progress, limits=limits)
             decoded, bad, reader = _read_bag(out, progress, 'read')
+            noise = _simulated_noise(reader.metadata, limits)
             reader.close()
         used, rejections, kernel = result.parameters, dict(result.rejections), result.kernel
         damage = result.damage
+        recorded_warnings = dict(result.warnings)
         replayed = True
     inertia_stamps, inertia6 = _columns(decoded[TOPIC_INERTIA], 6)
     momentum_stamps, internal = _columns(decoded[TOPIC_INTERNAL_MOMENTUM], 3)
@@ -261,7 +372,14 @@ def load_run(in_path: str | os.PathLike[str], parameters: Mapping[str, Any] | No
     truth_stamps, truth = _columns(decoded[TOPIC_TRUTH_ATTITUDE], 4)
     telemetry = np.union1d(inertia_stamps, momentum_stamps)
     rejected = np.setdiff1d(telemetry, state_stamps)
-    loops = sorted(decoded[TOPIC_LOOP_PHASE], key=lambda loop: (loop.end_ns, loop.index))
+    checks = decoded[TOPIC_LOOP_CHECK]
+    loops = _with_checks(sorted(decoded[TOPIC_LOOP_PHASE],
+                                key=lambda loop: (loop.end_ns, loop.index)), checks)
+    residual_stamps, vectors = _columns(decoded[TOPIC_ATTITUDE_RESIDUAL], 3)
+    angles = np.linalg.norm(vectors, axis=1)
+    thresholds = warn_thresholds(used)
+    warnings = recorded_warnings if recorded_warnings is not None else _recount_warnings(
+        loops, checks, angles, thresholds, damage)
     return RunData(
         bag=str(src), replayed=replayed, kernel=kernel,
         integrator=str(used.get('integrator', predictor_spec('integrator').default)),
@@ -270,4 +388,6 @@ def load_run(in_path: str | os.PathLike[str], parameters: Mapping[str, Any] | No
         momentum_stamps=momentum_stamps, internal_momentum=internal,
         state_stamps=state_stamps, attitude=attitude, body_momentum=body_momentum,
         loops=loops, truth_stamps=truth_stamps, truth_attitude=truth,
-        rejected_stamps=rejected, undecodable=bad, damage=damage)
+        rejected_stamps=rejected, undecodable=bad, damage=damage,
+        residual_stamps=residual_stamps, residual_angles=angles,
+        warnings=warning_counts(warnings), thresholds=thresholds, measurement_noise=noise)

@@ -51,6 +51,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Final
 
 from satphase.core.interpolation import interpolate, lagrange_weights
+from satphase.core.report import phase_residual_warns
 from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate,
                                     quat_from_rotvec, quat_multiply, quat_normalize,
                                     quat_rotate_inverse, quat_to_rotvec, wrap_angle)
@@ -439,7 +440,7 @@ class MeasuredAttitudeCheck:
             self.loops_checked += 1
             self.last_check = checked
             assert checked.phase_residual is not None
-            if abs(checked.phase_residual) > self.phase_residual_warn:
+            if phase_residual_warns(checked.phase_residual, self.phase_residual_warn):
                 self.phase_warnings += 1
                 if self.first_phase_warning_ns is None:
                     self.first_phase_warning_ns = loop.end_ns

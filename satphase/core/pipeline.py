@@ -37,6 +37,8 @@ from satphase.core.estimator import AttitudeEstimator, BlockResult, block_arrays
 from satphase.core.measured import MeasuredAttitudeCheck, MeasuredOutput
 from satphase.core.pairing import PairingRejection, SamplePairer
 from satphase.core.parameters import defaults, predictor_spec
+from satphase.core.report import (WARN_ATTITUDE_RESIDUAL, WARN_PHASE_RESIDUAL, loop_warnings,
+                                  warning_counts)
 from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_MALFORMED, REASON_OUT_OF_ORDER,
                                  AttitudeResidual, FeedResult, Inertia6, LoopEvent, StateOutput,
                                  TelemetrySample, Vector3)
@@ -209,6 +211,9 @@ class TelemetryPipeline:
     loops_closed : int
         Events reported (closed loops and open arcs, ``LoopEvent.kind``); ``last_loop`` is
         the newest (None before the first).
+    loop_warnings : dict
+        WARNs of the loops reported, by kind (``closure_gap``, ``formula_residual``);
+        :meth:`warnings` adds the measured-attitude check's.
     last_stamp_ns : int or None
         Stamp of the last accepted sample since the last reset.
     last_inertia_ns, last_internal_momentum_ns : int or None
@@ -237,6 +242,7 @@ class TelemetryPipeline:
         self.rejections: dict[str, int] = {}
         self.resets = 0
         self.loops_closed = 0
+        self.loop_warnings: dict[str, int] = {}
         self.last_loop: LoopEvent | None = None
         self.last_stamp_ns: int | None = None
         self.last_inertia_ns: int | None = None
@@ -262,6 +268,14 @@ class TelemetryPipeline:
     def pending_count(self) -> int:
         """Halves waiting for their partner."""
         return self.pairer.pending_count
+
+    def warnings(self) -> dict[str, int]:
+        """The WARNs raised so far by kind (:data:`satphase.core.report.WARNING_KINDS`, every
+        kind present): the loops' (closure gap, formula check, with the thresholds in effect
+        when each loop was reported) and the measured-attitude check's."""
+        return warning_counts({**self.loop_warnings,
+                               WARN_PHASE_RESIDUAL: self.measured.phase_warnings,
+                               WARN_ATTITUDE_RESIDUAL: self.measured.residual_warnings})
 
     def _count(self, rejection: Rejection, out: Emitted) -> None:
         self.rejections[rejection.reason] = self.rejections.get(rejection.reason, 0) + 1
@@ -482,6 +496,9 @@ class TelemetryPipeline:
             out.loops.extend(result.loops)
             self.loops_closed += len(result.loops)
             self.last_loop = result.loops[-1]
+            for loop in result.loops:
+                for kind in loop_warnings(loop, self.closure_gap_warn):
+                    self.loop_warnings[kind] = self.loop_warnings.get(kind, 0) + 1
         if result.substeps or result.loops:
             self._measured_output(self.measured.add_prediction(result.substeps, result.loops),
                                   out)

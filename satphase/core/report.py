@@ -9,7 +9,11 @@ text is lossless: ``float(value)`` gives back the exact double.
 from __future__ import annotations
 
 import dataclasses
+from datetime import datetime, timezone
+from collections.abc import Mapping
+from typing import Any
 
+from satphase.core.parameters import predictor_spec
 from satphase.core.types import KIND_OPEN_ARC, LoopEvent
 
 LOOP_STATUS_NAME = 'satphase/loop_phase'
@@ -40,20 +44,98 @@ def _text(value: object) -> str:
     return str(value)
 
 
+# ----------------------------------------------------------------------------- warnings
+#: The kinds of WARN the pipeline raises, in the order they are shown (terminal summary,
+#: ``--summary`` JSON ``warnings``, the report's warnings box, ``bags.csv``).
+WARN_CLOSURE_GAP = 'closure_gap'                 # a loop's closure gap > closure_gap_warn
+WARN_FORMULA_RESIDUAL = 'formula_residual'       # |theta_m - theta_integrated| > 1e-6 rad
+WARN_PHASE_RESIDUAL = 'phase_residual'           # a loop check > phase_residual_warn
+WARN_ATTITUDE_RESIDUAL = 'attitude_residual'     # a measured attitude > attitude_residual_warn
+WARN_EVENTS_MISPLACED = 'events_misplaced'       # recorded events not placed as live
+WARN_DAMAGE = 'damage'                           # the input bag is damaged
+WARNING_KINDS: tuple[str, ...] = (WARN_CLOSURE_GAP, WARN_FORMULA_RESIDUAL, WARN_PHASE_RESIDUAL,
+                                  WARN_ATTITUDE_RESIDUAL, WARN_EVENTS_MISPLACED, WARN_DAMAGE)
+#: What each kind counts, in words (the report's warnings box, the terminal summary).
+WARNING_TEXT: dict[str, str] = {
+    WARN_CLOSURE_GAP: 'loop(s) with a closure gap above closure_gap_warn',
+    WARN_FORMULA_RESIDUAL: f'loop(s) whose formula check is off by more than '
+                           f'{FORMULA_RESIDUAL_WARN:g} rad',
+    WARN_PHASE_RESIDUAL: 'loop check(s) with |phase_residual| above phase_residual_warn',
+    WARN_ATTITUDE_RESIDUAL: 'measured attitude(s) with a residual above attitude_residual_warn',
+    WARN_EVENTS_MISPLACED: 'recorded event(s) (reset, parameter change) not placed where '
+                           'the node made them',
+    WARN_DAMAGE: 'damaged input (read as far as readable)',
+}
+
+
+def loop_warnings(loop: LoopEvent, closure_gap_warn: float = 1e-3) -> tuple[str, ...]:
+    """The WARN kinds of a loop's ``/satphase/loop_phase`` status: ``formula_residual``,
+    ``closure_gap`` (never for an open arc: its gap is the chord, closed on purpose)."""
+    kinds = []
+    if abs(loop.formula_residual) > FORMULA_RESIDUAL_WARN:
+        kinds.append(WARN_FORMULA_RESIDUAL)
+    if loop.closure_gap > closure_gap_warn and loop.kind != KIND_OPEN_ARC:
+        kinds.append(WARN_CLOSURE_GAP)
+    return tuple(kinds)
+
+
+def phase_residual_warns(residual: float | None, phase_residual_warn: float) -> bool:
+    """Whether a loop check warns: ``|phase_residual|`` above ``phase_residual_warn`` rad."""
+    return residual is not None and abs(residual) > phase_residual_warn
+
+
+#: The pipeline parameters that are warn thresholds (rad).
+WARN_THRESHOLDS: tuple[str, ...] = ('closure_gap_warn', 'phase_residual_warn',
+                                    'attitude_residual_warn')
+
+
+def warn_thresholds(parameters: Mapping[str, Any]) -> dict[str, float]:
+    """The warn thresholds of flat parameters (the table's defaults where absent)."""
+    return {name: float(parameters.get(name, predictor_spec(name).default))
+            for name in WARN_THRESHOLDS}
+
+
+def loop_warning_kinds(loop: LoopEvent, thresholds: Mapping[str, float]) -> tuple[str, ...]:
+    """Every WARN kind of one loop: its status's (:func:`loop_warnings`) and its check's
+    (``phase_residual``); ``thresholds`` as :func:`warn_thresholds` gives them."""
+    kinds = loop_warnings(loop, thresholds['closure_gap_warn'])
+    if phase_residual_warns(loop.phase_residual, thresholds['phase_residual_warn']):
+        kinds += (WARN_PHASE_RESIDUAL,)
+    return kinds
+
+
+def warning_counts(counts: dict[str, int]) -> dict[str, int]:
+    """``counts`` (kind -> count, any subset) with every kind of :data:`WARNING_KINDS`, in
+    order (0 where absent)."""
+    return {kind: int(counts.get(kind, 0)) for kind in WARNING_KINDS}
+
+
+def warnings_line(counts: dict[str, int]) -> str:
+    """One line of the non-zero warning counts (``'none'`` when all are 0)."""
+    shown = [f'{kind}: {n}' for kind, n in warning_counts(counts).items() if n]
+    return ', '.join(shown) if shown else 'none'
+
+
+def utc_text(stamp_ns: int) -> str:
+    """An integer ns stamp since the epoch as UTC ISO 8601 with all nine digits
+    (``2026-01-01T00:00:00.000000000Z``): the form of times in ``info`` and the report."""
+    moment = datetime.fromtimestamp(stamp_ns // 10**9, tz=timezone.utc)
+    return moment.strftime('%Y-%m-%dT%H:%M:%S') + f'.{stamp_ns % 10**9:09d}Z'
+
+
 def loop_status(loop: LoopEvent, closure_gap_warn: float = 1e-3
                 ) -> tuple[int, str, str, list[tuple[str, str]]]:
     """(level, name, message, [(key, value), ...]) of a loop's DiagnosticStatus.
 
     An open arc's gap is its chord, closed by the geodesic on purpose: it does not warn.
     """
-    level = LEVEL_OK
+    kinds = loop_warnings(loop, closure_gap_warn)
+    level = LEVEL_WARN if kinds else LEVEL_OK
     notes = []
-    if abs(loop.formula_residual) > FORMULA_RESIDUAL_WARN:
-        level = LEVEL_WARN
+    if WARN_FORMULA_RESIDUAL in kinds:
         notes.append(f'formula check off by {loop.formula_residual:.3e} rad')
     arc = loop.kind == KIND_OPEN_ARC
-    if loop.closure_gap > closure_gap_warn and not arc:
-        level = LEVEL_WARN
+    if WARN_CLOSURE_GAP in kinds:
         notes.append(f'closure gap {loop.closure_gap:.3e} rad')
     if loop.separatrix_crossing_ns is not None and loop.separatrix_energy is not None:
         notes.append(f'separatrix energy {loop.separatrix_energy:.9g} J crossed at '
@@ -79,7 +161,7 @@ def loop_check_status(loop: LoopEvent, phase_residual_warn: float = 1e-3
     residual = loop.phase_residual
     if residual is None or loop.theta_measured is None:
         raise ValueError(f'loop {loop.index} has no measured phase')
-    level = LEVEL_WARN if abs(residual) > phase_residual_warn else LEVEL_OK
+    level = LEVEL_WARN if phase_residual_warns(residual, phase_residual_warn) else LEVEL_OK
     message = (f'loop {loop.index}: theta_measured {loop.theta_measured:+.9f} rad, '
                f'theta_m {loop.theta_m:+.9f}, phase residual {residual:+.3e} rad')
     if level == LEVEL_WARN:
