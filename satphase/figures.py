@@ -164,6 +164,23 @@ def _loop_times(run: RunData) -> NDArray[np.float64]:
     return _times(run, np.array([loop.end_ns for loop in run.loops], dtype=np.int64))
 
 
+_WARN_COLOUR = 'tab:red'
+
+
+def _mark_warned(ax: Any, run: RunData) -> None:
+    """The loops with a WARN as light red spans from their start to their end (once in the
+    legend), on an axis of seconds since the first sample."""
+    first = True
+    for loop in run.loops:
+        kinds = run.loop_warnings(loop)
+        if not kinds:
+            continue
+        start, end = _times(run, np.array([loop.start_ns, loop.end_ns], dtype=np.int64))
+        ax.axvspan(start, end, color=_WARN_COLOUR, alpha=0.08, linewidth=0,
+                   label='loop with a WARN' if first else None, gid=f'warn_loop_{loop.index}')
+        first = False
+
+
 # ----------------------------------------------------------------------------- figures
 
 
@@ -178,6 +195,7 @@ def _phases(run: RunData) -> ReportFigure:
         ax.plot(t, values, linestyle='none', marker=marker, markersize=size, color=colour,
                 markerfacecolor='none' if marker == 'o' else colour, label=name, gid=name)
     _mark_rejected(ax, run)
+    _mark_warned(ax, run)
     _decorate(ax, _LOOP_TIME_LABEL, 'phase [rad], wrapped to (-pi, pi]',
               f'Montgomery phase per loop ({len(run.loops)} loops): theta_m = geometric '
               '+ dynamic, vs theta_integrated')
@@ -212,7 +230,11 @@ def _residuals(run: RunData) -> ReportFigure:
                 gid='formula_residual')
     ax.semilogy(t, _positive(gap, notes, 'closure gap'), linestyle='none', marker='s',
                 markersize=4, label='closure_gap [rad]', gid='closure_gap')
+    ax.axhline(run.thresholds['closure_gap_warn'], color=_WARN_COLOUR, linestyle='--',
+               linewidth=1.0, label=f"closure_gap_warn = {run.thresholds['closure_gap_warn']:g}",
+               gid='closure_gap_warn')
     _mark_rejected(ax, run)
+    _mark_warned(ax, run)
     _decorate(ax, _LOOP_TIME_LABEL, '[rad], log scale',
               'Formula residual (theta_m - theta_integrated) and loop closure gap')
     _note(figure, notes)
@@ -537,9 +559,88 @@ def _attitude_error(run: RunData) -> ReportFigure:
                         'each stamp both have.', figure, notes)
 
 
+def _phase_residual(run: RunData) -> ReportFigure:
+    figure, axes = _new_figure()
+    ax = axes[0, 0]
+    notes: list[str] = []
+    checked = [loop for loop in run.loops if loop.phase_residual is not None]
+    t = _times(run, np.array([loop.end_ns for loop in checked], dtype=np.int64))
+    residual = np.abs(np.array([loop.phase_residual for loop in checked], dtype=float))
+    warn = run.thresholds['phase_residual_warn']
+    above = residual > warn
+    shown = _positive(residual, notes, '|phase_residual|')
+    ax.semilogy(t[~above], shown[~above], linestyle='none', marker='o', markersize=6,
+                color='tab:blue', label='|phase_residual|', gid='phase_residual')
+    ax.semilogy(t[above], shown[above], linestyle='none', marker='o', markersize=7,
+                color=_WARN_COLOUR, label=f'|phase_residual| above the threshold '
+                f'({int(above.sum())})', gid='phase_residual_above')
+    ax.axhline(warn, color=_WARN_COLOUR, linestyle='--', linewidth=1.0,
+               label=f'phase_residual_warn = {warn:g} rad', gid='phase_residual_warn')
+    gains = np.array([np.nan if loop.phase_noise_gain is None else loop.phase_noise_gain
+                      for loop in checked], dtype=float)
+    if run.measurement_noise is not None and np.isfinite(gains).any():
+        sigma = gains * run.measurement_noise
+        ax.semilogy(t, np.maximum(sigma, LOG_FLOOR), linestyle='-', marker='_',
+                    markersize=10, color='0.4', label='noise level: phase_noise_gain x '
+                    f'measured_attitude_noise ({run.measurement_noise:g} rad)',
+                    gid='phase_noise')
+        ax.semilogy(t, np.maximum(3 * sigma, LOG_FLOOR), linestyle=':', color='0.4',
+                    label='3 x noise level', gid='phase_noise_3')
+    else:
+        notes.append('measurement noise not recorded: noise level not drawn '
+                     '(phase_noise_gain is in the loop table)')
+    _mark_rejected(ax, run)
+    _mark_warned(ax, run)
+    _decorate(ax, _LOOP_TIME_LABEL, '|theta_measured - theta_m| [rad], log scale',
+              f'Loop check against the measured attitude ({len(checked)} of '
+              f'{len(run.loops)} loops checked, {int(above.sum())} above the threshold)')
+    _note(figure, notes)
+    return ReportFigure('phase_residual', 'Phase residual of the loop checks',
+                        'Per checked loop, |phase_residual| (the measured phase minus '
+                        'theta_m) against phase_residual_warn and the residual the '
+                        'measurement noise alone would give; above the threshold, the '
+                        'deformation model disagrees with the measured attitude.',
+                        figure, notes)
+
+
+def _attitude_residual(run: RunData) -> ReportFigure:
+    figure, axes = _new_figure()
+    ax = axes[0, 0]
+    notes: list[str] = []
+    t = _times(run, run.residual_stamps)
+    warn = run.thresholds['attitude_residual_warn']
+    _plot_series(ax, t, _positive(run.residual_angles, notes, 'attitude residual'), notes,
+                 'attitude residual', color='tab:blue', linewidth=1.0, marker='.',
+                 markersize=3, label='angle of R_pred^T R_meas [rad]',
+                 gid='attitude_residual')
+    ax.set_yscale('log')
+    ax.axhline(warn, color=_WARN_COLOUR, linestyle='--', linewidth=1.0,
+               label=f'attitude_residual_warn = {warn:g} rad ('
+               f'{int(np.count_nonzero(run.residual_angles > warn))} above)',
+               gid='attitude_residual_warn')
+    if run.measurement_noise is not None:
+        ax.axhline(math.sqrt(3.0) * run.measurement_noise, color='0.4', linestyle=':',
+                   linewidth=1.0, label='noise level: sqrt(3) x measured_attitude_noise',
+                   gid='attitude_noise')
+    _mark_rejected(ax, run)
+    _mark_warned(ax, run)
+    _decorate(ax, _TIME_LABEL, 'attitude residual [rad], log scale',
+              f'Attitude residuals over time ({run.residual_angles.size} measured attitudes)')
+    _note(figure, notes)
+    return ReportFigure('attitude_residual', 'Attitude residuals over time',
+                        'The rotation angle between each measured attitude and the '
+                        'prediction at its stamp, against attitude_residual_warn.',
+                        figure, notes)
+
+
 def figure_names(run: RunData) -> list[str]:
     """The names of the figures :func:`build_figures` makes for ``run``, in order."""
-    names = ['phases', 'residuals', 'momentum_sphere', 'energy', 'telemetry']
+    names = ['phases', 'residuals']
+    if run.checks:
+        names.append('phase_residual')
+    if run.residual_angles.size:
+        names.append('attitude_residual')
+    names += ['momentum_sphere', 'energy', 'telemetry']
     if run.has_truth:
         names.append('attitude_error')
     return names
@@ -548,6 +649,7 @@ def figure_names(run: RunData) -> list[str]:
 _BUILDERS: dict[str, Callable[[RunData], ReportFigure]] = {
     'phases': _phases, 'residuals': _residuals, 'momentum_sphere': _sphere,
     'energy': _energy, 'telemetry': _telemetry, 'attitude_error': _attitude_error,
+    'phase_residual': _phase_residual, 'attitude_residual': _attitude_residual,
 }
 
 

@@ -17,13 +17,13 @@ import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from satphase.core.parameters import PREDICTOR_PARAMETERS, predictor_spec
 from satphase.core.progress import Progress, ProgressCallback
-from satphase.core.report import loop_columns
+from satphase.core.report import (WARN_ATTITUDE_RESIDUAL, WARN_CLOSURE_GAP, WARN_PHASE_RESIDUAL,
+                                  WARNING_TEXT, loop_columns, utc_text)
 from satphase.core.types import LoopEvent
 from satphase.errors import SatphaseError
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
@@ -46,6 +46,11 @@ table.header td { text-align: left; } figure { margin: 1em 0; }
 figure img { max-width: 100%; border: 1px solid #ddd; }
 figcaption { font-size: 0.85em; color: #444; } .note { color: #666; font-size: 0.8em; }
 div.loops { overflow-x: auto; }
+div.warnings { border: 2px solid #c62828; background: #fdecea; padding: 0.5em 1em;
+  margin: 1em 0; } div.warnings h2 { margin-top: 0.2em; color: #b71c1c; }
+div.warnings.none { border-color: #2e7d32; background: #edf7ee; }
+div.warnings.none h2 { color: #1b5e20; }
+tr.warn td { background: #fdecea; } td.warn { color: #b71c1c; font-weight: bold; }
 """
 
 
@@ -60,13 +65,15 @@ class ReportResult:
     replayed: bool
 
 
-def _utc(stamp_ns: int) -> str:
-    moment = datetime.fromtimestamp(stamp_ns // 10**9, tz=timezone.utc)
-    return moment.strftime('%Y-%m-%d %H:%M:%S') + f'.{stamp_ns % 10**9:09d} UTC'
+#: Loop fields that are stamps (ns since the epoch): shown as UTC, raw in ``data-value``.
+_STAMP_FIELDS = frozenset(('start_ns', 'end_ns', 'separatrix_crossing_ns'))
 
 
-def _cell(value: object) -> str:
-    """A loop table cell: the value shown to 10 significant digits, exact in ``data-value``."""
+def _cell(value: object, stamp: bool = False) -> str:
+    """A loop table cell: the value shown to 10 significant digits (a stamp as UTC ISO
+    8601), exact in ``data-value``."""
+    if stamp and isinstance(value, int):
+        return f'<td data-value="{value}">{utc_text(value)}</td>'
     if value is None:
         return '<td class="text">n/a</td>'
     if isinstance(value, float):
@@ -77,13 +84,24 @@ def _cell(value: object) -> str:
     return f'<td class="text">{html.escape(str(value))}</td>'
 
 
-def _loop_table(loops: list[LoopEvent]) -> str:
+def _loop_table(run: RunData) -> str:
+    """The loop table: a ``warnings`` column first (the loop's WARN kinds; the row marked
+    ``warn``), then every loop field (stamps as UTC, ``[UTC]`` in the header)."""
     columns = loop_columns()
-    head = ''.join(f'<th class="text">{html.escape(name)}</th>' if not unit else
-                   f'<th>{html.escape(name)} [{html.escape(unit)}]</th>'
-                   for name, unit in columns)
-    rows = [''.join(_cell(getattr(loop, name)) for name, _unit in columns) for loop in loops]
-    body = '\n'.join(f'<tr>{row}</tr>' for row in rows)
+    head = '<th class="text">warnings</th>' + ''.join(
+        f'<th class="text">{html.escape(name)}</th>' if not unit else
+        f'<th>{html.escape(name)} [{"UTC" if name in _STAMP_FIELDS else html.escape(unit)}]'
+        '</th>' for name, unit in columns)
+    rows = []
+    for loop in run.loops:
+        kinds = run.loop_warnings(loop)
+        cells = ''.join(_cell(getattr(loop, name), name in _STAMP_FIELDS)
+                        for name, _unit in columns)
+        mark = (f'<td class="text warn">{html.escape(", ".join(kinds))}</td>' if kinds else
+                '<td class="text"></td>')
+        rows.append(f'<tr class="warn" data-loop="{loop.index}">{mark}{cells}</tr>' if kinds
+                    else f'<tr data-loop="{loop.index}">{mark}{cells}</tr>')
+    body = '\n'.join(rows)
     return (f'<div class="loops"><table class="loops" id="loop-table"><thead><tr>{head}</tr>'
             f'</thead><tbody>\n{body}\n</tbody></table></div>')
 
@@ -94,7 +112,7 @@ def _header_rows(run: RunData) -> list[tuple[str, str]]:
              if run.replayed else 'read from the bag (as recorded)')]
     span = run.span_ns
     if span is not None:
-        rows.append(('time span', f'{_utc(span[0])} .. {_utc(span[1])} '
+        rows.append(('time span', f'{utc_text(span[0])} .. {utc_text(span[1])} '
                                   f'({(span[1] - span[0]) * 1e-9:.3f} s)'))
     rows.append(('samples accepted', str(run.samples)))
     if run.rejections is None:
@@ -108,11 +126,47 @@ def _header_rows(run: RunData) -> list[tuple[str, str]]:
     if run.undecodable:
         rows.append(('undecodable messages', f'{run.undecodable} (skipped)'))
     rows.append(('loops', str(len(run.loops))))
+    rows.append(('loop checks', f'{run.checks} of {len(run.loops)} loop(s) checked against '
+                                '/satphase/measured_attitude' if run.checks else
+                 'none (no measured attitude covers a loop)'))
+    if run.residual_angles.size:
+        rows.append(('attitude residuals',
+                     f'{run.residual_angles.size}, largest {run.residual_angles.max():.3e} rad'))
     rows.append(('kernel', run.kernel))
     rows.append(('integrator', f"{run.integrator}: {predictor_spec('integrator').description}"))
     rows.append(('truth', '/satphase/truth/attitude present' if run.has_truth else 'none'))
     rows.append(('damage', run.damage or 'none'))
     return rows
+
+
+def _warnings_box(run: RunData) -> str:
+    """The warnings box: the WARN counts by kind with their thresholds and the loops
+    concerned (or a box saying there is none)."""
+    if not run.warned:
+        return ('<div class="warnings none" id="warnings"><h2>Warnings: none</h2>'
+                '<div>No WARN was raised (closure gap, formula check, phase residual, '
+                'attitude residual, events, damage).</div></div>')
+    items = []
+    for kind, count in run.warnings.items():
+        if not count:
+            continue
+        loops = [str(loop.index) for loop in run.loops if kind in run.loop_warnings(loop)]
+        threshold = _WARN_THRESHOLD_OF.get(kind)
+        text = f'{count} {WARNING_TEXT[kind]}'
+        if threshold is not None:
+            text += f' ({threshold} = {run.thresholds[threshold]:g} rad)'
+        if loops:
+            text += '; loops ' + ', '.join(loops)
+        items.append(f'<li data-kind="{kind}"><b>{html.escape(kind)}</b>: '
+                     f'{html.escape(text)}</li>')
+    return (f'<div class="warnings" id="warnings"><h2>Warnings: {run.warned}</h2><ul>'
+            + ''.join(items) + '</ul><div class="note">Loops concerned are highlighted in '
+            'the loop table and marked on the figures.</div></div>')
+
+
+_WARN_THRESHOLD_OF = {WARN_CLOSURE_GAP: 'closure_gap_warn',
+                      WARN_PHASE_RESIDUAL: 'phase_residual_warn',
+                      WARN_ATTITUDE_RESIDUAL: 'attitude_residual_warn'}
 
 
 def _parameter_table(parameters: Mapping[str, Any]) -> str:
@@ -138,6 +192,7 @@ def render_html(run: RunData, figures: list[tuple[ReportFigure, bytes]]) -> str:
         f'<style>{_STYLE}</style></head><body>',
         f'<h1>satphase report: {html.escape(Path(run.bag).name)}</h1>',
         f'<table class="header" id="header">{header}</table>',
+        _warnings_box(run),
         '<h2>Parameters used</h2>', _parameter_table(run.parameters),
         '<h2>Figures</h2>',
     ]
@@ -148,7 +203,7 @@ def render_html(run: RunData, figures: list[tuple[ReportFigure, bytes]]) -> str:
                      f'src="data:image/png;base64,{data}"><figcaption><b>'
                      f'{html.escape(figure.title)}.</b> {html.escape(figure.caption)}'
                      f'{notes}</figcaption></figure>')
-    parts += [f'<h2>Loops ({len(run.loops)})</h2>', _loop_table(run.loops),
+    parts += [f'<h2>Loops ({len(run.loops)})</h2>', _loop_table(run),
               '</body></html>', '']
     return '\n'.join(parts)
 
