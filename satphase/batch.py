@@ -33,10 +33,11 @@ from pathlib import Path
 from typing import Any, Final
 
 from satphase import __version__
-from satphase.core.report import LOOP_FIELD_UNITS
+from satphase.core.report import LOOP_FIELD_UNITS, WARNING_KINDS, warning_counts
 from satphase.core.types import REJECTION_REASONS, LoopEvent
 from satphase.errors import SatphaseError, UsageError
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
+from satphase.io.reader import BAG_FILE_SUFFIXES
 from satphase.io.writer import AtomicFile, partial_paths
 from satphase.replay import replay_bag
 
@@ -45,7 +46,7 @@ __all__ = ['BAGS_TABLE', 'LOOPS_TABLE', 'BagJob', 'BagRecord', 'BatchOutcome', '
            'run_batch', 'run_job', 'run_sequential', 'write_tables']
 
 #: File suffixes of a bag given as one file (a rosbag2 folder is found by its metadata.yaml).
-BAG_SUFFIXES: Final = ('.mcap', '.db3')
+BAG_SUFFIXES: Final = BAG_FILE_SUFFIXES
 ROSBAG2_METADATA: Final = 'metadata.yaml'
 LOOPS_TABLE: Final = 'loops.csv'
 BAGS_TABLE: Final = 'bags.csv'
@@ -96,6 +97,8 @@ class BagRecord:
     damage: str = ''
     wall_s: float = 0.0
     error: str = ''
+    #: WARNs by kind (:data:`satphase.core.report.WARNING_KINDS`), as in the summary.
+    warnings: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -134,6 +137,8 @@ class BatchOutcome:
     loops_table: str
     bags_table: str
     elapsed_s: float
+    #: False when the tables were kept as they were (this run produced no new result).
+    tables_written: bool = True
 
     @property
     def failed(self) -> list[BagRecord]:
@@ -356,7 +361,8 @@ def _skipped_record(job: BagJob) -> BagRecord:
 def _record_from_summary(job: BagJob, summary: Any) -> BagRecord:
     return BagRecord(name=job.name, input=job.input, status=STATUS_OK,
                      samples=int(summary['samples']), rejections=dict(summary['rejections']),
-                     loops=len(summary['loops']), damage=summary['damage'] or '')
+                     loops=len(summary['loops']), damage=summary['damage'] or '',
+                     warnings=dict(summary.get('warnings') or {}))
 
 
 # ----------------------------------------------------------------------------- the job
@@ -387,11 +393,21 @@ def run_job(job: BagJob) -> BagRecord:
                                         f'{job.sidecar}); use --force to replace it')
         base = {'input': os.path.realpath(job.input), 'fingerprint': job.fingerprint,
                 'satphase': __version__}
-        _write_sidecar(job, {**base, 'state': _STARTED})
+        # The names become the batch's before the replay; an existing sidecar (a batch's
+        # names already) is left as it is until the replay has succeeded: a failed run
+        # keeps the previous outputs and their record valid.
+        claimed = not os.path.lexists(job.sidecar)
+        if claimed:
+            _write_sidecar(job, {**base, 'state': _STARTED})
         # Taken before the replay: an input changed meanwhile is not up to date next time.
         inputs = _input_signature(job.input)
-        result = replay_bag(job.input, job.output, job.parameters, overwrite=True,
-                            summary_path=job.summary, limits=job.limits)
+        try:
+            result = replay_bag(job.input, job.output, job.parameters, overwrite=True,
+                                summary_path=job.summary, limits=job.limits)
+        except BaseException:
+            if claimed and not any(os.path.lexists(p) for p in (job.output, job.summary)):
+                _unlink(job.sidecar)    # nothing was made: leave no trace
+            raise
         wall = time.perf_counter() - start
         _write_sidecar(job, {**base, 'state': _COMPLETE, 'wall_s': wall,
                              'input_files': inputs,
@@ -403,7 +419,15 @@ def run_job(job: BagJob) -> BagRecord:
                              time.perf_counter() - start)
     return BagRecord(name=job.name, input=job.input, status=STATUS_OK, samples=result.samples,
                      rejections=dict(result.rejections), loops=len(result.loops),
-                     damage=result.damage or '', wall_s=wall)
+                     damage=result.damage or '', wall_s=wall,
+                     warnings=dict(result.warnings))
+
+
+def _unlink(path: str) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
 
 
 def run_sequential(jobs: Sequence[BagJob], on_record: Callable[[BagRecord], None]) -> None:
@@ -473,13 +497,17 @@ def write_tables(outdir: str, jobs: Sequence[BagJob], records: dict[str, BagReco
     bag_rows: list[list[str]] = [
         ['bag', 'input', 'status', 'samples', 'rejected']
         + [f'rejected_{reason}' for reason in reasons]
-        + ['loops', 'damage', _header('wall_time', 's'), 'error']]
+        + ['loops', 'warnings'] + [f'warn_{kind}' for kind in WARNING_KINDS]
+        + ['damage', _header('wall_time', 's'), 'error']]
     for job in jobs:
         r = records[job.name]
+        warned = warning_counts(r.warnings)
         bag_rows.append([r.name, r.input, r.status, str(r.samples),
                          str(sum(r.rejections.values()))]
                         + [str(r.rejections.get(reason, 0)) for reason in reasons]
-                        + [str(r.loops), r.damage, f'{r.wall_s:.3f}', r.error])
+                        + [str(r.loops), str(sum(warned.values()))]
+                        + [str(n) for n in warned.values()]
+                        + [r.damage, f'{r.wall_s:.3f}', r.error])
     loops_path = os.path.join(outdir, LOOPS_TABLE)
     bags_path = os.path.join(outdir, BAGS_TABLE)
     _write_file(loops_path, _csv_text(loop_rows))
@@ -573,6 +601,13 @@ def run_batch(jobs: Sequence[BagJob], outdir: str, execute: Executor, *,
     for job in pending:
         if job.name not in records:     # an engine that lost a job must not pass as done
             records[job.name] = failed_record(job, 'the engine returned no result for it')
-    loops_path, bags_path = write_tables(outdir, jobs, records)
+    loops_path = os.path.join(outdir, LOOPS_TABLE)
+    bags_path = os.path.join(outdir, BAGS_TABLE)
+    # Tables that exist are rewritten only when this run produced new results.
+    write = (any(records[job.name].status == STATUS_OK for job in pending)
+             or not (os.path.lexists(loops_path) and os.path.lexists(bags_path)))
+    if write:
+        loops_path, bags_path = write_tables(outdir, jobs, records)
     return BatchOutcome(records=[records[job.name] for job in jobs], loops_table=loops_path,
-                        bags_table=bags_path, elapsed_s=time.perf_counter() - start)
+                        bags_table=bags_path, elapsed_s=time.perf_counter() - start,
+                        tables_written=write)

@@ -88,9 +88,11 @@ class _VersionAction(argparse.Action):
         parser.exit()
 
 
-def _add_quiet_option(parser: argparse.ArgumentParser) -> None:
+def _add_quiet_option(parser: argparse.ArgumentParser, prints: bool = False) -> None:
     parser.add_argument('-q', '--quiet', action='store_true',
-                        help='no progress bar (it is drawn only when stderr is a terminal)')
+                        help='print nothing but errors: no summary, no progress bar'
+                        if prints else
+                        'no progress bar (it is drawn only when stderr is a terminal)')
 
 
 def _build_parser(load_node_command: str | None = None
@@ -127,9 +129,11 @@ def _build_parser(load_node_command: str | None = None
     p.add_argument('--summary', metavar='FILE.json',
                    help='write a JSON summary (an existing file only with --overwrite; '
                         'never the input or OUT)')
+    p.add_argument('--loops', action='store_true',
+                   help=f'print every loop (default: the first and last {SUMMARY_LOOPS})')
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
     _add_limit_options(p)
-    _add_quiet_option(p)
+    _add_quiet_option(p, prints=True)
 
     p = sub.add_parser('batch', help='replay many bags in parallel on Dask (local or a cluster)',
                        description='Replay every input bag as satphase replay does, in '
@@ -153,7 +157,10 @@ def _build_parser(load_node_command: str | None = None
                         'replace outputs no batch made')
     _add_limit_options(p)
 
-    p = sub.add_parser('recover', help='salvage a damaged bag into a clean, indexed one')
+    p = sub.add_parser('recover', help='salvage a damaged bag into a clean, indexed one',
+                       description='Copy every readable message of a damaged bag (truncated, '
+                                   'bad CRCs, a lost summary) into a clean, indexed MCAP '
+                                   'file, and say what was damaged.')
     p.add_argument('input', help='damaged bag')
     p.add_argument('-o', '--output', required=True, help='output .mcap file')
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
@@ -176,7 +183,10 @@ def _build_parser(load_node_command: str | None = None
     _add_quiet_option(p)
     _add_limit_options(p)
 
-    p = sub.add_parser('info', help='topics, types, counts, parameters and damage of a bag')
+    p = sub.add_parser('info', help='topics, types, counts, parameters and damage of a bag',
+                       description='Read a whole bag (checking its CRCs and summary against '
+                                   'the data) and print its time span (UTC), topics, types, '
+                                   'message counts, stored parameters and damage.')
     p.add_argument('input', help='bag (.mcap file, rosbag2 folder or .db3)')
     _add_limit_options(p)
 
@@ -207,7 +217,30 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _format_replay(result: Any) -> str:
+#: Loops the replay's terminal summary shows at each end of the table (``--loops``: all).
+SUMMARY_LOOPS = 5
+#: Loops named per warning kind on the terminal at most.
+_NAMED_LOOPS = 10
+
+
+def _loop_row(loop: Any, origin: int, kinds: Sequence[str]) -> str:
+    return (f'  {loop.index:>4} {(loop.end_ns - origin) * 1e-9:>10.3f} '
+            f'{loop.theta_m:>+13.9f} {loop.theta_integrated:>+13.9f} '
+            f'{loop.formula_residual:>10.2e}  {loop.kind:<8} {loop.regime:<18} '
+            + ','.join(kinds)).rstrip()
+
+
+def _named(indices: Sequence[int]) -> str:
+    shown = ', '.join(str(i) for i in indices[:_NAMED_LOOPS])
+    return shown + (f', ... ({len(indices)} in all)' if len(indices) > _NAMED_LOOPS else '')
+
+
+def _format_replay(result: Any, all_loops: bool = False) -> str:
+    """The replay's terminal summary: counts, warnings, and the first and last
+    :data:`SUMMARY_LOOPS` loops (every loop with ``all_loops``)."""
+    from satphase.core.report import WARNING_TEXT, loop_warning_kinds, warnings_line
+    from satphase.core.types import KIND_OPEN_ARC
+
     lines = [f'replayed {result.input} -> {result.output}',
              f'  samples accepted: {result.samples}',
              f'  rejected: {result.rejected}'
@@ -218,54 +251,74 @@ def _format_replay(result: Any) -> str:
     if result.replaced_topics:
         lines.append('  replaced input topics: ' + ', '.join(result.replaced_topics))
     lines.append(f'  kernel: {result.kernel}, integrator: {result.parameters.get("integrator")}')
-    from satphase.core.types import KIND_OPEN_ARC
-
     arcs = sum(1 for loop in result.loops if loop.kind == KIND_OPEN_ARC)
     lines.append(f'  loops: {len(result.loops) - arcs}' + (f', open arcs: {arcs}' if arcs else ''))
-    if result.loops:
-        lines.append(f"  {'loop':>4} {'end [s]':>10} {'theta_m':>13} {'integrated':>13} "
-                     f"{'residual':>10}  {'kind':<8} regime")
-        origin = result.loops[0].start_ns
-        for loop in result.loops:
-            lines.append(f'  {loop.index:>4} {(loop.end_ns - origin) * 1e-9:>10.3f} '
-                         f'{loop.theta_m:>+13.9f} {loop.theta_integrated:>+13.9f} '
-                         f'{loop.formula_residual:>10.2e}  {loop.kind:<8} {loop.regime}')
-        for loop in result.loops:
-            if loop.separatrix_crossing_ns is not None:
-                lines.append(f'  {loop.kind.replace("_", " ")} {loop.index}: separatrix energy '
-                             f'{loop.separatrix_energy:.9g} J crossed at '
-                             f'{(loop.separatrix_crossing_ns - origin) * 1e-9:.3f} s')
     measured = result.measured
     if measured:
         lines.append(f"  measured attitude: {measured['accepted']} accepted, "
                      f"{measured['rejected']} rejected"
                      + (' (' + ', '.join(f'{k}: {v}' for k, v in measured['rejections'].items())
                         + ')' if measured['rejections'] else '')
-                     + f"; largest residual {measured['max_residual']:.3e} rad "
-                     f"({measured['residuals_above_warn']} above attitude_residual_warn)")
-        checked = [loop for loop in result.loops if loop.phase_residual is not None]
+                     + f"; largest residual {measured['max_residual']:.3e} rad")
         lines.append(f"  loop checks: {measured['loops_checked']} checked, "
-                     f"{measured['loops_unchecked']} unchecked, {measured['phase_warnings']} "
-                     'above phase_residual_warn'
-                     + (', phase residuals ' + ' '.join(
-                         f'{loop.phase_residual:+.2e}' for loop in checked) if checked else ''))
+                     f"{measured['loops_unchecked']} unchecked")
     if result.damage:
         lines.append(f'  input damage: {result.damage}')
+    kinds_of = {id(loop): loop_warning_kinds(loop, result.thresholds) for loop in result.loops}
+    total = sum(result.warnings.values())
+    lines.append(f'  warnings: {total}' + (f' ({warnings_line(result.warnings)})' if total
+                                            else ''))
+    for kind, count in result.warnings.items():
+        if count:
+            loops = [loop.index for loop in result.loops if kind in kinds_of[id(loop)]]
+            lines.append(f'    WARN {kind}: {count} {WARNING_TEXT[kind]}'
+                         + (f'; loops {_named(loops)}' if loops else ''))
+    if result.loops:
+        lines.append(f"  {'loop':>4} {'end [s]':>10} {'theta_m':>13} {'integrated':>13} "
+                     f"{'residual':>10}  {'kind':<8} {'regime':<18} warnings")
+        origin = result.loops[0].start_ns
+        shown = list(result.loops)
+        left_out = 0
+        if not all_loops and len(shown) > 2 * SUMMARY_LOOPS:
+            left_out = len(shown) - 2 * SUMMARY_LOOPS
+            shown = shown[:SUMMARY_LOOPS] + shown[-SUMMARY_LOOPS:]
+        for k, loop in enumerate(shown):
+            if left_out and k == SUMMARY_LOOPS:
+                lines.append(f'  ... {left_out} loops left out (--loops prints them all; '
+                             '--summary FILE.json has every field of every loop)')
+            lines.append(_loop_row(loop, origin, kinds_of[id(loop)]))
+        for loop in shown:
+            if loop.separatrix_crossing_ns is not None:
+                lines.append(f'  {loop.kind.replace("_", " ")} {loop.index}: separatrix energy '
+                             f'{loop.separatrix_energy:.9g} J crossed at '
+                             f'{(loop.separatrix_crossing_ns - origin) * 1e-9:.3f} s')
     return '\n'.join(lines)
 
 
+def _folder_notice(path: str, quiet: bool = False) -> None:
+    """Refuse a folder of several bags (UsageError); say so when a folder that is no
+    rosbag2 bag is read as the one bag in it."""
+    from satphase.io.reader import folder_notice
+
+    notice = folder_notice(path)
+    if notice is not None and not quiet:
+        print(notice, file=sys.stderr)
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from satphase.io.parameter_file import resolve_parameters
+    from satphase.io.parameter_file import command_parameters
     from satphase.replay import replay_bag
 
     limits = _limits(args)
-    parameters = resolve_parameters(None, args.params, args.param, limits=limits)
+    parameters = command_parameters(args.params, args.param, limits=limits)
+    _folder_notice(args.input, args.quiet)
     with terminal_progress('', quiet=args.quiet) as progress:
         result = replay_bag(args.input, args.output, parameters, overwrite=args.overwrite,
                             use_bag_parameters=not args.no_bag_parameters,
                             summary_path=args.summary or None, limits=limits,
                             progress=progress)
-    print(_format_replay(result))
+    if not args.quiet:
+        print(_format_replay(result, all_loops=args.loops))
     return 0
 
 
@@ -278,10 +331,11 @@ def _batch_progress(progress: Any) -> None:
 
 def _cmd_batch(args: argparse.Namespace) -> int:
     from satphase.batch import discover_inputs, plan_jobs, run_batch
-    from satphase.io.parameter_file import resolve_parameters
+    from satphase.io.parameter_file import command_parameters
 
     limits = _limits(args)
-    parameters = resolve_parameters(None, args.params, args.param, limits=limits)
+    # Every option is checked here, before a cluster starts or any file is touched.
+    parameters = command_parameters(args.params, args.param, limits=limits)
     jobs = plan_jobs(discover_inputs(args.inputs, args.output), args.output, parameters,
                      force=args.force, limits=limits)
     from satphase.batch_dask import DaskExecutor
@@ -300,7 +354,8 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     print(f'{len(outcome.records)} bags: {outcome.count("ok")} replayed, '
           f'{outcome.count("skipped")} up to date, {len(outcome.failed)} failed; '
           f'{samples} samples in {outcome.elapsed_s:.1f} s')
-    print(f'tables: {outcome.loops_table}, {outcome.bags_table}')
+    print(f'tables: {outcome.loops_table}, {outcome.bags_table}'
+          + ('' if outcome.tables_written else ' (kept as they were: no new results)'))
     return 1 if outcome.failed else 0
 
 
@@ -317,11 +372,12 @@ def _cmd_recover(args: argparse.Namespace) -> int:
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from satphase.html_report import write_report
-    from satphase.io.parameter_file import resolve_parameters
+    from satphase.io.parameter_file import command_parameters
 
     limits = _limits(args)
-    parameters = (resolve_parameters(None, args.params, args.param, limits=limits)
+    parameters = (command_parameters(args.params, args.param, limits=limits)
                   if args.params or args.param else None)
+    _folder_notice(args.input, args.quiet)
     with terminal_progress('report', quiet=args.quiet) as progress:
         result = write_report(args.input, args.output, parameters,
                               replay=args.replay or parameters is not None,
@@ -337,9 +393,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
+    from satphase.core.report import utc_text
     from satphase.io.metadata import bag_parameters
     from satphase.io.reader import open_bag
 
+    _folder_notice(args.input)
     reader = open_bag(args.input, limits=_limits(args))
     # Every message is read: that is what checks the CRCs and the summary against the data.
     counts: dict[str, int] = {}
@@ -354,7 +412,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
         print('files:    ' + ', '.join(str(f) for f in reader.files))
     print(f'profile:  {reader.profile or "(none)"}   library: {reader.library or "(none)"}')
     if start is not None and end is not None:
-        print(f'time:     {start} .. {end} ns ({(end - start) * 1e-9:.3f} s)')
+        print(f'time:     {utc_text(start)} .. {utc_text(end)} ({(end - start) * 1e-9:.3f} s; '
+              f'log times {start} .. {end} ns)')
     total = sum(counts.values())
     print(f'messages: {total}')
     topics = reader.topics

@@ -25,6 +25,16 @@ class ParameterError(SatphaseError):
         self.reason = reason
 
 
+class ParameterFileError(ParameterError):
+    """A parameter file that cannot be read or holds no section for the node. The message
+    names the file as a parameter file."""
+
+    def __init__(self, path: str, reason: str) -> None:
+        SatphaseError.__init__(self, f'parameter file {path}: {reason}')
+        self.name = path
+        self.reason = reason
+
+
 class IntegrationError(SatphaseError):
     """The integrator could not cross a telemetry interval within its substep budget."""
 

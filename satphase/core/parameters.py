@@ -31,12 +31,13 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Final, Literal
 
-from satphase.errors import ParameterError
+from satphase.errors import ParameterError, UsageError
 
 __all__ = [
     'KINDS', 'LAYERS', 'MEASURED_SIMULATION_NAMES', 'NODE_NAME', 'PAIRED_INITIAL_STATE',
     'PREDICTOR_PARAMETERS', 'SIMULATOR_NODE_NAME', 'SIMULATOR_PARAMETERS', 'TOLERATED_NAMES',
-    'Kind', 'Layer', 'ParameterSpec', 'check_names', 'closest_name', 'defaults', 'names_of', 'predictor_spec',
+    'OVERRIDE_LAYERS', 'Kind', 'Layer', 'ParameterSpec', 'check_names', 'check_override_names',
+    'closest_name', 'defaults', 'names_of', 'predictor_spec',
 ]
 
 Kind = Literal['double', 'integer', 'string', 'bool', 'double_array']
@@ -362,3 +363,33 @@ def check_names(parameters: Mapping[str, Any]) -> None:
         if name not in _PREDICTOR:
             known = ', '.join(names_of('estimator', 'pipeline', 'node'))
             raise ParameterError(name, f'unknown parameter (known: {known})')
+
+
+#: The layers whose parameters ``satphase replay``, ``batch`` and ``report`` take as ``-p``
+#: overrides: what decides a replay. (A parameter file may hold node-layer names too, so
+#: one file serves the node and the replay.)
+OVERRIDE_LAYERS: Final[tuple[Layer, ...]] = ('estimator', 'pipeline')
+#: What a name of each other layer is, for the refusal of a ``-p`` override.
+_LAYER_WORDS: Final[dict[str, str]] = {
+    'node': 'of the live node attitude_predictor only: QoS, wall-clock timing, recording',
+    'simulation': 'a setting satphase simulate stores in a bag; give it to satphase simulate',
+    'ros': 'declared by rclpy on every node',
+}
+
+
+def check_override_names(names: Sequence[str],
+                         layers: Sequence[Layer] = OVERRIDE_LAYERS) -> None:
+    """UsageError for the first ``-p`` name outside ``layers``: saying which layer it
+    belongs to, or, for an unknown name, the closest valid one."""
+    allowed = names_of(*layers)
+    for name in names:
+        if name in allowed:
+            continue
+        spec = _PREDICTOR.get(name)
+        takes = f"-p takes {' and '.join(layers)} parameters only"
+        if spec is not None:
+            raise UsageError(f"-p {name}: a {spec.layer}-layer parameter "
+                             f"({_LAYER_WORDS.get(spec.layer, spec.layer)}); {takes}")
+        close = closest_name(name, allowed)
+        hint = f'; did you mean {close}?' if close else f' ({takes})'
+        raise UsageError(f'-p {name}: unknown parameter{hint}')

@@ -13,12 +13,12 @@ from pathlib import Path
 from typing import Any
 
 from satphase.core.config import merge_parameters
-from satphase.core.parameters import NODE_NAME
-from satphase.errors import ParameterError
+from satphase.core.parameters import NODE_NAME, check_names, check_override_names, predictor_spec
+from satphase.errors import ParameterError, ParameterFileError
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
 from satphase.io.yaml_text import YamlTextError, load_yaml, read_yaml_file
 
-__all__ = ['load_parameter_file', 'parse_override', 'resolve_parameters']
+__all__ = ['command_parameters', 'load_parameter_file', 'parse_override', 'resolve_parameters']
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -87,15 +87,17 @@ def load_parameter_file(path: str | os.PathLike[str], node_name: str = NODE_NAME
     try:
         tree = read_yaml_file(p, max_bytes=limits.max_yaml_size,
                               max_aliases=limits.max_yaml_aliases)
+    except FileNotFoundError as err:
+        raise ParameterFileError(str(p), 'no such file') from err
     except OSError as err:
-        raise ParameterError(str(p), f'cannot read parameter file: {err.strerror or err}') \
+        raise ParameterFileError(str(p), f'cannot read it: {err.strerror or err}') \
             from err
     except YamlTextError as err:
-        raise ParameterError(str(p), err.reason) from err
+        raise ParameterFileError(str(p), err.reason) from err
     sections: list[tuple[tuple[str, ...], dict[str, Any]]] = []
     _node_sections(tree, (), sections)
     if not sections:
-        raise ParameterError(str(p), "no 'ros__parameters' section (expected "
+        raise ParameterFileError(str(p), "no 'ros__parameters' section (expected "
                              f"'{node_name}: ros__parameters: {{...}}' or '/**: ...')")
     wildcard, own = [], []
     for parts, params in sections:
@@ -105,7 +107,7 @@ def load_parameter_file(path: str | os.PathLike[str], node_name: str = NODE_NAME
         elif match == 'own':
             own.append(params)
     if not wildcard and not own:
-        raise ParameterError(str(p), f"no 'ros__parameters' section for node '{node_name}' "
+        raise ParameterFileError(str(p), f"no 'ros__parameters' section for node '{node_name}' "
                              "or '/**'")
     out: dict[str, Any] = {}
     for params in wildcard + own:
@@ -131,3 +133,20 @@ def resolve_parameters(bag_params: Mapping[str, Any] | None = None,
     else:
         parsed = dict(parse_override(text) for text in overrides)
     return merge_parameters(bag_params, file_params, parsed)
+
+
+def command_parameters(params_file: str | os.PathLike[str] | None, overrides: Sequence[str],
+                       *, limits: ReadLimits = DEFAULT_LIMITS) -> dict[str, Any]:
+    """The parameters of ``satphase replay``, ``batch`` or ``report``: the file's, then the
+    ``-p`` overrides, checked before any work. A ``-p`` name outside the estimator and
+    pipeline layers is a :class:`~satphase.errors.UsageError`
+    (:func:`satphase.core.parameters.check_override_names`); an unknown name in the file,
+    or any value out of its kind or range, a :class:`ParameterError`. (Cross-field checks
+    wait for the bag's own parameters.)"""
+    parsed = dict(parse_override(text) for text in overrides)
+    check_override_names(list(parsed))
+    merged = resolve_parameters(None, params_file, parsed, limits=limits)
+    check_names(merged)
+    for name, value in merged.items():
+        predictor_spec(name).check(value)
+    return merged

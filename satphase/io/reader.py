@@ -37,7 +37,7 @@ from typing import Any, Callable, Iterable, Iterator, Mapping, NamedTuple, Seque
 import numpy as np
 from numpy.typing import NDArray
 
-from satphase.errors import BagError
+from satphase.errors import BagError, UsageError
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
 from satphase.io.storage import ChannelInfo, RawBlock, RawMessage, StorageReader
 from satphase.io.storage_mcap import McapStorage
@@ -46,7 +46,8 @@ from satphase.io.yaml_text import YamlTextError, read_yaml_file
 
 __all__ = [
     'ROSBAG2_MAX_VERSION', 'ROSBAG2_STORAGE_IDENTIFIERS', 'BagMessage', 'BagReader',
-    'ChannelInfo', 'MessageBlock', 'Rosbag2Folder', 'open_bag', 'rosbag2_folder',
+    'BAG_FILE_SUFFIXES', 'ChannelInfo', 'MessageBlock', 'Rosbag2Folder', 'bags_in_folder',
+    'folder_notice', 'open_bag', 'rosbag2_folder',
 ]
 
 #: The newest rosbag2 ``metadata.yaml`` version read (9: Jazzy).
@@ -177,6 +178,50 @@ def _check_storage_file(folder: Path, file: Path, name: str, what: str = 'storag
     _check_regular(file, what)
 
 
+#: Suffixes of a bag given as one file.
+BAG_FILE_SUFFIXES = ('.mcap', '.db3')
+
+
+def bags_in_folder(folder: str | os.PathLike[str]) -> list[str]:
+    """The names of the bags directly in a folder that is no rosbag2 bag (no
+    ``metadata.yaml``): bag files (``.mcap``, ``.db3``) and rosbag2 folders, hidden entries
+    and other files ignored. :class:`UsageError` if there are several: a folder of separate
+    bags is not one run (``satphase batch`` replays each)."""
+    base = Path(folder)
+    try:
+        entries = sorted(os.listdir(base))
+    except OSError as err:
+        raise BagError(f'cannot list {base}: {err.strerror or err}') from err
+    found = []
+    for name in entries:
+        if name.startswith('.'):
+            continue
+        entry = base / name
+        if name.endswith(BAG_FILE_SUFFIXES) and not entry.is_dir():
+            found.append(name)
+        elif entry.is_dir() and os.path.lexists(entry / 'metadata.yaml'):
+            found.append(name)
+    if len(found) > 1:
+        shown = ', '.join(found[:3]) + (', ...' if len(found) > 3 else '')
+        raise UsageError(f'{base} is not a bag (no metadata.yaml) but a folder of {len(found)} '
+                         f'bags ({shown}); use satphase batch {base} -o OUTDIR to replay '
+                         'each, or name one bag')
+    return found
+
+
+def folder_notice(path: str | os.PathLike[str]) -> str | None:
+    """The notice for a folder without ``metadata.yaml`` holding exactly one bag (read as
+    that bag), None for anything else; :class:`UsageError` for a folder of several bags."""
+    p = Path(path)
+    if not p.is_dir() or os.path.lexists(p / 'metadata.yaml'):
+        return None
+    found = bags_in_folder(p)
+    if len(found) != 1:
+        return None
+    return (f'note: {p} is not a rosbag2 bag (no metadata.yaml); read as the one bag in it, '
+            f'{p / found[0]}')
+
+
 def rosbag2_folder(path: str | os.PathLike[str], *, limits: ReadLimits = DEFAULT_LIMITS
                    ) -> Rosbag2Folder:
     """Read and check the ``metadata.yaml`` of a rosbag2 folder.
@@ -190,12 +235,11 @@ def rosbag2_folder(path: str | os.PathLike[str], *, limits: ReadLimits = DEFAULT
     folder = Path(path)
     meta = folder / 'metadata.yaml'
     if not os.path.lexists(meta):
-        files = sorted(folder.glob('*.mcap')) or sorted(folder.glob('*.db3'))
+        files = [folder / name for name in bags_in_folder(folder)]
         if not files:
             raise BagError(f'{folder} is a folder without metadata.yaml or bag files')
-        for file in files:
-            _check_storage_file(folder, file, file.name)
-        return Rosbag2Folder(folder, tuple(files),
+        _check_storage_file(folder, files[0], files[0].name)
+        return Rosbag2Folder(folder, (files[0],),
                              'sqlite3' if files[0].suffix == '.db3' else 'mcap')
     _check_storage_file(folder, meta, meta.name, what='metadata file')
     try:
@@ -597,6 +641,10 @@ def open_bag(path: str | os.PathLike[str], *, limits: ReadLimits = DEFAULT_LIMIT
             return BagReader(p, [_MessageDecompression(storage)], compression_mode='message',
                              limits=limits)
         return BagReader(p, [storage], limits=limits)
+    if not os.path.lexists(p / 'metadata.yaml'):
+        found = bags_in_folder(p)      # UsageError for a folder of several bags
+        if len(found) == 1 and (p / found[0]).is_dir():
+            return open_bag(p / found[0], limits=limits)
     folder = rosbag2_folder(p, limits=limits)
     notes: list[str] = []
     if folder.compression_mode != 'file':

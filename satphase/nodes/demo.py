@@ -34,10 +34,13 @@ DEMO_START_NS = SIMULATION_EPOCH_NS
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``satphase demo``."""
+    from satphase.core.scenarios import DEFAULT_SCENARIO, SCENARIO_NAMES
+
     parser.add_argument('-o', '--output', default=None,
                         help='bag to record (default out/demo_<timestamp>.mcap)')
-    parser.add_argument('--scenario', default=None,
-                        help='scenario (default: satphase.core.scenarios.DEFAULT_SCENARIO)')
+    parser.add_argument('--scenario', default=None, metavar='NAME',
+                        help=f'scenario, one of {", ".join(SCENARIO_NAMES)} '
+                             f'(default {DEFAULT_SCENARIO})')
     parser.add_argument('--duration', type=float, default=150.0,
                         help='scenario seconds to simulate (default 150)')
     parser.add_argument('--rate', type=float, default=50.0, help='telemetry rate, Hz (default 50)')
