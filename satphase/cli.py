@@ -295,12 +295,16 @@ def _format_replay(result: Any, all_loops: bool = False) -> str:
     return '\n'.join(lines)
 
 
-def _folder_notice(path: str, quiet: bool = False) -> None:
-    """Refuse a folder of several bags (UsageError); say so when a folder that is no
-    rosbag2 bag is read as the one bag in it."""
+def _folder_notice(path: str) -> str | None:
+    """Refuse a folder of several bags (UsageError) before any work; the notice to print
+    (once the bag is read) when a folder that is no rosbag2 bag is read as the one bag in
+    it."""
     from satphase.io.reader import folder_notice
 
-    notice = folder_notice(path)
+    return folder_notice(path)
+
+
+def _print_notice(notice: str | None, quiet: bool = False) -> None:
     if notice is not None and not quiet:
         print(notice, file=sys.stderr)
 
@@ -311,12 +315,13 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     limits = _limits(args)
     parameters = command_parameters(args.params, args.param, limits=limits)
-    _folder_notice(args.input, args.quiet)
+    notice = _folder_notice(args.input)
     with terminal_progress('', quiet=args.quiet) as progress:
         result = replay_bag(args.input, args.output, parameters, overwrite=args.overwrite,
                             use_bag_parameters=not args.no_bag_parameters,
                             summary_path=args.summary or None, limits=limits,
                             progress=progress)
+    _print_notice(notice, args.quiet)
     if not args.quiet:
         print(_format_replay(result, all_loops=args.loops))
     return 0
@@ -377,13 +382,14 @@ def _cmd_report(args: argparse.Namespace) -> int:
     limits = _limits(args)
     parameters = (command_parameters(args.params, args.param, limits=limits)
                   if args.params or args.param else None)
-    _folder_notice(args.input, args.quiet)
+    notice = _folder_notice(args.input)
     with terminal_progress('report', quiet=args.quiet) as progress:
         result = write_report(args.input, args.output, parameters,
                               replay=args.replay or parameters is not None,
                               use_bag_parameters=not args.no_bag_parameters,
                               png_dir=args.png, overwrite=args.overwrite, progress=progress,
                               limits=limits)
+    _print_notice(notice, args.quiet)
     source = ('a replay (in memory) of' if result.replayed else 'the recorded outputs of')
     print(f'{result.output}: {len(result.figures)} figures ({", ".join(result.figures)}), '
           f'{result.loops} loop(s), from {source} {args.input}')
@@ -397,8 +403,9 @@ def _cmd_info(args: argparse.Namespace) -> int:
     from satphase.io.metadata import bag_parameters
     from satphase.io.reader import open_bag
 
-    _folder_notice(args.input)
+    notice = _folder_notice(args.input)
     reader = open_bag(args.input, limits=_limits(args))
+    _print_notice(notice)
     # Every message is read: that is what checks the CRCs and the summary against the data.
     counts: dict[str, int] = {}
     start = end = None

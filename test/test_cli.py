@@ -100,8 +100,9 @@ def test_error_invalid_parameter(tmp_path: Path) -> None:
     assert r.returncode == 1
     assert r.stderr.startswith('error: ') and "'integrator'" in r.stderr
     assert 'Traceback' not in r.stderr
+    # An unknown -p name is a usage error (issue 19): exit 2.
     r = satphase('replay', SAMPLE, '-o', tmp_path / 'o.mcap', '-p', 'no_such_thing:=1')
-    assert r.returncode == 1 and 'no_such_thing' in r.stderr
+    assert r.returncode == 2 and 'no_such_thing' in r.stderr
     r = satphase('replay', SAMPLE, '-o', tmp_path / 'o.mcap', '-p', 'broken')
     assert r.returncode == 1 and 'name:=value' in r.stderr
     assert not (tmp_path / 'o.mcap').exists()

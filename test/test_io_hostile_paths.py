@@ -570,8 +570,12 @@ def test_character_device_input_is_refused(capsys: pytest.CaptureFixture[str]) -
 def test_folder_without_metadata_refuses_a_fifo(tmp_path: Path, small_bag: Path) -> None:
     folder = tmp_path / 'bag'
     folder.mkdir()
-    shutil.copy(small_bag, folder / 'a.mcap')
     os.mkfifo(folder / 'b.mcap')
     r = _run_with_timeout('info', folder)
     assert r.returncode == 1
     assert_one_line_error(r.stderr, folder / 'b.mcap', 'FIFO')
+    # Beside a bag, it makes a folder of two bags: refused (exit 2) before either is opened.
+    shutil.copy(small_bag, folder / 'a.mcap')
+    r = _run_with_timeout('info', folder)
+    assert r.returncode == 2
+    assert_one_line_error(r.stderr, folder, 'satphase batch')

@@ -361,7 +361,7 @@ def test_parameter_file_precedence_and_errors(tmp_path: Path) -> None:
     bad.write_text('[unclosed')
     with pytest.raises(ParameterError, match='YAML'):
         load_parameter_file(bad)
-    with pytest.raises(ParameterError, match='cannot read'):
+    with pytest.raises(ParameterError, match='parameter file .*none.yaml: no such file'):
         load_parameter_file(tmp_path / 'none.yaml')
 
 

@@ -96,8 +96,19 @@ def _check_self_contained(page: _Page) -> None:
     assert not page.tags & {'script', 'link', 'iframe', 'object', 'embed'}
 
 
+#: Loop fields shown as UTC in the table (the raw ns in data-value).
+STAMP_FIELDS = {'start_ns', 'end_ns', 'separatrix_crossing_ns'}
+
+
+def _table_header() -> list[str]:
+    """The loop table's header: the warnings column, then every loop field with its unit
+    (stamps: UTC)."""
+    return ['warnings'] + [f'{n} [UTC]' if n in STAMP_FIELDS else f'{n} [{u}]' if u else n
+                           for n, u in loop_columns()]
+
+
 def _loops_in_table(page: _Page) -> list[dict]:
-    names = [name for name, _unit in loop_columns()]
+    names = ['warnings'] + [name for name, _unit in loop_columns()]
     return [dict(zip(names, row)) for row in page.rows]
 
 
@@ -151,7 +162,7 @@ def test_report_of_the_sample_bag(tmp_path, sample_summary):
         assert f'data:image/png;base64,{__import__("base64").b64encode(png).decode()}' \
             in out.read_text()
     # The loop table: one row per loop, every field, exact values equal to the summary's.
-    assert page.header == [f'{n} [{u}]' if u else n for n, u in loop_columns()]
+    assert page.header == _table_header()
     rows = _loops_in_table(page)
     assert len(rows) == len(sample_summary['loops']) >= 2
     for row, loop in zip(rows, sample_summary['loops']):
