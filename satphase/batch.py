@@ -137,7 +137,7 @@ class BatchOutcome:
     loops_table: str
     bags_table: str
     elapsed_s: float
-    #: False when the tables were kept as they were (this run produced no new result).
+    #: False when the tables were kept as they were (no new result, and a bag failed).
     tables_written: bool = True
 
     @property
@@ -603,8 +603,10 @@ def run_batch(jobs: Sequence[BagJob], outdir: str, execute: Executor, *,
             records[job.name] = failed_record(job, 'the engine returned no result for it')
     loops_path = os.path.join(outdir, LOOPS_TABLE)
     bags_path = os.path.join(outdir, BAGS_TABLE)
-    # Tables that exist are rewritten only when this run produced new results.
+    # Tables that exist are kept as they were when this run produced no new result and a
+    # bag failed: a failed run must not erase the rows of earlier good ones.
     write = (any(records[job.name].status == STATUS_OK for job in pending)
+             or not any(r.status == STATUS_FAILED for r in records.values())
              or not (os.path.lexists(loops_path) and os.path.lexists(bags_path)))
     if write:
         loops_path, bags_path = write_tables(outdir, jobs, records)

@@ -360,7 +360,9 @@ def _cmd_batch(args: argparse.Namespace) -> int:
           f'{outcome.count("skipped")} up to date, {len(outcome.failed)} failed; '
           f'{samples} samples in {outcome.elapsed_s:.1f} s')
     print(f'tables: {outcome.loops_table}, {outcome.bags_table}'
-          + ('' if outcome.tables_written else ' (kept as they were: no new results)'))
+          + ('' if outcome.tables_written else
+             ' (kept as they were: no bag replayed, and the failures are not written over '
+             'earlier results)'))
     return 1 if outcome.failed else 0
 
 

@@ -234,12 +234,15 @@ def test_bags_csv_counts_the_warnings(anomaly: Path, tmp_path: Path) -> None:
     for kind, count in ANOMALY_WARNINGS.items():
         assert rows['boom'][f'warn_{kind}'] == str(count)
         assert rows['calm'][f'warn_{kind}'] == '0'
-    # A re-run finds everything up to date: the tables stay as they were, byte for byte.
+    # A re-run finds everything up to date: outputs, records and loops.csv as they were
+    # (bags.csv says 'skipped').
     before = tree(out)
     again = run_batch(plan_jobs(discover_inputs([str(fleet)], str(out)), str(out), {}),
                       str(out), run_sequential)
-    assert again.count('skipped') == 2 and not again.tables_written
-    assert tree(out) == before
+    assert again.count('skipped') == 2
+    after = tree(out)
+    assert after.pop(BAGS_TABLE) != before.pop(BAGS_TABLE)
+    assert after == before
 
 
 # ----------------------------------------------------------------------------- misuse
