@@ -266,8 +266,8 @@ def _format_replay(result: Any, all_loops: bool = False) -> str:
         lines.append(f'  input damage: {result.damage}')
     kinds_of = {id(loop): loop_warning_kinds(loop, result.thresholds) for loop in result.loops}
     total = sum(result.warnings.values())
-    lines.append(f'  warnings: {total}' + (f' ({warnings_line(result.warnings)})' if total
-                                            else ''))
+    lines.append(f'  warnings: {total}'
+                 + (f' ({warnings_line(result.warnings)})' if total else ''))
     for kind, count in result.warnings.items():
         if count:
             loops = [loop.index for loop in result.loops if kind in kinds_of[id(loop)]]

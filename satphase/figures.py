@@ -168,17 +168,15 @@ _WARN_COLOUR = 'tab:red'
 
 
 def _mark_warned(ax: Any, run: RunData) -> None:
-    """The loops with a WARN as light red spans from their start to their end (once in the
-    legend), on an axis of seconds since the first sample."""
-    first = True
-    for loop in run.loops:
-        kinds = run.loop_warnings(loop)
-        if not kinds:
-            continue
-        start, end = _times(run, np.array([loop.start_ns, loop.end_ns], dtype=np.int64))
-        ax.axvspan(start, end, color=_WARN_COLOUR, alpha=0.08, linewidth=0,
-                   label='loop with a WARN' if first else None, gid=f'warn_loop_{loop.index}')
-        first = False
+    """The loops with a WARN as red triangles along the top of a time axis (seconds since
+    the first sample), at each loop's end, where its marker is on the per-loop figures."""
+    ends = [loop.end_ns for loop in run.loops if run.loop_warnings(loop)]
+    if not ends:
+        return
+    t = _times(run, np.array(ends, dtype=np.int64))
+    ax.plot(t, np.ones_like(t), linestyle='none', marker='v', markersize=9,
+            color=_WARN_COLOUR, transform=ax.get_xaxis_transform(), clip_on=False,
+            label=f'loop with a WARN ({len(ends)})', gid='warned_loops')
 
 
 # ----------------------------------------------------------------------------- figures

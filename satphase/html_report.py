@@ -24,7 +24,6 @@ from satphase.core.parameters import PREDICTOR_PARAMETERS, predictor_spec
 from satphase.core.progress import Progress, ProgressCallback
 from satphase.core.report import (WARN_ATTITUDE_RESIDUAL, WARN_CLOSURE_GAP, WARN_PHASE_RESIDUAL,
                                   WARNING_TEXT, loop_columns, utc_text)
-from satphase.core.types import LoopEvent
 from satphase.errors import SatphaseError
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
 from satphase.io.reader import open_bag

@@ -50,8 +50,6 @@ OUTPUT_TOPICS_NEEDED = (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_LOOP_PHASE)
 _REPLAY_METADATA = 'satphase.replay'
 #: Metadata record ``satphase simulate`` writes (the measured-attitude settings among them).
 _SCENARIO_METADATA = 'satphase.scenario'
-#: The loop fields a ``/satphase/loop_check`` adds to its loop.
-_CHECK_FIELDS = ('theta_measured', 'phase_residual', 'phase_noise_gain')
 _READ_TOPICS = (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
                 TOPIC_LOOP_PHASE, TOPIC_TRUTH_ATTITUDE, TOPIC_LOOP_CHECK,
                 TOPIC_ATTITUDE_RESIDUAL)
@@ -297,7 +295,9 @@ def _with_checks(loops: list[LoopEvent], checks: list[dict[str, Any]]) -> list[L
     for loop in loops:
         check = by_key.get((loop.index, loop.start_ns, loop.end_ns))
         out.append(loop if check is None else replace(
-            loop, **{name: check.get(name) for name in _CHECK_FIELDS}))
+            loop, theta_measured=check.get('theta_measured'),
+            phase_residual=check.get('phase_residual'),
+            phase_noise_gain=check.get('phase_noise_gain')))
     return out
 
 

@@ -9,8 +9,8 @@ text is lossless: ``float(value)`` gives back the exact double.
 from __future__ import annotations
 
 import dataclasses
-from datetime import datetime, timezone
 from collections.abc import Mapping
+from datetime import datetime, timezone
 from typing import Any
 
 from satphase.core.parameters import predictor_spec

@@ -98,7 +98,7 @@ def load_parameter_file(path: str | os.PathLike[str], node_name: str = NODE_NAME
     _node_sections(tree, (), sections)
     if not sections:
         raise ParameterFileError(str(p), "no 'ros__parameters' section (expected "
-                             f"'{node_name}: ros__parameters: {{...}}' or '/**: ...')")
+                                 f"'{node_name}: ros__parameters: {{...}}' or '/**: ...')")
     wildcard, own = [], []
     for parts, params in sections:
         match = _matches(parts, node_name, namespace)
@@ -107,8 +107,8 @@ def load_parameter_file(path: str | os.PathLike[str], node_name: str = NODE_NAME
         elif match == 'own':
             own.append(params)
     if not wildcard and not own:
-        raise ParameterFileError(str(p), f"no 'ros__parameters' section for node '{node_name}' "
-                             "or '/**'")
+        raise ParameterFileError(str(p), f"no 'ros__parameters' section for node "
+                                 f"'{node_name}' or '/**'")
     out: dict[str, Any] = {}
     for params in wildcard + own:
         _flatten('', params, out)
