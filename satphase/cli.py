@@ -223,11 +223,15 @@ SUMMARY_LOOPS = 5
 _NAMED_LOOPS = 10
 
 
-def _loop_row(loop: Any, origin: int, kinds: Sequence[str]) -> str:
+def _loop_row(loop: Any, origin: int, kinds: Sequence[str], checked: bool) -> str:
+    check = ''
+    if checked:
+        check = (f'{"n/a":>10} ' if loop.phase_residual is None else
+                 f'{loop.phase_residual:>+10.2e} ')
     return (f'  {loop.index:>4} {(loop.end_ns - origin) * 1e-9:>10.3f} '
             f'{loop.theta_m:>+13.9f} {loop.theta_integrated:>+13.9f} '
-            f'{loop.formula_residual:>10.2e}  {loop.kind:<8} {loop.regime:<18} '
-            + ','.join(kinds)).rstrip()
+            f'{loop.formula_residual:>10.2e} {loop.closure_gap:>9.2e} {check} '
+            f'{loop.kind:<8} {loop.regime:<18} ' + ','.join(kinds)).rstrip()
 
 
 def _named(indices: Sequence[int]) -> str:
@@ -274,8 +278,11 @@ def _format_replay(result: Any, all_loops: bool = False) -> str:
             lines.append(f'    WARN {kind}: {count} {WARNING_TEXT[kind]}'
                          + (f'; loops {_named(loops)}' if loops else ''))
     if result.loops:
+        checked = any(loop.phase_residual is not None for loop in result.loops)
         lines.append(f"  {'loop':>4} {'end [s]':>10} {'theta_m':>13} {'integrated':>13} "
-                     f"{'residual':>10}  {'kind':<8} {'regime':<18} warnings")
+                     f"{'residual':>10} {'gap':>9} "
+                     + (f"{'phase res.':>10} " if checked else '')
+                     + f" {'kind':<8} {'regime':<18} warnings")
         origin = result.loops[0].start_ns
         shown = list(result.loops)
         left_out = 0
@@ -286,7 +293,7 @@ def _format_replay(result: Any, all_loops: bool = False) -> str:
             if left_out and k == SUMMARY_LOOPS:
                 lines.append(f'  ... {left_out} loops left out (--loops prints them all; '
                              '--summary FILE.json has every field of every loop)')
-            lines.append(_loop_row(loop, origin, kinds_of[id(loop)]))
+            lines.append(_loop_row(loop, origin, kinds_of[id(loop)], checked))
         for loop in shown:
             if loop.separatrix_crossing_ns is not None:
                 lines.append(f'  {loop.kind.replace("_", " ")} {loop.index}: separatrix energy '
@@ -356,9 +363,13 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     for record in outcome.failed:
         print(f'failed: {record.name} ({record.input}): {record.error}', file=sys.stderr)
     samples = sum(r.samples for r in outcome.records if r.status == 'ok')
+    warned = [r for r in outcome.records if any(r.warnings.values())]
     print(f'{len(outcome.records)} bags: {outcome.count("ok")} replayed, '
           f'{outcome.count("skipped")} up to date, {len(outcome.failed)} failed; '
           f'{samples} samples in {outcome.elapsed_s:.1f} s')
+    if warned:
+        print(f'warnings: {sum(sum(r.warnings.values()) for r in warned)} in {len(warned)} '
+              f'bag(s) (by kind in {outcome.bags_table})')
     print(f'tables: {outcome.loops_table}, {outcome.bags_table}'
           + ('' if outcome.tables_written else
              ' (kept as they were: no bag replayed, and the failures are not written over '
@@ -378,6 +389,7 @@ def _cmd_recover(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
+    from satphase.core.report import warnings_line
     from satphase.html_report import write_report
     from satphase.io.parameter_file import command_parameters
 
@@ -395,6 +407,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     source = ('a replay (in memory) of' if result.replayed else 'the recorded outputs of')
     print(f'{result.output}: {len(result.figures)} figures ({", ".join(result.figures)}), '
           f'{result.loops} loop(s), from {source} {args.input}')
+    print(f'warnings: {sum(result.warnings.values())}'
+          + (f' ({warnings_line(result.warnings)})' if any(result.warnings.values()) else ''))
     for path in result.pngs:
         print(f'  {path}')
     return 0

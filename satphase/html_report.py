@@ -16,11 +16,11 @@ import html
 import math
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from satphase.core.parameters import PREDICTOR_PARAMETERS, predictor_spec
+from satphase.core.parameters import LAYERS, PREDICTOR_PARAMETERS, predictor_spec
 from satphase.core.progress import Progress, ProgressCallback
 from satphase.core.report import (WARN_ATTITUDE_RESIDUAL, WARN_CLOSURE_GAP, WARN_PHASE_RESIDUAL,
                                   WARNING_TEXT, loop_columns, utc_text)
@@ -62,6 +62,8 @@ class ReportResult:
     figures: list[str]
     loops: int
     replayed: bool
+    #: The WARNs of the run by kind (:data:`satphase.core.report.WARNING_KINDS`).
+    warnings: dict[str, int] = field(default_factory=dict)
 
 
 #: Loop fields that are stamps (ns since the epoch): shown as UTC, raw in ``data-value``.
@@ -169,16 +171,28 @@ _WARN_THRESHOLD_OF = {WARN_CLOSURE_GAP: 'closure_gap_warn',
 
 
 def _parameter_table(parameters: Mapping[str, Any]) -> str:
-    units = {spec.name: spec.unit for spec in PREDICTOR_PARAMETERS}
+    """The parameters used, by layer (estimator, pipeline, then what the replay does not
+    use: the simulation's settings, the node's), each with its unit."""
+    specs = {spec.name: spec for spec in PREDICTOR_PARAMETERS}
+    order = {layer: k for k, layer in enumerate(LAYERS)}
+
+    def key(name: str) -> tuple[int, str]:
+        spec = specs.get(name)
+        return (order[spec.layer] if spec is not None else len(order), name)
+
     rows = []
-    for name in sorted(parameters):
-        unit = units.get(name, '')
+    for name in sorted(parameters, key=key):
+        spec = specs.get(name)
+        layer = spec.layer if spec is not None else 'unknown'
+        if layer not in ('estimator', 'pipeline'):
+            layer += ' (not used by the estimator)'
         rows.append(f'<tr><td class="text">{html.escape(name)}</td>'
                     f'<td class="text">{html.escape(repr(parameters[name]))}</td>'
-                    f'<td class="text">{html.escape(unit)}</td></tr>')
+                    f'<td class="text">{html.escape(spec.unit if spec else "")}</td>'
+                    f'<td class="text">{html.escape(layer)}</td></tr>')
     return ('<table class="header" id="parameters"><thead><tr><th class="text">parameter</th>'
-            '<th class="text">value</th><th class="text">unit</th></tr></thead><tbody>'
-            + ''.join(rows) + '</tbody></table>')
+            '<th class="text">value</th><th class="text">unit</th><th class="text">layer</th>'
+            '</tr></thead><tbody>' + ''.join(rows) + '</tbody></table>')
 
 
 def render_html(run: RunData, figures: list[tuple[ReportFigure, bytes]]) -> str:
@@ -270,4 +284,4 @@ def write_report(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
             if not target.done:
                 target.discard()
     return ReportResult(str(dst), [str(p) for p in png_paths], [f.name for f in figures],
-                        len(run.loops), run.replayed)
+                        len(run.loops), run.replayed, dict(run.warnings))

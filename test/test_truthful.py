@@ -19,11 +19,13 @@ import pytest
 
 from satphase.batch import (BAGS_TABLE, LOOPS_TABLE, discover_inputs, failed_record, plan_jobs,
                             run_batch, run_sequential)
+from satphase.core.pipeline import PipelineEvent
 from satphase.core.report import WARNING_KINDS, utc_text
 from satphase.io import messages as M
 from satphase.io.metadata import parameters_metadata
 from satphase.io.reader import open_bag
 from satphase.io.writer import BagWriter
+from satphase.replay import replay_bag
 from satphase.run_data import load_run
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -338,7 +340,7 @@ def test_batch_typo_exits_2_and_loses_nothing(tmp_path: Path) -> None:
 # ----------------------------------------------------------------------------- terminal
 
 
-def _fast_rigid_bag(path: Path, loops: int = 380) -> None:
+def _fast_rigid_bag(path: Path, loops: int = 380, events: tuple = ()) -> None:
     """Telemetry of a rigid body spinning ten times faster than the ``rigid`` scenario
     (period 2.71 s), 54 samples a loop: ``loops`` loops in a few seconds of replay."""
     moments = (1.0, 2.0, 2.5)
@@ -350,6 +352,10 @@ def _fast_rigid_bag(path: Path, loops: int = 380) -> None:
     with BagWriter(path) as writer:
         writer.add_topic(M.TOPIC_INERTIA, M.TYPE_INERTIA_STAMPED)
         writer.add_metadata('satphase.parameters', parameters_metadata(params))
+        if events:
+            writer.add_topic(M.TOPIC_EVENTS, M.TOPIC_TYPES[M.TOPIC_EVENTS])
+            for event in events:
+                writer.write(M.TOPIC_EVENTS, T0, M.encode_event(T0, event))
         for k in range(samples):
             stamp = T0 + round(k * 1e9 / rate)
             writer.write(M.TOPIC_INERTIA, stamp,
@@ -406,3 +412,26 @@ def test_info_times_are_utc_with_the_raw_ns() -> None:
     line = next(line for line in r.stdout.splitlines() if line.startswith('time:'))
     assert line.startswith('time:     2026-01-01T00:00:00.000000000Z .. 2026-01-01T00:01:00')
     assert f'log times {T0} .. ' in line
+
+
+def test_damage_is_a_warning(tmp_path: Path) -> None:
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(SAMPLE.read_bytes()[:-3000])
+    summary = tmp_path / 's.json'
+    r = satphase('replay', cut, '-o', tmp_path / 'o.mcap', '--summary', summary)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(summary.read_text())
+    assert doc['damage'] and doc['warnings']['damage'] == 1
+    assert 'WARN damage: 1 damaged input' in r.stdout
+    r = satphase('report', tmp_path / 'o.mcap', '-o', tmp_path / 'r.html')
+    assert r.returncode == 0, r.stderr
+    assert 'damage: 1' in r.stdout and 'data-kind="damage"' in (tmp_path / 'r.html').read_text()
+
+
+def test_a_misplaced_event_is_a_warning(tmp_path: Path) -> None:
+    """A reset recorded after a stamp the telemetry never reaches is applied at the end:
+    not where the node made it, and the replay says so."""
+    bag = tmp_path / 'events.mcap'
+    _fast_rigid_bag(bag, loops=3, events=(PipelineEvent('reset', T0 + 10**15, None),))
+    result = replay_bag(bag, tmp_path / 'o.mcap')
+    assert result.events_misplaced == 1 and result.warnings['events_misplaced'] == 1
