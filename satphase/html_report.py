@@ -183,7 +183,7 @@ def _parameter_table(parameters: Mapping[str, Any]) -> str:
     rows = []
     for name in sorted(parameters, key=key):
         spec = specs.get(name)
-        layer = spec.layer if spec is not None else 'unknown'
+        layer: str = spec.layer if spec is not None else 'unknown'
         if layer not in ('estimator', 'pipeline'):
             layer += ' (not used by the estimator)'
         rows.append(f'<tr><td class="text">{html.escape(name)}</td>'
