@@ -1,4 +1,5 @@
-"""``satphase report``: one self-contained HTML file of a run (header, figures, loop table).
+"""``satphase report``: one self-contained HTML file of a run (header, warnings box, figures,
+loop table; the loops with a WARN highlighted in the table and marked on the figures).
 
 The file references nothing outside itself: the figures are PNG ``data:`` URIs, the style
 is inline, there is no script. ``png_dir`` also writes each figure to ``NAME.png`` there.

@@ -17,6 +17,11 @@ the sample stamp and logged at that stamp:
   (DiagnosticArray, per loop whose ends the measurements cover, at the loop end); the
   summary's loops then carry ``theta_measured`` and ``phase_residual``.
 
+Every WARN the run raises is counted by kind (:data:`satphase.core.report.WARNING_KINDS`:
+closure gap, formula check, phase residual, attitude residual, misplaced events, damage):
+``ReplayResult.warnings``, the summary's ``warnings``, the output's ``satphase.replay``
+metadata.
+
 Parameters, later overriding earlier: those stored in the bag, a ROS 2 parameter file, then
 ``name:=value`` overrides (:func:`satphase.io.parameter_file.resolve_parameters`).
 
@@ -170,6 +175,7 @@ class ReplayResult:
             'rejected': self.rejected,
             'rejections': dict(sorted(self.rejections.items())),
             'warnings': dict(self.warnings),
+            'warn_thresholds': dict(self.thresholds),
             'loops': [loop.to_dict() for loop in self.loops],
             'input': self.input,
             'output': self.output,

@@ -170,6 +170,8 @@ def test_warnings_are_counted_in_the_summary_and_on_the_terminal(anomaly: Path) 
     summary = json.loads((anomaly / 'summary.json').read_text())
     assert summary['warnings'] == ANOMALY_WARNINGS
     assert list(summary['warnings']) == list(WARNING_KINDS)
+    assert summary['warn_thresholds'] == {'closure_gap_warn': 1e-3, 'phase_residual_warn': 1e-3,
+                                          'attitude_residual_warn': 1e-3}
     # Every loop, with its check, in the summary.
     assert all(loop['phase_residual'] is not None for loop in summary['loops'])
     text = (anomaly / 'replay.txt').read_text()
@@ -390,7 +392,7 @@ def test_a_380_loop_replay_fits_a_terminal(tmp_path: Path) -> None:
 
 
 def test_every_subcommand_has_a_description() -> None:
-    for command in ('replay', 'batch', 'recover', 'report', 'info'):
+    for command in ('simulate', 'replay', 'batch', 'recover', 'report', 'info'):
         r = satphase(command, '--help')
         assert r.returncode == 0, r.stderr
         # argparse prints the description between the usage and the options.
