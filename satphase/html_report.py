@@ -158,7 +158,8 @@ def _warnings_box(run: RunData) -> str:
         if threshold is not None:
             text += f' ({threshold} = {run.thresholds[threshold]:g} rad)'
         if loops:
-            text += '; loops ' + ', '.join(loops)
+            text += '; loops ' + ', '.join(loops[:_BOX_LOOPS]) + (
+                f', ... ({len(loops)} in all)' if len(loops) > _BOX_LOOPS else '')
         items.append(f'<li data-kind="{kind}"><b>{html.escape(kind)}</b>: '
                      f'{html.escape(text)}</li>')
     return (f'<div class="warnings" id="warnings"><h2>Warnings: {run.warned}</h2><ul>'
@@ -166,6 +167,8 @@ def _warnings_box(run: RunData) -> str:
             'the loop table and marked on the figures.</div></div>')
 
 
+#: Loops named per kind in the warnings box at most (all are marked in the table).
+_BOX_LOOPS = 30
 _WARN_THRESHOLD_OF = {WARN_CLOSURE_GAP: 'closure_gap_warn',
                       WARN_PHASE_RESIDUAL: 'phase_residual_warn',
                       WARN_ATTITUDE_RESIDUAL: 'attitude_residual_warn'}
