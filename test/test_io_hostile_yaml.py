@@ -197,7 +197,7 @@ def test_parameter_file_floats_and_limits(tmp_path: Path) -> None:
     path.write_bytes(b'/**:\n  ros__parameters:\n    body_frame_id: \xff\n')
     with pytest.raises(ParameterError) as info:
         load_parameter_file(path)
-    assert str(info.value) == (f"parameter '{path}': not UTF-8 text: byte 0xff at offset 43")
+    assert str(info.value) == (f'parameter file {path}: not UTF-8 text: byte 0xff at offset 43')
     path.write_text('/**:\n  ros__parameters:\n    body_frame_id: ' + 'b' * 100 + '\n')
     with pytest.raises(ParameterError, match='more than the maximum 100'):
         load_parameter_file(path, limits=ReadLimits(max_yaml_size=100))
