@@ -10,8 +10,9 @@ import yaml
 from rclpy.parameter import parameter_dict_from_yaml_file, parameter_value_to_python
 
 from satphase.core.config import ESTIMATOR_NAMES, EstimatorConfig, validate_parameters
-from satphase.core.parameters import (PREDICTOR_PARAMETERS, SIMULATOR_PARAMETERS, check_names,
-                                      defaults, predictor_spec)
+from satphase.core.parameters import (NODE_NAME, PREDICTOR_PARAMETERS, SIMULATOR_NODE_NAME,
+                                      SIMULATOR_PARAMETERS, check_names, check_node_names,
+                                      defaults, names_of, predictor_spec)
 from satphase.errors import ParameterError
 from satphase.io.parameter_file import load_parameter_file
 from satphase.nodes.node_parameters import RECORDED_NAMES, descriptor
@@ -80,6 +81,25 @@ def test_unknown_names_are_refused_and_layers_accepted():
         check_names({'integratr': 'dop853'})
     # Node, simulation and rclpy's own names are accepted (one file serves node and replay).
     check_names({'qos_depth': 5, 'scenario': 'rigid', 'rate': 20.0, 'use_sim_time': False})
+
+
+def test_node_overrides_are_checked_against_the_table():
+    layers = ('estimator', 'pipeline', 'node')
+    # Every name of the node's layers and rclpy's own pass.
+    check_node_names(names_of(*layers) + ('use_sim_time', 'start_type_description_service'),
+                     NODE_NAME, PREDICTOR_PARAMETERS, layers)
+    check_node_names(names_of('node', table=SIMULATOR_PARAMETERS) + ('use_sim_time',),
+                     SIMULATOR_NODE_NAME, SIMULATOR_PARAMETERS, ('node',))
+    with pytest.raises(ParameterError, match="'integration_tolerence': not a parameter of "
+                       "attitude_predictor .did you mean 'integration_tolerance'.*also unknown: "
+                       "zzz"):
+        check_node_names(['qos_depth', 'integration_tolerence', 'zzz'], NODE_NAME,
+                         PREDICTOR_PARAMETERS, layers)
+    # The other node's names (and the predictor's simulation layer) say whose they are.
+    with pytest.raises(ParameterError, match="'scenario'.*a parameter of telemetry_simulator"):
+        check_node_names(['scenario'], NODE_NAME, PREDICTOR_PARAMETERS, layers)
+    with pytest.raises(ParameterError, match="'max_substeps'.*a parameter of attitude_predictor"):
+        check_node_names(['max_substeps'], SIMULATOR_NODE_NAME, SIMULATOR_PARAMETERS, ('node',))
 
 
 # --------------------------------------------------------------------------- parameter files

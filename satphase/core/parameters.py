@@ -35,8 +35,9 @@ from satphase.errors import ParameterError
 
 __all__ = [
     'KINDS', 'LAYERS', 'MEASURED_SIMULATION_NAMES', 'NODE_NAME', 'PAIRED_INITIAL_STATE',
-    'PREDICTOR_PARAMETERS', 'SIMULATOR_NODE_NAME', 'SIMULATOR_PARAMETERS', 'TOLERATED_NAMES',
-    'Kind', 'Layer', 'ParameterSpec', 'check_names', 'closest_name', 'defaults', 'names_of', 'predictor_spec',
+    'PREDICTOR_PARAMETERS', 'ROS_NAMES', 'SIMULATOR_NODE_NAME', 'SIMULATOR_PARAMETERS',
+    'TOLERATED_NAMES', 'Kind', 'Layer', 'ParameterSpec', 'check_names', 'check_node_names',
+    'closest_name', 'defaults', 'names_of', 'predictor_spec',
 ]
 
 Kind = Literal['double', 'integer', 'string', 'bool', 'double_array']
@@ -354,6 +355,35 @@ def closest_name(name: str, names: Sequence[str]) -> str | None:
     """The one of ``names`` closest to a misspelled ``name`` (None if none is close)."""
     close = difflib.get_close_matches(name, names, n=1, cutoff=0.6)
     return close[0] if close else None
+
+
+#: rclpy's own parameters, declared on every node (so any node accepts them).
+ROS_NAMES: Final = names_of('ros')
+
+
+def check_node_names(names: Sequence[str], node: str, table: Sequence[ParameterSpec],
+                     layers: Sequence[Layer]) -> None:
+    """ParameterError naming the first of ``names`` (a node's parameter overrides) that is
+    neither one of ``table``'s parameters of ``layers`` nor one of rclpy's own
+    (:data:`ROS_NAMES`), with the closest valid name; the others unknown are listed too."""
+    valid = names_of(*layers, table=table) + ROS_NAMES
+    unknown = [name for name in names if name not in valid]
+    if not unknown:
+        return
+    name = unknown[0]
+    owners = [owner for owner, names_there in (
+        (NODE_NAME, names_of('estimator', 'pipeline', 'node')),
+        (SIMULATOR_NODE_NAME, names_of('node', table=SIMULATOR_PARAMETERS)))
+        if name in names_there and owner != node]
+    close = closest_name(name, valid)
+    if owners:
+        hint = f'it is a parameter of {owners[0]}'
+    elif close is not None:
+        hint = f"did you mean '{close}'?"
+    else:
+        hint = f"its parameters: {', '.join(valid)}"
+    also = f"; also unknown: {', '.join(unknown[1:])}" if len(unknown) > 1 else ''
+    raise ParameterError(name, f'not a parameter of {node} ({hint}){also}')
 
 
 def check_names(parameters: Mapping[str, Any]) -> None:

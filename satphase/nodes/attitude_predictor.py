@@ -272,9 +272,14 @@ class AttitudePredictor(Node):
         # the recorder's work never delays a subscriber.
         if not self._closing:
             everything = rec is None or len(listened) == len(STATE_TOPICS)
-            for topic, _stamp, data in outputs:
-                if everything or topic in listened or topic not in STATE_TOPICS:
-                    publishers[topic].publish(data)
+            try:
+                for topic, _stamp, data in outputs:
+                    if everything or topic in listened or topic not in STATE_TOPICS:
+                        publishers[topic].publish(data)
+            except Exception:   # noqa: BLE001 - a signal shut the context down: record on
+                if rclpy.ok(context=self.context):
+                    raise
+                self._closing = True
         if rec is not None:
             for topic, _stamp, data in outputs:
                 rec.write(topic, now, data)
@@ -288,6 +293,8 @@ class AttitudePredictor(Node):
 
     def _callback_failed(self, what: str, err: Exception) -> None:
         self._callback_errors += 1
+        if not rclpy.ok(context=self.context):
+            return   # a signal shut the context down under the callback: not its failure
         self.get_logger().error(f'{what} callback failed ({type(err).__name__}: {err}); '
                                 f'{self._callback_errors} failure(s) so far',
                                 throttle_duration_sec=1.0)

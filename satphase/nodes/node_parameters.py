@@ -1,8 +1,15 @@
 """ROS parameter declarations made from the parameter table (:mod:`satphase.core.parameters`).
 
 The table is the one place a parameter is defined; this module only turns its entries into
-``ParameterDescriptor`` s, declares them on a node, and converts rclpy values back to plain
-Python values.
+``ParameterDescriptor`` s, declares them on a node, refuses overrides (``-p``,
+``--params-file``) of names the table does not give the node, and converts rclpy values back
+to plain Python values.
+
+The overrides a node was started with are read from ``Node._parameter_overrides``: rclpy 7.1
+has no public accessor of them (rclcpp has ``get_parameter_overrides()``) and ignores an
+override of a name never declared. Its public alternative,
+``automatically_declare_parameters_from_overrides``, cannot declare an unset value (the
+shipped ``angular_momentum: []`` stops the node with a ValueError), so it is not used.
 """
 
 from __future__ import annotations
@@ -16,7 +23,8 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from satphase.core.parameters import PREDICTOR_PARAMETERS, ParameterSpec, names_of
+from satphase.core.parameters import (PREDICTOR_PARAMETERS, Layer, ParameterSpec,
+                                      check_node_names, names_of)
 
 __all__ = ['RECORDED_NAMES', 'declare_parameters', 'descriptor', 'recorded_parameters',
            'to_plain']
@@ -60,15 +68,19 @@ def to_plain(name: str, value: Any) -> Any:
 
 
 def declare_parameters(node: Node, table: Sequence[ParameterSpec] = PREDICTOR_PARAMETERS,
-                       layers: Sequence[str] = ('estimator', 'pipeline', 'node')
+                       layers: Sequence[Layer] = ('estimator', 'pipeline', 'node')
                        ) -> dict[str, Any]:
     """Declare ``table``'s parameters of ``layers`` on ``node``; their plain values.
 
     An unset array default (``[]``) is declared as an unset DOUBLE_ARRAY (rcl cannot type an
-    empty list). Raises :class:`satphase.errors.ParameterError` naming the parameter.
+    empty list). An override (``-p``, ``--params-file``) of any other name than these and
+    rclpy's own is refused. Raises :class:`satphase.errors.ParameterError` naming the
+    parameter (an unknown one with the closest valid name).
     """
     from satphase.errors import ParameterError
 
+    overrides = node._parameter_overrides   # no public accessor (see the module's docstring)
+    check_node_names(list(overrides), node.get_name(), table, layers)
     values: dict[str, Any] = {}
     for spec in table:
         if spec.layer not in layers:

@@ -45,6 +45,8 @@ class TelemetrySimulator(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         self.startup_error: str | None = None
+        self.stopped = False     # by a signal, before the last sample
+        self.sent = 0
         try:
             self.values = self._declare()
             self._prepare()
@@ -109,12 +111,20 @@ class TelemetrySimulator(Node):
         self.measurements = simulated_measurements(self.scenario, start_ns,
                                                    float(v['duration']), v)
 
+    def _telemetry_publishers(self) -> list[Any]:
+        return [p for p in (self.pub_inertia, self.pub_momentum, self.pub_measured)
+                if p is not None]
+
+    @property
+    def telemetry_topics(self) -> list[str]:
+        """The topics :meth:`wait_for_subscribers` counts the subscribers of."""
+        return [p.topic_name for p in self._telemetry_publishers()]
+
     def wait_for_subscribers(self) -> bool:
         """Wait (bounded) for min_subscribers on each telemetry topic; False on timeout."""
         deadline = time.monotonic() + float(self.values['wait_for_subscribers'])
         need = int(self.values['min_subscribers'])
-        pubs = [p for p in (self.pub_inertia, self.pub_momentum, self.pub_measured)
-                if p is not None]
+        pubs = self._telemetry_publishers()
         while any(p.get_subscription_count() < need for p in pubs):
             if time.monotonic() >= deadline or not rclpy.ok(context=self.context):
                 return False
@@ -123,7 +133,20 @@ class TelemetrySimulator(Node):
         return True
 
     def run(self) -> int:
-        """Publish every sample, paced by ``speed``; returns the number published."""
+        """Publish every sample, paced by ``speed``; returns the number published.
+
+        A SIGINT or SIGTERM (rclpy's handlers shut the context down, at any point, even
+        between the check and a publish) ends it early with :attr:`stopped` set.
+        """
+        try:
+            return self._publish_all()
+        except Exception:   # noqa: BLE001 - a publish on the context a signal shut down
+            if rclpy.ok(context=self.context):
+                raise
+            self.stopped = True
+            return self.sent
+
+    def _publish_all(self) -> int:
         v = self.values
         speed = float(v['speed'])
         paced = 0.0 < speed < _AS_FAST_AS_POSSIBLE
@@ -135,10 +158,11 @@ class TelemetrySimulator(Node):
         next_measurement = 0
         t0 = time.monotonic()
         start_ns = self.start_ns
-        sent = 0
+        self.sent = 0
         for k, sample in enumerate(self.samples):
             if not rclpy.ok(context=self.context):
-                break
+                self.stopped = True
+                return self.sent
             if paced:
                 due = t0 + (sample.stamp_ns - start_ns) * 1e-9 / speed
                 delay = due - time.monotonic()
@@ -158,8 +182,8 @@ class TelemetrySimulator(Node):
                 stamp, quaternion = measurements[next_measurement]
                 pub_a.publish(encode_quaternion_stamped(stamp, inertial, quaternion))
                 next_measurement += 1
-            sent += 1
-        if pub_a is not None and rclpy.ok(context=self.context):
+            self.sent += 1
+        if pub_a is not None:
             for stamp, quaternion in measurements[next_measurement:]:
                 pub_a.publish(encode_quaternion_stamped(stamp, inertial, quaternion))
         linger = float(v['linger'])
@@ -168,7 +192,7 @@ class TelemetrySimulator(Node):
             self._wait_acked(timeout=linger)
         elif linger > 0:
             time.sleep(linger)
-        return sent
+        return self.sent
 
     def _wait_acked(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -190,14 +214,20 @@ def main(args: list[str] | None = None) -> int:
         else:
             log = node.get_logger()
             v = node.values
-            if float(v['wait_for_subscribers']) > 0 and not node.wait_for_subscribers():
-                log.warning(f"fewer than {v['min_subscribers']} subscriber(s) on the telemetry "
-                            f"topics after {v['wait_for_subscribers']} s; publishing anyway")
-            log.info(f"scenario {v['scenario']!r}: {len(node.samples)} samples at "
-                     f"{v['rate']} Hz from stamp {node.start_ns} ns, speed {v['speed']}"
-                     + (', with truth' if node.truth else ''))
-            sent = node.run()
-            log.info(f'done: {sent} samples published')
+            wait = float(v['wait_for_subscribers'])
+            if wait > 0 and int(v['min_subscribers']) > 0:
+                log.info(f"waiting up to {wait:g} s for {v['min_subscribers']} subscriber(s) "
+                         f"on {', '.join(node.telemetry_topics)} (min_subscribers)")
+                if not node.wait_for_subscribers() and rclpy.ok(context=node.context):
+                    log.warning(f"fewer than {v['min_subscribers']} subscriber(s) on the "
+                                f'telemetry topics after {wait:g} s; publishing anyway')
+            if rclpy.ok(context=node.context):
+                log.info(f"scenario {v['scenario']!r}: {len(node.samples)} samples at "
+                         f"{v['rate']} Hz from stamp {node.start_ns} ns, speed {v['speed']}"
+                         + (', with truth' if node.truth else ''))
+                sent = node.run()
+                if not node.stopped:   # (stopped: the context is down, rosout with it)
+                    log.info(f'done: {sent} samples published')
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
