@@ -93,6 +93,48 @@ def _add_quiet_option(parser: argparse.ArgumentParser) -> None:
                         help='no progress bar (it is drawn only when stderr is a terminal)')
 
 
+class _ScenarioHelpAction(argparse.Action):
+    """``simulate --help``: the help and the scenario table (imported only when asked: the
+    scenarios load scipy)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        parser.print_help()
+        print('\n' + _scenario_help())
+        parser.exit()
+
+
+def _scenario_help() -> str:
+    """The scenarios, each with its default duration, description and settings (defaults),
+    then the measured-attitude settings: from the scenario and parameter tables."""
+    import textwrap
+
+    from satphase.core.parameters import MEASURED_SIMULATION_NAMES, SIMULATOR_PARAMETERS
+    from satphase.core.scenarios import SCENARIO_NAMES, scenario_class, scenario_settings
+
+    def settings_lines(settings: dict[str, Any]) -> list[str]:
+        lines = ['     ']
+        for name, value in settings.items():
+            text = f'{name}={value}'.replace(', ', ',')
+            if len(lines[-1]) + 2 + len(text) > 96 and lines[-1].strip():
+                lines.append('     ')
+            lines[-1] += '  ' + text
+        return lines
+
+    lines = ["scenarios (-p NAME:=VALUE sets a setting; --duration defaults to the scenario's):"]
+    for name in SCENARIO_NAMES:
+        cls = scenario_class(name)
+        lines += textwrap.wrap(f'{name} ({cls.default_duration:g} s by default): '
+                               f'{cls.description}', 98, initial_indent='  ',
+                               subsequent_indent='       ')
+        lines += settings_lines(scenario_settings(name))
+    measured = {spec.name: spec.default for spec in SIMULATOR_PARAMETERS
+                if spec.name in MEASURED_SIMULATION_NAMES}
+    lines.append('measured attitude, any scenario (-p; off at rate 0):')
+    lines += settings_lines(measured)
+    return '\n'.join(lines)
+
+
 def _build_parser(load_node_command: str | None = None
                   ) -> tuple[argparse.ArgumentParser, ModuleType | None]:
     parser = argparse.ArgumentParser(
@@ -107,10 +149,14 @@ def _build_parser(load_node_command: str | None = None
 
     p = sub.add_parser('simulate', help='write a simulated telemetry bag for a scenario',
                        description='Write a simulated telemetry bag (inertia, internal '
-                                   'momentum, truth attitude) for a deformation scenario.')
-    p.add_argument('scenario', help='scenario name (see satphase.core.scenarios)')
+                                   'momentum, truth attitude) for a deformation scenario.',
+                       add_help=False)
+    p.add_argument('-h', '--help', action=_ScenarioHelpAction, nargs=0,
+                   help='show this help, with the scenarios and their settings, and exit')
+    p.add_argument('scenario', help='scenario name (listed below)')
     p.add_argument('-o', '--output', required=True, help='output .mcap file')
-    p.add_argument('--duration', type=float, default=120.0, help='seconds (default 120)')
+    p.add_argument('--duration', type=float, default=None,
+                   help="seconds (default or 0: the scenario's, listed below: two loops or more)")
     p.add_argument('--rate', type=float, default=20.0, help='telemetry rate, Hz (default 20)')
     p.add_argument('--compression', choices=('zstd', 'lz4', 'none'), default='zstd')
     _add_param_option(p, 'scenario setting override')

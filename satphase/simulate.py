@@ -18,14 +18,14 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any, Final
 
 from satphase.core.parameters import MEASURED_SIMULATION_NAMES, SIMULATOR_PARAMETERS
-from satphase.core.progress import Progress, ProgressCallback, batched_progress
+from satphase.core.progress import ProgressCallback, batched_progress
 from satphase.core.scenarios import (SIMULATION_EPOCH_NS, Scenario, make_scenario,
-                                     measured_attitudes)
+                                     measured_attitude_blocks, sample_count, sample_stamps)
 from satphase.core.types import Quaternion
 from satphase.errors import SatphaseError
 from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_MEASURED_ATTITUDE,
@@ -35,7 +35,7 @@ from satphase.io.metadata import PARAMETERS_METADATA_NAME, parameters_metadata
 from satphase.io.writer import BagWriter
 
 __all__ = ['SIMULATION_EPOCH_NS', 'SimulationResult', 'measured_settings', 'simulate_bag',
-           'simulated_measurements']
+           'simulated_measurement_blocks', 'simulated_measurements']
 
 #: Metadata record of the scenario's settings.
 SCENARIO_METADATA_NAME: Final = 'satphase.scenario'
@@ -52,41 +52,36 @@ class SimulationResult:
     duration: float
 
 
-def _truth_progress(progress: ProgressCallback, span: float) -> Callable[[float], None]:
-    """The truth integration's hook (model time reached, s) as stage ``'truth'``."""
-    def report(t: float) -> None:
-        progress(Progress('truth', t, span, 's'))
-    return report
-
-
 def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
-                 duration: float = 120.0, rate: float = 20.0,
+                 duration: float | None = None, rate: float = 20.0,
                  overrides: Mapping[str, Any] | None = None, compression: str = 'zstd',
                  overwrite: bool = False, progress: ProgressCallback | None = None
                  ) -> SimulationResult:
-    """Write ``duration`` s of ``scenario_name`` at ``rate`` Hz to ``out_path``.
+    """Write ``duration`` s (None: the scenario's ``default_duration``) of ``scenario_name``
+    at ``rate`` Hz to ``out_path``.
 
-    ``overrides``: scenario settings, and the measured-attitude simulator parameters
-    (:data:`~satphase.core.parameters.MEASURED_SIMULATION_NAMES`). ``progress``: called in
-    stage ``'truth'`` (model seconds integrated) then ``'write'`` (samples written, once per
-    batch). Raises :class:`SatphaseError` subclasses.
+    Streamed: samples, truth and measurements are made a block at a time as they are written
+    (memory flat in the duration). ``overrides``: scenario settings, and the measured-attitude
+    simulator parameters (:data:`~satphase.core.parameters.MEASURED_SIMULATION_NAMES`).
+    ``progress``: called in stage ``'write'`` (samples made and written, once per batch).
+    Raises :class:`SatphaseError` subclasses.
     """
-    if not (math.isfinite(duration) and duration >= 0):
+    if duration is not None and not (math.isfinite(duration) and duration >= 0):
         raise SatphaseError(f'--duration must be a finite number >= 0, got {duration}')
     if not (math.isfinite(rate) and rate > 0):
         raise SatphaseError(f'--rate must be a finite number > 0, got {rate}')
     settings_in = dict(overrides or {})
     measured = measured_settings(settings_in)
     scenario = make_scenario(scenario_name, settings_in)
-    samples = scenario.sample(duration, rate, SIMULATION_EPOCH_NS)
-    span = (samples[-1].stamp_ns - samples[0].stamp_ns) * 1e-9 if samples else 0.0
-    truth_progress = None if progress is None else _truth_progress(progress, span)
-    if truth_progress is not None:
-        truth_progress(0.0)
-    truth = scenario.truth([s.stamp_ns for s in samples], progress=truth_progress)
-    if truth_progress is not None:
-        truth_progress(span)
-    measurements = simulated_measurements(scenario, SIMULATION_EPOCH_NS, duration, measured)
+    duration = scenario.run_duration(duration)
+    count = sample_count(duration, rate)
+    start = SIMULATION_EPOCH_NS
+    samples = (s for block in scenario.sample_blocks(duration, rate, start) for s in block)
+    truth = (state for block in scenario.truth_blocks(
+        sample_stamps(count, rate, start), start + round((count - 1) * 1e9 / rate))
+        for state in block)
+    measurements = (m for block in simulated_measurement_blocks(
+        scenario, start, duration, measured) for m in block)
     params: dict[str, Any] = dict(scenario.estimator_parameters())
     params.update(scenario=scenario_name, rate=rate, duration=duration)
     mass = float(getattr(scenario, 'mass', 1.0))
@@ -94,7 +89,7 @@ def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
     with BagWriter(out_path, overwrite=overwrite, compression=compression,
                    flush_interval_s=None, atomic=True) as w:
         topics = [TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE]
-        if measurements:
+        if float(measured['measured_attitude_rate']) > 0.0:
             topics.append(TOPIC_MEASURED_ATTITUDE)
         for topic in topics:
             w.add_topic(topic, TOPIC_TYPES[topic])
@@ -103,28 +98,29 @@ def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
         if isinstance(settings, dict):
             w.add_metadata(SCENARIO_METADATA_NAME, {
                 'name': scenario_name, **parameters_metadata(settings),
-                **(parameters_metadata(measured) if measurements else {})})
+                **(parameters_metadata(measured) if TOPIC_MEASURED_ATTITUDE in topics
+                   else {})})
         zero = (0.0, 0.0, 0.0)
-        pending = iter(measurements)
-        measurement = next(pending, None)
+        write = w.write
+        measurement = next(measurements, None)
         for sample, state in batched_progress(zip(samples, truth), progress, 'write',
-                                              total=len(samples), unit='sample'):
+                                              total=count, unit='sample'):
             stamp = sample.stamp_ns
             while measurement is not None and measurement[0] <= stamp:
-                w.write(TOPIC_MEASURED_ATTITUDE, measurement[0], encode_quaternion_stamped(
+                write(TOPIC_MEASURED_ATTITUDE, measurement[0], encode_quaternion_stamped(
                     measurement[0], 'inertial', measurement[1]))
-                measurement = next(pending, None)
-            w.write(TOPIC_INERTIA, stamp,
-                    encode_inertia_stamped(stamp, 'body', mass, zero, sample.inertia))
-            w.write(TOPIC_INTERNAL_MOMENTUM, stamp,
-                    encode_vector3_stamped(stamp, 'body', sample.internal_momentum))
-            w.write(TOPIC_TRUTH_ATTITUDE, stamp,
-                    encode_quaternion_stamped(stamp, 'inertial', state.attitude))
+                measurement = next(measurements, None)
+            write(TOPIC_INERTIA, stamp,
+                  encode_inertia_stamped(stamp, 'body', mass, zero, sample.inertia))
+            write(TOPIC_INTERNAL_MOMENTUM, stamp,
+                  encode_vector3_stamped(stamp, 'body', sample.internal_momentum))
+            write(TOPIC_TRUTH_ATTITUDE, stamp,
+                  encode_quaternion_stamped(stamp, 'inertial', state.attitude))
         while measurement is not None:
-            w.write(TOPIC_MEASURED_ATTITUDE, measurement[0], encode_quaternion_stamped(
+            write(TOPIC_MEASURED_ATTITUDE, measurement[0], encode_quaternion_stamped(
                 measurement[0], 'inertial', measurement[1]))
-            measurement = next(pending, None)
-    return SimulationResult(str(out_path), scenario_name, len(samples), rate, duration)
+            measurement = next(measurements, None)
+    return SimulationResult(str(out_path), scenario_name, count, rate, duration)
 
 
 def measured_settings(overrides: dict[str, Any]) -> dict[str, Any]:
@@ -143,11 +139,19 @@ def simulated_measurements(scenario: Scenario, start_ns: int, duration: float,
                            settings: Mapping[str, Any]) -> list[tuple[int, Quaternion]]:
     """The measured attitudes ``settings`` (see :func:`measured_settings`) ask for (none at
     rate 0)."""
+    return [m for block in simulated_measurement_blocks(scenario, start_ns, duration, settings)
+            for m in block]
+
+
+def simulated_measurement_blocks(scenario: Scenario, start_ns: int, duration: float,
+                                 settings: Mapping[str, Any]
+                                 ) -> Iterator[list[tuple[int, Quaternion]]]:
+    """:func:`simulated_measurements` a block at a time (memory flat in the duration)."""
     rate = float(settings['measured_attitude_rate'])
     if rate <= 0.0:
-        return []
-    return measured_attitudes(scenario, start_ns, duration, rate,
-                              noise=float(settings['measured_attitude_noise']),
-                              bias=tuple(settings['measured_attitude_bias']),
-                              seed=int(settings['measured_attitude_seed']),
-                              anomaly_stop_time=float(settings['anomaly_stop_time']))
+        return iter(())
+    return measured_attitude_blocks(scenario, start_ns, duration, rate,
+                                    noise=float(settings['measured_attitude_noise']),
+                                    bias=tuple(settings['measured_attitude_bias']),
+                                    seed=int(settings['measured_attitude_seed']),
+                                    anomaly_stop_time=float(settings['anomaly_stop_time']))

@@ -117,7 +117,7 @@ def test_simulate_recover_report_show_bars(tmp_path):
     code, _out, terminal = _run_on_pty(_cli('simulate', 'antenna_axis3', '-o', str(bag),
                                             '--duration', '10'))
     assert code == 0, terminal
-    assert 'simulate truth: 100%' in terminal and 'simulate write: 100%' in terminal
+    assert 'simulate write: 100%' in terminal    # (the truth is made as it is written)
     assert 'sample/s' in terminal
     code, _out, terminal = _run_on_pty(_cli('recover', str(bag), '-o', str(tmp_path / 'r.mcap')))
     assert code == 0, terminal

@@ -270,7 +270,9 @@ SIMULATOR_PARAMETERS: Final[tuple[ParameterSpec, ...]] = (
           read_only=True),
     _spec('rate', 'double', 100.0, 'Hz', 'node', 'Telemetry sample rate, Hz.',
           low=1e-3, high=1e6, read_only=True),
-    _spec('duration', 'double', 10.0, 's', 'node', 'Scenario time span to publish, s.',
+    _spec('duration', 'double', 0.0, 's', 'node',
+          "Scenario time span to publish, s (0 = the scenario's default_duration, "
+          'satphase.core.scenarios: at least two full loops).',
           low=0.0, high=1e7, read_only=True),
     _spec('speed', 'double', 1.0, '', 'node',
           'Playback speed factor: 1 = real time, N = N x faster, 0 = as fast as possible.',
@@ -291,11 +293,12 @@ SIMULATOR_PARAMETERS: Final[tuple[ParameterSpec, ...]] = (
     _spec('qos_reliability', 'string', 'reliable', '', 'node',
           "'reliable' or 'best_effort'.", choices=('reliable', 'best_effort'), read_only=True),
     _spec('wait_for_subscribers', 'double', 10.0, 's', 'node',
-          'Wait up to this long, s, for a subscriber on /satphase/inertia before publishing '
-          '(0 = do not wait).', low=0.0, high=3600.0, read_only=True),
+          'Wait up to this long, s, for min_subscribers on each telemetry topic before '
+          'publishing (0 = do not wait).', low=0.0, high=3600.0, read_only=True),
     _spec('min_subscribers', 'integer', 1, '', 'node',
-          'Subscribers each telemetry topic must have before publishing starts (e.g. 2 for a '
-          'predictor and a recorder); waits at most wait_for_subscribers.',
+          'Subscribers each telemetry topic (/satphase/inertia, /satphase/internal_momentum, '
+          '/satphase/measured_attitude) must have before publishing starts: 2 for a predictor '
+          'and a recorder, so both get the first sample; waits at most wait_for_subscribers.',
           low=0, high=1000, read_only=True),
     _spec('linger', 'double', 1.0, 's', 'node',
           'Time, s, to stay up after the last sample so reliable subscribers get everything.',

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence, cast
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,7 +39,24 @@ DEFAULT_SCENARIO = 'antenna_axis3'
 #: Progress reports of :meth:`Scenario.truth` over its time span.
 TRUTH_PROGRESS_STEPS = 100
 
+#: Samples per block of :meth:`Scenario.sample_blocks`.
+SAMPLE_BLOCK = 4096
+
 _BASE_MOMENTS = (1.0, 2.0, 2.5)
+
+
+def sample_count(duration: float, rate: float, what: str = '') -> int:
+    """Samples in ``duration`` s at ``rate`` Hz, both ends included (ScenarioError if
+    ``rate`` <= 0 or ``duration`` < 0)."""
+    if not (rate > 0 and duration >= 0 and math.isfinite(rate) and math.isfinite(duration)):
+        raise ScenarioError(f'{what}rate must be > 0 and duration >= 0')
+    return int(math.floor(duration * rate + 1e-9)) + 1
+
+
+def sample_stamps(count: int, rate: float, start_ns: int, first: int = 0) -> Iterator[int]:
+    """Stamps ``first`` .. ``count - 1`` of a run at ``rate`` Hz from ``start_ns``: exact
+    integer ns, ``start_ns + round(k * 1e9 / rate)``."""
+    return (start_ns + round(k * 1e9 / rate) for k in range(first, count))
 
 
 def _smoothstep(t: NDArray[np.float64], center: float, width: float) -> NDArray[np.float64]:
@@ -60,11 +77,17 @@ class ExactLoop:
 
 
 class Scenario:
-    """A deformation model. Subclasses define ``defaults`` and the two model functions."""
+    """A deformation model. Subclasses define ``defaults`` and the two model functions.
+
+    ``default_duration``: the span, s, simulated when none is given (``satphase simulate``,
+    the simulator node's ``duration: 0``): at least two full loops with the default settings
+    (tested), and the deformation's main part.
+    """
 
     name = ''
     description = ''
     defaults: dict[str, Any] = {}
+    default_duration: float = 120.0
 
     def __init__(self, overrides: Mapping[str, Any] | None = None) -> None:
         settings: dict[str, Any] = {'initial_attitude': [0.0, 0.0, 0.0, 1.0],
@@ -111,6 +134,10 @@ class Scenario:
         lo = self.internal_momentum(times)[0]
         return inertia6(self.inertia(times)[0]), (float(lo[0]), float(lo[1]), float(lo[2]))
 
+    def run_duration(self, duration: float | None) -> float:
+        """``duration``, s, or the scenario's ``default_duration`` for None or 0."""
+        return duration if duration else self.default_duration
+
     def estimator_parameters(self) -> dict[str, Any]:
         """The initial-state parameters the estimator needs for this scenario."""
         return {'initial_attitude': list(self.settings['initial_attitude']),
@@ -120,17 +147,22 @@ class Scenario:
     def sample(self, duration: float, rate: float, start_ns: int = SIMULATION_EPOCH_NS
                ) -> list[TelemetrySample]:
         """Telemetry at ``rate`` Hz for ``duration`` s; stamps exact integer ns."""
-        if not (rate > 0 and duration >= 0 and math.isfinite(rate) and math.isfinite(duration)):
-            raise ScenarioError('rate must be > 0 and duration >= 0')
-        count = int(math.floor(duration * rate + 1e-9)) + 1
-        offsets = [round(k * 1e9 / rate) for k in range(count)]
-        times = np.array(offsets, dtype=float) * 1e-9
-        inertia = self.inertia(times)
-        internal = self.internal_momentum(times)
-        return [TelemetrySample(start_ns + off, inertia6(inertia[k]),
-                                (float(internal[k, 0]), float(internal[k, 1]),
-                                 float(internal[k, 2])))
-                for k, off in enumerate(offsets)]
+        return [s for block in self.sample_blocks(duration, rate, start_ns) for s in block]
+
+    def sample_blocks(self, duration: float, rate: float, start_ns: int = SIMULATION_EPOCH_NS,
+                      block: int = SAMPLE_BLOCK) -> Iterator[list[TelemetrySample]]:
+        """:meth:`sample`'s samples, ``block`` at a time (memory flat in the duration)."""
+        count = sample_count(duration, rate)
+        for first in range(0, count, block):
+            offsets = [stamp - start_ns for stamp in
+                       sample_stamps(min(count, first + block), rate, start_ns, first)]
+            times = np.array(offsets, dtype=float) * 1e-9
+            inertia = self.inertia(times)
+            internal = self.internal_momentum(times)
+            yield [TelemetrySample(start_ns + off, inertia6(inertia[k]),
+                                   (float(internal[k, 0]), float(internal[k, 1]),
+                                    float(internal[k, 2])))
+                   for k, off in enumerate(offsets)]
 
     def initial_momentum(self) -> NDArray[np.float64]:
         """Pi(0) = I(0) omega0 + L_o(0), body frame."""
@@ -149,36 +181,66 @@ class Scenario:
         stamps = list(stamps_ns)
         if not stamps:
             return []
-        times = np.array([(s - stamps[0]) * 1e-9 for s in stamps])
-        span = float(times[-1])
+        return [state for block in self.truth_blocks(stamps, stamps[-1], rtol, progress)
+                for state in block]
+
+    def truth_blocks(self, stamps_ns: Iterable[int], last_ns: int, rtol: float = 2.5e-14,
+                     progress: Callable[[float], None] | None = None
+                     ) -> Iterator[list[StateOutput]]:
+        """:meth:`truth` one integration step at a time (the same states; memory flat in
+        the number of stamps): ``stamps_ns`` ascending, from t0 to ``last_ns``, may be an
+        iterator. scipy's DOP853 stepped as ``solve_ivp`` steps it with ``t_eval``: each
+        step's stamps from its dense output."""
+        stamps = iter(stamps_ns)
+        first = next(stamps, None)
+        if first is None:
+            return
+        span = (last_ns - first) * 1e-9
         next_report = [span / TRUTH_PROGRESS_STEPS]
         q0 = np.array(self.settings['initial_attitude'], dtype=float)
         q0 /= np.linalg.norm(q0)
         y0 = np.concatenate([q0, self.initial_momentum()])
+        inertia_at, internal_at = self.inertia, self.internal_momentum
+        solve = np.linalg.solve
 
         def rhs(t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
             if progress is not None and t >= next_report[0]:
                 progress(t)
                 next_report[0] = t + span / TRUTH_PROGRESS_STEPS
             tt = np.array([t])
-            inertia = self.inertia(tt)[0]
-            lo = self.internal_momentum(tt)[0]
             pi = y[4:]
-            omega = np.linalg.solve(inertia, pi - lo)
-            x, yq, z, w = y[:4]
-            ox, oy, oz = omega
-            dq = 0.5 * np.array([w * ox + yq * oz - z * oy, w * oy + z * ox - x * oz,
-                                 w * oz + x * oy - yq * ox, -x * ox - yq * oy - z * oz])
-            return np.concatenate([dq, np.cross(pi, omega)])
+            omega = solve(inertia_at(tt)[0], pi - internal_at(tt)[0])
+            # Python floats: the operations (and roundings) of the numpy expressions
+            # 0.5 * [quaternion rate] and np.cross(pi, omega), in a tenth of the time.
+            x, yq, z, w, p0, p1, p2 = y.tolist()
+            ox, oy, oz = omega.tolist()
+            return np.array([0.5 * (w * ox + yq * oz - z * oy), 0.5 * (w * oy + z * ox - x * oz),
+                             0.5 * (w * oz + x * oy - yq * ox), 0.5 * (-x * ox - yq * oy - z * oz),
+                             p1 * oz - p2 * oy, p2 * ox - p0 * oz, p0 * oy - p1 * ox])
 
-        if times[-1] > 0:
-            sol = integrate.solve_ivp(rhs, (0.0, times[-1]), y0, method='DOP853', t_eval=times,
-                                      rtol=rtol, atol=rtol)
-            if not sol.success:
-                raise ScenarioError(f'truth integration failed: {sol.message}')
-            ys = sol.y.T
-        else:
-            ys = y0[None, :]
+        if span <= 0:      # (every stamp at t0)
+            at_t0 = [first, *stamps]
+            yield self._states(at_t0, np.zeros(len(at_t0)), np.repeat(y0[None, :], len(at_t0), 0))
+            return
+        solver = integrate.DOP853(rhs, 0.0, y0, span, rtol=rtol, atol=rtol)
+        pending: int | None = first
+        while True:
+            message = solver.step()
+            if solver.status == 'failed':
+                raise ScenarioError(f'truth integration failed: {message}')
+            step_stamps = []
+            while pending is not None and (pending - first) * 1e-9 <= solver.t:
+                step_stamps.append(pending)
+                pending = next(stamps, None)
+            if step_stamps:
+                times = np.array([(s - first) * 1e-9 for s in step_stamps])
+                yield self._states(step_stamps, times, solver.dense_output()(times).T)
+            if solver.status == 'finished':
+                return
+
+    def _states(self, stamps: Sequence[int], times: NDArray[np.float64],
+                ys: NDArray[np.float64]) -> list[StateOutput]:
+        """StateOutputs of the integrated (q, Pi) rows ``ys`` at ``times`` (s since t0)."""
         inertia = self.inertia(times)
         internal = self.internal_momentum(times)
         out = []
@@ -210,6 +272,7 @@ class RigidScenario(Scenario):
     name = 'rigid'
     description = 'rigid body, I = diag(1, 2, 2.5), Pi(0) = (0.2, 0, 1)'
     defaults = {'moments': list(_BASE_MOMENTS)}
+    default_duration = 60.0
 
     def inertia(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         t = np.asarray(t, dtype=float)
@@ -235,6 +298,7 @@ class VibrationalScenario(Scenario):
     name = 'vibrational'
     description = 'vibrational deformation I = a(t)^2 diag(1, 2, 2.5)'
     defaults = {'amplitude': 0.1, 'vibration_period': 7.0}
+    default_duration = 60.0
 
     def _a(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         s = self.settings
@@ -379,6 +443,7 @@ class MovingMassScenario(Scenario):
     description = 'a 0.5 kg mass circling at 0.4 m inside a 10 kg base (gyrostat)'
     defaults = {'base_mass': 10.0, 'moving_mass': 0.5, 'path_radius': 0.4, 'path_height': 0.3,
                 'walk_rate': 0.3}
+    default_duration = 60.0
 
     def _parts(self, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         s = self.settings
@@ -412,6 +477,7 @@ class RotorScenario(Scenario):
     description = 'rotor spinning up to 0.3 kg m^2/s along axis 3 (gyrostat)'
     defaults = {'rotor_momentum': 0.3, 'spinup_center': 40.0, 'spinup_width': 10.0,
                 'rotor_axis': [0.0, 0.0, 1.0]}
+    default_duration = 90.0
 
     def inertia(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         t = np.asarray(t, float)
@@ -427,21 +493,31 @@ class RotorScenario(Scenario):
         return momentum
 
 
-_SCENARIOS: dict[str, Callable[..., Scenario]] = {
+_SCENARIOS: dict[str, type[Scenario]] = {
     cls.name: cls for cls in (RigidScenario, VibrationalScenario, AxisymmetricExpansionScenario,
                               AntennaAxis1Scenario, AntennaAxis3Scenario, MovingMassScenario,
                               RotorScenario, SeparatrixCrossingScenario)}
 SCENARIO_NAMES: tuple[str, ...] = tuple(_SCENARIOS)
 
 
-def make_scenario(name: str, overrides: Mapping[str, Any] | None = None) -> Scenario:
-    """The scenario ``name`` with settings ``overrides``; :class:`ScenarioError` if unknown."""
+def scenario_class(name: str) -> type[Scenario]:
+    """The scenario class ``name`` (its ``description``, ``defaults``, ``default_duration``);
+    :class:`ScenarioError` if unknown."""
     try:
-        factory = _SCENARIOS[name]
+        return _SCENARIOS[name]
     except KeyError:
         raise ScenarioError(f"unknown scenario '{name}' (known: {', '.join(SCENARIO_NAMES)})") \
             from None
-    return factory(overrides)
+
+
+def scenario_settings(name: str) -> dict[str, Any]:
+    """Every setting of scenario ``name`` with its default (the initial state included)."""
+    return dict(make_scenario(name).settings)
+
+
+def make_scenario(name: str, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """The scenario ``name`` with settings ``overrides``; :class:`ScenarioError` if unknown."""
+    return scenario_class(name)(overrides)
 
 
 class StoppedDeformation(Scenario):
@@ -478,18 +554,28 @@ def measured_attitudes(scenario: Scenario, start_ns: int, duration: float, rate:
     truth, b = ``bias`` (body-frame rotation vector, rad), n_k drawn per measurement with
     standard deviation ``noise`` rad per axis (numpy's default generator seeded by ``seed``).
     ``anomaly_stop_time`` >= 0: R is the truth of :class:`StoppedDeformation`."""
-    if not (rate > 0 and duration >= 0 and math.isfinite(rate) and math.isfinite(duration)):
-        raise ScenarioError('measured attitude: rate must be > 0 and duration >= 0')
-    count = int(math.floor(duration * rate + 1e-9)) + 1
-    stamps = [start_ns + round(k * 1e9 / rate) for k in range(count)]
+    return [m for block in measured_attitude_blocks(
+        scenario, start_ns, duration, rate, noise=noise, bias=bias, seed=seed,
+        anomaly_stop_time=anomaly_stop_time) for m in block]
+
+
+def measured_attitude_blocks(scenario: Scenario, start_ns: int, duration: float, rate: float,
+                             *, noise: float = 0.0, bias: Sequence[float] = (0.0, 0.0, 0.0),
+                             seed: int = 1, anomaly_stop_time: float = -1.0
+                             ) -> Iterator[list[tuple[int, Quaternion]]]:
+    """:func:`measured_attitudes`, a block at a time (the same values; memory flat in the
+    duration)."""
+    count = sample_count(duration, rate, 'measured attitude: ')
     body = (scenario if anomaly_stop_time < 0
             else StoppedDeformation(scenario, anomaly_stop_time))
-    truth = body.truth(stamps)
-    draws = np.random.default_rng(seed).normal(0.0, 1.0, size=(count, 3)) * float(noise)
+    rng = np.random.default_rng(seed)
     offset = quat_from_rotvec((float(bias[0]), float(bias[1]), float(bias[2])))
-    out = []
-    for state, draw in zip(truth, draws):
-        error = quat_from_rotvec((float(draw[0]), float(draw[1]), float(draw[2])))
-        out.append((state.stamp_ns,
-                    quat_normalize(quat_multiply(quat_multiply(state.attitude, offset), error))))
-    return out
+    for truth in body.truth_blocks(sample_stamps(count, rate, start_ns),
+                                   start_ns + round((count - 1) * 1e9 / rate)):
+        draws = rng.normal(0.0, 1.0, size=(len(truth), 3)) * float(noise)
+        out = []
+        for state, draw in zip(truth, draws):
+            error = quat_from_rotvec((float(draw[0]), float(draw[1]), float(draw[2])))
+            out.append((state.stamp_ns, quat_normalize(
+                quat_multiply(quat_multiply(state.attitude, offset), error))))
+        yield out

@@ -23,8 +23,8 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from satphase.core.parameters import (PREDICTOR_PARAMETERS, Layer, ParameterSpec,
-                                      check_node_names, names_of)
+from satphase.core.parameters import (PREDICTOR_PARAMETERS, Layer, ParameterSpec, check_node_names,
+                                      names_of)
 
 __all__ = ['RECORDED_NAMES', 'declare_parameters', 'descriptor', 'recorded_parameters',
            'to_plain']

@@ -96,11 +96,12 @@ class TelemetrySimulator(Node):
                 raise ParameterError('scenario_overrides',
                                      f'expected a YAML mapping, got {overrides!r}')
         self.scenario = make_scenario(v['scenario'], overrides)
+        self.duration = self.scenario.run_duration(float(v['duration']))   # 0: the scenario's
         start_ns = int(v['start_stamp_ns'])
         if start_ns <= 0:
             start_ns = self.get_clock().now().nanoseconds // 1_000_000 * 1_000_000
         self.start_ns = start_ns
-        self.samples = self.scenario.sample(float(v['duration']), float(v['rate']), start_ns)
+        self.samples = self.scenario.sample(self.duration, float(v['rate']), start_ns)
         self.truth = []
         if v['publish_truth'] and self.samples:
             try:
@@ -108,8 +109,7 @@ class TelemetrySimulator(Node):
             except (NotImplementedError, SatphaseError) as err:
                 self.get_logger().info(f'no truth for scenario {v["scenario"]!r}: {err}')
                 self.truth = []
-        self.measurements = simulated_measurements(self.scenario, start_ns,
-                                                   float(v['duration']), v)
+        self.measurements = simulated_measurements(self.scenario, start_ns, self.duration, v)
 
     def _telemetry_publishers(self) -> list[Any]:
         return [p for p in (self.pub_inertia, self.pub_momentum, self.pub_measured)
@@ -222,8 +222,9 @@ def main(args: list[str] | None = None) -> int:
                     log.warning(f"fewer than {v['min_subscribers']} subscriber(s) on the "
                                 f'telemetry topics after {wait:g} s; publishing anyway')
             if rclpy.ok(context=node.context):
-                log.info(f"scenario {v['scenario']!r}: {len(node.samples)} samples at "
-                         f"{v['rate']} Hz from stamp {node.start_ns} ns, speed {v['speed']}"
+                log.info(f"scenario {v['scenario']!r}: {node.duration:g} s, "
+                         f"{len(node.samples)} samples at {v['rate']} Hz from stamp "
+                         f"{node.start_ns} ns, speed {v['speed']}"
                          + (', with truth' if node.truth else ''))
                 sent = node.run()
                 if not node.stopped:   # (stopped: the context is down, rosout with it)

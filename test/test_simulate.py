@@ -1,0 +1,101 @@
+"""Simulated runs as a user gets them: default durations with loops in them, a streamed
+``satphase simulate`` (memory flat in the duration), the scenario table in ``--help``, a
+real example in ``config/telemetry_simulator.yaml``."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+import yaml
+
+from satphase.core.config import EstimatorConfig
+from satphase.core.estimator import AttitudeEstimator
+from satphase.core.parameters import SIMULATOR_PARAMETERS, defaults
+from satphase.core.scenarios import (DEFAULT_SCENARIO, SCENARIO_NAMES, make_scenario,
+                                     scenario_class, scenario_settings)
+from satphase.core.types import KIND_LOOP
+from satphase.io.yaml_text import load_yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize('name', SCENARIO_NAMES)
+def test_default_durations_hold_two_full_loops(name):
+    """The simulator node's default (``duration: 0``) and ``satphase simulate``'s (no
+    ``--duration``): the scenario's own, with at least two closed loops in it."""
+    scenario = make_scenario(name)
+    node_default = defaults('node', table=SIMULATOR_PARAMETERS)['duration']
+    duration = scenario.run_duration(node_default)
+    assert duration == scenario.run_duration(None) == scenario_class(name).default_duration
+    estimator = AttitudeEstimator(EstimatorConfig.from_parameters(
+        scenario.estimator_parameters()))
+    loops = []
+    for sample in scenario.sample(duration, 20.0):
+        result = estimator.feed(sample)
+        assert result.accepted, result
+        loops += [loop for loop in result.loops if loop.kind == KIND_LOOP]
+    assert len(loops) >= 2, (name, duration, len(loops))
+
+
+def test_simulate_streams_its_output(tmp_path):
+    """A run of 10 million samples has written its first 20,000 samples within seconds and
+    a few tens of MB: nothing is made for the whole duration before writing (before, the
+    samples, the truth and their Python objects for the whole run were)."""
+    code = textwrap.dedent(f'''
+        import resource, sys, time
+        resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))   # a runaway fails fast
+        from satphase.simulate import simulate_bag
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        t0 = time.monotonic()
+        class Stop(Exception):
+            pass
+        def progress(p):
+            if p.stage == 'write' and p.done >= 20000:
+                raise Stop
+        try:
+            simulate_bag('antenna_axis3', {str(tmp_path / 'long.mcap')!r}, duration=1e6,
+                         rate=10.0, progress=progress)
+        except Stop:
+            grown = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
+            print(grown, time.monotonic() - t0)
+    ''')
+    run = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=120, cwd=ROOT)
+    assert run.returncode == 0, run.stderr[-2000:]
+    grown_kb, seconds = run.stdout.split()
+    assert int(grown_kb) < 40_000, grown_kb       # KB, for a run that would hold 10^7 samples
+    assert float(seconds) < 30.0, seconds
+    assert not (tmp_path / 'long.mcap').exists()  # an interrupted run leaves no output
+
+
+def test_simulate_help_lists_the_scenario_table():
+    run = subprocess.run([sys.executable, '-m', 'satphase.cli', 'simulate', '--help'],
+                         capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert run.returncode == 0, run.stderr
+    text = ' '.join(run.stdout.split())
+    for name in SCENARIO_NAMES:
+        cls = scenario_class(name)
+        assert f'{name} ({cls.default_duration:g} s by default): ' \
+               f'{" ".join(cls.description.split())}' in text, name
+        for setting, value in scenario_settings(name).items():
+            assert f'{setting}={value}'.replace(', ', ',') in text, (name, setting)
+    assert 'measured_attitude_rate=0.0' in text and 'anomaly_stop_time=-1.0' in text
+
+
+def test_simulator_yaml_example_is_a_real_setting():
+    """The example in the comment of scenario_overrides is quoted and a setting of the
+    default scenario (it was '{spin_rate: 0.5}', a setting of none)."""
+    text = (ROOT / 'config' / 'telemetry_simulator.yaml').read_text()
+    line = next(line for line in text.splitlines() if 'scenario_overrides:' in line)
+    example = re.search(r"e\.g\. '(\{.*\})'", line)
+    assert example is not None, line
+    settings = load_yaml(example.group(1), 'example')
+    tree = yaml.safe_load(text)['telemetry_simulator']['ros__parameters']
+    assert tree['scenario'] == DEFAULT_SCENARIO
+    scenario = make_scenario(DEFAULT_SCENARIO, settings)
+    assert all(scenario.settings[key] == value for key, value in settings.items())
