@@ -159,6 +159,9 @@ def _build_parser(load_node_command: str | None = None
                    help="seconds (default or 0: the scenario's, listed below: two loops or more)")
     p.add_argument('--rate', type=float, default=20.0, help='telemetry rate, Hz (default 20)')
     p.add_argument('--compression', choices=('zstd', 'lz4', 'none'), default='zstd')
+    p.add_argument('--no-truth', dest='truth', action='store_false',
+                   help='leave out /satphase/truth/attitude (its integration takes most of '
+                        'the time: for long runs at scale)')
     _add_param_option(p, 'scenario setting override')
     p.add_argument('--overwrite', action='store_true', help='replace an existing output')
     _add_quiet_option(p)
@@ -247,7 +250,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         result = simulate_bag(args.scenario, args.output, duration=args.duration,
                               rate=args.rate, overrides=overrides,
                               compression=args.compression, overwrite=args.overwrite,
-                              progress=progress)
+                              progress=progress, truth=args.truth)
     print(f'{result.output}: scenario {result.scenario}, {result.samples} samples at '
           f'{result.rate:g} Hz over {result.duration:g} s')
     return 0

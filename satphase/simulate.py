@@ -16,6 +16,7 @@ Imports satphase.core and satphase.io only (no rclpy).
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 from collections.abc import Iterator, Mapping
@@ -26,7 +27,7 @@ from satphase.core.parameters import MEASURED_SIMULATION_NAMES, SIMULATOR_PARAME
 from satphase.core.progress import ProgressCallback, batched_progress
 from satphase.core.scenarios import (SIMULATION_EPOCH_NS, Scenario, make_scenario,
                                      measured_attitude_blocks, sample_count, sample_stamps)
-from satphase.core.types import Quaternion
+from satphase.core.types import Quaternion, StateOutput
 from satphase.errors import SatphaseError
 from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_MEASURED_ATTITUDE,
                                   TOPIC_TRUTH_ATTITUDE, TOPIC_TYPES, encode_inertia_stamped,
@@ -55,8 +56,8 @@ class SimulationResult:
 def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
                  duration: float | None = None, rate: float = 20.0,
                  overrides: Mapping[str, Any] | None = None, compression: str = 'zstd',
-                 overwrite: bool = False, progress: ProgressCallback | None = None
-                 ) -> SimulationResult:
+                 overwrite: bool = False, progress: ProgressCallback | None = None,
+                 truth: bool = True) -> SimulationResult:
     """Write ``duration`` s (None: the scenario's ``default_duration``) of ``scenario_name``
     at ``rate`` Hz to ``out_path``.
 
@@ -64,6 +65,7 @@ def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
     (memory flat in the duration). ``overrides``: scenario settings, and the measured-attitude
     simulator parameters (:data:`~satphase.core.parameters.MEASURED_SIMULATION_NAMES`).
     ``progress``: called in stage ``'write'`` (samples made and written, once per batch).
+    ``truth`` False: no ``/satphase/truth/attitude`` (its integration takes most of the time).
     Raises :class:`SatphaseError` subclasses.
     """
     if duration is not None and not (math.isfinite(duration) and duration >= 0):
@@ -77,9 +79,11 @@ def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
     count = sample_count(duration, rate)
     start = SIMULATION_EPOCH_NS
     samples = (s for block in scenario.sample_blocks(duration, rate, start) for s in block)
-    truth = (state for block in scenario.truth_blocks(
-        sample_stamps(count, rate, start), start + round((count - 1) * 1e9 / rate))
-        for state in block)
+    states: Iterator[StateOutput | None] = itertools.repeat(None)
+    if truth:
+        states = (state for block in scenario.truth_blocks(
+            sample_stamps(count, rate, start), start + round((count - 1) * 1e9 / rate))
+            for state in block)
     measurements = (m for block in simulated_measurement_blocks(
         scenario, start, duration, measured) for m in block)
     params: dict[str, Any] = dict(scenario.estimator_parameters())
@@ -88,7 +92,8 @@ def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
     # Offline: no time-based flushing, so the same command always gives the same bytes.
     with BagWriter(out_path, overwrite=overwrite, compression=compression,
                    flush_interval_s=None, atomic=True) as w:
-        topics = [TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_TRUTH_ATTITUDE]
+        topics = [TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM] + ([TOPIC_TRUTH_ATTITUDE] if truth
+                                                             else [])
         if float(measured['measured_attitude_rate']) > 0.0:
             topics.append(TOPIC_MEASURED_ATTITUDE)
         for topic in topics:
@@ -103,7 +108,7 @@ def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
         zero = (0.0, 0.0, 0.0)
         write = w.write
         measurement = next(measurements, None)
-        for sample, state in batched_progress(zip(samples, truth), progress, 'write',
+        for sample, state in batched_progress(zip(samples, states), progress, 'write',
                                               total=count, unit='sample'):
             stamp = sample.stamp_ns
             while measurement is not None and measurement[0] <= stamp:
@@ -114,8 +119,9 @@ def simulate_bag(scenario_name: str, out_path: str | os.PathLike[str], *,
                   encode_inertia_stamped(stamp, 'body', mass, zero, sample.inertia))
             write(TOPIC_INTERNAL_MOMENTUM, stamp,
                   encode_vector3_stamped(stamp, 'body', sample.internal_momentum))
-            write(TOPIC_TRUTH_ATTITUDE, stamp,
-                  encode_quaternion_stamped(stamp, 'inertial', state.attitude))
+            if state is not None:
+                write(TOPIC_TRUTH_ATTITUDE, stamp,
+                      encode_quaternion_stamped(stamp, 'inertial', state.attitude))
         while measurement is not None:
             write(TOPIC_MEASURED_ATTITUDE, measurement[0], encode_quaternion_stamped(
                 measurement[0], 'inertial', measurement[1]))

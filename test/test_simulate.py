@@ -99,3 +99,23 @@ def test_simulator_yaml_example_is_a_real_setting():
     assert tree['scenario'] == DEFAULT_SCENARIO
     scenario = make_scenario(DEFAULT_SCENARIO, settings)
     assert all(scenario.settings[key] == value for key, value in settings.items())
+
+
+def test_simulate_without_truth_replays(tmp_path):
+    """``--no-truth`` (for long runs at scale: the truth's integration is most of the time)
+    leaves out /satphase/truth/attitude only; the same telemetry bytes, and it replays."""
+    from satphase.io.reader import open_bag
+    from satphase.replay import replay_bag
+    from satphase.simulate import simulate_bag
+
+    with_truth, without = tmp_path / 'with.mcap', tmp_path / 'without.mcap'
+    simulate_bag('rotor', with_truth, duration=5.0, rate=10.0)
+    simulate_bag('rotor', without, duration=5.0, rate=10.0, truth=False)
+
+    def messages(path):
+        with open_bag(path) as reader:
+            return [(m.topic, m.log_time_ns, m.data) for m in reader.messages()]
+
+    assert messages(without) == [m for m in messages(with_truth)
+                                 if m[0] != '/satphase/truth/attitude']
+    assert replay_bag(without, tmp_path / 'out.mcap').samples == 51

@@ -7,8 +7,11 @@ truth, and with ``measured_attitude_rate`` > 0 ``/satphase/measured_attitude``
 (QuaternionStamped, frame ``inertial_frame_id``) made from the truth with noise, bias and the
 optional anomaly (:func:`satphase.simulate.simulated_measurements`), each published after the
 last telemetry sample not later than its stamp. ``speed`` 1 = real time, N = N times
-faster, 0 = as fast as the subscribers acknowledge. After the last sample it lingers so
-reliable subscribers get everything.
+faster, 0 = as fast as the subscribers acknowledge. ``duration`` 0 (the default) is the
+scenario's own (``default_duration``: two full loops or more). Publishing starts once each
+telemetry topic has ``min_subscribers`` (2 for a predictor and a ``satphase record``, so both
+get the first sample; at most ``wait_for_subscribers`` s). After the last sample it lingers
+so reliable subscribers get everything. SIGINT / SIGTERM stop it quietly (exit 0).
 
 Run: ``telemetry_simulator --ros-args --params-file config/telemetry_simulator.yaml``.
 """
