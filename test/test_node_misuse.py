@@ -59,6 +59,8 @@ def _finalised(path: Path) -> int:
     ('predictor', '-p', 'integration_tolerence', 'integration_tolerance'),
     ('predictor', '--params-file', 'closure_gap_wran', 'closure_gap_warn'),
     ('simulator', '-p', 'sceanrio', 'scenario'),
+    # The example of the shipped file unquoted: a mapping, which rcl reads as nested names.
+    ('simulator', '--params-file', 'scenario_overrides.deploy_center', 'scenario_overrides'),
 ])
 def test_misspelled_parameter_stops_the_node_with_its_name(tmp_path, node, how, bad, closest):
     domain = nh.new_domain_id()
@@ -71,7 +73,9 @@ def test_misspelled_parameter_stops_the_node_with_its_name(tmp_path, node, how, 
         argv += ['-p', f'{bad}:=1']
     else:
         extra = tmp_path / 'extra.yaml'
-        extra.write_text(f'/**:\n  ros__parameters:\n    {bad}: 0.5\n')
+        nested = bad.split('.')    # 'a.b' written as the mapping a: {b: 0.5}
+        value = '0.5' if len(nested) == 1 else f'{{{nested[1]}: 0.5}}'
+        extra.write_text(f'/**:\n  ros__parameters:\n    {nested[0]}: {value}\n')
         argv += ['--params-file', str(extra)]
     code, out = nh.Proc(argv, domain, tmp_path / 'node.log').exit_and_output(timeout=30)
     assert code == 2, out
