@@ -119,3 +119,41 @@ def test_simulate_without_truth_replays(tmp_path):
     assert messages(without) == [m for m in messages(with_truth)
                                  if m[0] != '/satphase/truth/attitude']
     assert replay_bag(without, tmp_path / 'out.mcap').samples == 51
+
+
+@pytest.mark.parametrize('name', ['antenna_axis3', 'moving_mass'])
+def test_truth_is_solve_ivp_with_t_eval_bit_for_bit(name):
+    """The streamed truth (scipy's DOP853 stepped by hand, the model foreseen for each step's
+    stages, numpy's solver unwrapped) gives exactly the states of the straightforward
+    solve_ivp(..., t_eval) over the whole run, in blocks of any size."""
+    import numpy as np
+    from scipy import integrate
+
+    scenario = make_scenario(name)
+    stamps = [s.stamp_ns for s in scenario.sample(40.0, 10.0)]
+    times = np.array([(s - stamps[0]) * 1e-9 for s in stamps])
+
+    def rhs(t, y):
+        tt = np.array([t])
+        inertia, lo = scenario.inertia(tt)[0], scenario.internal_momentum(tt)[0]
+        pi = y[4:]
+        omega = np.linalg.solve(inertia, pi - lo)
+        x, yq, z, w = y[:4]
+        ox, oy, oz = omega
+        dq = 0.5 * np.array([w * ox + yq * oz - z * oy, w * oy + z * ox - x * oz,
+                             w * oz + x * oy - yq * ox, -x * ox - yq * oy - z * oz])
+        return np.concatenate([dq, np.cross(pi, omega)])
+
+    q0 = np.array(scenario.settings['initial_attitude'], dtype=float)
+    y0 = np.concatenate([q0 / np.linalg.norm(q0), scenario.initial_momentum()])
+    sol = integrate.solve_ivp(rhs, (0.0, times[-1]), y0, method='DOP853', t_eval=times,
+                              rtol=2.5e-14, atol=2.5e-14)
+    inertia, lo = scenario.inertia(times), scenario.internal_momentum(times)
+    expected = []
+    for k, row in enumerate(sol.y.T):
+        omega = np.linalg.solve(inertia[k], row[4:] - lo[k])
+        expected.append(((row[:4] / np.linalg.norm(row[:4])).tolist(), row[4:].tolist(),
+                         omega.tolist()))
+    got = [(list(s.attitude), list(s.body_momentum), list(s.angular_velocity))
+           for block in scenario.truth_blocks(iter(stamps), stamps[-1]) for s in block]
+    assert got == expected

@@ -39,6 +39,18 @@ DEFAULT_SCENARIO = 'antenna_axis3'
 #: Progress reports of :meth:`Scenario.truth` over its time span.
 TRUTH_PROGRESS_STEPS = 100
 
+try:   # numpy's own solver of np.linalg.solve(a, b) for one vector b, without the wrapper
+    # (its checks cost five times the solve of a 3x3 system, the truth's inner loop): the
+    # same LAPACK call, the same values. A singular matrix gives nan instead of LinAlgError
+    # (an inertia never is: Scenario._check).
+    from numpy.linalg import _umath_linalg
+
+    def _solve3(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+        solved: NDArray[np.float64] = _umath_linalg.solve1(a, b, signature='dd->d')
+        return solved
+except ImportError:  # pragma: no cover - another numpy
+    _solve3 = np.linalg.solve
+
 #: Samples per block of :meth:`Scenario.sample_blocks`.
 SAMPLE_BLOCK = 4096
 
@@ -200,16 +212,41 @@ class Scenario:
         q0 = np.array(self.settings['initial_attitude'], dtype=float)
         q0 /= np.linalg.norm(q0)
         y0 = np.concatenate([q0, self.initial_momentum()])
-        inertia_at, internal_at = self.inertia, self.internal_momentum
-        solve = np.linalg.solve
+        solve = _solve3
+        model: dict[float, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+        stepping: list[Any] = []
+        stage_c = np.asarray(getattr(integrate.DOP853, 'C', ()), dtype=float)[1:]
+        extra_c = np.asarray(getattr(integrate.DOP853, 'C_EXTRA', ()), dtype=float)
+
+        def foresee(t: float) -> None:
+            """I and L_o at ``t`` and at the times scipy's DOP853 evaluates next (the stages
+            of its next step and of the last step's dense output), in one vectorized call:
+            the model costs as much for one time as for twenty. A time not foreseen is made
+            when asked, so the values never depend on the foresight, only the speed."""
+            times = [t]
+            for solver in stepping:      # (none while the solver is made)
+                h_abs = getattr(solver, 'h_abs', None)
+                if h_abs is not None and math.isfinite(h_abs):
+                    h = min(solver.t + h_abs, solver.t_bound) - solver.t
+                    times += list(solver.t + stage_c * h) + [solver.t + h]
+                h_previous = getattr(solver, 'h_previous', None)
+                if solver.t_old is not None and h_previous is not None:
+                    times += list(solver.t_old + extra_c * h_previous)
+            at = np.array(times, dtype=float)
+            inertia, internal = self.inertia(at), self.internal_momentum(at)
+            model.clear()
+            for k, time_k in enumerate(times):
+                model.setdefault(time_k, (inertia[k], internal[k]))
 
         def rhs(t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
             if progress is not None and t >= next_report[0]:
                 progress(t)
                 next_report[0] = t + span / TRUTH_PROGRESS_STEPS
-            tt = np.array([t])
+            if t not in model:
+                foresee(t)
+            inertia, internal = model[t]
             pi = y[4:]
-            omega = solve(inertia_at(tt)[0], pi - internal_at(tt)[0])
+            omega = solve(inertia, pi - internal)
             # Python floats: the operations (and roundings) of the numpy expressions
             # 0.5 * [quaternion rate] and np.cross(pi, omega), in a tenth of the time.
             x, yq, z, w, p0, p1, p2 = y.tolist()
@@ -223,6 +260,7 @@ class Scenario:
             yield self._states(at_t0, np.zeros(len(at_t0)), np.repeat(y0[None, :], len(at_t0), 0))
             return
         solver = integrate.DOP853(rhs, 0.0, y0, span, rtol=rtol, atol=rtol)
+        stepping.append(solver)
         pending: int | None = first
         while True:
             message = solver.step()
@@ -245,13 +283,14 @@ class Scenario:
         internal = self.internal_momentum(times)
         out = []
         for k, stamp in enumerate(stamps):
-            q = ys[k, :4] / np.linalg.norm(ys[k, :4])
+            q = ys[k, :4]
+            q = q / math.sqrt(q.dot(q))        # np.linalg.norm's sum and root, unwrapped
             pi = ys[k, 4:]
-            omega = np.linalg.solve(inertia[k], pi - internal[k])
+            omega = _solve3(inertia[k], pi - internal[k])
             # The state vector is (q (4), Pi (3)) by construction, so omega has 3 entries.
-            out.append(StateOutput(stamp, cast(Quaternion, tuple(float(c) for c in q)),
-                                   cast(Vector3, tuple(float(c) for c in pi)),
-                                   cast(Vector3, tuple(float(c) for c in omega))))
+            out.append(StateOutput(stamp, cast(Quaternion, tuple(q.tolist())),
+                                   cast(Vector3, tuple(pi.tolist())),
+                                   cast(Vector3, tuple(omega.tolist()))))
         return out
 
     def exact_loops(self, duration: float) -> list[ExactLoop] | None:
