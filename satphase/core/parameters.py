@@ -31,12 +31,13 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Final, Literal
 
-from satphase.errors import ParameterError
+from satphase.errors import ParameterError, UsageError
 
 __all__ = [
     'KINDS', 'LAYERS', 'MEASURED_SIMULATION_NAMES', 'NODE_NAME', 'PAIRED_INITIAL_STATE',
-    'PREDICTOR_PARAMETERS', 'ROS_NAMES', 'SIMULATOR_NODE_NAME', 'SIMULATOR_PARAMETERS',
-    'TOLERATED_NAMES', 'Kind', 'Layer', 'ParameterSpec', 'check_names', 'check_node_names',
+    'OVERRIDE_LAYERS', 'PREDICTOR_PARAMETERS', 'ROS_NAMES', 'SIMULATOR_NODE_NAME',
+    'SIMULATOR_PARAMETERS', 'TOLERATED_NAMES', 'Kind', 'Layer', 'ParameterSpec', 'check_names',
+    'check_node_names', 'check_override_names',
     'closest_name', 'defaults', 'names_of', 'predictor_spec',
 ]
 
@@ -191,9 +192,13 @@ PREDICTOR_PARAMETERS: Final[tuple[ParameterSpec, ...]] = (
           'A return of Pi closes a loop only if its gap is below this fraction of the largest '
           'distance from the loop start so far.', low=1e-6, high=1.0),
     _spec('open_arc_periods', 'double', 1.5, 'periods', 'estimator',
-          'A loop not closed after this many rigid-body periods (of the current inertia and '
-          'energy, summed over the loop: int dt / T_RB) ends as an open arc and the next loop '
-          'starts there (loops close within 1.01 periods on every scenario).',
+          'A loop not closed after this many periods (summed over the loop: int dt / T) ends '
+          'as an open arc and the next loop starts there. T is the period of the orbit of Pi '
+          'with I and L_o frozen at their current values: the rigid body closed form where '
+          '|L_o| <= internal_momentum_zero, else the frozen gyrostat orbit integrated to its '
+          'first return (re-evaluated once I, L_o or H move by 1e-2). Loops close within '
+          '0.59 to 1.02 such periods on every scenario; a count well above one means Pi no '
+          'longer comes back near its start.',
           low=1.0, high=1e9),
     _spec('internal_momentum_zero', 'double', 0.0, 'kg m^2/s', 'estimator',
           "|L_o| (kg m^2/s) at or below which L_o counts as zero, so the paper's phase bounds "
@@ -395,3 +400,33 @@ def check_names(parameters: Mapping[str, Any]) -> None:
         if name not in _PREDICTOR:
             known = ', '.join(names_of('estimator', 'pipeline', 'node'))
             raise ParameterError(name, f'unknown parameter (known: {known})')
+
+
+#: The layers whose parameters ``satphase replay``, ``batch`` and ``report`` take as ``-p``
+#: overrides: what decides a replay. (A parameter file may hold node-layer names too, so
+#: one file serves the node and the replay.)
+OVERRIDE_LAYERS: Final[tuple[Layer, ...]] = ('estimator', 'pipeline')
+#: What a name of each other layer is, for the refusal of a ``-p`` override.
+_LAYER_WORDS: Final[dict[str, str]] = {
+    'node': 'of the live node attitude_predictor only: QoS, wall-clock timing, recording',
+    'simulation': 'a setting satphase simulate stores in a bag; give it to satphase simulate',
+    'ros': 'declared by rclpy on every node',
+}
+
+
+def check_override_names(names: Sequence[str],
+                         layers: Sequence[Layer] = OVERRIDE_LAYERS) -> None:
+    """UsageError for the first ``-p`` name outside ``layers``: saying which layer it
+    belongs to, or, for an unknown name, the closest valid one."""
+    allowed = names_of(*layers)
+    for name in names:
+        if name in allowed:
+            continue
+        spec = _PREDICTOR.get(name)
+        takes = f"-p takes {' and '.join(layers)} parameters only"
+        if spec is not None:
+            raise UsageError(f"-p {name}: a {spec.layer}-layer parameter "
+                             f"({_LAYER_WORDS.get(spec.layer, spec.layer)}); {takes}")
+        close = closest_name(name, allowed)
+        hint = f'; did you mean {close}?' if close else f' ({takes})'
+        raise UsageError(f'-p {name}: unknown parameter{hint}')
