@@ -35,8 +35,9 @@ from satphase.errors import ParameterError, UsageError
 
 __all__ = [
     'KINDS', 'LAYERS', 'MEASURED_SIMULATION_NAMES', 'NODE_NAME', 'PAIRED_INITIAL_STATE',
-    'PREDICTOR_PARAMETERS', 'SIMULATOR_NODE_NAME', 'SIMULATOR_PARAMETERS', 'TOLERATED_NAMES',
-    'OVERRIDE_LAYERS', 'Kind', 'Layer', 'ParameterSpec', 'check_names', 'check_override_names',
+    'OVERRIDE_LAYERS', 'PREDICTOR_PARAMETERS', 'ROS_NAMES', 'SIMULATOR_NODE_NAME',
+    'SIMULATOR_PARAMETERS', 'TOLERATED_NAMES', 'Kind', 'Layer', 'ParameterSpec', 'check_names',
+    'check_node_names', 'check_override_names',
     'closest_name', 'defaults', 'names_of', 'predictor_spec',
 ]
 
@@ -274,7 +275,9 @@ SIMULATOR_PARAMETERS: Final[tuple[ParameterSpec, ...]] = (
           read_only=True),
     _spec('rate', 'double', 100.0, 'Hz', 'node', 'Telemetry sample rate, Hz.',
           low=1e-3, high=1e6, read_only=True),
-    _spec('duration', 'double', 10.0, 's', 'node', 'Scenario time span to publish, s.',
+    _spec('duration', 'double', 0.0, 's', 'node',
+          "Scenario time span to publish, s (0 = the scenario's default_duration, "
+          'satphase.core.scenarios: at least two full loops).',
           low=0.0, high=1e7, read_only=True),
     _spec('speed', 'double', 1.0, '', 'node',
           'Playback speed factor: 1 = real time, N = N x faster, 0 = as fast as possible.',
@@ -295,11 +298,12 @@ SIMULATOR_PARAMETERS: Final[tuple[ParameterSpec, ...]] = (
     _spec('qos_reliability', 'string', 'reliable', '', 'node',
           "'reliable' or 'best_effort'.", choices=('reliable', 'best_effort'), read_only=True),
     _spec('wait_for_subscribers', 'double', 10.0, 's', 'node',
-          'Wait up to this long, s, for a subscriber on /satphase/inertia before publishing '
-          '(0 = do not wait).', low=0.0, high=3600.0, read_only=True),
+          'Wait up to this long, s, for min_subscribers on each telemetry topic before '
+          'publishing (0 = do not wait).', low=0.0, high=3600.0, read_only=True),
     _spec('min_subscribers', 'integer', 1, '', 'node',
-          'Subscribers each telemetry topic must have before publishing starts (e.g. 2 for a '
-          'predictor and a recorder); waits at most wait_for_subscribers.',
+          'Subscribers each telemetry topic (/satphase/inertia, /satphase/internal_momentum, '
+          '/satphase/measured_attitude) must have before publishing starts: 2 for a predictor '
+          'and a recorder, so both get the first sample; waits at most wait_for_subscribers.',
           low=0, high=1000, read_only=True),
     _spec('linger', 'double', 1.0, 's', 'node',
           'Time, s, to stay up after the last sample so reliable subscribers get everything.',
@@ -359,6 +363,35 @@ def closest_name(name: str, names: Sequence[str]) -> str | None:
     """The one of ``names`` closest to a misspelled ``name`` (None if none is close)."""
     close = difflib.get_close_matches(name, names, n=1, cutoff=0.6)
     return close[0] if close else None
+
+
+#: rclpy's own parameters, declared on every node (so any node accepts them).
+ROS_NAMES: Final = names_of('ros')
+
+
+def check_node_names(names: Sequence[str], node: str, table: Sequence[ParameterSpec],
+                     layers: Sequence[Layer]) -> None:
+    """ParameterError naming the first of ``names`` (a node's parameter overrides) that is
+    neither one of ``table``'s parameters of ``layers`` nor one of rclpy's own
+    (:data:`ROS_NAMES`), with the closest valid name; the others unknown are listed too."""
+    valid = names_of(*layers, table=table) + ROS_NAMES
+    unknown = [name for name in names if name not in valid]
+    if not unknown:
+        return
+    name = unknown[0]
+    owners = [owner for owner, names_there in (
+        (NODE_NAME, names_of('estimator', 'pipeline', 'node')),
+        (SIMULATOR_NODE_NAME, names_of('node', table=SIMULATOR_PARAMETERS)))
+        if name in names_there and owner != node]
+    close = closest_name(name, valid)
+    if owners:
+        hint = f'it is a parameter of {owners[0]}'
+    elif close is not None:
+        hint = f"did you mean '{close}'?"
+    else:
+        hint = f"its parameters: {', '.join(valid)}"
+    also = f"; also unknown: {', '.join(unknown[1:])}" if len(unknown) > 1 else ''
+    raise ParameterError(name, f'not a parameter of {node} ({hint}){also}')
 
 
 def check_names(parameters: Mapping[str, Any]) -> None:
