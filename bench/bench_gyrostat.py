@@ -59,7 +59,7 @@ def _runner(samples: list[TelemetrySample], params: dict) -> Callable[[], tuple[
     def run() -> tuple[float, int]:
         estimator = AttitudeEstimator(config)
         start = time.perf_counter()
-        block = estimator.feed_block(stamps, inertia, internal)
+        estimator.feed_block(stamps, inertia, internal)
         estimator.finish()
         elapsed = time.perf_counter() - start
         return elapsed, estimator.loops_closed
@@ -87,12 +87,8 @@ def main() -> int:
                 _counter[0] += 1
                 return original(*a, **k)
             loops.frozen_orbit = counted   # what LoopRecord calls
-            seconds, _ = _runner(samples, params)()
+            seconds, loop_counts[name] = _runner(samples, params)()
             loops.frozen_orbit = original
-            estimator = AttitudeEstimator(EstimatorConfig.from_parameters(
-                {**params, 'kernel': 'compiled'}))
-            _, found = estimator.run(samples)
-            loop_counts[name] = len(found)
             evaluations[name] = counter[0]
             best[name] = min(best[name], seconds)
     print(f'feed_block, compiled, {RATE:g} Hz, {args.duration:g} s, best of {args.rounds}')

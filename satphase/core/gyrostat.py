@@ -141,8 +141,8 @@ def frozen_orbit_stale(reference: Sequence[float], invariant: float, scale: floa
     and ``scale``, no longer describes Pi = ``momentum`` (|Pi| = ``norm``) under ``fields``.
 
     True once the traceless part of J (times l^2), v (times l) or q has moved by more than
-    :data:`FROZEN_ORBIT_CHANGE` ``scale`` (:attr:`FrozenOrbit.scale`). The compiled kernel repeats these operations in
-    this order (``fp_frozen_stale``).
+    :data:`FROZEN_ORBIT_CHANGE` ``scale`` (:attr:`FrozenOrbit.scale`). The compiled kernel
+    repeats these operations in this order (``fp_frozen_stale``).
     """
     d0 = fields[0] - reference[0]
     d3 = fields[3] - reference[3]
