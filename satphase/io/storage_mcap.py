@@ -191,10 +191,13 @@ class _Statistics:
 
 @dataclass
 class _Index:
-    """The trusted summary: chunk start offset -> (record length, watermark), statistics."""
+    """The trusted summary: chunk start offset -> (record length, watermark), statistics,
+    and whether it defines everything the file does (else the file is scanned at open)."""
 
     chunks: dict[int, tuple[int, int]]
     statistics: _Statistics | None
+    complete: bool = True
+    statistics_used: bool = True
 
 
 def _offsets(offsets: list[int]) -> str:
@@ -260,11 +263,15 @@ class McapStorage:
                 f'{path.name}: only {size} bytes, truncated inside the magic')
             self._stream_damage = []
             return
-        if self._index is None:
-            # No trusted summary: one pass now finds the channels (they may be inside chunks),
-            # metadata and damage; messages are streamed by each raw() pass.
-            for _ in self._scan(set()):
+        index = self._index
+        if index is None or not index.complete:
+            # No trusted summary, or one that does not repeat every definition: one pass now
+            # finds the schemas and channels (they may be inside chunks), the metadata and
+            # damage; messages are streamed by each raw() pass.
+            for _ in self._scan(set(), collect=True):
                 pass
+        if index is not None and index.statistics is not None and index.statistics_used:
+            self.message_counts = self._message_counts(index.statistics)
 
     @property
     def channels_complete(self) -> bool:
@@ -317,17 +324,33 @@ class McapStorage:
     # ------------------------------------------------------------------ definitions
 
     def _define_schema(self, schema: tuple[int, str, str, bytes], where: str) -> None:
-        known = self._schema_defs.get(schema[0])
+        sid = schema[0]
+        if sid == 0:
+            return   # the spec: a schema id of 0 is invalid, and ignored by readers
+        known = self._schema_defs.get(sid)
         if known is None:
-            self._schema_defs[schema[0]] = schema
+            self._schema_defs[sid] = schema
+            # A channel may be known before its schema: a summary repeating channels but not
+            # schemas (the schema is in the data section), read first.
+            for channel in self._channel_defs.values():
+                if channel[1] == sid:
+                    self.channels[channel[0]] = self._channel_info(channel)
         elif known != schema:
             self._notes.append(
-                f'{self.path.name}: schema {schema[0]} is defined twice with different '
+                f'{self.path.name}: schema {sid} is defined twice with different '
                 f'content ({known[1]!r}, then {schema[1]!r} {where}); kept the first')
+
+    def _channel_info(self, channel: tuple[int, int, str, str, dict[str, str]]) -> ChannelInfo:
+        schema = self._schema_defs.get(channel[1])
+        return ChannelInfo(
+            topic=channel[2], type_name=schema[1] if schema is not None else '',
+            message_encoding=channel[3],
+            schema_encoding=schema[2] if schema is not None else '',
+            schema_data=schema[3] if schema is not None else b'', metadata=channel[4])
 
     def _define_channel(self, channel: tuple[int, int, str, str, dict[str, str]], where: str
                         ) -> None:
-        cid, schema_id, topic, encoding, metadata = channel
+        cid, topic = channel[0], channel[2]
         known = self._channel_defs.get(cid)
         if known is not None:
             if known != channel:
@@ -337,15 +360,22 @@ class McapStorage:
                     f'messages are read as {known[2]!r}')
             return
         self._channel_defs[cid] = channel
-        schema = self._schema_defs.get(schema_id)
-        if schema is None and schema_id != 0:
-            self._notes.append(f'{self.path.name}: channel {cid} ({topic!r}) refers to schema '
-                               f'{schema_id}, which is not defined before it')
-        self.channels[cid] = ChannelInfo(
-            topic=topic, type_name=schema[1] if schema is not None else '',
-            message_encoding=encoding,
-            schema_encoding=schema[2] if schema is not None else '',
-            schema_data=schema[3] if schema is not None else b'', metadata=metadata)
+        self.channels[cid] = self._channel_info(channel)
+
+    def _undefined_references(self, message_channels: set[int]) -> list[str]:
+        """What the file refers to but does not define anywhere (data section and summary):
+        a channel's schema (other than 0, "no schema"), a message's channel. The spec puts
+        each definition before its first use; where in the file is not checked, as the
+        summary (read first) may repeat a definition of the data section."""
+        name = self.path.name
+        notes = [f'{name}: channel {cid} ({topic!r}) refers to schema {sid}, which the file '
+                 'does not define' for cid, sid, topic, _e, _m in self._channel_defs.values()
+                 if sid and sid not in self._schema_defs]
+        missing = sorted(message_channels - self._channel_defs.keys())
+        if missing:
+            notes.append(f'{name}: messages on channel(s) {_offsets(missing)}, which the file '
+                         'does not define; read without a topic')
+        return notes
 
     # ------------------------------------------------------------------ summary
 
@@ -424,6 +454,7 @@ class McapStorage:
         name = self.path.name
         end = len(summary) if offsets_start == 0 else offsets_start - summary_start
         chunk_rows: list[tuple[int, int, int]] = []   # (start offset, length, start time)
+        indexed_channels: set[int] = set()   # the channels of the chunks' message indexes
         metadata_rows: list[tuple[int, str]] = []
         statistics: _Statistics | None = None
         pos = 0
@@ -445,6 +476,7 @@ class McapStorage:
                 start_time = fields.u64()
                 fields.u64()   # end time
                 chunk_rows.append((fields.u64(), fields.u64(), start_time))
+                indexed_channels.update(fields.count_map())   # message_index_offsets
             elif opcode == _OP_STATISTICS:
                 fields = _Fields(body)
                 message_count, schema_count = fields.u64(), fields.u16()
@@ -462,8 +494,8 @@ class McapStorage:
             elif opcode == 0:
                 raise _Corrupt(f'invalid record opcode 0x00 {where}')
         if not chunk_rows:
-            # Messages outside chunks (no index to order them by): stream the file.
-            self.channels, self._channel_defs, self._schema_defs = {}, {}, {}
+            # Messages outside chunks (no index to order them by): stream the file. The
+            # summary's definitions are the file's (a pass adds those of the data section).
             self._summary_crc = 'no index'
             return
         header = _Fields(self._read_record(f, 8, _OP_HEADER))
@@ -483,6 +515,19 @@ class McapStorage:
             chunks[offset] = (length, following)
             following = min(following, start_time)
         self._index = _Index(chunks, statistics)
+        referenced = indexed_channels | set(statistics.channel_message_counts
+                                            if statistics is not None else ())
+        # The summary may repeat the schemas and the channels, each or not; it need not hold
+        # a metadata index. The data section is scanned at open unless the summary is known
+        # to define every one (the statistics count them, and the chunk indexes name the
+        # channels): the file's definitions are needed before the first message.
+        self._index.complete = (
+            referenced <= self._channel_defs.keys()
+            and all(c[1] == 0 or c[1] in self._schema_defs for c in self._channel_defs.values())
+            and (statistics.channel_count <= len(self._channel_defs)
+                 and statistics.schema_count <= len(self._schema_defs)
+                 and statistics.metadata_count <= len(metadata_rows)
+                 if statistics is not None else bool(self._channel_defs and metadata_rows)))
         if statistics is None:
             return
         problems = []
@@ -490,25 +535,28 @@ class McapStorage:
         if per_channel and sum(per_channel.values()) != statistics.message_count:
             problems.append(f'message_count {statistics.message_count}, but the channels\' '
                             f'counts sum to {sum(per_channel.values())}')
-        for what, said, found in (('chunk_count', statistics.chunk_count, len(chunk_rows)),
-                                  ('channel_count', statistics.channel_count,
-                                   len(self._channel_defs)),
-                                  ('schema_count', statistics.schema_count,
-                                   len(self._schema_defs)),
-                                  ('metadata_count', statistics.metadata_count,
-                                   len(metadata_rows))):
-            if said != found and (said or what == 'chunk_count'):
-                problems.append(f'{what} {said}, but the summary lists {found}')
+        if statistics.chunk_count != len(chunk_rows):
+            # The spec: a Chunk Index record exists for every chunk in the file.
+            problems.append(f'chunk_count {statistics.chunk_count}, but the chunk index lists '
+                            f'{len(chunk_rows)}')
         if problems:
             self._open_damage.append(f'{name}: summary statistics are inconsistent ('
                                      + '; '.join(problems) + '): their counts are not used')
-            return
+            self._index.statistics_used = False
+
+    def _message_counts(self, statistics: _Statistics) -> dict[str, int] | None:
+        """topic -> messages, by the statistics; None unless they count every message on a
+        channel the file defines (an empty map: "not available")."""
+        per_channel = statistics.channel_message_counts
+        if not per_channel and statistics.message_count:
+            return None
         counts: dict[str, int] = {}
         for cid, n in per_channel.items():
             info = self.channels.get(cid)
-            if info is not None:
-                counts[info.topic] = counts.get(info.topic, 0) + n
-        self.message_counts = counts
+            if info is None:
+                return None
+            counts[info.topic] = counts.get(info.topic, 0) + n
+        return counts
 
     # ------------------------------------------------------------------ streaming
 
@@ -563,12 +611,12 @@ class McapStorage:
         return out
 
     def _chunk_block(self, body: bytes, offset: int, wanted: set[Any] | None,
-                     notes: list[str], tally: list[int], counts: Counter[int] | None
-                     ) -> RawBlock | None:
+                     notes: list[str], tally: list[int], counts: Counter[int] | None,
+                     seen: set[int]) -> RawBlock | None:
         """Messages of one chunk record body as a :class:`RawBlock` (sorted by log time,
         stable), None when there are none; damage noted in ``notes``, never raised.
-        ``tally``: [messages, chunks with a CRC] added to; ``counts``: messages per channel
-        id, added to (None: not counted)."""
+        ``tally``: [messages, chunks with a CRC, ...] added to; ``counts``: messages per
+        channel id, added to (None: not counted); ``seen``: their channel ids, added to."""
         where = f'{self.path.name}: chunk at byte {offset}'
         try:
             start_time, end_time, size, crc = _CHUNK_HEAD.unpack_from(body)
@@ -607,14 +655,15 @@ class McapStorage:
         lengths = np.ascontiguousarray(byte_rows(buffer, at + 1, 8)).view('<u8').ravel()
         tally[0] += len(at)
         cids = heads['channel']
+        ids, n = np.unique(cids, return_counts=True)
+        seen.update(ids.tolist())
+        if counts is not None:
+            counts.update(dict(zip(ids.tolist(), n.tolist())))
         if wanted is not None:
             keep = np.isin(cids, np.fromiter(wanted, dtype=np.int64, count=len(wanted)))
             at, heads, lengths, cids = at[keep], heads[keep], lengths[keep], cids[keep]
             if not len(at):
                 return None
-        if counts is not None:
-            ids, n = np.unique(cids, return_counts=True)
-            counts.update(dict(zip(ids.tolist(), n.tolist())))
         logs = heads['log_time']
         if len(logs) > 1 and (logs[1:] < logs[:-1]).any():
             order = np.argsort(logs, kind='stable')
@@ -670,8 +719,10 @@ class McapStorage:
                                f'at chunk byte {pos}')
             pos = end
 
-    def _scan(self, wanted: set[Any] | None) -> Iterator[RawMessage | RawBlock]:
-        """Stream the data section record by record; yields in log-time order.
+    def _scan(self, wanted: set[Any] | None, collect: bool = False
+              ) -> Iterator[RawMessage | RawBlock]:
+        """Stream the data section record by record; yields in log-time order. ``collect``:
+        keep the metadata records read (the pass at open, when the summary does not list them).
 
         With a trusted summary a chunk's messages are released once no later chunk can hold
         an earlier one (the watermark from the chunk index); without one, or for a chunk the
@@ -695,8 +746,9 @@ class McapStorage:
         pending: list[RawMessage] = []
         released = -1          # the latest log time yielded
         late = 0               # messages arriving behind it
-        tally = [0, 0]         # messages read, chunks with a CRC
+        tally = [0, 0, 0]      # messages read, chunks with a CRC, metadata records
         counts: Counter[int] | None = Counter() if wanted is None else None  # per channel
+        seen: set[int] = set()   # the channel ids of the messages read
         chunks_found: list[tuple[int, int]] = []
         seen_chunks: dict[int, int] = {}   # hash of a chunk record's body -> its offset
         data_crc = 'not reached'
@@ -747,11 +799,14 @@ class McapStorage:
                 if opcode == _OP_CHUNK:
                     chunks_found.append((offset, 9 + length))
                     original = seen_chunks.setdefault(hash(body), offset)
-                    if original != offset and body == self._record_at(f, original, length):
+                    # A copy the chunk index lists is the file's own: read it again.
+                    if original != offset and offset not in chunk_index and \
+                            body == self._record_at(f, original, length):
                         notes.append(f'{name}: chunk at byte {offset} is a copy of the chunk at '
                                      f'byte {original}; skipped (its messages were read once)')
                         continue
-                    block = self._chunk_block(body, offset, wanted, notes, tally, counts)
+                    block = self._chunk_block(body, offset, wanted, notes, tally, counts,
+                                              seen)
                     known = chunk_index.get(offset)
                     mark = known[1] if known is not None and known[0] == 9 + length else -1
                     msgs: list[RawMessage] = []
@@ -791,6 +846,7 @@ class McapStorage:
                     if opcode == _OP_MESSAGE:
                         cid, seq, log_time, pub_time = _MESSAGE_HEAD.unpack_from(body)
                         tally[0] += 1
+                        seen.add(cid)
                         if counts is not None:
                             counts[cid] += 1
                         if wanted is None or cid in wanted:
@@ -812,7 +868,8 @@ class McapStorage:
                     elif opcode == _OP_CHANNEL:
                         self._define_channel(_channel(body), f'at byte {offset}')
                     elif opcode == _OP_METADATA:
-                        if index is None:
+                        tally[2] += 1
+                        if collect:
                             fields = _Fields(body)
                             key = fields.string()
                             self.metadata[key] = fields.string_map()
@@ -833,8 +890,9 @@ class McapStorage:
         if late:
             notes.append(f'{name}: messages out of log-time order beyond the reorder window '
                          f'({window} messages, --reorder-window): {late}, yielded late')
+        notes += self._undefined_references(seen)
         if index is not None:
-            self._cross_check(index, chunks_found, tally[0], counts, notes)
+            self._cross_check(index, chunks_found, tally[0], tally[2], counts, notes)
         self._chunk_crcs = (tally[1], len(chunks_found))
         self._data_crc = data_crc
         self._stream_damage = notes
@@ -868,8 +926,9 @@ class McapStorage:
         return tail[-8:] != MCAP_MAGIC or tail[0] != _OP_FOOTER
 
     def _cross_check(self, index: _Index, chunks_found: list[tuple[int, int]], read: int,
-                     counts: Counter[int] | None, notes: list[str]) -> None:
-        """Compare the trusted summary with what the pass found."""
+                     metadata_read: int, counts: Counter[int] | None, notes: list[str]) -> None:
+        """Compare the trusted summary with what the pass found (and the file defines: the
+        data section and the summary together)."""
         name = self.path.name
         listed = {offset: length for offset, (length, _mark) in index.chunks.items()}
         found = dict(chunks_found)
@@ -886,6 +945,21 @@ class McapStorage:
         if duplicates:
             problems.append(f'{duplicates} chunk(s) found twice at one offset')
         statistics = index.statistics
+        if statistics is not None:
+            # The statistics count the file's records, which the summary need not repeat.
+            # A file defining fewer schemas or channels than counted is not damage by
+            # itself: mcap's Writer counts registrations, and drops the definitions of a
+            # chunk without messages; a definition lost with a use is found as an undefined
+            # reference. One defining more, or other metadata records, is.
+            for what, said_n, found_n in (
+                    ('schemas', statistics.schema_count, len(self._schema_defs)),
+                    ('channels', statistics.channel_count, len(self._channel_defs))):
+                if found_n > said_n:
+                    problems.append(f'the file defines {found_n} {what}, the summary '
+                                    f'statistics count {said_n}')
+            if statistics.metadata_count != metadata_read:
+                problems.append(f'{metadata_read} metadata record(s) read, the summary '
+                                f'statistics count {statistics.metadata_count}')
         said = statistics.message_count if statistics is not None else None
         if said is not None and said != read:
             head = f'summary statistics say {said} messages, {read} read'
