@@ -30,6 +30,7 @@ import contextlib
 import importlib.util
 import io
 import itertools
+import struct
 import sys
 from pathlib import Path
 from typing import Any
@@ -43,7 +44,8 @@ from satphase.cli import main
 from satphase.io.reader import open_bag
 
 ROOT = Path(__file__).resolve().parents[1]
-_SPEC = importlib.util.spec_from_file_location('mcap_variants', ROOT / 'tools' / 'mcap_variants.py')
+_SPEC = importlib.util.spec_from_file_location('mcap_variants',
+                                               ROOT / 'tools' / 'mcap_variants.py')
 assert _SPEC is not None and _SPEC.loader is not None
 variants = importlib.util.module_from_spec(_SPEC)
 sys.modules.setdefault('mcap_variants', variants)
@@ -87,11 +89,17 @@ CONTENTS: dict[str, Content] = {
 }
 
 
-def _read(path: Path) -> tuple[list[tuple[str, int, int, int, bytes]], str | None]:
+Row = tuple[str, int, int, int, bytes]
+
+
+def _read(path: Path) -> tuple[list[Row], str | None, dict[str, str]]:
+    """The messages, the damage, and topic -> type as known at open, before any message is
+    read (what replay checks)."""
     reader = open_bag(path)
+    topics = reader.topics
     got = [(m.topic, m.log_time_ns, m.publish_time_ns, m.sequence, bytes(m.data))
            for m in reader.messages()]
-    return got, reader.damage
+    return got, reader.damage, topics
 
 
 def _info(path: Path) -> tuple[int, str]:
@@ -101,9 +109,10 @@ def _info(path: Path) -> tuple[int, str]:
     return code, out.getvalue() + err.getvalue()
 
 
-def _check(path: Path, content: Content, info: bool, damage_expected: str | None = None
-           ) -> None:
-    got, damage = _read(path)
+def _check(path: Path, content: Content, info: bool, damage_expected: str | None = None,
+           topics: dict[str, str] | None = None) -> None:
+    got, damage, topics_at_open = _read(path)
+    assert topics_at_open == (variants.expected_topics(content) if topics is None else topics)
     if damage_expected is None:
         assert damage is None, f'{path.name}: {damage}'
     else:
@@ -180,8 +189,7 @@ def writer_damage(content: Content, options: dict[str, Any]) -> str | None:
       is dropped): a summary repeating the channels but not the schemas then refers to
       schemas the file does not define.
     """
-    late = content.channels and not content.messages
-    if not late:
+    if not _late_definitions(content):
         return None
     if not options['use_chunking']:
         return 'data section CRC mismatch' if options['enable_data_crcs'] else None
@@ -189,6 +197,22 @@ def writer_damage(content: Content, options: dict[str, Any]) -> str | None:
             c[1] for c in content.channels):
         return 'which the file does not define'
     return None
+
+
+def _late_definitions(content: Content) -> bool:
+    return bool(content.channels) and not content.messages
+
+
+def writer_topics(content: Content, options: dict[str, Any]) -> dict[str, str]:
+    """The topics of the Writer's file: those of ``content`` less what its chunk bug drops
+    (see :func:`writer_damage`)."""
+    topics = variants.expected_topics(content)
+    if _late_definitions(content) and options['use_chunking']:
+        if not options['repeat_channels']:
+            return {}
+        if not options['repeat_schemas']:
+            return {topic: '' for topic in topics}
+    return topics
 
 
 _WRITER_OPTIONS = writer_options()
@@ -211,7 +235,8 @@ def test_writer_matrix_reads_clean(tmp_path: Path, content_name: str) -> None:
         try:
             # `satphase info` on every 16th file: each flag is on and off in the sample.
             _check(path, content, info=k % 16 == 7,
-                   damage_expected=writer_damage(content, options))
+                   damage_expected=writer_damage(content, options),
+                   topics=writer_topics(content, options))
         except AssertionError as err:
             raise AssertionError(f'{content_name} {options}: {err}') from err
         path.unlink()
@@ -261,6 +286,7 @@ _HAND_LAYOUTS: dict[str, Any] = {
     'one_chunk': Layout(chunk_messages=1000, compression='lz4'),
     'one_message_chunks': Layout(chunk_messages=1),
     'definitions_outside_chunks': Layout(definitions_in_chunks=False),
+    'statistics_without_channel_counts': Layout(channel_counts=False),
 }
 for _flags in itertools.product((False, True), repeat=5):
     _name = 'summary_' + ''.join('01'[f] for f in _flags)
@@ -311,9 +337,92 @@ def test_the_empty_file_is_header_and_footer(tmp_path: Path) -> None:
     assert [data[8], data[8 + 9 + 8 + len('ros2') + len('mcap_variants')]] == [0x01, 0x02]
     path = tmp_path / 'empty.mcap'
     path.write_bytes(data)
-    assert _read(path) == ([], None)
+    assert _read(path) == ([], None, {})
 
 
 def test_variant_counts() -> None:
     # The figure of the closing note: every file above reads exactly, without damage.
-    assert (WRITER_VARIANTS, HAND_VARIANTS) == (13312, 45 * 5)
+    assert (WRITER_VARIANTS, HAND_VARIANTS) == (13312, 46 * 5)
+
+
+# ----------------------------------------------------------------------------- still damage
+# The rules that replaced the wrong ones keep finding what a valid file cannot hold.
+
+
+def _records(data: bytes) -> list[tuple[int, int]]:
+    """(offset, opcode) of the top-level records after the magic."""
+    out, pos = [], 8
+    while pos + 9 <= len(data) - 8:
+        opcode, length = struct.unpack_from('<BQ', data, pos)
+        out.append((pos, opcode))
+        pos += 9 + length
+    return out
+
+
+def _hide(data: bytes, opcode: int, nth: int = 0) -> bytes:
+    """``data`` with its ``nth`` top-level record of ``opcode`` turned into an unknown
+    record (same length: no offset moves)."""
+    at = [pos for pos, op in _records(data) if op == opcode][nth]
+    return data[:at] + bytes([variants.UNKNOWN_OPCODES[2]]) + data[at + 1:]
+
+
+_NO_CRCS = dict(chunk_crc=False, data_crc=False, summary_crc=False)
+
+
+def _damage(tmp_path: Path, data: bytes) -> tuple[str, int]:
+    path = tmp_path / 'damaged.mcap'
+    path.write_bytes(data)
+    got, damage, _topics = _read(path)
+    assert damage is not None
+    return damage, len(got)
+
+
+def test_a_lost_metadata_record_is_damage(tmp_path: Path) -> None:
+    data = variants.build(CONTENTS['several'], Layout(metadata_index=False, **_NO_CRCS))
+    damage, _n = _damage(tmp_path, _hide(data, 0x0C, 1))
+    assert '1 metadata record(s) read, the summary statistics count 2' in damage
+
+
+def test_a_lost_channel_record_is_damage(tmp_path: Path) -> None:
+    content = CONTENTS['several']
+    data = variants.build(content, Layout(chunk_messages=0, summary=False, **_NO_CRCS))
+    damage, n = _damage(tmp_path, _hide(data, 0x04, 0))
+    assert 'messages on channel(s) 1, which the file does not define' in damage
+    assert n == len(content.messages)
+
+
+def test_a_lost_schema_record_is_damage(tmp_path: Path) -> None:
+    data = variants.build(CONTENTS['several'], Layout(
+        chunk_messages=0, repeat_schemas=False, **_NO_CRCS))
+    damage, _n = _damage(tmp_path, _hide(data, 0x03, 0))
+    assert "channel 1 ('/a') refers to schema 1, which the file does not define" in damage
+
+
+def test_more_channels_than_the_statistics_count_is_damage(tmp_path: Path) -> None:
+    data = bytearray(variants.build(CONTENTS['several'], Layout(**_NO_CRCS)))
+    at = [pos for pos, op in _records(bytes(data)) if op == 0x0B][0]
+    struct.pack_into('<I', data, at + 9 + 8 + 2, 4)   # channel_count 5 -> 4
+    damage, _n = _damage(tmp_path, bytes(data))
+    assert 'the file defines 5 channels, the summary statistics count 4' in damage
+
+
+@pytest.mark.parametrize('layout', [Layout(), Layout(repeat_channels=False),
+                                    Layout(repeat_schemas=False, metadata_index=False)])
+def test_message_counts_come_from_the_statistics(tmp_path: Path, layout: Layout) -> None:
+    content = CONTENTS['several']
+    path = tmp_path / 'counts.mcap'
+    path.write_bytes(variants.build(content, layout))
+    expected: dict[str, int] = {}
+    for topic, *_rest in variants.expected_messages(content):
+        expected[topic] = expected.get(topic, 0) + 1
+    reader = open_bag(path)
+    assert reader.message_counts == expected
+    assert reader.metadata == dict(content.metadata)
+
+
+def test_no_message_counts_when_the_statistics_have_none(tmp_path: Path) -> None:
+    # An empty channel_message_counts is "not available", not "no message on any topic"
+    # (replay would take the measured attitude for absent).
+    path = tmp_path / 'counts.mcap'
+    path.write_bytes(variants.build(CONTENTS['several'], Layout(channel_counts=False)))
+    assert open_bag(path).message_counts is None

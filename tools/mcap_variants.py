@@ -24,8 +24,8 @@ import struct
 import zlib
 from typing import Any, Iterable, Mapping
 
-__all__ = ['MAGIC', 'Content', 'Layout', 'build', 'expected_messages', 'layout_from_json',
-           'random_layout']
+__all__ = ['MAGIC', 'UNKNOWN_OPCODES', 'Content', 'Layout', 'build', 'expected_messages',
+           'expected_topics', 'layout_from_json', 'random_layout']
 
 MAGIC = b'\x89MCAP0\r\n'
 _OP = {'header': 0x01, 'footer': 0x02, 'schema': 0x03, 'channel': 0x04, 'message': 0x05,
@@ -68,6 +68,7 @@ class Layout:
     repeat_schemas: bool = True
     repeat_channels: bool = True
     statistics: bool = True
+    channel_counts: bool = True    # the statistics' per-channel counts (else "not available")
     chunk_index: bool = True
     message_index: bool = True
     attachment_index: bool = True
@@ -90,6 +91,12 @@ def random_layout(rng: random.Random) -> Layout:
     return Layout(**flags, chunk_messages=rng.choice((0, 1, 3, 7, 1000)),
                   compression=rng.choice(('', 'zstd', 'lz4')),
                   padding=rng.choice((0, 0, 1, 7, 32)))
+
+
+def expected_topics(content: Content) -> dict[str, str]:
+    """topic -> type name (its schema's name, '' without a schema)."""
+    names = {s[0]: s[1] for s in content.schemas}
+    return {c[2]: names.get(c[1], '') for c in content.channels}
 
 
 def expected_messages(content: Content) -> list[tuple[str, int, int, int, bytes]]:
@@ -277,7 +284,8 @@ def build(content: Content, layout: Layout) -> bytes:
             for m in content.messages:
                 counts[m[0]] = counts.get(m[0], 0) + 1
             logs = [m[2] for m in content.messages]
-            counts_map = b''.join(struct.pack('<HQ', c, n) for c, n in counts.items())
+            counts_map = b''.join(struct.pack('<HQ', c, n) for c, n in counts.items()
+                                  if layout.channel_counts)
             n_chunks = len(chunk_rows) if chunked else 0
             group(_OP['statistics'], [struct.pack(
                 '<QHIIIIQQ', len(content.messages), len(schemas), len(channels),
