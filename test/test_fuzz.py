@@ -215,3 +215,61 @@ def test_cdr_escape_other_than_decode_error_is_a_traceback(
     result = worker.run(_cdr_spec('decode_vector3_stamped'))
     assert result['outcome'] == 'traceback'
     assert 'decode_event' in result['stderr_head'] and 'IndexError' in result['stderr_head']
+
+
+# ----------------------------------------------------------------------------- valid inputs
+
+
+def _legal_spec(command: str, **layout: Any) -> dict[str, Any]:
+    return {'index': -1, 'seed': 0, 'base': 'legal.mcap', 'target': '',
+            'ops': [['legal', layout]], 'command': command, 'mode': 'inproc'}
+
+
+@pytest.mark.parametrize('command', sorted(fuzz.BAG_COMMANDS))
+def test_a_legal_rewrite_reads_clean(corpus: Path, tmp_path: Path, command: str) -> None:
+    spec = _legal_spec(command, padding=7, unknown_records=True, repeat_schemas=False,
+                       chunk_crc=False, metadata_index=False, out_of_order=True)
+    result = fuzz.Worker(corpus, tmp_path).run(spec)
+    assert (result['outcome'], result['valid_input']) == ('ok_clean', True), result
+
+
+def test_false_damage_is_caught(corpus: Path, tmp_path: Path,
+                                monkeypatch: pytest.MonkeyPatch) -> None:
+    # The oracle is the construction, not the reader: a reader reporting damage on a valid
+    # file fails the case.
+    from satphase.io.storage_mcap import McapStorage
+
+    worker, spec = fuzz.Worker(corpus, tmp_path), _legal_spec('info', summary=False)
+    assert worker.reference(spec)['damage'] is None   # the base, read before the patch
+    monkeypatch.setattr(McapStorage, 'damage', property(lambda self: ['in.mcap: invented']))
+    result = worker.run(spec)
+    assert result['outcome'] == 'false_damage' and 'invented' in result['false_damage']
+
+
+def test_legal_edits_are_recognised(corpus: Path) -> None:
+    data = (corpus / 'clean.mcap').read_bytes()
+    records = fuzz.mcap_records(data)
+    data_end = next(r for r in records if r.opcode == fuzz._OP_DATA_END)
+    footer = records[-1]
+    chunk = next(r for r in records if r.opcode == fuzz._OP_CHUNK)
+    assert fuzz.op_protection(data, ['u32', data_end.start + 9, 0]) == 'valid'
+    assert fuzz.op_protection(data, ['u32', footer.start + 25, 0]) == 'valid'
+    assert fuzz.op_protection(data, ['u32', data_end.start + 9, 1]) == ''
+    # The data section CRC covers the chunk's: zeroing that one is damage.
+    assert fuzz.op_protection(data, ['u32', chunk.start + 33, 0]) == 'crc'
+    legal = fuzz.legal_variant(corpus, ['legal', {'data_crc': False, 'unknown_records': True}])
+    unknown = next(r for r in fuzz.mcap_records(legal) if r.opcode >= 0x10)
+    assert fuzz.op_protection(legal, ['flip', unknown.start + 10, 2]) == 'valid'
+    chunk = next(r for r in fuzz.mcap_records(legal) if r.opcode == fuzz._OP_CHUNK)
+    assert fuzz.op_protection(legal, ['u32', chunk.start + 33, 0]) == 'valid'
+
+
+def test_legal_content_is_the_clean_bag(corpus: Path) -> None:
+    # Read by mcap's own reader: what satphase reads from clean.mcap, message for message.
+    from satphase.io.reader import open_bag
+
+    content = fuzz.legal_content(corpus)
+    expected = fuzz.mcap_variants.expected_messages(content)
+    got = [(m.topic, m.log_time_ns, m.publish_time_ns, m.sequence, bytes(m.data))
+           for m in open_bag(corpus / 'clean.mcap').messages()]
+    assert got == expected and len(got) == 93

@@ -287,6 +287,8 @@ _HAND_LAYOUTS: dict[str, Any] = {
     'one_message_chunks': Layout(chunk_messages=1),
     'definitions_outside_chunks': Layout(definitions_in_chunks=False),
     'statistics_without_channel_counts': Layout(channel_counts=False),
+    'out_of_order': Layout(out_of_order=True),
+    'out_of_order_unchunked': Layout(out_of_order=True, chunk_messages=0),
 }
 for _flags in itertools.product((False, True), repeat=5):
     _name = 'summary_' + ''.join('01'[f] for f in _flags)
@@ -342,7 +344,7 @@ def test_the_empty_file_is_header_and_footer(tmp_path: Path) -> None:
 
 def test_variant_counts() -> None:
     # The figure of the closing note: every file above reads exactly, without damage.
-    assert (WRITER_VARIANTS, HAND_VARIANTS) == (13312, 46 * 5)
+    assert (WRITER_VARIANTS, HAND_VARIANTS) == (13312, 48 * 5)
 
 
 # ----------------------------------------------------------------------------- still damage

@@ -16,6 +16,13 @@ point, ``python -m satphase.cli``, in a subprocess. Every case runs under a time
 address-space limit. The outcome of a case is the first failed check in :data:`FAILURES`
 order, else one of :data:`OK_OUTCOMES`; the run prints the counts and writes
 ``OUT/report.json`` with the failing cases (spec, command, stderr head).
+
+The base ``legal.mcap`` is the clean bag's content (read with mcap's own reader) rewritten by
+``tools/mcap_variants.py``; each of its cases first rewrites it in a random legal layout (op
+``legal``: padding, unknown records, CRCs 0, each summary group or not, chunks or none, out of
+log-time order), a valid file by construction, then mutates it or not. A case of legal ops
+alone must read clean: damage or an error there is ``false_damage``, and its output must be
+the base's (else ``silent_wrong_result``). The oracle is the construction, not the reader.
 """
 
 from __future__ import annotations
@@ -47,14 +54,18 @@ from typing import Any, Callable, Iterator, Sequence
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script from a checkout
     sys.path.insert(0, str(ROOT))
+if str(ROOT / 'tools') not in sys.path:  # its sibling mcap_variants, however it is loaded
+    sys.path.insert(0, str(ROOT / 'tools'))
+
+import mcap_variants  # noqa: E402
 
 # ----------------------------------------------------------------------------- constants
 
 #: Outcomes of a case that passed every check.
 OK_OUTCOMES = ('ok_clean', 'ok_damage_reported', 'error_one_line')
 #: Failed checks, worst first: a case's outcome is the first one that applies.
-FAILURES = ('silent_wrong_result', 'traceback', 'timeout', 'rss_over', 'input_changed',
-            'partial_output', 'multi_line_error', 'bad_exit_code')
+FAILURES = ('silent_wrong_result', 'traceback', 'timeout', 'rss_over', 'false_damage',
+            'input_changed', 'partial_output', 'multi_line_error', 'bad_exit_code')
 #: Wall-clock limit of one case, s (in-process: SIGALRM; subprocess: killed).
 CASE_TIMEOUT_S = 30
 #: Address-space limit of a worker or subprocess (RLIMIT_AS), bytes.
@@ -87,6 +98,7 @@ HUGE_STRING_SIZES = (100_000, 1_000_000)
 
 _MCAP_MAGIC = b'\x89MCAP0\r\n'
 _OP_HEADER, _OP_FOOTER, _OP_CHUNK, _OP_DATA_END = 0x01, 0x02, 0x06, 0x0F
+_OP_CHUNK_INDEX, _OP_STATISTICS = 0x08, 0x0B
 _RECORD_HEAD = struct.Struct('<BQ')
 _FOOTER_BODY = struct.Struct('<QQI')
 
@@ -94,12 +106,15 @@ _FOOTER_BODY = struct.Struct('<QQI')
 #: 'folder' (a rosbag2 folder), 'db3' (a single sqlite file), 'params' (a parameter file),
 #: 'cdr' (payload seeds).
 BASES = {
-    'clean.mcap': 'mcap', 'unindexed.mcap': 'mcap', 'r2_mcap': 'folder', 'r2_db3': 'folder',
-    'alone.db3': 'db3', 'params.yaml': 'params', 'cdr': 'cdr',
+    'clean.mcap': 'mcap', 'unindexed.mcap': 'mcap', 'legal.mcap': 'mcap', 'r2_mcap': 'folder',
+    'r2_db3': 'folder', 'alone.db3': 'db3', 'params.yaml': 'params', 'cdr': 'cdr',
 }
 #: Relative frequency of each base in a campaign.
-BASE_WEIGHTS = {'clean.mcap': 30, 'unindexed.mcap': 14, 'r2_mcap': 12, 'r2_db3': 12,
-                'alone.db3': 10, 'params.yaml': 10, 'cdr': 12}
+BASE_WEIGHTS = {'clean.mcap': 30, 'unindexed.mcap': 14, 'legal.mcap': 20, 'r2_mcap': 12,
+                'r2_db3': 12, 'alone.db3': 10, 'params.yaml': 10, 'cdr': 12}
+#: Share of the ``legal.mcap`` cases that are only rewritten in a legal layout (the rest are
+#: mutated after it).
+LEGAL_ONLY_SHARE = 0.4
 #: Commands run over a bag: name -> relative frequency.
 BAG_COMMANDS = {'info': 3, 'replay': 5, 'recover': 3}
 
@@ -141,9 +156,11 @@ def mcap_records(data: bytes) -> list[Record]:
 class Protection:
     """What a correct reader can check in an MCAP file. ``crc``: byte ranges under a CRC (the
     body of a chunk with a non-zero ``uncompressed_crc``; the summary section and footer head
-    when the footer's ``summary_crc`` is non-zero). ``indexed``: the file has a summary, whose
-    offsets (chunk and metadata indexes, the footer's ``summary_start``) stop matching when
-    whole records move or a chunk's head (opcode, length) changes."""
+    when the footer's ``summary_crc`` is non-zero). ``indexed``: the file has a summary with a
+    chunk index and statistics, whose offsets and counts (chunk and metadata indexes, the
+    footer's ``summary_start``, the messages and metadata records counted) stop matching when
+    whole records move or a chunk's head (opcode, length) changes. A summary without them (a
+    legal layout) pins nothing: the file is read as a stream."""
 
     crc: list[tuple[int, int]]
     chunk_heads: list[tuple[int, int]]
@@ -165,9 +182,11 @@ def protection(data: bytes) -> Protection:
         footer = footers[-1]
         summary_start, _offsets, summary_crc = _FOOTER_BODY.unpack_from(
             data, footer.start + _RECORD_HEAD.size)
-        indexed = 0 < summary_start <= footer.start
+        has_summary = 0 < summary_start <= footer.start
+        in_summary = {r.opcode for r in records if summary_start <= r.start < footer.start}
+        indexed = has_summary and {_OP_CHUNK_INDEX, _OP_STATISTICS} <= in_summary
         data_end = summary_start if indexed else footer.start
-        if indexed and summary_crc:
+        if has_summary and summary_crc:
             crc.append((summary_start, footer.end))
     return Protection(crc, heads, indexed, data_end)
 
@@ -256,11 +275,50 @@ def apply_byte_op(data: bytes, op: Sequence[Any]) -> bytes:
     return bytes(buf)
 
 
+def legal_edits(data: bytes) -> tuple[set[int], list[tuple[int, int]]]:
+    """Where a byte op leaves a valid MCAP file valid: the offsets of the CRC fields that may
+    be set to 0 ("not written": DataEnd's and the footer's; a chunk's when no data section
+    CRC covers it), and the bodies of records of unknown opcodes (skipped by readers) that no
+    CRC covers. By the specification alone, independent of any reader."""
+    records = mcap_records(data)
+    data_ends = [r for r in records if r.opcode == _OP_DATA_END and r.end - r.start >= 13]
+    data_crc = bool(data_ends) and struct.unpack_from('<I', data, data_ends[0].start + 9)[0]
+    zeroable = {r.start + 9 for r in data_ends}
+    zeroable |= {r.start + 9 + 16 for r in records if r.opcode == _OP_FOOTER}
+    if not data_crc:
+        zeroable |= {r.start + 9 + 24 for r in records
+                     if r.opcode == _OP_CHUNK and r.end - r.start >= 37}
+    unknown = [(r.start + 9, r.end) for r in records
+               if r.opcode >= 0x10 and not data_crc and r.end <= (
+                   data_ends[0].start if data_ends else len(data))]
+    return zeroable, unknown
+
+
+def is_legal_edit(data: bytes, op: Sequence[Any]) -> bool:
+    """True if ``op`` turns the valid MCAP file ``data`` into another valid one with the same
+    content (:func:`legal_edits`, or bytes left as they were)."""
+    if op[0] not in ('flip', 'byte', 'u32', 'u64'):
+        return False
+    after = apply_byte_op(data, op)
+    if after == data:
+        return True
+    if len(after) != len(data):
+        return False
+    zeroable, unknown = legal_edits(data)
+    if op[0] == 'u32' and op[2] == 0 and op[1] in zeroable:
+        return True
+    end = op[1] + {'flip': 1, 'byte': 1, 'u32': 4, 'u64': 8}[op[0]]
+    return _inside(unknown, op[1], end)
+
+
 def op_protection(data: bytes, op: Sequence[Any]) -> str:
     """How a correct reader can detect ``op`` on the MCAP bytes ``data``: 'crc' (every
     changed byte is CRC-protected), 'index' (whole records moved or cut off, or a chunk's
-    head changed, in an indexed bag: the summary's offsets or the footer no longer match)
-    or '' (it cannot)."""
+    head changed, in an indexed bag: the summary's offsets or the footer no longer match),
+    'valid' (a legal edit of a valid file, :func:`is_legal_edit`: nothing to detect) or ''
+    (it cannot)."""
+    if is_legal_edit(data, op):
+        return 'valid'
     guard = protection(data)
     kind = op[0]
     if kind in ('flip', 'byte', 'u32', 'u64'):
@@ -454,9 +512,54 @@ def _rosbags_folder(folder: Path, plugin: str, messages: list[Any]) -> None:
             writer.write(connections[message.topic], message.log_time_ns, message.data)
 
 
+_LEGAL_CONTENT: dict[str, mcap_variants.Content] = {}
+
+
+def legal_content(corpus: Path) -> mcap_variants.Content:
+    """What ``clean.mcap`` holds, as mcap's own stream reader reads it (not satphase's): the
+    content every legal variant rewrites. Computed once per process."""
+    key = str(corpus)
+    if key not in _LEGAL_CONTENT:
+        from mcap import records as R
+        from mcap.stream_reader import StreamReader
+
+        schemas: dict[int, Any] = {}
+        channels: dict[int, Any] = {}
+        messages, metadata, header = [], [], ('', '')
+        with open(corpus / 'clean.mcap', 'rb') as f:
+            for record in StreamReader(f, validate_crcs=True).records:
+                if isinstance(record, R.DataEnd):
+                    break
+                if isinstance(record, R.Header):
+                    header = (record.profile, record.library)
+                elif isinstance(record, R.Schema):
+                    schemas.setdefault(record.id, (record.id, record.name, record.encoding,
+                                                   bytes(record.data)))
+                elif isinstance(record, R.Channel):
+                    channels.setdefault(record.id, (record.id, record.schema_id, record.topic,
+                                                    record.message_encoding,
+                                                    dict(record.metadata)))
+                elif isinstance(record, R.Message):
+                    messages.append((record.channel_id, record.sequence, record.log_time,
+                                     record.publish_time, bytes(record.data)))
+                elif isinstance(record, R.Metadata):
+                    metadata.append((record.name, dict(record.metadata)))
+        _LEGAL_CONTENT[key] = mcap_variants.Content(
+            tuple(schemas.values()), tuple(channels.values()), tuple(messages), (),
+            tuple(metadata), *header)
+    return _LEGAL_CONTENT[key]
+
+
+def legal_variant(corpus: Path, op: Sequence[Any]) -> bytes:
+    """The file of a ``['legal', layout fields]`` op: the clean content in that layout."""
+    return mcap_variants.build(legal_content(corpus), mcap_variants.layout_from_json(op[1]))
+
+
 def build_corpus(corpus: Path) -> None:
-    """The clean inputs: a simulated bag, it without its summary, rosbag2 folders (mcap and
-    sqlite3 storage, written by rosbags), a lone .db3 and the predictor's parameter file."""
+    """The clean inputs: a simulated bag, it without its summary, it rewritten record by
+    record (``legal.mcap``, the default layout of ``tools/mcap_variants.py``), rosbag2 folders
+    (mcap and sqlite3 storage, written by rosbags), a lone .db3 and the predictor's parameter
+    file."""
     from satphase.io.reader import open_bag
     from satphase.simulate import simulate_bag
 
@@ -470,6 +573,8 @@ def build_corpus(corpus: Path) -> None:
     footer = [r for r in mcap_records(data) if r.opcode == _OP_FOOTER][-1]
     summary_start = _FOOTER_BODY.unpack_from(data, footer.start + _RECORD_HEAD.size)[0]
     (corpus / 'unindexed.mcap').write_bytes(data[:summary_start or footer.start])
+    _LEGAL_CONTENT.pop(str(corpus), None)
+    (corpus / 'legal.mcap').write_bytes(legal_variant(corpus, ['legal', {}]))
     reader = open_bag(clean)
     messages = list(reader.messages())
     reader.close()
@@ -547,6 +652,11 @@ def make_case(corpus: Path, seed: int, index: int, subprocess_share: float) -> d
                 spec['ops'].append(byte_mutation(rng, target.read_bytes(), mcap=False))
     else:
         data = target.read_bytes()
+        if base == 'legal.mcap':
+            layout = mcap_variants.random_layout(rng)
+            spec['ops'].append(['legal', dataclasses.asdict(layout)])
+            data = legal_variant(corpus, spec['ops'][-1])
+            n_ops = 0 if rng.random() < LEGAL_ONLY_SHARE else n_ops
         for _ in range(n_ops):
             op = byte_mutation(rng, data, mcap=True)
             spec['ops'].append(op)
@@ -557,7 +667,7 @@ def make_case(corpus: Path, seed: int, index: int, subprocess_share: float) -> d
 def materialise(corpus: Path, spec: dict[str, Any], where: Path) -> tuple[Path, str]:
     """Write the mutated input of ``spec`` under ``where``; returns its path and how a
     correct reader can detect the mutation (:func:`op_protection` of every op; MCAP only;
-    '' if any op is undetectable)."""
+    '' if any op is undetectable; 'valid' if every op is a legal rewrite: a valid file)."""
     base = spec['base']
     source = corpus / base
     path = where / ('in' + source.suffix if source.is_file() else 'in')
@@ -574,11 +684,17 @@ def materialise(corpus: Path, spec: dict[str, Any], where: Path) -> tuple[Path, 
         data = target.read_bytes()
         if op[0] == 'yaml':
             data = apply_yaml_op(data, op)
+        elif op[0] == 'legal':
+            levels.add('valid')
+            data = legal_variant(corpus, op)
         else:
             levels.add(op_protection(data, op))
             data = apply_byte_op(data, op)
         target.write_bytes(data)
-    protection = '' if '' in levels else 'index' if 'index' in levels else 'crc'
+    if len(levels) > 1:
+        levels.discard('valid')   # mutated after the rewrite: as any mutation
+    protection = ('' if '' in levels else 'valid' if levels == {'valid'} else
+                  'index' if 'index' in levels else 'crc')
     return path, protection
 
 
@@ -724,11 +840,14 @@ def damage_text(spec: dict[str, Any], run: Run, where: Path, path: Path) -> str 
     return None if text is None else str(text).replace(str(path), 'IN')
 
 
-def _normalise(text: str, path: Path) -> str:
+def _normalise(text: str, path: Path, integrity: bool = True) -> str:
     """``info`` output without the path and the time line (printed only when the counts
-    come from reading every message rather than the summary: the same bag either way)."""
+    come from reading every message rather than the summary: the same bag either way), and
+    without the ``checked:`` line unless ``integrity`` (a legal rewrite changes which CRCs
+    and summary checks a file has, not its content)."""
+    drop = ('time:',) if integrity else ('time:', 'checked:')
     return '\n'.join(line for line in text.replace(str(path), 'IN').splitlines()
-                     if not line.startswith('time:'))
+                     if not line.startswith(drop))
 
 
 def classify(spec: dict[str, Any], run: Run, checks: dict[str, Any]) -> list[str]:
@@ -743,6 +862,8 @@ def classify(spec: dict[str, Any], run: Run, checks: dict[str, Any]) -> list[str
         failed.append('timeout')
     if run.memory_error or run.rss_kib > RSS_LIMIT_KIB:
         failed.append('rss_over')
+    if checks.get('false_damage'):
+        failed.append('false_damage')
     if checks.get('input_changed'):
         failed.append('input_changed')
     if checks.get('partial_output'):
@@ -839,11 +960,18 @@ class Worker:
             if run.exit_code != 0 and outputs:
                 checks['partial_output'] = True
             damage = damage_text(spec, run, where, path) if run.exit_code == 0 else None
+            if protected == 'valid' and (run.exit_code != 0 or
+                                         damage != self.reference(spec)['damage']):
+                # A valid file (legal rewrites and edits only) must read as the base does.
+                checks['false_damage'] = (damage if run.exit_code == 0 else
+                                          f'exit {run.exit_code}: {run.stderr.strip()[:300]}')
             # The silent-wrong check: a success that reports no damage beyond the clean
             # base's own (the unindexed bag's missing summary) must give the clean output.
-            if run.exit_code == 0 and protected and (
+            elif run.exit_code == 0 and protected and (
                     damage is None or damage == self.reference(spec)['damage']):
-                checks['wrong'] = self._differs(spec, run, path, where)
+                # A legal rewrite or edit changes which CRCs a file has, not its content.
+                integrity = protected != 'valid' and spec['base'] != 'legal.mcap'
+                checks['wrong'] = self._differs(spec, run, path, where, integrity)
             failed = classify(spec, run, checks)
             ok = ('error_one_line' if run.exit_code == 1 else
                   'ok_damage_reported' if damage is not None else 'ok_clean')
@@ -852,15 +980,22 @@ class Worker:
             if isinstance(checks.get('wrong'), str):
                 result['wrong'] = checks['wrong']
                 result['protection'] = protected
+            if checks.get('false_damage'):
+                result['false_damage'] = str(checks['false_damage'])
+            result['valid_input'] = protected == 'valid'
             return result
         finally:
             shutil.rmtree(where, ignore_errors=True)
 
-    def _differs(self, spec: dict[str, Any], run: Run, path: Path, where: Path) -> str | bool:
-        """A description of how the run's output differs from the clean run's, or False."""
+    def _differs(self, spec: dict[str, Any], run: Run, path: Path, where: Path,
+                 integrity: bool = True) -> str | bool:
+        """A description of how the run's output differs from the clean run's, or False
+        (``integrity``: the ``info`` line of the CRCs and summary checks compared too)."""
         reference = self.reference(spec)['output']
         if spec['command'] == 'info':
-            got = _normalise(run.stdout, path)
+            if not integrity:
+                reference = _normalise(reference, path, integrity=False)
+            got = _normalise(run.stdout, path, integrity)
             return False if got == reference else f'info output differs:\n{got}'
         try:
             got_messages = bag_messages(where / 'out.mcap')
@@ -968,6 +1103,9 @@ def signature(result: dict[str, Any]) -> str:
         return f"{where}: {last.split(':')[0].strip()[:60]}"
     if result['outcome'] == 'silent_wrong_result':
         return f"{where}: {result.get('protection')} {spec['ops'][0][0]}"
+    if result['outcome'] == 'false_damage':
+        text = re.sub(r'\d+', 'N', str(result.get('false_damage', '')))
+        return f"{where}: {text[:80]}"
     first = re.sub(r'\S*/\d+-case/', '', lines[0]) if lines else ''
     return f"{where}: {first[:60]}"
 
@@ -997,9 +1135,10 @@ def write_report(results: list[dict[str, Any]], out: Path, seed: int, elapsed: f
     report = {'seed': seed, 'cases': len(results), 'seconds': round(elapsed, 1),
               'cases_per_second': round(len(results) / elapsed, 2) if elapsed else None,
               'counts': counts, 'failed_checks': checks,
+              'valid_inputs': sum(1 for r in results if r.get('valid_input')),
               'silent_wrong_by_protection': {
                   level: sum(1 for r in results if r.get('protection') == level)
-                  for level in ('crc', 'index')},
+                  for level in ('crc', 'index', 'valid')},
               'failing_indices': {name: [r['spec']['index'] for r in results
                                          if name in r['failed']] for name in FAILURES},
               'signatures': signatures, 'failing_cases': failing}
@@ -1009,7 +1148,8 @@ def write_report(results: list[dict[str, Any]], out: Path, seed: int, elapsed: f
 
 def format_counts(report: dict[str, Any]) -> str:
     lines = [f"{report['cases']} cases (seed {report['seed']}) in {report['seconds']} s: "
-             f"{report['cases_per_second']} cases/s",
+             f"{report['cases_per_second']} cases/s; {report['valid_inputs']} valid inputs "
+             '(legal rewrites and edits: any damage reported is false_damage)',
              f"{'outcome':<22} {'cases':>7} {'failed check':>13}"]
     for name, count in report['counts'].items():
         check = report['failed_checks'].get(name, '')

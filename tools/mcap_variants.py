@@ -78,6 +78,7 @@ class Layout:
     padding: int = 0               # bytes appended to every record that may be extended
     unknown_records: bool = False  # records of unknown opcodes in the data and in chunks
     data_end: bool = True          # False: the data section ends at the footer
+    out_of_order: bool = False     # each chunk's (or the file's) log times written last first
 
 
 def layout_from_json(fields: Mapping[str, Any]) -> Layout:
@@ -157,6 +158,12 @@ def _groups(messages: tuple[Message, ...], size: int) -> Iterable[tuple[Message,
         yield messages[start:start + size]
 
 
+def _last_first(messages: tuple[Message, ...]) -> tuple[Message, ...]:
+    """``messages`` latest log time first, ties in their order (the same messages in
+    log-time order, ties in file order, as a reader gives them)."""
+    return tuple(sorted(messages, key=lambda m: -m[2]))
+
+
 def build(content: Content, layout: Layout) -> bytes:
     """The MCAP file of ``content`` written in ``layout``."""
     pad = layout.padding
@@ -220,6 +227,8 @@ def build(content: Content, layout: Layout) -> bytes:
     write_attachments(content.attachments[:half_a])
     if chunked:
         for group in _groups(content.messages, layout.chunk_messages):
+            if layout.out_of_order:
+                group = _last_first(group)
             records = bytearray()
             index: dict[int, list[tuple[int, int]]] = {}
             for cid, seq, log_time, pub_time, data in group:
@@ -255,7 +264,8 @@ def build(content: Content, layout: Layout) -> bytes:
                               + struct.pack('<QQ', len(compressed), len(records)))
             extras()
     else:
-        for cid, seq, log_time, pub_time, data in content.messages:
+        messages = _last_first(content.messages) if layout.out_of_order else content.messages
+        for cid, seq, log_time, pub_time, data in messages:
             out.extend(_record(_OP['message'], struct.pack('<HIQQ', cid, seq, log_time,
                                                            pub_time) + data))
             extras()
