@@ -133,6 +133,12 @@ _LONG_RUN_FINDINGS = {
     # (cases 17443, 18673) non-UTF-8 bytes in the sqlite schema: was UnicodeDecodeError
     'db3 schema not UTF-8 (recover)': ('alone.db3', '', [['byte', 3651, 128]], 'recover'),
     'db3 schema not UTF-8 (info)': ('alone.db3', '', [['byte', 3086, 255]], 'info'),
+    # (issue 18's run, seed 1812, cases 2632 and 10662) a storage_identifier that is a list or
+    # a mapping: was TypeError (unhashable) from the backend lookup
+    'storage_identifier a list': ('r2_mcap', 'metadata.yaml', [['yaml', 'odd_value', 19, 18]],
+                                  'info'),
+    'storage_identifier a mapping': ('r2_db3', 'metadata.yaml',
+                                     [['yaml', 'odd_value', 19, 15]], 'recover'),
 }
 
 

@@ -215,7 +215,7 @@ def rosbag2_folder(path: str | os.PathLike[str], *, limits: ReadLimits = DEFAULT
     if version > ROSBAG2_MAX_VERSION:
         raise BagError(f'{meta}: rosbag2 bag version {version} is newer than this reader '
                        f'supports (up to {ROSBAG2_MAX_VERSION}); not read')
-    if storage not in _BACKENDS:
+    if not isinstance(storage, str) or storage not in _BACKENDS:
         raise BagError(f'{meta}: storage_identifier {storage!r} is not supported (readable: '
                        f'{", ".join(repr(s) for s in ROSBAG2_STORAGE_IDENTIFIERS)}); not read')
     mode, fmt = _check_compression(str(meta), mode, fmt)

@@ -12,10 +12,14 @@ computed": that part is read as it is):
 
 A trusted summary is cross-checked against what a pass reads: its chunk index against the
 chunks found (a missing, inserted or duplicated chunk), its statistics (messages in total and
-per channel) against the messages read. A schema or channel id defined twice with different
-content is damage (the first definition is kept). Every finding goes to
+per channel, metadata records, the schemas and channels defined) against the file: the data
+section and the summary together, as the summary need not repeat any definition (the data
+section is then scanned at open for them). A schema or channel id defined twice with
+different content is damage (the first definition is kept), and so is a reference to a
+schema or channel the file does not define. Every finding goes to
 :attr:`McapStorage.damage`, naming what the file claimed and what was found; nothing raises
-mid-iteration.
+mid-iteration. Which checks are made, and why (by the MCAP specification), is in
+``docs/bag_io.md``.
 
 Resource limits (keyword arguments of :class:`McapStorage`, defaults below): a chunk
 declaring more than :data:`MAX_CHUNK_SIZE` uncompressed bytes is skipped as damage, and a
