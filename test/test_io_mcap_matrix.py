@@ -9,8 +9,9 @@ The files are generated at test time in tmp_path:
   compression none, zstd and lz4, over each :data:`CONTENTS` (0, 1 and several messages,
   schemas, channels, attachments and metadata records, definitions without messages).
   Pruned, as provably irrelevant: the compression of a file without chunks (the Writer uses it
-  only for chunks), and the CHUNK and MESSAGE index flags of a file without chunks (the Writer
-  writes those indexes only for chunks). What remains is every combination.
+  only to write a chunk). The CHUNK and MESSAGE index flags are kept without chunks: no index
+  is written then, but an empty chunk-index group still gets a Summary Offset record. What
+  remains is every combination.
 * ``tools/mcap_variants.py``, record by record: padding at the end of every extendable
   record, records of unknown opcodes in the data section and inside chunks, channels without a
   schema (schema id 0), the empty file (header and footer, with or without DataEnd), messages
@@ -146,8 +147,6 @@ def writer_options() -> list[dict[str, Any]]:
     for chunking in (False, True):
         for flags in itertools.product((False, True), repeat=len(_FLAGS)):
             for bits in itertools.product((False, True), repeat=4):
-                if not chunking and (bits[1] or bits[2]):
-                    continue   # chunk and message indexes exist only for chunks
                 for compression in _COMPRESSIONS if chunking else _COMPRESSIONS[:1]:
                     options.append(dict(zip(_FLAGS, flags), use_chunking=chunking,
                                         index_types=_index_types(bits),
@@ -221,9 +220,9 @@ WRITER_VARIANTS = len(_WRITER_OPTIONS) * len(CONTENTS)
 
 
 def test_writer_matrix_size() -> None:
-    # 2 * 64 flag sets; 4 index sets without chunks (1 compression), 16 with (3).
-    assert len(_WRITER_OPTIONS) == 64 * 4 + 64 * 16 * 3 == 3328
-    assert WRITER_VARIANTS == 3328 * 4
+    # 2 * 64 flag sets * 16 index sets; 1 compression without chunks, 3 with.
+    assert len(_WRITER_OPTIONS) == 64 * 16 + 64 * 16 * 3 == 4096
+    assert WRITER_VARIANTS == 4096 * 4
 
 
 @pytest.mark.parametrize('content_name', sorted(CONTENTS))
@@ -260,11 +259,11 @@ def test_writer_damage_is_mcaps_own_verdict(tmp_path: Path) -> None:
 def test_writer_matrix_counts() -> None:
     damaged = sum(writer_damage(c, o) is not None for c in CONTENTS.values()
                   for o in _WRITER_OPTIONS)
-    # All of definitions_only: the unchunked files with enable_data_crcs (4 index sets, the
+    # All of definitions_only: the unchunked files with enable_data_crcs (16 index sets, the
     # other 5 flags) have a wrong data CRC; the chunked ones repeating the channels but not
     # the schemas (16 index sets, 3 compressions, the other 4 flags) a dangling reference.
-    assert damaged == 4 * 2**5 + 16 * 3 * 2**4 == 896
-    assert WRITER_VARIANTS - damaged == 12416
+    assert damaged == 16 * 2**5 + 16 * 3 * 2**4 == 1280
+    assert WRITER_VARIANTS - damaged == 15104
 
 
 # ----------------------------------------------------------------------------- record by record
@@ -344,7 +343,7 @@ def test_the_empty_file_is_header_and_footer(tmp_path: Path) -> None:
 
 def test_variant_counts() -> None:
     # The figure of the closing note: every file above reads exactly, without damage.
-    assert (WRITER_VARIANTS, HAND_VARIANTS) == (13312, 48 * 5)
+    assert (WRITER_VARIANTS, HAND_VARIANTS) == (16384, 48 * 5)
 
 
 # ----------------------------------------------------------------------------- still damage
