@@ -32,6 +32,7 @@ import importlib.util
 import io
 import itertools
 import struct
+import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -427,3 +428,24 @@ def test_no_message_counts_when_the_statistics_have_none(tmp_path: Path) -> None
     path = tmp_path / 'counts.mcap'
     path.write_bytes(variants.build(CONTENTS['several'], Layout(channel_counts=False)))
     assert open_bag(path).message_counts is None
+
+
+@pytest.mark.parametrize('name', ['writer_no_repeats', 'hand_padding_unknown'])
+def test_info_entry_point_on_a_valid_variant(tmp_path: Path, name: str) -> None:
+    # The real entry point, in a new process, on two of the files the wrong rules flagged.
+    content = CONTENTS['several']
+    path = tmp_path / f'{name}.mcap'
+    if name == 'writer_no_repeats':
+        write_with_mcap(path, content, dict(use_chunking=True, use_statistics=True,
+                                            use_summary_offsets=True, repeat_schemas=False,
+                                            repeat_channels=False, enable_crcs=True,
+                                            enable_data_crcs=True, index_types=IndexType.ALL,
+                                            compression=CompressionType.ZSTD))
+    else:
+        path.write_bytes(variants.build(content, Layout(padding=9, unknown_records=True,
+                                                        repeat_schemas=False)))
+    run = subprocess.run([sys.executable, '-m', 'satphase.cli', 'info', str(path)],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and 'damage:   none' in run.stdout.splitlines(), (
+        run.stdout + run.stderr)
+    assert f'messages: {len(content.messages)}' in run.stdout.splitlines()
