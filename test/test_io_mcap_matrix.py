@@ -43,7 +43,7 @@ from mcap.stream_reader import CRCValidationError
 from mcap.writer import CompressionType, IndexType, Writer
 
 from satphase.cli import main
-from satphase.io.reader import open_bag
+from satphase.io.reader import MessageBlock, open_bag
 
 ROOT = Path(__file__).resolve().parents[1]
 _SPEC = importlib.util.spec_from_file_location('mcap_variants',
@@ -104,6 +104,25 @@ def _read(path: Path) -> tuple[list[Row], str | None, dict[str, str]]:
     return got, reader.damage, topics
 
 
+#: The topics the bulk read of :func:`_parts` asks for (the replay asks for its own).
+_PART_TOPICS = ('/a', '/c', '/json')
+
+
+def _parts(path: Path) -> tuple[list[Row], str | None]:
+    """The messages of :data:`_PART_TOPICS` as the replay reads them (``raw_parts``: a
+    chunk's messages as one block, filtered by channel id), and the damage."""
+    reader = open_bag(path)
+    got: list[Row] = []
+    for part in reader.raw_parts(_PART_TOPICS):
+        if isinstance(part, MessageBlock):
+            got += [(info.topic, log, pub, seq, bytes(data))
+                    for info, log, pub, seq, data in part.messages()]
+        else:
+            info, log, pub, seq, data = part
+            got.append((info.topic, log, pub, seq, bytes(data)))
+    return got, reader.damage
+
+
 def _info(path: Path) -> tuple[int, str]:
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -112,14 +131,18 @@ def _info(path: Path) -> tuple[int, str]:
 
 
 def _check(path: Path, content: Content, info: bool, damage_expected: str | None = None,
-           topics: dict[str, str] | None = None) -> None:
+           topics: dict[str, str] | None = None, parts: bool = True) -> None:
     got, damage, topics_at_open = _read(path)
     assert topics_at_open == (variants.expected_topics(content) if topics is None else topics)
     if damage_expected is None:
         assert damage is None, f'{path.name}: {damage}'
     else:
         assert damage is not None and damage_expected in damage, f'{path.name}: {damage}'
-    assert got == variants.expected_messages(content), path.name
+    expected = variants.expected_messages(content)
+    assert got == expected, path.name
+    if parts:
+        assert _parts(path) == ([m for m in expected if m[0] in _PART_TOPICS], damage), \
+            path.name
     if info:
         code, text = _info(path)
         assert code == 0, text
@@ -226,6 +249,18 @@ def test_writer_matrix_size() -> None:
     assert WRITER_VARIANTS == 4096 * 4
 
 
+def test_the_samples_cover_every_option() -> None:
+    for every, at in ((13, 5), (5, 1)):   # the info and bulk-read samples below
+        sample = [o for k, o in enumerate(_WRITER_OPTIONS) if k % every == at]
+        for key in _WRITER_OPTIONS[0]:
+            assert {str(o[key]) for o in sample} == {str(o[key]) for o in _WRITER_OPTIONS}
+
+        def triple(o: dict[str, Any]) -> tuple[str, ...]:
+            return str(o['use_chunking']), str(o['compression']), str(o['index_types'])
+
+        assert {triple(o) for o in sample} == {triple(o) for o in _WRITER_OPTIONS}
+
+
 @pytest.mark.parametrize('content_name', sorted(CONTENTS))
 def test_writer_matrix_reads_clean(tmp_path: Path, content_name: str) -> None:
     content = CONTENTS[content_name]
@@ -233,8 +268,9 @@ def test_writer_matrix_reads_clean(tmp_path: Path, content_name: str) -> None:
         path = tmp_path / f'w{k}.mcap'
         write_with_mcap(path, content, options)
         try:
-            # `satphase info` on every 16th file: each flag is on and off in the sample.
-            _check(path, content, info=k % 16 == 7,
+            # `satphase info` on every 13th file, the replay's bulk read on every 5th: each
+            # option value is in both samples (and each index set with each compression).
+            _check(path, content, info=k % 13 == 5, parts=k % 5 == 1,
                    damage_expected=writer_damage(content, options),
                    topics=writer_topics(content, options))
         except AssertionError as err:
