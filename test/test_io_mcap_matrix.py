@@ -369,6 +369,24 @@ def test_hand_built_variants_read_clean(tmp_path: Path, layout_name: str) -> Non
         _check(path, content, info=content_name in ('several', 'empty'))
 
 
+@pytest.mark.parametrize('indexed', [True, False])
+def test_a_repeated_chunk(tmp_path: Path, indexed: bool) -> None:
+    # Listed twice in the chunk index, a repeated chunk is the file's own: its messages are
+    # read twice, as mcap's own reader reads them. Without a chunk index a byte-for-byte copy
+    # of a chunk is taken for damage (a record duplicated), reported and read once.
+    content = CONTENTS['several']
+    data = variants.build(content, Layout(repeat_chunks=True, chunk_index=indexed))
+    path = tmp_path / 'repeated.mcap'
+    path.write_bytes(data)
+    got, damage, _topics = _read(path)
+    if indexed:
+        assert (got, damage) == (_mcap_reads(data, path), None)
+        assert len(got) == 2 * len(content.messages)
+    else:
+        assert got == variants.expected_messages(content)
+        assert damage is not None and 'is a copy of the chunk at byte' in damage
+
+
 def test_the_empty_file_is_header_and_footer(tmp_path: Path) -> None:
     data = variants.build(Content(), Layout(summary=False, data_end=False))
     assert data[:8] == data[-8:] == variants.MAGIC

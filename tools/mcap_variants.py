@@ -79,6 +79,8 @@ class Layout:
     unknown_records: bool = False  # records of unknown opcodes in the data and in chunks
     data_end: bool = True          # False: the data section ends at the footer
     out_of_order: bool = False     # each chunk's (or the file's) log times written last first
+    repeat_chunks: bool = False    # each chunk written twice, both in the chunk index (its
+    #                                messages are then in the file twice: not a rewrite)
 
 
 def layout_from_json(fields: Mapping[str, Any]) -> Layout:
@@ -86,9 +88,10 @@ def layout_from_json(fields: Mapping[str, Any]) -> Layout:
 
 
 def random_layout(rng: random.Random) -> Layout:
-    """A random legal layout (each choice independent)."""
+    """A random legal layout of the same messages (each choice independent; chunks are not
+    repeated)."""
     flags = {f.name: rng.random() < 0.5 for f in dataclasses.fields(Layout)
-             if f.type in ('bool', bool)}
+             if f.type in ('bool', bool) and f.name != 'repeat_chunks'}
     return Layout(**flags, chunk_messages=rng.choice((0, 1, 3, 7, 1000)),
                   compression=rng.choice(('', 'zstd', 'lz4')),
                   padding=rng.choice((0, 0, 1, 7, 32)))
@@ -220,6 +223,7 @@ def build(content: Content, layout: Layout) -> bytes:
     # Channels no message uses, and every definition of an unchunked file, come first.
     used = {m[0] for m in content.messages}
     chunked = layout.chunk_messages > 0
+    copies = 2 if layout.repeat_chunks and chunked else 1
     for cid in channels:
         if cid not in used or not chunked or not layout.definitions_in_chunks:
             out.extend(definitions(cid))
@@ -243,25 +247,26 @@ def build(content: Content, layout: Layout) -> bytes:
             compressed = _compress(layout.compression, bytes(records))
             start, end = min(logs), max(logs)
             crc = zlib.crc32(records) if layout.chunk_crc else 0
-            chunk_at = len(out)
-            out.extend(_record(_OP['chunk'], struct.pack('<QQQI', start, end, len(records), crc)
-                               + _string(layout.compression)
-                               + struct.pack('<Q', len(compressed)) + compressed, pad))
-            chunk_length = len(out) - chunk_at
-            offsets: dict[int, int] = {}
-            index_at = len(out)
-            if layout.message_index:
-                for cid, entries in index.items():
-                    offsets[cid] = len(out)
-                    body = b''.join(struct.pack('<QQ', t, o) for t, o in entries)
-                    out.extend(_record(_OP['message_index'], struct.pack('<HI', cid, len(body))
-                                       + body, pad))
-            offsets_map = b''.join(struct.pack('<HQ', c, o) for c, o in offsets.items())
-            chunk_rows.append(struct.pack('<QQQQ', start, end, chunk_at, chunk_length)
-                              + struct.pack('<I', len(offsets_map)) + offsets_map
-                              + struct.pack('<Q', len(out) - index_at)
-                              + _string(layout.compression)
-                              + struct.pack('<QQ', len(compressed), len(records)))
+            for _copy in range(copies):   # a repeated chunk, indexed each time
+                chunk_at = len(out)
+                head = struct.pack('<QQQI', start, end, len(records), crc)
+                out.extend(_record(_OP['chunk'], head + _string(layout.compression)
+                                   + struct.pack('<Q', len(compressed)) + compressed, pad))
+                chunk_length = len(out) - chunk_at
+                offsets: dict[int, int] = {}
+                index_at = len(out)
+                if layout.message_index:
+                    for cid, entries in index.items():
+                        offsets[cid] = len(out)
+                        body = b''.join(struct.pack('<QQ', t, o) for t, o in entries)
+                        out.extend(_record(_OP['message_index'],
+                                           struct.pack('<HI', cid, len(body)) + body, pad))
+                offsets_map = b''.join(struct.pack('<HQ', c, o) for c, o in offsets.items())
+                chunk_rows.append(struct.pack('<QQQQ', start, end, chunk_at, chunk_length)
+                                  + struct.pack('<I', len(offsets_map)) + offsets_map
+                                  + struct.pack('<Q', len(out) - index_at)
+                                  + _string(layout.compression)
+                                  + struct.pack('<QQ', len(compressed), len(records)))
             extras()
     else:
         messages = _last_first(content.messages) if layout.out_of_order else content.messages
@@ -292,13 +297,13 @@ def build(content: Content, layout: Layout) -> bytes:
         if layout.statistics:
             counts: dict[int, int] = {}
             for m in content.messages:
-                counts[m[0]] = counts.get(m[0], 0) + 1
+                counts[m[0]] = counts.get(m[0], 0) + copies
             logs = [m[2] for m in content.messages]
             counts_map = b''.join(struct.pack('<HQ', c, n) for c, n in counts.items()
                                   if layout.channel_counts)
             n_chunks = len(chunk_rows) if chunked else 0
             group(_OP['statistics'], [struct.pack(
-                '<QHIIIIQQ', len(content.messages), len(schemas), len(channels),
+                '<QHIIIIQQ', len(content.messages) * copies, len(schemas), len(channels),
                 len(content.attachments), len(content.metadata), n_chunks,
                 min(logs, default=0), max(logs, default=0))
                 + struct.pack('<I', len(counts_map)) + counts_map])
