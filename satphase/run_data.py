@@ -15,7 +15,7 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -240,9 +240,11 @@ def _columns(rows: list[tuple[int, tuple[float, ...]]], width: int
     return stamps, values
 
 
-def _recorded_rejections(metadata: Mapping[str, Mapping[str, str]]) -> dict[str, int] | None:
-    """Rejections by reason as a replay recorded them, None if not recorded (or unreadable)."""
-    text = metadata.get(_REPLAY_METADATA, {}).get('rejections')
+def _recorded_counts(metadata: Mapping[str, Mapping[str, str]], key: str,
+                     kinds: Collection[str] | None = None) -> dict[str, int] | None:
+    """Counts by kind (``key``: 'rejections' or 'warnings', ``kinds``: the allowed kinds, or
+    any) as a replay recorded them, None if not recorded (or unreadable)."""
+    text = metadata.get(_REPLAY_METADATA, {}).get(key)
     if text is None:
         return None
     try:
@@ -250,22 +252,8 @@ def _recorded_rejections(metadata: Mapping[str, Mapping[str, str]]) -> dict[str,
     except ValueError:
         return None
     if not (isinstance(value, dict)
-            and all(isinstance(k, str) and type(v) is int for k, v in value.items())):
-        return None
-    return value
-
-
-def _recorded_warnings(metadata: Mapping[str, Mapping[str, str]]) -> dict[str, int] | None:
-    """The WARN counts a replay recorded, None if not recorded (or unreadable)."""
-    text = metadata.get(_REPLAY_METADATA, {}).get('warnings')
-    if text is None:
-        return None
-    try:
-        value = json.loads(text)
-    except ValueError:
-        return None
-    if not (isinstance(value, dict) and all(k in WARNING_KINDS and type(v) is int
-                                            for k, v in value.items())):
+            and all(isinstance(k, str) and (kinds is None or k in kinds) and type(v) is int
+                    for k, v in value.items())):
         return None
     return value
 
@@ -339,8 +327,8 @@ def load_run(in_path: str | os.PathLike[str], parameters: Mapping[str, Any] | No
         with reader:
             replay_info = reader.metadata.get(_REPLAY_METADATA, {})
             used = bag_parameters(reader, limits=limits) or {}
-            rejections = _recorded_rejections(reader.metadata)
-            recorded_warnings = _recorded_warnings(reader.metadata)
+            rejections = _recorded_counts(reader.metadata, 'rejections')
+            recorded_warnings = _recorded_counts(reader.metadata, 'warnings', WARNING_KINDS)
             kernel = replay_info.get('kernel') or 'not recorded'
             damage = reader.damage
             noise = _simulated_noise(reader.metadata, limits)
