@@ -75,6 +75,22 @@ class Live:
                       TOPIC_LOOP_PHASE, TOPIC_DIAGNOSTICS, TOPIC_EVENTS):
             g.wait_for_publishers(topic)
         time.sleep(0.3)   # let endpoint matching settle both ways
+        self.node_listens()
+
+    def node_listens(self, timeout: float = 30.0) -> None:
+        """Wait until the node itself has matched this side's state subscriptions (its
+        /diagnostics list them): it publishes a state only on topics it knows a subscriber
+        of, so a sample sent before its matched event (late on a loaded machine) would give
+        no output here."""
+        wanted = {TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY}
+
+        def listens() -> bool:
+            if not self.diagnostics:
+                return False
+            statuses = nh.read_diagnostic_array(self.diagnostics[-1][1])[2]
+            published = dict(statuses[0][4]).get('state_topics_published', '')
+            return wanted <= set(published.split())
+        self.graph.wait_for(listens, timeout, 'the node to match the state subscriptions')
 
     def send(self, sample: TelemetrySample, inertia: bool = True, momentum: bool = True,
              frame: str = FRAME) -> None:
@@ -364,6 +380,7 @@ def test_inertia_alone_when_internal_momentum_is_off(domain, tmp_path):
         for topic in (TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM, TOPIC_ANGULAR_VELOCITY):
             graph.wait_for_publishers(topic)
         time.sleep(0.3)
+        live.node_listens()
         assert live.pub_m.get_subscription_count() == 0     # not even subscribed
         for start_index in range(0, len(samples), 50):
             for sample in samples[start_index:start_index + 50]:
