@@ -283,3 +283,19 @@ def test_inverse_helper_matches_numpy():
     # (guards _fields: J from the moments, not from satphase's inverse)
     j = symmetric_inverse((2.0, 0.0, 0.0, 1.0, 0.0, 1.5))
     assert j[0] == pytest.approx(0.5) and j[3] == pytest.approx(1.0)
+
+
+def test_two_equal_moments_with_an_oblique_rotor_never_raise():
+    """Two equal moments of J' (a rotated axisymmetric body) with L_o across both: the
+    secular equation's inner interval is empty; the analysis still answers (found by the
+    property test of physical telemetry)."""
+    inertia = np.array([[0.5, 0, 0], [0, 0.66, -0.12], [0, -0.12, 0.59]])
+    j = np.linalg.inv(inertia)
+    v = j @ np.array([0.25, 0.0, 0.25])
+    fields = tuple(float(x) for x in (j[0, 0], j[0, 1], j[0, 2], j[1, 1], j[1, 2], j[2, 2], *v))
+    orbit = frozen_orbit(fields, (0.3, -0.2, 0.9))
+    solution = _reference(lambda t: inertia, lambda t: np.array([0.25, 0.0, 0.25]),
+                          np.array([0.3, -0.2, 0.9]), 1.0)
+    period, _ = _reference_loop(solution, lambda t: inertia,
+                                lambda t: np.array([0.25, 0.0, 0.25]), 0.0, 100.0)
+    assert orbit.period == pytest.approx(period, rel=1e-4)

@@ -35,7 +35,7 @@ The estimator re-evaluates a frozen orbit only when the telemetry has moved it
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Final
 
@@ -260,45 +260,51 @@ def _critical_points(fields: Sequence[float], momentum: Vector3, norm: float, sc
                 points.append((d[i], yy))
     # Roots of phi(lambda) = sum u_k^2 / (d_k - lambda)^2 - l^2 over the poles with u_k != 0.
     active = [(d[k], u[k]) for k in range(3) if u[k] != 0.0]
+    poles = sorted({dk for dk, _ in active})
+
+    def phi(lam: float) -> float:
+        """sum u_k^2 / (d_k - lambda)^2 - l^2, +inf at a pole (callers stay between them)."""
+        total = 0.0
+        for dk, uk in active:
+            gap = dk - lam
+            if gap == 0.0:
+                return math.inf
+            total += uk * uk / (gap * gap)
+        return total - l2
+
+    def inside(lo: float, hi: float, below: Callable[[float], bool]) -> float:
+        """Bisection of [lo, hi] for the point where ``below`` turns False, strictly inside
+        (NaN if the bracket holds no float strictly inside it)."""
+        first, last = lo, hi
+        for _ in range(_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            if mid <= lo or mid >= hi:
+                break
+            if below(mid):
+                lo = mid
+            else:
+                hi = mid
+        for point in (0.5 * (lo + hi), lo, hi):
+            if first < point < last:
+                return point
+        return math.nan
+
     if active:
-        def phi(lam: float) -> float:
-            return sum(uk * uk / ((dk - lam) * (dk - lam)) for dk, uk in active) - l2
-
-        def slope(lam: float) -> float:
-            return sum(2.0 * uk * uk / ((dk - lam) ** 3) for dk, uk in active)
-
-        def root(lo: float, hi: float, rising: bool) -> float:
-            for _ in range(_BISECTIONS):
-                mid = 0.5 * (lo + hi)
-                if mid <= lo or mid >= hi:
-                    break
-                if (phi(mid) < 0.0) == rising:
-                    lo = mid
-                else:
-                    hi = mid
-            return 0.5 * (lo + hi)
-
-        poles = sorted({dk for dk, _ in active})
         reach = math.sqrt(sum(uk * uk for _, uk in active)) / norm
-        roots = [root(poles[0] - reach, poles[0], True),
-                 root(poles[-1], poles[-1] + reach, False)]
+        roots = [inside(poles[0] - reach, poles[0], lambda lam: phi(lam) < 0.0),
+                 inside(poles[-1], poles[-1] + reach, lambda lam: phi(lam) > 0.0)]
         for a, b in zip(poles, poles[1:]):
-            lo, hi = a, b
-            for _ in range(_BISECTIONS):       # the minimum: phi is convex between poles
-                mid = 0.5 * (lo + hi)
-                if mid <= lo or mid >= hi:
-                    break
-                if slope(mid) < 0.0:
-                    lo = mid
-                else:
-                    hi = mid
-            low_point = 0.5 * (lo + hi)
-            if phi(low_point) < 0.0:
-                roots.append(root(a, low_point, False))
-                roots.append(root(low_point, b, True))
+            # phi is convex between two poles: its minimum where the slope changes sign
+            # (sum u_k^2 / (d_k - lambda)^3 rises through zero), then a root on each side.
+            low_point = inside(a, b, lambda lam: sum(
+                uk * uk / ((dk - lam) ** 3) for dk, uk in active) < 0.0)
+            if low_point == low_point and phi(low_point) < 0.0:
+                roots.append(inside(a, low_point, lambda lam: phi(lam) > 0.0))
+                roots.append(inside(low_point, b, lambda lam: phi(lam) < 0.0))
         for lam in roots:
-            y = [u[k] / (d[k] - lam) if u[k] != 0.0 else 0.0 for k in range(3)]
-            points.append((lam, y))
+            if lam == lam and all(dk != lam for dk in poles):   # not NaN, not on a pole
+                points.append((lam, [u[k] / (d[k] - lam) if u[k] != 0.0 else 0.0
+                                     for k in range(3)]))
     saddles = []
     extrema: list[tuple[bool, list[float]]] = []     # (a maximum, y)
     for lam, y in points:
