@@ -15,8 +15,8 @@ from hypothesis import strategies as st
 
 from satphase.cli import main
 from satphase.core.config import EstimatorConfig
-from satphase.core.estimator import (INERTIA_MAX, INERTIA_MIN, INTERNAL_MOMENTUM_MAX,
-                                     AttitudeEstimator)
+from satphase.core.constants import INERTIA_MAX, INERTIA_MIN, INTERNAL_MOMENTUM_MAX
+from satphase.core.estimator import AttitudeEstimator
 from satphase.core.rotation import quat_normalize
 from satphase.core.scenarios import make_scenario
 from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_OUT_OF_RANGE, REJECTION_REASONS,

@@ -25,6 +25,7 @@ from satphase.core.codegen import KERNEL_SOURCE, c_module_source
 from satphase.core.config import EstimatorConfig
 from satphase.core.estimator import AttitudeEstimator
 from satphase.core.integrator import PYTHON_STEPS, STEP_SOURCES, TABLEAUS, AdaptiveStepper
+from satphase.core.pipeline import TelemetryPipeline
 from satphase.core.scenarios import SCENARIO_NAMES, make_scenario
 from satphase.core.types import FeedResult, TelemetrySample
 from satphase.errors import ParameterError, SatphaseError
@@ -430,26 +431,38 @@ def without_extension(monkeypatch):
 
 
 def test_python_kernel_is_always_there(without_extension):
-    stepper = AdaptiveStepper('dop853', 1e-12, 'python')
-    assert stepper.kernel == 'python' and stepper.step is PYTHON_STEPS['dop853']
+    assert kernel.resolve_kernel('python') == 'python'
+    stepper = AdaptiveStepper('dop853', 1e-12, kernel.step_functions('python'))
+    assert stepper.step is PYTHON_STEPS['dop853']
+    assert AttitudeEstimator(EstimatorConfig.from_parameters({'kernel': 'python'})).kernel == \
+        'python'
 
 
 def test_auto_falls_back_to_python_with_one_notice(without_extension, caplog):
     with caplog.at_level(logging.WARNING, logger='satphase'):
         assert kernel.active_kernel() == 'python'
-        stepper = AdaptiveStepper('auto', 1e-12, 'auto')
-        EstimatorConfig.from_parameters({'kernel': 'auto'})
-    assert stepper.kernel == 'python' and stepper.step is PYTHON_STEPS['dop853']
+        estimator = AttitudeEstimator(EstimatorConfig.from_parameters({'kernel': 'auto'}))
+        estimator.reset()
+        TelemetryPipeline({'kernel': 'python'}).check_parameters({'kernel': 'auto'})
+    assert estimator.kernel == 'python'
+    assert kernel.step_functions(estimator.kernel)['dop853'] is PYTHON_STEPS['dop853']
     notices = [r for r in caplog.records if 'Python kernel' in r.getMessage()]
     assert len(notices) == 1 and 'not built (test)' in notices[0].getMessage()
 
 
 def test_compiled_without_extension_is_a_parameter_error(without_extension):
+    # Resolved when the estimator is built (the validation of the parameters alone passes),
+    # and refused when a run-time change asks for it (before the reset that would build it).
+    config = EstimatorConfig.from_parameters({'kernel': 'compiled'})
     with pytest.raises(ParameterError, match=r"kernel.*'compiled' is not available.*not "
                                              r'built \(test\)'):
-        EstimatorConfig.from_parameters({'kernel': 'compiled'})
+        AttitudeEstimator(config)
+    with pytest.raises(ParameterError, match=r"kernel.*'compiled' is not available"):
+        TelemetryPipeline({'kernel': 'compiled'})
+    with pytest.raises(ParameterError, match=r"kernel.*'compiled' is not available"):
+        TelemetryPipeline({'kernel': 'python'}).check_parameters({'kernel': 'compiled'})
     with pytest.raises(ParameterError, match='kernel'):
-        AdaptiveStepper('dop853', 1e-12, 'compiled')
+        kernel.step_functions('compiled')
 
 
 def test_a_stale_extension_is_refused(monkeypatch):
@@ -469,8 +482,10 @@ def test_unknown_kernel_is_a_parameter_error():
 @needs_compiled
 def test_compiled_kernel_is_chosen_when_built():
     assert kernel.active_kernel() == 'compiled'
-    stepper = AdaptiveStepper('auto', 1e-12, 'auto')
-    assert stepper.kernel == 'compiled' and stepper.step is not PYTHON_STEPS['dop853']
+    estimator = AttitudeEstimator(EstimatorConfig.from_parameters({'kernel': 'auto'}))
+    assert estimator.kernel == 'compiled'
+    stepper = AdaptiveStepper('auto', 1e-12, kernel.step_functions(estimator.kernel))
+    assert stepper.step is not PYTHON_STEPS['dop853']
     stepper.begin_interval(0.001, 1.0)    # auto: dopri5 on short turns, compiled too
     assert stepper.step is kernel.step_functions('compiled')['dopri5']
 

@@ -12,7 +12,6 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any, Final
 
-from satphase.core.kernel import resolve_kernel
 from satphase.core.parameters import PAIRED_INITIAL_STATE, check_names, names_of, predictor_spec
 from satphase.errors import ParameterError
 
@@ -86,8 +85,6 @@ class EstimatorConfig:
             raise ParameterError('interpolation_lookahead',
                                  f'must lie in [0, {order - 2}] (interpolation_order - 2), '
                                  f"got {values['interpolation_lookahead']!r}")
-        if values['kernel'] == 'compiled':
-            resolve_kernel('compiled')   # ParameterError if the extension is not built
         extra = {k: v for k, v in params.items() if k not in values}
         return cls(**values, extra=extra)
 

@@ -30,11 +30,13 @@ import numpy.typing as npt
 from scipy.optimize import brentq
 
 from satphase.core.config import EstimatorConfig
+from satphase.core.constants import (INERTIA_MAX, INERTIA_MIN, INTERNAL_MOMENTUM_MAX, NS,
+                                     ROOT_MAXITER, ROOT_RTOL, ROOT_XTOL)
 from satphase.core.inertia import symmetric_apply, symmetric_eigenvalues, symmetric_inverse
 from satphase.core.integrator import AdaptiveStepper, StepResult
 from satphase.core.interpolation import (WeightCache, conditioned_stencil, interpolate,
                                          lagrange_weights)
-from satphase.core.kernel import fast_path_module
+from satphase.core.kernel import fast_path_module, resolve_kernel, step_functions
 from satphase.core.loops import LoopRecord, speed_bound_rate
 from satphase.core.rotation import (quat_from_rotvec, quat_multiply, quat_normalize, quat_rotate,
                                     quat_rotate_inverse)
@@ -46,22 +48,8 @@ from satphase.core.types import (KIND_LOOP, KIND_OPEN_ARC, REASON_INTEGRATION_FA
                                  Vector3)
 from satphase.errors import IntegrationError, SatphaseError
 
-_NS = 1e-9
+__all__ = ['AttitudeEstimator', 'BlockResult', 'LOOP_LAYOUT', 'block_arrays']
 
-# Magnitudes a sample may have (else it is rejected as out_of_range). The arithmetic forms,
-# per sample: products of three inertia entries (the determinant, <= 1e150 here) and of two
-# (cofactors), J = I^-1 (entries <= 1 / smallest principal moment <= 1e50), v = J L_o
-# (<= 3e100), and per step omega = J Pi - v, E = 1/2 Pi.J Pi and squares of omega h: with
-# |L| and |L_o| up to 1e50 every one stays below 1e201, and the determinant above 1e-150,
-# far (>= 1e100) from overflow (1.8e308) and from the loss of precision of subnormal
-# numbers (2.2e-308). Any real body (a 1 g chip: 1e-9 kg m^2; a space station: 1e9) is
-# well inside.
-#: Smallest principal moment of inertia accepted, kg m^2.
-INERTIA_MIN = 1e-50
-#: Largest magnitude of an inertia entry (so of a principal moment), kg m^2.
-INERTIA_MAX = 1e50
-#: Largest magnitude of an internal momentum (L_o) component, kg m^2/s.
-INTERNAL_MOMENTUM_MAX = 1e50
 # What a failing integration's arithmetic may raise besides IntegrationError (a NaN the
 # root finder meets, a math domain error, an overflow in ``**`` or a division by zero).
 _ARITHMETIC_FAILURES = (IntegrationError, ArithmeticError, ValueError)
@@ -113,10 +101,6 @@ def _failure_detail(err: Exception) -> str:
 
 
 _NO_VALUES = ((0.0,) * 6, (0.0,) * 3, (0.0,) * 3)
-#: brentq's settings for a loop's return inside a step.
-_ROOT_XTOL = 1e-14
-_ROOT_RTOL = 8.9e-16
-_ROOT_MAXITER = 200
 #: Statuses of the compiled path (the extension's NODES and FULL).
 _NODES = 2
 _FULL = 3
@@ -321,6 +305,9 @@ class AttitudeEstimator:
     ----------
     config : EstimatorConfig
         The settings in use (``reset(config)`` replaces them).
+    kernel : str
+        The kernel that runs, 'compiled' or 'python' (the ``kernel`` setting resolved by
+        :func:`satphase.core.kernel.resolve_kernel` at each ``reset``).
     accepted : int
         Samples accepted (a sample rolled back after an integration failure is not).
     rejections : dict[str, int]
@@ -413,14 +400,17 @@ class AttitudeEstimator:
         if config is not None:
             self.config = config
         self._take_work()
+        # The requested kernel is resolved here, as the estimator is built (ParameterError
+        # for 'compiled' without the extension; 'auto' may fall back, with one notice).
+        self.kernel = resolve_kernel(self.config.kernel)
         self._stepper = AdaptiveStepper(self.config.integrator, self.config.integration_tolerance,
-                                        self.config.kernel)
+                                        step_functions(self.kernel))
         self._order = self.config.interpolation_order
         self._lookahead = min(self.config.interpolation_lookahead, max(self._order - 2, 0))
         self._fast = self._new_fast_path()
         self._fast_owns = False
         self._stage_rows = None if self._fast is None else \
-            fast_path_module(self._stepper.kernel).stage_rows
+            fast_path_module(self.kernel).stage_rows
         self._samples: deque[_Sample] = deque(maxlen=self._order + self._lookahead + 1)
         self._first_index = 0           # absolute index of self._samples[0]
         self._count = 0                 # samples in the current run (absolute count)
@@ -511,7 +501,7 @@ class AttitudeEstimator:
 
     # ------------------------------------------------------------------ the compiled path
     def _new_fast_path(self) -> _FastPath | None:
-        module = fast_path_module(self._stepper.kernel)
+        module = fast_path_module(self.kernel)
         if module is None or tuple(module.LOOP_LAYOUT) != LOOP_LAYOUT:
             return None
         config = self.config
@@ -981,8 +971,8 @@ class AttitudeEstimator:
             left = kept.index(left)
             stencil = [stencil[i] for i in kept]
         values = np.array([s.fields for s in stencil])
-        span = span_ns * _NS
-        t_left = (t_left_ns - origin_ns) * _NS
+        span = span_ns * NS
+        t_left = (t_left_ns - origin_ns) * NS
         wx, wy, wz = _omega_energy(stencil[left].fields, self._momentum)[0]
         speed = math.sqrt(wx * wx + wy * wy + wz * wz) + 1e-300
         stepper = self._stepper
@@ -1026,7 +1016,7 @@ class AttitudeEstimator:
                                               right_entry, result)
                     continue
             self._commit(step, advanced, fields[-1], t_left + s_b * span if s_b < 1.0 else
-                         (t_right_ns - origin_ns) * _NS)
+                         (t_right_ns - origin_ns) * NS)
             s = s_b
         omega, energy = _omega_energy(right_entry.fields, self._momentum)
         loop = self._loop
@@ -1098,10 +1088,10 @@ class AttitudeEstimator:
                     _TABLEAU_CODES[self._stepper.tableau.name], nodes, values, s_a, span, h,
                     self._attitude, self._momentum, self._spatial, self._norm or 1.0,
                     loop.gauge, loop.start_momentum, loop.inverse_norm, loop.last_g,
-                    _ROOT_XTOL, _ROOT_RTOL, _ROOT_MAXITER)
+                    ROOT_XTOL, ROOT_RTOL, ROOT_MAXITER)
             if tau_star is None:
-                tau_star = brentq(g_of, 0.0, h, xtol=_ROOT_XTOL, rtol=_ROOT_RTOL,
-                                  maxiter=_ROOT_MAXITER)
+                tau_star = brentq(g_of, 0.0, h, xtol=ROOT_XTOL, rtol=ROOT_RTOL,
+                                  maxiter=ROOT_MAXITER)
         sub, row = trial(tau_star)
         s_star = s_a + tau_star / span
         self._commit(sub, self._advance(sub), row, t_left + s_star * span)

@@ -41,25 +41,15 @@ from typing import Final
 
 import numpy as np
 
+from satphase.core.constants import FROZEN_ORBIT_CHANGE
 from satphase.core.types import Vector3
 
 __all__ = [
-    'FROZEN_ORBIT_CHANGE', 'REGIME_AXIS_1', 'REGIME_AXIS_2', 'REGIME_AXIS_3', 'REGIME_BETWEEN',
+    'REGIME_AXIS_1', 'REGIME_AXIS_2', 'REGIME_AXIS_3', 'REGIME_BETWEEN',
     'REGIME_NAMES', 'FrozenOrbit', 'frozen_invariant',
     'frozen_orbit', 'frozen_orbit_stale', 'frozen_period',
 ]
 
-#: A frozen orbit is re-evaluated once the traceless part of J, v or q has moved by more
-#: than this fraction of its margin: the field's scale ||J'|| l^2 + |v| l, or the distance of
-#: q to the nearest saddle value where that is smaller. Away from a separatrix the period is
-#: a smooth function of them (relative sensitivity of order one); near one it goes as
-#: log 1 / distance, whose relative sensitivity to a change of q is about 1 / (distance
-#: log(scale / distance)): measured in the distance, it stays below one too. So the count
-#: errs by about this fraction per period, against the half period between a closing loop
-#: (count <= 1.02 on the scenarios) and the default cut (1.5). Each re-evaluation costs
-#: about a millisecond (this module, called by the reference): a spin-up pays it a few
-#: dozen times.
-FROZEN_ORBIT_CHANGE: Final = 1e-2
 #: RK4 step times the field's Lipschitz bound: local error ~ 0.2^5 / 120 (3e-6) per step,
 #: about 200 steps per period on the scenarios; the period to ~1e-4 relative (3e-5 measured:
 #: the watchdog needs ~1e-3).

@@ -12,6 +12,8 @@ from typing import cast
 
 from satphase.core.types import Inertia6, Vector3
 
+__all__ = ['symmetric_apply', 'symmetric_eigenvalues', 'symmetric_inverse']
+
 
 def symmetric_eigenvalues(m: Inertia6) -> tuple[float, float, float]:
     """Eigenvalues of a symmetric 3x3 matrix, ascending (trigonometric closed form)."""

@@ -18,11 +18,11 @@ same order): the dynamic integral ``int omega_B . Pi dt`` and the solid-angle in
 
 Step-size control (:class:`AdaptiveStepper`, kept next to the steps as scipy keeps
 ``_step_impl`` with ``rk_step``): after a step of size h with error estimate err, the
-factor ``f = _SAFETY (tol / err)^(1 / (q + 1))``, q the order of the error estimate,
-sizes the next try: a rejected step (err > tol) is retried with ``h max(_SHRINK_MIN, f)``,
-an accepted one is followed by ``h min(_GROW_MAX, max(_SHRINK_MIN, f))``. The first try
+factor ``f = SAFETY (tol / err)^(1 / (q + 1))``, q the order of the error estimate,
+sizes the next try: a rejected step (err > tol) is retried with ``h max(SHRINK_MIN, f)``,
+an accepted one is followed by ``h min(GROW_MAX, max(SHRINK_MIN, f))``. The first try
 of a run is one telemetry interval, or shorter if the body turns more than
-``_FIRST_STEP_TURN`` in it.
+``FIRST_STEP_TURN`` in it (the constants: :mod:`satphase.core.constants`).
 
 Pure Python floats throughout: with 3-vectors this is far faster than numpy calls.
 """
@@ -36,18 +36,13 @@ from typing import Any, cast
 
 from scipy.integrate import DOP853, RK45
 
-#: Safety factor on the step size the error estimate predicts (the estimate is asymptotic).
-_SAFETY = 0.9
-#: Largest growth of the step size from one step to the next (keeps the estimate valid).
-_GROW_MAX = 5.0
-#: Largest shrink of the step size from one try to the next.
-_SHRINK_MIN = 0.2
-#: Steps of at most this size (s) are accepted whatever their error, so an interval ends.
-_MIN_REJECTABLE_STEP = 1e-12
-#: integrator 'auto': intervals turning the body less than this (rad) use dopri5.
-_AUTO_DOPRI5_TURN = 0.02
-#: The first step of a run turns the body at most this much (rad).
-_FIRST_STEP_TURN = 0.1
+from satphase.core.constants import (AUTO_DOPRI5_TURN, FIRST_STEP_TURN, GROW_MAX,
+                                     MIN_REJECTABLE_STEP, SAFETY, SHRINK_MIN)
+
+__all__ = [
+    'AdaptiveStepper', 'COMPILED_STEPS', 'PYTHON_STEPS', 'STEP_SOURCES', 'StepFunction',
+    'StepResult', 'TABLEAUS', 'Tableau', 'compile_step', 'rkmk_step',
+]
 
 
 @dataclass(frozen=True)
@@ -371,29 +366,26 @@ class AdaptiveStepper:
 
     ``integrator``: 'dop853', 'dopri5', or 'auto' (the tableau is chosen per telemetry
     interval by :meth:`begin_interval`). ``tolerance``: bound on a step's error estimate
-    (rad). ``kernel``: the ``kernel`` parameter ('auto', 'compiled' or 'python',
-    :mod:`satphase.core.kernel`); both kernels give bit-identical steps. ``tableau`` and
-    ``step`` are the current choice (the estimator calls ``step`` directly: it is the hot
-    path); ``kernel`` the kernel that runs ('compiled' or 'python').
+    (rad). ``steps``: tableau name -> step function, of the kernel that runs (default: the
+    Python reference; the estimator passes :func:`satphase.core.kernel.step_functions` of
+    the kernel it resolved); both kernels give bit-identical steps. ``tableau`` and ``step``
+    are the current choice (the estimator calls ``step`` directly: it is the hot path).
     """
 
-    __slots__ = ('auto', 'tolerance', 'kernel', 'tableau', 'step', '_exponent', '_choices')
+    __slots__ = ('auto', 'tolerance', 'tableau', 'step', '_exponent', '_choices')
 
     auto: bool
     tolerance: float
-    kernel: str
     tableau: Tableau
     step: StepFunction
     _exponent: float
     _choices: dict[str, tuple[Tableau, StepFunction, float]]
 
-    def __init__(self, integrator: str, tolerance: float, kernel: str = 'auto') -> None:
-        # Imported here: satphase.core.kernel imports this module (for its steps).
-        from satphase.core.kernel import resolve_kernel, step_functions
+    def __init__(self, integrator: str, tolerance: float,
+                 steps: Mapping[str, StepFunction] = PYTHON_STEPS) -> None:
         self.auto = integrator == 'auto'
         self.tolerance = tolerance
-        self.kernel = resolve_kernel(kernel)
-        self._choices = _choices(step_functions(self.kernel))
+        self._choices = _choices(steps)
         self.tableau, self.step, self._exponent = self._choices[
             'dop853' if self.auto else integrator]
 
@@ -404,19 +396,19 @@ class AdaptiveStepper:
             # Short intervals (high-rate telemetry) need no 8th order: 5(4) has 7 stages
             # instead of 13 and, below this turn angle, stays far under the tolerance.
             self.tableau, self.step, self._exponent = self._choices[
-                'dopri5' if span * speed < _AUTO_DOPRI5_TURN else 'dop853']
+                'dopri5' if span * speed < AUTO_DOPRI5_TURN else 'dop853']
 
     @staticmethod
     def first_step(span: float, speed: float) -> float:
         """Size (s) of the first try of a run: the interval of ``span`` s, or less if the body
         turns fast (``speed``: |omega_B| at its start, rad/s)."""
-        return min(span, _FIRST_STEP_TURN / speed)
+        return min(span, FIRST_STEP_TURN / speed)
 
     def control(self, h: float, error: float) -> tuple[bool, float]:
         """(accepted, size of the next try) after a step of size ``h`` with ``error``."""
         tolerance = self.tolerance
-        factor = (_SAFETY * (tolerance / error) ** self._exponent if error > 0
-                  else _GROW_MAX)
-        if error > tolerance and h > _MIN_REJECTABLE_STEP:
-            return False, h * max(_SHRINK_MIN, factor)
-        return True, h * min(_GROW_MAX, max(_SHRINK_MIN, factor))
+        factor = (SAFETY * (tolerance / error) ** self._exponent if error > 0
+                  else GROW_MAX)
+        if error > tolerance and h > MIN_REJECTABLE_STEP:
+            return False, h * max(SHRINK_MIN, factor)
+        return True, h * min(GROW_MAX, max(SHRINK_MIN, factor))

@@ -14,6 +14,10 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
+__all__ = [
+    'LEBESGUE_LIMIT', 'WeightCache', 'conditioned_stencil', 'interpolate', 'lagrange_weights',
+]
+
 #: WeightCache key: (stencil nodes, step span (s_a, s_b), stage fractions).
 _WeightKey = tuple[tuple[float, ...], tuple[float, float], tuple[float, ...]]
 

@@ -11,7 +11,11 @@ The ``kernel`` parameter chooses:
 * ``auto``: the extension if importable, else the reference with a one-time notice (a
   warning on the ``satphase`` logger).
 
-:func:`active_kernel` is the one place that says which runs.
+:func:`active_kernel` is the one place that says which runs. The estimator resolves its
+``kernel`` setting when it is built (:meth:`satphase.core.estimator.AttitudeEstimator.reset`),
+not the parameter validation. The loading is a leaf of the estimator's graph: it imports
+only :mod:`satphase.core.constants`, :mod:`satphase.core.codegen` and the generated steps of
+:mod:`satphase.core.integrator`, none of which imports it back.
 """
 
 from __future__ import annotations
@@ -23,7 +27,9 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any, Final
 
-from satphase.core.codegen import EXTENSION_NAME, constants_fingerprint, source_fingerprint
+from satphase.core import constants as c
+from satphase.core.codegen import (EXTENSION_NAME, c_module_source, constants_fingerprint,
+                                   source_fingerprint)
 from satphase.core.integrator import PYTHON_STEPS, STEP_SOURCES, TABLEAUS, StepFunction
 from satphase.errors import ParameterError
 
@@ -43,21 +49,19 @@ _module: ModuleType | None = None
 
 
 def fast_path_constants() -> dict[str, float | tuple[float, ...]]:
-    """The constants of the Python modules that the compiled estimator repeats (they are
-    written into the generated C, so the two cannot drift)."""
-    # Imported here: these modules import this one (through the integrator's stepper).
-    from satphase.core import estimator, gyrostat, integrator, loops
+    """The constants the compiled estimator shares with the Python reference
+    (:mod:`satphase.core.constants`, and each tableau's nodes and step-control exponent),
+    written into the generated C (``#define FP_*``), so the two cannot drift."""
+    # The order is that of the generated #defines (and of the constants' fingerprint).
     constants: dict[str, float | tuple[float, ...]] = {
-        'INERTIA_MIN': estimator.INERTIA_MIN, 'INERTIA_MAX': estimator.INERTIA_MAX,
-        'INTERNAL_MOMENTUM_MAX': estimator.INTERNAL_MOMENTUM_MAX, 'NS': estimator._NS,
-        'GAUGE_SWITCH': loops._GAUGE_SWITCH, 'DIAGONAL_SLACK': loops._DIAGONAL_SLACK,
-        'PERIOD_STEP': loops._PERIOD_STEP,
-        'FROZEN_ORBIT_CHANGE': gyrostat.FROZEN_ORBIT_CHANGE, 'SAFETY': integrator._SAFETY,
-        'GROW_MAX': integrator._GROW_MAX, 'SHRINK_MIN': integrator._SHRINK_MIN,
-        'MIN_REJECTABLE_STEP': integrator._MIN_REJECTABLE_STEP,
-        'AUTO_DOPRI5_TURN': integrator._AUTO_DOPRI5_TURN,
-        'FIRST_STEP_TURN': integrator._FIRST_STEP_TURN, 'ROOT_XTOL': estimator._ROOT_XTOL,
-        'ROOT_RTOL': estimator._ROOT_RTOL, 'ROOT_MAXITER': float(estimator._ROOT_MAXITER)}
+        'INERTIA_MIN': c.INERTIA_MIN, 'INERTIA_MAX': c.INERTIA_MAX,
+        'INTERNAL_MOMENTUM_MAX': c.INTERNAL_MOMENTUM_MAX, 'NS': c.NS,
+        'GAUGE_SWITCH': c.GAUGE_SWITCH, 'DIAGONAL_SLACK': c.DIAGONAL_SLACK,
+        'PERIOD_STEP': c.PERIOD_STEP, 'FROZEN_ORBIT_CHANGE': c.FROZEN_ORBIT_CHANGE,
+        'SAFETY': c.SAFETY, 'GROW_MAX': c.GROW_MAX, 'SHRINK_MIN': c.SHRINK_MIN,
+        'MIN_REJECTABLE_STEP': c.MIN_REJECTABLE_STEP, 'AUTO_DOPRI5_TURN': c.AUTO_DOPRI5_TURN,
+        'FIRST_STEP_TURN': c.FIRST_STEP_TURN, 'ROOT_XTOL': c.ROOT_XTOL,
+        'ROOT_RTOL': c.ROOT_RTOL, 'ROOT_MAXITER': float(c.ROOT_MAXITER)}
     for name, tableau in TABLEAUS.items():
         constants[f'C_{name}'] = tableau.c
         constants[f'EXPONENT_{name}'] = 1.0 / (tableau.error_order + 1)
@@ -78,7 +82,6 @@ def _fast_path_header() -> str | None:
 
 def generated_kernel_source() -> str:
     """The C source of the extension, as tools/generate_kernel.py writes it."""
-    from satphase.core.codegen import c_module_source
     header = _fast_path_header()
     if header is None:
         raise ParameterError('kernel', f'{FAST_PATH_HEADER} is missing: cannot generate')

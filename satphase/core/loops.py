@@ -52,19 +52,15 @@ import math
 from collections.abc import Sequence
 from typing import Protocol
 
+from satphase.core.constants import DIAGONAL_SLACK, GAUGE_SWITCH, PERIOD_STEP
 from satphase.core.gyrostat import REGIME_NAMES, FrozenOrbit, frozen_orbit, frozen_orbit_stale
 from satphase.core.rigid_body import rigid_body_period
 from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate, quat_multiply,
                                     triangle_solid_angle, wrap_angle)
 from satphase.core.types import KIND_LOOP, LoopEvent, Quaternion, Vector3
 
-#: Switch the solid-angle gauge when the curve comes within 60 degrees of the Dirac string.
-_GAUGE_SWITCH = 0.5
-#: I^-1 counts as diagonal when its off-diagonal entries sum to at most this fraction of its
-#: largest entry (the paper's case I = diag(I1, I2, I3); round-off of a rotated frame).
-_DIAGONAL_SLACK = 1e-12
-#: The watchdog's period count is updated once this fraction of a rigid-body period has passed.
-_PERIOD_STEP = 0.01
+__all__ = ['LoopRecord', 'SampleValues', 'principal_order', 'regime_sign', 'speed_bound_rate']
+
 #: Index in (J six entries) of the diagonal entry of each body axis; the next two axes of each.
 _DIAGONAL = (0, 3, 5)
 _NEXT = ((1, 2), (2, 0), (0, 1))
@@ -95,7 +91,7 @@ def principal_order(fields: Sequence[float]) -> tuple[int, int, int] | None:
     (``fields``' first six entries) is diagonal with distinct entries, else None."""
     jxx, jxy, jxz, jyy, jyz, jzz = fields[0], fields[1], fields[2], fields[3], fields[4], \
         fields[5]
-    if abs(jxy) + abs(jxz) + abs(jyz) > _DIAGONAL_SLACK * max(jxx, jyy, jzz):
+    if abs(jxy) + abs(jxz) + abs(jyz) > DIAGONAL_SLACK * max(jxx, jyy, jzz):
         return None
     if jxx == jyy or jyy == jzz or jxx == jzz:
         return None
@@ -461,7 +457,7 @@ class LoopRecord:
         direction = (momentum[0] * inv, momentum[1] * inv, momentum[2] * inv)
         n = self.gauge
         switched = (1.0 + n[0] * direction[0] + n[1] * direction[1] + n[2] * direction[2]
-                    < _GAUGE_SWITCH)
+                    < GAUGE_SWITCH)
         if switched:
             # Move the Dirac string: S_m = S_n - Omega(n, p_start, p_now) for m = p_now.
             self.solid -= triangle_solid_angle(n, self.start_direction, direction)
@@ -499,7 +495,7 @@ class LoopRecord:
             period = self._period_at(time, momentum, energy, sample)
             self.periods += counted / period
             self.period_time = time
-            self.period_step = _PERIOD_STEP * period if period < math.inf else 0.0
+            self.period_step = PERIOD_STEP * period if period < math.inf else 0.0
         inverse_smallest = 1.0 / moments[0]
         rate = (norm + internal_norm) / moments[0]   # speed_bound_rate, inline
         self.bound_integral += elapsed * (rate if rate > self.bound_rate else self.bound_rate)
@@ -523,7 +519,7 @@ class LoopRecord:
         if axes is not None:
             i1, i2, i3 = axes
             f = sample.fields
-            if abs(f[1]) + abs(f[2]) + abs(f[4]) > _DIAGONAL_SLACK * f[_DIAGONAL[i1]] or \
+            if abs(f[1]) + abs(f[2]) + abs(f[4]) > DIAGONAL_SLACK * f[_DIAGONAL[i1]] or \
                     not f[_DIAGONAL[i1]] > f[_DIAGONAL[i2]] > f[_DIAGONAL[i3]]:
                 self.axes = None   # no longer the paper's case in the same axes
             else:

@@ -50,6 +50,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Final
 
+from satphase.core.constants import NS
 from satphase.core.interpolation import interpolate, lagrange_weights
 from satphase.core.report import phase_residual_warns
 from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate,
@@ -68,7 +69,6 @@ UNIT_NORM_TOLERANCE: Final = 1e-6
 MAX_PENDING: Final = 10_000
 #: Most closed loops waiting for a measurement after their end.
 MAX_WAITING_LOOPS: Final = 1_000
-_NS: Final = 1e-9
 # Compact the history lists once this many entries have been dropped from their front.
 _COMPACT: Final = 4096
 _BEHIND, _COVERED, _AHEAD = -1, 0, 1
@@ -80,7 +80,7 @@ def predict_in_step(step: DenseStep, stamp_ns: int) -> tuple[Quaternion, Vector3
     over the same stencil (the estimator's ``trial(tau)`` when it locates a loop's return)."""
     t_start, _t_end, attitude, momentum, context = step
     origin_ns, t_left, span, nodes, values, step_function, stage_nodes, spatial, norm = context
-    tau = (stamp_ns - origin_ns) * _NS - t_start
+    tau = (stamp_ns - origin_ns) * NS - t_start
     if tau <= 0.0:
         return attitude, momentum
     s_a = (t_start - t_left) / span
@@ -151,7 +151,7 @@ class PredictionHistory:
         ends = self._ends
         if origin_ns is None or self._head >= len(ends):
             return _AHEAD, None
-        t = (stamp_ns - origin_ns) * _NS
+        t = (stamp_ns - origin_ns) * NS
         if t > ends[-1]:
             return _AHEAD, None
         i = bisect_left(ends, t, self._head)

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from satphase.core.types import (REASON_FRAME_MISMATCH, REASON_UNPAIRED, Inertia6, TelemetrySample,
                                  Vector3)
 
+__all__ = ['DEFAULT_MAX_PENDING', 'PairingRejection', 'SamplePairer']
+
 #: Default bound of stamps waiting for a partner: one telemetry topic may run 0.2 s ahead of
 #: the other at 5 kHz (seen live when a subscriber was starved).
 DEFAULT_MAX_PENDING = 1000

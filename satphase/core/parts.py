@@ -21,6 +21,11 @@ from numpy.typing import NDArray
 
 from satphase.core.types import Inertia6, TelemetrySample, Vector3
 
+__all__ = [
+    'BaseBody', 'inertia6', 'parts_telemetry', 'samples_from_parts',
+    'velocities_from_positions',
+]
+
 
 class BaseBody(TypedDict, total=False):
     """The optional rigid base of :func:`parts_telemetry` (keyword arguments)."""

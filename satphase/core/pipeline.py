@@ -34,6 +34,7 @@ import numpy.typing as npt
 
 from satphase.core.config import EstimatorConfig, merge_parameters, validate_parameters
 from satphase.core.estimator import AttitudeEstimator, BlockResult, block_arrays
+from satphase.core.kernel import resolve_kernel
 from satphase.core.measured import MeasuredAttitudeCheck, MeasuredOutput
 from satphase.core.pairing import PairingRejection, SamplePairer
 from satphase.core.parameters import defaults, predictor_spec
@@ -542,7 +543,11 @@ class TelemetryPipeline:
                 raise ParameterError(name, 'unknown parameter') from None
             if spec.read_only and changes[name] != self.parameters.get(name):
                 raise ParameterError(name, 'is read-only (fixed at start-up)')
-        validate_parameters({**self.parameters, **changes})
+        config = validate_parameters({**self.parameters, **changes})
+        if config.kernel == 'compiled':
+            # The estimator resolves its kernel when the next reset rebuilds it: refuse the
+            # change now, not there (ParameterError if the extension is not built).
+            resolve_kernel(config.kernel)
 
     def set_parameters(self, changes: Mapping[str, Any], reason: str = '') -> PipelineEvent:
         """Apply checked run-time changes; returns the event to record."""

@@ -16,6 +16,15 @@ from typing import Any
 from satphase.core.parameters import predictor_spec
 from satphase.core.types import KIND_OPEN_ARC, LoopEvent
 
+__all__ = [
+    'FORMULA_RESIDUAL_WARN', 'LOOP_CHECK_STATUS_NAME', 'LOOP_FIELD_UNITS', 'LOOP_STATUS_NAME',
+    'WARNING_KINDS', 'WARNING_TEXT', 'WARN_ATTITUDE_RESIDUAL', 'WARN_CLOSURE_GAP',
+    'WARN_DAMAGE', 'WARN_EVENTS_MISPLACED', 'WARN_FORMULA_RESIDUAL', 'WARN_PHASE_RESIDUAL',
+    'WARN_THRESHOLDS', 'loop_check_status', 'loop_columns', 'loop_from_values', 'loop_status',
+    'loop_table_header', 'loop_table_row', 'loop_warning_kinds', 'loop_warnings',
+    'phase_residual_warns', 'utc_text', 'warn_thresholds', 'warning_counts', 'warnings_line',
+]
+
 LOOP_STATUS_NAME = 'satphase/loop_phase'
 LOOP_CHECK_STATUS_NAME = 'satphase/loop_check'
 #: DiagnosticStatus levels (diagnostic_msgs/msg/DiagnosticStatus constants).

@@ -18,6 +18,8 @@ from scipy import integrate, special
 from satphase.core.rotation import wrap_angle
 from satphase.core.types import Vector3
 
+__all__ = ['RigidBodyOrbit', 'complete_elliptic_k', 'rigid_body_period']
+
 
 @dataclass(frozen=True)
 class RigidBodyOrbit:

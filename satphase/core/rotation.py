@@ -12,6 +12,12 @@ import math
 
 from satphase.core.types import Quaternion, Vector3
 
+__all__ = [
+    'TWO_PI', 'quat_angle_about', 'quat_between', 'quat_conjugate', 'quat_from_rotvec',
+    'quat_multiply', 'quat_normalize', 'quat_rotate', 'quat_rotate_inverse', 'quat_to_matrix',
+    'quat_to_rotvec', 'triangle_solid_angle', 'wrap_angle',
+]
+
 TWO_PI = 2.0 * math.pi
 
 

@@ -32,6 +32,15 @@ from satphase.core.rotation import quat_from_rotvec, quat_multiply, quat_normali
 from satphase.core.types import Inertia6, Quaternion, StateOutput, TelemetrySample, Vector3
 from satphase.errors import ScenarioError
 
+__all__ = [
+    'AntennaAxis1Scenario', 'AntennaAxis3Scenario', 'AxisymmetricExpansionScenario',
+    'DEFAULT_SCENARIO', 'ExactLoop', 'MovingMassScenario', 'RigidScenario', 'RotorScenario',
+    'SAMPLE_BLOCK', 'SCENARIO_NAMES', 'SIMULATION_EPOCH_NS', 'Scenario',
+    'SeparatrixCrossingScenario', 'StoppedDeformation', 'TRUTH_PROGRESS_STEPS',
+    'VibrationalScenario', 'make_scenario', 'measured_attitude_blocks', 'measured_attitudes',
+    'sample_count', 'sample_stamps', 'scenario_class', 'scenario_settings',
+]
+
 #: A realistic epoch for simulated stamps (2026-01-01T00:00:00Z), ns.
 #: Stamp of the first sample of a simulated run: 2026-01-01T00:00:00Z, integer ns.
 SIMULATION_EPOCH_NS = 1_767_225_600 * 10**9

@@ -10,6 +10,16 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+__all__ = [
+    'AttitudeResidual', 'DenseInterval', 'DenseStep', 'FeedResult', 'Inertia6', 'KIND_LOOP',
+    'KIND_OPEN_ARC', 'LoopEvent', 'MEASUREMENT_REJECTION_REASONS', 'Quaternion',
+    'REASON_FRAME_MISMATCH', 'REASON_INTEGRATION_FAILED', 'REASON_MALFORMED',
+    'REASON_NON_FINITE', 'REASON_NOT_COVERED', 'REASON_NOT_POSITIVE_DEFINITE',
+    'REASON_NOT_UNIT', 'REASON_OUT_OF_ORDER', 'REASON_OUT_OF_RANGE',
+    'REASON_TRIANGLE_INEQUALITY', 'REASON_UNPAIRED', 'REJECTION_REASONS', 'StateOutput',
+    'TelemetrySample', 'Vector3',
+]
+
 Vector3 = tuple[float, float, float]
 Quaternion = tuple[float, float, float, float]
 #: Inertia tensor as its six independent entries (ixx, ixy, ixz, iyy, iyz, izz), kg m^2.
@@ -38,7 +48,7 @@ REASON_MALFORMED = 'malformed'            # a message that does not decode (bag 
 REASON_INTEGRATION_FAILED = 'integration_failed'
 # Finite, but of a magnitude the arithmetic cannot carry: a principal moment of inertia
 # outside [1e-50, 1e50] kg m^2, an inertia entry or L_o component above 1e50 (see
-# satphase.core.estimator INERTIA_MIN / INERTIA_MAX / INTERNAL_MOMENTUM_MAX).
+# satphase.core.constants INERTIA_MIN / INERTIA_MAX / INTERNAL_MOMENTUM_MAX).
 REASON_OUT_OF_RANGE = 'out_of_range'
 REJECTION_REASONS = (
     REASON_NON_FINITE, REASON_NOT_POSITIVE_DEFINITE, REASON_TRIANGLE_INEQUALITY,

@@ -24,6 +24,8 @@ from mcap.opcode import Opcode
 from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Metadata,
                           MetadataIndex, Schema, Statistics, SummaryOffset)
 
+__all__ = ['MAGIC', 'McapWriter']
+
 MAGIC = b'\x89MCAP0\r\n'
 _MESSAGE = struct.Struct('<BQHIQQ')   # opcode, record length, channel, sequence, log, publish
 _FOOTER_HEAD = struct.Struct('<BQQQ')
