@@ -1,13 +1,15 @@
 # satphase: one-command set-up, demo, tests and benchmarks.
 #   make demo   set up from nothing, then run the live demo on the default scenario
-#   make test   set up if needed, then run the whole test suite
+#   make test   set up if needed, then run the whole test suite (what CI runs)
+#   make test-fast  the quick tier: not the slow, ROS-node or style tests (markers in setup.cfg)
+#   make lint   flake8, isort and mypy (tools/lint.py; test/test_style.py runs the same)
 #   make bench  set up if needed, then run the benchmarks (bench/)
 VENV      := .venv
 PY        := $(VENV)/bin/python
 STAMP     := $(VENV)/.satphase-installed
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test test-fast lint bench clean
 
 setup: $(STAMP)
 
@@ -31,6 +33,12 @@ demo: setup
 
 test: setup
 	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+test-fast: setup
+	$(PY) -m pytest -q -m "not slow and not ros and not style" $(PYTEST_ARGS)
+
+lint: setup
+	$(PY) tools/lint.py
 
 bench: setup
 	$(PY) bench/run.py

@@ -169,6 +169,7 @@ def check_tables(outdir: Path, names: list[str]) -> None:
 # --------------------------------------------------------------------------- bit identity
 
 
+@pytest.mark.slow
 def test_batch_outputs_identical_to_single_replays(fleet: list[Path], tmp_path: Path) -> None:
     outdir = tmp_path / 'out'
     outdir.mkdir()
@@ -301,6 +302,7 @@ def test_inputs_names_and_usage_errors(fleet: list[Path], tmp_path: Path,
 # --------------------------------------------------------------------------- failures
 
 
+@pytest.mark.slow
 def test_damaged_and_telemetry_less_bags_fail_alone(fleet: list[Path], tmp_path: Path) -> None:
     inputs = tmp_path / 'in'
     inputs.mkdir()
@@ -387,6 +389,7 @@ def cluster():
         started.close()
 
 
+@pytest.mark.slow
 def test_tcp_cluster_runs_the_batch(cluster: Cluster, fleet: list[Path],
                                     tmp_path: Path) -> None:
     outdir = tmp_path / 'out'
@@ -412,6 +415,7 @@ def _wait_for_partial(outdir: Path, pids: set[int], timeout: float = 120) -> int
     raise AssertionError('no worker started writing a bag')
 
 
+@pytest.mark.slow
 def test_killed_worker_bag_is_retried_elsewhere(cluster: Cluster, long_bags: list[Path],
                                                 tmp_path: Path) -> None:
     outdir = tmp_path / 'out'
@@ -452,6 +456,7 @@ def _session_processes(sid: int) -> list[int]:
     return pids
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_cleanly(long_bags: list[Path], tmp_path: Path) -> None:
     outdir = tmp_path / 'out'
     outdir.mkdir()
@@ -491,6 +496,7 @@ def test_ctrl_c_stops_cleanly(long_bags: list[Path], tmp_path: Path) -> None:
     assert {p: reference[p] for p in produced} == produced
 
 
+@pytest.mark.slow
 def test_progress_on_a_terminal(fleet: list[Path], tmp_path: Path) -> None:
     leader, follower = pty.openpty()
     try:

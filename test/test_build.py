@@ -47,6 +47,7 @@ def _env(**extra: str) -> dict[str, str]:
     return env
 
 
+@pytest.mark.slow
 def test_pip_build_without_a_c_compiler_succeeds_with_the_python_kernel(tmp_path):
     package = _copy_package(tmp_path / 'satphase')
     build = subprocess.run(
@@ -70,6 +71,7 @@ def test_pip_build_without_a_c_compiler_succeeds_with_the_python_kernel(tmp_path
     assert 'using the Python kernel' in version.stderr
 
 
+@pytest.mark.slow
 def test_colcon_builds_the_extension_and_the_installed_replay_uses_it(tmp_path):
     colcon = BIN / 'colcon'
     if not colcon.exists():

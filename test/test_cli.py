@@ -37,6 +37,7 @@ def test_help_and_usage_errors() -> None:
     assert r.returncode == 2 and '-o' in r.stderr
 
 
+@pytest.mark.slow
 def test_simulate_replay_info_recover(tmp_path: Path) -> None:
     bag = tmp_path / 'sim.mcap'
     r = satphase('simulate', 'rotor', '-o', bag, '--duration', '15', '--rate', '10')
@@ -95,6 +96,7 @@ def test_replay_parameters_from_file_and_overrides(tmp_path: Path) -> None:
     assert M.decode_quaternion_stamped(att.data)[1] == 'eci'
 
 
+@pytest.mark.slow
 def test_error_invalid_parameter(tmp_path: Path) -> None:
     r = satphase('replay', SAMPLE, '-o', tmp_path / 'o.mcap', '-p', 'integrator:=euler')
     assert r.returncode == 1
@@ -120,6 +122,7 @@ def test_error_missing_topics(tmp_path: Path) -> None:
     assert 'Traceback' not in r.stderr
 
 
+@pytest.mark.slow
 def test_error_refuses_overwrite(tmp_path: Path) -> None:
     out = tmp_path / 'exists.mcap'
     out.write_bytes(b'keep')
@@ -133,6 +136,7 @@ def test_error_refuses_overwrite(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
 
 
+@pytest.mark.slow
 def test_error_bad_inputs(tmp_path: Path) -> None:
     r = satphase('info', tmp_path / 'nothing.mcap')
     assert r.returncode == 1 and 'does not exist' in r.stderr
@@ -181,6 +185,7 @@ def test_node_commands_fail_cleanly_without_nodes(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
 
 
+@pytest.mark.slow
 def test_issue_recipe_crossing_reports_an_event_every_60_s(tmp_path: Path) -> None:
     # The command of issue 8: before open arcs it reported 0 loops in 200 s.
     bag = tmp_path / 'c.mcap'

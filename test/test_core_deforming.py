@@ -109,6 +109,7 @@ def test_default_order_beats_cubic_accuracy_by_far():
     assert errors[8] < errors[4] / 100 < errors[2] / 10000
 
 
+@pytest.mark.slow
 def test_invariants_to_round_off_over_1e5_samples():
     scenario = make_scenario('moving_mass')          # deforming gyrostat: the hardest case
     samples, states, _, estimator = run_scenario(scenario, 999.99, 100.0)

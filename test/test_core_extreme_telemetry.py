@@ -267,6 +267,7 @@ _ANY_FLOAT = st.floats(allow_nan=False, allow_infinity=False)
 
 @PROPERTY
 @given(st.tuples(*[_ANY_FLOAT] * 6), st.tuples(*[_ANY_FLOAT] * 3), st.integers(0, 25))
+@pytest.mark.slow
 def test_any_finite_sample_never_raises(inertia, internal, where) -> None:
     bad = TelemetrySample(SAMPLES[where].stamp_ns + 50_000_000, inertia, internal)
     stream = SAMPLES[:where + 1] + [bad] + SAMPLES[where + 1:]

@@ -165,6 +165,7 @@ CASES = [(name, lo, PI0) for name, lo in CONSTANT.items()] + [
 
 
 @pytest.mark.parametrize('name,lo,pi0', CASES, ids=[c[0] for c in CASES])
+@pytest.mark.slow
 def test_constant_gyrostat_loops_match_the_reference(name, lo, pi0):
     if pi0 is None:
         pi0 = _separatrix_start()
@@ -193,6 +194,7 @@ def test_constant_gyrostat_loops_match_the_reference(name, lo, pi0):
 
 
 @pytest.mark.parametrize('axis', [0, 1, 2])
+@pytest.mark.slow
 def test_rotor_spin_ups_give_loops_after_the_spin_up(axis):
     rotor = [0.0, 0.0, 0.0]
     rotor[axis] = 1.0
@@ -228,6 +230,7 @@ def test_rotor_spin_ups_give_loops_after_the_spin_up(axis):
             (loop.theta_m, theta)
 
 
+@pytest.mark.slow
 def test_frozen_period_is_the_reference_first_return():
     """The watchdog's own period (RK4 to the plane crossing) against scipy's, for every
     constant case, to 1e-4 relative (its RK4 step: ~1e-5)."""
@@ -239,6 +242,7 @@ def test_frozen_period_is_the_reference_first_return():
             name
 
 
+@pytest.mark.slow
 def test_frozen_regimes_follow_the_orbit_the_reference_traces():
     """The regime from H and its saddle values against the orbit scipy traces: the axis its
     mean direction lies nearest is the regime's axis (1, 2, 3 by ascending moment)."""

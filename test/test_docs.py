@@ -355,6 +355,7 @@ def _outputs(argv: list[str]) -> list[str]:
             if arg in ('-o', '--output', '--summary')]
 
 
+@pytest.mark.slow
 def test_readme_quick_start_runs_as_written_in_an_empty_folder(tmp_path):
     blocks = quickstart_blocks(_text(README))
     assert len(blocks) >= 1 and blocks[0][0].startswith('satphase simulate')

@@ -31,6 +31,7 @@ def report(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return fuzz.run_campaign(FUZZ_CASES, FUZZ_SEED, out, workers=2)
 
 
+@pytest.mark.slow
 def test_campaign_ran_every_case(report: dict[str, Any]) -> None:
     assert report['cases'] == FUZZ_CASES
     assert sum(report['counts'].values()) == FUZZ_CASES
@@ -40,6 +41,7 @@ def test_campaign_ran_every_case(report: dict[str, Any]) -> None:
 
 
 @pytest.mark.parametrize('check', fuzz.FAILURES)
+@pytest.mark.slow
 def test_no_case_fails(report: dict[str, Any], check: str) -> None:
     failing = report['failing_indices'][check]
     examples = [{k: c['spec'][k] for k in ('index', 'base', 'target', 'command', 'ops')}

@@ -286,6 +286,7 @@ def test_truncated_bag_reads_prefix_and_recovers(tmp_path: Path, chunked_bag, fr
     assert len(read_mcap_ros2(fixed)) == len(got)
 
 
+@pytest.mark.slow
 def test_truncation_sweep(tmp_path: Path, chunked_bag) -> None:
     """Every cut yields a prefix, growing with the cut, and never raises."""
     source, written = chunked_bag
@@ -338,6 +339,7 @@ def test_recover_refuses_overwrite(tmp_path: Path, chunked_bag) -> None:
 # --------------------------------------------------------------------------- crash safety
 
 
+@pytest.mark.slow
 def test_kill_minus_nine_loses_at_most_about_a_second(tmp_path: Path) -> None:
     path = tmp_path / 'crash.mcap'
     script = textwrap.dedent(f'''

@@ -524,6 +524,7 @@ def _run_with_timeout(*args: object) -> subprocess.CompletedProcess[str]:
 
 
 @pytest.mark.parametrize('kind', ['fifo', 'directory', 'socket'])
+@pytest.mark.slow
 def test_non_regular_storage_file_is_refused(tmp_path: Path, small_bag: Path,
                                              kind: str) -> None:
     """The recipe: a storage file that is a FIFO hung the reader."""
@@ -549,6 +550,7 @@ def test_non_regular_storage_file_is_refused(tmp_path: Path, small_bag: Path,
 
 
 @pytest.mark.parametrize('name', ['x.mcap', 'x.db3'])
+@pytest.mark.slow
 def test_non_regular_plain_input_is_refused(tmp_path: Path, name: str) -> None:
     fifo = tmp_path / name
     os.mkfifo(fifo)

@@ -262,6 +262,7 @@ def test_the_samples_cover_every_option() -> None:
 
 
 @pytest.mark.parametrize('content_name', sorted(CONTENTS))
+@pytest.mark.slow
 def test_writer_matrix_reads_clean(tmp_path: Path, content_name: str) -> None:
     content = CONTENTS[content_name]
     for k, options in enumerate(_WRITER_OPTIONS):

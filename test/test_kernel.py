@@ -219,6 +219,7 @@ def _run(samples: list[TelemetrySample], parameters: dict[str, Any], mode: str =
 @needs_compiled
 @pytest.mark.parametrize('rate', sorted(RUNS))
 @pytest.mark.parametrize('name', SCENARIO_NAMES)
+@pytest.mark.slow
 def test_estimator_runs_are_bit_identical(name, rate):
     initial, plain = _stream(name, rate)
     variants = (
@@ -328,7 +329,9 @@ def _warm_up_perturbed(samples: list[TelemetrySample], budget_breaker: bool
 
 
 @needs_compiled
-@pytest.mark.parametrize('spin', [1.0, 80.0], ids=['slow', 'loops-in-warm-up'])
+@pytest.mark.parametrize('spin', [
+    pytest.param(1.0, id='slow'),
+    pytest.param(80.0, id='loops-in-warm-up', marks=pytest.mark.slow)])
 def test_warm_up_in_c_is_bit_identical(spin):
     """The warm-up in C against the reference, at 10 Hz: with rejections and a gap inside
     it, a look-ahead, every integrator, and (``spin`` 80) loops that close inside the
@@ -357,6 +360,7 @@ def test_warm_up_in_c_is_bit_identical(spin):
 
 
 @needs_compiled
+@pytest.mark.slow
 def test_a_rejection_where_the_ring_moves_is_bit_identical():
     """The compiled path keeps its samples in a buffer that every copy of its state shares,
     moving them to the buffer's start when they reach its end (after about 250 samples

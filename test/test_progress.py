@@ -94,6 +94,7 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, '-m', 'satphase.cli', *args]
 
 
+@pytest.mark.slow
 def test_replay_shows_a_bar_on_a_terminal(tmp_path):
     code, out, terminal = _run_on_pty(_cli('replay', str(SAMPLE), '-o', str(tmp_path / 'o.mcap')))
     assert code == 0, terminal
@@ -102,6 +103,7 @@ def test_replay_shows_a_bar_on_a_terminal(tmp_path):
     assert 'samples accepted: 1201' in out and f'kernel: {active_kernel()}' in out
 
 
+@pytest.mark.slow
 def test_quiet_and_no_terminal_show_no_bar(tmp_path):
     code, out, terminal = _run_on_pty(_cli('replay', str(SAMPLE), '-o', str(tmp_path / 'q.mcap'),
                                            '--quiet'))
@@ -112,6 +114,7 @@ def test_quiet_and_no_terminal_show_no_bar(tmp_path):
     assert 'samples accepted: 1201' in run.stdout
 
 
+@pytest.mark.slow
 def test_simulate_recover_report_show_bars(tmp_path):
     bag = tmp_path / 'sim.mcap'
     code, _out, terminal = _run_on_pty(_cli('simulate', 'antenna_axis3', '-o', str(bag),
@@ -135,6 +138,7 @@ def test_replay_summary_names_the_kernel(tmp_path):
     assert json.loads(summary.read_text())['kernel'] == active_kernel()
 
 
+@pytest.mark.slow
 def test_no_matplotlib_or_tqdm_at_start_up():
     """The node and the commands import matplotlib and tqdm only when they draw."""
     code = ('import sys, satphase.cli, satphase.replay, satphase.html_report, '

@@ -148,6 +148,7 @@ def sample_summary(tmp_path_factory) -> dict:
     return summary
 
 
+@pytest.mark.slow
 def test_report_of_the_sample_bag(tmp_path, sample_summary):
     out, pngs = tmp_path / 'report.html', tmp_path / 'figures'
     result = write_report(SAMPLE, out, png_dir=pngs)
@@ -194,6 +195,7 @@ def test_plotted_phases_are_the_summary_values(sample_summary):
     assert list(unwrapped) == [loop['theta_m_unwrapped'] for loop in loops]
 
 
+@pytest.mark.slow
 def test_report_of_a_replay_output(tmp_path, sample_summary):
     replayed = tmp_path / 'replayed.mcap'
     replay_bag(SAMPLE, replayed)
@@ -243,6 +245,7 @@ def _bag_with_rejections(path: Path) -> tuple[list[int], dict]:
     return [samples[k].stamp_ns for k in sorted(bad)], params
 
 
+@pytest.mark.slow
 def test_report_of_a_bag_with_rejections_and_truth(tmp_path):
     bag = tmp_path / 'bad.mcap'
     bad_stamps, _params = _bag_with_rejections(bag)
@@ -279,6 +282,7 @@ def test_report_of_a_bag_with_rejections_and_truth(tmp_path):
     assert error.get_ydata().max() < 1e-9
 
 
+@pytest.mark.slow
 def test_report_without_truth_has_no_attitude_error_figure(tmp_path):
     bag = tmp_path / 'no_truth.mcap'
     scenario = make_scenario('rigid')
@@ -342,6 +346,7 @@ def test_long_run_is_decimated_and_says_so(tmp_path):
 # ----------------------------------------------------------------------------- errors
 
 
+@pytest.mark.slow
 def test_report_refuses_to_overwrite_and_to_write_over_its_input(tmp_path):
     out = tmp_path / 'r.html'
     out.write_text('mine')
@@ -358,6 +363,7 @@ def test_report_refuses_to_overwrite_and_to_write_over_its_input(tmp_path):
     assert (tmp_path / 'pngs' / 'phases.png').read_bytes() == b'mine'
 
 
+@pytest.mark.slow
 def test_report_of_a_bag_without_telemetry(tmp_path):
     bag = tmp_path / 'empty.mcap'
     with BagWriter(bag) as w:
@@ -372,6 +378,7 @@ def test_report_of_a_bag_without_telemetry(tmp_path):
     assert not (tmp_path / 'r.html').exists()
 
 
+@pytest.mark.slow
 def test_cli_report_with_png_and_parameters(tmp_path):
     out, pngs = tmp_path / 'r.html', tmp_path / 'png'
     run = subprocess.run([sys.executable, '-m', 'satphase.cli', 'report', str(SAMPLE), '-o',
@@ -383,6 +390,7 @@ def test_cli_report_with_png_and_parameters(tmp_path):
     assert run.stderr == ''          # not a terminal: no bar
 
 
+@pytest.mark.slow
 def test_report_renders_in_a_headless_browser(tmp_path):
     """Debian's chromium, network cut off, shows the page with its figures drawn."""
     import shutil

@@ -42,6 +42,7 @@ def test_default_durations_hold_two_full_loops(name):
     assert len(loops) >= 2, (name, duration, len(loops))
 
 
+@pytest.mark.slow
 def test_simulate_streams_its_output(tmp_path):
     """A run of 10 million samples has written its first 20,000 samples within seconds and
     a few tens of MB: nothing is made for the whole duration before writing (before, the

@@ -156,6 +156,7 @@ def _check_anomaly_report(path: Path) -> None:
     assert 'id="fig-phase_residual"' in text and 'id="fig-attitude_residual"' in text
 
 
+@pytest.mark.slow
 def test_anomaly_report_shows_the_checks_and_the_warnings(anomaly: Path) -> None:
     # From the replay's output bag (recorded outputs) and from the telemetry bag (replayed).
     for source in ('out.mcap', 'boom.mcap'):
@@ -206,6 +207,7 @@ def test_report_recounts_the_warnings_of_a_recording(anomaly: Path, tmp_path: Pa
     assert run.measurement_noise == 1e-5
 
 
+@pytest.mark.slow
 def test_a_run_without_warnings_says_so(tmp_path: Path) -> None:
     bag = tmp_path / 'spin.mcap'
     _fast_rigid_bag(bag, loops=5)       # a rigid body: its loops close exactly
@@ -252,6 +254,7 @@ def test_bags_csv_counts_the_warnings(anomaly: Path, tmp_path: Path) -> None:
 # ----------------------------------------------------------------------------- misuse
 
 
+@pytest.mark.slow
 def test_a_folder_of_bags_is_refused(tmp_path: Path) -> None:
     fleet = tmp_path / 'fleet'
     fleet.mkdir()
@@ -290,6 +293,7 @@ def test_replay_refuses_names_of_other_layers(tmp_path: Path, name: str, layer: 
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.slow
 def test_misspelled_names_get_the_closest_one(tmp_path: Path) -> None:
     for command in (('replay', SAMPLE, '-o', tmp_path / 'o.mcap'),
                     ('report', SAMPLE, '-o', tmp_path / 'r.html'),
@@ -306,6 +310,7 @@ def test_misspelled_names_get_the_closest_one(tmp_path: Path) -> None:
     one_line_error(r, 1, 'parameter file nope.yaml: no such file')
 
 
+@pytest.mark.slow
 def test_batch_typo_exits_2_and_loses_nothing(tmp_path: Path) -> None:
     fleet = tmp_path / 'fleet'
     fleet.mkdir()
@@ -364,6 +369,7 @@ def _fast_rigid_bag(path: Path, loops: int = 380, events: tuple = ()) -> None:
                          M.encode_inertia_stamped(stamp, 'body', 1.0, (0, 0, 0), inertia))
 
 
+@pytest.mark.slow
 def test_a_380_loop_replay_fits_a_terminal(tmp_path: Path) -> None:
     bag = tmp_path / 'spin.mcap'
     _fast_rigid_bag(bag)
@@ -416,6 +422,7 @@ def test_info_times_are_utc_with_the_raw_ns() -> None:
     assert f'log times {T0} .. ' in line
 
 
+@pytest.mark.slow
 def test_damage_is_a_warning(tmp_path: Path) -> None:
     cut = tmp_path / 'cut.mcap'
     cut.write_bytes(SAMPLE.read_bytes()[:-3000])
