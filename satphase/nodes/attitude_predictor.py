@@ -252,12 +252,11 @@ class AttitudePredictor(Node):
         """Publish (and record) what the pipeline emitted; log what it rejected."""
         if emitted.rejections:
             last = emitted.rejections[-1]
-            self.get_logger().warning(
-                f'{len(emitted.rejections)} rejected ({last.reason}), last at '
-                f'{last.stamp_ns} ns: {last.detail}', throttle_duration_sec=1.0)
+            self._log('warning', f'{len(emitted.rejections)} rejected ({last.reason}), last at '
+                                 f'{last.stamp_ns} ns: {last.detail}')
         for stamp in emitted.time_jumps:
-            self.get_logger().warning(f'stamp {stamp} ns not after the last one: estimator '
-                                      'reset (reset_on_time_jump)', throttle_duration_sec=1.0)
+            self._log('warning', f'stamp {stamp} ns not after the last one: estimator reset '
+                                 '(reset_on_time_jump)')
         if not emitted:
             return
         rec = self._recorder
@@ -290,6 +289,14 @@ class AttitudePredictor(Node):
         if self._recorder is not None:
             self._recorder.write(TOPIC_EVENTS, now, data)
         self._pub_events.publish(data)
+
+    def _log(self, level: str, text: str) -> None:
+        """Log through the node (throttled), or to stderr once a signal has shut the context
+        down (the flush at shutdown: rcl could no longer publish it to /rosout)."""
+        if rclpy.ok(context=self.context):
+            getattr(self.get_logger(), level)(text, throttle_duration_sec=1.0)
+        else:
+            sys.stderr.write(f'[{level.upper()}] [{self.get_name()}]: {text}\n')
 
     def _callback_failed(self, what: str, err: Exception) -> None:
         self._callback_errors += 1
@@ -496,11 +503,11 @@ class AttitudePredictor(Node):
                 if self._pipeline is not None:
                     self._publish(self._pipeline.finish())
             except Exception as err:  # noqa: BLE001
-                self.get_logger().error(f'flushing the last outputs failed: {err}')
+                self._log('error', f'flushing the last outputs failed: {err}')
             try:
                 self._recorder.close()
             except Exception as err:  # noqa: BLE001
-                self.get_logger().error(f'closing the recording failed: {err}')
+                self._log('error', f'closing the recording failed: {err}')
             self._recorder = None
 
     def destroy_node(self) -> None:
