@@ -453,6 +453,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
                               png_dir=args.png, overwrite=args.overwrite, progress=progress,
                               limits=limits)
     _print_notice(notice, args.quiet)
+    if args.quiet:
+        return 0
     source = ('a replay (in memory) of' if result.replayed else 'the recorded outputs of')
     print(f'{result.output}: {len(result.figures)} figures ({", ".join(result.figures)}), '
           f'{result.loops} loop(s), from {source} {args.input}')

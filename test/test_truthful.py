@@ -394,6 +394,15 @@ def test_a_380_loop_replay_fits_a_terminal(tmp_path: Path) -> None:
     assert r.returncode == 0 and r.stdout == '' and r.stderr == ''
 
 
+@pytest.mark.slow
+def test_report_quiet_prints_nothing_but_errors(tmp_path) -> None:
+    r = satphase('report', SAMPLE, '-o', tmp_path / 'r.html', '-q')
+    assert r.returncode == 0 and r.stdout == '' and r.stderr == '', (r.stdout, r.stderr)
+    assert (tmp_path / 'r.html').stat().st_size > 0
+    r = satphase('report', SAMPLE, '-o', tmp_path / 'r.html', '-q')   # exists: an error
+    assert r.returncode != 0 and r.stdout == '' and r.stderr.startswith('error: ')
+
+
 # ----------------------------------------------------------------------------- help, times
 
 
