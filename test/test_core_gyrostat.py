@@ -303,3 +303,54 @@ def test_two_equal_moments_with_an_oblique_rotor_never_raise():
     period, _ = _reference_loop(solution, lambda t: inertia,
                                 lambda t: np.array([0.25, 0.0, 0.25]), 0.0, 100.0)
     assert orbit.period == pytest.approx(period, rel=1e-4)
+
+
+def _compiled_available() -> bool:
+    from satphase.core.kernel import compiled_unavailable
+    return compiled_unavailable() is None
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _compiled_available(), reason='no compiled kernel built')
+@pytest.mark.parametrize('case', ['oblique_0.3', 'rotor_axis_1'])
+def test_compiled_kernel_takes_the_gyrostat_rule_bit_for_bit(case, monkeypatch):
+    """The compiled path (feed_block, no substeps) gives the reference's states and loops
+    exactly, and hands it only the samples whose frozen orbit is stale (plus the warm-up)."""
+    if case == 'rotor_axis_1':
+        scenario = make_scenario('rotor', {'rotor_axis': [1.0, 0.0, 0.0]})
+        samples = scenario.sample(300.0, RATE, START_NS)
+        params = scenario.estimator_parameters()
+    else:
+        lo = CONSTANT[case]
+        samples = [TelemetrySample(START_NS + round(k * 1e9 / RATE),
+                                   (MOMENTS[0], 0.0, 0.0, MOMENTS[1], 0.0, MOMENTS[2]),
+                                   tuple(float(c) for c in lo)) for k in range(3001)]
+        params = {'initial_attitude': [0.0, 0.0, 0.0, 1.0], 'initial_angular_velocity': [],
+                  'angular_momentum': [float(c) for c in PI0]}
+    stamps = np.array([s.stamp_ns for s in samples], dtype=np.int64)
+    inertia = np.array([s.inertia for s in samples], dtype=np.float64)
+    internal = np.array([s.internal_momentum for s in samples], dtype=np.float64)
+
+    def run(kernel):
+        estimator = AttitudeEstimator(EstimatorConfig.from_parameters({**params,
+                                                                       'kernel': kernel}))
+        block = estimator.feed_block(stamps, inertia, internal)
+        results = block.feed_results(len(samples)) + [estimator.finish()]
+        return ([s for r in results for s in r.states], [lp for r in results for lp in r.loops])
+
+    reference = run('python')
+    from satphase.core import loops as loops_module
+    evaluations = []
+    original_orbit = loops_module.frozen_orbit
+    monkeypatch.setattr(loops_module, 'frozen_orbit',
+                        lambda *a: evaluations.append(1) or original_orbit(*a))
+    fed = []
+    original_feed = AttitudeEstimator._feed_reference
+    monkeypatch.setattr(AttitudeEstimator, '_feed_reference',
+                        lambda self, sample: fed.append(1) or original_feed(self, sample))
+    compiled = run('compiled')
+    assert compiled == reference
+    assert reference[1], 'no loop closed'
+    # The warm-up (the run's first two samples) and one sample per stale re-evaluation.
+    assert 2 <= len(fed) <= 2 + len(evaluations), (len(fed), len(evaluations))
+    assert len(fed) < len(samples) / 10
