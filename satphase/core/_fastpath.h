@@ -12,8 +12,9 @@
  * the reference path: validation problems, out-of-order stamps, a run's first two samples
  * (the initial state, the first interval's vetting), an interval whose stencil is not
  * known to be well conditioned (Python decides, FP_NODES), a loop closing in a warm-up
- * trial, max_substeps, anything where Python would raise. Loop returns and open arcs are
- * found here and their events made by Python (the closer).
+ * trial, max_substeps, a gyrostat sample whose frozen orbit is stale (its re-evaluation,
+ * satphase/core/gyrostat.py, is Python only), anything where Python would raise. Loop
+ * returns and open arcs are found here and their events made by Python (the closer).
  */
 
 #include <stddef.h>

@@ -1189,7 +1189,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("7fadf57d06432403f681b9c0fe0aa175f3e699529be0ed0114d7c962f64c2b00");
+    value = PyUnicode_FromString("37d9704a0007325e6514b494a809ea76a8e5b2fb20a664aeca983f8f35e0b7ff");
     if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);
