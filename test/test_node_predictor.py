@@ -418,6 +418,10 @@ def test_state_outputs_follow_their_subscribers(domain, tmp_path):
         graph.wait_for_subscribers(pub_m)
         graph.wait_for_publishers(TOPIC_ATTITUDE)
         time.sleep(0.3)
+        # The node's own matched event for the attitude subscriber (late on a loaded machine:
+        # a sample sent before it gives no attitude).
+        graph.wait_for(lambda: TOPIC_ATTITUDE in published_topics().split(), 30,
+                       'the node to match the attitude subscription')
 
         def send(sample: TelemetrySample) -> None:
             pub_i.publish(encode_inertia_stamped(sample.stamp_ns, FRAME, 0.0, ZERO,
