@@ -32,6 +32,7 @@ from scipy.optimize import brentq
 from satphase.core.config import EstimatorConfig
 from satphase.core.constants import (INERTIA_MAX, INERTIA_MIN, INTERNAL_MOMENTUM_MAX, NS,
                                      ROOT_MAXITER, ROOT_RTOL, ROOT_XTOL)
+from satphase.core.gyrostat import FrozenOrbit
 from satphase.core.inertia import symmetric_apply, symmetric_eigenvalues, symmetric_inverse
 from satphase.core.integrator import AdaptiveStepper, StepResult
 from satphase.core.interpolation import (WeightCache, conditioned_stencil, interpolate,
@@ -198,8 +199,14 @@ def _loop_vector(loop: LoopRecord) -> tuple[float, ...]:
             0.0 if crossing_energy is None else crossing_energy,
             *((-1.0, -1.0, -1.0) if axes is None else (float(a) for a in axes)),
             float(loop.flipped_1), float(loop.flipped_3), float(loop.reversals_1),
-            float(loop.reversals_3), loop.frozen_period, *loop.frozen_fields,
-            loop.frozen_invariant, loop.frozen_scale)
+            float(loop.reversals_3), *_frozen_vector(loop.frozen))
+
+
+def _frozen_vector(orbit: FrozenOrbit | None) -> tuple[float, ...]:
+    """The frozen orbit as LOOP_LAYOUT holds it (a period of 0: none evaluated yet)."""
+    if orbit is None:
+        return (0.0,) * 12
+    return (orbit.period, *orbit.fields, orbit.invariant, orbit.scale)
 
 
 def _set_loop(loop: LoopRecord, v: Sequence[float]) -> None:

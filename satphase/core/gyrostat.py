@@ -84,6 +84,8 @@ class FrozenOrbit:
 
     Attributes
     ----------
+    fields
+        The (J six entries, v) it was evaluated at.
     period
         Time of the first return (s); ``math.inf`` on a separatrix, at an equilibrium, or
         past the step budget.
@@ -94,24 +96,19 @@ class FrozenOrbit:
         the distance of q to the nearest saddle value where smaller.
     separatrix
         q at the saddle points of H on the sphere, ascending (empty: none).
-    has_separatrix
-        Whether H has a saddle on the sphere.
     offset
         H - q = tr(J) l^2 / 6 + 1/2 L_o . v (J).
     regime
         One of the REGIME_* codes.
     """
 
+    fields: tuple[float, ...]
     period: float
     invariant: float
     scale: float
     separatrix: tuple[float, ...]
     offset: float
     regime: int
-
-    @property
-    def has_separatrix(self) -> bool:
-        return bool(self.separatrix)
 
 
 def frozen_invariant(fields: Sequence[float], momentum: Vector3) -> float:
@@ -125,15 +122,16 @@ def frozen_invariant(fields: Sequence[float], momentum: Vector3) -> float:
     return 0.5 * (px * ax + py * ay + pz * az) - (px * vx + py * vy + pz * vz)
 
 
-def frozen_orbit_stale(reference: Sequence[float], invariant: float, scale: float,
-                       fields: Sequence[float], momentum: Vector3, norm: float) -> bool:
-    """Whether the orbit evaluated at the (J, v) ``reference`` fields, with q = ``invariant``
-    and ``scale``, no longer describes Pi = ``momentum`` (|Pi| = ``norm``) under ``fields``.
+def frozen_orbit_stale(orbit: FrozenOrbit, fields: Sequence[float], momentum: Vector3,
+                       norm: float) -> bool:
+    """Whether ``orbit`` no longer describes Pi = ``momentum`` (|Pi| = ``norm``) under
+    ``fields``.
 
     True once the traceless part of J (times l^2), v (times l) or q has moved by more than
-    :data:`FROZEN_ORBIT_CHANGE` ``scale`` (:attr:`FrozenOrbit.scale`). The compiled kernel
-    repeats these operations in this order (``fp_frozen_stale``).
+    :data:`FROZEN_ORBIT_CHANGE` of its ``scale``. The compiled kernel repeats these
+    operations in this order (``fp_frozen_stale``, on the orbit as the loop record holds it).
     """
+    reference = orbit.fields
     d0 = fields[0] - reference[0]
     d3 = fields[3] - reference[3]
     d5 = fields[5] - reference[5]
@@ -147,11 +145,11 @@ def frozen_orbit_stale(reference: Sequence[float], invariant: float, scale: floa
     dvx = fields[6] - reference[6]
     dvy = fields[7] - reference[7]
     dvz = fields[8] - reference[8]
-    limit = FROZEN_ORBIT_CHANGE * scale
+    limit = FROZEN_ORBIT_CHANGE * orbit.scale
     l2 = norm * norm
     shape = (d0 * d0 + d3 * d3 + d5 * d5 + 2.0 * (d1 * d1 + d2 * d2 + d4 * d4)) * (l2 * l2)
     drive = (dvx * dvx + dvy * dvy + dvz * dvz) * l2
-    moved = abs(frozen_invariant(fields, momentum) - invariant)
+    moved = abs(frozen_invariant(fields, momentum) - orbit.invariant)
     return not (shape <= limit * limit and drive <= limit * limit and moved <= limit)
 
 
@@ -216,10 +214,10 @@ def frozen_period(fields: Sequence[float], momentum: Vector3) -> float:
     return math.inf
 
 
-def _critical_points(fields: Sequence[float], momentum: Vector3, norm: float, scale: float
-                     ) -> tuple[tuple[float, ...], int]:
+def _critical_points(fields: Sequence[float], momentum: Vector3, norm: float, scale: float,
+                     q: float) -> tuple[tuple[float, ...], int]:
     """(q at the saddle points of q on the sphere |Pi| = ``norm``, ascending; the regime of
-    the orbit through Pi = ``momentum``)."""
+    the orbit through Pi = ``momentum``, whose invariant is ``q``)."""
     jxx, jxy, jxz, jyy, jyz, jzz, vx, vy, vz = fields
     mean = (jxx + jyy + jzz) / 3.0
     shifted = np.array([[jxx - mean, jxy, jxz], [jxy, jyy - mean, jyz],
@@ -314,7 +312,6 @@ def _critical_points(fields: Sequence[float], momentum: Vector3, norm: float, sc
             extrema.append((trace < 0.0, y))
     separatrix = tuple(sorted(saddles))
     here = [float(c) for c in basis.T @ np.array([float(m) for m in momentum])]
-    q = frozen_invariant(fields, momentum)
     if separatrix and separatrix[0] <= q <= separatrix[-1]:
         return separatrix, REGIME_BETWEEN
     # Above every saddle value the orbit circles a maximum, below every one a minimum; with
@@ -338,11 +335,11 @@ def frozen_orbit(fields: Sequence[float], momentum: Vector3) -> FrozenOrbit:
                       + 2.0 * (jxy * jxy + jxz * jxz + jyz * jyz))
     scale = shape * norm * norm + math.sqrt(vx * vx + vy * vy + vz * vz) * norm
     invariant = float(frozen_invariant(fields, momentum))
-    separatrix, regime = _critical_points(fields, momentum, norm, scale) if norm > 0.0 \
-        else ((), REGIME_BETWEEN)
+    separatrix, regime = _critical_points(fields, momentum, norm, scale, invariant) \
+        if norm > 0.0 else ((), REGIME_BETWEEN)
     inertia = np.linalg.inv(np.array([[jxx, jxy, jxz], [jxy, jyy, jyz], [jxz, jyz, jzz]]))
     internal = inertia @ np.array([vx, vy, vz])
     offset = mean * norm * norm / 2.0 + 0.5 * float(internal @ np.array([vx, vy, vz]))
     margin = min([scale] + [abs(invariant - value) for value in separatrix])
-    return FrozenOrbit(frozen_period(fields, momentum), invariant, margin, separatrix, offset,
-                       regime)
+    return FrozenOrbit(tuple(float(f) for f in fields), frozen_period(fields, momentum),
+                       invariant, margin, separatrix, offset, regime)

@@ -150,11 +150,8 @@ class LoopRecord:
                  'separatrix_inverse', 'crossing_time', 'crossing_energy', 'axes',
                  'flipped_1', 'flipped_3', 'reversals_1', 'reversals_3',
                  # the frozen gyrostat (samples with |L_o| above internal_momentum_zero)
-                 'internal_momentum_zero', 'frozen_period', 'frozen_fields',
-                 'frozen_invariant', 'frozen_scale', 'frozen_separatrix', 'frozen_offset',
-                 'frozen_regime',
-                 'invariant_min', 'invariant_max', 'separatrix_low_min',
-                 'separatrix_high_max')
+                 'internal_momentum_zero', 'frozen', 'invariant_min', 'invariant_max',
+                 'separatrix_low_min', 'separatrix_high_max')
 
     index: int
     start_time: float
@@ -196,13 +193,7 @@ class LoopRecord:
     reversals_1: int
     reversals_3: int
     internal_momentum_zero: float
-    frozen_period: float
-    frozen_fields: tuple[float, ...]
-    frozen_invariant: float
-    frozen_scale: float
-    frozen_separatrix: tuple[float, ...]
-    frozen_offset: float
-    frozen_regime: int
+    frozen: FrozenOrbit | None
     invariant_min: float
     invariant_max: float
     separatrix_low_min: float
@@ -259,68 +250,45 @@ class LoopRecord:
         self.reversals_1 = 0
         self.reversals_3 = 0
         self.internal_momentum_zero = internal_momentum_zero
-        self.frozen_period = 0.0          # 0: no frozen orbit evaluated in this loop
-        self.frozen_fields = (0.0,) * 9
-        self.frozen_invariant = 0.0
-        self.frozen_scale = 0.0
-        self.frozen_separatrix = ()
-        self.frozen_offset = 0.0
-        self.frozen_regime = 0
+        self.frozen = None                # no frozen orbit evaluated in this loop yet
         self.invariant_min = math.inf
         self.invariant_max = -math.inf
         self.separatrix_low_min = math.inf
         self.separatrix_high_max = -math.inf
         if sample.internal_norm > internal_momentum_zero:
             # A gyrostat: its own regime from the start (the rigid one above otherwise).
-            if previous is not None and previous.frozen_period > 0.0 and not frozen_orbit_stale(
-                    previous.frozen_fields, previous.frozen_invariant, previous.frozen_scale,
-                    sample.fields, momentum, momentum_norm):
-                self._take_orbit(previous.frozen_period, previous.frozen_fields,
-                                 previous.frozen_invariant, previous.frozen_scale,
-                                 previous.frozen_separatrix, previous.frozen_offset,
-                                 previous.frozen_regime)
-            else:
-                self._take_orbit_of(frozen_orbit(sample.fields, momentum), sample.fields)
-            self.regime_sign = self.frozen_regime
+            orbit = self._orbit_at(previous.frozen if previous is not None else None,
+                                   sample.fields, momentum)
+            self.regime_sign = orbit.regime
 
-    def _take_orbit_of(self, orbit: FrozenOrbit, fields: Sequence[float]) -> None:
-        self._take_orbit(orbit.period, tuple(fields), orbit.invariant, orbit.scale,
-                         orbit.separatrix, orbit.offset, orbit.regime)
-
-    def _take_orbit(self, period: float, fields: tuple[float, ...], invariant: float,
-                    scale: float, separatrix: tuple[float, ...], offset: float,
-                    regime: int) -> None:
-        """Hold this frozen orbit (evaluated at ``fields``) and note its invariant and
-        separatrix values in the loop's ranges (the predicted regime)."""
-        self.frozen_period = period
-        self.frozen_fields = fields
-        self.frozen_invariant = invariant
-        self.frozen_scale = scale
-        self.frozen_separatrix = separatrix
-        self.frozen_offset = offset
-        self.frozen_regime = regime
-        self.invariant_min = min(self.invariant_min, invariant)
-        self.invariant_max = max(self.invariant_max, invariant)
-        if separatrix:
-            self.separatrix_low_min = min(self.separatrix_low_min, separatrix[0])
-            self.separatrix_high_max = max(self.separatrix_high_max, separatrix[-1])
+    def _orbit_at(self, held: FrozenOrbit | None, fields: Sequence[float],
+                  momentum: Vector3) -> FrozenOrbit:
+        """The frozen orbit through Pi = ``momentum`` under ``fields``: ``held`` while it is
+        not stale, else evaluated anew; held by the loop, its invariant and separatrix values
+        noted in the loop's ranges (the predicted regime)."""
+        if held is not None and not frozen_orbit_stale(held, fields, momentum, self.norm):
+            orbit = held
+        else:
+            orbit = frozen_orbit(fields, momentum)
+        if orbit is not self.frozen:
+            self.frozen = orbit
+            self.invariant_min = min(self.invariant_min, orbit.invariant)
+            self.invariant_max = max(self.invariant_max, orbit.invariant)
+            if orbit.separatrix:
+                self.separatrix_low_min = min(self.separatrix_low_min, orbit.separatrix[0])
+                self.separatrix_high_max = max(self.separatrix_high_max, orbit.separatrix[-1])
+        return orbit
 
     def _period_at(self, time: float, momentum: Vector3, energy: float,
-                   sample: SampleValues) -> float:
-        """The watchdog's period at a sample: the rigid body's closed form where |L_o| is
-        at or below internal_momentum_zero, else the frozen gyrostat orbit's, re-evaluated
-        (with its regime: a change of regime is a separatrix crossing) once stale."""
-        norm = self.norm
-        if sample.internal_norm <= self.internal_momentum_zero:
-            return rigid_body_period(sample.moments, norm * norm, energy)
-        fields = sample.fields
-        if self.frozen_period > 0.0 and not frozen_orbit_stale(
-                self.frozen_fields, self.frozen_invariant, self.frozen_scale, fields, momentum,
-                norm):
-            return self.frozen_period
-        orbit = frozen_orbit(fields, momentum)
-        self._take_orbit_of(orbit, fields)
-        if orbit.regime != self.regime_sign:
+                   sample: SampleValues, rigid: bool) -> float:
+        """The watchdog's period at a sample: the rigid body's closed form for a ``rigid``
+        sample (|L_o| at or below internal_momentum_zero), else the frozen gyrostat orbit's,
+        re-evaluated once stale (a change of its regime is a separatrix crossing)."""
+        if rigid:
+            return rigid_body_period(sample.moments, self.norm * self.norm, energy)
+        held = self.frozen
+        orbit = self._orbit_at(held, sample.fields, momentum)
+        if orbit is not held and orbit.regime != self.regime_sign:
             self.crossed = True
             if self.crossing_time is None and orbit.separatrix:
                 # Noticed at the re-evaluation: the time of this sample, the saddle value
@@ -373,13 +341,7 @@ class LoopRecord:
         new.reversals_1 = self.reversals_1
         new.reversals_3 = self.reversals_3
         new.internal_momentum_zero = self.internal_momentum_zero
-        new.frozen_period = self.frozen_period
-        new.frozen_fields = self.frozen_fields
-        new.frozen_invariant = self.frozen_invariant
-        new.frozen_scale = self.frozen_scale
-        new.frozen_separatrix = self.frozen_separatrix
-        new.frozen_offset = self.frozen_offset
-        new.frozen_regime = self.frozen_regime
+        new.frozen = self.frozen          # immutable
         new.invariant_min = self.invariant_min
         new.invariant_max = self.invariant_max
         new.separatrix_low_min = self.separatrix_low_min
@@ -492,7 +454,7 @@ class LoopRecord:
         counted = time - self.period_time
         if counted >= self.period_step:
             # The period once per hundredth of a period, not per sample: a watchdog's accuracy.
-            period = self._period_at(time, momentum, energy, sample)
+            period = self._period_at(time, momentum, energy, sample, rigid)
             self.periods += counted / period
             self.period_time = time
             self.period_step = PERIOD_STEP * period if period < math.inf else 0.0
@@ -583,8 +545,8 @@ class LoopRecord:
         if sample.internal_norm <= self.internal_momentum_zero:
             period = rigid_body_period(sample.moments, norm * norm, energy)
         else:   # the orbit the watchdog counted with (no re-evaluation at a close)
-            period = self.frozen_period if self.frozen_period > 0.0 else frozen_orbit(
-                sample.fields, momentum).period
+            period = (self.frozen if self.frozen is not None
+                      else frozen_orbit(sample.fields, momentum)).period
         periods = self.periods + (time - self.period_time) / period
         bound = norm * (self.bound_integral
                         + tail * max(self.bound_rate, speed_bound_rate(sample, norm)))
