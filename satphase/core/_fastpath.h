@@ -31,31 +31,6 @@ typedef char fp_ring_is_large_enough[FP_RING >= 2 * FP_CAP ? 1 : -1];
 #define FP_NODES 2          /* Python is to say whether pending_nodes are well conditioned */
 #define FP_FULL 3           /* the output arrays are full */
 
-/* The loop record (satphase.core.loops.LoopRecord) as doubles; names in LOOP_LAYOUT. */
-enum {
-    L_INVERSE_NORM, L_NORM, L_SD0, L_SD1, L_SD2, L_SM0, L_SM1, L_SM2, L_REGIME_SIGN,
-    L_G0, L_G1, L_G2, L_SOLID, L_DYNAMIC, L_EMIN, L_EMAX, L_MAXGAP2, L_LASTG, L_INTMAX,
-    L_CROSSED, L_PERIODS, L_PERIOD_TIME, L_PERIOD_STEP, L_SAMPLE_TIME, L_SMOM0, L_SMOM1,
-    L_SMOM2, L_SPEED, L_ARC, L_BOUND_INT, L_BOUND_RATE, L_INV_SMALLEST_MAX, L_SEP_MIN,
-    L_SEP_MAX, L_EXCESS, L_SEP_INV, L_HAS_CROSSING, L_CROSS_TIME, L_CROSS_ENERGY, L_AXES0,
-    L_AXES1, L_AXES2, L_FLIP1, L_FLIP3, L_REV1, L_REV3, L_FROZEN_PERIOD, L_FROZEN_FIELDS,
-    L_FROZEN_INVARIANT = L_FROZEN_FIELDS + 9, L_FROZEN_SCALE, L_N
-};
-static const char *const LOOP_LAYOUT[L_N] = {
-    "inverse_norm", "norm", "start_direction.0", "start_direction.1", "start_direction.2",
-    "start_momentum.0", "start_momentum.1", "start_momentum.2", "regime_sign",
-    "gauge.0", "gauge.1", "gauge.2", "solid", "dynamic", "energy_min", "energy_max",
-    "max_gap2", "last_g", "internal_max", "crossed", "periods", "period_time", "period_step",
-    "sample_time", "sample_momentum.0", "sample_momentum.1", "sample_momentum.2", "speed",
-    "arc_length", "bound_integral", "bound_rate", "inverse_smallest_max",
-    "separatrix_inverse_min", "separatrix_inverse_max", "excess", "separatrix_inverse",
-    "has_crossing", "crossing_time", "crossing_energy", "axes.0", "axes.1", "axes.2",
-    "flipped_1", "flipped_3", "reversals_1", "reversals_3", "frozen_period",
-    "frozen_fields.0", "frozen_fields.1", "frozen_fields.2", "frozen_fields.3",
-    "frozen_fields.4", "frozen_fields.5", "frozen_fields.6", "frozen_fields.7",
-    "frozen_fields.8", "frozen_invariant", "frozen_scale"
-};
-
 /* What one sample may change (copied, changed, committed on success). */
 typedef struct {
     double att[4], mom[3], time, step_guess, energy;
@@ -116,17 +91,6 @@ static const int FP_ROWS[2] = {ROWS_dop853, ROWS_dopri5};
 static const double *const FP_C[2] = {FP_C_dop853, FP_C_dopri5};
 static const double FP_EXPONENT[2] = {FP_EXPONENT_dop853, FP_EXPONENT_dopri5};
 
-/* Python's float ** as CPython's float_pow computes it for a finite base and a nonzero
- * finite exponent: libm's pow of |x| (the sign is restored for odd integer exponents;
- * only even ones are used here). Called through a pointer so that the compiler cannot
- * turn pow(x, 2.0) into x * x (not always the same last bit as libm's pow). */
-static double (*volatile fp_libm_pow)(double, double) = pow;
-static inline double py_pow(double x, double y) { return fp_libm_pow(fabs(x), y); }
-
-/* Python's min(a, b) / max(a, b): the first unless the second is strictly less / more. */
-static inline double py_min(double a, double b) { return b < a ? b : a; }
-static inline double py_max(double a, double b) { return b > a ? b : a; }
-
 static int fp_doubles(PyObject *seq, double *out, Py_ssize_t n)
 {
     PyObject *fast = PySequence_Fast(seq, "expected a sequence");
@@ -164,57 +128,10 @@ static PyObject *fp_doubles_tuple(const double *v, int n)
     return t;
 }
 
-/* ------------------------------------------------------------------ inertia.py */
-static void fp_sort3(double *v)
-{
-    double t;
-    /* sorted(): stable; ties are equal values */
-    if (v[1] < v[0]) { t = v[0]; v[0] = v[1]; v[1] = t; }
-    if (v[2] < v[1]) {
-        t = v[1]; v[1] = v[2]; v[2] = t;
-        if (v[1] < v[0]) { t = v[0]; v[0] = v[1]; v[1] = t; }
-    }
-}
-
-/* symmetric_eigenvalues; 0, or 1 where Python would raise. */
-static int fp_eigenvalues(const double *m, double *out)
-{
-    double a = m[0], b = m[1], c = m[2], d = m[3], e = m[4], f = m[5];
-    double off = ((b * b) + (c * c)) + (e * e);
-    double q, p2, p, inv_p, ba, bd, bf, bb, bc, be, det_b, r, phi, largest, smallest;
-    if (off == 0.0) {
-        out[0] = a; out[1] = d; out[2] = f;
-        fp_sort3(out);
-        return 0;
-    }
-    q = ((a + d) + f) / 3.0;
-    p2 = (((py_pow(a - q, 2.0) + py_pow(d - q, 2.0)) + py_pow(f - q, 2.0)) + (2.0 * off));
-    if (!(p2 / 6.0 >= 0.0))
-        return 1;
-    p = sqrt(p2 / 6.0);
-    if (p == 0.0)
-        return 1;
-    inv_p = 1.0 / p;
-    ba = (a - q) * inv_p; bd = (d - q) * inv_p; bf = (f - q) * inv_p;
-    bb = b * inv_p; bc = c * inv_p; be = e * inv_p;
-    det_b = ((ba * ((bd * bf) - (be * be))) - (bb * ((bb * bf) - (be * bc))))
-            + (bc * ((bb * be) - (bd * bc)));
-    r = py_max(-1.0, py_min(1.0, 0.5 * det_b));
-    if (isnan(r))
-        return 1;
-    phi = acos(r) / 3.0;
-    largest = q + ((2.0 * p) * cos(phi));
-    smallest = q + ((2.0 * p) * cos(phi + ((2.0 * M_PI) / 3.0)));
-    out[0] = smallest;
-    out[1] = ((3.0 * q) - largest) - smallest;
-    out[2] = largest;
-    return 0;
-}
-
 /* _inspect (no problem) + _prepare into ring slot k; 0 ok, 1 not handled. */
 static int fp_prepare(const FastPath *fp, const double *in, const double *lo, fp_core *w, int k)
 {
-    double low, mid, high, mom[3];
+    double low, mid, high;
     double a, b, c, d, e, f, c00, c01, c02, det, inv, j[6];
     int i;
     for (i = 0; i < 6; i++) {
@@ -226,9 +143,13 @@ static int fp_prepare(const FastPath *fp, const double *in, const double *lo, fp
                 lo[i] < -FP_INTERNAL_MOMENTUM_MAX)
             return 1;
     }
-    if (fp_eigenvalues(in, mom))
-        return 1;
-    low = mom[0]; mid = mom[1]; high = mom[2];
+    {
+        int fail = 0;
+        sp_t3 moments = sr_symmetric_eigenvalues(in, &fail);
+        if (fail)
+            return 1;
+        low = moments.v[0]; mid = moments.v[1]; high = moments.v[2];
+    }
     if (!(low > 1e-12 * fabs(high)) || low <= 0.0)
         return 1;
     if (low < FP_INERTIA_MIN)
@@ -252,308 +173,55 @@ static int fp_prepare(const FastPath *fp, const double *in, const double *lo, fp
     w->fields[k][7] = ((j[1] * lo[0]) + (j[3] * lo[1])) + (j[4] * lo[2]);
     w->fields[k][8] = ((j[2] * lo[0]) + (j[4] * lo[1])) + (j[5] * lo[2]);
     w->sep_inv[k] = 1.0 / mid;
-    w->int_norm[k] = sqrt((py_pow(lo[0], 2.0) + py_pow(lo[1], 2.0)) + py_pow(lo[2], 2.0));
+    {
+        int fail = 0;
+        double n2 = (sp_pow(lo[0], 2.0, &fail) + sp_pow(lo[1], 2.0, &fail))
+                    + sp_pow(lo[2], 2.0, &fail);
+        if (fail)
+            return 1;
+        w->int_norm[k] = sqrt(n2);
+    }
     w->moments[k][0] = low; w->moments[k][1] = mid; w->moments[k][2] = high;
     return 0;
 }
 
-/* ------------------------------------------------------------------ rotation.py */
-static inline void fp_quat_multiply(const double *a, const double *b, double *o)
-{
-    double ax = a[0], ay = a[1], az = a[2], aw = a[3], bx = b[0], by = b[1], bz = b[2], bw = b[3];
-    o[0] = (((aw * bx) + (ax * bw)) + (ay * bz)) - (az * by);
-    o[1] = (((aw * by) - (ax * bz)) + (ay * bw)) + (az * bx);
-    o[2] = (((aw * bz) + (ax * by)) - (ay * bx)) + (az * bw);
-    o[3] = (((aw * bw) - (ax * bx)) - (ay * by)) - (az * bz);
-}
-
-/* quat_rotate(q, v) */
-static inline void fp_quat_rotate(double x, double y, double z, double w, const double *v,
-                                  double *o)
-{
-    double vx = v[0], vy = v[1], vz = v[2];
-    double tx = 2.0 * ((y * vz) - (z * vy));
-    double ty = 2.0 * ((z * vx) - (x * vz));
-    double tz = 2.0 * ((x * vy) - (y * vx));
-    o[0] = (vx + (w * tx)) + ((y * tz) - (z * ty));
-    o[1] = (vy + (w * ty)) + ((z * tx) - (x * tz));
-    o[2] = (vz + (w * tz)) + ((x * ty) - (y * tx));
-}
-
-static inline double fp_triangle(const double *a, const double *b, const double *c)
-{
-    double triple = ((a[0] * ((b[1] * c[2]) - (b[2] * c[1])))
-                     + (a[1] * ((b[2] * c[0]) - (b[0] * c[2]))))
-                    + (a[2] * ((b[0] * c[1]) - (b[1] * c[0])));
-    double den = ((((((((1.0 + (a[0] * b[0])) + (a[1] * b[1])) + (a[2] * b[2]))
-                      + (b[0] * c[0])) + (b[1] * c[1])) + (b[2] * c[2]))
-                   + (c[0] * a[0])) + (c[1] * a[1])) + (c[2] * a[2]);
-    return 2.0 * atan2(triple, den);
-}
-
-/* _advance: (attitude, momentum) after the increment u; 0 ok, 1 where Python raises. */
+/* ------------------------------------------------------------------ the rules' glue */
+/* _advance: (attitude, momentum) after the increment u (rules.advance); 0 ok, 1 where
+ * Python raises. */
 static int fp_advance(const double *spatial, const double *att, const double *u, double *a_out,
                       double *m_out)
 {
-    double ux = u[0], uy = u[1], uz = u[2], angle2, angle, s, c, q[4], r[4], n2, inv;
-    angle2 = ((ux * ux) + (uy * uy)) + (uz * uz);
-    if (angle2 < 1e-8) {
-        s = (0.5 - (angle2 / 48.0)) + ((angle2 * angle2) / 3840.0);
-        c = (1.0 - (angle2 / 8.0)) + ((angle2 * angle2) / 384.0);
-    } else {
-        if (!(angle2 >= 0.0) || isinf(angle2))
-            return 1;
-        angle = sqrt(angle2);
-        s = sin(0.5 * angle) / angle;
-        c = cos(0.5 * angle);
-    }
-    q[0] = ux * s; q[1] = uy * s; q[2] = uz * s; q[3] = c;
-    fp_quat_multiply(att, q, r);
-    n2 = (((r[0] * r[0]) + (r[1] * r[1])) + (r[2] * r[2])) + (r[3] * r[3]);
-    if (!(n2 >= 0.0))
-        return 1;
-    n2 = sqrt(n2);
-    if (n2 == 0.0)
-        return 1;
-    inv = 1.0 / n2;
-    a_out[0] = r[0] * inv; a_out[1] = r[1] * inv; a_out[2] = r[2] * inv; a_out[3] = r[3] * inv;
-    fp_quat_rotate(-a_out[0], -a_out[1], -a_out[2], a_out[3], spatial, m_out);
-    return 0;
+    int fail = 0;
+    sp_t7 r = sr_advance(att, u, spatial, &fail);
+    memcpy(a_out, r.v, 4 * sizeof(double));
+    memcpy(m_out, r.v + 4, 3 * sizeof(double));
+    return fail;
 }
 
-/* _omega_energy */
+/* _omega_energy (rules.omega_energy): E, and omega_B into omega unless NULL. */
 static inline double fp_omega_energy(const double *f, const double *p, double *omega)
 {
-    double jpx = ((f[0] * p[0]) + (f[1] * p[1])) + (f[2] * p[2]);
-    double jpy = ((f[1] * p[0]) + (f[3] * p[1])) + (f[4] * p[2]);
-    double jpz = ((f[2] * p[0]) + (f[4] * p[1])) + (f[5] * p[2]);
-    if (omega != NULL) {
-        omega[0] = jpx - f[6]; omega[1] = jpy - f[7]; omega[2] = jpz - f[8];
-    }
-    return 0.5 * (((jpx * p[0]) + (jpy * p[1])) + (jpz * p[2]));
+    int fail = 0;
+    sp_t4 r = sr_omega_energy(f, p, &fail);
+    if (omega != NULL)
+        memcpy(omega, r.v, 3 * sizeof(double));
+    return r.v[3];
 }
 
-/* ------------------------------------------------------------------ loops.py */
-/* LoopRecord._return_terms */
-static inline void fp_return_terms_of(const double *start, double inv, const double *f,
-                                      const double *p, double *gap2, double *g,
-                                      double *scaled2)
-{
-    double px = p[0], py = p[1], pz = p[2];
-    double wx = (((f[0] * px) + (f[1] * py)) + (f[2] * pz)) - f[6];
-    double wy = (((f[1] * px) + (f[3] * py)) + (f[4] * pz)) - f[7];
-    double wz = (((f[2] * px) + (f[4] * py)) + (f[5] * pz)) - f[8];
-    double dx = px - start[0], dy = py - start[1], dz = pz - start[2];
-    double rx = (py * wz) - (pz * wy), ry = (pz * wx) - (px * wz), rz = (px * wy) - (py * wx);
-    double sx = rx * inv, sy = ry * inv, sz = rz * inv;
-    *gap2 = ((dx * dx) + (dy * dy)) + (dz * dz);
-    *g = ((dx * rx) + (dy * ry)) + (dz * rz);
-    *scaled2 = ((sx * sx) + (sy * sy)) + (sz * sz);
-}
-
-static inline void fp_return_terms(const double *L, const double *f, const double *p,
-                                   double *gap2, double *g, double *scaled2)
-{
-    fp_return_terms_of(L + L_SM0, L[L_INVERSE_NORM], f, p, gap2, g, scaled2);
-}
-
-/* LoopRecord.add_step; returns whether the gauge moved, -1 where Python raises. */
-static int fp_add_step(double *L, double dynamic, double solid, double energy, const double *f,
-                       const double *p, double duration)
-{
-    double inv = L[L_INVERSE_NORM], dir[3], gap2, g, scaled2, speed;
-    int switched;
-    L[L_DYNAMIC] = L[L_DYNAMIC] + dynamic;
-    L[L_SOLID] = L[L_SOLID] + solid;
-    L[L_EMIN] = py_min(L[L_EMIN], energy);
-    L[L_EMAX] = py_max(L[L_EMAX], energy);
-    dir[0] = p[0] * inv; dir[1] = p[1] * inv; dir[2] = p[2] * inv;
-    switched = (((1.0 + (L[L_G0] * dir[0])) + (L[L_G1] * dir[1])) + (L[L_G2] * dir[2])
-                < FP_GAUGE_SWITCH);
-    if (switched) {
-        double n[3] = {L[L_G0], L[L_G1], L[L_G2]};
-        double start[3] = {L[L_SD0], L[L_SD1], L[L_SD2]};
-        L[L_SOLID] = L[L_SOLID] - fp_triangle(n, start, dir);
-        L[L_G0] = dir[0]; L[L_G1] = dir[1]; L[L_G2] = dir[2];
-    }
-    fp_return_terms(L, f, p, &gap2, &g, &scaled2);
-    L[L_MAXGAP2] = py_max(L[L_MAXGAP2], gap2);
-    L[L_LASTG] = g;
-    if (!(scaled2 >= 0.0))
-        return -1;
-    speed = sqrt(scaled2) * L[L_NORM];
-    L[L_ARC] = L[L_ARC] + ((0.5 * duration) * (L[L_SPEED] + speed));
-    L[L_SPEED] = speed;
-    return switched;
-}
-
-/* rigid_body.complete_elliptic_k */
-static double fp_ellip_k(double m, int *fail)
-{
-    double a = 1.0, g, a2;
-    if (m >= 1.0)
-        return INFINITY;
-    if (!(1.0 - m >= 0.0)) {
-        *fail = 1;
-        return 0.0;
-    }
-    g = sqrt(1.0 - m);
-    while ((a - g) > (1e-15 * a)) {
-        a2 = 0.5 * (a + g);
-        if (!(a * g >= 0.0)) {
-            *fail = 1;
-            return 0.0;
-        }
-        g = sqrt(a * g);
-        a = a2;
-    }
-    if (a == 0.0) {
-        *fail = 1;
-        return 0.0;
-    }
-    return (0.5 * M_PI) / a;
-}
-
-/* rigid_body.rigid_body_period */
-static double fp_period(const double *mo, double norm2, double energy, int *fail)
-{
-    double a = mo[0], b = mo[1], c = mo[2], two_e = 2.0 * energy, spread, k2_top, arg;
-    if (norm2 > (two_e * b)) {
-        spread = (c - b) * (norm2 - (two_e * a));
-        k2_top = (b - a) * ((two_e * c) - norm2);
-    } else {
-        spread = (a - b) * (norm2 - (two_e * c));
-        k2_top = (b - c) * ((two_e * a) - norm2);
-    }
-    if (!(spread > 0.0))
-        return INFINITY;
-    arg = ((a * b) * c) / spread;
-    if (!(arg >= 0.0)) {
-        *fail = 1;
-        return 0.0;
-    }
-    return (4.0 * fp_ellip_k(py_max(0.0, k2_top / spread), fail)) * sqrt(arg);
-}
-
-/* gyrostat.frozen_invariant */
-static double fp_frozen_invariant(const double *f, const double *p)
-{
-    double mean = ((f[0] + f[3]) + f[5]) / 3.0, ax, ay, az;
-    ax = (((f[0] - mean) * p[0]) + (f[1] * p[1])) + (f[2] * p[2]);
-    ay = ((f[1] * p[0]) + ((f[3] - mean) * p[1])) + (f[4] * p[2]);
-    az = ((f[2] * p[0]) + (f[4] * p[1])) + ((f[5] - mean) * p[2]);
-    return (0.5 * (((p[0] * ax) + (p[1] * ay)) + (p[2] * az)))
-        - (((p[0] * f[6]) + (p[1] * f[7])) + (p[2] * f[8]));
-}
-
-/* gyrostat.frozen_orbit_stale, the reference orbit held in the loop record */
-static int fp_frozen_stale(const double *L, const double *f, const double *p, double norm)
-{
-    const double *r = L + L_FROZEN_FIELDS;
-    double d0 = f[0] - r[0], d3 = f[3] - r[3], d5 = f[5] - r[5], mean, d1, d2, d4;
-    double dvx, dvy, dvz, limit, l2, shape, drive, moved;
-    mean = ((d0 + d3) + d5) / 3.0;
-    d0 = d0 - mean;
-    d3 = d3 - mean;
-    d5 = d5 - mean;
-    d1 = f[1] - r[1];
-    d2 = f[2] - r[2];
-    d4 = f[4] - r[4];
-    dvx = f[6] - r[6];
-    dvy = f[7] - r[7];
-    dvz = f[8] - r[8];
-    limit = FP_FROZEN_ORBIT_CHANGE * L[L_FROZEN_SCALE];
-    l2 = norm * norm;
-    shape = ((((d0 * d0) + (d3 * d3)) + (d5 * d5))
-             + (2.0 * (((d1 * d1) + (d2 * d2)) + (d4 * d4)))) * (l2 * l2);
-    drive = (((dvx * dvx) + (dvy * dvy)) + (dvz * dvz)) * l2;
-    moved = fabs(fp_frozen_invariant(f, p) - L[L_FROZEN_INVARIANT]);
-    return !(shape <= (limit * limit) && drive <= (limit * limit) && moved <= limit);
-}
-
-static const int FP_DIAGONAL[3] = {0, 3, 5};
-static const int FP_NEXT[3][2] = {{1, 2}, {2, 0}, {0, 1}};
-
-/* LoopRecord.add_sample for ring slot k; 0 ok, 1 where Python raises or where a gyrostat's
- * frozen orbit is to be evaluated again (LoopRecord._period_at: by the reference). */
+/* LoopRecord.add_sample for ring slot k (rules.sample_period, rules.add_sample); 0 ok, 1
+ * where Python raises or where a gyrostat's frozen orbit is to be evaluated again (by the
+ * reference: LoopRecord._period_at). */
 static int fp_add_sample(double *L, double time, const double *p, double energy,
                          const fp_core *w, int k, double internal_zero)
 {
-    double internal_norm = w->int_norm[k], sep = w->sep_inv[k];
-    const double *mo = w->moments[k], *f = w->fields[k];
-    double norm = L[L_NORM], excess, elapsed, counted, inverse_smallest, rate, last;
-    int above, fail = 0, rigid = internal_norm <= internal_zero;
-    if (internal_norm > L[L_INTMAX])
-        L[L_INTMAX] = internal_norm;
-    excess = energy - (((0.5 * norm) * norm) * sep);
-    above = excess > 0.0;
-    if (rigid && above != (L[L_REGIME_SIGN] > 0))
-        L[L_CROSSED] = 1.0;
-    elapsed = time - L[L_SAMPLE_TIME];
-    counted = time - L[L_PERIOD_TIME];
-    if (counted >= L[L_PERIOD_STEP]) {
-        double period;
-        if (rigid) {
-            period = fp_period(mo, norm * norm, energy, &fail);
-            if (fail || period == 0.0)
-                return 1;
-        } else {
-            if (!(L[L_FROZEN_PERIOD] > 0.0) || fp_frozen_stale(L, f, p, norm))
-                return 1;
-            period = L[L_FROZEN_PERIOD];
-        }
-        L[L_PERIODS] = L[L_PERIODS] + (counted / period);
-        L[L_PERIOD_TIME] = time;
-        L[L_PERIOD_STEP] = period < INFINITY ? FP_PERIOD_STEP * period : 0.0;
-    }
-    if (mo[0] == 0.0)
+    int fail = 0;
+    double period = sr_sample_period(L, time, p, energy, w->fields[k], w->moments[k],
+                                     w->int_norm[k], internal_zero, &fail);
+    if (fail || period == SR_NEEDS_ORBIT)
         return 1;
-    inverse_smallest = 1.0 / mo[0];
-    rate = (norm + internal_norm) / mo[0];
-    L[L_BOUND_INT] = L[L_BOUND_INT] + (elapsed * (rate > L[L_BOUND_RATE] ? rate : L[L_BOUND_RATE]));
-    L[L_BOUND_RATE] = rate;
-    if (inverse_smallest > L[L_INV_SMALLEST_MAX])
-        L[L_INV_SMALLEST_MAX] = inverse_smallest;
-    if (sep < L[L_SEP_MIN])
-        L[L_SEP_MIN] = sep;
-    else if (sep > L[L_SEP_MAX])
-        L[L_SEP_MAX] = sep;
-    last = L[L_EXCESS];
-    if (rigid && above != (last > 0.0) && L[L_HAS_CROSSING] == 0.0) {
-        double weight, previous;
-        if (last - excess == 0.0)
-            return 1;
-        weight = last / (last - excess);
-        L[L_HAS_CROSSING] = 1.0;
-        L[L_CROSS_TIME] = L[L_SAMPLE_TIME] + (weight * elapsed);
-        previous = L[L_SEP_INV];
-        L[L_CROSS_ENERGY] = ((0.5 * norm) * norm) * (previous + (weight * (sep - previous)));
-    }
-    L[L_EXCESS] = excess;
-    L[L_SEP_INV] = sep;
-    if (L[L_AXES0] >= 0.0) {
-        int i1 = (int)L[L_AXES0], i2 = (int)L[L_AXES1], i3 = (int)L[L_AXES2], j, kk;
-        double d1 = f[FP_DIAGONAL[i1]], d2 = f[FP_DIAGONAL[i2]], d3 = f[FP_DIAGONAL[i3]];
-        if (((fabs(f[1]) + fabs(f[2])) + fabs(f[4])) > (FP_DIAGONAL_SLACK * d1) ||
-                !(d1 > d2 && d2 > d3)) {
-            L[L_AXES0] = L[L_AXES1] = L[L_AXES2] = -1.0;
-        } else {
-            const double before[3] = {L[L_SMOM0], L[L_SMOM1], L[L_SMOM2]};
-            if ((before[i1] > 0.0) != (p[i1] > 0.0))
-                L[L_FLIP1] = 1.0;
-            if ((before[i3] > 0.0) != (p[i3] > 0.0))
-                L[L_FLIP3] = 1.0;
-            j = FP_NEXT[i1][0]; kk = FP_NEXT[i1][1];
-            if ((((before[j] * p[kk]) - (before[kk] * p[j])) * p[i1]) > 0.0)
-                L[L_REV1] = L[L_REV1] + 1.0;
-            j = FP_NEXT[i3][0]; kk = FP_NEXT[i3][1];
-            if ((((before[j] * p[kk]) - (before[kk] * p[j])) * p[i3]) < 0.0)
-                L[L_REV3] = L[L_REV3] + 1.0;
-        }
-    }
-    L[L_SMOM0] = p[0]; L[L_SMOM1] = p[1]; L[L_SMOM2] = p[2];
-    L[L_SAMPLE_TIME] = time;
-    return 0;
+    sr_add_sample(L, time, p, energy, w->fields[k], w->moments[k], w->sep_inv[k],
+                  w->int_norm[k], internal_zero, period, &fail);
+    return fail;
 }
 
 /* ------------------------------------------------------------------ interpolation.py */
@@ -675,15 +343,17 @@ static int fp_trial(fp_gctx *c, double tau, double *out, double *row, double *at
 
 static double fp_g(fp_gctx *c, double tau)
 {
-    double out[6], row[9], att[4], mom[3], gap2, g, scaled2;
+    double out[6], row[9], att[4], mom[3];
+    int fail = 0;
+    sp_t3 terms;
     if (tau <= 0.0)
         return c->last_g;
     if (fp_trial(c, tau, out, row, att, mom)) {
         c->fail = 1;
         return NAN;
     }
-    fp_return_terms_of(c->start, c->inv, row, mom, &gap2, &g, &scaled2);
-    return g;
+    terms = sr_return_terms(c->start, c->inv, row, mom, &fail);
+    return terms.v[1];
 }
 
 typedef double (*fp_scalar_fn)(void *data, double x);
@@ -835,21 +505,21 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
     tab = w->tableau;
     rows_n = FP_ROWS[tab];
     if (!w->has_guess) {        /* the run's first interval: AdaptiveStepper.first_step */
-        w->step_guess = py_min(span, FP_FIRST_STEP_TURN / speed);
+        w->step_guess = sp_min(span, FP_FIRST_STEP_TURN / speed);
         w->has_guess = 1;
     }
     step_guess = w->step_guess;
     s = 0.0;
     while (s < 1.0) {
-        double remaining = 1.0 - s, ratio, pieces, s_b, h, factor, error, att[4], mom[3];
+        double remaining = 1.0 - s, ratio, pieces, s_b, h, error, att[4], mom[3];
         double energy, time, duration;
-        int accepted, moved;
+        int accepted, moved, fail = 0;
         if (step_guess == 0.0)
             return FP_FALLBACK;
         ratio = ((remaining * span) / step_guess) - 1e-9;
         if (!isfinite(ratio))
             return FP_FALLBACK;
-        pieces = py_max(1.0, ceil(ratio));
+        pieces = sp_max(1.0, ceil(ratio));
         s_b = pieces == 1.0 ? 1.0 : s + (remaining / pieces);
         h = (s_b - s) * span;
         if (s == 0.0 && s_b == 1.0) {
@@ -862,7 +532,7 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
         }
         fp_interpolate(W, km, rows_n, w, lo, idx, rows);
         if (L != NULL) {
-            gauge[0] = L[L_G0]; gauge[1] = L[L_G1]; gauge[2] = L[L_G2];
+            memcpy(gauge, L + L_GAUGE, sizeof gauge);
         }
         if (fp_step(tab, h, w->mom, rows, fp->norm != 0.0 ? fp->norm : 1.0,
                     L != NULL ? gauge : unit_z, out))
@@ -872,18 +542,10 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
             return FP_FALLBACK;
         /* AdaptiveStepper.control */
         error = out[5];
-        if (error > 0) {
-            factor = FP_SAFETY * py_pow(fp->tolerance / error, FP_EXPONENT[tab]);
-        } else {
-            factor = FP_GROW_MAX;
-        }
-        if (error > fp->tolerance && h > FP_MIN_REJECTABLE_STEP) {
-            accepted = 0;
-            step_guess = h * py_max(FP_SHRINK_MIN, factor);
-        } else {
-            accepted = 1;
-            step_guess = h * py_min(FP_GROW_MAX, py_max(FP_SHRINK_MIN, factor));
-        }
+        accepted = sr_step_accepted(h, error, fp->tolerance, &fail);
+        step_guess = sr_next_step(h, error, fp->tolerance, FP_EXPONENT[tab], accepted, &fail);
+        if (fail)
+            return FP_FALLBACK;
         w->step_guess = step_guess;
         if (!accepted) {
             w->n_rej++;
@@ -892,10 +554,11 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
         w->n_sub++;
         if (fp_advance(fp->spatial, w->att, out, att, mom))
             return FP_FALLBACK;
-        if (L != NULL && !(L[L_LASTG] >= 0.0)) {      /* return_in_step */
-            double gap2, g_end, scaled2;
-            fp_return_terms(L, rows + 9 * (rows_n - 1), mom, &gap2, &g_end, &scaled2);
-            if (!(g_end < 0.0 || gap2 >= (py_pow(fp->closure, 2.0) * L[L_MAXGAP2]))) {
+        if (L != NULL) {      /* return_in_step */
+            double g_end = sr_step_return(L, rows + 9 * (rows_n - 1), mom, fp->closure, &fail);
+            if (fail)
+                return FP_FALLBACK;
+            if (g_end != SR_NO_RETURN) {
                 /* _close_at_return: the return's root by brentq's steps, the state
                  * committed there, the loop closed (in Python) and the step resumed */
                 fp_gctx c;
@@ -913,10 +576,10 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
                 memcpy(c.mom, w->mom, sizeof c.mom);
                 memcpy(c.spatial, fp->spatial, sizeof c.spatial);
                 c.norm = fp->norm != 0.0 ? fp->norm : 1.0;
-                c.gauge[0] = L[L_G0]; c.gauge[1] = L[L_G1]; c.gauge[2] = L[L_G2];
-                c.start[0] = L[L_SM0]; c.start[1] = L[L_SM1]; c.start[2] = L[L_SM2];
+                memcpy(c.gauge, L + L_GAUGE, sizeof c.gauge);
+                memcpy(c.start, L + L_START_MOMENTUM, sizeof c.start);
                 c.inv = L[L_INVERSE_NORM];
-                c.last_g = L[L_LASTG];
+                c.last_g = L[L_LAST_G];
                 if (g_end != 0.0) {
                     double g_h = fp_g(&c, h);
                     if (c.fail)
@@ -938,8 +601,8 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
                 w->time = ctime;
                 cenergy = fp_omega_energy(row, m2, NULL);
                 w->energy = cenergy;
-                moved = fp_add_step(L, sub[3], sub[4], cenergy, row, m2, duration);
-                if (moved < 0)
+                moved = sr_add_step(L, sub[3], sub[4], cenergy, row, m2, duration, &fail);
+                if (fail)
                     return FP_FALLBACK;
                 w->n_gauge += moved;
                 if (fp_close(fp, w, 0, lo + left + 1))
@@ -957,9 +620,9 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
         energy = fp_omega_energy(rows + 9 * (rows_n - 1), mom, NULL);
         w->energy = energy;
         if (L != NULL) {
-            moved = fp_add_step(L, out[3], out[4], energy, rows + 9 * (rows_n - 1), mom,
-                                duration);
-            if (moved < 0)
+            moved = sr_add_step(L, out[3], out[4], energy, rows + 9 * (rows_n - 1), mom,
+                                duration, &fail);
+            if (fail)
                 return FP_FALLBACK;
             w->n_gauge += moved;
         }

@@ -1125,6 +1125,915 @@ static const double FP_C_dopri5[7] = {0.0, 0.2, 0.3, 0.8, 0.8888888888888888, 1.
 #define FP_ROOT_XTOL 1e-14
 #define FP_SAFETY 0.9
 #define FP_SHRINK_MIN 0.2
+
+/* math.acos: a domain error where CPython's math_1 raises. */
+static inline double sp_acos(double x, int *fail) { return sp_checked(x, acos(x), fail); }
+
+/* Python's min(a, b) / max(a, b): the first unless the second is strictly less / more. */
+static inline double sp_min(double a, double b) { return b < a ? b : a; }
+static inline double sp_max(double a, double b) { return b > a ? b : a; }
+static inline long long sp_imin(long long a, long long b) { return b < a ? b : a; }
+static inline long long sp_imax(long long a, long long b) { return b > a ? b : a; }
+
+/* libm's pow through a pointer, so that the compiler cannot turn pow(x, 2.0) into x * x
+ * (not always the same last bit). */
+static double (*volatile sp_libm_pow)(double, double) = pow;
+
+static inline int sp_odd_integer(double y) { return fmod(fabs(y), 2.0) == 1.0; }
+
+/* CPython's float_pow: its special cases, and its errors (a zero to a negative power, a
+ * negative base to a fractional power (a complex), an overflow). */
+static double sp_pow(double x, double y, int *fail)
+{
+    double r;
+    int negate = 0;
+    if (y == 0.0)
+        return 1.0;
+    if (isnan(x))
+        return x;
+    if (isnan(y))
+        return x == 1.0 ? 1.0 : y;
+    if (isinf(y)) {
+        x = fabs(x);
+        if (x == 1.0)
+            return 1.0;
+        return (y > 0.0) == (x > 1.0) ? fabs(y) : 0.0;
+    }
+    if (isinf(x)) {
+        if (y > 0.0)
+            return sp_odd_integer(y) ? x : fabs(x);
+        return sp_odd_integer(y) ? copysign(0.0, x) : 0.0;
+    }
+    if (x == 0.0) {
+        if (y < 0.0) {
+            *fail = 1;
+            return 0.0;
+        }
+        return sp_odd_integer(y) ? x : 0.0;
+    }
+    if (x < 0.0) {
+        if (y != floor(y)) {
+            *fail = 1;
+            return 0.0;
+        }
+        x = -x;
+        negate = sp_odd_integer(y);
+    }
+    if (x == 1.0)
+        return negate ? -1.0 : 1.0;
+    r = sp_libm_pow(x, y);
+    if (negate)
+        r = -r;
+    if (isinf(r)) {
+        *fail = 1;
+        return 0.0;
+    }
+    return r;
+}
+
+/* int(x) of a float (towards zero; an error for a non-finite x), within long long. */
+static inline long long sp_int(double x, int *fail)
+{
+    if (!(x > -9.2e18 && x < 9.2e18)) {
+        *fail = 1;
+        return 0;
+    }
+    return (long long)x;
+}
+
+/* math.ceil (an int in Python; an error for a non-finite x). */
+static inline long long sp_ceil(double x, int *fail) { return sp_int(ceil(x), fail); }
+
+/* int / int: Python's correctly rounded quotient is the doubles' below 2^53. */
+static inline double sp_int_div(long long a, long long b, int *fail)
+{
+    const long long big = 1LL << 53;
+    if (b == 0 || a >= big || a <= -big || b >= big || b <= -big) {
+        *fail = 1;
+        return 0.0;
+    }
+    return (double)a / (double)b;
+}
+
+/* Python's int % int (the sign of the divisor). */
+static inline long long sp_imod(long long a, long long b, int *fail)
+{
+    long long r;
+    if (b == 0) {
+        *fail = 1;
+        return 0;
+    }
+    r = a % b;
+    return (r != 0 && ((r < 0) != (b < 0))) ? r + b : r;
+}
+
+/* The loop record (satphase.core.rules.LOOP_LAYOUT): its indices. */
+enum {
+    L_INVERSE_NORM = 0,
+    L_NORM = 1,
+    L_START_DIRECTION = 2,
+    L_START_MOMENTUM = 5,
+    L_REGIME_SIGN = 8,
+    L_GAUGE = 9,
+    L_SOLID = 12,
+    L_DYNAMIC = 13,
+    L_ENERGY_MIN = 14,
+    L_ENERGY_MAX = 15,
+    L_MAX_GAP2 = 16,
+    L_LAST_G = 17,
+    L_INTERNAL_MAX = 18,
+    L_CROSSED = 19,
+    L_PERIODS = 20,
+    L_PERIOD_TIME = 21,
+    L_PERIOD_STEP = 22,
+    L_SAMPLE_TIME = 23,
+    L_SAMPLE_MOMENTUM = 24,
+    L_SPEED = 27,
+    L_ARC_LENGTH = 28,
+    L_BOUND_INTEGRAL = 29,
+    L_BOUND_RATE = 30,
+    L_INVERSE_SMALLEST_MAX = 31,
+    L_SEPARATRIX_INVERSE_MIN = 32,
+    L_SEPARATRIX_INVERSE_MAX = 33,
+    L_EXCESS = 34,
+    L_SEPARATRIX_INVERSE = 35,
+    L_HAS_CROSSING = 36,
+    L_CROSSING_TIME = 37,
+    L_CROSSING_ENERGY = 38,
+    L_AXES = 39,
+    L_FLIPPED_1 = 42,
+    L_FLIPPED_3 = 43,
+    L_REVERSALS_1 = 44,
+    L_REVERSALS_3 = 45,
+    L_FROZEN_PERIOD = 46,
+    L_FROZEN_FIELDS = 47,
+    L_FROZEN_INVARIANT = 56,
+    L_FROZEN_SCALE = 57,
+    L_N = 58,
+};
+static const char *const LOOP_LAYOUT[58] = {
+    "inverse_norm",
+    "norm",
+    "start_direction.0",
+    "start_direction.1",
+    "start_direction.2",
+    "start_momentum.0",
+    "start_momentum.1",
+    "start_momentum.2",
+    "regime_sign",
+    "gauge.0",
+    "gauge.1",
+    "gauge.2",
+    "solid",
+    "dynamic",
+    "energy_min",
+    "energy_max",
+    "max_gap2",
+    "last_g",
+    "internal_max",
+    "crossed",
+    "periods",
+    "period_time",
+    "period_step",
+    "sample_time",
+    "sample_momentum.0",
+    "sample_momentum.1",
+    "sample_momentum.2",
+    "speed",
+    "arc_length",
+    "bound_integral",
+    "bound_rate",
+    "inverse_smallest_max",
+    "separatrix_inverse_min",
+    "separatrix_inverse_max",
+    "excess",
+    "separatrix_inverse",
+    "has_crossing",
+    "crossing_time",
+    "crossing_energy",
+    "axes.0",
+    "axes.1",
+    "axes.2",
+    "flipped_1",
+    "flipped_3",
+    "reversals_1",
+    "reversals_3",
+    "frozen_period",
+    "frozen_fields.0",
+    "frozen_fields.1",
+    "frozen_fields.2",
+    "frozen_fields.3",
+    "frozen_fields.4",
+    "frozen_fields.5",
+    "frozen_fields.6",
+    "frozen_fields.7",
+    "frozen_fields.8",
+    "frozen_invariant",
+    "frozen_scale",
+};
+#define SR_DIAGONAL_SLACK 1e-12
+#define SR_FROZEN_ORBIT_CHANGE 0.01
+#define SR_GAUGE_SWITCH 0.5
+#define SR_GROW_MAX 5.0
+#define SR_MIN_REJECTABLE_STEP 1e-12
+#define SR_NEEDS_ORBIT -2.0
+#define SR_NOT_DUE -1.0
+#define SR_NO_RETURN -1.0
+#define SR_PERIOD_STEP 0.01
+#define SR_SAFETY 0.9
+#define SR_SHRINK_MIN 0.2
+
+/* The estimator's rules, translated from satphase/core/rules.py (satphase.core.ctranslate). */
+typedef struct { double v[3]; } sp_t3;
+typedef struct { double v[4]; } sp_t4;
+typedef struct { double v[7]; } sp_t7;
+static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail);
+static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail);
+static sp_t4 sr_quat_normalize(const double *q, int *fail);
+static sp_t7 sr_advance(const double *attitude, const double *u, const double *spatial, int *fail);
+static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail);
+static sp_t4 sr_quat_from_rotvec(const double *u, int *fail);
+static double sr_triangle_solid_angle(const double *a, const double *b, const double *c, int *fail);
+static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail);
+static double sr_complete_elliptic_k(double m, int *fail);
+static double sr_rigid_body_period(const double *moments, double norm2, double energy, int *fail);
+static double sr_frozen_invariant(const double *f, const double *p, int *fail);
+static int sr_frozen_stale(const double *reference, double scale, double invariant, const double *f, const double *p, double norm, int *fail);
+static int sr_step_accepted(double h, double error, double tolerance, int *fail);
+static double sr_next_step(double h, double error, double tolerance, double exponent, int accepted, int *fail);
+static sp_t3 sr_return_terms(const double *start, double inv, const double *f, const double *p, int *fail);
+static double sr_step_return(const double *L, const double *f, const double *p, double closure_fraction, int *fail);
+static int sr_add_step(double *L, double dynamic, double solid, double energy, const double *f, const double *p, double duration, int *fail);
+static double sr_sample_period(double *L, double time, const double *p, double energy, const double *f, const double *moments, double internal_norm, double internal_zero, int *fail);
+static void sr_add_sample(double *L, double time, const double *p, double energy, const double *f, const double *moments, double separatrix_inverse, double internal_norm, double internal_zero, double period, int *fail);
+static long long sr__diagonal(long long axis, int *fail);
+
+/* symmetric_eigenvalues (satphase/core/rules.py, line 110) */
+static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
+{
+    double a = 0;
+    double b = 0;
+    double c = 0;
+    double d = 0;
+    double e = 0;
+    double f = 0;
+    double off = 0;
+    double q = 0;
+    double p2 = 0;
+    double p = 0;
+    double inv_p = 0;
+    double ba = 0;
+    double bd = 0;
+    double bf = 0;
+    double bb = 0;
+    double bc = 0;
+    double be = 0;
+    double det_b = 0;
+    double r = 0;
+    double phi = 0;
+    double largest = 0;
+    double smallest = 0;
+    double middle = 0;
+    double tv_1 = m[0LL];
+    double tv_2 = m[1LL];
+    double tv_3 = m[2LL];
+    double tv_4 = m[3LL];
+    double tv_5 = m[4LL];
+    double tv_6 = m[5LL];
+    a = tv_1;
+    b = tv_2;
+    c = tv_3;
+    d = tv_4;
+    e = tv_5;
+    f = tv_6;
+    off = (((b * b) + (c * c)) + (e * e));
+    if ((off == 0.0)) {
+        if ((d < a)) {
+            double tv_7 = d;
+            double tv_8 = a;
+            a = tv_7;
+            d = tv_8;
+        }
+        if ((f < d)) {
+            double tv_9 = f;
+            double tv_10 = d;
+            d = tv_9;
+            f = tv_10;
+            if ((d < a)) {
+                double tv_11 = d;
+                double tv_12 = a;
+                a = tv_11;
+                d = tv_12;
+            }
+        }
+        sp_t3 tr_13 = {{a, d, f}};
+        return tr_13;
+    }
+    q = sp_div(((a + d) + f), 3.0, fail);
+    if (*fail) return (sp_t3){{0}};
+    p2 = (((sp_pow((a - q), 2.0, fail) + sp_pow((d - q), 2.0, fail)) + sp_pow((f - q), 2.0, fail)) + (2.0 * off));
+    if (*fail) return (sp_t3){{0}};
+    p = sp_sqrt(sp_div(p2, 6.0, fail), fail);
+    if (*fail) return (sp_t3){{0}};
+    inv_p = sp_div(1.0, p, fail);
+    if (*fail) return (sp_t3){{0}};
+    double tv_14 = ((a - q) * inv_p);
+    double tv_15 = ((d - q) * inv_p);
+    double tv_16 = ((f - q) * inv_p);
+    ba = tv_14;
+    bd = tv_15;
+    bf = tv_16;
+    double tv_17 = (b * inv_p);
+    double tv_18 = (c * inv_p);
+    double tv_19 = (e * inv_p);
+    bb = tv_17;
+    bc = tv_18;
+    be = tv_19;
+    det_b = (((ba * ((bd * bf) - (be * be))) - (bb * ((bb * bf) - (be * bc)))) + (bc * ((bb * be) - (bd * bc))));
+    r = sp_max((-1.0), sp_min(1.0, (0.5 * det_b)));
+    phi = sp_div(sp_acos(r, fail), 3.0, fail);
+    if (*fail) return (sp_t3){{0}};
+    largest = (q + ((2.0 * p) * sp_cos(phi, fail)));
+    if (*fail) return (sp_t3){{0}};
+    smallest = (q + ((2.0 * p) * sp_cos((phi + sp_div((2.0 * 3.141592653589793), 3.0, fail)), fail)));
+    if (*fail) return (sp_t3){{0}};
+    middle = (((3.0 * q) - largest) - smallest);
+    sp_t3 tr_20 = {{smallest, middle, largest}};
+    return tr_20;
+}
+
+/* quat_multiply (satphase/core/rules.py, line 140) */
+static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
+{
+    double ax = 0;
+    double ay = 0;
+    double az = 0;
+    double aw = 0;
+    double bx = 0;
+    double by = 0;
+    double bz = 0;
+    double bw = 0;
+    double tv_1 = a[0LL];
+    double tv_2 = a[1LL];
+    double tv_3 = a[2LL];
+    double tv_4 = a[3LL];
+    ax = tv_1;
+    ay = tv_2;
+    az = tv_3;
+    aw = tv_4;
+    double tv_5 = b[0LL];
+    double tv_6 = b[1LL];
+    double tv_7 = b[2LL];
+    double tv_8 = b[3LL];
+    bx = tv_5;
+    by = tv_6;
+    bz = tv_7;
+    bw = tv_8;
+    sp_t4 tr_9 = {{((((aw * bx) + (ax * bw)) + (ay * bz)) - (az * by)), ((((aw * by) - (ax * bz)) + (ay * bw)) + (az * bx)), ((((aw * bz) + (ax * by)) - (ay * bx)) + (az * bw)), ((((aw * bw) - (ax * bx)) - (ay * by)) - (az * bz))}};
+    return tr_9;
+}
+
+/* quat_normalize (satphase/core/rules.py, line 150) */
+static sp_t4 sr_quat_normalize(const double *q, int *fail)
+{
+    double x = 0;
+    double y = 0;
+    double z = 0;
+    double w = 0;
+    double inv = 0;
+    double tv_1 = q[0LL];
+    double tv_2 = q[1LL];
+    double tv_3 = q[2LL];
+    double tv_4 = q[3LL];
+    x = tv_1;
+    y = tv_2;
+    z = tv_3;
+    w = tv_4;
+    inv = sp_div(1.0, sp_sqrt(((((x * x) + (y * y)) + (z * z)) + (w * w)), fail), fail);
+    if (*fail) return (sp_t4){{0}};
+    sp_t4 tr_5 = {{(x * inv), (y * inv), (z * inv), (w * inv)}};
+    return tr_5;
+}
+
+/* advance (satphase/core/rules.py, line 157) */
+static sp_t7 sr_advance(const double *attitude, const double *u, const double *spatial, int *fail)
+{
+    double qx = 0;
+    double qy = 0;
+    double qz = 0;
+    double qw = 0;
+    double rx = 0;
+    double ry = 0;
+    double rz = 0;
+    double rw = 0;
+    double x = 0;
+    double y = 0;
+    double z = 0;
+    double w = 0;
+    double px = 0;
+    double py = 0;
+    double pz = 0;
+    sp_t4 tr_1 = sr_quat_from_rotvec(u, fail);
+    if (*fail) return (sp_t7){{0}};
+    qx = tr_1.v[0];
+    qy = tr_1.v[1];
+    qz = tr_1.v[2];
+    qw = tr_1.v[3];
+    sp_t4 tr_2 = sr_quat_multiply(attitude, (const double[]){qx, qy, qz, qw}, fail);
+    if (*fail) return (sp_t7){{0}};
+    rx = tr_2.v[0];
+    ry = tr_2.v[1];
+    rz = tr_2.v[2];
+    rw = tr_2.v[3];
+    sp_t4 tr_3 = sr_quat_normalize((const double[]){rx, ry, rz, rw}, fail);
+    if (*fail) return (sp_t7){{0}};
+    x = tr_3.v[0];
+    y = tr_3.v[1];
+    z = tr_3.v[2];
+    w = tr_3.v[3];
+    sp_t3 tr_4 = sr_quat_rotate((const double[]){(-x), (-y), (-z), w}, spatial, fail);
+    if (*fail) return (sp_t7){{0}};
+    px = tr_4.v[0];
+    py = tr_4.v[1];
+    pz = tr_4.v[2];
+    sp_t7 tr_5 = {{x, y, z, w, px, py, pz}};
+    return tr_5;
+}
+
+/* quat_rotate (satphase/core/rules.py, line 168) */
+static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
+{
+    double x = 0;
+    double y = 0;
+    double z = 0;
+    double w = 0;
+    double vx = 0;
+    double vy = 0;
+    double vz = 0;
+    double tx = 0;
+    double ty = 0;
+    double tz = 0;
+    double tv_1 = q[0LL];
+    double tv_2 = q[1LL];
+    double tv_3 = q[2LL];
+    double tv_4 = q[3LL];
+    x = tv_1;
+    y = tv_2;
+    z = tv_3;
+    w = tv_4;
+    double tv_5 = v[0LL];
+    double tv_6 = v[1LL];
+    double tv_7 = v[2LL];
+    vx = tv_5;
+    vy = tv_6;
+    vz = tv_7;
+    tx = (2.0 * ((y * vz) - (z * vy)));
+    ty = (2.0 * ((z * vx) - (x * vz)));
+    tz = (2.0 * ((x * vy) - (y * vx)));
+    sp_t3 tr_8 = {{((vx + (w * tx)) + ((y * tz) - (z * ty))), ((vy + (w * ty)) + ((z * tx) - (x * tz))), ((vz + (w * tz)) + ((x * ty) - (y * tx)))}};
+    return tr_8;
+}
+
+/* quat_from_rotvec (satphase/core/rules.py, line 181) */
+static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
+{
+    double ux = 0;
+    double uy = 0;
+    double uz = 0;
+    double angle2 = 0;
+    double s = 0;
+    double c = 0;
+    double angle = 0;
+    double tv_1 = u[0LL];
+    double tv_2 = u[1LL];
+    double tv_3 = u[2LL];
+    ux = tv_1;
+    uy = tv_2;
+    uz = tv_3;
+    angle2 = (((ux * ux) + (uy * uy)) + (uz * uz));
+    if ((angle2 < 1e-08)) {
+        s = ((0.5 - sp_div(angle2, 48.0, fail)) + sp_div((angle2 * angle2), 3840.0, fail));
+        if (*fail) return (sp_t4){{0}};
+        c = ((1.0 - sp_div(angle2, 8.0, fail)) + sp_div((angle2 * angle2), 384.0, fail));
+        if (*fail) return (sp_t4){{0}};
+    } else {
+        angle = sp_sqrt(angle2, fail);
+        if (*fail) return (sp_t4){{0}};
+        s = sp_div(sp_sin((0.5 * angle), fail), angle, fail);
+        if (*fail) return (sp_t4){{0}};
+        c = sp_cos((0.5 * angle), fail);
+        if (*fail) return (sp_t4){{0}};
+    }
+    sp_t4 tr_4 = {{(ux * s), (uy * s), (uz * s), c}};
+    return tr_4;
+}
+
+/* triangle_solid_angle (satphase/core/rules.py, line 196) */
+static double sr_triangle_solid_angle(const double *a, const double *b, const double *c, int *fail)
+{
+    double triple = 0;
+    double denominator = 0;
+    triple = (((a[0LL] * ((b[1LL] * c[2LL]) - (b[2LL] * c[1LL]))) + (a[1LL] * ((b[2LL] * c[0LL]) - (b[0LL] * c[2LL])))) + (a[2LL] * ((b[0LL] * c[1LL]) - (b[1LL] * c[0LL]))));
+    denominator = (((((((((1.0 + (a[0LL] * b[0LL])) + (a[1LL] * b[1LL])) + (a[2LL] * b[2LL])) + (b[0LL] * c[0LL])) + (b[1LL] * c[1LL])) + (b[2LL] * c[2LL])) + (c[0LL] * a[0LL])) + (c[1LL] * a[1LL])) + (c[2LL] * a[2LL]));
+    return (2.0 * atan2(triple, denominator));
+}
+
+/* omega_energy (satphase/core/rules.py, line 211) */
+static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
+{
+    double jpx = 0;
+    double jpy = 0;
+    double jpz = 0;
+    double energy = 0;
+    jpx = (((f[0LL] * p[0LL]) + (f[1LL] * p[1LL])) + (f[2LL] * p[2LL]));
+    jpy = (((f[1LL] * p[0LL]) + (f[3LL] * p[1LL])) + (f[4LL] * p[2LL]));
+    jpz = (((f[2LL] * p[0LL]) + (f[4LL] * p[1LL])) + (f[5LL] * p[2LL]));
+    energy = (0.5 * (((jpx * p[0LL]) + (jpy * p[1LL])) + (jpz * p[2LL])));
+    sp_t4 tr_1 = {{(jpx - f[6LL]), (jpy - f[7LL]), (jpz - f[8LL]), energy}};
+    return tr_1;
+}
+
+/* complete_elliptic_k (satphase/core/rules.py, line 221) */
+static double sr_complete_elliptic_k(double m, int *fail)
+{
+    double a = 0;
+    double g = 0;
+    if ((m >= 1.0)) {
+        return INFINITY;
+    }
+    a = 1.0;
+    g = sp_sqrt((1.0 - m), fail);
+    if (*fail) return 0;
+    while (1) {
+        if (!(((a - g) > (1e-15 * a)))) break;
+        double tv_1 = (0.5 * (a + g));
+        double tv_2 = sp_sqrt((a * g), fail);
+        if (*fail) return 0;
+        a = tv_1;
+        g = tv_2;
+    }
+    return sp_div((0.5 * 3.141592653589793), a, fail);
+}
+
+/* rigid_body_period (satphase/core/rules.py, line 234) */
+static double sr_rigid_body_period(const double *moments, double norm2, double energy, int *fail)
+{
+    double a = 0;
+    double b = 0;
+    double c = 0;
+    double two_e = 0;
+    double spread = 0;
+    double k2_top = 0;
+    double tv_1 = moments[0LL];
+    double tv_2 = moments[1LL];
+    double tv_3 = moments[2LL];
+    a = tv_1;
+    b = tv_2;
+    c = tv_3;
+    two_e = (2.0 * energy);
+    if ((norm2 > (two_e * b))) {
+        spread = ((c - b) * (norm2 - (two_e * a)));
+        k2_top = ((b - a) * ((two_e * c) - norm2));
+    } else {
+        spread = ((a - b) * (norm2 - (two_e * c)));
+        k2_top = ((b - c) * ((two_e * a) - norm2));
+    }
+    if ((!(spread > 0.0))) {
+        return INFINITY;
+    }
+    return ((4.0 * sr_complete_elliptic_k(sp_max(0.0, sp_div(k2_top, spread, fail)), fail)) * sp_sqrt(sp_div(((a * b) * c), spread, fail), fail));
+}
+
+/* frozen_invariant (satphase/core/rules.py, line 251) */
+static double sr_frozen_invariant(const double *f, const double *p, int *fail)
+{
+    double mean = 0;
+    double px = 0;
+    double py = 0;
+    double pz = 0;
+    double ax = 0;
+    double ay = 0;
+    double az = 0;
+    mean = sp_div(((f[0LL] + f[3LL]) + f[5LL]), 3.0, fail);
+    if (*fail) return 0;
+    double tv_1 = p[0LL];
+    double tv_2 = p[1LL];
+    double tv_3 = p[2LL];
+    px = tv_1;
+    py = tv_2;
+    pz = tv_3;
+    ax = ((((f[0LL] - mean) * px) + (f[1LL] * py)) + (f[2LL] * pz));
+    ay = (((f[1LL] * px) + ((f[3LL] - mean) * py)) + (f[4LL] * pz));
+    az = (((f[2LL] * px) + (f[4LL] * py)) + ((f[5LL] - mean) * pz));
+    return ((0.5 * (((px * ax) + (py * ay)) + (pz * az))) - (((px * f[6LL]) + (py * f[7LL])) + (pz * f[8LL])));
+}
+
+/* frozen_stale (satphase/core/rules.py, line 262) */
+static int sr_frozen_stale(const double *reference, double scale, double invariant, const double *f, const double *p, double norm, int *fail)
+{
+    double d0 = 0;
+    double d3 = 0;
+    double d5 = 0;
+    double mean = 0;
+    double d1 = 0;
+    double d2 = 0;
+    double d4 = 0;
+    double dvx = 0;
+    double dvy = 0;
+    double dvz = 0;
+    double limit = 0;
+    double l2 = 0;
+    double shape = 0;
+    double drive = 0;
+    double moved = 0;
+    d0 = (f[0LL] - reference[0LL]);
+    d3 = (f[3LL] - reference[3LL]);
+    d5 = (f[5LL] - reference[5LL]);
+    mean = sp_div(((d0 + d3) + d5), 3.0, fail);
+    if (*fail) return 0;
+    d0 = (d0 - mean);
+    d3 = (d3 - mean);
+    d5 = (d5 - mean);
+    d1 = (f[1LL] - reference[1LL]);
+    d2 = (f[2LL] - reference[2LL]);
+    d4 = (f[4LL] - reference[4LL]);
+    dvx = (f[6LL] - reference[6LL]);
+    dvy = (f[7LL] - reference[7LL]);
+    dvz = (f[8LL] - reference[8LL]);
+    limit = (0.01 * scale);
+    l2 = (norm * norm);
+    shape = (((((d0 * d0) + (d3 * d3)) + (d5 * d5)) + (2.0 * (((d1 * d1) + (d2 * d2)) + (d4 * d4)))) * (l2 * l2));
+    drive = ((((dvx * dvx) + (dvy * dvy)) + (dvz * dvz)) * l2);
+    moved = fabs((sr_frozen_invariant(f, p, fail) - invariant));
+    if (*fail) return 0;
+    return (!((shape <= (limit * limit)) && (drive <= (limit * limit)) && (moved <= limit)));
+}
+
+/* step_accepted (satphase/core/rules.py, line 290) */
+static int sr_step_accepted(double h, double error, double tolerance, int *fail)
+{
+    return (!((error > tolerance) && (h > 1e-12)));
+}
+
+/* next_step (satphase/core/rules.py, line 295) */
+static double sr_next_step(double h, double error, double tolerance, double exponent, int accepted, int *fail)
+{
+    double factor = 0;
+    factor = ((error > 0.0) ? (0.9 * sp_pow(sp_div(tolerance, error, fail), exponent, fail)) : 5.0);
+    if (*fail) return 0;
+    if ((!accepted)) {
+        return (h * sp_max(0.2, factor));
+    }
+    return (h * sp_min(5.0, sp_max(0.2, factor)));
+}
+
+/* return_terms (satphase/core/rules.py, line 306) */
+static sp_t3 sr_return_terms(const double *start, double inv, const double *f, const double *p, int *fail)
+{
+    double px = 0;
+    double py = 0;
+    double pz = 0;
+    double wx = 0;
+    double wy = 0;
+    double wz = 0;
+    double dx = 0;
+    double dy = 0;
+    double dz = 0;
+    double rx = 0;
+    double ry = 0;
+    double rz = 0;
+    double sx = 0;
+    double sy = 0;
+    double sz = 0;
+    double tv_1 = p[0LL];
+    double tv_2 = p[1LL];
+    double tv_3 = p[2LL];
+    px = tv_1;
+    py = tv_2;
+    pz = tv_3;
+    wx = ((((f[0LL] * px) + (f[1LL] * py)) + (f[2LL] * pz)) - f[6LL]);
+    wy = ((((f[1LL] * px) + (f[3LL] * py)) + (f[4LL] * pz)) - f[7LL]);
+    wz = ((((f[2LL] * px) + (f[4LL] * py)) + (f[5LL] * pz)) - f[8LL]);
+    dx = (px - start[0LL]);
+    dy = (py - start[1LL]);
+    dz = (pz - start[2LL]);
+    rx = ((py * wz) - (pz * wy));
+    ry = ((pz * wx) - (px * wz));
+    rz = ((px * wy) - (py * wx));
+    sx = (rx * inv);
+    sy = (ry * inv);
+    sz = (rz * inv);
+    sp_t3 tr_4 = {{(((dx * dx) + (dy * dy)) + (dz * dz)), (((dx * rx) + (dy * ry)) + (dz * rz)), (((sx * sx) + (sy * sy)) + (sz * sz))}};
+    return tr_4;
+}
+
+/* step_return (satphase/core/rules.py, line 327) */
+static double sr_step_return(const double *L, const double *f, const double *p, double closure_fraction, int *fail)
+{
+    double gap2 = 0;
+    double g_end = 0;
+    double scaled_speed2 = 0;
+    if ((L[17LL] >= 0.0)) {
+        return -1.0;
+    }
+    sp_t3 tr_1 = sr_return_terms((const double[]){L[5LL], L[(5LL + 1LL)], L[(5LL + 2LL)]}, L[0LL], f, p, fail);
+    if (*fail) return 0;
+    gap2 = tr_1.v[0];
+    g_end = tr_1.v[1];
+    scaled_speed2 = tr_1.v[2];
+    int tc_2 = ((g_end < 0.0) || (gap2 >= (sp_pow(closure_fraction, 2.0, fail) * L[16LL])));
+    if (*fail) return 0;
+    if (tc_2) {
+        return -1.0;
+    }
+    return g_end;
+}
+
+/* add_step (satphase/core/rules.py, line 344) */
+static int sr_add_step(double *L, double dynamic, double solid, double energy, const double *f, const double *p, double duration, int *fail)
+{
+    double inv = 0;
+    double dx = 0;
+    double dy = 0;
+    double dz = 0;
+    int switched = 0;
+    double gap2 = 0;
+    double g = 0;
+    double scaled_speed2 = 0;
+    double speed = 0;
+    L[13LL] = (L[13LL] + dynamic);
+    L[12LL] = (L[12LL] + solid);
+    L[14LL] = sp_min(L[14LL], energy);
+    L[15LL] = sp_max(L[15LL], energy);
+    inv = L[0LL];
+    double tv_1 = (p[0LL] * inv);
+    double tv_2 = (p[1LL] * inv);
+    double tv_3 = (p[2LL] * inv);
+    dx = tv_1;
+    dy = tv_2;
+    dz = tv_3;
+    switched = ((((1.0 + (L[9LL] * dx)) + (L[(9LL + 1LL)] * dy)) + (L[(9LL + 2LL)] * dz)) < 0.5);
+    if (switched) {
+        double tv_4 = (L[12LL] - sr_triangle_solid_angle((const double[]){L[9LL], L[(9LL + 1LL)], L[(9LL + 2LL)]}, (const double[]){L[2LL], L[(2LL + 1LL)], L[(2LL + 2LL)]}, (const double[]){dx, dy, dz}, fail));
+        if (*fail) return 0;
+        L[12LL] = tv_4;
+        L[9LL] = dx;
+        L[(9LL + 1LL)] = dy;
+        L[(9LL + 2LL)] = dz;
+    }
+    sp_t3 tr_5 = sr_return_terms((const double[]){L[5LL], L[(5LL + 1LL)], L[(5LL + 2LL)]}, inv, f, p, fail);
+    if (*fail) return 0;
+    gap2 = tr_5.v[0];
+    g = tr_5.v[1];
+    scaled_speed2 = tr_5.v[2];
+    L[16LL] = sp_max(L[16LL], gap2);
+    L[17LL] = g;
+    speed = (sp_sqrt(scaled_speed2, fail) * L[1LL]);
+    if (*fail) return 0;
+    L[28LL] = (L[28LL] + ((0.5 * duration) * (L[27LL] + speed)));
+    L[27LL] = speed;
+    return switched;
+}
+
+/* sample_period (satphase/core/rules.py, line 377) */
+static double sr_sample_period(double *L, double time, const double *p, double energy, const double *f, const double *moments, double internal_norm, double internal_zero, int *fail)
+{
+    double norm = 0;
+    if ((!((time - L[21LL]) >= L[22LL]))) {
+        return -1.0;
+    }
+    norm = L[1LL];
+    if ((internal_norm <= internal_zero)) {
+        return sr_rigid_body_period(moments, (norm * norm), energy, fail);
+    }
+    int tc_1 = ((!(L[46LL] > 0.0)) || sr_frozen_stale((const double[]){L[47LL], L[(47LL + 1LL)], L[(47LL + 2LL)], L[(47LL + 3LL)], L[(47LL + 4LL)], L[(47LL + 5LL)], L[(47LL + 6LL)], L[(47LL + 7LL)], L[(47LL + 8LL)]}, L[57LL], L[56LL], f, p, norm, fail));
+    if (*fail) return 0;
+    if (tc_1) {
+        return -2.0;
+    }
+    return L[46LL];
+}
+
+/* add_sample (satphase/core/rules.py, line 397) */
+static void sr_add_sample(double *L, double time, const double *p, double energy, const double *f, const double *moments, double separatrix_inverse, double internal_norm, double internal_zero, double period, int *fail)
+{
+    double norm = 0;
+    double excess = 0;
+    int above = 0;
+    int rigid = 0;
+    double elapsed = 0;
+    double inverse_smallest = 0;
+    double rate = 0;
+    double last = 0;
+    double weight = 0;
+    double previous = 0;
+    long long i1 = 0;
+    long long i2 = 0;
+    long long i3 = 0;
+    double d1 = 0;
+    long long j = 0;
+    long long k = 0;
+    if ((internal_norm > L[18LL])) {
+        L[18LL] = internal_norm;
+    }
+    norm = L[1LL];
+    excess = (energy - (((0.5 * norm) * norm) * separatrix_inverse));
+    above = (excess > 0.0);
+    rigid = (internal_norm <= internal_zero);
+    if ((rigid && (above != (L[8LL] > 0.0)))) {
+        L[19LL] = 1.0;
+    }
+    elapsed = (time - L[23LL]);
+    if ((period != -1.0)) {
+        double tv_1 = (L[20LL] + sp_div((time - L[21LL]), period, fail));
+        if (*fail) return;
+        L[20LL] = tv_1;
+        L[21LL] = time;
+        L[22LL] = ((period < INFINITY) ? (0.01 * period) : 0.0);
+    }
+    inverse_smallest = sp_div(1.0, moments[0LL], fail);
+    if (*fail) return;
+    rate = sp_div((norm + internal_norm), moments[0LL], fail);
+    if (*fail) return;
+    L[29LL] = (L[29LL] + (elapsed * ((rate > L[30LL]) ? rate : L[30LL])));
+    L[30LL] = rate;
+    if ((inverse_smallest > L[31LL])) {
+        L[31LL] = inverse_smallest;
+    }
+    if ((separatrix_inverse < L[32LL])) {
+        L[32LL] = separatrix_inverse;
+    } else {
+        if ((separatrix_inverse > L[33LL])) {
+            L[33LL] = separatrix_inverse;
+        }
+    }
+    last = L[34LL];
+    if ((rigid && (above != (last > 0.0)) && (L[36LL] == 0.0))) {
+        weight = sp_div(last, (last - excess), fail);
+        if (*fail) return;
+        L[36LL] = 1.0;
+        L[37LL] = (L[23LL] + (weight * elapsed));
+        previous = L[35LL];
+        L[38LL] = (((0.5 * norm) * norm) * (previous + (weight * (separatrix_inverse - previous))));
+    }
+    L[34LL] = excess;
+    L[35LL] = separatrix_inverse;
+    if ((L[39LL] >= 0.0)) {
+        long long tv_2 = sp_int(L[39LL], fail);
+        if (*fail) return;
+        long long tv_3 = sp_int(L[(39LL + 1LL)], fail);
+        if (*fail) return;
+        long long tv_4 = sp_int(L[(39LL + 2LL)], fail);
+        if (*fail) return;
+        i1 = tv_2;
+        i2 = tv_3;
+        i3 = tv_4;
+        d1 = f[sr__diagonal(i1, fail)];
+        if (*fail) return;
+        int tc_5 = ((((fabs(f[1LL]) + fabs(f[2LL])) + fabs(f[4LL])) > (1e-12 * d1)) || (!((d1 > f[sr__diagonal(i2, fail)]) && (f[sr__diagonal(i2, fail)] > f[sr__diagonal(i3, fail)]))));
+        if (*fail) return;
+        if (tc_5) {
+            L[39LL] = (-1.0);
+            L[(39LL + 1LL)] = (-1.0);
+            L[(39LL + 2LL)] = (-1.0);
+        } else {
+            if (((L[(24LL + i1)] > 0.0) != (p[i1] > 0.0))) {
+                L[42LL] = 1.0;
+            }
+            if (((L[(24LL + i3)] > 0.0) != (p[i3] > 0.0))) {
+                L[43LL] = 1.0;
+            }
+            long long tv_6 = sp_imod((i1 + 1LL), 3LL, fail);
+            if (*fail) return;
+            long long tv_7 = sp_imod((i1 + 2LL), 3LL, fail);
+            if (*fail) return;
+            j = tv_6;
+            k = tv_7;
+            if (((((L[(24LL + j)] * p[k]) - (L[(24LL + k)] * p[j])) * p[i1]) > 0.0)) {
+                L[44LL] = (L[44LL] + 1.0);
+            }
+            long long tv_8 = sp_imod((i3 + 1LL), 3LL, fail);
+            if (*fail) return;
+            long long tv_9 = sp_imod((i3 + 2LL), 3LL, fail);
+            if (*fail) return;
+            j = tv_8;
+            k = tv_9;
+            if (((((L[(24LL + j)] * p[k]) - (L[(24LL + k)] * p[j])) * p[i3]) < 0.0)) {
+                L[45LL] = (L[45LL] + 1.0);
+            }
+        }
+    }
+    L[24LL] = p[0LL];
+    L[(24LL + 1LL)] = p[1LL];
+    L[(24LL + 2LL)] = p[2LL];
+    L[23LL] = time;
+}
+
+/* _diagonal (satphase/core/rules.py, line 468) */
+static long long sr__diagonal(long long axis, int *fail)
+{
+    return ((axis == 0LL) ? 0LL : ((axis == 1LL) ? 3LL : 5LL));
+}
 #include <string.h>
 #include "_fastpath.h"
 
@@ -1189,7 +2098,14 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("37d9704a0007325e6514b494a809ea76a8e5b2fb20a664aeca983f8f35e0b7ff");
+    value = PyUnicode_FromString("ffad1127545999df42827fc6d1653a11d28f68dff28355ebe7228dc7f0dde2f9");
+    if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
+        Py_XDECREF(value);
+        Py_DECREF(prints);
+        return -1;
+    }
+    Py_DECREF(value);
+    value = PyUnicode_FromString("838e35cf75d0247b2d92883b8616f8511f238e976a53295b067b23f2f1d3a414");
     if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

@@ -29,10 +29,14 @@ from __future__ import annotations
 
 import ast
 import hashlib
+import inspect
 from collections.abc import Mapping
 
+from satphase.core import rules
+from satphase.core.ctranslate import RULES_PRELUDE, translate_module
+
 __all__ = ['EXTENSION_NAME', 'KERNEL_SOURCE', 'c_module_source', 'constants_fingerprint',
-           'source_fingerprint']
+           'rules_fingerprint', 'source_fingerprint']
 
 #: Import name of the extension (built by setup.py from :data:`KERNEL_SOURCE`).
 EXTENSION_NAME = 'satphase.core._rkmk'
@@ -313,6 +317,33 @@ static PyObject *sp_tuple(int n, ...)
 '''
 
 
+def rules_fingerprint() -> str:
+    """SHA-256 (hex) of satphase/core/rules.py, the source of the translated rules."""
+    return source_fingerprint(inspect.getsource(rules))
+
+
+def _rules_layout() -> str:
+    """The loop record's indices (L_*) and LOOP_LAYOUT, from satphase.core.rules."""
+    names = sorted((value, name) for name, value in vars(rules).items()
+                   if name.startswith('L_') and type(value) is int)
+    lines = ['', '/* The loop record (satphase.core.rules.LOOP_LAYOUT): its indices. */', 'enum {']
+    lines += [f'    {name} = {value},' for value, name in names]
+    lines += ['};', f'static const char *const LOOP_LAYOUT[{len(rules.LOOP_LAYOUT)}] = {{']
+    lines += [f'    "{name}",' for name in rules.LOOP_LAYOUT]
+    lines += ['};']
+    lines += [f'#define SR_{name} {value!r}' for name, value in sorted(vars(rules).items())
+              if name.isupper() and type(value) is float]
+    return '\n'.join(lines + [''])
+
+
+def _fingerprint_c(key: str, value: str) -> str:
+    """C that sets FINGERPRINTS[key] = value (in sp_exec, whose dict is ``prints``)."""
+    return (f'    value = PyUnicode_FromString("{value}");\n'
+            f'    if (value == NULL || PyDict_SetItemString(prints, "{key}", value) < 0) {{\n'
+            '        Py_XDECREF(value);\n        Py_DECREF(prints);\n        return -1;\n'
+            '    }\n    Py_DECREF(value);\n')
+
+
 def _c_constant(name: str, value: float | tuple[float, ...]) -> str:
     if isinstance(value, tuple):
         items = ', '.join(repr(float(v)) for v in value)
@@ -350,18 +381,18 @@ def c_module_source(python_sources: Mapping[str, str],
         parts.append('\n/* Constants of the Python modules the compiled estimator repeats '
                      '(satphase.core.kernel.fast_path_constants). */\n')
         parts.append('\n'.join(_c_constant(k, v) for k, v in sorted(constants.items())) + '\n')
+        parts.append(RULES_PRELUDE)
+        parts.append(_rules_layout())
+        parts.append('\n/* The estimator\'s rules, translated from satphase/core/rules.py '
+                     '(satphase.core.ctranslate). */\n')
+        parts.append(translate_module(rules))
         parts.append('#include <string.h>\n#include "_fastpath.h"\n')
         fast_methods = '    FASTPATH_METHODS\n'
-        fast_exec = ('    if (fp_exec(module) < 0)\n        return -1;\n'
-                     f'    value = PyUnicode_FromString("{constants_fingerprint(constants)}");\n'
-                     '    if (value == NULL || PyDict_SetItemString(prints, "constants", value) '
-                     '< 0) {\n        Py_XDECREF(value);\n        Py_DECREF(prints);\n'
-                     '        return -1;\n    }\n    Py_DECREF(value);\n'
-                     f'    value = PyUnicode_FromString('
-                     f'"{source_fingerprint(fast_path_header)}");\n'
-                     '    if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) '
-                     '< 0) {\n        Py_XDECREF(value);\n        Py_DECREF(prints);\n'
-                     '        return -1;\n    }\n    Py_DECREF(value);\n')
+        fast_exec = '    if (fp_exec(module) < 0)\n        return -1;\n' + ''.join(
+            _fingerprint_c(key, value) for key, value in (
+                ('constants', constants_fingerprint(constants)),
+                ('rules', rules_fingerprint()),
+                ('fastpath', source_fingerprint(fast_path_header))))
     methods = ''.join(
         f'    {{"{n}", (PyCFunction)(void (*)(void))step_{n}, METH_FASTCALL, '
         f'"The compiled {n} RKMK step (see satphase.core.integrator)."}},\n' for n in names)
@@ -372,11 +403,7 @@ def c_module_source(python_sources: Mapping[str, str],
         '        return NULL;\n'
         '    }\n'
         f'    Py_INCREF(ref);\n    Py_XSETREF(ref_{n}, ref);\n' for n in names)
-    prints = ''.join(
-        f'    value = PyUnicode_FromString("{source_fingerprint(python_sources[n])}");\n'
-        f'    if (value == NULL || PyDict_SetItemString(prints, "{n}", value) < 0) {{\n'
-        '        Py_XDECREF(value);\n        Py_DECREF(prints);\n        return -1;\n    }\n'
-        '    Py_DECREF(value);\n' for n in names)
+    prints = ''.join(_fingerprint_c(n, source_fingerprint(python_sources[n])) for n in names)
     parts.append(f'''
 /* bind({{name: python_step}}): the Python steps the compiled ones fall back to. */
 static PyObject *sp_bind(PyObject *self, PyObject *references)

@@ -29,18 +29,17 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import brentq
 
+from satphase.core import rules
 from satphase.core.config import EstimatorConfig
 from satphase.core.constants import (INERTIA_MAX, INERTIA_MIN, INTERNAL_MOMENTUM_MAX, NS,
                                      ROOT_MAXITER, ROOT_RTOL, ROOT_XTOL)
-from satphase.core.gyrostat import FrozenOrbit
 from satphase.core.inertia import symmetric_apply, symmetric_eigenvalues, symmetric_inverse
 from satphase.core.integrator import AdaptiveStepper, StepResult
 from satphase.core.interpolation import (WeightCache, conditioned_stencil, interpolate,
                                          lagrange_weights)
 from satphase.core.kernel import fast_path_module, resolve_kernel, step_functions
 from satphase.core.loops import LoopRecord, speed_bound_rate
-from satphase.core.rotation import (quat_from_rotvec, quat_multiply, quat_normalize, quat_rotate,
-                                    quat_rotate_inverse)
+from satphase.core.rotation import quat_normalize, quat_rotate, quat_rotate_inverse
 from satphase.core.types import (KIND_LOOP, KIND_OPEN_ARC, REASON_INTEGRATION_FAILED,
                                  REASON_NON_FINITE, REASON_NOT_POSITIVE_DEFINITE,
                                  REASON_OUT_OF_ORDER, REASON_OUT_OF_RANGE,
@@ -49,7 +48,7 @@ from satphase.core.types import (KIND_LOOP, KIND_OPEN_ARC, REASON_INTEGRATION_FA
                                  Vector3)
 from satphase.errors import IntegrationError, SatphaseError
 
-__all__ = ['AttitudeEstimator', 'BlockResult', 'LOOP_LAYOUT', 'block_arrays']
+__all__ = ['AttitudeEstimator', 'BlockResult', 'block_arrays']
 
 # What a failing integration's arithmetic may raise besides IntegrationError (a NaN the
 # root finder meets, a math domain error, an overflow in ``**`` or a division by zero).
@@ -152,14 +151,10 @@ def _inspect(sample: TelemetrySample, triangle_tolerance: float
 
 
 def _omega_energy(fields: Sequence[float], momentum: Vector3) -> tuple[Vector3, float]:
-    """(omega_B = J Pi - v, E = 1/2 Pi . J Pi) for the (J, v) ``fields`` and Pi."""
-    jxx, jxy, jxz, jyy, jyz, jzz, vx, vy, vz = fields
-    px, py, pz = momentum
-    jpx = jxx * px + jxy * py + jxz * pz
-    jpy = jxy * px + jyy * py + jyz * pz
-    jpz = jxz * px + jyz * py + jzz * pz
-    energy = 0.5 * (jpx * px + jpy * py + jpz * pz)
-    return (jpx - vx, jpy - vy, jpz - vz), energy
+    """(omega_B = J Pi - v, E = 1/2 Pi . J Pi) for the (J, v) ``fields`` and Pi
+    (rules.omega_energy)."""
+    wx, wy, wz, energy = rules.omega_energy(fields, momentum)
+    return (wx, wy, wz), energy
 
 
 #: The compiled estimator's state (satphase.core._rkmk.FastPath; typed loosely: an
@@ -168,64 +163,6 @@ _FastPath = Any
 _INTEGRATOR_CODES = {'dop853': 0, 'dopri5': 1, 'auto': 2}
 _TABLEAU_CODES = {'dop853': 0, 'dopri5': 1}
 _TABLEAU_NAMES = ('dop853', 'dopri5')
-#: The loop record as the compiled estimator holds it (LOOP_LAYOUT of the extension).
-LOOP_LAYOUT = (
-    'inverse_norm', 'norm', 'start_direction.0', 'start_direction.1', 'start_direction.2',
-    'start_momentum.0', 'start_momentum.1', 'start_momentum.2', 'regime_sign',
-    'gauge.0', 'gauge.1', 'gauge.2', 'solid', 'dynamic', 'energy_min', 'energy_max',
-    'max_gap2', 'last_g', 'internal_max', 'crossed', 'periods', 'period_time', 'period_step',
-    'sample_time', 'sample_momentum.0', 'sample_momentum.1', 'sample_momentum.2', 'speed',
-    'arc_length', 'bound_integral', 'bound_rate', 'inverse_smallest_max',
-    'separatrix_inverse_min', 'separatrix_inverse_max', 'excess', 'separatrix_inverse',
-    'has_crossing', 'crossing_time', 'crossing_energy', 'axes.0', 'axes.1', 'axes.2',
-    'flipped_1', 'flipped_3', 'reversals_1', 'reversals_3', 'frozen_period',
-    'frozen_fields.0', 'frozen_fields.1', 'frozen_fields.2', 'frozen_fields.3',
-    'frozen_fields.4', 'frozen_fields.5', 'frozen_fields.6', 'frozen_fields.7',
-    'frozen_fields.8', 'frozen_invariant', 'frozen_scale')
-
-
-def _loop_vector(loop: LoopRecord) -> tuple[float, ...]:
-    """``loop`` in the order of :data:`LOOP_LAYOUT`."""
-    crossing_time, crossing_energy, axes = loop.crossing_time, loop.crossing_energy, loop.axes
-    return (loop.inverse_norm, loop.norm, *loop.start_direction, *loop.start_momentum,
-            float(loop.regime_sign), *loop.gauge, loop.solid, loop.dynamic, loop.energy_min,
-            loop.energy_max, loop.max_gap2, loop.last_g, loop.internal_max, float(loop.crossed),
-            loop.periods, loop.period_time, loop.period_step, loop.sample_time,
-            *loop.sample_momentum, loop.speed, loop.arc_length, loop.bound_integral,
-            loop.bound_rate, loop.inverse_smallest_max, loop.separatrix_inverse_min,
-            loop.separatrix_inverse_max, loop.excess, loop.separatrix_inverse,
-            0.0 if crossing_time is None else 1.0,
-            0.0 if crossing_time is None else crossing_time,
-            0.0 if crossing_energy is None else crossing_energy,
-            *((-1.0, -1.0, -1.0) if axes is None else (float(a) for a in axes)),
-            float(loop.flipped_1), float(loop.flipped_3), float(loop.reversals_1),
-            float(loop.reversals_3), *_frozen_vector(loop.frozen))
-
-
-def _frozen_vector(orbit: FrozenOrbit | None) -> tuple[float, ...]:
-    """The frozen orbit as LOOP_LAYOUT holds it (a period of 0: none evaluated yet)."""
-    if orbit is None:
-        return (0.0,) * 12
-    return (orbit.period, *orbit.fields, orbit.invariant, orbit.scale)
-
-
-def _set_loop(loop: LoopRecord, v: Sequence[float]) -> None:
-    """Write back what the compiled estimator changes of ``loop`` (``v``: LOOP_LAYOUT; the
-    frozen orbit is only read there: a stale one sends the sample to the reference)."""
-    loop.gauge = (v[9], v[10], v[11])
-    loop.solid, loop.dynamic, loop.energy_min, loop.energy_max = v[12], v[13], v[14], v[15]
-    loop.max_gap2, loop.last_g, loop.internal_max = v[16], v[17], v[18]
-    loop.crossed = v[19] != 0.0
-    loop.periods, loop.period_time, loop.period_step, loop.sample_time = v[20:24]
-    loop.sample_momentum = (v[24], v[25], v[26])
-    loop.speed, loop.arc_length, loop.bound_integral, loop.bound_rate = v[27:31]
-    loop.inverse_smallest_max, loop.separatrix_inverse_min = v[31], v[32]
-    loop.separatrix_inverse_max, loop.excess, loop.separatrix_inverse = v[33], v[34], v[35]
-    if v[36] != 0.0:
-        loop.crossing_time, loop.crossing_energy = v[37], v[38]
-    loop.axes = None if v[39] < 0.0 else (int(v[39]), int(v[40]), int(v[41]))
-    loop.flipped_1, loop.flipped_3 = v[42] != 0.0, v[43] != 0.0
-    loop.reversals_1, loop.reversals_3 = int(v[44]), int(v[45])
 
 
 @dataclass
@@ -509,7 +446,7 @@ class AttitudeEstimator:
     # ------------------------------------------------------------------ the compiled path
     def _new_fast_path(self) -> _FastPath | None:
         module = fast_path_module(self.kernel)
-        if module is None or tuple(module.LOOP_LAYOUT) != LOOP_LAYOUT:
+        if module is None or tuple(module.LOOP_LAYOUT) != rules.LOOP_LAYOUT:
             return None
         config = self.config
         return module.new_fast_path(
@@ -546,7 +483,7 @@ class AttitudeEstimator:
                    _TABLEAU_CODES[stepper.tableau.name], step_guess is not None),
                   [(e.stamp_ns, e.fields, e.separatrix_inverse, e.internal_norm, e.moments)
                    for e in self._samples],
-                  None if loop is None else _loop_vector(loop))
+                  None if loop is None else tuple(loop.values))
         self._fast_owns = True
         return True
 
@@ -573,7 +510,7 @@ class AttitudeEstimator:
                              for stamp, fields, separatrix, norm, moments in ring)
         if loop is not None:
             assert self._loop is not None
-            _set_loop(self._loop, loop)
+            self._loop.values[:] = loop
 
     def _close_from_c(self, index: int, kind: int, vector: tuple[float, ...],
                       attitude: Quaternion, momentum: Vector3, time: float, energy: float,
@@ -588,7 +525,7 @@ class AttitudeEstimator:
         loop = self._loop
         if loop is None:
             return None
-        _set_loop(loop, vector)
+        loop.values[:] = vector
         self._attitude, self._momentum, self._time, self._energy = attitude, momentum, time, \
             energy
         result = FeedResult(True)
@@ -598,7 +535,7 @@ class AttitudeEstimator:
             return None
         self._fast_events.extend((index, event) for event in result.loops)
         assert self._loop is not None
-        return _loop_vector(self._loop)
+        return tuple(self._loop.values)
 
     def _undo_closes(self, index: int) -> None:
         """Sample ``index`` was not handled: forget the loops closed in it."""
@@ -1043,8 +980,8 @@ class AttitudeEstimator:
         return StepResult((ux, uy, uz), dynamic, solid, error)
 
     def _advance(self, step: StepResult) -> tuple[Quaternion, Vector3]:
-        attitude = quat_normalize(quat_multiply(self._attitude, quat_from_rotvec(step.increment)))
-        return attitude, quat_rotate_inverse(attitude, self._spatial)
+        x, y, z, w, px, py, pz = rules.advance(self._attitude, step.increment, self._spatial)
+        return (x, y, z, w), (px, py, pz)
 
     def _commit(self, step: StepResult, advanced: tuple[Quaternion, Vector3],
                 end_fields: Sequence[float], time: float) -> None:

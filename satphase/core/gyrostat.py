@@ -41,7 +41,7 @@ from typing import Final
 
 import numpy as np
 
-from satphase.core.constants import FROZEN_ORBIT_CHANGE
+from satphase.core import rules
 from satphase.core.types import Vector3
 
 __all__ = [
@@ -112,45 +112,18 @@ class FrozenOrbit:
 
 
 def frozen_invariant(fields: Sequence[float], momentum: Vector3) -> float:
-    """q = 1/2 Pi . J' Pi - Pi . v for the (J six entries, v) ``fields`` at Pi (J)."""
-    jxx, jxy, jxz, jyy, jyz, jzz, vx, vy, vz = fields
-    mean = (jxx + jyy + jzz) / 3.0
-    px, py, pz = momentum
-    ax = (jxx - mean) * px + jxy * py + jxz * pz
-    ay = jxy * px + (jyy - mean) * py + jyz * pz
-    az = jxz * px + jyz * py + (jzz - mean) * pz
-    return 0.5 * (px * ax + py * ay + pz * az) - (px * vx + py * vy + pz * vz)
+    """q = 1/2 Pi . J' Pi - Pi . v for the (J six entries, v) ``fields`` at Pi (J' the
+    traceless part of J): rules.frozen_invariant."""
+    return rules.frozen_invariant(fields, momentum)
 
 
 def frozen_orbit_stale(orbit: FrozenOrbit, fields: Sequence[float], momentum: Vector3,
                        norm: float) -> bool:
     """Whether ``orbit`` no longer describes Pi = ``momentum`` (|Pi| = ``norm``) under
-    ``fields``.
-
-    True once the traceless part of J (times l^2), v (times l) or q has moved by more than
-    :data:`FROZEN_ORBIT_CHANGE` of its ``scale``. The compiled kernel repeats these
-    operations in this order (``fp_frozen_stale``, on the orbit as the loop record holds it).
-    """
-    reference = orbit.fields
-    d0 = fields[0] - reference[0]
-    d3 = fields[3] - reference[3]
-    d5 = fields[5] - reference[5]
-    mean = (d0 + d3 + d5) / 3.0
-    d0 = d0 - mean
-    d3 = d3 - mean
-    d5 = d5 - mean
-    d1 = fields[1] - reference[1]
-    d2 = fields[2] - reference[2]
-    d4 = fields[4] - reference[4]
-    dvx = fields[6] - reference[6]
-    dvy = fields[7] - reference[7]
-    dvz = fields[8] - reference[8]
-    limit = FROZEN_ORBIT_CHANGE * orbit.scale
-    l2 = norm * norm
-    shape = (d0 * d0 + d3 * d3 + d5 * d5 + 2.0 * (d1 * d1 + d2 * d2 + d4 * d4)) * (l2 * l2)
-    drive = (dvx * dvx + dvy * dvy + dvz * dvz) * l2
-    moved = abs(frozen_invariant(fields, momentum) - orbit.invariant)
-    return not (shape <= limit * limit and drive <= limit * limit and moved <= limit)
+    ``fields``: the traceless part of J (times l^2), v (times l) or q has moved by more than
+    FROZEN_ORBIT_CHANGE of its ``scale`` (rules.frozen_stale)."""
+    return rules.frozen_stale(orbit.fields, orbit.scale, orbit.invariant, fields, momentum,
+                              norm)
 
 
 def _field(j: tuple[float, ...], v: Vector3, p: Vector3) -> Vector3:

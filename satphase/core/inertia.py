@@ -7,34 +7,16 @@ An inertia is given by its six entries (ixx, ixy, ixz, iyy, iyz, izz), kg m^2, a
 
 from __future__ import annotations
 
-import math
-from typing import cast
-
+from satphase.core import rules
 from satphase.core.types import Inertia6, Vector3
 
 __all__ = ['symmetric_apply', 'symmetric_eigenvalues', 'symmetric_inverse']
 
 
 def symmetric_eigenvalues(m: Inertia6) -> tuple[float, float, float]:
-    """Eigenvalues of a symmetric 3x3 matrix, ascending (trigonometric closed form)."""
-    a, b, c, d, e, f = m  # [[a b c] [b d e] [c e f]]
-    off = b * b + c * c + e * e
-    if off == 0.0:
-        # sorted() of a 3-tuple is a list of three floats.
-        return cast(tuple[float, float, float], tuple(sorted((a, d, f))))
-    q = (a + d + f) / 3.0
-    p2 = (a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * off
-    p = math.sqrt(p2 / 6.0)
-    inv_p = 1.0 / p
-    ba, bd, bf = (a - q) * inv_p, (d - q) * inv_p, (f - q) * inv_p
-    bb, bc, be = b * inv_p, c * inv_p, e * inv_p
-    det_b = ba * (bd * bf - be * be) - bb * (bb * bf - be * bc) + bc * (bb * be - bd * bc)
-    r = max(-1.0, min(1.0, 0.5 * det_b))
-    phi = math.acos(r) / 3.0
-    largest = q + 2.0 * p * math.cos(phi)
-    smallest = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
-    middle = 3.0 * q - largest - smallest
-    return (smallest, middle, largest)
+    """Eigenvalues of a symmetric 3x3 matrix, ascending (trigonometric closed form:
+    rules.symmetric_eigenvalues)."""
+    return rules.symmetric_eigenvalues(m)
 
 
 def symmetric_inverse(m: Inertia6) -> Inertia6:

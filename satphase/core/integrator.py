@@ -36,8 +36,8 @@ from typing import Any, cast
 
 from scipy.integrate import DOP853, RK45
 
-from satphase.core.constants import (AUTO_DOPRI5_TURN, FIRST_STEP_TURN, GROW_MAX,
-                                     MIN_REJECTABLE_STEP, SAFETY, SHRINK_MIN)
+from satphase.core import rules
+from satphase.core.constants import AUTO_DOPRI5_TURN, FIRST_STEP_TURN
 
 __all__ = [
     'AdaptiveStepper', 'COMPILED_STEPS', 'PYTHON_STEPS', 'STEP_SOURCES', 'StepFunction',
@@ -405,10 +405,8 @@ class AdaptiveStepper:
         return min(span, FIRST_STEP_TURN / speed)
 
     def control(self, h: float, error: float) -> tuple[bool, float]:
-        """(accepted, size of the next try) after a step of size ``h`` with ``error``."""
+        """(accepted, size of the next try) after a step of size ``h`` with ``error``
+        (rules.step_accepted, rules.next_step)."""
         tolerance = self.tolerance
-        factor = (SAFETY * (tolerance / error) ** self._exponent if error > 0
-                  else GROW_MAX)
-        if error > tolerance and h > MIN_REJECTABLE_STEP:
-            return False, h * max(SHRINK_MIN, factor)
-        return True, h * min(GROW_MAX, max(SHRINK_MIN, factor))
+        accepted = rules.step_accepted(h, error, tolerance)
+        return accepted, rules.next_step(h, error, tolerance, self._exponent, accepted)

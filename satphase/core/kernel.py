@@ -29,7 +29,7 @@ from typing import Any, Final
 
 from satphase.core import constants as c
 from satphase.core.codegen import (EXTENSION_NAME, c_module_source, constants_fingerprint,
-                                   source_fingerprint)
+                                   rules_fingerprint, source_fingerprint)
 from satphase.core.integrator import PYTHON_STEPS, STEP_SOURCES, TABLEAUS, StepFunction
 from satphase.errors import ParameterError
 
@@ -92,6 +92,7 @@ def _stale(prints: Mapping[str, str]) -> bool:
     """Whether an extension with these FINGERPRINTS was built from other source."""
     expected = {name: source_fingerprint(src) for name, src in STEP_SOURCES.items()}
     expected['constants'] = constants_fingerprint(fast_path_constants())
+    expected['rules'] = rules_fingerprint()
     header = _fast_path_header()
     if header is not None:
         expected['fastpath'] = source_fingerprint(header)

@@ -50,9 +50,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Protocol
+from typing import Any, Generic, Protocol, TypeVar, overload
 
-from satphase.core.constants import DIAGONAL_SLACK, GAUGE_SWITCH, PERIOD_STEP
+from satphase.core import rules
+from satphase.core.constants import DIAGONAL_SLACK
 from satphase.core.gyrostat import REGIME_NAMES, FrozenOrbit, frozen_orbit, frozen_orbit_stale
 from satphase.core.rigid_body import rigid_body_period
 from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate, quat_multiply,
@@ -61,9 +62,100 @@ from satphase.core.types import KIND_LOOP, LoopEvent, Quaternion, Vector3
 
 __all__ = ['LoopRecord', 'SampleValues', 'principal_order', 'regime_sign', 'speed_bound_rate']
 
-#: Index in (J six entries) of the diagonal entry of each body axis; the next two axes of each.
-_DIAGONAL = (0, 3, 5)
+#: The next two body axes of each.
 _NEXT = ((1, 2), (2, 0), (0, 1))
+_T = TypeVar('_T')
+
+
+class _Field(Generic[_T]):
+    """A field of the loop record, kept in its flat list ``values`` (rules.LOOP_LAYOUT) at
+    ``index``; subclasses convert from and to the float held there."""
+
+    def __init__(self, index: int) -> None:
+        self.index = index
+
+    @overload
+    def __get__(self, record: None, owner: Any) -> _Field[_T]: ...
+    @overload
+    def __get__(self, record: LoopRecord, owner: Any) -> _T: ...
+
+    def __get__(self, record: LoopRecord | None, owner: Any) -> _T | _Field[_T]:
+        if record is None:
+            return self
+        return self.load(record.values)
+
+    def __set__(self, record: LoopRecord, value: _T) -> None:
+        self.store(record.values, value)
+
+    def load(self, values: list[float]) -> _T:
+        raise NotImplementedError
+
+    def store(self, values: list[float], value: _T) -> None:
+        raise NotImplementedError
+
+
+class _Float(_Field[float]):
+    def load(self, values: list[float]) -> float:
+        return values[self.index]
+
+    def store(self, values: list[float], value: float) -> None:
+        values[self.index] = value
+
+
+class _Vector(_Field[Vector3]):
+    def load(self, values: list[float]) -> Vector3:
+        i = self.index
+        return values[i], values[i + 1], values[i + 2]
+
+    def store(self, values: list[float], value: Vector3) -> None:
+        i = self.index
+        values[i], values[i + 1], values[i + 2] = value
+
+
+class _Int(_Field[int]):
+    def load(self, values: list[float]) -> int:
+        return int(values[self.index])
+
+    def store(self, values: list[float], value: int) -> None:
+        values[self.index] = float(value)
+
+
+class _Flag(_Field[bool]):
+    def load(self, values: list[float]) -> bool:
+        return values[self.index] != 0.0
+
+    def store(self, values: list[float], value: bool) -> None:
+        values[self.index] = float(value)
+
+
+class _Crossing(_Field['float | None']):
+    """The crossing's time or energy: None while rules.L_HAS_CROSSING is 0; setting the
+    time marks the crossing."""
+
+    def load(self, values: list[float]) -> float | None:
+        return values[self.index] if values[rules.L_HAS_CROSSING] != 0.0 else None
+
+    def store(self, values: list[float], value: float | None) -> None:
+        if value is None:
+            values[rules.L_HAS_CROSSING] = 0.0
+            values[self.index] = 0.0
+            return
+        if self.index == rules.L_CROSSING_TIME:
+            values[rules.L_HAS_CROSSING] = 1.0
+        values[self.index] = value
+
+
+class _Axes(_Field['tuple[int, int, int] | None']):
+    def load(self, values: list[float]) -> tuple[int, int, int] | None:
+        i = self.index
+        if values[i] < 0.0:
+            return None
+        return int(values[i]), int(values[i + 1]), int(values[i + 2])
+
+    def store(self, values: list[float], value: tuple[int, int, int] | None) -> None:
+        i = self.index
+        values[i], values[i + 1], values[i + 2] = (-1.0, -1.0, -1.0) if value is None else \
+            (float(value[0]), float(value[1]), float(value[2]))
 
 
 class SampleValues(Protocol):
@@ -139,65 +231,77 @@ class LoopRecord:
     opposite to the one ``angulos`` gives.
     """
 
-    __slots__ = ('index', 'start_time', 'start_ns', 'start_attitude', 'start_momentum',
-                 'norm', 'inverse_norm', 'start_direction', 'gauge', 'solid', 'dynamic',
-                 'energy_min', 'energy_max', 'max_gap2', 'last_g', 'internal_max',
-                 'regime_sign', 'crossed',
-                 # open arcs and the paper's bounds and conditions
-                 'periods', 'period_time', 'period_step', 'sample_time', 'sample_momentum',
-                 'speed', 'arc_length', 'bound_integral', 'bound_rate', 'inverse_smallest_max',
-                 'separatrix_inverse_min', 'separatrix_inverse_max', 'excess',
-                 'separatrix_inverse', 'crossing_time', 'crossing_energy', 'axes',
-                 'flipped_1', 'flipped_3', 'reversals_1', 'reversals_3',
-                 # the frozen gyrostat (samples with |L_o| above internal_momentum_zero)
-                 'internal_momentum_zero', 'frozen', 'invariant_min', 'invariant_max',
+    __slots__ = ('index', 'start_time', 'start_ns', 'start_attitude', 'values',
+                 'internal_momentum_zero', '_frozen', 'invariant_min', 'invariant_max',
                  'separatrix_low_min', 'separatrix_high_max')
 
     index: int
     start_time: float
     start_ns: int
     start_attitude: Quaternion
-    start_momentum: Vector3
-    norm: float
-    inverse_norm: float
-    start_direction: Vector3
-    gauge: Vector3
-    solid: float
-    dynamic: float
-    energy_min: float
-    energy_max: float
-    max_gap2: float
-    last_g: float
-    internal_max: float
-    regime_sign: int
-    crossed: bool
-    periods: float
-    period_time: float
-    period_step: float
-    sample_time: float
-    sample_momentum: Vector3
-    speed: float
-    arc_length: float
-    bound_integral: float
-    bound_rate: float
-    inverse_smallest_max: float
-    separatrix_inverse_min: float
-    separatrix_inverse_max: float
-    excess: float
-    separatrix_inverse: float
-    crossing_time: float | None
-    crossing_energy: float | None
-    axes: tuple[int, int, int] | None
-    flipped_1: bool
-    flipped_3: bool
-    reversals_1: int
-    reversals_3: int
+    #: The record's numbers, laid out as rules.LOOP_LAYOUT (the rules and the compiled
+    #: kernel work on this list; the fields below read and write it).
+    values: list[float]
     internal_momentum_zero: float
-    frozen: FrozenOrbit | None
+    _frozen: FrozenOrbit | None
     invariant_min: float
     invariant_max: float
     separatrix_low_min: float
     separatrix_high_max: float
+
+    inverse_norm = _Float(rules.L_INVERSE_NORM)
+    norm = _Float(rules.L_NORM)
+    start_direction = _Vector(rules.L_START_DIRECTION)
+    start_momentum = _Vector(rules.L_START_MOMENTUM)
+    regime_sign = _Int(rules.L_REGIME_SIGN)
+    gauge = _Vector(rules.L_GAUGE)
+    solid = _Float(rules.L_SOLID)
+    dynamic = _Float(rules.L_DYNAMIC)
+    energy_min = _Float(rules.L_ENERGY_MIN)
+    energy_max = _Float(rules.L_ENERGY_MAX)
+    max_gap2 = _Float(rules.L_MAX_GAP2)
+    last_g = _Float(rules.L_LAST_G)
+    internal_max = _Float(rules.L_INTERNAL_MAX)
+    crossed = _Flag(rules.L_CROSSED)
+    periods = _Float(rules.L_PERIODS)
+    period_time = _Float(rules.L_PERIOD_TIME)
+    period_step = _Float(rules.L_PERIOD_STEP)
+    sample_time = _Float(rules.L_SAMPLE_TIME)
+    sample_momentum = _Vector(rules.L_SAMPLE_MOMENTUM)
+    speed = _Float(rules.L_SPEED)
+    arc_length = _Float(rules.L_ARC_LENGTH)
+    bound_integral = _Float(rules.L_BOUND_INTEGRAL)
+    bound_rate = _Float(rules.L_BOUND_RATE)
+    inverse_smallest_max = _Float(rules.L_INVERSE_SMALLEST_MAX)
+    separatrix_inverse_min = _Float(rules.L_SEPARATRIX_INVERSE_MIN)
+    separatrix_inverse_max = _Float(rules.L_SEPARATRIX_INVERSE_MAX)
+    excess = _Float(rules.L_EXCESS)
+    separatrix_inverse = _Float(rules.L_SEPARATRIX_INVERSE)
+    crossing_time = _Crossing(rules.L_CROSSING_TIME)
+    crossing_energy = _Crossing(rules.L_CROSSING_ENERGY)
+    axes = _Axes(rules.L_AXES)
+    flipped_1 = _Flag(rules.L_FLIPPED_1)
+    flipped_3 = _Flag(rules.L_FLIPPED_3)
+    reversals_1 = _Int(rules.L_REVERSALS_1)
+    reversals_3 = _Int(rules.L_REVERSALS_3)
+
+    @property
+    def frozen(self) -> FrozenOrbit | None:
+        """The frozen gyrostat orbit held (None: none evaluated in this loop yet); its period,
+        fields, invariant and scale are mirrored in ``values`` (a period of 0: none)."""
+        return self._frozen
+
+    @frozen.setter
+    def frozen(self, orbit: FrozenOrbit | None) -> None:
+        self._frozen = orbit
+        v = self.values
+        if orbit is None:
+            v[rules.L_FROZEN_PERIOD:rules.L_N] = [0.0] * (rules.L_N - rules.L_FROZEN_PERIOD)
+        else:
+            v[rules.L_FROZEN_PERIOD] = orbit.period
+            v[rules.L_FROZEN_FIELDS:rules.L_FROZEN_FIELDS + 9] = orbit.fields
+            v[rules.L_FROZEN_INVARIANT] = orbit.invariant
+            v[rules.L_FROZEN_SCALE] = orbit.scale
 
     def __init__(self, index: int, time: float, stamp_ns: int, attitude: Quaternion,
                  momentum: Vector3, momentum_norm: float, energy: float,
@@ -209,6 +313,7 @@ class LoopRecord:
         ``internal_momentum_zero``: |L_o| at or below which a sample is a rigid body's;
         ``previous``: the loop that ended here, whose frozen orbit is kept if still valid."""
         separatrix_inverse = sample.separatrix_inverse
+        self.values = [0.0] * rules.L_N
         self.index = index
         self.start_time = time
         self.start_ns = stamp_ns
@@ -242,8 +347,6 @@ class LoopRecord:
         # The same arithmetic as regime_sign, so that its sign agrees with ``crossed``.
         self.excess = energy - 0.5 * momentum_norm * momentum_norm * separatrix_inverse
         self.separatrix_inverse = separatrix_inverse
-        self.crossing_time = None
-        self.crossing_energy = None
         self.axes = principal_order(sample.fields)
         self.flipped_1 = False
         self.flipped_3 = False
@@ -280,12 +383,10 @@ class LoopRecord:
         return orbit
 
     def _period_at(self, time: float, momentum: Vector3, energy: float,
-                   sample: SampleValues, rigid: bool) -> float:
-        """The watchdog's period at a sample: the rigid body's closed form for a ``rigid``
-        sample (|L_o| at or below internal_momentum_zero), else the frozen gyrostat orbit's,
-        re-evaluated once stale (a change of its regime is a separatrix crossing)."""
-        if rigid:
-            return rigid_body_period(sample.moments, self.norm * self.norm, energy)
+                   sample: SampleValues) -> float:
+        """The watchdog's period at a gyrostat's sample (|L_o| above internal_momentum_zero)
+        whose frozen orbit rules.sample_period found stale or not evaluated: the frozen
+        gyrostat orbit's, re-evaluated (a change of its regime is a separatrix crossing)."""
         held = self.frozen
         orbit = self._orbit_at(held, sample.fields, momentum)
         if orbit is not held and orbit.regime != self.regime_sign:
@@ -305,43 +406,9 @@ class LoopRecord:
         new.start_time = self.start_time
         new.start_ns = self.start_ns
         new.start_attitude = self.start_attitude
-        new.start_momentum = self.start_momentum
-        new.norm = self.norm
-        new.inverse_norm = self.inverse_norm
-        new.start_direction = self.start_direction
-        new.gauge = self.gauge
-        new.solid = self.solid
-        new.dynamic = self.dynamic
-        new.energy_min = self.energy_min
-        new.energy_max = self.energy_max
-        new.max_gap2 = self.max_gap2
-        new.last_g = self.last_g
-        new.internal_max = self.internal_max
-        new.regime_sign = self.regime_sign
-        new.crossed = self.crossed
-        new.periods = self.periods
-        new.period_time = self.period_time
-        new.period_step = self.period_step
-        new.sample_time = self.sample_time
-        new.sample_momentum = self.sample_momentum
-        new.speed = self.speed
-        new.arc_length = self.arc_length
-        new.bound_integral = self.bound_integral
-        new.bound_rate = self.bound_rate
-        new.inverse_smallest_max = self.inverse_smallest_max
-        new.separatrix_inverse_min = self.separatrix_inverse_min
-        new.separatrix_inverse_max = self.separatrix_inverse_max
-        new.excess = self.excess
-        new.separatrix_inverse = self.separatrix_inverse
-        new.crossing_time = self.crossing_time
-        new.crossing_energy = self.crossing_energy
-        new.axes = self.axes
-        new.flipped_1 = self.flipped_1
-        new.flipped_3 = self.flipped_3
-        new.reversals_1 = self.reversals_1
-        new.reversals_3 = self.reversals_3
+        new.values = self.values.copy()
         new.internal_momentum_zero = self.internal_momentum_zero
-        new.frozen = self.frozen          # immutable
+        new._frozen = self._frozen          # immutable
         new.invariant_min = self.invariant_min
         new.invariant_max = self.invariant_max
         new.separatrix_low_min = self.separatrix_low_min
@@ -360,27 +427,9 @@ class LoopRecord:
 
     def _return_terms(self, fields: Sequence[float], momentum: Vector3
                       ) -> tuple[float, float, float]:
-        """(|Pi - Pi1|^2, (Pi - Pi1) . Pi', |Pi'|^2 / |L|^2) at Pi = ``momentum`` (the last
-        scaled: |Pi'|^2 itself may reach 1e300 with the extreme magnitudes accepted)."""
-        jxx, jxy, jxz, jyy, jyz, jzz, vx, vy, vz = fields
-        px, py, pz = momentum
-        wx = jxx * px + jxy * py + jxz * pz - vx
-        wy = jxy * px + jyy * py + jyz * pz - vy
-        wz = jxz * px + jyz * py + jzz * pz - vz
-        start = self.start_momentum
-        dx = px - start[0]
-        dy = py - start[1]
-        dz = pz - start[2]
-        # Pi' = Pi x omega
-        rx = py * wz - pz * wy
-        ry = pz * wx - px * wz
-        rz = px * wy - py * wx
-        inv = self.inverse_norm
-        sx = rx * inv
-        sy = ry * inv
-        sz = rz * inv
-        return dx * dx + dy * dy + dz * dz, dx * rx + dy * ry + dz * rz, \
-            sx * sx + sy * sy + sz * sz
+        """(|Pi - Pi1|^2, (Pi - Pi1) . Pi', |Pi'|^2 / |L|^2) at Pi = ``momentum``
+        (rules.return_terms)."""
+        return rules.return_terms(self.start_momentum, self.inverse_norm, fields, momentum)
 
     def return_function(self, fields: Sequence[float], momentum: Vector3
                         ) -> tuple[float, float]:
@@ -394,112 +443,31 @@ class LoopRecord:
     def return_in_step(self, fields: Sequence[float], momentum: Vector3,
                        closure_fraction: float) -> float | None:
         """g at the end of a step (Pi = ``momentum``, (J, v) = ``fields``) if the loop returns
-        inside the step, else None.
-
-        A return: g rises through zero (a local minimum of |Pi - Pi1|) where the gap is below
-        ``closure_fraction`` of the largest excursion so far.
-        """
-        if self.last_g >= 0.0:
-            return None
-        gap2, g_end, _ = self._return_terms(fields, momentum)
-        if g_end < 0.0 or gap2 >= (closure_fraction ** 2) * self.max_gap2:
-            return None
-        return g_end
+        inside the step (rules.step_return), else None."""
+        g_end = rules.step_return(self.values, fields, momentum, closure_fraction)
+        return None if g_end == rules.NO_RETURN else g_end
 
     def add_step(self, dynamic: float, solid: float, energy: float, fields: Sequence[float],
                  momentum: Vector3, duration: float) -> bool:
         """Add a committed step of ``duration`` s: its quadratures, and its end
         (Pi = ``momentum``, energy, (J, v) = ``fields``). Returns True if the gauge moved (the
-        Dirac string came near)."""
-        self.dynamic += dynamic
-        self.solid += solid
-        self.energy_min = min(self.energy_min, energy)
-        self.energy_max = max(self.energy_max, energy)
-        inv = self.inverse_norm
-        direction = (momentum[0] * inv, momentum[1] * inv, momentum[2] * inv)
-        n = self.gauge
-        switched = (1.0 + n[0] * direction[0] + n[1] * direction[1] + n[2] * direction[2]
-                    < GAUGE_SWITCH)
-        if switched:
-            # Move the Dirac string: S_m = S_n - Omega(n, p_start, p_now) for m = p_now.
-            self.solid -= triangle_solid_angle(n, self.start_direction, direction)
-            self.gauge = direction
-        gap2, g, scaled_speed2 = self._return_terms(fields, momentum)
-        self.max_gap2 = max(self.max_gap2, gap2)
-        self.last_g = g
-        speed = math.sqrt(scaled_speed2) * self.norm
-        self.arc_length += 0.5 * duration * (self.speed + speed)
-        self.speed = speed
-        return switched
+        Dirac string came near). (rules.add_step)"""
+        return rules.add_step(self.values, dynamic, solid, energy, fields, momentum, duration)
 
     def add_sample(self, time: float, momentum: Vector3, energy: float,
                    sample: SampleValues) -> None:
         """Note the state at a telemetry sample (time ``time``, Pi = ``momentum``, E =
         ``energy``): its |L_o|, its side of the separatrix, the watchdog's period count, the
-        arc-length bound and the paper's conditions."""
-        internal_norm = sample.internal_norm
-        separatrix_inverse = sample.separatrix_inverse
-        if internal_norm > self.internal_max:
-            self.internal_max = internal_norm
-        norm = self.norm
-        # The same arithmetic as regime_sign: E > l^2 / (2 I2) exactly when excess > 0.
-        excess = energy - 0.5 * norm * norm * separatrix_inverse
-        above = excess > 0.0
-        # A gyrostat's side of its separatrix is judged by its frozen orbit (_period_at).
-        rigid = internal_norm <= self.internal_momentum_zero
-        if rigid and above != (self.regime_sign > 0):
-            self.crossed = True
-        moments = sample.moments
-        elapsed = time - self.sample_time
-        counted = time - self.period_time
-        if counted >= self.period_step:
-            # The period once per hundredth of a period, not per sample: a watchdog's accuracy.
-            period = self._period_at(time, momentum, energy, sample, rigid)
-            self.periods += counted / period
-            self.period_time = time
-            self.period_step = PERIOD_STEP * period if period < math.inf else 0.0
-        inverse_smallest = 1.0 / moments[0]
-        rate = (norm + internal_norm) / moments[0]   # speed_bound_rate, inline
-        self.bound_integral += elapsed * (rate if rate > self.bound_rate else self.bound_rate)
-        self.bound_rate = rate
-        if inverse_smallest > self.inverse_smallest_max:
-            self.inverse_smallest_max = inverse_smallest
-        if separatrix_inverse < self.separatrix_inverse_min:
-            self.separatrix_inverse_min = separatrix_inverse
-        elif separatrix_inverse > self.separatrix_inverse_max:
-            self.separatrix_inverse_max = separatrix_inverse
-        last = self.excess
-        if rigid and above != (last > 0.0) and self.crossing_time is None:
-            weight = last / (last - excess)
-            self.crossing_time = self.sample_time + weight * elapsed
-            previous = self.separatrix_inverse
-            self.crossing_energy = 0.5 * norm * norm * (
-                previous + weight * (separatrix_inverse - previous))
-        self.excess = excess
-        self.separatrix_inverse = separatrix_inverse
-        axes = self.axes
-        if axes is not None:
-            i1, i2, i3 = axes
-            f = sample.fields
-            if abs(f[1]) + abs(f[2]) + abs(f[4]) > DIAGONAL_SLACK * f[_DIAGONAL[i1]] or \
-                    not f[_DIAGONAL[i1]] > f[_DIAGONAL[i2]] > f[_DIAGONAL[i3]]:
-                self.axes = None   # no longer the paper's case in the same axes
-            else:
-                before = self.sample_momentum
-                if (before[i1] > 0.0) != (momentum[i1] > 0.0):
-                    self.flipped_1 = True
-                if (before[i3] > 0.0) != (momentum[i3] > 0.0):
-                    self.flipped_3 = True
-                # The turn about e_k: (Pi_before x Pi) . e_k; angulos gives its sign as
-                # -sign(Pi_i1) about e_i1 and +sign(Pi_i3) about e_i3 (I1 < I2 < I3).
-                j, k = _NEXT[i1]
-                if (before[j] * momentum[k] - before[k] * momentum[j]) * momentum[i1] > 0.0:
-                    self.reversals_1 += 1
-                j, k = _NEXT[i3]
-                if (before[j] * momentum[k] - before[k] * momentum[j]) * momentum[i3] < 0.0:
-                    self.reversals_3 += 1
-        self.sample_momentum = momentum
-        self.sample_time = time
+        arc-length bound and the paper's conditions (rules.sample_period, rules.add_sample;
+        a gyrostat's frozen orbit, when it is to be evaluated, by _period_at)."""
+        fields, moments, internal_norm = sample.fields, sample.moments, sample.internal_norm
+        zero = self.internal_momentum_zero
+        period = rules.sample_period(self.values, time, momentum, energy, fields, moments,
+                                     internal_norm, zero)
+        if period == rules.NEEDS_ORBIT:
+            period = self._period_at(time, momentum, energy, sample)
+        rules.add_sample(self.values, time, momentum, energy, fields, moments,
+                         sample.separatrix_inverse, internal_norm, zero, period)
 
     def close(self, attitude: Quaternion, momentum: Vector3, spatial: Vector3, time: float,
               origin_ns: int, internal_momentum_zero: float, energy: float,

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import integrate, special
 
+from satphase.core import rules
 from satphase.core.rotation import wrap_angle
 from satphase.core.types import Vector3
 
@@ -124,16 +125,9 @@ class RigidBodyOrbit:
 
 def complete_elliptic_k(m: float) -> float:
     """K(m) = int_0^{pi/2} (1 - m sin^2 x)^(-1/2) dx for 0 <= m < 1 (inf at m >= 1), by the
-    arithmetic-geometric mean: K = pi / (2 AGM(1, sqrt(1 - m))). Plain floats (the run-time
-    watchdog calls it once per sample); agrees with scipy.special.ellipk to round-off."""
-    if m >= 1.0:
-        return math.inf
-    a = 1.0
-    g = math.sqrt(1.0 - m)
-    # Quadratic convergence: 1 - m = 1e-300 still needs fewer than 12 rounds.
-    while a - g > 1e-15 * a:
-        a, g = 0.5 * (a + g), math.sqrt(a * g)
-    return 0.5 * math.pi / a
+    arithmetic-geometric mean (rules.complete_elliptic_k; the run-time watchdog calls it
+    once per sample); agrees with scipy.special.ellipk to round-off."""
+    return rules.complete_elliptic_k(m)
 
 
 def rigid_body_period(moments: tuple[float, float, float], norm2: float,
@@ -143,16 +137,7 @@ def rigid_body_period(moments: tuple[float, float, float], norm2: float,
 
     Landau & Lifshitz section 37 (docs/physics.md), any side of the separatrix; math.inf on it
     (the homoclinic orbit never returns) and where Pi is one of a continuum of equilibria
-    (two equal moments). Plain floats; :class:`RigidBodyOrbit` is the independent reference.
+    (two equal moments). Plain floats (rules.rigid_body_period); :class:`RigidBodyOrbit` is
+    the independent reference.
     """
-    a, b, c = moments
-    two_e = 2.0 * energy
-    if norm2 > two_e * b:          # about axis 3
-        spread = (c - b) * (norm2 - two_e * a)
-        k2_top = (b - a) * (two_e * c - norm2)
-    else:                          # about axis 1: indices 1 and 3 swapped
-        spread = (a - b) * (norm2 - two_e * c)
-        k2_top = (b - c) * (two_e * a - norm2)
-    if not spread > 0.0:
-        return math.inf
-    return 4.0 * complete_elliptic_k(max(0.0, k2_top / spread)) * math.sqrt(a * b * c / spread)
+    return rules.rigid_body_period(moments, norm2, energy)

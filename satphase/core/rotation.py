@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+from satphase.core import rules
 from satphase.core.types import Quaternion, Vector3
 
 __all__ = [
@@ -32,20 +33,14 @@ def wrap_angle(angle: float) -> float:
 
 
 def quat_normalize(q: Quaternion) -> Quaternion:
-    """Unit quaternion with w >= 0 is NOT enforced (continuity matters more); just norm 1."""
-    x, y, z, w = q
-    inv = 1.0 / math.sqrt(x * x + y * y + z * z + w * w)
-    return (x * inv, y * inv, z * inv, w * inv)
+    """Unit quaternion with w >= 0 is NOT enforced (continuity matters more); just norm 1
+    (rules.quat_normalize)."""
+    return rules.quat_normalize(q)
 
 
 def quat_multiply(a: Quaternion, b: Quaternion) -> Quaternion:
-    """Hamilton product a * b (apply b first, then a)."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz)
+    """Hamilton product a * b (apply b first, then a): rules.quat_multiply."""
+    return rules.quat_multiply(a, b)
 
 
 def quat_conjugate(q: Quaternion) -> Quaternion:
@@ -54,31 +49,14 @@ def quat_conjugate(q: Quaternion) -> Quaternion:
 
 
 def quat_from_rotvec(u: Vector3) -> Quaternion:
-    """exp of a rotation vector u (axis * angle, rad) as a unit quaternion."""
-    ux, uy, uz = u
-    angle2 = ux * ux + uy * uy + uz * uz
-    if angle2 < 1e-8:
-        # Taylor series of sin(a/2)/a and cos(a/2): error below 1e-20 here.
-        s = 0.5 - angle2 / 48.0 + angle2 * angle2 / 3840.0
-        c = 1.0 - angle2 / 8.0 + angle2 * angle2 / 384.0
-    else:
-        angle = math.sqrt(angle2)
-        s = math.sin(0.5 * angle) / angle
-        c = math.cos(0.5 * angle)
-    return (ux * s, uy * s, uz * s, c)
+    """exp of a rotation vector u (axis * angle, rad) as a unit quaternion:
+    rules.quat_from_rotvec."""
+    return rules.quat_from_rotvec(u)
 
 
 def quat_rotate(q: Quaternion, v: Vector3) -> Vector3:
-    """R v: body-reference vector to inertial."""
-    x, y, z, w = q
-    vx, vy, vz = v
-    # t = 2 q_vec x v; v' = v + w t + q_vec x t
-    tx = 2.0 * (y * vz - z * vy)
-    ty = 2.0 * (z * vx - x * vz)
-    tz = 2.0 * (x * vy - y * vx)
-    return (vx + w * tx + (y * tz - z * ty),
-            vy + w * ty + (z * tx - x * tz),
-            vz + w * tz + (x * ty - y * tx))
+    """R v: body-reference vector to inertial (rules.quat_rotate)."""
+    return rules.quat_rotate(q, v)
 
 
 def quat_rotate_inverse(q: Quaternion, v: Vector3) -> Vector3:
@@ -119,17 +97,9 @@ def quat_angle_about(q: Quaternion, axis: Vector3) -> float:
 
 
 def triangle_solid_angle(a: Vector3, b: Vector3, c: Vector3) -> float:
-    """Signed solid angle (sr) of the geodesic triangle a -> b -> c of unit vectors.
-
-    Positive when a, b, c run counter-clockwise seen from outside the sphere
-    (Van Oosterom & Strackee, 1983).
-    """
-    triple = (a[0] * (b[1] * c[2] - b[2] * c[1]) + a[1] * (b[2] * c[0] - b[0] * c[2])
-              + a[2] * (b[0] * c[1] - b[1] * c[0]))
-    denominator = (1.0 + a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-                   + b[0] * c[0] + b[1] * c[1] + b[2] * c[2]
-                   + c[0] * a[0] + c[1] * a[1] + c[2] * a[2])
-    return 2.0 * math.atan2(triple, denominator)
+    """Signed solid angle (sr) of the geodesic triangle a -> b -> c of unit vectors,
+    positive counter-clockwise seen from outside the sphere (rules.triangle_solid_angle)."""
+    return rules.triangle_solid_angle(a, b, c)
 
 
 def quat_to_rotvec(q: Quaternion) -> Vector3:

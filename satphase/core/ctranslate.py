@@ -1,0 +1,621 @@
+"""The kernel subset of Python, and its translation to C.
+
+The estimator's rules (:mod:`satphase.core.rules`) are written once, in a small subset of
+Python that runs as it is (the reference) and that this module translates, function by
+function and operation by operation, into C (the compiled kernel, included by the
+generated ``core/_rkmk.c``). The subset is what C can say with the same meaning:
+
+* types, from the annotations: ``float`` (C ``double``), ``int`` (``long long``), ``bool``
+  (``int``), ``Vec`` (a sequence of floats that the function reads: ``const double *``),
+  ``Out`` (one it writes: ``double *``); a function returns one of the scalars, ``None``, or
+  ``tuple[float, ...]`` (a struct of doubles, which the caller unpacks);
+* statements: assignment to a name, to ``out[i]`` or to a tuple of names (from a tuple, a
+  ``Vec`` or a call that returns a tuple), ``+=``/``-=``/``*=``, ``if``/``elif``/``else``,
+  ``while``, ``for i in range(...)``, ``break``, ``continue``, ``return``, a call as a
+  statement, and a local array ``name = [0.0] * N`` (``N`` a constant);
+* expressions: float, int and bool constants, names (locals, parameters, the module's
+  constants), ``+ - * / **`` (Python's meaning: ``/`` is checked, ``**`` is CPython's
+  ``float_pow``), unary ``-`` and ``not``, ``and``/``or`` of bools, comparisons, ``x if c
+  else y``, ``v[i]``, calls of the module's functions (a tuple literal may be passed for a
+  ``Vec``) and of ``math.sqrt/sin/cos/acos/atan2/fabs/isnan/isinf/isfinite/ceil``,
+  ``abs``, ``min``/``max`` of two, ``float`` and ``int``.
+
+Bit identity with the interpreted form rests on what :mod:`satphase.core.codegen` says of
+the generated steps: every operation fully parenthesised as Python's syntax tree has it,
+no reassociation (``-ffp-contract=off``, no fast-math), the C library's functions (which
+:mod:`math` calls), and Python's ``min``/``max`` (the first unless the second is strictly
+less/more). Where Python raises (a zero divisor, a math domain error, an overflow of
+``**``, ``int`` of a non-finite float) the C sets ``*fail`` and returns at once, and so do
+its callers: the caller of the kernel then runs the interpreted form, which raises.
+
+Standard library only.
+"""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import ModuleType
+
+__all__ = ['RULES_PRELUDE', 'TranslationError', 'translate_module']
+
+_C_TYPES = {'float': 'double', 'int': 'long long', 'bool': 'int', 'Vec': 'const double *',
+            'Out': 'double *', 'None': 'void'}
+_BINARY = {ast.Add: '+', ast.Sub: '-', ast.Mult: '*'}
+_COMPARE = {ast.Lt: '<', ast.LtE: '<=', ast.Gt: '>', ast.GtE: '>=', ast.Eq: '==',
+            ast.NotEq: '!='}
+#: math.<name> -> (C expression with {0}, {1}, result type, checked like CPython's math_1).
+_MATH = {'sqrt': ('sp_sqrt({0}, fail)', 'float'), 'sin': ('sp_sin({0}, fail)', 'float'),
+         'cos': ('sp_cos({0}, fail)', 'float'), 'acos': ('sp_acos({0}, fail)', 'float'),
+         'atan2': ('atan2({0}, {1})', 'float'), 'fabs': ('fabs({0})', 'float'),
+         'isnan': ('(isnan({0}) != 0)', 'bool'), 'isinf': ('(isinf({0}) != 0)', 'bool'),
+         'isfinite': ('(isfinite({0}) != 0)', 'bool'), 'ceil': ('sp_ceil({0}, fail)', 'int')}
+#: Calls that may set *fail (so the statement holding one is followed by a check).
+_FALLIBLE = re.compile(r'\b(sp_(div|sqrt|sin|cos|acos|pow|int|int_div|imod|ceil)|sr_\w+)\(')
+
+
+#: C helpers the translations call (after codegen's sp_div, sp_checked, sp_sqrt/sin/cos).
+RULES_PRELUDE = r'''
+/* math.acos: a domain error where CPython's math_1 raises. */
+static inline double sp_acos(double x, int *fail) { return sp_checked(x, acos(x), fail); }
+
+/* Python's min(a, b) / max(a, b): the first unless the second is strictly less / more. */
+static inline double sp_min(double a, double b) { return b < a ? b : a; }
+static inline double sp_max(double a, double b) { return b > a ? b : a; }
+static inline long long sp_imin(long long a, long long b) { return b < a ? b : a; }
+static inline long long sp_imax(long long a, long long b) { return b > a ? b : a; }
+
+/* libm's pow through a pointer, so that the compiler cannot turn pow(x, 2.0) into x * x
+ * (not always the same last bit). */
+static double (*volatile sp_libm_pow)(double, double) = pow;
+
+static inline int sp_odd_integer(double y) { return fmod(fabs(y), 2.0) == 1.0; }
+
+/* CPython's float_pow: its special cases, and its errors (a zero to a negative power, a
+ * negative base to a fractional power (a complex), an overflow). */
+static double sp_pow(double x, double y, int *fail)
+{
+    double r;
+    int negate = 0;
+    if (y == 0.0)
+        return 1.0;
+    if (isnan(x))
+        return x;
+    if (isnan(y))
+        return x == 1.0 ? 1.0 : y;
+    if (isinf(y)) {
+        x = fabs(x);
+        if (x == 1.0)
+            return 1.0;
+        return (y > 0.0) == (x > 1.0) ? fabs(y) : 0.0;
+    }
+    if (isinf(x)) {
+        if (y > 0.0)
+            return sp_odd_integer(y) ? x : fabs(x);
+        return sp_odd_integer(y) ? copysign(0.0, x) : 0.0;
+    }
+    if (x == 0.0) {
+        if (y < 0.0) {
+            *fail = 1;
+            return 0.0;
+        }
+        return sp_odd_integer(y) ? x : 0.0;
+    }
+    if (x < 0.0) {
+        if (y != floor(y)) {
+            *fail = 1;
+            return 0.0;
+        }
+        x = -x;
+        negate = sp_odd_integer(y);
+    }
+    if (x == 1.0)
+        return negate ? -1.0 : 1.0;
+    r = sp_libm_pow(x, y);
+    if (negate)
+        r = -r;
+    if (isinf(r)) {
+        *fail = 1;
+        return 0.0;
+    }
+    return r;
+}
+
+/* int(x) of a float (towards zero; an error for a non-finite x), within long long. */
+static inline long long sp_int(double x, int *fail)
+{
+    if (!(x > -9.2e18 && x < 9.2e18)) {
+        *fail = 1;
+        return 0;
+    }
+    return (long long)x;
+}
+
+/* math.ceil (an int in Python; an error for a non-finite x). */
+static inline long long sp_ceil(double x, int *fail) { return sp_int(ceil(x), fail); }
+
+/* int / int: Python's correctly rounded quotient is the doubles' below 2^53. */
+static inline double sp_int_div(long long a, long long b, int *fail)
+{
+    const long long big = 1LL << 53;
+    if (b == 0 || a >= big || a <= -big || b >= big || b <= -big) {
+        *fail = 1;
+        return 0.0;
+    }
+    return (double)a / (double)b;
+}
+
+/* Python's int % int (the sign of the divisor). */
+static inline long long sp_imod(long long a, long long b, int *fail)
+{
+    long long r;
+    if (b == 0) {
+        *fail = 1;
+        return 0;
+    }
+    r = a % b;
+    return (r != 0 && ((r < 0) != (b < 0))) ? r + b : r;
+}
+'''
+
+
+class TranslationError(Exception):
+    """Source outside the kernel subset (the message names the line)."""
+
+
+@dataclass
+class _Function:
+    name: str
+    params: list[tuple[str, str]]
+    returns: str                      # 'float', 'int', 'bool', 'None' or 'tuple<n>'
+    node: ast.FunctionDef
+
+
+@dataclass
+class _Scope:
+    function: _Function
+    types: dict[str, str] = field(default_factory=dict)
+    arrays: dict[str, tuple[str, int]] = field(default_factory=dict)
+    temps: int = 0
+
+
+def _returns(node: ast.expr | None) -> str:
+    if node is None or (isinstance(node, ast.Constant) and node.value is None):
+        return 'None'
+    if isinstance(node, ast.Name) and node.id in ('float', 'int', 'bool'):
+        return node.id
+    if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name) and \
+            node.value.id == 'tuple' and isinstance(node.slice, ast.Tuple) and \
+            all(isinstance(e, ast.Name) and e.id == 'float' for e in node.slice.elts):
+        return f'tuple{len(node.slice.elts)}'
+    raise TranslationError(f'line {node.lineno}: return type {ast.unparse(node)}')
+
+
+def _struct(kind: str) -> str:
+    return f'sp_t{kind[5:]}'
+
+
+class _Translator:
+    def __init__(self, module: ModuleType, prefix: str) -> None:
+        self.module = module
+        self.prefix = prefix
+        self.tree = ast.parse(inspect.getsource(module))
+        self.functions: dict[str, _Function] = {}
+        self.constants: dict[str, float | int] = {}
+        self.tuples: set[int] = set()
+        for stmt in self.tree.body:
+            if isinstance(stmt, ast.FunctionDef):
+                params = []
+                for a in stmt.args.args:
+                    if not (isinstance(a.annotation, ast.Name) and a.annotation.id in _C_TYPES):
+                        raise TranslationError(f'line {stmt.lineno}: parameter {a.arg} of '
+                                               f'{stmt.name} needs a subset type')
+                    params.append((a.arg, a.annotation.id))
+                returns = _returns(stmt.returns)
+                if returns.startswith('tuple'):
+                    self.tuples.add(int(returns[5:]))
+                self.functions[stmt.name] = _Function(stmt.name, params, returns, stmt)
+        for name in dir(module):
+            value = getattr(module, name)
+            if name.isupper() and type(value) in (float, int):
+                self.constants[name] = value
+
+    # ------------------------------------------------------------------ expressions
+    def fail(self, node: ast.AST, what: str) -> TranslationError:
+        return TranslationError(f'line {getattr(node, "lineno", "?")}: {what}: '
+                                f'{ast.unparse(node) if isinstance(node, ast.AST) else node}')
+
+    def expr(self, node: ast.expr, scope: _Scope) -> tuple[str, str]:
+        """(C text, type) of an expression."""
+        if isinstance(node, ast.Constant):
+            if type(node.value) is bool:
+                return ('1' if node.value else '0'), 'bool'
+            if type(node.value) is float:
+                text = repr(node.value)
+                if 'inf' in text or 'nan' in text:
+                    raise self.fail(node, 'a non-finite constant')
+                return text, 'float'
+            if type(node.value) is int:
+                return f'{node.value}LL', 'int'
+            raise self.fail(node, 'a constant')
+        if isinstance(node, ast.Name):
+            if node.id in scope.types:
+                return node.id, scope.types[node.id]
+            if node.id in self.constants:
+                value = self.constants[node.id]
+                return (repr(value), 'float') if type(value) is float else \
+                    (f'{value}LL', 'int')
+            raise self.fail(node, 'an unknown name')
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and \
+                node.value.id == 'math' and node.attr in ('pi', 'inf'):
+            return ('3.141592653589793' if node.attr == 'pi' else 'INFINITY'), 'float'
+        if isinstance(node, ast.UnaryOp):
+            text, kind = self.expr(node.operand, scope)
+            if isinstance(node.op, ast.USub) and kind in ('float', 'int'):
+                return f'(-{text})', kind
+            if isinstance(node.op, ast.Not) and kind == 'bool':
+                return f'(!{text})', 'bool'
+            raise self.fail(node, 'a unary operation')
+        if isinstance(node, ast.BinOp):
+            return self.binary(node, scope)
+        if isinstance(node, ast.BoolOp):
+            parts = [self.expr(v, scope) for v in node.values]
+            if any(k != 'bool' for _, k in parts):
+                raise self.fail(node, '"and"/"or" of non-bools')
+            op = ' && ' if isinstance(node.op, ast.And) else ' || '
+            return '(' + op.join(t for t, _ in parts) + ')', 'bool'
+        if isinstance(node, ast.Compare):
+            terms, left = [], node.left
+            for cmp, right in zip(node.ops, node.comparators):
+                c_op = _COMPARE.get(type(cmp))
+                if c_op is None:
+                    raise self.fail(node, 'a comparison')
+                (a, ka), (b, kb) = self.expr(left, scope), self.expr(right, scope)
+                if 'float' not in (ka, kb) and ka != kb:
+                    raise self.fail(node, 'a comparison of different types')
+                terms.append(f'({a} {c_op} {b})')
+                left = right
+            return ('(' + ' && '.join(terms) + ')' if len(terms) > 1 else terms[0]), 'bool'
+        if isinstance(node, ast.IfExp):
+            test, kt = self.expr(node.test, scope)
+            (a, ka), (b, kb) = self.expr(node.body, scope), self.expr(node.orelse, scope)
+            if kt != 'bool' or ka != kb:
+                raise self.fail(node, 'a conditional expression (bool test, same types)')
+            return f'({test} ? {a} : {b})', ka
+        if isinstance(node, ast.Subscript):
+            base, kind = self.expr(node.value, scope)
+            index, ki = self.expr(node.slice, scope)
+            if kind not in ('Vec', 'Out') or ki != 'int':
+                raise self.fail(node, 'an index (of a Vec/Out, by an int)')
+            if isinstance(node.slice, ast.UnaryOp):
+                raise self.fail(node, 'a negative index')
+            return f'{base}[{index}]', 'float'
+        if isinstance(node, ast.Call):
+            return self.call(node, scope)
+        raise self.fail(node, 'an expression outside the kernel subset')
+
+    def binary(self, node: ast.BinOp, scope: _Scope) -> tuple[str, str]:
+        (a, ka), (b, kb) = self.expr(node.left, scope), self.expr(node.right, scope)
+        if ka not in ('float', 'int') or kb not in ('float', 'int'):
+            raise self.fail(node, 'arithmetic on non-numbers')
+        kind = 'int' if ka == kb == 'int' else 'float'
+        op = _BINARY.get(type(node.op))
+        if op is not None:
+            return f'({a} {op} {b})', kind
+        if isinstance(node.op, ast.Div):
+            if kind == 'int':
+                return f'sp_int_div({a}, {b}, fail)', 'float'
+            return f'sp_div({self.as_float(a, ka)}, {self.as_float(b, kb)}, fail)', 'float'
+        if isinstance(node.op, ast.Mod) and kind == 'int':
+            return f'sp_imod({a}, {b}, fail)', 'int'
+        if isinstance(node.op, ast.Pow) and kind == 'float':
+            return f'sp_pow({self.as_float(a, ka)}, {self.as_float(b, kb)}, fail)', 'float'
+        raise self.fail(node, 'an arithmetic operation')
+
+    @staticmethod
+    def as_float(text: str, kind: str) -> str:
+        return text if kind == 'float' else f'((double){text})'
+
+    def call(self, node: ast.Call, scope: _Scope) -> tuple[str, str]:
+        if node.keywords:
+            raise self.fail(node, 'keyword arguments')
+        func = node.func
+        if isinstance(func, ast.Attribute) and isinstance(func.value, ast.Name) and \
+                func.value.id == 'math' and func.attr in _MATH:
+            template, kind = _MATH[func.attr]
+            values = [self.expr(a, scope) for a in node.args]
+            if any(k != 'float' for _, k in values):
+                raise self.fail(node, f'math.{func.attr} of a non-float')
+            return template.format(*(t for t, _ in values)), kind
+        if not isinstance(func, ast.Name):
+            raise self.fail(node, 'a call')
+        name = func.id
+        if name in ('min', 'max') and len(node.args) == 2:
+            (a, ka), (b, kb) = (self.expr(x, scope) for x in node.args)
+            if ka != kb or ka not in ('float', 'int'):
+                raise self.fail(node, f'{name} of two numbers of one type')
+            helper = f'sp_{name}' if ka == 'float' else f'sp_i{name}'
+            return f'{helper}({a}, {b})', ka
+        if name == 'abs' and len(node.args) == 1:
+            text, kind = self.expr(node.args[0], scope)
+            if kind == 'float':
+                return f'fabs({text})', 'float'
+            if kind == 'int':
+                return f'llabs({text})', 'int'
+        if name == 'float' and len(node.args) == 1:
+            text, kind = self.expr(node.args[0], scope)
+            if kind in ('float', 'int'):
+                return self.as_float(text, kind), 'float'
+        if name == 'int' and len(node.args) == 1:
+            text, kind = self.expr(node.args[0], scope)
+            if kind == 'float':
+                return f'sp_int({text}, fail)', 'int'
+            if kind == 'int':
+                return text, 'int'
+        target = self.functions.get(name)
+        if target is None:
+            raise self.fail(node, 'a call of a function outside the module')
+        if len(node.args) != len(target.params):
+            raise self.fail(node, 'the wrong number of arguments')
+        args: list[str] = []
+        for arg, (pname, ptype) in zip(node.args, target.params):
+            if ptype == 'Vec' and isinstance(arg, ast.Tuple):
+                items = [self.expr(e, scope) for e in arg.elts]
+                if any(k not in ('float', 'int') for _, k in items):
+                    raise self.fail(arg, 'a tuple of non-numbers')
+                args.append('(const double[]){' + ', '.join(self.as_float(t, k)
+                                                            for t, k in items) + '}')
+                continue
+            text, kind = self.expr(arg, scope)
+            if ptype == 'Vec' and kind in ('Vec', 'Out') or ptype == 'Out' and kind == 'Out' \
+                    or ptype == kind:
+                args.append(text)
+            elif ptype == 'float' and kind == 'int':
+                args.append(self.as_float(text, kind))
+            else:
+                raise self.fail(arg, f'a {kind} passed for {pname}: {ptype}')
+        args.append('fail')
+        return f'{self.prefix}{name}({", ".join(args)})', target.returns
+
+    # ------------------------------------------------------------------ statements
+    def declare(self, name: str, kind: str, scope: _Scope, node: ast.AST) -> None:
+        known = scope.types.get(name)
+        if known is None:
+            scope.types[name] = kind
+        elif known != kind:
+            raise self.fail(node, f'{name} was {known}, now {kind}')
+
+    def checked(self, lines: list[str], text: str, indent: str, scope: _Scope) -> None:
+        """``lines`` += the statement ``text``, and a return if it set *fail."""
+        lines.append(f'{indent}{text}')
+        if _FALLIBLE.search(text):
+            lines.append(f'{indent}if (*fail) return{self.zero(scope)};')
+
+    def zero(self, scope: _Scope) -> str:
+        kind = scope.function.returns
+        if kind == 'None':
+            return ''
+        if kind.startswith('tuple'):
+            return f' ({_struct(kind)}){{{{0}}}}'
+        return ' 0'
+
+    def assign_value(self, name: str, value: ast.expr, scope: _Scope, indent: str,
+                     lines: list[str], node: ast.AST) -> None:
+        if isinstance(value, ast.BinOp) and isinstance(value.op, ast.Mult) and \
+                isinstance(value.left, ast.List) and len(value.left.elts) == 1:
+            size, ks = self.expr(value.right, scope)
+            zero = value.left.elts[0]
+            if not (isinstance(zero, ast.Constant) and zero.value == 0.0 and
+                    type(zero.value) is float) or ks != 'int' or name in scope.types:
+                raise self.fail(node, 'a local array (name = [0.0] * N, N constant)')
+            scope.types[name] = 'Out'
+            scope.arrays[name] = ('double', 0)
+            lines.append(f'{indent}double {name}[{size}] = {{0}};')
+            return
+        text, kind = self.expr(value, scope)
+        if kind.startswith('tuple') or kind in ('Vec', 'Out', 'None'):
+            raise self.fail(node, f'a {kind} assigned to a name')
+        self.declare(name, kind, scope, node)
+        self.checked(lines, f'{name} = {text};', indent, scope)
+
+    def unpack(self, targets: list[ast.expr], value: ast.expr, scope: _Scope, indent: str,
+               lines: list[str], node: ast.AST) -> None:
+        names = []
+        for t in targets:
+            if not isinstance(t, ast.Name):
+                raise self.fail(node, 'unpacking into a non-name')
+            names.append(t.id)
+        if isinstance(value, ast.Tuple):
+            if len(value.elts) != len(names):
+                raise self.fail(node, 'unpacking the wrong number of values')
+            # Python evaluates the whole right side first: through temporaries.
+            items = [self.expr(e, scope) for e in value.elts]
+            temps = []
+            for text, kind in items:
+                scope.temps += 1
+                temp = f'tv_{scope.temps}'
+                temps.append(temp)
+                self.checked(lines, f'{_C_TYPES[kind]} {temp} = {text};', indent, scope)
+            for n, temp, (_, kind) in zip(names, temps, items):
+                self.declare(n, kind, scope, node)
+                lines.append(f'{indent}{n} = {temp};')
+            return
+        text, kind = self.expr(value, scope)
+        if kind in ('Vec', 'Out'):
+            for k, n in enumerate(names):
+                self.declare(n, 'float', scope, node)
+                lines.append(f'{indent}{n} = {text}[{k}];')
+            return
+        if kind.startswith('tuple') and int(kind[5:]) == len(names):
+            scope.temps += 1
+            temp = f'tr_{scope.temps}'
+            self.checked(lines, f'{_struct(kind)} {temp} = {text};', indent, scope)
+            for k, n in enumerate(names):
+                self.declare(n, 'float', scope, node)
+                lines.append(f'{indent}{n} = {temp}.v[{k}];')
+            return
+        raise self.fail(node, 'unpacking (a tuple, a Vec or a call returning a tuple)')
+
+    def test(self, node: ast.expr, scope: _Scope, indent: str, lines: list[str]) -> str:
+        """The C condition of ``node``; a fallible one is evaluated (and checked) first."""
+        text, kind = self.expr(node, scope)
+        if kind != 'bool':
+            raise self.fail(node, 'a condition that is not a bool')
+        if not _FALLIBLE.search(text):
+            return text
+        scope.temps += 1
+        temp = f'tc_{scope.temps}'
+        self.checked(lines, f'int {temp} = {text};', indent, scope)
+        return temp
+
+    def statements(self, body: list[ast.stmt], scope: _Scope, indent: str) -> list[str]:
+        lines: list[str] = []
+        for stmt in body:
+            if isinstance(stmt, ast.Expr) and isinstance(stmt.value, ast.Constant) and \
+                    isinstance(stmt.value.value, str):
+                continue   # a docstring
+            if isinstance(stmt, ast.Pass):
+                continue
+            if isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name) and \
+                    stmt.value is not None:
+                self.assign_value(stmt.target.id, stmt.value, scope, indent, lines, stmt)
+            elif isinstance(stmt, ast.Assign) and len(stmt.targets) == 1:
+                target = stmt.targets[0]
+                if isinstance(target, ast.Name):
+                    self.assign_value(target.id, stmt.value, scope, indent, lines, stmt)
+                elif isinstance(target, ast.Tuple):
+                    self.unpack(target.elts, stmt.value, scope, indent, lines, stmt)
+                elif isinstance(target, ast.Subscript):
+                    place, kind = self.expr(target, scope)
+                    if self.expr(target.value, scope)[1] != 'Out':
+                        raise self.fail(stmt, 'a write to a Vec (declare it Out)')
+                    text, kv = self.expr(stmt.value, scope)
+                    if kv not in ('float', 'int'):
+                        raise self.fail(stmt, 'a non-number stored')
+                    if _FALLIBLE.search(text):
+                        # Python raises before it stores: so does the C.
+                        scope.temps += 1
+                        temp = f'tv_{scope.temps}'
+                        self.checked(lines, f'double {temp} = {self.as_float(text, kv)};',
+                                     indent, scope)
+                        text, kv = temp, 'float'
+                    lines.append(f'{indent}{place} = {self.as_float(text, kv)};')
+                else:
+                    raise self.fail(stmt, 'an assignment target')
+            elif isinstance(stmt, ast.AugAssign) and type(stmt.op) in _BINARY:
+                value = ast.BinOp(left=stmt.target, op=stmt.op, right=stmt.value)
+                ast.copy_location(value, stmt)
+                copy = ast.Assign(targets=[stmt.target], value=value)
+                ast.copy_location(copy, stmt)
+                lines += self.statements([copy], scope, indent)
+            elif isinstance(stmt, ast.If):
+                cond = self.test(stmt.test, scope, indent, lines)
+                lines.append(f'{indent}if ({cond}) {{')
+                lines += self.statements(stmt.body, scope, indent + '    ')
+                if stmt.orelse:
+                    lines.append(f'{indent}}} else {{')
+                    lines += self.statements(stmt.orelse, scope, indent + '    ')
+                lines.append(f'{indent}}}')
+            elif isinstance(stmt, ast.While) and not stmt.orelse:
+                inner: list[str] = []
+                cond = self.test(stmt.test, scope, indent + '    ', inner)
+                lines.append(f'{indent}while (1) {{')
+                lines += inner
+                lines.append(f'{indent}    if (!({cond})) break;')
+                lines += self.statements(stmt.body, scope, indent + '    ')
+                lines.append(f'{indent}}}')
+            elif isinstance(stmt, ast.For) and isinstance(stmt.target, ast.Name) and \
+                    isinstance(stmt.iter, ast.Call) and isinstance(stmt.iter.func, ast.Name) \
+                    and stmt.iter.func.id == 'range' and 1 <= len(stmt.iter.args) <= 2 \
+                    and not stmt.orelse:
+                bounds = [self.expr(a, scope) for a in stmt.iter.args]
+                if any(k != 'int' for _, k in bounds) or \
+                        any(_FALLIBLE.search(t) for t, _ in bounds):
+                    raise self.fail(stmt, 'range() of plain ints')
+                start, stop = ('0LL', bounds[0][0]) if len(bounds) == 1 else \
+                    (bounds[0][0], bounds[1][0])
+                var = stmt.target.id
+                self.declare(var, 'int', scope, stmt)
+                scope.temps += 1
+                end = f'te_{scope.temps}'
+                lines.append(f'{indent}{{ long long {end} = {stop};')
+                lines.append(f'{indent}for ({var} = {start}; {var} < {end}; {var}++) {{')
+                lines += self.statements(stmt.body, scope, indent + '    ')
+                lines.append(f'{indent}}} }}')
+            elif isinstance(stmt, ast.Break):
+                lines.append(f'{indent}break;')
+            elif isinstance(stmt, ast.Continue):
+                lines.append(f'{indent}continue;')
+            elif isinstance(stmt, ast.Return):
+                lines += self.ret(stmt, scope, indent)
+            elif isinstance(stmt, ast.Expr) and isinstance(stmt.value, ast.Call):
+                text, _ = self.expr(stmt.value, scope)
+                self.checked(lines, f'(void){text};', indent, scope)
+            else:
+                raise self.fail(stmt, 'a statement outside the kernel subset')
+        return lines
+
+    def ret(self, stmt: ast.Return, scope: _Scope, indent: str) -> list[str]:
+        kind = scope.function.returns
+        lines: list[str] = []
+        if stmt.value is None:
+            if kind != 'None':
+                raise self.fail(stmt, 'a bare return')
+            return [f'{indent}return;']
+        if kind.startswith('tuple'):
+            if isinstance(stmt.value, ast.Tuple) and len(stmt.value.elts) == int(kind[5:]):
+                items = [self.expr(e, scope) for e in stmt.value.elts]
+                if any(k not in ('float', 'int') for _, k in items):
+                    raise self.fail(stmt, 'a tuple of non-numbers')
+                scope.temps += 1
+                temp = f'tr_{scope.temps}'
+                body = ', '.join(self.as_float(t, k) for t, k in items)
+                self.checked(lines, f'{_struct(kind)} {temp} = {{{{{body}}}}};', indent, scope)
+                return lines + [f'{indent}return {temp};']
+            text, got = self.expr(stmt.value, scope)
+            if got != kind:
+                raise self.fail(stmt, f'returning {got} from a {kind} function')
+            return [f'{indent}return {text};']
+        text, got = self.expr(stmt.value, scope)
+        if got != kind and not (kind == 'float' and got == 'int'):
+            raise self.fail(stmt, f'returning {got} from a {kind} function')
+        if kind == 'float':
+            text = self.as_float(text, got)
+        return [f'{indent}return {text};']
+
+    # ------------------------------------------------------------------ functions
+    def signature(self, f: _Function) -> str:
+        result = _struct(f.returns) if f.returns.startswith('tuple') else _C_TYPES[f.returns]
+        params = [f'{_C_TYPES[t]}{"" if t in ("Vec", "Out") else " "}{n}' for n, t in f.params]
+        return f'static {result} {self.prefix}{f.name}({", ".join(params + ["int *fail"])})'
+
+    def function(self, f: _Function) -> str:
+        scope = _Scope(f, {n: t for n, t in f.params})
+        body = self.statements(f.node.body, scope, '    ')
+        declared = [(n, t) for n, t in scope.types.items()
+                    if n not in dict(f.params) and n not in scope.arrays]
+        lines = [f'/* {f.name} (satphase/core/{self.module.__name__.rsplit(".", 1)[-1]}.py, '
+                 f'line {f.node.lineno}) */', self.signature(f), '{']
+        lines += [f'    {_C_TYPES[t]} {n} = 0;' for n, t in declared]
+        lines += body
+        if f.returns != 'None' and not (body and body[-1].lstrip().startswith('return')):
+            lines.append(f'    return{self.zero(scope)};   /* not reached */')
+        lines.append('}')
+        return '\n'.join(lines) + '\n'
+
+
+def translate_module(module: ModuleType, prefix: str = 'sr_',
+                     constants: Mapping[str, float | int] | None = None) -> str:
+    """C for every function of ``module`` (``static``, named ``prefix`` + the Python name,
+    each with a last parameter ``int *fail``), with the structs of their tuple results and
+    forward declarations first."""
+    tr = _Translator(module, prefix)
+    if constants:
+        tr.constants.update(constants)
+    parts = [f'typedef struct {{ double v[{n}]; }} sp_t{n};' for n in sorted(tr.tuples)]
+    parts += [tr.signature(f) + ';' for f in tr.functions.values()]
+    text = '\n'.join(parts) + '\n\n'
+    return text + '\n'.join(tr.function(f) for f in tr.functions.values())

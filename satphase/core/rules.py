@@ -1,0 +1,470 @@
+"""The estimator's rules, written once: run as they are by the Python reference, and
+translated to C (:mod:`satphase.core.ctranslate`) for the compiled kernel.
+
+Everything here is in the kernel subset of Python (see :mod:`satphase.core.ctranslate`):
+floats, ints and bools, ``Vec`` (read) and ``Out`` (written) sequences of floats, tuples of
+floats as results. The Python modules call these functions (:mod:`satphase.core.inertia`,
+:mod:`satphase.core.rotation`, :mod:`satphase.core.loops`, :mod:`satphase.core.gyrostat`,
+:mod:`satphase.core.rigid_body`, :mod:`satphase.core.integrator`); the hand-written
+binding of the compiled kernel (``core/_fastpath.h``) calls their translations, ``sr_<name>``.
+A change here changes both forms (a test checks that the committed C is a fresh
+translation).
+
+The loop record is a flat list of floats, ``L``, laid out as :data:`LOOP_LAYOUT` (the
+``L_*`` indices), so that the two forms hold it alike.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import MutableSequence, Sequence
+from typing import Final
+
+from satphase.core.constants import (DIAGONAL_SLACK, FROZEN_ORBIT_CHANGE, GAUGE_SWITCH, GROW_MAX,
+                                     MIN_REJECTABLE_STEP, PERIOD_STEP, SAFETY, SHRINK_MIN)
+
+__all__ = [
+    'LOOP_LAYOUT', 'L_N', 'NEEDS_ORBIT', 'NOT_DUE', 'NO_RETURN', 'Out', 'Vec', 'add_sample',
+    'add_step', 'advance', 'complete_elliptic_k', 'frozen_invariant', 'frozen_stale',
+    'next_step', 'omega_energy', 'quat_from_rotvec', 'quat_multiply', 'quat_normalize',
+    'quat_rotate', 'return_terms', 'rigid_body_period', 'sample_period', 'step_accepted',
+    'step_return', 'symmetric_eigenvalues', 'triangle_solid_angle',
+]
+
+#: A sequence of floats a rule reads (C: const double *).
+Vec = Sequence[float]
+#: A sequence of floats a rule writes (C: double *).
+Out = MutableSequence[float]
+
+# ------------------------------------------------------------------ the loop record
+#: The loop record's fields, in the order of the flat record (the L_* indices below).
+LOOP_LAYOUT: Final = (
+    'inverse_norm', 'norm', 'start_direction.0', 'start_direction.1', 'start_direction.2',
+    'start_momentum.0', 'start_momentum.1', 'start_momentum.2', 'regime_sign',
+    'gauge.0', 'gauge.1', 'gauge.2', 'solid', 'dynamic', 'energy_min', 'energy_max',
+    'max_gap2', 'last_g', 'internal_max', 'crossed', 'periods', 'period_time', 'period_step',
+    'sample_time', 'sample_momentum.0', 'sample_momentum.1', 'sample_momentum.2', 'speed',
+    'arc_length', 'bound_integral', 'bound_rate', 'inverse_smallest_max',
+    'separatrix_inverse_min', 'separatrix_inverse_max', 'excess', 'separatrix_inverse',
+    'has_crossing', 'crossing_time', 'crossing_energy', 'axes.0', 'axes.1', 'axes.2',
+    'flipped_1', 'flipped_3', 'reversals_1', 'reversals_3', 'frozen_period',
+    'frozen_fields.0', 'frozen_fields.1', 'frozen_fields.2', 'frozen_fields.3',
+    'frozen_fields.4', 'frozen_fields.5', 'frozen_fields.6', 'frozen_fields.7',
+    'frozen_fields.8', 'frozen_invariant', 'frozen_scale')
+L_INVERSE_NORM: Final = 0
+L_NORM: Final = 1
+L_START_DIRECTION: Final = 2
+L_START_MOMENTUM: Final = 5
+L_REGIME_SIGN: Final = 8
+L_GAUGE: Final = 9
+L_SOLID: Final = 12
+L_DYNAMIC: Final = 13
+L_ENERGY_MIN: Final = 14
+L_ENERGY_MAX: Final = 15
+L_MAX_GAP2: Final = 16
+L_LAST_G: Final = 17
+L_INTERNAL_MAX: Final = 18
+L_CROSSED: Final = 19
+L_PERIODS: Final = 20
+L_PERIOD_TIME: Final = 21
+L_PERIOD_STEP: Final = 22
+L_SAMPLE_TIME: Final = 23
+L_SAMPLE_MOMENTUM: Final = 24
+L_SPEED: Final = 27
+L_ARC_LENGTH: Final = 28
+L_BOUND_INTEGRAL: Final = 29
+L_BOUND_RATE: Final = 30
+L_INVERSE_SMALLEST_MAX: Final = 31
+L_SEPARATRIX_INVERSE_MIN: Final = 32
+L_SEPARATRIX_INVERSE_MAX: Final = 33
+L_EXCESS: Final = 34
+L_SEPARATRIX_INVERSE: Final = 35
+L_HAS_CROSSING: Final = 36
+L_CROSSING_TIME: Final = 37
+L_CROSSING_ENERGY: Final = 38
+L_AXES: Final = 39
+L_FLIPPED_1: Final = 42
+L_FLIPPED_3: Final = 43
+L_REVERSALS_1: Final = 44
+L_REVERSALS_3: Final = 45
+L_FROZEN_PERIOD: Final = 46
+L_FROZEN_FIELDS: Final = 47
+L_FROZEN_INVARIANT: Final = 56
+L_FROZEN_SCALE: Final = 57
+L_N: Final = 58
+
+#: sample_period's answers other than a period: not due yet; due, but the frozen orbit is
+#: to be evaluated (by the reference: satphase.core.gyrostat).
+NOT_DUE: Final = -1.0
+NEEDS_ORBIT: Final = -2.0
+#: step_return's answer when the loop does not return in the step (a return has g >= 0).
+NO_RETURN: Final = -1.0
+
+#: Diagonal entries of J (six entries) along body axis 0, 1, 2; the two axes after each.
+_DIAGONAL_0: Final = 0
+_DIAGONAL_1: Final = 3
+_DIAGONAL_2: Final = 5
+
+
+# ------------------------------------------------------------------ inertia
+def symmetric_eigenvalues(m: Vec) -> tuple[float, float, float]:
+    """Eigenvalues of a symmetric 3x3 matrix (six entries), ascending (trigonometric
+    closed form)."""
+    a, b, c, d, e, f = m[0], m[1], m[2], m[3], m[4], m[5]  # [[a b c] [b d e] [c e f]]
+    off = b * b + c * c + e * e
+    if off == 0.0:
+        # sorted((a, d, f)): stable; ties are equal values.
+        if d < a:
+            a, d = d, a
+        if f < d:
+            d, f = f, d
+            if d < a:
+                a, d = d, a
+        return a, d, f
+    q = (a + d + f) / 3.0
+    p2 = (a - q) ** 2.0 + (d - q) ** 2.0 + (f - q) ** 2.0 + 2.0 * off
+    p = math.sqrt(p2 / 6.0)
+    inv_p = 1.0 / p
+    ba, bd, bf = (a - q) * inv_p, (d - q) * inv_p, (f - q) * inv_p
+    bb, bc, be = b * inv_p, c * inv_p, e * inv_p
+    det_b = ba * (bd * bf - be * be) - bb * (bb * bf - be * bc) + bc * (bb * be - bd * bc)
+    r = max(-1.0, min(1.0, 0.5 * det_b))
+    phi = math.acos(r) / 3.0
+    largest = q + 2.0 * p * math.cos(phi)
+    smallest = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    middle = 3.0 * q - largest - smallest
+    return smallest, middle, largest
+
+
+# ------------------------------------------------------------------ rotation
+def quat_multiply(a: Vec, b: Vec) -> tuple[float, float, float, float]:
+    """Hamilton product a * b (apply b first, then a); quaternions (x, y, z, w)."""
+    ax, ay, az, aw = a[0], a[1], a[2], a[3]
+    bx, by, bz, bw = b[0], b[1], b[2], b[3]
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
+
+
+def quat_normalize(q: Vec) -> tuple[float, float, float, float]:
+    """q / |q| (w >= 0 is NOT enforced: continuity matters more)."""
+    x, y, z, w = q[0], q[1], q[2], q[3]
+    inv = 1.0 / math.sqrt(x * x + y * y + z * z + w * w)
+    return x * inv, y * inv, z * inv, w * inv
+
+
+def advance(attitude: Vec, u: Vec, spatial: Vec
+            ) -> tuple[float, float, float, float, float, float, float]:
+    """(attitude, Pi) after a step's increment ``u`` (a body rotation vector): R exp(hat u),
+    normalised, and Pi = R^T L for the spatial momentum L = ``spatial``."""
+    qx, qy, qz, qw = quat_from_rotvec(u)
+    rx, ry, rz, rw = quat_multiply(attitude, (qx, qy, qz, qw))
+    x, y, z, w = quat_normalize((rx, ry, rz, rw))
+    px, py, pz = quat_rotate((-x, -y, -z, w), spatial)
+    return x, y, z, w, px, py, pz
+
+
+def quat_rotate(q: Vec, v: Vec) -> tuple[float, float, float]:
+    """R v: body-reference vector to inertial."""
+    x, y, z, w = q[0], q[1], q[2], q[3]
+    vx, vy, vz = v[0], v[1], v[2]
+    # t = 2 q_vec x v; v' = v + w t + q_vec x t
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (vx + w * tx + (y * tz - z * ty),
+            vy + w * ty + (z * tx - x * tz),
+            vz + w * tz + (x * ty - y * tx))
+
+
+def quat_from_rotvec(u: Vec) -> tuple[float, float, float, float]:
+    """exp of a rotation vector u (axis * angle, rad) as a unit quaternion."""
+    ux, uy, uz = u[0], u[1], u[2]
+    angle2 = ux * ux + uy * uy + uz * uz
+    if angle2 < 1e-8:
+        # Taylor series of sin(a/2)/a and cos(a/2): error below 1e-20 here.
+        s = 0.5 - angle2 / 48.0 + angle2 * angle2 / 3840.0
+        c = 1.0 - angle2 / 8.0 + angle2 * angle2 / 384.0
+    else:
+        angle = math.sqrt(angle2)
+        s = math.sin(0.5 * angle) / angle
+        c = math.cos(0.5 * angle)
+    return ux * s, uy * s, uz * s, c
+
+
+def triangle_solid_angle(a: Vec, b: Vec, c: Vec) -> float:
+    """Signed solid angle (sr) of the geodesic triangle a -> b -> c of unit vectors.
+
+    Positive when a, b, c run counter-clockwise seen from outside the sphere
+    (Van Oosterom & Strackee, 1983).
+    """
+    triple = (a[0] * (b[1] * c[2] - b[2] * c[1]) + a[1] * (b[2] * c[0] - b[0] * c[2])
+              + a[2] * (b[0] * c[1] - b[1] * c[0]))
+    denominator = (1.0 + a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+                   + b[0] * c[0] + b[1] * c[1] + b[2] * c[2]
+                   + c[0] * a[0] + c[1] * a[1] + c[2] * a[2])
+    return 2.0 * math.atan2(triple, denominator)
+
+
+# ------------------------------------------------------------------ the body
+def omega_energy(f: Vec, p: Vec) -> tuple[float, float, float, float]:
+    """(omega_B = J Pi - v, E = 1/2 Pi . J Pi) for the (J six entries, v) fields ``f``
+    and Pi = ``p``."""
+    jpx = f[0] * p[0] + f[1] * p[1] + f[2] * p[2]
+    jpy = f[1] * p[0] + f[3] * p[1] + f[4] * p[2]
+    jpz = f[2] * p[0] + f[4] * p[1] + f[5] * p[2]
+    energy = 0.5 * (jpx * p[0] + jpy * p[1] + jpz * p[2])
+    return jpx - f[6], jpy - f[7], jpz - f[8], energy
+
+
+def complete_elliptic_k(m: float) -> float:
+    """K(m) = int_0^{pi/2} (1 - m sin^2 x)^(-1/2) dx for 0 <= m < 1 (inf at m >= 1), by the
+    arithmetic-geometric mean: K = pi / (2 AGM(1, sqrt(1 - m)))."""
+    if m >= 1.0:
+        return math.inf
+    a = 1.0
+    g = math.sqrt(1.0 - m)
+    # Quadratic convergence: 1 - m = 1e-300 still needs fewer than 12 rounds.
+    while a - g > 1e-15 * a:
+        a, g = 0.5 * (a + g), math.sqrt(a * g)
+    return 0.5 * math.pi / a
+
+
+def rigid_body_period(moments: Vec, norm2: float, energy: float) -> float:
+    """Period (s) of Pi of the rigid body with principal moments ``moments`` (ascending),
+    |L|^2 = ``norm2`` and energy E = ``energy`` (J); inf on the separatrix and at a
+    continuum of equilibria (Landau & Lifshitz section 37, docs/physics.md)."""
+    a, b, c = moments[0], moments[1], moments[2]
+    two_e = 2.0 * energy
+    if norm2 > two_e * b:          # about axis 3
+        spread = (c - b) * (norm2 - two_e * a)
+        k2_top = (b - a) * (two_e * c - norm2)
+    else:                          # about axis 1: indices 1 and 3 swapped
+        spread = (a - b) * (norm2 - two_e * c)
+        k2_top = (b - c) * (two_e * a - norm2)
+    if not spread > 0.0:
+        return math.inf
+    return 4.0 * complete_elliptic_k(max(0.0, k2_top / spread)) * math.sqrt(a * b * c / spread)
+
+
+def frozen_invariant(f: Vec, p: Vec) -> float:
+    """q = 1/2 Pi . J' Pi - Pi . v for the (J six entries, v) fields at Pi (J' the traceless
+    part of J)."""
+    mean = (f[0] + f[3] + f[5]) / 3.0
+    px, py, pz = p[0], p[1], p[2]
+    ax = (f[0] - mean) * px + f[1] * py + f[2] * pz
+    ay = f[1] * px + (f[3] - mean) * py + f[4] * pz
+    az = f[2] * px + f[4] * py + (f[5] - mean) * pz
+    return 0.5 * (px * ax + py * ay + pz * az) - (px * f[6] + py * f[7] + pz * f[8])
+
+
+def frozen_stale(reference: Vec, scale: float, invariant: float, f: Vec, p: Vec,
+                 norm: float) -> bool:
+    """Whether the frozen orbit evaluated at the fields ``reference`` (its ``scale`` and
+    ``invariant``) no longer describes Pi = ``p`` (|Pi| = ``norm``) under the fields ``f``:
+    the traceless part of J (times l^2), v (times l) or q has moved by more than
+    FROZEN_ORBIT_CHANGE of the scale."""
+    d0 = f[0] - reference[0]
+    d3 = f[3] - reference[3]
+    d5 = f[5] - reference[5]
+    mean = (d0 + d3 + d5) / 3.0
+    d0 = d0 - mean
+    d3 = d3 - mean
+    d5 = d5 - mean
+    d1 = f[1] - reference[1]
+    d2 = f[2] - reference[2]
+    d4 = f[4] - reference[4]
+    dvx = f[6] - reference[6]
+    dvy = f[7] - reference[7]
+    dvz = f[8] - reference[8]
+    limit = FROZEN_ORBIT_CHANGE * scale
+    l2 = norm * norm
+    shape = (d0 * d0 + d3 * d3 + d5 * d5 + 2.0 * (d1 * d1 + d2 * d2 + d4 * d4)) * (l2 * l2)
+    drive = (dvx * dvx + dvy * dvy + dvz * dvz) * l2
+    moved = abs(frozen_invariant(f, p) - invariant)
+    return not (shape <= limit * limit and drive <= limit * limit and moved <= limit)
+
+
+# ------------------------------------------------------------------ step-size control
+def step_accepted(h: float, error: float, tolerance: float) -> bool:
+    """Whether a step of size ``h`` with ``error`` is accepted."""
+    return not (error > tolerance and h > MIN_REJECTABLE_STEP)
+
+
+def next_step(h: float, error: float, tolerance: float, exponent: float,
+              accepted: bool) -> float:
+    """Size of the next try after a step of size ``h`` with ``error`` (``exponent``: the
+    tableau's 1 / (error order + 1))."""
+    factor = SAFETY * (tolerance / error) ** exponent if error > 0.0 else GROW_MAX
+    if not accepted:
+        return h * max(SHRINK_MIN, factor)
+    return h * min(GROW_MAX, max(SHRINK_MIN, factor))
+
+
+# ------------------------------------------------------------------ a loop's return
+def return_terms(start: Vec, inv: float, f: Vec, p: Vec) -> tuple[float, float, float]:
+    """(|Pi - Pi1|^2, (Pi - Pi1) . Pi', |Pi'|^2 / |L|^2) at Pi = ``p`` under the fields
+    ``f``, for the loop that started at Pi1 = ``start`` (``inv`` = 1 / |L|; the last term is
+    scaled: |Pi'|^2 itself may reach 1e300 with the extreme magnitudes accepted)."""
+    px, py, pz = p[0], p[1], p[2]
+    wx = f[0] * px + f[1] * py + f[2] * pz - f[6]
+    wy = f[1] * px + f[3] * py + f[4] * pz - f[7]
+    wz = f[2] * px + f[4] * py + f[5] * pz - f[8]
+    dx = px - start[0]
+    dy = py - start[1]
+    dz = pz - start[2]
+    # Pi' = Pi x omega
+    rx = py * wz - pz * wy
+    ry = pz * wx - px * wz
+    rz = px * wy - py * wx
+    sx = rx * inv
+    sy = ry * inv
+    sz = rz * inv
+    return dx * dx + dy * dy + dz * dz, dx * rx + dy * ry + dz * rz, sx * sx + sy * sy + sz * sz
+
+
+def step_return(L: Vec, f: Vec, p: Vec, closure_fraction: float) -> float:
+    """g at the end of a step (Pi = ``p``, fields ``f``) if the loop of the record ``L``
+    returns inside the step, else NO_RETURN.
+
+    A return: g (the return function) rises through zero (a local minimum of |Pi - Pi1|)
+    where the gap is below ``closure_fraction`` of the largest excursion so far.
+    """
+    if L[L_LAST_G] >= 0.0:
+        return NO_RETURN
+    gap2, g_end, scaled_speed2 = return_terms(
+        (L[L_START_MOMENTUM], L[L_START_MOMENTUM + 1], L[L_START_MOMENTUM + 2]),
+        L[L_INVERSE_NORM], f, p)
+    if g_end < 0.0 or gap2 >= closure_fraction ** 2.0 * L[L_MAX_GAP2]:
+        return NO_RETURN
+    return g_end
+
+
+def add_step(L: Out, dynamic: float, solid: float, energy: float, f: Vec, p: Vec,
+             duration: float) -> bool:
+    """Add a committed step of ``duration`` s to the loop record ``L``: its quadratures,
+    and its end (Pi = ``p``, energy, fields ``f``). Returns True if the gauge moved (the
+    Dirac string came near)."""
+    L[L_DYNAMIC] = L[L_DYNAMIC] + dynamic
+    L[L_SOLID] = L[L_SOLID] + solid
+    L[L_ENERGY_MIN] = min(L[L_ENERGY_MIN], energy)
+    L[L_ENERGY_MAX] = max(L[L_ENERGY_MAX], energy)
+    inv = L[L_INVERSE_NORM]
+    dx, dy, dz = p[0] * inv, p[1] * inv, p[2] * inv
+    switched = (1.0 + L[L_GAUGE] * dx + L[L_GAUGE + 1] * dy + L[L_GAUGE + 2] * dz
+                < GAUGE_SWITCH)
+    if switched:
+        # Move the Dirac string: S_m = S_n - Omega(n, p_start, p_now) for m = p_now.
+        L[L_SOLID] = L[L_SOLID] - triangle_solid_angle(
+            (L[L_GAUGE], L[L_GAUGE + 1], L[L_GAUGE + 2]),
+            (L[L_START_DIRECTION], L[L_START_DIRECTION + 1], L[L_START_DIRECTION + 2]),
+            (dx, dy, dz))
+        L[L_GAUGE] = dx
+        L[L_GAUGE + 1] = dy
+        L[L_GAUGE + 2] = dz
+    gap2, g, scaled_speed2 = return_terms(
+        (L[L_START_MOMENTUM], L[L_START_MOMENTUM + 1], L[L_START_MOMENTUM + 2]), inv, f, p)
+    L[L_MAX_GAP2] = max(L[L_MAX_GAP2], gap2)
+    L[L_LAST_G] = g
+    speed = math.sqrt(scaled_speed2) * L[L_NORM]
+    L[L_ARC_LENGTH] = L[L_ARC_LENGTH] + 0.5 * duration * (L[L_SPEED] + speed)
+    L[L_SPEED] = speed
+    return switched
+
+
+# ------------------------------------------------------------------ a loop's samples
+def sample_period(L: Out, time: float, p: Vec, energy: float, f: Vec, moments: Vec,
+                  internal_norm: float, internal_zero: float) -> float:
+    """The watchdog's period (s) at a sample (time ``time``, Pi = ``p``, E = ``energy``,
+    fields ``f``, principal ``moments``, |L_o| = ``internal_norm``) if one is due (a
+    hundredth of the last period has passed), else NOT_DUE; NEEDS_ORBIT for a gyrostat
+    (|L_o| > ``internal_zero``) whose frozen orbit is stale or not evaluated."""
+    if not time - L[L_PERIOD_TIME] >= L[L_PERIOD_STEP]:
+        return NOT_DUE
+    norm = L[L_NORM]
+    if internal_norm <= internal_zero:
+        return rigid_body_period(moments, norm * norm, energy)
+    if not L[L_FROZEN_PERIOD] > 0.0 or frozen_stale(
+            (L[L_FROZEN_FIELDS], L[L_FROZEN_FIELDS + 1], L[L_FROZEN_FIELDS + 2],
+             L[L_FROZEN_FIELDS + 3], L[L_FROZEN_FIELDS + 4], L[L_FROZEN_FIELDS + 5],
+             L[L_FROZEN_FIELDS + 6], L[L_FROZEN_FIELDS + 7], L[L_FROZEN_FIELDS + 8]),
+            L[L_FROZEN_SCALE], L[L_FROZEN_INVARIANT], f, p, norm):
+        return NEEDS_ORBIT
+    return L[L_FROZEN_PERIOD]
+
+
+def add_sample(L: Out, time: float, p: Vec, energy: float, f: Vec, moments: Vec,
+               separatrix_inverse: float, internal_norm: float, internal_zero: float,
+               period: float) -> None:
+    """Note the state at a telemetry sample in the loop record ``L`` (time ``time``,
+    Pi = ``p``, E = ``energy``; the sample's fields ``f``, principal ``moments``, 1/I2 and
+    |L_o|): its |L_o|, its side of the separatrix, the watchdog's period count (``period``:
+    sample_period's, or NOT_DUE), the arc-length bound and the paper's conditions."""
+    if internal_norm > L[L_INTERNAL_MAX]:
+        L[L_INTERNAL_MAX] = internal_norm
+    norm = L[L_NORM]
+    # The same arithmetic as regime_sign: E > l^2 / (2 I2) exactly when excess > 0.
+    excess = energy - 0.5 * norm * norm * separatrix_inverse
+    above = excess > 0.0
+    # A gyrostat's side of its separatrix is judged by its frozen orbit (the reference).
+    rigid = internal_norm <= internal_zero
+    if rigid and above != (L[L_REGIME_SIGN] > 0.0):
+        L[L_CROSSED] = 1.0
+    elapsed = time - L[L_SAMPLE_TIME]
+    if period != NOT_DUE:
+        # The period once per hundredth of a period, not per sample: a watchdog's accuracy.
+        L[L_PERIODS] = L[L_PERIODS] + (time - L[L_PERIOD_TIME]) / period
+        L[L_PERIOD_TIME] = time
+        L[L_PERIOD_STEP] = PERIOD_STEP * period if period < math.inf else 0.0
+    inverse_smallest = 1.0 / moments[0]
+    rate = (norm + internal_norm) / moments[0]   # the paper's speed bound's rate
+    L[L_BOUND_INTEGRAL] = L[L_BOUND_INTEGRAL] + elapsed * (
+        rate if rate > L[L_BOUND_RATE] else L[L_BOUND_RATE])
+    L[L_BOUND_RATE] = rate
+    if inverse_smallest > L[L_INVERSE_SMALLEST_MAX]:
+        L[L_INVERSE_SMALLEST_MAX] = inverse_smallest
+    if separatrix_inverse < L[L_SEPARATRIX_INVERSE_MIN]:
+        L[L_SEPARATRIX_INVERSE_MIN] = separatrix_inverse
+    elif separatrix_inverse > L[L_SEPARATRIX_INVERSE_MAX]:
+        L[L_SEPARATRIX_INVERSE_MAX] = separatrix_inverse
+    last = L[L_EXCESS]
+    if rigid and above != (last > 0.0) and L[L_HAS_CROSSING] == 0.0:
+        weight = last / (last - excess)
+        L[L_HAS_CROSSING] = 1.0
+        L[L_CROSSING_TIME] = L[L_SAMPLE_TIME] + weight * elapsed
+        previous = L[L_SEPARATRIX_INVERSE]
+        L[L_CROSSING_ENERGY] = 0.5 * norm * norm * (
+            previous + weight * (separatrix_inverse - previous))
+    L[L_EXCESS] = excess
+    L[L_SEPARATRIX_INVERSE] = separatrix_inverse
+    if L[L_AXES] >= 0.0:
+        i1, i2, i3 = int(L[L_AXES]), int(L[L_AXES + 1]), int(L[L_AXES + 2])
+        d1 = f[_diagonal(i1)]
+        if abs(f[1]) + abs(f[2]) + abs(f[4]) > DIAGONAL_SLACK * d1 or \
+                not d1 > f[_diagonal(i2)] > f[_diagonal(i3)]:
+            L[L_AXES] = -1.0   # no longer the paper's case in the same axes
+            L[L_AXES + 1] = -1.0
+            L[L_AXES + 2] = -1.0
+        else:
+            if (L[L_SAMPLE_MOMENTUM + i1] > 0.0) != (p[i1] > 0.0):
+                L[L_FLIPPED_1] = 1.0
+            if (L[L_SAMPLE_MOMENTUM + i3] > 0.0) != (p[i3] > 0.0):
+                L[L_FLIPPED_3] = 1.0
+            # The turn about e_k: (Pi_before x Pi) . e_k; angulos gives its sign as
+            # -sign(Pi_i1) about e_i1 and +sign(Pi_i3) about e_i3 (I1 < I2 < I3).
+            j, k = (i1 + 1) % 3, (i1 + 2) % 3
+            if (L[L_SAMPLE_MOMENTUM + j] * p[k] - L[L_SAMPLE_MOMENTUM + k] * p[j]) * p[i1] > 0.0:
+                L[L_REVERSALS_1] = L[L_REVERSALS_1] + 1.0
+            j, k = (i3 + 1) % 3, (i3 + 2) % 3
+            if (L[L_SAMPLE_MOMENTUM + j] * p[k] - L[L_SAMPLE_MOMENTUM + k] * p[j]) * p[i3] < 0.0:
+                L[L_REVERSALS_3] = L[L_REVERSALS_3] + 1.0
+    L[L_SAMPLE_MOMENTUM] = p[0]
+    L[L_SAMPLE_MOMENTUM + 1] = p[1]
+    L[L_SAMPLE_MOMENTUM + 2] = p[2]
+    L[L_SAMPLE_TIME] = time
+
+
+def _diagonal(axis: int) -> int:
+    """Index of J's diagonal entry along body ``axis`` in its six entries."""
+    return _DIAGONAL_0 if axis == 0 else (_DIAGONAL_1 if axis == 1 else _DIAGONAL_2)
