@@ -14,7 +14,7 @@ which the formula with r_i = x_i - c and r_i' = x_i' - c' accounts for).
 
 from __future__ import annotations
 
-from typing import Sequence, TypedDict, Unpack
+from typing import Sequence, TypedDict, Unpack, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from satphase.core.types import Inertia6, TelemetrySample, Vector3
 
 __all__ = [
-    'BaseBody', 'inertia6', 'parts_telemetry', 'samples_from_parts',
+    'BaseBody', 'inertia6', 'inertia6_rows', 'parts_telemetry', 'samples_from_parts',
     'velocities_from_positions',
 ]
 
@@ -88,11 +88,24 @@ def parts_telemetry(masses: Sequence[float], positions: NDArray[np.float64],
     return inertia, internal
 
 
+#: The (row, column) of each of (ixx, ixy, ixz, iyy, iyz, izz) in a 3x3 inertia matrix.
+_INERTIA6_ROWS, _INERTIA6_COLUMNS = (0, 0, 0, 1, 1, 2), (0, 1, 2, 1, 2, 2)
+
+
+def inertia6_rows(matrices: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(ixx, ixy, ixz, iyy, iyz, izz) of each of the 3x3 matrices ``matrices`` (..., 3, 3),
+    symmetrised: shape (..., 6)."""
+    m = np.asarray(matrices, float)
+    rows: NDArray[np.float64] = (0.5 * (m + np.swapaxes(m, -1, -2)))[
+        ..., _INERTIA6_ROWS, _INERTIA6_COLUMNS]
+    return rows
+
+
 def inertia6(matrix: NDArray[np.float64]) -> Inertia6:
-    """(ixx, ixy, ixz, iyy, iyz, izz) of a 3x3 matrix (symmetrised)."""
-    m = 0.5 * (np.asarray(matrix, float) + np.asarray(matrix, float).T)
-    return (float(m[0, 0]), float(m[0, 1]), float(m[0, 2]), float(m[1, 1]), float(m[1, 2]),
-            float(m[2, 2]))
+    """(ixx, ixy, ixz, iyy, iyz, izz) of a 3x3 matrix (symmetrised): :func:`inertia6_rows`
+    of one matrix."""
+    # Six entries by construction.
+    return cast(Inertia6, tuple(inertia6_rows(matrix).tolist()))
 
 
 def velocities_from_positions(times: NDArray[np.float64], positions: NDArray[np.float64]

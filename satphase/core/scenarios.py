@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import islice
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence, cast
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import integrate, optimize
 
-from satphase.core.parts import inertia6, parts_telemetry
+from satphase.core.parts import inertia6, inertia6_rows, parts_telemetry
 from satphase.core.rigid_body import RigidBodyOrbit
 from satphase.core.rotation import quat_from_rotvec, quat_multiply, quat_normalize, wrap_angle
 from satphase.core.types import Inertia6, Quaternion, StateOutput, TelemetrySample, Vector3
@@ -36,9 +37,10 @@ __all__ = [
     'AntennaAxis1Scenario', 'AntennaAxis3Scenario', 'AxisymmetricExpansionScenario',
     'DEFAULT_SCENARIO', 'ExactLoop', 'MovingMassScenario', 'RigidScenario', 'RotorScenario',
     'SAMPLE_BLOCK', 'SCENARIO_NAMES', 'SIMULATION_EPOCH_NS', 'Scenario',
-    'SeparatrixCrossingScenario', 'StoppedDeformation', 'TRUTH_PROGRESS_STEPS',
-    'VibrationalScenario', 'make_scenario', 'measured_attitude_blocks', 'measured_attitudes',
-    'sample_count', 'sample_stamps', 'scenario_class', 'scenario_settings',
+    'SeparatrixCrossingScenario', 'StoppedDeformation', 'TRUTH_PROGRESS_STEPS', 'TruthBlock',
+    'VibrationalScenario', 'last_sample_stamp', 'make_scenario', 'measured_attitude_blocks',
+    'measured_attitudes', 'sample_count', 'sample_stamp_array', 'sample_stamps',
+    'scenario_class', 'scenario_settings', 'unit_quaternions',
 ]
 
 #: A realistic epoch for simulated stamps (2026-01-01T00:00:00Z), ns.
@@ -74,10 +76,45 @@ def sample_count(duration: float, rate: float, what: str = '') -> int:
     return int(math.floor(duration * rate + 1e-9)) + 1
 
 
-def sample_stamps(count: int, rate: float, start_ns: int, first: int = 0) -> Iterator[int]:
+def sample_stamp_array(count: int, rate: float, start_ns: int, first: int = 0
+                       ) -> NDArray[np.int64]:
     """Stamps ``first`` .. ``count - 1`` of a run at ``rate`` Hz from ``start_ns``: exact
-    integer ns, ``start_ns + round(k * 1e9 / rate)``."""
-    return (start_ns + round(k * 1e9 / rate) for k in range(first, count))
+    integer ns, ``start_ns + round(k * 1e9 / rate)`` (rounded half to even, as ``round``)."""
+    offsets = np.rint(np.arange(first, count, dtype=np.int64).astype(np.float64) * 1e9 / rate)
+    stamps: NDArray[np.int64] = start_ns + offsets.astype(np.int64)
+    return stamps
+
+
+def sample_stamps(count: int, rate: float, start_ns: int, first: int = 0) -> Iterator[int]:
+    """:func:`sample_stamp_array`'s stamps one at a time, made :data:`SAMPLE_BLOCK` at a time
+    (memory flat in ``count``)."""
+    for low in range(first, count, SAMPLE_BLOCK):
+        yield from sample_stamp_array(min(count, low + SAMPLE_BLOCK), rate, start_ns,
+                                      low).tolist()
+
+
+def last_sample_stamp(count: int, rate: float, start_ns: int) -> int:
+    """The stamp of the last of ``count`` samples (see :func:`sample_stamp_array`)."""
+    return int(sample_stamp_array(count, rate, start_ns, count - 1)[0])
+
+
+def unit_quaternions(quaternions: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rows (..., 4) divided by their norm (numpy's ``dot`` and root, as ``np.linalg.norm``
+    of each row)."""
+    units: NDArray[np.float64] = quaternions / np.sqrt(
+        np.vecdot(quaternions, quaternions))[..., None]
+    return units
+
+
+@dataclass(frozen=True)
+class TruthBlock:
+    """The truth at consecutive stamps (those of one or more integration steps): ``stamps``
+    (int64 ns), ``times`` (s since the first stamp) and ``states``, rows of the integrated
+    (q, Pi) (q not normalised: :func:`unit_quaternions`)."""
+
+    stamps: NDArray[np.int64]
+    times: NDArray[np.float64]
+    states: NDArray[np.float64]
 
 
 def _smoothstep(t: NDArray[np.float64], center: float, width: float) -> NDArray[np.float64]:
@@ -173,17 +210,23 @@ class Scenario:
     def sample_blocks(self, duration: float, rate: float, start_ns: int = SIMULATION_EPOCH_NS,
                       block: int = SAMPLE_BLOCK) -> Iterator[list[TelemetrySample]]:
         """:meth:`sample`'s samples, ``block`` at a time (memory flat in the duration)."""
+        for stamps, inertia, internal in self.sample_arrays(duration, rate, start_ns, block):
+            # Six and three columns by construction.
+            yield [TelemetrySample(stamp, cast(Inertia6, tuple(i6)), cast(Vector3, tuple(lo)))
+                   for stamp, i6, lo in zip(stamps.tolist(), inertia.tolist(),
+                                            internal.tolist())]
+
+    def sample_arrays(self, duration: float, rate: float, start_ns: int = SIMULATION_EPOCH_NS,
+                      block: int = SAMPLE_BLOCK
+                      ) -> Iterator[tuple[NDArray[np.int64], NDArray[np.float64],
+                                          NDArray[np.float64]]]:
+        """:meth:`sample_blocks` as arrays: per block its stamps (int64 ns), the inertia6 rows
+        (N, 6) and L_o (N, 3)."""
         count = sample_count(duration, rate)
         for first in range(0, count, block):
-            offsets = [stamp - start_ns for stamp in
-                       sample_stamps(min(count, first + block), rate, start_ns, first)]
-            times = np.array(offsets, dtype=float) * 1e-9
-            inertia = self.inertia(times)
-            internal = self.internal_momentum(times)
-            yield [TelemetrySample(start_ns + off, inertia6(inertia[k]),
-                                   (float(internal[k, 0]), float(internal[k, 1]),
-                                    float(internal[k, 2])))
-                   for k, off in enumerate(offsets)]
+            stamps = sample_stamp_array(min(count, first + block), rate, start_ns, first)
+            times = (stamps - start_ns).astype(np.float64) * 1e-9
+            yield stamps, inertia6_rows(self.inertia(times)), self.internal_momentum(times)
 
     def initial_momentum(self) -> NDArray[np.float64]:
         """Pi(0) = I(0) omega0 + L_o(0), body frame."""
@@ -208,103 +251,249 @@ class Scenario:
     def truth_blocks(self, stamps_ns: Iterable[int], last_ns: int, rtol: float = 2.5e-14,
                      progress: Callable[[float], None] | None = None
                      ) -> Iterator[list[StateOutput]]:
-        """:meth:`truth` one integration step at a time (the same states; memory flat in
-        the number of stamps): ``stamps_ns`` ascending, from t0 to ``last_ns``, may be an
-        iterator. scipy's DOP853 stepped as ``solve_ivp`` steps it with ``t_eval``: each
-        step's stamps from its dense output."""
+        """:meth:`truth` a block at a time (the same states; memory flat in the number of
+        stamps): :meth:`truth_arrays` as StateOutputs."""
+        for block in self.truth_arrays(stamps_ns, last_ns, rtol, progress):
+            yield self._states(block)
+
+    def truth_arrays(self, stamps_ns: Iterable[int], last_ns: int, rtol: float = 2.5e-14,
+                     progress: Callable[[float], None] | None = None,
+                     batch: int = SAMPLE_BLOCK) -> Iterator[TruthBlock]:
+        """The truth as arrays, about ``batch`` stamps at a time (memory flat in the number
+        of stamps): ``stamps_ns`` ascending, from t0 to ``last_ns``, may be an iterator.
+        scipy's DOP853 stepped as ``solve_ivp`` steps it with ``t_eval``: each step's stamps
+        from its dense output (:class:`_DenseOutputs`: those of many steps in one
+        vectorized evaluation, the values of scipy's own)."""
         stamps = iter(stamps_ns)
         first = next(stamps, None)
         if first is None:
             return
         span = (last_ns - first) * 1e-9
-        next_report = [span / TRUTH_PROGRESS_STEPS]
         q0 = np.array(self.settings['initial_attitude'], dtype=float)
         q0 /= np.linalg.norm(q0)
         y0 = np.concatenate([q0, self.initial_momentum()])
-        solve = _solve3
-        model: dict[float, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
-        stepping: list[Any] = []
-        stage_c = np.asarray(getattr(integrate.DOP853, 'C', ()), dtype=float)[1:]
-        extra_c = np.asarray(getattr(integrate.DOP853, 'C_EXTRA', ()), dtype=float)
+        pending = np.array([first], dtype=np.int64)   # stamps not yet given, ascending
+        more = True                                   # stamps may be left in ``stamps``
 
-        def foresee(t: float) -> None:
-            """I and L_o at ``t`` and at the times scipy's DOP853 evaluates next (the stages
-            of its next step and of the last step's dense output), in one vectorized call:
-            the model costs as much for one time as for twenty. A time not foreseen is made
-            when asked, so the values never depend on the foresight, only the speed."""
-            times = [t]
-            for solver in stepping:      # (none while the solver is made)
-                h_abs = getattr(solver, 'h_abs', None)
-                if h_abs is not None and math.isfinite(h_abs):
-                    h = min(solver.t + h_abs, solver.t_bound) - solver.t
-                    times += list(solver.t + stage_c * h) + [solver.t + h]
-                h_previous = getattr(solver, 'h_previous', None)
-                if solver.t_old is not None and h_previous is not None:
-                    times += list(solver.t_old + extra_c * h_previous)
-            at = np.array(times, dtype=float)
-            inertia, internal = self.inertia(at), self.internal_momentum(at)
-            model.clear()
-            for k, time_k in enumerate(times):
-                model.setdefault(time_k, (inertia[k], internal[k]))
-
-        def rhs(t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
-            if progress is not None and t >= next_report[0]:
-                progress(t)
-                next_report[0] = t + span / TRUTH_PROGRESS_STEPS
-            if t not in model:
-                foresee(t)
-            inertia, internal = model[t]
-            pi = y[4:]
-            omega = solve(inertia, pi - internal)
-            # Python floats: the operations (and roundings) of the numpy expressions
-            # 0.5 * [quaternion rate] and np.cross(pi, omega), in a tenth of the time.
-            x, yq, z, w, p0, p1, p2 = y.tolist()
-            ox, oy, oz = omega.tolist()
-            return np.array([0.5 * (w * ox + yq * oz - z * oy), 0.5 * (w * oy + z * ox - x * oz),
-                             0.5 * (w * oz + x * oy - yq * ox), 0.5 * (-x * ox - yq * oy - z * oz),
-                             p1 * oz - p2 * oy, p2 * ox - p0 * oz, p0 * oy - p1 * ox])
+        def take(upto: float) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+            """The pending stamps at most ``upto`` s after the first (read on as needed),
+            and their times."""
+            nonlocal pending, more
+            while True:
+                times = (pending - first).astype(np.float64) * 1e-9
+                count = int(np.searchsorted(times, upto, side='right'))
+                if count < len(pending) or not more:
+                    break
+                block = np.fromiter(islice(stamps, SAMPLE_BLOCK), dtype=np.int64)
+                more = len(block) == SAMPLE_BLOCK
+                pending = np.concatenate([pending, block])
+            taken = pending[:count], times[:count]
+            pending = pending[count:]
+            return taken
 
         if span <= 0:      # (every stamp at t0)
-            at_t0 = [first, *stamps]
-            yield self._states(at_t0, np.zeros(len(at_t0)), np.repeat(y0[None, :], len(at_t0), 0))
+            at_t0, _ = take(math.inf)
+            yield TruthBlock(at_t0, np.zeros(len(at_t0)), np.repeat(y0[None, :], len(at_t0), 0))
             return
-        solver = integrate.DOP853(rhs, 0.0, y0, span, rtol=rtol, atol=rtol)
-        stepping.append(solver)
-        pending: int | None = first
+        model = _TruthModel(self, span, progress)
+        solver = integrate.DOP853(model.rhs, 0.0, y0, span, rtol=rtol, atol=rtol)
+        model.solver = solver
+        dense = _DenseOutputs(model)
         while True:
             message = solver.step()
             if solver.status == 'failed':
                 raise ScenarioError(f'truth integration failed: {message}')
-            step_stamps = []
-            while pending is not None and (pending - first) * 1e-9 <= solver.t:
-                step_stamps.append(pending)
-                pending = next(stamps, None)
-            if step_stamps:
-                times = np.array([(s - first) * 1e-9 for s in step_stamps])
-                yield self._states(step_stamps, times, solver.dense_output()(times).T)
+            step_stamps, times = take(solver.t)
+            if len(step_stamps):
+                dense.add(solver, step_stamps, times)
+            if dense.stamps >= batch or (dense.stamps and solver.status == 'finished'):
+                yield dense.evaluate()
             if solver.status == 'finished':
                 return
 
-    def _states(self, stamps: Sequence[int], times: NDArray[np.float64],
-                ys: NDArray[np.float64]) -> list[StateOutput]:
-        """StateOutputs of the integrated (q, Pi) rows ``ys`` at ``times`` (s since t0)."""
-        inertia = self.inertia(times)
-        internal = self.internal_momentum(times)
-        out = []
-        for k, stamp in enumerate(stamps):
-            q = ys[k, :4]
-            q = q / math.sqrt(q.dot(q))        # np.linalg.norm's sum and root, unwrapped
-            pi = ys[k, 4:]
-            omega = _solve3(inertia[k], pi - internal[k])
-            # The state vector is (q (4), Pi (3)) by construction, so omega has 3 entries.
-            out.append(StateOutput(stamp, cast(Quaternion, tuple(q.tolist())),
-                                   cast(Vector3, tuple(pi.tolist())),
-                                   cast(Vector3, tuple(omega.tolist()))))
-        return out
+    def _states(self, step: TruthBlock) -> list[StateOutput]:
+        """StateOutputs of a :class:`TruthBlock`: the attitude normalised, omega solved
+        (numpy's solver, one matrix at a time)."""
+        inertia = self.inertia(step.times)
+        internal = self.internal_momentum(step.times)
+        attitude = unit_quaternions(step.states[:, :4])
+        pi = step.states[:, 4:]
+        omega = np.linalg.solve(inertia, (pi - internal)[..., None])[..., 0]
+        # The state vector is (q (4), Pi (3)) by construction, so omega has 3 entries.
+        return [StateOutput(stamp, cast(Quaternion, tuple(q)), cast(Vector3, tuple(p)),
+                            cast(Vector3, tuple(w)))
+                for stamp, q, p, w in zip(step.stamps.tolist(), attitude.tolist(),
+                                          pi.tolist(), omega.tolist())]
 
     def exact_loops(self, duration: float) -> list[ExactLoop] | None:
         """The exact loop ends and phases within ``duration`` s, where the paper has them."""
         return None
+
+
+def _rates(y: Sequence[Any], omega: Sequence[Any]) -> tuple[Any, ...]:
+    """d(q, Pi)/dt of the state (q, Pi) = ``y`` (7 values) and the angular velocity
+    ``omega`` (3): 0.5 * [quaternion rate] and np.cross(pi, omega), written out. The same
+    operations (and roundings) for Python floats and for numpy arrays of many states."""
+    x, yq, z, w, p0, p1, p2 = y
+    ox, oy, oz = omega
+    return (0.5 * (w * ox + yq * oz - z * oy), 0.5 * (w * oy + z * ox - x * oz),
+            0.5 * (w * oz + x * oy - yq * ox), 0.5 * (-x * ox - yq * oy - z * oz),
+            p1 * oz - p2 * oy, p2 * ox - p0 * oz, p0 * oy - p1 * ox)
+
+
+class _TruthModel:
+    """The truth's right-hand side, d(q, Pi)/dt, of a scenario's I(t) and L_o(t).
+
+    The model is foreseen: the first time asked that is not known, I and L_o are made in one
+    vectorized call at that time and at the times scipy's DOP853 evaluates next (the stages
+    of its next step; the model costs as much for one time as for twenty). A time not
+    foreseen is made when asked, so the values never depend on the foresight, only the
+    speed.
+    """
+
+    _STAGES = np.asarray(getattr(integrate.DOP853, 'C', ()), dtype=float)[1:]
+
+    def __init__(self, scenario: Scenario, span: float,
+                 progress: Callable[[float], None] | None) -> None:
+        self.scenario = scenario
+        self._span = span
+        self._progress = progress
+        self._next_report = span / TRUTH_PROGRESS_STEPS
+        # time -> (I, L_o as floats) of the times foreseen
+        self._model: dict[float, tuple[NDArray[np.float64], list[float]]] = {}
+        self.solver: Any = None      # set once made: where the foresight looks
+
+    def _foresee(self, t: float) -> None:
+        times = [np.array([t])]
+        solver = self.solver
+        h_abs = getattr(solver, 'h_abs', None)      # (none while the solver is made)
+        if h_abs is not None and math.isfinite(h_abs):
+            h = min(solver.t + h_abs, solver.t_bound) - solver.t
+            times += [solver.t + self._STAGES * h, np.array([solver.t + h])]
+        at = np.concatenate(times)
+        inertia = self.scenario.inertia(at)
+        internal = self.scenario.internal_momentum(at).tolist()
+        model = self._model
+        model.clear()
+        for time_k, inertia_k, internal_k in zip(at.tolist(), inertia, internal):
+            model.setdefault(time_k, (inertia_k, internal_k))
+
+    def rhs(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """d(q, Pi)/dt at ``t`` of the state ``y`` = (q (4), Pi (3))."""
+        if self._progress is not None and t >= self._next_report:
+            self._progress(t)
+            self._next_report = t + self._span / TRUTH_PROGRESS_STEPS
+        known = self._model.get(t)
+        if known is None:
+            self._foresee(t)
+            known = self._model[t]
+        inertia, (l0, l1, l2) = known
+        # Python floats: the operations of the numpy expressions, in a tenth of the time.
+        state = y.tolist()
+        omega = _solve3(inertia, np.array([state[4] - l0, state[5] - l1, state[6] - l2]))
+        return np.array(_rates(state, omega.tolist()))
+
+    def rhs_many(self, t: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """:meth:`rhs` of many (t, y) at once, rows of ``y`` (M, 7): the same values (the
+        model made for all of them in one call, numpy's solver one matrix at a time)."""
+        inertia = self.scenario.inertia(t)
+        internal = self.scenario.internal_momentum(t)
+        omega = np.linalg.solve(inertia, (y[:, 4:] - internal)[..., None])[..., 0]
+        return np.stack(_rates(list(y.T), list(omega.T)), axis=1)
+
+
+class _DenseOutputs:
+    """The dense outputs of many DOP853 steps, evaluated together: what
+    ``solver.dense_output()(times)`` gives for each step (scipy's ``_dense_output_impl``
+    and ``Dop853DenseOutput``), with one numpy call per operation for all the steps and
+    times, not one per step (the dot products, which go to BLAS, stay one per step as in
+    scipy, so the values are the same bits; tested against ``solve_ivp``).
+
+    Uses the DOP853 class's coefficients (``A_EXTRA``, ``C_EXTRA``, ``D``) and the last
+    step of a solver (``K``, ``h_previous``, ``y_old``); without them (another scipy), each
+    step's own ``dense_output()`` is called instead.
+    """
+
+    def __init__(self, model: _TruthModel) -> None:
+        self._model = model
+        coefficients = [getattr(integrate.DOP853, name, None)
+                        for name in ('A_EXTRA', 'C_EXTRA', 'D')]
+        self._extra: list[tuple[int, NDArray[np.float64], float]] = []
+        self._d: NDArray[np.float64] | None = None
+        if all(c is not None for c in coefficients):
+            a_extra, c_extra, self._d = (np.asarray(c, dtype=float) for c in coefficients)
+            stages = a_extra.shape[1] - len(c_extra)
+            self._extra = [(stages + j, a_extra[j, :stages + j], float(c_extra[j]))
+                           for j in range(len(c_extra))]
+        self._clear()
+
+    def _clear(self) -> None:
+        self.stamps = 0
+        self._stamp_parts: list[NDArray[np.int64]] = []
+        self._time_parts: list[NDArray[np.float64]] = []
+        self._steps: list[tuple[float, float, float, NDArray[np.float64], NDArray[np.float64],
+                                NDArray[np.float64]]] = []
+        self._done: list[NDArray[np.float64]] = []     # rows already evaluated (fallback)
+
+    def add(self, solver: Any, stamps: NDArray[np.int64], times: NDArray[np.float64]) -> None:
+        """The stamps ``stamps`` (at ``times``) of ``solver``'s last step."""
+        self.stamps += len(stamps)
+        self._stamp_parts.append(stamps)
+        self._time_parts.append(times)
+        k, h, y_old = (getattr(solver, name, None) for name in ('K', 'h_previous', 'y_old'))
+        if self._d is None or k is None or h is None or y_old is None:
+            self._done.append(solver.dense_output()(times).T)
+            return
+        self._steps.append((float(solver.t_old), float(solver.t), float(h), np.array(k),
+                            y_old, solver.y))
+
+    def evaluate(self) -> TruthBlock:
+        """The states at the stamps added since the last call, in one block."""
+        stamps = np.concatenate(self._stamp_parts)
+        times = np.concatenate(self._time_parts)
+        if self._done:
+            states = np.concatenate(self._done)
+        else:
+            states = self._evaluate(times, np.repeat(np.arange(len(self._steps)),
+                                                     [len(t) for t in self._time_parts]))
+        self._clear()
+        return TruthBlock(stamps, times, states)
+
+    def _evaluate(self, times: NDArray[np.float64], step_of: NDArray[np.intp]
+                  ) -> NDArray[np.float64]:
+        assert self._d is not None
+        t_old = np.array([step[0] for step in self._steps])
+        t_new = np.array([step[1] for step in self._steps])
+        h = np.array([step[2] for step in self._steps])[:, None]
+        y_old = np.array([step[4] for step in self._steps])
+        y_new = np.array([step[5] for step in self._steps])
+        stages = np.array([step[3] for step in self._steps])       # (M, stages, n)
+        count, n_stages, n = stages.shape
+        k = np.empty((count, n_stages + len(self._extra), n))
+        k[:, :n_stages] = stages
+        # The extra stages: dy = K[:s].T a[:s] * h; K[s] = f(t_old + c * h, y_old + dy).
+        for s, a, c in self._extra:
+            dy = np.array([np.dot(k[m, :s].T, a) for m in range(count)]) * h
+            k[:, s] = self._model.rhs_many(t_old + c * h[:, 0], y_old + dy)
+        # The interpolant F, then its Horner evaluation at x = (t - t_old) / (t - t_old).
+        f_old, f_new = k[:, 0], k[:, n_stages - 1]
+        delta_y = y_new - y_old
+        powers = np.empty((count, 3 + len(self._d), n))
+        powers[:, 0] = delta_y
+        powers[:, 1] = h * f_old - delta_y
+        powers[:, 2] = 2 * delta_y - h * (f_new + f_old)
+        powers[:, 3:] = h[:, :, None] * np.array([np.dot(self._d, k[m]) for m in range(count)])
+        x = ((times - t_old[step_of]) / (t_new - t_old)[step_of])[:, None]
+        per_time = powers[step_of]
+        y = np.zeros((len(times), n))
+        for i in range(powers.shape[1]):
+            y += per_time[:, -1 - i]
+            if i % 2 == 0:
+                y *= x
+            else:
+                y *= 1 - x
+        y += y_old[step_of]
+        return y
 
 
 def _diag(values: Sequence[NDArray[np.float64]]) -> NDArray[np.float64]:
@@ -619,7 +808,7 @@ def measured_attitude_blocks(scenario: Scenario, start_ns: int, duration: float,
     rng = np.random.default_rng(seed)
     offset = quat_from_rotvec((float(bias[0]), float(bias[1]), float(bias[2])))
     for truth in body.truth_blocks(sample_stamps(count, rate, start_ns),
-                                   start_ns + round((count - 1) * 1e9 / rate)):
+                                   last_sample_stamp(count, rate, start_ns)):
         draws = rng.normal(0.0, 1.0, size=(len(truth), 3)) * float(noise)
         out = []
         for state, draw in zip(truth, draws):

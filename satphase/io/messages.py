@@ -53,6 +53,7 @@ __all__ = [
     'TOPIC_ATTITUDE_RESIDUAL', 'TOPIC_LOOP_CHECK', 'encode_attitude_residual',
     'decode_attitude_residual', 'encode_loop_check', 'decode_loop_check',
     'PackedMessages', 'encode_stamped_doubles', 'encode_states', 'decode_stamped_doubles',
+    'encode_inertias_stamped',
     'STATE_TOPICS',
 ]
 
@@ -327,8 +328,9 @@ def encode_stamped_doubles(stamps: NDArray[np.int64] | Sequence[int],
                            values: NDArray[np.float64] | Sequence[Sequence[float]]
                            ) -> PackedMessages:
     """Messages of a header and ``values.shape[1]`` float64 each (Vector3Stamped: 3,
-    QuaternionStamped: 4), byte for byte those of :func:`encode_vector3_stamped` /
-    :func:`encode_quaternion_stamped`. ``frame_ids``: one for all, or one per message."""
+    QuaternionStamped: 4, InertiaStamped: 10, see :func:`encode_inertias_stamped`), byte for
+    byte those of :func:`encode_vector3_stamped` / :func:`encode_quaternion_stamped` /
+    :func:`encode_inertia_stamped`. ``frame_ids``: one for all, or one per message."""
     stamp_array = np.asarray(stamps, dtype=np.int64).reshape(-1)
     value_array = np.asarray(values, dtype=np.float64)
     count = len(stamp_array)
@@ -392,6 +394,20 @@ def encode_states(stamps: NDArray[np.int64] | Sequence[int],
     return (encode_stamped_doubles(stamps, inertial_frame_id, attitude),
             encode_stamped_doubles(stamps, body_frame_ids, body_momentum),
             encode_stamped_doubles(stamps, body_frame_ids, angular_velocity))
+
+
+def encode_inertias_stamped(stamps: NDArray[np.int64] | Sequence[int], frame_id: str,
+                            mass: float, com: Sequence[float], inertia: NDArray[np.float64]
+                            ) -> PackedMessages:
+    """:func:`encode_inertia_stamped` of many messages at once, byte for byte: one ``mass``
+    (kg) and ``com`` (m) for all, ``inertia`` (M, 6) rows (ixx, ixy, ixz, iyy, iyz, izz)."""
+    rows = np.asarray(inertia, dtype=np.float64)
+    if len(com) != 3 or rows.ndim != 2 or rows.shape[1] != 6:
+        raise DecodeError('InertiaStamped: com needs 3 and inertia 6 components, got '
+                          f'{len(com)} and an array of shape {rows.shape}')
+    head = np.array([mass, *com], dtype=np.float64)
+    return encode_stamped_doubles(stamps, frame_id, np.concatenate(
+        [np.broadcast_to(head, (len(rows), 4)), rows], axis=1))
 
 
 def decode_stamped_doubles(data: bytes | bytearray | memoryview, starts: NDArray[np.int64],
