@@ -71,6 +71,23 @@ def test_encode_states_refuses_what_encode_state_refuses() -> None:
     assert [len(p) for p in empty] == [0, 0, 0]
 
 
+def test_encode_inertias_stamped_matches_encode_inertia_stamped_byte_for_byte() -> None:
+    rng = np.random.default_rng(20261218)
+    count = 200
+    stamps = rng.integers(-2**31 * 10**9, 2**31 * 10**9 - 1, size=count)
+    inertia = _random_doubles(rng, (count, 6))
+    for frame, mass, com in (('body', 1.0, (0.0, -0.0, 0.5)), ('', 12.5, (1e-300, 2.0, 3.0)),
+                             ('frame_ü_17_bytes', -0.0, (np.inf, np.nan, 0.0))):
+        packed = m.encode_inertias_stamped(stamps, frame, mass, com, inertia)
+        assert len(packed) == count
+        for i in range(count):
+            assert packed[i] == m.encode_inertia_stamped(int(stamps[i]), frame, mass, com,
+                                                         tuple(inertia[i].tolist())), i
+    with pytest.raises(DecodeError, match='inertia 6'):
+        m.encode_inertias_stamped([0], 'b', 1.0, (0.0, 0.0, 0.0), np.zeros((1, 5)))
+    assert len(m.encode_inertias_stamped([], 'b', 1.0, (0.0, 0.0, 0.0), np.zeros((0, 6)))) == 0
+
+
 def _pack(messages: list[bytes]) -> tuple[bytes, np.ndarray, np.ndarray]:
     sizes = np.array([len(x) for x in messages], dtype=np.int64)
     ends = np.cumsum(sizes)

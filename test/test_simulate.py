@@ -122,16 +122,18 @@ def test_simulate_without_truth_replays(tmp_path):
     assert replay_bag(without, tmp_path / 'out.mcap').samples == 51
 
 
-@pytest.mark.parametrize('name', ['antenna_axis3', 'moving_mass'])
-def test_truth_is_solve_ivp_with_t_eval_bit_for_bit(name):
+@pytest.mark.parametrize('name, rate', [(name, 10.0) for name in SCENARIO_NAMES]
+                         + [('antenna_axis3', 0.7), ('moving_mass', 100.0)])
+def test_truth_is_solve_ivp_with_t_eval_bit_for_bit(name, rate):
     """The streamed truth (scipy's DOP853 stepped by hand, the model foreseen for each step's
-    stages, numpy's solver unwrapped) gives exactly the states of the straightforward
-    solve_ivp(..., t_eval) over the whole run, in blocks of any size."""
+    stages, numpy's solver unwrapped, the dense outputs of many steps evaluated together)
+    gives exactly the states of the straightforward solve_ivp(..., t_eval) over the whole
+    run, in blocks of any size."""
     import numpy as np
     from scipy import integrate
 
     scenario = make_scenario(name)
-    stamps = [s.stamp_ns for s in scenario.sample(40.0, 10.0)]
+    stamps = [s.stamp_ns for s in scenario.sample(40.0, rate)]
     times = np.array([(s - stamps[0]) * 1e-9 for s in stamps])
 
     def rhs(t, y):
@@ -158,3 +160,90 @@ def test_truth_is_solve_ivp_with_t_eval_bit_for_bit(name):
     got = [(list(s.attitude), list(s.body_momentum), list(s.angular_velocity))
            for block in scenario.truth_blocks(iter(stamps), stamps[-1]) for s in block]
     assert got == expected
+    small = [row for block in scenario.truth_arrays(iter(stamps), stamps[-1], batch=7)
+             for row in block.states.tolist()]
+    assert small == sol.y.T.tolist()
+
+
+def test_truth_without_the_solver_internals_is_the_same(monkeypatch):
+    """Without the DOP853 coefficients the batched dense output reads (another scipy), each
+    step's own dense_output() is used: the same states."""
+    from satphase.core import scenarios
+
+    scenario = make_scenario('rotor')
+    stamps = [s.stamp_ns for s in scenario.sample(30.0, 10.0)]
+    batched = scenario.truth(stamps)
+    monkeypatch.setattr(scenarios._DenseOutputs, 'COEFFICIENTS', ('A_EXTRA', 'C_EXTRA', 'none'))
+    assert scenario.truth(stamps) == batched
+
+
+@pytest.mark.parametrize('name, duration, rate, overrides, truth', [
+    ('antenna_axis3', 30.0, 10.0, {}, True),
+    ('moving_mass', 20.0, 7.0, {'measured_attitude_rate': 3.0, 'measured_attitude_noise': 1e-3,
+                                'anomaly_stop_time': 5.0}, True),
+    ('rotor', 15.0, 10.0, {'measured_attitude_rate': 10.0}, False),
+    ('rigid', 0.0, 10.0, {}, True),
+])
+def test_simulate_is_the_per_message_bag(tmp_path, name, duration, rate, overrides, truth):
+    """The bulk simulate (arrays, bulk encoders, write_messages) writes the bytes of the
+    per-message assembly: per sample, the measured attitudes up to its stamp, then its
+    inertia, internal momentum and truth, each encoded and written alone."""
+    from satphase.core.scenarios import SIMULATION_EPOCH_NS
+    from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
+                                      TOPIC_MEASURED_ATTITUDE, TOPIC_TRUTH_ATTITUDE, TOPIC_TYPES,
+                                      encode_inertia_stamped, encode_quaternion_stamped,
+                                      encode_vector3_stamped)
+    from satphase.io.metadata import PARAMETERS_METADATA_NAME, parameters_metadata
+    from satphase.io.writer import BagWriter
+    from satphase.simulate import (SCENARIO_METADATA_NAME, measured_settings, simulate_bag,
+                                   simulated_measurements)
+
+    bulk = tmp_path / 'bulk.mcap'
+    simulate_bag(name, bulk, duration=duration, rate=rate, overrides=overrides, truth=truth)
+    settings = dict(overrides)
+    measured = measured_settings(settings)
+    scenario = make_scenario(name, settings)
+    duration = scenario.run_duration(duration)
+    samples = scenario.sample(duration, rate)
+    states = scenario.truth([s.stamp_ns for s in samples]) if truth else []
+    measurements = simulated_measurements(scenario, SIMULATION_EPOCH_NS, duration, measured)
+    reference = tmp_path / 'reference.mcap'
+    with BagWriter(reference, flush_interval_s=None) as w:
+        topics = [TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM] + [TOPIC_TRUTH_ATTITUDE] * truth \
+            + [TOPIC_MEASURED_ATTITUDE] * bool(measurements)
+        for topic in topics:
+            w.add_topic(topic, TOPIC_TYPES[topic])
+        params = dict(scenario.estimator_parameters(), scenario=name, rate=rate,
+                      duration=duration)
+        w.add_metadata(PARAMETERS_METADATA_NAME, parameters_metadata(params))
+        w.add_metadata(SCENARIO_METADATA_NAME, {
+            'name': name, **parameters_metadata(scenario.settings),
+            **(parameters_metadata(measured) if measurements else {})})
+        pending = list(measurements)
+        for k, sample in enumerate(samples):
+            while pending and pending[0][0] <= sample.stamp_ns:
+                stamp, quaternion = pending.pop(0)
+                w.write(TOPIC_MEASURED_ATTITUDE, stamp,
+                        encode_quaternion_stamped(stamp, 'inertial', quaternion))
+            w.write(TOPIC_INERTIA, sample.stamp_ns, encode_inertia_stamped(
+                sample.stamp_ns, 'body', 1.0, (0.0, 0.0, 0.0), sample.inertia))
+            w.write(TOPIC_INTERNAL_MOMENTUM, sample.stamp_ns, encode_vector3_stamped(
+                sample.stamp_ns, 'body', sample.internal_momentum))
+            if truth:
+                w.write(TOPIC_TRUTH_ATTITUDE, sample.stamp_ns, encode_quaternion_stamped(
+                    sample.stamp_ns, 'inertial', states[k].attitude))
+        for stamp, quaternion in pending:
+            w.write(TOPIC_MEASURED_ATTITUDE, stamp,
+                    encode_quaternion_stamped(stamp, 'inertial', quaternion))
+    assert bulk.read_bytes() == reference.read_bytes()
+
+
+def test_simulate_reports_progress_per_batch(tmp_path):
+    """Progress in stage 'write', once per 4,096 samples and at the end."""
+    from satphase.simulate import simulate_bag
+
+    seen = []
+    simulate_bag('rotor', tmp_path / 'p.mcap', duration=1000.0, rate=10.0, truth=False,
+                 progress=seen.append)
+    assert [p.done for p in seen] == [0.0, 4096.0, 8192.0, 10001.0]
+    assert {(p.stage, p.total, p.unit) for p in seen} == {('write', 10001, 'sample')}

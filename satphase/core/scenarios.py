@@ -273,22 +273,24 @@ class Scenario:
         q0 /= np.linalg.norm(q0)
         y0 = np.concatenate([q0, self.initial_momentum()])
         pending = np.array([first], dtype=np.int64)   # stamps not yet given, ascending
+        pending_times = np.zeros(1)                   # theirs, s after the first
         more = True                                   # stamps may be left in ``stamps``
 
         def take(upto: float) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
             """The pending stamps at most ``upto`` s after the first (read on as needed),
             and their times."""
-            nonlocal pending, more
+            nonlocal pending, pending_times, more
             while True:
-                times = (pending - first).astype(np.float64) * 1e-9
-                count = int(np.searchsorted(times, upto, side='right'))
+                count = int(pending_times.searchsorted(upto, side='right'))
                 if count < len(pending) or not more:
                     break
                 block = np.fromiter(islice(stamps, SAMPLE_BLOCK), dtype=np.int64)
                 more = len(block) == SAMPLE_BLOCK
                 pending = np.concatenate([pending, block])
-            taken = pending[:count], times[:count]
-            pending = pending[count:]
+                pending_times = np.concatenate(
+                    [pending_times, (block - first).astype(np.float64) * 1e-9])
+            taken = pending[:count], pending_times[:count]
+            pending, pending_times = pending[count:], pending_times[count:]
             return taken
 
         if span <= 0:      # (every stamp at t0)
@@ -373,10 +375,8 @@ class _TruthModel:
         at = np.concatenate(times)
         inertia = self.scenario.inertia(at)
         internal = self.scenario.internal_momentum(at).tolist()
-        model = self._model
-        model.clear()
-        for time_k, inertia_k, internal_k in zip(at.tolist(), inertia, internal):
-            model.setdefault(time_k, (inertia_k, internal_k))
+        # (the first of equal times wins, as with setdefault: the values are the same)
+        self._model = dict(zip(reversed(at.tolist()), reversed(list(zip(inertia, internal)))))
 
     def rhs(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
         """d(q, Pi)/dt at ``t`` of the state ``y`` = (q (4), Pi (3))."""
@@ -414,10 +414,12 @@ class _DenseOutputs:
     step's own ``dense_output()`` is called instead.
     """
 
+    #: The DOP853 class's coefficients read: of the extra stages and of the interpolant.
+    COEFFICIENTS = ('A_EXTRA', 'C_EXTRA', 'D')
+
     def __init__(self, model: _TruthModel) -> None:
         self._model = model
-        coefficients = [getattr(integrate.DOP853, name, None)
-                        for name in ('A_EXTRA', 'C_EXTRA', 'D')]
+        coefficients = [getattr(integrate.DOP853, name, None) for name in self.COEFFICIENTS]
         self._extra: list[tuple[int, NDArray[np.float64], float]] = []
         self._d: NDArray[np.float64] | None = None
         if all(c is not None for c in coefficients):
