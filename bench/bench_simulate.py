@@ -62,8 +62,9 @@ def main() -> int:
                 satphase + ['simulate', *common, '-o', str(bag)]))
             best['replay'] = min(best['replay'], _timed(
                 satphase + ['replay', str(bag), '-o', str(out), '-q', '--overwrite']))
+            no_truth = str(Path(folder) / 'n.mcap')
             best['no_truth'] = min(best['no_truth'], _timed(
-                satphase + ['simulate', *common, '--no-truth', '-o', str(Path(folder) / 'n.mcap')]))
+                satphase + ['simulate', *common, '--no-truth', '-o', no_truth]))
             if args.baseline:
                 best['baseline'] = min(best['baseline'], _timed(
                     [args.baseline, 'simulate', *common, '-o', str(other)]))
