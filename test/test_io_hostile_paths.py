@@ -388,17 +388,18 @@ def test_simulate_failing_midway_leaves_no_output(tmp_path: Path,
     import satphase.simulate as simulate_module
 
     calls = []
-    real_encode = simulate_module.encode_quaternion_stamped
+    real_encode = simulate_module.encode_stamped_doubles
 
-    def failing_encode(*args: Any) -> bytes:
+    def failing_encode(*args: Any) -> Any:
         calls.append(args)
-        if len(calls) == 5:
+        if len(calls) == 5:    # in the second block of samples: the first one is written
             raise SatphaseError('simulated failure')
         return real_encode(*args)
 
-    monkeypatch.setattr(simulate_module, 'encode_quaternion_stamped', failing_encode)
+    monkeypatch.setattr(simulate_module, 'encode_stamped_doubles', failing_encode)
     with pytest.raises(SatphaseError, match='simulated failure'):
-        simulate_bag('rigid', tmp_path / 'sim.mcap', duration=2, rate=10)
+        simulate_bag('rigid', tmp_path / 'sim.mcap', duration=500, rate=10)
+    assert len(calls) == 5
     assert list(tmp_path.iterdir()) == []
 
 
