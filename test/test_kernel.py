@@ -20,7 +20,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from satphase.core import kernel
+from satphase.core import kernel, rules
 from satphase.core.codegen import KERNEL_SOURCE, c_module_source
 from satphase.core.config import EstimatorConfig
 from satphase.core.estimator import AttitudeEstimator
@@ -499,10 +499,10 @@ def test_compiled_kernel_is_chosen_when_built():
 @given(a=st.floats(-2.0, 0.0), b=st.floats(0.01, 3.0), c=st.floats(-1.0, 1.0),
        k=st.integers(1, 5))
 def test_compiled_brentq_is_scipys(a, b, c, k):
-    """The loop return's root search in C repeats scipy.optimize.brentq step for step
-    (the same root to the bit, or None where scipy raises)."""
+    """The loop return's root search (rules.brent_begin, rules.brent_next), interpreted and
+    compiled, repeats scipy.optimize.brentq step for step (the same root to the bit, or
+    None where scipy raises)."""
     from scipy.optimize import brentq
-    module = kernel.fast_path_module('compiled')
 
     def f(x: float) -> float:
         return math.tanh(k * (x - c)) + 0.1 * x ** 3
@@ -511,7 +511,14 @@ def test_compiled_brentq_is_scipys(a, b, c, k):
         expected = brentq(f, a, b, xtol=1e-14, rtol=8.9e-16, maxiter=200)
     except (ValueError, RuntimeError):
         expected = None
-    assert module.brent_root(f, a, b, 1e-14, 8.9e-16, 200) == expected
+    for form in ('python', 'compiled'):
+        r = kernel.rule_set(form)
+        record = [0.0] * rules.B_N
+        done = r.brent_begin(record, a, b, f(a), f(b), 1e-14, 8.9e-16, 200)
+        while not done:
+            done = r.brent_next(record, f(record[rules.B_XCUR]))
+        found = record[rules.B_XCUR] if record[rules.B_STATUS] == rules.ROOT_FOUND else None
+        assert found == expected, form
 
 
 def test_an_extension_built_from_another_fast_path_header_is_refused(monkeypatch):

@@ -18,6 +18,7 @@
  */
 
 #include <stddef.h>
+#include <string.h>
 
 #define FP_MAXM 16          /* most stencil nodes */
 #define FP_CAP 20           /* most samples kept (interpolation_order <= 10, look-ahead <= 8) */
@@ -226,45 +227,6 @@ static int fp_add_sample(double *L, double time, const double *p, double energy,
 
 /* ------------------------------------------------------------------ interpolation.py */
 /* lagrange_weights(nodes, points) into W[P][m]: the same element-wise operations. */
-static void fp_weights(const double *x, int m, const double *s, int n_points, double *W)
-{
-    int i, j, l;
-    for (i = 0; i < n_points; i++) {
-        for (j = 0; j < m; j++) {
-            double acc = 0.0;
-            for (l = 0; l < m; l++) {
-                double factor = l == j ? 1.0 : (s[i] - x[l]) / (x[j] - x[l]);
-                acc = l == 0 ? factor : acc * factor;
-            }
-            W[i * m + j] = acc;
-        }
-    }
-}
-
-/* interpolate(W, values) into rows[P][9], summed left to right over the nodes (node j:
- * ring slot lo + idx[j]). */
-static void fp_interpolate(const double *W, int m, int n_points, const fp_core *w, int lo,
-                           const int *idx, double *rows)
-{
-    int i, j;
-    for (i = 0; i < n_points; i++) {
-        const double *wi = W + i * m, *v = w->fields[lo + idx[0]];
-        double *r = rows + 9 * i, w0 = wi[0];
-        /* nine accumulators in registers; each is summed left to right over j */
-        double r0 = w0 * v[0], r1 = w0 * v[1], r2 = w0 * v[2], r3 = w0 * v[3], r4 = w0 * v[4];
-        double r5 = w0 * v[5], r6 = w0 * v[6], r7 = w0 * v[7], r8 = w0 * v[8];
-        for (j = 1; j < m; j++) {
-            double wj = wi[j];
-            v = w->fields[lo + idx[j]];
-            r0 = r0 + (wj * v[0]); r1 = r1 + (wj * v[1]); r2 = r2 + (wj * v[2]);
-            r3 = r3 + (wj * v[3]); r4 = r4 + (wj * v[4]); r5 = r5 + (wj * v[5]);
-            r6 = r6 + (wj * v[6]); r7 = r7 + (wj * v[7]); r8 = r8 + (wj * v[8]);
-        }
-        r[0] = r0; r[1] = r1; r[2] = r2; r[3] = r3; r[4] = r4; r[5] = r5; r[6] = r6;
-        r[7] = r7; r[8] = r8;
-    }
-}
-
 /* The node set's index, or -1 (then pending_nodes holds it for Python). */
 static int fp_same_nodes(const FastPath *fp, int n, const double *x, int m)
 {
@@ -296,136 +258,6 @@ static int fp_find_nodes(FastPath *fp, const double *x, int m)
 }
 
 /* ------------------------------------------------------------------ estimator.py */
-static int fp_step(int tableau, double h, const double *p, const double *rows, double norm,
-                   const double *n, double *out)
-{
-    if (tableau == 0)
-        return core_dop853(h, p[0], p[1], p[2], rows, norm, n[0], n[1], n[2], out);
-    return core_dopri5(h, p[0], p[1], p[2], rows, norm, n[0], n[1], n[2], out);
-}
-
-/* ------------------------------------------------------------------ loop closure */
-/* The return function g(tau) of AttitudeEstimator._close_at_return's g_of: the step of
- * size tau from s_a re-taken with its own stage fields, g at its end. */
-typedef struct {
-    int tab, m, fail;
-    double x[FP_MAXM], values[FP_MAXM * 9];
-    double s_a, span, att[4], mom[3], spatial[3], norm, gauge[3], start[3], inv, last_g;
-} fp_gctx;
-
-/* trial(tau): the step (out[6]), its end row (row[9]) and the advanced state; 0 ok. */
-static int fp_trial(fp_gctx *c, double tau, double *out, double *row, double *att,
-                    double *mom)
-{
-    double points[FP_MAXROWS] = {0.0}, W[FP_MAXROWS * FP_MAXM], rows[FP_MAXROWS * 9];
-    double s_tau;
-    int rows_n = FP_ROWS[c->tab], i, j, k;
-    s_tau = c->s_a + (tau / c->span);
-    for (i = 0; i < rows_n; i++)
-        points[i] = c->s_a + (FP_C[c->tab][i] * (s_tau - c->s_a));
-    fp_weights(c->x, c->m, points, rows_n, W);
-    for (i = 0; i < rows_n; i++) {
-        const double *wi = W + i * c->m;
-        double *r = rows + 9 * i;
-        for (k = 0; k < 9; k++)
-            r[k] = wi[0] * c->values[k];
-        for (j = 1; j < c->m; j++) {
-            for (k = 0; k < 9; k++)
-                r[k] = r[k] + (wi[j] * c->values[9 * j + k]);
-        }
-    }
-    if (fp_step(c->tab, tau, c->mom, rows, c->norm, c->gauge, out) ||
-            fp_advance(c->spatial, c->att, out, att, mom))
-        return 1;
-    memcpy(row, rows + 9 * (rows_n - 1), 9 * sizeof(double));
-    return 0;
-}
-
-static double fp_g(fp_gctx *c, double tau)
-{
-    double out[6], row[9], att[4], mom[3];
-    int fail = 0;
-    sp_t3 terms;
-    if (tau <= 0.0)
-        return c->last_g;
-    if (fp_trial(c, tau, out, row, att, mom)) {
-        c->fail = 1;
-        return NAN;
-    }
-    terms = sr_return_terms(c->start, c->inv, row, mom, &fail);
-    return terms.v[1];
-}
-
-typedef double (*fp_scalar_fn)(void *data, double x);
-
-static double fp_g_fn(void *data, double x) { return fp_g((fp_gctx *)data, x); }
-
-/* scipy.optimize.brentq (scipy/optimize/Zeros/brentq.c), step for step; *status: 0
- * converged, 1 a sign error, 2 no convergence, 3 a NaN value (scipy raises: the caller
- * then runs scipy's for its exception) or a failed evaluation. */
-static double fp_brentq(fp_scalar_fn f, void *data, double xa, double xb, double xtol,
-                        double rtol, int iter, int *failed, int *status)
-{
-    double xpre = xa, xcur = xb, xblk = 0., fpre, fcur, fblk = 0., spre = 0., scur = 0.;
-    double sbis, delta, stry, dpre, dblk;
-    int i;
-    fpre = f(data, xpre);
-    if (isnan(fpre) || *failed) { *status = 3; return 0.; }
-    fcur = f(data, xcur);
-    if (isnan(fcur) || *failed) { *status = 3; return 0.; }
-    if (fpre == 0) { *status = 0; return xpre; }
-    if (fcur == 0) { *status = 0; return xcur; }
-    if (signbit(fpre) == signbit(fcur)) { *status = 1; return 0.; }
-    for (i = 0; i < iter; i++) {
-        if (fpre != 0 && fcur != 0 && (signbit(fpre) != signbit(fcur))) {
-            xblk = xpre;
-            fblk = fpre;
-            spre = scur = xcur - xpre;
-        }
-        if (fabs(fblk) < fabs(fcur)) {
-            xpre = xcur;
-            xcur = xblk;
-            xblk = xpre;
-            fpre = fcur;
-            fcur = fblk;
-            fblk = fpre;
-        }
-        delta = (xtol + rtol * fabs(xcur)) / 2;
-        sbis = (xblk - xcur) / 2;
-        if (fcur == 0 || fabs(sbis) < delta) { *status = 0; return xcur; }
-        if (fabs(spre) > delta && fabs(fcur) < fabs(fpre)) {
-            if (xpre == xblk) {
-                stry = -fcur * (xcur - xpre) / (fcur - fpre);
-            } else {
-                dpre = (fpre - fcur) / (xpre - xcur);
-                dblk = (fblk - fcur) / (xblk - xcur);
-                stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre));
-            }
-            if (2 * fabs(stry) < (fabs(spre) < 3 * fabs(sbis) - delta ? fabs(spre)
-                                  : 3 * fabs(sbis) - delta)) {
-                spre = scur;
-                scur = stry;
-            } else {
-                spre = sbis;
-                scur = sbis;
-            }
-        } else {
-            spre = sbis;
-            scur = sbis;
-        }
-        xpre = xcur;
-        fpre = fcur;
-        if (fabs(scur) > delta)
-            xcur += scur;
-        else
-            xcur += (sbis > 0 ? delta : -delta);
-        fcur = f(data, xcur);
-        if (isnan(fcur) || *failed) { *status = 3; return 0.; }
-    }
-    *status = 2;
-    return xcur;
-}
-
 /* _close_loop in Python: closer(index, kind, loop, attitude, momentum, time, energy,
  * entry) -> the next loop's record (LOOP_LAYOUT), or None (then not handled). */
 static int fp_close(FastPath *fp, fp_core *w, int kind, int slot)
@@ -463,9 +295,8 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
     const int *idx;
     const double *kx;
     double x[FP_MAXM], span, t_left, omega[3], speed, s, step_guess, rows[FP_MAXROWS * 9];
-    double Wbuf[FP_MAXROWS * FP_MAXM], points[FP_MAXROWS], out[6];
+    double vals[FP_MAXM * 9], out[6], norm = fp->norm != 0.0 ? fp->norm : 1.0;
     double *L = fp->has_loop ? w->loop : NULL, gauge[3];
-    const double *W;
     const double unit_z[3] = {0.0, 0.0, 1.0};
     if (first < 0)
         first = 0;
@@ -493,6 +324,8 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
         return FP_FALLBACK;
     idx = fp->set_idx[set];
     kx = fp->set_kx[set];
+    for (i = 0; i < km; i++)     /* the kept stencil's (J, v), node by node */
+        memcpy(vals + 9 * i, w->fields[lo + idx[i]], 9 * sizeof(double));
     if (t_left_ns - fp->origin >= (1LL << 53) || t_right_ns - fp->origin >= (1LL << 53))
         return FP_FALLBACK;
     span = (double)span_ns * FP_NS;
@@ -522,20 +355,15 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
         pieces = sp_max(1.0, ceil(ratio));
         s_b = pieces == 1.0 ? 1.0 : s + (remaining / pieces);
         h = (s_b - s) * span;
-        if (s == 0.0 && s_b == 1.0) {
-            W = fp->set_w[set][tab];
-        } else {
-            for (i = 0; i < rows_n; i++)
-                points[i] = s + (FP_C[tab][i] * (s_b - s));
-            fp_weights(kx, km, points, rows_n, Wbuf);
-            W = Wbuf;
-        }
-        fp_interpolate(W, km, rows_n, w, lo, idx, rows);
+        if (s == 0.0 && s_b == 1.0)
+            sr_interpolate_rows(fp->set_w[set][tab], km, rows_n, vals, rows, &fail);
+        else
+            sr_stage_rows(kx, km, vals, s, s_b, FP_C[tab], rows_n, rows, &fail);
         if (L != NULL) {
             memcpy(gauge, L + L_GAUGE, sizeof gauge);
         }
-        if (fp_step(tab, h, w->mom, rows, fp->norm != 0.0 ? fp->norm : 1.0,
-                    L != NULL ? gauge : unit_z, out))
+        sp_rkmk_step(tab, h, w->mom, rows, rows_n, norm, L != NULL ? gauge : unit_z, out, &fail);
+        if (fail)
             return FP_FALLBACK;
         substeps++;
         if (substeps > fp->max_substeps)
@@ -559,39 +387,30 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
             if (fail)
                 return FP_FALLBACK;
             if (g_end != SR_NO_RETURN) {
-                /* _close_at_return: the return's root by brentq's steps, the state
-                 * committed there, the loop closed (in Python) and the step resumed */
-                fp_gctx c;
-                double tau_star = h, sub[6], row[9], a2[4], m2[3], s_star, ctime, cenergy;
-                int status = 0;
-                memset(&c, 0, sizeof c);
-                c.tab = tab;
-                c.m = km;
-                memcpy(c.x, kx, sizeof(double) * (size_t)km);
-                for (i = 0; i < km; i++)
-                    memcpy(c.values + 9 * i, w->fields[lo + idx[i]], 9 * sizeof(double));
-                c.s_a = s;
-                c.span = span;
-                memcpy(c.att, w->att, sizeof c.att);
-                memcpy(c.mom, w->mom, sizeof c.mom);
-                memcpy(c.spatial, fp->spatial, sizeof c.spatial);
-                c.norm = fp->norm != 0.0 ? fp->norm : 1.0;
-                memcpy(c.gauge, L + L_GAUGE, sizeof c.gauge);
-                memcpy(c.start, L + L_START_MOMENTUM, sizeof c.start);
-                c.inv = L[L_INVERSE_NORM];
-                c.last_g = L[L_LAST_G];
+                /* _close_at_return: the return's root by brentq's steps
+                 * (rules.return_root), the state committed there, the loop closed (in
+                 * Python) and the step resumed */
+                double tau_star = h, sub[6], trows[FP_MAXROWS * 9], a2[4], m2[3], s_star;
+                double ctime, cenergy, *row = trows + 9 * (rows_n - 1);
                 if (g_end != 0.0) {
-                    double g_h = fp_g(&c, h);
-                    if (c.fail)
+                    double g_h = sr_return_g(tab, kx, km, vals, FP_C[tab], rows_n, s, span, h,
+                                             w->att, w->mom, fp->spatial, norm, L, &fail);
+                    if (fail)
                         return FP_FALLBACK;
                     if (!(g_h <= 0.0)) {
-                        tau_star = fp_brentq(fp_g_fn, &c, 0.0, h, FP_ROOT_XTOL, FP_ROOT_RTOL,
-                                             (int)FP_ROOT_MAXITER, &c.fail, &status);
-                        if (status != 0)
+                        sp_t2 root = sr_return_root(tab, kx, km, vals, FP_C[tab], rows_n, s,
+                                                    span, h, w->att, w->mom, fp->spatial, norm,
+                                                    L, FP_ROOT_XTOL, FP_ROOT_RTOL,
+                                                    (long long)FP_ROOT_MAXITER, &fail);
+                        if (fail || root.v[1] != SR_ROOT_FOUND)
                             return FP_FALLBACK;
+                        tau_star = root.v[0];
                     }
                 }
-                if (fp_trial(&c, tau_star, sub, row, a2, m2))
+                sr_stage_rows(kx, km, vals, s, s + (tau_star / span), FP_C[tab], rows_n, trows,
+                              &fail);
+                sp_rkmk_step(tab, tau_star, w->mom, trows, rows_n, norm, gauge, sub, &fail);
+                if (fail || fp_advance(fp->spatial, w->att, sub, a2, m2))
                     return FP_FALLBACK;
                 s_star = s + (tau_star / span);
                 ctime = t_left + (s_star * span);
@@ -916,8 +735,15 @@ static PyObject *fp_add_nodes(PyObject *self, PyObject *args)
         ends += fp->set_kx[slot][k] == 0.0 || fp->set_kx[slot][k] == 1.0;
     }
     Py_DECREF(fast);
-    for (tab = 0; tab < 2; tab++)
-        fp_weights(fp->set_kx[slot], km, FP_C[tab], FP_ROWS[tab], fp->set_w[slot][tab]);
+    for (tab = 0; tab < 2; tab++) {
+        int fail = 0;
+        sr_lagrange_weights(fp->set_kx[slot], km, FP_C[tab], FP_ROWS[tab], fp->set_w[slot][tab],
+                            &fail);
+        if (fail) {
+            PyErr_SetString(PyExc_ValueError, "add_nodes: the weights failed");
+            return NULL;
+        }
+    }
     fp->set_km[slot] = ends == 2 ? km : 0;
     fp->set_m[slot] = (int)m;
     Py_RETURN_NONE;
@@ -1124,158 +950,7 @@ static int fp_exec(PyObject *module)
 
 /* stage_rows(nodes, values, points) -> interpolate(lagrange_weights(nodes, points), values)
  * as a list of lists: the same arithmetic (values: float64[m, 9], C-contiguous). */
-static PyObject *fp_stage_rows(PyObject *mod, PyObject *args)
-{
-    PyObject *nodes, *values, *points, *out = NULL;
-    Py_buffer view;
-    double x[FP_MAXM], s[FP_MAXROWS], W[FP_MAXROWS * FP_MAXM], rows[FP_MAXROWS * 9];
-    Py_ssize_t m, n, i, j, k;
-    (void)mod;
-    if (!PyArg_ParseTuple(args, "OOO", &nodes, &values, &points))
-        return NULL;
-    m = PySequence_Size(nodes);
-    n = PySequence_Size(points);
-    if (m < 1 || m > FP_MAXM || n < 1 || n > FP_MAXROWS || !fp_doubles(nodes, x, m) ||
-            !fp_doubles(points, s, n)) {
-        PyErr_SetString(PyExc_ValueError, "stage_rows: bad nodes or points");
-        return NULL;
-    }
-    if (PyObject_GetBuffer(values, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
-        return NULL;
-    if (view.itemsize != 8 || view.format == NULL || strcmp(view.format, "d") != 0 ||
-            view.len != (Py_ssize_t)(8 * 9 * m)) {
-        PyErr_SetString(PyExc_ValueError, "stage_rows: values must be float64[m, 9]");
-        goto done;
-    }
-    fp_weights(x, (int)m, s, (int)n, W);
-    {
-        const double *v = view.buf;
-        for (i = 0; i < n; i++) {
-            const double *wi = W + i * m;
-            double *r = rows + 9 * i;
-            for (k = 0; k < 9; k++)
-                r[k] = wi[0] * v[k];
-            for (j = 1; j < m; j++) {
-                for (k = 0; k < 9; k++)
-                    r[k] = r[k] + (wi[j] * v[9 * j + k]);
-            }
-        }
-    }
-    out = PyList_New(n);
-    if (out == NULL)
-        goto done;
-    for (i = 0; i < n; i++) {
-        PyObject *row = PyList_New(9);
-        if (row == NULL) {
-            Py_CLEAR(out);
-            goto done;
-        }
-        for (k = 0; k < 9; k++) {
-            PyObject *value = PyFloat_FromDouble(rows[9 * i + k]);
-            if (value == NULL) {
-                Py_DECREF(row);
-                Py_CLEAR(out);
-                goto done;
-            }
-            PyList_SET_ITEM(row, k, value);
-        }
-        PyList_SET_ITEM(out, i, row);
-    }
-done:
-    PyBuffer_Release(&view);
-    return out;
-}
-
-/* return_root(tableau, nodes, values, s_a, span, h, attitude, momentum, spatial, norm,
- *             gauge, start_momentum, inverse_norm, last_g, xtol, rtol, maxiter)
- * -> brentq(g_of, 0, h, ...) as _close_at_return computes it, or None where scipy's
- * would raise or not converge (the caller then runs scipy's). */
-static PyObject *fp_return_root(PyObject *mod, PyObject *args)
-{
-    fp_gctx c;
-    PyObject *nodes, *values, *att, *mom, *spatial, *gauge, *start;
-    Py_buffer view;
-    double h, xtol, rtol, root;
-    int maxiter, status = 0;
-    Py_ssize_t m;
-    (void)mod;
-    memset(&c, 0, sizeof c);
-    if (!PyArg_ParseTuple(args, "iOOdddOOOdOOddddi", &c.tab, &nodes, &values, &c.s_a, &c.span,
-                          &h, &att, &mom, &spatial, &c.norm, &gauge, &start, &c.inv,
-                          &c.last_g, &xtol, &rtol, &maxiter))
-        return NULL;
-    m = PySequence_Size(nodes);
-    if (c.tab < 0 || c.tab > 1 || m < 1 || m > FP_MAXM || !fp_doubles(nodes, c.x, m) ||
-            !fp_doubles(att, c.att, 4) || !fp_doubles(mom, c.mom, 3) ||
-            !fp_doubles(spatial, c.spatial, 3) || !fp_doubles(gauge, c.gauge, 3) ||
-            !fp_doubles(start, c.start, 3)) {
-        PyErr_Clear();
-        Py_RETURN_NONE;
-    }
-    c.m = (int)m;
-    if (PyObject_GetBuffer(values, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
-        PyErr_Clear();
-        Py_RETURN_NONE;
-    }
-    if (view.itemsize != 8 || view.format == NULL || strcmp(view.format, "d") != 0 ||
-            view.len != (Py_ssize_t)(8 * 9 * m)) {
-        PyBuffer_Release(&view);
-        Py_RETURN_NONE;
-    }
-    memcpy(c.values, view.buf, (size_t)view.len);
-    PyBuffer_Release(&view);
-    root = fp_brentq(fp_g_fn, &c, 0.0, h, xtol, rtol, maxiter, &c.fail, &status);
-    if (status != 0)
-        Py_RETURN_NONE;
-    return PyFloat_FromDouble(root);
-}
-
-/* brent_root(f, a, b, xtol, rtol, maxiter) -> fp_brentq on a Python function (tests check
- * it against scipy.optimize.brentq), or None where scipy's raises. */
-typedef struct { PyObject *f; int failed; } fp_pyfn;
-
-static double fp_py_fn(void *data, double x)
-{
-    fp_pyfn *p = data;
-    PyObject *r = PyObject_CallFunction(p->f, "d", x);
-    double v;
-    if (r == NULL) {
-        PyErr_Clear();
-        p->failed = 1;
-        return NAN;
-    }
-    v = PyFloat_AsDouble(r);
-    Py_DECREF(r);
-    if (v == -1.0 && PyErr_Occurred()) {
-        PyErr_Clear();
-        p->failed = 1;
-        return NAN;
-    }
-    return v;
-}
-
-static PyObject *fp_brent_root(PyObject *mod, PyObject *args)
-{
-    fp_pyfn p = {NULL, 0};
-    double a, b, xtol, rtol, root;
-    int maxiter, status = 0;
-    (void)mod;
-    if (!PyArg_ParseTuple(args, "Oddddi", &p.f, &a, &b, &xtol, &rtol, &maxiter))
-        return NULL;
-    root = fp_brentq(fp_py_fn, &p, a, b, xtol, rtol, maxiter, &p.failed, &status);
-    if (status != 0)
-        Py_RETURN_NONE;
-    return PyFloat_FromDouble(root);
-}
-
 #define FASTPATH_METHODS \
-    {"return_root", fp_return_root, METH_VARARGS, \
-     "The loop return's root as AttitudeEstimator._close_at_return finds it, compiled."}, \
-    {"brent_root", fp_brent_root, METH_VARARGS, \
-     "scipy.optimize.brentq's algorithm on a Python function (for its test)."}, \
-    {"stage_rows", fp_stage_rows, METH_VARARGS, \
-     "stage_rows(nodes, values, points): interpolation.interpolate(lagrange_weights(" \
-     "nodes, points), values), compiled."}, \
     {"new_fast_path", fp_new, METH_VARARGS, \
      "new_fast_path(order, lookahead, integrator, tolerance, max_substeps, closure, " \
      "open_arc, triangle): the compiled estimator's state, or None if unsupported."},

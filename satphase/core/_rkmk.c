@@ -1102,6 +1102,7 @@ reference:
     }
     return PyObject_Vectorcall(ref_dopri5, args, (size_t)nargs, NULL);
 }
+#include <string.h>
 
 /* Constants of the Python modules the compiled estimator repeats (satphase.core.kernel.fast_path_constants). */
 #define FP_AUTO_DOPRI5_TURN 0.02
@@ -1227,6 +1228,14 @@ static inline long long sp_imod(long long a, long long b, int *fail)
     return (r != 0 && ((r < 0) != (b < 0))) ? r + b : r;
 }
 
+/* rules.rkmk_step: the generated steps. */
+static void sp_rkmk_step(long long tab, double h, const double *p, const double *rows, long long n, double norm, const double *gauge, double *out, int *fail)
+{
+    (void)n;
+    if (tab == 0 ? core_dop853(h, p[0], p[1], p[2], rows, norm, gauge[0], gauge[1], gauge[2], out) : core_dopri5(h, p[0], p[1], p[2], rows, norm, gauge[0], gauge[1], gauge[2], out))
+        *fail = 1;
+}
+
 /* The loop record (satphase.core.rules.LOOP_LAYOUT): its indices. */
 enum {
     L_INVERSE_NORM = 0,
@@ -1340,10 +1349,15 @@ static const char *const LOOP_LAYOUT[58] = {
 #define SR_NOT_DUE -1.0
 #define SR_NO_RETURN -1.0
 #define SR_PERIOD_STEP 0.01
+#define SR_ROOT_FOUND 0.0
+#define SR_ROOT_NAN 3.0
+#define SR_ROOT_NOT_CONVERGED 2.0
+#define SR_ROOT_SIGN_ERROR 1.0
 #define SR_SAFETY 0.9
 #define SR_SHRINK_MIN 0.2
 
 /* The estimator's rules, translated from satphase/core/rules.py (satphase.core.ctranslate). */
+typedef struct { double v[2]; } sp_t2;
 typedef struct { double v[3]; } sp_t3;
 typedef struct { double v[4]; } sp_t4;
 typedef struct { double v[7]; } sp_t7;
@@ -1367,8 +1381,17 @@ static int sr_add_step(double *L, double dynamic, double solid, double energy, c
 static double sr_sample_period(double *L, double time, const double *p, double energy, const double *f, const double *moments, double internal_norm, double internal_zero, int *fail);
 static void sr_add_sample(double *L, double time, const double *p, double energy, const double *f, const double *moments, double separatrix_inverse, double internal_norm, double internal_zero, double period, int *fail);
 static long long sr__diagonal(long long axis, int *fail);
+static void sr_lagrange_weights(const double *x, long long m, const double *s, long long n, double *W, int *fail);
+static void sr_interpolate_rows(const double *W, long long m, long long n, const double *values, double *rows, int *fail);
+static void sr_stage_rows(const double *x, long long m, const double *values, double s_a, double s_b, const double *c, long long n, double *rows, int *fail);
+static double sr_return_g(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double tau, const double *attitude, const double *p, const double *spatial, double norm, const double *L, int *fail);
+static sp_t2 sr_return_root(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double h, const double *attitude, const double *p, const double *spatial, double norm, const double *L, double xtol, double rtol, long long maxiter, int *fail);
+static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb, double xtol, double rtol, long long maxiter, int *fail);
+static int sr_brent_next(double *B, double f, int *fail);
+static int sr__brent_advance(double *B, int *fail);
+static void sr__brent_store(double *B, double xpre, double xcur, double xblk, double fpre, double fcur, double fblk, double spre, double scur, int *fail);
 
-/* symmetric_eigenvalues (satphase/core/rules.py, line 110) */
+/* symmetric_eigenvalues (satphase/core/rules.py, line 143) */
 static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
 {
     double a = 0;
@@ -1462,7 +1485,7 @@ static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
     return tr_20;
 }
 
-/* quat_multiply (satphase/core/rules.py, line 140) */
+/* quat_multiply (satphase/core/rules.py, line 173) */
 static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
 {
     double ax = 0;
@@ -1493,7 +1516,7 @@ static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
     return tr_9;
 }
 
-/* quat_normalize (satphase/core/rules.py, line 150) */
+/* quat_normalize (satphase/core/rules.py, line 183) */
 static sp_t4 sr_quat_normalize(const double *q, int *fail)
 {
     double x = 0;
@@ -1515,7 +1538,7 @@ static sp_t4 sr_quat_normalize(const double *q, int *fail)
     return tr_5;
 }
 
-/* advance (satphase/core/rules.py, line 157) */
+/* advance (satphase/core/rules.py, line 190) */
 static sp_t7 sr_advance(const double *attitude, const double *u, const double *spatial, int *fail)
 {
     double qx = 0;
@@ -1560,7 +1583,7 @@ static sp_t7 sr_advance(const double *attitude, const double *u, const double *s
     return tr_5;
 }
 
-/* quat_rotate (satphase/core/rules.py, line 168) */
+/* quat_rotate (satphase/core/rules.py, line 201) */
 static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
 {
     double x = 0;
@@ -1594,7 +1617,7 @@ static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
     return tr_8;
 }
 
-/* quat_from_rotvec (satphase/core/rules.py, line 181) */
+/* quat_from_rotvec (satphase/core/rules.py, line 214) */
 static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
 {
     double ux = 0;
@@ -1628,7 +1651,7 @@ static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
     return tr_4;
 }
 
-/* triangle_solid_angle (satphase/core/rules.py, line 196) */
+/* triangle_solid_angle (satphase/core/rules.py, line 229) */
 static double sr_triangle_solid_angle(const double *a, const double *b, const double *c, int *fail)
 {
     double triple = 0;
@@ -1638,7 +1661,7 @@ static double sr_triangle_solid_angle(const double *a, const double *b, const do
     return (2.0 * atan2(triple, denominator));
 }
 
-/* omega_energy (satphase/core/rules.py, line 211) */
+/* omega_energy (satphase/core/rules.py, line 244) */
 static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
 {
     double jpx = 0;
@@ -1653,7 +1676,7 @@ static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
     return tr_1;
 }
 
-/* complete_elliptic_k (satphase/core/rules.py, line 221) */
+/* complete_elliptic_k (satphase/core/rules.py, line 254) */
 static double sr_complete_elliptic_k(double m, int *fail)
 {
     double a = 0;
@@ -1675,7 +1698,7 @@ static double sr_complete_elliptic_k(double m, int *fail)
     return sp_div((0.5 * 3.141592653589793), a, fail);
 }
 
-/* rigid_body_period (satphase/core/rules.py, line 234) */
+/* rigid_body_period (satphase/core/rules.py, line 267) */
 static double sr_rigid_body_period(const double *moments, double norm2, double energy, int *fail)
 {
     double a = 0;
@@ -1704,7 +1727,7 @@ static double sr_rigid_body_period(const double *moments, double norm2, double e
     return ((4.0 * sr_complete_elliptic_k(sp_max(0.0, sp_div(k2_top, spread, fail)), fail)) * sp_sqrt(sp_div(((a * b) * c), spread, fail), fail));
 }
 
-/* frozen_invariant (satphase/core/rules.py, line 251) */
+/* frozen_invariant (satphase/core/rules.py, line 284) */
 static double sr_frozen_invariant(const double *f, const double *p, int *fail)
 {
     double mean = 0;
@@ -1728,7 +1751,7 @@ static double sr_frozen_invariant(const double *f, const double *p, int *fail)
     return ((0.5 * (((px * ax) + (py * ay)) + (pz * az))) - (((px * f[6LL]) + (py * f[7LL])) + (pz * f[8LL])));
 }
 
-/* frozen_stale (satphase/core/rules.py, line 262) */
+/* frozen_stale (satphase/core/rules.py, line 295) */
 static int sr_frozen_stale(const double *reference, double scale, double invariant, const double *f, const double *p, double norm, int *fail)
 {
     double d0 = 0;
@@ -1769,13 +1792,13 @@ static int sr_frozen_stale(const double *reference, double scale, double invaria
     return (!((shape <= (limit * limit)) && (drive <= (limit * limit)) && (moved <= limit)));
 }
 
-/* step_accepted (satphase/core/rules.py, line 290) */
+/* step_accepted (satphase/core/rules.py, line 323) */
 static int sr_step_accepted(double h, double error, double tolerance, int *fail)
 {
     return (!((error > tolerance) && (h > 1e-12)));
 }
 
-/* next_step (satphase/core/rules.py, line 295) */
+/* next_step (satphase/core/rules.py, line 328) */
 static double sr_next_step(double h, double error, double tolerance, double exponent, int accepted, int *fail)
 {
     double factor = 0;
@@ -1787,7 +1810,7 @@ static double sr_next_step(double h, double error, double tolerance, double expo
     return (h * sp_min(5.0, sp_max(0.2, factor)));
 }
 
-/* return_terms (satphase/core/rules.py, line 306) */
+/* return_terms (satphase/core/rules.py, line 339) */
 static sp_t3 sr_return_terms(const double *start, double inv, const double *f, const double *p, int *fail)
 {
     double px = 0;
@@ -1827,7 +1850,7 @@ static sp_t3 sr_return_terms(const double *start, double inv, const double *f, c
     return tr_4;
 }
 
-/* step_return (satphase/core/rules.py, line 327) */
+/* step_return (satphase/core/rules.py, line 360) */
 static double sr_step_return(const double *L, const double *f, const double *p, double closure_fraction, int *fail)
 {
     double gap2 = 0;
@@ -1849,7 +1872,7 @@ static double sr_step_return(const double *L, const double *f, const double *p, 
     return g_end;
 }
 
-/* add_step (satphase/core/rules.py, line 344) */
+/* add_step (satphase/core/rules.py, line 377) */
 static int sr_add_step(double *L, double dynamic, double solid, double energy, const double *f, const double *p, double duration, int *fail)
 {
     double inv = 0;
@@ -1895,7 +1918,7 @@ static int sr_add_step(double *L, double dynamic, double solid, double energy, c
     return switched;
 }
 
-/* sample_period (satphase/core/rules.py, line 377) */
+/* sample_period (satphase/core/rules.py, line 410) */
 static double sr_sample_period(double *L, double time, const double *p, double energy, const double *f, const double *moments, double internal_norm, double internal_zero, int *fail)
 {
     double norm = 0;
@@ -1914,7 +1937,7 @@ static double sr_sample_period(double *L, double time, const double *p, double e
     return L[46LL];
 }
 
-/* add_sample (satphase/core/rules.py, line 397) */
+/* add_sample (satphase/core/rules.py, line 430) */
 static void sr_add_sample(double *L, double time, const double *p, double energy, const double *f, const double *moments, double separatrix_inverse, double internal_norm, double internal_zero, double period, int *fail)
 {
     double norm = 0;
@@ -2029,12 +2052,1540 @@ static void sr_add_sample(double *L, double time, const double *p, double energy
     L[23LL] = time;
 }
 
-/* _diagonal (satphase/core/rules.py, line 468) */
+/* _diagonal (satphase/core/rules.py, line 501) */
 static long long sr__diagonal(long long axis, int *fail)
 {
     return ((axis == 0LL) ? 0LL : ((axis == 1LL) ? 3LL : 5LL));
 }
-#include <string.h>
+
+/* lagrange_weights (satphase/core/rules.py, line 507) */
+static void sr_lagrange_weights(const double *x, long long m, const double *s, long long n, double *W, int *fail)
+{
+    long long i = 0;
+    long long j = 0;
+    double acc = 0;
+    long long k = 0;
+    double factor = 0;
+    { long long te_1 = n;
+    for (i = 0LL; i < te_1; i++) {
+        { long long te_2 = m;
+        for (j = 0LL; j < te_2; j++) {
+            acc = 1.0;
+            { long long te_3 = m;
+            for (k = 0LL; k < te_3; k++) {
+                factor = ((k == j) ? 1.0 : sp_div((s[i] - x[k]), (x[j] - x[k]), fail));
+                if (*fail) return;
+                acc = ((k == 0LL) ? factor : (acc * factor));
+            } }
+            W[((i * m) + j)] = acc;
+        } }
+    } }
+}
+
+/* interpolate_rows (satphase/core/rules.py, line 519) */
+static void sr_interpolate_rows(const double *W, long long m, long long n, const double *values, double *rows, int *fail)
+{
+    long long i = 0;
+    long long k = 0;
+    double acc = 0;
+    long long j = 0;
+    { long long te_1 = n;
+    for (i = 0LL; i < te_1; i++) {
+        { long long te_2 = 9LL;
+        for (k = 0LL; k < te_2; k++) {
+            acc = (W[(i * m)] * values[k]);
+            { long long te_3 = m;
+            for (j = 1LL; j < te_3; j++) {
+                acc = (acc + (W[((i * m) + j)] * values[((9LL * j) + k)]));
+            } }
+            rows[((9LL * i) + k)] = acc;
+        } }
+    } }
+}
+
+/* stage_rows (satphase/core/rules.py, line 530) */
+static void sr_stage_rows(const double *x, long long m, const double *values, double s_a, double s_b, const double *c, long long n, double *rows, int *fail)
+{
+    long long i = 0;
+    double points[13LL] = {0};
+    double W[(13LL * 16LL)] = {0};
+    { long long te_1 = n;
+    for (i = 0LL; i < te_1; i++) {
+        points[i] = (s_a + (c[i] * (s_b - s_a)));
+    } }
+    (void)sr_lagrange_weights(x, m, points, n, W, fail);
+    if (*fail) return;
+    (void)sr_interpolate_rows(W, m, n, values, rows, fail);
+    if (*fail) return;
+}
+
+/* return_g (satphase/core/rules.py, line 555) */
+static double sr_return_g(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double tau, const double *attitude, const double *p, const double *spatial, double norm, const double *L, int *fail)
+{
+    double ax = 0;
+    double ay = 0;
+    double az = 0;
+    double aw = 0;
+    double px = 0;
+    double py = 0;
+    double pz = 0;
+    double gap2 = 0;
+    double g = 0;
+    double scaled_speed2 = 0;
+    if ((tau <= 0.0)) {
+        return L[17LL];
+    }
+    double rows[(9LL * 13LL)] = {0};
+    double out[6LL] = {0};
+    (void)sr_stage_rows(x, m, values, s_a, (s_a + sp_div(tau, span, fail)), c, n, rows, fail);
+    if (*fail) return 0;
+    (void)sp_rkmk_step(tab, tau, p, rows, n, norm, (const double[]){L[9LL], L[(9LL + 1LL)], L[(9LL + 2LL)]}, out, fail);
+    sp_t7 tr_1 = sr_advance(attitude, (const double[]){out[0LL], out[1LL], out[2LL]}, spatial, fail);
+    if (*fail) return 0;
+    ax = tr_1.v[0];
+    ay = tr_1.v[1];
+    az = tr_1.v[2];
+    aw = tr_1.v[3];
+    px = tr_1.v[4];
+    py = tr_1.v[5];
+    pz = tr_1.v[6];
+    sp_t3 tr_2 = sr_return_terms((const double[]){L[5LL], L[(5LL + 1LL)], L[(5LL + 2LL)]}, L[0LL], (rows + (9LL * (n - 1LL))), (const double[]){px, py, pz}, fail);
+    if (*fail) return 0;
+    gap2 = tr_2.v[0];
+    g = tr_2.v[1];
+    scaled_speed2 = tr_2.v[2];
+    return g;
+}
+
+/* return_root (satphase/core/rules.py, line 573) */
+static sp_t2 sr_return_root(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double h, const double *attitude, const double *p, const double *spatial, double norm, const double *L, double xtol, double rtol, long long maxiter, int *fail)
+{
+    double fa = 0;
+    double fb = 0;
+    int done = 0;
+    double B[13LL] = {0};
+    fa = sr_return_g(tab, x, m, values, c, n, s_a, span, 0.0, attitude, p, spatial, norm, L, fail);
+    if (*fail) return (sp_t2){{0}};
+    fb = sr_return_g(tab, x, m, values, c, n, s_a, span, h, attitude, p, spatial, norm, L, fail);
+    if (*fail) return (sp_t2){{0}};
+    done = sr_brent_begin(B, 0.0, h, fa, fb, xtol, rtol, maxiter, fail);
+    if (*fail) return (sp_t2){{0}};
+    while (1) {
+        if (!((!done))) break;
+        done = sr_brent_next(B, sr_return_g(tab, x, m, values, c, n, s_a, span, B[1LL], attitude, p, spatial, norm, L, fail), fail);
+        if (*fail) return (sp_t2){{0}};
+    }
+    sp_t2 tr_1 = {{B[1LL], B[12LL]}};
+    return tr_1;
+}
+
+/* brent_begin (satphase/core/rules.py, line 589) */
+static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb, double xtol, double rtol, long long maxiter, int *fail)
+{
+    B[0LL] = xa;
+    B[1LL] = xb;
+    B[2LL] = 0.0;
+    B[3LL] = fa;
+    B[4LL] = fb;
+    B[5LL] = 0.0;
+    B[6LL] = 0.0;
+    B[7LL] = 0.0;
+    B[8LL] = xtol;
+    B[9LL] = rtol;
+    B[10LL] = 0.0;
+    B[11LL] = ((double)maxiter);
+    if (((isnan(fa) != 0) || (isnan(fb) != 0))) {
+        B[12LL] = 3.0;
+        return 1;
+    }
+    B[12LL] = 0.0;
+    if ((fa == 0.0)) {
+        B[1LL] = xa;
+        return 1;
+    }
+    if ((fb == 0.0)) {
+        return 1;
+    }
+    if (((copysign(1.0, fa) < 0.0) == (copysign(1.0, fb) < 0.0))) {
+        B[12LL] = 1.0;
+        return 1;
+    }
+    if ((!(0.0 < B[11LL]))) {
+        B[12LL] = 2.0;
+        return 1;
+    }
+    return sr__brent_advance(B, fail);
+}
+
+/* brent_next (satphase/core/rules.py, line 624) */
+static int sr_brent_next(double *B, double f, int *fail)
+{
+    if ((isnan(f) != 0)) {
+        B[12LL] = 3.0;
+        return 1;
+    }
+    B[4LL] = f;
+    B[10LL] = (B[10LL] + 1.0);
+    if ((!(B[10LL] < B[11LL]))) {
+        B[12LL] = 2.0;
+        return 1;
+    }
+    return sr__brent_advance(B, fail);
+}
+
+/* _brent_advance (satphase/core/rules.py, line 637) */
+static int sr__brent_advance(double *B, int *fail)
+{
+    double xpre = 0;
+    double xcur = 0;
+    double xblk = 0;
+    double fpre = 0;
+    double fcur = 0;
+    double fblk = 0;
+    double spre = 0;
+    double scur = 0;
+    double delta = 0;
+    double sbis = 0;
+    double stry = 0;
+    double dpre = 0;
+    double dblk = 0;
+    double bound = 0;
+    double tv_1 = B[0LL];
+    double tv_2 = B[1LL];
+    double tv_3 = B[2LL];
+    xpre = tv_1;
+    xcur = tv_2;
+    xblk = tv_3;
+    double tv_4 = B[3LL];
+    double tv_5 = B[4LL];
+    double tv_6 = B[5LL];
+    fpre = tv_4;
+    fcur = tv_5;
+    fblk = tv_6;
+    double tv_7 = B[6LL];
+    double tv_8 = B[7LL];
+    spre = tv_7;
+    scur = tv_8;
+    if (((fpre != 0.0) && (fcur != 0.0) && ((copysign(1.0, fpre) < 0.0) != (copysign(1.0, fcur) < 0.0)))) {
+        xblk = xpre;
+        fblk = fpre;
+        spre = (xcur - xpre);
+        scur = spre;
+    }
+    if ((fabs(fblk) < fabs(fcur))) {
+        xpre = xcur;
+        xcur = xblk;
+        xblk = xpre;
+        fpre = fcur;
+        fcur = fblk;
+        fblk = fpre;
+    }
+    delta = sp_div((B[8LL] + (B[9LL] * fabs(xcur))), 2.0, fail);
+    if (*fail) return 0;
+    sbis = sp_div((xblk - xcur), 2.0, fail);
+    if (*fail) return 0;
+    if (((fcur == 0.0) || (fabs(sbis) < delta))) {
+        (void)sr__brent_store(B, xpre, xcur, xblk, fpre, fcur, fblk, spre, scur, fail);
+        if (*fail) return 0;
+        B[12LL] = 0.0;
+        return 1;
+    }
+    if (((fabs(spre) > delta) && (fabs(fcur) < fabs(fpre)))) {
+        if ((xpre == xblk)) {
+            stry = sp_div(((-fcur) * (xcur - xpre)), (fcur - fpre), fail);
+            if (*fail) return 0;
+        } else {
+            dpre = sp_div((fpre - fcur), (xpre - xcur), fail);
+            if (*fail) return 0;
+            dblk = sp_div((fblk - fcur), (xblk - xcur), fail);
+            if (*fail) return 0;
+            stry = sp_div(((-fcur) * ((fblk * dblk) - (fpre * dpre))), ((dblk * dpre) * (fblk - fpre)), fail);
+            if (*fail) return 0;
+        }
+        bound = ((fabs(spre) < ((3.0 * fabs(sbis)) - delta)) ? fabs(spre) : ((3.0 * fabs(sbis)) - delta));
+        if (((2.0 * fabs(stry)) < bound)) {
+            spre = scur;
+            scur = stry;
+        } else {
+            spre = sbis;
+            scur = sbis;
+        }
+    } else {
+        spre = sbis;
+        scur = sbis;
+    }
+    xpre = xcur;
+    fpre = fcur;
+    if ((fabs(scur) > delta)) {
+        xcur = (xcur + scur);
+    } else {
+        xcur = (xcur + ((sbis > 0.0) ? delta : (-delta)));
+    }
+    (void)sr__brent_store(B, xpre, xcur, xblk, fpre, fcur, fblk, spre, scur, fail);
+    if (*fail) return 0;
+    return 0;
+}
+
+/* _brent_store (satphase/core/rules.py, line 688) */
+static void sr__brent_store(double *B, double xpre, double xcur, double xblk, double fpre, double fcur, double fblk, double spre, double scur, int *fail)
+{
+    B[0LL] = xpre;
+    B[1LL] = xcur;
+    B[2LL] = xblk;
+    B[3LL] = fpre;
+    B[4LL] = fcur;
+    B[5LL] = fblk;
+    B[6LL] = spre;
+    B[7LL] = scur;
+}
+
+/* Python-callable rules (satphase.core.kernel.rule_set). */
+
+/* A Vec or Out argument: a list or tuple of exact floats, or a C-contiguous float64 buffer,
+ * copied in (and, for an Out, back: only after the rule succeeded). */
+typedef struct { double *data; Py_ssize_t n; double small[64]; } sp_vec;
+
+static int sp_vec_get(PyObject *o, sp_vec *v)
+{
+    Py_ssize_t i;
+    v->data = v->small;
+    v->n = 0;
+    if (PyList_CheckExact(o) || PyTuple_CheckExact(o)) {
+        PyObject **items = PySequence_Fast_ITEMS(o);
+        v->n = PySequence_Fast_GET_SIZE(o);
+        if (v->n > 64 && (v->data = PyMem_Malloc(sizeof(double) * (size_t)v->n)) == NULL)
+            return 0;
+        for (i = 0; i < v->n; i++) {
+            if (!sp_float(items[i], &v->data[i]))
+                return 0;
+        }
+        return 1;
+    }
+    if (PyObject_CheckBuffer(o)) {
+        Py_buffer view;
+        int ok;
+        if (PyObject_GetBuffer(o, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+            PyErr_Clear();
+            return 0;
+        }
+        ok = view.itemsize == 8 && view.format != NULL && strcmp(view.format, "d") == 0;
+        v->n = ok ? view.len / 8 : 0;
+        if (ok && v->n > 64 && (v->data = PyMem_Malloc(sizeof(double) * (size_t)v->n)) == NULL)
+            ok = 0;
+        if (ok)
+            memcpy(v->data, view.buf, sizeof(double) * (size_t)v->n);
+        PyBuffer_Release(&view);
+        return ok;
+    }
+    return 0;
+}
+
+/* Write an Out back into the list or buffer it came from; 0 on failure (an exception). */
+static int sp_vec_put(PyObject *o, const sp_vec *v)
+{
+    Py_ssize_t i;
+    if (PyList_CheckExact(o)) {
+        for (i = 0; i < v->n; i++) {
+            PyObject *x = PyFloat_FromDouble(v->data[i]);
+            if (x == NULL)
+                return 0;
+            PyList_SetItem(o, i, x);
+        }
+        return 1;
+    }
+    {
+        Py_buffer view;
+        if (PyObject_GetBuffer(o, &view, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0)
+            return 0;
+        memcpy(view.buf, v->data, sizeof(double) * (size_t)v->n);
+        PyBuffer_Release(&view);
+        return 1;
+    }
+}
+
+static void sp_vec_free(sp_vec *v)
+{
+    if (v->data != v->small)
+        PyMem_Free(v->data);
+    v->data = v->small;
+}
+
+static inline int sp_long(PyObject *o, long long *out)
+{
+    int overflow = 0;
+    if (!PyLong_CheckExact(o))
+        return 0;
+    *out = PyLong_AsLongLongAndOverflow(o, &overflow);
+    return !overflow && !(*out == -1 && PyErr_Occurred());
+}
+
+static inline int sp_bool(PyObject *o, int *out)
+{
+    if (o != Py_True && o != Py_False)
+        return 0;
+    *out = o == Py_True;
+    return 1;
+}
+
+/* rules_strict(True): a failing translation raises ArithmeticError instead of running the
+ * interpreted rule (the tests' view of where the C fails). */
+static int sp_strict = 0;
+
+static PyObject *rules_strict(PyObject *self, PyObject *flag)
+{
+    (void)self;
+    sp_strict = PyObject_IsTrue(flag) == 1;
+    Py_RETURN_NONE;
+}
+
+/* The interpreted rule (satphase.core.rules.<name>): what runs where the C would not. */
+static PyObject *sp_interpreted(const char *name, PyObject *const *args, Py_ssize_t nargs)
+{
+    PyObject *module = PyImport_ImportModule("satphase.core.rules"), *rule, *out;
+    if (module == NULL)
+        return NULL;
+    rule = PyObject_GetAttrString(module, name);
+    Py_DECREF(module);
+    if (rule == NULL)
+        return NULL;
+    out = PyObject_Vectorcall(rule, args, (size_t)nargs, NULL);
+    Py_DECREF(rule);
+    return out;
+}
+
+static PyObject *rule_symmetric_eigenvalues(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_m;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_m.data = a_m.small;
+    if (nargs != 1) goto reference;
+    if (!sp_vec_get(args[0], &a_m)) goto reference;
+    {
+        sp_t3 r = sr_symmetric_eigenvalues(a_m.data, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(3, r.v[0], r.v[1], r.v[2]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.symmetric_eigenvalues: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("symmetric_eigenvalues", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_m);
+    return out;
+}
+
+static PyObject *rule_quat_multiply(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_a;
+    sp_vec a_b;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_a.data = a_a.small;
+    a_b.data = a_b.small;
+    if (nargs != 2) goto reference;
+    if (!sp_vec_get(args[0], &a_a)) goto reference;
+    if (!sp_vec_get(args[1], &a_b)) goto reference;
+    {
+        sp_t4 r = sr_quat_multiply(a_a.data, a_b.data, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(4, r.v[0], r.v[1], r.v[2], r.v[3]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.quat_multiply: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("quat_multiply", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_a);
+    sp_vec_free(&a_b);
+    return out;
+}
+
+static PyObject *rule_quat_normalize(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_q;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_q.data = a_q.small;
+    if (nargs != 1) goto reference;
+    if (!sp_vec_get(args[0], &a_q)) goto reference;
+    {
+        sp_t4 r = sr_quat_normalize(a_q.data, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(4, r.v[0], r.v[1], r.v[2], r.v[3]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.quat_normalize: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("quat_normalize", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_q);
+    return out;
+}
+
+static PyObject *rule_advance(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_attitude;
+    sp_vec a_u;
+    sp_vec a_spatial;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_attitude.data = a_attitude.small;
+    a_u.data = a_u.small;
+    a_spatial.data = a_spatial.small;
+    if (nargs != 3) goto reference;
+    if (!sp_vec_get(args[0], &a_attitude)) goto reference;
+    if (!sp_vec_get(args[1], &a_u)) goto reference;
+    if (!sp_vec_get(args[2], &a_spatial)) goto reference;
+    {
+        sp_t7 r = sr_advance(a_attitude.data, a_u.data, a_spatial.data, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(7, r.v[0], r.v[1], r.v[2], r.v[3], r.v[4], r.v[5], r.v[6]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.advance: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("advance", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_attitude);
+    sp_vec_free(&a_u);
+    sp_vec_free(&a_spatial);
+    return out;
+}
+
+static PyObject *rule_quat_rotate(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_q;
+    sp_vec a_v;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_q.data = a_q.small;
+    a_v.data = a_v.small;
+    if (nargs != 2) goto reference;
+    if (!sp_vec_get(args[0], &a_q)) goto reference;
+    if (!sp_vec_get(args[1], &a_v)) goto reference;
+    {
+        sp_t3 r = sr_quat_rotate(a_q.data, a_v.data, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(3, r.v[0], r.v[1], r.v[2]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.quat_rotate: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("quat_rotate", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_q);
+    sp_vec_free(&a_v);
+    return out;
+}
+
+static PyObject *rule_quat_from_rotvec(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_u;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_u.data = a_u.small;
+    if (nargs != 1) goto reference;
+    if (!sp_vec_get(args[0], &a_u)) goto reference;
+    {
+        sp_t4 r = sr_quat_from_rotvec(a_u.data, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(4, r.v[0], r.v[1], r.v[2], r.v[3]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.quat_from_rotvec: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("quat_from_rotvec", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_u);
+    return out;
+}
+
+static PyObject *rule_triangle_solid_angle(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_a;
+    sp_vec a_b;
+    sp_vec a_c;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_a.data = a_a.small;
+    a_b.data = a_b.small;
+    a_c.data = a_c.small;
+    if (nargs != 3) goto reference;
+    if (!sp_vec_get(args[0], &a_a)) goto reference;
+    if (!sp_vec_get(args[1], &a_b)) goto reference;
+    if (!sp_vec_get(args[2], &a_c)) goto reference;
+    {
+        double r = sr_triangle_solid_angle(a_a.data, a_b.data, a_c.data, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.triangle_solid_angle: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("triangle_solid_angle", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_a);
+    sp_vec_free(&a_b);
+    sp_vec_free(&a_c);
+    return out;
+}
+
+static PyObject *rule_omega_energy(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_f;
+    sp_vec a_p;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_f.data = a_f.small;
+    a_p.data = a_p.small;
+    if (nargs != 2) goto reference;
+    if (!sp_vec_get(args[0], &a_f)) goto reference;
+    if (!sp_vec_get(args[1], &a_p)) goto reference;
+    {
+        sp_t4 r = sr_omega_energy(a_f.data, a_p.data, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(4, r.v[0], r.v[1], r.v[2], r.v[3]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.omega_energy: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("omega_energy", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_f);
+    sp_vec_free(&a_p);
+    return out;
+}
+
+static PyObject *rule_complete_elliptic_k(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a_m = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    if (nargs != 1) goto reference;
+    if (!sp_float(args[0], &a_m)) goto reference;
+    {
+        double r = sr_complete_elliptic_k(a_m, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.complete_elliptic_k: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("complete_elliptic_k", args, nargs);
+    goto done;
+done:
+    return out;
+}
+
+static PyObject *rule_rigid_body_period(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_moments;
+    double a_norm2 = 0;
+    double a_energy = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_moments.data = a_moments.small;
+    if (nargs != 3) goto reference;
+    if (!sp_vec_get(args[0], &a_moments)) goto reference;
+    if (!sp_float(args[1], &a_norm2)) goto reference;
+    if (!sp_float(args[2], &a_energy)) goto reference;
+    {
+        double r = sr_rigid_body_period(a_moments.data, a_norm2, a_energy, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.rigid_body_period: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("rigid_body_period", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_moments);
+    return out;
+}
+
+static PyObject *rule_frozen_invariant(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_f;
+    sp_vec a_p;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_f.data = a_f.small;
+    a_p.data = a_p.small;
+    if (nargs != 2) goto reference;
+    if (!sp_vec_get(args[0], &a_f)) goto reference;
+    if (!sp_vec_get(args[1], &a_p)) goto reference;
+    {
+        double r = sr_frozen_invariant(a_f.data, a_p.data, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.frozen_invariant: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("frozen_invariant", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_f);
+    sp_vec_free(&a_p);
+    return out;
+}
+
+static PyObject *rule_frozen_stale(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_reference;
+    double a_scale = 0;
+    double a_invariant = 0;
+    sp_vec a_f;
+    sp_vec a_p;
+    double a_norm = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_reference.data = a_reference.small;
+    a_f.data = a_f.small;
+    a_p.data = a_p.small;
+    if (nargs != 6) goto reference;
+    if (!sp_vec_get(args[0], &a_reference)) goto reference;
+    if (!sp_float(args[1], &a_scale)) goto reference;
+    if (!sp_float(args[2], &a_invariant)) goto reference;
+    if (!sp_vec_get(args[3], &a_f)) goto reference;
+    if (!sp_vec_get(args[4], &a_p)) goto reference;
+    if (!sp_float(args[5], &a_norm)) goto reference;
+    {
+        int r = sr_frozen_stale(a_reference.data, a_scale, a_invariant, a_f.data, a_p.data, a_norm, &fail);
+        if (fail) goto failed;
+        out = PyBool_FromLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.frozen_stale: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("frozen_stale", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_reference);
+    sp_vec_free(&a_f);
+    sp_vec_free(&a_p);
+    return out;
+}
+
+static PyObject *rule_step_accepted(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a_h = 0;
+    double a_error = 0;
+    double a_tolerance = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    if (nargs != 3) goto reference;
+    if (!sp_float(args[0], &a_h)) goto reference;
+    if (!sp_float(args[1], &a_error)) goto reference;
+    if (!sp_float(args[2], &a_tolerance)) goto reference;
+    {
+        int r = sr_step_accepted(a_h, a_error, a_tolerance, &fail);
+        if (fail) goto failed;
+        out = PyBool_FromLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.step_accepted: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("step_accepted", args, nargs);
+    goto done;
+done:
+    return out;
+}
+
+static PyObject *rule_next_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a_h = 0;
+    double a_error = 0;
+    double a_tolerance = 0;
+    double a_exponent = 0;
+    int a_accepted = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    if (nargs != 5) goto reference;
+    if (!sp_float(args[0], &a_h)) goto reference;
+    if (!sp_float(args[1], &a_error)) goto reference;
+    if (!sp_float(args[2], &a_tolerance)) goto reference;
+    if (!sp_float(args[3], &a_exponent)) goto reference;
+    if (!sp_bool(args[4], &a_accepted)) goto reference;
+    {
+        double r = sr_next_step(a_h, a_error, a_tolerance, a_exponent, a_accepted, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.next_step: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("next_step", args, nargs);
+    goto done;
+done:
+    return out;
+}
+
+static PyObject *rule_return_terms(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_start;
+    double a_inv = 0;
+    sp_vec a_f;
+    sp_vec a_p;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_start.data = a_start.small;
+    a_f.data = a_f.small;
+    a_p.data = a_p.small;
+    if (nargs != 4) goto reference;
+    if (!sp_vec_get(args[0], &a_start)) goto reference;
+    if (!sp_float(args[1], &a_inv)) goto reference;
+    if (!sp_vec_get(args[2], &a_f)) goto reference;
+    if (!sp_vec_get(args[3], &a_p)) goto reference;
+    {
+        sp_t3 r = sr_return_terms(a_start.data, a_inv, a_f.data, a_p.data, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(3, r.v[0], r.v[1], r.v[2]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.return_terms: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("return_terms", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_start);
+    sp_vec_free(&a_f);
+    sp_vec_free(&a_p);
+    return out;
+}
+
+static PyObject *rule_step_return(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_L;
+    sp_vec a_f;
+    sp_vec a_p;
+    double a_closure_fraction = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_L.data = a_L.small;
+    a_f.data = a_f.small;
+    a_p.data = a_p.small;
+    if (nargs != 4) goto reference;
+    if (!sp_vec_get(args[0], &a_L)) goto reference;
+    if (!sp_vec_get(args[1], &a_f)) goto reference;
+    if (!sp_vec_get(args[2], &a_p)) goto reference;
+    if (!sp_float(args[3], &a_closure_fraction)) goto reference;
+    {
+        double r = sr_step_return(a_L.data, a_f.data, a_p.data, a_closure_fraction, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.step_return: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("step_return", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_L);
+    sp_vec_free(&a_f);
+    sp_vec_free(&a_p);
+    return out;
+}
+
+static PyObject *rule_add_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_L;
+    double a_dynamic = 0;
+    double a_solid = 0;
+    double a_energy = 0;
+    sp_vec a_f;
+    sp_vec a_p;
+    double a_duration = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_L.data = a_L.small;
+    a_f.data = a_f.small;
+    a_p.data = a_p.small;
+    if (nargs != 7) goto reference;
+    if (!sp_vec_get(args[0], &a_L)) goto reference;
+    if (!sp_float(args[1], &a_dynamic)) goto reference;
+    if (!sp_float(args[2], &a_solid)) goto reference;
+    if (!sp_float(args[3], &a_energy)) goto reference;
+    if (!sp_vec_get(args[4], &a_f)) goto reference;
+    if (!sp_vec_get(args[5], &a_p)) goto reference;
+    if (!sp_float(args[6], &a_duration)) goto reference;
+    {
+        int r = sr_add_step(a_L.data, a_dynamic, a_solid, a_energy, a_f.data, a_p.data, a_duration, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_L)) goto error;
+        out = PyBool_FromLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.add_step: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("add_step", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_L);
+    sp_vec_free(&a_f);
+    sp_vec_free(&a_p);
+    return out;
+}
+
+static PyObject *rule_sample_period(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_L;
+    double a_time = 0;
+    sp_vec a_p;
+    double a_energy = 0;
+    sp_vec a_f;
+    sp_vec a_moments;
+    double a_internal_norm = 0;
+    double a_internal_zero = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_L.data = a_L.small;
+    a_p.data = a_p.small;
+    a_f.data = a_f.small;
+    a_moments.data = a_moments.small;
+    if (nargs != 8) goto reference;
+    if (!sp_vec_get(args[0], &a_L)) goto reference;
+    if (!sp_float(args[1], &a_time)) goto reference;
+    if (!sp_vec_get(args[2], &a_p)) goto reference;
+    if (!sp_float(args[3], &a_energy)) goto reference;
+    if (!sp_vec_get(args[4], &a_f)) goto reference;
+    if (!sp_vec_get(args[5], &a_moments)) goto reference;
+    if (!sp_float(args[6], &a_internal_norm)) goto reference;
+    if (!sp_float(args[7], &a_internal_zero)) goto reference;
+    {
+        double r = sr_sample_period(a_L.data, a_time, a_p.data, a_energy, a_f.data, a_moments.data, a_internal_norm, a_internal_zero, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_L)) goto error;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.sample_period: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("sample_period", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_L);
+    sp_vec_free(&a_p);
+    sp_vec_free(&a_f);
+    sp_vec_free(&a_moments);
+    return out;
+}
+
+static PyObject *rule_add_sample(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_L;
+    double a_time = 0;
+    sp_vec a_p;
+    double a_energy = 0;
+    sp_vec a_f;
+    sp_vec a_moments;
+    double a_separatrix_inverse = 0;
+    double a_internal_norm = 0;
+    double a_internal_zero = 0;
+    double a_period = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_L.data = a_L.small;
+    a_p.data = a_p.small;
+    a_f.data = a_f.small;
+    a_moments.data = a_moments.small;
+    if (nargs != 10) goto reference;
+    if (!sp_vec_get(args[0], &a_L)) goto reference;
+    if (!sp_float(args[1], &a_time)) goto reference;
+    if (!sp_vec_get(args[2], &a_p)) goto reference;
+    if (!sp_float(args[3], &a_energy)) goto reference;
+    if (!sp_vec_get(args[4], &a_f)) goto reference;
+    if (!sp_vec_get(args[5], &a_moments)) goto reference;
+    if (!sp_float(args[6], &a_separatrix_inverse)) goto reference;
+    if (!sp_float(args[7], &a_internal_norm)) goto reference;
+    if (!sp_float(args[8], &a_internal_zero)) goto reference;
+    if (!sp_float(args[9], &a_period)) goto reference;
+    {
+        sr_add_sample(a_L.data, a_time, a_p.data, a_energy, a_f.data, a_moments.data, a_separatrix_inverse, a_internal_norm, a_internal_zero, a_period, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_L)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.add_sample: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("add_sample", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_L);
+    sp_vec_free(&a_p);
+    sp_vec_free(&a_f);
+    sp_vec_free(&a_moments);
+    return out;
+}
+
+static PyObject *rule__diagonal(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    long long a_axis = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    if (nargs != 1) goto reference;
+    if (!sp_long(args[0], &a_axis)) goto reference;
+    {
+        long long r = sr__diagonal(a_axis, &fail);
+        if (fail) goto failed;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules._diagonal: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("_diagonal", args, nargs);
+    goto done;
+done:
+    return out;
+}
+
+static PyObject *rule_lagrange_weights(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_x;
+    long long a_m = 0;
+    sp_vec a_s;
+    long long a_n = 0;
+    sp_vec a_W;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_x.data = a_x.small;
+    a_s.data = a_s.small;
+    a_W.data = a_W.small;
+    if (nargs != 5) goto reference;
+    if (!sp_vec_get(args[0], &a_x)) goto reference;
+    if (!sp_long(args[1], &a_m)) goto reference;
+    if (!sp_vec_get(args[2], &a_s)) goto reference;
+    if (!sp_long(args[3], &a_n)) goto reference;
+    if (!sp_vec_get(args[4], &a_W)) goto reference;
+    {
+        sr_lagrange_weights(a_x.data, a_m, a_s.data, a_n, a_W.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[4], &a_W)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.lagrange_weights: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("lagrange_weights", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_x);
+    sp_vec_free(&a_s);
+    sp_vec_free(&a_W);
+    return out;
+}
+
+static PyObject *rule_interpolate_rows(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_W;
+    long long a_m = 0;
+    long long a_n = 0;
+    sp_vec a_values;
+    sp_vec a_rows;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_W.data = a_W.small;
+    a_values.data = a_values.small;
+    a_rows.data = a_rows.small;
+    if (nargs != 5) goto reference;
+    if (!sp_vec_get(args[0], &a_W)) goto reference;
+    if (!sp_long(args[1], &a_m)) goto reference;
+    if (!sp_long(args[2], &a_n)) goto reference;
+    if (!sp_vec_get(args[3], &a_values)) goto reference;
+    if (!sp_vec_get(args[4], &a_rows)) goto reference;
+    {
+        sr_interpolate_rows(a_W.data, a_m, a_n, a_values.data, a_rows.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[4], &a_rows)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.interpolate_rows: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("interpolate_rows", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_W);
+    sp_vec_free(&a_values);
+    sp_vec_free(&a_rows);
+    return out;
+}
+
+static PyObject *rule_stage_rows(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_x;
+    long long a_m = 0;
+    sp_vec a_values;
+    double a_s_a = 0;
+    double a_s_b = 0;
+    sp_vec a_c;
+    long long a_n = 0;
+    sp_vec a_rows;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_x.data = a_x.small;
+    a_values.data = a_values.small;
+    a_c.data = a_c.small;
+    a_rows.data = a_rows.small;
+    if (nargs != 8) goto reference;
+    if (!sp_vec_get(args[0], &a_x)) goto reference;
+    if (!sp_long(args[1], &a_m)) goto reference;
+    if (!sp_vec_get(args[2], &a_values)) goto reference;
+    if (!sp_float(args[3], &a_s_a)) goto reference;
+    if (!sp_float(args[4], &a_s_b)) goto reference;
+    if (!sp_vec_get(args[5], &a_c)) goto reference;
+    if (!sp_long(args[6], &a_n)) goto reference;
+    if (!sp_vec_get(args[7], &a_rows)) goto reference;
+    {
+        sr_stage_rows(a_x.data, a_m, a_values.data, a_s_a, a_s_b, a_c.data, a_n, a_rows.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[7], &a_rows)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.stage_rows: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("stage_rows", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_x);
+    sp_vec_free(&a_values);
+    sp_vec_free(&a_c);
+    sp_vec_free(&a_rows);
+    return out;
+}
+
+static PyObject *rule_return_g(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    long long a_tab = 0;
+    sp_vec a_x;
+    long long a_m = 0;
+    sp_vec a_values;
+    sp_vec a_c;
+    long long a_n = 0;
+    double a_s_a = 0;
+    double a_span = 0;
+    double a_tau = 0;
+    sp_vec a_attitude;
+    sp_vec a_p;
+    sp_vec a_spatial;
+    double a_norm = 0;
+    sp_vec a_L;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_x.data = a_x.small;
+    a_values.data = a_values.small;
+    a_c.data = a_c.small;
+    a_attitude.data = a_attitude.small;
+    a_p.data = a_p.small;
+    a_spatial.data = a_spatial.small;
+    a_L.data = a_L.small;
+    if (nargs != 14) goto reference;
+    if (!sp_long(args[0], &a_tab)) goto reference;
+    if (!sp_vec_get(args[1], &a_x)) goto reference;
+    if (!sp_long(args[2], &a_m)) goto reference;
+    if (!sp_vec_get(args[3], &a_values)) goto reference;
+    if (!sp_vec_get(args[4], &a_c)) goto reference;
+    if (!sp_long(args[5], &a_n)) goto reference;
+    if (!sp_float(args[6], &a_s_a)) goto reference;
+    if (!sp_float(args[7], &a_span)) goto reference;
+    if (!sp_float(args[8], &a_tau)) goto reference;
+    if (!sp_vec_get(args[9], &a_attitude)) goto reference;
+    if (!sp_vec_get(args[10], &a_p)) goto reference;
+    if (!sp_vec_get(args[11], &a_spatial)) goto reference;
+    if (!sp_float(args[12], &a_norm)) goto reference;
+    if (!sp_vec_get(args[13], &a_L)) goto reference;
+    {
+        double r = sr_return_g(a_tab, a_x.data, a_m, a_values.data, a_c.data, a_n, a_s_a, a_span, a_tau, a_attitude.data, a_p.data, a_spatial.data, a_norm, a_L.data, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.return_g: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("return_g", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_x);
+    sp_vec_free(&a_values);
+    sp_vec_free(&a_c);
+    sp_vec_free(&a_attitude);
+    sp_vec_free(&a_p);
+    sp_vec_free(&a_spatial);
+    sp_vec_free(&a_L);
+    return out;
+}
+
+static PyObject *rule_return_root(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    long long a_tab = 0;
+    sp_vec a_x;
+    long long a_m = 0;
+    sp_vec a_values;
+    sp_vec a_c;
+    long long a_n = 0;
+    double a_s_a = 0;
+    double a_span = 0;
+    double a_h = 0;
+    sp_vec a_attitude;
+    sp_vec a_p;
+    sp_vec a_spatial;
+    double a_norm = 0;
+    sp_vec a_L;
+    double a_xtol = 0;
+    double a_rtol = 0;
+    long long a_maxiter = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_x.data = a_x.small;
+    a_values.data = a_values.small;
+    a_c.data = a_c.small;
+    a_attitude.data = a_attitude.small;
+    a_p.data = a_p.small;
+    a_spatial.data = a_spatial.small;
+    a_L.data = a_L.small;
+    if (nargs != 17) goto reference;
+    if (!sp_long(args[0], &a_tab)) goto reference;
+    if (!sp_vec_get(args[1], &a_x)) goto reference;
+    if (!sp_long(args[2], &a_m)) goto reference;
+    if (!sp_vec_get(args[3], &a_values)) goto reference;
+    if (!sp_vec_get(args[4], &a_c)) goto reference;
+    if (!sp_long(args[5], &a_n)) goto reference;
+    if (!sp_float(args[6], &a_s_a)) goto reference;
+    if (!sp_float(args[7], &a_span)) goto reference;
+    if (!sp_float(args[8], &a_h)) goto reference;
+    if (!sp_vec_get(args[9], &a_attitude)) goto reference;
+    if (!sp_vec_get(args[10], &a_p)) goto reference;
+    if (!sp_vec_get(args[11], &a_spatial)) goto reference;
+    if (!sp_float(args[12], &a_norm)) goto reference;
+    if (!sp_vec_get(args[13], &a_L)) goto reference;
+    if (!sp_float(args[14], &a_xtol)) goto reference;
+    if (!sp_float(args[15], &a_rtol)) goto reference;
+    if (!sp_long(args[16], &a_maxiter)) goto reference;
+    {
+        sp_t2 r = sr_return_root(a_tab, a_x.data, a_m, a_values.data, a_c.data, a_n, a_s_a, a_span, a_h, a_attitude.data, a_p.data, a_spatial.data, a_norm, a_L.data, a_xtol, a_rtol, a_maxiter, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(2, r.v[0], r.v[1]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.return_root: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("return_root", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_x);
+    sp_vec_free(&a_values);
+    sp_vec_free(&a_c);
+    sp_vec_free(&a_attitude);
+    sp_vec_free(&a_p);
+    sp_vec_free(&a_spatial);
+    sp_vec_free(&a_L);
+    return out;
+}
+
+static PyObject *rule_brent_begin(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_B;
+    double a_xa = 0;
+    double a_xb = 0;
+    double a_fa = 0;
+    double a_fb = 0;
+    double a_xtol = 0;
+    double a_rtol = 0;
+    long long a_maxiter = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_B.data = a_B.small;
+    if (nargs != 8) goto reference;
+    if (!sp_vec_get(args[0], &a_B)) goto reference;
+    if (!sp_float(args[1], &a_xa)) goto reference;
+    if (!sp_float(args[2], &a_xb)) goto reference;
+    if (!sp_float(args[3], &a_fa)) goto reference;
+    if (!sp_float(args[4], &a_fb)) goto reference;
+    if (!sp_float(args[5], &a_xtol)) goto reference;
+    if (!sp_float(args[6], &a_rtol)) goto reference;
+    if (!sp_long(args[7], &a_maxiter)) goto reference;
+    {
+        int r = sr_brent_begin(a_B.data, a_xa, a_xb, a_fa, a_fb, a_xtol, a_rtol, a_maxiter, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_B)) goto error;
+        out = PyBool_FromLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.brent_begin: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("brent_begin", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_B);
+    return out;
+}
+
+static PyObject *rule_brent_next(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_B;
+    double a_f = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_B.data = a_B.small;
+    if (nargs != 2) goto reference;
+    if (!sp_vec_get(args[0], &a_B)) goto reference;
+    if (!sp_float(args[1], &a_f)) goto reference;
+    {
+        int r = sr_brent_next(a_B.data, a_f, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_B)) goto error;
+        out = PyBool_FromLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.brent_next: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("brent_next", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_B);
+    return out;
+}
+
+static PyObject *rule__brent_advance(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_B;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_B.data = a_B.small;
+    if (nargs != 1) goto reference;
+    if (!sp_vec_get(args[0], &a_B)) goto reference;
+    {
+        int r = sr__brent_advance(a_B.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_B)) goto error;
+        out = PyBool_FromLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules._brent_advance: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("_brent_advance", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_B);
+    return out;
+}
+
+static PyObject *rule__brent_store(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_B;
+    double a_xpre = 0;
+    double a_xcur = 0;
+    double a_xblk = 0;
+    double a_fpre = 0;
+    double a_fcur = 0;
+    double a_fblk = 0;
+    double a_spre = 0;
+    double a_scur = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_B.data = a_B.small;
+    if (nargs != 9) goto reference;
+    if (!sp_vec_get(args[0], &a_B)) goto reference;
+    if (!sp_float(args[1], &a_xpre)) goto reference;
+    if (!sp_float(args[2], &a_xcur)) goto reference;
+    if (!sp_float(args[3], &a_xblk)) goto reference;
+    if (!sp_float(args[4], &a_fpre)) goto reference;
+    if (!sp_float(args[5], &a_fcur)) goto reference;
+    if (!sp_float(args[6], &a_fblk)) goto reference;
+    if (!sp_float(args[7], &a_spre)) goto reference;
+    if (!sp_float(args[8], &a_scur)) goto reference;
+    {
+        sr__brent_store(a_B.data, a_xpre, a_xcur, a_xblk, a_fpre, a_fcur, a_fblk, a_spre, a_scur, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_B)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules._brent_store: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("_brent_store", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_B);
+    return out;
+}
 #include "_fastpath.h"
 
 /* bind({name: python_step}): the Python steps the compiled ones fall back to. */
@@ -2065,6 +3616,36 @@ static PyMethodDef sp_methods[] = {
     {"dop853", (PyCFunction)(void (*)(void))step_dop853, METH_FASTCALL, "The compiled dop853 RKMK step (see satphase.core.integrator)."},
     {"dopri5", (PyCFunction)(void (*)(void))step_dopri5, METH_FASTCALL, "The compiled dopri5 RKMK step (see satphase.core.integrator)."},
     FASTPATH_METHODS
+    {"rule_symmetric_eigenvalues", (PyCFunction)(void (*)(void))rule_symmetric_eigenvalues, METH_FASTCALL, "The compiled rules.symmetric_eigenvalues."},
+    {"rule_quat_multiply", (PyCFunction)(void (*)(void))rule_quat_multiply, METH_FASTCALL, "The compiled rules.quat_multiply."},
+    {"rule_quat_normalize", (PyCFunction)(void (*)(void))rule_quat_normalize, METH_FASTCALL, "The compiled rules.quat_normalize."},
+    {"rule_advance", (PyCFunction)(void (*)(void))rule_advance, METH_FASTCALL, "The compiled rules.advance."},
+    {"rule_quat_rotate", (PyCFunction)(void (*)(void))rule_quat_rotate, METH_FASTCALL, "The compiled rules.quat_rotate."},
+    {"rule_quat_from_rotvec", (PyCFunction)(void (*)(void))rule_quat_from_rotvec, METH_FASTCALL, "The compiled rules.quat_from_rotvec."},
+    {"rule_triangle_solid_angle", (PyCFunction)(void (*)(void))rule_triangle_solid_angle, METH_FASTCALL, "The compiled rules.triangle_solid_angle."},
+    {"rule_omega_energy", (PyCFunction)(void (*)(void))rule_omega_energy, METH_FASTCALL, "The compiled rules.omega_energy."},
+    {"rule_complete_elliptic_k", (PyCFunction)(void (*)(void))rule_complete_elliptic_k, METH_FASTCALL, "The compiled rules.complete_elliptic_k."},
+    {"rule_rigid_body_period", (PyCFunction)(void (*)(void))rule_rigid_body_period, METH_FASTCALL, "The compiled rules.rigid_body_period."},
+    {"rule_frozen_invariant", (PyCFunction)(void (*)(void))rule_frozen_invariant, METH_FASTCALL, "The compiled rules.frozen_invariant."},
+    {"rule_frozen_stale", (PyCFunction)(void (*)(void))rule_frozen_stale, METH_FASTCALL, "The compiled rules.frozen_stale."},
+    {"rule_step_accepted", (PyCFunction)(void (*)(void))rule_step_accepted, METH_FASTCALL, "The compiled rules.step_accepted."},
+    {"rule_next_step", (PyCFunction)(void (*)(void))rule_next_step, METH_FASTCALL, "The compiled rules.next_step."},
+    {"rule_return_terms", (PyCFunction)(void (*)(void))rule_return_terms, METH_FASTCALL, "The compiled rules.return_terms."},
+    {"rule_step_return", (PyCFunction)(void (*)(void))rule_step_return, METH_FASTCALL, "The compiled rules.step_return."},
+    {"rule_add_step", (PyCFunction)(void (*)(void))rule_add_step, METH_FASTCALL, "The compiled rules.add_step."},
+    {"rule_sample_period", (PyCFunction)(void (*)(void))rule_sample_period, METH_FASTCALL, "The compiled rules.sample_period."},
+    {"rule_add_sample", (PyCFunction)(void (*)(void))rule_add_sample, METH_FASTCALL, "The compiled rules.add_sample."},
+    {"rule__diagonal", (PyCFunction)(void (*)(void))rule__diagonal, METH_FASTCALL, "The compiled rules._diagonal."},
+    {"rule_lagrange_weights", (PyCFunction)(void (*)(void))rule_lagrange_weights, METH_FASTCALL, "The compiled rules.lagrange_weights."},
+    {"rule_interpolate_rows", (PyCFunction)(void (*)(void))rule_interpolate_rows, METH_FASTCALL, "The compiled rules.interpolate_rows."},
+    {"rule_stage_rows", (PyCFunction)(void (*)(void))rule_stage_rows, METH_FASTCALL, "The compiled rules.stage_rows."},
+    {"rule_return_g", (PyCFunction)(void (*)(void))rule_return_g, METH_FASTCALL, "The compiled rules.return_g."},
+    {"rule_return_root", (PyCFunction)(void (*)(void))rule_return_root, METH_FASTCALL, "The compiled rules.return_root."},
+    {"rule_brent_begin", (PyCFunction)(void (*)(void))rule_brent_begin, METH_FASTCALL, "The compiled rules.brent_begin."},
+    {"rule_brent_next", (PyCFunction)(void (*)(void))rule_brent_next, METH_FASTCALL, "The compiled rules.brent_next."},
+    {"rule__brent_advance", (PyCFunction)(void (*)(void))rule__brent_advance, METH_FASTCALL, "The compiled rules._brent_advance."},
+    {"rule__brent_store", (PyCFunction)(void (*)(void))rule__brent_store, METH_FASTCALL, "The compiled rules._brent_store."},
+    {"rules_strict", rules_strict, METH_O, "Make failing compiled rules raise ArithmeticError (tests)."},
     {"bind", sp_bind, METH_O,
      "Bind the Python reference steps (name -> callable)."},
     {NULL, NULL, 0, NULL}
@@ -2098,14 +3679,14 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("ffad1127545999df42827fc6d1653a11d28f68dff28355ebe7228dc7f0dde2f9");
+    value = PyUnicode_FromString("5d031dd50e89fce4677d2f4a091de0c3210d66f753aa183544ec92ffeb96f808");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("838e35cf75d0247b2d92883b8616f8511f238e976a53295b067b23f2f1d3a414");
+    value = PyUnicode_FromString("efc3b0f9aeeb821ad30ea4784538aa2942b084e7f4ae9f637eb31932e081abf6");
     if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

@@ -33,7 +33,7 @@ import inspect
 from collections.abc import Mapping
 
 from satphase.core import rules
-from satphase.core.ctranslate import RULES_PRELUDE, translate_module
+from satphase.core.ctranslate import RULES_PRELUDE, python_wrappers, translate_module
 
 __all__ = ['EXTENSION_NAME', 'KERNEL_SOURCE', 'c_module_source', 'constants_fingerprint',
            'rules_fingerprint', 'source_fingerprint']
@@ -322,6 +322,19 @@ def rules_fingerprint() -> str:
     return source_fingerprint(inspect.getsource(rules))
 
 
+def _external_step(names: list[str]) -> str:
+    """sp_rkmk_step, the C of rules.rkmk_step: the generated core step of tableau code
+    ``tab`` (the tableaus' sorted names: 0 dop853, 1 dopri5)."""
+    calls = ' : '.join(f'tab == {k} ? core_{n}(h, p[0], p[1], p[2], rows, norm, gauge[0], '
+                       'gauge[1], gauge[2], out)' for k, n in enumerate(names[:-1]))
+    last = f'core_{names[-1]}(h, p[0], p[1], p[2], rows, norm, gauge[0], gauge[1], gauge[2], out)'
+    return ('\n/* rules.rkmk_step: the generated steps. */\n'
+            'static void sp_rkmk_step(long long tab, double h, const double *p, '
+            'const double *rows, long long n, double norm, const double *gauge, double *out, '
+            'int *fail)\n{\n    (void)n;\n'
+            f'    if ({calls + " : " if calls else ""}{last})\n        *fail = 1;\n}}\n')
+
+
 def _rules_layout() -> str:
     """The loop record's indices (L_*) and LOOP_LAYOUT, from satphase.core.rules."""
     names = sorted((value, name) for name, value in vars(rules).items()
@@ -378,16 +391,21 @@ def c_module_source(python_sources: Mapping[str, str],
     fast_methods = ''
     fast_exec = ''
     if constants is not None:
+        parts.append('#include <string.h>\n')
         parts.append('\n/* Constants of the Python modules the compiled estimator repeats '
                      '(satphase.core.kernel.fast_path_constants). */\n')
         parts.append('\n'.join(_c_constant(k, v) for k, v in sorted(constants.items())) + '\n')
         parts.append(RULES_PRELUDE)
+        parts.append(_external_step(names))
         parts.append(_rules_layout())
         parts.append('\n/* The estimator\'s rules, translated from satphase/core/rules.py '
                      '(satphase.core.ctranslate). */\n')
         parts.append(translate_module(rules))
-        parts.append('#include <string.h>\n#include "_fastpath.h"\n')
-        fast_methods = '    FASTPATH_METHODS\n'
+        wrappers, rule_methods = python_wrappers(rules)
+        parts.append('\n/* Python-callable rules (satphase.core.kernel.rule_set). */\n')
+        parts.append(wrappers)
+        parts.append('#include "_fastpath.h"\n')
+        fast_methods = '    FASTPATH_METHODS\n' + ''.join(m + '\n' for m in rule_methods)
         fast_exec = '    if (fp_exec(module) < 0)\n        return -1;\n' + ''.join(
             _fingerprint_c(key, value) for key, value in (
                 ('constants', constants_fingerprint(constants)),

@@ -40,7 +40,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import ModuleType
 
-__all__ = ['RULES_PRELUDE', 'TranslationError', 'translate_module']
+__all__ = ['RULES_PRELUDE', 'TranslationError', 'python_wrappers', 'translate_module']
 
 _C_TYPES = {'float': 'double', 'int': 'long long', 'bool': 'int', 'Vec': 'const double *',
             'Out': 'double *', 'None': 'void'}
@@ -52,7 +52,8 @@ _MATH = {'sqrt': ('sp_sqrt({0}, fail)', 'float'), 'sin': ('sp_sin({0}, fail)', '
          'cos': ('sp_cos({0}, fail)', 'float'), 'acos': ('sp_acos({0}, fail)', 'float'),
          'atan2': ('atan2({0}, {1})', 'float'), 'fabs': ('fabs({0})', 'float'),
          'isnan': ('(isnan({0}) != 0)', 'bool'), 'isinf': ('(isinf({0}) != 0)', 'bool'),
-         'isfinite': ('(isfinite({0}) != 0)', 'bool'), 'ceil': ('sp_ceil({0}, fail)', 'int')}
+         'isfinite': ('(isfinite({0}) != 0)', 'bool'), 'ceil': ('sp_ceil({0}, fail)', 'int'),
+         'copysign': ('copysign({0}, {1})', 'float')}
 #: Calls that may set *fail (so the statement holding one is followed by a check).
 _FALLIBLE = re.compile(r'\b(sp_(div|sqrt|sin|cos|acos|pow|int|int_div|imod|ceil)|sr_\w+)\(')
 
@@ -162,6 +163,122 @@ static inline long long sp_imod(long long a, long long b, int *fail)
 '''
 
 
+#: C helpers of the Python-callable wrappers (python_wrappers).
+WRAPPER_PRELUDE = r'''
+/* A Vec or Out argument: a list or tuple of exact floats, or a C-contiguous float64 buffer,
+ * copied in (and, for an Out, back: only after the rule succeeded). */
+typedef struct { double *data; Py_ssize_t n; double small[64]; } sp_vec;
+
+static int sp_vec_get(PyObject *o, sp_vec *v)
+{
+    Py_ssize_t i;
+    v->data = v->small;
+    v->n = 0;
+    if (PyList_CheckExact(o) || PyTuple_CheckExact(o)) {
+        PyObject **items = PySequence_Fast_ITEMS(o);
+        v->n = PySequence_Fast_GET_SIZE(o);
+        if (v->n > 64 && (v->data = PyMem_Malloc(sizeof(double) * (size_t)v->n)) == NULL)
+            return 0;
+        for (i = 0; i < v->n; i++) {
+            if (!sp_float(items[i], &v->data[i]))
+                return 0;
+        }
+        return 1;
+    }
+    if (PyObject_CheckBuffer(o)) {
+        Py_buffer view;
+        int ok;
+        if (PyObject_GetBuffer(o, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+            PyErr_Clear();
+            return 0;
+        }
+        ok = view.itemsize == 8 && view.format != NULL && strcmp(view.format, "d") == 0;
+        v->n = ok ? view.len / 8 : 0;
+        if (ok && v->n > 64 && (v->data = PyMem_Malloc(sizeof(double) * (size_t)v->n)) == NULL)
+            ok = 0;
+        if (ok)
+            memcpy(v->data, view.buf, sizeof(double) * (size_t)v->n);
+        PyBuffer_Release(&view);
+        return ok;
+    }
+    return 0;
+}
+
+/* Write an Out back into the list or buffer it came from; 0 on failure (an exception). */
+static int sp_vec_put(PyObject *o, const sp_vec *v)
+{
+    Py_ssize_t i;
+    if (PyList_CheckExact(o)) {
+        for (i = 0; i < v->n; i++) {
+            PyObject *x = PyFloat_FromDouble(v->data[i]);
+            if (x == NULL)
+                return 0;
+            PyList_SetItem(o, i, x);
+        }
+        return 1;
+    }
+    {
+        Py_buffer view;
+        if (PyObject_GetBuffer(o, &view, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0)
+            return 0;
+        memcpy(view.buf, v->data, sizeof(double) * (size_t)v->n);
+        PyBuffer_Release(&view);
+        return 1;
+    }
+}
+
+static void sp_vec_free(sp_vec *v)
+{
+    if (v->data != v->small)
+        PyMem_Free(v->data);
+    v->data = v->small;
+}
+
+static inline int sp_long(PyObject *o, long long *out)
+{
+    int overflow = 0;
+    if (!PyLong_CheckExact(o))
+        return 0;
+    *out = PyLong_AsLongLongAndOverflow(o, &overflow);
+    return !overflow && !(*out == -1 && PyErr_Occurred());
+}
+
+static inline int sp_bool(PyObject *o, int *out)
+{
+    if (o != Py_True && o != Py_False)
+        return 0;
+    *out = o == Py_True;
+    return 1;
+}
+
+/* rules_strict(True): a failing translation raises ArithmeticError instead of running the
+ * interpreted rule (the tests' view of where the C fails). */
+static int sp_strict = 0;
+
+static PyObject *rules_strict(PyObject *self, PyObject *flag)
+{
+    (void)self;
+    sp_strict = PyObject_IsTrue(flag) == 1;
+    Py_RETURN_NONE;
+}
+
+/* The interpreted rule (satphase.core.rules.<name>): what runs where the C would not. */
+static PyObject *sp_interpreted(const char *name, PyObject *const *args, Py_ssize_t nargs)
+{
+    PyObject *module = PyImport_ImportModule("satphase.core.rules"), *rule, *out;
+    if (module == NULL)
+        return NULL;
+    rule = PyObject_GetAttrString(module, name);
+    Py_DECREF(module);
+    if (rule == NULL)
+        return NULL;
+    out = PyObject_Vectorcall(rule, args, (size_t)nargs, NULL);
+    Py_DECREF(rule);
+    return out;
+}
+'''
+
+
 class TranslationError(Exception):
     """Source outside the kernel subset (the message names the line)."""
 
@@ -206,6 +323,7 @@ class _Translator:
         self.functions: dict[str, _Function] = {}
         self.constants: dict[str, float | int] = {}
         self.tuples: set[int] = set()
+        self.external: dict[str, str] = dict(getattr(module, 'EXTERNAL', {}))
         for stmt in self.tree.body:
             if isinstance(stmt, ast.FunctionDef):
                 params = []
@@ -362,6 +480,16 @@ class _Translator:
             raise self.fail(node, 'the wrong number of arguments')
         args: list[str] = []
         for arg, (pname, ptype) in zip(node.args, target.params):
+            if ptype == 'Vec' and isinstance(arg, ast.Subscript) and \
+                    isinstance(arg.slice, ast.Slice) and arg.slice.step is None and \
+                    arg.slice.lower is not None:
+                # v[a:b] passed for a Vec: the elements from a (Python: a copy of a:b).
+                base, kind = self.expr(arg.value, scope)
+                lower, kl = self.expr(arg.slice.lower, scope)
+                if kind not in ('Vec', 'Out') or kl != 'int':
+                    raise self.fail(arg, 'a slice (of a Vec/Out, from an int)')
+                args.append(f'({base} + {lower})')
+                continue
             if ptype == 'Vec' and isinstance(arg, ast.Tuple):
                 items = [self.expr(e, scope) for e in arg.elts]
                 if any(k not in ('float', 'int') for _, k in items):
@@ -378,7 +506,8 @@ class _Translator:
             else:
                 raise self.fail(arg, f'a {kind} passed for {pname}: {ptype}')
         args.append('fail')
-        return f'{self.prefix}{name}({", ".join(args)})', target.returns
+        c_name = self.external.get(name, f'{self.prefix}{name}')
+        return f'{c_name}({", ".join(args)})', target.returns
 
     # ------------------------------------------------------------------ statements
     def declare(self, name: str, kind: str, scope: _Scope, node: ast.AST) -> None:
@@ -616,6 +745,75 @@ def translate_module(module: ModuleType, prefix: str = 'sr_',
     if constants:
         tr.constants.update(constants)
     parts = [f'typedef struct {{ double v[{n}]; }} sp_t{n};' for n in sorted(tr.tuples)]
-    parts += [tr.signature(f) + ';' for f in tr.functions.values()]
+    own = [f for f in tr.functions.values() if f.name not in tr.external]
+    parts += [tr.signature(f) + ';' for f in own]
     text = '\n'.join(parts) + '\n\n'
-    return text + '\n'.join(tr.function(f) for f in tr.functions.values())
+    return text + '\n'.join(tr.function(f) for f in own)
+
+
+def python_wrappers(module: ModuleType, prefix: str = 'sr_') -> tuple[str, list[str]]:
+    """(C, method table entries): for each translated function of ``module`` a
+    Python-callable ``rule_<name>`` with the same arguments and result, which runs the
+    translation and, where it fails or its arguments are not exactly the types it takes
+    (exact floats, ints, bools; lists, tuples or float64 buffers), runs the interpreted
+    function instead (so it raises what Python raises)."""
+    tr = _Translator(module, prefix)
+    parts = [WRAPPER_PRELUDE]
+    methods = []
+    for f in tr.functions.values():
+        if f.name in tr.external:
+            continue
+        decl, get, call, put, free = [], [], [], [], []
+        for k, (name, kind) in enumerate(f.params):
+            var = f'a_{name}'
+            if kind in ('Vec', 'Out'):
+                decl.append(f'    sp_vec {var};')
+                get.append(f'    {var}.data = {var}.small;')
+                call.append(f'{var}.data')
+                free.append(f'    sp_vec_free(&{var});')
+                if kind == 'Out':
+                    put.append(f'    if (!sp_vec_put(args[{k}], &{var})) goto error;')
+            else:
+                decl.append(f'    {_C_TYPES[kind]} {var} = 0;')
+                call.append(var)
+        for k, (name, kind) in enumerate(f.params):
+            var = f'a_{name}'
+            getter = {'float': 'sp_float', 'int': 'sp_long', 'bool': 'sp_bool'}.get(
+                kind, 'sp_vec_get')
+            get.append(f'    if (!{getter}(args[{k}], &{var})) goto reference;')
+        kind = f.returns
+        if kind == 'None':
+            result, build = '', 'Py_NewRef(Py_None)'
+        elif kind.startswith('tuple'):
+            n = int(kind[5:])
+            result = f'{_struct(kind)} r = '
+            build = f'sp_tuple({n}, ' + ', '.join(f'r.v[{i}]' for i in range(n)) + ')'
+        else:
+            result = f'{_C_TYPES[kind]} r = '
+            build = {'float': 'PyFloat_FromDouble(r)', 'int': 'PyLong_FromLongLong(r)',
+                     'bool': 'PyBool_FromLong(r)'}[kind]
+        n_params = len(f.params)
+        lines = [f'static PyObject *rule_{f.name}(PyObject *self, PyObject *const *args, '
+                 'Py_ssize_t nargs)', '{']
+        lines += decl + ['    PyObject *out = NULL;', '    int fail = 0;', '    (void)self;']
+        lines += get[:len(free)] + [f'    if (nargs != {n_params}) goto reference;']
+        lines += get[len(free):]
+        lines += ['    {', f'        {result}{prefix}{f.name}({", ".join(call + ["&fail"])});',
+                  '        if (fail) goto failed;']
+        lines += ['    ' + p for p in put]
+        lines += [f'        out = {build};', '    }', '    goto done;', 'failed:',
+                  '    if (sp_strict) {',
+                  f'        PyErr_SetString(PyExc_ArithmeticError, "rules.{f.name}: the '
+                  'translation failed");', '        goto done;', '    }', 'reference:',
+                  f'    out = sp_interpreted("{f.name}", args, nargs);', '    goto done;',
+                  'error:', '    out = NULL;', 'done:']
+        lines += free + ['    return out;', '}']
+        if not put:
+            lines.remove('error:')
+            lines.remove('    out = NULL;')
+        parts.append('\n'.join(lines) + '\n')
+        methods.append(f'    {{"rule_{f.name}", (PyCFunction)(void (*)(void))rule_{f.name}, '
+                       f'METH_FASTCALL, "The compiled rules.{f.name}."}},')
+    methods.append('    {"rules_strict", rules_strict, METH_O, "Make failing compiled rules '
+                   'raise ArithmeticError (tests)."},')
+    return '\n'.join(parts), methods

@@ -27,7 +27,6 @@ from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import brentq
 
 from satphase.core import rules
 from satphase.core.config import EstimatorConfig
@@ -35,9 +34,8 @@ from satphase.core.constants import (INERTIA_MAX, INERTIA_MIN, INTERNAL_MOMENTUM
                                      ROOT_MAXITER, ROOT_RTOL, ROOT_XTOL)
 from satphase.core.inertia import symmetric_apply, symmetric_eigenvalues, symmetric_inverse
 from satphase.core.integrator import AdaptiveStepper, StepResult
-from satphase.core.interpolation import (WeightCache, conditioned_stencil, interpolate,
-                                         lagrange_weights)
-from satphase.core.kernel import fast_path_module, resolve_kernel, step_functions
+from satphase.core.interpolation import WeightCache, conditioned_stencil
+from satphase.core.kernel import fast_path_module, resolve_kernel, rule_set, step_functions
 from satphase.core.loops import LoopRecord, speed_bound_rate
 from satphase.core.rotation import quat_normalize, quat_rotate, quat_rotate_inverse
 from satphase.core.types import (KIND_LOOP, KIND_OPEN_ARC, REASON_INTEGRATION_FAILED,
@@ -90,7 +88,7 @@ class _Snapshot:
 
 
 #: Placeholder dense-output context before the first interval (never re-stepped).
-_NO_INTERVAL: DenseInterval = (0, 0.0, 1.0, (), None, None, (), (0.0, 0.0, 0.0), 0.0)
+_NO_INTERVAL: DenseInterval = (0, 0.0, 1.0, (), None, None, (), (0.0, 0.0, 0.0), 0.0, None)
 
 _Problem = tuple[str, str]
 
@@ -353,8 +351,7 @@ class AttitudeEstimator:
         self._lookahead = min(self.config.interpolation_lookahead, max(self._order - 2, 0))
         self._fast = self._new_fast_path()
         self._fast_owns = False
-        self._stage_rows = None if self._fast is None else \
-            fast_path_module(self.kernel).stage_rows
+        self._rules = rule_set(self.kernel)
         self._samples: deque[_Sample] = deque(maxlen=self._order + self._lookahead + 1)
         self._first_index = 0           # absolute index of self._samples[0]
         self._count = 0                 # samples in the current run (absolute count)
@@ -884,20 +881,20 @@ class AttitudeEstimator:
         stencil = [self._samples[i] for i in range(lo, last - self._first_index + 1)]
         return stencil, end - 1 - first
 
-    def _stage_fields(self, nodes: tuple[float, ...], values: npt.NDArray[np.float64],
-                      s_a: float, s_b: float, cached: bool) -> list[list[float]]:
-        """The interpolated (J, v) at the stages of the step [s_a, s_b] (interval time)."""
-        stage_rows = self._stage_rows
-        if stage_rows is not None:   # compiled: the same arithmetic as below
-            compiled: list[list[float]] = stage_rows(
-                nodes, values, tuple(s_a + c * (s_b - s_a) for c in self._stepper.tableau.c))
-            return compiled
+    def _stage_fields(self, nodes: tuple[float, ...], values: list[float], s_a: float,
+                      s_b: float, cached: bool) -> list[list[float]]:
+        """The interpolated (J, v) at the stages of the step [s_a, s_b] (interval time), over
+        the stencil's ``nodes`` and (J, v) ``values`` (9 per node): rules.stage_rows (the
+        weights of a whole interval's step kept in the cache)."""
+        c = self._stepper.tableau.c
+        n = len(c)
+        rows = [0.0] * (9 * n)
         if cached:
-            weights = self._cache.get(nodes, (s_a, s_b), self._stepper.tableau.c)
+            self._rules.interpolate_rows(self._cache.get(nodes, (s_a, s_b), c), len(nodes), n,
+                                         values, rows)
         else:
-            points = tuple(s_a + c * (s_b - s_a) for c in self._stepper.tableau.c)
-            weights = lagrange_weights(nodes, points)
-        return interpolate(weights, values)
+            self._rules.stage_rows(nodes, len(nodes), values, s_a, s_b, c, n, rows)
+        return [rows[9 * i:9 * i + 9] for i in range(n)]
 
     def _integrate_interval(self, end: int, last: int, result: FeedResult) -> None:
         """Integrate from sample ``end - 1`` to ``end`` (absolute indices), interpolating
@@ -914,7 +911,7 @@ class AttitudeEstimator:
             nodes = tuple(nodes[i] for i in kept)
             left = kept.index(left)
             stencil = [stencil[i] for i in kept]
-        values = np.array([s.fields for s in stencil])
+        values = [f for s in stencil for f in s.fields]
         span = span_ns * NS
         t_left = (t_left_ns - origin_ns) * NS
         wx, wy, wz = _omega_energy(stencil[left].fields, self._momentum)[0]
@@ -925,7 +922,8 @@ class AttitudeEstimator:
         # Dense output (satphase.core.measured re-steps a substep to any stamp inside it):
         # the interval's context; its substeps go to the result, so they roll back with it.
         self._dense = ((origin_ns, t_left, span, nodes, values, stepper.step,
-                        stepper.tableau.c, self._spatial, self._norm), result.substeps)
+                        stepper.tableau.c, self._spatial, self._norm, self._rules.stage_rows),
+                       result.substeps)
         step_guess = self._step_guess
         if step_guess is None:
             step_guess = self._step_guess = stepper.first_step(span, speed)
@@ -999,7 +997,7 @@ class AttitudeEstimator:
             self.gauge_changes += 1
 
     def _close_at_return(self, loop: LoopRecord, g_end: float, h: float,
-                         nodes: tuple[float, ...], values: npt.NDArray[np.float64], s_a: float,
+                         nodes: tuple[float, ...], values: list[float], s_a: float,
                          span: float, t_left: float, right_entry: _Sample,
                          result: FeedResult) -> float:
         """Close ``loop`` at its return inside the step of size ``h`` from ``s_a``; returns
@@ -1007,38 +1005,32 @@ class AttitudeEstimator:
 
         ``g_end``: the return function at the step's end (>= 0, while it was < 0 at s_a).
         """
-
-        def trial(tau: float) -> tuple[StepResult, list[float]]:
-            s_tau = s_a + tau / span
-            rows = self._stage_fields(nodes, values, s_a, s_tau, cached=False)
-            return self._take_step(tau, rows), rows[-1]
+        c = self._stepper.tableau.c
+        context = (_TABLEAU_CODES[self._stepper.tableau.name], nodes, len(nodes), values, c,
+                   len(c), s_a, span)
+        state = (self._attitude, self._momentum, self._spatial, self._norm or 1.0, loop.values)
 
         def g_of(tau: float) -> float:
-            if tau <= 0.0:
-                return loop.last_g
-            sub, row = trial(tau)
-            _, momentum = self._advance(sub)
-            return loop.return_function(row, momentum)[1]
+            return float(self._rules.return_g(*context, tau, *state))
 
         # The re-stepped end may differ from the step's own end by round-off; if that flips
         # the sign of a (near-zero) g there, the return is at the end of the step.
-        tau_star: float | None
+        tau_star: float
         if g_end == 0.0 or g_of(h) <= 0.0:
             tau_star = h
         else:
-            tau_star = None
-            if self._stage_rows is not None:   # compiled: brentq's steps on the same g
-                tau_star = fast_path_module('compiled').return_root(
-                    _TABLEAU_CODES[self._stepper.tableau.name], nodes, values, s_a, span, h,
-                    self._attitude, self._momentum, self._spatial, self._norm or 1.0,
-                    loop.gauge, loop.start_momentum, loop.inverse_norm, loop.last_g,
-                    ROOT_XTOL, ROOT_RTOL, ROOT_MAXITER)
-            if tau_star is None:
+            tau_star, status = self._rules.return_root(*context, h, *state, ROOT_XTOL,
+                                                       ROOT_RTOL, ROOT_MAXITER)
+            if status != rules.ROOT_FOUND:
+                # Where scipy.optimize.brentq (whose steps return_root repeats) raises: its
+                # exception.
+                from scipy.optimize import brentq
                 tau_star = brentq(g_of, 0.0, h, xtol=ROOT_XTOL, rtol=ROOT_RTOL,
                                   maxiter=ROOT_MAXITER)
-        sub, row = trial(tau_star)
+        rows = self._stage_fields(nodes, values, s_a, s_a + tau_star / span, cached=False)
+        sub = self._take_step(tau_star, rows)
         s_star = s_a + tau_star / span
-        self._commit(sub, self._advance(sub), row, t_left + s_star * span)
+        self._commit(sub, self._advance(sub), rows[-1], t_left + s_star * span)
         self._close_loop(right_entry, result)
         return s_star
 

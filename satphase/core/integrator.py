@@ -352,6 +352,8 @@ PYTHON_STEPS: dict[str, StepFunction] = {
     name: _compile_source(name, source) for name, source in STEP_SOURCES.items()}
 #: Former name of :data:`PYTHON_STEPS` ("compiled" from generated source by ``exec``).
 COMPILED_STEPS = PYTHON_STEPS
+# The rules' RKMK step (rules.rkmk_step) by tableau code: the sorted names, as in the C.
+rules.STEPS[:] = [PYTHON_STEPS[name] for name in sorted(PYTHON_STEPS)]
 
 
 def _choices(steps: Mapping[str, StepFunction]) -> dict[str, tuple[Tableau, StepFunction, float]]:

@@ -14,9 +14,9 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = [
-    'LEBESGUE_LIMIT', 'WeightCache', 'conditioned_stencil', 'interpolate', 'lagrange_weights',
-]
+from satphase.core import rules
+
+__all__ = ['LEBESGUE_LIMIT', 'WeightCache', 'conditioned_stencil', 'lagrange_weights']
 
 #: WeightCache key: (stencil nodes, step span (s_a, s_b), stage fractions).
 _WeightKey = tuple[tuple[float, ...], tuple[float, float], tuple[float, ...]]
@@ -24,48 +24,33 @@ _WeightKey = tuple[tuple[float, ...], tuple[float, float], tuple[float, ...]]
 
 def lagrange_weights(nodes: tuple[float, ...], points: tuple[float, ...]
                      ) -> NDArray[np.float64]:
-    """W with W[i, j] = l_j(points[i]), the Lagrange basis of ``nodes``; shape (P, m)."""
-    x = np.asarray(nodes, dtype=float)
-    s = np.asarray(points, dtype=float)
-    m = x.size
-    gaps = x[:, None] - x[None, :]                 # x_j - x_l
-    np.fill_diagonal(gaps, 1.0)
-    factors = (s[:, None, None] - x[None, None, :]) / gaps[None, :, :]
-    index = np.arange(m)
-    factors[:, index, index] = 1.0                 # skip l == j
-    # The product over l, left to right (factors[..., 0] * factors[..., 1] * ...).
-    weights: NDArray[np.float64] = factors[:, :, 0].copy()
-    for k in range(1, m):
-        weights *= factors[:, :, k]
-    return weights
-
-
-def interpolate(weights: NDArray[np.float64], values: NDArray[np.float64]
-                ) -> list[list[float]]:
-    """Rows ``sum_j weights[i, j] values[j]``, summed left to right over j (not ``@``)."""
-    products = weights[:, :, None] * values[None, :, :]
-    total = products[:, 0].copy()
-    for j in range(1, values.shape[0]):
-        total += products[:, j]
-    rows: list[list[float]] = total.tolist()
-    return rows
+    """W with W[i, j] = l_j(points[i]), the Lagrange basis of ``nodes``; shape (P, m)
+    (rules.lagrange_weights)."""
+    m, n = len(nodes), len(points)
+    weights = [0.0] * (n * m)
+    rules.lagrange_weights(nodes, m, points, n, weights)
+    return np.array(weights, dtype=np.float64).reshape(n, m)
 
 
 class WeightCache:
-    """Bounded cache of Lagrange weight matrices keyed by (nodes, step span, stage nodes)."""
+    """Bounded cache of Lagrange weights (rules.lagrange_weights, flat: point by point)
+    keyed by (nodes, step span, stage nodes)."""
 
     def __init__(self, capacity: int = 512) -> None:
         self.capacity = capacity
-        self._entries: OrderedDict[_WeightKey, NDArray[np.float64]] = OrderedDict()
+        self._entries: OrderedDict[_WeightKey, list[float]] = OrderedDict()
 
     def get(self, nodes: tuple[float, ...], span: tuple[float, float],
-            fractions: tuple[float, ...]) -> NDArray[np.float64]:
+            fractions: tuple[float, ...]) -> list[float]:
         """Weights for ``nodes`` at s_a + c (s_b - s_a), c in ``fractions`` (computed once)."""
         key = (nodes, span, fractions)
         found = self._entries.get(key)
         if found is None:
             s_a, s_b = span
-            found = lagrange_weights(nodes, tuple(s_a + c * (s_b - s_a) for c in fractions))
+            found = [0.0] * (len(fractions) * len(nodes))
+            rules.lagrange_weights(nodes, len(nodes),
+                                   tuple(s_a + c * (s_b - s_a) for c in fractions),
+                                   len(fractions), found)
             self._entries[key] = found
             if len(self._entries) > self.capacity:
                 self._entries.popitem(last=False)

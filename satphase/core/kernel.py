@@ -28,13 +28,15 @@ from types import ModuleType
 from typing import Any, Final
 
 from satphase.core import constants as c
+from satphase.core import rules
 from satphase.core.codegen import (EXTENSION_NAME, c_module_source, constants_fingerprint,
                                    rules_fingerprint, source_fingerprint)
 from satphase.core.integrator import PYTHON_STEPS, STEP_SOURCES, TABLEAUS, StepFunction
 from satphase.errors import ParameterError
 
 __all__ = ['KERNELS', 'active_kernel', 'compiled_unavailable', 'fast_path_constants',
-           'fast_path_module', 'generated_kernel_source', 'resolve_kernel', 'step_functions']
+           'fast_path_module', 'generated_kernel_source', 'resolve_kernel', 'rule_set',
+           'step_functions']
 
 #: Values of the ``kernel`` parameter.
 KERNELS: Final = ('auto', 'compiled', 'python')
@@ -158,6 +160,34 @@ def fast_path_module(kernel: str) -> Any:
     if kernel != 'compiled' or _load()[0] is None:
         return None
     return _module
+
+
+class _CompiledRules:
+    """The compiled form of :mod:`satphase.core.rules`: its functions (``rule_<name>`` of
+    the extension), same arguments and results."""
+
+    def __init__(self, module: Any) -> None:
+        for name in dir(module):
+            if name.startswith('rule_'):
+                setattr(self, name[5:], getattr(module, name))
+
+    def __getattr__(self, name: str) -> Any:   # what the extension does not compile
+        return getattr(rules, name)
+
+
+_compiled_rules: _CompiledRules | None = None
+
+
+def rule_set(kernel: str) -> Any:
+    """The rules (:mod:`satphase.core.rules`) in the form of the resolved ``kernel``:
+    the module itself ('python', interpreted) or its compiled translation ('compiled')."""
+    global _compiled_rules
+    module = fast_path_module(kernel)
+    if module is None:
+        return rules
+    if _compiled_rules is None:
+        _compiled_rules = _CompiledRules(module)
+    return _compiled_rules
 
 
 def active_kernel(requested: str = 'auto') -> str:

@@ -50,12 +50,12 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Final
 
+from satphase.core import rules
 from satphase.core.constants import NS
-from satphase.core.interpolation import interpolate, lagrange_weights
 from satphase.core.report import phase_residual_warns
 from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate,
                                     quat_from_rotvec, quat_multiply, quat_normalize,
-                                    quat_rotate_inverse, quat_to_rotvec, wrap_angle)
+                                    quat_to_rotvec, wrap_angle)
 from satphase.core.types import (REASON_FRAME_MISMATCH, REASON_NON_FINITE, REASON_NOT_COVERED,
                                  REASON_NOT_UNIT, REASON_OUT_OF_ORDER, AttitudeResidual, DenseStep,
                                  LoopEvent, Quaternion, Vector3)
@@ -79,14 +79,17 @@ def predict_in_step(step: DenseStep, stamp_ns: int) -> tuple[Quaternion, Vector3
     from the substep's start over ``tau = t - t_start``, with the stage fields interpolated
     over the same stencil (the estimator's ``trial(tau)`` when it locates a loop's return)."""
     t_start, _t_end, attitude, momentum, context = step
-    origin_ns, t_left, span, nodes, values, step_function, stage_nodes, spatial, norm = context
+    (origin_ns, t_left, span, nodes, values, step_function, stage_nodes, spatial, norm,
+     stage_rows) = context
     tau = (stamp_ns - origin_ns) * NS - t_start
     if tau <= 0.0:
         return attitude, momentum
     s_a = (t_start - t_left) / span
     s_b = s_a + tau / span
-    points = tuple(s_a + c * (s_b - s_a) for c in stage_nodes)
-    rows = interpolate(lagrange_weights(nodes, points), values)
+    n = len(stage_nodes)
+    flat = [0.0] * (9 * n)
+    stage_rows(nodes, len(nodes), values, s_a, s_b, stage_nodes, n, flat)
+    rows = [flat[9 * i:9 * i + 9] for i in range(n)]
     px, py, pz = momentum
     size = math.sqrt(px * px + py * py + pz * pz)
     # The gauge only enters the solid-angle quadrature (unused here): n = Pi/|Pi| keeps its
@@ -94,8 +97,8 @@ def predict_in_step(step: DenseStep, stamp_ns: int) -> tuple[Quaternion, Vector3
     nx, ny, nz = (px / size, py / size, pz / size) if size > 0.0 else (0.0, 0.0, 1.0)
     ux, uy, uz, _dynamic, _solid, _error = step_function(tau, px, py, pz, rows, norm or 1.0,
                                                          nx, ny, nz)
-    predicted = quat_normalize(quat_multiply(attitude, quat_from_rotvec((ux, uy, uz))))
-    return predicted, quat_rotate_inverse(predicted, spatial)
+    x, y, z, w, bx, by, bz = rules.advance(attitude, (ux, uy, uz), spatial)
+    return (x, y, z, w), (bx, by, bz)
 
 
 class PredictionHistory:

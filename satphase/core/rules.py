@@ -17,18 +17,20 @@ The loop record is a flat list of floats, ``L``, laid out as :data:`LOOP_LAYOUT`
 from __future__ import annotations
 
 import math
-from collections.abc import MutableSequence, Sequence
+from collections.abc import Callable, MutableSequence, Sequence
 from typing import Final
 
 from satphase.core.constants import (DIAGONAL_SLACK, FROZEN_ORBIT_CHANGE, GAUGE_SWITCH, GROW_MAX,
                                      MIN_REJECTABLE_STEP, PERIOD_STEP, SAFETY, SHRINK_MIN)
 
 __all__ = [
-    'LOOP_LAYOUT', 'L_N', 'NEEDS_ORBIT', 'NOT_DUE', 'NO_RETURN', 'Out', 'Vec', 'add_sample',
-    'add_step', 'advance', 'complete_elliptic_k', 'frozen_invariant', 'frozen_stale',
-    'next_step', 'omega_energy', 'quat_from_rotvec', 'quat_multiply', 'quat_normalize',
-    'quat_rotate', 'return_terms', 'rigid_body_period', 'sample_period', 'step_accepted',
-    'step_return', 'symmetric_eigenvalues', 'triangle_solid_angle',
+    'B_N', 'EXTERNAL', 'LOOP_LAYOUT', 'L_N', 'MAX_NODES', 'MAX_ROWS', 'NEEDS_ORBIT', 'NOT_DUE',
+    'NO_RETURN', 'Out', 'ROOT_FOUND', 'STEPS', 'Vec', 'add_sample', 'add_step', 'advance',
+    'brent_begin', 'brent_next', 'complete_elliptic_k', 'frozen_invariant', 'frozen_stale',
+    'interpolate_rows', 'lagrange_weights', 'next_step', 'omega_energy', 'quat_from_rotvec',
+    'quat_multiply', 'quat_normalize', 'quat_rotate', 'return_g', 'return_root',
+    'return_terms', 'rigid_body_period', 'rkmk_step', 'sample_period', 'stage_rows',
+    'step_accepted', 'step_return', 'symmetric_eigenvalues', 'triangle_solid_angle',
 ]
 
 #: A sequence of floats a rule reads (C: const double *).
@@ -99,6 +101,37 @@ NOT_DUE: Final = -1.0
 NEEDS_ORBIT: Final = -2.0
 #: step_return's answer when the loop does not return in the step (a return has g >= 0).
 NO_RETURN: Final = -1.0
+
+#: Most stencil nodes; most stage rows (dop853: 12 stages + the error stage).
+MAX_NODES: Final = 16
+MAX_ROWS: Final = 13
+
+#: Functions the rules call but do not define, and their C names (generated elsewhere).
+EXTERNAL: Final = {'rkmk_step': 'sp_rkmk_step'}
+#: The generated Python RKMK steps by tableau code (0 dop853, 1 dopri5): registered by
+#: satphase.core.integrator (which imports this module, so it cannot be imported here).
+STEPS: list[Callable[..., tuple[float, ...]]] = []
+
+#: The brentq record (brent_begin, brent_next): its fields.
+B_XPRE: Final = 0
+B_XCUR: Final = 1
+B_XBLK: Final = 2
+B_FPRE: Final = 3
+B_FCUR: Final = 4
+B_FBLK: Final = 5
+B_SPRE: Final = 6
+B_SCUR: Final = 7
+B_XTOL: Final = 8
+B_RTOL: Final = 9
+B_ITERATION: Final = 10
+B_MAXITER: Final = 11
+B_STATUS: Final = 12
+B_N: Final = 13
+#: brentq's statuses: converged, f(a) and f(b) of one sign, no convergence, a NaN value.
+ROOT_FOUND: Final = 0.0
+ROOT_SIGN_ERROR: Final = 1.0
+ROOT_NOT_CONVERGED: Final = 2.0
+ROOT_NAN: Final = 3.0
 
 #: Diagonal entries of J (six entries) along body axis 0, 1, 2; the two axes after each.
 _DIAGONAL_0: Final = 0
@@ -468,3 +501,198 @@ def add_sample(L: Out, time: float, p: Vec, energy: float, f: Vec, moments: Vec,
 def _diagonal(axis: int) -> int:
     """Index of J's diagonal entry along body ``axis`` in its six entries."""
     return _DIAGONAL_0 if axis == 0 else (_DIAGONAL_1 if axis == 1 else _DIAGONAL_2)
+
+
+# ------------------------------------------------------------------ interpolation
+def lagrange_weights(x: Vec, m: int, s: Vec, n: int, W: Out) -> None:
+    """W[i m + j] = l_j(s[i]) for the Lagrange basis of the ``m`` nodes ``x``, at the ``n``
+    points ``s``: the product over l != j of (s_i - x_l) / (x_j - x_l), left to right."""
+    for i in range(n):
+        for j in range(m):
+            acc = 1.0
+            for k in range(m):
+                factor = 1.0 if k == j else (s[i] - x[k]) / (x[j] - x[k])
+                acc = factor if k == 0 else acc * factor
+            W[i * m + j] = acc
+
+
+def interpolate_rows(W: Vec, m: int, n: int, values: Vec, rows: Out) -> None:
+    """rows[9 i + k] = sum_j W[i m + j] values[9 j + k], summed left to right over the
+    ``m`` nodes (their (J, v) rows of 9 in ``values``), for the ``n`` points of ``W``."""
+    for i in range(n):
+        for k in range(9):
+            acc = W[i * m] * values[k]
+            for j in range(1, m):
+                acc = acc + W[i * m + j] * values[9 * j + k]
+            rows[9 * i + k] = acc
+
+
+def stage_rows(x: Vec, m: int, values: Vec, s_a: float, s_b: float, c: Vec, n: int,
+               rows: Out) -> None:
+    """The interpolated (J, v) rows at the ``n`` stages (nodes ``c``) of the step
+    [s_a, s_b] of interval time, over the stencil's ``m`` nodes ``x`` and ``values``."""
+    points = [0.0] * MAX_ROWS
+    W = [0.0] * (MAX_ROWS * MAX_NODES)
+    for i in range(n):
+        points[i] = s_a + c[i] * (s_b - s_a)
+    lagrange_weights(x, m, points, n, W)
+    interpolate_rows(W, m, n, values, rows)
+
+
+# ------------------------------------------------------------------ the step
+def rkmk_step(tab: int, h: float, p: Vec, rows: Vec, n: int, norm: float, gauge: Vec,
+              out: Out) -> None:
+    """The generated RKMK step of tableau ``tab`` (0 dop853, 1 dopri5) of size ``h`` from
+    Pi = ``p`` over the ``n`` stage rows: out = (u, dynamic, solid, error). (External: C
+    calls the generated core_<tableau>.)"""
+    fields = [rows[9 * i:9 * i + 9] for i in range(n)]
+    result = STEPS[tab](h, p[0], p[1], p[2], fields, norm, gauge[0], gauge[1], gauge[2])
+    for k in range(6):
+        out[k] = result[k]
+
+
+# ------------------------------------------------------------------ a loop's return, located
+def return_g(tab: int, x: Vec, m: int, values: Vec, c: Vec, n: int, s_a: float, span: float,
+             tau: float, attitude: Vec, p: Vec, spatial: Vec, norm: float, L: Vec) -> float:
+    """The return function g at tau s after the step's start s_a (interval time): the step
+    of size tau re-taken from (``attitude``, Pi = ``p``) with its own stage fields, and g of
+    the loop record ``L`` at its end; g at the start (the record's last) for tau <= 0."""
+    if tau <= 0.0:
+        return L[L_LAST_G]
+    rows = [0.0] * (9 * MAX_ROWS)
+    out = [0.0] * 6
+    stage_rows(x, m, values, s_a, s_a + tau / span, c, n, rows)
+    rkmk_step(tab, tau, p, rows, n, norm, (L[L_GAUGE], L[L_GAUGE + 1], L[L_GAUGE + 2]), out)
+    ax, ay, az, aw, px, py, pz = advance(attitude, (out[0], out[1], out[2]), spatial)
+    gap2, g, scaled_speed2 = return_terms(
+        (L[L_START_MOMENTUM], L[L_START_MOMENTUM + 1], L[L_START_MOMENTUM + 2]),
+        L[L_INVERSE_NORM], rows[9 * (n - 1):9 * n], (px, py, pz))
+    return g
+
+
+def return_root(tab: int, x: Vec, m: int, values: Vec, c: Vec, n: int, s_a: float,
+                span: float, h: float, attitude: Vec, p: Vec, spatial: Vec, norm: float,
+                L: Vec, xtol: float, rtol: float, maxiter: int) -> tuple[float, float]:
+    """(tau, status): the root of return_g in [0, h] by brentq (ROOT_FOUND), or another
+    brentq status (the caller then raises as scipy.optimize.brentq does)."""
+    B = [0.0] * B_N
+    fa = return_g(tab, x, m, values, c, n, s_a, span, 0.0, attitude, p, spatial, norm, L)
+    fb = return_g(tab, x, m, values, c, n, s_a, span, h, attitude, p, spatial, norm, L)
+    done = brent_begin(B, 0.0, h, fa, fb, xtol, rtol, maxiter)
+    while not done:
+        done = brent_next(B, return_g(tab, x, m, values, c, n, s_a, span, B[B_XCUR],
+                                      attitude, p, spatial, norm, L))
+    return B[B_XCUR], B[B_STATUS]
+
+
+# ------------------------------------------------------------------ brentq
+def brent_begin(B: Out, xa: float, xb: float, fa: float, fb: float, xtol: float,
+                rtol: float, maxiter: int) -> bool:
+    """Start scipy.optimize.brentq (scipy/optimize/Zeros/brentq.c, step for step) on [xa, xb]
+    with f(xa) = ``fa``, f(xb) = ``fb``, in the record ``B``. True once done (B[B_STATUS],
+    the root B[B_XCUR]); else f is wanted at B[B_XCUR] (brent_next)."""
+    B[B_XPRE] = xa
+    B[B_XCUR] = xb
+    B[B_XBLK] = 0.0
+    B[B_FPRE] = fa
+    B[B_FCUR] = fb
+    B[B_FBLK] = 0.0
+    B[B_SPRE] = 0.0
+    B[B_SCUR] = 0.0
+    B[B_XTOL] = xtol
+    B[B_RTOL] = rtol
+    B[B_ITERATION] = 0.0
+    B[B_MAXITER] = float(maxiter)
+    if math.isnan(fa) or math.isnan(fb):
+        B[B_STATUS] = ROOT_NAN
+        return True
+    B[B_STATUS] = ROOT_FOUND
+    if fa == 0.0:
+        B[B_XCUR] = xa
+        return True
+    if fb == 0.0:
+        return True
+    if (math.copysign(1.0, fa) < 0.0) == (math.copysign(1.0, fb) < 0.0):
+        B[B_STATUS] = ROOT_SIGN_ERROR
+        return True
+    if not 0.0 < B[B_MAXITER]:
+        B[B_STATUS] = ROOT_NOT_CONVERGED
+        return True
+    return _brent_advance(B)
+
+
+def brent_next(B: Out, f: float) -> bool:
+    """Continue brentq with f(B[B_XCUR]) = ``f``; True once done."""
+    if math.isnan(f):
+        B[B_STATUS] = ROOT_NAN
+        return True
+    B[B_FCUR] = f
+    B[B_ITERATION] = B[B_ITERATION] + 1.0
+    if not B[B_ITERATION] < B[B_MAXITER]:
+        B[B_STATUS] = ROOT_NOT_CONVERGED
+        return True
+    return _brent_advance(B)
+
+
+def _brent_advance(B: Out) -> bool:
+    """One round of brentq's loop up to its next evaluation: True if it converged."""
+    xpre, xcur, xblk = B[B_XPRE], B[B_XCUR], B[B_XBLK]
+    fpre, fcur, fblk = B[B_FPRE], B[B_FCUR], B[B_FBLK]
+    spre, scur = B[B_SPRE], B[B_SCUR]
+    if fpre != 0.0 and fcur != 0.0 and \
+            (math.copysign(1.0, fpre) < 0.0) != (math.copysign(1.0, fcur) < 0.0):
+        xblk = xpre
+        fblk = fpre
+        spre = xcur - xpre
+        scur = spre
+    if abs(fblk) < abs(fcur):
+        xpre = xcur
+        xcur = xblk
+        xblk = xpre
+        fpre = fcur
+        fcur = fblk
+        fblk = fpre
+    delta = (B[B_XTOL] + B[B_RTOL] * abs(xcur)) / 2.0
+    sbis = (xblk - xcur) / 2.0
+    if fcur == 0.0 or abs(sbis) < delta:
+        _brent_store(B, xpre, xcur, xblk, fpre, fcur, fblk, spre, scur)
+        B[B_STATUS] = ROOT_FOUND
+        return True
+    if abs(spre) > delta and abs(fcur) < abs(fpre):
+        if xpre == xblk:
+            stry = -fcur * (xcur - xpre) / (fcur - fpre)
+        else:
+            dpre = (fpre - fcur) / (xpre - xcur)
+            dblk = (fblk - fcur) / (xblk - xcur)
+            stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre))
+        bound = abs(spre) if abs(spre) < 3.0 * abs(sbis) - delta else 3.0 * abs(sbis) - delta
+        if 2.0 * abs(stry) < bound:
+            spre = scur
+            scur = stry
+        else:
+            spre = sbis
+            scur = sbis
+    else:
+        spre = sbis
+        scur = sbis
+    xpre = xcur
+    fpre = fcur
+    if abs(scur) > delta:
+        xcur = xcur + scur
+    else:
+        xcur = xcur + (delta if sbis > 0.0 else -delta)
+    _brent_store(B, xpre, xcur, xblk, fpre, fcur, fblk, spre, scur)
+    return False
+
+
+def _brent_store(B: Out, xpre: float, xcur: float, xblk: float, fpre: float, fcur: float,
+                 fblk: float, spre: float, scur: float) -> None:
+    """Keep brentq's points, values and steps in its record."""
+    B[B_XPRE] = xpre
+    B[B_XCUR] = xcur
+    B[B_XBLK] = xblk
+    B[B_FPRE] = fpre
+    B[B_FCUR] = fcur
+    B[B_FBLK] = fblk
+    B[B_SPRE] = spre
+    B[B_SCUR] = scur

@@ -26,11 +26,12 @@ Quaternion = tuple[float, float, float, float]
 Inertia6 = tuple[float, float, float, float, float, float]
 #: What re-stepping the integrator inside one telemetry interval needs (its dense output):
 #: (origin_ns: stamp of the run's first sample, t_left: interval start s since origin,
-#: span s, stencil nodes, stencil values (an n x 9 array of (J, v)), the compiled RKMK step,
-#: its stage nodes c (plus 1.0), L (inertial, kg m^2/s), |L|). Plain tuples: made per
-#: interval and per substep on the hot path.
+#: span s, stencil nodes, stencil values (the nodes' (J, v), 9 floats each, flat), the RKMK
+#: step, its stage nodes c (plus 1.0), L (inertial, kg m^2/s), |L|, and the estimator's
+#: rules.stage_rows (interpreted or compiled)). Plain tuples: made per interval and per
+#: substep on the hot path.
 DenseInterval = tuple[int, float, float, tuple[float, ...], Any, Any, tuple[float, ...],
-                      Vector3, float]
+                      Vector3, float, Any]
 #: One committed substep: (t_start, t_end) in s since origin, R and Pi at t_start, and its
 #: interval's context.
 DenseStep = tuple[float, float, Quaternion, Vector3, DenseInterval]
