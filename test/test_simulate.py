@@ -125,8 +125,9 @@ def test_simulate_without_truth_replays(tmp_path):
 @pytest.mark.parametrize('name, rate', [(name, 10.0) for name in SCENARIO_NAMES]
                          + [('antenna_axis3', 0.7), ('moving_mass', 100.0)])
 def test_truth_is_solve_ivp_with_t_eval_bit_for_bit(name, rate):
-    """The streamed truth (scipy's DOP853 stepped by hand, the model foreseen for each step's
-    stages, numpy's solver unwrapped, the dense outputs of many steps evaluated together)
+    """The streamed truth (scipy's DOP853 stepped by satphase.core.dop853, the model made for
+    each step's stages, numpy's solver unwrapped, the dense outputs of many steps evaluated
+    together)
     gives exactly the states of the straightforward solve_ivp(..., t_eval) over the whole
     run, in blocks of any size."""
     import numpy as np
@@ -163,18 +164,6 @@ def test_truth_is_solve_ivp_with_t_eval_bit_for_bit(name, rate):
     small = [row for block in scenario.truth_arrays(iter(stamps), stamps[-1], batch=7)
              for row in block.states.tolist()]
     assert small == sol.y.T.tolist()
-
-
-def test_truth_without_the_solver_internals_is_the_same(monkeypatch):
-    """Without the DOP853 coefficients the batched dense output reads (another scipy), each
-    step's own dense_output() is used: the same states."""
-    from satphase.core import scenarios
-
-    scenario = make_scenario('rotor')
-    stamps = [s.stamp_ns for s in scenario.sample(30.0, 10.0)]
-    batched = scenario.truth(stamps)
-    monkeypatch.setattr(scenarios._DenseOutputs, 'COEFFICIENTS', ('A_EXTRA', 'C_EXTRA', 'none'))
-    assert scenario.truth(stamps) == batched
 
 
 @pytest.mark.parametrize('name, duration, rate, overrides, truth', [

@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import integrate, optimize
 
+from satphase.core.dop853 import DenseSteps, Dop853
 from satphase.core.parts import inertia6, inertia6_rows, parts_telemetry
 from satphase.core.rigid_body import RigidBodyOrbit
 from satphase.core.rotation import quat_from_rotvec, quat_multiply, quat_normalize, wrap_angle
@@ -261,9 +262,10 @@ class Scenario:
                      batch: int = SAMPLE_BLOCK) -> Iterator[TruthBlock]:
         """The truth as arrays, about ``batch`` stamps at a time (memory flat in the number
         of stamps): ``stamps_ns`` ascending, from t0 to ``last_ns``, may be an iterator.
-        scipy's DOP853 stepped as ``solve_ivp`` steps it with ``t_eval``: each step's stamps
-        from its dense output (:class:`_DenseOutputs`: those of many steps in one
-        vectorized evaluation, the values of scipy's own)."""
+        scipy's DOP853 (:class:`~satphase.core.dop853.Dop853`: the same bits) stepped as
+        ``solve_ivp`` steps it with ``t_eval``: each step's stamps from its dense output
+        (:class:`~satphase.core.dop853.DenseSteps`: those of many steps in one vectorized
+        evaluation, the values of scipy's own)."""
         stamps = iter(stamps_ns)
         first = next(stamps, None)
         if first is None:
@@ -297,21 +299,31 @@ class Scenario:
             at_t0, _ = take(math.inf)
             yield TruthBlock(at_t0, np.zeros(len(at_t0)), np.repeat(y0[None, :], len(at_t0), 0))
             return
-        model = _TruthModel(self, span, progress)
-        solver = integrate.DOP853(model.rhs, 0.0, y0, span, rtol=rtol, atol=rtol)
-        model.solver = solver
-        dense = _DenseOutputs(model)
-        while True:
-            message = solver.step()
-            if solver.status == 'failed':
-                raise ScenarioError(f'truth integration failed: {message}')
+        model = _TruthModel(self)
+        solver = Dop853(model, 0.0, y0, span, rtol=rtol, atol=rtol)
+        dense = DenseSteps(model)
+        report_every = span / TRUTH_PROGRESS_STEPS
+        next_report = report_every
+        block_stamps: list[NDArray[np.int64]] = []   # taken, not yet given
+        block_times: list[NDArray[np.float64]] = []
+        count = 0
+        while solver.status == 'running':
+            if not solver.step():
+                raise ScenarioError(f'truth integration failed: the step size fell below the '
+                                    f'minimum at t = {solver.t} s')
+            if progress is not None and solver.t >= next_report:
+                progress(solver.t)
+                next_report = solver.t + report_every
             step_stamps, times = take(solver.t)
             if len(step_stamps):
-                dense.add(solver, step_stamps, times)
-            if dense.stamps >= batch or (dense.stamps and solver.status == 'finished'):
-                yield dense.evaluate()
-            if solver.status == 'finished':
-                return
+                dense.add(solver, times)
+                block_stamps.append(step_stamps)
+                block_times.append(times)
+                count += len(step_stamps)
+            if count >= batch or (count and solver.status == 'finished'):
+                yield TruthBlock(np.concatenate(block_stamps), np.concatenate(block_times),
+                                 dense.evaluate())
+                block_stamps, block_times, count = [], [], 0
 
     def _states(self, step: TruthBlock) -> list[StateOutput]:
         """StateOutputs of a :class:`TruthBlock`: the attitude normalised, omega solved
@@ -344,158 +356,53 @@ def _rates(y: Sequence[Any], omega: Sequence[Any]) -> tuple[Any, ...]:
 
 
 class _TruthModel:
-    """The truth's right-hand side, d(q, Pi)/dt, of a scenario's I(t) and L_o(t).
+    """The truth's right-hand side, d(q, Pi)/dt of a scenario's I(t) and L_o(t)
+    (a :class:`~satphase.core.dop853.RightHandSide`).
 
-    The model is foreseen: the first time asked that is not known, I and L_o are made in one
-    vectorized call at that time and at the times scipy's DOP853 evaluates next (the stages
-    of its next step; the model costs as much for one time as for twenty). A time not
-    foreseen is made when asked, so the values never depend on the foresight, only the
-    speed.
+    The model of a step is made in one vectorized call at the times of its stages
+    (:meth:`prepare`); a time not prepared is made when asked, so the values never depend
+    on the preparation, only the speed.
     """
 
-    _STAGES = np.asarray(getattr(integrate.DOP853, 'C', ()), dtype=float)[1:]
-
-    def __init__(self, scenario: Scenario, span: float,
-                 progress: Callable[[float], None] | None) -> None:
+    def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
-        self._span = span
-        self._progress = progress
-        self._next_report = span / TRUTH_PROGRESS_STEPS
-        # time -> (I, L_o as floats) of the times foreseen
-        self._model: dict[float, tuple[NDArray[np.float64], list[float]]] = {}
-        self.solver: Any = None      # set once made: where the foresight looks
+        self._index: dict[float, int] = {}       # time -> its row in the model of the step
+        self._inertia = np.empty((0, 3, 3))
+        self._internal: list[list[float]] = []
+        self._no_internal = True                 # L_o is +0.0 at every prepared time
 
-    def _foresee(self, t: float) -> None:
-        times = [np.array([t])]
-        solver = self.solver
-        h_abs = getattr(solver, 'h_abs', None)      # (none while the solver is made)
-        if h_abs is not None and math.isfinite(h_abs):
-            h = min(solver.t + h_abs, solver.t_bound) - solver.t
-            times += [solver.t + self._STAGES * h, np.array([solver.t + h])]
-        at = np.concatenate(times)
-        inertia = self.scenario.inertia(at)
-        internal = self.scenario.internal_momentum(at).tolist()
-        # (the first of equal times wins, as with setdefault: the values are the same)
-        self._model = dict(zip(reversed(at.tolist()), reversed(list(zip(inertia, internal)))))
+    def prepare(self, times: NDArray[np.float64]) -> None:
+        """I and L_o at ``times`` (a step's stages)."""
+        self._inertia = self.scenario.inertia(times)
+        internal = self.scenario.internal_momentum(times)
+        self._internal = internal.tolist()
+        # Pi - (+0.0) is Pi, bits and signed zeros included, so with L_o all +0.0 the solve
+        # takes Pi as it is (not with -0.0: -0.0 - -0.0 is +0.0).
+        self._no_internal = not internal.any() and not np.signbit(internal).any()
+        self._index = {time: k for k, time in enumerate(times.tolist())}
 
-    def rhs(self, t: float, y: NDArray[np.float64]) -> NDArray[np.float64]:
+    def __call__(self, t: float, y: NDArray[np.float64]) -> tuple[float, ...]:
         """d(q, Pi)/dt at ``t`` of the state ``y`` = (q (4), Pi (3))."""
-        if self._progress is not None and t >= self._next_report:
-            self._progress(t)
-            self._next_report = t + self._span / TRUTH_PROGRESS_STEPS
-        known = self._model.get(t)
-        if known is None:
-            self._foresee(t)
-            known = self._model[t]
-        inertia, (l0, l1, l2) = known
+        k = self._index.get(t)
+        if k is None:
+            self.prepare(np.array([t]))
+            k = 0
         # Python floats: the operations of the numpy expressions, in a tenth of the time.
         state = y.tolist()
-        omega = _solve3(inertia, np.array([state[4] - l0, state[5] - l1, state[6] - l2]))
-        return np.array(_rates(state, omega.tolist()))
+        if self._no_internal:
+            momentum = y[4:]
+        else:
+            l0, l1, l2 = self._internal[k]
+            momentum = np.array([state[4] - l0, state[5] - l1, state[6] - l2])
+        return _rates(state, _solve3(self._inertia[k], momentum).tolist())
 
-    def rhs_many(self, t: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
-        """:meth:`rhs` of many (t, y) at once, rows of ``y`` (M, 7): the same values (the
-        model made for all of them in one call, numpy's solver one matrix at a time)."""
+    def many(self, t: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """:meth:`__call__` of many (t, y) at once, rows of ``y`` (M, 7): the same values
+        (the model made for all of them in one call, numpy's solver one matrix at a time)."""
         inertia = self.scenario.inertia(t)
         internal = self.scenario.internal_momentum(t)
         omega = np.linalg.solve(inertia, (y[:, 4:] - internal)[..., None])[..., 0]
         return np.stack(_rates(list(y.T), list(omega.T)), axis=1)
-
-
-class _DenseOutputs:
-    """The dense outputs of many DOP853 steps, evaluated together: what
-    ``solver.dense_output()(times)`` gives for each step (scipy's ``_dense_output_impl``
-    and ``Dop853DenseOutput``), with one numpy call per operation for all the steps and
-    times, not one per step (the dot products, which go to BLAS, stay one per step as in
-    scipy, so the values are the same bits; tested against ``solve_ivp``).
-
-    Uses the DOP853 class's coefficients (``A_EXTRA``, ``C_EXTRA``, ``D``) and the last
-    step of a solver (``K``, ``h_previous``, ``y_old``); without them (another scipy), each
-    step's own ``dense_output()`` is called instead.
-    """
-
-    #: The DOP853 class's coefficients read: of the extra stages and of the interpolant.
-    COEFFICIENTS = ('A_EXTRA', 'C_EXTRA', 'D')
-
-    def __init__(self, model: _TruthModel) -> None:
-        self._model = model
-        coefficients = [getattr(integrate.DOP853, name, None) for name in self.COEFFICIENTS]
-        self._extra: list[tuple[int, NDArray[np.float64], float]] = []
-        self._d: NDArray[np.float64] | None = None
-        if all(c is not None for c in coefficients):
-            a_extra, c_extra, self._d = (np.asarray(c, dtype=float) for c in coefficients)
-            stages = a_extra.shape[1] - len(c_extra)
-            self._extra = [(stages + j, a_extra[j, :stages + j], float(c_extra[j]))
-                           for j in range(len(c_extra))]
-        self._clear()
-
-    def _clear(self) -> None:
-        self.stamps = 0
-        self._stamp_parts: list[NDArray[np.int64]] = []
-        self._time_parts: list[NDArray[np.float64]] = []
-        self._steps: list[tuple[float, float, float, NDArray[np.float64], NDArray[np.float64],
-                                NDArray[np.float64]]] = []
-        self._done: list[NDArray[np.float64]] = []     # rows already evaluated (fallback)
-
-    def add(self, solver: Any, stamps: NDArray[np.int64], times: NDArray[np.float64]) -> None:
-        """The stamps ``stamps`` (at ``times``) of ``solver``'s last step."""
-        self.stamps += len(stamps)
-        self._stamp_parts.append(stamps)
-        self._time_parts.append(times)
-        k, h, y_old = (getattr(solver, name, None) for name in ('K', 'h_previous', 'y_old'))
-        if self._d is None or k is None or h is None or y_old is None:
-            self._done.append(solver.dense_output()(times).T)
-            return
-        self._steps.append((float(solver.t_old), float(solver.t), float(h), np.array(k),
-                            y_old, solver.y))
-
-    def evaluate(self) -> TruthBlock:
-        """The states at the stamps added since the last call, in one block."""
-        stamps = np.concatenate(self._stamp_parts)
-        times = np.concatenate(self._time_parts)
-        if self._done:
-            states = np.concatenate(self._done)
-        else:
-            states = self._evaluate(times, np.repeat(np.arange(len(self._steps)),
-                                                     [len(t) for t in self._time_parts]))
-        self._clear()
-        return TruthBlock(stamps, times, states)
-
-    def _evaluate(self, times: NDArray[np.float64], step_of: NDArray[np.intp]
-                  ) -> NDArray[np.float64]:
-        assert self._d is not None
-        t_old = np.array([step[0] for step in self._steps])
-        t_new = np.array([step[1] for step in self._steps])
-        h = np.array([step[2] for step in self._steps])[:, None]
-        y_old = np.array([step[4] for step in self._steps])
-        y_new = np.array([step[5] for step in self._steps])
-        stages = np.array([step[3] for step in self._steps])       # (M, stages, n)
-        count, n_stages, n = stages.shape
-        k = np.empty((count, n_stages + len(self._extra), n))
-        k[:, :n_stages] = stages
-        # The extra stages: dy = K[:s].T a[:s] * h; K[s] = f(t_old + c * h, y_old + dy).
-        for s, a, c in self._extra:
-            dy = np.array([np.dot(k[m, :s].T, a) for m in range(count)]) * h
-            k[:, s] = self._model.rhs_many(t_old + c * h[:, 0], y_old + dy)
-        # The interpolant F, then its Horner evaluation at x = (t - t_old) / (t - t_old).
-        f_old, f_new = k[:, 0], k[:, n_stages - 1]
-        delta_y = y_new - y_old
-        powers = np.empty((count, 3 + len(self._d), n))
-        powers[:, 0] = delta_y
-        powers[:, 1] = h * f_old - delta_y
-        powers[:, 2] = 2 * delta_y - h * (f_new + f_old)
-        powers[:, 3:] = h[:, :, None] * np.array([np.dot(self._d, k[m]) for m in range(count)])
-        x = ((times - t_old[step_of]) / (t_new - t_old)[step_of])[:, None]
-        per_time = powers[step_of]
-        y = np.zeros((len(times), n))
-        for i in range(powers.shape[1]):
-            y += per_time[:, -1 - i]
-            if i % 2 == 0:
-                y *= x
-            else:
-                y *= 1 - x
-        y += y_old[step_of]
-        return y
 
 
 def _diag(values: Sequence[NDArray[np.float64]]) -> NDArray[np.float64]:
