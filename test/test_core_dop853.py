@@ -1,8 +1,14 @@
 """satphase.core.dop853 is scipy's DOP853 bit for bit: every step of every scenario's truth
 (the times, states, derivatives, stages, step sizes) and the dense outputs, against scipy's
-``DOP853`` class stepping the same right-hand side; and the constants it keeps are scipy's."""
+``DOP853`` class stepping the same right-hand side; its tableau and constants are scipy's;
+the simulation imports no scipy."""
 
 from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,13 +16,45 @@ from scipy import integrate
 from scipy.integrate._ivp import rk
 
 from satphase.core import dop853
+from satphase.core import dop853_tableau as tableau
 from satphase.core.scenarios import SCENARIO_NAMES, _TruthModel, make_scenario
 from satphase.errors import ScenarioError
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_the_constants_are_scipys():
     assert (dop853.SAFETY, dop853.MIN_FACTOR, dop853.MAX_FACTOR) \
         == (rk.SAFETY, rk.MIN_FACTOR, rk.MAX_FACTOR)
+
+
+def test_the_tableau_is_a_fresh_generation_with_scipys_bits(monkeypatch):
+    """satphase/core/dop853_tableau.py is what tools/generate_dop853_tableau.py writes now,
+    and its arrays are scipy's DOP853 class's, shape and bits."""
+    monkeypatch.syspath_prepend(str(ROOT / 'tools'))     # as when run as a script
+    spec = importlib.util.spec_from_file_location('generate_dop853_tableau',
+                                                  ROOT / 'tools' / 'generate_dop853_tableau.py')
+    assert spec is not None and spec.loader is not None
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    assert (ROOT / tool.TABLEAU).read_text(encoding='utf-8') == tool.render(), \
+        f'{tool.TABLEAU} is stale: run {tool.COMMAND}'
+    assert (tableau.N_STAGES, tableau.ERROR_ESTIMATOR_ORDER) \
+        == (integrate.DOP853.n_stages, integrate.DOP853.error_estimator_order)
+    for name in tool.ARRAYS:
+        ours, theirs = getattr(tableau, name), np.asarray(getattr(integrate.DOP853, name))
+        assert ours.dtype == theirs.dtype and ours.shape == theirs.shape, name
+        assert ours.tobytes() == theirs.tobytes(), name
+
+
+def test_simulate_imports_no_scipy():
+    """The simulation's start-up: satphase.simulate (the truth's integrator included) loads
+    no scipy module."""
+    code = 'import sys, satphase.simulate; print(sorted(m for m in sys.modules if m == "scipy" ' \
+        'or m.startswith("scipy.")))'
+    out = subprocess.run([sys.executable, '-c', code], check=True, capture_output=True,
+                         text=True, cwd=ROOT).stdout
+    assert out.strip() == '[]'
 
 
 class _Plain:

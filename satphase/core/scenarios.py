@@ -21,18 +21,23 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from itertools import islice
-from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence, cast
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Iterator, Mapping, Sequence, cast
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import integrate, optimize
 
 from satphase.core.dop853 import DenseSteps, Dop853
 from satphase.core.parts import inertia6, inertia6_rows, parts_telemetry
-from satphase.core.rigid_body import RigidBodyOrbit
 from satphase.core.rotation import quat_from_rotvec, quat_multiply, quat_normalize, wrap_angle
 from satphase.core.types import Inertia6, Quaternion, StateOutput, TelemetrySample, Vector3
 from satphase.errors import ScenarioError
+
+if TYPE_CHECKING:
+    from satphase.core.rigid_body import RigidBodyOrbit
+
+# scipy (quadratures and root finding for the exact loops) and the closed-form orbit are
+# imported where they are used: ``satphase simulate`` needs neither, and scipy's import is
+# about 0.4 s of its start-up.
 
 __all__ = [
     'AntennaAxis1Scenario', 'AntennaAxis3Scenario', 'AxisymmetricExpansionScenario',
@@ -375,10 +380,10 @@ class _TruthModel:
         """I and L_o at ``times`` (a step's stages)."""
         self._inertia = self.scenario.inertia(times)
         internal = self.scenario.internal_momentum(times)
-        self._internal = internal.tolist()
-        # Pi - (+0.0) is Pi, bits and signed zeros included, so with L_o all +0.0 the solve
-        # takes Pi as it is (not with -0.0: -0.0 - -0.0 is +0.0).
-        self._no_internal = not internal.any() and not np.signbit(internal).any()
+        # Pi - (+0.0) is Pi, bits and signed zeros included, so with L_o all +0.0 (every
+        # byte zero) the solve takes Pi as it is (not with -0.0: -0.0 - -0.0 is +0.0).
+        self._no_internal = internal.tobytes() == bytes(internal.nbytes)
+        self._internal = [] if self._no_internal else internal.tolist()
         self._index = {time: k for k, time in enumerate(times.tolist())}
 
     def __call__(self, t: float, y: NDArray[np.float64]) -> tuple[float, ...]:
@@ -426,6 +431,8 @@ class RigidScenario(Scenario):
 
     def orbit(self) -> RigidBodyOrbit:
         """The closed-form orbit (needs distinct moments in ascending order)."""
+        from satphase.core.rigid_body import RigidBodyOrbit
+
         # Three moments (__init__ keeps the list length of the default), three components.
         return RigidBodyOrbit(cast(tuple[float, float, float], tuple(self.settings['moments'])),
                               cast(Vector3, tuple(float(c) for c in self.initial_momentum())))
@@ -457,6 +464,10 @@ class VibrationalScenario(Scenario):
         return _diag([a2 * m for m in _BASE_MOMENTS])
 
     def exact_loops(self, duration: float) -> list[ExactLoop]:
+        from scipy import integrate, optimize
+
+        from satphase.core.rigid_body import RigidBodyOrbit
+
         # Pi(0) has three components by construction.
         orbit = RigidBodyOrbit(_BASE_MOMENTS,
                                cast(Vector3, tuple(float(c) for c in self.initial_momentum())))
@@ -501,6 +512,8 @@ class AxisymmetricExpansionScenario(Scenario):
         return _diag([i1, np.full(i1.shape, i2), np.full(i1.shape, i2)])
 
     def exact_loops(self, duration: float) -> list[ExactLoop]:
+        from scipy import integrate, optimize
+
         pi = self.initial_momentum()
         norm = float(np.linalg.norm(pi))
         i2: float = self.settings['i2']

@@ -23,12 +23,11 @@ import json
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
 from numpy.typing import NDArray
 
-from satphase.core.pipeline import PipelineEvent
 from satphase.core.report import LEVEL_OK, loop_check_status, loop_from_values, loop_status
 from satphase.core.types import (AttitudeResidual, Inertia6, LoopEvent, Quaternion, StateOutput,
                                  Vector3)
@@ -38,6 +37,11 @@ from satphase.io.definitions import (DEFINITIONS, DIAGNOSTIC_ARRAY_DEFINITION,  
                                      INERTIA_STAMPED_DEFINITION, QUATERNION_STAMPED_DEFINITION,
                                      VECTOR3_STAMPED_DEFINITION)
 from satphase.io.storage import byte_rows
+
+if TYPE_CHECKING:
+    # Imported where it is made (decode_event): the pipeline imports the estimator, which
+    # the simulation's encoders do not need (satphase simulate's start-up).
+    from satphase.core.pipeline import PipelineEvent
 
 __all__ = [
     'DecodeError', 'DiagnosticStatusRecord', 'DEFINITIONS', 'TOPIC_EVENTS',
@@ -730,6 +734,8 @@ def _stamp_value(values: dict[str, str], key: str) -> int | None:
 
 def decode_event(data: bytes | bytearray | memoryview) -> tuple[int, list[PipelineEvent]]:
     """``/satphase/events`` bytes -> (stamp_ns, events); DecodeError if not such a message."""
+    from satphase.core.pipeline import PipelineEvent
+
     stamp, _frame, statuses = decode_diagnostic_array(data)
     events = []
     for _level, _name, _message, _hardware, pairs in statuses:
