@@ -187,18 +187,6 @@ static int fp_prepare(const FastPath *fp, const double *in, const double *lo, fp
 }
 
 /* ------------------------------------------------------------------ the rules' glue */
-/* _advance: (attitude, momentum) after the increment u (rules.advance); 0 ok, 1 where
- * Python raises. */
-static int fp_advance(const double *spatial, const double *att, const double *u, double *a_out,
-                      double *m_out)
-{
-    int fail = 0;
-    sp_t7 r = sr_advance(att, u, spatial, &fail);
-    memcpy(a_out, r.v, 4 * sizeof(double));
-    memcpy(m_out, r.v + 4, 3 * sizeof(double));
-    return fail;
-}
-
 /* _omega_energy (rules.omega_energy): E, and omega_B into omega unless NULL. */
 static inline double fp_omega_energy(const double *f, const double *p, double *omega)
 {
@@ -290,14 +278,12 @@ static int fp_close(FastPath *fp, fp_core *w, int kind, int slot)
 static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
                        long long *stamp_out, double *state)
 {
-    long long first = last - fp->order + 1, t_left_ns, t_right_ns, span_ns, substeps = 0;
-    int lo, left, m, i, set, tab, rows_n, km;
+    long long first = last - fp->order + 1, t_left_ns, t_right_ns, span_ns, status;
+    int lo, left, m, i, set, tab, km, fail = 0;
     const int *idx;
     const double *kx;
-    double x[FP_MAXM], span, t_left, omega[3], speed, s, step_guess, rows[FP_MAXROWS * 9];
-    double vals[FP_MAXM * 9], out[6], norm = fp->norm != 0.0 ? fp->norm : 1.0;
-    double *L = fp->has_loop ? w->loop : NULL, gauge[3];
-    const double unit_z[3] = {0.0, 0.0, 1.0};
+    double x[FP_MAXM], span, t_left, omega[3], speed, st[S_N] = {0.0}, vals[FP_MAXM * 9];
+    double *L = fp->has_loop ? w->loop : NULL, no_loop[L_N];
     if (first < 0)
         first = 0;
     lo = (int)(first - w->first_index);
@@ -330,122 +316,42 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
         return FP_FALLBACK;
     span = (double)span_ns * FP_NS;
     t_left = (double)(t_left_ns - fp->origin) * FP_NS;
-    fp_omega_energy(w->fields[lo + left], w->mom, omega);
-    speed = sqrt(((omega[0] * omega[0]) + (omega[1] * omega[1])) + (omega[2] * omega[2]))
-            + 1e-300;
+    speed = sr_interval_speed(w->fields[lo + left], w->mom, &fail);
     if (fp->integrator == 2)
-        w->tableau = (span * speed) < FP_AUTO_DOPRI5_TURN ? 1 : 0;
+        w->tableau = (int)sr_auto_tableau(span, speed, &fail);
     tab = w->tableau;
-    rows_n = FP_ROWS[tab];
     if (!w->has_guess) {        /* the run's first interval: AdaptiveStepper.first_step */
-        w->step_guess = sp_min(span, FP_FIRST_STEP_TURN / speed);
+        w->step_guess = sr_first_step(span, speed, &fail);
         w->has_guess = 1;
     }
-    step_guess = w->step_guess;
-    s = 0.0;
-    while (s < 1.0) {
-        double remaining = 1.0 - s, ratio, pieces, s_b, h, error, att[4], mom[3];
-        double energy, time, duration;
-        int accepted, moved, fail = 0;
-        if (step_guess == 0.0)
-            return FP_FALLBACK;
-        ratio = ((remaining * span) / step_guess) - 1e-9;
-        if (!isfinite(ratio))
-            return FP_FALLBACK;
-        pieces = sp_max(1.0, ceil(ratio));
-        s_b = pieces == 1.0 ? 1.0 : s + (remaining / pieces);
-        h = (s_b - s) * span;
-        if (s == 0.0 && s_b == 1.0)
-            sr_interpolate_rows(fp->set_w[set][tab], km, rows_n, vals, rows, &fail);
-        else
-            sr_stage_rows(kx, km, vals, s, s_b, FP_C[tab], rows_n, rows, &fail);
-        if (L != NULL) {
-            memcpy(gauge, L + L_GAUGE, sizeof gauge);
-        }
-        sp_rkmk_step(tab, h, w->mom, rows, rows_n, norm, L != NULL ? gauge : unit_z, out, &fail);
+    if (fail)
+        return FP_FALLBACK;
+    memcpy(st + S_ATTITUDE, w->att, sizeof w->att);
+    memcpy(st + S_MOMENTUM, w->mom, sizeof w->mom);
+    st[S_TIME] = w->time;
+    st[S_ENERGY] = w->energy;
+    st[S_STEP_GUESS] = w->step_guess;
+    for (;;) {      /* rules.interval_steps, and the loops it returns to close (in Python) */
+        status = sr_interval_steps(
+            st, L != NULL ? L : no_loop, L != NULL, kx, km, vals, fp->set_w[set][tab],
+            FP_C[tab], FP_ROWS[tab], tab, FP_EXPONENT[tab], span, t_left,
+            (double)(t_right_ns - fp->origin) * FP_NS, fp->tolerance, fp->closure,
+            fp->max_substeps, fp->norm != 0.0 ? fp->norm : 1.0, fp->spatial, 0, &fail);
         if (fail)
             return FP_FALLBACK;
-        substeps++;
-        if (substeps > fp->max_substeps)
+        memcpy(w->att, st + S_ATTITUDE, sizeof w->att);
+        memcpy(w->mom, st + S_MOMENTUM, sizeof w->mom);
+        w->time = st[S_TIME];
+        w->energy = st[S_ENERGY];
+        w->step_guess = st[S_STEP_GUESS];
+        w->n_sub += (long long)st[S_ACCEPTED];
+        w->n_rej += (long long)st[S_REJECTED];
+        w->n_gauge += (long long)st[S_GAUGE_CHANGES];
+        st[S_ACCEPTED] = st[S_REJECTED] = st[S_GAUGE_CHANGES] = 0.0;
+        if (status == INTERVAL_DONE)
+            break;
+        if (status != INTERVAL_RETURNED || fp_close(fp, w, 0, lo + left + 1))
             return FP_FALLBACK;
-        /* AdaptiveStepper.control */
-        error = out[5];
-        accepted = sr_step_accepted(h, error, fp->tolerance, &fail);
-        step_guess = sr_next_step(h, error, fp->tolerance, FP_EXPONENT[tab], accepted, &fail);
-        if (fail)
-            return FP_FALLBACK;
-        w->step_guess = step_guess;
-        if (!accepted) {
-            w->n_rej++;
-            continue;
-        }
-        w->n_sub++;
-        if (fp_advance(fp->spatial, w->att, out, att, mom))
-            return FP_FALLBACK;
-        if (L != NULL) {      /* return_in_step */
-            double g_end = sr_step_return(L, rows + 9 * (rows_n - 1), mom, fp->closure, &fail);
-            if (fail)
-                return FP_FALLBACK;
-            if (g_end != SR_NO_RETURN) {
-                /* _close_at_return: the return's root by brentq's steps
-                 * (rules.return_root), the state committed there, the loop closed (in
-                 * Python) and the step resumed */
-                double tau_star = h, sub[6], trows[FP_MAXROWS * 9], a2[4], m2[3], s_star;
-                double ctime, cenergy, *row = trows + 9 * (rows_n - 1);
-                if (g_end != 0.0) {
-                    double g_h = sr_return_g(tab, kx, km, vals, FP_C[tab], rows_n, s, span, h,
-                                             w->att, w->mom, fp->spatial, norm, L, &fail);
-                    if (fail)
-                        return FP_FALLBACK;
-                    if (!(g_h <= 0.0)) {
-                        sp_t2 root = sr_return_root(tab, kx, km, vals, FP_C[tab], rows_n, s,
-                                                    span, h, w->att, w->mom, fp->spatial, norm,
-                                                    L, FP_ROOT_XTOL, FP_ROOT_RTOL,
-                                                    (long long)FP_ROOT_MAXITER, &fail);
-                        if (fail || root.v[1] != SR_ROOT_FOUND)
-                            return FP_FALLBACK;
-                        tau_star = root.v[0];
-                    }
-                }
-                sr_stage_rows(kx, km, vals, s, s + (tau_star / span), FP_C[tab], rows_n, trows,
-                              &fail);
-                sp_rkmk_step(tab, tau_star, w->mom, trows, rows_n, norm, gauge, sub, &fail);
-                if (fail || fp_advance(fp->spatial, w->att, sub, a2, m2))
-                    return FP_FALLBACK;
-                s_star = s + (tau_star / span);
-                ctime = t_left + (s_star * span);
-                memcpy(w->att, a2, sizeof a2);
-                memcpy(w->mom, m2, sizeof m2);
-                duration = ctime - w->time;
-                w->time = ctime;
-                cenergy = fp_omega_energy(row, m2, NULL);
-                w->energy = cenergy;
-                moved = sr_add_step(L, sub[3], sub[4], cenergy, row, m2, duration, &fail);
-                if (fail)
-                    return FP_FALLBACK;
-                w->n_gauge += moved;
-                if (fp_close(fp, w, 0, lo + left + 1))
-                    return FP_FALLBACK;
-                s = s_star;
-                continue;
-            }
-        }
-        /* _commit */
-        time = s_b < 1.0 ? t_left + (s_b * span) : (double)(t_right_ns - fp->origin) * FP_NS;
-        memcpy(w->att, att, sizeof att);
-        memcpy(w->mom, mom, sizeof mom);
-        duration = time - w->time;
-        w->time = time;
-        energy = fp_omega_energy(rows + 9 * (rows_n - 1), mom, NULL);
-        w->energy = energy;
-        if (L != NULL) {
-            moved = sr_add_step(L, out[3], out[4], energy, rows + 9 * (rows_n - 1), mom,
-                                duration, &fail);
-            if (fail)
-                return FP_FALLBACK;
-            w->n_gauge += moved;
-        }
-        s = s_b;
     }
     {
         int right = lo + left + 1;
@@ -453,7 +359,7 @@ static int fp_interval(FastPath *fp, fp_core *w, long long end, long long last,
         if (L != NULL) {
             if (fp_add_sample(L, w->time, w->mom, energy, w, right, fp->internal_zero))
                 return FP_FALLBACK;
-            if (L[L_PERIODS] >= fp->open_arc && fp_close(fp, w, 1, right))
+            if (sr_open_arc_due(L, fp->open_arc, &fail) && fp_close(fp, w, 1, right))
                 return FP_FALLBACK;               /* an open arc, closed in Python */
         }
     }

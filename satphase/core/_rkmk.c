@@ -1340,7 +1340,9 @@ static const char *const LOOP_LAYOUT[58] = {
     "frozen_invariant",
     "frozen_scale",
 };
+#define SR_AUTO_DOPRI5_TURN 0.02
 #define SR_DIAGONAL_SLACK 1e-12
+#define SR_FIRST_STEP_TURN 0.1
 #define SR_FROZEN_ORBIT_CHANGE 0.01
 #define SR_GAUGE_SWITCH 0.5
 #define SR_GROW_MAX 5.0
@@ -1352,9 +1354,31 @@ static const char *const LOOP_LAYOUT[58] = {
 #define SR_ROOT_FOUND 0.0
 #define SR_ROOT_NAN 3.0
 #define SR_ROOT_NOT_CONVERGED 2.0
+#define SR_ROOT_RTOL 8.9e-16
 #define SR_ROOT_SIGN_ERROR 1.0
+#define SR_ROOT_XTOL 1e-14
 #define SR_SAFETY 0.9
 #define SR_SHRINK_MIN 0.2
+#define INTERVAL_COMMITTED 1
+#define INTERVAL_DONE 0
+#define INTERVAL_RETURNED 2
+#define INTERVAL_ROOT_FAILED 4
+#define INTERVAL_TOO_MANY_SUBSTEPS 3
+#define S_ACCEPTED 12
+#define S_ATTITUDE 0
+#define S_ENERGY 8
+#define S_GAUGE_CHANGES 14
+#define S_MOMENTUM 4
+#define S_N 24
+#define S_REJECTED 13
+#define S_S 10
+#define S_START_ATTITUDE 16
+#define S_START_MOMENTUM 20
+#define S_START_TIME 15
+#define S_STEP 23
+#define S_STEP_GUESS 9
+#define S_TIME 7
+#define S_TRIES 11
 
 /* The estimator's rules, translated from satphase/core/rules.py (satphase.core.ctranslate). */
 typedef struct { double v[2]; } sp_t2;
@@ -1390,8 +1414,14 @@ static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb,
 static int sr_brent_next(double *B, double f, int *fail);
 static int sr__brent_advance(double *B, int *fail);
 static void sr__brent_store(double *B, double xpre, double xcur, double xblk, double fpre, double fcur, double fblk, double spre, double scur, int *fail);
+static double sr_interval_speed(const double *f, const double *p, int *fail);
+static long long sr_auto_tableau(double span, double speed, int *fail);
+static double sr_first_step(double span, double speed, int *fail);
+static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail);
+static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int report, int *fail);
+static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail);
 
-/* symmetric_eigenvalues (satphase/core/rules.py, line 143) */
+/* symmetric_eigenvalues (satphase/core/rules.py, line 172) */
 static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
 {
     double a = 0;
@@ -1485,7 +1515,7 @@ static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
     return tr_20;
 }
 
-/* quat_multiply (satphase/core/rules.py, line 173) */
+/* quat_multiply (satphase/core/rules.py, line 202) */
 static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
 {
     double ax = 0;
@@ -1516,7 +1546,7 @@ static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
     return tr_9;
 }
 
-/* quat_normalize (satphase/core/rules.py, line 183) */
+/* quat_normalize (satphase/core/rules.py, line 212) */
 static sp_t4 sr_quat_normalize(const double *q, int *fail)
 {
     double x = 0;
@@ -1538,7 +1568,7 @@ static sp_t4 sr_quat_normalize(const double *q, int *fail)
     return tr_5;
 }
 
-/* advance (satphase/core/rules.py, line 190) */
+/* advance (satphase/core/rules.py, line 219) */
 static sp_t7 sr_advance(const double *attitude, const double *u, const double *spatial, int *fail)
 {
     double qx = 0;
@@ -1583,7 +1613,7 @@ static sp_t7 sr_advance(const double *attitude, const double *u, const double *s
     return tr_5;
 }
 
-/* quat_rotate (satphase/core/rules.py, line 201) */
+/* quat_rotate (satphase/core/rules.py, line 230) */
 static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
 {
     double x = 0;
@@ -1617,7 +1647,7 @@ static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
     return tr_8;
 }
 
-/* quat_from_rotvec (satphase/core/rules.py, line 214) */
+/* quat_from_rotvec (satphase/core/rules.py, line 243) */
 static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
 {
     double ux = 0;
@@ -1651,7 +1681,7 @@ static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
     return tr_4;
 }
 
-/* triangle_solid_angle (satphase/core/rules.py, line 229) */
+/* triangle_solid_angle (satphase/core/rules.py, line 258) */
 static double sr_triangle_solid_angle(const double *a, const double *b, const double *c, int *fail)
 {
     double triple = 0;
@@ -1661,7 +1691,7 @@ static double sr_triangle_solid_angle(const double *a, const double *b, const do
     return (2.0 * atan2(triple, denominator));
 }
 
-/* omega_energy (satphase/core/rules.py, line 244) */
+/* omega_energy (satphase/core/rules.py, line 273) */
 static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
 {
     double jpx = 0;
@@ -1676,7 +1706,7 @@ static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
     return tr_1;
 }
 
-/* complete_elliptic_k (satphase/core/rules.py, line 254) */
+/* complete_elliptic_k (satphase/core/rules.py, line 283) */
 static double sr_complete_elliptic_k(double m, int *fail)
 {
     double a = 0;
@@ -1698,7 +1728,7 @@ static double sr_complete_elliptic_k(double m, int *fail)
     return sp_div((0.5 * 3.141592653589793), a, fail);
 }
 
-/* rigid_body_period (satphase/core/rules.py, line 267) */
+/* rigid_body_period (satphase/core/rules.py, line 296) */
 static double sr_rigid_body_period(const double *moments, double norm2, double energy, int *fail)
 {
     double a = 0;
@@ -1727,7 +1757,7 @@ static double sr_rigid_body_period(const double *moments, double norm2, double e
     return ((4.0 * sr_complete_elliptic_k(sp_max(0.0, sp_div(k2_top, spread, fail)), fail)) * sp_sqrt(sp_div(((a * b) * c), spread, fail), fail));
 }
 
-/* frozen_invariant (satphase/core/rules.py, line 284) */
+/* frozen_invariant (satphase/core/rules.py, line 313) */
 static double sr_frozen_invariant(const double *f, const double *p, int *fail)
 {
     double mean = 0;
@@ -1751,7 +1781,7 @@ static double sr_frozen_invariant(const double *f, const double *p, int *fail)
     return ((0.5 * (((px * ax) + (py * ay)) + (pz * az))) - (((px * f[6LL]) + (py * f[7LL])) + (pz * f[8LL])));
 }
 
-/* frozen_stale (satphase/core/rules.py, line 295) */
+/* frozen_stale (satphase/core/rules.py, line 324) */
 static int sr_frozen_stale(const double *reference, double scale, double invariant, const double *f, const double *p, double norm, int *fail)
 {
     double d0 = 0;
@@ -1792,13 +1822,13 @@ static int sr_frozen_stale(const double *reference, double scale, double invaria
     return (!((shape <= (limit * limit)) && (drive <= (limit * limit)) && (moved <= limit)));
 }
 
-/* step_accepted (satphase/core/rules.py, line 323) */
+/* step_accepted (satphase/core/rules.py, line 352) */
 static int sr_step_accepted(double h, double error, double tolerance, int *fail)
 {
     return (!((error > tolerance) && (h > 1e-12)));
 }
 
-/* next_step (satphase/core/rules.py, line 328) */
+/* next_step (satphase/core/rules.py, line 357) */
 static double sr_next_step(double h, double error, double tolerance, double exponent, int accepted, int *fail)
 {
     double factor = 0;
@@ -1810,7 +1840,7 @@ static double sr_next_step(double h, double error, double tolerance, double expo
     return (h * sp_min(5.0, sp_max(0.2, factor)));
 }
 
-/* return_terms (satphase/core/rules.py, line 339) */
+/* return_terms (satphase/core/rules.py, line 368) */
 static sp_t3 sr_return_terms(const double *start, double inv, const double *f, const double *p, int *fail)
 {
     double px = 0;
@@ -1850,7 +1880,7 @@ static sp_t3 sr_return_terms(const double *start, double inv, const double *f, c
     return tr_4;
 }
 
-/* step_return (satphase/core/rules.py, line 360) */
+/* step_return (satphase/core/rules.py, line 389) */
 static double sr_step_return(const double *L, const double *f, const double *p, double closure_fraction, int *fail)
 {
     double gap2 = 0;
@@ -1872,7 +1902,7 @@ static double sr_step_return(const double *L, const double *f, const double *p, 
     return g_end;
 }
 
-/* add_step (satphase/core/rules.py, line 377) */
+/* add_step (satphase/core/rules.py, line 406) */
 static int sr_add_step(double *L, double dynamic, double solid, double energy, const double *f, const double *p, double duration, int *fail)
 {
     double inv = 0;
@@ -1918,7 +1948,7 @@ static int sr_add_step(double *L, double dynamic, double solid, double energy, c
     return switched;
 }
 
-/* sample_period (satphase/core/rules.py, line 410) */
+/* sample_period (satphase/core/rules.py, line 439) */
 static double sr_sample_period(double *L, double time, const double *p, double energy, const double *f, const double *moments, double internal_norm, double internal_zero, int *fail)
 {
     double norm = 0;
@@ -1937,7 +1967,7 @@ static double sr_sample_period(double *L, double time, const double *p, double e
     return L[46LL];
 }
 
-/* add_sample (satphase/core/rules.py, line 430) */
+/* add_sample (satphase/core/rules.py, line 459) */
 static void sr_add_sample(double *L, double time, const double *p, double energy, const double *f, const double *moments, double separatrix_inverse, double internal_norm, double internal_zero, double period, int *fail)
 {
     double norm = 0;
@@ -2052,13 +2082,13 @@ static void sr_add_sample(double *L, double time, const double *p, double energy
     L[23LL] = time;
 }
 
-/* _diagonal (satphase/core/rules.py, line 501) */
+/* _diagonal (satphase/core/rules.py, line 530) */
 static long long sr__diagonal(long long axis, int *fail)
 {
     return ((axis == 0LL) ? 0LL : ((axis == 1LL) ? 3LL : 5LL));
 }
 
-/* lagrange_weights (satphase/core/rules.py, line 507) */
+/* lagrange_weights (satphase/core/rules.py, line 536) */
 static void sr_lagrange_weights(const double *x, long long m, const double *s, long long n, double *W, int *fail)
 {
     long long i = 0;
@@ -2082,7 +2112,7 @@ static void sr_lagrange_weights(const double *x, long long m, const double *s, l
     } }
 }
 
-/* interpolate_rows (satphase/core/rules.py, line 519) */
+/* interpolate_rows (satphase/core/rules.py, line 548) */
 static void sr_interpolate_rows(const double *W, long long m, long long n, const double *values, double *rows, int *fail)
 {
     long long i = 0;
@@ -2103,7 +2133,7 @@ static void sr_interpolate_rows(const double *W, long long m, long long n, const
     } }
 }
 
-/* stage_rows (satphase/core/rules.py, line 530) */
+/* stage_rows (satphase/core/rules.py, line 559) */
 static void sr_stage_rows(const double *x, long long m, const double *values, double s_a, double s_b, const double *c, long long n, double *rows, int *fail)
 {
     long long i = 0;
@@ -2119,7 +2149,7 @@ static void sr_stage_rows(const double *x, long long m, const double *values, do
     if (*fail) return;
 }
 
-/* return_g (satphase/core/rules.py, line 555) */
+/* return_g (satphase/core/rules.py, line 584) */
 static double sr_return_g(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double tau, const double *attitude, const double *p, const double *spatial, double norm, const double *L, int *fail)
 {
     double ax = 0;
@@ -2157,7 +2187,7 @@ static double sr_return_g(long long tab, const double *x, long long m, const dou
     return g;
 }
 
-/* return_root (satphase/core/rules.py, line 573) */
+/* return_root (satphase/core/rules.py, line 602) */
 static sp_t2 sr_return_root(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double h, const double *attitude, const double *p, const double *spatial, double norm, const double *L, double xtol, double rtol, long long maxiter, int *fail)
 {
     double fa = 0;
@@ -2179,7 +2209,7 @@ static sp_t2 sr_return_root(long long tab, const double *x, long long m, const d
     return tr_1;
 }
 
-/* brent_begin (satphase/core/rules.py, line 589) */
+/* brent_begin (satphase/core/rules.py, line 618) */
 static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb, double xtol, double rtol, long long maxiter, int *fail)
 {
     B[0LL] = xa;
@@ -2217,7 +2247,7 @@ static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb,
     return sr__brent_advance(B, fail);
 }
 
-/* brent_next (satphase/core/rules.py, line 624) */
+/* brent_next (satphase/core/rules.py, line 653) */
 static int sr_brent_next(double *B, double f, int *fail)
 {
     if ((isnan(f) != 0)) {
@@ -2233,7 +2263,7 @@ static int sr_brent_next(double *B, double f, int *fail)
     return sr__brent_advance(B, fail);
 }
 
-/* _brent_advance (satphase/core/rules.py, line 637) */
+/* _brent_advance (satphase/core/rules.py, line 666) */
 static int sr__brent_advance(double *B, int *fail)
 {
     double xpre = 0;
@@ -2326,7 +2356,7 @@ static int sr__brent_advance(double *B, int *fail)
     return 0;
 }
 
-/* _brent_store (satphase/core/rules.py, line 688) */
+/* _brent_store (satphase/core/rules.py, line 717) */
 static void sr__brent_store(double *B, double xpre, double xcur, double xblk, double fpre, double fcur, double fblk, double spre, double scur, int *fail)
 {
     B[0LL] = xpre;
@@ -2337,6 +2367,195 @@ static void sr__brent_store(double *B, double xpre, double xcur, double xblk, do
     B[5LL] = fblk;
     B[6LL] = spre;
     B[7LL] = scur;
+}
+
+/* interval_speed (satphase/core/rules.py, line 731) */
+static double sr_interval_speed(const double *f, const double *p, int *fail)
+{
+    double wx = 0;
+    double wy = 0;
+    double wz = 0;
+    double energy = 0;
+    sp_t4 tr_1 = sr_omega_energy(f, p, fail);
+    if (*fail) return 0;
+    wx = tr_1.v[0];
+    wy = tr_1.v[1];
+    wz = tr_1.v[2];
+    energy = tr_1.v[3];
+    return (sp_sqrt((((wx * wx) + (wy * wy)) + (wz * wz)), fail) + 1e-300);
+}
+
+/* auto_tableau (satphase/core/rules.py, line 737) */
+static long long sr_auto_tableau(double span, double speed, int *fail)
+{
+    return (((span * speed) < 0.02) ? 1LL : 0LL);
+}
+
+/* first_step (satphase/core/rules.py, line 744) */
+static double sr_first_step(double span, double speed, int *fail)
+{
+    return sp_min(span, sp_div(0.1, speed, fail));
+}
+
+/* open_arc_due (satphase/core/rules.py, line 750) */
+static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail)
+{
+    return (L[20LL] >= open_arc_periods);
+}
+
+/* interval_steps (satphase/core/rules.py, line 756) */
+static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int report, int *fail)
+{
+    double s = 0;
+    double remaining = 0;
+    long long pieces = 0;
+    double s_b = 0;
+    double h = 0;
+    int accepted = 0;
+    double ax = 0;
+    double ay = 0;
+    double az = 0;
+    double aw = 0;
+    double px = 0;
+    double py = 0;
+    double pz = 0;
+    double g_end = 0;
+    double tau = 0;
+    double status = 0;
+    double s_star = 0;
+    double rows[(9LL * 13LL)] = {0};
+    double out[6LL] = {0};
+    s = st[10LL];
+    while (1) {
+        if (!((s < 1.0))) break;
+        remaining = (1.0 - s);
+        pieces = sp_imax(1LL, sp_ceil((sp_div((remaining * span), st[9LL], fail) - 1e-09), fail));
+        if (*fail) return 0;
+        s_b = ((pieces == 1LL) ? 1.0 : (s + sp_div(remaining, ((double)pieces), fail)));
+        if (*fail) return 0;
+        h = ((s_b - s) * span);
+        if (((s == 0.0) && (s_b == 1.0))) {
+            (void)sr_interpolate_rows(w_full, m, n, values, rows, fail);
+            if (*fail) return 0;
+        } else {
+            (void)sr_stage_rows(x, m, values, s, s_b, c, n, rows, fail);
+            if (*fail) return 0;
+        }
+        if (has_loop) {
+            (void)sp_rkmk_step(tab, h, (st + 4LL), rows, n, norm, (const double[]){L[9LL], L[(9LL + 1LL)], L[(9LL + 2LL)]}, out, fail);
+        } else {
+            (void)sp_rkmk_step(tab, h, (st + 4LL), rows, n, norm, (const double[]){0.0, 0.0, 1.0}, out, fail);
+        }
+        st[11LL] = (st[11LL] + 1.0);
+        if ((st[11LL] > ((double)max_substeps))) {
+            return 3LL;
+        }
+        accepted = sr_step_accepted(h, out[5LL], tolerance, fail);
+        if (*fail) return 0;
+        double tv_1 = sr_next_step(h, out[5LL], tolerance, exponent, accepted, fail);
+        if (*fail) return 0;
+        st[9LL] = tv_1;
+        if ((!accepted)) {
+            st[13LL] = (st[13LL] + 1.0);
+            continue;
+        }
+        st[12LL] = (st[12LL] + 1.0);
+        sp_t7 tr_2 = sr_advance((st + 0LL), (const double[]){out[0LL], out[1LL], out[2LL]}, spatial, fail);
+        if (*fail) return 0;
+        ax = tr_2.v[0];
+        ay = tr_2.v[1];
+        az = tr_2.v[2];
+        aw = tr_2.v[3];
+        px = tr_2.v[4];
+        py = tr_2.v[5];
+        pz = tr_2.v[6];
+        if (has_loop) {
+            g_end = sr_step_return(L, (rows + (9LL * (n - 1LL))), (const double[]){px, py, pz}, closure, fail);
+            if (*fail) return 0;
+            if ((g_end != -1.0)) {
+                tau = h;
+                int tc_3 = ((g_end != 0.0) && (!(sr_return_g(tab, x, m, values, c, n, s, span, h, (st + 0LL), (st + 4LL), spatial, norm, L, fail) <= 0.0)));
+                if (*fail) return 0;
+                if (tc_3) {
+                    sp_t2 tr_4 = sr_return_root(tab, x, m, values, c, n, s, span, h, (st + 0LL), (st + 4LL), spatial, norm, L, 1e-14, 8.9e-16, 200LL, fail);
+                    if (*fail) return 0;
+                    tau = tr_4.v[0];
+                    status = tr_4.v[1];
+                    if ((status != 0.0)) {
+                        st[23LL] = h;
+                        return 4LL;
+                    }
+                }
+                s_star = (s + sp_div(tau, span, fail));
+                if (*fail) return 0;
+                (void)sr_stage_rows(x, m, values, s, s_star, c, n, rows, fail);
+                if (*fail) return 0;
+                (void)sp_rkmk_step(tab, tau, (st + 4LL), rows, n, norm, (const double[]){L[9LL], L[(9LL + 1LL)], L[(9LL + 2LL)]}, out, fail);
+                sp_t7 tr_5 = sr_advance((st + 0LL), (const double[]){out[0LL], out[1LL], out[2LL]}, spatial, fail);
+                if (*fail) return 0;
+                ax = tr_5.v[0];
+                ay = tr_5.v[1];
+                az = tr_5.v[2];
+                aw = tr_5.v[3];
+                px = tr_5.v[4];
+                py = tr_5.v[5];
+                pz = tr_5.v[6];
+                (void)sr__commit(st, L, has_loop, ax, ay, az, aw, px, py, pz, (rows + (9LL * (n - 1LL))), out[3LL], out[4LL], (t_left + (s_star * span)), fail);
+                if (*fail) return 0;
+                st[10LL] = s_star;
+                return 2LL;
+            }
+        }
+        (void)sr__commit(st, L, has_loop, ax, ay, az, aw, px, py, pz, (rows + (9LL * (n - 1LL))), out[3LL], out[4LL], ((s_b < 1.0) ? (t_left + (s_b * span)) : t_right), fail);
+        if (*fail) return 0;
+        s = s_b;
+        st[10LL] = s;
+        if (report) {
+            return 1LL;
+        }
+    }
+    return 0LL;
+}
+
+/* _commit (satphase/core/rules.py, line 830) */
+static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail)
+{
+    long long k = 0;
+    double duration = 0;
+    double wx = 0;
+    double wy = 0;
+    double wz = 0;
+    double energy = 0;
+    st[15LL] = st[7LL];
+    { long long te_1 = 4LL;
+    for (k = 0LL; k < te_1; k++) {
+        st[(16LL + k)] = st[(0LL + k)];
+    } }
+    { long long te_2 = 3LL;
+    for (k = 0LL; k < te_2; k++) {
+        st[(20LL + k)] = st[(4LL + k)];
+    } }
+    st[0LL] = ax;
+    st[(0LL + 1LL)] = ay;
+    st[(0LL + 2LL)] = az;
+    st[(0LL + 3LL)] = aw;
+    st[4LL] = px;
+    st[(4LL + 1LL)] = py;
+    st[(4LL + 2LL)] = pz;
+    duration = (time - st[7LL]);
+    st[7LL] = time;
+    sp_t4 tr_3 = sr_omega_energy(f, (const double[]){px, py, pz}, fail);
+    if (*fail) return;
+    wx = tr_3.v[0];
+    wy = tr_3.v[1];
+    wz = tr_3.v[2];
+    energy = tr_3.v[3];
+    st[8LL] = energy;
+    int tc_4 = (has_loop && sr_add_step(L, dynamic, solid, energy, f, (const double[]){px, py, pz}, duration, fail));
+    if (*fail) return;
+    if (tc_4) {
+        st[14LL] = (st[14LL] + 1.0);
+    }
 }
 
 /* Python-callable rules (satphase.core.kernel.rule_set). */
@@ -3586,6 +3805,268 @@ done:
     sp_vec_free(&a_B);
     return out;
 }
+
+static PyObject *rule_interval_speed(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_f;
+    sp_vec a_p;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_f.data = a_f.small;
+    a_p.data = a_p.small;
+    if (nargs != 2) goto reference;
+    if (!sp_vec_get(args[0], &a_f)) goto reference;
+    if (!sp_vec_get(args[1], &a_p)) goto reference;
+    {
+        double r = sr_interval_speed(a_f.data, a_p.data, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.interval_speed: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("interval_speed", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_f);
+    sp_vec_free(&a_p);
+    return out;
+}
+
+static PyObject *rule_auto_tableau(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a_span = 0;
+    double a_speed = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    if (nargs != 2) goto reference;
+    if (!sp_float(args[0], &a_span)) goto reference;
+    if (!sp_float(args[1], &a_speed)) goto reference;
+    {
+        long long r = sr_auto_tableau(a_span, a_speed, &fail);
+        if (fail) goto failed;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.auto_tableau: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("auto_tableau", args, nargs);
+    goto done;
+done:
+    return out;
+}
+
+static PyObject *rule_first_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a_span = 0;
+    double a_speed = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    if (nargs != 2) goto reference;
+    if (!sp_float(args[0], &a_span)) goto reference;
+    if (!sp_float(args[1], &a_speed)) goto reference;
+    {
+        double r = sr_first_step(a_span, a_speed, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.first_step: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("first_step", args, nargs);
+    goto done;
+done:
+    return out;
+}
+
+static PyObject *rule_open_arc_due(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_L;
+    double a_open_arc_periods = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_L.data = a_L.small;
+    if (nargs != 2) goto reference;
+    if (!sp_vec_get(args[0], &a_L)) goto reference;
+    if (!sp_float(args[1], &a_open_arc_periods)) goto reference;
+    {
+        int r = sr_open_arc_due(a_L.data, a_open_arc_periods, &fail);
+        if (fail) goto failed;
+        out = PyBool_FromLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.open_arc_due: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("open_arc_due", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_L);
+    return out;
+}
+
+static PyObject *rule_interval_steps(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_st;
+    sp_vec a_L;
+    int a_has_loop = 0;
+    sp_vec a_x;
+    long long a_m = 0;
+    sp_vec a_values;
+    sp_vec a_w_full;
+    sp_vec a_c;
+    long long a_n = 0;
+    long long a_tab = 0;
+    double a_exponent = 0;
+    double a_span = 0;
+    double a_t_left = 0;
+    double a_t_right = 0;
+    double a_tolerance = 0;
+    double a_closure = 0;
+    long long a_max_substeps = 0;
+    double a_norm = 0;
+    sp_vec a_spatial;
+    int a_report = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_st.data = a_st.small;
+    a_L.data = a_L.small;
+    a_x.data = a_x.small;
+    a_values.data = a_values.small;
+    a_w_full.data = a_w_full.small;
+    a_c.data = a_c.small;
+    a_spatial.data = a_spatial.small;
+    if (nargs != 20) goto reference;
+    if (!sp_vec_get(args[0], &a_st)) goto reference;
+    if (!sp_vec_get(args[1], &a_L)) goto reference;
+    if (!sp_bool(args[2], &a_has_loop)) goto reference;
+    if (!sp_vec_get(args[3], &a_x)) goto reference;
+    if (!sp_long(args[4], &a_m)) goto reference;
+    if (!sp_vec_get(args[5], &a_values)) goto reference;
+    if (!sp_vec_get(args[6], &a_w_full)) goto reference;
+    if (!sp_vec_get(args[7], &a_c)) goto reference;
+    if (!sp_long(args[8], &a_n)) goto reference;
+    if (!sp_long(args[9], &a_tab)) goto reference;
+    if (!sp_float(args[10], &a_exponent)) goto reference;
+    if (!sp_float(args[11], &a_span)) goto reference;
+    if (!sp_float(args[12], &a_t_left)) goto reference;
+    if (!sp_float(args[13], &a_t_right)) goto reference;
+    if (!sp_float(args[14], &a_tolerance)) goto reference;
+    if (!sp_float(args[15], &a_closure)) goto reference;
+    if (!sp_long(args[16], &a_max_substeps)) goto reference;
+    if (!sp_float(args[17], &a_norm)) goto reference;
+    if (!sp_vec_get(args[18], &a_spatial)) goto reference;
+    if (!sp_bool(args[19], &a_report)) goto reference;
+    {
+        long long r = sr_interval_steps(a_st.data, a_L.data, a_has_loop, a_x.data, a_m, a_values.data, a_w_full.data, a_c.data, a_n, a_tab, a_exponent, a_span, a_t_left, a_t_right, a_tolerance, a_closure, a_max_substeps, a_norm, a_spatial.data, a_report, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_st)) goto error;
+        if (!sp_vec_put(args[1], &a_L)) goto error;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.interval_steps: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("interval_steps", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_st);
+    sp_vec_free(&a_L);
+    sp_vec_free(&a_x);
+    sp_vec_free(&a_values);
+    sp_vec_free(&a_w_full);
+    sp_vec_free(&a_c);
+    sp_vec_free(&a_spatial);
+    return out;
+}
+
+static PyObject *rule__commit(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_st;
+    sp_vec a_L;
+    int a_has_loop = 0;
+    double a_ax = 0;
+    double a_ay = 0;
+    double a_az = 0;
+    double a_aw = 0;
+    double a_px = 0;
+    double a_py = 0;
+    double a_pz = 0;
+    sp_vec a_f;
+    double a_dynamic = 0;
+    double a_solid = 0;
+    double a_time = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_st.data = a_st.small;
+    a_L.data = a_L.small;
+    a_f.data = a_f.small;
+    if (nargs != 14) goto reference;
+    if (!sp_vec_get(args[0], &a_st)) goto reference;
+    if (!sp_vec_get(args[1], &a_L)) goto reference;
+    if (!sp_bool(args[2], &a_has_loop)) goto reference;
+    if (!sp_float(args[3], &a_ax)) goto reference;
+    if (!sp_float(args[4], &a_ay)) goto reference;
+    if (!sp_float(args[5], &a_az)) goto reference;
+    if (!sp_float(args[6], &a_aw)) goto reference;
+    if (!sp_float(args[7], &a_px)) goto reference;
+    if (!sp_float(args[8], &a_py)) goto reference;
+    if (!sp_float(args[9], &a_pz)) goto reference;
+    if (!sp_vec_get(args[10], &a_f)) goto reference;
+    if (!sp_float(args[11], &a_dynamic)) goto reference;
+    if (!sp_float(args[12], &a_solid)) goto reference;
+    if (!sp_float(args[13], &a_time)) goto reference;
+    {
+        sr__commit(a_st.data, a_L.data, a_has_loop, a_ax, a_ay, a_az, a_aw, a_px, a_py, a_pz, a_f.data, a_dynamic, a_solid, a_time, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_st)) goto error;
+        if (!sp_vec_put(args[1], &a_L)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules._commit: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("_commit", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_st);
+    sp_vec_free(&a_L);
+    sp_vec_free(&a_f);
+    return out;
+}
 #include "_fastpath.h"
 
 /* bind({name: python_step}): the Python steps the compiled ones fall back to. */
@@ -3645,6 +4126,12 @@ static PyMethodDef sp_methods[] = {
     {"rule_brent_next", (PyCFunction)(void (*)(void))rule_brent_next, METH_FASTCALL, "The compiled rules.brent_next."},
     {"rule__brent_advance", (PyCFunction)(void (*)(void))rule__brent_advance, METH_FASTCALL, "The compiled rules._brent_advance."},
     {"rule__brent_store", (PyCFunction)(void (*)(void))rule__brent_store, METH_FASTCALL, "The compiled rules._brent_store."},
+    {"rule_interval_speed", (PyCFunction)(void (*)(void))rule_interval_speed, METH_FASTCALL, "The compiled rules.interval_speed."},
+    {"rule_auto_tableau", (PyCFunction)(void (*)(void))rule_auto_tableau, METH_FASTCALL, "The compiled rules.auto_tableau."},
+    {"rule_first_step", (PyCFunction)(void (*)(void))rule_first_step, METH_FASTCALL, "The compiled rules.first_step."},
+    {"rule_open_arc_due", (PyCFunction)(void (*)(void))rule_open_arc_due, METH_FASTCALL, "The compiled rules.open_arc_due."},
+    {"rule_interval_steps", (PyCFunction)(void (*)(void))rule_interval_steps, METH_FASTCALL, "The compiled rules.interval_steps."},
+    {"rule__commit", (PyCFunction)(void (*)(void))rule__commit, METH_FASTCALL, "The compiled rules._commit."},
     {"rules_strict", rules_strict, METH_O, "Make failing compiled rules raise ArithmeticError (tests)."},
     {"bind", sp_bind, METH_O,
      "Bind the Python reference steps (name -> callable)."},
@@ -3679,14 +4166,14 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("5d031dd50e89fce4677d2f4a091de0c3210d66f753aa183544ec92ffeb96f808");
+    value = PyUnicode_FromString("fabe0c2b6ff814dd2a1e61f55989311a83c4a52bb829cbf3e6dbe065f926fede");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("efc3b0f9aeeb821ad30ea4784538aa2942b084e7f4ae9f637eb31932e081abf6");
+    value = PyUnicode_FromString("4cc5a7381c1ee8939b98208966eea10f68b9bafcc50e0eb081ad3c09e2da168a");
     if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

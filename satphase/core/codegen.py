@@ -346,6 +346,8 @@ def _rules_layout() -> str:
     lines += ['};']
     lines += [f'#define SR_{name} {value!r}' for name, value in sorted(vars(rules).items())
               if name.isupper() and type(value) is float]
+    lines += [f'#define {name} {value}' for name, value in sorted(vars(rules).items())
+              if name.startswith(('S_', 'INTERVAL_')) and type(value) is int]
     return '\n'.join(lines + [''])
 
 

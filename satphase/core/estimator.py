@@ -33,7 +33,7 @@ from satphase.core.config import EstimatorConfig
 from satphase.core.constants import (INERTIA_MAX, INERTIA_MIN, INTERNAL_MOMENTUM_MAX, NS,
                                      ROOT_MAXITER, ROOT_RTOL, ROOT_XTOL)
 from satphase.core.inertia import symmetric_apply, symmetric_eigenvalues, symmetric_inverse
-from satphase.core.integrator import AdaptiveStepper, StepResult
+from satphase.core.integrator import AdaptiveStepper
 from satphase.core.interpolation import WeightCache, conditioned_stencil
 from satphase.core.kernel import fast_path_module, resolve_kernel, rule_set, step_functions
 from satphase.core.loops import LoopRecord, speed_bound_rate
@@ -88,6 +88,21 @@ class _Snapshot:
 
 
 #: Placeholder dense-output context before the first interval (never re-stepped).
+#: rules.interval_steps' record after the state and the next try's size: s, the counters,
+#: the last substep's start and size.
+_INTERVAL_START = (0.0,) * (rules.S_N - rules.S_S)
+#: The loop record passed when there is no loop (never read).
+_NO_LOOP = [0.0] * rules.L_N
+
+
+def _quaternion(v: Sequence[float], i: int) -> Quaternion:
+    return v[i], v[i + 1], v[i + 2], v[i + 3]
+
+
+def _vector(v: Sequence[float], i: int) -> Vector3:
+    return v[i], v[i + 1], v[i + 2]
+
+
 _NO_INTERVAL: DenseInterval = (0, 0.0, 1.0, (), None, None, (), (0.0, 0.0, 0.0), 0.0, None)
 
 _Problem = tuple[str, str]
@@ -881,21 +896,6 @@ class AttitudeEstimator:
         stencil = [self._samples[i] for i in range(lo, last - self._first_index + 1)]
         return stencil, end - 1 - first
 
-    def _stage_fields(self, nodes: tuple[float, ...], values: list[float], s_a: float,
-                      s_b: float, cached: bool) -> list[list[float]]:
-        """The interpolated (J, v) at the stages of the step [s_a, s_b] (interval time), over
-        the stencil's ``nodes`` and (J, v) ``values`` (9 per node): rules.stage_rows (the
-        weights of a whole interval's step kept in the cache)."""
-        c = self._stepper.tableau.c
-        n = len(c)
-        rows = [0.0] * (9 * n)
-        if cached:
-            self._rules.interpolate_rows(self._cache.get(nodes, (s_a, s_b), c), len(nodes), n,
-                                         values, rows)
-        else:
-            self._rules.stage_rows(nodes, len(nodes), values, s_a, s_b, c, n, rows)
-        return [rows[9 * i:9 * i + 9] for i in range(n)]
-
     def _integrate_interval(self, end: int, last: int, result: FeedResult) -> None:
         """Integrate from sample ``end - 1`` to ``end`` (absolute indices), interpolating
         over the stencil that ends at sample ``last``."""
@@ -914,125 +914,83 @@ class AttitudeEstimator:
         values = [f for s in stencil for f in s.fields]
         span = span_ns * NS
         t_left = (t_left_ns - origin_ns) * NS
-        wx, wy, wz = _omega_energy(stencil[left].fields, self._momentum)[0]
-        speed = math.sqrt(wx * wx + wy * wy + wz * wz) + 1e-300
+        speed = rules.interval_speed(stencil[left].fields, self._momentum)
         stepper = self._stepper
         stepper.begin_interval(span, speed)
-        control = stepper.control
+        c = stepper.tableau.c
         # Dense output (satphase.core.measured re-steps a substep to any stamp inside it):
         # the interval's context; its substeps go to the result, so they roll back with it.
-        self._dense = ((origin_ns, t_left, span, nodes, values, stepper.step,
-                        stepper.tableau.c, self._spatial, self._norm, self._rules.stage_rows),
-                       result.substeps)
-        step_guess = self._step_guess
-        if step_guess is None:
-            step_guess = self._step_guess = stepper.first_step(span, speed)
-        max_substeps = self.config.max_substeps
-        closure_fraction = self.config.loop_closure_fraction
-        s = 0.0
-        substeps = 0
+        context: DenseInterval = (origin_ns, t_left, span, nodes, values, stepper.step, c,
+                                  self._spatial, self._norm, self._rules.stage_rows)
+        self._dense = (context, result.substeps)
+        if self._step_guess is None:
+            self._step_guess = stepper.first_step(span, speed)
+        st = [*self._attitude, *self._momentum, self._time, self._energy, self._step_guess,
+              *_INTERVAL_START]
+        # The rest of rules.interval_steps' arguments, after (st, L, has_loop).
+        arguments = (nodes, len(nodes), values, self._cache.get(nodes, (0.0, 1.0), c), c,
+                     len(c), _TABLEAU_CODES[stepper.tableau.name], stepper.exponent, span,
+                     t_left, (t_right_ns - origin_ns) * NS, stepper.tolerance,
+                     self.config.loop_closure_fraction, self.config.max_substeps,
+                     self._norm or 1.0, self._spatial, True)
         right_entry = stencil[left + 1]
-        while s < 1.0:
-            remaining = 1.0 - s
-            pieces = max(1, math.ceil(remaining * span / step_guess - 1e-9))
-            s_b = 1.0 if pieces == 1 else s + remaining / pieces
-            h = (s_b - s) * span
-            fields = self._stage_fields(nodes, values, s, s_b, cached=(s == 0.0 and s_b == 1.0))
-            step = self._take_step(h, fields)
-            substeps += 1
-            if substeps > max_substeps:
-                raise IntegrationError(f'more than max_substeps={max_substeps} '
-                                       'substeps in one telemetry interval')
-            accepted, step_guess = control(h, step.error)
-            self._step_guess = step_guess
-            if not accepted:
-                self.rejected_substeps += 1
-                continue
-            self.substeps += 1
-            advanced = self._advance(step)
+        while True:
             loop = self._loop
-            if loop is not None:
-                g_end = loop.return_in_step(fields[-1], advanced[1], closure_fraction)
-                if g_end is not None:
-                    s = self._close_at_return(loop, g_end, h, nodes, values, s, span, t_left,
-                                              right_entry, result)
-                    continue
-            self._commit(step, advanced, fields[-1], t_left + s_b * span if s_b < 1.0 else
-                         (t_right_ns - origin_ns) * NS)
-            s = s_b
+            status = self._rules.interval_steps(
+                st, loop.values if loop is not None else _NO_LOOP, loop is not None, *arguments)
+            self._take_interval_state(st)
+            if status == rules.INTERVAL_DONE:
+                break
+            if status in (rules.INTERVAL_COMMITTED, rules.INTERVAL_RETURNED):
+                result.substeps.append((st[rules.S_START_TIME], st[rules.S_TIME],
+                                        _quaternion(st, rules.S_START_ATTITUDE),
+                                        _vector(st, rules.S_START_MOMENTUM), context))
+                if status == rules.INTERVAL_RETURNED:
+                    self._close_loop(right_entry, result)
+                continue
+            if status == rules.INTERVAL_TOO_MANY_SUBSTEPS:
+                raise IntegrationError(f'more than max_substeps={self.config.max_substeps} '
+                                       'substeps in one telemetry interval')
+            assert loop is not None
+            self._root_failed(arguments, st, loop)
         omega, energy = _omega_energy(right_entry.fields, self._momentum)
         loop = self._loop
         if loop is not None:
             loop.add_sample(self._time, self._momentum, energy, right_entry)
-            if loop.periods >= self.config.open_arc_periods:
+            if rules.open_arc_due(loop.values, self.config.open_arc_periods):
                 self._close_loop(right_entry, result, KIND_OPEN_ARC)
         result.states.append(StateOutput(t_right_ns, self._attitude, self._momentum, omega))
 
-    def _take_step(self, h: float, fields: list[list[float]]) -> StepResult:
-        px, py, pz = self._momentum
-        loop = self._loop
-        nx, ny, nz = loop.gauge if loop is not None else (0.0, 0.0, 1.0)
-        # With L = 0 there is no loop and the quadratures are unused: any norm > 0 will do.
-        ux, uy, uz, dynamic, solid, error = self._stepper.step(
-            h, px, py, pz, fields, self._norm or 1.0, nx, ny, nz)
-        return StepResult((ux, uy, uz), dynamic, solid, error)
+    def _take_interval_state(self, st: list[float]) -> None:
+        """The state, and the work counted, from rules.interval_steps' record ``st`` (its
+        counters then start again from 0)."""
+        self._attitude = _quaternion(st, rules.S_ATTITUDE)
+        self._momentum = _vector(st, rules.S_MOMENTUM)
+        self._time = st[rules.S_TIME]
+        self._energy = st[rules.S_ENERGY]
+        self._step_guess = st[rules.S_STEP_GUESS]
+        self.substeps += int(st[rules.S_ACCEPTED])
+        self.rejected_substeps += int(st[rules.S_REJECTED])
+        self.gauge_changes += int(st[rules.S_GAUGE_CHANGES])
+        st[rules.S_ACCEPTED] = st[rules.S_REJECTED] = st[rules.S_GAUGE_CHANGES] = 0.0
 
-    def _advance(self, step: StepResult) -> tuple[Quaternion, Vector3]:
-        x, y, z, w, px, py, pz = rules.advance(self._attitude, step.increment, self._spatial)
-        return (x, y, z, w), (px, py, pz)
-
-    def _commit(self, step: StepResult, advanced: tuple[Quaternion, Vector3],
-                end_fields: Sequence[float], time: float) -> None:
-        """Make ``advanced`` (= ``self._advance(step)``) the state at ``time``."""
-        context, substeps = self._dense
-        substeps.append((self._time, time, self._attitude, self._momentum, context))
-        self._attitude, momentum = advanced
-        self._momentum = momentum
-        duration = time - self._time
-        self._time = time
-        self._energy = energy = _omega_energy(end_fields, momentum)[1]
-        loop = self._loop
-        if loop is not None and loop.add_step(step.dynamic, step.solid, energy, end_fields,
-                                              momentum, duration):
-            self.gauge_changes += 1
-
-    def _close_at_return(self, loop: LoopRecord, g_end: float, h: float,
-                         nodes: tuple[float, ...], values: list[float], s_a: float,
-                         span: float, t_left: float, right_entry: _Sample,
-                         result: FeedResult) -> float:
-        """Close ``loop`` at its return inside the step of size ``h`` from ``s_a``; returns
-        the s of the return.
-
-        ``g_end``: the return function at the step's end (>= 0, while it was < 0 at s_a).
-        """
-        c = self._stepper.tableau.c
-        context = (_TABLEAU_CODES[self._stepper.tableau.name], nodes, len(nodes), values, c,
-                   len(c), s_a, span)
-        state = (self._attitude, self._momentum, self._spatial, self._norm or 1.0, loop.values)
+    def _root_failed(self, arguments: tuple[Any, ...], st: list[float],
+                     loop: LoopRecord) -> None:
+        """Raise what scipy.optimize.brentq (whose steps rules.return_root repeats) raises
+        where the loop's return was not located in the step of size st[S_STEP]."""
+        from scipy.optimize import brentq
+        nodes, m, values, _, c, n, tab = arguments[:7]
+        span, spatial, norm = arguments[8], arguments[15], arguments[14]
+        attitude, momentum = self._attitude, self._momentum
 
         def g_of(tau: float) -> float:
-            return float(self._rules.return_g(*context, tau, *state))
+            return float(self._rules.return_g(tab, nodes, m, values, c, n, st[rules.S_S], span,
+                                              tau, attitude, momentum, spatial, norm,
+                                              loop.values))
 
-        # The re-stepped end may differ from the step's own end by round-off; if that flips
-        # the sign of a (near-zero) g there, the return is at the end of the step.
-        tau_star: float
-        if g_end == 0.0 or g_of(h) <= 0.0:
-            tau_star = h
-        else:
-            tau_star, status = self._rules.return_root(*context, h, *state, ROOT_XTOL,
-                                                       ROOT_RTOL, ROOT_MAXITER)
-            if status != rules.ROOT_FOUND:
-                # Where scipy.optimize.brentq (whose steps return_root repeats) raises: its
-                # exception.
-                from scipy.optimize import brentq
-                tau_star = brentq(g_of, 0.0, h, xtol=ROOT_XTOL, rtol=ROOT_RTOL,
-                                  maxiter=ROOT_MAXITER)
-        rows = self._stage_fields(nodes, values, s_a, s_a + tau_star / span, cached=False)
-        sub = self._take_step(tau_star, rows)
-        s_star = s_a + tau_star / span
-        self._commit(sub, self._advance(sub), rows[-1], t_left + s_star * span)
-        self._close_loop(right_entry, result)
-        return s_star
+        brentq(g_of, 0.0, st[rules.S_STEP], xtol=ROOT_XTOL, rtol=ROOT_RTOL,
+               maxiter=ROOT_MAXITER)
+        raise IntegrationError('the loop return was not located in its substep')
 
     def _close_loop(self, entry: _Sample, result: FeedResult, kind: str = KIND_LOOP) -> None:
         """End the loop at the current state as ``kind`` (a return, or an open arc) and start

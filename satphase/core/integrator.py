@@ -32,16 +32,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any, Final, cast
 
 from scipy.integrate import DOP853, RK45
 
 from satphase.core import rules
-from satphase.core.constants import AUTO_DOPRI5_TURN, FIRST_STEP_TURN
 
 __all__ = [
     'AdaptiveStepper', 'COMPILED_STEPS', 'PYTHON_STEPS', 'STEP_SOURCES', 'StepFunction',
-    'StepResult', 'TABLEAUS', 'Tableau', 'compile_step', 'rkmk_step',
+    'StepResult', 'TABLEAUS', 'TABLEAU_NAMES', 'Tableau', 'compile_step', 'rkmk_step',
 ]
 
 
@@ -352,8 +351,10 @@ PYTHON_STEPS: dict[str, StepFunction] = {
     name: _compile_source(name, source) for name, source in STEP_SOURCES.items()}
 #: Former name of :data:`PYTHON_STEPS` ("compiled" from generated source by ``exec``).
 COMPILED_STEPS = PYTHON_STEPS
-# The rules' RKMK step (rules.rkmk_step) by tableau code: the sorted names, as in the C.
-rules.STEPS[:] = [PYTHON_STEPS[name] for name in sorted(PYTHON_STEPS)]
+#: The tableaus by code (the rules' and the C's ``tab``): their sorted names.
+TABLEAU_NAMES: Final = tuple(sorted(TABLEAUS))
+# The rules' RKMK step (rules.rkmk_step) by tableau code.
+rules.STEPS[:] = [PYTHON_STEPS[name] for name in TABLEAU_NAMES]
 
 
 def _choices(steps: Mapping[str, StepFunction]) -> dict[str, tuple[Tableau, StepFunction, float]]:
@@ -394,17 +395,20 @@ class AdaptiveStepper:
     def begin_interval(self, span: float, speed: float) -> None:
         """Choose the tableau for an interval of ``span`` s (``speed``: |omega_B| at its
         start, rad/s)."""
-        if self.auto:
-            # Short intervals (high-rate telemetry) need no 8th order: 5(4) has 7 stages
-            # instead of 13 and, below this turn angle, stays far under the tolerance.
+        if self.auto:   # rules.auto_tableau (codes: the tableaus' sorted names)
             self.tableau, self.step, self._exponent = self._choices[
-                'dopri5' if span * speed < AUTO_DOPRI5_TURN else 'dop853']
+                TABLEAU_NAMES[rules.auto_tableau(span, speed)]]
 
     @staticmethod
     def first_step(span: float, speed: float) -> float:
         """Size (s) of the first try of a run: the interval of ``span`` s, or less if the body
         turns fast (``speed``: |omega_B| at its start, rad/s)."""
-        return min(span, FIRST_STEP_TURN / speed)
+        return rules.first_step(span, speed)
+
+    @property
+    def exponent(self) -> float:
+        """The step-size control's exponent, 1 / (error order + 1), of the tableau."""
+        return self._exponent
 
     def control(self, h: float, error: float) -> tuple[bool, float]:
         """(accepted, size of the next try) after a step of size ``h`` with ``error``

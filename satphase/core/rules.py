@@ -20,8 +20,10 @@ import math
 from collections.abc import Callable, MutableSequence, Sequence
 from typing import Final
 
-from satphase.core.constants import (DIAGONAL_SLACK, FROZEN_ORBIT_CHANGE, GAUGE_SWITCH, GROW_MAX,
-                                     MIN_REJECTABLE_STEP, PERIOD_STEP, SAFETY, SHRINK_MIN)
+from satphase.core.constants import (AUTO_DOPRI5_TURN, DIAGONAL_SLACK, FIRST_STEP_TURN,
+                                     FROZEN_ORBIT_CHANGE, GAUGE_SWITCH, GROW_MAX,
+                                     MIN_REJECTABLE_STEP, PERIOD_STEP, ROOT_MAXITER, ROOT_RTOL,
+                                     ROOT_XTOL, SAFETY, SHRINK_MIN)
 
 __all__ = [
     'B_N', 'EXTERNAL', 'LOOP_LAYOUT', 'L_N', 'MAX_NODES', 'MAX_ROWS', 'NEEDS_ORBIT', 'NOT_DUE',
@@ -132,6 +134,33 @@ ROOT_FOUND: Final = 0.0
 ROOT_SIGN_ERROR: Final = 1.0
 ROOT_NOT_CONVERGED: Final = 2.0
 ROOT_NAN: Final = 3.0
+
+#: The interval's working state (interval_steps), its fields: the state (R, Pi, time, E),
+#: the next try's size, the interval time s reached, the tries so far in the interval, the
+#: work counters, and the last committed substep's start (time, R, Pi: the dense output).
+S_ATTITUDE: Final = 0
+S_MOMENTUM: Final = 4
+S_TIME: Final = 7
+S_ENERGY: Final = 8
+S_STEP_GUESS: Final = 9
+S_S: Final = 10
+S_TRIES: Final = 11
+S_ACCEPTED: Final = 12
+S_REJECTED: Final = 13
+S_GAUGE_CHANGES: Final = 14
+S_START_TIME: Final = 15
+S_START_ATTITUDE: Final = 16
+S_START_MOMENTUM: Final = 20
+S_STEP: Final = 23
+S_N: Final = 24
+#: interval_steps' answers: the interval is done; a substep was committed (with
+#: ``report``); the loop returned (the state committed at the return: the caller closes the
+#: loop, then calls again); more than max_substeps tries; brentq did not find the return.
+INTERVAL_DONE: Final = 0
+INTERVAL_COMMITTED: Final = 1
+INTERVAL_RETURNED: Final = 2
+INTERVAL_TOO_MANY_SUBSTEPS: Final = 3
+INTERVAL_ROOT_FAILED: Final = 4
 
 #: Diagonal entries of J (six entries) along body axis 0, 1, 2; the two axes after each.
 _DIAGONAL_0: Final = 0
@@ -696,3 +725,128 @@ def _brent_store(B: Out, xpre: float, xcur: float, xblk: float, fpre: float, fcu
     B[B_FBLK] = fblk
     B[B_SPRE] = spre
     B[B_SCUR] = scur
+
+
+# ------------------------------------------------------------------ an interval
+def interval_speed(f: Vec, p: Vec) -> float:
+    """|omega_B| (rad/s, plus 1e-300: never 0) at Pi = ``p`` under the fields ``f``."""
+    wx, wy, wz, energy = omega_energy(f, p)
+    return math.sqrt(wx * wx + wy * wy + wz * wz) + 1e-300
+
+
+def auto_tableau(span: float, speed: float) -> int:
+    """integrator 'auto': the tableau code of an interval of ``span`` s (``speed``: |omega_B|
+    at its start): dopri5 (1) below the turn AUTO_DOPRI5_TURN (5(4) has 7 stages instead of
+    13 and stays far under the tolerance there), else dop853 (0)."""
+    return 1 if span * speed < AUTO_DOPRI5_TURN else 0
+
+
+def first_step(span: float, speed: float) -> float:
+    """Size (s) of the first try of a run: the interval of ``span`` s, or less if the body
+    turns fast (``speed``: |omega_B| at its start, rad/s)."""
+    return min(span, FIRST_STEP_TURN / speed)
+
+
+def open_arc_due(L: Vec, open_arc_periods: float) -> bool:
+    """Whether the loop of the record ``L`` ends as an open arc at this sample: it has not
+    returned after ``open_arc_periods`` periods (the watchdog's count)."""
+    return L[L_PERIODS] >= open_arc_periods
+
+
+def interval_steps(st: Out, L: Out, has_loop: bool, x: Vec, m: int, values: Vec,
+                   w_full: Vec, c: Vec, n: int, tab: int, exponent: float, span: float,
+                   t_left: float, t_right: float, tolerance: float, closure: float,
+                   max_substeps: int, norm: float, spatial: Vec, report: bool) -> int:
+    """Integrate the interval from the interval time st[S_S] towards 1: adaptive RKMK
+    substeps (tableau ``tab``, ``n`` stages at ``c``, error exponent ``exponent``) over the
+    stencil's ``m`` nodes ``x`` and (J, v) ``values`` (``w_full``: the weights of a whole
+    interval's step), each committed to the state ``st`` and (``has_loop``) the loop record
+    ``L``, the loop's return located inside its substep. ``span`` s, ``t_left`` and
+    ``t_right``: the interval and its ends (s since the run's origin); ``norm``: |L| (1 if
+    0); ``spatial``: L. Returns an INTERVAL_* answer (resume by calling again)."""
+    rows = [0.0] * (9 * MAX_ROWS)
+    out = [0.0] * 6
+    s = st[S_S]
+    while s < 1.0:
+        remaining = 1.0 - s
+        pieces = max(1, math.ceil(remaining * span / st[S_STEP_GUESS] - 1e-9))
+        s_b = 1.0 if pieces == 1 else s + remaining / pieces
+        h = (s_b - s) * span
+        if s == 0.0 and s_b == 1.0:
+            interpolate_rows(w_full, m, n, values, rows)
+        else:
+            stage_rows(x, m, values, s, s_b, c, n, rows)
+        if has_loop:
+            rkmk_step(tab, h, st[S_MOMENTUM:S_MOMENTUM + 3], rows, n, norm,
+                      (L[L_GAUGE], L[L_GAUGE + 1], L[L_GAUGE + 2]), out)
+        else:
+            rkmk_step(tab, h, st[S_MOMENTUM:S_MOMENTUM + 3], rows, n, norm, (0.0, 0.0, 1.0),
+                      out)
+        st[S_TRIES] = st[S_TRIES] + 1.0
+        if st[S_TRIES] > float(max_substeps):
+            return INTERVAL_TOO_MANY_SUBSTEPS
+        accepted = step_accepted(h, out[5], tolerance)
+        st[S_STEP_GUESS] = next_step(h, out[5], tolerance, exponent, accepted)
+        if not accepted:
+            st[S_REJECTED] = st[S_REJECTED] + 1.0
+            continue
+        st[S_ACCEPTED] = st[S_ACCEPTED] + 1.0
+        ax, ay, az, aw, px, py, pz = advance(st[S_ATTITUDE:S_ATTITUDE + 4],
+                                             (out[0], out[1], out[2]), spatial)
+        if has_loop:
+            g_end = step_return(L, rows[9 * (n - 1):9 * n], (px, py, pz), closure)
+            if g_end != NO_RETURN:
+                # The return inside this step: its root, the state committed there.
+                tau = h
+                if g_end != 0.0 and not return_g(
+                        tab, x, m, values, c, n, s, span, h, st[S_ATTITUDE:S_ATTITUDE + 4],
+                        st[S_MOMENTUM:S_MOMENTUM + 3], spatial, norm, L) <= 0.0:
+                    tau, status = return_root(
+                        tab, x, m, values, c, n, s, span, h, st[S_ATTITUDE:S_ATTITUDE + 4],
+                        st[S_MOMENTUM:S_MOMENTUM + 3], spatial, norm, L, ROOT_XTOL,
+                        ROOT_RTOL, ROOT_MAXITER)
+                    if status != ROOT_FOUND:
+                        st[S_STEP] = h
+                        return INTERVAL_ROOT_FAILED
+                s_star = s + tau / span
+                stage_rows(x, m, values, s, s_star, c, n, rows)
+                rkmk_step(tab, tau, st[S_MOMENTUM:S_MOMENTUM + 3], rows, n, norm,
+                          (L[L_GAUGE], L[L_GAUGE + 1], L[L_GAUGE + 2]), out)
+                ax, ay, az, aw, px, py, pz = advance(st[S_ATTITUDE:S_ATTITUDE + 4],
+                                                     (out[0], out[1], out[2]), spatial)
+                _commit(st, L, has_loop, ax, ay, az, aw, px, py, pz, rows[9 * (n - 1):9 * n],
+                        out[3], out[4], t_left + s_star * span)
+                st[S_S] = s_star
+                return INTERVAL_RETURNED
+        _commit(st, L, has_loop, ax, ay, az, aw, px, py, pz, rows[9 * (n - 1):9 * n],
+                out[3], out[4], t_left + s_b * span if s_b < 1.0 else t_right)
+        s = s_b
+        st[S_S] = s
+        if report:
+            return INTERVAL_COMMITTED
+    return INTERVAL_DONE
+
+
+def _commit(st: Out, L: Out, has_loop: bool, ax: float, ay: float, az: float, aw: float,
+            px: float, py: float, pz: float, f: Vec, dynamic: float, solid: float,
+            time: float) -> None:
+    """Make (R, Pi) the state at ``time`` (its substep's start kept in st[S_START_*]); the
+    step's quadratures and end (fields ``f``) added to the loop record."""
+    st[S_START_TIME] = st[S_TIME]
+    for k in range(4):
+        st[S_START_ATTITUDE + k] = st[S_ATTITUDE + k]
+    for k in range(3):
+        st[S_START_MOMENTUM + k] = st[S_MOMENTUM + k]
+    st[S_ATTITUDE] = ax
+    st[S_ATTITUDE + 1] = ay
+    st[S_ATTITUDE + 2] = az
+    st[S_ATTITUDE + 3] = aw
+    st[S_MOMENTUM] = px
+    st[S_MOMENTUM + 1] = py
+    st[S_MOMENTUM + 2] = pz
+    duration = time - st[S_TIME]
+    st[S_TIME] = time
+    wx, wy, wz, energy = omega_energy(f, (px, py, pz))
+    st[S_ENERGY] = energy
+    if has_loop and add_step(L, dynamic, solid, energy, f, (px, py, pz), duration):
+        st[S_GAUGE_CHANGES] = st[S_GAUGE_CHANGES] + 1.0
