@@ -132,57 +132,17 @@ static PyObject *fp_doubles_tuple(const double *v, int n)
 /* _inspect (no problem) + _prepare into ring slot k; 0 ok, 1 not handled. */
 static int fp_prepare(const FastPath *fp, const double *in, const double *lo, fp_core *w, int k)
 {
-    double low, mid, high;
-    double a, b, c, d, e, f, c00, c01, c02, det, inv, j[6];
-    int i;
-    for (i = 0; i < 6; i++) {
-        if (!isfinite(in[i]) || in[i] > FP_INERTIA_MAX || in[i] < -FP_INERTIA_MAX)
-            return 1;
-    }
-    for (i = 0; i < 3; i++) {
-        if (!isfinite(lo[i]) || lo[i] > FP_INTERNAL_MOMENTUM_MAX ||
-                lo[i] < -FP_INTERNAL_MOMENTUM_MAX)
-            return 1;
-    }
-    {
-        int fail = 0;
-        sp_t3 moments = sr_symmetric_eigenvalues(in, &fail);
-        if (fail)
-            return 1;
-        low = moments.v[0]; mid = moments.v[1]; high = moments.v[2];
-    }
-    if (!(low > 1e-12 * fabs(high)) || low <= 0.0)
+    int fail = 0;
+    sp_t4 problem = sr_sample_problem(in, lo, fp->triangle, &fail);
+    sp_t2 more;
+    if (fail || problem.v[0] != SR_SAMPLE_OK)
         return 1;
-    if (low < FP_INERTIA_MIN)
+    more = sr_sample_fields(in, lo, problem.v[2], w->fields[k], &fail);
+    if (fail)
         return 1;
-    if (low + mid < high * (1.0 - fp->triangle))
-        return 1;
-    a = in[0]; b = in[1]; c = in[2]; d = in[3]; e = in[4]; f = in[5];
-    c00 = (d * f) - (e * e);
-    c01 = (c * e) - (b * f);
-    c02 = (b * e) - (c * d);
-    det = ((a * c00) + (b * c01)) + (c * c02);
-    if (det == 0.0 || mid == 0.0)
-        return 1;
-    inv = 1.0 / det;
-    j[0] = c00 * inv; j[1] = c01 * inv; j[2] = c02 * inv;
-    j[3] = ((a * f) - (c * c)) * inv; j[4] = ((b * c) - (a * e)) * inv;
-    j[5] = ((a * d) - (b * b)) * inv;
-    for (i = 0; i < 6; i++)
-        w->fields[k][i] = j[i];
-    w->fields[k][6] = ((j[0] * lo[0]) + (j[1] * lo[1])) + (j[2] * lo[2]);
-    w->fields[k][7] = ((j[1] * lo[0]) + (j[3] * lo[1])) + (j[4] * lo[2]);
-    w->fields[k][8] = ((j[2] * lo[0]) + (j[4] * lo[1])) + (j[5] * lo[2]);
-    w->sep_inv[k] = 1.0 / mid;
-    {
-        int fail = 0;
-        double n2 = (sp_pow(lo[0], 2.0, &fail) + sp_pow(lo[1], 2.0, &fail))
-                    + sp_pow(lo[2], 2.0, &fail);
-        if (fail)
-            return 1;
-        w->int_norm[k] = sqrt(n2);
-    }
-    w->moments[k][0] = low; w->moments[k][1] = mid; w->moments[k][2] = high;
+    w->sep_inv[k] = more.v[0];
+    w->int_norm[k] = more.v[1];
+    memcpy(w->moments[k], problem.v + 1, 3 * sizeof(double));
     return 0;
 }
 

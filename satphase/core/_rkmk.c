@@ -1346,6 +1346,9 @@ static const char *const LOOP_LAYOUT[58] = {
 #define SR_FROZEN_ORBIT_CHANGE 0.01
 #define SR_GAUGE_SWITCH 0.5
 #define SR_GROW_MAX 5.0
+#define SR_INERTIA_MAX 1e+50
+#define SR_INERTIA_MIN 1e-50
+#define SR_INTERNAL_MOMENTUM_MAX 1e+50
 #define SR_MIN_REJECTABLE_STEP 1e-12
 #define SR_NEEDS_ORBIT -2.0
 #define SR_NOT_DUE -1.0
@@ -1358,6 +1361,13 @@ static const char *const LOOP_LAYOUT[58] = {
 #define SR_ROOT_SIGN_ERROR 1.0
 #define SR_ROOT_XTOL 1e-14
 #define SR_SAFETY 0.9
+#define SR_SAMPLE_BELOW_MIN 5.0
+#define SR_SAMPLE_INERTIA_RANGE 2.0
+#define SR_SAMPLE_INTERNAL_RANGE 3.0
+#define SR_SAMPLE_NON_FINITE 1.0
+#define SR_SAMPLE_NOT_POSITIVE_DEFINITE 4.0
+#define SR_SAMPLE_OK 0.0
+#define SR_SAMPLE_TRIANGLE 6.0
 #define SR_SHRINK_MIN 0.2
 #define INTERVAL_COMMITTED 1
 #define INTERVAL_DONE 0
@@ -1384,8 +1394,13 @@ static const char *const LOOP_LAYOUT[58] = {
 typedef struct { double v[2]; } sp_t2;
 typedef struct { double v[3]; } sp_t3;
 typedef struct { double v[4]; } sp_t4;
+typedef struct { double v[6]; } sp_t6;
 typedef struct { double v[7]; } sp_t7;
 static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail);
+static sp_t6 sr_symmetric_inverse(const double *m, int *fail);
+static sp_t3 sr_symmetric_apply(const double *m, const double *v, int *fail);
+static sp_t4 sr_sample_problem(const double *inertia, const double *internal, double triangle_tolerance, int *fail);
+static sp_t2 sr_sample_fields(const double *inertia, const double *internal, double mid, double *f, int *fail);
 static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail);
 static sp_t4 sr_quat_normalize(const double *q, int *fail);
 static sp_t7 sr_advance(const double *attitude, const double *u, const double *spatial, int *fail);
@@ -1421,7 +1436,7 @@ static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail);
 static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int report, int *fail);
 static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail);
 
-/* symmetric_eigenvalues (satphase/core/rules.py, line 172) */
+/* symmetric_eigenvalues (satphase/core/rules.py, line 182) */
 static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
 {
     double a = 0;
@@ -1515,7 +1530,172 @@ static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
     return tr_20;
 }
 
-/* quat_multiply (satphase/core/rules.py, line 202) */
+/* symmetric_inverse (satphase/core/rules.py, line 211) */
+static sp_t6 sr_symmetric_inverse(const double *m, int *fail)
+{
+    double a = 0;
+    double b = 0;
+    double c = 0;
+    double d = 0;
+    double e = 0;
+    double f = 0;
+    double c00 = 0;
+    double c01 = 0;
+    double c02 = 0;
+    double det = 0;
+    double inv = 0;
+    double tv_1 = m[0LL];
+    double tv_2 = m[1LL];
+    double tv_3 = m[2LL];
+    double tv_4 = m[3LL];
+    double tv_5 = m[4LL];
+    double tv_6 = m[5LL];
+    a = tv_1;
+    b = tv_2;
+    c = tv_3;
+    d = tv_4;
+    e = tv_5;
+    f = tv_6;
+    c00 = ((d * f) - (e * e));
+    c01 = ((c * e) - (b * f));
+    c02 = ((b * e) - (c * d));
+    det = (((a * c00) + (b * c01)) + (c * c02));
+    inv = sp_div(1.0, det, fail);
+    if (*fail) return (sp_t6){{0}};
+    sp_t6 tr_7 = {{(c00 * inv), (c01 * inv), (c02 * inv), (((a * f) - (c * c)) * inv), (((b * c) - (a * e)) * inv), (((a * d) - (b * b)) * inv)}};
+    return tr_7;
+}
+
+/* symmetric_apply (satphase/core/rules.py, line 223) */
+static sp_t3 sr_symmetric_apply(const double *m, const double *v, int *fail)
+{
+    double a = 0;
+    double b = 0;
+    double c = 0;
+    double d = 0;
+    double e = 0;
+    double f = 0;
+    double x = 0;
+    double y = 0;
+    double z = 0;
+    double tv_1 = m[0LL];
+    double tv_2 = m[1LL];
+    double tv_3 = m[2LL];
+    double tv_4 = m[3LL];
+    double tv_5 = m[4LL];
+    double tv_6 = m[5LL];
+    a = tv_1;
+    b = tv_2;
+    c = tv_3;
+    d = tv_4;
+    e = tv_5;
+    f = tv_6;
+    double tv_7 = v[0LL];
+    double tv_8 = v[1LL];
+    double tv_9 = v[2LL];
+    x = tv_7;
+    y = tv_8;
+    z = tv_9;
+    sp_t3 tr_10 = {{(((a * x) + (b * y)) + (c * z)), (((b * x) + (d * y)) + (e * z)), (((c * x) + (e * y)) + (f * z))}};
+    return tr_10;
+}
+
+/* sample_problem (satphase/core/rules.py, line 231) */
+static sp_t4 sr_sample_problem(const double *inertia, const double *internal, double triangle_tolerance, int *fail)
+{
+    long long k = 0;
+    double low = 0;
+    double mid = 0;
+    double high = 0;
+    { long long te_1 = 6LL;
+    for (k = 0LL; k < te_1; k++) {
+        if ((!(isfinite(inertia[k]) != 0))) {
+            sp_t4 tr_2 = {{1.0, 0.0, 0.0, 0.0}};
+            return tr_2;
+        }
+    } }
+    { long long te_3 = 3LL;
+    for (k = 0LL; k < te_3; k++) {
+        if ((!(isfinite(internal[k]) != 0))) {
+            sp_t4 tr_4 = {{1.0, 0.0, 0.0, 0.0}};
+            return tr_4;
+        }
+    } }
+    { long long te_5 = 6LL;
+    for (k = 0LL; k < te_5; k++) {
+        if (((inertia[k] > 1e+50) || (inertia[k] < (-1e+50)))) {
+            sp_t4 tr_6 = {{2.0, 0.0, 0.0, 0.0}};
+            return tr_6;
+        }
+    } }
+    { long long te_7 = 3LL;
+    for (k = 0LL; k < te_7; k++) {
+        if (((internal[k] > 1e+50) || (internal[k] < (-1e+50)))) {
+            sp_t4 tr_8 = {{3.0, 0.0, 0.0, 0.0}};
+            return tr_8;
+        }
+    } }
+    sp_t3 tr_9 = sr_symmetric_eigenvalues(inertia, fail);
+    if (*fail) return (sp_t4){{0}};
+    low = tr_9.v[0];
+    mid = tr_9.v[1];
+    high = tr_9.v[2];
+    if (((!(low > (1e-12 * fabs(high)))) || (low <= 0.0))) {
+        sp_t4 tr_10 = {{4.0, low, mid, high}};
+        return tr_10;
+    }
+    if ((low < 1e-50)) {
+        sp_t4 tr_11 = {{5.0, low, mid, high}};
+        return tr_11;
+    }
+    if (((low + mid) < (high * (1.0 - triangle_tolerance)))) {
+        sp_t4 tr_12 = {{6.0, low, mid, high}};
+        return tr_12;
+    }
+    sp_t4 tr_13 = {{0.0, low, mid, high}};
+    return tr_13;
+}
+
+/* sample_fields (satphase/core/rules.py, line 259) */
+static sp_t2 sr_sample_fields(const double *inertia, const double *internal, double mid, double *f, int *fail)
+{
+    double j0 = 0;
+    double j1 = 0;
+    double j2 = 0;
+    double j3 = 0;
+    double j4 = 0;
+    double j5 = 0;
+    double vx = 0;
+    double vy = 0;
+    double vz = 0;
+    sp_t6 tr_1 = sr_symmetric_inverse(inertia, fail);
+    if (*fail) return (sp_t2){{0}};
+    j0 = tr_1.v[0];
+    j1 = tr_1.v[1];
+    j2 = tr_1.v[2];
+    j3 = tr_1.v[3];
+    j4 = tr_1.v[4];
+    j5 = tr_1.v[5];
+    sp_t3 tr_2 = sr_symmetric_apply((const double[]){j0, j1, j2, j3, j4, j5}, internal, fail);
+    if (*fail) return (sp_t2){{0}};
+    vx = tr_2.v[0];
+    vy = tr_2.v[1];
+    vz = tr_2.v[2];
+    f[0LL] = j0;
+    f[1LL] = j1;
+    f[2LL] = j2;
+    f[3LL] = j3;
+    f[4LL] = j4;
+    f[5LL] = j5;
+    f[6LL] = vx;
+    f[7LL] = vy;
+    f[8LL] = vz;
+    sp_t2 tr_3 = {{sp_div(1.0, mid, fail), sp_sqrt(((sp_pow(internal[0LL], 2.0, fail) + sp_pow(internal[1LL], 2.0, fail)) + sp_pow(internal[2LL], 2.0, fail)), fail)}};
+    if (*fail) return (sp_t2){{0}};
+    return tr_3;
+}
+
+/* quat_multiply (satphase/core/rules.py, line 277) */
 static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
 {
     double ax = 0;
@@ -1546,7 +1726,7 @@ static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
     return tr_9;
 }
 
-/* quat_normalize (satphase/core/rules.py, line 212) */
+/* quat_normalize (satphase/core/rules.py, line 287) */
 static sp_t4 sr_quat_normalize(const double *q, int *fail)
 {
     double x = 0;
@@ -1568,7 +1748,7 @@ static sp_t4 sr_quat_normalize(const double *q, int *fail)
     return tr_5;
 }
 
-/* advance (satphase/core/rules.py, line 219) */
+/* advance (satphase/core/rules.py, line 294) */
 static sp_t7 sr_advance(const double *attitude, const double *u, const double *spatial, int *fail)
 {
     double qx = 0;
@@ -1613,7 +1793,7 @@ static sp_t7 sr_advance(const double *attitude, const double *u, const double *s
     return tr_5;
 }
 
-/* quat_rotate (satphase/core/rules.py, line 230) */
+/* quat_rotate (satphase/core/rules.py, line 305) */
 static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
 {
     double x = 0;
@@ -1647,7 +1827,7 @@ static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
     return tr_8;
 }
 
-/* quat_from_rotvec (satphase/core/rules.py, line 243) */
+/* quat_from_rotvec (satphase/core/rules.py, line 318) */
 static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
 {
     double ux = 0;
@@ -1681,7 +1861,7 @@ static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
     return tr_4;
 }
 
-/* triangle_solid_angle (satphase/core/rules.py, line 258) */
+/* triangle_solid_angle (satphase/core/rules.py, line 333) */
 static double sr_triangle_solid_angle(const double *a, const double *b, const double *c, int *fail)
 {
     double triple = 0;
@@ -1691,7 +1871,7 @@ static double sr_triangle_solid_angle(const double *a, const double *b, const do
     return (2.0 * atan2(triple, denominator));
 }
 
-/* omega_energy (satphase/core/rules.py, line 273) */
+/* omega_energy (satphase/core/rules.py, line 348) */
 static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
 {
     double jpx = 0;
@@ -1706,7 +1886,7 @@ static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
     return tr_1;
 }
 
-/* complete_elliptic_k (satphase/core/rules.py, line 283) */
+/* complete_elliptic_k (satphase/core/rules.py, line 358) */
 static double sr_complete_elliptic_k(double m, int *fail)
 {
     double a = 0;
@@ -1728,7 +1908,7 @@ static double sr_complete_elliptic_k(double m, int *fail)
     return sp_div((0.5 * 3.141592653589793), a, fail);
 }
 
-/* rigid_body_period (satphase/core/rules.py, line 296) */
+/* rigid_body_period (satphase/core/rules.py, line 371) */
 static double sr_rigid_body_period(const double *moments, double norm2, double energy, int *fail)
 {
     double a = 0;
@@ -1757,7 +1937,7 @@ static double sr_rigid_body_period(const double *moments, double norm2, double e
     return ((4.0 * sr_complete_elliptic_k(sp_max(0.0, sp_div(k2_top, spread, fail)), fail)) * sp_sqrt(sp_div(((a * b) * c), spread, fail), fail));
 }
 
-/* frozen_invariant (satphase/core/rules.py, line 313) */
+/* frozen_invariant (satphase/core/rules.py, line 388) */
 static double sr_frozen_invariant(const double *f, const double *p, int *fail)
 {
     double mean = 0;
@@ -1781,7 +1961,7 @@ static double sr_frozen_invariant(const double *f, const double *p, int *fail)
     return ((0.5 * (((px * ax) + (py * ay)) + (pz * az))) - (((px * f[6LL]) + (py * f[7LL])) + (pz * f[8LL])));
 }
 
-/* frozen_stale (satphase/core/rules.py, line 324) */
+/* frozen_stale (satphase/core/rules.py, line 399) */
 static int sr_frozen_stale(const double *reference, double scale, double invariant, const double *f, const double *p, double norm, int *fail)
 {
     double d0 = 0;
@@ -1822,13 +2002,13 @@ static int sr_frozen_stale(const double *reference, double scale, double invaria
     return (!((shape <= (limit * limit)) && (drive <= (limit * limit)) && (moved <= limit)));
 }
 
-/* step_accepted (satphase/core/rules.py, line 352) */
+/* step_accepted (satphase/core/rules.py, line 427) */
 static int sr_step_accepted(double h, double error, double tolerance, int *fail)
 {
     return (!((error > tolerance) && (h > 1e-12)));
 }
 
-/* next_step (satphase/core/rules.py, line 357) */
+/* next_step (satphase/core/rules.py, line 432) */
 static double sr_next_step(double h, double error, double tolerance, double exponent, int accepted, int *fail)
 {
     double factor = 0;
@@ -1840,7 +2020,7 @@ static double sr_next_step(double h, double error, double tolerance, double expo
     return (h * sp_min(5.0, sp_max(0.2, factor)));
 }
 
-/* return_terms (satphase/core/rules.py, line 368) */
+/* return_terms (satphase/core/rules.py, line 443) */
 static sp_t3 sr_return_terms(const double *start, double inv, const double *f, const double *p, int *fail)
 {
     double px = 0;
@@ -1880,7 +2060,7 @@ static sp_t3 sr_return_terms(const double *start, double inv, const double *f, c
     return tr_4;
 }
 
-/* step_return (satphase/core/rules.py, line 389) */
+/* step_return (satphase/core/rules.py, line 464) */
 static double sr_step_return(const double *L, const double *f, const double *p, double closure_fraction, int *fail)
 {
     double gap2 = 0;
@@ -1902,7 +2082,7 @@ static double sr_step_return(const double *L, const double *f, const double *p, 
     return g_end;
 }
 
-/* add_step (satphase/core/rules.py, line 406) */
+/* add_step (satphase/core/rules.py, line 481) */
 static int sr_add_step(double *L, double dynamic, double solid, double energy, const double *f, const double *p, double duration, int *fail)
 {
     double inv = 0;
@@ -1948,7 +2128,7 @@ static int sr_add_step(double *L, double dynamic, double solid, double energy, c
     return switched;
 }
 
-/* sample_period (satphase/core/rules.py, line 439) */
+/* sample_period (satphase/core/rules.py, line 514) */
 static double sr_sample_period(double *L, double time, const double *p, double energy, const double *f, const double *moments, double internal_norm, double internal_zero, int *fail)
 {
     double norm = 0;
@@ -1967,7 +2147,7 @@ static double sr_sample_period(double *L, double time, const double *p, double e
     return L[46LL];
 }
 
-/* add_sample (satphase/core/rules.py, line 459) */
+/* add_sample (satphase/core/rules.py, line 534) */
 static void sr_add_sample(double *L, double time, const double *p, double energy, const double *f, const double *moments, double separatrix_inverse, double internal_norm, double internal_zero, double period, int *fail)
 {
     double norm = 0;
@@ -2082,13 +2262,13 @@ static void sr_add_sample(double *L, double time, const double *p, double energy
     L[23LL] = time;
 }
 
-/* _diagonal (satphase/core/rules.py, line 530) */
+/* _diagonal (satphase/core/rules.py, line 605) */
 static long long sr__diagonal(long long axis, int *fail)
 {
     return ((axis == 0LL) ? 0LL : ((axis == 1LL) ? 3LL : 5LL));
 }
 
-/* lagrange_weights (satphase/core/rules.py, line 536) */
+/* lagrange_weights (satphase/core/rules.py, line 611) */
 static void sr_lagrange_weights(const double *x, long long m, const double *s, long long n, double *W, int *fail)
 {
     long long i = 0;
@@ -2112,7 +2292,7 @@ static void sr_lagrange_weights(const double *x, long long m, const double *s, l
     } }
 }
 
-/* interpolate_rows (satphase/core/rules.py, line 548) */
+/* interpolate_rows (satphase/core/rules.py, line 623) */
 static void sr_interpolate_rows(const double *W, long long m, long long n, const double *values, double *rows, int *fail)
 {
     long long i = 0;
@@ -2133,7 +2313,7 @@ static void sr_interpolate_rows(const double *W, long long m, long long n, const
     } }
 }
 
-/* stage_rows (satphase/core/rules.py, line 559) */
+/* stage_rows (satphase/core/rules.py, line 634) */
 static void sr_stage_rows(const double *x, long long m, const double *values, double s_a, double s_b, const double *c, long long n, double *rows, int *fail)
 {
     long long i = 0;
@@ -2149,7 +2329,7 @@ static void sr_stage_rows(const double *x, long long m, const double *values, do
     if (*fail) return;
 }
 
-/* return_g (satphase/core/rules.py, line 584) */
+/* return_g (satphase/core/rules.py, line 659) */
 static double sr_return_g(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double tau, const double *attitude, const double *p, const double *spatial, double norm, const double *L, int *fail)
 {
     double ax = 0;
@@ -2187,7 +2367,7 @@ static double sr_return_g(long long tab, const double *x, long long m, const dou
     return g;
 }
 
-/* return_root (satphase/core/rules.py, line 602) */
+/* return_root (satphase/core/rules.py, line 677) */
 static sp_t2 sr_return_root(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double h, const double *attitude, const double *p, const double *spatial, double norm, const double *L, double xtol, double rtol, long long maxiter, int *fail)
 {
     double fa = 0;
@@ -2209,7 +2389,7 @@ static sp_t2 sr_return_root(long long tab, const double *x, long long m, const d
     return tr_1;
 }
 
-/* brent_begin (satphase/core/rules.py, line 618) */
+/* brent_begin (satphase/core/rules.py, line 693) */
 static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb, double xtol, double rtol, long long maxiter, int *fail)
 {
     B[0LL] = xa;
@@ -2247,7 +2427,7 @@ static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb,
     return sr__brent_advance(B, fail);
 }
 
-/* brent_next (satphase/core/rules.py, line 653) */
+/* brent_next (satphase/core/rules.py, line 728) */
 static int sr_brent_next(double *B, double f, int *fail)
 {
     if ((isnan(f) != 0)) {
@@ -2263,7 +2443,7 @@ static int sr_brent_next(double *B, double f, int *fail)
     return sr__brent_advance(B, fail);
 }
 
-/* _brent_advance (satphase/core/rules.py, line 666) */
+/* _brent_advance (satphase/core/rules.py, line 741) */
 static int sr__brent_advance(double *B, int *fail)
 {
     double xpre = 0;
@@ -2356,7 +2536,7 @@ static int sr__brent_advance(double *B, int *fail)
     return 0;
 }
 
-/* _brent_store (satphase/core/rules.py, line 717) */
+/* _brent_store (satphase/core/rules.py, line 792) */
 static void sr__brent_store(double *B, double xpre, double xcur, double xblk, double fpre, double fcur, double fblk, double spre, double scur, int *fail)
 {
     B[0LL] = xpre;
@@ -2369,7 +2549,7 @@ static void sr__brent_store(double *B, double xpre, double xcur, double xblk, do
     B[7LL] = scur;
 }
 
-/* interval_speed (satphase/core/rules.py, line 731) */
+/* interval_speed (satphase/core/rules.py, line 806) */
 static double sr_interval_speed(const double *f, const double *p, int *fail)
 {
     double wx = 0;
@@ -2385,25 +2565,25 @@ static double sr_interval_speed(const double *f, const double *p, int *fail)
     return (sp_sqrt((((wx * wx) + (wy * wy)) + (wz * wz)), fail) + 1e-300);
 }
 
-/* auto_tableau (satphase/core/rules.py, line 737) */
+/* auto_tableau (satphase/core/rules.py, line 812) */
 static long long sr_auto_tableau(double span, double speed, int *fail)
 {
     return (((span * speed) < 0.02) ? 1LL : 0LL);
 }
 
-/* first_step (satphase/core/rules.py, line 744) */
+/* first_step (satphase/core/rules.py, line 819) */
 static double sr_first_step(double span, double speed, int *fail)
 {
     return sp_min(span, sp_div(0.1, speed, fail));
 }
 
-/* open_arc_due (satphase/core/rules.py, line 750) */
+/* open_arc_due (satphase/core/rules.py, line 825) */
 static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail)
 {
     return (L[20LL] >= open_arc_periods);
 }
 
-/* interval_steps (satphase/core/rules.py, line 756) */
+/* interval_steps (satphase/core/rules.py, line 831) */
 static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int report, int *fail)
 {
     double s = 0;
@@ -2517,7 +2697,7 @@ static long long sr_interval_steps(double *st, double *L, int has_loop, const do
     return 0LL;
 }
 
-/* _commit (satphase/core/rules.py, line 830) */
+/* _commit (satphase/core/rules.py, line 905) */
 static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail)
 {
     long long k = 0;
@@ -2697,6 +2877,141 @@ reference:
     goto done;
 done:
     sp_vec_free(&a_m);
+    return out;
+}
+
+static PyObject *rule_symmetric_inverse(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_m;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_m.data = a_m.small;
+    if (nargs != 1) goto reference;
+    if (!sp_vec_get(args[0], &a_m)) goto reference;
+    {
+        sp_t6 r = sr_symmetric_inverse(a_m.data, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(6, r.v[0], r.v[1], r.v[2], r.v[3], r.v[4], r.v[5]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.symmetric_inverse: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("symmetric_inverse", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_m);
+    return out;
+}
+
+static PyObject *rule_symmetric_apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_m;
+    sp_vec a_v;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_m.data = a_m.small;
+    a_v.data = a_v.small;
+    if (nargs != 2) goto reference;
+    if (!sp_vec_get(args[0], &a_m)) goto reference;
+    if (!sp_vec_get(args[1], &a_v)) goto reference;
+    {
+        sp_t3 r = sr_symmetric_apply(a_m.data, a_v.data, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(3, r.v[0], r.v[1], r.v[2]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.symmetric_apply: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("symmetric_apply", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_m);
+    sp_vec_free(&a_v);
+    return out;
+}
+
+static PyObject *rule_sample_problem(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_inertia;
+    sp_vec a_internal;
+    double a_triangle_tolerance = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_inertia.data = a_inertia.small;
+    a_internal.data = a_internal.small;
+    if (nargs != 3) goto reference;
+    if (!sp_vec_get(args[0], &a_inertia)) goto reference;
+    if (!sp_vec_get(args[1], &a_internal)) goto reference;
+    if (!sp_float(args[2], &a_triangle_tolerance)) goto reference;
+    {
+        sp_t4 r = sr_sample_problem(a_inertia.data, a_internal.data, a_triangle_tolerance, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(4, r.v[0], r.v[1], r.v[2], r.v[3]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.sample_problem: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("sample_problem", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_inertia);
+    sp_vec_free(&a_internal);
+    return out;
+}
+
+static PyObject *rule_sample_fields(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_inertia;
+    sp_vec a_internal;
+    double a_mid = 0;
+    sp_vec a_f;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_inertia.data = a_inertia.small;
+    a_internal.data = a_internal.small;
+    a_f.data = a_f.small;
+    if (nargs != 4) goto reference;
+    if (!sp_vec_get(args[0], &a_inertia)) goto reference;
+    if (!sp_vec_get(args[1], &a_internal)) goto reference;
+    if (!sp_float(args[2], &a_mid)) goto reference;
+    if (!sp_vec_get(args[3], &a_f)) goto reference;
+    {
+        sp_t2 r = sr_sample_fields(a_inertia.data, a_internal.data, a_mid, a_f.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[3], &a_f)) goto error;
+        out = sp_tuple(2, r.v[0], r.v[1]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.sample_fields: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("sample_fields", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_inertia);
+    sp_vec_free(&a_internal);
+    sp_vec_free(&a_f);
     return out;
 }
 
@@ -4098,6 +4413,10 @@ static PyMethodDef sp_methods[] = {
     {"dopri5", (PyCFunction)(void (*)(void))step_dopri5, METH_FASTCALL, "The compiled dopri5 RKMK step (see satphase.core.integrator)."},
     FASTPATH_METHODS
     {"rule_symmetric_eigenvalues", (PyCFunction)(void (*)(void))rule_symmetric_eigenvalues, METH_FASTCALL, "The compiled rules.symmetric_eigenvalues."},
+    {"rule_symmetric_inverse", (PyCFunction)(void (*)(void))rule_symmetric_inverse, METH_FASTCALL, "The compiled rules.symmetric_inverse."},
+    {"rule_symmetric_apply", (PyCFunction)(void (*)(void))rule_symmetric_apply, METH_FASTCALL, "The compiled rules.symmetric_apply."},
+    {"rule_sample_problem", (PyCFunction)(void (*)(void))rule_sample_problem, METH_FASTCALL, "The compiled rules.sample_problem."},
+    {"rule_sample_fields", (PyCFunction)(void (*)(void))rule_sample_fields, METH_FASTCALL, "The compiled rules.sample_fields."},
     {"rule_quat_multiply", (PyCFunction)(void (*)(void))rule_quat_multiply, METH_FASTCALL, "The compiled rules.quat_multiply."},
     {"rule_quat_normalize", (PyCFunction)(void (*)(void))rule_quat_normalize, METH_FASTCALL, "The compiled rules.quat_normalize."},
     {"rule_advance", (PyCFunction)(void (*)(void))rule_advance, METH_FASTCALL, "The compiled rules.advance."},
@@ -4166,14 +4485,14 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("fabe0c2b6ff814dd2a1e61f55989311a83c4a52bb829cbf3e6dbe065f926fede");
+    value = PyUnicode_FromString("aef108e2e94428d1ae0fb37bcd9820b9d92e2f9909d412d16ee114ec3f811c65");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("4cc5a7381c1ee8939b98208966eea10f68b9bafcc50e0eb081ad3c09e2da168a");
+    value = PyUnicode_FromString("0f0459c323c90131b7294970174700ee48138a152e05d3759afc4021ceede3de");
     if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

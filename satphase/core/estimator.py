@@ -32,7 +32,7 @@ from satphase.core import rules
 from satphase.core.config import EstimatorConfig
 from satphase.core.constants import (INERTIA_MAX, INERTIA_MIN, INTERNAL_MOMENTUM_MAX, NS,
                                      ROOT_MAXITER, ROOT_RTOL, ROOT_XTOL)
-from satphase.core.inertia import symmetric_apply, symmetric_eigenvalues, symmetric_inverse
+from satphase.core.inertia import symmetric_apply
 from satphase.core.integrator import AdaptiveStepper
 from satphase.core.interpolation import WeightCache, conditioned_stencil
 from satphase.core.kernel import fast_path_module, resolve_kernel, rule_set, step_functions
@@ -137,27 +137,23 @@ def _inspect(sample: TelemetrySample, triangle_tolerance: float
     if len(inertia) != 6 or len(internal) != 3:
         return ((REASON_NON_FINITE, 'inertia needs 6 entries and internal momentum 3'),
                 *_NO_VALUES)
-    # A finite sum means every term is finite (NaN and inf propagate); else look closer.
-    if not math.isfinite(sum(inertia) + sum(internal)) and not all(
-            math.isfinite(v) for v in inertia + internal):
+    code, low, mid, high = rules.sample_problem(inertia, internal, triangle_tolerance)
+    problem = None
+    if code == rules.SAMPLE_NON_FINITE:
         return (REASON_NON_FINITE, f'non-finite value in {inertia + internal!r}'), *_NO_VALUES
-    # Before the eigenvalues: they square and cube the entries. (max/min of the tuples: a
-    # fraction of a microsecond per sample, on the hot path.)
-    if max(inertia) > INERTIA_MAX or min(inertia) < -INERTIA_MAX:
+    if code == rules.SAMPLE_INERTIA_RANGE:
         return ((REASON_OUT_OF_RANGE, f'inertia {inertia!r} has an entry above '
                  f'{INERTIA_MAX!r} kg m^2 in magnitude'), *_NO_VALUES)
-    if max(internal) > INTERNAL_MOMENTUM_MAX or min(internal) < -INTERNAL_MOMENTUM_MAX:
+    if code == rules.SAMPLE_INTERNAL_RANGE:
         return ((REASON_OUT_OF_RANGE, f'internal momentum {internal!r} has a component above '
                  f'{INTERNAL_MOMENTUM_MAX!r} kg m^2/s in magnitude'), *_NO_VALUES)
-    low, mid, high = symmetric_eigenvalues(inertia)
-    problem = None
-    if not (low > 1e-12 * abs(high)) or low <= 0.0:
+    if code == rules.SAMPLE_NOT_POSITIVE_DEFINITE:
         problem = (REASON_NOT_POSITIVE_DEFINITE,
                    f'principal moments {low!r}, {mid!r}, {high!r} kg m^2 are not all positive')
-    elif low < INERTIA_MIN:
+    elif code == rules.SAMPLE_BELOW_MIN:
         problem = (REASON_OUT_OF_RANGE, f'principal moment {low!r} kg m^2 is below '
                    f'{INERTIA_MIN!r} kg m^2')
-    elif low + mid < high * (1.0 - triangle_tolerance):
+    elif code == rules.SAMPLE_TRIANGLE:
         problem = (REASON_TRIANGLE_INEQUALITY,
                    f'principal moments {low!r} + {mid!r} < {high!r} kg m^2 (no physical body)')
     return problem, inertia, internal, (low, mid, high)
@@ -839,11 +835,10 @@ class AttitudeEstimator:
     @staticmethod
     def _prepare(stamp_ns: int, inertia: Inertia6, internal: Vector3,
                  moments: tuple[float, float, float]) -> _Sample:
-        inverse = symmetric_inverse(inertia)
-        v = symmetric_apply(inverse, internal)
-        return _Sample(stamp_ns, inverse + v, 1.0 / moments[1],
-                       math.sqrt(internal[0] ** 2 + internal[1] ** 2 + internal[2] ** 2),
-                       moments)
+        fields = [0.0] * 9
+        separatrix_inverse, internal_norm = rules.sample_fields(inertia, internal, moments[1],
+                                                                fields)
+        return _Sample(stamp_ns, tuple(fields), separatrix_inverse, internal_norm, moments)
 
     def _initialise(self, entry: _Sample, sample: TelemetrySample, result: FeedResult) -> None:
         config = self.config

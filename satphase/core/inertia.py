@@ -20,19 +20,11 @@ def symmetric_eigenvalues(m: Inertia6) -> tuple[float, float, float]:
 
 
 def symmetric_inverse(m: Inertia6) -> Inertia6:
-    """Inverse of a symmetric positive definite 3x3 matrix, as six entries."""
-    a, b, c, d, e, f = m
-    c00 = d * f - e * e
-    c01 = c * e - b * f
-    c02 = b * e - c * d
-    det = a * c00 + b * c01 + c * c02
-    inv = 1.0 / det
-    return (c00 * inv, c01 * inv, c02 * inv, (a * f - c * c) * inv, (b * c - a * e) * inv,
-            (a * d - b * b) * inv)
+    """Inverse of a symmetric positive definite 3x3 matrix, as six entries
+    (rules.symmetric_inverse)."""
+    return rules.symmetric_inverse(m)
 
 
 def symmetric_apply(m: Inertia6, v: Vector3) -> Vector3:
-    """M v for a symmetric 3x3 M given by six entries."""
-    a, b, c, d, e, f = m
-    x, y, z = v
-    return (a * x + b * y + c * z, b * x + d * y + e * z, c * x + e * y + f * z)
+    """M v for a symmetric 3x3 M given by six entries (rules.symmetric_apply)."""
+    return rules.symmetric_apply(m, v)

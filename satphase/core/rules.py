@@ -21,9 +21,10 @@ from collections.abc import Callable, MutableSequence, Sequence
 from typing import Final
 
 from satphase.core.constants import (AUTO_DOPRI5_TURN, DIAGONAL_SLACK, FIRST_STEP_TURN,
-                                     FROZEN_ORBIT_CHANGE, GAUGE_SWITCH, GROW_MAX,
-                                     MIN_REJECTABLE_STEP, PERIOD_STEP, ROOT_MAXITER, ROOT_RTOL,
-                                     ROOT_XTOL, SAFETY, SHRINK_MIN)
+                                     FROZEN_ORBIT_CHANGE, GAUGE_SWITCH, GROW_MAX, INERTIA_MAX,
+                                     INERTIA_MIN, INTERNAL_MOMENTUM_MAX, MIN_REJECTABLE_STEP,
+                                     PERIOD_STEP, ROOT_MAXITER, ROOT_RTOL, ROOT_XTOL, SAFETY,
+                                     SHRINK_MIN)
 
 __all__ = [
     'B_N', 'EXTERNAL', 'LOOP_LAYOUT', 'L_N', 'MAX_NODES', 'MAX_ROWS', 'NEEDS_ORBIT', 'NOT_DUE',
@@ -162,6 +163,15 @@ INTERVAL_RETURNED: Final = 2
 INTERVAL_TOO_MANY_SUBSTEPS: Final = 3
 INTERVAL_ROOT_FAILED: Final = 4
 
+#: sample_problem's answers (the estimator's rejection reasons: core/estimator.py _inspect).
+SAMPLE_OK: Final = 0.0
+SAMPLE_NON_FINITE: Final = 1.0
+SAMPLE_INERTIA_RANGE: Final = 2.0
+SAMPLE_INTERNAL_RANGE: Final = 3.0
+SAMPLE_NOT_POSITIVE_DEFINITE: Final = 4.0
+SAMPLE_BELOW_MIN: Final = 5.0
+SAMPLE_TRIANGLE: Final = 6.0
+
 #: Diagonal entries of J (six entries) along body axis 0, 1, 2; the two axes after each.
 _DIAGONAL_0: Final = 0
 _DIAGONAL_1: Final = 3
@@ -196,6 +206,71 @@ def symmetric_eigenvalues(m: Vec) -> tuple[float, float, float]:
     smallest = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
     middle = 3.0 * q - largest - smallest
     return smallest, middle, largest
+
+
+def symmetric_inverse(m: Vec) -> tuple[float, float, float, float, float, float]:
+    """Inverse of a symmetric positive definite 3x3 matrix (six entries), as six entries."""
+    a, b, c, d, e, f = m[0], m[1], m[2], m[3], m[4], m[5]
+    c00 = d * f - e * e
+    c01 = c * e - b * f
+    c02 = b * e - c * d
+    det = a * c00 + b * c01 + c * c02
+    inv = 1.0 / det
+    return (c00 * inv, c01 * inv, c02 * inv, (a * f - c * c) * inv, (b * c - a * e) * inv,
+            (a * d - b * b) * inv)
+
+
+def symmetric_apply(m: Vec, v: Vec) -> tuple[float, float, float]:
+    """M v for a symmetric 3x3 M given by six entries."""
+    a, b, c, d, e, f = m[0], m[1], m[2], m[3], m[4], m[5]
+    x, y, z = v[0], v[1], v[2]
+    return a * x + b * y + c * z, b * x + d * y + e * z, c * x + e * y + f * z
+
+
+# ------------------------------------------------------------------ a sample
+def sample_problem(inertia: Vec, internal: Vec, triangle_tolerance: float
+                   ) -> tuple[float, float, float, float]:
+    """(problem, I1, I2, I3): what is physically wrong with a sample of inertia (six
+    entries, kg m^2) and internal momentum (kg m^2/s), a SAMPLE_* code (SAMPLE_OK: nothing),
+    and its principal moments ascending once they are computed (else 0)."""
+    for k in range(6):
+        if not math.isfinite(inertia[k]):
+            return SAMPLE_NON_FINITE, 0.0, 0.0, 0.0
+    for k in range(3):
+        if not math.isfinite(internal[k]):
+            return SAMPLE_NON_FINITE, 0.0, 0.0, 0.0
+    # Before the eigenvalues: they square and cube the entries.
+    for k in range(6):
+        if inertia[k] > INERTIA_MAX or inertia[k] < -INERTIA_MAX:
+            return SAMPLE_INERTIA_RANGE, 0.0, 0.0, 0.0
+    for k in range(3):
+        if internal[k] > INTERNAL_MOMENTUM_MAX or internal[k] < -INTERNAL_MOMENTUM_MAX:
+            return SAMPLE_INTERNAL_RANGE, 0.0, 0.0, 0.0
+    low, mid, high = symmetric_eigenvalues(inertia)
+    if not low > 1e-12 * abs(high) or low <= 0.0:
+        return SAMPLE_NOT_POSITIVE_DEFINITE, low, mid, high
+    if low < INERTIA_MIN:
+        return SAMPLE_BELOW_MIN, low, mid, high
+    if low + mid < high * (1.0 - triangle_tolerance):
+        return SAMPLE_TRIANGLE, low, mid, high
+    return SAMPLE_OK, low, mid, high
+
+
+def sample_fields(inertia: Vec, internal: Vec, mid: float, f: Out) -> tuple[float, float]:
+    """A valid sample's (J, v) = (I^-1, I^-1 L_o) into ``f`` (nine: J's six entries, v), and
+    (1/I2, |L_o|) (``mid``: I2, its middle principal moment)."""
+    j0, j1, j2, j3, j4, j5 = symmetric_inverse(inertia)
+    vx, vy, vz = symmetric_apply((j0, j1, j2, j3, j4, j5), internal)
+    f[0] = j0
+    f[1] = j1
+    f[2] = j2
+    f[3] = j3
+    f[4] = j4
+    f[5] = j5
+    f[6] = vx
+    f[7] = vy
+    f[8] = vz
+    return 1.0 / mid, math.sqrt(internal[0] ** 2.0 + internal[1] ** 2.0 + internal[2] ** 2.0)
 
 
 # ------------------------------------------------------------------ rotation
