@@ -1,0 +1,750 @@
+"""The translation of the rules (core/rules.py -> C), checked independently of the translator.
+
+Every translated function of :mod:`satphase.core.rules` runs interpreted and compiled (the
+extension's ``rule_<name>``, strict: a failing translation raises ArithmeticError) on many
+inputs, ordinary (physical inertia, unit quaternions, momenta about 1, loop records of real
+runs) and hostile (zeros of both signs, subnormals, +-1e300, infinities, NaNs): where Python
+raises, the C must fail; where Python succeeds, the C must give the same result and the same
+written records, bit for bit (floats compared by their bytes, so -0.0 counts), or fail in
+one of the documented conservative cases (``int()`` of a float beyond +-9.2e18: ``sp_int``).
+The one freedom: a NaN's sign (which of two NaNs an operation returns is the compiler's
+operand order; CPython's math.atan2 returns its own +nan), counted as 'nan-sign'.
+
+Also: the translator refuses source outside the kernel subset (naming the line), and
+rules.py imports nothing of satphase but its constants.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib.util
+import inspect
+import math
+import struct
+import sys
+from collections import Counter
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from satphase.core import ctranslate, kernel, rules
+from satphase.core.config import EstimatorConfig
+from satphase.core.constants import ROOT_MAXITER, ROOT_RTOL, ROOT_XTOL
+from satphase.core.estimator import AttitudeEstimator
+from satphase.core.integrator import TABLEAUS
+from satphase.core.scenarios import make_scenario
+
+NOT_BUILT = kernel.compiled_unavailable()
+needs_compiled = pytest.mark.skipif(
+    NOT_BUILT is not None, reason=f'compiled kernel not available here: {NOT_BUILT}')
+RULES_FILE = Path(rules.__file__)
+
+INF = math.inf
+NAN = math.nan
+NEG_NAN = struct.unpack('<d', struct.pack('<Q', 0xFFF8000000000000))[0]
+#: The hostile values: zeros of both signs, subnormals, the smallest normal, huge values,
+#: infinities and NaNs of both signs.
+HOSTILE = (0.0, -0.0, 5e-324, -5e-324, 1e-310, 2.2250738585072014e-308, 1e-160, 1e154,
+           1e300, -1e300, 1.7976931348623157e308, INF, -INF, NAN, NEG_NAN)
+#: int() of a float fails in the C beyond this (sp_int in ctranslate.RULES_PRELUDE).
+INT_LIMIT = 9.2e18
+#: The exceptions an interpreted rule may raise on the inputs here: Python's arithmetic
+#: errors and math domain errors; TypeError where ``**`` of a negative base to a fractional
+#: power makes a complex (which min/max then refuse); IndexError where an out-of-range
+#: axis (int() of a huge float) indexes a vector.
+PYTHON_ERRORS = (ArithmeticError, ValueError, TypeError, IndexError)
+
+#: (rule, outcome) -> examples, over the session: 'same' (both succeeded alike, bit for bit),
+#: 'nan-sign' (alike but for the sign of a NaN), 'raise' (Python raised, the C failed),
+#: 'conservative' (a documented conservative C failure).
+OUTCOMES: Counter[tuple[str, str]] = Counter()
+#: rule -> (arguments, Python's result, the C's) of its first NaN-sign difference ('nan-sign').
+NAN_SIGN_EXAMPLES: dict[str, tuple[Any, Any, Any]] = {}
+
+
+def translated_rules() -> set[str]:
+    """Every function of rules.py (public and private) but the external ones."""
+    return {name for name, f in inspect.getmembers(rules, inspect.isfunction)
+            if f.__module__ == rules.__name__} - set(rules.EXTERNAL)
+
+
+@pytest.fixture(scope='module')
+def compiled() -> Iterator[Any]:
+    """The extension, its failing translations raising (strict) for the module's tests."""
+    module = kernel.fast_path_module('compiled')
+    module.rules_strict(True)
+    try:
+        yield module
+    finally:
+        module.rules_strict(False)
+
+
+# ------------------------------------------------------------------ comparison
+def bits(x: Any, nan_sign: bool = True) -> Any:
+    """A value's exact identity: floats by their bytes (with ``nan_sign`` False, every NaN
+    alike), sequences element by element."""
+    if type(x) is float:
+        return ('float', b'nan' if not nan_sign and math.isnan(x) else struct.pack('<d', x))
+    if isinstance(x, (tuple, list)):
+        return (type(x).__name__, tuple(bits(v, nan_sign) for v in x))
+    return (type(x).__name__, x)
+
+
+def copy_args(args: Sequence[Any]) -> list[Any]:
+    return [list(a) if isinstance(a, list) else a for a in args]
+
+
+@contextmanager
+def no_reference(name: str) -> Iterator[None]:
+    """rules.<name> replaced by a stub that fails the test: the compiled wrapper runs the
+    interpreted rule only if it did not take the C path (arguments it does not take)."""
+    original = getattr(rules, name)
+
+    def stub(*args: Any) -> Any:
+        raise AssertionError(f'rule_{name} ran the interpreted rule')
+
+    setattr(rules, name, stub)
+    try:
+        yield
+    finally:
+        setattr(rules, name, original)
+
+
+def conservative(name: str, args: Sequence[Any]) -> bool:
+    """Whether the C may fail where Python succeeds, by the documented conservative cases:
+    int() of a float beyond +-9.2e18 (only add_sample converts floats to ints: the loop
+    record's axes, test_only_add_sample_converts_floats_to_ints)."""
+    if name != 'add_sample':
+        return False
+    record = args[0]
+    axes = record[rules.L_AXES:rules.L_AXES + 3]
+    return axes[0] >= 0.0 and any(not -INT_LIMIT < a < INT_LIMIT for a in axes)
+
+
+def check(compiled: Any, name: str, args: Sequence[Any]) -> str:
+    """Run ``name`` interpreted and compiled on ``args``; assert they agree; the outcome."""
+    py_args, c_args = copy_args(args), copy_args(args)
+    py_error: Exception | None = None
+    try:
+        expected = getattr(rules, name)(*py_args)
+    except PYTHON_ERRORS as err:
+        py_error = err
+    c_error: ArithmeticError | None = None
+    with no_reference(name):
+        try:
+            got = getattr(compiled, f'rule_{name}')(*c_args)
+        except ArithmeticError as err:
+            c_error = err
+
+    def where() -> str:   # (only formatted for a failure: the records are long)
+        return f'rules.{name}{tuple(args)!r}'
+
+    if c_error is not None:
+        assert str(c_error) == f'rules.{name}: the translation failed', where()
+        # An Out is written back only on success.
+        assert bits(c_args) == bits(copy_args(args)), where()
+    if py_error is not None:
+        assert c_error is not None, f'{where()}: Python raised {py_error!r}, the C gave {got!r}'
+        outcome = 'raise'
+    elif c_error is not None:
+        assert conservative(name, args), f'{where()}: the C failed, Python gave {expected!r}'
+        outcome = 'conservative'
+    elif bits(got) == bits(expected) and bits(c_args) == bits(py_args):
+        outcome = 'same'
+    else:
+        # NaNs may differ in sign (payload): which NaN an operation on two NaNs returns is
+        # the operand order the compiler chose (x86 returns the first), and CPython's
+        # math.atan2 returns its own +nan for any NaN argument (glibc's the argument's).
+        assert bits(got, nan_sign=False) == bits(expected, nan_sign=False) and bits(
+            c_args, nan_sign=False) == bits(py_args, nan_sign=False), \
+            f'{where()}: Python {expected!r} (written {py_args!r}), C {got!r} ' \
+            f'(written {c_args!r})'
+        NAN_SIGN_EXAMPLES.setdefault(name, (args, expected, got))
+        outcome = 'nan-sign'
+    OUTCOMES[name, outcome] += 1
+    return outcome
+
+
+# ------------------------------------------------------------------ ordinary values
+def unit(v: Sequence[float]) -> list[float]:
+    n = math.sqrt(sum(x * x for x in v))
+    return [x / n for x in v]
+
+
+def rotation_matrix(q: Sequence[float]) -> list[list[float]]:
+    x, y, z, w = q
+    return [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+
+
+def six(q: Sequence[float], diagonal: Sequence[float]) -> list[float]:
+    """The six entries (xx, xy, xz, yy, yz, zz) of R diag(d) R^T."""
+    r = rotation_matrix(q)
+    m = [[sum(r[i][k] * diagonal[k] * r[j][k] for k in range(3)) for j in range(3)]
+         for i in range(3)]
+    return [m[0][0], m[0][1], m[0][2], m[1][1], m[1][2], m[2][2]]
+
+
+def matvec(s: Sequence[float], v: Sequence[float]) -> list[float]:
+    return [s[0] * v[0] + s[1] * v[1] + s[2] * v[2], s[1] * v[0] + s[3] * v[1] + s[4] * v[2],
+            s[2] * v[0] + s[4] * v[1] + s[5] * v[2]]
+
+
+any_float = st.floats()
+hostile = st.one_of(st.sampled_from(HOSTILE), any_float)
+moment = st.floats(-3.0, 3.0).map(lambda e: 10.0 ** e)            # 1e-3 .. 1e3
+component = st.floats(-2.0, 2.0)
+momentum = st.lists(component, min_size=3, max_size=3).filter(
+    lambda v: sum(x * x for x in v) > 1e-6)
+quaternion = st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(
+    lambda v: sum(x * x for x in v) > 1e-3).map(unit)
+direction = momentum.map(unit)
+
+
+@st.composite
+def corrupted(draw: st.DrawFn, base: st.SearchStrategy[list[float]]) -> list[float]:
+    """An ordinary vector with (often) none, else one to three entries made hostile."""
+    v = list(draw(base))
+    if not v:
+        return v
+    for _ in range(draw(st.sampled_from((0, 0, 0, 1, 1, 2, 3)))):
+        v[draw(st.integers(0, len(v) - 1))] = draw(hostile)
+    return v
+
+
+def scalar(ordinary: st.SearchStrategy[float]) -> st.SearchStrategy[float]:
+    """Mostly ``ordinary``, else hostile."""
+    return st.one_of(ordinary, ordinary, ordinary, hostile)
+
+
+@st.composite
+def inertia(draw: st.DrawFn) -> list[float]:
+    """Six entries of a physical inertia (moments 1e-3..1e3, any axes; often diagonal, with
+    ties)."""
+    kind = draw(st.sampled_from(('rotated', 'diagonal', 'ties')))
+    if kind == 'ties':
+        d = draw(st.lists(st.sampled_from((1.0, 2.0, 2.5, 1e-3)), min_size=3, max_size=3))
+        return [d[0], 0.0, 0.0, d[1], 0.0, d[2]]
+    d = draw(st.lists(moment, min_size=3, max_size=3))
+    if kind == 'diagonal':
+        return [d[0], 0.0, 0.0, d[1], 0.0, d[2]]
+    return six(draw(quaternion), d)
+
+
+@st.composite
+def body_fields(draw: st.DrawFn) -> list[float]:
+    """(J = I^-1 six entries, v = J L_o) of a physical body (L_o often zero)."""
+    q = draw(quaternion)
+    d = draw(st.lists(moment, min_size=3, max_size=3))
+    j = six(q, [1.0 / x for x in d]) if draw(st.booleans()) else \
+        [1.0 / d[0], 0.0, 0.0, 1.0 / d[1], 0.0, 1.0 / d[2]]
+    internal = draw(st.one_of(st.just([0.0, 0.0, 0.0]),
+                              st.lists(st.floats(-0.1, 0.1), min_size=3, max_size=3)))
+    return j + matvec(j, internal)
+
+
+fields = corrupted(body_fields())
+vec3 = corrupted(momentum)
+
+
+# ------------------------------------------------------------------ loop records
+def _real_records() -> list[list[float]]:
+    """Loop records of real runs: a few scenarios, cut at a few samples."""
+    out = []
+    for name, cuts in (('rigid', (5, 37, 300)), ('rotor', (12, 307)),
+                       ('separatrix_crossing', (150, 450)), ('antenna_axis1', (40,))):
+        scenario = make_scenario(name)
+        samples = scenario.sample(60.0, 10.0)
+        estimator = AttitudeEstimator(EstimatorConfig.from_parameters(
+            scenario.estimator_parameters()))
+        fed = 0
+        for cut in cuts:
+            for sample in samples[fed:cut]:
+                estimator.feed(sample)
+            fed = cut
+            loop = estimator._loop
+            assert loop is not None and len(loop.values) == rules.L_N
+            out.append(list(loop.values))
+    return out
+
+
+REAL_RECORDS = _real_records()
+PERMUTATIONS = ((0.0, 1.0, 2.0), (0.0, 2.0, 1.0), (1.0, 0.0, 2.0), (1.0, 2.0, 0.0),
+                (2.0, 0.0, 1.0), (2.0, 1.0, 0.0), (-1.0, -1.0, -1.0))
+#: Hostile axes: those the brief's hostile values give (int() 0, a failure, or beyond the
+#: long long range; others would index outside the vectors, a broken contract).
+HOSTILE_AXES = (0.0, -0.0, 5e-324, -5e-324, 1e-310, 1e300, -1e300, INF, -INF, NAN, NEG_NAN)
+
+
+@st.composite
+def loop_record(draw: st.DrawFn) -> list[float]:
+    """A real loop record, its fields sometimes replaced (by ordinary or hostile values),
+    its axes a permutation of (0, 1, 2), none (-1), or hostile."""
+    record = list(draw(st.sampled_from(REAL_RECORDS)))
+    axes_fields = range(rules.L_AXES, rules.L_AXES + 3)
+    for _ in range(draw(st.sampled_from((0, 0, 1, 2, 4)))):
+        k = draw(st.integers(0, rules.L_N - 1).filter(lambda k: k not in axes_fields))
+        record[k] = draw(st.one_of(hostile, st.floats(-2.0, 2.0),
+                                   st.sampled_from((0.0, 1.0, -1.0))))
+    axes = list(draw(st.sampled_from(PERMUTATIONS)))
+    for _ in range(draw(st.sampled_from((0, 0, 0, 0, 1, 2)))):
+        axes[draw(st.integers(0, 2))] = draw(st.sampled_from(HOSTILE_AXES))
+    record[rules.L_AXES:rules.L_AXES + 3] = axes
+    return record
+
+
+# ------------------------------------------------------------------ brentq records
+def _brent_records() -> list[list[float]]:
+    """brentq records met on the way to real roots (interpreted)."""
+    out = []
+    for k, c in ((1.0, 0.3), (3.0, -0.5), (5.0, 0.99), (0.5, 0.0)):
+        def f(x: float, k: float = k, c: float = c) -> float:
+            return math.tanh(k * (x - c)) + 0.1 * x ** 3
+        record = [0.0] * rules.B_N
+        done = rules.brent_begin(record, -1.0, 2.0, f(-1.0), f(2.0), 1e-14, 8.9e-16, 200)
+        out.append(list(record))
+        while not done:
+            done = rules.brent_next(record, f(record[rules.B_XCUR]))
+            out.append(list(record))
+    return out
+
+
+BRENT_RECORDS = _brent_records()
+
+
+@st.composite
+def brent_record(draw: st.DrawFn) -> list[float]:
+    record = list(draw(st.sampled_from(BRENT_RECORDS)))
+    for _ in range(draw(st.sampled_from((0, 0, 1, 2)))):
+        record[draw(st.integers(0, rules.B_N - 1))] = draw(
+            st.one_of(hostile, st.floats(-2.0, 2.0)))
+    return record
+
+
+# ------------------------------------------------------------------ the rules' inputs
+long_long = st.integers(-2 ** 63, 2 ** 63 - 1)
+small_int = st.one_of(st.integers(-3, 300), st.sampled_from((0, -1, 2 ** 62, -2 ** 63)))
+rotvec = corrupted(st.tuples(direction, st.floats(-10.0, 1.0)).map(
+    lambda t: [x * 10.0 ** t[1] for x in t[0]]))
+
+
+@st.composite
+def step_inputs(draw: st.DrawFn) -> tuple[float, float, float]:
+    h = draw(scalar(st.floats(-12.0, 1.0).map(lambda e: 10.0 ** e)))
+    error = draw(scalar(st.floats(-20.0, 0.0).map(lambda e: 10.0 ** e)))
+    tolerance = draw(scalar(st.sampled_from((1e-12, 1e-9, 1e-6))))
+    return h, error, tolerance
+
+
+@st.composite
+def nodes(draw: st.DrawFn, m: int) -> list[float]:
+    """m stencil nodes: consecutive sample offsets, random (duplicates possible), or hostile."""
+    kind = draw(st.sampled_from(('stencil', 'stencil', 'random', 'hostile')))
+    if kind == 'stencil':
+        first = draw(st.integers(-m, 0))
+        return [float(first + i) for i in range(m)]
+    if kind == 'random':
+        return draw(st.lists(st.floats(-3.0, 3.0), min_size=m, max_size=m))
+    return draw(corrupted(st.lists(st.floats(-3.0, 3.0), min_size=m, max_size=m)))
+
+
+@st.composite
+def node_values(draw: st.DrawFn, m: int) -> list[float]:
+    """9 (J, v) values per node: one body's fields drifting slowly, sometimes hostile."""
+    base = draw(body_fields())
+    drift = draw(st.lists(st.floats(-1e-3, 1e-3), min_size=9, max_size=9))
+    values = [b * (1.0 + i * d) for i in range(m) for b, d in zip(base, drift)]
+    for _ in range(draw(st.sampled_from((0, 0, 0, 1, 2)))):
+        values[draw(st.integers(0, len(values) - 1))] = draw(hostile)
+    return values
+
+
+def padded(draw: st.DrawFn, v: list[float]) -> list[float]:
+    """v, sometimes with extra entries (that the rule must not read)."""
+    return v + draw(st.lists(any_float, max_size=3))
+
+
+@st.composite
+def lagrange_args(draw: st.DrawFn) -> tuple[Any, ...]:
+    m = draw(st.integers(0, rules.MAX_NODES))
+    n = draw(st.integers(0, rules.MAX_ROWS))
+    x = padded(draw, draw(nodes(m)))
+    s = padded(draw, draw(corrupted(st.lists(st.floats(-3.0, 3.0), min_size=n + 1,
+                                             max_size=n + 1)))[:n])
+    W = padded(draw, draw(st.lists(any_float, min_size=n * m, max_size=n * m)))
+    return tuple(x), m, tuple(s), n, W
+
+
+@st.composite
+def interpolate_args(draw: st.DrawFn) -> tuple[Any, ...]:
+    m = draw(st.integers(1, rules.MAX_NODES))
+    n = draw(st.integers(0, rules.MAX_ROWS))
+    x = draw(nodes(m))
+    s = draw(st.lists(st.floats(0.0, 1.0), min_size=n, max_size=n))
+    W = [0.0] * (n * m)
+    try:
+        rules.lagrange_weights(x, m, s, n, W)
+    except ZeroDivisionError:
+        pass
+    W = draw(corrupted(st.just(W + [1.0])))[:n * m]
+    values = padded(draw, draw(node_values(m)))
+    rows = padded(draw, draw(st.lists(any_float, min_size=9 * n, max_size=9 * n)))
+    return tuple(W), m, n, tuple(values), rows
+
+
+@st.composite
+def stage_args(draw: st.DrawFn) -> tuple[Any, ...]:
+    m = draw(st.integers(1, rules.MAX_NODES))
+    tableau = TABLEAUS[draw(st.sampled_from(sorted(TABLEAUS)))]
+    c = list(tableau.c) if draw(st.booleans()) else draw(corrupted(st.just(list(tableau.c))))
+    n = draw(st.integers(0, len(c)))
+    x = draw(nodes(m))
+    values = draw(node_values(m))
+    s_a = draw(scalar(st.floats(0.0, 1.0)))
+    s_b = draw(scalar(st.floats(0.0, 1.0)))
+    rows = padded(draw, draw(st.lists(any_float, min_size=9 * n, max_size=9 * n)))
+    return tuple(x), m, tuple(values), s_a, s_b, tuple(c), n, rows
+
+
+@st.composite
+def return_args(draw: st.DrawFn, root: bool) -> tuple[Any, ...]:
+    """return_g's or return_root's arguments: a step of a real stencil from a real state,
+    the loop record's start just ahead on the orbit (so that g crosses zero in the step),
+    or a real record (g of one sign, mostly)."""
+    tab = draw(st.integers(0, 1))
+    c = TABLEAUS[sorted(TABLEAUS)[tab]].c
+    n = len(c)
+    m = draw(st.integers(1, 6))
+    x = draw(nodes(m))
+    values = draw(node_values(m))
+    s_a = draw(scalar(st.floats(0.0, 1.0)))
+    span = draw(scalar(st.sampled_from((0.1, 0.05, 1.0))))
+    h = draw(scalar(st.floats(1e-4, 0.2)))
+    attitude = draw(corrupted(quaternion))
+    p = draw(momentum)
+    norm = math.sqrt(sum(v * v for v in p))
+    spatial = list(rules.quat_rotate(attitude, p)) if all(map(math.isfinite, attitude)) \
+        else [0.0, 0.0, norm]
+    record = draw(loop_record())
+    if draw(st.booleans()):
+        # Pi' = Pi x omega (omega = J Pi - v at the step's start): the start half a step on.
+        f = values[:9]
+        w = [a - b for a, b in zip(matvec(f[:6], p), f[6:9])]
+        rate = [p[1] * w[2] - p[2] * w[1], p[2] * w[0] - p[0] * w[2],
+                p[0] * w[1] - p[1] * w[0]]
+        record[rules.L_START_MOMENTUM:rules.L_START_MOMENTUM + 3] = [
+            a + 0.5 * h * r for a, r in zip(p, rate)]
+        record[rules.L_INVERSE_NORM] = 1.0 / norm
+        record[rules.L_LAST_G] = -0.5 * h * sum(r * r for r in rate)
+    p = draw(corrupted(st.just(p)))
+    norm = draw(st.one_of(st.just(norm), st.just(norm), hostile))
+    head = (tab, tuple(x), m, tuple(values), tuple(c), n, s_a, span)
+    tail = (tuple(attitude), tuple(p), tuple(spatial), norm, tuple(record))
+    if not root:
+        tau = draw(st.one_of(st.floats(0.0, 1.0).map(lambda t: t * h), hostile,
+                             st.sampled_from((-1e-3, 0.0))))
+        return (*head, tau, *tail)
+    xtol = draw(st.one_of(st.just(ROOT_XTOL), st.just(ROOT_XTOL), hostile))
+    rtol = draw(st.one_of(st.just(ROOT_RTOL), st.just(ROOT_RTOL), hostile))
+    maxiter = draw(st.one_of(st.just(ROOT_MAXITER), st.just(ROOT_MAXITER),
+                             st.sampled_from((0, -1, 1, 2, 5))))
+    return (*head, h, *tail, xtol, rtol, maxiter)
+
+
+@st.composite
+def frozen_stale_args(draw: st.DrawFn) -> tuple[Any, ...]:
+    f = draw(body_fields())
+    scale = draw(st.floats(-3.0, 1.0).map(lambda e: 10.0 ** e))
+    relative = draw(st.sampled_from((0.0, 1e-6, 1e-3, 3e-2)))
+    reference = [v * (1.0 + relative * d) for v, d in
+                 zip(f, draw(st.lists(st.floats(-1.0, 1.0), min_size=9, max_size=9)))]
+    p = draw(momentum)
+    invariant = rules.frozen_invariant(reference, p) + draw(st.floats(-1e-3, 1e-3))
+    norm = math.sqrt(sum(v * v for v in p))
+    return (tuple(draw(corrupted(st.just(reference)))), draw(scalar(st.just(scale))),
+            draw(scalar(st.just(invariant))), tuple(draw(corrupted(st.just(f)))),
+            tuple(draw(corrupted(st.just(p)))), draw(scalar(st.just(norm))))
+
+
+@st.composite
+def period_args(draw: st.DrawFn) -> tuple[Any, ...]:
+    """(moments ascending, |L|^2, E) of a rigid body (sometimes an axisymmetric one)."""
+    d = sorted(draw(st.lists(moment, min_size=3, max_size=3)))
+    if draw(st.integers(0, 4)) == 0:
+        d[draw(st.integers(0, 1)) + 1] = d[0]
+    p = draw(momentum)
+    norm2 = sum(v * v for v in p)
+    energy = 0.5 * sum(v * v / i for v, i in zip(p, d))
+    return (tuple(draw(corrupted(st.just(d)))), draw(scalar(st.just(norm2))),
+            draw(scalar(st.just(energy))))
+
+
+@st.composite
+def sample_args(draw: st.DrawFn, add: bool) -> tuple[Any, ...]:
+    """sample_period's or add_sample's arguments: a real record, a sample a little later."""
+    record = draw(loop_record())
+    f = draw(fields)
+    p = draw(vec3)
+    time = draw(scalar(st.floats(0.0, 1.0).map(lambda dt: record[rules.L_SAMPLE_TIME] + dt)))
+    energy = draw(scalar(st.just(0.5 * sum(a * b for a, b in zip(p, matvec(f[:6], p))))))
+    moments = tuple(draw(corrupted(st.lists(moment, min_size=3, max_size=3).map(sorted))))
+    internal_norm = draw(scalar(st.sampled_from((0.0, 1e-13, 0.04))))
+    internal_zero = draw(scalar(st.just(1e-12)))
+    if not add:
+        return record, time, tuple(p), energy, tuple(f), moments, internal_norm, internal_zero
+    separatrix_inverse = draw(scalar(st.just(1.0 / moments[1]) if moments[1] != 0.0
+                                     else st.just(0.5)))
+    period = draw(scalar(st.sampled_from((rules.NOT_DUE, 24.6, INF, 3.0))))
+    return (record, time, tuple(p), energy, tuple(f), moments, separatrix_inverse,
+            internal_norm, internal_zero, period)
+
+
+def vecs(*strategies: st.SearchStrategy[Any]) -> st.SearchStrategy[tuple[Any, ...]]:
+    """The arguments as a tuple, the vectors as tuples (a Vec: read only)."""
+    return st.tuples(*strategies).map(
+        lambda args: tuple(tuple(a) if isinstance(a, list) else a for a in args))
+
+
+#: rule -> (its arguments, examples).
+CASES: dict[str, tuple[st.SearchStrategy[tuple[Any, ...]], int]] = {
+    'symmetric_eigenvalues': (vecs(corrupted(inertia())), 300),
+    'quat_multiply': (vecs(corrupted(quaternion), corrupted(quaternion)), 150),
+    'quat_normalize': (vecs(corrupted(st.tuples(quaternion, st.floats(-200.0, 200.0)).map(
+        lambda t: [x * 10.0 ** t[1] for x in t[0]]))), 150),
+    'advance': (vecs(corrupted(quaternion), rotvec, vec3), 200),
+    'quat_rotate': (vecs(corrupted(quaternion), vec3), 150),
+    'quat_from_rotvec': (vecs(rotvec), 200),
+    'triangle_solid_angle': (vecs(corrupted(direction), corrupted(direction),
+                                  corrupted(direction)), 200),
+    'omega_energy': (vecs(fields, vec3), 150),
+    'complete_elliptic_k': (vecs(st.one_of(
+        st.floats(0.0, 1.0, exclude_max=True), st.floats(1.0, 17.0).map(lambda e: 1.0 - 10 ** -e),
+        st.floats(-1e6, 0.0), hostile)), 200),
+    'rigid_body_period': (period_args(), 250),
+    'frozen_invariant': (vecs(fields, vec3), 150),
+    'frozen_stale': (frozen_stale_args(), 200),
+    'step_accepted': (step_inputs(), 150),
+    'next_step': (st.tuples(step_inputs(), scalar(st.sampled_from((1.0 / 8.0, 1.0 / 5.0))),
+                            st.booleans()).map(lambda t: (*t[0], t[1], t[2])), 200),
+    'return_terms': (vecs(vec3, scalar(st.floats(0.1, 10.0)), fields, vec3), 150),
+    'step_return': (vecs(loop_record(), fields, vec3, scalar(st.sampled_from((0.1, 0.5)))), 200),
+    'add_step': (st.tuples(loop_record(), scalar(st.floats(-1.0, 1.0)),
+                           scalar(st.floats(-0.1, 0.1)), scalar(st.floats(0.0, 10.0)), fields,
+                           vec3, scalar(st.floats(0.0, 0.2))).map(
+        lambda t: (t[0], t[1], t[2], t[3], tuple(t[4]), tuple(t[5]), t[6])), 250),
+    'sample_period': (sample_args(add=False), 250),
+    'add_sample': (sample_args(add=True), 400),
+    '_diagonal': (st.tuples(st.one_of(st.integers(-3, 5), long_long)), 100),
+    'lagrange_weights': (lagrange_args(), 150),
+    'interpolate_rows': (interpolate_args(), 150),
+    'stage_rows': (stage_args(), 150),
+    'return_g': (return_args(root=False), 100),
+    'return_root': (return_args(root=True), 100),
+    'brent_begin': (st.tuples(st.lists(any_float, min_size=rules.B_N, max_size=rules.B_N),
+                              scalar(st.floats(-2.0, 0.0)), scalar(st.floats(0.0, 2.0)),
+                              scalar(st.floats(-1.0, 1.0)), scalar(st.floats(-1.0, 1.0)),
+                              scalar(st.just(1e-14)), scalar(st.just(8.9e-16)), small_int), 200),
+    'brent_next': (st.tuples(brent_record(), scalar(st.floats(-1.0, 1.0))), 200),
+    '_brent_advance': (st.tuples(brent_record()), 200),
+    '_brent_store': (st.tuples(brent_record(), *[scalar(st.floats(-2.0, 2.0))] * 8), 100),
+}
+
+
+def test_the_cases_cover_every_translated_rule():
+    assert set(CASES) == translated_rules()
+    assert set(rules.EXTERNAL) == {'rkmk_step'}
+
+
+@needs_compiled
+def test_the_extension_compiles_every_translated_rule(compiled):
+    names = {name[5:] for name in dir(compiled) if name.startswith('rule_')}
+    assert names == translated_rules()
+
+
+def test_only_add_sample_converts_floats_to_ints():
+    """The conservative cases of the C (int() / math.ceil of a float, int / int) occur in
+    add_sample's int() of the loop record's axes only (what ``conservative`` allows)."""
+    tree = ast.parse(RULES_FILE.read_text(encoding='utf-8'))
+    converting = set()
+    for function in tree.body:
+        if not isinstance(function, ast.FunctionDef):
+            continue
+        for node in ast.walk(function):
+            if isinstance(node, ast.Call) and (
+                    isinstance(node.func, ast.Name) and node.func.id == 'int' or
+                    isinstance(node.func, ast.Attribute) and node.func.attr in ('ceil', 'floor')):
+                converting.add(function.name)
+    assert converting == {'add_sample'}
+    # And the translation has no int / int division (sp_int_div) anywhere.
+    assert 'sp_int_div(' not in ctranslate.translate_module(rules)
+
+
+@needs_compiled
+@pytest.mark.parametrize('name', sorted(CASES))
+def test_compiled_rule_is_the_interpreted_one(compiled, name):
+    strategy, examples = CASES[name]
+    before = Counter({k: v for k, v in OUTCOMES.items() if k[0] == name})
+
+    @settings(derandomize=True, deadline=None, max_examples=examples, database=None,
+              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
+                                     HealthCheck.filter_too_much])
+    @given(strategy)
+    def run(args: tuple[Any, ...]) -> None:
+        check(compiled, name, args)
+
+    run()
+    seen = Counter({k: v for k, v in OUTCOMES.items() if k[0] == name})
+    seen.subtract(before)
+    # The strategies reach the ordinary cases, not only failures.
+    assert seen[name, 'same'] + seen[name, 'nan-sign'] >= examples // 4, dict(seen)
+
+
+@needs_compiled
+@pytest.mark.xfail(strict=False, reason='known: CPython math.atan2 returns its own NaN (+nan) '
+                   'for a NaN argument, glibc atan2 (the C) returns the argument NaN: here the '
+                   'x86 default NaN of 0 * inf, -nan')
+def test_atan2_of_a_nan_is_pythons_nan(compiled):
+    a = (0.19611613513818404, 0.0, 0.9805806756909201)
+    c = (-INF, 0.0, 0.9805806756909201)   # triple: 0 * (-inf) -> -nan; denominator -inf
+    expected = rules.triangle_solid_angle(a, a, c)
+    got = compiled.rule_triangle_solid_angle(a, a, c)
+    assert math.isnan(expected) and math.isnan(got)
+    assert struct.pack('<d', got) == struct.pack('<d', expected)   # +nan: C gives -nan
+
+
+# ------------------------------------------------------------------ fixed hostile cases
+@needs_compiled
+def test_hostile_values_everywhere(compiled):
+    """Each rule with every argument float (and every vector entry) one hostile value."""
+    for name in sorted(CASES):
+        args = _ordinary_example(name)
+        assert check(compiled, name, args) == 'same', name
+        for value in HOSTILE:
+            check(compiled, name, _replace_floats(args, value))
+
+
+def _ordinary_example(name: str) -> tuple[Any, ...]:
+    record = REAL_RECORDS[2]
+    f = (1.0, 0.0, 0.0, 0.5, 0.0, 0.4, 0.0, 0.0, 0.0156)
+    p = (0.2, 0.1, 1.0)
+    q = (0.0, 0.0, 0.6, 0.8)
+    c = TABLEAUS['dopri5'].c
+    x = (-2.0, -1.0, 0.0, 1.0)
+    values = f * 4
+    examples: dict[str, tuple[Any, ...]] = {
+        'symmetric_eigenvalues': ((1.0, 0.1, 0.0, 2.0, 0.2, 2.5),),
+        'quat_multiply': (q, (0.6, 0.0, 0.0, 0.8)), 'quat_normalize': (q,),
+        'advance': (q, (1e-3, 2e-3, 0.0), p), 'quat_rotate': (q, p),
+        'quat_from_rotvec': ((0.1, 0.2, 0.3),),
+        'triangle_solid_angle': ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
+        'omega_energy': (f, p), 'complete_elliptic_k': (0.5,),
+        'rigid_body_period': ((1.0, 2.0, 2.5), 1.05, 0.23), 'frozen_invariant': (f, p),
+        'frozen_stale': (f, 0.05, -0.12, f, p, 1.02), 'step_accepted': (0.01, 1e-13, 1e-12),
+        'next_step': (0.01, 1e-13, 1e-12, 0.125, True),
+        'return_terms': (p, 0.98, f, p), 'step_return': (record, f, p, 0.5),
+        'add_step': (record, 0.01, 0.001, 0.22, f, p, 0.01),
+        'sample_period': (record, 31.0, p, 0.22, f, (1.0, 2.0, 2.5), 0.04, 1e-12),
+        'add_sample': (record, 31.0, p, 0.22, f, (1.0, 2.0, 2.5), 0.5, 0.0, 1e-12, 24.6),
+        '_diagonal': (1,),
+        'lagrange_weights': (x, 4, (0.2, 0.5), 2, [0.0] * 8),
+        'interpolate_rows': ((0.1, 0.2, 0.3, 0.4), 4, 1, values, [0.0] * 9),
+        'stage_rows': (x, 4, values, 0.2, 0.6, c, 7, [0.0] * 63),
+        'return_g': (1, x, 4, values, c, 7, 0.2, 0.1, 0.02, q, p, p, 1.02, record),
+        'return_root': (1, x, 4, values, c, 7, 0.2, 0.1, 0.05, q, p, p, 1.02, record,
+                        ROOT_XTOL, ROOT_RTOL, 20),
+        'brent_begin': ([0.0] * rules.B_N, 0.0, 1.0, -0.5, 0.5, 1e-14, 8.9e-16, 200),
+        'brent_next': (BRENT_RECORDS[1], 0.1), '_brent_advance': (BRENT_RECORDS[2],),
+        '_brent_store': (BRENT_RECORDS[1], *[0.5] * 8),
+    }
+    return examples[name]
+
+
+def _replace_floats(args: tuple[Any, ...], value: float) -> tuple[Any, ...]:
+    """Every float of ``args`` (vector entries too) ``value``, the loop record's axes
+    kept (so that the record's contract holds)."""
+    out: list[Any] = []
+    for a in args:
+        if type(a) is float:
+            out.append(value)
+        elif isinstance(a, (list, tuple)):
+            v = [value] * len(a)
+            if len(a) == rules.L_N:
+                v[rules.L_AXES:rules.L_AXES + 3] = a[rules.L_AXES:rules.L_AXES + 3]
+            out.append(v if isinstance(a, list) else tuple(v))
+        else:
+            out.append(a)
+    return tuple(out)
+
+
+# ------------------------------------------------------------------ the translator refuses
+_HEADER = 'from __future__ import annotations\n\nimport math\n\nVec = list\nOut = list\n\n\n'
+#: (what, a good function, the same with one line outside the subset, marked '# bad').
+REFUSED = [
+    ('a list comprehension', 'def f(v: Vec) -> float:\n    w = 1.0\n    return w\n',
+     'def f(v: Vec) -> float:\n    w = [x for x in range(3)]  # bad\n    return 1.0\n'),
+    ('a string', 'def f(x: float) -> float:\n    y = 2.0\n    return x\n',
+     "def f(x: float) -> float:\n    y = 'two'  # bad\n    return x\n"),
+    ('an unannotated parameter', 'def f(x: float) -> float:\n    return x\n',
+     'def f(x) -> float:  # bad\n    return x\n'),
+    ('a float assigned to an int variable',
+     'def f(n: int) -> int:\n    k = n\n    k = 3\n    return k\n',
+     'def f(n: int) -> int:\n    k = n\n    k = 3.5  # bad\n    return k\n'),
+    ('a write to a Vec', 'def f(v: Out) -> None:\n    v[0] = 1.0\n',
+     'def f(v: Vec) -> None:\n    v[0] = 1.0  # bad\n'),
+    ('a call of an unknown function', 'def f(x: float) -> float:\n    return math.sqrt(x)\n',
+     'def f(x: float) -> float:\n    return frobnicate(x)  # bad\n'),
+    ('a math function outside the subset',
+     'def f(x: float) -> float:\n    return math.sqrt(x)\n',
+     'def f(x: float) -> float:\n    return math.exp(x)  # bad\n'),
+    ('a negative constant index', 'def f(v: Vec) -> float:\n    return v[2]\n',
+     'def f(v: Vec) -> float:\n    return v[-1]  # bad\n'),
+    ('** on ints', 'def f(n: int) -> float:\n    return float(n) ** 2.0\n',
+     'def f(n: int) -> int:\n    return n ** 2  # bad\n'),
+]
+
+
+def _module(tmp_path: Path, name: str, source: str) -> Any:
+    path = tmp_path / f'{name}.py'
+    path.write_text(_HEADER + source, encoding='utf-8')
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        del sys.modules[name]
+    return module
+
+
+@pytest.mark.parametrize('what, good, bad', REFUSED, ids=[case[0] for case in REFUSED])
+def test_the_translator_refuses_what_is_outside_the_subset(tmp_path, what, good, bad):
+    tag = f'subset_case_{REFUSED.index((what, good, bad))}'
+    # The same function without the bad line translates.
+    assert ' sr_f(' in ctranslate.translate_module(_module(tmp_path, f'{tag}_good', good))
+    module = _module(tmp_path, f'{tag}_bad', bad)
+    line = next(i for i, text in enumerate((_HEADER + bad).splitlines(), 1) if '# bad' in text)
+    with pytest.raises(ctranslate.TranslationError) as raised:
+        ctranslate.translate_module(module)
+    assert str(raised.value).startswith(f'line {line}:'), (what, str(raised.value))
+
+
+# ------------------------------------------------------------------ rules.py's imports
+def test_rules_imports_nothing_of_satphase_but_its_constants():
+    tree = ast.parse(RULES_FILE.read_text(encoding='utf-8'))
+    imported = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            imported |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0
+            imported.add(node.module or '')
+    ours = {name for name in imported if name.split('.')[0] == 'satphase'}
+    assert ours == {'satphase.core.constants'}
+    assert imported - ours <= {'__future__', 'math', 'collections.abc', 'typing'}
