@@ -8,7 +8,8 @@ raises, the C must fail; where Python succeeds, the C must give the same result 
 written records, bit for bit (floats compared by their bytes, so -0.0 counts), or fail in
 one of the documented conservative cases (``int()`` of a float beyond +-9.2e18: ``sp_int``).
 The one freedom: a NaN's sign (which of two NaNs an operation returns is the compiler's
-operand order; CPython's math.atan2 returns its own +nan), counted as 'nan-sign'.
+operand order), counted as 'nan-sign'; the rules never branch on it (brentq rejects NaNs
+before its sign tests) and the estimator rejects non-finite telemetry.
 
 Also: the translator refuses source outside the kernel subset (naming the line), and
 rules.py imports nothing of satphase but its constants.
@@ -606,10 +607,10 @@ def test_compiled_rule_is_the_interpreted_one(compiled, name):
 
 
 @needs_compiled
-@pytest.mark.xfail(strict=False, reason='known: CPython math.atan2 returns its own NaN (+nan) '
-                   'for a NaN argument, glibc atan2 (the C) returns the argument NaN: here the '
-                   'x86 default NaN of 0 * inf, -nan')
 def test_atan2_of_a_nan_is_pythons_nan(compiled):
+    """CPython's math.atan2 returns its own NaN (+nan) for a NaN argument, glibc's atan2
+    the argument's (here the x86 default NaN of 0 * inf, -nan): the C's sp_atan2 is
+    CPython's m_atan2."""
     a = (0.19611613513818404, 0.0, 0.9805806756909201)
     c = (-INF, 0.0, 0.9805806756909201)   # triple: 0 * (-inf) -> -nan; denominator -inf
     expected = rules.triangle_solid_angle(a, a, c)

@@ -1,11 +1,12 @@
 /* The compiled estimator: the common case of AttitudeEstimator.feed() in C.
  *
- * Hand-written, included by the generated satphase/core/_rkmk.c (after the generated
- * core_<tableau> steps and the FP_* constants, which come from the Python modules).
- * Every function below repeats, operation by operation and in the same order, the Python
- * reference it names (satphase/core/estimator.py, loops.py, rigid_body.py, inertia.py,
- * rotation.py, interpolation.py, integrator.py's AdaptiveStepper); built with
- * -ffp-contract=off and without fast-math, so the results are bit-identical.
+ * Hand-written: the binding only. It holds the compiled estimator's state (the ring of
+ * samples, the node sets, the work copy a sample runs on) and its Python type; every rule
+ * it applies is a translation of satphase/core/rules.py (the sr_* functions, generated into
+ * satphase/core/_rkmk.c before this file is included, with the FP_* constants and the L_*,
+ * S_* and INTERVAL_* indices of the rules): the sample's checks and fields, the interval's
+ * integration (sr_interval_steps), the loop record's sums. Built with -ffp-contract=off and
+ * without fast-math, so the results are bit-identical to the interpreted rules.
  *
  * Anything rare is "not handled": the sample is abandoned BEFORE the authoritative state
  * changes (the work is done on a copy, committed only on success) and Python redoes it by
@@ -13,8 +14,9 @@
  * (the initial state, the first interval's vetting), an interval whose stencil is not
  * known to be well conditioned (Python decides, FP_NODES), a loop closing in a warm-up
  * trial, max_substeps, a gyrostat sample whose frozen orbit is stale (its re-evaluation,
- * satphase/core/gyrostat.py, is Python only), anything where Python would raise. Loop
- * returns and open arcs are found here and their events made by Python (the closer).
+ * satphase/core/gyrostat.py, is Python only), a translated rule that failed (where Python
+ * raises). Loop returns and open arcs are found here and their events made by Python (the
+ * closer).
  */
 
 #include <stddef.h>

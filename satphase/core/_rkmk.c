@@ -1130,6 +1130,22 @@ static const double FP_C_dopri5[7] = {0.0, 0.2, 0.3, 0.8, 0.8888888888888888, 1.
 /* math.acos: a domain error where CPython's math_1 raises. */
 static inline double sp_acos(double x, int *fail) { return sp_checked(x, acos(x), fail); }
 
+/* math.atan2 as CPython's m_atan2: its own NaN (not an argument's), its infinities. */
+static double sp_atan2(double y, double x)
+{
+    if (isnan(x) || isnan(y))
+        return NAN;
+    if (isinf(y)) {
+        if (isinf(x))
+            return copysign(copysign(1.0, x) == 1.0 ? 0.25 * 3.141592653589793
+                                                    : 0.75 * 3.141592653589793, y);
+        return copysign(0.5 * 3.141592653589793, y);
+    }
+    if (isinf(x) || y == 0.0)
+        return copysign(copysign(1.0, x) == 1.0 ? 0.0 : 3.141592653589793, y);
+    return atan2(y, x);
+}
+
 /* Python's min(a, b) / max(a, b): the first unless the second is strictly less / more. */
 static inline double sp_min(double a, double b) { return b < a ? b : a; }
 static inline double sp_max(double a, double b) { return b > a ? b : a; }
@@ -1868,7 +1884,7 @@ static double sr_triangle_solid_angle(const double *a, const double *b, const do
     double denominator = 0;
     triple = (((a[0LL] * ((b[1LL] * c[2LL]) - (b[2LL] * c[1LL]))) + (a[1LL] * ((b[2LL] * c[0LL]) - (b[0LL] * c[2LL])))) + (a[2LL] * ((b[0LL] * c[1LL]) - (b[1LL] * c[0LL]))));
     denominator = (((((((((1.0 + (a[0LL] * b[0LL])) + (a[1LL] * b[1LL])) + (a[2LL] * b[2LL])) + (b[0LL] * c[0LL])) + (b[1LL] * c[1LL])) + (b[2LL] * c[2LL])) + (c[0LL] * a[0LL])) + (c[1LL] * a[1LL])) + (c[2LL] * a[2LL]));
-    return (2.0 * atan2(triple, denominator));
+    return (2.0 * sp_atan2(triple, denominator));
 }
 
 /* omega_energy (satphase/core/rules.py, line 348) */
@@ -4492,7 +4508,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("0f0459c323c90131b7294970174700ee48138a152e05d3759afc4021ceede3de");
+    value = PyUnicode_FromString("69205fd0c498b896b6e5fa1fcc1890a25c2085e1d83964099f2b082de5646cf0");
     if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

@@ -50,7 +50,7 @@ _COMPARE = {ast.Lt: '<', ast.LtE: '<=', ast.Gt: '>', ast.GtE: '>=', ast.Eq: '=='
 #: math.<name> -> (C expression with {0}, {1}, result type, checked like CPython's math_1).
 _MATH = {'sqrt': ('sp_sqrt({0}, fail)', 'float'), 'sin': ('sp_sin({0}, fail)', 'float'),
          'cos': ('sp_cos({0}, fail)', 'float'), 'acos': ('sp_acos({0}, fail)', 'float'),
-         'atan2': ('atan2({0}, {1})', 'float'), 'fabs': ('fabs({0})', 'float'),
+         'atan2': ('sp_atan2({0}, {1})', 'float'), 'fabs': ('fabs({0})', 'float'),
          'isnan': ('(isnan({0}) != 0)', 'bool'), 'isinf': ('(isinf({0}) != 0)', 'bool'),
          'isfinite': ('(isfinite({0}) != 0)', 'bool'), 'ceil': ('sp_ceil({0}, fail)', 'int'),
          'copysign': ('copysign({0}, {1})', 'float')}
@@ -62,6 +62,22 @@ _FALLIBLE = re.compile(r'\b(sp_(div|sqrt|sin|cos|acos|pow|int|int_div|imod|ceil)
 RULES_PRELUDE = r'''
 /* math.acos: a domain error where CPython's math_1 raises. */
 static inline double sp_acos(double x, int *fail) { return sp_checked(x, acos(x), fail); }
+
+/* math.atan2 as CPython's m_atan2: its own NaN (not an argument's), its infinities. */
+static double sp_atan2(double y, double x)
+{
+    if (isnan(x) || isnan(y))
+        return NAN;
+    if (isinf(y)) {
+        if (isinf(x))
+            return copysign(copysign(1.0, x) == 1.0 ? 0.25 * 3.141592653589793
+                                                    : 0.75 * 3.141592653589793, y);
+        return copysign(0.5 * 3.141592653589793, y);
+    }
+    if (isinf(x) || y == 0.0)
+        return copysign(copysign(1.0, x) == 1.0 ? 0.0 : 3.141592653589793, y);
+    return atan2(y, x);
+}
 
 /* Python's min(a, b) / max(a, b): the first unless the second is strictly less / more. */
 static inline double sp_min(double a, double b) { return b < a ? b : a; }
