@@ -2312,24 +2312,76 @@ static void sr_lagrange_weights(const double *x, long long m, const double *s, l
 static void sr_interpolate_rows(const double *W, long long m, long long n, const double *values, double *rows, int *fail)
 {
     long long i = 0;
-    long long k = 0;
-    double acc = 0;
+    double w = 0;
+    double r0 = 0;
+    double r1 = 0;
+    double r2 = 0;
+    double r3 = 0;
+    double r4 = 0;
+    double r5 = 0;
+    double r6 = 0;
+    double r7 = 0;
+    double r8 = 0;
     long long j = 0;
+    long long b = 0;
     { long long te_1 = n;
     for (i = 0LL; i < te_1; i++) {
-        { long long te_2 = 9LL;
-        for (k = 0LL; k < te_2; k++) {
-            acc = (W[(i * m)] * values[k]);
-            { long long te_3 = m;
-            for (j = 1LL; j < te_3; j++) {
-                acc = (acc + (W[((i * m) + j)] * values[((9LL * j) + k)]));
-            } }
-            rows[((9LL * i) + k)] = acc;
+        w = W[(i * m)];
+        double tv_2 = (w * values[0LL]);
+        double tv_3 = (w * values[1LL]);
+        double tv_4 = (w * values[2LL]);
+        r0 = tv_2;
+        r1 = tv_3;
+        r2 = tv_4;
+        double tv_5 = (w * values[3LL]);
+        double tv_6 = (w * values[4LL]);
+        double tv_7 = (w * values[5LL]);
+        r3 = tv_5;
+        r4 = tv_6;
+        r5 = tv_7;
+        double tv_8 = (w * values[6LL]);
+        double tv_9 = (w * values[7LL]);
+        double tv_10 = (w * values[8LL]);
+        r6 = tv_8;
+        r7 = tv_9;
+        r8 = tv_10;
+        { long long te_11 = m;
+        for (j = 1LL; j < te_11; j++) {
+            w = W[((i * m) + j)];
+            b = (9LL * j);
+            double tv_12 = (r0 + (w * values[b]));
+            double tv_13 = (r1 + (w * values[(b + 1LL)]));
+            double tv_14 = (r2 + (w * values[(b + 2LL)]));
+            r0 = tv_12;
+            r1 = tv_13;
+            r2 = tv_14;
+            double tv_15 = (r3 + (w * values[(b + 3LL)]));
+            double tv_16 = (r4 + (w * values[(b + 4LL)]));
+            double tv_17 = (r5 + (w * values[(b + 5LL)]));
+            r3 = tv_15;
+            r4 = tv_16;
+            r5 = tv_17;
+            double tv_18 = (r6 + (w * values[(b + 6LL)]));
+            double tv_19 = (r7 + (w * values[(b + 7LL)]));
+            double tv_20 = (r8 + (w * values[(b + 8LL)]));
+            r6 = tv_18;
+            r7 = tv_19;
+            r8 = tv_20;
         } }
+        b = (9LL * i);
+        rows[b] = r0;
+        rows[(b + 1LL)] = r1;
+        rows[(b + 2LL)] = r2;
+        rows[(b + 3LL)] = r3;
+        rows[(b + 4LL)] = r4;
+        rows[(b + 5LL)] = r5;
+        rows[(b + 6LL)] = r6;
+        rows[(b + 7LL)] = r7;
+        rows[(b + 8LL)] = r8;
     } }
 }
 
-/* stage_rows (satphase/core/rules.py, line 634) */
+/* stage_rows (satphase/core/rules.py, line 650) */
 static void sr_stage_rows(const double *x, long long m, const double *values, double s_a, double s_b, const double *c, long long n, double *rows, int *fail)
 {
     long long i = 0;
@@ -2345,7 +2397,7 @@ static void sr_stage_rows(const double *x, long long m, const double *values, do
     if (*fail) return;
 }
 
-/* return_g (satphase/core/rules.py, line 659) */
+/* return_g (satphase/core/rules.py, line 675) */
 static double sr_return_g(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double tau, const double *attitude, const double *p, const double *spatial, double norm, const double *L, int *fail)
 {
     double ax = 0;
@@ -2383,7 +2435,7 @@ static double sr_return_g(long long tab, const double *x, long long m, const dou
     return g;
 }
 
-/* return_root (satphase/core/rules.py, line 677) */
+/* return_root (satphase/core/rules.py, line 693) */
 static sp_t2 sr_return_root(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double h, const double *attitude, const double *p, const double *spatial, double norm, const double *L, double xtol, double rtol, long long maxiter, int *fail)
 {
     double fa = 0;
@@ -2405,7 +2457,7 @@ static sp_t2 sr_return_root(long long tab, const double *x, long long m, const d
     return tr_1;
 }
 
-/* brent_begin (satphase/core/rules.py, line 693) */
+/* brent_begin (satphase/core/rules.py, line 709) */
 static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb, double xtol, double rtol, long long maxiter, int *fail)
 {
     B[0LL] = xa;
@@ -2443,7 +2495,7 @@ static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb,
     return sr__brent_advance(B, fail);
 }
 
-/* brent_next (satphase/core/rules.py, line 728) */
+/* brent_next (satphase/core/rules.py, line 744) */
 static int sr_brent_next(double *B, double f, int *fail)
 {
     if ((isnan(f) != 0)) {
@@ -2459,7 +2511,7 @@ static int sr_brent_next(double *B, double f, int *fail)
     return sr__brent_advance(B, fail);
 }
 
-/* _brent_advance (satphase/core/rules.py, line 741) */
+/* _brent_advance (satphase/core/rules.py, line 757) */
 static int sr__brent_advance(double *B, int *fail)
 {
     double xpre = 0;
@@ -2552,7 +2604,7 @@ static int sr__brent_advance(double *B, int *fail)
     return 0;
 }
 
-/* _brent_store (satphase/core/rules.py, line 792) */
+/* _brent_store (satphase/core/rules.py, line 808) */
 static void sr__brent_store(double *B, double xpre, double xcur, double xblk, double fpre, double fcur, double fblk, double spre, double scur, int *fail)
 {
     B[0LL] = xpre;
@@ -2565,7 +2617,7 @@ static void sr__brent_store(double *B, double xpre, double xcur, double xblk, do
     B[7LL] = scur;
 }
 
-/* interval_speed (satphase/core/rules.py, line 806) */
+/* interval_speed (satphase/core/rules.py, line 822) */
 static double sr_interval_speed(const double *f, const double *p, int *fail)
 {
     double wx = 0;
@@ -2581,25 +2633,25 @@ static double sr_interval_speed(const double *f, const double *p, int *fail)
     return (sp_sqrt((((wx * wx) + (wy * wy)) + (wz * wz)), fail) + 1e-300);
 }
 
-/* auto_tableau (satphase/core/rules.py, line 812) */
+/* auto_tableau (satphase/core/rules.py, line 828) */
 static long long sr_auto_tableau(double span, double speed, int *fail)
 {
     return (((span * speed) < 0.02) ? 1LL : 0LL);
 }
 
-/* first_step (satphase/core/rules.py, line 819) */
+/* first_step (satphase/core/rules.py, line 835) */
 static double sr_first_step(double span, double speed, int *fail)
 {
     return sp_min(span, sp_div(0.1, speed, fail));
 }
 
-/* open_arc_due (satphase/core/rules.py, line 825) */
+/* open_arc_due (satphase/core/rules.py, line 841) */
 static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail)
 {
     return (L[20LL] >= open_arc_periods);
 }
 
-/* interval_steps (satphase/core/rules.py, line 831) */
+/* interval_steps (satphase/core/rules.py, line 847) */
 static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int report, int *fail)
 {
     double s = 0;
@@ -2713,7 +2765,7 @@ static long long sr_interval_steps(double *st, double *L, int has_loop, const do
     return 0LL;
 }
 
-/* _commit (satphase/core/rules.py, line 905) */
+/* _commit (satphase/core/rules.py, line 921) */
 static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail)
 {
     long long k = 0;
@@ -4501,7 +4553,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("aef108e2e94428d1ae0fb37bcd9820b9d92e2f9909d412d16ee114ec3f811c65");
+    value = PyUnicode_FromString("242342797a6c1b80dc2895937ee6a4100d339696551d18e6877c1488a2b15ccb");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

@@ -624,11 +624,27 @@ def interpolate_rows(W: Vec, m: int, n: int, values: Vec, rows: Out) -> None:
     """rows[9 i + k] = sum_j W[i m + j] values[9 j + k], summed left to right over the
     ``m`` nodes (their (J, v) rows of 9 in ``values``), for the ``n`` points of ``W``."""
     for i in range(n):
-        for k in range(9):
-            acc = W[i * m] * values[k]
-            for j in range(1, m):
-                acc = acc + W[i * m + j] * values[9 * j + k]
-            rows[9 * i + k] = acc
+        # Nine sums side by side (the compiled form keeps them in registers).
+        w = W[i * m]
+        r0, r1, r2 = w * values[0], w * values[1], w * values[2]
+        r3, r4, r5 = w * values[3], w * values[4], w * values[5]
+        r6, r7, r8 = w * values[6], w * values[7], w * values[8]
+        for j in range(1, m):
+            w = W[i * m + j]
+            b = 9 * j
+            r0, r1, r2 = r0 + w * values[b], r1 + w * values[b + 1], r2 + w * values[b + 2]
+            r3, r4, r5 = r3 + w * values[b + 3], r4 + w * values[b + 4], r5 + w * values[b + 5]
+            r6, r7, r8 = r6 + w * values[b + 6], r7 + w * values[b + 7], r8 + w * values[b + 8]
+        b = 9 * i
+        rows[b] = r0
+        rows[b + 1] = r1
+        rows[b + 2] = r2
+        rows[b + 3] = r3
+        rows[b + 4] = r4
+        rows[b + 5] = r5
+        rows[b + 6] = r6
+        rows[b + 7] = r7
+        rows[b + 8] = r8
 
 
 def stage_rows(x: Vec, m: int, values: Vec, s_a: float, s_b: float, c: Vec, n: int,
