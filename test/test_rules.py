@@ -2,11 +2,13 @@
 
 Every translated function of :mod:`satphase.core.rules` runs interpreted and compiled (the
 extension's ``rule_<name>``, strict: a failing translation raises ArithmeticError) on many
-inputs, ordinary (physical inertia, unit quaternions, momenta about 1, loop records of real
-runs) and hostile (zeros of both signs, subnormals, +-1e300, infinities, NaNs): where Python
-raises, the C must fail; where Python succeeds, the C must give the same result and the same
-written records, bit for bit (floats compared by their bytes, so -0.0 counts), or fail in
-one of the documented conservative cases (``int()`` of a float beyond +-9.2e18: ``sp_int``).
+inputs, ordinary (physical inertia, unit quaternions, momenta about 1, loop records and the
+calls of interval_steps and its helpers captured from real runs, perturbed) and hostile
+(zeros of both signs, subnormals, +-1e300, infinities, NaNs): where Python raises, the C
+must fail; where Python succeeds, the C must give the same result and the same written
+records, bit for bit (floats compared by their bytes, so -0.0 counts), or fail in
+one of the documented conservative cases (``int()`` of a float beyond +-9.2e18: ``sp_int``;
+``math.ceil`` of one whose ceiling is: ``sp_ceil``, interval_steps' substeps left).
 The one freedom: a NaN's sign (which of two NaNs an operation returns is the compiler's
 operand order), counted as 'nan-sign'; the rules never branch on it (brentq rejects NaNs
 before its sign tests) and the estimator rejects non-finite telemetry.
@@ -18,6 +20,7 @@ rules.py imports nothing of satphase but its constants.
 from __future__ import annotations
 
 import ast
+import copy
 import importlib.util
 import inspect
 import math
@@ -35,7 +38,7 @@ from hypothesis import strategies as st
 
 from satphase.core import ctranslate, kernel, rules
 from satphase.core.config import EstimatorConfig
-from satphase.core.constants import ROOT_MAXITER, ROOT_RTOL, ROOT_XTOL
+from satphase.core.constants import AUTO_DOPRI5_TURN, ROOT_MAXITER, ROOT_RTOL, ROOT_XTOL
 from satphase.core.estimator import AttitudeEstimator
 from satphase.core.integrator import TABLEAUS
 from satphase.core.scenarios import make_scenario
@@ -116,10 +119,40 @@ def no_reference(name: str) -> Iterator[None]:
         setattr(rules, name, original)
 
 
+class _CeilRecorder:
+    """rules.py's ``math`` for a re-run: math, its ceil recording each argument."""
+
+    def __init__(self) -> None:
+        self.arguments: list[float] = []
+
+    def ceil(self, x: float) -> int:
+        self.arguments.append(x)
+        return math.ceil(x)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(math, name)
+
+
+def ceil_arguments(name: str, args: Sequence[Any]) -> list[float]:
+    """The arguments of every math.ceil of the interpreted ``name`` on ``args`` (re-run)."""
+    recorder = _CeilRecorder()
+    setattr(rules, 'math', recorder)
+    try:
+        getattr(rules, name)(*copy_args(args))
+    finally:
+        setattr(rules, 'math', math)
+    return recorder.arguments
+
+
 def conservative(name: str, args: Sequence[Any]) -> bool:
-    """Whether the C may fail where Python succeeds, by the documented conservative cases:
-    int() of a float beyond +-9.2e18 (only add_sample converts floats to ints: the loop
-    record's axes, test_only_add_sample_converts_floats_to_ints)."""
+    """Whether the C may fail where Python succeeds, by the documented conservative cases
+    (test_only_add_sample_and_interval_steps_convert_floats_to_ints): int() of a float
+    beyond +-9.2e18 (sp_int), in add_sample's int() of the loop record's axes; math.ceil of
+    a float whose ceiling is beyond +-9.2e18 (sp_ceil), in interval_steps' count of the
+    substeps left (remaining * span / step_guess: a tiny step_guess, a huge span)."""
+    if name == 'interval_steps':
+        return any(not -INT_LIMIT < math.ceil(x) < INT_LIMIT
+                   for x in ceil_arguments(name, args))
     if name != 'add_sample':
         return False
     record = args[0]
@@ -328,6 +361,60 @@ def brent_record(draw: st.DrawFn) -> list[float]:
     return record
 
 
+# ------------------------------------------------------------------ calls of real runs
+#: The rules whose arguments are captured from real runs (interpreted: kernel 'python').
+CAPTURED = ('interval_steps', '_commit', 'interval_speed', 'auto_tableau', 'first_step',
+            'open_arc_due', 'sample_problem', 'sample_fields')
+
+
+def _captured_calls() -> tuple[dict[str, list[tuple[Any, ...]]], list[tuple[Any, ...]]]:
+    """(rule -> arguments, returning): the arguments (deep-copied before the call: it
+    writes its records) of the CAPTURED rules as real runs call them (a few scenarios, the
+    tableaus dop853, dopri5 and 'auto'); of interval_steps' those that return (the loop's
+    return located: INTERVAL_RETURNED) and the calls after them (which resume inside)."""
+    calls: dict[str, list[tuple[Any, ...]]] = {name: [] for name in CAPTURED}
+    originals = {name: getattr(rules, name) for name in CAPTURED}
+    answers: list[int] = []   # interval_steps'
+
+    def spy(name: str) -> Any:
+        def call(*args: Any) -> Any:
+            calls[name].append(copy.deepcopy(args))
+            answer = originals[name](*args)
+            if name == 'interval_steps':
+                answers.append(answer)
+            return answer
+        return call
+
+    for name in CAPTURED:
+        setattr(rules, name, spy(name))
+    try:
+        for scenario_name, integrator, count in (
+                ('rigid', 'auto', 601), ('rotor', 'dopri5', 120),
+                ('separatrix_crossing', 'dop853', 120), ('moving_mass', 'auto', 60)):
+            scenario = make_scenario(scenario_name)
+            parameters = dict(scenario.estimator_parameters(), kernel='python',
+                              integrator=integrator)
+            estimator = AttitudeEstimator(EstimatorConfig.from_parameters(parameters))
+            for sample in scenario.sample(60.0, 10.0)[:count]:
+                estimator.feed(sample)
+    finally:
+        for name, original in originals.items():
+            setattr(rules, name, original)
+    # Of the intervals: every return and the call after it (which resumes inside the
+    # interval), a spread of the rest (a few with s = 1: nothing left to do).
+    intervals = calls['interval_steps']
+    returns = {k for k, answer in enumerate(answers) if answer == rules.INTERVAL_RETURNED}
+    calls['interval_steps'] = [a for k, a in enumerate(intervals)
+                               if k in returns or k - 1 in returns or k % 23 == 0]
+    returning = [a for k, a in enumerate(intervals) if k in returns or k - 1 in returns]
+    for name in CAPTURED:   # (spread over the runs)
+        if len(calls[name]) > 400:
+            calls[name] = calls[name][::len(calls[name]) // 200]
+    return calls, returning
+
+
+CAPTURED_CALLS, RETURNING = _captured_calls()
+
 # ------------------------------------------------------------------ the rules' inputs
 long_long = st.integers(-2 ** 63, 2 ** 63 - 1)
 small_int = st.one_of(st.integers(-3, 300), st.sampled_from((0, -1, 2 ** 62, -2 ** 63)))
@@ -506,6 +593,150 @@ def sample_args(draw: st.DrawFn, add: bool) -> tuple[Any, ...]:
             internal_norm, internal_zero, period)
 
 
+# ------------------------------------------------------------------ a sample, an interval
+@st.composite
+def sample_inputs(draw: st.DrawFn) -> tuple[list[float], list[float]]:
+    """(inertia, internal momentum) of a sample: real, physical, or one of each rejection
+    (non-finite, out of range, not positive definite, below the minimum, no triangle)."""
+    kind = draw(st.sampled_from(('real', 'real', 'physical', 'physical', 'range',
+                                 'indefinite', 'tiny', 'triangle')))
+    if kind == 'real':
+        entries, lo, _ = draw(st.sampled_from(CAPTURED_CALLS['sample_problem']))
+        entries = [v * (1.0 + d) for v, d in zip(entries, draw(st.lists(
+            st.floats(-1e-3, 1e-3), min_size=6, max_size=6)))]
+        lo = list(lo)
+    else:
+        entries = draw(inertia())
+        lo = draw(st.one_of(st.just([0.0, 0.0, 0.0]),
+                            st.lists(st.floats(-0.1, 0.1), min_size=3, max_size=3)))
+    if kind == 'range':
+        entries[draw(st.integers(0, 5))] = draw(st.sampled_from((1e51, -1e51, 1e50, 1e300)))
+        lo[draw(st.integers(0, 2))] = draw(st.sampled_from((0.0, 1e50, -1e51, 1e300)))
+    elif kind == 'indefinite':
+        entries = [v * draw(st.sampled_from((-1.0, 1.0))) for v in entries]
+    elif kind == 'tiny':
+        entries = [v * draw(st.sampled_from((1e-49, 1e-51, 1e-55, 1e-200))) for v in entries]
+    elif kind == 'triangle':
+        entries[draw(st.sampled_from((0, 3, 5)))] *= draw(st.sampled_from((2.0, 10.0, 1e6)))
+    return draw(corrupted(st.just(entries))), draw(corrupted(st.just(lo)))
+
+
+@st.composite
+def sample_problem_args(draw: st.DrawFn) -> tuple[Any, ...]:
+    inertia, internal = draw(sample_inputs())
+    tolerance = draw(scalar(st.sampled_from((1e-9, 0.0, 0.1))))
+    return tuple(inertia), tuple(internal), tolerance
+
+
+@st.composite
+def sample_fields_args(draw: st.DrawFn) -> tuple[Any, ...]:
+    inertia, internal = draw(sample_inputs())
+    try:
+        mid = rules.symmetric_eigenvalues(inertia)[1]
+    except PYTHON_ERRORS:
+        mid = 1.0
+    mid = draw(scalar(st.just(mid)))
+    f = padded(draw, draw(st.lists(any_float, min_size=9, max_size=9)))
+    return tuple(inertia), tuple(internal), mid, f
+
+
+@st.composite
+def commit_args(draw: st.DrawFn) -> tuple[Any, ...]:
+    """_commit's arguments: a real commit, its records and values perturbed or hostile."""
+    args = list(draw(st.sampled_from(CAPTURED_CALLS['_commit'])))
+    args[0] = draw(corrupted(st.just(args[0])))
+    L = draw(loop_record()) if draw(st.integers(0, 3)) == 0 else list(args[1])
+    args[1] = draw(corrupted(st.just(L)))
+    args[1][rules.L_AXES:rules.L_AXES + 3] = L[rules.L_AXES:rules.L_AXES + 3]
+    args[2] = draw(st.sampled_from((args[2], args[2], False)))
+    for k in range(3, 10):
+        args[k] = draw(scalar(st.just(args[k] * (1.0 + draw(st.floats(-1e-3, 1e-3))))))
+    args[10] = tuple(draw(corrupted(st.just(list(args[10])))))
+    for k in range(11, 14):
+        args[k] = draw(scalar(st.just(args[k])))
+    return tuple(args)
+
+
+@st.composite
+def span_speed(draw: st.DrawFn) -> tuple[float, float]:
+    """(span, speed) of an interval: real ones, perturbed, or about the dopri5 turn."""
+    if draw(st.booleans()):
+        span, speed = draw(st.sampled_from(CAPTURED_CALLS['auto_tableau']))
+        speed = speed * 10.0 ** draw(st.floats(-2.0, 2.0))
+    else:
+        span = draw(st.sampled_from((0.1, 0.02, 1.0, 60.0)))
+        speed = AUTO_DOPRI5_TURN / span * draw(st.sampled_from(
+            (1.0, 1.0 + 2.0 ** -52, 1.0 - 2.0 ** -53, 0.5, 2.0, 1e-300)))
+    return draw(scalar(st.just(span))), draw(scalar(st.just(speed)))
+
+
+@st.composite
+def open_arc_args(draw: st.DrawFn) -> tuple[Any, ...]:
+    record = draw(loop_record())
+    periods = draw(scalar(st.sampled_from((1.5, 1.0, 0.0))))
+    if draw(st.booleans()):   # just at the watchdog's count
+        record[rules.L_PERIODS] = draw(st.sampled_from(
+            (periods, math.nextafter(periods, INF), math.nextafter(periods, -INF))))
+    return tuple(record), periods
+
+
+#: interval_steps' tries: ordinary counts, or so many that the first try is one too many
+#: (never NaN or below -2^53: tries that never count up would let it loop forever).
+TRIES = (0.0, 0.0, 0.0, 1.0, 3.0, 4999.0, 1e300, INF, 0.5, -0.0, -3.0)
+
+
+@st.composite
+def interval_args(draw: st.DrawFn) -> tuple[Any, ...]:
+    """interval_steps' arguments: a real interval's (often one that returns), perturbed
+    (the tableau, where in the interval it starts, the next try's size, the tolerance, the
+    counters, report, has_loop, max_substeps), sometimes hostile (then at most 20 tries)."""
+    source = CAPTURED_CALLS['interval_steps']
+    args = list(copy.deepcopy(draw(st.sampled_from(RETURNING) if draw(st.booleans())
+                                   else st.sampled_from(source))))
+    state, record = args[0], args[1]
+    x, m, span = args[3], args[4], args[11]
+    if draw(st.integers(0, 3)) == 0:   # the other tableau
+        name = sorted(TABLEAUS)[1 - args[9]]
+        c = TABLEAUS[name].c
+        w_full = [0.0] * (len(c) * m)
+        rules.lagrange_weights(x, m, c, len(c), w_full)
+        args[6:11] = tuple(w_full), c, len(c), 1 - args[9], \
+            1.0 / (TABLEAUS[name].error_order + 1)
+    if draw(st.integers(0, 3)) == 0:
+        state[rules.S_S] = draw(st.sampled_from((0.0, 0.5, 0.999, 1.0, -0.25))) \
+            if draw(st.booleans()) else draw(st.floats(0.0, 1.0))
+    if draw(st.booleans()):
+        state[rules.S_STEP_GUESS] = span * 10.0 ** draw(st.floats(-1.7, 0.5))
+    if draw(st.integers(0, 7)) == 0:   # so many substeps left that C's ceil fails
+        state[rules.S_STEP_GUESS] = draw(st.sampled_from((1e-20, 1e-160, 1e-300, 5e-324)))
+    if draw(st.integers(0, 7)) == 0:   # the return's brentq meets an infinity: a NaN
+        record[rules.L_LAST_G] = draw(st.sampled_from((-INF, -1e300, -1e-300)))
+    if draw(st.integers(0, 3)) == 0:
+        args[14] = draw(st.sampled_from((1e-9, 1e-6, 1e-14, 1e-16)))
+    if draw(st.integers(0, 3)) == 0:
+        for k in range(rules.S_ATTITUDE, rules.S_MOMENTUM + 3):
+            state[k] *= 1.0 + draw(st.floats(-1e-3, 1e-3))
+    state[rules.S_TRIES] = draw(st.sampled_from(TRIES))
+    args[19] = draw(st.booleans())
+    if draw(st.integers(0, 5)) == 0:
+        args[2] = False
+    args[16] = draw(st.sampled_from((args[16], args[16], 0, 1, 2, 3, 10, -1)))
+    if draw(st.integers(0, 2)) == 0:   # hostile
+        tries = state[rules.S_TRIES]
+        state[:] = draw(corrupted(st.just(state)))
+        state[rules.S_TRIES] = tries
+        axes = record[rules.L_AXES:rules.L_AXES + 3]
+        record[:] = draw(corrupted(st.just(record)))
+        record[rules.L_AXES:rules.L_AXES + 3] = axes
+        for k in (3, 5, 6, 18):
+            if draw(st.integers(0, 3)) == 0:
+                args[k] = tuple(draw(corrupted(st.just(list(args[k])))))
+        for k in (10, 11, 12, 13, 14, 15, 17):
+            args[k] = draw(scalar(st.just(args[k])))
+        args[16] = min(args[16], 20)
+    return tuple(args)
+
+
 def vecs(*strategies: st.SearchStrategy[Any]) -> st.SearchStrategy[tuple[Any, ...]]:
     """The arguments as a tuple, the vectors as tuples (a Vec: read only)."""
     return st.tuples(*strategies).map(
@@ -554,6 +785,18 @@ CASES: dict[str, tuple[st.SearchStrategy[tuple[Any, ...]], int]] = {
     'brent_next': (st.tuples(brent_record(), scalar(st.floats(-1.0, 1.0))), 200),
     '_brent_advance': (st.tuples(brent_record()), 200),
     '_brent_store': (st.tuples(brent_record(), *[scalar(st.floats(-2.0, 2.0))] * 8), 100),
+    'symmetric_inverse': (vecs(corrupted(inertia())), 150),
+    'symmetric_apply': (vecs(corrupted(inertia()), vec3), 100),
+    'sample_problem': (sample_problem_args(), 250),
+    'sample_fields': (sample_fields_args(), 150),
+    'interval_speed': (st.one_of(st.sampled_from(CAPTURED_CALLS['interval_speed']).flatmap(
+        lambda a: vecs(corrupted(st.just(list(a[0]))), corrupted(st.just(list(a[1]))))),
+        vecs(fields, vec3)), 150),
+    'auto_tableau': (span_speed(), 150),
+    'first_step': (span_speed(), 150),
+    'open_arc_due': (open_arc_args(), 100),
+    'interval_steps': (interval_args(), 250),
+    '_commit': (commit_args(), 200),
 }
 
 
@@ -568,11 +811,12 @@ def test_the_extension_compiles_every_translated_rule(compiled):
     assert names == translated_rules()
 
 
-def test_only_add_sample_converts_floats_to_ints():
-    """The conservative cases of the C (int() / math.ceil of a float, int / int) occur in
-    add_sample's int() of the loop record's axes only (what ``conservative`` allows)."""
+def test_only_add_sample_and_interval_steps_convert_floats_to_ints():
+    """The conservative cases of the C (int() / math.ceil / math.floor of a float,
+    int / int) are exactly add_sample's int() of the loop record's axes and interval_steps'
+    math.ceil of its substeps left (what ``conservative`` allows)."""
     tree = ast.parse(RULES_FILE.read_text(encoding='utf-8'))
-    converting = set()
+    converting = []
     for function in tree.body:
         if not isinstance(function, ast.FunctionDef):
             continue
@@ -580,8 +824,11 @@ def test_only_add_sample_converts_floats_to_ints():
             if isinstance(node, ast.Call) and (
                     isinstance(node.func, ast.Name) and node.func.id == 'int' or
                     isinstance(node.func, ast.Attribute) and node.func.attr in ('ceil', 'floor')):
-                converting.add(function.name)
-    assert converting == {'add_sample'}
+                converting.append((function.name, ast.unparse(node)))
+    assert sorted(converting) == [
+        ('add_sample', 'int(L[L_AXES + 1])'), ('add_sample', 'int(L[L_AXES + 2])'),
+        ('add_sample', 'int(L[L_AXES])'),
+        ('interval_steps', 'math.ceil(remaining * span / st[S_STEP_GUESS] - 1e-09)')]
     # And the translation has no int / int division (sp_int_div) anywhere.
     assert 'sp_int_div(' not in ctranslate.translate_module(rules)
 
@@ -662,6 +909,15 @@ def _ordinary_example(name: str) -> tuple[Any, ...]:
         'brent_begin': ([0.0] * rules.B_N, 0.0, 1.0, -0.5, 0.5, 1e-14, 8.9e-16, 200),
         'brent_next': (BRENT_RECORDS[1], 0.1), '_brent_advance': (BRENT_RECORDS[2],),
         '_brent_store': (BRENT_RECORDS[1], *[0.5] * 8),
+        'symmetric_inverse': ((1.0, 0.1, 0.0, 2.0, 0.2, 2.5),),
+        'symmetric_apply': ((1.0, 0.1, 0.0, 2.0, 0.2, 2.5), p),
+        'sample_problem': ((1.0, 0.1, 0.0, 2.0, 0.2, 2.5), (0.0, 0.0, 0.04), 1e-9),
+        'sample_fields': ((1.0, 0.1, 0.0, 2.0, 0.2, 2.5), (0.0, 0.0, 0.04), 1.9, [0.0] * 9),
+        'interval_speed': (f, p), 'auto_tableau': (0.1, 0.4), 'first_step': (0.1, 2.0),
+        'open_arc_due': (record, 1.5),
+        # A real interval whose loop returns (the return located by brentq).
+        'interval_steps': copy.deepcopy(RETURNING[0]),
+        '_commit': copy.deepcopy(CAPTURED_CALLS['_commit'][3]),
     }
     return examples[name]
 
