@@ -15,8 +15,7 @@ import pytest
 from scipy import integrate
 from scipy.integrate._ivp import rk
 
-from satphase.core import dop853
-from satphase.core import dop853_tableau as tableau
+from satphase.core import dop853, tableaus
 from satphase.core.scenarios import SCENARIO_NAMES, _TruthModel, make_scenario
 from satphase.errors import ScenarioError
 
@@ -28,21 +27,31 @@ def test_the_constants_are_scipys():
         == (rk.SAFETY, rk.MIN_FACTOR, rk.MAX_FACTOR)
 
 
-def test_the_tableau_is_a_fresh_generation_with_scipys_bits(monkeypatch):
-    """satphase/core/dop853_tableau.py is what tools/generate_dop853_tableau.py writes now,
-    and its arrays are scipy's DOP853 class's, shape and bits."""
+def test_the_tableaus_are_a_fresh_generation_with_scipys_bits(monkeypatch):
+    """satphase/core/tableaus.py is what tools/generate_tableaus.py writes now, and its
+    arrays (tuples of floats) are scipy's DOP853 and RK45 classes', shape and bits; so are
+    the numpy arrays the truth's integrator makes of DOP853's."""
     monkeypatch.syspath_prepend(str(ROOT / 'tools'))     # as when run as a script
-    spec = importlib.util.spec_from_file_location('generate_dop853_tableau',
-                                                  ROOT / 'tools' / 'generate_dop853_tableau.py')
+    spec = importlib.util.spec_from_file_location('generate_tableaus',
+                                                  ROOT / 'tools' / 'generate_tableaus.py')
     assert spec is not None and spec.loader is not None
     tool = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tool)
-    assert (ROOT / tool.TABLEAU).read_text(encoding='utf-8') == tool.render(), \
-        f'{tool.TABLEAU} is stale: run {tool.COMMAND}'
-    assert (tableau.N_STAGES, tableau.ERROR_ESTIMATOR_ORDER) \
-        == (integrate.DOP853.n_stages, integrate.DOP853.error_estimator_order)
-    for name in tool.ARRAYS:
-        ours, theirs = getattr(tableau, name), np.asarray(getattr(integrate.DOP853, name))
+    assert (ROOT / tool.TABLEAUS).read_text(encoding='utf-8') == tool.render(), \
+        f'{tool.TABLEAUS} is stale: run {tool.COMMAND}'
+    assert sorted(tableaus.__all__) == sorted(tool.names())
+    for prefix, cls in (('DOP853', integrate.DOP853), ('RK45', integrate.RK45)):
+        assert (getattr(tableaus, f'{prefix}_N_STAGES'),
+                getattr(tableaus, f'{prefix}_ERROR_ESTIMATOR_ORDER')) \
+            == (cls.n_stages, cls.error_estimator_order)
+        for name in tool.CLASSES[prefix][1]:
+            ours = np.array(getattr(tableaus, f'{prefix}_{name}'))
+            theirs = np.asarray(getattr(cls, name))
+            assert ours.dtype == theirs.dtype and ours.shape == theirs.shape, (prefix, name)
+            assert ours.tobytes() == theirs.tobytes(), (prefix, name)
+    for name in tool.CLASSES['DOP853'][1]:
+        ours = getattr(dop853, '_' + name)
+        theirs = np.asarray(getattr(integrate.DOP853, name))
         assert ours.dtype == theirs.dtype and ours.shape == theirs.shape, name
         assert ours.tobytes() == theirs.tobytes(), name
 

@@ -1,13 +1,51 @@
-"""The RKMK integrator: compiled steps equal the reference loop; order as h halves."""
+"""The RKMK integrator: its tableaus are scipy's classes'; compiled steps equal the reference
+loop; order as h halves."""
 import math
 import random
 
 import numpy as np
 import pytest
 
-from satphase.core.integrator import COMPILED_STEPS, TABLEAUS, rkmk_step
+from satphase.core.integrator import COMPILED_STEPS, TABLEAUS, Tableau, _rows, rkmk_step
 from satphase.core.rigid_body import RigidBodyOrbit
 from satphase.core.rotation import quat_from_rotvec, quat_multiply, quat_rotate_inverse
+
+
+def _bits(value):
+    """The tableau's numbers as the bits of their doubles (0.0 and -0.0 differ)."""
+    if isinstance(value, float):
+        return value.hex()
+    if isinstance(value, tuple):
+        return tuple(_bits(v) for v in value)
+    return value
+
+
+def test_the_tableaus_are_scipys_classes():
+    """The tableaus (read from the generated satphase.core.tableaus, no scipy at start-up)
+    are what scipy's public DOP853 / RK45 classes give, to the bit: the construction the
+    integrator had when it imported scipy.integrate."""
+    from scipy.integrate import DOP853, RK45
+
+    n853, n45 = DOP853.n_stages, RK45.n_stages
+    expected = {
+        'dop853': Tableau(
+            name='dop853', order=8, error_order=DOP853.error_estimator_order,
+            a_rows=_rows(DOP853.A, n853), b=tuple(float(x) for x in DOP853.B),
+            c=tuple(float(x) for x in DOP853.C[:n853]) + (1.0,),
+            e_main=tuple(float(x) for x in DOP853.E5), e_aux=tuple(float(x) for x in DOP853.E3)),
+        'dopri5': Tableau(
+            name='dopri5', order=5, error_order=RK45.error_estimator_order,
+            a_rows=_rows(RK45.A, n45), b=tuple(float(x) for x in RK45.B),
+            c=tuple(float(x) for x in RK45.C[:n45]) + (1.0,),
+            e_main=tuple(float(x) for x in RK45.E), e_aux=None),
+    }
+    assert sorted(TABLEAUS) == sorted(expected)
+    for name, tableau in expected.items():
+        ours = TABLEAUS[name]
+        for field in ('name', 'order', 'error_order', 'a_rows', 'b', 'c', 'e_main', 'e_aux'):
+            assert _bits(getattr(ours, field)) == _bits(getattr(tableau, field)), (name, field)
+        for field in ('b', 'c', 'e_main', 'e_aux'):
+            assert all(type(x) is float for x in getattr(ours, field) or ()), (name, field)
 
 
 @pytest.mark.parametrize('name', sorted(TABLEAUS))

@@ -7,10 +7,10 @@ and ``select_initial_step`` (:class:`Dop853`), ``RungeKutta._step_impl`` with ``
 ``Dop853DenseOutput`` (:class:`DenseSteps`). The same numpy operations in the same order, on
 arrays of the same layouts (the BLAS products above all), so the same bits as scipy's class
 (tested on every scenario). The coefficients are the class's own (``A``, ``B``, ``C``, ``E3``,
-``E5``, ``D``, ``A_EXTRA``, ``C_EXTRA``), written out from it by
-``tools/generate_dop853_tableau.py`` into :mod:`satphase.core.dop853_tableau` (tested to be a
-fresh generation, the class's bits), so that ``satphase simulate`` need not import
-scipy.integrate (about 0.4 s of its start-up). What differs is only the cost:
+``E5``, ``D``, ``A_EXTRA``, ``C_EXTRA``), written out from it by ``tools/generate_tableaus.py``
+into :mod:`satphase.core.tableaus` (``DOP853_*``, tuples of floats made numpy arrays here;
+tested to be a fresh generation, the class's bits), so that ``satphase simulate`` need not
+import scipy.integrate (about 0.4 s of its start-up). What differs is only the cost:
 
 - no wrappers around the right-hand side (scipy's ``fun_wrapped`` and its counting ``fun``)
   or the step (``OdeSolver.step``), and the stage products' operands sliced once, not per
@@ -31,7 +31,7 @@ from typing import Protocol, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from satphase.core import dop853_tableau as tableau
+from satphase.core import tableaus
 from satphase.errors import ScenarioError
 
 __all__ = ['DenseSteps', 'Dop853', 'MAX_FACTOR', 'MIN_FACTOR', 'RightHandSide', 'SAFETY']
@@ -43,13 +43,16 @@ SAFETY = 0.9
 MIN_FACTOR = 0.2
 MAX_FACTOR = 10
 
-_N_STAGES = tableau.N_STAGES
-_A, _B, _C = tableau.A, tableau.B, tableau.C      # A (12, 12): the main stages; C[0] = 0
-_E3, _E5, _D = tableau.E3, tableau.E5, tableau.D
-_A_EXTRA, _C_EXTRA = tableau.A_EXTRA, tableau.C_EXTRA
+_N_STAGES = tableaus.DOP853_N_STAGES
+_A = np.array(tableaus.DOP853_A)         # (12, 12): the main stages
+_B = np.array(tableaus.DOP853_B)
+_C = np.array(tableaus.DOP853_C)         # C[0] = 0
+_E3, _E5 = np.array(tableaus.DOP853_E3), np.array(tableaus.DOP853_E5)
+_D = np.array(tableaus.DOP853_D)
+_A_EXTRA, _C_EXTRA = np.array(tableaus.DOP853_A_EXTRA), np.array(tableaus.DOP853_C_EXTRA)
 #: Rows of K: the main stages, the new derivative, the dense output's extra stages.
 _N_STAGES_EXTENDED = _N_STAGES + 1 + len(_C_EXTRA)
-_ERROR_EXPONENT = -1 / (tableau.ERROR_ESTIMATOR_ORDER + 1)
+_ERROR_EXPONENT = -1 / (tableaus.DOP853_ERROR_ESTIMATOR_ORDER + 1)
 _EPS = float(np.finfo(float).eps)
 
 
@@ -117,7 +120,7 @@ class Dop853:
         if d1 <= 1e-15 and d2 <= 1e-15:
             h1 = max(1e-6, h0 * 1e-3)
         else:
-            h1 = (0.01 / max(d1, d2)) ** (1 / (tableau.ERROR_ESTIMATOR_ORDER + 1))
+            h1 = (0.01 / max(d1, d2)) ** (1 / (tableaus.DOP853_ERROR_ESTIMATOR_ORDER + 1))
         h_abs: float = min(100 * h0, h1, interval_length)
         return h_abs
 

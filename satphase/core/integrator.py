@@ -8,8 +8,11 @@ an explicit Runge-Kutta tableau; the stage momenta are ``Pi = exp(-hat u) Pi_n``
 then keeps |Pi| = |L| and L = R Pi to round-off *by construction*, not to tolerance.
 
 The closed-form dexp^-1 of so(3) is used, so the method has the full order of its tableau:
-Dormand-Prince 8(5,3) (``dop853``, order 8) or 5(4) (``dopri5``). The coefficients are read
-from scipy's public ``DOP853`` / ``RK45`` classes, not retyped.
+Dormand-Prince 8(5,3) (``dop853``, order 8) or 5(4) (``dopri5``). The coefficients are
+scipy's public ``DOP853`` / ``RK45`` classes', not retyped: written out from them by
+``tools/generate_tableaus.py`` into :mod:`satphase.core.tableaus` (each double as its repr;
+tested to be a fresh generation, the classes' bits), so that the estimator's start-up (the
+replay, the nodes, ``satphase --version``) imports no scipy (about 0.4 s).
 
 Two scalar quadratures ride along as an augmented system, with the same stages (so with the
 same order): the dynamic integral ``int omega_B . Pi dt`` and the solid-angle integral
@@ -34,9 +37,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Final, cast
 
-from scipy.integrate import DOP853, RK45
-
 from satphase.core import rules
+from satphase.core import tableaus as t
 
 __all__ = [
     'AdaptiveStepper', 'COMPILED_STEPS', 'PYTHON_STEPS', 'STEP_SOURCES', 'StepFunction',
@@ -72,19 +74,20 @@ def _rows(matrix: Any, n_stages: int) -> tuple[tuple[tuple[int, float], ...], ..
 
 
 def _make_tableaus() -> dict[str, Tableau]:
-    n853 = DOP853.n_stages
-    n45 = RK45.n_stages
+    n853 = t.DOP853_N_STAGES
+    n45 = t.RK45_N_STAGES
     return {
         'dop853': Tableau(
-            name='dop853', order=8, error_order=DOP853.error_estimator_order,
-            a_rows=_rows(DOP853.A, n853), b=tuple(float(x) for x in DOP853.B),
-            c=tuple(float(x) for x in DOP853.C[:n853]) + (1.0,),
-            e_main=tuple(float(x) for x in DOP853.E5), e_aux=tuple(float(x) for x in DOP853.E3)),
+            name='dop853', order=8, error_order=t.DOP853_ERROR_ESTIMATOR_ORDER,
+            a_rows=_rows(t.DOP853_A, n853), b=tuple(float(x) for x in t.DOP853_B),
+            c=tuple(float(x) for x in t.DOP853_C[:n853]) + (1.0,),
+            e_main=tuple(float(x) for x in t.DOP853_E5),
+            e_aux=tuple(float(x) for x in t.DOP853_E3)),
         'dopri5': Tableau(
-            name='dopri5', order=5, error_order=RK45.error_estimator_order,
-            a_rows=_rows(RK45.A, n45), b=tuple(float(x) for x in RK45.B),
-            c=tuple(float(x) for x in RK45.C[:n45]) + (1.0,),
-            e_main=tuple(float(x) for x in RK45.E), e_aux=None),
+            name='dopri5', order=5, error_order=t.RK45_ERROR_ESTIMATOR_ORDER,
+            a_rows=_rows(t.RK45_A, n45), b=tuple(float(x) for x in t.RK45_B),
+            c=tuple(float(x) for x in t.RK45_C[:n45]) + (1.0,),
+            e_main=tuple(float(x) for x in t.RK45_E), e_aux=None),
     }
 
 

@@ -4,6 +4,10 @@ Principal frame, I1 < I2 < I3 (kg m^2). Landau & Lifshitz section 37: Pi(t) by J
 elliptic functions, the period, and Montgomery's phase theta = 2 E T / |L| - Lambda
 (Lambda: solid angle enclosed by Pi/|L|, by adaptive quadrature of the closed-form curve,
 independent of satphase's integrator).
+
+scipy (``special``, ``integrate``) is imported by the closed forms that use it, not by the
+module: the estimator's loop check imports :func:`rigid_body_period` (plain floats) on the
+start-up path of the replay and the nodes, which loads no scipy.
 """
 
 from __future__ import annotations
@@ -13,7 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import integrate, special
 
 from satphase.core import rules
 from satphase.core.rotation import wrap_angle
@@ -69,12 +72,16 @@ class RigidBodyOrbit:
     @property
     def period(self) -> float:
         """Period T of Pi(t) (s): 4 K(k) / nu."""
+        from scipy import special
+
         k2, nu, _, _ = self._parameters()
         period: float = 4.0 * special.ellipk(k2) / nu   # a numpy float64 (a float subclass)
         return period
 
     def momentum(self, t: NDArray[np.float64] | float) -> NDArray[np.float64]:
         """Pi(t), shape (..., 3), kg m^2/s, matching Pi(0) and Euler's equations."""
+        from scipy import special
+
         k2, nu, amp, order = self._parameters()
         p0 = [self.initial_momentum[i] for i in order]
         i_perm = [self.moments[i] for i in order]
@@ -100,6 +107,8 @@ class RigidBodyOrbit:
 
     def solid_angle(self) -> float:
         """Lambda: signed solid angle (sr) enclosed by Pi/|L| over one period, by quadrature."""
+        from scipy import integrate
+
         norm = self.momentum_norm
         k2, nu, amp, order = self._parameters()
         axis = np.zeros(3)
