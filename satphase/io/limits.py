@@ -3,9 +3,10 @@
 Each limit has a documented default (the constants of the modules that enforce it) and a
 command-line option that raises it (``--max-chunk-size`` for ``max_chunk_size``, and so on:
 the field name with dashes; sizes accept a K, M or G suffix, binary). A limit that is met is
-damage (the rest of the bag is read) or a one-line refusal, never a blow-up. The MCAP and
-sqlite3 defaults are defined here (their storage modules re-export them), the YAML ones in
-:mod:`satphase.io.yaml_text`.
+damage (the rest of the bag is read) or a one-line refusal, never a blow-up. The MCAP,
+sqlite3 and YAML defaults are defined here (their storage modules and
+:mod:`satphase.io.yaml_text` re-export them), so that the command line's parser, which shows
+them, imports neither yaml nor a storage module.
 """
 
 from __future__ import annotations
@@ -14,10 +15,10 @@ import re
 from dataclasses import dataclass, fields
 
 from satphase.errors import SatphaseError
-from satphase.io.yaml_text import YAML_MAX_ALIASES, YAML_MAX_BYTES
 
 __all__ = ['DEFAULT_LIMITS', 'LIMIT_OPTIONS', 'MAX_CHUNK_SIZE', 'MAX_RECORD_LENGTH',
-           'REORDER_WINDOW', 'SQLITE_MAX_MESSAGE_BYTES', 'ReadLimits', 'parse_size']
+           'REORDER_WINDOW', 'SQLITE_MAX_MESSAGE_BYTES', 'YAML_MAX_ALIASES', 'YAML_MAX_BYTES',
+           'ReadLimits', 'parse_size']
 
 #: Default largest declared uncompressed chunk size read (bytes); a larger chunk is damage.
 #: Writers use 1-4 MiB (satphase 1 MiB, rosbag2 768 KiB by default).
@@ -33,6 +34,12 @@ REORDER_WINDOW = 100_000
 #: Largest message read from a ``messages`` row, bytes (256 MiB: far above any ROS message
 #: a bag holds in practice, a point cloud or an image included); a larger one is damage.
 SQLITE_MAX_MESSAGE_BYTES = 256 * 1024 * 1024
+#: Largest YAML text read, bytes (4 MiB): a rosbag2 metadata.yaml of a bag with thousands
+#: of files and topics is a few hundred kB; parameter files are a few kB.
+YAML_MAX_BYTES = 4 * 1024 * 1024
+#: Most alias references (``*name``) in one text. ROS parameter files and rosbag2 metadata
+#: never need them; a few are allowed for hand-written files sharing a vector.
+YAML_MAX_ALIASES = 100
 
 _SIZE = re.compile(r'^\s*([0-9]+)\s*([kKmMgG]?)(?:i?[bB])?\s*$')
 _SCALE = {'': 1, 'k': 2**10, 'm': 2**20, 'g': 2**30}

@@ -32,16 +32,13 @@ from typing import Any
 import yaml
 
 from satphase.errors import SatphaseError
+from satphase.io.limits import YAML_MAX_ALIASES, YAML_MAX_BYTES
 
 __all__ = ['YAML_MAX_ALIASES', 'YAML_MAX_BYTES', 'YAML_MAX_DEPTH', 'YAML_MAX_NODES',
            'YamlTextError', 'dump_yaml', 'load_yaml', 'read_yaml_file']
 
-#: Largest YAML text read, bytes (4 MiB): a rosbag2 metadata.yaml of a bag with thousands
-#: of files and topics is a few hundred kB; parameter files are a few kB.
-YAML_MAX_BYTES = 4 * 1024 * 1024
-#: Most alias references (``*name``) in one text. ROS parameter files and rosbag2 metadata
-#: never need them; a few are allowed for hand-written files sharing a vector.
-YAML_MAX_ALIASES = 100
+# YAML_MAX_BYTES, YAML_MAX_ALIASES: defined in satphase.io.limits (the defaults of the read
+# limits; re-exported here), which the command line's parser imports without yaml.
 #: Most nodes of the document with every alias expanded: what any walk of the result (the
 #: parameter flattening, an error message's repr) costs at worst.
 YAML_MAX_NODES = 1_000_000
