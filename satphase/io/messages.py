@@ -23,6 +23,7 @@ import json
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import accumulate
 from typing import Any, Final
 
 import numpy as np
@@ -30,8 +31,7 @@ from numpy.typing import NDArray
 
 from satphase.core.pipeline import PipelineEvent
 from satphase.core.report import LEVEL_OK, loop_check_status, loop_from_values, loop_status
-from satphase.core.types import (AttitudeResidual, Inertia6, LoopEvent, Quaternion, StateOutput,
-                                 Vector3)
+from satphase.core.types import AttitudeResidual, Inertia6, LoopEvent, Quaternion, Vector3
 from satphase.errors import DecodeError
 # The schemas live in satphase.io.definitions; re-exported for the users of this module.
 from satphase.io.definitions import (DEFINITIONS, DIAGNOSTIC_ARRAY_DEFINITION,  # noqa: F401
@@ -48,7 +48,7 @@ __all__ = [
     'stamp_to_sec_nanosec', 'decode_header', 'decode_inertia_stamped',
     'decode_vector3_stamped', 'decode_quaternion_stamped', 'decode_diagnostic_array',
     'encode_inertia_stamped', 'encode_vector3_stamped', 'encode_quaternion_stamped',
-    'encode_diagnostic_array', 'encode_loop_phase', 'decode_loop_phase', 'encode_state',
+    'encode_diagnostic_array', 'encode_loop_phase', 'decode_loop_phase',
     'encode_event', 'decode_event', 'EVENT_STATUS_NAMES', 'TOPIC_MEASURED_ATTITUDE',
     'TOPIC_ATTITUDE_RESIDUAL', 'TOPIC_LOOP_CHECK', 'encode_attitude_residual',
     'decode_attitude_residual', 'encode_loop_check', 'decode_loop_check',
@@ -322,6 +322,13 @@ def _stamps_sec_nanosec(stamps: NDArray[np.int64]) -> tuple[NDArray[np.int64], N
     return sec, nanosec
 
 
+#: Most messages :func:`encode_stamped_doubles` packs one by one (numpy's fixed cost is
+#: worth it only above).
+_FEW_MESSAGES: Final = 16
+#: The message type of a stamped run of doubles, by their number (error messages).
+_STAMPED_NAMES: Final = {3: 'Vector3Stamped', 4: 'QuaternionStamped', 10: 'InertiaStamped'}
+
+
 def encode_stamped_doubles(stamps: NDArray[np.int64] | Sequence[int],
                            frame_ids: str | Sequence[str],
                            values: NDArray[np.float64] | Sequence[Sequence[float]]
@@ -335,6 +342,17 @@ def encode_stamped_doubles(stamps: NDArray[np.int64] | Sequence[int],
     if value_array.ndim != 2 or value_array.shape[0] != count:
         raise DecodeError(f'expected {count} rows of values, got an array of shape '
                           f'{value_array.shape}')
+    if count <= _FEW_MESSAGES:
+        # Few messages (the live node's block of one): the per-message layout, struct-packed.
+        what = _STAMPED_NAMES.get(value_array.shape[1], 'stamped doubles')
+        frame_list = [frame_ids] * count if isinstance(frame_ids, str) else list(frame_ids)
+        if len(frame_list) != count:
+            raise DecodeError(f'{len(frame_list)} frame_ids for {count} messages')
+        few = [_encode_stamped(stamp, frame, row, what) for stamp, frame, row in
+               zip(stamp_array.tolist(), frame_list, value_array.tolist())]
+        few_ends = list(accumulate(map(len, few)))
+        return PackedMessages(b''.join(few), np.array([0, *few_ends][:count], dtype=np.int64),
+                              np.array(few_ends, dtype=np.int64))
     sec, nanosec = _stamps_sec_nanosec(stamp_array)
     # (frame_id, its messages: all of them as a slice, or their indices)
     if isinstance(frame_ids, str):
@@ -376,22 +394,32 @@ def encode_stamped_doubles(stamps: NDArray[np.int64] | Sequence[int],
 def encode_states(stamps: NDArray[np.int64] | Sequence[int],
                   attitude: NDArray[np.float64], body_momentum: NDArray[np.float64],
                   angular_velocity: NDArray[np.float64], inertial_frame_id: str,
-                  body_frame_ids: str | Sequence[str]
-                  ) -> tuple[PackedMessages, PackedMessages, PackedMessages]:
-    """:func:`encode_state` of many states at once: the ``/satphase/attitude``,
-    ``/satphase/body_momentum`` and ``/satphase/angular_velocity`` messages, byte for byte.
+                  body_frame_ids: str | Sequence[str], topics: Sequence[str] = STATE_TOPICS
+                  ) -> tuple[PackedMessages, ...]:
+    """The messages of states on ``topics`` (of :data:`STATE_TOPICS`, by default all three:
+    ``/satphase/attitude``, ``/satphase/body_momentum``, ``/satphase/angular_velocity``), one
+    :class:`PackedMessages` per topic in the order of ``topics``, each message stamped with
+    its state's stamp: the one state encoder.
 
-    ``attitude``: (M, 4) (x, y, z, w); ``body_momentum``, ``angular_velocity``: (M, 3);
-    ``body_frame_ids``: the telemetry frame, one for all or one per state.
+    ``attitude``: (M, 4) (x, y, z, w), in ``inertial_frame_id``; ``body_momentum``,
+    ``angular_velocity``: (M, 3) in ``body_frame_ids``: the telemetry frame, one for all or
+    one per state.
     """
-    for name, array, width in (('attitude', attitude, 4), ('body_momentum', body_momentum, 3),
-                               ('angular_velocity', angular_velocity, 3)):
+    columns = {TOPIC_ATTITUDE: ('attitude', attitude, 4),
+               TOPIC_BODY_MOMENTUM: ('body_momentum', body_momentum, 3),
+               TOPIC_ANGULAR_VELOCITY: ('angular_velocity', angular_velocity, 3)}
+    out = []
+    for topic in topics:
+        column = columns.get(topic)
+        if column is None:
+            raise ValueError(f'{topic} is not a state topic (one of {STATE_TOPICS})')
+        name, array, width = column
         shape = np.shape(array)
         if len(shape) != 2 or shape[1] != width:
             raise DecodeError(f'{name}: expected an (M, {width}) array, got shape {shape}')
-    return (encode_stamped_doubles(stamps, inertial_frame_id, attitude),
-            encode_stamped_doubles(stamps, body_frame_ids, body_momentum),
-            encode_stamped_doubles(stamps, body_frame_ids, angular_velocity))
+        out.append(encode_stamped_doubles(
+            stamps, inertial_frame_id if topic == TOPIC_ATTITUDE else body_frame_ids, array))
+    return tuple(out)
 
 
 def decode_stamped_doubles(data: bytes | bytearray | memoryview, starts: NDArray[np.int64],
@@ -644,25 +672,6 @@ def decode_attitude_residual(data: bytes | bytearray | memoryview
                              ) -> tuple[int, str, Vector3]:
     """``/satphase/attitude_residual`` bytes -> (stamp_ns, body frame_id, rotation vector)."""
     return decode_vector3_stamped(data)
-
-
-def encode_state(state: StateOutput, inertial_frame_id: str, body_frame_id: str,
-                 topics: Sequence[str] = STATE_TOPICS) -> tuple[bytes, ...]:
-    """The messages of a state on ``topics`` (of :data:`STATE_TOPICS`, by default all three:
-    ``/satphase/attitude``, ``/satphase/body_momentum``, ``/satphase/angular_velocity``), in
-    the order of ``topics``, stamped with its sample's stamp."""
-    stamp = state.stamp_ns
-    out = []
-    for topic in topics:
-        if topic == TOPIC_ATTITUDE:
-            out.append(encode_quaternion_stamped(stamp, inertial_frame_id, state.attitude))
-        elif topic == TOPIC_BODY_MOMENTUM:
-            out.append(encode_vector3_stamped(stamp, body_frame_id, state.body_momentum))
-        elif topic == TOPIC_ANGULAR_VELOCITY:
-            out.append(encode_vector3_stamped(stamp, body_frame_id, state.angular_velocity))
-        else:
-            raise ValueError(f'{topic} is not a state topic (one of {STATE_TOPICS})')
-    return tuple(out)
 
 
 # --------------------------------------------------------------------------- events
