@@ -30,7 +30,9 @@ __all__ = ['CODE_MEASURED_ATTITUDE', 'HALF_CODE_INERTIA', 'HALF_CODE_INTERNAL_MO
 
 #: Row codes of :func:`feed_messages`: an inertia half, an internal-momentum half, a measured
 #: attitude (0: none of them, not fed).
-HALF_CODE_INERTIA, HALF_CODE_INTERNAL_MOMENTUM, CODE_MEASURED_ATTITUDE = 1, 2, 3
+HALF_CODE_INERTIA = 1
+HALF_CODE_INTERNAL_MOMENTUM = 2
+CODE_MEASURED_ATTITUDE = 3
 #: topic -> row code of :func:`feed_messages`.
 TELEMETRY_CODES = {TOPIC_INERTIA: HALF_CODE_INERTIA,
                    TOPIC_INTERNAL_MOMENTUM: HALF_CODE_INTERNAL_MOMENTUM,
