@@ -4,8 +4,8 @@ The bag's ``/satphase/inertia`` (``geometry_msgs/msg/InertiaStamped``) and
 ``/satphase/internal_momentum`` (``geometry_msgs/msg/Vector3Stamped``), in log-time order, go
 through the very pipeline the live node runs (:class:`satphase.core.pipeline.TelemetryPipeline`
 fed by :func:`satphase.io.telemetry.feed_messages`, a block at a time); the resets and
-parameter changes the node recorded on ``/satphase/events`` are applied where the node made them. Outputs, stamped with
-the sample stamp and logged at that stamp:
+parameter changes the node recorded on ``/satphase/events`` are applied where the node made
+them. Outputs, stamped with the sample stamp and logged at that stamp:
 
 * ``/satphase/attitude`` (QuaternionStamped, frame ``inertial_frame_id``): R, body
   reference frame -> inertial, (x, y, z, w);

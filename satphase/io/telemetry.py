@@ -18,11 +18,11 @@ from satphase.core.pipeline import Emitted, TelemetryPipeline
 from satphase.errors import DecodeError
 from satphase.io.messages import (STATE_TOPICS, TOPIC_ATTITUDE_RESIDUAL, TOPIC_INERTIA,
                                   TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE,
-                                  TOPIC_MEASURED_ATTITUDE, decode_header, decode_inertia_stamped,
-                                  decode_quaternion_stamped, decode_stamped_doubles,
-                                  decode_vector3_stamped, encode_attitude_residual,
-                                  encode_loop_check, encode_loop_phase, encode_states)
-from satphase.io.messages import PackedMessages
+                                  TOPIC_MEASURED_ATTITUDE, PackedMessages, decode_header,
+                                  decode_inertia_stamped, decode_quaternion_stamped,
+                                  decode_stamped_doubles, decode_vector3_stamped,
+                                  encode_attitude_residual, encode_loop_check, encode_loop_phase,
+                                  encode_states)
 
 __all__ = ['CODE_MEASURED_ATTITUDE', 'HALF_CODE_INERTIA', 'HALF_CODE_INTERNAL_MOMENTUM',
            'TELEMETRY_CODES', 'Outputs', 'encode_outputs', 'feed_message', 'feed_messages',
