@@ -41,8 +41,8 @@ from satphase.core.parameters import defaults, predictor_spec
 from satphase.core.report import (WARN_ATTITUDE_RESIDUAL, WARN_PHASE_RESIDUAL, loop_warnings,
                                   warning_counts)
 from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_MALFORMED, REASON_OUT_OF_ORDER,
-                                 AttitudeResidual, FeedResult, Inertia6, LoopEvent, StateOutput,
-                                 TelemetrySample, Vector3)
+                                 AttitudeResidual, FeedResult, Inertia6, LoopEvent, Quaternion,
+                                 StateOutput, TelemetrySample, Vector3)
 from satphase.errors import ParameterError
 
 __all__ = [
@@ -84,22 +84,33 @@ class PipelineEvent:
     reason: str = ''
 
 
-@dataclass(frozen=True, eq=False)
 class StateArrays:
-    """States as arrays, in output order: ``stamps`` int64[M] (ns), ``attitude``
-    float64[M, 4] (x, y, z, w), ``momentum`` and ``omega`` float64[M, 3], ``frames`` the
-    telemetry frame_id of each, ``sources`` int64[M] the input of the call that emitted each
-    (see :class:`Emitted`)."""
+    """States in output order, as columns: ``stamps`` (ns), ``attitude`` (M, 4) (x, y, z, w),
+    ``momentum`` and ``omega`` (M, 3), ``frames`` the telemetry frame_id of each,
+    ``sources`` the input of the call that emitted each (see :class:`Emitted`).
 
-    stamps: npt.NDArray[np.int64]
-    attitude: npt.NDArray[np.float64]
-    momentum: npt.NDArray[np.float64]
-    omega: npt.NDArray[np.float64]
-    frames: list[str]
-    sources: npt.NDArray[np.int64]
+    The columns are arrays (int64[M], float64[M, 4], float64[M, 3], int64[M]), or, for a
+    few states made one feed at a time (:meth:`Emitted.state_arrays` with ``few``), the
+    same values as plain lists (ints, tuples of floats): what the encoders take either way,
+    the lists without numpy's fixed cost (the live node's block of one)."""
+
+    # A plain slotted class: one is made per telemetry half with outputs, on the hot path.
+    __slots__ = ('stamps', 'attitude', 'momentum', 'omega', 'frames', 'sources')
+
+    def __init__(self, stamps: npt.NDArray[np.int64] | list[int],
+                 attitude: npt.NDArray[np.float64] | list[Quaternion],
+                 momentum: npt.NDArray[np.float64] | list[Vector3],
+                 omega: npt.NDArray[np.float64] | list[Vector3], frames: list[str],
+                 sources: npt.NDArray[np.int64] | list[int]) -> None:
+        self.stamps = stamps
+        self.attitude = attitude
+        self.momentum = momentum
+        self.omega = omega
+        self.frames = frames
+        self.sources = sources
 
     def __len__(self) -> int:
-        return int(self.stamps.shape[0])
+        return len(self.stamps)
 
 
 def _state_arrays(stamps: npt.NDArray[np.int64], vectors: npt.NDArray[np.float64],
@@ -113,7 +124,7 @@ class Emitted:
     """What one pipeline call produced, in stamp order: the one result of every call, a
     block of inputs (:meth:`TelemetryPipeline.feed_block`) or one half (a block of one).
 
-    States: :meth:`state_arrays` (arrays, for the encoders), :attr:`states` the same as
+    States: :meth:`state_arrays` (columns, for the encoders), :attr:`states` the same as
     (state, telemetry frame_id) pairs; ``loops``: closed loops; ``rejections``: what was
     rejected by this call (telemetry and measured attitude); ``time_jumps``: stamps that
     reset the estimator (``reset_on_time_jump``); ``residuals``: (attitude residual, body
@@ -122,18 +133,18 @@ class Emitted:
     ``check_sources`` (and the states' ``sources``): the input of the call whose feed made
     each one (a block's sample, or half, index; 0 for a call of one input), which the replay
     turns into the input message its outputs follow. True when it holds outputs.
+
+    States come as they were made: a feed's :class:`StateOutput` records (kept as they are)
+    or a block's arrays; :meth:`state_arrays` joins them.
     """
 
     # A plain slotted class: one is made per telemetry half, on the hot path.
-    __slots__ = ('_rows', '_row_frames', '_row_sources', '_blocks', 'loops', 'loop_sources',
-                 'rejections', 'time_jumps', 'residuals', 'residual_sources', 'loop_checks',
-                 'check_sources')
+    __slots__ = ('_rows', '_blocks', 'loops', 'loop_sources', 'rejections', 'time_jumps',
+                 'residuals', 'residual_sources', 'loop_checks', 'check_sources')
 
     def __init__(self) -> None:
-        # States not yet in ``_blocks``: rows (stamp, then 10 floats), frames, sources.
-        self._rows: list[tuple[Any, ...]] = []
-        self._row_frames: list[str] = []
-        self._row_sources: list[int] = []
+        # States made one feed at a time, not yet in ``_blocks``: list columns (None: none).
+        self._rows: StateArrays | None = None
         self._blocks: list[StateArrays] = []
         self.loops: list[LoopEvent] = []
         self.loop_sources: list[int] = []
@@ -149,24 +160,50 @@ class Emitted:
                     or self.loop_checks)
 
     def add_states(self, states: StateArrays) -> None:
-        """Append states (a later feed's)."""
+        """Append a block's states (a later feed's), as arrays."""
         if not len(states):
             return
         self._flush_rows()
         self._blocks.append(states)
 
+    def add_records(self, states: Sequence[StateOutput], frames: list[str], source: int
+                    ) -> None:
+        """Append a feed's states (a later feed's), all made by input ``source``."""
+        rows = self._rows
+        if rows is None:
+            self._rows = StateArrays([state.stamp_ns for state in states],
+                                     [state.attitude for state in states],
+                                     [state.body_momentum for state in states],
+                                     [state.angular_velocity for state in states], frames,
+                                     [source] * len(states))
+            return
+        rows.stamps.extend([state.stamp_ns for state in states])  # type: ignore[union-attr]
+        rows.attitude.extend([state.attitude for state in states])  # type: ignore[union-attr]
+        rows.momentum.extend([state.body_momentum for state in states])  # type: ignore
+        rows.omega.extend([state.angular_velocity for state in states])  # type: ignore
+        rows.frames.extend(frames)
+        rows.sources.extend([source] * len(states))  # type: ignore[union-attr]
+
     def _flush_rows(self) -> None:
         rows = self._rows
         if rows:
-            count = len(rows)
-            table = np.array(rows, dtype=np.float64).reshape(count, 11)
-            stamps = np.fromiter((row[0] for row in rows), dtype=np.int64, count=count)
-            self._blocks.append(_state_arrays(stamps, table[:, 1:], self._row_frames,
-                                              np.array(self._row_sources, dtype=np.int64)))
-            self._rows, self._row_frames, self._row_sources = [], [], []
+            self._blocks.append(StateArrays(
+                np.array(rows.stamps, dtype=np.int64),
+                np.array(rows.attitude, dtype=np.float64).reshape(-1, 4),
+                np.array(rows.momentum, dtype=np.float64).reshape(-1, 3),
+                np.array(rows.omega, dtype=np.float64).reshape(-1, 3), rows.frames,
+                np.array(rows.sources, dtype=np.int64)))
+        self._rows = None
 
-    def state_arrays(self) -> StateArrays:
-        """Every state, as arrays."""
+    def state_arrays(self, few: int = 0) -> StateArrays:
+        """Every state, as arrays; or, when there are at most ``few``, all of them made one
+        feed at a time (never a block's), as lists (the same values)."""
+        if few and not self._blocks:
+            rows = self._rows
+            if rows is None:
+                return StateArrays([], [], [], [], [], [])
+            if len(rows) <= few:
+                return rows
         self._flush_rows()
         blocks = self._blocks
         if len(blocks) == 1:
@@ -174,6 +211,7 @@ class Emitted:
         if not blocks:
             return _state_arrays(np.zeros(0, dtype=np.int64), np.zeros((0, 10)), [],
                                  np.zeros(0, dtype=np.int64))
+        # (every block here holds arrays: lists are only ever returned, never kept)
         merged = StateArrays(np.concatenate([b.stamps for b in blocks]),
                              np.concatenate([b.attitude for b in blocks]),
                              np.concatenate([b.momentum for b in blocks]),
@@ -189,19 +227,11 @@ class Emitted:
         arrays = self.state_arrays()
         return [(StateOutput(stamp, (a[0], a[1], a[2], a[3]), (m[0], m[1], m[2]),
                              (w[0], w[1], w[2])), frame)
-                for stamp, a, m, w, frame in zip(arrays.stamps.tolist(),
-                                                 arrays.attitude.tolist(),
-                                                 arrays.momentum.tolist(),
-                                                 arrays.omega.tolist(), arrays.frames)]
-
-    def add_rows(self, states: Sequence[StateOutput], frames: list[str], source: int) -> None:
-        """Append states (a later feed's), all made by input ``source``."""
-        rows = self._rows
-        for state in states:
-            rows.append((state.stamp_ns, *state.attitude, *state.body_momentum,
-                         *state.angular_velocity))
-        self._row_frames.extend(frames)
-        self._row_sources.extend([source] * len(states))
+                for stamp, a, m, w, frame in zip(np.asarray(arrays.stamps).tolist(),
+                                                 np.asarray(arrays.attitude).tolist(),
+                                                 np.asarray(arrays.momentum).tolist(),
+                                                 np.asarray(arrays.omega).tolist(),
+                                                 arrays.frames)]
 
     def extend(self, other: Emitted, sources: int | npt.NDArray[np.int64] | None = None
                ) -> None:
@@ -222,10 +252,21 @@ class Emitted:
                     block.omega, block.frames,
                     np.full(len(block), sources, dtype=np.int64) if isinstance(sources, int)
                     else sources[block.sources]))
-        if other._rows:
-            self._rows.extend(other._rows)
-            self._row_frames.extend(other._row_frames)
-            self._row_sources.extend(moved(other._row_sources))
+        rows = other._rows
+        if rows:
+            sources_of_rows = list(moved(rows.sources))  # type: ignore[arg-type]
+            if self._rows is None:
+                self._rows = StateArrays(list(rows.stamps), list(rows.attitude),
+                                         list(rows.momentum), list(rows.omega),
+                                         list(rows.frames), sources_of_rows)
+            else:
+                mine = self._rows
+                mine.stamps.extend(rows.stamps)  # type: ignore[union-attr]
+                mine.attitude.extend(rows.attitude)  # type: ignore[union-attr]
+                mine.momentum.extend(rows.momentum)  # type: ignore[union-attr]
+                mine.omega.extend(rows.omega)  # type: ignore[union-attr]
+                mine.frames.extend(rows.frames)
+                mine.sources.extend(sources_of_rows)  # type: ignore[union-attr]
         self.loops.extend(other.loops)
         self.loop_sources.extend(moved(other.loop_sources))
         self.rejections.extend(other.rejections)
@@ -475,38 +516,49 @@ class TelemetryPipeline:
         counted, withdrawn samples, the accepted ones' count, body frame and frames, each
         state's frame (that of the accepted sample with its stamp), loops and measured
         outputs. ``source``: the source of every output (None: its sample's index)."""
+        records: Sequence[tuple[int, FeedResult]]
         if isinstance(result, FeedResult):
-            records = [(0, result)]
+            # One sample (the live node's every one): a block of one, its states the feed's
+            # records as they are.
+            records = ((0, result),)
             state_stamps = [state.stamp_ns for state in result.states]
+            rejected: Sequence[int] = () if result.accepted else (0,)
         else:
             records = result.records
             state_stamps = result.stamps.tolist()
-        rejected = {index for index, record in records if not record.accepted}
-        accepted = [stamp for k, stamp in enumerate(stamps) if k not in rejected]
+            rejected = [index for index, record in records if not record.accepted]
+        if rejected:
+            skip = set(rejected)
+            accepted = [stamp for k, stamp in enumerate(stamps) if k not in skip]
+        else:
+            accepted = stamps
         if accepted and self.last_stamp_ns is None:
             # the run's first sample names its body frame
             self.body_frame = frame_id or _DEFAULT_BODY_FRAME
-        withdrawn: set[int] = set()
+        withdrawn: list[int] = []
         for index, record in records:
-            at = index if source is None else source
             if not record.accepted:
                 self._count(Rejection(record.reason or 'rejected', stamps[index],
                                       record.detail), out)
                 continue
             if record.withdrawn is not None:
                 # An accepted sample (that produced no output yet) is rejected after all.
-                withdrawn.add(record.withdrawn[0])
+                withdrawn.append(record.withdrawn[0])
                 self.samples -= 1
                 self._count(Rejection(REASON_INTEGRATION_FAILED, record.withdrawn[0],
                                       record.withdrawn[1]), out)
-            self._collect_events(record, out, at)
+            if record.loops or record.substeps or record.reason is not None:
+                self._collect_events(record, out, index if source is None else source)
         frames = self._frames
         if withdrawn:
             frames = self._frames = deque(f for f in frames if f[0] not in withdrawn)
         if accepted:
             self.samples += len(accepted)
             self.last_stamp_ns = accepted[-1]
-            frames.extend((stamp, frame_id) for stamp in accepted if stamp not in withdrawn)
+            frames.extend([(stamp, frame_id) for stamp in accepted if stamp not in withdrawn]
+                          if withdrawn else [(stamp, frame_id) for stamp in accepted])
+        if not state_stamps:
+            return
         state_frames = []
         for state_stamp in state_stamps:
             frame = _DEFAULT_BODY_FRAME
@@ -520,7 +572,7 @@ class TelemetryPipeline:
                     break
             state_frames.append(frame)
         if isinstance(result, FeedResult):
-            out.add_rows(result.states, state_frames, 0 if source is None else source)
+            out.add_records(result.states, state_frames, 0 if source is None else source)
         else:
             out.add_states(StateArrays(
                 result.stamps, result.attitude, result.momentum, result.omega, state_frames,

@@ -9,17 +9,16 @@ by the very same code (and so give the same bytes).
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from satphase.core.pipeline import Emitted, TelemetryPipeline
 from satphase.errors import DecodeError
-from satphase.io.messages import (STATE_TOPICS, TOPIC_ATTITUDE_RESIDUAL, TOPIC_INERTIA,
-                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE,
-                                  TOPIC_MEASURED_ATTITUDE, PackedMessages, decode_header,
-                                  decode_inertia_stamped, decode_quaternion_stamped,
+from satphase.io.messages import (FEW_MESSAGES, STATE_TOPICS, TOPIC_ATTITUDE_RESIDUAL,
+                                  TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK,
+                                  TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE, StateMessages,
+                                  decode_header, decode_inertia_stamped, decode_quaternion_stamped,
                                   decode_stamped_doubles, decode_vector3_stamped,
                                   encode_attitude_residual, encode_loop_check, encode_loop_phase,
                                   encode_states)
@@ -42,16 +41,16 @@ _INERTIA_DOUBLES, _VECTOR3_DOUBLES = 10, 3
 #: Fewest samples a run is fed in bulk (shorter ones go half by half: same result, and the
 #: block's fixed cost is not worth it).
 _MIN_BULK_SAMPLES = 4
-_NO_MESSAGES = PackedMessages(b'', np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
 
 
 def feed_message(pipeline: TelemetryPipeline, topic: str, data: bytes | memoryview
                  ) -> Emitted:
-    """:func:`feed_messages` of one message (a block of one), on ``topic``."""
+    """:func:`feed_messages` of one message (a block of one), on ``topic``: the message
+    by itself (:func:`_feed_one`, what :func:`feed_messages` does with a block of one)."""
     code = TELEMETRY_CODES.get(topic)
     if code is None:
         raise ValueError(f'{topic} is not a telemetry topic')
-    return feed_messages(pipeline, [code], data, [0], [len(data)])
+    return _feed_one(pipeline, code, data)
 
 
 def _feed_one(pipeline: TelemetryPipeline, code: int, data: bytes | memoryview) -> Emitted:
@@ -91,30 +90,34 @@ def telemetry_stamp(data: bytes | memoryview) -> int | None:
         return None
 
 
-@dataclass(frozen=True, eq=False)
 class Outputs:
     """The output messages of an :class:`Emitted`, serialized: per state (``stamps``,
-    ``sources``: the input of the pipeline call that made it) its messages on ``topics``
-    (``states``, one :class:`PackedMessages` per topic), then ``others``: (topic, stamp,
-    bytes, source) of the loops, residuals and loop checks. Iterating gives every message as
-    (topic, stamp, bytes), state by state, then the others."""
+    ``sources``: the input of the pipeline call that made it; arrays, or lists for a few
+    states) its messages on ``topics`` (``states``, a :class:`StateMessages`), then
+    ``others``: (topic, stamp, bytes, source) of the loops, residuals and loop checks.
+    Iterating gives every message as (topic, stamp, bytes), state by state, then the
+    others."""
 
-    topics: Sequence[str]
-    stamps: NDArray[np.int64]
-    sources: NDArray[np.int64]
-    states: tuple[PackedMessages, ...]
-    others: list[tuple[str, int, bytes, int]]
+    # A plain slotted class: one is made per telemetry half with outputs, on the hot path.
+    __slots__ = ('topics', 'stamps', 'sources', 'states', 'others')
+
+    def __init__(self, topics: Sequence[str], stamps: NDArray[np.int64] | list[int],
+                 sources: NDArray[np.int64] | list[int], states: StateMessages,
+                 others: list[tuple[str, int, bytes, int]]) -> None:
+        self.topics = topics
+        self.stamps = stamps
+        self.sources = sources
+        self.states = states
+        self.others = others
 
     def __len__(self) -> int:
         return len(self.topics) * len(self.stamps) + len(self.others)
 
     def __iter__(self) -> Iterator[tuple[str, int, bytes]]:
-        topics, states = self.topics, self.states
-        for i, stamp in enumerate(self.stamps.tolist()):
-            for topic, packed in zip(topics, states):
-                yield topic, stamp, packed[i]
-        for topic, stamp, data, _ in self.others:
-            yield topic, stamp, data
+        messages = self.states.state_by_state()
+        if self.others:
+            messages = messages + [(topic, stamp, data) for topic, stamp, data, _ in self.others]
+        return iter(messages)
 
 
 def encode_outputs(emitted: Emitted, inertial_frame_id: str, closure_gap_warn: float,
@@ -125,18 +128,20 @@ def encode_outputs(emitted: Emitted, inertial_frame_id: str, closure_gap_warn: f
     the loops (stamped at their end), then the attitude residuals (at their measurement's
     stamp) and the loop checks (at the loop's end). What each input made, in that order,
     are the messages of its source (a stable sort by source)."""
-    states = emitted.state_arrays()
-    packed = encode_states(states.stamps, states.attitude, states.momentum, states.omega,
-                           inertial_frame_id, states.frames, state_topics) if len(states) \
-        else tuple(_NO_MESSAGES for _ in state_topics)
+    states = emitted.state_arrays(FEW_MESSAGES)
+    messages = encode_states(states.stamps, states.attitude, states.momentum, states.omega,
+                             inertial_frame_id, states.frames, state_topics)
     others = [(TOPIC_LOOP_PHASE, loop.end_ns, encode_loop_phase(loop, closure_gap_warn), source)
               for loop, source in zip(emitted.loops, emitted.loop_sources)]
-    others += [(TOPIC_ATTITUDE_RESIDUAL, residual.stamp_ns,
-                encode_attitude_residual(residual, frame), source)
-               for (residual, frame), source in zip(emitted.residuals, emitted.residual_sources)]
-    others += [(TOPIC_LOOP_CHECK, loop.end_ns, encode_loop_check(loop, phase_residual_warn),
-                source) for loop, source in zip(emitted.loop_checks, emitted.check_sources)]
-    return Outputs(state_topics, states.stamps, states.sources, packed, others)
+    if emitted.residuals:
+        others += [(TOPIC_ATTITUDE_RESIDUAL, residual.stamp_ns,
+                    encode_attitude_residual(residual, frame), source)
+                   for (residual, frame), source in zip(emitted.residuals,
+                                                        emitted.residual_sources)]
+    if emitted.loop_checks:
+        others += [(TOPIC_LOOP_CHECK, loop.end_ns, encode_loop_check(loop, phase_residual_warn),
+                    source) for loop, source in zip(emitted.loop_checks, emitted.check_sources)]
+    return Outputs(state_topics, states.stamps, states.sources, messages, others)
 
 
 def _sample_runs(kinds: NDArray[np.int64], stamps: NDArray[np.int64],
@@ -184,17 +189,19 @@ def feed_messages(pipeline: TelemetryPipeline, codes: Sequence[int] | NDArray[np
     if not (another frame, big-endian, damaged; a block too short to hold a run), decoded or
     rejected by itself (:func:`_feed_one`)."""
     if order is None:
-        order = np.flatnonzero(codes)
+        order = np.flatnonzero(codes) if isinstance(codes, np.ndarray) else \
+            [row for row, code in enumerate(codes) if code]
     total = len(order)
+    if total == 1:
+        # One message (the live node's): its Emitted.
+        row = int(order[0])
+        return _feed_one(pipeline, int(codes[row]), data[int(starts[row]):int(ends[row])])
     if total < 2 * _MIN_BULK_SAMPLES or not pipeline.expect_internal_momentum:
-        # No run to feed in bulk: message by message (one message: its Emitted).
+        # No run to feed in bulk: message by message.
         out = Emitted()
         for position, row in enumerate(order):
-            emitted = _feed_one(pipeline, int(codes[row]),
-                                data[int(starts[row]):int(ends[row])])
-            if total == 1:
-                return emitted
-            out.extend(emitted, position)
+            out.extend(_feed_one(pipeline, int(codes[row]),
+                                 data[int(starts[row]):int(ends[row])]), position)
         return out
     code_array = np.asarray(codes, dtype=np.int64)
     start_array = np.asarray(starts, dtype=np.int64)
