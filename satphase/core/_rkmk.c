@@ -2085,7 +2085,7 @@ static double sr_step_return(const double *L, const double *f, const double *p, 
     if ((L[17LL] >= 0.0)) {
         return -1.0;
     }
-    sp_t3 tr_1 = sr_return_terms((const double[]){L[5LL], L[(5LL + 1LL)], L[(5LL + 2LL)]}, L[0LL], f, p, fail);
+    sp_t3 tr_1 = sr_return_terms((L + 5LL), L[0LL], f, p, fail);
     if (*fail) return 0;
     gap2 = tr_1.v[0];
     g_end = tr_1.v[1];
@@ -2123,14 +2123,14 @@ static int sr_add_step(double *L, double dynamic, double solid, double energy, c
     dz = tv_3;
     switched = ((((1.0 + (L[9LL] * dx)) + (L[(9LL + 1LL)] * dy)) + (L[(9LL + 2LL)] * dz)) < 0.5);
     if (switched) {
-        double tv_4 = (L[12LL] - sr_triangle_solid_angle((const double[]){L[9LL], L[(9LL + 1LL)], L[(9LL + 2LL)]}, (const double[]){L[2LL], L[(2LL + 1LL)], L[(2LL + 2LL)]}, (const double[]){dx, dy, dz}, fail));
+        double tv_4 = (L[12LL] - sr_triangle_solid_angle((L + 9LL), (L + 2LL), (const double[]){dx, dy, dz}, fail));
         if (*fail) return 0;
         L[12LL] = tv_4;
         L[9LL] = dx;
         L[(9LL + 1LL)] = dy;
         L[(9LL + 2LL)] = dz;
     }
-    sp_t3 tr_5 = sr_return_terms((const double[]){L[5LL], L[(5LL + 1LL)], L[(5LL + 2LL)]}, inv, f, p, fail);
+    sp_t3 tr_5 = sr_return_terms((L + 5LL), inv, f, p, fail);
     if (*fail) return 0;
     gap2 = tr_5.v[0];
     g = tr_5.v[1];
@@ -2155,7 +2155,7 @@ static double sr_sample_period(double *L, double time, const double *p, double e
     if ((internal_norm <= internal_zero)) {
         return sr_rigid_body_period(moments, (norm * norm), energy, fail);
     }
-    int tc_1 = ((!(L[46LL] > 0.0)) || sr_frozen_stale((const double[]){L[47LL], L[(47LL + 1LL)], L[(47LL + 2LL)], L[(47LL + 3LL)], L[(47LL + 4LL)], L[(47LL + 5LL)], L[(47LL + 6LL)], L[(47LL + 7LL)], L[(47LL + 8LL)]}, L[57LL], L[56LL], f, p, norm, fail));
+    int tc_1 = ((!(L[46LL] > 0.0)) || sr_frozen_stale((L + 47LL), L[57LL], L[56LL], f, p, norm, fail));
     if (*fail) return 0;
     if (tc_1) {
         return -2.0;
@@ -2163,7 +2163,7 @@ static double sr_sample_period(double *L, double time, const double *p, double e
     return L[46LL];
 }
 
-/* add_sample (satphase/core/rules.py, line 534) */
+/* add_sample (satphase/core/rules.py, line 532) */
 static void sr_add_sample(double *L, double time, const double *p, double energy, const double *f, const double *moments, double separatrix_inverse, double internal_norm, double internal_zero, double period, int *fail)
 {
     double norm = 0;
@@ -2278,13 +2278,13 @@ static void sr_add_sample(double *L, double time, const double *p, double energy
     L[23LL] = time;
 }
 
-/* _diagonal (satphase/core/rules.py, line 605) */
+/* _diagonal (satphase/core/rules.py, line 603) */
 static long long sr__diagonal(long long axis, int *fail)
 {
     return ((axis == 0LL) ? 0LL : ((axis == 1LL) ? 3LL : 5LL));
 }
 
-/* lagrange_weights (satphase/core/rules.py, line 611) */
+/* lagrange_weights (satphase/core/rules.py, line 609) */
 static void sr_lagrange_weights(const double *x, long long m, const double *s, long long n, double *W, int *fail)
 {
     long long i = 0;
@@ -2308,7 +2308,7 @@ static void sr_lagrange_weights(const double *x, long long m, const double *s, l
     } }
 }
 
-/* interpolate_rows (satphase/core/rules.py, line 623) */
+/* interpolate_rows (satphase/core/rules.py, line 621) */
 static void sr_interpolate_rows(const double *W, long long m, long long n, const double *values, double *rows, int *fail)
 {
     long long i = 0;
@@ -2381,7 +2381,7 @@ static void sr_interpolate_rows(const double *W, long long m, long long n, const
     } }
 }
 
-/* stage_rows (satphase/core/rules.py, line 650) */
+/* stage_rows (satphase/core/rules.py, line 648) */
 static void sr_stage_rows(const double *x, long long m, const double *values, double s_a, double s_b, const double *c, long long n, double *rows, int *fail)
 {
     long long i = 0;
@@ -2397,7 +2397,7 @@ static void sr_stage_rows(const double *x, long long m, const double *values, do
     if (*fail) return;
 }
 
-/* return_g (satphase/core/rules.py, line 675) */
+/* return_g (satphase/core/rules.py, line 673) */
 static double sr_return_g(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double tau, const double *attitude, const double *p, const double *spatial, double norm, const double *L, int *fail)
 {
     double ax = 0;
@@ -2417,7 +2417,7 @@ static double sr_return_g(long long tab, const double *x, long long m, const dou
     double out[6LL] = {0};
     (void)sr_stage_rows(x, m, values, s_a, (s_a + sp_div(tau, span, fail)), c, n, rows, fail);
     if (*fail) return 0;
-    (void)sp_rkmk_step(tab, tau, p, rows, n, norm, (const double[]){L[9LL], L[(9LL + 1LL)], L[(9LL + 2LL)]}, out, fail);
+    (void)sp_rkmk_step(tab, tau, p, rows, n, norm, (L + 9LL), out, fail);
     sp_t7 tr_1 = sr_advance(attitude, (const double[]){out[0LL], out[1LL], out[2LL]}, spatial, fail);
     if (*fail) return 0;
     ax = tr_1.v[0];
@@ -2427,7 +2427,7 @@ static double sr_return_g(long long tab, const double *x, long long m, const dou
     px = tr_1.v[4];
     py = tr_1.v[5];
     pz = tr_1.v[6];
-    sp_t3 tr_2 = sr_return_terms((const double[]){L[5LL], L[(5LL + 1LL)], L[(5LL + 2LL)]}, L[0LL], (rows + (9LL * (n - 1LL))), (const double[]){px, py, pz}, fail);
+    sp_t3 tr_2 = sr_return_terms((L + 5LL), L[0LL], (rows + (9LL * (n - 1LL))), (const double[]){px, py, pz}, fail);
     if (*fail) return 0;
     gap2 = tr_2.v[0];
     g = tr_2.v[1];
@@ -2435,7 +2435,7 @@ static double sr_return_g(long long tab, const double *x, long long m, const dou
     return g;
 }
 
-/* return_root (satphase/core/rules.py, line 693) */
+/* return_root (satphase/core/rules.py, line 691) */
 static sp_t2 sr_return_root(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double h, const double *attitude, const double *p, const double *spatial, double norm, const double *L, double xtol, double rtol, long long maxiter, int *fail)
 {
     double fa = 0;
@@ -2457,7 +2457,7 @@ static sp_t2 sr_return_root(long long tab, const double *x, long long m, const d
     return tr_1;
 }
 
-/* brent_begin (satphase/core/rules.py, line 709) */
+/* brent_begin (satphase/core/rules.py, line 707) */
 static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb, double xtol, double rtol, long long maxiter, int *fail)
 {
     B[0LL] = xa;
@@ -2495,7 +2495,7 @@ static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb,
     return sr__brent_advance(B, fail);
 }
 
-/* brent_next (satphase/core/rules.py, line 744) */
+/* brent_next (satphase/core/rules.py, line 742) */
 static int sr_brent_next(double *B, double f, int *fail)
 {
     if ((isnan(f) != 0)) {
@@ -2511,7 +2511,7 @@ static int sr_brent_next(double *B, double f, int *fail)
     return sr__brent_advance(B, fail);
 }
 
-/* _brent_advance (satphase/core/rules.py, line 757) */
+/* _brent_advance (satphase/core/rules.py, line 755) */
 static int sr__brent_advance(double *B, int *fail)
 {
     double xpre = 0;
@@ -2604,7 +2604,7 @@ static int sr__brent_advance(double *B, int *fail)
     return 0;
 }
 
-/* _brent_store (satphase/core/rules.py, line 808) */
+/* _brent_store (satphase/core/rules.py, line 806) */
 static void sr__brent_store(double *B, double xpre, double xcur, double xblk, double fpre, double fcur, double fblk, double spre, double scur, int *fail)
 {
     B[0LL] = xpre;
@@ -2617,7 +2617,7 @@ static void sr__brent_store(double *B, double xpre, double xcur, double xblk, do
     B[7LL] = scur;
 }
 
-/* interval_speed (satphase/core/rules.py, line 822) */
+/* interval_speed (satphase/core/rules.py, line 820) */
 static double sr_interval_speed(const double *f, const double *p, int *fail)
 {
     double wx = 0;
@@ -2633,25 +2633,25 @@ static double sr_interval_speed(const double *f, const double *p, int *fail)
     return (sp_sqrt((((wx * wx) + (wy * wy)) + (wz * wz)), fail) + 1e-300);
 }
 
-/* auto_tableau (satphase/core/rules.py, line 828) */
+/* auto_tableau (satphase/core/rules.py, line 826) */
 static long long sr_auto_tableau(double span, double speed, int *fail)
 {
     return (((span * speed) < 0.02) ? 1LL : 0LL);
 }
 
-/* first_step (satphase/core/rules.py, line 835) */
+/* first_step (satphase/core/rules.py, line 833) */
 static double sr_first_step(double span, double speed, int *fail)
 {
     return sp_min(span, sp_div(0.1, speed, fail));
 }
 
-/* open_arc_due (satphase/core/rules.py, line 841) */
+/* open_arc_due (satphase/core/rules.py, line 839) */
 static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail)
 {
     return (L[20LL] >= open_arc_periods);
 }
 
-/* interval_steps (satphase/core/rules.py, line 847) */
+/* interval_steps (satphase/core/rules.py, line 845) */
 static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int report, int *fail)
 {
     double s = 0;
@@ -2690,7 +2690,7 @@ static long long sr_interval_steps(double *st, double *L, int has_loop, const do
             if (*fail) return 0;
         }
         if (has_loop) {
-            (void)sp_rkmk_step(tab, h, (st + 4LL), rows, n, norm, (const double[]){L[9LL], L[(9LL + 1LL)], L[(9LL + 2LL)]}, out, fail);
+            (void)sp_rkmk_step(tab, h, (st + 4LL), rows, n, norm, (L + 9LL), out, fail);
         } else {
             (void)sp_rkmk_step(tab, h, (st + 4LL), rows, n, norm, (const double[]){0.0, 0.0, 1.0}, out, fail);
         }
@@ -2738,7 +2738,7 @@ static long long sr_interval_steps(double *st, double *L, int has_loop, const do
                 if (*fail) return 0;
                 (void)sr_stage_rows(x, m, values, s, s_star, c, n, rows, fail);
                 if (*fail) return 0;
-                (void)sp_rkmk_step(tab, tau, (st + 4LL), rows, n, norm, (const double[]){L[9LL], L[(9LL + 1LL)], L[(9LL + 2LL)]}, out, fail);
+                (void)sp_rkmk_step(tab, tau, (st + 4LL), rows, n, norm, (L + 9LL), out, fail);
                 sp_t7 tr_5 = sr_advance((st + 0LL), (const double[]){out[0LL], out[1LL], out[2LL]}, spatial, fail);
                 if (*fail) return 0;
                 ax = tr_5.v[0];
@@ -2765,7 +2765,7 @@ static long long sr_interval_steps(double *st, double *L, int has_loop, const do
     return 0LL;
 }
 
-/* _commit (satphase/core/rules.py, line 921) */
+/* _commit (satphase/core/rules.py, line 919) */
 static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail)
 {
     long long k = 0;
@@ -4553,7 +4553,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("242342797a6c1b80dc2895937ee6a4100d339696551d18e6877c1488a2b15ccb");
+    value = PyUnicode_FromString("08c1a85884d5f92a48fa6d6ca44470d02324e0975815407ca619ac691828a1b7");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

@@ -922,9 +922,10 @@ class AttitudeEstimator:
             self._step_guess = stepper.first_step(span, speed)
         st = [*self._attitude, *self._momentum, self._time, self._energy, self._step_guess,
               *_INTERVAL_START]
+        tab = _TABLEAU_CODES[stepper.tableau.name]
         # The rest of rules.interval_steps' arguments, after (st, L, has_loop).
         arguments = (nodes, len(nodes), values, self._cache.get(nodes, (0.0, 1.0), c), c,
-                     len(c), _TABLEAU_CODES[stepper.tableau.name], stepper.exponent, span,
+                     len(c), tab, stepper.exponent, span,
                      t_left, (t_right_ns - origin_ns) * NS, stepper.tolerance,
                      self.config.loop_closure_fraction, self.config.max_substeps,
                      self._norm or 1.0, self._spatial, True)
@@ -947,7 +948,7 @@ class AttitudeEstimator:
                 raise IntegrationError(f'more than max_substeps={self.config.max_substeps} '
                                        'substeps in one telemetry interval')
             assert loop is not None
-            self._root_failed(arguments, st, loop)
+            self._root_failed(nodes, values, c, tab, span, st, loop)
         omega, energy = _omega_energy(right_entry.fields, self._momentum)
         loop = self._loop
         if loop is not None:
@@ -969,19 +970,19 @@ class AttitudeEstimator:
         self.gauge_changes += int(st[rules.S_GAUGE_CHANGES])
         st[rules.S_ACCEPTED] = st[rules.S_REJECTED] = st[rules.S_GAUGE_CHANGES] = 0.0
 
-    def _root_failed(self, arguments: tuple[Any, ...], st: list[float],
+    def _root_failed(self, nodes: tuple[float, ...], values: list[float],
+                     c: tuple[float, ...], tab: int, span: float, st: list[float],
                      loop: LoopRecord) -> None:
         """Raise what scipy.optimize.brentq (whose steps rules.return_root repeats) raises
-        where the loop's return was not located in the step of size st[S_STEP]."""
+        where the loop's return was not located in the step of size st[S_STEP] from
+        st[S_S] (interval time; tableau code ``tab``, stage nodes ``c``)."""
         from scipy.optimize import brentq
-        nodes, m, values, _, c, n, tab = arguments[:7]
-        span, spatial, norm = arguments[8], arguments[15], arguments[14]
         attitude, momentum = self._attitude, self._momentum
 
         def g_of(tau: float) -> float:
-            return float(self._rules.return_g(tab, nodes, m, values, c, n, st[rules.S_S], span,
-                                              tau, attitude, momentum, spatial, norm,
-                                              loop.values))
+            return float(self._rules.return_g(tab, nodes, len(nodes), values, c, len(c),
+                                              st[rules.S_S], span, tau, attitude, momentum,
+                                              self._spatial, self._norm or 1.0, loop.values))
 
         brentq(g_of, 0.0, st[rules.S_STEP], xtol=ROOT_XTOL, rtol=ROOT_RTOL,
                maxiter=ROOT_MAXITER)

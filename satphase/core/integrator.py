@@ -19,8 +19,9 @@ same order): the dynamic integral ``int omega_B . Pi dt`` and the solid-angle in
 ``int A_n(p) . dp`` with ``p = Pi/|L|`` and the monopole potential
 ``A_n(p) . p' = n . (p x p') / (1 + n . p)`` (Dirac string at -n).
 
-Step-size control (:class:`AdaptiveStepper`, kept next to the steps as scipy keeps
-``_step_impl`` with ``rk_step``): after a step of size h with error estimate err, the
+Step-size control (the rules ``step_accepted`` and ``next_step`` of
+:mod:`satphase.core.rules`, applied in its ``interval_steps``; :class:`AdaptiveStepper`
+holds the tableau and its exponent): after a step of size h with error estimate err, the
 factor ``f = SAFETY (tol / err)^(1 / (q + 1))``, q the order of the error estimate,
 sizes the next try: a rejected step (err > tol) is retried with ``h max(SHRINK_MIN, f)``,
 an accepted one is followed by ``h min(GROW_MAX, max(SHRINK_MIN, f))``. The first try
@@ -412,10 +413,3 @@ class AdaptiveStepper:
     def exponent(self) -> float:
         """The step-size control's exponent, 1 / (error order + 1), of the tableau."""
         return self._exponent
-
-    def control(self, h: float, error: float) -> tuple[bool, float]:
-        """(accepted, size of the next try) after a step of size ``h`` with ``error``
-        (rules.step_accepted, rules.next_step)."""
-        tolerance = self.tolerance
-        accepted = rules.step_accepted(h, error, tolerance)
-        return accepted, rules.next_step(h, error, tolerance, self._exponent, accepted)

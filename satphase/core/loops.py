@@ -2,7 +2,7 @@
 
 A loop starts at the first accepted sample, the next where the last closed. It closes at the
 first return of Pi to its start point: the first local minimum of |Pi(t) - Pi(t1)|, i.e. a
-rising root of g = (Pi - Pi1) . Pi' (:meth:`LoopRecord.return_function`; the estimator
+rising root of g = (Pi - Pi1) . Pi' (:func:`satphase.core.rules.return_terms`; the estimator
 locates it inside the step by re-stepping, i.e. with the integrator's own dense output),
 whose gap is below ``loop_closure_fraction`` of the loop's largest excursion. A non-zero gap
 is closed by the geodesic from Pi(t2) back to Pi(t1) and, on the attitude side, by its
@@ -424,35 +424,6 @@ class LoopRecord:
         wy = jxy * px + jyy * py + jyz * pz - vy
         wz = jxz * px + jyz * py + jzz * pz - vz
         return math.sqrt(sum(c * c for c in _cross(momentum, (wx, wy, wz))))
-
-    def _return_terms(self, fields: Sequence[float], momentum: Vector3
-                      ) -> tuple[float, float, float]:
-        """(|Pi - Pi1|^2, (Pi - Pi1) . Pi', |Pi'|^2 / |L|^2) at Pi = ``momentum``
-        (rules.return_terms)."""
-        return rules.return_terms(self.start_momentum, self.inverse_norm, fields, momentum)
-
-    def return_function(self, fields: Sequence[float], momentum: Vector3
-                        ) -> tuple[float, float]:
-        """(|Pi - Pi1|^2, (Pi - Pi1) . Pi'): the second's rising root is a return.
-
-        ``fields``: the interpolated (J, v) at Pi's time, J = I^-1 (six entries), v = J L_o.
-        """
-        gap2, g, _ = self._return_terms(fields, momentum)
-        return gap2, g
-
-    def return_in_step(self, fields: Sequence[float], momentum: Vector3,
-                       closure_fraction: float) -> float | None:
-        """g at the end of a step (Pi = ``momentum``, (J, v) = ``fields``) if the loop returns
-        inside the step (rules.step_return), else None."""
-        g_end = rules.step_return(self.values, fields, momentum, closure_fraction)
-        return None if g_end == rules.NO_RETURN else g_end
-
-    def add_step(self, dynamic: float, solid: float, energy: float, fields: Sequence[float],
-                 momentum: Vector3, duration: float) -> bool:
-        """Add a committed step of ``duration`` s: its quadratures, and its end
-        (Pi = ``momentum``, energy, (J, v) = ``fields``). Returns True if the gauge moved (the
-        Dirac string came near). (rules.add_step)"""
-        return rules.add_step(self.values, dynamic, solid, energy, fields, momentum, duration)
 
     def add_sample(self, time: float, momentum: Vector3, energy: float,
                    sample: SampleValues) -> None:

@@ -471,7 +471,7 @@ def step_return(L: Vec, f: Vec, p: Vec, closure_fraction: float) -> float:
     if L[L_LAST_G] >= 0.0:
         return NO_RETURN
     gap2, g_end, scaled_speed2 = return_terms(
-        (L[L_START_MOMENTUM], L[L_START_MOMENTUM + 1], L[L_START_MOMENTUM + 2]),
+        L[L_START_MOMENTUM:L_START_MOMENTUM + 3],
         L[L_INVERSE_NORM], f, p)
     if g_end < 0.0 or gap2 >= closure_fraction ** 2.0 * L[L_MAX_GAP2]:
         return NO_RETURN
@@ -494,14 +494,14 @@ def add_step(L: Out, dynamic: float, solid: float, energy: float, f: Vec, p: Vec
     if switched:
         # Move the Dirac string: S_m = S_n - Omega(n, p_start, p_now) for m = p_now.
         L[L_SOLID] = L[L_SOLID] - triangle_solid_angle(
-            (L[L_GAUGE], L[L_GAUGE + 1], L[L_GAUGE + 2]),
-            (L[L_START_DIRECTION], L[L_START_DIRECTION + 1], L[L_START_DIRECTION + 2]),
+            L[L_GAUGE:L_GAUGE + 3],
+            L[L_START_DIRECTION:L_START_DIRECTION + 3],
             (dx, dy, dz))
         L[L_GAUGE] = dx
         L[L_GAUGE + 1] = dy
         L[L_GAUGE + 2] = dz
     gap2, g, scaled_speed2 = return_terms(
-        (L[L_START_MOMENTUM], L[L_START_MOMENTUM + 1], L[L_START_MOMENTUM + 2]), inv, f, p)
+        L[L_START_MOMENTUM:L_START_MOMENTUM + 3], inv, f, p)
     L[L_MAX_GAP2] = max(L[L_MAX_GAP2], gap2)
     L[L_LAST_G] = g
     speed = math.sqrt(scaled_speed2) * L[L_NORM]
@@ -523,9 +523,7 @@ def sample_period(L: Out, time: float, p: Vec, energy: float, f: Vec, moments: V
     if internal_norm <= internal_zero:
         return rigid_body_period(moments, norm * norm, energy)
     if not L[L_FROZEN_PERIOD] > 0.0 or frozen_stale(
-            (L[L_FROZEN_FIELDS], L[L_FROZEN_FIELDS + 1], L[L_FROZEN_FIELDS + 2],
-             L[L_FROZEN_FIELDS + 3], L[L_FROZEN_FIELDS + 4], L[L_FROZEN_FIELDS + 5],
-             L[L_FROZEN_FIELDS + 6], L[L_FROZEN_FIELDS + 7], L[L_FROZEN_FIELDS + 8]),
+            L[L_FROZEN_FIELDS:L_FROZEN_FIELDS + 9],
             L[L_FROZEN_SCALE], L[L_FROZEN_INVARIANT], f, p, norm):
         return NEEDS_ORBIT
     return L[L_FROZEN_PERIOD]
@@ -682,10 +680,10 @@ def return_g(tab: int, x: Vec, m: int, values: Vec, c: Vec, n: int, s_a: float, 
     rows = [0.0] * (9 * MAX_ROWS)
     out = [0.0] * 6
     stage_rows(x, m, values, s_a, s_a + tau / span, c, n, rows)
-    rkmk_step(tab, tau, p, rows, n, norm, (L[L_GAUGE], L[L_GAUGE + 1], L[L_GAUGE + 2]), out)
+    rkmk_step(tab, tau, p, rows, n, norm, L[L_GAUGE:L_GAUGE + 3], out)
     ax, ay, az, aw, px, py, pz = advance(attitude, (out[0], out[1], out[2]), spatial)
     gap2, g, scaled_speed2 = return_terms(
-        (L[L_START_MOMENTUM], L[L_START_MOMENTUM + 1], L[L_START_MOMENTUM + 2]),
+        L[L_START_MOMENTUM:L_START_MOMENTUM + 3],
         L[L_INVERSE_NORM], rows[9 * (n - 1):9 * n], (px, py, pz))
     return g
 
@@ -869,7 +867,7 @@ def interval_steps(st: Out, L: Out, has_loop: bool, x: Vec, m: int, values: Vec,
             stage_rows(x, m, values, s, s_b, c, n, rows)
         if has_loop:
             rkmk_step(tab, h, st[S_MOMENTUM:S_MOMENTUM + 3], rows, n, norm,
-                      (L[L_GAUGE], L[L_GAUGE + 1], L[L_GAUGE + 2]), out)
+                      L[L_GAUGE:L_GAUGE + 3], out)
         else:
             rkmk_step(tab, h, st[S_MOMENTUM:S_MOMENTUM + 3], rows, n, norm, (0.0, 0.0, 1.0),
                       out)
@@ -902,7 +900,7 @@ def interval_steps(st: Out, L: Out, has_loop: bool, x: Vec, m: int, values: Vec,
                 s_star = s + tau / span
                 stage_rows(x, m, values, s, s_star, c, n, rows)
                 rkmk_step(tab, tau, st[S_MOMENTUM:S_MOMENTUM + 3], rows, n, norm,
-                          (L[L_GAUGE], L[L_GAUGE + 1], L[L_GAUGE + 2]), out)
+                          L[L_GAUGE:L_GAUGE + 3], out)
                 ax, ay, az, aw, px, py, pz = advance(st[S_ATTITUDE:S_ATTITUDE + 4],
                                                      (out[0], out[1], out[2]), spatial)
                 _commit(st, L, has_loop, ax, ay, az, aw, px, py, pz, rows[9 * (n - 1):9 * n],
