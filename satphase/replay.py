@@ -3,9 +3,9 @@
 The bag's ``/satphase/inertia`` (``geometry_msgs/msg/InertiaStamped``) and
 ``/satphase/internal_momentum`` (``geometry_msgs/msg/Vector3Stamped``), in log-time order, go
 through the very pipeline the live node runs (:class:`satphase.core.pipeline.TelemetryPipeline`
-fed by :func:`satphase.io.telemetry.feed_message`); the resets and parameter changes the node
-recorded on ``/satphase/events`` are applied where the node made them. Outputs, stamped with
-the sample stamp and logged at that stamp:
+fed by :func:`satphase.io.telemetry.feed_messages`, a block at a time); the resets and
+parameter changes the node recorded on ``/satphase/events`` are applied where the node made
+them. Outputs, stamped with the sample stamp and logged at that stamp:
 
 * ``/satphase/attitude`` (QuaternionStamped, frame ``inertial_frame_id``): R, body
   reference frame -> inertial, (x, y, z, w);
@@ -32,12 +32,13 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from satphase.core.config import merge_parameters
 from satphase.core.kernel import active_kernel
@@ -51,11 +52,12 @@ from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
 from satphase.io.messages import (STATE_TOPICS, TOPIC_ATTITUDE_RESIDUAL, TOPIC_EVENTS,
                                   TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK,
                                   TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE, TOPIC_TYPES,
-                                  decode_event, encode_states)
+                                  decode_event)
 from satphase.io.metadata import PARAMETERS_METADATA_NAME, bag_parameters, parameters_metadata
-from satphase.io.reader import ChannelInfo, MessageBlock, open_bag
-from satphase.io.telemetry import (decode_block, encode_outputs, feed_message, feed_packed,
-                                   telemetry_stamp)
+from satphase.io.reader import ChannelInfo, MessageBlock, RawPart, open_bag
+from satphase.io.storage import RawBlock
+from satphase.io.telemetry import (CODE_MEASURED_ATTITUDE, HALF_CODE_INERTIA, TELEMETRY_CODES,
+                                   encode_outputs, feed_messages, telemetry_stamp)
 from satphase.io.writer import AtomicFile, BagWriter, bag_input_paths, check_output_path, same_file
 
 __all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'merge_loop_checks', 'replay_bag',
@@ -63,7 +65,8 @@ __all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'merge_loop_checks'
 
 #: Topics the replay writes (an input's own copies of them are not copied).
 OUTPUT_TOPICS = (*STATE_TOPICS, TOPIC_LOOP_PHASE, TOPIC_ATTITUDE_RESIDUAL, TOPIC_LOOP_CHECK)
-_HALF_OF_TOPIC = {TOPIC_INERTIA: HALF_INERTIA, TOPIC_INTERNAL_MOMENTUM: HALF_INTERNAL_MOMENTUM}
+#: Most loose messages (a bag not read in chunks) replayed as one block.
+_LOOSE_BLOCK = 1024
 
 
 @dataclass
@@ -202,74 +205,214 @@ def _progress_units(reader: Any) -> tuple[int | None, str, float]:
     return total, 'msg', 1.0
 
 
-def _has_topic(part: MessageBlock, topic: str) -> bool:
-    """True if a message of ``part`` is on ``topic``."""
-    return bool(part.topic_codes({topic: 1}).any())
+def _message_block(messages: Sequence[tuple[ChannelInfo, int, int, int, bytes]]
+                   ) -> MessageBlock:
+    """Loose messages (as :meth:`~satphase.io.reader.BagReader.raw_messages` yields them) as
+    one block."""
+    sizes = np.fromiter((len(m[4]) for m in messages), dtype=np.int64, count=len(messages))
+    ends = np.cumsum(sizes)
+    ids: dict[int, int] = {}
+    infos: dict[int, ChannelInfo] = {}
+    for m in messages:
+        infos.setdefault(ids.setdefault(id(m[0]), len(ids)), m[0])
+    block = RawBlock(b''.join(m[4] for m in messages),
+                     np.array([m[1] for m in messages], dtype=np.uint64),
+                     np.array([m[2] for m in messages], dtype=np.uint64),
+                     np.array([m[3] for m in messages], dtype=np.uint32),
+                     np.array([ids[id(m[0])] for m in messages], dtype=np.uint16),
+                     ends - sizes, ends)
+    return MessageBlock(block, infos)
 
 
-def _replay_block(part: MessageBlock, pipe: TelemetryPipeline, writer: BagWriter,
-                  copy_ids: Mapping[str, int], output_ids: Mapping[str, int],
-                  inertial_frame: str, loops: list[LoopEvent], checks: list[LoopEvent]
-                  ) -> None:
-    """One chunk of the input, without events or measured attitudes: its telemetry decoded
-    (:func:`~satphase.io.telemetry.decode_block`) and fed
-    (:func:`~satphase.io.telemetry.feed_packed`), its copies and the outputs written in
-    bulk, in the order and with the bytes of the per-message replay: each input message's
-    copy, then what feeding it emitted (per state its attitude, body momentum and angular
-    velocity, then loops, residuals, loop checks)."""
-    block = part.block
-    copy_to = part.topic_codes(copy_ids, -1)
-    inertia, internal_momentum = decode_block(part)
-    fed = feed_packed(pipe, inertia, internal_momentum, block.data, block.starts, block.ends)
-    states = len(fed)
-    extra: list[tuple[int, int, int, bytes]] = []   # (row, channel, stamp, data)
-    for row, emitted in fed.others:
-        loops.extend(emitted.loops)
-        checks.extend(emitted.loop_checks)
-        for topic, stamp, data in encode_outputs(emitted, inertial_frame, pipe.closure_gap_warn,
-                                                 pipe.measured.phase_residual_warn):
-            extra.append((row, output_ids[topic], stamp, data))
-    copies = np.flatnonzero(copy_to >= 0)
-    stamps = np.concatenate([fed.stamps, np.array([e[2] for e in extra], dtype=np.int64)])
-    if len(stamps) and stamps.min() < 0:
-        # A log time no MCAP can hold (a stamp before 1970): the per-message writer refuses
-        # the first such output, with its own error.
-        first = int(np.argmax(stamps < 0))
-        topic = (STATE_TOPICS[0] if first < states else
-                 next(t for t, i in output_ids.items() if i == extra[first - states][1]))
-        writer.write(topic, int(stamps[first]), b'')
-    packed = encode_states(fed.stamps, fed.attitude, fed.momentum, fed.omega, inertial_frame,
-                           fed.frames)
-    data = b''.join([block.data, *(p.data for p in packed), *(e[3] for e in extra)])
-    at = len(block.data)
-    state_starts, state_ends = [], []
-    for p in packed:
-        state_starts.append(p.starts + at)
-        state_ends.append(p.ends + at)
-        at += len(p.data)
-    extra_sizes = np.array([len(e[3]) for e in extra], dtype=np.int64)
-    extra_ends = at + np.cumsum(extra_sizes)
-    state_stamps = np.repeat(fed.stamps, 3).astype(np.uint64)
-    extra_stamps = stamps[states:].astype(np.uint64)
-    log_times = np.concatenate([block.log_times[copies], state_stamps, extra_stamps])
-    publish_times = np.concatenate([block.publish_times[copies], state_stamps, extra_stamps])
-    auto = np.full(3 * states + len(extra), -1, dtype=np.int64)
-    sequences = np.concatenate([block.sequences[copies].astype(np.int64), auto])
-    channels = np.concatenate([
-        copy_to[copies], np.tile([output_ids[t] for t in STATE_TOPICS], states),
-        np.array([e[1] for e in extra], dtype=np.int64)])
-    starts = np.concatenate([block.starts[copies], np.column_stack(state_starts).ravel(),
-                             extra_ends - extra_sizes])
-    ends = np.concatenate([block.ends[copies], np.column_stack(state_ends).ravel(), extra_ends])
-    # Written in the per-message replay's order: by input row, a row's copy first, then its
-    # states' outputs, then the rest; each kind in the order it was made.
-    after = np.concatenate([copies, np.repeat(fed.after, 3),
-                            np.array([e[0] for e in extra], dtype=np.int64)])
-    rank = np.concatenate([np.zeros(len(copies), np.int8), np.ones(3 * states, np.int8),
-                           np.full(len(extra), 2, np.int8)])
-    order = np.lexsort((np.arange(len(after)), rank, after))
-    writer.write_messages(channels[order], log_times[order], publish_times[order],
-                          sequences[order], data, starts[order], ends[order])
+def _blocks(parts: Iterable[RawPart], size: int | None) -> Iterator[MessageBlock]:
+    """The messages of ``parts`` as blocks: a chunk read as one stays one (``size`` None),
+    loose messages are gathered up to :data:`_LOOSE_BLOCK` a block; ``size`` 1: every
+    message a block of one (the reference the blocks are tested against)."""
+    loose: list[tuple[ChannelInfo, int, int, int, bytes]] = []
+    for part in parts:
+        if isinstance(part, MessageBlock):
+            if loose:
+                yield _message_block(loose)
+                loose = []
+            if size is None:
+                yield part
+            else:
+                yield from (_message_block([m]) for m in part.messages())
+            continue
+        loose.append(part)
+        if len(loose) >= (size or _LOOSE_BLOCK):
+            yield _message_block(loose)
+            loose = []
+    if loose:
+        yield _message_block(loose)
+
+
+class _Replay:
+    """The replay of a bag's messages into OUT, a block at a time (:meth:`block`), then the
+    end of the stream (:meth:`finish`): each input message's copy, then what feeding it
+    emitted (per state its attitude, body momentum and angular velocity, then loops,
+    residuals, loop checks), in the order and with the bytes of feeding the messages one by
+    one. Recorded events are applied where the node made them (:class:`EventScheduler`)."""
+
+    def __init__(self, pipe: TelemetryPipeline, writer: BagWriter, copy_ids: Mapping[str, int],
+                 output_ids: Mapping[str, int], inertial_frame: str,
+                 scheduler: EventScheduler | None) -> None:
+        self.pipe = pipe
+        self.writer = writer
+        self.copy_ids = copy_ids
+        self.output_ids = output_ids
+        self.inertial_frame = inertial_frame
+        self.scheduler = scheduler
+        self.loops: list[LoopEvent] = []
+        self.checks: list[LoopEvent] = []
+
+    def block(self, part: MessageBlock) -> None:
+        """One block of the input: its copies, then the outputs of its telemetry."""
+        block = part.block
+        codes = part.topic_codes(TELEMETRY_CODES)
+        if self.scheduler is None:
+            rows = np.flatnonzero(codes)
+            fed = feed_messages(self.pipe, codes, block.data, block.starts, block.ends, rows)
+            self._write(part, [(fed, rows, 0)])
+            return
+        # Telemetry halves are routed around the events (held back, released later); a
+        # measured attitude is not: a residual depends on the measurement's stamp and value
+        # only, not on where it comes among the telemetry.
+        pieces: list[tuple[Emitted, NDArray[np.int64], int]] = []
+        held: list[tuple[int, bytes]] = []    # (code, data) of the halves to feed next
+        after: list[int] = []                 # the row each follows
+        position = 0
+        for row in np.flatnonzero(codes).tolist():
+            code = int(codes[row])
+            data = block.data[int(block.starts[row]):int(block.ends[row])]
+            if code == CODE_MEASURED_ATTITUDE:
+                held.append((code, data))
+                after.append(row)
+                continue
+            half = HALF_INERTIA if code == HALF_CODE_INERTIA else HALF_INTERNAL_MOMENTUM
+            for kind, item in self.scheduler.route(half, telemetry_stamp(data), (code, data)):
+                if kind == 'half':
+                    held.append(item)
+                    after.append(row)
+                    continue
+                position = self._feed(held, after, pieces, position)
+                held, after = [], []
+                pieces.append((self.pipe.apply(item), np.array([row]), position))
+                position += 1
+        self._feed(held, after, pieces, position)
+        self._write(part, pieces)
+
+    def _feed(self, held: list[tuple[int, bytes]], after: list[int],
+              pieces: list[tuple[Emitted, NDArray[np.int64], int]], position: int) -> int:
+        """Feed released messages as one block; returns the next position."""
+        if held:
+            sizes = np.fromiter((len(d) for _, d in held), dtype=np.int64, count=len(held))
+            ends = np.cumsum(sizes)
+            fed = feed_messages(self.pipe, [code for code, _ in held],
+                                b''.join(d for _, d in held), ends - sizes, ends)
+            pieces.append((fed, np.array(after, dtype=np.int64), position))
+        return position + len(held)
+
+    def finish(self) -> None:
+        """End of stream: events whose marks never came, the halves they held, the flush."""
+        pieces: list[tuple[Emitted, NDArray[np.int64], int]] = []
+        position = 0
+        if self.scheduler is not None:
+            held: list[tuple[int, bytes]] = []
+            for kind, item in self.scheduler.finish():
+                if kind == 'half':
+                    held.append(item)
+                    continue
+                position = self._feed(held, [-1] * len(held), pieces, position)
+                held = []
+                pieces.append((self.pipe.apply(item), np.array([-1]), position))
+                position += 1
+            position = self._feed(held, [-1] * len(held), pieces, position)
+        pieces.append((self.pipe.finish(), np.array([-1]), position))
+        self._write(None, pieces)
+
+    def _write(self, part: MessageBlock | None,
+               pieces: list[tuple[Emitted, NDArray[np.int64], int]]) -> None:
+        """Write a block's copies and the outputs of ``pieces``: (what was emitted, per
+        source the row its outputs follow, the position of its source 0 in the feed)."""
+        pipe = self.pipe
+        if part is None:
+            none = np.zeros(0, dtype=np.int64)
+            block = RawBlock(b'', none.astype(np.uint64), none.astype(np.uint64),
+                             none.astype(np.uint32), none.astype(np.uint16), none, none)
+            copy_to = none
+        else:
+            block = part.block
+            copy_to = part.topic_codes(self.copy_ids, -1)
+        copies = np.flatnonzero(copy_to >= 0)
+        # Per message: channel, stamp, start, end (into ``buffers`` joined), row it follows,
+        # rank (a copy first, then by the position in the feed of the input that made it).
+        channels = [copy_to[copies]]
+        stamps = [np.zeros(0, dtype=np.int64)]
+        starts, ends = [block.starts[copies]], [block.ends[copies]]
+        after, rank = [copies], [np.full(len(copies), -1, dtype=np.int64)]
+        buffers = [block.data]
+        at = len(block.data)
+        for emitted, rows, position in pieces:
+            if not emitted:
+                continue
+            self.loops.extend(emitted.loops)
+            self.checks.extend(emitted.loop_checks)
+            outputs = encode_outputs(emitted, self.inertial_frame, pipe.closure_gap_warn,
+                                     pipe.measured.phase_residual_warn)
+            per_state = len(outputs.topics)
+            channels.append(np.tile([self.output_ids[t] for t in outputs.topics],
+                                    len(outputs.stamps)))
+            channels.append(np.array([self.output_ids[o[0]] for o in outputs.others],
+                                     dtype=np.int64))
+            for packed in outputs.states:
+                buffers.append(packed.data)
+            if len(outputs.stamps):
+                offsets = np.cumsum([at] + [len(p.data) for p in outputs.states])[:-1]
+                starts.append(np.column_stack([p.starts + o for p, o in
+                                               zip(outputs.states, offsets)]).ravel())
+                ends.append(np.column_stack([p.ends + o for p, o in
+                                             zip(outputs.states, offsets)]).ravel())
+                at += sum(len(p.data) for p in outputs.states)
+            sizes = np.array([len(o[2]) for o in outputs.others], dtype=np.int64)
+            extra_ends = at + np.cumsum(sizes)
+            starts.append(extra_ends - sizes)
+            ends.append(extra_ends)
+            at += int(sizes.sum())
+            buffers.extend(o[2] for o in outputs.others)
+            sources = np.concatenate([np.repeat(outputs.sources, per_state),
+                                      np.array([o[3] for o in outputs.others],
+                                               dtype=np.int64)])
+            stamps.append(np.repeat(outputs.stamps, per_state))
+            stamps.append(np.array([o[1] for o in outputs.others], dtype=np.int64))
+            after.append(rows[sources])
+            rank.append(position + sources)
+        output_stamps = np.concatenate(stamps)
+        if not len(output_stamps) and not len(copies):
+            return
+        if len(output_stamps) and output_stamps.min() < 0:
+            # A log time no MCAP can hold (a stamp before 1970): refused (as writing that
+            # message alone refuses it) with its own error.
+            first = int(np.argmax(output_stamps < 0))
+            channel = int(np.concatenate(channels)[len(copies) + first])
+            topic = next(t for t, i in self.output_ids.items() if i == channel)
+            self.writer.write(topic, int(output_stamps[first]), b'')
+        output_times = output_stamps.astype(np.uint64)
+        count = len(output_times)
+        # Written in the per-message order: by input row (the end of the stream last), a
+        # row's copy first, then what each message fed by it made, in feed order.
+        after_rows = np.concatenate(after)
+        after_rows = np.where(after_rows < 0, np.iinfo(np.int64).max, after_rows)
+        ranks = np.concatenate(rank)
+        order = np.lexsort((np.arange(len(after_rows)), ranks, after_rows))
+        channel_ids = np.concatenate(channels)
+        log_times = np.concatenate([block.log_times[copies], output_times])
+        publish_times = np.concatenate([block.publish_times[copies], output_times])
+        sequences = np.concatenate([block.sequences[copies].astype(np.int64),
+                                    np.full(count, -1, dtype=np.int64)])
+        self.writer.write_messages(channel_ids[order], log_times[order], publish_times[order],
+                                   sequences[order], b''.join(buffers),
+                                   np.concatenate(starts)[order], np.concatenate(ends)[order])
 
 
 def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
@@ -288,9 +431,9 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
     ``summary_path``: also write :meth:`ReplayResult.summary` there (JSON). ``limits``: the
     resource limits of reading the input.
     ``progress``: called once per batch of messages (never per message), stage ``'replay'``.
-    ``bulk``: read, decode, encode and write each chunk of the input as arrays (the same
-    output, byte for byte); False: message by message (the reference the bulk path is
-    tested against).
+    ``bulk``: read, decode, encode and write each chunk of the input as one block (the same
+    output, byte for byte); False: every message a block of one (the reference the chunked
+    path is tested against).
 
     OUT and the summary are written transactionally (:class:`~satphase.io.writer.AtomicFile`):
     on any failure neither appears; an existing one is replaced only with ``overwrite``, and
@@ -371,62 +514,15 @@ def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str]
                 writer.add_metadata(name, record)
         writer.add_metadata(PARAMETERS_METADATA_NAME, parameters_metadata(used))
 
-        write_raw = writer.write_raw
-        write = writer.write
-
-        loops: list[LoopEvent] = []
-        checks: list[LoopEvent] = []
-
-        def emit(emitted: Emitted) -> None:
-            if emitted:
-                loops.extend(emitted.loops)
-                checks.extend(emitted.loop_checks)
-                for topic, stamp, data in encode_outputs(emitted, inertial_frame,
-                                                         pipe.closure_gap_warn,
-                                                         pipe.measured.phase_residual_warn):
-                    write(topic, stamp, data)
-
-        def route(routed: Iterable[tuple[str, Any]]) -> None:
-            for kind, item in routed:
-                emit(pipe.apply(item) if kind == 'event' else feed_message(pipe, *item))
-
-        def replay_message(info: ChannelInfo, log_time: int, pub_time: int, seq: int,
-                           data: bytes) -> None:
-            topic = info.topic
-            cid = out_ids.get(topic)
-            if cid is not None:
-                write_raw(cid, log_time, pub_time, seq, data)
-            if topic == TOPIC_MEASURED_ATTITUDE:
-                # Not held back around events: a residual depends on the measurement's stamp
-                # and value only, not on where it comes among the telemetry.
-                emit(feed_message(pipe, topic, data))
-                return
-            if topic not in _HALF_OF_TOPIC:
-                return
-            if scheduler is None:
-                emit(feed_message(pipe, topic, data))
-            else:
-                route(scheduler.route(_HALF_OF_TOPIC[topic], telemetry_stamp(data),
-                                      (topic, data)))
-
+        replay = _Replay(pipe, writer, out_ids, output_ids, inertial_frame, scheduler)
         total, unit, scale = _progress_units(reader)
         ticker = ProgressTicker(progress, 'replay', total, unit, scale)
-        for part in (reader.raw_parts() if bulk else reader.raw_messages()):
-            if not isinstance(part, MessageBlock):
-                replay_message(*part)
-                ticker.add(1)
-                continue
-            if scheduler is None and not _has_topic(part, TOPIC_MEASURED_ATTITUDE):
-                _replay_block(part, pipe, writer, out_ids, output_ids, inertial_frame, loops,
-                              checks)
-            else:   # events to place between halves, or measured attitudes: one by one
-                for item in part.messages():
-                    replay_message(*item)
-            ticker.add(len(part))
+        for block in _blocks(reader.raw_parts(), None if bulk else 1):
+            replay.block(block)
+            ticker.add(len(block))
         ticker.finish()
-        if scheduler is not None:
-            route(scheduler.finish())
-        emit(pipe.finish())
+        replay.finish()
+        loops, checks = replay.loops, replay.checks
         result = ReplayResult(
             input=str(src), output=str(dst), samples=pipe.samples,
             rejections=pipe.rejections, loops=merge_loop_checks(loops, checks), parameters=used,

@@ -54,7 +54,7 @@ def _live(halves: list, params: dict[str, Any], actions: dict[int, list]
             events.append(event)
         out.extend(_feed(pipe, half))
     out.extend(pipe.finish())
-    return encode_outputs(out, 'inertial', pipe.closure_gap_warn), events, pipe
+    return list(encode_outputs(out, 'inertial', pipe.closure_gap_warn)), events, pipe
 
 
 ACTIONS = {
@@ -111,7 +111,7 @@ def test_scheduler_places_events_where_they_were(lag):
     run(scheduler.finish())
     out.extend(pipe.finish())
     assert scheduler.applied == len(events) and scheduler.misplaced == 0
-    assert encode_outputs(out, 'inertial', pipe.closure_gap_warn) == live
+    assert list(encode_outputs(out, 'inertial', pipe.closure_gap_warn)) == live
 
 
 def test_event_whose_mark_never_comes_is_applied_at_the_end_and_counted():

@@ -1,7 +1,8 @@
 """Bulk I/O (satphase.io): array codecs, bulk MCAP writing, chunk-wise reading.
 
 Every bulk path is checked against the per-message path it replaces, byte for byte or value
-for value (never against stored golden bytes): the bulk encoder against ``encode_state``,
+for value (never against stored golden bytes): the state encoder against the message types'
+encoders (``encode_quaternion_stamped``, ``encode_vector3_stamped``),
 the bulk decoder against the per-message decoders, bulk-written bags against bags written
 one message at a time, and the chunk blocks of the reader against its per-message stream.
 """
@@ -40,12 +41,20 @@ def _frames(count: int) -> list[str]:
     return [names[i % len(names)] + 'x' * (i % 3) for i in range(count)]
 
 
-def test_encode_states_matches_encode_state_byte_for_byte() -> None:
-    rng = np.random.default_rng(20261213)
-    count = 300
+def _encode_state_oracle(state: StateOutput, inertial: str, body: str) -> tuple[bytes, ...]:
+    """A state's three messages, one by one (the test's oracle)."""
+    return (m.encode_quaternion_stamped(state.stamp_ns, inertial, state.attitude),
+            m.encode_vector3_stamped(state.stamp_ns, body, state.body_momentum),
+            m.encode_vector3_stamped(state.stamp_ns, body, state.angular_velocity))
+
+
+@pytest.mark.parametrize('count', [300, 16, 5, 1])   # in bulk, and packed one by one
+def test_encode_states_matches_the_message_encoders_byte_for_byte(count: int) -> None:
+    rng = np.random.default_rng(20261213 + count)
     stamps = rng.integers(-2**31 * 10**9, 2**31 * 10**9 - 1, size=count)
-    stamps[:4] = [-2**31 * 10**9, 2**31 * 10**9 - 1, 0, -1]   # the int32 sec limits, 0, -1 ns
-    values = _random_doubles(rng, (count, 10))
+    edges = [-2**31 * 10**9, 2**31 * 10**9 - 1, 0, -1]   # the int32 sec limits, 0, -1 ns
+    stamps[:min(4, count)] = edges[:count]
+    values = _random_doubles(rng, (max(count, 8), 10))[:count]
     attitude, momentum, omega = values[:, :4], values[:, 4:7], values[:, 7:]
     frames = _frames(count)
     for body_frames in (frames, 'body'):
@@ -54,14 +63,21 @@ def test_encode_states_matches_encode_state_byte_for_byte() -> None:
             state = StateOutput(int(stamps[i]), tuple(attitude[i].tolist()),
                                 tuple(momentum[i].tolist()), tuple(omega[i].tolist()))
             frame = body_frames if isinstance(body_frames, str) else body_frames[i]
-            expected = m.encode_state(state, 'inertial', frame)
+            expected = _encode_state_oracle(state, 'inertial', frame)
             assert (packed[0][i], packed[1][i], packed[2][i]) == expected, i
+        some = m.encode_states(stamps, attitude, momentum, omega, 'inertial', body_frames,
+                               (m.TOPIC_ANGULAR_VELOCITY,))
+        assert [some[0][i] for i in range(count)] == [packed[2][i] for i in range(count)]
 
 
-def test_encode_states_refuses_what_encode_state_refuses() -> None:
-    with pytest.raises(DecodeError, match='int32 sec'):
-        m.encode_states([0, 2**31 * 10**9], np.zeros((2, 4)), np.zeros((2, 3)),
-                        np.zeros((2, 3)), 'inertial', 'body')
+def test_encode_states_refuses_what_the_message_encoders_refuse() -> None:
+    for count in (2, 40):
+        with pytest.raises(DecodeError, match='int32 sec'):
+            m.encode_states([0] * (count - 1) + [2**31 * 10**9], np.zeros((count, 4)),
+                            np.zeros((count, 3)), np.zeros((count, 3)), 'inertial', 'body')
+    with pytest.raises(ValueError, match='not a state topic'):
+        m.encode_states([0], np.zeros((1, 4)), np.zeros((1, 3)), np.zeros((1, 3)), 'i', 'b',
+                        ('/chatter',))
     with pytest.raises(DecodeError, match=r'\(M, 4\)'):
         m.encode_states([0], np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3)), 'i', 'b')
     with pytest.raises(DecodeError, match='frame_id must be a str'):

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from satphase.core import kernel
-from satphase.core.pipeline import BlockEmitted, Emitted, TelemetryPipeline
+from satphase.core.pipeline import Emitted, TelemetryPipeline
 from satphase.core.scenarios import make_scenario
 from satphase.core.types import TelemetrySample
 from satphase.errors import SatphaseError
@@ -65,7 +65,7 @@ def _run(parameters: dict[str, Any], measured: bool, bulk: bool) -> tuple[Any, .
         if bulk:
             result = pipe.feed_block([s.stamp_ns for s in block], [s.inertia for s in block],
                                      [s.internal_momentum for s in block], frame)
-            out.extend(result.to_emitted())
+            out.extend(result)
         else:
             for s in block:
                 out.extend(pipe.add_inertia(s.stamp_ns, s.inertia, frame))
@@ -106,9 +106,9 @@ def test_feed_block_runs_in_bulk_with_the_compiled_kernel(monkeypatch):
     result = pipe.feed_block([s.stamp_ns for s in samples[:300]],
                              [s.inertia for s in samples[:300]],
                              [s.internal_momentum for s in samples[:300]], 'body')
-    assert isinstance(result, BlockEmitted) and result.stamps.shape[0] >= 290
+    assert isinstance(result, Emitted) and len(result.state_arrays()) >= 290
     assert len(calls) < 30, len(calls)
-    assert result.frames == [(0, 'body')]
+    assert set(result.state_arrays().frames) == {'body'}
 
 
 def test_feed_block_refuses_mismatched_arrays():

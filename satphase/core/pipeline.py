@@ -41,13 +41,13 @@ from satphase.core.parameters import defaults, predictor_spec
 from satphase.core.report import (WARN_ATTITUDE_RESIDUAL, WARN_PHASE_RESIDUAL, loop_warnings,
                                   warning_counts)
 from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_MALFORMED, REASON_OUT_OF_ORDER,
-                                 AttitudeResidual, FeedResult, Inertia6, LoopEvent, StateOutput,
-                                 TelemetrySample, Vector3)
+                                 AttitudeResidual, FeedResult, Inertia6, LoopEvent, Quaternion,
+                                 StateOutput, TelemetrySample, Vector3)
 from satphase.errors import ParameterError
 
 __all__ = [
-    'HALF_INERTIA', 'HALF_INTERNAL_MOMENTUM', 'BlockEmitted', 'Emitted', 'EventScheduler',
-    'PipelineEvent', 'Rejection', 'TelemetryPipeline',
+    'HALF_INERTIA', 'HALF_INTERNAL_MOMENTUM', 'Emitted', 'EventScheduler', 'PipelineEvent',
+    'Rejection', 'StateArrays', 'TelemetryPipeline',
 ]
 
 HALF_INERTIA: Final = 'inertia'
@@ -84,103 +84,197 @@ class PipelineEvent:
     reason: str = ''
 
 
-class Emitted:
-    """What one pipeline call produced, in stamp order.
+class StateArrays:
+    """States in output order, as columns: ``stamps`` (ns), ``attitude`` (M, 4) (x, y, z, w),
+    ``momentum`` and ``omega`` (M, 3), ``frames`` the telemetry frame_id of each,
+    ``sources`` the input of the call that emitted each (see :class:`Emitted`).
 
-    ``states``: (state, telemetry frame_id) pairs; ``loops``: closed loops; ``rejections``:
-    what was rejected by this call (telemetry and measured attitude); ``time_jumps``: stamps
-    that reset the estimator (``reset_on_time_jump``); ``residuals``: (attitude residual,
-    body frame_id) pairs of measured attitudes; ``loop_checks``: loops given their measured
-    phase (``theta_measured``, ``phase_residual``). True when it holds outputs.
+    The columns are arrays (int64[M], float64[M, 4], float64[M, 3], int64[M]), or, for a
+    few states made one feed at a time (:meth:`Emitted.state_arrays` with ``few``), the
+    same values as plain lists (ints, tuples of floats): what the encoders take either way,
+    the lists without numpy's fixed cost (the live node's block of one)."""
+
+    # A plain slotted class: one is made per telemetry half with outputs, on the hot path.
+    __slots__ = ('stamps', 'attitude', 'momentum', 'omega', 'frames', 'sources')
+
+    def __init__(self, stamps: npt.NDArray[np.int64] | list[int],
+                 attitude: npt.NDArray[np.float64] | list[Quaternion],
+                 momentum: npt.NDArray[np.float64] | list[Vector3],
+                 omega: npt.NDArray[np.float64] | list[Vector3], frames: list[str],
+                 sources: npt.NDArray[np.int64] | list[int]) -> None:
+        self.stamps = stamps
+        self.attitude = attitude
+        self.momentum = momentum
+        self.omega = omega
+        self.frames = frames
+        self.sources = sources
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+
+def _state_arrays(stamps: npt.NDArray[np.int64], vectors: npt.NDArray[np.float64],
+                  frames: list[str], sources: npt.NDArray[np.int64]) -> StateArrays:
+    """StateArrays of (M, 10) rows (attitude, momentum, omega)."""
+    return StateArrays(stamps, vectors[:, :4], vectors[:, 4:7], vectors[:, 7:], frames,
+                       sources)
+
+
+class Emitted:
+    """What one pipeline call produced, in stamp order: the one result of every call, a
+    block of inputs (:meth:`TelemetryPipeline.feed_block`) or one half (a block of one).
+
+    States: :meth:`state_arrays` (columns, for the encoders), :attr:`states` the same as
+    (state, telemetry frame_id) pairs; ``loops``: closed loops; ``rejections``: what was
+    rejected by this call (telemetry and measured attitude); ``time_jumps``: stamps that
+    reset the estimator (``reset_on_time_jump``); ``residuals``: (attitude residual, body
+    frame_id) pairs of measured attitudes; ``loop_checks``: loops given their measured phase
+    (``theta_measured``, ``phase_residual``). ``loop_sources``, ``residual_sources``,
+    ``check_sources`` (and the states' ``sources``): the input of the call whose feed made
+    each one (a block's sample, or half, index; 0 for a call of one input), which the replay
+    turns into the input message its outputs follow. True when it holds outputs.
+
+    States come as they were made: a feed's :class:`StateOutput` records (kept as they are)
+    or a block's arrays; :meth:`state_arrays` joins them.
     """
 
     # A plain slotted class: one is made per telemetry half, on the hot path.
-    __slots__ = ('states', 'loops', 'rejections', 'time_jumps', 'residuals', 'loop_checks')
+    __slots__ = ('_rows', '_blocks', 'loops', 'loop_sources', 'rejections', 'time_jumps',
+                 'residuals', 'residual_sources', 'loop_checks', 'check_sources')
 
     def __init__(self) -> None:
-        self.states: list[tuple[StateOutput, str]] = []
+        # States made one feed at a time, not yet in ``_blocks``: list columns (None: none).
+        self._rows: StateArrays | None = None
+        self._blocks: list[StateArrays] = []
         self.loops: list[LoopEvent] = []
+        self.loop_sources: list[int] = []
         self.rejections: list[Rejection] = []
         self.time_jumps: list[int] = []
         self.residuals: list[tuple[AttitudeResidual, str]] = []
+        self.residual_sources: list[int] = []
         self.loop_checks: list[LoopEvent] = []
+        self.check_sources: list[int] = []
 
     def __bool__(self) -> bool:
-        return bool(self.states or self.loops or self.residuals or self.loop_checks)
+        return bool(self._rows or self._blocks or self.loops or self.residuals
+                    or self.loop_checks)
 
-    def extend(self, other: Emitted) -> None:
-        """Append ``other``'s entries (a later call's) to this one's."""
-        self.states.extend(other.states)
+    def add_states(self, states: StateArrays) -> None:
+        """Append a block's states (a later feed's), as arrays."""
+        if not len(states):
+            return
+        self._flush_rows()
+        self._blocks.append(states)
+
+    def add_records(self, states: Sequence[StateOutput], frames: list[str], source: int
+                    ) -> None:
+        """Append a feed's states (a later feed's), all made by input ``source``."""
+        rows = self._rows
+        if rows is None:
+            self._rows = StateArrays([state.stamp_ns for state in states],
+                                     [state.attitude for state in states],
+                                     [state.body_momentum for state in states],
+                                     [state.angular_velocity for state in states], frames,
+                                     [source] * len(states))
+            return
+        rows.stamps.extend([state.stamp_ns for state in states])  # type: ignore[union-attr]
+        rows.attitude.extend([state.attitude for state in states])  # type: ignore[union-attr]
+        rows.momentum.extend([state.body_momentum for state in states])  # type: ignore
+        rows.omega.extend([state.angular_velocity for state in states])  # type: ignore
+        rows.frames.extend(frames)
+        rows.sources.extend([source] * len(states))  # type: ignore[union-attr]
+
+    def _flush_rows(self) -> None:
+        rows = self._rows
+        if rows:
+            self._blocks.append(StateArrays(
+                np.array(rows.stamps, dtype=np.int64),
+                np.array(rows.attitude, dtype=np.float64).reshape(-1, 4),
+                np.array(rows.momentum, dtype=np.float64).reshape(-1, 3),
+                np.array(rows.omega, dtype=np.float64).reshape(-1, 3), rows.frames,
+                np.array(rows.sources, dtype=np.int64)))
+        self._rows = None
+
+    def state_arrays(self, few: int = 0) -> StateArrays:
+        """Every state, as arrays; or, when there are at most ``few``, all of them made one
+        feed at a time (never a block's), as lists (the same values)."""
+        if few and not self._blocks:
+            rows = self._rows
+            if rows is None:
+                return StateArrays([], [], [], [], [], [])
+            if len(rows) <= few:
+                return rows
+        self._flush_rows()
+        blocks = self._blocks
+        if len(blocks) == 1:
+            return blocks[0]
+        if not blocks:
+            return _state_arrays(np.zeros(0, dtype=np.int64), np.zeros((0, 10)), [],
+                                 np.zeros(0, dtype=np.int64))
+        # (every block here holds arrays: lists are only ever returned, never kept)
+        merged = StateArrays(np.concatenate([b.stamps for b in blocks]),
+                             np.concatenate([b.attitude for b in blocks]),
+                             np.concatenate([b.momentum for b in blocks]),
+                             np.concatenate([b.omega for b in blocks]),
+                             [frame for b in blocks for frame in b.frames],
+                             np.concatenate([b.sources for b in blocks]))
+        self._blocks = [merged]
+        return merged
+
+    @property
+    def states(self) -> list[tuple[StateOutput, str]]:
+        """The states as (state, telemetry frame_id) pairs (a view of :meth:`state_arrays`)."""
+        arrays = self.state_arrays()
+        return [(StateOutput(stamp, (a[0], a[1], a[2], a[3]), (m[0], m[1], m[2]),
+                             (w[0], w[1], w[2])), frame)
+                for stamp, a, m, w, frame in zip(np.asarray(arrays.stamps).tolist(),
+                                                 np.asarray(arrays.attitude).tolist(),
+                                                 np.asarray(arrays.momentum).tolist(),
+                                                 np.asarray(arrays.omega).tolist(),
+                                                 arrays.frames)]
+
+    def extend(self, other: Emitted, sources: int | npt.NDArray[np.int64] | None = None
+               ) -> None:
+        """Append ``other``'s entries (a later call's); ``sources``: what its sources become
+        here (None: kept; an int: that one for all; an array: indexed by them)."""
+        def moved(values: list[int]) -> list[int]:
+            if sources is None:
+                return values
+            if isinstance(sources, int):
+                return [sources] * len(values)
+            return sources[values].tolist() if values else []
+
+        if other._blocks:
+            self._flush_rows()
+            for block in other._blocks:
+                self._blocks.append(block if sources is None else StateArrays(
+                    block.stamps, block.attitude, block.momentum,
+                    block.omega, block.frames,
+                    np.full(len(block), sources, dtype=np.int64) if isinstance(sources, int)
+                    else sources[block.sources]))
+        rows = other._rows
+        if rows:
+            sources_of_rows = list(moved(rows.sources))  # type: ignore[arg-type]
+            if self._rows is None:
+                self._rows = StateArrays(list(rows.stamps), list(rows.attitude),
+                                         list(rows.momentum), list(rows.omega),
+                                         list(rows.frames), sources_of_rows)
+            else:
+                mine = self._rows
+                mine.stamps.extend(rows.stamps)  # type: ignore[union-attr]
+                mine.attitude.extend(rows.attitude)  # type: ignore[union-attr]
+                mine.momentum.extend(rows.momentum)  # type: ignore[union-attr]
+                mine.omega.extend(rows.omega)  # type: ignore[union-attr]
+                mine.frames.extend(rows.frames)
+                mine.sources.extend(sources_of_rows)  # type: ignore[union-attr]
         self.loops.extend(other.loops)
+        self.loop_sources.extend(moved(other.loop_sources))
         self.rejections.extend(other.rejections)
         self.time_jumps.extend(other.time_jumps)
         self.residuals.extend(other.residuals)
+        self.residual_sources.extend(moved(other.residual_sources))
         self.loop_checks.extend(other.loop_checks)
-
-
-@dataclass
-class BlockEmitted:
-    """What :meth:`TelemetryPipeline.feed_block` produced: the states as arrays (for bulk
-    encoders), everything else as an :class:`Emitted` (whose ``states`` stay empty).
-
-    ``stamps`` int64[M] (ns), ``attitude`` float64[M, 4] (x, y, z, w), ``momentum`` and
-    ``omega`` float64[M, 3]: the states in output order; ``frames``: (first row, frame_id)
-    runs, the telemetry frame of the states from that row on (frame_id as
-    ``Emitted.states`` gives it). :meth:`to_emitted` is the per-half path's Emitted.
-    """
-
-    stamps: npt.NDArray[np.int64]
-    attitude: npt.NDArray[np.float64]
-    momentum: npt.NDArray[np.float64]
-    omega: npt.NDArray[np.float64]
-    frames: list[tuple[int, str]]
-    emitted: Emitted
-    #: For a block fed in bulk: the block's sample whose feed emitted each state, and
-    #: (sample, Emitted) of the samples that emitted loops, residuals or loop checks (the
-    #: per-half path: empty).
-    sample_index: npt.NDArray[np.int64] = field(
-        default_factory=lambda: np.zeros(0, dtype=np.int64))
-    parts: list[tuple[int, Emitted]] = field(default_factory=list)
-
-    def state_frames(self) -> list[str]:
-        """The frame_id of each state."""
-        out: list[str] = []
-        ends = [start for start, _ in self.frames[1:]] + [int(self.stamps.shape[0])]
-        for (start, frame), end in zip(self.frames, ends):
-            out.extend([frame] * (end - start))
-        return out
-
-    def to_emitted(self) -> Emitted:
-        """Everything as one Emitted, the states as (StateOutput, frame_id) pairs."""
-        out = Emitted()
-        states = BlockResult(self.stamps, self.attitude, self.momentum, self.omega,
-                             np.zeros(0, dtype=np.int64), []).states()
-        out.states.extend(zip(states, self.state_frames()))
-        other = self.emitted
-        out.loops.extend(other.loops)
-        out.rejections.extend(other.rejections)
-        out.time_jumps.extend(other.time_jumps)
-        out.residuals.extend(other.residuals)
-        out.loop_checks.extend(other.loop_checks)
-        return out
-
-    @classmethod
-    def from_emitted(cls, emitted: Emitted) -> BlockEmitted:
-        """The arrays of an Emitted's states (the per-half path's result)."""
-        m = len(emitted.states)
-        out = cls(np.array([s.stamp_ns for s, _ in emitted.states], dtype=np.int64),
-                  np.array([s.attitude for s, _ in emitted.states]).reshape(m, 4),
-                  np.array([s.body_momentum for s, _ in emitted.states]).reshape(m, 3),
-                  np.array([s.angular_velocity for s, _ in emitted.states]).reshape(m, 3),
-                  [], Emitted())
-        for row, (_, frame) in enumerate(emitted.states):
-            if not out.frames or out.frames[-1][1] != frame:
-                out.frames.append((row, frame))
-        other = out.emitted
-        other.loops, other.rejections = emitted.loops, emitted.rejections
-        other.time_jumps, other.residuals = emitted.time_jumps, emitted.residuals
-        other.loop_checks = emitted.loop_checks
-        return out
+        self.check_sources.extend(moved(other.check_sources))
 
 
 class TelemetryPipeline:
@@ -313,9 +407,9 @@ class TelemetryPipeline:
         """End of stream: flush the estimator's look-ahead, drop waiting halves as unpaired,
         reject the measurements the prediction never reached."""
         out = Emitted()
-        self._collect(self.estimator.finish(), out)
+        self._take(self.estimator.finish(), [], '', out, 0)
         out.extend(self.drop_pending())
-        self._measured_output(self.measured.finish(), out)
+        self._measured_output(self.measured.finish(), out, 0)
         return out
 
     # ------------------------------------------------------------------ measured attitude
@@ -328,7 +422,7 @@ class TelemetryPipeline:
         if not self.expect_measured_attitude:
             return out
         self._measured_output(self.measured.add_measurement(
-            stamp_ns, quaternion, frame_id, self.inertial_frame_id), out)
+            stamp_ns, quaternion, frame_id, self.inertial_frame_id), out, 0)
         return out
 
     def reject_malformed_measurement(self, detail: str) -> Emitted:
@@ -337,164 +431,160 @@ class TelemetryPipeline:
         out = Emitted()
         if not self.expect_measured_attitude:
             return out
-        self._measured_output(self.measured.reject(REASON_MALFORMED, None, detail), out)
+        self._measured_output(self.measured.reject(REASON_MALFORMED, None, detail), out, 0)
         return out
 
-    def _measured_output(self, measured: MeasuredOutput, out: Emitted) -> None:
+    def _measured_output(self, measured: MeasuredOutput, out: Emitted, source: int) -> None:
         if not measured:
             return
         frame = self.body_frame
         out.residuals.extend((residual, frame) for residual in measured.residuals)
+        out.residual_sources.extend([source] * len(measured.residuals))
         out.loop_checks.extend(measured.checks)
+        out.check_sources.extend([source] * len(measured.checks))
         out.rejections.extend(Rejection(reason, stamp, f'measured attitude: {detail}')
                               for reason, stamp, detail in measured.rejected)
 
     def _process(self, samples: list[TelemetrySample], dropped: list[PairingRejection],
                  frame_id: str) -> Emitted:
+        """A half's paired samples, each a block of one (source 0, the half)."""
         out = Emitted()
         for rejection in dropped:
             self._count(Rejection(rejection.reason, rejection.stamp_ns, rejection.detail), out)
-        estimator = self.estimator
         for sample in samples:
-            result = estimator.feed(sample, self._need_substeps)
-            if not result.accepted and result.reason == REASON_OUT_OF_ORDER \
-                    and self._reset_on_time_jump:
+            result = self._estimate(sample)
+            if isinstance(result, FeedResult) and not result.accepted \
+                    and result.reason == REASON_OUT_OF_ORDER and self._reset_on_time_jump:
                 out.time_jumps.append(sample.stamp_ns)
                 self._reset_estimator(out)
-                result = estimator.feed(sample, self._need_substeps)
-            if not result.accepted:
-                self._count(Rejection(result.reason or 'rejected', sample.stamp_ns,
-                                      result.detail), out)
-                continue
-            if result.withdrawn is not None:
-                self._withdraw(*result.withdrawn, out)
-            self.samples += 1
-            if self.last_stamp_ns is None:     # the run's first sample names its body frame
-                self.body_frame = frame_id or _DEFAULT_BODY_FRAME
-            self.last_stamp_ns = sample.stamp_ns
-            self._frames.append((sample.stamp_ns, frame_id))
-            self._collect(result, out)
+                result = self._estimate(sample)
+            self._take(result, [sample.stamp_ns], frame_id, out, 0)
         return out
 
     def feed_block(self, stamps: npt.ArrayLike, inertia: npt.ArrayLike,
-                   internal: npt.ArrayLike, frame_id: str) -> BlockEmitted:
+                   internal: npt.ArrayLike, frame_id: str) -> Emitted:
         """N telemetry samples whose two halves carry the same stamps, in this order, in the
         same ``frame_id``: ``stamps`` int64[N] (ns), ``inertia`` float64[N, 6], ``internal``
         float64[N, 3]. Exactly what ``add_inertia`` then ``add_internal_momentum`` of each
-        sample in turn give (their Emitted, :meth:`BlockEmitted.to_emitted`), in bulk when
-        nothing is pending, the stamps increase past the last accepted one, and both halves
-        are expected; else by that per-half path. The caller applies pipeline events
-        (:class:`EventScheduler`) between blocks, never inside one.
+        sample in turn give (the sources: the samples' indices), in bulk when nothing is
+        pending, the stamps increase past the last accepted one, and both halves are
+        expected (:meth:`block_feedable`); else half by half. The caller applies pipeline
+        events (:class:`EventScheduler`) between blocks, never inside one.
         """
         stamp_array, inertia_array, internal_array = block_arrays(stamps, inertia, internal)
         n = stamp_array.shape[0]
+        out = Emitted()
         if not self.block_feedable(stamp_array):
-            out = Emitted()
             for k in range(n):
                 stamp = int(stamp_array[k])
-                out.extend(self.add_inertia(stamp, tuple(inertia_array[k].tolist()), frame_id))
+                out.extend(self.add_inertia(stamp, tuple(inertia_array[k].tolist()), frame_id),
+                           k)
                 out.extend(self.add_internal_momentum(
-                    stamp, tuple(internal_array[k].tolist()), frame_id))
-            return BlockEmitted.from_emitted(out)
+                    stamp, tuple(internal_array[k].tolist()), frame_id), k)
+            return out
         stamp_list = stamp_array.tolist()
         self.last_inertia_ns = self.last_internal_momentum_ns = stamp_list[-1]
         self.pairer.mark_completed(stamp_list[-1])
-        block = self.estimator.feed_block(stamp_array, inertia_array, internal_array,
-                                          self._need_substeps)
-        return self._collect_block(block, stamp_list, frame_id)
+        self._take(self._estimate((stamp_array, inertia_array, internal_array)), stamp_list,
+                   frame_id, out, None)
+        return out
 
     def block_feedable(self, stamps: npt.NDArray[np.int64]) -> bool:
         """Whether :meth:`feed_block` feeds a block of samples with these ``stamps`` in bulk
-        (else by the per-half path): there are some, both halves are expected, nothing is
-        pending, and the stamps increase past the last accepted one."""
+        (else half by half): there are some, both halves are expected, nothing is pending,
+        and the stamps increase past the last accepted one."""
         n = stamps.shape[0]
         last = self.estimator.last_stamp_ns
         return n > 0 and self.expect_internal_momentum and not self.pairer.pending_count \
             and (n == 1 or bool(np.all(stamps[1:] > stamps[:-1]))) \
             and (last is None or int(stamps[0]) > last)
 
-    def _collect_block(self, block: BlockResult, stamps: list[int], frame_id: str
-                       ) -> BlockEmitted:
-        """_process's bookkeeping for a block fed in bulk (no time jump can occur in it)."""
-        out = Emitted()
-        parts: list[tuple[int, Emitted]] = []
-        rejected: set[int] = set()
-        withdrawn: set[int] = set()
-        for index, result in block.records:      # in sample order, as _process goes
-            stamp = stamps[index]
-            part = Emitted()
-            if not result.accepted:
-                self._count(Rejection(result.reason or 'rejected', stamp, result.detail), part)
-                rejected.add(index)
-            else:
-                if result.withdrawn is not None:
-                    withdrawn.add(result.withdrawn[0])
-                    self.samples -= 1
-                    self._count(Rejection(REASON_INTEGRATION_FAILED, result.withdrawn[0],
-                                          result.withdrawn[1]), part)
-                self._collect_events(result, part)
-            out.extend(part)
-            if part.loops or part.residuals or part.loop_checks:
-                parts.append((index, part))
-        accepted = [stamp for k, stamp in enumerate(stamps) if k not in rejected]
+    def _estimate(self, samples: TelemetrySample | tuple[
+            npt.NDArray[np.int64], npt.NDArray[np.float64], npt.NDArray[np.float64]]
+                  ) -> FeedResult | BlockResult:
+        """The one call of the estimator: one sample by ``feed``, a block by ``feed_block``
+        (the same results; a block of one costs feed_block ~8 us more than feed, the live
+        node's every sample)."""
+        if isinstance(samples, TelemetrySample):
+            return self.estimator.feed(samples, self._need_substeps)
+        return self.estimator.feed_block(*samples, self._need_substeps)
+
+    def _take(self, result: FeedResult | BlockResult, stamps: list[int], frame_id: str,
+              out: Emitted, source: int | None) -> None:
+        """The one collector: the bookkeeping of what the estimator made of samples with
+        these ``stamps`` (none: a flush), all in ``frame_id``, in sample order: rejections
+        counted, withdrawn samples, the accepted ones' count, body frame and frames, each
+        state's frame (that of the accepted sample with its stamp), loops and measured
+        outputs. ``source``: the source of every output (None: its sample's index)."""
+        records: Sequence[tuple[int, FeedResult]]
+        if isinstance(result, FeedResult):
+            # One sample (the live node's every one): a block of one, its states the feed's
+            # records as they are.
+            records = ((0, result),)
+            state_stamps = [state.stamp_ns for state in result.states]
+            rejected: Sequence[int] = () if result.accepted else (0,)
+        else:
+            records = result.records
+            state_stamps = result.stamps.tolist()
+            rejected = [index for index, record in records if not record.accepted]
+        if rejected:
+            skip = set(rejected)
+            accepted = [stamp for k, stamp in enumerate(stamps) if k not in skip]
+        else:
+            accepted = stamps
+        if accepted and self.last_stamp_ns is None:
+            # the run's first sample names its body frame
+            self.body_frame = frame_id or _DEFAULT_BODY_FRAME
+        withdrawn: list[int] = []
+        for index, record in records:
+            if not record.accepted:
+                self._count(Rejection(record.reason or 'rejected', stamps[index],
+                                      record.detail), out)
+                continue
+            if record.withdrawn is not None:
+                # An accepted sample (that produced no output yet) is rejected after all.
+                withdrawn.append(record.withdrawn[0])
+                self.samples -= 1
+                self._count(Rejection(REASON_INTEGRATION_FAILED, record.withdrawn[0],
+                                      record.withdrawn[1]), out)
+            if record.loops or record.substeps or record.reason is not None:
+                self._collect_events(record, out, index if source is None else source)
+        frames = self._frames
+        if withdrawn:
+            frames = self._frames = deque(f for f in frames if f[0] not in withdrawn)
         if accepted:
-            if self.last_stamp_ns is None:
-                self.body_frame = frame_id or _DEFAULT_BODY_FRAME
             self.samples += len(accepted)
             self.last_stamp_ns = accepted[-1]
-        # The frame of each state: that of the accepted sample with its stamp (_collect).
-        pending = [f for f in self._frames if f[0] not in withdrawn] + \
-            [(stamp, frame_id) for stamp in accepted if stamp not in withdrawn]
-        names = sorted({frame or _DEFAULT_BODY_FRAME for _, frame in pending}
-                       | {_DEFAULT_BODY_FRAME})
-        code_of = {name: k for k, name in enumerate(names)}
-        pending_stamps = np.array([stamp for stamp, _ in pending], dtype=np.int64)
-        pending_codes = np.array([code_of[frame or _DEFAULT_BODY_FRAME]
-                                  for _, frame in pending], dtype=np.int64)
-        states = block.stamps
-        where = np.searchsorted(pending_stamps, states)
-        inside = where < pending_stamps.shape[0]
-        found = np.zeros(states.shape[0], dtype=bool)
-        found[inside] = pending_stamps[where[inside]] == states[inside]
-        codes = np.full(states.shape[0], code_of[_DEFAULT_BODY_FRAME], dtype=np.int64)
-        codes[found] = pending_codes[where[found]]
-        frames: list[tuple[int, str]] = []
-        if states.shape[0]:
-            starts = [0] + (np.flatnonzero(np.diff(codes)) + 1).tolist()
-            frames = [(start, names[int(codes[start])]) for start in starts]
-            newest = int(states[-1])
-            self._frames = deque(f for f in pending if f[0] > newest)
-        else:
-            self._frames = deque(pending)
-        return BlockEmitted(block.stamps, block.attitude, block.momentum, block.omega, frames,
-                            out, block.sample_index, parts)
-
-    def _withdraw(self, stamp_ns: int, detail: str, out: Emitted) -> None:
-        """An accepted sample (that produced no output yet) is rejected after all."""
-        self.samples -= 1
-        self._frames = deque(f for f in self._frames if f[0] != stamp_ns)
-        self._count(Rejection(REASON_INTEGRATION_FAILED, stamp_ns, detail), out)
-
-    def _collect(self, result: FeedResult, out: Emitted) -> None:
-        frames = self._frames
-        for state in result.states:
+            frames.extend([(stamp, frame_id) for stamp in accepted if stamp not in withdrawn]
+                          if withdrawn else [(stamp, frame_id) for stamp in accepted])
+        if not state_stamps:
+            return
+        state_frames = []
+        for state_stamp in state_stamps:
             frame = _DEFAULT_BODY_FRAME
             while frames:
                 stamp, telemetry_frame = frames[0]
-                if stamp > state.stamp_ns:
+                if stamp > state_stamp:
                     break
                 frames.popleft()
-                if stamp == state.stamp_ns:
+                if stamp == state_stamp:
                     frame = telemetry_frame or _DEFAULT_BODY_FRAME
                     break
-            out.states.append((state, frame))
-        self._collect_events(result, out)
+            state_frames.append(frame)
+        if isinstance(result, FeedResult):
+            out.add_records(result.states, state_frames, 0 if source is None else source)
+        else:
+            out.add_states(StateArrays(
+                result.stamps, result.attitude, result.momentum, result.omega, state_frames,
+                result.sample_index if source is None
+                else np.full(len(state_frames), source, dtype=np.int64)))
 
-    def _collect_events(self, result: FeedResult, out: Emitted) -> None:
+    def _collect_events(self, result: FeedResult, out: Emitted, source: int) -> None:
         """Everything of a feed's result but its states: loops (counted), what the
         measured-attitude check makes of its prediction, a rejection of its last intervals."""
         if result.loops:
             out.loops.extend(result.loops)
+            out.loop_sources.extend([source] * len(result.loops))
             self.loops_closed += len(result.loops)
             self.last_loop = result.loops[-1]
             for loop in result.loops:
@@ -502,7 +592,7 @@ class TelemetryPipeline:
                     self.loop_warnings[kind] = self.loop_warnings.get(kind, 0) + 1
         if result.substeps or result.loops:
             self._measured_output(self.measured.add_prediction(result.substeps, result.loops),
-                                  out)
+                                  out, source)
         if result.reason is not None and result.accepted:
             # finish() could not integrate the last held-back intervals.
             self._count(Rejection(result.reason, None, result.detail), out)
@@ -511,8 +601,8 @@ class TelemetryPipeline:
     def _reset_estimator(self, out: Emitted) -> None:
         """Flush what a look-ahead holds, then restart at the next sample with the current
         parameters (run-time estimator changes take effect here)."""
-        self._collect(self.estimator.finish(), out)
-        self._measured_output(self.measured.reset(), out)
+        self._take(self.estimator.finish(), [], '', out, 0)
+        self._measured_output(self.measured.reset(), out, 0)
         self.config = validate_parameters(self.parameters)
         self.estimator.reset(self.config)
         self._frames.clear()

@@ -21,16 +21,15 @@ from __future__ import annotations
 
 import json
 import struct
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Iterator, Sequence
+from itertools import accumulate
 from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
 from numpy.typing import NDArray
 
 from satphase.core.report import LEVEL_OK, loop_check_status, loop_from_values, loop_status
-from satphase.core.types import (AttitudeResidual, Inertia6, LoopEvent, Quaternion, StateOutput,
-                                 Vector3)
+from satphase.core.types import AttitudeResidual, Inertia6, LoopEvent, Quaternion, Vector3
 from satphase.errors import DecodeError
 # The schemas live in satphase.io.definitions; re-exported for the users of this module.
 from satphase.io.definitions import (DEFINITIONS, DIAGNOSTIC_ARRAY_DEFINITION,  # noqa: F401
@@ -52,12 +51,12 @@ __all__ = [
     'stamp_to_sec_nanosec', 'decode_header', 'decode_inertia_stamped',
     'decode_vector3_stamped', 'decode_quaternion_stamped', 'decode_diagnostic_array',
     'encode_inertia_stamped', 'encode_vector3_stamped', 'encode_quaternion_stamped',
-    'encode_diagnostic_array', 'encode_loop_phase', 'decode_loop_phase', 'encode_state',
+    'encode_diagnostic_array', 'encode_loop_phase', 'decode_loop_phase',
     'encode_event', 'decode_event', 'EVENT_STATUS_NAMES', 'TOPIC_MEASURED_ATTITUDE',
     'TOPIC_ATTITUDE_RESIDUAL', 'TOPIC_LOOP_CHECK', 'encode_attitude_residual',
     'decode_attitude_residual', 'encode_loop_check', 'decode_loop_check',
-    'PackedMessages', 'encode_stamped_doubles', 'encode_states', 'decode_stamped_doubles',
-    'encode_inertias_stamped',
+    'FEW_MESSAGES', 'PackedMessages', 'StateMessages', 'encode_inertias_stamped',
+    'encode_stamped_doubles', 'encode_states', 'decode_stamped_doubles',
     'STATE_TOPICS',
 ]
 
@@ -184,7 +183,7 @@ def decode_inertia_stamped(data: bytes | bytearray | memoryview
     """
     little = _encapsulation(data)
     stamp, frame, offset = _header(data, little, 'InertiaStamped')
-    offset = _align8(offset)
+    offset = ((offset - 4 + 7) & ~7) + 4    # (_align8, inline: every message)
     try:
         v = (_LE_D10 if little else _BE_D10).unpack_from(data, offset)
     except struct.error as err:
@@ -199,7 +198,7 @@ def _decode_stamped_doubles(data: bytes | bytearray | memoryview, name: str,
     """Header + a run of float64 (Vector3Stamped, QuaternionStamped) -> (stamp, frame, values)."""
     little = _encapsulation(data)
     stamp, frame, offset = _header(data, little, name)
-    offset = _align8(offset)
+    offset = ((offset - 4 + 7) & ~7) + 4    # (_align8, inline: every message)
     layout = little_struct if little else big_struct
     try:
         values = layout.unpack_from(data, offset)
@@ -293,18 +292,71 @@ def encode_inertia_stamped(stamp_ns: int, frame_id: str, mass: float, com: Seque
 # can decode exactly as the per-message decoder would, and leaves every other one to it.
 
 
-@dataclass(frozen=True)
 class PackedMessages:
-    """Serialized messages in one buffer: message ``i`` is ``data[starts[i]:ends[i]]``."""
+    """Serialized messages in one buffer: message ``i`` is ``data[starts[i]:ends[i]]``
+    (``starts``, ``ends``: int64 arrays).
 
-    data: bytes
-    starts: NDArray[np.int64]
-    ends: NDArray[np.int64]
+    :meth:`of` holds a few messages as they were packed, one by one, and joins them into
+    ``data``, ``starts`` and ``ends`` only when asked for them: ``packed[i]`` is then that
+    message itself (the live node's block of one never pays for the buffer)."""
+
+    __slots__ = ('_data', '_starts', '_ends', '_messages')
+
+    def __init__(self, data: bytes, starts: NDArray[np.int64], ends: NDArray[np.int64]
+                 ) -> None:
+        self._data: bytes | None = data
+        self._starts: NDArray[np.int64] | None = starts
+        self._ends: NDArray[np.int64] | None = ends
+        self._messages: list[bytes] | None = None
+
+    @classmethod
+    def of(cls, messages: list[bytes]) -> PackedMessages:
+        """The messages ``messages``, in this order."""
+        packed = cls.__new__(cls)
+        packed._data = packed._starts = packed._ends = None
+        packed._messages = messages
+        return packed
+
+    def _join(self) -> None:
+        messages = self._messages or []
+        ends = np.fromiter(accumulate(map(len, messages)), dtype=np.int64, count=len(messages))
+        self._data = b''.join(messages)
+        self._starts = ends - np.fromiter(map(len, messages), dtype=np.int64,
+                                          count=len(messages))
+        self._ends = ends
+
+    @property
+    def data(self) -> bytes:
+        """Every message, one after the other."""
+        if self._data is None:
+            self._join()
+        assert self._data is not None
+        return self._data
+
+    @property
+    def starts(self) -> NDArray[np.int64]:
+        """Where each message starts in ``data``."""
+        if self._starts is None:
+            self._join()
+        assert self._starts is not None
+        return self._starts
+
+    @property
+    def ends(self) -> NDArray[np.int64]:
+        """Where each message ends in ``data``."""
+        if self._ends is None:
+            self._join()
+        assert self._ends is not None
+        return self._ends
 
     def __len__(self) -> int:
-        return len(self.starts)
+        messages = self._messages
+        return len(messages) if messages is not None else len(self.starts)
 
     def __getitem__(self, i: int) -> bytes:
+        messages = self._messages
+        if messages is not None:
+            return messages[i]
         return self.data[int(self.starts[i]):int(self.ends[i])]
 
 
@@ -325,6 +377,11 @@ def _stamps_sec_nanosec(stamps: NDArray[np.int64]) -> tuple[NDArray[np.int64], N
     if bad.any():
         stamp_to_sec_nanosec(int(stamps[int(np.argmax(bad))]))
     return sec, nanosec
+
+
+#: Most states :func:`encode_states` packs one by one, from plain lists (numpy's fixed cost
+#: is worth it only above).
+FEW_MESSAGES: Final = 16
 
 
 def encode_stamped_doubles(stamps: NDArray[np.int64] | Sequence[int],
@@ -379,25 +436,150 @@ def encode_stamped_doubles(stamps: NDArray[np.int64] | Sequence[int],
     return PackedMessages(b''.join(parts), starts, ends)
 
 
-def encode_states(stamps: NDArray[np.int64] | Sequence[int],
-                  attitude: NDArray[np.float64], body_momentum: NDArray[np.float64],
-                  angular_velocity: NDArray[np.float64], inertial_frame_id: str,
-                  body_frame_ids: str | Sequence[str]
-                  ) -> tuple[PackedMessages, PackedMessages, PackedMessages]:
-    """:func:`encode_state` of many states at once: the ``/satphase/attitude``,
-    ``/satphase/body_momentum`` and ``/satphase/angular_velocity`` messages, byte for byte.
+class StateMessages:
+    """The messages of states on ``topics`` (:func:`encode_states`), in one of two layouts
+    behind one interface: per topic, a :class:`PackedMessages` of every state's message
+    (``messages[k]``; ``len`` and iterating: the topics'), or state by state, each state's
+    messages on ``topics`` in order as (topic, stamp, bytes) (:meth:`state_by_state`).
+    Each layout is made from the other when asked for; :func:`encode_states` makes the
+    first for a block and the second for a few states (the live node's one)."""
 
-    ``attitude``: (M, 4) (x, y, z, w); ``body_momentum``, ``angular_velocity``: (M, 3);
-    ``body_frame_ids``: the telemetry frame, one for all or one per state.
+    __slots__ = ('topics', '_packed', '_stamps', '_flat')
+
+    def __init__(self, topics: Sequence[str], packed: tuple[PackedMessages, ...] | None = None,
+                 stamps: NDArray[np.int64] | Sequence[int] = (),
+                 flat: list[tuple[str, int, bytes]] | None = None) -> None:
+        self.topics = topics
+        self._packed = packed
+        self._stamps = stamps     # (of the packed layout)
+        self._flat = flat
+
+    def _per_topic(self) -> tuple[PackedMessages, ...]:
+        if self._packed is None:
+            flat, n = self._flat or [], len(self.topics)
+            self._packed = tuple(PackedMessages.of([data for _, _, data in flat[k::n]])
+                                 for k in range(n))
+        return self._packed
+
+    def __len__(self) -> int:
+        return len(self.topics)
+
+    def __getitem__(self, k: int) -> PackedMessages:
+        return self._per_topic()[k]
+
+    def __iter__(self) -> Iterator[PackedMessages]:
+        return iter(self._per_topic())
+
+    def state_by_state(self) -> list[tuple[str, int, bytes]]:
+        """Every message as (topic, stamp, bytes): state by state, each state's on
+        ``topics`` in order."""
+        if self._flat is None:
+            stamps = self._stamps
+            stamp_list = stamps.tolist() if isinstance(stamps, np.ndarray) else list(stamps)
+            columns = [[packed.data[a:b] for a, b in zip(packed.starts.tolist(),
+                                                         packed.ends.tolist())]
+                       for packed in self._per_topic()]
+            topics = self.topics
+            self._flat = [(topic, stamp, data) for stamp, row in zip(stamp_list, zip(*columns))
+                          for topic, data in zip(topics, row)]
+        return self._flat
+
+
+#: Each state topic's column of :func:`encode_states`: its index (0, the attitude, is the
+#: one in the inertial frame), name and width.
+_STATE_COLUMNS: Final = {TOPIC_ATTITUDE: (0, 'attitude', 4),
+                         TOPIC_BODY_MOMENTUM: (1, 'body_momentum', 3),
+                         TOPIC_ANGULAR_VELOCITY: (2, 'angular_velocity', 3)}
+#: (name, width) of the columns, in column order.
+_STATE_WIDTHS: Final = (('attitude', 4), ('body_momentum', 3), ('angular_velocity', 3))
+#: (topic, column index, name) of each of the topics of :func:`encode_states`, by topics.
+_STATE_LAYOUTS: dict[tuple[str, ...], tuple[tuple[str, int, str], ...]] = {}
+
+
+def _state_layout(topics: Sequence[str]) -> tuple[tuple[str, int, str], ...]:
+    key = tuple(topics)
+    layout = _STATE_LAYOUTS.get(key)
+    if layout is None:
+        for topic in key:
+            if topic not in _STATE_COLUMNS:
+                raise ValueError(f'{topic} is not a state topic (one of {STATE_TOPICS})')
+        layout = tuple((topic, _STATE_COLUMNS[topic][0], _STATE_COLUMNS[topic][1])
+                       for topic in key)
+        if len(_STATE_LAYOUTS) < 64:
+            _STATE_LAYOUTS[key] = layout
+    return layout
+
+
+def _checked_column(column: NDArray[np.float64], name: str, width: int
+                    ) -> NDArray[np.float64]:
+    """A column of :func:`encode_states` as an array, checked: (M, width)."""
+    if column.ndim != 2 or column.shape[1] != width:
+        raise DecodeError(f'{name}: expected an (M, {width}) array, got shape {column.shape}')
+    return column
+
+
+def encode_states(stamps: NDArray[np.int64] | Sequence[int],
+                  attitude: NDArray[np.float64] | Sequence[Sequence[float]],
+                  body_momentum: NDArray[np.float64] | Sequence[Sequence[float]],
+                  angular_velocity: NDArray[np.float64] | Sequence[Sequence[float]],
+                  inertial_frame_id: str, body_frame_ids: str | Sequence[str],
+                  topics: Sequence[str] = STATE_TOPICS) -> StateMessages:
+    """The messages of states on ``topics`` (of :data:`STATE_TOPICS`, by default all three:
+    ``/satphase/attitude``, ``/satphase/body_momentum``, ``/satphase/angular_velocity``),
+    each message stamped with its state's stamp: the one state encoder.
+
+    ``attitude``: (M, 4) (x, y, z, w), in ``inertial_frame_id``; ``body_momentum``,
+    ``angular_velocity``: (M, 3) in ``body_frame_ids``: the telemetry frame, one for all or
+    one per state. Arrays, or rows (a few states as lists). Up to :data:`FEW_MESSAGES`
+    states are packed one by one (struct), more in bulk (numpy), to the same bytes.
     """
-    for name, array, width in (('attitude', attitude, 4), ('body_momentum', body_momentum, 3),
-                               ('angular_velocity', angular_velocity, 3)):
-        shape = np.shape(array)
-        if len(shape) != 2 or shape[1] != width:
-            raise DecodeError(f'{name}: expected an (M, {width}) array, got shape {shape}')
-    return (encode_stamped_doubles(stamps, inertial_frame_id, attitude),
-            encode_stamped_doubles(stamps, body_frame_ids, body_momentum),
-            encode_stamped_doubles(stamps, body_frame_ids, angular_velocity))
+    layout = _state_layout(topics)
+    count = len(stamps)
+    if count > FEW_MESSAGES:
+        columns = [_checked_column(np.asarray(column, dtype=np.float64), name, width)
+                   for column, (name, width) in zip((attitude, body_momentum, angular_velocity),
+                                                    _STATE_WIDTHS)]
+        return StateMessages(topics, tuple(
+            encode_stamped_doubles(stamps, inertial_frame_id if index == 0 else body_frame_ids,
+                                   columns[index]) for _, index, _ in layout), stamps)
+    # A few states: state by state, each message struct-packed (the layout of
+    # encode_quaternion_stamped and encode_vector3_stamped), from plain lists.
+    rows: tuple[Any, ...] = (attitude, body_momentum, angular_velocity)
+    if not (type(attitude) is list and type(body_momentum) is list
+            and type(angular_velocity) is list):
+        rows = tuple(_checked_column(column, name, width).tolist()
+                     if isinstance(column, np.ndarray) else column
+                     for column, (name, width) in zip(rows, _STATE_WIDTHS))
+    if not len(rows[0]) == len(rows[1]) == len(rows[2]) == count:
+        raise DecodeError(f'expected {count} rows of values, got '
+                          f'{", ".join(str(len(column)) for column in rows)}')
+    if isinstance(stamps, np.ndarray):
+        stamps = stamps.tolist()
+    frames = [body_frame_ids] * count if isinstance(body_frame_ids, str) else body_frame_ids
+    if len(frames) != count:
+        raise DecodeError(f'{len(frames)} frame_ids for {count} messages')
+    inertial = _frame_bytes(inertial_frame_id)
+    inertial_struct = _stamped_struct(4, len(inertial))
+    flat: list[tuple[str, int, bytes]] = []
+    for i, stamp in enumerate(stamps):
+        sec, nanosec = divmod(stamp, _NS)
+        if not _INT32_MIN <= sec <= _INT32_MAX:
+            stamp_to_sec_nanosec(stamp)   # (its DecodeError)
+        body = _frame_bytes(frames[i])
+        body_struct = _stamped_struct(3, len(body))
+        for topic, index, name in layout:
+            values = rows[index][i]
+            try:
+                if index:
+                    data = body_struct.pack(_ENCAP_LE, sec, nanosec, len(body), body, *values)
+                else:
+                    data = inertial_struct.pack(_ENCAP_LE, sec, nanosec, len(inertial), inertial,
+                                                *values)
+            except struct.error as err:
+                raise DecodeError(f'{name}: cannot encode values {tuple(values)!r}: {err}'
+                                  ) from err
+            flat.append((topic, stamp, data))
+    return StateMessages(topics, flat=flat)
 
 
 def encode_inertias_stamped(stamps: NDArray[np.int64] | Sequence[int], frame_id: str,
@@ -664,25 +846,6 @@ def decode_attitude_residual(data: bytes | bytearray | memoryview
                              ) -> tuple[int, str, Vector3]:
     """``/satphase/attitude_residual`` bytes -> (stamp_ns, body frame_id, rotation vector)."""
     return decode_vector3_stamped(data)
-
-
-def encode_state(state: StateOutput, inertial_frame_id: str, body_frame_id: str,
-                 topics: Sequence[str] = STATE_TOPICS) -> tuple[bytes, ...]:
-    """The messages of a state on ``topics`` (of :data:`STATE_TOPICS`, by default all three:
-    ``/satphase/attitude``, ``/satphase/body_momentum``, ``/satphase/angular_velocity``), in
-    the order of ``topics``, stamped with its sample's stamp."""
-    stamp = state.stamp_ns
-    out = []
-    for topic in topics:
-        if topic == TOPIC_ATTITUDE:
-            out.append(encode_quaternion_stamped(stamp, inertial_frame_id, state.attitude))
-        elif topic == TOPIC_BODY_MOMENTUM:
-            out.append(encode_vector3_stamped(stamp, body_frame_id, state.body_momentum))
-        elif topic == TOPIC_ANGULAR_VELOCITY:
-            out.append(encode_vector3_stamped(stamp, body_frame_id, state.angular_velocity))
-        else:
-            raise ValueError(f'{topic} is not a state topic (one of {STATE_TOPICS})')
-    return tuple(out)
 
 
 # --------------------------------------------------------------------------- events

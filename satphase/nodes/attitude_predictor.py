@@ -3,9 +3,10 @@
 Thin glue around :class:`satphase.core.pipeline.TelemetryPipeline`, the very pipeline the
 offline replay runs (pairing, frames, resets, rejections and physics all live there): this
 node holds parameters, QoS and topics, hands each message's CDR bytes to
-:func:`satphase.io.telemetry.feed_message`, publishes and records what comes out, and
-reports health on ``/diagnostics``. A ``~/reset`` call and every accepted run-time parameter
-change are published on ``/satphase/events`` and recorded, so a replay reproduces them.
+:func:`satphase.io.telemetry.feed_message` (a block of one message, the replay's path),
+publishes and records what comes out, and reports health on ``/diagnostics``. A
+``~/reset`` call and every accepted run-time parameter change are published on
+``/satphase/events`` and recorded, so a replay reproduces them.
 An optional ``/satphase/measured_attitude`` (a star tracker) is checked against the
 prediction: ``/satphase/attitude_residual`` per measurement, ``/satphase/loop_check`` per
 loop, and ``/diagnostics`` warns above ``attitude_residual_warn`` / ``phase_residual_warn``.
