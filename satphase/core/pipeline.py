@@ -156,7 +156,8 @@ class Emitted:
         self.check_sources: list[int] = []
 
     def __bool__(self) -> bool:
-        return bool(self._rows or self._blocks or self.loops or self.residuals
+        # (``_rows`` is None or holds states: no len() of it per call)
+        return bool(self._rows is not None or self._blocks or self.loops or self.residuals
                     or self.loop_checks)
 
     def add_states(self, states: StateArrays) -> None:
@@ -169,7 +170,15 @@ class Emitted:
     def add_records(self, states: Sequence[StateOutput], frames: list[str], source: int
                     ) -> None:
         """Append a feed's states (a later feed's), all made by input ``source``."""
+        if not states:
+            return
         rows = self._rows
+        if rows is None and len(states) == 1:
+            # (the live node's every state)
+            state = states[0]
+            self._rows = StateArrays([state.stamp_ns], [state.attitude], [state.body_momentum],
+                                     [state.angular_velocity], frames, [source])
+            return
         if rows is None:
             self._rows = StateArrays([state.stamp_ns for state in states],
                                      [state.attitude for state in states],
@@ -516,17 +525,15 @@ class TelemetryPipeline:
         counted, withdrawn samples, the accepted ones' count, body frame and frames, each
         state's frame (that of the accepted sample with its stamp), loops and measured
         outputs. ``source``: the source of every output (None: its sample's index)."""
-        records: Sequence[tuple[int, FeedResult]]
-        if isinstance(result, FeedResult):
-            # One sample (the live node's every one): a block of one, its states the feed's
-            # records as they are.
-            records = ((0, result),)
-            state_stamps = [state.stamp_ns for state in result.states]
-            rejected: Sequence[int] = () if result.accepted else (0,)
-        else:
-            records = result.records
-            state_stamps = result.stamps.tolist()
-            rejected = [index for index, record in records if not record.accepted]
+        if type(result) is FeedResult:
+            # A block of one (the live node's every sample, a flush): the same bookkeeping,
+            # directly on the one record (no per-sample lists, sets or arrays).
+            self._take_one(result, stamps, frame_id, out, 0 if source is None else source)
+            return
+        assert isinstance(result, BlockResult)
+        records = result.records
+        state_stamps = result.stamps.tolist()
+        rejected = [index for index, record in records if not record.accepted]
         if rejected:
             skip = set(rejected)
             accepted = [stamp for k, stamp in enumerate(stamps) if k not in skip]
@@ -571,13 +578,55 @@ class TelemetryPipeline:
                     frame = telemetry_frame or _DEFAULT_BODY_FRAME
                     break
             state_frames.append(frame)
-        if isinstance(result, FeedResult):
-            out.add_records(result.states, state_frames, 0 if source is None else source)
-        else:
-            out.add_states(StateArrays(
-                result.stamps, result.attitude, result.momentum, result.omega, state_frames,
-                result.sample_index if source is None
-                else np.full(len(state_frames), source, dtype=np.int64)))
+        out.add_states(StateArrays(
+            result.stamps, result.attitude, result.momentum, result.omega, state_frames,
+            result.sample_index if source is None
+            else np.full(len(state_frames), source, dtype=np.int64)))
+
+    def _take_one(self, result: FeedResult, stamps: list[int], frame_id: str, out: Emitted,
+                  source: int) -> None:
+        """:meth:`_take` of one feed's result (``stamps``: its sample's, or none for a
+        flush), step for step as :meth:`_take` goes through a block's records."""
+        if not result.accepted:
+            self._count(Rejection(result.reason or 'rejected', stamps[0], result.detail), out)
+            return
+        if stamps and self.last_stamp_ns is None:
+            # the run's first sample names its body frame
+            self.body_frame = frame_id or _DEFAULT_BODY_FRAME
+        withdrawn = result.withdrawn
+        if withdrawn is not None:
+            # An accepted sample (that produced no output yet) is rejected after all.
+            self.samples -= 1
+            self._count(Rejection(REASON_INTEGRATION_FAILED, withdrawn[0], withdrawn[1]), out)
+        if result.loops or result.substeps or result.reason is not None:
+            self._collect_events(result, out, source)
+        frames = self._frames
+        if withdrawn is not None:
+            gone = withdrawn[0]
+            frames = self._frames = deque(f for f in frames if f[0] != gone)
+        if stamps:
+            stamp = stamps[0]
+            self.samples += 1
+            self.last_stamp_ns = stamp
+            if withdrawn is None or stamp != withdrawn[0]:
+                frames.append((stamp, frame_id))
+        states = result.states
+        if not states:
+            return
+        state_frames = []
+        for state in states:
+            state_stamp = state.stamp_ns
+            frame = _DEFAULT_BODY_FRAME
+            while frames:
+                stamp, telemetry_frame = frames[0]
+                if stamp > state_stamp:
+                    break
+                frames.popleft()
+                if stamp == state_stamp:
+                    frame = telemetry_frame or _DEFAULT_BODY_FRAME
+                    break
+            state_frames.append(frame)
+        out.add_records(states, state_frames, source)
 
     def _collect_events(self, result: FeedResult, out: Emitted, source: int) -> None:
         """Everything of a feed's result but its states: loops (counted), what the

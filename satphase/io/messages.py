@@ -533,9 +533,9 @@ def encode_states(stamps: NDArray[np.int64] | Sequence[int],
     one per state. Arrays, or rows (a few states as lists). Up to :data:`FEW_MESSAGES`
     states are packed one by one (struct), more in bulk (numpy), to the same bytes.
     """
-    layout = _state_layout(topics)
     count = len(stamps)
     if count > FEW_MESSAGES:
+        layout = _state_layout(topics)
         columns = [_checked_column(np.asarray(column, dtype=np.float64), name, width)
                    for column, (name, width) in zip((attitude, body_momentum, angular_velocity),
                                                     _STATE_WIDTHS)]
@@ -543,7 +543,8 @@ def encode_states(stamps: NDArray[np.int64] | Sequence[int],
             encode_stamped_doubles(stamps, inertial_frame_id if index == 0 else body_frame_ids,
                                    columns[index]) for _, index, _ in layout), stamps)
     # A few states: state by state, each message struct-packed (the layout of
-    # encode_quaternion_stamped and encode_vector3_stamped), from plain lists.
+    # encode_quaternion_stamped and encode_vector3_stamped), from plain lists, by the plan
+    # of their frames and topics (:func:`_few_plan`, cached: the live node's every state).
     rows: tuple[Any, ...] = (attitude, body_momentum, angular_velocity)
     if not (type(attitude) is list and type(body_momentum) is list
             and type(angular_velocity) is list):
@@ -555,31 +556,59 @@ def encode_states(stamps: NDArray[np.int64] | Sequence[int],
                           f'{", ".join(str(len(column)) for column in rows)}')
     if isinstance(stamps, np.ndarray):
         stamps = stamps.tolist()
-    frames = [body_frame_ids] * count if isinstance(body_frame_ids, str) else body_frame_ids
-    if len(frames) != count:
-        raise DecodeError(f'{len(frames)} frame_ids for {count} messages')
-    inertial = _frame_bytes(inertial_frame_id)
-    inertial_struct = _stamped_struct(4, len(inertial))
+    if isinstance(body_frame_ids, str):
+        frames: Sequence[str] = (body_frame_ids,) * count
+    else:
+        frames = body_frame_ids
+        if len(frames) != count:
+            raise DecodeError(f'{len(frames)} frame_ids for {count} messages')
+    if not count:
+        _state_layout(topics)   # (its ValueError)
     flat: list[tuple[str, int, bytes]] = []
+    append = flat.append
     for i, stamp in enumerate(stamps):
         sec, nanosec = divmod(stamp, _NS)
         if not _INT32_MIN <= sec <= _INT32_MAX:
             stamp_to_sec_nanosec(stamp)   # (its DecodeError)
-        body = _frame_bytes(frames[i])
-        body_struct = _stamped_struct(3, len(body))
-        for topic, index, name in layout:
+        for topic, index, packer, frame_length, frame, name in _few_plan(
+                topics, inertial_frame_id, frames[i]):
             values = rows[index][i]
             try:
-                if index:
-                    data = body_struct.pack(_ENCAP_LE, sec, nanosec, len(body), body, *values)
-                else:
-                    data = inertial_struct.pack(_ENCAP_LE, sec, nanosec, len(inertial), inertial,
-                                                *values)
+                append((topic, stamp, packer.pack(_ENCAP_LE, sec, nanosec, frame_length, frame,
+                                                  *values)))
             except struct.error as err:
                 raise DecodeError(f'{name}: cannot encode values {tuple(values)!r}: {err}'
                                   ) from err
-            flat.append((topic, stamp, data))
-    return StateMessages(topics, flat=flat)
+    return StateMessages(topics, None, (), flat)
+
+
+#: (topic, column index, Struct, frame length, frame bytes, column name) of each topic of
+#: :func:`encode_states`' few states, by (topics, inertial frame_id, body frame_id).
+_FEW_PLANS: dict[tuple[tuple[str, ...], str, str],
+                 tuple[tuple[str, int, struct.Struct, int, bytes, str], ...]] = {}
+
+
+def _few_plan(topics: Sequence[str], inertial_frame_id: str, body_frame_id: str
+              ) -> tuple[tuple[str, int, struct.Struct, int, bytes, str], ...]:
+    """How each message of a state on ``topics`` is packed: :func:`_state_layout` with the
+    frames' bytes and Structs (_frame_bytes's checks, once per frames and topics)."""
+    key = (topics if type(topics) is tuple else tuple(topics), inertial_frame_id,
+           body_frame_id)
+    try:
+        plan = _FEW_PLANS.get(key)
+    except TypeError:   # a frame_id that is no str (nor hashable): _frame_bytes says so
+        plan = None
+    if plan is None:
+        inertial = _frame_bytes(inertial_frame_id)
+        body = _frame_bytes(body_frame_id)
+        plan = tuple((topic, index, _stamped_struct(4 if index == 0 else 3, len(frame)),
+                      len(frame), frame, name)
+                     for topic, index, name in _state_layout(key[0])
+                     for frame in (inertial if index == 0 else body,))
+        if len(_FEW_PLANS) < 256 and type(inertial_frame_id) is str \
+                and type(body_frame_id) is str:
+            _FEW_PLANS[key] = plan
+    return plan
 
 
 def encode_inertias_stamped(stamps: NDArray[np.int64] | Sequence[int], frame_id: str,

@@ -131,8 +131,9 @@ def encode_outputs(emitted: Emitted, inertial_frame_id: str, closure_gap_warn: f
     states = emitted.state_arrays(FEW_MESSAGES)
     messages = encode_states(states.stamps, states.attitude, states.momentum, states.omega,
                              inertial_frame_id, states.frames, state_topics)
-    others = [(TOPIC_LOOP_PHASE, loop.end_ns, encode_loop_phase(loop, closure_gap_warn), source)
-              for loop, source in zip(emitted.loops, emitted.loop_sources)]
+    others: list[tuple[str, int, bytes, int]] = [
+        (TOPIC_LOOP_PHASE, loop.end_ns, encode_loop_phase(loop, closure_gap_warn), source)
+        for loop, source in zip(emitted.loops, emitted.loop_sources)] if emitted.loops else []
     if emitted.residuals:
         others += [(TOPIC_ATTITUDE_RESIDUAL, residual.stamp_ns,
                     encode_attitude_residual(residual, frame), source)
