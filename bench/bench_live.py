@@ -6,7 +6,10 @@ this process, goes through the node under test in another process, and its
 half was published (both clocks ``time.perf_counter_ns`` of this process). The same for a
 bare relay node (subscribes InertiaStamped, publishes a constant QuaternionStamped with the
 input's stamp, same executor and QoS), in alternating rounds whose latencies are pooled.
-Reported: p50/p99 of each and the ratio (bar: p99 ratio <= 1.25).
+Reported: p50/p99 of each and the ratio (bar: p99 ratio <= 1.25). ``--baseline PYTHON``:
+also another tree's predictor (``PYTHON -m satphase.nodes.attitude_predictor`` run in the
+folder holding that ``.venv``, e.g. ``--baseline /work/main/.venv/bin/python``) in the same
+alternation (relay, predictor, baseline), and the predictor's p99 against it.
 
 Sustained 5 kHz: samples sent at 5 kHz for a few seconds vs attitudes received, in
 ``--throughput-runs`` fresh runs (bar: none lost in 5 of 5).
@@ -185,10 +188,10 @@ class Bench:
         self.rclpy.try_shutdown(context=self.context)
 
 
-def _start(argv: list[str], domain: int, log: Path) -> subprocess.Popen:
+def _start(argv: list[str], domain: int, log: Path, cwd: Path = ROOT) -> subprocess.Popen:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     return subprocess.Popen(argv, env=env, stdout=open(log, 'wb'), stderr=subprocess.STDOUT,
-                            start_new_session=True)
+                            start_new_session=True, cwd=cwd)
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -211,6 +214,17 @@ def _latency_stats(sent: dict[int, int], received: dict[int, int], skip: int) ->
             'p99_us': q[98], 'max_us': lat[-1], 'mean_us': statistics.fmean(lat)}
 
 
+def _print_ratios(results: dict, lat: dict) -> None:
+    """The p99 (and p50) ratios to the relay and, if measured, to the baseline tree."""
+    for other in ('relay', 'baseline'):
+        if other not in lat:
+            continue
+        p99 = lat['predictor']['p99_us'] / lat[other]['p99_us']
+        p50 = lat['predictor']['p50_us'] / lat[other]['p50_us']
+        results[f'ratio_{other}_p99'] = p99
+        print(f"predictor / {other}: p50 {p50:.2f}, p99 {p99:.2f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--latency-seconds', type=float, default=5.0,
@@ -228,6 +242,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--measured-attitude', action='store_true',
                         help='run the predictor with use_measured_attitude true (its default: '
                              'substeps kept for a star tracker, the reference path)')
+    parser.add_argument('--baseline', metavar='PYTHON',
+                        help="another tree's interpreter (its .venv/bin/python): its predictor "
+                             'joins the latency rounds, and the p99 ratio to it is reported')
+    parser.add_argument('--latency-only', action='store_true',
+                        help='only the 1 kHz latency rounds (no 5 kHz, start-up or extra rates)')
     parser.add_argument('--relay', action='store_true', help=argparse.SUPPRESS)
     args, _unknown = parser.parse_known_args(argv)
     if args.relay:
@@ -250,14 +269,20 @@ def main(argv: list[str] | None = None) -> int:
                       # estimator's compiled fast path; --measured-attitude: the default).
                       '-p', f'use_measured_attitude:={str(args.measured_attitude).lower()}']
     relay_argv = [py, str(Path(__file__).resolve()), '--relay']
+    nodes = [('relay', relay_argv, ROOT), ('predictor', predictor_argv, ROOT)]
+    if args.baseline:
+        # Run where that tree is, so that ``-m`` imports its satphase, not this one.
+        baseline_root = Path(args.baseline).absolute().parents[2]
+        nodes.append(('baseline', [args.baseline, *predictor_argv[1:]], baseline_root))
     results: dict = {'use_measured_attitude': args.measured_attitude,
                      'machine': {'python': platform.python_version(), 'cpus': os.cpu_count(),
                                  'platform': platform.platform(),
                                  'load_average_at_start': os.getloadavg()}}
 
-    def run_once(name: str, node_argv: list[str], rate: float, seconds: float):
+    def run_once(name: str, node_argv: list[str], rate: float, seconds: float,
+                 cwd: Path = ROOT):
         domain = random.randint(100, 200)
-        proc = _start(node_argv, domain, logs / f'{name}.log')
+        proc = _start(node_argv, domain, logs / f'{name}.log', cwd)
         bench = Bench(domain)
         try:
             bench.wait_ready()
@@ -278,12 +303,12 @@ def main(argv: list[str] | None = None) -> int:
 
     # Latency: relay and predictor alternately, several rounds, latencies pooled (the
     # machine's noise hits both alike).
-    pooled: dict[str, list[tuple[dict, dict]]] = {'relay': [], 'predictor': []}
-    per_round: dict[str, list[float]] = {'relay': [], 'predictor': []}
+    pooled: dict[str, list[tuple[dict, dict]]] = {name: [] for name, _, _ in nodes}
+    per_round: dict[str, list[float]] = {name: [] for name, _, _ in nodes}
     for r in range(args.rounds):
-        for name, argv_ in (('relay', relay_argv), ('predictor', predictor_argv)):
+        for name, argv_, cwd in nodes:
             sent, received, _ = run_once(f'{name}_1khz_{r}', argv_, 1000.0,
-                                         args.latency_seconds)
+                                         args.latency_seconds, cwd)
             pooled[name].append((sent, received))
             p99 = _latency_stats(sent, received, skip=500).get('p99_us')
             if p99 is not None:
@@ -300,6 +325,18 @@ def main(argv: list[str] | None = None) -> int:
         stats.update(rounds=args.rounds, p99_us_per_round=per_round[name], rate_hz=1000.0,
                      sent=len(sent_all), received=len(received_all))
         results['latency_1khz'][name] = stats
+    if args.latency_only:
+        lat = results['latency_1khz']
+        print(f"{'1 kHz latency [us]':<24}{'p50':>10}{'p90':>10}{'p99':>10}{'max':>10}{'lost':>7}")
+        for name, _, _ in nodes:
+            s = lat[name]
+            print(f"{name:<24}{s['p50_us']:>10.1f}{s['p90_us']:>10.1f}{s['p99_us']:>10.1f}"
+                  f"{s['max_us']:>10.1f}{s['lost']:>7}   p99 per round "
+                  f"{[round(x) for x in s['p99_us_per_round']]}")
+        _print_ratios(results, lat)
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        (RESULTS / 'live.json').write_text(json.dumps(results, indent=2) + '\n')
+        return 0
     results['throughput_5khz'] = {
         'relay': measure('relay_5khz', relay_argv, 5000.0, args.throughput_seconds),
         'predictor_runs': [measure(f'predictor_5khz_{r}', predictor_argv, 5000.0,
@@ -352,6 +389,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  {args.rounds} rounds pooled; p99 per round: relay "
           f"{[round(x) for x in lat['relay']['p99_us_per_round']]}, predictor "
           f"{[round(x) for x in lat['predictor']['p99_us_per_round']]}")
+    if 'baseline' in lat:
+        _print_ratios(results, lat)
     print()
     print(f"{'5 kHz sustained':<24}{'sent':>10}{'received':>10}{'send Hz':>10}{'p99 us':>10}")
     rows = [('relay', results['throughput_5khz']['relay'])]
