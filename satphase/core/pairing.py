@@ -10,6 +10,7 @@ halves on a wall-clock timeout (:meth:`SamplePairer.drop_all`), counted the same
 from __future__ import annotations
 
 import heapq
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 from satphase.core.types import (REASON_FRAME_MISMATCH, REASON_UNPAIRED, Inertia6, TelemetrySample,
@@ -99,6 +100,27 @@ class SamplePairer:
         """Samples up to ``stamp_ns`` were completed outside the pairer (the pipeline's bulk
         path, for halves that pair one to one with nothing pending)."""
         self._newest_completed = stamp_ns
+
+    def pending_halves(self) -> dict[int, tuple[Inertia6 | None, str | None, Vector3 | None,
+                                                str | None]]:
+        """The halves waiting for their partner: stamp -> (inertia, its frame_id, internal
+        momentum, its frame_id), None for the half not received (a copy)."""
+        return {stamp: (entry.inertia, entry.inertia_frame, entry.momentum, entry.momentum_frame)
+                for stamp, entry in self._pending.items()}
+
+    def oldest_pending(self) -> int | None:
+        """The oldest stamp waiting for its partner (None: none)."""
+        heap = self._heap
+        while heap and heap[0] not in self._pending:
+            heapq.heappop(heap)    # (stale: completed or dropped)
+        return heap[0] if heap else None
+
+    def take_pending(self, stamps: Iterable[int]) -> None:
+        """Remove these waiting stamps: their partners came to a bulk feed, which was given
+        the waiting halves (:meth:`pending_halves`) and completes the samples itself (then
+        :meth:`mark_completed`)."""
+        for stamp in stamps:
+            del self._pending[stamp]
 
     def reset(self) -> None:
         """Forget pending halves and the newest completed stamp (no rejections counted)."""

@@ -500,13 +500,24 @@ class TelemetryPipeline:
 
     def block_feedable(self, stamps: npt.NDArray[np.int64]) -> bool:
         """Whether :meth:`feed_block` feeds a block of samples with these ``stamps`` in bulk
-        (else half by half): there are some, both halves are expected, nothing is pending,
-        and the stamps increase past the last accepted one."""
+        (else half by half): there are some, both halves are expected, the stamps increase
+        past the last accepted one, and no half is pending but for stamps newer than the
+        block's (with room for one more in the pairer)."""
         n = stamps.shape[0]
         last = self.estimator.last_stamp_ns
-        return n > 0 and self.expect_internal_momentum and not self.pairer.pending_count \
-            and (n == 1 or bool(np.all(stamps[1:] > stamps[:-1]))) \
-            and (last is None or int(stamps[0]) > last)
+        if not (n > 0 and self.expect_internal_momentum
+                and (n == 1 or bool((stamps[1:] > stamps[:-1]).all()))
+                and (last is None or int(stamps[0]) > last)):
+            return False
+        pairer = self.pairer
+        waiting = pairer.pending_count
+        if not waiting:
+            return True
+        # Halves waiting for partners newer than the whole block (a separate recorder's
+        # interleaving): each of its samples, half by half, would wait beside them (room for
+        # one more) and drop none of them (none older).
+        oldest = pairer.oldest_pending()
+        return waiting < pairer.max_pending and oldest is not None and oldest > int(stamps[-1])
 
     def _estimate(self, samples: TelemetrySample | tuple[
             npt.NDArray[np.int64], npt.NDArray[np.float64], npt.NDArray[np.float64]]

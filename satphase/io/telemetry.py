@@ -209,10 +209,17 @@ def feed_messages(pipeline: TelemetryPipeline, codes: Sequence[int] | NDArray[np
     end_array = np.asarray(ends, dtype=np.int64)
     rows = np.asarray(order, dtype=np.int64)
     kinds = code_array[rows]
-    runs = np.zeros(total, dtype=np.int64)
-    decoded = np.zeros(total, dtype=np.bool_)
-    stamps = np.zeros(total, dtype=np.int64)
-    values = np.zeros((total, 6), dtype=np.float64)
+    # Each item's position in ``order`` (the Emitted's sources).
+    positions = np.arange(total, dtype=np.int64)
+    if not pipeline.expect_measured_attitude:
+        # A measured attitude the pipeline does not check is a no-op (decoded or not).
+        keep = kinds != CODE_MEASURED_ATTITUDE
+        if not keep.all():
+            rows, kinds, positions = rows[keep], kinds[keep], positions[keep]
+    count = kinds.shape[0]
+    decoded = np.zeros(count, dtype=np.bool_)
+    stamps = np.zeros(count, dtype=np.int64)
+    values = np.zeros((count, 6), dtype=np.float64)
     found = []
     for code, doubles, first in ((HALF_CODE_INERTIA, _INERTIA_DOUBLES, 4),
                                  (HALF_CODE_INTERNAL_MOMENTUM, _VECTOR3_DOUBLES, 0)):
@@ -223,31 +230,196 @@ def feed_messages(pipeline: TelemetryPipeline, codes: Sequence[int] | NDArray[np
         values[where, :doubles - first] = half_values[:, first:]
         found.append(frame)
     frames = (found[0], found[1])
-    if frames[0] == frames[1]:
-        runs = _sample_runs(kinds, stamps, decoded)
     out = Emitted()
-    position = 0
-    while position < total:
-        run = int(runs[position])
+    if frames[0] == frames[1]:
+        plan = _paired_plan(pipeline, kinds, stamps, decoded, values, frames[0])
+        if plan is not None:
+            _feed_plan(pipeline, plan, kinds, stamps, values, rows, positions, frames[0], data,
+                       start_array, end_array, out)
+            return out
+    runs = _sample_runs(kinds, stamps, decoded) if frames[0] == frames[1] \
+        else np.zeros(count, dtype=np.int64)
+    at = 0
+    while at < count:
+        run = int(runs[at])
         if run >= _MIN_BULK_SAMPLES:
-            block_stamps = stamps[position:position + 2 * run:2]
+            block_stamps = stamps[at:at + 2 * run:2]
             if pipeline.block_feedable(block_stamps):
                 out.extend(pipeline.feed_block(
-                    block_stamps, values[position:position + 2 * run:2],
-                    values[position + 1:position + 2 * run:2, :3], frames[0]),
-                    np.arange(position + 1, position + 2 * run, 2, dtype=np.int64))
-                position += 2 * run
+                    block_stamps, values[at:at + 2 * run:2],
+                    values[at + 1:at + 2 * run:2, :3], frames[0]),
+                    positions[at + 1:at + 2 * run:2])
+                at += 2 * run
                 continue
-        kind = int(kinds[position])
-        if not decoded[position]:
-            row = int(rows[position])
+        kind = int(kinds[at])
+        if not decoded[at]:
+            row = int(rows[at])
             emitted = _feed_one(pipeline, kind, data[int(start_array[row]):int(end_array[row])])
         elif kind == HALF_CODE_INERTIA:
-            emitted = pipeline.add_inertia(int(stamps[position]),
-                                           tuple(values[position].tolist()), frames[0])
+            emitted = pipeline.add_inertia(int(stamps[at]), tuple(values[at].tolist()),
+                                           frames[0])
         else:
             emitted = pipeline.add_internal_momentum(
-                int(stamps[position]), tuple(values[position, :3].tolist()), frames[1])
-        out.extend(emitted, position)
-        position += 1
+                int(stamps[at]), tuple(values[at, :3].tolist()), frames[1])
+        out.extend(emitted, int(positions[at]))
+        at += 1
     return out
+
+
+class _Plan:
+    """How a block's telemetry goes to the pipeline in bulk (:func:`_paired_plan`): the
+    samples it completes, in completion order (``stamps``, ``inertia`` (S, 6), ``internal``
+    (S, 3), ``completions``: the item whose half completes each), the waiting halves it
+    completes (``taken``), the items left waiting for a partner (``waiting``) and the
+    measured attitudes (``measured``), as item indices."""
+
+    __slots__ = ('stamps', 'inertia', 'internal', 'completions', 'taken', 'waiting',
+                 'measured')
+
+    def __init__(self, stamps: NDArray[np.int64], inertia: NDArray[np.float64],
+                 internal: NDArray[np.float64], completions: NDArray[np.int64],
+                 taken: list[int], waiting: NDArray[np.int64], measured: NDArray[np.int64]
+                 ) -> None:
+        self.stamps = stamps
+        self.inertia = inertia
+        self.internal = internal
+        self.completions = completions
+        self.taken = taken
+        self.waiting = waiting
+        self.measured = measured
+
+
+def _paired_plan(pipeline: TelemetryPipeline, kinds: NDArray[np.int64],
+                 stamps: NDArray[np.int64], decoded: NDArray[np.bool_],
+                 values: NDArray[np.float64], frame: str) -> _Plan | None:
+    """The block's samples paired by stamp in bulk, when feeding them so gives exactly what
+    feeding the items one by one gives (else None: the caller goes run by run, or half by
+    half). Items: inertia and internal-momentum halves (``kinds``) and measured attitudes,
+    in feed order; halves may be anywhere (a separate recorder's interleaving), and the
+    pairer may hold halves from earlier blocks.
+
+    The samples are those completed here (the second of the two halves in this block), fed
+    in the order of their completions; it is the per-half feed's when every half decoded in
+    ``frame`` (the waiting ones too), no half comes twice for a stamp, the completions'
+    stamps increase past the estimator's last accepted one (no ``out_of_order``, no time
+    jump), every half left waiting is newer than every sample completed (none is dropped
+    as ``unpaired``), and the pairer never holds more than ``max_pending`` stamps. A
+    measured attitude is fed between the samples completed before it and those after."""
+    halves = kinds != CODE_MEASURED_ATTITUDE
+    if not decoded[halves].all():
+        return None
+    inertia_at = np.flatnonzero(kinds == HALF_CODE_INERTIA)
+    momentum_at = np.flatnonzero(kinds == HALF_CODE_INTERNAL_MOMENTUM)
+    pairer = pipeline.pairer
+    waiting = pairer.pending_halves() if pairer.pending_count else {}
+    # Each half's stamp and item (-1: waiting in the pairer), per topic.
+    inertia_stamps, momentum_stamps = stamps[inertia_at], stamps[momentum_at]
+    if waiting:
+        for entry in waiting.values():
+            if (entry[0] is not None and entry[1] != frame) or \
+                    (entry[2] is not None and entry[3] != frame):
+                return None
+        waiting_inertia = np.array([t for t, e in waiting.items() if e[0] is not None],
+                                   dtype=np.int64)
+        waiting_momentum = np.array([t for t, e in waiting.items() if e[2] is not None],
+                                    dtype=np.int64)
+        inertia_stamps = np.concatenate([waiting_inertia, inertia_stamps])
+        momentum_stamps = np.concatenate([waiting_momentum, momentum_stamps])
+        inertia_at = np.concatenate([np.full(len(waiting_inertia), -1, dtype=np.int64),
+                                     inertia_at])
+        momentum_at = np.concatenate([np.full(len(waiting_momentum), -1, dtype=np.int64),
+                                      momentum_at])
+    if len(np.unique(inertia_stamps)) != len(inertia_stamps) or \
+            len(np.unique(momentum_stamps)) != len(momentum_stamps):
+        return None    # a half twice for a stamp: superseded, unpaired
+    paired, in_inertia, in_momentum = np.intersect1d(inertia_stamps, momentum_stamps,
+                                                     assume_unique=True, return_indices=True)
+    if not len(paired):
+        return None
+    completions = np.maximum(inertia_at[in_inertia], momentum_at[in_momentum])
+    order = np.argsort(completions, kind='stable')
+    completions = completions[order]
+    sample_stamps = paired[order]
+    last = pipeline.estimator.last_stamp_ns
+    if (len(sample_stamps) > 1 and not (sample_stamps[1:] > sample_stamps[:-1]).all()) or \
+            (last is not None and int(sample_stamps[0]) <= last):
+        return None
+    newest = int(sample_stamps[-1])
+    lone_inertia = np.ones(len(inertia_stamps), dtype=np.bool_)
+    lone_inertia[in_inertia] = False
+    lone_momentum = np.ones(len(momentum_stamps), dtype=np.bool_)
+    lone_momentum[in_momentum] = False
+    if (inertia_stamps[lone_inertia] <= newest).any() or \
+            (momentum_stamps[lone_momentum] <= newest).any():
+        return None    # a half left waiting that a newer sample would drop
+    # Stamps waiting in the pairer, item by item: +1 at a half that waits, -1 at one that
+    # completes its sample.
+    steps = np.zeros(len(kinds), dtype=np.int64)
+    first_halves = np.concatenate([np.minimum(inertia_at[in_inertia], momentum_at[in_momentum]),
+                                   inertia_at[lone_inertia], momentum_at[lone_momentum]])
+    np.add.at(steps, first_halves[first_halves >= 0], 1)
+    np.add.at(steps, completions, -1)
+    if len(waiting) + int(np.cumsum(steps).max(initial=0)) > pairer.max_pending:
+        return None
+    block_inertia = np.zeros((len(paired), 6), dtype=np.float64)
+    block_internal = np.zeros((len(paired), 3), dtype=np.float64)
+    inertia_items = inertia_at[in_inertia][order]
+    momentum_items = momentum_at[in_momentum][order]
+    here = inertia_items >= 0
+    block_inertia[here] = values[inertia_items[here]]
+    here = momentum_items >= 0
+    block_internal[here] = values[momentum_items[here], :3]
+    taken: list[int] = []
+    if waiting:
+        for k in np.flatnonzero(inertia_items < 0).tolist():
+            stamp = int(sample_stamps[k])
+            block_inertia[k] = waiting[stamp][0]
+            taken.append(stamp)
+        for k in np.flatnonzero(momentum_items < 0).tolist():
+            stamp = int(sample_stamps[k])
+            block_internal[k] = waiting[stamp][2]
+            taken.append(stamp)
+    left = np.concatenate([inertia_at[lone_inertia], momentum_at[lone_momentum]])
+    return _Plan(sample_stamps, block_inertia, block_internal, completions, taken,
+                 np.sort(left[left >= 0]), np.flatnonzero(~halves))
+
+
+def _feed_plan(pipeline: TelemetryPipeline, plan: _Plan, kinds: NDArray[np.int64],
+               stamps: NDArray[np.int64], values: NDArray[np.float64],
+               rows: NDArray[np.int64], positions: NDArray[np.int64], frame: str,
+               data: bytes | memoryview, starts: NDArray[np.int64], ends: NDArray[np.int64],
+               out: Emitted) -> None:
+    """Feed a :func:`_paired_plan`: its samples a block at a time
+    (:meth:`TelemetryPipeline.feed_block`) between the measured attitudes (each by itself),
+    then the halves left waiting, into the pairer; each half's topic's last stamp is that of
+    its last half in feed order, as per half."""
+    pairer = pipeline.pairer
+    if plan.taken:
+        pairer.take_pending(plan.taken)
+    completions = plan.completions
+    cuts = np.searchsorted(completions, plan.measured).tolist() + [len(completions)]
+    done = 0
+    for k, cut in enumerate(cuts):
+        if cut > done:
+            out.extend(pipeline.feed_block(plan.stamps[done:cut], plan.inertia[done:cut],
+                                           plan.internal[done:cut], frame),
+                       positions[completions[done:cut]])
+            done = cut
+        if k < len(plan.measured):
+            item = int(plan.measured[k])
+            row = int(rows[item])
+            out.extend(_feed_one(pipeline, CODE_MEASURED_ATTITUDE,
+                                 data[int(starts[row]):int(ends[row])]), int(positions[item]))
+    for item in plan.waiting.tolist():
+        if kinds[item] == HALF_CODE_INERTIA:
+            emitted = pipeline.add_inertia(int(stamps[item]), tuple(values[item].tolist()),
+                                           frame)
+        else:
+            emitted = pipeline.add_internal_momentum(int(stamps[item]),
+                                                     tuple(values[item, :3].tolist()), frame)
+        out.extend(emitted, int(positions[item]))
+    for code, mark in ((HALF_CODE_INERTIA, 'last_inertia_ns'),
+                       (HALF_CODE_INTERNAL_MOMENTUM, 'last_internal_momentum_ns')):
+        last = np.flatnonzero(kinds == code)
+        if len(last):
+            setattr(pipeline, mark, int(stamps[last[-1]]))
