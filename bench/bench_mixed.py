@@ -297,7 +297,10 @@ def main() -> int:
           f"{best['this/mixed/tracker_off'] / best['this/plain/tracker_off']:.2f}; "
           f'plain and mixed loops equal (tracker off): {plain_loops == mixed_loops}')
     from bench_common import save_result
-    print(f"  written to {save_result('mixed', {'duration_s': args.duration, 'writer': args.writer, 'rounds': args.rounds, 'seconds': best, 'same_as_baseline': same, 'mixed_over_plain_default': ratio})}")
+    saved = save_result('mixed', {'duration_s': args.duration, 'writer': args.writer,
+                                  'rounds': args.rounds, 'seconds': best,
+                                  'same_as_baseline': same, 'mixed_over_plain_default': ratio})
+    print(f'  written to {saved}')
     return 0
 
 
