@@ -52,15 +52,6 @@ def _message_index(channel_id: int, records: list[Any]) -> bytes:
                                     16 * len(entries)) + entries.tobytes()
 
 
-def _concatenated_ranges(starts: np.ndarray[Any, Any], lengths: np.ndarray[Any, Any]
-                         ) -> np.ndarray[Any, Any]:
-    """The indices ``starts[i] .. starts[i] + lengths[i] - 1`` of every ``i``, in order."""
-    total = int(lengths.sum())
-    ends = np.cumsum(lengths)
-    shift = np.repeat(starts - (ends - lengths), lengths)
-    return shift + np.arange(total, dtype=np.int64)
-
-
 class McapWriter:
     """Writes MCAP to a binary stream. ``compression``: 'zstd', 'lz4' or ''."""
 
@@ -203,10 +194,14 @@ class McapWriter:
         heads['log_time'] = logs
         heads['publish_time'] = publishes
         record_sizes = _MESSAGE_HEAD_SIZE + sizes
-        # Both sources in one buffer: the heads, then the payloads.
-        source = np.concatenate([heads.view(np.uint8), np.frombuffer(data, dtype=np.uint8)])
-        payload_at = count * _MESSAGE_HEAD_SIZE + first_at
-        head_at = _MESSAGE_HEAD_SIZE * np.arange(count, dtype=np.int64)
+        # Each record: its head (a row of ``heads``), then its payload (a slice of ``data``),
+        # joined as memoryview slices (no copy but the join's; no per-byte index).
+        head_bytes = memoryview(heads.view(np.uint8))
+        payloads = memoryview(data).cast('B') if isinstance(data, memoryview) \
+            else memoryview(data)
+        head_ends = (_MESSAGE_HEAD_SIZE * np.arange(1, count + 1, dtype=np.int64)).tolist()
+        payload_starts = first_at.tolist()
+        payload_ends = (first_at + sizes).tolist()
         done = 0
         while done < count:
             # The records up to the one that fills the open chunk (add_message's rule).
@@ -214,14 +209,16 @@ class McapWriter:
             over = int(np.searchsorted(filled, self._chunk_size, side='left'))
             stop = min(count, done + over + 1)
             part = slice(done, stop)
-            segments = np.empty(2 * (stop - done), dtype=np.int64)
-            lengths = np.empty_like(segments)
-            segments[0::2], segments[1::2] = head_at[part], payload_at[part]
-            lengths[0::2], lengths[1::2] = _MESSAGE_HEAD_SIZE, sizes[part]
             chunk_at = len(self._chunk) + np.concatenate(
                 ([0], np.cumsum(record_sizes[part])[:-1]))
             self._index_messages(channels[part], logs[part], chunk_at)
-            self._chunk += source[_concatenated_ranges(segments, lengths)].tobytes()
+            pieces: list[memoryview] = []
+            add = pieces.append
+            for head_end, start, end in zip(head_ends[part], payload_starts[part],
+                                            payload_ends[part]):
+                add(head_bytes[head_end - _MESSAGE_HEAD_SIZE:head_end])
+                add(payloads[start:end])
+            self._chunk += b''.join(pieces)
             if len(self._chunk) >= self._chunk_size:
                 self._finalize_chunk()
             done = stop

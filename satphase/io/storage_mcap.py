@@ -123,6 +123,40 @@ def _verify_run(buffer: NDArray[np.uint8], pos: int, pattern: list[int],
     return pos + cycle * done
 
 
+_OP_MESSAGE_INDEX = 7
+_MESSAGE_INDEX_HEAD = struct.Struct('<HI')   # channel_id, records length
+
+
+def _message_indexes(f: Any, pos: int, crc: int, size: int, limit: int
+                     ) -> tuple[list[NDArray[np.uint64]], int, int]:
+    """The MessageIndex records at ``pos`` in ``f`` (those after a chunk): the message
+    offsets each lists, the offset after them and the data CRC with them. Stops before any
+    other record, or one that does not fit (the caller's loop reads that one, by its rules);
+    a record whose entries do not fit it gives no offsets."""
+    offsets: list[NDArray[np.uint64]] = []
+    while True:
+        head = f.read(9)
+        if len(head) < 9:
+            f.seek(-len(head), 1)
+            break
+        opcode, length = _RECORD_HEAD.unpack(head)
+        if opcode != _OP_MESSAGE_INDEX or length > limit or length > size - pos - 9:
+            f.seek(-9, 1)
+            break
+        body = f.read(length)
+        if len(body) < length:
+            f.seek(-9 - len(body), 1)
+            break
+        crc = zlib.crc32(body, zlib.crc32(head, crc))
+        pos += 9 + length
+        if length >= _MESSAGE_INDEX_HEAD.size:
+            _channel_id, entries = _MESSAGE_INDEX_HEAD.unpack_from(body)
+            if entries % 16 == 0 and _MESSAGE_INDEX_HEAD.size + entries <= length:
+                offsets.append(np.frombuffer(body, dtype='<u8', count=entries // 8,
+                                             offset=_MESSAGE_INDEX_HEAD.size)[1::2])
+    return offsets, pos, crc
+
+
 class _Corrupt(ValueError):
     """A record whose fields do not fit it."""
 
@@ -616,11 +650,13 @@ class McapStorage:
 
     def _chunk_block(self, body: bytes, offset: int, wanted: set[Any] | None,
                      notes: list[str], tally: list[int], counts: Counter[int] | None,
-                     seen: set[int]) -> RawBlock | None:
+                     seen: set[int], indexed: list[NDArray[np.uint64]] | None = None
+                     ) -> RawBlock | None:
         """Messages of one chunk record body as a :class:`RawBlock` (sorted by log time,
         stable), None when there are none; damage noted in ``notes``, never raised.
         ``tally``: [messages, chunks with a CRC, ...] added to; ``counts``: messages per
-        channel id, added to (None: not counted); ``seen``: their channel ids, added to."""
+        channel id, added to (None: not counted); ``seen``: their channel ids, added to;
+        ``indexed``: the offsets its MessageIndex records give (:meth:`_walk_chunk`)."""
         where = f'{self.path.name}: chunk at byte {offset}'
         try:
             start_time, end_time, size, crc = _CHUNK_HEAD.unpack_from(body)
@@ -645,7 +681,7 @@ class McapStorage:
                 return None
         runs: list[NDArray[np.int64]] = []
         try:
-            self._walk_chunk(data, offset, runs)
+            self._walk_chunk(data, offset, runs, indexed)
         except (struct.error, _Corrupt, UnicodeDecodeError) as err:
             kept = sum(map(len, runs))
             notes.append(f'{where} is corrupt inside ({err}); kept the {kept} '
@@ -676,10 +712,62 @@ class McapStorage:
                         heads['sequence'].copy(), heads['channel'].copy(),
                         at + 9 + _MESSAGE_HEAD_SIZE, at + 9 + lengths.astype(np.int64))
 
-    def _walk_chunk(self, data: bytes, offset: int, runs: list[NDArray[np.int64]]) -> None:
+    def _walk_chunk(self, data: bytes, offset: int, runs: list[NDArray[np.int64]],
+                    indexed: list[NDArray[np.uint64]] | None = None) -> None:
         """Append to ``runs`` the start offsets of the chunk's Message records, in file order;
         define the schemas and channels it holds; raise _Corrupt (struct.error) at the first
         record that does not fit, those before it kept in ``runs``.
+
+        ``indexed``: the offsets of the chunk's MessageIndex records (per channel, the file's
+        own index of its messages). When they locate Message records that fit (each its
+        opcode and a length inside the chunk, none overlapping), those are taken as they are,
+        whatever their topic (numpy, no Python per record), and only the bytes between them
+        (the schemas and channels, messages of a channel the index leaves out) are walked;
+        else, or if a walk between them does not end where the next indexed record starts,
+        the whole chunk is walked as if there were no index (the same records, the same
+        damage).
+        """
+        if indexed:
+            found: list[NDArray[np.int64]] = []
+            try:
+                if self._walk_indexed(data, offset, found, indexed):
+                    runs.extend(found)
+                    return
+            except (struct.error, _Corrupt, UnicodeDecodeError):
+                pass
+        self._walk_records(data, offset, runs, 0, len(data))
+
+    def _walk_indexed(self, data: bytes, offset: int, runs: list[NDArray[np.int64]],
+                      indexed: list[NDArray[np.uint64]]) -> bool:
+        """:meth:`_walk_chunk` by the message index; False if it does not fit the chunk."""
+        n = len(data)
+        at = np.unique(np.concatenate(indexed))
+        if not len(at) or int(at[-1]) > n - 9:
+            return False
+        at = at.astype(np.int64)
+        buffer = np.frombuffer(data, dtype=np.uint8)
+        lengths = np.ascontiguousarray(byte_rows(buffer, at + 1, 8)).view('<u8').ravel()
+        if not ((buffer[at] == _OP_MESSAGE) & (lengths >= _MESSAGE_HEAD_SIZE)
+                & (lengths <= (n - 9 - at).astype(np.uint64))).all():
+            return False
+        ends = at + 9 + lengths.astype(np.int64)
+        if not (ends[:-1] <= at[1:]).all():
+            return False
+        # Groups of indexed records back to back, and the bytes between them walked.
+        breaks = (np.flatnonzero(ends[:-1] != at[1:]) + 1).tolist()
+        pos = 0
+        for first, last in zip([0] + breaks, breaks + [len(at)]):
+            start = int(at[first])
+            if pos < start and self._walk_records(data, offset, runs, pos, start) != start:
+                return False
+            runs.append(at[first:last])
+            pos = int(ends[last - 1])
+        return pos == n or self._walk_records(data, offset, runs, pos, n) == n
+
+    def _walk_records(self, data: bytes, offset: int, runs: list[NDArray[np.int64]],
+                      pos: int, n: int) -> int:
+        """The records of ``data[pos:n]`` (:meth:`_walk_chunk`'s walk), up to the first that
+        does not fit them; the offset where it stopped.
 
         Runs of records whose sizes repeat (the usual interleaving of a few fixed-layout
         topics) are found and checked with numpy, each record's opcode and length against the
@@ -687,10 +775,8 @@ class McapStorage:
         read on its own, by the rules of the per-record reading (the same records, the same
         damage).
         """
-        n = len(data)
-        buffer = np.frombuffer(data, dtype=np.uint8)
+        buffer = np.frombuffer(data, dtype=np.uint8)[:n]
         unpack_head = _RECORD_HEAD.unpack_from
-        pos = 0
         while pos < n:
             sizes: list[int] = []
             ahead = pos
@@ -709,10 +795,17 @@ class McapStorage:
                     runs.append(pos + np.concatenate(([0], offsets)))
                     pos = ahead
                 continue
+            if n - pos < 9:
+                # (a record head cut by the end of the range: by the chunk's end, the
+                # struct.error of the whole walk)
+                if n < len(data):
+                    return pos
             opcode, length = unpack_head(data, pos)
             body_at = pos + 9
             end = body_at + length
             if end > n:
+                if n < len(data):
+                    return pos
                 raise _Corrupt(f'record of {length} bytes runs past the chunk end')
             if opcode == _OP_CHANNEL:
                 self._define_channel(_channel(data[body_at:end]), f'in the chunk at {offset}')
@@ -722,6 +815,7 @@ class McapStorage:
                 raise _Corrupt(f'invalid record (opcode {opcode:#04x}, {length} bytes) '
                                f'at chunk byte {pos}')
             pos = end
+        return pos
 
     def _scan(self, wanted: set[Any] | None, collect: bool = False
               ) -> Iterator[RawMessage | RawBlock]:
@@ -809,8 +903,11 @@ class McapStorage:
                         notes.append(f'{name}: chunk at byte {offset} is a copy of the chunk at '
                                      f'byte {original}; skipped (its messages were read once)')
                         continue
+                    # Its MessageIndex records, which follow it: read here (the same
+                    # records and CRC the loop would read, which skips them).
+                    indexed, pos, crc = _message_indexes(f, pos, crc, size, limit)
                     block = self._chunk_block(body, offset, wanted, notes, tally, counts,
-                                              seen)
+                                              seen, indexed)
                     known = chunk_index.get(offset)
                     mark = known[1] if known is not None and known[0] == 9 + length else -1
                     msgs: list[RawMessage] = []
