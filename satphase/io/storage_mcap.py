@@ -741,10 +741,10 @@ class McapStorage:
                       indexed: list[NDArray[np.uint64]]) -> bool:
         """:meth:`_walk_chunk` by the message index; False if it does not fit the chunk."""
         n = len(data)
-        at = np.unique(np.concatenate(indexed))
-        if not len(at) or int(at[-1]) > n - 9:
+        listed = np.unique(np.concatenate(indexed))
+        if not len(listed) or int(listed[-1]) > n - 9:
             return False
-        at = at.astype(np.int64)
+        at: NDArray[np.int64] = listed.astype(np.int64)
         buffer = np.frombuffer(data, dtype=np.uint8)
         lengths = np.ascontiguousarray(byte_rows(buffer, at + 1, 8)).view('<u8').ravel()
         if not ((buffer[at] == _OP_MESSAGE) & (lengths >= _MESSAGE_HEAD_SIZE)
