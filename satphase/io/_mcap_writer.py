@@ -194,9 +194,9 @@ class McapWriter:
         heads['log_time'] = logs
         heads['publish_time'] = publishes
         record_sizes = _MESSAGE_HEAD_SIZE + sizes
-        # Each record: its head (a row of ``heads``), then its payload (a slice of ``data``),
-        # joined as memoryview slices (no copy but the join's; no per-byte index).
-        head_bytes = memoryview(heads.view(np.uint8))
+        # Each record: its head (a slice of the heads' bytes), then its payload (a memoryview
+        # slice of ``data``), joined (no per-byte index).
+        head_bytes = heads.tobytes()
         payloads = memoryview(data).cast('B') if isinstance(data, memoryview) \
             else memoryview(data)
         head_ends = (_MESSAGE_HEAD_SIZE * np.arange(1, count + 1, dtype=np.int64)).tolist()
@@ -212,7 +212,7 @@ class McapWriter:
             chunk_at = len(self._chunk) + np.concatenate(
                 ([0], np.cumsum(record_sizes[part])[:-1]))
             self._index_messages(channels[part], logs[part], chunk_at)
-            pieces: list[memoryview] = []
+            pieces: list[bytes | memoryview] = []
             add = pieces.append
             for head_end, start, end in zip(head_ends[part], payload_starts[part],
                                             payload_ends[part]):
