@@ -98,7 +98,7 @@ class SamplePairer:
 
     def mark_completed(self, stamp_ns: int) -> None:
         """Samples up to ``stamp_ns`` were completed outside the pairer (the pipeline's bulk
-        path, for halves that pair one to one with nothing pending)."""
+        path, for samples whose halves it paired itself)."""
         self._newest_completed = stamp_ns
 
     def pending_halves(self) -> dict[int, tuple[Inertia6 | None, str | None, Vector3 | None,

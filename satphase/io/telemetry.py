@@ -182,13 +182,19 @@ def feed_messages(pipeline: TelemetryPipeline, codes: Sequence[int] | NDArray[np
     (:data:`TELEMETRY_CODES`; 0: not fed); ``order``: the rows fed, in this order (default:
     every one with a code, in row order). The Emitted's sources are positions in that order.
 
-    Runs of whole samples (an inertia half right before its internal momentum, same stamp,
-    in one frame, stamps increasing, each decoded in bulk: :func:`_sample_runs`) go to the
-    pipeline in bulk (:meth:`TelemetryPipeline.feed_block`, exactly the per-half calls'
-    result) when it takes them (:meth:`TelemetryPipeline.block_feedable`); a run's outputs
-    are its samples' second halves'. Every other message goes as it is, decoded in bulk or,
-    if not (another frame, big-endian, damaged; a block too short to hold a run), decoded or
-    rejected by itself (:func:`_feed_one`)."""
+    The halves are decoded in bulk and paired by stamp wherever they are in the block
+    (:func:`_paired_plan`: a separate recorder's interleaving too, and halves waiting in the
+    pairer from the block before): the samples completed go to the pipeline in bulk
+    (:meth:`TelemetryPipeline.feed_block`) in the order of their second halves, a block at
+    a time between the measured attitudes (each fed by itself in its place; not at all when
+    the pipeline checks none), exactly the per-half calls' result; a sample's outputs are
+    its second half's. A block that cannot be fed so (a duplicate half, a half that would be
+    dropped, stamps out of order, another frame, a damaged message) goes run by run: runs of
+    whole samples (an inertia half right before its internal momentum, same stamp, stamps
+    increasing: :func:`_sample_runs`) in bulk when the pipeline takes them
+    (:meth:`TelemetryPipeline.block_feedable`), every other message as it is, decoded in
+    bulk or, if not (another frame, big-endian, damaged; a block too short to hold a run),
+    decoded or rejected by itself (:func:`_feed_one`)."""
     if order is None:
         order = np.flatnonzero(codes) if isinstance(codes, np.ndarray) else \
             [row for row, code in enumerate(codes) if code]
