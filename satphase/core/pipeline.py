@@ -477,8 +477,8 @@ class TelemetryPipeline:
         float64[N, 3]. Exactly what ``add_inertia`` then ``add_internal_momentum`` of each
         sample in turn give (the sources: the samples' indices), in bulk when no half is
         pending but for newer stamps, the stamps increase past the last accepted one, and
-        both halves are expected (:meth:`block_feedable`); else half by half. The caller applies pipeline
-        events (:class:`EventScheduler`) between blocks, never inside one.
+        both halves are expected (:meth:`block_feedable`); else half by half. The caller
+        applies pipeline events (:class:`EventScheduler`) between blocks, never inside one.
         """
         stamp_array, inertia_array, internal_array = block_arrays(stamps, inertia, internal)
         n = stamp_array.shape[0]
