@@ -18,7 +18,7 @@ import pytest
 from satphase.core.types import StateOutput
 from satphase.errors import DecodeError
 from satphase.io import messages as m
-from satphase.io.reader import open_bag
+from satphase.io.reader import MessageBlock, open_bag
 from satphase.io.writer import BagWriter
 
 # Values that a careless encoder would change: signed zeros, subnormals, the largest
@@ -234,6 +234,49 @@ def test_bulk_writer_gives_the_same_bytes(tmp_path: Path, chunk_size: int,
     assert a.read_bytes() == b.read_bytes()
     read = [(msg.topic, msg.log_time_ns, msg.data) for msg in open_bag(b).messages()]
     assert sorted(read, key=lambda x: x[1]) == read and len(read) == len(messages)
+
+
+@pytest.mark.parametrize('chunk_size', [1, 500, 1 << 20])
+def test_bulk_writer_records_already_in_the_data(tmp_path: Path, chunk_size: int) -> None:
+    """Payloads laid out as Message records (each right after a head, the copies of an input
+    chunk), some heads matching the record written and some not (another channel, sequence,
+    time or length byte): the bytes of one add_message call per message."""
+    from mcap.writer import CompressionType, Writer
+    rng = np.random.default_rng(5)
+    source = tmp_path / 'source.mcap'
+    with open(source, 'wb') as f:
+        writer = Writer(f, chunk_size=1 << 22, compression=CompressionType.NONE)
+        writer.start(profile='ros2', library='test')
+        schema = writer.register_schema('geometry_msgs/msg/Vector3Stamped', 'ros2msg', b'')
+        channels = [writer.register_channel(t, 'cdr', schema) for t in ('/a', '/b', '/c')]
+        for i in range(400):
+            writer.add_message(channels[i % 3], 10**18 + i, bytes(rng.integers(
+                0, 256, size=int(rng.integers(0, 90)), dtype=np.uint8)), 10**18 + i, i)
+        writer.finish()
+    block = next(p for p in open_bag(source).raw_parts() if isinstance(p, MessageBlock)).block
+    rows = np.arange(len(block))
+    changed = rng.random(len(rows)) < 0.3     # written with a head unlike the input's
+    channel_ids = block.channel_ids.astype(np.int64).copy()
+    sequences = block.sequences.astype(np.int64).copy()
+    logs = block.log_times.copy()
+    channel_ids[changed & (rows % 3 == 0)] = 3 - channel_ids[changed & (rows % 3 == 0)] % 3
+    sequences[changed & (rows % 3 == 1)] += 1
+    logs[changed & (rows % 3 == 2)] += 1
+    keep = rows[rng.random(len(rows)) < 0.9]   # some records left out: runs broken
+    messages = [(int(channel_ids[k]) - 1, int(logs[k]), int(block.publish_times[k]),
+                 int(sequences[k]), bytes(block.data[block.starts[k]:block.ends[k]]))
+                for k in keep]
+    a, b = tmp_path / 'one.mcap', tmp_path / 'bulk.mcap'
+    _write_both(a, b, messages, chunk_size, 'none')
+    with BagWriter(tmp_path / 'direct.mcap', chunk_size=chunk_size, compression='none',
+                   flush_interval_s=None) as bulk:
+        for t, ty in (('/a', 'geometry_msgs/msg/Vector3Stamped'),
+                      ('/b', 'geometry_msgs/msg/QuaternionStamped'),
+                      ('/c', 'geometry_msgs/msg/InertiaStamped')):   # as _write_both's
+            bulk.add_topic(t, ty)
+        bulk.write_messages(channel_ids[keep], logs[keep], block.publish_times[keep],
+                            sequences[keep], block.data, block.starts[keep], block.ends[keep])
+    assert a.read_bytes() == b.read_bytes() == (tmp_path / 'direct.mcap').read_bytes()
 
 
 def test_bulk_writer_refuses_bad_messages_with_one_error(tmp_path: Path) -> None:

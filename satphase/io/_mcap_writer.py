@@ -195,13 +195,25 @@ class McapWriter:
         heads['publish_time'] = publishes
         record_sizes = _MESSAGE_HEAD_SIZE + sizes
         # Each record: its head (a slice of the heads' bytes), then its payload (a memoryview
-        # slice of ``data``), joined (no per-byte index).
+        # slice of ``data``), joined (no per-byte index). Records whose bytes already lie in
+        # ``data`` one after the other (copies of an input chunk's records: the same head
+        # right before each payload) are one slice of it.
         head_bytes = heads.tobytes()
         payloads = memoryview(data).cast('B') if isinstance(data, memoryview) \
             else memoryview(data)
-        head_ends = (_MESSAGE_HEAD_SIZE * np.arange(1, count + 1, dtype=np.int64)).tolist()
-        payload_starts = first_at.tolist()
-        payload_ends = (first_at + sizes).tolist()
+        payload_ends = first_at + sizes
+        follows = np.zeros(count, dtype=np.bool_)   # record i continues record i - 1 in data
+        if count > 1:
+            after = payload_ends[:-1]
+            candidates = np.flatnonzero((first_at[1:] == after + _MESSAGE_HEAD_SIZE)
+                                        & (after >= 0)) + 1
+            if len(candidates):
+                windows = np.lib.stride_tricks.sliding_window_view(
+                    np.frombuffer(payloads, dtype=np.uint8), _MESSAGE_HEAD_SIZE)
+                rows = heads.view(np.uint8).reshape(count, _MESSAGE_HEAD_SIZE)
+                same = (windows[payload_ends[candidates - 1]] == rows[candidates]).all(axis=1)
+                follows[candidates[same]] = True
+        run_starts = np.flatnonzero(~follows)
         done = 0
         while done < count:
             # The records up to the one that fills the open chunk (add_message's rule).
@@ -212,11 +224,14 @@ class McapWriter:
             chunk_at = len(self._chunk) + np.concatenate(
                 ([0], np.cumsum(record_sizes[part])[:-1]))
             self._index_messages(channels[part], logs[part], chunk_at)
+            # The runs of records in this part: from each start to the next (or the part's end).
+            firsts = run_starts[(run_starts > done) & (run_starts < stop)].tolist()
             pieces: list[bytes | memoryview] = []
             add = pieces.append
-            for head_end, start, end in zip(head_ends[part], payload_starts[part],
-                                            payload_ends[part]):
-                add(head_bytes[head_end - _MESSAGE_HEAD_SIZE:head_end])
+            runs = [done] + firsts
+            for first, start, end in zip(runs, first_at[runs].tolist(),
+                                         payload_ends[np.array(firsts + [stop]) - 1].tolist()):
+                add(head_bytes[first * _MESSAGE_HEAD_SIZE:(first + 1) * _MESSAGE_HEAD_SIZE])
                 add(payloads[start:end])
             self._chunk += b''.join(pieces)
             if len(self._chunk) >= self._chunk_size:
