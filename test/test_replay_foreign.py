@@ -269,6 +269,7 @@ def test_recorder_interleaving_pairs_as_adjacent_halves(
     assert summary['rejections'] == expected['rejections'] == {}
 
 
+@pytest.mark.slow
 def test_sqlite_bag_with_foreign_topics(tmp_path: Path, source: list[Message]) -> None:
     messages = _compose(source, tracker=False, foreign=True, layout='time')
     mixed = _write_rosbags(tmp_path / 'mixed', messages, storage='sqlite3')
@@ -277,7 +278,7 @@ def test_sqlite_bag_with_foreign_topics(tmp_path: Path, source: list[Message]) -
     _same_replay(mixed, plain, tmp_path, _settings(False))
 
 
-@pytest.mark.parametrize('compression', ['none', 'zstd'])
+@pytest.mark.parametrize('compression', [pytest.param('none', marks=pytest.mark.slow), 'zstd'])
 def test_damaged_foreign_chunk_is_reported_and_loses_no_telemetry(
         tmp_path: Path, source: list[Message], compression: str) -> None:
     """Every /imu message in a chunk of its own (bursts, small chunks); one such chunk
@@ -311,7 +312,7 @@ def test_damaged_foreign_chunk_is_reported_and_loses_no_telemetry(
     assert result['loops'] == expected['loops']
 
 
-@pytest.mark.parametrize('layout', ['time', 'recorder'])
+@pytest.mark.parametrize('layout', [pytest.param('time', marks=pytest.mark.slow), 'recorder'])
 def test_a_mixed_bag_stays_in_the_bulk_path(tmp_path: Path, source: list[Message],
                                             layout: str, monkeypatch: pytest.MonkeyPatch
                                             ) -> None:
