@@ -221,8 +221,12 @@ def _print_ratios(results: dict, lat: dict) -> None:
             continue
         p99 = lat['predictor']['p99_us'] / lat[other]['p99_us']
         p50 = lat['predictor']['p50_us'] / lat[other]['p50_us']
+        rounds = statistics.median(lat['predictor']['p99_us_per_round']) / \
+            statistics.median(lat[other]['p99_us_per_round'])
         results[f'ratio_{other}_p99'] = p99
-        print(f"predictor / {other}: p50 {p50:.2f}, p99 {p99:.2f}")
+        results[f'ratio_{other}_median_round_p99'] = rounds
+        print(f"predictor / {other}: p50 {p50:.2f}, p99 {p99:.2f} (pooled), median of the "
+              f"rounds' p99 {rounds:.2f}")
 
 
 def main(argv: list[str] | None = None) -> int:
