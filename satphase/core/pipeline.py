@@ -211,7 +211,7 @@ class Emitted:
             rows = self._rows
             if rows is None:
                 return StateArrays([], [], [], [], [], [])
-            if len(rows) <= few:
+            if len(rows.stamps) <= few:
                 return rows
         self._flush_rows()
         blocks = self._blocks

@@ -115,9 +115,9 @@ class Outputs:
 
     def __iter__(self) -> Iterator[tuple[str, int, bytes]]:
         messages = self.states.state_by_state()
-        if self.others:
-            messages = messages + [(topic, stamp, data) for topic, stamp, data, _ in self.others]
-        return iter(messages)
+        if not self.others:
+            return iter(messages)
+        return iter(messages + [(topic, stamp, data) for topic, stamp, data, _ in self.others])
 
 
 def encode_outputs(emitted: Emitted, inertial_frame_id: str, closure_gap_warn: float,
