@@ -15,7 +15,7 @@ setup: $(STAMP)
 
 # The editable install builds the compiled kernel (satphase/core/_rkmk.c) in place; without a
 # C compiler it goes on with the Python kernel, and the last line says which runs.
-$(STAMP): requirements.txt requirements-test.txt setup.py satphase/core/_rkmk.c satphase/core/_fastpath.h
+$(STAMP): requirements.txt requirements-test.txt setup.py satphase/core/_rkmk.c
 	@set -e; \
 	if [ ! -x $(PY) ]; then \
 	  interp=$$(tools/find_python312.sh); \

@@ -53,7 +53,6 @@ setup(
     packages=find_packages(include=[PACKAGE, PACKAGE + '.*']),
     package_data={PACKAGE: ['py.typed']},
     ext_modules=[Extension('satphase.core._rkmk', sources=['satphase/core/_rkmk.c'],
-                           depends=['satphase/core/_fastpath.h'],
                            extra_compile_args=KERNEL_FLAGS, optional=True)],
     cmdclass={'build_ext': OptionalBuildExt},
     data_files=[

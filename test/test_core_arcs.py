@@ -110,7 +110,7 @@ def test_events_tile_time_and_their_phases_add_up_to_the_rotation_about_L(case):
         first = first or out.states[0]
         assert len(out.loops) <= 1
         if out.loops:
-            record = estimator._loop
+            record = estimator.loop
             ends.append((record.start_attitude, record.start_momentum))
             events.extend(out.loops)
     assert [e.to_dict() for e in events] == [e.to_dict() for e in loops[:len(events)]]

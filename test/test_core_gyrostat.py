@@ -345,12 +345,13 @@ def test_compiled_kernel_takes_the_gyrostat_rule_bit_for_bit(case, monkeypatch):
     monkeypatch.setattr(loops_module, 'frozen_orbit',
                         lambda *a: evaluations.append(1) or original_orbit(*a))
     fed = []
-    original_feed = AttitudeEstimator._feed_reference
-    monkeypatch.setattr(AttitudeEstimator, '_feed_reference',
-                        lambda self, sample: fed.append(1) or original_feed(self, sample))
+    original_feed = AttitudeEstimator._feed_interpreted
+    monkeypatch.setattr(AttitudeEstimator, '_feed_interpreted',
+                        lambda self, *a: fed.append(1) or original_feed(self, *a))
     compiled = run('compiled')
     assert compiled == reference
     assert reference[1], 'no loop closed'
-    # The warm-up (the run's first two samples) and one sample per stale re-evaluation.
-    assert 2 <= len(fed) <= 2 + len(evaluations), (len(fed), len(evaluations))
-    assert len(fed) < len(samples) / 10
+    # The stale orbits are evaluated by Python (rules.feed hands them back, FEED_ORBIT), the
+    # samples stay with the compiled rules.
+    assert evaluations
+    assert fed == []

@@ -248,54 +248,55 @@ def test_estimator_runs_are_bit_identical(name, rate):
                 assert fast == reference, (integrator, extra, mode)
 
 
+def _counting_python(monkeypatch: pytest.MonkeyPatch) -> tuple[list[int], list[int]]:
+    """The stamps of the samples Python itself takes (_feed_python: a run's first, one to
+    reject) and of those a compiled estimator hands to the interpreted rules
+    (_feed_interpreted)."""
+    python: list[int] = []
+    interpreted: list[int] = []
+    feed_python = AttitudeEstimator._feed_python
+    feed_interpreted = AttitudeEstimator._feed_interpreted
+
+    def counted_python(self: AttitudeEstimator, sample: TelemetrySample) -> FeedResult:
+        python.append(sample.stamp_ns)
+        return feed_python(self, sample)
+
+    def counted_interpreted(self: AttitudeEstimator, sample: TelemetrySample,
+                            *args: Any) -> Any:
+        interpreted.append(sample.stamp_ns)
+        return feed_interpreted(self, sample, *args)
+
+    monkeypatch.setattr(AttitudeEstimator, '_feed_python', counted_python)
+    monkeypatch.setattr(AttitudeEstimator, '_feed_interpreted', counted_interpreted)
+    return python, interpreted
+
+
 @needs_compiled
 @pytest.mark.parametrize('mode', ['fast', 'block'])
 def test_compiled_estimator_handles_the_common_case(mode, monkeypatch):
-    """The compiled path takes the samples (else the bit identity above would prove nothing
-    about it): only the warm-up goes to the reference; loops close in C (their events made
-    by Python, called back)."""
+    """The compiled rules take the samples (else the bit identity above would prove nothing
+    about them): Python initialises the run's first sample, the interpreted rules take
+    none; loops close (their events made by Python when rules.feed hands them back)."""
     initial, samples = _stream('rigid', 10)
-    calls = []
-    original = AttitudeEstimator._feed_reference
-
-    def counted(self: AttitudeEstimator, sample: TelemetrySample) -> FeedResult:
-        calls.append(sample.stamp_ns)
-        return original(self, sample)
-
-    monkeypatch.setattr(AttitudeEstimator, '_feed_reference', counted)
+    python, interpreted = _counting_python(monkeypatch)
     out = _run(samples, {**initial, 'kernel': 'compiled'}, mode)
     assert out[1], 'no loop closed'
-    order = EstimatorConfig.from_parameters(initial).interpolation_order
-    # Warm-up: order - 1 samples, then the first interval's.
-    assert len(calls) <= order + 1, (len(calls), len(samples))
-
-
-def _counting_reference(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """The stamps of the samples the reference path (_feed_reference) is given."""
-    calls: list[int] = []
-    original = AttitudeEstimator._feed_reference
-
-    def counted(self: AttitudeEstimator, sample: TelemetrySample) -> FeedResult:
-        calls.append(sample.stamp_ns)
-        return original(self, sample)
-
-    monkeypatch.setattr(AttitudeEstimator, '_feed_reference', counted)
-    return calls
+    assert python == [samples[0].stamp_ns]
+    assert interpreted == []
 
 
 @needs_compiled
 @pytest.mark.parametrize('mode', ['fast', 'block'])
 def test_warm_up_runs_in_c(mode, monkeypatch):
-    """Before the first full stencil the compiled path vets each newest interval itself
-    (on a copy of its state, as _vet_newest_interval does): the reference takes only the
-    run's first two samples (the initial state, and the first interval, whose vetting
-    releases the state at the first sample), and the results are the reference's."""
+    """Before the first full stencil the compiled rules vet each newest interval themselves
+    (on the trial copy of the record): Python takes only the run's first sample (the
+    initial state), and the results are the reference's."""
     initial, samples = _stream('rigid', 10)
     reference = _run(samples, {**initial, 'kernel': 'python'}, 'fast')
-    calls = _counting_reference(monkeypatch)
+    python, interpreted = _counting_python(monkeypatch)
     assert _run(samples, {**initial, 'kernel': 'compiled'}, mode) == reference
-    # Both halves of the run (_results feeds it in two parts) after the first two samples.
-    assert calls == [samples[0].stamp_ns, samples[1].stamp_ns]
+    assert python == [samples[0].stamp_ns]
+    assert interpreted == []
 
 
 @needs_compiled
@@ -521,13 +522,13 @@ def test_compiled_brentq_is_scipys(a, b, c, k):
         assert found == expected, form
 
 
-def test_an_extension_built_from_another_fast_path_header_is_refused(monkeypatch):
+def test_an_extension_built_from_other_rules_is_refused(monkeypatch):
     from satphase.core.codegen import constants_fingerprint, source_fingerprint
 
     class Stale:
         FINGERPRINTS = {name: source_fingerprint(src) for name, src in STEP_SOURCES.items()}
         FINGERPRINTS['constants'] = constants_fingerprint(kernel.fast_path_constants())
-        FINGERPRINTS['fastpath'] = '0' * 64
+        FINGERPRINTS['rules'] = '0' * 64
 
     monkeypatch.setattr(kernel, '_loaded', None)
     monkeypatch.setattr(kernel.importlib, 'import_module', lambda name: Stale)

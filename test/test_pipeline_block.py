@@ -100,14 +100,16 @@ def test_feed_block_runs_in_bulk_with_the_compiled_kernel(monkeypatch):
     pipe = TelemetryPipeline({**initial, 'kernel': 'compiled'},
                              measured_attitude_available=False)
     calls = []
-    original = pipe.estimator._feed_reference
-    monkeypatch.setattr(pipe.estimator, '_feed_reference',
+    original = pipe.estimator._feed_python
+    monkeypatch.setattr(pipe.estimator, '_feed_python',
                         lambda s: calls.append(s) or original(s))
     result = pipe.feed_block([s.stamp_ns for s in samples[:300]],
                              [s.inertia for s in samples[:300]],
                              [s.internal_momentum for s in samples[:300]], 'body')
     assert isinstance(result, BlockEmitted) and result.stamps.shape[0] >= 290
-    assert len(calls) < 30, len(calls)
+    # Python takes the run's first sample (its initial state) and the samples it rejects.
+    assert calls[0] is samples[0]
+    assert all(not all(map(math.isfinite, s.inertia + s.internal_momentum)) for s in calls[1:])
     assert result.frames == [(0, 'body')]
 
 

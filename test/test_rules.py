@@ -302,7 +302,7 @@ def _real_records() -> list[list[float]]:
             for sample in samples[fed:cut]:
                 estimator.feed(sample)
             fed = cut
-            loop = estimator._loop
+            loop = estimator.loop
             assert loop is not None and len(loop.values) == rules.L_N
             out.append(list(loop.values))
     return out

@@ -1104,29 +1104,6 @@ reference:
 }
 #include <string.h>
 
-/* Constants of the Python modules the compiled estimator repeats (satphase.core.kernel.fast_path_constants). */
-#define FP_AUTO_DOPRI5_TURN 0.02
-static const double FP_C_dop853[13] = {0.0, 0.05260015195876773, 0.0789002279381516, 0.1183503419072274, 0.2816496580927726, 0.3333333333333333, 0.25, 0.3076923076923077, 0.6512820512820513, 0.6, 0.8571428571428571, 1.0, 1.0};
-static const double FP_C_dopri5[7] = {0.0, 0.2, 0.3, 0.8, 0.8888888888888888, 1.0, 1.0};
-#define FP_DIAGONAL_SLACK 1e-12
-#define FP_EXPONENT_dop853 0.125
-#define FP_EXPONENT_dopri5 0.2
-#define FP_FIRST_STEP_TURN 0.1
-#define FP_FROZEN_ORBIT_CHANGE 0.01
-#define FP_GAUGE_SWITCH 0.5
-#define FP_GROW_MAX 5.0
-#define FP_INERTIA_MAX 1e+50
-#define FP_INERTIA_MIN 1e-50
-#define FP_INTERNAL_MOMENTUM_MAX 1e+50
-#define FP_MIN_REJECTABLE_STEP 1e-12
-#define FP_NS 1e-09
-#define FP_PERIOD_STEP 0.01
-#define FP_ROOT_MAXITER 200.0
-#define FP_ROOT_RTOL 8.9e-16
-#define FP_ROOT_XTOL 1e-14
-#define FP_SAFETY 0.9
-#define FP_SHRINK_MIN 0.2
-
 /* math.acos: a domain error where CPython's math_1 raises. */
 static inline double sp_acos(double x, int *fail) { return sp_checked(x, acos(x), fail); }
 
@@ -1144,6 +1121,21 @@ static double sp_atan2(double y, double x)
     if (isinf(x) || y == 0.0)
         return copysign(copysign(1.0, x) == 1.0 ? 0.0 : 3.141592653589793, y);
     return atan2(y, x);
+}
+
+/* rules.copy_floats, rules.copy_ints: a slice assigned (the same length). */
+static inline void sp_copy_floats(double *dst, long long d, const double *src, long long s,
+                                  long long n, int *fail)
+{
+    (void)fail;
+    memmove(dst + d, src + s, (size_t)n * sizeof(double));
+}
+
+static inline void sp_copy_ints(long long *dst, long long d, const long long *src,
+                                long long s, long long n, int *fail)
+{
+    (void)fail;
+    memmove(dst + d, src + s, (size_t)n * sizeof(long long));
 }
 
 /* Python's min(a, b) / max(a, b): the first unless the second is strictly less / more. */
@@ -1252,164 +1244,11 @@ static void sp_rkmk_step(long long tab, double h, const double *p, const double 
         *fail = 1;
 }
 
-/* The loop record (satphase.core.rules.LOOP_LAYOUT): its indices. */
-enum {
-    L_INVERSE_NORM = 0,
-    L_NORM = 1,
-    L_START_DIRECTION = 2,
-    L_START_MOMENTUM = 5,
-    L_REGIME_SIGN = 8,
-    L_GAUGE = 9,
-    L_SOLID = 12,
-    L_DYNAMIC = 13,
-    L_ENERGY_MIN = 14,
-    L_ENERGY_MAX = 15,
-    L_MAX_GAP2 = 16,
-    L_LAST_G = 17,
-    L_INTERNAL_MAX = 18,
-    L_CROSSED = 19,
-    L_PERIODS = 20,
-    L_PERIOD_TIME = 21,
-    L_PERIOD_STEP = 22,
-    L_SAMPLE_TIME = 23,
-    L_SAMPLE_MOMENTUM = 24,
-    L_SPEED = 27,
-    L_ARC_LENGTH = 28,
-    L_BOUND_INTEGRAL = 29,
-    L_BOUND_RATE = 30,
-    L_INVERSE_SMALLEST_MAX = 31,
-    L_SEPARATRIX_INVERSE_MIN = 32,
-    L_SEPARATRIX_INVERSE_MAX = 33,
-    L_EXCESS = 34,
-    L_SEPARATRIX_INVERSE = 35,
-    L_HAS_CROSSING = 36,
-    L_CROSSING_TIME = 37,
-    L_CROSSING_ENERGY = 38,
-    L_AXES = 39,
-    L_FLIPPED_1 = 42,
-    L_FLIPPED_3 = 43,
-    L_REVERSALS_1 = 44,
-    L_REVERSALS_3 = 45,
-    L_FROZEN_PERIOD = 46,
-    L_FROZEN_FIELDS = 47,
-    L_FROZEN_INVARIANT = 56,
-    L_FROZEN_SCALE = 57,
-    L_N = 58,
-};
-static const char *const LOOP_LAYOUT[58] = {
-    "inverse_norm",
-    "norm",
-    "start_direction.0",
-    "start_direction.1",
-    "start_direction.2",
-    "start_momentum.0",
-    "start_momentum.1",
-    "start_momentum.2",
-    "regime_sign",
-    "gauge.0",
-    "gauge.1",
-    "gauge.2",
-    "solid",
-    "dynamic",
-    "energy_min",
-    "energy_max",
-    "max_gap2",
-    "last_g",
-    "internal_max",
-    "crossed",
-    "periods",
-    "period_time",
-    "period_step",
-    "sample_time",
-    "sample_momentum.0",
-    "sample_momentum.1",
-    "sample_momentum.2",
-    "speed",
-    "arc_length",
-    "bound_integral",
-    "bound_rate",
-    "inverse_smallest_max",
-    "separatrix_inverse_min",
-    "separatrix_inverse_max",
-    "excess",
-    "separatrix_inverse",
-    "has_crossing",
-    "crossing_time",
-    "crossing_energy",
-    "axes.0",
-    "axes.1",
-    "axes.2",
-    "flipped_1",
-    "flipped_3",
-    "reversals_1",
-    "reversals_3",
-    "frozen_period",
-    "frozen_fields.0",
-    "frozen_fields.1",
-    "frozen_fields.2",
-    "frozen_fields.3",
-    "frozen_fields.4",
-    "frozen_fields.5",
-    "frozen_fields.6",
-    "frozen_fields.7",
-    "frozen_fields.8",
-    "frozen_invariant",
-    "frozen_scale",
-};
-#define SR_AUTO_DOPRI5_TURN 0.02
-#define SR_DIAGONAL_SLACK 1e-12
-#define SR_FIRST_STEP_TURN 0.1
-#define SR_FROZEN_ORBIT_CHANGE 0.01
-#define SR_GAUGE_SWITCH 0.5
-#define SR_GROW_MAX 5.0
-#define SR_INERTIA_MAX 1e+50
-#define SR_INERTIA_MIN 1e-50
-#define SR_INTERNAL_MOMENTUM_MAX 1e+50
-#define SR_MIN_REJECTABLE_STEP 1e-12
-#define SR_NEEDS_ORBIT -2.0
-#define SR_NOT_DUE -1.0
-#define SR_NO_RETURN -1.0
-#define SR_PERIOD_STEP 0.01
-#define SR_ROOT_FOUND 0.0
-#define SR_ROOT_NAN 3.0
-#define SR_ROOT_NOT_CONVERGED 2.0
-#define SR_ROOT_RTOL 8.9e-16
-#define SR_ROOT_SIGN_ERROR 1.0
-#define SR_ROOT_XTOL 1e-14
-#define SR_SAFETY 0.9
-#define SR_SAMPLE_BELOW_MIN 5.0
-#define SR_SAMPLE_INERTIA_RANGE 2.0
-#define SR_SAMPLE_INTERNAL_RANGE 3.0
-#define SR_SAMPLE_NON_FINITE 1.0
-#define SR_SAMPLE_NOT_POSITIVE_DEFINITE 4.0
-#define SR_SAMPLE_OK 0.0
-#define SR_SAMPLE_TRIANGLE 6.0
-#define SR_SHRINK_MIN 0.2
-#define INTERVAL_COMMITTED 1
-#define INTERVAL_DONE 0
-#define INTERVAL_RETURNED 2
-#define INTERVAL_ROOT_FAILED 4
-#define INTERVAL_TOO_MANY_SUBSTEPS 3
-#define S_ACCEPTED 12
-#define S_ATTITUDE 0
-#define S_ENERGY 8
-#define S_GAUGE_CHANGES 14
-#define S_MOMENTUM 4
-#define S_N 24
-#define S_REJECTED 13
-#define S_S 10
-#define S_START_ATTITUDE 16
-#define S_START_MOMENTUM 20
-#define S_START_TIME 15
-#define S_STEP 23
-#define S_STEP_GUESS 9
-#define S_TIME 7
-#define S_TRIES 11
-
 /* The estimator's rules, translated from satphase/core/rules.py (satphase.core.ctranslate). */
 typedef struct { double v[2]; } sp_t2;
 typedef struct { double v[3]; } sp_t3;
 typedef struct { double v[4]; } sp_t4;
+typedef struct { double v[5]; } sp_t5;
 typedef struct { double v[6]; } sp_t6;
 typedef struct { double v[7]; } sp_t7;
 static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail);
@@ -1451,8 +1290,20 @@ static double sr_first_step(double span, double speed, int *fail);
 static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail);
 static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int report, int *fail);
 static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail);
+static long long sr_ring_slot(const long long *N, long long cap, long long i, int *fail);
+static int sr_same_nodes(const double *sets, long long base, const double *x, long long m, int *fail);
+static long long sr_find_set(double *sets, const double *x, long long m, int *fail);
+static void sr_add_node_set(double *sets, const double *x, long long m, const double *kept, long long km, const double *T, int *fail);
+static int sr_state_finite(const double *E, int *fail);
+static sp_t5 sr_interval_stencil(const long long *N, const double *E, const double *sets, const double *C, double *x, double *values, int *fail);
+static long long sr_interval_run(long long *N, double *E, double *L, double *sets, const double *C, const double *T, int report, int *fail);
+static void sr__output(long long *N, const double *E, const double *C, long long *out_stamp, double *out_state, long long *out_index, long long index, int *fail);
+static void sr__begin(const long long *N, const double *E, const double *L, long long *WN, double *WE, double *WL, long long phase, long long pos, int *fail);
+static void sr__commit_work(long long *N, double *E, double *L, long long *WN, const double *WE, const double *WL, long long *P, int *fail);
+static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, double *sets, const double *C, const double *T, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
+static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, double *sets, const double *C, const double *T, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
 
-/* symmetric_eigenvalues (satphase/core/rules.py, line 182) */
+/* symmetric_eigenvalues (satphase/core/rules.py, line 186) */
 static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
 {
     double a = 0;
@@ -1546,7 +1397,7 @@ static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
     return tr_20;
 }
 
-/* symmetric_inverse (satphase/core/rules.py, line 211) */
+/* symmetric_inverse (satphase/core/rules.py, line 215) */
 static sp_t6 sr_symmetric_inverse(const double *m, int *fail)
 {
     double a = 0;
@@ -1582,7 +1433,7 @@ static sp_t6 sr_symmetric_inverse(const double *m, int *fail)
     return tr_7;
 }
 
-/* symmetric_apply (satphase/core/rules.py, line 223) */
+/* symmetric_apply (satphase/core/rules.py, line 227) */
 static sp_t3 sr_symmetric_apply(const double *m, const double *v, int *fail)
 {
     double a = 0;
@@ -1616,7 +1467,7 @@ static sp_t3 sr_symmetric_apply(const double *m, const double *v, int *fail)
     return tr_10;
 }
 
-/* sample_problem (satphase/core/rules.py, line 231) */
+/* sample_problem (satphase/core/rules.py, line 235) */
 static sp_t4 sr_sample_problem(const double *inertia, const double *internal, double triangle_tolerance, int *fail)
 {
     long long k = 0;
@@ -1672,7 +1523,7 @@ static sp_t4 sr_sample_problem(const double *inertia, const double *internal, do
     return tr_13;
 }
 
-/* sample_fields (satphase/core/rules.py, line 259) */
+/* sample_fields (satphase/core/rules.py, line 263) */
 static sp_t2 sr_sample_fields(const double *inertia, const double *internal, double mid, double *f, int *fail)
 {
     double j0 = 0;
@@ -1711,7 +1562,7 @@ static sp_t2 sr_sample_fields(const double *inertia, const double *internal, dou
     return tr_3;
 }
 
-/* quat_multiply (satphase/core/rules.py, line 277) */
+/* quat_multiply (satphase/core/rules.py, line 281) */
 static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
 {
     double ax = 0;
@@ -1742,7 +1593,7 @@ static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
     return tr_9;
 }
 
-/* quat_normalize (satphase/core/rules.py, line 287) */
+/* quat_normalize (satphase/core/rules.py, line 291) */
 static sp_t4 sr_quat_normalize(const double *q, int *fail)
 {
     double x = 0;
@@ -1764,7 +1615,7 @@ static sp_t4 sr_quat_normalize(const double *q, int *fail)
     return tr_5;
 }
 
-/* advance (satphase/core/rules.py, line 294) */
+/* advance (satphase/core/rules.py, line 298) */
 static sp_t7 sr_advance(const double *attitude, const double *u, const double *spatial, int *fail)
 {
     double qx = 0;
@@ -1809,7 +1660,7 @@ static sp_t7 sr_advance(const double *attitude, const double *u, const double *s
     return tr_5;
 }
 
-/* quat_rotate (satphase/core/rules.py, line 305) */
+/* quat_rotate (satphase/core/rules.py, line 309) */
 static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
 {
     double x = 0;
@@ -1843,7 +1694,7 @@ static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
     return tr_8;
 }
 
-/* quat_from_rotvec (satphase/core/rules.py, line 318) */
+/* quat_from_rotvec (satphase/core/rules.py, line 322) */
 static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
 {
     double ux = 0;
@@ -1877,7 +1728,7 @@ static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
     return tr_4;
 }
 
-/* triangle_solid_angle (satphase/core/rules.py, line 333) */
+/* triangle_solid_angle (satphase/core/rules.py, line 337) */
 static double sr_triangle_solid_angle(const double *a, const double *b, const double *c, int *fail)
 {
     double triple = 0;
@@ -1887,7 +1738,7 @@ static double sr_triangle_solid_angle(const double *a, const double *b, const do
     return (2.0 * sp_atan2(triple, denominator));
 }
 
-/* omega_energy (satphase/core/rules.py, line 348) */
+/* omega_energy (satphase/core/rules.py, line 352) */
 static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
 {
     double jpx = 0;
@@ -1902,7 +1753,7 @@ static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
     return tr_1;
 }
 
-/* complete_elliptic_k (satphase/core/rules.py, line 358) */
+/* complete_elliptic_k (satphase/core/rules.py, line 362) */
 static double sr_complete_elliptic_k(double m, int *fail)
 {
     double a = 0;
@@ -1924,7 +1775,7 @@ static double sr_complete_elliptic_k(double m, int *fail)
     return sp_div((0.5 * 3.141592653589793), a, fail);
 }
 
-/* rigid_body_period (satphase/core/rules.py, line 371) */
+/* rigid_body_period (satphase/core/rules.py, line 375) */
 static double sr_rigid_body_period(const double *moments, double norm2, double energy, int *fail)
 {
     double a = 0;
@@ -1953,7 +1804,7 @@ static double sr_rigid_body_period(const double *moments, double norm2, double e
     return ((4.0 * sr_complete_elliptic_k(sp_max(0.0, sp_div(k2_top, spread, fail)), fail)) * sp_sqrt(sp_div(((a * b) * c), spread, fail), fail));
 }
 
-/* frozen_invariant (satphase/core/rules.py, line 388) */
+/* frozen_invariant (satphase/core/rules.py, line 392) */
 static double sr_frozen_invariant(const double *f, const double *p, int *fail)
 {
     double mean = 0;
@@ -1977,7 +1828,7 @@ static double sr_frozen_invariant(const double *f, const double *p, int *fail)
     return ((0.5 * (((px * ax) + (py * ay)) + (pz * az))) - (((px * f[6LL]) + (py * f[7LL])) + (pz * f[8LL])));
 }
 
-/* frozen_stale (satphase/core/rules.py, line 399) */
+/* frozen_stale (satphase/core/rules.py, line 403) */
 static int sr_frozen_stale(const double *reference, double scale, double invariant, const double *f, const double *p, double norm, int *fail)
 {
     double d0 = 0;
@@ -2018,13 +1869,13 @@ static int sr_frozen_stale(const double *reference, double scale, double invaria
     return (!((shape <= (limit * limit)) && (drive <= (limit * limit)) && (moved <= limit)));
 }
 
-/* step_accepted (satphase/core/rules.py, line 427) */
+/* step_accepted (satphase/core/rules.py, line 431) */
 static int sr_step_accepted(double h, double error, double tolerance, int *fail)
 {
     return (!((error > tolerance) && (h > 1e-12)));
 }
 
-/* next_step (satphase/core/rules.py, line 432) */
+/* next_step (satphase/core/rules.py, line 436) */
 static double sr_next_step(double h, double error, double tolerance, double exponent, int accepted, int *fail)
 {
     double factor = 0;
@@ -2036,7 +1887,7 @@ static double sr_next_step(double h, double error, double tolerance, double expo
     return (h * sp_min(5.0, sp_max(0.2, factor)));
 }
 
-/* return_terms (satphase/core/rules.py, line 443) */
+/* return_terms (satphase/core/rules.py, line 447) */
 static sp_t3 sr_return_terms(const double *start, double inv, const double *f, const double *p, int *fail)
 {
     double px = 0;
@@ -2076,7 +1927,7 @@ static sp_t3 sr_return_terms(const double *start, double inv, const double *f, c
     return tr_4;
 }
 
-/* step_return (satphase/core/rules.py, line 464) */
+/* step_return (satphase/core/rules.py, line 468) */
 static double sr_step_return(const double *L, const double *f, const double *p, double closure_fraction, int *fail)
 {
     double gap2 = 0;
@@ -2098,7 +1949,7 @@ static double sr_step_return(const double *L, const double *f, const double *p, 
     return g_end;
 }
 
-/* add_step (satphase/core/rules.py, line 481) */
+/* add_step (satphase/core/rules.py, line 485) */
 static int sr_add_step(double *L, double dynamic, double solid, double energy, const double *f, const double *p, double duration, int *fail)
 {
     double inv = 0;
@@ -2144,7 +1995,7 @@ static int sr_add_step(double *L, double dynamic, double solid, double energy, c
     return switched;
 }
 
-/* sample_period (satphase/core/rules.py, line 514) */
+/* sample_period (satphase/core/rules.py, line 518) */
 static double sr_sample_period(double *L, double time, const double *p, double energy, const double *f, const double *moments, double internal_norm, double internal_zero, int *fail)
 {
     double norm = 0;
@@ -2163,7 +2014,7 @@ static double sr_sample_period(double *L, double time, const double *p, double e
     return L[46LL];
 }
 
-/* add_sample (satphase/core/rules.py, line 532) */
+/* add_sample (satphase/core/rules.py, line 536) */
 static void sr_add_sample(double *L, double time, const double *p, double energy, const double *f, const double *moments, double separatrix_inverse, double internal_norm, double internal_zero, double period, int *fail)
 {
     double norm = 0;
@@ -2278,13 +2129,13 @@ static void sr_add_sample(double *L, double time, const double *p, double energy
     L[23LL] = time;
 }
 
-/* _diagonal (satphase/core/rules.py, line 603) */
+/* _diagonal (satphase/core/rules.py, line 607) */
 static long long sr__diagonal(long long axis, int *fail)
 {
     return ((axis == 0LL) ? 0LL : ((axis == 1LL) ? 3LL : 5LL));
 }
 
-/* lagrange_weights (satphase/core/rules.py, line 609) */
+/* lagrange_weights (satphase/core/rules.py, line 613) */
 static void sr_lagrange_weights(const double *x, long long m, const double *s, long long n, double *W, int *fail)
 {
     long long i = 0;
@@ -2308,7 +2159,7 @@ static void sr_lagrange_weights(const double *x, long long m, const double *s, l
     } }
 }
 
-/* interpolate_rows (satphase/core/rules.py, line 621) */
+/* interpolate_rows (satphase/core/rules.py, line 625) */
 static void sr_interpolate_rows(const double *W, long long m, long long n, const double *values, double *rows, int *fail)
 {
     long long i = 0;
@@ -2381,7 +2232,7 @@ static void sr_interpolate_rows(const double *W, long long m, long long n, const
     } }
 }
 
-/* stage_rows (satphase/core/rules.py, line 648) */
+/* stage_rows (satphase/core/rules.py, line 652) */
 static void sr_stage_rows(const double *x, long long m, const double *values, double s_a, double s_b, const double *c, long long n, double *rows, int *fail)
 {
     long long i = 0;
@@ -2397,7 +2248,7 @@ static void sr_stage_rows(const double *x, long long m, const double *values, do
     if (*fail) return;
 }
 
-/* return_g (satphase/core/rules.py, line 673) */
+/* return_g (satphase/core/rules.py, line 677) */
 static double sr_return_g(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double tau, const double *attitude, const double *p, const double *spatial, double norm, const double *L, int *fail)
 {
     double ax = 0;
@@ -2435,7 +2286,7 @@ static double sr_return_g(long long tab, const double *x, long long m, const dou
     return g;
 }
 
-/* return_root (satphase/core/rules.py, line 691) */
+/* return_root (satphase/core/rules.py, line 695) */
 static sp_t2 sr_return_root(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double h, const double *attitude, const double *p, const double *spatial, double norm, const double *L, double xtol, double rtol, long long maxiter, int *fail)
 {
     double fa = 0;
@@ -2457,7 +2308,7 @@ static sp_t2 sr_return_root(long long tab, const double *x, long long m, const d
     return tr_1;
 }
 
-/* brent_begin (satphase/core/rules.py, line 707) */
+/* brent_begin (satphase/core/rules.py, line 711) */
 static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb, double xtol, double rtol, long long maxiter, int *fail)
 {
     B[0LL] = xa;
@@ -2495,7 +2346,7 @@ static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb,
     return sr__brent_advance(B, fail);
 }
 
-/* brent_next (satphase/core/rules.py, line 742) */
+/* brent_next (satphase/core/rules.py, line 746) */
 static int sr_brent_next(double *B, double f, int *fail)
 {
     if ((isnan(f) != 0)) {
@@ -2511,7 +2362,7 @@ static int sr_brent_next(double *B, double f, int *fail)
     return sr__brent_advance(B, fail);
 }
 
-/* _brent_advance (satphase/core/rules.py, line 755) */
+/* _brent_advance (satphase/core/rules.py, line 759) */
 static int sr__brent_advance(double *B, int *fail)
 {
     double xpre = 0;
@@ -2604,7 +2455,7 @@ static int sr__brent_advance(double *B, int *fail)
     return 0;
 }
 
-/* _brent_store (satphase/core/rules.py, line 806) */
+/* _brent_store (satphase/core/rules.py, line 810) */
 static void sr__brent_store(double *B, double xpre, double xcur, double xblk, double fpre, double fcur, double fblk, double spre, double scur, int *fail)
 {
     B[0LL] = xpre;
@@ -2617,7 +2468,7 @@ static void sr__brent_store(double *B, double xpre, double xcur, double xblk, do
     B[7LL] = scur;
 }
 
-/* interval_speed (satphase/core/rules.py, line 820) */
+/* interval_speed (satphase/core/rules.py, line 824) */
 static double sr_interval_speed(const double *f, const double *p, int *fail)
 {
     double wx = 0;
@@ -2633,25 +2484,25 @@ static double sr_interval_speed(const double *f, const double *p, int *fail)
     return (sp_sqrt((((wx * wx) + (wy * wy)) + (wz * wz)), fail) + 1e-300);
 }
 
-/* auto_tableau (satphase/core/rules.py, line 826) */
+/* auto_tableau (satphase/core/rules.py, line 830) */
 static long long sr_auto_tableau(double span, double speed, int *fail)
 {
     return (((span * speed) < 0.02) ? 1LL : 0LL);
 }
 
-/* first_step (satphase/core/rules.py, line 833) */
+/* first_step (satphase/core/rules.py, line 837) */
 static double sr_first_step(double span, double speed, int *fail)
 {
     return sp_min(span, sp_div(0.1, speed, fail));
 }
 
-/* open_arc_due (satphase/core/rules.py, line 839) */
+/* open_arc_due (satphase/core/rules.py, line 843) */
 static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail)
 {
     return (L[20LL] >= open_arc_periods);
 }
 
-/* interval_steps (satphase/core/rules.py, line 845) */
+/* interval_steps (satphase/core/rules.py, line 849) */
 static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int report, int *fail)
 {
     double s = 0;
@@ -2765,7 +2616,7 @@ static long long sr_interval_steps(double *st, double *L, int has_loop, const do
     return 0LL;
 }
 
-/* _commit (satphase/core/rules.py, line 919) */
+/* _commit (satphase/core/rules.py, line 923) */
 static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail)
 {
     long long k = 0;
@@ -2806,76 +2657,522 @@ static void sr__commit(double *st, double *L, int has_loop, double ax, double ay
     }
 }
 
+/* ring_slot (satphase/core/rules.py, line 1083) */
+static long long sr_ring_slot(const long long *N, long long cap, long long i, int *fail)
+{
+    return sp_imod((N[7LL] + i), cap, fail);
+}
+
+/* same_nodes (satphase/core/rules.py, line 1088) */
+static int sr_same_nodes(const double *sets, long long base, const double *x, long long m, int *fail)
+{
+    long long i = 0;
+    if ((sets[(base + 0LL)] != ((double)m))) {
+        return 0;
+    }
+    { long long te_1 = m;
+    for (i = 0LL; i < te_1; i++) {
+        if ((sets[((base + 2LL) + i)] != x[i])) {
+            return 0;
+        }
+    } }
+    return 1;
+}
+
+/* find_set (satphase/core/rules.py, line 1098) */
+static long long sr_find_set(double *sets, const double *x, long long m, int *fail)
+{
+    long long count = 0;
+    long long last = 0;
+    long long k = 0;
+    long long i = 0;
+    count = sp_int(sets[0LL], fail);
+    if (*fail) return 0;
+    last = sp_int(sets[2LL], fail);
+    if (*fail) return 0;
+    int tc_1 = ((last < count) && sr_same_nodes(sets, (20LL + (last * 466LL)), x, m, fail));
+    if (*fail) return 0;
+    if (tc_1) {
+        return (20LL + (last * 466LL));
+    }
+    { long long te_2 = count;
+    for (k = 0LL; k < te_2; k++) {
+        int tc_3 = sr_same_nodes(sets, (20LL + (k * 466LL)), x, m, fail);
+        if (*fail) return 0;
+        if (tc_3) {
+            sets[2LL] = ((double)k);
+            return (20LL + (k * 466LL));
+        }
+    } }
+    sets[3LL] = ((double)m);
+    { long long te_4 = m;
+    for (i = 0LL; i < te_4; i++) {
+        sets[(4LL + i)] = x[i];
+    } }
+    return (-1LL);
+}
+
+/* add_node_set (satphase/core/rules.py, line 1116) */
+static void sr_add_node_set(double *sets, const double *x, long long m, const double *kept, long long km, const double *T, int *fail)
+{
+    long long count = 0;
+    long long k = 0;
+    long long base = 0;
+    long long i = 0;
+    long long j = 0;
+    long long tab = 0;
+    count = sp_int(sets[0LL], fail);
+    if (*fail) return;
+    k = count;
+    if ((count < 64LL)) {
+        sets[0LL] = ((double)(count + 1LL));
+    } else {
+        k = sp_int(sets[1LL], fail);
+        if (*fail) return;
+        double tv_1 = ((double)sp_imod((k + 1LL), 64LL, fail));
+        if (*fail) return;
+        sets[1LL] = tv_1;
+    }
+    base = (20LL + (k * 466LL));
+    sets[(base + 0LL)] = 0.0;
+    { long long te_2 = m;
+    for (i = 0LL; i < te_2; i++) {
+        sets[((base + 2LL) + i)] = x[i];
+    } }
+    { long long te_3 = km;
+    for (j = 0LL; j < te_3; j++) {
+        sets[((base + 34LL) + j)] = kept[j];
+        double tv_4 = x[sp_int(kept[j], fail)];
+        if (*fail) return;
+        sets[((base + 18LL) + j)] = tv_4;
+    } }
+    double W[208LL] = {0};
+    { long long te_5 = 2LL;
+    for (tab = 0LL; tab < te_5; tab++) {
+        (void)sr_lagrange_weights((sets + (base + 18LL)), km, (T + ((tab * 15LL) + 2LL)), sp_int(T[((tab * 15LL) + 0LL)], fail), W, fail);
+        if (*fail) return;
+        (void)sp_copy_floats(sets, ((base + 50LL) + (tab * 208LL)), W, 0LL, 208LL, fail);
+    } }
+    sets[(base + 1LL)] = ((double)km);
+    sets[(base + 0LL)] = ((double)m);
+}
+
+/* state_finite (satphase/core/rules.py, line 1145) */
+static int sr_state_finite(const double *E, int *fail)
+{
+    return (isfinite((((((((E[0LL] + E[(0LL + 1LL)]) + E[(0LL + 2LL)]) + E[(0LL + 3LL)]) + E[4LL]) + E[(4LL + 1LL)]) + E[(4LL + 2LL)]) + E[8LL])) != 0);
+}
+
+/* interval_stencil (satphase/core/rules.py, line 1152) */
+static sp_t5 sr_interval_stencil(const long long *N, const double *E, const double *sets, const double *C, double *x, double *values, int *fail)
+{
+    long long cap = 0;
+    long long first = 0;
+    long long lo = 0;
+    long long left = 0;
+    long long base = 0;
+    long long km = 0;
+    long long kleft = 0;
+    long long j = 0;
+    long long i = 0;
+    long long t_left_ns = 0;
+    long long t_right_ns = 0;
+    cap = sp_int(C[2LL], fail);
+    if (*fail) return (sp_t5){{0}};
+    first = sp_imax(0LL, ((N[19LL] - sp_int(C[0LL], fail)) + 1LL));
+    if (*fail) return (sp_t5){{0}};
+    lo = (first - N[1LL]);
+    left = ((N[18LL] - 1LL) - first);
+    base = N[20LL];
+    km = sp_int(sets[(base + 1LL)], fail);
+    if (*fail) return (sp_t5){{0}};
+    kleft = 0LL;
+    { long long te_1 = km;
+    for (j = 0LL; j < te_1; j++) {
+        i = sp_int(sets[((base + 34LL) + j)], fail);
+        if (*fail) return (sp_t5){{0}};
+        x[j] = sets[((base + 18LL) + j)];
+        (void)sp_copy_floats(values, (9LL * j), E, (28LL + (14LL * sr_ring_slot(N, cap, (lo + i), fail))), 9LL, fail);
+        if (*fail) return (sp_t5){{0}};
+        if ((i == left)) {
+            kleft = j;
+        }
+    } }
+    t_left_ns = N[(22LL + sr_ring_slot(N, cap, (lo + left), fail))];
+    if (*fail) return (sp_t5){{0}};
+    t_right_ns = N[(22LL + sr_ring_slot(N, cap, ((lo + left) + 1LL), fail))];
+    if (*fail) return (sp_t5){{0}};
+    sp_t5 tr_2 = {{((double)km), ((double)kleft), ((t_right_ns - t_left_ns) * 1e-09), ((t_left_ns - N[5LL]) * 1e-09), ((t_right_ns - N[5LL]) * 1e-09)}};
+    return tr_2;
+}
+
+/* interval_run (satphase/core/rules.py, line 1176) */
+static long long sr_interval_run(long long *N, double *E, double *L, double *sets, const double *C, const double *T, int report, int *fail)
+{
+    long long cap = 0;
+    long long first = 0;
+    long long lo = 0;
+    long long left = 0;
+    long long right = 0;
+    int has_loop = 0;
+    long long m = 0;
+    long long t_left_ns = 0;
+    long long span_ns = 0;
+    long long i = 0;
+    long long base = 0;
+    double span = 0;
+    long long ring_left = 0;
+    double speed = 0;
+    long long k = 0;
+    double kept = 0;
+    double kleft = 0;
+    double t_left = 0;
+    double t_right = 0;
+    long long km = 0;
+    long long tab = 0;
+    long long t = 0;
+    double norm = 0;
+    long long status = 0;
+    double wx = 0;
+    double wy = 0;
+    double wz = 0;
+    double energy = 0;
+    double period = 0;
+    cap = sp_int(C[2LL], fail);
+    if (*fail) return 0;
+    first = sp_imax(0LL, ((N[19LL] - sp_int(C[0LL], fail)) + 1LL));
+    if (*fail) return 0;
+    lo = (first - N[1LL]);
+    left = ((N[18LL] - 1LL) - first);
+    right = (28LL + (14LL * sr_ring_slot(N, cap, ((lo + left) + 1LL), fail)));
+    if (*fail) return 0;
+    has_loop = (N[11LL] != 0LL);
+    if ((N[17LL] == 1LL)) {
+        m = ((N[19LL] - first) + 1LL);
+        double x[16LL] = {0};
+        t_left_ns = N[(22LL + sr_ring_slot(N, cap, (lo + left), fail))];
+        if (*fail) return 0;
+        span_ns = (N[(22LL + sr_ring_slot(N, cap, ((lo + left) + 1LL), fail))] - t_left_ns);
+        if (*fail) return 0;
+        { long long te_1 = m;
+        for (i = 0LL; i < te_1; i++) {
+            double tv_2 = sp_int_div((N[(22LL + sr_ring_slot(N, cap, (lo + i), fail))] - t_left_ns), span_ns, fail);
+            if (*fail) return 0;
+            x[i] = tv_2;
+        } }
+        base = sr_find_set(sets, x, m, fail);
+        if (*fail) return 0;
+        if ((base < 0LL)) {
+            return 3LL;
+        }
+        N[20LL] = base;
+        span = (span_ns * 1e-09);
+        ring_left = (28LL + (14LL * sr_ring_slot(N, cap, (lo + left), fail)));
+        if (*fail) return 0;
+        speed = sr_interval_speed((E + ring_left), (E + 4LL), fail);
+        if (*fail) return 0;
+        int tc_3 = (sp_int(C[3LL], fail) == 2LL);
+        if (*fail) return 0;
+        if (tc_3) {
+            long long tv_4 = sr_auto_tableau(span, speed, fail);
+            if (*fail) return 0;
+            N[9LL] = tv_4;
+        }
+        if ((N[10LL] == 0LL)) {
+            double tv_5 = sr_first_step(span, speed, fail);
+            if (*fail) return 0;
+            E[9LL] = tv_5;
+            N[10LL] = 1LL;
+        }
+        { long long te_6 = 24LL;
+        for (k = 10LL; k < te_6; k++) {
+            E[k] = 0.0;
+        } }
+        N[17LL] = 2LL;
+    }
+    if ((N[17LL] == 2LL)) {
+        double kx[16LL] = {0};
+        double values[(9LL * 16LL)] = {0};
+        sp_t5 tr_7 = sr_interval_stencil(N, E, sets, C, kx, values, fail);
+        if (*fail) return 0;
+        kept = tr_7.v[0];
+        kleft = tr_7.v[1];
+        span = tr_7.v[2];
+        t_left = tr_7.v[3];
+        t_right = tr_7.v[4];
+        km = sp_int(kept, fail);
+        if (*fail) return 0;
+        tab = N[9LL];
+        t = (tab * 15LL);
+        norm = ((E[24LL] != 0.0) ? E[24LL] : 1.0);
+        status = sr_interval_steps(E, L, has_loop, kx, km, values, (sets + ((N[20LL] + 50LL) + (tab * 208LL))), (T + (t + 2LL)), sp_int(T[(t + 0LL)], fail), tab, T[(t + 1LL)], span, t_left, t_right, C[4LL], C[6LL], sp_int(C[5LL], fail), norm, (E + 25LL), report, fail);
+        if (*fail) return 0;
+        long long tv_8 = (N[13LL] + sp_int(E[12LL], fail));
+        if (*fail) return 0;
+        N[13LL] = tv_8;
+        long long tv_9 = (N[14LL] + sp_int(E[13LL], fail));
+        if (*fail) return 0;
+        N[14LL] = tv_9;
+        long long tv_10 = (N[15LL] + sp_int(E[14LL], fail));
+        if (*fail) return 0;
+        N[15LL] = tv_10;
+        E[12LL] = 0.0;
+        E[13LL] = 0.0;
+        E[14LL] = 0.0;
+        if ((status == 1LL)) {
+            return 4LL;
+        }
+        if ((status == 2LL)) {
+            return 5LL;
+        }
+        if ((status == 3LL)) {
+            return 8LL;
+        }
+        if ((status == 4LL)) {
+            return 9LL;
+        }
+        N[17LL] = 3LL;
+    }
+    if ((N[17LL] == 3LL)) {
+        N[17LL] = 4LL;
+        if (has_loop) {
+            sp_t4 tr_11 = sr_omega_energy((E + right), (E + 4LL), fail);
+            if (*fail) return 0;
+            wx = tr_11.v[0];
+            wy = tr_11.v[1];
+            wz = tr_11.v[2];
+            energy = tr_11.v[3];
+            period = sr_sample_period(L, E[7LL], (E + 4LL), energy, (E + right), (E + (right + 11LL)), E[(right + 10LL)], C[9LL], fail);
+            if (*fail) return 0;
+            if ((period == -2.0)) {
+                return 7LL;
+            }
+            (void)sr_add_sample(L, E[7LL], (E + 4LL), energy, (E + right), (E + (right + 11LL)), E[(right + 9LL)], E[(right + 10LL)], C[9LL], period, fail);
+            if (*fail) return 0;
+        }
+    }
+    if ((N[17LL] == 4LL)) {
+        N[17LL] = 5LL;
+        int tc_12 = (has_loop && sr_open_arc_due(L, C[7LL], fail));
+        if (*fail) return 0;
+        if (tc_12) {
+            return 6LL;
+        }
+    }
+    return -1LL;
+}
+
+/* _output (satphase/core/rules.py, line 1259) */
+static void sr__output(long long *N, const double *E, const double *C, long long *out_stamp, double *out_state, long long *out_index, long long index, int *fail)
+{
+    long long cap = 0;
+    long long slot = 0;
+    long long row = 0;
+    long long r = 0;
+    double wx = 0;
+    double wy = 0;
+    double wz = 0;
+    double energy = 0;
+    cap = sp_int(C[2LL], fail);
+    if (*fail) return;
+    slot = sr_ring_slot(N, cap, (N[18LL] - N[1LL]), fail);
+    if (*fail) return;
+    row = N[21LL];
+    r = (28LL + (14LL * slot));
+    sp_t4 tr_1 = sr_omega_energy((E + r), (E + 4LL), fail);
+    if (*fail) return;
+    wx = tr_1.v[0];
+    wy = tr_1.v[1];
+    wz = tr_1.v[2];
+    energy = tr_1.v[3];
+    out_stamp[row] = N[(22LL + slot)];
+    out_index[row] = index;
+    (void)sp_copy_floats(out_state, (10LL * row), E, 0LL, 7LL, fail);
+    out_state[((10LL * row) + 7LL)] = wx;
+    out_state[((10LL * row) + 8LL)] = wy;
+    out_state[((10LL * row) + 9LL)] = wz;
+    N[21LL] = (row + 1LL);
+    N[17LL] = 0LL;
+}
+
+/* _begin (satphase/core/rules.py, line 1277) */
+static void sr__begin(const long long *N, const double *E, const double *L, long long *WN, double *WE, double *WL, long long phase, long long pos, int *fail)
+{
+    (void)sp_copy_ints(WN, 0LL, N, 0LL, 42LL, fail);
+    (void)sp_copy_floats(WE, 0LL, E, 0LL, 308LL, fail);
+    (void)sp_copy_floats(WL, 0LL, L, 0LL, 58LL, fail);
+    WN[16LL] = phase;
+    WN[17LL] = 0LL;
+    WN[21LL] = pos;
+}
+
+/* _commit_work (satphase/core/rules.py, line 1288) */
+static void sr__commit_work(long long *N, double *E, double *L, long long *WN, const double *WE, const double *WL, long long *P, int *fail)
+{
+    WN[16LL] = 0LL;
+    P[1LL] = WN[21LL];
+    (void)sp_copy_ints(N, 0LL, WN, 0LL, 42LL, fail);
+    (void)sp_copy_floats(E, 0LL, WE, 0LL, 308LL, fail);
+    (void)sp_copy_floats(L, 0LL, WL, 0LL, 58LL, fail);
+}
+
+/* feed (satphase/core/rules.py, line 1297) */
+static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, double *sets, const double *C, const double *T, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
+{
+    long long order = 0;
+    long long cap = 0;
+    long long lookahead = 0;
+    long long i = 0;
+    double problem = 0;
+    double m0 = 0;
+    double m1 = 0;
+    double m2 = 0;
+    double separatrix_inverse = 0;
+    double internal_norm = 0;
+    long long slot = 0;
+    long long r = 0;
+    long long status = 0;
+    order = sp_int(C[0LL], fail);
+    if (*fail) return 0;
+    cap = sp_int(C[2LL], fail);
+    if (*fail) return 0;
+    lookahead = sp_int(C[1LL], fail);
+    if (*fail) return 0;
+    double f[9LL] = {0};
+    while (1) {
+        if (!((P[0LL] < stop))) break;
+        i = P[0LL];
+        if ((WN[16LL] == 0LL)) {
+            if (((N[6LL] == 0LL) || ((N[4LL] != 0LL) && (stamps[i] <= N[3LL])))) {
+                return 2LL;
+            }
+            sp_t4 tr_1 = sr_sample_problem((inertia + (6LL * i)), (internal + (3LL * i)), C[8LL], fail);
+            if (*fail) return 0;
+            problem = tr_1.v[0];
+            m0 = tr_1.v[1];
+            m1 = tr_1.v[2];
+            m2 = tr_1.v[3];
+            if ((problem != 0.0)) {
+                return 2LL;
+            }
+            if (((P[1LL] + 20LL) > out_rows)) {
+                return 1LL;
+            }
+            sp_t2 tr_2 = sr_sample_fields((inertia + (6LL * i)), (internal + (3LL * i)), m1, f, fail);
+            if (*fail) return 0;
+            separatrix_inverse = tr_2.v[0];
+            internal_norm = tr_2.v[1];
+            (void)sr__begin(N, E, L, WN, WE, WL, 2LL, P[1LL], fail);
+            if (*fail) return 0;
+            if ((WN[8LL] == cap)) {
+                long long tv_3 = sp_imod((WN[7LL] + 1LL), cap, fail);
+                if (*fail) return 0;
+                WN[7LL] = tv_3;
+                WN[8LL] = (WN[8LL] - 1LL);
+                WN[1LL] = (WN[1LL] + 1LL);
+            }
+            slot = sr_ring_slot(WN, cap, WN[8LL], fail);
+            if (*fail) return 0;
+            r = (28LL + (14LL * slot));
+            (void)sp_copy_floats(WE, r, f, 0LL, 9LL, fail);
+            WE[(r + 9LL)] = separatrix_inverse;
+            WE[(r + 10LL)] = internal_norm;
+            WE[(r + 11LL)] = m0;
+            WE[((r + 11LL) + 1LL)] = m1;
+            WE[((r + 11LL) + 2LL)] = m2;
+            WN[(22LL + slot)] = stamps[i];
+            WN[8LL] = (WN[8LL] + 1LL);
+            WN[12LL] = (WN[12LL] + 1LL);
+            WN[3LL] = stamps[i];
+            WN[4LL] = 1LL;
+            WN[0LL] = (WN[0LL] + 1LL);
+            if (((WN[0LL] < order) && (WN[2LL] == 1LL))) {
+                WN[16LL] = 1LL;
+                (void)sr__begin(WN, WE, WL, TN, TE, TL, 1LL, 0LL, fail);
+                if (*fail) return 0;
+                TN[18LL] = (WN[0LL] - 1LL);
+                TN[19LL] = (WN[0LL] - 1LL);
+                TN[17LL] = 1LL;
+            }
+        }
+        if ((WN[16LL] == 1LL)) {
+            status = sr_interval_run(TN, TE, TL, sets, C, T, 0, fail);
+            if (*fail) return 0;
+            if ((status != -1LL)) {
+                return status;
+            }
+            int tc_4 = (!sr_state_finite(TE, fail));
+            if (*fail) return 0;
+            if (tc_4) {
+                return 10LL;
+            }
+            WN[9LL] = TN[9LL];
+            WN[16LL] = 2LL;
+        }
+        while (1) {
+            if (!(((WN[0LL] >= order) && ((WN[17LL] != 0LL) || (WN[2LL] <= ((WN[0LL] - 1LL) - lookahead)))))) break;
+            if ((WN[17LL] == 0LL)) {
+                WN[18LL] = WN[2LL];
+                WN[19LL] = (WN[0LL] - 1LL);
+                WN[17LL] = 1LL;
+            }
+            status = sr_interval_run(WN, WE, WL, sets, C, T, (C[10LL] != 0.0), fail);
+            if (*fail) return 0;
+            if ((status != -1LL)) {
+                return status;
+            }
+            (void)sr__output(WN, WE, C, out_stamp, out_state, out_index, i, fail);
+            if (*fail) return 0;
+            WN[2LL] = (WN[2LL] + 1LL);
+        }
+        int tc_5 = (!sr_state_finite(WE, fail));
+        if (*fail) return 0;
+        if (tc_5) {
+            return 10LL;
+        }
+        (void)sr__commit_work(N, E, L, WN, WE, WL, P, fail);
+        if (*fail) return 0;
+        P[0LL] = (i + 1LL);
+    }
+    return 0LL;
+}
+
+/* finish_feed (satphase/core/rules.py, line 1379) */
+static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, double *sets, const double *C, const double *T, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
+{
+    long long status = 0;
+    if ((WN[16LL] == 0LL)) {
+        if (((N[6LL] == 0LL) || (N[2LL] > (N[0LL] - 1LL)))) {
+            return 0LL;
+        }
+        if (((P[1LL] + 1LL) > out_rows)) {
+            return 1LL;
+        }
+        (void)sr__begin(N, E, L, WN, WE, WL, 3LL, P[1LL], fail);
+        if (*fail) return 0;
+        WN[18LL] = WN[2LL];
+        WN[19LL] = (WN[0LL] - 1LL);
+        WN[17LL] = 1LL;
+    }
+    status = sr_interval_run(WN, WE, WL, sets, C, T, (C[10LL] != 0.0), fail);
+    if (*fail) return 0;
+    if ((status != -1LL)) {
+        return status;
+    }
+    (void)sr__output(WN, WE, C, out_stamp, out_state, out_index, (-1LL), fail);
+    if (*fail) return 0;
+    WN[2LL] = (WN[2LL] + 1LL);
+    int tc_1 = (!sr_state_finite(WE, fail));
+    if (*fail) return 0;
+    if (tc_1) {
+        return 10LL;
+    }
+    (void)sr__commit_work(N, E, L, WN, WE, WL, P, fail);
+    if (*fail) return 0;
+    return 12LL;
+}
+
 /* Python-callable rules (satphase.core.kernel.rule_set). */
-
-/* A Vec or Out argument: a list or tuple of exact floats, or a C-contiguous float64 buffer,
- * copied in (and, for an Out, back: only after the rule succeeded). */
-typedef struct { double *data; Py_ssize_t n; double small[64]; } sp_vec;
-
-static int sp_vec_get(PyObject *o, sp_vec *v)
-{
-    Py_ssize_t i;
-    v->data = v->small;
-    v->n = 0;
-    if (PyList_CheckExact(o) || PyTuple_CheckExact(o)) {
-        PyObject **items = PySequence_Fast_ITEMS(o);
-        v->n = PySequence_Fast_GET_SIZE(o);
-        if (v->n > 64 && (v->data = PyMem_Malloc(sizeof(double) * (size_t)v->n)) == NULL)
-            return 0;
-        for (i = 0; i < v->n; i++) {
-            if (!sp_float(items[i], &v->data[i]))
-                return 0;
-        }
-        return 1;
-    }
-    if (PyObject_CheckBuffer(o)) {
-        Py_buffer view;
-        int ok;
-        if (PyObject_GetBuffer(o, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
-            PyErr_Clear();
-            return 0;
-        }
-        ok = view.itemsize == 8 && view.format != NULL && strcmp(view.format, "d") == 0;
-        v->n = ok ? view.len / 8 : 0;
-        if (ok && v->n > 64 && (v->data = PyMem_Malloc(sizeof(double) * (size_t)v->n)) == NULL)
-            ok = 0;
-        if (ok)
-            memcpy(v->data, view.buf, sizeof(double) * (size_t)v->n);
-        PyBuffer_Release(&view);
-        return ok;
-    }
-    return 0;
-}
-
-/* Write an Out back into the list or buffer it came from; 0 on failure (an exception). */
-static int sp_vec_put(PyObject *o, const sp_vec *v)
-{
-    Py_ssize_t i;
-    if (PyList_CheckExact(o)) {
-        for (i = 0; i < v->n; i++) {
-            PyObject *x = PyFloat_FromDouble(v->data[i]);
-            if (x == NULL)
-                return 0;
-            PyList_SetItem(o, i, x);
-        }
-        return 1;
-    }
-    {
-        Py_buffer view;
-        if (PyObject_GetBuffer(o, &view, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0)
-            return 0;
-        memcpy(view.buf, v->data, sizeof(double) * (size_t)v->n);
-        PyBuffer_Release(&view);
-        return 1;
-    }
-}
-
-static void sp_vec_free(sp_vec *v)
-{
-    if (v->data != v->small)
-        PyMem_Free(v->data);
-    v->data = v->small;
-}
 
 static inline int sp_long(PyObject *o, long long *out)
 {
@@ -2892,6 +3189,72 @@ static inline int sp_bool(PyObject *o, int *out)
         return 0;
     *out = o == Py_True;
     return 1;
+}
+
+/* A sequence argument: a list or tuple of exact floats (of ints: IVec, IOut) copied in (an
+ * Out's list written back only after the rule succeeded), or a C-contiguous float64 (int64)
+ * buffer used in place (so big arrays cost nothing; a rule that fails may have written to
+ * one). */
+typedef struct { void *data; Py_ssize_t n; int has_view; Py_buffer view; double small[64]; } sp_vec;
+
+static int sp_vec_get(PyObject *o, sp_vec *v, int ints, int writable)
+{
+    Py_ssize_t i;
+    v->data = v->small;
+    v->n = 0;
+    if (PyList_CheckExact(o) || (PyTuple_CheckExact(o) && !writable)) {
+        PyObject **items = PySequence_Fast_ITEMS(o);
+        v->n = PySequence_Fast_GET_SIZE(o);
+        if (v->n > 64 && (v->data = PyMem_Malloc(8 * (size_t)v->n)) == NULL)
+            return 0;
+        for (i = 0; i < v->n; i++) {
+            if (!(ints ? sp_long(items[i], (long long *)v->data + i)
+                       : sp_float(items[i], (double *)v->data + i)))
+                return 0;
+        }
+        return 1;
+    }
+    if (PyObject_CheckBuffer(o)) {
+        if (PyObject_GetBuffer(o, &v->view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT |
+                               (writable ? PyBUF_WRITABLE : 0)) < 0) {
+            PyErr_Clear();
+            return 0;
+        }
+        v->has_view = 1;
+        if (v->view.itemsize != 8 || v->view.format == NULL || v->view.format[0] == 0 ||
+                v->view.format[1] != 0 || strchr(ints ? "lq" : "d", v->view.format[0]) == NULL)
+            return 0;
+        v->data = v->view.buf;
+        v->n = v->view.len / 8;
+        return 1;
+    }
+    return 0;
+}
+
+/* Write a list's copy back into it (a buffer was used in place); 0 on failure. */
+static int sp_vec_put(PyObject *o, const sp_vec *v, int ints)
+{
+    Py_ssize_t i;
+    if (v->has_view)
+        return 1;
+    for (i = 0; i < v->n; i++) {
+        PyObject *x = ints ? PyLong_FromLongLong(((long long *)v->data)[i])
+                           : PyFloat_FromDouble(((double *)v->data)[i]);
+        if (x == NULL)
+            return 0;
+        PyList_SetItem(o, i, x);
+    }
+    return 1;
+}
+
+static void sp_vec_free(sp_vec *v)
+{
+    if (v->has_view)
+        PyBuffer_Release(&v->view);
+    else if (v->data != v->small)
+        PyMem_Free(v->data);
+    v->has_view = 0;
+    v->data = v->small;
 }
 
 /* rules_strict(True): a failing translation raises ArithmeticError instead of running the
@@ -2927,10 +3290,11 @@ static PyObject *rule_symmetric_eigenvalues(PyObject *self, PyObject *const *arg
     int fail = 0;
     (void)self;
     a_m.data = a_m.small;
+    a_m.has_view = 0;
     if (nargs != 1) goto reference;
-    if (!sp_vec_get(args[0], &a_m)) goto reference;
+    if (!sp_vec_get(args[0], &a_m, 0, 0)) goto reference;
     {
-        sp_t3 r = sr_symmetric_eigenvalues(a_m.data, &fail);
+        sp_t3 r = sr_symmetric_eigenvalues((const double *)a_m.data, &fail);
         if (fail) goto failed;
         out = sp_tuple(3, r.v[0], r.v[1], r.v[2]);
     }
@@ -2955,10 +3319,11 @@ static PyObject *rule_symmetric_inverse(PyObject *self, PyObject *const *args, P
     int fail = 0;
     (void)self;
     a_m.data = a_m.small;
+    a_m.has_view = 0;
     if (nargs != 1) goto reference;
-    if (!sp_vec_get(args[0], &a_m)) goto reference;
+    if (!sp_vec_get(args[0], &a_m, 0, 0)) goto reference;
     {
-        sp_t6 r = sr_symmetric_inverse(a_m.data, &fail);
+        sp_t6 r = sr_symmetric_inverse((const double *)a_m.data, &fail);
         if (fail) goto failed;
         out = sp_tuple(6, r.v[0], r.v[1], r.v[2], r.v[3], r.v[4], r.v[5]);
     }
@@ -2984,12 +3349,14 @@ static PyObject *rule_symmetric_apply(PyObject *self, PyObject *const *args, Py_
     int fail = 0;
     (void)self;
     a_m.data = a_m.small;
+    a_m.has_view = 0;
     a_v.data = a_v.small;
+    a_v.has_view = 0;
     if (nargs != 2) goto reference;
-    if (!sp_vec_get(args[0], &a_m)) goto reference;
-    if (!sp_vec_get(args[1], &a_v)) goto reference;
+    if (!sp_vec_get(args[0], &a_m, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_v, 0, 0)) goto reference;
     {
-        sp_t3 r = sr_symmetric_apply(a_m.data, a_v.data, &fail);
+        sp_t3 r = sr_symmetric_apply((const double *)a_m.data, (const double *)a_v.data, &fail);
         if (fail) goto failed;
         out = sp_tuple(3, r.v[0], r.v[1], r.v[2]);
     }
@@ -3017,13 +3384,15 @@ static PyObject *rule_sample_problem(PyObject *self, PyObject *const *args, Py_s
     int fail = 0;
     (void)self;
     a_inertia.data = a_inertia.small;
+    a_inertia.has_view = 0;
     a_internal.data = a_internal.small;
+    a_internal.has_view = 0;
     if (nargs != 3) goto reference;
-    if (!sp_vec_get(args[0], &a_inertia)) goto reference;
-    if (!sp_vec_get(args[1], &a_internal)) goto reference;
+    if (!sp_vec_get(args[0], &a_inertia, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_internal, 0, 0)) goto reference;
     if (!sp_float(args[2], &a_triangle_tolerance)) goto reference;
     {
-        sp_t4 r = sr_sample_problem(a_inertia.data, a_internal.data, a_triangle_tolerance, &fail);
+        sp_t4 r = sr_sample_problem((const double *)a_inertia.data, (const double *)a_internal.data, a_triangle_tolerance, &fail);
         if (fail) goto failed;
         out = sp_tuple(4, r.v[0], r.v[1], r.v[2], r.v[3]);
     }
@@ -3052,17 +3421,20 @@ static PyObject *rule_sample_fields(PyObject *self, PyObject *const *args, Py_ss
     int fail = 0;
     (void)self;
     a_inertia.data = a_inertia.small;
+    a_inertia.has_view = 0;
     a_internal.data = a_internal.small;
+    a_internal.has_view = 0;
     a_f.data = a_f.small;
+    a_f.has_view = 0;
     if (nargs != 4) goto reference;
-    if (!sp_vec_get(args[0], &a_inertia)) goto reference;
-    if (!sp_vec_get(args[1], &a_internal)) goto reference;
+    if (!sp_vec_get(args[0], &a_inertia, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_internal, 0, 0)) goto reference;
     if (!sp_float(args[2], &a_mid)) goto reference;
-    if (!sp_vec_get(args[3], &a_f)) goto reference;
+    if (!sp_vec_get(args[3], &a_f, 0, 1)) goto reference;
     {
-        sp_t2 r = sr_sample_fields(a_inertia.data, a_internal.data, a_mid, a_f.data, &fail);
+        sp_t2 r = sr_sample_fields((const double *)a_inertia.data, (const double *)a_internal.data, a_mid, (double *)a_f.data, &fail);
         if (fail) goto failed;
-        if (!sp_vec_put(args[3], &a_f)) goto error;
+        if (!sp_vec_put(args[3], &a_f, 0)) goto error;
         out = sp_tuple(2, r.v[0], r.v[1]);
     }
     goto done;
@@ -3091,12 +3463,14 @@ static PyObject *rule_quat_multiply(PyObject *self, PyObject *const *args, Py_ss
     int fail = 0;
     (void)self;
     a_a.data = a_a.small;
+    a_a.has_view = 0;
     a_b.data = a_b.small;
+    a_b.has_view = 0;
     if (nargs != 2) goto reference;
-    if (!sp_vec_get(args[0], &a_a)) goto reference;
-    if (!sp_vec_get(args[1], &a_b)) goto reference;
+    if (!sp_vec_get(args[0], &a_a, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_b, 0, 0)) goto reference;
     {
-        sp_t4 r = sr_quat_multiply(a_a.data, a_b.data, &fail);
+        sp_t4 r = sr_quat_multiply((const double *)a_a.data, (const double *)a_b.data, &fail);
         if (fail) goto failed;
         out = sp_tuple(4, r.v[0], r.v[1], r.v[2], r.v[3]);
     }
@@ -3122,10 +3496,11 @@ static PyObject *rule_quat_normalize(PyObject *self, PyObject *const *args, Py_s
     int fail = 0;
     (void)self;
     a_q.data = a_q.small;
+    a_q.has_view = 0;
     if (nargs != 1) goto reference;
-    if (!sp_vec_get(args[0], &a_q)) goto reference;
+    if (!sp_vec_get(args[0], &a_q, 0, 0)) goto reference;
     {
-        sp_t4 r = sr_quat_normalize(a_q.data, &fail);
+        sp_t4 r = sr_quat_normalize((const double *)a_q.data, &fail);
         if (fail) goto failed;
         out = sp_tuple(4, r.v[0], r.v[1], r.v[2], r.v[3]);
     }
@@ -3152,14 +3527,17 @@ static PyObject *rule_advance(PyObject *self, PyObject *const *args, Py_ssize_t 
     int fail = 0;
     (void)self;
     a_attitude.data = a_attitude.small;
+    a_attitude.has_view = 0;
     a_u.data = a_u.small;
+    a_u.has_view = 0;
     a_spatial.data = a_spatial.small;
+    a_spatial.has_view = 0;
     if (nargs != 3) goto reference;
-    if (!sp_vec_get(args[0], &a_attitude)) goto reference;
-    if (!sp_vec_get(args[1], &a_u)) goto reference;
-    if (!sp_vec_get(args[2], &a_spatial)) goto reference;
+    if (!sp_vec_get(args[0], &a_attitude, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_u, 0, 0)) goto reference;
+    if (!sp_vec_get(args[2], &a_spatial, 0, 0)) goto reference;
     {
-        sp_t7 r = sr_advance(a_attitude.data, a_u.data, a_spatial.data, &fail);
+        sp_t7 r = sr_advance((const double *)a_attitude.data, (const double *)a_u.data, (const double *)a_spatial.data, &fail);
         if (fail) goto failed;
         out = sp_tuple(7, r.v[0], r.v[1], r.v[2], r.v[3], r.v[4], r.v[5], r.v[6]);
     }
@@ -3187,12 +3565,14 @@ static PyObject *rule_quat_rotate(PyObject *self, PyObject *const *args, Py_ssiz
     int fail = 0;
     (void)self;
     a_q.data = a_q.small;
+    a_q.has_view = 0;
     a_v.data = a_v.small;
+    a_v.has_view = 0;
     if (nargs != 2) goto reference;
-    if (!sp_vec_get(args[0], &a_q)) goto reference;
-    if (!sp_vec_get(args[1], &a_v)) goto reference;
+    if (!sp_vec_get(args[0], &a_q, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_v, 0, 0)) goto reference;
     {
-        sp_t3 r = sr_quat_rotate(a_q.data, a_v.data, &fail);
+        sp_t3 r = sr_quat_rotate((const double *)a_q.data, (const double *)a_v.data, &fail);
         if (fail) goto failed;
         out = sp_tuple(3, r.v[0], r.v[1], r.v[2]);
     }
@@ -3218,10 +3598,11 @@ static PyObject *rule_quat_from_rotvec(PyObject *self, PyObject *const *args, Py
     int fail = 0;
     (void)self;
     a_u.data = a_u.small;
+    a_u.has_view = 0;
     if (nargs != 1) goto reference;
-    if (!sp_vec_get(args[0], &a_u)) goto reference;
+    if (!sp_vec_get(args[0], &a_u, 0, 0)) goto reference;
     {
-        sp_t4 r = sr_quat_from_rotvec(a_u.data, &fail);
+        sp_t4 r = sr_quat_from_rotvec((const double *)a_u.data, &fail);
         if (fail) goto failed;
         out = sp_tuple(4, r.v[0], r.v[1], r.v[2], r.v[3]);
     }
@@ -3248,14 +3629,17 @@ static PyObject *rule_triangle_solid_angle(PyObject *self, PyObject *const *args
     int fail = 0;
     (void)self;
     a_a.data = a_a.small;
+    a_a.has_view = 0;
     a_b.data = a_b.small;
+    a_b.has_view = 0;
     a_c.data = a_c.small;
+    a_c.has_view = 0;
     if (nargs != 3) goto reference;
-    if (!sp_vec_get(args[0], &a_a)) goto reference;
-    if (!sp_vec_get(args[1], &a_b)) goto reference;
-    if (!sp_vec_get(args[2], &a_c)) goto reference;
+    if (!sp_vec_get(args[0], &a_a, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_b, 0, 0)) goto reference;
+    if (!sp_vec_get(args[2], &a_c, 0, 0)) goto reference;
     {
-        double r = sr_triangle_solid_angle(a_a.data, a_b.data, a_c.data, &fail);
+        double r = sr_triangle_solid_angle((const double *)a_a.data, (const double *)a_b.data, (const double *)a_c.data, &fail);
         if (fail) goto failed;
         out = PyFloat_FromDouble(r);
     }
@@ -3283,12 +3667,14 @@ static PyObject *rule_omega_energy(PyObject *self, PyObject *const *args, Py_ssi
     int fail = 0;
     (void)self;
     a_f.data = a_f.small;
+    a_f.has_view = 0;
     a_p.data = a_p.small;
+    a_p.has_view = 0;
     if (nargs != 2) goto reference;
-    if (!sp_vec_get(args[0], &a_f)) goto reference;
-    if (!sp_vec_get(args[1], &a_p)) goto reference;
+    if (!sp_vec_get(args[0], &a_f, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_p, 0, 0)) goto reference;
     {
-        sp_t4 r = sr_omega_energy(a_f.data, a_p.data, &fail);
+        sp_t4 r = sr_omega_energy((const double *)a_f.data, (const double *)a_p.data, &fail);
         if (fail) goto failed;
         out = sp_tuple(4, r.v[0], r.v[1], r.v[2], r.v[3]);
     }
@@ -3342,12 +3728,13 @@ static PyObject *rule_rigid_body_period(PyObject *self, PyObject *const *args, P
     int fail = 0;
     (void)self;
     a_moments.data = a_moments.small;
+    a_moments.has_view = 0;
     if (nargs != 3) goto reference;
-    if (!sp_vec_get(args[0], &a_moments)) goto reference;
+    if (!sp_vec_get(args[0], &a_moments, 0, 0)) goto reference;
     if (!sp_float(args[1], &a_norm2)) goto reference;
     if (!sp_float(args[2], &a_energy)) goto reference;
     {
-        double r = sr_rigid_body_period(a_moments.data, a_norm2, a_energy, &fail);
+        double r = sr_rigid_body_period((const double *)a_moments.data, a_norm2, a_energy, &fail);
         if (fail) goto failed;
         out = PyFloat_FromDouble(r);
     }
@@ -3373,12 +3760,14 @@ static PyObject *rule_frozen_invariant(PyObject *self, PyObject *const *args, Py
     int fail = 0;
     (void)self;
     a_f.data = a_f.small;
+    a_f.has_view = 0;
     a_p.data = a_p.small;
+    a_p.has_view = 0;
     if (nargs != 2) goto reference;
-    if (!sp_vec_get(args[0], &a_f)) goto reference;
-    if (!sp_vec_get(args[1], &a_p)) goto reference;
+    if (!sp_vec_get(args[0], &a_f, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_p, 0, 0)) goto reference;
     {
-        double r = sr_frozen_invariant(a_f.data, a_p.data, &fail);
+        double r = sr_frozen_invariant((const double *)a_f.data, (const double *)a_p.data, &fail);
         if (fail) goto failed;
         out = PyFloat_FromDouble(r);
     }
@@ -3409,17 +3798,20 @@ static PyObject *rule_frozen_stale(PyObject *self, PyObject *const *args, Py_ssi
     int fail = 0;
     (void)self;
     a_reference.data = a_reference.small;
+    a_reference.has_view = 0;
     a_f.data = a_f.small;
+    a_f.has_view = 0;
     a_p.data = a_p.small;
+    a_p.has_view = 0;
     if (nargs != 6) goto reference;
-    if (!sp_vec_get(args[0], &a_reference)) goto reference;
+    if (!sp_vec_get(args[0], &a_reference, 0, 0)) goto reference;
     if (!sp_float(args[1], &a_scale)) goto reference;
     if (!sp_float(args[2], &a_invariant)) goto reference;
-    if (!sp_vec_get(args[3], &a_f)) goto reference;
-    if (!sp_vec_get(args[4], &a_p)) goto reference;
+    if (!sp_vec_get(args[3], &a_f, 0, 0)) goto reference;
+    if (!sp_vec_get(args[4], &a_p, 0, 0)) goto reference;
     if (!sp_float(args[5], &a_norm)) goto reference;
     {
-        int r = sr_frozen_stale(a_reference.data, a_scale, a_invariant, a_f.data, a_p.data, a_norm, &fail);
+        int r = sr_frozen_stale((const double *)a_reference.data, a_scale, a_invariant, (const double *)a_f.data, (const double *)a_p.data, a_norm, &fail);
         if (fail) goto failed;
         out = PyBool_FromLong(r);
     }
@@ -3513,15 +3905,18 @@ static PyObject *rule_return_terms(PyObject *self, PyObject *const *args, Py_ssi
     int fail = 0;
     (void)self;
     a_start.data = a_start.small;
+    a_start.has_view = 0;
     a_f.data = a_f.small;
+    a_f.has_view = 0;
     a_p.data = a_p.small;
+    a_p.has_view = 0;
     if (nargs != 4) goto reference;
-    if (!sp_vec_get(args[0], &a_start)) goto reference;
+    if (!sp_vec_get(args[0], &a_start, 0, 0)) goto reference;
     if (!sp_float(args[1], &a_inv)) goto reference;
-    if (!sp_vec_get(args[2], &a_f)) goto reference;
-    if (!sp_vec_get(args[3], &a_p)) goto reference;
+    if (!sp_vec_get(args[2], &a_f, 0, 0)) goto reference;
+    if (!sp_vec_get(args[3], &a_p, 0, 0)) goto reference;
     {
-        sp_t3 r = sr_return_terms(a_start.data, a_inv, a_f.data, a_p.data, &fail);
+        sp_t3 r = sr_return_terms((const double *)a_start.data, a_inv, (const double *)a_f.data, (const double *)a_p.data, &fail);
         if (fail) goto failed;
         out = sp_tuple(3, r.v[0], r.v[1], r.v[2]);
     }
@@ -3551,15 +3946,18 @@ static PyObject *rule_step_return(PyObject *self, PyObject *const *args, Py_ssiz
     int fail = 0;
     (void)self;
     a_L.data = a_L.small;
+    a_L.has_view = 0;
     a_f.data = a_f.small;
+    a_f.has_view = 0;
     a_p.data = a_p.small;
+    a_p.has_view = 0;
     if (nargs != 4) goto reference;
-    if (!sp_vec_get(args[0], &a_L)) goto reference;
-    if (!sp_vec_get(args[1], &a_f)) goto reference;
-    if (!sp_vec_get(args[2], &a_p)) goto reference;
+    if (!sp_vec_get(args[0], &a_L, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_f, 0, 0)) goto reference;
+    if (!sp_vec_get(args[2], &a_p, 0, 0)) goto reference;
     if (!sp_float(args[3], &a_closure_fraction)) goto reference;
     {
-        double r = sr_step_return(a_L.data, a_f.data, a_p.data, a_closure_fraction, &fail);
+        double r = sr_step_return((const double *)a_L.data, (const double *)a_f.data, (const double *)a_p.data, a_closure_fraction, &fail);
         if (fail) goto failed;
         out = PyFloat_FromDouble(r);
     }
@@ -3592,20 +3990,23 @@ static PyObject *rule_add_step(PyObject *self, PyObject *const *args, Py_ssize_t
     int fail = 0;
     (void)self;
     a_L.data = a_L.small;
+    a_L.has_view = 0;
     a_f.data = a_f.small;
+    a_f.has_view = 0;
     a_p.data = a_p.small;
+    a_p.has_view = 0;
     if (nargs != 7) goto reference;
-    if (!sp_vec_get(args[0], &a_L)) goto reference;
+    if (!sp_vec_get(args[0], &a_L, 0, 1)) goto reference;
     if (!sp_float(args[1], &a_dynamic)) goto reference;
     if (!sp_float(args[2], &a_solid)) goto reference;
     if (!sp_float(args[3], &a_energy)) goto reference;
-    if (!sp_vec_get(args[4], &a_f)) goto reference;
-    if (!sp_vec_get(args[5], &a_p)) goto reference;
+    if (!sp_vec_get(args[4], &a_f, 0, 0)) goto reference;
+    if (!sp_vec_get(args[5], &a_p, 0, 0)) goto reference;
     if (!sp_float(args[6], &a_duration)) goto reference;
     {
-        int r = sr_add_step(a_L.data, a_dynamic, a_solid, a_energy, a_f.data, a_p.data, a_duration, &fail);
+        int r = sr_add_step((double *)a_L.data, a_dynamic, a_solid, a_energy, (const double *)a_f.data, (const double *)a_p.data, a_duration, &fail);
         if (fail) goto failed;
-        if (!sp_vec_put(args[0], &a_L)) goto error;
+        if (!sp_vec_put(args[0], &a_L, 0)) goto error;
         out = PyBool_FromLong(r);
     }
     goto done;
@@ -3640,22 +4041,26 @@ static PyObject *rule_sample_period(PyObject *self, PyObject *const *args, Py_ss
     int fail = 0;
     (void)self;
     a_L.data = a_L.small;
+    a_L.has_view = 0;
     a_p.data = a_p.small;
+    a_p.has_view = 0;
     a_f.data = a_f.small;
+    a_f.has_view = 0;
     a_moments.data = a_moments.small;
+    a_moments.has_view = 0;
     if (nargs != 8) goto reference;
-    if (!sp_vec_get(args[0], &a_L)) goto reference;
+    if (!sp_vec_get(args[0], &a_L, 0, 1)) goto reference;
     if (!sp_float(args[1], &a_time)) goto reference;
-    if (!sp_vec_get(args[2], &a_p)) goto reference;
+    if (!sp_vec_get(args[2], &a_p, 0, 0)) goto reference;
     if (!sp_float(args[3], &a_energy)) goto reference;
-    if (!sp_vec_get(args[4], &a_f)) goto reference;
-    if (!sp_vec_get(args[5], &a_moments)) goto reference;
+    if (!sp_vec_get(args[4], &a_f, 0, 0)) goto reference;
+    if (!sp_vec_get(args[5], &a_moments, 0, 0)) goto reference;
     if (!sp_float(args[6], &a_internal_norm)) goto reference;
     if (!sp_float(args[7], &a_internal_zero)) goto reference;
     {
-        double r = sr_sample_period(a_L.data, a_time, a_p.data, a_energy, a_f.data, a_moments.data, a_internal_norm, a_internal_zero, &fail);
+        double r = sr_sample_period((double *)a_L.data, a_time, (const double *)a_p.data, a_energy, (const double *)a_f.data, (const double *)a_moments.data, a_internal_norm, a_internal_zero, &fail);
         if (fail) goto failed;
-        if (!sp_vec_put(args[0], &a_L)) goto error;
+        if (!sp_vec_put(args[0], &a_L, 0)) goto error;
         out = PyFloat_FromDouble(r);
     }
     goto done;
@@ -3693,24 +4098,28 @@ static PyObject *rule_add_sample(PyObject *self, PyObject *const *args, Py_ssize
     int fail = 0;
     (void)self;
     a_L.data = a_L.small;
+    a_L.has_view = 0;
     a_p.data = a_p.small;
+    a_p.has_view = 0;
     a_f.data = a_f.small;
+    a_f.has_view = 0;
     a_moments.data = a_moments.small;
+    a_moments.has_view = 0;
     if (nargs != 10) goto reference;
-    if (!sp_vec_get(args[0], &a_L)) goto reference;
+    if (!sp_vec_get(args[0], &a_L, 0, 1)) goto reference;
     if (!sp_float(args[1], &a_time)) goto reference;
-    if (!sp_vec_get(args[2], &a_p)) goto reference;
+    if (!sp_vec_get(args[2], &a_p, 0, 0)) goto reference;
     if (!sp_float(args[3], &a_energy)) goto reference;
-    if (!sp_vec_get(args[4], &a_f)) goto reference;
-    if (!sp_vec_get(args[5], &a_moments)) goto reference;
+    if (!sp_vec_get(args[4], &a_f, 0, 0)) goto reference;
+    if (!sp_vec_get(args[5], &a_moments, 0, 0)) goto reference;
     if (!sp_float(args[6], &a_separatrix_inverse)) goto reference;
     if (!sp_float(args[7], &a_internal_norm)) goto reference;
     if (!sp_float(args[8], &a_internal_zero)) goto reference;
     if (!sp_float(args[9], &a_period)) goto reference;
     {
-        sr_add_sample(a_L.data, a_time, a_p.data, a_energy, a_f.data, a_moments.data, a_separatrix_inverse, a_internal_norm, a_internal_zero, a_period, &fail);
+        sr_add_sample((double *)a_L.data, a_time, (const double *)a_p.data, a_energy, (const double *)a_f.data, (const double *)a_moments.data, a_separatrix_inverse, a_internal_norm, a_internal_zero, a_period, &fail);
         if (fail) goto failed;
-        if (!sp_vec_put(args[0], &a_L)) goto error;
+        if (!sp_vec_put(args[0], &a_L, 0)) goto error;
         out = Py_NewRef(Py_None);
     }
     goto done;
@@ -3769,18 +4178,21 @@ static PyObject *rule_lagrange_weights(PyObject *self, PyObject *const *args, Py
     int fail = 0;
     (void)self;
     a_x.data = a_x.small;
+    a_x.has_view = 0;
     a_s.data = a_s.small;
+    a_s.has_view = 0;
     a_W.data = a_W.small;
+    a_W.has_view = 0;
     if (nargs != 5) goto reference;
-    if (!sp_vec_get(args[0], &a_x)) goto reference;
+    if (!sp_vec_get(args[0], &a_x, 0, 0)) goto reference;
     if (!sp_long(args[1], &a_m)) goto reference;
-    if (!sp_vec_get(args[2], &a_s)) goto reference;
+    if (!sp_vec_get(args[2], &a_s, 0, 0)) goto reference;
     if (!sp_long(args[3], &a_n)) goto reference;
-    if (!sp_vec_get(args[4], &a_W)) goto reference;
+    if (!sp_vec_get(args[4], &a_W, 0, 1)) goto reference;
     {
-        sr_lagrange_weights(a_x.data, a_m, a_s.data, a_n, a_W.data, &fail);
+        sr_lagrange_weights((const double *)a_x.data, a_m, (const double *)a_s.data, a_n, (double *)a_W.data, &fail);
         if (fail) goto failed;
-        if (!sp_vec_put(args[4], &a_W)) goto error;
+        if (!sp_vec_put(args[4], &a_W, 0)) goto error;
         out = Py_NewRef(Py_None);
     }
     goto done;
@@ -3812,18 +4224,21 @@ static PyObject *rule_interpolate_rows(PyObject *self, PyObject *const *args, Py
     int fail = 0;
     (void)self;
     a_W.data = a_W.small;
+    a_W.has_view = 0;
     a_values.data = a_values.small;
+    a_values.has_view = 0;
     a_rows.data = a_rows.small;
+    a_rows.has_view = 0;
     if (nargs != 5) goto reference;
-    if (!sp_vec_get(args[0], &a_W)) goto reference;
+    if (!sp_vec_get(args[0], &a_W, 0, 0)) goto reference;
     if (!sp_long(args[1], &a_m)) goto reference;
     if (!sp_long(args[2], &a_n)) goto reference;
-    if (!sp_vec_get(args[3], &a_values)) goto reference;
-    if (!sp_vec_get(args[4], &a_rows)) goto reference;
+    if (!sp_vec_get(args[3], &a_values, 0, 0)) goto reference;
+    if (!sp_vec_get(args[4], &a_rows, 0, 1)) goto reference;
     {
-        sr_interpolate_rows(a_W.data, a_m, a_n, a_values.data, a_rows.data, &fail);
+        sr_interpolate_rows((const double *)a_W.data, a_m, a_n, (const double *)a_values.data, (double *)a_rows.data, &fail);
         if (fail) goto failed;
-        if (!sp_vec_put(args[4], &a_rows)) goto error;
+        if (!sp_vec_put(args[4], &a_rows, 0)) goto error;
         out = Py_NewRef(Py_None);
     }
     goto done;
@@ -3858,22 +4273,26 @@ static PyObject *rule_stage_rows(PyObject *self, PyObject *const *args, Py_ssize
     int fail = 0;
     (void)self;
     a_x.data = a_x.small;
+    a_x.has_view = 0;
     a_values.data = a_values.small;
+    a_values.has_view = 0;
     a_c.data = a_c.small;
+    a_c.has_view = 0;
     a_rows.data = a_rows.small;
+    a_rows.has_view = 0;
     if (nargs != 8) goto reference;
-    if (!sp_vec_get(args[0], &a_x)) goto reference;
+    if (!sp_vec_get(args[0], &a_x, 0, 0)) goto reference;
     if (!sp_long(args[1], &a_m)) goto reference;
-    if (!sp_vec_get(args[2], &a_values)) goto reference;
+    if (!sp_vec_get(args[2], &a_values, 0, 0)) goto reference;
     if (!sp_float(args[3], &a_s_a)) goto reference;
     if (!sp_float(args[4], &a_s_b)) goto reference;
-    if (!sp_vec_get(args[5], &a_c)) goto reference;
+    if (!sp_vec_get(args[5], &a_c, 0, 0)) goto reference;
     if (!sp_long(args[6], &a_n)) goto reference;
-    if (!sp_vec_get(args[7], &a_rows)) goto reference;
+    if (!sp_vec_get(args[7], &a_rows, 0, 1)) goto reference;
     {
-        sr_stage_rows(a_x.data, a_m, a_values.data, a_s_a, a_s_b, a_c.data, a_n, a_rows.data, &fail);
+        sr_stage_rows((const double *)a_x.data, a_m, (const double *)a_values.data, a_s_a, a_s_b, (const double *)a_c.data, a_n, (double *)a_rows.data, &fail);
         if (fail) goto failed;
-        if (!sp_vec_put(args[7], &a_rows)) goto error;
+        if (!sp_vec_put(args[7], &a_rows, 0)) goto error;
         out = Py_NewRef(Py_None);
     }
     goto done;
@@ -3915,29 +4334,36 @@ static PyObject *rule_return_g(PyObject *self, PyObject *const *args, Py_ssize_t
     int fail = 0;
     (void)self;
     a_x.data = a_x.small;
+    a_x.has_view = 0;
     a_values.data = a_values.small;
+    a_values.has_view = 0;
     a_c.data = a_c.small;
+    a_c.has_view = 0;
     a_attitude.data = a_attitude.small;
+    a_attitude.has_view = 0;
     a_p.data = a_p.small;
+    a_p.has_view = 0;
     a_spatial.data = a_spatial.small;
+    a_spatial.has_view = 0;
     a_L.data = a_L.small;
+    a_L.has_view = 0;
     if (nargs != 14) goto reference;
     if (!sp_long(args[0], &a_tab)) goto reference;
-    if (!sp_vec_get(args[1], &a_x)) goto reference;
+    if (!sp_vec_get(args[1], &a_x, 0, 0)) goto reference;
     if (!sp_long(args[2], &a_m)) goto reference;
-    if (!sp_vec_get(args[3], &a_values)) goto reference;
-    if (!sp_vec_get(args[4], &a_c)) goto reference;
+    if (!sp_vec_get(args[3], &a_values, 0, 0)) goto reference;
+    if (!sp_vec_get(args[4], &a_c, 0, 0)) goto reference;
     if (!sp_long(args[5], &a_n)) goto reference;
     if (!sp_float(args[6], &a_s_a)) goto reference;
     if (!sp_float(args[7], &a_span)) goto reference;
     if (!sp_float(args[8], &a_tau)) goto reference;
-    if (!sp_vec_get(args[9], &a_attitude)) goto reference;
-    if (!sp_vec_get(args[10], &a_p)) goto reference;
-    if (!sp_vec_get(args[11], &a_spatial)) goto reference;
+    if (!sp_vec_get(args[9], &a_attitude, 0, 0)) goto reference;
+    if (!sp_vec_get(args[10], &a_p, 0, 0)) goto reference;
+    if (!sp_vec_get(args[11], &a_spatial, 0, 0)) goto reference;
     if (!sp_float(args[12], &a_norm)) goto reference;
-    if (!sp_vec_get(args[13], &a_L)) goto reference;
+    if (!sp_vec_get(args[13], &a_L, 0, 0)) goto reference;
     {
-        double r = sr_return_g(a_tab, a_x.data, a_m, a_values.data, a_c.data, a_n, a_s_a, a_span, a_tau, a_attitude.data, a_p.data, a_spatial.data, a_norm, a_L.data, &fail);
+        double r = sr_return_g(a_tab, (const double *)a_x.data, a_m, (const double *)a_values.data, (const double *)a_c.data, a_n, a_s_a, a_span, a_tau, (const double *)a_attitude.data, (const double *)a_p.data, (const double *)a_spatial.data, a_norm, (const double *)a_L.data, &fail);
         if (fail) goto failed;
         out = PyFloat_FromDouble(r);
     }
@@ -3984,32 +4410,39 @@ static PyObject *rule_return_root(PyObject *self, PyObject *const *args, Py_ssiz
     int fail = 0;
     (void)self;
     a_x.data = a_x.small;
+    a_x.has_view = 0;
     a_values.data = a_values.small;
+    a_values.has_view = 0;
     a_c.data = a_c.small;
+    a_c.has_view = 0;
     a_attitude.data = a_attitude.small;
+    a_attitude.has_view = 0;
     a_p.data = a_p.small;
+    a_p.has_view = 0;
     a_spatial.data = a_spatial.small;
+    a_spatial.has_view = 0;
     a_L.data = a_L.small;
+    a_L.has_view = 0;
     if (nargs != 17) goto reference;
     if (!sp_long(args[0], &a_tab)) goto reference;
-    if (!sp_vec_get(args[1], &a_x)) goto reference;
+    if (!sp_vec_get(args[1], &a_x, 0, 0)) goto reference;
     if (!sp_long(args[2], &a_m)) goto reference;
-    if (!sp_vec_get(args[3], &a_values)) goto reference;
-    if (!sp_vec_get(args[4], &a_c)) goto reference;
+    if (!sp_vec_get(args[3], &a_values, 0, 0)) goto reference;
+    if (!sp_vec_get(args[4], &a_c, 0, 0)) goto reference;
     if (!sp_long(args[5], &a_n)) goto reference;
     if (!sp_float(args[6], &a_s_a)) goto reference;
     if (!sp_float(args[7], &a_span)) goto reference;
     if (!sp_float(args[8], &a_h)) goto reference;
-    if (!sp_vec_get(args[9], &a_attitude)) goto reference;
-    if (!sp_vec_get(args[10], &a_p)) goto reference;
-    if (!sp_vec_get(args[11], &a_spatial)) goto reference;
+    if (!sp_vec_get(args[9], &a_attitude, 0, 0)) goto reference;
+    if (!sp_vec_get(args[10], &a_p, 0, 0)) goto reference;
+    if (!sp_vec_get(args[11], &a_spatial, 0, 0)) goto reference;
     if (!sp_float(args[12], &a_norm)) goto reference;
-    if (!sp_vec_get(args[13], &a_L)) goto reference;
+    if (!sp_vec_get(args[13], &a_L, 0, 0)) goto reference;
     if (!sp_float(args[14], &a_xtol)) goto reference;
     if (!sp_float(args[15], &a_rtol)) goto reference;
     if (!sp_long(args[16], &a_maxiter)) goto reference;
     {
-        sp_t2 r = sr_return_root(a_tab, a_x.data, a_m, a_values.data, a_c.data, a_n, a_s_a, a_span, a_h, a_attitude.data, a_p.data, a_spatial.data, a_norm, a_L.data, a_xtol, a_rtol, a_maxiter, &fail);
+        sp_t2 r = sr_return_root(a_tab, (const double *)a_x.data, a_m, (const double *)a_values.data, (const double *)a_c.data, a_n, a_s_a, a_span, a_h, (const double *)a_attitude.data, (const double *)a_p.data, (const double *)a_spatial.data, a_norm, (const double *)a_L.data, a_xtol, a_rtol, a_maxiter, &fail);
         if (fail) goto failed;
         out = sp_tuple(2, r.v[0], r.v[1]);
     }
@@ -4047,8 +4480,9 @@ static PyObject *rule_brent_begin(PyObject *self, PyObject *const *args, Py_ssiz
     int fail = 0;
     (void)self;
     a_B.data = a_B.small;
+    a_B.has_view = 0;
     if (nargs != 8) goto reference;
-    if (!sp_vec_get(args[0], &a_B)) goto reference;
+    if (!sp_vec_get(args[0], &a_B, 0, 1)) goto reference;
     if (!sp_float(args[1], &a_xa)) goto reference;
     if (!sp_float(args[2], &a_xb)) goto reference;
     if (!sp_float(args[3], &a_fa)) goto reference;
@@ -4057,9 +4491,9 @@ static PyObject *rule_brent_begin(PyObject *self, PyObject *const *args, Py_ssiz
     if (!sp_float(args[6], &a_rtol)) goto reference;
     if (!sp_long(args[7], &a_maxiter)) goto reference;
     {
-        int r = sr_brent_begin(a_B.data, a_xa, a_xb, a_fa, a_fb, a_xtol, a_rtol, a_maxiter, &fail);
+        int r = sr_brent_begin((double *)a_B.data, a_xa, a_xb, a_fa, a_fb, a_xtol, a_rtol, a_maxiter, &fail);
         if (fail) goto failed;
-        if (!sp_vec_put(args[0], &a_B)) goto error;
+        if (!sp_vec_put(args[0], &a_B, 0)) goto error;
         out = PyBool_FromLong(r);
     }
     goto done;
@@ -4086,13 +4520,14 @@ static PyObject *rule_brent_next(PyObject *self, PyObject *const *args, Py_ssize
     int fail = 0;
     (void)self;
     a_B.data = a_B.small;
+    a_B.has_view = 0;
     if (nargs != 2) goto reference;
-    if (!sp_vec_get(args[0], &a_B)) goto reference;
+    if (!sp_vec_get(args[0], &a_B, 0, 1)) goto reference;
     if (!sp_float(args[1], &a_f)) goto reference;
     {
-        int r = sr_brent_next(a_B.data, a_f, &fail);
+        int r = sr_brent_next((double *)a_B.data, a_f, &fail);
         if (fail) goto failed;
-        if (!sp_vec_put(args[0], &a_B)) goto error;
+        if (!sp_vec_put(args[0], &a_B, 0)) goto error;
         out = PyBool_FromLong(r);
     }
     goto done;
@@ -4118,12 +4553,13 @@ static PyObject *rule__brent_advance(PyObject *self, PyObject *const *args, Py_s
     int fail = 0;
     (void)self;
     a_B.data = a_B.small;
+    a_B.has_view = 0;
     if (nargs != 1) goto reference;
-    if (!sp_vec_get(args[0], &a_B)) goto reference;
+    if (!sp_vec_get(args[0], &a_B, 0, 1)) goto reference;
     {
-        int r = sr__brent_advance(a_B.data, &fail);
+        int r = sr__brent_advance((double *)a_B.data, &fail);
         if (fail) goto failed;
-        if (!sp_vec_put(args[0], &a_B)) goto error;
+        if (!sp_vec_put(args[0], &a_B, 0)) goto error;
         out = PyBool_FromLong(r);
     }
     goto done;
@@ -4157,8 +4593,9 @@ static PyObject *rule__brent_store(PyObject *self, PyObject *const *args, Py_ssi
     int fail = 0;
     (void)self;
     a_B.data = a_B.small;
+    a_B.has_view = 0;
     if (nargs != 9) goto reference;
-    if (!sp_vec_get(args[0], &a_B)) goto reference;
+    if (!sp_vec_get(args[0], &a_B, 0, 1)) goto reference;
     if (!sp_float(args[1], &a_xpre)) goto reference;
     if (!sp_float(args[2], &a_xcur)) goto reference;
     if (!sp_float(args[3], &a_xblk)) goto reference;
@@ -4168,9 +4605,9 @@ static PyObject *rule__brent_store(PyObject *self, PyObject *const *args, Py_ssi
     if (!sp_float(args[7], &a_spre)) goto reference;
     if (!sp_float(args[8], &a_scur)) goto reference;
     {
-        sr__brent_store(a_B.data, a_xpre, a_xcur, a_xblk, a_fpre, a_fcur, a_fblk, a_spre, a_scur, &fail);
+        sr__brent_store((double *)a_B.data, a_xpre, a_xcur, a_xblk, a_fpre, a_fcur, a_fblk, a_spre, a_scur, &fail);
         if (fail) goto failed;
-        if (!sp_vec_put(args[0], &a_B)) goto error;
+        if (!sp_vec_put(args[0], &a_B, 0)) goto error;
         out = Py_NewRef(Py_None);
     }
     goto done;
@@ -4197,12 +4634,14 @@ static PyObject *rule_interval_speed(PyObject *self, PyObject *const *args, Py_s
     int fail = 0;
     (void)self;
     a_f.data = a_f.small;
+    a_f.has_view = 0;
     a_p.data = a_p.small;
+    a_p.has_view = 0;
     if (nargs != 2) goto reference;
-    if (!sp_vec_get(args[0], &a_f)) goto reference;
-    if (!sp_vec_get(args[1], &a_p)) goto reference;
+    if (!sp_vec_get(args[0], &a_f, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_p, 0, 0)) goto reference;
     {
-        double r = sr_interval_speed(a_f.data, a_p.data, &fail);
+        double r = sr_interval_speed((const double *)a_f.data, (const double *)a_p.data, &fail);
         if (fail) goto failed;
         out = PyFloat_FromDouble(r);
     }
@@ -4285,11 +4724,12 @@ static PyObject *rule_open_arc_due(PyObject *self, PyObject *const *args, Py_ssi
     int fail = 0;
     (void)self;
     a_L.data = a_L.small;
+    a_L.has_view = 0;
     if (nargs != 2) goto reference;
-    if (!sp_vec_get(args[0], &a_L)) goto reference;
+    if (!sp_vec_get(args[0], &a_L, 0, 0)) goto reference;
     if (!sp_float(args[1], &a_open_arc_periods)) goto reference;
     {
-        int r = sr_open_arc_due(a_L.data, a_open_arc_periods, &fail);
+        int r = sr_open_arc_due((const double *)a_L.data, a_open_arc_periods, &fail);
         if (fail) goto failed;
         out = PyBool_FromLong(r);
     }
@@ -4333,21 +4773,28 @@ static PyObject *rule_interval_steps(PyObject *self, PyObject *const *args, Py_s
     int fail = 0;
     (void)self;
     a_st.data = a_st.small;
+    a_st.has_view = 0;
     a_L.data = a_L.small;
+    a_L.has_view = 0;
     a_x.data = a_x.small;
+    a_x.has_view = 0;
     a_values.data = a_values.small;
+    a_values.has_view = 0;
     a_w_full.data = a_w_full.small;
+    a_w_full.has_view = 0;
     a_c.data = a_c.small;
+    a_c.has_view = 0;
     a_spatial.data = a_spatial.small;
+    a_spatial.has_view = 0;
     if (nargs != 20) goto reference;
-    if (!sp_vec_get(args[0], &a_st)) goto reference;
-    if (!sp_vec_get(args[1], &a_L)) goto reference;
+    if (!sp_vec_get(args[0], &a_st, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_L, 0, 1)) goto reference;
     if (!sp_bool(args[2], &a_has_loop)) goto reference;
-    if (!sp_vec_get(args[3], &a_x)) goto reference;
+    if (!sp_vec_get(args[3], &a_x, 0, 0)) goto reference;
     if (!sp_long(args[4], &a_m)) goto reference;
-    if (!sp_vec_get(args[5], &a_values)) goto reference;
-    if (!sp_vec_get(args[6], &a_w_full)) goto reference;
-    if (!sp_vec_get(args[7], &a_c)) goto reference;
+    if (!sp_vec_get(args[5], &a_values, 0, 0)) goto reference;
+    if (!sp_vec_get(args[6], &a_w_full, 0, 0)) goto reference;
+    if (!sp_vec_get(args[7], &a_c, 0, 0)) goto reference;
     if (!sp_long(args[8], &a_n)) goto reference;
     if (!sp_long(args[9], &a_tab)) goto reference;
     if (!sp_float(args[10], &a_exponent)) goto reference;
@@ -4358,13 +4805,13 @@ static PyObject *rule_interval_steps(PyObject *self, PyObject *const *args, Py_s
     if (!sp_float(args[15], &a_closure)) goto reference;
     if (!sp_long(args[16], &a_max_substeps)) goto reference;
     if (!sp_float(args[17], &a_norm)) goto reference;
-    if (!sp_vec_get(args[18], &a_spatial)) goto reference;
+    if (!sp_vec_get(args[18], &a_spatial, 0, 0)) goto reference;
     if (!sp_bool(args[19], &a_report)) goto reference;
     {
-        long long r = sr_interval_steps(a_st.data, a_L.data, a_has_loop, a_x.data, a_m, a_values.data, a_w_full.data, a_c.data, a_n, a_tab, a_exponent, a_span, a_t_left, a_t_right, a_tolerance, a_closure, a_max_substeps, a_norm, a_spatial.data, a_report, &fail);
+        long long r = sr_interval_steps((double *)a_st.data, (double *)a_L.data, a_has_loop, (const double *)a_x.data, a_m, (const double *)a_values.data, (const double *)a_w_full.data, (const double *)a_c.data, a_n, a_tab, a_exponent, a_span, a_t_left, a_t_right, a_tolerance, a_closure, a_max_substeps, a_norm, (const double *)a_spatial.data, a_report, &fail);
         if (fail) goto failed;
-        if (!sp_vec_put(args[0], &a_st)) goto error;
-        if (!sp_vec_put(args[1], &a_L)) goto error;
+        if (!sp_vec_put(args[0], &a_st, 0)) goto error;
+        if (!sp_vec_put(args[1], &a_L, 0)) goto error;
         out = PyLong_FromLongLong(r);
     }
     goto done;
@@ -4409,11 +4856,14 @@ static PyObject *rule__commit(PyObject *self, PyObject *const *args, Py_ssize_t 
     int fail = 0;
     (void)self;
     a_st.data = a_st.small;
+    a_st.has_view = 0;
     a_L.data = a_L.small;
+    a_L.has_view = 0;
     a_f.data = a_f.small;
+    a_f.has_view = 0;
     if (nargs != 14) goto reference;
-    if (!sp_vec_get(args[0], &a_st)) goto reference;
-    if (!sp_vec_get(args[1], &a_L)) goto reference;
+    if (!sp_vec_get(args[0], &a_st, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_L, 0, 1)) goto reference;
     if (!sp_bool(args[2], &a_has_loop)) goto reference;
     if (!sp_float(args[3], &a_ax)) goto reference;
     if (!sp_float(args[4], &a_ay)) goto reference;
@@ -4422,15 +4872,15 @@ static PyObject *rule__commit(PyObject *self, PyObject *const *args, Py_ssize_t 
     if (!sp_float(args[7], &a_px)) goto reference;
     if (!sp_float(args[8], &a_py)) goto reference;
     if (!sp_float(args[9], &a_pz)) goto reference;
-    if (!sp_vec_get(args[10], &a_f)) goto reference;
+    if (!sp_vec_get(args[10], &a_f, 0, 0)) goto reference;
     if (!sp_float(args[11], &a_dynamic)) goto reference;
     if (!sp_float(args[12], &a_solid)) goto reference;
     if (!sp_float(args[13], &a_time)) goto reference;
     {
-        sr__commit(a_st.data, a_L.data, a_has_loop, a_ax, a_ay, a_az, a_aw, a_px, a_py, a_pz, a_f.data, a_dynamic, a_solid, a_time, &fail);
+        sr__commit((double *)a_st.data, (double *)a_L.data, a_has_loop, a_ax, a_ay, a_az, a_aw, a_px, a_py, a_pz, (const double *)a_f.data, a_dynamic, a_solid, a_time, &fail);
         if (fail) goto failed;
-        if (!sp_vec_put(args[0], &a_st)) goto error;
-        if (!sp_vec_put(args[1], &a_L)) goto error;
+        if (!sp_vec_put(args[0], &a_st, 0)) goto error;
+        if (!sp_vec_put(args[1], &a_L, 0)) goto error;
         out = Py_NewRef(Py_None);
     }
     goto done;
@@ -4450,7 +4900,754 @@ done:
     sp_vec_free(&a_f);
     return out;
 }
-#include "_fastpath.h"
+
+static PyObject *rule_ring_slot(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_N;
+    long long a_cap = 0;
+    long long a_i = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_N.data = a_N.small;
+    a_N.has_view = 0;
+    if (nargs != 3) goto reference;
+    if (!sp_vec_get(args[0], &a_N, 1, 0)) goto reference;
+    if (!sp_long(args[1], &a_cap)) goto reference;
+    if (!sp_long(args[2], &a_i)) goto reference;
+    {
+        long long r = sr_ring_slot((const long long *)a_N.data, a_cap, a_i, &fail);
+        if (fail) goto failed;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.ring_slot: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("ring_slot", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_N);
+    return out;
+}
+
+static PyObject *rule_same_nodes(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_sets;
+    long long a_base = 0;
+    sp_vec a_x;
+    long long a_m = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_sets.data = a_sets.small;
+    a_sets.has_view = 0;
+    a_x.data = a_x.small;
+    a_x.has_view = 0;
+    if (nargs != 4) goto reference;
+    if (!sp_vec_get(args[0], &a_sets, 0, 0)) goto reference;
+    if (!sp_long(args[1], &a_base)) goto reference;
+    if (!sp_vec_get(args[2], &a_x, 0, 0)) goto reference;
+    if (!sp_long(args[3], &a_m)) goto reference;
+    {
+        int r = sr_same_nodes((const double *)a_sets.data, a_base, (const double *)a_x.data, a_m, &fail);
+        if (fail) goto failed;
+        out = PyBool_FromLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.same_nodes: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("same_nodes", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_sets);
+    sp_vec_free(&a_x);
+    return out;
+}
+
+static PyObject *rule_find_set(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_sets;
+    sp_vec a_x;
+    long long a_m = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_sets.data = a_sets.small;
+    a_sets.has_view = 0;
+    a_x.data = a_x.small;
+    a_x.has_view = 0;
+    if (nargs != 3) goto reference;
+    if (!sp_vec_get(args[0], &a_sets, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_x, 0, 0)) goto reference;
+    if (!sp_long(args[2], &a_m)) goto reference;
+    {
+        long long r = sr_find_set((double *)a_sets.data, (const double *)a_x.data, a_m, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_sets, 0)) goto error;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.find_set: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("find_set", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_sets);
+    sp_vec_free(&a_x);
+    return out;
+}
+
+static PyObject *rule_add_node_set(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_sets;
+    sp_vec a_x;
+    long long a_m = 0;
+    sp_vec a_kept;
+    long long a_km = 0;
+    sp_vec a_T;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_sets.data = a_sets.small;
+    a_sets.has_view = 0;
+    a_x.data = a_x.small;
+    a_x.has_view = 0;
+    a_kept.data = a_kept.small;
+    a_kept.has_view = 0;
+    a_T.data = a_T.small;
+    a_T.has_view = 0;
+    if (nargs != 6) goto reference;
+    if (!sp_vec_get(args[0], &a_sets, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_x, 0, 0)) goto reference;
+    if (!sp_long(args[2], &a_m)) goto reference;
+    if (!sp_vec_get(args[3], &a_kept, 0, 0)) goto reference;
+    if (!sp_long(args[4], &a_km)) goto reference;
+    if (!sp_vec_get(args[5], &a_T, 0, 0)) goto reference;
+    {
+        sr_add_node_set((double *)a_sets.data, (const double *)a_x.data, a_m, (const double *)a_kept.data, a_km, (const double *)a_T.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_sets, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.add_node_set: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("add_node_set", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_sets);
+    sp_vec_free(&a_x);
+    sp_vec_free(&a_kept);
+    sp_vec_free(&a_T);
+    return out;
+}
+
+static PyObject *rule_state_finite(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_E;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_E.data = a_E.small;
+    a_E.has_view = 0;
+    if (nargs != 1) goto reference;
+    if (!sp_vec_get(args[0], &a_E, 0, 0)) goto reference;
+    {
+        int r = sr_state_finite((const double *)a_E.data, &fail);
+        if (fail) goto failed;
+        out = PyBool_FromLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.state_finite: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("state_finite", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_E);
+    return out;
+}
+
+static PyObject *rule_interval_stencil(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_N;
+    sp_vec a_E;
+    sp_vec a_sets;
+    sp_vec a_C;
+    sp_vec a_x;
+    sp_vec a_values;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_N.data = a_N.small;
+    a_N.has_view = 0;
+    a_E.data = a_E.small;
+    a_E.has_view = 0;
+    a_sets.data = a_sets.small;
+    a_sets.has_view = 0;
+    a_C.data = a_C.small;
+    a_C.has_view = 0;
+    a_x.data = a_x.small;
+    a_x.has_view = 0;
+    a_values.data = a_values.small;
+    a_values.has_view = 0;
+    if (nargs != 6) goto reference;
+    if (!sp_vec_get(args[0], &a_N, 1, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_E, 0, 0)) goto reference;
+    if (!sp_vec_get(args[2], &a_sets, 0, 0)) goto reference;
+    if (!sp_vec_get(args[3], &a_C, 0, 0)) goto reference;
+    if (!sp_vec_get(args[4], &a_x, 0, 1)) goto reference;
+    if (!sp_vec_get(args[5], &a_values, 0, 1)) goto reference;
+    {
+        sp_t5 r = sr_interval_stencil((const long long *)a_N.data, (const double *)a_E.data, (const double *)a_sets.data, (const double *)a_C.data, (double *)a_x.data, (double *)a_values.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[4], &a_x, 0)) goto error;
+        if (!sp_vec_put(args[5], &a_values, 0)) goto error;
+        out = sp_tuple(5, r.v[0], r.v[1], r.v[2], r.v[3], r.v[4]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.interval_stencil: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("interval_stencil", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_N);
+    sp_vec_free(&a_E);
+    sp_vec_free(&a_sets);
+    sp_vec_free(&a_C);
+    sp_vec_free(&a_x);
+    sp_vec_free(&a_values);
+    return out;
+}
+
+static PyObject *rule_interval_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_N;
+    sp_vec a_E;
+    sp_vec a_L;
+    sp_vec a_sets;
+    sp_vec a_C;
+    sp_vec a_T;
+    int a_report = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_N.data = a_N.small;
+    a_N.has_view = 0;
+    a_E.data = a_E.small;
+    a_E.has_view = 0;
+    a_L.data = a_L.small;
+    a_L.has_view = 0;
+    a_sets.data = a_sets.small;
+    a_sets.has_view = 0;
+    a_C.data = a_C.small;
+    a_C.has_view = 0;
+    a_T.data = a_T.small;
+    a_T.has_view = 0;
+    if (nargs != 7) goto reference;
+    if (!sp_vec_get(args[0], &a_N, 1, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_E, 0, 1)) goto reference;
+    if (!sp_vec_get(args[2], &a_L, 0, 1)) goto reference;
+    if (!sp_vec_get(args[3], &a_sets, 0, 1)) goto reference;
+    if (!sp_vec_get(args[4], &a_C, 0, 0)) goto reference;
+    if (!sp_vec_get(args[5], &a_T, 0, 0)) goto reference;
+    if (!sp_bool(args[6], &a_report)) goto reference;
+    {
+        long long r = sr_interval_run((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (double *)a_sets.data, (const double *)a_C.data, (const double *)a_T.data, a_report, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_N, 1)) goto error;
+        if (!sp_vec_put(args[1], &a_E, 0)) goto error;
+        if (!sp_vec_put(args[2], &a_L, 0)) goto error;
+        if (!sp_vec_put(args[3], &a_sets, 0)) goto error;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.interval_run: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("interval_run", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_N);
+    sp_vec_free(&a_E);
+    sp_vec_free(&a_L);
+    sp_vec_free(&a_sets);
+    sp_vec_free(&a_C);
+    sp_vec_free(&a_T);
+    return out;
+}
+
+static PyObject *rule__output(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_N;
+    sp_vec a_E;
+    sp_vec a_C;
+    sp_vec a_out_stamp;
+    sp_vec a_out_state;
+    sp_vec a_out_index;
+    long long a_index = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_N.data = a_N.small;
+    a_N.has_view = 0;
+    a_E.data = a_E.small;
+    a_E.has_view = 0;
+    a_C.data = a_C.small;
+    a_C.has_view = 0;
+    a_out_stamp.data = a_out_stamp.small;
+    a_out_stamp.has_view = 0;
+    a_out_state.data = a_out_state.small;
+    a_out_state.has_view = 0;
+    a_out_index.data = a_out_index.small;
+    a_out_index.has_view = 0;
+    if (nargs != 7) goto reference;
+    if (!sp_vec_get(args[0], &a_N, 1, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_E, 0, 0)) goto reference;
+    if (!sp_vec_get(args[2], &a_C, 0, 0)) goto reference;
+    if (!sp_vec_get(args[3], &a_out_stamp, 1, 1)) goto reference;
+    if (!sp_vec_get(args[4], &a_out_state, 0, 1)) goto reference;
+    if (!sp_vec_get(args[5], &a_out_index, 1, 1)) goto reference;
+    if (!sp_long(args[6], &a_index)) goto reference;
+    {
+        sr__output((long long *)a_N.data, (const double *)a_E.data, (const double *)a_C.data, (long long *)a_out_stamp.data, (double *)a_out_state.data, (long long *)a_out_index.data, a_index, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_N, 1)) goto error;
+        if (!sp_vec_put(args[3], &a_out_stamp, 1)) goto error;
+        if (!sp_vec_put(args[4], &a_out_state, 0)) goto error;
+        if (!sp_vec_put(args[5], &a_out_index, 1)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules._output: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("_output", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_N);
+    sp_vec_free(&a_E);
+    sp_vec_free(&a_C);
+    sp_vec_free(&a_out_stamp);
+    sp_vec_free(&a_out_state);
+    sp_vec_free(&a_out_index);
+    return out;
+}
+
+static PyObject *rule__begin(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_N;
+    sp_vec a_E;
+    sp_vec a_L;
+    sp_vec a_WN;
+    sp_vec a_WE;
+    sp_vec a_WL;
+    long long a_phase = 0;
+    long long a_pos = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_N.data = a_N.small;
+    a_N.has_view = 0;
+    a_E.data = a_E.small;
+    a_E.has_view = 0;
+    a_L.data = a_L.small;
+    a_L.has_view = 0;
+    a_WN.data = a_WN.small;
+    a_WN.has_view = 0;
+    a_WE.data = a_WE.small;
+    a_WE.has_view = 0;
+    a_WL.data = a_WL.small;
+    a_WL.has_view = 0;
+    if (nargs != 8) goto reference;
+    if (!sp_vec_get(args[0], &a_N, 1, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_E, 0, 0)) goto reference;
+    if (!sp_vec_get(args[2], &a_L, 0, 0)) goto reference;
+    if (!sp_vec_get(args[3], &a_WN, 1, 1)) goto reference;
+    if (!sp_vec_get(args[4], &a_WE, 0, 1)) goto reference;
+    if (!sp_vec_get(args[5], &a_WL, 0, 1)) goto reference;
+    if (!sp_long(args[6], &a_phase)) goto reference;
+    if (!sp_long(args[7], &a_pos)) goto reference;
+    {
+        sr__begin((const long long *)a_N.data, (const double *)a_E.data, (const double *)a_L.data, (long long *)a_WN.data, (double *)a_WE.data, (double *)a_WL.data, a_phase, a_pos, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[3], &a_WN, 1)) goto error;
+        if (!sp_vec_put(args[4], &a_WE, 0)) goto error;
+        if (!sp_vec_put(args[5], &a_WL, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules._begin: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("_begin", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_N);
+    sp_vec_free(&a_E);
+    sp_vec_free(&a_L);
+    sp_vec_free(&a_WN);
+    sp_vec_free(&a_WE);
+    sp_vec_free(&a_WL);
+    return out;
+}
+
+static PyObject *rule__commit_work(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_N;
+    sp_vec a_E;
+    sp_vec a_L;
+    sp_vec a_WN;
+    sp_vec a_WE;
+    sp_vec a_WL;
+    sp_vec a_P;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_N.data = a_N.small;
+    a_N.has_view = 0;
+    a_E.data = a_E.small;
+    a_E.has_view = 0;
+    a_L.data = a_L.small;
+    a_L.has_view = 0;
+    a_WN.data = a_WN.small;
+    a_WN.has_view = 0;
+    a_WE.data = a_WE.small;
+    a_WE.has_view = 0;
+    a_WL.data = a_WL.small;
+    a_WL.has_view = 0;
+    a_P.data = a_P.small;
+    a_P.has_view = 0;
+    if (nargs != 7) goto reference;
+    if (!sp_vec_get(args[0], &a_N, 1, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_E, 0, 1)) goto reference;
+    if (!sp_vec_get(args[2], &a_L, 0, 1)) goto reference;
+    if (!sp_vec_get(args[3], &a_WN, 1, 1)) goto reference;
+    if (!sp_vec_get(args[4], &a_WE, 0, 0)) goto reference;
+    if (!sp_vec_get(args[5], &a_WL, 0, 0)) goto reference;
+    if (!sp_vec_get(args[6], &a_P, 1, 1)) goto reference;
+    {
+        sr__commit_work((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (long long *)a_WN.data, (const double *)a_WE.data, (const double *)a_WL.data, (long long *)a_P.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_N, 1)) goto error;
+        if (!sp_vec_put(args[1], &a_E, 0)) goto error;
+        if (!sp_vec_put(args[2], &a_L, 0)) goto error;
+        if (!sp_vec_put(args[3], &a_WN, 1)) goto error;
+        if (!sp_vec_put(args[6], &a_P, 1)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules._commit_work: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("_commit_work", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_N);
+    sp_vec_free(&a_E);
+    sp_vec_free(&a_L);
+    sp_vec_free(&a_WN);
+    sp_vec_free(&a_WE);
+    sp_vec_free(&a_WL);
+    sp_vec_free(&a_P);
+    return out;
+}
+
+static PyObject *rule_feed(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_N;
+    sp_vec a_E;
+    sp_vec a_L;
+    sp_vec a_WN;
+    sp_vec a_WE;
+    sp_vec a_WL;
+    sp_vec a_TN;
+    sp_vec a_TE;
+    sp_vec a_TL;
+    sp_vec a_sets;
+    sp_vec a_C;
+    sp_vec a_T;
+    sp_vec a_stamps;
+    sp_vec a_inertia;
+    sp_vec a_internal;
+    long long a_stop = 0;
+    sp_vec a_P;
+    sp_vec a_out_stamp;
+    sp_vec a_out_state;
+    sp_vec a_out_index;
+    long long a_out_rows = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_N.data = a_N.small;
+    a_N.has_view = 0;
+    a_E.data = a_E.small;
+    a_E.has_view = 0;
+    a_L.data = a_L.small;
+    a_L.has_view = 0;
+    a_WN.data = a_WN.small;
+    a_WN.has_view = 0;
+    a_WE.data = a_WE.small;
+    a_WE.has_view = 0;
+    a_WL.data = a_WL.small;
+    a_WL.has_view = 0;
+    a_TN.data = a_TN.small;
+    a_TN.has_view = 0;
+    a_TE.data = a_TE.small;
+    a_TE.has_view = 0;
+    a_TL.data = a_TL.small;
+    a_TL.has_view = 0;
+    a_sets.data = a_sets.small;
+    a_sets.has_view = 0;
+    a_C.data = a_C.small;
+    a_C.has_view = 0;
+    a_T.data = a_T.small;
+    a_T.has_view = 0;
+    a_stamps.data = a_stamps.small;
+    a_stamps.has_view = 0;
+    a_inertia.data = a_inertia.small;
+    a_inertia.has_view = 0;
+    a_internal.data = a_internal.small;
+    a_internal.has_view = 0;
+    a_P.data = a_P.small;
+    a_P.has_view = 0;
+    a_out_stamp.data = a_out_stamp.small;
+    a_out_stamp.has_view = 0;
+    a_out_state.data = a_out_state.small;
+    a_out_state.has_view = 0;
+    a_out_index.data = a_out_index.small;
+    a_out_index.has_view = 0;
+    if (nargs != 21) goto reference;
+    if (!sp_vec_get(args[0], &a_N, 1, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_E, 0, 1)) goto reference;
+    if (!sp_vec_get(args[2], &a_L, 0, 1)) goto reference;
+    if (!sp_vec_get(args[3], &a_WN, 1, 1)) goto reference;
+    if (!sp_vec_get(args[4], &a_WE, 0, 1)) goto reference;
+    if (!sp_vec_get(args[5], &a_WL, 0, 1)) goto reference;
+    if (!sp_vec_get(args[6], &a_TN, 1, 1)) goto reference;
+    if (!sp_vec_get(args[7], &a_TE, 0, 1)) goto reference;
+    if (!sp_vec_get(args[8], &a_TL, 0, 1)) goto reference;
+    if (!sp_vec_get(args[9], &a_sets, 0, 1)) goto reference;
+    if (!sp_vec_get(args[10], &a_C, 0, 0)) goto reference;
+    if (!sp_vec_get(args[11], &a_T, 0, 0)) goto reference;
+    if (!sp_vec_get(args[12], &a_stamps, 1, 0)) goto reference;
+    if (!sp_vec_get(args[13], &a_inertia, 0, 0)) goto reference;
+    if (!sp_vec_get(args[14], &a_internal, 0, 0)) goto reference;
+    if (!sp_long(args[15], &a_stop)) goto reference;
+    if (!sp_vec_get(args[16], &a_P, 1, 1)) goto reference;
+    if (!sp_vec_get(args[17], &a_out_stamp, 1, 1)) goto reference;
+    if (!sp_vec_get(args[18], &a_out_state, 0, 1)) goto reference;
+    if (!sp_vec_get(args[19], &a_out_index, 1, 1)) goto reference;
+    if (!sp_long(args[20], &a_out_rows)) goto reference;
+    {
+        long long r = sr_feed((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (long long *)a_WN.data, (double *)a_WE.data, (double *)a_WL.data, (long long *)a_TN.data, (double *)a_TE.data, (double *)a_TL.data, (double *)a_sets.data, (const double *)a_C.data, (const double *)a_T.data, (const long long *)a_stamps.data, (const double *)a_inertia.data, (const double *)a_internal.data, a_stop, (long long *)a_P.data, (long long *)a_out_stamp.data, (double *)a_out_state.data, (long long *)a_out_index.data, a_out_rows, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_N, 1)) goto error;
+        if (!sp_vec_put(args[1], &a_E, 0)) goto error;
+        if (!sp_vec_put(args[2], &a_L, 0)) goto error;
+        if (!sp_vec_put(args[3], &a_WN, 1)) goto error;
+        if (!sp_vec_put(args[4], &a_WE, 0)) goto error;
+        if (!sp_vec_put(args[5], &a_WL, 0)) goto error;
+        if (!sp_vec_put(args[6], &a_TN, 1)) goto error;
+        if (!sp_vec_put(args[7], &a_TE, 0)) goto error;
+        if (!sp_vec_put(args[8], &a_TL, 0)) goto error;
+        if (!sp_vec_put(args[9], &a_sets, 0)) goto error;
+        if (!sp_vec_put(args[16], &a_P, 1)) goto error;
+        if (!sp_vec_put(args[17], &a_out_stamp, 1)) goto error;
+        if (!sp_vec_put(args[18], &a_out_state, 0)) goto error;
+        if (!sp_vec_put(args[19], &a_out_index, 1)) goto error;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.feed: the translation failed");
+        goto done;
+    }
+    out = PyLong_FromLongLong(11LL);
+    goto done;
+reference:
+    PyErr_SetString(PyExc_TypeError, "rules.feed: arguments not of its types");
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_N);
+    sp_vec_free(&a_E);
+    sp_vec_free(&a_L);
+    sp_vec_free(&a_WN);
+    sp_vec_free(&a_WE);
+    sp_vec_free(&a_WL);
+    sp_vec_free(&a_TN);
+    sp_vec_free(&a_TE);
+    sp_vec_free(&a_TL);
+    sp_vec_free(&a_sets);
+    sp_vec_free(&a_C);
+    sp_vec_free(&a_T);
+    sp_vec_free(&a_stamps);
+    sp_vec_free(&a_inertia);
+    sp_vec_free(&a_internal);
+    sp_vec_free(&a_P);
+    sp_vec_free(&a_out_stamp);
+    sp_vec_free(&a_out_state);
+    sp_vec_free(&a_out_index);
+    return out;
+}
+
+static PyObject *rule_finish_feed(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_N;
+    sp_vec a_E;
+    sp_vec a_L;
+    sp_vec a_WN;
+    sp_vec a_WE;
+    sp_vec a_WL;
+    sp_vec a_sets;
+    sp_vec a_C;
+    sp_vec a_T;
+    sp_vec a_P;
+    sp_vec a_out_stamp;
+    sp_vec a_out_state;
+    sp_vec a_out_index;
+    long long a_out_rows = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_N.data = a_N.small;
+    a_N.has_view = 0;
+    a_E.data = a_E.small;
+    a_E.has_view = 0;
+    a_L.data = a_L.small;
+    a_L.has_view = 0;
+    a_WN.data = a_WN.small;
+    a_WN.has_view = 0;
+    a_WE.data = a_WE.small;
+    a_WE.has_view = 0;
+    a_WL.data = a_WL.small;
+    a_WL.has_view = 0;
+    a_sets.data = a_sets.small;
+    a_sets.has_view = 0;
+    a_C.data = a_C.small;
+    a_C.has_view = 0;
+    a_T.data = a_T.small;
+    a_T.has_view = 0;
+    a_P.data = a_P.small;
+    a_P.has_view = 0;
+    a_out_stamp.data = a_out_stamp.small;
+    a_out_stamp.has_view = 0;
+    a_out_state.data = a_out_state.small;
+    a_out_state.has_view = 0;
+    a_out_index.data = a_out_index.small;
+    a_out_index.has_view = 0;
+    if (nargs != 14) goto reference;
+    if (!sp_vec_get(args[0], &a_N, 1, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_E, 0, 1)) goto reference;
+    if (!sp_vec_get(args[2], &a_L, 0, 1)) goto reference;
+    if (!sp_vec_get(args[3], &a_WN, 1, 1)) goto reference;
+    if (!sp_vec_get(args[4], &a_WE, 0, 1)) goto reference;
+    if (!sp_vec_get(args[5], &a_WL, 0, 1)) goto reference;
+    if (!sp_vec_get(args[6], &a_sets, 0, 1)) goto reference;
+    if (!sp_vec_get(args[7], &a_C, 0, 0)) goto reference;
+    if (!sp_vec_get(args[8], &a_T, 0, 0)) goto reference;
+    if (!sp_vec_get(args[9], &a_P, 1, 1)) goto reference;
+    if (!sp_vec_get(args[10], &a_out_stamp, 1, 1)) goto reference;
+    if (!sp_vec_get(args[11], &a_out_state, 0, 1)) goto reference;
+    if (!sp_vec_get(args[12], &a_out_index, 1, 1)) goto reference;
+    if (!sp_long(args[13], &a_out_rows)) goto reference;
+    {
+        long long r = sr_finish_feed((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (long long *)a_WN.data, (double *)a_WE.data, (double *)a_WL.data, (double *)a_sets.data, (const double *)a_C.data, (const double *)a_T.data, (long long *)a_P.data, (long long *)a_out_stamp.data, (double *)a_out_state.data, (long long *)a_out_index.data, a_out_rows, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_N, 1)) goto error;
+        if (!sp_vec_put(args[1], &a_E, 0)) goto error;
+        if (!sp_vec_put(args[2], &a_L, 0)) goto error;
+        if (!sp_vec_put(args[3], &a_WN, 1)) goto error;
+        if (!sp_vec_put(args[4], &a_WE, 0)) goto error;
+        if (!sp_vec_put(args[5], &a_WL, 0)) goto error;
+        if (!sp_vec_put(args[6], &a_sets, 0)) goto error;
+        if (!sp_vec_put(args[9], &a_P, 1)) goto error;
+        if (!sp_vec_put(args[10], &a_out_stamp, 1)) goto error;
+        if (!sp_vec_put(args[11], &a_out_state, 0)) goto error;
+        if (!sp_vec_put(args[12], &a_out_index, 1)) goto error;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.finish_feed: the translation failed");
+        goto done;
+    }
+    out = PyLong_FromLongLong(11LL);
+    goto done;
+reference:
+    PyErr_SetString(PyExc_TypeError, "rules.finish_feed: arguments not of its types");
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_N);
+    sp_vec_free(&a_E);
+    sp_vec_free(&a_L);
+    sp_vec_free(&a_WN);
+    sp_vec_free(&a_WE);
+    sp_vec_free(&a_WL);
+    sp_vec_free(&a_sets);
+    sp_vec_free(&a_C);
+    sp_vec_free(&a_T);
+    sp_vec_free(&a_P);
+    sp_vec_free(&a_out_stamp);
+    sp_vec_free(&a_out_state);
+    sp_vec_free(&a_out_index);
+    return out;
+}
 
 /* bind({name: python_step}): the Python steps the compiled ones fall back to. */
 static PyObject *sp_bind(PyObject *self, PyObject *references)
@@ -4479,7 +5676,6 @@ static PyObject *sp_bind(PyObject *self, PyObject *references)
 static PyMethodDef sp_methods[] = {
     {"dop853", (PyCFunction)(void (*)(void))step_dop853, METH_FASTCALL, "The compiled dop853 RKMK step (see satphase.core.integrator)."},
     {"dopri5", (PyCFunction)(void (*)(void))step_dopri5, METH_FASTCALL, "The compiled dopri5 RKMK step (see satphase.core.integrator)."},
-    FASTPATH_METHODS
     {"rule_symmetric_eigenvalues", (PyCFunction)(void (*)(void))rule_symmetric_eigenvalues, METH_FASTCALL, "The compiled rules.symmetric_eigenvalues."},
     {"rule_symmetric_inverse", (PyCFunction)(void (*)(void))rule_symmetric_inverse, METH_FASTCALL, "The compiled rules.symmetric_inverse."},
     {"rule_symmetric_apply", (PyCFunction)(void (*)(void))rule_symmetric_apply, METH_FASTCALL, "The compiled rules.symmetric_apply."},
@@ -4519,6 +5715,18 @@ static PyMethodDef sp_methods[] = {
     {"rule_open_arc_due", (PyCFunction)(void (*)(void))rule_open_arc_due, METH_FASTCALL, "The compiled rules.open_arc_due."},
     {"rule_interval_steps", (PyCFunction)(void (*)(void))rule_interval_steps, METH_FASTCALL, "The compiled rules.interval_steps."},
     {"rule__commit", (PyCFunction)(void (*)(void))rule__commit, METH_FASTCALL, "The compiled rules._commit."},
+    {"rule_ring_slot", (PyCFunction)(void (*)(void))rule_ring_slot, METH_FASTCALL, "The compiled rules.ring_slot."},
+    {"rule_same_nodes", (PyCFunction)(void (*)(void))rule_same_nodes, METH_FASTCALL, "The compiled rules.same_nodes."},
+    {"rule_find_set", (PyCFunction)(void (*)(void))rule_find_set, METH_FASTCALL, "The compiled rules.find_set."},
+    {"rule_add_node_set", (PyCFunction)(void (*)(void))rule_add_node_set, METH_FASTCALL, "The compiled rules.add_node_set."},
+    {"rule_state_finite", (PyCFunction)(void (*)(void))rule_state_finite, METH_FASTCALL, "The compiled rules.state_finite."},
+    {"rule_interval_stencil", (PyCFunction)(void (*)(void))rule_interval_stencil, METH_FASTCALL, "The compiled rules.interval_stencil."},
+    {"rule_interval_run", (PyCFunction)(void (*)(void))rule_interval_run, METH_FASTCALL, "The compiled rules.interval_run."},
+    {"rule__output", (PyCFunction)(void (*)(void))rule__output, METH_FASTCALL, "The compiled rules._output."},
+    {"rule__begin", (PyCFunction)(void (*)(void))rule__begin, METH_FASTCALL, "The compiled rules._begin."},
+    {"rule__commit_work", (PyCFunction)(void (*)(void))rule__commit_work, METH_FASTCALL, "The compiled rules._commit_work."},
+    {"rule_feed", (PyCFunction)(void (*)(void))rule_feed, METH_FASTCALL, "The compiled rules.feed."},
+    {"rule_finish_feed", (PyCFunction)(void (*)(void))rule_finish_feed, METH_FASTCALL, "The compiled rules.finish_feed."},
     {"rules_strict", rules_strict, METH_O, "Make failing compiled rules raise ArithmeticError (tests)."},
     {"bind", sp_bind, METH_O,
      "Bind the Python reference steps (name -> callable)."},
@@ -4544,8 +5752,6 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    if (fp_exec(module) < 0)
-        return -1;
     value = PyUnicode_FromString("80a4267e5989bfeb710ef3228812cfe787c8b6f91a75e3c2fb1f2d79d1ca5c5b");
     if (value == NULL || PyDict_SetItemString(prints, "constants", value) < 0) {
         Py_XDECREF(value);
@@ -4553,15 +5759,8 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("08c1a85884d5f92a48fa6d6ca44470d02324e0975815407ca619ac691828a1b7");
+    value = PyUnicode_FromString("6afa1d63855f30a02f456442786a65a280f42930bc2d6de8c666cdfaf369cc96");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
-        Py_XDECREF(value);
-        Py_DECREF(prints);
-        return -1;
-    }
-    Py_DECREF(value);
-    value = PyUnicode_FromString("69205fd0c498b896b6e5fa1fcc1890a25c2085e1d83964099f2b082de5646cf0");
-    if (value == NULL || PyDict_SetItemString(prints, "fastpath", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);
         return -1;

@@ -335,22 +335,6 @@ def _external_step(names: list[str]) -> str:
             f'    if ({calls + " : " if calls else ""}{last})\n        *fail = 1;\n}}\n')
 
 
-def _rules_layout() -> str:
-    """The loop record's indices (L_*) and LOOP_LAYOUT, from satphase.core.rules."""
-    names = sorted((value, name) for name, value in vars(rules).items()
-                   if name.startswith('L_') and type(value) is int)
-    lines = ['', '/* The loop record (satphase.core.rules.LOOP_LAYOUT): its indices. */', 'enum {']
-    lines += [f'    {name} = {value},' for value, name in names]
-    lines += ['};', f'static const char *const LOOP_LAYOUT[{len(rules.LOOP_LAYOUT)}] = {{']
-    lines += [f'    "{name}",' for name in rules.LOOP_LAYOUT]
-    lines += ['};']
-    lines += [f'#define SR_{name} {value!r}' for name, value in sorted(vars(rules).items())
-              if name.isupper() and type(value) is float]
-    lines += [f'#define {name} {value}' for name, value in sorted(vars(rules).items())
-              if name.startswith(('S_', 'INTERVAL_')) and type(value) is int]
-    return '\n'.join(lines + [''])
-
-
 def _fingerprint_c(key: str, value: str) -> str:
     """C that sets FINGERPRINTS[key] = value (in sp_exec, whose dict is ``prints``)."""
     return (f'    value = PyUnicode_FromString("{value}");\n'
@@ -359,21 +343,13 @@ def _fingerprint_c(key: str, value: str) -> str:
             '    }\n    Py_DECREF(value);\n')
 
 
-def _c_constant(name: str, value: float | tuple[float, ...]) -> str:
-    if isinstance(value, tuple):
-        items = ', '.join(repr(float(v)) for v in value)
-        return f'static const double FP_{name}[{len(value)}] = {{{items}}};'
-    return f'#define FP_{name} {float(value)!r}'
-
-
 def constants_fingerprint(constants: Mapping[str, float | tuple[float, ...]]) -> str:
     """SHA-256 (hex) of the constants the compiled estimator was generated with."""
     return source_fingerprint(repr(sorted(constants.items())))
 
 
 def c_module_source(python_sources: Mapping[str, str],
-                    constants: Mapping[str, float | tuple[float, ...]] | None = None,
-                    fast_path_header: str = '') -> str:
+                    constants: Mapping[str, float | tuple[float, ...]] | None = None) -> str:
     """The C extension module for the generated Python steps (tableau name -> source).
 
     The module has one fast-call function per tableau, ``bind(references)`` (tableau name
@@ -381,10 +357,10 @@ def c_module_source(python_sources: Mapping[str, str],
     :func:`source_fingerprint` of the source it was translated from).
 
     With ``constants`` (name -> value, see :func:`satphase.core.kernel.fast_path_constants`)
-    it also has the compiled estimator (the hand-written ``_fastpath.h``, included after the
-    steps and these constants; ``fast_path_header``: its text): ``new_fast_path``, and
-    ``FINGERPRINTS['constants']`` and ``['fastpath']`` (so that a change of the header
-    changes the generated file, and an extension built before it is refused).
+    it also has the estimator's rules translated (:mod:`satphase.core.ctranslate`), each
+    callable as ``rule_<name>``, and ``FINGERPRINTS['constants']`` and ``['rules']`` (so
+    that an extension built before a change of either is refused). No C is written by hand:
+    everything here is generated.
     """
     names = sorted(python_sources)
     parts = [_PRELUDE]
@@ -394,25 +370,19 @@ def c_module_source(python_sources: Mapping[str, str],
     fast_exec = ''
     if constants is not None:
         parts.append('#include <string.h>\n')
-        parts.append('\n/* Constants of the Python modules the compiled estimator repeats '
-                     '(satphase.core.kernel.fast_path_constants). */\n')
-        parts.append('\n'.join(_c_constant(k, v) for k, v in sorted(constants.items())) + '\n')
         parts.append(RULES_PRELUDE)
         parts.append(_external_step(names))
-        parts.append(_rules_layout())
         parts.append('\n/* The estimator\'s rules, translated from satphase/core/rules.py '
                      '(satphase.core.ctranslate). */\n')
         parts.append(translate_module(rules))
         wrappers, rule_methods = python_wrappers(rules)
         parts.append('\n/* Python-callable rules (satphase.core.kernel.rule_set). */\n')
         parts.append(wrappers)
-        parts.append('#include "_fastpath.h"\n')
-        fast_methods = '    FASTPATH_METHODS\n' + ''.join(m + '\n' for m in rule_methods)
-        fast_exec = '    if (fp_exec(module) < 0)\n        return -1;\n' + ''.join(
+        fast_methods = ''.join(m + '\n' for m in rule_methods)
+        fast_exec = ''.join(
             _fingerprint_c(key, value) for key, value in (
                 ('constants', constants_fingerprint(constants)),
-                ('rules', rules_fingerprint()),
-                ('fastpath', source_fingerprint(fast_path_header))))
+                ('rules', rules_fingerprint())))
     methods = ''.join(
         f'    {{"{n}", (PyCFunction)(void (*)(void))step_{n}, METH_FASTCALL, '
         f'"The compiled {n} RKMK step (see satphase.core.integrator)."}},\n' for n in names)

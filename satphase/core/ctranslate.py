@@ -43,7 +43,11 @@ from types import ModuleType
 __all__ = ['RULES_PRELUDE', 'TranslationError', 'python_wrappers', 'translate_module']
 
 _C_TYPES = {'float': 'double', 'int': 'long long', 'bool': 'int', 'Vec': 'const double *',
-            'Out': 'double *', 'None': 'void'}
+            'Out': 'double *', 'IVec': 'const long long *', 'IOut': 'long long *',
+            'None': 'void'}
+#: The sequence types: (element type, the sequence types an argument of this type may be).
+_SEQUENCES = {'Vec': ('float', ('Vec', 'Out')), 'Out': ('float', ('Out',)),
+              'IVec': ('int', ('IVec', 'IOut')), 'IOut': ('int', ('IOut',))}
 _BINARY = {ast.Add: '+', ast.Sub: '-', ast.Mult: '*'}
 _COMPARE = {ast.Lt: '<', ast.LtE: '<=', ast.Gt: '>', ast.GtE: '>=', ast.Eq: '==',
             ast.NotEq: '!='}
@@ -77,6 +81,21 @@ static double sp_atan2(double y, double x)
     if (isinf(x) || y == 0.0)
         return copysign(copysign(1.0, x) == 1.0 ? 0.0 : 3.141592653589793, y);
     return atan2(y, x);
+}
+
+/* rules.copy_floats, rules.copy_ints: a slice assigned (the same length). */
+static inline void sp_copy_floats(double *dst, long long d, const double *src, long long s,
+                                  long long n, int *fail)
+{
+    (void)fail;
+    memmove(dst + d, src + s, (size_t)n * sizeof(double));
+}
+
+static inline void sp_copy_ints(long long *dst, long long d, const long long *src,
+                                long long s, long long n, int *fail)
+{
+    (void)fail;
+    memmove(dst + d, src + s, (size_t)n * sizeof(long long));
 }
 
 /* Python's min(a, b) / max(a, b): the first unless the second is strictly less / more. */
@@ -181,75 +200,6 @@ static inline long long sp_imod(long long a, long long b, int *fail)
 
 #: C helpers of the Python-callable wrappers (python_wrappers).
 WRAPPER_PRELUDE = r'''
-/* A Vec or Out argument: a list or tuple of exact floats, or a C-contiguous float64 buffer,
- * copied in (and, for an Out, back: only after the rule succeeded). */
-typedef struct { double *data; Py_ssize_t n; double small[64]; } sp_vec;
-
-static int sp_vec_get(PyObject *o, sp_vec *v)
-{
-    Py_ssize_t i;
-    v->data = v->small;
-    v->n = 0;
-    if (PyList_CheckExact(o) || PyTuple_CheckExact(o)) {
-        PyObject **items = PySequence_Fast_ITEMS(o);
-        v->n = PySequence_Fast_GET_SIZE(o);
-        if (v->n > 64 && (v->data = PyMem_Malloc(sizeof(double) * (size_t)v->n)) == NULL)
-            return 0;
-        for (i = 0; i < v->n; i++) {
-            if (!sp_float(items[i], &v->data[i]))
-                return 0;
-        }
-        return 1;
-    }
-    if (PyObject_CheckBuffer(o)) {
-        Py_buffer view;
-        int ok;
-        if (PyObject_GetBuffer(o, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
-            PyErr_Clear();
-            return 0;
-        }
-        ok = view.itemsize == 8 && view.format != NULL && strcmp(view.format, "d") == 0;
-        v->n = ok ? view.len / 8 : 0;
-        if (ok && v->n > 64 && (v->data = PyMem_Malloc(sizeof(double) * (size_t)v->n)) == NULL)
-            ok = 0;
-        if (ok)
-            memcpy(v->data, view.buf, sizeof(double) * (size_t)v->n);
-        PyBuffer_Release(&view);
-        return ok;
-    }
-    return 0;
-}
-
-/* Write an Out back into the list or buffer it came from; 0 on failure (an exception). */
-static int sp_vec_put(PyObject *o, const sp_vec *v)
-{
-    Py_ssize_t i;
-    if (PyList_CheckExact(o)) {
-        for (i = 0; i < v->n; i++) {
-            PyObject *x = PyFloat_FromDouble(v->data[i]);
-            if (x == NULL)
-                return 0;
-            PyList_SetItem(o, i, x);
-        }
-        return 1;
-    }
-    {
-        Py_buffer view;
-        if (PyObject_GetBuffer(o, &view, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0)
-            return 0;
-        memcpy(view.buf, v->data, sizeof(double) * (size_t)v->n);
-        PyBuffer_Release(&view);
-        return 1;
-    }
-}
-
-static void sp_vec_free(sp_vec *v)
-{
-    if (v->data != v->small)
-        PyMem_Free(v->data);
-    v->data = v->small;
-}
-
 static inline int sp_long(PyObject *o, long long *out)
 {
     int overflow = 0;
@@ -265,6 +215,72 @@ static inline int sp_bool(PyObject *o, int *out)
         return 0;
     *out = o == Py_True;
     return 1;
+}
+
+/* A sequence argument: a list or tuple of exact floats (of ints: IVec, IOut) copied in (an
+ * Out's list written back only after the rule succeeded), or a C-contiguous float64 (int64)
+ * buffer used in place (so big arrays cost nothing; a rule that fails may have written to
+ * one). */
+typedef struct { void *data; Py_ssize_t n; int has_view; Py_buffer view; double small[64]; } sp_vec;
+
+static int sp_vec_get(PyObject *o, sp_vec *v, int ints, int writable)
+{
+    Py_ssize_t i;
+    v->data = v->small;
+    v->n = 0;
+    if (PyList_CheckExact(o) || (PyTuple_CheckExact(o) && !writable)) {
+        PyObject **items = PySequence_Fast_ITEMS(o);
+        v->n = PySequence_Fast_GET_SIZE(o);
+        if (v->n > 64 && (v->data = PyMem_Malloc(8 * (size_t)v->n)) == NULL)
+            return 0;
+        for (i = 0; i < v->n; i++) {
+            if (!(ints ? sp_long(items[i], (long long *)v->data + i)
+                       : sp_float(items[i], (double *)v->data + i)))
+                return 0;
+        }
+        return 1;
+    }
+    if (PyObject_CheckBuffer(o)) {
+        if (PyObject_GetBuffer(o, &v->view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT |
+                               (writable ? PyBUF_WRITABLE : 0)) < 0) {
+            PyErr_Clear();
+            return 0;
+        }
+        v->has_view = 1;
+        if (v->view.itemsize != 8 || v->view.format == NULL || v->view.format[0] == 0 ||
+                v->view.format[1] != 0 || strchr(ints ? "lq" : "d", v->view.format[0]) == NULL)
+            return 0;
+        v->data = v->view.buf;
+        v->n = v->view.len / 8;
+        return 1;
+    }
+    return 0;
+}
+
+/* Write a list's copy back into it (a buffer was used in place); 0 on failure. */
+static int sp_vec_put(PyObject *o, const sp_vec *v, int ints)
+{
+    Py_ssize_t i;
+    if (v->has_view)
+        return 1;
+    for (i = 0; i < v->n; i++) {
+        PyObject *x = ints ? PyLong_FromLongLong(((long long *)v->data)[i])
+                           : PyFloat_FromDouble(((double *)v->data)[i]);
+        if (x == NULL)
+            return 0;
+        PyList_SetItem(o, i, x);
+    }
+    return 1;
+}
+
+static void sp_vec_free(sp_vec *v)
+{
+    if (v->has_view)
+        PyBuffer_Release(&v->view);
+    else if (v->data != v->small)
+        PyMem_Free(v->data);
+    v->has_view = 0;
+    v->data = v->small;
 }
 
 /* rules_strict(True): a failing translation raises ArithmeticError instead of running the
@@ -422,11 +438,11 @@ class _Translator:
         if isinstance(node, ast.Subscript):
             base, kind = self.expr(node.value, scope)
             index, ki = self.expr(node.slice, scope)
-            if kind not in ('Vec', 'Out') or ki != 'int':
-                raise self.fail(node, 'an index (of a Vec/Out, by an int)')
+            if kind not in _SEQUENCES or ki != 'int':
+                raise self.fail(node, 'an index (of a sequence, by an int)')
             if isinstance(node.slice, ast.UnaryOp):
                 raise self.fail(node, 'a negative index')
-            return f'{base}[{index}]', 'float'
+            return f'{base}[{index}]', _SEQUENCES[kind][0]
         if isinstance(node, ast.Call):
             return self.call(node, scope)
         raise self.fail(node, 'an expression outside the kernel subset')
@@ -496,14 +512,14 @@ class _Translator:
             raise self.fail(node, 'the wrong number of arguments')
         args: list[str] = []
         for arg, (pname, ptype) in zip(node.args, target.params):
-            if ptype == 'Vec' and isinstance(arg, ast.Subscript) and \
+            if ptype in ('Vec', 'IVec') and isinstance(arg, ast.Subscript) and \
                     isinstance(arg.slice, ast.Slice) and arg.slice.step is None and \
                     arg.slice.lower is not None:
                 # v[a:b] passed for a Vec: the elements from a (Python: a copy of a:b).
                 base, kind = self.expr(arg.value, scope)
                 lower, kl = self.expr(arg.slice.lower, scope)
-                if kind not in ('Vec', 'Out') or kl != 'int':
-                    raise self.fail(arg, 'a slice (of a Vec/Out, from an int)')
+                if kind not in _SEQUENCES[ptype][1] or kl != 'int':
+                    raise self.fail(arg, f'a slice (of a {ptype}, from an int)')
                 args.append(f'({base} + {lower})')
                 continue
             if ptype == 'Vec' and isinstance(arg, ast.Tuple):
@@ -514,8 +530,7 @@ class _Translator:
                                                             for t, k in items) + '}')
                 continue
             text, kind = self.expr(arg, scope)
-            if ptype == 'Vec' and kind in ('Vec', 'Out') or ptype == 'Out' and kind == 'Out' \
-                    or ptype == kind:
+            if ptype in _SEQUENCES and kind in _SEQUENCES[ptype][1] or ptype == kind:
                 args.append(text)
             elif ptype == 'float' and kind == 'int':
                 args.append(self.as_float(text, kind))
@@ -561,7 +576,7 @@ class _Translator:
             lines.append(f'{indent}double {name}[{size}] = {{0}};')
             return
         text, kind = self.expr(value, scope)
-        if kind.startswith('tuple') or kind in ('Vec', 'Out', 'None'):
+        if kind.startswith('tuple') or kind in _SEQUENCES or kind == 'None':
             raise self.fail(node, f'a {kind} assigned to a name')
         self.declare(name, kind, scope, node)
         self.checked(lines, f'{name} = {text};', indent, scope)
@@ -635,19 +650,22 @@ class _Translator:
                     self.unpack(target.elts, stmt.value, scope, indent, lines, stmt)
                 elif isinstance(target, ast.Subscript):
                     place, kind = self.expr(target, scope)
-                    if self.expr(target.value, scope)[1] != 'Out':
+                    sequence = self.expr(target.value, scope)[1]
+                    if sequence not in ('Out', 'IOut'):
                         raise self.fail(stmt, 'a write to a Vec (declare it Out)')
                     text, kv = self.expr(stmt.value, scope)
-                    if kv not in ('float', 'int'):
-                        raise self.fail(stmt, 'a non-number stored')
+                    if kv not in ('float', 'int') or sequence == 'IOut' and kv != 'int':
+                        raise self.fail(stmt, 'a non-number stored (an IOut: a non-int)')
+                    element = 'long long' if sequence == 'IOut' else 'double'
+                    if sequence == 'Out':
+                        text, kv = self.as_float(text, kv), 'float'
                     if _FALLIBLE.search(text):
                         # Python raises before it stores: so does the C.
                         scope.temps += 1
                         temp = f'tv_{scope.temps}'
-                        self.checked(lines, f'double {temp} = {self.as_float(text, kv)};',
-                                     indent, scope)
-                        text, kv = temp, 'float'
-                    lines.append(f'{indent}{place} = {self.as_float(text, kv)};')
+                        self.checked(lines, f'{element} {temp} = {text};', indent, scope)
+                        text = temp
+                    lines.append(f'{indent}{place} = {text};')
                 else:
                     raise self.fail(stmt, 'an assignment target')
             elif isinstance(stmt, ast.AugAssign) and type(stmt.op) in _BINARY:
@@ -734,7 +752,7 @@ class _Translator:
     # ------------------------------------------------------------------ functions
     def signature(self, f: _Function) -> str:
         result = _struct(f.returns) if f.returns.startswith('tuple') else _C_TYPES[f.returns]
-        params = [f'{_C_TYPES[t]}{"" if t in ("Vec", "Out") else " "}{n}' for n, t in f.params]
+        params = [f'{_C_TYPES[t]}{"" if t in _SEQUENCES else " "}{n}' for n, t in f.params]
         return f'static {result} {self.prefix}{f.name}({", ".join(params + ["int *fail"])})'
 
     def function(self, f: _Function) -> str:
@@ -774,6 +792,7 @@ def python_wrappers(module: ModuleType, prefix: str = 'sr_') -> tuple[str, list[
     (exact floats, ints, bools; lists, tuples or float64 buffers), runs the interpreted
     function instead (so it raises what Python raises)."""
     tr = _Translator(module, prefix)
+    fail_status: dict[str, int] = dict(getattr(module, 'FAIL_STATUS', {}))
     parts = [WRAPPER_PRELUDE]
     methods = []
     for f in tr.functions.values():
@@ -782,20 +801,24 @@ def python_wrappers(module: ModuleType, prefix: str = 'sr_') -> tuple[str, list[
         decl, get, call, put, free = [], [], [], [], []
         for k, (name, kind) in enumerate(f.params):
             var = f'a_{name}'
-            if kind in ('Vec', 'Out'):
+            if kind in _SEQUENCES:
+                ints = int(kind.startswith('I'))
                 decl.append(f'    sp_vec {var};')
-                get.append(f'    {var}.data = {var}.small;')
-                call.append(f'{var}.data')
+                get.append(f'    {var}.data = {var}.small;\n    {var}.has_view = 0;')
+                call.append(f'({_C_TYPES[kind]}){var}.data')
                 free.append(f'    sp_vec_free(&{var});')
-                if kind == 'Out':
-                    put.append(f'    if (!sp_vec_put(args[{k}], &{var})) goto error;')
+                if kind.endswith('Out'):
+                    put.append(f'    if (!sp_vec_put(args[{k}], &{var}, {ints})) goto error;')
             else:
                 decl.append(f'    {_C_TYPES[kind]} {var} = 0;')
                 call.append(var)
         for k, (name, kind) in enumerate(f.params):
             var = f'a_{name}'
-            getter = {'float': 'sp_float', 'int': 'sp_long', 'bool': 'sp_bool'}.get(
-                kind, 'sp_vec_get')
+            if kind in _SEQUENCES:
+                get.append(f'    if (!sp_vec_get(args[{k}], &{var}, {int(kind[0] == "I")}, '
+                           f'{int(kind.endswith("Out"))})) goto reference;')
+                continue
+            getter = {'float': 'sp_float', 'int': 'sp_long', 'bool': 'sp_bool'}[kind]
             get.append(f'    if (!{getter}(args[{k}], &{var})) goto reference;')
         kind = f.returns
         if kind == 'None':
@@ -820,9 +843,18 @@ def python_wrappers(module: ModuleType, prefix: str = 'sr_') -> tuple[str, list[
         lines += [f'        out = {build};', '    }', '    goto done;', 'failed:',
                   '    if (sp_strict) {',
                   f'        PyErr_SetString(PyExc_ArithmeticError, "rules.{f.name}: the '
-                  'translation failed");', '        goto done;', '    }', 'reference:',
-                  f'    out = sp_interpreted("{f.name}", args, nargs);', '    goto done;',
-                  'error:', '    out = NULL;', 'done:']
+                  'translation failed");', '        goto done;', '    }']
+        if f.name in fail_status:
+            # A driver over records in place: its caller handles the failure (the
+            # interpreted rule is not to run on buffers: numpy's arithmetic is not Python's).
+            lines += [f'    out = PyLong_FromLongLong({fail_status[f.name]}LL);',
+                      '    goto done;', 'reference:',
+                      f'    PyErr_SetString(PyExc_TypeError, "rules.{f.name}: arguments not '
+                      'of its types");', '    goto done;']
+        else:
+            lines += ['reference:', f'    out = sp_interpreted("{f.name}", args, nargs);',
+                      '    goto done;']
+        lines += ['error:', '    out = NULL;', 'done:']
         lines += free + ['    return out;', '}']
         if not put:
             lines.remove('error:')

@@ -20,9 +20,10 @@ sample once it has run ``open_arc_periods`` periods of its frozen orbit without 
 from __future__ import annotations
 
 import math
-from collections import deque
+import operator
+from bisect import bisect_left
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, cast
 
 import numpy as np
@@ -30,11 +31,11 @@ import numpy.typing as npt
 
 from satphase.core import rules
 from satphase.core.config import EstimatorConfig
-from satphase.core.constants import (INERTIA_MAX, INERTIA_MIN, INTERNAL_MOMENTUM_MAX, NS,
+from satphase.core.constants import (INERTIA_MAX, INERTIA_MIN, INTERNAL_MOMENTUM_MAX,
                                      ROOT_MAXITER, ROOT_RTOL, ROOT_XTOL)
 from satphase.core.inertia import symmetric_apply
-from satphase.core.integrator import AdaptiveStepper
-from satphase.core.interpolation import WeightCache, conditioned_stencil
+from satphase.core.integrator import TABLEAU_NAMES, TABLEAUS, AdaptiveStepper
+from satphase.core.interpolation import conditioned_stencil
 from satphase.core.kernel import fast_path_module, resolve_kernel, rule_set, step_functions
 from satphase.core.loops import LoopRecord, speed_bound_rate
 from satphase.core.rotation import quat_normalize, quat_rotate, quat_rotate_inverse
@@ -66,44 +67,11 @@ class _Sample:
     moments: tuple[float, float, float]  # principal moments, ascending, kg m^2
 
 
-@dataclass(slots=True)
-class _Snapshot:
-    """What one :meth:`AttitudeEstimator.feed` may change, to roll a failed sample back."""
+#: The stamps the compiled rules take (their ints are C's: the differences of two stay
+#: inside them); ROS stamps (int32 seconds) lie well inside. Others: the interpreted rules.
+_STAMP_MAX = 2 ** 62
+_STAMP_MIN = -_STAMP_MAX
 
-    attitude: Quaternion
-    momentum: Vector3
-    time: float
-    step_guess: float | None
-    energy: float
-    loop: LoopRecord | None             # a copy: the live record is mutated in place
-    next_end: int
-    count: int
-    first_index: int
-    samples: tuple[_Sample, ...]
-    last_stamp_ns: int | None
-    accepted: int
-    loops_closed: int
-    last_loop: LoopEvent | None
-    initial_output: StateOutput | None
-
-
-#: Placeholder dense-output context before the first interval (never re-stepped).
-#: rules.interval_steps' record after the state and the next try's size: s, the counters,
-#: the last substep's start and size.
-_INTERVAL_START = (0.0,) * (rules.S_N - rules.S_S)
-#: The loop record passed when there is no loop (never read).
-_NO_LOOP = [0.0] * rules.L_N
-
-
-def _quaternion(v: Sequence[float], i: int) -> Quaternion:
-    return v[i], v[i + 1], v[i + 2], v[i + 3]
-
-
-def _vector(v: Sequence[float], i: int) -> Vector3:
-    return v[i], v[i + 1], v[i + 2]
-
-
-_NO_INTERVAL: DenseInterval = (0, 0.0, 1.0, (), None, None, (), (0.0, 0.0, 0.0), 0.0, None)
 
 _Problem = tuple[str, str]
 
@@ -114,12 +82,6 @@ def _failure_detail(err: Exception) -> str:
 
 
 _NO_VALUES = ((0.0,) * 6, (0.0,) * 3, (0.0,) * 3)
-#: Statuses of the compiled path (the extension's NODES and FULL).
-_NODES = 2
-_FULL = 3
-#: Most stencils one feed() of the compiled path may vet (a sample integrates at most
-#: interpolation_order + interpolation_lookahead intervals, <= 18).
-_NODE_ROUNDS = 24
 
 
 def _inspect(sample: TelemetrySample, triangle_tolerance: float
@@ -166,12 +128,8 @@ def _omega_energy(fields: Sequence[float], momentum: Vector3) -> tuple[Vector3, 
     return (wx, wy, wz), energy
 
 
-#: The compiled estimator's state (satphase.core._rkmk.FastPath; typed loosely: an
-#: extension type without stubs).
-_FastPath = Any
 _INTEGRATOR_CODES = {'dop853': 0, 'dopri5': 1, 'auto': 2}
-_TABLEAU_CODES = {'dop853': 0, 'dopri5': 1}
-_TABLEAU_NAMES = ('dop853', 'dopri5')
+_TABLEAU_CODES = {name: code for code, name in enumerate(TABLEAU_NAMES)}
 
 
 @dataclass
@@ -237,22 +195,40 @@ def _plain(result: FeedResult) -> bool:
         not result.loops and result.withdrawn is None and not result.substeps
 
 
+class _Work:
+    """What Python added to the sample being fed (to its work copy): its loops, the loop's
+    Python half (``loop``; ``trial_loop``: the warm-up trial's), its substeps and the dense
+    context of each interval. Merged when the sample is committed, dropped if it fails."""
+
+    __slots__ = ('index', 'loop', 'trial_loop', 'events', 'substeps', 'context')
+
+    def __init__(self, index: int, loop: LoopRecord | None) -> None:
+        self.index = index
+        self.loop = loop
+        self.trial_loop: LoopRecord | None = None
+        self.events: list[LoopEvent] = []
+        self.substeps: list[DenseStep] = []
+        self.context: tuple[int, DenseInterval] | None = None
+
+
 class AttitudeEstimator:
     """Predicts R(t), Pi(t), omega_B(t) and per-loop phases from telemetry samples.
 
-    Usage: ``feed(sample)`` for each sample in arrival order, ``finish()`` at the end of a
-    stream (releases outputs held back by a look-ahead). A rejected sample leaves every
-    part of the state untouched. ``reset()`` forgets the state; the counters below count
-    over the estimator's life and are kept.
+    Usage: ``feed(sample)`` for each sample in arrival order (or ``feed_block`` of arrays),
+    ``finish()`` at the end of a stream (releases outputs held back by a look-ahead). A
+    rejected sample leaves every part of the state untouched. ``reset()`` forgets the state;
+    the counters below count over the estimator's life and are kept.
+
+    The state is one record (:mod:`satphase.core.rules`: ``N``, ``E`` and the loop record
+    ``L``, with their work and trial copies), which ``rules.feed`` advances sample by sample:
+    interpreted (the Python kernel: lists) or compiled (numpy arrays, in place). Python does
+    what the rules hand back: a run's first sample, a rejection's reason, the vetting of a
+    new stencil, a loop's event, a gyrostat's frozen orbit, a failure's message. Both forms
+    give bit-identical results (test/test_kernel.py); where the compiled form cannot go on
+    (``FEED_FAILED``: where the interpreted one raises), the sample is fed again by the
+    interpreted rules (:meth:`_feed_interpreted`, the one hand-over).
 
     The last three attributes below count work done, that of rolled-back samples included.
-
-    With the compiled kernel, the common case of :meth:`feed` runs in C (the extension's
-    ``FastPath``, the state then held there and handed back to Python only when the
-    reference path has to run: a rejection, a run's first two samples, a loop closing in a
-    warm-up trial); the results are bit-identical to the Python reference
-    (test/test_kernel.py). :meth:`feed_block` feeds arrays of samples with no Python per
-    handled sample.
 
     Attributes
     ----------
@@ -281,68 +257,46 @@ class AttitudeEstimator:
 
     def __init__(self, config: EstimatorConfig) -> None:
         self.config = config
-        # The compiled estimator's state (None: the Python kernel), set by reset().
-        self._fast: _FastPath | None = None
-        self._accepted = 0
         self.rejections: dict[str, int] = {}
         self.loops_closed = 0
         self.last_loop: LoopEvent | None = None
-        self._substeps = 0
-        self._rejected_substeps = 0
-        self._gauge_changes = 0
-        self.last_stamp_ns: int | None = None
-        self._cache = WeightCache()
-        self._fast_owns = False     # the C state is the authoritative one
-        # Loops the compiled path closed (through _close_from_c): (sample index, event), and
-        # what to restore if that sample is then not handled after all.
-        self._fast_events: list[tuple[int, LoopEvent]] = []
-        self._close_undo: tuple[int, LoopRecord | None, int, LoopEvent | None, int] | None = None
+        self._n: Any = None
+        self._sets: Any = None
+        self._compiled = False
+        self._resume_compiled = False
+        # The block's progress (rules.P_*): a list, held through every change of the record.
+        self._p = [0, 0]
         self.reset(config)
 
-    # The work counters: those of the compiled path are added when read.
+    # ------------------------------------------------------------------ the counters
+    def _counter(self, index: int) -> int:
+        return int(self._n[index])
+
     @property
     def accepted(self) -> int:
         """Samples accepted (see the class docstring)."""
-        self._take_work()
-        return self._accepted
-
-    @accepted.setter
-    def accepted(self, value: int) -> None:
-        self._take_work()
-        self._accepted = value
+        return self._counter(rules.N_ACCEPTED)
 
     @property
     def substeps(self) -> int:
         """Integration substeps the step-size control accepted."""
-        self._take_work()
-        return self._substeps
-
-    @substeps.setter
-    def substeps(self, value: int) -> None:
-        self._take_work()
-        self._substeps = value
+        return self._counter(rules.N_SUBSTEPS)
 
     @property
     def rejected_substeps(self) -> int:
         """Integration substeps the step-size control rejected."""
-        self._take_work()
-        return self._rejected_substeps
-
-    @rejected_substeps.setter
-    def rejected_substeps(self, value: int) -> None:
-        self._take_work()
-        self._rejected_substeps = value
+        return self._counter(rules.N_REJECTED)
 
     @property
     def gauge_changes(self) -> int:
         """Moves of the solid-angle gauge."""
-        self._take_work()
-        return self._gauge_changes
+        return self._counter(rules.N_GAUGE)
 
-    @gauge_changes.setter
-    def gauge_changes(self, value: int) -> None:
-        self._take_work()
-        self._gauge_changes = value
+    @property
+    def last_stamp_ns(self) -> int | None:
+        """Stamp of the last accepted sample since the last reset (None before one)."""
+        n = self._n
+        return int(n[rules.N_LAST_STAMP]) if n[rules.N_HAS_STAMP] else None
 
     # ------------------------------------------------------------------ public API
     def reset(self, config: EstimatorConfig | None = None) -> None:
@@ -352,242 +306,147 @@ class AttitudeEstimator:
         """
         if config is not None:
             self.config = config
-        self._take_work()
+        config = self.config
+        counters = [0] * 4 if self._n is None else \
+            [int(v) for v in self._n[rules.N_ACCEPTED:rules.N_GAUGE + 1]]
         # The requested kernel is resolved here, as the estimator is built (ParameterError
         # for 'compiled' without the extension; 'auto' may fall back, with one notice).
-        self.kernel = resolve_kernel(self.config.kernel)
-        self._stepper = AdaptiveStepper(self.config.integrator, self.config.integration_tolerance,
+        self.kernel = resolve_kernel(config.kernel)
+        self._stepper = AdaptiveStepper(config.integrator, config.integration_tolerance,
                                         step_functions(self.kernel))
-        self._order = self.config.interpolation_order
-        self._lookahead = min(self.config.interpolation_lookahead, max(self._order - 2, 0))
-        self._fast = self._new_fast_path()
-        self._fast_owns = False
         self._rules = rule_set(self.kernel)
-        self._samples: deque[_Sample] = deque(maxlen=self._order + self._lookahead + 1)
-        self._first_index = 0           # absolute index of self._samples[0]
-        self._count = 0                 # samples in the current run (absolute count)
-        self._next_end = 1              # absolute index of the next interval end to integrate
-        self._origin_ns: int | None = None
-        self._attitude: Quaternion = (0.0, 0.0, 0.0, 1.0)
-        self._momentum: Vector3 = (0.0, 0.0, 0.0)
-        self._spatial: Vector3 = (0.0, 0.0, 0.0)
-        self._norm = 0.0
-        self._time = 0.0
-        self._step_guess: float | None = None
-        # Dense output: the current interval's context and the list its substeps go to.
-        self._dense: tuple[DenseInterval, list[DenseStep]] = (_NO_INTERVAL, [])
+        module = fast_path_module(self.kernel)
+        compiled = module is not None and hasattr(module, 'rule_feed')
+        self._order = config.interpolation_order
+        self._lookahead = min(config.interpolation_lookahead, max(self._order - 2, 0))
+        settings = [0.0] * rules.C_N
+        settings[rules.C_ORDER] = float(self._order)
+        settings[rules.C_LOOKAHEAD] = float(self._lookahead)
+        settings[rules.C_CAP] = float(self._order + self._lookahead + 1)
+        settings[rules.C_INTEGRATOR] = float(_INTEGRATOR_CODES[config.integrator])
+        settings[rules.C_TOLERANCE] = float(config.integration_tolerance)
+        settings[rules.C_MAX_SUBSTEPS] = float(config.max_substeps)
+        settings[rules.C_CLOSURE] = float(config.loop_closure_fraction)
+        settings[rules.C_OPEN_ARC] = float(config.open_arc_periods)
+        settings[rules.C_TRIANGLE] = float(config.triangle_tolerance)
+        settings[rules.C_INTERNAL_ZERO] = float(config.internal_momentum_zero)
+        tableaus = [0.0] * (2 * rules.T_N)
+        for code, name in enumerate(TABLEAU_NAMES):
+            tab = TABLEAUS[name]
+            base = code * rules.T_N
+            tableaus[base + rules.T_ROWS] = float(len(tab.c))
+            tableaus[base + rules.T_EXPONENT] = 1.0 / (tab.error_order + 1)
+            tableaus[base + rules.T_C:base + rules.T_C + len(tab.c)] = tab.c
+        self._settings, self._tableaus = settings, tableaus
+        n = [0] * rules.N_N
+        n[rules.N_ACCEPTED:rules.N_GAUGE + 1] = counters
+        n[rules.N_TABLEAU] = _TABLEAU_CODES[self._stepper.tableau.name]
+        n[rules.N_NEXT_END] = 1
+        # Lists (the interpreted rules) or arrays (the compiled ones work on them in place).
+        self._records_as(compiled, n, [0.0] * rules.E_N, [0.0] * rules.L_N)
+        # The loop's Python half (its values are the record's L, copied in when used).
         self._loop: LoopRecord | None = None
-        self._energy = 0.0
-        self.last_stamp_ns = None
+        self._work: _Work | None = None
         # The state at the run's first sample, held back until the first interval has been
         # vetted: a first sample that no interval can cross never reaches an output.
         self._initial_output: StateOutput | None = None
 
+    def _records_as(self, compiled: bool, n: Sequence[int], e: Sequence[float],
+                    loop: Sequence[float]) -> None:
+        """Hold the record (``n``, ``e``, ``loop``) as the form ``compiled`` or not works on
+        it; the work and trial copies and the node sets (a cache) go with it."""
+        sets = self._sets
+        if sets is None or len(sets) != rules.SETS_N or self._compiled != compiled:
+            sets = [0.0] * rules.SETS_N if sets is None else _floats(sets)
+        self._compiled = compiled
+        if compiled:
+            def ints(values: Sequence[int]) -> Any:
+                return np.array(values, dtype=np.int64)
+
+            def floats(values: Sequence[float]) -> Any:
+                return np.array(values, dtype=np.float64)
+            self._feed_rule = self._rules.feed
+            self._finish_rule = self._rules.finish_feed
+        else:
+            def ints(values: Sequence[int]) -> Any:
+                return list(values)
+
+            def floats(values: Sequence[float]) -> Any:
+                return list(values)
+            self._feed_rule = rules.feed
+            self._finish_rule = rules.finish_feed
+        self._n, self._e, self._l = ints(n), floats(e), floats(loop)
+        self._wn, self._we, self._wl = ints(n), floats(e), floats(loop)
+        self._tn, self._te, self._tl = ints(n), floats(e), floats(loop)
+        self._wn[rules.N_PHASE] = 0
+        self._sets = floats(sets)
+        self._c, self._t = floats(self._settings), floats(self._tableaus)
+        self._one = (ints([0]), floats([0.0] * 6), floats([0.0] * 3))
+        self._rows = self._output_rows(rules.RING_CAP + 2, not compiled)
+
+    @staticmethod
+    def _output_rows(rows: int, as_lists: bool = False) -> list[Any]:
+        """Output rows: stamps, states (O_N each), sample indices (arrays, or lists)."""
+        if as_lists:
+            return [[0] * rows, [0.0] * (rows * rules.O_N), [0] * rows]
+        return [np.zeros(rows, dtype=np.int64), np.zeros(rows * rules.O_N),
+                np.zeros(rows, dtype=np.int64)]
+
     @property
     def initialized(self) -> bool:
         """True once a first sample has set the initial state."""
-        return self._origin_ns is not None
+        return bool(self._n[rules.N_HAS_ORIGIN])
+
+    @property
+    def loop(self) -> LoopRecord | None:
+        """The current loop's record (None before a run, or with L = 0), as the state holds
+        it now."""
+        loop = self._loop
+        if loop is not None:
+            loop.values[:] = _floats(self._l)
+        return loop
 
     @property
     def spatial_momentum(self) -> Vector3:
         """L (inertial frame, kg m^2/s), constant once initialised."""
-        return self._spatial
+        e = self._e
+        return (float(e[rules.E_SPATIAL]), float(e[rules.E_SPATIAL + 1]),
+                float(e[rules.E_SPATIAL + 2]))
 
     def feed(self, sample: TelemetrySample, need_substeps: bool = True) -> FeedResult:
-        """Validate and integrate one sample; see :class:`FeedResult`.
+        """Validate and integrate one sample; see :class:`FeedResult` (a block of one).
 
         ``need_substeps``: whether the result must carry its substeps (the dense output of
-        satphase.core.measured); False: it carries none, and the compiled path can run.
+        satphase.core.measured).
         """
-        if not need_substeps:
-            if self._fast is not None:
-                fast_result = self._feed_fast(sample)
-                if fast_result is not None:
-                    return fast_result
-            result = self._feed_reference(sample)
-            result.substeps = []
-            return result
-        return self._feed_reference(sample)
-
-    def _feed_reference(self, sample: TelemetrySample) -> FeedResult:
-        self._pull()
-        problem, inertia, internal, moments = _inspect(sample, self.config.triangle_tolerance)
-        if problem is None and self.last_stamp_ns is not None and \
-                sample.stamp_ns <= self.last_stamp_ns:
-            problem = (REASON_OUT_OF_ORDER,
-                       f'stamp {sample.stamp_ns} ns is not after the last accepted '
-                       f'{self.last_stamp_ns} ns')
-        if problem is not None:
-            reason, detail = problem
-            self.rejections[reason] = self.rejections.get(reason, 0) + 1
-            return FeedResult(False, reason, detail)
-        snapshot = self._snapshot()
-        origin_ns = self._origin_ns
-        self.accepted += 1
-        self.last_stamp_ns = sample.stamp_ns
-        result = FeedResult(True)
-        entry: _Sample | None = None
+        stamp, inertia, internal = sample.stamp_ns, sample.inertia, sample.internal_momentum
+        if self._compiled and type(stamp) is int and _STAMP_MIN <= stamp <= _STAMP_MAX and \
+                len(inertia) == 6 and len(internal) == 3:
+            try:
+                return self._feed_one(stamp, inertia, internal, sample, need_substeps)
+            except TypeError:
+                if all(type(v) is float for v in (*inertia, *internal)):
+                    raise
+                # The compiled rules take exact floats only: converted below.
         try:
-            entry = self._prepare(sample.stamp_ns, inertia, internal, moments)
-            if origin_ns is None:
-                self._initialise(entry, sample, result)
-            else:
-                self._append_and_integrate(entry, result)
-            self._check_finite()
-        except _ARITHMETIC_FAILURES as err:
-            # Transactional: the sample is rejected and the state is as before it came.
-            self._restore(snapshot)
-            self._origin_ns = origin_ns
-            self.rejections[REASON_INTEGRATION_FAILED] = \
-                self.rejections.get(REASON_INTEGRATION_FAILED, 0) + 1
-            detail = _failure_detail(err)
-            if entry is None or origin_ns is None or self._count != 1 or \
-                    self._first_sample_integrates(sample.stamp_ns):
-                return FeedResult(False, REASON_INTEGRATION_FAILED, detail)
-            # The run's first interval failed and its first sample cannot be integrated even
-            # on its own: that sample is to blame. It is withdrawn (it produced no output
-            # yet) and the run restarts at this one, as if the first had been rejected.
-            return self._restart_at(entry, sample, detail)
-        self._release_initial_output(result)
-        return result
+            stamp = operator.index(stamp)
+            inertia = [float(v) for v in inertia]
+            internal = [float(v) for v in internal]
+        except (TypeError, ValueError, OverflowError):
+            return self._feed_python(sample)        # not numbers: rejected, with the reason
+        if len(inertia) != 6 or len(internal) != 3:
+            return self._feed_python(sample)
+        if not _STAMP_MIN <= stamp <= _STAMP_MAX:
+            self._interpreted()     # a stamp beyond what the compiled rules' ints hold
+        return self._feed_one(stamp, inertia, internal, sample, need_substeps)
 
-    # ------------------------------------------------------------------ the compiled path
-    def _new_fast_path(self) -> _FastPath | None:
-        module = fast_path_module(self.kernel)
-        if module is None or tuple(module.LOOP_LAYOUT) != rules.LOOP_LAYOUT:
-            return None
-        config = self.config
-        return module.new_fast_path(
-            self._order, self._lookahead, _INTEGRATOR_CODES[config.integrator],
-            float(config.integration_tolerance), int(config.max_substeps),
-            float(config.loop_closure_fraction), float(config.open_arc_periods),
-            float(config.triangle_tolerance), float(config.internal_momentum_zero))
-
-    def _take_work(self) -> None:
-        """Add the compiled path's work counters to the Python ones."""
-        fast = self._fast
-        if fast is not None:
-            accepted, substeps, rejected, gauge = fast.take_work()
-            self._accepted += accepted
-            self._substeps += substeps
-            self._rejected_substeps += rejected
-            self._gauge_changes += gauge
-
-    def _push(self) -> bool:
-        """Hand the state to the compiled path (False where it cannot take it: before a
-        run's first interval has been vetted, with the state at its first sample held back)."""
-        fast = self._fast
-        origin = self._origin_ns
-        if fast is None or origin is None or self._initial_output is not None or \
-                self._count < 2 or self.last_stamp_ns is None:
-            return False
-        loop = self._loop
-        stepper = self._stepper
-        step_guess = self._step_guess
-        fast.load(origin, self._spatial, self._norm,
-                  (*self._attitude, *self._momentum, self._time,
-                   0.0 if step_guess is None else step_guess, self._energy),
-                  (self._count, self._first_index, self._next_end, self.last_stamp_ns,
-                   _TABLEAU_CODES[stepper.tableau.name], step_guess is not None),
-                  [(e.stamp_ns, e.fields, e.separatrix_inverse, e.internal_norm, e.moments)
-                   for e in self._samples],
-                  None if loop is None else tuple(loop.values))
-        self._fast_owns = True
-        return True
-
-    def _pull(self) -> None:
-        """Take the state back from the compiled path (before Python works on it)."""
-        if not self._fast_owns:
-            return
-        self._fast_owns = False
-        fast = self._fast
-        assert fast is not None
-        self._take_work()
-        d, i, ring, loop = fast.dump()
-        self._attitude = (d[0], d[1], d[2], d[3])
-        self._momentum = (d[4], d[5], d[6])
-        self._count, self._first_index, self._next_end, self.last_stamp_ns, tableau, \
-            has_guess = i
-        self._time, self._energy = d[7], d[9]
-        self._step_guess = d[8] if has_guess else None
-        stepper = self._stepper
-        stepper.tableau, stepper.step, stepper._exponent = stepper._choices[
-            _TABLEAU_NAMES[tableau]]
-        self._samples.clear()
-        self._samples.extend(_Sample(stamp, fields, separatrix, norm, moments)
-                             for stamp, fields, separatrix, norm, moments in ring)
-        if loop is not None:
-            assert self._loop is not None
-            self._loop.values[:] = loop
-
-    def _close_from_c(self, index: int, kind: int, vector: tuple[float, ...],
-                      attitude: Quaternion, momentum: Vector3, time: float, energy: float,
-                      entry: tuple[Any, ...]) -> tuple[float, ...] | None:
-        """The compiled path met a loop's return (``kind`` 0) or an open arc (1) in sample
-        ``index`` at this state: _close_loop, as the reference does there. Returns the next
-        loop's record for C, or None (then C does not handle the sample)."""
-        undo = self._close_undo
-        if undo is None or undo[0] != index:
-            self._close_undo = (index, self._loop, self.loops_closed, self.last_loop,
-                                len(self._fast_events))
-        loop = self._loop
-        if loop is None:
-            return None
-        loop.values[:] = vector
-        self._attitude, self._momentum, self._time, self._energy = attitude, momentum, time, \
-            energy
-        result = FeedResult(True)
-        try:
-            self._close_loop(_Sample(*entry), result, KIND_LOOP if kind == 0 else KIND_OPEN_ARC)
-        except _ARITHMETIC_FAILURES:
-            return None
-        self._fast_events.extend((index, event) for event in result.loops)
-        assert self._loop is not None
-        return tuple(self._loop.values)
-
-    def _undo_closes(self, index: int) -> None:
-        """Sample ``index`` was not handled: forget the loops closed in it."""
-        undo = self._close_undo
-        self._close_undo = None
-        if undo is not None and undo[0] == index:
-            _, self._loop, self.loops_closed, self.last_loop, kept = undo
-            del self._fast_events[kept:]
-
-    def _vet_pending_nodes(self) -> None:
-        """Tell the compiled path which nodes of the stencil it met to keep (all of them
-        unless a gap, or a run's first intervals, make it ill conditioned)."""
-        fast = self._fast
-        assert fast is not None
-        nodes = fast.pending_nodes()
-        fast.add_nodes(nodes, conditioned_stencil(nodes))
-
-    def _feed_fast(self, sample: TelemetrySample) -> FeedResult | None:
-        """feed() by the compiled path, or None where the reference has to run."""
-        fast = self._fast
-        assert fast is not None
-        if not self._fast_owns and not self._push():
-            return None
-        self._close_undo = None
-        # A sample may meet several new stencils (the first full stencil's: one per
-        # interval it integrates); each is vetted, then the sample fed again.
-        for _ in range(_NODE_ROUNDS):
-            out = fast.feed(sample.stamp_ns, sample.inertia, sample.internal_momentum,
-                            self._close_from_c)
-            if out.__class__ is not int:
-                break
-            self._undo_closes(-1)
-            if out != _NODES:
-                return None
-            self._vet_pending_nodes()
-        else:
-            return None
-        self.last_stamp_ns = sample.stamp_ns
-        result = FeedResult(True)
-        result.states.extend(StateOutput(*state) for state in out)
-        if self._fast_events:
-            result.loops.extend(event for _, event in self._fast_events)
-            self._fast_events.clear()
-        return result
+    def _feed_one(self, stamp: int, inertia: Sequence[float], internal: Sequence[float],
+                  sample: TelemetrySample, need_substeps: bool) -> FeedResult:
+        records, pos, rows = self._drive([stamp], inertia, internal, 1, self._rows,
+                                         need_substeps, (sample,))
+        if records:
+            return records[0][1]
+        return FeedResult(True, states=self._states(rows, 0, pos))
 
     def feed_block(self, stamps: npt.ArrayLike, inertia: npt.ArrayLike,
                    internal: npt.ArrayLike, need_substeps: bool = False) -> BlockResult:
@@ -595,139 +454,73 @@ class AttitudeEstimator:
         (ixx, ixy, ixz, iyy, iyz, izz, kg m^2), ``internal`` float64[N, 3] (L_o, kg m^2/s).
 
         Exactly what ``feed`` of each sample in turn gives (:meth:`BlockResult.feed_results`),
-        with no Python per sample the compiled path handles. ``need_substeps``: whether the
-        results must carry their substeps (then every sample takes the reference path).
+        with no Python per sample the rules handle. ``need_substeps``: whether the results
+        must carry their substeps.
         """
         stamp_array, inertia_array, internal_array = block_arrays(stamps, inertia, internal)
         return self._feed_block(stamp_array, inertia_array, internal_array, need_substeps,
                                 None)
 
-    def _fast_records(self, stamps: npt.NDArray[np.int64], attitude: npt.NDArray[np.float64],
-                      momentum: npt.NDArray[np.float64], omega: npt.NDArray[np.float64],
-                      index: npt.NDArray[np.int64], start: int, stop: int
-                      ) -> list[tuple[int, FeedResult]]:
-        """The records of the samples whose loops the compiled path closed (rows start to
-        stop of the block's outputs so far)."""
-        records: list[tuple[int, FeedResult]] = []
-        rows = index[start:stop]    # nondecreasing: the outputs come in sample order
-        for sample, event in self._fast_events:
-            if records and records[-1][0] == sample:
-                records[-1][1].loops.append(event)
-                continue
-            result = FeedResult(True, loops=[event])
-            first, last = np.searchsorted(rows, (sample, sample + 1)).tolist()
-            for row in range(start + first, start + last):
-                a, m, w = attitude[row].tolist(), momentum[row].tolist(), omega[row].tolist()
-                result.states.append(StateOutput(int(stamps[row]), (a[0], a[1], a[2], a[3]),
-                                                 (m[0], m[1], m[2]), (w[0], w[1], w[2])))
-            records.append((sample, result))
-        self._fast_events.clear()
-        return records
-
     def _feed_block(self, stamps: npt.NDArray[np.int64], inertia: npt.NDArray[np.float64],
                     internal: npt.NDArray[np.float64], need_substeps: bool,
                     originals: Sequence[TelemetrySample] | None) -> BlockResult:
         n = stamps.shape[0]
-        size = n + 8
-        out_stamps = np.empty(size, dtype=np.int64)
-        out_att = np.empty((size, 4))
-        out_mom = np.empty((size, 3))
-        out_omega = np.empty((size, 3))
-        out_index = np.empty(size, dtype=np.int64)
-        records: list[tuple[int, FeedResult]] = []
-        fast = None if need_substeps else self._fast
-        i = pos = 0
-        while i < n:
-            if fast is not None and (self._fast_owns or self._push()):
-                start, start_pos = i, pos
-                self._close_undo = None
-                i, pos, status = fast.feed_block(stamps, inertia, internal, i, out_stamps,
-                                                 out_att, out_mom, out_omega, out_index, pos,
-                                                 self._close_from_c)
-                if i > start:
-                    self.last_stamp_ns = int(stamps[i - 1])
-                self._undo_closes(i)
-                if self._fast_events:
-                    records.extend(self._fast_records(out_stamps, out_att, out_mom, out_omega,
-                                                      out_index, start_pos, pos))
-                if status == _NODES:
-                    self._vet_pending_nodes()
-                    continue
-                if status == _FULL:
-                    size *= 2
-                    out_stamps, out_att, out_mom, out_omega, out_index = (
-                        np.resize(a, (size,) + a.shape[1:]) for a in
-                        (out_stamps, out_att, out_mom, out_omega, out_index))
-                    continue
-                if i >= n:
-                    break
-            sample = originals[i] if originals is not None else TelemetrySample(
-                int(stamps[i]), tuple(inertia[i].tolist()), tuple(internal[i].tolist()))
-            result = self._feed_reference(sample)
-            if not need_substeps:
-                result.substeps = []
-            if pos + len(result.states) > size:
-                size = 2 * size + len(result.states)
-                out_stamps, out_att, out_mom, out_omega, out_index = (
-                    np.resize(a, (size,) + a.shape[1:]) for a in
-                    (out_stamps, out_att, out_mom, out_omega, out_index))
-            for state in result.states:
-                out_stamps[pos] = state.stamp_ns
-                out_att[pos] = state.attitude
-                out_mom[pos] = state.body_momentum
-                out_omega[pos] = state.angular_velocity
-                out_index[pos] = i
-                pos += 1
-            if not _plain(result):
-                records.append((i, result))
-            i += 1
-        return BlockResult(out_stamps[:pos].copy(), out_att[:pos].copy(), out_mom[:pos].copy(),
-                           out_omega[:pos].copy(), out_index[:pos].copy(), records)
-
-    def _restart_at(self, entry: _Sample, sample: TelemetrySample, detail: str) -> FeedResult:
-        withdrawn = self._samples[0].stamp_ns
-        self.reset()
-        self.last_stamp_ns = sample.stamp_ns
-        result = FeedResult(True, withdrawn=(
-            withdrawn, f'the first sample of a run: no interval from it can be integrated '
-            f'({detail})'))
-        self._initialise(entry, sample, result)
-        return result
-
-    def _release_initial_output(self, result: FeedResult) -> None:
-        if self._initial_output is not None and self._count >= 2:
-            result.states.insert(0, self._initial_output)
-            self._initial_output = None
-
-    def _check_finite(self) -> None:
-        """Raise IntegrationError if the state is not finite (never output a NaN state)."""
-        a, m = self._attitude, self._momentum
-        if not math.isfinite(a[0] + a[1] + a[2] + a[3] + m[0] + m[1] + m[2] + self._energy):
-            raise IntegrationError('the integration did not stay finite')
+        if n and not (_STAMP_MIN <= int(stamps.min()) and int(stamps.max()) <= _STAMP_MAX):
+            self._interpreted()
+        rows = self._output_rows(n + rules.RING_CAP + 8, not self._compiled)
+        if self._compiled:
+            inputs: tuple[Any, Any, Any] = (stamps, inertia.reshape(-1), internal.reshape(-1))
+        else:
+            inputs = (stamps.tolist(), inertia.reshape(-1).tolist(),
+                      internal.reshape(-1).tolist())
+        records, pos, rows = self._drive(*inputs, n, rows, need_substeps, originals)
+        self._compiled_again()
+        out_stamp, out_state, out_index = rows
+        states = np.asarray(out_state[:pos * rules.O_N], dtype=np.float64).reshape(
+            pos, rules.O_N)
+        return BlockResult(np.array(out_stamp[:pos], dtype=np.int64), states[:, 0:4].copy(),
+                           states[:, 4:7].copy(), states[:, 7:10].copy(),
+                           np.array(out_index[:pos], dtype=np.int64), records)
 
     def finish(self) -> FeedResult:
         """End of stream: integrate the intervals a look-ahead was holding back."""
-        self._pull()
         result = FeedResult(True)
         if self._initial_output is not None:   # a run of one sample
             result.states.append(self._initial_output)
             self._initial_output = None
-        while self._origin_ns is not None and self._next_end <= self._count - 1:
-            snapshot = self._snapshot()
-            interval = FeedResult(True)   # merged only if the interval succeeds
+        rows = self._output_rows(rules.RING_CAP + 2, not self._compiled)
+        p = self._p
+        p[rules.P_NEXT], p[rules.P_POS] = 0, 0
+        self._c[rules.C_DENSE] = 1.0
+        self._work = None
+        while True:
             try:
-                self._integrate_interval(self._next_end, self._count - 1, interval)
-                self._check_finite()
-            except _ARITHMETIC_FAILURES as err:
-                self._restore(snapshot)
-                self.rejections[REASON_INTEGRATION_FAILED] = \
-                    self.rejections.get(REASON_INTEGRATION_FAILED, 0) + 1
-                result.reason, result.detail = REASON_INTEGRATION_FAILED, _failure_detail(err)
+                status = self._finish_rule(self._n, self._e, self._l, self._wn, self._we,
+                                           self._wl, self._sets, self._c, self._t, p, *rows,
+                                           len(rows[0]))
+                if status == rules.FEED_DONE:
+                    break
+                if status == rules.FEED_FAILED:     # the interval by the interpreted rules
+                    self._work = None
+                    self._interpreted()
+                    continue
+                if status == rules.FEED_FULL:
+                    result.states.extend(self._states(rows, 0, p[rules.P_POS]))
+                    p[rules.P_POS] = 0
+                    continue
+                if status == rules.FEED_COMMITTED:
+                    work, self._work = self._work, None
+                    if work is not None:
+                        self._adopt(work)
+                        result.loops.extend(work.events)
+                        result.substeps.extend(work.substeps)
+                    continue
+                self._python_step(status, -1)
+            except _ARITHMETIC_FAILURES:
+                self._count_failure()   # the interval is dropped, and the rest with it
                 break
-            result.states.extend(interval.states)
-            result.loops.extend(interval.loops)
-            result.substeps.extend(interval.substeps)
-            self._next_end += 1
+        result.states.extend(self._states(rows, 0, p[rules.P_POS]))
+        self._compiled_again()
         return result
 
     def run(self, samples: Iterable[TelemetrySample]
@@ -737,7 +530,7 @@ class AttitudeEstimator:
         states: list[StateOutput] = []
         loops: list[LoopEvent] = []
         arrays = None
-        if items and self._fast is not None:
+        if items:
             try:
                 arrays = block_arrays([s.stamp_ns for s in items], [s.inertia for s in items],
                                       [s.internal_momentum for s in items])
@@ -758,79 +551,441 @@ class AttitudeEstimator:
         loops.extend(out.loops)
         return states, loops
 
-    # ------------------------------------------------------------------ bookkeeping
-    def _append_and_integrate(self, entry: _Sample, result: FeedResult) -> None:
-        if len(self._samples) == self._samples.maxlen:
-            self._first_index += 1  # the deque drops its oldest sample on this append
-        self._samples.append(entry)
-        self._count += 1
-        # Warm-up: the first intervals wait until a full stencil of samples is in (a one-time
-        # latency of order - 2 samples), so they get the same order as every later interval;
-        # a 2-point (linear) first interval alone would cost ~1e-6 rad at 10 Hz.
-        if self._count >= self._order:
-            while self._next_end <= self._count - 1 - self._lookahead:
-                self._integrate_interval(self._next_end, self._count - 1, result)
-                self._next_end += 1
-        elif self._next_end == 1:
-            self._vet_newest_interval()
+    # ------------------------------------------------------------------ the driver
+    def _drive(self, stamps: Any, inertia: Any, internal: Any, n: int, rows: list[Any],
+               need_substeps: bool, originals: Sequence[TelemetrySample] | None
+               ) -> tuple[list[tuple[int, FeedResult]], int, list[Any]]:
+        """Feed samples 0 to ``n`` of the flat inputs through rules.feed into the output
+        ``rows`` (grown as needed); returns the records of the samples with more than
+        states, the rows written and the rows (grown or not)."""
+        records: list[tuple[int, FeedResult]] = []
+        p = self._p
+        p[rules.P_NEXT] = p[rules.P_POS] = 0
+        dense = 1.0 if need_substeps else 0.0
+        if self._c[rules.C_DENSE] != dense:
+            self._c[rules.C_DENSE] = dense
+        self._work = None
+        out = rows
+        while p[rules.P_NEXT] < n:
+            # The run's second sample alone: the first state is released before its own.
+            stop = n if self._initial_output is None else p[rules.P_NEXT] + 1
+            failure: Exception | None = None
+            try:
+                status = self._feed_rule(
+                    self._n, self._e, self._l, self._wn, self._we, self._wl, self._tn,
+                    self._te, self._tl, self._sets, self._c, self._t, stamps, inertia,
+                    internal, stop, p, *out, len(out[0]))
+            except _ARITHMETIC_FAILURES as err:     # the interpreted rules raise
+                status, failure = rules.FEED_NOT_FINITE, err
+            work = self._work
+            if work is not None and work.index < p[rules.P_NEXT]:
+                self._adopt(work)
+                self._work = None
+                if work.events or work.substeps:
+                    records.append((work.index, FeedResult(
+                        True, states=self._states(out, *self._rows_of(out, work.index)),
+                        loops=work.events, substeps=work.substeps)))
+            if status == rules.FEED_DONE:
+                if self._initial_output is not None and self._n[rules.N_COUNT] >= 2:
+                    out = self._release_initial_output(records, out)
+                continue
+            if status == rules.FEED_FULL:
+                out = self._grow(out)
+                continue
+            i = p[rules.P_NEXT]
+            sample = originals[i] if originals is not None else TelemetrySample(
+                int(stamps[i]), tuple(_floats(inertia[6 * i:6 * i + 6])),
+                tuple(_floats(internal[3 * i:3 * i + 3])))
+            if status == rules.FEED_FAILED:
+                # The compiled rules do not go on where the interpreted ones raise: this
+                # sample by the interpreted rules (the one hand-over between the forms).
+                out = self._feed_interpreted(sample, i, out, records, need_substeps)
+                continue
+            try:
+                if failure is not None:
+                    raise failure
+                if status != rules.FEED_PYTHON:
+                    self._python_step(status, i)
+                    continue
+                result = self._feed_python(sample)
+            except _ARITHMETIC_FAILURES as err:
+                result = self._failed(sample, err)
+            p[rules.P_NEXT] = i + 1
+            out = self._record(records, out, result, i)
+        return records, p[rules.P_POS], out
 
-    def _trial(self, end: int, last: int) -> None:
-        """Integrate interval ``end`` over the stencil ending at ``last``, then undo it all
-        (the work counters included): raises as the integration would."""
-        snapshot = self._snapshot()
-        work = (self.substeps, self.rejected_substeps, self.gauge_changes)
+    def _record(self, records: list[tuple[int, FeedResult]], out: list[Any],
+                result: FeedResult, index: int) -> list[Any]:
+        """A result Python made for sample ``index``: its states to the rows, and it to the
+        records unless it is only states."""
+        start = self._p[rules.P_POS]
+        out = self._place(out, result.states, index)
+        if not _plain(result):
+            records.append((index, FeedResult(
+                result.accepted, result.reason, result.detail,
+                self._states(out, start, self._p[rules.P_POS]), result.loops,
+                result.withdrawn, result.substeps)))
+        return out
+
+    def _feed_interpreted(self, sample: TelemetrySample, index: int, out: list[Any],
+                          records: list[tuple[int, FeedResult]], need_substeps: bool
+                          ) -> list[Any]:
+        """Sample ``index`` (``sample``) fed by the interpreted rules, the record held as
+        lists meanwhile."""
+        self._work = None
+        self._interpreted()
+        p = self._p
+        pos = p[rules.P_POS]
+        inner, written, rows = self._drive(
+            [operator.index(sample.stamp_ns)], [float(v) for v in sample.inertia],
+            [float(v) for v in sample.internal_momentum], 1,
+            self._output_rows(rules.RING_CAP + 2, True), need_substeps, (sample,))
+        result = inner[0][1] if inner else FeedResult(True, states=self._states(
+            rows, 0, written))
+        self._compiled_again()
+        p[rules.P_NEXT], p[rules.P_POS] = index + 1, pos
+        self._c[rules.C_DENSE] = 1.0 if need_substeps else 0.0
+        return self._record(records, out, result, index)
+
+    def _interpreted(self) -> None:
+        """Hold the record as lists, for the interpreted rules (until _compiled_again)."""
+        if self._compiled:
+            self._resume_compiled = True
+            self._records_as(False, [int(v) for v in self._n], _floats(self._e),
+                             _floats(self._l))
+
+    def _compiled_again(self) -> None:
+        """Back to the compiled rules, if they ran before and the record's ints fit theirs."""
+        if self._resume_compiled and not self._compiled and \
+                all(_STAMP_MIN <= v <= _STAMP_MAX for v in self._n):
+            self._resume_compiled = False
+            self._records_as(True, self._n, self._e, self._l)
+
+    def _adopt(self, work: _Work) -> None:
+        """A committed sample's Python half: its loop, its events counted."""
+        self._loop = work.loop
+        if work.events:
+            self.loops_closed += len(work.events)
+            self.last_loop = work.events[-1]
+
+    def _rows_of(self, out: list[Any], index: int) -> tuple[int, int]:
+        """The output rows (start, stop) of sample ``index`` (the rows are in sample order)."""
+        indices = out[2]
+        pos = self._p[rules.P_POS]
+        if isinstance(indices, np.ndarray):
+            first, last = np.searchsorted(indices[:pos], (index, index + 1)).tolist()
+            return int(first), int(last)
+        return bisect_left(indices, index, 0, pos), bisect_left(indices, index + 1, 0, pos)
+
+    def _release_initial_output(self, records: list[tuple[int, FeedResult]],
+                                out: list[Any]) -> list[Any]:
+        """The run's first state, once its second sample was integrated: before that
+        sample's states."""
+        initial = self._initial_output
+        assert initial is not None
+        self._initial_output = None
+        p = self._p
+        index = p[rules.P_NEXT] - 1
+        first, last = self._rows_of(out, index)
+        states = self._states(out, first, last)
+        p[rules.P_POS] = first
+        out = self._place(out, [initial, *states], index)
+        for k, record in records:
+            if k == index:
+                record.states.insert(0, initial)
+        return out
+
+    def _grow(self, out: list[Any]) -> list[Any]:
+        """The output rows, twice as many (the rows written kept)."""
+        rows = len(out[0])
+        bigger = self._output_rows(2 * rows + rules.RING_CAP, isinstance(out[0], list))
+        for old, new, width in zip(out, bigger, (1, rules.O_N, 1)):
+            new[:rows * width] = old[:rows * width]
+        return bigger
+
+    def _place(self, out: list[Any], states: Sequence[StateOutput], index: int) -> list[Any]:
+        """``states`` to the output rows from P[P_POS] (sample ``index``)."""
+        p = self._p
+        pos = p[rules.P_POS]
+        while pos + len(states) > len(out[0]):
+            out = self._grow(out)
+        out_stamp, out_state, out_index = out
+        for state in states:
+            out_stamp[pos] = state.stamp_ns
+            out_state[rules.O_N * pos:rules.O_N * pos + rules.O_N] = [
+                *state.attitude, *state.body_momentum, *state.angular_velocity]
+            out_index[pos] = index
+            pos += 1
+        p[rules.P_POS] = pos
+        return out
+
+    @staticmethod
+    def _states(out: Sequence[Any], start: int, stop: int) -> list[StateOutput]:
+        """The states in output rows ``start`` to ``stop``."""
+        out_stamp, out_state, _ = out
+        flat = _floats(out_state[rules.O_N * start:rules.O_N * stop])
+        stamps = [int(v) for v in out_stamp[start:stop]]
+        return [StateOutput(stamps[k], (flat[b], flat[b + 1], flat[b + 2], flat[b + 3]),
+                            (flat[b + 4], flat[b + 5], flat[b + 6]),
+                            (flat[b + 7], flat[b + 8], flat[b + 9]))
+                for k, b in enumerate(range(0, rules.O_N * (stop - start), rules.O_N))]
+
+    # ------------------------------------------------------------------ the rules' answers
+    def _python_step(self, status: int, index: int) -> None:
+        """Do what rules.feed handed back for sample ``index`` (on the work copy, or the
+        trial copy in a warm-up trial); raises where the sample fails."""
+        if status == rules.FEED_NODES:
+            self._wn[rules.N_PHASE] = rules.PHASE_IDLE     # the sample begins again
+            self._work = None
+            m = int(self._sets[rules.SETS_PENDING_M])
+            nodes = tuple(_floats(self._sets[rules.SETS_PENDING:rules.SETS_PENDING + m]))
+            kept = conditioned_stencil(nodes)
+            self._form().add_node_set(
+                self._sets, list(nodes), m, [float(k) for k in kept], len(kept),
+                self._t if self._compiled else list(self._t))
+            return
+        trial = self._wn[rules.N_PHASE] == rules.PHASE_TRIAL
+        n, e, loop_values = (self._tn, self._te, self._tl) if trial else \
+            (self._wn, self._we, self._wl)
+        work = self._work
+        if work is None or work.index != index:
+            work = self._work = _Work(index, self._loop)
+        if status == rules.FEED_TOO_MANY_SUBSTEPS:
+            raise IntegrationError(f'more than max_substeps={self.config.max_substeps} '
+                                   'substeps in one telemetry interval')
+        if status == rules.FEED_NOT_FINITE:
+            raise IntegrationError('the integration did not stay finite')
+        if status == rules.FEED_ROOT_FAILED:
+            self._root_failed(n, e, loop_values)
+        if status in (rules.FEED_SUBSTEP, rules.FEED_CLOSE) and not trial and \
+                self._c[rules.C_DENSE]:
+            work.substeps.append((float(e[rules.S_START_TIME]), float(e[rules.S_TIME]),
+                                  cast(Quaternion, tuple(_floats(
+                                      e[rules.S_START_ATTITUDE:rules.S_START_ATTITUDE + 4]))),
+                                  cast(Vector3, tuple(_floats(
+                                      e[rules.S_START_MOMENTUM:rules.S_START_MOMENTUM + 3]))),
+                                  self._context(n, e, work)))
+        if status == rules.FEED_SUBSTEP:
+            return
+        if trial and work.trial_loop is None:
+            assert work.loop is not None
+            work.trial_loop = work.loop.copy()
+        loop = work.trial_loop if trial else work.loop
+        assert loop is not None
+        loop.values[:] = _floats(loop_values)
+        entry = self._entry(n, e, int(n[rules.N_END]))
+        if status == rules.FEED_ORBIT:
+            time = float(e[rules.S_TIME])
+            momentum = cast(Vector3, tuple(_floats(e[rules.S_MOMENTUM:rules.S_MOMENTUM + 3])))
+            _, energy = _omega_energy(entry.fields, momentum)
+            period = loop._period_at(time, momentum, energy, entry)
+            rules.add_sample(loop.values, time, momentum, energy, entry.fields, entry.moments,
+                             entry.separatrix_inverse, entry.internal_norm,
+                             self.config.internal_momentum_zero, period)
+            n[rules.N_STAGE] = rules.STAGE_ARC
+        elif status in (rules.FEED_CLOSE, rules.FEED_ARC):
+            event, loop = self._close_loop(loop, n, e, entry,
+                                           KIND_LOOP if status == rules.FEED_CLOSE
+                                           else KIND_OPEN_ARC)
+            if trial:
+                work.trial_loop = loop
+            else:
+                work.loop = loop
+                work.events.append(event)
+        else:
+            raise AssertionError(f'rules.feed answered {status}')
+        loop_values[:] = loop.values
+
+    # ------------------------------------------------------------------ Python's part
+    def _feed_python(self, sample: TelemetrySample) -> FeedResult:
+        """A sample rules.feed leaves to Python: a problem (rejected with its reason), one out
+        of order, or a run's first (the initial state)."""
+        problem, inertia, internal, moments = _inspect(sample, self.config.triangle_tolerance)
+        last = self.last_stamp_ns
         try:
-            self._integrate_interval(end, last, FeedResult(True))
-            self._check_finite()
-        finally:
-            self._restore(snapshot)
-            self.substeps, self.rejected_substeps, self.gauge_changes = work
+            stamp = operator.index(sample.stamp_ns)
+        except TypeError:
+            stamp = 0
+            if problem is None:
+                problem = (REASON_NON_FINITE, f'stamp {sample.stamp_ns!r} is not an integer')
+        if problem is None and last is not None and not stamp > last:
+            problem = (REASON_OUT_OF_ORDER,
+                       f'stamp {sample.stamp_ns} ns is not after the last accepted '
+                       f'{last} ns')
+        if problem is not None:
+            reason, detail = problem
+            self.rejections[reason] = self.rejections.get(reason, 0) + 1
+            return FeedResult(False, reason, detail)
+        if self.initialized:
+            raise AssertionError('rules.feed left an integrable sample to Python')
+        n = self._n
+        saved = (list(n), _floats(self._e), _floats(self._l))
+        n[rules.N_ACCEPTED] += 1
+        n[rules.N_LAST_STAMP] = stamp
+        n[rules.N_HAS_STAMP] = 1
+        try:
+            entry = self._prepare(stamp, inertia, internal, moments)
+            self._initialise(entry, sample)
+            if not rules.state_finite(_floats(self._e[:rules.S_N])):
+                raise IntegrationError('the integration did not stay finite')
+        except _ARITHMETIC_FAILURES as err:
+            n[:], self._e[:], self._l[:] = saved
+            self._loop = None
+            self._initial_output = None
+            self.rejections[REASON_INTEGRATION_FAILED] = \
+                self.rejections.get(REASON_INTEGRATION_FAILED, 0) + 1
+            return FeedResult(False, REASON_INTEGRATION_FAILED, _failure_detail(err))
+        return FeedResult(True)
 
-    def _vet_newest_interval(self) -> None:
-        """Warm-up (before the first full stencil): try the newest interval over the
-        samples there are, so that a sample no interval can cross is rejected when it comes,
-        not blamed later on the good samples after it."""
-        self._trial(self._count - 1, self._count - 1)
+    def _count_failure(self) -> None:
+        """A failed sample's work is dropped (but its substeps are counted, as ever)."""
+        self._n[rules.N_SUBSTEPS:rules.N_GAUGE + 1] = \
+            self._wn[rules.N_SUBSTEPS:rules.N_GAUGE + 1]
+        self._wn[rules.N_PHASE] = rules.PHASE_IDLE
+        self._work = None
+        self.rejections[REASON_INTEGRATION_FAILED] = \
+            self.rejections.get(REASON_INTEGRATION_FAILED, 0) + 1
+
+    def _failed(self, sample: TelemetrySample, err: Exception) -> FeedResult:
+        """Sample ``sample`` failed (the state is as before it came): rejected, or, for a
+        run's second sample, the run restarted at it if its first cannot be integrated."""
+        prepared = self._wn[rules.N_PHASE] != rules.PHASE_IDLE
+        self._count_failure()
+        detail = _failure_detail(err)
+        if not prepared or int(self._n[rules.N_COUNT]) != 1 or \
+                self._first_sample_integrates(sample.stamp_ns):
+            return FeedResult(False, REASON_INTEGRATION_FAILED, detail)
+        # The run's first interval failed and its first sample cannot be integrated even
+        # on its own: that sample is to blame. It is withdrawn (it produced no output yet)
+        # and the run restarts at this one, as if the first had been rejected.
+        withdrawn = int(self._n[rules.N_RING + int(self._n[rules.N_RING_BASE])])
+        problem, inertia, internal, moments = _inspect(sample, self.config.triangle_tolerance)
+        entry = self._prepare(sample.stamp_ns, inertia, internal, moments)
+        self.reset()
+        result = FeedResult(True, withdrawn=(
+            withdrawn, f'the first sample of a run: no interval from it can be integrated '
+            f'({detail})'))
+        # (The withdrawn sample stays counted as accepted, this one takes its place.)
+        self._n[rules.N_LAST_STAMP] = sample.stamp_ns
+        self._n[rules.N_HAS_STAMP] = 1
+        self._initialise(entry, sample)
+        return result
 
     def _first_sample_integrates(self, stamp_ns: int) -> bool:
-        """Whether the run's only sample, held constant up to ``stamp_ns``, integrates."""
-        first = self._samples[0]
-        self._samples.append(replace(first, stamp_ns=stamp_ns))
-        self._count += 1
+        """Whether the run's only sample, held constant up to ``stamp_ns``, integrates (the
+        interpreted rules on a copy of the record; nothing of it is kept)."""
+        n, e = [int(v) for v in self._n], _floats(self._e)
+        loop = _floats(self._l)
+        cap = int(self._settings[rules.C_CAP])
+        first = rules.ring_slot(n, cap, 0)
+        second = rules.ring_slot(n, cap, 1)
+        n[rules.N_RING + second] = stamp_ns
+        e[rules.E_RING + rules.R_N * second:rules.E_RING + rules.R_N * (second + 1)] = \
+            e[rules.E_RING + rules.R_N * first:rules.E_RING + rules.R_N * (first + 1)]
+        n[rules.N_RING_LEN] = 2
+        n[rules.N_COUNT] = 2
+        n[rules.N_END], n[rules.N_LAST], n[rules.N_STAGE] = 1, 1, rules.STAGE_START
+        sets = _floats(self._sets)
+        companion = self._loop.copy() if self._loop is not None else None
         try:
-            self._trial(1, 1)
+            while True:
+                status = rules.interval_run(n, e, loop, sets, self._settings, self._tableaus,
+                                            False)
+                if status == rules.STEP_DONE:
+                    return rules.state_finite(e)
+                if status == rules.FEED_NODES:
+                    m = int(sets[rules.SETS_PENDING_M])
+                    nodes = tuple(sets[rules.SETS_PENDING:rules.SETS_PENDING + m])
+                    kept = conditioned_stencil(nodes)
+                    rules.add_node_set(sets, list(nodes), m, [float(k) for k in kept],
+                                       len(kept), self._tableaus)
+                    continue
+                if status not in (rules.FEED_CLOSE, rules.FEED_ARC, rules.FEED_ORBIT) or \
+                        companion is None:
+                    return False
+                companion.values[:] = loop
+                entry = self._entry(n, e, 1)
+                if status == rules.FEED_ORBIT:
+                    time = e[rules.S_TIME]
+                    momentum = cast(Vector3, tuple(e[rules.S_MOMENTUM:rules.S_MOMENTUM + 3]))
+                    _, energy = _omega_energy(entry.fields, momentum)
+                    period = companion._period_at(time, momentum, energy, entry)
+                    rules.add_sample(companion.values, time, momentum, energy, entry.fields,
+                                     entry.moments, entry.separatrix_inverse,
+                                     entry.internal_norm, self.config.internal_momentum_zero,
+                                     period)
+                    n[rules.N_STAGE] = rules.STAGE_ARC
+                else:
+                    _, companion = self._close_loop(companion, n, e, entry,
+                                                    KIND_LOOP if status == rules.FEED_CLOSE
+                                                    else KIND_OPEN_ARC)
+                loop[:] = companion.values
         except _ARITHMETIC_FAILURES:
             return False
-        finally:
-            self._samples.pop()
-            self._count -= 1
-        return True
 
-    def _snapshot(self) -> _Snapshot:
-        loop = self._loop
-        return _Snapshot(self._attitude, self._momentum, self._time, self._step_guess,
-                         self._energy, loop.copy() if loop is not None else None,
-                         self._next_end, self._count, self._first_index, tuple(self._samples),
-                         self.last_stamp_ns, self.accepted, self.loops_closed, self.last_loop,
-                         self._initial_output)
+    def _form(self) -> Any:
+        """The rules of the form that holds the record (compiled: on its arrays)."""
+        return self._rules if self._compiled else rules
 
-    def _restore(self, snapshot: _Snapshot) -> None:
-        self._attitude = snapshot.attitude
-        self._momentum = snapshot.momentum
-        self._time = snapshot.time
-        self._step_guess = snapshot.step_guess
-        self._energy = snapshot.energy
-        self._loop = snapshot.loop
-        self._next_end = snapshot.next_end
-        self._count = snapshot.count
-        self._first_index = snapshot.first_index
-        self._samples.clear()
-        self._samples.extend(snapshot.samples)
-        self.last_stamp_ns = snapshot.last_stamp_ns
-        self.accepted = snapshot.accepted
-        self.loops_closed = snapshot.loops_closed
-        self.last_loop = snapshot.last_loop
-        self._initial_output = snapshot.initial_output
+    def _entry(self, n: Sequence[int], e: Sequence[float], index: int) -> _Sample:
+        """The ring's sample of absolute index ``index``."""
+        cap = int(self._settings[rules.C_CAP])
+        slot = rules.ring_slot(n, cap, int(index) - int(n[rules.N_FIRST_INDEX]))
+        r = rules.E_RING + rules.R_N * slot
+        values = _floats(e[r:r + rules.R_N])
+        return _Sample(int(n[rules.N_RING + slot]), tuple(values[0:9]),
+                       values[rules.R_SEPARATRIX_INVERSE], values[rules.R_INTERNAL_NORM],
+                       (values[rules.R_MOMENTS], values[rules.R_MOMENTS + 1],
+                        values[rules.R_MOMENTS + 2]))
+
+    def _context(self, n: Sequence[int], e: Sequence[float], work: _Work) -> DenseInterval:
+        """The dense-output context of the interval being integrated (satphase.core.measured
+        re-steps a substep to any stamp inside it)."""
+        key = int(n[rules.N_END])
+        if work.context is not None and work.context[0] == key:
+            return work.context[1]
+        x = [0.0] * rules.MAX_NODES
+        values = [0.0] * (9 * rules.MAX_NODES)
+        kept, _, span, t_left, _ = self._form().interval_stencil(n, e, self._sets, self._c,
+                                                                  x, values)
+        km = int(kept)
+        name = TABLEAU_NAMES[int(n[rules.N_TABLEAU])]
+        step = self._stepper._choices[name][1]
+        context: DenseInterval = (int(n[rules.N_ORIGIN]), t_left, span, tuple(x[:km]),
+                                  values[:9 * km], step, TABLEAUS[name].c,
+                                  self.spatial_momentum, float(e[rules.E_NORM]),
+                                  self._rules.stage_rows)
+        work.context = (key, context)
+        return context
+
+    def _root_failed(self, n: Sequence[int], e: Sequence[float], loop: Sequence[float]
+                     ) -> None:
+        """Raise what scipy.optimize.brentq (whose steps rules.return_root repeats) raises
+        where the loop's return was not located in the step of size st[S_STEP] from st[S_S]
+        (interval time)."""
+        from scipy.optimize import brentq
+        x = [0.0] * rules.MAX_NODES
+        values = [0.0] * (9 * rules.MAX_NODES)
+        kept, _, span, _, _ = self._form().interval_stencil(n, e, self._sets, self._c, x,
+                                                             values)
+        km = int(kept)
+        tab = int(n[rules.N_TABLEAU])
+        c = TABLEAUS[TABLEAU_NAMES[tab]].c
+        st = _floats(e)
+        attitude, momentum = st[rules.S_ATTITUDE:rules.S_ATTITUDE + 4], \
+            st[rules.S_MOMENTUM:rules.S_MOMENTUM + 3]
+        spatial = st[rules.E_SPATIAL:rules.E_SPATIAL + 3]
+        norm = st[rules.E_NORM] or 1.0
+        record = _floats(loop)
+
+        def g_of(tau: float) -> float:
+            return float(self._rules.return_g(tab, x[:km], km, values[:9 * km], c, len(c),
+                                              st[rules.S_S], span, tau, attitude, momentum,
+                                              spatial, norm, record))
+
+        brentq(g_of, 0.0, st[rules.S_STEP], xtol=ROOT_XTOL, rtol=ROOT_RTOL,
+               maxiter=ROOT_MAXITER)
+        raise IntegrationError('the loop return was not located in its substep')
 
     @staticmethod
     def _prepare(stamp_ns: int, inertia: Inertia6, internal: Vector3,
@@ -840,7 +995,8 @@ class AttitudeEstimator:
                                                                 fields)
         return _Sample(stamp_ns, tuple(fields), separatrix_inverse, internal_norm, moments)
 
-    def _initialise(self, entry: _Sample, sample: TelemetrySample, result: FeedResult) -> None:
+    def _initialise(self, entry: _Sample, sample: TelemetrySample) -> None:
+        """The run's first sample: the initial state, written to the record."""
         config = self.config
         attitude = quat_normalize(cast(Quaternion, config.initial_attitude))
         spatial: Sequence[float]
@@ -852,151 +1008,54 @@ class AttitudeEstimator:
             spatial = quat_rotate(attitude, momentum)
         else:
             spatial = config.angular_momentum
-        self._origin_ns = sample.stamp_ns
-        self._attitude = attitude
-        self._spatial = cast(Vector3, tuple(float(c) for c in spatial))
-        self._norm = math.sqrt(sum(c * c for c in self._spatial))
-        self._momentum = quat_rotate_inverse(attitude, self._spatial)
-        self._time = 0.0
-        self._samples.clear()
-        self._samples.append(entry)
-        self._first_index = 0
-        self._count = 1
-        self._next_end = 1
-        omega, energy = _omega_energy(entry.fields, self._momentum)
-        self._energy = energy
-        self._start_loop(sample.stamp_ns, energy, entry)
-        self._initial_output = StateOutput(sample.stamp_ns, attitude, self._momentum, omega)
+        spatial = cast(Vector3, tuple(float(c) for c in spatial))
+        norm = math.sqrt(sum(c * c for c in spatial))
+        body = quat_rotate_inverse(attitude, spatial)
+        omega, energy = _omega_energy(entry.fields, body)
+        n, e = self._n, self._e
+        n[rules.N_ORIGIN] = entry.stamp_ns
+        n[rules.N_HAS_ORIGIN] = 1
+        n[rules.N_RING_BASE] = 0
+        n[rules.N_RING_LEN] = 1
+        n[rules.N_RING] = entry.stamp_ns
+        n[rules.N_FIRST_INDEX] = 0
+        n[rules.N_COUNT] = 1
+        n[rules.N_NEXT_END] = 1
+        e[rules.S_ATTITUDE:rules.S_ATTITUDE + 4] = attitude
+        e[rules.S_MOMENTUM:rules.S_MOMENTUM + 3] = body
+        e[rules.S_TIME] = 0.0
+        e[rules.S_ENERGY] = energy
+        e[rules.E_NORM] = norm
+        e[rules.E_SPATIAL:rules.E_SPATIAL + 3] = spatial
+        e[rules.E_RING:rules.E_RING + rules.R_N] = [
+            *entry.fields, entry.separatrix_inverse, entry.internal_norm, *entry.moments]
+        self._loop = None
+        if norm > 0.0:   # L = 0: no phase, purely geometric motion (no loops)
+            self._loop = LoopRecord(0, 0.0, entry.stamp_ns, attitude, body, norm, energy,
+                                    entry, LoopRecord.speed_at(entry.fields, body),
+                                    speed_bound_rate(entry, norm),
+                                    config.internal_momentum_zero, None)
+            self._l[:] = self._loop.values
+        n[rules.N_HAS_LOOP] = int(self._loop is not None)
+        self._initial_output = StateOutput(entry.stamp_ns, attitude, body, omega)
 
-    def _start_loop(self, stamp_ns: int, energy: float, entry: _Sample) -> None:
-        """Start the next loop at the current state (``entry``: the sample ahead of it)."""
-        if self._norm <= 0.0:
-            self._loop = None  # L = 0: no phase, purely geometric motion (no loops)
-            return
-        previous = self._loop
-        if previous is None:
-            index = 0
-            speed = LoopRecord.speed_at(entry.fields, self._momentum)
-            bound_rate = speed_bound_rate(entry, self._norm)
-        else:   # the state where the previous event ended
-            index, speed, bound_rate = previous.index + 1, previous.speed, previous.bound_rate
-        self._loop = LoopRecord(index, self._time, stamp_ns, self._attitude, self._momentum,
-                                self._norm, energy, entry, speed, bound_rate,
-                                self.config.internal_momentum_zero, previous)
+    def _close_loop(self, loop: LoopRecord, n: Sequence[int], e: Sequence[float],
+                    entry: _Sample, kind: str) -> tuple[LoopEvent, LoopRecord]:
+        """End ``loop`` at the record's state as ``kind`` (a return, or an open arc) and
+        start the next one there (``entry``: the sample at or after the current time)."""
+        st = _floats(e[:rules.E_RING])
+        attitude = cast(Quaternion, tuple(st[rules.S_ATTITUDE:rules.S_ATTITUDE + 4]))
+        momentum = cast(Vector3, tuple(st[rules.S_MOMENTUM:rules.S_MOMENTUM + 3]))
+        spatial = cast(Vector3, tuple(st[rules.E_SPATIAL:rules.E_SPATIAL + 3]))
+        time, energy, norm = st[rules.S_TIME], st[rules.S_ENERGY], st[rules.E_NORM]
+        event = loop.close(attitude, momentum, spatial, time, int(n[rules.N_ORIGIN]),
+                           self.config.internal_momentum_zero, energy, entry, kind)
+        following = LoopRecord(loop.index + 1, time, event.end_ns, attitude, momentum, norm,
+                               energy, entry, loop.speed, loop.bound_rate,
+                               self.config.internal_momentum_zero, loop)
+        return event, following
 
-    # ------------------------------------------------------------------ integration
-    def _stencil(self, end: int, last: int) -> tuple[list[_Sample], int]:
-        first = max(0, last - self._order + 1)
-        lo = first - self._first_index
-        stencil = [self._samples[i] for i in range(lo, last - self._first_index + 1)]
-        return stencil, end - 1 - first
 
-    def _integrate_interval(self, end: int, last: int, result: FeedResult) -> None:
-        """Integrate from sample ``end - 1`` to ``end`` (absolute indices), interpolating
-        over the stencil that ends at sample ``last``."""
-        origin_ns = self._origin_ns
-        assert origin_ns is not None
-        stencil, left = self._stencil(end, last)
-        t_left_ns = stencil[left].stamp_ns
-        t_right_ns = stencil[left + 1].stamp_ns
-        span_ns = t_right_ns - t_left_ns
-        nodes = tuple((s.stamp_ns - t_left_ns) / span_ns for s in stencil)
-        kept = conditioned_stencil(nodes)
-        if len(kept) < len(nodes):   # a gap in the telemetry: lower the order, stay sane
-            nodes = tuple(nodes[i] for i in kept)
-            left = kept.index(left)
-            stencil = [stencil[i] for i in kept]
-        values = [f for s in stencil for f in s.fields]
-        span = span_ns * NS
-        t_left = (t_left_ns - origin_ns) * NS
-        speed = rules.interval_speed(stencil[left].fields, self._momentum)
-        stepper = self._stepper
-        stepper.begin_interval(span, speed)
-        c = stepper.tableau.c
-        # Dense output (satphase.core.measured re-steps a substep to any stamp inside it):
-        # the interval's context; its substeps go to the result, so they roll back with it.
-        context: DenseInterval = (origin_ns, t_left, span, nodes, values, stepper.step, c,
-                                  self._spatial, self._norm, self._rules.stage_rows)
-        self._dense = (context, result.substeps)
-        if self._step_guess is None:
-            self._step_guess = stepper.first_step(span, speed)
-        st = [*self._attitude, *self._momentum, self._time, self._energy, self._step_guess,
-              *_INTERVAL_START]
-        tab = _TABLEAU_CODES[stepper.tableau.name]
-        # The rest of rules.interval_steps' arguments, after (st, L, has_loop).
-        arguments = (nodes, len(nodes), values, self._cache.get(nodes, (0.0, 1.0), c), c,
-                     len(c), tab, stepper.exponent, span,
-                     t_left, (t_right_ns - origin_ns) * NS, stepper.tolerance,
-                     self.config.loop_closure_fraction, self.config.max_substeps,
-                     self._norm or 1.0, self._spatial, True)
-        right_entry = stencil[left + 1]
-        while True:
-            loop = self._loop
-            status = self._rules.interval_steps(
-                st, loop.values if loop is not None else _NO_LOOP, loop is not None, *arguments)
-            self._take_interval_state(st)
-            if status == rules.INTERVAL_DONE:
-                break
-            if status in (rules.INTERVAL_COMMITTED, rules.INTERVAL_RETURNED):
-                result.substeps.append((st[rules.S_START_TIME], st[rules.S_TIME],
-                                        _quaternion(st, rules.S_START_ATTITUDE),
-                                        _vector(st, rules.S_START_MOMENTUM), context))
-                if status == rules.INTERVAL_RETURNED:
-                    self._close_loop(right_entry, result)
-                continue
-            if status == rules.INTERVAL_TOO_MANY_SUBSTEPS:
-                raise IntegrationError(f'more than max_substeps={self.config.max_substeps} '
-                                       'substeps in one telemetry interval')
-            assert loop is not None
-            self._root_failed(nodes, values, c, tab, span, st, loop)
-        omega, energy = _omega_energy(right_entry.fields, self._momentum)
-        loop = self._loop
-        if loop is not None:
-            loop.add_sample(self._time, self._momentum, energy, right_entry)
-            if rules.open_arc_due(loop.values, self.config.open_arc_periods):
-                self._close_loop(right_entry, result, KIND_OPEN_ARC)
-        result.states.append(StateOutput(t_right_ns, self._attitude, self._momentum, omega))
-
-    def _take_interval_state(self, st: list[float]) -> None:
-        """The state, and the work counted, from rules.interval_steps' record ``st`` (its
-        counters then start again from 0)."""
-        self._attitude = _quaternion(st, rules.S_ATTITUDE)
-        self._momentum = _vector(st, rules.S_MOMENTUM)
-        self._time = st[rules.S_TIME]
-        self._energy = st[rules.S_ENERGY]
-        self._step_guess = st[rules.S_STEP_GUESS]
-        self.substeps += int(st[rules.S_ACCEPTED])
-        self.rejected_substeps += int(st[rules.S_REJECTED])
-        self.gauge_changes += int(st[rules.S_GAUGE_CHANGES])
-        st[rules.S_ACCEPTED] = st[rules.S_REJECTED] = st[rules.S_GAUGE_CHANGES] = 0.0
-
-    def _root_failed(self, nodes: tuple[float, ...], values: list[float],
-                     c: tuple[float, ...], tab: int, span: float, st: list[float],
-                     loop: LoopRecord) -> None:
-        """Raise what scipy.optimize.brentq (whose steps rules.return_root repeats) raises
-        where the loop's return was not located in the step of size st[S_STEP] from
-        st[S_S] (interval time; tableau code ``tab``, stage nodes ``c``)."""
-        from scipy.optimize import brentq
-        attitude, momentum = self._attitude, self._momentum
-
-        def g_of(tau: float) -> float:
-            return float(self._rules.return_g(tab, nodes, len(nodes), values, c, len(c),
-                                              st[rules.S_S], span, tau, attitude, momentum,
-                                              self._spatial, self._norm or 1.0, loop.values))
-
-        brentq(g_of, 0.0, st[rules.S_STEP], xtol=ROOT_XTOL, rtol=ROOT_RTOL,
-               maxiter=ROOT_MAXITER)
-        raise IntegrationError('the loop return was not located in its substep')
-
-    def _close_loop(self, entry: _Sample, result: FeedResult, kind: str = KIND_LOOP) -> None:
-        """End the loop at the current state as ``kind`` (a return, or an open arc) and start
-        the next one there (``entry``: the sample at or after the current time)."""
-        loop = self._loop
-        assert loop is not None and self._origin_ns is not None
-        event = loop.close(self._attitude, self._momentum, self._spatial, self._time,
-                           self._origin_ns, self.config.internal_momentum_zero, self._energy,
-                           entry, kind)
-        result.loops.append(event)
-        self.loops_closed += 1
-        self.last_loop = event
-        self._start_loop(event.end_ns, self._energy, entry)
+def _floats(values: Any) -> list[float]:
+    """A sequence of floats (a list, or a float64 array) as a list of Python floats."""
+    return values.tolist() if isinstance(values, np.ndarray) else list(values)

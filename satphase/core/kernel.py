@@ -70,24 +70,9 @@ def fast_path_constants() -> dict[str, float | tuple[float, ...]]:
     return constants
 
 
-#: The hand-written compiled estimator, included by the generated C (a source checkout has
-#: it; an installed package may not, and then its fingerprint is not checked).
-FAST_PATH_HEADER: Final = Path(__file__).with_name('_fastpath.h')
-
-
-def _fast_path_header() -> str | None:
-    try:
-        return FAST_PATH_HEADER.read_text(encoding='utf-8')
-    except OSError:
-        return None
-
-
 def generated_kernel_source() -> str:
     """The C source of the extension, as tools/generate_kernel.py writes it."""
-    header = _fast_path_header()
-    if header is None:
-        raise ParameterError('kernel', f'{FAST_PATH_HEADER} is missing: cannot generate')
-    return c_module_source(STEP_SOURCES, fast_path_constants(), header)
+    return c_module_source(STEP_SOURCES, fast_path_constants())
 
 
 def _stale(prints: Mapping[str, str]) -> bool:
@@ -95,9 +80,6 @@ def _stale(prints: Mapping[str, str]) -> bool:
     expected = {name: source_fingerprint(src) for name, src in STEP_SOURCES.items()}
     expected['constants'] = constants_fingerprint(fast_path_constants())
     expected['rules'] = rules_fingerprint()
-    header = _fast_path_header()
-    if header is not None:
-        expected['fastpath'] = source_fingerprint(header)
     return any(prints.get(name) != value for name, value in expected.items())
 
 

@@ -22,7 +22,7 @@ from typing import Final
 
 from satphase.core.constants import (AUTO_DOPRI5_TURN, DIAGONAL_SLACK, FIRST_STEP_TURN,
                                      FROZEN_ORBIT_CHANGE, GAUGE_SWITCH, GROW_MAX, INERTIA_MAX,
-                                     INERTIA_MIN, INTERNAL_MOMENTUM_MAX, MIN_REJECTABLE_STEP,
+                                     INERTIA_MIN, INTERNAL_MOMENTUM_MAX, MIN_REJECTABLE_STEP, NS,
                                      PERIOD_STEP, ROOT_MAXITER, ROOT_RTOL, ROOT_XTOL, SAFETY,
                                      SHRINK_MIN)
 
@@ -40,6 +40,9 @@ __all__ = [
 Vec = Sequence[float]
 #: A sequence of floats a rule writes (C: double *).
 Out = MutableSequence[float]
+#: Sequences of ints a rule reads and writes (C: const long long *, long long *).
+IVec = Sequence[int]
+IOut = MutableSequence[int]
 
 # ------------------------------------------------------------------ the loop record
 #: The loop record's fields, in the order of the flat record (the L_* indices below).
@@ -110,7 +113,8 @@ MAX_NODES: Final = 16
 MAX_ROWS: Final = 13
 
 #: Functions the rules call but do not define, and their C names (generated elsewhere).
-EXTERNAL: Final = {'rkmk_step': 'sp_rkmk_step'}
+EXTERNAL: Final = {'rkmk_step': 'sp_rkmk_step', 'copy_floats': 'sp_copy_floats',
+                    'copy_ints': 'sp_copy_ints'}
 #: The generated Python RKMK steps by tableau code (0 dop853, 1 dopri5): registered by
 #: satphase.core.integrator (which imports this module, so it cannot be imported here).
 STEPS: list[Callable[..., tuple[float, ...]]] = []
@@ -939,3 +943,459 @@ def _commit(st: Out, L: Out, has_loop: bool, ax: float, ay: float, az: float, aw
     st[S_ENERGY] = energy
     if has_loop and add_step(L, dynamic, solid, energy, f, (px, py, pz), duration):
         st[S_GAUGE_CHANGES] = st[S_GAUGE_CHANGES] + 1.0
+
+
+# ------------------------------------------------------------------ the estimator's record
+# The estimator's state, one record that both forms hold alike (satphase.core.estimator owns
+# it; feed and finish_feed advance it): ``N``, its ints, and ``E``, its floats (the interval
+# record ``st`` first, S_*), with the loop record ``L`` beside them. The ring holds the last
+# C_CAP samples, oldest first from N[N_RING_BASE] (its stamps in N, its values in E).
+N_COUNT: Final = 0          # samples in the run
+N_FIRST_INDEX: Final = 1    # absolute index (in the run) of the ring's oldest sample
+N_NEXT_END: Final = 2       # absolute index of the next interval end to integrate
+N_LAST_STAMP: Final = 3     # the last accepted stamp (ns), if N_HAS_STAMP
+N_HAS_STAMP: Final = 4
+N_ORIGIN: Final = 5         # the run's first stamp (ns), if N_HAS_ORIGIN
+N_HAS_ORIGIN: Final = 6
+N_RING_BASE: Final = 7
+N_RING_LEN: Final = 8
+N_TABLEAU: Final = 9        # 0 dop853, 1 dopri5
+N_HAS_GUESS: Final = 10     # E[S_STEP_GUESS] set (the run's first interval has begun)
+N_HAS_LOOP: Final = 11      # L holds a loop (|L| > 0)
+N_ACCEPTED: Final = 12      # the work counters
+N_SUBSTEPS: Final = 13
+N_REJECTED: Final = 14
+N_GAUGE: Final = 15
+N_PHASE: Final = 16         # a work copy's sample: PHASE_*
+N_STAGE: Final = 17         # its interval: STAGE_*
+N_END: Final = 18           # the interval's end and its stencil's last sample (absolute)
+N_LAST: Final = 19
+N_SET: Final = 20           # the offset of its node set in ``sets``
+N_POS: Final = 21           # the next output row of the work
+N_RING: Final = 22          # the ring's stamps
+RING_CAP: Final = 20        # most samples kept: interpolation_order <= 10, look-ahead <= 8
+N_N: Final = N_RING + RING_CAP
+E_NORM: Final = S_N         # |L|
+E_SPATIAL: Final = S_N + 1  # L (inertial frame)
+E_RING: Final = S_N + 4     # the ring's samples, R_N floats each:
+R_FIELDS: Final = 0         # (J, v) (9)
+R_SEPARATRIX_INVERSE: Final = 9
+R_INTERNAL_NORM: Final = 10
+R_MOMENTS: Final = 11       # principal moments (3)
+R_N: Final = 14
+E_N: Final = E_RING + RING_CAP * R_N
+
+#: The settings ``C`` (floats).
+C_ORDER: Final = 0
+C_LOOKAHEAD: Final = 1
+C_CAP: Final = 2            # order + look-ahead + 1 samples kept
+C_INTEGRATOR: Final = 3     # 0 dop853, 1 dopri5, 2 auto
+C_TOLERANCE: Final = 4
+C_MAX_SUBSTEPS: Final = 5
+C_CLOSURE: Final = 6
+C_OPEN_ARC: Final = 7
+C_TRIANGLE: Final = 8
+C_INTERNAL_ZERO: Final = 9
+C_DENSE: Final = 10         # report each substep (the dense output)
+C_N: Final = 11
+#: The tableaus ``T``: for each code, its stage rows, error exponent and stage nodes c.
+T_ROWS: Final = 0
+T_EXPONENT: Final = 1
+T_C: Final = 2
+T_N: Final = 2 + MAX_ROWS
+#: The node sets met (``sets``, a cache: not part of the state): how many, the next to
+#: replace, the last found, and the nodes last met that are not known (pending); then each
+#: set: its nodes, those conditioned_stencil keeps (their indices and values), and the
+#: weights of a whole interval's step at each tableau's stages over those.
+SETS_COUNT: Final = 0
+SETS_NEXT: Final = 1
+SETS_LAST: Final = 2
+SETS_PENDING_M: Final = 3
+SETS_PENDING: Final = 4
+SETS_BASE: Final = 4 + MAX_NODES
+NODE_SETS: Final = 64
+SET_M: Final = 0
+SET_KM: Final = 1
+SET_NODES: Final = 2
+SET_KX: Final = 2 + MAX_NODES
+SET_IDX: Final = 2 + 2 * MAX_NODES
+SET_W: Final = 2 + 3 * MAX_NODES
+W_N: Final = MAX_ROWS * MAX_NODES
+SET_N: Final = SET_W + 2 * W_N
+SETS_N: Final = SETS_BASE + NODE_SETS * SET_N
+#: The block's progress ``P``: the next sample, the next output row.
+P_NEXT: Final = 0
+P_POS: Final = 1
+P_N: Final = 2
+#: An output row's state (out_state): attitude (4), Pi (3), omega_B (3).
+O_N: Final = 10
+
+#: Where a work copy's sample stands (N_PHASE).
+PHASE_IDLE: Final = 0       # none begun
+PHASE_TRIAL: Final = 1      # the warm-up's trial interval (on the trial copy)
+PHASE_INTERVALS: Final = 2  # its intervals
+PHASE_FINISH: Final = 3     # finish_feed's interval
+#: Where its interval stands (N_STAGE).
+STAGE_IDLE: Final = 0
+STAGE_START: Final = 1
+STAGE_STEPS: Final = 2
+STAGE_SAMPLE: Final = 3     # the steps done: the sample at its end to note
+STAGE_ARC: Final = 4        # noted: the open-arc watchdog to consult
+STAGE_OUT: Final = 5        # the state to output
+STEP_DONE: Final = -1
+
+#: feed's and finish_feed's answers. DONE: every sample fed (finish_feed: every interval);
+#: FULL: the output rows are full; PYTHON: the next sample is the reference's (a run's first,
+#: a problem, out of order: nothing of it done). After NODES (pending in ``sets``) the
+#: sample is begun again; SUBSTEP (a committed substep, for the dense output), CLOSE (the
+#: loop returned), ARC (an open arc), ORBIT (a gyrostat's frozen orbit to evaluate, then the
+#: sample's period noted: STAGE_ARC) are resumed by calling again; TOO_MANY_SUBSTEPS,
+#: ROOT_FAILED and NOT_FINITE end the sample (the caller rejects it), and FAILED is the
+#: compiled form's where the interpreted one raises (the caller runs that one).
+FEED_DONE: Final = 0
+FEED_FULL: Final = 1
+FEED_PYTHON: Final = 2
+FEED_NODES: Final = 3
+FEED_SUBSTEP: Final = 4
+FEED_CLOSE: Final = 5
+FEED_ARC: Final = 6
+FEED_ORBIT: Final = 7
+FEED_TOO_MANY_SUBSTEPS: Final = 8
+FEED_ROOT_FAILED: Final = 9
+FEED_NOT_FINITE: Final = 10
+FEED_FAILED: Final = 11
+FEED_COMMITTED: Final = 12
+#: The drivers whose compiled form answers FEED_FAILED where it fails (not the interpreted
+#: rule on the caller's buffers).
+FAIL_STATUS: Final = {'feed': FEED_FAILED, 'finish_feed': FEED_FAILED}
+
+
+def copy_floats(dst: Out, d: int, src: Vec, s: int, n: int) -> None:
+    """dst[d:d + n] = src[s:s + n] (external: C memmove)."""
+    dst[d:d + n] = src[s:s + n]
+
+
+def copy_ints(dst: IOut, d: int, src: IVec, s: int, n: int) -> None:
+    """dst[d:d + n] = src[s:s + n] (external: C memmove)."""
+    dst[d:d + n] = src[s:s + n]
+
+
+def ring_slot(N: IVec, cap: int, i: int) -> int:
+    """The ring's slot of its ``i``-th sample (0: the oldest)."""
+    return (N[N_RING_BASE] + i) % cap
+
+
+def same_nodes(sets: Vec, base: int, x: Vec, m: int) -> bool:
+    """Whether the node set at ``base`` is the ``m`` nodes ``x``."""
+    if sets[base + SET_M] != float(m):
+        return False
+    for i in range(m):
+        if sets[base + SET_NODES + i] != x[i]:
+            return False
+    return True
+
+
+def find_set(sets: Out, x: Vec, m: int) -> int:
+    """The offset of the node set of the ``m`` nodes ``x``, or -1 (then they are pending:
+    the caller vets them, add_node_set)."""
+    count = int(sets[SETS_COUNT])
+    last = int(sets[SETS_LAST])
+    # Regular telemetry meets the same set interval after interval: the last one first.
+    if last < count and same_nodes(sets, SETS_BASE + last * SET_N, x, m):
+        return SETS_BASE + last * SET_N
+    for k in range(count):
+        if same_nodes(sets, SETS_BASE + k * SET_N, x, m):
+            sets[SETS_LAST] = float(k)
+            return SETS_BASE + k * SET_N
+    sets[SETS_PENDING_M] = float(m)
+    for i in range(m):
+        sets[SETS_PENDING + i] = x[i]
+    return -1
+
+
+def add_node_set(sets: Out, x: Vec, m: int, kept: Vec, km: int, T: Vec) -> None:
+    """Remember the ``m`` nodes ``x`` and the ``km`` (increasing) indices ``kept`` of those
+    conditioned_stencil keeps (all of them unless a gap or a run's first intervals make the
+    stencil ill conditioned), with the weights of a whole interval's step over the kept
+    nodes at each tableau's stages (``T``)."""
+    count = int(sets[SETS_COUNT])
+    k = count
+    if count < NODE_SETS:
+        sets[SETS_COUNT] = float(count + 1)
+    else:
+        k = int(sets[SETS_NEXT])
+        sets[SETS_NEXT] = float((k + 1) % NODE_SETS)
+    base = SETS_BASE + k * SET_N
+    sets[base + SET_M] = 0.0    # not a set until filled
+    for i in range(m):
+        sets[base + SET_NODES + i] = x[i]
+    for j in range(km):
+        sets[base + SET_IDX + j] = kept[j]
+        sets[base + SET_KX + j] = x[int(kept[j])]
+    W = [0.0] * W_N
+    for tab in range(2):
+        lagrange_weights(sets[base + SET_KX:base + SET_KX + km], km,
+                         T[tab * T_N + T_C:tab * T_N + T_C + MAX_ROWS],
+                         int(T[tab * T_N + T_ROWS]), W)
+        copy_floats(sets, base + SET_W + tab * W_N, W, 0, W_N)
+    sets[base + SET_KM] = float(km)
+    sets[base + SET_M] = float(m)
+
+
+def state_finite(E: Vec) -> bool:
+    """Whether the state (R, Pi, E) is finite (a NaN state is never output)."""
+    return math.isfinite(E[S_ATTITUDE] + E[S_ATTITUDE + 1] + E[S_ATTITUDE + 2] +
+                         E[S_ATTITUDE + 3] + E[S_MOMENTUM] + E[S_MOMENTUM + 1] +
+                         E[S_MOMENTUM + 2] + E[S_ENERGY])
+
+
+def interval_stencil(N: IVec, E: Vec, sets: Vec, C: Vec, x: Out, values: Out
+                     ) -> tuple[float, float, float, float, float]:
+    """The kept stencil of the interval N[N_END] over the stencil ending at N[N_LAST] (node
+    set N[N_SET]): its nodes into ``x`` and (J, v) rows into ``values``; returns (kept
+    nodes, the interval's left end among them, span (s), its ends (s since the origin))."""
+    cap = int(C[C_CAP])
+    first = max(0, N[N_LAST] - int(C[C_ORDER]) + 1)
+    lo = first - N[N_FIRST_INDEX]
+    left = N[N_END] - 1 - first
+    base = N[N_SET]
+    km = int(sets[base + SET_KM])
+    kleft = 0
+    for j in range(km):
+        i = int(sets[base + SET_IDX + j])
+        x[j] = sets[base + SET_KX + j]
+        copy_floats(values, 9 * j, E, E_RING + R_N * ring_slot(N, cap, lo + i), 9)
+        if i == left:
+            kleft = j
+    t_left_ns = N[N_RING + ring_slot(N, cap, lo + left)]
+    t_right_ns = N[N_RING + ring_slot(N, cap, lo + left + 1)]
+    return (float(km), float(kleft), (t_right_ns - t_left_ns) * NS,
+            (t_left_ns - N[N_ORIGIN]) * NS, (t_right_ns - N[N_ORIGIN]) * NS)
+
+
+def interval_run(N: IOut, E: Out, L: Out, sets: Out, C: Vec, T: Vec, report: bool) -> int:
+    """Integrate the interval N[N_END] (from sample N[N_END] - 1 to it) over the stencil
+    ending at N[N_LAST], the record's state advanced, from where N[N_STAGE] stands: the node
+    set, the tableau and the first step chosen at the start; rules.interval_steps; the loop
+    record's sample at the interval's end, the open-arc watchdog. Returns STEP_DONE (the
+    state at the end to output: N[N_STAGE] is STAGE_OUT) or a FEED_* answer."""
+    cap = int(C[C_CAP])
+    first = max(0, N[N_LAST] - int(C[C_ORDER]) + 1)
+    lo = first - N[N_FIRST_INDEX]
+    left = N[N_END] - 1 - first
+    right = E_RING + R_N * ring_slot(N, cap, lo + left + 1)
+    has_loop = N[N_HAS_LOOP] != 0
+    if N[N_STAGE] == STAGE_START:
+        m = N[N_LAST] - first + 1
+        x = [0.0] * MAX_NODES
+        t_left_ns = N[N_RING + ring_slot(N, cap, lo + left)]
+        span_ns = N[N_RING + ring_slot(N, cap, lo + left + 1)] - t_left_ns
+        for i in range(m):
+            x[i] = (N[N_RING + ring_slot(N, cap, lo + i)] - t_left_ns) / span_ns
+        base = find_set(sets, x, m)
+        if base < 0:
+            return FEED_NODES
+        N[N_SET] = base
+        span = span_ns * NS
+        ring_left = E_RING + R_N * ring_slot(N, cap, lo + left)
+        speed = interval_speed(E[ring_left:ring_left + 9], E[S_MOMENTUM:S_MOMENTUM + 3])
+        if int(C[C_INTEGRATOR]) == 2:
+            N[N_TABLEAU] = auto_tableau(span, speed)
+        if N[N_HAS_GUESS] == 0:
+            E[S_STEP_GUESS] = first_step(span, speed)
+            N[N_HAS_GUESS] = 1
+        for k in range(S_S, S_N):
+            E[k] = 0.0
+        N[N_STAGE] = STAGE_STEPS
+    if N[N_STAGE] == STAGE_STEPS:
+        kx = [0.0] * MAX_NODES
+        values = [0.0] * (9 * MAX_NODES)
+        kept, kleft, span, t_left, t_right = interval_stencil(N, E, sets, C, kx, values)
+        km = int(kept)
+        tab = N[N_TABLEAU]
+        t = tab * T_N
+        norm = E[E_NORM] if E[E_NORM] != 0.0 else 1.0
+        status = interval_steps(E, L, has_loop, kx, km, values,
+                                sets[N[N_SET] + SET_W + tab * W_N:N[N_SET] + SET_W + tab * W_N
+                                     + W_N],
+                                T[t + T_C:t + T_C + MAX_ROWS], int(T[t + T_ROWS]), tab,
+                                T[t + T_EXPONENT], span, t_left, t_right, C[C_TOLERANCE],
+                                C[C_CLOSURE], int(C[C_MAX_SUBSTEPS]), norm,
+                                E[E_SPATIAL:E_SPATIAL + 3], report)
+        N[N_SUBSTEPS] = N[N_SUBSTEPS] + int(E[S_ACCEPTED])
+        N[N_REJECTED] = N[N_REJECTED] + int(E[S_REJECTED])
+        N[N_GAUGE] = N[N_GAUGE] + int(E[S_GAUGE_CHANGES])
+        E[S_ACCEPTED] = 0.0
+        E[S_REJECTED] = 0.0
+        E[S_GAUGE_CHANGES] = 0.0
+        if status == INTERVAL_COMMITTED:
+            return FEED_SUBSTEP
+        if status == INTERVAL_RETURNED:
+            return FEED_CLOSE
+        if status == INTERVAL_TOO_MANY_SUBSTEPS:
+            return FEED_TOO_MANY_SUBSTEPS
+        if status == INTERVAL_ROOT_FAILED:
+            return FEED_ROOT_FAILED
+        N[N_STAGE] = STAGE_SAMPLE
+    if N[N_STAGE] == STAGE_SAMPLE:
+        N[N_STAGE] = STAGE_ARC
+        if has_loop:
+            wx, wy, wz, energy = omega_energy(E[right:right + 9], E[S_MOMENTUM:S_MOMENTUM + 3])
+            period = sample_period(L, E[S_TIME], E[S_MOMENTUM:S_MOMENTUM + 3], energy,
+                                   E[right:right + 9], E[right + R_MOMENTS:right + R_N],
+                                   E[right + R_INTERNAL_NORM], C[C_INTERNAL_ZERO])
+            if period == NEEDS_ORBIT:
+                return FEED_ORBIT   # the caller notes the sample (LoopRecord.add_sample)
+            add_sample(L, E[S_TIME], E[S_MOMENTUM:S_MOMENTUM + 3], energy, E[right:right + 9],
+                       E[right + R_MOMENTS:right + R_N], E[right + R_SEPARATRIX_INVERSE],
+                       E[right + R_INTERNAL_NORM], C[C_INTERNAL_ZERO], period)
+    if N[N_STAGE] == STAGE_ARC:
+        N[N_STAGE] = STAGE_OUT
+        if has_loop and open_arc_due(L, C[C_OPEN_ARC]):
+            return FEED_ARC
+    return STEP_DONE
+
+
+def _output(N: IOut, E: Vec, C: Vec, out_stamp: IOut, out_state: Out, out_index: IOut,
+            index: int) -> None:
+    """The state at the end of the interval just integrated, to output row N[N_POS]."""
+    cap = int(C[C_CAP])
+    slot = ring_slot(N, cap, N[N_END] - N[N_FIRST_INDEX])
+    row = N[N_POS]
+    r = E_RING + R_N * slot
+    wx, wy, wz, energy = omega_energy(E[r:r + 9], E[S_MOMENTUM:S_MOMENTUM + 3])
+    out_stamp[row] = N[N_RING + slot]
+    out_index[row] = index
+    copy_floats(out_state, O_N * row, E, S_ATTITUDE, 7)
+    out_state[O_N * row + 7] = wx
+    out_state[O_N * row + 8] = wy
+    out_state[O_N * row + 9] = wz
+    N[N_POS] = row + 1
+    N[N_STAGE] = STAGE_IDLE
+
+
+def _begin(N: IVec, E: Vec, L: Vec, WN: IOut, WE: Out, WL: Out, phase: int, pos: int
+           ) -> None:
+    """The work copy of the record, to work on (committed by _commit if all goes well)."""
+    copy_ints(WN, 0, N, 0, N_N)
+    copy_floats(WE, 0, E, 0, E_N)
+    copy_floats(WL, 0, L, 0, L_N)
+    WN[N_PHASE] = phase
+    WN[N_STAGE] = STAGE_IDLE
+    WN[N_POS] = pos
+
+
+def _commit_work(N: IOut, E: Out, L: Out, WN: IOut, WE: Vec, WL: Vec, P: IOut) -> None:
+    """The work copy becomes the record; its outputs are the block's."""
+    WN[N_PHASE] = PHASE_IDLE
+    P[P_POS] = WN[N_POS]
+    copy_ints(N, 0, WN, 0, N_N)
+    copy_floats(E, 0, WE, 0, E_N)
+    copy_floats(L, 0, WL, 0, L_N)
+
+
+def feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, TN: IOut, TE: Out, TL: Out,
+         sets: Out, C: Vec, T: Vec, stamps: IVec, inertia: Vec, internal: Vec, stop: int,
+         P: IOut, out_stamp: IOut, out_state: Out, out_index: IOut, out_rows: int) -> int:
+    """Feed the samples P[P_NEXT] to ``stop`` of the block (``stamps`` ns, ``inertia`` six
+    entries and ``internal`` L_o three per sample) into the record (N, E, L): each on the
+    work copy (WN, WE, WL), committed when it is done, its states to the output rows from
+    P[P_POS] (``out_stamp``, ``out_state`` O_N floats, ``out_index`` the sample). The
+    warm-up's trial interval runs on the trial copy (TN, TE, TL). Returns a FEED_* answer;
+    after one that resumes, the caller calls again with the copies as they were left."""
+    order = int(C[C_ORDER])
+    cap = int(C[C_CAP])
+    lookahead = int(C[C_LOOKAHEAD])
+    f = [0.0] * 9
+    while P[P_NEXT] < stop:
+        i = P[P_NEXT]
+        if WN[N_PHASE] == PHASE_IDLE:
+            if N[N_HAS_ORIGIN] == 0 or N[N_HAS_STAMP] != 0 and stamps[i] <= N[N_LAST_STAMP]:
+                return FEED_PYTHON
+            problem, m0, m1, m2 = sample_problem(inertia[6 * i:6 * i + 6],
+                                                 internal[3 * i:3 * i + 3], C[C_TRIANGLE])
+            if problem != SAMPLE_OK:
+                return FEED_PYTHON
+            if P[P_POS] + RING_CAP > out_rows:
+                return FEED_FULL
+            separatrix_inverse, internal_norm = sample_fields(
+                inertia[6 * i:6 * i + 6], internal[3 * i:3 * i + 3], m1, f)
+            _begin(N, E, L, WN, WE, WL, PHASE_INTERVALS, P[P_POS])
+            if WN[N_RING_LEN] == cap:   # the oldest sample leaves the ring
+                WN[N_RING_BASE] = (WN[N_RING_BASE] + 1) % cap
+                WN[N_RING_LEN] = WN[N_RING_LEN] - 1
+                WN[N_FIRST_INDEX] = WN[N_FIRST_INDEX] + 1
+            slot = ring_slot(WN, cap, WN[N_RING_LEN])
+            r = E_RING + R_N * slot
+            copy_floats(WE, r, f, 0, 9)
+            WE[r + R_SEPARATRIX_INVERSE] = separatrix_inverse
+            WE[r + R_INTERNAL_NORM] = internal_norm
+            WE[r + R_MOMENTS] = m0
+            WE[r + R_MOMENTS + 1] = m1
+            WE[r + R_MOMENTS + 2] = m2
+            WN[N_RING + slot] = stamps[i]
+            WN[N_RING_LEN] = WN[N_RING_LEN] + 1
+            WN[N_ACCEPTED] = WN[N_ACCEPTED] + 1
+            WN[N_LAST_STAMP] = stamps[i]
+            WN[N_HAS_STAMP] = 1
+            WN[N_COUNT] = WN[N_COUNT] + 1
+            if WN[N_COUNT] < order and WN[N_NEXT_END] == 1:
+                # Warm-up: the newest interval over the samples there are, tried on a copy
+                # and forgotten but for its tableau (a sample that no interval can cross is
+                # rejected when it comes, not blamed later on the good samples after it).
+                WN[N_PHASE] = PHASE_TRIAL
+                _begin(WN, WE, WL, TN, TE, TL, PHASE_TRIAL, 0)
+                TN[N_END] = WN[N_COUNT] - 1
+                TN[N_LAST] = WN[N_COUNT] - 1
+                TN[N_STAGE] = STAGE_START
+        if WN[N_PHASE] == PHASE_TRIAL:
+            status = interval_run(TN, TE, TL, sets, C, T, False)
+            if status != STEP_DONE:
+                return status
+            if not state_finite(TE):
+                return FEED_NOT_FINITE
+            WN[N_TABLEAU] = TN[N_TABLEAU]
+            WN[N_PHASE] = PHASE_INTERVALS
+        # The first intervals wait for a full stencil (then they have every later one's
+        # order); a look-ahead holds the newest back.
+        while WN[N_COUNT] >= order and (WN[N_STAGE] != STAGE_IDLE or
+                                        WN[N_NEXT_END] <= WN[N_COUNT] - 1 - lookahead):
+            if WN[N_STAGE] == STAGE_IDLE:
+                WN[N_END] = WN[N_NEXT_END]
+                WN[N_LAST] = WN[N_COUNT] - 1
+                WN[N_STAGE] = STAGE_START
+            status = interval_run(WN, WE, WL, sets, C, T, C[C_DENSE] != 0.0)
+            if status != STEP_DONE:
+                return status
+            _output(WN, WE, C, out_stamp, out_state, out_index, i)
+            WN[N_NEXT_END] = WN[N_NEXT_END] + 1
+        if not state_finite(WE):
+            return FEED_NOT_FINITE
+        _commit_work(N, E, L, WN, WE, WL, P)
+        P[P_NEXT] = i + 1
+    return FEED_DONE
+
+
+def finish_feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, sets: Out, C: Vec,
+                T: Vec, P: IOut, out_stamp: IOut, out_state: Out, out_index: IOut,
+                out_rows: int) -> int:
+    """End of stream: the next interval a look-ahead held back, on the work copy, committed
+    when done (FEED_COMMITTED: call again; FEED_DONE: none is left; else feed's answers)."""
+    if WN[N_PHASE] == PHASE_IDLE:
+        if N[N_HAS_ORIGIN] == 0 or N[N_NEXT_END] > N[N_COUNT] - 1:
+            return FEED_DONE
+        if P[P_POS] + 1 > out_rows:
+            return FEED_FULL
+        _begin(N, E, L, WN, WE, WL, PHASE_FINISH, P[P_POS])
+        WN[N_END] = WN[N_NEXT_END]
+        WN[N_LAST] = WN[N_COUNT] - 1
+        WN[N_STAGE] = STAGE_START
+    status = interval_run(WN, WE, WL, sets, C, T, C[C_DENSE] != 0.0)
+    if status != STEP_DONE:
+        return status
+    _output(WN, WE, C, out_stamp, out_state, out_index, -1)
+    WN[N_NEXT_END] = WN[N_NEXT_END] + 1
+    if not state_finite(WE):
+        return FEED_NOT_FINITE
+    _commit_work(N, E, L, WN, WE, WL, P)
+    return FEED_COMMITTED
