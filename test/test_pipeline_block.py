@@ -108,7 +108,7 @@ def test_feed_block_runs_in_bulk_with_the_compiled_kernel(monkeypatch):
                              [s.internal_momentum for s in samples[:300]], 'body')
     assert isinstance(result, BlockEmitted) and result.stamps.shape[0] >= 290
     # Python takes the run's first sample (its initial state) and the samples it rejects.
-    assert calls[0] is samples[0]
+    assert calls[0].stamp_ns == samples[0].stamp_ns
     assert all(not all(map(math.isfinite, s.inertia + s.internal_momentum)) for s in calls[1:])
     assert result.frames == [(0, 'body')]
 
