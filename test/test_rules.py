@@ -133,31 +133,43 @@ class _CeilRecorder:
         return getattr(math, name)
 
 
-def ceil_arguments(name: str, args: Sequence[Any]) -> list[float]:
-    """The arguments of every math.ceil of the interpreted ``name`` on ``args`` (re-run)."""
-    recorder = _CeilRecorder()
-    setattr(rules, 'math', recorder)
+class _IntRecorder:
+    """rules.py's ``int`` for a re-run: the builtin, noting each float it converts."""
+
+    def __init__(self) -> None:
+        self.floats: list[float] = []
+
+    def __call__(self, x: Any) -> int:
+        if type(x) is float:
+            self.floats.append(x)
+        return int(x)
+
+
+def conversions(name: str, args: Sequence[Any]) -> tuple[list[float], list[float]]:
+    """(the arguments of every math.ceil, the floats of every int()) of the interpreted
+    ``name`` on ``args`` (re-run; raises as the rule does)."""
+    ceil, to_int = _CeilRecorder(), _IntRecorder()
+    setattr(rules, 'math', ceil)
+    setattr(rules, 'int', to_int)
     try:
         getattr(rules, name)(*copy_args(args))
     finally:
         setattr(rules, 'math', math)
-    return recorder.arguments
+        delattr(rules, 'int')
+    return ceil.arguments, to_int.floats
 
 
 def conservative(name: str, args: Sequence[Any]) -> bool:
     """Whether the C may fail where Python succeeds, by the documented conservative cases
-    (test_only_add_sample_and_interval_steps_convert_floats_to_ints): int() of a float
-    beyond +-9.2e18 (sp_int), in add_sample's int() of the loop record's axes; math.ceil of
-    a float whose ceiling is beyond +-9.2e18 (sp_ceil), in interval_steps' count of the
-    substeps left (remaining * span / step_guess: a tiny step_guess, a huge span)."""
-    if name == 'interval_steps':
-        return any(not -INT_LIMIT < math.ceil(x) < INT_LIMIT
-                   for x in ceil_arguments(name, args))
-    if name != 'add_sample':
-        return False
-    record = args[0]
-    axes = record[rules.L_AXES:rules.L_AXES + 3]
-    return axes[0] >= 0.0 and any(not -INT_LIMIT < a < INT_LIMIT for a in axes)
+    (test_the_float_to_int_conversions_are_the_listed_ones): int() of a float beyond
+    +-9.2e18 (sp_int), such as add_sample's int() of the loop record's axes or a record's
+    count; math.ceil of a float whose ceiling is beyond +-9.2e18 (sp_ceil), in
+    interval_steps' count of the substeps left (remaining * span / step_guess: a tiny
+    step_guess, a huge span). (int / int beyond 2**53, sp_int_div, interval_run's nodes,
+    takes stamps no ROS message holds: never met here.)"""
+    ceils, floats = conversions(name, args)
+    return any(not -INT_LIMIT < math.ceil(x) < INT_LIMIT for x in ceils) or \
+        any(not -INT_LIMIT < x < INT_LIMIT for x in floats)
 
 
 def check(compiled: Any, name: str, args: Sequence[Any]) -> str:
@@ -364,7 +376,13 @@ def brent_record(draw: st.DrawFn) -> list[float]:
 # ------------------------------------------------------------------ calls of real runs
 #: The rules whose arguments are captured from real runs (interpreted: kernel 'python').
 CAPTURED = ('interval_steps', '_commit', 'interval_speed', 'auto_tableau', 'first_step',
-            'open_arc_due', 'sample_problem', 'sample_fields')
+            'open_arc_due', 'sample_problem', 'sample_fields', 'feed', 'finish_feed',
+            'interval_run', 'interval_stencil', 'find_set', 'add_node_set', 'same_nodes',
+            'state_finite', 'ring_slot', '_output', '_begin', '_commit_work')
+#: Of these, one call in so many is kept (their arguments hold the record and the node sets:
+#: tens of thousands of floats each).
+SPARSE = {'feed': 7, 'interval_run': 5, 'interval_stencil': 5, 'find_set': 5,
+          'same_nodes': 5, '_output': 3, '_begin': 3, '_commit_work': 3, 'ring_slot': 11}
 
 
 def _captured_calls() -> tuple[dict[str, list[tuple[Any, ...]]], list[tuple[Any, ...]]]:
@@ -376,9 +394,13 @@ def _captured_calls() -> tuple[dict[str, list[tuple[Any, ...]]], list[tuple[Any,
     originals = {name: getattr(rules, name) for name in CAPTURED}
     answers: list[int] = []   # interval_steps'
 
+    seen: Counter[str] = Counter()
+
     def spy(name: str) -> Any:
         def call(*args: Any) -> Any:
-            calls[name].append(copy.deepcopy(args))
+            seen[name] += 1
+            if seen[name] % SPARSE.get(name, 1) == 1 % SPARSE.get(name, 1):
+                calls[name].append(copy.deepcopy(args))
             answer = originals[name](*args)
             if name == 'interval_steps':
                 answers.append(answer)
@@ -397,6 +419,7 @@ def _captured_calls() -> tuple[dict[str, list[tuple[Any, ...]]], list[tuple[Any,
             estimator = AttitudeEstimator(EstimatorConfig.from_parameters(parameters))
             for sample in scenario.sample(60.0, 10.0)[:count]:
                 estimator.feed(sample)
+            estimator.finish()
     finally:
         for name, original in originals.items():
             setattr(rules, name, original)
@@ -744,6 +767,44 @@ def vecs(*strategies: st.SearchStrategy[Any]) -> st.SearchStrategy[tuple[Any, ..
 
 
 #: rule -> (its arguments, examples).
+#: Parameters of the record rules whose entries are counts and indices (a contract: the C
+#: indexes by them), never perturbed: the settings, the tableaus, the node sets, the kept
+#: indices.
+CONTRACT_PARAMETERS = frozenset({'C', 'T', 'sets', 'kept'})
+
+
+def _perturbable(name: str, args: Sequence[Any]) -> list[int]:
+    """The positions of ``name``'s float arguments and float sequences that may be
+    perturbed (not the contract's, not int sequences)."""
+    params = list(inspect.signature(getattr(rules, name)).parameters)
+    return [k for k, a in enumerate(args) if params[k] not in CONTRACT_PARAMETERS and (
+        type(a) is float or isinstance(a, (list, tuple)) and a and type(a[0]) is float)]
+
+
+@st.composite
+def captured(draw: st.DrawFn, name: str) -> tuple[Any, ...]:
+    """A real call of ``name`` (CAPTURED_CALLS), often with one float of it (a float
+    argument, or an entry of a float sequence: the state, the ring's samples, the loop
+    record but its axes, the outputs) replaced by a nearby or a hostile value."""
+    args = list(copy.deepcopy(draw(st.sampled_from(CAPTURED_CALLS[name]))))
+    spots = _perturbable(name, args)
+    if spots and draw(st.integers(0, 2)) > 0:
+        k = draw(st.sampled_from(spots))
+        value = draw(st.one_of(st.sampled_from(HOSTILE), st.floats(-2.0, 2.0)))
+        if type(args[k]) is float:
+            args[k] = value
+        else:
+            entries = [i for i in range(len(args[k])) if len(args[k]) != rules.L_N or
+                       not rules.L_AXES <= i < rules.L_AXES + 3]
+            args[k][draw(st.sampled_from(entries))] = value
+    return tuple(args)
+
+
+#: The record rules (the estimator's state, feed and finish_feed): from captured calls.
+RECORD_RULES = ('feed', 'finish_feed', 'interval_run', 'interval_stencil', 'find_set',
+                'add_node_set', 'same_nodes', 'state_finite', 'ring_slot', '_output', '_begin',
+                '_commit_work')
+
 CASES: dict[str, tuple[st.SearchStrategy[tuple[Any, ...]], int]] = {
     'symmetric_eigenvalues': (vecs(corrupted(inertia())), 300),
     'quat_multiply': (vecs(corrupted(quaternion), corrupted(quaternion)), 150),
@@ -797,12 +858,14 @@ CASES: dict[str, tuple[st.SearchStrategy[tuple[Any, ...]], int]] = {
     'open_arc_due': (open_arc_args(), 100),
     'interval_steps': (interval_args(), 250),
     '_commit': (commit_args(), 200),
+    **{name: (captured(name), 60 if name in ('feed', 'interval_run') else 40)
+       for name in RECORD_RULES},
 }
 
 
 def test_the_cases_cover_every_translated_rule():
     assert set(CASES) == translated_rules()
-    assert set(rules.EXTERNAL) == {'rkmk_step'}
+    assert set(rules.EXTERNAL) == {'rkmk_step', 'copy_floats', 'copy_ints'}
 
 
 @needs_compiled
@@ -811,12 +874,14 @@ def test_the_extension_compiles_every_translated_rule(compiled):
     assert names == translated_rules()
 
 
-def test_only_add_sample_and_interval_steps_convert_floats_to_ints():
-    """The conservative cases of the C (int() / math.ceil / math.floor of a float,
-    int / int) are exactly add_sample's int() of the loop record's axes and interval_steps'
-    math.ceil of its substeps left (what ``conservative`` allows)."""
+def test_the_float_to_int_conversions_are_the_listed_ones():
+    """The conservative cases of the C (int() / math.ceil / math.floor of a float, where
+    the C fails beyond +-9.2e18, and int / int, where it fails beyond 2**53) are these
+    calls, each of a count, an index, a code or a tableau's rows held as a float, but
+    add_sample's int() of the loop record's axes and interval_steps' math.ceil of its
+    substeps left (what ``conservative`` allows)."""
     tree = ast.parse(RULES_FILE.read_text(encoding='utf-8'))
-    converting = []
+    converting = Counter()
     for function in tree.body:
         if not isinstance(function, ast.FunctionDef):
             continue
@@ -824,13 +889,29 @@ def test_only_add_sample_and_interval_steps_convert_floats_to_ints():
             if isinstance(node, ast.Call) and (
                     isinstance(node.func, ast.Name) and node.func.id == 'int' or
                     isinstance(node.func, ast.Attribute) and node.func.attr in ('ceil', 'floor')):
-                converting.append((function.name, ast.unparse(node)))
-    assert sorted(converting) == [
-        ('add_sample', 'int(L[L_AXES + 1])'), ('add_sample', 'int(L[L_AXES + 2])'),
-        ('add_sample', 'int(L[L_AXES])'),
-        ('interval_steps', 'math.ceil(remaining * span / st[S_STEP_GUESS] - 1e-09)')]
-    # And the translation has no int / int division (sp_int_div) anywhere.
-    assert 'sp_int_div(' not in ctranslate.translate_module(rules)
+                converting[function.name, ast.unparse(node)] += 1
+    assert converting == Counter({
+        ('add_sample', 'int(L[L_AXES + 1])'): 1, ('add_sample', 'int(L[L_AXES + 2])'): 1,
+        ('add_sample', 'int(L[L_AXES])'): 1,
+        ('interval_steps', 'math.ceil(remaining * span / st[S_STEP_GUESS] - 1e-09)'): 1,
+        ('interval_steps', 'int(float(max_substeps))'): 0,
+        ('find_set', 'int(sets[SETS_COUNT])'): 1, ('find_set', 'int(sets[SETS_LAST])'): 1,
+        ('add_node_set', 'int(sets[SETS_COUNT])'): 1, ('add_node_set', 'int(sets[SETS_NEXT])'): 1,
+        ('add_node_set', 'int(kept[j])'): 1, ('add_node_set', 'int(T[tab * T_N + T_ROWS])'): 1,
+        ('interval_stencil', 'int(C[C_CAP])'): 1, ('interval_stencil', 'int(C[C_ORDER])'): 1,
+        ('interval_stencil', 'int(sets[base + SET_KM])'): 1,
+        ('interval_stencil', 'int(sets[base + SET_IDX + j])'): 1,
+        ('interval_run', 'int(C[C_CAP])'): 1, ('interval_run', 'int(C[C_ORDER])'): 1,
+        ('interval_run', 'int(C[C_INTEGRATOR])'): 1, ('interval_run', 'int(kept)'): 1,
+        ('interval_run', 'int(T[t + T_ROWS])'): 1, ('interval_run', 'int(C[C_MAX_SUBSTEPS])'): 1,
+        ('interval_run', 'int(E[S_ACCEPTED])'): 1, ('interval_run', 'int(E[S_REJECTED])'): 1,
+        ('interval_run', 'int(E[S_GAUGE_CHANGES])'): 1, ('_output', 'int(C[C_CAP])'): 1,
+        ('feed', 'int(C[C_ORDER])'): 1, ('feed', 'int(C[C_CAP])'): 1,
+        ('feed', 'int(C[C_LOOKAHEAD])'): 1}) - Counter()
+    # int / int (sp_int_div): interval_run's nodes only (stamps differences over the span).
+    translation = ctranslate.translate_module(rules)
+    assert translation.count('sp_int_div(') == 1
+    assert 'sp_int_div(' in translation.split('/* interval_run ')[1].split('/* ')[0]
 
 
 @needs_compiled
@@ -874,7 +955,7 @@ def test_hostile_values_everywhere(compiled):
         args = _ordinary_example(name)
         assert check(compiled, name, args) == 'same', name
         for value in HOSTILE:
-            check(compiled, name, _replace_floats(args, value))
+            check(compiled, name, _replace_floats(name, args, value))
 
 
 def _ordinary_example(name: str) -> tuple[Any, ...]:
@@ -918,16 +999,20 @@ def _ordinary_example(name: str) -> tuple[Any, ...]:
         # A real interval whose loop returns (the return located by brentq).
         'interval_steps': copy.deepcopy(RETURNING[0]),
         '_commit': copy.deepcopy(CAPTURED_CALLS['_commit'][3]),
+        **{name: copy.deepcopy(CAPTURED_CALLS[name][0]) for name in RECORD_RULES},
     }
     return examples[name]
 
 
-def _replace_floats(args: tuple[Any, ...], value: float) -> tuple[Any, ...]:
+def _replace_floats(name: str, args: tuple[Any, ...], value: float) -> tuple[Any, ...]:
     """Every float of ``args`` (vector entries too) ``value``, the loop record's axes
-    kept (so that the record's contract holds)."""
+    and the record rules' contract parameters kept (so that the contract holds)."""
     out: list[Any] = []
-    for a in args:
-        if type(a) is float:
+    spots = set(_perturbable(name, args))
+    for k, a in enumerate(args):
+        if k not in spots:
+            out.append(a)
+        elif type(a) is float:
             out.append(value)
         elif isinstance(a, (list, tuple)):
             v = [value] * len(a)
