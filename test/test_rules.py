@@ -378,11 +378,11 @@ def brent_record(draw: st.DrawFn) -> list[float]:
 CAPTURED = ('interval_steps', '_commit', 'interval_speed', 'auto_tableau', 'first_step',
             'open_arc_due', 'sample_problem', 'sample_fields', 'feed', 'finish_feed',
             'interval_run', 'interval_stencil', 'find_set', 'add_node_set', 'same_nodes',
-            'state_finite', 'ring_slot', '_output', '_begin', '_commit_work')
+            'state_finite', 'ring_write', '_output', '_begin', '_commit_work')
 #: Of these, one call in so many is kept (their arguments hold the record and the node sets:
 #: tens of thousands of floats each).
 SPARSE = {'feed': 7, 'interval_run': 5, 'interval_stencil': 5, 'find_set': 5,
-          'same_nodes': 5, '_output': 3, '_begin': 3, '_commit_work': 3, 'ring_slot': 11}
+          'same_nodes': 5, '_output': 3, '_begin': 3, '_commit_work': 3, 'ring_write': 7}
 
 
 def _captured_calls() -> tuple[dict[str, list[tuple[Any, ...]]], list[tuple[Any, ...]]]:
@@ -802,7 +802,7 @@ def captured(draw: st.DrawFn, name: str) -> tuple[Any, ...]:
 
 #: The record rules (the estimator's state, feed and finish_feed): from captured calls.
 RECORD_RULES = ('feed', 'finish_feed', 'interval_run', 'interval_stencil', 'find_set',
-                'add_node_set', 'same_nodes', 'state_finite', 'ring_slot', '_output', '_begin',
+                'add_node_set', 'same_nodes', 'state_finite', 'ring_write', '_output', '_begin',
                 '_commit_work')
 
 CASES: dict[str, tuple[st.SearchStrategy[tuple[Any, ...]], int]] = {
@@ -898,15 +898,14 @@ def test_the_float_to_int_conversions_are_the_listed_ones():
         ('find_set', 'int(sets[SETS_COUNT])'): 1, ('find_set', 'int(sets[SETS_LAST])'): 1,
         ('add_node_set', 'int(sets[SETS_COUNT])'): 1, ('add_node_set', 'int(sets[SETS_NEXT])'): 1,
         ('add_node_set', 'int(kept[j])'): 1, ('add_node_set', 'int(T[tab * T_N + T_ROWS])'): 1,
-        ('interval_stencil', 'int(C[C_CAP])'): 1, ('interval_stencil', 'int(C[C_ORDER])'): 1,
+        ('interval_stencil', 'int(C[C_ORDER])'): 1,
         ('interval_stencil', 'int(sets[base + SET_KM])'): 1,
         ('interval_stencil', 'int(sets[base + SET_IDX + j])'): 1,
-        ('interval_run', 'int(C[C_CAP])'): 1, ('interval_run', 'int(C[C_ORDER])'): 1,
+        ('interval_run', 'int(C[C_ORDER])'): 1,
         ('interval_run', 'int(C[C_INTEGRATOR])'): 1, ('interval_run', 'int(kept)'): 1,
         ('interval_run', 'int(T[t + T_ROWS])'): 1, ('interval_run', 'int(C[C_MAX_SUBSTEPS])'): 1,
         ('interval_run', 'int(E[S_ACCEPTED])'): 1, ('interval_run', 'int(E[S_REJECTED])'): 1,
-        ('interval_run', 'int(E[S_GAUGE_CHANGES])'): 1, ('_output', 'int(C[C_CAP])'): 1,
-        ('feed', 'int(C[C_ORDER])'): 1, ('feed', 'int(C[C_CAP])'): 1,
+        ('interval_run', 'int(E[S_GAUGE_CHANGES])'): 1, ('feed', 'int(C[C_ORDER])'): 1, ('feed', 'int(C[C_CAP])'): 1,
         ('feed', 'int(C[C_LOOKAHEAD])'): 1}) - Counter()
     # int / int (sp_int_div): interval_run's nodes only (stamps differences over the span).
     translation = ctranslate.translate_module(rules)

@@ -1290,18 +1290,18 @@ static double sr_first_step(double span, double speed, int *fail);
 static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail);
 static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int report, int *fail);
 static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail);
-static long long sr_ring_slot(const long long *N, long long cap, long long i, int *fail);
 static int sr_same_nodes(const double *sets, long long base, const double *x, long long m, int *fail);
 static long long sr_find_set(double *sets, const double *x, long long m, int *fail);
 static void sr_add_node_set(double *sets, const double *x, long long m, const double *kept, long long km, const double *T, int *fail);
 static int sr_state_finite(const double *E, int *fail);
-static sp_t5 sr_interval_stencil(const long long *N, const double *E, const double *sets, const double *C, double *x, double *values, int *fail);
-static long long sr_interval_run(long long *N, double *E, double *L, double *sets, const double *C, const double *T, int report, int *fail);
-static void sr__output(long long *N, const double *E, const double *C, long long *out_stamp, double *out_state, long long *out_index, long long index, int *fail);
+static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const double *RF, const double *sets, const double *C, double *x, double *values, int *fail);
+static long long sr_interval_run(long long *N, double *E, double *L, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, int report, int *fail);
+static void sr__output(long long *N, const double *E, const long long *RS, const double *RF, long long *out_stamp, double *out_state, long long *out_index, long long index, int *fail);
 static void sr__begin(const long long *N, const double *E, const double *L, long long *WN, double *WE, double *WL, long long phase, long long pos, int *fail);
 static void sr__commit_work(long long *N, double *E, double *L, long long *WN, const double *WE, const double *WL, long long *P, int *fail);
-static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, double *sets, const double *C, const double *T, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
-static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, double *sets, const double *C, const double *T, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
+static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot, long long stamp, const double *f, double separatrix_inverse, double internal_norm, double m0, double m1, double m2, int *fail);
+static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, long long *RS, double *RF, double *RX, double *sets, const double *C, const double *T, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
+static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
 
 /* symmetric_eigenvalues (satphase/core/rules.py, line 186) */
 static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
@@ -2657,13 +2657,7 @@ static void sr__commit(double *st, double *L, int has_loop, double ax, double ay
     }
 }
 
-/* ring_slot (satphase/core/rules.py, line 1083) */
-static long long sr_ring_slot(const long long *N, long long cap, long long i, int *fail)
-{
-    return sp_imod((N[7LL] + i), cap, fail);
-}
-
-/* same_nodes (satphase/core/rules.py, line 1088) */
+/* same_nodes (satphase/core/rules.py, line 1092) */
 static int sr_same_nodes(const double *sets, long long base, const double *x, long long m, int *fail)
 {
     long long i = 0;
@@ -2679,7 +2673,7 @@ static int sr_same_nodes(const double *sets, long long base, const double *x, lo
     return 1;
 }
 
-/* find_set (satphase/core/rules.py, line 1098) */
+/* find_set (satphase/core/rules.py, line 1102) */
 static long long sr_find_set(double *sets, const double *x, long long m, int *fail)
 {
     long long count = 0;
@@ -2712,7 +2706,7 @@ static long long sr_find_set(double *sets, const double *x, long long m, int *fa
     return (-1LL);
 }
 
-/* add_node_set (satphase/core/rules.py, line 1116) */
+/* add_node_set (satphase/core/rules.py, line 1120) */
 static void sr_add_node_set(double *sets, const double *x, long long m, const double *kept, long long km, const double *T, int *fail)
 {
     long long count = 0;
@@ -2757,19 +2751,19 @@ static void sr_add_node_set(double *sets, const double *x, long long m, const do
     sets[(base + 0LL)] = ((double)m);
 }
 
-/* state_finite (satphase/core/rules.py, line 1145) */
+/* state_finite (satphase/core/rules.py, line 1149) */
 static int sr_state_finite(const double *E, int *fail)
 {
     return (isfinite((((((((E[0LL] + E[(0LL + 1LL)]) + E[(0LL + 2LL)]) + E[(0LL + 3LL)]) + E[4LL]) + E[(4LL + 1LL)]) + E[(4LL + 2LL)]) + E[8LL])) != 0);
 }
 
-/* interval_stencil (satphase/core/rules.py, line 1152) */
-static sp_t5 sr_interval_stencil(const long long *N, const double *E, const double *sets, const double *C, double *x, double *values, int *fail)
+/* interval_stencil (satphase/core/rules.py, line 1156) */
+static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const double *RF, const double *sets, const double *C, double *x, double *values, int *fail)
 {
-    long long cap = 0;
     long long first = 0;
-    long long lo = 0;
+    long long r = 0;
     long long left = 0;
+    long long m = 0;
     long long base = 0;
     long long km = 0;
     long long kleft = 0;
@@ -2777,41 +2771,40 @@ static sp_t5 sr_interval_stencil(const long long *N, const double *E, const doub
     long long i = 0;
     long long t_left_ns = 0;
     long long t_right_ns = 0;
-    cap = sp_int(C[2LL], fail);
-    if (*fail) return (sp_t5){{0}};
     first = sp_imax(0LL, ((N[19LL] - sp_int(C[0LL], fail)) + 1LL));
     if (*fail) return (sp_t5){{0}};
-    lo = (first - N[1LL]);
+    r = ((N[7LL] + first) - N[1LL]);
     left = ((N[18LL] - 1LL) - first);
+    m = ((N[19LL] - first) + 1LL);
     base = N[20LL];
     km = sp_int(sets[(base + 1LL)], fail);
     if (*fail) return (sp_t5){{0}};
-    kleft = 0LL;
-    { long long te_1 = km;
-    for (j = 0LL; j < te_1; j++) {
-        i = sp_int(sets[((base + 34LL) + j)], fail);
-        if (*fail) return (sp_t5){{0}};
-        x[j] = sets[((base + 18LL) + j)];
-        (void)sp_copy_floats(values, (9LL * j), E, (28LL + (14LL * sr_ring_slot(N, cap, (lo + i), fail))), 9LL, fail);
-        if (*fail) return (sp_t5){{0}};
-        if ((i == left)) {
-            kleft = j;
-        }
-    } }
-    t_left_ns = N[(22LL + sr_ring_slot(N, cap, (lo + left), fail))];
-    if (*fail) return (sp_t5){{0}};
-    t_right_ns = N[(22LL + sr_ring_slot(N, cap, ((lo + left) + 1LL), fail))];
-    if (*fail) return (sp_t5){{0}};
+    (void)sp_copy_floats(x, 0LL, sets, (base + 18LL), km, fail);
+    kleft = left;
+    if ((km == m)) {
+        (void)sp_copy_floats(values, 0LL, RF, (9LL * r), (9LL * m), fail);
+    } else {
+        { long long te_1 = km;
+        for (j = 0LL; j < te_1; j++) {
+            i = sp_int(sets[((base + 34LL) + j)], fail);
+            if (*fail) return (sp_t5){{0}};
+            (void)sp_copy_floats(values, (9LL * j), RF, (9LL * (r + i)), 9LL, fail);
+            if ((i == left)) {
+                kleft = j;
+            }
+        } }
+    }
+    t_left_ns = RS[(r + left)];
+    t_right_ns = RS[((r + left) + 1LL)];
     sp_t5 tr_2 = {{((double)km), ((double)kleft), ((t_right_ns - t_left_ns) * 1e-09), ((t_left_ns - N[5LL]) * 1e-09), ((t_right_ns - N[5LL]) * 1e-09)}};
     return tr_2;
 }
 
-/* interval_run (satphase/core/rules.py, line 1176) */
-static long long sr_interval_run(long long *N, double *E, double *L, double *sets, const double *C, const double *T, int report, int *fail)
+/* interval_run (satphase/core/rules.py, line 1183) */
+static long long sr_interval_run(long long *N, double *E, double *L, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, int report, int *fail)
 {
-    long long cap = 0;
     long long first = 0;
-    long long lo = 0;
+    long long r = 0;
     long long left = 0;
     long long right = 0;
     int has_loop = 0;
@@ -2821,7 +2814,6 @@ static long long sr_interval_run(long long *N, double *E, double *L, double *set
     long long i = 0;
     long long base = 0;
     double span = 0;
-    long long ring_left = 0;
     double speed = 0;
     long long k = 0;
     double kept = 0;
@@ -2831,32 +2823,30 @@ static long long sr_interval_run(long long *N, double *E, double *L, double *set
     long long km = 0;
     long long tab = 0;
     long long t = 0;
+    long long w = 0;
     double norm = 0;
     long long status = 0;
+    long long f = 0;
+    long long x_ = 0;
     double wx = 0;
     double wy = 0;
     double wz = 0;
     double energy = 0;
     double period = 0;
-    cap = sp_int(C[2LL], fail);
-    if (*fail) return 0;
     first = sp_imax(0LL, ((N[19LL] - sp_int(C[0LL], fail)) + 1LL));
     if (*fail) return 0;
-    lo = (first - N[1LL]);
+    r = ((N[7LL] + first) - N[1LL]);
     left = ((N[18LL] - 1LL) - first);
-    right = (28LL + (14LL * sr_ring_slot(N, cap, ((lo + left) + 1LL), fail)));
-    if (*fail) return 0;
+    right = ((r + left) + 1LL);
     has_loop = (N[11LL] != 0LL);
     if ((N[17LL] == 1LL)) {
         m = ((N[19LL] - first) + 1LL);
         double x[16LL] = {0};
-        t_left_ns = N[(22LL + sr_ring_slot(N, cap, (lo + left), fail))];
-        if (*fail) return 0;
-        span_ns = (N[(22LL + sr_ring_slot(N, cap, ((lo + left) + 1LL), fail))] - t_left_ns);
-        if (*fail) return 0;
+        t_left_ns = RS[(r + left)];
+        span_ns = (RS[right] - t_left_ns);
         { long long te_1 = m;
         for (i = 0LL; i < te_1; i++) {
-            double tv_2 = sp_int_div((N[(22LL + sr_ring_slot(N, cap, (lo + i), fail))] - t_left_ns), span_ns, fail);
+            double tv_2 = sp_int_div((RS[(r + i)] - t_left_ns), span_ns, fail);
             if (*fail) return 0;
             x[i] = tv_2;
         } }
@@ -2867,9 +2857,7 @@ static long long sr_interval_run(long long *N, double *E, double *L, double *set
         }
         N[20LL] = base;
         span = (span_ns * 1e-09);
-        ring_left = (28LL + (14LL * sr_ring_slot(N, cap, (lo + left), fail)));
-        if (*fail) return 0;
-        speed = sr_interval_speed((E + ring_left), (E + 4LL), fail);
+        speed = sr_interval_speed((RF + (9LL * (r + left))), (E + 4LL), fail);
         if (*fail) return 0;
         int tc_3 = (sp_int(C[3LL], fail) == 2LL);
         if (*fail) return 0;
@@ -2893,7 +2881,7 @@ static long long sr_interval_run(long long *N, double *E, double *L, double *set
     if ((N[17LL] == 2LL)) {
         double kx[16LL] = {0};
         double values[(9LL * 16LL)] = {0};
-        sp_t5 tr_7 = sr_interval_stencil(N, E, sets, C, kx, values, fail);
+        sp_t5 tr_7 = sr_interval_stencil(N, RS, RF, sets, C, kx, values, fail);
         if (*fail) return 0;
         kept = tr_7.v[0];
         kleft = tr_7.v[1];
@@ -2904,8 +2892,9 @@ static long long sr_interval_run(long long *N, double *E, double *L, double *set
         if (*fail) return 0;
         tab = N[9LL];
         t = (tab * 15LL);
+        w = ((N[20LL] + 50LL) + (tab * 208LL));
         norm = ((E[24LL] != 0.0) ? E[24LL] : 1.0);
-        status = sr_interval_steps(E, L, has_loop, kx, km, values, (sets + ((N[20LL] + 50LL) + (tab * 208LL))), (T + (t + 2LL)), sp_int(T[(t + 0LL)], fail), tab, T[(t + 1LL)], span, t_left, t_right, C[4LL], C[6LL], sp_int(C[5LL], fail), norm, (E + 25LL), report, fail);
+        status = sr_interval_steps(E, L, has_loop, kx, km, values, (sets + w), (T + (t + 2LL)), sp_int(T[(t + 0LL)], fail), tab, T[(t + 1LL)], span, t_left, t_right, C[4LL], C[6LL], sp_int(C[5LL], fail), norm, (E + 25LL), report, fail);
         if (*fail) return 0;
         long long tv_8 = (N[13LL] + sp_int(E[12LL], fail));
         if (*fail) return 0;
@@ -2936,18 +2925,20 @@ static long long sr_interval_run(long long *N, double *E, double *L, double *set
     if ((N[17LL] == 3LL)) {
         N[17LL] = 4LL;
         if (has_loop) {
-            sp_t4 tr_11 = sr_omega_energy((E + right), (E + 4LL), fail);
+            f = (9LL * right);
+            x_ = (5LL * right);
+            sp_t4 tr_11 = sr_omega_energy((RF + f), (E + 4LL), fail);
             if (*fail) return 0;
             wx = tr_11.v[0];
             wy = tr_11.v[1];
             wz = tr_11.v[2];
             energy = tr_11.v[3];
-            period = sr_sample_period(L, E[7LL], (E + 4LL), energy, (E + right), (E + (right + 11LL)), E[(right + 10LL)], C[9LL], fail);
+            period = sr_sample_period(L, E[7LL], (E + 4LL), energy, (RF + f), (RX + (x_ + 2LL)), RX[(x_ + 1LL)], C[9LL], fail);
             if (*fail) return 0;
             if ((period == -2.0)) {
                 return 7LL;
             }
-            (void)sr_add_sample(L, E[7LL], (E + 4LL), energy, (E + right), (E + (right + 11LL)), E[(right + 9LL)], E[(right + 10LL)], C[9LL], period, fail);
+            (void)sr_add_sample(L, E[7LL], (E + 4LL), energy, (RF + f), (RX + (x_ + 2LL)), RX[(x_ + 0LL)], RX[(x_ + 1LL)], C[9LL], period, fail);
             if (*fail) return 0;
         }
     }
@@ -2962,30 +2953,24 @@ static long long sr_interval_run(long long *N, double *E, double *L, double *set
     return -1LL;
 }
 
-/* _output (satphase/core/rules.py, line 1259) */
-static void sr__output(long long *N, const double *E, const double *C, long long *out_stamp, double *out_state, long long *out_index, long long index, int *fail)
+/* _output (satphase/core/rules.py, line 1267) */
+static void sr__output(long long *N, const double *E, const long long *RS, const double *RF, long long *out_stamp, double *out_state, long long *out_index, long long index, int *fail)
 {
-    long long cap = 0;
     long long slot = 0;
     long long row = 0;
-    long long r = 0;
     double wx = 0;
     double wy = 0;
     double wz = 0;
     double energy = 0;
-    cap = sp_int(C[2LL], fail);
-    if (*fail) return;
-    slot = sr_ring_slot(N, cap, (N[18LL] - N[1LL]), fail);
-    if (*fail) return;
+    slot = ((N[7LL] + N[18LL]) - N[1LL]);
     row = N[21LL];
-    r = (28LL + (14LL * slot));
-    sp_t4 tr_1 = sr_omega_energy((E + r), (E + 4LL), fail);
+    sp_t4 tr_1 = sr_omega_energy((RF + (9LL * slot)), (E + 4LL), fail);
     if (*fail) return;
     wx = tr_1.v[0];
     wy = tr_1.v[1];
     wz = tr_1.v[2];
     energy = tr_1.v[3];
-    out_stamp[row] = N[(22LL + slot)];
+    out_stamp[row] = RS[slot];
     out_index[row] = index;
     (void)sp_copy_floats(out_state, (10LL * row), E, 0LL, 7LL, fail);
     out_state[((10LL * row) + 7LL)] = wx;
@@ -2995,29 +2980,48 @@ static void sr__output(long long *N, const double *E, const double *C, long long
     N[17LL] = 0LL;
 }
 
-/* _begin (satphase/core/rules.py, line 1277) */
+/* _begin (satphase/core/rules.py, line 1283) */
 static void sr__begin(const long long *N, const double *E, const double *L, long long *WN, double *WE, double *WL, long long phase, long long pos, int *fail)
 {
-    (void)sp_copy_ints(WN, 0LL, N, 0LL, 42LL, fail);
-    (void)sp_copy_floats(WE, 0LL, E, 0LL, 308LL, fail);
+    (void)sp_copy_ints(WN, 0LL, N, 0LL, 22LL, fail);
+    (void)sp_copy_floats(WE, 0LL, E, 0LL, 28LL, fail);
     (void)sp_copy_floats(WL, 0LL, L, 0LL, 58LL, fail);
     WN[16LL] = phase;
     WN[17LL] = 0LL;
     WN[21LL] = pos;
 }
 
-/* _commit_work (satphase/core/rules.py, line 1288) */
+/* _commit_work (satphase/core/rules.py, line 1295) */
 static void sr__commit_work(long long *N, double *E, double *L, long long *WN, const double *WE, const double *WL, long long *P, int *fail)
 {
     WN[16LL] = 0LL;
     P[1LL] = WN[21LL];
-    (void)sp_copy_ints(N, 0LL, WN, 0LL, 42LL, fail);
-    (void)sp_copy_floats(E, 0LL, WE, 0LL, 308LL, fail);
+    (void)sp_copy_ints(N, 0LL, WN, 0LL, 22LL, fail);
+    (void)sp_copy_floats(E, 0LL, WE, 0LL, 28LL, fail);
     (void)sp_copy_floats(L, 0LL, WL, 0LL, 58LL, fail);
 }
 
-/* feed (satphase/core/rules.py, line 1297) */
-static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, double *sets, const double *C, const double *T, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
+/* ring_write (satphase/core/rules.py, line 1304) */
+static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot, long long stamp, const double *f, double separatrix_inverse, double internal_norm, double m0, double m1, double m2, int *fail)
+{
+    long long mirror = 0;
+    long long x = 0;
+    mirror = (slot + 40LL);
+    RS[slot] = stamp;
+    RS[mirror] = stamp;
+    (void)sp_copy_floats(RF, (9LL * slot), f, 0LL, 9LL, fail);
+    (void)sp_copy_floats(RF, (9LL * mirror), f, 0LL, 9LL, fail);
+    x = (5LL * slot);
+    RX[(x + 0LL)] = separatrix_inverse;
+    RX[(x + 1LL)] = internal_norm;
+    RX[(x + 2LL)] = m0;
+    RX[((x + 2LL) + 1LL)] = m1;
+    RX[((x + 2LL) + 2LL)] = m2;
+    (void)sp_copy_floats(RX, (5LL * mirror), RX, x, 5LL, fail);
+}
+
+/* feed (satphase/core/rules.py, line 1322) */
+static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, long long *RS, double *RF, double *RX, double *sets, const double *C, const double *T, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long order = 0;
     long long cap = 0;
@@ -3030,7 +3034,6 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
     double separatrix_inverse = 0;
     double internal_norm = 0;
     long long slot = 0;
-    long long r = 0;
     long long status = 0;
     order = sp_int(C[0LL], fail);
     if (*fail) return 0;
@@ -3065,22 +3068,13 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
             (void)sr__begin(N, E, L, WN, WE, WL, 2LL, P[1LL], fail);
             if (*fail) return 0;
             if ((WN[8LL] == cap)) {
-                long long tv_3 = sp_imod((WN[7LL] + 1LL), cap, fail);
-                if (*fail) return 0;
-                WN[7LL] = tv_3;
+                WN[7LL] = ((WN[7LL] < (40LL - 1LL)) ? (WN[7LL] + 1LL) : 0LL);
                 WN[8LL] = (WN[8LL] - 1LL);
                 WN[1LL] = (WN[1LL] + 1LL);
             }
-            slot = sr_ring_slot(WN, cap, WN[8LL], fail);
+            slot = (WN[7LL] + WN[8LL]);
+            (void)sr_ring_write(RS, RF, RX, ((slot < 40LL) ? slot : (slot - 40LL)), stamps[i], f, separatrix_inverse, internal_norm, m0, m1, m2, fail);
             if (*fail) return 0;
-            r = (28LL + (14LL * slot));
-            (void)sp_copy_floats(WE, r, f, 0LL, 9LL, fail);
-            WE[(r + 9LL)] = separatrix_inverse;
-            WE[(r + 10LL)] = internal_norm;
-            WE[(r + 11LL)] = m0;
-            WE[((r + 11LL) + 1LL)] = m1;
-            WE[((r + 11LL) + 2LL)] = m2;
-            WN[(22LL + slot)] = stamps[i];
             WN[8LL] = (WN[8LL] + 1LL);
             WN[12LL] = (WN[12LL] + 1LL);
             WN[3LL] = stamps[i];
@@ -3096,14 +3090,14 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
             }
         }
         if ((WN[16LL] == 1LL)) {
-            status = sr_interval_run(TN, TE, TL, sets, C, T, 0, fail);
+            status = sr_interval_run(TN, TE, TL, RS, RF, RX, sets, C, T, 0, fail);
             if (*fail) return 0;
             if ((status != -1LL)) {
                 return status;
             }
-            int tc_4 = (!sr_state_finite(TE, fail));
+            int tc_3 = (!sr_state_finite(TE, fail));
             if (*fail) return 0;
-            if (tc_4) {
+            if (tc_3) {
                 return 10LL;
             }
             WN[9LL] = TN[9LL];
@@ -3116,18 +3110,18 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
                 WN[19LL] = (WN[0LL] - 1LL);
                 WN[17LL] = 1LL;
             }
-            status = sr_interval_run(WN, WE, WL, sets, C, T, (C[10LL] != 0.0), fail);
+            status = sr_interval_run(WN, WE, WL, RS, RF, RX, sets, C, T, (C[10LL] != 0.0), fail);
             if (*fail) return 0;
             if ((status != -1LL)) {
                 return status;
             }
-            (void)sr__output(WN, WE, C, out_stamp, out_state, out_index, i, fail);
+            (void)sr__output(WN, WE, RS, RF, out_stamp, out_state, out_index, i, fail);
             if (*fail) return 0;
             WN[2LL] = (WN[2LL] + 1LL);
         }
-        int tc_5 = (!sr_state_finite(WE, fail));
+        int tc_4 = (!sr_state_finite(WE, fail));
         if (*fail) return 0;
-        if (tc_5) {
+        if (tc_4) {
             return 10LL;
         }
         (void)sr__commit_work(N, E, L, WN, WE, WL, P, fail);
@@ -3137,8 +3131,8 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
     return 0LL;
 }
 
-/* finish_feed (satphase/core/rules.py, line 1379) */
-static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, double *sets, const double *C, const double *T, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
+/* finish_feed (satphase/core/rules.py, line 1401) */
+static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long status = 0;
     if ((WN[16LL] == 0LL)) {
@@ -3154,12 +3148,12 @@ static long long sr_finish_feed(long long *N, double *E, double *L, long long *W
         WN[19LL] = (WN[0LL] - 1LL);
         WN[17LL] = 1LL;
     }
-    status = sr_interval_run(WN, WE, WL, sets, C, T, (C[10LL] != 0.0), fail);
+    status = sr_interval_run(WN, WE, WL, RS, RF, RX, sets, C, T, (C[10LL] != 0.0), fail);
     if (*fail) return 0;
     if ((status != -1LL)) {
         return status;
     }
-    (void)sr__output(WN, WE, C, out_stamp, out_state, out_index, (-1LL), fail);
+    (void)sr__output(WN, WE, RS, RF, out_stamp, out_state, out_index, (-1LL), fail);
     if (*fail) return 0;
     WN[2LL] = (WN[2LL] + 1LL);
     int tc_1 = (!sr_state_finite(WE, fail));
@@ -4901,39 +4895,6 @@ done:
     return out;
 }
 
-static PyObject *rule_ring_slot(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    sp_vec a_N;
-    long long a_cap = 0;
-    long long a_i = 0;
-    PyObject *out = NULL;
-    int fail = 0;
-    (void)self;
-    a_N.data = a_N.small;
-    a_N.has_view = 0;
-    if (nargs != 3) goto reference;
-    if (!sp_vec_get(args[0], &a_N, 1, 0)) goto reference;
-    if (!sp_long(args[1], &a_cap)) goto reference;
-    if (!sp_long(args[2], &a_i)) goto reference;
-    {
-        long long r = sr_ring_slot((const long long *)a_N.data, a_cap, a_i, &fail);
-        if (fail) goto failed;
-        out = PyLong_FromLongLong(r);
-    }
-    goto done;
-failed:
-    if (sp_strict) {
-        PyErr_SetString(PyExc_ArithmeticError, "rules.ring_slot: the translation failed");
-        goto done;
-    }
-reference:
-    out = sp_interpreted("ring_slot", args, nargs);
-    goto done;
-done:
-    sp_vec_free(&a_N);
-    return out;
-}
-
 static PyObject *rule_same_nodes(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     sp_vec a_sets;
@@ -5094,7 +5055,8 @@ done:
 static PyObject *rule_interval_stencil(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     sp_vec a_N;
-    sp_vec a_E;
+    sp_vec a_RS;
+    sp_vec a_RF;
     sp_vec a_sets;
     sp_vec a_C;
     sp_vec a_x;
@@ -5104,8 +5066,10 @@ static PyObject *rule_interval_stencil(PyObject *self, PyObject *const *args, Py
     (void)self;
     a_N.data = a_N.small;
     a_N.has_view = 0;
-    a_E.data = a_E.small;
-    a_E.has_view = 0;
+    a_RS.data = a_RS.small;
+    a_RS.has_view = 0;
+    a_RF.data = a_RF.small;
+    a_RF.has_view = 0;
     a_sets.data = a_sets.small;
     a_sets.has_view = 0;
     a_C.data = a_C.small;
@@ -5114,18 +5078,19 @@ static PyObject *rule_interval_stencil(PyObject *self, PyObject *const *args, Py
     a_x.has_view = 0;
     a_values.data = a_values.small;
     a_values.has_view = 0;
-    if (nargs != 6) goto reference;
+    if (nargs != 7) goto reference;
     if (!sp_vec_get(args[0], &a_N, 1, 0)) goto reference;
-    if (!sp_vec_get(args[1], &a_E, 0, 0)) goto reference;
-    if (!sp_vec_get(args[2], &a_sets, 0, 0)) goto reference;
-    if (!sp_vec_get(args[3], &a_C, 0, 0)) goto reference;
-    if (!sp_vec_get(args[4], &a_x, 0, 1)) goto reference;
-    if (!sp_vec_get(args[5], &a_values, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_RS, 1, 0)) goto reference;
+    if (!sp_vec_get(args[2], &a_RF, 0, 0)) goto reference;
+    if (!sp_vec_get(args[3], &a_sets, 0, 0)) goto reference;
+    if (!sp_vec_get(args[4], &a_C, 0, 0)) goto reference;
+    if (!sp_vec_get(args[5], &a_x, 0, 1)) goto reference;
+    if (!sp_vec_get(args[6], &a_values, 0, 1)) goto reference;
     {
-        sp_t5 r = sr_interval_stencil((const long long *)a_N.data, (const double *)a_E.data, (const double *)a_sets.data, (const double *)a_C.data, (double *)a_x.data, (double *)a_values.data, &fail);
+        sp_t5 r = sr_interval_stencil((const long long *)a_N.data, (const long long *)a_RS.data, (const double *)a_RF.data, (const double *)a_sets.data, (const double *)a_C.data, (double *)a_x.data, (double *)a_values.data, &fail);
         if (fail) goto failed;
-        if (!sp_vec_put(args[4], &a_x, 0)) goto error;
-        if (!sp_vec_put(args[5], &a_values, 0)) goto error;
+        if (!sp_vec_put(args[5], &a_x, 0)) goto error;
+        if (!sp_vec_put(args[6], &a_values, 0)) goto error;
         out = sp_tuple(5, r.v[0], r.v[1], r.v[2], r.v[3], r.v[4]);
     }
     goto done;
@@ -5141,7 +5106,8 @@ error:
     out = NULL;
 done:
     sp_vec_free(&a_N);
-    sp_vec_free(&a_E);
+    sp_vec_free(&a_RS);
+    sp_vec_free(&a_RF);
     sp_vec_free(&a_sets);
     sp_vec_free(&a_C);
     sp_vec_free(&a_x);
@@ -5154,6 +5120,9 @@ static PyObject *rule_interval_run(PyObject *self, PyObject *const *args, Py_ssi
     sp_vec a_N;
     sp_vec a_E;
     sp_vec a_L;
+    sp_vec a_RS;
+    sp_vec a_RF;
+    sp_vec a_RX;
     sp_vec a_sets;
     sp_vec a_C;
     sp_vec a_T;
@@ -5167,27 +5136,36 @@ static PyObject *rule_interval_run(PyObject *self, PyObject *const *args, Py_ssi
     a_E.has_view = 0;
     a_L.data = a_L.small;
     a_L.has_view = 0;
+    a_RS.data = a_RS.small;
+    a_RS.has_view = 0;
+    a_RF.data = a_RF.small;
+    a_RF.has_view = 0;
+    a_RX.data = a_RX.small;
+    a_RX.has_view = 0;
     a_sets.data = a_sets.small;
     a_sets.has_view = 0;
     a_C.data = a_C.small;
     a_C.has_view = 0;
     a_T.data = a_T.small;
     a_T.has_view = 0;
-    if (nargs != 7) goto reference;
+    if (nargs != 10) goto reference;
     if (!sp_vec_get(args[0], &a_N, 1, 1)) goto reference;
     if (!sp_vec_get(args[1], &a_E, 0, 1)) goto reference;
     if (!sp_vec_get(args[2], &a_L, 0, 1)) goto reference;
-    if (!sp_vec_get(args[3], &a_sets, 0, 1)) goto reference;
-    if (!sp_vec_get(args[4], &a_C, 0, 0)) goto reference;
-    if (!sp_vec_get(args[5], &a_T, 0, 0)) goto reference;
-    if (!sp_bool(args[6], &a_report)) goto reference;
+    if (!sp_vec_get(args[3], &a_RS, 1, 0)) goto reference;
+    if (!sp_vec_get(args[4], &a_RF, 0, 0)) goto reference;
+    if (!sp_vec_get(args[5], &a_RX, 0, 0)) goto reference;
+    if (!sp_vec_get(args[6], &a_sets, 0, 1)) goto reference;
+    if (!sp_vec_get(args[7], &a_C, 0, 0)) goto reference;
+    if (!sp_vec_get(args[8], &a_T, 0, 0)) goto reference;
+    if (!sp_bool(args[9], &a_report)) goto reference;
     {
-        long long r = sr_interval_run((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (double *)a_sets.data, (const double *)a_C.data, (const double *)a_T.data, a_report, &fail);
+        long long r = sr_interval_run((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (const long long *)a_RS.data, (const double *)a_RF.data, (const double *)a_RX.data, (double *)a_sets.data, (const double *)a_C.data, (const double *)a_T.data, a_report, &fail);
         if (fail) goto failed;
         if (!sp_vec_put(args[0], &a_N, 1)) goto error;
         if (!sp_vec_put(args[1], &a_E, 0)) goto error;
         if (!sp_vec_put(args[2], &a_L, 0)) goto error;
-        if (!sp_vec_put(args[3], &a_sets, 0)) goto error;
+        if (!sp_vec_put(args[6], &a_sets, 0)) goto error;
         out = PyLong_FromLongLong(r);
     }
     goto done;
@@ -5205,6 +5183,9 @@ done:
     sp_vec_free(&a_N);
     sp_vec_free(&a_E);
     sp_vec_free(&a_L);
+    sp_vec_free(&a_RS);
+    sp_vec_free(&a_RF);
+    sp_vec_free(&a_RX);
     sp_vec_free(&a_sets);
     sp_vec_free(&a_C);
     sp_vec_free(&a_T);
@@ -5215,7 +5196,8 @@ static PyObject *rule__output(PyObject *self, PyObject *const *args, Py_ssize_t 
 {
     sp_vec a_N;
     sp_vec a_E;
-    sp_vec a_C;
+    sp_vec a_RS;
+    sp_vec a_RF;
     sp_vec a_out_stamp;
     sp_vec a_out_state;
     sp_vec a_out_index;
@@ -5227,29 +5209,32 @@ static PyObject *rule__output(PyObject *self, PyObject *const *args, Py_ssize_t 
     a_N.has_view = 0;
     a_E.data = a_E.small;
     a_E.has_view = 0;
-    a_C.data = a_C.small;
-    a_C.has_view = 0;
+    a_RS.data = a_RS.small;
+    a_RS.has_view = 0;
+    a_RF.data = a_RF.small;
+    a_RF.has_view = 0;
     a_out_stamp.data = a_out_stamp.small;
     a_out_stamp.has_view = 0;
     a_out_state.data = a_out_state.small;
     a_out_state.has_view = 0;
     a_out_index.data = a_out_index.small;
     a_out_index.has_view = 0;
-    if (nargs != 7) goto reference;
+    if (nargs != 8) goto reference;
     if (!sp_vec_get(args[0], &a_N, 1, 1)) goto reference;
     if (!sp_vec_get(args[1], &a_E, 0, 0)) goto reference;
-    if (!sp_vec_get(args[2], &a_C, 0, 0)) goto reference;
-    if (!sp_vec_get(args[3], &a_out_stamp, 1, 1)) goto reference;
-    if (!sp_vec_get(args[4], &a_out_state, 0, 1)) goto reference;
-    if (!sp_vec_get(args[5], &a_out_index, 1, 1)) goto reference;
-    if (!sp_long(args[6], &a_index)) goto reference;
+    if (!sp_vec_get(args[2], &a_RS, 1, 0)) goto reference;
+    if (!sp_vec_get(args[3], &a_RF, 0, 0)) goto reference;
+    if (!sp_vec_get(args[4], &a_out_stamp, 1, 1)) goto reference;
+    if (!sp_vec_get(args[5], &a_out_state, 0, 1)) goto reference;
+    if (!sp_vec_get(args[6], &a_out_index, 1, 1)) goto reference;
+    if (!sp_long(args[7], &a_index)) goto reference;
     {
-        sr__output((long long *)a_N.data, (const double *)a_E.data, (const double *)a_C.data, (long long *)a_out_stamp.data, (double *)a_out_state.data, (long long *)a_out_index.data, a_index, &fail);
+        sr__output((long long *)a_N.data, (const double *)a_E.data, (const long long *)a_RS.data, (const double *)a_RF.data, (long long *)a_out_stamp.data, (double *)a_out_state.data, (long long *)a_out_index.data, a_index, &fail);
         if (fail) goto failed;
         if (!sp_vec_put(args[0], &a_N, 1)) goto error;
-        if (!sp_vec_put(args[3], &a_out_stamp, 1)) goto error;
-        if (!sp_vec_put(args[4], &a_out_state, 0)) goto error;
-        if (!sp_vec_put(args[5], &a_out_index, 1)) goto error;
+        if (!sp_vec_put(args[4], &a_out_stamp, 1)) goto error;
+        if (!sp_vec_put(args[5], &a_out_state, 0)) goto error;
+        if (!sp_vec_put(args[6], &a_out_index, 1)) goto error;
         out = Py_NewRef(Py_None);
     }
     goto done;
@@ -5266,7 +5251,8 @@ error:
 done:
     sp_vec_free(&a_N);
     sp_vec_free(&a_E);
-    sp_vec_free(&a_C);
+    sp_vec_free(&a_RS);
+    sp_vec_free(&a_RF);
     sp_vec_free(&a_out_stamp);
     sp_vec_free(&a_out_state);
     sp_vec_free(&a_out_index);
@@ -5402,6 +5388,69 @@ done:
     return out;
 }
 
+static PyObject *rule_ring_write(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_RS;
+    sp_vec a_RF;
+    sp_vec a_RX;
+    long long a_slot = 0;
+    long long a_stamp = 0;
+    sp_vec a_f;
+    double a_separatrix_inverse = 0;
+    double a_internal_norm = 0;
+    double a_m0 = 0;
+    double a_m1 = 0;
+    double a_m2 = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_RS.data = a_RS.small;
+    a_RS.has_view = 0;
+    a_RF.data = a_RF.small;
+    a_RF.has_view = 0;
+    a_RX.data = a_RX.small;
+    a_RX.has_view = 0;
+    a_f.data = a_f.small;
+    a_f.has_view = 0;
+    if (nargs != 11) goto reference;
+    if (!sp_vec_get(args[0], &a_RS, 1, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_RF, 0, 1)) goto reference;
+    if (!sp_vec_get(args[2], &a_RX, 0, 1)) goto reference;
+    if (!sp_long(args[3], &a_slot)) goto reference;
+    if (!sp_long(args[4], &a_stamp)) goto reference;
+    if (!sp_vec_get(args[5], &a_f, 0, 0)) goto reference;
+    if (!sp_float(args[6], &a_separatrix_inverse)) goto reference;
+    if (!sp_float(args[7], &a_internal_norm)) goto reference;
+    if (!sp_float(args[8], &a_m0)) goto reference;
+    if (!sp_float(args[9], &a_m1)) goto reference;
+    if (!sp_float(args[10], &a_m2)) goto reference;
+    {
+        sr_ring_write((long long *)a_RS.data, (double *)a_RF.data, (double *)a_RX.data, a_slot, a_stamp, (const double *)a_f.data, a_separatrix_inverse, a_internal_norm, a_m0, a_m1, a_m2, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_RS, 1)) goto error;
+        if (!sp_vec_put(args[1], &a_RF, 0)) goto error;
+        if (!sp_vec_put(args[2], &a_RX, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.ring_write: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("ring_write", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_RS);
+    sp_vec_free(&a_RF);
+    sp_vec_free(&a_RX);
+    sp_vec_free(&a_f);
+    return out;
+}
+
 static PyObject *rule_feed(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     sp_vec a_N;
@@ -5413,6 +5462,9 @@ static PyObject *rule_feed(PyObject *self, PyObject *const *args, Py_ssize_t nar
     sp_vec a_TN;
     sp_vec a_TE;
     sp_vec a_TL;
+    sp_vec a_RS;
+    sp_vec a_RF;
+    sp_vec a_RX;
     sp_vec a_sets;
     sp_vec a_C;
     sp_vec a_T;
@@ -5446,6 +5498,12 @@ static PyObject *rule_feed(PyObject *self, PyObject *const *args, Py_ssize_t nar
     a_TE.has_view = 0;
     a_TL.data = a_TL.small;
     a_TL.has_view = 0;
+    a_RS.data = a_RS.small;
+    a_RS.has_view = 0;
+    a_RF.data = a_RF.small;
+    a_RF.has_view = 0;
+    a_RX.data = a_RX.small;
+    a_RX.has_view = 0;
     a_sets.data = a_sets.small;
     a_sets.has_view = 0;
     a_C.data = a_C.small;
@@ -5466,7 +5524,7 @@ static PyObject *rule_feed(PyObject *self, PyObject *const *args, Py_ssize_t nar
     a_out_state.has_view = 0;
     a_out_index.data = a_out_index.small;
     a_out_index.has_view = 0;
-    if (nargs != 21) goto reference;
+    if (nargs != 24) goto reference;
     if (!sp_vec_get(args[0], &a_N, 1, 1)) goto reference;
     if (!sp_vec_get(args[1], &a_E, 0, 1)) goto reference;
     if (!sp_vec_get(args[2], &a_L, 0, 1)) goto reference;
@@ -5476,20 +5534,23 @@ static PyObject *rule_feed(PyObject *self, PyObject *const *args, Py_ssize_t nar
     if (!sp_vec_get(args[6], &a_TN, 1, 1)) goto reference;
     if (!sp_vec_get(args[7], &a_TE, 0, 1)) goto reference;
     if (!sp_vec_get(args[8], &a_TL, 0, 1)) goto reference;
-    if (!sp_vec_get(args[9], &a_sets, 0, 1)) goto reference;
-    if (!sp_vec_get(args[10], &a_C, 0, 0)) goto reference;
-    if (!sp_vec_get(args[11], &a_T, 0, 0)) goto reference;
-    if (!sp_vec_get(args[12], &a_stamps, 1, 0)) goto reference;
-    if (!sp_vec_get(args[13], &a_inertia, 0, 0)) goto reference;
-    if (!sp_vec_get(args[14], &a_internal, 0, 0)) goto reference;
-    if (!sp_long(args[15], &a_stop)) goto reference;
-    if (!sp_vec_get(args[16], &a_P, 1, 1)) goto reference;
-    if (!sp_vec_get(args[17], &a_out_stamp, 1, 1)) goto reference;
-    if (!sp_vec_get(args[18], &a_out_state, 0, 1)) goto reference;
-    if (!sp_vec_get(args[19], &a_out_index, 1, 1)) goto reference;
-    if (!sp_long(args[20], &a_out_rows)) goto reference;
+    if (!sp_vec_get(args[9], &a_RS, 1, 1)) goto reference;
+    if (!sp_vec_get(args[10], &a_RF, 0, 1)) goto reference;
+    if (!sp_vec_get(args[11], &a_RX, 0, 1)) goto reference;
+    if (!sp_vec_get(args[12], &a_sets, 0, 1)) goto reference;
+    if (!sp_vec_get(args[13], &a_C, 0, 0)) goto reference;
+    if (!sp_vec_get(args[14], &a_T, 0, 0)) goto reference;
+    if (!sp_vec_get(args[15], &a_stamps, 1, 0)) goto reference;
+    if (!sp_vec_get(args[16], &a_inertia, 0, 0)) goto reference;
+    if (!sp_vec_get(args[17], &a_internal, 0, 0)) goto reference;
+    if (!sp_long(args[18], &a_stop)) goto reference;
+    if (!sp_vec_get(args[19], &a_P, 1, 1)) goto reference;
+    if (!sp_vec_get(args[20], &a_out_stamp, 1, 1)) goto reference;
+    if (!sp_vec_get(args[21], &a_out_state, 0, 1)) goto reference;
+    if (!sp_vec_get(args[22], &a_out_index, 1, 1)) goto reference;
+    if (!sp_long(args[23], &a_out_rows)) goto reference;
     {
-        long long r = sr_feed((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (long long *)a_WN.data, (double *)a_WE.data, (double *)a_WL.data, (long long *)a_TN.data, (double *)a_TE.data, (double *)a_TL.data, (double *)a_sets.data, (const double *)a_C.data, (const double *)a_T.data, (const long long *)a_stamps.data, (const double *)a_inertia.data, (const double *)a_internal.data, a_stop, (long long *)a_P.data, (long long *)a_out_stamp.data, (double *)a_out_state.data, (long long *)a_out_index.data, a_out_rows, &fail);
+        long long r = sr_feed((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (long long *)a_WN.data, (double *)a_WE.data, (double *)a_WL.data, (long long *)a_TN.data, (double *)a_TE.data, (double *)a_TL.data, (long long *)a_RS.data, (double *)a_RF.data, (double *)a_RX.data, (double *)a_sets.data, (const double *)a_C.data, (const double *)a_T.data, (const long long *)a_stamps.data, (const double *)a_inertia.data, (const double *)a_internal.data, a_stop, (long long *)a_P.data, (long long *)a_out_stamp.data, (double *)a_out_state.data, (long long *)a_out_index.data, a_out_rows, &fail);
         if (fail) goto failed;
         if (!sp_vec_put(args[0], &a_N, 1)) goto error;
         if (!sp_vec_put(args[1], &a_E, 0)) goto error;
@@ -5500,11 +5561,14 @@ static PyObject *rule_feed(PyObject *self, PyObject *const *args, Py_ssize_t nar
         if (!sp_vec_put(args[6], &a_TN, 1)) goto error;
         if (!sp_vec_put(args[7], &a_TE, 0)) goto error;
         if (!sp_vec_put(args[8], &a_TL, 0)) goto error;
-        if (!sp_vec_put(args[9], &a_sets, 0)) goto error;
-        if (!sp_vec_put(args[16], &a_P, 1)) goto error;
-        if (!sp_vec_put(args[17], &a_out_stamp, 1)) goto error;
-        if (!sp_vec_put(args[18], &a_out_state, 0)) goto error;
-        if (!sp_vec_put(args[19], &a_out_index, 1)) goto error;
+        if (!sp_vec_put(args[9], &a_RS, 1)) goto error;
+        if (!sp_vec_put(args[10], &a_RF, 0)) goto error;
+        if (!sp_vec_put(args[11], &a_RX, 0)) goto error;
+        if (!sp_vec_put(args[12], &a_sets, 0)) goto error;
+        if (!sp_vec_put(args[19], &a_P, 1)) goto error;
+        if (!sp_vec_put(args[20], &a_out_stamp, 1)) goto error;
+        if (!sp_vec_put(args[21], &a_out_state, 0)) goto error;
+        if (!sp_vec_put(args[22], &a_out_index, 1)) goto error;
         out = PyLong_FromLongLong(r);
     }
     goto done;
@@ -5530,6 +5594,9 @@ done:
     sp_vec_free(&a_TN);
     sp_vec_free(&a_TE);
     sp_vec_free(&a_TL);
+    sp_vec_free(&a_RS);
+    sp_vec_free(&a_RF);
+    sp_vec_free(&a_RX);
     sp_vec_free(&a_sets);
     sp_vec_free(&a_C);
     sp_vec_free(&a_T);
@@ -5551,6 +5618,9 @@ static PyObject *rule_finish_feed(PyObject *self, PyObject *const *args, Py_ssiz
     sp_vec a_WN;
     sp_vec a_WE;
     sp_vec a_WL;
+    sp_vec a_RS;
+    sp_vec a_RF;
+    sp_vec a_RX;
     sp_vec a_sets;
     sp_vec a_C;
     sp_vec a_T;
@@ -5574,6 +5644,12 @@ static PyObject *rule_finish_feed(PyObject *self, PyObject *const *args, Py_ssiz
     a_WE.has_view = 0;
     a_WL.data = a_WL.small;
     a_WL.has_view = 0;
+    a_RS.data = a_RS.small;
+    a_RS.has_view = 0;
+    a_RF.data = a_RF.small;
+    a_RF.has_view = 0;
+    a_RX.data = a_RX.small;
+    a_RX.has_view = 0;
     a_sets.data = a_sets.small;
     a_sets.has_view = 0;
     a_C.data = a_C.small;
@@ -5588,23 +5664,26 @@ static PyObject *rule_finish_feed(PyObject *self, PyObject *const *args, Py_ssiz
     a_out_state.has_view = 0;
     a_out_index.data = a_out_index.small;
     a_out_index.has_view = 0;
-    if (nargs != 14) goto reference;
+    if (nargs != 17) goto reference;
     if (!sp_vec_get(args[0], &a_N, 1, 1)) goto reference;
     if (!sp_vec_get(args[1], &a_E, 0, 1)) goto reference;
     if (!sp_vec_get(args[2], &a_L, 0, 1)) goto reference;
     if (!sp_vec_get(args[3], &a_WN, 1, 1)) goto reference;
     if (!sp_vec_get(args[4], &a_WE, 0, 1)) goto reference;
     if (!sp_vec_get(args[5], &a_WL, 0, 1)) goto reference;
-    if (!sp_vec_get(args[6], &a_sets, 0, 1)) goto reference;
-    if (!sp_vec_get(args[7], &a_C, 0, 0)) goto reference;
-    if (!sp_vec_get(args[8], &a_T, 0, 0)) goto reference;
-    if (!sp_vec_get(args[9], &a_P, 1, 1)) goto reference;
-    if (!sp_vec_get(args[10], &a_out_stamp, 1, 1)) goto reference;
-    if (!sp_vec_get(args[11], &a_out_state, 0, 1)) goto reference;
-    if (!sp_vec_get(args[12], &a_out_index, 1, 1)) goto reference;
-    if (!sp_long(args[13], &a_out_rows)) goto reference;
+    if (!sp_vec_get(args[6], &a_RS, 1, 0)) goto reference;
+    if (!sp_vec_get(args[7], &a_RF, 0, 0)) goto reference;
+    if (!sp_vec_get(args[8], &a_RX, 0, 0)) goto reference;
+    if (!sp_vec_get(args[9], &a_sets, 0, 1)) goto reference;
+    if (!sp_vec_get(args[10], &a_C, 0, 0)) goto reference;
+    if (!sp_vec_get(args[11], &a_T, 0, 0)) goto reference;
+    if (!sp_vec_get(args[12], &a_P, 1, 1)) goto reference;
+    if (!sp_vec_get(args[13], &a_out_stamp, 1, 1)) goto reference;
+    if (!sp_vec_get(args[14], &a_out_state, 0, 1)) goto reference;
+    if (!sp_vec_get(args[15], &a_out_index, 1, 1)) goto reference;
+    if (!sp_long(args[16], &a_out_rows)) goto reference;
     {
-        long long r = sr_finish_feed((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (long long *)a_WN.data, (double *)a_WE.data, (double *)a_WL.data, (double *)a_sets.data, (const double *)a_C.data, (const double *)a_T.data, (long long *)a_P.data, (long long *)a_out_stamp.data, (double *)a_out_state.data, (long long *)a_out_index.data, a_out_rows, &fail);
+        long long r = sr_finish_feed((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (long long *)a_WN.data, (double *)a_WE.data, (double *)a_WL.data, (const long long *)a_RS.data, (const double *)a_RF.data, (const double *)a_RX.data, (double *)a_sets.data, (const double *)a_C.data, (const double *)a_T.data, (long long *)a_P.data, (long long *)a_out_stamp.data, (double *)a_out_state.data, (long long *)a_out_index.data, a_out_rows, &fail);
         if (fail) goto failed;
         if (!sp_vec_put(args[0], &a_N, 1)) goto error;
         if (!sp_vec_put(args[1], &a_E, 0)) goto error;
@@ -5612,11 +5691,11 @@ static PyObject *rule_finish_feed(PyObject *self, PyObject *const *args, Py_ssiz
         if (!sp_vec_put(args[3], &a_WN, 1)) goto error;
         if (!sp_vec_put(args[4], &a_WE, 0)) goto error;
         if (!sp_vec_put(args[5], &a_WL, 0)) goto error;
-        if (!sp_vec_put(args[6], &a_sets, 0)) goto error;
-        if (!sp_vec_put(args[9], &a_P, 1)) goto error;
-        if (!sp_vec_put(args[10], &a_out_stamp, 1)) goto error;
-        if (!sp_vec_put(args[11], &a_out_state, 0)) goto error;
-        if (!sp_vec_put(args[12], &a_out_index, 1)) goto error;
+        if (!sp_vec_put(args[9], &a_sets, 0)) goto error;
+        if (!sp_vec_put(args[12], &a_P, 1)) goto error;
+        if (!sp_vec_put(args[13], &a_out_stamp, 1)) goto error;
+        if (!sp_vec_put(args[14], &a_out_state, 0)) goto error;
+        if (!sp_vec_put(args[15], &a_out_index, 1)) goto error;
         out = PyLong_FromLongLong(r);
     }
     goto done;
@@ -5639,6 +5718,9 @@ done:
     sp_vec_free(&a_WN);
     sp_vec_free(&a_WE);
     sp_vec_free(&a_WL);
+    sp_vec_free(&a_RS);
+    sp_vec_free(&a_RF);
+    sp_vec_free(&a_RX);
     sp_vec_free(&a_sets);
     sp_vec_free(&a_C);
     sp_vec_free(&a_T);
@@ -5715,7 +5797,6 @@ static PyMethodDef sp_methods[] = {
     {"rule_open_arc_due", (PyCFunction)(void (*)(void))rule_open_arc_due, METH_FASTCALL, "The compiled rules.open_arc_due."},
     {"rule_interval_steps", (PyCFunction)(void (*)(void))rule_interval_steps, METH_FASTCALL, "The compiled rules.interval_steps."},
     {"rule__commit", (PyCFunction)(void (*)(void))rule__commit, METH_FASTCALL, "The compiled rules._commit."},
-    {"rule_ring_slot", (PyCFunction)(void (*)(void))rule_ring_slot, METH_FASTCALL, "The compiled rules.ring_slot."},
     {"rule_same_nodes", (PyCFunction)(void (*)(void))rule_same_nodes, METH_FASTCALL, "The compiled rules.same_nodes."},
     {"rule_find_set", (PyCFunction)(void (*)(void))rule_find_set, METH_FASTCALL, "The compiled rules.find_set."},
     {"rule_add_node_set", (PyCFunction)(void (*)(void))rule_add_node_set, METH_FASTCALL, "The compiled rules.add_node_set."},
@@ -5725,6 +5806,7 @@ static PyMethodDef sp_methods[] = {
     {"rule__output", (PyCFunction)(void (*)(void))rule__output, METH_FASTCALL, "The compiled rules._output."},
     {"rule__begin", (PyCFunction)(void (*)(void))rule__begin, METH_FASTCALL, "The compiled rules._begin."},
     {"rule__commit_work", (PyCFunction)(void (*)(void))rule__commit_work, METH_FASTCALL, "The compiled rules._commit_work."},
+    {"rule_ring_write", (PyCFunction)(void (*)(void))rule_ring_write, METH_FASTCALL, "The compiled rules.ring_write."},
     {"rule_feed", (PyCFunction)(void (*)(void))rule_feed, METH_FASTCALL, "The compiled rules.feed."},
     {"rule_finish_feed", (PyCFunction)(void (*)(void))rule_finish_feed, METH_FASTCALL, "The compiled rules.finish_feed."},
     {"rules_strict", rules_strict, METH_O, "Make failing compiled rules raise ArithmeticError (tests)."},
@@ -5759,7 +5841,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("6afa1d63855f30a02f456442786a65a280f42930bc2d6de8c666cdfaf369cc96");
+    value = PyUnicode_FromString("c37cb3feccd9205fd0b1e5be643ba0a8d207f14be6378fe07f9aa888fa5b4591");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

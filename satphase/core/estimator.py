@@ -343,7 +343,8 @@ class AttitudeEstimator:
         n[rules.N_TABLEAU] = _TABLEAU_CODES[self._stepper.tableau.name]
         n[rules.N_NEXT_END] = 1
         # Lists (the interpreted rules) or arrays (the compiled ones work on them in place).
-        self._records_as(compiled, n, [0.0] * rules.E_N, [0.0] * rules.L_N)
+        self._records_as(compiled, n, [0.0] * rules.E_N, [0.0] * rules.L_N,
+                         ([0] * rules.RS_N, [0.0] * rules.RF_N, [0.0] * rules.RX_N))
         # The loop's Python half (its values are the record's L, copied in when used).
         self._loop: LoopRecord | None = None
         self._work: _Work | None = None
@@ -352,9 +353,10 @@ class AttitudeEstimator:
         self._initial_output: StateOutput | None = None
 
     def _records_as(self, compiled: bool, n: Sequence[int], e: Sequence[float],
-                    loop: Sequence[float]) -> None:
-        """Hold the record (``n``, ``e``, ``loop``) as the form ``compiled`` or not works on
-        it; the work and trial copies and the node sets (a cache) go with it."""
+                    loop: Sequence[float], ring: tuple[Any, Any, Any]) -> None:
+        """Hold the record (``n``, ``e``, ``loop``, the ``ring``'s RS, RF, RX) as the form
+        ``compiled`` or not works on it; the work and trial copies and the node sets (a
+        cache) go with it."""
         sets = self._sets
         if sets is None or len(sets) != rules.SETS_N or self._compiled != compiled:
             sets = [0.0] * rules.SETS_N if sets is None else _floats(sets)
@@ -376,6 +378,7 @@ class AttitudeEstimator:
             self._feed_rule = rules.feed
             self._finish_rule = rules.finish_feed
         self._n, self._e, self._l = ints(n), floats(e), floats(loop)
+        self._rs, self._rf, self._rx = ints(ring[0]), floats(ring[1]), floats(ring[2])
         self._wn, self._we, self._wl = ints(n), floats(e), floats(loop)
         self._tn, self._te, self._tl = ints(n), floats(e), floats(loop)
         self._wn[rules.N_PHASE] = 0
@@ -496,7 +499,8 @@ class AttitudeEstimator:
         while True:
             try:
                 status = self._finish_rule(self._n, self._e, self._l, self._wn, self._we,
-                                           self._wl, self._sets, self._c, self._t, p, *rows,
+                                           self._wl, self._rs, self._rf, self._rx,
+                                           self._sets, self._c, self._t, p, *rows,
                                            len(rows[0]))
                 if status == rules.FEED_DONE:
                     break
@@ -573,7 +577,8 @@ class AttitudeEstimator:
             try:
                 status = self._feed_rule(
                     self._n, self._e, self._l, self._wn, self._we, self._wl, self._tn,
-                    self._te, self._tl, self._sets, self._c, self._t, stamps, inertia,
+                    self._te, self._tl, self._rs, self._rf, self._rx, self._sets, self._c,
+                    self._t, stamps, inertia,
                     internal, stop, p, *out, len(out[0]))
             except _ARITHMETIC_FAILURES as err:     # the interpreted rules raise
                 status, failure = rules.FEED_NOT_FINITE, err
@@ -652,14 +657,15 @@ class AttitudeEstimator:
         if self._compiled:
             self._resume_compiled = True
             self._records_as(False, [int(v) for v in self._n], _floats(self._e),
-                             _floats(self._l))
+                             _floats(self._l), ([int(v) for v in self._rs], _floats(self._rf),
+                                                _floats(self._rx)))
 
     def _compiled_again(self) -> None:
         """Back to the compiled rules, if they ran before and the record's ints fit theirs."""
         if self._resume_compiled and not self._compiled and \
-                all(_STAMP_MIN <= v <= _STAMP_MAX for v in self._n):
+                all(_STAMP_MIN <= v <= _STAMP_MAX for v in (*self._n, *self._rs)):
             self._resume_compiled = False
-            self._records_as(True, self._n, self._e, self._l)
+            self._records_as(True, self._n, self._e, self._l, (self._rs, self._rf, self._rx))
 
     def _adopt(self, work: _Work) -> None:
         """A committed sample's Python half: its loop, its events counted."""
@@ -773,7 +779,7 @@ class AttitudeEstimator:
         loop = work.trial_loop if trial else work.loop
         assert loop is not None
         loop.values[:] = _floats(loop_values)
-        entry = self._entry(n, e, int(n[rules.N_END]))
+        entry = self._entry(n, (self._rs, self._rf, self._rx), int(n[rules.N_END]))
         if status == rules.FEED_ORBIT:
             time = float(e[rules.S_TIME])
             momentum = cast(Vector3, tuple(_floats(e[rules.S_MOMENTUM:rules.S_MOMENTUM + 3])))
@@ -858,7 +864,7 @@ class AttitudeEstimator:
         # The run's first interval failed and its first sample cannot be integrated even
         # on its own: that sample is to blame. It is withdrawn (it produced no output yet)
         # and the run restarts at this one, as if the first had been rejected.
-        withdrawn = int(self._n[rules.N_RING + int(self._n[rules.N_RING_BASE])])
+        withdrawn = int(self._rs[int(self._n[rules.N_RING_BASE])])
         problem, inertia, internal, moments = _inspect(sample, self.config.triangle_tolerance)
         entry = self._prepare(sample.stamp_ns, inertia, internal, moments)
         self.reset()
@@ -876,12 +882,12 @@ class AttitudeEstimator:
         interpreted rules on a copy of the record; nothing of it is kept)."""
         n, e = [int(v) for v in self._n], _floats(self._e)
         loop = _floats(self._l)
-        cap = int(self._settings[rules.C_CAP])
-        first = rules.ring_slot(n, cap, 0)
-        second = rules.ring_slot(n, cap, 1)
-        n[rules.N_RING + second] = stamp_ns
-        e[rules.E_RING + rules.R_N * second:rules.E_RING + rules.R_N * (second + 1)] = \
-            e[rules.E_RING + rules.R_N * first:rules.E_RING + rules.R_N * (first + 1)]
+        ring = [int(v) for v in self._rs], _floats(self._rf), _floats(self._rx)
+        first = n[rules.N_RING_BASE]
+        second = first + 1 if first < rules.RING_SLOTS - 1 else 0
+        x = rules.R_X * first
+        rules.ring_write(*ring, second, stamp_ns, ring[1][9 * first:9 * first + 9],
+                         *ring[2][x:x + rules.R_X])
         n[rules.N_RING_LEN] = 2
         n[rules.N_COUNT] = 2
         n[rules.N_END], n[rules.N_LAST], n[rules.N_STAGE] = 1, 1, rules.STAGE_START
@@ -889,8 +895,8 @@ class AttitudeEstimator:
         companion = self._loop.copy() if self._loop is not None else None
         try:
             while True:
-                status = rules.interval_run(n, e, loop, sets, self._settings, self._tableaus,
-                                            False)
+                status = rules.interval_run(n, e, loop, *ring, sets, self._settings,
+                                            self._tableaus, False)
                 if status == rules.STEP_DONE:
                     return rules.state_finite(e)
                 if status == rules.FEED_NODES:
@@ -904,7 +910,7 @@ class AttitudeEstimator:
                         companion is None:
                     return False
                 companion.values[:] = loop
-                entry = self._entry(n, e, 1)
+                entry = self._entry(n, ring, 1)
                 if status == rules.FEED_ORBIT:
                     time = e[rules.S_TIME]
                     momentum = cast(Vector3, tuple(e[rules.S_MOMENTUM:rules.S_MOMENTUM + 3]))
@@ -927,16 +933,14 @@ class AttitudeEstimator:
         """The rules of the form that holds the record (compiled: on its arrays)."""
         return self._rules if self._compiled else rules
 
-    def _entry(self, n: Sequence[int], e: Sequence[float], index: int) -> _Sample:
+    def _entry(self, n: Sequence[int], ring: Sequence[Any], index: int) -> _Sample:
         """The ring's sample of absolute index ``index``."""
-        cap = int(self._settings[rules.C_CAP])
-        slot = rules.ring_slot(n, cap, int(index) - int(n[rules.N_FIRST_INDEX]))
-        r = rules.E_RING + rules.R_N * slot
-        values = _floats(e[r:r + rules.R_N])
-        return _Sample(int(n[rules.N_RING + slot]), tuple(values[0:9]),
-                       values[rules.R_SEPARATRIX_INVERSE], values[rules.R_INTERNAL_NORM],
-                       (values[rules.R_MOMENTS], values[rules.R_MOMENTS + 1],
-                        values[rules.R_MOMENTS + 2]))
+        slot = int(n[rules.N_RING_BASE]) + int(index) - int(n[rules.N_FIRST_INDEX])
+        rs, rf, rx = ring
+        x = _floats(rx[rules.R_X * slot:rules.R_X * slot + rules.R_X])
+        return _Sample(int(rs[slot]), tuple(_floats(rf[9 * slot:9 * slot + 9])),
+                       x[rules.X_SEPARATRIX_INVERSE], x[rules.X_INTERNAL_NORM],
+                       (x[rules.X_MOMENTS], x[rules.X_MOMENTS + 1], x[rules.X_MOMENTS + 2]))
 
     def _context(self, n: Sequence[int], e: Sequence[float], work: _Work) -> DenseInterval:
         """The dense-output context of the interval being integrated (satphase.core.measured
@@ -946,8 +950,8 @@ class AttitudeEstimator:
             return work.context[1]
         x = [0.0] * rules.MAX_NODES
         values = [0.0] * (9 * rules.MAX_NODES)
-        kept, _, span, t_left, _ = self._form().interval_stencil(n, e, self._sets, self._c,
-                                                                  x, values)
+        kept, _, span, t_left, _ = self._form().interval_stencil(
+            n, self._rs, self._rf, self._sets, self._c, x, values)
         km = int(kept)
         name = TABLEAU_NAMES[int(n[rules.N_TABLEAU])]
         step = self._stepper._choices[name][1]
@@ -966,8 +970,8 @@ class AttitudeEstimator:
         from scipy.optimize import brentq
         x = [0.0] * rules.MAX_NODES
         values = [0.0] * (9 * rules.MAX_NODES)
-        kept, _, span, _, _ = self._form().interval_stencil(n, e, self._sets, self._c, x,
-                                                             values)
+        kept, _, span, _, _ = self._form().interval_stencil(
+            n, self._rs, self._rf, self._sets, self._c, x, values)
         km = int(kept)
         tab = int(n[rules.N_TABLEAU])
         c = TABLEAUS[TABLEAU_NAMES[tab]].c
@@ -1017,7 +1021,8 @@ class AttitudeEstimator:
         n[rules.N_HAS_ORIGIN] = 1
         n[rules.N_RING_BASE] = 0
         n[rules.N_RING_LEN] = 1
-        n[rules.N_RING] = entry.stamp_ns
+        rules.ring_write(self._rs, self._rf, self._rx, 0, entry.stamp_ns, entry.fields,
+                         entry.separatrix_inverse, entry.internal_norm, *entry.moments)
         n[rules.N_FIRST_INDEX] = 0
         n[rules.N_COUNT] = 1
         n[rules.N_NEXT_END] = 1
@@ -1027,8 +1032,6 @@ class AttitudeEstimator:
         e[rules.S_ENERGY] = energy
         e[rules.E_NORM] = norm
         e[rules.E_SPATIAL:rules.E_SPATIAL + 3] = spatial
-        e[rules.E_RING:rules.E_RING + rules.R_N] = [
-            *entry.fields, entry.separatrix_inverse, entry.internal_norm, *entry.moments]
         self._loop = None
         if norm > 0.0:   # L = 0: no phase, purely geometric motion (no loops)
             self._loop = LoopRecord(0, 0.0, entry.stamp_ns, attitude, body, norm, energy,
@@ -1043,7 +1046,7 @@ class AttitudeEstimator:
                     entry: _Sample, kind: str) -> tuple[LoopEvent, LoopRecord]:
         """End ``loop`` at the record's state as ``kind`` (a return, or an open arc) and
         start the next one there (``entry``: the sample at or after the current time)."""
-        st = _floats(e[:rules.E_RING])
+        st = _floats(e[:rules.E_N])
         attitude = cast(Quaternion, tuple(st[rules.S_ATTITUDE:rules.S_ATTITUDE + 4]))
         momentum = cast(Vector3, tuple(st[rules.S_MOMENTUM:rules.S_MOMENTUM + 3]))
         spatial = cast(Vector3, tuple(st[rules.E_SPATIAL:rules.E_SPATIAL + 3]))

@@ -948,8 +948,15 @@ def _commit(st: Out, L: Out, has_loop: bool, ax: float, ay: float, az: float, aw
 # ------------------------------------------------------------------ the estimator's record
 # The estimator's state, one record that both forms hold alike (satphase.core.estimator owns
 # it; feed and finish_feed advance it): ``N``, its ints, and ``E``, its floats (the interval
-# record ``st`` first, S_*), with the loop record ``L`` beside them. The ring holds the last
-# C_CAP samples, oldest first from N[N_RING_BASE] (its stamps in N, its values in E).
+# record ``st`` first, S_*), with the loop record ``L`` beside them; a sample works on a copy
+# of the three (committed when it is done) and a warm-up trial on another.
+#
+# The ring of the last C_CAP samples is not copied: its buffers (``RS`` the stamps, ``RF``
+# the (J, v) fields, nine per slot, ``RX`` the rest, R_X per slot) are shared by the record
+# and its copies, its samples in slots N[N_RING_BASE] onwards. A sample is written to the
+# free slot after the ring's (so a failed one leaves the record's ring as it was) and to its
+# mirror RING_SLOTS further on, so that the ring's samples are always consecutive slots
+# (a stencil's fields one slice of RF).
 N_COUNT: Final = 0          # samples in the run
 N_FIRST_INDEX: Final = 1    # absolute index (in the run) of the ring's oldest sample
 N_NEXT_END: Final = 2       # absolute index of the next interval end to integrate
@@ -957,7 +964,7 @@ N_LAST_STAMP: Final = 3     # the last accepted stamp (ns), if N_HAS_STAMP
 N_HAS_STAMP: Final = 4
 N_ORIGIN: Final = 5         # the run's first stamp (ns), if N_HAS_ORIGIN
 N_HAS_ORIGIN: Final = 6
-N_RING_BASE: Final = 7
+N_RING_BASE: Final = 7      # the ring's oldest sample's slot (0 to RING_SLOTS - 1)
 N_RING_LEN: Final = 8
 N_TABLEAU: Final = 9        # 0 dop853, 1 dopri5
 N_HAS_GUESS: Final = 10     # E[S_STEP_GUESS] set (the run's first interval has begun)
@@ -972,18 +979,19 @@ N_END: Final = 18           # the interval's end and its stencil's last sample (
 N_LAST: Final = 19
 N_SET: Final = 20           # the offset of its node set in ``sets``
 N_POS: Final = 21           # the next output row of the work
-N_RING: Final = 22          # the ring's stamps
-RING_CAP: Final = 20        # most samples kept: interpolation_order <= 10, look-ahead <= 8
-N_N: Final = N_RING + RING_CAP
+N_N: Final = 22
 E_NORM: Final = S_N         # |L|
 E_SPATIAL: Final = S_N + 1  # L (inertial frame)
-E_RING: Final = S_N + 4     # the ring's samples, R_N floats each:
-R_FIELDS: Final = 0         # (J, v) (9)
-R_SEPARATRIX_INVERSE: Final = 9
-R_INTERNAL_NORM: Final = 10
-R_MOMENTS: Final = 11       # principal moments (3)
-R_N: Final = 14
-E_N: Final = E_RING + RING_CAP * R_N
+E_N: Final = S_N + 4
+RING_CAP: Final = 20        # most samples kept: interpolation_order <= 10, look-ahead <= 8
+RING_SLOTS: Final = 2 * RING_CAP
+RS_N: Final = 2 * RING_SLOTS            # the ring's buffers: slots and their mirrors
+RF_N: Final = 9 * RS_N
+X_SEPARATRIX_INVERSE: Final = 0         # RX, per slot: 1 / I2, |L_o|, principal moments
+X_INTERNAL_NORM: Final = 1
+X_MOMENTS: Final = 2
+R_X: Final = 5
+RX_N: Final = R_X * RS_N
 
 #: The settings ``C`` (floats).
 C_ORDER: Final = 0
@@ -1044,14 +1052,15 @@ STAGE_ARC: Final = 4        # noted: the open-arc watchdog to consult
 STAGE_OUT: Final = 5        # the state to output
 STEP_DONE: Final = -1
 
-#: feed's and finish_feed's answers. DONE: every sample fed (finish_feed: every interval);
+#: feed's and finish_feed's answers. DONE: every sample fed (finish_feed: no interval left);
 #: FULL: the output rows are full; PYTHON: the next sample is the reference's (a run's first,
 #: a problem, out of order: nothing of it done). After NODES (pending in ``sets``) the
 #: sample is begun again; SUBSTEP (a committed substep, for the dense output), CLOSE (the
 #: loop returned), ARC (an open arc), ORBIT (a gyrostat's frozen orbit to evaluate, then the
 #: sample's period noted: STAGE_ARC) are resumed by calling again; TOO_MANY_SUBSTEPS,
 #: ROOT_FAILED and NOT_FINITE end the sample (the caller rejects it), and FAILED is the
-#: compiled form's where the interpreted one raises (the caller runs that one).
+#: compiled form's where the interpreted one raises (the caller runs that one). COMMITTED:
+#: finish_feed's interval is done (call again).
 FEED_DONE: Final = 0
 FEED_FULL: Final = 1
 FEED_PYTHON: Final = 2
@@ -1078,11 +1087,6 @@ def copy_floats(dst: Out, d: int, src: Vec, s: int, n: int) -> None:
 def copy_ints(dst: IOut, d: int, src: IVec, s: int, n: int) -> None:
     """dst[d:d + n] = src[s:s + n] (external: C memmove)."""
     dst[d:d + n] = src[s:s + n]
-
-
-def ring_slot(N: IVec, cap: int, i: int) -> int:
-    """The ring's slot of its ``i``-th sample (0: the oldest)."""
-    return (N[N_RING_BASE] + i) % cap
 
 
 def same_nodes(sets: Vec, base: int, x: Vec, m: int) -> bool:
@@ -1149,56 +1153,59 @@ def state_finite(E: Vec) -> bool:
                          E[S_MOMENTUM + 2] + E[S_ENERGY])
 
 
-def interval_stencil(N: IVec, E: Vec, sets: Vec, C: Vec, x: Out, values: Out
+def interval_stencil(N: IVec, RS: IVec, RF: Vec, sets: Vec, C: Vec, x: Out, values: Out
                      ) -> tuple[float, float, float, float, float]:
     """The kept stencil of the interval N[N_END] over the stencil ending at N[N_LAST] (node
     set N[N_SET]): its nodes into ``x`` and (J, v) rows into ``values``; returns (kept
     nodes, the interval's left end among them, span (s), its ends (s since the origin))."""
-    cap = int(C[C_CAP])
     first = max(0, N[N_LAST] - int(C[C_ORDER]) + 1)
-    lo = first - N[N_FIRST_INDEX]
+    r = N[N_RING_BASE] + first - N[N_FIRST_INDEX]    # the stencil's first slot
     left = N[N_END] - 1 - first
+    m = N[N_LAST] - first + 1
     base = N[N_SET]
     km = int(sets[base + SET_KM])
-    kleft = 0
-    for j in range(km):
-        i = int(sets[base + SET_IDX + j])
-        x[j] = sets[base + SET_KX + j]
-        copy_floats(values, 9 * j, E, E_RING + R_N * ring_slot(N, cap, lo + i), 9)
-        if i == left:
-            kleft = j
-    t_left_ns = N[N_RING + ring_slot(N, cap, lo + left)]
-    t_right_ns = N[N_RING + ring_slot(N, cap, lo + left + 1)]
+    copy_floats(x, 0, sets, base + SET_KX, km)
+    kleft = left
+    if km == m:     # the whole stencil: its fields are consecutive
+        copy_floats(values, 0, RF, 9 * r, 9 * m)
+    else:
+        for j in range(km):
+            i = int(sets[base + SET_IDX + j])
+            copy_floats(values, 9 * j, RF, 9 * (r + i), 9)
+            if i == left:
+                kleft = j
+    t_left_ns = RS[r + left]
+    t_right_ns = RS[r + left + 1]
     return (float(km), float(kleft), (t_right_ns - t_left_ns) * NS,
             (t_left_ns - N[N_ORIGIN]) * NS, (t_right_ns - N[N_ORIGIN]) * NS)
 
 
-def interval_run(N: IOut, E: Out, L: Out, sets: Out, C: Vec, T: Vec, report: bool) -> int:
+def interval_run(N: IOut, E: Out, L: Out, RS: IVec, RF: Vec, RX: Vec, sets: Out, C: Vec,
+                 T: Vec, report: bool) -> int:
     """Integrate the interval N[N_END] (from sample N[N_END] - 1 to it) over the stencil
     ending at N[N_LAST], the record's state advanced, from where N[N_STAGE] stands: the node
     set, the tableau and the first step chosen at the start; rules.interval_steps; the loop
     record's sample at the interval's end, the open-arc watchdog. Returns STEP_DONE (the
     state at the end to output: N[N_STAGE] is STAGE_OUT) or a FEED_* answer."""
-    cap = int(C[C_CAP])
     first = max(0, N[N_LAST] - int(C[C_ORDER]) + 1)
-    lo = first - N[N_FIRST_INDEX]
+    r = N[N_RING_BASE] + first - N[N_FIRST_INDEX]    # the stencil's first slot
     left = N[N_END] - 1 - first
-    right = E_RING + R_N * ring_slot(N, cap, lo + left + 1)
+    right = r + left + 1                              # the interval's end's slot
     has_loop = N[N_HAS_LOOP] != 0
     if N[N_STAGE] == STAGE_START:
         m = N[N_LAST] - first + 1
         x = [0.0] * MAX_NODES
-        t_left_ns = N[N_RING + ring_slot(N, cap, lo + left)]
-        span_ns = N[N_RING + ring_slot(N, cap, lo + left + 1)] - t_left_ns
+        t_left_ns = RS[r + left]
+        span_ns = RS[right] - t_left_ns
         for i in range(m):
-            x[i] = (N[N_RING + ring_slot(N, cap, lo + i)] - t_left_ns) / span_ns
+            x[i] = (RS[r + i] - t_left_ns) / span_ns
         base = find_set(sets, x, m)
         if base < 0:
             return FEED_NODES
         N[N_SET] = base
         span = span_ns * NS
-        ring_left = E_RING + R_N * ring_slot(N, cap, lo + left)
-        speed = interval_speed(E[ring_left:ring_left + 9], E[S_MOMENTUM:S_MOMENTUM + 3])
+        speed = interval_speed(RF[9 * (r + left):9 * (r + left) + 9],
+                               E[S_MOMENTUM:S_MOMENTUM + 3])
         if int(C[C_INTEGRATOR]) == 2:
             N[N_TABLEAU] = auto_tableau(span, speed)
         if N[N_HAS_GUESS] == 0:
@@ -1210,14 +1217,13 @@ def interval_run(N: IOut, E: Out, L: Out, sets: Out, C: Vec, T: Vec, report: boo
     if N[N_STAGE] == STAGE_STEPS:
         kx = [0.0] * MAX_NODES
         values = [0.0] * (9 * MAX_NODES)
-        kept, kleft, span, t_left, t_right = interval_stencil(N, E, sets, C, kx, values)
+        kept, kleft, span, t_left, t_right = interval_stencil(N, RS, RF, sets, C, kx, values)
         km = int(kept)
         tab = N[N_TABLEAU]
         t = tab * T_N
+        w = N[N_SET] + SET_W + tab * W_N
         norm = E[E_NORM] if E[E_NORM] != 0.0 else 1.0
-        status = interval_steps(E, L, has_loop, kx, km, values,
-                                sets[N[N_SET] + SET_W + tab * W_N:N[N_SET] + SET_W + tab * W_N
-                                     + W_N],
+        status = interval_steps(E, L, has_loop, kx, km, values, sets[w:w + W_N],
                                 T[t + T_C:t + T_C + MAX_ROWS], int(T[t + T_ROWS]), tab,
                                 T[t + T_EXPONENT], span, t_left, t_right, C[C_TOLERANCE],
                                 C[C_CLOSURE], int(C[C_MAX_SUBSTEPS]), norm,
@@ -1240,15 +1246,17 @@ def interval_run(N: IOut, E: Out, L: Out, sets: Out, C: Vec, T: Vec, report: boo
     if N[N_STAGE] == STAGE_SAMPLE:
         N[N_STAGE] = STAGE_ARC
         if has_loop:
-            wx, wy, wz, energy = omega_energy(E[right:right + 9], E[S_MOMENTUM:S_MOMENTUM + 3])
+            f = 9 * right
+            x_ = R_X * right
+            wx, wy, wz, energy = omega_energy(RF[f:f + 9], E[S_MOMENTUM:S_MOMENTUM + 3])
             period = sample_period(L, E[S_TIME], E[S_MOMENTUM:S_MOMENTUM + 3], energy,
-                                   E[right:right + 9], E[right + R_MOMENTS:right + R_N],
-                                   E[right + R_INTERNAL_NORM], C[C_INTERNAL_ZERO])
+                                   RF[f:f + 9], RX[x_ + X_MOMENTS:x_ + R_X],
+                                   RX[x_ + X_INTERNAL_NORM], C[C_INTERNAL_ZERO])
             if period == NEEDS_ORBIT:
                 return FEED_ORBIT   # the caller notes the sample (LoopRecord.add_sample)
-            add_sample(L, E[S_TIME], E[S_MOMENTUM:S_MOMENTUM + 3], energy, E[right:right + 9],
-                       E[right + R_MOMENTS:right + R_N], E[right + R_SEPARATRIX_INVERSE],
-                       E[right + R_INTERNAL_NORM], C[C_INTERNAL_ZERO], period)
+            add_sample(L, E[S_TIME], E[S_MOMENTUM:S_MOMENTUM + 3], energy, RF[f:f + 9],
+                       RX[x_ + X_MOMENTS:x_ + R_X], RX[x_ + X_SEPARATRIX_INVERSE],
+                       RX[x_ + X_INTERNAL_NORM], C[C_INTERNAL_ZERO], period)
     if N[N_STAGE] == STAGE_ARC:
         N[N_STAGE] = STAGE_OUT
         if has_loop and open_arc_due(L, C[C_OPEN_ARC]):
@@ -1256,15 +1264,13 @@ def interval_run(N: IOut, E: Out, L: Out, sets: Out, C: Vec, T: Vec, report: boo
     return STEP_DONE
 
 
-def _output(N: IOut, E: Vec, C: Vec, out_stamp: IOut, out_state: Out, out_index: IOut,
-            index: int) -> None:
+def _output(N: IOut, E: Vec, RS: IVec, RF: Vec, out_stamp: IOut, out_state: Out,
+            out_index: IOut, index: int) -> None:
     """The state at the end of the interval just integrated, to output row N[N_POS]."""
-    cap = int(C[C_CAP])
-    slot = ring_slot(N, cap, N[N_END] - N[N_FIRST_INDEX])
+    slot = N[N_RING_BASE] + N[N_END] - N[N_FIRST_INDEX]
     row = N[N_POS]
-    r = E_RING + R_N * slot
-    wx, wy, wz, energy = omega_energy(E[r:r + 9], E[S_MOMENTUM:S_MOMENTUM + 3])
-    out_stamp[row] = N[N_RING + slot]
+    wx, wy, wz, energy = omega_energy(RF[9 * slot:9 * slot + 9], E[S_MOMENTUM:S_MOMENTUM + 3])
+    out_stamp[row] = RS[slot]
     out_index[row] = index
     copy_floats(out_state, O_N * row, E, S_ATTITUDE, 7)
     out_state[O_N * row + 7] = wx
@@ -1276,7 +1282,8 @@ def _output(N: IOut, E: Vec, C: Vec, out_stamp: IOut, out_state: Out, out_index:
 
 def _begin(N: IVec, E: Vec, L: Vec, WN: IOut, WE: Out, WL: Out, phase: int, pos: int
            ) -> None:
-    """The work copy of the record, to work on (committed by _commit if all goes well)."""
+    """The work copy of the record, to work on (committed by _commit_work if all goes
+    well)."""
     copy_ints(WN, 0, N, 0, N_N)
     copy_floats(WE, 0, E, 0, E_N)
     copy_floats(WL, 0, L, 0, L_N)
@@ -1294,15 +1301,35 @@ def _commit_work(N: IOut, E: Out, L: Out, WN: IOut, WE: Vec, WL: Vec, P: IOut) -
     copy_floats(L, 0, WL, 0, L_N)
 
 
+def ring_write(RS: IOut, RF: Out, RX: Out, slot: int, stamp: int, f: Vec,
+               separatrix_inverse: float, internal_norm: float, m0: float, m1: float,
+               m2: float) -> None:
+    """A sample into ring slot ``slot`` (0 to RING_SLOTS - 1) and its mirror."""
+    mirror = slot + RING_SLOTS
+    RS[slot] = stamp
+    RS[mirror] = stamp
+    copy_floats(RF, 9 * slot, f, 0, 9)
+    copy_floats(RF, 9 * mirror, f, 0, 9)
+    x = R_X * slot
+    RX[x + X_SEPARATRIX_INVERSE] = separatrix_inverse
+    RX[x + X_INTERNAL_NORM] = internal_norm
+    RX[x + X_MOMENTS] = m0
+    RX[x + X_MOMENTS + 1] = m1
+    RX[x + X_MOMENTS + 2] = m2
+    copy_floats(RX, R_X * mirror, RX, x, R_X)
+
+
 def feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, TN: IOut, TE: Out, TL: Out,
-         sets: Out, C: Vec, T: Vec, stamps: IVec, inertia: Vec, internal: Vec, stop: int,
-         P: IOut, out_stamp: IOut, out_state: Out, out_index: IOut, out_rows: int) -> int:
+         RS: IOut, RF: Out, RX: Out, sets: Out, C: Vec, T: Vec, stamps: IVec, inertia: Vec,
+         internal: Vec, stop: int, P: IOut, out_stamp: IOut, out_state: Out,
+         out_index: IOut, out_rows: int) -> int:
     """Feed the samples P[P_NEXT] to ``stop`` of the block (``stamps`` ns, ``inertia`` six
-    entries and ``internal`` L_o three per sample) into the record (N, E, L): each on the
-    work copy (WN, WE, WL), committed when it is done, its states to the output rows from
-    P[P_POS] (``out_stamp``, ``out_state`` O_N floats, ``out_index`` the sample). The
-    warm-up's trial interval runs on the trial copy (TN, TE, TL). Returns a FEED_* answer;
-    after one that resumes, the caller calls again with the copies as they were left."""
+    entries and ``internal`` L_o three per sample) into the record (N, E, L; its ring RS,
+    RF, RX): each on the work copy (WN, WE, WL), committed when it is done, its states to
+    the output rows from P[P_POS] (``out_stamp``, ``out_state`` O_N floats, ``out_index``
+    the sample). The warm-up's trial interval runs on the trial copy (TN, TE, TL). Returns
+    a FEED_* answer; after one that resumes, the caller calls again with the copies as they
+    were left."""
     order = int(C[C_ORDER])
     cap = int(C[C_CAP])
     lookahead = int(C[C_LOOKAHEAD])
@@ -1322,18 +1349,13 @@ def feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, TN: IOut, TE: Out,
                 inertia[6 * i:6 * i + 6], internal[3 * i:3 * i + 3], m1, f)
             _begin(N, E, L, WN, WE, WL, PHASE_INTERVALS, P[P_POS])
             if WN[N_RING_LEN] == cap:   # the oldest sample leaves the ring
-                WN[N_RING_BASE] = (WN[N_RING_BASE] + 1) % cap
+                WN[N_RING_BASE] = WN[N_RING_BASE] + 1 if WN[N_RING_BASE] < RING_SLOTS - 1 \
+                    else 0
                 WN[N_RING_LEN] = WN[N_RING_LEN] - 1
                 WN[N_FIRST_INDEX] = WN[N_FIRST_INDEX] + 1
-            slot = ring_slot(WN, cap, WN[N_RING_LEN])
-            r = E_RING + R_N * slot
-            copy_floats(WE, r, f, 0, 9)
-            WE[r + R_SEPARATRIX_INVERSE] = separatrix_inverse
-            WE[r + R_INTERNAL_NORM] = internal_norm
-            WE[r + R_MOMENTS] = m0
-            WE[r + R_MOMENTS + 1] = m1
-            WE[r + R_MOMENTS + 2] = m2
-            WN[N_RING + slot] = stamps[i]
+            slot = WN[N_RING_BASE] + WN[N_RING_LEN]
+            ring_write(RS, RF, RX, slot if slot < RING_SLOTS else slot - RING_SLOTS, stamps[i],
+                       f, separatrix_inverse, internal_norm, m0, m1, m2)
             WN[N_RING_LEN] = WN[N_RING_LEN] + 1
             WN[N_ACCEPTED] = WN[N_ACCEPTED] + 1
             WN[N_LAST_STAMP] = stamps[i]
@@ -1349,7 +1371,7 @@ def feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, TN: IOut, TE: Out,
                 TN[N_LAST] = WN[N_COUNT] - 1
                 TN[N_STAGE] = STAGE_START
         if WN[N_PHASE] == PHASE_TRIAL:
-            status = interval_run(TN, TE, TL, sets, C, T, False)
+            status = interval_run(TN, TE, TL, RS, RF, RX, sets, C, T, False)
             if status != STEP_DONE:
                 return status
             if not state_finite(TE):
@@ -1364,10 +1386,10 @@ def feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, TN: IOut, TE: Out,
                 WN[N_END] = WN[N_NEXT_END]
                 WN[N_LAST] = WN[N_COUNT] - 1
                 WN[N_STAGE] = STAGE_START
-            status = interval_run(WN, WE, WL, sets, C, T, C[C_DENSE] != 0.0)
+            status = interval_run(WN, WE, WL, RS, RF, RX, sets, C, T, C[C_DENSE] != 0.0)
             if status != STEP_DONE:
                 return status
-            _output(WN, WE, C, out_stamp, out_state, out_index, i)
+            _output(WN, WE, RS, RF, out_stamp, out_state, out_index, i)
             WN[N_NEXT_END] = WN[N_NEXT_END] + 1
         if not state_finite(WE):
             return FEED_NOT_FINITE
@@ -1376,9 +1398,9 @@ def feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, TN: IOut, TE: Out,
     return FEED_DONE
 
 
-def finish_feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, sets: Out, C: Vec,
-                T: Vec, P: IOut, out_stamp: IOut, out_state: Out, out_index: IOut,
-                out_rows: int) -> int:
+def finish_feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, RS: IVec, RF: Vec,
+                RX: Vec, sets: Out, C: Vec, T: Vec, P: IOut, out_stamp: IOut,
+                out_state: Out, out_index: IOut, out_rows: int) -> int:
     """End of stream: the next interval a look-ahead held back, on the work copy, committed
     when done (FEED_COMMITTED: call again; FEED_DONE: none is left; else feed's answers)."""
     if WN[N_PHASE] == PHASE_IDLE:
@@ -1390,10 +1412,10 @@ def finish_feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, sets: Out, 
         WN[N_END] = WN[N_NEXT_END]
         WN[N_LAST] = WN[N_COUNT] - 1
         WN[N_STAGE] = STAGE_START
-    status = interval_run(WN, WE, WL, sets, C, T, C[C_DENSE] != 0.0)
+    status = interval_run(WN, WE, WL, RS, RF, RX, sets, C, T, C[C_DENSE] != 0.0)
     if status != STEP_DONE:
         return status
-    _output(WN, WE, C, out_stamp, out_state, out_index, -1)
+    _output(WN, WE, RS, RF, out_stamp, out_state, out_index, -1)
     WN[N_NEXT_END] = WN[N_NEXT_END] + 1
     if not state_finite(WE):
         return FEED_NOT_FINITE
