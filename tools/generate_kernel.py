@@ -1,5 +1,5 @@
 """Write satphase/core/_rkmk.c, the compiled kernel, from the generated Python steps and
-the constants of the compiled estimator (its hand-written part: satphase/core/_fastpath.h).
+the estimator's rules (satphase/core/rules.py, translated): all of it generated.
 
     python tools/generate_kernel.py           # (re)write the C source
     python tools/generate_kernel.py --check   # exit 1 if the committed file is stale

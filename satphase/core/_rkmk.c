@@ -1303,7 +1303,7 @@ static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot,
 static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, long long *RS, double *RF, double *RX, double *sets, const double *C, const double *T, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
 static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
 
-/* symmetric_eigenvalues (satphase/core/rules.py, line 186) */
+/* symmetric_eigenvalues (satphase/core/rules.py, line 189) */
 static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
 {
     double a = 0;
@@ -1397,7 +1397,7 @@ static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
     return tr_20;
 }
 
-/* symmetric_inverse (satphase/core/rules.py, line 215) */
+/* symmetric_inverse (satphase/core/rules.py, line 218) */
 static sp_t6 sr_symmetric_inverse(const double *m, int *fail)
 {
     double a = 0;
@@ -1433,7 +1433,7 @@ static sp_t6 sr_symmetric_inverse(const double *m, int *fail)
     return tr_7;
 }
 
-/* symmetric_apply (satphase/core/rules.py, line 227) */
+/* symmetric_apply (satphase/core/rules.py, line 230) */
 static sp_t3 sr_symmetric_apply(const double *m, const double *v, int *fail)
 {
     double a = 0;
@@ -1467,7 +1467,7 @@ static sp_t3 sr_symmetric_apply(const double *m, const double *v, int *fail)
     return tr_10;
 }
 
-/* sample_problem (satphase/core/rules.py, line 235) */
+/* sample_problem (satphase/core/rules.py, line 238) */
 static sp_t4 sr_sample_problem(const double *inertia, const double *internal, double triangle_tolerance, int *fail)
 {
     long long k = 0;
@@ -1523,7 +1523,7 @@ static sp_t4 sr_sample_problem(const double *inertia, const double *internal, do
     return tr_13;
 }
 
-/* sample_fields (satphase/core/rules.py, line 263) */
+/* sample_fields (satphase/core/rules.py, line 266) */
 static sp_t2 sr_sample_fields(const double *inertia, const double *internal, double mid, double *f, int *fail)
 {
     double j0 = 0;
@@ -1562,7 +1562,7 @@ static sp_t2 sr_sample_fields(const double *inertia, const double *internal, dou
     return tr_3;
 }
 
-/* quat_multiply (satphase/core/rules.py, line 281) */
+/* quat_multiply (satphase/core/rules.py, line 284) */
 static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
 {
     double ax = 0;
@@ -1593,7 +1593,7 @@ static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
     return tr_9;
 }
 
-/* quat_normalize (satphase/core/rules.py, line 291) */
+/* quat_normalize (satphase/core/rules.py, line 294) */
 static sp_t4 sr_quat_normalize(const double *q, int *fail)
 {
     double x = 0;
@@ -1615,7 +1615,7 @@ static sp_t4 sr_quat_normalize(const double *q, int *fail)
     return tr_5;
 }
 
-/* advance (satphase/core/rules.py, line 298) */
+/* advance (satphase/core/rules.py, line 301) */
 static sp_t7 sr_advance(const double *attitude, const double *u, const double *spatial, int *fail)
 {
     double qx = 0;
@@ -1660,7 +1660,7 @@ static sp_t7 sr_advance(const double *attitude, const double *u, const double *s
     return tr_5;
 }
 
-/* quat_rotate (satphase/core/rules.py, line 309) */
+/* quat_rotate (satphase/core/rules.py, line 312) */
 static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
 {
     double x = 0;
@@ -1694,7 +1694,7 @@ static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
     return tr_8;
 }
 
-/* quat_from_rotvec (satphase/core/rules.py, line 322) */
+/* quat_from_rotvec (satphase/core/rules.py, line 325) */
 static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
 {
     double ux = 0;
@@ -1728,7 +1728,7 @@ static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
     return tr_4;
 }
 
-/* triangle_solid_angle (satphase/core/rules.py, line 337) */
+/* triangle_solid_angle (satphase/core/rules.py, line 340) */
 static double sr_triangle_solid_angle(const double *a, const double *b, const double *c, int *fail)
 {
     double triple = 0;
@@ -1738,7 +1738,7 @@ static double sr_triangle_solid_angle(const double *a, const double *b, const do
     return (2.0 * sp_atan2(triple, denominator));
 }
 
-/* omega_energy (satphase/core/rules.py, line 352) */
+/* omega_energy (satphase/core/rules.py, line 355) */
 static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
 {
     double jpx = 0;
@@ -1753,7 +1753,7 @@ static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
     return tr_1;
 }
 
-/* complete_elliptic_k (satphase/core/rules.py, line 362) */
+/* complete_elliptic_k (satphase/core/rules.py, line 365) */
 static double sr_complete_elliptic_k(double m, int *fail)
 {
     double a = 0;
@@ -1775,7 +1775,7 @@ static double sr_complete_elliptic_k(double m, int *fail)
     return sp_div((0.5 * 3.141592653589793), a, fail);
 }
 
-/* rigid_body_period (satphase/core/rules.py, line 375) */
+/* rigid_body_period (satphase/core/rules.py, line 378) */
 static double sr_rigid_body_period(const double *moments, double norm2, double energy, int *fail)
 {
     double a = 0;
@@ -1804,7 +1804,7 @@ static double sr_rigid_body_period(const double *moments, double norm2, double e
     return ((4.0 * sr_complete_elliptic_k(sp_max(0.0, sp_div(k2_top, spread, fail)), fail)) * sp_sqrt(sp_div(((a * b) * c), spread, fail), fail));
 }
 
-/* frozen_invariant (satphase/core/rules.py, line 392) */
+/* frozen_invariant (satphase/core/rules.py, line 395) */
 static double sr_frozen_invariant(const double *f, const double *p, int *fail)
 {
     double mean = 0;
@@ -1828,7 +1828,7 @@ static double sr_frozen_invariant(const double *f, const double *p, int *fail)
     return ((0.5 * (((px * ax) + (py * ay)) + (pz * az))) - (((px * f[6LL]) + (py * f[7LL])) + (pz * f[8LL])));
 }
 
-/* frozen_stale (satphase/core/rules.py, line 403) */
+/* frozen_stale (satphase/core/rules.py, line 406) */
 static int sr_frozen_stale(const double *reference, double scale, double invariant, const double *f, const double *p, double norm, int *fail)
 {
     double d0 = 0;
@@ -1869,13 +1869,13 @@ static int sr_frozen_stale(const double *reference, double scale, double invaria
     return (!((shape <= (limit * limit)) && (drive <= (limit * limit)) && (moved <= limit)));
 }
 
-/* step_accepted (satphase/core/rules.py, line 431) */
+/* step_accepted (satphase/core/rules.py, line 434) */
 static int sr_step_accepted(double h, double error, double tolerance, int *fail)
 {
     return (!((error > tolerance) && (h > 1e-12)));
 }
 
-/* next_step (satphase/core/rules.py, line 436) */
+/* next_step (satphase/core/rules.py, line 439) */
 static double sr_next_step(double h, double error, double tolerance, double exponent, int accepted, int *fail)
 {
     double factor = 0;
@@ -1887,7 +1887,7 @@ static double sr_next_step(double h, double error, double tolerance, double expo
     return (h * sp_min(5.0, sp_max(0.2, factor)));
 }
 
-/* return_terms (satphase/core/rules.py, line 447) */
+/* return_terms (satphase/core/rules.py, line 450) */
 static sp_t3 sr_return_terms(const double *start, double inv, const double *f, const double *p, int *fail)
 {
     double px = 0;
@@ -1927,7 +1927,7 @@ static sp_t3 sr_return_terms(const double *start, double inv, const double *f, c
     return tr_4;
 }
 
-/* step_return (satphase/core/rules.py, line 468) */
+/* step_return (satphase/core/rules.py, line 471) */
 static double sr_step_return(const double *L, const double *f, const double *p, double closure_fraction, int *fail)
 {
     double gap2 = 0;
@@ -1949,7 +1949,7 @@ static double sr_step_return(const double *L, const double *f, const double *p, 
     return g_end;
 }
 
-/* add_step (satphase/core/rules.py, line 485) */
+/* add_step (satphase/core/rules.py, line 488) */
 static int sr_add_step(double *L, double dynamic, double solid, double energy, const double *f, const double *p, double duration, int *fail)
 {
     double inv = 0;
@@ -1995,7 +1995,7 @@ static int sr_add_step(double *L, double dynamic, double solid, double energy, c
     return switched;
 }
 
-/* sample_period (satphase/core/rules.py, line 518) */
+/* sample_period (satphase/core/rules.py, line 521) */
 static double sr_sample_period(double *L, double time, const double *p, double energy, const double *f, const double *moments, double internal_norm, double internal_zero, int *fail)
 {
     double norm = 0;
@@ -2014,7 +2014,7 @@ static double sr_sample_period(double *L, double time, const double *p, double e
     return L[46LL];
 }
 
-/* add_sample (satphase/core/rules.py, line 536) */
+/* add_sample (satphase/core/rules.py, line 539) */
 static void sr_add_sample(double *L, double time, const double *p, double energy, const double *f, const double *moments, double separatrix_inverse, double internal_norm, double internal_zero, double period, int *fail)
 {
     double norm = 0;
@@ -2129,13 +2129,13 @@ static void sr_add_sample(double *L, double time, const double *p, double energy
     L[23LL] = time;
 }
 
-/* _diagonal (satphase/core/rules.py, line 607) */
+/* _diagonal (satphase/core/rules.py, line 610) */
 static long long sr__diagonal(long long axis, int *fail)
 {
     return ((axis == 0LL) ? 0LL : ((axis == 1LL) ? 3LL : 5LL));
 }
 
-/* lagrange_weights (satphase/core/rules.py, line 613) */
+/* lagrange_weights (satphase/core/rules.py, line 616) */
 static void sr_lagrange_weights(const double *x, long long m, const double *s, long long n, double *W, int *fail)
 {
     long long i = 0;
@@ -2159,7 +2159,7 @@ static void sr_lagrange_weights(const double *x, long long m, const double *s, l
     } }
 }
 
-/* interpolate_rows (satphase/core/rules.py, line 625) */
+/* interpolate_rows (satphase/core/rules.py, line 628) */
 static void sr_interpolate_rows(const double *W, long long m, long long n, const double *values, double *rows, int *fail)
 {
     long long i = 0;
@@ -2232,7 +2232,7 @@ static void sr_interpolate_rows(const double *W, long long m, long long n, const
     } }
 }
 
-/* stage_rows (satphase/core/rules.py, line 652) */
+/* stage_rows (satphase/core/rules.py, line 655) */
 static void sr_stage_rows(const double *x, long long m, const double *values, double s_a, double s_b, const double *c, long long n, double *rows, int *fail)
 {
     long long i = 0;
@@ -2248,7 +2248,7 @@ static void sr_stage_rows(const double *x, long long m, const double *values, do
     if (*fail) return;
 }
 
-/* return_g (satphase/core/rules.py, line 677) */
+/* return_g (satphase/core/rules.py, line 680) */
 static double sr_return_g(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double tau, const double *attitude, const double *p, const double *spatial, double norm, const double *L, int *fail)
 {
     double ax = 0;
@@ -2286,7 +2286,7 @@ static double sr_return_g(long long tab, const double *x, long long m, const dou
     return g;
 }
 
-/* return_root (satphase/core/rules.py, line 695) */
+/* return_root (satphase/core/rules.py, line 698) */
 static sp_t2 sr_return_root(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double h, const double *attitude, const double *p, const double *spatial, double norm, const double *L, double xtol, double rtol, long long maxiter, int *fail)
 {
     double fa = 0;
@@ -2308,7 +2308,7 @@ static sp_t2 sr_return_root(long long tab, const double *x, long long m, const d
     return tr_1;
 }
 
-/* brent_begin (satphase/core/rules.py, line 711) */
+/* brent_begin (satphase/core/rules.py, line 714) */
 static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb, double xtol, double rtol, long long maxiter, int *fail)
 {
     B[0LL] = xa;
@@ -2346,7 +2346,7 @@ static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb,
     return sr__brent_advance(B, fail);
 }
 
-/* brent_next (satphase/core/rules.py, line 746) */
+/* brent_next (satphase/core/rules.py, line 749) */
 static int sr_brent_next(double *B, double f, int *fail)
 {
     if ((isnan(f) != 0)) {
@@ -2362,7 +2362,7 @@ static int sr_brent_next(double *B, double f, int *fail)
     return sr__brent_advance(B, fail);
 }
 
-/* _brent_advance (satphase/core/rules.py, line 759) */
+/* _brent_advance (satphase/core/rules.py, line 762) */
 static int sr__brent_advance(double *B, int *fail)
 {
     double xpre = 0;
@@ -2455,7 +2455,7 @@ static int sr__brent_advance(double *B, int *fail)
     return 0;
 }
 
-/* _brent_store (satphase/core/rules.py, line 810) */
+/* _brent_store (satphase/core/rules.py, line 813) */
 static void sr__brent_store(double *B, double xpre, double xcur, double xblk, double fpre, double fcur, double fblk, double spre, double scur, int *fail)
 {
     B[0LL] = xpre;
@@ -2468,7 +2468,7 @@ static void sr__brent_store(double *B, double xpre, double xcur, double xblk, do
     B[7LL] = scur;
 }
 
-/* interval_speed (satphase/core/rules.py, line 824) */
+/* interval_speed (satphase/core/rules.py, line 827) */
 static double sr_interval_speed(const double *f, const double *p, int *fail)
 {
     double wx = 0;
@@ -2484,25 +2484,25 @@ static double sr_interval_speed(const double *f, const double *p, int *fail)
     return (sp_sqrt((((wx * wx) + (wy * wy)) + (wz * wz)), fail) + 1e-300);
 }
 
-/* auto_tableau (satphase/core/rules.py, line 830) */
+/* auto_tableau (satphase/core/rules.py, line 833) */
 static long long sr_auto_tableau(double span, double speed, int *fail)
 {
     return (((span * speed) < 0.02) ? 1LL : 0LL);
 }
 
-/* first_step (satphase/core/rules.py, line 837) */
+/* first_step (satphase/core/rules.py, line 840) */
 static double sr_first_step(double span, double speed, int *fail)
 {
     return sp_min(span, sp_div(0.1, speed, fail));
 }
 
-/* open_arc_due (satphase/core/rules.py, line 843) */
+/* open_arc_due (satphase/core/rules.py, line 846) */
 static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail)
 {
     return (L[20LL] >= open_arc_periods);
 }
 
-/* interval_steps (satphase/core/rules.py, line 849) */
+/* interval_steps (satphase/core/rules.py, line 852) */
 static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int report, int *fail)
 {
     double s = 0;
@@ -2616,7 +2616,7 @@ static long long sr_interval_steps(double *st, double *L, int has_loop, const do
     return 0LL;
 }
 
-/* _commit (satphase/core/rules.py, line 923) */
+/* _commit (satphase/core/rules.py, line 926) */
 static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail)
 {
     long long k = 0;
@@ -2657,7 +2657,7 @@ static void sr__commit(double *st, double *L, int has_loop, double ax, double ay
     }
 }
 
-/* same_nodes (satphase/core/rules.py, line 1092) */
+/* same_nodes (satphase/core/rules.py, line 1095) */
 static int sr_same_nodes(const double *sets, long long base, const double *x, long long m, int *fail)
 {
     long long i = 0;
@@ -2673,7 +2673,7 @@ static int sr_same_nodes(const double *sets, long long base, const double *x, lo
     return 1;
 }
 
-/* find_set (satphase/core/rules.py, line 1102) */
+/* find_set (satphase/core/rules.py, line 1105) */
 static long long sr_find_set(double *sets, const double *x, long long m, int *fail)
 {
     long long count = 0;
@@ -2706,7 +2706,7 @@ static long long sr_find_set(double *sets, const double *x, long long m, int *fa
     return (-1LL);
 }
 
-/* add_node_set (satphase/core/rules.py, line 1120) */
+/* add_node_set (satphase/core/rules.py, line 1123) */
 static void sr_add_node_set(double *sets, const double *x, long long m, const double *kept, long long km, const double *T, int *fail)
 {
     long long count = 0;
@@ -2751,13 +2751,13 @@ static void sr_add_node_set(double *sets, const double *x, long long m, const do
     sets[(base + 0LL)] = ((double)m);
 }
 
-/* state_finite (satphase/core/rules.py, line 1149) */
+/* state_finite (satphase/core/rules.py, line 1152) */
 static int sr_state_finite(const double *E, int *fail)
 {
     return (isfinite((((((((E[0LL] + E[(0LL + 1LL)]) + E[(0LL + 2LL)]) + E[(0LL + 3LL)]) + E[4LL]) + E[(4LL + 1LL)]) + E[(4LL + 2LL)]) + E[8LL])) != 0);
 }
 
-/* interval_stencil (satphase/core/rules.py, line 1156) */
+/* interval_stencil (satphase/core/rules.py, line 1159) */
 static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const double *RF, const double *sets, const double *C, double *x, double *values, int *fail)
 {
     long long first = 0;
@@ -2800,7 +2800,7 @@ static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const 
     return tr_2;
 }
 
-/* interval_run (satphase/core/rules.py, line 1183) */
+/* interval_run (satphase/core/rules.py, line 1186) */
 static long long sr_interval_run(long long *N, double *E, double *L, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, int report, int *fail)
 {
     long long first = 0;
@@ -2953,7 +2953,7 @@ static long long sr_interval_run(long long *N, double *E, double *L, const long 
     return -1LL;
 }
 
-/* _output (satphase/core/rules.py, line 1267) */
+/* _output (satphase/core/rules.py, line 1270) */
 static void sr__output(long long *N, const double *E, const long long *RS, const double *RF, long long *out_stamp, double *out_state, long long *out_index, long long index, int *fail)
 {
     long long slot = 0;
@@ -2980,7 +2980,7 @@ static void sr__output(long long *N, const double *E, const long long *RS, const
     N[17LL] = 0LL;
 }
 
-/* _begin (satphase/core/rules.py, line 1283) */
+/* _begin (satphase/core/rules.py, line 1286) */
 static void sr__begin(const long long *N, const double *E, const double *L, long long *WN, double *WE, double *WL, long long phase, long long pos, int *fail)
 {
     (void)sp_copy_ints(WN, 0LL, N, 0LL, 22LL, fail);
@@ -2991,7 +2991,7 @@ static void sr__begin(const long long *N, const double *E, const double *L, long
     WN[21LL] = pos;
 }
 
-/* _commit_work (satphase/core/rules.py, line 1295) */
+/* _commit_work (satphase/core/rules.py, line 1298) */
 static void sr__commit_work(long long *N, double *E, double *L, long long *WN, const double *WE, const double *WL, long long *P, int *fail)
 {
     WN[16LL] = 0LL;
@@ -3001,7 +3001,7 @@ static void sr__commit_work(long long *N, double *E, double *L, long long *WN, c
     (void)sp_copy_floats(L, 0LL, WL, 0LL, 58LL, fail);
 }
 
-/* ring_write (satphase/core/rules.py, line 1304) */
+/* ring_write (satphase/core/rules.py, line 1307) */
 static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot, long long stamp, const double *f, double separatrix_inverse, double internal_norm, double m0, double m1, double m2, int *fail)
 {
     long long mirror = 0;
@@ -3020,7 +3020,7 @@ static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot,
     (void)sp_copy_floats(RX, (5LL * mirror), RX, x, 5LL, fail);
 }
 
-/* feed (satphase/core/rules.py, line 1322) */
+/* feed (satphase/core/rules.py, line 1325) */
 static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, long long *RS, double *RF, double *RX, double *sets, const double *C, const double *T, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long order = 0;
@@ -3131,7 +3131,7 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
     return 0LL;
 }
 
-/* finish_feed (satphase/core/rules.py, line 1401) */
+/* finish_feed (satphase/core/rules.py, line 1404) */
 static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long status = 0;
@@ -5841,7 +5841,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("c37cb3feccd9205fd0b1e5be643ba0a8d207f14be6378fe07f9aa888fa5b4591");
+    value = PyUnicode_FromString("5bff71178ccd1582fc568a25469497fd7ec23ca04423405d496c3e5f6764e0ad");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

@@ -137,7 +137,7 @@ def step_functions(kernel: str) -> Mapping[str, StepFunction]:
 
 
 def fast_path_module(kernel: str) -> Any:
-    """The extension module whose ``new_fast_path`` makes the compiled estimator's state,
+    """The extension module of the compiled rules (``rule_<name>``, ``FINGERPRINTS``),
     for the resolved ``kernel``; None for the Python kernel."""
     if kernel != 'compiled' or _load()[0] is None:
         return None

@@ -2,16 +2,19 @@
 translated to C (:mod:`satphase.core.ctranslate`) for the compiled kernel.
 
 Everything here is in the kernel subset of Python (see :mod:`satphase.core.ctranslate`):
-floats, ints and bools, ``Vec`` (read) and ``Out`` (written) sequences of floats, tuples of
-floats as results. The Python modules call these functions (:mod:`satphase.core.inertia`,
-:mod:`satphase.core.rotation`, :mod:`satphase.core.loops`, :mod:`satphase.core.gyrostat`,
-:mod:`satphase.core.rigid_body`, :mod:`satphase.core.integrator`); the hand-written
-binding of the compiled kernel (``core/_fastpath.h``) calls their translations, ``sr_<name>``.
+floats, ints and bools, ``Vec``/``Out`` (read/written) sequences of floats and
+``IVec``/``IOut`` of ints, tuples of floats as results. The Python modules call these
+functions (:mod:`satphase.core.inertia`, :mod:`satphase.core.rotation`,
+:mod:`satphase.core.loops`, :mod:`satphase.core.gyrostat`, :mod:`satphase.core.rigid_body`,
+:mod:`satphase.core.integrator`), and :class:`satphase.core.estimator.AttitudeEstimator`
+runs :func:`feed` and :func:`finish_feed` on its state record, interpreted or compiled (the
+translations, ``sr_<name>``, and their generated Python-callable wrappers, ``rule_<name>``).
 A change here changes both forms (a test checks that the committed C is a fresh
 translation).
 
 The loop record is a flat list of floats, ``L``, laid out as :data:`LOOP_LAYOUT` (the
-``L_*`` indices), so that the two forms hold it alike.
+``L_*`` indices); the estimator's record (``N``, ``E``, the ring's ``RS``, ``RF``, ``RX``)
+as the ``N_*``, ``E_*`` and ``RING_*`` constants say, so that the two forms hold it alike.
 """
 
 from __future__ import annotations
