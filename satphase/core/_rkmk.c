@@ -2815,7 +2815,6 @@ static long long sr_interval_run(long long *N, double *E, double *L, const long 
     long long base = 0;
     double span = 0;
     double speed = 0;
-    long long k = 0;
     double kept = 0;
     double kleft = 0;
     double t_left = 0;
@@ -2872,22 +2871,20 @@ static long long sr_interval_run(long long *N, double *E, double *L, const long 
             E[9LL] = tv_5;
             N[10LL] = 1LL;
         }
-        { long long te_6 = 24LL;
-        for (k = 10LL; k < te_6; k++) {
-            E[k] = 0.0;
-        } }
+        double zero[(24LL - 10LL)] = {0};
+        (void)sp_copy_floats(E, 10LL, zero, 0LL, (24LL - 10LL), fail);
         N[17LL] = 2LL;
     }
     if ((N[17LL] == 2LL)) {
         double kx[16LL] = {0};
         double values[(9LL * 16LL)] = {0};
-        sp_t5 tr_7 = sr_interval_stencil(N, RS, RF, sets, C, kx, values, fail);
+        sp_t5 tr_6 = sr_interval_stencil(N, RS, RF, sets, C, kx, values, fail);
         if (*fail) return 0;
-        kept = tr_7.v[0];
-        kleft = tr_7.v[1];
-        span = tr_7.v[2];
-        t_left = tr_7.v[3];
-        t_right = tr_7.v[4];
+        kept = tr_6.v[0];
+        kleft = tr_6.v[1];
+        span = tr_6.v[2];
+        t_left = tr_6.v[3];
+        t_right = tr_6.v[4];
         km = sp_int(kept, fail);
         if (*fail) return 0;
         tab = N[9LL];
@@ -2896,15 +2893,15 @@ static long long sr_interval_run(long long *N, double *E, double *L, const long 
         norm = ((E[24LL] != 0.0) ? E[24LL] : 1.0);
         status = sr_interval_steps(E, L, has_loop, kx, km, values, (sets + w), (T + (t + 2LL)), sp_int(T[(t + 0LL)], fail), tab, T[(t + 1LL)], span, t_left, t_right, C[4LL], C[6LL], sp_int(C[5LL], fail), norm, (E + 25LL), report, fail);
         if (*fail) return 0;
-        long long tv_8 = (N[13LL] + sp_int(E[12LL], fail));
+        long long tv_7 = (N[13LL] + sp_int(E[12LL], fail));
         if (*fail) return 0;
-        N[13LL] = tv_8;
-        long long tv_9 = (N[14LL] + sp_int(E[13LL], fail));
+        N[13LL] = tv_7;
+        long long tv_8 = (N[14LL] + sp_int(E[13LL], fail));
         if (*fail) return 0;
-        N[14LL] = tv_9;
-        long long tv_10 = (N[15LL] + sp_int(E[14LL], fail));
+        N[14LL] = tv_8;
+        long long tv_9 = (N[15LL] + sp_int(E[14LL], fail));
         if (*fail) return 0;
-        N[15LL] = tv_10;
+        N[15LL] = tv_9;
         E[12LL] = 0.0;
         E[13LL] = 0.0;
         E[14LL] = 0.0;
@@ -2927,12 +2924,12 @@ static long long sr_interval_run(long long *N, double *E, double *L, const long 
         if (has_loop) {
             f = (9LL * right);
             x_ = (5LL * right);
-            sp_t4 tr_11 = sr_omega_energy((RF + f), (E + 4LL), fail);
+            sp_t4 tr_10 = sr_omega_energy((RF + f), (E + 4LL), fail);
             if (*fail) return 0;
-            wx = tr_11.v[0];
-            wy = tr_11.v[1];
-            wz = tr_11.v[2];
-            energy = tr_11.v[3];
+            wx = tr_10.v[0];
+            wy = tr_10.v[1];
+            wz = tr_10.v[2];
+            energy = tr_10.v[3];
             period = sr_sample_period(L, E[7LL], (E + 4LL), energy, (RF + f), (RX + (x_ + 2LL)), RX[(x_ + 1LL)], C[9LL], fail);
             if (*fail) return 0;
             if ((period == -2.0)) {
@@ -2944,9 +2941,9 @@ static long long sr_interval_run(long long *N, double *E, double *L, const long 
     }
     if ((N[17LL] == 4LL)) {
         N[17LL] = 5LL;
-        int tc_12 = (has_loop && sr_open_arc_due(L, C[7LL], fail));
+        int tc_11 = (has_loop && sr_open_arc_due(L, C[7LL], fail));
         if (*fail) return 0;
-        if (tc_12) {
+        if (tc_11) {
             return 6LL;
         }
     }
@@ -5841,7 +5838,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("5bff71178ccd1582fc568a25469497fd7ec23ca04423405d496c3e5f6764e0ad");
+    value = PyUnicode_FromString("bb71fa466a22ea9e7bae01152e8c9418bcee5e3144d62eee290b0530a1fe0bb1");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

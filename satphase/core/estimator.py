@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import operator
+from array import array
 from bisect import bisect_left
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -71,6 +72,11 @@ class _Sample:
 #: inside them); ROS stamps (int32 seconds) lie well inside. Others: the interpreted rules.
 _STAMP_MAX = 2 ** 62
 _STAMP_MIN = -_STAMP_MAX
+# (Read per sample: as module globals.)
+_FEED_DONE = rules.FEED_DONE
+_C_DENSE = rules.C_DENSE
+_O_N = rules.O_N
+assert (rules.P_NEXT, rules.P_POS) == (0, 1)
 
 
 _Problem = tuple[str, str]
@@ -362,11 +368,13 @@ class AttitudeEstimator:
             sets = [0.0] * rules.SETS_N if sets is None else _floats(sets)
         self._compiled = compiled
         if compiled:
+            # array.array: buffers the compiled rules take in place (cheaper to hand over
+            # than numpy's), whose elements Python reads as plain ints and floats.
             def ints(values: Sequence[int]) -> Any:
-                return np.array(values, dtype=np.int64)
+                return array('q', values)
 
             def floats(values: Sequence[float]) -> Any:
-                return np.array(values, dtype=np.float64)
+                return array('d', values)
             self._feed_rule = self._rules.feed
             self._finish_rule = self._rules.finish_feed
         else:
@@ -384,14 +392,22 @@ class AttitudeEstimator:
         self._wn[rules.N_PHASE] = 0
         self._sets = floats(sets)
         self._c, self._t = floats(self._settings), floats(self._tableaus)
+        # rules.feed's record arguments, in its order.
+        self._record_args = (self._n, self._e, self._l, self._wn, self._we, self._wl, self._tn,
+                        self._te, self._tl, self._rs, self._rf, self._rx, self._sets, self._c,
+                        self._t)
         self._one = (ints([0]), floats([0.0] * 6), floats([0.0] * 3))
-        self._rows = self._output_rows(rules.RING_CAP + 2, not compiled)
+        self._rows = self._output_rows(rules.RING_CAP + 2, 'array' if compiled else 'list')
 
     @staticmethod
-    def _output_rows(rows: int, as_lists: bool = False) -> list[Any]:
-        """Output rows: stamps, states (O_N each), sample indices (arrays, or lists)."""
-        if as_lists:
+    def _output_rows(rows: int, kind: str = 'numpy') -> list[Any]:
+        """Output rows: stamps, states (O_N each), sample indices, as ``kind``: 'numpy'
+        arrays (a block's), 'array' (array.array: one sample's, compiled) or 'list'."""
+        if kind == 'list':
             return [[0] * rows, [0.0] * (rows * rules.O_N), [0] * rows]
+        if kind == 'array':
+            return [array('q', bytes(8 * rows)), array('d', bytes(8 * rows * rules.O_N)),
+                    array('q', bytes(8 * rows))]
         return [np.zeros(rows, dtype=np.int64), np.zeros(rows * rules.O_N),
                 np.zeros(rows, dtype=np.int64)]
 
@@ -449,6 +465,12 @@ class AttitudeEstimator:
                                          need_substeps, (sample,))
         if records:
             return records[0][1]
+        if pos == 1:    # the common case, directly
+            v = rows[1][0:_O_N]
+            if v.__class__ is not list:
+                v = v.tolist()
+            return FeedResult(True, states=[StateOutput(
+                rows[0][0], (v[0], v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]))])
         return FeedResult(True, states=self._states(rows, 0, pos))
 
     def feed_block(self, stamps: npt.ArrayLike, inertia: npt.ArrayLike,
@@ -470,7 +492,7 @@ class AttitudeEstimator:
         n = stamps.shape[0]
         if n and not (_STAMP_MIN <= int(stamps.min()) and int(stamps.max()) <= _STAMP_MAX):
             self._interpreted()
-        rows = self._output_rows(n + rules.RING_CAP + 8, not self._compiled)
+        rows = self._output_rows(n + rules.RING_CAP + 8, 'numpy' if self._compiled else 'list')
         if self._compiled:
             inputs: tuple[Any, Any, Any] = (stamps, inertia.reshape(-1), internal.reshape(-1))
         else:
@@ -491,7 +513,7 @@ class AttitudeEstimator:
         if self._initial_output is not None:   # a run of one sample
             result.states.append(self._initial_output)
             self._initial_output = None
-        rows = self._output_rows(rules.RING_CAP + 2, not self._compiled)
+        rows = self._output_rows(rules.RING_CAP + 2, 'array' if self._compiled else 'list')
         p = self._p
         p[rules.P_NEXT], p[rules.P_POS] = 0, 0
         self._c[rules.C_DENSE] = 1.0
@@ -564,33 +586,30 @@ class AttitudeEstimator:
         states, the rows written and the rows (grown or not)."""
         records: list[tuple[int, FeedResult]] = []
         p = self._p
-        p[rules.P_NEXT] = p[rules.P_POS] = 0
+        p[0] = p[1] = 0     # P_NEXT, P_POS
         dense = 1.0 if need_substeps else 0.0
-        if self._c[rules.C_DENSE] != dense:
-            self._c[rules.C_DENSE] = dense
+        if self._c[_C_DENSE] != dense:
+            self._c[_C_DENSE] = dense
         self._work = None
         out = rows
-        while p[rules.P_NEXT] < n:
+        while p[0] < n:
             # The run's second sample alone: the first state is released before its own.
-            stop = n if self._initial_output is None else p[rules.P_NEXT] + 1
+            stop = n if self._initial_output is None else p[0] + 1
             failure: Exception | None = None
             try:
-                status = self._feed_rule(
-                    self._n, self._e, self._l, self._wn, self._we, self._wl, self._tn,
-                    self._te, self._tl, self._rs, self._rf, self._rx, self._sets, self._c,
-                    self._t, stamps, inertia,
-                    internal, stop, p, *out, len(out[0]))
+                status = self._feed_rule(*self._record_args, stamps, inertia, internal, stop, p,
+                                         *out, len(out[0]))
             except _ARITHMETIC_FAILURES as err:     # the interpreted rules raise
                 status, failure = rules.FEED_NOT_FINITE, err
             work = self._work
-            if work is not None and work.index < p[rules.P_NEXT]:
+            if work is not None and work.index < p[0]:
                 self._adopt(work)
                 self._work = None
                 if work.events or work.substeps:
                     records.append((work.index, FeedResult(
                         True, states=self._states(out, *self._rows_of(out, work.index)),
                         loops=work.events, substeps=work.substeps)))
-            if status == rules.FEED_DONE:
+            if status == _FEED_DONE:
                 if self._initial_output is not None and self._n[rules.N_COUNT] >= 2:
                     out = self._release_initial_output(records, out)
                 continue
@@ -644,7 +663,7 @@ class AttitudeEstimator:
         inner, written, rows = self._drive(
             [operator.index(sample.stamp_ns)], [float(v) for v in sample.inertia],
             [float(v) for v in sample.internal_momentum], 1,
-            self._output_rows(rules.RING_CAP + 2, True), need_substeps, (sample,))
+            self._output_rows(rules.RING_CAP + 2, 'list'), need_substeps, (sample,))
         result = inner[0][1] if inner else FeedResult(True, states=self._states(
             rows, 0, written))
         self._compiled_again()
@@ -704,9 +723,11 @@ class AttitudeEstimator:
     def _grow(self, out: list[Any]) -> list[Any]:
         """The output rows, twice as many (the rows written kept)."""
         rows = len(out[0])
-        bigger = self._output_rows(2 * rows + rules.RING_CAP, isinstance(out[0], list))
+        kind = 'list' if isinstance(out[0], list) else \
+            'array' if isinstance(out[0], array) else 'numpy'
+        bigger = self._output_rows(2 * rows + rules.RING_CAP, kind)
         for old, new, width in zip(out, bigger, (1, rules.O_N, 1)):
-            new[:rows * width] = old[:rows * width]
+            _store(new, 0, old[:rows * width])
         return bigger
 
     def _place(self, out: list[Any], states: Sequence[StateOutput], index: int) -> list[Any]:
@@ -718,8 +739,8 @@ class AttitudeEstimator:
         out_stamp, out_state, out_index = out
         for state in states:
             out_stamp[pos] = state.stamp_ns
-            out_state[rules.O_N * pos:rules.O_N * pos + rules.O_N] = [
-                *state.attitude, *state.body_momentum, *state.angular_velocity]
+            _store(out_state, rules.O_N * pos,
+                   [*state.attitude, *state.body_momentum, *state.angular_velocity])
             out_index[pos] = index
             pos += 1
         p[rules.P_POS] = pos
@@ -800,7 +821,7 @@ class AttitudeEstimator:
                 work.events.append(event)
         else:
             raise AssertionError(f'rules.feed answered {status}')
-        loop_values[:] = loop.values
+        _store(loop_values, 0, loop.values)
 
     # ------------------------------------------------------------------ Python's part
     def _feed_python(self, sample: TelemetrySample) -> FeedResult:
@@ -835,7 +856,8 @@ class AttitudeEstimator:
             if not rules.state_finite(_floats(self._e[:rules.S_N])):
                 raise IntegrationError('the integration did not stay finite')
         except _ARITHMETIC_FAILURES as err:
-            n[:], self._e[:], self._l[:] = saved
+            for record, values in zip((n, self._e, self._l), saved):
+                _store(record, 0, values)
             self._loop = None
             self._initial_output = None
             self.rejections[REASON_INTEGRATION_FAILED] = \
@@ -845,8 +867,7 @@ class AttitudeEstimator:
 
     def _count_failure(self) -> None:
         """A failed sample's work is dropped (but its substeps are counted, as ever)."""
-        self._n[rules.N_SUBSTEPS:rules.N_GAUGE + 1] = \
-            self._wn[rules.N_SUBSTEPS:rules.N_GAUGE + 1]
+        _store(self._n, rules.N_SUBSTEPS, self._wn[rules.N_SUBSTEPS:rules.N_GAUGE + 1])
         self._wn[rules.N_PHASE] = rules.PHASE_IDLE
         self._work = None
         self.rejections[REASON_INTEGRATION_FAILED] = \
@@ -1021,24 +1042,24 @@ class AttitudeEstimator:
         n[rules.N_HAS_ORIGIN] = 1
         n[rules.N_RING_BASE] = 0
         n[rules.N_RING_LEN] = 1
-        rules.ring_write(self._rs, self._rf, self._rx, 0, entry.stamp_ns, entry.fields,
+        self._form().ring_write(self._rs, self._rf, self._rx, 0, entry.stamp_ns, entry.fields,
                          entry.separatrix_inverse, entry.internal_norm, *entry.moments)
         n[rules.N_FIRST_INDEX] = 0
         n[rules.N_COUNT] = 1
         n[rules.N_NEXT_END] = 1
-        e[rules.S_ATTITUDE:rules.S_ATTITUDE + 4] = attitude
-        e[rules.S_MOMENTUM:rules.S_MOMENTUM + 3] = body
+        _store(e, rules.S_ATTITUDE, attitude)
+        _store(e, rules.S_MOMENTUM, body)
         e[rules.S_TIME] = 0.0
         e[rules.S_ENERGY] = energy
         e[rules.E_NORM] = norm
-        e[rules.E_SPATIAL:rules.E_SPATIAL + 3] = spatial
+        _store(e, rules.E_SPATIAL, spatial)
         self._loop = None
         if norm > 0.0:   # L = 0: no phase, purely geometric motion (no loops)
             self._loop = LoopRecord(0, 0.0, entry.stamp_ns, attitude, body, norm, energy,
                                     entry, LoopRecord.speed_at(entry.fields, body),
                                     speed_bound_rate(entry, norm),
                                     config.internal_momentum_zero, None)
-            self._l[:] = self._loop.values
+            _store(self._l, 0, self._loop.values)
         n[rules.N_HAS_LOOP] = int(self._loop is not None)
         self._initial_output = StateOutput(entry.stamp_ns, attitude, body, omega)
 
@@ -1060,5 +1081,14 @@ class AttitudeEstimator:
 
 
 def _floats(values: Any) -> list[float]:
-    """A sequence of floats (a list, or a float64 array) as a list of Python floats."""
-    return values.tolist() if isinstance(values, np.ndarray) else list(values)
+    """A sequence of floats (a list, an array.array or a numpy array) as a list of Python
+    floats."""
+    return list(values) if isinstance(values, list) else values.tolist()
+
+
+def _store(record: Any, start: int, values: Sequence[Any]) -> None:
+    """record[start:start + len(values)] = values, for a list, an array.array or a numpy
+    array."""
+    if isinstance(record, array):
+        values = array(record.typecode, values)
+    record[start:start + len(values)] = values

@@ -1214,8 +1214,8 @@ def interval_run(N: IOut, E: Out, L: Out, RS: IVec, RF: Vec, RX: Vec, sets: Out,
         if N[N_HAS_GUESS] == 0:
             E[S_STEP_GUESS] = first_step(span, speed)
             N[N_HAS_GUESS] = 1
-        for k in range(S_S, S_N):
-            E[k] = 0.0
+        zero = [0.0] * (S_N - S_S)
+        copy_floats(E, S_S, zero, 0, S_N - S_S)
         N[N_STAGE] = STAGE_STEPS
     if N[N_STAGE] == STAGE_STEPS:
         kx = [0.0] * MAX_NODES
