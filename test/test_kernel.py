@@ -545,3 +545,30 @@ def test_samples_of_other_number_types_take_the_reference_path():
     outs = [_run(as_ints, {**initial, 'kernel': kernel_name}, 'fast')
             for kernel_name in ('python', 'compiled')]
     assert outs[0] == outs[1] and outs[0][0]
+
+
+@needs_compiled
+@pytest.mark.parametrize('source,target', [('python', 'compiled'), ('compiled', 'python'),
+                                           ('compiled', 'compiled'), ('python', 'python')])
+def test_a_snapshot_goes_on_bit_for_bit_in_either_form(source, target):
+    """One record, both forms: the state of one estimator (snapshot) restored into another
+    (of either kernel, its own state replaced) goes on exactly as the first does."""
+    initial, samples = _stream('rigid', 10)
+    half = len(samples) // 2 + 3
+    first = AttitudeEstimator(EstimatorConfig.from_parameters({**initial, 'kernel': source}))
+    for sample in samples[:half]:
+        first.feed(sample, need_substeps=False)
+    snapshot = first.snapshot()
+    second = AttitudeEstimator(EstimatorConfig.from_parameters({**initial, 'kernel': target}))
+    for sample in samples[:5]:
+        second.feed(sample)
+    second.restore(snapshot)
+    outs = []
+    for estimator in (first, second):
+        results = [estimator.feed(s, need_substeps=False) for s in samples[half:]]
+        results.append(estimator.finish())
+        outs.append(([r.states for r in results], [r.loops for r in results],
+                     estimator.accepted, estimator.substeps, estimator.rejected_substeps,
+                     estimator.loops_closed))
+    assert outs[0] == outs[1]
+    assert any(outs[0][1]), 'no loop closed after the snapshot'

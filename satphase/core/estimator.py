@@ -48,7 +48,7 @@ from satphase.core.types import (KIND_LOOP, KIND_OPEN_ARC, REASON_INTEGRATION_FA
                                  Vector3)
 from satphase.errors import IntegrationError, SatphaseError
 
-__all__ = ['AttitudeEstimator', 'BlockResult', 'block_arrays']
+__all__ = ['AttitudeEstimator', 'BlockResult', 'EstimatorSnapshot', 'block_arrays']
 
 # What a failing integration's arithmetic may raise besides IntegrationError (a NaN the
 # root finder meets, a math domain error, an overflow in ``**`` or a division by zero).
@@ -201,6 +201,21 @@ def _plain(result: FeedResult) -> bool:
         not result.loops and result.withdrawn is None and not result.substeps
 
 
+@dataclass(frozen=True)
+class EstimatorSnapshot:
+    """The whole state of an :class:`AttitudeEstimator` (:meth:`AttitudeEstimator.snapshot`):
+    the record (rules' ``N``, ``E``, ``L`` and the ring ``RS``, ``RF``, ``RX``, as plain lists),
+    the loop's Python half, the state at the run's first sample held back, and the counters.
+    Either form restores it (:meth:`AttitudeEstimator.restore`) and goes on bit for bit."""
+
+    record: tuple[tuple[float, ...] | tuple[int, ...], ...]
+    loop: LoopRecord | None
+    initial_output: StateOutput | None
+    rejections: tuple[tuple[str, int], ...]
+    loops_closed: int
+    last_loop: LoopEvent | None
+
+
 class _Work:
     """What Python added to the sample being fed (to its work copy): its loops, the loop's
     Python half (``loop``; ``trial_loop``: the warm-up trial's), its substeps and the dense
@@ -322,7 +337,7 @@ class AttitudeEstimator:
                                         step_functions(self.kernel))
         self._rules = rule_set(self.kernel)
         module = fast_path_module(self.kernel)
-        compiled = module is not None and hasattr(module, 'rule_feed')
+        compiled = self._can_compile = module is not None and hasattr(module, 'rule_feed')
         self._order = config.interpolation_order
         self._lookahead = min(config.interpolation_lookahead, max(self._order - 2, 0))
         settings = [0.0] * rules.C_N
@@ -410,6 +425,30 @@ class AttitudeEstimator:
                     array('q', bytes(8 * rows))]
         return [np.zeros(rows, dtype=np.int64), np.zeros(rows * rules.O_N),
                 np.zeros(rows, dtype=np.int64)]
+
+    def snapshot(self) -> EstimatorSnapshot:
+        """The whole state, to restore later (into this estimator or another of the same
+        settings, of either kernel)."""
+        records = (self._n, self._e, self._l, self._rs, self._rf, self._rx)
+        return EstimatorSnapshot(
+            tuple(tuple(_floats(r)) for r in records),
+            self._loop.copy() if self._loop is not None else None, self._initial_output,
+            tuple(self.rejections.items()), self.loops_closed, self.last_loop)
+
+    def restore(self, snapshot: EstimatorSnapshot) -> None:
+        """Go back to ``snapshot`` (its counters included)."""
+        n, e, loop, rs, rf, rx = (list(r) for r in snapshot.record)
+        if len(n) != rules.N_N or len(e) != rules.E_N or len(loop) != rules.L_N:
+            raise SatphaseError('restore: a snapshot of another layout')
+        fits = all(_STAMP_MIN <= v <= _STAMP_MAX for v in (*n, *rs))
+        self._records_as(self._can_compile and fits, n, e, loop, (rs, rf, rx))
+        self._resume_compiled = self._can_compile and not fits
+        self._loop = snapshot.loop.copy() if snapshot.loop is not None else None
+        self._initial_output = snapshot.initial_output
+        self.rejections = dict(snapshot.rejections)
+        self.loops_closed = snapshot.loops_closed
+        self.last_loop = snapshot.last_loop
+        self._work = None
 
     @property
     def initialized(self) -> bool:
