@@ -572,3 +572,26 @@ def test_a_snapshot_goes_on_bit_for_bit_in_either_form(source, target):
                      estimator.loops_closed))
     assert outs[0] == outs[1]
     assert any(outs[0][1]), 'no loop closed after the snapshot'
+
+
+@needs_compiled
+@pytest.mark.parametrize('mode', ['fast', 'block', 'feed'])
+def test_the_compiled_rules_hand_over_where_their_ints_do_not_hold(mode, monkeypatch):
+    """Where C's ints cannot hold what Python's do (a stencil whose stamps lie more than
+    2**53 ns apart: C's int / int fails; stamps beyond 2**62 ns: the record is held as lists),
+    the interpreted rules take over (_feed_interpreted), with the Python kernel's results."""
+    initial, samples = _stream('rigid', 10)
+    gap = 2 ** 53 + 12345
+    gapped = samples[:30] + [TelemetrySample(s.stamp_ns + gap, s.inertia, s.internal_momentum)
+                             for s in samples[30:32]]
+    late = [TelemetrySample(s.stamp_ns + 2 ** 62 - 10 ** 12, s.inertia, s.internal_momentum)
+            for s in samples[:40]]
+    handed = []
+    for stream, parameters in ((gapped, {'max_substeps': 50}), (late, {})):
+        reference = _run(stream, {**initial, **parameters, 'kernel': 'python'}, mode)
+        python, interpreted = _counting_python(monkeypatch)
+        compiled = _run(stream, {**initial, **parameters, 'kernel': 'compiled'}, mode)
+        assert compiled[:-1] == reference[:-1]
+        assert reference[0], 'no state'
+        handed.append(interpreted)
+    assert handed[0], 'the gap was not handed over'

@@ -285,8 +285,9 @@ class AttitudeEstimator:
         self._sets: Any = None
         self._compiled = False
         self._resume_compiled = False
-        # The block's progress (rules.P_*): a list, held through every change of the record.
-        self._p = [0, 0]
+        # The block's progress (rules.P_*), held through every change of the record: in
+        # place for both forms (a compiled rule that fails leaves its progress there).
+        self._p = array('q', [0, 0])
         self.reset(config)
 
     # ------------------------------------------------------------------ the counters
