@@ -26,6 +26,7 @@ import inspect
 import math
 import struct
 import sys
+from array import array
 from collections import Counter
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -400,7 +401,9 @@ def _captured_calls() -> tuple[dict[str, list[tuple[Any, ...]]], list[tuple[Any,
         def call(*args: Any) -> Any:
             seen[name] += 1
             if seen[name] % SPARSE.get(name, 1) == 1 % SPARSE.get(name, 1):
-                calls[name].append(copy.deepcopy(args))
+                # (The estimator's block progress is an array.array: captured as a list.)
+                calls[name].append(tuple(a.tolist() if isinstance(a, array) else a
+                                         for a in copy.deepcopy(args)))
             answer = originals[name](*args)
             if name == 'interval_steps':
                 answers.append(answer)
@@ -905,7 +908,8 @@ def test_the_float_to_int_conversions_are_the_listed_ones():
         ('interval_run', 'int(C[C_INTEGRATOR])'): 1, ('interval_run', 'int(kept)'): 1,
         ('interval_run', 'int(T[t + T_ROWS])'): 1, ('interval_run', 'int(C[C_MAX_SUBSTEPS])'): 1,
         ('interval_run', 'int(E[S_ACCEPTED])'): 1, ('interval_run', 'int(E[S_REJECTED])'): 1,
-        ('interval_run', 'int(E[S_GAUGE_CHANGES])'): 1, ('feed', 'int(C[C_ORDER])'): 1, ('feed', 'int(C[C_CAP])'): 1,
+        ('interval_run', 'int(E[S_GAUGE_CHANGES])'): 1, ('feed', 'int(C[C_ORDER])'): 1,
+        ('feed', 'int(C[C_CAP])'): 1,
         ('feed', 'int(C[C_LOOKAHEAD])'): 1}) - Counter()
     # int / int (sp_int_div): interval_run's nodes only (stamps differences over the span).
     translation = ctranslate.translate_module(rules)

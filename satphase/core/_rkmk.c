@@ -3186,7 +3186,13 @@ static inline int sp_bool(PyObject *o, int *out)
  * Out's list written back only after the rule succeeded), or a C-contiguous float64 (int64)
  * buffer used in place (so big arrays cost nothing; a rule that fails may have written to
  * one). */
-typedef struct { void *data; Py_ssize_t n; int has_view; Py_buffer view; double small[64]; } sp_vec;
+typedef struct {
+    void *data;
+    Py_ssize_t n;
+    int has_view;
+    Py_buffer view;
+    double small[64];
+} sp_vec;
 
 static int sp_vec_get(PyObject *o, sp_vec *v, int ints, int writable)
 {
@@ -5838,7 +5844,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("bb71fa466a22ea9e7bae01152e8c9418bcee5e3144d62eee290b0530a1fe0bb1");
+    value = PyUnicode_FromString("a247958c4ddc4c86f62126e8031b663ef8bccb5e196cac0e17ed10c3754a0cc8");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

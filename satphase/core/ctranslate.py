@@ -221,7 +221,13 @@ static inline int sp_bool(PyObject *o, int *out)
  * Out's list written back only after the rule succeeded), or a C-contiguous float64 (int64)
  * buffer used in place (so big arrays cost nothing; a rule that fails may have written to
  * one). */
-typedef struct { void *data; Py_ssize_t n; int has_view; Py_buffer view; double small[64]; } sp_vec;
+typedef struct {
+    void *data;
+    Py_ssize_t n;
+    int has_view;
+    Py_buffer view;
+    double small[64];
+} sp_vec;
 
 static int sp_vec_get(PyObject *o, sp_vec *v, int ints, int writable)
 {

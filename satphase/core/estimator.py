@@ -32,8 +32,8 @@ import numpy.typing as npt
 
 from satphase.core import rules
 from satphase.core.config import EstimatorConfig
-from satphase.core.constants import (INERTIA_MAX, INERTIA_MIN, INTERNAL_MOMENTUM_MAX,
-                                     ROOT_MAXITER, ROOT_RTOL, ROOT_XTOL)
+from satphase.core.constants import (INERTIA_MAX, INERTIA_MIN, INTERNAL_MOMENTUM_MAX, ROOT_MAXITER,
+                                     ROOT_RTOL, ROOT_XTOL)
 from satphase.core.inertia import symmetric_apply
 from satphase.core.integrator import TABLEAU_NAMES, TABLEAUS, AdaptiveStepper
 from satphase.core.interpolation import conditioned_stencil
@@ -409,9 +409,9 @@ class AttitudeEstimator:
         self._sets = floats(sets)
         self._c, self._t = floats(self._settings), floats(self._tableaus)
         # rules.feed's record arguments, in its order.
-        self._record_args = (self._n, self._e, self._l, self._wn, self._we, self._wl, self._tn,
-                        self._te, self._tl, self._rs, self._rf, self._rx, self._sets, self._c,
-                        self._t)
+        self._record_args = (self._n, self._e, self._l, self._wn, self._we, self._wl,
+                             self._tn, self._te, self._tl, self._rs, self._rf, self._rx,
+                             self._sets, self._c, self._t)
         self._one = (ints([0]), floats([0.0] * 6), floats([0.0] * 3))
         self._rows = self._output_rows(rules.RING_CAP + 2, 'array' if compiled else 'list')
 
@@ -438,7 +438,8 @@ class AttitudeEstimator:
 
     def restore(self, snapshot: EstimatorSnapshot) -> None:
         """Go back to ``snapshot`` (its counters included)."""
-        n, e, loop, rs, rf, rx = (list(r) for r in snapshot.record)
+        n, rs = [int(v) for v in snapshot.record[0]], [int(v) for v in snapshot.record[3]]
+        e, loop, rf, rx = (_floats(snapshot.record[k]) for k in (1, 2, 4, 5))
         if len(n) != rules.N_N or len(e) != rules.E_N or len(loop) != rules.L_N:
             raise SatphaseError('restore: a snapshot of another layout')
         fits = all(_STAMP_MIN <= v <= _STAMP_MAX for v in (*n, *rs))
@@ -478,7 +479,9 @@ class AttitudeEstimator:
         ``need_substeps``: whether the result must carry its substeps (the dense output of
         satphase.core.measured).
         """
-        stamp, inertia, internal = sample.stamp_ns, sample.inertia, sample.internal_momentum
+        stamp = sample.stamp_ns
+        inertia: Sequence[float] = sample.inertia
+        internal: Sequence[float] = sample.internal_momentum
         if self._compiled and type(stamp) is int and _STAMP_MIN <= stamp <= _STAMP_MAX and \
                 len(inertia) == 6 and len(internal) == 3:
             try:
@@ -658,8 +661,8 @@ class AttitudeEstimator:
                 continue
             i = p[rules.P_NEXT]
             sample = originals[i] if originals is not None else TelemetrySample(
-                int(stamps[i]), tuple(_floats(inertia[6 * i:6 * i + 6])),
-                tuple(_floats(internal[3 * i:3 * i + 3])))
+                int(stamps[i]), cast(Inertia6, tuple(_floats(inertia[6 * i:6 * i + 6]))),
+                cast(Vector3, tuple(_floats(internal[3 * i:3 * i + 3]))))
             if status == rules.FEED_FAILED:
                 # The compiled rules do not go on where the interpreted ones raise: this
                 # sample by the interpreted rules (the one hand-over between the forms).
@@ -1082,8 +1085,9 @@ class AttitudeEstimator:
         n[rules.N_HAS_ORIGIN] = 1
         n[rules.N_RING_BASE] = 0
         n[rules.N_RING_LEN] = 1
-        self._form().ring_write(self._rs, self._rf, self._rx, 0, entry.stamp_ns, entry.fields,
-                         entry.separatrix_inverse, entry.internal_norm, *entry.moments)
+        self._form().ring_write(self._rs, self._rf, self._rx, 0, entry.stamp_ns,
+                                entry.fields, entry.separatrix_inverse, entry.internal_norm,
+                                *entry.moments)
         n[rules.N_FIRST_INDEX] = 0
         n[rules.N_COUNT] = 1
         n[rules.N_NEXT_END] = 1

@@ -117,7 +117,7 @@ MAX_ROWS: Final = 13
 
 #: Functions the rules call but do not define, and their C names (generated elsewhere).
 EXTERNAL: Final = {'rkmk_step': 'sp_rkmk_step', 'copy_floats': 'sp_copy_floats',
-                    'copy_ints': 'sp_copy_ints'}
+                   'copy_ints': 'sp_copy_ints'}
 #: The generated Python RKMK steps by tableau code (0 dop853, 1 dopri5): registered by
 #: satphase.core.integrator (which imports this module, so it cannot be imported here).
 STEPS: list[Callable[..., tuple[float, ...]]] = []
