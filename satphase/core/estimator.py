@@ -1127,7 +1127,7 @@ class AttitudeEstimator:
 def _floats(values: Any) -> list[float]:
     """A sequence of floats (a list, an array.array or a numpy array) as a list of Python
     floats."""
-    return list(values) if isinstance(values, list) else values.tolist()
+    return list(values) if isinstance(values, (list, tuple)) else values.tolist()
 
 
 def _store(record: Any, start: int, values: Sequence[Any]) -> None:
