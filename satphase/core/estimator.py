@@ -76,6 +76,8 @@ _STAMP_MIN = -_STAMP_MAX
 _FEED_DONE = rules.FEED_DONE
 _C_DENSE = rules.C_DENSE
 _O_N = rules.O_N
+#: The output rows of one sample's feed (at most a ring of intervals, and the first state).
+_ONE_ROWS = rules.RING_CAP + 2
 assert (rules.P_NEXT, rules.P_POS) == (0, 1)
 
 
@@ -413,7 +415,7 @@ class AttitudeEstimator:
                              self._tn, self._te, self._tl, self._rs, self._rf, self._rx,
                              self._sets, self._c, self._t)
         self._one = (ints([0]), floats([0.0] * 6), floats([0.0] * 3))
-        self._rows = self._output_rows(rules.RING_CAP + 2, 'array' if compiled else 'list')
+        self._rows = self._output_rows(_ONE_ROWS, 'array' if compiled else 'list')
 
     @staticmethod
     def _output_rows(rows: int, kind: str = 'numpy') -> list[Any]:
@@ -504,8 +506,25 @@ class AttitudeEstimator:
 
     def _feed_one(self, stamp: int, inertia: Sequence[float], internal: Sequence[float],
                   sample: TelemetrySample, need_substeps: bool) -> FeedResult:
-        records, pos, rows = self._drive([stamp], inertia, internal, 1, self._rows,
-                                         need_substeps, (sample,))
+        answer = None
+        if self._compiled and self._initial_output is None:
+            # The common case without the driver's loop (which goes on from any other answer).
+            p = self._p
+            p[0] = p[1] = 0
+            dense = 1.0 if need_substeps else 0.0
+            if self._c[_C_DENSE] != dense:
+                self._c[_C_DENSE] = dense
+            self._work = None
+            rows = self._rows
+            answer = self._feed_rule(*self._record_args, (stamp,), inertia, internal, 1, p,
+                                     *rows, _ONE_ROWS)
+            if answer == _FEED_DONE and self._work is None and p[1] == 1:
+                v = rows[1][0:_O_N].tolist()
+                return FeedResult(True, states=[StateOutput(
+                    rows[0][0], (v[0], v[1], v[2], v[3]), (v[4], v[5], v[6]),
+                    (v[7], v[8], v[9]))])
+        records, pos, rows = self._drive((stamp,), inertia, internal, 1, self._rows,
+                                         need_substeps, (sample,), answer)
         if records:
             return records[0][1]
         if pos == 1:    # the common case, directly
@@ -622,28 +641,34 @@ class AttitudeEstimator:
 
     # ------------------------------------------------------------------ the driver
     def _drive(self, stamps: Any, inertia: Any, internal: Any, n: int, rows: list[Any],
-               need_substeps: bool, originals: Sequence[TelemetrySample] | None
+               need_substeps: bool, originals: Sequence[TelemetrySample] | None,
+               answer: int | None = None
                ) -> tuple[list[tuple[int, FeedResult]], int, list[Any]]:
         """Feed samples 0 to ``n`` of the flat inputs through rules.feed into the output
         ``rows`` (grown as needed); returns the records of the samples with more than
-        states, the rows written and the rows (grown or not)."""
+        states, the rows written and the rows (grown or not). ``answer``: rules.feed's
+        answer to a first call already made (by _feed_one), to go on from."""
         records: list[tuple[int, FeedResult]] = []
         p = self._p
-        p[0] = p[1] = 0     # P_NEXT, P_POS
-        dense = 1.0 if need_substeps else 0.0
-        if self._c[_C_DENSE] != dense:
-            self._c[_C_DENSE] = dense
-        self._work = None
+        if answer is None:
+            p[0] = p[1] = 0     # P_NEXT, P_POS
+            dense = 1.0 if need_substeps else 0.0
+            if self._c[_C_DENSE] != dense:
+                self._c[_C_DENSE] = dense
+            self._work = None
         out = rows
-        while p[0] < n:
-            # The run's second sample alone: the first state is released before its own.
-            stop = n if self._initial_output is None else p[0] + 1
+        while p[0] < n or answer is not None:
             failure: Exception | None = None
-            try:
-                status = self._feed_rule(*self._record_args, stamps, inertia, internal, stop, p,
-                                         *out, len(out[0]))
-            except _ARITHMETIC_FAILURES as err:     # the interpreted rules raise
-                status, failure = rules.FEED_NOT_FINITE, err
+            if answer is not None:
+                status, answer = answer, None
+            else:
+                # The run's second sample alone: its first state is released before its own.
+                stop = n if self._initial_output is None else p[0] + 1
+                try:
+                    status = self._feed_rule(*self._record_args, stamps, inertia, internal,
+                                             stop, p, *out, len(out[0]))
+                except _ARITHMETIC_FAILURES as err:     # the interpreted rules raise
+                    status, failure = rules.FEED_NOT_FINITE, err
             work = self._work
             if work is not None and work.index < p[0]:
                 self._adopt(work)
