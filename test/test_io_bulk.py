@@ -197,7 +197,8 @@ def _write_both(path_a: Path, path_b: Path, messages: list[tuple[int, int, int, 
     with BagWriter(path_b, chunk_size=chunk_size, compression=compression,
                    flush_interval_s=None) as bulk:
         ids = [bulk.add_topic(t, ty) for t, ty in topics]
-        cuts = [0, 1, 3, len(messages) // 2, len(messages) - 5, len(messages)]
+        # (parts of 1, 3 and 4 messages: add_messages of a few, each by add_message)
+        cuts = [0, 1, 3, 6, 10, len(messages) // 2, len(messages) - 5, len(messages)]
         for lo, hi in zip(cuts, cuts[1:]):
             part = messages[lo:hi]
             if hi - lo == 2:   # the per-message calls and the bulk one may be mixed

@@ -14,6 +14,7 @@ file cut short by a crash still declares every channel before its first chunk.
 
 from __future__ import annotations
 
+import operator
 import struct
 import zlib
 from typing import IO, Any, Mapping
@@ -36,6 +37,8 @@ _MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.itemsize
 _MESSAGE_INDEX_HEAD = struct.Struct('<BQHI')   # opcode, record length, channel, records length
 _INDEX_ENTRY = np.dtype([('log_time', '<u8'), ('offset', '<u8')])
 _U64_LIMIT = 2**64
+#: add_messages of at most this many messages: add_message of each (the same bytes).
+_FEW_MESSAGES = 4
 _U32_LIMIT = 2**32
 
 
@@ -167,6 +170,9 @@ class McapWriter:
         count = len(channel_ids)
         if count == 0:
             return
+        if count <= _FEW_MESSAGES and self._add_few(channel_ids, log_times, publish_times,
+                                                    sequences, data, starts, ends):
+            return
         channels = np.asarray(channel_ids, dtype=np.int64)
         logs = np.asarray(log_times)
         publishes = np.asarray(publish_times)
@@ -237,6 +243,32 @@ class McapWriter:
             if len(self._chunk) >= self._chunk_size:
                 self._finalize_chunk()
             done = stop
+
+    def _add_few(self, channel_ids: Any, log_times: Any, publish_times: Any, sequences: Any,
+                 data: bytes | bytearray | memoryview, starts: Any, ends: Any) -> bool:
+        """add_messages of a few messages (a block of one, live or the per-message
+        replay): add_message of each, the same bytes, without the arrays' set-up. False
+        (nothing appended) where a value is not a plain in-range int or a message runs
+        outside ``data``: add_messages then judges them (and raises)."""
+        try:
+            rows = [(operator.index(channel_ids[i]), operator.index(log_times[i]),
+                     operator.index(publish_times[i]), operator.index(sequences[i]),
+                     operator.index(starts[i]), operator.index(ends[i]))
+                    for i in range(len(channel_ids))]
+        except TypeError:
+            return False
+        size = len(memoryview(data).cast('B')) if isinstance(data, memoryview) else len(data)
+        channels = self._channels
+        for channel, log, publish, sequence, start, end in rows:
+            if not (0 <= log < _U64_LIMIT and 0 <= publish < _U64_LIMIT and
+                    0 <= sequence < _U32_LIMIT and 0 <= start <= end <= size and
+                    channel in channels):
+                return False
+        payloads = memoryview(data).cast('B') if isinstance(data, memoryview) \
+            else memoryview(data)
+        for channel, log, publish, sequence, start, end in rows:
+            self.add_message(channel, log, bytes(payloads[start:end]), publish, sequence)
+        return True
 
     def _index_messages(self, channels: np.ndarray[Any, Any], logs: np.ndarray[Any, Any],
                         chunk_at: np.ndarray[Any, Any]) -> None:
