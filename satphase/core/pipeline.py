@@ -286,6 +286,19 @@ class Emitted:
         self.check_sources.extend(moved(other.check_sources))
 
 
+def _frame_at(frames: deque[tuple[int, str]], state_stamp: int) -> str:
+    """The body frame of the state at ``state_stamp``: its sample's frame_id, the pending
+    (stamp, frame_id) entries up to it dropped from ``frames``; else the default."""
+    while frames:
+        stamp, telemetry_frame = frames[0]
+        if stamp > state_stamp:
+            break
+        frames.popleft()
+        if stamp == state_stamp:
+            return telemetry_frame or _DEFAULT_BODY_FRAME
+    return _DEFAULT_BODY_FRAME
+
+
 class TelemetryPipeline:
     """Pairer + estimator + rules + counters.
 
@@ -577,18 +590,7 @@ class TelemetryPipeline:
                           if withdrawn else [(stamp, frame_id) for stamp in accepted])
         if not state_stamps:
             return
-        state_frames = []
-        for state_stamp in state_stamps:
-            frame = _DEFAULT_BODY_FRAME
-            while frames:
-                stamp, telemetry_frame = frames[0]
-                if stamp > state_stamp:
-                    break
-                frames.popleft()
-                if stamp == state_stamp:
-                    frame = telemetry_frame or _DEFAULT_BODY_FRAME
-                    break
-            state_frames.append(frame)
+        state_frames = [_frame_at(frames, state_stamp) for state_stamp in state_stamps]
         out.add_states(StateArrays(
             result.stamps, result.attitude, result.momentum, result.omega, state_frames,
             result.sample_index if source is None
@@ -624,19 +626,7 @@ class TelemetryPipeline:
         states = result.states
         if not states:
             return
-        state_frames = []
-        for state in states:
-            state_stamp = state.stamp_ns
-            frame = _DEFAULT_BODY_FRAME
-            while frames:
-                stamp, telemetry_frame = frames[0]
-                if stamp > state_stamp:
-                    break
-                frames.popleft()
-                if stamp == state_stamp:
-                    frame = telemetry_frame or _DEFAULT_BODY_FRAME
-                    break
-            state_frames.append(frame)
+        state_frames = [_frame_at(frames, state.stamp_ns) for state in states]
         out.add_records(states, state_frames, source)
 
     def _collect_events(self, result: FeedResult, out: Emitted, source: int) -> None:
