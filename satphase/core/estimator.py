@@ -832,12 +832,7 @@ class AttitudeEstimator:
         if status == rules.FEED_NODES:
             self._wn[rules.N_PHASE] = rules.PHASE_IDLE     # the sample begins again
             self._work = None
-            m = int(self._sets[rules.SETS_PENDING_M])
-            nodes = tuple(_floats(self._sets[rules.SETS_PENDING:rules.SETS_PENDING + m]))
-            kept = conditioned_stencil(nodes)
-            self._form().add_node_set(
-                self._sets, list(nodes), m, [float(k) for k in kept], len(kept),
-                self._t if self._compiled else list(self._t))
+            _vet_pending(self._form(), self._sets, self._t)
             return
         trial = self._wn[rules.N_PHASE] == rules.PHASE_TRIAL
         n, e, loop_values = (self._tn, self._te, self._tl) if trial else \
@@ -870,14 +865,7 @@ class AttitudeEstimator:
         loop.values[:] = _floats(loop_values)
         entry = self._entry(n, (self._rs, self._rf, self._rx), int(n[rules.N_END]))
         if status == rules.FEED_ORBIT:
-            time = float(e[rules.S_TIME])
-            momentum = cast(Vector3, tuple(_floats(e[rules.S_MOMENTUM:rules.S_MOMENTUM + 3])))
-            _, energy = _omega_energy(entry.fields, momentum)
-            period = loop._period_at(time, momentum, energy, entry)
-            rules.add_sample(loop.values, time, momentum, energy, entry.fields, entry.moments,
-                             entry.separatrix_inverse, entry.internal_norm,
-                             self.config.internal_momentum_zero, period)
-            n[rules.N_STAGE] = rules.STAGE_ARC
+            self._note_orbit(loop, n, e, entry)
         elif status in (rules.FEED_CLOSE, rules.FEED_ARC):
             event, loop = self._close_loop(loop, n, e, entry,
                                            KIND_LOOP if status == rules.FEED_CLOSE
@@ -989,11 +977,7 @@ class AttitudeEstimator:
                 if status == rules.STEP_DONE:
                     return rules.state_finite(e)
                 if status == rules.FEED_NODES:
-                    m = int(sets[rules.SETS_PENDING_M])
-                    nodes = tuple(sets[rules.SETS_PENDING:rules.SETS_PENDING + m])
-                    kept = conditioned_stencil(nodes)
-                    rules.add_node_set(sets, list(nodes), m, [float(k) for k in kept],
-                                       len(kept), self._tableaus)
+                    _vet_pending(rules, sets, self._tableaus)
                     continue
                 if status not in (rules.FEED_CLOSE, rules.FEED_ARC, rules.FEED_ORBIT) or \
                         companion is None:
@@ -1001,15 +985,7 @@ class AttitudeEstimator:
                 companion.values[:] = loop
                 entry = self._entry(n, ring, 1)
                 if status == rules.FEED_ORBIT:
-                    time = e[rules.S_TIME]
-                    momentum = cast(Vector3, tuple(e[rules.S_MOMENTUM:rules.S_MOMENTUM + 3]))
-                    _, energy = _omega_energy(entry.fields, momentum)
-                    period = companion._period_at(time, momentum, energy, entry)
-                    rules.add_sample(companion.values, time, momentum, energy, entry.fields,
-                                     entry.moments, entry.separatrix_inverse,
-                                     entry.internal_norm, self.config.internal_momentum_zero,
-                                     period)
-                    n[rules.N_STAGE] = rules.STAGE_ARC
+                    self._note_orbit(companion, n, e, entry)
                 else:
                     _, companion = self._close_loop(companion, n, e, entry,
                                                     KIND_LOOP if status == rules.FEED_CLOSE
@@ -1017,6 +993,20 @@ class AttitudeEstimator:
                 loop[:] = companion.values
         except _ARITHMETIC_FAILURES:
             return False
+
+    def _note_orbit(self, loop: LoopRecord, n: Any, e: Sequence[float],
+                    entry: _Sample) -> None:
+        """FEED_ORBIT: the sample at the interval's end noted in ``loop`` with the period of
+        its gyrostat's frozen orbit, evaluated anew (LoopRecord._period_at); the interval
+        goes on at the open-arc watchdog."""
+        time = float(e[rules.S_TIME])
+        momentum = cast(Vector3, tuple(_floats(e[rules.S_MOMENTUM:rules.S_MOMENTUM + 3])))
+        _, energy = _omega_energy(entry.fields, momentum)
+        period = loop._period_at(time, momentum, energy, entry)
+        rules.add_sample(loop.values, time, momentum, energy, entry.fields, entry.moments,
+                         entry.separatrix_inverse, entry.internal_norm,
+                         self.config.internal_momentum_zero, period)
+        n[rules.N_STAGE] = rules.STAGE_ARC
 
     def _form(self) -> Any:
         """The rules of the form that holds the record (compiled: on its arrays)."""
@@ -1147,6 +1137,16 @@ class AttitudeEstimator:
                                energy, entry, loop.speed, loop.bound_rate,
                                self.config.internal_momentum_zero, loop)
         return event, following
+
+
+def _vet_pending(form: Any, sets: Any, tableaus: Any) -> None:
+    """FEED_NODES: the pending stencil nodes in ``sets`` vetted (conditioned_stencil) and
+    remembered with their weights (``form``'s add_node_set: the rules of the form holding
+    ``sets``)."""
+    m = int(sets[rules.SETS_PENDING_M])
+    nodes = tuple(_floats(sets[rules.SETS_PENDING:rules.SETS_PENDING + m]))
+    kept = conditioned_stencil(nodes)
+    form.add_node_set(sets, list(nodes), m, [float(k) for k in kept], len(kept), tableaus)
 
 
 def _floats(values: Any) -> list[float]:
