@@ -379,11 +379,13 @@ def brent_record(draw: st.DrawFn) -> list[float]:
 CAPTURED = ('interval_steps', '_commit', 'interval_speed', 'auto_tableau', 'first_step',
             'open_arc_due', 'sample_problem', 'sample_fields', 'feed', 'finish_feed',
             'interval_run', 'interval_stencil', 'find_set', 'add_node_set', 'same_nodes',
-            'state_finite', 'ring_write', '_output', '_begin', '_commit_work')
+            'state_finite', 'ring_write', '_output', '_begin', '_commit_work', 'log_substep',
+            'log_context')
 #: Of these, one call in so many is kept (their arguments hold the record and the node sets:
 #: tens of thousands of floats each).
 SPARSE = {'feed': 7, 'interval_run': 5, 'interval_stencil': 5, 'find_set': 5,
-          'same_nodes': 5, '_output': 3, '_begin': 3, '_commit_work': 3, 'ring_write': 7}
+          'same_nodes': 5, '_output': 3, '_begin': 3, '_commit_work': 3, 'ring_write': 7,
+          'log_substep': 3, 'log_context': 3}
 
 
 def _captured_calls() -> tuple[dict[str, list[tuple[Any, ...]]], list[tuple[Any, ...]]]:
@@ -806,7 +808,7 @@ def captured(draw: st.DrawFn, name: str) -> tuple[Any, ...]:
 #: The record rules (the estimator's state, feed and finish_feed): from captured calls.
 RECORD_RULES = ('feed', 'finish_feed', 'interval_run', 'interval_stencil', 'find_set',
                 'add_node_set', 'same_nodes', 'state_finite', 'ring_write', '_output', '_begin',
-                '_commit_work')
+                '_commit_work', 'log_substep', 'log_context')
 
 CASES: dict[str, tuple[st.SearchStrategy[tuple[Any, ...]], int]] = {
     'symmetric_eigenvalues': (vecs(corrupted(inertia())), 300),

@@ -1288,22 +1288,24 @@ static double sr_interval_speed(const double *f, const double *p, int *fail);
 static long long sr_auto_tableau(double span, double speed, int *fail);
 static double sr_first_step(double span, double speed, int *fail);
 static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail);
-static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int report, int *fail);
+static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int dense, double *D, long long *P, long long dense_rows, long long context, long long index, int *fail);
 static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail);
+static void sr_log_substep(double *D, long long *P, const double *st, long long context, long long index, int *fail);
+static void sr_log_context(double *DC, long long *P, const long long *N, const double *E, const double *x, long long km, const double *values, double span, double t_left, int *fail);
 static int sr_same_nodes(const double *sets, long long base, const double *x, long long m, int *fail);
 static long long sr_find_set(double *sets, const double *x, long long m, int *fail);
 static void sr_add_node_set(double *sets, const double *x, long long m, const double *kept, long long km, const double *T, int *fail);
 static int sr_state_finite(const double *E, int *fail);
 static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const double *RF, const double *sets, const double *C, double *x, double *values, int *fail);
-static long long sr_interval_run(long long *N, double *E, double *L, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, int report, int *fail);
+static long long sr_interval_run(long long *N, double *E, double *L, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, int dense, double *D, double *DC, long long dense_rows, long long context_size, long long *P, long long index, int *fail);
 static void sr__output(long long *N, const double *E, const long long *RS, const double *RF, long long *out_stamp, double *out_state, long long *out_index, long long index, int *fail);
-static void sr__begin(const long long *N, const double *E, const double *L, long long *WN, double *WE, double *WL, long long phase, long long pos, int *fail);
+static void sr__begin(const long long *N, const double *E, const double *L, long long *WN, double *WE, double *WL, long long phase, long long pos, long long *P, int *fail);
 static void sr__commit_work(long long *N, double *E, double *L, long long *WN, const double *WE, const double *WL, long long *P, int *fail);
 static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot, long long stamp, const double *f, double separatrix_inverse, double internal_norm, double m0, double m1, double m2, int *fail);
-static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, long long *RS, double *RF, double *RX, double *sets, const double *C, const double *T, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
-static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
+static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, long long *RS, double *RF, double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
+static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
 
-/* symmetric_eigenvalues (satphase/core/rules.py, line 189) */
+/* symmetric_eigenvalues (satphase/core/rules.py, line 190) */
 static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
 {
     double a = 0;
@@ -1397,7 +1399,7 @@ static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
     return tr_20;
 }
 
-/* symmetric_inverse (satphase/core/rules.py, line 218) */
+/* symmetric_inverse (satphase/core/rules.py, line 219) */
 static sp_t6 sr_symmetric_inverse(const double *m, int *fail)
 {
     double a = 0;
@@ -1433,7 +1435,7 @@ static sp_t6 sr_symmetric_inverse(const double *m, int *fail)
     return tr_7;
 }
 
-/* symmetric_apply (satphase/core/rules.py, line 230) */
+/* symmetric_apply (satphase/core/rules.py, line 231) */
 static sp_t3 sr_symmetric_apply(const double *m, const double *v, int *fail)
 {
     double a = 0;
@@ -1467,7 +1469,7 @@ static sp_t3 sr_symmetric_apply(const double *m, const double *v, int *fail)
     return tr_10;
 }
 
-/* sample_problem (satphase/core/rules.py, line 238) */
+/* sample_problem (satphase/core/rules.py, line 239) */
 static sp_t4 sr_sample_problem(const double *inertia, const double *internal, double triangle_tolerance, int *fail)
 {
     long long k = 0;
@@ -1523,7 +1525,7 @@ static sp_t4 sr_sample_problem(const double *inertia, const double *internal, do
     return tr_13;
 }
 
-/* sample_fields (satphase/core/rules.py, line 266) */
+/* sample_fields (satphase/core/rules.py, line 267) */
 static sp_t2 sr_sample_fields(const double *inertia, const double *internal, double mid, double *f, int *fail)
 {
     double j0 = 0;
@@ -1562,7 +1564,7 @@ static sp_t2 sr_sample_fields(const double *inertia, const double *internal, dou
     return tr_3;
 }
 
-/* quat_multiply (satphase/core/rules.py, line 284) */
+/* quat_multiply (satphase/core/rules.py, line 285) */
 static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
 {
     double ax = 0;
@@ -1593,7 +1595,7 @@ static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
     return tr_9;
 }
 
-/* quat_normalize (satphase/core/rules.py, line 294) */
+/* quat_normalize (satphase/core/rules.py, line 295) */
 static sp_t4 sr_quat_normalize(const double *q, int *fail)
 {
     double x = 0;
@@ -1615,7 +1617,7 @@ static sp_t4 sr_quat_normalize(const double *q, int *fail)
     return tr_5;
 }
 
-/* advance (satphase/core/rules.py, line 301) */
+/* advance (satphase/core/rules.py, line 302) */
 static sp_t7 sr_advance(const double *attitude, const double *u, const double *spatial, int *fail)
 {
     double qx = 0;
@@ -1660,7 +1662,7 @@ static sp_t7 sr_advance(const double *attitude, const double *u, const double *s
     return tr_5;
 }
 
-/* quat_rotate (satphase/core/rules.py, line 312) */
+/* quat_rotate (satphase/core/rules.py, line 313) */
 static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
 {
     double x = 0;
@@ -1694,7 +1696,7 @@ static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
     return tr_8;
 }
 
-/* quat_from_rotvec (satphase/core/rules.py, line 325) */
+/* quat_from_rotvec (satphase/core/rules.py, line 326) */
 static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
 {
     double ux = 0;
@@ -1728,7 +1730,7 @@ static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
     return tr_4;
 }
 
-/* triangle_solid_angle (satphase/core/rules.py, line 340) */
+/* triangle_solid_angle (satphase/core/rules.py, line 341) */
 static double sr_triangle_solid_angle(const double *a, const double *b, const double *c, int *fail)
 {
     double triple = 0;
@@ -1738,7 +1740,7 @@ static double sr_triangle_solid_angle(const double *a, const double *b, const do
     return (2.0 * sp_atan2(triple, denominator));
 }
 
-/* omega_energy (satphase/core/rules.py, line 355) */
+/* omega_energy (satphase/core/rules.py, line 356) */
 static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
 {
     double jpx = 0;
@@ -1753,7 +1755,7 @@ static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
     return tr_1;
 }
 
-/* complete_elliptic_k (satphase/core/rules.py, line 365) */
+/* complete_elliptic_k (satphase/core/rules.py, line 366) */
 static double sr_complete_elliptic_k(double m, int *fail)
 {
     double a = 0;
@@ -1775,7 +1777,7 @@ static double sr_complete_elliptic_k(double m, int *fail)
     return sp_div((0.5 * 3.141592653589793), a, fail);
 }
 
-/* rigid_body_period (satphase/core/rules.py, line 378) */
+/* rigid_body_period (satphase/core/rules.py, line 379) */
 static double sr_rigid_body_period(const double *moments, double norm2, double energy, int *fail)
 {
     double a = 0;
@@ -1804,7 +1806,7 @@ static double sr_rigid_body_period(const double *moments, double norm2, double e
     return ((4.0 * sr_complete_elliptic_k(sp_max(0.0, sp_div(k2_top, spread, fail)), fail)) * sp_sqrt(sp_div(((a * b) * c), spread, fail), fail));
 }
 
-/* frozen_invariant (satphase/core/rules.py, line 395) */
+/* frozen_invariant (satphase/core/rules.py, line 396) */
 static double sr_frozen_invariant(const double *f, const double *p, int *fail)
 {
     double mean = 0;
@@ -1828,7 +1830,7 @@ static double sr_frozen_invariant(const double *f, const double *p, int *fail)
     return ((0.5 * (((px * ax) + (py * ay)) + (pz * az))) - (((px * f[6LL]) + (py * f[7LL])) + (pz * f[8LL])));
 }
 
-/* frozen_stale (satphase/core/rules.py, line 406) */
+/* frozen_stale (satphase/core/rules.py, line 407) */
 static int sr_frozen_stale(const double *reference, double scale, double invariant, const double *f, const double *p, double norm, int *fail)
 {
     double d0 = 0;
@@ -1869,13 +1871,13 @@ static int sr_frozen_stale(const double *reference, double scale, double invaria
     return (!((shape <= (limit * limit)) && (drive <= (limit * limit)) && (moved <= limit)));
 }
 
-/* step_accepted (satphase/core/rules.py, line 434) */
+/* step_accepted (satphase/core/rules.py, line 435) */
 static int sr_step_accepted(double h, double error, double tolerance, int *fail)
 {
     return (!((error > tolerance) && (h > 1e-12)));
 }
 
-/* next_step (satphase/core/rules.py, line 439) */
+/* next_step (satphase/core/rules.py, line 440) */
 static double sr_next_step(double h, double error, double tolerance, double exponent, int accepted, int *fail)
 {
     double factor = 0;
@@ -1887,7 +1889,7 @@ static double sr_next_step(double h, double error, double tolerance, double expo
     return (h * sp_min(5.0, sp_max(0.2, factor)));
 }
 
-/* return_terms (satphase/core/rules.py, line 450) */
+/* return_terms (satphase/core/rules.py, line 451) */
 static sp_t3 sr_return_terms(const double *start, double inv, const double *f, const double *p, int *fail)
 {
     double px = 0;
@@ -1927,7 +1929,7 @@ static sp_t3 sr_return_terms(const double *start, double inv, const double *f, c
     return tr_4;
 }
 
-/* step_return (satphase/core/rules.py, line 471) */
+/* step_return (satphase/core/rules.py, line 472) */
 static double sr_step_return(const double *L, const double *f, const double *p, double closure_fraction, int *fail)
 {
     double gap2 = 0;
@@ -1949,7 +1951,7 @@ static double sr_step_return(const double *L, const double *f, const double *p, 
     return g_end;
 }
 
-/* add_step (satphase/core/rules.py, line 488) */
+/* add_step (satphase/core/rules.py, line 489) */
 static int sr_add_step(double *L, double dynamic, double solid, double energy, const double *f, const double *p, double duration, int *fail)
 {
     double inv = 0;
@@ -1995,7 +1997,7 @@ static int sr_add_step(double *L, double dynamic, double solid, double energy, c
     return switched;
 }
 
-/* sample_period (satphase/core/rules.py, line 521) */
+/* sample_period (satphase/core/rules.py, line 522) */
 static double sr_sample_period(double *L, double time, const double *p, double energy, const double *f, const double *moments, double internal_norm, double internal_zero, int *fail)
 {
     double norm = 0;
@@ -2014,7 +2016,7 @@ static double sr_sample_period(double *L, double time, const double *p, double e
     return L[46LL];
 }
 
-/* add_sample (satphase/core/rules.py, line 539) */
+/* add_sample (satphase/core/rules.py, line 540) */
 static void sr_add_sample(double *L, double time, const double *p, double energy, const double *f, const double *moments, double separatrix_inverse, double internal_norm, double internal_zero, double period, int *fail)
 {
     double norm = 0;
@@ -2129,13 +2131,13 @@ static void sr_add_sample(double *L, double time, const double *p, double energy
     L[23LL] = time;
 }
 
-/* _diagonal (satphase/core/rules.py, line 610) */
+/* _diagonal (satphase/core/rules.py, line 611) */
 static long long sr__diagonal(long long axis, int *fail)
 {
     return ((axis == 0LL) ? 0LL : ((axis == 1LL) ? 3LL : 5LL));
 }
 
-/* lagrange_weights (satphase/core/rules.py, line 616) */
+/* lagrange_weights (satphase/core/rules.py, line 617) */
 static void sr_lagrange_weights(const double *x, long long m, const double *s, long long n, double *W, int *fail)
 {
     long long i = 0;
@@ -2159,7 +2161,7 @@ static void sr_lagrange_weights(const double *x, long long m, const double *s, l
     } }
 }
 
-/* interpolate_rows (satphase/core/rules.py, line 628) */
+/* interpolate_rows (satphase/core/rules.py, line 629) */
 static void sr_interpolate_rows(const double *W, long long m, long long n, const double *values, double *rows, int *fail)
 {
     long long i = 0;
@@ -2232,7 +2234,7 @@ static void sr_interpolate_rows(const double *W, long long m, long long n, const
     } }
 }
 
-/* stage_rows (satphase/core/rules.py, line 655) */
+/* stage_rows (satphase/core/rules.py, line 656) */
 static void sr_stage_rows(const double *x, long long m, const double *values, double s_a, double s_b, const double *c, long long n, double *rows, int *fail)
 {
     long long i = 0;
@@ -2248,7 +2250,7 @@ static void sr_stage_rows(const double *x, long long m, const double *values, do
     if (*fail) return;
 }
 
-/* return_g (satphase/core/rules.py, line 680) */
+/* return_g (satphase/core/rules.py, line 681) */
 static double sr_return_g(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double tau, const double *attitude, const double *p, const double *spatial, double norm, const double *L, int *fail)
 {
     double ax = 0;
@@ -2286,7 +2288,7 @@ static double sr_return_g(long long tab, const double *x, long long m, const dou
     return g;
 }
 
-/* return_root (satphase/core/rules.py, line 698) */
+/* return_root (satphase/core/rules.py, line 699) */
 static sp_t2 sr_return_root(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double h, const double *attitude, const double *p, const double *spatial, double norm, const double *L, double xtol, double rtol, long long maxiter, int *fail)
 {
     double fa = 0;
@@ -2308,7 +2310,7 @@ static sp_t2 sr_return_root(long long tab, const double *x, long long m, const d
     return tr_1;
 }
 
-/* brent_begin (satphase/core/rules.py, line 714) */
+/* brent_begin (satphase/core/rules.py, line 715) */
 static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb, double xtol, double rtol, long long maxiter, int *fail)
 {
     B[0LL] = xa;
@@ -2346,7 +2348,7 @@ static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb,
     return sr__brent_advance(B, fail);
 }
 
-/* brent_next (satphase/core/rules.py, line 749) */
+/* brent_next (satphase/core/rules.py, line 750) */
 static int sr_brent_next(double *B, double f, int *fail)
 {
     if ((isnan(f) != 0)) {
@@ -2362,7 +2364,7 @@ static int sr_brent_next(double *B, double f, int *fail)
     return sr__brent_advance(B, fail);
 }
 
-/* _brent_advance (satphase/core/rules.py, line 762) */
+/* _brent_advance (satphase/core/rules.py, line 763) */
 static int sr__brent_advance(double *B, int *fail)
 {
     double xpre = 0;
@@ -2455,7 +2457,7 @@ static int sr__brent_advance(double *B, int *fail)
     return 0;
 }
 
-/* _brent_store (satphase/core/rules.py, line 813) */
+/* _brent_store (satphase/core/rules.py, line 814) */
 static void sr__brent_store(double *B, double xpre, double xcur, double xblk, double fpre, double fcur, double fblk, double spre, double scur, int *fail)
 {
     B[0LL] = xpre;
@@ -2468,7 +2470,7 @@ static void sr__brent_store(double *B, double xpre, double xcur, double xblk, do
     B[7LL] = scur;
 }
 
-/* interval_speed (satphase/core/rules.py, line 827) */
+/* interval_speed (satphase/core/rules.py, line 828) */
 static double sr_interval_speed(const double *f, const double *p, int *fail)
 {
     double wx = 0;
@@ -2484,26 +2486,26 @@ static double sr_interval_speed(const double *f, const double *p, int *fail)
     return (sp_sqrt((((wx * wx) + (wy * wy)) + (wz * wz)), fail) + 1e-300);
 }
 
-/* auto_tableau (satphase/core/rules.py, line 833) */
+/* auto_tableau (satphase/core/rules.py, line 834) */
 static long long sr_auto_tableau(double span, double speed, int *fail)
 {
     return (((span * speed) < 0.02) ? 1LL : 0LL);
 }
 
-/* first_step (satphase/core/rules.py, line 840) */
+/* first_step (satphase/core/rules.py, line 841) */
 static double sr_first_step(double span, double speed, int *fail)
 {
     return sp_min(span, sp_div(0.1, speed, fail));
 }
 
-/* open_arc_due (satphase/core/rules.py, line 846) */
+/* open_arc_due (satphase/core/rules.py, line 847) */
 static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail)
 {
     return (L[20LL] >= open_arc_periods);
 }
 
-/* interval_steps (satphase/core/rules.py, line 852) */
-static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int report, int *fail)
+/* interval_steps (satphase/core/rules.py, line 853) */
+static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int dense, double *D, long long *P, long long dense_rows, long long context, long long index, int *fail)
 {
     double s = 0;
     double remaining = 0;
@@ -2527,6 +2529,9 @@ static long long sr_interval_steps(double *st, double *L, int has_loop, const do
     s = st[10LL];
     while (1) {
         if (!((s < 1.0))) break;
+        if ((dense && (P[2LL] >= dense_rows))) {
+            return 1LL;
+        }
         remaining = (1.0 - s);
         pieces = sp_imax(1LL, sp_ceil((sp_div((remaining * span), st[9LL], fail) - 1e-09), fail));
         if (*fail) return 0;
@@ -2601,22 +2606,27 @@ static long long sr_interval_steps(double *st, double *L, int has_loop, const do
                 pz = tr_5.v[6];
                 (void)sr__commit(st, L, has_loop, ax, ay, az, aw, px, py, pz, (rows + (9LL * (n - 1LL))), out[3LL], out[4LL], (t_left + (s_star * span)), fail);
                 if (*fail) return 0;
+                if (dense) {
+                    (void)sr_log_substep(D, P, st, context, index, fail);
+                    if (*fail) return 0;
+                }
                 st[10LL] = s_star;
                 return 2LL;
             }
         }
         (void)sr__commit(st, L, has_loop, ax, ay, az, aw, px, py, pz, (rows + (9LL * (n - 1LL))), out[3LL], out[4LL], ((s_b < 1.0) ? (t_left + (s_b * span)) : t_right), fail);
         if (*fail) return 0;
+        if (dense) {
+            (void)sr_log_substep(D, P, st, context, index, fail);
+            if (*fail) return 0;
+        }
         s = s_b;
         st[10LL] = s;
-        if (report) {
-            return 1LL;
-        }
     }
     return 0LL;
 }
 
-/* _commit (satphase/core/rules.py, line 926) */
+/* _commit (satphase/core/rules.py, line 934) */
 static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail)
 {
     long long k = 0;
@@ -2657,7 +2667,42 @@ static void sr__commit(double *st, double *L, int has_loop, double ax, double ay
     }
 }
 
-/* same_nodes (satphase/core/rules.py, line 1095) */
+/* log_substep (satphase/core/rules.py, line 959) */
+static void sr_log_substep(double *D, long long *P, const double *st, long long context, long long index, int *fail)
+{
+    long long row = 0;
+    row = (11LL * P[2LL]);
+    D[(row + 0LL)] = st[15LL];
+    D[(row + 1LL)] = st[7LL];
+    (void)sp_copy_floats(D, (row + 2LL), st, 16LL, 7LL, fail);
+    D[(row + 9LL)] = ((double)context);
+    D[(row + 10LL)] = ((double)index);
+    P[2LL] = (P[2LL] + 1LL);
+}
+
+/* log_context (satphase/core/rules.py, line 972) */
+static void sr_log_context(double *DC, long long *P, const long long *N, const double *E, const double *x, long long km, const double *values, double span, double t_left, int *fail)
+{
+    long long row = 0;
+    long long low = 0;
+    row = P[4LL];
+    low = sp_imod(N[5LL], 4294967296LL, fail);
+    if (*fail) return;
+    DC[(row + 0LL)] = (((double)(N[5LL] - low)) * 2.3283064365386963e-10);
+    DC[(row + 1LL)] = ((double)low);
+    DC[(row + 2LL)] = t_left;
+    DC[(row + 3LL)] = span;
+    DC[(row + 4LL)] = ((double)N[9LL]);
+    DC[(row + 5LL)] = E[24LL];
+    (void)sp_copy_floats(DC, (row + 6LL), E, 25LL, 3LL, fail);
+    DC[(row + 9LL)] = ((double)km);
+    (void)sp_copy_floats(DC, (row + 10LL), x, 0LL, km, fail);
+    (void)sp_copy_floats(DC, ((row + 10LL) + km), values, 0LL, (9LL * km), fail);
+    P[6LL] = row;
+    P[4LL] = ((row + 10LL) + (10LL * km));
+}
+
+/* same_nodes (satphase/core/rules.py, line 1169) */
 static int sr_same_nodes(const double *sets, long long base, const double *x, long long m, int *fail)
 {
     long long i = 0;
@@ -2673,7 +2718,7 @@ static int sr_same_nodes(const double *sets, long long base, const double *x, lo
     return 1;
 }
 
-/* find_set (satphase/core/rules.py, line 1105) */
+/* find_set (satphase/core/rules.py, line 1179) */
 static long long sr_find_set(double *sets, const double *x, long long m, int *fail)
 {
     long long count = 0;
@@ -2706,7 +2751,7 @@ static long long sr_find_set(double *sets, const double *x, long long m, int *fa
     return (-1LL);
 }
 
-/* add_node_set (satphase/core/rules.py, line 1123) */
+/* add_node_set (satphase/core/rules.py, line 1197) */
 static void sr_add_node_set(double *sets, const double *x, long long m, const double *kept, long long km, const double *T, int *fail)
 {
     long long count = 0;
@@ -2751,13 +2796,13 @@ static void sr_add_node_set(double *sets, const double *x, long long m, const do
     sets[(base + 0LL)] = ((double)m);
 }
 
-/* state_finite (satphase/core/rules.py, line 1152) */
+/* state_finite (satphase/core/rules.py, line 1226) */
 static int sr_state_finite(const double *E, int *fail)
 {
     return (isfinite((((((((E[0LL] + E[(0LL + 1LL)]) + E[(0LL + 2LL)]) + E[(0LL + 3LL)]) + E[4LL]) + E[(4LL + 1LL)]) + E[(4LL + 2LL)]) + E[8LL])) != 0);
 }
 
-/* interval_stencil (satphase/core/rules.py, line 1159) */
+/* interval_stencil (satphase/core/rules.py, line 1233) */
 static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const double *RF, const double *sets, const double *C, double *x, double *values, int *fail)
 {
     long long first = 0;
@@ -2800,8 +2845,8 @@ static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const 
     return tr_2;
 }
 
-/* interval_run (satphase/core/rules.py, line 1186) */
-static long long sr_interval_run(long long *N, double *E, double *L, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, int report, int *fail)
+/* interval_run (satphase/core/rules.py, line 1260) */
+static long long sr_interval_run(long long *N, double *E, double *L, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, int dense, double *D, double *DC, long long dense_rows, long long context_size, long long *P, long long index, int *fail)
 {
     long long first = 0;
     long long r = 0;
@@ -2873,6 +2918,9 @@ static long long sr_interval_run(long long *N, double *E, double *L, const long 
         }
         double zero[(24LL - 10LL)] = {0};
         (void)sp_copy_floats(E, 10LL, zero, 0LL, (24LL - 10LL), fail);
+        if (dense) {
+            P[6LL] = (-1LL);
+        }
         N[17LL] = 2LL;
     }
     if ((N[17LL] == 2LL)) {
@@ -2891,7 +2939,14 @@ static long long sr_interval_run(long long *N, double *E, double *L, const long 
         t = (tab * 15LL);
         w = ((N[20LL] + 50LL) + (tab * 208LL));
         norm = ((E[24LL] != 0.0) ? E[24LL] : 1.0);
-        status = sr_interval_steps(E, L, has_loop, kx, km, values, (sets + w), (T + (t + 2LL)), sp_int(T[(t + 0LL)], fail), tab, T[(t + 1LL)], span, t_left, t_right, C[4LL], C[6LL], sp_int(C[5LL], fail), norm, (E + 25LL), report, fail);
+        if ((dense && (P[6LL] < 0LL))) {
+            if (((P[4LL] + 170LL) > context_size)) {
+                return 4LL;
+            }
+            (void)sr_log_context(DC, P, N, E, kx, km, values, span, t_left, fail);
+            if (*fail) return 0;
+        }
+        status = sr_interval_steps(E, L, has_loop, kx, km, values, (sets + w), (T + (t + 2LL)), sp_int(T[(t + 0LL)], fail), tab, T[(t + 1LL)], span, t_left, t_right, C[4LL], C[6LL], sp_int(C[5LL], fail), norm, (E + 25LL), dense, D, P, dense_rows, P[6LL], index, fail);
         if (*fail) return 0;
         long long tv_7 = (N[13LL] + sp_int(E[12LL], fail));
         if (*fail) return 0;
@@ -2950,7 +3005,7 @@ static long long sr_interval_run(long long *N, double *E, double *L, const long 
     return -1LL;
 }
 
-/* _output (satphase/core/rules.py, line 1270) */
+/* _output (satphase/core/rules.py, line 1354) */
 static void sr__output(long long *N, const double *E, const long long *RS, const double *RF, long long *out_stamp, double *out_state, long long *out_index, long long index, int *fail)
 {
     long long slot = 0;
@@ -2977,8 +3032,8 @@ static void sr__output(long long *N, const double *E, const long long *RS, const
     N[17LL] = 0LL;
 }
 
-/* _begin (satphase/core/rules.py, line 1286) */
-static void sr__begin(const long long *N, const double *E, const double *L, long long *WN, double *WE, double *WL, long long phase, long long pos, int *fail)
+/* _begin (satphase/core/rules.py, line 1370) */
+static void sr__begin(const long long *N, const double *E, const double *L, long long *WN, double *WE, double *WL, long long phase, long long pos, long long *P, int *fail)
 {
     (void)sp_copy_ints(WN, 0LL, N, 0LL, 22LL, fail);
     (void)sp_copy_floats(WE, 0LL, E, 0LL, 28LL, fail);
@@ -2986,19 +3041,26 @@ static void sr__begin(const long long *N, const double *E, const double *L, long
     WN[16LL] = phase;
     WN[17LL] = 0LL;
     WN[21LL] = pos;
+    if ((phase != 1LL)) {
+        P[2LL] = P[3LL];
+        P[4LL] = P[5LL];
+        P[6LL] = (-1LL);
+    }
 }
 
-/* _commit_work (satphase/core/rules.py, line 1298) */
+/* _commit_work (satphase/core/rules.py, line 1387) */
 static void sr__commit_work(long long *N, double *E, double *L, long long *WN, const double *WE, const double *WL, long long *P, int *fail)
 {
     WN[16LL] = 0LL;
     P[1LL] = WN[21LL];
+    P[3LL] = P[2LL];
+    P[5LL] = P[4LL];
     (void)sp_copy_ints(N, 0LL, WN, 0LL, 22LL, fail);
     (void)sp_copy_floats(E, 0LL, WE, 0LL, 28LL, fail);
     (void)sp_copy_floats(L, 0LL, WL, 0LL, 58LL, fail);
 }
 
-/* ring_write (satphase/core/rules.py, line 1307) */
+/* ring_write (satphase/core/rules.py, line 1398) */
 static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot, long long stamp, const double *f, double separatrix_inverse, double internal_norm, double m0, double m1, double m2, int *fail)
 {
     long long mirror = 0;
@@ -3017,8 +3079,8 @@ static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot,
     (void)sp_copy_floats(RX, (5LL * mirror), RX, x, 5LL, fail);
 }
 
-/* feed (satphase/core/rules.py, line 1325) */
-static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, long long *RS, double *RF, double *RX, double *sets, const double *C, const double *T, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
+/* feed (satphase/core/rules.py, line 1416) */
+static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, long long *RS, double *RF, double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long order = 0;
     long long cap = 0;
@@ -3062,7 +3124,7 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
             if (*fail) return 0;
             separatrix_inverse = tr_2.v[0];
             internal_norm = tr_2.v[1];
-            (void)sr__begin(N, E, L, WN, WE, WL, 2LL, P[1LL], fail);
+            (void)sr__begin(N, E, L, WN, WE, WL, 2LL, P[1LL], P, fail);
             if (*fail) return 0;
             if ((WN[8LL] == cap)) {
                 WN[7LL] = ((WN[7LL] < (40LL - 1LL)) ? (WN[7LL] + 1LL) : 0LL);
@@ -3079,7 +3141,7 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
             WN[0LL] = (WN[0LL] + 1LL);
             if (((WN[0LL] < order) && (WN[2LL] == 1LL))) {
                 WN[16LL] = 1LL;
-                (void)sr__begin(WN, WE, WL, TN, TE, TL, 1LL, 0LL, fail);
+                (void)sr__begin(WN, WE, WL, TN, TE, TL, 1LL, 0LL, P, fail);
                 if (*fail) return 0;
                 TN[18LL] = (WN[0LL] - 1LL);
                 TN[19LL] = (WN[0LL] - 1LL);
@@ -3087,7 +3149,7 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
             }
         }
         if ((WN[16LL] == 1LL)) {
-            status = sr_interval_run(TN, TE, TL, RS, RF, RX, sets, C, T, 0, fail);
+            status = sr_interval_run(TN, TE, TL, RS, RF, RX, sets, C, T, 0, D, DC, dense_rows, context_size, P, i, fail);
             if (*fail) return 0;
             if ((status != -1LL)) {
                 return status;
@@ -3107,7 +3169,7 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
                 WN[19LL] = (WN[0LL] - 1LL);
                 WN[17LL] = 1LL;
             }
-            status = sr_interval_run(WN, WE, WL, RS, RF, RX, sets, C, T, (C[10LL] != 0.0), fail);
+            status = sr_interval_run(WN, WE, WL, RS, RF, RX, sets, C, T, (C[10LL] != 0.0), D, DC, dense_rows, context_size, P, i, fail);
             if (*fail) return 0;
             if ((status != -1LL)) {
                 return status;
@@ -3128,8 +3190,8 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
     return 0LL;
 }
 
-/* finish_feed (satphase/core/rules.py, line 1404) */
-static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
+/* finish_feed (satphase/core/rules.py, line 1499) */
+static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long status = 0;
     if ((WN[16LL] == 0LL)) {
@@ -3139,13 +3201,13 @@ static long long sr_finish_feed(long long *N, double *E, double *L, long long *W
         if (((P[1LL] + 1LL) > out_rows)) {
             return 1LL;
         }
-        (void)sr__begin(N, E, L, WN, WE, WL, 3LL, P[1LL], fail);
+        (void)sr__begin(N, E, L, WN, WE, WL, 3LL, P[1LL], P, fail);
         if (*fail) return 0;
         WN[18LL] = WN[2LL];
         WN[19LL] = (WN[0LL] - 1LL);
         WN[17LL] = 1LL;
     }
-    status = sr_interval_run(WN, WE, WL, RS, RF, RX, sets, C, T, (C[10LL] != 0.0), fail);
+    status = sr_interval_run(WN, WE, WL, RS, RF, RX, sets, C, T, (C[10LL] != 0.0), D, DC, dense_rows, context_size, P, (-1LL), fail);
     if (*fail) return 0;
     if ((status != -1LL)) {
         return status;
@@ -4765,7 +4827,12 @@ static PyObject *rule_interval_steps(PyObject *self, PyObject *const *args, Py_s
     long long a_max_substeps = 0;
     double a_norm = 0;
     sp_vec a_spatial;
-    int a_report = 0;
+    int a_dense = 0;
+    sp_vec a_D;
+    sp_vec a_P;
+    long long a_dense_rows = 0;
+    long long a_context = 0;
+    long long a_index = 0;
     PyObject *out = NULL;
     int fail = 0;
     (void)self;
@@ -4783,7 +4850,11 @@ static PyObject *rule_interval_steps(PyObject *self, PyObject *const *args, Py_s
     a_c.has_view = 0;
     a_spatial.data = a_spatial.small;
     a_spatial.has_view = 0;
-    if (nargs != 20) goto reference;
+    a_D.data = a_D.small;
+    a_D.has_view = 0;
+    a_P.data = a_P.small;
+    a_P.has_view = 0;
+    if (nargs != 25) goto reference;
     if (!sp_vec_get(args[0], &a_st, 0, 1)) goto reference;
     if (!sp_vec_get(args[1], &a_L, 0, 1)) goto reference;
     if (!sp_bool(args[2], &a_has_loop)) goto reference;
@@ -4803,12 +4874,19 @@ static PyObject *rule_interval_steps(PyObject *self, PyObject *const *args, Py_s
     if (!sp_long(args[16], &a_max_substeps)) goto reference;
     if (!sp_float(args[17], &a_norm)) goto reference;
     if (!sp_vec_get(args[18], &a_spatial, 0, 0)) goto reference;
-    if (!sp_bool(args[19], &a_report)) goto reference;
+    if (!sp_bool(args[19], &a_dense)) goto reference;
+    if (!sp_vec_get(args[20], &a_D, 0, 1)) goto reference;
+    if (!sp_vec_get(args[21], &a_P, 1, 1)) goto reference;
+    if (!sp_long(args[22], &a_dense_rows)) goto reference;
+    if (!sp_long(args[23], &a_context)) goto reference;
+    if (!sp_long(args[24], &a_index)) goto reference;
     {
-        long long r = sr_interval_steps((double *)a_st.data, (double *)a_L.data, a_has_loop, (const double *)a_x.data, a_m, (const double *)a_values.data, (const double *)a_w_full.data, (const double *)a_c.data, a_n, a_tab, a_exponent, a_span, a_t_left, a_t_right, a_tolerance, a_closure, a_max_substeps, a_norm, (const double *)a_spatial.data, a_report, &fail);
+        long long r = sr_interval_steps((double *)a_st.data, (double *)a_L.data, a_has_loop, (const double *)a_x.data, a_m, (const double *)a_values.data, (const double *)a_w_full.data, (const double *)a_c.data, a_n, a_tab, a_exponent, a_span, a_t_left, a_t_right, a_tolerance, a_closure, a_max_substeps, a_norm, (const double *)a_spatial.data, a_dense, (double *)a_D.data, (long long *)a_P.data, a_dense_rows, a_context, a_index, &fail);
         if (fail) goto failed;
         if (!sp_vec_put(args[0], &a_st, 0)) goto error;
         if (!sp_vec_put(args[1], &a_L, 0)) goto error;
+        if (!sp_vec_put(args[20], &a_D, 0)) goto error;
+        if (!sp_vec_put(args[21], &a_P, 1)) goto error;
         out = PyLong_FromLongLong(r);
     }
     goto done;
@@ -4830,6 +4908,8 @@ done:
     sp_vec_free(&a_w_full);
     sp_vec_free(&a_c);
     sp_vec_free(&a_spatial);
+    sp_vec_free(&a_D);
+    sp_vec_free(&a_P);
     return out;
 }
 
@@ -4895,6 +4975,117 @@ done:
     sp_vec_free(&a_st);
     sp_vec_free(&a_L);
     sp_vec_free(&a_f);
+    return out;
+}
+
+static PyObject *rule_log_substep(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_D;
+    sp_vec a_P;
+    sp_vec a_st;
+    long long a_context = 0;
+    long long a_index = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_D.data = a_D.small;
+    a_D.has_view = 0;
+    a_P.data = a_P.small;
+    a_P.has_view = 0;
+    a_st.data = a_st.small;
+    a_st.has_view = 0;
+    if (nargs != 5) goto reference;
+    if (!sp_vec_get(args[0], &a_D, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_P, 1, 1)) goto reference;
+    if (!sp_vec_get(args[2], &a_st, 0, 0)) goto reference;
+    if (!sp_long(args[3], &a_context)) goto reference;
+    if (!sp_long(args[4], &a_index)) goto reference;
+    {
+        sr_log_substep((double *)a_D.data, (long long *)a_P.data, (const double *)a_st.data, a_context, a_index, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_D, 0)) goto error;
+        if (!sp_vec_put(args[1], &a_P, 1)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.log_substep: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("log_substep", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_D);
+    sp_vec_free(&a_P);
+    sp_vec_free(&a_st);
+    return out;
+}
+
+static PyObject *rule_log_context(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_DC;
+    sp_vec a_P;
+    sp_vec a_N;
+    sp_vec a_E;
+    sp_vec a_x;
+    long long a_km = 0;
+    sp_vec a_values;
+    double a_span = 0;
+    double a_t_left = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_DC.data = a_DC.small;
+    a_DC.has_view = 0;
+    a_P.data = a_P.small;
+    a_P.has_view = 0;
+    a_N.data = a_N.small;
+    a_N.has_view = 0;
+    a_E.data = a_E.small;
+    a_E.has_view = 0;
+    a_x.data = a_x.small;
+    a_x.has_view = 0;
+    a_values.data = a_values.small;
+    a_values.has_view = 0;
+    if (nargs != 9) goto reference;
+    if (!sp_vec_get(args[0], &a_DC, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_P, 1, 1)) goto reference;
+    if (!sp_vec_get(args[2], &a_N, 1, 0)) goto reference;
+    if (!sp_vec_get(args[3], &a_E, 0, 0)) goto reference;
+    if (!sp_vec_get(args[4], &a_x, 0, 0)) goto reference;
+    if (!sp_long(args[5], &a_km)) goto reference;
+    if (!sp_vec_get(args[6], &a_values, 0, 0)) goto reference;
+    if (!sp_float(args[7], &a_span)) goto reference;
+    if (!sp_float(args[8], &a_t_left)) goto reference;
+    {
+        sr_log_context((double *)a_DC.data, (long long *)a_P.data, (const long long *)a_N.data, (const double *)a_E.data, (const double *)a_x.data, a_km, (const double *)a_values.data, a_span, a_t_left, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_DC, 0)) goto error;
+        if (!sp_vec_put(args[1], &a_P, 1)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.log_context: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("log_context", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_DC);
+    sp_vec_free(&a_P);
+    sp_vec_free(&a_N);
+    sp_vec_free(&a_E);
+    sp_vec_free(&a_x);
+    sp_vec_free(&a_values);
     return out;
 }
 
@@ -5129,7 +5320,13 @@ static PyObject *rule_interval_run(PyObject *self, PyObject *const *args, Py_ssi
     sp_vec a_sets;
     sp_vec a_C;
     sp_vec a_T;
-    int a_report = 0;
+    int a_dense = 0;
+    sp_vec a_D;
+    sp_vec a_DC;
+    long long a_dense_rows = 0;
+    long long a_context_size = 0;
+    sp_vec a_P;
+    long long a_index = 0;
     PyObject *out = NULL;
     int fail = 0;
     (void)self;
@@ -5151,7 +5348,13 @@ static PyObject *rule_interval_run(PyObject *self, PyObject *const *args, Py_ssi
     a_C.has_view = 0;
     a_T.data = a_T.small;
     a_T.has_view = 0;
-    if (nargs != 10) goto reference;
+    a_D.data = a_D.small;
+    a_D.has_view = 0;
+    a_DC.data = a_DC.small;
+    a_DC.has_view = 0;
+    a_P.data = a_P.small;
+    a_P.has_view = 0;
+    if (nargs != 16) goto reference;
     if (!sp_vec_get(args[0], &a_N, 1, 1)) goto reference;
     if (!sp_vec_get(args[1], &a_E, 0, 1)) goto reference;
     if (!sp_vec_get(args[2], &a_L, 0, 1)) goto reference;
@@ -5161,14 +5364,23 @@ static PyObject *rule_interval_run(PyObject *self, PyObject *const *args, Py_ssi
     if (!sp_vec_get(args[6], &a_sets, 0, 1)) goto reference;
     if (!sp_vec_get(args[7], &a_C, 0, 0)) goto reference;
     if (!sp_vec_get(args[8], &a_T, 0, 0)) goto reference;
-    if (!sp_bool(args[9], &a_report)) goto reference;
+    if (!sp_bool(args[9], &a_dense)) goto reference;
+    if (!sp_vec_get(args[10], &a_D, 0, 1)) goto reference;
+    if (!sp_vec_get(args[11], &a_DC, 0, 1)) goto reference;
+    if (!sp_long(args[12], &a_dense_rows)) goto reference;
+    if (!sp_long(args[13], &a_context_size)) goto reference;
+    if (!sp_vec_get(args[14], &a_P, 1, 1)) goto reference;
+    if (!sp_long(args[15], &a_index)) goto reference;
     {
-        long long r = sr_interval_run((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (const long long *)a_RS.data, (const double *)a_RF.data, (const double *)a_RX.data, (double *)a_sets.data, (const double *)a_C.data, (const double *)a_T.data, a_report, &fail);
+        long long r = sr_interval_run((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (const long long *)a_RS.data, (const double *)a_RF.data, (const double *)a_RX.data, (double *)a_sets.data, (const double *)a_C.data, (const double *)a_T.data, a_dense, (double *)a_D.data, (double *)a_DC.data, a_dense_rows, a_context_size, (long long *)a_P.data, a_index, &fail);
         if (fail) goto failed;
         if (!sp_vec_put(args[0], &a_N, 1)) goto error;
         if (!sp_vec_put(args[1], &a_E, 0)) goto error;
         if (!sp_vec_put(args[2], &a_L, 0)) goto error;
         if (!sp_vec_put(args[6], &a_sets, 0)) goto error;
+        if (!sp_vec_put(args[10], &a_D, 0)) goto error;
+        if (!sp_vec_put(args[11], &a_DC, 0)) goto error;
+        if (!sp_vec_put(args[14], &a_P, 1)) goto error;
         out = PyLong_FromLongLong(r);
     }
     goto done;
@@ -5192,6 +5404,9 @@ done:
     sp_vec_free(&a_sets);
     sp_vec_free(&a_C);
     sp_vec_free(&a_T);
+    sp_vec_free(&a_D);
+    sp_vec_free(&a_DC);
+    sp_vec_free(&a_P);
     return out;
 }
 
@@ -5272,6 +5487,7 @@ static PyObject *rule__begin(PyObject *self, PyObject *const *args, Py_ssize_t n
     sp_vec a_WL;
     long long a_phase = 0;
     long long a_pos = 0;
+    sp_vec a_P;
     PyObject *out = NULL;
     int fail = 0;
     (void)self;
@@ -5287,7 +5503,9 @@ static PyObject *rule__begin(PyObject *self, PyObject *const *args, Py_ssize_t n
     a_WE.has_view = 0;
     a_WL.data = a_WL.small;
     a_WL.has_view = 0;
-    if (nargs != 8) goto reference;
+    a_P.data = a_P.small;
+    a_P.has_view = 0;
+    if (nargs != 9) goto reference;
     if (!sp_vec_get(args[0], &a_N, 1, 0)) goto reference;
     if (!sp_vec_get(args[1], &a_E, 0, 0)) goto reference;
     if (!sp_vec_get(args[2], &a_L, 0, 0)) goto reference;
@@ -5296,12 +5514,14 @@ static PyObject *rule__begin(PyObject *self, PyObject *const *args, Py_ssize_t n
     if (!sp_vec_get(args[5], &a_WL, 0, 1)) goto reference;
     if (!sp_long(args[6], &a_phase)) goto reference;
     if (!sp_long(args[7], &a_pos)) goto reference;
+    if (!sp_vec_get(args[8], &a_P, 1, 1)) goto reference;
     {
-        sr__begin((const long long *)a_N.data, (const double *)a_E.data, (const double *)a_L.data, (long long *)a_WN.data, (double *)a_WE.data, (double *)a_WL.data, a_phase, a_pos, &fail);
+        sr__begin((const long long *)a_N.data, (const double *)a_E.data, (const double *)a_L.data, (long long *)a_WN.data, (double *)a_WE.data, (double *)a_WL.data, a_phase, a_pos, (long long *)a_P.data, &fail);
         if (fail) goto failed;
         if (!sp_vec_put(args[3], &a_WN, 1)) goto error;
         if (!sp_vec_put(args[4], &a_WE, 0)) goto error;
         if (!sp_vec_put(args[5], &a_WL, 0)) goto error;
+        if (!sp_vec_put(args[8], &a_P, 1)) goto error;
         out = Py_NewRef(Py_None);
     }
     goto done;
@@ -5322,6 +5542,7 @@ done:
     sp_vec_free(&a_WN);
     sp_vec_free(&a_WE);
     sp_vec_free(&a_WL);
+    sp_vec_free(&a_P);
     return out;
 }
 
@@ -5471,6 +5692,10 @@ static PyObject *rule_feed(PyObject *self, PyObject *const *args, Py_ssize_t nar
     sp_vec a_sets;
     sp_vec a_C;
     sp_vec a_T;
+    sp_vec a_D;
+    sp_vec a_DC;
+    long long a_dense_rows = 0;
+    long long a_context_size = 0;
     sp_vec a_stamps;
     sp_vec a_inertia;
     sp_vec a_internal;
@@ -5513,6 +5738,10 @@ static PyObject *rule_feed(PyObject *self, PyObject *const *args, Py_ssize_t nar
     a_C.has_view = 0;
     a_T.data = a_T.small;
     a_T.has_view = 0;
+    a_D.data = a_D.small;
+    a_D.has_view = 0;
+    a_DC.data = a_DC.small;
+    a_DC.has_view = 0;
     a_stamps.data = a_stamps.small;
     a_stamps.has_view = 0;
     a_inertia.data = a_inertia.small;
@@ -5527,7 +5756,7 @@ static PyObject *rule_feed(PyObject *self, PyObject *const *args, Py_ssize_t nar
     a_out_state.has_view = 0;
     a_out_index.data = a_out_index.small;
     a_out_index.has_view = 0;
-    if (nargs != 24) goto reference;
+    if (nargs != 28) goto reference;
     if (!sp_vec_get(args[0], &a_N, 1, 1)) goto reference;
     if (!sp_vec_get(args[1], &a_E, 0, 1)) goto reference;
     if (!sp_vec_get(args[2], &a_L, 0, 1)) goto reference;
@@ -5543,17 +5772,21 @@ static PyObject *rule_feed(PyObject *self, PyObject *const *args, Py_ssize_t nar
     if (!sp_vec_get(args[12], &a_sets, 0, 1)) goto reference;
     if (!sp_vec_get(args[13], &a_C, 0, 0)) goto reference;
     if (!sp_vec_get(args[14], &a_T, 0, 0)) goto reference;
-    if (!sp_vec_get(args[15], &a_stamps, 1, 0)) goto reference;
-    if (!sp_vec_get(args[16], &a_inertia, 0, 0)) goto reference;
-    if (!sp_vec_get(args[17], &a_internal, 0, 0)) goto reference;
-    if (!sp_long(args[18], &a_stop)) goto reference;
-    if (!sp_vec_get(args[19], &a_P, 1, 1)) goto reference;
-    if (!sp_vec_get(args[20], &a_out_stamp, 1, 1)) goto reference;
-    if (!sp_vec_get(args[21], &a_out_state, 0, 1)) goto reference;
-    if (!sp_vec_get(args[22], &a_out_index, 1, 1)) goto reference;
-    if (!sp_long(args[23], &a_out_rows)) goto reference;
+    if (!sp_vec_get(args[15], &a_D, 0, 1)) goto reference;
+    if (!sp_vec_get(args[16], &a_DC, 0, 1)) goto reference;
+    if (!sp_long(args[17], &a_dense_rows)) goto reference;
+    if (!sp_long(args[18], &a_context_size)) goto reference;
+    if (!sp_vec_get(args[19], &a_stamps, 1, 0)) goto reference;
+    if (!sp_vec_get(args[20], &a_inertia, 0, 0)) goto reference;
+    if (!sp_vec_get(args[21], &a_internal, 0, 0)) goto reference;
+    if (!sp_long(args[22], &a_stop)) goto reference;
+    if (!sp_vec_get(args[23], &a_P, 1, 1)) goto reference;
+    if (!sp_vec_get(args[24], &a_out_stamp, 1, 1)) goto reference;
+    if (!sp_vec_get(args[25], &a_out_state, 0, 1)) goto reference;
+    if (!sp_vec_get(args[26], &a_out_index, 1, 1)) goto reference;
+    if (!sp_long(args[27], &a_out_rows)) goto reference;
     {
-        long long r = sr_feed((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (long long *)a_WN.data, (double *)a_WE.data, (double *)a_WL.data, (long long *)a_TN.data, (double *)a_TE.data, (double *)a_TL.data, (long long *)a_RS.data, (double *)a_RF.data, (double *)a_RX.data, (double *)a_sets.data, (const double *)a_C.data, (const double *)a_T.data, (const long long *)a_stamps.data, (const double *)a_inertia.data, (const double *)a_internal.data, a_stop, (long long *)a_P.data, (long long *)a_out_stamp.data, (double *)a_out_state.data, (long long *)a_out_index.data, a_out_rows, &fail);
+        long long r = sr_feed((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (long long *)a_WN.data, (double *)a_WE.data, (double *)a_WL.data, (long long *)a_TN.data, (double *)a_TE.data, (double *)a_TL.data, (long long *)a_RS.data, (double *)a_RF.data, (double *)a_RX.data, (double *)a_sets.data, (const double *)a_C.data, (const double *)a_T.data, (double *)a_D.data, (double *)a_DC.data, a_dense_rows, a_context_size, (const long long *)a_stamps.data, (const double *)a_inertia.data, (const double *)a_internal.data, a_stop, (long long *)a_P.data, (long long *)a_out_stamp.data, (double *)a_out_state.data, (long long *)a_out_index.data, a_out_rows, &fail);
         if (fail) goto failed;
         if (!sp_vec_put(args[0], &a_N, 1)) goto error;
         if (!sp_vec_put(args[1], &a_E, 0)) goto error;
@@ -5568,10 +5801,12 @@ static PyObject *rule_feed(PyObject *self, PyObject *const *args, Py_ssize_t nar
         if (!sp_vec_put(args[10], &a_RF, 0)) goto error;
         if (!sp_vec_put(args[11], &a_RX, 0)) goto error;
         if (!sp_vec_put(args[12], &a_sets, 0)) goto error;
-        if (!sp_vec_put(args[19], &a_P, 1)) goto error;
-        if (!sp_vec_put(args[20], &a_out_stamp, 1)) goto error;
-        if (!sp_vec_put(args[21], &a_out_state, 0)) goto error;
-        if (!sp_vec_put(args[22], &a_out_index, 1)) goto error;
+        if (!sp_vec_put(args[15], &a_D, 0)) goto error;
+        if (!sp_vec_put(args[16], &a_DC, 0)) goto error;
+        if (!sp_vec_put(args[23], &a_P, 1)) goto error;
+        if (!sp_vec_put(args[24], &a_out_stamp, 1)) goto error;
+        if (!sp_vec_put(args[25], &a_out_state, 0)) goto error;
+        if (!sp_vec_put(args[26], &a_out_index, 1)) goto error;
         out = PyLong_FromLongLong(r);
     }
     goto done;
@@ -5603,6 +5838,8 @@ done:
     sp_vec_free(&a_sets);
     sp_vec_free(&a_C);
     sp_vec_free(&a_T);
+    sp_vec_free(&a_D);
+    sp_vec_free(&a_DC);
     sp_vec_free(&a_stamps);
     sp_vec_free(&a_inertia);
     sp_vec_free(&a_internal);
@@ -5627,6 +5864,10 @@ static PyObject *rule_finish_feed(PyObject *self, PyObject *const *args, Py_ssiz
     sp_vec a_sets;
     sp_vec a_C;
     sp_vec a_T;
+    sp_vec a_D;
+    sp_vec a_DC;
+    long long a_dense_rows = 0;
+    long long a_context_size = 0;
     sp_vec a_P;
     sp_vec a_out_stamp;
     sp_vec a_out_state;
@@ -5659,6 +5900,10 @@ static PyObject *rule_finish_feed(PyObject *self, PyObject *const *args, Py_ssiz
     a_C.has_view = 0;
     a_T.data = a_T.small;
     a_T.has_view = 0;
+    a_D.data = a_D.small;
+    a_D.has_view = 0;
+    a_DC.data = a_DC.small;
+    a_DC.has_view = 0;
     a_P.data = a_P.small;
     a_P.has_view = 0;
     a_out_stamp.data = a_out_stamp.small;
@@ -5667,7 +5912,7 @@ static PyObject *rule_finish_feed(PyObject *self, PyObject *const *args, Py_ssiz
     a_out_state.has_view = 0;
     a_out_index.data = a_out_index.small;
     a_out_index.has_view = 0;
-    if (nargs != 17) goto reference;
+    if (nargs != 21) goto reference;
     if (!sp_vec_get(args[0], &a_N, 1, 1)) goto reference;
     if (!sp_vec_get(args[1], &a_E, 0, 1)) goto reference;
     if (!sp_vec_get(args[2], &a_L, 0, 1)) goto reference;
@@ -5680,13 +5925,17 @@ static PyObject *rule_finish_feed(PyObject *self, PyObject *const *args, Py_ssiz
     if (!sp_vec_get(args[9], &a_sets, 0, 1)) goto reference;
     if (!sp_vec_get(args[10], &a_C, 0, 0)) goto reference;
     if (!sp_vec_get(args[11], &a_T, 0, 0)) goto reference;
-    if (!sp_vec_get(args[12], &a_P, 1, 1)) goto reference;
-    if (!sp_vec_get(args[13], &a_out_stamp, 1, 1)) goto reference;
-    if (!sp_vec_get(args[14], &a_out_state, 0, 1)) goto reference;
-    if (!sp_vec_get(args[15], &a_out_index, 1, 1)) goto reference;
-    if (!sp_long(args[16], &a_out_rows)) goto reference;
+    if (!sp_vec_get(args[12], &a_D, 0, 1)) goto reference;
+    if (!sp_vec_get(args[13], &a_DC, 0, 1)) goto reference;
+    if (!sp_long(args[14], &a_dense_rows)) goto reference;
+    if (!sp_long(args[15], &a_context_size)) goto reference;
+    if (!sp_vec_get(args[16], &a_P, 1, 1)) goto reference;
+    if (!sp_vec_get(args[17], &a_out_stamp, 1, 1)) goto reference;
+    if (!sp_vec_get(args[18], &a_out_state, 0, 1)) goto reference;
+    if (!sp_vec_get(args[19], &a_out_index, 1, 1)) goto reference;
+    if (!sp_long(args[20], &a_out_rows)) goto reference;
     {
-        long long r = sr_finish_feed((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (long long *)a_WN.data, (double *)a_WE.data, (double *)a_WL.data, (const long long *)a_RS.data, (const double *)a_RF.data, (const double *)a_RX.data, (double *)a_sets.data, (const double *)a_C.data, (const double *)a_T.data, (long long *)a_P.data, (long long *)a_out_stamp.data, (double *)a_out_state.data, (long long *)a_out_index.data, a_out_rows, &fail);
+        long long r = sr_finish_feed((long long *)a_N.data, (double *)a_E.data, (double *)a_L.data, (long long *)a_WN.data, (double *)a_WE.data, (double *)a_WL.data, (const long long *)a_RS.data, (const double *)a_RF.data, (const double *)a_RX.data, (double *)a_sets.data, (const double *)a_C.data, (const double *)a_T.data, (double *)a_D.data, (double *)a_DC.data, a_dense_rows, a_context_size, (long long *)a_P.data, (long long *)a_out_stamp.data, (double *)a_out_state.data, (long long *)a_out_index.data, a_out_rows, &fail);
         if (fail) goto failed;
         if (!sp_vec_put(args[0], &a_N, 1)) goto error;
         if (!sp_vec_put(args[1], &a_E, 0)) goto error;
@@ -5695,10 +5944,12 @@ static PyObject *rule_finish_feed(PyObject *self, PyObject *const *args, Py_ssiz
         if (!sp_vec_put(args[4], &a_WE, 0)) goto error;
         if (!sp_vec_put(args[5], &a_WL, 0)) goto error;
         if (!sp_vec_put(args[9], &a_sets, 0)) goto error;
-        if (!sp_vec_put(args[12], &a_P, 1)) goto error;
-        if (!sp_vec_put(args[13], &a_out_stamp, 1)) goto error;
-        if (!sp_vec_put(args[14], &a_out_state, 0)) goto error;
-        if (!sp_vec_put(args[15], &a_out_index, 1)) goto error;
+        if (!sp_vec_put(args[12], &a_D, 0)) goto error;
+        if (!sp_vec_put(args[13], &a_DC, 0)) goto error;
+        if (!sp_vec_put(args[16], &a_P, 1)) goto error;
+        if (!sp_vec_put(args[17], &a_out_stamp, 1)) goto error;
+        if (!sp_vec_put(args[18], &a_out_state, 0)) goto error;
+        if (!sp_vec_put(args[19], &a_out_index, 1)) goto error;
         out = PyLong_FromLongLong(r);
     }
     goto done;
@@ -5727,6 +5978,8 @@ done:
     sp_vec_free(&a_sets);
     sp_vec_free(&a_C);
     sp_vec_free(&a_T);
+    sp_vec_free(&a_D);
+    sp_vec_free(&a_DC);
     sp_vec_free(&a_P);
     sp_vec_free(&a_out_stamp);
     sp_vec_free(&a_out_state);
@@ -5800,6 +6053,8 @@ static PyMethodDef sp_methods[] = {
     {"rule_open_arc_due", (PyCFunction)(void (*)(void))rule_open_arc_due, METH_FASTCALL, "The compiled rules.open_arc_due."},
     {"rule_interval_steps", (PyCFunction)(void (*)(void))rule_interval_steps, METH_FASTCALL, "The compiled rules.interval_steps."},
     {"rule__commit", (PyCFunction)(void (*)(void))rule__commit, METH_FASTCALL, "The compiled rules._commit."},
+    {"rule_log_substep", (PyCFunction)(void (*)(void))rule_log_substep, METH_FASTCALL, "The compiled rules.log_substep."},
+    {"rule_log_context", (PyCFunction)(void (*)(void))rule_log_context, METH_FASTCALL, "The compiled rules.log_context."},
     {"rule_same_nodes", (PyCFunction)(void (*)(void))rule_same_nodes, METH_FASTCALL, "The compiled rules.same_nodes."},
     {"rule_find_set", (PyCFunction)(void (*)(void))rule_find_set, METH_FASTCALL, "The compiled rules.find_set."},
     {"rule_add_node_set", (PyCFunction)(void (*)(void))rule_add_node_set, METH_FASTCALL, "The compiled rules.add_node_set."},
@@ -5844,7 +6099,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("a247958c4ddc4c86f62126e8031b663ef8bccb5e196cac0e17ed10c3754a0cc8");
+    value = PyUnicode_FromString("8e3651fb3c7c0ebe81f0807f8280ef17e2c58f0416aa251be526d4f7006d34c1");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

@@ -34,6 +34,7 @@ from satphase.core import rules
 from satphase.core.config import EstimatorConfig
 from satphase.core.constants import (INERTIA_MAX, INERTIA_MIN, INTERNAL_MOMENTUM_MAX, ROOT_MAXITER,
                                      ROOT_RTOL, ROOT_XTOL)
+from satphase.core.dense import DenseFunctions, DenseLog
 from satphase.core.inertia import symmetric_apply
 from satphase.core.integrator import TABLEAU_NAMES, TABLEAUS, AdaptiveStepper
 from satphase.core.interpolation import conditioned_stencil
@@ -78,6 +79,9 @@ _C_DENSE = rules.C_DENSE
 _O_N = rules.O_N
 #: The output rows of one sample's feed (at most a ring of intervals, and the first state).
 _ONE_ROWS = rules.RING_CAP + 2
+#: The dense log's first size: substeps and interval contexts (grown as needed).
+_DENSE_ROWS = 64
+_DENSE_CONTEXTS = 16
 assert (rules.P_NEXT, rules.P_POS) == (0, 1)
 
 
@@ -148,8 +152,10 @@ class BlockResult:
     ``stamps`` (int64[M], ns), ``attitude`` (float64[M, 4], x y z w), ``momentum`` and
     ``omega`` (float64[M, 3]): every state, in output order; ``sample_index`` (int64[M]):
     the sample whose feed produced it. ``records``: (sample index, FeedResult) of the
-    samples whose result had anything besides its states (a rejection, loops, a withdrawn
-    sample, substeps, a reason); their states are in the arrays too.
+    samples whose result had anything besides its states and substeps (a rejection, loops,
+    a withdrawn sample, a reason); their states are in the arrays too. ``substeps``: every
+    committed substep of the block (with ``need_substeps``), in order
+    (:class:`~satphase.core.dense.DenseLog`, whose ``samples()`` are the block's samples).
     """
 
     stamps: npt.NDArray[np.int64]
@@ -158,6 +164,7 @@ class BlockResult:
     omega: npt.NDArray[np.float64]
     sample_index: npt.NDArray[np.int64]
     records: list[tuple[int, FeedResult]]
+    substeps: Sequence[DenseStep] = ()
 
     def states(self) -> list[StateOutput]:
         """The states as :class:`StateOutput`."""
@@ -175,6 +182,9 @@ class BlockResult:
         for index, state in zip(self.sample_index.tolist(), self.states()):
             if index not in recorded:
                 results[index].states.append(state)
+        if isinstance(self.substeps, DenseLog):
+            for index in sorted(set(self.substeps.samples().tolist())):
+                results[index].substeps = self.substeps.of_sample(index)
         return results
 
 
@@ -219,19 +229,17 @@ class EstimatorSnapshot:
 
 
 class _Work:
-    """What Python added to the sample being fed (to its work copy): its loops, the loop's
-    Python half (``loop``; ``trial_loop``: the warm-up trial's), its substeps and the dense
-    context of each interval. Merged when the sample is committed, dropped if it fails."""
+    """What Python added to the sample being fed (to its work copy): its loops and the
+    loop's Python half (``loop``; ``trial_loop``: the warm-up trial's). Merged when the
+    sample is committed, dropped if it fails."""
 
-    __slots__ = ('index', 'loop', 'trial_loop', 'events', 'substeps', 'context')
+    __slots__ = ('index', 'loop', 'trial_loop', 'events')
 
     def __init__(self, index: int, loop: LoopRecord | None) -> None:
         self.index = index
         self.loop = loop
         self.trial_loop: LoopRecord | None = None
         self.events: list[LoopEvent] = []
-        self.substeps: list[DenseStep] = []
-        self.context: tuple[int, DenseInterval] | None = None
 
 
 class AttitudeEstimator:
@@ -289,7 +297,8 @@ class AttitudeEstimator:
         self._resume_compiled = False
         # The block's progress (rules.P_*), held through every change of the record: in
         # place for both forms (a compiled rule that fails leaves its progress there).
-        self._p = array('q', [0, 0])
+        self._p = array('q', [0] * rules.P_N)
+        self._dense: Any = None     # the dense log's D and DC (rules), grown as needed
         self.reset(config)
 
     # ------------------------------------------------------------------ the counters
@@ -339,6 +348,9 @@ class AttitudeEstimator:
         self._stepper = AdaptiveStepper(config.integrator, config.integration_tolerance,
                                         step_functions(self.kernel))
         self._rules = rule_set(self.kernel)
+        self._dense_functions: DenseFunctions = (
+            tuple(self._stepper._choices[name][1] for name in TABLEAU_NAMES),
+            tuple(TABLEAUS[name].c for name in TABLEAU_NAMES), self._rules.stage_rows)
         module = fast_path_module(self.kernel)
         compiled = self._can_compile = module is not None and hasattr(module, 'rule_feed')
         self._order = config.interpolation_order
@@ -410,12 +422,53 @@ class AttitudeEstimator:
         self._wn[rules.N_PHASE] = 0
         self._sets = floats(sets)
         self._c, self._t = floats(self._settings), floats(self._tableaus)
-        # rules.feed's record arguments, in its order.
-        self._record_args = (self._n, self._e, self._l, self._wn, self._we, self._wl,
-                             self._tn, self._te, self._tl, self._rs, self._rf, self._rx,
-                             self._sets, self._c, self._t)
+        dense = self._dense
+        self._dense = [floats(dense[0]), floats(dense[1])] if dense is not None else \
+            [floats([0.0] * (rules.D_N * _DENSE_ROWS)),
+             floats([0.0] * (rules.DC_MAX * _DENSE_CONTEXTS))]
+        self._bind_args()
         self._one = (ints([0]), floats([0.0] * 6), floats([0.0] * 3))
         self._rows = self._output_rows(_ONE_ROWS, 'array' if compiled else 'list')
+
+    def _bind_args(self) -> None:
+        """rules.feed's and rules.finish_feed's record arguments, in their order."""
+        d, dc = self._dense
+        dense = (d, dc, len(d) // rules.D_N, len(dc))
+        self._record_args = (self._n, self._e, self._l, self._wn, self._we, self._wl,
+                             self._tn, self._te, self._tl, self._rs, self._rf, self._rx,
+                             self._sets, self._c, self._t, *dense)
+        self._finish_args = (self._n, self._e, self._l, self._wn, self._we, self._wl,
+                             self._rs, self._rf, self._rx, self._sets, self._c, self._t,
+                             *dense)
+
+    def _grow_dense(self) -> None:
+        """FEED_DENSE_FULL: the dense log's buffers twice as long (their rows kept)."""
+        self._dense = [v + v for v in self._dense]
+        self._bind_args()
+
+    def _begin_block(self, need_substeps: bool) -> None:
+        """A call's progress from nothing (P), its substeps logged or not."""
+        p = self._p
+        p[0] = p[1] = p[2] = p[3] = p[4] = p[5] = 0     # P_NEXT to P_CTX_DONE
+        p[6] = -1                                       # P_CTX_KEY
+        dense = 1.0 if need_substeps else 0.0
+        if self._c[_C_DENSE] != dense:
+            self._c[_C_DENSE] = dense
+        self._work = None
+
+    def _dense_log(self) -> DenseLog | None:
+        """The substeps the call's committed samples logged (None if none)."""
+        p = self._p
+        rows = p[rules.P_DENSE_DONE]
+        if not rows:
+            return None
+        d, dc = self._dense
+        if isinstance(d, list):
+            steps, contexts = np.array(d[:rows * rules.D_N]), np.array(dc[:p[rules.P_CTX_DONE]])
+        else:
+            steps = np.frombuffer(d, np.float64, rows * rules.D_N).copy()
+            contexts = np.frombuffer(dc, np.float64, p[rules.P_CTX_DONE]).copy()
+        return DenseLog(steps.reshape(rows, rules.D_N), contexts, self._dense_functions)
 
     @staticmethod
     def _output_rows(rows: int, kind: str = 'numpy') -> list[Any]:
@@ -507,18 +560,14 @@ class AttitudeEstimator:
     def _feed_one(self, stamp: int, inertia: Sequence[float], internal: Sequence[float],
                   sample: TelemetrySample, need_substeps: bool) -> FeedResult:
         answer = None
+        self._begin_block(need_substeps)
         if self._compiled and self._initial_output is None:
             # The common case without the driver's loop (which goes on from any other answer).
             p = self._p
-            p[0] = p[1] = 0
-            dense = 1.0 if need_substeps else 0.0
-            if self._c[_C_DENSE] != dense:
-                self._c[_C_DENSE] = dense
-            self._work = None
             rows = self._rows
             answer = self._feed_rule(*self._record_args, (stamp,), inertia, internal, 1, p,
                                      *rows, _ONE_ROWS)
-            if answer == _FEED_DONE and self._work is None and p[1] == 1:
+            if answer == _FEED_DONE and self._work is None and p[1] == 1 and not p[3]:
                 v = rows[1][0:_O_N].tolist()
                 return FeedResult(True, states=[StateOutput(
                     rows[0][0], (v[0], v[1], v[2], v[3]), (v[4], v[5], v[6]),
@@ -526,14 +575,19 @@ class AttitudeEstimator:
         records, pos, rows = self._drive((stamp,), inertia, internal, 1, self._rows,
                                          need_substeps, (sample,), answer)
         if records:
-            return records[0][1]
-        if pos == 1:    # the common case, directly
+            result = records[0][1]
+        elif pos == 1:    # the common case, directly
             v = rows[1][0:_O_N]
             if v.__class__ is not list:
                 v = v.tolist()
-            return FeedResult(True, states=[StateOutput(
+            result = FeedResult(True, states=[StateOutput(
                 rows[0][0], (v[0], v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]))])
-        return FeedResult(True, states=self._states(rows, 0, pos))
+        else:
+            result = FeedResult(True, states=self._states(rows, 0, pos))
+        log = self._dense_log()
+        if log is not None and result.accepted:
+            result.substeps = log
+        return result
 
     def feed_block(self, stamps: npt.ArrayLike, inertia: npt.ArrayLike,
                    internal: npt.ArrayLike, need_substeps: bool = False) -> BlockResult:
@@ -560,14 +614,17 @@ class AttitudeEstimator:
         else:
             inputs = (stamps.tolist(), inertia.reshape(-1).tolist(),
                       internal.reshape(-1).tolist())
+        self._begin_block(need_substeps)
         records, pos, rows = self._drive(*inputs, n, rows, need_substeps, originals)
+        log = self._dense_log()
         self._compiled_again()
         out_stamp, out_state, out_index = rows
         states = np.asarray(out_state[:pos * rules.O_N], dtype=np.float64).reshape(
             pos, rules.O_N)
         return BlockResult(np.array(out_stamp[:pos], dtype=np.int64), states[:, 0:4].copy(),
                            states[:, 4:7].copy(), states[:, 7:10].copy(),
-                           np.array(out_index[:pos], dtype=np.int64), records)
+                           np.array(out_index[:pos], dtype=np.int64), records,
+                           log if log is not None else ())
 
     def finish(self) -> FeedResult:
         """End of stream: integrate the intervals a look-ahead was holding back."""
@@ -577,17 +634,15 @@ class AttitudeEstimator:
             self._initial_output = None
         rows = self._output_rows(rules.RING_CAP + 2, 'array' if self._compiled else 'list')
         p = self._p
-        p[rules.P_NEXT], p[rules.P_POS] = 0, 0
-        self._c[rules.C_DENSE] = 1.0
-        self._work = None
+        self._begin_block(True)
         while True:
             try:
-                status = self._finish_rule(self._n, self._e, self._l, self._wn, self._we,
-                                           self._wl, self._rs, self._rf, self._rx,
-                                           self._sets, self._c, self._t, p, *rows,
-                                           len(rows[0]))
+                status = self._finish_rule(*self._finish_args, p, *rows, len(rows[0]))
                 if status == rules.FEED_DONE:
                     break
+                if status == rules.FEED_DENSE_FULL:
+                    self._grow_dense()
+                    continue
                 if status == rules.FEED_FAILED:     # the interval by the interpreted rules
                     self._work = None
                     self._interpreted()
@@ -601,13 +656,15 @@ class AttitudeEstimator:
                     if work is not None:
                         self._adopt(work)
                         result.loops.extend(work.events)
-                        result.substeps.extend(work.substeps)
                     continue
                 self._python_step(status, -1)
             except _ARITHMETIC_FAILURES:
                 self._count_failure()   # the interval is dropped, and the rest with it
                 break
         result.states.extend(self._states(rows, 0, p[rules.P_POS]))
+        log = self._dense_log()
+        if log is not None:
+            result.substeps = log
         self._compiled_again()
         return result
 
@@ -651,10 +708,7 @@ class AttitudeEstimator:
         records: list[tuple[int, FeedResult]] = []
         p = self._p
         if answer is None:
-            p[0] = p[1] = 0     # P_NEXT, P_POS
-            dense = 1.0 if need_substeps else 0.0
-            if self._c[_C_DENSE] != dense:
-                self._c[_C_DENSE] = dense
+            p[0] = p[1] = 0     # P_NEXT, P_POS (the dense log's rows go on)
             self._work = None
         out = rows
         while p[0] < n or answer is not None:
@@ -673,16 +727,19 @@ class AttitudeEstimator:
             if work is not None and work.index < p[0]:
                 self._adopt(work)
                 self._work = None
-                if work.events or work.substeps:
+                if work.events:
                     records.append((work.index, FeedResult(
                         True, states=self._states(out, *self._rows_of(out, work.index)),
-                        loops=work.events, substeps=work.substeps)))
+                        loops=work.events)))
             if status == _FEED_DONE:
                 if self._initial_output is not None and self._n[rules.N_COUNT] >= 2:
                     out = self._release_initial_output(records, out)
                 continue
             if status == rules.FEED_FULL:
                 out = self._grow(out)
+                continue
+            if status == rules.FEED_DENSE_FULL:
+                self._grow_dense()
                 continue
             i = p[rules.P_NEXT]
             sample = originals[i] if originals is not None else TelemetrySample(
@@ -727,13 +784,16 @@ class AttitudeEstimator:
         self._work = None
         self._interpreted()
         p = self._p
-        pos = p[rules.P_POS]
+        pos, logged = p[rules.P_POS], p[rules.P_DENSE_DONE]
         inner, written, rows = self._drive(
             [operator.index(sample.stamp_ns)], [float(v) for v in sample.inertia],
             [float(v) for v in sample.internal_momentum], 1,
             self._output_rows(rules.RING_CAP + 2, 'list'), need_substeps, (sample,))
         result = inner[0][1] if inner else FeedResult(True, states=self._states(
             rows, 0, written))
+        d = self._dense[0]
+        for row in range(logged, p[rules.P_DENSE_DONE]):   # the block's sample, not 0
+            d[rules.D_N * row + rules.D_SAMPLE] = float(index)
         self._compiled_again()
         p[rules.P_NEXT], p[rules.P_POS] = index + 1, pos
         self._c[rules.C_DENSE] = 1.0 if need_substeps else 0.0
@@ -847,16 +907,6 @@ class AttitudeEstimator:
             raise IntegrationError('the integration did not stay finite')
         if status == rules.FEED_ROOT_FAILED:
             self._root_failed(n, e, loop_values)
-        if status in (rules.FEED_SUBSTEP, rules.FEED_CLOSE) and not trial and \
-                self._c[rules.C_DENSE]:
-            work.substeps.append((float(e[rules.S_START_TIME]), float(e[rules.S_TIME]),
-                                  cast(Quaternion, tuple(_floats(
-                                      e[rules.S_START_ATTITUDE:rules.S_START_ATTITUDE + 4]))),
-                                  cast(Vector3, tuple(_floats(
-                                      e[rules.S_START_MOMENTUM:rules.S_START_MOMENTUM + 3]))),
-                                  self._context(n, e, work)))
-        if status == rules.FEED_SUBSTEP:
-            return
         if trial and work.trial_loop is None:
             assert work.loop is not None
             work.trial_loop = work.loop.copy()
@@ -973,7 +1023,8 @@ class AttitudeEstimator:
         try:
             while True:
                 status = rules.interval_run(n, e, loop, *ring, sets, self._settings,
-                                            self._tableaus, False)
+                                            self._tableaus, False, [], [], 0, 0,
+                                            [0] * rules.P_N, 0)
                 if status == rules.STEP_DONE:
                     return rules.state_finite(e)
                 if status == rules.FEED_NODES:
@@ -1020,26 +1071,6 @@ class AttitudeEstimator:
         return _Sample(int(rs[slot]), tuple(_floats(rf[9 * slot:9 * slot + 9])),
                        x[rules.X_SEPARATRIX_INVERSE], x[rules.X_INTERNAL_NORM],
                        (x[rules.X_MOMENTS], x[rules.X_MOMENTS + 1], x[rules.X_MOMENTS + 2]))
-
-    def _context(self, n: Sequence[int], e: Sequence[float], work: _Work) -> DenseInterval:
-        """The dense-output context of the interval being integrated (satphase.core.measured
-        re-steps a substep to any stamp inside it)."""
-        key = int(n[rules.N_END])
-        if work.context is not None and work.context[0] == key:
-            return work.context[1]
-        x = [0.0] * rules.MAX_NODES
-        values = [0.0] * (9 * rules.MAX_NODES)
-        kept, _, span, t_left, _ = self._form().interval_stencil(
-            n, self._rs, self._rf, self._sets, self._c, x, values)
-        km = int(kept)
-        name = TABLEAU_NAMES[int(n[rules.N_TABLEAU])]
-        step = self._stepper._choices[name][1]
-        context: DenseInterval = (int(n[rules.N_ORIGIN]), t_left, span, tuple(x[:km]),
-                                  values[:9 * km], step, TABLEAUS[name].c,
-                                  self.spatial_momentum, float(e[rules.E_NORM]),
-                                  self._rules.stage_rows)
-        work.context = (key, context)
-        return context
 
     def _root_failed(self, n: Sequence[int], e: Sequence[float], loop: Sequence[float]
                      ) -> None:

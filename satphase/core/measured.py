@@ -44,14 +44,17 @@ numpy/scipy only (no ROS, no I/O).
 from __future__ import annotations
 
 import math
-from bisect import bisect_left
+from bisect import bisect_left, bisect_right
 from collections import deque
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Final
 
+import numpy as np
+
 from satphase.core import rules
 from satphase.core.constants import NS
+from satphase.core.dense import DenseLog
 from satphase.core.report import phase_residual_warns
 from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate,
                                     quat_from_rotvec, quat_multiply, quat_normalize,
@@ -105,34 +108,51 @@ class PredictionHistory:
     """The committed substeps of the last ``seconds`` s of one run's prediction, in order.
 
     ``origin_ns``: the run's first sample stamp (None before any substep). Adding a substep of
-    another run (a reset) starts afresh.
+    another run (a reset) starts afresh. The substeps are kept as the parts they came in (a
+    :class:`~satphase.core.dense.DenseLog` builds a substep only when it is located).
     """
 
     def __init__(self, seconds: float) -> None:
         self.seconds = seconds
         self.origin_ns: int | None = None
-        self._steps: list[DenseStep] = []
+        self._parts: list[Sequence[DenseStep]] = []
+        self._starts: list[int] = []    # each part's first substep's index in _ends
         self._ends: list[float] = []
         self._head = 0
 
     def clear(self) -> None:
         """Forget every substep (and the run)."""
         self.origin_ns = None
-        self._steps = []
+        self._parts = []
+        self._starts = []
         self._ends = []
         self._head = 0
 
-    def add(self, steps: Iterable[DenseStep]) -> DenseStep | None:
+    def add(self, steps: Sequence[DenseStep]) -> DenseStep | None:
         """Append committed substeps; returns the first substep of a new run, if one began."""
+        if isinstance(steps, DenseLog):
+            origins = steps.origins().tolist()
+            ends = steps.ends()
+        else:
+            origins = [step[4][0] for step in steps]
+            ends = [step[1] for step in steps]
         first = None
-        for step in steps:
-            origin_ns = step[4][0]
+        start = 0
+        n = len(origins)
+        while start < n:
+            origin_ns = origins[start]
+            stop = start + 1
+            while stop < n and origins[stop] == origin_ns:
+                stop += 1
             if origin_ns != self.origin_ns:
                 self.clear()
                 self.origin_ns = origin_ns
-                first = step
-            self._steps.append(step)
-            self._ends.append(step[1])
+                first = steps[start]
+            self._starts.append(len(self._ends))
+            whole = isinstance(steps, DenseLog) and not start and stop == n
+            self._parts.append(steps if whole else steps[start:stop])
+            self._ends.extend(ends[start:stop])
+            start = stop
         ends = self._ends
         if ends:
             cutoff = ends[-1] - self.seconds
@@ -141,11 +161,21 @@ class PredictionHistory:
             while head < last and ends[head] < cutoff:
                 head += 1
             if head >= _COMPACT and head * 2 > len(ends):
-                del self._steps[:head]
-                del self._ends[:head]
-                head = 0
+                # Drop the parts wholly before the head.
+                k = bisect_right(self._starts, head) - 1
+                drop = self._starts[k]
+                if drop:
+                    del self._parts[:k]
+                    del ends[:drop]
+                    self._starts = [s - drop for s in self._starts[k:]]
+                    head -= drop
             self._head = head
         return first
+
+    def _step(self, i: int) -> DenseStep:
+        """The kept substep ``i`` (an index of _ends)."""
+        k = bisect_right(self._starts, i) - 1
+        return self._parts[k][i - self._starts[k]]
 
     def locate(self, stamp_ns: int) -> tuple[int, DenseStep | None]:
         """(-1, None): older than the history (or before the run); (1, None): not yet
@@ -157,11 +187,15 @@ class PredictionHistory:
         t = (stamp_ns - origin_ns) * NS
         if t > ends[-1]:
             return _AHEAD, None
-        i = bisect_left(ends, t, self._head)
-        step = self._steps[i]
+        step = self._step(bisect_left(ends, t, self._head))
         if t < step[0]:
             return _BEHIND, None
         return _COVERED, step
+
+    def covers(self, stamp_ns: int, end: float) -> bool:
+        """Whether substeps of this run ending at ``end`` (s) would reach ``stamp_ns``."""
+        assert self.origin_ns is not None
+        return (stamp_ns - self.origin_ns) * NS <= end
 
     def predict(self, stamp_ns: int) -> tuple[int, tuple[Quaternion, Vector3] | None]:
         """(:meth:`locate`'s code, (R, Pi) at ``stamp_ns`` where covered)."""
@@ -370,6 +404,72 @@ class MeasuredAttitudeCheck:
             self._drain(out)
         self._complete(out)
         return out
+
+    def add_prediction_block(self, substeps: DenseLog | Sequence[DenseStep],
+                             loops: dict[int, list[LoopEvent]]
+                             ) -> list[tuple[int, MeasuredOutput]]:
+        """A block's accepted results at once: ``substeps`` (a DenseLog: each substep's
+        sample in ``samples()``), ``loops`` by sample. Exactly :meth:`add_prediction` of each
+        sample's substeps and loops in sample order; returns (sample, output) of the samples
+        whose output is not empty. The samples that cannot make any (no loop, no new run,
+        short of the next waiting measurement or loop end) are only added to the history."""
+        results: list[tuple[int, MeasuredOutput]] = []
+        if isinstance(substeps, DenseLog) and len(substeps):
+            steps = substeps
+        else:
+            for index in sorted(loops):
+                out = self.add_prediction((), loops[index])
+                if out:
+                    results.append((index, out))
+            return results
+        samples, starts = np.unique(steps.samples(), return_index=True)
+        stops = np.append(starts[1:], len(steps))
+        last_ends = steps.steps[stops - 1, rules.D_END_TIME]
+        origins = steps.origins()[starts]
+        indices = samples.tolist()
+        loop_indices = sorted(loops)
+        history = self.history
+        g, groups, li = 0, len(indices), 0
+        while g < groups or li < len(loop_indices):
+            next_loop = loop_indices[li] if li < len(loop_indices) else None
+            quiet = g
+            if history.origin_ns is not None:
+                # Samples of this run before the next loop's, short of the next stamp to reach.
+                limit = groups if next_loop is None else \
+                    int(np.searchsorted(samples, next_loop, 'left'))
+                same = np.flatnonzero(origins[g:limit] != history.origin_ns)
+                limit = g + int(same[0]) if same.size else limit
+                reach = self._next_stamp()
+                if reach is not None and limit > g:
+                    t = (reach - history.origin_ns) * NS
+                    limit = g + int(np.searchsorted(last_ends[g:limit], t, 'left'))
+                quiet = max(g, limit)
+            if quiet > g:
+                history.add(steps[int(starts[g]):int(stops[quiet - 1])])
+                g = quiet
+            if g < groups and (next_loop is None or indices[g] <= next_loop):
+                index = indices[g]
+                events = loops.get(index, [])
+                if index == next_loop:
+                    li += 1
+                out = self.add_prediction(steps[int(starts[g]):int(stops[g])], events)
+                g += 1
+            elif next_loop is not None:
+                index = next_loop
+                li += 1
+                out = self.add_prediction((), loops[index])
+            else:
+                break
+            if out:
+                results.append((index, out))
+        return results
+
+    def _next_stamp(self) -> int | None:
+        """The earliest stamp the prediction is waited for at (a measurement, a loop end)."""
+        stamps = [self._pending[0][0]] if self._pending else []
+        if self._deferred:
+            stamps.append(min(self._deferred))
+        return min(stamps) if stamps else None
 
     def _new_run(self, first: DenseStep) -> None:
         """A new run: forget the old run's residuals and loops; its first state is the first

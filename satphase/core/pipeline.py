@@ -567,7 +567,17 @@ class TelemetryPipeline:
             # the run's first sample names its body frame
             self.body_frame = frame_id or _DEFAULT_BODY_FRAME
         withdrawn: list[int] = []
+        loops = {index: record.loops for index, record in records
+                 if record.accepted and record.loops}
+        # What the measured-attitude check makes of the block's substeps and loops, by sample.
+        measured = self.measured.add_prediction_block(result.substeps, loops) \
+            if result.substeps or loops else []
+        m = 0
         for index, record in records:
+            while m < len(measured) and measured[m][0] < index:
+                self._measured_output(measured[m][1], out,
+                                      measured[m][0] if source is None else source)
+                m += 1
             if not record.accepted:
                 self._count(Rejection(record.reason or 'rejected', stamps[index],
                                       record.detail), out)
@@ -578,8 +588,11 @@ class TelemetryPipeline:
                 self.samples -= 1
                 self._count(Rejection(REASON_INTEGRATION_FAILED, record.withdrawn[0],
                                       record.withdrawn[1]), out)
-            if record.loops or record.substeps or record.reason is not None:
-                self._collect_events(record, out, index if source is None else source)
+            self._count_loops(record.loops, out, index if source is None else source)
+            if record.reason is not None:
+                self._count(Rejection(record.reason, None, record.detail), out)
+        for index, output in measured[m:]:
+            self._measured_output(output, out, index if source is None else source)
         frames = self._frames
         if withdrawn:
             frames = self._frames = deque(f for f in frames if f[0] not in withdrawn)
@@ -629,17 +642,21 @@ class TelemetryPipeline:
         state_frames = [_frame_at(frames, state.stamp_ns) for state in states]
         out.add_records(states, state_frames, source)
 
+    def _count_loops(self, loops: list[LoopEvent], out: Emitted, source: int) -> None:
+        """A result's loops, to the output and counted."""
+        if loops:
+            out.loops.extend(loops)
+            out.loop_sources.extend([source] * len(loops))
+            self.loops_closed += len(loops)
+            self.last_loop = loops[-1]
+            for loop in loops:
+                for kind in loop_warnings(loop, self.closure_gap_warn):
+                    self.loop_warnings[kind] = self.loop_warnings.get(kind, 0) + 1
+
     def _collect_events(self, result: FeedResult, out: Emitted, source: int) -> None:
         """Everything of a feed's result but its states: loops (counted), what the
         measured-attitude check makes of its prediction, a rejection of its last intervals."""
-        if result.loops:
-            out.loops.extend(result.loops)
-            out.loop_sources.extend([source] * len(result.loops))
-            self.loops_closed += len(result.loops)
-            self.last_loop = result.loops[-1]
-            for loop in result.loops:
-                for kind in loop_warnings(loop, self.closure_gap_warn):
-                    self.loop_warnings[kind] = self.loop_warnings.get(kind, 0) + 1
+        self._count_loops(result.loops, out, source)
         if result.substeps or result.loops:
             self._measured_output(self.measured.add_prediction(result.substeps, result.loops),
                                   out, source)

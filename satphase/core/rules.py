@@ -161,11 +161,12 @@ S_START_ATTITUDE: Final = 16
 S_START_MOMENTUM: Final = 20
 S_STEP: Final = 23
 S_N: Final = 24
-#: interval_steps' answers: the interval is done; a substep was committed (with
-#: ``report``); the loop returned (the state committed at the return: the caller closes the
-#: loop, then calls again); more than max_substeps tries; brentq did not find the return.
+#: interval_steps' answers: the interval is done; the dense log is full (nothing of the
+#: next try done: the caller grows it, then calls again); the loop returned (the state
+#: committed at the return: the caller closes the loop, then calls again); more than
+#: max_substeps tries; brentq did not find the return.
 INTERVAL_DONE: Final = 0
-INTERVAL_COMMITTED: Final = 1
+INTERVAL_DENSE_FULL: Final = 1
 INTERVAL_RETURNED: Final = 2
 INTERVAL_TOO_MANY_SUBSTEPS: Final = 3
 INTERVAL_ROOT_FAILED: Final = 4
@@ -852,18 +853,23 @@ def open_arc_due(L: Vec, open_arc_periods: float) -> bool:
 def interval_steps(st: Out, L: Out, has_loop: bool, x: Vec, m: int, values: Vec,
                    w_full: Vec, c: Vec, n: int, tab: int, exponent: float, span: float,
                    t_left: float, t_right: float, tolerance: float, closure: float,
-                   max_substeps: int, norm: float, spatial: Vec, report: bool) -> int:
+                   max_substeps: int, norm: float, spatial: Vec, dense: bool, D: Out,
+                   P: IOut, dense_rows: int, context: int, index: int) -> int:
     """Integrate the interval from the interval time st[S_S] towards 1: adaptive RKMK
     substeps (tableau ``tab``, ``n`` stages at ``c``, error exponent ``exponent``) over the
     stencil's ``m`` nodes ``x`` and (J, v) ``values`` (``w_full``: the weights of a whole
     interval's step), each committed to the state ``st`` and (``has_loop``) the loop record
     ``L``, the loop's return located inside its substep. ``span`` s, ``t_left`` and
     ``t_right``: the interval and its ends (s since the run's origin); ``norm``: |L| (1 if
-    0); ``spatial``: L. Returns an INTERVAL_* answer (resume by calling again)."""
+    0); ``spatial``: L. With ``dense``, each committed substep is logged to ``D`` (of
+    ``dense_rows`` rows; log_substep: the interval's ``context`` offset, the block's sample
+    ``index``). Returns an INTERVAL_* answer (resume by calling again)."""
     rows = [0.0] * (9 * MAX_ROWS)
     out = [0.0] * 6
     s = st[S_S]
     while s < 1.0:
+        if dense and P[P_DENSE] >= dense_rows:
+            return INTERVAL_DENSE_FULL
         remaining = 1.0 - s
         pieces = max(1, math.ceil(remaining * span / st[S_STEP_GUESS] - 1e-9))
         s_b = 1.0 if pieces == 1 else s + remaining / pieces
@@ -912,14 +918,16 @@ def interval_steps(st: Out, L: Out, has_loop: bool, x: Vec, m: int, values: Vec,
                                                      (out[0], out[1], out[2]), spatial)
                 _commit(st, L, has_loop, ax, ay, az, aw, px, py, pz, rows[9 * (n - 1):9 * n],
                         out[3], out[4], t_left + s_star * span)
+                if dense:
+                    log_substep(D, P, st, context, index)
                 st[S_S] = s_star
                 return INTERVAL_RETURNED
         _commit(st, L, has_loop, ax, ay, az, aw, px, py, pz, rows[9 * (n - 1):9 * n],
                 out[3], out[4], t_left + s_b * span if s_b < 1.0 else t_right)
+        if dense:
+            log_substep(D, P, st, context, index)
         s = s_b
         st[S_S] = s
-        if report:
-            return INTERVAL_COMMITTED
     return INTERVAL_DONE
 
 
@@ -946,6 +954,40 @@ def _commit(st: Out, L: Out, has_loop: bool, ax: float, ay: float, az: float, aw
     st[S_ENERGY] = energy
     if has_loop and add_step(L, dynamic, solid, energy, f, (px, py, pz), duration):
         st[S_GAUGE_CHANGES] = st[S_GAUGE_CHANGES] + 1.0
+
+
+def log_substep(D: Out, P: IOut, st: Vec, context: int, index: int) -> None:
+    """The substep just committed (its start st[S_START_*], its end's time) to the dense
+    log's row P[P_DENSE], with its interval's ``context`` offset and the block's sample
+    ``index``."""
+    row = D_N * P[P_DENSE]
+    D[row + D_START_TIME] = st[S_START_TIME]
+    D[row + D_END_TIME] = st[S_TIME]
+    copy_floats(D, row + D_ATTITUDE, st, S_START_ATTITUDE, 7)  # R (4) and Pi (3)
+    D[row + D_CONTEXT] = float(context)
+    D[row + D_SAMPLE] = float(index)
+    P[P_DENSE] = P[P_DENSE] + 1
+
+
+def log_context(DC: Out, P: IOut, N: IVec, E: Vec, x: Vec, km: int, values: Vec,
+                span: float, t_left: float) -> None:
+    """The interval's dense-output context (what re-stepping one of its substeps to any time
+    inside it takes) to ``DC`` from P[P_CTX], which becomes P[P_CTX_KEY]."""
+    row = P[P_CTX]
+    low = N[N_ORIGIN] % ORIGIN_SPLIT
+    # Exact: a multiple of 2**32 below 2**63 (31 bits), scaled by a power of two.
+    DC[row + DC_ORIGIN_HIGH] = float(N[N_ORIGIN] - low) * ORIGIN_SCALE
+    DC[row + DC_ORIGIN_LOW] = float(low)
+    DC[row + DC_T_LEFT] = t_left
+    DC[row + DC_SPAN] = span
+    DC[row + DC_TABLEAU] = float(N[N_TABLEAU])
+    DC[row + DC_NORM] = E[E_NORM]
+    copy_floats(DC, row + DC_SPATIAL, E, E_SPATIAL, 3)
+    DC[row + DC_KM] = float(km)
+    copy_floats(DC, row + DC_NODES, x, 0, km)
+    copy_floats(DC, row + DC_NODES + km, values, 0, 9 * km)
+    P[P_CTX_KEY] = row
+    P[P_CTX] = row + DC_NODES + 10 * km
 
 
 # ------------------------------------------------------------------ the estimator's record
@@ -1007,7 +1049,7 @@ C_CLOSURE: Final = 6
 C_OPEN_ARC: Final = 7
 C_TRIANGLE: Final = 8
 C_INTERNAL_ZERO: Final = 9
-C_DENSE: Final = 10         # report each substep (the dense output)
+C_DENSE: Final = 10         # log each committed substep (the dense output)
 C_N: Final = 11
 #: The tableaus ``T``: for each code, its stage rows, error exponent and stage nodes c.
 T_ROWS: Final = 0
@@ -1034,10 +1076,42 @@ SET_W: Final = 2 + 3 * MAX_NODES
 W_N: Final = MAX_ROWS * MAX_NODES
 SET_N: Final = SET_W + 2 * W_N
 SETS_N: Final = SETS_BASE + NODE_SETS * SET_N
-#: The block's progress ``P``: the next sample, the next output row.
+#: The block's progress ``P``: the next sample, the next output row; the dense log's rows
+#: of D and floats of DC written, and those of committed samples (the block's); the
+#: interval's context's offset in DC (-1: none yet).
 P_NEXT: Final = 0
 P_POS: Final = 1
-P_N: Final = 2
+P_DENSE: Final = 2
+P_DENSE_DONE: Final = 3
+P_CTX: Final = 4
+P_CTX_DONE: Final = 5
+P_CTX_KEY: Final = 6
+P_N: Final = 7
+#: The dense output's log (with C[C_DENSE]): ``D``, D_N floats per committed substep (its
+#: start's time, R and Pi; its end's time; its interval's row in ``DC``; the block's
+#: sample, -1 in finish_feed), and ``DC``, per interval from its offset (D_CONTEXT): the
+#: run's origin in two exact parts (high * ORIGIN_SPLIT + low ns), the interval's left end
+#: and span (s), its tableau, |L| and L, the kept stencil's km nodes and (J, v) values from
+#: DC_NODES (DC_NODES + 10 km floats, at most DC_MAX).
+D_START_TIME: Final = 0
+D_END_TIME: Final = 1
+D_ATTITUDE: Final = 2
+D_MOMENTUM: Final = 6
+D_CONTEXT: Final = 9
+D_SAMPLE: Final = 10
+D_N: Final = 11
+DC_ORIGIN_HIGH: Final = 0
+DC_ORIGIN_LOW: Final = 1
+DC_T_LEFT: Final = 2
+DC_SPAN: Final = 3
+DC_TABLEAU: Final = 4
+DC_NORM: Final = 5
+DC_SPATIAL: Final = 6
+DC_KM: Final = 9
+DC_NODES: Final = 10
+DC_MAX: Final = 10 + 10 * MAX_NODES
+ORIGIN_SPLIT: Final = 4294967296
+ORIGIN_SCALE: Final = 2.0 ** -32
 #: An output row's state (out_state): attitude (4), Pi (3), omega_B (3).
 O_N: Final = 10
 
@@ -1058,7 +1132,7 @@ STEP_DONE: Final = -1
 #: feed's and finish_feed's answers. DONE: every sample fed (finish_feed: no interval left);
 #: FULL: the output rows are full; PYTHON: the next sample is the reference's (a run's first,
 #: a problem, out of order: nothing of it done). After NODES (pending in ``sets``) the
-#: sample is begun again; SUBSTEP (a committed substep, for the dense output), CLOSE (the
+#: sample is begun again; DENSE_FULL (the dense log full: grown by the caller), CLOSE (the
 #: loop returned), ARC (an open arc), ORBIT (a gyrostat's frozen orbit to evaluate, then the
 #: sample's period noted: STAGE_ARC) are resumed by calling again; TOO_MANY_SUBSTEPS,
 #: ROOT_FAILED and NOT_FINITE end the sample (the caller rejects it), and FAILED is the
@@ -1068,7 +1142,7 @@ FEED_DONE: Final = 0
 FEED_FULL: Final = 1
 FEED_PYTHON: Final = 2
 FEED_NODES: Final = 3
-FEED_SUBSTEP: Final = 4
+FEED_DENSE_FULL: Final = 4
 FEED_CLOSE: Final = 5
 FEED_ARC: Final = 6
 FEED_ORBIT: Final = 7
@@ -1184,10 +1258,13 @@ def interval_stencil(N: IVec, RS: IVec, RF: Vec, sets: Vec, C: Vec, x: Out, valu
 
 
 def interval_run(N: IOut, E: Out, L: Out, RS: IVec, RF: Vec, RX: Vec, sets: Out, C: Vec,
-                 T: Vec, report: bool) -> int:
+                 T: Vec, dense: bool, D: Out, DC: Out, dense_rows: int, context_size: int,
+                 P: IOut, index: int) -> int:
     """Integrate the interval N[N_END] (from sample N[N_END] - 1 to it) over the stencil
     ending at N[N_LAST], the record's state advanced, from where N[N_STAGE] stands: the node
-    set, the tableau and the first step chosen at the start; rules.interval_steps; the loop
+    set, the tableau and the first step chosen at the start; rules.interval_steps (with
+    ``dense``, the interval's context and its substeps logged to DC and D, of
+    ``context_size`` floats and ``dense_rows`` rows: the block's sample ``index``); the loop
     record's sample at the interval's end, the open-arc watchdog. Returns STEP_DONE (the
     state at the end to output: N[N_STAGE] is STAGE_OUT) or a FEED_* answer."""
     first = max(0, N[N_LAST] - int(C[C_ORDER]) + 1)
@@ -1216,6 +1293,8 @@ def interval_run(N: IOut, E: Out, L: Out, RS: IVec, RF: Vec, RX: Vec, sets: Out,
             N[N_HAS_GUESS] = 1
         zero = [0.0] * (S_N - S_S)
         copy_floats(E, S_S, zero, 0, S_N - S_S)
+        if dense:
+            P[P_CTX_KEY] = -1   # the interval's context: logged with its first substep
         N[N_STAGE] = STAGE_STEPS
     if N[N_STAGE] == STAGE_STEPS:
         kx = [0.0] * MAX_NODES
@@ -1226,19 +1305,24 @@ def interval_run(N: IOut, E: Out, L: Out, RS: IVec, RF: Vec, RX: Vec, sets: Out,
         t = tab * T_N
         w = N[N_SET] + SET_W + tab * W_N
         norm = E[E_NORM] if E[E_NORM] != 0.0 else 1.0
+        if dense and P[P_CTX_KEY] < 0:
+            if P[P_CTX] + DC_MAX > context_size:
+                return FEED_DENSE_FULL
+            log_context(DC, P, N, E, kx, km, values, span, t_left)
         status = interval_steps(E, L, has_loop, kx, km, values, sets[w:w + W_N],
                                 T[t + T_C:t + T_C + MAX_ROWS], int(T[t + T_ROWS]), tab,
                                 T[t + T_EXPONENT], span, t_left, t_right, C[C_TOLERANCE],
                                 C[C_CLOSURE], int(C[C_MAX_SUBSTEPS]), norm,
-                                E[E_SPATIAL:E_SPATIAL + 3], report)
+                                E[E_SPATIAL:E_SPATIAL + 3], dense, D, P, dense_rows,
+                                P[P_CTX_KEY], index)
         N[N_SUBSTEPS] = N[N_SUBSTEPS] + int(E[S_ACCEPTED])
         N[N_REJECTED] = N[N_REJECTED] + int(E[S_REJECTED])
         N[N_GAUGE] = N[N_GAUGE] + int(E[S_GAUGE_CHANGES])
         E[S_ACCEPTED] = 0.0
         E[S_REJECTED] = 0.0
         E[S_GAUGE_CHANGES] = 0.0
-        if status == INTERVAL_COMMITTED:
-            return FEED_SUBSTEP
+        if status == INTERVAL_DENSE_FULL:
+            return FEED_DENSE_FULL
         if status == INTERVAL_RETURNED:
             return FEED_CLOSE
         if status == INTERVAL_TOO_MANY_SUBSTEPS:
@@ -1283,22 +1367,29 @@ def _output(N: IOut, E: Vec, RS: IVec, RF: Vec, out_stamp: IOut, out_state: Out,
     N[N_STAGE] = STAGE_IDLE
 
 
-def _begin(N: IVec, E: Vec, L: Vec, WN: IOut, WE: Out, WL: Out, phase: int, pos: int
-           ) -> None:
+def _begin(N: IVec, E: Vec, L: Vec, WN: IOut, WE: Out, WL: Out, phase: int, pos: int,
+           P: IOut) -> None:
     """The work copy of the record, to work on (committed by _commit_work if all goes
-    well)."""
+    well); a sample's, not a trial's, begun anew: the dense log's rows of its tries before
+    (if any) dropped."""
     copy_ints(WN, 0, N, 0, N_N)
     copy_floats(WE, 0, E, 0, E_N)
     copy_floats(WL, 0, L, 0, L_N)
     WN[N_PHASE] = phase
     WN[N_STAGE] = STAGE_IDLE
     WN[N_POS] = pos
+    if phase != PHASE_TRIAL:
+        P[P_DENSE] = P[P_DENSE_DONE]
+        P[P_CTX] = P[P_CTX_DONE]
+        P[P_CTX_KEY] = -1
 
 
 def _commit_work(N: IOut, E: Out, L: Out, WN: IOut, WE: Vec, WL: Vec, P: IOut) -> None:
-    """The work copy becomes the record; its outputs are the block's."""
+    """The work copy becomes the record; its outputs (and dense log) are the block's."""
     WN[N_PHASE] = PHASE_IDLE
     P[P_POS] = WN[N_POS]
+    P[P_DENSE_DONE] = P[P_DENSE]
+    P[P_CTX_DONE] = P[P_CTX]
     copy_ints(N, 0, WN, 0, N_N)
     copy_floats(E, 0, WE, 0, E_N)
     copy_floats(L, 0, WL, 0, L_N)
@@ -1323,14 +1414,16 @@ def ring_write(RS: IOut, RF: Out, RX: Out, slot: int, stamp: int, f: Vec,
 
 
 def feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, TN: IOut, TE: Out, TL: Out,
-         RS: IOut, RF: Out, RX: Out, sets: Out, C: Vec, T: Vec, stamps: IVec, inertia: Vec,
-         internal: Vec, stop: int, P: IOut, out_stamp: IOut, out_state: Out,
-         out_index: IOut, out_rows: int) -> int:
+         RS: IOut, RF: Out, RX: Out, sets: Out, C: Vec, T: Vec, D: Out, DC: Out,
+         dense_rows: int, context_size: int, stamps: IVec, inertia: Vec, internal: Vec,
+         stop: int, P: IOut, out_stamp: IOut, out_state: Out, out_index: IOut,
+         out_rows: int) -> int:
     """Feed the samples P[P_NEXT] to ``stop`` of the block (``stamps`` ns, ``inertia`` six
     entries and ``internal`` L_o three per sample) into the record (N, E, L; its ring RS,
     RF, RX): each on the work copy (WN, WE, WL), committed when it is done, its states to
     the output rows from P[P_POS] (``out_stamp``, ``out_state`` O_N floats, ``out_index``
-    the sample). The warm-up's trial interval runs on the trial copy (TN, TE, TL). Returns
+    the sample), with C[C_DENSE] its substeps to the dense log (D, DC: dense_rows rows and
+    context_size floats). The warm-up's trial interval runs on the trial copy (TN, TE, TL). Returns
     a FEED_* answer; after one that resumes, the caller calls again with the copies as they
     were left."""
     order = int(C[C_ORDER])
@@ -1350,7 +1443,7 @@ def feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, TN: IOut, TE: Out,
                 return FEED_FULL
             separatrix_inverse, internal_norm = sample_fields(
                 inertia[6 * i:6 * i + 6], internal[3 * i:3 * i + 3], m1, f)
-            _begin(N, E, L, WN, WE, WL, PHASE_INTERVALS, P[P_POS])
+            _begin(N, E, L, WN, WE, WL, PHASE_INTERVALS, P[P_POS], P)
             if WN[N_RING_LEN] == cap:   # the oldest sample leaves the ring
                 WN[N_RING_BASE] = WN[N_RING_BASE] + 1 if WN[N_RING_BASE] < RING_SLOTS - 1 \
                     else 0
@@ -1369,12 +1462,13 @@ def feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, TN: IOut, TE: Out,
                 # and forgotten but for its tableau (a sample that no interval can cross is
                 # rejected when it comes, not blamed later on the good samples after it).
                 WN[N_PHASE] = PHASE_TRIAL
-                _begin(WN, WE, WL, TN, TE, TL, PHASE_TRIAL, 0)
+                _begin(WN, WE, WL, TN, TE, TL, PHASE_TRIAL, 0, P)
                 TN[N_END] = WN[N_COUNT] - 1
                 TN[N_LAST] = WN[N_COUNT] - 1
                 TN[N_STAGE] = STAGE_START
         if WN[N_PHASE] == PHASE_TRIAL:
-            status = interval_run(TN, TE, TL, RS, RF, RX, sets, C, T, False)
+            status = interval_run(TN, TE, TL, RS, RF, RX, sets, C, T, False, D, DC,
+                                  dense_rows, context_size, P, i)
             if status != STEP_DONE:
                 return status
             if not state_finite(TE):
@@ -1389,7 +1483,8 @@ def feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, TN: IOut, TE: Out,
                 WN[N_END] = WN[N_NEXT_END]
                 WN[N_LAST] = WN[N_COUNT] - 1
                 WN[N_STAGE] = STAGE_START
-            status = interval_run(WN, WE, WL, RS, RF, RX, sets, C, T, C[C_DENSE] != 0.0)
+            status = interval_run(WN, WE, WL, RS, RF, RX, sets, C, T, C[C_DENSE] != 0.0, D,
+                                  DC, dense_rows, context_size, P, i)
             if status != STEP_DONE:
                 return status
             _output(WN, WE, RS, RF, out_stamp, out_state, out_index, i)
@@ -1402,8 +1497,9 @@ def feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, TN: IOut, TE: Out,
 
 
 def finish_feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, RS: IVec, RF: Vec,
-                RX: Vec, sets: Out, C: Vec, T: Vec, P: IOut, out_stamp: IOut,
-                out_state: Out, out_index: IOut, out_rows: int) -> int:
+                RX: Vec, sets: Out, C: Vec, T: Vec, D: Out, DC: Out, dense_rows: int,
+                context_size: int, P: IOut, out_stamp: IOut, out_state: Out,
+                out_index: IOut, out_rows: int) -> int:
     """End of stream: the next interval a look-ahead held back, on the work copy, committed
     when done (FEED_COMMITTED: call again; FEED_DONE: none is left; else feed's answers)."""
     if WN[N_PHASE] == PHASE_IDLE:
@@ -1411,11 +1507,12 @@ def finish_feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, RS: IVec, R
             return FEED_DONE
         if P[P_POS] + 1 > out_rows:
             return FEED_FULL
-        _begin(N, E, L, WN, WE, WL, PHASE_FINISH, P[P_POS])
+        _begin(N, E, L, WN, WE, WL, PHASE_FINISH, P[P_POS], P)
         WN[N_END] = WN[N_NEXT_END]
         WN[N_LAST] = WN[N_COUNT] - 1
         WN[N_STAGE] = STAGE_START
-    status = interval_run(WN, WE, WL, RS, RF, RX, sets, C, T, C[C_DENSE] != 0.0)
+    status = interval_run(WN, WE, WL, RS, RF, RX, sets, C, T, C[C_DENSE] != 0.0, D, DC,
+                          dense_rows, context_size, P, -1)
     if status != STEP_DONE:
         return status
     _output(WN, WE, RS, RF, out_stamp, out_state, out_index, -1)

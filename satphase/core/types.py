@@ -7,6 +7,7 @@ message order, everywhere outside :mod:`satphase.core.rotation`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -211,7 +212,7 @@ class FeedResult:
     #: integrated; it produced no output, and the run restarted at this sample.
     withdrawn: tuple[int, str] | None = None
     #: The integration substeps committed (dense output for satphase.core.measured).
-    substeps: list[DenseStep] = field(default_factory=list)
+    substeps: Sequence[DenseStep] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
