@@ -313,3 +313,47 @@ def test_a_reset_starts_the_check_afresh(truth_4hz):
     assert len(two.loop_checks) == 2 * len(one.loop_checks)
     assert _key(two)[1] == _key(one)[1] * 2
     assert [r for r, _ in two.residuals] == [r for r, _ in one.residuals] * 2
+
+
+@pytest.mark.parametrize('kernel', ['python', 'compiled'])
+def test_a_blocks_prediction_at_once_is_each_samples_in_turn(kernel):
+    """add_prediction_block (the bulk path: the history only, but where an output can come)
+    gives what add_prediction of each sample's substeps and loops gives, output by output.
+    The measurements sit where the shortcut's edges are: exactly at interval ends (a substep's
+    end: covered, not ahead), just after them, at and just after a loop's end, and many
+    samples apart."""
+    from satphase.core.config import EstimatorConfig
+    from satphase.core.estimator import AttitudeEstimator
+    if kernel == 'compiled':
+        pytest.importorskip('satphase.core._rkmk')
+    window = SCENARIO.sample(120.0, 10.0)
+    config = EstimatorConfig.from_parameters(dict(PARAMS, kernel=kernel))
+    per_sample = AttitudeEstimator(config)
+    results = [per_sample.feed(sample, need_substeps=True) for sample in window]
+    block = AttitudeEstimator(config).feed_block(
+        [s.stamp_ns for s in window], [s.inertia for s in window],
+        [s.internal_momentum for s in window], need_substeps=True)
+    assert len(block.substeps) == sum(len(r.substeps) for r in results) > len(window)
+    loop_ends = [loop.end_ns for r in results for loop in r.loops]
+    assert len(loop_ends) >= 3
+    stamps = sorted({window[k].stamp_ns for k in (5, 6, 40, 300, 301, 900)} |
+                    {window[50].stamp_ns + 1, loop_ends[1], loop_ends[2] + 7})
+    identity = (0.0, 0.0, 0.0, 1.0)
+
+    def checked() -> MeasuredAttitudeCheck:
+        check = MeasuredAttitudeCheck(60.0, 1e-3, 1e-3)
+        for stamp in stamps:
+            assert not check.add_measurement(stamp, identity, '', '')
+        return check
+
+    one = checked()
+    expected = [(k, out) for k, r in enumerate(results)
+                for out in [one.add_prediction(r.substeps, r.loops)] if out]
+    loops = {k: record.loops for k, record in block.records if record.loops}
+    every = checked()
+    got = every.add_prediction_block(block.substeps, loops)
+    assert [k for k, _ in got] == [k for k, _ in expected]
+    assert [(o.residuals, o.checks, o.rejected) for _, o in got] == \
+        [(o.residuals, o.checks, o.rejected) for _, o in expected]
+    assert sum(len(o.residuals) for _, o in got) == len(stamps)
+    assert every.summary() == one.summary()
