@@ -21,6 +21,10 @@ from satphase.core.types import DenseInterval, DenseStep
 
 __all__ = ['DenseFunctions', 'DenseLog', 'empty_log']
 
+# Up to this many substeps, a log's columns are read as Python lists (numpy's per-call cost
+# is more than the work).
+_FEW = 32
+
 #: What a context needs besides the log's numbers: each tableau code's step function and
 #: stage nodes (c), and stage_rows, of the kernel that integrated it.
 DenseFunctions = tuple[tuple[Callable[..., Any], ...], tuple[Sequence[float], ...],
@@ -100,11 +104,20 @@ class DenseLog(Sequence[DenseStep]):
         """Each substep's end time (s since its run's origin)."""
         return self.steps[:, rules.D_END_TIME].tolist()  # type: ignore[no-any-return]
 
-    def origins(self) -> npt.NDArray[np.int64]:
+    def origins(self) -> list[int]:
         """Each substep's run origin (ns)."""
-        offsets = self.steps[:, rules.D_CONTEXT].astype(np.int64)
-        return (self.contexts[offsets + rules.DC_ORIGIN_HIGH].astype(np.int64) *
-                rules.ORIGIN_SPLIT + self.contexts[offsets + rules.DC_ORIGIN_LOW].astype(np.int64))
+        if len(self) > _FEW:
+            offsets = self.steps[:, rules.D_CONTEXT].astype(np.int64)
+            return (self.contexts[offsets + rules.DC_ORIGIN_HIGH].astype(np.int64) *  # type: ignore[no-any-return]
+                    rules.ORIGIN_SPLIT +
+                    self.contexts[offsets + rules.DC_ORIGIN_LOW].astype(np.int64)).tolist()
+        contexts = self.contexts
+        origins: dict[float, int] = {}
+        for offset in self.steps[:, rules.D_CONTEXT].tolist():
+            if offset not in origins:
+                high, low = contexts[int(offset):int(offset) + 2].tolist()
+                origins[offset] = int(high) * rules.ORIGIN_SPLIT + int(low)
+        return [origins[offset] for offset in self.steps[:, rules.D_CONTEXT].tolist()]
 
     def samples(self) -> npt.NDArray[np.int64]:
         """Each substep's sample (its index in the block; -1: finish's)."""

@@ -449,8 +449,9 @@ class AttitudeEstimator:
     def _begin_block(self, need_substeps: bool) -> None:
         """A call's progress from nothing (P), its substeps logged or not."""
         p = self._p
-        p[0] = p[1] = p[2] = p[3] = p[4] = p[5] = 0     # P_NEXT to P_CTX_DONE
-        p[6] = -1                                       # P_CTX_KEY
+        p[0] = p[1] = 0         # P_NEXT, P_POS
+        if p[2] or p[4]:        # the last call's dense log (P_DENSE, P_CTX: the rows written)
+            p[2] = p[3] = p[4] = p[5] = 0
         dense = 1.0 if need_substeps else 0.0
         if self._c[_C_DENSE] != dense:
             self._c[_C_DENSE] = dense
@@ -560,10 +561,17 @@ class AttitudeEstimator:
     def _feed_one(self, stamp: int, inertia: Sequence[float], internal: Sequence[float],
                   sample: TelemetrySample, need_substeps: bool) -> FeedResult:
         answer = None
-        self._begin_block(need_substeps)
+        p = self._p
+        # _begin_block, inline (the live node's every sample).
+        p[0] = p[1] = 0
+        if p[2] or p[4]:
+            p[2] = p[3] = p[4] = p[5] = 0
+        dense = 1.0 if need_substeps else 0.0
+        if self._c[_C_DENSE] != dense:
+            self._c[_C_DENSE] = dense
+        self._work = None
         if self._compiled and self._initial_output is None:
             # The common case without the driver's loop (which goes on from any other answer).
-            p = self._p
             rows = self._rows
             answer = self._feed_rule(*self._record_args, (stamp,), inertia, internal, 1, p,
                                      *rows, _ONE_ROWS)

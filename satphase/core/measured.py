@@ -131,7 +131,7 @@ class PredictionHistory:
     def add(self, steps: Sequence[DenseStep]) -> DenseStep | None:
         """Append committed substeps; returns the first substep of a new run, if one began."""
         if isinstance(steps, DenseLog):
-            origins = steps.origins().tolist()
+            origins = steps.origins()
             ends = steps.ends()
         else:
             origins = [step[4][0] for step in steps]
@@ -425,7 +425,7 @@ class MeasuredAttitudeCheck:
         samples, starts = np.unique(steps.samples(), return_index=True)
         stops = np.append(starts[1:], len(steps))
         last_ends = steps.steps[stops - 1, rules.D_END_TIME]
-        origins = steps.origins()[starts]
+        origins = np.array(steps.origins(), dtype=np.int64)[starts]
         indices = samples.tolist()
         loop_indices = sorted(loops)
         history = self.history
@@ -507,6 +507,8 @@ class MeasuredAttitudeCheck:
     def _complete(self, out: MeasuredOutput) -> None:
         """Interpolate the residual at the loop ends now between two measurements; check the
         loops whose two ends are done."""
+        if not self._boundaries and not self._waiting:
+            return      # (no loop end noted: nothing to do)
         stamps = self._stamps
         window = int(self.history.seconds * 1e9)
         for boundary in self._boundaries.values():
