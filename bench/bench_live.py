@@ -243,9 +243,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--extra-rates', default='3000,4000',
                         help='also measure the predictor sustained at these rates, Hz '
                              "(comma-separated; '' = none), to locate the lossless limit")
-    parser.add_argument('--measured-attitude', action='store_true',
-                        help='run the predictor with use_measured_attitude true (its default: '
-                             'substeps kept for a star tracker, the reference path)')
+    parser.add_argument('--measured-attitude', action=argparse.BooleanOptionalAction,
+                        default=True,
+                        help='the predictor with use_measured_attitude true (the default '
+                             'configuration: substeps logged for a star tracker) or, with '
+                             '--no-measured-attitude, false')
     parser.add_argument('--baseline', metavar='PYTHON',
                         help="another tree's interpreter (its .venv/bin/python): its predictor "
                              'joins the latency rounds, and the p99 ratio to it is reported')
@@ -269,8 +271,8 @@ def main(argv: list[str] | None = None) -> int:
                       '-p', f"initial_angular_velocity:={est['initial_angular_velocity']}",
                       '-p', f"initial_attitude:={est['initial_attitude']}",
                       '-p', 'diagnostics_period:=5.0',
-                      # No star tracker here: the node as configured without one (the
-                      # estimator's compiled fast path; --measured-attitude: the default).
+                      # The default configuration (the check on: substeps logged) unless
+                      # --no-measured-attitude.
                       '-p', f'use_measured_attitude:={str(args.measured_attitude).lower()}']
     relay_argv = [py, str(Path(__file__).resolve()), '--relay']
     nodes = [('relay', relay_argv, ROOT), ('predictor', predictor_argv, ROOT)]
