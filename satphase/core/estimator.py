@@ -575,11 +575,14 @@ class AttitudeEstimator:
             rows = self._rows
             answer = self._feed_rule(*self._record_args, (stamp,), inertia, internal, 1, p,
                                      *rows, _ONE_ROWS)
-            if answer == _FEED_DONE and self._work is None and p[1] == 1 and not p[3]:
+            if answer == _FEED_DONE and self._work is None and p[1] == 1:
                 v = rows[1][0:_O_N].tolist()
-                return FeedResult(True, states=[StateOutput(
+                one = FeedResult(True, states=[StateOutput(
                     rows[0][0], (v[0], v[1], v[2], v[3]), (v[4], v[5], v[6]),
                     (v[7], v[8], v[9]))])
+                if p[3]:    # P_DENSE_DONE: its substeps
+                    one.substeps = self._dense_log() or ()
+                return one
         records, pos, rows = self._drive((stamp,), inertia, internal, 1, self._rows,
                                          need_substeps, (sample,), answer)
         if records:
