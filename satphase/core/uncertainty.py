@@ -1,0 +1,576 @@
+"""Attitude uncertainty (issue 22): the reference linearised error-state propagation.
+
+The derivation is ``docs/uncertainty.md``. In short: the attitude error ``d`` is defined by
+``R_true = R_pred exp(hat d)`` (body frame, rad). The estimator derives ``Pi = R^T L`` from
+the attitude and the constant spatial momentum ``L``, so its error state is ``(d, q)`` with
+``q = R^T dL`` (body frame, kg m^2/s), and ``dPi = Pi x d + q`` at every state. Along the
+integrated trajectory
+
+    d' = J (Pi x d + q) - omega x d + g(t),    q' = q x omega,
+    g(t) = dJ(t) Pi - dv(t) = -sum_k w_k(t) J_k (dI_k omega_k(t) + dL_k),
+    omega_k(t) = J_k Pi(t) - v_k,
+
+with ``J = I^-1``, ``v = I^-1 L_o``, the interpolated rows the estimator itself uses, and
+``w_k(t)`` the Lagrange weight of sample ``k`` in the stencil of the interval containing
+``t`` (:func:`satphase.core.rules.lagrange_weights`, the estimator's own function).
+
+Telemetry noise (white, independent between samples and entries) makes the state error a
+linear function of all samples' noises. A sample still inside a stencil has its own
+sensitivity block (the ``d`` rows, 3 x 9: its six inertia entries and three ``L_o``
+components; ``q`` is untouched by telemetry noise except through the first sample when the
+initial state is a body rate, whose block is 6 x 9). Once the stencils have moved past a
+sample its block is folded into one 6 x 6 covariance of ``(d, q)``, propagated by the
+substep's transition matrix from then on. The initial-state noise (``d0``, and the body rate
+or the spatial momentum) is folded at the first state. The integrator's own per-substep error
+estimate is added to the folded covariance as independent noise on ``d``.
+
+Input: exactly what the estimator already hands back, the committed substeps
+(:data:`satphase.core.types.DenseStep`: times, R and Pi at the substep's start, and the
+interval context with the stencil nodes and (J, v) values). Each substep is integrated by
+classical RK4 on the augmented system (nominal Pi, and the columns of every sensitivity
+block), restarted from the estimator's own Pi at every substep; substeps that turn the body
+more than :data:`MAX_TURN` are split.
+
+Moving into the kernel rules (what the arithmetic was written for): the per-substep work,
+:meth:`UncertaintyPropagator._propagate` and the functions it calls, uses only
+floats, flat lists of floats and ``range`` loops over fixed-size records, no numpy, no
+dicts in the inner step. In rules.py it becomes one rule ``uncertainty_substep(U, x, m,
+values, s_a, s_b, ...)`` over a flat record ``U`` laid out like the loop record (the folded
+covariance's 36 floats, then a ring of ``RING_CAP`` blocks of 54 floats keyed by the ring's
+slots, whose samples the stencil already indexes), called by ``interval_steps`` after each
+committed substep (``_commit``), so the compiled path never returns to Python. The fold
+happens when the ring's oldest slot is released. The dict of blocks kept here by stamp is
+the only structure that changes: the ring slot replaces the stamp key.
+
+numpy is used outside the inner step only (the covariance handed out as an array).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from typing import Final
+
+import numpy as np
+import numpy.typing as npt
+
+from satphase.core import rules
+from satphase.core.types import DenseStep
+
+__all__ = ['MAX_TURN', 'UncertaintyPropagator']
+
+#: Largest body turn (rad, |omega| h) of one RK4 step of the variational equations: RK4's
+#: local error is ~(|omega| h)^5 / 120 relative, 3e-9 at 0.05 rad.
+MAX_TURN: Final = 0.05
+
+#: Gauss-Legendre nodes and weights on [-1, 1] by number of nodes (1 to 8: a stencil of up
+#: to 16 samples, rules.MAX_NODES).
+_GAUSS: Final = {n: (tuple(float(x) for x in np.polynomial.legendre.leggauss(n)[0]),
+                     tuple(float(w) for w in np.polynomial.legendre.leggauss(n)[1]))
+                 for n in range(1, rules.MAX_NODES // 2 + 1)}
+
+
+def _inputs(jk: Sequence[float], wx: float, wy: float, wz: float, scale: float,
+            g: list[float], base: int) -> None:
+    """The nine input vectors ``scale * J_k e_c`` into ``g[base:base+27]``: for the six
+    inertia entries (xx, xy, xz, yy, yz, zz) ``e = dI omega_k`` per unit entry, then the
+    three L_o components ``e = unit vector``."""
+    a, b, c, d, e, f = jk[0], jk[1], jk[2], jk[3], jk[4], jk[5]
+    # columns of the symmetric J_k
+    c0x, c0y, c0z = a * scale, b * scale, c * scale
+    c1x, c1y, c1z = b * scale, d * scale, e * scale
+    c2x, c2y, c2z = c * scale, e * scale, f * scale
+    g[base] = wx * c0x
+    g[base + 1] = wx * c0y
+    g[base + 2] = wx * c0z
+    g[base + 3] = wy * c0x + wx * c1x
+    g[base + 4] = wy * c0y + wx * c1y
+    g[base + 5] = wy * c0z + wx * c1z
+    g[base + 6] = wz * c0x + wx * c2x
+    g[base + 7] = wz * c0y + wx * c2y
+    g[base + 8] = wz * c0z + wx * c2z
+    g[base + 9] = wy * c1x
+    g[base + 10] = wy * c1y
+    g[base + 11] = wy * c1z
+    g[base + 12] = wz * c1x + wy * c2x
+    g[base + 13] = wz * c1y + wy * c2y
+    g[base + 14] = wz * c1z + wy * c2z
+    g[base + 15] = wz * c2x
+    g[base + 16] = wz * c2y
+    g[base + 17] = wz * c2z
+    g[base + 18] = c0x
+    g[base + 19] = c0y
+    g[base + 20] = c0z
+    g[base + 21] = c1x
+    g[base + 22] = c1y
+    g[base + 23] = c1z
+    g[base + 24] = c2x
+    g[base + 25] = c2y
+    g[base + 26] = c2z
+
+
+def _derivative(st: Sequence[float], y: Sequence[float], has_q: bool, gx: float, gy: float,
+                gz: float) -> tuple[float, float, float, float, float, float]:
+    """(d', q') of one column at a stage ``st`` = (J six entries, Pi, omega)."""
+    j0, j1, j2, j3, j4, j5 = st[0], st[1], st[2], st[3], st[4], st[5]
+    px, py, pz, wx, wy, wz = st[6], st[7], st[8], st[9], st[10], st[11]
+    dx, dy, dz = y[0], y[1], y[2]
+    # dPi = Pi x d + q
+    ex = py * dz - pz * dy
+    ey = pz * dx - px * dz
+    ez = px * dy - py * dx
+    qx = qy = qz = 0.0
+    if has_q:
+        qx, qy, qz = y[3], y[4], y[5]
+        ex += qx
+        ey += qy
+        ez += qz
+    # d' = J dPi - omega x d + g
+    ddx = j0 * ex + j1 * ey + j2 * ez - (wy * dz - wz * dy) + gx
+    ddy = j1 * ex + j3 * ey + j4 * ez - (wz * dx - wx * dz) + gy
+    ddz = j2 * ex + j4 * ey + j5 * ez - (wx * dy - wy * dx) + gz
+    if not has_q:
+        return ddx, ddy, ddz, 0.0, 0.0, 0.0
+    # q' = q x omega
+    return ddx, ddy, ddz, qy * wz - qz * wy, qz * wx - qx * wz, qx * wy - qy * wx
+
+
+def _column_step(stages: Sequence[Sequence[float]], h: float, y: list[float], o: int,
+                 has_q: bool, g: Sequence[Sequence[float]] | None, gb: int) -> None:
+    """One RK4 step of size ``h`` of the column ``y[o:o+6]`` in place; ``g[i][gb:gb+3]``
+    its input at stage i (None: no input)."""
+    y0 = y[o:o + 6]
+    gx = gy = gz = 0.0
+    s1, s2, s3, s4 = stages[0], stages[1], stages[2], stages[3]
+    if g is not None:
+        gx, gy, gz = g[0][gb], g[0][gb + 1], g[0][gb + 2]
+    k1 = _derivative(s1, y0, has_q, gx, gy, gz)
+    hh = 0.5 * h
+    yt = [y0[i] + hh * k1[i] for i in range(6)]
+    if g is not None:
+        gx, gy, gz = g[1][gb], g[1][gb + 1], g[1][gb + 2]
+    k2 = _derivative(s2, yt, has_q, gx, gy, gz)
+    yt = [y0[i] + hh * k2[i] for i in range(6)]
+    if g is not None:
+        gx, gy, gz = g[2][gb], g[2][gb + 1], g[2][gb + 2]
+    k3 = _derivative(s3, yt, has_q, gx, gy, gz)
+    yt = [y0[i] + h * k3[i] for i in range(6)]
+    if g is not None:
+        gx, gy, gz = g[3][gb], g[3][gb + 1], g[3][gb + 2]
+    k4 = _derivative(s4, yt, has_q, gx, gy, gz)
+    h6 = h / 6.0
+    for i in range(6 if has_q else 3):
+        y[o + i] = y0[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+class _Block:
+    """One source's sensitivity: ``cols`` flat, six floats (d, q) per input column."""
+
+    __slots__ = ('fields', 'cols', 'ncols', 'has_q', 'variances')
+
+    def __init__(self, fields: Sequence[float], ncols: int, has_q: bool,
+                 variances: Sequence[float]) -> None:
+        self.fields = tuple(fields)      # the sample's (J, v) (9), or () for the initial state
+        self.cols = [0.0] * (6 * ncols)
+        self.ncols = ncols
+        self.has_q = has_q
+        self.variances = tuple(variances)
+
+
+def _skew_apply(p: Sequence[float], y: Sequence[float]) -> tuple[float, float, float]:
+    return (p[1] * y[2] - p[2] * y[1], p[2] * y[0] - p[0] * y[2], p[0] * y[1] - p[1] * y[0])
+
+
+class UncertaintyPropagator:
+    """Covariance of the attitude error ``d`` and of ``dPi`` along one estimator run.
+
+    Parameters (issue 22's five noise levels, 1-sigma): ``inertia_noise`` (kg m^2, each of
+    the six entries of each sample), ``internal_momentum_noise`` (kg m^2/s, each L_o
+    component), ``initial_attitude_sigma`` (rad per body axis), and the initial state's:
+    ``initial_angular_velocity_sigma`` (rad/s per body axis) when ``body_rate_start`` (the
+    estimator's ``initial_angular_velocity`` given), else ``angular_momentum_sigma`` (kg m^2/s
+    per inertial component of ``angular_momentum``). ``integration_error``: add each
+    substep's error estimate (re-stepped from the context) as independent noise on ``d``.
+    ``keep_sensitivities``: never fold; every source keeps its own block (tests).
+
+    Feed :meth:`add` with every accepted feed's ``substeps`` in order. It returns, for each
+    interval end reached (a state's stamp), ``(stamp_ns, P)``: P the 6 x 6 covariance of
+    ``(d, dPi)`` (rad, kg m^2/s), row-major as a flat list of 36 floats.
+    """
+
+    def __init__(self, inertia_noise: float = 0.0, internal_momentum_noise: float = 0.0,
+                 initial_attitude_sigma: float = 0.0, initial_angular_velocity_sigma: float = 0.0,
+                 angular_momentum_sigma: float = 0.0, *, body_rate_start: bool = True,
+                 integration_error: bool = True, keep_sensitivities: bool = False) -> None:
+        self.inertia_noise = float(inertia_noise)
+        self.internal_momentum_noise = float(internal_momentum_noise)
+        self.initial_attitude_sigma = float(initial_attitude_sigma)
+        self.initial_angular_velocity_sigma = float(initial_angular_velocity_sigma)
+        self.angular_momentum_sigma = float(angular_momentum_sigma)
+        self.body_rate_start = body_rate_start
+        self.integration_error = integration_error
+        self.keep_sensitivities = keep_sensitivities
+        self._sample_variances = (self.inertia_noise ** 2,) * 6 \
+            + (self.internal_momentum_noise ** 2,) * 3
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the run."""
+        self.origin_ns: int | None = None
+        self.time = 0.0
+        self.momentum = (0.0, 0.0, 0.0)     # nominal Pi at ``time`` (RK4's, between states)
+        self._folded = [0.0] * 36           # covariance of (d, q)
+        self._active: dict[int, _Block] = {}
+        self._kept: dict[int | str, _Block] = {}    # keep_sensitivities: folded sources
+        self._fold_horizon = -1             # newest folded sample key (ns since origin)
+        self._first_key = 0
+        #: Sum of the squared per-substep error estimates added so far (rad^2).
+        self.integration_variance = 0.0
+        self.substeps = 0
+
+    # ------------------------------------------------------------------ the run's start
+    def _start(self, step: DenseStep) -> None:
+        t_a, _t_b, quat, pi, context = step
+        if t_a != 0.0:
+            raise ValueError('the first substep of a run must start at its first sample')
+        origin_ns, t_left, span, nodes, values = context[0], context[1], context[2], \
+            context[3], context[4]
+        self.reset()
+        self.origin_ns = origin_ns
+        self.momentum = (pi[0], pi[1], pi[2])
+        key = self._key(t_left, span, 0.0)
+        j = list(nodes).index(0.0) if key == 0 else -1
+        if key != 0 or j < 0:
+            raise ValueError('the first substep has no node at the first sample')
+        f0 = [values[9 * j + i] for i in range(9)]
+        jm = f0[:6]
+        omega0 = rules.symmetric_apply(jm, pi)
+        omega0 = (omega0[0] - f0[6], omega0[1] - f0[7], omega0[2] - f0[8])
+        s_att = self.initial_attitude_sigma ** 2
+        init = _Block((), 6, True, (s_att,) * 3 + (
+            (self.initial_angular_velocity_sigma if self.body_rate_start
+             else self.angular_momentum_sigma) ** 2,) * 3)
+        c = init.cols
+        x, y, z, w = quat
+        for i in range(3):
+            e = [0.0, 0.0, 0.0]
+            e[i] = 1.0
+            c[6 * i + i] = 1.0      # d0 column: d = e_i
+            if self.body_rate_start:
+                # q0 = R0^T dL = d0 x Pi0 + I0 domega0 (+ dI0 omega0 + dLo0: sample 0's block)
+                qx, qy, qz = _skew_apply(e, pi)
+                c[6 * i + 3], c[6 * i + 4], c[6 * i + 5] = qx, qy, qz
+                col = rules.symmetric_apply(_inverse(jm), e)
+            else:
+                # q0 = R0^T dL (the spatial momentum is given)
+                col = rules.quat_rotate((-x, -y, -z, w), e)
+            c[6 * (3 + i) + 3], c[6 * (3 + i) + 4], c[6 * (3 + i) + 5] = col
+        self._retire('initial', init)
+        block = self._new_block(0, f0)
+        if self.body_rate_start:
+            # Pi0 = I0 omega0 + Lo0 takes sample 0's own noise: q0 += dI0 omega0 + dLo0
+            e_cols = _entry_vectors(omega0)
+            for col in range(9):
+                block.cols[6 * col + 3:6 * col + 6] = e_cols[3 * col:3 * col + 3]
+            block.has_q = True
+
+    def _new_block(self, key: int, fields: Sequence[float]) -> _Block:
+        if key <= self._fold_horizon:
+            raise ValueError(f'sample at {key} ns since the origin is back in a stencil after '
+                             'it was folded')
+        block = _Block(fields, 9, False, self._sample_variances)
+        self._active[key] = block
+        return block
+
+    def _key(self, t_left: float, span: float, x: float) -> int:
+        return int(round((t_left + x * span) * 1e9))
+
+    # ------------------------------------------------------------------ folding
+    def _retire(self, key: int | str, block: _Block) -> None:
+        if self.keep_sensitivities:
+            self._kept[key] = block
+            return
+        _accumulate(self._folded, block)
+
+    # ------------------------------------------------------------------ the substeps
+    def add(self, substeps: Iterable[DenseStep]) -> list[tuple[int, list[float]]]:
+        """Propagate over committed substeps; (stamp_ns, 36 floats of Cov(d, dPi)) at each
+        interval end (and at the run's first sample)."""
+        out: list[tuple[int, list[float]]] = []
+        for step in substeps:
+            origin_ns = step[4][0]
+            if origin_ns != self.origin_ns:
+                self._start(step)
+                out.append((origin_ns, self.covariance_flat()))
+            self._substep(step)
+            t_left, span = step[4][1], step[4][2]
+            if abs(step[1] - (t_left + span)) <= 1e-9 * span:
+                assert self.origin_ns is not None
+                out.append((self.origin_ns + self._key(t_left, span, 1.0),
+                            self.covariance_flat()))
+        return out
+
+    def _substep(self, step: DenseStep) -> None:
+        t_a, t_b, _quat, pi, context = step
+        (_origin, t_left, span, nodes, values, step_function, stage_nodes, _spatial, norm,
+         stage_rows) = context
+        if abs(t_a - self.time) > 1e-9 * max(1.0, abs(t_a)):
+            raise ValueError(f'substeps must be consecutive: {t_a} s after {self.time} s')
+        m = len(nodes)
+        keys = [self._key(t_left, span, x) for x in nodes]
+        first = keys[0]
+        for j in range(m):
+            if keys[j] not in self._active:
+                self._new_block(keys[j], [values[9 * j + i] for i in range(9)])
+        # Samples the stencils have passed never come back (the stencil slides forward;
+        # _new_block refuses one that does).
+        for key in [k for k in self._active if k < first]:
+            self._retire(key, self._active.pop(key))
+            self._fold_horizon = max(self._fold_horizon, key)
+        h = t_b - t_a
+        if h > 0.0:
+            f = [values[9 * j + i] for j in range(m) for i in range(9)]
+            self._context = (nodes, m, f, t_left, span)
+            index = {k: j for j, k in enumerate(keys)}
+            self.momentum = self._propagate(t_a, t_b, (pi[0], pi[1], pi[2]), index)
+        self.time = t_b
+        self.substeps += 1
+        if self.integration_error and h > 0.0:
+            err = _step_error(step)
+            var = err * err
+            self.integration_variance += var
+            for i in range(3):
+                self._folded[7 * i] += var
+
+    # ------------------------------------------------------------------ one substep
+    def _rows(self, times: Sequence[float]) -> tuple[list[float], list[float]]:
+        """(W, rows): the stencil's Lagrange weights (rules.lagrange_weights, the
+        estimator's) and the interpolated (J, v) rows at ``times`` (s since the origin)."""
+        nodes, m, f, t_left, span = self._context
+        n = len(times)
+        W = [0.0] * (n * m)
+        rows = [0.0] * (9 * n)
+        rules.lagrange_weights(nodes, m, [(t - t_left) / span for t in times], n, W)
+        rules.interpolate_rows(W, m, n, f, rows)
+        return W, rows
+
+    def _stages(self, ta: float, tb: float, p: Sequence[float]
+                ) -> tuple[list[list[float]], tuple[float, float, float]]:
+        """RK4's four stages over [ta, tb] of the nominal Pi from ``p``, each as (J six
+        entries, Pi, omega), and Pi at ``tb``."""
+        h = tb - ta
+        _W, rows = self._rows((ta, 0.5 * (ta + tb), tb))
+        stages: list[list[float]] = []
+        ks: list[tuple[float, float, float]] = []
+        for i in range(4):
+            point = (0, 1, 1, 2)[i]
+            if i == 0:
+                pi = (p[0], p[1], p[2])
+            else:
+                frac = 1.0 if i == 3 else 0.5
+                k = ks[i - 1]
+                pi = (p[0] + frac * h * k[0], p[1] + frac * h * k[1], p[2] + frac * h * k[2])
+            r = rows[9 * point:9 * point + 9]
+            jx, jy, jz = rules.symmetric_apply(r, pi)
+            wx, wy, wz = jx - r[6], jy - r[7], jz - r[8]
+            stages.append([r[0], r[1], r[2], r[3], r[4], r[5], pi[0], pi[1], pi[2], wx, wy, wz])
+            ks.append(_skew_apply(pi, (wx, wy, wz)))
+        h6 = h / 6.0
+        return stages, (p[0] + h6 * (ks[0][0] + 2.0 * ks[1][0] + 2.0 * ks[2][0] + ks[3][0]),
+                        p[1] + h6 * (ks[0][1] + 2.0 * ks[1][1] + 2.0 * ks[2][1] + ks[3][1]),
+                        p[2] + h6 * (ks[0][2] + 2.0 * ks[1][2] + 2.0 * ks[2][2] + ks[3][2]))
+
+    def _transition(self, ta: float, tb: float, p: Sequence[float], ncols: int, has_q: bool
+                    ) -> tuple[list[float], tuple[float, float, float]]:
+        """(the first ``ncols`` columns of the transition matrix of (d, q) from ta to tb,
+        column-major, six floats each; the nominal Pi at tb), by RK4 steps of at most
+        MAX_TURN rad of body turn. ``ncols`` 0: Pi only."""
+        _W, rows = self._rows((ta,))
+        wx, wy, wz = rules.symmetric_apply(rows, p)
+        rate = math.sqrt((wx - rows[6]) ** 2 + (wy - rows[7]) ** 2 + (wz - rows[8]) ** 2)
+        n = max(1, int(math.ceil(rate * (tb - ta) / MAX_TURN)))
+        cols = [0.0] * (6 * ncols)
+        for c in range(ncols):
+            cols[7 * c] = 1.0
+        pi = (p[0], p[1], p[2])
+        for i in range(n):
+            t0 = ta + (tb - ta) * i / n
+            t1 = ta + (tb - ta) * (i + 1) / n if i + 1 < n else tb
+            stages, pi = self._stages(t0, t1, pi)
+            for c in range(ncols):
+                _column_step(stages, t1 - t0, cols, 6 * c, has_q, None, 0)
+        return cols, pi
+
+    def _propagate(self, ta: float, tb: float, p: tuple[float, float, float],
+                   index: dict[int, int]) -> tuple[float, float, float]:
+        """Every block, the kept ones and the folded covariance from ta to tb; the nominal
+        Pi at tb. Homogeneous part: the transition matrix Phi(tb, ta). Inputs: Gauss-Legendre
+        quadrature of Phi(tb, s) g_k(s) ds, exact for the degree m - 1 of the Lagrange
+        weights (ceil(m / 2) nodes; the rest of the integrand is smooth on the step)."""
+        h = tb - ta
+        phi, p_b = self._transition(ta, tb, p, 6, True)
+        _congruence(self._folded, phi)
+        blocks = list(self._active.items())
+        for _key, block in blocks:
+            _apply(phi, block)
+        for block in self._kept.values():
+            _apply(phi, block)
+        m = self._context[1]
+        xs, ws = _GAUSS[(m + 1) // 2]
+        g = [0.0] * 27
+        for x_g, w_g in zip(xs, ws):
+            s = ta + 0.5 * h * (1.0 + x_g)
+            _cols, p_s = self._transition(ta, s, p, 0, False)
+            back, _p = self._transition(s, tb, p_s, 3, False)
+            W, _rows = self._rows((s,))
+            for key, block in blocks:
+                j = index.get(key, -1)
+                if j < 0:
+                    continue
+                fk = block.fields
+                jx, jy, jz = rules.symmetric_apply(fk, p_s)
+                _inputs(fk, jx - fk[6], jy - fk[7], jz - fk[8], -0.5 * h * w_g * W[j], g, 0)
+                cols = block.cols
+                for c in range(9):
+                    gx, gy, gz = g[3 * c], g[3 * c + 1], g[3 * c + 2]
+                    o = 6 * c
+                    for r in range(3):
+                        cols[o + r] += back[r] * gx + back[6 + r] * gy + back[12 + r] * gz
+        return p_b
+
+    # ------------------------------------------------------------------ results
+    def covariance_flat(self) -> list[float]:
+        """Cov(d, dPi) now (36 floats, row-major; rad, kg m^2/s)."""
+        pq = list(self._folded)
+        for block in self._active.values():
+            _accumulate(pq, block)
+        for block in self._kept.values():
+            _accumulate(pq, block)
+        t = _to_momentum(self.momentum)
+        return _congruence_out(pq, t)
+
+    def covariance(self) -> npt.NDArray[np.float64]:
+        """Cov(d, dPi) now, a 6 x 6 array."""
+        return np.array(self.covariance_flat()).reshape(6, 6)
+
+    def sensitivity(self, source: int | str) -> npt.NDArray[np.float64]:
+        """d(d, dPi)/d(input) now, 6 x K: ``source`` a sample's stamp (ns; K = 9: its six
+        inertia entries then L_o) or 'initial' (K = 6: the body-frame initial attitude's
+        rotation vector, then the body rate or the spatial momentum). The sensitivities of
+        folded sources are kept only with ``keep_sensitivities``."""
+        if isinstance(source, str):
+            block = self._kept[source]
+        else:
+            assert self.origin_ns is not None
+            key = source - self.origin_ns
+            block = self._active[key] if key in self._active else self._kept[key]
+        cols = np.array(block.cols).reshape(block.ncols, 6).T
+        t = np.array(_to_momentum(self.momentum)).reshape(6, 6)
+        out: npt.NDArray[np.float64] = t @ cols
+        return out
+
+
+def _apply(phi: Sequence[float], block: _Block) -> None:
+    """block columns <- Phi columns (Phi column-major; q rows only where the block has them)."""
+    cols = block.cols
+    rows = 6 if block.has_q else 3
+    for c in range(block.ncols):
+        y = cols[6 * c:6 * c + 6]
+        for r in range(6 if block.has_q else 3):
+            acc = 0.0
+            for k in range(rows):
+                acc += phi[6 * k + r] * y[k]
+            cols[6 * c + r] = acc
+
+
+def _inverse(j: Sequence[float]) -> tuple[float, float, float, float, float, float]:
+    return rules.symmetric_inverse(j)
+
+
+def _entry_vectors(omega: Sequence[float]) -> list[float]:
+    """The nine vectors dI omega (per unit inertia entry) and dL_o (unit vectors), flat."""
+    g = [0.0] * 27
+    _inputs((1.0, 0.0, 0.0, 1.0, 0.0, 1.0), omega[0], omega[1], omega[2], 1.0, g, 0)
+    return g
+
+
+def _accumulate(pq: list[float], block: _Block) -> None:
+    """pq += S Sigma S^T for a block's columns S and its input variances Sigma."""
+    cols = block.cols
+    rows = 6 if block.has_q else 3
+    for c in range(block.ncols):
+        var = block.variances[c]
+        if var == 0.0:
+            continue
+        y = cols[6 * c:6 * c + 6]
+        for a in range(rows):
+            ya = var * y[a]
+            for b in range(rows):
+                pq[6 * a + b] += ya * y[b]
+
+
+def _congruence(p: list[float], phi: Sequence[float]) -> None:
+    """p <- Phi p Phi^T in place; ``phi`` column-major (column c at phi[6c:6c+6])."""
+    # a = Phi p: a[r][c] = sum_k Phi[r][k] p[k][c]
+    a = [0.0] * 36
+    for r in range(6):
+        for c in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += phi[6 * k + r] * p[6 * k + c]
+            a[6 * r + c] = acc
+    for r in range(6):
+        for c in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += a[6 * r + k] * phi[6 * k + c]
+            p[6 * r + c] = acc
+
+
+def _to_momentum(pi: Sequence[float]) -> list[float]:
+    """T (6 x 6, row-major) with (d, dPi) = T (d, q): dPi = Pi x d + q."""
+    px, py, pz = pi
+    return [1.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            0.0, 1.0, 0.0, 0.0, 0.0, 0.0,
+            0.0, 0.0, 1.0, 0.0, 0.0, 0.0,
+            0.0, -pz, py, 1.0, 0.0, 0.0,
+            pz, 0.0, -px, 0.0, 1.0, 0.0,
+            -py, px, 0.0, 0.0, 0.0, 1.0]
+
+
+def _congruence_out(p: Sequence[float], t: Sequence[float]) -> list[float]:
+    """T p T^T, all row-major."""
+    a = [0.0] * 36
+    for r in range(6):
+        for c in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += t[6 * r + k] * p[6 * k + c]
+            a[6 * r + c] = acc
+    out = [0.0] * 36
+    for r in range(6):
+        for c in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += a[6 * r + k] * t[6 * c + k]
+            out[6 * r + c] = acc
+    return out
+
+
+def _step_error(step: DenseStep) -> float:
+    """The committed substep's own embedded error estimate (rad): the step re-taken from its
+    start with its interval's stage rows (as satphase.core.measured.predict_in_step does)."""
+    t_start, t_end, _attitude, momentum, context = step
+    (_origin, t_left, span, nodes, values, step_function, stage_nodes, _spatial, norm,
+     stage_rows) = context
+    tau = t_end - t_start
+    s_a = (t_start - t_left) / span
+    n = len(stage_nodes)
+    flat = [0.0] * (9 * n)
+    stage_rows(nodes, len(nodes), values, s_a, s_a + tau / span, stage_nodes, n, flat)
+    rows = [flat[9 * i:9 * i + 9] for i in range(n)]
+    px, py, pz = momentum
+    size = math.sqrt(px * px + py * py + pz * pz)
+    nx, ny, nz = (px / size, py / size, pz / size) if size > 0.0 else (0.0, 0.0, 1.0)
+    result = step_function(tau, px, py, pz, rows, norm or 1.0, nx, ny, nz)
+    return float(result[5])
