@@ -63,11 +63,18 @@ __all__ = ['MAX_TURN', 'UncertaintyPropagator']
 #: local error is ~(|omega| h)^5 / 120 relative, 3e-9 at 0.05 rad.
 MAX_TURN: Final = 0.05
 
-#: Gauss-Legendre nodes and weights on [-1, 1] by number of nodes (1 to 8: a stencil of up
-#: to 16 samples, rules.MAX_NODES).
-_GAUSS: Final = {n: (tuple(float(x) for x in np.polynomial.legendre.leggauss(n)[0]),
-                     tuple(float(w) for w in np.polynomial.legendre.leggauss(n)[1]))
-                 for n in range(1, rules.MAX_NODES // 2 + 1)}
+
+def _lobatto(n: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Gauss-Lobatto nodes and weights on [-1, 1], ``n`` nodes (exact to degree 2n - 3)."""
+    legendre = np.polynomial.legendre.Legendre.basis(n - 1)
+    inner = sorted(float(x) for x in legendre.deriv().roots().real)
+    nodes = [-1.0] + inner + [1.0]
+    weights = [2.0 / (n * (n - 1) * float(legendre(x)) ** 2) for x in nodes]
+    return tuple(nodes), tuple(weights)
+
+
+#: Gauss-Lobatto rules by number of nodes, up to a stencil of rules.MAX_NODES samples.
+_LOBATTO: Final = {n: _lobatto(n) for n in range(2, rules.MAX_NODES // 2 + 3)}
 
 
 def _inputs(jk: Sequence[float], wx: float, wy: float, wz: float, scale: float,
@@ -270,8 +277,8 @@ class UncertaintyPropagator:
         if self.body_rate_start:
             # Pi0 = I0 omega0 + Lo0 takes sample 0's own noise: q0 += dI0 omega0 + dLo0
             e_cols = _entry_vectors(omega0)
-            for col in range(9):
-                block.cols[6 * col + 3:6 * col + 6] = e_cols[3 * col:3 * col + 3]
+            for k in range(9):
+                block.cols[6 * k + 3:6 * k + 6] = e_cols[3 * k:3 * k + 3]
             block.has_q = True
 
     def _new_block(self, key: int, fields: Sequence[float]) -> _Block:
@@ -354,89 +361,63 @@ class UncertaintyPropagator:
         rules.interpolate_rows(W, m, n, f, rows)
         return W, rows
 
-    def _stages(self, ta: float, tb: float, p: Sequence[float]
-                ) -> tuple[list[list[float]], tuple[float, float, float]]:
-        """RK4's four stages over [ta, tb] of the nominal Pi from ``p``, each as (J six
-        entries, Pi, omega), and Pi at ``tb``."""
-        h = tb - ta
-        _W, rows = self._rows((ta, 0.5 * (ta + tb), tb))
-        stages: list[list[float]] = []
-        ks: list[tuple[float, float, float]] = []
-        for i in range(4):
-            point = (0, 1, 1, 2)[i]
-            if i == 0:
-                pi = (p[0], p[1], p[2])
-            else:
-                frac = 1.0 if i == 3 else 0.5
-                k = ks[i - 1]
-                pi = (p[0] + frac * h * k[0], p[1] + frac * h * k[1], p[2] + frac * h * k[2])
-            r = rows[9 * point:9 * point + 9]
-            jx, jy, jz = rules.symmetric_apply(r, pi)
-            wx, wy, wz = jx - r[6], jy - r[7], jz - r[8]
-            stages.append([r[0], r[1], r[2], r[3], r[4], r[5], pi[0], pi[1], pi[2], wx, wy, wz])
-            ks.append(_skew_apply(pi, (wx, wy, wz)))
-        h6 = h / 6.0
-        return stages, (p[0] + h6 * (ks[0][0] + 2.0 * ks[1][0] + 2.0 * ks[2][0] + ks[3][0]),
-                        p[1] + h6 * (ks[0][1] + 2.0 * ks[1][1] + 2.0 * ks[2][1] + ks[3][1]),
-                        p[2] + h6 * (ks[0][2] + 2.0 * ks[1][2] + 2.0 * ks[2][2] + ks[3][2]))
-
-    def _transition(self, ta: float, tb: float, p: Sequence[float], ncols: int, has_q: bool
-                    ) -> tuple[list[float], tuple[float, float, float]]:
-        """(the first ``ncols`` columns of the transition matrix of (d, q) from ta to tb,
-        column-major, six floats each; the nominal Pi at tb), by RK4 steps of at most
-        MAX_TURN rad of body turn. ``ncols`` 0: Pi only."""
-        _W, rows = self._rows((ta,))
-        wx, wy, wz = rules.symmetric_apply(rows, p)
-        rate = math.sqrt((wx - rows[6]) ** 2 + (wy - rows[7]) ** 2 + (wz - rows[8]) ** 2)
-        n = max(1, int(math.ceil(rate * (tb - ta) / MAX_TURN)))
-        cols = [0.0] * (6 * ncols)
-        for c in range(ncols):
-            cols[7 * c] = 1.0
-        pi = (p[0], p[1], p[2])
-        for i in range(n):
-            t0 = ta + (tb - ta) * i / n
-            t1 = ta + (tb - ta) * (i + 1) / n if i + 1 < n else tb
-            stages, pi = self._stages(t0, t1, pi)
-            for c in range(ncols):
-                _column_step(stages, t1 - t0, cols, 6 * c, has_q, None, 0)
-        return cols, pi
-
     def _propagate(self, ta: float, tb: float, p: tuple[float, float, float],
                    index: dict[int, int]) -> tuple[float, float, float]:
-        """Every block, the kept ones and the folded covariance from ta to tb; the nominal
-        Pi at tb. Homogeneous part: the transition matrix Phi(tb, ta). Inputs: Gauss-Legendre
-        quadrature of Phi(tb, s) g_k(s) ds, exact for the degree m - 1 of the Lagrange
-        weights (ceil(m / 2) nodes; the rest of the integrand is smooth on the step)."""
+        """Every block, the kept ones and the folded covariance from ta to tb; returns the
+        nominal Pi at tb.
+
+        The substep is cut at the Gauss-Lobatto nodes s_0 = ta < ... < s_n = tb (n + 1
+        nodes, exact for polynomials of degree 2n - 1 >= m - 1, the Lagrange weights'
+        degree); RK4 between them (split further past MAX_TURN) gives the nominal Pi and
+        the transition matrix Phi(s_g, ta) of (d, q). Then, per sample k of the stencil,
+        S_k(tb) = Phi(tb, ta) [S_k(ta) + sum_g c_g Phi_dd(s_g, ta)^-1 g_k(s_g)], with g_k the
+        input per unit of the sample's nine values (the q rows have no input; Phi's q-to-d
+        block carries the rest)."""
         h = tb - ta
-        phi, p_b = self._transition(ta, tb, p, 6, True)
+        m = self._context[1]
+        xs, cs = _LOBATTO[max(2, (m + 3) // 2)]
+        n = len(xs)
+        knots = [ta + 0.5 * h * (1.0 + x) for x in xs]
+        knots[0], knots[n - 1] = ta, tb
+        times = [0.0] * (2 * n - 1)
+        for g in range(n):
+            times[2 * g] = knots[g]
+            if g + 1 < n:
+                times[2 * g + 1] = 0.5 * (knots[g] + knots[g + 1])
+        W, rows = self._rows(times)
+        phi = [0.0] * 36
+        for c in range(6):
+            phi[7 * c] = 1.0
+        inverses: list[tuple[float, ...]] = [(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)]
+        momenta = [p]
+        pi = p
+        for g in range(n - 1):
+            t0, t1 = knots[g], knots[g + 1]
+            r0 = rows[18 * g:18 * g + 9]
+            wx, wy, wz = rules.symmetric_apply(r0, pi)
+            rate = math.sqrt((wx - r0[6]) ** 2 + (wy - r0[7]) ** 2 + (wz - r0[8]) ** 2)
+            split = max(1, int(math.ceil(rate * (t1 - t0) / MAX_TURN)))
+            for i in range(split):
+                a = t0 + (t1 - t0) * i / split
+                b = t0 + (t1 - t0) * (i + 1) / split if i + 1 < split else t1
+                if split == 1:
+                    stage_rows = rows[18 * g:18 * g + 27]
+                else:
+                    _w, stage_rows = self._rows((a, 0.5 * (a + b), b))
+                stages, pi = _stages(stage_rows, b - a, pi)
+                for c in range(6):
+                    _column_step(stages, b - a, phi, 6 * c, True, None, 0)
+            momenta.append(pi)
+            inverses.append(_inverse3(phi))
         _congruence(self._folded, phi)
-        blocks = list(self._active.items())
-        for _key, block in blocks:
+        for key, block in self._active.items():
+            j = index.get(key, -1)
+            if j >= 0:
+                _add_inputs(block, j, m, W, momenta, inverses, cs, 0.5 * h)
             _apply(phi, block)
         for block in self._kept.values():
             _apply(phi, block)
-        m = self._context[1]
-        xs, ws = _GAUSS[(m + 1) // 2]
-        g = [0.0] * 27
-        for x_g, w_g in zip(xs, ws):
-            s = ta + 0.5 * h * (1.0 + x_g)
-            _cols, p_s = self._transition(ta, s, p, 0, False)
-            back, _p = self._transition(s, tb, p_s, 3, False)
-            W, _rows = self._rows((s,))
-            for key, block in blocks:
-                j = index.get(key, -1)
-                if j < 0:
-                    continue
-                fk = block.fields
-                jx, jy, jz = rules.symmetric_apply(fk, p_s)
-                _inputs(fk, jx - fk[6], jy - fk[7], jz - fk[8], -0.5 * h * w_g * W[j], g, 0)
-                cols = block.cols
-                for c in range(9):
-                    gx, gy, gz = g[3 * c], g[3 * c + 1], g[3 * c + 2]
-                    o = 6 * c
-                    for r in range(3):
-                        cols[o + r] += back[r] * gx + back[6 + r] * gy + back[12 + r] * gz
-        return p_b
+        return pi
 
     # ------------------------------------------------------------------ results
     def covariance_flat(self) -> list[float]:
@@ -457,17 +438,124 @@ class UncertaintyPropagator:
         """d(d, dPi)/d(input) now, 6 x K: ``source`` a sample's stamp (ns; K = 9: its six
         inertia entries then L_o) or 'initial' (K = 6: the body-frame initial attitude's
         rotation vector, then the body rate or the spatial momentum). The sensitivities of
-        folded sources are kept only with ``keep_sensitivities``."""
+        folded sources are kept only with ``keep_sensitivities``; a sample no stencil has
+        used yet has none."""
         if isinstance(source, str):
             block = self._kept[source]
         else:
             assert self.origin_ns is not None
             key = source - self.origin_ns
-            block = self._active[key] if key in self._active else self._kept[key]
+            if key in self._active:
+                block = self._active[key]
+            elif key in self._kept:
+                block = self._kept[key]
+            elif key > self._fold_horizon:
+                return np.zeros((6, 9))     # in no stencil yet
+            else:
+                raise KeyError(f'sample at {source} ns: folded (keep_sensitivities is off)')
         cols = np.array(block.cols).reshape(block.ncols, 6).T
         t = np.array(_to_momentum(self.momentum)).reshape(6, 6)
         out: npt.NDArray[np.float64] = t @ cols
         return out
+
+
+def _stages(rows: Sequence[float], h: float, p: Sequence[float]
+            ) -> tuple[list[list[float]], tuple[float, float, float]]:
+    """RK4's four stages of size ``h`` of the nominal Pi from ``p``, each as (J six entries,
+    Pi, omega), over the (J, v) ``rows`` at the step's start, middle and end; and Pi at its
+    end."""
+    stages: list[list[float]] = []
+    ks: list[tuple[float, float, float]] = []
+    for i in range(4):
+        point = (0, 1, 1, 2)[i]
+        if i == 0:
+            pi = (p[0], p[1], p[2])
+        else:
+            frac = 1.0 if i == 3 else 0.5
+            k = ks[i - 1]
+            pi = (p[0] + frac * h * k[0], p[1] + frac * h * k[1], p[2] + frac * h * k[2])
+        r = rows[9 * point:9 * point + 9]
+        jx, jy, jz = rules.symmetric_apply(r, pi)
+        wx, wy, wz = jx - r[6], jy - r[7], jz - r[8]
+        stages.append([r[0], r[1], r[2], r[3], r[4], r[5], pi[0], pi[1], pi[2], wx, wy, wz])
+        ks.append(_skew_apply(pi, (wx, wy, wz)))
+    h6 = h / 6.0
+    return stages, (p[0] + h6 * (ks[0][0] + 2.0 * ks[1][0] + 2.0 * ks[2][0] + ks[3][0]),
+                    p[1] + h6 * (ks[0][1] + 2.0 * ks[1][1] + 2.0 * ks[2][1] + ks[3][1]),
+                    p[2] + h6 * (ks[0][2] + 2.0 * ks[1][2] + 2.0 * ks[2][2] + ks[3][2]))
+
+
+def _inverse3(phi: Sequence[float]) -> tuple[float, ...]:
+    """The inverse of Phi's d-to-d block (Phi column-major, six floats a column), row-major
+    (nine floats)."""
+    a, b, c = phi[0], phi[6], phi[12]
+    d, e, f = phi[1], phi[7], phi[13]
+    g, h, i = phi[2], phi[8], phi[14]
+    c00, c01, c02 = e * i - f * h, c * h - b * i, b * f - c * e
+    det = a * c00 + b * (f * g - d * i) + c * (d * h - e * g)
+    inv = 1.0 / det
+    return (c00 * inv, c01 * inv, c02 * inv,
+            (f * g - d * i) * inv, (a * i - c * g) * inv, (c * d - a * f) * inv,
+            (d * h - e * g) * inv, (b * g - a * h) * inv, (a * e - b * d) * inv)
+
+
+def _add_inputs(block: _Block, j: int, m: int, W: Sequence[float],
+                momenta: Sequence[Sequence[float]], inverses: Sequence[Sequence[float]],
+                cs: Sequence[float], half: float) -> None:
+    """block d rows += sum_g c_g Phi_dd(s_g, ta)^-1 g_k(s_g), the sample being node ``j``
+    of the stencil (weights W at the knots: every other point)."""
+    fk = block.fields
+    j0, j1, j2, j3, j4, j5 = fk[0], fk[1], fk[2], fk[3], fk[4], fk[5]
+    cols = block.cols
+    for g in range(len(cs)):
+        w = W[2 * g * m + j]
+        if w == 0.0:
+            continue
+        scale = -half * cs[g] * w
+        pi = momenta[g]
+        v = inverses[g]
+        # omega_k = J_k Pi - v_k at the knot
+        ox = j0 * pi[0] + j1 * pi[1] + j2 * pi[2] - fk[6]
+        oy = j1 * pi[0] + j3 * pi[1] + j4 * pi[2] - fk[7]
+        oz = j2 * pi[0] + j4 * pi[1] + j5 * pi[2] - fk[8]
+        # U = scale V J_k (row-major), then its action on the nine unit inputs
+        u00 = scale * (v[0] * j0 + v[1] * j1 + v[2] * j2)
+        u01 = scale * (v[0] * j1 + v[1] * j3 + v[2] * j4)
+        u02 = scale * (v[0] * j2 + v[1] * j4 + v[2] * j5)
+        u10 = scale * (v[3] * j0 + v[4] * j1 + v[5] * j2)
+        u11 = scale * (v[3] * j1 + v[4] * j3 + v[5] * j4)
+        u12 = scale * (v[3] * j2 + v[4] * j4 + v[5] * j5)
+        u20 = scale * (v[6] * j0 + v[7] * j1 + v[8] * j2)
+        u21 = scale * (v[6] * j1 + v[7] * j3 + v[8] * j4)
+        u22 = scale * (v[6] * j2 + v[7] * j4 + v[8] * j5)
+        # e of each input (dI omega per unit entry xx, xy, xz, yy, yz, zz; then dL_o)
+        cols[0] += u00 * ox
+        cols[1] += u10 * ox
+        cols[2] += u20 * ox
+        cols[6] += u00 * oy + u01 * ox
+        cols[7] += u10 * oy + u11 * ox
+        cols[8] += u20 * oy + u21 * ox
+        cols[12] += u00 * oz + u02 * ox
+        cols[13] += u10 * oz + u12 * ox
+        cols[14] += u20 * oz + u22 * ox
+        cols[18] += u01 * oy
+        cols[19] += u11 * oy
+        cols[20] += u21 * oy
+        cols[24] += u01 * oz + u02 * oy
+        cols[25] += u11 * oz + u12 * oy
+        cols[26] += u21 * oz + u22 * oy
+        cols[30] += u02 * oz
+        cols[31] += u12 * oz
+        cols[32] += u22 * oz
+        cols[36] += u00
+        cols[37] += u10
+        cols[38] += u20
+        cols[42] += u01
+        cols[43] += u11
+        cols[44] += u21
+        cols[48] += u02
+        cols[49] += u12
+        cols[50] += u22
 
 
 def _apply(phi: Sequence[float], block: _Block) -> None:
