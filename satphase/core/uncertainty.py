@@ -26,21 +26,25 @@ estimate is added to the folded covariance as independent noise on ``d``.
 
 Input: exactly what the estimator already hands back, the committed substeps
 (:data:`satphase.core.types.DenseStep`: times, R and Pi at the substep's start, and the
-interval context with the stencil nodes and (J, v) values). Each substep is integrated by
-classical RK4 on the augmented system (nominal Pi, and the columns of every sensitivity
-block), restarted from the estimator's own Pi at every substep; substeps that turn the body
-more than :data:`MAX_TURN` are split.
+interval context with the stencil nodes and (J, v) values). Each substep is cut at
+Gauss-Lobatto nodes (exact for the Lagrange weights' degree); classical RK4 between them,
+restarted from the estimator's own Pi at every substep (split past :data:`MAX_TURN`), gives
+the nominal Pi and the transition matrix; the inputs are the Lobatto sums.
 
-Moving into the kernel rules (what the arithmetic was written for): the per-substep work,
-:meth:`UncertaintyPropagator._propagate` and the functions it calls, uses only
-floats, flat lists of floats and ``range`` loops over fixed-size records, no numpy, no
-dicts in the inner step. In rules.py it becomes one rule ``uncertainty_substep(U, x, m,
-values, s_a, s_b, ...)`` over a flat record ``U`` laid out like the loop record (the folded
-covariance's 36 floats, then a ring of ``RING_CAP`` blocks of 54 floats keyed by the ring's
-slots, whose samples the stencil already indexes), called by ``interval_steps`` after each
-committed substep (``_commit``), so the compiled path never returns to Python. The fold
-happens when the ring's oldest slot is released. The dict of blocks kept here by stamp is
-the only structure that changes: the ring slot replaces the stamp key.
+Moving into the kernel rules (what the arithmetic was written for): the work of a substep,
+:meth:`UncertaintyPropagator._propagate` and the functions it calls, is scalar: floats,
+fixed-size flat lists, ``range`` loops and the estimator's own rules (``lagrange_weights``,
+``interpolate_rows``, ``symmetric_apply``). What is not yet in the kernel subset, and changes
+on the move: (1) the blocks live in a dict keyed by the sample's stamp; in rules.py they
+become a flat record ``U`` (the folded covariance's 36 floats, then one block of 54 floats
+per ring slot, ``RING_CAP`` of them), indexed by the ring slot the stencil already knows
+(``interval_stencil``'s first slot plus the node), the fold done where ``rules.feed``
+releases the ring's oldest slot; (2) the few list comprehensions and lists of stage records
+become ``Out`` buffers; (3) the Gauss-Lobatto nodes and weights, computed here with numpy at
+import, become generated float literals (as ``tableaus.py`` holds the tableaus). The rule,
+``uncertainty_substep(U, x, m, values, t_left, span, t_a, t_b, p, error)``, is called from
+``_commit`` in ``interval_steps`` after each committed substep, so the compiled path does not
+return to Python per substep, and the step's error estimate is at hand there (no re-step).
 
 numpy is used outside the inner step only (the covariance handed out as an array).
 """
