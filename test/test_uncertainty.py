@@ -133,35 +133,53 @@ def _difference(plus: Sequence[StateOutput], minus: Sequence[StateOutput],
 START_BODY_RATE = 'body_rate'
 START_MOMENTUM = 'angular_momentum'
 START_LOOKAHEAD = 'lookahead'
+#: A gap of 0.6 s (samples 14 to 19 missing): the stencil of the interval across it is
+#: trimmed to 5 nodes (Lebesgue constant), the next ones reach back past it again.
+GAP = 'gap'
+#: 1 Hz: intervals of 1 s turn the body ~0.45 rad (several RK4 steps per Lobatto piece,
+#: several substeps per interval), interpolation order 4 (3 Lobatto nodes) and 10 (the largest, 6).
+SLOW_ORDER_4 = 'slow_order_4'
+SLOW_ORDER_10 = 'slow_order_10'
 
 
-def _case_params(start: str) -> dict[str, Any]:
+def _case(name: str) -> tuple[dict[str, Any], list[TelemetrySample]]:
     scenario = make_scenario(FD_SCENARIO)
     params = scenario.estimator_parameters()
-    if start == START_MOMENTUM:
+    samples = scenario.sample(FD_DURATION, RATE)
+    if name == START_MOMENTUM:
         # R0 is the identity: L = Pi0
         params['angular_momentum'] = [float(c) for c in scenario.initial_momentum()]
         params['initial_angular_velocity'] = []
-    if start == START_LOOKAHEAD:
+    elif name == START_LOOKAHEAD:
         params['interpolation_lookahead'] = 3
-    return params
+    elif name == GAP:
+        samples = samples[:14] + samples[20:]
+    elif name in (SLOW_ORDER_4, SLOW_ORDER_10):
+        samples = scenario.sample(10 * FD_DURATION, RATE / 10)
+        params['interpolation_order'] = 4 if name == SLOW_ORDER_4 else 10
+    return params, samples
+
+
+#: The samples whose sensitivities are watched, by index in the case's samples.
+WATCHED = (0, 3, 9, 12, 20)
 
 
 @pytest.fixture(scope='module')
 def fd_runs() -> dict[str, Any]:
-    samples = make_scenario(FD_SCENARIO).sample(FD_DURATION, RATE)
     runs = {}
-    for start in (START_BODY_RATE, START_MOMENTUM, START_LOOKAHEAD):
-        params = _case_params(start)
-        propagator = UncertaintyPropagator(keep_sensitivities=True,
-                                           body_rate_start=start != START_MOMENTUM)
-        watch: list[int | str] = [samples[k].stamp_ns for k in (0, 3, 20)] + ['initial']
+    for name in (START_BODY_RATE, START_MOMENTUM, START_LOOKAHEAD, GAP, SLOW_ORDER_4,
+                 SLOW_ORDER_10):
+        params, samples = _case(name)
+        propagator = UncertaintyPropagator(
+            keep_sensitivities=True, body_rate_start=name != START_MOMENTUM,
+            interpolation_order=params.get('interpolation_order', 8))
+        watch: list[int | str] = [samples[k].stamp_ns for k in WATCHED] + ['initial']
         states, _cov, sensitivities = _propagated(params, samples, propagator, watch)
-        runs[start] = (params, samples, states, sensitivities)
+        runs[name] = (params, samples, states, sensitivities)
     return runs
 
 
-# (initial state, source: a sample index or 'initial', component). Inertia entries are
+# (case, source: a sample index or 'initial', component). Inertia entries are
 # (xx, xy, xz, yy, yz, zz) = 0..5, L_o 6..8; the initial state's 0..2 attitude, 3..5 the rate
 # or the spatial momentum.
 FD_CASES = [
@@ -181,6 +199,14 @@ FD_CASES = [
     (START_MOMENTUM, 'initial', 4),
     (START_LOOKAHEAD, 3, 0),      # centred stencils
     (START_LOOKAHEAD, 20, 3),
+    (GAP, 9, 1),                  # outside the trimmed stencil, back in the next ones
+    (GAP, 12, 6),                 # in the trimmed stencil too
+    (GAP, 20, 2),                 # after the gap
+    (SLOW_ORDER_4, 0, 3),
+    (SLOW_ORDER_4, 12, 8),
+    (SLOW_ORDER_4, 'initial', 4),
+    (SLOW_ORDER_10, 3, 5),
+    (SLOW_ORDER_10, 20, 0),
 ]
 
 
@@ -188,6 +214,7 @@ FD_CASES = [
 def test_sensitivities_match_central_differences(fd_runs: dict[str, Any], start: str,
                                                  source: int | str, component: int) -> None:
     params, samples, nominal, sensitivities = fd_runs[start]
+    slow = start in (SLOW_ORDER_4, SLOW_ORDER_10)
 
     def run(eps: float) -> list[StateOutput]:
         if source == 'initial':
@@ -205,6 +232,7 @@ def test_sensitivities_match_central_differences(fd_runs: dict[str, Any], start:
     runs = {e: run(e) for e in (eps, -eps, 2.0 * eps, -2.0 * eps)}
     origin = samples[0].stamp_ns
     for t in FD_TIMES:
+        t = 10.0 * t if slow else t     # the same sample indices
         index = next(i for i, s in enumerate(nominal) if s.stamp_ns == origin + round(t * 1e9))
         fd = _difference(runs[eps], runs[-eps], nominal, index, eps)
         fd2 = _difference(runs[2.0 * eps], runs[-2.0 * eps], nominal, index, 2.0 * eps)
@@ -247,7 +275,7 @@ def test_folding_gives_the_blocks_covariance() -> None:
     assert folded.keys() == kept.keys() and len(folded) == len(samples)
     for stamp, cov in folded.items():
         assert np.abs(cov - kept[stamp]).max() <= 1e-12 * np.abs(cov).max()
-        assert np.allclose(cov, cov.T, rtol=0.0, atol=1e-15 * np.abs(cov).max())
+        assert (cov == cov.T).all()    # symmetric by construction
         assert np.linalg.eigvalsh(cov).min() >= -1e-12 * np.abs(cov).max()
 
 

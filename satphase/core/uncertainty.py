@@ -26,10 +26,11 @@ estimate is added to the folded covariance as independent noise on ``d``.
 
 Input: exactly what the estimator already hands back, the committed substeps
 (:data:`satphase.core.types.DenseStep`: times, R and Pi at the substep's start, and the
-interval context with the stencil nodes and (J, v) values). Each substep is cut at
-Gauss-Lobatto nodes (exact for the Lagrange weights' degree); classical RK4 between them,
-restarted from the estimator's own Pi at every substep (split past :data:`MAX_TURN`), gives
-the nominal Pi and the transition matrix; the inputs are the Lobatto sums.
+interval context with the stencil nodes and (J, v) values). Each substep is cut in pieces
+of at most :data:`MAX_TURN` rad of body turn, each piece at Gauss-Lobatto nodes (exact two
+degrees above the Lagrange weights'); classical RK4 between them, restarted from the
+estimator's own Pi at every substep, gives the nominal Pi and the transition matrix; the
+inputs are the Lobatto sums.
 
 Moving into the kernel rules (what the arithmetic was written for): the work of a substep,
 :meth:`UncertaintyPropagator._propagate` and the functions it calls, is scalar: floats,
@@ -177,7 +178,7 @@ def _column_step(stages: Sequence[Sequence[float]], h: float, y: list[float], o:
 class _Block:
     """One source's sensitivity: ``cols`` flat, six floats (d, q) per input column."""
 
-    __slots__ = ('fields', 'cols', 'ncols', 'has_q', 'variances')
+    __slots__ = ('fields', 'cols', 'ncols', 'has_q', 'variances', 'index')
 
     def __init__(self, fields: Sequence[float], ncols: int, has_q: bool,
                  variances: Sequence[float]) -> None:
@@ -186,6 +187,7 @@ class _Block:
         self.ncols = ncols
         self.has_q = has_q
         self.variances = tuple(variances)
+        self.index = -1                  # the sample's index in the run
 
 
 def _skew_apply(p: Sequence[float], y: Sequence[float]) -> tuple[float, float, float]:
@@ -203,6 +205,8 @@ class UncertaintyPropagator:
     per inertial component of ``angular_momentum``). ``integration_error``: add each
     substep's error estimate (re-stepped from the context) as independent noise on ``d``.
     ``keep_sensitivities``: never fold; every source keeps its own block (tests).
+    ``interpolation_order``: the estimator's (when a sample can no longer be used; a smaller
+    one is refused when a folded sample comes back, a larger one only folds later).
 
     Feed :meth:`add` with every accepted feed's ``substeps`` in order. It returns, for each
     interval end reached (a state's stamp), ``(stamp_ns, P)``: P the 6 x 6 covariance of
@@ -212,6 +216,7 @@ class UncertaintyPropagator:
     def __init__(self, inertia_noise: float = 0.0, internal_momentum_noise: float = 0.0,
                  initial_attitude_sigma: float = 0.0, initial_angular_velocity_sigma: float = 0.0,
                  angular_momentum_sigma: float = 0.0, *, body_rate_start: bool = True,
+                 interpolation_order: int = 8,
                  integration_error: bool = True, keep_sensitivities: bool = False) -> None:
         self.inertia_noise = float(inertia_noise)
         self.internal_momentum_noise = float(internal_momentum_noise)
@@ -221,6 +226,7 @@ class UncertaintyPropagator:
         self.body_rate_start = body_rate_start
         self.integration_error = integration_error
         self.keep_sensitivities = keep_sensitivities
+        self.interpolation_order = int(interpolation_order)
         self._sample_variances = (self.inertia_noise ** 2,) * 6 \
             + (self.internal_momentum_noise ** 2,) * 3
         self.reset()
@@ -234,6 +240,8 @@ class UncertaintyPropagator:
         self._active: dict[int, _Block] = {}
         self._kept: dict[int | str, _Block] = {}    # keep_sensitivities: folded sources
         self._fold_horizon = -1             # newest folded sample key (ns since origin)
+        self._newest = -1                   # newest sample key seen
+        self._count = 0                     # samples seen (the next one's index)
         self._first_key = 0
         #: Sum of the squared per-substep error estimates added so far (rad^2).
         self.integration_variance = 0.0
@@ -286,10 +294,14 @@ class UncertaintyPropagator:
             block.has_q = True
 
     def _new_block(self, key: int, fields: Sequence[float]) -> _Block:
-        if key <= self._fold_horizon:
-            raise ValueError(f'sample at {key} ns since the origin is back in a stencil after '
-                             'it was folded')
+        if key <= self._newest:
+            raise ValueError(f'sample at {key} ns since the origin is in a stencil after newer '
+                             'ones, or back after it was folded (interpolation_order below '
+                             "the estimator's?)")
         block = _Block(fields, 9, False, self._sample_variances)
+        block.index = self._count
+        self._count += 1
+        self._newest = key
         self._active[key] = block
         return block
 
@@ -329,13 +341,20 @@ class UncertaintyPropagator:
             raise ValueError(f'substeps must be consecutive: {t_a} s after {self.time} s')
         m = len(nodes)
         keys = [self._key(t_left, span, x) for x in nodes]
-        first = keys[0]
-        for j in range(m):
+        for j in range(m):      # new samples: newer than every sample seen (stencils slide)
             if keys[j] not in self._active:
                 self._new_block(keys[j], [values[9 * j + i] for i in range(9)])
-        # Samples the stencils have passed never come back (the stencil slides forward;
-        # _new_block refuses one that does).
-        for key in [k for k in self._active if k < first]:
+        # A stencil is the newest interpolation_order samples up to the interval's end (or
+        # after it, by the look-ahead; the last ones at the stream's end), less those a gap
+        # trims: no later stencil reaches back past index(end) - order + 1. Older samples
+        # outside this stencil are folded (a trimmed stencil may leave out samples the next
+        # ones use again, so being outside one stencil is not enough).
+        right = self._active.get(self._key(t_left, span, 1.0))
+        if right is None:
+            raise ValueError('the interval end is not a node of its stencil')
+        limit = right.index - self.interpolation_order + 1
+        inside = set(keys)
+        for key in [k for k, b in self._active.items() if b.index < limit and k not in inside]:
             self._retire(key, self._active.pop(key))
             self._fold_horizon = max(self._fold_horizon, key)
         h = t_b - t_a
@@ -367,19 +386,35 @@ class UncertaintyPropagator:
 
     def _propagate(self, ta: float, tb: float, p: tuple[float, float, float],
                    index: dict[int, int]) -> tuple[float, float, float]:
+        """Every block, the kept ones and the folded covariance from ta to tb, in pieces that
+        turn the body at most MAX_TURN (:meth:`_piece`); returns the nominal Pi at tb."""
+        _W, rows = self._rows((ta,))
+        wx, wy, wz = rules.symmetric_apply(rows, p)
+        rate = math.sqrt((wx - rows[6]) ** 2 + (wy - rows[7]) ** 2 + (wz - rows[8]) ** 2)
+        n = max(1, int(math.ceil(rate * (tb - ta) / MAX_TURN)))
+        pi = p
+        for i in range(n):
+            a = ta + (tb - ta) * i / n
+            b = ta + (tb - ta) * (i + 1) / n if i + 1 < n else tb
+            pi = self._piece(a, b, pi, index)
+        return pi
+
+    def _piece(self, ta: float, tb: float, p: tuple[float, float, float],
+               index: dict[int, int]) -> tuple[float, float, float]:
         """Every block, the kept ones and the folded covariance from ta to tb; returns the
         nominal Pi at tb.
 
-        The substep is cut at the Gauss-Lobatto nodes s_0 = ta < ... < s_n = tb (n + 1
-        nodes, exact for polynomials of degree 2n - 1 >= m - 1, the Lagrange weights'
-        degree); RK4 between them (split further past MAX_TURN) gives the nominal Pi and
-        the transition matrix Phi(s_g, ta) of (d, q). Then, per sample k of the stencil,
-        S_k(tb) = Phi(tb, ta) [S_k(ta) + sum_g c_g Phi_dd(s_g, ta)^-1 g_k(s_g)], with g_k the
-        input per unit of the sample's nine values (the q rows have no input; Phi's q-to-d
-        block carries the rest)."""
+        The piece is cut at n = (m + 5) // 2 Gauss-Lobatto nodes s_0 = ta < ... <
+        s_{n-1} = tb, exact to degree 2n - 3 >= m + 1: the Lagrange weights' degree m - 1
+        and two more for the rest of the integrand, which turns with the body (with none
+        spare, order 4 at 1 Hz missed by 3e-6). RK4 between the nodes (split further past
+        MAX_TURN) gives the nominal Pi and the transition matrix Phi(s_g, ta) of (d, q).
+        Then, per sample k of the stencil, S_k(tb) = Phi(tb, ta) [S_k(ta) + sum_g c_g
+        Phi_dd(s_g, ta)^-1 g_k(s_g)], with g_k the input per unit of the sample's nine
+        values (the q rows have no input; Phi's q-to-d block carries the rest)."""
         h = tb - ta
         m = self._context[1]
-        xs, cs = _LOBATTO[max(2, (m + 3) // 2)]
+        xs, cs = _LOBATTO[(m + 5) // 2]
         n = len(xs)
         knots = [ta + 0.5 * h * (1.0 + x) for x in xs]
         knots[0], knots[n - 1] = ta, tb
@@ -597,8 +632,11 @@ def _accumulate(pq: list[float], block: _Block) -> None:
         y = cols[6 * c:6 * c + 6]
         for a in range(rows):
             ya = var * y[a]
-            for b in range(rows):
-                pq[6 * a + b] += ya * y[b]
+            pq[7 * a] += ya * y[a]
+            for b in range(a + 1, rows):
+                term = ya * y[b]
+                pq[6 * a + b] += term
+                pq[6 * b + a] += term
 
 
 def _congruence(p: list[float], phi: Sequence[float]) -> None:
@@ -611,12 +649,13 @@ def _congruence(p: list[float], phi: Sequence[float]) -> None:
             for k in range(6):
                 acc += phi[6 * k + r] * p[6 * k + c]
             a[6 * r + c] = acc
-    for r in range(6):
-        for c in range(6):
+    for r in range(6):      # symmetric by construction: the upper triangle, mirrored
+        for c in range(r, 6):
             acc = 0.0
             for k in range(6):
                 acc += a[6 * r + k] * phi[6 * k + c]
             p[6 * r + c] = acc
+            p[6 * c + r] = acc
 
 
 def _to_momentum(pi: Sequence[float]) -> list[float]:
@@ -640,12 +679,13 @@ def _congruence_out(p: Sequence[float], t: Sequence[float]) -> list[float]:
                 acc += t[6 * r + k] * p[6 * k + c]
             a[6 * r + c] = acc
     out = [0.0] * 36
-    for r in range(6):
-        for c in range(6):
+    for r in range(6):      # symmetric by construction: the upper triangle, mirrored
+        for c in range(r, 6):
             acc = 0.0
             for k in range(6):
                 acc += a[6 * r + k] * t[6 * c + k]
             out[6 * r + c] = acc
+            out[6 * c + r] = acc
     return out
 
 
