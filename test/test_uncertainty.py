@@ -314,6 +314,7 @@ MC_SEEDS = 24
 INERTIA_NOISE = 1e-6     # kg m^2 per entry (relative ~5e-7 to 1e-6)
 INTERNAL_NOISE = 1e-6    # kg m^2/s per component
 ATTITUDE_SIGMA = 1e-5    # rad per axis, the second case
+RATE_SIGMA = 1e-6        # rad/s per axis of initial_angular_velocity, the third case
 MC_TIMES = (10.0, 30.0, 60.0, 90.0, 120.0, 200.0, 300.0)
 #: Issue 22's bar. With 24 seeds the sum of d^T P^-1 d is chi-square with 72 degrees of
 #: freedom if P is right: mean NEES / 3 = chi2_72 / 72, whose 95 % range is 0.70 to 1.35;
@@ -339,9 +340,11 @@ def _block_run(params: dict[str, Any], stamps: np.ndarray, inertia: np.ndarray,
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize('attitude_sigma', [0.0, ATTITUDE_SIGMA],
-                         ids=['telemetry_noise', 'with_initial_attitude_error'])
-def test_monte_carlo_nees(attitude_sigma: float) -> None:
+@pytest.mark.parametrize('attitude_sigma,rate_sigma',
+                         [(0.0, 0.0), (ATTITUDE_SIGMA, 0.0), (0.0, RATE_SIGMA)],
+                         ids=['telemetry_noise', 'with_initial_attitude_error',
+                              'with_initial_rate_error'])
+def test_monte_carlo_nees(attitude_sigma: float, rate_sigma: float) -> None:
     """Truth: the estimator's prediction from the noiseless telemetry (and the true initial
     attitude). The covariance states the error the stated noise causes, not the estimator's
     discretization against the continuous motion; here that makes no difference anyway:
@@ -354,7 +357,8 @@ def test_monte_carlo_nees(attitude_sigma: float) -> None:
     stamps, inertia, internal = _mc_arrays()
     samples = [TelemetrySample(int(s), tuple(i), tuple(lo))  # type: ignore[arg-type]
                for s, i, lo in zip(stamps.tolist(), inertia.tolist(), internal.tolist())]
-    propagator = UncertaintyPropagator(INERTIA_NOISE, INTERNAL_NOISE, attitude_sigma)
+    propagator = UncertaintyPropagator(INERTIA_NOISE, INTERNAL_NOISE, attitude_sigma,
+                                       rate_sigma)
     _s, covariances, _x = _propagated(params, samples, propagator)
     truth_stamps, truth = _block_run(params, stamps, inertia, internal)
     indices = [int(np.searchsorted(truth_stamps, stamps[0] + round(t * 1e9)))
@@ -368,6 +372,9 @@ def test_monte_carlo_nees(attitude_sigma: float) -> None:
         d0 = attitude_sigma * rng.standard_normal(3)
         given = dict(params, initial_attitude=list(quat_multiply(
             tuple(params['initial_attitude']), quat_from_rotvec(tuple(-d0)))))
+        # the given body rate: the true one plus its noise
+        given['initial_angular_velocity'] = list(
+            np.array(params['initial_angular_velocity']) + rate_sigma * rng.standard_normal(3))
         run_stamps, attitude = _block_run(given, stamps, noisy_inertia, noisy_internal)
         assert (run_stamps == truth_stamps).all()
         for c, i in enumerate(indices):
