@@ -79,7 +79,9 @@ def _propagated(params: dict[str, Any], samples: Sequence[TelemetrySample],
     results = [estimator.feed(sample, need_substeps=True) for sample in samples]
     results.append(estimator.finish())
     for result in results:
-        assert result.accepted or result is results[-1]
+        if not result.accepted:     # a rejected sample: rolled back, no substeps
+            assert not result.substeps
+            continue
         states.extend(result.states)
         for step in result.substeps:
             for stamp, flat in propagator.add([step]):
@@ -304,6 +306,25 @@ def test_substeps_must_be_consecutive() -> None:
     propagator.add(steps[:3])
     with pytest.raises(ValueError, match='consecutive'):
         propagator.add(steps[4:5])
+
+
+def test_rejected_samples_and_a_new_run() -> None:
+    """A rejected sample commits no substep (the estimator rolls back), so the covariance is
+    that of the run without it; substeps of a new run (another origin) start afresh."""
+    scenario = make_scenario(FD_SCENARIO)
+    params = scenario.estimator_parameters()
+    samples = scenario.sample(2.0, RATE)
+    bad = TelemetrySample(samples[10].stamp_ns + 50_000_000, (math.nan,) * 6)
+    levels = (1e-6, 1e-6, 1e-5, 1e-6)
+    _s, plain, _x = _propagated(params, samples, UncertaintyPropagator(*levels))
+    propagator = UncertaintyPropagator(*levels)
+    _s, rejected, _x = _propagated(params, samples[:11] + [bad] + samples[11:], propagator)
+    assert plain.keys() == rejected.keys()
+    assert all((plain[k] == rejected[k]).all() for k in plain)
+    later = [TelemetrySample(s.stamp_ns + 10 ** 12, s.inertia, s.internal_momentum)
+             for s in samples]
+    _s, again, _x = _propagated(params, later, propagator)
+    assert all((plain[k] == again[k + 10 ** 12]).all() for k in plain)
 
 
 # ------------------------------------------------------------------ Monte Carlo calibration
