@@ -14,8 +14,9 @@ estimator.
 """
 from __future__ import annotations
 
+import itertools
 import math
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 import pytest
@@ -25,7 +26,7 @@ from satphase.core.estimator import AttitudeEstimator
 from satphase.core.rotation import quat_conjugate, quat_from_rotvec, quat_multiply, quat_to_rotvec
 from satphase.core.scenarios import make_scenario
 from satphase.core.types import StateOutput, TelemetrySample
-from satphase.core.uncertainty import UncertaintyPropagator
+from satphase.core.uncertainty import StateCovariance, UncertaintyPropagator
 
 RATE = 10.0
 #: Crew motion: I(t) and L_o(t) both change (a gyrostat), so every input path is exercised.
@@ -33,17 +34,18 @@ FD_SCENARIO = 'moving_mass'
 #: 41 samples: the warm-up (the first 7 intervals share the first stencil of 8 samples),
 #: then 33 intervals on sliding causal stencils.
 FD_DURATION = 4.0
-#: States compared: the first (end of the first interval), one in the warm-up, one while the
-#: perturbed sample 20 (t = 2 s) is in the stencils, and one after every perturbed sample has
-#: left them.
-FD_TIMES = (0.1, 0.5, 2.3, 4.0)
+#: States compared: the run's first, the end of the first interval, one in the warm-up, the
+#: perturbed sample 20's own (t = 2 s: omega_B takes its noise directly), one while it is in
+#: the stencils, and one after every perturbed sample has left them.
+FD_TIMES = (0.0, 0.1, 0.5, 2.0, 2.3, 4.0)
 #: Relative tolerance of the propagated sensitivity against the central difference, of the
-#: largest entry of the compared column (d and dPi together). Budget, each measured or
-#: bounded: the central difference's truncation (asserted below 1e-8 by Richardson, step 2),
+#: largest entry of the compared column (d and dPi together; omega_B on its own). Budget,
+#: each measured or bounded: the central difference's truncation (Richardson from eps and
+#: 2 eps: 1.2e-8 at most, asserted below TRUNCATION_LIMIT),
 #: its round-off (~1e-15 rad / 2 eps = 5e-11 absolute against columns of 3e-3 and more),
 #: the RK4 transition of the variational equations (local error ~(|omega| h)^5/120 =
 #: 3e-9 per step at MAX_TURN = 0.05 rad, 40 steps: 1e-7), the estimator's own truncation
-#: (integration_tolerance 1e-12 rad per substep). Measured: 2e-8 at worst.
+#: (integration_tolerance 1e-12 rad per substep). Measured: 4.5e-8 at worst (121 states).
 FD_TOLERANCE = 1e-6
 #: The truncation estimate |D(2 eps) - D(eps)| / 3 (central differences: error ~ eps^2),
 #: relative as above, must stay an order below FD_TOLERANCE.
@@ -67,14 +69,18 @@ def _states(params: dict[str, Any], samples: Sequence[TelemetrySample]) -> list[
 
 
 def _propagated(params: dict[str, Any], samples: Sequence[TelemetrySample],
-                propagator: UncertaintyPropagator, watch: Sequence[int | str] = ()
+                propagator: UncertaintyPropagator, watch: Sequence[int | str] = (),
+                omega_covariances: dict[int, np.ndarray] | None = None
                 ) -> tuple[list[StateOutput], dict[int, np.ndarray],
                            dict[tuple[int, int | str], np.ndarray]]:
     """The estimator fed sample by sample with its substeps into ``propagator``: (states,
-    Cov(d, dPi) by state stamp, the sensitivities to the ``watch`` sources at each state)."""
+    Cov(d, dPi) by state stamp, the sensitivities of (d, dPi, omega_B) to the ``watch``
+    sources at each state); Cov(d omega_B) into ``omega_covariances`` if given."""
     estimator = AttitudeEstimator(EstimatorConfig.from_parameters(params))
     states: list[StateOutput] = []
     covariances: dict[int, np.ndarray] = {}
+    if omega_covariances is None:
+        omega_covariances = {}
     sensitivities: dict[tuple[int, int | str], np.ndarray] = {}
     results = [estimator.feed(sample, need_substeps=True) for sample in samples]
     results.append(estimator.finish())
@@ -84,11 +90,22 @@ def _propagated(params: dict[str, Any], samples: Sequence[TelemetrySample],
             continue
         states.extend(result.states)
         for step in result.substeps:
-            for stamp, flat in propagator.add([step]):
-                covariances[stamp] = np.array(flat).reshape(6, 6)
+            # One substep at a time, the run's start first: each state's sensitivities are
+            # read when it is the newest.
+            starts = [propagator.begin(step)] if step[4][0] != propagator.origin_ns else []
+            for state in itertools.chain(starts, _lazy(propagator, step)):
+                stamp = state.stamp_ns
+                covariances[stamp] = np.array(state.covariance).reshape(6, 6)
+                omega_covariances[stamp] = np.array(state.angular_velocity).reshape(3, 3)
                 for source in watch:
-                    sensitivities[(stamp, source)] = propagator.sensitivity(source)
+                    sensitivities[(stamp, source)] = np.vstack([
+                        propagator.sensitivity(source),
+                        propagator.angular_velocity_sensitivity(source)])
     return states, covariances, sensitivities
+
+
+def _lazy(propagator: UncertaintyPropagator, step: Any) -> Iterator[StateCovariance]:
+    yield from propagator.add([step])
 
 
 def _perturbed_samples(samples: Sequence[TelemetrySample], k: int, component: int,
@@ -129,7 +146,9 @@ def _difference(plus: Sequence[StateOutput], minus: Sequence[StateOutput],
     d = (_rotvec(nominal[index].attitude, plus[index].attitude)
          - _rotvec(nominal[index].attitude, minus[index].attitude)) / (2.0 * eps)
     p = (np.array(plus[index].body_momentum) - np.array(minus[index].body_momentum)) / (2.0 * eps)
-    return np.concatenate([d, p])
+    w = (np.array(plus[index].angular_velocity)
+         - np.array(minus[index].angular_velocity)) / (2.0 * eps)
+    return np.concatenate([d, p, w])
 
 
 START_BODY_RATE = 'body_rate'
@@ -239,16 +258,30 @@ def test_sensitivities_match_central_differences(fd_runs: dict[str, Any], start:
         fd = _difference(runs[eps], runs[-eps], nominal, index, eps)
         fd2 = _difference(runs[2.0 * eps], runs[-2.0 * eps], nominal, index, 2.0 * eps)
         propagated = sensitivities[(nominal[index].stamp_ns, key)][:, component]
-        scale = np.abs(propagated).max()
-        if scale == 0.0:    # a sample no stencil has used yet: the state cannot depend on it
-            assert (fd == 0.0).all() and (fd2 == 0.0).all(), (t, fd)
-            continue
-        truncation = np.abs(fd2 - fd).max() / 3.0 / scale
-        assert truncation < TRUNCATION_LIMIT, (t, truncation)
-        error = np.abs(fd - propagated).max() / scale
+        scale = np.abs(propagated[:6]).max()
+        if scale == 0.0:
+            # A sample no stencil has used yet, or the first sample at the first state of a
+            # momentum start: the state cannot depend on it, to the bit.
+            assert (fd[:6] == 0.0).all() and (fd2[:6] == 0.0).all(), (t, fd)
+            error = truncation = 0.0
+        else:
+            truncation = np.abs(fd2[:6] - fd[:6]).max() / 3.0 / scale
+            assert truncation < TRUNCATION_LIMIT, (t, truncation)
+            error = np.abs(fd[:6] - propagated[:6]).max() / scale
+        # omega_B (rad/s per unit input) on its own scale; it can vanish exactly (the first
+        # state of a body-rate start: omega_B(t0) = omega0 whatever the first sample), then
+        # the difference is round-off: 1e-16 * 0.5 rad/s / 1e-5 = 5e-12.
+        omega_scale = np.abs(propagated[6:]).max()
+        if omega_scale < 1e-9:
+            omega_error = np.abs(fd[6:]).max()
+            assert omega_error < 1e-9, (t, fd[6:], propagated[6:])
+        else:
+            omega_error = np.abs(fd[6:] - propagated[6:]).max() / omega_scale
+            assert np.abs(fd2[6:] - fd[6:]).max() / 3.0 / omega_scale < TRUNCATION_LIMIT
         print(f'FD {start} {source} {component} t={t}: error {error:.1e}, '
-              f'truncation {truncation:.1e}')
+              f'omega {omega_error:.1e}, truncation {truncation:.1e}')
         assert error < FD_TOLERANCE, (t, error, fd, propagated)
+        assert omega_error < FD_TOLERANCE, (t, omega_error, fd[6:], propagated[6:])
 
 
 def test_sensitivity_fails_without_the_first_samples_momentum_path(fd_runs: dict[str, Any]
@@ -352,12 +385,15 @@ def _mc_arrays() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _block_run(params: dict[str, Any], stamps: np.ndarray, inertia: np.ndarray,
-               internal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+               internal: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(stamps, attitudes, omega_B) of every state."""
     estimator = AttitudeEstimator(EstimatorConfig.from_parameters(params))
     block = estimator.feed_block(stamps, inertia, internal)
     rest = estimator.finish().states
     return (np.concatenate([block.stamps, np.array([s.stamp_ns for s in rest], np.int64)]),
-            np.concatenate([block.attitude, np.array([s.attitude for s in rest]).reshape(-1, 4)]))
+            np.concatenate([block.attitude, np.array([s.attitude for s in rest]).reshape(-1, 4)]),
+            np.concatenate([block.omega,
+                            np.array([s.angular_velocity for s in rest]).reshape(-1, 3)]))
 
 
 @pytest.mark.slow
@@ -380,11 +416,14 @@ def test_monte_carlo_nees(attitude_sigma: float, rate_sigma: float) -> None:
                for s, i, lo in zip(stamps.tolist(), inertia.tolist(), internal.tolist())]
     propagator = UncertaintyPropagator(INERTIA_NOISE, INTERNAL_NOISE, attitude_sigma,
                                        rate_sigma)
-    _s, covariances, _x = _propagated(params, samples, propagator)
-    truth_stamps, truth = _block_run(params, stamps, inertia, internal)
+    omega_covariances: dict[int, np.ndarray] = {}
+    _s, covariances, _x = _propagated(params, samples, propagator,
+                                      omega_covariances=omega_covariances)
+    truth_stamps, truth, truth_omega = _block_run(params, stamps, inertia, internal)
     indices = [int(np.searchsorted(truth_stamps, stamps[0] + round(t * 1e9)))
                for t in MC_TIMES]
     nees = np.zeros((MC_SEEDS, len(MC_TIMES)))
+    nees_omega = np.zeros((MC_SEEDS, len(MC_TIMES)))
     for seed in range(MC_SEEDS):
         rng = np.random.default_rng(22_000 + seed)
         noisy_inertia = inertia + INERTIA_NOISE * rng.standard_normal(inertia.shape)
@@ -396,15 +435,21 @@ def test_monte_carlo_nees(attitude_sigma: float, rate_sigma: float) -> None:
         # the given body rate: the true one plus its noise
         given['initial_angular_velocity'] = list(
             np.array(params['initial_angular_velocity']) + rate_sigma * rng.standard_normal(3))
-        run_stamps, attitude = _block_run(given, stamps, noisy_inertia, noisy_internal)
+        run_stamps, attitude, omega = _block_run(given, stamps, noisy_inertia, noisy_internal)
         assert (run_stamps == truth_stamps).all()
         for c, i in enumerate(indices):
             d = _rotvec(attitude[i], truth[i])
             p = covariances[int(truth_stamps[i])][:3, :3]
             nees[seed, c] = d @ np.linalg.solve(p, d)
+            w = omega[i] - truth_omega[i]
+            nees_omega[seed, c] = w @ np.linalg.solve(omega_covariances[int(truth_stamps[i])], w)
     mean = nees.mean(axis=0) / 3.0
-    print('mean NEES / 3 at', MC_TIMES, ':', np.round(mean, 3))
+    mean_omega = nees_omega.mean(axis=0) / 3.0
+    print('mean NEES / 3 at', MC_TIMES, ':', np.round(mean, 3), 'omega_B:',
+          np.round(mean_omega, 3))
     assert ((NEES_LOW <= mean) & (mean <= NEES_HIGH)).all(), mean
+    # omega_B's covariance (the Imu message's angular_velocity_covariance), the same bar
+    assert ((NEES_LOW <= mean_omega) & (mean_omega <= NEES_HIGH)).all(), mean_omega
 
 
 def test_covariance_along_a_noisy_run() -> None:

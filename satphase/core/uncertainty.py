@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from typing import Final
+from typing import Final, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -62,7 +62,7 @@ import numpy.typing as npt
 from satphase.core import rules
 from satphase.core.types import DenseStep
 
-__all__ = ['MAX_TURN', 'UncertaintyPropagator']
+__all__ = ['MAX_TURN', 'StateCovariance', 'UncertaintyPropagator']
 
 #: Largest body turn (rad, |omega| h) of one RK4 step of the variational equations: RK4's
 #: local error is ~(|omega| h)^5 / 120 relative, 3e-9 at 0.05 rad.
@@ -175,6 +175,15 @@ def _column_step(stages: Sequence[Sequence[float]], h: float, y: list[float], o:
         y[o + i] = y0[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
+class StateCovariance(NamedTuple):
+    """The covariances at one state: ``covariance``, Cov(d, dPi) (36 floats, row-major;
+    rad, kg m^2/s); ``angular_velocity``, Cov(d omega_B) (9 floats, (rad/s)^2)."""
+
+    stamp_ns: int
+    covariance: list[float]
+    angular_velocity: list[float]
+
+
 class _Block:
     """One source's sensitivity: ``cols`` flat, six floats (d, q) per input column."""
 
@@ -209,8 +218,8 @@ class UncertaintyPropagator:
     one is refused when a folded sample comes back, a larger one only folds later).
 
     Feed :meth:`add` with every accepted feed's ``substeps`` in order. It returns, for each
-    interval end reached (a state's stamp), ``(stamp_ns, P)``: P the 6 x 6 covariance of
-    ``(d, dPi)`` (rad, kg m^2/s), row-major as a flat list of 36 floats.
+    interval end reached (a state's stamp), a :class:`StateCovariance`: Cov(d, dPi) and
+    Cov(d omega_B).
     """
 
     def __init__(self, inertia_noise: float = 0.0, internal_momentum_noise: float = 0.0,
@@ -242,7 +251,7 @@ class UncertaintyPropagator:
         self._fold_horizon = -1             # newest folded sample key (ns since origin)
         self._newest = -1                   # newest sample key seen
         self._count = 0                     # samples seen (the next one's index)
-        self._first_key = 0
+        self._state_key = -1                # the newest state's sample key
         #: Sum of the squared per-substep error estimates added so far (rad^2).
         self.integration_variance = 0.0
         self.substeps = 0
@@ -316,22 +325,32 @@ class UncertaintyPropagator:
         _accumulate(self._folded, block)
 
     # ------------------------------------------------------------------ the substeps
-    def add(self, substeps: Iterable[DenseStep]) -> list[tuple[int, list[float]]]:
-        """Propagate over committed substeps; (stamp_ns, 36 floats of Cov(d, dPi)) at each
-        interval end (and at the run's first sample)."""
-        out: list[tuple[int, list[float]]] = []
+    def add(self, substeps: Iterable[DenseStep]) -> list[StateCovariance]:
+        """Propagate over committed substeps; a :class:`StateCovariance` at each interval end
+        (a state's stamp) and at the run's first sample."""
+        out: list[StateCovariance] = []
         for step in substeps:
             origin_ns = step[4][0]
             if origin_ns != self.origin_ns:
-                self._start(step)
-                out.append((origin_ns, self.covariance_flat()))
+                out.append(self.begin(step))
             self._substep(step)
             t_left, span = step[4][1], step[4][2]
             if abs(step[1] - (t_left + span)) <= 1e-9 * span:
                 assert self.origin_ns is not None
-                out.append((self.origin_ns + self._key(t_left, span, 1.0),
-                            self.covariance_flat()))
+                self._state_key = self._key(t_left, span, 1.0)
+                out.append(self._state(self.origin_ns + self._state_key))
         return out
+
+    def begin(self, step: DenseStep) -> StateCovariance:
+        """Start a run at its first substep (without propagating over it): the covariances
+        at its first sample. :meth:`add` calls it when a substep's run is new."""
+        self._start(step)
+        self._state_key = 0
+        return self._state(step[4][0])
+
+    def _state(self, stamp_ns: int) -> StateCovariance:
+        return StateCovariance(stamp_ns, self.covariance_flat(),
+                               self.angular_velocity_covariance_flat())
 
     def _substep(self, step: DenseStep) -> None:
         t_a, t_b, _quat, pi, context = step
@@ -469,6 +488,59 @@ class UncertaintyPropagator:
         t = _to_momentum(self.momentum)
         return _congruence_out(pq, t)
 
+    def angular_velocity_covariance_flat(self) -> list[float]:
+        """Cov(d omega) at the newest state (9 floats, row-major, (rad/s)^2): the estimator's
+        omega_B = J_n Pi - v_n takes the state's dPi and the newest sample n's own noise,
+        correlated with the state through that sample's block:
+        d omega = A (d, q) + B n_n, A = J_n [hat(Pi), 1], B = -J_n [dI omega_n | dL_o]."""
+        right = self._active.get(self._state_key)
+        if right is None:
+            raise ValueError('no state yet')
+        a = _omega_map(right.fields, self.momentum)
+        pq = list(self._folded)
+        for block in self._active.values():
+            _accumulate(pq, block)
+        for block in self._kept.values():
+            _accumulate(pq, block)
+        out = [0.0] * 9
+        for r in range(3):      # A P A^T
+            for c in range(r, 3):
+                acc = 0.0
+                for i in range(6):
+                    row = 0.0
+                    for k in range(6):
+                        row += pq[6 * i + k] * a[6 * c + k]
+                    acc += a[6 * r + i] * row
+                out[3 * r + c] = acc
+        # the sample's own block: + Y Sigma Y^T - (A S) Sigma (A S)^T, Y = A S + B
+        y, own = _omega_columns(right, a, self.momentum)
+        for col in range(9):
+            var = right.variances[col]
+            for r in range(3):
+                for c in range(r, 3):
+                    out[3 * r + c] += var * (y[3 * col + r] * y[3 * col + c]
+                                             - own[3 * col + r] * own[3 * col + c])
+        for r in range(3):
+            for c in range(r):
+                out[3 * r + c] = out[3 * c + r]
+        return out
+
+    def angular_velocity_sensitivity(self, source: int | str) -> npt.NDArray[np.float64]:
+        """d omega / d(input) at the newest state, 3 x K (``source`` as :meth:`sensitivity`)."""
+        right = self._active.get(self._state_key)
+        if right is None:
+            raise ValueError('no state yet')
+        a = np.array(_omega_map(right.fields, self.momentum)).reshape(3, 6)
+        t = np.array(_to_momentum(self.momentum)).reshape(6, 6)
+        # sensitivity() is in (d, dPi): back to (d, q)
+        out: npt.NDArray[np.float64] = a @ np.linalg.solve(t, self.sensitivity(source))
+        assert self.origin_ns is not None
+        if not isinstance(source, str) and source - self.origin_ns == self._state_key:
+            y, own = _omega_columns(right, _omega_map(right.fields, self.momentum),
+                                    self.momentum)
+            out = out + (np.array(y) - np.array(own)).reshape(9, 3).T
+        return out
+
     def covariance(self) -> npt.NDArray[np.float64]:
         """Cov(d, dPi) now, a 6 x 6 array."""
         return np.array(self.covariance_flat()).reshape(6, 6)
@@ -496,6 +568,45 @@ class UncertaintyPropagator:
         t = np.array(_to_momentum(self.momentum)).reshape(6, 6)
         out: npt.NDArray[np.float64] = t @ cols
         return out
+
+
+def _omega_map(fields: Sequence[float], pi: Sequence[float]) -> list[float]:
+    """A (3 x 6, row-major): d omega = J (Pi x d + q) = A (d, q), J the sample's."""
+    j = fields
+    px, py, pz = pi[0], pi[1], pi[2]
+    out = [0.0] * 18
+    for r in range(3):
+        # row r of J (symmetric: its column r)
+        if r == 0:
+            jr = (j[0], j[1], j[2])
+        elif r == 1:
+            jr = (j[1], j[3], j[4])
+        else:
+            jr = (j[2], j[4], j[5])
+        # (J hat(Pi))[r][c] = (J (Pi x e_c))[r]
+        out[6 * r] = jr[1] * pz - jr[2] * py
+        out[6 * r + 1] = jr[2] * px - jr[0] * pz
+        out[6 * r + 2] = jr[0] * py - jr[1] * px
+        out[6 * r + 3], out[6 * r + 4], out[6 * r + 5] = jr
+    return out
+
+
+def _omega_columns(block: _Block, a: Sequence[float], pi: Sequence[float]
+                   ) -> tuple[list[float], list[float]]:
+    """(Y = A S + B, A S) of a sample's block, 9 columns of 3 floats each, flat."""
+    fk = block.fields
+    wx, wy, wz = rules.symmetric_apply(fk, pi)
+    b = [0.0] * 27
+    _inputs(fk, wx - fk[6], wy - fk[7], wz - fk[8], -1.0, b, 0)
+    own = [0.0] * 27
+    for col in range(9):
+        y = block.cols[6 * col:6 * col + 6]
+        for r in range(3):
+            acc = 0.0
+            for k in range(6):
+                acc += a[6 * r + k] * y[k]
+            own[3 * col + r] = acc
+    return [own[i] + b[i] for i in range(27)], own
 
 
 def _stages(rows: Sequence[float], h: float, p: Sequence[float]
