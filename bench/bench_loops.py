@@ -36,10 +36,10 @@ from __future__ import annotations
 
 import argparse
 import gc
+import inspect
 import json
 import statistics
 import subprocess
-import sys
 import time
 from array import array
 from pathlib import Path
@@ -131,9 +131,12 @@ def _per_call(estimator: Any, calls: list[Any], repeat: int) -> dict[str, float]
     from satphase.core.loops import LoopRecord
     from satphase.core.types import LoopEvent
     zero = estimator.config.internal_momentum_zero
-    close_args = []
-    record_args = []
-    event_kwargs = []
+    close_args: list[tuple[Any, tuple[Any, ...]]] = []
+    record_args: list[tuple[Any, ...]] = []
+    event_kwargs: list[dict[str, Any]] = []
+    # The rules' form close runs (this tree: the estimator's), where it takes one.
+    form = (estimator._rules,) if 'form' in inspect.signature(LoopRecord.close).parameters \
+        else ()
     measured = ('theta_measured', 'phase_residual', 'phase_noise_gain')
     for loop, n, e, entry, kind in calls:
         st = list(e[:rules.E_N])
@@ -142,7 +145,7 @@ def _per_call(estimator: Any, calls: list[Any], repeat: int) -> dict[str, float]
         spatial = tuple(st[rules.E_SPATIAL:rules.E_SPATIAL + 3])
         time_, energy, norm = st[rules.S_TIME], st[rules.S_ENERGY], st[rules.E_NORM]
         args = (attitude, momentum, spatial, time_, int(n[rules.N_ORIGIN]), zero, energy,
-                entry, kind)
+                entry, kind, *form)
         close_args.append((loop, args))
         event = loop.close(*args)
         event_kwargs.append({k: v for k, v in event.__dict__.items() if k not in measured}

@@ -76,6 +76,11 @@ _STAMP_MIN = -_STAMP_MAX
 _FEED_DONE = rules.FEED_DONE
 _C_DENSE = rules.C_DENSE
 _O_N = rules.O_N
+# (Read per loop, by _close_loop.)
+_S_ATTITUDE, _S_MOMENTUM, _S_TIME, _S_ENERGY = rules.S_ATTITUDE, rules.S_MOMENTUM, \
+    rules.S_TIME, rules.S_ENERGY
+_E_NORM, _E_SPATIAL, _N_ORIGIN = rules.E_NORM, rules.E_SPATIAL, rules.N_ORIGIN
+_L_SPEED, _L_BOUND_RATE = rules.L_SPEED, rules.L_BOUND_RATE
 #: The output rows of one sample's feed (at most a ring of intervals, and the first state).
 _ONE_ROWS = rules.RING_CAP + 2
 assert (rules.P_NEXT, rules.P_POS) == (0, 1)
@@ -1127,15 +1132,18 @@ class AttitudeEstimator:
         """End ``loop`` at the record's state as ``kind`` (a return, or an open arc) and
         start the next one there (``entry``: the sample at or after the current time)."""
         st = _floats(e[:rules.E_N])
-        attitude = cast(Quaternion, tuple(st[rules.S_ATTITUDE:rules.S_ATTITUDE + 4]))
-        momentum = cast(Vector3, tuple(st[rules.S_MOMENTUM:rules.S_MOMENTUM + 3]))
-        spatial = cast(Vector3, tuple(st[rules.E_SPATIAL:rules.E_SPATIAL + 3]))
-        time, energy, norm = st[rules.S_TIME], st[rules.S_ENERGY], st[rules.E_NORM]
-        event = loop.close(attitude, momentum, spatial, time, int(n[rules.N_ORIGIN]),
-                           self.config.internal_momentum_zero, energy, entry, kind)
+        attitude = (st[_S_ATTITUDE], st[_S_ATTITUDE + 1], st[_S_ATTITUDE + 2],
+                    st[_S_ATTITUDE + 3])
+        momentum = (st[_S_MOMENTUM], st[_S_MOMENTUM + 1], st[_S_MOMENTUM + 2])
+        time, energy, norm = st[_S_TIME], st[_S_ENERGY], st[_E_NORM]
+        zero = self.config.internal_momentum_zero
+        event = loop.close(attitude, momentum,
+                           (st[_E_SPATIAL], st[_E_SPATIAL + 1], st[_E_SPATIAL + 2]), time,
+                           int(n[_N_ORIGIN]), zero, energy, entry, kind, self._rules)
+        values = loop.values
         following = LoopRecord(loop.index + 1, time, event.end_ns, attitude, momentum, norm,
-                               energy, entry, loop.speed, loop.bound_rate,
-                               self.config.internal_momentum_zero, loop)
+                               energy, entry, values[_L_SPEED], values[_L_BOUND_RATE], zero,
+                               loop)
         return event, following
 
 

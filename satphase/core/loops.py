@@ -55,15 +55,35 @@ from typing import Any, Generic, Protocol, TypeVar, overload
 from satphase.core import rules
 from satphase.core.constants import DIAGONAL_SLACK
 from satphase.core.gyrostat import REGIME_NAMES, FrozenOrbit, frozen_orbit, frozen_orbit_stale
-from satphase.core.rigid_body import rigid_body_period
-from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate, quat_multiply,
-                                    triangle_solid_angle, wrap_angle)
+from satphase.core.rotation import wrap_angle
 from satphase.core.types import KIND_LOOP, LoopEvent, Quaternion, Vector3
 
 __all__ = ['LoopRecord', 'SampleValues', 'principal_order', 'regime_sign', 'speed_bound_rate']
 
 #: The next two body axes of each.
 _NEXT = ((1, 2), (2, 0), (0, 1))
+_FOUR_PI = 4.0 * math.pi
+# The record's indices (rules.LOOP_LAYOUT), read as module globals by __init__ and close.
+_INVERSE_NORM, _NORM = rules.L_INVERSE_NORM, rules.L_NORM
+_START_DIRECTION, _START_MOMENTUM = rules.L_START_DIRECTION, rules.L_START_MOMENTUM
+_REGIME_SIGN, _GAUGE, _SOLID, _DYNAMIC = rules.L_REGIME_SIGN, rules.L_GAUGE, rules.L_SOLID, \
+    rules.L_DYNAMIC
+_ENERGY_MIN, _ENERGY_MAX, _INTERNAL_MAX = rules.L_ENERGY_MIN, rules.L_ENERGY_MAX, \
+    rules.L_INTERNAL_MAX
+_CROSSED, _PERIODS, _PERIOD_TIME = rules.L_CROSSED, rules.L_PERIODS, rules.L_PERIOD_TIME
+_SAMPLE_TIME, _SAMPLE_MOMENTUM, _SPEED = rules.L_SAMPLE_TIME, rules.L_SAMPLE_MOMENTUM, \
+    rules.L_SPEED
+_ARC_LENGTH, _BOUND_INTEGRAL, _BOUND_RATE = rules.L_ARC_LENGTH, rules.L_BOUND_INTEGRAL, \
+    rules.L_BOUND_RATE
+_INVERSE_SMALLEST_MAX = rules.L_INVERSE_SMALLEST_MAX
+_SEPARATRIX_INVERSE_MIN, _SEPARATRIX_INVERSE_MAX = rules.L_SEPARATRIX_INVERSE_MIN, \
+    rules.L_SEPARATRIX_INVERSE_MAX
+_EXCESS, _SEPARATRIX_INVERSE = rules.L_EXCESS, rules.L_SEPARATRIX_INVERSE
+_HAS_CROSSING, _CROSSING_TIME, _CROSSING_ENERGY = rules.L_HAS_CROSSING, \
+    rules.L_CROSSING_TIME, rules.L_CROSSING_ENERGY
+_AXES, _FLIPPED_1, _FLIPPED_3 = rules.L_AXES, rules.L_FLIPPED_1, rules.L_FLIPPED_3
+_REVERSALS_1, _REVERSALS_3 = rules.L_REVERSALS_1, rules.L_REVERSALS_3
+_L_N = rules.L_N
 _T = TypeVar('_T')
 
 
@@ -312,48 +332,50 @@ class LoopRecord:
         start; ``bound_rate``: a^-1 (l + |L_o|) of the sample at or before the start;
         ``internal_momentum_zero``: |L_o| at or below which a sample is a rigid body's;
         ``previous``: the loop that ended here, whose frozen orbit is kept if still valid."""
+        # The values written straight into the record's list (what the fields' setters
+        # store: floats, ints and flags as floats, no axes as -1.0; no crossing, no frozen
+        # orbit: zeros), in the arithmetic the fields are documented with.
         separatrix_inverse = sample.separatrix_inverse
-        self.values = [0.0] * rules.L_N
+        internal_norm = sample.internal_norm
+        v = self.values = [0.0] * _L_N
         self.index = index
         self.start_time = time
         self.start_ns = stamp_ns
         self.start_attitude = attitude
-        self.start_momentum = momentum
-        self.norm = momentum_norm
-        inv = self.inverse_norm = 1.0 / momentum_norm
-        self.start_direction = (momentum[0] * inv, momentum[1] * inv, momentum[2] * inv)
-        self.gauge = self.start_direction
-        self.solid = 0.0
-        self.dynamic = 0.0
-        self.energy_min = energy
-        self.energy_max = energy
-        self.max_gap2 = 0.0
-        self.last_g = 0.0
-        self.internal_max = sample.internal_norm
-        self.regime_sign = regime_sign(energy, momentum_norm, separatrix_inverse)
-        self.crossed = False
-        self.periods = 0.0
-        self.period_time = time
-        self.period_step = 0.0
-        self.sample_time = time
-        self.sample_momentum = momentum
-        self.speed = speed
-        self.arc_length = 0.0
-        self.bound_integral = 0.0
-        self.bound_rate = bound_rate
-        self.inverse_smallest_max = 1.0 / sample.moments[0]
-        self.separatrix_inverse_min = separatrix_inverse
-        self.separatrix_inverse_max = separatrix_inverse
+        mx, my, mz = momentum
+        v[_START_MOMENTUM] = mx
+        v[_START_MOMENTUM + 1] = my
+        v[_START_MOMENTUM + 2] = mz
+        v[_NORM] = momentum_norm
+        inv = v[_INVERSE_NORM] = 1.0 / momentum_norm
+        v[_START_DIRECTION] = v[_GAUGE] = mx * inv
+        v[_START_DIRECTION + 1] = v[_GAUGE + 1] = my * inv
+        v[_START_DIRECTION + 2] = v[_GAUGE + 2] = mz * inv
+        v[_ENERGY_MIN] = energy
+        v[_ENERGY_MAX] = energy
+        v[_INTERNAL_MAX] = internal_norm
+        v[_REGIME_SIGN] = float(regime_sign(energy, momentum_norm, separatrix_inverse))
+        v[_PERIOD_TIME] = time
+        v[_SAMPLE_TIME] = time
+        v[_SAMPLE_MOMENTUM] = mx
+        v[_SAMPLE_MOMENTUM + 1] = my
+        v[_SAMPLE_MOMENTUM + 2] = mz
+        v[_SPEED] = speed
+        v[_BOUND_RATE] = bound_rate
+        v[_INVERSE_SMALLEST_MAX] = 1.0 / sample.moments[0]
+        v[_SEPARATRIX_INVERSE_MIN] = separatrix_inverse
+        v[_SEPARATRIX_INVERSE_MAX] = separatrix_inverse
         # The same arithmetic as regime_sign, so that its sign agrees with ``crossed``.
-        self.excess = energy - 0.5 * momentum_norm * momentum_norm * separatrix_inverse
-        self.separatrix_inverse = separatrix_inverse
-        self.axes = principal_order(sample.fields)
-        self.flipped_1 = False
-        self.flipped_3 = False
-        self.reversals_1 = 0
-        self.reversals_3 = 0
+        v[_EXCESS] = energy - 0.5 * momentum_norm * momentum_norm * separatrix_inverse
+        v[_SEPARATRIX_INVERSE] = separatrix_inverse
+        axes = principal_order(sample.fields)
+        if axes is None:
+            v[_AXES] = v[_AXES + 1] = v[_AXES + 2] = -1.0
+        else:
+            v[_AXES], v[_AXES + 1], v[_AXES + 2] = float(axes[0]), float(axes[1]), \
+                float(axes[2])
         self.internal_momentum_zero = internal_momentum_zero
-        self.frozen = None                # no frozen orbit evaluated in this loop yet
+        self._frozen = None                # no frozen orbit evaluated in this loop yet
         self.invariant_min = math.inf
         self.invariant_max = -math.inf
         self.separatrix_low_min = math.inf
@@ -442,68 +464,88 @@ class LoopRecord:
 
     def close(self, attitude: Quaternion, momentum: Vector3, spatial: Vector3, time: float,
               origin_ns: int, internal_momentum_zero: float, energy: float,
-              sample: SampleValues, kind: str = KIND_LOOP) -> LoopEvent:
+              sample: SampleValues, kind: str = KIND_LOOP, form: Any = rules) -> LoopEvent:
         """The event's phases, closed at time ``time`` (s since ``origin_ns``, the first
         sample's stamp) in the state R = ``attitude``, Pi = ``momentum``, E = ``energy``;
         L = ``spatial``; ``sample``: the telemetry sample at or after ``time``; ``kind``:
         KIND_LOOP (a return) or KIND_OPEN_ARC.
 
         The rigid-body bounds apply when |L_o| stayed at or below ``internal_momentum_zero``.
+        ``form``: the rules (satphase.core.kernel.rule_set: interpreted, or their compiled
+        translation, bit for bit the same) that run the solid angle, the quaternion products
+        and the rigid body's period.
         """
-        inv = self.inverse_norm
-        direction = (momentum[0] * inv, momentum[1] * inv, momentum[2] * inv)
+        v = self.values
+        inv = v[_INVERSE_NORM]
+        dx, dy, dz = momentum[0] * inv, momentum[1] * inv, momentum[2] * inv
+        sx, sy, sz = v[_START_DIRECTION], v[_START_DIRECTION + 1], v[_START_DIRECTION + 2]
         # Close the curve with the geodesic back to the start (seen from the gauge point).
-        solid = self.solid + triangle_solid_angle(self.gauge, direction, self.start_direction)
-        solid = math.remainder(solid, 4.0 * math.pi)
-        dynamic = self.dynamic * inv
+        gauge = (v[_GAUGE], v[_GAUGE + 1], v[_GAUGE + 2])
+        solid = v[_SOLID] + form.triangle_solid_angle(gauge, (dx, dy, dz), (sx, sy, sz))
+        solid = math.remainder(solid, _FOUR_PI)
+        dynamic = v[_DYNAMIC] * inv
         unwrapped = -solid + dynamic
         # Attitude side: the horizontal lift of the closing geodesic is the minimal body
         # rotation G taking Pi(t2) to Pi(t1); R' = R(t2) G^-1 satisfies R'^T L = Pi(t1).
-        closing = quat_between(momentum, self.start_momentum)
-        monodromy = quat_multiply(quat_multiply(attitude, quat_conjugate(closing)),
-                                  quat_conjugate(self.start_attitude))
-        axis = (spatial[0] * inv, spatial[1] * inv, spatial[2] * inv)
-        theta_integrated = quat_angle_about(monodromy, axis)
+        # (quat_between(Pi(t2), Pi(t1)), conjugated.)
+        ax, ay, az = momentum
+        bx, by, bz = v[_START_MOMENTUM], v[_START_MOMENTUM + 1], v[_START_MOMENTUM + 2]
+        cx, cy, cz, cw = form.quat_normalize((
+            ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx,
+            math.sqrt((ax * ax + ay * ay + az * az) * (bx * bx + by * by + bz * bz))
+            + (ax * bx + ay * by + az * bz)))
+        a = self.start_attitude
+        multiply = form.quat_multiply
+        x, y, z, w = multiply(multiply(attitude, (-cx, -cy, -cz, cw)),
+                              (-a[0], -a[1], -a[2], a[3]))
+        # The monodromy's angle about L/|L| (quat_angle_about).
+        theta_integrated = wrap_angle(2.0 * math.atan2(
+            x * (spatial[0] * inv) + y * (spatial[1] * inv) + z * (spatial[2] * inv), w))
         theta_m = wrap_angle(unwrapped)
-        gap = math.atan2(
-            math.sqrt(sum(c * c for c in _cross(direction, self.start_direction))),
-            sum(a * b for a, b in zip(direction, self.start_direction)))
+        cx, cy, cz = dy * sz - dz * sy, dz * sx - dx * sz, dx * sy - dy * sx
+        # (sum() of the same terms as ever: its compensated float sum, not a + b + c.)
+        gap = math.atan2(math.sqrt(sum((cx * cx, cy * cy, cz * cz))),
+                         sum((dx * sx, dy * sy, dz * sz)))
         duration = time - self.start_time
         low: float | None
         high: float | None
-        rigid = self.internal_max <= internal_momentum_zero
+        rigid = v[_INTERNAL_MAX] <= internal_momentum_zero
         if rigid:
-            low = -solid + 2.0 * self.energy_min * duration * inv
-            high = -solid + 2.0 * self.energy_max * duration * inv
+            low = -solid + 2.0 * v[_ENERGY_MIN] * duration * inv
+            high = -solid + 2.0 * v[_ENERGY_MAX] * duration * inv
         else:
             low = high = None
-        regime = 'separatrix_crossed' if self.crossed else REGIME_NAMES[self.regime_sign]
+        regime = 'separatrix_crossed' if v[_CROSSED] != 0.0 else \
+            REGIME_NAMES[int(v[_REGIME_SIGN])]
         # The stretch since the last sample (a loop closing inside an interval).
-        norm = self.norm
-        tail = time - self.sample_time
-        if sample.internal_norm <= self.internal_momentum_zero:
-            period = rigid_body_period(sample.moments, norm * norm, energy)
+        norm = v[_NORM]
+        tail = time - v[_SAMPLE_TIME]
+        internal_norm = sample.internal_norm
+        moments = sample.moments
+        if internal_norm <= self.internal_momentum_zero:
+            period = form.rigid_body_period(moments, norm * norm, energy)
         else:   # the orbit the watchdog counted with (no re-evaluation at a close)
-            period = (self.frozen if self.frozen is not None
+            period = (self._frozen if self._frozen is not None
                       else frozen_orbit(sample.fields, momentum)).period
-        periods = self.periods + (time - self.period_time) / period
-        bound = norm * (self.bound_integral
-                        + tail * max(self.bound_rate, speed_bound_rate(sample, norm)))
+        periods = v[_PERIODS] + (time - v[_PERIOD_TIME]) / period
+        # (speed_bound_rate of the sample.)
+        bound = norm * (v[_BOUND_INTEGRAL]
+                        + tail * max(v[_BOUND_RATE], (norm + internal_norm) / moments[0]))
         predicted, observed, return_bound, azimuth_sign, reversals = self._conditions(
             rigid, kind)
-        crossing_ns = None if self.crossing_time is None else \
-            origin_ns + int(round(self.crossing_time * 1e9))
+        crossed = v[_HAS_CROSSING] != 0.0
         return LoopEvent(
             index=self.index, start_ns=self.start_ns, end_ns=origin_ns + int(round(time * 1e9)),
             theta_m=theta_m, theta_geometric=wrap_angle(-solid),
             theta_dynamic=wrap_angle(dynamic), theta_integrated=theta_integrated,
             formula_residual=wrap_angle(theta_m - theta_integrated), closure_gap=gap,
-            solid_angle=solid, theta_m_unwrapped=unwrapped, energy_min=self.energy_min,
-            energy_max=self.energy_max, theta_bound_low=low, theta_bound_high=high,
-            regime=regime, momentum_norm=self.norm,
-            kind=kind, separatrix_crossing_ns=crossing_ns,
-            separatrix_energy=self.crossing_energy, arc_length=self.arc_length,
-            arc_length_bound=bound, return_time_bound=return_bound,
+            solid_angle=solid, theta_m_unwrapped=unwrapped, energy_min=v[_ENERGY_MIN],
+            energy_max=v[_ENERGY_MAX], theta_bound_low=low, theta_bound_high=high,
+            regime=regime, momentum_norm=norm,
+            kind=kind, separatrix_crossing_ns=(
+                origin_ns + int(round(v[_CROSSING_TIME] * 1e9)) if crossed else None),
+            separatrix_energy=v[_CROSSING_ENERGY] if crossed else None,
+            arc_length=v[_ARC_LENGTH], arc_length_bound=bound, return_time_bound=return_bound,
             regime_predicted=predicted, regime_observed=observed,
             azimuth_rate_sign=azimuth_sign, azimuth_reversals=reversals,
             rigid_body_periods=periods)
@@ -512,29 +554,32 @@ class LoopRecord:
                     ) -> tuple[str | None, str | None, float | None, int | None, int | None]:
         """(regime predicted, regime observed, return-time bound, sign of d phi/dt, its
         reversals) of the paper's Section 4; None where they do not apply."""
-        axes = self.axes
+        v = self.values
         predicted = None if rigid else self._gyrostat_prediction()
-        if axes is None:
+        if v[_AXES] < 0.0:       # the axes: I did not stay diagonal in fixed axes
             return predicted, None, None, None, None
-        i1, _, i3 = axes
-        if self.flipped_1:
+        flipped_3 = v[_FLIPPED_3] != 0.0
+        if v[_FLIPPED_1] != 0.0:
             # Both signs changed: a crossing, or a gyrostat's closed loop about axis 2.
-            observed = 'axis_2' if self.flipped_3 and not rigid and kind == KIND_LOOP else (
-                'separatrix_crossed' if self.flipped_3 else 'axis_3')
+            observed = 'axis_2' if flipped_3 and not rigid and kind == KIND_LOOP else (
+                'separatrix_crossed' if flipped_3 else 'axis_3')
         else:
-            observed = 'axis_1' if self.flipped_3 else 'undetermined'
+            observed = 'axis_1' if flipped_3 else 'undetermined'
         if not rigid:
             return predicted, observed, None, None, None
-        norm = self.norm
+        norm = v[_NORM]
         half_l2 = 0.5 * norm * norm
-        start = self.start_momentum
-        if self.energy_min > half_l2 * self.separatrix_inverse_max:
+        if v[_ENERGY_MIN] > half_l2 * v[_SEPARATRIX_INVERSE_MAX]:
             # E_min > l^2 / (2 I2,min): Pi orbits axis 1, phi decreases where Pi_1 > 0.
-            axis, sign, reversals = i1, (-1 if start[i1] > 0.0 else 1), self.reversals_1
+            axis = int(v[_AXES])
+            sign = -1 if v[_START_MOMENTUM + axis] > 0.0 else 1
+            reversals = int(v[_REVERSALS_1])
             predicted = 'axis_1'
-        elif self.energy_max < half_l2 * self.separatrix_inverse_min:
+        elif v[_ENERGY_MAX] < half_l2 * v[_SEPARATRIX_INVERSE_MIN]:
             # E_max < l^2 / (2 I2,max): Pi orbits axis 3, its azimuth grows where Pi_3 > 0.
-            axis, sign, reversals = i3, (1 if start[i3] > 0.0 else -1), self.reversals_3
+            axis = int(v[_AXES + 2])
+            sign = 1 if v[_START_MOMENTUM + axis] > 0.0 else -1
+            reversals = int(v[_REVERSALS_3])
             predicted = 'axis_3'
         else:
             return 'undetermined', observed, None, None, None
@@ -542,8 +587,9 @@ class LoopRecord:
         if kind == KIND_LOOP:
             # The paper's remark: T >= 2 pi |Pi(t1) x e_k| / (l^2 max a^-1).
             j, k = _NEXT[axis]
-            off_axis = math.sqrt(start[j] * start[j] + start[k] * start[k])
-            return_bound = 2.0 * math.pi * off_axis / (norm * norm * self.inverse_smallest_max)
+            pj, pk = v[_START_MOMENTUM + j], v[_START_MOMENTUM + k]
+            off_axis = math.sqrt(pj * pj + pk * pk)
+            return_bound = 2.0 * math.pi * off_axis / (norm * norm * v[_INVERSE_SMALLEST_MAX])
         return predicted, observed, return_bound, sign, reversals
 
     def _gyrostat_prediction(self) -> str:
