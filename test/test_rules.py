@@ -803,6 +803,23 @@ def captured(draw: st.DrawFn, name: str) -> tuple[Any, ...]:
     return tuple(args)
 
 
+@st.composite
+def loop_close_args(draw: st.DrawFn) -> tuple[Any, ...]:
+    """loop_close's arguments: a real record, a state a little after its last sample (Pi
+    near the loop's start, or anywhere)."""
+    record = draw(loop_record())
+    start = record[rules.L_START_MOMENTUM:rules.L_START_MOMENTUM + 3]
+    p = draw(st.one_of(st.lists(st.floats(-1e-3, 1e-3), min_size=3, max_size=3).map(
+        lambda d: [a + b for a, b in zip(start, d)]), momentum))
+    time = draw(scalar(st.floats(0.0, 1.0).map(lambda dt: record[rules.L_SAMPLE_TIME] + dt)))
+    return (tuple(record), tuple(draw(corrupted(quaternion))), tuple(draw(corrupted(st.just(p)))),
+            tuple(draw(vec3)), tuple(draw(corrupted(quaternion))), time,
+            draw(scalar(st.floats(0.0, 60.0))),
+            draw(scalar(st.sampled_from((24.6, 3.0, INF, 0.0)))),
+            draw(scalar(st.sampled_from((0.0, 1e-13, 0.04)))), draw(scalar(moment)),
+            draw(st.booleans()))
+
+
 #: The record rules (the estimator's state, feed and finish_feed): from captured calls.
 RECORD_RULES = ('feed', 'finish_feed', 'interval_run', 'interval_stencil', 'find_set',
                 'add_node_set', 'same_nodes', 'state_finite', 'ring_write', '_output', '_begin',
@@ -836,6 +853,12 @@ CASES: dict[str, tuple[st.SearchStrategy[tuple[Any, ...]], int]] = {
         lambda t: (t[0], t[1], t[2], t[3], tuple(t[4]), tuple(t[5]), t[6])), 250),
     'sample_period': (sample_args(add=False), 250),
     'add_sample': (sample_args(add=True), 400),
+    'wrap_angle': (vecs(scalar(st.one_of(st.floats(-20.0, 20.0), st.floats(-1e17, 1e17),
+                                         st.sampled_from((math.pi, -math.pi, 2 * math.pi))))),
+                   200),
+    'sum_of_three': (vecs(*[scalar(st.one_of(st.floats(-2.0, 2.0), st.floats(-1e300, 1e300),
+                                             st.floats(-1e-300, 1e-300)))] * 3), 300),
+    'loop_close': (loop_close_args(), 300),
     '_diagonal': (st.tuples(st.one_of(st.integers(-3, 5), long_long)), 100),
     'lagrange_weights': (lagrange_args(), 150),
     'interpolate_rows': (interpolate_args(), 150),
@@ -983,6 +1006,8 @@ def _ordinary_example(name: str) -> tuple[Any, ...]:
         'add_step': (record, 0.01, 0.001, 0.22, f, p, 0.01),
         'sample_period': (record, 31.0, p, 0.22, f, (1.0, 2.0, 2.5), 0.04, 1e-12),
         'add_sample': (record, 31.0, p, 0.22, f, (1.0, 2.0, 2.5), 0.5, 0.0, 1e-12, 24.6),
+        'wrap_angle': (4.0,), 'sum_of_three': (0.1, 0.2, 0.3),
+        'loop_close': (record, q, p, p, q, 31.0, 3.0, 24.6, 0.0, 1.0, True),
         '_diagonal': (1,),
         'lagrange_weights': (x, 4, (0.2, 0.5), 2, [0.0] * 8),
         'interpolate_rows': ((0.1, 0.2, 0.3, 0.4), 4, 1, values, [0.0] * 9),

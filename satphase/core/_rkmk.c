@@ -1123,6 +1123,52 @@ static double sp_atan2(double y, double x)
     return atan2(y, x);
 }
 
+/* math.fmod as CPython's math_fmod: x for a finite x and an infinite y; a domain error
+ * (ValueError) where fmod gives a NaN of arguments that are not. */
+static double sp_fmod(double x, double y, int *fail)
+{
+    double r;
+    if (isinf(y) && isfinite(x))
+        return x;
+    r = fmod(x, y);
+    if (isnan(r) && !isnan(x) && !isnan(y))
+        *fail = 1;
+    return r;
+}
+
+/* math.remainder as CPython's m_remainder (through math_2: a domain error where it gives a
+ * NaN of arguments that are not): IEEE 754 remainder, halfway cases to the even multiple. */
+static double sp_remainder(double x, double y, int *fail)
+{
+    if (isfinite(x) && isfinite(y)) {
+        double absx, absy, c, m, r;
+        if (y == 0.0) {
+            *fail = 1;
+            return NAN;
+        }
+        absx = fabs(x);
+        absy = fabs(y);
+        m = fmod(absx, absy);
+        c = absy - m;
+        if (m < c)
+            r = m;
+        else if (m > c)
+            r = -c;
+        else
+            r = m - 2.0 * fmod(0.5 * (absx - m), absy);
+        return copysign(1.0, x) * r;
+    }
+    if (isnan(x))
+        return x;
+    if (isnan(y))
+        return y;
+    if (isinf(x)) {
+        *fail = 1;
+        return NAN;
+    }
+    return x;
+}
+
 /* rules.copy_floats, rules.copy_ints: a slice assigned (the same length). */
 static inline void sp_copy_floats(double *dst, long long d, const double *src, long long s,
                                   long long n, int *fail)
@@ -1251,6 +1297,7 @@ typedef struct { double v[4]; } sp_t4;
 typedef struct { double v[5]; } sp_t5;
 typedef struct { double v[6]; } sp_t6;
 typedef struct { double v[7]; } sp_t7;
+typedef struct { double v[12]; } sp_t12;
 static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail);
 static sp_t6 sr_symmetric_inverse(const double *m, int *fail);
 static sp_t3 sr_symmetric_apply(const double *m, const double *v, int *fail);
@@ -1274,6 +1321,9 @@ static double sr_step_return(const double *L, const double *f, const double *p, 
 static int sr_add_step(double *L, double dynamic, double solid, double energy, const double *f, const double *p, double duration, int *fail);
 static double sr_sample_period(double *L, double time, const double *p, double energy, const double *f, const double *moments, double internal_norm, double internal_zero, int *fail);
 static void sr_add_sample(double *L, double time, const double *p, double energy, const double *f, const double *moments, double separatrix_inverse, double internal_norm, double internal_zero, double period, int *fail);
+static double sr_wrap_angle(double angle, int *fail);
+static double sr_sum_of_three(double a, double b, double c, int *fail);
+static sp_t12 sr_loop_close(const double *L, const double *attitude, const double *p, const double *spatial, const double *start_attitude, double time, double start_time, double period, double internal_norm, double smallest, int rigid, int *fail);
 static long long sr__diagonal(long long axis, int *fail);
 static void sr_lagrange_weights(const double *x, long long m, const double *s, long long n, double *W, int *fail);
 static void sr_interpolate_rows(const double *W, long long m, long long n, const double *values, double *rows, int *fail);
@@ -2129,13 +2179,165 @@ static void sr_add_sample(double *L, double time, const double *p, double energy
     L[23LL] = time;
 }
 
-/* _diagonal (satphase/core/rules.py, line 610) */
+/* wrap_angle (satphase/core/rules.py, line 610) */
+static double sr_wrap_angle(double angle, int *fail)
+{
+    double wrapped = 0;
+    wrapped = sp_fmod(angle, (2.0 * 3.141592653589793), fail);
+    if (*fail) return 0;
+    if ((wrapped <= (-3.141592653589793))) {
+        wrapped = (wrapped + (2.0 * 3.141592653589793));
+    } else {
+        if ((wrapped > 3.141592653589793)) {
+            wrapped = (wrapped - (2.0 * 3.141592653589793));
+        }
+    }
+    return wrapped;
+}
+
+/* sum_of_three (satphase/core/rules.py, line 620) */
+static double sr_sum_of_three(double a, double b, double c, int *fail)
+{
+    double total = 0;
+    double compensation = 0;
+    double t = 0;
+    total = (0.0 + a);
+    compensation = 0.0;
+    t = (total + b);
+    if ((fabs(total) >= fabs(b))) {
+        compensation = (compensation + ((total - t) + b));
+    } else {
+        compensation = (compensation + ((b - t) + total));
+    }
+    total = t;
+    t = (total + c);
+    if ((fabs(total) >= fabs(c))) {
+        compensation = (compensation + ((total - t) + c));
+    } else {
+        compensation = (compensation + ((c - t) + total));
+    }
+    total = t;
+    if (((compensation != 0.0) && (isfinite(compensation) != 0))) {
+        total = (total + compensation);
+    }
+    return total;
+}
+
+/* loop_close (satphase/core/rules.py, line 643) */
+static sp_t12 sr_loop_close(const double *L, const double *attitude, const double *p, const double *spatial, const double *start_attitude, double time, double start_time, double period, double internal_norm, double smallest, int rigid, int *fail)
+{
+    double inv = 0;
+    double dx = 0;
+    double dy = 0;
+    double dz = 0;
+    double sx = 0;
+    double sy = 0;
+    double sz = 0;
+    double solid = 0;
+    double dynamic = 0;
+    double unwrapped = 0;
+    double ax = 0;
+    double ay = 0;
+    double az = 0;
+    double bx = 0;
+    double by = 0;
+    double bz = 0;
+    double cx = 0;
+    double cy = 0;
+    double cz = 0;
+    double cw = 0;
+    double hx = 0;
+    double hy = 0;
+    double hz = 0;
+    double hw = 0;
+    double mx = 0;
+    double my = 0;
+    double mz = 0;
+    double mw = 0;
+    double theta_integrated = 0;
+    double theta_m = 0;
+    double ex = 0;
+    double ey = 0;
+    double ez = 0;
+    double gap = 0;
+    double duration = 0;
+    double low = 0;
+    double high = 0;
+    double norm = 0;
+    double tail = 0;
+    double periods = 0;
+    double bound = 0;
+    inv = L[0LL];
+    dx = (p[0LL] * inv);
+    dy = (p[1LL] * inv);
+    dz = (p[2LL] * inv);
+    sx = L[2LL];
+    sy = L[(2LL + 1LL)];
+    sz = L[(2LL + 2LL)];
+    solid = (L[12LL] + sr_triangle_solid_angle((L + 9LL), (const double[]){dx, dy, dz}, (const double[]){sx, sy, sz}, fail));
+    if (*fail) return (sp_t12){{0}};
+    solid = sp_remainder(solid, (4.0 * 3.141592653589793), fail);
+    if (*fail) return (sp_t12){{0}};
+    dynamic = (L[13LL] * inv);
+    unwrapped = ((-solid) + dynamic);
+    ax = p[0LL];
+    ay = p[1LL];
+    az = p[2LL];
+    bx = L[5LL];
+    by = L[(5LL + 1LL)];
+    bz = L[(5LL + 2LL)];
+    sp_t4 tr_1 = sr_quat_normalize((const double[]){((ay * bz) - (az * by)), ((az * bx) - (ax * bz)), ((ax * by) - (ay * bx)), (sp_sqrt(((((ax * ax) + (ay * ay)) + (az * az)) * (((bx * bx) + (by * by)) + (bz * bz))), fail) + (((ax * bx) + (ay * by)) + (az * bz)))}, fail);
+    if (*fail) return (sp_t12){{0}};
+    cx = tr_1.v[0];
+    cy = tr_1.v[1];
+    cz = tr_1.v[2];
+    cw = tr_1.v[3];
+    sp_t4 tr_2 = sr_quat_multiply(attitude, (const double[]){(-cx), (-cy), (-cz), cw}, fail);
+    if (*fail) return (sp_t12){{0}};
+    hx = tr_2.v[0];
+    hy = tr_2.v[1];
+    hz = tr_2.v[2];
+    hw = tr_2.v[3];
+    sp_t4 tr_3 = sr_quat_multiply((const double[]){hx, hy, hz, hw}, (const double[]){(-start_attitude[0LL]), (-start_attitude[1LL]), (-start_attitude[2LL]), start_attitude[3LL]}, fail);
+    if (*fail) return (sp_t12){{0}};
+    mx = tr_3.v[0];
+    my = tr_3.v[1];
+    mz = tr_3.v[2];
+    mw = tr_3.v[3];
+    theta_integrated = sr_wrap_angle((2.0 * sp_atan2((((mx * (spatial[0LL] * inv)) + (my * (spatial[1LL] * inv))) + (mz * (spatial[2LL] * inv))), mw)), fail);
+    if (*fail) return (sp_t12){{0}};
+    theta_m = sr_wrap_angle(unwrapped, fail);
+    if (*fail) return (sp_t12){{0}};
+    ex = ((dy * sz) - (dz * sy));
+    ey = ((dz * sx) - (dx * sz));
+    ez = ((dx * sy) - (dy * sx));
+    gap = sp_atan2(sp_sqrt(sr_sum_of_three((ex * ex), (ey * ey), (ez * ez), fail), fail), sr_sum_of_three((dx * sx), (dy * sy), (dz * sz), fail));
+    if (*fail) return (sp_t12){{0}};
+    duration = (time - start_time);
+    low = 0.0;
+    high = 0.0;
+    if (rigid) {
+        low = ((-solid) + (((2.0 * L[14LL]) * duration) * inv));
+        high = ((-solid) + (((2.0 * L[15LL]) * duration) * inv));
+    }
+    norm = L[1LL];
+    tail = (time - L[23LL]);
+    periods = (L[20LL] + sp_div((time - L[21LL]), period, fail));
+    if (*fail) return (sp_t12){{0}};
+    bound = (norm * (L[29LL] + (tail * sp_max(L[30LL], sp_div((norm + internal_norm), smallest, fail)))));
+    if (*fail) return (sp_t12){{0}};
+    sp_t12 tr_4 = {{theta_m, sr_wrap_angle((-solid), fail), sr_wrap_angle(dynamic, fail), theta_integrated, sr_wrap_angle((theta_m - theta_integrated), fail), gap, solid, unwrapped, low, high, periods, bound}};
+    if (*fail) return (sp_t12){{0}};
+    return tr_4;
+}
+
+/* _diagonal (satphase/core/rules.py, line 712) */
 static long long sr__diagonal(long long axis, int *fail)
 {
     return ((axis == 0LL) ? 0LL : ((axis == 1LL) ? 3LL : 5LL));
 }
 
-/* lagrange_weights (satphase/core/rules.py, line 616) */
+/* lagrange_weights (satphase/core/rules.py, line 718) */
 static void sr_lagrange_weights(const double *x, long long m, const double *s, long long n, double *W, int *fail)
 {
     long long i = 0;
@@ -2159,7 +2361,7 @@ static void sr_lagrange_weights(const double *x, long long m, const double *s, l
     } }
 }
 
-/* interpolate_rows (satphase/core/rules.py, line 628) */
+/* interpolate_rows (satphase/core/rules.py, line 730) */
 static void sr_interpolate_rows(const double *W, long long m, long long n, const double *values, double *rows, int *fail)
 {
     long long i = 0;
@@ -2232,7 +2434,7 @@ static void sr_interpolate_rows(const double *W, long long m, long long n, const
     } }
 }
 
-/* stage_rows (satphase/core/rules.py, line 655) */
+/* stage_rows (satphase/core/rules.py, line 757) */
 static void sr_stage_rows(const double *x, long long m, const double *values, double s_a, double s_b, const double *c, long long n, double *rows, int *fail)
 {
     long long i = 0;
@@ -2248,7 +2450,7 @@ static void sr_stage_rows(const double *x, long long m, const double *values, do
     if (*fail) return;
 }
 
-/* return_g (satphase/core/rules.py, line 680) */
+/* return_g (satphase/core/rules.py, line 782) */
 static double sr_return_g(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double tau, const double *attitude, const double *p, const double *spatial, double norm, const double *L, int *fail)
 {
     double ax = 0;
@@ -2286,7 +2488,7 @@ static double sr_return_g(long long tab, const double *x, long long m, const dou
     return g;
 }
 
-/* return_root (satphase/core/rules.py, line 698) */
+/* return_root (satphase/core/rules.py, line 800) */
 static sp_t2 sr_return_root(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double h, const double *attitude, const double *p, const double *spatial, double norm, const double *L, double xtol, double rtol, long long maxiter, int *fail)
 {
     double fa = 0;
@@ -2308,7 +2510,7 @@ static sp_t2 sr_return_root(long long tab, const double *x, long long m, const d
     return tr_1;
 }
 
-/* brent_begin (satphase/core/rules.py, line 714) */
+/* brent_begin (satphase/core/rules.py, line 816) */
 static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb, double xtol, double rtol, long long maxiter, int *fail)
 {
     B[0LL] = xa;
@@ -2346,7 +2548,7 @@ static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb,
     return sr__brent_advance(B, fail);
 }
 
-/* brent_next (satphase/core/rules.py, line 749) */
+/* brent_next (satphase/core/rules.py, line 851) */
 static int sr_brent_next(double *B, double f, int *fail)
 {
     if ((isnan(f) != 0)) {
@@ -2362,7 +2564,7 @@ static int sr_brent_next(double *B, double f, int *fail)
     return sr__brent_advance(B, fail);
 }
 
-/* _brent_advance (satphase/core/rules.py, line 762) */
+/* _brent_advance (satphase/core/rules.py, line 864) */
 static int sr__brent_advance(double *B, int *fail)
 {
     double xpre = 0;
@@ -2455,7 +2657,7 @@ static int sr__brent_advance(double *B, int *fail)
     return 0;
 }
 
-/* _brent_store (satphase/core/rules.py, line 813) */
+/* _brent_store (satphase/core/rules.py, line 915) */
 static void sr__brent_store(double *B, double xpre, double xcur, double xblk, double fpre, double fcur, double fblk, double spre, double scur, int *fail)
 {
     B[0LL] = xpre;
@@ -2468,7 +2670,7 @@ static void sr__brent_store(double *B, double xpre, double xcur, double xblk, do
     B[7LL] = scur;
 }
 
-/* interval_speed (satphase/core/rules.py, line 827) */
+/* interval_speed (satphase/core/rules.py, line 929) */
 static double sr_interval_speed(const double *f, const double *p, int *fail)
 {
     double wx = 0;
@@ -2484,25 +2686,25 @@ static double sr_interval_speed(const double *f, const double *p, int *fail)
     return (sp_sqrt((((wx * wx) + (wy * wy)) + (wz * wz)), fail) + 1e-300);
 }
 
-/* auto_tableau (satphase/core/rules.py, line 833) */
+/* auto_tableau (satphase/core/rules.py, line 935) */
 static long long sr_auto_tableau(double span, double speed, int *fail)
 {
     return (((span * speed) < 0.02) ? 1LL : 0LL);
 }
 
-/* first_step (satphase/core/rules.py, line 840) */
+/* first_step (satphase/core/rules.py, line 942) */
 static double sr_first_step(double span, double speed, int *fail)
 {
     return sp_min(span, sp_div(0.1, speed, fail));
 }
 
-/* open_arc_due (satphase/core/rules.py, line 846) */
+/* open_arc_due (satphase/core/rules.py, line 948) */
 static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail)
 {
     return (L[20LL] >= open_arc_periods);
 }
 
-/* interval_steps (satphase/core/rules.py, line 852) */
+/* interval_steps (satphase/core/rules.py, line 954) */
 static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int report, int *fail)
 {
     double s = 0;
@@ -2616,7 +2818,7 @@ static long long sr_interval_steps(double *st, double *L, int has_loop, const do
     return 0LL;
 }
 
-/* _commit (satphase/core/rules.py, line 926) */
+/* _commit (satphase/core/rules.py, line 1028) */
 static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail)
 {
     long long k = 0;
@@ -2657,7 +2859,7 @@ static void sr__commit(double *st, double *L, int has_loop, double ax, double ay
     }
 }
 
-/* same_nodes (satphase/core/rules.py, line 1095) */
+/* same_nodes (satphase/core/rules.py, line 1197) */
 static int sr_same_nodes(const double *sets, long long base, const double *x, long long m, int *fail)
 {
     long long i = 0;
@@ -2673,7 +2875,7 @@ static int sr_same_nodes(const double *sets, long long base, const double *x, lo
     return 1;
 }
 
-/* find_set (satphase/core/rules.py, line 1105) */
+/* find_set (satphase/core/rules.py, line 1207) */
 static long long sr_find_set(double *sets, const double *x, long long m, int *fail)
 {
     long long count = 0;
@@ -2706,7 +2908,7 @@ static long long sr_find_set(double *sets, const double *x, long long m, int *fa
     return (-1LL);
 }
 
-/* add_node_set (satphase/core/rules.py, line 1123) */
+/* add_node_set (satphase/core/rules.py, line 1225) */
 static void sr_add_node_set(double *sets, const double *x, long long m, const double *kept, long long km, const double *T, int *fail)
 {
     long long count = 0;
@@ -2751,13 +2953,13 @@ static void sr_add_node_set(double *sets, const double *x, long long m, const do
     sets[(base + 0LL)] = ((double)m);
 }
 
-/* state_finite (satphase/core/rules.py, line 1152) */
+/* state_finite (satphase/core/rules.py, line 1254) */
 static int sr_state_finite(const double *E, int *fail)
 {
     return (isfinite((((((((E[0LL] + E[(0LL + 1LL)]) + E[(0LL + 2LL)]) + E[(0LL + 3LL)]) + E[4LL]) + E[(4LL + 1LL)]) + E[(4LL + 2LL)]) + E[8LL])) != 0);
 }
 
-/* interval_stencil (satphase/core/rules.py, line 1159) */
+/* interval_stencil (satphase/core/rules.py, line 1261) */
 static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const double *RF, const double *sets, const double *C, double *x, double *values, int *fail)
 {
     long long first = 0;
@@ -2800,7 +3002,7 @@ static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const 
     return tr_2;
 }
 
-/* interval_run (satphase/core/rules.py, line 1186) */
+/* interval_run (satphase/core/rules.py, line 1288) */
 static long long sr_interval_run(long long *N, double *E, double *L, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, int report, int *fail)
 {
     long long first = 0;
@@ -2950,7 +3152,7 @@ static long long sr_interval_run(long long *N, double *E, double *L, const long 
     return -1LL;
 }
 
-/* _output (satphase/core/rules.py, line 1270) */
+/* _output (satphase/core/rules.py, line 1372) */
 static void sr__output(long long *N, const double *E, const long long *RS, const double *RF, long long *out_stamp, double *out_state, long long *out_index, long long index, int *fail)
 {
     long long slot = 0;
@@ -2977,7 +3179,7 @@ static void sr__output(long long *N, const double *E, const long long *RS, const
     N[17LL] = 0LL;
 }
 
-/* _begin (satphase/core/rules.py, line 1286) */
+/* _begin (satphase/core/rules.py, line 1388) */
 static void sr__begin(const long long *N, const double *E, const double *L, long long *WN, double *WE, double *WL, long long phase, long long pos, int *fail)
 {
     (void)sp_copy_ints(WN, 0LL, N, 0LL, 22LL, fail);
@@ -2988,7 +3190,7 @@ static void sr__begin(const long long *N, const double *E, const double *L, long
     WN[21LL] = pos;
 }
 
-/* _commit_work (satphase/core/rules.py, line 1298) */
+/* _commit_work (satphase/core/rules.py, line 1400) */
 static void sr__commit_work(long long *N, double *E, double *L, long long *WN, const double *WE, const double *WL, long long *P, int *fail)
 {
     WN[16LL] = 0LL;
@@ -2998,7 +3200,7 @@ static void sr__commit_work(long long *N, double *E, double *L, long long *WN, c
     (void)sp_copy_floats(L, 0LL, WL, 0LL, 58LL, fail);
 }
 
-/* ring_write (satphase/core/rules.py, line 1307) */
+/* ring_write (satphase/core/rules.py, line 1409) */
 static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot, long long stamp, const double *f, double separatrix_inverse, double internal_norm, double m0, double m1, double m2, int *fail)
 {
     long long mirror = 0;
@@ -3017,7 +3219,7 @@ static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot,
     (void)sp_copy_floats(RX, (5LL * mirror), RX, x, 5LL, fail);
 }
 
-/* feed (satphase/core/rules.py, line 1325) */
+/* feed (satphase/core/rules.py, line 1427) */
 static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, long long *RS, double *RF, double *RX, double *sets, const double *C, const double *T, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long order = 0;
@@ -3128,7 +3330,7 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
     return 0LL;
 }
 
-/* finish_feed (satphase/core/rules.py, line 1404) */
+/* finish_feed (satphase/core/rules.py, line 1506) */
 static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long status = 0;
@@ -4135,6 +4337,123 @@ done:
     sp_vec_free(&a_p);
     sp_vec_free(&a_f);
     sp_vec_free(&a_moments);
+    return out;
+}
+
+static PyObject *rule_wrap_angle(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a_angle = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    if (nargs != 1) goto reference;
+    if (!sp_float(args[0], &a_angle)) goto reference;
+    {
+        double r = sr_wrap_angle(a_angle, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.wrap_angle: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("wrap_angle", args, nargs);
+    goto done;
+done:
+    return out;
+}
+
+static PyObject *rule_sum_of_three(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a_a = 0;
+    double a_b = 0;
+    double a_c = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    if (nargs != 3) goto reference;
+    if (!sp_float(args[0], &a_a)) goto reference;
+    if (!sp_float(args[1], &a_b)) goto reference;
+    if (!sp_float(args[2], &a_c)) goto reference;
+    {
+        double r = sr_sum_of_three(a_a, a_b, a_c, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.sum_of_three: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("sum_of_three", args, nargs);
+    goto done;
+done:
+    return out;
+}
+
+static PyObject *rule_loop_close(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_L;
+    sp_vec a_attitude;
+    sp_vec a_p;
+    sp_vec a_spatial;
+    sp_vec a_start_attitude;
+    double a_time = 0;
+    double a_start_time = 0;
+    double a_period = 0;
+    double a_internal_norm = 0;
+    double a_smallest = 0;
+    int a_rigid = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_L.data = a_L.small;
+    a_L.has_view = 0;
+    a_attitude.data = a_attitude.small;
+    a_attitude.has_view = 0;
+    a_p.data = a_p.small;
+    a_p.has_view = 0;
+    a_spatial.data = a_spatial.small;
+    a_spatial.has_view = 0;
+    a_start_attitude.data = a_start_attitude.small;
+    a_start_attitude.has_view = 0;
+    if (nargs != 11) goto reference;
+    if (!sp_vec_get(args[0], &a_L, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_attitude, 0, 0)) goto reference;
+    if (!sp_vec_get(args[2], &a_p, 0, 0)) goto reference;
+    if (!sp_vec_get(args[3], &a_spatial, 0, 0)) goto reference;
+    if (!sp_vec_get(args[4], &a_start_attitude, 0, 0)) goto reference;
+    if (!sp_float(args[5], &a_time)) goto reference;
+    if (!sp_float(args[6], &a_start_time)) goto reference;
+    if (!sp_float(args[7], &a_period)) goto reference;
+    if (!sp_float(args[8], &a_internal_norm)) goto reference;
+    if (!sp_float(args[9], &a_smallest)) goto reference;
+    if (!sp_bool(args[10], &a_rigid)) goto reference;
+    {
+        sp_t12 r = sr_loop_close((const double *)a_L.data, (const double *)a_attitude.data, (const double *)a_p.data, (const double *)a_spatial.data, (const double *)a_start_attitude.data, a_time, a_start_time, a_period, a_internal_norm, a_smallest, a_rigid, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(12, r.v[0], r.v[1], r.v[2], r.v[3], r.v[4], r.v[5], r.v[6], r.v[7], r.v[8], r.v[9], r.v[10], r.v[11]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.loop_close: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("loop_close", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_L);
+    sp_vec_free(&a_attitude);
+    sp_vec_free(&a_p);
+    sp_vec_free(&a_spatial);
+    sp_vec_free(&a_start_attitude);
     return out;
 }
 
@@ -5784,6 +6103,9 @@ static PyMethodDef sp_methods[] = {
     {"rule_add_step", (PyCFunction)(void (*)(void))rule_add_step, METH_FASTCALL, "The compiled rules.add_step."},
     {"rule_sample_period", (PyCFunction)(void (*)(void))rule_sample_period, METH_FASTCALL, "The compiled rules.sample_period."},
     {"rule_add_sample", (PyCFunction)(void (*)(void))rule_add_sample, METH_FASTCALL, "The compiled rules.add_sample."},
+    {"rule_wrap_angle", (PyCFunction)(void (*)(void))rule_wrap_angle, METH_FASTCALL, "The compiled rules.wrap_angle."},
+    {"rule_sum_of_three", (PyCFunction)(void (*)(void))rule_sum_of_three, METH_FASTCALL, "The compiled rules.sum_of_three."},
+    {"rule_loop_close", (PyCFunction)(void (*)(void))rule_loop_close, METH_FASTCALL, "The compiled rules.loop_close."},
     {"rule__diagonal", (PyCFunction)(void (*)(void))rule__diagonal, METH_FASTCALL, "The compiled rules._diagonal."},
     {"rule_lagrange_weights", (PyCFunction)(void (*)(void))rule_lagrange_weights, METH_FASTCALL, "The compiled rules.lagrange_weights."},
     {"rule_interpolate_rows", (PyCFunction)(void (*)(void))rule_interpolate_rows, METH_FASTCALL, "The compiled rules.interpolate_rows."},
@@ -5844,7 +6166,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("a247958c4ddc4c86f62126e8031b663ef8bccb5e196cac0e17ed10c3754a0cc8");
+    value = PyUnicode_FromString("5e98e480bc3f78e60388661866c316ac53a89eed0fe3877dbca9cbc935a943fb");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

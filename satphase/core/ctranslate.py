@@ -17,7 +17,7 @@ generated ``core/_rkmk.c``). The subset is what C can say with the same meaning:
   constants), ``+ - * / **`` (Python's meaning: ``/`` is checked, ``**`` is CPython's
   ``float_pow``), unary ``-`` and ``not``, ``and``/``or`` of bools, comparisons, ``x if c
   else y``, ``v[i]``, calls of the module's functions (a tuple literal may be passed for a
-  ``Vec``) and of ``math.sqrt/sin/cos/acos/atan2/fabs/isnan/isinf/isfinite/ceil``,
+  ``Vec``) and of ``math.sqrt/sin/cos/acos/atan2/fabs/isnan/isinf/isfinite/ceil/fmod/remainder``,
   ``abs``, ``min``/``max`` of two, ``float`` and ``int``.
 
 Bit identity with the interpreted form rests on what :mod:`satphase.core.codegen` says of
@@ -57,9 +57,12 @@ _MATH = {'sqrt': ('sp_sqrt({0}, fail)', 'float'), 'sin': ('sp_sin({0}, fail)', '
          'atan2': ('sp_atan2({0}, {1})', 'float'), 'fabs': ('fabs({0})', 'float'),
          'isnan': ('(isnan({0}) != 0)', 'bool'), 'isinf': ('(isinf({0}) != 0)', 'bool'),
          'isfinite': ('(isfinite({0}) != 0)', 'bool'), 'ceil': ('sp_ceil({0}, fail)', 'int'),
-         'copysign': ('copysign({0}, {1})', 'float')}
+         'copysign': ('copysign({0}, {1})', 'float'),
+         'fmod': ('sp_fmod({0}, {1}, fail)', 'float'),
+         'remainder': ('sp_remainder({0}, {1}, fail)', 'float')}
 #: Calls that may set *fail (so the statement holding one is followed by a check).
-_FALLIBLE = re.compile(r'\b(sp_(div|sqrt|sin|cos|acos|pow|int|int_div|imod|ceil)|sr_\w+)\(')
+_FALLIBLE = re.compile(
+    r'\b(sp_(div|sqrt|sin|cos|acos|pow|int|int_div|imod|ceil|fmod|remainder)|sr_\w+)\(')
 
 
 #: C helpers the translations call (after codegen's sp_div, sp_checked, sp_sqrt/sin/cos).
@@ -81,6 +84,52 @@ static double sp_atan2(double y, double x)
     if (isinf(x) || y == 0.0)
         return copysign(copysign(1.0, x) == 1.0 ? 0.0 : 3.141592653589793, y);
     return atan2(y, x);
+}
+
+/* math.fmod as CPython's math_fmod: x for a finite x and an infinite y; a domain error
+ * (ValueError) where fmod gives a NaN of arguments that are not. */
+static double sp_fmod(double x, double y, int *fail)
+{
+    double r;
+    if (isinf(y) && isfinite(x))
+        return x;
+    r = fmod(x, y);
+    if (isnan(r) && !isnan(x) && !isnan(y))
+        *fail = 1;
+    return r;
+}
+
+/* math.remainder as CPython's m_remainder (through math_2: a domain error where it gives a
+ * NaN of arguments that are not): IEEE 754 remainder, halfway cases to the even multiple. */
+static double sp_remainder(double x, double y, int *fail)
+{
+    if (isfinite(x) && isfinite(y)) {
+        double absx, absy, c, m, r;
+        if (y == 0.0) {
+            *fail = 1;
+            return NAN;
+        }
+        absx = fabs(x);
+        absy = fabs(y);
+        m = fmod(absx, absy);
+        c = absy - m;
+        if (m < c)
+            r = m;
+        else if (m > c)
+            r = -c;
+        else
+            r = m - 2.0 * fmod(0.5 * (absx - m), absy);
+        return copysign(1.0, x) * r;
+    }
+    if (isnan(x))
+        return x;
+    if (isnan(y))
+        return y;
+    if (isinf(x)) {
+        *fail = 1;
+        return NAN;
+    }
+    return x;
 }
 
 /* rules.copy_floats, rules.copy_ints: a slice assigned (the same length). */

@@ -55,14 +55,12 @@ from typing import Any, Generic, Protocol, TypeVar, overload
 from satphase.core import rules
 from satphase.core.constants import DIAGONAL_SLACK
 from satphase.core.gyrostat import REGIME_NAMES, FrozenOrbit, frozen_orbit, frozen_orbit_stale
-from satphase.core.rotation import wrap_angle
 from satphase.core.types import KIND_LOOP, LoopEvent, Quaternion, Vector3
 
 __all__ = ['LoopRecord', 'SampleValues', 'principal_order', 'regime_sign', 'speed_bound_rate']
 
 #: The next two body axes of each.
 _NEXT = ((1, 2), (2, 0), (0, 1))
-_FOUR_PI = 4.0 * math.pi
 # The record's indices (rules.LOOP_LAYOUT), read as module globals by __init__ and close.
 _INVERSE_NORM, _NORM = rules.L_INVERSE_NORM, rules.L_NORM
 _START_DIRECTION, _START_MOMENTUM = rules.L_START_DIRECTION, rules.L_START_MOMENTUM
@@ -472,76 +470,39 @@ class LoopRecord:
 
         The rigid-body bounds apply when |L_o| stayed at or below ``internal_momentum_zero``.
         ``form``: the rules (satphase.core.kernel.rule_set: interpreted, or their compiled
-        translation, bit for bit the same) that run the solid angle, the quaternion products
-        and the rigid body's period.
+        translation, bit for bit the same) that run the arithmetic (rules.loop_close, the
+        rigid body's period).
         """
         v = self.values
-        inv = v[_INVERSE_NORM]
-        dx, dy, dz = momentum[0] * inv, momentum[1] * inv, momentum[2] * inv
-        sx, sy, sz = v[_START_DIRECTION], v[_START_DIRECTION + 1], v[_START_DIRECTION + 2]
-        # Close the curve with the geodesic back to the start (seen from the gauge point).
-        gauge = (v[_GAUGE], v[_GAUGE + 1], v[_GAUGE + 2])
-        solid = v[_SOLID] + form.triangle_solid_angle(gauge, (dx, dy, dz), (sx, sy, sz))
-        solid = math.remainder(solid, _FOUR_PI)
-        dynamic = v[_DYNAMIC] * inv
-        unwrapped = -solid + dynamic
-        # Attitude side: the horizontal lift of the closing geodesic is the minimal body
-        # rotation G taking Pi(t2) to Pi(t1); R' = R(t2) G^-1 satisfies R'^T L = Pi(t1).
-        # (quat_between(Pi(t2), Pi(t1)), conjugated.)
-        ax, ay, az = momentum
-        bx, by, bz = v[_START_MOMENTUM], v[_START_MOMENTUM + 1], v[_START_MOMENTUM + 2]
-        cx, cy, cz, cw = form.quat_normalize((
-            ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx,
-            math.sqrt((ax * ax + ay * ay + az * az) * (bx * bx + by * by + bz * bz))
-            + (ax * bx + ay * by + az * bz)))
-        a = self.start_attitude
-        multiply = form.quat_multiply
-        x, y, z, w = multiply(multiply(attitude, (-cx, -cy, -cz, cw)),
-                              (-a[0], -a[1], -a[2], a[3]))
-        # The monodromy's angle about L/|L| (quat_angle_about).
-        theta_integrated = wrap_angle(2.0 * math.atan2(
-            x * (spatial[0] * inv) + y * (spatial[1] * inv) + z * (spatial[2] * inv), w))
-        theta_m = wrap_angle(unwrapped)
-        cx, cy, cz = dy * sz - dz * sy, dz * sx - dx * sz, dx * sy - dy * sx
-        # (sum() of the same terms as ever: its compensated float sum, not a + b + c.)
-        gap = math.atan2(math.sqrt(sum((cx * cx, cy * cy, cz * cz))),
-                         sum((dx * sx, dy * sy, dz * sz)))
-        duration = time - self.start_time
-        low: float | None
-        high: float | None
         rigid = v[_INTERNAL_MAX] <= internal_momentum_zero
-        if rigid:
-            low = -solid + 2.0 * v[_ENERGY_MIN] * duration * inv
-            high = -solid + 2.0 * v[_ENERGY_MAX] * duration * inv
-        else:
-            low = high = None
-        regime = 'separatrix_crossed' if v[_CROSSED] != 0.0 else \
-            REGIME_NAMES[int(v[_REGIME_SIGN])]
-        # The stretch since the last sample (a loop closing inside an interval).
-        norm = v[_NORM]
-        tail = time - v[_SAMPLE_TIME]
         internal_norm = sample.internal_norm
         moments = sample.moments
         if internal_norm <= self.internal_momentum_zero:
+            norm = v[_NORM]
             period = form.rigid_body_period(moments, norm * norm, energy)
         else:   # the orbit the watchdog counted with (no re-evaluation at a close)
             period = (self._frozen if self._frozen is not None
                       else frozen_orbit(sample.fields, momentum)).period
-        periods = v[_PERIODS] + (time - v[_PERIOD_TIME]) / period
-        # (speed_bound_rate of the sample.)
-        bound = norm * (v[_BOUND_INTEGRAL]
-                        + tail * max(v[_BOUND_RATE], (norm + internal_norm) / moments[0]))
+        # The geodesic closing the curve, the phases, the bounds: rules.loop_close.
+        theta_m, geometric, dynamic, theta_integrated, residual, gap, solid, unwrapped, \
+            low_bound, high_bound, periods, bound = form.loop_close(
+                v, attitude, momentum, spatial, self.start_attitude, time, self.start_time,
+                period, internal_norm, moments[0], rigid)
+        low: float | None = low_bound if rigid else None
+        high: float | None = high_bound if rigid else None
+        regime = 'separatrix_crossed' if v[_CROSSED] != 0.0 else \
+            REGIME_NAMES[int(v[_REGIME_SIGN])]
         predicted, observed, return_bound, azimuth_sign, reversals = self._conditions(
             rigid, kind)
         crossed = v[_HAS_CROSSING] != 0.0
         return LoopEvent(
             index=self.index, start_ns=self.start_ns, end_ns=origin_ns + int(round(time * 1e9)),
-            theta_m=theta_m, theta_geometric=wrap_angle(-solid),
-            theta_dynamic=wrap_angle(dynamic), theta_integrated=theta_integrated,
-            formula_residual=wrap_angle(theta_m - theta_integrated), closure_gap=gap,
+            theta_m=theta_m, theta_geometric=geometric,
+            theta_dynamic=dynamic, theta_integrated=theta_integrated,
+            formula_residual=residual, closure_gap=gap,
             solid_angle=solid, theta_m_unwrapped=unwrapped, energy_min=v[_ENERGY_MIN],
             energy_max=v[_ENERGY_MAX], theta_bound_low=low, theta_bound_high=high,
-            regime=regime, momentum_norm=norm,
+            regime=regime, momentum_norm=v[_NORM],
             kind=kind, separatrix_crossing_ns=(
                 origin_ns + int(round(v[_CROSSING_TIME] * 1e9)) if crossed else None),
             separatrix_energy=v[_CROSSING_ENERGY] if crossed else None,

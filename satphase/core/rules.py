@@ -607,6 +607,108 @@ def add_sample(L: Out, time: float, p: Vec, energy: float, f: Vec, moments: Vec,
     L[L_SAMPLE_TIME] = time
 
 
+def wrap_angle(angle: float) -> float:
+    """An angle (rad) wrapped to (-pi, pi] (satphase.core.rotation.wrap_angle)."""
+    wrapped = math.fmod(angle, 2.0 * math.pi)
+    if wrapped <= -math.pi:
+        wrapped += 2.0 * math.pi
+    elif wrapped > math.pi:
+        wrapped -= 2.0 * math.pi
+    return wrapped
+
+
+def sum_of_three(a: float, b: float, c: float) -> float:
+    """Python's ``sum((a, b, c))`` of three floats, step for step: CPython 3.12's float sum
+    from the int 0 (0 + a, then Neumaier's compensated sum of b and c, the compensation added
+    at the end unless it is zero or not finite)."""
+    total = 0.0 + a
+    compensation = 0.0
+    t = total + b
+    if abs(total) >= abs(b):
+        compensation += (total - t) + b
+    else:
+        compensation += (b - t) + total
+    total = t
+    t = total + c
+    if abs(total) >= abs(c):
+        compensation += (total - t) + c
+    else:
+        compensation += (c - t) + total
+    total = t
+    if compensation != 0.0 and math.isfinite(compensation):
+        total += compensation
+    return total
+
+
+def loop_close(L: Vec, attitude: Vec, p: Vec, spatial: Vec, start_attitude: Vec,
+               time: float, start_time: float, period: float, internal_norm: float,
+               smallest: float, rigid: bool
+               ) -> tuple[float, float, float, float, float, float, float, float, float,
+                          float, float, float]:
+    """The phases of the loop record ``L`` closed in the state R = ``attitude``, Pi = ``p``
+    (L = ``spatial``) at ``time`` (s since the run's origin), R(t1) = ``start_attitude`` at
+    ``start_time``; ``internal_norm`` and ``smallest``: |L_o| and the smallest principal
+    moment of the sample at or after ``time``; ``period``: the watchdog's period there;
+    ``rigid``: |L_o| stayed at or below internal_momentum_zero (the paper's bounds apply).
+
+    (theta_m, theta_geometric, theta_dynamic, theta_integrated, formula_residual,
+    closure_gap, solid_angle, theta_m_unwrapped, bound_low, bound_high (0 unless
+    ``rigid``), rigid_body_periods, arc_length_bound): satphase.core.loops.LoopRecord.close's
+    arithmetic, in its order."""
+    inv = L[L_INVERSE_NORM]
+    dx = p[0] * inv
+    dy = p[1] * inv
+    dz = p[2] * inv
+    sx = L[L_START_DIRECTION]
+    sy = L[L_START_DIRECTION + 1]
+    sz = L[L_START_DIRECTION + 2]
+    # Close the curve with the geodesic back to the start (seen from the gauge point).
+    solid = L[L_SOLID] + triangle_solid_angle(L[L_GAUGE:L_GAUGE + 3], (dx, dy, dz),
+                                              (sx, sy, sz))
+    solid = math.remainder(solid, 4.0 * math.pi)
+    dynamic = L[L_DYNAMIC] * inv
+    unwrapped = -solid + dynamic
+    # The minimal body rotation G taking Pi(t2) to Pi(t1) (the horizontal lift of the
+    # closing geodesic); the monodromy R(t2) G^-1 R(t1)^-1, its angle about L/|L|.
+    ax = p[0]
+    ay = p[1]
+    az = p[2]
+    bx = L[L_START_MOMENTUM]
+    by = L[L_START_MOMENTUM + 1]
+    bz = L[L_START_MOMENTUM + 2]
+    cx, cy, cz, cw = quat_normalize((
+        ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx,
+        math.sqrt((ax * ax + ay * ay + az * az) * (bx * bx + by * by + bz * bz))
+        + (ax * bx + ay * by + az * bz)))
+    hx, hy, hz, hw = quat_multiply(attitude, (-cx, -cy, -cz, cw))
+    mx, my, mz, mw = quat_multiply((hx, hy, hz, hw), (-start_attitude[0], -start_attitude[1],
+                                                      -start_attitude[2], start_attitude[3]))
+    theta_integrated = wrap_angle(2.0 * math.atan2(
+        mx * (spatial[0] * inv) + my * (spatial[1] * inv) + mz * (spatial[2] * inv), mw))
+    theta_m = wrap_angle(unwrapped)
+    ex = dy * sz - dz * sy
+    ey = dz * sx - dx * sz
+    ez = dx * sy - dy * sx
+    gap = math.atan2(math.sqrt(sum_of_three(ex * ex, ey * ey, ez * ez)),
+                     sum_of_three(dx * sx, dy * sy, dz * sz))
+    duration = time - start_time
+    low = 0.0
+    high = 0.0
+    if rigid:
+        low = -solid + 2.0 * L[L_ENERGY_MIN] * duration * inv
+        high = -solid + 2.0 * L[L_ENERGY_MAX] * duration * inv
+    # The stretch since the last sample (a loop closing inside an interval).
+    norm = L[L_NORM]
+    tail = time - L[L_SAMPLE_TIME]
+    periods = L[L_PERIODS] + (time - L[L_PERIOD_TIME]) / period
+    # (The speed bound's rate of the sample: (l + |L_o|) / I1.)
+    bound = norm * (L[L_BOUND_INTEGRAL]
+                    + tail * max(L[L_BOUND_RATE], (norm + internal_norm) / smallest))
+    return (theta_m, wrap_angle(-solid), wrap_angle(dynamic), theta_integrated,
+            wrap_angle(theta_m - theta_integrated), gap, solid, unwrapped, low, high, periods,
+            bound)
+
+
 def _diagonal(axis: int) -> int:
     """Index of J's diagonal entry along body ``axis`` in its six entries."""
     return _DIAGONAL_0 if axis == 0 else (_DIAGONAL_1 if axis == 1 else _DIAGONAL_2)
