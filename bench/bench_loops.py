@@ -24,8 +24,17 @@ faster than the scenario's default: a loop every 1 to 3 s; 10 Hz):
    return tests, the watchdog's period) included. ``run_us_per_sample`` and
    ``bare_us_per_sample``: the two runs.
 
-Reported: us per loop, the median over ``--rounds`` (every round in the JSON), for each
+Times are the process's CPU time (``time.process_time``: the time other processes take the
+cores is not counted; their effect on the caches is). Reported: us per loop, the median
+over ``--rounds`` of the best of ``--repeat`` passes (every round in the JSON), for each
 tree, and the ratio this / base. Without ``--base`` this tree alone is measured.
+
+3. ``--instructions``: the per-call parts of the ``rigid`` case (120 s: 44 loops) counted
+   in machine instructions by valgrind's callgrind instead (a figure the machine's load does
+   not move): each part's pass is one ``operator.call`` (its C function the toggle and the
+   dump point), in a process that made the pass once already; and ``marginal``: the
+   ``feed_block`` run less the run without the loop record, per event, counted the same
+   way. Needs ``valgrind``.
 
 Run: ``.venv/bin/python bench/bench_loops.py --base /work/wt-loops-base [--rounds 5]``
 (``--base``: a checkout with its own ``make setup``, e.g. ``git worktree add DIR main``;
@@ -87,7 +96,7 @@ def _end_to_end(config: Any, stamps: Any, inertia: Any, internal: Any, loops: bo
     estimator.feed_block(stamps[:2], inertia[:2], internal[:2])
     if not loops:
         estimator._n[rules.N_HAS_LOOP] = 0
-    clock = time.perf_counter
+    clock = time.process_time
     inner = [0.0, 0.0]
 
     def timed(index: int, call: Any) -> Any:
@@ -127,58 +136,126 @@ def _captured(config: Any, stamps: Any, inertia: Any, internal: Any) -> tuple[An
 
 def _per_call(estimator: Any, calls: list[Any], repeat: int) -> dict[str, float]:
     """us per call of each part, the least over ``repeat`` passes over ``calls``."""
-    from satphase.core import rules
-    from satphase.core.loops import LoopRecord
-    from satphase.core.types import LoopEvent
-    zero = estimator.config.internal_momentum_zero
-    close_args: list[tuple[Any, tuple[Any, ...]]] = []
-    record_args: list[tuple[Any, ...]] = []
-    event_kwargs: list[dict[str, Any]] = []
-    # The rules' form close runs (this tree: the estimator's), where it takes one.
-    form = (estimator._rules,) if 'form' in inspect.signature(LoopRecord.close).parameters \
-        else ()
-    measured = ('theta_measured', 'phase_residual', 'phase_noise_gain')
-    for loop, n, e, entry, kind in calls:
-        st = list(e[:rules.E_N])
-        attitude = tuple(st[rules.S_ATTITUDE:rules.S_ATTITUDE + 4])
-        momentum = tuple(st[rules.S_MOMENTUM:rules.S_MOMENTUM + 3])
-        spatial = tuple(st[rules.E_SPATIAL:rules.E_SPATIAL + 3])
-        time_, energy, norm = st[rules.S_TIME], st[rules.S_ENERGY], st[rules.E_NORM]
-        args = (attitude, momentum, spatial, time_, int(n[rules.N_ORIGIN]), zero, energy,
-                entry, kind, *form)
-        close_args.append((loop, args))
-        event = loop.close(*args)
-        event_kwargs.append({k: v for k, v in event.__dict__.items() if k not in measured}
-                            if hasattr(event, '__dict__') else
-                            {k: getattr(event, k) for k in LoopEvent.__dataclass_fields__
-                             if k not in measured})
-        record_args.append((loop.index + 1, time_, event.end_ns, attitude, momentum, norm,
-                            energy, entry, loop.speed, loop.bound_rate, zero, loop))
-    clock = time.perf_counter
-    close_loop = estimator._close_loop
-    best = {name: float('inf') for name in ('whole', 'close', 'event', 'record')}
+    parts = _parts(estimator, calls)
+    clock = time.process_time
+    best = {name: float('inf') for name in parts}
     for _ in range(repeat):
         gc.collect()
-        start = clock()
-        for call in calls:
-            close_loop(*call)
-        best['whole'] = min(best['whole'], clock() - start)
-        start = clock()
-        for loop, args in close_args:
-            loop.close(*args)
-        best['close'] = min(best['close'], clock() - start)
-        start = clock()
-        for kwargs in event_kwargs:
-            LoopEvent(**kwargs)
-        best['event'] = min(best['event'], clock() - start)
-        start = clock()
-        for args in record_args:
-            LoopRecord(*args)
-        best['record'] = min(best['record'], clock() - start)
+        for name, run in parts.items():
+            start = clock()
+            run()
+            best[name] = min(best[name], clock() - start)
     us = {name: seconds / len(calls) * 1e6 for name, seconds in best.items()}
     us['rest'] = us['whole'] - us['close'] - us['record']
     us['outside'] = us['whole'] - us['event']
     return us
+
+
+def _parts(estimator: Any, calls: list[Any]) -> dict[str, Any]:
+    """name -> a pass of that part over ``calls`` (as _per_call times them)."""
+    from satphase.core import rules
+    from satphase.core.loops import LoopRecord
+    from satphase.core.types import LoopEvent
+    zero = estimator.config.internal_momentum_zero
+    form = (estimator._rules,) if 'form' in inspect.signature(LoopRecord.close).parameters \
+        else ()
+    measured = ('theta_measured', 'phase_residual', 'phase_noise_gain')
+    close_args: list[tuple[Any, tuple[Any, ...]]] = []
+    record_args: list[tuple[Any, ...]] = []
+    event_kwargs: list[dict[str, Any]] = []
+    for loop, n, e, entry, kind in calls:
+        st = list(e[:rules.E_N])
+        attitude = tuple(st[rules.S_ATTITUDE:rules.S_ATTITUDE + 4])
+        momentum = tuple(st[rules.S_MOMENTUM:rules.S_MOMENTUM + 3])
+        args = (attitude, momentum, tuple(st[rules.E_SPATIAL:rules.E_SPATIAL + 3]),
+                st[rules.S_TIME], int(n[rules.N_ORIGIN]), zero, st[rules.S_ENERGY], entry, kind,
+                *form)
+        close_args.append((loop, args))
+        closed = loop.close(*args)
+        event_kwargs.append({k: getattr(closed, k) for k in LoopEvent.__dataclass_fields__
+                             if k not in measured})
+        record_args.append((loop.index + 1, st[rules.S_TIME], closed.end_ns, attitude, momentum,
+                            st[rules.E_NORM], st[rules.S_ENERGY], entry, loop.speed,
+                            loop.bound_rate, zero, loop))
+    close_loop = estimator._close_loop
+
+    def whole() -> None:
+        for call in calls:
+            close_loop(*call)
+
+    def close() -> None:
+        for loop, args in close_args:
+            loop.close(*args)
+
+    def event() -> None:
+        for kwargs in event_kwargs:
+            LoopEvent(**kwargs)
+
+    def record() -> None:
+        for args in record_args:
+            LoopRecord(*args)
+    return {'whole': whole, 'close': close, 'event': event, 'record': record}
+
+
+#: The C function callgrind collects in and dumps after (each part's pass is one call).
+_TOGGLE = '_operator_call'
+
+
+def instruction_child() -> dict[str, Any]:
+    """The parts' passes, each made once then once through operator.call (counted)."""
+    import operator
+    config, stamps, inertia, internal = _case('rigid', 120.0)
+    estimator, calls = _captured(config, stamps, inertia, internal)
+    parts = _parts(estimator, calls)
+
+    def fed(loops: bool) -> Any:
+        """feed_block of the run but its first two samples, the loop record on or off."""
+        from satphase.core import rules
+        from satphase.core.estimator import AttitudeEstimator
+        fresh = AttitudeEstimator(config)
+        fresh.feed_block(stamps[:2], inertia[:2], internal[:2])
+        if not loops:
+            fresh._n[rules.N_HAS_LOOP] = 0
+        return lambda: fresh.feed_block(stamps[2:], inertia[2:], internal[2:])
+    for run in (*parts.values(), fed(True), fed(False)):
+        run()
+    runs = {**parts, 'run': fed(True), 'bare': fed(False)}
+    gc.collect()
+    for run in runs.values():
+        operator.call(run)
+    return {'calls': len(calls), 'parts': list(runs)}
+
+
+def _instructions(python: Path, tree: Path) -> dict[str, float]:
+    """Instructions per call of each part, for the tree (callgrind)."""
+    import re
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / 'callgrind.out'
+        done = subprocess.run(
+            ['valgrind', '--tool=callgrind', '--trace-children=yes', '--collect-atstart=no',
+             f'--toggle-collect={_TOGGLE}', f'--dump-after={_TOGGLE}',
+             f'--callgrind-out-file={out}', str(python), str(Path(__file__).resolve()),
+             '--instruction-child'], cwd=tree,
+            env={'PYTHONPATH': str(tree), 'PATH': '/usr/bin:/bin', 'PYTHONHASHSEED': '0'},
+            check=True, capture_output=True, text=True)
+        info = json.loads(done.stdout.strip().splitlines()[-1])
+        dumps = sorted(Path(tmp).glob('callgrind.out*'),
+                       key=lambda p: int(p.name.rsplit('.', 1)[-1]) if
+                       p.name.rsplit('.', 1)[-1].isdigit() else 0)
+        totals = []
+        for dump in dumps:
+            match = re.search(r'^(?:summary|totals): (\d+)', dump.read_text(), re.MULTILINE)
+            if match is not None and int(match.group(1)) > 0:
+                totals.append(int(match.group(1)))
+    parts = info['parts']
+    if len(totals) != len(parts):
+        raise RuntimeError(f'callgrind: {len(totals)} dumps for {len(parts)} parts')
+    per = {name: total / info['calls'] for name, total in zip(parts, totals)}
+    per['rest'] = per['whole'] - per['close'] - per['record']
+    per['outside'] = per['whole'] - per['event']
+    per['marginal'] = per.pop('run') - per.pop('bare')
+    return per
 
 
 def child(duration: float, repeat: int) -> dict[str, Any]:
@@ -226,8 +303,14 @@ def main() -> int:
     parser.add_argument('--repeat', type=int, default=5, help='passes per round (best kept)')
     parser.add_argument('--duration', type=float, default=1200.0, help='s of telemetry')
     parser.add_argument('--quick', action='store_true', help='a smoke run')
+    parser.add_argument('--instructions', action='store_true',
+                        help='the per-call parts in instructions (valgrind callgrind)')
     parser.add_argument('--child', action='store_true', help=argparse.SUPPRESS)
+    parser.add_argument('--instruction-child', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.instruction_child:
+        print(json.dumps(instruction_child()))
+        return 0
     if args.quick:
         args.rounds, args.repeat, args.duration = 1, 2, 120.0
     if args.child:
@@ -236,6 +319,21 @@ def main() -> int:
     trees = {'this': ROOT}
     if args.base is not None:
         trees = {'base': args.base.resolve(), **trees}
+    if args.instructions:
+        counts = {label: _instructions(tree / '.venv' / 'bin' / 'python', tree)
+                  for label, tree in trees.items()}
+        print('loop closing, rigid case (120 s, 10 Hz, spin x10), instructions per loop '
+              '(callgrind)')
+        print(f"{'':<10}" + ''.join(f'{label:>12}' for label in trees) +
+              ('  this/base' if 'base' in trees else ''))
+        for key in (*PARTS, 'marginal'):
+            row = f'{key:<10}' + ''.join(f'{counts[label][key]:>12.0f}' for label in trees)
+            if 'base' in trees:
+                row += f'{counts["this"][key] / counts["base"][key]:>11.2f}'
+            print(row)
+        from bench_common import save_result
+        print(f"(written to {save_result('loops_instructions', {'counts': counts})})")
+        return 0
     rounds: dict[str, list[dict[str, Any]]] = {label: [] for label in trees}
     for _ in range(args.rounds):
         for label, tree in trees.items():
