@@ -63,6 +63,9 @@ CASES = ('rigid', 'antenna_axis3', 'rotor')
 SPIN = 10.0
 RATE = 10.0
 PARTS = ('whole', 'close', 'event', 'record', 'rest', 'outside')
+#: Issue 21's bar: no per-loop cost above "a few microseconds" outside the event's own
+#: construction, taken as this many us.
+BAR_US = 5.0
 
 
 def _case(name: str, duration: float) -> tuple[Any, Any, Any, Any]:
@@ -359,6 +362,14 @@ def main() -> int:
             if 'base' in trees:
                 row += f'{median["this"][case][key] / median["base"][case][key]:>11.2f}'
             print(row)
+    print(f'\nbar: at most {BAR_US:g} us per loop outside the event\'s construction')
+    for case in CASES:
+        for key, what in (('outside', '_close_loop'),
+                          ('python', 'the hand-back to Python')):
+            event = median['this'][case]['event'] if key == 'python' else 0.0
+            value = median['this'][case][key] - event
+            print(f"  {case:<14} {what + ', less the event':<42} {value:>8.2f} us  "
+                  f"{'PASS' if value <= BAR_US else 'FAIL'}")
     from bench_common import save_result
     path = save_result('loops', {'trees': {k: str(v) for k, v in trees.items()},
                                  'rounds': rounds, 'median': median,
