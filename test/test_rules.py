@@ -899,7 +899,50 @@ def test_the_cases_cover_every_translated_rule():
 @needs_compiled
 def test_the_extension_compiles_every_translated_rule(compiled):
     names = {name[5:] for name in dir(compiled) if name.startswith('rule_')}
-    assert names == translated_rules()
+    bound = {f'{name}_{form}' for name in rules.BOUND for form in ('bind', 'bound')}
+    assert names == translated_rules() | bound
+
+
+def test_bound_arguments_give_the_unbound_answers_and_only_buffers_bind(compiled):
+    """rule_feed_bound on a capsule of the record's buffers (rules.BOUND) advances two copies
+    of one record exactly as rule_feed does, answer and every buffer; a list (which the
+    unbound call copies in and back) does not bind, and a foreign capsule is refused."""
+    scenario = make_scenario('rotor')
+    estimator = AttitudeEstimator(EstimatorConfig.from_parameters(dict(
+        scenario.estimator_parameters(), kernel='compiled')))
+    samples = scenario.sample(30.0, 10.0)
+    for sample in samples[:40]:
+        estimator.feed(sample)
+    full = (estimator._n, estimator._e, estimator._l, estimator._wn, estimator._we,
+            estimator._wl, estimator._tn, estimator._te, estimator._tl, estimator._rs,
+            estimator._rf, estimator._rx, estimator._sets, estimator._c, estimator._t,
+            *estimator._dense)
+
+    def copies() -> list[Any]:
+        sizes = [len(full[15]) // rules.D_N, len(full[16])]
+        return [array(a.typecode, a) for a in full] + sizes
+
+    one, two = copies(), copies()
+    rest = [array('q', [s.stamp_ns for s in samples[40:60]]),
+            array('d', [v for s in samples[40:60] for v in s.inertia]),
+            array('d', [v for s in samples[40:60] for v in s.internal_momentum]), 20]
+    outputs = [[array('q', [0] * rules.P_N), array('q', bytes(8 * 64)),
+                array('d', bytes(8 * 64 * rules.O_N)), array('q', bytes(8 * 64)), 64]
+               for _ in range(2)]
+    answers = []
+    for args, (p, *rows, n) in zip((one, two), outputs):
+        p[rules.P_CTX_KEY] = -1
+        answers.append(compiled.rule_feed(*args, *rest, p, *rows, n) if args is one else
+                       compiled.rule_feed_bound(compiled.rule_feed_bind(*args), *rest, p,
+                                                *rows, n))
+    assert answers[0] == answers[1]
+    assert one == two and outputs[0] == outputs[1]
+    assert outputs[0][0][rules.P_NEXT] > 0
+    with pytest.raises(TypeError):
+        compiled.rule_feed_bind(*([list(one[0])] + one[1:]))
+    with pytest.raises((TypeError, ValueError)):
+        compiled.rule_feed_bound(compiled.rule_finish_feed_bind(
+            *(one[:6] + one[9:])), *rest, *outputs[0])
 
 
 def test_the_float_to_int_conversions_are_the_listed_ones():

@@ -2904,7 +2904,7 @@ static void sr_log_context(double *DC, long long *P, const long long *N, const d
     P[4LL] = ((row + 10LL) + (10LL * km));
 }
 
-/* same_nodes (satphase/core/rules.py, line 1271) */
+/* same_nodes (satphase/core/rules.py, line 1274) */
 static int sr_same_nodes(const double *sets, long long base, const double *x, long long m, int *fail)
 {
     long long i = 0;
@@ -2920,7 +2920,7 @@ static int sr_same_nodes(const double *sets, long long base, const double *x, lo
     return 1;
 }
 
-/* find_set (satphase/core/rules.py, line 1281) */
+/* find_set (satphase/core/rules.py, line 1284) */
 static long long sr_find_set(double *sets, const double *x, long long m, int *fail)
 {
     long long count = 0;
@@ -2953,7 +2953,7 @@ static long long sr_find_set(double *sets, const double *x, long long m, int *fa
     return (-1LL);
 }
 
-/* add_node_set (satphase/core/rules.py, line 1299) */
+/* add_node_set (satphase/core/rules.py, line 1302) */
 static void sr_add_node_set(double *sets, const double *x, long long m, const double *kept, long long km, const double *T, int *fail)
 {
     long long count = 0;
@@ -2998,13 +2998,13 @@ static void sr_add_node_set(double *sets, const double *x, long long m, const do
     sets[(base + 0LL)] = ((double)m);
 }
 
-/* state_finite (satphase/core/rules.py, line 1328) */
+/* state_finite (satphase/core/rules.py, line 1331) */
 static int sr_state_finite(const double *E, int *fail)
 {
     return (isfinite((((((((E[0LL] + E[(0LL + 1LL)]) + E[(0LL + 2LL)]) + E[(0LL + 3LL)]) + E[4LL]) + E[(4LL + 1LL)]) + E[(4LL + 2LL)]) + E[8LL])) != 0);
 }
 
-/* interval_stencil (satphase/core/rules.py, line 1335) */
+/* interval_stencil (satphase/core/rules.py, line 1338) */
 static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const double *RF, const double *sets, const double *C, double *x, double *values, int *fail)
 {
     long long first = 0;
@@ -3047,7 +3047,7 @@ static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const 
     return tr_2;
 }
 
-/* interval_run (satphase/core/rules.py, line 1362) */
+/* interval_run (satphase/core/rules.py, line 1365) */
 static long long sr_interval_run(long long *N, double *E, double *L, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, int dense, double *D, double *DC, long long dense_rows, long long context_size, long long *P, long long index, int *fail)
 {
     long long first = 0;
@@ -3207,7 +3207,7 @@ static long long sr_interval_run(long long *N, double *E, double *L, const long 
     return -1LL;
 }
 
-/* _output (satphase/core/rules.py, line 1456) */
+/* _output (satphase/core/rules.py, line 1459) */
 static void sr__output(long long *N, const double *E, const long long *RS, const double *RF, long long *out_stamp, double *out_state, long long *out_index, long long index, int *fail)
 {
     long long slot = 0;
@@ -3234,7 +3234,7 @@ static void sr__output(long long *N, const double *E, const long long *RS, const
     N[17LL] = 0LL;
 }
 
-/* _begin (satphase/core/rules.py, line 1472) */
+/* _begin (satphase/core/rules.py, line 1475) */
 static void sr__begin(const long long *N, const double *E, const double *L, long long *WN, double *WE, double *WL, long long phase, long long pos, long long *P, int *fail)
 {
     (void)sp_copy_ints(WN, 0LL, N, 0LL, 22LL, fail);
@@ -3250,7 +3250,7 @@ static void sr__begin(const long long *N, const double *E, const double *L, long
     }
 }
 
-/* _commit_work (satphase/core/rules.py, line 1489) */
+/* _commit_work (satphase/core/rules.py, line 1492) */
 static void sr__commit_work(long long *N, double *E, double *L, long long *WN, const double *WE, const double *WL, long long *P, int *fail)
 {
     WN[16LL] = 0LL;
@@ -3262,7 +3262,7 @@ static void sr__commit_work(long long *N, double *E, double *L, long long *WN, c
     (void)sp_copy_floats(L, 0LL, WL, 0LL, 58LL, fail);
 }
 
-/* ring_write (satphase/core/rules.py, line 1500) */
+/* ring_write (satphase/core/rules.py, line 1503) */
 static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot, long long stamp, const double *f, double separatrix_inverse, double internal_norm, double m0, double m1, double m2, int *fail)
 {
     long long mirror = 0;
@@ -3281,7 +3281,7 @@ static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot,
     (void)sp_copy_floats(RX, (5LL * mirror), RX, x, 5LL, fail);
 }
 
-/* feed (satphase/core/rules.py, line 1518) */
+/* feed (satphase/core/rules.py, line 1521) */
 static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, long long *RS, double *RF, double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long order = 0;
@@ -3392,7 +3392,7 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
     return 0LL;
 }
 
-/* finish_feed (satphase/core/rules.py, line 1601) */
+/* finish_feed (satphase/core/rules.py, line 1604) */
 static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long status = 0;
@@ -6169,6 +6169,187 @@ done:
     return out;
 }
 
+typedef struct {
+    sp_vec a_N;
+    sp_vec a_E;
+    sp_vec a_L;
+    sp_vec a_WN;
+    sp_vec a_WE;
+    sp_vec a_WL;
+    sp_vec a_TN;
+    sp_vec a_TE;
+    sp_vec a_TL;
+    sp_vec a_RS;
+    sp_vec a_RF;
+    sp_vec a_RX;
+    sp_vec a_sets;
+    sp_vec a_C;
+    sp_vec a_T;
+    sp_vec a_D;
+    sp_vec a_DC;
+    long long a_dense_rows;
+    long long a_context_size;
+} sp_bound_feed;
+
+static void sp_bound_feed_free(sp_bound_feed *b)
+{
+    sp_vec_free(&b->a_N);
+    sp_vec_free(&b->a_E);
+    sp_vec_free(&b->a_L);
+    sp_vec_free(&b->a_WN);
+    sp_vec_free(&b->a_WE);
+    sp_vec_free(&b->a_WL);
+    sp_vec_free(&b->a_TN);
+    sp_vec_free(&b->a_TE);
+    sp_vec_free(&b->a_TL);
+    sp_vec_free(&b->a_RS);
+    sp_vec_free(&b->a_RF);
+    sp_vec_free(&b->a_RX);
+    sp_vec_free(&b->a_sets);
+    sp_vec_free(&b->a_C);
+    sp_vec_free(&b->a_T);
+    sp_vec_free(&b->a_D);
+    sp_vec_free(&b->a_DC);
+    PyMem_Free(b);
+}
+
+static void sp_bound_feed_release(PyObject *capsule)
+{
+    sp_bound_feed *b = PyCapsule_GetPointer(capsule, "satphase.bound.feed");
+    if (b != NULL)
+        sp_bound_feed_free(b);
+}
+
+static PyObject *rule_feed_bind(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_bound_feed *b;
+    PyObject *capsule;
+    (void)self;
+    if (nargs != 19) goto wrong;
+    if ((b = PyMem_Calloc(1, sizeof *b)) == NULL)
+        return PyErr_NoMemory();
+    b->a_N.data = b->a_N.small;
+    b->a_E.data = b->a_E.small;
+    b->a_L.data = b->a_L.small;
+    b->a_WN.data = b->a_WN.small;
+    b->a_WE.data = b->a_WE.small;
+    b->a_WL.data = b->a_WL.small;
+    b->a_TN.data = b->a_TN.small;
+    b->a_TE.data = b->a_TE.small;
+    b->a_TL.data = b->a_TL.small;
+    b->a_RS.data = b->a_RS.small;
+    b->a_RF.data = b->a_RF.small;
+    b->a_RX.data = b->a_RX.small;
+    b->a_sets.data = b->a_sets.small;
+    b->a_C.data = b->a_C.small;
+    b->a_T.data = b->a_T.small;
+    b->a_D.data = b->a_D.small;
+    b->a_DC.data = b->a_DC.small;
+    if (!sp_vec_get(args[0], &b->a_N, 1, 1) || !b->a_N.has_view) goto fail;
+    if (!sp_vec_get(args[1], &b->a_E, 0, 1) || !b->a_E.has_view) goto fail;
+    if (!sp_vec_get(args[2], &b->a_L, 0, 1) || !b->a_L.has_view) goto fail;
+    if (!sp_vec_get(args[3], &b->a_WN, 1, 1) || !b->a_WN.has_view) goto fail;
+    if (!sp_vec_get(args[4], &b->a_WE, 0, 1) || !b->a_WE.has_view) goto fail;
+    if (!sp_vec_get(args[5], &b->a_WL, 0, 1) || !b->a_WL.has_view) goto fail;
+    if (!sp_vec_get(args[6], &b->a_TN, 1, 1) || !b->a_TN.has_view) goto fail;
+    if (!sp_vec_get(args[7], &b->a_TE, 0, 1) || !b->a_TE.has_view) goto fail;
+    if (!sp_vec_get(args[8], &b->a_TL, 0, 1) || !b->a_TL.has_view) goto fail;
+    if (!sp_vec_get(args[9], &b->a_RS, 1, 1) || !b->a_RS.has_view) goto fail;
+    if (!sp_vec_get(args[10], &b->a_RF, 0, 1) || !b->a_RF.has_view) goto fail;
+    if (!sp_vec_get(args[11], &b->a_RX, 0, 1) || !b->a_RX.has_view) goto fail;
+    if (!sp_vec_get(args[12], &b->a_sets, 0, 1) || !b->a_sets.has_view) goto fail;
+    if (!sp_vec_get(args[13], &b->a_C, 0, 0) || !b->a_C.has_view) goto fail;
+    if (!sp_vec_get(args[14], &b->a_T, 0, 0) || !b->a_T.has_view) goto fail;
+    if (!sp_vec_get(args[15], &b->a_D, 0, 1) || !b->a_D.has_view) goto fail;
+    if (!sp_vec_get(args[16], &b->a_DC, 0, 1) || !b->a_DC.has_view) goto fail;
+    if (!sp_long(args[17], &b->a_dense_rows)) goto fail;
+    if (!sp_long(args[18], &b->a_context_size)) goto fail;
+    if ((capsule = PyCapsule_New(b, "satphase.bound.feed", sp_bound_feed_release)) == NULL) {
+        sp_bound_feed_free(b);
+        return NULL;
+    }
+    return capsule;
+fail:
+    sp_bound_feed_free(b);
+wrong:
+    PyErr_SetString(PyExc_TypeError, "rules.feed: bound arguments must be buffers used in place");
+    return NULL;
+}
+
+static PyObject *rule_feed_bound(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_bound_feed *b;
+    sp_vec a_stamps;
+    sp_vec a_inertia;
+    sp_vec a_internal;
+    long long a_stop = 0;
+    sp_vec a_P;
+    sp_vec a_out_stamp;
+    sp_vec a_out_state;
+    sp_vec a_out_index;
+    long long a_out_rows = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_out_index.data = a_out_index.small;
+    a_out_index.has_view = 0;
+    a_out_state.data = a_out_state.small;
+    a_out_state.has_view = 0;
+    a_out_stamp.data = a_out_stamp.small;
+    a_out_stamp.has_view = 0;
+    a_P.data = a_P.small;
+    a_P.has_view = 0;
+    a_internal.data = a_internal.small;
+    a_internal.has_view = 0;
+    a_inertia.data = a_inertia.small;
+    a_inertia.has_view = 0;
+    a_stamps.data = a_stamps.small;
+    a_stamps.has_view = 0;
+    if (nargs != 10) goto reference;
+    if ((b = PyCapsule_GetPointer(args[0], "satphase.bound.feed")) == NULL) goto done;
+    if (!sp_vec_get(args[1], &a_stamps, 1, 0)) goto reference;
+    if (!sp_vec_get(args[2], &a_inertia, 0, 0)) goto reference;
+    if (!sp_vec_get(args[3], &a_internal, 0, 0)) goto reference;
+    if (!sp_long(args[4], &a_stop)) goto reference;
+    if (!sp_vec_get(args[5], &a_P, 1, 1)) goto reference;
+    if (!sp_vec_get(args[6], &a_out_stamp, 1, 1)) goto reference;
+    if (!sp_vec_get(args[7], &a_out_state, 0, 1)) goto reference;
+    if (!sp_vec_get(args[8], &a_out_index, 1, 1)) goto reference;
+    if (!sp_long(args[9], &a_out_rows)) goto reference;
+    {
+        long long r = sr_feed((long long *)b->a_N.data, (double *)b->a_E.data, (double *)b->a_L.data, (long long *)b->a_WN.data, (double *)b->a_WE.data, (double *)b->a_WL.data, (long long *)b->a_TN.data, (double *)b->a_TE.data, (double *)b->a_TL.data, (long long *)b->a_RS.data, (double *)b->a_RF.data, (double *)b->a_RX.data, (double *)b->a_sets.data, (const double *)b->a_C.data, (const double *)b->a_T.data, (double *)b->a_D.data, (double *)b->a_DC.data, b->a_dense_rows, b->a_context_size, (const long long *)a_stamps.data, (const double *)a_inertia.data, (const double *)a_internal.data, a_stop, (long long *)a_P.data, (long long *)a_out_stamp.data, (double *)a_out_state.data, (long long *)a_out_index.data, a_out_rows, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[5], &a_P, 1)) goto error;
+        if (!sp_vec_put(args[6], &a_out_stamp, 1)) goto error;
+        if (!sp_vec_put(args[7], &a_out_state, 0)) goto error;
+        if (!sp_vec_put(args[8], &a_out_index, 1)) goto error;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.feed: the translation failed");
+        goto done;
+    }
+    out = PyLong_FromLongLong(11LL);
+    goto done;
+reference:
+    PyErr_SetString(PyExc_TypeError, "rules.feed: arguments not of its types");
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_stamps);
+    sp_vec_free(&a_inertia);
+    sp_vec_free(&a_internal);
+    sp_vec_free(&a_P);
+    sp_vec_free(&a_out_stamp);
+    sp_vec_free(&a_out_state);
+    sp_vec_free(&a_out_index);
+    return out;
+}
+
+
 static PyObject *rule_finish_feed(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     sp_vec a_N;
@@ -6306,6 +6487,158 @@ done:
     return out;
 }
 
+typedef struct {
+    sp_vec a_N;
+    sp_vec a_E;
+    sp_vec a_L;
+    sp_vec a_WN;
+    sp_vec a_WE;
+    sp_vec a_WL;
+    sp_vec a_RS;
+    sp_vec a_RF;
+    sp_vec a_RX;
+    sp_vec a_sets;
+    sp_vec a_C;
+    sp_vec a_T;
+    sp_vec a_D;
+    sp_vec a_DC;
+    long long a_dense_rows;
+    long long a_context_size;
+} sp_bound_finish_feed;
+
+static void sp_bound_finish_feed_free(sp_bound_finish_feed *b)
+{
+    sp_vec_free(&b->a_N);
+    sp_vec_free(&b->a_E);
+    sp_vec_free(&b->a_L);
+    sp_vec_free(&b->a_WN);
+    sp_vec_free(&b->a_WE);
+    sp_vec_free(&b->a_WL);
+    sp_vec_free(&b->a_RS);
+    sp_vec_free(&b->a_RF);
+    sp_vec_free(&b->a_RX);
+    sp_vec_free(&b->a_sets);
+    sp_vec_free(&b->a_C);
+    sp_vec_free(&b->a_T);
+    sp_vec_free(&b->a_D);
+    sp_vec_free(&b->a_DC);
+    PyMem_Free(b);
+}
+
+static void sp_bound_finish_feed_release(PyObject *capsule)
+{
+    sp_bound_finish_feed *b = PyCapsule_GetPointer(capsule, "satphase.bound.finish_feed");
+    if (b != NULL)
+        sp_bound_finish_feed_free(b);
+}
+
+static PyObject *rule_finish_feed_bind(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_bound_finish_feed *b;
+    PyObject *capsule;
+    (void)self;
+    if (nargs != 16) goto wrong;
+    if ((b = PyMem_Calloc(1, sizeof *b)) == NULL)
+        return PyErr_NoMemory();
+    b->a_N.data = b->a_N.small;
+    b->a_E.data = b->a_E.small;
+    b->a_L.data = b->a_L.small;
+    b->a_WN.data = b->a_WN.small;
+    b->a_WE.data = b->a_WE.small;
+    b->a_WL.data = b->a_WL.small;
+    b->a_RS.data = b->a_RS.small;
+    b->a_RF.data = b->a_RF.small;
+    b->a_RX.data = b->a_RX.small;
+    b->a_sets.data = b->a_sets.small;
+    b->a_C.data = b->a_C.small;
+    b->a_T.data = b->a_T.small;
+    b->a_D.data = b->a_D.small;
+    b->a_DC.data = b->a_DC.small;
+    if (!sp_vec_get(args[0], &b->a_N, 1, 1) || !b->a_N.has_view) goto fail;
+    if (!sp_vec_get(args[1], &b->a_E, 0, 1) || !b->a_E.has_view) goto fail;
+    if (!sp_vec_get(args[2], &b->a_L, 0, 1) || !b->a_L.has_view) goto fail;
+    if (!sp_vec_get(args[3], &b->a_WN, 1, 1) || !b->a_WN.has_view) goto fail;
+    if (!sp_vec_get(args[4], &b->a_WE, 0, 1) || !b->a_WE.has_view) goto fail;
+    if (!sp_vec_get(args[5], &b->a_WL, 0, 1) || !b->a_WL.has_view) goto fail;
+    if (!sp_vec_get(args[6], &b->a_RS, 1, 0) || !b->a_RS.has_view) goto fail;
+    if (!sp_vec_get(args[7], &b->a_RF, 0, 0) || !b->a_RF.has_view) goto fail;
+    if (!sp_vec_get(args[8], &b->a_RX, 0, 0) || !b->a_RX.has_view) goto fail;
+    if (!sp_vec_get(args[9], &b->a_sets, 0, 1) || !b->a_sets.has_view) goto fail;
+    if (!sp_vec_get(args[10], &b->a_C, 0, 0) || !b->a_C.has_view) goto fail;
+    if (!sp_vec_get(args[11], &b->a_T, 0, 0) || !b->a_T.has_view) goto fail;
+    if (!sp_vec_get(args[12], &b->a_D, 0, 1) || !b->a_D.has_view) goto fail;
+    if (!sp_vec_get(args[13], &b->a_DC, 0, 1) || !b->a_DC.has_view) goto fail;
+    if (!sp_long(args[14], &b->a_dense_rows)) goto fail;
+    if (!sp_long(args[15], &b->a_context_size)) goto fail;
+    if ((capsule = PyCapsule_New(b, "satphase.bound.finish_feed", sp_bound_finish_feed_release)) == NULL) {
+        sp_bound_finish_feed_free(b);
+        return NULL;
+    }
+    return capsule;
+fail:
+    sp_bound_finish_feed_free(b);
+wrong:
+    PyErr_SetString(PyExc_TypeError, "rules.finish_feed: bound arguments must be buffers used in place");
+    return NULL;
+}
+
+static PyObject *rule_finish_feed_bound(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_bound_finish_feed *b;
+    sp_vec a_P;
+    sp_vec a_out_stamp;
+    sp_vec a_out_state;
+    sp_vec a_out_index;
+    long long a_out_rows = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_out_index.data = a_out_index.small;
+    a_out_index.has_view = 0;
+    a_out_state.data = a_out_state.small;
+    a_out_state.has_view = 0;
+    a_out_stamp.data = a_out_stamp.small;
+    a_out_stamp.has_view = 0;
+    a_P.data = a_P.small;
+    a_P.has_view = 0;
+    if (nargs != 6) goto reference;
+    if ((b = PyCapsule_GetPointer(args[0], "satphase.bound.finish_feed")) == NULL) goto done;
+    if (!sp_vec_get(args[1], &a_P, 1, 1)) goto reference;
+    if (!sp_vec_get(args[2], &a_out_stamp, 1, 1)) goto reference;
+    if (!sp_vec_get(args[3], &a_out_state, 0, 1)) goto reference;
+    if (!sp_vec_get(args[4], &a_out_index, 1, 1)) goto reference;
+    if (!sp_long(args[5], &a_out_rows)) goto reference;
+    {
+        long long r = sr_finish_feed((long long *)b->a_N.data, (double *)b->a_E.data, (double *)b->a_L.data, (long long *)b->a_WN.data, (double *)b->a_WE.data, (double *)b->a_WL.data, (const long long *)b->a_RS.data, (const double *)b->a_RF.data, (const double *)b->a_RX.data, (double *)b->a_sets.data, (const double *)b->a_C.data, (const double *)b->a_T.data, (double *)b->a_D.data, (double *)b->a_DC.data, b->a_dense_rows, b->a_context_size, (long long *)a_P.data, (long long *)a_out_stamp.data, (double *)a_out_state.data, (long long *)a_out_index.data, a_out_rows, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[1], &a_P, 1)) goto error;
+        if (!sp_vec_put(args[2], &a_out_stamp, 1)) goto error;
+        if (!sp_vec_put(args[3], &a_out_state, 0)) goto error;
+        if (!sp_vec_put(args[4], &a_out_index, 1)) goto error;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.finish_feed: the translation failed");
+        goto done;
+    }
+    out = PyLong_FromLongLong(11LL);
+    goto done;
+reference:
+    PyErr_SetString(PyExc_TypeError, "rules.finish_feed: arguments not of its types");
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_P);
+    sp_vec_free(&a_out_stamp);
+    sp_vec_free(&a_out_state);
+    sp_vec_free(&a_out_index);
+    return out;
+}
+
+
 /* bind({name: python_step}): the Python steps the compiled ones fall back to. */
 static PyObject *sp_bind(PyObject *self, PyObject *references)
 {
@@ -6388,7 +6721,11 @@ static PyMethodDef sp_methods[] = {
     {"rule__commit_work", (PyCFunction)(void (*)(void))rule__commit_work, METH_FASTCALL, "The compiled rules._commit_work."},
     {"rule_ring_write", (PyCFunction)(void (*)(void))rule_ring_write, METH_FASTCALL, "The compiled rules.ring_write."},
     {"rule_feed", (PyCFunction)(void (*)(void))rule_feed, METH_FASTCALL, "The compiled rules.feed."},
+    {"rule_feed_bind", (PyCFunction)(void (*)(void))rule_feed_bind, METH_FASTCALL, "rules.feed's first 19 arguments, bound."},
+    {"rule_feed_bound", (PyCFunction)(void (*)(void))rule_feed_bound, METH_FASTCALL, "The compiled rules.feed on bound arguments."},
     {"rule_finish_feed", (PyCFunction)(void (*)(void))rule_finish_feed, METH_FASTCALL, "The compiled rules.finish_feed."},
+    {"rule_finish_feed_bind", (PyCFunction)(void (*)(void))rule_finish_feed_bind, METH_FASTCALL, "rules.finish_feed's first 16 arguments, bound."},
+    {"rule_finish_feed_bound", (PyCFunction)(void (*)(void))rule_finish_feed_bound, METH_FASTCALL, "The compiled rules.finish_feed on bound arguments."},
     {"rules_strict", rules_strict, METH_O, "Make failing compiled rules raise ArithmeticError (tests)."},
     {"bind", sp_bind, METH_O,
      "Bind the Python reference steps (name -> callable)."},
@@ -6421,7 +6758,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("e14dc6d84724b6e33acbbc7edc25753c18f90bb2f593d7e0149a8fa9209d7576");
+    value = PyUnicode_FromString("7881459c59b00de452a76e3a1ac014fea0d2bb5d4c767dbdcd30c53bdeabfbf4");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

@@ -848,6 +848,9 @@ def python_wrappers(module: ModuleType, prefix: str = 'sr_') -> tuple[str, list[
     function instead (so it raises what Python raises)."""
     tr = _Translator(module, prefix)
     fail_status: dict[str, int] = dict(getattr(module, 'FAIL_STATUS', {}))
+    bound: dict[str, int] = dict(getattr(module, 'BOUND', {}))
+    if not set(bound) <= set(fail_status):
+        raise TranslationError('BOUND: only drivers that answer a FAIL_STATUS')
     parts = [WRAPPER_PRELUDE]
     methods = []
     for f in tr.functions.values():
@@ -917,6 +920,100 @@ def python_wrappers(module: ModuleType, prefix: str = 'sr_') -> tuple[str, list[
         parts.append('\n'.join(lines) + '\n')
         methods.append(f'    {{"rule_{f.name}", (PyCFunction)(void (*)(void))rule_{f.name}, '
                        f'METH_FASTCALL, "The compiled rules.{f.name}."}},')
+        if f.name in bound:
+            text, entries = _bound_wrappers(f, bound[f.name], fail_status[f.name], prefix)
+            parts.append(text)
+            methods += entries
     methods.append('    {"rules_strict", rules_strict, METH_O, "Make failing compiled rules '
                    'raise ArithmeticError (tests)."},')
     return '\n'.join(parts), methods
+
+
+def _bound_wrappers(f: _Function, k: int, fail_status: int, prefix: str
+                    ) -> tuple[str, list[str]]:
+    """A driver's first ``k`` arguments bound once (module.BOUND: the record, whose buffers
+    stay the same from call to call): ``rule_<name>_bind(*first)`` holds their buffers' views
+    in a capsule (a TypeError unless each sequence is a buffer used in place), and
+    ``rule_<name>_bound(capsule, *rest)`` runs the translation on them and the rest, as
+    ``rule_<name>`` does, without acquiring the k views each call."""
+    name, first, rest = f.name, f.params[:k], f.params[k:]
+    struct, tag = f'sp_bound_{name}', f'satphase.bound.{name}'
+    fields = [f'    sp_vec a_{p};' if kind in _SEQUENCES else f'    {_C_TYPES[kind]} a_{p};'
+              for p, kind in first]
+    vecs = [p for p, kind in first if kind in _SEQUENCES]
+    free = ''.join(f'    sp_vec_free(&b->a_{p});\n' for p in vecs)
+    bind_get = []
+    for j, (p, kind) in enumerate(first):
+        if kind in _SEQUENCES:
+            bind_get.append(f'    if (!sp_vec_get(args[{j}], &b->a_{p}, {int(kind[0] == "I")}, '
+                            f'{int(kind.endswith("Out"))}) || !b->a_{p}.has_view) goto fail;')
+        else:
+            getter = {'float': 'sp_float', 'int': 'sp_long', 'bool': 'sp_bool'}[kind]
+            bind_get.append(f'    if (!{getter}(args[{j}], &b->a_{p})) goto fail;')
+    text = ['typedef struct {', *fields, f'}} {struct};', '',
+            f'static void {struct}_free({struct} *b)', '{', free.rstrip('\n'),
+            '    PyMem_Free(b);', '}', '',
+            f'static void {struct}_release(PyObject *capsule)', '{',
+            f'    {struct} *b = PyCapsule_GetPointer(capsule, "{tag}");',
+            '    if (b != NULL)', f'        {struct}_free(b);', '}', '',
+            f'static PyObject *rule_{name}_bind(PyObject *self, PyObject *const *args, '
+            'Py_ssize_t nargs)', '{', f'    {struct} *b;', '    PyObject *capsule;',
+            '    (void)self;', f'    if (nargs != {k}) goto wrong;',
+            '    if ((b = PyMem_Calloc(1, sizeof *b)) == NULL)',
+            '        return PyErr_NoMemory();']
+    text += [f'    b->a_{p}.data = b->a_{p}.small;' for p in vecs]
+    text += bind_get
+    text += [f'    if ((capsule = PyCapsule_New(b, "{tag}", {struct}_release)) == NULL) {{',
+             f'        {struct}_free(b);', '        return NULL;', '    }', '    return capsule;',
+             'fail:', f'    {struct}_free(b);', 'wrong:',
+             f'    PyErr_SetString(PyExc_TypeError, "rules.{name}: bound arguments must be '
+             'buffers used in place");', '    return NULL;', '}', '']
+    decl: list[str] = []
+    get: list[str] = []
+    call: list[str] = []
+    put: list[str] = []
+    free_rest: list[str] = []
+    for p, kind in first:
+        call.append(f'({_C_TYPES[kind]})b->a_{p}.data' if kind in _SEQUENCES else f'b->a_{p}')
+    for j, (p, kind) in enumerate(rest, start=1):
+        var = f'a_{p}'
+        if kind in _SEQUENCES:
+            decl.append(f'    sp_vec {var};')
+            get.insert(0, f'    {var}.data = {var}.small;\n    {var}.has_view = 0;')
+            get.append(f'    if (!sp_vec_get(args[{j}], &{var}, {int(kind[0] == "I")}, '
+                       f'{int(kind.endswith("Out"))})) goto reference;')
+            call.append(f'({_C_TYPES[kind]}){var}.data')
+            free_rest.append(f'    sp_vec_free(&{var});')
+            if kind.endswith('Out'):
+                put.append(f'        if (!sp_vec_put(args[{j}], &{var}, {int(kind[0] == "I")})) '
+                           'goto error;')
+        else:
+            decl.append(f'    {_C_TYPES[kind]} {var} = 0;')
+            getter = {'float': 'sp_float', 'int': 'sp_long', 'bool': 'sp_bool'}[kind]
+            get.append(f'    if (!{getter}(args[{j}], &{var})) goto reference;')
+            call.append(var)
+    inits = [g for g in get if '.small;' in g]
+    checks = [g for g in get if '.small;' not in g]
+    text += [f'static PyObject *rule_{name}_bound(PyObject *self, PyObject *const *args, '
+             'Py_ssize_t nargs)', '{', f'    {struct} *b;', *decl, '    PyObject *out = NULL;',
+             '    int fail = 0;', '    (void)self;', *inits,
+             f'    if (nargs != {len(rest) + 1}) goto reference;',
+             f'    if ((b = PyCapsule_GetPointer(args[0], "{tag}")) == NULL) goto done;',
+             *checks, '    {',
+             f'        {_C_TYPES[f.returns]} r = {prefix}{name}({", ".join(call + ["&fail"])});',
+             '        if (fail) goto failed;', *put,
+             f'        out = {"PyLong_FromLongLong(r)" if f.returns == "int" else "NULL"};',
+             '    }', '    goto done;', 'failed:', '    if (sp_strict) {',
+             f'        PyErr_SetString(PyExc_ArithmeticError, "rules.{name}: the translation '
+             'failed");', '        goto done;', '    }',
+             f'    out = PyLong_FromLongLong({fail_status}LL);', '    goto done;', 'reference:',
+             f'    PyErr_SetString(PyExc_TypeError, "rules.{name}: arguments not of its types");',
+             '    goto done;']
+    if put:
+        text += ['error:', '    out = NULL;']
+    text += ['done:', *free_rest, '    return out;', '}', '']
+    methods = [f'    {{"rule_{name}_bind", (PyCFunction)(void (*)(void))rule_{name}_bind, '
+               f'METH_FASTCALL, "rules.{name}\'s first {k} arguments, bound."}},',
+               f'    {{"rule_{name}_bound", (PyCFunction)(void (*)(void))rule_{name}_bound, '
+               f'METH_FASTCALL, "The compiled rules.{name} on bound arguments."}},']
+    return '\n'.join(text) + '\n', methods

@@ -108,16 +108,17 @@ class DenseLog(Sequence[DenseStep]):
         """Each substep's run origin (ns)."""
         if len(self) > _FEW:
             offsets = self.steps[:, rules.D_CONTEXT].astype(np.int64)
-            return (self.contexts[offsets + rules.DC_ORIGIN_HIGH].astype(np.int64) *  # type: ignore[no-any-return]
-                    rules.ORIGIN_SPLIT +
-                    self.contexts[offsets + rules.DC_ORIGIN_LOW].astype(np.int64)).tolist()
+            origins = (self.contexts[offsets + rules.DC_ORIGIN_HIGH].astype(np.int64) *
+                       rules.ORIGIN_SPLIT +
+                       self.contexts[offsets + rules.DC_ORIGIN_LOW].astype(np.int64))
+            return cast(list[int], origins.tolist())
         contexts = self.contexts
-        origins: dict[float, int] = {}
+        found: dict[float, int] = {}
         for offset in self.steps[:, rules.D_CONTEXT].tolist():
-            if offset not in origins:
+            if offset not in found:
                 high, low = contexts[int(offset):int(offset) + 2].tolist()
-                origins[offset] = int(high) * rules.ORIGIN_SPLIT + int(low)
-        return [origins[offset] for offset in self.steps[:, rules.D_CONTEXT].tolist()]
+                found[offset] = int(high) * rules.ORIGIN_SPLIT + int(low)
+        return [found[offset] for offset in self.steps[:, rules.D_CONTEXT].tolist()]
 
     def samples(self) -> npt.NDArray[np.int64]:
         """Each substep's sample (its index in the block; -1: finish's)."""

@@ -44,9 +44,8 @@ from satphase.core.rotation import quat_normalize, quat_rotate, quat_rotate_inve
 from satphase.core.types import (KIND_LOOP, KIND_OPEN_ARC, REASON_INTEGRATION_FAILED,
                                  REASON_NON_FINITE, REASON_NOT_POSITIVE_DEFINITE,
                                  REASON_OUT_OF_ORDER, REASON_OUT_OF_RANGE,
-                                 REASON_TRIANGLE_INEQUALITY, DenseInterval, DenseStep, FeedResult,
-                                 Inertia6, LoopEvent, Quaternion, StateOutput, TelemetrySample,
-                                 Vector3)
+                                 REASON_TRIANGLE_INEQUALITY, DenseStep, FeedResult, Inertia6,
+                                 LoopEvent, Quaternion, StateOutput, TelemetrySample, Vector3)
 from satphase.errors import IntegrationError, SatphaseError
 
 __all__ = ['AttitudeEstimator', 'BlockResult', 'EstimatorSnapshot', 'block_arrays']
@@ -410,8 +409,9 @@ class AttitudeEstimator:
 
             def floats(values: Sequence[float]) -> Any:
                 return array('d', values)
-            self._feed_rule = self._rules.feed
-            self._finish_rule = self._rules.finish_feed
+            # The record's buffers bound once (_bind_args), not acquired at every call.
+            self._feed_rule = self._rules.feed_bound
+            self._finish_rule = self._rules.finish_feed_bound
         else:
             def ints(values: Sequence[int]) -> Any:
                 return list(values)
@@ -439,12 +439,17 @@ class AttitudeEstimator:
         """rules.feed's and rules.finish_feed's record arguments, in their order."""
         d, dc = self._dense
         dense = (d, dc, len(d) // rules.D_N, len(dc))
-        self._record_args = (self._n, self._e, self._l, self._wn, self._we, self._wl,
-                             self._tn, self._te, self._tl, self._rs, self._rf, self._rx,
-                             self._sets, self._c, self._t, *dense)
-        self._finish_args = (self._n, self._e, self._l, self._wn, self._we, self._wl,
-                             self._rs, self._rf, self._rx, self._sets, self._c, self._t,
-                             *dense)
+        feed_args: tuple[Any, ...] = (
+                     self._n, self._e, self._l, self._wn, self._we, self._wl, self._tn,
+                     self._te, self._tl, self._rs, self._rf, self._rx, self._sets, self._c,
+                     self._t, *dense)
+        finish_args: tuple[Any, ...] = (
+                       self._n, self._e, self._l, self._wn, self._we, self._wl, self._rs,
+                       self._rf, self._rx, self._sets, self._c, self._t, *dense)
+        if self._compiled:     # one capsule of the record's buffers (rules.BOUND)
+            feed_args = (self._rules.feed_bind(*feed_args),)
+            finish_args = (self._rules.finish_feed_bind(*finish_args),)
+        self._record_args, self._finish_args = feed_args, finish_args
 
     def _grow_dense(self) -> None:
         """FEED_DENSE_FULL: the dense log's buffers twice as long (their rows kept)."""

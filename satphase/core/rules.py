@@ -1256,6 +1256,9 @@ FEED_COMMITTED: Final = 12
 #: The drivers whose compiled form answers FEED_FAILED where it fails (not the interpreted
 #: rule on the caller's buffers).
 FAIL_STATUS: Final = {'feed': FEED_FAILED, 'finish_feed': FEED_FAILED}
+#: Of these, how many leading arguments (the record's buffers and sizes, the same from call to
+#: call) the compiled form takes bound once (rule_<name>_bind, then rule_<name>_bound).
+BOUND: Final = {'feed': 19, 'finish_feed': 16}
 
 
 def copy_floats(dst: Out, d: int, src: Vec, s: int, n: int) -> None:
