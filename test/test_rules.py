@@ -96,12 +96,45 @@ def bits(x: Any, nan_sign: bool = True) -> Any:
     if type(x) is float:
         return ('float', b'nan' if not nan_sign and math.isnan(x) else struct.pack('<d', x))
     if isinstance(x, (tuple, list)):
+        if x and set(map(type, x)) == {float}:
+            # A float vector (the records: tens of thousands of entries) by its bytes whole:
+            # the same identity as entry by entry (with ``nan_sign`` False, every NaN one).
+            v = x if nan_sign else [NAN if f != f else f for f in x]
+            return (type(x).__name__, 'floats', struct.pack(f'<{len(v)}d', *v))
         return (type(x).__name__, tuple(bits(v, nan_sign) for v in x))
     return (type(x).__name__, x)
 
 
 def copy_args(args: Sequence[Any]) -> list[Any]:
     return [list(a) if isinstance(a, list) else a for a in args]
+
+
+#: The immutable types of the rules' arguments' entries (copied by reference, as deepcopy).
+_ATOMS = frozenset({int, float, bool, str, type(None)})
+
+
+def deep_copy(x: Any, memo: dict[int, Any] | None = None) -> Any:
+    """``copy.deepcopy(x)``, the same value and sharing, fast for the rules' arguments (lists
+    and tuples of tens of thousands of floats: deepcopy memoizes every float; here a list of
+    numbers is copied whole). Anything else goes to deepcopy."""
+    memo = {} if memo is None else memo
+    kind = type(x)
+    if kind in _ATOMS:
+        return x
+    if kind is not list and kind is not tuple:
+        return copy.deepcopy(x, memo)
+    done = memo.get(id(x))
+    if done is not None:
+        return done
+    if set(map(type, x)) <= _ATOMS:
+        out = list(x) if kind is list else x
+    elif kind is list:
+        out = memo[id(x)] = []
+        out.extend(deep_copy(v, memo) for v in x)
+    else:
+        out = tuple(deep_copy(v, memo) for v in x)
+    memo[id(x)] = out
+    return out
 
 
 @contextmanager
@@ -403,7 +436,7 @@ def _captured_calls() -> tuple[dict[str, list[tuple[Any, ...]]], list[tuple[Any,
             if seen[name] % SPARSE.get(name, 1) == 1 % SPARSE.get(name, 1):
                 # (The estimator's block progress is an array.array: captured as a list.)
                 calls[name].append(tuple(a.tolist() if isinstance(a, array) else a
-                                         for a in copy.deepcopy(args)))
+                                         for a in deep_copy(args)))
             answer = originals[name](*args)
             if name == 'interval_steps':
                 answers.append(answer)
@@ -717,7 +750,7 @@ def interval_args(draw: st.DrawFn) -> tuple[Any, ...]:
     (the tableau, where in the interval it starts, the next try's size, the tolerance, the
     counters, report, has_loop, max_substeps), sometimes hostile (then at most 20 tries)."""
     source = CAPTURED_CALLS['interval_steps']
-    args = list(copy.deepcopy(draw(st.sampled_from(RETURNING) if draw(st.booleans())
+    args = list(deep_copy(draw(st.sampled_from(RETURNING) if draw(st.booleans())
                                    else st.sampled_from(source))))
     state, record = args[0], args[1]
     x, m, span = args[3], args[4], args[11]
@@ -789,7 +822,7 @@ def captured(draw: st.DrawFn, name: str) -> tuple[Any, ...]:
     """A real call of ``name`` (CAPTURED_CALLS), often with one float of it (a float
     argument, or an entry of a float sequence: the state, the ring's samples, the loop
     record but its axes, the outputs) replaced by a nearby or a hostile value."""
-    args = list(copy.deepcopy(draw(st.sampled_from(CAPTURED_CALLS[name]))))
+    args = list(deep_copy(draw(st.sampled_from(CAPTURED_CALLS[name]))))
     spots = _perturbable(name, args)
     if spots and draw(st.integers(0, 2)) > 0:
         k = draw(st.sampled_from(spots))
@@ -1000,9 +1033,9 @@ def _ordinary_example(name: str) -> tuple[Any, ...]:
         'interval_speed': (f, p), 'auto_tableau': (0.1, 0.4), 'first_step': (0.1, 2.0),
         'open_arc_due': (record, 1.5),
         # A real interval whose loop returns (the return located by brentq).
-        'interval_steps': copy.deepcopy(RETURNING[0]),
-        '_commit': copy.deepcopy(CAPTURED_CALLS['_commit'][3]),
-        **{name: copy.deepcopy(CAPTURED_CALLS[name][0]) for name in RECORD_RULES},
+        'interval_steps': deep_copy(RETURNING[0]),
+        '_commit': deep_copy(CAPTURED_CALLS['_commit'][3]),
+        **{name: deep_copy(CAPTURED_CALLS[name][0]) for name in RECORD_RULES},
     }
     return examples[name]
 
