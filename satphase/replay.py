@@ -34,6 +34,7 @@ import json
 import os
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from itertools import accumulate
 from pathlib import Path
 from typing import Any
 
@@ -49,15 +50,15 @@ from satphase.core.report import WARN_DAMAGE, WARN_EVENTS_MISPLACED, warn_thresh
 from satphase.core.types import AttitudeResidual, LoopEvent, StateOutput
 from satphase.errors import BagError, DecodeError, MissingTopicsError, SatphaseError
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
-from satphase.io.messages import (STATE_TOPICS, TOPIC_ATTITUDE_RESIDUAL, TOPIC_EVENTS,
-                                  TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK,
-                                  TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE, TOPIC_TYPES,
-                                  decode_event)
+from satphase.io.messages import (FEW_MESSAGES, STATE_TOPICS, TOPIC_ATTITUDE_RESIDUAL,
+                                  TOPIC_EVENTS, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
+                                  TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE,
+                                  TOPIC_TYPES, decode_event)
 from satphase.io.metadata import PARAMETERS_METADATA_NAME, bag_parameters, parameters_metadata
 from satphase.io.reader import ChannelInfo, MessageBlock, RawPart, open_bag
 from satphase.io.storage import RawBlock
 from satphase.io.telemetry import (CODE_MEASURED_ATTITUDE, HALF_CODE_INERTIA, TELEMETRY_CODES,
-                                   encode_outputs, feed_messages, telemetry_stamp)
+                                   Outputs, encode_outputs, feed_messages, telemetry_stamp)
 from satphase.io.writer import AtomicFile, BagWriter, bag_input_paths, check_output_path, same_file
 
 __all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'merge_loop_checks', 'replay_bag',
@@ -67,6 +68,8 @@ __all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'merge_loop_checks'
 OUTPUT_TOPICS = (*STATE_TOPICS, TOPIC_LOOP_PHASE, TOPIC_ATTITUDE_RESIDUAL, TOPIC_LOOP_CHECK)
 #: Most loose messages (a bag not read in chunks) replayed as one block.
 _LOOSE_BLOCK = 1024
+#: The row the outputs of the end of the stream follow (after every input row).
+_END_OF_STREAM = int(np.iinfo(np.int64).max)
 
 
 @dataclass
@@ -209,6 +212,16 @@ def _message_block(messages: Sequence[tuple[ChannelInfo, int, int, int, bytes]]
                    ) -> MessageBlock:
     """Loose messages (as :meth:`~satphase.io.reader.BagReader.raw_messages` yields them) as
     one block."""
+    if len(messages) == 1:
+        # A block of one (the per-message replay's every message): the same arrays, made
+        # from its values directly.
+        info, log_time, publish_time, sequence, data = messages[0]
+        payload = b''.join((data,))
+        return MessageBlock(RawBlock(payload, np.array([log_time], dtype=np.uint64),
+                                     np.array([publish_time], dtype=np.uint64),
+                                     np.array([sequence], dtype=np.uint32),
+                                     np.zeros(1, dtype=np.uint16), np.zeros(1, dtype=np.int64),
+                                     np.array([len(payload)], dtype=np.int64)), {0: info})
     sizes = np.fromiter((len(m[4]) for m in messages), dtype=np.int64, count=len(messages))
     ends = np.cumsum(sizes)
     ids: dict[int, int] = {}
@@ -336,6 +349,20 @@ class _Replay:
         """Write a block's copies and the outputs of ``pieces``: (what was emitted, per
         source the row its outputs follow, the position of its source 0 in the feed)."""
         pipe = self.pipe
+        encoded: list[tuple[Outputs, NDArray[np.int64], int]] = []
+        total = 0 if part is None else len(part)
+        for emitted, rows, position in pieces:
+            if not emitted:
+                continue
+            self.loops.extend(emitted.loops)
+            self.checks.extend(emitted.loop_checks)
+            outputs = encode_outputs(emitted, self.inertial_frame, pipe.closure_gap_warn,
+                                     pipe.measured.phase_residual_warn)
+            encoded.append((outputs, rows, position))
+            total += len(outputs)
+        if total <= FEW_MESSAGES:
+            self._write_few(part, encoded)
+            return
         if part is None:
             none = np.zeros(0, dtype=np.int64)
             block = RawBlock(b'', none.astype(np.uint64), none.astype(np.uint64),
@@ -353,13 +380,7 @@ class _Replay:
         after, rank = [copies], [np.full(len(copies), -1, dtype=np.int64)]
         buffers = [block.data]
         at = len(block.data)
-        for emitted, rows, position in pieces:
-            if not emitted:
-                continue
-            self.loops.extend(emitted.loops)
-            self.checks.extend(emitted.loop_checks)
-            outputs = encode_outputs(emitted, self.inertial_frame, pipe.closure_gap_warn,
-                                     pipe.measured.phase_residual_warn)
+        for outputs, rows, position in encoded:
             per_state = len(outputs.topics)
             channels.append(np.tile([self.output_ids[t] for t in outputs.topics],
                                     len(outputs.stamps)))
@@ -402,7 +423,7 @@ class _Replay:
         # Written in the per-message order: by input row (the end of the stream last), a
         # row's copy first, then what each message fed by it made, in feed order.
         after_rows = np.concatenate(after)
-        after_rows = np.where(after_rows < 0, np.iinfo(np.int64).max, after_rows)
+        after_rows = np.where(after_rows < 0, _END_OF_STREAM, after_rows)
         ranks = np.concatenate(rank)
         order = np.lexsort((np.arange(len(after_rows)), ranks, after_rows))
         channel_ids = np.concatenate(channels)
@@ -413,6 +434,51 @@ class _Replay:
         self.writer.write_messages(channel_ids[order], log_times[order], publish_times[order],
                                    sequences[order], b''.join(buffers),
                                    np.concatenate(starts)[order], np.concatenate(ends)[order])
+
+    def _write_few(self, part: MessageBlock | None,
+                   encoded: list[tuple[Outputs, NDArray[np.int64], int]]) -> None:
+        """:meth:`_write` of a few messages (a block of one: the per-message replay): the
+        same messages in the same order, as plain lists (no arrays' fixed cost)."""
+        # (row it follows, rank, channel, log time, publish time, sequence, payload): a
+        # copy's rank -1, an output's its source's position in the feed; sorted stably by
+        # (row, rank), the end of the stream (row -1) last.
+        entries: list[tuple[int, int, int, int, int, int, bytes]] = []
+        if part is not None:
+            block = part.block
+            data = block.data
+            for row, channel in enumerate(part.topic_codes(self.copy_ids, -1).tolist()):
+                if channel >= 0:
+                    entries.append((row, -1, channel, int(block.log_times[row]),
+                                    int(block.publish_times[row]), int(block.sequences[row]),
+                                    data[int(block.starts[row]):int(block.ends[row])]))
+        end = _END_OF_STREAM
+        output_ids = self.output_ids
+        for outputs, rows, position in encoded:
+            row_list = rows.tolist()
+            per_state = len(outputs.topics)
+            sources = [source for source in (outputs.sources.tolist() if isinstance(
+                outputs.sources, np.ndarray) else outputs.sources) for _ in range(per_state)]
+            sources += [o[3] for o in outputs.others]
+            for (topic, stamp, payload), source in zip(outputs, sources):
+                stamp = int(stamp)
+                if stamp < 0:
+                    # A log time no MCAP can hold (a stamp before 1970): refused (as
+                    # writing that message alone refuses it) with its own error.
+                    self.writer.write(topic, stamp, b'')
+                after = row_list[source]
+                entries.append((end if after < 0 else after, position + source,
+                                output_ids[topic], stamp, stamp, -1, payload))
+        if not entries:
+            return
+        entries.sort(key=lambda entry: entry[:2])
+        sizes = [len(entry[6]) for entry in entries]
+        ends = list(accumulate(sizes))
+        self.writer.write_messages([entry[2] for entry in entries],
+                                   [entry[3] for entry in entries],
+                                   [entry[4] for entry in entries],
+                                   [entry[5] for entry in entries],
+                                   b''.join(entry[6] for entry in entries),
+                                   [e - n for e, n in zip(ends, sizes)], ends)
 
 
 def replay_bag(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str],

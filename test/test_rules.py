@@ -751,7 +751,7 @@ def interval_args(draw: st.DrawFn) -> tuple[Any, ...]:
     counters, report, has_loop, max_substeps), sometimes hostile (then at most 20 tries)."""
     source = CAPTURED_CALLS['interval_steps']
     args = list(deep_copy(draw(st.sampled_from(RETURNING) if draw(st.booleans())
-                                   else st.sampled_from(source))))
+                               else st.sampled_from(source))))
     state, record = args[0], args[1]
     x, m, span = args[3], args[4], args[11]
     if draw(st.integers(0, 3)) == 0:   # the other tableau

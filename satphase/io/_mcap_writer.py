@@ -17,6 +17,7 @@ from __future__ import annotations
 import operator
 import struct
 import zlib
+from collections.abc import Sequence
 from typing import IO, Any, Mapping
 
 import numpy as np
@@ -37,9 +38,12 @@ _MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.itemsize
 _MESSAGE_INDEX_HEAD = struct.Struct('<BQHI')   # opcode, record length, channel, records length
 _INDEX_ENTRY = np.dtype([('log_time', '<u8'), ('offset', '<u8')])
 _U64_LIMIT = 2**64
-#: add_messages of at most this many messages: add_message of each (the same bytes).
-_FEW_MESSAGES = 4
+#: add_messages of at most this many messages: add_message of each (the same bytes; a block
+#: of one's copy and outputs: satphase.io.writer's few).
+_FEW_MESSAGES = 16
 _U32_LIMIT = 2**32
+#: A column of add_messages: an integer array, or (a few messages) a sequence of ints.
+Ints = np.ndarray[Any, Any] | Sequence[int]
 
 
 def _message_index(channel_id: int, records: list[Any]) -> bytes:
@@ -155,10 +159,9 @@ class McapWriter:
         if len(chunk) >= self._chunk_size:
             self._finalize_chunk()
 
-    def add_messages(self, channel_ids: np.ndarray[Any, Any], log_times: np.ndarray[Any, Any],
-                     publish_times: np.ndarray[Any, Any], sequences: np.ndarray[Any, Any],
-                     data: bytes | bytearray | memoryview, starts: np.ndarray[Any, Any],
-                     ends: np.ndarray[Any, Any]) -> None:
+    def add_messages(self, channel_ids: Ints, log_times: Ints, publish_times: Ints,
+                     sequences: Ints, data: bytes | bytearray | memoryview, starts: Ints,
+                     ends: Ints) -> None:
         """Append many Message records at once: message ``i`` on ``channel_ids[i]`` with
         ``data[starts[i]:ends[i]]``. The file is byte for byte what as many
         :meth:`add_message` calls in this order write (the same chunks, indexes and

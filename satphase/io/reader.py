@@ -74,6 +74,8 @@ class BagMessage(NamedTuple):
 
 #: The channel of a message whose channel id its file does not define.
 _NO_CHANNEL = ChannelInfo('', '')
+#: MessageBlock.topic_codes of at most this many messages: without numpy's per-topic passes.
+_FEW_MESSAGES = 16
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,6 +92,13 @@ class MessageBlock:
     def topic_codes(self, codes: Mapping[str, int], default: int = 0) -> NDArray[np.int64]:
         """Per message, the code ``codes`` gives its topic (``default`` for the others)."""
         channel_ids = self.block.channel_ids
+        if len(channel_ids) <= _FEW_MESSAGES:
+            # A few messages (a block of one): topic by topic, one array made.
+            channels = self.channels
+            found = [codes.get(channels.get(cid, _NO_CHANNEL).topic)
+                     for cid in channel_ids.tolist()]
+            return np.array([default if code is None else code for code in found],
+                            dtype=np.int64)
         out = np.full(len(channel_ids), default, dtype=np.int64)
         for cid in np.unique(channel_ids).tolist():
             code = codes.get(self.channels.get(cid, _NO_CHANNEL).topic)

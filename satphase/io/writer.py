@@ -32,7 +32,7 @@ from mcap import __version__ as _MCAP_VERSION  # noqa: N812
 
 from satphase import __version__ as _SATPHASE_VERSION
 from satphase.errors import BagError, SatphaseError
-from satphase.io._mcap_writer import McapWriter
+from satphase.io._mcap_writer import Ints, McapWriter
 from satphase.io.definitions import DEFINITIONS
 
 __all__ = ['LIBRARY', 'AtomicFile', 'BagWriter', 'RotatingBagWriter',
@@ -43,6 +43,9 @@ LIBRARY = f'satphase {_SATPHASE_VERSION} (mcap-python {_MCAP_VERSION})'
 _COMPRESSION = {'zstd': 'zstd', 'lz4': 'lz4', 'none': '', '': ''}
 #: Channel metadata written for every topic (rosbag2 reads ``offered_qos_profiles``).
 _DEFAULT_CHANNEL_METADATA = {'offered_qos_profiles': '[]'}
+#: write_messages of at most this many messages (a block of one's copy and outputs): without
+#: arrays (as satphase.io.messages.FEW_MESSAGES states are encoded one by one).
+_FEW_MESSAGES = 16
 #: The temporary name of a transactional output, in the output's folder (hidden; the same
 #: filesystem, so the final rename is atomic). Host and pid tell whose it is: one left by a
 #: killed process of this host is removed by the next write of the same output (never one
@@ -379,16 +382,18 @@ class BagWriter:
         self.messages_written += 1
         self._flush_if_due()
 
-    def write_messages(self, channel_ids: np.ndarray[Any, Any], log_times: np.ndarray[Any, Any],
-                       publish_times: np.ndarray[Any, Any], sequences: np.ndarray[Any, Any],
-                       data: bytes | bytearray | memoryview, starts: np.ndarray[Any, Any],
-                       ends: np.ndarray[Any, Any]) -> None:
+    def write_messages(self, channel_ids: Ints, log_times: Ints, publish_times: Ints,
+                       sequences: Ints, data: bytes | bytearray | memoryview, starts: Ints,
+                       ends: Ints) -> None:
         """Append many messages at once, as the same :meth:`write` and :meth:`write_raw`
         calls in this order would (the same bytes): message ``i`` on channel
         ``channel_ids[i]`` (of :meth:`add_topic`) is ``data[starts[i]:ends[i]]``. A negative
         ``sequences[i]`` takes the channel's next sequence number (:meth:`write`); any other
         is written as it is (:meth:`write_raw`)."""
         self._check_open()
+        if len(channel_ids) <= _FEW_MESSAGES:
+            self._write_few(channel_ids, log_times, publish_times, sequences, data, starts, ends)
+            return
         channels = np.asarray(channel_ids, dtype=np.int64)
         seqs = np.array(sequences, dtype=np.int64)
         automatic = seqs < 0
@@ -403,6 +408,35 @@ class BagWriter:
         try:
             self._writer.add_messages(channels, np.asarray(log_times), np.asarray(publish_times),
                                       seqs, data, starts, ends)
+        except OSError as err:
+            raise BagError(f'cannot write {self.path}: {err.strerror or err}') from err
+        except ValueError as err:
+            raise BagError(f'bad messages for {self.path}: {err}') from err
+        self.messages_written += len(channels)
+        self._flush_if_due()
+
+    def _write_few(self, channel_ids: Any, log_times: Any, publish_times: Any, sequences: Any,
+                   data: bytes | bytearray | memoryview, starts: Any, ends: Any) -> None:
+        """:meth:`write_messages` of a few messages (a block of one: the live node's, the
+        per-message replay's): the sequence numbers taken one by one, the messages handed
+        on as plain lists (no arrays' fixed cost), the same bytes."""
+        channels = channel_ids.tolist() if isinstance(channel_ids, np.ndarray) \
+            else [int(c) for c in channel_ids]
+        seqs = sequences.tolist() if isinstance(sequences, np.ndarray) \
+            else [int(s) for s in sequences]
+        automatic = [k for k, seq in enumerate(seqs) if seq < 0]
+        if automatic:
+            of_id = self._channel_of_id
+            unknown = [channels[k] for k in automatic if channels[k] not in of_id]
+            if unknown:
+                raise BagError(f'channel {min(unknown)} was not added to {self.path}')
+            for k in automatic:
+                channel = of_id[channels[k]]
+                seqs[k] = channel[1]
+                channel[1] += 1
+        try:
+            self._writer.add_messages(channels, log_times, publish_times, seqs, data, starts,
+                                      ends)
         except OSError as err:
             raise BagError(f'cannot write {self.path}: {err.strerror or err}') from err
         except ValueError as err:
