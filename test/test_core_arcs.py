@@ -87,7 +87,9 @@ def test_elliptic_k_and_period_match_the_closed_forms():
 
 # ----------------------------------------------------------------------------- tiling
 
-@pytest.mark.parametrize('case', CASES)
+@pytest.mark.parametrize('case', [pytest.param(case, marks=pytest.mark.slow)
+                                  if case in ('moving_mass', 'rotor_axis_2') else case
+                                  for case in CASES])
 def test_events_tile_time_and_their_phases_add_up_to_the_rotation_about_L(case):
     scenario, samples, _, loops, _ = _run(case)
     assert loops and loops[0].start_ns == samples[0].stamp_ns
@@ -314,6 +316,7 @@ def _rigid_phase_at(scenario, states, samples, time):
                           ).montgomery_phase()
 
 
+@pytest.mark.slow
 def test_slow_deployment_converges_to_the_rigid_body_phase():
     """The antenna (I3 2.5 -> 2.9) deployed over a width W: the loop in progress at the
     ramp's centre, against the rigid-body phase of the instantaneous inertia at the loop's

@@ -73,7 +73,8 @@ def test_gyrostat_has_no_bounds():
     assert loops[-1].theta_bound_low is None and loops[-1].theta_bound_high is None
 
 
-@pytest.mark.parametrize('rate,bar', [(10.0, 1e-8), (100.0, 1e-10)])
+@pytest.mark.parametrize('rate,bar', [(10.0, 1e-8),
+                                      pytest.param(100.0, 1e-10, marks=pytest.mark.slow)])
 def test_attitude_accuracy_from_sampled_telemetry(rate, bar):
     scenario = make_scenario('antenna_axis3')
     samples, states, _, _ = run_scenario(scenario, 600.0, rate)
@@ -230,6 +231,7 @@ def test_gap_in_telemetry_degrades_gracefully():
     assert conditioned_stencil(uniform) == tuple(range(8))  # regular streams keep full order
 
 
+@pytest.mark.slow
 def test_auto_integrator_matches_dop853_at_high_rate():
     # 'auto' takes dopri5 on short intervals (here 1 kHz): same answer to ~round-off.
     scenario = make_scenario('rotor')

@@ -87,7 +87,8 @@ def _y0(scenario):
     return np.concatenate([q0 / np.linalg.norm(q0), scenario.initial_momentum()])
 
 
-@pytest.mark.parametrize('name', SCENARIO_NAMES)
+@pytest.mark.parametrize('name', [pytest.param(name, marks=pytest.mark.slow)
+                                  if name == 'moving_mass' else name for name in SCENARIO_NAMES])
 def test_every_step_is_scipys(name):
     """The truth's own right-hand side (prepared per step) in :class:`Dop853`, and the same
     right-hand side unprepared in scipy's class: the same steps, to the bit, over 120 s;

@@ -241,6 +241,7 @@ def _physical_stream(draw):
     return scale, samples
 
 
+@pytest.mark.slow
 @PROPERTY
 @given(_physical_stream())
 def test_physical_telemetry_never_raises_and_conserves_momentum(case) -> None:
@@ -280,6 +281,7 @@ def test_any_finite_sample_never_raises(inertia, internal, where) -> None:
         assert sum(estimator.rejections.values()) == 1
 
 
+@pytest.mark.slow
 @PROPERTY
 @given(st.tuples(*[_ANY_FLOAT] * 6), st.tuples(*[_ANY_FLOAT] * 3))
 def test_any_finite_first_sample_never_raises(inertia, internal) -> None:

@@ -95,7 +95,8 @@ def step_inputs(draw: Any, name: str, wild: bool) -> tuple[Any, ...]:
 
 @needs_compiled
 @pytest.mark.parametrize('name', sorted(TABLEAUS))
-@pytest.mark.parametrize('wild', [False, True], ids=['physical', 'any-finite'])
+@pytest.mark.parametrize('wild', [pytest.param(False, id='physical'),
+                                  pytest.param(True, id='any-finite', marks=pytest.mark.slow)])
 @settings(derandomize=True, max_examples=200, deadline=None)
 @given(data=st.data())
 def test_compiled_step_is_bit_identical(name, wild, data):

@@ -225,7 +225,8 @@ def _bags(tmp: Path, source: list[Message], writer: tuple[Any, ...], tracker: bo
     return bags[0], bags[1]
 
 
-@pytest.mark.parametrize('layout', ['time', 'bursts', 'recorder'])
+@pytest.mark.parametrize('layout', ['time', pytest.param('bursts', marks=pytest.mark.slow),
+                                    'recorder'])
 @pytest.mark.parametrize('writer', WRITERS[:1], ids=lambda w: '-'.join(str(x) for x in w))
 def test_foreign_topics_change_nothing(tmp_path: Path, source: list[Message],
                                        writer: tuple[Any, ...], layout: str) -> None:
@@ -246,6 +247,7 @@ def test_foreign_topics_every_writer(tmp_path: Path, source: list[Message],
         assert summary['measured_attitude']['accepted'] > 100
 
 
+@pytest.mark.slow
 def test_tracker_among_foreign_topics(tmp_path: Path, source: list[Message]) -> None:
     """Default parameters (the tracker checked), the tracker and the foreign topics
     interleaved with telemetry a separate recorder logged apart."""

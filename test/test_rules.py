@@ -950,8 +950,16 @@ def test_the_float_to_int_conversions_are_the_listed_ones():
     assert 'sp_int_div(' in translation.split('/* interval_run ')[1].split('/* ')[0]
 
 
+#: The rules whose campaigns take a second or more (hundreds of examples of composite
+#: inputs: real loop records, stencils, captured calls, perturbed): the full suite's only.
+SLOW_CASES = frozenset({'add_sample', 'sample_period', 'frozen_stale', 'interpolate_rows',
+                        'add_step', 'return_g', 'return_root', '_commit', 'stage_rows',
+                        'step_return', 'interval_steps'})
+
+
 @needs_compiled
-@pytest.mark.parametrize('name', sorted(CASES))
+@pytest.mark.parametrize('name', [pytest.param(name, marks=pytest.mark.slow)
+                                  if name in SLOW_CASES else name for name in sorted(CASES)])
 def test_compiled_rule_is_the_interpreted_one(compiled, name):
     strategy, examples = CASES[name]
     before = Counter({k: v for k, v in OUTCOMES.items() if k[0] == name})

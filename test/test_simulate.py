@@ -123,7 +123,8 @@ def test_simulate_without_truth_replays(tmp_path):
 
 
 @pytest.mark.parametrize('name, rate', [(name, 10.0) for name in SCENARIO_NAMES]
-                         + [('antenna_axis3', 0.7), ('moving_mass', 100.0)])
+                         + [('antenna_axis3', 0.7),
+                            pytest.param('moving_mass', 100.0, marks=pytest.mark.slow)])
 def test_truth_is_solve_ivp_with_t_eval_bit_for_bit(name, rate):
     """The streamed truth (scipy's DOP853 stepped by satphase.core.dop853, the model made for
     each step's stages, numpy's solver unwrapped, the dense outputs of many steps evaluated
