@@ -286,12 +286,14 @@ class _Replay:
         if self.scheduler is None:
             rows = np.flatnonzero(codes)
             fed = feed_messages(self.pipe, codes, block.data, block.starts, block.ends, rows)
-            self._write(part, [(fed, rows, 0)])
+            pieces: list[tuple[Outputs, NDArray[np.int64], int]] = []
+            self._encode(fed, rows, 0, pieces)
+            self._write(part, pieces)
             return
         # Telemetry halves are routed around the events (held back, released later); a
         # measured attitude is not: a residual depends on the measurement's stamp and value
         # only, not on where it comes among the telemetry.
-        pieces: list[tuple[Emitted, NDArray[np.int64], int]] = []
+        pieces = []
         held: list[tuple[int, bytes]] = []    # (code, data) of the halves to feed next
         after: list[int] = []                 # the row each follows
         position = 0
@@ -310,25 +312,25 @@ class _Replay:
                     continue
                 position = self._feed(held, after, pieces, position)
                 held, after = [], []
-                pieces.append((self.pipe.apply(item), np.array([row]), position))
+                self._encode(self.pipe.apply(item), np.array([row]), position, pieces)
                 position += 1
         self._feed(held, after, pieces, position)
         self._write(part, pieces)
 
     def _feed(self, held: list[tuple[int, bytes]], after: list[int],
-              pieces: list[tuple[Emitted, NDArray[np.int64], int]], position: int) -> int:
+              pieces: list[tuple[Outputs, NDArray[np.int64], int]], position: int) -> int:
         """Feed released messages as one block; returns the next position."""
         if held:
             sizes = np.fromiter((len(d) for _, d in held), dtype=np.int64, count=len(held))
             ends = np.cumsum(sizes)
             fed = feed_messages(self.pipe, [code for code, _ in held],
                                 b''.join(d for _, d in held), ends - sizes, ends)
-            pieces.append((fed, np.array(after, dtype=np.int64), position))
+            self._encode(fed, np.array(after, dtype=np.int64), position, pieces)
         return position + len(held)
 
     def finish(self) -> None:
         """End of stream: events whose marks never came, the halves they held, the flush."""
-        pieces: list[tuple[Emitted, NDArray[np.int64], int]] = []
+        pieces: list[tuple[Outputs, NDArray[np.int64], int]] = []
         position = 0
         if self.scheduler is not None:
             held: list[tuple[int, bytes]] = []
@@ -338,28 +340,30 @@ class _Replay:
                     continue
                 position = self._feed(held, [-1] * len(held), pieces, position)
                 held = []
-                pieces.append((self.pipe.apply(item), np.array([-1]), position))
+                self._encode(self.pipe.apply(item), np.array([-1]), position, pieces)
                 position += 1
             position = self._feed(held, [-1] * len(held), pieces, position)
-        pieces.append((self.pipe.finish(), np.array([-1]), position))
+        self._encode(self.pipe.finish(), np.array([-1]), position, pieces)
         self._write(None, pieces)
 
+    def _encode(self, emitted: Emitted, rows: NDArray[np.int64], position: int,
+                pieces: list[tuple[Outputs, NDArray[np.int64], int]]) -> None:
+        """What a feed (or an event) emitted, encoded as it comes, with the warn thresholds
+        in effect then (as the node publishes it, before a later parameter change), onto
+        ``pieces``: (its outputs, per source the row its outputs follow, the position of its
+        source 0 in the feed)."""
+        if not emitted:
+            return
+        self.loops.extend(emitted.loops)
+        self.checks.extend(emitted.loop_checks)
+        pieces.append((encode_outputs(emitted, self.inertial_frame, self.pipe.closure_gap_warn,
+                                      self.pipe.measured.phase_residual_warn), rows, position))
+
     def _write(self, part: MessageBlock | None,
-               pieces: list[tuple[Emitted, NDArray[np.int64], int]]) -> None:
-        """Write a block's copies and the outputs of ``pieces``: (what was emitted, per
-        source the row its outputs follow, the position of its source 0 in the feed)."""
-        pipe = self.pipe
-        encoded: list[tuple[Outputs, NDArray[np.int64], int]] = []
-        total = 0 if part is None else len(part)
-        for emitted, rows, position in pieces:
-            if not emitted:
-                continue
-            self.loops.extend(emitted.loops)
-            self.checks.extend(emitted.loop_checks)
-            outputs = encode_outputs(emitted, self.inertial_frame, pipe.closure_gap_warn,
-                                     pipe.measured.phase_residual_warn)
-            encoded.append((outputs, rows, position))
-            total += len(outputs)
+               encoded: list[tuple[Outputs, NDArray[np.int64], int]]) -> None:
+        """Write a block's copies and the outputs of the pieces ``encoded``
+        (:meth:`_encode`)."""
+        total = (0 if part is None else len(part)) + sum(len(piece[0]) for piece in encoded)
         if total <= FEW_MESSAGES:
             self._write_few(part, encoded)
             return

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from satphase.core.pipeline import PipelineEvent
 from satphase.core.scenarios import SCENARIO_NAMES
 from satphase.io import messages as M
 from satphase.io.reader import MessageBlock, open_bag
@@ -77,6 +78,34 @@ def test_measured_attitude(tmp_path: Path) -> None:
     assert M.TOPIC_MEASURED_ATTITUDE in open_bag(bag).topics
     _, summary = _both_ways(bag, tmp_path)
     assert summary['measured_attitude']
+
+
+def test_a_parameter_change_inside_a_chunk_warns_as_live(tmp_path: Path) -> None:
+    """A recorded closure_gap_warn change half-way through one input chunk: the loops
+    before it are encoded with the threshold they were made under (as the node published
+    them), in bulk as message by message."""
+    src, bag = tmp_path / 'src.mcap', tmp_path / 'in.mcap'
+    simulate_bag('antenna_axis3', src, duration=150.0, rate=10.0, truth=False)
+    reader = open_bag(src)
+    t0 = next(iter(reader.messages([M.TOPIC_INERTIA]))).log_time_ns
+    mark = t0 + 110 * 10**9
+    event = PipelineEvent('parameters', mark, mark, {'closure_gap_warn': 0.5}, 'test')
+    with BagWriter(bag) as writer:
+        for topic, info in reader.channels.items():
+            writer.add_topic(topic, info.type_name, metadata=info.metadata)
+        for name, record in reader.metadata.items():
+            writer.add_metadata(name, record)
+        writer.add_topic(M.TOPIC_EVENTS, M.TOPIC_TYPES[M.TOPIC_EVENTS])
+        writer.write(M.TOPIC_EVENTS, t0, M.encode_event(t0, event))
+        for message in reader.messages():
+            writer.write(message.topic, message.log_time_ns, message.data)
+    assert sum(1 for p in open_bag(bag).raw_parts() if isinstance(p, MessageBlock)) == 1
+    _, summary = _both_ways(bag, tmp_path)
+    gaps = [(loop['end_ns'], loop['closure_gap']) for loop in summary['loops']]
+    assert any(end <= mark and 1e-3 < gap < 0.5 for end, gap in gaps)
+    warned = [m.log_time_ns for m in open_bag(tmp_path / 'bulk' / 'out.mcap').messages(
+        [M.TOPIC_LOOP_PHASE]) if b'closure gap' in m.data]
+    assert warned == [end for end, gap in gaps if gap > (1e-3 if end <= mark else 0.5)]
 
 
 def _rewrite(src: Path, dst: Path, rows: list[tuple[str, int, bytes]], chunk_size: int) -> None:
