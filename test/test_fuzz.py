@@ -68,7 +68,8 @@ def test_cases_are_a_function_of_seed_and_index(corpus: Path) -> None:
 
 
 _CLEAN_RUNS = [(base, 'inproc') for base, kind in sorted(fuzz.BASES.items()) if kind != 'cdr']
-_CLEAN_RUNS += [('clean.mcap', 'subprocess'), ('params.yaml', 'subprocess')]
+_CLEAN_RUNS += [pytest.param('clean.mcap', 'subprocess', marks=pytest.mark.slow),
+                ('params.yaml', 'subprocess')]
 
 
 @pytest.mark.parametrize('base, mode', _CLEAN_RUNS)

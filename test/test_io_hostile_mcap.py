@@ -336,6 +336,7 @@ def test_chunk_above_the_size_limit_is_skipped(tmp_path: Path, sim_bag: Path) ->
     assert 'invalid record (opcode 0x00' in (raised.damage or '')
 
 
+@pytest.mark.slow
 def test_chunk_of_zeros_stops_at_the_first_record(tmp_path: Path, sim_bag: Path) -> None:
     import zstandard
 

@@ -496,6 +496,7 @@ def test_compiled_kernel_is_chosen_when_built():
     assert stepper.step is kernel.step_functions('compiled')['dopri5']
 
 
+@pytest.mark.slow
 @needs_compiled
 @settings(derandomize=True, max_examples=300, deadline=None)
 @given(a=st.floats(-2.0, 0.0), b=st.floats(0.01, 3.0), c=st.floats(-1.0, 1.0),

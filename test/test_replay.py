@@ -164,6 +164,7 @@ def test_pure_function_matches_bag_replay(sample_replay) -> None:
         [a[3] for a in decoded(out, M.TOPIC_ATTITUDE)]
 
 
+@pytest.mark.slow
 def test_independent_readers_open_replay_output(sample_replay) -> None:
     from test_io_bag import check_ros2_profile, read_mcap_ros2, read_rosbags
 

@@ -122,7 +122,9 @@ def test_simulate_without_truth_replays(tmp_path):
     assert replay_bag(without, tmp_path / 'out.mcap').samples == 51
 
 
-@pytest.mark.parametrize('name, rate', [(name, 10.0) for name in SCENARIO_NAMES]
+@pytest.mark.parametrize('name, rate', [pytest.param(name, 10.0, marks=pytest.mark.slow)
+                                        if name == 'moving_mass' else (name, 10.0)
+                                        for name in SCENARIO_NAMES]
                          + [('antenna_axis3', 0.7),
                             pytest.param('moving_mass', 100.0, marks=pytest.mark.slow)])
 def test_truth_is_solve_ivp_with_t_eval_bit_for_bit(name, rate):

@@ -406,6 +406,7 @@ def test_report_quiet_prints_nothing_but_errors(tmp_path) -> None:
 # ----------------------------------------------------------------------------- help, times
 
 
+@pytest.mark.slow
 def test_every_subcommand_has_a_description() -> None:
     for command in ('simulate', 'replay', 'batch', 'recover', 'report', 'info'):
         r = satphase(command, '--help')
