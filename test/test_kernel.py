@@ -95,7 +95,8 @@ def step_inputs(draw: Any, name: str, wild: bool) -> tuple[Any, ...]:
 
 @needs_compiled
 @pytest.mark.parametrize('name', sorted(TABLEAUS))
-@pytest.mark.parametrize('wild', [False, True], ids=['physical', 'any-finite'])
+@pytest.mark.parametrize('wild', [pytest.param(False, id='physical'),
+                                  pytest.param(True, id='any-finite', marks=pytest.mark.slow)])
 @settings(derandomize=True, max_examples=200, deadline=None)
 @given(data=st.data())
 def test_compiled_step_is_bit_identical(name, wild, data):
@@ -495,6 +496,7 @@ def test_compiled_kernel_is_chosen_when_built():
     assert stepper.step is kernel.step_functions('compiled')['dopri5']
 
 
+@pytest.mark.slow
 @needs_compiled
 @settings(derandomize=True, max_examples=300, deadline=None)
 @given(a=st.floats(-2.0, 0.0), b=st.floats(0.01, 3.0), c=st.floats(-1.0, 1.0),
