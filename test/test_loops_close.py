@@ -31,12 +31,35 @@ def _same(a: float, b: float) -> bool:
     return struct.pack('<d', a) == struct.pack('<d', b) or (math.isnan(a) and math.isnan(b))
 
 
+def test_sum_of_three_is_pythons_sum_on_every_hostile_triple() -> None:
+    """The fast tier's share of the campaign below: every triple of the hostile values."""
+    values = HOSTILE + (1.0, -1.0, 1e-16, 0.1)
+    for a in values:
+        for b in values:
+            for c in values:
+                assert _same(rules.sum_of_three(a, b, c), sum((a, b, c))), (a, b, c)
+
+
+@pytest.mark.slow
 @settings(max_examples=3000, deadline=None, database=None)
 @given(floats, floats, floats)
 def test_sum_of_three_is_pythons_sum(a: float, b: float, c: float) -> None:
     assert _same(rules.sum_of_three(a, b, c), sum((a, b, c)))
 
 
+def test_wrap_angle_is_rotations_on_the_hostile_values_and_multiples_of_pi() -> None:
+    """The fast tier's share of the campaign below."""
+    for angle in HOSTILE + tuple(k * math.pi / 2 for k in range(-9, 10)) + (1e-300, 7.5):
+        try:
+            expected = wrap_angle(angle)
+        except ValueError:
+            with pytest.raises(ValueError):
+                rules.wrap_angle(angle)
+            continue
+        assert _same(rules.wrap_angle(angle), expected), angle
+
+
+@pytest.mark.slow
 @settings(max_examples=2000, deadline=None, database=None)
 @given(st.one_of(floats, st.floats(-20.0, 20.0),
                  st.sampled_from((math.pi, -math.pi, 2 * math.pi, -2 * math.pi, 3 * math.pi))))
@@ -94,7 +117,8 @@ def _reference(loop: Any, attitude: Any, momentum: Any, spatial: Any, time: floa
 #: (scenario, spin: its initial omega scaled, duration s, events at least); the default
 #: separatrix_crossing has an open arc.
 RUNS = [('rigid', 4.0, 300.0, 20), ('antenna_axis3', 4.0, 300.0, 20), ('rotor', 4.0, 300.0, 20),
-        ('moving_mass', 4.0, 300.0, 20), ('separatrix_crossing', 1.0, 120.0, 3)]
+        pytest.param('moving_mass', 4.0, 300.0, 20, marks=pytest.mark.slow),
+        ('separatrix_crossing', 1.0, 120.0, 3)]
 
 
 @pytest.mark.parametrize('name, spin, duration, events', RUNS)
