@@ -1022,7 +1022,8 @@ def test_the_float_to_int_conversions_are_the_listed_ones():
 #: inputs: real loop records, stencils, captured calls, perturbed): the full suite's only.
 SLOW_CASES = frozenset({'add_sample', 'sample_period', 'frozen_stale', 'interpolate_rows',
                         'add_step', 'return_g', 'return_root', '_commit', 'stage_rows',
-                        'step_return', 'interval_steps', 'sample_fields'})
+                        'step_return', 'interval_steps', 'sample_fields', 'loop_close',
+                        'triangle_solid_angle', 'brent_begin'})
 
 
 @needs_compiled
