@@ -405,15 +405,8 @@ class BagWriter:
                 rows = np.flatnonzero(automatic & (channels == cid))
                 seqs[rows] = channel[1] + np.arange(len(rows), dtype=np.int64)
                 channel[1] += len(rows)
-        try:
-            self._writer.add_messages(channels, np.asarray(log_times), np.asarray(publish_times),
-                                      seqs, data, starts, ends)
-        except OSError as err:
-            raise BagError(f'cannot write {self.path}: {err.strerror or err}') from err
-        except ValueError as err:
-            raise BagError(f'bad messages for {self.path}: {err}') from err
-        self.messages_written += len(channels)
-        self._flush_if_due()
+        self._hand_on(channels, np.asarray(log_times), np.asarray(publish_times), seqs, data,
+                      starts, ends)
 
     def _write_few(self, channel_ids: Any, log_times: Any, publish_times: Any, sequences: Any,
                    data: bytes | bytearray | memoryview, starts: Any, ends: Any) -> None:
@@ -434,6 +427,11 @@ class BagWriter:
                 channel = of_id[channels[k]]
                 seqs[k] = channel[1]
                 channel[1] += 1
+        self._hand_on(channels, log_times, publish_times, seqs, data, starts, ends)
+
+    def _hand_on(self, channels: Any, log_times: Any, publish_times: Any, seqs: Any,
+                 data: bytes | bytearray | memoryview, starts: Any, ends: Any) -> None:
+        """The numbered messages to the MCAP writer (its errors as BagError), counted."""
         try:
             self._writer.add_messages(channels, log_times, publish_times, seqs, data, starts,
                                       ends)
