@@ -551,6 +551,30 @@ class AttitudeEstimator:
         if self._compiled and type(stamp) is int and _STAMP_MIN <= stamp <= _STAMP_MAX and \
                 len(inertia) == 6 and len(internal) == 3:
             try:
+                if self._initial_output is None:
+                    # The live node's every sample: _feed_one's common case, inline.
+                    p = self._p
+                    p[0] = p[1] = 0
+                    if p[2] or p[4]:
+                        p[2] = p[3] = p[4] = p[5] = 0
+                    dense = 1.0 if need_substeps else 0.0
+                    c = self._c
+                    if c[_C_DENSE] != dense:
+                        c[_C_DENSE] = dense
+                    self._work = None
+                    rows = self._rows
+                    answer = self._feed_rule(*self._record_args, (stamp,), inertia, internal,
+                                             1, p, *rows, _ONE_ROWS)
+                    if answer == _FEED_DONE and p[1] == 1:
+                        v = rows[1][0:_O_N].tolist()
+                        one = FeedResult(True, states=[StateOutput(
+                            rows[0][0], (v[0], v[1], v[2], v[3]), (v[4], v[5], v[6]),
+                            (v[7], v[8], v[9]))])
+                        if p[3]:    # P_DENSE_DONE: its substeps
+                            one.substeps = self._dense_log() or ()
+                        return one
+                    return self._feed_on(answer, stamp, inertia, internal, sample,
+                                         need_substeps)
                 return self._feed_one(stamp, inertia, internal, sample, need_substeps)
             except TypeError:
                 if all(type(v) is float for v in (*inertia, *internal)):
@@ -570,29 +594,15 @@ class AttitudeEstimator:
 
     def _feed_one(self, stamp: int, inertia: Sequence[float], internal: Sequence[float],
                   sample: TelemetrySample, need_substeps: bool) -> FeedResult:
-        answer = None
-        p = self._p
-        # _begin_block, inline (the live node's every sample).
-        p[0] = p[1] = 0
-        if p[2] or p[4]:
-            p[2] = p[3] = p[4] = p[5] = 0
-        dense = 1.0 if need_substeps else 0.0
-        if self._c[_C_DENSE] != dense:
-            self._c[_C_DENSE] = dense
-        self._work = None
-        if self._compiled and self._initial_output is None:
-            # The common case without the driver's loop (which goes on from any other answer).
-            rows = self._rows
-            answer = self._feed_rule(*self._record_args, (stamp,), inertia, internal, 1, p,
-                                     *rows, _ONE_ROWS)
-            if answer == _FEED_DONE and self._work is None and p[1] == 1:
-                v = rows[1][0:_O_N].tolist()
-                one = FeedResult(True, states=[StateOutput(
-                    rows[0][0], (v[0], v[1], v[2], v[3]), (v[4], v[5], v[6]),
-                    (v[7], v[8], v[9]))])
-                if p[3]:    # P_DENSE_DONE: its substeps
-                    one.substeps = self._dense_log() or ()
-                return one
+        """One sample through the driver (feed's inline common case aside)."""
+        self._begin_block(need_substeps)
+        return self._feed_on(None, stamp, inertia, internal, sample, need_substeps)
+
+    def _feed_on(self, answer: int | None, stamp: int, inertia: Sequence[float],
+                 internal: Sequence[float], sample: TelemetrySample, need_substeps: bool
+                 ) -> FeedResult:
+        """One sample's feed by the driver, from rules.feed's ``answer`` to a first call
+        (None: none made)."""
         records, pos, rows = self._drive((stamp,), inertia, internal, 1, self._rows,
                                          need_substeps, (sample,), answer)
         if records:
