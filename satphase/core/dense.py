@@ -19,7 +19,7 @@ import numpy.typing as npt
 from satphase.core import rules
 from satphase.core.types import DenseInterval, DenseStep
 
-__all__ = ['DenseFunctions', 'DenseLog', 'empty_log']
+__all__ = ['DenseFunctions', 'DenseLog']
 
 # Up to this many substeps, a log's columns are read as Python lists (numpy's per-call cost
 # is more than the work).
@@ -129,8 +129,3 @@ class DenseLog(Sequence[DenseStep]):
         samples = self.steps[:, rules.D_SAMPLE]
         start, stop = np.searchsorted(samples, (index, index + 1)).tolist()
         return self[start:stop]
-
-
-def empty_log(functions: DenseFunctions) -> DenseLog:
-    """A DenseLog of no substeps."""
-    return DenseLog(np.zeros((0, rules.D_N)), np.zeros(0), functions)

@@ -192,11 +192,6 @@ class PredictionHistory:
             return _BEHIND, None
         return _COVERED, step
 
-    def covers(self, stamp_ns: int, end: float) -> bool:
-        """Whether substeps of this run ending at ``end`` (s) would reach ``stamp_ns``."""
-        assert self.origin_ns is not None
-        return (stamp_ns - self.origin_ns) * NS <= end
-
     def predict(self, stamp_ns: int) -> tuple[int, tuple[Quaternion, Vector3] | None]:
         """(:meth:`locate`'s code, (R, Pi) at ``stamp_ns`` where covered)."""
         code, step = self.locate(stamp_ns)
