@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import operator
+import struct
 from array import array
 from bisect import bisect_left
 from collections.abc import Iterable, Sequence
@@ -76,6 +77,9 @@ _STAMP_MIN = -_STAMP_MAX
 _FEED_DONE = rules.FEED_DONE
 _C_DENSE = rules.C_DENSE
 _O_N = rules.O_N
+#: The first output row's O_N floats (attitude x, y, z, w; Pi; omega_B) as one tuple, read
+#: from the compiled rules' array.array in one call.
+_first_state = struct.Struct(f'={_O_N}d').unpack_from
 # (Read per loop, by _close_loop.)
 _S_ATTITUDE, _S_MOMENTUM, _S_TIME, _S_ENERGY = rules.S_ATTITUDE, rules.S_MOMENTUM, \
     rules.S_TIME, rules.S_ENERGY
@@ -563,13 +567,14 @@ class AttitudeEstimator:
                         c[_C_DENSE] = dense
                     self._work = None
                     rows = self._rows
-                    answer = self._feed_rule(*self._record_args, (stamp,), inertia, internal,
-                                             1, p, *rows, _ONE_ROWS)
+                    state_rows = rows[1]
+                    answer = self._feed_rule(self._record_args[0], (stamp,), inertia,
+                                             internal, 1, p, rows[0], state_rows, rows[2],
+                                             _ONE_ROWS)
                     if answer == _FEED_DONE and p[1] == 1:
-                        v = rows[1][0:_O_N].tolist()
+                        v = _first_state(state_rows)
                         one = FeedResult(True, states=[StateOutput(
-                            rows[0][0], (v[0], v[1], v[2], v[3]), (v[4], v[5], v[6]),
-                            (v[7], v[8], v[9]))])
+                            rows[0][0], v[0:4], v[4:7], v[7:10])])
                         if p[3]:    # P_DENSE_DONE: its substeps
                             one.substeps = self._dense_log() or ()
                         return one
