@@ -212,7 +212,7 @@ class FeedResult:
     #: integrated; it produced no output, and the run restarted at this sample.
     withdrawn: tuple[int, str] | None = None
     #: The integration substeps committed (dense output for satphase.core.measured).
-    substeps: Sequence[DenseStep] = ()
+    substeps: Sequence[DenseStep] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
