@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from satphase.core.measured import MeasuredAttitudeCheck, predict_in_step
+from satphase.core.measured import MeasuredAttitudeCheck, PredictionHistory, predict_in_step
 from satphase.core.pipeline import TelemetryPipeline
 from satphase.core.report import LEVEL_OK, LEVEL_WARN
 from satphase.core.rotation import quat_from_rotvec, quat_multiply, quat_normalize
@@ -357,3 +357,40 @@ def test_a_blocks_prediction_at_once_is_each_samples_in_turn(kernel):
         [(o.residuals, o.checks, o.rejected) for _, o in expected]
     assert sum(len(o.residuals) for _, o in got) == len(stamps)
     assert every.summary() == one.summary()
+
+
+def test_prediction_history_locates_like_a_search_of_every_substep_through_compactions():
+    """The history's parts released one by one and its arrays compacted (thousands of parts
+    of one to three substeps, a 2 s window, a new run in the middle) locate every probe as a
+    plain search over all substeps added, kept by the same window rule, does."""
+    rng = np.random.default_rng(7)
+    window = 2.0
+    history = PredictionHistory(window)
+    every: list[tuple] = []        # (origin, start, end, step) of every substep added
+    origin, t = 1_000, 0.0
+    for part_index in range(12_000):
+        if part_index == 7_000:    # a reset: a new run starts afresh
+            origin, t = 5_000, 0.0
+        steps = []
+        for _ in range(int(rng.integers(1, 4))):
+            h = float(rng.uniform(1e-4, 2e-3))
+            steps.append((t, t + h, (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 1.0), (origin,)))
+            t += h
+        history.add(steps)
+        every.extend((origin, s[0], s[1], s) for s in steps)
+        if part_index % 97:
+            continue
+        run = [e for e in every if e[0] == origin]
+        last_end = run[-1][2]
+        head = 0
+        while head < len(run) - 1 and run[head][2] < last_end - window:
+            head += 1
+        kept = run[head:]
+        for probe in rng.uniform(max(0.0, kept[0][1] - 0.01), last_end + 0.01, 5):
+            stamp_ns = origin + int(probe * 1e9)
+            probe_t = (stamp_ns - origin) * 1e-9
+            expected: tuple[int, object] = (1, None)
+            if probe_t <= last_end:
+                found = next(e for e in kept if e[2] >= probe_t)
+                expected = (-1, None) if probe_t < found[1] else (0, found[3])
+            assert history.locate(stamp_ns) == expected

@@ -44,6 +44,7 @@ numpy/scipy only (no ROS, no I/O).
 from __future__ import annotations
 
 import math
+from array import array
 from bisect import bisect_left, bisect_right
 from collections import deque
 from collections.abc import Sequence
@@ -115,18 +116,20 @@ class PredictionHistory:
     def __init__(self, seconds: float) -> None:
         self.seconds = seconds
         self.origin_ns: int | None = None
-        self._parts: list[Sequence[DenseStep]] = []
-        self._starts: list[int] = []    # each part's first substep's index in _ends
-        self._ends: list[float] = []
-        self._head = 0
+        self.clear()
 
     def clear(self) -> None:
         """Forget every substep (and the run)."""
         self.origin_ns = None
-        self._parts = []
-        self._starts = []
-        self._ends = []
-        self._head = 0
+        # Parts wholly before the head are released one by one as the head passes them (the
+        # slot set to None), and the index arrays compacted now and then by a memmove: no
+        # burst of deallocations, and nothing per substep for the cyclic collector to
+        # traverse (array.array holds plain values).
+        self._parts: list[Sequence[DenseStep] | None] = []
+        self._starts = array('q')     # each part's first substep's index in _ends
+        self._ends = array('d')
+        self._head = 0                # the first kept substep
+        self._part_head = 0           # the first kept part
 
     def add(self, steps: Sequence[DenseStep]) -> DenseStep | None:
         """Append committed substeps; returns the first substep of a new run, if one began."""
@@ -153,29 +156,44 @@ class PredictionHistory:
             self._parts.append(steps if whole else steps[start:stop])
             self._ends.extend(ends[start:stop])
             start = stop
-        ends = self._ends
-        if ends:
-            cutoff = ends[-1] - self.seconds
+        ends_kept = self._ends
+        if ends_kept:
+            cutoff = ends_kept[-1] - self.seconds
             head = self._head
-            last = len(ends) - 1
-            while head < last and ends[head] < cutoff:
+            last = len(ends_kept) - 1
+            while head < last and ends_kept[head] < cutoff:
                 head += 1
-            if head >= _COMPACT and head * 2 > len(ends):
-                # Drop the parts wholly before the head.
-                k = bisect_right(self._starts, head) - 1
-                drop = self._starts[k]
-                if drop:
-                    del self._parts[:k]
-                    del ends[:drop]
-                    self._starts = [s - drop for s in self._starts[k:]]
-                    head -= drop
             self._head = head
+            self._release(head)
         return first
+
+    def _release(self, head: int) -> None:
+        """Release the parts wholly before substep ``head``; compact the arrays once half of
+        them is released."""
+        parts, starts = self._parts, self._starts
+        k = self._part_head
+        last = len(parts) - 1
+        while k < last and starts[k + 1] <= head:
+            parts[k] = None
+            k += 1
+        self._part_head = k
+        if k >= _COMPACT and k * 2 > len(parts):
+            drop = starts[k]
+            del parts[:k]
+            del starts[:k]
+            del self._ends[:drop]
+            shifted = np.frombuffer(starts, dtype=np.int64)
+            np.subtract(shifted, drop, out=shifted)
+            del shifted     # the array may be resized again only without a view on it
+            self._head -= drop
+            self._part_head = 0
 
     def _step(self, i: int) -> DenseStep:
         """The kept substep ``i`` (an index of _ends)."""
-        k = bisect_right(self._starts, i) - 1
-        return self._parts[k][i - self._starts[k]]
+        k = bisect_right(self._starts, i, self._part_head) - 1
+        part = self._parts[k]
+        assert part is not None     # i is at or after the head: its part is kept
+        return part[i - self._starts[k]]
 
     def locate(self, stamp_ns: int) -> tuple[int, DenseStep | None]:
         """(-1, None): older than the history (or before the run); (1, None): not yet

@@ -50,6 +50,9 @@ from satphase.nodes.spin import spin_node
 EXIT_BAD_PARAMETERS = 2
 _perf = time.perf_counter_ns
 #: History kept for late joiners of the latched topics (loop phases, events).
+#: Seconds between the full cyclic collections (the young generations go on every pairing
+#: timer tick); see AttitudePredictor._collect_garbage.
+_FULL_COLLECT_S = 60.0
 _LATCHED_DEPTH = 100
 
 
@@ -78,6 +81,7 @@ class AttitudePredictor(Node):
         self._closing = False
         #: main() turns the automatic cyclic GC off and sets this: collect on the timer.
         self.collect_garbage = False
+        self._full_collect_mono = time.monotonic()
         try:
             values = declare_parameters(self)
             self._pipeline = TelemetryPipeline(values)
@@ -326,7 +330,7 @@ class AttitudePredictor(Node):
     # ----------------------------------------------------------------- timers
     def _on_pairing_timer(self) -> None:
         if self.collect_garbage:
-            gc.collect()
+            self._collect_garbage()
         try:
             now = time.monotonic()
             pipeline = self.pipeline
@@ -345,6 +349,18 @@ class AttitudePredictor(Node):
                 self._progress_mark = (pipeline.samples + pipeline.rejected, now)
         except Exception as err:  # noqa: BLE001
             self._callback_failed('pairing timer', err)
+
+    def _collect_garbage(self) -> None:
+        """The young generations on every tick (tens of us: what the last tick's samples
+        made); everything only every _FULL_COLLECT_S. A full collection traverses the
+        measured check's whole prediction history (a minute of substeps: ms at 1 kHz), which
+        at every tick would stall several samples in each second."""
+        now = time.monotonic()
+        if now - self._full_collect_mono >= _FULL_COLLECT_S:
+            self._full_collect_mono = now
+            gc.collect()
+        else:
+            gc.collect(1)
 
     def _on_diagnostics(self) -> None:
         try:
@@ -541,7 +557,7 @@ def main(args: list[str] | None = None) -> int:
         else:
             # Start-up objects out of the collector's way, and the cyclic collector run on a
             # timer instead of at arbitrary allocations on the hot path (the hot path makes
-            # no reference cycles; a full collection of what is left takes ~0.1 ms).
+            # no reference cycles): _collect_garbage.
             gc.collect()
             gc.freeze()
             gc.disable()
