@@ -355,3 +355,67 @@ def test_compiled_kernel_takes_the_gyrostat_rule_bit_for_bit(case, monkeypatch):
     # samples stay with the compiled rules.
     assert evaluations
     assert fed == []
+
+
+def test_python_sum_is_the_builtin_sum():
+    """rules.python_sum (the C repeats it) is CPython's own sum() of one to three floats,
+    bit for bit: its compensated summation, ulps apart from a plain left-to-right sum."""
+    from satphase.core import rules
+    rng = np.random.default_rng(3)
+    plain_differs = 0
+    for _ in range(20_000):
+        n = int(rng.integers(1, 4))
+        scale = 10.0 ** float(rng.integers(-300, 300)) * 10.0 ** rng.integers(-3, 4, size=3)
+        values = [float(x) for x in rng.normal(size=3) * scale]
+        if rng.random() < 0.3:   # cancellation: the compensation matters
+            values[1] = -values[0] * (1.0 + float(rng.normal()) * 1e-12)
+        expected = sum(values[:n])
+        got = rules.python_sum(n, *values)
+        assert got == expected or (math.isnan(got) and math.isnan(expected)), (n, values)
+        plain = 0.0
+        for v in values[:n]:
+            plain += v
+        plain_differs += plain != expected
+    assert plain_differs > 100      # the cases reach where the two sums part
+
+
+def test_secular_roots_are_the_polynomials_real_roots():
+    """rules.secular_roots (bisections) against numpy's roots of the secular equation made a
+    polynomial: sum_k u_k^2 prod_(j != k) (d_j - lambda)^2 - l^2 prod_k (d_k - lambda)^2.
+    Every real root is found (to 1e-9 relative of the bracket), and every root found is
+    one."""
+    from array import array
+
+    from satphase.core import rules
+    rng = np.random.default_rng(11)
+    compared = 0
+    for _ in range(300):
+        d = np.sort(rng.uniform(-1.0, 1.0, 3))
+        u = rng.uniform(-0.5, 0.5, 3) * (rng.random(3) > 0.2)
+        if not u.any():
+            continue
+        norm = float(rng.uniform(0.2, 2.0))
+        active = [k for k in range(3) if u[k] != 0.0]
+        poly = np.poly1d([0.0])
+        for k in active:
+            term = np.poly1d([u[k] ** 2])
+            for j in active:
+                if j != k:
+                    term *= np.poly1d([-1.0, d[j]]) ** 2
+            poly += term
+        whole = np.poly1d([1.0])
+        for k in active:
+            whole *= np.poly1d([-1.0, d[k]]) ** 2
+        poly -= norm * norm * whole
+        expected = sorted(r.real for r in poly.roots
+                          if abs(r.imag) < 1e-7 * (1.0 + abs(r)) and
+                          min(abs(r.real - d[k]) for k in active) > 1e-9)
+        roots = array('d', bytes(8 * rules.SECULAR_ROOTS_MAX))
+        count = rules.secular_roots(tuple(map(float, d)), tuple(map(float, u)), norm * norm,
+                                    norm, roots)
+        found = sorted(r for r in roots[:count] if r == r)
+        assert len(found) == len(expected), (d, u, norm, found, expected)
+        for a, b in zip(found, expected):
+            assert abs(a - b) <= 1e-7 * (1.0 + abs(b)), (d, u, norm, found, expected)
+        compared += 1
+    assert compared > 200

@@ -855,6 +855,41 @@ def loop_close_args(draw: st.DrawFn) -> tuple[Any, ...]:
             draw(st.booleans()))
 
 
+@st.composite
+def secular_inputs(draw: st.DrawFn) -> tuple[tuple[float, ...], tuple[float, ...], float, float]:
+    """(d, u, l2, norm) of the frozen gyrostat's secular equation: d ascending (repeated
+    sometimes: equal moments), u with zeros (L_o along a principal axis) or hostile
+    entries."""
+    d = sorted(draw(st.lists(st.one_of(st.floats(-1.0, 1.0), st.just(0.25)), min_size=3,
+                             max_size=3)))
+    u = draw(corrupted(st.lists(st.one_of(st.just(0.0), st.floats(-1.0, 1.0)), min_size=3,
+                                max_size=3)))
+    norm = draw(scalar(st.floats(0.05, 3.0)))
+    return tuple(d), tuple(u), norm * norm, norm
+
+
+def secular_lambda(inputs: tuple[Any, ...]) -> st.SearchStrategy[float]:
+    """A lambda near the poles (on one, sometimes) or anywhere."""
+    return scalar(st.one_of(st.sampled_from(inputs[0]), st.floats(-3.0, 3.0),
+                            st.sampled_from(inputs[0]).flatmap(
+                                lambda pole: st.floats(-1e-6, 1e-6).map(lambda e: pole + e))))
+
+
+#: Out of secular_roots and secular_between (SECULAR_ROOTS_MAX floats).
+_NO_ROOTS = [0.0] * rules.SECULAR_ROOTS_MAX
+secular_phi_args = secular_inputs().flatmap(
+    lambda i: secular_lambda(i).map(lambda lam: (i[0], i[1], i[2], lam)))
+secular_below_args = st.tuples(st.sampled_from((0, 1, 2)), secular_phi_args).map(
+    lambda t: (t[0], *t[1]))
+secular_inside_args = secular_inputs().flatmap(lambda i: st.tuples(
+    secular_lambda(i), secular_lambda(i), st.sampled_from((0, 1, 2))).map(
+        lambda t: (min(t[0], t[1]), max(t[0], t[1]), t[2], i[0], i[1], i[2])))
+secular_between_args = secular_inputs().flatmap(lambda i: st.tuples(
+    st.sampled_from(((i[0][0], i[0][1]), (i[0][1], i[0][2]))), st.sampled_from((2, 4))).map(
+        lambda t: (t[0][0], t[0][1], i[0], i[1], i[2], list(_NO_ROOTS), t[1])))
+secular_roots_args = secular_inputs().map(lambda i: (*i, list(_NO_ROOTS)))
+
+
 #: The record rules (the estimator's state, feed and finish_feed): from captured calls.
 RECORD_RULES = ('feed', 'finish_feed', 'interval_run', 'interval_stencil', 'find_set',
                 'add_node_set', 'same_nodes', 'state_finite', 'ring_write', '_output', '_begin',
@@ -894,6 +929,15 @@ CASES: dict[str, tuple[st.SearchStrategy[tuple[Any, ...]], int]] = {
     'sum_of_three': (vecs(*[scalar(st.one_of(st.floats(-2.0, 2.0), st.floats(-1e300, 1e300),
                                              st.floats(-1e-300, 1e-300)))] * 3), 300),
     'loop_close': (loop_close_args(), 300),
+    'python_sum': (st.tuples(st.sampled_from((1, 2, 3)), *[scalar(st.one_of(
+        st.floats(-2.0, 2.0), st.floats(-1e300, 1e300), st.floats(-1e-300, 1e-300)))] * 3), 300),
+    'frozen_field': (vecs(*[scalar(st.floats(-3.0, 3.0))] * 12), 150),
+    'frozen_period': (vecs(fields, vec3), 60),
+    'secular_phi': (secular_phi_args, 200),
+    'secular_below': (secular_below_args, 200),
+    'secular_inside': (secular_inside_args, 150),
+    'secular_between': (secular_between_args, 100),
+    'secular_roots': (secular_roots_args, 100),
     '_diagonal': (st.tuples(st.one_of(st.integers(-3, 5), long_long)), 100),
     'lagrange_weights': (lagrange_args(), 150),
     'interpolate_rows': (interpolate_args(), 150),
@@ -1023,7 +1067,8 @@ def test_the_float_to_int_conversions_are_the_listed_ones():
 SLOW_CASES = frozenset({'add_sample', 'sample_period', 'frozen_stale', 'interpolate_rows',
                         'add_step', 'return_g', 'return_root', '_commit', 'stage_rows',
                         'step_return', 'interval_steps', 'sample_fields', 'loop_close',
-                        'triangle_solid_angle', 'brent_begin'})
+                        'triangle_solid_angle', 'brent_begin', 'frozen_period',
+                        'secular_inside', 'secular_between', 'secular_roots'})
 
 
 @needs_compiled
@@ -1094,6 +1139,15 @@ def _ordinary_example(name: str) -> tuple[Any, ...]:
         'sample_period': (record, 31.0, p, 0.22, f, (1.0, 2.0, 2.5), 0.04, 1e-12),
         'add_sample': (record, 31.0, p, 0.22, f, (1.0, 2.0, 2.5), 0.5, 0.0, 1e-12, 24.6),
         'wrap_angle': (4.0,), 'sum_of_three': (0.1, 0.2, 0.3),
+        'python_sum': (2, 0.1, 0.2, 0.3), 'frozen_field': (*f[:6], 0.0, 0.0, 0.1, *p),
+        'frozen_period': (f, p),
+        'secular_phi': ((-0.2, 0.05, 0.15), (0.01, 0.0, 0.02), 1.04, 0.3),
+        'secular_below': (2, (-0.2, 0.05, 0.15), (0.01, 0.0, 0.02), 1.04, 0.0),
+        'secular_inside': (-0.2, 0.15, 2, (-0.2, 0.05, 0.15), (0.01, 0.0, 0.02), 1.04),
+        'secular_between': (-0.2, 0.15, (-0.2, 0.05, 0.15), (0.01, 0.0, 0.02), 1.04,
+                            [0.0] * rules.SECULAR_ROOTS_MAX, 2),
+        'secular_roots': ((-0.2, 0.05, 0.15), (0.01, 0.0, 0.02), 1.04, 1.02,
+                          [0.0] * rules.SECULAR_ROOTS_MAX),
         'loop_close': (record, q, p, p, q, 31.0, 3.0, 24.6, 0.0, 1.0, True),
         '_diagonal': (1,),
         'lagrange_weights': (x, 4, (0.2, 0.5), 2, [0.0] * 8),

@@ -1314,6 +1314,14 @@ static double sr_complete_elliptic_k(double m, int *fail);
 static double sr_rigid_body_period(const double *moments, double norm2, double energy, int *fail);
 static double sr_frozen_invariant(const double *f, const double *p, int *fail);
 static int sr_frozen_stale(const double *reference, double scale, double invariant, const double *f, const double *p, double norm, int *fail);
+static sp_t3 sr_frozen_field(double a, double b, double c, double d, double e, double f, double vx, double vy, double vz, double px, double py, double pz, int *fail);
+static double sr_frozen_period(const double *fields, const double *p, int *fail);
+static double sr_python_sum(long long n, double a, double b, double c, int *fail);
+static double sr_secular_phi(const double *d, const double *u, double l2, double lam, int *fail);
+static int sr_secular_below(long long kind, const double *d, const double *u, double l2, double lam, int *fail);
+static double sr_secular_inside(double lo, double hi, long long kind, const double *d, const double *u, double l2, int *fail);
+static long long sr_secular_between(double a, double b, const double *d, const double *u, double l2, double *roots, long long count, int *fail);
+static long long sr_secular_roots(const double *d, const double *u, double l2, double norm, double *roots, int *fail);
 static int sr_step_accepted(double h, double error, double tolerance, int *fail);
 static double sr_next_step(double h, double error, double tolerance, double exponent, int accepted, int *fail);
 static sp_t3 sr_return_terms(const double *start, double inv, const double *f, const double *p, int *fail);
@@ -1355,7 +1363,7 @@ static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot,
 static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, long long *RS, double *RF, double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
 static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
 
-/* symmetric_eigenvalues (satphase/core/rules.py, line 190) */
+/* symmetric_eigenvalues (satphase/core/rules.py, line 193) */
 static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
 {
     double a = 0;
@@ -1449,7 +1457,7 @@ static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
     return tr_20;
 }
 
-/* symmetric_inverse (satphase/core/rules.py, line 219) */
+/* symmetric_inverse (satphase/core/rules.py, line 222) */
 static sp_t6 sr_symmetric_inverse(const double *m, int *fail)
 {
     double a = 0;
@@ -1485,7 +1493,7 @@ static sp_t6 sr_symmetric_inverse(const double *m, int *fail)
     return tr_7;
 }
 
-/* symmetric_apply (satphase/core/rules.py, line 231) */
+/* symmetric_apply (satphase/core/rules.py, line 234) */
 static sp_t3 sr_symmetric_apply(const double *m, const double *v, int *fail)
 {
     double a = 0;
@@ -1519,7 +1527,7 @@ static sp_t3 sr_symmetric_apply(const double *m, const double *v, int *fail)
     return tr_10;
 }
 
-/* sample_problem (satphase/core/rules.py, line 239) */
+/* sample_problem (satphase/core/rules.py, line 242) */
 static sp_t4 sr_sample_problem(const double *inertia, const double *internal, double triangle_tolerance, int *fail)
 {
     long long k = 0;
@@ -1575,7 +1583,7 @@ static sp_t4 sr_sample_problem(const double *inertia, const double *internal, do
     return tr_13;
 }
 
-/* sample_fields (satphase/core/rules.py, line 267) */
+/* sample_fields (satphase/core/rules.py, line 270) */
 static sp_t2 sr_sample_fields(const double *inertia, const double *internal, double mid, double *f, int *fail)
 {
     double j0 = 0;
@@ -1614,7 +1622,7 @@ static sp_t2 sr_sample_fields(const double *inertia, const double *internal, dou
     return tr_3;
 }
 
-/* quat_multiply (satphase/core/rules.py, line 285) */
+/* quat_multiply (satphase/core/rules.py, line 288) */
 static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
 {
     double ax = 0;
@@ -1645,7 +1653,7 @@ static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
     return tr_9;
 }
 
-/* quat_normalize (satphase/core/rules.py, line 295) */
+/* quat_normalize (satphase/core/rules.py, line 298) */
 static sp_t4 sr_quat_normalize(const double *q, int *fail)
 {
     double x = 0;
@@ -1667,7 +1675,7 @@ static sp_t4 sr_quat_normalize(const double *q, int *fail)
     return tr_5;
 }
 
-/* advance (satphase/core/rules.py, line 302) */
+/* advance (satphase/core/rules.py, line 305) */
 static sp_t7 sr_advance(const double *attitude, const double *u, const double *spatial, int *fail)
 {
     double qx = 0;
@@ -1712,7 +1720,7 @@ static sp_t7 sr_advance(const double *attitude, const double *u, const double *s
     return tr_5;
 }
 
-/* quat_rotate (satphase/core/rules.py, line 313) */
+/* quat_rotate (satphase/core/rules.py, line 316) */
 static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
 {
     double x = 0;
@@ -1746,7 +1754,7 @@ static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
     return tr_8;
 }
 
-/* quat_from_rotvec (satphase/core/rules.py, line 326) */
+/* quat_from_rotvec (satphase/core/rules.py, line 329) */
 static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
 {
     double ux = 0;
@@ -1780,7 +1788,7 @@ static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
     return tr_4;
 }
 
-/* triangle_solid_angle (satphase/core/rules.py, line 341) */
+/* triangle_solid_angle (satphase/core/rules.py, line 344) */
 static double sr_triangle_solid_angle(const double *a, const double *b, const double *c, int *fail)
 {
     double triple = 0;
@@ -1790,7 +1798,7 @@ static double sr_triangle_solid_angle(const double *a, const double *b, const do
     return (2.0 * sp_atan2(triple, denominator));
 }
 
-/* omega_energy (satphase/core/rules.py, line 356) */
+/* omega_energy (satphase/core/rules.py, line 359) */
 static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
 {
     double jpx = 0;
@@ -1805,7 +1813,7 @@ static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
     return tr_1;
 }
 
-/* complete_elliptic_k (satphase/core/rules.py, line 366) */
+/* complete_elliptic_k (satphase/core/rules.py, line 369) */
 static double sr_complete_elliptic_k(double m, int *fail)
 {
     double a = 0;
@@ -1827,7 +1835,7 @@ static double sr_complete_elliptic_k(double m, int *fail)
     return sp_div((0.5 * 3.141592653589793), a, fail);
 }
 
-/* rigid_body_period (satphase/core/rules.py, line 379) */
+/* rigid_body_period (satphase/core/rules.py, line 382) */
 static double sr_rigid_body_period(const double *moments, double norm2, double energy, int *fail)
 {
     double a = 0;
@@ -1856,7 +1864,7 @@ static double sr_rigid_body_period(const double *moments, double norm2, double e
     return ((4.0 * sr_complete_elliptic_k(sp_max(0.0, sp_div(k2_top, spread, fail)), fail)) * sp_sqrt(sp_div(((a * b) * c), spread, fail), fail));
 }
 
-/* frozen_invariant (satphase/core/rules.py, line 396) */
+/* frozen_invariant (satphase/core/rules.py, line 399) */
 static double sr_frozen_invariant(const double *f, const double *p, int *fail)
 {
     double mean = 0;
@@ -1880,7 +1888,7 @@ static double sr_frozen_invariant(const double *f, const double *p, int *fail)
     return ((0.5 * (((px * ax) + (py * ay)) + (pz * az))) - (((px * f[6LL]) + (py * f[7LL])) + (pz * f[8LL])));
 }
 
-/* frozen_stale (satphase/core/rules.py, line 407) */
+/* frozen_stale (satphase/core/rules.py, line 410) */
 static int sr_frozen_stale(const double *reference, double scale, double invariant, const double *f, const double *p, double norm, int *fail)
 {
     double d0 = 0;
@@ -1921,13 +1929,425 @@ static int sr_frozen_stale(const double *reference, double scale, double invaria
     return (!((shape <= (limit * limit)) && (drive <= (limit * limit)) && (moved <= limit)));
 }
 
-/* step_accepted (satphase/core/rules.py, line 435) */
+/* frozen_field (satphase/core/rules.py, line 449) */
+static sp_t3 sr_frozen_field(double a, double b, double c, double d, double e, double f, double vx, double vy, double vz, double px, double py, double pz, int *fail)
+{
+    double wx = 0;
+    double wy = 0;
+    double wz = 0;
+    wx = ((((a * px) + (b * py)) + (c * pz)) - vx);
+    wy = ((((b * px) + (d * py)) + (e * pz)) - vy);
+    wz = ((((c * px) + (e * py)) + (f * pz)) - vz);
+    sp_t3 tr_1 = {{((py * wz) - (pz * wy)), ((pz * wx) - (px * wz)), ((px * wy) - (py * wx))}};
+    return tr_1;
+}
+
+/* frozen_period (satphase/core/rules.py, line 460) */
+static double sr_frozen_period(const double *fields, const double *p, int *fail)
+{
+    double vx = 0;
+    double vy = 0;
+    double vz = 0;
+    double mean = 0;
+    double a = 0;
+    double b = 0;
+    double c = 0;
+    double d = 0;
+    double e = 0;
+    double f = 0;
+    double x0 = 0;
+    double y0 = 0;
+    double z0 = 0;
+    double norm = 0;
+    double shape = 0;
+    double lipschitz = 0;
+    double n0x = 0;
+    double n0y = 0;
+    double n0z = 0;
+    double speed2 = 0;
+    double h = 0;
+    double px = 0;
+    double py = 0;
+    double pz = 0;
+    double g = 0;
+    double max_gap2 = 0;
+    long long step = 0;
+    double k1x = 0;
+    double k1y = 0;
+    double k1z = 0;
+    double k2x = 0;
+    double k2y = 0;
+    double k2z = 0;
+    double k3x = 0;
+    double k3y = 0;
+    double k3z = 0;
+    double k4x = 0;
+    double k4y = 0;
+    double k4z = 0;
+    double sixth = 0;
+    double qx = 0;
+    double qy = 0;
+    double qz = 0;
+    double dx = 0;
+    double dy = 0;
+    double dz = 0;
+    double g_new = 0;
+    double w = 0;
+    double cx = 0;
+    double cy = 0;
+    double cz = 0;
+    double gap2 = 0;
+    vx = fields[6LL];
+    vy = fields[7LL];
+    vz = fields[8LL];
+    mean = sp_div(((fields[0LL] + fields[3LL]) + fields[5LL]), 3.0, fail);
+    if (*fail) return 0;
+    a = (fields[0LL] - mean);
+    b = fields[1LL];
+    c = fields[2LL];
+    d = (fields[3LL] - mean);
+    e = fields[4LL];
+    f = (fields[5LL] - mean);
+    x0 = p[0LL];
+    y0 = p[1LL];
+    z0 = p[2LL];
+    norm = sp_sqrt((((x0 * x0) + (y0 * y0)) + (z0 * z0)), fail);
+    if (*fail) return 0;
+    shape = sp_sqrt(((((a * a) + (d * d)) + (f * f)) + (2.0 * (((b * b) + (c * c)) + (e * e)))), fail);
+    if (*fail) return 0;
+    lipschitz = (((2.0 * norm) * shape) + sp_sqrt((((vx * vx) + (vy * vy)) + (vz * vz)), fail));
+    if (*fail) return 0;
+    sp_t3 tr_1 = sr_frozen_field(a, b, c, d, e, f, vx, vy, vz, x0, y0, z0, fail);
+    if (*fail) return 0;
+    n0x = tr_1.v[0];
+    n0y = tr_1.v[1];
+    n0z = tr_1.v[2];
+    speed2 = (((n0x * n0x) + (n0y * n0y)) + (n0z * n0z));
+    if ((!((lipschitz > 0.0) && (speed2 > 0.0)))) {
+        return INFINITY;
+    }
+    h = sp_div(0.2, lipschitz, fail);
+    if (*fail) return 0;
+    px = x0;
+    py = y0;
+    pz = z0;
+    g = 0.0;
+    max_gap2 = 0.0;
+    { long long te_2 = 20000LL;
+    for (step = 0LL; step < te_2; step++) {
+        sp_t3 tr_3 = sr_frozen_field(a, b, c, d, e, f, vx, vy, vz, px, py, pz, fail);
+        if (*fail) return 0;
+        k1x = tr_3.v[0];
+        k1y = tr_3.v[1];
+        k1z = tr_3.v[2];
+        sp_t3 tr_4 = sr_frozen_field(a, b, c, d, e, f, vx, vy, vz, (px + ((0.5 * h) * k1x)), (py + ((0.5 * h) * k1y)), (pz + ((0.5 * h) * k1z)), fail);
+        if (*fail) return 0;
+        k2x = tr_4.v[0];
+        k2y = tr_4.v[1];
+        k2z = tr_4.v[2];
+        sp_t3 tr_5 = sr_frozen_field(a, b, c, d, e, f, vx, vy, vz, (px + ((0.5 * h) * k2x)), (py + ((0.5 * h) * k2y)), (pz + ((0.5 * h) * k2z)), fail);
+        if (*fail) return 0;
+        k3x = tr_5.v[0];
+        k3y = tr_5.v[1];
+        k3z = tr_5.v[2];
+        sp_t3 tr_6 = sr_frozen_field(a, b, c, d, e, f, vx, vy, vz, (px + (h * k3x)), (py + (h * k3y)), (pz + (h * k3z)), fail);
+        if (*fail) return 0;
+        k4x = tr_6.v[0];
+        k4y = tr_6.v[1];
+        k4z = tr_6.v[2];
+        sixth = sp_div(h, 6.0, fail);
+        if (*fail) return 0;
+        qx = (px + (sixth * (((k1x + (2.0 * k2x)) + (2.0 * k3x)) + k4x)));
+        qy = (py + (sixth * (((k1y + (2.0 * k2y)) + (2.0 * k3y)) + k4y)));
+        qz = (pz + (sixth * (((k1z + (2.0 * k2z)) + (2.0 * k3z)) + k4z)));
+        dx = (qx - x0);
+        dy = (qy - y0);
+        dz = (qz - z0);
+        g_new = (((dx * n0x) + (dy * n0y)) + (dz * n0z));
+        if (((g < 0.0) && (0.0 <= g_new))) {
+            w = sp_div(g, (g - g_new), fail);
+            if (*fail) return 0;
+            cx = ((px + (w * (qx - px))) - x0);
+            cy = ((py + (w * (qy - py))) - y0);
+            cz = ((pz + (w * (qz - pz))) - z0);
+            if (((((cx * cx) + (cy * cy)) + (cz * cz)) <= ((0.05 * 0.05) * max_gap2))) {
+                return ((step + w) * h);
+            }
+        }
+        gap2 = (((dx * dx) + (dy * dy)) + (dz * dz));
+        if ((gap2 > max_gap2)) {
+            max_gap2 = gap2;
+        }
+        g = g_new;
+        px = qx;
+        py = qy;
+        pz = qz;
+    } }
+    return INFINITY;
+}
+
+/* python_sum (satphase/core/rules.py, line 538) */
+static double sr_python_sum(long long n, double a, double b, double c, int *fail)
+{
+    double total = 0;
+    double compensation = 0;
+    double t = 0;
+    total = (0.0 + a);
+    if ((n == 1LL)) {
+        return total;
+    }
+    compensation = 0.0;
+    t = (total + b);
+    if ((fabs(total) >= fabs(b))) {
+        compensation = (compensation + ((total - t) + b));
+    } else {
+        compensation = (compensation + ((b - t) + total));
+    }
+    total = t;
+    if ((n == 3LL)) {
+        t = (total + c);
+        if ((fabs(total) >= fabs(c))) {
+            compensation = (compensation + ((total - t) + c));
+        } else {
+            compensation = (compensation + ((c - t) + total));
+        }
+        total = t;
+    }
+    if (((compensation != 0.0) && (isfinite(compensation) != 0))) {
+        total = (total + compensation);
+    }
+    return total;
+}
+
+/* secular_phi (satphase/core/rules.py, line 563) */
+static double sr_secular_phi(const double *d, const double *u, double l2, double lam, int *fail)
+{
+    double total = 0;
+    long long k = 0;
+    double gap = 0;
+    total = 0.0;
+    { long long te_1 = 3LL;
+    for (k = 0LL; k < te_1; k++) {
+        if ((u[k] != 0.0)) {
+            gap = (d[k] - lam);
+            if ((gap == 0.0)) {
+                return INFINITY;
+            }
+            total = (total + sp_div((u[k] * u[k]), (gap * gap), fail));
+            if (*fail) return 0;
+        }
+    } }
+    return (total - l2);
+}
+
+/* secular_below (satphase/core/rules.py, line 576) */
+static int sr_secular_below(long long kind, const double *d, const double *u, double l2, double lam, int *fail)
+{
+    long long n = 0;
+    double a = 0;
+    double b = 0;
+    double c = 0;
+    long long k = 0;
+    double term = 0;
+    double value = 0;
+    if ((kind == 2LL)) {
+        n = 0LL;
+        a = 0.0;
+        b = 0.0;
+        c = 0.0;
+        { long long te_1 = 3LL;
+        for (k = 0LL; k < te_1; k++) {
+            if ((u[k] != 0.0)) {
+                term = sp_div((u[k] * u[k]), sp_pow((d[k] - lam), ((double)3LL), fail), fail);
+                if (*fail) return 0;
+                if ((n == 0LL)) {
+                    a = term;
+                } else {
+                    if ((n == 1LL)) {
+                        b = term;
+                    } else {
+                        c = term;
+                    }
+                }
+                n = (n + 1LL);
+            }
+        } }
+        return (sr_python_sum(n, a, b, c, fail) < 0.0);
+    }
+    value = sr_secular_phi(d, u, l2, lam, fail);
+    if (*fail) return 0;
+    if ((kind == 0LL)) {
+        return (value < 0.0);
+    }
+    return (value > 0.0);
+}
+
+/* secular_inside (satphase/core/rules.py, line 601) */
+static double sr_secular_inside(double lo, double hi, long long kind, const double *d, const double *u, double l2, int *fail)
+{
+    double first = 0;
+    double last = 0;
+    long long _ = 0;
+    double mid = 0;
+    double point = 0;
+    first = lo;
+    last = hi;
+    { long long te_1 = 200LL;
+    for (_ = 0LL; _ < te_1; _++) {
+        mid = (0.5 * (lo + hi));
+        if (((mid <= lo) || (mid >= hi))) {
+            break;
+        }
+        int tc_2 = sr_secular_below(kind, d, u, l2, mid, fail);
+        if (*fail) return 0;
+        if (tc_2) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    } }
+    point = (0.5 * (lo + hi));
+    if (((first < point) && (point < last))) {
+        return point;
+    }
+    if (((first < lo) && (lo < last))) {
+        return lo;
+    }
+    if (((first < hi) && (hi < last))) {
+        return hi;
+    }
+    return NAN;
+}
+
+/* secular_between (satphase/core/rules.py, line 624) */
+static long long sr_secular_between(double a, double b, const double *d, const double *u, double l2, double *roots, long long count, int *fail)
+{
+    double low = 0;
+    low = sr_secular_inside(a, b, 2LL, d, u, l2, fail);
+    if (*fail) return 0;
+    int tc_1 = ((low == low) && (sr_secular_phi(d, u, l2, low, fail) < 0.0));
+    if (*fail) return 0;
+    if (tc_1) {
+        double tv_2 = sr_secular_inside(a, low, 1LL, d, u, l2, fail);
+        if (*fail) return 0;
+        roots[count] = tv_2;
+        double tv_3 = sr_secular_inside(low, b, 0LL, d, u, l2, fail);
+        if (*fail) return 0;
+        roots[(count + 1LL)] = tv_3;
+        return (count + 2LL);
+    }
+    return count;
+}
+
+/* secular_roots (satphase/core/rules.py, line 637) */
+static long long sr_secular_roots(const double *d, const double *u, double l2, double norm, double *roots, int *fail)
+{
+    long long n = 0;
+    double p0 = 0;
+    double p1 = 0;
+    double p2 = 0;
+    double s0 = 0;
+    double s1 = 0;
+    double s2 = 0;
+    long long k = 0;
+    double square = 0;
+    double reach = 0;
+    double swap = 0;
+    double top = 0;
+    long long count = 0;
+    n = 0LL;
+    p0 = 0.0;
+    p1 = 0.0;
+    p2 = 0.0;
+    s0 = 0.0;
+    s1 = 0.0;
+    s2 = 0.0;
+    { long long te_1 = 3LL;
+    for (k = 0LL; k < te_1; k++) {
+        if ((u[k] != 0.0)) {
+            square = (u[k] * u[k]);
+            if ((n == 0LL)) {
+                p0 = d[k];
+                s0 = square;
+            } else {
+                if ((n == 1LL)) {
+                    p1 = d[k];
+                    s1 = square;
+                } else {
+                    p2 = d[k];
+                    s2 = square;
+                }
+            }
+            n = (n + 1LL);
+        }
+    } }
+    if ((n == 0LL)) {
+        return 0LL;
+    }
+    reach = sp_div(sp_sqrt(sr_python_sum(n, s0, s1, s2, fail), fail), norm, fail);
+    if (*fail) return 0;
+    swap = 0.0;
+    if (((n >= 2LL) && (p1 < p0))) {
+        swap = p0;
+        p0 = p1;
+        p1 = swap;
+    }
+    if ((n == 3LL)) {
+        if ((p2 < p1)) {
+            swap = p1;
+            p1 = p2;
+            p2 = swap;
+        }
+        if ((p1 < p0)) {
+            swap = p0;
+            p0 = p1;
+            p1 = swap;
+        }
+        if ((p2 == p1)) {
+            n = 2LL;
+        } else {
+            if ((p1 == p0)) {
+                p1 = p2;
+                n = 2LL;
+            }
+        }
+    }
+    if (((n == 2LL) && (p1 == p0))) {
+        n = 1LL;
+    }
+    top = p0;
+    if ((n == 2LL)) {
+        top = p1;
+    } else {
+        if ((n == 3LL)) {
+            top = p2;
+        }
+    }
+    double tv_2 = sr_secular_inside((p0 - reach), p0, 0LL, d, u, l2, fail);
+    if (*fail) return 0;
+    roots[0LL] = tv_2;
+    double tv_3 = sr_secular_inside(top, (top + reach), 1LL, d, u, l2, fail);
+    if (*fail) return 0;
+    roots[1LL] = tv_3;
+    count = 2LL;
+    if ((n >= 2LL)) {
+        count = sr_secular_between(p0, p1, d, u, l2, roots, count, fail);
+        if (*fail) return 0;
+    }
+    if ((n == 3LL)) {
+        count = sr_secular_between(p1, p2, d, u, l2, roots, count, fail);
+        if (*fail) return 0;
+    }
+    return count;
+}
+
+/* step_accepted (satphase/core/rules.py, line 704) */
 static int sr_step_accepted(double h, double error, double tolerance, int *fail)
 {
     return (!((error > tolerance) && (h > 1e-12)));
 }
 
-/* next_step (satphase/core/rules.py, line 440) */
+/* next_step (satphase/core/rules.py, line 709) */
 static double sr_next_step(double h, double error, double tolerance, double exponent, int accepted, int *fail)
 {
     double factor = 0;
@@ -1939,7 +2359,7 @@ static double sr_next_step(double h, double error, double tolerance, double expo
     return (h * sp_min(5.0, sp_max(0.2, factor)));
 }
 
-/* return_terms (satphase/core/rules.py, line 451) */
+/* return_terms (satphase/core/rules.py, line 720) */
 static sp_t3 sr_return_terms(const double *start, double inv, const double *f, const double *p, int *fail)
 {
     double px = 0;
@@ -1979,7 +2399,7 @@ static sp_t3 sr_return_terms(const double *start, double inv, const double *f, c
     return tr_4;
 }
 
-/* step_return (satphase/core/rules.py, line 472) */
+/* step_return (satphase/core/rules.py, line 741) */
 static double sr_step_return(const double *L, const double *f, const double *p, double closure_fraction, int *fail)
 {
     double gap2 = 0;
@@ -2001,7 +2421,7 @@ static double sr_step_return(const double *L, const double *f, const double *p, 
     return g_end;
 }
 
-/* add_step (satphase/core/rules.py, line 489) */
+/* add_step (satphase/core/rules.py, line 758) */
 static int sr_add_step(double *L, double dynamic, double solid, double energy, const double *f, const double *p, double duration, int *fail)
 {
     double inv = 0;
@@ -2047,7 +2467,7 @@ static int sr_add_step(double *L, double dynamic, double solid, double energy, c
     return switched;
 }
 
-/* sample_period (satphase/core/rules.py, line 522) */
+/* sample_period (satphase/core/rules.py, line 791) */
 static double sr_sample_period(double *L, double time, const double *p, double energy, const double *f, const double *moments, double internal_norm, double internal_zero, int *fail)
 {
     double norm = 0;
@@ -2066,7 +2486,7 @@ static double sr_sample_period(double *L, double time, const double *p, double e
     return L[46LL];
 }
 
-/* add_sample (satphase/core/rules.py, line 540) */
+/* add_sample (satphase/core/rules.py, line 809) */
 static void sr_add_sample(double *L, double time, const double *p, double energy, const double *f, const double *moments, double separatrix_inverse, double internal_norm, double internal_zero, double period, int *fail)
 {
     double norm = 0;
@@ -2181,7 +2601,7 @@ static void sr_add_sample(double *L, double time, const double *p, double energy
     L[23LL] = time;
 }
 
-/* wrap_angle (satphase/core/rules.py, line 611) */
+/* wrap_angle (satphase/core/rules.py, line 880) */
 static double sr_wrap_angle(double angle, int *fail)
 {
     double wrapped = 0;
@@ -2197,7 +2617,7 @@ static double sr_wrap_angle(double angle, int *fail)
     return wrapped;
 }
 
-/* sum_of_three (satphase/core/rules.py, line 621) */
+/* sum_of_three (satphase/core/rules.py, line 890) */
 static double sr_sum_of_three(double a, double b, double c, int *fail)
 {
     double total = 0;
@@ -2225,7 +2645,7 @@ static double sr_sum_of_three(double a, double b, double c, int *fail)
     return total;
 }
 
-/* loop_close (satphase/core/rules.py, line 644) */
+/* loop_close (satphase/core/rules.py, line 913) */
 static sp_t12 sr_loop_close(const double *L, const double *attitude, const double *p, const double *spatial, const double *start_attitude, double time, double start_time, double period, double internal_norm, double smallest, int rigid, int *fail)
 {
     double inv = 0;
@@ -2333,13 +2753,13 @@ static sp_t12 sr_loop_close(const double *L, const double *attitude, const doubl
     return tr_4;
 }
 
-/* _diagonal (satphase/core/rules.py, line 713) */
+/* _diagonal (satphase/core/rules.py, line 982) */
 static long long sr__diagonal(long long axis, int *fail)
 {
     return ((axis == 0LL) ? 0LL : ((axis == 1LL) ? 3LL : 5LL));
 }
 
-/* lagrange_weights (satphase/core/rules.py, line 719) */
+/* lagrange_weights (satphase/core/rules.py, line 988) */
 static void sr_lagrange_weights(const double *x, long long m, const double *s, long long n, double *W, int *fail)
 {
     long long i = 0;
@@ -2363,7 +2783,7 @@ static void sr_lagrange_weights(const double *x, long long m, const double *s, l
     } }
 }
 
-/* interpolate_rows (satphase/core/rules.py, line 731) */
+/* interpolate_rows (satphase/core/rules.py, line 1000) */
 static void sr_interpolate_rows(const double *W, long long m, long long n, const double *values, double *rows, int *fail)
 {
     long long i = 0;
@@ -2436,7 +2856,7 @@ static void sr_interpolate_rows(const double *W, long long m, long long n, const
     } }
 }
 
-/* stage_rows (satphase/core/rules.py, line 758) */
+/* stage_rows (satphase/core/rules.py, line 1027) */
 static void sr_stage_rows(const double *x, long long m, const double *values, double s_a, double s_b, const double *c, long long n, double *rows, int *fail)
 {
     long long i = 0;
@@ -2452,7 +2872,7 @@ static void sr_stage_rows(const double *x, long long m, const double *values, do
     if (*fail) return;
 }
 
-/* return_g (satphase/core/rules.py, line 783) */
+/* return_g (satphase/core/rules.py, line 1052) */
 static double sr_return_g(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double tau, const double *attitude, const double *p, const double *spatial, double norm, const double *L, int *fail)
 {
     double ax = 0;
@@ -2490,7 +2910,7 @@ static double sr_return_g(long long tab, const double *x, long long m, const dou
     return g;
 }
 
-/* return_root (satphase/core/rules.py, line 801) */
+/* return_root (satphase/core/rules.py, line 1070) */
 static sp_t2 sr_return_root(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double h, const double *attitude, const double *p, const double *spatial, double norm, const double *L, double xtol, double rtol, long long maxiter, int *fail)
 {
     double fa = 0;
@@ -2512,7 +2932,7 @@ static sp_t2 sr_return_root(long long tab, const double *x, long long m, const d
     return tr_1;
 }
 
-/* brent_begin (satphase/core/rules.py, line 817) */
+/* brent_begin (satphase/core/rules.py, line 1086) */
 static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb, double xtol, double rtol, long long maxiter, int *fail)
 {
     B[0LL] = xa;
@@ -2550,7 +2970,7 @@ static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb,
     return sr__brent_advance(B, fail);
 }
 
-/* brent_next (satphase/core/rules.py, line 852) */
+/* brent_next (satphase/core/rules.py, line 1121) */
 static int sr_brent_next(double *B, double f, int *fail)
 {
     if ((isnan(f) != 0)) {
@@ -2566,7 +2986,7 @@ static int sr_brent_next(double *B, double f, int *fail)
     return sr__brent_advance(B, fail);
 }
 
-/* _brent_advance (satphase/core/rules.py, line 865) */
+/* _brent_advance (satphase/core/rules.py, line 1134) */
 static int sr__brent_advance(double *B, int *fail)
 {
     double xpre = 0;
@@ -2659,7 +3079,7 @@ static int sr__brent_advance(double *B, int *fail)
     return 0;
 }
 
-/* _brent_store (satphase/core/rules.py, line 916) */
+/* _brent_store (satphase/core/rules.py, line 1185) */
 static void sr__brent_store(double *B, double xpre, double xcur, double xblk, double fpre, double fcur, double fblk, double spre, double scur, int *fail)
 {
     B[0LL] = xpre;
@@ -2672,7 +3092,7 @@ static void sr__brent_store(double *B, double xpre, double xcur, double xblk, do
     B[7LL] = scur;
 }
 
-/* interval_speed (satphase/core/rules.py, line 930) */
+/* interval_speed (satphase/core/rules.py, line 1199) */
 static double sr_interval_speed(const double *f, const double *p, int *fail)
 {
     double wx = 0;
@@ -2688,25 +3108,25 @@ static double sr_interval_speed(const double *f, const double *p, int *fail)
     return (sp_sqrt((((wx * wx) + (wy * wy)) + (wz * wz)), fail) + 1e-300);
 }
 
-/* auto_tableau (satphase/core/rules.py, line 936) */
+/* auto_tableau (satphase/core/rules.py, line 1205) */
 static long long sr_auto_tableau(double span, double speed, int *fail)
 {
     return (((span * speed) < 0.02) ? 1LL : 0LL);
 }
 
-/* first_step (satphase/core/rules.py, line 943) */
+/* first_step (satphase/core/rules.py, line 1212) */
 static double sr_first_step(double span, double speed, int *fail)
 {
     return sp_min(span, sp_div(0.1, speed, fail));
 }
 
-/* open_arc_due (satphase/core/rules.py, line 949) */
+/* open_arc_due (satphase/core/rules.py, line 1218) */
 static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail)
 {
     return (L[20LL] >= open_arc_periods);
 }
 
-/* interval_steps (satphase/core/rules.py, line 955) */
+/* interval_steps (satphase/core/rules.py, line 1224) */
 static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int dense, double *D, long long *P, long long dense_rows, long long context, long long index, int *fail)
 {
     double s = 0;
@@ -2828,7 +3248,7 @@ static long long sr_interval_steps(double *st, double *L, int has_loop, const do
     return 0LL;
 }
 
-/* _commit (satphase/core/rules.py, line 1036) */
+/* _commit (satphase/core/rules.py, line 1305) */
 static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail)
 {
     long long k = 0;
@@ -2869,7 +3289,7 @@ static void sr__commit(double *st, double *L, int has_loop, double ax, double ay
     }
 }
 
-/* log_substep (satphase/core/rules.py, line 1061) */
+/* log_substep (satphase/core/rules.py, line 1330) */
 static void sr_log_substep(double *D, long long *P, const double *st, long long context, long long index, int *fail)
 {
     long long row = 0;
@@ -2882,7 +3302,7 @@ static void sr_log_substep(double *D, long long *P, const double *st, long long 
     P[2LL] = (P[2LL] + 1LL);
 }
 
-/* log_context (satphase/core/rules.py, line 1074) */
+/* log_context (satphase/core/rules.py, line 1343) */
 static void sr_log_context(double *DC, long long *P, const long long *N, const double *E, const double *x, long long km, const double *values, double span, double t_left, int *fail)
 {
     long long row = 0;
@@ -2904,7 +3324,7 @@ static void sr_log_context(double *DC, long long *P, const long long *N, const d
     P[4LL] = ((row + 10LL) + (10LL * km));
 }
 
-/* same_nodes (satphase/core/rules.py, line 1274) */
+/* same_nodes (satphase/core/rules.py, line 1543) */
 static int sr_same_nodes(const double *sets, long long base, const double *x, long long m, int *fail)
 {
     long long i = 0;
@@ -2920,7 +3340,7 @@ static int sr_same_nodes(const double *sets, long long base, const double *x, lo
     return 1;
 }
 
-/* find_set (satphase/core/rules.py, line 1284) */
+/* find_set (satphase/core/rules.py, line 1553) */
 static long long sr_find_set(double *sets, const double *x, long long m, int *fail)
 {
     long long count = 0;
@@ -2953,7 +3373,7 @@ static long long sr_find_set(double *sets, const double *x, long long m, int *fa
     return (-1LL);
 }
 
-/* add_node_set (satphase/core/rules.py, line 1302) */
+/* add_node_set (satphase/core/rules.py, line 1571) */
 static void sr_add_node_set(double *sets, const double *x, long long m, const double *kept, long long km, const double *T, int *fail)
 {
     long long count = 0;
@@ -2998,13 +3418,13 @@ static void sr_add_node_set(double *sets, const double *x, long long m, const do
     sets[(base + 0LL)] = ((double)m);
 }
 
-/* state_finite (satphase/core/rules.py, line 1331) */
+/* state_finite (satphase/core/rules.py, line 1600) */
 static int sr_state_finite(const double *E, int *fail)
 {
     return (isfinite((((((((E[0LL] + E[(0LL + 1LL)]) + E[(0LL + 2LL)]) + E[(0LL + 3LL)]) + E[4LL]) + E[(4LL + 1LL)]) + E[(4LL + 2LL)]) + E[8LL])) != 0);
 }
 
-/* interval_stencil (satphase/core/rules.py, line 1338) */
+/* interval_stencil (satphase/core/rules.py, line 1607) */
 static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const double *RF, const double *sets, const double *C, double *x, double *values, int *fail)
 {
     long long first = 0;
@@ -3047,7 +3467,7 @@ static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const 
     return tr_2;
 }
 
-/* interval_run (satphase/core/rules.py, line 1365) */
+/* interval_run (satphase/core/rules.py, line 1634) */
 static long long sr_interval_run(long long *N, double *E, double *L, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, int dense, double *D, double *DC, long long dense_rows, long long context_size, long long *P, long long index, int *fail)
 {
     long long first = 0;
@@ -3207,7 +3627,7 @@ static long long sr_interval_run(long long *N, double *E, double *L, const long 
     return -1LL;
 }
 
-/* _output (satphase/core/rules.py, line 1459) */
+/* _output (satphase/core/rules.py, line 1728) */
 static void sr__output(long long *N, const double *E, const long long *RS, const double *RF, long long *out_stamp, double *out_state, long long *out_index, long long index, int *fail)
 {
     long long slot = 0;
@@ -3234,7 +3654,7 @@ static void sr__output(long long *N, const double *E, const long long *RS, const
     N[17LL] = 0LL;
 }
 
-/* _begin (satphase/core/rules.py, line 1475) */
+/* _begin (satphase/core/rules.py, line 1744) */
 static void sr__begin(const long long *N, const double *E, const double *L, long long *WN, double *WE, double *WL, long long phase, long long pos, long long *P, int *fail)
 {
     (void)sp_copy_ints(WN, 0LL, N, 0LL, 22LL, fail);
@@ -3250,7 +3670,7 @@ static void sr__begin(const long long *N, const double *E, const double *L, long
     }
 }
 
-/* _commit_work (satphase/core/rules.py, line 1492) */
+/* _commit_work (satphase/core/rules.py, line 1761) */
 static void sr__commit_work(long long *N, double *E, double *L, long long *WN, const double *WE, const double *WL, long long *P, int *fail)
 {
     WN[16LL] = 0LL;
@@ -3262,7 +3682,7 @@ static void sr__commit_work(long long *N, double *E, double *L, long long *WN, c
     (void)sp_copy_floats(L, 0LL, WL, 0LL, 58LL, fail);
 }
 
-/* ring_write (satphase/core/rules.py, line 1503) */
+/* ring_write (satphase/core/rules.py, line 1772) */
 static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot, long long stamp, const double *f, double separatrix_inverse, double internal_norm, double m0, double m1, double m2, int *fail)
 {
     long long mirror = 0;
@@ -3281,7 +3701,7 @@ static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot,
     (void)sp_copy_floats(RX, (5LL * mirror), RX, x, 5LL, fail);
 }
 
-/* feed (satphase/core/rules.py, line 1521) */
+/* feed (satphase/core/rules.py, line 1790) */
 static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, long long *RS, double *RF, double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long order = 0;
@@ -3392,7 +3812,7 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
     return 0LL;
 }
 
-/* finish_feed (satphase/core/rules.py, line 1604) */
+/* finish_feed (satphase/core/rules.py, line 1873) */
 static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long status = 0;
@@ -4089,6 +4509,336 @@ done:
     sp_vec_free(&a_reference);
     sp_vec_free(&a_f);
     sp_vec_free(&a_p);
+    return out;
+}
+
+static PyObject *rule_frozen_field(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a_a = 0;
+    double a_b = 0;
+    double a_c = 0;
+    double a_d = 0;
+    double a_e = 0;
+    double a_f = 0;
+    double a_vx = 0;
+    double a_vy = 0;
+    double a_vz = 0;
+    double a_px = 0;
+    double a_py = 0;
+    double a_pz = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    if (nargs != 12) goto reference;
+    if (!sp_float(args[0], &a_a)) goto reference;
+    if (!sp_float(args[1], &a_b)) goto reference;
+    if (!sp_float(args[2], &a_c)) goto reference;
+    if (!sp_float(args[3], &a_d)) goto reference;
+    if (!sp_float(args[4], &a_e)) goto reference;
+    if (!sp_float(args[5], &a_f)) goto reference;
+    if (!sp_float(args[6], &a_vx)) goto reference;
+    if (!sp_float(args[7], &a_vy)) goto reference;
+    if (!sp_float(args[8], &a_vz)) goto reference;
+    if (!sp_float(args[9], &a_px)) goto reference;
+    if (!sp_float(args[10], &a_py)) goto reference;
+    if (!sp_float(args[11], &a_pz)) goto reference;
+    {
+        sp_t3 r = sr_frozen_field(a_a, a_b, a_c, a_d, a_e, a_f, a_vx, a_vy, a_vz, a_px, a_py, a_pz, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(3, r.v[0], r.v[1], r.v[2]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.frozen_field: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("frozen_field", args, nargs);
+    goto done;
+done:
+    return out;
+}
+
+static PyObject *rule_frozen_period(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_fields;
+    sp_vec a_p;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_fields.data = a_fields.small;
+    a_fields.has_view = 0;
+    a_p.data = a_p.small;
+    a_p.has_view = 0;
+    if (nargs != 2) goto reference;
+    if (!sp_vec_get(args[0], &a_fields, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_p, 0, 0)) goto reference;
+    {
+        double r = sr_frozen_period((const double *)a_fields.data, (const double *)a_p.data, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.frozen_period: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("frozen_period", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_fields);
+    sp_vec_free(&a_p);
+    return out;
+}
+
+static PyObject *rule_python_sum(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    long long a_n = 0;
+    double a_a = 0;
+    double a_b = 0;
+    double a_c = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    if (nargs != 4) goto reference;
+    if (!sp_long(args[0], &a_n)) goto reference;
+    if (!sp_float(args[1], &a_a)) goto reference;
+    if (!sp_float(args[2], &a_b)) goto reference;
+    if (!sp_float(args[3], &a_c)) goto reference;
+    {
+        double r = sr_python_sum(a_n, a_a, a_b, a_c, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.python_sum: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("python_sum", args, nargs);
+    goto done;
+done:
+    return out;
+}
+
+static PyObject *rule_secular_phi(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_d;
+    sp_vec a_u;
+    double a_l2 = 0;
+    double a_lam = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_d.data = a_d.small;
+    a_d.has_view = 0;
+    a_u.data = a_u.small;
+    a_u.has_view = 0;
+    if (nargs != 4) goto reference;
+    if (!sp_vec_get(args[0], &a_d, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_u, 0, 0)) goto reference;
+    if (!sp_float(args[2], &a_l2)) goto reference;
+    if (!sp_float(args[3], &a_lam)) goto reference;
+    {
+        double r = sr_secular_phi((const double *)a_d.data, (const double *)a_u.data, a_l2, a_lam, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.secular_phi: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("secular_phi", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_d);
+    sp_vec_free(&a_u);
+    return out;
+}
+
+static PyObject *rule_secular_below(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    long long a_kind = 0;
+    sp_vec a_d;
+    sp_vec a_u;
+    double a_l2 = 0;
+    double a_lam = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_d.data = a_d.small;
+    a_d.has_view = 0;
+    a_u.data = a_u.small;
+    a_u.has_view = 0;
+    if (nargs != 5) goto reference;
+    if (!sp_long(args[0], &a_kind)) goto reference;
+    if (!sp_vec_get(args[1], &a_d, 0, 0)) goto reference;
+    if (!sp_vec_get(args[2], &a_u, 0, 0)) goto reference;
+    if (!sp_float(args[3], &a_l2)) goto reference;
+    if (!sp_float(args[4], &a_lam)) goto reference;
+    {
+        int r = sr_secular_below(a_kind, (const double *)a_d.data, (const double *)a_u.data, a_l2, a_lam, &fail);
+        if (fail) goto failed;
+        out = PyBool_FromLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.secular_below: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("secular_below", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_d);
+    sp_vec_free(&a_u);
+    return out;
+}
+
+static PyObject *rule_secular_inside(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a_lo = 0;
+    double a_hi = 0;
+    long long a_kind = 0;
+    sp_vec a_d;
+    sp_vec a_u;
+    double a_l2 = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_d.data = a_d.small;
+    a_d.has_view = 0;
+    a_u.data = a_u.small;
+    a_u.has_view = 0;
+    if (nargs != 6) goto reference;
+    if (!sp_float(args[0], &a_lo)) goto reference;
+    if (!sp_float(args[1], &a_hi)) goto reference;
+    if (!sp_long(args[2], &a_kind)) goto reference;
+    if (!sp_vec_get(args[3], &a_d, 0, 0)) goto reference;
+    if (!sp_vec_get(args[4], &a_u, 0, 0)) goto reference;
+    if (!sp_float(args[5], &a_l2)) goto reference;
+    {
+        double r = sr_secular_inside(a_lo, a_hi, a_kind, (const double *)a_d.data, (const double *)a_u.data, a_l2, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.secular_inside: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("secular_inside", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_d);
+    sp_vec_free(&a_u);
+    return out;
+}
+
+static PyObject *rule_secular_between(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a_a = 0;
+    double a_b = 0;
+    sp_vec a_d;
+    sp_vec a_u;
+    double a_l2 = 0;
+    sp_vec a_roots;
+    long long a_count = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_d.data = a_d.small;
+    a_d.has_view = 0;
+    a_u.data = a_u.small;
+    a_u.has_view = 0;
+    a_roots.data = a_roots.small;
+    a_roots.has_view = 0;
+    if (nargs != 7) goto reference;
+    if (!sp_float(args[0], &a_a)) goto reference;
+    if (!sp_float(args[1], &a_b)) goto reference;
+    if (!sp_vec_get(args[2], &a_d, 0, 0)) goto reference;
+    if (!sp_vec_get(args[3], &a_u, 0, 0)) goto reference;
+    if (!sp_float(args[4], &a_l2)) goto reference;
+    if (!sp_vec_get(args[5], &a_roots, 0, 1)) goto reference;
+    if (!sp_long(args[6], &a_count)) goto reference;
+    {
+        long long r = sr_secular_between(a_a, a_b, (const double *)a_d.data, (const double *)a_u.data, a_l2, (double *)a_roots.data, a_count, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[5], &a_roots, 0)) goto error;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.secular_between: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("secular_between", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_d);
+    sp_vec_free(&a_u);
+    sp_vec_free(&a_roots);
+    return out;
+}
+
+static PyObject *rule_secular_roots(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_d;
+    sp_vec a_u;
+    double a_l2 = 0;
+    double a_norm = 0;
+    sp_vec a_roots;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_d.data = a_d.small;
+    a_d.has_view = 0;
+    a_u.data = a_u.small;
+    a_u.has_view = 0;
+    a_roots.data = a_roots.small;
+    a_roots.has_view = 0;
+    if (nargs != 5) goto reference;
+    if (!sp_vec_get(args[0], &a_d, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_u, 0, 0)) goto reference;
+    if (!sp_float(args[2], &a_l2)) goto reference;
+    if (!sp_float(args[3], &a_norm)) goto reference;
+    if (!sp_vec_get(args[4], &a_roots, 0, 1)) goto reference;
+    {
+        long long r = sr_secular_roots((const double *)a_d.data, (const double *)a_u.data, a_l2, a_norm, (double *)a_roots.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[4], &a_roots, 0)) goto error;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.secular_roots: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("secular_roots", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_d);
+    sp_vec_free(&a_u);
+    sp_vec_free(&a_roots);
     return out;
 }
 
@@ -6682,6 +7432,14 @@ static PyMethodDef sp_methods[] = {
     {"rule_rigid_body_period", (PyCFunction)(void (*)(void))rule_rigid_body_period, METH_FASTCALL, "The compiled rules.rigid_body_period."},
     {"rule_frozen_invariant", (PyCFunction)(void (*)(void))rule_frozen_invariant, METH_FASTCALL, "The compiled rules.frozen_invariant."},
     {"rule_frozen_stale", (PyCFunction)(void (*)(void))rule_frozen_stale, METH_FASTCALL, "The compiled rules.frozen_stale."},
+    {"rule_frozen_field", (PyCFunction)(void (*)(void))rule_frozen_field, METH_FASTCALL, "The compiled rules.frozen_field."},
+    {"rule_frozen_period", (PyCFunction)(void (*)(void))rule_frozen_period, METH_FASTCALL, "The compiled rules.frozen_period."},
+    {"rule_python_sum", (PyCFunction)(void (*)(void))rule_python_sum, METH_FASTCALL, "The compiled rules.python_sum."},
+    {"rule_secular_phi", (PyCFunction)(void (*)(void))rule_secular_phi, METH_FASTCALL, "The compiled rules.secular_phi."},
+    {"rule_secular_below", (PyCFunction)(void (*)(void))rule_secular_below, METH_FASTCALL, "The compiled rules.secular_below."},
+    {"rule_secular_inside", (PyCFunction)(void (*)(void))rule_secular_inside, METH_FASTCALL, "The compiled rules.secular_inside."},
+    {"rule_secular_between", (PyCFunction)(void (*)(void))rule_secular_between, METH_FASTCALL, "The compiled rules.secular_between."},
+    {"rule_secular_roots", (PyCFunction)(void (*)(void))rule_secular_roots, METH_FASTCALL, "The compiled rules.secular_roots."},
     {"rule_step_accepted", (PyCFunction)(void (*)(void))rule_step_accepted, METH_FASTCALL, "The compiled rules.step_accepted."},
     {"rule_next_step", (PyCFunction)(void (*)(void))rule_next_step, METH_FASTCALL, "The compiled rules.next_step."},
     {"rule_return_terms", (PyCFunction)(void (*)(void))rule_return_terms, METH_FASTCALL, "The compiled rules.return_terms."},
@@ -6758,7 +7516,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("7881459c59b00de452a76e3a1ac014fea0d2bb5d4c767dbdcd30c53bdeabfbf4");
+    value = PyUnicode_FromString("96f861b71274673b6d183abf0e3a6452d53dd50a00f279b771ed8d78f2adfeda");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

@@ -455,8 +455,9 @@ class _Translator:
                     (f'{value}LL', 'int')
             raise self.fail(node, 'an unknown name')
         if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and \
-                node.value.id == 'math' and node.attr in ('pi', 'inf'):
-            return ('3.141592653589793' if node.attr == 'pi' else 'INFINITY'), 'float'
+                node.value.id == 'math' and node.attr in ('pi', 'inf', 'nan'):
+            return {'pi': '3.141592653589793', 'inf': 'INFINITY', 'nan': 'NAN'}[node.attr], \
+                'float'
         if isinstance(node, ast.UnaryOp):
             text, kind = self.expr(node.operand, scope)
             if isinstance(node.op, ast.USub) and kind in ('float', 'int'):

@@ -1089,7 +1089,7 @@ class AttitudeEstimator:
         time = float(e[rules.S_TIME])
         momentum = cast(Vector3, tuple(_floats(e[rules.S_MOMENTUM:rules.S_MOMENTUM + 3])))
         _, energy = _omega_energy(entry.fields, momentum)
-        period = loop._period_at(time, momentum, energy, entry)
+        period = loop._period_at(time, momentum, energy, entry, self._rules)
         rules.add_sample(loop.values, time, momentum, energy, entry.fields, entry.moments,
                          entry.separatrix_inverse, entry.internal_norm,
                          self.config.internal_momentum_zero, period)
@@ -1184,7 +1184,7 @@ class AttitudeEstimator:
             self._loop = LoopRecord(0, 0.0, entry.stamp_ns, attitude, body, norm, energy,
                                     entry, LoopRecord.speed_at(entry.fields, body),
                                     speed_bound_rate(entry, norm),
-                                    config.internal_momentum_zero, None)
+                                    config.internal_momentum_zero, None, self._rules)
             _store(self._l, 0, self._loop.values)
         n[rules.N_HAS_LOOP] = int(self._loop is not None)
         self._initial_output = StateOutput(entry.stamp_ns, attitude, body, omega)
@@ -1205,7 +1205,7 @@ class AttitudeEstimator:
         values = loop.values
         following = LoopRecord(loop.index + 1, time, event.end_ns, attitude, momentum, norm,
                                energy, entry, values[_L_SPEED], values[_L_BOUND_RATE], zero,
-                               loop)
+                               loop, self._rules)
         return event, following
 
 

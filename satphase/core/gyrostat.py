@@ -29,15 +29,20 @@ H up to a constant of the frozen system: H = q + tr(J) l^2 / 6 + 1/2 L_o . v.
 
 The estimator re-evaluates a frozen orbit only when the telemetry has moved it
 (:func:`frozen_orbit_stale`, the one rule both kernels apply; see
-:data:`FROZEN_ORBIT_CHANGE`). Plain floats, numpy only for the 3x3 eigenframe.
+:data:`FROZEN_ORBIT_CHANGE`). The scalar work is kernel rules, run in the estimator's form
+(interpreted or compiled, bit for bit the same): the period (``rules.frozen_period``) and
+the secular equation's roots (``rules.secular_roots``, its bisections). Here: numpy's 3x3
+eigenframe (whose LAPACK rounding no loop repeats), the critical points' classification and
+the regime.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from array import array
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 
@@ -50,16 +55,6 @@ __all__ = [
     'frozen_orbit', 'frozen_orbit_stale', 'frozen_period',
 ]
 
-#: RK4 step times the field's Lipschitz bound: local error ~ 0.2^5 / 120 (3e-6) per step,
-#: about 200 steps per period on the scenarios; the period to ~1e-4 relative (3e-5 measured:
-#: the watchdog needs ~1e-3).
-_STEP_SCALE: Final = 0.2
-#: Steps before the orbit counts as a separatrix (period infinite): some 50 periods of an
-#: ordinary orbit, which near a separatrix (T ~ log 1 / distance) is a distance ~ e^-50.
-_MAX_STEPS: Final = 20000
-#: A plane crossing is the return when Pi is this close to the start (fraction of the
-#: largest distance on the way): the far side of the orbit crosses the plane too.
-_RETURN_FRACTION: Final = 0.05
 #: Components of u = Q^T v at or below this fraction of the field's scale count as zero
 #: (L_o along a principal axis: the equilibria form the families lambda = d_i).
 _ZERO_COMPONENT: Final = 1e-13
@@ -126,69 +121,17 @@ def frozen_orbit_stale(orbit: FrozenOrbit, fields: Sequence[float], momentum: Ve
                               norm)
 
 
-def _field(j: tuple[float, ...], v: Vector3, p: Vector3) -> Vector3:
-    """Pi x (J' Pi - v) for J' given as six entries."""
-    jxx, jxy, jxz, jyy, jyz, jzz = j
-    px, py, pz = p
-    wx = jxx * px + jxy * py + jxz * pz - v[0]
-    wy = jxy * px + jyy * py + jyz * pz - v[1]
-    wz = jxz * px + jyz * py + jzz * pz - v[2]
-    return (py * wz - pz * wy, pz * wx - px * wz, px * wy - py * wx)
-
-
-def frozen_period(fields: Sequence[float], momentum: Vector3) -> float:
-    """Period (s) of the frozen gyrostat's orbit through Pi = ``momentum``; see the module."""
-    jxx, jxy, jxz, jyy, jyz, jzz, vx, vy, vz = fields
-    mean = (jxx + jyy + jzz) / 3.0
-    j = (jxx - mean, jxy, jxz, jyy - mean, jyz, jzz - mean)
-    v = (vx, vy, vz)
-    p0 = (float(momentum[0]), float(momentum[1]), float(momentum[2]))
-    norm = math.sqrt(p0[0] * p0[0] + p0[1] * p0[1] + p0[2] * p0[2])
-    shape = math.sqrt(j[0] * j[0] + j[3] * j[3] + j[5] * j[5]
-                      + 2.0 * (j[1] * j[1] + j[2] * j[2] + j[4] * j[4]))
-    # |d f / d Pi| <= |omega'| + l ||J'|| <= 2 l ||J'|| + |v| (spectral <= Frobenius norm).
-    lipschitz = 2.0 * norm * shape + math.sqrt(vx * vx + vy * vy + vz * vz)
-    d0 = _field(j, v, p0)
-    speed2 = d0[0] * d0[0] + d0[1] * d0[1] + d0[2] * d0[2]
-    if not (lipschitz > 0.0 and speed2 > 0.0):
-        return math.inf                       # an equilibrium: Pi never leaves
-    h = _STEP_SCALE / lipschitz
-    p = p0
-    g = 0.0
-    max_gap2 = 0.0
-    for step in range(_MAX_STEPS):
-        k1 = _field(j, v, p)
-        a = (p[0] + 0.5 * h * k1[0], p[1] + 0.5 * h * k1[1], p[2] + 0.5 * h * k1[2])
-        k2 = _field(j, v, a)
-        a = (p[0] + 0.5 * h * k2[0], p[1] + 0.5 * h * k2[1], p[2] + 0.5 * h * k2[2])
-        k3 = _field(j, v, a)
-        a = (p[0] + h * k3[0], p[1] + h * k3[1], p[2] + h * k3[2])
-        k4 = _field(j, v, a)
-        sixth = h / 6.0
-        q = (p[0] + sixth * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
-             p[1] + sixth * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
-             p[2] + sixth * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]))
-        dx, dy, dz = q[0] - p0[0], q[1] - p0[1], q[2] - p0[2]
-        g_new = dx * d0[0] + dy * d0[1] + dz * d0[2]
-        if g < 0.0 <= g_new:
-            # The crossing by linear interpolation in the step (error O(h^2) of a period
-            # that needs ~1e-3: the watchdog's accuracy), and the gap there.
-            w = g / (g - g_new)
-            cx = p[0] + w * (q[0] - p[0]) - p0[0]
-            cy = p[1] + w * (q[1] - p[1]) - p0[1]
-            cz = p[2] + w * (q[2] - p[2]) - p0[2]
-            if cx * cx + cy * cy + cz * cz <= _RETURN_FRACTION * _RETURN_FRACTION * max_gap2:
-                return (step + w) * h
-        gap2 = dx * dx + dy * dy + dz * dz
-        if gap2 > max_gap2:
-            max_gap2 = gap2
-        g = g_new
-        p = q
-    return math.inf
+def frozen_period(fields: Sequence[float], momentum: Vector3, form: Any = rules) -> float:
+    """Period (s) of the frozen gyrostat's orbit through Pi = ``momentum``; see the module
+    (rules.frozen_period, run by ``form``: the rules interpreted or compiled, bit for bit the
+    same)."""
+    return float(form.frozen_period(tuple(float(f) for f in fields),
+                                    (float(momentum[0]), float(momentum[1]),
+                                     float(momentum[2]))))
 
 
 def _critical_points(fields: Sequence[float], momentum: Vector3, norm: float, scale: float,
-                     q: float) -> tuple[tuple[float, ...], int]:
+                     q: float, form: Any = rules) -> tuple[tuple[float, ...], int]:
     """(q at the saddle points of q on the sphere |Pi| = ``norm``, ascending; the regime of
     the orbit through Pi = ``momentum``, whose invariant is ``q``)."""
     jxx, jxy, jxz, jyy, jyz, jzz, vx, vy, vz = fields
@@ -219,53 +162,15 @@ def _critical_points(fields: Sequence[float], momentum: Vector3, norm: float, sc
                 yy = list(y)
                 yy[i] = sign * math.sqrt(rest)
                 points.append((d[i], yy))
-    # Roots of phi(lambda) = sum u_k^2 / (d_k - lambda)^2 - l^2 over the poles with u_k != 0.
-    active = [(d[k], u[k]) for k in range(3) if u[k] != 0.0]
-    poles = sorted({dk for dk, _ in active})
-
-    def phi(lam: float) -> float:
-        """sum u_k^2 / (d_k - lambda)^2 - l^2, +inf at a pole (callers stay between them)."""
-        total = 0.0
-        for dk, uk in active:
-            gap = dk - lam
-            if gap == 0.0:
-                return math.inf
-            total += uk * uk / (gap * gap)
-        return total - l2
-
-    def inside(lo: float, hi: float, below: Callable[[float], bool]) -> float:
-        """Bisection of [lo, hi] for the point where ``below`` turns False, strictly inside
-        (NaN if the bracket holds no float strictly inside it)."""
-        first, last = lo, hi
-        for _ in range(_BISECTIONS):
-            mid = 0.5 * (lo + hi)
-            if mid <= lo or mid >= hi:
-                break
-            if below(mid):
-                lo = mid
-            else:
-                hi = mid
-        for point in (0.5 * (lo + hi), lo, hi):
-            if first < point < last:
-                return point
-        return math.nan
-
-    if active:
-        reach = math.sqrt(sum(uk * uk for _, uk in active)) / norm
-        roots = [inside(poles[0] - reach, poles[0], lambda lam: phi(lam) < 0.0),
-                 inside(poles[-1], poles[-1] + reach, lambda lam: phi(lam) > 0.0)]
-        for a, b in zip(poles, poles[1:]):
-            # phi is convex between two poles: its minimum where the slope changes sign
-            # (sum u_k^2 / (d_k - lambda)^3 rises through zero), then a root on each side.
-            low_point = inside(a, b, lambda lam: sum(
-                uk * uk / ((dk - lam) ** 3) for dk, uk in active) < 0.0)
-            if low_point == low_point and phi(low_point) < 0.0:
-                roots.append(inside(a, low_point, lambda lam: phi(lam) > 0.0))
-                roots.append(inside(low_point, b, lambda lam: phi(lam) < 0.0))
-        for lam in roots:
-            if lam == lam and all(dk != lam for dk in poles):   # not NaN, not on a pole
-                points.append((lam, [u[k] / (d[k] - lam) if u[k] != 0.0 else 0.0
-                                     for k in range(3)]))
+    # Roots of phi(lambda) = sum u_k^2 / (d_k - lambda)^2 - l^2 over the poles with u_k != 0
+    # (rules.secular_roots: bisections between and beyond the poles).
+    roots = array('d', bytes(8 * rules.SECULAR_ROOTS_MAX))
+    count = form.secular_roots(tuple(d), tuple(u), l2, norm, roots)
+    poles = [d[k] for k in range(3) if u[k] != 0.0]
+    for lam in roots[:count]:
+        if lam == lam and all(dk != lam for dk in poles):   # not NaN, not on a pole
+            points.append((lam, [u[k] / (d[k] - lam) if u[k] != 0.0 else 0.0
+                                 for k in range(3)]))
     saddles = []
     extrema: list[tuple[bool, list[float]]] = []     # (a maximum, y)
     for lam, y in points:
@@ -298,8 +203,9 @@ def _critical_points(fields: Sequence[float], momentum: Vector3, norm: float, sc
     return separatrix, _AXIS_OF_EIGENVECTOR[axis]
 
 
-def frozen_orbit(fields: Sequence[float], momentum: Vector3) -> FrozenOrbit:
-    """The frozen gyrostat's orbit through Pi = ``momentum`` for the (J, v) ``fields``."""
+def frozen_orbit(fields: Sequence[float], momentum: Vector3, form: Any = rules) -> FrozenOrbit:
+    """The frozen gyrostat's orbit through Pi = ``momentum`` for the (J, v) ``fields``
+    (``form``: the rules that run its period, :func:`frozen_period`)."""
     jxx, jxy, jxz, jyy, jyz, jzz, vx, vy, vz = fields
     px, py, pz = momentum
     norm = math.sqrt(px * px + py * py + pz * pz)
@@ -308,11 +214,11 @@ def frozen_orbit(fields: Sequence[float], momentum: Vector3) -> FrozenOrbit:
                       + 2.0 * (jxy * jxy + jxz * jxz + jyz * jyz))
     scale = shape * norm * norm + math.sqrt(vx * vx + vy * vy + vz * vz) * norm
     invariant = float(frozen_invariant(fields, momentum))
-    separatrix, regime = _critical_points(fields, momentum, norm, scale, invariant) \
+    separatrix, regime = _critical_points(fields, momentum, norm, scale, invariant, form) \
         if norm > 0.0 else ((), REGIME_BETWEEN)
     inertia = np.linalg.inv(np.array([[jxx, jxy, jxz], [jxy, jyy, jyz], [jxz, jyz, jzz]]))
     internal = inertia @ np.array([vx, vy, vz])
     offset = mean * norm * norm / 2.0 + 0.5 * float(internal @ np.array([vx, vy, vz]))
     margin = min([scale] + [abs(invariant - value) for value in separatrix])
-    return FrozenOrbit(tuple(float(f) for f in fields), frozen_period(fields, momentum),
+    return FrozenOrbit(tuple(float(f) for f in fields), frozen_period(fields, momentum, form),
                        invariant, margin, separatrix, offset, regime)

@@ -325,11 +325,12 @@ class LoopRecord:
                  momentum: Vector3, momentum_norm: float, energy: float,
                  sample: SampleValues, speed: float, bound_rate: float,
                  internal_momentum_zero: float = 0.0,
-                 previous: LoopRecord | None = None) -> None:
+                 previous: LoopRecord | None = None, form: Any = rules) -> None:
         """``sample``: the telemetry sample at or after the start; ``speed``: |Pi'| at the
         start; ``bound_rate``: a^-1 (l + |L_o|) of the sample at or before the start;
         ``internal_momentum_zero``: |L_o| at or below which a sample is a rigid body's;
-        ``previous``: the loop that ended here, whose frozen orbit is kept if still valid."""
+        ``previous``: the loop that ended here, whose frozen orbit is kept if still valid;
+        ``form``: the rules that evaluate a frozen orbit (LoopRecord.close's)."""
         # The values written straight into the record's list (what the fields' setters
         # store: floats, ints and flags as floats, no axes as -1.0; no crossing, no frozen
         # orbit: zeros), in the arithmetic the fields are documented with.
@@ -381,18 +382,18 @@ class LoopRecord:
         if sample.internal_norm > internal_momentum_zero:
             # A gyrostat: its own regime from the start (the rigid one above otherwise).
             orbit = self._orbit_at(previous.frozen if previous is not None else None,
-                                   sample.fields, momentum)
+                                   sample.fields, momentum, form)
             self.regime_sign = orbit.regime
 
     def _orbit_at(self, held: FrozenOrbit | None, fields: Sequence[float],
-                  momentum: Vector3) -> FrozenOrbit:
+                  momentum: Vector3, form: Any = rules) -> FrozenOrbit:
         """The frozen orbit through Pi = ``momentum`` under ``fields``: ``held`` while it is
         not stale, else evaluated anew; held by the loop, its invariant and separatrix values
         noted in the loop's ranges (the predicted regime)."""
         if held is not None and not frozen_orbit_stale(held, fields, momentum, self.norm):
             orbit = held
         else:
-            orbit = frozen_orbit(fields, momentum)
+            orbit = frozen_orbit(fields, momentum, form)
         if orbit is not self.frozen:
             self.frozen = orbit
             self.invariant_min = min(self.invariant_min, orbit.invariant)
@@ -403,12 +404,12 @@ class LoopRecord:
         return orbit
 
     def _period_at(self, time: float, momentum: Vector3, energy: float,
-                   sample: SampleValues) -> float:
+                   sample: SampleValues, form: Any = rules) -> float:
         """The watchdog's period at a gyrostat's sample (|L_o| above internal_momentum_zero)
         whose frozen orbit rules.sample_period found stale or not evaluated: the frozen
         gyrostat orbit's, re-evaluated (a change of its regime is a separatrix crossing)."""
         held = self.frozen
-        orbit = self._orbit_at(held, sample.fields, momentum)
+        orbit = self._orbit_at(held, sample.fields, momentum, form)
         if orbit is not held and orbit.regime != self.regime_sign:
             self.crossed = True
             if self.crossing_time is None and orbit.separatrix:
@@ -482,7 +483,7 @@ class LoopRecord:
             period = form.rigid_body_period(moments, norm * norm, energy)
         else:   # the orbit the watchdog counted with (no re-evaluation at a close)
             period = (self._frozen if self._frozen is not None
-                      else frozen_orbit(sample.fields, momentum)).period
+                      else frozen_orbit(sample.fields, momentum, form)).period
         # The geodesic closing the curve, the phases, the bounds: rules.loop_close.
         theta_m, geometric, dynamic, theta_integrated, residual, gap, solid, unwrapped, \
             low_bound, high_bound, periods, bound = form.loop_close(

@@ -32,10 +32,13 @@ from satphase.core.constants import (AUTO_DOPRI5_TURN, DIAGONAL_SLACK, FIRST_STE
 __all__ = [
     'B_N', 'EXTERNAL', 'LOOP_LAYOUT', 'L_N', 'MAX_NODES', 'MAX_ROWS', 'NEEDS_ORBIT', 'NOT_DUE',
     'NO_RETURN', 'Out', 'ROOT_FOUND', 'STEPS', 'Vec', 'add_sample', 'add_step', 'advance',
-    'brent_begin', 'brent_next', 'complete_elliptic_k', 'frozen_invariant', 'frozen_stale',
+    'brent_begin', 'brent_next', 'complete_elliptic_k', 'frozen_field', 'frozen_invariant',
+    'frozen_period', 'frozen_stale',
     'interpolate_rows', 'lagrange_weights', 'next_step', 'omega_energy', 'quat_from_rotvec',
     'quat_multiply', 'quat_normalize', 'quat_rotate', 'return_g', 'return_root',
-    'return_terms', 'rigid_body_period', 'rkmk_step', 'sample_period', 'stage_rows',
+    'python_sum', 'return_terms', 'rigid_body_period', 'rkmk_step', 'sample_period',
+    'secular_below', 'secular_between', 'secular_inside', 'secular_phi', 'secular_roots',
+    'stage_rows',
     'step_accepted', 'step_return', 'symmetric_eigenvalues', 'triangle_solid_angle',
 ]
 
@@ -429,6 +432,272 @@ def frozen_stale(reference: Vec, scale: float, invariant: float, f: Vec, p: Vec,
     drive = (dvx * dvx + dvy * dvy + dvz * dvz) * l2
     moved = abs(frozen_invariant(f, p) - invariant)
     return not (shape <= limit * limit and drive <= limit * limit and moved <= limit)
+
+
+#: The frozen gyrostat's period (frozen_period): RK4 step times the field's Lipschitz bound:
+#: local error ~ 0.2^5 / 120 (3e-6) per step, about 200 steps per period on the scenarios;
+#: the period to ~1e-4 relative (3e-5 measured: the watchdog needs ~1e-3).
+FROZEN_STEP_SCALE: Final = 0.2
+#: Steps before the orbit counts as a separatrix (period infinite): some 50 periods of an
+#: ordinary orbit, which near a separatrix (T ~ log 1 / distance) is a distance ~ e^-50.
+FROZEN_MAX_STEPS: Final = 20000
+#: A plane crossing is the return when Pi is this close to the start (fraction of the
+#: largest distance on the way): the far side of the orbit crosses the plane too.
+FROZEN_RETURN_FRACTION: Final = 0.05
+
+
+def frozen_field(a: float, b: float, c: float, d: float, e: float, f: float, vx: float,
+                 vy: float, vz: float, px: float, py: float, pz: float
+                 ) -> tuple[float, float, float]:
+    """Pi x (J' Pi - v) at Pi = (px, py, pz) for J' = (a, b, c, d, e, f) (xx, xy, xz, yy,
+    yz, zz) and v = (vx, vy, vz)."""
+    wx = a * px + b * py + c * pz - vx
+    wy = b * px + d * py + e * pz - vy
+    wz = c * px + e * py + f * pz - vz
+    return py * wz - pz * wy, pz * wx - px * wz, px * wy - py * wx
+
+
+def frozen_period(fields: Vec, p: Vec) -> float:
+    """Period (s) of the frozen gyrostat's orbit through Pi = ``p`` for the (J six entries,
+    v) ``fields`` (math.inf: an equilibrium, or no return within FROZEN_MAX_STEPS): RK4 at a
+    fixed step until the plane through the start, normal to Pi', is crossed forwards close to
+    the start; see satphase.core.gyrostat."""
+    vx = fields[6]
+    vy = fields[7]
+    vz = fields[8]
+    mean = (fields[0] + fields[3] + fields[5]) / 3.0
+    a = fields[0] - mean
+    b = fields[1]
+    c = fields[2]
+    d = fields[3] - mean
+    e = fields[4]
+    f = fields[5] - mean
+    x0 = p[0]
+    y0 = p[1]
+    z0 = p[2]
+    norm = math.sqrt(x0 * x0 + y0 * y0 + z0 * z0)
+    shape = math.sqrt(a * a + d * d + f * f + 2.0 * (b * b + c * c + e * e))
+    # |d f / d Pi| <= |omega'| + l ||J'|| <= 2 l ||J'|| + |v| (spectral <= Frobenius norm).
+    lipschitz = 2.0 * norm * shape + math.sqrt(vx * vx + vy * vy + vz * vz)
+    n0x, n0y, n0z = frozen_field(a, b, c, d, e, f, vx, vy, vz, x0, y0, z0)
+    speed2 = n0x * n0x + n0y * n0y + n0z * n0z
+    if not (lipschitz > 0.0 and speed2 > 0.0):
+        return math.inf                       # an equilibrium: Pi never leaves
+    h = FROZEN_STEP_SCALE / lipschitz
+    px = x0
+    py = y0
+    pz = z0
+    g = 0.0
+    max_gap2 = 0.0
+    for step in range(FROZEN_MAX_STEPS):
+        k1x, k1y, k1z = frozen_field(a, b, c, d, e, f, vx, vy, vz, px, py, pz)
+        k2x, k2y, k2z = frozen_field(a, b, c, d, e, f, vx, vy, vz, px + 0.5 * h * k1x,
+                                     py + 0.5 * h * k1y, pz + 0.5 * h * k1z)
+        k3x, k3y, k3z = frozen_field(a, b, c, d, e, f, vx, vy, vz, px + 0.5 * h * k2x,
+                                     py + 0.5 * h * k2y, pz + 0.5 * h * k2z)
+        k4x, k4y, k4z = frozen_field(a, b, c, d, e, f, vx, vy, vz, px + h * k3x,
+                                     py + h * k3y, pz + h * k3z)
+        sixth = h / 6.0
+        qx = px + sixth * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+        qy = py + sixth * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
+        qz = pz + sixth * (k1z + 2.0 * k2z + 2.0 * k3z + k4z)
+        dx = qx - x0
+        dy = qy - y0
+        dz = qz - z0
+        g_new = dx * n0x + dy * n0y + dz * n0z
+        if g < 0.0 <= g_new:
+            # The crossing by linear interpolation in the step (error O(h^2) of a period
+            # that needs ~1e-3: the watchdog's accuracy), and the gap there.
+            w = g / (g - g_new)
+            cx = px + w * (qx - px) - x0
+            cy = py + w * (qy - py) - y0
+            cz = pz + w * (qz - pz) - z0
+            if cx * cx + cy * cy + cz * cz <= \
+                    FROZEN_RETURN_FRACTION * FROZEN_RETURN_FRACTION * max_gap2:
+                return (step + w) * h
+        gap2 = dx * dx + dy * dy + dz * dz
+        if gap2 > max_gap2:
+            max_gap2 = gap2
+        g = g_new
+        px = qx
+        py = qy
+        pz = qz
+    return math.inf
+
+
+#: Bisection rounds of the secular equation's roots (past double resolution from any bracket).
+SECULAR_BISECTIONS: Final = 200
+#: What secular_inside bisects for: where phi < 0, phi > 0 or phi's slope < 0 turns False.
+SECULAR_PHI_NEGATIVE: Final = 0
+SECULAR_PHI_POSITIVE: Final = 1
+SECULAR_SLOPE_NEGATIVE: Final = 2
+#: Room for secular_roots' roots: two outside the poles, two between each pair of three.
+SECULAR_ROOTS_MAX: Final = 6
+
+
+def python_sum(n: int, a: float, b: float, c: float) -> float:
+    """Python's ``sum()`` of the first ``n`` (1 to 3) of ``a``, ``b``, ``c``, step for step
+    (as sum_of_three: 0 + a, then Neumaier's compensation)."""
+    total = 0.0 + a
+    if n == 1:
+        return total
+    compensation = 0.0
+    t = total + b
+    if abs(total) >= abs(b):
+        compensation += (total - t) + b
+    else:
+        compensation += (b - t) + total
+    total = t
+    if n == 3:
+        t = total + c
+        if abs(total) >= abs(c):
+            compensation += (total - t) + c
+        else:
+            compensation += (c - t) + total
+        total = t
+    if compensation != 0.0 and math.isfinite(compensation):
+        total += compensation
+    return total
+
+
+def secular_phi(d: Vec, u: Vec, l2: float, lam: float) -> float:
+    """phi(lambda) = sum u_k^2 / (d_k - lambda)^2 - l^2 over the k with u_k != 0 (+inf at a
+    pole): the secular equation of the frozen gyrostat's critical points on |Pi| = l."""
+    total = 0.0
+    for k in range(3):
+        if u[k] != 0.0:
+            gap = d[k] - lam
+            if gap == 0.0:
+                return math.inf
+            total += u[k] * u[k] / (gap * gap)
+    return total - l2
+
+
+def secular_below(kind: int, d: Vec, u: Vec, l2: float, lam: float) -> bool:
+    """The test secular_inside bisects for (``kind``: a SECULAR_* code) at ``lam``."""
+    if kind == SECULAR_SLOPE_NEGATIVE:
+        # sum u_k^2 / (d_k - lambda)^3 (phi's slope over 2), as Python's sum() of the terms.
+        n = 0
+        a = 0.0
+        b = 0.0
+        c = 0.0
+        for k in range(3):
+            if u[k] != 0.0:
+                term = u[k] * u[k] / ((d[k] - lam) ** 3)
+                if n == 0:
+                    a = term
+                elif n == 1:
+                    b = term
+                else:
+                    c = term
+                n += 1
+        return python_sum(n, a, b, c) < 0.0
+    value = secular_phi(d, u, l2, lam)
+    if kind == SECULAR_PHI_NEGATIVE:
+        return value < 0.0
+    return value > 0.0
+
+
+def secular_inside(lo: float, hi: float, kind: int, d: Vec, u: Vec, l2: float) -> float:
+    """Bisection of [lo, hi] for the point where secular_below(kind) turns False, strictly
+    inside (NaN if the bracket holds no float strictly inside it)."""
+    first = lo
+    last = hi
+    for _ in range(SECULAR_BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        if mid <= lo or mid >= hi:
+            break
+        if secular_below(kind, d, u, l2, mid):
+            lo = mid
+        else:
+            hi = mid
+    point = 0.5 * (lo + hi)
+    if first < point < last:
+        return point
+    if first < lo < last:
+        return lo
+    if first < hi < last:
+        return hi
+    return math.nan
+
+
+def secular_between(a: float, b: float, d: Vec, u: Vec, l2: float, roots: Out,
+                    count: int) -> int:
+    """The roots of phi between the poles ``a`` < ``b`` into ``roots`` from ``count``; the
+    new count. phi is convex there: its minimum where the slope rises through zero, then a
+    root on each side if the minimum is below zero."""
+    low = secular_inside(a, b, SECULAR_SLOPE_NEGATIVE, d, u, l2)
+    if low == low and secular_phi(d, u, l2, low) < 0.0:
+        roots[count] = secular_inside(a, low, SECULAR_PHI_POSITIVE, d, u, l2)
+        roots[count + 1] = secular_inside(low, b, SECULAR_PHI_NEGATIVE, d, u, l2)
+        return count + 2
+    return count
+
+
+def secular_roots(d: Vec, u: Vec, l2: float, norm: float, roots: Out) -> int:
+    """The roots lambda of phi (secular_phi; the eigenvalues ``d`` of J', the components
+    ``u`` of v in their eigenbasis, l^2 = ``l2``, l = ``norm``), NaN where a bracket held
+    none, into ``roots`` (SECULAR_ROOTS_MAX): one below the poles, one above, then two or
+    none between each pair of poles, ascending pairs; returns how many were written (0 if
+    no u_k != 0)."""
+    n = 0
+    p0 = 0.0
+    p1 = 0.0
+    p2 = 0.0
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    for k in range(3):
+        if u[k] != 0.0:
+            square = u[k] * u[k]
+            if n == 0:
+                p0 = d[k]
+                s0 = square
+            elif n == 1:
+                p1 = d[k]
+                s1 = square
+            else:
+                p2 = d[k]
+                s2 = square
+            n += 1
+    if n == 0:
+        return 0
+    reach = math.sqrt(python_sum(n, s0, s1, s2)) / norm
+    # The distinct poles, ascending (Python's sorted(set(...))).
+    swap = 0.0
+    if n >= 2 and p1 < p0:
+        swap = p0
+        p0 = p1
+        p1 = swap
+    if n == 3:
+        if p2 < p1:
+            swap = p1
+            p1 = p2
+            p2 = swap
+        if p1 < p0:
+            swap = p0
+            p0 = p1
+            p1 = swap
+        if p2 == p1:
+            n = 2
+        elif p1 == p0:
+            p1 = p2
+            n = 2
+    if n == 2 and p1 == p0:
+        n = 1
+    top = p0
+    if n == 2:
+        top = p1
+    elif n == 3:
+        top = p2
+    roots[0] = secular_inside(p0 - reach, p0, SECULAR_PHI_NEGATIVE, d, u, l2)
+    roots[1] = secular_inside(top, top + reach, SECULAR_PHI_POSITIVE, d, u, l2)
+    count = 2
+    if n >= 2:
+        count = secular_between(p0, p1, d, u, l2, roots, count)
+    if n == 3:
+        count = secular_between(p1, p2, d, u, l2, roots, count)
+    return count
 
 
 # ------------------------------------------------------------------ step-size control
