@@ -357,28 +357,6 @@ def test_compiled_kernel_takes_the_gyrostat_rule_bit_for_bit(case, monkeypatch):
     assert fed == []
 
 
-def test_python_sum_is_the_builtin_sum():
-    """rules.python_sum (the C repeats it) is CPython's own sum() of one to three floats,
-    bit for bit: its compensated summation, ulps apart from a plain left-to-right sum."""
-    from satphase.core import rules
-    rng = np.random.default_rng(3)
-    plain_differs = 0
-    for _ in range(20_000):
-        n = int(rng.integers(1, 4))
-        scale = 10.0 ** float(rng.integers(-300, 300)) * 10.0 ** rng.integers(-3, 4, size=3)
-        values = [float(x) for x in rng.normal(size=3) * scale]
-        if rng.random() < 0.3:   # cancellation: the compensation matters
-            values[1] = -values[0] * (1.0 + float(rng.normal()) * 1e-12)
-        expected = sum(values[:n])
-        got = rules.python_sum(n, *values)
-        assert got == expected or (math.isnan(got) and math.isnan(expected)), (n, values)
-        plain = 0.0
-        for v in values[:n]:
-            plain += v
-        plain_differs += plain != expected
-    assert plain_differs > 100      # the cases reach where the two sums part
-
-
 def test_secular_roots_are_the_polynomials_real_roots():
     """rules.secular_roots (bisections) against numpy's roots of the secular equation made a
     polynomial: sum_k u_k^2 prod_(j != k) (d_j - lambda)^2 - l^2 prod_k (d_k - lambda)^2.

@@ -31,20 +31,22 @@ def _same(a: float, b: float) -> bool:
     return struct.pack('<d', a) == struct.pack('<d', b) or (math.isnan(a) and math.isnan(b))
 
 
-def test_sum_of_three_is_pythons_sum_on_every_hostile_triple() -> None:
-    """The fast tier's share of the campaign below: every triple of the hostile values."""
+def test_python_sum_is_pythons_sum_on_every_hostile_triple() -> None:
+    """The fast tier's share of the campaign below: every triple of the hostile values, of
+    which the first one, two or three summed."""
     values = HOSTILE + (1.0, -1.0, 1e-16, 0.1)
     for a in values:
         for b in values:
             for c in values:
-                assert _same(rules.sum_of_three(a, b, c), sum((a, b, c))), (a, b, c)
+                for n in (1, 2, 3):
+                    assert _same(rules.python_sum(n, a, b, c), sum((a, b, c)[:n])), (n, a, b, c)
 
 
 @pytest.mark.slow
 @settings(max_examples=3000, deadline=None, database=None)
-@given(floats, floats, floats)
-def test_sum_of_three_is_pythons_sum(a: float, b: float, c: float) -> None:
-    assert _same(rules.sum_of_three(a, b, c), sum((a, b, c)))
+@given(st.sampled_from((1, 2, 3)), floats, floats, floats)
+def test_python_sum_is_pythons_sum(n: int, a: float, b: float, c: float) -> None:
+    assert _same(rules.python_sum(n, a, b, c), sum((a, b, c)[:n]))
 
 
 def test_wrap_angle_is_rotations_on_the_hostile_values_and_multiples_of_pi() -> None:

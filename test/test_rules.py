@@ -926,8 +926,6 @@ CASES: dict[str, tuple[st.SearchStrategy[tuple[Any, ...]], int]] = {
     'wrap_angle': (vecs(scalar(st.one_of(st.floats(-20.0, 20.0), st.floats(-1e17, 1e17),
                                          st.sampled_from((math.pi, -math.pi, 2 * math.pi))))),
                    200),
-    'sum_of_three': (vecs(*[scalar(st.one_of(st.floats(-2.0, 2.0), st.floats(-1e300, 1e300),
-                                             st.floats(-1e-300, 1e-300)))] * 3), 300),
     'loop_close': (loop_close_args(), 300),
     'python_sum': (st.tuples(st.sampled_from((1, 2, 3)), *[scalar(st.one_of(
         st.floats(-2.0, 2.0), st.floats(-1e300, 1e300), st.floats(-1e-300, 1e-300)))] * 3), 300),
@@ -1138,7 +1136,7 @@ def _ordinary_example(name: str) -> tuple[Any, ...]:
         'add_step': (record, 0.01, 0.001, 0.22, f, p, 0.01),
         'sample_period': (record, 31.0, p, 0.22, f, (1.0, 2.0, 2.5), 0.04, 1e-12),
         'add_sample': (record, 31.0, p, 0.22, f, (1.0, 2.0, 2.5), 0.5, 0.0, 1e-12, 24.6),
-        'wrap_angle': (4.0,), 'sum_of_three': (0.1, 0.2, 0.3),
+        'wrap_angle': (4.0,),
         'python_sum': (2, 0.1, 0.2, 0.3), 'frozen_field': (*f[:6], 0.0, 0.0, 0.1, *p),
         'frozen_period': (f, p),
         'secular_phi': ((-0.2, 0.05, 0.15), (0.01, 0.0, 0.02), 1.04, 0.3),

@@ -1330,7 +1330,6 @@ static int sr_add_step(double *L, double dynamic, double solid, double energy, c
 static double sr_sample_period(double *L, double time, const double *p, double energy, const double *f, const double *moments, double internal_norm, double internal_zero, int *fail);
 static void sr_add_sample(double *L, double time, const double *p, double energy, const double *f, const double *moments, double separatrix_inverse, double internal_norm, double internal_zero, double period, int *fail);
 static double sr_wrap_angle(double angle, int *fail);
-static double sr_sum_of_three(double a, double b, double c, int *fail);
 static sp_t12 sr_loop_close(const double *L, const double *attitude, const double *p, const double *spatial, const double *start_attitude, double time, double start_time, double period, double internal_norm, double smallest, int rigid, int *fail);
 static long long sr__diagonal(long long axis, int *fail);
 static void sr_lagrange_weights(const double *x, long long m, const double *s, long long n, double *W, int *fail);
@@ -2119,7 +2118,7 @@ static double sr_python_sum(long long n, double a, double b, double c, int *fail
     return total;
 }
 
-/* secular_phi (satphase/core/rules.py, line 563) */
+/* secular_phi (satphase/core/rules.py, line 564) */
 static double sr_secular_phi(const double *d, const double *u, double l2, double lam, int *fail)
 {
     double total = 0;
@@ -2140,7 +2139,7 @@ static double sr_secular_phi(const double *d, const double *u, double l2, double
     return (total - l2);
 }
 
-/* secular_below (satphase/core/rules.py, line 576) */
+/* secular_below (satphase/core/rules.py, line 577) */
 static int sr_secular_below(long long kind, const double *d, const double *u, double l2, double lam, int *fail)
 {
     long long n = 0;
@@ -2182,7 +2181,7 @@ static int sr_secular_below(long long kind, const double *d, const double *u, do
     return (value > 0.0);
 }
 
-/* secular_inside (satphase/core/rules.py, line 601) */
+/* secular_inside (satphase/core/rules.py, line 602) */
 static double sr_secular_inside(double lo, double hi, long long kind, const double *d, const double *u, double l2, int *fail)
 {
     double first = 0;
@@ -2219,7 +2218,7 @@ static double sr_secular_inside(double lo, double hi, long long kind, const doub
     return NAN;
 }
 
-/* secular_between (satphase/core/rules.py, line 624) */
+/* secular_between (satphase/core/rules.py, line 625) */
 static long long sr_secular_between(double a, double b, const double *d, const double *u, double l2, double *roots, long long count, int *fail)
 {
     double low = 0;
@@ -2239,7 +2238,7 @@ static long long sr_secular_between(double a, double b, const double *d, const d
     return count;
 }
 
-/* secular_roots (satphase/core/rules.py, line 637) */
+/* secular_roots (satphase/core/rules.py, line 638) */
 static long long sr_secular_roots(const double *d, const double *u, double l2, double norm, double *roots, int *fail)
 {
     long long n = 0;
@@ -2341,13 +2340,13 @@ static long long sr_secular_roots(const double *d, const double *u, double l2, d
     return count;
 }
 
-/* step_accepted (satphase/core/rules.py, line 704) */
+/* step_accepted (satphase/core/rules.py, line 705) */
 static int sr_step_accepted(double h, double error, double tolerance, int *fail)
 {
     return (!((error > tolerance) && (h > 1e-12)));
 }
 
-/* next_step (satphase/core/rules.py, line 709) */
+/* next_step (satphase/core/rules.py, line 710) */
 static double sr_next_step(double h, double error, double tolerance, double exponent, int accepted, int *fail)
 {
     double factor = 0;
@@ -2359,7 +2358,7 @@ static double sr_next_step(double h, double error, double tolerance, double expo
     return (h * sp_min(5.0, sp_max(0.2, factor)));
 }
 
-/* return_terms (satphase/core/rules.py, line 720) */
+/* return_terms (satphase/core/rules.py, line 721) */
 static sp_t3 sr_return_terms(const double *start, double inv, const double *f, const double *p, int *fail)
 {
     double px = 0;
@@ -2399,7 +2398,7 @@ static sp_t3 sr_return_terms(const double *start, double inv, const double *f, c
     return tr_4;
 }
 
-/* step_return (satphase/core/rules.py, line 741) */
+/* step_return (satphase/core/rules.py, line 742) */
 static double sr_step_return(const double *L, const double *f, const double *p, double closure_fraction, int *fail)
 {
     double gap2 = 0;
@@ -2421,7 +2420,7 @@ static double sr_step_return(const double *L, const double *f, const double *p, 
     return g_end;
 }
 
-/* add_step (satphase/core/rules.py, line 758) */
+/* add_step (satphase/core/rules.py, line 759) */
 static int sr_add_step(double *L, double dynamic, double solid, double energy, const double *f, const double *p, double duration, int *fail)
 {
     double inv = 0;
@@ -2467,7 +2466,7 @@ static int sr_add_step(double *L, double dynamic, double solid, double energy, c
     return switched;
 }
 
-/* sample_period (satphase/core/rules.py, line 791) */
+/* sample_period (satphase/core/rules.py, line 792) */
 static double sr_sample_period(double *L, double time, const double *p, double energy, const double *f, const double *moments, double internal_norm, double internal_zero, int *fail)
 {
     double norm = 0;
@@ -2486,7 +2485,7 @@ static double sr_sample_period(double *L, double time, const double *p, double e
     return L[46LL];
 }
 
-/* add_sample (satphase/core/rules.py, line 809) */
+/* add_sample (satphase/core/rules.py, line 810) */
 static void sr_add_sample(double *L, double time, const double *p, double energy, const double *f, const double *moments, double separatrix_inverse, double internal_norm, double internal_zero, double period, int *fail)
 {
     double norm = 0;
@@ -2601,7 +2600,7 @@ static void sr_add_sample(double *L, double time, const double *p, double energy
     L[23LL] = time;
 }
 
-/* wrap_angle (satphase/core/rules.py, line 880) */
+/* wrap_angle (satphase/core/rules.py, line 881) */
 static double sr_wrap_angle(double angle, int *fail)
 {
     double wrapped = 0;
@@ -2617,35 +2616,7 @@ static double sr_wrap_angle(double angle, int *fail)
     return wrapped;
 }
 
-/* sum_of_three (satphase/core/rules.py, line 890) */
-static double sr_sum_of_three(double a, double b, double c, int *fail)
-{
-    double total = 0;
-    double compensation = 0;
-    double t = 0;
-    total = (0.0 + a);
-    compensation = 0.0;
-    t = (total + b);
-    if ((fabs(total) >= fabs(b))) {
-        compensation = (compensation + ((total - t) + b));
-    } else {
-        compensation = (compensation + ((b - t) + total));
-    }
-    total = t;
-    t = (total + c);
-    if ((fabs(total) >= fabs(c))) {
-        compensation = (compensation + ((total - t) + c));
-    } else {
-        compensation = (compensation + ((c - t) + total));
-    }
-    total = t;
-    if (((compensation != 0.0) && (isfinite(compensation) != 0))) {
-        total = (total + compensation);
-    }
-    return total;
-}
-
-/* loop_close (satphase/core/rules.py, line 913) */
+/* loop_close (satphase/core/rules.py, line 891) */
 static sp_t12 sr_loop_close(const double *L, const double *attitude, const double *p, const double *spatial, const double *start_attitude, double time, double start_time, double period, double internal_norm, double smallest, int rigid, int *fail)
 {
     double inv = 0;
@@ -2733,7 +2704,7 @@ static sp_t12 sr_loop_close(const double *L, const double *attitude, const doubl
     ex = ((dy * sz) - (dz * sy));
     ey = ((dz * sx) - (dx * sz));
     ez = ((dx * sy) - (dy * sx));
-    gap = sp_atan2(sp_sqrt(sr_sum_of_three((ex * ex), (ey * ey), (ez * ez), fail), fail), sr_sum_of_three((dx * sx), (dy * sy), (dz * sz), fail));
+    gap = sp_atan2(sp_sqrt(sr_python_sum(3LL, (ex * ex), (ey * ey), (ez * ez), fail), fail), sr_python_sum(3LL, (dx * sx), (dy * sy), (dz * sz), fail));
     if (*fail) return (sp_t12){{0}};
     duration = (time - start_time);
     low = 0.0;
@@ -2753,13 +2724,13 @@ static sp_t12 sr_loop_close(const double *L, const double *attitude, const doubl
     return tr_4;
 }
 
-/* _diagonal (satphase/core/rules.py, line 982) */
+/* _diagonal (satphase/core/rules.py, line 960) */
 static long long sr__diagonal(long long axis, int *fail)
 {
     return ((axis == 0LL) ? 0LL : ((axis == 1LL) ? 3LL : 5LL));
 }
 
-/* lagrange_weights (satphase/core/rules.py, line 988) */
+/* lagrange_weights (satphase/core/rules.py, line 966) */
 static void sr_lagrange_weights(const double *x, long long m, const double *s, long long n, double *W, int *fail)
 {
     long long i = 0;
@@ -2783,7 +2754,7 @@ static void sr_lagrange_weights(const double *x, long long m, const double *s, l
     } }
 }
 
-/* interpolate_rows (satphase/core/rules.py, line 1000) */
+/* interpolate_rows (satphase/core/rules.py, line 978) */
 static void sr_interpolate_rows(const double *W, long long m, long long n, const double *values, double *rows, int *fail)
 {
     long long i = 0;
@@ -2856,7 +2827,7 @@ static void sr_interpolate_rows(const double *W, long long m, long long n, const
     } }
 }
 
-/* stage_rows (satphase/core/rules.py, line 1027) */
+/* stage_rows (satphase/core/rules.py, line 1005) */
 static void sr_stage_rows(const double *x, long long m, const double *values, double s_a, double s_b, const double *c, long long n, double *rows, int *fail)
 {
     long long i = 0;
@@ -2872,7 +2843,7 @@ static void sr_stage_rows(const double *x, long long m, const double *values, do
     if (*fail) return;
 }
 
-/* return_g (satphase/core/rules.py, line 1052) */
+/* return_g (satphase/core/rules.py, line 1030) */
 static double sr_return_g(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double tau, const double *attitude, const double *p, const double *spatial, double norm, const double *L, int *fail)
 {
     double ax = 0;
@@ -2910,7 +2881,7 @@ static double sr_return_g(long long tab, const double *x, long long m, const dou
     return g;
 }
 
-/* return_root (satphase/core/rules.py, line 1070) */
+/* return_root (satphase/core/rules.py, line 1048) */
 static sp_t2 sr_return_root(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double h, const double *attitude, const double *p, const double *spatial, double norm, const double *L, double xtol, double rtol, long long maxiter, int *fail)
 {
     double fa = 0;
@@ -2932,7 +2903,7 @@ static sp_t2 sr_return_root(long long tab, const double *x, long long m, const d
     return tr_1;
 }
 
-/* brent_begin (satphase/core/rules.py, line 1086) */
+/* brent_begin (satphase/core/rules.py, line 1064) */
 static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb, double xtol, double rtol, long long maxiter, int *fail)
 {
     B[0LL] = xa;
@@ -2970,7 +2941,7 @@ static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb,
     return sr__brent_advance(B, fail);
 }
 
-/* brent_next (satphase/core/rules.py, line 1121) */
+/* brent_next (satphase/core/rules.py, line 1099) */
 static int sr_brent_next(double *B, double f, int *fail)
 {
     if ((isnan(f) != 0)) {
@@ -2986,7 +2957,7 @@ static int sr_brent_next(double *B, double f, int *fail)
     return sr__brent_advance(B, fail);
 }
 
-/* _brent_advance (satphase/core/rules.py, line 1134) */
+/* _brent_advance (satphase/core/rules.py, line 1112) */
 static int sr__brent_advance(double *B, int *fail)
 {
     double xpre = 0;
@@ -3079,7 +3050,7 @@ static int sr__brent_advance(double *B, int *fail)
     return 0;
 }
 
-/* _brent_store (satphase/core/rules.py, line 1185) */
+/* _brent_store (satphase/core/rules.py, line 1163) */
 static void sr__brent_store(double *B, double xpre, double xcur, double xblk, double fpre, double fcur, double fblk, double spre, double scur, int *fail)
 {
     B[0LL] = xpre;
@@ -3092,7 +3063,7 @@ static void sr__brent_store(double *B, double xpre, double xcur, double xblk, do
     B[7LL] = scur;
 }
 
-/* interval_speed (satphase/core/rules.py, line 1199) */
+/* interval_speed (satphase/core/rules.py, line 1177) */
 static double sr_interval_speed(const double *f, const double *p, int *fail)
 {
     double wx = 0;
@@ -3108,25 +3079,25 @@ static double sr_interval_speed(const double *f, const double *p, int *fail)
     return (sp_sqrt((((wx * wx) + (wy * wy)) + (wz * wz)), fail) + 1e-300);
 }
 
-/* auto_tableau (satphase/core/rules.py, line 1205) */
+/* auto_tableau (satphase/core/rules.py, line 1183) */
 static long long sr_auto_tableau(double span, double speed, int *fail)
 {
     return (((span * speed) < 0.02) ? 1LL : 0LL);
 }
 
-/* first_step (satphase/core/rules.py, line 1212) */
+/* first_step (satphase/core/rules.py, line 1190) */
 static double sr_first_step(double span, double speed, int *fail)
 {
     return sp_min(span, sp_div(0.1, speed, fail));
 }
 
-/* open_arc_due (satphase/core/rules.py, line 1218) */
+/* open_arc_due (satphase/core/rules.py, line 1196) */
 static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail)
 {
     return (L[20LL] >= open_arc_periods);
 }
 
-/* interval_steps (satphase/core/rules.py, line 1224) */
+/* interval_steps (satphase/core/rules.py, line 1202) */
 static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int dense, double *D, long long *P, long long dense_rows, long long context, long long index, int *fail)
 {
     double s = 0;
@@ -3248,7 +3219,7 @@ static long long sr_interval_steps(double *st, double *L, int has_loop, const do
     return 0LL;
 }
 
-/* _commit (satphase/core/rules.py, line 1305) */
+/* _commit (satphase/core/rules.py, line 1283) */
 static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail)
 {
     long long k = 0;
@@ -3289,7 +3260,7 @@ static void sr__commit(double *st, double *L, int has_loop, double ax, double ay
     }
 }
 
-/* log_substep (satphase/core/rules.py, line 1330) */
+/* log_substep (satphase/core/rules.py, line 1308) */
 static void sr_log_substep(double *D, long long *P, const double *st, long long context, long long index, int *fail)
 {
     long long row = 0;
@@ -3302,7 +3273,7 @@ static void sr_log_substep(double *D, long long *P, const double *st, long long 
     P[2LL] = (P[2LL] + 1LL);
 }
 
-/* log_context (satphase/core/rules.py, line 1343) */
+/* log_context (satphase/core/rules.py, line 1321) */
 static void sr_log_context(double *DC, long long *P, const long long *N, const double *E, const double *x, long long km, const double *values, double span, double t_left, int *fail)
 {
     long long row = 0;
@@ -3324,7 +3295,7 @@ static void sr_log_context(double *DC, long long *P, const long long *N, const d
     P[4LL] = ((row + 10LL) + (10LL * km));
 }
 
-/* same_nodes (satphase/core/rules.py, line 1543) */
+/* same_nodes (satphase/core/rules.py, line 1521) */
 static int sr_same_nodes(const double *sets, long long base, const double *x, long long m, int *fail)
 {
     long long i = 0;
@@ -3340,7 +3311,7 @@ static int sr_same_nodes(const double *sets, long long base, const double *x, lo
     return 1;
 }
 
-/* find_set (satphase/core/rules.py, line 1553) */
+/* find_set (satphase/core/rules.py, line 1531) */
 static long long sr_find_set(double *sets, const double *x, long long m, int *fail)
 {
     long long count = 0;
@@ -3373,7 +3344,7 @@ static long long sr_find_set(double *sets, const double *x, long long m, int *fa
     return (-1LL);
 }
 
-/* add_node_set (satphase/core/rules.py, line 1571) */
+/* add_node_set (satphase/core/rules.py, line 1549) */
 static void sr_add_node_set(double *sets, const double *x, long long m, const double *kept, long long km, const double *T, int *fail)
 {
     long long count = 0;
@@ -3418,13 +3389,13 @@ static void sr_add_node_set(double *sets, const double *x, long long m, const do
     sets[(base + 0LL)] = ((double)m);
 }
 
-/* state_finite (satphase/core/rules.py, line 1600) */
+/* state_finite (satphase/core/rules.py, line 1578) */
 static int sr_state_finite(const double *E, int *fail)
 {
     return (isfinite((((((((E[0LL] + E[(0LL + 1LL)]) + E[(0LL + 2LL)]) + E[(0LL + 3LL)]) + E[4LL]) + E[(4LL + 1LL)]) + E[(4LL + 2LL)]) + E[8LL])) != 0);
 }
 
-/* interval_stencil (satphase/core/rules.py, line 1607) */
+/* interval_stencil (satphase/core/rules.py, line 1585) */
 static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const double *RF, const double *sets, const double *C, double *x, double *values, int *fail)
 {
     long long first = 0;
@@ -3467,7 +3438,7 @@ static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const 
     return tr_2;
 }
 
-/* interval_run (satphase/core/rules.py, line 1634) */
+/* interval_run (satphase/core/rules.py, line 1612) */
 static long long sr_interval_run(long long *N, double *E, double *L, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, int dense, double *D, double *DC, long long dense_rows, long long context_size, long long *P, long long index, int *fail)
 {
     long long first = 0;
@@ -3627,7 +3598,7 @@ static long long sr_interval_run(long long *N, double *E, double *L, const long 
     return -1LL;
 }
 
-/* _output (satphase/core/rules.py, line 1728) */
+/* _output (satphase/core/rules.py, line 1706) */
 static void sr__output(long long *N, const double *E, const long long *RS, const double *RF, long long *out_stamp, double *out_state, long long *out_index, long long index, int *fail)
 {
     long long slot = 0;
@@ -3654,7 +3625,7 @@ static void sr__output(long long *N, const double *E, const long long *RS, const
     N[17LL] = 0LL;
 }
 
-/* _begin (satphase/core/rules.py, line 1744) */
+/* _begin (satphase/core/rules.py, line 1722) */
 static void sr__begin(const long long *N, const double *E, const double *L, long long *WN, double *WE, double *WL, long long phase, long long pos, long long *P, int *fail)
 {
     (void)sp_copy_ints(WN, 0LL, N, 0LL, 22LL, fail);
@@ -3670,7 +3641,7 @@ static void sr__begin(const long long *N, const double *E, const double *L, long
     }
 }
 
-/* _commit_work (satphase/core/rules.py, line 1761) */
+/* _commit_work (satphase/core/rules.py, line 1739) */
 static void sr__commit_work(long long *N, double *E, double *L, long long *WN, const double *WE, const double *WL, long long *P, int *fail)
 {
     WN[16LL] = 0LL;
@@ -3682,7 +3653,7 @@ static void sr__commit_work(long long *N, double *E, double *L, long long *WN, c
     (void)sp_copy_floats(L, 0LL, WL, 0LL, 58LL, fail);
 }
 
-/* ring_write (satphase/core/rules.py, line 1772) */
+/* ring_write (satphase/core/rules.py, line 1750) */
 static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot, long long stamp, const double *f, double separatrix_inverse, double internal_norm, double m0, double m1, double m2, int *fail)
 {
     long long mirror = 0;
@@ -3701,7 +3672,7 @@ static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot,
     (void)sp_copy_floats(RX, (5LL * mirror), RX, x, 5LL, fail);
 }
 
-/* feed (satphase/core/rules.py, line 1790) */
+/* feed (satphase/core/rules.py, line 1768) */
 static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, long long *RS, double *RF, double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long order = 0;
@@ -3812,7 +3783,7 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
     return 0LL;
 }
 
-/* finish_feed (satphase/core/rules.py, line 1873) */
+/* finish_feed (satphase/core/rules.py, line 1851) */
 static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long status = 0;
@@ -5173,36 +5144,6 @@ failed:
     }
 reference:
     out = sp_interpreted("wrap_angle", args, nargs);
-    goto done;
-done:
-    return out;
-}
-
-static PyObject *rule_sum_of_three(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    double a_a = 0;
-    double a_b = 0;
-    double a_c = 0;
-    PyObject *out = NULL;
-    int fail = 0;
-    (void)self;
-    if (nargs != 3) goto reference;
-    if (!sp_float(args[0], &a_a)) goto reference;
-    if (!sp_float(args[1], &a_b)) goto reference;
-    if (!sp_float(args[2], &a_c)) goto reference;
-    {
-        double r = sr_sum_of_three(a_a, a_b, a_c, &fail);
-        if (fail) goto failed;
-        out = PyFloat_FromDouble(r);
-    }
-    goto done;
-failed:
-    if (sp_strict) {
-        PyErr_SetString(PyExc_ArithmeticError, "rules.sum_of_three: the translation failed");
-        goto done;
-    }
-reference:
-    out = sp_interpreted("sum_of_three", args, nargs);
     goto done;
 done:
     return out;
@@ -7448,7 +7389,6 @@ static PyMethodDef sp_methods[] = {
     {"rule_sample_period", (PyCFunction)(void (*)(void))rule_sample_period, METH_FASTCALL, "The compiled rules.sample_period."},
     {"rule_add_sample", (PyCFunction)(void (*)(void))rule_add_sample, METH_FASTCALL, "The compiled rules.add_sample."},
     {"rule_wrap_angle", (PyCFunction)(void (*)(void))rule_wrap_angle, METH_FASTCALL, "The compiled rules.wrap_angle."},
-    {"rule_sum_of_three", (PyCFunction)(void (*)(void))rule_sum_of_three, METH_FASTCALL, "The compiled rules.sum_of_three."},
     {"rule_loop_close", (PyCFunction)(void (*)(void))rule_loop_close, METH_FASTCALL, "The compiled rules.loop_close."},
     {"rule__diagonal", (PyCFunction)(void (*)(void))rule__diagonal, METH_FASTCALL, "The compiled rules._diagonal."},
     {"rule_lagrange_weights", (PyCFunction)(void (*)(void))rule_lagrange_weights, METH_FASTCALL, "The compiled rules.lagrange_weights."},
@@ -7516,7 +7456,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("96f861b71274673b6d183abf0e3a6452d53dd50a00f279b771ed8d78f2adfeda");
+    value = PyUnicode_FromString("6a7ea14252364ac8123a2e52ca53e21ef63a2cd7789befb432069e72492de747");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

@@ -536,8 +536,9 @@ SECULAR_ROOTS_MAX: Final = 6
 
 
 def python_sum(n: int, a: float, b: float, c: float) -> float:
-    """Python's ``sum()`` of the first ``n`` (1 to 3) of ``a``, ``b``, ``c``, step for step
-    (as sum_of_three: 0 + a, then Neumaier's compensation)."""
+    """Python's ``sum()`` of the first ``n`` (1 to 3) of ``a``, ``b``, ``c``, step for step:
+    CPython 3.12's float sum from the int 0 (0 + a, then Neumaier's compensated sum of the
+    rest, the compensation added at the end unless it is zero or not finite)."""
     total = 0.0 + a
     if n == 1:
         return total
@@ -887,29 +888,6 @@ def wrap_angle(angle: float) -> float:
     return wrapped
 
 
-def sum_of_three(a: float, b: float, c: float) -> float:
-    """Python's ``sum((a, b, c))`` of three floats, step for step: CPython 3.12's float sum
-    from the int 0 (0 + a, then Neumaier's compensated sum of b and c, the compensation added
-    at the end unless it is zero or not finite)."""
-    total = 0.0 + a
-    compensation = 0.0
-    t = total + b
-    if abs(total) >= abs(b):
-        compensation += (total - t) + b
-    else:
-        compensation += (b - t) + total
-    total = t
-    t = total + c
-    if abs(total) >= abs(c):
-        compensation += (total - t) + c
-    else:
-        compensation += (c - t) + total
-    total = t
-    if compensation != 0.0 and math.isfinite(compensation):
-        total += compensation
-    return total
-
-
 def loop_close(L: Vec, attitude: Vec, p: Vec, spatial: Vec, start_attitude: Vec,
                time: float, start_time: float, period: float, internal_norm: float,
                smallest: float, rigid: bool
@@ -959,8 +937,8 @@ def loop_close(L: Vec, attitude: Vec, p: Vec, spatial: Vec, start_attitude: Vec,
     ex = dy * sz - dz * sy
     ey = dz * sx - dx * sz
     ez = dx * sy - dy * sx
-    gap = math.atan2(math.sqrt(sum_of_three(ex * ex, ey * ey, ez * ez)),
-                     sum_of_three(dx * sx, dy * sy, dz * sz))
+    gap = math.atan2(math.sqrt(python_sum(3, ex * ex, ey * ey, ez * ez)),
+                     python_sum(3, dx * sx, dy * sy, dz * sz))
     duration = time - start_time
     low = 0.0
     high = 0.0
