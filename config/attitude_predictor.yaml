@@ -17,6 +17,11 @@ attitude_predictor:
     loop_closure_fraction: 0.25                # gap / largest excursion that closes a loop
     open_arc_periods: 1.5                      # orbit periods without a return -> open arc
     internal_momentum_zero: 0.0                # kg m^2/s: |L_o| at or below counts as zero
+    inertia_noise: 0.0                         # kg m^2, 1-sigma per inertia entry (any noise > 0: /satphase/imu)
+    internal_momentum_noise: 0.0               # kg m^2/s, 1-sigma per L_o component
+    initial_attitude_sigma: 0.0                # rad, 1-sigma per body axis of initial_attitude
+    initial_angular_velocity_sigma: 0.0        # rad/s, 1-sigma per axis of initial_angular_velocity
+    angular_momentum_sigma: 0.0                # kg m^2/s, 1-sigma per component of angular_momentum
     # --- node (read-only ones are fixed at start-up)
     inertial_frame_id: inertial                # read-only: frame_id of /satphase/attitude
     qos_depth: 5000                            # read-only: history depth (1 s at 5 kHz)

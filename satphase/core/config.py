@@ -12,7 +12,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any, Final
 
-from satphase.core.parameters import PAIRED_INITIAL_STATE, check_names, names_of, predictor_spec
+from satphase.core.parameters import (PAIRED_INITIAL_STATE, UNCERTAINTY_NAMES, check_names,
+                                      names_of, predictor_spec)
 from satphase.errors import ParameterError
 
 __all__ = ['ESTIMATOR_NAMES', 'INTEGRATORS', 'EstimatorConfig', 'merge_parameters',
@@ -51,6 +52,11 @@ class EstimatorConfig:
     loop_closure_fraction: float = _default('loop_closure_fraction')
     open_arc_periods: float = _default('open_arc_periods')
     internal_momentum_zero: float = _default('internal_momentum_zero')
+    inertia_noise: float = _default('inertia_noise')
+    internal_momentum_noise: float = _default('internal_momentum_noise')
+    initial_attitude_sigma: float = _default('initial_attitude_sigma')
+    initial_angular_velocity_sigma: float = _default('initial_angular_velocity_sigma')
+    angular_momentum_sigma: float = _default('angular_momentum_sigma')
     extra: Mapping[str, Any] = field(default_factory=dict, compare=False)
 
     @classmethod
@@ -87,6 +93,12 @@ class EstimatorConfig:
                                  f"got {values['interpolation_lookahead']!r}")
         extra = {k: v for k, v in params.items() if k not in values}
         return cls(**values, extra=extra)
+
+    @property
+    def uncertainty(self) -> bool:
+        """Whether any noise level (:data:`UNCERTAINTY_NAMES`) is stated (above 0): then every
+        state gets its covariance."""
+        return any(getattr(self, name) > 0.0 for name in UNCERTAINTY_NAMES)
 
     def to_parameters(self) -> dict[str, Any]:
         """The settings as a flat, JSON/YAML-ready name -> value mapping (lists, not tuples)."""

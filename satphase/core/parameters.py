@@ -38,7 +38,7 @@ __all__ = [
     'OVERRIDE_LAYERS', 'PREDICTOR_PARAMETERS', 'ROS_NAMES', 'SIMULATOR_NODE_NAME',
     'SIMULATOR_PARAMETERS', 'TOLERATED_NAMES', 'Kind', 'Layer', 'ParameterSpec', 'check_names',
     'check_node_names', 'check_override_names',
-    'closest_name', 'defaults', 'names_of', 'predictor_spec',
+    'closest_name', 'defaults', 'names_of', 'predictor_spec', 'UNCERTAINTY_NAMES',
 ]
 
 Kind = Literal['double', 'integer', 'string', 'bool', 'double_array']
@@ -203,6 +203,24 @@ PREDICTOR_PARAMETERS: Final[tuple[ParameterSpec, ...]] = (
     _spec('internal_momentum_zero', 'double', 0.0, 'kg m^2/s', 'estimator',
           "|L_o| (kg m^2/s) at or below which L_o counts as zero, so the paper's phase bounds "
           'apply.', low=0.0, high=1e300),
+    # the uncertainty (issue 22): stated 1-sigma noise levels; all 0 = no covariance
+    _spec('inertia_noise', 'double', 0.0, 'kg m^2', 'estimator',
+          'Telemetry noise: 1-sigma of each of the six inertia entries of each sample, white '
+          'and independent between samples (0 = none stated). Any of the five noise levels '
+          'above 0 publishes /satphase/imu with the covariance they cause.',
+          low=0.0, high=1e300),
+    _spec('internal_momentum_noise', 'double', 0.0, 'kg m^2/s', 'estimator',
+          'Telemetry noise: 1-sigma of each L_o component of each sample, white (0 = none '
+          'stated).', low=0.0, high=1e300),
+    _spec('initial_attitude_sigma', 'double', 0.0, 'rad', 'estimator',
+          '1-sigma per body axis of the error of initial_attitude (the rotation vector d of '
+          'R_true = R_given exp(hat d)), rad (0 = none stated).', low=0.0, high=math.pi),
+    _spec('initial_angular_velocity_sigma', 'double', 0.0, 'rad/s', 'estimator',
+          '1-sigma per body axis of the error of initial_angular_velocity, rad/s (used when '
+          'the initial state is that body rate).', low=0.0, high=1e300),
+    _spec('angular_momentum_sigma', 'double', 0.0, 'kg m^2/s', 'estimator',
+          '1-sigma per inertial component of the error of angular_momentum, kg m^2/s (used '
+          'when the initial state is that spatial momentum).', low=0.0, high=1e300),
     # ------------------------------------------------------------------ pipeline (node + replay)
     _spec('inertial_frame_id', 'string', 'inertial', '', 'pipeline',
           'frame_id of /satphase/attitude (the inertial frame).', non_empty=True,
@@ -335,6 +353,11 @@ MEASURED_SIMULATION_NAMES: Final = ('measured_attitude_rate', 'measured_attitude
                                     'anomaly_stop_time')
 
 _PREDICTOR: Final[dict[str, ParameterSpec]] = {s.name: s for s in PREDICTOR_PARAMETERS}
+
+#: The stated noise levels of issue 22 (estimator layer): any of them above 0 makes the
+#: pipeline propagate the covariance of every state (satphase.core.uncertainty).
+UNCERTAINTY_NAMES: Final = ('inertia_noise', 'internal_momentum_noise', 'initial_attitude_sigma',
+                            'initial_angular_velocity_sigma', 'angular_momentum_sigma')
 
 
 def predictor_spec(name: str) -> ParameterSpec:
