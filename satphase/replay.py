@@ -51,7 +51,7 @@ from satphase.core.types import AttitudeResidual, LoopEvent, StateOutput
 from satphase.errors import BagError, DecodeError, MissingTopicsError, SatphaseError
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
 from satphase.io.messages import (FEW_MESSAGES, STATE_TOPICS, TOPIC_ATTITUDE_RESIDUAL,
-                                  TOPIC_EVENTS, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
+                                  TOPIC_EVENTS, TOPIC_IMU, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
                                   TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE,
                                   TOPIC_TYPES, decode_event)
 from satphase.io.metadata import PARAMETERS_METADATA_NAME, bag_parameters, parameters_metadata
@@ -65,7 +65,8 @@ __all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'merge_loop_checks'
            'replay_telemetry']
 
 #: Topics the replay writes (an input's own copies of them are not copied).
-OUTPUT_TOPICS = (*STATE_TOPICS, TOPIC_LOOP_PHASE, TOPIC_ATTITUDE_RESIDUAL, TOPIC_LOOP_CHECK)
+OUTPUT_TOPICS = (*STATE_TOPICS, TOPIC_LOOP_PHASE, TOPIC_ATTITUDE_RESIDUAL, TOPIC_LOOP_CHECK,
+                 TOPIC_IMU)
 #: Most loose messages (a bag not read in chunks) replayed as one block.
 _LOOSE_BLOCK = 1024
 #: The row the outputs of the end of the stream follow (after every input row).

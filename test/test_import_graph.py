@@ -339,7 +339,7 @@ for name in ('satphase.replay', 'satphase.simulate', 'satphase.cli'):
 print(json.dumps([core, sorted(sys.modules)]))
 '''
 ROS = ('rclpy', 'rosbags', 'rosidl_runtime_py', 'geometry_msgs', 'diagnostic_msgs', 'std_msgs',
-       'rcl_interfaces', 'std_srvs', 'builtin_interfaces')
+       'rcl_interfaces', 'std_srvs', 'builtin_interfaces', 'sensor_msgs')
 
 
 def test_importing_the_layers_loads_no_ros() -> None:

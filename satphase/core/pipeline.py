@@ -25,14 +25,15 @@ parameters are kept (so they are recorded) but used by the node only.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Final, Literal
+from typing import Any, Final, Literal, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from satphase.core.config import EstimatorConfig, merge_parameters, validate_parameters
+from satphase.core.dense import DenseLog
 from satphase.core.estimator import AttitudeEstimator, BlockResult, block_arrays
 from satphase.core.kernel import resolve_kernel
 from satphase.core.measured import MeasuredAttitudeCheck, MeasuredOutput
@@ -41,13 +42,15 @@ from satphase.core.parameters import defaults, predictor_spec
 from satphase.core.report import (WARN_ATTITUDE_RESIDUAL, WARN_PHASE_RESIDUAL, loop_warnings,
                                   warning_counts)
 from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_MALFORMED, REASON_OUT_OF_ORDER,
-                                 AttitudeResidual, FeedResult, Inertia6, LoopEvent, Quaternion,
-                                 StateOutput, TelemetrySample, Vector3)
+                                 AttitudeResidual, DenseStep, FeedResult, Inertia6, LoopEvent,
+                                 Quaternion, StateOutput, TelemetrySample, Vector3)
+from satphase.core.uncertainty import StateCovariance, UncertaintyPropagator
 from satphase.errors import ParameterError
 
 __all__ = [
-    'HALF_INERTIA', 'HALF_INTERNAL_MOMENTUM', 'Emitted', 'EventScheduler', 'PipelineEvent',
-    'Rejection', 'StateArrays', 'TelemetryPipeline',
+    'COVARIANCE_WIDTH', 'HALF_INERTIA', 'HALF_INTERNAL_MOMENTUM', 'Emitted', 'EventScheduler',
+    'PipelineEvent', 'Rejection', 'StateArrays', 'TelemetryPipeline', 'UncertaintySource',
+    'uncertainty_source',
 ]
 
 HALF_INERTIA: Final = 'inertia'
@@ -84,10 +87,17 @@ class PipelineEvent:
     reason: str = ''
 
 
+#: Width of a state's covariance row (:attr:`StateArrays.covariance`): Cov(d) (9, row-major,
+#: rad^2) then Cov(omega_B) (9, row-major, (rad/s)^2).
+COVARIANCE_WIDTH: Final = 18
+
+
 class StateArrays:
     """States in output order, as columns: ``stamps`` (ns), ``attitude`` (M, 4) (x, y, z, w),
     ``momentum`` and ``omega`` (M, 3), ``frames`` the telemetry frame_id of each,
-    ``sources`` the input of the call that emitted each (see :class:`Emitted`).
+    ``sources`` the input of the call that emitted each (see :class:`Emitted`);
+    ``covariance``: None, or (the states of :attr:`Emitted.imu`) float64[M,
+    :data:`COVARIANCE_WIDTH`], each state's Cov(d) then Cov(omega_B), row-major.
 
     The columns are arrays (int64[M], float64[M, 4], float64[M, 3], int64[M]), or, for a
     few states made one feed at a time (:meth:`Emitted.state_arrays` with ``few``), the
@@ -95,19 +105,21 @@ class StateArrays:
     the lists without numpy's fixed cost (the live node's block of one)."""
 
     # A plain slotted class: one is made per telemetry half with outputs, on the hot path.
-    __slots__ = ('stamps', 'attitude', 'momentum', 'omega', 'frames', 'sources')
+    __slots__ = ('stamps', 'attitude', 'momentum', 'omega', 'frames', 'sources', 'covariance')
 
     def __init__(self, stamps: npt.NDArray[np.int64] | list[int],
                  attitude: npt.NDArray[np.float64] | list[Quaternion],
                  momentum: npt.NDArray[np.float64] | list[Vector3],
                  omega: npt.NDArray[np.float64] | list[Vector3], frames: list[str],
-                 sources: npt.NDArray[np.int64] | list[int]) -> None:
+                 sources: npt.NDArray[np.int64] | list[int],
+                 covariance: npt.NDArray[np.float64] | None = None) -> None:
         self.stamps = stamps
         self.attitude = attitude
         self.momentum = momentum
         self.omega = omega
         self.frames = frames
         self.sources = sources
+        self.covariance = covariance
 
     def __len__(self) -> int:
         return len(self.stamps)
@@ -129,10 +141,13 @@ class Emitted:
     rejected by this call (telemetry and measured attitude); ``time_jumps``: stamps that
     reset the estimator (``reset_on_time_jump``); ``residuals``: (attitude residual, body
     frame_id) pairs of measured attitudes; ``loop_checks``: loops given their measured phase
-    (``theta_measured``, ``phase_residual``). ``loop_sources``, ``residual_sources``,
-    ``check_sources`` (and the states' ``sources``): the input of the call whose feed made
-    each one (a block's sample, or half, index; 0 for a call of one input), which the replay
-    turns into the input message its outputs follow. True when it holds outputs.
+    (``theta_measured``, ``phase_residual``); ``imu``: states whose covariance is now known
+    (:class:`StateArrays` with ``covariance``; only with a noise level stated; a state's
+    comes with it, or, for a run's first state, with the substeps that reach it).
+    ``loop_sources``, ``residual_sources``, ``check_sources`` (and the states' ``sources``):
+    the input of the call whose feed made each one (a block's sample, or half, index; 0 for
+    a call of one input), which the replay turns into the input message its outputs follow.
+    True when it holds outputs.
 
     States come as they were made: a feed's :class:`StateOutput` records (kept as they are)
     or a block's arrays; :meth:`state_arrays` joins them.
@@ -140,7 +155,7 @@ class Emitted:
 
     # A plain slotted class: one is made per telemetry half, on the hot path.
     __slots__ = ('_rows', '_blocks', 'loops', 'loop_sources', 'rejections', 'time_jumps',
-                 'residuals', 'residual_sources', 'loop_checks', 'check_sources')
+                 'residuals', 'residual_sources', 'loop_checks', 'check_sources', 'imu')
 
     def __init__(self) -> None:
         # States made one feed at a time, not yet in ``_blocks``: list columns (None: none).
@@ -154,11 +169,12 @@ class Emitted:
         self.residual_sources: list[int] = []
         self.loop_checks: list[LoopEvent] = []
         self.check_sources: list[int] = []
+        self.imu: list[StateArrays] = []
 
     def __bool__(self) -> bool:
         # (``_rows`` is None or holds states: no len() of it per call)
         return bool(self._rows is not None or self._blocks or self.loops or self.residuals
-                    or self.loop_checks)
+                    or self.loop_checks or self.imu)
 
     def add_states(self, states: StateArrays) -> None:
         """Append a block's states (a later feed's), as arrays."""
@@ -253,14 +269,18 @@ class Emitted:
                 return [sources] * len(values)
             return sources[values].tolist() if values else []
 
+        def moved_block(block: StateArrays) -> StateArrays:
+            return block if sources is None else StateArrays(
+                block.stamps, block.attitude, block.momentum, block.omega, block.frames,
+                np.full(len(block), sources, dtype=np.int64) if isinstance(sources, int)
+                else sources[block.sources], block.covariance)
+
         if other._blocks:
             self._flush_rows()
             for block in other._blocks:
-                self._blocks.append(block if sources is None else StateArrays(
-                    block.stamps, block.attitude, block.momentum,
-                    block.omega, block.frames,
-                    np.full(len(block), sources, dtype=np.int64) if isinstance(sources, int)
-                    else sources[block.sources]))
+                self._blocks.append(moved_block(block))
+        if other.imu:
+            self.imu.extend(moved_block(block) for block in other.imu)
         rows = other._rows
         if rows:
             sources_of_rows = list(moved(rows.sources))  # type: ignore[arg-type]
@@ -284,6 +304,33 @@ class Emitted:
         self.residual_sources.extend(moved(other.residual_sources))
         self.loop_checks.extend(other.loop_checks)
         self.check_sources.extend(moved(other.check_sources))
+
+
+class UncertaintySource(Protocol):
+    """Where the pipeline gets each state's covariance: fed every accepted estimator
+    result's committed substeps in order (a run's first substep starts it afresh), it gives
+    the covariances at the states those substeps reach. Today the reference propagator
+    (:class:`satphase.core.uncertainty.UncertaintyPropagator`); the kernel's form may replace
+    it in :func:`uncertainty_source` without the pipeline changing."""
+
+    def add(self, substeps: Iterable[DenseStep]) -> list[StateCovariance]:
+        """Propagate over ``substeps``; the covariances at the states they reach."""
+
+
+def uncertainty_source(config: EstimatorConfig) -> UncertaintySource | None:
+    """The covariance source for ``config``'s noise levels; None when none is stated (no
+    propagation, no substeps kept for it, no /satphase/imu)."""
+    if not config.uncertainty:
+        return None
+    return UncertaintyPropagator(
+        config.inertia_noise, config.internal_momentum_noise, config.initial_attitude_sigma,
+        config.initial_angular_velocity_sigma, config.angular_momentum_sigma,
+        body_rate_start=bool(config.initial_angular_velocity),
+        interpolation_order=config.interpolation_order)
+
+
+#: Cov(d)'s entries in a StateCovariance's Cov(d, dPi) (6 x 6, row-major).
+_ATTITUDE_BLOCK: Final = (0, 1, 2, 6, 7, 8, 12, 13, 14)
 
 
 def _frame_at(frames: deque[tuple[int, str]], state_stamp: int) -> str:
@@ -371,9 +418,57 @@ class TelemetryPipeline:
         self.body_frame = _DEFAULT_BODY_FRAME
         self.expect_measured_attitude = (measured_attitude_available
                                          and bool(values['use_measured_attitude']))
-        # Without measured attitudes the estimator's dense output is not needed: the
-        # compiled path then runs.
-        self._need_substeps = self.expect_measured_attitude
+        self._start_uncertainty()
+
+    def _start_uncertainty(self) -> None:
+        """The covariance source of the current config (None: no noise stated). Without
+        measured attitudes and without it, the estimator's dense output is not needed: the
+        compiled path then runs."""
+        self.uncertainty = uncertainty_source(self.config)
+        # By state stamp: the covariances made before their state came out, (source, row),
+        # and the states out before their covariance was made (a run's first, in the
+        # warm-up), (source, attitude, momentum, omega, frame).
+        self._covariances: dict[int, tuple[int, list[float]]] = {}
+        self._uncovered: dict[int, tuple[int, Quaternion, Vector3, Vector3, str]] = {}
+        self._need_substeps = self.expect_measured_attitude or self.uncertainty is not None
+
+    def _cover(self, substeps: Sequence[DenseStep],
+               states: Iterable[tuple[int, Quaternion, Vector3, Vector3, str, int]],
+               source: int | None, out: Emitted) -> None:
+        """Propagate the covariance over a result's ``substeps``, and put the ``states``
+        (stamp, attitude, momentum, omega, frame, source) whose covariance is known then
+        into ``out.imu``, in stamp order, each with the source of the later of the two (a
+        block's substeps go sample by sample: ``source`` None)."""
+        assert self.uncertainty is not None
+        found = self._covariances
+        uncovered = self._uncovered
+        for stamp, attitude, momentum, omega, frame, state_source in states:
+            uncovered[stamp] = (state_source, attitude, momentum, omega, frame)
+        if substeps:
+            if source is None and isinstance(substeps, DenseLog):
+                groups: Iterable[tuple[int, Sequence[DenseStep]]] = [
+                    (index, substeps.of_sample(index))
+                    for index in sorted(set(substeps.samples().tolist()))]
+            else:
+                groups = [(source or 0, substeps)]
+            for group_source, steps in groups:
+                for state in self.uncertainty.add(steps):
+                    flat = state.covariance
+                    found[state.stamp_ns] = (group_source, [flat[i] for i in _ATTITUDE_BLOCK]
+                                             + list(state.angular_velocity))
+        ready = sorted(uncovered.keys() & found.keys())
+        if not ready:
+            return
+        rows = [(uncovered.pop(stamp), found.pop(stamp)) for stamp in ready]
+        out.imu.append(StateArrays(
+            np.array(ready, dtype=np.int64),
+            np.array([state[1] for state, _ in rows], dtype=np.float64).reshape(-1, 4),
+            np.array([state[2] for state, _ in rows], dtype=np.float64).reshape(-1, 3),
+            np.array([state[3] for state, _ in rows], dtype=np.float64).reshape(-1, 3),
+            [state[4] for state, _ in rows],
+            np.array([max(state[0], made[0]) for state, made in rows], dtype=np.int64),
+            np.array([made[1] for _, made in rows],
+                     dtype=np.float64).reshape(-1, COVARIANCE_WIDTH)))
 
     # ------------------------------------------------------------------ counters
     @property
@@ -570,8 +665,9 @@ class TelemetryPipeline:
         loops = {index: record.loops for index, record in records
                  if record.accepted and record.loops}
         # What the measured-attitude check makes of the block's substeps and loops, by sample.
-        measured = self.measured.add_prediction_block(result.substeps, loops) \
-            if result.substeps or loops else []
+        substeps = result.substeps if self.expect_measured_attitude else ()
+        measured = self.measured.add_prediction_block(substeps, loops) \
+            if substeps or loops else []
         m = 0
         for index, record in records:
             while m < len(measured) and measured[m][0] < index:
@@ -602,12 +698,19 @@ class TelemetryPipeline:
             frames.extend([(stamp, frame_id) for stamp in accepted if stamp not in withdrawn]
                           if withdrawn else [(stamp, frame_id) for stamp in accepted])
         if not state_stamps:
+            if self.uncertainty is not None:
+                self._cover(result.substeps, (), source, out)
             return
         state_frames = [_frame_at(frames, state_stamp) for state_stamp in state_stamps]
+        state_sources = result.sample_index if source is None \
+            else np.full(len(state_frames), source, dtype=np.int64)
         out.add_states(StateArrays(
             result.stamps, result.attitude, result.momentum, result.omega, state_frames,
-            result.sample_index if source is None
-            else np.full(len(state_frames), source, dtype=np.int64)))
+            state_sources))
+        if self.uncertainty is not None:
+            self._cover(result.substeps, zip(
+                state_stamps, result.attitude.tolist(), result.momentum.tolist(),
+                result.omega.tolist(), state_frames, state_sources.tolist()), source, out)
 
     def _take_one(self, result: FeedResult, stamps: list[int], frame_id: str, out: Emitted,
                   source: int) -> None:
@@ -638,9 +741,15 @@ class TelemetryPipeline:
                 frames.append((stamp, frame_id))
         states = result.states
         if not states:
+            if self.uncertainty is not None:
+                self._cover(result.substeps, (), source, out)
             return
         state_frames = [_frame_at(frames, state.stamp_ns) for state in states]
         out.add_records(states, state_frames, source)
+        if self.uncertainty is not None:
+            self._cover(result.substeps, [
+                (state.stamp_ns, state.attitude, state.body_momentum, state.angular_velocity,
+                 frame, source) for state, frame in zip(states, state_frames)], source, out)
 
     def _count_loops(self, loops: list[LoopEvent], out: Emitted, source: int) -> None:
         """A result's loops, to the output and counted."""
@@ -657,8 +766,9 @@ class TelemetryPipeline:
         """Everything of a feed's result but its states: loops (counted), what the
         measured-attitude check makes of its prediction, a rejection of its last intervals."""
         self._count_loops(result.loops, out, source)
-        if result.substeps or result.loops:
-            self._measured_output(self.measured.add_prediction(result.substeps, result.loops),
+        substeps = result.substeps if self.expect_measured_attitude else ()
+        if substeps or result.loops:
+            self._measured_output(self.measured.add_prediction(substeps, result.loops),
                                   out, source)
         if result.reason is not None and result.accepted:
             # finish() could not integrate the last held-back intervals.
@@ -672,6 +782,7 @@ class TelemetryPipeline:
         self._measured_output(self.measured.reset(), out, 0)
         self.config = validate_parameters(self.parameters)
         self.estimator.reset(self.config)
+        self._start_uncertainty()
         self._frames.clear()
         self.last_stamp_ns = None
         self.resets += 1

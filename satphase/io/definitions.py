@@ -37,7 +37,7 @@ from typing import Callable, NamedTuple
 
 __all__ = [
     'DEFINITIONS', 'DELIMITER', 'DIAGNOSTIC_ARRAY_DEFINITION', 'EMBEDDED_MSG_FILES',
-    'INERTIA_STAMPED_DEFINITION', 'QUATERNION_STAMPED_DEFINITION',
+    'IMU_DEFINITION', 'INERTIA_STAMPED_DEFINITION', 'QUATERNION_STAMPED_DEFINITION',
     'VECTOR3_STAMPED_DEFINITION', 'MessageDefinition', 'build_definition', 'definition_for',
     'definition_from_msg_files', 'installed_interface_file', 'message_definition',
     'share_dirs',
@@ -165,7 +165,38 @@ EMBEDDED_MSG_FILES: dict[str, str] = {
         '# This message is used to send diagnostic information about the state of the robot.\n'
         'std_msgs/Header header # for timestamp\n'
         'DiagnosticStatus[] status # an array of components being reported on\n'),
-
+    'sensor_msgs/msg/Imu': (
+        '# This is a message to hold data from an IMU (Inertial Measurement Unit)\n'
+        '#\n'
+        "# Accelerations should be in m/s^2 (not in g's), and rotational velocity should "
+        'be in rad/sec\n'
+        '#\n'
+        '# If the covariance of the measurement is known, it should be filled in (if all '
+        'you know is the\n'
+        '# variance of each measurement, e.g. from the datasheet, just put those along th'
+        'e diagonal)\n'
+        '# A covariance matrix of all zeros will be interpreted as "covariance unknown", '
+        'and to use the\n'
+        '# data a covariance will have to be assumed or gotten from some other source\n'
+        '#\n'
+        "# If you have no estimate for one of the data elements (e.g. your IMU doesn't pr"
+        'oduce an\n'
+        '# orientation estimate), please set element 0 of the associated covariance matri'
+        'x to -1\n'
+        '# If you are interpreting this message, please check for a value of -1 in the fi'
+        'rst element of each\n'
+        '# covariance matrix, and disregard the associated estimate.\n'
+        '\n'
+        'std_msgs/Header header\n'
+        '\n'
+        'geometry_msgs/Quaternion orientation\n'
+        'float64[9] orientation_covariance # Row major about x, y, z axes\n'
+        '\n'
+        'geometry_msgs/Vector3 angular_velocity\n'
+        'float64[9] angular_velocity_covariance # Row major about x, y, z axes\n'
+        '\n'
+        'geometry_msgs/Vector3 linear_acceleration\n'
+        'float64[9] linear_acceleration_covariance # Row major x, y z\n'),
 }
 
 
@@ -312,6 +343,7 @@ INERTIA_STAMPED_DEFINITION = _embedded_only('geometry_msgs/msg/InertiaStamped')
 VECTOR3_STAMPED_DEFINITION = _embedded_only('geometry_msgs/msg/Vector3Stamped')
 QUATERNION_STAMPED_DEFINITION = _embedded_only('geometry_msgs/msg/QuaternionStamped')
 DIAGNOSTIC_ARRAY_DEFINITION = _embedded_only('diagnostic_msgs/msg/DiagnosticArray')
+IMU_DEFINITION = _embedded_only('sensor_msgs/msg/Imu')
 
 #: type name -> full ``ros2msg`` schema text of satphase's types (from the embedded files).
 DEFINITIONS: dict[str, str] = {
@@ -319,6 +351,7 @@ DEFINITIONS: dict[str, str] = {
     'geometry_msgs/msg/Vector3Stamped': VECTOR3_STAMPED_DEFINITION,
     'geometry_msgs/msg/QuaternionStamped': QUATERNION_STAMPED_DEFINITION,
     'diagnostic_msgs/msg/DiagnosticArray': DIAGNOSTIC_ARRAY_DEFINITION,
+    'sensor_msgs/msg/Imu': IMU_DEFINITION,
 }
 
 

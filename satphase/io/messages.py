@@ -23,7 +23,7 @@ import json
 import struct
 from collections.abc import Iterator, Sequence
 from itertools import accumulate
-from typing import TYPE_CHECKING, Any, Final
+from typing import TYPE_CHECKING, Any, Final, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -57,7 +57,8 @@ __all__ = [
     'decode_attitude_residual', 'encode_loop_check', 'decode_loop_check',
     'FEW_MESSAGES', 'PackedMessages', 'StateMessages', 'encode_inertias_stamped',
     'encode_stamped_doubles', 'encode_states', 'decode_stamped_doubles',
-    'STATE_TOPICS',
+    'STATE_TOPICS', 'TOPIC_IMU', 'TYPE_IMU', 'IMU_DOUBLES', 'ImuMessage', 'imu_rows',
+    'encode_imu', 'encode_imus', 'decode_imu',
 ]
 
 
@@ -81,11 +82,14 @@ TOPIC_MEASURED_ATTITUDE = '/satphase/measured_attitude'
 TOPIC_ATTITUDE_RESIDUAL = '/satphase/attitude_residual'
 #: One status per loop whose ends measurements cover: theta_measured, phase_residual.
 TOPIC_LOOP_CHECK = '/satphase/loop_check'
+#: Each state with its covariance (sensor_msgs/Imu), when a noise level is stated (issue 22).
+TOPIC_IMU = '/satphase/imu'
 
 TYPE_INERTIA_STAMPED = 'geometry_msgs/msg/InertiaStamped'
 TYPE_VECTOR3_STAMPED = 'geometry_msgs/msg/Vector3Stamped'
 TYPE_QUATERNION_STAMPED = 'geometry_msgs/msg/QuaternionStamped'
 TYPE_DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
+TYPE_IMU = 'sensor_msgs/msg/Imu'
 
 #: The type of every satphase topic.
 TOPIC_TYPES: dict[str, str] = {
@@ -101,6 +105,7 @@ TOPIC_TYPES: dict[str, str] = {
     TOPIC_MEASURED_ATTITUDE: TYPE_QUATERNION_STAMPED,
     TOPIC_ATTITUDE_RESIDUAL: TYPE_VECTOR3_STAMPED,
     TOPIC_LOOP_CHECK: TYPE_DIAGNOSTIC_ARRAY,
+    TOPIC_IMU: TYPE_IMU,
 }
 
 # --------------------------------------------------------------------------- primitives
@@ -115,6 +120,11 @@ _LE_U32, _BE_U32 = struct.Struct('<I'), struct.Struct('>I')
 _LE_D3, _BE_D3 = struct.Struct('<3d'), struct.Struct('>3d')
 _LE_D4, _BE_D4 = struct.Struct('<4d'), struct.Struct('>4d')
 _LE_D10, _BE_D10 = struct.Struct('<10d'), struct.Struct('>10d')
+#: float64 of sensor_msgs/Imu after its header: orientation (4), its covariance (9),
+#: angular_velocity (3), its covariance (9), linear_acceleration (3), its covariance (9);
+#: fixed-size arrays have no length in CDR, so the message is a header and a run of doubles.
+IMU_DOUBLES: Final = 37
+_LE_D37, _BE_D37 = struct.Struct(f'<{IMU_DOUBLES}d'), struct.Struct(f'>{IMU_DOUBLES}d')
 
 
 def stamp_to_sec_nanosec(stamp_ns: int) -> tuple[int, int]:
@@ -680,6 +690,73 @@ def decode_stamped_doubles(data: bytes | bytearray | memoryview, starts: NDArray
     values[rows] = np.ascontiguousarray(raw_values).view('<f8').reshape(len(rows), n_doubles)
     decoded[rows] = True
     return decoded, stamps, frame, values
+
+
+# --------------------------------------------------------------------------- Imu
+#: linear_acceleration and its covariance: no estimate (element 0 of the covariance -1, as
+#: the message's own comment asks).
+_NO_ACCELERATION: Final = (0.0, 0.0, 0.0, -1.0) + (0.0,) * 8
+
+
+class ImuMessage(NamedTuple):
+    """A decoded sensor_msgs/msg/Imu: ``orientation`` (x, y, z, w), the covariances as 9
+    floats each, row-major."""
+
+    stamp_ns: int
+    frame_id: str
+    orientation: Quaternion
+    orientation_covariance: tuple[float, ...]
+    angular_velocity: Vector3
+    angular_velocity_covariance: tuple[float, ...]
+    linear_acceleration: Vector3
+    linear_acceleration_covariance: tuple[float, ...]
+
+
+def imu_rows(attitude: NDArray[np.float64] | Sequence[Sequence[float]],
+             angular_velocity: NDArray[np.float64] | Sequence[Sequence[float]],
+             covariance: NDArray[np.float64] | Sequence[Sequence[float]]
+             ) -> NDArray[np.float64]:
+    """The (M, IMU_DOUBLES) doubles of M Imu messages: ``attitude`` (M, 4) (x, y, z, w, the
+    very quaternion of /satphase/attitude), ``angular_velocity`` (M, 3) (omega_B),
+    ``covariance`` (M, 18): Cov(d) then Cov(omega_B), each row-major; no linear
+    acceleration."""
+    q = np.asarray(attitude, dtype=np.float64)
+    w = np.asarray(angular_velocity, dtype=np.float64)
+    c = np.asarray(covariance, dtype=np.float64)
+    count = q.shape[0] if q.ndim == 2 else -1
+    if q.shape != (count, 4) or w.shape != (count, 3) or c.shape != (count, 18):
+        raise DecodeError(f'Imu: expected (M, 4), (M, 3) and (M, 18) arrays, got shapes '
+                          f'{q.shape}, {w.shape} and {c.shape}')
+    return np.concatenate([q, c[:, :9], w, c[:, 9:],
+                           np.broadcast_to(np.array(_NO_ACCELERATION), (count, 12))], axis=1)
+
+
+def encode_imus(stamps: NDArray[np.int64] | Sequence[int], frame_ids: str | Sequence[str],
+                attitude: NDArray[np.float64] | Sequence[Sequence[float]],
+                angular_velocity: NDArray[np.float64] | Sequence[Sequence[float]],
+                covariance: NDArray[np.float64] | Sequence[Sequence[float]]
+                ) -> PackedMessages:
+    """The ``/satphase/imu`` messages (sensor_msgs/msg/Imu) of M states, stamped with the
+    states' stamps, in their body ``frame_ids`` (one for all or one each): the Imu encoder
+    (:func:`imu_rows` for the fields)."""
+    return encode_stamped_doubles(stamps, frame_ids,
+                                  imu_rows(attitude, angular_velocity, covariance))
+
+
+def encode_imu(stamp_ns: int, frame_id: str, orientation: Sequence[float],
+               orientation_covariance: Sequence[float], angular_velocity: Sequence[float],
+               angular_velocity_covariance: Sequence[float]) -> bytes:
+    """One :func:`encode_imus` message (the covariances as 9 floats each, row-major)."""
+    return encode_imus([stamp_ns], frame_id, [orientation], [angular_velocity],
+                       [[*orientation_covariance, *angular_velocity_covariance]])[0]
+
+
+def decode_imu(data: bytes | bytearray | memoryview) -> ImuMessage:
+    """sensor_msgs/msg/Imu CDR -> :class:`ImuMessage`."""
+    stamp, frame, v = _decode_stamped_doubles(data, 'Imu', _LE_D37, _BE_D37)
+    return ImuMessage(stamp, frame, (v[0], v[1], v[2], v[3]), tuple(v[4:13]),
+                      (v[13], v[14], v[15]), tuple(v[16:25]), (v[25], v[26], v[27]),
+                      tuple(v[28:37]))
 
 
 # --------------------------------------------------------------------------- DiagnosticArray

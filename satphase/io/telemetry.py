@@ -16,12 +16,12 @@ from numpy.typing import NDArray
 from satphase.core.pipeline import Emitted, TelemetryPipeline
 from satphase.errors import DecodeError
 from satphase.io.messages import (FEW_MESSAGES, STATE_TOPICS, TOPIC_ATTITUDE_RESIDUAL,
-                                  TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK,
-                                  TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE, StateMessages,
-                                  decode_header, decode_inertia_stamped, decode_quaternion_stamped,
-                                  decode_stamped_doubles, decode_vector3_stamped,
-                                  encode_attitude_residual, encode_loop_check, encode_loop_phase,
-                                  encode_states)
+                                  TOPIC_IMU, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
+                                  TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE,
+                                  StateMessages, decode_header, decode_inertia_stamped,
+                                  decode_quaternion_stamped, decode_stamped_doubles,
+                                  decode_vector3_stamped, encode_attitude_residual, encode_imus,
+                                  encode_loop_check, encode_loop_phase, encode_states)
 
 __all__ = ['CODE_MEASURED_ATTITUDE', 'HALF_CODE_INERTIA', 'HALF_CODE_INTERNAL_MOMENTUM',
            'TELEMETRY_CODES', 'Outputs', 'encode_outputs', 'feed_message', 'feed_messages',
@@ -94,7 +94,8 @@ class Outputs:
     """The output messages of an :class:`Emitted`, serialized: per state (``stamps``,
     ``sources``: the input of the pipeline call that made it; arrays, or lists for a few
     states) its messages on ``topics`` (``states``, a :class:`StateMessages`), then
-    ``others``: (topic, stamp, bytes, source) of the loops, residuals and loop checks.
+    ``others``: (topic, stamp, bytes, source) of the states' Imu messages (those whose
+    covariance is known), the loops, residuals and loop checks.
     Iterating gives every message as (topic, stamp, bytes), state by state, then the
     others."""
 
@@ -125,15 +126,17 @@ def encode_outputs(emitted: Emitted, inertial_frame_id: str, closure_gap_warn: f
                    state_topics: Sequence[str] = STATE_TOPICS) -> Outputs:
     """Every output message of ``emitted``: per state (in stamp order) its messages on
     ``state_topics`` (by default all of attitude, body momentum and angular velocity), then
-    the loops (stamped at their end), then the attitude residuals (at their measurement's
-    stamp) and the loop checks (at the loop's end). What each input made, in that order,
-    are the messages of its source (a stable sort by source)."""
+    the ``/satphase/imu`` messages of the states whose covariance is known (``emitted.imu``,
+    in the body frame), the loops (stamped at their end), then the attitude residuals (at
+    their measurement's stamp) and the loop checks (at the loop's end). What each input made,
+    in that order, are the messages of its source (a stable sort by source)."""
     states = emitted.state_arrays(FEW_MESSAGES)
     messages = encode_states(states.stamps, states.attitude, states.momentum, states.omega,
                              inertial_frame_id, states.frames, state_topics)
-    others: list[tuple[str, int, bytes, int]] = [
-        (TOPIC_LOOP_PHASE, loop.end_ns, encode_loop_phase(loop, closure_gap_warn), source)
-        for loop, source in zip(emitted.loops, emitted.loop_sources)] if emitted.loops else []
+    others: list[tuple[str, int, bytes, int]] = _imu_outputs(emitted) if emitted.imu else []
+    if emitted.loops:
+        others += [(TOPIC_LOOP_PHASE, loop.end_ns, encode_loop_phase(loop, closure_gap_warn),
+                    source) for loop, source in zip(emitted.loops, emitted.loop_sources)]
     if emitted.residuals:
         others += [(TOPIC_ATTITUDE_RESIDUAL, residual.stamp_ns,
                     encode_attitude_residual(residual, frame), source)
@@ -143,6 +146,20 @@ def encode_outputs(emitted: Emitted, inertial_frame_id: str, closure_gap_warn: f
         others += [(TOPIC_LOOP_CHECK, loop.end_ns, encode_loop_check(loop, phase_residual_warn),
                     source) for loop, source in zip(emitted.loop_checks, emitted.check_sources)]
     return Outputs(state_topics, states.stamps, states.sources, messages, others)
+
+
+def _imu_outputs(emitted: Emitted) -> list[tuple[str, int, bytes, int]]:
+    """(topic, stamp, bytes, source) of ``emitted``'s Imu messages."""
+    blocks = emitted.imu
+    stamps = np.concatenate([block.stamps for block in blocks])
+    assert all(block.covariance is not None for block in blocks)
+    packed = encode_imus(stamps, [frame for block in blocks for frame in block.frames],
+                         np.concatenate([block.attitude for block in blocks]),
+                         np.concatenate([block.omega for block in blocks]),
+                         np.concatenate([block.covariance for block in blocks]))  # type: ignore
+    sources = np.concatenate([block.sources for block in blocks]).tolist()
+    return [(TOPIC_IMU, stamp, packed[k], source)
+            for k, (stamp, source) in enumerate(zip(stamps.tolist(), sources))]
 
 
 def _sample_runs(kinds: NDArray[np.int64], stamps: NDArray[np.int64],

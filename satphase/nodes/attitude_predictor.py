@@ -7,6 +7,8 @@ node holds parameters, QoS and topics, hands each message's CDR bytes to
 publishes and records what comes out, and reports health on ``/diagnostics``. A
 ``~/reset`` call and every accepted run-time parameter change are published on
 ``/satphase/events`` and recorded, so a replay reproduces them.
+With a noise level stated (``inertia_noise`` and the other four of issue 22), every state
+also comes on ``/satphase/imu`` (sensor_msgs/Imu) with its covariance.
 An optional ``/satphase/measured_attitude`` (a star tracker) is checked against the
 prediction: ``/satphase/attitude_residual`` per measurement, ``/satphase/loop_check`` per
 loop, and ``/diagnostics`` warns above ``attitude_residual_warn`` / ``phase_residual_warn``.
@@ -30,6 +32,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Imu
 from std_srvs.srv import Trigger
 
 from satphase.core.kernel import active_kernel
@@ -40,7 +43,7 @@ from satphase.core.types import KIND_LOOP, MEASUREMENT_REJECTION_REASONS, REJECT
 from satphase.errors import ParameterError, SatphaseError
 from satphase.io.messages import (STATE_TOPICS, TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE,
                                   TOPIC_ATTITUDE_RESIDUAL, TOPIC_BODY_MOMENTUM, TOPIC_DIAGNOSTICS,
-                                  TOPIC_EVENTS, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
+                                  TOPIC_EVENTS, TOPIC_IMU, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
                                   TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE,
                                   TOPIC_TYPES, encode_diagnostic_array, encode_event)
 from satphase.io.telemetry import encode_outputs, feed_message
@@ -126,6 +129,9 @@ class AttitudePredictor(Node):
                                                            TOPIC_ATTITUDE_RESIDUAL, qos),
             TOPIC_LOOP_CHECK: self.create_publisher(DiagnosticArray, TOPIC_LOOP_CHECK,
                                                     _latched(10)),
+            # Each state with its covariance, published only when a noise level is stated
+            # (docs/outputs.md): advertised always, so a run-time change can turn it on.
+            TOPIC_IMU: self.create_publisher(Imu, TOPIC_IMU, qos),
         }
         self._pub_events = self.create_publisher(DiagnosticArray, TOPIC_EVENTS,
                                                  _latched(_LATCHED_DEPTH))
@@ -481,7 +487,8 @@ class AttitudePredictor(Node):
         try:
             topics = [TOPIC_INERTIA, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
                       TOPIC_ANGULAR_VELOCITY, TOPIC_LOOP_PHASE, TOPIC_EVENTS,
-                      TOPIC_MEASURED_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL, TOPIC_LOOP_CHECK]
+                      TOPIC_MEASURED_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL, TOPIC_LOOP_CHECK,
+                      TOPIC_IMU]
             if self.pipeline.expect_internal_momentum:
                 topics.insert(1, TOPIC_INTERNAL_MOMENTUM)
             for topic in topics:
