@@ -479,3 +479,54 @@ def test_state_outputs_follow_their_subscribers(domain, tmp_path):
         graph.close()
         code = proc.stop()
     assert code == 0, proc.output()
+
+
+def test_imu_with_its_covariance_published_and_recorded(domain, tmp_path):
+    """With a noise level stated the node publishes /satphase/imu (sensor_msgs/Imu) for
+    every state and records it: the covariances of the very pipeline the replay runs, fed
+    the same samples offline, and the recording holds the same messages."""
+    from sensor_msgs.msg import Imu
+
+    from satphase.core.pipeline import Emitted, TelemetryPipeline
+    from satphase.io.messages import TOPIC_IMU, decode_imu
+    from satphase.io.telemetry import encode_outputs
+
+    samples, params = scenario_samples(1.0)
+    noise = {'inertia_noise': 1e-6, 'internal_momentum_noise': 1e-6,
+             'initial_attitude_sigma': 1e-5}
+    record = tmp_path / 'run.mcap'
+    proc, graph = start(domain, tmp_path, 'predictor',
+                        dict(params, **noise, record_path=str(record)))
+    try:
+        live = Live(graph)
+        imu = graph.subscribe(TOPIC_IMU, Imu)
+        graph.wait_for_publishers(TOPIC_IMU)
+        live.ready()
+        live.send_all(samples)
+        graph.wait_for(lambda: len(imu) >= len(samples), 30, f'{len(samples)} Imu messages')
+    finally:
+        graph.close()
+        code = proc.stop()
+    assert code == 0, proc.output()
+    pipe = TelemetryPipeline(dict(params, **noise), measured_attitude_available=False)
+    out = Emitted()
+    for sample in samples:
+        out.extend(pipe.add_inertia(sample.stamp_ns, sample.inertia, FRAME))
+        out.extend(pipe.add_internal_momentum(sample.stamp_ns, sample.internal_momentum, FRAME))
+    expected = [decode_imu(data) for topic, _stamp, data in encode_outputs(out, 'inertial', 1e-3)
+                if topic == TOPIC_IMU]
+    assert len(expected) == len(samples)
+    got = [msg for _, msg in imu]
+    assert [nh.stamp_ns(m.header.stamp) for m in got] == [e.stamp_ns for e in expected]
+    for m, e in zip(got, expected):
+        assert m.header.frame_id == FRAME
+        assert (m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w) == \
+            e.orientation
+        assert tuple(m.orientation_covariance) == e.orientation_covariance
+        assert tuple(m.angular_velocity_covariance) == e.angular_velocity_covariance
+        assert m.linear_acceleration_covariance[0] == -1.0
+    from mcap.reader import make_reader
+    with open(record, 'rb') as f:
+        recorded = [decode_imu(message.data) for _s, channel, message
+                    in make_reader(f).iter_messages(topics=[TOPIC_IMU])]
+    assert recorded == expected
