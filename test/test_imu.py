@@ -36,9 +36,8 @@ from satphase.core.scenarios import make_scenario
 from satphase.core.types import TelemetrySample
 from satphase.core.uncertainty import UncertaintyPropagator
 from satphase.errors import ParameterError
-from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_IMU,
-                                  TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, decode_imu, encode_imu,
-                                  encode_imus)
+from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_IMU, TOPIC_INERTIA,
+                                  TOPIC_INTERNAL_MOMENTUM, decode_imu, encode_imu, encode_imus)
 from satphase.replay import replay_bag
 from satphase.simulate import simulate_bag
 
@@ -134,7 +133,8 @@ def test_noise_changes_no_other_output(replays: dict[str, Path]) -> None:
 
 def test_imu_encoders_agree() -> None:
     rng = np.random.default_rng(3)
-    q, w, c = rng.standard_normal((5, 4)), rng.standard_normal((5, 3)), rng.standard_normal((5, 18))
+    q, w = rng.standard_normal((5, 4)), rng.standard_normal((5, 3))
+    c = rng.standard_normal((5, 18))
     stamps = [10 ** 18 + k for k in range(5)]
     packed = encode_imus(stamps, 'body', q, w, c)
     for k in range(5):
@@ -321,8 +321,8 @@ def _start(params: dict[str, Any], samples: list[TelemetrySample]
 TIMES = (0.5, 2.0, 5.0, 10.0, 20.0)
 
 
-def test_no_satphase_integration_agrees_with_the_estimator(bag: Path,
-                                                            replays: dict[str, Path]) -> None:
+def test_our_integration_agrees_with_the_estimator(bag: Path, replays: dict[str, Path]
+                                                   ) -> None:
     """The integration the checks below use is the estimator's model: its noiseless
     attitude is the replay's within 1e-11 rad over the 200 intervals (both bound the local
     error per step near 1e-12 rad and below; measured: 9e-15 rad), four orders below the

@@ -15,13 +15,13 @@ from numpy.typing import NDArray
 
 from satphase.core.pipeline import Emitted, TelemetryPipeline
 from satphase.errors import DecodeError
-from satphase.io.messages import (FEW_MESSAGES, STATE_TOPICS, TOPIC_ATTITUDE_RESIDUAL,
-                                  TOPIC_IMU, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
-                                  TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE,
-                                  StateMessages, decode_header, decode_inertia_stamped,
-                                  decode_quaternion_stamped, decode_stamped_doubles,
-                                  decode_vector3_stamped, encode_attitude_residual, encode_imus,
-                                  encode_loop_check, encode_loop_phase, encode_states)
+from satphase.io.messages import (FEW_MESSAGES, STATE_TOPICS, TOPIC_ATTITUDE_RESIDUAL, TOPIC_IMU,
+                                  TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK,
+                                  TOPIC_LOOP_PHASE, TOPIC_MEASURED_ATTITUDE, StateMessages,
+                                  decode_header, decode_inertia_stamped, decode_quaternion_stamped,
+                                  decode_stamped_doubles, decode_vector3_stamped,
+                                  encode_attitude_residual, encode_imus, encode_loop_check,
+                                  encode_loop_phase, encode_states)
 
 __all__ = ['CODE_MEASURED_ATTITUDE', 'HALF_CODE_INERTIA', 'HALF_CODE_INTERNAL_MOMENTUM',
            'TELEMETRY_CODES', 'Outputs', 'encode_outputs', 'feed_message', 'feed_messages',
@@ -156,7 +156,7 @@ def _imu_outputs(emitted: Emitted) -> list[tuple[str, int, bytes, int]]:
     packed = encode_imus(stamps, [frame for block in blocks for frame in block.frames],
                          np.concatenate([block.attitude for block in blocks]),
                          np.concatenate([block.omega for block in blocks]),
-                         np.concatenate([block.covariance for block in blocks]))  # type: ignore
+                         np.concatenate([block.covariance for block in blocks]))
     sources = np.concatenate([block.sources for block in blocks]).tolist()
     return [(TOPIC_IMU, stamp, packed[k], source)
             for k, (stamp, source) in enumerate(zip(stamps.tolist(), sources))]
