@@ -438,3 +438,90 @@ def test_telemetry_noise_covariance_by_monte_carlo(bag: Path, replays: dict[str,
           np.round(means_w, 3))
     assert all(NEES_LOW <= m <= NEES_HIGH for m in means_d), means_d
     assert all(NEES_LOW <= m <= NEES_HIGH for m in means_w), means_w
+
+
+# ------------------------------------------------------------------ the pipeline's cases
+def _feed(pipe: TelemetryPipeline, samples: list[TelemetrySample], bulk: bool) -> Any:
+    """Every sample, in one block or half by half; then the end of the stream."""
+    from satphase.core.pipeline import Emitted
+
+    out = Emitted()
+    if bulk:
+        out.extend(pipe.feed_block([s.stamp_ns for s in samples], [s.inertia for s in samples],
+                                   [s.internal_momentum for s in samples], 'body'))
+    else:
+        for k, sample in enumerate(samples):
+            out.extend(pipe.add_inertia(sample.stamp_ns, sample.inertia, 'body'), k)
+            out.extend(pipe.add_internal_momentum(sample.stamp_ns, sample.internal_momentum,
+                                                  'body'), k)
+    out.extend(pipe.finish(), len(samples) - 1)
+    return out
+
+
+def _imu_columns(out: Any) -> tuple[list[int], list[int], np.ndarray]:
+    blocks = out.imu
+    if not blocks:
+        return [], [], np.zeros((0, 18))
+    return (np.concatenate([b.stamps for b in blocks]).tolist(),
+            np.concatenate([b.sources for b in blocks]).tolist(),
+            np.concatenate([b.covariance for b in blocks]))
+
+
+@pytest.mark.parametrize('case', ['lookahead', 'gap_and_rejection', 'momentum_start'])
+def test_every_state_gets_its_covariance_once(case: str) -> None:
+    """A look-ahead (states released late, the end flushed by finish), a gap and a rejected
+    sample, a start from the spatial momentum: every state has its Imu covariance exactly
+    once, the block and the per-half feeds give the same (sources too), and the states'
+    stamps are the Imu's."""
+    scenario = make_scenario(SCENARIO)
+    params = dict(scenario.estimator_parameters(), **NOISE, initial_attitude_sigma=1e-5,
+                  use_measured_attitude=False)
+    samples = scenario.sample(4.0, RATE)
+    if case == 'lookahead':
+        params['interpolation_lookahead'] = 3
+    elif case == 'gap_and_rejection':
+        bad = TelemetrySample(samples[25].stamp_ns + 10_000_000, (math.nan,) * 6)
+        samples = samples[:14] + samples[20:26] + [bad] + samples[26:]
+    else:
+        params['angular_momentum'] = [float(c) for c in scenario.initial_momentum()]
+        params['initial_angular_velocity'] = []
+        params['angular_momentum_sigma'] = 1e-5
+    results = {}
+    for bulk in (True, False):
+        out = _feed(TelemetryPipeline(params), samples, bulk)
+        states = out.state_arrays()
+        stamps, sources, covariance = _imu_columns(out)
+        assert stamps == np.asarray(states.stamps).tolist()
+        assert np.isfinite(covariance).all()
+        results[bulk] = (stamps, sources, covariance)
+    assert results[True][0] == results[False][0] and results[True][1] == results[False][1]
+    assert (results[True][2] == results[False][2]).all()
+
+
+def test_a_reset_starts_the_covariance_afresh_with_the_new_levels() -> None:
+    """Noise levels changed at run time take effect at the next reset (as every estimator
+    parameter): no Imu before it, Imu after it; a time jump (reset_on_time_jump) restarts
+    the propagation from the new run's first sample, its first state's covariance the
+    initial sigma again."""
+    scenario = make_scenario(SCENARIO)
+    params = dict(scenario.estimator_parameters(), use_measured_attitude=False,
+                  reset_on_time_jump=True)
+    samples = scenario.sample(2.0, RATE)
+    pipe = TelemetryPipeline(params)
+    first = _feed(pipe, samples, True)
+    assert not first.imu
+    pipe.set_parameters({'initial_attitude_sigma': 1e-5, **NOISE})
+    assert pipe.uncertainty is None          # not before the reset
+    _event, flushed = pipe.reset()
+    assert pipe.uncertainty is not None and not flushed.imu
+    again = _feed(pipe, samples, True)
+    stamps, _sources, covariance = _imu_columns(again)
+    assert stamps == np.asarray(again.state_arrays().stamps).tolist()
+    v = 1e-5 ** 2
+    assert covariance[0, :9].tolist() == [v, 0, 0, 0, v, 0, 0, 0, v]
+    # a jump back in time: a new run, the propagation from its first sample again
+    jumped = _feed(pipe, samples[:30], False)
+    assert jumped.time_jumps == [samples[0].stamp_ns]
+    stamps, _sources, restarted = _imu_columns(jumped)
+    assert stamps == np.asarray(jumped.state_arrays().stamps).tolist()
+    assert (restarted == covariance[:len(restarted)]).all()
