@@ -62,11 +62,13 @@ import numpy.typing as npt
 from satphase.core import rules
 from satphase.core.types import DenseStep
 
-__all__ = ['MAX_TURN', 'StateCovariance', 'UncertaintyPropagator']
+__all__ = ['MAX_TURN', 'StateCovariance', 'UncertaintyPropagator', 'Y_STATE']
 
 #: Largest body turn (rad, |omega| h) of one RK4 step of the variational equations: RK4's
 #: local error is ~(|omega| h)^5 / 120 relative, 3e-9 at 0.05 rad.
 MAX_TURN: Final = 0.05
+#: The loop snapshot's size: (d, q) at a loop boundary and the shift of its time.
+Y_STATE: Final = 7
 
 
 def _lobatto(n: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -187,7 +189,7 @@ class StateCovariance(NamedTuple):
 class _Block:
     """One source's sensitivity: ``cols`` flat, six floats (d, q) per input column."""
 
-    __slots__ = ('fields', 'cols', 'ncols', 'has_q', 'variances', 'index')
+    __slots__ = ('fields', 'cols', 'ncols', 'has_q', 'variances', 'index', 'yrows')
 
     def __init__(self, fields: Sequence[float], ncols: int, has_q: bool,
                  variances: Sequence[float]) -> None:
@@ -197,6 +199,9 @@ class _Block:
         self.has_q = has_q
         self.variances = tuple(variances)
         self.index = -1                  # the sample's index in the run
+        #: d y / d(input) of the loop snapshot y (:meth:`UncertaintyPropagator._snapshot`),
+        #: Y_STATE floats per input column; None: the source came after the snapshot.
+        self.yrows: list[float] | None = None
 
 
 def _skew_apply(p: Sequence[float], y: Sequence[float]) -> tuple[float, float, float]:
@@ -255,6 +260,17 @@ class UncertaintyPropagator:
         #: Sum of the squared per-substep error estimates added so far (rad^2).
         self.integration_variance = 0.0
         self.substeps = 0
+        # The loop snapshot y = (x, z) at the last loop boundary: x = (d, q) there, z the
+        # shift of that boundary's time (s; 0 at the run's start and after an open arc):
+        # Var(y) (Y_STATE^2, row-major), Cov(folded part of x now, y) (6 x Y_STATE,
+        # row-major), and Pi, Pi' and omega there (nominal).
+        self._yvar: list[float] | None = None
+        self._cross: list[float] | None = None
+        self._boundary: tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]] | None \
+            = None
+        #: theta_m_sigma (rad) of the loops ended so far, by end stamp (ns): take them with
+        #: :meth:`take_loop_sigmas`.
+        self.loop_sigmas: dict[int, float] = {}
 
     # ------------------------------------------------------------------ the run's start
     def _start(self, step: DenseStep) -> None:
@@ -294,6 +310,8 @@ class UncertaintyPropagator:
                 col = rules.quat_rotate((-x, -y, -z, w), e)
             c[6 * (3 + i) + 3], c[6 * (3 + i) + 4], c[6 * (3 + i) + 5] = col
         self._retire('initial', init)
+        self._context = (nodes, len(nodes), [values[i] for i in range(9 * len(nodes))],
+                         t_left, span)
         block = self._new_block(0, f0)
         if self.body_rate_start:
             # Pi0 = I0 omega0 + Lo0 takes sample 0's own noise: q0 += dI0 omega0 + dLo0
@@ -301,6 +319,7 @@ class UncertaintyPropagator:
             for k in range(9):
                 block.cols[6 * k + 3:6 * k + 6] = e_cols[3 * k:3 * k + 3]
             block.has_q = True
+        self._snapshot_at(0.0, None, None)
 
     def _new_block(self, key: int, fields: Sequence[float]) -> _Block:
         if key <= self._newest:
@@ -323,22 +342,37 @@ class UncertaintyPropagator:
             self._kept[key] = block
             return
         _accumulate(self._folded, block)
+        if self._cross is not None and block.yrows is not None:
+            _add_cross(self._cross, block)
 
     # ------------------------------------------------------------------ the substeps
-    def add(self, substeps: Iterable[DenseStep]) -> list[StateCovariance]:
+    def add(self, substeps: Iterable[DenseStep],
+            loop_ends: Sequence[tuple[int, bool]] = ()) -> list[StateCovariance]:
         """Propagate over committed substeps; a :class:`StateCovariance` at each interval end
-        (a state's stamp) and at the run's first sample."""
+        (a state's stamp) and at the run's first sample. ``loop_ends``: (end stamp ns, a
+        closed loop (else an open arc)) of the events ending inside these substeps, in order:
+        each loop's theta_m_sigma goes to :attr:`loop_sigmas`."""
         out: list[StateCovariance] = []
+        pending = list(loop_ends)
         for step in substeps:
             origin_ns = step[4][0]
             if origin_ns != self.origin_ns:
                 out.append(self.begin(step))
-            self._substep(step)
+            assert self.origin_ns is not None
+            cuts = []
+            # (a stamp rounds the end's time to the ns: 1 ns of slack)
+            while pending and (pending[0][0] - self.origin_ns) * 1e-9 <= step[1] + 1e-9:
+                end_ns, closed = pending.pop(0)
+                cuts.append((min(step[1], max(step[0], (end_ns - self.origin_ns) * 1e-9)),
+                             end_ns, closed))
+            self._substep(step, cuts)
             t_left, span = step[4][1], step[4][2]
             if abs(step[1] - (t_left + span)) <= 1e-9 * span:
                 assert self.origin_ns is not None
                 self._state_key = self._key(t_left, span, 1.0)
                 out.append(self._state(self.origin_ns + self._state_key))
+        if pending:
+            raise ValueError(f'loop ends {[end for end, _ in pending]} ns after the substeps')
         return out
 
     def begin(self, step: DenseStep) -> StateCovariance:
@@ -352,7 +386,13 @@ class UncertaintyPropagator:
         return StateCovariance(stamp_ns, self.covariance_flat(),
                                self.angular_velocity_covariance_flat())
 
-    def _substep(self, step: DenseStep) -> None:
+    def take_loop_sigmas(self) -> dict[int, float]:
+        """The theta_m_sigma (rad) of the loops ended since the last call, by end stamp."""
+        sigmas, self.loop_sigmas = self.loop_sigmas, {}
+        return sigmas
+
+    def _substep(self, step: DenseStep,
+                 cuts: Sequence[tuple[float, int, bool]] = ()) -> None:
         t_a, t_b, _quat, pi, context = step
         (_origin, t_left, span, nodes, values, step_function, stage_nodes, _spatial, norm,
          stage_rows) = context
@@ -381,7 +421,17 @@ class UncertaintyPropagator:
             f = [values[9 * j + i] for j in range(m) for i in range(9)]
             self._context = (nodes, m, f, t_left, span)
             index = {k: j for j, k in enumerate(keys)}
-            self.momentum = self._propagate(t_a, t_b, (pi[0], pi[1], pi[2]), index)
+            p: tuple[float, float, float] = (pi[0], pi[1], pi[2])
+            start = t_a
+            for t_cut, end_ns, closed in cuts:
+                if t_cut > start:
+                    p = self._propagate(start, t_cut, p, index)
+                    start = t_cut
+                self.momentum = p
+                self._loop_end(t_cut, end_ns, closed)
+            if t_b > start:
+                p = self._propagate(start, t_b, p, index)
+            self.momentum = p
         self.time = t_b
         self.substeps += 1
         if self.integration_error and h > 0.0:
@@ -468,6 +518,8 @@ class UncertaintyPropagator:
             momenta.append(pi)
             inverses.append(_inverse3(phi))
         _congruence(self._folded, phi)
+        if self._cross is not None:
+            _left_apply(phi, self._cross)
         for key, block in self._active.items():
             j = index.get(key, -1)
             if j >= 0:
@@ -477,16 +529,110 @@ class UncertaintyPropagator:
             _apply(phi, block)
         return pi
 
-    # ------------------------------------------------------------------ results
-    def covariance_flat(self) -> list[float]:
-        """Cov(d, dPi) now (36 floats, row-major; rad, kg m^2/s)."""
+    # ------------------------------------------------------------------ loops
+    def _joint(self) -> list[float]:
+        """Cov(d, q) now (36 floats, row-major)."""
         pq = list(self._folded)
         for block in self._active.values():
             _accumulate(pq, block)
         for block in self._kept.values():
             _accumulate(pq, block)
-        t = _to_momentum(self.momentum)
-        return _congruence_out(pq, t)
+        return pq
+
+    def _blocks_with_y(self) -> list[_Block]:
+        return [b for b in (*self._active.values(), *self._kept.values())
+                if b.yrows is not None]
+
+    def _nominal_at(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...],
+                                             tuple[float, ...]]:
+        """(Pi, Pi', omega) nominal at ``t`` inside the current substep."""
+        _w, rows = self._rows((t,))
+        pi = self.momentum
+        jx, jy, jz = rules.symmetric_apply(rows, pi)
+        omega = (jx - rows[6], jy - rows[7], jz - rows[8])
+        return tuple(pi), _skew_apply(pi, omega), omega
+
+    def _loop_end(self, t: float, end_ns: int, closed: bool) -> None:
+        """A loop boundary at ``t`` (s since the origin): the ended loop's theta_m_sigma
+        (closed loops: ``loop_sigmas``), then the new snapshot. docs/uncertainty.md: with d,
+        dPi the perturbations the noise makes (the propagated x), dt the shift of a boundary,
+        d theta = n . (d2 - d1) + (omega2 . n) dt2 - (omega1 . n) dt1, n = Pi1 / |Pi1|, and
+        dt2 = -(dPi2 - dPi1 - Pi1' dt1) . Pi2' / |Pi2'|^2 (the return of Pi to Pi1)."""
+        assert self._boundary is not None and self._yvar is not None
+        pi2, v2, w2 = self._nominal_at(t)
+        if not closed:     # an open arc ends at a time the noise does not move (to first order)
+            self._snapshot_at(t, None, None)
+            return
+        pi1, v1, w1 = self._boundary
+        norm = math.sqrt(pi1[0] ** 2 + pi1[1] ** 2 + pi1[2] ** 2)
+        n = np.array(pi1) / norm
+        vv = float(np.dot(v2, v2))
+        t2 = np.array(_to_momentum(pi2)).reshape(6, 6)[3:]     # dPi = t2 (d, q)
+        t1 = np.array(_to_momentum(pi1)).reshape(6, 6)[3:]
+        alpha = -(t2.T @ np.array(v2)) / vv                    # dt2 on x2
+        beta = np.concatenate([(t1.T @ np.array(v2)) / vv,     # dt2 on y1 = (x1, dt1)
+                               [float(np.dot(v2, v1)) / vv]])
+        a, b = float(np.dot(w2, n)), float(np.dot(w1, n))
+        # (the propagated x is the perturbation: R_noisy = R exp(hat d), the twist gains n.d)
+        gx = a * alpha
+        gx[:3] += n
+        gy = a * beta
+        gy[:3] -= n
+        gy[6] -= b
+        p = np.array(self._joint()).reshape(6, 6)
+        c = self._cross_now()
+        v = np.array(self._yvar).reshape(Y_STATE, Y_STATE)
+        var = float(gx @ p @ gx + 2.0 * gx @ c @ gy + gy @ v @ gy)
+        self.loop_sigmas[end_ns] = math.sqrt(max(var, 0.0))
+        self._snapshot_at(t, alpha, beta)
+
+    def _cross_now(self) -> npt.NDArray[np.float64]:
+        """Cov(x now, y) (6 x Y_STATE)."""
+        assert self._cross is not None
+        c = list(self._cross)
+        for block in self._blocks_with_y():
+            _add_cross(c, block)
+        return np.array(c).reshape(6, Y_STATE)
+
+    def _snapshot_at(self, t: float, alpha: npt.NDArray[np.float64] | None,
+                     beta: npt.NDArray[np.float64] | None) -> None:
+        """The snapshot y = (x, z) here, z = alpha . x + beta . y_previous (None: z = 0)."""
+        p = np.array(self._joint()).reshape(6, 6)
+        pf = np.array(self._folded).reshape(6, 6)
+        var = np.zeros((Y_STATE, Y_STATE))
+        var[:6, :6] = p
+        cross = np.zeros((6, Y_STATE))
+        cross[:, :6] = pf
+        blocks = [*self._active.values(), *self._kept.values()]
+        z_rows: list[npt.NDArray[np.float64]] = []
+        if alpha is not None and beta is not None:
+            c = self._cross_now()
+            v = np.array(self._yvar).reshape(Y_STATE, Y_STATE)
+            cz = p @ alpha + c @ beta
+            var[:6, 6] = var[6, :6] = cz
+            var[6, 6] = alpha @ p @ alpha + 2.0 * alpha @ c @ beta + beta @ v @ beta
+            assert self._cross is not None
+            cross[:, 6] = pf @ alpha + np.array(self._cross).reshape(6, Y_STATE) @ beta
+            for block in blocks:
+                s = np.array(block.cols).reshape(block.ncols, 6)
+                z = s @ alpha
+                if block.yrows is not None:
+                    z = z + np.array(block.yrows).reshape(block.ncols, Y_STATE) @ beta
+                z_rows.append(z)
+        for k, block in enumerate(blocks):
+            rows = np.zeros((block.ncols, Y_STATE))
+            rows[:, :6] = np.array(block.cols).reshape(block.ncols, 6)
+            if z_rows:
+                rows[:, 6] = z_rows[k]
+            block.yrows = rows.ravel().tolist()
+        self._yvar = var.ravel().tolist()
+        self._cross = cross.ravel().tolist()
+        self._boundary = self._nominal_at(t)
+
+    # ------------------------------------------------------------------ results
+    def covariance_flat(self) -> list[float]:
+        """Cov(d, dPi) now (36 floats, row-major; rad, kg m^2/s)."""
+        return _congruence_out(self._joint(), _to_momentum(self.momentum))
 
     def angular_velocity_covariance_flat(self) -> list[float]:
         """Cov(d omega) at the newest state (9 floats, row-major, (rad/s)^2): the estimator's
@@ -497,11 +643,7 @@ class UncertaintyPropagator:
         if right is None:
             raise ValueError('no state yet')
         a = _omega_map(right.fields, self.momentum)
-        pq = list(self._folded)
-        for block in self._active.values():
-            _accumulate(pq, block)
-        for block in self._kept.values():
-            _accumulate(pq, block)
+        pq = self._joint()
         out = [0.0] * 9
         for r in range(3):      # A P A^T
             for c in range(r, 3):
@@ -568,6 +710,36 @@ class UncertaintyPropagator:
         t = np.array(_to_momentum(self.momentum)).reshape(6, 6)
         out: npt.NDArray[np.float64] = t @ cols
         return out
+
+
+def _add_cross(cross: list[float], block: _Block) -> None:
+    """cross (6 x Y_STATE, row-major) += S Sigma Y^T of a block (its columns S, its
+    snapshot rows Y)."""
+    y = block.yrows
+    assert y is not None
+    cols = block.cols
+    for c in range(block.ncols):
+        var = block.variances[c]
+        if var == 0.0:
+            continue
+        for r in range(6):
+            sr = var * cols[6 * c + r]
+            if sr == 0.0:
+                continue
+            for j in range(Y_STATE):
+                cross[Y_STATE * r + j] += sr * y[Y_STATE * c + j]
+
+
+def _left_apply(phi: Sequence[float], cross: list[float]) -> None:
+    """cross <- Phi cross in place (Phi column-major, cross 6 x Y_STATE row-major)."""
+    out = [0.0] * (6 * Y_STATE)
+    for r in range(6):
+        for j in range(Y_STATE):
+            acc = 0.0
+            for k in range(6):
+                acc += phi[6 * k + r] * cross[Y_STATE * k + j]
+            out[Y_STATE * r + j] = acc
+    cross[:] = out
 
 
 def _omega_map(fields: Sequence[float], pi: Sequence[float]) -> list[float]:
