@@ -37,13 +37,15 @@ from satphase.core.types import TelemetrySample
 from satphase.core.uncertainty import UncertaintyPropagator
 from satphase.errors import ParameterError
 from satphase.io.messages import (TOPIC_ANGULAR_VELOCITY, TOPIC_ATTITUDE, TOPIC_IMU, TOPIC_INERTIA,
-                                  TOPIC_INTERNAL_MOMENTUM, decode_imu, encode_imu, encode_imus)
+                                  TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_PHASE,
+                                  decode_diagnostic_array, decode_imu, decode_loop_phase,
+                                  encode_imu, encode_imus)
 from satphase.replay import replay_bag
 from satphase.simulate import simulate_bag
 
 SCENARIO = 'moving_mass'     # crew motion: I(t) and L_o(t) both change (a gyrostat)
 RATE = 10.0
-DURATION = 20.0
+DURATION = 30.0
 INERTIA_NOISE = 1e-6         # kg m^2 per entry (inertia ~1 to 2.6 kg m^2)
 INTERNAL_NOISE = 1e-6        # kg m^2/s per component (L_o ~ 0.03 kg m^2/s)
 NOISE = {'inertia_noise': INERTIA_NOISE, 'internal_momentum_noise': INTERNAL_NOISE}
@@ -123,9 +125,18 @@ def test_no_noise_no_propagation_no_imu(bag: Path, replays: dict[str, Path]) -> 
 
 
 def test_noise_changes_no_other_output(replays: dict[str, Path]) -> None:
+    """With noise: the same messages, times and bytes on every other topic, but for the
+    loops' new key theta_m_sigma on /satphase/loop_phase."""
     plain, noisy = _messages(replays['plain']), _messages(replays['noise'])
     imu = noisy.pop(TOPIC_IMU)
-    assert noisy == plain     # every other topic: the same messages, times and bytes
+    loops, plain_loops = noisy.pop(TOPIC_LOOP_PHASE), plain.pop(TOPIC_LOOP_PHASE)
+    assert noisy == plain
+    assert len(loops) == len(plain_loops) >= 1
+    for (time, data), (plain_time, plain_data) in zip(loops, plain_loops):
+        (level, name, message, hardware, values), = decode_diagnostic_array(data)[2]
+        assert values[-1][0] == 'theta_m_sigma' and float(values[-1][1]) > 0.0
+        assert (time, [(level, name, message, hardware, values[:-1])]) == \
+            (plain_time, decode_diagnostic_array(plain_data)[2])
     assert len(imu) == len(plain[TOPIC_ATTITUDE])   # one per state
     # and in the file's order: each state's Imu right after its three state messages
     assert _messages(replays['noise_per_message']) == _messages(replays['noise'])
@@ -318,13 +329,13 @@ def _start(params: dict[str, Any], samples: list[TelemetrySample]
 
 
 #: Times (s) the covariances are compared at: the warm-up, a few stencils on, the end.
-TIMES = (0.5, 2.0, 5.0, 10.0, 20.0)
+TIMES = (0.5, 2.0, 5.0, 10.0, 20.0, 30.0)
 
 
 def test_our_integration_agrees_with_the_estimator(bag: Path, replays: dict[str, Path]
                                                    ) -> None:
     """The integration the checks below use is the estimator's model: its noiseless
-    attitude is the replay's within 1e-11 rad over the 200 intervals (both bound the local
+    attitude is the replay's within 1e-11 rad over the 300 intervals (both bound the local
     error per step near 1e-12 rad and below; measured: 9e-15 rad), four orders below the
     errors the noise causes (1e-7 rad and more)."""
     params = make_scenario(SCENARIO).estimator_parameters()
@@ -351,7 +362,7 @@ def test_initial_state_covariance_against_central_differences(
     steps for every case, so smooth in the initial state: its difference is ~1e-13 / eps =
     1e-8 relative at worst), the propagator's RK4 transition (~1e-7 relative, see
     test_uncertainty) and its added integration error estimate (~1e-24 rad^2, against
-    entries of 1e-12 (rad/s)^2 and more). Measured: 7e-10 (d), 8e-10 (omega_B)."""
+    entries of 1e-12 (rad/s)^2 and more). Measured: 2.5e-9 (d), 5.5e-9 (omega_B)."""
     params = make_scenario(SCENARIO).estimator_parameters()
     stamps, inertia, internal, r0 = _start(params, _telemetry(bag))
     fields = _fields(inertia, internal)
@@ -493,9 +504,10 @@ def test_every_state_gets_its_covariance_once(case: str) -> None:
         stamps, sources, covariance = _imu_columns(out)
         assert stamps == np.asarray(states.stamps).tolist()
         assert np.isfinite(covariance).all()
-        results[bulk] = (stamps, sources, covariance)
+        results[bulk] = (stamps, sources, covariance, out.loops)
     assert results[True][0] == results[False][0] and results[True][1] == results[False][1]
     assert (results[True][2] == results[False][2]).all()
+    assert results[True][3] == results[False][3]     # theta_m_sigma too
 
 
 def test_a_reset_starts_the_covariance_afresh_with_the_new_levels() -> None:
@@ -525,3 +537,79 @@ def test_a_reset_starts_the_covariance_afresh_with_the_new_levels() -> None:
     stamps, _sources, restarted = _imu_columns(jumped)
     assert stamps == np.asarray(jumped.state_arrays().stamps).tolist()
     assert (restarted == covariance[:len(restarted)]).all()
+
+
+# ------------------------------------------------------------------ theta_m_sigma
+def test_theta_m_sigma_in_the_outputs(replays: dict[str, Path]) -> None:
+    """The loops of a replay with noise carry theta_m_sigma on /satphase/loop_phase (read
+    back), none without."""
+    for name, has in (('noise', True), ('plain', False)):
+        loops = [loop for _, data in _messages(replays[name])[TOPIC_LOOP_PHASE]
+                 for loop in decode_loop_phase(data)]
+        assert loops and all((loop.theta_m_sigma is not None) == has for loop in loops)
+    assert all(0.0 < loop.theta_m_sigma < 1e-3 for _, data in  # type: ignore[operator]
+               _messages(replays['noise'])[TOPIC_LOOP_PHASE]
+               for loop in decode_loop_phase(data))
+
+
+#: Issue 22's calibration case for the phase: boom deployment at 10 Hz over 300 s (10 loops).
+PHASE_SCENARIO = 'antenna_axis3'
+PHASE_DURATION = 300.0
+PHASE_SEEDS = 24
+#: Issue 22's bar: the reported sigma within a factor 1.5 of the seeds' spread, loop by loop.
+#: The spread of 24 seeds (the sample standard deviation, 23 degrees of freedom) is within
+#: a factor 1.5 of the true sigma but for 0.9 % of draws (chi-square: below 1/1.5 with 0.8 %,
+#: above 1.5 with 0.05 %); a sigma without the loop ends' shifts (the attitude term alone,
+#: 0.65 of the spread at loop 0 by 96 seeds) or with a wrong sign of a term (1.6) fails.
+PHASE_FACTOR = 1.5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('attitude_sigma,rate_sigma', [(0.0, 0.0), (1e-5, 0.0), (0.0, 1e-6)],
+                         ids=['telemetry_noise', 'with_initial_attitude_error',
+                              'with_initial_rate_error'])
+def test_theta_m_sigma_by_monte_carlo(attitude_sigma: float, rate_sigma: float) -> None:
+    """The real estimator on PHASE_SEEDS seeds of noisy telemetry (and an initial attitude
+    or body-rate error drawn per seed): the standard deviation of each loop's theta_m
+    against the theta_m_sigma the pipeline reports on the noiseless telemetry. (An initial
+    attitude error leaves every phase as it is, to first order and here to the bit: R0
+    turns R(t2) R(t1)^T and L alike; the reported sigma is unchanged too.)"""
+    scenario = make_scenario(PHASE_SCENARIO)
+    params = scenario.estimator_parameters()
+    blocks = list(scenario.sample_arrays(PHASE_DURATION, RATE))
+    stamps = np.concatenate([b[0] for b in blocks])
+    inertia = np.concatenate([b[1] for b in blocks])
+    internal = np.concatenate([b[2] for b in blocks])
+    pipe = TelemetryPipeline(dict(params, **NOISE, initial_attitude_sigma=attitude_sigma,
+                                  initial_angular_velocity_sigma=rate_sigma,
+                                  use_measured_attitude=False))
+    out = pipe.feed_block(stamps, inertia, internal, 'body')
+    out.extend(pipe.finish())
+    reported = [loop.theta_m_sigma for loop in out.loops]
+
+    def phases(given: dict[str, Any], inertia: np.ndarray, internal: np.ndarray
+               ) -> list[float]:
+        estimator = AttitudeEstimator(EstimatorConfig.from_parameters(given))
+        block = estimator.feed_block(stamps, inertia, internal)
+        loops = [loop for _, record in block.records for loop in record.loops]
+        return [loop.theta_m for loop in loops + estimator.finish().loops]
+
+    truth = phases(params, inertia, internal)
+    assert len(truth) == len(reported) >= 8
+    rng = np.random.default_rng(2200)
+    errors = []
+    for _seed in range(PHASE_SEEDS):
+        d0 = attitude_sigma * rng.standard_normal(3)
+        given = dict(params, initial_attitude=(   # R_true = R_given exp(hat d0)
+            Rotation.from_quat(params['initial_attitude']) * Rotation.from_rotvec(-d0)
+        ).as_quat().tolist())
+        given['initial_angular_velocity'] = list(
+            np.array(params['initial_angular_velocity']) + rate_sigma * rng.standard_normal(3))
+        noisy = phases(given, inertia + INERTIA_NOISE * rng.standard_normal(inertia.shape),
+                       internal + INTERNAL_NOISE * rng.standard_normal(internal.shape))
+        assert len(noisy) == len(truth)
+        errors.append([math.remainder(a - b, 2 * math.pi) for a, b in zip(noisy, truth)])
+    spread = np.std(np.array(errors), axis=0, ddof=1)
+    ratio = np.array(reported) / spread
+    print('theta_m_sigma / seeds\' spread, loop by loop:', ' '.join(f'{r:.2f}' for r in ratio))
+    assert ((1.0 / PHASE_FACTOR <= ratio) & (ratio <= PHASE_FACTOR)).all(), ratio

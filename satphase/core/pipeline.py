@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Final, Literal, Protocol
 
 import numpy as np
@@ -41,9 +41,10 @@ from satphase.core.pairing import PairingRejection, SamplePairer
 from satphase.core.parameters import defaults, predictor_spec
 from satphase.core.report import (WARN_ATTITUDE_RESIDUAL, WARN_PHASE_RESIDUAL, loop_warnings,
                                   warning_counts)
-from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_MALFORMED, REASON_OUT_OF_ORDER,
-                                 AttitudeResidual, DenseStep, FeedResult, Inertia6, LoopEvent,
-                                 Quaternion, StateOutput, TelemetrySample, Vector3)
+from satphase.core.types import (KIND_LOOP, REASON_INTEGRATION_FAILED, REASON_MALFORMED,
+                                 REASON_OUT_OF_ORDER, AttitudeResidual, DenseStep, FeedResult,
+                                 Inertia6, LoopEvent, Quaternion, StateOutput, TelemetrySample,
+                                 Vector3)
 from satphase.core.uncertainty import StateCovariance, UncertaintyPropagator
 from satphase.errors import ParameterError
 
@@ -313,8 +314,14 @@ class UncertaintySource(Protocol):
     (:class:`satphase.core.uncertainty.UncertaintyPropagator`); the kernel's form may replace
     it in :func:`uncertainty_source` without the pipeline changing."""
 
-    def add(self, substeps: Iterable[DenseStep]) -> list[StateCovariance]:
-        """Propagate over ``substeps``; the covariances at the states they reach."""
+    def add(self, substeps: Iterable[DenseStep], loop_ends: Sequence[tuple[int, bool]] = ()
+            ) -> list[StateCovariance]:
+        """Propagate over ``substeps``; the covariances at the states they reach.
+        ``loop_ends``: (end stamp ns, closed loop or open arc) of the events ending inside
+        them, whose theta_m_sigma :meth:`take_loop_sigmas` then gives."""
+
+    def take_loop_sigmas(self) -> dict[int, float]:
+        """theta_m_sigma (rad) of the loops ended since the last call, by end stamp."""
 
 
 def uncertainty_source(config: EstimatorConfig) -> UncertaintySource | None:
@@ -432,30 +439,44 @@ class TelemetryPipeline:
         self._uncovered: dict[int, tuple[int, Quaternion, Vector3, Vector3, str]] = {}
         self._need_substeps = self.expect_measured_attitude or self.uncertainty is not None
 
-    def _cover(self, substeps: Sequence[DenseStep],
-               states: Iterable[tuple[int, Quaternion, Vector3, Vector3, str, int]],
-               source: int | None, out: Emitted) -> None:
-        """Propagate the covariance over a result's ``substeps``, and put the ``states``
-        (stamp, attitude, momentum, omega, frame, source) whose covariance is known then
-        into ``out.imu``, in stamp order, each with the source of the later of the two (a
-        block's substeps go sample by sample: ``source`` None)."""
-        assert self.uncertainty is not None
+    def _advance(self, substeps: Sequence[DenseStep], loops: Mapping[int, list[LoopEvent]],
+                 source: int | None) -> None:
+        """Propagate the covariance over a result's ``substeps`` (a block's sample by
+        sample: ``source`` None), keeping the covariances at the states they reach; the
+        ``loops`` ending in them (by sample index; a feed's under ``source``) get their
+        theta_m_sigma, in place."""
+        uncertainty = self.uncertainty
+        assert uncertainty is not None
+        if not substeps:
+            return
+        found = self._covariances
+        if source is None and isinstance(substeps, DenseLog):
+            groups: Iterable[tuple[int, Sequence[DenseStep]]] = [
+                (index, substeps.of_sample(index))
+                for index in sorted(set(substeps.samples().tolist()))]
+        else:
+            groups = [(source or 0, substeps)]
+        for group_source, steps in groups:
+            ended = loops.get(group_source, [])
+            for state in uncertainty.add(steps, [(loop.end_ns, loop.kind == KIND_LOOP)
+                                                 for loop in ended]):
+                flat = state.covariance
+                found[state.stamp_ns] = (group_source, [flat[i] for i in _ATTITUDE_BLOCK]
+                                         + list(state.angular_velocity))
+            if ended:
+                sigmas = uncertainty.take_loop_sigmas()
+                ended[:] = [replace(loop, theta_m_sigma=sigmas[loop.end_ns])
+                            if loop.end_ns in sigmas else loop for loop in ended]
+
+    def _cover(self, states: Iterable[tuple[int, Quaternion, Vector3, Vector3, str, int]],
+               out: Emitted) -> None:
+        """Put the ``states`` (stamp, attitude, momentum, omega, frame, source) whose
+        covariance is known now (:meth:`_advance`) into ``out.imu``, in stamp order, each
+        with the source of the later of the two, state and covariance."""
         found = self._covariances
         uncovered = self._uncovered
         for stamp, attitude, momentum, omega, frame, state_source in states:
             uncovered[stamp] = (state_source, attitude, momentum, omega, frame)
-        if substeps:
-            if source is None and isinstance(substeps, DenseLog):
-                groups: Iterable[tuple[int, Sequence[DenseStep]]] = [
-                    (index, substeps.of_sample(index))
-                    for index in sorted(set(substeps.samples().tolist()))]
-            else:
-                groups = [(source or 0, substeps)]
-            for group_source, steps in groups:
-                for state in self.uncertainty.add(steps):
-                    flat = state.covariance
-                    found[state.stamp_ns] = (group_source, [flat[i] for i in _ATTITUDE_BLOCK]
-                                             + list(state.angular_velocity))
         ready = sorted(uncovered.keys() & found.keys())
         if not ready:
             return
@@ -652,6 +673,10 @@ class TelemetryPipeline:
         assert isinstance(result, BlockResult)
         records = result.records
         state_stamps = result.stamps.tolist()
+        if self.uncertainty is not None:
+            # (before the loops are counted and checked: they get their theta_m_sigma)
+            self._advance(result.substeps, {index: record.loops for index, record in records
+                                            if record.accepted and record.loops}, None)
         rejected = [index for index, record in records if not record.accepted]
         if rejected:
             skip = set(rejected)
@@ -698,8 +723,6 @@ class TelemetryPipeline:
             frames.extend([(stamp, frame_id) for stamp in accepted if stamp not in withdrawn]
                           if withdrawn else [(stamp, frame_id) for stamp in accepted])
         if not state_stamps:
-            if self.uncertainty is not None:
-                self._cover(result.substeps, (), source, out)
             return
         state_frames = [_frame_at(frames, state_stamp) for state_stamp in state_stamps]
         state_sources = result.sample_index if source is None \
@@ -708,9 +731,8 @@ class TelemetryPipeline:
             result.stamps, result.attitude, result.momentum, result.omega, state_frames,
             state_sources))
         if self.uncertainty is not None:
-            self._cover(result.substeps, zip(
-                state_stamps, result.attitude.tolist(), result.momentum.tolist(),
-                result.omega.tolist(), state_frames, state_sources.tolist()), source, out)
+            self._cover(zip(state_stamps, result.attitude.tolist(), result.momentum.tolist(),
+                            result.omega.tolist(), state_frames, state_sources.tolist()), out)
 
     def _take_one(self, result: FeedResult, stamps: list[int], frame_id: str, out: Emitted,
                   source: int) -> None:
@@ -727,6 +749,8 @@ class TelemetryPipeline:
             # An accepted sample (that produced no output yet) is rejected after all.
             self.samples -= 1
             self._count(Rejection(REASON_INTEGRATION_FAILED, withdrawn[0], withdrawn[1]), out)
+        if self.uncertainty is not None:
+            self._advance(result.substeps, {source: result.loops}, source)
         if result.loops or result.substeps or result.reason is not None:
             self._collect_events(result, out, source)
         frames = self._frames
@@ -741,15 +765,13 @@ class TelemetryPipeline:
                 frames.append((stamp, frame_id))
         states = result.states
         if not states:
-            if self.uncertainty is not None:
-                self._cover(result.substeps, (), source, out)
             return
         state_frames = [_frame_at(frames, state.stamp_ns) for state in states]
         out.add_records(states, state_frames, source)
         if self.uncertainty is not None:
-            self._cover(result.substeps, [
-                (state.stamp_ns, state.attitude, state.body_momentum, state.angular_velocity,
-                 frame, source) for state, frame in zip(states, state_frames)], source, out)
+            self._cover([(state.stamp_ns, state.attitude, state.body_momentum,
+                          state.angular_velocity, frame, source)
+                         for state, frame in zip(states, state_frames)], out)
 
     def _count_loops(self, loops: list[LoopEvent], out: Emitted, source: int) -> None:
         """A result's loops, to the output and counted."""

@@ -155,6 +155,8 @@ def loop_status(loop: LoopEvent, closure_gap_warn: float = 1e-3
     if notes:
         message += '; ' + '; '.join(notes)
     values = [(key, _text(getattr(loop, key))) for key in _KEYS]
+    if loop.theta_m_sigma is not None:     # (only with a noise level stated)
+        values.append(('theta_m_sigma', _text(loop.theta_m_sigma)))
     return level, LOOP_STATUS_NAME, message, values
 
 
@@ -224,6 +226,7 @@ LOOP_FIELD_UNITS: dict[str, str] = {
     # The measured-attitude check (None on a loop no measurement covers).
     'theta_measured': 'rad', 'phase_residual': 'rad',
     'phase_noise_gain': '1',   # dimensionless: multiplies the measurement noise
+    'theta_m_sigma': 'rad',
 }
 
 

@@ -148,6 +148,9 @@ class LoopEvent:
     attitudes interpolated at the loop's ends; ``phase_residual`` = ``theta_measured -
     theta_m`` (wrapped); ``phase_noise_gain``: the standard deviation of ``phase_residual``
     per unit of (isotropic, per-axis) measurement noise.
+
+    ``theta_m_sigma`` (rad): the 1-sigma of ``theta_m`` the stated noise levels cause
+    (satphase.core.uncertainty; None without them, and for an open arc).
     """
 
     index: int
@@ -184,6 +187,8 @@ class LoopEvent:
     theta_measured: float | None = None
     phase_residual: float | None = None
     phase_noise_gain: float | None = None
+    # --- the uncertainty (issue 22), with a noise level stated
+    theta_m_sigma: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The loop as a JSON-ready dict (the ``--summary`` loop entry)."""

@@ -371,8 +371,10 @@ class UncertaintyPropagator:
                 assert self.origin_ns is not None
                 self._state_key = self._key(t_left, span, 1.0)
                 out.append(self._state(self.origin_ns + self._state_key))
-        if pending:
-            raise ValueError(f'loop ends {[end for end, _ in pending]} ns after the substeps')
+        for end_ns, closed in pending:
+            # (not met: an event ends inside its result's substeps) at the time reached
+            if self._boundary is not None:
+                self._loop_end(self.time, end_ns, closed)
         return out
 
     def begin(self, step: DenseStep) -> StateCovariance:
