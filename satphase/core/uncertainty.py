@@ -24,6 +24,12 @@ substep's transition matrix from then on. The initial-state noise (``d0``, and t
 or the spatial momentum) is folded at the first state. The integrator's own per-substep error
 estimate is added to the folded covariance as independent noise on ``d``.
 
+The phase of each loop (``theta_m_sigma``, docs/uncertainty.md "The phase"): at every loop
+boundary the propagator takes a snapshot ``y`` = (x, the boundary's time shift) and carries
+the cross-covariance of the state with it (the folded part by the transition matrix, each
+block by its snapshot rows); at the loop's end the phase's first-order error is a linear
+function of the state there and of ``y``.
+
 Input: exactly what the estimator already hands back, the committed substeps
 (:data:`satphase.core.types.DenseStep`: times, R and Pi at the substep's start, and the
 interval context with the stencil nodes and (J, v) values). Each substep is cut in pieces
