@@ -56,8 +56,9 @@ PERIOD_STEP: Final = 0.01
 #: log(scale / distance)): measured in the distance, it stays below one too. So the count
 #: errs by about this fraction per period, against the half period between a closing loop
 #: (count <= 1.02 on the scenarios) and the default cut (1.5). Each re-evaluation costs
-#: about a millisecond (core/gyrostat.py, called by the reference): a spin-up pays it a few
-#: dozen times.
+#: about 0.1 ms compiled (core/gyrostat.py: numpy's eigenframe, the period and the secular
+#: roots as rules): a spin-up pays it a few dozen times, a continuous deformation of a
+#: gyrostat at every few samples.
 FROZEN_ORBIT_CHANGE: Final = 1e-2
 
 # ------------------------------------------------------------------ step-size control
