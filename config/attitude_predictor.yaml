@@ -35,6 +35,8 @@ attitude_predictor:
     reset_on_time_jump: false                  # true: a stamp jumping back resets the estimator
     attitude_residual_warn: 1.0e-3             # rad: measured-attitude residual above this -> WARN
     phase_residual_warn: 1.0e-3                # rad: |theta_measured - theta_m| above this -> WARN
+    measured_attitude_noise: 0.0               # rad per axis, 1-sigma of the star tracker (0 = none stated)
+    residual_warn_sigmas: 5.0                  # residuals WARN only beyond this many combined sigmas (and the floors)
     use_measured_attitude: true                # read-only: false = measured attitude not read (faster)
     measured_attitude_history: 5.0             # read-only: s of prediction kept for late measurements
     record_path: ''                            # read-only: MCAP file of inputs + outputs ('' = off)

@@ -358,7 +358,9 @@ class _Replay:
         self.loops.extend(emitted.loops)
         self.checks.extend(emitted.loop_checks)
         pieces.append((encode_outputs(emitted, self.inertial_frame, self.pipe.closure_gap_warn,
-                                      self.pipe.measured.phase_residual_warn), rows, position))
+                                      self.pipe.measured.phase_residual_warn,
+                                      residual_warn_sigmas=self.pipe.measured.warn_sigmas),
+                       rows, position))
 
     def _write(self, part: MessageBlock | None,
                encoded: list[tuple[Outputs, NDArray[np.int64], int]]) -> None:

@@ -26,6 +26,17 @@ deviation is ``sigma * sqrt((1-a1)^2 + a1^2 + (1-a2)^2 + a2^2)``: the square roo
 (``R_meas = R exp(b) exp(n)``) cancels to first order in the gap: it shows in the attitude
 residuals, not in the phase.
 
+Significance (issue 22, docs/measured_attitude.md "A test of significance"): with a noise
+stated (``measurement_noise`` s_m, the star tracker's, and/or the prediction's covariance
+fed by :meth:`MeasuredAttitudeCheck.add_covariances`), each residual gets its combined
+1-sigma: the attitude residual r = d + n has covariance C = Cov(d)(t) + s_m^2 I, Cov(d)(t)
+interpolated linearly between the two states around the stamp in the inertial frame
+(``R C R^T``: the body frame turns between them), and its ``sigma`` is the radius of
+``x^T C^-1 x = 1`` along r (so ``angle / sigma`` is its Mahalanobis distance); a loop's
+``phase_residual_sigma = sqrt(theta_m_sigma^2 + (phase_noise_gain s_m)^2)`` (the measured
+phase's noise, independent of the telemetry's). A residual warns above its absolute
+threshold *and* above ``warn_sigmas`` times its sigma.
+
 Determinism (the node and the replay give the same bytes): every result depends only on the
 measurement's stamp and value and on the prediction, never on when the measurement arrived
 relative to the telemetry. A measurement ahead of the prediction waits (at most
@@ -56,10 +67,10 @@ import numpy as np
 from satphase.core import rules
 from satphase.core.constants import NS
 from satphase.core.dense import DenseLog
-from satphase.core.report import phase_residual_warns
+from satphase.core.report import residual_warns
 from satphase.core.rotation import (quat_angle_about, quat_between, quat_conjugate,
                                     quat_from_rotvec, quat_multiply, quat_normalize,
-                                    quat_to_rotvec, wrap_angle)
+                                    quat_to_matrix, quat_to_rotvec, wrap_angle)
 from satphase.core.types import (REASON_FRAME_MISMATCH, REASON_NON_FINITE, REASON_NOT_COVERED,
                                  REASON_NOT_UNIT, REASON_OUT_OF_ORDER, AttitudeResidual, DenseStep,
                                  LoopEvent, Quaternion, Vector3)
@@ -286,10 +297,21 @@ class MeasuredAttitudeCheck:
     """
 
     def __init__(self, history: float, attitude_residual_warn: float,
-                 phase_residual_warn: float) -> None:
+                 phase_residual_warn: float, measurement_noise: float = 0.0,
+                 warn_sigmas: float = 5.0) -> None:
         self.history = PredictionHistory(history)
         self.attitude_residual_warn = attitude_residual_warn
         self.phase_residual_warn = phase_residual_warn
+        self.measurement_noise = measurement_noise
+        self.warn_sigmas = warn_sigmas
+        #: Whether the prediction has a covariance (the pipeline's noise levels): then
+        #: :meth:`add_covariances` feeds Cov(d) at the states.
+        self.prediction_covariance = False
+        self.max_sigmas = 0.0           # the largest angle / sigma so far
+        self.max_phase_sigmas = 0.0     # the largest |phase_residual| / phase_residual_sigma
+        # Cov(d) (9 floats, body frame) at the states of the current run, by stamp.
+        self._cov_origin: int | None = None
+        self._covariances: dict[int, Sequence[float]] = {}
         self.accepted = 0
         self.evaluated = 0
         self.rejections: dict[str, int] = {}
@@ -310,6 +332,89 @@ class MeasuredAttitudeCheck:
         self._boundaries: dict[int, _Boundary] = {}
         self._waiting: deque[LoopEvent] = deque()
         self._deferred: list[int] = []      # loop ends not yet predicted (round-off)
+
+    @property
+    def significance(self) -> bool:
+        """Whether residuals get a sigma: a noise is stated (the measurement's or the
+        prediction's)."""
+        return self.measurement_noise > 0.0 or self.prediction_covariance
+
+    def add_covariances(self, origin_ns: int, states: Sequence[tuple[int, Sequence[float]]]
+                        ) -> None:
+        """Cov(d) (9 floats, row-major, body frame, rad^2) at states (stamp ns) of the run
+        starting at ``origin_ns``, before the substeps reaching them are added; a new run
+        forgets the old one's. Kept for the history's span."""
+        if origin_ns != self._cov_origin:
+            self._covariances = {}
+            self._cov_origin = origin_ns
+        kept = self._covariances
+        for stamp_ns, flat in states:
+            kept[stamp_ns] = flat
+        if len(kept) > 64:
+            cutoff = max(kept) - int(2.0 * self.history.seconds * 1e9)
+            for stamp_ns in [k for k in kept if k < cutoff]:
+                del kept[stamp_ns]
+
+    def residual_warns(self, residual: AttitudeResidual) -> bool:
+        """Whether an attitude residual warns (above attitude_residual_warn and, with its
+        sigma, warn_sigmas times it)."""
+        return residual_warns(residual.angle, self.attitude_residual_warn, residual.sigma,
+                              self.warn_sigmas)
+
+    def loop_warns(self, loop: LoopEvent) -> bool:
+        """Whether a checked loop warns (above phase_residual_warn and, with its sigma,
+        warn_sigmas times it)."""
+        return residual_warns(loop.phase_residual, self.phase_residual_warn,
+                              loop.phase_residual_sigma, self.warn_sigmas)
+
+    def _residual_sigma(self, step: DenseStep, stamp_ns: int, predicted: Quaternion,
+                        vector: Vector3) -> float | None:
+        """The combined 1-sigma of the residual ``vector`` at ``stamp_ns`` (rad, along its
+        direction; the module docstring); None without a noise stated or where Cov(d) is not
+        known at the two states around the stamp."""
+        if not self.significance:
+            return None
+        noise2 = self.measurement_noise ** 2
+        c = np.eye(3) * noise2
+        if self.prediction_covariance:
+            origin_ns, t_left, span = step[4][0], step[4][1], step[4][2]
+            if origin_ns != self._cov_origin:
+                return None
+            left_ns = origin_ns + int(round(t_left * 1e9))
+            right_ns = origin_ns + int(round((t_left + span) * 1e9))
+            left = self._covariances.get(left_ns)
+            right = self._covariances.get(right_ns)
+            if left is None or right is None:
+                return None
+            a = min(1.0, max(0.0, ((stamp_ns - origin_ns) * NS - t_left) / span))
+            here = np.array(quat_to_matrix(predicted))
+            inertial = np.zeros((3, 3))
+            for weight, flat, end_ns in ((1.0 - a, left, left_ns), (a, right, right_ns)):
+                if weight == 0.0:
+                    continue
+                _code, there = self.history.predict(end_ns)
+                # (an end older than the kept prediction: taken in the stamp's own frame)
+                turn = here if there is None else np.array(quat_to_matrix(there[0]))
+                inertial += weight * (turn @ np.array(flat, dtype=np.float64).reshape(3, 3)
+                                      @ turn.T)
+            c = c + here.T @ inertial @ here
+        angle = math.sqrt(vector[0] ** 2 + vector[1] ** 2 + vector[2] ** 2)
+        if angle == 0.0:
+            return math.sqrt(max(float(np.trace(c)) / 3.0, 0.0))
+        u = np.array(vector) / angle
+        values, vectors = np.linalg.eigh(0.5 * (c + c.T))
+        top = float(values[-1])
+        if top <= 0.0:
+            return 0.0
+        along = vectors.T @ u
+        inverse = 0.0
+        for value, component in zip(values.tolist(), along.tolist()):
+            if value <= 1e-15 * top:
+                if abs(component) > 1e-12:
+                    return 0.0      # along a direction the model says cannot err
+                continue
+            inverse += component * component / value
+        return 1.0 / math.sqrt(inverse)
 
     @property
     def pending_count(self) -> int:
@@ -371,11 +476,14 @@ class MeasuredAttitudeCheck:
             predicted, _momentum = predict_in_step(step, stamp_ns)
             vector = quat_to_rotvec(quat_multiply(quat_conjugate(predicted), measured))
             angle = math.sqrt(vector[0] ** 2 + vector[1] ** 2 + vector[2] ** 2)
-            residual = AttitudeResidual(stamp_ns, vector, angle)
+            sigma = self._residual_sigma(step, stamp_ns, predicted, vector)
+            residual = AttitudeResidual(stamp_ns, vector, angle, sigma)
             self.evaluated += 1
             self.last_residual = residual
             self.max_angle = max(self.max_angle, angle)
-            if angle > self.attitude_residual_warn:
+            if sigma:       # (a sigma of 0: no finite count of sigmas)
+                self.max_sigmas = max(self.max_sigmas, angle / sigma)
+            if self.residual_warns(residual):
                 self.residual_warnings += 1
                 if self.first_residual_warning_ns is None:
                     self.first_residual_warning_ns = stamp_ns
@@ -554,11 +662,11 @@ class MeasuredAttitudeCheck:
             if end is None or start.residual is None or end.residual is None:
                 break       # in order: a later loop's end comes after this one's
             waiting.popleft()
-            checked = self._check(loop, start, end)
+            checked = self._with_sigma(self._check(loop, start, end))
             self.loops_checked += 1
             self.last_check = checked
             assert checked.phase_residual is not None
-            if phase_residual_warns(checked.phase_residual, self.phase_residual_warn):
+            if self.loop_warns(checked):
                 self.phase_warnings += 1
                 if self.first_phase_warning_ns is None:
                     self.first_phase_warning_ns = loop.end_ns
@@ -568,6 +676,23 @@ class MeasuredAttitudeCheck:
             keep = min([loop.start_ns for loop in waiting] + [max(self._boundaries)])
             for stamp_ns in [s for s in self._boundaries if s < keep]:
                 del self._boundaries[stamp_ns]
+
+    def _with_sigma(self, loop: LoopEvent) -> LoopEvent:
+        """The checked ``loop`` with its ``phase_residual_sigma`` (with a noise stated; not
+        for a loop whose theta_m_sigma the prediction's covariance does not give)."""
+        if not self.significance or loop.phase_noise_gain is None:
+            return loop
+        prediction = loop.theta_m_sigma
+        if prediction is None:
+            if self.prediction_covariance:
+                return loop     # (an open arc: its theta_m has no sigma)
+            prediction = 0.0
+        sigma = math.hypot(prediction, loop.phase_noise_gain * self.measurement_noise)
+        assert loop.phase_residual is not None
+        if sigma:
+            self.max_phase_sigmas = max(self.max_phase_sigmas,
+                                        abs(loop.phase_residual) / sigma)
+        return replace(loop, phase_residual_sigma=sigma)
 
     @staticmethod
     def _check(loop: LoopEvent, start: _Boundary, end: _Boundary) -> LoopEvent:
@@ -599,6 +724,12 @@ class MeasuredAttitudeCheck:
             'loops_unchecked': self.loops_unchecked,
             'phase_warnings': self.phase_warnings,
             'first_phase_warning_ns': self.first_phase_warning_ns,
+            # (with a noise stated only: without, the summary is as before)
+            **({'measured_attitude_noise': self.measurement_noise,
+                'residual_warn_sigmas': self.warn_sigmas,
+                'max_residual_sigmas': self.max_sigmas,
+                'max_phase_residual_sigmas': self.max_phase_sigmas}
+               if self.significance else {}),
         }
 
     # ------------------------------------------------------------------ end
@@ -624,6 +755,8 @@ class MeasuredAttitudeCheck:
         self._deferred.clear()
         self._stamps.clear()
         self._vectors.clear()
+        self._covariances = {}
+        self._cov_origin = None
         return out
 
 

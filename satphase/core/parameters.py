@@ -244,6 +244,18 @@ PREDICTOR_PARAMETERS: Final[tuple[ParameterSpec, ...]] = (
     _spec('phase_residual_warn', 'double', 1e-3, 'rad', 'pipeline',
           '|theta_measured - theta_m|, rad, of a loop above which its /satphase/loop_check '
           'and /diagnostics warn.', low=0.0, high=10.0),
+    _spec('measured_attitude_noise', 'double', 0.0, 'rad', 'pipeline',
+          "The star tracker's noise as the check takes it: 1-sigma, rad per body axis, of "
+          'the rotation vector of each /satphase/measured_attitude (white, independent '
+          'between measurements; 0 = none stated). Any noise stated makes the residuals a '
+          'test of significance: each is reported with its combined sigma (prediction plus '
+          'measurement) and warns above residual_warn_sigmas times it, and above its '
+          'absolute threshold (the floor).', low=0.0, high=1.0),
+    _spec('residual_warn_sigmas', 'double', 5.0, 'sigmas', 'pipeline',
+          'An attitude residual or phase_residual warns only beyond this many of its combined '
+          'sigmas (the attitude residual: outside that multiple of its 1-sigma ellipsoid), '
+          'and above its absolute threshold; no effect while no noise is stated.',
+          low=0.0, high=1e6),
     _spec('use_measured_attitude', 'bool', True, '', 'pipeline',
           'Check the prediction against /satphase/measured_attitude; false: that topic is '
           'not read, and the estimator keeps no substeps for it (its compiled fast path '

@@ -420,7 +420,9 @@ class TelemetryPipeline:
         self.last_internal_momentum_ns: int | None = None
         self.measured = MeasuredAttitudeCheck(float(values['measured_attitude_history']),
                                               float(values['attitude_residual_warn']),
-                                              float(values['phase_residual_warn']))
+                                              float(values['phase_residual_warn']),
+                                              float(values['measured_attitude_noise']),
+                                              float(values['residual_warn_sigmas']))
         self.inertial_frame_id = str(values['inertial_frame_id'])
         self.body_frame = _DEFAULT_BODY_FRAME
         self.expect_measured_attitude = (measured_attitude_available
@@ -432,6 +434,8 @@ class TelemetryPipeline:
         measured attitudes and without it, the estimator's dense output is not needed: the
         compiled path then runs."""
         self.uncertainty = uncertainty_source(self.config)
+        # (the check's residuals take the prediction's Cov(d) at the states: _advance)
+        self.measured.prediction_covariance = self.uncertainty is not None
         # By state stamp: the covariances made before their state came out, (source, row),
         # and the states out before their covariance was made (a run's first, in the
         # warm-up), (source, attitude, momentum, omega, frame).
@@ -456,13 +460,18 @@ class TelemetryPipeline:
                 for index in sorted(set(substeps.samples().tolist()))]
         else:
             groups = [(source or 0, substeps)]
+        check = self.measured if self.expect_measured_attitude else None
         for group_source, steps in groups:
             ended = loops.get(group_source, [])
-            for state in uncertainty.add(steps, [(loop.end_ns, loop.kind == KIND_LOOP)
-                                                 for loop in ended]):
+            states = uncertainty.add(steps, [(loop.end_ns, loop.kind == KIND_LOOP)
+                                             for loop in ended])
+            for state in states:
                 flat = state.covariance
                 found[state.stamp_ns] = (group_source, [flat[i] for i in _ATTITUDE_BLOCK]
                                          + list(state.angular_velocity))
+            if check is not None and states:
+                check.add_covariances(steps[-1][4][0], [
+                    (state.stamp_ns, found[state.stamp_ns][1][:9]) for state in states])
             if ended:
                 sigmas = uncertainty.take_loop_sigmas()
                 ended[:] = [replace(loop, theta_m_sigma=sigmas[loop.end_ns])
@@ -853,6 +862,8 @@ class TelemetryPipeline:
         self._reset_on_time_jump = bool(self.parameters['reset_on_time_jump'])
         self.measured.attitude_residual_warn = float(self.parameters['attitude_residual_warn'])
         self.measured.phase_residual_warn = float(self.parameters['phase_residual_warn'])
+        self.measured.measurement_noise = float(self.parameters['measured_attitude_noise'])
+        self.measured.warn_sigmas = float(self.parameters['residual_warn_sigmas'])
 
     def apply(self, event: PipelineEvent) -> Emitted:
         """Apply a recorded event (the replay), as the node did when it made it."""

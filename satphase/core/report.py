@@ -22,7 +22,8 @@ __all__ = [
     'WARN_DAMAGE', 'WARN_EVENTS_MISPLACED', 'WARN_FORMULA_RESIDUAL', 'WARN_PHASE_RESIDUAL',
     'WARN_THRESHOLDS', 'loop_check_status', 'loop_columns', 'loop_from_values', 'loop_status',
     'loop_table_header', 'loop_table_row', 'loop_warning_kinds', 'loop_warnings',
-    'phase_residual_warns', 'utc_text', 'warn_thresholds', 'warning_counts', 'warnings_line',
+    'phase_residual_warns', 'residual_warns', 'utc_text', 'warn_thresholds', 'warning_counts',
+    'warnings_line',
 ]
 
 LOOP_STATUS_NAME = 'satphase/loop_phase'
@@ -88,9 +89,24 @@ def loop_warnings(loop: LoopEvent, closure_gap_warn: float = 1e-3) -> tuple[str,
     return tuple(kinds)
 
 
-def phase_residual_warns(residual: float | None, phase_residual_warn: float) -> bool:
-    """Whether a loop check warns: ``|phase_residual|`` above ``phase_residual_warn`` rad."""
-    return residual is not None and abs(residual) > phase_residual_warn
+def residual_warns(residual: float | None, floor: float, sigma: float | None = None,
+                   sigmas: float = 5.0) -> bool:
+    """Whether a residual (an attitude residual's angle, a ``phase_residual``) warns: its
+    magnitude above the absolute threshold ``floor`` (rad) and, when its combined ``sigma``
+    is known (a noise stated), above ``sigmas`` times it too (docs/measured_attitude.md:
+    the threshold is the larger of the two)."""
+    if residual is None:
+        return False
+    size = abs(residual)
+    return size > floor and (sigma is None or size > sigmas * sigma)
+
+
+def phase_residual_warns(residual: float | None, phase_residual_warn: float,
+                         sigma: float | None = None, sigmas: float = 5.0) -> bool:
+    """Whether a loop check warns: ``|phase_residual|`` above ``phase_residual_warn`` rad
+    and, with its ``phase_residual_sigma`` known, above ``sigmas`` times it
+    (:func:`residual_warns`)."""
+    return residual_warns(residual, phase_residual_warn, sigma, sigmas)
 
 
 #: The pipeline parameters that are warn thresholds (rad).
@@ -108,7 +124,9 @@ def loop_warning_kinds(loop: LoopEvent, thresholds: Mapping[str, float]) -> tupl
     """Every WARN kind of one loop: its status's (:func:`loop_warnings`) and its check's
     (``phase_residual``); ``thresholds`` as :func:`warn_thresholds` gives them."""
     kinds = loop_warnings(loop, thresholds['closure_gap_warn'])
-    if phase_residual_warns(loop.phase_residual, thresholds['phase_residual_warn']):
+    if phase_residual_warns(loop.phase_residual, thresholds['phase_residual_warn'],
+                            loop.phase_residual_sigma,
+                            thresholds.get('residual_warn_sigmas', 5.0)):
         kinds += (WARN_PHASE_RESIDUAL,)
     return kinds
 
@@ -165,20 +183,38 @@ _CHECK_KEYS = ('index', 'start_ns', 'end_ns', 'theta_m', 'theta_integrated', 'th
                'phase_residual', 'phase_noise_gain')
 
 
-def loop_check_status(loop: LoopEvent, phase_residual_warn: float = 1e-3
+def loop_check_status(loop: LoopEvent, phase_residual_warn: float = 1e-3,
+                      residual_warn_sigmas: float = 5.0
                       ) -> tuple[int, str, str, list[tuple[str, str]]]:
     """(level, name, message, [(key, value), ...]) of a checked loop's DiagnosticStatus:
-    WARN when ``|phase_residual|`` exceeds ``phase_residual_warn`` rad."""
+    WARN when ``|phase_residual|`` exceeds ``phase_residual_warn`` rad and, with its
+    ``phase_residual_sigma`` known, ``residual_warn_sigmas`` times that (then the key
+    ``phase_residual_sigma`` is added; without a noise stated the status is as before)."""
     residual = loop.phase_residual
     if residual is None or loop.theta_measured is None:
         raise ValueError(f'loop {loop.index} has no measured phase')
-    level = LEVEL_WARN if phase_residual_warns(residual, phase_residual_warn) else LEVEL_OK
+    sigma = loop.phase_residual_sigma
+    warns = phase_residual_warns(residual, phase_residual_warn, sigma, residual_warn_sigmas)
+    level = LEVEL_WARN if warns else LEVEL_OK
     message = (f'loop {loop.index}: theta_measured {loop.theta_measured:+.9f} rad, '
                f'theta_m {loop.theta_m:+.9f}, phase residual {residual:+.3e} rad')
+    if sigma is not None:
+        message += f' ({_sigmas_text(residual, sigma)} sigma)'
     if level == LEVEL_WARN:
-        message += f' above {phase_residual_warn:g}: the deformation model disagrees'
+        message += f' above {phase_residual_warn:g}'
+        if sigma is not None:
+            message += f' and {residual_warn_sigmas:g} sigma'
+        message += ': the deformation model disagrees'
     values = [(key, _text(getattr(loop, key))) for key in _CHECK_KEYS]
+    if sigma is not None:
+        values.append(('phase_residual_sigma', _text(sigma)))
     return level, LOOP_CHECK_STATUS_NAME, message, values
+
+
+def _sigmas_text(residual: float, sigma: float) -> str:
+    """|residual| / sigma to three figures ('inf' for a sigma of 0)."""
+    return f'{abs(residual) / sigma:.3g}' if sigma > 0.0 else 'inf'
+
 
 
 def loop_from_values(values: dict[str, str]) -> dict[str, object]:
@@ -226,7 +262,7 @@ LOOP_FIELD_UNITS: dict[str, str] = {
     # The measured-attitude check (None on a loop no measurement covers).
     'theta_measured': 'rad', 'phase_residual': 'rad',
     'phase_noise_gain': '1',   # dimensionless: multiplies the measurement noise
-    'theta_m_sigma': 'rad',
+    'theta_m_sigma': 'rad', 'phase_residual_sigma': 'rad',
 }
 
 

@@ -189,6 +189,9 @@ class LoopEvent:
     phase_noise_gain: float | None = None
     # --- the uncertainty (issue 22), with a noise level stated
     theta_m_sigma: float | None = None
+    #: The combined 1-sigma of ``phase_residual`` (rad): sqrt(theta_m_sigma^2 +
+    #: (phase_noise_gain * measured_attitude_noise)^2); None without a noise stated.
+    phase_residual_sigma: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The loop as a JSON-ready dict (the ``--summary`` loop entry)."""
@@ -232,3 +235,8 @@ class AttitudeResidual:
     stamp_ns: int
     rotation_vector: Vector3
     angle: float
+    #: With a noise stated (``measured_attitude_noise``, the estimator's noise levels): the
+    #: combined 1-sigma (rad) along the residual's own direction, the radius there of the
+    #: ellipsoid ``x^T C^-1 x = 1``, C = Cov(d) at the stamp + the measurement's; so
+    #: ``angle / sigma`` is the Mahalanobis distance. None without (or where Cov(d) is not known).
+    sigma: float | None = None

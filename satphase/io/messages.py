@@ -913,12 +913,15 @@ def decode_loop_phase(data: bytes | bytearray | memoryview) -> list[LoopEvent]:
 _LOOP_CHECK_REQUIRED: Final = ('index', 'start_ns', 'end_ns', 'theta_measured', 'phase_residual')
 
 
-def encode_loop_check(loop: LoopEvent, phase_residual_warn: float) -> bytes:
+def encode_loop_check(loop: LoopEvent, phase_residual_warn: float,
+                      residual_warn_sigmas: float = 5.0) -> bytes:
     """The ``/satphase/loop_check`` message of a checked loop (``theta_measured`` set): a
     DiagnosticArray with ONE status, :func:`satphase.core.report.loop_check_status` (WARN
-    above ``phase_residual_warn`` rad); ``header.stamp`` = ``loop.end_ns``."""
+    above ``phase_residual_warn`` rad and, with its ``phase_residual_sigma``, above
+    ``residual_warn_sigmas`` times it); ``header.stamp`` = ``loop.end_ns``."""
     try:
-        level, name, message, values = loop_check_status(loop, phase_residual_warn)
+        level, name, message, values = loop_check_status(loop, phase_residual_warn,
+                                                         residual_warn_sigmas)
     except ValueError as err:
         raise DecodeError(f'loop_check: {err}') from err
     return encode_diagnostic_array(loop.end_ns, '', [(level, name, message, '', values)])

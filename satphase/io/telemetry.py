@@ -123,7 +123,8 @@ class Outputs:
 
 def encode_outputs(emitted: Emitted, inertial_frame_id: str, closure_gap_warn: float,
                    phase_residual_warn: float = 1e-3,
-                   state_topics: Sequence[str] = STATE_TOPICS) -> Outputs:
+                   state_topics: Sequence[str] = STATE_TOPICS,
+                   residual_warn_sigmas: float = 5.0) -> Outputs:
     """Every output message of ``emitted``: per state (in stamp order) its messages on
     ``state_topics`` (by default all of attitude, body momentum and angular velocity), then
     the ``/satphase/imu`` messages of the states whose covariance is known (``emitted.imu``,
@@ -143,7 +144,8 @@ def encode_outputs(emitted: Emitted, inertial_frame_id: str, closure_gap_warn: f
                    for (residual, frame), source in zip(emitted.residuals,
                                                         emitted.residual_sources)]
     if emitted.loop_checks:
-        others += [(TOPIC_LOOP_CHECK, loop.end_ns, encode_loop_check(loop, phase_residual_warn),
+        others += [(TOPIC_LOOP_CHECK, loop.end_ns,
+                    encode_loop_check(loop, phase_residual_warn, residual_warn_sigmas),
                     source) for loop, source in zip(emitted.loop_checks, emitted.check_sources)]
     return Outputs(state_topics, states.stamps, states.sources, messages, others)
 

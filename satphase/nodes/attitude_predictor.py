@@ -277,7 +277,8 @@ class AttitudePredictor(Node):
         listened = self._listened_state_topics
         outputs = encode_outputs(emitted, self._inertial_frame, pipeline.closure_gap_warn,
                                  pipeline.measured.phase_residual_warn,
-                                 STATE_TOPICS if rec is not None else listened)
+                                 STATE_TOPICS if rec is not None else listened,
+                                 pipeline.measured.warn_sigmas)
         # Everything is published (each state's attitude first) before anything is recorded:
         # the recorder's work never delays a subscriber.
         if not self._closing:
@@ -456,17 +457,18 @@ class AttitudePredictor(Node):
         warnings = check.residual_warnings - self._residual_warnings_mark
         self._residual_warnings_mark = check.residual_warnings
         residual = check.last_residual
-        if warnings or (residual is not None and residual.angle > check.attitude_residual_warn):
+        if warnings or (residual is not None and check.residual_warns(residual)):
             level = max(level, LEVEL_WARN)
+            also = f' and {check.warn_sigmas:g} sigma' if check.significance else ''
             notes.append(f'{warnings} attitude residual(s) above {check.attitude_residual_warn:g} '
-                         f'rad in the last period (newest '
+                         f'rad{also} in the last period (newest '
                          f"{'n/a' if residual is None else f'{residual.angle:.3e}'} rad)")
         loop = check.last_check
-        if loop is not None and loop.phase_residual is not None \
-                and abs(loop.phase_residual) > check.phase_residual_warn:
+        if loop is not None and check.loop_warns(loop):
             level = max(level, LEVEL_WARN)
+            also = f' and {check.warn_sigmas:g} sigma' if check.significance else ''
             notes.append(f'loop {loop.index} phase residual {loop.phase_residual:+.3e} rad above '
-                         f'{check.phase_residual_warn:g}: the deformation model disagrees with '
+                         f'{check.phase_residual_warn:g}{also}: the deformation model disagrees with '
                          'the measured attitude')
         return level
 
@@ -492,6 +494,16 @@ class AttitudePredictor(Node):
             ('last_phase_residual', 'n/a' if loop is None else repr(loop.phase_residual)),
             ('phase_residuals_above_warn', str(check.phase_warnings)),
         ]
+        if check.significance:      # (with a noise stated only)
+            values += [
+                ('last_attitude_residual_sigma', 'n/a' if residual is None or
+                 residual.sigma is None else repr(residual.sigma)),
+                ('max_attitude_residual_sigmas', repr(check.max_sigmas)),
+                ('last_phase_residual_sigma', 'n/a' if loop is None or
+                 loop.phase_residual_sigma is None else repr(loop.phase_residual_sigma)),
+                ('max_phase_residual_sigmas', repr(check.max_phase_sigmas)),
+                ('residual_warn_sigmas', repr(check.warn_sigmas)),
+            ]
         return values
 
     # ----------------------------------------------------------------- recording
