@@ -26,10 +26,12 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Polygon
 from numpy.typing import NDArray
 
+from satphase.core.report import phase_residual_warns
 from satphase.run_data import RunData
 
 __all__ = ['FIGURE_DPI', 'MAX_LINE_POINTS', 'MAX_SPHERE_POINTS', 'ReportFigure', 'build_figures',
-           'attitude_errors', 'figure_names', 'minmax_decimate', 'principal_moments']
+           'attitude_error_band', 'attitude_errors', 'figure_names', 'minmax_decimate',
+           'principal_moments']
 
 #: Resolution of the PNG figures, dots per inch (10 x 4.5 in -> 1000 x 450 px).
 FIGURE_DPI = 100
@@ -192,6 +194,14 @@ def _phases(run: RunData) -> ReportFigure:
         values = np.array([getattr(loop, name) for loop in run.loops], dtype=float)
         ax.plot(t, values, linestyle='none', marker=marker, markersize=size, color=colour,
                 markerfacecolor='none' if marker == 'o' else colour, label=name, gid=name)
+    sigma = _theta_m_sigmas(run)
+    if np.isfinite(sigma).any():
+        known = np.isfinite(sigma)
+        theta = np.array([loop.theta_m for loop in run.loops], dtype=float)
+        ax.errorbar(t[known], theta[known], yerr=3.0 * sigma[known], fmt='none',
+                    ecolor='tab:blue', elinewidth=1.5, capsize=6, capthick=1.5,
+                    label=f'theta_m +- 3 theta_m_sigma (largest 3 sigma '
+                    f'{3.0 * float(np.nanmax(sigma)):.2g} rad)', gid='theta_m_sigma')
     _mark_rejected(ax, run)
     _mark_warned(ax, run)
     _decorate(ax, _LOOP_TIME_LABEL, 'phase [rad], wrapped to (-pi, pi]',
@@ -200,6 +210,12 @@ def _phases(run: RunData) -> ReportFigure:
     return ReportFigure('phases', 'Phase per loop',
                         'theta_m, its geometric and dynamic parts and theta_integrated, one '
                         'marker each per loop, at the loop end.', figure)
+
+
+def _theta_m_sigmas(run: RunData) -> NDArray[np.float64]:
+    """Per loop its theta_m_sigma (rad; nan where none: no noise stated, an open arc)."""
+    return np.array([np.nan if loop.theta_m_sigma is None else loop.theta_m_sigma
+                     for loop in run.loops], dtype=float)
 
 
 def _positive(values: NDArray[np.float64], notes: list[str], what: str
@@ -557,6 +573,75 @@ def _attitude_error(run: RunData) -> ReportFigure:
                         'each stamp both have.', figure, notes)
 
 
+def _rotation_vectors(q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rotation vectors (rad) of unit quaternions (x, y, z, w), rows."""
+    q = q * np.where(q[:, 3:4] < 0.0, -1.0, 1.0)
+    norm = np.linalg.norm(q[:, :3], axis=1)
+    angle = 2.0 * np.arctan2(norm, q[:, 3])
+    scale = np.where(norm > 1e-300, angle / np.maximum(norm, 1e-300), 2.0)
+    out: NDArray[np.float64] = q[:, :3] * scale[:, None]
+    return out
+
+
+def _rotation_matrices(q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rotation matrices (N, 3, 3) of unit quaternions (x, y, z, w): body to inertial."""
+    x, y, z, w = q.T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)],
+        axis=1)
+
+
+def attitude_error_band(run: RunData) -> tuple[NDArray[np.int64], NDArray[np.float64],
+                                               NDArray[np.float64]]:
+    """(stamps, e, s) at the stamps with an estimate, a truth and a covariance: e (N, 3)
+    the error in the inertial frame, R d with d = log(R^T R_truth) (the convention of
+    Cov(d), R_true = R exp(hat d)), and s (N, 3) the 1-sigma of each component,
+    sqrt(diag(R Cov(d) R^T))."""
+    common, est_idx, truth_idx = np.intersect1d(run.state_stamps, run.truth_stamps,
+                                                return_indices=True)
+    stamps, in_common, cov_idx = np.intersect1d(common, run.imu_stamps, return_indices=True)
+    estimate = run.attitude[est_idx[in_common]]
+    truth = run.truth_attitude[truth_idx[in_common]]
+    conjugate = estimate * np.array([-1.0, -1.0, -1.0, 1.0])
+    d = _rotation_vectors(_quat_multiply(conjugate, truth))
+    r = _rotation_matrices(estimate)
+    error = np.einsum('nij,nj->ni', r, d)
+    c = run.attitude_covariance[cov_idx].reshape(-1, 3, 3)
+    inertial = np.einsum('nij,njk,nlk->nil', r, c, r)
+    sigma = np.sqrt(np.maximum(np.einsum('nii->ni', inertial), 0.0))
+    return stamps, error, sigma
+
+
+def _attitude_error_band(run: RunData) -> ReportFigure:
+    figure, axes = _new_figure(3, 1, height=7.5, sharex=True)
+    notes: list[str] = []
+    stamps, error, sigma = attitude_error_band(run)
+    t = _times(run, stamps)
+    outside = np.abs(error) > 3.0 * sigma
+    for k, axis in enumerate('xyz'):
+        ax = axes[k, 0]
+        xs, low, _size = minmax_decimate(t, -3.0 * sigma[:, k])
+        _xs, high, _size = minmax_decimate(t, 3.0 * sigma[:, k])
+        ax.fill_between(xs, low, high, color='tab:blue', alpha=0.2, linewidth=0,
+                        label='+-3 sigma (Cov(d), /satphase/imu)', gid=f'band_{axis}')
+        _plot_series(ax, t, error[:, k], notes if k == 0 else [], f'error {axis}',
+                     color='k', linewidth=0.8, label=f'error, inertial {axis} [rad]',
+                     gid=f'attitude_error_{axis}')
+        _mark_rejected(ax, run, label=k == 0)
+        _decorate(ax, _TIME_LABEL if k == 2 else None, f'{axis} [rad]',
+                  'Attitude error against /satphase/truth/attitude with its +-3 sigma band '
+                  f'({stamps.size} stamps; {int(outside.any(axis=1).sum())} with a component '
+                  'outside)' if k == 0 else None)
+    _note(figure, notes)
+    return ReportFigure('attitude_error_band', 'Attitude error and its 3-sigma band',
+                        'The estimate\'s error against the truth, R d with d = '
+                        'log(R^T R_truth), per inertial axis, inside +-3 sigma of the '
+                        'covariance the stated noise levels give (/satphase/imu): a stated '
+                        'noise that is right keeps about 99.7 % of it inside.', figure, notes)
+
+
 def _phase_residual(run: RunData) -> ReportFigure:
     figure, axes = _new_figure()
     ax = axes[0, 0]
@@ -565,7 +650,13 @@ def _phase_residual(run: RunData) -> ReportFigure:
     t = _times(run, np.array([loop.end_ns for loop in checked], dtype=np.int64))
     residual = np.abs(np.array([loop.phase_residual for loop in checked], dtype=float))
     warn = run.thresholds['phase_residual_warn']
-    above = residual > warn
+    sigmas = run.warn_sigmas
+    combined = np.array([np.nan if loop.phase_residual_sigma is None
+                         else loop.phase_residual_sigma for loop in checked], dtype=float)
+    # (the check's own rule: above the floor and, with a sigma, above sigmas x it)
+    above = np.array([phase_residual_warns(loop.phase_residual, warn,
+                                           loop.phase_residual_sigma, sigmas)
+                      for loop in checked], dtype=bool)
     shown = _positive(residual, notes, '|phase_residual|')
     ax.semilogy(t[~above], shown[~above], linestyle='none', marker='o', markersize=6,
                 color='tab:blue', label='|phase_residual|', gid='phase_residual')
@@ -576,7 +667,25 @@ def _phase_residual(run: RunData) -> ReportFigure:
                label=f'phase_residual_warn = {warn:g} rad', gid='phase_residual_warn')
     gains = np.array([np.nan if loop.phase_noise_gain is None else loop.phase_noise_gain
                       for loop in checked], dtype=float)
-    if run.measurement_noise is not None and np.isfinite(gains).any():
+    if np.isfinite(combined).any():
+        known = np.isfinite(combined)
+        ax.semilogy(t[known], np.maximum(combined[known], LOG_FLOOR), linestyle='none',
+                    marker='_', markersize=14, markeredgewidth=2, color='0.3',
+                    label='phase_residual_sigma (prediction + measurement)',
+                    gid='phase_residual_sigma')
+        ax.semilogy(t[known], np.maximum(sigmas * combined[known], LOG_FLOOR),
+                    linestyle='none', marker='_', markersize=14, markeredgewidth=2,
+                    color=_WARN_COLOUR, label=f'residual_warn_sigmas x it ({sigmas:g})',
+                    gid='phase_residual_sigmas')
+        prediction = np.array([np.nan if loop.theta_m_sigma is None else loop.theta_m_sigma
+                               for loop in checked], dtype=float)
+        if np.isfinite(prediction).any():
+            ax.semilogy(t, np.maximum(prediction, LOG_FLOOR), linestyle='none', marker='x',
+                        markersize=6, color='tab:green', label='theta_m_sigma (its part)',
+                        gid='phase_prediction_sigma')
+        notes.append('a check warns above phase_residual_warn and residual_warn_sigmas x '
+                     'phase_residual_sigma both')
+    elif run.measurement_noise is not None and np.isfinite(gains).any():
         sigma = gains * run.measurement_noise
         ax.semilogy(t, np.maximum(sigma, LOG_FLOOR), linestyle='-', marker='_',
                     markersize=10, color='0.4', label='noise level: phase_noise_gain x '
@@ -585,7 +694,7 @@ def _phase_residual(run: RunData) -> ReportFigure:
         ax.semilogy(t, np.maximum(3 * sigma, LOG_FLOOR), linestyle=':', color='0.4',
                     label='3 x noise level', gid='phase_noise_3')
     else:
-        notes.append('measurement noise not recorded: noise level not drawn '
+        notes.append('measurement noise neither stated nor recorded: noise level not drawn '
                      '(phase_noise_gain is in the loop table)')
     _mark_rejected(ax, run)
     _mark_warned(ax, run)
@@ -612,9 +721,13 @@ def _attitude_residual(run: RunData) -> ReportFigure:
                  markersize=3, label='angle of R_pred^T R_meas [rad]',
                  gid='attitude_residual')
     ax.set_yscale('log')
+    above = int(np.count_nonzero(run.residual_angles > warn))
+    # (with a noise stated a residual warns only beyond residual_warn_sigmas x its sigma too,
+    # which /satphase/attitude_residual does not carry: the warnings box has the count)
     ax.axhline(warn, color=_WARN_COLOUR, linestyle='--', linewidth=1.0,
-               label=f'attitude_residual_warn = {warn:g} rad ('
-               f'{int(np.count_nonzero(run.residual_angles > warn))} above)',
+               label=f'attitude_residual_warn = {warn:g} rad (' + (
+                   f'the floor: {above} above it; warned: also beyond {run.warn_sigmas:g} '
+                   'sigma, see the warnings' if run.significance else f'{above} above') + ')',
                gid='attitude_residual_warn')
     if run.measurement_noise is not None:
         ax.axhline(math.sqrt(3.0) * run.measurement_noise, color='0.4', linestyle=':',
@@ -641,6 +754,8 @@ def figure_names(run: RunData) -> list[str]:
     names += ['momentum_sphere', 'energy', 'telemetry']
     if run.has_truth:
         names.append('attitude_error')
+        if run.imu_stamps.size and np.intersect1d(run.truth_stamps, run.imu_stamps).size:
+            names.append('attitude_error_band')
     return names
 
 
@@ -648,6 +763,7 @@ _BUILDERS: dict[str, Callable[[RunData], ReportFigure]] = {
     'phases': _phases, 'residuals': _residuals, 'momentum_sphere': _sphere,
     'energy': _energy, 'telemetry': _telemetry, 'attitude_error': _attitude_error,
     'phase_residual': _phase_residual, 'attitude_residual': _attitude_residual,
+    'attitude_error_band': _attitude_error_band,
 }
 
 

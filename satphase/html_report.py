@@ -156,7 +156,10 @@ def _warnings_box(run: RunData) -> str:
         threshold = _WARN_THRESHOLD_OF.get(kind)
         text = f'{count} {WARNING_TEXT[kind]}'
         if threshold is not None:
-            text += f' ({threshold} = {run.thresholds[threshold]:g} rad)'
+            text += f' ({threshold} = {run.thresholds[threshold]:g} rad'
+            if run.significance and kind != WARN_CLOSURE_GAP:
+                text += f', and residual_warn_sigmas = {run.warn_sigmas:g} x its sigma'
+            text += ')'
         if loops:
             text += '; loops ' + ', '.join(loops[:_BOX_LOOPS]) + (
                 f', ... ({len(loops)} in all)' if len(loops) > _BOX_LOOPS else '')

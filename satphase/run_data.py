@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from satphase.core.parameters import predictor_spec
+from satphase.core.parameters import UNCERTAINTY_NAMES, predictor_spec
 from satphase.core.progress import PROGRESS_EVERY, ProgressCallback, batched_progress
 from satphase.core.report import (LEVEL_WARN, WARN_ATTITUDE_RESIDUAL, WARN_CLOSURE_GAP,
                                   WARN_DAMAGE, WARN_FORMULA_RESIDUAL, WARN_PHASE_RESIDUAL,
@@ -33,9 +33,10 @@ from satphase.core.types import LoopEvent
 from satphase.errors import DecodeError, MissingTopicsError
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
 from satphase.io.messages import (TOPIC_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL, TOPIC_BODY_MOMENTUM,
-                                  TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_LOOP_CHECK,
-                                  TOPIC_LOOP_PHASE, TOPIC_TRUTH_ATTITUDE, TOPIC_TYPES,
-                                  decode_inertia_stamped, decode_loop_check, decode_loop_phase,
+                                  TOPIC_IMU, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
+                                  TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE, TOPIC_TRUTH_ATTITUDE,
+                                  TOPIC_TYPES, decode_imu, decode_inertia_stamped,
+                                  decode_loop_check, decode_loop_phase,
                                   decode_quaternion_stamped, decode_vector3_stamped)
 from satphase.io.metadata import bag_parameters
 from satphase.io.reader import open_bag
@@ -52,7 +53,7 @@ _REPLAY_METADATA = 'satphase.replay'
 _SCENARIO_METADATA = 'satphase.scenario'
 _READ_TOPICS = (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, TOPIC_ATTITUDE, TOPIC_BODY_MOMENTUM,
                 TOPIC_LOOP_PHASE, TOPIC_TRUTH_ATTITUDE, TOPIC_LOOP_CHECK,
-                TOPIC_ATTITUDE_RESIDUAL)
+                TOPIC_ATTITUDE_RESIDUAL, TOPIC_IMU)
 
 
 def _empty(columns: int) -> NDArray[np.float64]:
@@ -93,6 +94,9 @@ class RunData:
         The bag's damage report.
     residual_stamps, residual_angles : arrays (R,)
         The attitude residuals (``/satphase/attitude_residual``): stamp and angle, rad.
+    imu_stamps, attitude_covariance : arrays (C,), (C, 9)
+        ``/satphase/imu``'s stamps and Cov(d) (row-major, body frame, rad^2); empty without a
+        noise stated.
     checks : int
         Loops with a measured-attitude check (``theta_measured`` set).
     warnings : dict
@@ -128,9 +132,24 @@ class RunData:
     residual_stamps: NDArray[np.int64] = field(
         default_factory=lambda: np.zeros(0, dtype=np.int64))
     residual_angles: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    imu_stamps: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    attitude_covariance: NDArray[np.float64] = field(default_factory=lambda: _empty(9))
     warnings: dict[str, int] = field(default_factory=lambda: warning_counts({}))
     thresholds: dict[str, float] = field(default_factory=lambda: warn_thresholds({}))
     measurement_noise: float | None = None
+
+    @property
+    def significance(self) -> bool:
+        """Whether the residuals were tested for significance (a noise stated: the tracker's
+        ``measured_attitude_noise`` or one of the estimator's noise levels)."""
+        return any(float(self.parameters.get(name, 0.0) or 0.0) > 0.0
+                   for name in ('measured_attitude_noise', *UNCERTAINTY_NAMES))
+
+    @property
+    def warn_sigmas(self) -> float:
+        """``residual_warn_sigmas`` of the run."""
+        return float(self.parameters.get('residual_warn_sigmas',
+                                         predictor_spec('residual_warn_sigmas').default))
 
     @property
     def checks(self) -> int:
@@ -170,7 +189,13 @@ _DECODERS: dict[str, Callable[[bytes], tuple[Any, ...]]] = {
     TOPIC_BODY_MOMENTUM: decode_vector3_stamped, TOPIC_ATTITUDE: decode_quaternion_stamped,
     TOPIC_TRUTH_ATTITUDE: decode_quaternion_stamped,
     TOPIC_ATTITUDE_RESIDUAL: decode_vector3_stamped,
+    # (stamp, ..., Cov(d)): the orientation covariance last, as _decode_all takes it
+    TOPIC_IMU: lambda data: _imu_covariance(decode_imu(data)),
 }
+
+
+def _imu_covariance(message: Any) -> tuple[int, tuple[float, ...]]:
+    return message.stamp_ns, tuple(message.orientation_covariance)
 
 
 def _decode_all(topic: str, payloads: list[bytes]) -> tuple[list[Any], int]:
@@ -285,7 +310,8 @@ def _with_checks(loops: list[LoopEvent], checks: list[dict[str, Any]]) -> list[L
         out.append(loop if check is None else replace(
             loop, theta_measured=check.get('theta_measured'),
             phase_residual=check.get('phase_residual'),
-            phase_noise_gain=check.get('phase_noise_gain')))
+            phase_noise_gain=check.get('phase_noise_gain'),
+            phase_residual_sigma=check.get('phase_residual_sigma')))
     return out
 
 
@@ -364,6 +390,7 @@ def load_run(in_path: str | os.PathLike[str], parameters: Mapping[str, Any] | No
     loops = _with_checks(sorted(decoded[TOPIC_LOOP_PHASE],
                                 key=lambda loop: (loop.end_ns, loop.index)), checks)
     residual_stamps, vectors = _columns(decoded[TOPIC_ATTITUDE_RESIDUAL], 3)
+    imu_stamps, covariance = _columns(decoded[TOPIC_IMU], 9)
     angles = np.linalg.norm(vectors, axis=1)
     thresholds = warn_thresholds(used)
     warnings = recorded_warnings if recorded_warnings is not None else _recount_warnings(
@@ -378,4 +405,5 @@ def load_run(in_path: str | os.PathLike[str], parameters: Mapping[str, Any] | No
         loops=loops, truth_stamps=truth_stamps, truth_attitude=truth,
         rejected_stamps=rejected, undecodable=bad, damage=damage,
         residual_stamps=residual_stamps, residual_angles=angles,
+        imu_stamps=imu_stamps, attitude_covariance=covariance,
         warnings=warning_counts(warnings), thresholds=thresholds, measurement_noise=noise)
