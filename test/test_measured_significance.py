@@ -5,8 +5,8 @@ Case: the boom deployment (antenna_axis3, I3 from 2.5 to 2.9 kg m^2 around 60 s)
 at 10 Hz carrying white noise of 1e-6 (kg m^2 per inertia entry, kg m^2/s per L_o
 component), a 4 Hz star tracker with 1e-5 rad per axis; both levels stated
 (``inertia_noise``, ``internal_momentum_noise``, ``measured_attitude_noise``). The
-prediction's part (theta_m_sigma ~1.5e-5 rad) and the tracker's (phase_noise_gain x 1e-5,
-~1.2e-5 rad) are of the same size, so the spread checks their combination, not one alone.
+prediction's part (turn_sigma ~1.1e-5 to 1.3e-5 rad) and the tracker's (phase_noise_gain x
+1e-5, ~1.2e-5 rad) are of the same size, so the spread checks their combination, not one alone.
 
 * Consistent: the tracker follows the scenario's truth (DOP853, ~2e-11 rad), telemetry =
   the truth's plus noise; the phase residuals stay within 5 sigma.
@@ -98,7 +98,8 @@ def test_each_residual_gets_its_combined_sigma_and_the_consistent_case_stays_wit
     assert len(checks) == 6
     for loop in checks:
         # the one formula (docs/measured_attitude.md), to round-off
-        expected = math.hypot(loop.theta_m_sigma, loop.phase_noise_gain * TRACKER_NOISE)
+        expected = math.hypot(loop.turn_sigma, loop.phase_noise_gain * TRACKER_NOISE)
+        assert 0.0 < loop.turn_sigma < loop.theta_m_sigma
         assert loop.phase_residual_sigma == pytest.approx(expected, rel=1e-15)
         assert _z(loop) < SIGMAS, loop
         level, _name, message, values = loop_check_status(loop, 0.0, SIGMAS)

@@ -410,3 +410,51 @@ def test_report_renders_in_a_headless_browser(tmp_path):
     # broken-image boxes on a white page.
     colourful = (image.max(axis=2) - image.min(axis=2)) > 60
     assert colourful.mean() > 0.002
+
+
+@pytest.mark.slow
+def test_report_draws_the_stated_uncertainty():
+    """With a noise stated (replayed with inertia_noise and measured_attitude_noise): the
+    attitude error per inertial axis with its +-3 sigma band, by an independent route (the
+    scalar quaternion helpers, /satphase/imu's covariance rotated to the inertial frame),
+    theta_m's +-3 theta_m_sigma error bars, and the loop checks' combined sigma."""
+    from satphase.core.rotation import quat_to_matrix, quat_to_rotvec
+    from satphase.figures import attitude_error_band
+
+    run = load_run(SAMPLE, {'inertia_noise': 1e-6, 'internal_momentum_noise': 1e-6,
+                            'measured_attitude_noise': 1e-5})
+    assert run.significance and run.imu_stamps.size == run.samples
+    figures = {f.name: f for f in build_figures(run)}
+    assert 'attitude_error_band' in figures
+    stamps, error, sigma = attitude_error_band(run)
+    assert stamps.size == run.samples
+    truth = dict(zip(run.truth_stamps.tolist(), run.truth_attitude.tolist()))
+    estimate = dict(zip(run.state_stamps.tolist(), run.attitude.tolist()))
+    covariance = dict(zip(run.imu_stamps.tolist(), run.attitude_covariance.tolist()))
+    for k in (0, 7, stamps.size // 2, stamps.size - 1):
+        stamp = int(stamps[k])
+        q = tuple(estimate[stamp])
+        d = np.array(quat_to_rotvec(quat_multiply(quat_conjugate(q), tuple(truth[stamp]))))
+        r = np.array(quat_to_matrix(q))
+        c = r @ np.array(covariance[stamp]).reshape(3, 3) @ r.T
+        assert error[k] == pytest.approx(r @ d, rel=1e-9, abs=1e-18)
+        assert sigma[k] == pytest.approx(np.sqrt(np.diag(c)), rel=1e-12, abs=1e-300)
+    band = [c for ax in figures['attitude_error_band'].figure.axes for c in ax.collections
+            if c.get_gid() == 'band_z']
+    assert len(band) == 1
+    assert band[0].get_paths()[0].vertices[:, 1].max() == pytest.approx(
+        3.0 * sigma[:, 2].max(), rel=1e-12)
+    # theta_m's error bars: half-length 3 theta_m_sigma, centred on theta_m
+    bars = [c for ax in figures['phases'].figure.axes for c in ax.collections
+            if isinstance(c.get_gid(), str) and c.get_gid().startswith('theta_m_sigma')]
+    segments = np.array(bars[0].get_segments())
+    closed = [loop for loop in run.loops if loop.theta_m_sigma is not None]
+    assert closed and len(segments) == len(closed)
+    # (the ends are theta_m +- 3 sigma, |theta_m| < 2: their difference carries a few ulp of
+    # 2, 4.4e-16 each)
+    assert np.allclose(segments[:, 1, 1] - segments[:, 0, 1],
+                       [6.0 * loop.theta_m_sigma for loop in closed], rtol=0.0, atol=2e-15)
+    combined = _line(figures['phase_residual'], 'phase_residual_sigma')
+    checked = [loop for loop in run.loops if loop.phase_residual_sigma is not None]
+    assert checked and list(combined.get_ydata()) == [loop.phase_residual_sigma
+                                                      for loop in checked]

@@ -33,8 +33,11 @@ fed by :meth:`MeasuredAttitudeCheck.add_covariances`), each residual gets its co
 interpolated linearly between the two states around the stamp in the inertial frame
 (``R C R^T``: the body frame turns between them), and its ``sigma`` is the radius of
 ``x^T C^-1 x = 1`` along r (so ``angle / sigma`` is its Mahalanobis distance); a loop's
-``phase_residual_sigma = sqrt(theta_m_sigma^2 + (phase_noise_gain s_m)^2)`` (the measured
-phase's noise, independent of the telemetry's). A residual warns above its absolute
+``phase_residual_sigma = sqrt(turn_sigma^2 + (phase_noise_gain s_m)^2)``: to first order
+``phase_residual = p1 . (d2 - d1) + p1 . (m2 - m1)``, d the prediction's error at the
+loop's two ends (``turn_sigma``, from the propagator: theta_m_sigma without its ends' time
+shifts, which theta_measured shares since it is taken at the prediction's own ends) and m
+the measurement noise interpolated there (independent of the telemetry's). A residual warns above its absolute
 threshold *and* above ``warn_sigmas`` times its sigma.
 
 Determinism (the node and the replay give the same bytes): every result depends only on the
@@ -679,10 +682,10 @@ class MeasuredAttitudeCheck:
 
     def _with_sigma(self, loop: LoopEvent) -> LoopEvent:
         """The checked ``loop`` with its ``phase_residual_sigma`` (with a noise stated; not
-        for a loop whose theta_m_sigma the prediction's covariance does not give)."""
+        for a loop whose turn_sigma the prediction's covariance does not give)."""
         if not self.significance or loop.phase_noise_gain is None:
             return loop
-        prediction = loop.theta_m_sigma
+        prediction = loop.turn_sigma
         if prediction is None:
             if self.prediction_covariance:
                 return loop     # (an open arc: its theta_m has no sigma)

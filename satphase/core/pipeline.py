@@ -323,6 +323,9 @@ class UncertaintySource(Protocol):
     def take_loop_sigmas(self) -> dict[int, float]:
         """theta_m_sigma (rad) of the loops ended since the last call, by end stamp."""
 
+    def take_turn_sigmas(self) -> dict[int, float]:
+        """The 1-sigma (rad) of n . (d2 - d1) of those loops (the ends held), by end stamp."""
+
 
 def uncertainty_source(config: EstimatorConfig) -> UncertaintySource | None:
     """The covariance source for ``config``'s noise levels; None when none is stated (no
@@ -474,7 +477,9 @@ class TelemetryPipeline:
                     (state.stamp_ns, found[state.stamp_ns][1][:9]) for state in states])
             if ended:
                 sigmas = uncertainty.take_loop_sigmas()
-                ended[:] = [replace(loop, theta_m_sigma=sigmas[loop.end_ns])
+                turns = uncertainty.take_turn_sigmas()
+                ended[:] = [replace(loop, theta_m_sigma=sigmas[loop.end_ns],
+                                    turn_sigma=turns[loop.end_ns])
                             if loop.end_ns in sigmas else loop for loop in ended]
 
     def _cover(self, states: Iterable[tuple[int, Quaternion, Vector3, Vector3, str, int]],

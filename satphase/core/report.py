@@ -262,7 +262,7 @@ LOOP_FIELD_UNITS: dict[str, str] = {
     # The measured-attitude check (None on a loop no measurement covers).
     'theta_measured': 'rad', 'phase_residual': 'rad',
     'phase_noise_gain': '1',   # dimensionless: multiplies the measurement noise
-    'theta_m_sigma': 'rad', 'phase_residual_sigma': 'rad',
+    'theta_m_sigma': 'rad', 'turn_sigma': 'rad', 'phase_residual_sigma': 'rad',
 }
 
 

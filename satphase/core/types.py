@@ -189,7 +189,11 @@ class LoopEvent:
     phase_noise_gain: float | None = None
     # --- the uncertainty (issue 22), with a noise level stated
     theta_m_sigma: float | None = None
-    #: The combined 1-sigma of ``phase_residual`` (rad): sqrt(theta_m_sigma^2 +
+    #: The 1-sigma (rad) of n . (d2 - d1), the prediction's attitude error turning about L
+    #: between the loop's two ends, the ends held: theta_m_sigma without its ends' time
+    #: shifts; the prediction's part of ``phase_residual`` (None as theta_m_sigma).
+    turn_sigma: float | None = None
+    #: The combined 1-sigma of ``phase_residual`` (rad): sqrt(turn_sigma^2 +
     #: (phase_noise_gain * measured_attitude_noise)^2); None without a noise stated.
     phase_residual_sigma: float | None = None
 

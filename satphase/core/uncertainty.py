@@ -277,6 +277,10 @@ class UncertaintyPropagator:
         #: theta_m_sigma (rad) of the loops ended so far, by end stamp (ns): take them with
         #: :meth:`take_loop_sigmas`.
         self.loop_sigmas: dict[int, float] = {}
+        #: The 1-sigma (rad) of n . (d2 - d1), the attitude error's turn about L between
+        #: each loop's two ends, the ends held (the prediction's part of the measured
+        #: check's phase_residual): :meth:`take_turn_sigmas`.
+        self.turn_sigmas: dict[int, float] = {}
 
     # ------------------------------------------------------------------ the run's start
     def _start(self, step: DenseStep) -> None:
@@ -397,6 +401,12 @@ class UncertaintyPropagator:
     def take_loop_sigmas(self) -> dict[int, float]:
         """The theta_m_sigma (rad) of the loops ended since the last call, by end stamp."""
         sigmas, self.loop_sigmas = self.loop_sigmas, {}
+        return sigmas
+
+    def take_turn_sigmas(self) -> dict[int, float]:
+        """The 1-sigma (rad) of n . (d2 - d1) of the loops ended since the last call, by end
+        stamp: theta_m_sigma without the terms of the ends' time shifts."""
+        sigmas, self.turn_sigmas = self.turn_sigmas, {}
         return sigmas
 
     def _substep(self, step: DenseStep,
@@ -592,6 +602,14 @@ class UncertaintyPropagator:
         v = np.array(self._yvar).reshape(Y_STATE, Y_STATE)
         var = float(gx @ p @ gx + 2.0 * gx @ c @ gy + gy @ v @ gy)
         self.loop_sigmas[end_ns] = math.sqrt(max(var, 0.0))
+        # The ends held (the measured check compares at the prediction's own ends, where the
+        # time shifts' terms are the same in theta_measured and theta_m: they cancel).
+        hx = np.zeros(6)
+        hx[:3] = n
+        hy = np.zeros(Y_STATE)
+        hy[:3] = -n
+        turn = float(hx @ p @ hx + 2.0 * hx @ c @ hy + hy @ v @ hy)
+        self.turn_sigmas[end_ns] = math.sqrt(max(turn, 0.0))
         self._snapshot_at(t, alpha, beta)
 
     def _cross_now(self) -> npt.NDArray[np.float64]:
