@@ -413,16 +413,21 @@ def test_report_renders_in_a_headless_browser(tmp_path):
 
 
 @pytest.mark.slow
-def test_report_draws_the_stated_uncertainty():
-    """With a noise stated (replayed with inertia_noise and measured_attitude_noise): the
-    attitude error per inertial axis with its +-3 sigma band, by an independent route (the
-    scalar quaternion helpers, /satphase/imu's covariance rotated to the inertial frame),
-    theta_m's +-3 theta_m_sigma error bars, and the loop checks' combined sigma."""
+def test_report_draws_the_stated_uncertainty(tmp_path):
+    """With a noise stated (a simulated bag with a 4 Hz tracker, replayed with
+    inertia_noise and measured_attitude_noise): the attitude error per inertial axis with
+    its +-3 sigma band, by an independent route (the scalar quaternion helpers,
+    /satphase/imu's covariance rotated to the inertial frame), theta_m's +-3 theta_m_sigma
+    error bars, and the loop checks' combined sigma."""
     from satphase.core.rotation import quat_to_matrix, quat_to_rotvec
     from satphase.figures import attitude_error_band
+    from satphase.simulate import simulate_bag
 
-    run = load_run(SAMPLE, {'inertia_noise': 1e-6, 'internal_momentum_noise': 1e-6,
-                            'measured_attitude_noise': 1e-5})
+    bag = tmp_path / 'tracked.mcap'
+    simulate_bag('antenna_axis3', bag, duration=60.0, rate=10.0, overrides={
+        'measured_attitude_rate': 4.0, 'measured_attitude_noise': 1e-5})
+    run = load_run(bag, {'inertia_noise': 1e-6, 'internal_momentum_noise': 1e-6,
+                         'measured_attitude_noise': 1e-5})
     assert run.significance and run.imu_stamps.size == run.samples
     figures = {f.name: f for f in build_figures(run)}
     assert 'attitude_error_band' in figures
