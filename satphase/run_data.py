@@ -36,8 +36,8 @@ from satphase.io.messages import (TOPIC_ATTITUDE, TOPIC_ATTITUDE_RESIDUAL, TOPIC
                                   TOPIC_IMU, TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM,
                                   TOPIC_LOOP_CHECK, TOPIC_LOOP_PHASE, TOPIC_TRUTH_ATTITUDE,
                                   TOPIC_TYPES, decode_imu, decode_inertia_stamped,
-                                  decode_loop_check, decode_loop_phase,
-                                  decode_quaternion_stamped, decode_vector3_stamped)
+                                  decode_loop_check, decode_loop_phase, decode_quaternion_stamped,
+                                  decode_vector3_stamped)
 from satphase.io.metadata import bag_parameters
 from satphase.io.reader import open_bag
 from satphase.io.yaml_text import YamlTextError, load_yaml

@@ -37,8 +37,8 @@ interpolated linearly between the two states around the stamp in the inertial fr
 ``phase_residual = p1 . (d2 - d1) + p1 . (m2 - m1)``, d the prediction's error at the
 loop's two ends (``turn_sigma``, from the propagator: theta_m_sigma without its ends' time
 shifts, which theta_measured shares since it is taken at the prediction's own ends) and m
-the measurement noise interpolated there (independent of the telemetry's). A residual warns above its absolute
-threshold *and* above ``warn_sigmas`` times its sigma.
+the measurement noise interpolated there (independent of the telemetry's). A residual warns
+above its absolute threshold *and* above ``warn_sigmas`` times its sigma.
 
 Determinism (the node and the replay give the same bytes): every result depends only on the
 measurement's stamp and value and on the prediction, never on when the measurement arrived

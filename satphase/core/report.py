@@ -216,7 +216,6 @@ def _sigmas_text(residual: float, sigma: float) -> str:
     return f'{abs(residual) / sigma:.3g}' if sigma > 0.0 else 'inf'
 
 
-
 def loop_from_values(values: dict[str, str]) -> dict[str, object]:
     """Parse the key/value strings of a loop status back into typed fields (for readers)."""
     out: dict[str, object] = {}

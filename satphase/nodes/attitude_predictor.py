@@ -468,8 +468,8 @@ class AttitudePredictor(Node):
             level = max(level, LEVEL_WARN)
             also = f' and {check.warn_sigmas:g} sigma' if check.significance else ''
             notes.append(f'loop {loop.index} phase residual {loop.phase_residual:+.3e} rad above '
-                         f'{check.phase_residual_warn:g}{also}: the deformation model disagrees with '
-                         'the measured attitude')
+                         f'{check.phase_residual_warn:g}{also}: the deformation model disagrees '
+                         'with the measured attitude')
         return level
 
     def _measured_values(self) -> list[tuple[str, str]]:
