@@ -12,8 +12,9 @@ prediction's part (turn_sigma ~1.1e-5 to 1.3e-5 rad) and the tracker's (phase_no
   the truth's plus noise; the phase residuals stay within 5 sigma.
 * Anomaly: the boom sticks at 107 s (the tracker follows
   :class:`satphase.core.scenarios.StoppedDeformation`) while the telemetry says it deploys
-  on: the first loop after the stop (it ends 10 s later) is 17 to 18 sigma off, though only
-  3.5e-4 rad, below the default 1e-3 rad floor; the loop after it is 1.5e-3 rad.
+  on: the first loop after the stop (it ends 10 s later) is 22 to 27 sigma off over 24
+  seeds, though only ~4e-4 rad, below the default 1e-3 rad floor; the loop after it is
+  1.5e-3 rad.
 * The sigma against the seeds' spread (slow): 24 seeds of both noises.
 """
 
@@ -138,12 +139,12 @@ def test_the_stuck_boom_exceeds_five_sigma_at_the_first_loop_after_the_stop(inpu
     checks = out.loop_checks
     first = _first_after_stop(checks)
     assert all(_z(loop) < SIGMAS for loop in checks[:first])
-    # 17.6 sigma measured (3.5e-4 rad); the seeds (slow test) stay within 16 to 19
+    # 25.4 sigma measured (3.9e-4 rad); the 24 seeds of the slow test give 22.4 to 26.9
     assert _z(checks[first]) > 3 * SIGMAS
     assert loop_check_status(checks[first], 0.0, SIGMAS)[0] == LEVEL_WARN
     assert out.measured['first_phase_warning_ns'] == checks[first].end_ns
-    # The floor: with the default 1e-3 rad, that loop (3.5e-4 rad) does not warn, though
-    # reported at its 17 sigma; the next one (1.5e-3 rad, 70 sigma) does.
+    # The floor: with the default 1e-3 rad, that loop (3.9e-4 rad) does not warn, though
+    # reported at its 25 sigma; the next one (1.5e-3 rad, 96 sigma) does.
     assert abs(checks[first].phase_residual) < 1e-3
     floored = _run(inputs, 0, True, STATED)
     again = floored.loop_checks

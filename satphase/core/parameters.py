@@ -240,10 +240,12 @@ PREDICTOR_PARAMETERS: Final[tuple[ParameterSpec, ...]] = (
           "sample; false = reject it as 'out_of_order'."),
     _spec('attitude_residual_warn', 'double', 1e-3, 'rad', 'pipeline',
           'Angle, rad, of an attitude residual (/satphase/measured_attitude against the '
-          'prediction) above which /diagnostics warns.', low=0.0, high=10.0),
+          'prediction) above which /diagnostics warns (with a noise stated, the floor: it '
+          'warns only beyond residual_warn_sigmas too).', low=0.0, high=10.0),
     _spec('phase_residual_warn', 'double', 1e-3, 'rad', 'pipeline',
           '|theta_measured - theta_m|, rad, of a loop above which its /satphase/loop_check '
-          'and /diagnostics warn.', low=0.0, high=10.0),
+          'and /diagnostics warn (with a noise stated, the floor: it warns only beyond '
+          'residual_warn_sigmas too).', low=0.0, high=10.0),
     _spec('measured_attitude_noise', 'double', 0.0, 'rad', 'pipeline',
           "The star tracker's noise as the check takes it: 1-sigma, rad per body axis, of "
           'the rotation vector of each /satphase/measured_attitude (white, independent '
