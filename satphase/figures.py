@@ -677,11 +677,12 @@ def _phase_residual(run: RunData) -> ReportFigure:
                     linestyle='none', marker='_', markersize=14, markeredgewidth=2,
                     color=_WARN_COLOUR, label=f'residual_warn_sigmas x it ({sigmas:g})',
                     gid='phase_residual_sigmas')
-        prediction = np.array([np.nan if loop.theta_m_sigma is None else loop.theta_m_sigma
+        prediction = np.array([np.nan if loop.turn_sigma is None else loop.turn_sigma
                                for loop in checked], dtype=float)
         if np.isfinite(prediction).any():
             ax.semilogy(t, np.maximum(prediction, LOG_FLOOR), linestyle='none', marker='x',
-                        markersize=6, color='tab:green', label='theta_m_sigma (its part)',
+                        markersize=6, color='tab:green',
+                        label="turn_sigma (the prediction's part)",
                         gid='phase_prediction_sigma')
         notes.append('a check warns above phase_residual_warn and residual_warn_sigmas x '
                      'phase_residual_sigma both')

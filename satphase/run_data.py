@@ -311,6 +311,7 @@ def _with_checks(loops: list[LoopEvent], checks: list[dict[str, Any]]) -> list[L
             loop, theta_measured=check.get('theta_measured'),
             phase_residual=check.get('phase_residual'),
             phase_noise_gain=check.get('phase_noise_gain'),
+            turn_sigma=check.get('turn_sigma', loop.turn_sigma),
             phase_residual_sigma=check.get('phase_residual_sigma')))
     return out
 

@@ -104,7 +104,8 @@ def test_each_residual_gets_its_combined_sigma_and_the_consistent_case_stays_wit
         assert loop.phase_residual_sigma == pytest.approx(expected, rel=1e-15)
         assert _z(loop) < SIGMAS, loop
         level, _name, message, values = loop_check_status(loop, 0.0, SIGMAS)
-        assert level == LEVEL_OK and ('phase_residual_sigma', repr(expected)) in values
+        assert level == LEVEL_OK and values[-2:] == [('turn_sigma', repr(loop.turn_sigma)),
+                                                     ('phase_residual_sigma', repr(expected))]
         assert 'sigma' in message
     # Every attitude residual has a sigma: at least the tracker's (its ellipsoid contains
     # the noise's sphere), and (angle/sigma)^2 is chi-square(3) for a right C: above 25 with

@@ -207,6 +207,8 @@ def loop_check_status(loop: LoopEvent, phase_residual_warn: float = 1e-3,
         message += ': the deformation model disagrees'
     values = [(key, _text(getattr(loop, key))) for key in _CHECK_KEYS]
     if sigma is not None:
+        if loop.turn_sigma is not None:     # (its prediction part, with a covariance)
+            values.append(('turn_sigma', _text(loop.turn_sigma)))
         values.append(('phase_residual_sigma', _text(sigma)))
     return level, LOOP_CHECK_STATUS_NAME, message, values
 
