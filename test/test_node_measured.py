@@ -9,6 +9,8 @@ what it holds alone, gives the very same residuals and loop checks, bit for bit.
 
 from __future__ import annotations
 
+import math
+
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3Stamped
@@ -42,7 +44,9 @@ def _run(tmp_path, anomaly: bool):
     record = tmp_path / 'live.mcap'
     proc = nh.predictor(domain, tmp_path / 'predictor.log', dict(
         scenario.estimator_parameters(), record_path=str(record), closure_gap_warn=0.5,
-        diagnostics_period=0.2, stale_timeout=60.0))
+        diagnostics_period=0.2, stale_timeout=60.0,
+        # the tracker's noise stated: the check is a test of significance (issue 22)
+        measured_attitude_noise=NOISE))
     sim_params = tmp_path / 'sim.yaml'
     sim_params.write_text(yaml.safe_dump({'telemetry_simulator': {'ros__parameters': {
         'scenario': SCENARIO, 'scenario_overrides': yaml.safe_dump(OVERRIDES),
@@ -98,10 +102,19 @@ def test_consistent_star_tracker_live_and_replayed(tmp_path):
         # The bar: within 5 times the noise predicted from the measurement noise (README).
         limit = 5.0 * float(values['phase_noise_gain']) * NOISE
         assert abs(float(values['phase_residual'])) <= limit, values
+        # stated noise, no telemetry noise: the combined sigma is the tracker's part alone
+        assert float(values['phase_residual_sigma']) == \
+            float(values['phase_noise_gain']) * NOISE, values
     angles = [sum(c * c for c in nh.read_vector3(m)[2]) ** 0.5 for _, m in residuals]
     # |n| of 3 independent N(0, sigma^2) components: above 10 sigma with probability ~1e-20.
     assert max(angles) < 10 * NOISE
     assert all(level == LEVEL_OK for level, *_ in diag), [d[2] for d in diag if d[0]]
+    last = dict(diag[-1][4])
+    # without a prediction covariance the residual's sigma is the tracker's sphere
+    assert float(last['last_attitude_residual_sigma']) == NOISE
+    assert math.isclose(float(last['max_attitude_residual_sigmas']), max(angles) / NOISE,
+                        rel_tol=1e-12)
+    assert float(last['residual_warn_sigmas']) == 5.0
     result = _replay_matches(record, tmp_path)
     checked = [loop for loop in result.loops if loop.phase_residual is not None]
     assert len(checked) == len(statuses)
