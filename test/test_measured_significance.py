@@ -14,7 +14,8 @@ prediction's part (turn_sigma ~1.1e-5 to 1.3e-5 rad) and the tracker's (phase_no
   :class:`satphase.core.scenarios.StoppedDeformation`) while the telemetry says it deploys
   on: the first loop after the stop (it ends 10 s later) is 22 to 27 sigma off over 24
   seeds, though only ~4e-4 rad, below the default 1e-3 rad floor; the loop after it is
-  1.5e-3 rad.
+  1.5e-3 rad. And the reverse (the telemetry of the stuck boom, the body deploying on):
+  22 sigma at the same loop.
 * The sigma against the seeds' spread (slow): 24 seeds of both noises.
 """
 
@@ -28,7 +29,8 @@ import pytest
 
 from satphase.core.report import LEVEL_OK, LEVEL_WARN, loop_check_status
 from satphase.core.rotation import quat_from_rotvec, quat_multiply, quat_normalize
-from satphase.core.scenarios import SIMULATION_EPOCH_NS, make_scenario, measured_attitudes
+from satphase.core.scenarios import (SIMULATION_EPOCH_NS, StoppedDeformation, make_scenario,
+                                     measured_attitudes)
 from satphase.io import messages as M
 from satphase.replay import ReplayOutcome, replay_telemetry
 
@@ -51,7 +53,11 @@ NO_FLOORS = dict(STATED, phase_residual_warn=0.0, attitude_residual_warn=0.0)
 @pytest.fixture(scope='module')
 def inputs() -> dict[str, Any]:
     blocks = list(SCENARIO.sample_arrays(DURATION, RATE, EPOCH))
+    stopped = list(StoppedDeformation(SCENARIO, STOP).sample_arrays(DURATION, RATE, EPOCH))
     return {
+        # the reverse anomaly: the telemetry of a boom stuck at STOP, the body deploying on
+        'stopped_inertia': np.concatenate([b[1] for b in stopped]),
+        'stopped_internal': np.concatenate([b[2] for b in stopped]),
         'stamps': np.concatenate([b[0] for b in blocks]),
         'inertia': np.concatenate([b[1] for b in blocks]),
         'internal': np.concatenate([b[2] for b in blocks]),
@@ -61,14 +67,18 @@ def inputs() -> dict[str, Any]:
     }
 
 
-def _run(inputs: dict[str, Any], seed: int, stuck: bool, params: dict[str, Any]
-         ) -> ReplayOutcome:
+def _run(inputs: dict[str, Any], seed: int, stuck: bool, params: dict[str, Any],
+         reverse: bool = False) -> ReplayOutcome:
     """One seed: noisy telemetry, noisy tracker (of the stuck body or the truth), each
-    measurement after the last sample stamped at or before it (as the simulator does)."""
+    measurement after the last sample stamped at or before it (as the simulator does).
+    ``reverse``: the telemetry of the stuck boom, the tracker of the truth."""
     rng = np.random.default_rng(2200 + seed)
-    inertia = inputs['inertia'] + TELEMETRY_NOISE * rng.standard_normal(inputs['inertia'].shape)
-    internal = inputs['internal'] + TELEMETRY_NOISE * rng.standard_normal(
+    which = 'stopped_' if reverse else ''
+    inertia = inputs[which + 'inertia'] + TELEMETRY_NOISE * rng.standard_normal(
+        inputs['inertia'].shape)
+    internal = inputs[which + 'internal'] + TELEMETRY_NOISE * rng.standard_normal(
         inputs['internal'].shape)
+    stuck = stuck and not reverse
     draws = TRACKER_NOISE * rng.standard_normal((len(inputs['truth']), 3))
     tracker = [(stamp, quat_normalize(quat_multiply(q, quat_from_rotvec(tuple(draw)))))
                for (stamp, q), draw in zip(inputs['stuck' if stuck else 'truth'],
@@ -153,6 +163,17 @@ def test_the_stuck_boom_exceeds_five_sigma_at_the_first_loop_after_the_stop(inpu
     assert loop_check_status(again[first], 1e-3, SIGMAS)[0] == LEVEL_OK
     assert loop_check_status(again[first + 1], 1e-3, SIGMAS)[0] == LEVEL_WARN
     assert floored.measured['first_phase_warning_ns'] == again[first + 1].end_ns
+
+
+def test_the_reverse_telemetry_stuck_while_the_boom_deploys_also_exceeds_five_sigma(inputs):
+    # The telemetry reports the boom stopping at 107 s, the body deploys on: 22.4 sigma
+    # (3.4e-4 rad) at the first loop after the stop, measured; the loops before within 5.
+    out = _run(inputs, 0, True, NO_FLOORS, reverse=True)
+    checks = out.loop_checks
+    first = _first_after_stop(checks)
+    assert all(_z(loop) < SIGMAS for loop in checks[:first])
+    assert _z(checks[first]) > 3 * SIGMAS
+    assert out.measured['first_phase_warning_ns'] == checks[first].end_ns
 
 
 #: Monte Carlo: 24 seeds.
