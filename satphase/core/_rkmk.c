@@ -1297,6 +1297,7 @@ typedef struct { double v[4]; } sp_t4;
 typedef struct { double v[5]; } sp_t5;
 typedef struct { double v[6]; } sp_t6;
 typedef struct { double v[7]; } sp_t7;
+typedef struct { double v[9]; } sp_t9;
 typedef struct { double v[12]; } sp_t12;
 static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail);
 static sp_t6 sr_symmetric_inverse(const double *m, int *fail);
@@ -1361,8 +1362,29 @@ static void sr__commit_work(long long *N, double *E, double *L, long long *WN, c
 static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot, long long stamp, const double *f, double separatrix_inverse, double internal_norm, double m0, double m1, double m2, int *fail);
 static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, long long *RS, double *RF, double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
 static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail);
+static void sr_lobatto(long long n, double *xs, double *cs, int *fail);
+static long long sr_lobatto_count(long long m, int *fail);
+static void sr_u_inputs(const double *jk, long long jo, double wx, double wy, double wz, double scale, double *g, long long base, int *fail);
+static sp_t6 sr_u_derivative(const double *st, long long so, const double *y, int has_q, double gx, double gy, double gz, int *fail);
+static void sr_u_column_step(const double *stages, double h, double *y, long long o, int *fail);
+static sp_t3 sr_u_stages(const double *rows, long long ro, double h, double px, double py, double pz, double *stages, int *fail);
+static void sr_u_rows(const double *x, long long m, const double *values, double t_left, double span, const double *times, long long n, double *W, double *rows, int *fail);
+static sp_t9 sr_u_inverse3(const double *phi, int *fail);
+static void sr_u_congruence(double *p, long long po, const double *phi, int *fail);
+static void sr_u_left_apply(const double *phi, double *cross, long long co, int *fail);
+static void sr_u_apply(const double *phi, double *U, long long base, int *fail);
+static void sr_u_add_inputs(double *U, long long base, long long j, long long m, const double *W, const double *momenta, const double *inverses, const double *cs, long long n, double half, int *fail);
+static sp_t3 sr_u_piece(double *U, const long long *order, const long long *node, long long count, const double *x, long long m, const double *values, double t_left, double span, double ta, double tb, double px, double py, double pz, int *fail);
+static sp_t3 sr_uncertainty_propagate(double *U, const long long *order, const long long *node, long long count, const double *x, long long m, const double *values, double t_left, double span, double ta, double tb, double px, double py, double pz, int *fail);
+static double sr_uncertainty_step_error(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double t_left, double span, double t_start, double t_end, double px, double py, double pz, double norm, int *fail);
+static void sr_u_accumulate(double *pq, const double *U, long long base, int *fail);
+static void sr_u_add_cross(double *cross, long long co, const double *U, long long base, int *fail);
+static void sr_uncertainty_fold(double *U, long long slot, int *fail);
+static void sr_uncertainty_joint(const double *U, const long long *order, long long count, double *pq, int *fail);
+static void sr_u_to_momentum(double px, double py, double pz, double *t, int *fail);
+static void sr_uncertainty_state(const double *U, const long long *order, long long count, long long state_slot, double px, double py, double pz, double *out, int *fail);
 
-/* symmetric_eigenvalues (satphase/core/rules.py, line 193) */
+/* symmetric_eigenvalues (satphase/core/rules.py, line 196) */
 static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
 {
     double a = 0;
@@ -1456,7 +1478,7 @@ static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
     return tr_20;
 }
 
-/* symmetric_inverse (satphase/core/rules.py, line 222) */
+/* symmetric_inverse (satphase/core/rules.py, line 225) */
 static sp_t6 sr_symmetric_inverse(const double *m, int *fail)
 {
     double a = 0;
@@ -1492,7 +1514,7 @@ static sp_t6 sr_symmetric_inverse(const double *m, int *fail)
     return tr_7;
 }
 
-/* symmetric_apply (satphase/core/rules.py, line 234) */
+/* symmetric_apply (satphase/core/rules.py, line 237) */
 static sp_t3 sr_symmetric_apply(const double *m, const double *v, int *fail)
 {
     double a = 0;
@@ -1526,7 +1548,7 @@ static sp_t3 sr_symmetric_apply(const double *m, const double *v, int *fail)
     return tr_10;
 }
 
-/* sample_problem (satphase/core/rules.py, line 242) */
+/* sample_problem (satphase/core/rules.py, line 245) */
 static sp_t4 sr_sample_problem(const double *inertia, const double *internal, double triangle_tolerance, int *fail)
 {
     long long k = 0;
@@ -1582,7 +1604,7 @@ static sp_t4 sr_sample_problem(const double *inertia, const double *internal, do
     return tr_13;
 }
 
-/* sample_fields (satphase/core/rules.py, line 270) */
+/* sample_fields (satphase/core/rules.py, line 273) */
 static sp_t2 sr_sample_fields(const double *inertia, const double *internal, double mid, double *f, int *fail)
 {
     double j0 = 0;
@@ -1621,7 +1643,7 @@ static sp_t2 sr_sample_fields(const double *inertia, const double *internal, dou
     return tr_3;
 }
 
-/* quat_multiply (satphase/core/rules.py, line 288) */
+/* quat_multiply (satphase/core/rules.py, line 291) */
 static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
 {
     double ax = 0;
@@ -1652,7 +1674,7 @@ static sp_t4 sr_quat_multiply(const double *a, const double *b, int *fail)
     return tr_9;
 }
 
-/* quat_normalize (satphase/core/rules.py, line 298) */
+/* quat_normalize (satphase/core/rules.py, line 301) */
 static sp_t4 sr_quat_normalize(const double *q, int *fail)
 {
     double x = 0;
@@ -1674,7 +1696,7 @@ static sp_t4 sr_quat_normalize(const double *q, int *fail)
     return tr_5;
 }
 
-/* advance (satphase/core/rules.py, line 305) */
+/* advance (satphase/core/rules.py, line 308) */
 static sp_t7 sr_advance(const double *attitude, const double *u, const double *spatial, int *fail)
 {
     double qx = 0;
@@ -1719,7 +1741,7 @@ static sp_t7 sr_advance(const double *attitude, const double *u, const double *s
     return tr_5;
 }
 
-/* quat_rotate (satphase/core/rules.py, line 316) */
+/* quat_rotate (satphase/core/rules.py, line 319) */
 static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
 {
     double x = 0;
@@ -1753,7 +1775,7 @@ static sp_t3 sr_quat_rotate(const double *q, const double *v, int *fail)
     return tr_8;
 }
 
-/* quat_from_rotvec (satphase/core/rules.py, line 329) */
+/* quat_from_rotvec (satphase/core/rules.py, line 332) */
 static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
 {
     double ux = 0;
@@ -1787,7 +1809,7 @@ static sp_t4 sr_quat_from_rotvec(const double *u, int *fail)
     return tr_4;
 }
 
-/* triangle_solid_angle (satphase/core/rules.py, line 344) */
+/* triangle_solid_angle (satphase/core/rules.py, line 347) */
 static double sr_triangle_solid_angle(const double *a, const double *b, const double *c, int *fail)
 {
     double triple = 0;
@@ -1797,7 +1819,7 @@ static double sr_triangle_solid_angle(const double *a, const double *b, const do
     return (2.0 * sp_atan2(triple, denominator));
 }
 
-/* omega_energy (satphase/core/rules.py, line 359) */
+/* omega_energy (satphase/core/rules.py, line 362) */
 static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
 {
     double jpx = 0;
@@ -1812,7 +1834,7 @@ static sp_t4 sr_omega_energy(const double *f, const double *p, int *fail)
     return tr_1;
 }
 
-/* complete_elliptic_k (satphase/core/rules.py, line 369) */
+/* complete_elliptic_k (satphase/core/rules.py, line 372) */
 static double sr_complete_elliptic_k(double m, int *fail)
 {
     double a = 0;
@@ -1834,7 +1856,7 @@ static double sr_complete_elliptic_k(double m, int *fail)
     return sp_div((0.5 * 3.141592653589793), a, fail);
 }
 
-/* rigid_body_period (satphase/core/rules.py, line 382) */
+/* rigid_body_period (satphase/core/rules.py, line 385) */
 static double sr_rigid_body_period(const double *moments, double norm2, double energy, int *fail)
 {
     double a = 0;
@@ -1863,7 +1885,7 @@ static double sr_rigid_body_period(const double *moments, double norm2, double e
     return ((4.0 * sr_complete_elliptic_k(sp_max(0.0, sp_div(k2_top, spread, fail)), fail)) * sp_sqrt(sp_div(((a * b) * c), spread, fail), fail));
 }
 
-/* frozen_invariant (satphase/core/rules.py, line 399) */
+/* frozen_invariant (satphase/core/rules.py, line 402) */
 static double sr_frozen_invariant(const double *f, const double *p, int *fail)
 {
     double mean = 0;
@@ -1887,7 +1909,7 @@ static double sr_frozen_invariant(const double *f, const double *p, int *fail)
     return ((0.5 * (((px * ax) + (py * ay)) + (pz * az))) - (((px * f[6LL]) + (py * f[7LL])) + (pz * f[8LL])));
 }
 
-/* frozen_stale (satphase/core/rules.py, line 410) */
+/* frozen_stale (satphase/core/rules.py, line 413) */
 static int sr_frozen_stale(const double *reference, double scale, double invariant, const double *f, const double *p, double norm, int *fail)
 {
     double d0 = 0;
@@ -1928,7 +1950,7 @@ static int sr_frozen_stale(const double *reference, double scale, double invaria
     return (!((shape <= (limit * limit)) && (drive <= (limit * limit)) && (moved <= limit)));
 }
 
-/* frozen_field (satphase/core/rules.py, line 449) */
+/* frozen_field (satphase/core/rules.py, line 452) */
 static sp_t3 sr_frozen_field(double a, double b, double c, double d, double e, double f, double vx, double vy, double vz, double px, double py, double pz, int *fail)
 {
     double wx = 0;
@@ -1941,7 +1963,7 @@ static sp_t3 sr_frozen_field(double a, double b, double c, double d, double e, d
     return tr_1;
 }
 
-/* frozen_period (satphase/core/rules.py, line 460) */
+/* frozen_period (satphase/core/rules.py, line 463) */
 static double sr_frozen_period(const double *fields, const double *p, int *fail)
 {
     double vx = 0;
@@ -2085,7 +2107,7 @@ static double sr_frozen_period(const double *fields, const double *p, int *fail)
     return INFINITY;
 }
 
-/* python_sum (satphase/core/rules.py, line 538) */
+/* python_sum (satphase/core/rules.py, line 541) */
 static double sr_python_sum(long long n, double a, double b, double c, int *fail)
 {
     double total = 0;
@@ -2118,7 +2140,7 @@ static double sr_python_sum(long long n, double a, double b, double c, int *fail
     return total;
 }
 
-/* secular_phi (satphase/core/rules.py, line 564) */
+/* secular_phi (satphase/core/rules.py, line 567) */
 static double sr_secular_phi(const double *d, const double *u, double l2, double lam, int *fail)
 {
     double total = 0;
@@ -2139,7 +2161,7 @@ static double sr_secular_phi(const double *d, const double *u, double l2, double
     return (total - l2);
 }
 
-/* secular_below (satphase/core/rules.py, line 577) */
+/* secular_below (satphase/core/rules.py, line 580) */
 static int sr_secular_below(long long kind, const double *d, const double *u, double l2, double lam, int *fail)
 {
     long long n = 0;
@@ -2181,7 +2203,7 @@ static int sr_secular_below(long long kind, const double *d, const double *u, do
     return (value > 0.0);
 }
 
-/* secular_inside (satphase/core/rules.py, line 602) */
+/* secular_inside (satphase/core/rules.py, line 605) */
 static double sr_secular_inside(double lo, double hi, long long kind, const double *d, const double *u, double l2, int *fail)
 {
     double first = 0;
@@ -2218,7 +2240,7 @@ static double sr_secular_inside(double lo, double hi, long long kind, const doub
     return NAN;
 }
 
-/* secular_between (satphase/core/rules.py, line 625) */
+/* secular_between (satphase/core/rules.py, line 628) */
 static long long sr_secular_between(double a, double b, const double *d, const double *u, double l2, double *roots, long long count, int *fail)
 {
     double low = 0;
@@ -2238,7 +2260,7 @@ static long long sr_secular_between(double a, double b, const double *d, const d
     return count;
 }
 
-/* secular_roots (satphase/core/rules.py, line 638) */
+/* secular_roots (satphase/core/rules.py, line 641) */
 static long long sr_secular_roots(const double *d, const double *u, double l2, double norm, double *roots, int *fail)
 {
     long long n = 0;
@@ -2340,13 +2362,13 @@ static long long sr_secular_roots(const double *d, const double *u, double l2, d
     return count;
 }
 
-/* step_accepted (satphase/core/rules.py, line 705) */
+/* step_accepted (satphase/core/rules.py, line 708) */
 static int sr_step_accepted(double h, double error, double tolerance, int *fail)
 {
     return (!((error > tolerance) && (h > 1e-12)));
 }
 
-/* next_step (satphase/core/rules.py, line 710) */
+/* next_step (satphase/core/rules.py, line 713) */
 static double sr_next_step(double h, double error, double tolerance, double exponent, int accepted, int *fail)
 {
     double factor = 0;
@@ -2358,7 +2380,7 @@ static double sr_next_step(double h, double error, double tolerance, double expo
     return (h * sp_min(5.0, sp_max(0.2, factor)));
 }
 
-/* return_terms (satphase/core/rules.py, line 721) */
+/* return_terms (satphase/core/rules.py, line 724) */
 static sp_t3 sr_return_terms(const double *start, double inv, const double *f, const double *p, int *fail)
 {
     double px = 0;
@@ -2398,7 +2420,7 @@ static sp_t3 sr_return_terms(const double *start, double inv, const double *f, c
     return tr_4;
 }
 
-/* step_return (satphase/core/rules.py, line 742) */
+/* step_return (satphase/core/rules.py, line 745) */
 static double sr_step_return(const double *L, const double *f, const double *p, double closure_fraction, int *fail)
 {
     double gap2 = 0;
@@ -2420,7 +2442,7 @@ static double sr_step_return(const double *L, const double *f, const double *p, 
     return g_end;
 }
 
-/* add_step (satphase/core/rules.py, line 759) */
+/* add_step (satphase/core/rules.py, line 762) */
 static int sr_add_step(double *L, double dynamic, double solid, double energy, const double *f, const double *p, double duration, int *fail)
 {
     double inv = 0;
@@ -2466,7 +2488,7 @@ static int sr_add_step(double *L, double dynamic, double solid, double energy, c
     return switched;
 }
 
-/* sample_period (satphase/core/rules.py, line 792) */
+/* sample_period (satphase/core/rules.py, line 795) */
 static double sr_sample_period(double *L, double time, const double *p, double energy, const double *f, const double *moments, double internal_norm, double internal_zero, int *fail)
 {
     double norm = 0;
@@ -2485,7 +2507,7 @@ static double sr_sample_period(double *L, double time, const double *p, double e
     return L[46LL];
 }
 
-/* add_sample (satphase/core/rules.py, line 810) */
+/* add_sample (satphase/core/rules.py, line 813) */
 static void sr_add_sample(double *L, double time, const double *p, double energy, const double *f, const double *moments, double separatrix_inverse, double internal_norm, double internal_zero, double period, int *fail)
 {
     double norm = 0;
@@ -2600,7 +2622,7 @@ static void sr_add_sample(double *L, double time, const double *p, double energy
     L[23LL] = time;
 }
 
-/* wrap_angle (satphase/core/rules.py, line 881) */
+/* wrap_angle (satphase/core/rules.py, line 884) */
 static double sr_wrap_angle(double angle, int *fail)
 {
     double wrapped = 0;
@@ -2616,7 +2638,7 @@ static double sr_wrap_angle(double angle, int *fail)
     return wrapped;
 }
 
-/* loop_close (satphase/core/rules.py, line 891) */
+/* loop_close (satphase/core/rules.py, line 894) */
 static sp_t12 sr_loop_close(const double *L, const double *attitude, const double *p, const double *spatial, const double *start_attitude, double time, double start_time, double period, double internal_norm, double smallest, int rigid, int *fail)
 {
     double inv = 0;
@@ -2724,13 +2746,13 @@ static sp_t12 sr_loop_close(const double *L, const double *attitude, const doubl
     return tr_4;
 }
 
-/* _diagonal (satphase/core/rules.py, line 960) */
+/* _diagonal (satphase/core/rules.py, line 963) */
 static long long sr__diagonal(long long axis, int *fail)
 {
     return ((axis == 0LL) ? 0LL : ((axis == 1LL) ? 3LL : 5LL));
 }
 
-/* lagrange_weights (satphase/core/rules.py, line 966) */
+/* lagrange_weights (satphase/core/rules.py, line 969) */
 static void sr_lagrange_weights(const double *x, long long m, const double *s, long long n, double *W, int *fail)
 {
     long long i = 0;
@@ -2754,7 +2776,7 @@ static void sr_lagrange_weights(const double *x, long long m, const double *s, l
     } }
 }
 
-/* interpolate_rows (satphase/core/rules.py, line 978) */
+/* interpolate_rows (satphase/core/rules.py, line 981) */
 static void sr_interpolate_rows(const double *W, long long m, long long n, const double *values, double *rows, int *fail)
 {
     long long i = 0;
@@ -2827,7 +2849,7 @@ static void sr_interpolate_rows(const double *W, long long m, long long n, const
     } }
 }
 
-/* stage_rows (satphase/core/rules.py, line 1005) */
+/* stage_rows (satphase/core/rules.py, line 1008) */
 static void sr_stage_rows(const double *x, long long m, const double *values, double s_a, double s_b, const double *c, long long n, double *rows, int *fail)
 {
     long long i = 0;
@@ -2843,7 +2865,7 @@ static void sr_stage_rows(const double *x, long long m, const double *values, do
     if (*fail) return;
 }
 
-/* return_g (satphase/core/rules.py, line 1030) */
+/* return_g (satphase/core/rules.py, line 1033) */
 static double sr_return_g(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double tau, const double *attitude, const double *p, const double *spatial, double norm, const double *L, int *fail)
 {
     double ax = 0;
@@ -2881,7 +2903,7 @@ static double sr_return_g(long long tab, const double *x, long long m, const dou
     return g;
 }
 
-/* return_root (satphase/core/rules.py, line 1048) */
+/* return_root (satphase/core/rules.py, line 1051) */
 static sp_t2 sr_return_root(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double s_a, double span, double h, const double *attitude, const double *p, const double *spatial, double norm, const double *L, double xtol, double rtol, long long maxiter, int *fail)
 {
     double fa = 0;
@@ -2903,7 +2925,7 @@ static sp_t2 sr_return_root(long long tab, const double *x, long long m, const d
     return tr_1;
 }
 
-/* brent_begin (satphase/core/rules.py, line 1064) */
+/* brent_begin (satphase/core/rules.py, line 1067) */
 static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb, double xtol, double rtol, long long maxiter, int *fail)
 {
     B[0LL] = xa;
@@ -2941,7 +2963,7 @@ static int sr_brent_begin(double *B, double xa, double xb, double fa, double fb,
     return sr__brent_advance(B, fail);
 }
 
-/* brent_next (satphase/core/rules.py, line 1099) */
+/* brent_next (satphase/core/rules.py, line 1102) */
 static int sr_brent_next(double *B, double f, int *fail)
 {
     if ((isnan(f) != 0)) {
@@ -2957,7 +2979,7 @@ static int sr_brent_next(double *B, double f, int *fail)
     return sr__brent_advance(B, fail);
 }
 
-/* _brent_advance (satphase/core/rules.py, line 1112) */
+/* _brent_advance (satphase/core/rules.py, line 1115) */
 static int sr__brent_advance(double *B, int *fail)
 {
     double xpre = 0;
@@ -3050,7 +3072,7 @@ static int sr__brent_advance(double *B, int *fail)
     return 0;
 }
 
-/* _brent_store (satphase/core/rules.py, line 1163) */
+/* _brent_store (satphase/core/rules.py, line 1166) */
 static void sr__brent_store(double *B, double xpre, double xcur, double xblk, double fpre, double fcur, double fblk, double spre, double scur, int *fail)
 {
     B[0LL] = xpre;
@@ -3063,7 +3085,7 @@ static void sr__brent_store(double *B, double xpre, double xcur, double xblk, do
     B[7LL] = scur;
 }
 
-/* interval_speed (satphase/core/rules.py, line 1177) */
+/* interval_speed (satphase/core/rules.py, line 1180) */
 static double sr_interval_speed(const double *f, const double *p, int *fail)
 {
     double wx = 0;
@@ -3079,25 +3101,25 @@ static double sr_interval_speed(const double *f, const double *p, int *fail)
     return (sp_sqrt((((wx * wx) + (wy * wy)) + (wz * wz)), fail) + 1e-300);
 }
 
-/* auto_tableau (satphase/core/rules.py, line 1183) */
+/* auto_tableau (satphase/core/rules.py, line 1186) */
 static long long sr_auto_tableau(double span, double speed, int *fail)
 {
     return (((span * speed) < 0.02) ? 1LL : 0LL);
 }
 
-/* first_step (satphase/core/rules.py, line 1190) */
+/* first_step (satphase/core/rules.py, line 1193) */
 static double sr_first_step(double span, double speed, int *fail)
 {
     return sp_min(span, sp_div(0.1, speed, fail));
 }
 
-/* open_arc_due (satphase/core/rules.py, line 1196) */
+/* open_arc_due (satphase/core/rules.py, line 1199) */
 static int sr_open_arc_due(const double *L, double open_arc_periods, int *fail)
 {
     return (L[20LL] >= open_arc_periods);
 }
 
-/* interval_steps (satphase/core/rules.py, line 1202) */
+/* interval_steps (satphase/core/rules.py, line 1205) */
 static long long sr_interval_steps(double *st, double *L, int has_loop, const double *x, long long m, const double *values, const double *w_full, const double *c, long long n, long long tab, double exponent, double span, double t_left, double t_right, double tolerance, double closure, long long max_substeps, double norm, const double *spatial, int dense, double *D, long long *P, long long dense_rows, long long context, long long index, int *fail)
 {
     double s = 0;
@@ -3219,7 +3241,7 @@ static long long sr_interval_steps(double *st, double *L, int has_loop, const do
     return 0LL;
 }
 
-/* _commit (satphase/core/rules.py, line 1283) */
+/* _commit (satphase/core/rules.py, line 1286) */
 static void sr__commit(double *st, double *L, int has_loop, double ax, double ay, double az, double aw, double px, double py, double pz, const double *f, double dynamic, double solid, double time, int *fail)
 {
     long long k = 0;
@@ -3260,7 +3282,7 @@ static void sr__commit(double *st, double *L, int has_loop, double ax, double ay
     }
 }
 
-/* log_substep (satphase/core/rules.py, line 1308) */
+/* log_substep (satphase/core/rules.py, line 1311) */
 static void sr_log_substep(double *D, long long *P, const double *st, long long context, long long index, int *fail)
 {
     long long row = 0;
@@ -3273,7 +3295,7 @@ static void sr_log_substep(double *D, long long *P, const double *st, long long 
     P[2LL] = (P[2LL] + 1LL);
 }
 
-/* log_context (satphase/core/rules.py, line 1321) */
+/* log_context (satphase/core/rules.py, line 1324) */
 static void sr_log_context(double *DC, long long *P, const long long *N, const double *E, const double *x, long long km, const double *values, double span, double t_left, int *fail)
 {
     long long row = 0;
@@ -3295,7 +3317,7 @@ static void sr_log_context(double *DC, long long *P, const long long *N, const d
     P[4LL] = ((row + 10LL) + (10LL * km));
 }
 
-/* same_nodes (satphase/core/rules.py, line 1521) */
+/* same_nodes (satphase/core/rules.py, line 1524) */
 static int sr_same_nodes(const double *sets, long long base, const double *x, long long m, int *fail)
 {
     long long i = 0;
@@ -3311,7 +3333,7 @@ static int sr_same_nodes(const double *sets, long long base, const double *x, lo
     return 1;
 }
 
-/* find_set (satphase/core/rules.py, line 1531) */
+/* find_set (satphase/core/rules.py, line 1534) */
 static long long sr_find_set(double *sets, const double *x, long long m, int *fail)
 {
     long long count = 0;
@@ -3344,7 +3366,7 @@ static long long sr_find_set(double *sets, const double *x, long long m, int *fa
     return (-1LL);
 }
 
-/* add_node_set (satphase/core/rules.py, line 1549) */
+/* add_node_set (satphase/core/rules.py, line 1552) */
 static void sr_add_node_set(double *sets, const double *x, long long m, const double *kept, long long km, const double *T, int *fail)
 {
     long long count = 0;
@@ -3389,13 +3411,13 @@ static void sr_add_node_set(double *sets, const double *x, long long m, const do
     sets[(base + 0LL)] = ((double)m);
 }
 
-/* state_finite (satphase/core/rules.py, line 1578) */
+/* state_finite (satphase/core/rules.py, line 1581) */
 static int sr_state_finite(const double *E, int *fail)
 {
     return (isfinite((((((((E[0LL] + E[(0LL + 1LL)]) + E[(0LL + 2LL)]) + E[(0LL + 3LL)]) + E[4LL]) + E[(4LL + 1LL)]) + E[(4LL + 2LL)]) + E[8LL])) != 0);
 }
 
-/* interval_stencil (satphase/core/rules.py, line 1585) */
+/* interval_stencil (satphase/core/rules.py, line 1588) */
 static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const double *RF, const double *sets, const double *C, double *x, double *values, int *fail)
 {
     long long first = 0;
@@ -3438,7 +3460,7 @@ static sp_t5 sr_interval_stencil(const long long *N, const long long *RS, const 
     return tr_2;
 }
 
-/* interval_run (satphase/core/rules.py, line 1612) */
+/* interval_run (satphase/core/rules.py, line 1615) */
 static long long sr_interval_run(long long *N, double *E, double *L, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, int dense, double *D, double *DC, long long dense_rows, long long context_size, long long *P, long long index, int *fail)
 {
     long long first = 0;
@@ -3598,7 +3620,7 @@ static long long sr_interval_run(long long *N, double *E, double *L, const long 
     return -1LL;
 }
 
-/* _output (satphase/core/rules.py, line 1706) */
+/* _output (satphase/core/rules.py, line 1709) */
 static void sr__output(long long *N, const double *E, const long long *RS, const double *RF, long long *out_stamp, double *out_state, long long *out_index, long long index, int *fail)
 {
     long long slot = 0;
@@ -3625,7 +3647,7 @@ static void sr__output(long long *N, const double *E, const long long *RS, const
     N[17LL] = 0LL;
 }
 
-/* _begin (satphase/core/rules.py, line 1722) */
+/* _begin (satphase/core/rules.py, line 1725) */
 static void sr__begin(const long long *N, const double *E, const double *L, long long *WN, double *WE, double *WL, long long phase, long long pos, long long *P, int *fail)
 {
     (void)sp_copy_ints(WN, 0LL, N, 0LL, 22LL, fail);
@@ -3641,7 +3663,7 @@ static void sr__begin(const long long *N, const double *E, const double *L, long
     }
 }
 
-/* _commit_work (satphase/core/rules.py, line 1739) */
+/* _commit_work (satphase/core/rules.py, line 1742) */
 static void sr__commit_work(long long *N, double *E, double *L, long long *WN, const double *WE, const double *WL, long long *P, int *fail)
 {
     WN[16LL] = 0LL;
@@ -3653,7 +3675,7 @@ static void sr__commit_work(long long *N, double *E, double *L, long long *WN, c
     (void)sp_copy_floats(L, 0LL, WL, 0LL, 58LL, fail);
 }
 
-/* ring_write (satphase/core/rules.py, line 1750) */
+/* ring_write (satphase/core/rules.py, line 1753) */
 static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot, long long stamp, const double *f, double separatrix_inverse, double internal_norm, double m0, double m1, double m2, int *fail)
 {
     long long mirror = 0;
@@ -3672,7 +3694,7 @@ static void sr_ring_write(long long *RS, double *RF, double *RX, long long slot,
     (void)sp_copy_floats(RX, (5LL * mirror), RX, x, 5LL, fail);
 }
 
-/* feed (satphase/core/rules.py, line 1768) */
+/* feed (satphase/core/rules.py, line 1771) */
 static long long sr_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, long long *TN, double *TE, double *TL, long long *RS, double *RF, double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, const long long *stamps, const double *inertia, const double *internal, long long stop, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long order = 0;
@@ -3783,7 +3805,7 @@ static long long sr_feed(long long *N, double *E, double *L, long long *WN, doub
     return 0LL;
 }
 
-/* finish_feed (satphase/core/rules.py, line 1851) */
+/* finish_feed (satphase/core/rules.py, line 1854) */
 static long long sr_finish_feed(long long *N, double *E, double *L, long long *WN, double *WE, double *WL, const long long *RS, const double *RF, const double *RX, double *sets, const double *C, const double *T, double *D, double *DC, long long dense_rows, long long context_size, long long *P, long long *out_stamp, double *out_state, long long *out_index, long long out_rows, int *fail)
 {
     long long status = 0;
@@ -3816,6 +3838,1386 @@ static long long sr_finish_feed(long long *N, double *E, double *L, long long *W
     (void)sr__commit_work(N, E, L, WN, WE, WL, P, fail);
     if (*fail) return 0;
     return 12LL;
+}
+
+/* lobatto (satphase/core/rules.py, line 1915) */
+static void sr_lobatto(long long n, double *xs, double *cs, int *fail)
+{
+    if ((n == 2LL)) {
+        xs[0LL] = (-1.0);
+        cs[0LL] = 1.0;
+        xs[1LL] = 1.0;
+        cs[1LL] = 1.0;
+    } else {
+        if ((n == 3LL)) {
+            xs[0LL] = (-1.0);
+            cs[0LL] = 0.3333333333333333;
+            xs[1LL] = 0.0;
+            cs[1LL] = 1.3333333333333333;
+            xs[2LL] = 1.0;
+            cs[2LL] = 0.3333333333333333;
+        } else {
+            if ((n == 4LL)) {
+                xs[0LL] = (-1.0);
+                cs[0LL] = 0.16666666666666666;
+                xs[1LL] = (-0.4472135954999581);
+                cs[1LL] = 0.8333333333333334;
+                xs[2LL] = 0.44721359549995804;
+                cs[2LL] = 0.8333333333333333;
+                xs[3LL] = 1.0;
+                cs[3LL] = 0.16666666666666666;
+            } else {
+                if ((n == 5LL)) {
+                    xs[0LL] = (-1.0);
+                    cs[0LL] = 0.09999999999999991;
+                    xs[1LL] = (-0.6546536707079773);
+                    cs[1LL] = 0.5444444444444446;
+                    xs[2LL] = 5.702903427273753e-17;
+                    cs[2LL] = 0.7111111111111111;
+                    xs[3LL] = 0.6546536707079772;
+                    cs[3LL] = 0.5444444444444445;
+                    xs[4LL] = 1.0;
+                    cs[4LL] = 0.09999999999999991;
+                } else {
+                    if ((n == 6LL)) {
+                        xs[0LL] = (-1.0);
+                        cs[0LL] = 0.06666666666666675;
+                        xs[1LL] = (-0.7650553239294647);
+                        cs[1LL] = 0.37847495629784705;
+                        xs[2LL] = (-0.2852315164806457);
+                        cs[2LL] = 0.5548583770354865;
+                        xs[3LL] = 0.2852315164806453;
+                        cs[3LL] = 0.5548583770354862;
+                        xs[4LL] = 0.7650553239294648;
+                        cs[4LL] = 0.37847495629784705;
+                        xs[5LL] = 1.0;
+                        cs[5LL] = 0.06666666666666675;
+                    } else {
+                        if ((n == 7LL)) {
+                            xs[0LL] = (-1.0);
+                            cs[0LL] = 0.04761904761904754;
+                            xs[1LL] = (-0.830223896278567);
+                            cs[1LL] = 0.2768260473615661;
+                            xs[2LL] = (-0.4688487934707144);
+                            cs[2LL] = 0.43174538120986267;
+                            xs[3LL] = 2.673320184990116e-18;
+                            cs[3LL] = 0.4876190476190476;
+                            xs[4LL] = 0.46884879347071423;
+                            cs[4LL] = 0.43174538120986267;
+                            xs[5LL] = 0.8302238962785671;
+                            cs[5LL] = 0.2768260473615659;
+                            xs[6LL] = 1.0;
+                            cs[6LL] = 0.04761904761904754;
+                        } else {
+                            if ((n == 8LL)) {
+                                xs[0LL] = (-1.0);
+                                cs[0LL] = 0.03571428571428571;
+                                xs[1LL] = (-0.8717401485096081);
+                                cs[1LL] = 0.21070422714350617;
+                                xs[2LL] = (-0.5917001814331422);
+                                cs[2LL] = 0.3411226924835044;
+                                xs[3LL] = (-0.20929921790247913);
+                                cs[3LL] = 0.41245879465870394;
+                                xs[4LL] = 0.20929921790247885;
+                                cs[4LL] = 0.41245879465870394;
+                                xs[5LL] = 0.5917001814331426;
+                                cs[5LL] = 0.3411226924835044;
+                                xs[6LL] = 0.8717401485096063;
+                                cs[6LL] = 0.21070422714350578;
+                                xs[7LL] = 1.0;
+                                cs[7LL] = 0.03571428571428571;
+                            } else {
+                                if ((n == 9LL)) {
+                                    xs[0LL] = (-1.0);
+                                    cs[0LL] = 0.0277777777777777;
+                                    xs[1LL] = (-0.8997579954114603);
+                                    cs[1LL] = 0.1654953615608056;
+                                    xs[2LL] = (-0.6771862795107371);
+                                    cs[2LL] = 0.2745387125001618;
+                                    xs[3LL] = (-0.36311746382617804);
+                                    cs[3LL] = 0.34642851097304617;
+                                    xs[4LL] = 1.0161744716768432e-16;
+                                    cs[4LL] = 0.37151927437641724;
+                                    xs[5LL] = 0.36311746382617827;
+                                    cs[5LL] = 0.3464285109730465;
+                                    xs[6LL] = 0.6771862795107377;
+                                    cs[6LL] = 0.2745387125001618;
+                                    xs[7LL] = 0.8997579954114593;
+                                    cs[7LL] = 0.16549536156080544;
+                                    xs[8LL] = 1.0;
+                                    cs[8LL] = 0.0277777777777777;
+                                } else {
+                                    if ((n == 10LL)) {
+                                        xs[0LL] = (-1.0);
+                                        cs[0LL] = 0.022222222222222185;
+                                        xs[1LL] = (-0.9195339081664609);
+                                        cs[1LL] = 0.13330599085107003;
+                                        xs[2LL] = (-0.738773865105504);
+                                        cs[2LL] = 0.22488934206312652;
+                                        xs[3LL] = (-0.4779249498104441);
+                                        cs[3LL] = 0.2920426836796838;
+                                        xs[4LL] = (-0.16527895766638698);
+                                        cs[4LL] = 0.32753976118389755;
+                                        xs[5LL] = 0.16527895766638695;
+                                        cs[5LL] = 0.32753976118389744;
+                                        xs[6LL] = 0.4779249498104448;
+                                        cs[6LL] = 0.2920426836796838;
+                                        xs[7LL] = 0.7387738651055051;
+                                        cs[7LL] = 0.22488934206312663;
+                                        xs[8LL] = 0.9195339081664576;
+                                        cs[8LL] = 0.13330599085106995;
+                                        xs[9LL] = 1.0;
+                                        cs[9LL] = 0.022222222222222185;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/* lobatto_count (satphase/core/rules.py, line 2039) */
+static long long sr_lobatto_count(long long m, int *fail)
+{
+    return sp_int(sp_int_div((m + 5LL), 2LL, fail), fail);
+}
+
+/* u_inputs (satphase/core/rules.py, line 2045) */
+static void sr_u_inputs(const double *jk, long long jo, double wx, double wy, double wz, double scale, double *g, long long base, int *fail)
+{
+    double a = 0;
+    double b = 0;
+    double c = 0;
+    double d = 0;
+    double e = 0;
+    double f = 0;
+    double c0x = 0;
+    double c0y = 0;
+    double c0z = 0;
+    double c1x = 0;
+    double c1y = 0;
+    double c1z = 0;
+    double c2x = 0;
+    double c2y = 0;
+    double c2z = 0;
+    double tv_1 = jk[jo];
+    double tv_2 = jk[(jo + 1LL)];
+    double tv_3 = jk[(jo + 2LL)];
+    double tv_4 = jk[(jo + 3LL)];
+    double tv_5 = jk[(jo + 4LL)];
+    double tv_6 = jk[(jo + 5LL)];
+    a = tv_1;
+    b = tv_2;
+    c = tv_3;
+    d = tv_4;
+    e = tv_5;
+    f = tv_6;
+    double tv_7 = (a * scale);
+    double tv_8 = (b * scale);
+    double tv_9 = (c * scale);
+    c0x = tv_7;
+    c0y = tv_8;
+    c0z = tv_9;
+    double tv_10 = (b * scale);
+    double tv_11 = (d * scale);
+    double tv_12 = (e * scale);
+    c1x = tv_10;
+    c1y = tv_11;
+    c1z = tv_12;
+    double tv_13 = (c * scale);
+    double tv_14 = (e * scale);
+    double tv_15 = (f * scale);
+    c2x = tv_13;
+    c2y = tv_14;
+    c2z = tv_15;
+    g[base] = (wx * c0x);
+    g[(base + 1LL)] = (wx * c0y);
+    g[(base + 2LL)] = (wx * c0z);
+    g[(base + 3LL)] = ((wy * c0x) + (wx * c1x));
+    g[(base + 4LL)] = ((wy * c0y) + (wx * c1y));
+    g[(base + 5LL)] = ((wy * c0z) + (wx * c1z));
+    g[(base + 6LL)] = ((wz * c0x) + (wx * c2x));
+    g[(base + 7LL)] = ((wz * c0y) + (wx * c2y));
+    g[(base + 8LL)] = ((wz * c0z) + (wx * c2z));
+    g[(base + 9LL)] = (wy * c1x);
+    g[(base + 10LL)] = (wy * c1y);
+    g[(base + 11LL)] = (wy * c1z);
+    g[(base + 12LL)] = ((wz * c1x) + (wy * c2x));
+    g[(base + 13LL)] = ((wz * c1y) + (wy * c2y));
+    g[(base + 14LL)] = ((wz * c1z) + (wy * c2z));
+    g[(base + 15LL)] = (wz * c2x);
+    g[(base + 16LL)] = (wz * c2y);
+    g[(base + 17LL)] = (wz * c2z);
+    g[(base + 18LL)] = c0x;
+    g[(base + 19LL)] = c0y;
+    g[(base + 20LL)] = c0z;
+    g[(base + 21LL)] = c1x;
+    g[(base + 22LL)] = c1y;
+    g[(base + 23LL)] = c1z;
+    g[(base + 24LL)] = c2x;
+    g[(base + 25LL)] = c2y;
+    g[(base + 26LL)] = c2z;
+}
+
+/* u_derivative (satphase/core/rules.py, line 2084) */
+static sp_t6 sr_u_derivative(const double *st, long long so, const double *y, int has_q, double gx, double gy, double gz, int *fail)
+{
+    double j0 = 0;
+    double j1 = 0;
+    double j2 = 0;
+    double j3 = 0;
+    double j4 = 0;
+    double j5 = 0;
+    double px = 0;
+    double py = 0;
+    double pz = 0;
+    double wx = 0;
+    double wy = 0;
+    double wz = 0;
+    double dx = 0;
+    double dy = 0;
+    double dz = 0;
+    double ex = 0;
+    double ey = 0;
+    double ez = 0;
+    double qx = 0;
+    double qy = 0;
+    double qz = 0;
+    double ddx = 0;
+    double ddy = 0;
+    double ddz = 0;
+    double tv_1 = st[so];
+    double tv_2 = st[(so + 1LL)];
+    double tv_3 = st[(so + 2LL)];
+    double tv_4 = st[(so + 3LL)];
+    double tv_5 = st[(so + 4LL)];
+    double tv_6 = st[(so + 5LL)];
+    j0 = tv_1;
+    j1 = tv_2;
+    j2 = tv_3;
+    j3 = tv_4;
+    j4 = tv_5;
+    j5 = tv_6;
+    double tv_7 = st[(so + 6LL)];
+    double tv_8 = st[(so + 7LL)];
+    double tv_9 = st[(so + 8LL)];
+    px = tv_7;
+    py = tv_8;
+    pz = tv_9;
+    double tv_10 = st[(so + 9LL)];
+    double tv_11 = st[(so + 10LL)];
+    double tv_12 = st[(so + 11LL)];
+    wx = tv_10;
+    wy = tv_11;
+    wz = tv_12;
+    double tv_13 = y[0LL];
+    double tv_14 = y[1LL];
+    double tv_15 = y[2LL];
+    dx = tv_13;
+    dy = tv_14;
+    dz = tv_15;
+    ex = ((py * dz) - (pz * dy));
+    ey = ((pz * dx) - (px * dz));
+    ez = ((px * dy) - (py * dx));
+    qx = 0.0;
+    qy = 0.0;
+    qz = 0.0;
+    if (has_q) {
+        double tv_16 = y[3LL];
+        double tv_17 = y[4LL];
+        double tv_18 = y[5LL];
+        qx = tv_16;
+        qy = tv_17;
+        qz = tv_18;
+        ex = (ex + qx);
+        ey = (ey + qy);
+        ez = (ez + qz);
+    }
+    ddx = (((((j0 * ex) + (j1 * ey)) + (j2 * ez)) - ((wy * dz) - (wz * dy))) + gx);
+    ddy = (((((j1 * ex) + (j3 * ey)) + (j4 * ez)) - ((wz * dx) - (wx * dz))) + gy);
+    ddz = (((((j2 * ex) + (j4 * ey)) + (j5 * ez)) - ((wx * dy) - (wy * dx))) + gz);
+    if ((!has_q)) {
+        sp_t6 tr_19 = {{ddx, ddy, ddz, 0.0, 0.0, 0.0}};
+        return tr_19;
+    }
+    sp_t6 tr_20 = {{ddx, ddy, ddz, ((qy * wz) - (qz * wy)), ((qz * wx) - (qx * wz)), ((qx * wy) - (qy * wx))}};
+    return tr_20;
+}
+
+/* u_column_step (satphase/core/rules.py, line 2114) */
+static void sr_u_column_step(const double *stages, double h, double *y, long long o, int *fail)
+{
+    long long i = 0;
+    double a0 = 0;
+    double a1 = 0;
+    double a2 = 0;
+    double a3 = 0;
+    double a4 = 0;
+    double a5 = 0;
+    double hh = 0;
+    double b0 = 0;
+    double b1 = 0;
+    double b2 = 0;
+    double b3 = 0;
+    double b4 = 0;
+    double b5 = 0;
+    double c0 = 0;
+    double c1 = 0;
+    double c2 = 0;
+    double c3 = 0;
+    double c4 = 0;
+    double c5 = 0;
+    double d0 = 0;
+    double d1 = 0;
+    double d2 = 0;
+    double d3 = 0;
+    double d4 = 0;
+    double d5 = 0;
+    double h6 = 0;
+    double y0[6LL] = {0};
+    double yt[6LL] = {0};
+    { long long te_1 = 6LL;
+    for (i = 0LL; i < te_1; i++) {
+        y0[i] = y[(o + i)];
+    } }
+    sp_t6 tr_2 = sr_u_derivative(stages, 0LL, y0, 1, 0.0, 0.0, 0.0, fail);
+    if (*fail) return;
+    a0 = tr_2.v[0];
+    a1 = tr_2.v[1];
+    a2 = tr_2.v[2];
+    a3 = tr_2.v[3];
+    a4 = tr_2.v[4];
+    a5 = tr_2.v[5];
+    hh = (0.5 * h);
+    yt[0LL] = (y0[0LL] + (hh * a0));
+    yt[1LL] = (y0[1LL] + (hh * a1));
+    yt[2LL] = (y0[2LL] + (hh * a2));
+    yt[3LL] = (y0[3LL] + (hh * a3));
+    yt[4LL] = (y0[4LL] + (hh * a4));
+    yt[5LL] = (y0[5LL] + (hh * a5));
+    sp_t6 tr_3 = sr_u_derivative(stages, 12LL, yt, 1, 0.0, 0.0, 0.0, fail);
+    if (*fail) return;
+    b0 = tr_3.v[0];
+    b1 = tr_3.v[1];
+    b2 = tr_3.v[2];
+    b3 = tr_3.v[3];
+    b4 = tr_3.v[4];
+    b5 = tr_3.v[5];
+    yt[0LL] = (y0[0LL] + (hh * b0));
+    yt[1LL] = (y0[1LL] + (hh * b1));
+    yt[2LL] = (y0[2LL] + (hh * b2));
+    yt[3LL] = (y0[3LL] + (hh * b3));
+    yt[4LL] = (y0[4LL] + (hh * b4));
+    yt[5LL] = (y0[5LL] + (hh * b5));
+    sp_t6 tr_4 = sr_u_derivative(stages, 24LL, yt, 1, 0.0, 0.0, 0.0, fail);
+    if (*fail) return;
+    c0 = tr_4.v[0];
+    c1 = tr_4.v[1];
+    c2 = tr_4.v[2];
+    c3 = tr_4.v[3];
+    c4 = tr_4.v[4];
+    c5 = tr_4.v[5];
+    yt[0LL] = (y0[0LL] + (h * c0));
+    yt[1LL] = (y0[1LL] + (h * c1));
+    yt[2LL] = (y0[2LL] + (h * c2));
+    yt[3LL] = (y0[3LL] + (h * c3));
+    yt[4LL] = (y0[4LL] + (h * c4));
+    yt[5LL] = (y0[5LL] + (h * c5));
+    sp_t6 tr_5 = sr_u_derivative(stages, 36LL, yt, 1, 0.0, 0.0, 0.0, fail);
+    if (*fail) return;
+    d0 = tr_5.v[0];
+    d1 = tr_5.v[1];
+    d2 = tr_5.v[2];
+    d3 = tr_5.v[3];
+    d4 = tr_5.v[4];
+    d5 = tr_5.v[5];
+    h6 = sp_div(h, 6.0, fail);
+    if (*fail) return;
+    y[o] = (y0[0LL] + (h6 * (((a0 + (2.0 * b0)) + (2.0 * c0)) + d0)));
+    y[(o + 1LL)] = (y0[1LL] + (h6 * (((a1 + (2.0 * b1)) + (2.0 * c1)) + d1)));
+    y[(o + 2LL)] = (y0[2LL] + (h6 * (((a2 + (2.0 * b2)) + (2.0 * c2)) + d2)));
+    y[(o + 3LL)] = (y0[3LL] + (h6 * (((a3 + (2.0 * b3)) + (2.0 * c3)) + d3)));
+    y[(o + 4LL)] = (y0[4LL] + (h6 * (((a4 + (2.0 * b4)) + (2.0 * c4)) + d4)));
+    y[(o + 5LL)] = (y0[5LL] + (h6 * (((a5 + (2.0 * b5)) + (2.0 * c5)) + d5)));
+}
+
+/* u_stages (satphase/core/rules.py, line 2153) */
+static sp_t3 sr_u_stages(const double *rows, long long ro, double h, double px, double py, double pz, double *stages, int *fail)
+{
+    double k0x = 0;
+    double k0y = 0;
+    double k0z = 0;
+    double k1x = 0;
+    double k1y = 0;
+    double k1z = 0;
+    double k2x = 0;
+    double k2y = 0;
+    double k2z = 0;
+    double k3x = 0;
+    double k3y = 0;
+    double k3z = 0;
+    long long i = 0;
+    long long point = 0;
+    double qx = 0;
+    double qy = 0;
+    double qz = 0;
+    double frac = 0;
+    double kx = 0;
+    double ky = 0;
+    double kz = 0;
+    long long r = 0;
+    double jx = 0;
+    double jy = 0;
+    double jz = 0;
+    double wx = 0;
+    double wy = 0;
+    double wz = 0;
+    long long s = 0;
+    long long k = 0;
+    double h6 = 0;
+    double tv_1 = 0.0;
+    double tv_2 = 0.0;
+    double tv_3 = 0.0;
+    k0x = tv_1;
+    k0y = tv_2;
+    k0z = tv_3;
+    double tv_4 = 0.0;
+    double tv_5 = 0.0;
+    double tv_6 = 0.0;
+    k1x = tv_4;
+    k1y = tv_5;
+    k1z = tv_6;
+    double tv_7 = 0.0;
+    double tv_8 = 0.0;
+    double tv_9 = 0.0;
+    k2x = tv_7;
+    k2y = tv_8;
+    k2z = tv_9;
+    double tv_10 = 0.0;
+    double tv_11 = 0.0;
+    double tv_12 = 0.0;
+    k3x = tv_10;
+    k3y = tv_11;
+    k3z = tv_12;
+    { long long te_13 = 4LL;
+    for (i = 0LL; i < te_13; i++) {
+        point = ((i == 0LL) ? 0LL : ((i == 3LL) ? 2LL : 1LL));
+        double tv_14 = px;
+        double tv_15 = py;
+        double tv_16 = pz;
+        qx = tv_14;
+        qy = tv_15;
+        qz = tv_16;
+        if ((i > 0LL)) {
+            frac = ((i == 3LL) ? 1.0 : 0.5);
+            double tv_17 = k0x;
+            double tv_18 = k0y;
+            double tv_19 = k0z;
+            kx = tv_17;
+            ky = tv_18;
+            kz = tv_19;
+            if ((i == 2LL)) {
+                double tv_20 = k1x;
+                double tv_21 = k1y;
+                double tv_22 = k1z;
+                kx = tv_20;
+                ky = tv_21;
+                kz = tv_22;
+            } else {
+                if ((i == 3LL)) {
+                    double tv_23 = k2x;
+                    double tv_24 = k2y;
+                    double tv_25 = k2z;
+                    kx = tv_23;
+                    ky = tv_24;
+                    kz = tv_25;
+                }
+            }
+            double tv_26 = (px + ((frac * h) * kx));
+            double tv_27 = (py + ((frac * h) * ky));
+            double tv_28 = (pz + ((frac * h) * kz));
+            qx = tv_26;
+            qy = tv_27;
+            qz = tv_28;
+        }
+        r = (ro + (9LL * point));
+        sp_t3 tr_29 = sr_symmetric_apply((rows + r), (const double[]){qx, qy, qz}, fail);
+        if (*fail) return (sp_t3){{0}};
+        jx = tr_29.v[0];
+        jy = tr_29.v[1];
+        jz = tr_29.v[2];
+        double tv_30 = (jx - rows[(r + 6LL)]);
+        double tv_31 = (jy - rows[(r + 7LL)]);
+        double tv_32 = (jz - rows[(r + 8LL)]);
+        wx = tv_30;
+        wy = tv_31;
+        wz = tv_32;
+        s = (12LL * i);
+        { long long te_33 = 6LL;
+        for (k = 0LL; k < te_33; k++) {
+            stages[(s + k)] = rows[(r + k)];
+        } }
+        stages[(s + 6LL)] = qx;
+        stages[(s + 7LL)] = qy;
+        stages[(s + 8LL)] = qz;
+        stages[(s + 9LL)] = wx;
+        stages[(s + 10LL)] = wy;
+        stages[(s + 11LL)] = wz;
+        double tv_34 = ((qy * wz) - (qz * wy));
+        double tv_35 = ((qz * wx) - (qx * wz));
+        double tv_36 = ((qx * wy) - (qy * wx));
+        kx = tv_34;
+        ky = tv_35;
+        kz = tv_36;
+        if ((i == 0LL)) {
+            double tv_37 = kx;
+            double tv_38 = ky;
+            double tv_39 = kz;
+            k0x = tv_37;
+            k0y = tv_38;
+            k0z = tv_39;
+        } else {
+            if ((i == 1LL)) {
+                double tv_40 = kx;
+                double tv_41 = ky;
+                double tv_42 = kz;
+                k1x = tv_40;
+                k1y = tv_41;
+                k1z = tv_42;
+            } else {
+                if ((i == 2LL)) {
+                    double tv_43 = kx;
+                    double tv_44 = ky;
+                    double tv_45 = kz;
+                    k2x = tv_43;
+                    k2y = tv_44;
+                    k2z = tv_45;
+                } else {
+                    double tv_46 = kx;
+                    double tv_47 = ky;
+                    double tv_48 = kz;
+                    k3x = tv_46;
+                    k3y = tv_47;
+                    k3z = tv_48;
+                }
+            }
+        }
+    } }
+    h6 = sp_div(h, 6.0, fail);
+    if (*fail) return (sp_t3){{0}};
+    sp_t3 tr_49 = {{(px + (h6 * (((k0x + (2.0 * k1x)) + (2.0 * k2x)) + k3x))), (py + (h6 * (((k0y + (2.0 * k1y)) + (2.0 * k2y)) + k3y))), (pz + (h6 * (((k0z + (2.0 * k1z)) + (2.0 * k2z)) + k3z)))}};
+    return tr_49;
+}
+
+/* u_rows (satphase/core/rules.py, line 2200) */
+static void sr_u_rows(const double *x, long long m, const double *values, double t_left, double span, const double *times, long long n, double *W, double *rows, int *fail)
+{
+    long long i = 0;
+    double s[19LL] = {0};
+    { long long te_1 = n;
+    for (i = 0LL; i < te_1; i++) {
+        double tv_2 = sp_div((times[i] - t_left), span, fail);
+        if (*fail) return;
+        s[i] = tv_2;
+    } }
+    (void)sr_lagrange_weights(x, m, s, n, W, fail);
+    if (*fail) return;
+    (void)sr_interpolate_rows(W, m, n, values, rows, fail);
+    if (*fail) return;
+}
+
+/* u_inverse3 (satphase/core/rules.py, line 2211) */
+static sp_t9 sr_u_inverse3(const double *phi, int *fail)
+{
+    double a = 0;
+    double b = 0;
+    double c = 0;
+    double d = 0;
+    double e = 0;
+    double f = 0;
+    double g = 0;
+    double h = 0;
+    double i = 0;
+    double c00 = 0;
+    double c01 = 0;
+    double c02 = 0;
+    double det = 0;
+    double inv = 0;
+    double tv_1 = phi[0LL];
+    double tv_2 = phi[6LL];
+    double tv_3 = phi[12LL];
+    a = tv_1;
+    b = tv_2;
+    c = tv_3;
+    double tv_4 = phi[1LL];
+    double tv_5 = phi[7LL];
+    double tv_6 = phi[13LL];
+    d = tv_4;
+    e = tv_5;
+    f = tv_6;
+    double tv_7 = phi[2LL];
+    double tv_8 = phi[8LL];
+    double tv_9 = phi[14LL];
+    g = tv_7;
+    h = tv_8;
+    i = tv_9;
+    double tv_10 = ((e * i) - (f * h));
+    double tv_11 = ((c * h) - (b * i));
+    double tv_12 = ((b * f) - (c * e));
+    c00 = tv_10;
+    c01 = tv_11;
+    c02 = tv_12;
+    det = (((a * c00) + (b * ((f * g) - (d * i)))) + (c * ((d * h) - (e * g))));
+    inv = sp_div(1.0, det, fail);
+    if (*fail) return (sp_t9){{0}};
+    sp_t9 tr_13 = {{(c00 * inv), (c01 * inv), (c02 * inv), (((f * g) - (d * i)) * inv), (((a * i) - (c * g)) * inv), (((c * d) - (a * f)) * inv), (((d * h) - (e * g)) * inv), (((b * g) - (a * h)) * inv), (((a * e) - (b * d)) * inv)}};
+    return tr_13;
+}
+
+/* u_congruence (satphase/core/rules.py, line 2226) */
+static void sr_u_congruence(double *p, long long po, const double *phi, int *fail)
+{
+    long long r = 0;
+    long long c = 0;
+    double acc = 0;
+    long long k = 0;
+    double a[36LL] = {0};
+    { long long te_1 = 6LL;
+    for (r = 0LL; r < te_1; r++) {
+        { long long te_2 = 6LL;
+        for (c = 0LL; c < te_2; c++) {
+            acc = 0.0;
+            { long long te_3 = 6LL;
+            for (k = 0LL; k < te_3; k++) {
+                acc = (acc + (phi[((6LL * k) + r)] * p[((po + (6LL * k)) + c)]));
+            } }
+            a[((6LL * r) + c)] = acc;
+        } }
+    } }
+    { long long te_4 = 6LL;
+    for (r = 0LL; r < te_4; r++) {
+        { long long te_5 = 6LL;
+        for (c = r; c < te_5; c++) {
+            acc = 0.0;
+            { long long te_6 = 6LL;
+            for (k = 0LL; k < te_6; k++) {
+                acc = (acc + (a[((6LL * r) + k)] * phi[((6LL * k) + c)]));
+            } }
+            p[((po + (6LL * r)) + c)] = acc;
+            p[((po + (6LL * c)) + r)] = acc;
+        } }
+    } }
+}
+
+/* u_left_apply (satphase/core/rules.py, line 2244) */
+static void sr_u_left_apply(const double *phi, double *cross, long long co, int *fail)
+{
+    long long r = 0;
+    long long j = 0;
+    double acc = 0;
+    long long k = 0;
+    long long i = 0;
+    double out[(6LL * 7LL)] = {0};
+    { long long te_1 = 6LL;
+    for (r = 0LL; r < te_1; r++) {
+        { long long te_2 = 7LL;
+        for (j = 0LL; j < te_2; j++) {
+            acc = 0.0;
+            { long long te_3 = 6LL;
+            for (k = 0LL; k < te_3; k++) {
+                acc = (acc + (phi[((6LL * k) + r)] * cross[((co + (7LL * k)) + j)]));
+            } }
+            out[((7LL * r) + j)] = acc;
+        } }
+    } }
+    { long long te_4 = (6LL * 7LL);
+    for (i = 0LL; i < te_4; i++) {
+        cross[(co + i)] = out[i];
+    } }
+}
+
+/* u_apply (satphase/core/rules.py, line 2257) */
+static void sr_u_apply(const double *phi, double *U, long long base, int *fail)
+{
+    long long rows = 0;
+    long long ncols = 0;
+    long long c = 0;
+    long long o = 0;
+    long long i = 0;
+    long long r = 0;
+    double acc = 0;
+    long long k = 0;
+    double y[6LL] = {0};
+    rows = ((U[(base + 136LL)] != 0.0) ? 6LL : 3LL);
+    ncols = sp_int(U[(base + 135LL)], fail);
+    if (*fail) return;
+    { long long te_1 = ncols;
+    for (c = 0LL; c < te_1; c++) {
+        o = ((base + 0LL) + (6LL * c));
+        { long long te_2 = 6LL;
+        for (i = 0LL; i < te_2; i++) {
+            y[i] = U[(o + i)];
+        } }
+        { long long te_3 = rows;
+        for (r = 0LL; r < te_3; r++) {
+            acc = 0.0;
+            { long long te_4 = rows;
+            for (k = 0LL; k < te_4; k++) {
+                acc = (acc + (phi[((6LL * k) + r)] * y[k]));
+            } }
+            U[(o + r)] = acc;
+        } }
+    } }
+}
+
+/* u_add_inputs (satphase/core/rules.py, line 2274) */
+static void sr_u_add_inputs(double *U, long long base, long long j, long long m, const double *W, const double *momenta, const double *inverses, const double *cs, long long n, double half, int *fail)
+{
+    long long f = 0;
+    double j0 = 0;
+    double j1 = 0;
+    double j2 = 0;
+    double j3 = 0;
+    double j4 = 0;
+    double j5 = 0;
+    double v6 = 0;
+    double v7 = 0;
+    double v8 = 0;
+    long long o = 0;
+    long long g = 0;
+    double w = 0;
+    double scale = 0;
+    double p0 = 0;
+    double p1 = 0;
+    double p2 = 0;
+    long long vi = 0;
+    double ox = 0;
+    double oy = 0;
+    double oz = 0;
+    double u00 = 0;
+    double u01 = 0;
+    double u02 = 0;
+    double u10 = 0;
+    double u11 = 0;
+    double u12 = 0;
+    double u20 = 0;
+    double u21 = 0;
+    double u22 = 0;
+    f = (base + 117LL);
+    double tv_1 = U[f];
+    double tv_2 = U[(f + 1LL)];
+    double tv_3 = U[(f + 2LL)];
+    double tv_4 = U[(f + 3LL)];
+    double tv_5 = U[(f + 4LL)];
+    double tv_6 = U[(f + 5LL)];
+    j0 = tv_1;
+    j1 = tv_2;
+    j2 = tv_3;
+    j3 = tv_4;
+    j4 = tv_5;
+    j5 = tv_6;
+    double tv_7 = U[(f + 6LL)];
+    double tv_8 = U[(f + 7LL)];
+    double tv_9 = U[(f + 8LL)];
+    v6 = tv_7;
+    v7 = tv_8;
+    v8 = tv_9;
+    o = (base + 0LL);
+    { long long te_10 = n;
+    for (g = 0LL; g < te_10; g++) {
+        w = W[(((2LL * g) * m) + j)];
+        if ((w == 0.0)) {
+            continue;
+        }
+        scale = (((-half) * cs[g]) * w);
+        double tv_11 = momenta[(3LL * g)];
+        double tv_12 = momenta[((3LL * g) + 1LL)];
+        double tv_13 = momenta[((3LL * g) + 2LL)];
+        p0 = tv_11;
+        p1 = tv_12;
+        p2 = tv_13;
+        vi = (9LL * g);
+        ox = ((((j0 * p0) + (j1 * p1)) + (j2 * p2)) - v6);
+        oy = ((((j1 * p0) + (j3 * p1)) + (j4 * p2)) - v7);
+        oz = ((((j2 * p0) + (j4 * p1)) + (j5 * p2)) - v8);
+        u00 = (scale * (((inverses[vi] * j0) + (inverses[(vi + 1LL)] * j1)) + (inverses[(vi + 2LL)] * j2)));
+        u01 = (scale * (((inverses[vi] * j1) + (inverses[(vi + 1LL)] * j3)) + (inverses[(vi + 2LL)] * j4)));
+        u02 = (scale * (((inverses[vi] * j2) + (inverses[(vi + 1LL)] * j4)) + (inverses[(vi + 2LL)] * j5)));
+        u10 = (scale * (((inverses[(vi + 3LL)] * j0) + (inverses[(vi + 4LL)] * j1)) + (inverses[(vi + 5LL)] * j2)));
+        u11 = (scale * (((inverses[(vi + 3LL)] * j1) + (inverses[(vi + 4LL)] * j3)) + (inverses[(vi + 5LL)] * j4)));
+        u12 = (scale * (((inverses[(vi + 3LL)] * j2) + (inverses[(vi + 4LL)] * j4)) + (inverses[(vi + 5LL)] * j5)));
+        u20 = (scale * (((inverses[(vi + 6LL)] * j0) + (inverses[(vi + 7LL)] * j1)) + (inverses[(vi + 8LL)] * j2)));
+        u21 = (scale * (((inverses[(vi + 6LL)] * j1) + (inverses[(vi + 7LL)] * j3)) + (inverses[(vi + 8LL)] * j4)));
+        u22 = (scale * (((inverses[(vi + 6LL)] * j2) + (inverses[(vi + 7LL)] * j4)) + (inverses[(vi + 8LL)] * j5)));
+        U[o] = (U[o] + (u00 * ox));
+        U[(o + 1LL)] = (U[(o + 1LL)] + (u10 * ox));
+        U[(o + 2LL)] = (U[(o + 2LL)] + (u20 * ox));
+        U[(o + 6LL)] = (U[(o + 6LL)] + ((u00 * oy) + (u01 * ox)));
+        U[(o + 7LL)] = (U[(o + 7LL)] + ((u10 * oy) + (u11 * ox)));
+        U[(o + 8LL)] = (U[(o + 8LL)] + ((u20 * oy) + (u21 * ox)));
+        U[(o + 12LL)] = (U[(o + 12LL)] + ((u00 * oz) + (u02 * ox)));
+        U[(o + 13LL)] = (U[(o + 13LL)] + ((u10 * oz) + (u12 * ox)));
+        U[(o + 14LL)] = (U[(o + 14LL)] + ((u20 * oz) + (u22 * ox)));
+        U[(o + 18LL)] = (U[(o + 18LL)] + (u01 * oy));
+        U[(o + 19LL)] = (U[(o + 19LL)] + (u11 * oy));
+        U[(o + 20LL)] = (U[(o + 20LL)] + (u21 * oy));
+        U[(o + 24LL)] = (U[(o + 24LL)] + ((u01 * oz) + (u02 * oy)));
+        U[(o + 25LL)] = (U[(o + 25LL)] + ((u11 * oz) + (u12 * oy)));
+        U[(o + 26LL)] = (U[(o + 26LL)] + ((u21 * oz) + (u22 * oy)));
+        U[(o + 30LL)] = (U[(o + 30LL)] + (u02 * oz));
+        U[(o + 31LL)] = (U[(o + 31LL)] + (u12 * oz));
+        U[(o + 32LL)] = (U[(o + 32LL)] + (u22 * oz));
+        U[(o + 36LL)] = (U[(o + 36LL)] + u00);
+        U[(o + 37LL)] = (U[(o + 37LL)] + u10);
+        U[(o + 38LL)] = (U[(o + 38LL)] + u20);
+        U[(o + 42LL)] = (U[(o + 42LL)] + u01);
+        U[(o + 43LL)] = (U[(o + 43LL)] + u11);
+        U[(o + 44LL)] = (U[(o + 44LL)] + u21);
+        U[(o + 48LL)] = (U[(o + 48LL)] + u02);
+        U[(o + 49LL)] = (U[(o + 49LL)] + u12);
+        U[(o + 50LL)] = (U[(o + 50LL)] + u22);
+    } }
+}
+
+/* u_piece (satphase/core/rules.py, line 2334) */
+static sp_t3 sr_u_piece(double *U, const long long *order, const long long *node, long long count, const double *x, long long m, const double *values, double t_left, double span, double ta, double tb, double px, double py, double pz, int *fail)
+{
+    double h = 0;
+    long long n = 0;
+    long long g = 0;
+    long long c = 0;
+    double qx = 0;
+    double qy = 0;
+    double qz = 0;
+    double t0 = 0;
+    double t1 = 0;
+    long long r0 = 0;
+    double wx = 0;
+    double wy = 0;
+    double wz = 0;
+    double rate = 0;
+    long long split = 0;
+    long long i = 0;
+    double a = 0;
+    double b = 0;
+    double v0 = 0;
+    double v1 = 0;
+    double v2 = 0;
+    double v3 = 0;
+    double v4 = 0;
+    double v5 = 0;
+    double v6 = 0;
+    double v7 = 0;
+    double v8 = 0;
+    long long vi = 0;
+    long long base = 0;
+    double xs[10LL] = {0};
+    double cs[10LL] = {0};
+    double knots[10LL] = {0};
+    double times[19LL] = {0};
+    double W[(19LL * 16LL)] = {0};
+    double rows[(9LL * 19LL)] = {0};
+    double sub[3LL] = {0};
+    double sub_w[(3LL * 16LL)] = {0};
+    double sub_rows[27LL] = {0};
+    double stages[48LL] = {0};
+    double phi[36LL] = {0};
+    double momenta[(3LL * 10LL)] = {0};
+    double inverses[(9LL * 10LL)] = {0};
+    h = (tb - ta);
+    n = sr_lobatto_count(m, fail);
+    if (*fail) return (sp_t3){{0}};
+    (void)sr_lobatto(n, xs, cs, fail);
+    if (*fail) return (sp_t3){{0}};
+    { long long te_1 = n;
+    for (g = 0LL; g < te_1; g++) {
+        knots[g] = (ta + ((0.5 * h) * (1.0 + xs[g])));
+    } }
+    knots[0LL] = ta;
+    knots[(n - 1LL)] = tb;
+    { long long te_2 = n;
+    for (g = 0LL; g < te_2; g++) {
+        times[(2LL * g)] = knots[g];
+        if (((g + 1LL) < n)) {
+            times[((2LL * g) + 1LL)] = (0.5 * (knots[g] + knots[(g + 1LL)]));
+        }
+    } }
+    (void)sr_u_rows(x, m, values, t_left, span, times, ((2LL * n) - 1LL), W, rows, fail);
+    if (*fail) return (sp_t3){{0}};
+    { long long te_3 = 6LL;
+    for (c = 0LL; c < te_3; c++) {
+        phi[(7LL * c)] = 1.0;
+    } }
+    inverses[0LL] = 1.0;
+    inverses[4LL] = 1.0;
+    inverses[8LL] = 1.0;
+    momenta[0LL] = px;
+    momenta[1LL] = py;
+    momenta[2LL] = pz;
+    double tv_4 = px;
+    double tv_5 = py;
+    double tv_6 = pz;
+    qx = tv_4;
+    qy = tv_5;
+    qz = tv_6;
+    { long long te_7 = (n - 1LL);
+    for (g = 0LL; g < te_7; g++) {
+        double tv_8 = knots[g];
+        double tv_9 = knots[(g + 1LL)];
+        t0 = tv_8;
+        t1 = tv_9;
+        r0 = (18LL * g);
+        sp_t3 tr_10 = sr_symmetric_apply((rows + r0), (const double[]){qx, qy, qz}, fail);
+        if (*fail) return (sp_t3){{0}};
+        wx = tr_10.v[0];
+        wy = tr_10.v[1];
+        wz = tr_10.v[2];
+        rate = sp_sqrt(((sp_pow((wx - rows[(r0 + 6LL)]), ((double)2LL), fail) + sp_pow((wy - rows[(r0 + 7LL)]), ((double)2LL), fail)) + sp_pow((wz - rows[(r0 + 8LL)]), ((double)2LL), fail)), fail);
+        if (*fail) return (sp_t3){{0}};
+        split = sp_imax(1LL, sp_ceil(sp_div((rate * (t1 - t0)), 0.05, fail), fail));
+        if (*fail) return (sp_t3){{0}};
+        { long long te_11 = split;
+        for (i = 0LL; i < te_11; i++) {
+            a = (t0 + sp_div(((t1 - t0) * i), ((double)split), fail));
+            if (*fail) return (sp_t3){{0}};
+            b = (((i + 1LL) < split) ? (t0 + sp_div(((t1 - t0) * (i + 1LL)), ((double)split), fail)) : t1);
+            if (*fail) return (sp_t3){{0}};
+            if ((split == 1LL)) {
+                sp_t3 tr_12 = sr_u_stages(rows, r0, (b - a), qx, qy, qz, stages, fail);
+                if (*fail) return (sp_t3){{0}};
+                qx = tr_12.v[0];
+                qy = tr_12.v[1];
+                qz = tr_12.v[2];
+            } else {
+                sub[0LL] = a;
+                sub[1LL] = (0.5 * (a + b));
+                sub[2LL] = b;
+                (void)sr_u_rows(x, m, values, t_left, span, sub, 3LL, sub_w, sub_rows, fail);
+                if (*fail) return (sp_t3){{0}};
+                sp_t3 tr_13 = sr_u_stages(sub_rows, 0LL, (b - a), qx, qy, qz, stages, fail);
+                if (*fail) return (sp_t3){{0}};
+                qx = tr_13.v[0];
+                qy = tr_13.v[1];
+                qz = tr_13.v[2];
+            }
+            { long long te_14 = 6LL;
+            for (c = 0LL; c < te_14; c++) {
+                (void)sr_u_column_step(stages, (b - a), phi, (6LL * c), fail);
+                if (*fail) return (sp_t3){{0}};
+            } }
+        } }
+        momenta[((3LL * g) + 3LL)] = qx;
+        momenta[((3LL * g) + 4LL)] = qy;
+        momenta[((3LL * g) + 5LL)] = qz;
+        sp_t9 tr_15 = sr_u_inverse3(phi, fail);
+        if (*fail) return (sp_t3){{0}};
+        v0 = tr_15.v[0];
+        v1 = tr_15.v[1];
+        v2 = tr_15.v[2];
+        v3 = tr_15.v[3];
+        v4 = tr_15.v[4];
+        v5 = tr_15.v[5];
+        v6 = tr_15.v[6];
+        v7 = tr_15.v[7];
+        v8 = tr_15.v[8];
+        vi = ((9LL * g) + 9LL);
+        inverses[vi] = v0;
+        inverses[(vi + 1LL)] = v1;
+        inverses[(vi + 2LL)] = v2;
+        inverses[(vi + 3LL)] = v3;
+        inverses[(vi + 4LL)] = v4;
+        inverses[(vi + 5LL)] = v5;
+        inverses[(vi + 6LL)] = v6;
+        inverses[(vi + 7LL)] = v7;
+        inverses[(vi + 8LL)] = v8;
+    } }
+    (void)sr_u_congruence(U, 0LL, phi, fail);
+    if (*fail) return (sp_t3){{0}};
+    if ((U[78LL] != 0.0)) {
+        (void)sr_u_left_apply(phi, U, 36LL, fail);
+        if (*fail) return (sp_t3){{0}};
+    }
+    { long long te_16 = count;
+    for (i = 0LL; i < te_16; i++) {
+        base = (80LL + (140LL * order[i]));
+        if ((node[i] >= 0LL)) {
+            (void)sr_u_add_inputs(U, base, node[i], m, W, momenta, inverses, cs, n, (0.5 * h), fail);
+            if (*fail) return (sp_t3){{0}};
+        }
+        (void)sr_u_apply(phi, U, base, fail);
+        if (*fail) return (sp_t3){{0}};
+    } }
+    sp_t3 tr_17 = {{qx, qy, qz}};
+    return tr_17;
+}
+
+/* uncertainty_propagate (satphase/core/rules.py, line 2425) */
+static sp_t3 sr_uncertainty_propagate(double *U, const long long *order, const long long *node, long long count, const double *x, long long m, const double *values, double t_left, double span, double ta, double tb, double px, double py, double pz, int *fail)
+{
+    double wx = 0;
+    double wy = 0;
+    double wz = 0;
+    double rate = 0;
+    long long n = 0;
+    double qx = 0;
+    double qy = 0;
+    double qz = 0;
+    long long i = 0;
+    double a = 0;
+    double b = 0;
+    double W[16LL] = {0};
+    double rows[9LL] = {0};
+    (void)sr_u_rows(x, m, values, t_left, span, (const double[]){ta}, 1LL, W, rows, fail);
+    if (*fail) return (sp_t3){{0}};
+    sp_t3 tr_1 = sr_symmetric_apply(rows, (const double[]){px, py, pz}, fail);
+    if (*fail) return (sp_t3){{0}};
+    wx = tr_1.v[0];
+    wy = tr_1.v[1];
+    wz = tr_1.v[2];
+    rate = sp_sqrt(((sp_pow((wx - rows[6LL]), ((double)2LL), fail) + sp_pow((wy - rows[7LL]), ((double)2LL), fail)) + sp_pow((wz - rows[8LL]), ((double)2LL), fail)), fail);
+    if (*fail) return (sp_t3){{0}};
+    n = sp_imax(1LL, sp_ceil(sp_div((rate * (tb - ta)), 0.05, fail), fail));
+    if (*fail) return (sp_t3){{0}};
+    double tv_2 = px;
+    double tv_3 = py;
+    double tv_4 = pz;
+    qx = tv_2;
+    qy = tv_3;
+    qz = tv_4;
+    { long long te_5 = n;
+    for (i = 0LL; i < te_5; i++) {
+        a = (ta + sp_div(((tb - ta) * i), ((double)n), fail));
+        if (*fail) return (sp_t3){{0}};
+        b = (((i + 1LL) < n) ? (ta + sp_div(((tb - ta) * (i + 1LL)), ((double)n), fail)) : tb);
+        if (*fail) return (sp_t3){{0}};
+        sp_t3 tr_6 = sr_u_piece(U, order, node, count, x, m, values, t_left, span, a, b, qx, qy, qz, fail);
+        if (*fail) return (sp_t3){{0}};
+        qx = tr_6.v[0];
+        qy = tr_6.v[1];
+        qz = tr_6.v[2];
+    } }
+    sp_t3 tr_7 = {{qx, qy, qz}};
+    return tr_7;
+}
+
+/* uncertainty_step_error (satphase/core/rules.py, line 2447) */
+static double sr_uncertainty_step_error(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double t_left, double span, double t_start, double t_end, double px, double py, double pz, double norm, int *fail)
+{
+    double tau = 0;
+    double s_a = 0;
+    double size = 0;
+    double nx = 0;
+    double ny = 0;
+    double nz = 0;
+    double rows[(9LL * 13LL)] = {0};
+    double out[6LL] = {0};
+    tau = (t_end - t_start);
+    s_a = sp_div((t_start - t_left), span, fail);
+    if (*fail) return 0;
+    (void)sr_stage_rows(x, m, values, s_a, (s_a + sp_div(tau, span, fail)), c, n, rows, fail);
+    if (*fail) return 0;
+    size = sp_sqrt((((px * px) + (py * py)) + (pz * pz)), fail);
+    if (*fail) return 0;
+    double tv_1 = 0.0;
+    double tv_2 = 0.0;
+    double tv_3 = 1.0;
+    nx = tv_1;
+    ny = tv_2;
+    nz = tv_3;
+    if ((size > 0.0)) {
+        double tv_4 = sp_div(px, size, fail);
+        if (*fail) return 0;
+        double tv_5 = sp_div(py, size, fail);
+        if (*fail) return 0;
+        double tv_6 = sp_div(pz, size, fail);
+        if (*fail) return 0;
+        nx = tv_4;
+        ny = tv_5;
+        nz = tv_6;
+    }
+    (void)sp_rkmk_step(tab, tau, (const double[]){px, py, pz}, rows, n, ((norm != 0.0) ? norm : 1.0), (const double[]){nx, ny, nz}, out, fail);
+    return out[5LL];
+}
+
+/* u_accumulate (satphase/core/rules.py, line 2467) */
+static void sr_u_accumulate(double *pq, const double *U, long long base, int *fail)
+{
+    long long rows = 0;
+    long long ncols = 0;
+    long long c = 0;
+    double var = 0;
+    long long o = 0;
+    long long a = 0;
+    double ya = 0;
+    long long b = 0;
+    double term = 0;
+    rows = ((U[(base + 136LL)] != 0.0) ? 6LL : 3LL);
+    ncols = sp_int(U[(base + 135LL)], fail);
+    if (*fail) return;
+    { long long te_1 = ncols;
+    for (c = 0LL; c < te_1; c++) {
+        var = U[((base + 126LL) + c)];
+        if ((var == 0.0)) {
+            continue;
+        }
+        o = ((base + 0LL) + (6LL * c));
+        { long long te_2 = rows;
+        for (a = 0LL; a < te_2; a++) {
+            ya = (var * U[(o + a)]);
+            pq[(7LL * a)] = (pq[(7LL * a)] + (ya * U[(o + a)]));
+            { long long te_3 = rows;
+            for (b = (a + 1LL); b < te_3; b++) {
+                term = (ya * U[(o + b)]);
+                pq[((6LL * a) + b)] = (pq[((6LL * a) + b)] + term);
+                pq[((6LL * b) + a)] = (pq[((6LL * b) + a)] + term);
+            } }
+        } }
+    } }
+}
+
+/* u_add_cross (satphase/core/rules.py, line 2485) */
+static void sr_u_add_cross(double *cross, long long co, const double *U, long long base, int *fail)
+{
+    long long ncols = 0;
+    long long c = 0;
+    double var = 0;
+    long long r = 0;
+    double sr = 0;
+    long long j = 0;
+    ncols = sp_int(U[(base + 135LL)], fail);
+    if (*fail) return;
+    { long long te_1 = ncols;
+    for (c = 0LL; c < te_1; c++) {
+        var = U[((base + 126LL) + c)];
+        if ((var == 0.0)) {
+            continue;
+        }
+        { long long te_2 = 6LL;
+        for (r = 0LL; r < te_2; r++) {
+            sr = (var * U[(((base + 0LL) + (6LL * c)) + r)]);
+            if ((sr == 0.0)) {
+                continue;
+            }
+            { long long te_3 = 7LL;
+            for (j = 0LL; j < te_3; j++) {
+                cross[((co + (7LL * r)) + j)] = (cross[((co + (7LL * r)) + j)] + (sr * U[(((base + 54LL) + (7LL * c)) + j)]));
+            } }
+        } }
+    } }
+}
+
+/* uncertainty_fold (satphase/core/rules.py, line 2501) */
+static void sr_uncertainty_fold(double *U, long long slot, int *fail)
+{
+    long long base = 0;
+    long long i = 0;
+    base = (80LL + (140LL * slot));
+    double pq[36LL] = {0};
+    { long long te_1 = 36LL;
+    for (i = 0LL; i < te_1; i++) {
+        pq[i] = U[(0LL + i)];
+    } }
+    (void)sr_u_accumulate(pq, U, base, fail);
+    if (*fail) return;
+    { long long te_2 = 36LL;
+    for (i = 0LL; i < te_2; i++) {
+        U[(0LL + i)] = pq[i];
+    } }
+    if (((U[78LL] != 0.0) && (U[(base + 137LL)] != 0.0))) {
+        (void)sr_u_add_cross(U, 36LL, U, base, fail);
+        if (*fail) return;
+    }
+}
+
+/* uncertainty_joint (satphase/core/rules.py, line 2515) */
+static void sr_uncertainty_joint(const double *U, const long long *order, long long count, double *pq, int *fail)
+{
+    long long i = 0;
+    { long long te_1 = 36LL;
+    for (i = 0LL; i < te_1; i++) {
+        pq[i] = U[(0LL + i)];
+    } }
+    { long long te_2 = count;
+    for (i = 0LL; i < te_2; i++) {
+        (void)sr_u_accumulate(pq, U, (80LL + (140LL * order[i])), fail);
+        if (*fail) return;
+    } }
+}
+
+/* u_to_momentum (satphase/core/rules.py, line 2523) */
+static void sr_u_to_momentum(double px, double py, double pz, double *t, int *fail)
+{
+    long long i = 0;
+    { long long te_1 = 36LL;
+    for (i = 0LL; i < te_1; i++) {
+        t[i] = 0.0;
+    } }
+    { long long te_2 = 6LL;
+    for (i = 0LL; i < te_2; i++) {
+        t[(7LL * i)] = 1.0;
+    } }
+    t[19LL] = (-pz);
+    t[20LL] = py;
+    t[24LL] = pz;
+    t[26LL] = (-px);
+    t[30LL] = (-py);
+    t[31LL] = px;
+}
+
+/* uncertainty_state (satphase/core/rules.py, line 2537) */
+static void sr_uncertainty_state(const double *U, const long long *order, long long count, long long state_slot, double px, double py, double pz, double *out, int *fail)
+{
+    long long r = 0;
+    long long c = 0;
+    double acc = 0;
+    long long k = 0;
+    long long base = 0;
+    long long f = 0;
+    double jr0 = 0;
+    double jr1 = 0;
+    double jr2 = 0;
+    long long i = 0;
+    double row = 0;
+    double wx = 0;
+    double wy = 0;
+    double wz = 0;
+    long long col = 0;
+    long long o = 0;
+    double var = 0;
+    double yr = 0;
+    double yc = 0;
+    double pq[36LL] = {0};
+    double t[36LL] = {0};
+    double a[36LL] = {0};
+    (void)sr_uncertainty_joint(U, order, count, pq, fail);
+    if (*fail) return;
+    (void)sr_u_to_momentum(px, py, pz, t, fail);
+    if (*fail) return;
+    { long long te_1 = 6LL;
+    for (r = 0LL; r < te_1; r++) {
+        { long long te_2 = 6LL;
+        for (c = 0LL; c < te_2; c++) {
+            acc = 0.0;
+            { long long te_3 = 6LL;
+            for (k = 0LL; k < te_3; k++) {
+                acc = (acc + (t[((6LL * r) + k)] * pq[((6LL * k) + c)]));
+            } }
+            a[((6LL * r) + c)] = acc;
+        } }
+    } }
+    { long long te_4 = 6LL;
+    for (r = 0LL; r < te_4; r++) {
+        { long long te_5 = 6LL;
+        for (c = r; c < te_5; c++) {
+            acc = 0.0;
+            { long long te_6 = 6LL;
+            for (k = 0LL; k < te_6; k++) {
+                acc = (acc + (a[((6LL * r) + k)] * t[((6LL * c) + k)]));
+            } }
+            out[((6LL * r) + c)] = acc;
+            out[((6LL * c) + r)] = acc;
+        } }
+    } }
+    base = (80LL + (140LL * state_slot));
+    f = (base + 117LL);
+    double am[18LL] = {0};
+    { long long te_7 = 3LL;
+    for (r = 0LL; r < te_7; r++) {
+        double tv_8 = U[f];
+        double tv_9 = U[(f + 1LL)];
+        double tv_10 = U[(f + 2LL)];
+        jr0 = tv_8;
+        jr1 = tv_9;
+        jr2 = tv_10;
+        if ((r == 1LL)) {
+            double tv_11 = U[(f + 1LL)];
+            double tv_12 = U[(f + 3LL)];
+            double tv_13 = U[(f + 4LL)];
+            jr0 = tv_11;
+            jr1 = tv_12;
+            jr2 = tv_13;
+        } else {
+            double tv_14 = U[(f + 2LL)];
+            double tv_15 = U[(f + 4LL)];
+            double tv_16 = U[(f + 5LL)];
+            jr0 = tv_14;
+            jr1 = tv_15;
+            jr2 = tv_16;
+        }
+        am[(6LL * r)] = ((jr1 * pz) - (jr2 * py));
+        am[((6LL * r) + 1LL)] = ((jr2 * px) - (jr0 * pz));
+        am[((6LL * r) + 2LL)] = ((jr0 * py) - (jr1 * px));
+        am[((6LL * r) + 3LL)] = jr0;
+        am[((6LL * r) + 4LL)] = jr1;
+        am[((6LL * r) + 5LL)] = jr2;
+    } }
+    double w[9LL] = {0};
+    { long long te_17 = 3LL;
+    for (r = 0LL; r < te_17; r++) {
+        { long long te_18 = 3LL;
+        for (c = r; c < te_18; c++) {
+            acc = 0.0;
+            { long long te_19 = 6LL;
+            for (i = 0LL; i < te_19; i++) {
+                row = 0.0;
+                { long long te_20 = 6LL;
+                for (k = 0LL; k < te_20; k++) {
+                    row = (row + (pq[((6LL * i) + k)] * am[((6LL * c) + k)]));
+                } }
+                acc = (acc + (am[((6LL * r) + i)] * row));
+            } }
+            w[((3LL * r) + c)] = acc;
+        } }
+    } }
+    sp_t3 tr_21 = sr_symmetric_apply((U + f), (const double[]){px, py, pz}, fail);
+    if (*fail) return;
+    wx = tr_21.v[0];
+    wy = tr_21.v[1];
+    wz = tr_21.v[2];
+    double bm[27LL] = {0};
+    (void)sr_u_inputs(U, f, (wx - U[(f + 6LL)]), (wy - U[(f + 7LL)]), (wz - U[(f + 8LL)]), (-1.0), bm, 0LL, fail);
+    if (*fail) return;
+    double own[27LL] = {0};
+    { long long te_22 = 9LL;
+    for (col = 0LL; col < te_22; col++) {
+        o = ((base + 0LL) + (6LL * col));
+        { long long te_23 = 3LL;
+        for (r = 0LL; r < te_23; r++) {
+            acc = 0.0;
+            { long long te_24 = 6LL;
+            for (k = 0LL; k < te_24; k++) {
+                acc = (acc + (am[((6LL * r) + k)] * U[(o + k)]));
+            } }
+            own[((3LL * col) + r)] = acc;
+        } }
+    } }
+    { long long te_25 = 9LL;
+    for (col = 0LL; col < te_25; col++) {
+        var = U[((base + 126LL) + col)];
+        { long long te_26 = 3LL;
+        for (r = 0LL; r < te_26; r++) {
+            { long long te_27 = 3LL;
+            for (c = r; c < te_27; c++) {
+                yr = (own[((3LL * col) + r)] + bm[((3LL * col) + r)]);
+                yc = (own[((3LL * col) + c)] + bm[((3LL * col) + c)]);
+                w[((3LL * r) + c)] = (w[((3LL * r) + c)] + (var * ((yr * yc) - (own[((3LL * col) + r)] * own[((3LL * col) + c)]))));
+            } }
+        } }
+    } }
+    { long long te_28 = 3LL;
+    for (r = 0LL; r < te_28; r++) {
+        { long long te_29 = r;
+        for (c = 0LL; c < te_29; c++) {
+            w[((3LL * r) + c)] = w[((3LL * c) + r)];
+        } }
+    } }
+    { long long te_30 = 9LL;
+    for (i = 0LL; i < te_30; i++) {
+        out[(36LL + i)] = w[i];
+    } }
 }
 
 /* Python-callable rules (satphase.core.kernel.rule_set). */
@@ -7330,6 +8732,971 @@ done:
 }
 
 
+static PyObject *rule_lobatto(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    long long a_n = 0;
+    sp_vec a_xs;
+    sp_vec a_cs;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_xs.data = a_xs.small;
+    a_xs.has_view = 0;
+    a_cs.data = a_cs.small;
+    a_cs.has_view = 0;
+    if (nargs != 3) goto reference;
+    if (!sp_long(args[0], &a_n)) goto reference;
+    if (!sp_vec_get(args[1], &a_xs, 0, 1)) goto reference;
+    if (!sp_vec_get(args[2], &a_cs, 0, 1)) goto reference;
+    {
+        sr_lobatto(a_n, (double *)a_xs.data, (double *)a_cs.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[1], &a_xs, 0)) goto error;
+        if (!sp_vec_put(args[2], &a_cs, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.lobatto: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("lobatto", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_xs);
+    sp_vec_free(&a_cs);
+    return out;
+}
+
+static PyObject *rule_lobatto_count(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    long long a_m = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    if (nargs != 1) goto reference;
+    if (!sp_long(args[0], &a_m)) goto reference;
+    {
+        long long r = sr_lobatto_count(a_m, &fail);
+        if (fail) goto failed;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.lobatto_count: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("lobatto_count", args, nargs);
+    goto done;
+done:
+    return out;
+}
+
+static PyObject *rule_u_inputs(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_jk;
+    long long a_jo = 0;
+    double a_wx = 0;
+    double a_wy = 0;
+    double a_wz = 0;
+    double a_scale = 0;
+    sp_vec a_g;
+    long long a_base = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_jk.data = a_jk.small;
+    a_jk.has_view = 0;
+    a_g.data = a_g.small;
+    a_g.has_view = 0;
+    if (nargs != 8) goto reference;
+    if (!sp_vec_get(args[0], &a_jk, 0, 0)) goto reference;
+    if (!sp_long(args[1], &a_jo)) goto reference;
+    if (!sp_float(args[2], &a_wx)) goto reference;
+    if (!sp_float(args[3], &a_wy)) goto reference;
+    if (!sp_float(args[4], &a_wz)) goto reference;
+    if (!sp_float(args[5], &a_scale)) goto reference;
+    if (!sp_vec_get(args[6], &a_g, 0, 1)) goto reference;
+    if (!sp_long(args[7], &a_base)) goto reference;
+    {
+        sr_u_inputs((const double *)a_jk.data, a_jo, a_wx, a_wy, a_wz, a_scale, (double *)a_g.data, a_base, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[6], &a_g, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_inputs: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_inputs", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_jk);
+    sp_vec_free(&a_g);
+    return out;
+}
+
+static PyObject *rule_u_derivative(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_st;
+    long long a_so = 0;
+    sp_vec a_y;
+    int a_has_q = 0;
+    double a_gx = 0;
+    double a_gy = 0;
+    double a_gz = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_st.data = a_st.small;
+    a_st.has_view = 0;
+    a_y.data = a_y.small;
+    a_y.has_view = 0;
+    if (nargs != 7) goto reference;
+    if (!sp_vec_get(args[0], &a_st, 0, 0)) goto reference;
+    if (!sp_long(args[1], &a_so)) goto reference;
+    if (!sp_vec_get(args[2], &a_y, 0, 0)) goto reference;
+    if (!sp_bool(args[3], &a_has_q)) goto reference;
+    if (!sp_float(args[4], &a_gx)) goto reference;
+    if (!sp_float(args[5], &a_gy)) goto reference;
+    if (!sp_float(args[6], &a_gz)) goto reference;
+    {
+        sp_t6 r = sr_u_derivative((const double *)a_st.data, a_so, (const double *)a_y.data, a_has_q, a_gx, a_gy, a_gz, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(6, r.v[0], r.v[1], r.v[2], r.v[3], r.v[4], r.v[5]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_derivative: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_derivative", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_st);
+    sp_vec_free(&a_y);
+    return out;
+}
+
+static PyObject *rule_u_column_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_stages;
+    double a_h = 0;
+    sp_vec a_y;
+    long long a_o = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_stages.data = a_stages.small;
+    a_stages.has_view = 0;
+    a_y.data = a_y.small;
+    a_y.has_view = 0;
+    if (nargs != 4) goto reference;
+    if (!sp_vec_get(args[0], &a_stages, 0, 0)) goto reference;
+    if (!sp_float(args[1], &a_h)) goto reference;
+    if (!sp_vec_get(args[2], &a_y, 0, 1)) goto reference;
+    if (!sp_long(args[3], &a_o)) goto reference;
+    {
+        sr_u_column_step((const double *)a_stages.data, a_h, (double *)a_y.data, a_o, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[2], &a_y, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_column_step: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_column_step", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_stages);
+    sp_vec_free(&a_y);
+    return out;
+}
+
+static PyObject *rule_u_stages(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_rows;
+    long long a_ro = 0;
+    double a_h = 0;
+    double a_px = 0;
+    double a_py = 0;
+    double a_pz = 0;
+    sp_vec a_stages;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_rows.data = a_rows.small;
+    a_rows.has_view = 0;
+    a_stages.data = a_stages.small;
+    a_stages.has_view = 0;
+    if (nargs != 7) goto reference;
+    if (!sp_vec_get(args[0], &a_rows, 0, 0)) goto reference;
+    if (!sp_long(args[1], &a_ro)) goto reference;
+    if (!sp_float(args[2], &a_h)) goto reference;
+    if (!sp_float(args[3], &a_px)) goto reference;
+    if (!sp_float(args[4], &a_py)) goto reference;
+    if (!sp_float(args[5], &a_pz)) goto reference;
+    if (!sp_vec_get(args[6], &a_stages, 0, 1)) goto reference;
+    {
+        sp_t3 r = sr_u_stages((const double *)a_rows.data, a_ro, a_h, a_px, a_py, a_pz, (double *)a_stages.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[6], &a_stages, 0)) goto error;
+        out = sp_tuple(3, r.v[0], r.v[1], r.v[2]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_stages: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_stages", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_rows);
+    sp_vec_free(&a_stages);
+    return out;
+}
+
+static PyObject *rule_u_rows(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_x;
+    long long a_m = 0;
+    sp_vec a_values;
+    double a_t_left = 0;
+    double a_span = 0;
+    sp_vec a_times;
+    long long a_n = 0;
+    sp_vec a_W;
+    sp_vec a_rows;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_x.data = a_x.small;
+    a_x.has_view = 0;
+    a_values.data = a_values.small;
+    a_values.has_view = 0;
+    a_times.data = a_times.small;
+    a_times.has_view = 0;
+    a_W.data = a_W.small;
+    a_W.has_view = 0;
+    a_rows.data = a_rows.small;
+    a_rows.has_view = 0;
+    if (nargs != 9) goto reference;
+    if (!sp_vec_get(args[0], &a_x, 0, 0)) goto reference;
+    if (!sp_long(args[1], &a_m)) goto reference;
+    if (!sp_vec_get(args[2], &a_values, 0, 0)) goto reference;
+    if (!sp_float(args[3], &a_t_left)) goto reference;
+    if (!sp_float(args[4], &a_span)) goto reference;
+    if (!sp_vec_get(args[5], &a_times, 0, 0)) goto reference;
+    if (!sp_long(args[6], &a_n)) goto reference;
+    if (!sp_vec_get(args[7], &a_W, 0, 1)) goto reference;
+    if (!sp_vec_get(args[8], &a_rows, 0, 1)) goto reference;
+    {
+        sr_u_rows((const double *)a_x.data, a_m, (const double *)a_values.data, a_t_left, a_span, (const double *)a_times.data, a_n, (double *)a_W.data, (double *)a_rows.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[7], &a_W, 0)) goto error;
+        if (!sp_vec_put(args[8], &a_rows, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_rows: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_rows", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_x);
+    sp_vec_free(&a_values);
+    sp_vec_free(&a_times);
+    sp_vec_free(&a_W);
+    sp_vec_free(&a_rows);
+    return out;
+}
+
+static PyObject *rule_u_inverse3(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_phi;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_phi.data = a_phi.small;
+    a_phi.has_view = 0;
+    if (nargs != 1) goto reference;
+    if (!sp_vec_get(args[0], &a_phi, 0, 0)) goto reference;
+    {
+        sp_t9 r = sr_u_inverse3((const double *)a_phi.data, &fail);
+        if (fail) goto failed;
+        out = sp_tuple(9, r.v[0], r.v[1], r.v[2], r.v[3], r.v[4], r.v[5], r.v[6], r.v[7], r.v[8]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_inverse3: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_inverse3", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_phi);
+    return out;
+}
+
+static PyObject *rule_u_congruence(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_p;
+    long long a_po = 0;
+    sp_vec a_phi;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_p.data = a_p.small;
+    a_p.has_view = 0;
+    a_phi.data = a_phi.small;
+    a_phi.has_view = 0;
+    if (nargs != 3) goto reference;
+    if (!sp_vec_get(args[0], &a_p, 0, 1)) goto reference;
+    if (!sp_long(args[1], &a_po)) goto reference;
+    if (!sp_vec_get(args[2], &a_phi, 0, 0)) goto reference;
+    {
+        sr_u_congruence((double *)a_p.data, a_po, (const double *)a_phi.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_p, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_congruence: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_congruence", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_p);
+    sp_vec_free(&a_phi);
+    return out;
+}
+
+static PyObject *rule_u_left_apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_phi;
+    sp_vec a_cross;
+    long long a_co = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_phi.data = a_phi.small;
+    a_phi.has_view = 0;
+    a_cross.data = a_cross.small;
+    a_cross.has_view = 0;
+    if (nargs != 3) goto reference;
+    if (!sp_vec_get(args[0], &a_phi, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_cross, 0, 1)) goto reference;
+    if (!sp_long(args[2], &a_co)) goto reference;
+    {
+        sr_u_left_apply((const double *)a_phi.data, (double *)a_cross.data, a_co, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[1], &a_cross, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_left_apply: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_left_apply", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_phi);
+    sp_vec_free(&a_cross);
+    return out;
+}
+
+static PyObject *rule_u_apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_phi;
+    sp_vec a_U;
+    long long a_base = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_phi.data = a_phi.small;
+    a_phi.has_view = 0;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    if (nargs != 3) goto reference;
+    if (!sp_vec_get(args[0], &a_phi, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_U, 0, 1)) goto reference;
+    if (!sp_long(args[2], &a_base)) goto reference;
+    {
+        sr_u_apply((const double *)a_phi.data, (double *)a_U.data, a_base, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[1], &a_U, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_apply: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_apply", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_phi);
+    sp_vec_free(&a_U);
+    return out;
+}
+
+static PyObject *rule_u_add_inputs(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_U;
+    long long a_base = 0;
+    long long a_j = 0;
+    long long a_m = 0;
+    sp_vec a_W;
+    sp_vec a_momenta;
+    sp_vec a_inverses;
+    sp_vec a_cs;
+    long long a_n = 0;
+    double a_half = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    a_W.data = a_W.small;
+    a_W.has_view = 0;
+    a_momenta.data = a_momenta.small;
+    a_momenta.has_view = 0;
+    a_inverses.data = a_inverses.small;
+    a_inverses.has_view = 0;
+    a_cs.data = a_cs.small;
+    a_cs.has_view = 0;
+    if (nargs != 10) goto reference;
+    if (!sp_vec_get(args[0], &a_U, 0, 1)) goto reference;
+    if (!sp_long(args[1], &a_base)) goto reference;
+    if (!sp_long(args[2], &a_j)) goto reference;
+    if (!sp_long(args[3], &a_m)) goto reference;
+    if (!sp_vec_get(args[4], &a_W, 0, 0)) goto reference;
+    if (!sp_vec_get(args[5], &a_momenta, 0, 0)) goto reference;
+    if (!sp_vec_get(args[6], &a_inverses, 0, 0)) goto reference;
+    if (!sp_vec_get(args[7], &a_cs, 0, 0)) goto reference;
+    if (!sp_long(args[8], &a_n)) goto reference;
+    if (!sp_float(args[9], &a_half)) goto reference;
+    {
+        sr_u_add_inputs((double *)a_U.data, a_base, a_j, a_m, (const double *)a_W.data, (const double *)a_momenta.data, (const double *)a_inverses.data, (const double *)a_cs.data, a_n, a_half, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_U, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_add_inputs: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_add_inputs", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_U);
+    sp_vec_free(&a_W);
+    sp_vec_free(&a_momenta);
+    sp_vec_free(&a_inverses);
+    sp_vec_free(&a_cs);
+    return out;
+}
+
+static PyObject *rule_u_piece(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_U;
+    sp_vec a_order;
+    sp_vec a_node;
+    long long a_count = 0;
+    sp_vec a_x;
+    long long a_m = 0;
+    sp_vec a_values;
+    double a_t_left = 0;
+    double a_span = 0;
+    double a_ta = 0;
+    double a_tb = 0;
+    double a_px = 0;
+    double a_py = 0;
+    double a_pz = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    a_order.data = a_order.small;
+    a_order.has_view = 0;
+    a_node.data = a_node.small;
+    a_node.has_view = 0;
+    a_x.data = a_x.small;
+    a_x.has_view = 0;
+    a_values.data = a_values.small;
+    a_values.has_view = 0;
+    if (nargs != 14) goto reference;
+    if (!sp_vec_get(args[0], &a_U, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_order, 1, 0)) goto reference;
+    if (!sp_vec_get(args[2], &a_node, 1, 0)) goto reference;
+    if (!sp_long(args[3], &a_count)) goto reference;
+    if (!sp_vec_get(args[4], &a_x, 0, 0)) goto reference;
+    if (!sp_long(args[5], &a_m)) goto reference;
+    if (!sp_vec_get(args[6], &a_values, 0, 0)) goto reference;
+    if (!sp_float(args[7], &a_t_left)) goto reference;
+    if (!sp_float(args[8], &a_span)) goto reference;
+    if (!sp_float(args[9], &a_ta)) goto reference;
+    if (!sp_float(args[10], &a_tb)) goto reference;
+    if (!sp_float(args[11], &a_px)) goto reference;
+    if (!sp_float(args[12], &a_py)) goto reference;
+    if (!sp_float(args[13], &a_pz)) goto reference;
+    {
+        sp_t3 r = sr_u_piece((double *)a_U.data, (const long long *)a_order.data, (const long long *)a_node.data, a_count, (const double *)a_x.data, a_m, (const double *)a_values.data, a_t_left, a_span, a_ta, a_tb, a_px, a_py, a_pz, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_U, 0)) goto error;
+        out = sp_tuple(3, r.v[0], r.v[1], r.v[2]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_piece: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_piece", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_U);
+    sp_vec_free(&a_order);
+    sp_vec_free(&a_node);
+    sp_vec_free(&a_x);
+    sp_vec_free(&a_values);
+    return out;
+}
+
+static PyObject *rule_uncertainty_propagate(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_U;
+    sp_vec a_order;
+    sp_vec a_node;
+    long long a_count = 0;
+    sp_vec a_x;
+    long long a_m = 0;
+    sp_vec a_values;
+    double a_t_left = 0;
+    double a_span = 0;
+    double a_ta = 0;
+    double a_tb = 0;
+    double a_px = 0;
+    double a_py = 0;
+    double a_pz = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    a_order.data = a_order.small;
+    a_order.has_view = 0;
+    a_node.data = a_node.small;
+    a_node.has_view = 0;
+    a_x.data = a_x.small;
+    a_x.has_view = 0;
+    a_values.data = a_values.small;
+    a_values.has_view = 0;
+    if (nargs != 14) goto reference;
+    if (!sp_vec_get(args[0], &a_U, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_order, 1, 0)) goto reference;
+    if (!sp_vec_get(args[2], &a_node, 1, 0)) goto reference;
+    if (!sp_long(args[3], &a_count)) goto reference;
+    if (!sp_vec_get(args[4], &a_x, 0, 0)) goto reference;
+    if (!sp_long(args[5], &a_m)) goto reference;
+    if (!sp_vec_get(args[6], &a_values, 0, 0)) goto reference;
+    if (!sp_float(args[7], &a_t_left)) goto reference;
+    if (!sp_float(args[8], &a_span)) goto reference;
+    if (!sp_float(args[9], &a_ta)) goto reference;
+    if (!sp_float(args[10], &a_tb)) goto reference;
+    if (!sp_float(args[11], &a_px)) goto reference;
+    if (!sp_float(args[12], &a_py)) goto reference;
+    if (!sp_float(args[13], &a_pz)) goto reference;
+    {
+        sp_t3 r = sr_uncertainty_propagate((double *)a_U.data, (const long long *)a_order.data, (const long long *)a_node.data, a_count, (const double *)a_x.data, a_m, (const double *)a_values.data, a_t_left, a_span, a_ta, a_tb, a_px, a_py, a_pz, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_U, 0)) goto error;
+        out = sp_tuple(3, r.v[0], r.v[1], r.v[2]);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.uncertainty_propagate: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("uncertainty_propagate", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_U);
+    sp_vec_free(&a_order);
+    sp_vec_free(&a_node);
+    sp_vec_free(&a_x);
+    sp_vec_free(&a_values);
+    return out;
+}
+
+static PyObject *rule_uncertainty_step_error(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    long long a_tab = 0;
+    sp_vec a_x;
+    long long a_m = 0;
+    sp_vec a_values;
+    sp_vec a_c;
+    long long a_n = 0;
+    double a_t_left = 0;
+    double a_span = 0;
+    double a_t_start = 0;
+    double a_t_end = 0;
+    double a_px = 0;
+    double a_py = 0;
+    double a_pz = 0;
+    double a_norm = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_x.data = a_x.small;
+    a_x.has_view = 0;
+    a_values.data = a_values.small;
+    a_values.has_view = 0;
+    a_c.data = a_c.small;
+    a_c.has_view = 0;
+    if (nargs != 14) goto reference;
+    if (!sp_long(args[0], &a_tab)) goto reference;
+    if (!sp_vec_get(args[1], &a_x, 0, 0)) goto reference;
+    if (!sp_long(args[2], &a_m)) goto reference;
+    if (!sp_vec_get(args[3], &a_values, 0, 0)) goto reference;
+    if (!sp_vec_get(args[4], &a_c, 0, 0)) goto reference;
+    if (!sp_long(args[5], &a_n)) goto reference;
+    if (!sp_float(args[6], &a_t_left)) goto reference;
+    if (!sp_float(args[7], &a_span)) goto reference;
+    if (!sp_float(args[8], &a_t_start)) goto reference;
+    if (!sp_float(args[9], &a_t_end)) goto reference;
+    if (!sp_float(args[10], &a_px)) goto reference;
+    if (!sp_float(args[11], &a_py)) goto reference;
+    if (!sp_float(args[12], &a_pz)) goto reference;
+    if (!sp_float(args[13], &a_norm)) goto reference;
+    {
+        double r = sr_uncertainty_step_error(a_tab, (const double *)a_x.data, a_m, (const double *)a_values.data, (const double *)a_c.data, a_n, a_t_left, a_span, a_t_start, a_t_end, a_px, a_py, a_pz, a_norm, &fail);
+        if (fail) goto failed;
+        out = PyFloat_FromDouble(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.uncertainty_step_error: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("uncertainty_step_error", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_x);
+    sp_vec_free(&a_values);
+    sp_vec_free(&a_c);
+    return out;
+}
+
+static PyObject *rule_u_accumulate(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_pq;
+    sp_vec a_U;
+    long long a_base = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_pq.data = a_pq.small;
+    a_pq.has_view = 0;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    if (nargs != 3) goto reference;
+    if (!sp_vec_get(args[0], &a_pq, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_U, 0, 0)) goto reference;
+    if (!sp_long(args[2], &a_base)) goto reference;
+    {
+        sr_u_accumulate((double *)a_pq.data, (const double *)a_U.data, a_base, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_pq, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_accumulate: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_accumulate", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_pq);
+    sp_vec_free(&a_U);
+    return out;
+}
+
+static PyObject *rule_u_add_cross(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_cross;
+    long long a_co = 0;
+    sp_vec a_U;
+    long long a_base = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_cross.data = a_cross.small;
+    a_cross.has_view = 0;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    if (nargs != 4) goto reference;
+    if (!sp_vec_get(args[0], &a_cross, 0, 1)) goto reference;
+    if (!sp_long(args[1], &a_co)) goto reference;
+    if (!sp_vec_get(args[2], &a_U, 0, 0)) goto reference;
+    if (!sp_long(args[3], &a_base)) goto reference;
+    {
+        sr_u_add_cross((double *)a_cross.data, a_co, (const double *)a_U.data, a_base, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_cross, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_add_cross: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_add_cross", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_cross);
+    sp_vec_free(&a_U);
+    return out;
+}
+
+static PyObject *rule_uncertainty_fold(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_U;
+    long long a_slot = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    if (nargs != 2) goto reference;
+    if (!sp_vec_get(args[0], &a_U, 0, 1)) goto reference;
+    if (!sp_long(args[1], &a_slot)) goto reference;
+    {
+        sr_uncertainty_fold((double *)a_U.data, a_slot, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_U, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.uncertainty_fold: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("uncertainty_fold", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_U);
+    return out;
+}
+
+static PyObject *rule_uncertainty_joint(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_U;
+    sp_vec a_order;
+    long long a_count = 0;
+    sp_vec a_pq;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    a_order.data = a_order.small;
+    a_order.has_view = 0;
+    a_pq.data = a_pq.small;
+    a_pq.has_view = 0;
+    if (nargs != 4) goto reference;
+    if (!sp_vec_get(args[0], &a_U, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_order, 1, 0)) goto reference;
+    if (!sp_long(args[2], &a_count)) goto reference;
+    if (!sp_vec_get(args[3], &a_pq, 0, 1)) goto reference;
+    {
+        sr_uncertainty_joint((const double *)a_U.data, (const long long *)a_order.data, a_count, (double *)a_pq.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[3], &a_pq, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.uncertainty_joint: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("uncertainty_joint", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_U);
+    sp_vec_free(&a_order);
+    sp_vec_free(&a_pq);
+    return out;
+}
+
+static PyObject *rule_u_to_momentum(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a_px = 0;
+    double a_py = 0;
+    double a_pz = 0;
+    sp_vec a_t;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_t.data = a_t.small;
+    a_t.has_view = 0;
+    if (nargs != 4) goto reference;
+    if (!sp_float(args[0], &a_px)) goto reference;
+    if (!sp_float(args[1], &a_py)) goto reference;
+    if (!sp_float(args[2], &a_pz)) goto reference;
+    if (!sp_vec_get(args[3], &a_t, 0, 1)) goto reference;
+    {
+        sr_u_to_momentum(a_px, a_py, a_pz, (double *)a_t.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[3], &a_t, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_to_momentum: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_to_momentum", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_t);
+    return out;
+}
+
+static PyObject *rule_uncertainty_state(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_U;
+    sp_vec a_order;
+    long long a_count = 0;
+    long long a_state_slot = 0;
+    double a_px = 0;
+    double a_py = 0;
+    double a_pz = 0;
+    sp_vec a_out;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    a_order.data = a_order.small;
+    a_order.has_view = 0;
+    a_out.data = a_out.small;
+    a_out.has_view = 0;
+    if (nargs != 8) goto reference;
+    if (!sp_vec_get(args[0], &a_U, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_order, 1, 0)) goto reference;
+    if (!sp_long(args[2], &a_count)) goto reference;
+    if (!sp_long(args[3], &a_state_slot)) goto reference;
+    if (!sp_float(args[4], &a_px)) goto reference;
+    if (!sp_float(args[5], &a_py)) goto reference;
+    if (!sp_float(args[6], &a_pz)) goto reference;
+    if (!sp_vec_get(args[7], &a_out, 0, 1)) goto reference;
+    {
+        sr_uncertainty_state((const double *)a_U.data, (const long long *)a_order.data, a_count, a_state_slot, a_px, a_py, a_pz, (double *)a_out.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[7], &a_out, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.uncertainty_state: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("uncertainty_state", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_U);
+    sp_vec_free(&a_order);
+    sp_vec_free(&a_out);
+    return out;
+}
+
 /* bind({name: python_step}): the Python steps the compiled ones fall back to. */
 static PyObject *sp_bind(PyObject *self, PyObject *references)
 {
@@ -7424,6 +9791,27 @@ static PyMethodDef sp_methods[] = {
     {"rule_finish_feed", (PyCFunction)(void (*)(void))rule_finish_feed, METH_FASTCALL, "The compiled rules.finish_feed."},
     {"rule_finish_feed_bind", (PyCFunction)(void (*)(void))rule_finish_feed_bind, METH_FASTCALL, "rules.finish_feed's first 16 arguments, bound."},
     {"rule_finish_feed_bound", (PyCFunction)(void (*)(void))rule_finish_feed_bound, METH_FASTCALL, "The compiled rules.finish_feed on bound arguments."},
+    {"rule_lobatto", (PyCFunction)(void (*)(void))rule_lobatto, METH_FASTCALL, "The compiled rules.lobatto."},
+    {"rule_lobatto_count", (PyCFunction)(void (*)(void))rule_lobatto_count, METH_FASTCALL, "The compiled rules.lobatto_count."},
+    {"rule_u_inputs", (PyCFunction)(void (*)(void))rule_u_inputs, METH_FASTCALL, "The compiled rules.u_inputs."},
+    {"rule_u_derivative", (PyCFunction)(void (*)(void))rule_u_derivative, METH_FASTCALL, "The compiled rules.u_derivative."},
+    {"rule_u_column_step", (PyCFunction)(void (*)(void))rule_u_column_step, METH_FASTCALL, "The compiled rules.u_column_step."},
+    {"rule_u_stages", (PyCFunction)(void (*)(void))rule_u_stages, METH_FASTCALL, "The compiled rules.u_stages."},
+    {"rule_u_rows", (PyCFunction)(void (*)(void))rule_u_rows, METH_FASTCALL, "The compiled rules.u_rows."},
+    {"rule_u_inverse3", (PyCFunction)(void (*)(void))rule_u_inverse3, METH_FASTCALL, "The compiled rules.u_inverse3."},
+    {"rule_u_congruence", (PyCFunction)(void (*)(void))rule_u_congruence, METH_FASTCALL, "The compiled rules.u_congruence."},
+    {"rule_u_left_apply", (PyCFunction)(void (*)(void))rule_u_left_apply, METH_FASTCALL, "The compiled rules.u_left_apply."},
+    {"rule_u_apply", (PyCFunction)(void (*)(void))rule_u_apply, METH_FASTCALL, "The compiled rules.u_apply."},
+    {"rule_u_add_inputs", (PyCFunction)(void (*)(void))rule_u_add_inputs, METH_FASTCALL, "The compiled rules.u_add_inputs."},
+    {"rule_u_piece", (PyCFunction)(void (*)(void))rule_u_piece, METH_FASTCALL, "The compiled rules.u_piece."},
+    {"rule_uncertainty_propagate", (PyCFunction)(void (*)(void))rule_uncertainty_propagate, METH_FASTCALL, "The compiled rules.uncertainty_propagate."},
+    {"rule_uncertainty_step_error", (PyCFunction)(void (*)(void))rule_uncertainty_step_error, METH_FASTCALL, "The compiled rules.uncertainty_step_error."},
+    {"rule_u_accumulate", (PyCFunction)(void (*)(void))rule_u_accumulate, METH_FASTCALL, "The compiled rules.u_accumulate."},
+    {"rule_u_add_cross", (PyCFunction)(void (*)(void))rule_u_add_cross, METH_FASTCALL, "The compiled rules.u_add_cross."},
+    {"rule_uncertainty_fold", (PyCFunction)(void (*)(void))rule_uncertainty_fold, METH_FASTCALL, "The compiled rules.uncertainty_fold."},
+    {"rule_uncertainty_joint", (PyCFunction)(void (*)(void))rule_uncertainty_joint, METH_FASTCALL, "The compiled rules.uncertainty_joint."},
+    {"rule_u_to_momentum", (PyCFunction)(void (*)(void))rule_u_to_momentum, METH_FASTCALL, "The compiled rules.u_to_momentum."},
+    {"rule_uncertainty_state", (PyCFunction)(void (*)(void))rule_uncertainty_state, METH_FASTCALL, "The compiled rules.uncertainty_state."},
     {"rules_strict", rules_strict, METH_O, "Make failing compiled rules raise ArithmeticError (tests)."},
     {"bind", sp_bind, METH_O,
      "Bind the Python reference steps (name -> callable)."},
@@ -7456,7 +9844,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("6a7ea14252364ac8123a2e52ca53e21ef63a2cd7789befb432069e72492de747");
+    value = PyUnicode_FromString("b09979f01b702108e2c3dba0512c366c6f220303294fb04745a13e16f9b33596");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

@@ -38,7 +38,10 @@ __all__ = [
     'quat_multiply', 'quat_normalize', 'quat_rotate', 'return_g', 'return_root',
     'python_sum', 'return_terms', 'rigid_body_period', 'rkmk_step', 'sample_period',
     'secular_below', 'secular_between', 'secular_inside', 'secular_phi', 'secular_roots',
-    'stage_rows',
+    'stage_rows', 'U_BLOCK', 'U_BLOCKS', 'U_CROSS', 'U_FOLDED', 'U_HAS_CROSS', 'U_STATE_N',
+    'U_Y', 'UB_COLS', 'UB_FIELDS', 'UB_HAS_Q', 'UB_HAS_Y', 'UB_NCOLS', 'UB_VARIANCES',
+    'UB_YROWS', 'lobatto', 'uncertainty_fold', 'uncertainty_joint', 'uncertainty_propagate',
+    'uncertainty_state', 'uncertainty_step_error',
     'step_accepted', 'step_return', 'symmetric_eigenvalues', 'triangle_solid_angle',
 ]
 
@@ -1873,3 +1876,738 @@ def finish_feed(N: IOut, E: Out, L: Out, WN: IOut, WE: Out, WL: Out, RS: IVec, R
         return FEED_NOT_FINITE
     _commit_work(N, E, L, WN, WE, WL, P)
     return FEED_COMMITTED
+
+
+# ------------------------------------------------------------------ attitude uncertainty
+# Issue 22's linearised error-state propagation (docs/uncertainty.md), per committed substep,
+# on a flat record ``U`` that both forms hold alike (satphase.core.uncertainty owns it): the
+# folded covariance of (d, q) (36 floats, row-major), the folded part's cross-covariance with
+# the loop snapshot (6 x U_Y, row-major) and whether there is one, then one block of U_BLOCK
+# floats per source slot: its sensitivity columns (six floats (d, q) per input column, up to
+# nine), its snapshot rows (U_Y floats per column), the sample's (J, v) (9), its input
+# variances (9), its number of columns, whether it has q rows and snapshot rows. Which slots
+# are live, in which order, and which stencil node each is, the caller says (``order``,
+# ``node``): the bookkeeping of samples entering and leaving the stencils stays with it.
+U_Y: Final = 7              # the loop snapshot's size: (d, q) at a boundary, its time shift
+U_FOLDED: Final = 0
+U_CROSS: Final = 36
+U_HAS_CROSS: Final = 78
+U_BLOCKS: Final = 80
+UB_COLS: Final = 0
+UB_YROWS: Final = 54
+UB_FIELDS: Final = 117
+UB_VARIANCES: Final = 126
+UB_NCOLS: Final = 135
+UB_HAS_Q: Final = 136
+UB_HAS_Y: Final = 137
+U_BLOCK: Final = 140
+#: Largest body turn (rad, |omega| h) of one RK4 step of the variational equations: RK4's
+#: local error is ~(|omega| h)^5 / 120 relative, 3e-9 at 0.05 rad.
+U_MAX_TURN: Final = 0.05
+#: Most Gauss-Lobatto nodes of a piece ((m + 5) / 2 for a stencil of MAX_NODES), and the
+#: piece's points (the nodes and the midpoints between them).
+U_MAX_LOBATTO: Final = (MAX_NODES + 5) // 2
+U_MAX_POINTS: Final = 2 * U_MAX_LOBATTO - 1
+#: uncertainty_state's output: Cov(d, dPi) (36), then Cov(d omega_B) (9).
+U_STATE_N: Final = 45
+
+
+def lobatto(n: int, xs: Out, cs: Out) -> None:
+    """The ``n``-node Gauss-Lobatto rule on [-1, 1] (exact to degree 2n - 3), n = 2 to
+    U_MAX_LOBATTO: nodes ``xs``, weights ``cs``. Generated literals: the roots of the
+    derivative of the Legendre polynomial P_{n-1} (numpy's, as test/test_uncertainty.py
+    computes them again) and 2 / (n (n - 1) P_{n-1}(x)^2)."""
+    if n == 2:
+        xs[0] = -1.0
+        cs[0] = 1.0
+        xs[1] = 1.0
+        cs[1] = 1.0
+    elif n == 3:
+        xs[0] = -1.0
+        cs[0] = 0.3333333333333333
+        xs[1] = 0.0
+        cs[1] = 1.3333333333333333
+        xs[2] = 1.0
+        cs[2] = 0.3333333333333333
+    elif n == 4:
+        xs[0] = -1.0
+        cs[0] = 0.16666666666666666
+        xs[1] = -0.4472135954999581
+        cs[1] = 0.8333333333333334
+        xs[2] = 0.44721359549995804
+        cs[2] = 0.8333333333333333
+        xs[3] = 1.0
+        cs[3] = 0.16666666666666666
+    elif n == 5:
+        xs[0] = -1.0
+        cs[0] = 0.09999999999999991
+        xs[1] = -0.6546536707079773
+        cs[1] = 0.5444444444444446
+        xs[2] = 5.702903427273753e-17
+        cs[2] = 0.7111111111111111
+        xs[3] = 0.6546536707079772
+        cs[3] = 0.5444444444444445
+        xs[4] = 1.0
+        cs[4] = 0.09999999999999991
+    elif n == 6:
+        xs[0] = -1.0
+        cs[0] = 0.06666666666666675
+        xs[1] = -0.7650553239294647
+        cs[1] = 0.37847495629784705
+        xs[2] = -0.2852315164806457
+        cs[2] = 0.5548583770354865
+        xs[3] = 0.2852315164806453
+        cs[3] = 0.5548583770354862
+        xs[4] = 0.7650553239294648
+        cs[4] = 0.37847495629784705
+        xs[5] = 1.0
+        cs[5] = 0.06666666666666675
+    elif n == 7:
+        xs[0] = -1.0
+        cs[0] = 0.04761904761904754
+        xs[1] = -0.830223896278567
+        cs[1] = 0.2768260473615661
+        xs[2] = -0.4688487934707144
+        cs[2] = 0.43174538120986267
+        xs[3] = 2.673320184990116e-18
+        cs[3] = 0.4876190476190476
+        xs[4] = 0.46884879347071423
+        cs[4] = 0.43174538120986267
+        xs[5] = 0.8302238962785671
+        cs[5] = 0.2768260473615659
+        xs[6] = 1.0
+        cs[6] = 0.04761904761904754
+    elif n == 8:
+        xs[0] = -1.0
+        cs[0] = 0.03571428571428571
+        xs[1] = -0.8717401485096081
+        cs[1] = 0.21070422714350617
+        xs[2] = -0.5917001814331422
+        cs[2] = 0.3411226924835044
+        xs[3] = -0.20929921790247913
+        cs[3] = 0.41245879465870394
+        xs[4] = 0.20929921790247885
+        cs[4] = 0.41245879465870394
+        xs[5] = 0.5917001814331426
+        cs[5] = 0.3411226924835044
+        xs[6] = 0.8717401485096063
+        cs[6] = 0.21070422714350578
+        xs[7] = 1.0
+        cs[7] = 0.03571428571428571
+    elif n == 9:
+        xs[0] = -1.0
+        cs[0] = 0.0277777777777777
+        xs[1] = -0.8997579954114603
+        cs[1] = 0.1654953615608056
+        xs[2] = -0.6771862795107371
+        cs[2] = 0.2745387125001618
+        xs[3] = -0.36311746382617804
+        cs[3] = 0.34642851097304617
+        xs[4] = 1.0161744716768432e-16
+        cs[4] = 0.37151927437641724
+        xs[5] = 0.36311746382617827
+        cs[5] = 0.3464285109730465
+        xs[6] = 0.6771862795107377
+        cs[6] = 0.2745387125001618
+        xs[7] = 0.8997579954114593
+        cs[7] = 0.16549536156080544
+        xs[8] = 1.0
+        cs[8] = 0.0277777777777777
+    elif n == 10:
+        xs[0] = -1.0
+        cs[0] = 0.022222222222222185
+        xs[1] = -0.9195339081664609
+        cs[1] = 0.13330599085107003
+        xs[2] = -0.738773865105504
+        cs[2] = 0.22488934206312652
+        xs[3] = -0.4779249498104441
+        cs[3] = 0.2920426836796838
+        xs[4] = -0.16527895766638698
+        cs[4] = 0.32753976118389755
+        xs[5] = 0.16527895766638695
+        cs[5] = 0.32753976118389744
+        xs[6] = 0.4779249498104448
+        cs[6] = 0.2920426836796838
+        xs[7] = 0.7387738651055051
+        cs[7] = 0.22488934206312663
+        xs[8] = 0.9195339081664576
+        cs[8] = 0.13330599085106995
+        xs[9] = 1.0
+        cs[9] = 0.022222222222222185
+
+
+def lobatto_count(m: int) -> int:
+    """Gauss-Lobatto nodes of a piece over a stencil of ``m`` nodes: (m + 5) // 2, exact to
+    degree m + 1 (the Lagrange weights' m - 1 and two for the turning integrand)."""
+    return int((m + 5) / 2)
+
+
+def u_inputs(jk: Vec, jo: int, wx: float, wy: float, wz: float, scale: float, g: Out,
+             base: int) -> None:
+    """The nine input vectors ``scale * J_k e_c`` into ``g[base:base+27]`` (J_k the six
+    entries at jk[jo:]): for the six inertia entries (xx, xy, xz, yy, yz, zz) ``e = dI
+    omega_k`` per unit entry, then the three L_o components ``e = unit vector``."""
+    a, b, c, d, e, f = jk[jo], jk[jo + 1], jk[jo + 2], jk[jo + 3], jk[jo + 4], jk[jo + 5]
+    # columns of the symmetric J_k
+    c0x, c0y, c0z = a * scale, b * scale, c * scale
+    c1x, c1y, c1z = b * scale, d * scale, e * scale
+    c2x, c2y, c2z = c * scale, e * scale, f * scale
+    g[base] = wx * c0x
+    g[base + 1] = wx * c0y
+    g[base + 2] = wx * c0z
+    g[base + 3] = wy * c0x + wx * c1x
+    g[base + 4] = wy * c0y + wx * c1y
+    g[base + 5] = wy * c0z + wx * c1z
+    g[base + 6] = wz * c0x + wx * c2x
+    g[base + 7] = wz * c0y + wx * c2y
+    g[base + 8] = wz * c0z + wx * c2z
+    g[base + 9] = wy * c1x
+    g[base + 10] = wy * c1y
+    g[base + 11] = wy * c1z
+    g[base + 12] = wz * c1x + wy * c2x
+    g[base + 13] = wz * c1y + wy * c2y
+    g[base + 14] = wz * c1z + wy * c2z
+    g[base + 15] = wz * c2x
+    g[base + 16] = wz * c2y
+    g[base + 17] = wz * c2z
+    g[base + 18] = c0x
+    g[base + 19] = c0y
+    g[base + 20] = c0z
+    g[base + 21] = c1x
+    g[base + 22] = c1y
+    g[base + 23] = c1z
+    g[base + 24] = c2x
+    g[base + 25] = c2y
+    g[base + 26] = c2z
+
+
+def u_derivative(st: Vec, so: int, y: Vec, has_q: bool, gx: float, gy: float, gz: float
+                 ) -> tuple[float, float, float, float, float, float]:
+    """(d', q') of one column ``y`` at the stage st[so:so+12] = (J six entries, Pi, omega):
+    d' = J (Pi x d + q) - omega x d + g, q' = q x omega."""
+    j0, j1, j2, j3, j4, j5 = st[so], st[so + 1], st[so + 2], st[so + 3], st[so + 4], st[so + 5]
+    px, py, pz = st[so + 6], st[so + 7], st[so + 8]
+    wx, wy, wz = st[so + 9], st[so + 10], st[so + 11]
+    dx, dy, dz = y[0], y[1], y[2]
+    # dPi = Pi x d + q
+    ex = py * dz - pz * dy
+    ey = pz * dx - px * dz
+    ez = px * dy - py * dx
+    qx = 0.0
+    qy = 0.0
+    qz = 0.0
+    if has_q:
+        qx, qy, qz = y[3], y[4], y[5]
+        ex += qx
+        ey += qy
+        ez += qz
+    # d' = J dPi - omega x d + g
+    ddx = j0 * ex + j1 * ey + j2 * ez - (wy * dz - wz * dy) + gx
+    ddy = j1 * ex + j3 * ey + j4 * ez - (wz * dx - wx * dz) + gy
+    ddz = j2 * ex + j4 * ey + j5 * ez - (wx * dy - wy * dx) + gz
+    if not has_q:
+        return ddx, ddy, ddz, 0.0, 0.0, 0.0
+    # q' = q x omega
+    return ddx, ddy, ddz, qy * wz - qz * wy, qz * wx - qx * wz, qx * wy - qy * wx
+
+
+def u_column_step(stages: Vec, h: float, y: Out, o: int) -> None:
+    """One RK4 step of size ``h`` of the column y[o:o+6] (d and q) in place, at the four
+    stages (12 floats each: J, Pi, omega)."""
+    y0 = [0.0] * 6
+    yt = [0.0] * 6
+    for i in range(6):
+        y0[i] = y[o + i]
+    a0, a1, a2, a3, a4, a5 = u_derivative(stages, 0, y0, True, 0.0, 0.0, 0.0)
+    hh = 0.5 * h
+    yt[0] = y0[0] + hh * a0
+    yt[1] = y0[1] + hh * a1
+    yt[2] = y0[2] + hh * a2
+    yt[3] = y0[3] + hh * a3
+    yt[4] = y0[4] + hh * a4
+    yt[5] = y0[5] + hh * a5
+    b0, b1, b2, b3, b4, b5 = u_derivative(stages, 12, yt, True, 0.0, 0.0, 0.0)
+    yt[0] = y0[0] + hh * b0
+    yt[1] = y0[1] + hh * b1
+    yt[2] = y0[2] + hh * b2
+    yt[3] = y0[3] + hh * b3
+    yt[4] = y0[4] + hh * b4
+    yt[5] = y0[5] + hh * b5
+    c0, c1, c2, c3, c4, c5 = u_derivative(stages, 24, yt, True, 0.0, 0.0, 0.0)
+    yt[0] = y0[0] + h * c0
+    yt[1] = y0[1] + h * c1
+    yt[2] = y0[2] + h * c2
+    yt[3] = y0[3] + h * c3
+    yt[4] = y0[4] + h * c4
+    yt[5] = y0[5] + h * c5
+    d0, d1, d2, d3, d4, d5 = u_derivative(stages, 36, yt, True, 0.0, 0.0, 0.0)
+    h6 = h / 6.0
+    y[o] = y0[0] + h6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+    y[o + 1] = y0[1] + h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+    y[o + 2] = y0[2] + h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+    y[o + 3] = y0[3] + h6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
+    y[o + 4] = y0[4] + h6 * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
+    y[o + 5] = y0[5] + h6 * (a5 + 2.0 * b5 + 2.0 * c5 + d5)
+
+
+def u_stages(rows: Vec, ro: int, h: float, px: float, py: float, pz: float, stages: Out
+             ) -> tuple[float, float, float]:
+    """RK4's four stages of size ``h`` of the nominal Pi from (px, py, pz), each as (J six
+    entries, Pi, omega) into ``stages`` (12 floats each), over the (J, v) rows at
+    rows[ro:] of the step's start, middle and end; returns Pi at its end."""
+    k0x, k0y, k0z = 0.0, 0.0, 0.0
+    k1x, k1y, k1z = 0.0, 0.0, 0.0
+    k2x, k2y, k2z = 0.0, 0.0, 0.0
+    k3x, k3y, k3z = 0.0, 0.0, 0.0
+    for i in range(4):
+        point = 0 if i == 0 else (2 if i == 3 else 1)
+        qx, qy, qz = px, py, pz
+        if i > 0:
+            frac = 1.0 if i == 3 else 0.5
+            kx, ky, kz = k0x, k0y, k0z
+            if i == 2:
+                kx, ky, kz = k1x, k1y, k1z
+            elif i == 3:
+                kx, ky, kz = k2x, k2y, k2z
+            qx, qy, qz = px + frac * h * kx, py + frac * h * ky, pz + frac * h * kz
+        r = ro + 9 * point
+        jx, jy, jz = symmetric_apply(rows[r:], (qx, qy, qz))
+        wx, wy, wz = jx - rows[r + 6], jy - rows[r + 7], jz - rows[r + 8]
+        s = 12 * i
+        for k in range(6):
+            stages[s + k] = rows[r + k]
+        stages[s + 6] = qx
+        stages[s + 7] = qy
+        stages[s + 8] = qz
+        stages[s + 9] = wx
+        stages[s + 10] = wy
+        stages[s + 11] = wz
+        kx, ky, kz = qy * wz - qz * wy, qz * wx - qx * wz, qx * wy - qy * wx
+        if i == 0:
+            k0x, k0y, k0z = kx, ky, kz
+        elif i == 1:
+            k1x, k1y, k1z = kx, ky, kz
+        elif i == 2:
+            k2x, k2y, k2z = kx, ky, kz
+        else:
+            k3x, k3y, k3z = kx, ky, kz
+    h6 = h / 6.0
+    return (px + h6 * (k0x + 2.0 * k1x + 2.0 * k2x + k3x),
+            py + h6 * (k0y + 2.0 * k1y + 2.0 * k2y + k3y),
+            pz + h6 * (k0z + 2.0 * k1z + 2.0 * k2z + k3z))
+
+
+def u_rows(x: Vec, m: int, values: Vec, t_left: float, span: float, times: Vec, n: int,
+           W: Out, rows: Out) -> None:
+    """The stencil's Lagrange weights W (n x m) and the interpolated (J, v) rows (n x 9) at
+    the ``n`` ``times`` (s since the origin) of the interval [t_left, t_left + span]."""
+    s = [0.0] * U_MAX_POINTS
+    for i in range(n):
+        s[i] = (times[i] - t_left) / span
+    lagrange_weights(x, m, s, n, W)
+    interpolate_rows(W, m, n, values, rows)
+
+
+def u_inverse3(phi: Vec) -> tuple[float, float, float, float, float, float, float, float,
+                                  float]:
+    """The inverse of Phi's d-to-d block (Phi column-major, six floats a column),
+    row-major."""
+    a, b, c = phi[0], phi[6], phi[12]
+    d, e, f = phi[1], phi[7], phi[13]
+    g, h, i = phi[2], phi[8], phi[14]
+    c00, c01, c02 = e * i - f * h, c * h - b * i, b * f - c * e
+    det = a * c00 + b * (f * g - d * i) + c * (d * h - e * g)
+    inv = 1.0 / det
+    return (c00 * inv, c01 * inv, c02 * inv,
+            (f * g - d * i) * inv, (a * i - c * g) * inv, (c * d - a * f) * inv,
+            (d * h - e * g) * inv, (b * g - a * h) * inv, (a * e - b * d) * inv)
+
+
+def u_congruence(p: Out, po: int, phi: Vec) -> None:
+    """p[po:po+36] <- Phi p Phi^T in place; ``phi`` column-major (column c at phi[6c:])."""
+    a = [0.0] * 36
+    for r in range(6):
+        for c in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += phi[6 * k + r] * p[po + 6 * k + c]
+            a[6 * r + c] = acc
+    for r in range(6):      # symmetric by construction: the upper triangle, mirrored
+        for c in range(r, 6):
+            acc = 0.0
+            for k in range(6):
+                acc += a[6 * r + k] * phi[6 * k + c]
+            p[po + 6 * r + c] = acc
+            p[po + 6 * c + r] = acc
+
+
+def u_left_apply(phi: Vec, cross: Out, co: int) -> None:
+    """cross[co:] (6 x U_Y, row-major) <- Phi cross in place (Phi column-major)."""
+    out = [0.0] * (6 * U_Y)
+    for r in range(6):
+        for j in range(U_Y):
+            acc = 0.0
+            for k in range(6):
+                acc += phi[6 * k + r] * cross[co + U_Y * k + j]
+            out[U_Y * r + j] = acc
+    for i in range(6 * U_Y):
+        cross[co + i] = out[i]
+
+
+def u_apply(phi: Vec, U: Out, base: int) -> None:
+    """The block at U[base:]'s columns <- Phi columns (Phi column-major; q rows only where
+    the block has them)."""
+    y = [0.0] * 6
+    rows = 6 if U[base + UB_HAS_Q] != 0.0 else 3
+    ncols = int(U[base + UB_NCOLS])
+    for c in range(ncols):
+        o = base + UB_COLS + 6 * c
+        for i in range(6):
+            y[i] = U[o + i]
+        for r in range(rows):
+            acc = 0.0
+            for k in range(rows):
+                acc += phi[6 * k + r] * y[k]
+            U[o + r] = acc
+
+
+def u_add_inputs(U: Out, base: int, j: int, m: int, W: Vec, momenta: Vec, inverses: Vec,
+                 cs: Vec, n: int, half: float) -> None:
+    """The block at U[base:]'s d rows += sum_g c_g Phi_dd(s_g, ta)^-1 g_k(s_g), the sample
+    being node ``j`` of the stencil (weights W at the piece's points: the knots every other
+    point), over the ``n`` knots (their Pi in ``momenta``, Phi_dd^-1 in ``inverses``)."""
+    f = base + UB_FIELDS
+    j0, j1, j2, j3, j4, j5 = U[f], U[f + 1], U[f + 2], U[f + 3], U[f + 4], U[f + 5]
+    v6, v7, v8 = U[f + 6], U[f + 7], U[f + 8]
+    o = base + UB_COLS
+    for g in range(n):
+        w = W[2 * g * m + j]
+        if w == 0.0:
+            continue
+        scale = -half * cs[g] * w
+        p0, p1, p2 = momenta[3 * g], momenta[3 * g + 1], momenta[3 * g + 2]
+        vi = 9 * g
+        # omega_k = J_k Pi - v_k at the knot
+        ox = j0 * p0 + j1 * p1 + j2 * p2 - v6
+        oy = j1 * p0 + j3 * p1 + j4 * p2 - v7
+        oz = j2 * p0 + j4 * p1 + j5 * p2 - v8
+        # the scaled V J_k (row-major), then its action on the nine unit inputs
+        u00 = scale * (inverses[vi] * j0 + inverses[vi + 1] * j1 + inverses[vi + 2] * j2)
+        u01 = scale * (inverses[vi] * j1 + inverses[vi + 1] * j3 + inverses[vi + 2] * j4)
+        u02 = scale * (inverses[vi] * j2 + inverses[vi + 1] * j4 + inverses[vi + 2] * j5)
+        u10 = scale * (inverses[vi + 3] * j0 + inverses[vi + 4] * j1 + inverses[vi + 5] * j2)
+        u11 = scale * (inverses[vi + 3] * j1 + inverses[vi + 4] * j3 + inverses[vi + 5] * j4)
+        u12 = scale * (inverses[vi + 3] * j2 + inverses[vi + 4] * j4 + inverses[vi + 5] * j5)
+        u20 = scale * (inverses[vi + 6] * j0 + inverses[vi + 7] * j1 + inverses[vi + 8] * j2)
+        u21 = scale * (inverses[vi + 6] * j1 + inverses[vi + 7] * j3 + inverses[vi + 8] * j4)
+        u22 = scale * (inverses[vi + 6] * j2 + inverses[vi + 7] * j4 + inverses[vi + 8] * j5)
+        # e of each input (dI omega per unit entry xx, xy, xz, yy, yz, zz; then dL_o)
+        U[o] += u00 * ox
+        U[o + 1] += u10 * ox
+        U[o + 2] += u20 * ox
+        U[o + 6] += u00 * oy + u01 * ox
+        U[o + 7] += u10 * oy + u11 * ox
+        U[o + 8] += u20 * oy + u21 * ox
+        U[o + 12] += u00 * oz + u02 * ox
+        U[o + 13] += u10 * oz + u12 * ox
+        U[o + 14] += u20 * oz + u22 * ox
+        U[o + 18] += u01 * oy
+        U[o + 19] += u11 * oy
+        U[o + 20] += u21 * oy
+        U[o + 24] += u01 * oz + u02 * oy
+        U[o + 25] += u11 * oz + u12 * oy
+        U[o + 26] += u21 * oz + u22 * oy
+        U[o + 30] += u02 * oz
+        U[o + 31] += u12 * oz
+        U[o + 32] += u22 * oz
+        U[o + 36] += u00
+        U[o + 37] += u10
+        U[o + 38] += u20
+        U[o + 42] += u01
+        U[o + 43] += u11
+        U[o + 44] += u21
+        U[o + 48] += u02
+        U[o + 49] += u12
+        U[o + 50] += u22
+
+
+def u_piece(U: Out, order: IVec, node: IVec, count: int, x: Vec, m: int, values: Vec,
+            t_left: float, span: float, ta: float, tb: float, px: float, py: float,
+            pz: float) -> tuple[float, float, float]:
+    """Every live block (the slots ``order[:count]``, each stencil node ``node[i]`` or -1),
+    the folded covariance and its cross term from ta to tb; returns the nominal Pi at tb.
+
+    The piece is cut at n = lobatto_count(m) Gauss-Lobatto nodes s_0 = ta < ... <
+    s_{n-1} = tb. RK4 between the nodes (split further past U_MAX_TURN) gives the nominal
+    Pi and the transition matrix Phi(s_g, ta) of (d, q). Then, per sample k of the stencil,
+    S_k(tb) = Phi(tb, ta) [S_k(ta) + sum_g c_g Phi_dd(s_g, ta)^-1 g_k(s_g)], with g_k the
+    input per unit of the sample's nine values (the q rows have no input; Phi's q-to-d
+    block carries the rest)."""
+    xs = [0.0] * U_MAX_LOBATTO
+    cs = [0.0] * U_MAX_LOBATTO
+    knots = [0.0] * U_MAX_LOBATTO
+    times = [0.0] * U_MAX_POINTS
+    W = [0.0] * (U_MAX_POINTS * MAX_NODES)
+    rows = [0.0] * (9 * U_MAX_POINTS)
+    sub = [0.0] * 3
+    sub_w = [0.0] * (3 * MAX_NODES)
+    sub_rows = [0.0] * 27
+    stages = [0.0] * 48
+    phi = [0.0] * 36
+    momenta = [0.0] * (3 * U_MAX_LOBATTO)
+    inverses = [0.0] * (9 * U_MAX_LOBATTO)
+    h = tb - ta
+    n = lobatto_count(m)
+    lobatto(n, xs, cs)
+    for g in range(n):
+        knots[g] = ta + 0.5 * h * (1.0 + xs[g])
+    knots[0] = ta
+    knots[n - 1] = tb
+    for g in range(n):
+        times[2 * g] = knots[g]
+        if g + 1 < n:
+            times[2 * g + 1] = 0.5 * (knots[g] + knots[g + 1])
+    u_rows(x, m, values, t_left, span, times, 2 * n - 1, W, rows)
+    for c in range(6):
+        phi[7 * c] = 1.0
+    inverses[0] = 1.0
+    inverses[4] = 1.0
+    inverses[8] = 1.0
+    momenta[0] = px
+    momenta[1] = py
+    momenta[2] = pz
+    qx, qy, qz = px, py, pz
+    for g in range(n - 1):
+        t0, t1 = knots[g], knots[g + 1]
+        r0 = 18 * g
+        wx, wy, wz = symmetric_apply(rows[r0:], (qx, qy, qz))
+        rate = math.sqrt((wx - rows[r0 + 6]) ** 2 + (wy - rows[r0 + 7]) ** 2
+                         + (wz - rows[r0 + 8]) ** 2)
+        split = max(1, int(math.ceil(rate * (t1 - t0) / U_MAX_TURN)))
+        for i in range(split):
+            a = t0 + (t1 - t0) * i / split
+            b = t0 + (t1 - t0) * (i + 1) / split if i + 1 < split else t1
+            if split == 1:
+                qx, qy, qz = u_stages(rows, r0, b - a, qx, qy, qz, stages)
+            else:
+                sub[0] = a
+                sub[1] = 0.5 * (a + b)
+                sub[2] = b
+                u_rows(x, m, values, t_left, span, sub, 3, sub_w, sub_rows)
+                qx, qy, qz = u_stages(sub_rows, 0, b - a, qx, qy, qz, stages)
+            for c in range(6):
+                u_column_step(stages, b - a, phi, 6 * c)
+        momenta[3 * g + 3] = qx
+        momenta[3 * g + 4] = qy
+        momenta[3 * g + 5] = qz
+        v0, v1, v2, v3, v4, v5, v6, v7, v8 = u_inverse3(phi)
+        vi = 9 * g + 9
+        inverses[vi] = v0
+        inverses[vi + 1] = v1
+        inverses[vi + 2] = v2
+        inverses[vi + 3] = v3
+        inverses[vi + 4] = v4
+        inverses[vi + 5] = v5
+        inverses[vi + 6] = v6
+        inverses[vi + 7] = v7
+        inverses[vi + 8] = v8
+    u_congruence(U, U_FOLDED, phi)
+    if U[U_HAS_CROSS] != 0.0:
+        u_left_apply(phi, U, U_CROSS)
+    for i in range(count):
+        base = U_BLOCKS + U_BLOCK * order[i]
+        if node[i] >= 0:
+            u_add_inputs(U, base, node[i], m, W, momenta, inverses, cs, n, 0.5 * h)
+        u_apply(phi, U, base)
+    return qx, qy, qz
+
+
+def uncertainty_propagate(U: Out, order: IVec, node: IVec, count: int, x: Vec, m: int,
+                          values: Vec, t_left: float, span: float, ta: float, tb: float,
+                          px: float, py: float, pz: float) -> tuple[float, float, float]:
+    """The record ``U`` (its live blocks ``order[:count]``, stencil nodes ``node``) from ta
+    to tb inside one interval (stencil nodes ``x``, (J, v) ``values``), from the nominal
+    Pi = (px, py, pz) at ta, in pieces that turn the body at most U_MAX_TURN
+    (:func:`u_piece`); returns the nominal Pi at tb."""
+    W = [0.0] * MAX_NODES
+    rows = [0.0] * 9
+    u_rows(x, m, values, t_left, span, (ta,), 1, W, rows)
+    wx, wy, wz = symmetric_apply(rows, (px, py, pz))
+    rate = math.sqrt((wx - rows[6]) ** 2 + (wy - rows[7]) ** 2 + (wz - rows[8]) ** 2)
+    n = max(1, int(math.ceil(rate * (tb - ta) / U_MAX_TURN)))
+    qx, qy, qz = px, py, pz
+    for i in range(n):
+        a = ta + (tb - ta) * i / n
+        b = ta + (tb - ta) * (i + 1) / n if i + 1 < n else tb
+        qx, qy, qz = u_piece(U, order, node, count, x, m, values, t_left, span, a, b,
+                             qx, qy, qz)
+    return qx, qy, qz
+
+
+def uncertainty_step_error(tab: int, x: Vec, m: int, values: Vec, c: Vec, n: int,
+                           t_left: float, span: float, t_start: float, t_end: float,
+                           px: float, py: float, pz: float, norm: float) -> float:
+    """A committed substep's own embedded error estimate (rad): the step re-taken from its
+    start (Pi = (px, py, pz)) with its interval's stage rows (tableau ``tab``, its ``n``
+    stage nodes ``c``), as satphase.core.measured.predict_in_step does."""
+    rows = [0.0] * (9 * MAX_ROWS)
+    out = [0.0] * 6
+    tau = t_end - t_start
+    s_a = (t_start - t_left) / span
+    stage_rows(x, m, values, s_a, s_a + tau / span, c, n, rows)
+    size = math.sqrt(px * px + py * py + pz * pz)
+    nx, ny, nz = 0.0, 0.0, 1.0
+    if size > 0.0:
+        nx, ny, nz = px / size, py / size, pz / size
+    rkmk_step(tab, tau, (px, py, pz), rows, n, norm if norm != 0.0 else 1.0, (nx, ny, nz),
+              out)
+    return out[5]
+
+
+def u_accumulate(pq: Out, U: Vec, base: int) -> None:
+    """pq += S Sigma S^T of the block at U[base:] (its columns S, input variances Sigma)."""
+    rows = 6 if U[base + UB_HAS_Q] != 0.0 else 3
+    ncols = int(U[base + UB_NCOLS])
+    for c in range(ncols):
+        var = U[base + UB_VARIANCES + c]
+        if var == 0.0:
+            continue
+        o = base + UB_COLS + 6 * c
+        for a in range(rows):
+            ya = var * U[o + a]
+            pq[7 * a] += ya * U[o + a]
+            for b in range(a + 1, rows):
+                term = ya * U[o + b]
+                pq[6 * a + b] += term
+                pq[6 * b + a] += term
+
+
+def u_add_cross(cross: Out, co: int, U: Vec, base: int) -> None:
+    """cross[co:] (6 x U_Y, row-major) += S Sigma Y^T of the block at U[base:] (its columns
+    S, its snapshot rows Y)."""
+    ncols = int(U[base + UB_NCOLS])
+    for c in range(ncols):
+        var = U[base + UB_VARIANCES + c]
+        if var == 0.0:
+            continue
+        for r in range(6):
+            sr = var * U[base + UB_COLS + 6 * c + r]
+            if sr == 0.0:
+                continue
+            for j in range(U_Y):
+                cross[co + U_Y * r + j] += sr * U[base + UB_YROWS + U_Y * c + j]
+
+
+def uncertainty_fold(U: Out, slot: int) -> None:
+    """Fold the block of ``slot`` (one no stencil will use again) into the folded
+    covariance, and its snapshot rows into the folded cross term."""
+    base = U_BLOCKS + U_BLOCK * slot
+    pq = [0.0] * 36
+    for i in range(36):
+        pq[i] = U[U_FOLDED + i]
+    u_accumulate(pq, U, base)
+    for i in range(36):
+        U[U_FOLDED + i] = pq[i]
+    if U[U_HAS_CROSS] != 0.0 and U[base + UB_HAS_Y] != 0.0:
+        u_add_cross(U, U_CROSS, U, base)
+
+
+def uncertainty_joint(U: Vec, order: IVec, count: int, pq: Out) -> None:
+    """pq = Cov(d, q) now (36 floats, row-major): the folded part and each live block's."""
+    for i in range(36):
+        pq[i] = U[U_FOLDED + i]
+    for i in range(count):
+        u_accumulate(pq, U, U_BLOCKS + U_BLOCK * order[i])
+
+
+def u_to_momentum(px: float, py: float, pz: float, t: Out) -> None:
+    """t (6 x 6, row-major) with (d, dPi) = T (d, q): dPi = Pi x d + q."""
+    for i in range(36):
+        t[i] = 0.0
+    for i in range(6):
+        t[7 * i] = 1.0
+    t[19] = -pz
+    t[20] = py
+    t[24] = pz
+    t[26] = -px
+    t[30] = -py
+    t[31] = px
+
+
+def uncertainty_state(U: Vec, order: IVec, count: int, state_slot: int, px: float,
+                      py: float, pz: float, out: Out) -> None:
+    """The covariances at the state now (nominal Pi (px, py, pz), the state's sample at
+    ``state_slot``) into out[:U_STATE_N]: Cov(d, dPi) (36, row-major; T P T^T), then
+    Cov(d omega_B) (9): omega_B = J_n Pi - v_n takes the state's dPi and the sample n's
+    own noise, correlated with the state through that sample's block:
+    d omega = A (d, q) + B n_n, A = J_n [hat(Pi), 1], B = -J_n [dI omega_n | dL_o]."""
+    pq = [0.0] * 36
+    t = [0.0] * 36
+    a = [0.0] * 36
+    uncertainty_joint(U, order, count, pq)
+    u_to_momentum(px, py, pz, t)
+    for r in range(6):
+        for c in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += t[6 * r + k] * pq[6 * k + c]
+            a[6 * r + c] = acc
+    for r in range(6):      # symmetric by construction: the upper triangle, mirrored
+        for c in range(r, 6):
+            acc = 0.0
+            for k in range(6):
+                acc += a[6 * r + k] * t[6 * c + k]
+            out[6 * r + c] = acc
+            out[6 * c + r] = acc
+    # A (3 x 6, row-major): d omega = J (Pi x d + q), J the sample's
+    base = U_BLOCKS + U_BLOCK * state_slot
+    f = base + UB_FIELDS
+    am = [0.0] * 18
+    for r in range(3):
+        # row r of J (symmetric: its column r)
+        jr0, jr1, jr2 = U[f], U[f + 1], U[f + 2]
+        if r == 1:
+            jr0, jr1, jr2 = U[f + 1], U[f + 3], U[f + 4]
+        else:
+            jr0, jr1, jr2 = U[f + 2], U[f + 4], U[f + 5]
+        # (J hat(Pi))[r][c] = (J (Pi x e_c))[r]
+        am[6 * r] = jr1 * pz - jr2 * py
+        am[6 * r + 1] = jr2 * px - jr0 * pz
+        am[6 * r + 2] = jr0 * py - jr1 * px
+        am[6 * r + 3] = jr0
+        am[6 * r + 4] = jr1
+        am[6 * r + 5] = jr2
+    w = [0.0] * 9
+    for r in range(3):      # A P A^T
+        for c in range(r, 3):
+            acc = 0.0
+            for i in range(6):
+                row = 0.0
+                for k in range(6):
+                    row += pq[6 * i + k] * am[6 * c + k]
+                acc += am[6 * r + i] * row
+            w[3 * r + c] = acc
+    # the sample's own block: + Y Sigma Y^T - (A S) Sigma (A S)^T, Y = A S + B
+    wx, wy, wz = symmetric_apply(U[f:], (px, py, pz))
+    bm = [0.0] * 27
+    u_inputs(U, f, wx - U[f + 6], wy - U[f + 7], wz - U[f + 8], -1.0, bm, 0)
+    own = [0.0] * 27
+    for col in range(9):
+        o = base + UB_COLS + 6 * col
+        for r in range(3):
+            acc = 0.0
+            for k in range(6):
+                acc += am[6 * r + k] * U[o + k]
+            own[3 * col + r] = acc
+    for col in range(9):
+        var = U[base + UB_VARIANCES + col]
+        for r in range(3):
+            for c in range(r, 3):
+                yr = own[3 * col + r] + bm[3 * col + r]
+                yc = own[3 * col + c] + bm[3 * col + c]
+                w[3 * r + c] += var * (yr * yc - own[3 * col + r] * own[3 * col + c])
+    for r in range(3):
+        for c in range(r):
+            w[3 * r + c] = w[3 * c + r]
+    for i in range(9):
+        out[36 + i] = w[i]
