@@ -1382,6 +1382,7 @@ static void sr_u_add_cross(double *cross, long long co, const double *U, long lo
 static void sr_uncertainty_fold(double *U, long long slot, int *fail);
 static void sr_uncertainty_joint(const double *U, const long long *order, long long count, double *pq, int *fail);
 static void sr_u_to_momentum(double px, double py, double pz, double *t, int *fail);
+static void sr_uncertainty_covariance(const double *U, const long long *order, long long count, double px, double py, double pz, double *out, int *fail);
 static void sr_uncertainty_state(const double *U, const long long *order, long long count, long long state_slot, double px, double py, double pz, double *out, int *fail);
 
 /* symmetric_eigenvalues (satphase/core/rules.py, line 196) */
@@ -5067,28 +5068,13 @@ static void sr_u_to_momentum(double px, double py, double pz, double *t, int *fa
     t[31LL] = px;
 }
 
-/* uncertainty_state (satphase/core/rules.py, line 2537) */
-static void sr_uncertainty_state(const double *U, const long long *order, long long count, long long state_slot, double px, double py, double pz, double *out, int *fail)
+/* uncertainty_covariance (satphase/core/rules.py, line 2537) */
+static void sr_uncertainty_covariance(const double *U, const long long *order, long long count, double px, double py, double pz, double *out, int *fail)
 {
     long long r = 0;
     long long c = 0;
     double acc = 0;
     long long k = 0;
-    long long base = 0;
-    long long f = 0;
-    double jr0 = 0;
-    double jr1 = 0;
-    double jr2 = 0;
-    long long i = 0;
-    double row = 0;
-    double wx = 0;
-    double wy = 0;
-    double wz = 0;
-    long long col = 0;
-    long long o = 0;
-    double var = 0;
-    double yr = 0;
-    double yc = 0;
     double pq[36LL] = {0};
     double t[36LL] = {0};
     double a[36LL] = {0};
@@ -5121,31 +5107,62 @@ static void sr_uncertainty_state(const double *U, const long long *order, long l
             out[((6LL * c) + r)] = acc;
         } }
     } }
+}
+
+/* uncertainty_state (satphase/core/rules.py, line 2561) */
+static void sr_uncertainty_state(const double *U, const long long *order, long long count, long long state_slot, double px, double py, double pz, double *out, int *fail)
+{
+    long long base = 0;
+    long long f = 0;
+    long long r = 0;
+    double jr0 = 0;
+    double jr1 = 0;
+    double jr2 = 0;
+    long long c = 0;
+    double acc = 0;
+    long long i = 0;
+    double row = 0;
+    long long k = 0;
+    double wx = 0;
+    double wy = 0;
+    double wz = 0;
+    long long col = 0;
+    long long o = 0;
+    double var = 0;
+    double yr = 0;
+    double yc = 0;
+    double pq[36LL] = {0};
+    (void)sr_uncertainty_covariance(U, order, count, px, py, pz, out, fail);
+    if (*fail) return;
+    (void)sr_uncertainty_joint(U, order, count, pq, fail);
+    if (*fail) return;
     base = (80LL + (140LL * state_slot));
     f = (base + 117LL);
     double am[18LL] = {0};
-    { long long te_7 = 3LL;
-    for (r = 0LL; r < te_7; r++) {
-        double tv_8 = U[f];
-        double tv_9 = U[(f + 1LL)];
-        double tv_10 = U[(f + 2LL)];
-        jr0 = tv_8;
-        jr1 = tv_9;
-        jr2 = tv_10;
+    { long long te_1 = 3LL;
+    for (r = 0LL; r < te_1; r++) {
+        double tv_2 = U[f];
+        double tv_3 = U[(f + 1LL)];
+        double tv_4 = U[(f + 2LL)];
+        jr0 = tv_2;
+        jr1 = tv_3;
+        jr2 = tv_4;
         if ((r == 1LL)) {
-            double tv_11 = U[(f + 1LL)];
-            double tv_12 = U[(f + 3LL)];
-            double tv_13 = U[(f + 4LL)];
-            jr0 = tv_11;
-            jr1 = tv_12;
-            jr2 = tv_13;
+            double tv_5 = U[(f + 1LL)];
+            double tv_6 = U[(f + 3LL)];
+            double tv_7 = U[(f + 4LL)];
+            jr0 = tv_5;
+            jr1 = tv_6;
+            jr2 = tv_7;
         } else {
-            double tv_14 = U[(f + 2LL)];
-            double tv_15 = U[(f + 4LL)];
-            double tv_16 = U[(f + 5LL)];
-            jr0 = tv_14;
-            jr1 = tv_15;
-            jr2 = tv_16;
+            if ((r == 2LL)) {
+                double tv_8 = U[(f + 2LL)];
+                double tv_9 = U[(f + 4LL)];
+                double tv_10 = U[(f + 5LL)];
+                jr0 = tv_8;
+                jr1 = tv_9;
+                jr2 = tv_10;
+            }
         }
         am[(6LL * r)] = ((jr1 * pz) - (jr2 * py));
         am[((6LL * r) + 1LL)] = ((jr2 * px) - (jr0 * pz));
@@ -5155,16 +5172,16 @@ static void sr_uncertainty_state(const double *U, const long long *order, long l
         am[((6LL * r) + 5LL)] = jr2;
     } }
     double w[9LL] = {0};
-    { long long te_17 = 3LL;
-    for (r = 0LL; r < te_17; r++) {
-        { long long te_18 = 3LL;
-        for (c = r; c < te_18; c++) {
+    { long long te_11 = 3LL;
+    for (r = 0LL; r < te_11; r++) {
+        { long long te_12 = 3LL;
+        for (c = r; c < te_12; c++) {
             acc = 0.0;
-            { long long te_19 = 6LL;
-            for (i = 0LL; i < te_19; i++) {
+            { long long te_13 = 6LL;
+            for (i = 0LL; i < te_13; i++) {
                 row = 0.0;
-                { long long te_20 = 6LL;
-                for (k = 0LL; k < te_20; k++) {
+                { long long te_14 = 6LL;
+                for (k = 0LL; k < te_14; k++) {
                     row = (row + (pq[((6LL * i) + k)] * am[((6LL * c) + k)]));
                 } }
                 acc = (acc + (am[((6LL * r) + i)] * row));
@@ -5172,50 +5189,50 @@ static void sr_uncertainty_state(const double *U, const long long *order, long l
             w[((3LL * r) + c)] = acc;
         } }
     } }
-    sp_t3 tr_21 = sr_symmetric_apply((U + f), (const double[]){px, py, pz}, fail);
+    sp_t3 tr_15 = sr_symmetric_apply((U + f), (const double[]){px, py, pz}, fail);
     if (*fail) return;
-    wx = tr_21.v[0];
-    wy = tr_21.v[1];
-    wz = tr_21.v[2];
+    wx = tr_15.v[0];
+    wy = tr_15.v[1];
+    wz = tr_15.v[2];
     double bm[27LL] = {0};
     (void)sr_u_inputs(U, f, (wx - U[(f + 6LL)]), (wy - U[(f + 7LL)]), (wz - U[(f + 8LL)]), (-1.0), bm, 0LL, fail);
     if (*fail) return;
     double own[27LL] = {0};
-    { long long te_22 = 9LL;
-    for (col = 0LL; col < te_22; col++) {
+    { long long te_16 = 9LL;
+    for (col = 0LL; col < te_16; col++) {
         o = ((base + 0LL) + (6LL * col));
-        { long long te_23 = 3LL;
-        for (r = 0LL; r < te_23; r++) {
+        { long long te_17 = 3LL;
+        for (r = 0LL; r < te_17; r++) {
             acc = 0.0;
-            { long long te_24 = 6LL;
-            for (k = 0LL; k < te_24; k++) {
+            { long long te_18 = 6LL;
+            for (k = 0LL; k < te_18; k++) {
                 acc = (acc + (am[((6LL * r) + k)] * U[(o + k)]));
             } }
             own[((3LL * col) + r)] = acc;
         } }
     } }
-    { long long te_25 = 9LL;
-    for (col = 0LL; col < te_25; col++) {
+    { long long te_19 = 9LL;
+    for (col = 0LL; col < te_19; col++) {
         var = U[((base + 126LL) + col)];
-        { long long te_26 = 3LL;
-        for (r = 0LL; r < te_26; r++) {
-            { long long te_27 = 3LL;
-            for (c = r; c < te_27; c++) {
+        { long long te_20 = 3LL;
+        for (r = 0LL; r < te_20; r++) {
+            { long long te_21 = 3LL;
+            for (c = r; c < te_21; c++) {
                 yr = (own[((3LL * col) + r)] + bm[((3LL * col) + r)]);
                 yc = (own[((3LL * col) + c)] + bm[((3LL * col) + c)]);
                 w[((3LL * r) + c)] = (w[((3LL * r) + c)] + (var * ((yr * yc) - (own[((3LL * col) + r)] * own[((3LL * col) + c)]))));
             } }
         } }
     } }
-    { long long te_28 = 3LL;
-    for (r = 0LL; r < te_28; r++) {
-        { long long te_29 = r;
-        for (c = 0LL; c < te_29; c++) {
+    { long long te_22 = 3LL;
+    for (r = 0LL; r < te_22; r++) {
+        { long long te_23 = r;
+        for (c = 0LL; c < te_23; c++) {
             w[((3LL * r) + c)] = w[((3LL * c) + r)];
         } }
     } }
-    { long long te_30 = 9LL;
-    for (i = 0LL; i < te_30; i++) {
+    { long long te_24 = 9LL;
+    for (i = 0LL; i < te_24; i++) {
         out[(36LL + i)] = w[i];
     } }
 }
@@ -9645,6 +9662,56 @@ done:
     return out;
 }
 
+static PyObject *rule_uncertainty_covariance(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_U;
+    sp_vec a_order;
+    long long a_count = 0;
+    double a_px = 0;
+    double a_py = 0;
+    double a_pz = 0;
+    sp_vec a_out;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    a_order.data = a_order.small;
+    a_order.has_view = 0;
+    a_out.data = a_out.small;
+    a_out.has_view = 0;
+    if (nargs != 7) goto reference;
+    if (!sp_vec_get(args[0], &a_U, 0, 0)) goto reference;
+    if (!sp_vec_get(args[1], &a_order, 1, 0)) goto reference;
+    if (!sp_long(args[2], &a_count)) goto reference;
+    if (!sp_float(args[3], &a_px)) goto reference;
+    if (!sp_float(args[4], &a_py)) goto reference;
+    if (!sp_float(args[5], &a_pz)) goto reference;
+    if (!sp_vec_get(args[6], &a_out, 0, 1)) goto reference;
+    {
+        sr_uncertainty_covariance((const double *)a_U.data, (const long long *)a_order.data, a_count, a_px, a_py, a_pz, (double *)a_out.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[6], &a_out, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.uncertainty_covariance: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("uncertainty_covariance", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_U);
+    sp_vec_free(&a_order);
+    sp_vec_free(&a_out);
+    return out;
+}
+
 static PyObject *rule_uncertainty_state(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     sp_vec a_U;
@@ -9811,6 +9878,7 @@ static PyMethodDef sp_methods[] = {
     {"rule_uncertainty_fold", (PyCFunction)(void (*)(void))rule_uncertainty_fold, METH_FASTCALL, "The compiled rules.uncertainty_fold."},
     {"rule_uncertainty_joint", (PyCFunction)(void (*)(void))rule_uncertainty_joint, METH_FASTCALL, "The compiled rules.uncertainty_joint."},
     {"rule_u_to_momentum", (PyCFunction)(void (*)(void))rule_u_to_momentum, METH_FASTCALL, "The compiled rules.u_to_momentum."},
+    {"rule_uncertainty_covariance", (PyCFunction)(void (*)(void))rule_uncertainty_covariance, METH_FASTCALL, "The compiled rules.uncertainty_covariance."},
     {"rule_uncertainty_state", (PyCFunction)(void (*)(void))rule_uncertainty_state, METH_FASTCALL, "The compiled rules.uncertainty_state."},
     {"rules_strict", rules_strict, METH_O, "Make failing compiled rules raise ArithmeticError (tests)."},
     {"bind", sp_bind, METH_O,
@@ -9844,7 +9912,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("b09979f01b702108e2c3dba0512c366c6f220303294fb04745a13e16f9b33596");
+    value = PyUnicode_FromString("8f4c1a3abd2cd26384a35c7cb6500b066a247714e01c2cb08d38d7fb78d096ce");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

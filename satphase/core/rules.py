@@ -40,8 +40,8 @@ __all__ = [
     'secular_below', 'secular_between', 'secular_inside', 'secular_phi', 'secular_roots',
     'stage_rows', 'U_BLOCK', 'U_BLOCKS', 'U_CROSS', 'U_FOLDED', 'U_HAS_CROSS', 'U_STATE_N',
     'U_Y', 'UB_COLS', 'UB_FIELDS', 'UB_HAS_Q', 'UB_HAS_Y', 'UB_NCOLS', 'UB_VARIANCES',
-    'UB_YROWS', 'lobatto', 'uncertainty_fold', 'uncertainty_joint', 'uncertainty_propagate',
-    'uncertainty_state', 'uncertainty_step_error',
+    'UB_YROWS', 'lobatto', 'uncertainty_covariance', 'uncertainty_fold', 'uncertainty_joint',
+    'uncertainty_propagate', 'uncertainty_state', 'uncertainty_step_error',
     'step_accepted', 'step_return', 'symmetric_eigenvalues', 'triangle_solid_angle',
 ]
 
@@ -2534,13 +2534,10 @@ def u_to_momentum(px: float, py: float, pz: float, t: Out) -> None:
     t[31] = px
 
 
-def uncertainty_state(U: Vec, order: IVec, count: int, state_slot: int, px: float,
-                      py: float, pz: float, out: Out) -> None:
-    """The covariances at the state now (nominal Pi (px, py, pz), the state's sample at
-    ``state_slot``) into out[:U_STATE_N]: Cov(d, dPi) (36, row-major; T P T^T), then
-    Cov(d omega_B) (9): omega_B = J_n Pi - v_n takes the state's dPi and the sample n's
-    own noise, correlated with the state through that sample's block:
-    d omega = A (d, q) + B n_n, A = J_n [hat(Pi), 1], B = -J_n [dI omega_n | dL_o]."""
+def uncertainty_covariance(U: Vec, order: IVec, count: int, px: float, py: float,
+                           pz: float, out: Out) -> None:
+    """Cov(d, dPi) now into out[:36] (row-major): T P T^T, P = Cov(d, q) (the folded part and
+    the live blocks ``order[:count]``), dPi = Pi x d + q at the nominal Pi (px, py, pz)."""
     pq = [0.0] * 36
     t = [0.0] * 36
     a = [0.0] * 36
@@ -2559,6 +2556,18 @@ def uncertainty_state(U: Vec, order: IVec, count: int, state_slot: int, px: floa
                 acc += a[6 * r + k] * t[6 * c + k]
             out[6 * r + c] = acc
             out[6 * c + r] = acc
+
+
+def uncertainty_state(U: Vec, order: IVec, count: int, state_slot: int, px: float,
+                      py: float, pz: float, out: Out) -> None:
+    """The covariances at the state now (nominal Pi (px, py, pz), the state's sample at
+    ``state_slot``) into out[:U_STATE_N]: Cov(d, dPi) (36, uncertainty_covariance), then
+    Cov(d omega_B) (9): omega_B = J_n Pi - v_n takes the state's dPi and the sample n's
+    own noise, correlated with the state through that sample's block:
+    d omega = A (d, q) + B n_n, A = J_n [hat(Pi), 1], B = -J_n [dI omega_n | dL_o]."""
+    pq = [0.0] * 36
+    uncertainty_covariance(U, order, count, px, py, pz, out)
+    uncertainty_joint(U, order, count, pq)
     # A (3 x 6, row-major): d omega = J (Pi x d + q), J the sample's
     base = U_BLOCKS + U_BLOCK * state_slot
     f = base + UB_FIELDS
@@ -2568,7 +2577,7 @@ def uncertainty_state(U: Vec, order: IVec, count: int, state_slot: int, px: floa
         jr0, jr1, jr2 = U[f], U[f + 1], U[f + 2]
         if r == 1:
             jr0, jr1, jr2 = U[f + 1], U[f + 3], U[f + 4]
-        else:
+        elif r == 2:
             jr0, jr1, jr2 = U[f + 2], U[f + 4], U[f + 5]
         # (J hat(Pi))[r][c] = (J (Pi x e_c))[r]
         am[6 * r] = jr1 * pz - jr2 * py

@@ -1,4 +1,4 @@
-"""Attitude uncertainty (issue 22): the reference linearised error-state propagation.
+"""Attitude uncertainty (issue 22): the linearised error-state propagation.
 
 The derivation is ``docs/uncertainty.md``. In short: the attitude error ``d`` is defined by
 ``R_true = R_pred exp(hat d)`` (body frame, rad). The estimator derives ``Pi = R^T L`` from
@@ -32,155 +32,46 @@ function of the state there and of ``y``.
 
 Input: exactly what the estimator already hands back, the committed substeps
 (:data:`satphase.core.types.DenseStep`: times, R and Pi at the substep's start, and the
-interval context with the stencil nodes and (J, v) values). Each substep is cut in pieces
-of at most :data:`MAX_TURN` rad of body turn, each piece at Gauss-Lobatto nodes (exact two
-degrees above the Lagrange weights'); classical RK4 between them, restarted from the
-estimator's own Pi at every substep, gives the nominal Pi and the transition matrix; the
-inputs are the Lobatto sums.
+interval context with the stencil nodes and (J, v) values).
 
-Moving into the kernel rules (what the arithmetic was written for): the work of a substep,
-:meth:`UncertaintyPropagator._propagate` and the functions it calls, is scalar: floats,
-fixed-size flat lists, ``range`` loops and the estimator's own rules (``lagrange_weights``,
-``interpolate_rows``, ``symmetric_apply``). What is not yet in the kernel subset, and changes
-on the move: (1) the blocks live in a dict keyed by the sample's stamp; in rules.py they
-become a flat record ``U`` (the folded covariance's 36 floats, then one block of 54 floats
-per ring slot, ``RING_CAP`` of them), indexed by the ring slot the stencil already knows
-(``interval_stencil``'s first slot plus the node), the fold done where ``rules.feed``
-releases the ring's oldest slot; (2) the few list comprehensions and lists of stage records
-become ``Out`` buffers; (3) the Gauss-Lobatto nodes and weights, computed here with numpy at
-import, become generated float literals (as ``tableaus.py`` holds the tableaus). The rule,
-``uncertainty_substep(U, x, m, values, t_left, span, t_a, t_b, p, error)``, is called from
-``_commit`` in ``interval_steps`` after each committed substep, so the compiled path does not
-return to Python per substep, and the step's error estimate is at hand there (no re-step).
-
-numpy is used outside the inner step only (the covariance handed out as an array).
+The arithmetic is the kernel's (issue 22 item 5): the rules ``uncertainty_propagate`` (a
+substep's pieces of at most :data:`MAX_TURN` rad of body turn, each at Gauss-Lobatto nodes,
+RK4 of the variational equations between them, the blocks' inputs and transition),
+``uncertainty_step_error``, ``uncertainty_fold`` and ``uncertainty_state``
+(:mod:`satphase.core.rules`), run interpreted or compiled as the ``kernel`` parameter says,
+on one flat record ``U`` (the rules' ``U_*`` layout: the folded covariance and its cross term,
+one block of floats per source slot): a list for the interpreted form, a float64 array (used
+in place) for the compiled one. This class is the bookkeeping around them: which samples are
+in which stencil (a block per sample while a stencil may use it, keyed by its stamp), when a
+block is folded, the run's start, and the loop boundaries (a few per run, numpy).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from typing import Final, NamedTuple
+from typing import Any, Final, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from satphase.core import rules
+from satphase.core.integrator import TABLEAU_NAMES, TABLEAUS
+from satphase.core.kernel import active_kernel, rule_set
 from satphase.core.types import DenseStep
 
 __all__ = ['MAX_TURN', 'StateCovariance', 'UncertaintyPropagator', 'Y_STATE']
 
 #: Largest body turn (rad, |omega| h) of one RK4 step of the variational equations: RK4's
 #: local error is ~(|omega| h)^5 / 120 relative, 3e-9 at 0.05 rad.
-MAX_TURN: Final = 0.05
+MAX_TURN: Final = rules.U_MAX_TURN
 #: The loop snapshot's size: (d, q) at a loop boundary and the shift of its time.
-Y_STATE: Final = 7
+Y_STATE: Final = rules.U_Y
 
-
-def _lobatto(n: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """Gauss-Lobatto nodes and weights on [-1, 1], ``n`` nodes (exact to degree 2n - 3)."""
-    legendre = np.polynomial.legendre.Legendre.basis(n - 1)
-    inner = sorted(float(x) for x in legendre.deriv().roots().real)
-    nodes = [-1.0] + inner + [1.0]
-    weights = [2.0 / (n * (n - 1) * float(legendre(x)) ** 2) for x in nodes]
-    return tuple(nodes), tuple(weights)
-
-
-#: Gauss-Lobatto rules by number of nodes, up to a stencil of rules.MAX_NODES samples.
-_LOBATTO: Final = {n: _lobatto(n) for n in range(2, rules.MAX_NODES // 2 + 3)}
-
-
-def _inputs(jk: Sequence[float], wx: float, wy: float, wz: float, scale: float,
-            g: list[float], base: int) -> None:
-    """The nine input vectors ``scale * J_k e_c`` into ``g[base:base+27]``: for the six
-    inertia entries (xx, xy, xz, yy, yz, zz) ``e = dI omega_k`` per unit entry, then the
-    three L_o components ``e = unit vector``."""
-    a, b, c, d, e, f = jk[0], jk[1], jk[2], jk[3], jk[4], jk[5]
-    # columns of the symmetric J_k
-    c0x, c0y, c0z = a * scale, b * scale, c * scale
-    c1x, c1y, c1z = b * scale, d * scale, e * scale
-    c2x, c2y, c2z = c * scale, e * scale, f * scale
-    g[base] = wx * c0x
-    g[base + 1] = wx * c0y
-    g[base + 2] = wx * c0z
-    g[base + 3] = wy * c0x + wx * c1x
-    g[base + 4] = wy * c0y + wx * c1y
-    g[base + 5] = wy * c0z + wx * c1z
-    g[base + 6] = wz * c0x + wx * c2x
-    g[base + 7] = wz * c0y + wx * c2y
-    g[base + 8] = wz * c0z + wx * c2z
-    g[base + 9] = wy * c1x
-    g[base + 10] = wy * c1y
-    g[base + 11] = wy * c1z
-    g[base + 12] = wz * c1x + wy * c2x
-    g[base + 13] = wz * c1y + wy * c2y
-    g[base + 14] = wz * c1z + wy * c2z
-    g[base + 15] = wz * c2x
-    g[base + 16] = wz * c2y
-    g[base + 17] = wz * c2z
-    g[base + 18] = c0x
-    g[base + 19] = c0y
-    g[base + 20] = c0z
-    g[base + 21] = c1x
-    g[base + 22] = c1y
-    g[base + 23] = c1z
-    g[base + 24] = c2x
-    g[base + 25] = c2y
-    g[base + 26] = c2z
-
-
-def _derivative(st: Sequence[float], y: Sequence[float], has_q: bool, gx: float, gy: float,
-                gz: float) -> tuple[float, float, float, float, float, float]:
-    """(d', q') of one column at a stage ``st`` = (J six entries, Pi, omega)."""
-    j0, j1, j2, j3, j4, j5 = st[0], st[1], st[2], st[3], st[4], st[5]
-    px, py, pz, wx, wy, wz = st[6], st[7], st[8], st[9], st[10], st[11]
-    dx, dy, dz = y[0], y[1], y[2]
-    # dPi = Pi x d + q
-    ex = py * dz - pz * dy
-    ey = pz * dx - px * dz
-    ez = px * dy - py * dx
-    qx = qy = qz = 0.0
-    if has_q:
-        qx, qy, qz = y[3], y[4], y[5]
-        ex += qx
-        ey += qy
-        ez += qz
-    # d' = J dPi - omega x d + g
-    ddx = j0 * ex + j1 * ey + j2 * ez - (wy * dz - wz * dy) + gx
-    ddy = j1 * ex + j3 * ey + j4 * ez - (wz * dx - wx * dz) + gy
-    ddz = j2 * ex + j4 * ey + j5 * ez - (wx * dy - wy * dx) + gz
-    if not has_q:
-        return ddx, ddy, ddz, 0.0, 0.0, 0.0
-    # q' = q x omega
-    return ddx, ddy, ddz, qy * wz - qz * wy, qz * wx - qx * wz, qx * wy - qy * wx
-
-
-def _column_step(stages: Sequence[Sequence[float]], h: float, y: list[float], o: int,
-                 has_q: bool, g: Sequence[Sequence[float]] | None, gb: int) -> None:
-    """One RK4 step of size ``h`` of the column ``y[o:o+6]`` in place; ``g[i][gb:gb+3]``
-    its input at stage i (None: no input)."""
-    y0 = y[o:o + 6]
-    gx = gy = gz = 0.0
-    s1, s2, s3, s4 = stages[0], stages[1], stages[2], stages[3]
-    if g is not None:
-        gx, gy, gz = g[0][gb], g[0][gb + 1], g[0][gb + 2]
-    k1 = _derivative(s1, y0, has_q, gx, gy, gz)
-    hh = 0.5 * h
-    yt = [y0[i] + hh * k1[i] for i in range(6)]
-    if g is not None:
-        gx, gy, gz = g[1][gb], g[1][gb + 1], g[1][gb + 2]
-    k2 = _derivative(s2, yt, has_q, gx, gy, gz)
-    yt = [y0[i] + hh * k2[i] for i in range(6)]
-    if g is not None:
-        gx, gy, gz = g[2][gb], g[2][gb + 1], g[2][gb + 2]
-    k3 = _derivative(s3, yt, has_q, gx, gy, gz)
-    yt = [y0[i] + h * k3[i] for i in range(6)]
-    if g is not None:
-        gx, gy, gz = g[3][gb], g[3][gb + 1], g[3][gb + 2]
-    k4 = _derivative(s4, yt, has_q, gx, gy, gz)
-    h6 = h / 6.0
-    for i in range(6 if has_q else 3):
-        y[o + i] = y0[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+#: A tableau's code (rules.STEPS, the dense log's DC_TABLEAU) by its stage nodes (what a
+#: DenseStep's context carries of it).
+_TABLEAU_CODE: Final = {TABLEAUS[name].c: code for code, name in enumerate(TABLEAU_NAMES)}
+_B = rules.U_BLOCK
 
 
 class StateCovariance(NamedTuple):
@@ -193,21 +84,21 @@ class StateCovariance(NamedTuple):
 
 
 class _Block:
-    """One source's sensitivity: ``cols`` flat, six floats (d, q) per input column."""
+    """One source's sensitivity, in the record's slot ``slot`` (its columns, six floats
+    (d, q) per input column, and its snapshot rows live there)."""
 
-    __slots__ = ('fields', 'cols', 'ncols', 'has_q', 'variances', 'index', 'yrows')
+    __slots__ = ('fields', 'ncols', 'has_q', 'index', 'slot', 'has_y')
 
-    def __init__(self, fields: Sequence[float], ncols: int, has_q: bool,
-                 variances: Sequence[float]) -> None:
+    def __init__(self, fields: Sequence[float], ncols: int, has_q: bool, slot: int) -> None:
         self.fields = tuple(fields)      # the sample's (J, v) (9), or () for the initial state
-        self.cols = [0.0] * (6 * ncols)
         self.ncols = ncols
         self.has_q = has_q
-        self.variances = tuple(variances)
         self.index = -1                  # the sample's index in the run
-        #: d y / d(input) of the loop snapshot y (:meth:`UncertaintyPropagator._snapshot`),
-        #: Y_STATE floats per input column; None: the source came after the snapshot.
-        self.yrows: list[float] | None = None
+        self.slot = slot
+        #: whether the slot holds d y / d(input) of the loop snapshot y
+        #: (:meth:`UncertaintyPropagator._snapshot_at`), Y_STATE floats per input column
+        #: (False: the source came after the snapshot).
+        self.has_y = False
 
 
 def _skew_apply(p: Sequence[float], y: Sequence[float]) -> tuple[float, float, float]:
@@ -227,6 +118,7 @@ class UncertaintyPropagator:
     ``keep_sensitivities``: never fold; every source keeps its own block (tests).
     ``interpolation_order``: the estimator's (when a sample can no longer be used; a smaller
     one is refused when a folded sample comes back, a larger one only folds later).
+    ``kernel``: the estimator's ``kernel`` parameter (which form of the rules runs).
 
     Feed :meth:`add` with every accepted feed's ``substeps`` in order. It returns, for each
     interval end reached (a state's stamp), a :class:`StateCovariance`: Cov(d, dPi) and
@@ -237,7 +129,8 @@ class UncertaintyPropagator:
                  initial_attitude_sigma: float = 0.0, initial_angular_velocity_sigma: float = 0.0,
                  angular_momentum_sigma: float = 0.0, *, body_rate_start: bool = True,
                  interpolation_order: int = 8,
-                 integration_error: bool = True, keep_sensitivities: bool = False) -> None:
+                 integration_error: bool = True, keep_sensitivities: bool = False,
+                 kernel: str = 'auto') -> None:
         self.inertia_noise = float(inertia_noise)
         self.internal_momentum_noise = float(internal_momentum_noise)
         self.initial_attitude_sigma = float(initial_attitude_sigma)
@@ -247,6 +140,8 @@ class UncertaintyPropagator:
         self.integration_error = integration_error
         self.keep_sensitivities = keep_sensitivities
         self.interpolation_order = int(interpolation_order)
+        self.kernel = active_kernel(kernel)
+        self._rules: Any = rule_set(self.kernel)
         self._sample_variances = (self.inertia_noise ** 2,) * 6 \
             + (self.internal_momentum_noise ** 2,) * 3
         self.reset()
@@ -256,7 +151,7 @@ class UncertaintyPropagator:
         self.origin_ns: int | None = None
         self.time = 0.0
         self.momentum = (0.0, 0.0, 0.0)     # nominal Pi at ``time`` (RK4's, between states)
-        self._folded = [0.0] * 36           # covariance of (d, q)
+        self._record(rules.RING_CAP + 2)
         self._active: dict[int, _Block] = {}
         self._kept: dict[int | str, _Block] = {}    # keep_sensitivities: folded sources
         self._fold_horizon = -1             # newest folded sample key (ns since origin)
@@ -268,15 +163,64 @@ class UncertaintyPropagator:
         self.substeps = 0
         # The loop snapshot y = (x, z) at the last loop boundary: x = (d, q) there, z the
         # shift of that boundary's time (s; 0 at the run's start and after an open arc):
-        # Var(y) (Y_STATE^2, row-major), Cov(folded part of x now, y) (6 x Y_STATE,
-        # row-major), and Pi, Pi' and omega there (nominal).
+        # Var(y) (Y_STATE^2, row-major); Cov(folded part of x now, y) is the record's cross
+        # term; Pi, Pi' and omega there (nominal).
         self._yvar: list[float] | None = None
-        self._cross: list[float] | None = None
         self._boundary: tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]] | None \
             = None
         #: theta_m_sigma (rad) of the loops ended so far, by end stamp (ns): take them with
         #: :meth:`take_loop_sigmas`.
         self.loop_sigmas: dict[int, float] = {}
+
+    # ------------------------------------------------------------------ the record
+    def _record(self, slots: int) -> None:
+        """A fresh record U of ``slots`` block slots, all free."""
+        size = rules.U_BLOCKS + _B * slots
+        self._u: Any = np.zeros(size) if self.kernel == 'compiled' else [0.0] * size
+        self._free = list(range(slots - 1, -1, -1))
+
+    def _slot(self) -> int:
+        """A free slot (the record grown when none is: keep_sensitivities)."""
+        if not self._free:
+            old = self._u
+            slots = (len(old) - rules.U_BLOCKS) // _B
+            if isinstance(old, np.ndarray):
+                self._u = np.concatenate([old, np.zeros(_B * slots)])
+            else:
+                old.extend([0.0] * (_B * slots))
+            self._free = list(range(2 * slots - 1, slots - 1, -1))
+        return self._free.pop()
+
+    def _read(self, start: int, n: int) -> list[float]:
+        part = self._u[start:start + n]
+        return part.tolist() if isinstance(part, np.ndarray) else list(part)
+
+    def _write(self, start: int, values: Sequence[float]) -> None:
+        self._u[start:start + len(values)] = values if isinstance(self._u, np.ndarray) \
+            else list(values)
+
+    def _cols(self, block: _Block) -> list[float]:
+        return self._read(rules.U_BLOCKS + _B * block.slot + rules.UB_COLS, 6 * block.ncols)
+
+    def _make_block(self, fields: Sequence[float], ncols: int, has_q: bool,
+                    variances: Sequence[float]) -> _Block:
+        block = _Block(fields, ncols, has_q, self._slot())
+        base = rules.U_BLOCKS + _B * block.slot
+        self._write(base, [0.0] * _B)
+        self._write(base + rules.UB_FIELDS, list(fields) + [0.0] * (9 - len(fields)))
+        self._write(base + rules.UB_VARIANCES, list(variances) + [0.0] * (9 - len(variances)))
+        self._u[base + rules.UB_NCOLS] = float(ncols)
+        self._u[base + rules.UB_HAS_Q] = 1.0 if has_q else 0.0
+        return block
+
+    def _set_has_q(self, block: _Block) -> None:
+        block.has_q = True
+        self._u[rules.U_BLOCKS + _B * block.slot + rules.UB_HAS_Q] = 1.0
+
+    def _live(self) -> list[_Block]:
+        """The blocks not folded, in the order the rules take them (the active then the
+        kept, each in the order they came)."""
+        return [*self._active.values(), *self._kept.values()]
 
     # ------------------------------------------------------------------ the run's start
     def _start(self, step: DenseStep) -> None:
@@ -297,10 +241,10 @@ class UncertaintyPropagator:
         omega0 = rules.symmetric_apply(jm, pi)
         omega0 = (omega0[0] - f0[6], omega0[1] - f0[7], omega0[2] - f0[8])
         s_att = self.initial_attitude_sigma ** 2
-        init = _Block((), 6, True, (s_att,) * 3 + (
+        init = self._make_block((), 6, True, (s_att,) * 3 + (
             (self.initial_angular_velocity_sigma if self.body_rate_start
              else self.angular_momentum_sigma) ** 2,) * 3)
-        c = init.cols
+        c = [0.0] * 36
         x, y, z, w = quat
         for i in range(3):
             e = [0.0, 0.0, 0.0]
@@ -310,21 +254,25 @@ class UncertaintyPropagator:
                 # q0 = R0^T dL = d0 x Pi0 + I0 domega0 (+ dI0 omega0 + dLo0: sample 0's block)
                 qx, qy, qz = _skew_apply(e, pi)
                 c[6 * i + 3], c[6 * i + 4], c[6 * i + 5] = qx, qy, qz
-                col = rules.symmetric_apply(_inverse(jm), e)
+                col = rules.symmetric_apply(rules.symmetric_inverse(jm), e)
             else:
                 # q0 = R0^T dL (the spatial momentum is given)
                 col = rules.quat_rotate((-x, -y, -z, w), e)
             c[6 * (3 + i) + 3], c[6 * (3 + i) + 4], c[6 * (3 + i) + 5] = col
+        self._write(rules.U_BLOCKS + _B * init.slot + rules.UB_COLS, c)
         self._retire('initial', init)
         self._context = (nodes, len(nodes), [values[i] for i in range(9 * len(nodes))],
                          t_left, span)
         block = self._new_block(0, f0)
         if self.body_rate_start:
             # Pi0 = I0 omega0 + Lo0 takes sample 0's own noise: q0 += dI0 omega0 + dLo0
-            e_cols = _entry_vectors(omega0)
+            e_cols = [0.0] * 27
+            rules.u_inputs((1.0, 0.0, 0.0, 1.0, 0.0, 1.0), 0, omega0[0], omega0[1], omega0[2],
+                           1.0, e_cols, 0)
+            base = rules.U_BLOCKS + _B * block.slot + rules.UB_COLS
             for k in range(9):
-                block.cols[6 * k + 3:6 * k + 6] = e_cols[3 * k:3 * k + 3]
-            block.has_q = True
+                self._write(base + 6 * k + 3, e_cols[3 * k:3 * k + 3])
+            self._set_has_q(block)
         self._snapshot_at(0.0, None, None)
 
     def _new_block(self, key: int, fields: Sequence[float]) -> _Block:
@@ -332,7 +280,7 @@ class UncertaintyPropagator:
             raise ValueError(f'sample at {key} ns since the origin is in a stencil after newer '
                              'ones, or back after it was folded (interpolation_order below '
                              "the estimator's?)")
-        block = _Block(fields, 9, False, self._sample_variances)
+        block = self._make_block(fields, 9, False, self._sample_variances)
         block.index = self._count
         self._count += 1
         self._newest = key
@@ -347,9 +295,8 @@ class UncertaintyPropagator:
         if self.keep_sensitivities:
             self._kept[key] = block
             return
-        _accumulate(self._folded, block)
-        if self._cross is not None and block.yrows is not None:
-            _add_cross(self._cross, block)
+        self._rules.uncertainty_fold(self._u, block.slot)
+        self._free.append(block.slot)
 
     # ------------------------------------------------------------------ the substeps
     def add(self, substeps: Iterable[DenseStep],
@@ -391,8 +338,15 @@ class UncertaintyPropagator:
         return self._state(step[4][0])
 
     def _state(self, stamp_ns: int) -> StateCovariance:
-        return StateCovariance(stamp_ns, self.covariance_flat(),
-                               self.angular_velocity_covariance_flat())
+        right = self._active.get(self._state_key)
+        if right is None:
+            raise ValueError('no state yet')
+        live = self._live()
+        out = [0.0] * rules.U_STATE_N
+        px, py, pz = self.momentum
+        self._rules.uncertainty_state(self._u, [b.slot for b in live], len(live), right.slot,
+                                      px, py, pz, out)
+        return StateCovariance(stamp_ns, out[:36], out[36:])
 
     def take_loop_sigmas(self) -> dict[int, float]:
         """The theta_m_sigma (rad) of the loops ended since the last call, by end stamp."""
@@ -402,159 +356,86 @@ class UncertaintyPropagator:
     def _substep(self, step: DenseStep,
                  cuts: Sequence[tuple[float, int, bool]] = ()) -> None:
         t_a, t_b, _quat, pi, context = step
-        (_origin, t_left, span, nodes, values, step_function, stage_nodes, _spatial, norm,
-         stage_rows) = context
+        (_origin, t_left, span, nodes, values, _step_function, stage_nodes, _spatial, norm,
+         _stage_rows) = context
         if abs(t_a - self.time) > 1e-9 * max(1.0, abs(t_a)):
             raise ValueError(f'substeps must be consecutive: {t_a} s after {self.time} s')
         m = len(nodes)
         keys = [self._key(t_left, span, x) for x in nodes]
+        active = self._active
         for j in range(m):      # new samples: newer than every sample seen (stencils slide)
-            if keys[j] not in self._active:
+            if keys[j] not in active:
                 self._new_block(keys[j], [values[9 * j + i] for i in range(9)])
         # A stencil is the newest interpolation_order samples up to the interval's end (or
         # after it, by the look-ahead; the last ones at the stream's end), less those a gap
         # trims: no later stencil reaches back past index(end) - order + 1. Older samples
         # outside this stencil are folded (a trimmed stencil may leave out samples the next
         # ones use again, so being outside one stencil is not enough).
-        right = self._active.get(self._key(t_left, span, 1.0))
+        right = active.get(self._key(t_left, span, 1.0))
         if right is None:
             raise ValueError('the interval end is not a node of its stencil')
         limit = right.index - self.interpolation_order + 1
         inside = set(keys)
-        for key in [k for k, b in self._active.items() if b.index < limit and k not in inside]:
-            self._retire(key, self._active.pop(key))
+        for key in [k for k, b in active.items() if b.index < limit and k not in inside]:
+            self._retire(key, active.pop(key))
             self._fold_horizon = max(self._fold_horizon, key)
         h = t_b - t_a
         if h > 0.0:
-            f = [values[9 * j + i] for j in range(m) for i in range(9)]
+            f = values if isinstance(values, list) else list(values)
             self._context = (nodes, m, f, t_left, span)
             index = {k: j for j, k in enumerate(keys)}
-            p: tuple[float, float, float] = (pi[0], pi[1], pi[2])
+            live = self._live()
+            order = [b.slot for b in live]
+            node = [index.get(k, -1) for k in active] + [-1] * len(self._kept)
+            propagate = self._rules.uncertainty_propagate
+            u = self._u
+            px, py, pz = pi[0], pi[1], pi[2]
             start = t_a
             for t_cut, end_ns, closed in cuts:
                 if t_cut > start:
-                    p = self._propagate(start, t_cut, p, index)
+                    px, py, pz = propagate(u, order, node, len(order), nodes, m, f, t_left,
+                                           span, start, t_cut, px, py, pz)
                     start = t_cut
-                self.momentum = p
+                self.momentum = (px, py, pz)
                 self._loop_end(t_cut, end_ns, closed)
+                u = self._u
             if t_b > start:
-                p = self._propagate(start, t_b, p, index)
-            self.momentum = p
+                px, py, pz = propagate(u, order, node, len(order), nodes, m, f, t_left, span,
+                                       start, t_b, px, py, pz)
+            self.momentum = (px, py, pz)
+            if self.integration_error:
+                err = self._rules.uncertainty_step_error(
+                    _TABLEAU_CODE[stage_nodes], nodes, m, f, stage_nodes, len(stage_nodes),
+                    t_left, span, t_a, t_b, pi[0], pi[1], pi[2], norm)
+                var = err * err
+                self.integration_variance += var
+                for i in range(3):
+                    self._u[rules.U_FOLDED + 7 * i] += var
         self.time = t_b
         self.substeps += 1
-        if self.integration_error and h > 0.0:
-            err = _step_error(step)
-            var = err * err
-            self.integration_variance += var
-            for i in range(3):
-                self._folded[7 * i] += var
-
-    # ------------------------------------------------------------------ one substep
-    def _rows(self, times: Sequence[float]) -> tuple[list[float], list[float]]:
-        """(W, rows): the stencil's Lagrange weights (rules.lagrange_weights, the
-        estimator's) and the interpolated (J, v) rows at ``times`` (s since the origin)."""
-        nodes, m, f, t_left, span = self._context
-        n = len(times)
-        W = [0.0] * (n * m)
-        rows = [0.0] * (9 * n)
-        rules.lagrange_weights(nodes, m, [(t - t_left) / span for t in times], n, W)
-        rules.interpolate_rows(W, m, n, f, rows)
-        return W, rows
-
-    def _propagate(self, ta: float, tb: float, p: tuple[float, float, float],
-                   index: dict[int, int]) -> tuple[float, float, float]:
-        """Every block, the kept ones and the folded covariance from ta to tb, in pieces that
-        turn the body at most MAX_TURN (:meth:`_piece`); returns the nominal Pi at tb."""
-        _W, rows = self._rows((ta,))
-        wx, wy, wz = rules.symmetric_apply(rows, p)
-        rate = math.sqrt((wx - rows[6]) ** 2 + (wy - rows[7]) ** 2 + (wz - rows[8]) ** 2)
-        n = max(1, int(math.ceil(rate * (tb - ta) / MAX_TURN)))
-        pi = p
-        for i in range(n):
-            a = ta + (tb - ta) * i / n
-            b = ta + (tb - ta) * (i + 1) / n if i + 1 < n else tb
-            pi = self._piece(a, b, pi, index)
-        return pi
-
-    def _piece(self, ta: float, tb: float, p: tuple[float, float, float],
-               index: dict[int, int]) -> tuple[float, float, float]:
-        """Every block, the kept ones and the folded covariance from ta to tb; returns the
-        nominal Pi at tb.
-
-        The piece is cut at n = (m + 5) // 2 Gauss-Lobatto nodes s_0 = ta < ... <
-        s_{n-1} = tb, exact to degree 2n - 3 >= m + 1: the Lagrange weights' degree m - 1
-        and two more for the rest of the integrand, which turns with the body (with none
-        spare, order 4 at 1 Hz missed by 3e-6). RK4 between the nodes (split further past
-        MAX_TURN) gives the nominal Pi and the transition matrix Phi(s_g, ta) of (d, q).
-        Then, per sample k of the stencil, S_k(tb) = Phi(tb, ta) [S_k(ta) + sum_g c_g
-        Phi_dd(s_g, ta)^-1 g_k(s_g)], with g_k the input per unit of the sample's nine
-        values (the q rows have no input; Phi's q-to-d block carries the rest)."""
-        h = tb - ta
-        m = self._context[1]
-        xs, cs = _LOBATTO[(m + 5) // 2]
-        n = len(xs)
-        knots = [ta + 0.5 * h * (1.0 + x) for x in xs]
-        knots[0], knots[n - 1] = ta, tb
-        times = [0.0] * (2 * n - 1)
-        for g in range(n):
-            times[2 * g] = knots[g]
-            if g + 1 < n:
-                times[2 * g + 1] = 0.5 * (knots[g] + knots[g + 1])
-        W, rows = self._rows(times)
-        phi = [0.0] * 36
-        for c in range(6):
-            phi[7 * c] = 1.0
-        inverses: list[tuple[float, ...]] = [(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)]
-        momenta = [p]
-        pi = p
-        for g in range(n - 1):
-            t0, t1 = knots[g], knots[g + 1]
-            r0 = rows[18 * g:18 * g + 9]
-            wx, wy, wz = rules.symmetric_apply(r0, pi)
-            rate = math.sqrt((wx - r0[6]) ** 2 + (wy - r0[7]) ** 2 + (wz - r0[8]) ** 2)
-            split = max(1, int(math.ceil(rate * (t1 - t0) / MAX_TURN)))
-            for i in range(split):
-                a = t0 + (t1 - t0) * i / split
-                b = t0 + (t1 - t0) * (i + 1) / split if i + 1 < split else t1
-                if split == 1:
-                    stage_rows = rows[18 * g:18 * g + 27]
-                else:
-                    _w, stage_rows = self._rows((a, 0.5 * (a + b), b))
-                stages, pi = _stages(stage_rows, b - a, pi)
-                for c in range(6):
-                    _column_step(stages, b - a, phi, 6 * c, True, None, 0)
-            momenta.append(pi)
-            inverses.append(_inverse3(phi))
-        _congruence(self._folded, phi)
-        if self._cross is not None:
-            _left_apply(phi, self._cross)
-        for key, block in self._active.items():
-            j = index.get(key, -1)
-            if j >= 0:
-                _add_inputs(block, j, m, W, momenta, inverses, cs, 0.5 * h)
-            _apply(phi, block)
-        for block in self._kept.values():
-            _apply(phi, block)
-        return pi
 
     # ------------------------------------------------------------------ loops
     def _joint(self) -> list[float]:
         """Cov(d, q) now (36 floats, row-major)."""
-        pq = list(self._folded)
-        for block in self._active.values():
-            _accumulate(pq, block)
-        for block in self._kept.values():
-            _accumulate(pq, block)
+        live = self._live()
+        pq = [0.0] * 36
+        self._rules.uncertainty_joint(self._u, [b.slot for b in live], len(live), pq)
         return pq
 
-    def _blocks_with_y(self) -> list[_Block]:
-        return [b for b in (*self._active.values(), *self._kept.values())
-                if b.yrows is not None]
+    def _rows(self, times: Sequence[float]) -> list[float]:
+        """The interpolated (J, v) rows at ``times`` (s since the origin) of the current
+        substep's stencil."""
+        nodes, m, f, t_left, span = self._context
+        n = len(times)
+        W = [0.0] * (n * m)
+        rows = [0.0] * (9 * n)
+        self._rules.u_rows(nodes, m, f, t_left, span, list(times), n, W, rows)
+        return rows
 
     def _nominal_at(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...],
                                              tuple[float, ...]]:
         """(Pi, Pi', omega) nominal at ``t`` inside the current substep."""
-        _w, rows = self._rows((t,))
+        rows = self._rows((t,))
         pi = self.momentum
         jx, jy, jz = rules.symmetric_apply(rows, pi)
         omega = (jx - rows[6], jy - rows[7], jz - rows[8])
@@ -575,8 +456,8 @@ class UncertaintyPropagator:
         norm = math.sqrt(pi1[0] ** 2 + pi1[1] ** 2 + pi1[2] ** 2)
         n = np.array(pi1) / norm
         vv = float(np.dot(v2, v2))
-        t2 = np.array(_to_momentum(pi2)).reshape(6, 6)[3:]     # dPi = t2 (d, q)
-        t1 = np.array(_to_momentum(pi1)).reshape(6, 6)[3:]
+        t2 = _to_momentum(pi2)[3:]      # dPi = t2 (d, q)
+        t1 = _to_momentum(pi1)[3:]
         alpha = -(t2.T @ np.array(v2)) / vv                    # dt2 on x2
         beta = np.concatenate([(t1.T @ np.array(v2)) / vv,     # dt2 on y1 = (x1, dt1)
                                [float(np.dot(v2, v1)) / vv]])
@@ -594,24 +475,28 @@ class UncertaintyPropagator:
         self.loop_sigmas[end_ns] = math.sqrt(max(var, 0.0))
         self._snapshot_at(t, alpha, beta)
 
+    def _folded_cross(self) -> npt.NDArray[np.float64]:
+        """The folded part of Cov(x now, y) (6 x Y_STATE)."""
+        return np.array(self._read(rules.U_CROSS, 6 * Y_STATE)).reshape(6, Y_STATE)
+
     def _cross_now(self) -> npt.NDArray[np.float64]:
         """Cov(x now, y) (6 x Y_STATE)."""
-        assert self._cross is not None
-        c = list(self._cross)
-        for block in self._blocks_with_y():
-            _add_cross(c, block)
+        c = self._read(rules.U_CROSS, 6 * Y_STATE)
+        for block in self._live():
+            if block.has_y:
+                self._rules.u_add_cross(c, 0, self._u, rules.U_BLOCKS + _B * block.slot)
         return np.array(c).reshape(6, Y_STATE)
 
     def _snapshot_at(self, t: float, alpha: npt.NDArray[np.float64] | None,
                      beta: npt.NDArray[np.float64] | None) -> None:
         """The snapshot y = (x, z) here, z = alpha . x + beta . y_previous (None: z = 0)."""
         p = np.array(self._joint()).reshape(6, 6)
-        pf = np.array(self._folded).reshape(6, 6)
+        pf = np.array(self._read(rules.U_FOLDED, 36)).reshape(6, 6)
         var = np.zeros((Y_STATE, Y_STATE))
         var[:6, :6] = p
         cross = np.zeros((6, Y_STATE))
         cross[:, :6] = pf
-        blocks = [*self._active.values(), *self._kept.values()]
+        blocks = self._live()
         z_rows: list[npt.NDArray[np.float64]] = []
         if alpha is not None and beta is not None:
             c = self._cross_now()
@@ -619,76 +504,68 @@ class UncertaintyPropagator:
             cz = p @ alpha + c @ beta
             var[:6, 6] = var[6, :6] = cz
             var[6, 6] = alpha @ p @ alpha + 2.0 * alpha @ c @ beta + beta @ v @ beta
-            assert self._cross is not None
-            cross[:, 6] = pf @ alpha + np.array(self._cross).reshape(6, Y_STATE) @ beta
+            cross[:, 6] = pf @ alpha + self._folded_cross() @ beta
             for block in blocks:
-                s = np.array(block.cols).reshape(block.ncols, 6)
+                s = np.array(self._cols(block)).reshape(block.ncols, 6)
                 z = s @ alpha
-                if block.yrows is not None:
-                    z = z + np.array(block.yrows).reshape(block.ncols, Y_STATE) @ beta
+                if block.has_y:
+                    z = z + np.array(self._read(rules.U_BLOCKS + _B * block.slot
+                                                + rules.UB_YROWS, Y_STATE * block.ncols)
+                                     ).reshape(block.ncols, Y_STATE) @ beta
                 z_rows.append(z)
         for k, block in enumerate(blocks):
             rows = np.zeros((block.ncols, Y_STATE))
-            rows[:, :6] = np.array(block.cols).reshape(block.ncols, 6)
+            rows[:, :6] = np.array(self._cols(block)).reshape(block.ncols, 6)
             if z_rows:
                 rows[:, 6] = z_rows[k]
-            block.yrows = rows.ravel().tolist()
+            base = rules.U_BLOCKS + _B * block.slot
+            self._write(base + rules.UB_YROWS, rows.ravel().tolist())
+            self._u[base + rules.UB_HAS_Y] = 1.0
+            block.has_y = True
         self._yvar = var.ravel().tolist()
-        self._cross = cross.ravel().tolist()
+        self._write(rules.U_CROSS, cross.ravel().tolist())
+        self._u[rules.U_HAS_CROSS] = 1.0
         self._boundary = self._nominal_at(t)
 
     # ------------------------------------------------------------------ results
     def covariance_flat(self) -> list[float]:
-        """Cov(d, dPi) now (36 floats, row-major; rad, kg m^2/s)."""
-        return _congruence_out(self._joint(), _to_momentum(self.momentum))
+        """Cov(d, dPi) now (36 floats, row-major; rad, kg m^2/s): ``uncertainty_covariance``'s."""
+        live = self._live()
+        out = [0.0] * 36
+        px, py, pz = self.momentum
+        self._rules.uncertainty_covariance(self._u, [b.slot for b in live], len(live), px, py,
+                                           pz, out)
+        return out
 
     def angular_velocity_covariance_flat(self) -> list[float]:
-        """Cov(d omega) at the newest state (9 floats, row-major, (rad/s)^2): the estimator's
-        omega_B = J_n Pi - v_n takes the state's dPi and the newest sample n's own noise,
-        correlated with the state through that sample's block:
-        d omega = A (d, q) + B n_n, A = J_n [hat(Pi), 1], B = -J_n [dI omega_n | dL_o]."""
-        right = self._active.get(self._state_key)
-        if right is None:
-            raise ValueError('no state yet')
-        a = _omega_map(right.fields, self.momentum)
-        pq = self._joint()
-        out = [0.0] * 9
-        for r in range(3):      # A P A^T
-            for c in range(r, 3):
-                acc = 0.0
-                for i in range(6):
-                    row = 0.0
-                    for k in range(6):
-                        row += pq[6 * i + k] * a[6 * c + k]
-                    acc += a[6 * r + i] * row
-                out[3 * r + c] = acc
-        # the sample's own block: + Y Sigma Y^T - (A S) Sigma (A S)^T, Y = A S + B
-        y, own = _omega_columns(right, a, self.momentum)
-        for col in range(9):
-            var = right.variances[col]
-            for r in range(3):
-                for c in range(r, 3):
-                    out[3 * r + c] += var * (y[3 * col + r] * y[3 * col + c]
-                                             - own[3 * col + r] * own[3 * col + c])
-        for r in range(3):
-            for c in range(r):
-                out[3 * r + c] = out[3 * c + r]
-        return out
+        """Cov(d omega) at the newest state (9 floats, row-major, (rad/s)^2):
+        ``uncertainty_state``'s."""
+        return self._state(0).angular_velocity
+
+    def _omega(self, right: _Block) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """(A, B) of d omega = A (d, q) + B n_n at the newest state (A 3 x 6, B 3 x 9)."""
+        j = right.fields
+        jm = np.array([[j[0], j[1], j[2]], [j[1], j[3], j[4]], [j[2], j[4], j[5]]])
+        pi = np.array(self.momentum)
+        hat = np.array([[0.0, -pi[2], pi[1]], [pi[2], 0.0, -pi[0]], [-pi[1], pi[0], 0.0]])
+        a = np.hstack([jm @ hat, jm])
+        wx, wy, wz = rules.symmetric_apply(j, self.momentum)
+        b = [0.0] * 27
+        rules.u_inputs(j, 0, wx - j[6], wy - j[7], wz - j[8], -1.0, b, 0)
+        return a, np.array(b).reshape(9, 3).T
 
     def angular_velocity_sensitivity(self, source: int | str) -> npt.NDArray[np.float64]:
         """d omega / d(input) at the newest state, 3 x K (``source`` as :meth:`sensitivity`)."""
         right = self._active.get(self._state_key)
         if right is None:
             raise ValueError('no state yet')
-        a = np.array(_omega_map(right.fields, self.momentum)).reshape(3, 6)
-        t = np.array(_to_momentum(self.momentum)).reshape(6, 6)
+        a, b = self._omega(right)
+        t = _to_momentum(self.momentum)
         # sensitivity() is in (d, dPi): back to (d, q)
         out: npt.NDArray[np.float64] = a @ np.linalg.solve(t, self.sensitivity(source))
         assert self.origin_ns is not None
         if not isinstance(source, str) and source - self.origin_ns == self._state_key:
-            y, own = _omega_columns(right, _omega_map(right.fields, self.momentum),
-                                    self.momentum)
-            out = out + (np.array(y) - np.array(own)).reshape(9, 3).T
+            out = out + b
         return out
 
     def covariance(self) -> npt.NDArray[np.float64]:
@@ -714,286 +591,13 @@ class UncertaintyPropagator:
                 return np.zeros((6, 9))     # in no stencil yet
             else:
                 raise KeyError(f'sample at {source} ns: folded (keep_sensitivities is off)')
-        cols = np.array(block.cols).reshape(block.ncols, 6).T
-        t = np.array(_to_momentum(self.momentum)).reshape(6, 6)
-        out: npt.NDArray[np.float64] = t @ cols
+        cols = np.array(self._cols(block)).reshape(block.ncols, 6).T
+        out: npt.NDArray[np.float64] = _to_momentum(self.momentum) @ cols
         return out
 
 
-def _add_cross(cross: list[float], block: _Block) -> None:
-    """cross (6 x Y_STATE, row-major) += S Sigma Y^T of a block (its columns S, its
-    snapshot rows Y)."""
-    y = block.yrows
-    assert y is not None
-    cols = block.cols
-    for c in range(block.ncols):
-        var = block.variances[c]
-        if var == 0.0:
-            continue
-        for r in range(6):
-            sr = var * cols[6 * c + r]
-            if sr == 0.0:
-                continue
-            for j in range(Y_STATE):
-                cross[Y_STATE * r + j] += sr * y[Y_STATE * c + j]
-
-
-def _left_apply(phi: Sequence[float], cross: list[float]) -> None:
-    """cross <- Phi cross in place (Phi column-major, cross 6 x Y_STATE row-major)."""
-    out = [0.0] * (6 * Y_STATE)
-    for r in range(6):
-        for j in range(Y_STATE):
-            acc = 0.0
-            for k in range(6):
-                acc += phi[6 * k + r] * cross[Y_STATE * k + j]
-            out[Y_STATE * r + j] = acc
-    cross[:] = out
-
-
-def _omega_map(fields: Sequence[float], pi: Sequence[float]) -> list[float]:
-    """A (3 x 6, row-major): d omega = J (Pi x d + q) = A (d, q), J the sample's."""
-    j = fields
-    px, py, pz = pi[0], pi[1], pi[2]
-    out = [0.0] * 18
-    for r in range(3):
-        # row r of J (symmetric: its column r)
-        if r == 0:
-            jr = (j[0], j[1], j[2])
-        elif r == 1:
-            jr = (j[1], j[3], j[4])
-        else:
-            jr = (j[2], j[4], j[5])
-        # (J hat(Pi))[r][c] = (J (Pi x e_c))[r]
-        out[6 * r] = jr[1] * pz - jr[2] * py
-        out[6 * r + 1] = jr[2] * px - jr[0] * pz
-        out[6 * r + 2] = jr[0] * py - jr[1] * px
-        out[6 * r + 3], out[6 * r + 4], out[6 * r + 5] = jr
-    return out
-
-
-def _omega_columns(block: _Block, a: Sequence[float], pi: Sequence[float]
-                   ) -> tuple[list[float], list[float]]:
-    """(Y = A S + B, A S) of a sample's block, 9 columns of 3 floats each, flat."""
-    fk = block.fields
-    wx, wy, wz = rules.symmetric_apply(fk, pi)
-    b = [0.0] * 27
-    _inputs(fk, wx - fk[6], wy - fk[7], wz - fk[8], -1.0, b, 0)
-    own = [0.0] * 27
-    for col in range(9):
-        y = block.cols[6 * col:6 * col + 6]
-        for r in range(3):
-            acc = 0.0
-            for k in range(6):
-                acc += a[6 * r + k] * y[k]
-            own[3 * col + r] = acc
-    return [own[i] + b[i] for i in range(27)], own
-
-
-def _stages(rows: Sequence[float], h: float, p: Sequence[float]
-            ) -> tuple[list[list[float]], tuple[float, float, float]]:
-    """RK4's four stages of size ``h`` of the nominal Pi from ``p``, each as (J six entries,
-    Pi, omega), over the (J, v) ``rows`` at the step's start, middle and end; and Pi at its
-    end."""
-    stages: list[list[float]] = []
-    ks: list[tuple[float, float, float]] = []
-    for i in range(4):
-        point = (0, 1, 1, 2)[i]
-        if i == 0:
-            pi = (p[0], p[1], p[2])
-        else:
-            frac = 1.0 if i == 3 else 0.5
-            k = ks[i - 1]
-            pi = (p[0] + frac * h * k[0], p[1] + frac * h * k[1], p[2] + frac * h * k[2])
-        r = rows[9 * point:9 * point + 9]
-        jx, jy, jz = rules.symmetric_apply(r, pi)
-        wx, wy, wz = jx - r[6], jy - r[7], jz - r[8]
-        stages.append([r[0], r[1], r[2], r[3], r[4], r[5], pi[0], pi[1], pi[2], wx, wy, wz])
-        ks.append(_skew_apply(pi, (wx, wy, wz)))
-    h6 = h / 6.0
-    return stages, (p[0] + h6 * (ks[0][0] + 2.0 * ks[1][0] + 2.0 * ks[2][0] + ks[3][0]),
-                    p[1] + h6 * (ks[0][1] + 2.0 * ks[1][1] + 2.0 * ks[2][1] + ks[3][1]),
-                    p[2] + h6 * (ks[0][2] + 2.0 * ks[1][2] + 2.0 * ks[2][2] + ks[3][2]))
-
-
-def _inverse3(phi: Sequence[float]) -> tuple[float, ...]:
-    """The inverse of Phi's d-to-d block (Phi column-major, six floats a column), row-major
-    (nine floats)."""
-    a, b, c = phi[0], phi[6], phi[12]
-    d, e, f = phi[1], phi[7], phi[13]
-    g, h, i = phi[2], phi[8], phi[14]
-    c00, c01, c02 = e * i - f * h, c * h - b * i, b * f - c * e
-    det = a * c00 + b * (f * g - d * i) + c * (d * h - e * g)
-    inv = 1.0 / det
-    return (c00 * inv, c01 * inv, c02 * inv,
-            (f * g - d * i) * inv, (a * i - c * g) * inv, (c * d - a * f) * inv,
-            (d * h - e * g) * inv, (b * g - a * h) * inv, (a * e - b * d) * inv)
-
-
-def _add_inputs(block: _Block, j: int, m: int, W: Sequence[float],
-                momenta: Sequence[Sequence[float]], inverses: Sequence[Sequence[float]],
-                cs: Sequence[float], half: float) -> None:
-    """block d rows += sum_g c_g Phi_dd(s_g, ta)^-1 g_k(s_g), the sample being node ``j``
-    of the stencil (weights W at the knots: every other point)."""
-    fk = block.fields
-    j0, j1, j2, j3, j4, j5 = fk[0], fk[1], fk[2], fk[3], fk[4], fk[5]
-    cols = block.cols
-    for g in range(len(cs)):
-        w = W[2 * g * m + j]
-        if w == 0.0:
-            continue
-        scale = -half * cs[g] * w
-        pi = momenta[g]
-        v = inverses[g]
-        # omega_k = J_k Pi - v_k at the knot
-        ox = j0 * pi[0] + j1 * pi[1] + j2 * pi[2] - fk[6]
-        oy = j1 * pi[0] + j3 * pi[1] + j4 * pi[2] - fk[7]
-        oz = j2 * pi[0] + j4 * pi[1] + j5 * pi[2] - fk[8]
-        # U = scale V J_k (row-major), then its action on the nine unit inputs
-        u00 = scale * (v[0] * j0 + v[1] * j1 + v[2] * j2)
-        u01 = scale * (v[0] * j1 + v[1] * j3 + v[2] * j4)
-        u02 = scale * (v[0] * j2 + v[1] * j4 + v[2] * j5)
-        u10 = scale * (v[3] * j0 + v[4] * j1 + v[5] * j2)
-        u11 = scale * (v[3] * j1 + v[4] * j3 + v[5] * j4)
-        u12 = scale * (v[3] * j2 + v[4] * j4 + v[5] * j5)
-        u20 = scale * (v[6] * j0 + v[7] * j1 + v[8] * j2)
-        u21 = scale * (v[6] * j1 + v[7] * j3 + v[8] * j4)
-        u22 = scale * (v[6] * j2 + v[7] * j4 + v[8] * j5)
-        # e of each input (dI omega per unit entry xx, xy, xz, yy, yz, zz; then dL_o)
-        cols[0] += u00 * ox
-        cols[1] += u10 * ox
-        cols[2] += u20 * ox
-        cols[6] += u00 * oy + u01 * ox
-        cols[7] += u10 * oy + u11 * ox
-        cols[8] += u20 * oy + u21 * ox
-        cols[12] += u00 * oz + u02 * ox
-        cols[13] += u10 * oz + u12 * ox
-        cols[14] += u20 * oz + u22 * ox
-        cols[18] += u01 * oy
-        cols[19] += u11 * oy
-        cols[20] += u21 * oy
-        cols[24] += u01 * oz + u02 * oy
-        cols[25] += u11 * oz + u12 * oy
-        cols[26] += u21 * oz + u22 * oy
-        cols[30] += u02 * oz
-        cols[31] += u12 * oz
-        cols[32] += u22 * oz
-        cols[36] += u00
-        cols[37] += u10
-        cols[38] += u20
-        cols[42] += u01
-        cols[43] += u11
-        cols[44] += u21
-        cols[48] += u02
-        cols[49] += u12
-        cols[50] += u22
-
-
-def _apply(phi: Sequence[float], block: _Block) -> None:
-    """block columns <- Phi columns (Phi column-major; q rows only where the block has them)."""
-    cols = block.cols
-    rows = 6 if block.has_q else 3
-    for c in range(block.ncols):
-        y = cols[6 * c:6 * c + 6]
-        for r in range(6 if block.has_q else 3):
-            acc = 0.0
-            for k in range(rows):
-                acc += phi[6 * k + r] * y[k]
-            cols[6 * c + r] = acc
-
-
-def _inverse(j: Sequence[float]) -> tuple[float, float, float, float, float, float]:
-    return rules.symmetric_inverse(j)
-
-
-def _entry_vectors(omega: Sequence[float]) -> list[float]:
-    """The nine vectors dI omega (per unit inertia entry) and dL_o (unit vectors), flat."""
-    g = [0.0] * 27
-    _inputs((1.0, 0.0, 0.0, 1.0, 0.0, 1.0), omega[0], omega[1], omega[2], 1.0, g, 0)
-    return g
-
-
-def _accumulate(pq: list[float], block: _Block) -> None:
-    """pq += S Sigma S^T for a block's columns S and its input variances Sigma."""
-    cols = block.cols
-    rows = 6 if block.has_q else 3
-    for c in range(block.ncols):
-        var = block.variances[c]
-        if var == 0.0:
-            continue
-        y = cols[6 * c:6 * c + 6]
-        for a in range(rows):
-            ya = var * y[a]
-            pq[7 * a] += ya * y[a]
-            for b in range(a + 1, rows):
-                term = ya * y[b]
-                pq[6 * a + b] += term
-                pq[6 * b + a] += term
-
-
-def _congruence(p: list[float], phi: Sequence[float]) -> None:
-    """p <- Phi p Phi^T in place; ``phi`` column-major (column c at phi[6c:6c+6])."""
-    # a = Phi p: a[r][c] = sum_k Phi[r][k] p[k][c]
-    a = [0.0] * 36
-    for r in range(6):
-        for c in range(6):
-            acc = 0.0
-            for k in range(6):
-                acc += phi[6 * k + r] * p[6 * k + c]
-            a[6 * r + c] = acc
-    for r in range(6):      # symmetric by construction: the upper triangle, mirrored
-        for c in range(r, 6):
-            acc = 0.0
-            for k in range(6):
-                acc += a[6 * r + k] * phi[6 * k + c]
-            p[6 * r + c] = acc
-            p[6 * c + r] = acc
-
-
-def _to_momentum(pi: Sequence[float]) -> list[float]:
-    """T (6 x 6, row-major) with (d, dPi) = T (d, q): dPi = Pi x d + q."""
-    px, py, pz = pi
-    return [1.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-            0.0, 1.0, 0.0, 0.0, 0.0, 0.0,
-            0.0, 0.0, 1.0, 0.0, 0.0, 0.0,
-            0.0, -pz, py, 1.0, 0.0, 0.0,
-            pz, 0.0, -px, 0.0, 1.0, 0.0,
-            -py, px, 0.0, 0.0, 0.0, 1.0]
-
-
-def _congruence_out(p: Sequence[float], t: Sequence[float]) -> list[float]:
-    """T p T^T, all row-major."""
-    a = [0.0] * 36
-    for r in range(6):
-        for c in range(6):
-            acc = 0.0
-            for k in range(6):
-                acc += t[6 * r + k] * p[6 * k + c]
-            a[6 * r + c] = acc
-    out = [0.0] * 36
-    for r in range(6):      # symmetric by construction: the upper triangle, mirrored
-        for c in range(r, 6):
-            acc = 0.0
-            for k in range(6):
-                acc += a[6 * r + k] * t[6 * c + k]
-            out[6 * r + c] = acc
-            out[6 * c + r] = acc
-    return out
-
-
-def _step_error(step: DenseStep) -> float:
-    """The committed substep's own embedded error estimate (rad): the step re-taken from its
-    start with its interval's stage rows (as satphase.core.measured.predict_in_step does)."""
-    t_start, t_end, _attitude, momentum, context = step
-    (_origin, t_left, span, nodes, values, step_function, stage_nodes, _spatial, norm,
-     stage_rows) = context
-    tau = t_end - t_start
-    s_a = (t_start - t_left) / span
-    n = len(stage_nodes)
-    flat = [0.0] * (9 * n)
-    stage_rows(nodes, len(nodes), values, s_a, s_a + tau / span, stage_nodes, n, flat)
-    rows = [flat[9 * i:9 * i + 9] for i in range(n)]
-    px, py, pz = momentum
-    size = math.sqrt(px * px + py * py + pz * pz)
-    nx, ny, nz = (px / size, py / size, pz / size) if size > 0.0 else (0.0, 0.0, 1.0)
-    result = step_function(tau, px, py, pz, rows, norm or 1.0, nx, ny, nz)
-    return float(result[5])
+def _to_momentum(pi: Sequence[float]) -> npt.NDArray[np.float64]:
+    """T (6 x 6) with (d, dPi) = T (d, q): dPi = Pi x d + q (rules.u_to_momentum's)."""
+    t = [0.0] * 36
+    rules.u_to_momentum(pi[0], pi[1], pi[2], t)
+    return np.array(t).reshape(6, 6)
