@@ -476,6 +476,56 @@ def _captured_calls() -> tuple[dict[str, list[tuple[Any, ...]]], list[tuple[Any,
 
 CAPTURED_CALLS, RETURNING = _captured_calls()
 
+#: The uncertainty propagation's rules (satphase.core.uncertainty's façade calls them on its
+#: record U): captured from the interpreted propagator over a real run's committed substeps.
+UNCERTAINTY_RULES = ('lobatto', 'lobatto_count', 'u_inputs', 'u_derivative', 'u_column_step',
+                     'u_stages', 'u_rows', 'u_inverse3', 'u_congruence', 'u_left_apply',
+                     'u_apply', 'u_add_inputs', 'u_piece', 'uncertainty_propagate',
+                     'uncertainty_step_error', 'u_accumulate', 'u_add_cross',
+                     'uncertainty_fold', 'uncertainty_joint', 'u_to_momentum',
+                     'uncertainty_covariance', 'uncertainty_state')
+
+
+def _captured_uncertainty_calls() -> dict[str, list[tuple[Any, ...]]]:
+    """rule -> arguments of the UNCERTAINTY_RULES as the interpreted propagator calls them
+    (folding, and keeping every block), over 6 s of a deforming body's substeps (a body-rate
+    start, and one from the spatial momentum), at most 60 calls each, spread."""
+    from satphase.core.uncertainty import UncertaintyPropagator
+    calls: dict[str, list[tuple[Any, ...]]] = {name: [] for name in UNCERTAINTY_RULES}
+    originals = {name: getattr(rules, name) for name in UNCERTAINTY_RULES}
+
+    def spy(name: str) -> Any:
+        def call(*args: Any) -> Any:
+            if len(calls[name]) < 2000:   # (tuples as lists: the campaigns perturb them)
+                calls[name].append(tuple(list(a) if isinstance(a, tuple) else a
+                                         for a in deep_copy(args)))
+            return originals[name](*args)
+        return call
+
+    scenario = make_scenario('antenna_axis3')
+    estimator = AttitudeEstimator(EstimatorConfig.from_parameters(dict(
+        scenario.estimator_parameters(), kernel='python')))
+    substeps = []
+    for sample in scenario.sample(6.0, 10.0):
+        substeps.extend(estimator.feed(sample, need_substeps=True).substeps)
+    substeps.extend(estimator.finish().substeps)
+    for name in UNCERTAINTY_RULES:
+        setattr(rules, name, spy(name))
+    try:
+        for body_rate, keep in ((True, False), (False, True)):
+            UncertaintyPropagator(1e-6, 1e-6, 1e-5, 1e-6, 1e-5, body_rate_start=body_rate,
+                                  keep_sensitivities=keep, kernel='python').add(substeps)
+    finally:
+        for name, original in originals.items():
+            setattr(rules, name, original)
+    for name in UNCERTAINTY_RULES:
+        if len(calls[name]) > 60:
+            calls[name] = calls[name][::len(calls[name]) // 60][:60]
+    return calls
+
+
+CAPTURED_CALLS.update(_captured_uncertainty_calls())
+
 # ------------------------------------------------------------------ the rules' inputs
 long_long = st.integers(-2 ** 63, 2 ** 63 - 1)
 small_int = st.one_of(st.integers(-3, 300), st.sampled_from((0, -1, 2 ** 62, -2 ** 63)))
@@ -963,6 +1013,7 @@ CASES: dict[str, tuple[st.SearchStrategy[tuple[Any, ...]], int]] = {
     '_commit': (commit_args(), 200),
     **{name: (captured(name), 60 if name in ('feed', 'interval_run') else 40)
        for name in RECORD_RULES},
+    **{name: (captured(name), 40) for name in UNCERTAINTY_RULES},
 }
 
 
@@ -1053,7 +1104,14 @@ def test_the_float_to_int_conversions_are_the_listed_ones():
         ('interval_run', 'int(E[S_ACCEPTED])'): 1, ('interval_run', 'int(E[S_REJECTED])'): 1,
         ('interval_run', 'int(E[S_GAUGE_CHANGES])'): 1, ('feed', 'int(C[C_ORDER])'): 1,
         ('feed', 'int(C[C_CAP])'): 1,
-        ('feed', 'int(C[C_LOOKAHEAD])'): 1}) - Counter()
+        ('feed', 'int(C[C_LOOKAHEAD])'): 1,
+        # the uncertainty record's column counts, the Gauss-Lobatto count, the pieces
+        ('u_apply', 'int(U[base + UB_NCOLS])'): 1, ('u_accumulate', 'int(U[base + UB_NCOLS])'): 1,
+        ('u_add_cross', 'int(U[base + UB_NCOLS])'): 1, ('lobatto_count', 'int((m + 5) * 0.5)'): 1,
+        ('u_piece', 'int(math.ceil(rate * (t1 - t0) / U_MAX_TURN))'): 1,
+        ('u_piece', 'math.ceil(rate * (t1 - t0) / U_MAX_TURN)'): 1,
+        ('uncertainty_propagate', 'int(math.ceil(rate * (tb - ta) / U_MAX_TURN))'): 1,
+        ('uncertainty_propagate', 'math.ceil(rate * (tb - ta) / U_MAX_TURN)'): 1}) - Counter()
     # int / int (sp_int_div): interval_run's nodes only (stamps differences over the span).
     translation = ctranslate.translate_module(rules)
     assert translation.count('sp_int_div(') == 1
@@ -1167,6 +1225,8 @@ def _ordinary_example(name: str) -> tuple[Any, ...]:
         'interval_steps': deep_copy(RETURNING[0]),
         '_commit': deep_copy(CAPTURED_CALLS['_commit'][3]),
         **{name: deep_copy(CAPTURED_CALLS[name][0]) for name in RECORD_RULES},
+        # The uncertainty rules: a real call each (a late one: blocks, a cross term).
+        **{name: deep_copy(CAPTURED_CALLS[name][-1]) for name in UNCERTAINTY_RULES},
     }
     return examples[name]
 

@@ -3841,7 +3841,7 @@ static long long sr_finish_feed(long long *N, double *E, double *L, long long *W
     return 12LL;
 }
 
-/* lobatto (satphase/core/rules.py, line 1915) */
+/* lobatto (satphase/core/rules.py, line 1919) */
 static void sr_lobatto(long long n, double *xs, double *cs, int *fail)
 {
     if ((n == 2LL)) {
@@ -3980,13 +3980,13 @@ static void sr_lobatto(long long n, double *xs, double *cs, int *fail)
     }
 }
 
-/* lobatto_count (satphase/core/rules.py, line 2039) */
+/* lobatto_count (satphase/core/rules.py, line 2043) */
 static long long sr_lobatto_count(long long m, int *fail)
 {
-    return sp_int(sp_int_div((m + 5LL), 2LL, fail), fail);
+    return sp_int(((m + 5LL) * 0.5), fail);
 }
 
-/* u_inputs (satphase/core/rules.py, line 2045) */
+/* u_inputs (satphase/core/rules.py, line 2049) */
 static void sr_u_inputs(const double *jk, long long jo, double wx, double wy, double wz, double scale, double *g, long long base, int *fail)
 {
     double a = 0;
@@ -4063,7 +4063,7 @@ static void sr_u_inputs(const double *jk, long long jo, double wx, double wy, do
     g[(base + 26LL)] = c2z;
 }
 
-/* u_derivative (satphase/core/rules.py, line 2084) */
+/* u_derivative (satphase/core/rules.py, line 2088) */
 static sp_t6 sr_u_derivative(const double *st, long long so, const double *y, int has_q, double gx, double gy, double gz, int *fail)
 {
     double j0 = 0;
@@ -4148,7 +4148,7 @@ static sp_t6 sr_u_derivative(const double *st, long long so, const double *y, in
     return tr_20;
 }
 
-/* u_column_step (satphase/core/rules.py, line 2114) */
+/* u_column_step (satphase/core/rules.py, line 2118) */
 static void sr_u_column_step(const double *stages, double h, double *y, long long o, int *fail)
 {
     long long i = 0;
@@ -4245,7 +4245,7 @@ static void sr_u_column_step(const double *stages, double h, double *y, long lon
     y[(o + 5LL)] = (y0[5LL] + (h6 * (((a5 + (2.0 * b5)) + (2.0 * c5)) + d5)));
 }
 
-/* u_stages (satphase/core/rules.py, line 2153) */
+/* u_stages (satphase/core/rules.py, line 2157) */
 static sp_t3 sr_u_stages(const double *rows, long long ro, double h, double px, double py, double pz, double *stages, int *fail)
 {
     double k0x = 0;
@@ -4413,7 +4413,7 @@ static sp_t3 sr_u_stages(const double *rows, long long ro, double h, double px, 
     return tr_49;
 }
 
-/* u_rows (satphase/core/rules.py, line 2200) */
+/* u_rows (satphase/core/rules.py, line 2204) */
 static void sr_u_rows(const double *x, long long m, const double *values, double t_left, double span, const double *times, long long n, double *W, double *rows, int *fail)
 {
     long long i = 0;
@@ -4430,7 +4430,7 @@ static void sr_u_rows(const double *x, long long m, const double *values, double
     if (*fail) return;
 }
 
-/* u_inverse3 (satphase/core/rules.py, line 2211) */
+/* u_inverse3 (satphase/core/rules.py, line 2215) */
 static sp_t9 sr_u_inverse3(const double *phi, int *fail)
 {
     double a = 0;
@@ -4478,7 +4478,7 @@ static sp_t9 sr_u_inverse3(const double *phi, int *fail)
     return tr_13;
 }
 
-/* u_congruence (satphase/core/rules.py, line 2226) */
+/* u_congruence (satphase/core/rules.py, line 2230) */
 static void sr_u_congruence(double *p, long long po, const double *phi, int *fail)
 {
     long long r = 0;
@@ -4513,7 +4513,7 @@ static void sr_u_congruence(double *p, long long po, const double *phi, int *fai
     } }
 }
 
-/* u_left_apply (satphase/core/rules.py, line 2244) */
+/* u_left_apply (satphase/core/rules.py, line 2248) */
 static void sr_u_left_apply(const double *phi, double *cross, long long co, int *fail)
 {
     long long r = 0;
@@ -4540,7 +4540,7 @@ static void sr_u_left_apply(const double *phi, double *cross, long long co, int 
     } }
 }
 
-/* u_apply (satphase/core/rules.py, line 2257) */
+/* u_apply (satphase/core/rules.py, line 2261) */
 static void sr_u_apply(const double *phi, double *U, long long base, int *fail)
 {
     long long rows = 0;
@@ -4553,7 +4553,7 @@ static void sr_u_apply(const double *phi, double *U, long long base, int *fail)
     long long k = 0;
     double y[6LL] = {0};
     rows = ((U[(base + 136LL)] != 0.0) ? 6LL : 3LL);
-    ncols = sp_int(U[(base + 135LL)], fail);
+    ncols = sp_imin(sp_int(U[(base + 135LL)], fail), 9LL);
     if (*fail) return;
     { long long te_1 = ncols;
     for (c = 0LL; c < te_1; c++) {
@@ -4574,7 +4574,7 @@ static void sr_u_apply(const double *phi, double *U, long long base, int *fail)
     } }
 }
 
-/* u_add_inputs (satphase/core/rules.py, line 2274) */
+/* u_add_inputs (satphase/core/rules.py, line 2278) */
 static void sr_u_add_inputs(double *U, long long base, long long j, long long m, const double *W, const double *momenta, const double *inverses, const double *cs, long long n, double half, int *fail)
 {
     long long f = 0;
@@ -4683,7 +4683,7 @@ static void sr_u_add_inputs(double *U, long long base, long long j, long long m,
     } }
 }
 
-/* u_piece (satphase/core/rules.py, line 2334) */
+/* u_piece (satphase/core/rules.py, line 2338) */
 static sp_t3 sr_u_piece(double *U, const long long *order, const long long *node, long long count, const double *x, long long m, const double *values, double t_left, double span, double ta, double tb, double px, double py, double pz, int *fail)
 {
     double h = 0;
@@ -4778,7 +4778,7 @@ static sp_t3 sr_u_piece(double *U, const long long *order, const long long *node
         wz = tr_10.v[2];
         rate = sp_sqrt(((sp_pow((wx - rows[(r0 + 6LL)]), ((double)2LL), fail) + sp_pow((wy - rows[(r0 + 7LL)]), ((double)2LL), fail)) + sp_pow((wz - rows[(r0 + 8LL)]), ((double)2LL), fail)), fail);
         if (*fail) return (sp_t3){{0}};
-        split = sp_imax(1LL, sp_ceil(sp_div((rate * (t1 - t0)), 0.05, fail), fail));
+        split = sp_imin(sp_imax(1LL, sp_ceil(sp_div((rate * (t1 - t0)), 0.05, fail), fail)), 1024LL);
         if (*fail) return (sp_t3){{0}};
         { long long te_11 = split;
         for (i = 0LL; i < te_11; i++) {
@@ -4855,7 +4855,7 @@ static sp_t3 sr_u_piece(double *U, const long long *order, const long long *node
     return tr_17;
 }
 
-/* uncertainty_propagate (satphase/core/rules.py, line 2425) */
+/* uncertainty_propagate (satphase/core/rules.py, line 2429) */
 static sp_t3 sr_uncertainty_propagate(double *U, const long long *order, const long long *node, long long count, const double *x, long long m, const double *values, double t_left, double span, double ta, double tb, double px, double py, double pz, int *fail)
 {
     double wx = 0;
@@ -4880,7 +4880,7 @@ static sp_t3 sr_uncertainty_propagate(double *U, const long long *order, const l
     wz = tr_1.v[2];
     rate = sp_sqrt(((sp_pow((wx - rows[6LL]), ((double)2LL), fail) + sp_pow((wy - rows[7LL]), ((double)2LL), fail)) + sp_pow((wz - rows[8LL]), ((double)2LL), fail)), fail);
     if (*fail) return (sp_t3){{0}};
-    n = sp_imax(1LL, sp_ceil(sp_div((rate * (tb - ta)), 0.05, fail), fail));
+    n = sp_imin(sp_imax(1LL, sp_ceil(sp_div((rate * (tb - ta)), 0.05, fail), fail)), 1024LL);
     if (*fail) return (sp_t3){{0}};
     double tv_2 = px;
     double tv_3 = py;
@@ -4904,7 +4904,7 @@ static sp_t3 sr_uncertainty_propagate(double *U, const long long *order, const l
     return tr_7;
 }
 
-/* uncertainty_step_error (satphase/core/rules.py, line 2447) */
+/* uncertainty_step_error (satphase/core/rules.py, line 2451) */
 static double sr_uncertainty_step_error(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double t_left, double span, double t_start, double t_end, double px, double py, double pz, double norm, int *fail)
 {
     double tau = 0;
@@ -4943,7 +4943,7 @@ static double sr_uncertainty_step_error(long long tab, const double *x, long lon
     return out[5LL];
 }
 
-/* u_accumulate (satphase/core/rules.py, line 2467) */
+/* u_accumulate (satphase/core/rules.py, line 2471) */
 static void sr_u_accumulate(double *pq, const double *U, long long base, int *fail)
 {
     long long rows = 0;
@@ -4956,7 +4956,7 @@ static void sr_u_accumulate(double *pq, const double *U, long long base, int *fa
     long long b = 0;
     double term = 0;
     rows = ((U[(base + 136LL)] != 0.0) ? 6LL : 3LL);
-    ncols = sp_int(U[(base + 135LL)], fail);
+    ncols = sp_imin(sp_int(U[(base + 135LL)], fail), 9LL);
     if (*fail) return;
     { long long te_1 = ncols;
     for (c = 0LL; c < te_1; c++) {
@@ -4979,7 +4979,7 @@ static void sr_u_accumulate(double *pq, const double *U, long long base, int *fa
     } }
 }
 
-/* u_add_cross (satphase/core/rules.py, line 2485) */
+/* u_add_cross (satphase/core/rules.py, line 2489) */
 static void sr_u_add_cross(double *cross, long long co, const double *U, long long base, int *fail)
 {
     long long ncols = 0;
@@ -4988,7 +4988,7 @@ static void sr_u_add_cross(double *cross, long long co, const double *U, long lo
     long long r = 0;
     double sr = 0;
     long long j = 0;
-    ncols = sp_int(U[(base + 135LL)], fail);
+    ncols = sp_imin(sp_int(U[(base + 135LL)], fail), 9LL);
     if (*fail) return;
     { long long te_1 = ncols;
     for (c = 0LL; c < te_1; c++) {
@@ -5010,7 +5010,7 @@ static void sr_u_add_cross(double *cross, long long co, const double *U, long lo
     } }
 }
 
-/* uncertainty_fold (satphase/core/rules.py, line 2501) */
+/* uncertainty_fold (satphase/core/rules.py, line 2505) */
 static void sr_uncertainty_fold(double *U, long long slot, int *fail)
 {
     long long base = 0;
@@ -5033,7 +5033,7 @@ static void sr_uncertainty_fold(double *U, long long slot, int *fail)
     }
 }
 
-/* uncertainty_joint (satphase/core/rules.py, line 2515) */
+/* uncertainty_joint (satphase/core/rules.py, line 2519) */
 static void sr_uncertainty_joint(const double *U, const long long *order, long long count, double *pq, int *fail)
 {
     long long i = 0;
@@ -5048,7 +5048,7 @@ static void sr_uncertainty_joint(const double *U, const long long *order, long l
     } }
 }
 
-/* u_to_momentum (satphase/core/rules.py, line 2523) */
+/* u_to_momentum (satphase/core/rules.py, line 2527) */
 static void sr_u_to_momentum(double px, double py, double pz, double *t, int *fail)
 {
     long long i = 0;
@@ -5068,7 +5068,7 @@ static void sr_u_to_momentum(double px, double py, double pz, double *t, int *fa
     t[31LL] = px;
 }
 
-/* uncertainty_covariance (satphase/core/rules.py, line 2537) */
+/* uncertainty_covariance (satphase/core/rules.py, line 2541) */
 static void sr_uncertainty_covariance(const double *U, const long long *order, long long count, double px, double py, double pz, double *out, int *fail)
 {
     long long r = 0;
@@ -5109,7 +5109,7 @@ static void sr_uncertainty_covariance(const double *U, const long long *order, l
     } }
 }
 
-/* uncertainty_state (satphase/core/rules.py, line 2561) */
+/* uncertainty_state (satphase/core/rules.py, line 2565) */
 static void sr_uncertainty_state(const double *U, const long long *order, long long count, long long state_slot, double px, double py, double pz, double *out, int *fail)
 {
     long long base = 0;
@@ -9912,7 +9912,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("8f4c1a3abd2cd26384a35c7cb6500b066a247714e01c2cb08d38d7fb78d096ce");
+    value = PyUnicode_FromString("093741bcb3a9015e9c54dbcaadb78ccaa23fb50e494133e15e76fb6a31d9e329");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

@@ -1904,6 +1904,10 @@ U_BLOCK: Final = 140
 #: Largest body turn (rad, |omega| h) of one RK4 step of the variational equations: RK4's
 #: local error is ~(|omega| h)^5 / 120 relative, 3e-9 at 0.05 rad.
 U_MAX_TURN: Final = 0.05
+#: Most pieces of a substep, and RK4 steps between two knots: a bound on the work (a turn
+#: of 51 rad in one substep, far beyond any the estimator takes: its substeps turn the body
+#: a fraction of a radian), met only by hostile input.
+U_MAX_SPLIT: Final = 1024
 #: Most Gauss-Lobatto nodes of a piece ((m + 5) / 2 for a stencil of MAX_NODES), and the
 #: piece's points (the nodes and the midpoints between them).
 U_MAX_LOBATTO: Final = (MAX_NODES + 5) // 2
@@ -2039,7 +2043,7 @@ def lobatto(n: int, xs: Out, cs: Out) -> None:
 def lobatto_count(m: int) -> int:
     """Gauss-Lobatto nodes of a piece over a stencil of ``m`` nodes: (m + 5) // 2, exact to
     degree m + 1 (the Lagrange weights' m - 1 and two for the turning integrand)."""
-    return int((m + 5) / 2)
+    return int((m + 5) * 0.5)
 
 
 def u_inputs(jk: Vec, jo: int, wx: float, wy: float, wz: float, scale: float, g: Out,
@@ -2259,7 +2263,7 @@ def u_apply(phi: Vec, U: Out, base: int) -> None:
     the block has them)."""
     y = [0.0] * 6
     rows = 6 if U[base + UB_HAS_Q] != 0.0 else 3
-    ncols = int(U[base + UB_NCOLS])
+    ncols = min(int(U[base + UB_NCOLS]), 9)
     for c in range(ncols):
         o = base + UB_COLS + 6 * c
         for i in range(6):
@@ -2383,7 +2387,7 @@ def u_piece(U: Out, order: IVec, node: IVec, count: int, x: Vec, m: int, values:
         wx, wy, wz = symmetric_apply(rows[r0:], (qx, qy, qz))
         rate = math.sqrt((wx - rows[r0 + 6]) ** 2 + (wy - rows[r0 + 7]) ** 2
                          + (wz - rows[r0 + 8]) ** 2)
-        split = max(1, int(math.ceil(rate * (t1 - t0) / U_MAX_TURN)))
+        split = min(max(1, int(math.ceil(rate * (t1 - t0) / U_MAX_TURN))), U_MAX_SPLIT)
         for i in range(split):
             a = t0 + (t1 - t0) * i / split
             b = t0 + (t1 - t0) * (i + 1) / split if i + 1 < split else t1
@@ -2434,7 +2438,7 @@ def uncertainty_propagate(U: Out, order: IVec, node: IVec, count: int, x: Vec, m
     u_rows(x, m, values, t_left, span, (ta,), 1, W, rows)
     wx, wy, wz = symmetric_apply(rows, (px, py, pz))
     rate = math.sqrt((wx - rows[6]) ** 2 + (wy - rows[7]) ** 2 + (wz - rows[8]) ** 2)
-    n = max(1, int(math.ceil(rate * (tb - ta) / U_MAX_TURN)))
+    n = min(max(1, int(math.ceil(rate * (tb - ta) / U_MAX_TURN))), U_MAX_SPLIT)
     qx, qy, qz = px, py, pz
     for i in range(n):
         a = ta + (tb - ta) * i / n
@@ -2467,7 +2471,7 @@ def uncertainty_step_error(tab: int, x: Vec, m: int, values: Vec, c: Vec, n: int
 def u_accumulate(pq: Out, U: Vec, base: int) -> None:
     """pq += S Sigma S^T of the block at U[base:] (its columns S, input variances Sigma)."""
     rows = 6 if U[base + UB_HAS_Q] != 0.0 else 3
-    ncols = int(U[base + UB_NCOLS])
+    ncols = min(int(U[base + UB_NCOLS]), 9)
     for c in range(ncols):
         var = U[base + UB_VARIANCES + c]
         if var == 0.0:
@@ -2485,7 +2489,7 @@ def u_accumulate(pq: Out, U: Vec, base: int) -> None:
 def u_add_cross(cross: Out, co: int, U: Vec, base: int) -> None:
     """cross[co:] (6 x U_Y, row-major) += S Sigma Y^T of the block at U[base:] (its columns
     S, its snapshot rows Y)."""
-    ncols = int(U[base + UB_NCOLS])
+    ncols = min(int(U[base + UB_NCOLS]), 9)
     for c in range(ncols):
         var = U[base + UB_VARIANCES + c]
         if var == 0.0:
