@@ -120,5 +120,5 @@ def test_the_record_grows_when_every_block_is_kept(feeds: dict[str, Any], form: 
     propagator = UncertaintyPropagator(*LEVELS, keep_sensitivities=True, kernel=form)
     _outputs(propagator, feeds['kept'])
     slots = (len(propagator._u) - rules.U_BLOCKS) // rules.U_BLOCK
-    assert slots > rules.RING_CAP + 2
-    assert len(propagator._kept) + len(propagator._active) > rules.RING_CAP + 2
+    assert slots == int(propagator._un[rules.UN_SLOTS]) > rules.RING_CAP + 2
+    assert len(propagator._live()) > rules.RING_CAP + 2

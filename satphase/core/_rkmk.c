@@ -1382,8 +1382,18 @@ static void sr_u_add_cross(double *cross, long long co, const double *U, long lo
 static void sr_uncertainty_fold(double *U, long long slot, int *fail);
 static void sr_uncertainty_joint(const double *U, const long long *order, long long count, double *pq, int *fail);
 static void sr_u_to_momentum(double px, double py, double pz, double *t, int *fail);
-static void sr_uncertainty_covariance(const double *U, const long long *order, long long count, double px, double py, double pz, double *out, int *fail);
-static void sr_uncertainty_state(const double *U, const long long *order, long long count, long long state_slot, double px, double py, double pz, double *out, int *fail);
+static void sr_uncertainty_covariance(const double *U, const long long *order, long long count, double px, double py, double pz, double *out, long long oo, int *fail);
+static void sr_uncertainty_state(const double *U, const long long *order, long long count, long long state_slot, double px, double py, double pz, double *out, long long oo, int *fail);
+static long long sr_uncertainty_record_size(long long slots, int *fail);
+static long long sr_u_key(double t_left, double span, double x, int *fail);
+static long long sr_u_find(const long long *UN, long long key, int *fail);
+static long long sr_u_take_slot(double *U, long long *UN, const double *fields, long long fo, long long nf, long long ncols, int has_q, const double *variances, long long vo, int *fail);
+static void sr_u_retire(double *U, long long *UN, long long slot, long long key, int *fail);
+static long long sr_u_new_sample(double *U, long long *UN, long long key, const double *fields, long long fo, int *fail);
+static long long sr_uncertainty_enter(double *U, long long *UN, const double *x, long long xo, long long m, const double *values, long long vo, double t_left, double span, int *fail);
+static long long sr_uncertainty_live(long long *UN, const double *x, long long xo, long long m, double t_left, double span, int *fail);
+static void sr_u_row_propagate(double *U, long long *UN, const double *DC, long long ctx, double t_end, int *fail);
+static long long sr_uncertainty_rows(double *U, long long *UN, const double *D, long long first, long long stop, const double *DC, const double *c0, long long n0, const double *c1, long long n1, int with_error, double cut, long long *out_key, double *out_cov, long long out_cap, long long *P, int *fail);
 
 /* symmetric_eigenvalues (satphase/core/rules.py, line 196) */
 static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
@@ -3841,7 +3851,7 @@ static long long sr_finish_feed(long long *N, double *E, double *L, long long *W
     return 12LL;
 }
 
-/* lobatto (satphase/core/rules.py, line 1919) */
+/* lobatto (satphase/core/rules.py, line 1927) */
 static void sr_lobatto(long long n, double *xs, double *cs, int *fail)
 {
     if ((n == 2LL)) {
@@ -3980,13 +3990,13 @@ static void sr_lobatto(long long n, double *xs, double *cs, int *fail)
     }
 }
 
-/* lobatto_count (satphase/core/rules.py, line 2043) */
+/* lobatto_count (satphase/core/rules.py, line 2051) */
 static long long sr_lobatto_count(long long m, int *fail)
 {
     return sp_int(((m + 5LL) * 0.5), fail);
 }
 
-/* u_inputs (satphase/core/rules.py, line 2049) */
+/* u_inputs (satphase/core/rules.py, line 2057) */
 static void sr_u_inputs(const double *jk, long long jo, double wx, double wy, double wz, double scale, double *g, long long base, int *fail)
 {
     double a = 0;
@@ -4063,7 +4073,7 @@ static void sr_u_inputs(const double *jk, long long jo, double wx, double wy, do
     g[(base + 26LL)] = c2z;
 }
 
-/* u_derivative (satphase/core/rules.py, line 2088) */
+/* u_derivative (satphase/core/rules.py, line 2096) */
 static sp_t6 sr_u_derivative(const double *st, long long so, const double *y, int has_q, double gx, double gy, double gz, int *fail)
 {
     double j0 = 0;
@@ -4148,7 +4158,7 @@ static sp_t6 sr_u_derivative(const double *st, long long so, const double *y, in
     return tr_20;
 }
 
-/* u_column_step (satphase/core/rules.py, line 2118) */
+/* u_column_step (satphase/core/rules.py, line 2126) */
 static void sr_u_column_step(const double *stages, double h, double *y, long long o, int *fail)
 {
     long long i = 0;
@@ -4245,7 +4255,7 @@ static void sr_u_column_step(const double *stages, double h, double *y, long lon
     y[(o + 5LL)] = (y0[5LL] + (h6 * (((a5 + (2.0 * b5)) + (2.0 * c5)) + d5)));
 }
 
-/* u_stages (satphase/core/rules.py, line 2157) */
+/* u_stages (satphase/core/rules.py, line 2165) */
 static sp_t3 sr_u_stages(const double *rows, long long ro, double h, double px, double py, double pz, double *stages, int *fail)
 {
     double k0x = 0;
@@ -4413,7 +4423,7 @@ static sp_t3 sr_u_stages(const double *rows, long long ro, double h, double px, 
     return tr_49;
 }
 
-/* u_rows (satphase/core/rules.py, line 2204) */
+/* u_rows (satphase/core/rules.py, line 2212) */
 static void sr_u_rows(const double *x, long long m, const double *values, double t_left, double span, const double *times, long long n, double *W, double *rows, int *fail)
 {
     long long i = 0;
@@ -4430,7 +4440,7 @@ static void sr_u_rows(const double *x, long long m, const double *values, double
     if (*fail) return;
 }
 
-/* u_inverse3 (satphase/core/rules.py, line 2215) */
+/* u_inverse3 (satphase/core/rules.py, line 2223) */
 static sp_t9 sr_u_inverse3(const double *phi, int *fail)
 {
     double a = 0;
@@ -4478,7 +4488,7 @@ static sp_t9 sr_u_inverse3(const double *phi, int *fail)
     return tr_13;
 }
 
-/* u_congruence (satphase/core/rules.py, line 2230) */
+/* u_congruence (satphase/core/rules.py, line 2238) */
 static void sr_u_congruence(double *p, long long po, const double *phi, int *fail)
 {
     long long r = 0;
@@ -4513,7 +4523,7 @@ static void sr_u_congruence(double *p, long long po, const double *phi, int *fai
     } }
 }
 
-/* u_left_apply (satphase/core/rules.py, line 2248) */
+/* u_left_apply (satphase/core/rules.py, line 2256) */
 static void sr_u_left_apply(const double *phi, double *cross, long long co, int *fail)
 {
     long long r = 0;
@@ -4540,7 +4550,7 @@ static void sr_u_left_apply(const double *phi, double *cross, long long co, int 
     } }
 }
 
-/* u_apply (satphase/core/rules.py, line 2261) */
+/* u_apply (satphase/core/rules.py, line 2269) */
 static void sr_u_apply(const double *phi, double *U, long long base, int *fail)
 {
     long long rows = 0;
@@ -4574,7 +4584,7 @@ static void sr_u_apply(const double *phi, double *U, long long base, int *fail)
     } }
 }
 
-/* u_add_inputs (satphase/core/rules.py, line 2278) */
+/* u_add_inputs (satphase/core/rules.py, line 2286) */
 static void sr_u_add_inputs(double *U, long long base, long long j, long long m, const double *W, const double *momenta, const double *inverses, const double *cs, long long n, double half, int *fail)
 {
     long long f = 0;
@@ -4683,7 +4693,7 @@ static void sr_u_add_inputs(double *U, long long base, long long j, long long m,
     } }
 }
 
-/* u_piece (satphase/core/rules.py, line 2338) */
+/* u_piece (satphase/core/rules.py, line 2346) */
 static sp_t3 sr_u_piece(double *U, const long long *order, const long long *node, long long count, const double *x, long long m, const double *values, double t_left, double span, double ta, double tb, double px, double py, double pz, int *fail)
 {
     double h = 0;
@@ -4843,7 +4853,7 @@ static sp_t3 sr_u_piece(double *U, const long long *order, const long long *node
     }
     { long long te_16 = count;
     for (i = 0LL; i < te_16; i++) {
-        base = (80LL + (140LL * order[i]));
+        base = (100LL + (140LL * order[i]));
         if ((node[i] >= 0LL)) {
             (void)sr_u_add_inputs(U, base, node[i], m, W, momenta, inverses, cs, n, (0.5 * h), fail);
             if (*fail) return (sp_t3){{0}};
@@ -4855,7 +4865,7 @@ static sp_t3 sr_u_piece(double *U, const long long *order, const long long *node
     return tr_17;
 }
 
-/* uncertainty_propagate (satphase/core/rules.py, line 2429) */
+/* uncertainty_propagate (satphase/core/rules.py, line 2437) */
 static sp_t3 sr_uncertainty_propagate(double *U, const long long *order, const long long *node, long long count, const double *x, long long m, const double *values, double t_left, double span, double ta, double tb, double px, double py, double pz, int *fail)
 {
     double wx = 0;
@@ -4904,7 +4914,7 @@ static sp_t3 sr_uncertainty_propagate(double *U, const long long *order, const l
     return tr_7;
 }
 
-/* uncertainty_step_error (satphase/core/rules.py, line 2451) */
+/* uncertainty_step_error (satphase/core/rules.py, line 2459) */
 static double sr_uncertainty_step_error(long long tab, const double *x, long long m, const double *values, const double *c, long long n, double t_left, double span, double t_start, double t_end, double px, double py, double pz, double norm, int *fail)
 {
     double tau = 0;
@@ -4943,7 +4953,7 @@ static double sr_uncertainty_step_error(long long tab, const double *x, long lon
     return out[5LL];
 }
 
-/* u_accumulate (satphase/core/rules.py, line 2471) */
+/* u_accumulate (satphase/core/rules.py, line 2479) */
 static void sr_u_accumulate(double *pq, const double *U, long long base, int *fail)
 {
     long long rows = 0;
@@ -4979,7 +4989,7 @@ static void sr_u_accumulate(double *pq, const double *U, long long base, int *fa
     } }
 }
 
-/* u_add_cross (satphase/core/rules.py, line 2489) */
+/* u_add_cross (satphase/core/rules.py, line 2497) */
 static void sr_u_add_cross(double *cross, long long co, const double *U, long long base, int *fail)
 {
     long long ncols = 0;
@@ -5010,12 +5020,12 @@ static void sr_u_add_cross(double *cross, long long co, const double *U, long lo
     } }
 }
 
-/* uncertainty_fold (satphase/core/rules.py, line 2505) */
+/* uncertainty_fold (satphase/core/rules.py, line 2513) */
 static void sr_uncertainty_fold(double *U, long long slot, int *fail)
 {
     long long base = 0;
     long long i = 0;
-    base = (80LL + (140LL * slot));
+    base = (100LL + (140LL * slot));
     double pq[36LL] = {0};
     { long long te_1 = 36LL;
     for (i = 0LL; i < te_1; i++) {
@@ -5033,7 +5043,7 @@ static void sr_uncertainty_fold(double *U, long long slot, int *fail)
     }
 }
 
-/* uncertainty_joint (satphase/core/rules.py, line 2519) */
+/* uncertainty_joint (satphase/core/rules.py, line 2527) */
 static void sr_uncertainty_joint(const double *U, const long long *order, long long count, double *pq, int *fail)
 {
     long long i = 0;
@@ -5043,12 +5053,12 @@ static void sr_uncertainty_joint(const double *U, const long long *order, long l
     } }
     { long long te_2 = count;
     for (i = 0LL; i < te_2; i++) {
-        (void)sr_u_accumulate(pq, U, (80LL + (140LL * order[i])), fail);
+        (void)sr_u_accumulate(pq, U, (100LL + (140LL * order[i])), fail);
         if (*fail) return;
     } }
 }
 
-/* u_to_momentum (satphase/core/rules.py, line 2527) */
+/* u_to_momentum (satphase/core/rules.py, line 2535) */
 static void sr_u_to_momentum(double px, double py, double pz, double *t, int *fail)
 {
     long long i = 0;
@@ -5068,8 +5078,8 @@ static void sr_u_to_momentum(double px, double py, double pz, double *t, int *fa
     t[31LL] = px;
 }
 
-/* uncertainty_covariance (satphase/core/rules.py, line 2541) */
-static void sr_uncertainty_covariance(const double *U, const long long *order, long long count, double px, double py, double pz, double *out, int *fail)
+/* uncertainty_covariance (satphase/core/rules.py, line 2549) */
+static void sr_uncertainty_covariance(const double *U, const long long *order, long long count, double px, double py, double pz, double *out, long long oo, int *fail)
 {
     long long r = 0;
     long long c = 0;
@@ -5103,14 +5113,14 @@ static void sr_uncertainty_covariance(const double *U, const long long *order, l
             for (k = 0LL; k < te_6; k++) {
                 acc = (acc + (a[((6LL * r) + k)] * t[((6LL * c) + k)]));
             } }
-            out[((6LL * r) + c)] = acc;
-            out[((6LL * c) + r)] = acc;
+            out[((oo + (6LL * r)) + c)] = acc;
+            out[((oo + (6LL * c)) + r)] = acc;
         } }
     } }
 }
 
-/* uncertainty_state (satphase/core/rules.py, line 2565) */
-static void sr_uncertainty_state(const double *U, const long long *order, long long count, long long state_slot, double px, double py, double pz, double *out, int *fail)
+/* uncertainty_state (satphase/core/rules.py, line 2573) */
+static void sr_uncertainty_state(const double *U, const long long *order, long long count, long long state_slot, double px, double py, double pz, double *out, long long oo, int *fail)
 {
     long long base = 0;
     long long f = 0;
@@ -5132,11 +5142,11 @@ static void sr_uncertainty_state(const double *U, const long long *order, long l
     double yr = 0;
     double yc = 0;
     double pq[36LL] = {0};
-    (void)sr_uncertainty_covariance(U, order, count, px, py, pz, out, fail);
+    (void)sr_uncertainty_covariance(U, order, count, px, py, pz, out, oo, fail);
     if (*fail) return;
     (void)sr_uncertainty_joint(U, order, count, pq, fail);
     if (*fail) return;
-    base = (80LL + (140LL * state_slot));
+    base = (100LL + (140LL * state_slot));
     f = (base + 117LL);
     double am[18LL] = {0};
     { long long te_1 = 3LL;
@@ -5233,8 +5243,362 @@ static void sr_uncertainty_state(const double *U, const long long *order, long l
     } }
     { long long te_24 = 9LL;
     for (i = 0LL; i < te_24; i++) {
-        out[(36LL + i)] = w[i];
+        out[((oo + 36LL) + i)] = w[i];
     } }
+}
+
+/* uncertainty_record_size (satphase/core/rules.py, line 2670) */
+static long long sr_uncertainty_record_size(long long slots, int *fail)
+{
+    return (16LL + (7LL * slots));
+}
+
+/* u_key (satphase/core/rules.py, line 2675) */
+static long long sr_u_key(double t_left, double span, double x, int *fail)
+{
+    return sp_ceil((((t_left + (x * span)) * 1000000000.0) - 0.5), fail);
+}
+
+/* u_find (satphase/core/rules.py, line 2681) */
+static long long sr_u_find(const long long *UN, long long key, int *fail)
+{
+    long long found = 0;
+    long long i = 0;
+    found = (-1LL);
+    { long long te_1 = UN[8LL];
+    for (i = 0LL; i < te_1; i++) {
+        if ((UN[((16LL + (3LL * UN[7LL])) + UN[(16LL + i)])] == key)) {
+            found = i;
+        }
+    } }
+    return found;
+}
+
+/* u_take_slot (satphase/core/rules.py, line 2690) */
+static long long sr_u_take_slot(double *U, long long *UN, const double *fields, long long fo, long long nf, long long ncols, int has_q, const double *variances, long long vo, int *fail)
+{
+    long long slot = 0;
+    long long base = 0;
+    long long i = 0;
+    if ((UN[10LL] <= 0LL)) {
+        return (-1LL);
+    }
+    UN[10LL] = (UN[10LL] - 1LL);
+    slot = UN[((16LL + (2LL * UN[7LL])) + UN[10LL])];
+    base = (100LL + (140LL * slot));
+    { long long te_1 = 140LL;
+    for (i = 0LL; i < te_1; i++) {
+        U[(base + i)] = 0.0;
+    } }
+    { long long te_2 = nf;
+    for (i = 0LL; i < te_2; i++) {
+        U[((base + 117LL) + i)] = fields[(fo + i)];
+    } }
+    { long long te_3 = ncols;
+    for (i = 0LL; i < te_3; i++) {
+        U[((base + 126LL) + i)] = variances[(vo + i)];
+    } }
+    U[(base + 135LL)] = ((double)ncols);
+    U[(base + 136LL)] = (has_q ? 1.0 : 0.0);
+    return slot;
+}
+
+/* u_retire (satphase/core/rules.py, line 2710) */
+static void sr_u_retire(double *U, long long *UN, long long slot, long long key, int *fail)
+{
+    long long s = 0;
+    s = UN[7LL];
+    UN[((16LL + (3LL * s)) + slot)] = key;
+    if ((UN[6LL] != 0LL)) {
+        UN[((16LL + s) + UN[9LL])] = slot;
+        UN[9LL] = (UN[9LL] + 1LL);
+        return;
+    }
+    (void)sr_uncertainty_fold(U, slot, fail);
+    if (*fail) return;
+    UN[((16LL + (2LL * s)) + UN[10LL])] = slot;
+    UN[10LL] = (UN[10LL] + 1LL);
+}
+
+/* u_new_sample (satphase/core/rules.py, line 2724) */
+static long long sr_u_new_sample(double *U, long long *UN, long long key, const double *fields, long long fo, int *fail)
+{
+    long long slot = 0;
+    long long s = 0;
+    if ((key <= UN[1LL])) {
+        return 2LL;
+    }
+    slot = sr_u_take_slot(U, UN, fields, fo, 9LL, 9LL, 0, U, 90LL, fail);
+    if (*fail) return 0;
+    if ((slot < 0LL)) {
+        return 1LL;
+    }
+    s = UN[7LL];
+    UN[(16LL + UN[8LL])] = slot;
+    UN[8LL] = (UN[8LL] + 1LL);
+    UN[((16LL + (3LL * s)) + slot)] = key;
+    UN[((16LL + (4LL * s)) + slot)] = UN[0LL];
+    UN[0LL] = (UN[0LL] + 1LL);
+    UN[1LL] = key;
+    return 0LL;
+}
+
+/* uncertainty_enter (satphase/core/rules.py, line 2742) */
+static long long sr_uncertainty_enter(double *U, long long *UN, const double *x, long long xo, long long m, const double *values, long long vo, double t_left, double span, int *fail)
+{
+    long long s = 0;
+    long long j = 0;
+    long long key = 0;
+    long long status = 0;
+    long long right = 0;
+    long long limit = 0;
+    long long kept = 0;
+    long long i = 0;
+    long long slot = 0;
+    int inside = 0;
+    s = UN[7LL];
+    { long long te_1 = m;
+    for (j = 0LL; j < te_1; j++) {
+        key = sr_u_key(t_left, span, x[(xo + j)], fail);
+        if (*fail) return 0;
+        int tc_2 = (sr_u_find(UN, key, fail) < 0LL);
+        if (*fail) return 0;
+        if (tc_2) {
+            status = sr_u_new_sample(U, UN, key, values, (vo + (9LL * j)), fail);
+            if (*fail) return 0;
+            if ((status != 0LL)) {
+                return status;
+            }
+        }
+    } }
+    right = sr_u_find(UN, sr_u_key(t_left, span, 1.0, fail), fail);
+    if (*fail) return 0;
+    if ((right < 0LL)) {
+        return 3LL;
+    }
+    limit = ((UN[((16LL + (4LL * s)) + UN[(16LL + right)])] - UN[5LL]) + 1LL);
+    kept = 0LL;
+    { long long te_3 = UN[8LL];
+    for (i = 0LL; i < te_3; i++) {
+        slot = UN[(16LL + i)];
+        key = UN[((16LL + (3LL * s)) + slot)];
+        inside = 0;
+        { long long te_4 = m;
+        for (j = 0LL; j < te_4; j++) {
+            int tc_5 = (sr_u_key(t_left, span, x[(xo + j)], fail) == key);
+            if (*fail) return 0;
+            if (tc_5) {
+                inside = 1;
+            }
+        } }
+        if (((UN[((16LL + (4LL * s)) + slot)] < limit) && (!inside))) {
+            (void)sr_u_retire(U, UN, slot, key, fail);
+            if (*fail) return 0;
+            if ((key > UN[2LL])) {
+                UN[2LL] = key;
+            }
+        } else {
+            UN[(16LL + kept)] = slot;
+            kept = (kept + 1LL);
+        }
+    } }
+    UN[8LL] = kept;
+    return 0LL;
+}
+
+/* uncertainty_live (satphase/core/rules.py, line 2783) */
+static long long sr_uncertainty_live(long long *UN, const double *x, long long xo, long long m, double t_left, double span, int *fail)
+{
+    long long s = 0;
+    long long n = 0;
+    long long i = 0;
+    long long slot = 0;
+    long long key = 0;
+    long long node = 0;
+    long long j = 0;
+    s = UN[7LL];
+    n = UN[8LL];
+    { long long te_1 = n;
+    for (i = 0LL; i < te_1; i++) {
+        slot = UN[(16LL + i)];
+        UN[((16LL + (5LL * s)) + i)] = slot;
+        key = UN[((16LL + (3LL * s)) + slot)];
+        node = (-1LL);
+        { long long te_2 = m;
+        for (j = 0LL; j < te_2; j++) {
+            int tc_3 = (sr_u_key(t_left, span, x[(xo + j)], fail) == key);
+            if (*fail) return 0;
+            if (tc_3) {
+                node = j;
+            }
+        } }
+        UN[((16LL + (6LL * s)) + i)] = node;
+    } }
+    { long long te_4 = UN[9LL];
+    for (i = 0LL; i < te_4; i++) {
+        UN[(((16LL + (5LL * s)) + n) + i)] = UN[((16LL + s) + i)];
+        UN[(((16LL + (6LL * s)) + n) + i)] = (-1LL);
+    } }
+    return (n + UN[9LL]);
+}
+
+/* u_row_propagate (satphase/core/rules.py, line 2804) */
+static void sr_u_row_propagate(double *U, long long *UN, const double *DC, long long ctx, double t_end, int *fail)
+{
+    long long s = 0;
+    long long m = 0;
+    long long xo = 0;
+    double t_left = 0;
+    double span = 0;
+    long long count = 0;
+    double px = 0;
+    double py = 0;
+    double pz = 0;
+    s = UN[7LL];
+    m = sp_int(DC[(ctx + 9LL)], fail);
+    if (*fail) return;
+    xo = (ctx + 10LL);
+    double tv_1 = DC[(ctx + 2LL)];
+    double tv_2 = DC[(ctx + 3LL)];
+    t_left = tv_1;
+    span = tv_2;
+    count = sr_uncertainty_live(UN, DC, xo, m, t_left, span, fail);
+    if (*fail) return;
+    sp_t3 tr_3 = sr_uncertainty_propagate(U, (UN + (16LL + (5LL * s))), (UN + (16LL + (6LL * s))), count, (DC + xo), m, (DC + (xo + m)), t_left, span, U[87LL], t_end, U[82LL], U[(82LL + 1LL)], U[(82LL + 2LL)], fail);
+    if (*fail) return;
+    px = tr_3.v[0];
+    py = tr_3.v[1];
+    pz = tr_3.v[2];
+    U[82LL] = px;
+    U[(82LL + 1LL)] = py;
+    U[(82LL + 2LL)] = pz;
+    U[87LL] = t_end;
+}
+
+/* uncertainty_rows (satphase/core/rules.py, line 2822) */
+static long long sr_uncertainty_rows(double *U, long long *UN, const double *D, long long first, long long stop, const double *DC, const double *c0, long long n0, const double *c1, long long n1, int with_error, double cut, long long *out_key, double *out_cov, long long out_cap, long long *P, int *fail)
+{
+    long long row = 0;
+    long long d = 0;
+    long long ctx = 0;
+    double t_a = 0;
+    double t_b = 0;
+    double t_left = 0;
+    double span = 0;
+    long long m = 0;
+    long long status = 0;
+    double h = 0;
+    double t_cut = 0;
+    int end = 0;
+    long long tab = 0;
+    double err = 0;
+    double var = 0;
+    long long i = 0;
+    long long key = 0;
+    long long right = 0;
+    long long s = 0;
+    long long count = 0;
+    P[1LL] = 0LL;
+    row = first;
+    while (1) {
+        if (!((row < stop))) break;
+        P[0LL] = row;
+        d = (11LL * row);
+        ctx = sp_int(D[(d + 9LL)], fail);
+        if (*fail) return 0;
+        if (((DC[(ctx + 0LL)] != U[88LL]) || (DC[(ctx + 1LL)] != U[89LL]))) {
+            return 4LL;
+        }
+        double tv_1 = D[(d + 0LL)];
+        double tv_2 = D[(d + 1LL)];
+        t_a = tv_1;
+        t_b = tv_2;
+        double tv_3 = DC[(ctx + 2LL)];
+        double tv_4 = DC[(ctx + 3LL)];
+        t_left = tv_3;
+        span = tv_4;
+        m = sp_int(DC[(ctx + 9LL)], fail);
+        if (*fail) return 0;
+        if ((UN[11LL] == 0LL)) {
+            if ((fabs((t_a - U[85LL])) > (1e-09 * sp_max(1.0, fabs(t_a))))) {
+                return 5LL;
+            }
+            status = sr_uncertainty_enter(U, UN, DC, (ctx + 10LL), m, DC, ((ctx + 10LL) + m), t_left, span, fail);
+            if (*fail) return 0;
+            if ((status != 0LL)) {
+                return status;
+            }
+            UN[11LL] = 1LL;
+            U[87LL] = t_a;
+            U[82LL] = D[(d + 6LL)];
+            U[(82LL + 1LL)] = D[((d + 6LL) + 1LL)];
+            U[(82LL + 2LL)] = D[((d + 6LL) + 2LL)];
+        }
+        h = (t_b - t_a);
+        if ((cut <= (t_b + 1e-09))) {
+            if ((h <= 0.0)) {
+                return 7LL;
+            }
+            t_cut = sp_min(t_b, sp_max(t_a, cut));
+            if ((t_cut > U[87LL])) {
+                (void)sr_u_row_propagate(U, UN, DC, ctx, t_cut, fail);
+                if (*fail) return 0;
+            }
+            U[79LL] = U[82LL];
+            U[(79LL + 1LL)] = U[(82LL + 1LL)];
+            U[(79LL + 2LL)] = U[(82LL + 2LL)];
+            return 6LL;
+        }
+        end = (fabs((t_b - (t_left + span))) <= (1e-09 * span));
+        if ((end && (P[1LL] >= out_cap))) {
+            return 8LL;
+        }
+        if ((h > 0.0)) {
+            if ((t_b > U[87LL])) {
+                (void)sr_u_row_propagate(U, UN, DC, ctx, t_b, fail);
+                if (*fail) return 0;
+            }
+            U[79LL] = U[82LL];
+            U[(79LL + 1LL)] = U[(82LL + 1LL)];
+            U[(79LL + 2LL)] = U[(82LL + 2LL)];
+            if (with_error) {
+                tab = sp_int(DC[(ctx + 4LL)], fail);
+                if (*fail) return 0;
+                err = sr_uncertainty_step_error(tab, (DC + (ctx + 10LL)), m, (DC + ((ctx + 10LL) + m)), ((tab == 0LL) ? c0 : c1), ((tab == 0LL) ? n0 : n1), t_left, span, t_a, t_b, D[(d + 6LL)], D[((d + 6LL) + 1LL)], D[((d + 6LL) + 2LL)], DC[(ctx + 5LL)], fail);
+                if (*fail) return 0;
+                var = (err * err);
+                U[86LL] = (U[86LL] + var);
+                { long long te_5 = 3LL;
+                for (i = 0LL; i < te_5; i++) {
+                    U[(0LL + (7LL * i))] = (U[(0LL + (7LL * i))] + var);
+                } }
+            }
+        }
+        U[85LL] = t_b;
+        UN[4LL] = (UN[4LL] + 1LL);
+        UN[11LL] = 0LL;
+        if (end) {
+            key = sr_u_key(t_left, span, 1.0, fail);
+            if (*fail) return 0;
+            UN[3LL] = key;
+            right = sr_u_find(UN, key, fail);
+            if (*fail) return 0;
+            if ((right < 0LL)) {
+                P[0LL] = (row + 1LL);
+                return 9LL;
+            }
+            s = UN[7LL];
+            count = sr_uncertainty_live(UN, DC, (ctx + 10LL), m, t_left, span, fail);
+            if (*fail) return 0;
+            (void)sr_uncertainty_state(U, (UN + (16LL + (5LL * s))), count, UN[(16LL + right)], U[79LL], U[(79LL + 1LL)], U[(79LL + 2LL)], out_cov, (45LL * P[1LL]), fail);
+            if (*fail) return 0;
+            out_key[P[1LL]] = key;
+            P[1LL] = (P[1LL] + 1LL);
+        }
+        row = (row + 1LL);
+    }
+    P[0LL] = row;
+    return 0LL;
 }
 
 /* Python-callable rules (satphase.core.kernel.rule_set). */
@@ -9671,6 +10035,7 @@ static PyObject *rule_uncertainty_covariance(PyObject *self, PyObject *const *ar
     double a_py = 0;
     double a_pz = 0;
     sp_vec a_out;
+    long long a_oo = 0;
     PyObject *out = NULL;
     int fail = 0;
     (void)self;
@@ -9680,7 +10045,7 @@ static PyObject *rule_uncertainty_covariance(PyObject *self, PyObject *const *ar
     a_order.has_view = 0;
     a_out.data = a_out.small;
     a_out.has_view = 0;
-    if (nargs != 7) goto reference;
+    if (nargs != 8) goto reference;
     if (!sp_vec_get(args[0], &a_U, 0, 0)) goto reference;
     if (!sp_vec_get(args[1], &a_order, 1, 0)) goto reference;
     if (!sp_long(args[2], &a_count)) goto reference;
@@ -9688,8 +10053,9 @@ static PyObject *rule_uncertainty_covariance(PyObject *self, PyObject *const *ar
     if (!sp_float(args[4], &a_py)) goto reference;
     if (!sp_float(args[5], &a_pz)) goto reference;
     if (!sp_vec_get(args[6], &a_out, 0, 1)) goto reference;
+    if (!sp_long(args[7], &a_oo)) goto reference;
     {
-        sr_uncertainty_covariance((const double *)a_U.data, (const long long *)a_order.data, a_count, a_px, a_py, a_pz, (double *)a_out.data, &fail);
+        sr_uncertainty_covariance((const double *)a_U.data, (const long long *)a_order.data, a_count, a_px, a_py, a_pz, (double *)a_out.data, a_oo, &fail);
         if (fail) goto failed;
         if (!sp_vec_put(args[6], &a_out, 0)) goto error;
         out = Py_NewRef(Py_None);
@@ -9722,6 +10088,7 @@ static PyObject *rule_uncertainty_state(PyObject *self, PyObject *const *args, P
     double a_py = 0;
     double a_pz = 0;
     sp_vec a_out;
+    long long a_oo = 0;
     PyObject *out = NULL;
     int fail = 0;
     (void)self;
@@ -9731,7 +10098,7 @@ static PyObject *rule_uncertainty_state(PyObject *self, PyObject *const *args, P
     a_order.has_view = 0;
     a_out.data = a_out.small;
     a_out.has_view = 0;
-    if (nargs != 8) goto reference;
+    if (nargs != 9) goto reference;
     if (!sp_vec_get(args[0], &a_U, 0, 0)) goto reference;
     if (!sp_vec_get(args[1], &a_order, 1, 0)) goto reference;
     if (!sp_long(args[2], &a_count)) goto reference;
@@ -9740,8 +10107,9 @@ static PyObject *rule_uncertainty_state(PyObject *self, PyObject *const *args, P
     if (!sp_float(args[5], &a_py)) goto reference;
     if (!sp_float(args[6], &a_pz)) goto reference;
     if (!sp_vec_get(args[7], &a_out, 0, 1)) goto reference;
+    if (!sp_long(args[8], &a_oo)) goto reference;
     {
-        sr_uncertainty_state((const double *)a_U.data, (const long long *)a_order.data, a_count, a_state_slot, a_px, a_py, a_pz, (double *)a_out.data, &fail);
+        sr_uncertainty_state((const double *)a_U.data, (const long long *)a_order.data, a_count, a_state_slot, a_px, a_py, a_pz, (double *)a_out.data, a_oo, &fail);
         if (fail) goto failed;
         if (!sp_vec_put(args[7], &a_out, 0)) goto error;
         out = Py_NewRef(Py_None);
@@ -9761,6 +10129,480 @@ done:
     sp_vec_free(&a_U);
     sp_vec_free(&a_order);
     sp_vec_free(&a_out);
+    return out;
+}
+
+static PyObject *rule_uncertainty_record_size(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    long long a_slots = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    if (nargs != 1) goto reference;
+    if (!sp_long(args[0], &a_slots)) goto reference;
+    {
+        long long r = sr_uncertainty_record_size(a_slots, &fail);
+        if (fail) goto failed;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.uncertainty_record_size: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("uncertainty_record_size", args, nargs);
+    goto done;
+done:
+    return out;
+}
+
+static PyObject *rule_u_key(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a_t_left = 0;
+    double a_span = 0;
+    double a_x = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    if (nargs != 3) goto reference;
+    if (!sp_float(args[0], &a_t_left)) goto reference;
+    if (!sp_float(args[1], &a_span)) goto reference;
+    if (!sp_float(args[2], &a_x)) goto reference;
+    {
+        long long r = sr_u_key(a_t_left, a_span, a_x, &fail);
+        if (fail) goto failed;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_key: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_key", args, nargs);
+    goto done;
+done:
+    return out;
+}
+
+static PyObject *rule_u_find(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_UN;
+    long long a_key = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_UN.data = a_UN.small;
+    a_UN.has_view = 0;
+    if (nargs != 2) goto reference;
+    if (!sp_vec_get(args[0], &a_UN, 1, 0)) goto reference;
+    if (!sp_long(args[1], &a_key)) goto reference;
+    {
+        long long r = sr_u_find((const long long *)a_UN.data, a_key, &fail);
+        if (fail) goto failed;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_find: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_find", args, nargs);
+    goto done;
+done:
+    sp_vec_free(&a_UN);
+    return out;
+}
+
+static PyObject *rule_u_take_slot(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_U;
+    sp_vec a_UN;
+    sp_vec a_fields;
+    long long a_fo = 0;
+    long long a_nf = 0;
+    long long a_ncols = 0;
+    int a_has_q = 0;
+    sp_vec a_variances;
+    long long a_vo = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    a_UN.data = a_UN.small;
+    a_UN.has_view = 0;
+    a_fields.data = a_fields.small;
+    a_fields.has_view = 0;
+    a_variances.data = a_variances.small;
+    a_variances.has_view = 0;
+    if (nargs != 9) goto reference;
+    if (!sp_vec_get(args[0], &a_U, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_UN, 1, 1)) goto reference;
+    if (!sp_vec_get(args[2], &a_fields, 0, 0)) goto reference;
+    if (!sp_long(args[3], &a_fo)) goto reference;
+    if (!sp_long(args[4], &a_nf)) goto reference;
+    if (!sp_long(args[5], &a_ncols)) goto reference;
+    if (!sp_bool(args[6], &a_has_q)) goto reference;
+    if (!sp_vec_get(args[7], &a_variances, 0, 0)) goto reference;
+    if (!sp_long(args[8], &a_vo)) goto reference;
+    {
+        long long r = sr_u_take_slot((double *)a_U.data, (long long *)a_UN.data, (const double *)a_fields.data, a_fo, a_nf, a_ncols, a_has_q, (const double *)a_variances.data, a_vo, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_U, 0)) goto error;
+        if (!sp_vec_put(args[1], &a_UN, 1)) goto error;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_take_slot: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_take_slot", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_U);
+    sp_vec_free(&a_UN);
+    sp_vec_free(&a_fields);
+    sp_vec_free(&a_variances);
+    return out;
+}
+
+static PyObject *rule_u_retire(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_U;
+    sp_vec a_UN;
+    long long a_slot = 0;
+    long long a_key = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    a_UN.data = a_UN.small;
+    a_UN.has_view = 0;
+    if (nargs != 4) goto reference;
+    if (!sp_vec_get(args[0], &a_U, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_UN, 1, 1)) goto reference;
+    if (!sp_long(args[2], &a_slot)) goto reference;
+    if (!sp_long(args[3], &a_key)) goto reference;
+    {
+        sr_u_retire((double *)a_U.data, (long long *)a_UN.data, a_slot, a_key, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_U, 0)) goto error;
+        if (!sp_vec_put(args[1], &a_UN, 1)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_retire: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_retire", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_U);
+    sp_vec_free(&a_UN);
+    return out;
+}
+
+static PyObject *rule_u_new_sample(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_U;
+    sp_vec a_UN;
+    long long a_key = 0;
+    sp_vec a_fields;
+    long long a_fo = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    a_UN.data = a_UN.small;
+    a_UN.has_view = 0;
+    a_fields.data = a_fields.small;
+    a_fields.has_view = 0;
+    if (nargs != 5) goto reference;
+    if (!sp_vec_get(args[0], &a_U, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_UN, 1, 1)) goto reference;
+    if (!sp_long(args[2], &a_key)) goto reference;
+    if (!sp_vec_get(args[3], &a_fields, 0, 0)) goto reference;
+    if (!sp_long(args[4], &a_fo)) goto reference;
+    {
+        long long r = sr_u_new_sample((double *)a_U.data, (long long *)a_UN.data, a_key, (const double *)a_fields.data, a_fo, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_U, 0)) goto error;
+        if (!sp_vec_put(args[1], &a_UN, 1)) goto error;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_new_sample: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_new_sample", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_U);
+    sp_vec_free(&a_UN);
+    sp_vec_free(&a_fields);
+    return out;
+}
+
+static PyObject *rule_uncertainty_enter(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_U;
+    sp_vec a_UN;
+    sp_vec a_x;
+    long long a_xo = 0;
+    long long a_m = 0;
+    sp_vec a_values;
+    long long a_vo = 0;
+    double a_t_left = 0;
+    double a_span = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    a_UN.data = a_UN.small;
+    a_UN.has_view = 0;
+    a_x.data = a_x.small;
+    a_x.has_view = 0;
+    a_values.data = a_values.small;
+    a_values.has_view = 0;
+    if (nargs != 9) goto reference;
+    if (!sp_vec_get(args[0], &a_U, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_UN, 1, 1)) goto reference;
+    if (!sp_vec_get(args[2], &a_x, 0, 0)) goto reference;
+    if (!sp_long(args[3], &a_xo)) goto reference;
+    if (!sp_long(args[4], &a_m)) goto reference;
+    if (!sp_vec_get(args[5], &a_values, 0, 0)) goto reference;
+    if (!sp_long(args[6], &a_vo)) goto reference;
+    if (!sp_float(args[7], &a_t_left)) goto reference;
+    if (!sp_float(args[8], &a_span)) goto reference;
+    {
+        long long r = sr_uncertainty_enter((double *)a_U.data, (long long *)a_UN.data, (const double *)a_x.data, a_xo, a_m, (const double *)a_values.data, a_vo, a_t_left, a_span, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_U, 0)) goto error;
+        if (!sp_vec_put(args[1], &a_UN, 1)) goto error;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.uncertainty_enter: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("uncertainty_enter", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_U);
+    sp_vec_free(&a_UN);
+    sp_vec_free(&a_x);
+    sp_vec_free(&a_values);
+    return out;
+}
+
+static PyObject *rule_uncertainty_live(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_UN;
+    sp_vec a_x;
+    long long a_xo = 0;
+    long long a_m = 0;
+    double a_t_left = 0;
+    double a_span = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_UN.data = a_UN.small;
+    a_UN.has_view = 0;
+    a_x.data = a_x.small;
+    a_x.has_view = 0;
+    if (nargs != 6) goto reference;
+    if (!sp_vec_get(args[0], &a_UN, 1, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_x, 0, 0)) goto reference;
+    if (!sp_long(args[2], &a_xo)) goto reference;
+    if (!sp_long(args[3], &a_m)) goto reference;
+    if (!sp_float(args[4], &a_t_left)) goto reference;
+    if (!sp_float(args[5], &a_span)) goto reference;
+    {
+        long long r = sr_uncertainty_live((long long *)a_UN.data, (const double *)a_x.data, a_xo, a_m, a_t_left, a_span, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_UN, 1)) goto error;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.uncertainty_live: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("uncertainty_live", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_UN);
+    sp_vec_free(&a_x);
+    return out;
+}
+
+static PyObject *rule_u_row_propagate(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_U;
+    sp_vec a_UN;
+    sp_vec a_DC;
+    long long a_ctx = 0;
+    double a_t_end = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    a_UN.data = a_UN.small;
+    a_UN.has_view = 0;
+    a_DC.data = a_DC.small;
+    a_DC.has_view = 0;
+    if (nargs != 5) goto reference;
+    if (!sp_vec_get(args[0], &a_U, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_UN, 1, 1)) goto reference;
+    if (!sp_vec_get(args[2], &a_DC, 0, 0)) goto reference;
+    if (!sp_long(args[3], &a_ctx)) goto reference;
+    if (!sp_float(args[4], &a_t_end)) goto reference;
+    {
+        sr_u_row_propagate((double *)a_U.data, (long long *)a_UN.data, (const double *)a_DC.data, a_ctx, a_t_end, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_U, 0)) goto error;
+        if (!sp_vec_put(args[1], &a_UN, 1)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_row_propagate: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_row_propagate", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_U);
+    sp_vec_free(&a_UN);
+    sp_vec_free(&a_DC);
+    return out;
+}
+
+static PyObject *rule_uncertainty_rows(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_U;
+    sp_vec a_UN;
+    sp_vec a_D;
+    long long a_first = 0;
+    long long a_stop = 0;
+    sp_vec a_DC;
+    sp_vec a_c0;
+    long long a_n0 = 0;
+    sp_vec a_c1;
+    long long a_n1 = 0;
+    int a_with_error = 0;
+    double a_cut = 0;
+    sp_vec a_out_key;
+    sp_vec a_out_cov;
+    long long a_out_cap = 0;
+    sp_vec a_P;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_U.data = a_U.small;
+    a_U.has_view = 0;
+    a_UN.data = a_UN.small;
+    a_UN.has_view = 0;
+    a_D.data = a_D.small;
+    a_D.has_view = 0;
+    a_DC.data = a_DC.small;
+    a_DC.has_view = 0;
+    a_c0.data = a_c0.small;
+    a_c0.has_view = 0;
+    a_c1.data = a_c1.small;
+    a_c1.has_view = 0;
+    a_out_key.data = a_out_key.small;
+    a_out_key.has_view = 0;
+    a_out_cov.data = a_out_cov.small;
+    a_out_cov.has_view = 0;
+    a_P.data = a_P.small;
+    a_P.has_view = 0;
+    if (nargs != 16) goto reference;
+    if (!sp_vec_get(args[0], &a_U, 0, 1)) goto reference;
+    if (!sp_vec_get(args[1], &a_UN, 1, 1)) goto reference;
+    if (!sp_vec_get(args[2], &a_D, 0, 0)) goto reference;
+    if (!sp_long(args[3], &a_first)) goto reference;
+    if (!sp_long(args[4], &a_stop)) goto reference;
+    if (!sp_vec_get(args[5], &a_DC, 0, 0)) goto reference;
+    if (!sp_vec_get(args[6], &a_c0, 0, 0)) goto reference;
+    if (!sp_long(args[7], &a_n0)) goto reference;
+    if (!sp_vec_get(args[8], &a_c1, 0, 0)) goto reference;
+    if (!sp_long(args[9], &a_n1)) goto reference;
+    if (!sp_bool(args[10], &a_with_error)) goto reference;
+    if (!sp_float(args[11], &a_cut)) goto reference;
+    if (!sp_vec_get(args[12], &a_out_key, 1, 1)) goto reference;
+    if (!sp_vec_get(args[13], &a_out_cov, 0, 1)) goto reference;
+    if (!sp_long(args[14], &a_out_cap)) goto reference;
+    if (!sp_vec_get(args[15], &a_P, 1, 1)) goto reference;
+    {
+        long long r = sr_uncertainty_rows((double *)a_U.data, (long long *)a_UN.data, (const double *)a_D.data, a_first, a_stop, (const double *)a_DC.data, (const double *)a_c0.data, a_n0, (const double *)a_c1.data, a_n1, a_with_error, a_cut, (long long *)a_out_key.data, (double *)a_out_cov.data, a_out_cap, (long long *)a_P.data, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[0], &a_U, 0)) goto error;
+        if (!sp_vec_put(args[1], &a_UN, 1)) goto error;
+        if (!sp_vec_put(args[12], &a_out_key, 1)) goto error;
+        if (!sp_vec_put(args[13], &a_out_cov, 0)) goto error;
+        if (!sp_vec_put(args[15], &a_P, 1)) goto error;
+        out = PyLong_FromLongLong(r);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.uncertainty_rows: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("uncertainty_rows", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_U);
+    sp_vec_free(&a_UN);
+    sp_vec_free(&a_D);
+    sp_vec_free(&a_DC);
+    sp_vec_free(&a_c0);
+    sp_vec_free(&a_c1);
+    sp_vec_free(&a_out_key);
+    sp_vec_free(&a_out_cov);
+    sp_vec_free(&a_P);
     return out;
 }
 
@@ -9880,6 +10722,16 @@ static PyMethodDef sp_methods[] = {
     {"rule_u_to_momentum", (PyCFunction)(void (*)(void))rule_u_to_momentum, METH_FASTCALL, "The compiled rules.u_to_momentum."},
     {"rule_uncertainty_covariance", (PyCFunction)(void (*)(void))rule_uncertainty_covariance, METH_FASTCALL, "The compiled rules.uncertainty_covariance."},
     {"rule_uncertainty_state", (PyCFunction)(void (*)(void))rule_uncertainty_state, METH_FASTCALL, "The compiled rules.uncertainty_state."},
+    {"rule_uncertainty_record_size", (PyCFunction)(void (*)(void))rule_uncertainty_record_size, METH_FASTCALL, "The compiled rules.uncertainty_record_size."},
+    {"rule_u_key", (PyCFunction)(void (*)(void))rule_u_key, METH_FASTCALL, "The compiled rules.u_key."},
+    {"rule_u_find", (PyCFunction)(void (*)(void))rule_u_find, METH_FASTCALL, "The compiled rules.u_find."},
+    {"rule_u_take_slot", (PyCFunction)(void (*)(void))rule_u_take_slot, METH_FASTCALL, "The compiled rules.u_take_slot."},
+    {"rule_u_retire", (PyCFunction)(void (*)(void))rule_u_retire, METH_FASTCALL, "The compiled rules.u_retire."},
+    {"rule_u_new_sample", (PyCFunction)(void (*)(void))rule_u_new_sample, METH_FASTCALL, "The compiled rules.u_new_sample."},
+    {"rule_uncertainty_enter", (PyCFunction)(void (*)(void))rule_uncertainty_enter, METH_FASTCALL, "The compiled rules.uncertainty_enter."},
+    {"rule_uncertainty_live", (PyCFunction)(void (*)(void))rule_uncertainty_live, METH_FASTCALL, "The compiled rules.uncertainty_live."},
+    {"rule_u_row_propagate", (PyCFunction)(void (*)(void))rule_u_row_propagate, METH_FASTCALL, "The compiled rules.u_row_propagate."},
+    {"rule_uncertainty_rows", (PyCFunction)(void (*)(void))rule_uncertainty_rows, METH_FASTCALL, "The compiled rules.uncertainty_rows."},
     {"rules_strict", rules_strict, METH_O, "Make failing compiled rules raise ArithmeticError (tests)."},
     {"bind", sp_bind, METH_O,
      "Bind the Python reference steps (name -> callable)."},
@@ -9912,7 +10764,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("093741bcb3a9015e9c54dbcaadb78ccaa23fb50e494133e15e76fb6a31d9e329");
+    value = PyUnicode_FromString("0e0fc9c824ddaf440fd1239d10c046c26604d5e2655914ccd1ee081a12ce0086");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

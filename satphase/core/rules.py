@@ -1892,7 +1892,15 @@ U_Y: Final = 7              # the loop snapshot's size: (d, q) at a boundary, it
 U_FOLDED: Final = 0
 U_CROSS: Final = 36
 U_HAS_CROSS: Final = 78
-U_BLOCKS: Final = 80
+U_MOMENTUM: Final = 79      # the nominal Pi now (RK4's, between states)
+U_ROW_MOMENTUM: Final = 82  # the nominal Pi reached inside the substep being propagated
+U_TIME: Final = 85          # the end of the last substep done (s since the run's origin)
+U_VARIANCE: Final = 86      # the sum of the substeps' squared error estimates (rad^2)
+U_ROW_TIME: Final = 87      # the time reached inside the substep being propagated
+U_ORIGIN_HIGH: Final = 88   # the run's origin, as the dense log's contexts hold it
+U_ORIGIN_LOW: Final = 89
+U_NOISE: Final = 90         # a sample's nine input variances (its six inertia entries, L_o)
+U_BLOCKS: Final = 100
 UB_COLS: Final = 0
 UB_YROWS: Final = 54
 UB_FIELDS: Final = 117
@@ -2539,8 +2547,8 @@ def u_to_momentum(px: float, py: float, pz: float, t: Out) -> None:
 
 
 def uncertainty_covariance(U: Vec, order: IVec, count: int, px: float, py: float,
-                           pz: float, out: Out) -> None:
-    """Cov(d, dPi) now into out[:36] (row-major): T P T^T, P = Cov(d, q) (the folded part and
+                           pz: float, out: Out, oo: int) -> None:
+    """Cov(d, dPi) now into out[oo:oo+36] (row-major): T P T^T, P = Cov(d, q) (the folded part and
     the live blocks ``order[:count]``), dPi = Pi x d + q at the nominal Pi (px, py, pz)."""
     pq = [0.0] * 36
     t = [0.0] * 36
@@ -2558,19 +2566,19 @@ def uncertainty_covariance(U: Vec, order: IVec, count: int, px: float, py: float
             acc = 0.0
             for k in range(6):
                 acc += a[6 * r + k] * t[6 * c + k]
-            out[6 * r + c] = acc
-            out[6 * c + r] = acc
+            out[oo + 6 * r + c] = acc
+            out[oo + 6 * c + r] = acc
 
 
 def uncertainty_state(U: Vec, order: IVec, count: int, state_slot: int, px: float,
-                      py: float, pz: float, out: Out) -> None:
+                      py: float, pz: float, out: Out, oo: int) -> None:
     """The covariances at the state now (nominal Pi (px, py, pz), the state's sample at
-    ``state_slot``) into out[:U_STATE_N]: Cov(d, dPi) (36, uncertainty_covariance), then
+    ``state_slot``) into out[oo:oo+U_STATE_N]: Cov(d, dPi) (36, uncertainty_covariance), then
     Cov(d omega_B) (9): omega_B = J_n Pi - v_n takes the state's dPi and the sample n's
     own noise, correlated with the state through that sample's block:
     d omega = A (d, q) + B n_n, A = J_n [hat(Pi), 1], B = -J_n [dI omega_n | dL_o]."""
     pq = [0.0] * 36
-    uncertainty_covariance(U, order, count, px, py, pz, out)
+    uncertainty_covariance(U, order, count, px, py, pz, out, oo)
     uncertainty_joint(U, order, count, pq)
     # A (3 x 6, row-major): d omega = J (Pi x d + q), J the sample's
     base = U_BLOCKS + U_BLOCK * state_slot
@@ -2623,4 +2631,276 @@ def uncertainty_state(U: Vec, order: IVec, count: int, state_slot: int, px: floa
         for c in range(r):
             w[3 * r + c] = w[3 * c + r]
     for i in range(9):
-        out[36 + i] = w[i]
+        out[oo + 36 + i] = w[i]
+
+
+# The record's ints, ``UN``: the run's counts, then for S = UN[UN_SLOTS] block slots the
+# active blocks' slots in the order they came (UN_ACTIVE of them, from UN_HEAD), the kept
+# ones' (keep_sensitivities: never folded; from UN_HEAD + S), the free slots (a stack, from
+# UN_HEAD + 2 S), each slot's sample key (ns since the origin; -1 the initial state; from
+# UN_HEAD + 3 S) and index in the run (from UN_HEAD + 4 S), and the scratch of a substep's
+# propagation: the live slots in order (from UN_HEAD + 5 S) and their stencil nodes (from
+# UN_HEAD + 6 S). uncertainty_record_size(S) ints in all.
+UN_COUNT: Final = 0         # samples seen (the next one's index)
+UN_NEWEST: Final = 1        # the newest sample key seen
+UN_FOLD_HORIZON: Final = 2  # the newest folded sample key
+UN_STATE_KEY: Final = 3     # the newest state's sample key
+UN_SUBSTEPS: Final = 4
+UN_ORDER: Final = 5         # the estimator's interpolation_order
+UN_KEEP: Final = 6          # keep_sensitivities
+UN_SLOTS: Final = 7
+UN_ACTIVE: Final = 8
+UN_KEPT: Final = 9
+UN_FREE: Final = 10
+UN_ROW_BEGUN: Final = 11    # the substep at hand has had its bookkeeping (uncertainty_enter)
+UN_HEAD: Final = 16
+#: uncertainty_enter's and uncertainty_rows' answers.
+U_OK: Final = 0
+U_FULL: Final = 1           # no free slot: grow the record, call again
+U_STALE: Final = 2          # a stencil holds a sample older than the newest seen
+U_NO_END: Final = 3         # the interval's end is not a node of its stencil
+U_NEW_RUN: Final = 4        # the row is a new run's: begin it, call again
+U_NOT_CONSECUTIVE: Final = 5
+U_CUT: Final = 6            # propagated to the loop end ``cut`` inside the row: call again
+U_CUT_SKIPPED: Final = 7    # the loop end is in a row of no length: dropped (the reference's)
+U_OUT_FULL: Final = 8       # the state outputs are full: take them, call again
+U_NO_STATE: Final = 9       # an interval's end whose sample has no block
+
+
+def uncertainty_record_size(slots: int) -> int:
+    """The ints of the record UN for ``slots`` block slots."""
+    return UN_HEAD + 7 * slots
+
+
+def u_key(t_left: float, span: float, x: float) -> int:
+    """A stencil node's sample key: ns since the origin, the nearest (a node is within
+    1e-6 ns of a whole ns, never near a half)."""
+    return math.ceil((t_left + x * span) * 1e9 - 0.5)
+
+
+def u_find(UN: IVec, key: int) -> int:
+    """The position of the sample ``key`` in the active list, -1 if it has no block."""
+    found = -1
+    for i in range(UN[UN_ACTIVE]):
+        if UN[UN_HEAD + 3 * UN[UN_SLOTS] + UN[UN_HEAD + i]] == key:
+            found = i
+    return found
+
+
+def u_take_slot(U: Out, UN: IOut, fields: Vec, fo: int, nf: int, ncols: int, has_q: bool,
+                variances: Vec, vo: int) -> int:
+    """A free slot, cleared, for a block of ``ncols`` columns with the ``nf`` fields at
+    fields[fo:] and the variances at variances[vo:]; -1 if none is free."""
+    if UN[UN_FREE] <= 0:
+        return -1
+    UN[UN_FREE] = UN[UN_FREE] - 1
+    slot = UN[UN_HEAD + 2 * UN[UN_SLOTS] + UN[UN_FREE]]
+    base = U_BLOCKS + U_BLOCK * slot
+    for i in range(U_BLOCK):
+        U[base + i] = 0.0
+    for i in range(nf):
+        U[base + UB_FIELDS + i] = fields[fo + i]
+    for i in range(ncols):
+        U[base + UB_VARIANCES + i] = variances[vo + i]
+    U[base + UB_NCOLS] = float(ncols)
+    U[base + UB_HAS_Q] = 1.0 if has_q else 0.0
+    return slot
+
+
+def u_retire(U: Out, UN: IOut, slot: int, key: int) -> None:
+    """A block no stencil will use again (of sample ``key``): folded and its slot freed, or
+    with keep_sensitivities kept."""
+    s = UN[UN_SLOTS]
+    UN[UN_HEAD + 3 * s + slot] = key
+    if UN[UN_KEEP] != 0:
+        UN[UN_HEAD + s + UN[UN_KEPT]] = slot
+        UN[UN_KEPT] = UN[UN_KEPT] + 1
+        return
+    uncertainty_fold(U, slot)
+    UN[UN_HEAD + 2 * s + UN[UN_FREE]] = slot
+    UN[UN_FREE] = UN[UN_FREE] + 1
+
+
+def u_new_sample(U: Out, UN: IOut, key: int, fields: Vec, fo: int) -> int:
+    """A block for the sample ``key`` (its (J, v) at fields[fo:]), newer than every one
+    seen: U_OK, U_STALE or U_FULL."""
+    if key <= UN[UN_NEWEST]:
+        return U_STALE
+    slot = u_take_slot(U, UN, fields, fo, 9, 9, False, U, U_NOISE)
+    if slot < 0:
+        return U_FULL
+    s = UN[UN_SLOTS]
+    UN[UN_HEAD + UN[UN_ACTIVE]] = slot
+    UN[UN_ACTIVE] = UN[UN_ACTIVE] + 1
+    UN[UN_HEAD + 3 * s + slot] = key
+    UN[UN_HEAD + 4 * s + slot] = UN[UN_COUNT]
+    UN[UN_COUNT] = UN[UN_COUNT] + 1
+    UN[UN_NEWEST] = key
+    return U_OK
+
+
+def uncertainty_enter(U: Out, UN: IOut, x: Vec, xo: int, m: int, values: Vec, vo: int,
+                      t_left: float, span: float) -> int:
+    """A substep's bookkeeping, over its interval's stencil (the ``m`` nodes at x[xo:], their
+    (J, v) at values[vo:]): a block for each new sample (newer than every sample seen:
+    stencils slide), then the blocks of the samples no later stencil reaches are retired. A
+    stencil is the newest interpolation_order samples up to the interval's end (or after it,
+    by the look-ahead; the last ones at the stream's end), less those a gap trims: no later
+    stencil reaches back past index(end) - order + 1. Older samples outside this stencil are
+    retired (a trimmed stencil may leave out samples the next ones use again, so being
+    outside one stencil is not enough). U_OK, or U_FULL (call again on a grown record),
+    U_STALE, U_NO_END."""
+    s = UN[UN_SLOTS]
+    for j in range(m):
+        key = u_key(t_left, span, x[xo + j])
+        if u_find(UN, key) < 0:
+            status = u_new_sample(U, UN, key, values, vo + 9 * j)
+            if status != U_OK:
+                return status
+    right = u_find(UN, u_key(t_left, span, 1.0))
+    if right < 0:
+        return U_NO_END
+    limit = UN[UN_HEAD + 4 * s + UN[UN_HEAD + right]] - UN[UN_ORDER] + 1
+    kept = 0
+    for i in range(UN[UN_ACTIVE]):
+        slot = UN[UN_HEAD + i]
+        key = UN[UN_HEAD + 3 * s + slot]
+        inside = False
+        for j in range(m):
+            if u_key(t_left, span, x[xo + j]) == key:
+                inside = True
+        if UN[UN_HEAD + 4 * s + slot] < limit and not inside:
+            u_retire(U, UN, slot, key)
+            if key > UN[UN_FOLD_HORIZON]:
+                UN[UN_FOLD_HORIZON] = key
+        else:
+            UN[UN_HEAD + kept] = slot
+            kept += 1
+    UN[UN_ACTIVE] = kept
+    return U_OK
+
+
+def uncertainty_live(UN: IOut, x: Vec, xo: int, m: int, t_left: float, span: float) -> int:
+    """The live blocks in order (the active, then the kept) into the scratch (from
+    UN_HEAD + 5 S), each with its node in the stencil of ``m`` nodes at x[xo:] (-1: none;
+    from UN_HEAD + 6 S); their count."""
+    s = UN[UN_SLOTS]
+    n = UN[UN_ACTIVE]
+    for i in range(n):
+        slot = UN[UN_HEAD + i]
+        UN[UN_HEAD + 5 * s + i] = slot
+        key = UN[UN_HEAD + 3 * s + slot]
+        node = -1
+        for j in range(m):
+            if u_key(t_left, span, x[xo + j]) == key:
+                node = j
+        UN[UN_HEAD + 6 * s + i] = node
+    for i in range(UN[UN_KEPT]):
+        UN[UN_HEAD + 5 * s + n + i] = UN[UN_HEAD + s + i]
+        UN[UN_HEAD + 6 * s + n + i] = -1
+    return n + UN[UN_KEPT]
+
+
+def u_row_propagate(U: Out, UN: IOut, DC: Vec, ctx: int, t_end: float) -> None:
+    """The record from the time reached in the substep at hand to ``t_end``, its interval's
+    context at DC[ctx:]."""
+    s = UN[UN_SLOTS]
+    m = int(DC[ctx + DC_KM])
+    xo = ctx + DC_NODES
+    t_left, span = DC[ctx + DC_T_LEFT], DC[ctx + DC_SPAN]
+    count = uncertainty_live(UN, DC, xo, m, t_left, span)
+    px, py, pz = uncertainty_propagate(
+        U, UN[UN_HEAD + 5 * s:], UN[UN_HEAD + 6 * s:], count, DC[xo:], m, DC[xo + m:], t_left,
+        span, U[U_ROW_TIME], t_end, U[U_ROW_MOMENTUM], U[U_ROW_MOMENTUM + 1],
+        U[U_ROW_MOMENTUM + 2])
+    U[U_ROW_MOMENTUM] = px
+    U[U_ROW_MOMENTUM + 1] = py
+    U[U_ROW_MOMENTUM + 2] = pz
+    U[U_ROW_TIME] = t_end
+
+
+def uncertainty_rows(U: Out, UN: IOut, D: Vec, first: int, stop: int, DC: Vec, c0: Vec,
+                     n0: int, c1: Vec, n1: int, with_error: bool, cut: float, out_key: IOut,
+                     out_cov: Out, out_cap: int, P: IOut) -> int:
+    """The record over the dense log's rows ``first`` to ``stop`` (rows of D, their
+    contexts in DC; the stage nodes of tableaus 0 and 1 ``c0``, ``c1``): each substep's
+    bookkeeping (uncertainty_enter), its propagation, its error estimate (``with_error``),
+    and at each interval's end the state's sample key and covariances (uncertainty_state)
+    to ``out_key``/``out_cov`` (``out_cap`` of them). ``cut``: the next loop end (s since
+    the origin; inf: none). P[0] the next row, P[1] the states written. U_OK when the rows
+    are done, else what to do before calling again (the ``U_*`` answers)."""
+    P[1] = 0
+    row = first
+    while row < stop:
+        P[0] = row
+        d = D_N * row
+        ctx = int(D[d + D_CONTEXT])
+        if DC[ctx + DC_ORIGIN_HIGH] != U[U_ORIGIN_HIGH] or \
+                DC[ctx + DC_ORIGIN_LOW] != U[U_ORIGIN_LOW]:
+            return U_NEW_RUN
+        t_a, t_b = D[d + D_START_TIME], D[d + D_END_TIME]
+        t_left, span = DC[ctx + DC_T_LEFT], DC[ctx + DC_SPAN]
+        m = int(DC[ctx + DC_KM])
+        if UN[UN_ROW_BEGUN] == 0:
+            if abs(t_a - U[U_TIME]) > 1e-9 * max(1.0, abs(t_a)):
+                return U_NOT_CONSECUTIVE
+            status = uncertainty_enter(U, UN, DC, ctx + DC_NODES, m, DC, ctx + DC_NODES + m,
+                                       t_left, span)
+            if status != U_OK:
+                return status
+            UN[UN_ROW_BEGUN] = 1
+            U[U_ROW_TIME] = t_a
+            U[U_ROW_MOMENTUM] = D[d + D_MOMENTUM]
+            U[U_ROW_MOMENTUM + 1] = D[d + D_MOMENTUM + 1]
+            U[U_ROW_MOMENTUM + 2] = D[d + D_MOMENTUM + 2]
+        h = t_b - t_a
+        if cut <= t_b + 1e-9:       # the next loop end is in this substep
+            if h <= 0.0:
+                return U_CUT_SKIPPED
+            t_cut = min(t_b, max(t_a, cut))
+            if t_cut > U[U_ROW_TIME]:
+                u_row_propagate(U, UN, DC, ctx, t_cut)
+            U[U_MOMENTUM] = U[U_ROW_MOMENTUM]
+            U[U_MOMENTUM + 1] = U[U_ROW_MOMENTUM + 1]
+            U[U_MOMENTUM + 2] = U[U_ROW_MOMENTUM + 2]
+            return U_CUT
+        end = abs(t_b - (t_left + span)) <= 1e-9 * span
+        if end and P[1] >= out_cap:
+            return U_OUT_FULL
+        if h > 0.0:
+            if t_b > U[U_ROW_TIME]:
+                u_row_propagate(U, UN, DC, ctx, t_b)
+            U[U_MOMENTUM] = U[U_ROW_MOMENTUM]
+            U[U_MOMENTUM + 1] = U[U_ROW_MOMENTUM + 1]
+            U[U_MOMENTUM + 2] = U[U_ROW_MOMENTUM + 2]
+            if with_error:
+                tab = int(DC[ctx + DC_TABLEAU])
+                err = uncertainty_step_error(
+                    tab, DC[ctx + DC_NODES:], m, DC[ctx + DC_NODES + m:],
+                    c0 if tab == 0 else c1, n0 if tab == 0 else n1, t_left, span, t_a, t_b,
+                    D[d + D_MOMENTUM], D[d + D_MOMENTUM + 1], D[d + D_MOMENTUM + 2],
+                    DC[ctx + DC_NORM])
+                var = err * err
+                U[U_VARIANCE] += var
+                for i in range(3):
+                    U[U_FOLDED + 7 * i] += var
+        U[U_TIME] = t_b
+        UN[UN_SUBSTEPS] = UN[UN_SUBSTEPS] + 1
+        UN[UN_ROW_BEGUN] = 0
+        if end:
+            key = u_key(t_left, span, 1.0)
+            UN[UN_STATE_KEY] = key
+            right = u_find(UN, key)
+            if right < 0:
+                P[0] = row + 1
+                return U_NO_STATE
+            s = UN[UN_SLOTS]
+            count = uncertainty_live(UN, DC, ctx + DC_NODES, m, t_left, span)
+            uncertainty_state(U, UN[UN_HEAD + 5 * s:], count, UN[UN_HEAD + right],
+                              U[U_MOMENTUM], U[U_MOMENTUM + 1], U[U_MOMENTUM + 2], out_cov,
+                              U_STATE_N * P[1])
+            out_key[P[1]] = key
+            P[1] = P[1] + 1
+        row += 1
+    P[0] = row
+    return U_OK

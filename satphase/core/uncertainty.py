@@ -34,21 +34,27 @@ Input: exactly what the estimator already hands back, the committed substeps
 (:data:`satphase.core.types.DenseStep`: times, R and Pi at the substep's start, and the
 interval context with the stencil nodes and (J, v) values).
 
-The arithmetic is the kernel's (issue 22 item 5): the rules ``uncertainty_propagate`` (a
-substep's pieces of at most :data:`MAX_TURN` rad of body turn, each at Gauss-Lobatto nodes,
-RK4 of the variational equations between them, the blocks' inputs and transition),
-``uncertainty_step_error``, ``uncertainty_fold`` and ``uncertainty_state``
-(:mod:`satphase.core.rules`), run interpreted or compiled as the ``kernel`` parameter says,
-on one flat record ``U`` (the rules' ``U_*`` layout: the folded covariance and its cross term,
-one block of floats per source slot): a list for the interpreted form, a float64 array (used
-in place) for the compiled one. This class is the bookkeeping around them: which samples are
-in which stencil (a block per sample while a stencil may use it, keyed by its stamp), when a
-block is folded, the run's start, and the loop boundaries (a few per run, numpy).
+The work is the kernel's (issue 22 item 5): one rule, ``uncertainty_rows``
+(:mod:`satphase.core.rules`), takes a feed's dense log as the estimator wrote it (the rows
+of D and their contexts in DC) and does every substep of it: the bookkeeping of the blocks
+(a block per sample while a stencil may use it, in a slot of the record; folded when no
+later stencil reaches it), the propagation (pieces of at most :data:`MAX_TURN` rad of body
+turn, each at Gauss-Lobatto nodes, RK4 of the variational equations between them, the
+blocks' inputs and transition), the substep's error estimate, and at each interval's end
+the state's covariances. It runs interpreted or compiled as the ``kernel`` parameter says,
+on one record: ``U`` (floats: the folded covariance and its cross term, the nominal Pi and
+time, one block of floats per slot) and ``UN`` (ints: the counts, the active, kept and free
+slots, each slot's sample), lists for the interpreted form, arrays used in place for the
+compiled one. It stops where Python has work: a new run (:meth:`UncertaintyPropagator.begin`:
+the initial state's blocks), a loop's end inside a substep (the snapshot of the loop's
+phase, a few per run, numpy), a full record (grown) or full outputs. Other DenseSteps than
+a DenseLog's are written as dense rows first.
 """
 
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Iterable, Sequence
 from typing import Any, Final, NamedTuple
 
@@ -56,6 +62,7 @@ import numpy as np
 import numpy.typing as npt
 
 from satphase.core import rules
+from satphase.core.dense import DenseLog
 from satphase.core.integrator import TABLEAU_NAMES, TABLEAUS
 from satphase.core.kernel import active_kernel, rule_set
 from satphase.core.types import DenseStep
@@ -83,26 +90,40 @@ class StateCovariance(NamedTuple):
     angular_velocity: list[float]
 
 
-class _Block:
-    """One source's sensitivity, in the record's slot ``slot`` (its columns, six floats
-    (d, q) per input column, and its snapshot rows live there)."""
-
-    __slots__ = ('fields', 'ncols', 'has_q', 'index', 'slot', 'has_y')
-
-    def __init__(self, fields: Sequence[float], ncols: int, has_q: bool, slot: int) -> None:
-        self.fields = tuple(fields)      # the sample's (J, v) (9), or () for the initial state
-        self.ncols = ncols
-        self.has_q = has_q
-        self.index = -1                  # the sample's index in the run
-        self.slot = slot
-        #: whether the slot holds d y / d(input) of the loop snapshot y
-        #: (:meth:`UncertaintyPropagator._snapshot_at`), Y_STATE floats per input column
-        #: (False: the source came after the snapshot).
-        self.has_y = False
-
-
 def _skew_apply(p: Sequence[float], y: Sequence[float]) -> tuple[float, float, float]:
     return (p[1] * y[2] - p[2] * y[1], p[2] * y[0] - p[0] * y[2], p[0] * y[1] - p[1] * y[0])
+
+
+#: The record's first block slots (grown when keep_sensitivities needs more).
+_SLOTS: Final = rules.RING_CAP + 2
+#: States taken from one uncertainty_rows call at most.
+_OUT_ROWS: Final = 64
+#: uncertainty_rows' answers that are errors, and their messages.
+_ERRORS: Final = {
+    rules.U_STALE: 'a sample is in a stencil after newer ones, or back after it was folded '
+                   "(interpolation_order below the estimator's?)",
+    rules.U_NO_END: 'the interval end is not a node of its stencil',
+    rules.U_NOT_CONSECUTIVE: 'substeps must be consecutive',
+    rules.U_NO_STATE: 'no state yet'}
+
+
+def _origin_floats(origin_ns: int) -> tuple[float, float]:
+    """A run's origin as the dense log's contexts hold it (rules.log_context)."""
+    low = origin_ns % rules.ORIGIN_SPLIT
+    return float(origin_ns - low) * rules.ORIGIN_SCALE, float(low)
+
+
+def _log_of(steps: Sequence[DenseStep]) -> tuple[list[float], list[float]]:
+    """DenseSteps as dense-log rows and contexts (rules' D and DC), one context a step."""
+    d: list[float] = []
+    dc: list[float] = []
+    for t_a, t_b, quat, pi, context in steps:
+        (origin, t_left, span, nodes, values, _f, stage_nodes, spatial, norm, _r) = context
+        km = len(nodes)
+        d += [t_a, t_b, *quat, *pi, float(len(dc)), 0.0]
+        dc += [*_origin_floats(origin), t_left, span, float(_TABLEAU_CODE[tuple(stage_nodes)]),
+               norm, *spatial, float(km), *nodes, *values[:9 * km]]
+    return d, dc
 
 
 class UncertaintyPropagator:
@@ -142,25 +163,21 @@ class UncertaintyPropagator:
         self.interpolation_order = int(interpolation_order)
         self.kernel = active_kernel(kernel)
         self._rules: Any = rule_set(self.kernel)
+        self._compiled = self.kernel == 'compiled'
         self._sample_variances = (self.inertia_noise ** 2,) * 6 \
             + (self.internal_momentum_noise ** 2,) * 3
+        self._stage_nodes = tuple(TABLEAUS[name].c for name in TABLEAU_NAMES)
+        self._out_key: Any = array('q', bytes(8 * _OUT_ROWS)) if self._compiled \
+            else [0] * _OUT_ROWS
+        self._out_cov: Any = array('d', bytes(8 * rules.U_STATE_N * _OUT_ROWS)) \
+            if self._compiled else [0.0] * (rules.U_STATE_N * _OUT_ROWS)
+        self._p: Any = array('q', [0, 0]) if self._compiled else [0, 0]
         self.reset()
 
     def reset(self) -> None:
         """Forget the run."""
         self.origin_ns: int | None = None
-        self.time = 0.0
-        self.momentum = (0.0, 0.0, 0.0)     # nominal Pi at ``time`` (RK4's, between states)
-        self._record(rules.RING_CAP + 2)
-        self._active: dict[int, _Block] = {}
-        self._kept: dict[int | str, _Block] = {}    # keep_sensitivities: folded sources
-        self._fold_horizon = -1             # newest folded sample key (ns since origin)
-        self._newest = -1                   # newest sample key seen
-        self._count = 0                     # samples seen (the next one's index)
-        self._state_key = -1                # the newest state's sample key
-        #: Sum of the squared per-substep error estimates added so far (rad^2).
-        self.integration_variance = 0.0
-        self.substeps = 0
+        self._record(_SLOTS)
         # The loop snapshot y = (x, z) at the last loop boundary: x = (d, q) there, z the
         # shift of that boundary's time (s; 0 at the run's start and after an open arc):
         # Var(y) (Y_STATE^2, row-major); Cov(folded part of x now, y) is the record's cross
@@ -173,54 +190,94 @@ class UncertaintyPropagator:
         self.loop_sigmas: dict[int, float] = {}
 
     # ------------------------------------------------------------------ the record
-    def _record(self, slots: int) -> None:
-        """A fresh record U of ``slots`` block slots, all free."""
+    def _record(self, slots: int, old: tuple[Any, Any] | None = None) -> None:
+        """A record of ``slots`` block slots: fresh (all free), or ``old``'s grown."""
         size = rules.U_BLOCKS + _B * slots
-        self._u: Any = np.zeros(size) if self.kernel == 'compiled' else [0.0] * size
-        self._free = list(range(slots - 1, -1, -1))
+        u = [0.0] * size
+        un = [0] * rules.uncertainty_record_size(slots)
+        if old is None:
+            u[rules.U_NOISE:rules.U_NOISE + 9] = self._sample_variances
+            un[rules.UN_NEWEST] = un[rules.UN_FOLD_HORIZON] = un[rules.UN_STATE_KEY] = -1
+            un[rules.UN_ORDER] = self.interpolation_order
+            un[rules.UN_KEEP] = int(self.keep_sensitivities)
+            un[rules.UN_FREE] = slots
+            un[rules.UN_HEAD + 2 * slots:rules.UN_HEAD + 3 * slots] = range(slots - 1, -1, -1)
+        else:
+            old_u, old_un = list(old[0]), list(old[1])
+            before = old_un[rules.UN_SLOTS]
+            u[:len(old_u)] = old_u
+            un[:rules.UN_HEAD] = old_un[:rules.UN_HEAD]
+            h = rules.UN_HEAD
+            for part in range(5):   # the lists and the slots' keys and indices
+                un[h + part * slots:h + part * slots + before] = \
+                    old_un[h + part * before:h + (part + 1) * before]
+            free = old_un[rules.UN_FREE]
+            new = list(range(slots - 1, before - 1, -1))
+            un[h + 2 * slots:h + 2 * slots + len(new) + free] = \
+                new + old_un[h + 2 * before:h + 2 * before + free]
+            un[rules.UN_FREE] = free + len(new)
+        un[rules.UN_SLOTS] = slots
+        self._u: Any = np.array(u) if self._compiled else u
+        self._un: Any = np.array(un, np.int64) if self._compiled else un
 
-    def _slot(self) -> int:
-        """A free slot (the record grown when none is: keep_sensitivities)."""
-        if not self._free:
-            old = self._u
-            slots = (len(old) - rules.U_BLOCKS) // _B
-            if isinstance(old, np.ndarray):
-                self._u = np.concatenate([old, np.zeros(_B * slots)])
-            else:
-                old.extend([0.0] * (_B * slots))
-            self._free = list(range(2 * slots - 1, slots - 1, -1))
-        return self._free.pop()
+    def _grow(self) -> None:
+        self._record(2 * int(self._un[rules.UN_SLOTS]), (self._u, self._un))
 
     def _read(self, start: int, n: int) -> list[float]:
         part = self._u[start:start + n]
         return part.tolist() if isinstance(part, np.ndarray) else list(part)
 
-    def _write(self, start: int, values: Sequence[float]) -> None:
-        self._u[start:start + len(values)] = values if isinstance(self._u, np.ndarray) \
-            else list(values)
+    def _base(self, slot: int) -> int:
+        return rules.U_BLOCKS + _B * slot
 
-    def _cols(self, block: _Block) -> list[float]:
-        return self._read(rules.U_BLOCKS + _B * block.slot + rules.UB_COLS, 6 * block.ncols)
+    def _ncols(self, slot: int) -> int:
+        return int(self._u[self._base(slot) + rules.UB_NCOLS])
 
-    def _make_block(self, fields: Sequence[float], ncols: int, has_q: bool,
-                    variances: Sequence[float]) -> _Block:
-        block = _Block(fields, ncols, has_q, self._slot())
-        base = rules.U_BLOCKS + _B * block.slot
-        self._write(base, [0.0] * _B)
-        self._write(base + rules.UB_FIELDS, list(fields) + [0.0] * (9 - len(fields)))
-        self._write(base + rules.UB_VARIANCES, list(variances) + [0.0] * (9 - len(variances)))
-        self._u[base + rules.UB_NCOLS] = float(ncols)
-        self._u[base + rules.UB_HAS_Q] = 1.0 if has_q else 0.0
-        return block
+    def _cols(self, slot: int) -> list[float]:
+        return self._read(self._base(slot) + rules.UB_COLS, 6 * self._ncols(slot))
 
-    def _set_has_q(self, block: _Block) -> None:
-        block.has_q = True
-        self._u[rules.U_BLOCKS + _B * block.slot + rules.UB_HAS_Q] = 1.0
+    def _ints(self, start: int, n: int) -> list[int]:
+        return [int(v) for v in self._un[start:start + n]]
 
-    def _live(self) -> list[_Block]:
-        """The blocks not folded, in the order the rules take them (the active then the
-        kept, each in the order they came)."""
-        return [*self._active.values(), *self._kept.values()]
+    def _live(self) -> list[int]:
+        """The slots of the blocks not folded, in the order the rules take them (the active
+        then the kept, each in the order they came)."""
+        s = int(self._un[rules.UN_SLOTS])
+        return self._ints(rules.UN_HEAD, int(self._un[rules.UN_ACTIVE])) + \
+            self._ints(rules.UN_HEAD + s, int(self._un[rules.UN_KEPT]))
+
+    def _slot_of(self, key: int, kept: bool) -> int:
+        """The slot of the active (or kept) block of sample ``key``; -1 if none."""
+        s = int(self._un[rules.UN_SLOTS])
+        if kept:
+            slots = self._ints(rules.UN_HEAD + s, int(self._un[rules.UN_KEPT]))
+        else:
+            slots = self._ints(rules.UN_HEAD, int(self._un[rules.UN_ACTIVE]))
+        for slot in slots:
+            if int(self._un[rules.UN_HEAD + 3 * s + slot]) == key:
+                return slot
+        return -1
+
+    @property
+    def momentum(self) -> tuple[float, float, float]:
+        """The nominal Pi now (RK4's, between states)."""
+        px, py, pz = self._read(rules.U_MOMENTUM, 3)
+        return px, py, pz
+
+    @property
+    def time(self) -> float:
+        """The end of the last substep (s since the run's origin)."""
+        return float(self._u[rules.U_TIME])
+
+    @property
+    def substeps(self) -> int:
+        """Substeps propagated over."""
+        return int(self._un[rules.UN_SUBSTEPS])
+
+    @property
+    def integration_variance(self) -> float:
+        """Sum of the squared per-substep error estimates added so far (rad^2)."""
+        return float(self._u[rules.U_VARIANCE])
 
     # ------------------------------------------------------------------ the run's start
     def _start(self, step: DenseStep) -> None:
@@ -231,8 +288,10 @@ class UncertaintyPropagator:
             context[3], context[4]
         self.reset()
         self.origin_ns = origin_ns
-        self.momentum = (pi[0], pi[1], pi[2])
-        key = self._key(t_left, span, 0.0)
+        u = self._u
+        u[rules.U_ORIGIN_HIGH], u[rules.U_ORIGIN_LOW] = _origin_floats(origin_ns)
+        u[rules.U_MOMENTUM:rules.U_MOMENTUM + 3] = [pi[0], pi[1], pi[2]]
+        key = rules.u_key(t_left, span, 0.0)
         j = list(nodes).index(0.0) if key == 0 else -1
         if key != 0 or j < 0:
             raise ValueError('the first substep has no node at the first sample')
@@ -241,9 +300,9 @@ class UncertaintyPropagator:
         omega0 = rules.symmetric_apply(jm, pi)
         omega0 = (omega0[0] - f0[6], omega0[1] - f0[7], omega0[2] - f0[8])
         s_att = self.initial_attitude_sigma ** 2
-        init = self._make_block((), 6, True, (s_att,) * 3 + (
-            (self.initial_angular_velocity_sigma if self.body_rate_start
-             else self.angular_momentum_sigma) ** 2,) * 3)
+        variances = (s_att,) * 3 + ((self.initial_angular_velocity_sigma if self.body_rate_start
+                                     else self.angular_momentum_sigma) ** 2,) * 3
+        init = self._rules.u_take_slot(u, self._un, (), 0, 0, 6, True, variances, 0)
         c = [0.0] * 36
         x, y, z, w = quat
         for i in range(3):
@@ -259,93 +318,106 @@ class UncertaintyPropagator:
                 # q0 = R0^T dL (the spatial momentum is given)
                 col = rules.quat_rotate((-x, -y, -z, w), e)
             c[6 * (3 + i) + 3], c[6 * (3 + i) + 4], c[6 * (3 + i) + 5] = col
-        self._write(rules.U_BLOCKS + _B * init.slot + rules.UB_COLS, c)
-        self._retire('initial', init)
+        base = self._base(init) + rules.UB_COLS
+        u[base:base + 36] = c
+        self._rules.u_retire(u, self._un, init, -1)
         self._context = (nodes, len(nodes), [values[i] for i in range(9 * len(nodes))],
                          t_left, span)
-        block = self._new_block(0, f0)
+        status = self._rules.u_new_sample(u, self._un, 0, f0, 0)
+        if status != rules.U_OK:
+            raise ValueError(_ERRORS.get(status, f'uncertainty record: {status}'))
         if self.body_rate_start:
             # Pi0 = I0 omega0 + Lo0 takes sample 0's own noise: q0 += dI0 omega0 + dLo0
             e_cols = [0.0] * 27
             rules.u_inputs((1.0, 0.0, 0.0, 1.0, 0.0, 1.0), 0, omega0[0], omega0[1], omega0[2],
                            1.0, e_cols, 0)
-            base = rules.U_BLOCKS + _B * block.slot + rules.UB_COLS
+            base = self._base(self._slot_of(0, False))
             for k in range(9):
-                self._write(base + 6 * k + 3, e_cols[3 * k:3 * k + 3])
-            self._set_has_q(block)
+                u[base + rules.UB_COLS + 6 * k + 3:base + rules.UB_COLS + 6 * k + 6] = \
+                    e_cols[3 * k:3 * k + 3]
+            u[base + rules.UB_HAS_Q] = 1.0
         self._snapshot_at(0.0, None, None)
-
-    def _new_block(self, key: int, fields: Sequence[float]) -> _Block:
-        if key <= self._newest:
-            raise ValueError(f'sample at {key} ns since the origin is in a stencil after newer '
-                             'ones, or back after it was folded (interpolation_order below '
-                             "the estimator's?)")
-        block = self._make_block(fields, 9, False, self._sample_variances)
-        block.index = self._count
-        self._count += 1
-        self._newest = key
-        self._active[key] = block
-        return block
-
-    def _key(self, t_left: float, span: float, x: float) -> int:
-        return int(round((t_left + x * span) * 1e9))
-
-    # ------------------------------------------------------------------ folding
-    def _retire(self, key: int | str, block: _Block) -> None:
-        if self.keep_sensitivities:
-            self._kept[key] = block
-            return
-        self._rules.uncertainty_fold(self._u, block.slot)
-        self._free.append(block.slot)
 
     # ------------------------------------------------------------------ the substeps
     def add(self, substeps: Iterable[DenseStep],
             loop_ends: Sequence[tuple[int, bool]] = ()) -> list[StateCovariance]:
-        """Propagate over committed substeps; a :class:`StateCovariance` at each interval end
-        (a state's stamp) and at the run's first sample. ``loop_ends``: (end stamp ns, a
-        closed loop (else an open arc)) of the events ending inside these substeps, in order:
-        each loop's theta_m_sigma goes to :attr:`loop_sigmas`."""
+        """Propagate over committed substeps (a DenseLog as it is, other DenseSteps as dense
+        rows); a :class:`StateCovariance` at each interval end (a state's stamp) and at the
+        run's first sample. ``loop_ends``: (end stamp ns, a closed loop (else an open arc))
+        of the events ending inside these substeps, in order: each loop's theta_m_sigma goes
+        to :attr:`loop_sigmas`."""
+        steps: Sequence[DenseStep]
+        if isinstance(substeps, DenseLog):
+            steps = substeps
+            if self._compiled:
+                d: Any = np.ascontiguousarray(substeps.steps).reshape(-1)
+                dc: Any = substeps.contexts
+            else:
+                d, dc = substeps.steps.reshape(-1).tolist(), substeps.contexts.tolist()
+        else:
+            steps = list(substeps)
+            d, dc = _log_of(steps)
         out: list[StateCovariance] = []
         pending = list(loop_ends)
-        for step in substeps:
-            origin_ns = step[4][0]
-            if origin_ns != self.origin_ns:
-                out.append(self.begin(step))
-            assert self.origin_ns is not None
-            cuts = []
-            # (a stamp rounds the end's time to the ns: 1 ns of slack)
-            while pending and (pending[0][0] - self.origin_ns) * 1e-9 <= step[1] + 1e-9:
+        run = self._rules.uncertainty_rows
+        c0, c1 = self._stage_nodes
+        keys, covs, p = self._out_key, self._out_cov, self._p
+        row, stop = 0, len(steps)
+        while True:
+            cut = math.inf
+            if pending and self.origin_ns is not None:
+                cut = (pending[0][0] - self.origin_ns) * 1e-9
+            status = run(self._u, self._un, d, row, stop, dc, c0, len(c0), c1, len(c1),
+                         self.integration_error, cut, keys, covs, _OUT_ROWS, p)
+            row = int(p[0])
+            origin = self.origin_ns or 0    # (no state before a run's start)
+            for k in range(int(p[1])):
+                flat = covs[rules.U_STATE_N * k:rules.U_STATE_N * (k + 1)]
+                flat = flat.tolist() if isinstance(flat, array) else flat
+                out.append(StateCovariance(origin + int(keys[k]), flat[:36], flat[36:]))
+            if status == rules.U_OK:
+                break
+            if status == rules.U_NEW_RUN:
+                out.append(self.begin(steps[row]))
+            elif status == rules.U_CUT:
                 end_ns, closed = pending.pop(0)
-                cuts.append((min(step[1], max(step[0], (end_ns - self.origin_ns) * 1e-9)),
-                             end_ns, closed))
-            self._substep(step, cuts)
-            t_left, span = step[4][1], step[4][2]
-            if abs(step[1] - (t_left + span)) <= 1e-9 * span:
-                assert self.origin_ns is not None
-                self._state_key = self._key(t_left, span, 1.0)
-                out.append(self._state(self.origin_ns + self._state_key))
+                self._set_context(steps[row])
+                self._loop_end(float(self._u[rules.U_ROW_TIME]), end_ns, closed)
+            elif status == rules.U_CUT_SKIPPED:
+                pending.pop(0)
+            elif status == rules.U_FULL:
+                self._grow()
+            elif status != rules.U_OUT_FULL:
+                raise ValueError(_ERRORS.get(status, f'uncertainty record: {status}'))
+        if stop:
+            self._set_context(steps[stop - 1])
         for end_ns, closed in pending:
             # (not met: an event ends inside its result's substeps) at the time reached
             if self._boundary is not None:
                 self._loop_end(self.time, end_ns, closed)
         return out
 
+    def _set_context(self, step: DenseStep) -> None:
+        context = step[4]
+        nodes, values = context[3], context[4]
+        self._context = (nodes, len(nodes), list(values[:9 * len(nodes)]), context[1],
+                         context[2])
+
     def begin(self, step: DenseStep) -> StateCovariance:
         """Start a run at its first substep (without propagating over it): the covariances
         at its first sample. :meth:`add` calls it when a substep's run is new."""
         self._start(step)
-        self._state_key = 0
+        self._un[rules.UN_STATE_KEY] = 0
         return self._state(step[4][0])
 
     def _state(self, stamp_ns: int) -> StateCovariance:
-        right = self._active.get(self._state_key)
-        if right is None:
+        right = self._slot_of(int(self._un[rules.UN_STATE_KEY]), False)
+        if right < 0:
             raise ValueError('no state yet')
         live = self._live()
         out = [0.0] * rules.U_STATE_N
         px, py, pz = self.momentum
-        self._rules.uncertainty_state(self._u, [b.slot for b in live], len(live), right.slot,
-                                      px, py, pz, out)
+        self._rules.uncertainty_state(self._u, live, len(live), right, px, py, pz, out, 0)
         return StateCovariance(stamp_ns, out[:36], out[36:])
 
     def take_loop_sigmas(self) -> dict[int, float]:
@@ -353,73 +425,12 @@ class UncertaintyPropagator:
         sigmas, self.loop_sigmas = self.loop_sigmas, {}
         return sigmas
 
-    def _substep(self, step: DenseStep,
-                 cuts: Sequence[tuple[float, int, bool]] = ()) -> None:
-        t_a, t_b, _quat, pi, context = step
-        (_origin, t_left, span, nodes, values, _step_function, stage_nodes, _spatial, norm,
-         _stage_rows) = context
-        if abs(t_a - self.time) > 1e-9 * max(1.0, abs(t_a)):
-            raise ValueError(f'substeps must be consecutive: {t_a} s after {self.time} s')
-        m = len(nodes)
-        keys = [self._key(t_left, span, x) for x in nodes]
-        active = self._active
-        for j in range(m):      # new samples: newer than every sample seen (stencils slide)
-            if keys[j] not in active:
-                self._new_block(keys[j], [values[9 * j + i] for i in range(9)])
-        # A stencil is the newest interpolation_order samples up to the interval's end (or
-        # after it, by the look-ahead; the last ones at the stream's end), less those a gap
-        # trims: no later stencil reaches back past index(end) - order + 1. Older samples
-        # outside this stencil are folded (a trimmed stencil may leave out samples the next
-        # ones use again, so being outside one stencil is not enough).
-        right = active.get(self._key(t_left, span, 1.0))
-        if right is None:
-            raise ValueError('the interval end is not a node of its stencil')
-        limit = right.index - self.interpolation_order + 1
-        inside = set(keys)
-        for key in [k for k, b in active.items() if b.index < limit and k not in inside]:
-            self._retire(key, active.pop(key))
-            self._fold_horizon = max(self._fold_horizon, key)
-        h = t_b - t_a
-        if h > 0.0:
-            f = values if isinstance(values, list) else list(values)
-            self._context = (nodes, m, f, t_left, span)
-            index = {k: j for j, k in enumerate(keys)}
-            live = self._live()
-            order = [b.slot for b in live]
-            node = [index.get(k, -1) for k in active] + [-1] * len(self._kept)
-            propagate = self._rules.uncertainty_propagate
-            u = self._u
-            px, py, pz = pi[0], pi[1], pi[2]
-            start = t_a
-            for t_cut, end_ns, closed in cuts:
-                if t_cut > start:
-                    px, py, pz = propagate(u, order, node, len(order), nodes, m, f, t_left,
-                                           span, start, t_cut, px, py, pz)
-                    start = t_cut
-                self.momentum = (px, py, pz)
-                self._loop_end(t_cut, end_ns, closed)
-                u = self._u
-            if t_b > start:
-                px, py, pz = propagate(u, order, node, len(order), nodes, m, f, t_left, span,
-                                       start, t_b, px, py, pz)
-            self.momentum = (px, py, pz)
-            if self.integration_error:
-                err = self._rules.uncertainty_step_error(
-                    _TABLEAU_CODE[stage_nodes], nodes, m, f, stage_nodes, len(stage_nodes),
-                    t_left, span, t_a, t_b, pi[0], pi[1], pi[2], norm)
-                var = err * err
-                self.integration_variance += var
-                for i in range(3):
-                    self._u[rules.U_FOLDED + 7 * i] += var
-        self.time = t_b
-        self.substeps += 1
-
     # ------------------------------------------------------------------ loops
     def _joint(self) -> list[float]:
         """Cov(d, q) now (36 floats, row-major)."""
         live = self._live()
         pq = [0.0] * 36
-        self._rules.uncertainty_joint(self._u, [b.slot for b in live], len(live), pq)
+        self._rules.uncertainty_joint(self._u, live, len(live), pq)
         return pq
 
     def _rows(self, times: Sequence[float]) -> list[float]:
@@ -482,9 +493,9 @@ class UncertaintyPropagator:
     def _cross_now(self) -> npt.NDArray[np.float64]:
         """Cov(x now, y) (6 x Y_STATE)."""
         c = self._read(rules.U_CROSS, 6 * Y_STATE)
-        for block in self._live():
-            if block.has_y:
-                self._rules.u_add_cross(c, 0, self._u, rules.U_BLOCKS + _B * block.slot)
+        for slot in self._live():
+            if self._u[self._base(slot) + rules.UB_HAS_Y] != 0.0:
+                self._rules.u_add_cross(c, 0, self._u, self._base(slot))
         return np.array(c).reshape(6, Y_STATE)
 
     def _snapshot_at(self, t: float, alpha: npt.NDArray[np.float64] | None,
@@ -497,6 +508,7 @@ class UncertaintyPropagator:
         cross = np.zeros((6, Y_STATE))
         cross[:, :6] = pf
         blocks = self._live()
+        u = self._u
         z_rows: list[npt.NDArray[np.float64]] = []
         if alpha is not None and beta is not None:
             c = self._cross_now()
@@ -505,25 +517,25 @@ class UncertaintyPropagator:
             var[:6, 6] = var[6, :6] = cz
             var[6, 6] = alpha @ p @ alpha + 2.0 * alpha @ c @ beta + beta @ v @ beta
             cross[:, 6] = pf @ alpha + self._folded_cross() @ beta
-            for block in blocks:
-                s = np.array(self._cols(block)).reshape(block.ncols, 6)
+            for slot in blocks:
+                ncols = self._ncols(slot)
+                s = np.array(self._cols(slot)).reshape(ncols, 6)
                 z = s @ alpha
-                if block.has_y:
-                    z = z + np.array(self._read(rules.U_BLOCKS + _B * block.slot
-                                                + rules.UB_YROWS, Y_STATE * block.ncols)
-                                     ).reshape(block.ncols, Y_STATE) @ beta
+                if u[self._base(slot) + rules.UB_HAS_Y] != 0.0:
+                    z = z + np.array(self._read(self._base(slot) + rules.UB_YROWS,
+                                                Y_STATE * ncols)).reshape(ncols, Y_STATE) @ beta
                 z_rows.append(z)
-        for k, block in enumerate(blocks):
-            rows = np.zeros((block.ncols, Y_STATE))
-            rows[:, :6] = np.array(self._cols(block)).reshape(block.ncols, 6)
+        for k, slot in enumerate(blocks):
+            ncols = self._ncols(slot)
+            rows = np.zeros((ncols, Y_STATE))
+            rows[:, :6] = np.array(self._cols(slot)).reshape(ncols, 6)
             if z_rows:
                 rows[:, 6] = z_rows[k]
-            base = rules.U_BLOCKS + _B * block.slot
-            self._write(base + rules.UB_YROWS, rows.ravel().tolist())
-            self._u[base + rules.UB_HAS_Y] = 1.0
-            block.has_y = True
+            base = self._base(slot) + rules.UB_YROWS
+            u[base:base + rows.size] = rows.ravel().tolist()
+            u[self._base(slot) + rules.UB_HAS_Y] = 1.0
         self._yvar = var.ravel().tolist()
-        self._write(rules.U_CROSS, cross.ravel().tolist())
+        u[rules.U_CROSS:rules.U_CROSS + 6 * Y_STATE] = cross.ravel().tolist()
         self._u[rules.U_HAS_CROSS] = 1.0
         self._boundary = self._nominal_at(t)
 
@@ -533,8 +545,7 @@ class UncertaintyPropagator:
         live = self._live()
         out = [0.0] * 36
         px, py, pz = self.momentum
-        self._rules.uncertainty_covariance(self._u, [b.slot for b in live], len(live), px, py,
-                                           pz, out)
+        self._rules.uncertainty_covariance(self._u, live, len(live), px, py, pz, out, 0)
         return out
 
     def angular_velocity_covariance_flat(self) -> list[float]:
@@ -542,9 +553,10 @@ class UncertaintyPropagator:
         ``uncertainty_state``'s."""
         return self._state(0).angular_velocity
 
-    def _omega(self, right: _Block) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-        """(A, B) of d omega = A (d, q) + B n_n at the newest state (A 3 x 6, B 3 x 9)."""
-        j = right.fields
+    def _omega(self, right: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """(A, B) of d omega = A (d, q) + B n_n at the newest state (A 3 x 6, B 3 x 9), the
+        state's sample's block in slot ``right``."""
+        j = self._read(self._base(right) + rules.UB_FIELDS, 9)
         jm = np.array([[j[0], j[1], j[2]], [j[1], j[3], j[4]], [j[2], j[4], j[5]]])
         pi = np.array(self.momentum)
         hat = np.array([[0.0, -pi[2], pi[1]], [pi[2], 0.0, -pi[0]], [-pi[1], pi[0], 0.0]])
@@ -556,15 +568,16 @@ class UncertaintyPropagator:
 
     def angular_velocity_sensitivity(self, source: int | str) -> npt.NDArray[np.float64]:
         """d omega / d(input) at the newest state, 3 x K (``source`` as :meth:`sensitivity`)."""
-        right = self._active.get(self._state_key)
-        if right is None:
+        state_key = int(self._un[rules.UN_STATE_KEY])
+        right = self._slot_of(state_key, False)
+        if right < 0:
             raise ValueError('no state yet')
         a, b = self._omega(right)
         t = _to_momentum(self.momentum)
         # sensitivity() is in (d, dPi): back to (d, q)
         out: npt.NDArray[np.float64] = a @ np.linalg.solve(t, self.sensitivity(source))
         assert self.origin_ns is not None
-        if not isinstance(source, str) and source - self.origin_ns == self._state_key:
+        if not isinstance(source, str) and source - self.origin_ns == state_key:
             out = out + b
         return out
 
@@ -579,19 +592,20 @@ class UncertaintyPropagator:
         folded sources are kept only with ``keep_sensitivities``; a sample no stencil has
         used yet has none."""
         if isinstance(source, str):
-            block = self._kept[source]
+            if source != 'initial' or self._slot_of(-1, True) < 0:
+                raise KeyError(source)
+            slot = self._slot_of(-1, True)
         else:
             assert self.origin_ns is not None
             key = source - self.origin_ns
-            if key in self._active:
-                block = self._active[key]
-            elif key in self._kept:
-                block = self._kept[key]
-            elif key > self._fold_horizon:
-                return np.zeros((6, 9))     # in no stencil yet
-            else:
+            slot = self._slot_of(key, False)
+            if slot < 0:
+                slot = self._slot_of(key, True)
+            if slot < 0:
+                if key > int(self._un[rules.UN_FOLD_HORIZON]):
+                    return np.zeros((6, 9))     # in no stencil yet
                 raise KeyError(f'sample at {source} ns: folded (keep_sensitivities is off)')
-        cols = np.array(self._cols(block)).reshape(block.ncols, 6).T
+        cols = np.array(self._cols(slot)).reshape(self._ncols(slot), 6).T
         out: npt.NDArray[np.float64] = _to_momentum(self.momentum) @ cols
         return out
 
