@@ -483,7 +483,10 @@ UNCERTAINTY_RULES = ('lobatto', 'lobatto_count', 'u_inputs', 'u_derivative', 'u_
                      'u_apply', 'u_add_inputs', 'u_piece', 'uncertainty_propagate',
                      'uncertainty_step_error', 'u_accumulate', 'u_add_cross',
                      'uncertainty_fold', 'uncertainty_joint', 'u_to_momentum',
-                     'uncertainty_covariance', 'uncertainty_state')
+                     'uncertainty_covariance', 'uncertainty_state', 'uncertainty_record_size',
+                     'u_key', 'u_find', 'u_take_slot', 'u_retire', 'u_new_sample',
+                     'uncertainty_enter', 'uncertainty_live', 'u_row_propagate',
+                     'uncertainty_rows')
 
 
 def _captured_uncertainty_calls() -> dict[str, list[tuple[Any, ...]]]:
@@ -857,8 +860,9 @@ def vecs(*strategies: st.SearchStrategy[Any]) -> st.SearchStrategy[tuple[Any, ..
 #: rule -> (its arguments, examples).
 #: Parameters of the record rules whose entries are counts and indices (a contract: the C
 #: indexes by them), never perturbed: the settings, the tableaus, the node sets, the kept
-#: indices.
-CONTRACT_PARAMETERS = frozenset({'C', 'T', 'sets', 'kept'})
+#: indices, the uncertainty rules' dense log (its rows' context offsets, its contexts' node
+#: counts).
+CONTRACT_PARAMETERS = frozenset({'C', 'T', 'sets', 'kept', 'log', 'contexts'})
 
 
 def _perturbable(name: str, args: Sequence[Any]) -> list[int]:
@@ -1014,6 +1018,7 @@ CASES: dict[str, tuple[st.SearchStrategy[tuple[Any, ...]], int]] = {
     **{name: (captured(name), 60 if name in ('feed', 'interval_run') else 40)
        for name in RECORD_RULES},
     **{name: (captured(name), 40) for name in UNCERTAINTY_RULES},
+    'uncertainty_record_size': (st.tuples(st.integers(0, 10 ** 6)), 40),
 }
 
 
@@ -1111,7 +1116,12 @@ def test_the_float_to_int_conversions_are_the_listed_ones():
         ('u_piece', 'int(math.ceil(rate * (t1 - t0) / U_MAX_TURN))'): 1,
         ('u_piece', 'math.ceil(rate * (t1 - t0) / U_MAX_TURN)'): 1,
         ('uncertainty_propagate', 'int(math.ceil(rate * (tb - ta) / U_MAX_TURN))'): 1,
-        ('uncertainty_propagate', 'math.ceil(rate * (tb - ta) / U_MAX_TURN)'): 1}) - Counter()
+        ('uncertainty_propagate', 'math.ceil(rate * (tb - ta) / U_MAX_TURN)'): 1,
+        ('u_key', 'math.ceil((t_left + x * span) * 1000000000.0 - 0.5)'): 1,
+        ('u_row_propagate', 'int(contexts[ctx + DC_KM])'): 1,
+        ('uncertainty_rows', 'int(log[d + D_CONTEXT])'): 1,
+        ('uncertainty_rows', 'int(contexts[ctx + DC_KM])'): 1,
+        ('uncertainty_rows', 'int(contexts[ctx + DC_TABLEAU])'): 1}) - Counter()
     # int / int (sp_int_div): interval_run's nodes only (stamps differences over the span).
     translation = ctranslate.translate_module(rules)
     assert translation.count('sp_int_div(') == 1

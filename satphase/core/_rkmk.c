@@ -1392,8 +1392,8 @@ static void sr_u_retire(double *U, long long *UN, long long slot, long long key,
 static long long sr_u_new_sample(double *U, long long *UN, long long key, const double *fields, long long fo, int *fail);
 static long long sr_uncertainty_enter(double *U, long long *UN, const double *x, long long xo, long long m, const double *values, long long vo, double t_left, double span, int *fail);
 static long long sr_uncertainty_live(long long *UN, const double *x, long long xo, long long m, double t_left, double span, int *fail);
-static void sr_u_row_propagate(double *U, long long *UN, const double *DC, long long ctx, double t_end, int *fail);
-static long long sr_uncertainty_rows(double *U, long long *UN, const double *D, long long first, long long stop, const double *DC, const double *c0, long long n0, const double *c1, long long n1, int with_error, double cut, long long *out_key, double *out_cov, long long out_cap, long long *P, int *fail);
+static void sr_u_row_propagate(double *U, long long *UN, const double *contexts, long long ctx, double t_end, int *fail);
+static long long sr_uncertainty_rows(double *U, long long *UN, const double *log, long long first, long long stop, const double *contexts, const double *c0, long long n0, const double *c1, long long n1, int with_error, double cut, long long *out_key, double *out_cov, long long out_cap, long long *P, int *fail);
 
 /* symmetric_eigenvalues (satphase/core/rules.py, line 196) */
 static sp_t3 sr_symmetric_eigenvalues(const double *m, int *fail)
@@ -5443,7 +5443,7 @@ static long long sr_uncertainty_live(long long *UN, const double *x, long long x
 }
 
 /* u_row_propagate (satphase/core/rules.py, line 2804) */
-static void sr_u_row_propagate(double *U, long long *UN, const double *DC, long long ctx, double t_end, int *fail)
+static void sr_u_row_propagate(double *U, long long *UN, const double *contexts, long long ctx, double t_end, int *fail)
 {
     long long s = 0;
     long long m = 0;
@@ -5455,16 +5455,16 @@ static void sr_u_row_propagate(double *U, long long *UN, const double *DC, long 
     double py = 0;
     double pz = 0;
     s = UN[7LL];
-    m = sp_int(DC[(ctx + 9LL)], fail);
+    m = sp_int(contexts[(ctx + 9LL)], fail);
     if (*fail) return;
     xo = (ctx + 10LL);
-    double tv_1 = DC[(ctx + 2LL)];
-    double tv_2 = DC[(ctx + 3LL)];
+    double tv_1 = contexts[(ctx + 2LL)];
+    double tv_2 = contexts[(ctx + 3LL)];
     t_left = tv_1;
     span = tv_2;
-    count = sr_uncertainty_live(UN, DC, xo, m, t_left, span, fail);
+    count = sr_uncertainty_live(UN, contexts, xo, m, t_left, span, fail);
     if (*fail) return;
-    sp_t3 tr_3 = sr_uncertainty_propagate(U, (UN + (16LL + (5LL * s))), (UN + (16LL + (6LL * s))), count, (DC + xo), m, (DC + (xo + m)), t_left, span, U[87LL], t_end, U[82LL], U[(82LL + 1LL)], U[(82LL + 2LL)], fail);
+    sp_t3 tr_3 = sr_uncertainty_propagate(U, (UN + (16LL + (5LL * s))), (UN + (16LL + (6LL * s))), count, (contexts + xo), m, (contexts + (xo + m)), t_left, span, U[87LL], t_end, U[82LL], U[(82LL + 1LL)], U[(82LL + 2LL)], fail);
     if (*fail) return;
     px = tr_3.v[0];
     py = tr_3.v[1];
@@ -5476,7 +5476,7 @@ static void sr_u_row_propagate(double *U, long long *UN, const double *DC, long 
 }
 
 /* uncertainty_rows (satphase/core/rules.py, line 2822) */
-static long long sr_uncertainty_rows(double *U, long long *UN, const double *D, long long first, long long stop, const double *DC, const double *c0, long long n0, const double *c1, long long n1, int with_error, double cut, long long *out_key, double *out_cov, long long out_cap, long long *P, int *fail)
+static long long sr_uncertainty_rows(double *U, long long *UN, const double *log, long long first, long long stop, const double *contexts, const double *c0, long long n0, const double *c1, long long n1, int with_error, double cut, long long *out_key, double *out_cov, long long out_cap, long long *P, int *fail)
 {
     long long row = 0;
     long long d = 0;
@@ -5504,35 +5504,35 @@ static long long sr_uncertainty_rows(double *U, long long *UN, const double *D, 
         if (!((row < stop))) break;
         P[0LL] = row;
         d = (11LL * row);
-        ctx = sp_int(D[(d + 9LL)], fail);
+        ctx = sp_int(log[(d + 9LL)], fail);
         if (*fail) return 0;
-        if (((DC[(ctx + 0LL)] != U[88LL]) || (DC[(ctx + 1LL)] != U[89LL]))) {
+        if (((contexts[(ctx + 0LL)] != U[88LL]) || (contexts[(ctx + 1LL)] != U[89LL]))) {
             return 4LL;
         }
-        double tv_1 = D[(d + 0LL)];
-        double tv_2 = D[(d + 1LL)];
+        double tv_1 = log[(d + 0LL)];
+        double tv_2 = log[(d + 1LL)];
         t_a = tv_1;
         t_b = tv_2;
-        double tv_3 = DC[(ctx + 2LL)];
-        double tv_4 = DC[(ctx + 3LL)];
+        double tv_3 = contexts[(ctx + 2LL)];
+        double tv_4 = contexts[(ctx + 3LL)];
         t_left = tv_3;
         span = tv_4;
-        m = sp_int(DC[(ctx + 9LL)], fail);
+        m = sp_int(contexts[(ctx + 9LL)], fail);
         if (*fail) return 0;
         if ((UN[11LL] == 0LL)) {
             if ((fabs((t_a - U[85LL])) > (1e-09 * sp_max(1.0, fabs(t_a))))) {
                 return 5LL;
             }
-            status = sr_uncertainty_enter(U, UN, DC, (ctx + 10LL), m, DC, ((ctx + 10LL) + m), t_left, span, fail);
+            status = sr_uncertainty_enter(U, UN, contexts, (ctx + 10LL), m, contexts, ((ctx + 10LL) + m), t_left, span, fail);
             if (*fail) return 0;
             if ((status != 0LL)) {
                 return status;
             }
             UN[11LL] = 1LL;
             U[87LL] = t_a;
-            U[82LL] = D[(d + 6LL)];
-            U[(82LL + 1LL)] = D[((d + 6LL) + 1LL)];
-            U[(82LL + 2LL)] = D[((d + 6LL) + 2LL)];
+            U[82LL] = log[(d + 6LL)];
+            U[(82LL + 1LL)] = log[((d + 6LL) + 1LL)];
+            U[(82LL + 2LL)] = log[((d + 6LL) + 2LL)];
         }
         h = (t_b - t_a);
         if ((cut <= (t_b + 1e-09))) {
@@ -5541,7 +5541,7 @@ static long long sr_uncertainty_rows(double *U, long long *UN, const double *D, 
             }
             t_cut = sp_min(t_b, sp_max(t_a, cut));
             if ((t_cut > U[87LL])) {
-                (void)sr_u_row_propagate(U, UN, DC, ctx, t_cut, fail);
+                (void)sr_u_row_propagate(U, UN, contexts, ctx, t_cut, fail);
                 if (*fail) return 0;
             }
             U[79LL] = U[82LL];
@@ -5555,16 +5555,16 @@ static long long sr_uncertainty_rows(double *U, long long *UN, const double *D, 
         }
         if ((h > 0.0)) {
             if ((t_b > U[87LL])) {
-                (void)sr_u_row_propagate(U, UN, DC, ctx, t_b, fail);
+                (void)sr_u_row_propagate(U, UN, contexts, ctx, t_b, fail);
                 if (*fail) return 0;
             }
             U[79LL] = U[82LL];
             U[(79LL + 1LL)] = U[(82LL + 1LL)];
             U[(79LL + 2LL)] = U[(82LL + 2LL)];
             if (with_error) {
-                tab = sp_int(DC[(ctx + 4LL)], fail);
+                tab = sp_int(contexts[(ctx + 4LL)], fail);
                 if (*fail) return 0;
-                err = sr_uncertainty_step_error(tab, (DC + (ctx + 10LL)), m, (DC + ((ctx + 10LL) + m)), ((tab == 0LL) ? c0 : c1), ((tab == 0LL) ? n0 : n1), t_left, span, t_a, t_b, D[(d + 6LL)], D[((d + 6LL) + 1LL)], D[((d + 6LL) + 2LL)], DC[(ctx + 5LL)], fail);
+                err = sr_uncertainty_step_error(tab, (contexts + (ctx + 10LL)), m, (contexts + ((ctx + 10LL) + m)), ((tab == 0LL) ? c0 : c1), ((tab == 0LL) ? n0 : n1), t_left, span, t_a, t_b, log[(d + 6LL)], log[((d + 6LL) + 1LL)], log[((d + 6LL) + 2LL)], contexts[(ctx + 5LL)], fail);
                 if (*fail) return 0;
                 var = (err * err);
                 U[86LL] = (U[86LL] + var);
@@ -5588,7 +5588,7 @@ static long long sr_uncertainty_rows(double *U, long long *UN, const double *D, 
                 return 9LL;
             }
             s = UN[7LL];
-            count = sr_uncertainty_live(UN, DC, (ctx + 10LL), m, t_left, span, fail);
+            count = sr_uncertainty_live(UN, contexts, (ctx + 10LL), m, t_left, span, fail);
             if (*fail) return 0;
             (void)sr_uncertainty_state(U, (UN + (16LL + (5LL * s))), count, UN[(16LL + right)], U[79LL], U[(79LL + 1LL)], U[(79LL + 2LL)], out_cov, (45LL * P[1LL]), fail);
             if (*fail) return 0;
@@ -10473,7 +10473,7 @@ static PyObject *rule_u_row_propagate(PyObject *self, PyObject *const *args, Py_
 {
     sp_vec a_U;
     sp_vec a_UN;
-    sp_vec a_DC;
+    sp_vec a_contexts;
     long long a_ctx = 0;
     double a_t_end = 0;
     PyObject *out = NULL;
@@ -10483,16 +10483,16 @@ static PyObject *rule_u_row_propagate(PyObject *self, PyObject *const *args, Py_
     a_U.has_view = 0;
     a_UN.data = a_UN.small;
     a_UN.has_view = 0;
-    a_DC.data = a_DC.small;
-    a_DC.has_view = 0;
+    a_contexts.data = a_contexts.small;
+    a_contexts.has_view = 0;
     if (nargs != 5) goto reference;
     if (!sp_vec_get(args[0], &a_U, 0, 1)) goto reference;
     if (!sp_vec_get(args[1], &a_UN, 1, 1)) goto reference;
-    if (!sp_vec_get(args[2], &a_DC, 0, 0)) goto reference;
+    if (!sp_vec_get(args[2], &a_contexts, 0, 0)) goto reference;
     if (!sp_long(args[3], &a_ctx)) goto reference;
     if (!sp_float(args[4], &a_t_end)) goto reference;
     {
-        sr_u_row_propagate((double *)a_U.data, (long long *)a_UN.data, (const double *)a_DC.data, a_ctx, a_t_end, &fail);
+        sr_u_row_propagate((double *)a_U.data, (long long *)a_UN.data, (const double *)a_contexts.data, a_ctx, a_t_end, &fail);
         if (fail) goto failed;
         if (!sp_vec_put(args[0], &a_U, 0)) goto error;
         if (!sp_vec_put(args[1], &a_UN, 1)) goto error;
@@ -10512,7 +10512,7 @@ error:
 done:
     sp_vec_free(&a_U);
     sp_vec_free(&a_UN);
-    sp_vec_free(&a_DC);
+    sp_vec_free(&a_contexts);
     return out;
 }
 
@@ -10520,10 +10520,10 @@ static PyObject *rule_uncertainty_rows(PyObject *self, PyObject *const *args, Py
 {
     sp_vec a_U;
     sp_vec a_UN;
-    sp_vec a_D;
+    sp_vec a_log;
     long long a_first = 0;
     long long a_stop = 0;
-    sp_vec a_DC;
+    sp_vec a_contexts;
     sp_vec a_c0;
     long long a_n0 = 0;
     sp_vec a_c1;
@@ -10541,10 +10541,10 @@ static PyObject *rule_uncertainty_rows(PyObject *self, PyObject *const *args, Py
     a_U.has_view = 0;
     a_UN.data = a_UN.small;
     a_UN.has_view = 0;
-    a_D.data = a_D.small;
-    a_D.has_view = 0;
-    a_DC.data = a_DC.small;
-    a_DC.has_view = 0;
+    a_log.data = a_log.small;
+    a_log.has_view = 0;
+    a_contexts.data = a_contexts.small;
+    a_contexts.has_view = 0;
     a_c0.data = a_c0.small;
     a_c0.has_view = 0;
     a_c1.data = a_c1.small;
@@ -10558,10 +10558,10 @@ static PyObject *rule_uncertainty_rows(PyObject *self, PyObject *const *args, Py
     if (nargs != 16) goto reference;
     if (!sp_vec_get(args[0], &a_U, 0, 1)) goto reference;
     if (!sp_vec_get(args[1], &a_UN, 1, 1)) goto reference;
-    if (!sp_vec_get(args[2], &a_D, 0, 0)) goto reference;
+    if (!sp_vec_get(args[2], &a_log, 0, 0)) goto reference;
     if (!sp_long(args[3], &a_first)) goto reference;
     if (!sp_long(args[4], &a_stop)) goto reference;
-    if (!sp_vec_get(args[5], &a_DC, 0, 0)) goto reference;
+    if (!sp_vec_get(args[5], &a_contexts, 0, 0)) goto reference;
     if (!sp_vec_get(args[6], &a_c0, 0, 0)) goto reference;
     if (!sp_long(args[7], &a_n0)) goto reference;
     if (!sp_vec_get(args[8], &a_c1, 0, 0)) goto reference;
@@ -10573,7 +10573,7 @@ static PyObject *rule_uncertainty_rows(PyObject *self, PyObject *const *args, Py
     if (!sp_long(args[14], &a_out_cap)) goto reference;
     if (!sp_vec_get(args[15], &a_P, 1, 1)) goto reference;
     {
-        long long r = sr_uncertainty_rows((double *)a_U.data, (long long *)a_UN.data, (const double *)a_D.data, a_first, a_stop, (const double *)a_DC.data, (const double *)a_c0.data, a_n0, (const double *)a_c1.data, a_n1, a_with_error, a_cut, (long long *)a_out_key.data, (double *)a_out_cov.data, a_out_cap, (long long *)a_P.data, &fail);
+        long long r = sr_uncertainty_rows((double *)a_U.data, (long long *)a_UN.data, (const double *)a_log.data, a_first, a_stop, (const double *)a_contexts.data, (const double *)a_c0.data, a_n0, (const double *)a_c1.data, a_n1, a_with_error, a_cut, (long long *)a_out_key.data, (double *)a_out_cov.data, a_out_cap, (long long *)a_P.data, &fail);
         if (fail) goto failed;
         if (!sp_vec_put(args[0], &a_U, 0)) goto error;
         if (!sp_vec_put(args[1], &a_UN, 1)) goto error;
@@ -10596,8 +10596,8 @@ error:
 done:
     sp_vec_free(&a_U);
     sp_vec_free(&a_UN);
-    sp_vec_free(&a_D);
-    sp_vec_free(&a_DC);
+    sp_vec_free(&a_log);
+    sp_vec_free(&a_contexts);
     sp_vec_free(&a_c0);
     sp_vec_free(&a_c1);
     sp_vec_free(&a_out_key);
@@ -10764,7 +10764,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("0e0fc9c824ddaf440fd1239d10c046c26604d5e2655914ccd1ee081a12ce0086");
+    value = PyUnicode_FromString("0afbcc7217374878c89cdc037f05b6fe79d5978bad2eafd7c32484d5bfef5369");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

@@ -2801,16 +2801,16 @@ def uncertainty_live(UN: IOut, x: Vec, xo: int, m: int, t_left: float, span: flo
     return n + UN[UN_KEPT]
 
 
-def u_row_propagate(U: Out, UN: IOut, DC: Vec, ctx: int, t_end: float) -> None:
+def u_row_propagate(U: Out, UN: IOut, contexts: Vec, ctx: int, t_end: float) -> None:
     """The record from the time reached in the substep at hand to ``t_end``, its interval's
-    context at DC[ctx:]."""
+    context at contexts[ctx:]."""
     s = UN[UN_SLOTS]
-    m = int(DC[ctx + DC_KM])
+    m = int(contexts[ctx + DC_KM])
     xo = ctx + DC_NODES
-    t_left, span = DC[ctx + DC_T_LEFT], DC[ctx + DC_SPAN]
-    count = uncertainty_live(UN, DC, xo, m, t_left, span)
+    t_left, span = contexts[ctx + DC_T_LEFT], contexts[ctx + DC_SPAN]
+    count = uncertainty_live(UN, contexts, xo, m, t_left, span)
     px, py, pz = uncertainty_propagate(
-        U, UN[UN_HEAD + 5 * s:], UN[UN_HEAD + 6 * s:], count, DC[xo:], m, DC[xo + m:], t_left,
+        U, UN[UN_HEAD + 5 * s:], UN[UN_HEAD + 6 * s:], count, contexts[xo:], m, contexts[xo + m:], t_left,
         span, U[U_ROW_TIME], t_end, U[U_ROW_MOMENTUM], U[U_ROW_MOMENTUM + 1],
         U[U_ROW_MOMENTUM + 2])
     U[U_ROW_MOMENTUM] = px
@@ -2819,11 +2819,12 @@ def u_row_propagate(U: Out, UN: IOut, DC: Vec, ctx: int, t_end: float) -> None:
     U[U_ROW_TIME] = t_end
 
 
-def uncertainty_rows(U: Out, UN: IOut, D: Vec, first: int, stop: int, DC: Vec, c0: Vec,
-                     n0: int, c1: Vec, n1: int, with_error: bool, cut: float, out_key: IOut,
-                     out_cov: Out, out_cap: int, P: IOut) -> int:
-    """The record over the dense log's rows ``first`` to ``stop`` (rows of D, their
-    contexts in DC; the stage nodes of tableaus 0 and 1 ``c0``, ``c1``): each substep's
+def uncertainty_rows(U: Out, UN: IOut, log: Vec, first: int, stop: int, contexts: Vec,
+                     c0: Vec, n0: int, c1: Vec, n1: int, with_error: bool, cut: float,
+                     out_key: IOut, out_cov: Out, out_cap: int, P: IOut) -> int:
+    """The record over the dense log's rows ``first`` to ``stop`` (``log``: the rows, D_N
+    floats each, of the rules' D; ``contexts``: their contexts, the rules' DC; the stage
+    nodes of tableaus 0 and 1 ``c0``, ``c1``): each substep's
     bookkeeping (uncertainty_enter), its propagation, its error estimate (``with_error``),
     and at each interval's end the state's sample key and covariances (uncertainty_state)
     to ``out_key``/``out_cov`` (``out_cap`` of them). ``cut``: the next loop end (s since
@@ -2834,32 +2835,32 @@ def uncertainty_rows(U: Out, UN: IOut, D: Vec, first: int, stop: int, DC: Vec, c
     while row < stop:
         P[0] = row
         d = D_N * row
-        ctx = int(D[d + D_CONTEXT])
-        if DC[ctx + DC_ORIGIN_HIGH] != U[U_ORIGIN_HIGH] or \
-                DC[ctx + DC_ORIGIN_LOW] != U[U_ORIGIN_LOW]:
+        ctx = int(log[d + D_CONTEXT])
+        if contexts[ctx + DC_ORIGIN_HIGH] != U[U_ORIGIN_HIGH] or \
+                contexts[ctx + DC_ORIGIN_LOW] != U[U_ORIGIN_LOW]:
             return U_NEW_RUN
-        t_a, t_b = D[d + D_START_TIME], D[d + D_END_TIME]
-        t_left, span = DC[ctx + DC_T_LEFT], DC[ctx + DC_SPAN]
-        m = int(DC[ctx + DC_KM])
+        t_a, t_b = log[d + D_START_TIME], log[d + D_END_TIME]
+        t_left, span = contexts[ctx + DC_T_LEFT], contexts[ctx + DC_SPAN]
+        m = int(contexts[ctx + DC_KM])
         if UN[UN_ROW_BEGUN] == 0:
             if abs(t_a - U[U_TIME]) > 1e-9 * max(1.0, abs(t_a)):
                 return U_NOT_CONSECUTIVE
-            status = uncertainty_enter(U, UN, DC, ctx + DC_NODES, m, DC, ctx + DC_NODES + m,
+            status = uncertainty_enter(U, UN, contexts, ctx + DC_NODES, m, contexts, ctx + DC_NODES + m,
                                        t_left, span)
             if status != U_OK:
                 return status
             UN[UN_ROW_BEGUN] = 1
             U[U_ROW_TIME] = t_a
-            U[U_ROW_MOMENTUM] = D[d + D_MOMENTUM]
-            U[U_ROW_MOMENTUM + 1] = D[d + D_MOMENTUM + 1]
-            U[U_ROW_MOMENTUM + 2] = D[d + D_MOMENTUM + 2]
+            U[U_ROW_MOMENTUM] = log[d + D_MOMENTUM]
+            U[U_ROW_MOMENTUM + 1] = log[d + D_MOMENTUM + 1]
+            U[U_ROW_MOMENTUM + 2] = log[d + D_MOMENTUM + 2]
         h = t_b - t_a
         if cut <= t_b + 1e-9:       # the next loop end is in this substep
             if h <= 0.0:
                 return U_CUT_SKIPPED
             t_cut = min(t_b, max(t_a, cut))
             if t_cut > U[U_ROW_TIME]:
-                u_row_propagate(U, UN, DC, ctx, t_cut)
+                u_row_propagate(U, UN, contexts, ctx, t_cut)
             U[U_MOMENTUM] = U[U_ROW_MOMENTUM]
             U[U_MOMENTUM + 1] = U[U_ROW_MOMENTUM + 1]
             U[U_MOMENTUM + 2] = U[U_ROW_MOMENTUM + 2]
@@ -2869,17 +2870,17 @@ def uncertainty_rows(U: Out, UN: IOut, D: Vec, first: int, stop: int, DC: Vec, c
             return U_OUT_FULL
         if h > 0.0:
             if t_b > U[U_ROW_TIME]:
-                u_row_propagate(U, UN, DC, ctx, t_b)
+                u_row_propagate(U, UN, contexts, ctx, t_b)
             U[U_MOMENTUM] = U[U_ROW_MOMENTUM]
             U[U_MOMENTUM + 1] = U[U_ROW_MOMENTUM + 1]
             U[U_MOMENTUM + 2] = U[U_ROW_MOMENTUM + 2]
             if with_error:
-                tab = int(DC[ctx + DC_TABLEAU])
+                tab = int(contexts[ctx + DC_TABLEAU])
                 err = uncertainty_step_error(
-                    tab, DC[ctx + DC_NODES:], m, DC[ctx + DC_NODES + m:],
+                    tab, contexts[ctx + DC_NODES:], m, contexts[ctx + DC_NODES + m:],
                     c0 if tab == 0 else c1, n0 if tab == 0 else n1, t_left, span, t_a, t_b,
-                    D[d + D_MOMENTUM], D[d + D_MOMENTUM + 1], D[d + D_MOMENTUM + 2],
-                    DC[ctx + DC_NORM])
+                    log[d + D_MOMENTUM], log[d + D_MOMENTUM + 1], log[d + D_MOMENTUM + 2],
+                    contexts[ctx + DC_NORM])
                 var = err * err
                 U[U_VARIANCE] += var
                 for i in range(3):
@@ -2895,7 +2896,7 @@ def uncertainty_rows(U: Out, UN: IOut, D: Vec, first: int, stop: int, DC: Vec, c
                 P[0] = row + 1
                 return U_NO_STATE
             s = UN[UN_SLOTS]
-            count = uncertainty_live(UN, DC, ctx + DC_NODES, m, t_left, span)
+            count = uncertainty_live(UN, contexts, ctx + DC_NODES, m, t_left, span)
             uncertainty_state(U, UN[UN_HEAD + 5 * s:], count, UN[UN_HEAD + right],
                               U[U_MOMENTUM], U[U_MOMENTUM + 1], U[U_MOMENTUM + 2], out_cov,
                               U_STATE_N * P[1])
