@@ -15,12 +15,13 @@ Each timed in the same run, interleaved (drifts of the machine hit all), the bes
   on the same substeps (``--no-reference`` skips it: about 0.8 ms a sample);
 * ``pipeline_off`` / ``pipeline_on``: ``TelemetryPipeline.feed_block`` of the samples and
   ``finish`` (the replay's pipeline, no measured attitudes), every noise at 0 / the five
-  levels stated; ``pipeline_off_base``: noise 0 with the tree given by ``--base`` (a
-  checkout with its extension built, e.g. main before the change), in a subprocess.
+  levels stated; ``pipeline_off_process`` / ``pipeline_off_base``: noise 0 in a fresh
+  process of this tree / of the tree given by ``--base`` (a checkout with its extension
+  built, e.g. main before the change), alternately.
 
 Issue 22's bars: noise on at most 1.5 times the per-sample cost of the compiled path without
 noise (``ratio_on``: (feed_block+substeps + propagation) / feed_block; and the pipeline's,
-``pipeline_ratio``); noise 0 within 5 % of today (``pipeline_off`` against
+``pipeline_ratio``); noise 0 within 5 % of today (``pipeline_off_process`` against
 ``pipeline_off_base``).
 
 Run: ``.venv/bin/python bench/bench_uncertainty.py [--scenario antenna_axis3] [--rate 10]
@@ -132,11 +133,17 @@ def main() -> None:
             elapsed = time.process_time() - start
             best[name] = min(best.get(name, elapsed), elapsed)
     if args.base is not None:
-        env = dict(os.environ, PYTHONPATH=str(args.base))
-        best['pipeline_off_base'] = float(subprocess.run(
-            [sys.executable, '-c', _BASE_SCRIPT, args.scenario, str(args.duration),
-             str(args.rate), str(args.repeat)], env=env, cwd=args.base, check=True,
-            capture_output=True, text=True).stdout)
+        # The noise-0 pipeline in a fresh process of each tree, alternately (a process of
+        # its own: this one's heap, grown by the runs above, slows its collections).
+        here = Path(__file__).resolve().parents[1]
+        for _ in range(args.repeat):
+            for name, tree in (('pipeline_off_process', here), ('pipeline_off_base', args.base)):
+                elapsed = float(subprocess.run(
+                    [sys.executable, '-c', _BASE_SCRIPT, args.scenario, str(args.duration),
+                     str(args.rate), str(args.repeat)], env=dict(os.environ,
+                                                                 PYTHONPATH=str(tree)),
+                    cwd=tree, check=True, capture_output=True, text=True).stdout)
+                best[name] = min(best.get(name, elapsed), elapsed)
     per = {name: t * 1e6 / len(samples) for name, t in best.items()}
     report: dict[str, Any] = {
         'scenario': args.scenario, 'samples': len(samples), 'substeps': len(log),
@@ -150,7 +157,7 @@ def main() -> None:
     if 'reference' in per:
         report['speedup_over_reference'] = per['reference'] / per['propagation']
     if 'pipeline_off_base' in per:
-        report['pipeline_off_over_base'] = per['pipeline_off'] / per['pipeline_off_base']
+        report['pipeline_off_over_base'] = per['pipeline_off_process'] / per['pipeline_off_base']
         report['bar_off'] = 1.05
     report['machine'] = machine()
     print(json.dumps(report, indent=2))

@@ -310,9 +310,9 @@ class Emitted:
 class UncertaintySource(Protocol):
     """Where the pipeline gets each state's covariance: fed every accepted estimator
     result's committed substeps in order (a run's first substep starts it afresh), it gives
-    the covariances at the states those substeps reach. Today the reference propagator
-    (:class:`satphase.core.uncertainty.UncertaintyPropagator`); the kernel's form may replace
-    it in :func:`uncertainty_source` without the pipeline changing."""
+    the covariances at the states those substeps reach:
+    :class:`satphase.core.uncertainty.UncertaintyPropagator`, the kernel rules' propagation
+    in the estimator's kernel (:func:`uncertainty_source`)."""
 
     def add(self, substeps: Iterable[DenseStep], loop_ends: Sequence[tuple[int, bool]] = ()
             ) -> list[StateCovariance]:
@@ -333,7 +333,7 @@ def uncertainty_source(config: EstimatorConfig) -> UncertaintySource | None:
         config.inertia_noise, config.internal_momentum_noise, config.initial_attitude_sigma,
         config.initial_angular_velocity_sigma, config.angular_momentum_sigma,
         body_rate_start=bool(config.initial_angular_velocity),
-        interpolation_order=config.interpolation_order)
+        interpolation_order=config.interpolation_order, kernel=config.kernel)
 
 
 #: Cov(d)'s entries in a StateCovariance's Cov(d, dPi) (6 x 6, row-major).
