@@ -178,6 +178,8 @@ class UncertaintyPropagator:
         """Forget the run."""
         self.origin_ns: int | None = None
         self._record(_SLOTS)
+        #: The substeps and the row of the substep last reached (its stencil: _context).
+        self._last: tuple[Sequence[DenseStep], int] = ((), 0)
         # The loop snapshot y = (x, z) at the last loop boundary: x = (d, q) there, z the
         # shift of that boundary's time (s; 0 at the run's start and after an open arc):
         # Var(y) (Y_STATE^2, row-major); Cov(folded part of x now, y) is the record's cross
@@ -321,8 +323,7 @@ class UncertaintyPropagator:
         base = self._base(init) + rules.UB_COLS
         u[base:base + 36] = c
         self._rules.u_retire(u, self._un, init, -1)
-        self._context = (nodes, len(nodes), [values[i] for i in range(9 * len(nodes))],
-                         t_left, span)
+        self._last = ([step], 0)
         status = self._rules.u_new_sample(u, self._un, 0, f0, 0)
         if status != rules.U_OK:
             raise ValueError(_ERRORS.get(status, f'uncertainty record: {status}'))
@@ -381,7 +382,7 @@ class UncertaintyPropagator:
                 out.append(self.begin(steps[row]))
             elif status == rules.U_CUT:
                 end_ns, closed = pending.pop(0)
-                self._set_context(steps[row])
+                self._last = (steps, row)
                 self._loop_end(float(self._u[rules.U_ROW_TIME]), end_ns, closed)
             elif status == rules.U_CUT_SKIPPED:
                 pending.pop(0)
@@ -390,18 +391,21 @@ class UncertaintyPropagator:
             elif status != rules.U_OUT_FULL:
                 raise ValueError(_ERRORS.get(status, f'uncertainty record: {status}'))
         if stop:
-            self._set_context(steps[stop - 1])
+            self._last = (steps, stop - 1)
         for end_ns, closed in pending:
             # (not met: an event ends inside its result's substeps) at the time reached
             if self._boundary is not None:
                 self._loop_end(self.time, end_ns, closed)
         return out
 
-    def _set_context(self, step: DenseStep) -> None:
-        context = step[4]
+    @property
+    def _context(self) -> tuple[Sequence[float], int, list[float], float, float]:
+        """The stencil of the substep last reached: (nodes, their count, their (J, v) values,
+        the interval's left end and span)."""
+        steps, row = self._last
+        context = steps[row][4]
         nodes, values = context[3], context[4]
-        self._context = (nodes, len(nodes), list(values[:9 * len(nodes)]), context[1],
-                         context[2])
+        return nodes, len(nodes), list(values[:9 * len(nodes)]), context[1], context[2]
 
     def begin(self, step: DenseStep) -> StateCovariance:
         """Start a run at its first substep (without propagating over it): the covariances
