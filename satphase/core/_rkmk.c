@@ -5083,11 +5083,10 @@ static void sr_uncertainty_covariance(const double *U, const long long *order, l
 {
     long long r = 0;
     long long c = 0;
-    double acc = 0;
-    long long k = 0;
+    long long i = 0;
     double pq[36LL] = {0};
     double t[36LL] = {0};
-    double a[36LL] = {0};
+    double columns[36LL] = {0};
     (void)sr_uncertainty_joint(U, order, count, pq, fail);
     if (*fail) return;
     (void)sr_u_to_momentum(px, py, pz, t, fail);
@@ -5096,30 +5095,18 @@ static void sr_uncertainty_covariance(const double *U, const long long *order, l
     for (r = 0LL; r < te_1; r++) {
         { long long te_2 = 6LL;
         for (c = 0LL; c < te_2; c++) {
-            acc = 0.0;
-            { long long te_3 = 6LL;
-            for (k = 0LL; k < te_3; k++) {
-                acc = (acc + (t[((6LL * r) + k)] * pq[((6LL * k) + c)]));
-            } }
-            a[((6LL * r) + c)] = acc;
+            columns[((6LL * c) + r)] = t[((6LL * r) + c)];
         } }
     } }
-    { long long te_4 = 6LL;
-    for (r = 0LL; r < te_4; r++) {
-        { long long te_5 = 6LL;
-        for (c = r; c < te_5; c++) {
-            acc = 0.0;
-            { long long te_6 = 6LL;
-            for (k = 0LL; k < te_6; k++) {
-                acc = (acc + (a[((6LL * r) + k)] * t[((6LL * c) + k)]));
-            } }
-            out[((oo + (6LL * r)) + c)] = acc;
-            out[((oo + (6LL * c)) + r)] = acc;
-        } }
+    (void)sr_u_congruence(pq, 0LL, columns, fail);
+    if (*fail) return;
+    { long long te_3 = 36LL;
+    for (i = 0LL; i < te_3; i++) {
+        out[(oo + i)] = pq[i];
     } }
 }
 
-/* uncertainty_state (satphase/core/rules.py, line 2573) */
+/* uncertainty_state (satphase/core/rules.py, line 2566) */
 static void sr_uncertainty_state(const double *U, const long long *order, long long count, long long state_slot, double px, double py, double pz, double *out, long long oo, int *fail)
 {
     long long base = 0;
@@ -5247,19 +5234,19 @@ static void sr_uncertainty_state(const double *U, const long long *order, long l
     } }
 }
 
-/* uncertainty_record_size (satphase/core/rules.py, line 2670) */
+/* uncertainty_record_size (satphase/core/rules.py, line 2663) */
 static long long sr_uncertainty_record_size(long long slots, int *fail)
 {
     return (16LL + (7LL * slots));
 }
 
-/* u_key (satphase/core/rules.py, line 2675) */
+/* u_key (satphase/core/rules.py, line 2668) */
 static long long sr_u_key(double t_left, double span, double x, int *fail)
 {
     return sp_ceil((((t_left + (x * span)) * 1000000000.0) - 0.5), fail);
 }
 
-/* u_find (satphase/core/rules.py, line 2681) */
+/* u_find (satphase/core/rules.py, line 2674) */
 static long long sr_u_find(const long long *UN, long long key, int *fail)
 {
     long long found = 0;
@@ -5274,7 +5261,7 @@ static long long sr_u_find(const long long *UN, long long key, int *fail)
     return found;
 }
 
-/* u_take_slot (satphase/core/rules.py, line 2690) */
+/* u_take_slot (satphase/core/rules.py, line 2683) */
 static long long sr_u_take_slot(double *U, long long *UN, const double *fields, long long fo, long long nf, long long ncols, int has_q, const double *variances, long long vo, int *fail)
 {
     long long slot = 0;
@@ -5303,7 +5290,7 @@ static long long sr_u_take_slot(double *U, long long *UN, const double *fields, 
     return slot;
 }
 
-/* u_retire (satphase/core/rules.py, line 2710) */
+/* u_retire (satphase/core/rules.py, line 2703) */
 static void sr_u_retire(double *U, long long *UN, long long slot, long long key, int *fail)
 {
     long long s = 0;
@@ -5320,7 +5307,7 @@ static void sr_u_retire(double *U, long long *UN, long long slot, long long key,
     UN[10LL] = (UN[10LL] + 1LL);
 }
 
-/* u_new_sample (satphase/core/rules.py, line 2724) */
+/* u_new_sample (satphase/core/rules.py, line 2717) */
 static long long sr_u_new_sample(double *U, long long *UN, long long key, const double *fields, long long fo, int *fail)
 {
     long long slot = 0;
@@ -5343,7 +5330,7 @@ static long long sr_u_new_sample(double *U, long long *UN, long long key, const 
     return 0LL;
 }
 
-/* uncertainty_enter (satphase/core/rules.py, line 2742) */
+/* uncertainty_enter (satphase/core/rules.py, line 2735) */
 static long long sr_uncertainty_enter(double *U, long long *UN, const double *x, long long xo, long long m, const double *values, long long vo, double t_left, double span, int *fail)
 {
     long long s = 0;
@@ -5406,7 +5393,7 @@ static long long sr_uncertainty_enter(double *U, long long *UN, const double *x,
     return 0LL;
 }
 
-/* uncertainty_live (satphase/core/rules.py, line 2783) */
+/* uncertainty_live (satphase/core/rules.py, line 2776) */
 static long long sr_uncertainty_live(long long *UN, const double *x, long long xo, long long m, double t_left, double span, int *fail)
 {
     long long s = 0;
@@ -5442,7 +5429,7 @@ static long long sr_uncertainty_live(long long *UN, const double *x, long long x
     return (n + UN[9LL]);
 }
 
-/* u_row_propagate (satphase/core/rules.py, line 2804) */
+/* u_row_propagate (satphase/core/rules.py, line 2797) */
 static void sr_u_row_propagate(double *U, long long *UN, const double *contexts, long long ctx, double t_end, int *fail)
 {
     long long s = 0;
@@ -5475,7 +5462,7 @@ static void sr_u_row_propagate(double *U, long long *UN, const double *contexts,
     U[87LL] = t_end;
 }
 
-/* uncertainty_rows (satphase/core/rules.py, line 2822) */
+/* uncertainty_rows (satphase/core/rules.py, line 2815) */
 static long long sr_uncertainty_rows(double *U, long long *UN, const double *log, long long first, long long stop, const double *contexts, const double *c0, long long n0, const double *c1, long long n1, int with_error, double cut, long long *out_key, double *out_cov, long long out_cap, long long *P, int *fail)
 {
     long long row = 0;
@@ -10764,7 +10751,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("0afbcc7217374878c89cdc037f05b6fe79d5978bad2eafd7c32484d5bfef5369");
+    value = PyUnicode_FromString("043cfbe0abf76484711a1b82a8f92bf35817b8baff164c9ed2ce17b16eead490");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

@@ -2552,22 +2552,15 @@ def uncertainty_covariance(U: Vec, order: IVec, count: int, px: float, py: float
     the live blocks ``order[:count]``), dPi = Pi x d + q at the nominal Pi (px, py, pz)."""
     pq = [0.0] * 36
     t = [0.0] * 36
-    a = [0.0] * 36
+    columns = [0.0] * 36
     uncertainty_joint(U, order, count, pq)
     u_to_momentum(px, py, pz, t)
     for r in range(6):
         for c in range(6):
-            acc = 0.0
-            for k in range(6):
-                acc += t[6 * r + k] * pq[6 * k + c]
-            a[6 * r + c] = acc
-    for r in range(6):      # symmetric by construction: the upper triangle, mirrored
-        for c in range(r, 6):
-            acc = 0.0
-            for k in range(6):
-                acc += a[6 * r + k] * t[6 * c + k]
-            out[oo + 6 * r + c] = acc
-            out[oo + 6 * c + r] = acc
+            columns[6 * c + r] = t[6 * r + c]
+    u_congruence(pq, 0, columns)
+    for i in range(36):
+        out[oo + i] = pq[i]
 
 
 def uncertainty_state(U: Vec, order: IVec, count: int, state_slot: int, px: float,
