@@ -484,6 +484,7 @@ UNCERTAINTY_RULES = ('lobatto', 'lobatto_count', 'u_inputs', 'u_derivative', 'u_
                      'uncertainty_step_error', 'u_accumulate', 'u_add_cross',
                      'uncertainty_fold', 'uncertainty_joint', 'u_to_momentum',
                      'uncertainty_covariance', 'uncertainty_state', 'uncertainty_record_size',
+                     'u_momentum_covariance',
                      'u_key', 'u_find', 'u_take_slot', 'u_retire', 'u_new_sample',
                      'uncertainty_enter', 'uncertainty_live', 'u_row_propagate',
                      'uncertainty_rows')
@@ -516,8 +517,11 @@ def _captured_uncertainty_calls() -> dict[str, list[tuple[Any, ...]]]:
         setattr(rules, name, spy(name))
     try:
         for body_rate, keep in ((True, False), (False, True)):
-            UncertaintyPropagator(1e-6, 1e-6, 1e-5, 1e-6, 1e-5, body_rate_start=body_rate,
-                                  keep_sensitivities=keep, kernel='python').add(substeps)
+            propagator = UncertaintyPropagator(1e-6, 1e-6, 1e-5, 1e-6, 1e-5,
+                                               body_rate_start=body_rate,
+                                               keep_sensitivities=keep, kernel='python')
+            propagator.add(substeps)
+            propagator.covariance_flat()
     finally:
         for name, original in originals.items():
             setattr(rules, name, original)

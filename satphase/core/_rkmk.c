@@ -1382,6 +1382,7 @@ static void sr_u_add_cross(double *cross, long long co, const double *U, long lo
 static void sr_uncertainty_fold(double *U, long long slot, int *fail);
 static void sr_uncertainty_joint(const double *U, const long long *order, long long count, double *pq, int *fail);
 static void sr_u_to_momentum(double px, double py, double pz, double *t, int *fail);
+static void sr_u_momentum_covariance(const double *pq, double px, double py, double pz, double *out, long long oo, int *fail);
 static void sr_uncertainty_covariance(const double *U, const long long *order, long long count, double px, double py, double pz, double *out, long long oo, int *fail);
 static void sr_uncertainty_state(const double *U, const long long *order, long long count, long long state_slot, double px, double py, double pz, double *out, long long oo, int *fail);
 static long long sr_uncertainty_record_size(long long slots, int *fail);
@@ -5078,17 +5079,14 @@ static void sr_u_to_momentum(double px, double py, double pz, double *t, int *fa
     t[31LL] = px;
 }
 
-/* uncertainty_covariance (satphase/core/rules.py, line 2549) */
-static void sr_uncertainty_covariance(const double *U, const long long *order, long long count, double px, double py, double pz, double *out, long long oo, int *fail)
+/* u_momentum_covariance (satphase/core/rules.py, line 2549) */
+static void sr_u_momentum_covariance(const double *pq, double px, double py, double pz, double *out, long long oo, int *fail)
 {
     long long r = 0;
     long long c = 0;
     long long i = 0;
-    double pq[36LL] = {0};
     double t[36LL] = {0};
     double columns[36LL] = {0};
-    (void)sr_uncertainty_joint(U, order, count, pq, fail);
-    if (*fail) return;
     (void)sr_u_to_momentum(px, py, pz, t, fail);
     if (*fail) return;
     { long long te_1 = 6LL;
@@ -5098,15 +5096,25 @@ static void sr_uncertainty_covariance(const double *U, const long long *order, l
             columns[((6LL * c) + r)] = t[((6LL * r) + c)];
         } }
     } }
-    (void)sr_u_congruence(pq, 0LL, columns, fail);
-    if (*fail) return;
     { long long te_3 = 36LL;
     for (i = 0LL; i < te_3; i++) {
         out[(oo + i)] = pq[i];
     } }
+    (void)sr_u_congruence(out, oo, columns, fail);
+    if (*fail) return;
 }
 
-/* uncertainty_state (satphase/core/rules.py, line 2566) */
+/* uncertainty_covariance (satphase/core/rules.py, line 2564) */
+static void sr_uncertainty_covariance(const double *U, const long long *order, long long count, double px, double py, double pz, double *out, long long oo, int *fail)
+{
+    double pq[36LL] = {0};
+    (void)sr_uncertainty_joint(U, order, count, pq, fail);
+    if (*fail) return;
+    (void)sr_u_momentum_covariance(pq, px, py, pz, out, oo, fail);
+    if (*fail) return;
+}
+
+/* uncertainty_state (satphase/core/rules.py, line 2573) */
 static void sr_uncertainty_state(const double *U, const long long *order, long long count, long long state_slot, double px, double py, double pz, double *out, long long oo, int *fail)
 {
     long long base = 0;
@@ -5129,9 +5137,9 @@ static void sr_uncertainty_state(const double *U, const long long *order, long l
     double yr = 0;
     double yc = 0;
     double pq[36LL] = {0};
-    (void)sr_uncertainty_covariance(U, order, count, px, py, pz, out, oo, fail);
-    if (*fail) return;
     (void)sr_uncertainty_joint(U, order, count, pq, fail);
+    if (*fail) return;
+    (void)sr_u_momentum_covariance(pq, px, py, pz, out, oo, fail);
     if (*fail) return;
     base = (100LL + (140LL * state_slot));
     f = (base + 117LL);
@@ -5234,19 +5242,19 @@ static void sr_uncertainty_state(const double *U, const long long *order, long l
     } }
 }
 
-/* uncertainty_record_size (satphase/core/rules.py, line 2663) */
+/* uncertainty_record_size (satphase/core/rules.py, line 2670) */
 static long long sr_uncertainty_record_size(long long slots, int *fail)
 {
     return (16LL + (7LL * slots));
 }
 
-/* u_key (satphase/core/rules.py, line 2668) */
+/* u_key (satphase/core/rules.py, line 2675) */
 static long long sr_u_key(double t_left, double span, double x, int *fail)
 {
     return sp_ceil((((t_left + (x * span)) * 1000000000.0) - 0.5), fail);
 }
 
-/* u_find (satphase/core/rules.py, line 2674) */
+/* u_find (satphase/core/rules.py, line 2681) */
 static long long sr_u_find(const long long *UN, long long key, int *fail)
 {
     long long found = 0;
@@ -5261,7 +5269,7 @@ static long long sr_u_find(const long long *UN, long long key, int *fail)
     return found;
 }
 
-/* u_take_slot (satphase/core/rules.py, line 2683) */
+/* u_take_slot (satphase/core/rules.py, line 2690) */
 static long long sr_u_take_slot(double *U, long long *UN, const double *fields, long long fo, long long nf, long long ncols, int has_q, const double *variances, long long vo, int *fail)
 {
     long long slot = 0;
@@ -5290,7 +5298,7 @@ static long long sr_u_take_slot(double *U, long long *UN, const double *fields, 
     return slot;
 }
 
-/* u_retire (satphase/core/rules.py, line 2703) */
+/* u_retire (satphase/core/rules.py, line 2710) */
 static void sr_u_retire(double *U, long long *UN, long long slot, long long key, int *fail)
 {
     long long s = 0;
@@ -5307,7 +5315,7 @@ static void sr_u_retire(double *U, long long *UN, long long slot, long long key,
     UN[10LL] = (UN[10LL] + 1LL);
 }
 
-/* u_new_sample (satphase/core/rules.py, line 2717) */
+/* u_new_sample (satphase/core/rules.py, line 2724) */
 static long long sr_u_new_sample(double *U, long long *UN, long long key, const double *fields, long long fo, int *fail)
 {
     long long slot = 0;
@@ -5330,7 +5338,7 @@ static long long sr_u_new_sample(double *U, long long *UN, long long key, const 
     return 0LL;
 }
 
-/* uncertainty_enter (satphase/core/rules.py, line 2735) */
+/* uncertainty_enter (satphase/core/rules.py, line 2742) */
 static long long sr_uncertainty_enter(double *U, long long *UN, const double *x, long long xo, long long m, const double *values, long long vo, double t_left, double span, int *fail)
 {
     long long s = 0;
@@ -5393,7 +5401,7 @@ static long long sr_uncertainty_enter(double *U, long long *UN, const double *x,
     return 0LL;
 }
 
-/* uncertainty_live (satphase/core/rules.py, line 2776) */
+/* uncertainty_live (satphase/core/rules.py, line 2783) */
 static long long sr_uncertainty_live(long long *UN, const double *x, long long xo, long long m, double t_left, double span, int *fail)
 {
     long long s = 0;
@@ -5429,7 +5437,7 @@ static long long sr_uncertainty_live(long long *UN, const double *x, long long x
     return (n + UN[9LL]);
 }
 
-/* u_row_propagate (satphase/core/rules.py, line 2797) */
+/* u_row_propagate (satphase/core/rules.py, line 2804) */
 static void sr_u_row_propagate(double *U, long long *UN, const double *contexts, long long ctx, double t_end, int *fail)
 {
     long long s = 0;
@@ -5462,7 +5470,7 @@ static void sr_u_row_propagate(double *U, long long *UN, const double *contexts,
     U[87LL] = t_end;
 }
 
-/* uncertainty_rows (satphase/core/rules.py, line 2815) */
+/* uncertainty_rows (satphase/core/rules.py, line 2822) */
 static long long sr_uncertainty_rows(double *U, long long *UN, const double *log, long long first, long long stop, const double *contexts, const double *c0, long long n0, const double *c1, long long n1, int with_error, double cut, long long *out_key, double *out_cov, long long out_cap, long long *P, int *fail)
 {
     long long row = 0;
@@ -10013,6 +10021,51 @@ done:
     return out;
 }
 
+static PyObject *rule_u_momentum_covariance(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    sp_vec a_pq;
+    double a_px = 0;
+    double a_py = 0;
+    double a_pz = 0;
+    sp_vec a_out;
+    long long a_oo = 0;
+    PyObject *out = NULL;
+    int fail = 0;
+    (void)self;
+    a_pq.data = a_pq.small;
+    a_pq.has_view = 0;
+    a_out.data = a_out.small;
+    a_out.has_view = 0;
+    if (nargs != 6) goto reference;
+    if (!sp_vec_get(args[0], &a_pq, 0, 0)) goto reference;
+    if (!sp_float(args[1], &a_px)) goto reference;
+    if (!sp_float(args[2], &a_py)) goto reference;
+    if (!sp_float(args[3], &a_pz)) goto reference;
+    if (!sp_vec_get(args[4], &a_out, 0, 1)) goto reference;
+    if (!sp_long(args[5], &a_oo)) goto reference;
+    {
+        sr_u_momentum_covariance((const double *)a_pq.data, a_px, a_py, a_pz, (double *)a_out.data, a_oo, &fail);
+        if (fail) goto failed;
+        if (!sp_vec_put(args[4], &a_out, 0)) goto error;
+        out = Py_NewRef(Py_None);
+    }
+    goto done;
+failed:
+    if (sp_strict) {
+        PyErr_SetString(PyExc_ArithmeticError, "rules.u_momentum_covariance: the translation failed");
+        goto done;
+    }
+reference:
+    out = sp_interpreted("u_momentum_covariance", args, nargs);
+    goto done;
+error:
+    out = NULL;
+done:
+    sp_vec_free(&a_pq);
+    sp_vec_free(&a_out);
+    return out;
+}
+
 static PyObject *rule_uncertainty_covariance(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     sp_vec a_U;
@@ -10707,6 +10760,7 @@ static PyMethodDef sp_methods[] = {
     {"rule_uncertainty_fold", (PyCFunction)(void (*)(void))rule_uncertainty_fold, METH_FASTCALL, "The compiled rules.uncertainty_fold."},
     {"rule_uncertainty_joint", (PyCFunction)(void (*)(void))rule_uncertainty_joint, METH_FASTCALL, "The compiled rules.uncertainty_joint."},
     {"rule_u_to_momentum", (PyCFunction)(void (*)(void))rule_u_to_momentum, METH_FASTCALL, "The compiled rules.u_to_momentum."},
+    {"rule_u_momentum_covariance", (PyCFunction)(void (*)(void))rule_u_momentum_covariance, METH_FASTCALL, "The compiled rules.u_momentum_covariance."},
     {"rule_uncertainty_covariance", (PyCFunction)(void (*)(void))rule_uncertainty_covariance, METH_FASTCALL, "The compiled rules.uncertainty_covariance."},
     {"rule_uncertainty_state", (PyCFunction)(void (*)(void))rule_uncertainty_state, METH_FASTCALL, "The compiled rules.uncertainty_state."},
     {"rule_uncertainty_record_size", (PyCFunction)(void (*)(void))rule_uncertainty_record_size, METH_FASTCALL, "The compiled rules.uncertainty_record_size."},
@@ -10751,7 +10805,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("043cfbe0abf76484711a1b82a8f92bf35817b8baff164c9ed2ce17b16eead490");
+    value = PyUnicode_FromString("2450fc60e917a858185541105fbae80004608c1e1c2d88c28fd2c0e6e20d7e33");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

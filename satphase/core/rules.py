@@ -2546,21 +2546,28 @@ def u_to_momentum(px: float, py: float, pz: float, t: Out) -> None:
     t[31] = px
 
 
-def uncertainty_covariance(U: Vec, order: IVec, count: int, px: float, py: float,
-                           pz: float, out: Out, oo: int) -> None:
-    """Cov(d, dPi) now into out[oo:oo+36] (row-major): T P T^T, P = Cov(d, q) (the folded part and
-    the live blocks ``order[:count]``), dPi = Pi x d + q at the nominal Pi (px, py, pz)."""
-    pq = [0.0] * 36
+def u_momentum_covariance(pq: Vec, px: float, py: float, pz: float, out: Out,
+                          oo: int) -> None:
+    """out[oo:oo+36] = T P T^T (row-major): Cov(d, dPi) of P = Cov(d, q) ``pq``, dPi = Pi x d
+    + q at the nominal Pi (px, py, pz) (T taken column-major by u_congruence)."""
     t = [0.0] * 36
     columns = [0.0] * 36
-    uncertainty_joint(U, order, count, pq)
     u_to_momentum(px, py, pz, t)
     for r in range(6):
         for c in range(6):
             columns[6 * c + r] = t[6 * r + c]
-    u_congruence(pq, 0, columns)
     for i in range(36):
         out[oo + i] = pq[i]
+    u_congruence(out, oo, columns)
+
+
+def uncertainty_covariance(U: Vec, order: IVec, count: int, px: float, py: float,
+                           pz: float, out: Out, oo: int) -> None:
+    """Cov(d, dPi) now into out[oo:oo+36] (row-major), of the folded part and the live
+    blocks ``order[:count]``, at the nominal Pi (px, py, pz)."""
+    pq = [0.0] * 36
+    uncertainty_joint(U, order, count, pq)
+    u_momentum_covariance(pq, px, py, pz, out, oo)
 
 
 def uncertainty_state(U: Vec, order: IVec, count: int, state_slot: int, px: float,
@@ -2571,8 +2578,8 @@ def uncertainty_state(U: Vec, order: IVec, count: int, state_slot: int, px: floa
     own noise, correlated with the state through that sample's block:
     d omega = A (d, q) + B n_n, A = J_n [hat(Pi), 1], B = -J_n [dI omega_n | dL_o]."""
     pq = [0.0] * 36
-    uncertainty_covariance(U, order, count, px, py, pz, out, oo)
     uncertainty_joint(U, order, count, pq)
+    u_momentum_covariance(pq, px, py, pz, out, oo)
     # A (3 x 6, row-major): d omega = J (Pi x d + q), J the sample's
     base = U_BLOCKS + U_BLOCK * state_slot
     f = base + UB_FIELDS
