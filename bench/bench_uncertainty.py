@@ -31,6 +31,7 @@ Run: ``.venv/bin/python bench/bench_uncertainty.py [--scenario antenna_axis3] [-
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import subprocess
@@ -123,8 +124,8 @@ def main() -> None:
         'pipeline_off': lambda: pipeline(False), 'pipeline_on': lambda: pipeline(True)}
     if not args.no_reference:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
-        from uncertainty_reference import UncertaintyPropagator as Reference
-        works['reference'] = lambda: Reference(*levels).add(steps)
+        reference = importlib.import_module('uncertainty_reference').UncertaintyPropagator
+        works['reference'] = lambda: reference(*levels).add(steps)
     best: dict[str, float] = {}
     for _ in range(args.repeat):
         for name, work in works.items():

@@ -10805,7 +10805,7 @@ static int sp_exec(PyObject *module)
         return -1;
     }
     Py_DECREF(value);
-    value = PyUnicode_FromString("2450fc60e917a858185541105fbae80004608c1e1c2d88c28fd2c0e6e20d7e33");
+    value = PyUnicode_FromString("43ea90cb3a3d9cd99cf0c23dc40c5d24208a3cb6430dc731885543e755607a9c");
     if (value == NULL || PyDict_SetItemString(prints, "rules", value) < 0) {
         Py_XDECREF(value);
         Py_DECREF(prints);

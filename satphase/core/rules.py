@@ -2810,9 +2810,9 @@ def u_row_propagate(U: Out, UN: IOut, contexts: Vec, ctx: int, t_end: float) -> 
     t_left, span = contexts[ctx + DC_T_LEFT], contexts[ctx + DC_SPAN]
     count = uncertainty_live(UN, contexts, xo, m, t_left, span)
     px, py, pz = uncertainty_propagate(
-        U, UN[UN_HEAD + 5 * s:], UN[UN_HEAD + 6 * s:], count, contexts[xo:], m, contexts[xo + m:], t_left,
-        span, U[U_ROW_TIME], t_end, U[U_ROW_MOMENTUM], U[U_ROW_MOMENTUM + 1],
-        U[U_ROW_MOMENTUM + 2])
+        U, UN[UN_HEAD + 5 * s:], UN[UN_HEAD + 6 * s:], count, contexts[xo:], m,
+        contexts[xo + m:], t_left, span, U[U_ROW_TIME], t_end, U[U_ROW_MOMENTUM],
+        U[U_ROW_MOMENTUM + 1], U[U_ROW_MOMENTUM + 2])
     U[U_ROW_MOMENTUM] = px
     U[U_ROW_MOMENTUM + 1] = py
     U[U_ROW_MOMENTUM + 2] = pz
@@ -2845,8 +2845,8 @@ def uncertainty_rows(U: Out, UN: IOut, log: Vec, first: int, stop: int, contexts
         if UN[UN_ROW_BEGUN] == 0:
             if abs(t_a - U[U_TIME]) > 1e-9 * max(1.0, abs(t_a)):
                 return U_NOT_CONSECUTIVE
-            status = uncertainty_enter(U, UN, contexts, ctx + DC_NODES, m, contexts, ctx + DC_NODES + m,
-                                       t_left, span)
+            status = uncertainty_enter(U, UN, contexts, ctx + DC_NODES, m, contexts,
+                                       ctx + DC_NODES + m, t_left, span)
             if status != U_OK:
                 return status
             UN[UN_ROW_BEGUN] = 1
