@@ -8,7 +8,8 @@ calls of interval_steps and its helpers captured from real runs, perturbed) and 
 must fail; where Python succeeds, the C must give the same result and the same written
 records, bit for bit (floats compared by their bytes, so -0.0 counts), or fail in
 one of the documented conservative cases (``int()`` of a float beyond +-9.2e18: ``sp_int``;
-``math.ceil`` of one whose ceiling is: ``sp_ceil``, interval_steps' substeps left).
+``math.ceil`` of one whose ceiling is: ``sp_ceil``, interval_steps' substeps left, the
+uncertainty rules' pieces and sample keys).
 The one freedom: a NaN's sign (which of two NaNs an operation returns is the compiler's
 operand order), counted as 'nan-sign'; the rules never branch on it (brentq rejects NaNs
 before its sign tests) and the estimator rejects non-finite telemetry.
@@ -199,8 +200,9 @@ def conservative(name: str, args: Sequence[Any]) -> bool:
     +-9.2e18 (sp_int), such as add_sample's int() of the loop record's axes or a record's
     count; math.ceil of a float whose ceiling is beyond +-9.2e18 (sp_ceil), in
     interval_steps' count of the substeps left (remaining * span / step_guess: a tiny
-    step_guess, a huge span). (int / int beyond 2**53, sp_int_div, interval_run's nodes,
-    takes stamps no ROS message holds: never met here.)"""
+    step_guess, a huge span), in the uncertainty rules' pieces of a substep (a hostile
+    turn rate or span) and sample keys (a hostile time). (int / int beyond 2**53,
+    sp_int_div, interval_run's nodes, takes stamps no ROS message holds: never met here.)"""
     ceils, floats = conversions(name, args)
     return any(not -INT_LIMIT < math.ceil(x) < INT_LIMIT for x in ceils) or \
         any(not -INT_LIMIT < x < INT_LIMIT for x in floats)
@@ -890,6 +892,8 @@ def captured(draw: st.DrawFn, name: str) -> tuple[Any, ...]:
         if type(args[k]) is float:
             args[k] = value
         else:
+            # (a Vec the run passed as a tuple: perturbed as a list, which a Vec may be too)
+            args[k] = list(args[k])
             entries = [i for i in range(len(args[k])) if len(args[k]) != rules.L_N or
                        not rules.L_AXES <= i < rules.L_AXES + 3]
             args[k][draw(st.sampled_from(entries))] = value
