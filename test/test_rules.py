@@ -8,7 +8,8 @@ calls of interval_steps and its helpers captured from real runs, perturbed) and 
 must fail; where Python succeeds, the C must give the same result and the same written
 records, bit for bit (floats compared by their bytes, so -0.0 counts), or fail in
 one of the documented conservative cases (``int()`` of a float beyond +-9.2e18: ``sp_int``;
-``math.ceil`` of one whose ceiling is: ``sp_ceil``, interval_steps' substeps left).
+``math.ceil`` of one whose ceiling is: ``sp_ceil``, interval_steps' substeps left, the
+uncertainty rules' pieces and sample keys).
 The one freedom: a NaN's sign (which of two NaNs an operation returns is the compiler's
 operand order), counted as 'nan-sign'; the rules never branch on it (brentq rejects NaNs
 before its sign tests) and the estimator rejects non-finite telemetry.
@@ -199,8 +200,9 @@ def conservative(name: str, args: Sequence[Any]) -> bool:
     +-9.2e18 (sp_int), such as add_sample's int() of the loop record's axes or a record's
     count; math.ceil of a float whose ceiling is beyond +-9.2e18 (sp_ceil), in
     interval_steps' count of the substeps left (remaining * span / step_guess: a tiny
-    step_guess, a huge span). (int / int beyond 2**53, sp_int_div, interval_run's nodes,
-    takes stamps no ROS message holds: never met here.)"""
+    step_guess, a huge span), in the uncertainty rules' pieces of a substep (a hostile
+    turn rate or span) and sample keys (a hostile time). (int / int beyond 2**53,
+    sp_int_div, interval_run's nodes, takes stamps no ROS message holds: never met here.)"""
     ceils, floats = conversions(name, args)
     return any(not -INT_LIMIT < math.ceil(x) < INT_LIMIT for x in ceils) or \
         any(not -INT_LIMIT < x < INT_LIMIT for x in floats)
@@ -475,6 +477,63 @@ def _captured_calls() -> tuple[dict[str, list[tuple[Any, ...]]], list[tuple[Any,
 
 
 CAPTURED_CALLS, RETURNING = _captured_calls()
+
+#: The uncertainty propagation's rules (satphase.core.uncertainty's façade calls them on its
+#: record U): captured from the interpreted propagator over a real run's committed substeps.
+UNCERTAINTY_RULES = ('lobatto', 'lobatto_count', 'u_inputs', 'u_derivative', 'u_column_step',
+                     'u_stages', 'u_rows', 'u_inverse3', 'u_congruence', 'u_left_apply',
+                     'u_apply', 'u_add_inputs', 'u_piece', 'uncertainty_propagate',
+                     'uncertainty_step_error', 'u_accumulate', 'u_add_cross',
+                     'uncertainty_fold', 'uncertainty_joint', 'u_to_momentum',
+                     'uncertainty_covariance', 'uncertainty_state', 'uncertainty_record_size',
+                     'u_momentum_covariance',
+                     'u_key', 'u_find', 'u_take_slot', 'u_retire', 'u_new_sample',
+                     'uncertainty_enter', 'uncertainty_live', 'u_row_propagate',
+                     'uncertainty_rows')
+
+
+def _captured_uncertainty_calls() -> dict[str, list[tuple[Any, ...]]]:
+    """rule -> arguments of the UNCERTAINTY_RULES as the interpreted propagator calls them
+    (folding, and keeping every block), over 6 s of a deforming body's substeps (a body-rate
+    start, and one from the spatial momentum), at most 60 calls each, spread."""
+    from satphase.core.uncertainty import UncertaintyPropagator
+    calls: dict[str, list[tuple[Any, ...]]] = {name: [] for name in UNCERTAINTY_RULES}
+    originals = {name: getattr(rules, name) for name in UNCERTAINTY_RULES}
+
+    def spy(name: str) -> Any:
+        def call(*args: Any) -> Any:
+            if len(calls[name]) < 2000:   # (tuples as lists: the campaigns perturb them)
+                calls[name].append(tuple(list(a) if isinstance(a, tuple) else a
+                                         for a in deep_copy(args)))
+            return originals[name](*args)
+        return call
+
+    scenario = make_scenario('antenna_axis3')
+    estimator = AttitudeEstimator(EstimatorConfig.from_parameters(dict(
+        scenario.estimator_parameters(), kernel='python')))
+    substeps = []
+    for sample in scenario.sample(6.0, 10.0):
+        substeps.extend(estimator.feed(sample, need_substeps=True).substeps)
+    substeps.extend(estimator.finish().substeps)
+    for name in UNCERTAINTY_RULES:
+        setattr(rules, name, spy(name))
+    try:
+        for body_rate, keep in ((True, False), (False, True)):
+            propagator = UncertaintyPropagator(1e-6, 1e-6, 1e-5, 1e-6, 1e-5,
+                                               body_rate_start=body_rate,
+                                               keep_sensitivities=keep, kernel='python')
+            propagator.add(substeps)
+            propagator.covariance_flat()
+    finally:
+        for name, original in originals.items():
+            setattr(rules, name, original)
+    for name in UNCERTAINTY_RULES:
+        if len(calls[name]) > 60:
+            calls[name] = calls[name][::len(calls[name]) // 60][:60]
+    return calls
+
+
+CAPTURED_CALLS.update(_captured_uncertainty_calls())
 
 # ------------------------------------------------------------------ the rules' inputs
 long_long = st.integers(-2 ** 63, 2 ** 63 - 1)
@@ -807,8 +866,9 @@ def vecs(*strategies: st.SearchStrategy[Any]) -> st.SearchStrategy[tuple[Any, ..
 #: rule -> (its arguments, examples).
 #: Parameters of the record rules whose entries are counts and indices (a contract: the C
 #: indexes by them), never perturbed: the settings, the tableaus, the node sets, the kept
-#: indices.
-CONTRACT_PARAMETERS = frozenset({'C', 'T', 'sets', 'kept'})
+#: indices, the uncertainty rules' dense log (its rows' context offsets, its contexts' node
+#: counts).
+CONTRACT_PARAMETERS = frozenset({'C', 'T', 'sets', 'kept', 'log', 'contexts'})
 
 
 def _perturbable(name: str, args: Sequence[Any]) -> list[int]:
@@ -832,6 +892,8 @@ def captured(draw: st.DrawFn, name: str) -> tuple[Any, ...]:
         if type(args[k]) is float:
             args[k] = value
         else:
+            # (a Vec the run passed as a tuple: perturbed as a list, which a Vec may be too)
+            args[k] = list(args[k])
             entries = [i for i in range(len(args[k])) if len(args[k]) != rules.L_N or
                        not rules.L_AXES <= i < rules.L_AXES + 3]
             args[k][draw(st.sampled_from(entries))] = value
@@ -963,6 +1025,8 @@ CASES: dict[str, tuple[st.SearchStrategy[tuple[Any, ...]], int]] = {
     '_commit': (commit_args(), 200),
     **{name: (captured(name), 60 if name in ('feed', 'interval_run') else 40)
        for name in RECORD_RULES},
+    **{name: (captured(name), 40) for name in UNCERTAINTY_RULES},
+    'uncertainty_record_size': (st.tuples(st.integers(0, 10 ** 6)), 40),
 }
 
 
@@ -1053,7 +1117,19 @@ def test_the_float_to_int_conversions_are_the_listed_ones():
         ('interval_run', 'int(E[S_ACCEPTED])'): 1, ('interval_run', 'int(E[S_REJECTED])'): 1,
         ('interval_run', 'int(E[S_GAUGE_CHANGES])'): 1, ('feed', 'int(C[C_ORDER])'): 1,
         ('feed', 'int(C[C_CAP])'): 1,
-        ('feed', 'int(C[C_LOOKAHEAD])'): 1}) - Counter()
+        ('feed', 'int(C[C_LOOKAHEAD])'): 1,
+        # the uncertainty record's column counts, the Gauss-Lobatto count, the pieces
+        ('u_apply', 'int(U[base + UB_NCOLS])'): 1, ('u_accumulate', 'int(U[base + UB_NCOLS])'): 1,
+        ('u_add_cross', 'int(U[base + UB_NCOLS])'): 1, ('lobatto_count', 'int((m + 5) * 0.5)'): 1,
+        ('u_piece', 'int(math.ceil(rate * (t1 - t0) / U_MAX_TURN))'): 1,
+        ('u_piece', 'math.ceil(rate * (t1 - t0) / U_MAX_TURN)'): 1,
+        ('uncertainty_propagate', 'int(math.ceil(rate * (tb - ta) / U_MAX_TURN))'): 1,
+        ('uncertainty_propagate', 'math.ceil(rate * (tb - ta) / U_MAX_TURN)'): 1,
+        ('u_key', 'math.ceil((t_left + x * span) * 1000000000.0 - 0.5)'): 1,
+        ('u_row_propagate', 'int(contexts[ctx + DC_KM])'): 1,
+        ('uncertainty_rows', 'int(log[d + D_CONTEXT])'): 1,
+        ('uncertainty_rows', 'int(contexts[ctx + DC_KM])'): 1,
+        ('uncertainty_rows', 'int(contexts[ctx + DC_TABLEAU])'): 1}) - Counter()
     # int / int (sp_int_div): interval_run's nodes only (stamps differences over the span).
     translation = ctranslate.translate_module(rules)
     assert translation.count('sp_int_div(') == 1
@@ -1167,6 +1243,8 @@ def _ordinary_example(name: str) -> tuple[Any, ...]:
         'interval_steps': deep_copy(RETURNING[0]),
         '_commit': deep_copy(CAPTURED_CALLS['_commit'][3]),
         **{name: deep_copy(CAPTURED_CALLS[name][0]) for name in RECORD_RULES},
+        # The uncertainty rules: a real call each (a late one: blocks, a cross term).
+        **{name: deep_copy(CAPTURED_CALLS[name][-1]) for name in UNCERTAINTY_RULES},
     }
     return examples[name]
 
