@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import filecmp
 import json
 import os
 import platform
@@ -37,9 +38,9 @@ from pathlib import Path
 from typing import Any
 
 import zstandard
-from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
+from rosbags_floor import io_floor
 
 from satphase.core.config import EstimatorConfig
 from satphase.core.estimator import AttitudeEstimator
@@ -62,46 +63,9 @@ BAR_PARAMETERS = {'initial_angular_velocity': BAR_OMEGA0}
 _RECORD_HEAD = struct.Struct('<BQ')
 _CHUNK_HEAD = struct.Struct('<QQQIi')   # start, end, uncompressed size, crc, compression len
 _OP_CHUNK = 6
-
-
-def io_floor(in_path: Path, out_dir: Path) -> tuple[float, int]:
-    """Seconds to read+decode IN and encode+write the same outputs with rosbags."""
-    store = get_typestore(Stores.ROS2_JAZZY)
-    Quat = store.types['geometry_msgs/msg/QuaternionStamped']
-    QuatBody = store.types['geometry_msgs/msg/Quaternion']
-    Vec = store.types['geometry_msgs/msg/Vector3Stamped']
-    VecBody = store.types['geometry_msgs/msg/Vector3']
-    Header = store.types['std_msgs/msg/Header']
-    Time = store.types['builtin_interfaces/msg/Time']
-    start = time.perf_counter()
-    samples = 0
-    with AnyReader([in_path], default_typestore=store) as reader, \
-            Writer(out_dir, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        out_channels = {}
-        for conn in reader.connections:
-            out_channels[conn.topic] = writer.add_connection(conn.topic, conn.msgtype,
-                                                             typestore=store)
-        att = writer.add_connection('/satphase/attitude', Quat.__msgtype__, typestore=store)
-        mom = writer.add_connection('/satphase/body_momentum', Vec.__msgtype__, typestore=store)
-        vel = writer.add_connection('/satphase/angular_velocity', Vec.__msgtype__,
-                                    typestore=store)
-        for conn, log_time, raw in reader.messages():
-            msg: Any = store.deserialize_cdr(raw, conn.msgtype)
-            writer.write(out_channels[conn.topic], log_time,
-                         store.serialize_cdr(msg, conn.msgtype))
-            if conn.topic != '/satphase/inertia':
-                continue
-            samples += 1
-            stamp = msg.header.stamp
-            header = Header(stamp=Time(sec=stamp.sec, nanosec=stamp.nanosec), frame_id='inertial')
-            writer.write(att, log_time, store.serialize_cdr(
-                Quat(header=header, quaternion=QuatBody(x=0.0, y=0.0, z=0.0, w=1.0)),
-                Quat.__msgtype__))
-            body = Header(stamp=Time(sec=stamp.sec, nanosec=stamp.nanosec), frame_id='body')
-            for conn_out in (mom, vel):
-                writer.write(conn_out, log_time, store.serialize_cdr(
-                    Vec(header=body, vector=VecBody(x=0.1, y=0.2, z=0.3)), Vec.__msgtype__))
-    return time.perf_counter() - start, samples
+#: Issue 21: the command against the floor, both whole processes (moonshot 0.15).
+PROCESS_BAR = 0.25
+PROCESS_MOONSHOT = 0.15
 
 
 def replay_time(in_path: Path, out_path: Path) -> tuple[float, int]:
@@ -211,14 +175,27 @@ def pipeline_time(in_path: Path) -> float:
     return time.perf_counter() - start
 
 
-def cli_replay_time(in_path: Path, out_path: Path) -> float:
-    """Wall seconds of ``satphase replay`` (a new process, as a user runs it)."""
+def cli_replay_time(in_path: Path, out_path: Path, executable: str | None = None) -> float:
+    """Wall seconds of ``satphase replay`` (a new process, as a user runs it): this tree's,
+    or another install's ``satphase`` (``executable``, e.g. main's, for ``--baseline``)."""
     omega = ','.join(str(x) for x in BAR_OMEGA0)
+    command = [executable] if executable else [sys.executable, '-m', 'satphase.cli']
+    env = None if executable else {**os.environ, 'PYTHONPATH': str(ROOT)}
     start = time.perf_counter()
-    subprocess.run([sys.executable, '-m', 'satphase.cli', 'replay', str(in_path), '-o',
-                    str(out_path), '--overwrite', '-p', f'initial_angular_velocity:=[{omega}]'],
-                   check=True, stdout=subprocess.DEVNULL,
-                   env={**os.environ, 'PYTHONPATH': str(ROOT)})
+    subprocess.run(command + ['replay', str(in_path), '-o', str(out_path), '--overwrite', '-q',
+                              '-p', f'initial_angular_velocity:=[{omega}]'],
+                   check=True, stdout=subprocess.DEVNULL, env=env)
+    return time.perf_counter() - start
+
+
+def floor_process_time(in_path: Path, out_dir: Path) -> float:
+    """Wall seconds of the rosbags I/O floor as a whole process (:func:`io_floor` run by
+    ``rosbags_floor.py``, which imports rosbags and nothing of satphase: its start-up
+    included), what the command is compared with."""
+    shutil.rmtree(out_dir, ignore_errors=True)
+    start = time.perf_counter()
+    subprocess.run([sys.executable, str(Path(__file__).resolve().parent / 'rosbags_floor.py'),
+                    str(in_path), str(out_dir)], check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - start
 
 
@@ -256,22 +233,30 @@ def profile_split(in_path: Path, out_path: Path, kernel: str, bulk: bool) -> dic
     return split
 
 
-def bar_case(work: Path, duration: float, repeat: int, profile: bool) -> dict[str, Any]:
-    """The issue's bar case; prints and returns its figures."""
+def bar_case(work: Path, duration: float, repeat: int, profile: bool,
+             baseline: str | None = None) -> dict[str, Any]:
+    """The issue's bar case; prints and returns its figures. ``baseline``: another install's
+    ``satphase``, timed as the command in the same rounds (its output compared by bytes)."""
     bag = work / 'rigid50'
     samples = write_rigid_bag(bag, BAR_RATE_HZ, duration)
     floors, replays, clis, limits, pipelines = [], [], [], [], []
+    floor_processes: list[float] = []
+    baselines: list[float] = []
     for run in range(repeat):
         pipelines.append(pipeline_time(bag))
         floors.append(io_floor(bag, work / f'rigid_floor_{run}')[0])
+        floor_processes.append(floor_process_time(bag, work / 'rigid_floor_process'))
         out = work / f'rigid_replay_{run}.mcap'
         start = time.perf_counter()
         replay_bag(bag, out, BAR_PARAMETERS, overwrite=True)
         replays.append(time.perf_counter() - start)
-        clis.append(cli_replay_time(bag, work / f'rigid_cli_{run}.mcap'))
+        clis.append(cli_replay_time(bag, work / 'rigid_cli.mcap'))
+        if baseline:
+            baselines.append(cli_replay_time(bag, work / 'rigid_baseline.mcap', baseline))
         limit_s, output_bytes = limit_time(bag, out)
         limits.append(limit_s)
     floor_s, replay_s, cli_s, limit_s = min(floors), min(replays), min(clis), min(limits)
+    floor_process_s = min(floor_processes)
     pipeline_s = min(pipelines)
     io_s = replay_s - pipeline_s
     result: dict[str, Any] = {
@@ -281,7 +266,15 @@ def bar_case(work: Path, duration: float, repeat: int, profile: bool) -> dict[st
         'ratio_replay_to_floor': replay_s / floor_s, 'ratio_cli_to_floor': cli_s / floor_s,
         'ratio_replay_to_limit': replay_s / limit_s, 'pipeline_alone_s': pipeline_s,
         'replay_minus_pipeline_s': io_s, 'ratio_replay_minus_pipeline_to_floor': io_s / floor_s,
+        'floor_process_s': floor_process_s,
+        'ratio_cli_to_floor_process': cli_s / floor_process_s,
     }
+    if baseline:
+        result['baseline'] = baseline
+        result['baseline_cli_replay_s'] = min(baselines)
+        result['ratio_baseline_cli_to_floor_process'] = min(baselines) / floor_process_s
+        result['baseline_same_bytes'] = filecmp.cmp(work / 'rigid_cli.mcap',
+                                                    work / 'rigid_baseline.mcap', shallow=False)
     print(f'bar case: rigid body, {samples} samples at {BAR_RATE_HZ:g} Hz, written by rosbags '
           f'(best of {repeat})')
     print(f'  I/O floor (rosbags)  {floor_s:8.3f} s')
@@ -290,6 +283,15 @@ def bar_case(work: Path, duration: float, repeat: int, profile: bool) -> dict[st
     print(f"  ratio replay/floor   {result['ratio_replay_to_floor']:8.2f}   (bar <= 0.5; the "
           f"command: {result['ratio_cli_to_floor']:.2f})")
     print(f"  ratio replay/limit   {result['ratio_replay_to_limit']:8.2f}")
+    print(f'  whole processes: the command {cli_s:.3f} s, the I/O floor {floor_process_s:.3f} s: '
+          f"{result['ratio_cli_to_floor_process']:.2f} (issue 21's bar <= {PROCESS_BAR:g}, "
+          f"moonshot {PROCESS_MOONSHOT:g}: "
+          f"{'PASS' if result['ratio_cli_to_floor_process'] <= PROCESS_BAR else 'FAIL'})")
+    if baseline:
+        print(f"  baseline {baseline}: the command {result['baseline_cli_replay_s']:.3f} s, "
+              f"{result['ratio_baseline_cli_to_floor_process']:.2f} of the floor process; "
+              f"this / baseline {cli_s / result['baseline_cli_replay_s']:.2f}; same bytes: "
+              f"{result['baseline_same_bytes']}")
     print(f'  the pipeline alone   {pipeline_s:8.3f} s  (the replay without it: {io_s:.3f} s, '
           f"{result['ratio_replay_minus_pipeline_to_floor']:.2f} of the floor)")
     if profile:
@@ -314,6 +316,9 @@ def main() -> int:
                         help='span of the bar case at 50 Hz, s (0: skip it)')
     parser.add_argument('--profile', action='store_true',
                         help='also profile the bar replay (both kernels, bulk and reference)')
+    parser.add_argument('--baseline', metavar='EXE',
+                        help="another install's satphase (e.g. main's), timed as the command "
+                             'in the bar case, in the same rounds')
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix='satphase-bench-'))
     try:
@@ -331,7 +336,7 @@ def main() -> int:
         samples = scenario.sample(args.duration, args.rate)
         core_s = min(estimator_time(samples, scenario.estimator_parameters())
                      for _ in range(args.repeat))
-        bar = (bar_case(work, args.bar_duration, args.repeat, args.profile)
+        bar = (bar_case(work, args.bar_duration, args.repeat, args.profile, args.baseline)
                if args.bar_duration > 0 else None)
     finally:
         shutil.rmtree(work, ignore_errors=True)

@@ -28,18 +28,18 @@ Standard library only (it runs in ``tools/generate_kernel.py`` and in a test).
 from __future__ import annotations
 
 import ast
-import hashlib
-import inspect
 from collections.abc import Mapping
 
 from satphase.core import rules
 from satphase.core.ctranslate import RULES_PRELUDE, python_wrappers, translate_module
+from satphase.core.fingerprints import (EXTENSION_NAME, constants_fingerprint, rules_fingerprint,
+                                        source_fingerprint)
 
 __all__ = ['EXTENSION_NAME', 'KERNEL_SOURCE', 'c_module_source', 'constants_fingerprint',
            'rules_fingerprint', 'source_fingerprint']
 
-#: Import name of the extension (built by setup.py from :data:`KERNEL_SOURCE`).
-EXTENSION_NAME = 'satphase.core._rkmk'
+# EXTENSION_NAME (the import name of the extension built by setup.py from KERNEL_SOURCE) and
+# the fingerprints: satphase.core.fingerprints (what the kernel's loading needs), re-exported.
 #: Path of the generated C source, relative to the repository root.
 KERNEL_SOURCE = 'satphase/core/_rkmk.c'
 #: Fields per stage row: (Jxx, Jxy, Jxz, Jyy, Jyz, Jzz, vx, vy, vz).
@@ -50,11 +50,6 @@ _COMPARE = {ast.Lt: '<', ast.LtE: '<=', ast.Gt: '>', ast.GtE: '>=', ast.Eq: '=='
             ast.NotEq: '!='}
 #: Python callable -> C helper (the checked helpers set ``fail`` where Python raises).
 _CALLS = {'sqrt': 'sp_sqrt', 'sin': 'sp_sin', 'cos': 'sp_cos', 'abs': 'fabs'}
-
-
-def source_fingerprint(python_source: str) -> str:
-    """SHA-256 (hex) of a generated Python step's source."""
-    return hashlib.sha256(python_source.encode('utf-8')).hexdigest()
 
 
 class _Translator:
@@ -317,11 +312,6 @@ static PyObject *sp_tuple(int n, ...)
 '''
 
 
-def rules_fingerprint() -> str:
-    """SHA-256 (hex) of satphase/core/rules.py, the source of the translated rules."""
-    return source_fingerprint(inspect.getsource(rules))
-
-
 def _external_step(names: list[str]) -> str:
     """sp_rkmk_step, the C of rules.rkmk_step: the generated core step of tableau code
     ``tab`` (the tableaus' sorted names: 0 dop853, 1 dopri5)."""
@@ -341,11 +331,6 @@ def _fingerprint_c(key: str, value: str) -> str:
             f'    if (value == NULL || PyDict_SetItemString(prints, "{key}", value) < 0) {{\n'
             '        Py_XDECREF(value);\n        Py_DECREF(prints);\n        return -1;\n'
             '    }\n    Py_DECREF(value);\n')
-
-
-def constants_fingerprint(constants: Mapping[str, float | tuple[float, ...]]) -> str:
-    """SHA-256 (hex) of the constants the compiled estimator was generated with."""
-    return source_fingerprint(repr(sorted(constants.items())))
 
 
 def c_module_source(python_sources: Mapping[str, str],

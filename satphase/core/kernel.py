@@ -14,8 +14,9 @@ The ``kernel`` parameter chooses:
 :func:`active_kernel` is the one place that says which runs. The estimator resolves its
 ``kernel`` setting when it is built (:meth:`satphase.core.estimator.AttitudeEstimator.reset`),
 not the parameter validation. The loading is a leaf of the estimator's graph: it imports
-only :mod:`satphase.core.constants`, :mod:`satphase.core.codegen` and the generated steps of
-:mod:`satphase.core.integrator`, none of which imports it back.
+only :mod:`satphase.core.constants`, :mod:`satphase.core.fingerprints` and the generated steps
+of :mod:`satphase.core.integrator`, none of which imports it back (:mod:`satphase.core.codegen`,
+the translator, only when the C source is asked for).
 """
 
 from __future__ import annotations
@@ -28,8 +29,8 @@ from typing import Any, Final
 
 from satphase.core import constants as c
 from satphase.core import rules
-from satphase.core.codegen import (EXTENSION_NAME, c_module_source, constants_fingerprint,
-                                   rules_fingerprint, source_fingerprint)
+from satphase.core.fingerprints import (EXTENSION_NAME, constants_fingerprint, rules_fingerprint,
+                                        source_fingerprint)
 from satphase.core.integrator import PYTHON_STEPS, STEP_SOURCES, TABLEAUS, StepFunction
 from satphase.errors import ParameterError
 
@@ -70,7 +71,11 @@ def fast_path_constants() -> dict[str, float | tuple[float, ...]]:
 
 
 def generated_kernel_source() -> str:
-    """The C source of the extension, as tools/generate_kernel.py writes it."""
+    """The C source of the extension, as tools/generate_kernel.py writes it (the translator,
+    :mod:`satphase.core.codegen`, imported only here: loading the extension needs only the
+    fingerprints)."""
+    from satphase.core.codegen import c_module_source
+
     return c_module_source(STEP_SOURCES, fast_path_constants())
 
 

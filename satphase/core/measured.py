@@ -417,7 +417,14 @@ class MeasuredAttitudeCheck:
                 if out:
                     results.append((index, out))
             return results
-        samples, starts = np.unique(steps.samples(), return_index=True)
+        sample_of = steps.samples()
+        if bool((sample_of[1:] >= sample_of[:-1]).all()):
+            # In sample order (as the log is): each sample's first substep where it changes
+            # (np.unique's, without its sort).
+            starts = np.flatnonzero(np.concatenate(([True], sample_of[1:] != sample_of[:-1])))
+            samples = sample_of[starts]
+        else:
+            samples, starts = np.unique(sample_of, return_index=True)
         stops = np.append(starts[1:], len(steps))
         last_ends = steps.steps[stops - 1, rules.D_END_TIME]
         origins = np.array(steps.origins(), dtype=np.int64)[starts]

@@ -26,6 +26,8 @@ from mcap.opcode import Opcode
 from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Metadata,
                           MetadataIndex, Schema, Statistics, SummaryOffset)
 
+from satphase.io.storage import distinct_ids
+
 __all__ = ['MAGIC', 'McapWriter']
 
 MAGIC = b'\x89MCAP0\r\n'
@@ -192,7 +194,7 @@ class McapWriter:
         if (sizes < 0).any() or (len(first_at) and (
                 first_at.min() < 0 or int((first_at + sizes).max()) > len(data))):
             raise ValueError('a message runs outside the data given')
-        unknown = set(np.unique(channels).tolist()) - set(self._channels)
+        unknown = set(distinct_ids(channels)[0].tolist()) - set(self._channels)
         if unknown:
             raise ValueError(f'unknown channel id {min(unknown)}')
         heads = np.empty(count, dtype=_MESSAGE_HEAD)
@@ -282,9 +284,12 @@ class McapWriter:
             self._chunk_end = max(self._chunk_end, high)
         else:
             self._chunk_start, self._chunk_end = low, high
-        ids, first, counts = np.unique(channels, return_index=True, return_counts=True)
-        for cid, n in zip(ids[np.argsort(first)].tolist(), counts[np.argsort(first)].tolist()):
-            mask = channels == cid
+        ids, counts = distinct_ids(channels)
+        masks = [channels == cid for cid in ids.tolist()]
+        # Each channel in the order of its first message here.
+        firsts = [int(mask.argmax()) for mask in masks]
+        for k in sorted(range(len(masks)), key=firsts.__getitem__):
+            cid, n, mask = int(ids[k]), int(counts[k]), masks[k]
             entries = np.empty(n, dtype=_INDEX_ENTRY)
             entries['log_time'] = logs[mask]
             entries['offset'] = chunk_at[mask]

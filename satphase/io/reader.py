@@ -39,9 +39,8 @@ from numpy.typing import NDArray
 
 from satphase.errors import BagError, UsageError
 from satphase.io.limits import DEFAULT_LIMITS, ReadLimits
-from satphase.io.storage import ChannelInfo, RawBlock, RawMessage, StorageReader
+from satphase.io.storage import ChannelInfo, RawBlock, RawMessage, StorageReader, distinct_ids
 from satphase.io.storage_mcap import McapStorage
-from satphase.io.storage_sqlite import SqliteStorage
 from satphase.io.yaml_text import YamlTextError, read_yaml_file
 
 __all__ = [
@@ -52,11 +51,10 @@ __all__ = [
 
 #: The newest rosbag2 ``metadata.yaml`` version read (9: Jazzy).
 ROSBAG2_MAX_VERSION = 9
-#: ``storage_identifier`` -> backend.
-_BACKENDS: dict[str, Callable[[Path], StorageReader]] = {
-    'mcap': McapStorage, 'sqlite3': SqliteStorage}
-#: The rosbag2 storage identifiers read.
-ROSBAG2_STORAGE_IDENTIFIERS = tuple(_BACKENDS)
+#: The rosbag2 storage identifiers read (``storage_identifier``; the backends:
+#: :class:`~satphase.io.storage_mcap.McapStorage`, and
+#: :class:`~satphase.io.storage_sqlite.SqliteStorage`, imported when a .db3 is opened).
+ROSBAG2_STORAGE_IDENTIFIERS = ('mcap', 'sqlite3')
 _COMPRESSION_MODES = {'': '', 'none': '', 'file': 'file', 'message': 'message'}
 _ZSTD_MAGIC = b'\x28\xb5\x2f\xfd'
 
@@ -100,7 +98,7 @@ class MessageBlock:
             return np.array([default if code is None else code for code in found],
                             dtype=np.int64)
         out = np.full(len(channel_ids), default, dtype=np.int64)
-        for cid in np.unique(channel_ids).tolist():
+        for cid in distinct_ids(channel_ids)[0].tolist():
             code = codes.get(self.channels.get(cid, _NO_CHANNEL).topic)
             if code is not None:
                 out[channel_ids == cid] = code
@@ -268,7 +266,7 @@ def rosbag2_folder(path: str | os.PathLike[str], *, limits: ReadLimits = DEFAULT
     if version > ROSBAG2_MAX_VERSION:
         raise BagError(f'{meta}: rosbag2 bag version {version} is newer than this reader '
                        f'supports (up to {ROSBAG2_MAX_VERSION}); not read')
-    if not isinstance(storage, str) or storage not in _BACKENDS:
+    if not isinstance(storage, str) or storage not in ROSBAG2_STORAGE_IDENTIFIERS:
         raise BagError(f'{meta}: storage_identifier {storage!r} is not supported (readable: '
                        f'{", ".join(repr(s) for s in ROSBAG2_STORAGE_IDENTIFIERS)}); not read')
     mode, fmt = _check_compression(str(meta), mode, fmt)
@@ -416,6 +414,8 @@ def _open_storage(file: Path, identifier: str | None, limits: ReadLimits) -> Sto
         return McapStorage(file, max_chunk_size=limits.max_chunk_size,
                            max_record_length=limits.max_record_length,
                            reorder_window=limits.reorder_window)
+    from satphase.io.storage_sqlite import SqliteStorage
+
     return SqliteStorage(file, max_message_size=limits.max_message_size)
 
 

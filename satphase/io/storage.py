@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from satphase.io.yaml_text import YamlTextError, load_yaml
 
 __all__ = ['YAML_LOADER', 'ChannelInfo', 'RawBlock', 'RawMessage', 'StorageReader',
-           'byte_rows', 'log_time_key', 'parse_bag_info']
+           'byte_rows', 'distinct_ids', 'log_time_key', 'parse_bag_info', 'sorted_distinct']
 
 #: The C loader when PyYAML has it (a large metadata.yaml in a fraction of the time).
 YAML_LOADER: Any = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
@@ -70,6 +70,36 @@ def byte_rows(buffer: NDArray[np.uint8], at: NDArray[np.int64], width: int
     """(N, width): the ``width`` bytes of ``buffer`` from each offset of ``at``."""
     rows: NDArray[np.uint8] = buffer[at[:, None] + np.arange(width, dtype=np.int64)]
     return rows
+
+
+#: Ids below this are counted (:func:`distinct_ids`): an MCAP channel id is a u16.
+_COUNTED_IDS = 1 << 16
+
+
+def distinct_ids(ids: NDArray[Any]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """(values, counts): the distinct values of the integer array ``ids``, ascending, and how
+    many times each comes: ``np.unique(ids, return_counts=True)``'s. Channel ids (small and
+    non-negative) are counted (``np.bincount``: one pass; numpy's unique hashes or sorts, a
+    millisecond per chunk); any other values go to ``np.unique``."""
+    if ids.size and ids.dtype.kind in 'iu' and int(ids.min()) >= 0 \
+            and int(ids.max()) < _COUNTED_IDS:
+        counts = np.bincount(ids)
+        values = np.flatnonzero(counts)
+        return values, counts[values]
+    values, counts = np.unique(ids, return_counts=True)
+    return values.astype(np.int64), counts.astype(np.int64)
+
+
+def sorted_distinct(values: NDArray[Any]) -> NDArray[Any]:
+    """``np.unique(values)`` of a 1-d integer array (its distinct values, ascending, its
+    dtype), by a sort and a comparison of neighbours: numpy 2's unique hashes integers,
+    some 20 times slower than sorting them (a chunk's message offsets, a block's stamps)."""
+    out = np.sort(values)
+    if len(out) > 1:
+        repeated = out[1:] == out[:-1]
+        if repeated.any():
+            out = out[np.concatenate(([True], ~repeated))]
+    return out
 
 
 @dataclass(frozen=True, eq=False)

@@ -48,8 +48,8 @@ from numpy.typing import NDArray
 
 from satphase.errors import BagError
 from satphase.io.limits import MAX_CHUNK_SIZE, MAX_RECORD_LENGTH, REORDER_WINDOW
-from satphase.io.storage import (ChannelInfo, RawBlock, RawMessage, byte_rows, log_time_key,
-                                 parse_bag_info)
+from satphase.io.storage import (ChannelInfo, RawBlock, RawMessage, byte_rows, distinct_ids,
+                                 log_time_key, parse_bag_info, sorted_distinct)
 
 __all__ = ['MAX_CHUNK_SIZE', 'MAX_RECORD_LENGTH', 'MCAP_MAGIC', 'REORDER_WINDOW',
            'ROSBAG2_METADATA_NAME', 'McapStorage']
@@ -695,7 +695,7 @@ class McapStorage:
         lengths = np.ascontiguousarray(byte_rows(buffer, at + 1, 8)).view('<u8').ravel()
         tally[0] += len(at)
         cids = heads['channel']
-        ids, n = np.unique(cids, return_counts=True)
+        ids, n = distinct_ids(cids)
         seen.update(ids.tolist())
         if counts is not None:
             counts.update(dict(zip(ids.tolist(), n.tolist())))
@@ -741,7 +741,7 @@ class McapStorage:
                       indexed: list[NDArray[np.uint64]]) -> bool:
         """:meth:`_walk_chunk` by the message index; False if it does not fit the chunk."""
         n = len(data)
-        listed = np.unique(np.concatenate(indexed))
+        listed = sorted_distinct(np.concatenate(indexed))
         if not len(listed) or int(listed[-1]) > n - 9:
             return False
         at: NDArray[np.int64] = listed.astype(np.int64)

@@ -22,6 +22,7 @@ from satphase.io.messages import (FEW_MESSAGES, STATE_TOPICS, TOPIC_ATTITUDE_RES
                                   decode_stamped_doubles, decode_vector3_stamped,
                                   encode_attitude_residual, encode_loop_check, encode_loop_phase,
                                   encode_states)
+from satphase.io.storage import sorted_distinct
 
 __all__ = ['CODE_MEASURED_ATTITUDE', 'HALF_CODE_INERTIA', 'HALF_CODE_INTERNAL_MOMENTUM',
            'TELEMETRY_CODES', 'Outputs', 'encode_outputs', 'feed_message', 'feed_messages',
@@ -295,6 +296,14 @@ class _Plan:
         self.measured = measured
 
 
+def _distinct(stamps: NDArray[np.int64]) -> bool:
+    """Whether no stamp comes twice: at once when they increase (the usual block), else by
+    :func:`~satphase.io.storage.sorted_distinct`."""
+    if len(stamps) < 2 or bool((stamps[1:] > stamps[:-1]).all()):
+        return True
+    return len(sorted_distinct(stamps)) == len(stamps)
+
+
 def _paired_plan(pipeline: TelemetryPipeline, kinds: NDArray[np.int64],
                  stamps: NDArray[np.int64], decoded: NDArray[np.bool_],
                  values: NDArray[np.float64], frame: str) -> _Plan | None:
@@ -335,8 +344,7 @@ def _paired_plan(pipeline: TelemetryPipeline, kinds: NDArray[np.int64],
                                      inertia_at])
         momentum_at = np.concatenate([np.full(len(waiting_momentum), -1, dtype=np.int64),
                                       momentum_at])
-    if len(np.unique(inertia_stamps)) != len(inertia_stamps) or \
-            len(np.unique(momentum_stamps)) != len(momentum_stamps):
+    if not (_distinct(inertia_stamps) and _distinct(momentum_stamps)):
         return None    # a half twice for a stamp: superseded, unpaired
     paired, in_inertia, in_momentum = np.intersect1d(inertia_stamps, momentum_stamps,
                                                      assume_unique=True, return_indices=True)

@@ -20,7 +20,6 @@ import errno
 import glob
 import os
 import re
-import socket
 import stat
 import struct
 import time
@@ -34,6 +33,7 @@ from satphase import __version__ as _SATPHASE_VERSION
 from satphase.errors import BagError, SatphaseError
 from satphase.io._mcap_writer import Ints, McapWriter
 from satphase.io.definitions import DEFINITIONS
+from satphase.io.storage import distinct_ids
 
 __all__ = ['LIBRARY', 'AtomicFile', 'BagWriter', 'RotatingBagWriter',
            'bag_input_paths', 'check_output_path', 'partial_paths', 'same_file']
@@ -57,7 +57,15 @@ _PARTIAL_ATTEMPTS = 100
 
 
 def _host_name() -> str:
-    return re.sub(r'[^A-Za-z0-9_.-]', '_', socket.gethostname()) or 'host'
+    # uname's node name is gethostname()'s on POSIX (glibc's gethostname reads it), without
+    # importing socket (a few ms of every start-up); socket where there is no uname.
+    uname = getattr(os, 'uname', None)
+    if uname is not None:
+        name = uname().nodename
+    else:
+        import socket
+        name = socket.gethostname()
+    return re.sub(r'[^A-Za-z0-9_.-]', '_', name) or 'host'
 
 
 _HOST = _host_name()
@@ -398,7 +406,7 @@ class BagWriter:
         seqs = np.array(sequences, dtype=np.int64)
         automatic = seqs < 0
         if automatic.any():
-            for cid in np.unique(channels[automatic]).tolist():
+            for cid in distinct_ids(channels[automatic])[0].tolist():
                 channel = self._channel_of_id.get(cid)
                 if channel is None:
                     raise BagError(f'channel {cid} was not added to {self.path}')
