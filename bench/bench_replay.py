@@ -40,7 +40,6 @@ from typing import Any
 import zstandard
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
-from rosbags_floor import io_floor
 
 from satphase.core.config import EstimatorConfig
 from satphase.core.estimator import AttitudeEstimator
@@ -50,6 +49,9 @@ from satphase.io.messages import (TOPIC_INERTIA, TOPIC_INTERNAL_MOMENTUM, decode
                                   decode_vector3_stamped)
 from satphase.io.reader import open_bag
 from satphase.replay import replay_bag
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))   # (loaded by path, as a test does)
+from rosbags_floor import io_floor  # noqa: E402  isort: skip
 
 RESULTS = Path(__file__).resolve().parent / 'results'
 ROOT = Path(__file__).resolve().parent.parent

@@ -10,6 +10,7 @@ change and an explicit reset between blocks.
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -117,3 +118,88 @@ def test_feed_block_refuses_mismatched_arrays():
     pipe = TelemetryPipeline({})
     with pytest.raises(SatphaseError, match='feed_block'):
         pipe.feed_block(np.arange(3), np.ones((2, 6)), np.zeros((3, 3)), 'body')
+
+
+def _measurements(samples: list[TelemetrySample]) -> list[tuple[int, int, tuple[float, ...]]]:
+    """(after how many samples it comes, stamp, quaternion) of a star tracker among
+    ``samples``: at a sample's stamp, between two, behind the prediction (late), ahead of it
+    (early), a non-unit one, one out of order and two at the very start and end."""
+    q = (0.0, 0.0, math.sin(0.1), math.cos(0.1))
+    out = [(0, samples[0].stamp_ns - 10**6, q)]
+    for k in range(6, len(samples) - 8, 7):
+        stamp = samples[k].stamp_ns
+        kind = (k // 7) % 5
+        if kind == 0:
+            out.append((k + 1, stamp, q))                            # at its sample
+        elif kind == 1:
+            out.append((k + 1, stamp + 20_000_000, q))               # between two
+        elif kind == 2:
+            out.append((k + 6, stamp, q))                            # late
+        elif kind == 3:
+            out.append((k - 3, stamp, q))                            # early: waits
+        else:
+            out.append((k + 1, stamp, (2.0, 0.0, 0.0, 0.0)))        # not unit
+    out.append((out[-1][0], out[-1][1], q))                          # out of order
+    out.append((len(samples), samples[-1].stamp_ns + 10**6, q))
+    out.sort(key=lambda m: m[0])
+    return out
+
+
+def _by_source(items: list[Any], sources: list[int]) -> list[tuple[int, Any]]:
+    return sorted(zip(sources, items), key=lambda pair: pair[0])
+
+
+@pytest.mark.parametrize('kernel_name', KERNELS)
+@pytest.mark.parametrize('lookahead', [0, 2])
+def test_measured_attitudes_among_a_block_are_its_arrivals(kernel_name, lookahead):
+    """feed_block with the tracker's measurements as arrivals (checked where they came,
+    the block whole) is the per-half feed with add_measured_attitude between the halves:
+    the same outputs from the same sources, the same state and counters."""
+    samples, initial = _samples()
+    samples = [s for s in samples if all(map(math.isfinite, s.inertia))]
+    measurements = _measurements(samples)
+    parameters = {**initial, 'kernel': kernel_name, 'interpolation_lookahead': lookahead,
+                  'measured_attitude_history': 3.0}
+    runs = []
+    for bulk in (False, True):
+        pipe = TelemetryPipeline(parameters, measured_attitude_available=True)
+        frame = pipe.inertial_frame_id
+        out = Emitted()
+        # Sources: a sample's index, a measurement's len(samples) + its index.
+        n = len(samples)
+        if bulk:
+            for a, b in ((0, 150), (150, n)):
+                arrivals = [(cut - a, partial(pipe.check_measurement, stamp, q, frame))
+                            for cut, stamp, q in measurements
+                            if a <= cut < b or (b == n and cut == n)]
+                mine = [n + j for j, (cut, _, _) in enumerate(measurements)
+                        if a <= cut < b or (b == n and cut == n)]
+                block = samples[a:b]
+                out.extend(pipe.feed_block([s.stamp_ns for s in block],
+                                           [s.inertia for s in block],
+                                           [s.internal_momentum for s in block], 'body',
+                                           arrivals),
+                           np.array(list(range(a, b)) + mine, dtype=np.int64))
+        else:
+            j = 0
+            for k in range(n + 1):
+                while j < len(measurements) and measurements[j][0] <= k:
+                    _, stamp, q = measurements[j]
+                    out.extend(pipe.add_measured_attitude(stamp, q, frame), n + j)
+                    j += 1
+                if k < n:
+                    s = samples[k]
+                    out.extend(pipe.add_inertia(s.stamp_ns, s.inertia, 'body'), k)
+                    out.extend(pipe.add_internal_momentum(s.stamp_ns, s.internal_momentum,
+                                                          'body'), k)
+        out.extend(pipe.finish(), 2 * n)
+        runs.append((out.states, _by_source(out.loops, out.loop_sources),
+                     _by_source(out.residuals, out.residual_sources),
+                     _by_source(out.loop_checks, out.check_sources),
+                     sorted((r.reason, r.stamp_ns or 0, r.detail) for r in out.rejections),
+                     _state(pipe), pipe.measured.summary()))
+    per_half, bulk = runs
+    summary = per_half[-1]
+    assert summary['residuals'] > 20 and summary['loops_checked'] > 0
+    assert {'not_unit', 'out_of_order', 'not_covered'} <= set(summary['rejections'])
+    assert bulk == per_half

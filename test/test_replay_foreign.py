@@ -318,10 +318,10 @@ def test_damaged_foreign_chunk_is_reported_and_loses_no_telemetry(
 def test_a_mixed_bag_stays_in_the_bulk_path(tmp_path: Path, source: list[Message],
                                             layout: str, monkeypatch: pytest.MonkeyPatch
                                             ) -> None:
-    """The telemetry goes to the pipeline a block at a time, not half by half (a few halves
-    per chunk at most: those left waiting for a partner in the next chunk), and the chunks'
-    records are located from their message indexes; the output is the per-message
-    reference's, byte for byte."""
+    """The telemetry goes to the pipeline a block a chunk, not half by half (a few halves
+    per chunk at most: those left waiting for a partner in the next chunk) nor split by the
+    tracker's measurements, and the chunks' records are located from their message indexes;
+    the output is the per-message reference's, byte for byte."""
     from satphase.core.pipeline import TelemetryPipeline
     from satphase.io.storage_mcap import McapStorage
     messages = _compose(source, tracker=True, foreign=True, layout=layout)
@@ -356,7 +356,10 @@ def test_a_mixed_bag_stays_in_the_bulk_path(tmp_path: Path, source: list[Message
     chunks = len(calls['indexed'])
     assert chunks > 5 and all(calls['indexed'])
     assert calls['halves'] <= 2 * chunks
-    assert calls['blocks'] >= result.measured['accepted']   # fed between the blocks
+    # One block a chunk: the tracker's measurements are checked where they came, inside it
+    # (feed_block's arrivals), and do not split it.
+    assert result.measured['accepted'] > chunks
+    assert calls['blocks'] == chunks
     monkeypatch.undo()
     reference = tmp_path / 'reference.mcap'
     replay_bag(bag, reference, _settings(True), bulk=False)

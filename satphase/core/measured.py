@@ -46,7 +46,7 @@ from __future__ import annotations
 import math
 from bisect import bisect_left, bisect_right
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Final
 
@@ -401,21 +401,40 @@ class MeasuredAttitudeCheck:
         return out
 
     def add_prediction_block(self, substeps: DenseLog | Sequence[DenseStep],
-                             loops: dict[int, list[LoopEvent]]
-                             ) -> list[tuple[int, MeasuredOutput]]:
+                             loops: dict[int, list[LoopEvent]],
+                             arrivals: Sequence[tuple[int, Callable[[], MeasuredOutput], int]]
+                             = ()) -> list[tuple[int, MeasuredOutput]]:
         """A block's accepted results at once: ``substeps`` (a DenseLog: each substep's
         sample in ``samples()``), ``loops`` by sample. Exactly :meth:`add_prediction` of each
         sample's substeps and loops in sample order; returns (sample, output) of the samples
         whose output is not empty. The samples that cannot make any (no loop, no new run,
-        short of the next waiting measurement or loop end) are only added to the history."""
+        short of the next waiting measurement or loop end) are only added to the history.
+
+        ``arrivals``: measurements that came among the samples, (cut, check, tag) in order:
+        ``check()`` (an :meth:`add_measurement` or :meth:`reject`, bound) runs after the
+        samples before ``cut`` and before the others, as it would have between them; its
+        output, if any, is returned as (tag, output)."""
         results: list[tuple[int, MeasuredOutput]] = []
+        waiting = list(arrivals)
+        waiting.reverse()
+
+        def arrive(before: float) -> None:
+            """The arrivals whose cut is at most ``before``."""
+            while waiting and waiting[-1][0] <= before:
+                _cut, check, tag = waiting.pop()
+                came = check()
+                if came:
+                    results.append((tag, came))
+
         if isinstance(substeps, DenseLog) and len(substeps):
             steps = substeps
         else:
             for index in sorted(loops):
+                arrive(index)
                 out = self.add_prediction((), loops[index])
                 if out:
                     results.append((index, out))
+            arrive(math.inf)
             return results
         sample_of = steps.samples()
         if bool((sample_of[1:] >= sample_of[:-1]).all()):
@@ -434,11 +453,18 @@ class MeasuredAttitudeCheck:
         g, groups, li = 0, len(indices), 0
         while g < groups or li < len(loop_indices):
             next_loop = loop_indices[li] if li < len(loop_indices) else None
+            if waiting:
+                # The arrivals before the next sample or loop come first.
+                arrive(min(indices[g] if g < groups else math.inf,
+                           math.inf if next_loop is None else next_loop))
             quiet = g
             if history.origin_ns is not None:
-                # Samples of this run before the next loop's, short of the next stamp to reach.
+                # Samples of this run before the next loop's (and the next arrival), short of
+                # the next stamp to reach.
                 limit = groups if next_loop is None else \
                     int(np.searchsorted(samples, next_loop, 'left'))
+                if waiting:
+                    limit = min(limit, int(np.searchsorted(samples, waiting[-1][0], 'left')))
                 same = np.flatnonzero(origins[g:limit] != history.origin_ns)
                 limit = g + int(same[0]) if same.size else limit
                 reach = self._next_stamp()
@@ -449,6 +475,8 @@ class MeasuredAttitudeCheck:
             if quiet > g:
                 history.add(steps[int(starts[g]):int(stops[quiet - 1])])
                 g = quiet
+                if waiting:
+                    continue    # (an arrival may come before the next sample)
             if g < groups and (next_loop is None or indices[g] <= next_loop):
                 index = indices[g]
                 events = loops.get(index, [])
@@ -464,6 +492,7 @@ class MeasuredAttitudeCheck:
                 break
             if out:
                 results.append((index, out))
+        arrive(math.inf)
         return results
 
     def _next_stamp(self) -> int | None:

@@ -25,8 +25,9 @@ parameters are kept (so they are recorded) but used by the node only.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from operator import itemgetter
 from typing import Any, Final, Literal
 
 import numpy as np
@@ -46,13 +47,18 @@ from satphase.core.types import (REASON_INTEGRATION_FAILED, REASON_MALFORMED, RE
 from satphase.errors import ParameterError
 
 __all__ = [
-    'HALF_INERTIA', 'HALF_INTERNAL_MOMENTUM', 'Emitted', 'EventScheduler', 'PipelineEvent',
-    'Rejection', 'StateArrays', 'TelemetryPipeline',
+    'HALF_INERTIA', 'HALF_INTERNAL_MOMENTUM', 'Arrival', 'Emitted', 'EventScheduler',
+    'PipelineEvent', 'Rejection', 'StateArrays', 'TelemetryPipeline',
 ]
 
 HALF_INERTIA: Final = 'inertia'
 HALF_INTERNAL_MOMENTUM: Final = 'internal_momentum'
 Half = Literal['inertia', 'internal_momentum']
+#: A measured attitude among a block's samples (:meth:`TelemetryPipeline.feed_block`): after
+#: how many of them it came, and its check (bound, run then).
+Arrival = tuple[int, Callable[[], MeasuredOutput]]
+#: Sort key of (sample, output) pairs: the sample.
+_first = itemgetter(0)
 EventKind = Literal['reset', 'parameters']
 #: Frame given to a state whose sample's frame is unknown (an empty frame_id).
 _DEFAULT_BODY_FRAME: Final = 'body'
@@ -443,8 +449,7 @@ class TelemetryPipeline:
         out = Emitted()
         if not self.expect_measured_attitude:
             return out
-        self._measured_output(self.measured.add_measurement(
-            stamp_ns, quaternion, frame_id, self.inertial_frame_id), out, 0)
+        self._measured_output(self.check_measurement(stamp_ns, quaternion, frame_id), out, 0)
         return out
 
     def reject_malformed_measurement(self, detail: str) -> Emitted:
@@ -453,8 +458,20 @@ class TelemetryPipeline:
         out = Emitted()
         if not self.expect_measured_attitude:
             return out
-        self._measured_output(self.measured.reject(REASON_MALFORMED, None, detail), out, 0)
+        self._measured_output(self.check_malformed_measurement(detail), out, 0)
         return out
+
+    def check_measurement(self, stamp_ns: int, quaternion: Sequence[float], frame_id: str
+                          ) -> MeasuredOutput:
+        """What :meth:`add_measured_attitude` hands the measured-attitude check, and its
+        answer (not yet an Emitted): an arrival of :meth:`feed_block`."""
+        return self.measured.add_measurement(stamp_ns, quaternion, frame_id,
+                                             self.inertial_frame_id)
+
+    def check_malformed_measurement(self, detail: str) -> MeasuredOutput:
+        """:meth:`reject_malformed_measurement`'s answer of the check (an arrival of
+        :meth:`feed_block`)."""
+        return self.measured.reject(REASON_MALFORMED, None, detail)
 
     def _measured_output(self, measured: MeasuredOutput, out: Emitted, source: int) -> None:
         if not measured:
@@ -484,7 +501,8 @@ class TelemetryPipeline:
         return out
 
     def feed_block(self, stamps: npt.ArrayLike, inertia: npt.ArrayLike,
-                   internal: npt.ArrayLike, frame_id: str) -> Emitted:
+                   internal: npt.ArrayLike, frame_id: str,
+                   arrivals: Sequence[Arrival] = ()) -> Emitted:
         """N telemetry samples whose two halves carry the same stamps, in this order, in the
         same ``frame_id``: ``stamps`` int64[N] (ns), ``inertia`` float64[N, 6], ``internal``
         float64[N, 3]. Exactly what ``add_inertia`` then ``add_internal_momentum`` of each
@@ -492,12 +510,25 @@ class TelemetryPipeline:
         pending but for newer stamps, the stamps increase past the last accepted one, and
         both halves are expected (:meth:`block_feedable`); else half by half. The caller
         applies pipeline events (:class:`EventScheduler`) between blocks, never inside one.
+
+        ``arrivals``: measured attitudes among the samples, (cut, check) in order: after the
+        first ``cut`` samples, ``check()`` (:meth:`check_measurement` or
+        :meth:`check_malformed_measurement` of the measurement, bound) runs, exactly as
+        :meth:`add_measured_attitude` there would (the source of arrival ``j``: N + j). The
+        estimator, which never sees a measurement, takes the block whole: a star tracker
+        does not split it.
         """
         stamp_array, inertia_array, internal_array = block_arrays(stamps, inertia, internal)
         n = stamp_array.shape[0]
         out = Emitted()
         if not self.block_feedable(stamp_array):
-            for k in range(n):
+            pending = list(enumerate(arrivals))
+            for k in range(n + 1):
+                while pending and pending[0][1][0] <= k:
+                    j, (_cut, check) = pending.pop(0)
+                    self._measured_output(check(), out, n + j)
+                if k == n:
+                    break
                 stamp = int(stamp_array[k])
                 out.extend(self.add_inertia(stamp, tuple(inertia_array[k].tolist()), frame_id),
                            k)
@@ -508,7 +539,7 @@ class TelemetryPipeline:
         self.last_inertia_ns = self.last_internal_momentum_ns = stamp_list[-1]
         self.pairer.mark_completed(stamp_list[-1])
         self._take(self._estimate((stamp_array, inertia_array, internal_array)), stamp_list,
-                   frame_id, out, None)
+                   frame_id, out, None, arrivals)
         return out
 
     def block_feedable(self, stamps: npt.NDArray[np.int64]) -> bool:
@@ -543,12 +574,13 @@ class TelemetryPipeline:
         return self.estimator.feed_block(*samples, self._need_substeps)
 
     def _take(self, result: FeedResult | BlockResult, stamps: list[int], frame_id: str,
-              out: Emitted, source: int | None) -> None:
+              out: Emitted, source: int | None, arrivals: Sequence[Arrival] = ()) -> None:
         """The one collector: the bookkeeping of what the estimator made of samples with
         these ``stamps`` (none: a flush), all in ``frame_id``, in sample order: rejections
         counted, withdrawn samples, the accepted ones' count, body frame and frames, each
         state's frame (that of the accepted sample with its stamp), loops and measured
-        outputs. ``source``: the source of every output (None: its sample's index)."""
+        outputs. ``source``: the source of every output (None: its sample's index; an
+        arrival's, :meth:`feed_block`'s, N + its index)."""
         if type(result) is FeedResult:
             # A block of one (the live node's every sample, a flush): the same bookkeeping,
             # directly on the one record (no per-sample lists, sets or arrays).
@@ -569,9 +601,15 @@ class TelemetryPipeline:
         withdrawn: list[int] = []
         loops = {index: record.loops for index, record in records
                  if record.accepted and record.loops}
-        # What the measured-attitude check makes of the block's substeps and loops, by sample.
-        measured = self.measured.add_prediction_block(result.substeps, loops) \
-            if result.substeps or loops else []
+        # What the measured-attitude check makes of the block's substeps and loops, by sample
+        # (and of the arrivals among them, each where it came: its outputs by N + its index,
+        # after the samples').
+        measured = self.measured.add_prediction_block(
+            result.substeps, loops, [(cut, check, len(stamps) + j)
+                                     for j, (cut, check) in enumerate(arrivals)]) \
+            if result.substeps or loops or arrivals else []
+        if arrivals:
+            measured.sort(key=_first)
         m = 0
         for index, record in records:
             while m < len(measured) and measured[m][0] < index:

@@ -8,11 +8,13 @@ by the very same code (and so give the same bytes).
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from functools import partial
 
 import numpy as np
 from numpy.typing import NDArray
 
+from satphase.core.measured import MeasuredOutput
 from satphase.core.pipeline import Emitted, TelemetryPipeline
 from satphase.errors import DecodeError
 from satphase.io.messages import (FEW_MESSAGES, STATE_TOPICS, TOPIC_ATTITUDE_RESIDUAL,
@@ -81,6 +83,24 @@ def _feed_one(pipeline: TelemetryPipeline, code: int, data: bytes | memoryview) 
     except DecodeError as err:
         return pipeline.reject_malformed_measurement(f'{TOPIC_MEASURED_ATTITUDE}: {err}')
     return pipeline.add_measured_attitude(stamp, quaternion, frame)
+
+
+def _measurement_check(pipeline: TelemetryPipeline, data: bytes | memoryview
+                       ) -> Callable[[], MeasuredOutput]:
+    """A measured attitude's check, bound (an arrival of
+    :meth:`TelemetryPipeline.feed_block`): what :func:`_feed_one` of it hands the pipeline,
+    decoded now, checked when called."""
+    try:
+        stamp, frame, quaternion = decode_quaternion_stamped(data)
+    except DecodeError as err:
+        return partial(pipeline.check_malformed_measurement, f'{TOPIC_MEASURED_ATTITUDE}: {err}')
+    return partial(pipeline.check_measurement, stamp, quaternion, frame)
+
+
+def _payload(data: bytes | memoryview, starts: NDArray[np.int64], ends: NDArray[np.int64],
+             row: int) -> bytes | memoryview:
+    """Row ``row``'s message."""
+    return data[int(starts[row]):int(ends[row])]
 
 
 def telemetry_stamp(data: bytes | memoryview) -> int | None:
@@ -403,15 +423,25 @@ def _feed_plan(pipeline: TelemetryPipeline, plan: _Plan, kinds: NDArray[np.int64
                rows: NDArray[np.int64], positions: NDArray[np.int64], frame: str,
                data: bytes | memoryview, starts: NDArray[np.int64], ends: NDArray[np.int64],
                out: Emitted) -> None:
-    """Feed a :func:`_paired_plan`: its samples a block at a time
-    (:meth:`TelemetryPipeline.feed_block`) between the measured attitudes (each by itself),
-    then the halves left waiting, into the pairer; each half's topic's last stamp is that of
-    its last half in feed order, as per half."""
+    """Feed a :func:`_paired_plan`: its samples as one block
+    (:meth:`TelemetryPipeline.feed_block`) with the measured attitudes among them as its
+    arrivals (each checked where it came), or, when the block is not fed whole, a block at a
+    time between the measured attitudes (each by itself); then the halves left waiting, into
+    the pairer; each half's topic's last stamp is that of its last half in feed order, as per
+    half."""
     pairer = pipeline.pairer
     if plan.taken:
         pairer.take_pending(plan.taken)
     completions = plan.completions
     cuts = np.searchsorted(completions, plan.measured).tolist() + [len(completions)]
+    if len(plan.measured) and pipeline.block_feedable(plan.stamps):
+        arrivals = [(cut, _measurement_check(pipeline,
+                                             _payload(data, starts, ends, int(rows[item]))))
+                    for cut, item in zip(cuts, plan.measured.tolist())]
+        out.extend(pipeline.feed_block(plan.stamps, plan.inertia, plan.internal, frame,
+                                       arrivals),
+                   np.concatenate([positions[completions], positions[plan.measured]]))
+        cuts = []
     done = 0
     for k, cut in enumerate(cuts):
         if cut > done:
@@ -421,9 +451,9 @@ def _feed_plan(pipeline: TelemetryPipeline, plan: _Plan, kinds: NDArray[np.int64
             done = cut
         if k < len(plan.measured):
             item = int(plan.measured[k])
-            row = int(rows[item])
             out.extend(_feed_one(pipeline, CODE_MEASURED_ATTITUDE,
-                                 data[int(starts[row]):int(ends[row])]), int(positions[item]))
+                                 _payload(data, starts, ends, int(rows[item]))),
+                       int(positions[item]))
     for item in plan.waiting.tolist():
         if kinds[item] == HALF_CODE_INERTIA:
             emitted = pipeline.add_inertia(int(stamps[item]), tuple(values[item].tolist()),
