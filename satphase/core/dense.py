@@ -37,7 +37,7 @@ class DenseLog(Sequence[DenseStep]):
     steps' D_CONTEXT column) and the kernel's ``functions``. Indexing gives a substep's
     DenseStep; slicing, a DenseLog of those substeps (the same contexts)."""
 
-    __slots__ = ('steps', 'contexts', 'functions', '_cache')
+    __slots__ = ('steps', 'contexts', 'functions', '_cache', '_origins', '_ends')
 
     def __init__(self, steps: npt.NDArray[np.float64], contexts: npt.NDArray[np.float64],
                  functions: DenseFunctions) -> None:
@@ -45,6 +45,9 @@ class DenseLog(Sequence[DenseStep]):
         self.contexts = contexts
         self.functions = functions
         self._cache: dict[int, DenseInterval] = {}
+        # origins() and ends() once asked (a slice of a log takes its part of them).
+        self._origins: list[int] | None = None
+        self._ends: list[float] | None = None
 
     def __len__(self) -> int:
         return int(self.steps.shape[0])
@@ -59,6 +62,10 @@ class DenseLog(Sequence[DenseStep]):
         if isinstance(index, slice):
             part = DenseLog(self.steps[index], self.contexts, self.functions)
             part._cache = self._cache
+            if self._origins is not None:
+                part._origins = self._origins[index]
+            if self._ends is not None:
+                part._ends = self._ends[index]
             return part
         r = self.steps[index].tolist()
         return (r[rules.D_START_TIME], r[rules.D_END_TIME],
@@ -101,11 +108,19 @@ class DenseLog(Sequence[DenseStep]):
         return context
 
     def ends(self) -> list[float]:
-        """Each substep's end time (s since its run's origin)."""
-        return self.steps[:, rules.D_END_TIME].tolist()  # type: ignore[no-any-return]
+        """Each substep's end time (s since its run's origin). (The list is the log's: not
+        to be changed.)"""
+        if self._ends is None:
+            self._ends = self.steps[:, rules.D_END_TIME].tolist()
+        return self._ends
 
     def origins(self) -> list[int]:
-        """Each substep's run origin (ns)."""
+        """Each substep's run origin (ns). (The list is the log's: not to be changed.)"""
+        if self._origins is None:
+            self._origins = self._find_origins()
+        return self._origins
+
+    def _find_origins(self) -> list[int]:
         if len(self) > _FEW:
             offsets = self.steps[:, rules.D_CONTEXT].astype(np.int64)
             origins = (self.contexts[offsets + rules.DC_ORIGIN_HIGH].astype(np.int64) *
