@@ -14,7 +14,10 @@ PYTEST_ARGS ?=
 setup: $(STAMP)
 
 # The editable install builds the compiled kernel (satphase/core/_rkmk.c) in place; without a
-# C compiler it goes on with the Python kernel, and the last line says which runs.
+# C compiler it goes on with the Python kernel, and the last line says which runs. The modules
+# are byte-compiled as pip compiles an install's (an editable one gets none where
+# PYTHONDONTWRITEBYTECODE is set: every process would compile what it imports, about 0.2 s of
+# a replay's start-up; a module edited later is compiled again by the process importing it).
 $(STAMP): requirements.txt requirements-test.txt setup.py satphase/core/_rkmk.c
 	@set -e; \
 	if [ ! -x $(PY) ]; then \
@@ -24,6 +27,7 @@ $(STAMP): requirements.txt requirements-test.txt setup.py satphase/core/_rkmk.c
 	fi; \
 	$(PY) -m pip install --disable-pip-version-check -q -r requirements.txt -r requirements-test.txt; \
 	$(PY) -m pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e .; \
+	$(PY) -m compileall -q satphase; \
 	test -x $(VENV)/bin/satphase; \
 	$(VENV)/bin/satphase --version | sed -n 's/^kernel: /satphase set up; kernel: /p'; \
 	touch $(STAMP)

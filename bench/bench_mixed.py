@@ -296,7 +296,8 @@ def main() -> int:
           f"{'PASS' if ratio <= BAR else 'FAIL'}); with the tracker off: "
           f"{best['this/mixed/tracker_off'] / best['this/plain/tracker_off']:.2f}; "
           f'plain and mixed loops equal (tracker off): {plain_loops == mixed_loops}')
-    from bench_common import save_result
+    from bench_common import bytecode_note, save_result
+    print(f'  this tree: {bytecode_note()}')
     saved = save_result('mixed', {'duration_s': args.duration, 'writer': args.writer,
                                   'rounds': args.rounds, 'seconds': best,
                                   'same_as_baseline': same, 'mixed_over_plain_default': ratio})

@@ -51,6 +51,7 @@ from satphase.io.reader import open_bag
 from satphase.replay import replay_bag
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))   # (loaded by path, as a test does)
+from bench_common import bytecode_note  # noqa: E402  isort: skip
 from rosbags_floor import io_floor  # noqa: E402  isort: skip
 
 RESULTS = Path(__file__).resolve().parent / 'results'
@@ -285,6 +286,7 @@ def bar_case(work: Path, duration: float, repeat: int, profile: bool,
     print(f"  ratio replay/floor   {result['ratio_replay_to_floor']:8.2f}   (bar <= 0.5; the "
           f"command: {result['ratio_cli_to_floor']:.2f})")
     print(f"  ratio replay/limit   {result['ratio_replay_to_limit']:8.2f}")
+    print(f'  {bytecode_note()}')
     print(f'  whole processes: the command {cli_s:.3f} s, the I/O floor {floor_process_s:.3f} s: '
           f"{result['ratio_cli_to_floor_process']:.2f} (issue 21's bar <= {PROCESS_BAR:g}, "
           f"moonshot {PROCESS_MOONSHOT:g}: "

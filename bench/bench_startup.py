@@ -26,7 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench_common import save_result
+from bench_common import bytecode_note, save_result
 
 
 def _timed(command: list[str], cwd: Path) -> float:
@@ -83,7 +83,7 @@ def main() -> int:
             depths.setdefault(module, depth)
     floor = best['interpreter']
     print(f'start-up, best of {args.rounds} alternating rounds (whole processes)')
-    print(f'  interpreter (python -c pass): {floor:.3f} s')
+    print(f'  interpreter (python -c pass): {floor:.3f} s; {bytecode_note()}')
     for key, seconds in best.items():
         if key == 'interpreter':
             continue
