@@ -445,9 +445,13 @@ class MeasuredAttitudeCheck:
         else:
             samples, starts = np.unique(sample_of, return_index=True)
         stops = np.append(starts[1:], len(steps))
-        last_ends = steps.steps[stops - 1, rules.D_END_TIME]
+        last_ends = steps.steps[stops - 1, rules.D_END_TIME].tolist()
         origins = np.array(steps.origins(), dtype=np.int64)[starts]
+        # Where the run's origin changes (the groups from there on are another run's).
+        changes = (np.flatnonzero(origins[1:] != origins[:-1]) + 1).tolist()
+        origin_of = origins.tolist()
         indices = samples.tolist()
+        first_of, stop_of = starts.tolist(), stops.tolist()
         loop_indices = sorted(loops)
         history = self.history
         g, groups, li = 0, len(indices), 0
@@ -461,19 +465,26 @@ class MeasuredAttitudeCheck:
             if history.origin_ns is not None:
                 # Samples of this run before the next loop's (and the next arrival), short of
                 # the next stamp to reach.
-                limit = groups if next_loop is None else \
-                    int(np.searchsorted(samples, next_loop, 'left'))
+                # (bisections of lists: a block of a few samples between two measurements
+                # is walked in a few microseconds)
+                limit = groups if next_loop is None else bisect_left(indices, next_loop)
                 if waiting:
-                    limit = min(limit, int(np.searchsorted(samples, waiting[-1][0], 'left')))
-                same = np.flatnonzero(origins[g:limit] != history.origin_ns)
-                limit = g + int(same[0]) if same.size else limit
+                    limit = min(limit, bisect_left(indices, waiting[-1][0]))
+                if g < limit:
+                    # The first group of another run's origin, if one comes before the limit.
+                    if origin_of[g] != history.origin_ns:
+                        limit = g
+                    else:
+                        k = bisect_right(changes, g)
+                        if k < len(changes):
+                            limit = min(limit, changes[k])
                 reach = self._next_stamp()
                 if reach is not None and limit > g:
                     t = (reach - history.origin_ns) * NS
-                    limit = g + int(np.searchsorted(last_ends[g:limit], t, 'left'))
+                    limit = bisect_left(last_ends, t, g, limit)
                 quiet = max(g, limit)
             if quiet > g:
-                history.add(steps[int(starts[g]):int(stops[quiet - 1])])
+                history.add(steps[first_of[g]:stop_of[quiet - 1]])
                 g = quiet
                 if waiting:
                     continue    # (an arrival may come before the next sample)
@@ -482,7 +493,7 @@ class MeasuredAttitudeCheck:
                 events = loops.get(index, [])
                 if index == next_loop:
                     li += 1
-                out = self.add_prediction(steps[int(starts[g]):int(stops[g])], events)
+                out = self.add_prediction(steps[first_of[g]:stop_of[g]], events)
                 g += 1
             elif next_loop is not None:
                 index = next_loop
