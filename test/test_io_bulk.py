@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import struct
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
@@ -408,49 +407,3 @@ def test_message_index_records_are_mcap_pythons() -> None:
         builder = RecordBuilder()
         MessageIndex(channel_id=7, records=packed).write(builder)
         assert _message_index(7, records) == builder.end()
-
-
-@pytest.mark.parametrize('chunk_size,compression', [(700, 'zstd'), (4096, 'lz4'),
-                                                    (1 << 20, 'zstd'), (300, 'none')])
-def test_an_atomic_bag_is_compressed_in_the_background_to_the_same_bytes(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, chunk_size: int,
-        compression: str) -> None:
-    """An atomic bag's chunks are compressed on a thread while the next is made
-    (McapWriter's background): the file is the same, byte for byte, with records written
-    between two chunks (a topic added late, metadata) and a flush."""
-    import satphase.io._mcap_writer as mcap_writer
-    started = []
-    original = mcap_writer._Compressing.__init__
-
-    def counted(self: Any, *args: Any) -> None:
-        started.append(1)
-        original(self, *args)
-
-    monkeypatch.setattr(mcap_writer._Compressing, '__init__', counted)
-    rng = np.random.default_rng(3)
-    payloads = [bytes(rng.integers(0, 256, size=int(rng.integers(0, 300)), dtype=np.uint8))
-                for _ in range(900)]
-    outputs = []
-    for atomic in (False, True):
-        path = tmp_path / f'{atomic}.mcap'
-        with BagWriter(path, chunk_size=chunk_size, compression=compression,
-                       flush_interval_s=None, atomic=atomic) as writer:
-            writer.add_topic('/a', 'geometry_msgs/msg/Vector3Stamped')
-            for i, data in enumerate(payloads):
-                if i == 300:
-                    writer.add_topic('/late', 'geometry_msgs/msg/QuaternionStamped')
-                    writer.add_metadata('between', {'chunks': str(i)})
-                if i == 600:
-                    writer.flush()
-                topic = '/late' if i > 300 and i % 3 == 0 else '/a'
-                writer.write(topic, 10**18 + i * 10**6, data)
-            if not atomic:
-                assert not started
-        outputs.append(path.read_bytes())
-    assert outputs[0] == outputs[1]
-    if compression == 'none':
-        assert not started          # (nothing to compress: written at once)
-    else:
-        assert len(started) >= (1 if chunk_size > 1 << 19 else 5)
-    read = list(open_bag(tmp_path / 'True.mcap').messages())
-    assert [m.data for m in read] == payloads

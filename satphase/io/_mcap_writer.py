@@ -10,19 +10,12 @@ tens of thousands per second.
 
 Schema and Channel records go to the data section at once (not into the open chunk), so a
 file cut short by a crash still declares every channel before its first chunk.
-
-With ``background=True`` a full chunk is compressed (and its CRC taken) on a thread of its
-own while the next one is made (zstd and zlib release the GIL); it is written before
-anything else is, so the file is byte for byte the same, and only a crash between the two
-loses a chunk more: for a file that appears only whole (an atomic bag), not a live
-recording.
 """
 
 from __future__ import annotations
 
 import operator
 import struct
-import threading
 import zlib
 from collections.abc import Sequence
 from typing import IO, Any, Mapping
@@ -68,46 +61,12 @@ def _message_index(channel_id: int, records: list[Any]) -> bytes:
                                     16 * len(entries)) + entries.tobytes()
 
 
-class _Compressing:
-    """A chunk's records compressed, and their CRC-32 taken, on a thread of its own."""
-
-    __slots__ = ('_thread', '_result', '_error')
-
-    def __init__(self, compress: Any, raw: bytes) -> None:
-        self._result: tuple[bytes, int] | None = None
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, args=(compress, raw), daemon=True)
-        self._thread.start()
-
-    def _run(self, compress: Any, raw: bytes) -> None:
-        try:
-            self._result = (compress(raw), zlib.crc32(raw))
-        except BaseException as err:  # (raised again where the chunk is written)
-            self._error = err
-
-    def result(self) -> tuple[bytes, int]:
-        """(compressed records, CRC-32 of the records), once done; its error, raised."""
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
-        assert self._result is not None
-        return self._result
-
-
-#: A closed chunk before its write: (records, message start and end time, message index).
-_ClosedChunk = tuple[bytes, int, int, dict[int, list[Any]]]
-
-
 class McapWriter:
-    """Writes MCAP to a binary stream. ``compression``: 'zstd', 'lz4' or ''.
-    ``background``: compress each full chunk while the next is made (see the module)."""
+    """Writes MCAP to a binary stream. ``compression``: 'zstd', 'lz4' or ''."""
 
     def __init__(self, stream: IO[bytes], chunk_size: int = 1024 * 1024,
-                 compression: str = 'zstd', background: bool = False) -> None:
+                 compression: str = 'zstd') -> None:
         self._stream = stream
-        self._background = background
-        # The chunk being compressed (background), written before anything else is.
-        self._pending: tuple[_Compressing, _ClosedChunk] | None = None
         self._chunk_size = chunk_size
         if compression == 'zstd':
             import zstandard
@@ -140,16 +99,12 @@ class McapWriter:
     # ------------------------------------------------------------------ low level
 
     def _write(self, data: bytes | bytearray) -> None:
-        if self._pending is not None:
-            self._write_pending()
         self._stream.write(data)
         self._pos += len(data)
         self._data_crc = zlib.crc32(data, self._data_crc)
 
     def _record(self, record: Any) -> tuple[int, int]:
         """Write one mcap record object; (offset, length)."""
-        if self._pending is not None:
-            self._write_pending()   # (before the offset is taken)
         builder = RecordBuilder()
         record.write(builder)
         data = builder.end()  # type: ignore[no-untyped-call]
@@ -351,54 +306,29 @@ class McapWriter:
     def flush(self) -> None:
         """Finalize the open chunk and flush the stream."""
         self._finalize_chunk()
-        if self._pending is not None:
-            self._write_pending()
         self._stream.flush()
 
     def _finalize_chunk(self) -> None:
         n = self._chunk_messages
         if not n:
             return
-        if self._pending is not None:
-            self._write_pending()
         raw = bytes(self._chunk)
+        data = self._compress(raw) if self._compress is not None else raw
         if self._message_count == 0:
             self._start_time, self._end_time = self._chunk_start, self._chunk_end
         else:
             self._start_time = min(self._start_time, self._chunk_start)
             self._end_time = max(self._end_time, self._chunk_end)
         self._message_count += n
-        closed = (raw, self._chunk_start, self._chunk_end, self._chunk_index)
-        self._chunk = bytearray()
-        self._chunk_index = {}
-        self._chunk_messages = 0
-        if self._background and self._compress is not None:
-            self._pending = (_Compressing(self._compress, raw), closed)
-            return
-        data = self._compress(raw) if self._compress is not None else raw
-        self._write_chunk(closed, data, zlib.crc32(raw))
-
-    def _write_pending(self) -> None:
-        """Write the chunk compressed in the background (before any other record)."""
-        assert self._pending is not None
-        compressing, closed = self._pending
-        self._pending = None
-        data, crc = compressing.result()
-        self._write_chunk(closed, data, crc)
-
-    def _write_chunk(self, closed: _ClosedChunk, data: bytes, crc: int) -> None:
-        """A closed chunk's Chunk record (``data``: its records compressed; ``crc``: theirs),
-        then its message indexes; its ChunkIndex noted."""
-        raw, chunk_start, chunk_end, chunk_index = closed
         chunk = Chunk(compression=self._compression, data=data,
-                      message_start_time=chunk_start, message_end_time=chunk_end,
-                      uncompressed_crc=crc, uncompressed_size=len(raw))
+                      message_start_time=self._chunk_start, message_end_time=self._chunk_end,
+                      uncompressed_crc=zlib.crc32(raw), uncompressed_size=len(raw))
         chunk_offset, chunk_length = self._record(chunk)
         index_start = self._pos
         offsets: dict[int, int] = {}
         parts: list[bytes] = []
         at = 0
-        for channel_id, records in chunk_index.items():
+        for channel_id, records in self._chunk_index.items():
             offsets[channel_id] = index_start + at
             part = _message_index(channel_id, records)
             parts.append(part)
@@ -406,17 +336,18 @@ class McapWriter:
         indexes = b''.join(parts)
         self._write(indexes)
         self._chunk_indexes.append(ChunkIndex(
-            message_start_time=chunk_start, message_end_time=chunk_end,
+            message_start_time=self._chunk_start, message_end_time=self._chunk_end,
             chunk_start_offset=chunk_offset, chunk_length=chunk_length,
             message_index_offsets=offsets, message_index_length=len(indexes),
             compression=self._compression, compressed_size=len(data),
             uncompressed_size=len(raw)))
+        self._chunk = bytearray()
+        self._chunk_index = {}
+        self._chunk_messages = 0
 
     def finish(self) -> None:
         """Close the data section, write the summary, footer and magic (stream left open)."""
         self._finalize_chunk()
-        if self._pending is not None:
-            self._write_pending()   # (the data section's CRC is taken next)
         self._record(DataEnd(data_section_crc=self._data_crc))
         summary_start = self._pos
         builder = RecordBuilder()

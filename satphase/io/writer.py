@@ -289,10 +289,8 @@ class BagWriter:
             except OSError as err:
                 raise BagError(f'cannot create {self.path}: {err.strerror or err}') from err
         try:
-            # An atomic bag appears only whole: its chunks are compressed in the background
-            # (the same bytes; a crash loses the file anyway).
             self._writer = McapWriter(self._stream, chunk_size=chunk_size,
-                                      compression=_COMPRESSION[compression], background=atomic)
+                                      compression=_COMPRESSION[compression])
             self._writer.start(profile='ros2', library=library)
         except (ImportError, ValueError, OSError) as err:  # compressor missing; I/O
             if self._atomic is not None:
