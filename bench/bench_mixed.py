@@ -38,6 +38,7 @@ import filecmp
 import json
 import math
 import random
+import resource
 import subprocess
 import sys
 import tempfile
@@ -200,10 +201,21 @@ def floor_main(in_path: str, out_dir: str) -> int:
     return 0
 
 
-def _timed(command: list[str]) -> float:
+#: The CPU seconds (user + system, threads included) of each best's process, by key.
+CPU: dict[str, float] = {}
+
+
+def _timed(command: list[str], key: str) -> float:
+    """Wall seconds of ``command``; its CPU seconds kept (the least) in :data:`CPU`
+    (on a shared machine the CPU time moves less with the others' load than wall time)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run(command, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
-    return time.perf_counter() - start
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    CPU[key] = min(CPU.get(key, math.inf), cpu)
+    return wall
 
 
 def _loops(summary: Path) -> list[Any]:
@@ -261,13 +273,13 @@ def main() -> int:
                         best[key] = min(best.get(key, math.inf), _timed(
                             command + ['replay', str(bags[kind]), '-o', str(out), '-q',
                                        '--overwrite', '--summary', str(summary), *initial,
-                                       *extra]))
+                                       *extra], key))
                 floor_dir = folder / f'floor-{kind}'
                 subprocess.run(['rm', '-rf', str(floor_dir)], check=True)
                 key = f'floor/{kind}'
                 best[key] = min(best.get(key, math.inf), _timed(
                     [sys.executable, str(Path(__file__).resolve()), '--floor', str(bags[kind]),
-                     str(floor_dir)]))
+                     str(floor_dir)], key))
         if args.baseline:
             for kind in kinds:
                 for setting in settings:
@@ -291,15 +303,23 @@ def main() -> int:
             print(f"{kind:<10}{setting:<13}{this:>8.2f}{base:>8.2f}{this / base:>10.2f}"
                   f"{this / best[f'this/plain/{setting}']:>8.2f}{floor:>8.2f}"
                   f"{this / floor:>8.2f}  {same.get(f'{kind}/{setting}', 'n/a')}")
+    print(f"CPU seconds (user + system, least of the rounds): {'bag':<10}{'setting':<13}"
+          f"{'this':>7}{'base':>7}{'/plain':>8}")
+    for kind in kinds:
+        for setting in settings:
+            print(f"{'':49}{kind:<10}{setting:<13}{CPU[f'this/{kind}/{setting}']:>7.2f}"
+                  f"{CPU.get(f'baseline/{kind}/{setting}', math.nan):>7.2f}"
+                  f"{CPU[f'this/{kind}/{setting}'] / CPU[f'this/plain/{setting}']:>8.2f}")
     ratio = best['this/mixed/default'] / best['this/plain/default']
     print(f'mixed / plain, default parameters: {ratio:.2f} (bar <= {BAR:g}: '
           f"{'PASS' if ratio <= BAR else 'FAIL'}); with the tracker off: "
-          f"{best['this/mixed/tracker_off'] / best['this/plain/tracker_off']:.2f}; "
+          f"{best['this/mixed/tracker_off'] / best['this/plain/tracker_off']:.2f}; by CPU "
+          f"time: {CPU['this/mixed/default'] / CPU['this/plain/default']:.2f}; "
           f'plain and mixed loops equal (tracker off): {plain_loops == mixed_loops}')
     from bench_common import bytecode_note, save_result
     print(f'  this tree: {bytecode_note()}')
     saved = save_result('mixed', {'duration_s': args.duration, 'writer': args.writer,
-                                  'rounds': args.rounds, 'seconds': best,
+                                  'rounds': args.rounds, 'seconds': best, 'cpu_seconds': CPU,
                                   'same_as_baseline': same, 'mixed_over_plain_default': ratio})
     print(f'  written to {saved}')
     return 0
