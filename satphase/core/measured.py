@@ -313,7 +313,7 @@ class MeasuredAttitudeCheck:
             return out
         self._last_stamp_ns = stamp_ns
         self.accepted += 1
-        x, y, z, w = (float(c) for c in quaternion)
+        x, y, z, w = [float(c) for c in quaternion]
         measured = quat_normalize((x, y, z, w))
         if len(self._pending) >= MAX_PENDING:
             self._reject(out, REASON_NOT_COVERED, stamp_ns,
@@ -663,9 +663,14 @@ def _inspect(quaternion: Sequence[float], frame_id: str, inertial_frame_id: str
         values = [float(c) for c in quaternion]
     except (TypeError, ValueError):
         return REASON_NON_FINITE, 'quaternion values must be numbers'
-    if len(values) != 4 or not all(math.isfinite(c) for c in values):
+    if len(values) != 4:
         return REASON_NON_FINITE, f'quaternion {tuple(values)!r} is not 4 finite numbers'
-    norm = math.sqrt(sum(c * c for c in values))
+    x, y, z, w = values
+    isfinite = math.isfinite
+    if not (isfinite(x) and isfinite(y) and isfinite(z) and isfinite(w)):
+        return REASON_NON_FINITE, f'quaternion {tuple(values)!r} is not 4 finite numbers'
+    # (sum() of the four squares, as a tuple: the same compensated sum as of a generator)
+    norm = math.sqrt(sum((x * x, y * y, z * z, w * w)))
     if not abs(norm - 1.0) <= UNIT_NORM_TOLERANCE:
         return REASON_NOT_UNIT, (f'quaternion norm {norm!r} differs from 1 by more than '
                                  f'{UNIT_NORM_TOLERANCE:g}')
