@@ -59,7 +59,8 @@ from satphase.io.reader import ChannelInfo, MessageBlock, RawPart, open_bag
 from satphase.io.storage import RawBlock
 from satphase.io.telemetry import (CODE_MEASURED_ATTITUDE, HALF_CODE_INERTIA, TELEMETRY_CODES,
                                    Outputs, encode_outputs, feed_messages, telemetry_stamp)
-from satphase.io.writer import AtomicFile, BagWriter, bag_input_paths, check_output_path, same_file
+from satphase.io.writer import (MESSAGE_HEAD_SIZE, AtomicFile, BagWriter, bag_input_paths,
+                                check_output_path, same_file)
 
 __all__ = ['OUTPUT_TOPICS', 'ReplayOutcome', 'ReplayResult', 'merge_loop_checks', 'replay_bag',
            'replay_telemetry']
@@ -384,21 +385,33 @@ class _Replay:
         after, rank = [copies], [np.full(len(copies), -1, dtype=np.int64)]
         buffers = [block.data]
         at = len(block.data)
+        made: dict[int, int] = {}   # state messages per output channel so far in this call
         for outputs, rows, position in encoded:
             per_state = len(outputs.topics)
-            channels.append(np.tile([self.output_ids[t] for t in outputs.topics],
-                                    len(outputs.stamps)))
+            ids = [self.output_ids[t] for t in outputs.topics]
+            channels.append(np.tile(ids, len(outputs.stamps)))
             channels.append(np.array([self.output_ids[o[0]] for o in outputs.others],
                                      dtype=np.int64))
-            for packed in outputs.states:
-                buffers.append(packed.data)
-            if len(outputs.stamps):
+            count = len(outputs.stamps)
+            laid = self._state_records(outputs, ids, made) if count else None
+            if laid is not None:
+                data, offsets, sizes = laid
+                buffers.append(data)
+                row_at = at + (len(data) // count) * np.arange(count, dtype=np.int64)[:, None]
+                starts.append((row_at + offsets).ravel())
+                ends.append((row_at + offsets + sizes).ravel())
+                at += len(data)
+            elif count:
+                for packed in outputs.states:
+                    buffers.append(packed.data)
                 offsets = np.cumsum([at] + [len(p.data) for p in outputs.states])[:-1]
                 starts.append(np.column_stack([p.starts + o for p, o in
                                                zip(outputs.states, offsets)]).ravel())
                 ends.append(np.column_stack([p.ends + o for p, o in
                                              zip(outputs.states, offsets)]).ravel())
                 at += sum(len(p.data) for p in outputs.states)
+            for cid in ids:
+                made[cid] = made.get(cid, 0) + count
             sizes = np.array([len(o[2]) for o in outputs.others], dtype=np.int64)
             extra_ends = at + np.cumsum(sizes)
             starts.append(extra_ends - sizes)
@@ -438,6 +451,41 @@ class _Replay:
         self.writer.write_messages(channel_ids[order], log_times[order], publish_times[order],
                                    sequences[order], b''.join(buffers),
                                    np.concatenate(starts)[order], np.concatenate(ends)[order])
+
+    def _state_records(self, outputs: Outputs, ids: list[int], made: dict[int, int]
+                       ) -> tuple[bytes, NDArray[np.int64], NDArray[np.int64]] | None:
+        """The state messages of ``outputs`` laid state by state, each but a state's first
+        after the head of its Message record as the writer will write it
+        (:meth:`BagWriter.record_heads`: the sequence numbers after the ``made`` ones of this
+        call), so that a state's messages are copied as one slice: (data, each topic's
+        payload offset in a state's row, its size). None when a topic's messages are not of
+        one size, one after the other (another frame for some states: laid as they are)."""
+        count = len(outputs.stamps)
+        packed = list(outputs.states)
+        if len(packed) < 2:
+            return None
+        sizes = []
+        for messages in packed:
+            size = len(messages.data) // count
+            if len(messages.data) != size * count or not (
+                    messages.starts == size * np.arange(count, dtype=np.int64)).all() or \
+                    not (messages.ends - messages.starts == size).all():
+                return None
+            sizes.append(size)
+        stamps = np.asarray(outputs.stamps, dtype=np.int64)
+        offsets = [0]
+        for size in sizes[:-1]:
+            offsets.append(offsets[-1] + size + MESSAGE_HEAD_SIZE)
+        width = offsets[-1] + sizes[-1]
+        rows = np.empty((count, width), dtype=np.uint8)
+        for k, (messages, size, at) in enumerate(zip(packed, sizes, offsets)):
+            if k:
+                rows[:, at - MESSAGE_HEAD_SIZE:at] = self.writer.record_heads(
+                    ids[k], size, stamps, made.get(ids[k], 0))
+            rows[:, at:at + size] = np.frombuffer(messages.data, dtype=np.uint8).reshape(
+                count, size)
+        return (rows.tobytes(), np.array(offsets, dtype=np.int64),
+                np.array(sizes, dtype=np.int64))
 
     def _write_few(self, part: MessageBlock | None,
                    encoded: list[tuple[Outputs, NDArray[np.int64], int]]) -> None:

@@ -407,3 +407,24 @@ def test_message_index_records_are_mcap_pythons() -> None:
         builder = RecordBuilder()
         MessageIndex(channel_id=7, records=packed).write(builder)
         assert _message_index(7, records) == builder.end()
+
+
+def test_record_heads_are_those_written(tmp_path: Path) -> None:
+    """BagWriter.record_heads: the Message record heads write_messages then writes for the
+    next messages of a channel (automatic sequence numbers, after ``skip`` of them), byte
+    for byte (the replay lays them before its state payloads: one slice a state)."""
+    path = tmp_path / 'heads.mcap'
+    payloads = [bytes([k]) * 7 for k in range(7)]
+    times = np.array([10**18 + 10**6 * k for k in range(7)], dtype=np.int64)
+    with BagWriter(path, compression='none', flush_interval_s=None) as writer:
+        cid = writer.add_topic('/a', 'geometry_msgs/msg/Vector3Stamped')
+        writer.write('/a', 5, b'first')          # (sequence 0)
+        heads = writer.record_heads(cid, 7, times[2:], skip=2)
+        ends = np.cumsum([len(p) for p in payloads])
+        writer.write_messages(np.full(7, cid), times, times, np.full(7, -1), b''.join(payloads),
+                              ends - 7, ends)
+    written = path.read_bytes()
+    assert heads.shape == (5, 31)
+    for k in range(5):
+        assert heads[k].tobytes() + payloads[k + 2] in written
+    assert struct.unpack('<BQHIQQ', heads[0].tobytes()) == (5, 29, cid, 3, times[2], times[2])

@@ -28,7 +28,7 @@ from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, M
 
 from satphase.io.storage import distinct_ids
 
-__all__ = ['MAGIC', 'McapWriter']
+__all__ = ['MAGIC', 'MESSAGE_HEAD_SIZE', 'McapWriter', 'message_heads']
 
 MAGIC = b'\x89MCAP0\r\n'
 _MESSAGE = struct.Struct('<BQHIQQ')   # opcode, record length, channel, sequence, log, publish
@@ -37,6 +37,8 @@ _FOOTER_HEAD = struct.Struct('<BQQQ')
 _MESSAGE_HEAD = np.dtype([('opcode', 'u1'), ('length', '<u8'), ('channel', '<u2'),
                           ('sequence', '<u4'), ('log_time', '<u8'), ('publish_time', '<u8')])
 _MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.itemsize
+#: Bytes of a Message record before its payload (31).
+MESSAGE_HEAD_SIZE = _MESSAGE_HEAD_SIZE
 _MESSAGE_INDEX_HEAD = struct.Struct('<BQHI')   # opcode, record length, channel, records length
 _INDEX_ENTRY = np.dtype([('log_time', '<u8'), ('offset', '<u8')])
 _U64_LIMIT = 2**64
@@ -46,6 +48,24 @@ _FEW_MESSAGES = 16
 _U32_LIMIT = 2**32
 #: A column of add_messages: an integer array, or (a few messages) a sequence of ints.
 Ints = np.ndarray[Any, Any] | Sequence[int]
+
+
+def message_heads(channel_id: int, size: int, sequences: np.ndarray[Any, Any],
+                  times: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
+    """(N, 31) bytes: the heads of the Message records :meth:`McapWriter.add_messages` writes
+    for N messages of ``size`` bytes on ``channel_id`` with these ``sequences``, logged and
+    published at ``times``. Laid right before the payloads in the data given to it, such
+    records are copied as one slice, not a head and a payload each (a wrong guess costs only
+    that: the heads in the data are compared with the records', byte for byte)."""
+    heads = np.empty(len(times), dtype=_MESSAGE_HEAD)
+    heads['opcode'] = 5
+    heads['length'] = 22 + size
+    heads['channel'] = channel_id
+    heads['sequence'] = sequences
+    heads['log_time'] = times
+    heads['publish_time'] = times
+    rows: np.ndarray[Any, Any] = heads.view(np.uint8).reshape(len(times), _MESSAGE_HEAD_SIZE)
+    return rows
 
 
 def _message_index(channel_id: int, records: list[Any]) -> bytes:

@@ -28,14 +28,15 @@ from typing import IO, Any, Iterable, Mapping
 
 import numpy as np
 from mcap import __version__ as _MCAP_VERSION  # noqa: N812
+from numpy.typing import NDArray
 
 from satphase import __version__ as _SATPHASE_VERSION
 from satphase.errors import BagError, SatphaseError
-from satphase.io._mcap_writer import Ints, McapWriter
+from satphase.io._mcap_writer import MESSAGE_HEAD_SIZE, Ints, McapWriter, message_heads
 from satphase.io.definitions import DEFINITIONS
 from satphase.io.storage import distinct_ids
 
-__all__ = ['LIBRARY', 'AtomicFile', 'BagWriter', 'RotatingBagWriter',
+__all__ = ['LIBRARY', 'MESSAGE_HEAD_SIZE', 'AtomicFile', 'BagWriter', 'RotatingBagWriter',
            'bag_input_paths', 'check_output_path', 'partial_paths', 'same_file']
 
 #: The ``library`` string of the MCAP header of bags satphase writes.
@@ -415,6 +416,17 @@ class BagWriter:
                 channel[1] += len(rows)
         self._hand_on(channels, np.asarray(log_times), np.asarray(publish_times), seqs, data,
                       starts, ends)
+
+    def record_heads(self, channel_id: int, size: int, times: NDArray[np.int64], skip: int = 0
+                     ) -> NDArray[np.uint8]:
+        """(N, 31) bytes: the Message record heads :meth:`write_messages` gives the next N
+        messages on ``channel_id`` with automatic sequence numbers (after ``skip`` more of
+        them), each of ``size`` bytes, logged and published at ``times``: a caller that lays
+        them before its payloads has each run of such records copied as one slice
+        (:func:`satphase.io._mcap_writer.message_heads`)."""
+        first = self._channel_of_id[channel_id][1] + skip
+        return message_heads(channel_id, size,
+                             first + np.arange(len(times), dtype=np.int64), times)
 
     def _write_few(self, channel_ids: Any, log_times: Any, publish_times: Any, sequences: Any,
                    data: bytes | bytearray | memoryview, starts: Any, ends: Any) -> None:
