@@ -57,15 +57,23 @@ def message_heads(channel_id: int, size: int, sequences: np.ndarray[Any, Any],
     published at ``times``. Laid right before the payloads in the data given to it, such
     records are copied as one slice, not a head and a payload each (a wrong guess costs only
     that: the heads in the data are compared with the records', byte for byte)."""
-    heads = np.empty(len(times), dtype=_MESSAGE_HEAD)
-    heads['opcode'] = 5
-    heads['length'] = 22 + size
-    heads['channel'] = channel_id
-    heads['sequence'] = sequences
-    heads['log_time'] = times
-    heads['publish_time'] = times
+    heads = _heads(len(times), channel_id, size, sequences, times, times)
     rows: np.ndarray[Any, Any] = heads.view(np.uint8).reshape(len(times), _MESSAGE_HEAD_SIZE)
     return rows
+
+
+def _heads(count: int, channels: Any, sizes: Any, sequences: Any, log_times: Any,
+           publish_times: Any) -> np.ndarray[Any, Any]:
+    """``count`` Message record heads (``_MESSAGE_HEAD``), each field one value for all or
+    one per record."""
+    heads = np.empty(count, dtype=_MESSAGE_HEAD)
+    heads['opcode'] = 5
+    heads['length'] = 22 + sizes
+    heads['channel'] = channels
+    heads['sequence'] = sequences
+    heads['log_time'] = log_times
+    heads['publish_time'] = publish_times
+    return heads
 
 
 def _message_index(channel_id: int, records: list[Any]) -> bytes:
@@ -217,13 +225,7 @@ class McapWriter:
         unknown = set(distinct_ids(channels)[0].tolist()) - set(self._channels)
         if unknown:
             raise ValueError(f'unknown channel id {min(unknown)}')
-        heads = np.empty(count, dtype=_MESSAGE_HEAD)
-        heads['opcode'] = 5
-        heads['length'] = 22 + sizes
-        heads['channel'] = channels
-        heads['sequence'] = seqs
-        heads['log_time'] = logs
-        heads['publish_time'] = publishes
+        heads = _heads(count, channels, sizes, seqs, logs, publishes)
         record_sizes = _MESSAGE_HEAD_SIZE + sizes
         # Each record: its head (a slice of the heads' bytes), then its payload (a memoryview
         # slice of ``data``), joined (no per-byte index). Records whose bytes already lie in
