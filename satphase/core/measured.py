@@ -61,7 +61,7 @@ import math
 from array import array
 from bisect import bisect_left, bisect_right
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Final
 
@@ -439,7 +439,7 @@ class MeasuredAttitudeCheck:
             return out
         self._last_stamp_ns = stamp_ns
         self.accepted += 1
-        x, y, z, w = (float(c) for c in quaternion)
+        x, y, z, w = [float(c) for c in quaternion]
         measured = quat_normalize((x, y, z, w))
         if len(self._pending) >= MAX_PENDING:
             self._reject(out, REASON_NOT_COVERED, stamp_ns,
@@ -530,53 +530,99 @@ class MeasuredAttitudeCheck:
         return out
 
     def add_prediction_block(self, substeps: DenseLog | Sequence[DenseStep],
-                             loops: dict[int, list[LoopEvent]]
-                             ) -> list[tuple[int, MeasuredOutput]]:
+                             loops: dict[int, list[LoopEvent]],
+                             arrivals: Sequence[tuple[int, Callable[[], MeasuredOutput], int]]
+                             = ()) -> list[tuple[int, MeasuredOutput]]:
         """A block's accepted results at once: ``substeps`` (a DenseLog: each substep's
         sample in ``samples()``), ``loops`` by sample. Exactly :meth:`add_prediction` of each
         sample's substeps and loops in sample order; returns (sample, output) of the samples
         whose output is not empty. The samples that cannot make any (no loop, no new run,
-        short of the next waiting measurement or loop end) are only added to the history."""
+        short of the next waiting measurement or loop end) are only added to the history.
+
+        ``arrivals``: measurements that came among the samples, (cut, check, tag) in order:
+        ``check()`` (an :meth:`add_measurement` or :meth:`reject`, bound) runs after the
+        samples before ``cut`` and before the others, as it would have between them; its
+        output, if any, is returned as (tag, output)."""
         results: list[tuple[int, MeasuredOutput]] = []
+        waiting = list(arrivals)
+        waiting.reverse()
+
+        def arrive(before: float) -> None:
+            """The arrivals whose cut is at most ``before``."""
+            while waiting and waiting[-1][0] <= before:
+                _cut, check, tag = waiting.pop()
+                came = check()
+                if came:
+                    results.append((tag, came))
+
         if isinstance(substeps, DenseLog) and len(substeps):
             steps = substeps
         else:
             for index in sorted(loops):
+                arrive(index)
                 out = self.add_prediction((), loops[index])
                 if out:
                     results.append((index, out))
+            arrive(math.inf)
             return results
-        samples, starts = np.unique(steps.samples(), return_index=True)
+        sample_of = steps.samples()
+        if bool((sample_of[1:] >= sample_of[:-1]).all()):
+            # In sample order (as the log is): each sample's first substep where it changes
+            # (np.unique's, without its sort).
+            starts = np.flatnonzero(np.concatenate(([True], sample_of[1:] != sample_of[:-1])))
+            samples = sample_of[starts]
+        else:
+            samples, starts = np.unique(sample_of, return_index=True)
         stops = np.append(starts[1:], len(steps))
-        last_ends = steps.steps[stops - 1, rules.D_END_TIME]
+        last_ends = steps.steps[stops - 1, rules.D_END_TIME].tolist()
         origins = np.array(steps.origins(), dtype=np.int64)[starts]
+        # Where the run's origin changes (the groups from there on are another run's).
+        changes = (np.flatnonzero(origins[1:] != origins[:-1]) + 1).tolist()
+        origin_of = origins.tolist()
         indices = samples.tolist()
+        first_of, stop_of = starts.tolist(), stops.tolist()
         loop_indices = sorted(loops)
         history = self.history
         g, groups, li = 0, len(indices), 0
         while g < groups or li < len(loop_indices):
             next_loop = loop_indices[li] if li < len(loop_indices) else None
+            if waiting:
+                # The arrivals before the next sample or loop come first.
+                arrive(min(indices[g] if g < groups else math.inf,
+                           math.inf if next_loop is None else next_loop))
             quiet = g
             if history.origin_ns is not None:
-                # Samples of this run before the next loop's, short of the next stamp to reach.
-                limit = groups if next_loop is None else \
-                    int(np.searchsorted(samples, next_loop, 'left'))
-                same = np.flatnonzero(origins[g:limit] != history.origin_ns)
-                limit = g + int(same[0]) if same.size else limit
+                # Samples of this run before the next loop's (and the next arrival), short of
+                # the next stamp to reach.
+                # (bisections of lists: a block of a few samples between two measurements
+                # is walked in a few microseconds)
+                limit = groups if next_loop is None else bisect_left(indices, next_loop)
+                if waiting:
+                    limit = min(limit, bisect_left(indices, waiting[-1][0]))
+                if g < limit:
+                    # The first group of another run's origin, if one comes before the limit.
+                    if origin_of[g] != history.origin_ns:
+                        limit = g
+                    else:
+                        k = bisect_right(changes, g)
+                        if k < len(changes):
+                            limit = min(limit, changes[k])
                 reach = self._next_stamp()
                 if reach is not None and limit > g:
                     t = (reach - history.origin_ns) * NS
-                    limit = g + int(np.searchsorted(last_ends[g:limit], t, 'left'))
+                    limit = bisect_left(last_ends, t, g, limit)
                 quiet = max(g, limit)
             if quiet > g:
-                history.add(steps[int(starts[g]):int(stops[quiet - 1])])
+                history.add(steps[first_of[g]:stop_of[quiet - 1]])
                 g = quiet
+                if waiting:
+                    continue    # (an arrival may come before the next sample)
             if g < groups and (next_loop is None or indices[g] <= next_loop):
                 index = indices[g]
                 events = loops.get(index, [])
                 if index == next_loop:
                     li += 1
-                out = self.add_prediction(steps[int(starts[g]):int(stops[g])], events)
+                out = self.add_prediction(steps[first_of[g]:stop_of[g]], events)
                 g += 1
             elif next_loop is not None:
                 index = next_loop
@@ -586,6 +632,7 @@ class MeasuredAttitudeCheck:
                 break
             if out:
                 results.append((index, out))
+        arrive(math.inf)
         return results
 
     def _next_stamp(self) -> int | None:
@@ -770,9 +817,14 @@ def _inspect(quaternion: Sequence[float], frame_id: str, inertial_frame_id: str
         values = [float(c) for c in quaternion]
     except (TypeError, ValueError):
         return REASON_NON_FINITE, 'quaternion values must be numbers'
-    if len(values) != 4 or not all(math.isfinite(c) for c in values):
+    if len(values) != 4:
         return REASON_NON_FINITE, f'quaternion {tuple(values)!r} is not 4 finite numbers'
-    norm = math.sqrt(sum(c * c for c in values))
+    x, y, z, w = values
+    isfinite = math.isfinite
+    if not (isfinite(x) and isfinite(y) and isfinite(z) and isfinite(w)):
+        return REASON_NON_FINITE, f'quaternion {tuple(values)!r} is not 4 finite numbers'
+    # (sum() of the four squares, as a tuple: the same compensated sum as of a generator)
+    norm = math.sqrt(sum((x * x, y * y, z * z, w * w)))
     if not abs(norm - 1.0) <= UNIT_NORM_TOLERANCE:
         return REASON_NOT_UNIT, (f'quaternion norm {norm!r} differs from 1 by more than '
                                  f'{UNIT_NORM_TOLERANCE:g}')

@@ -26,7 +26,9 @@ from mcap.opcode import Opcode
 from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Metadata,
                           MetadataIndex, Schema, Statistics, SummaryOffset)
 
-__all__ = ['MAGIC', 'McapWriter']
+from satphase.io.storage import distinct_ids
+
+__all__ = ['MAGIC', 'MESSAGE_HEAD_SIZE', 'McapWriter', 'message_heads']
 
 MAGIC = b'\x89MCAP0\r\n'
 _MESSAGE = struct.Struct('<BQHIQQ')   # opcode, record length, channel, sequence, log, publish
@@ -35,6 +37,8 @@ _FOOTER_HEAD = struct.Struct('<BQQQ')
 _MESSAGE_HEAD = np.dtype([('opcode', 'u1'), ('length', '<u8'), ('channel', '<u2'),
                           ('sequence', '<u4'), ('log_time', '<u8'), ('publish_time', '<u8')])
 _MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.itemsize
+#: Bytes of a Message record before its payload (31).
+MESSAGE_HEAD_SIZE = _MESSAGE_HEAD_SIZE
 _MESSAGE_INDEX_HEAD = struct.Struct('<BQHI')   # opcode, record length, channel, records length
 _INDEX_ENTRY = np.dtype([('log_time', '<u8'), ('offset', '<u8')])
 _U64_LIMIT = 2**64
@@ -44,6 +48,32 @@ _FEW_MESSAGES = 16
 _U32_LIMIT = 2**32
 #: A column of add_messages: an integer array, or (a few messages) a sequence of ints.
 Ints = np.ndarray[Any, Any] | Sequence[int]
+
+
+def message_heads(channel_id: int, size: int, sequences: np.ndarray[Any, Any],
+                  times: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
+    """(N, 31) bytes: the heads of the Message records :meth:`McapWriter.add_messages` writes
+    for N messages of ``size`` bytes on ``channel_id`` with these ``sequences``, logged and
+    published at ``times``. Laid right before the payloads in the data given to it, such
+    records are copied as one slice, not a head and a payload each (a wrong guess costs only
+    that: the heads in the data are compared with the records', byte for byte)."""
+    heads = _heads(len(times), channel_id, size, sequences, times, times)
+    rows: np.ndarray[Any, Any] = heads.view(np.uint8).reshape(len(times), _MESSAGE_HEAD_SIZE)
+    return rows
+
+
+def _heads(count: int, channels: Any, sizes: Any, sequences: Any, log_times: Any,
+           publish_times: Any) -> np.ndarray[Any, Any]:
+    """``count`` Message record heads (``_MESSAGE_HEAD``), each field one value for all or
+    one per record."""
+    heads = np.empty(count, dtype=_MESSAGE_HEAD)
+    heads['opcode'] = 5
+    heads['length'] = 22 + sizes
+    heads['channel'] = channels
+    heads['sequence'] = sequences
+    heads['log_time'] = log_times
+    heads['publish_time'] = publish_times
+    return heads
 
 
 def _message_index(channel_id: int, records: list[Any]) -> bytes:
@@ -192,16 +222,10 @@ class McapWriter:
         if (sizes < 0).any() or (len(first_at) and (
                 first_at.min() < 0 or int((first_at + sizes).max()) > len(data))):
             raise ValueError('a message runs outside the data given')
-        unknown = set(np.unique(channels).tolist()) - set(self._channels)
+        unknown = set(distinct_ids(channels)[0].tolist()) - set(self._channels)
         if unknown:
             raise ValueError(f'unknown channel id {min(unknown)}')
-        heads = np.empty(count, dtype=_MESSAGE_HEAD)
-        heads['opcode'] = 5
-        heads['length'] = 22 + sizes
-        heads['channel'] = channels
-        heads['sequence'] = seqs
-        heads['log_time'] = logs
-        heads['publish_time'] = publishes
+        heads = _heads(count, channels, sizes, seqs, logs, publishes)
         record_sizes = _MESSAGE_HEAD_SIZE + sizes
         # Each record: its head (a slice of the heads' bytes), then its payload (a memoryview
         # slice of ``data``), joined (no per-byte index). Records whose bytes already lie in
@@ -282,9 +306,12 @@ class McapWriter:
             self._chunk_end = max(self._chunk_end, high)
         else:
             self._chunk_start, self._chunk_end = low, high
-        ids, first, counts = np.unique(channels, return_index=True, return_counts=True)
-        for cid, n in zip(ids[np.argsort(first)].tolist(), counts[np.argsort(first)].tolist()):
-            mask = channels == cid
+        ids, counts = distinct_ids(channels)
+        masks = [channels == cid for cid in ids.tolist()]
+        # Each channel in the order of its first message here.
+        firsts = [int(mask.argmax()) for mask in masks]
+        for k in sorted(range(len(masks)), key=firsts.__getitem__):
+            cid, n, mask = int(ids[k]), int(counts[k]), masks[k]
             entries = np.empty(n, dtype=_INDEX_ENTRY)
             entries['log_time'] = logs[mask]
             entries['offset'] = chunk_at[mask]
