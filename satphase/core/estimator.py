@@ -78,7 +78,7 @@ _FEED_DONE = rules.FEED_DONE
 _C_DENSE = rules.C_DENSE
 _O_N = rules.O_N
 #: The first output row's O_N floats (attitude x, y, z, w; Pi; omega_B) as one tuple, read
-#: from the compiled rules' array.array in one call.
+#: from a buffer of the compiled rules (array.array, numpy) in one call.
 _first_state = struct.Struct(f'={_O_N}d').unpack_from
 # (Read per loop, by _close_loop.)
 _S_ATTITUDE, _S_MOMENTUM, _S_TIME, _S_ENERGY = rules.S_ATTITUDE, rules.S_MOMENTUM, \
@@ -556,23 +556,16 @@ class AttitudeEstimator:
                 len(inertia) == 6 and len(internal) == 3:
             try:
                 if self._initial_output is None:
-                    # The live node's every sample: _feed_one's common case, inline.
+                    # The live node's every sample: the driver's common case, inline.
+                    self._begin_block(need_substeps)
                     p = self._p
-                    p[0] = p[1] = 0
-                    if p[2] or p[4]:
-                        p[2] = p[3] = p[4] = p[5] = 0
-                    dense = 1.0 if need_substeps else 0.0
-                    c = self._c
-                    if c[_C_DENSE] != dense:
-                        c[_C_DENSE] = dense
-                    self._work = None
                     rows = self._rows
-                    state_rows = rows[1]
                     answer = self._feed_rule(self._record_args[0], (stamp,), inertia,
-                                             internal, 1, p, rows[0], state_rows, rows[2],
+                                             internal, 1, p, rows[0], rows[1], rows[2],
                                              _ONE_ROWS)
                     if answer == _FEED_DONE and p[1] == 1:
-                        v = _first_state(state_rows)
+                        # _first_result of the compiled rules' buffers (its list case aside)
+                        v = _first_state(rows[1])
                         one = FeedResult(True, states=[StateOutput(
                             rows[0][0], v[0:4], v[4:7], v[7:10])])
                         if p[3]:    # P_DENSE_DONE: its substeps
@@ -613,11 +606,7 @@ class AttitudeEstimator:
         if records:
             result = records[0][1]
         elif pos == 1:    # the common case, directly
-            v = rows[1][0:_O_N]
-            if v.__class__ is not list:
-                v = v.tolist()
-            result = FeedResult(True, states=[StateOutput(
-                rows[0][0], (v[0], v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]))])
+            result = _first_result(rows)
         else:
             result = FeedResult(True, states=self._states(rows, 0, pos))
         log = self._dense_log()
@@ -1217,6 +1206,14 @@ def _vet_pending(form: Any, sets: Any, tableaus: Any) -> None:
     nodes = tuple(_floats(sets[rules.SETS_PENDING:rules.SETS_PENDING + m]))
     kept = conditioned_stencil(nodes)
     form.add_node_set(sets, list(nodes), m, [float(k) for k in kept], len(kept), tableaus)
+
+
+def _first_result(rows: Sequence[Any]) -> FeedResult:
+    """The accepted result of the one state in the output ``rows``' first row (lists for
+    the interpreted rules, buffers for the compiled ones)."""
+    state_rows = rows[1]
+    v = tuple(state_rows[0:_O_N]) if isinstance(state_rows, list) else _first_state(state_rows)
+    return FeedResult(True, states=[StateOutput(rows[0][0], v[0:4], v[4:7], v[7:10])])
 
 
 def _floats(values: Any) -> list[float]:

@@ -53,10 +53,10 @@ from satphase.nodes.spin import spin_node
 EXIT_BAD_PARAMETERS = 2
 _perf = time.perf_counter_ns
 #: History kept for late joiners of the latched topics (loop phases, events).
+_LATCHED_DEPTH = 100
 #: Seconds between the full cyclic collections (the young generations go on every pairing
 #: timer tick); see AttitudePredictor._collect_garbage.
 _FULL_COLLECT_S = 60.0
-_LATCHED_DEPTH = 100
 
 
 def _qos(depth: int, reliability: str) -> QoSProfile:
@@ -457,16 +457,16 @@ class AttitudePredictor(Node):
         warnings = check.residual_warnings - self._residual_warnings_mark
         self._residual_warnings_mark = check.residual_warnings
         residual = check.last_residual
+        # (with a noise stated, a residual warns above its floor and k sigma both)
+        also = f' and {check.warn_sigmas:g} sigma' if check.significance else ''
         if warnings or (residual is not None and check.residual_warns(residual)):
             level = max(level, LEVEL_WARN)
-            also = f' and {check.warn_sigmas:g} sigma' if check.significance else ''
             notes.append(f'{warnings} attitude residual(s) above {check.attitude_residual_warn:g} '
                          f'rad{also} in the last period (newest '
                          f"{'n/a' if residual is None else f'{residual.angle:.3e}'} rad)")
         loop = check.last_check
         if loop is not None and check.loop_warns(loop):
             level = max(level, LEVEL_WARN)
-            also = f' and {check.warn_sigmas:g} sigma' if check.significance else ''
             notes.append(f'loop {loop.index} phase residual {loop.phase_residual:+.3e} rad above '
                          f'{check.phase_residual_warn:g}{also}: the deformation model disagrees '
                          'with the measured attitude')
