@@ -90,6 +90,8 @@ MAX_WAITING_LOOPS: Final = 1_000
 # Compact the history lists once this many entries have been dropped from their front.
 _COMPACT: Final = 4096
 _BEHIND, _COVERED, _AHEAD = -1, 0, 1
+#: The prediction covariances kept before the first trim (MeasuredAttitudeCheck.add_covariances).
+_COV_TRIM_MIN: Final = 64
 
 
 def predict_in_step(step: DenseStep, stamp_ns: int) -> tuple[Quaternion, Vector3]:
@@ -315,6 +317,8 @@ class MeasuredAttitudeCheck:
         # Cov(d) (9 floats, body frame) at the states of the current run, by stamp.
         self._cov_origin: int | None = None
         self._covariances: dict[int, Sequence[float]] = {}
+        self._cov_newest = 0            # the newest stamp in _covariances
+        self._cov_trim_size = _COV_TRIM_MIN   # their count at which they are trimmed next
         self.accepted = 0
         self.evaluated = 0
         self.rejections: dict[str, int] = {}
@@ -350,13 +354,19 @@ class MeasuredAttitudeCheck:
         if origin_ns != self._cov_origin:
             self._covariances = {}
             self._cov_origin = origin_ns
+            self._cov_newest, self._cov_trim_size = 0, _COV_TRIM_MIN
         kept = self._covariances
         for stamp_ns, flat in states:
             kept[stamp_ns] = flat
-        if len(kept) > 64:
-            cutoff = max(kept) - int(2.0 * self.history.seconds * 1e9)
+            if stamp_ns > self._cov_newest:
+                self._cov_newest = stamp_ns
+        if len(kept) > self._cov_trim_size:
+            # Trimmed once their count has doubled, not at every call (a scan of all of
+            # them: a minute of states at 1 kHz each sample otherwise).
+            cutoff = self._cov_newest - int(2.0 * self.history.seconds * 1e9)
             for stamp_ns in [k for k in kept if k < cutoff]:
                 del kept[stamp_ns]
+            self._cov_trim_size = max(_COV_TRIM_MIN, 2 * len(kept))
 
     def residual_warns(self, residual: AttitudeResidual) -> bool:
         """Whether an attitude residual warns (above attitude_residual_warn and, with its
@@ -807,6 +817,7 @@ class MeasuredAttitudeCheck:
         self._vectors.clear()
         self._covariances = {}
         self._cov_origin = None
+        self._cov_newest, self._cov_trim_size = 0, _COV_TRIM_MIN
         return out
 
 
